@@ -1,0 +1,378 @@
+"""The camera model: the paper's collinearity equations, plus optional lens terms.
+
+A `Camera` maps object points (mm) to pixels. It is the central perspective
+projection of Walker, Thomas & Taylor (2009), eqs 2.1-2.4: principal distance
+``c`` (pixels), perspective centre ``X_O`` (mm) and rotation ``R`` (held as a
+Rodrigues vector), with an optional principal-point offset and Brown (1966)
+lens distortion (radial k1, k2, k3; tangential p1, p2)::
+
+    p = R (X - X_O)                     camera frame, mm (z forward, y down)
+    x, y = p_x / p_z, p_y / p_z          normalized image coordinates
+    r2 = x^2 + y^2
+    x' = x (1 + k1 r2 + k2 r2^2 + k3 r2^3) + 2 p1 x y + p2 (r2 + 2 x^2)
+    y' = y (1 + k1 r2 + k2 r2^2 + k3 r2^3) + p1 (r2 + 2 y^2) + 2 p2 x y
+    u = u0 + c x',   v = v0 + c y'       pixels
+
+The paper writes the image frame with z pointing back from the sensor and y up;
+its ``x_a = -c [R'(X_O - X_A)]_1 / [R'(X_O - X_A)]_3`` is the equation above
+with ``R' = diag(1, -1, -1) R`` (the same rotation followed by a half turn
+about x), and ``u = u0 + x_a``, ``v = v0 - y_a``. We keep OpenCV's frame so
+that pixels are x right, y down, and pixel (0, 0) is the centre of the
+top-left pixel; the principal point defaults to the image centre
+((W - 1) / 2, (H - 1) / 2).
+
+Analytic Jacobians with respect to the object point and to all 14 camera
+parameters are provided for bundle adjustment, triangulation and the error
+propagation. This module does not estimate anything; see
+`wingdigitizer.calibration` and `wingdigitizer.geometry.rig`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wingdigitizer.errors import InputError
+from wingdigitizer.geometry.rotation import (
+    matrix_to_rodrigues,
+    rodrigues_jacobian,
+    rodrigues_to_matrix,
+)
+
+#: Names of the 14 camera parameters, in the order of `Camera.params`.
+PARAM_NAMES = (
+    "c", "u0", "v0", "rx", "ry", "rz", "X0", "Y0", "Z0", "k1", "k2", "k3", "p1", "p2",
+)  # fmt: skip
+N_PARAMS = len(PARAM_NAMES)
+
+
+def _as_points(X: np.ndarray, last: int, what: str) -> np.ndarray:
+    X = np.asarray(X, dtype=float)
+    if X.ndim == 0 or X.shape[-1] != last:
+        raise InputError(f"{what} must have shape (..., {last}); got {X.shape}")
+    return X
+
+
+@dataclass(frozen=True, eq=False)
+class Camera:
+    """One calibrated camera.
+
+    Parameters
+    ----------
+    name : str
+    image_size : (int, int)
+        (width, height) of the sensor in pixels.
+    principal_distance : float
+        ``c`` in pixels (focal length over pixel pitch).
+    rotation : array_like of shape (3,)
+        Rodrigues vector of ``R``, which maps object-frame vectors into the camera frame.
+    perspective_centre : array_like of shape (3,)
+        ``X_O`` in mm, object frame.
+    principal_point : array_like of shape (2,), optional
+        (u0, v0) in pixels; defaults to the image centre ((W-1)/2, (H-1)/2).
+    distortion : array_like of shape (5,), optional
+        (k1, k2, k3, p1, p2); zeros (the default) is the paper's pinhole model.
+    """
+
+    name: str
+    image_size: tuple[int, int]
+    principal_distance: float
+    rotation: np.ndarray
+    perspective_centre: np.ndarray
+    principal_point: np.ndarray | None = None
+    distortion: np.ndarray = field(default_factory=lambda: np.zeros(5))
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        size = tuple(int(s) for s in np.asarray(self.image_size).reshape(-1))
+        if len(size) != 2 or min(size) <= 0:
+            raise InputError(f"camera {self.name!r}: image_size must be (width, height) > 0")
+        set_(self, "image_size", size)
+        set_(self, "principal_distance", float(self.principal_distance))
+        rot = np.asarray(self.rotation, dtype=float).reshape(-1).copy()
+        xo = np.asarray(self.perspective_centre, dtype=float).reshape(-1).copy()
+        pp = self.principal_point
+        pp = np.array([(size[0] - 1) / 2.0, (size[1] - 1) / 2.0]) if pp is None else pp
+        pp = np.asarray(pp, dtype=float).reshape(-1).copy()
+        dist = np.asarray(self.distortion, dtype=float).reshape(-1).copy()
+        for what, arr, n in (
+            ("rotation", rot, 3),
+            ("perspective_centre", xo, 3),
+            ("principal_point", pp, 2),
+            ("distortion", dist, 5),
+        ):
+            if arr.size != n:
+                raise InputError(f"camera {self.name!r}: {what} must have {n} values, got {arr.size}")
+            if not np.all(np.isfinite(arr)):
+                raise InputError(f"camera {self.name!r}: {what} has non-finite values {arr}")
+            arr.setflags(write=False)
+        if not np.isfinite(self.principal_distance) or self.principal_distance <= 0:
+            raise InputError(
+                f"camera {self.name!r}: principal distance must be finite and > 0, "
+                f"got {self.principal_distance}"
+            )
+        set_(self, "rotation", rot)
+        set_(self, "perspective_centre", xo)
+        set_(self, "principal_point", pp)
+        set_(self, "distortion", dist)
+        R = rodrigues_to_matrix(rot)
+        R.setflags(write=False)
+        set_(self, "_R", R)
+
+    # ------------------------------------------------------------------ basics
+    @classmethod
+    def from_matrix(cls, name: str, image_size, principal_distance, R, perspective_centre,
+                    principal_point=None, distortion=None) -> Camera:  # fmt: skip
+        """Build a camera from a rotation matrix instead of a Rodrigues vector."""
+        return cls(name, image_size, principal_distance, matrix_to_rodrigues(R),
+                   perspective_centre, principal_point,
+                   np.zeros(5) if distortion is None else distortion)  # fmt: skip
+
+    @classmethod
+    def look_at(cls, name: str, image_size, principal_distance, centre, target,
+                up=(0.0, 0.0, 1.0), **kw) -> Camera:  # fmt: skip
+        """A camera at ``centre`` (mm) looking at ``target`` with image-up near ``up``."""
+        centre = np.asarray(centre, float)
+        z = np.asarray(target, float) - centre
+        z /= np.linalg.norm(z)
+        x = np.cross(z, np.asarray(up, float))  # image x: right of the view
+        if np.linalg.norm(x) < 1e-9:
+            x = np.cross(z, [0.0, 1.0, 0.0])
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)  # image y: down
+        return cls.from_matrix(name, image_size, principal_distance, np.stack([x, y, z]),
+                               centre, **kw)  # fmt: skip
+
+    @property
+    def R(self) -> np.ndarray:
+        """Rotation matrix (3, 3), object frame -> camera frame."""
+        return self._R  # type: ignore[attr-defined]
+
+    @property
+    def width(self) -> int:
+        return self.image_size[0]
+
+    @property
+    def height(self) -> int:
+        return self.image_size[1]
+
+    @property
+    def K(self) -> np.ndarray:
+        """Intrinsic matrix (3, 3) of the pinhole part."""
+        c = self.principal_distance
+        u0, v0 = self.principal_point
+        return np.array([[c, 0.0, u0], [0.0, c, v0], [0.0, 0.0, 1.0]])
+
+    @property
+    def P(self) -> np.ndarray:
+        """Pinhole projection matrix (3, 4), pixels from homogeneous mm (distortion ignored)."""
+        return self.K @ np.hstack([self.R, -(self.R @ self.perspective_centre)[:, None]])
+
+    @property
+    def has_distortion(self) -> bool:
+        return bool(np.any(self.distortion != 0.0))
+
+    @property
+    def optical_axis(self) -> np.ndarray:
+        """Unit viewing direction (3,) in the object frame."""
+        return self.R[2].copy()
+
+    @property
+    def params(self) -> np.ndarray:
+        """The 14 parameters [c, u0, v0, rx, ry, rz, X0, Y0, Z0, k1, k2, k3, p1, p2]."""
+        return np.concatenate([[self.principal_distance], self.principal_point, self.rotation,
+                               self.perspective_centre, self.distortion])  # fmt: skip
+
+    def with_params(self, params: np.ndarray, name: str | None = None) -> Camera:
+        """A copy of this camera with the 14 parameters replaced."""
+        p = np.asarray(params, dtype=float).reshape(N_PARAMS)
+        return Camera(self.name if name is None else name, self.image_size, p[0], p[3:6],
+                      p[6:9], p[1:3], p[9:14])  # fmt: skip
+
+    def replace(self, **kw) -> Camera:
+        """A copy with some fields replaced (dataclasses.replace)."""
+        from dataclasses import replace
+
+        return replace(self, **kw)
+
+    def __repr__(self) -> str:
+        return (f"Camera({self.name!r}, size={self.image_size}, c={self.principal_distance:.2f}, "
+                f"X_O={np.round(self.perspective_centre, 3).tolist()})")  # fmt: skip
+
+    # -------------------------------------------------------------- projection
+    def to_camera_frame(self, X: np.ndarray) -> np.ndarray:
+        """Object points (..., 3) mm -> camera-frame coordinates (..., 3) mm."""
+        X = _as_points(X, 3, "X")
+        return (X - self.perspective_centre) @ self.R.T
+
+    def distort_normalized(self, xy: np.ndarray) -> np.ndarray:
+        """Normalized undistorted coordinates (..., 2) -> pixels (..., 2)."""
+        xy = _as_points(xy, 2, "xy")
+        x, y = xy[..., 0], xy[..., 1]
+        k1, k2, k3, p1, p2 = self.distortion
+        if self.has_distortion:
+            r2 = x * x + y * y
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+            yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        else:
+            xd, yd = x, y
+        c = self.principal_distance
+        return np.stack([self.principal_point[0] + c * xd, self.principal_point[1] + c * yd], -1)
+
+    def project(self, X: np.ndarray) -> np.ndarray:
+        """Project object points (..., 3) mm to pixels (..., 2).
+
+        Points behind the camera (p_z <= 0) come back NaN.
+        """
+        p = self.to_camera_frame(X)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.where(p[..., 2] > 0, p[..., 2], np.nan)
+            xy = p[..., :2] / z[..., None]
+        return self.distort_normalized(xy)
+
+    def _distortion_jac(self, x, y):
+        """Distorted normalized coords and their 2x2 derivative w.r.t. (x, y)."""
+        k1, k2, k3, p1, p2 = self.distortion
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        dxx = radial + 2.0 * x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
+        dxy = 2.0 * x * y * drad + 2.0 * p1 * x + 2.0 * p2 * y
+        dyx = 2.0 * x * y * drad + 2.0 * p1 * x + 2.0 * p2 * y
+        dyy = radial + 2.0 * y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
+        return xd, yd, r2, dxx, dxy, dyx, dyy
+
+    def project_with_point_jacobian(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (..., 2) and d(u, v)/dX (..., 2, 3), px/mm. The fast path of triangulation."""
+        p = self.to_camera_frame(X)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            iz = 1.0 / p[..., 2]
+        x, y = p[..., 0] * iz, p[..., 1] * iz
+        c = self.principal_distance
+        if self.has_distortion:
+            xd, yd, _, dxx, dxy, dyx, dyy = self._distortion_jac(x, y)
+        else:
+            xd, yd = x, y
+            dxx = dyy = 1.0
+            dxy = dyx = 0.0
+        uv = np.stack([self.principal_point[0] + c * xd, self.principal_point[1] + c * yd], -1)
+        # d(x, y)/dp = [[iz, 0, -x iz], [0, iz, -y iz]];  dp/dX = R
+        ax = c * iz * dxx
+        bx = c * iz * dxy
+        ay = c * iz * dyx
+        by = c * iz * dyy
+        du_dp = np.stack([ax, bx, -(ax * x + bx * y)], -1)
+        dv_dp = np.stack([ay, by, -(ay * x + by * y)], -1)
+        J = np.stack([du_dp, dv_dp], -2) @ self.R
+        return uv, J
+
+    def project_with_jacobians(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Project with analytic derivatives.
+
+        Parameters
+        ----------
+        X : ndarray of shape (..., 3), mm
+
+        Returns
+        -------
+        uv : ndarray of shape (..., 2), px
+        dX : ndarray of shape (..., 2, 3), px/mm, derivative with respect to the object point
+        dparams : ndarray of shape (..., 2, 14)
+            Derivative with respect to `params` (order in `PARAM_NAMES`).
+        """
+        X = _as_points(X, 3, "X")
+        R, dR = rodrigues_jacobian(self.rotation)
+        d = X - self.perspective_centre
+        p = d @ R.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            iz = 1.0 / p[..., 2]
+        x, y = p[..., 0] * iz, p[..., 1] * iz
+        c = self.principal_distance
+        xd, yd, r2, dxx, dxy, dyx, dyy = self._distortion_jac(x, y)
+        uv = np.stack([self.principal_point[0] + c * xd, self.principal_point[1] + c * yd], -1)
+        shape = X.shape[:-1]
+        # d(u,v)/dp, (..., 2, 3)
+        ax, bx, ay, by = c * iz * dxx, c * iz * dxy, c * iz * dyx, c * iz * dyy
+        dp = np.stack([
+            np.stack([ax, bx, -(ax * x + bx * y)], -1),
+            np.stack([ay, by, -(ay * x + by * y)], -1),
+        ], -2)  # fmt: skip
+        dX = dp @ R
+        J = np.zeros(shape + (2, N_PARAMS))
+        J[..., 0, 0] = xd
+        J[..., 1, 0] = yd
+        J[..., 0, 1] = 1.0
+        J[..., 1, 2] = 1.0
+        for i in range(3):  # rotation: dp/dr_i = dR_i d
+            dpi = d @ dR[i].T
+            J[..., :, 3 + i] = np.einsum("...ij,...j->...i", dp, dpi)
+        J[..., :, 6:9] = -dX
+        J[..., 0, 9] = c * x * r2
+        J[..., 1, 9] = c * y * r2
+        J[..., 0, 10] = c * x * r2**2
+        J[..., 1, 10] = c * y * r2**2
+        J[..., 0, 11] = c * x * r2**3
+        J[..., 1, 11] = c * y * r2**3
+        J[..., 0, 12] = c * 2.0 * x * y
+        J[..., 1, 12] = c * (r2 + 2.0 * y * y)
+        J[..., 0, 13] = c * (r2 + 2.0 * x * x)
+        J[..., 1, 13] = c * 2.0 * x * y
+        return uv, dX, J
+
+    # ---------------------------------------------------------------- inverse
+    def normalize(self, uv: np.ndarray, *, tol: float = 1e-12, max_iter: int = 30) -> np.ndarray:
+        """Pixels (..., 2) -> undistorted normalized image coordinates (..., 2).
+
+        The inverse of the distortion is found by Newton's method on the 2x2
+        analytic Jacobian, started from the distorted coordinates; it converges
+        to ~1e-12 in normalized units (1e-9 px) for realistic lenses.
+        """
+        uv = _as_points(uv, 2, "uv")
+        c = self.principal_distance
+        xd = (uv[..., 0] - self.principal_point[0]) / c
+        yd = (uv[..., 1] - self.principal_point[1]) / c
+        if not self.has_distortion:
+            return np.stack([xd, yd], -1)
+        x, y = xd.copy(), yd.copy()
+        for _ in range(max_iter):
+            fx, fy, _, a, b, cc, d = self._distortion_jac(x, y)
+            ex, ey = fx - xd, fy - yd
+            det = a * d - b * cc
+            with np.errstate(divide="ignore", invalid="ignore"):
+                dx = (d * ex - b * ey) / det
+                dy = (-cc * ex + a * ey) / det
+            x = x - dx
+            y = y - dy
+            step = np.nanmax(np.abs(np.concatenate([np.ravel(dx), np.ravel(dy)]))) if dx.size else 0
+            if not step > tol:  # also stops when everything is NaN
+                break
+        return np.stack([x, y], -1)
+
+    def undistort_pixels(self, uv: np.ndarray) -> np.ndarray:
+        """Pixels (..., 2) -> pixels of the ideal pinhole camera with the same c, u0, v0."""
+        xy = self.normalize(uv)
+        c = self.principal_distance
+        return np.stack([self.principal_point[0] + c * xy[..., 0],
+                         self.principal_point[1] + c * xy[..., 1]], -1)  # fmt: skip
+
+    def rays(self, uv: np.ndarray) -> np.ndarray:
+        """Unit ray directions (..., 3) in the object frame through pixels (..., 2).
+
+        The rays start at `perspective_centre`.
+        """
+        xy = self.normalize(uv)
+        d = np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], -1) @ self.R
+        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+    def in_image(self, uv: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Boolean mask (...) of pixels inside the image ([-0.5, W-0.5] x [-0.5, H-0.5])."""
+        uv = np.asarray(uv, float)
+        w, h = self.image_size
+        return (
+            (uv[..., 0] >= -0.5 - margin) & (uv[..., 0] <= w - 0.5 + margin)
+            & (uv[..., 1] >= -0.5 - margin) & (uv[..., 1] <= h - 0.5 + margin)
+        )  # fmt: skip

@@ -1,0 +1,422 @@
+"""A calibrated multi-camera rig: projection, triangulation, error estimates, epipolar curves.
+
+`CameraRig` is an ordered set of named `Camera` objects. Triangulation is the
+paper's (section 2.4): the nonlinear least-squares solution of the
+collinearity equations with the cameras fixed, started from a linear
+solution. It is vectorized over points: each Gauss-Newton step solves one
+3x3 system per point in a single batched call, so 100 points x 1000 frames
+take a fraction of a second. Every point carries a first-order 3D
+covariance (the paper's "error associated with each individual data point").
+
+This module does not estimate cameras (see `wingdigitizer.calibration`) and
+does not know about frames, point names or files.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from wingdigitizer.errors import InputError
+from wingdigitizer.geometry.camera import Camera
+
+
+@dataclass(frozen=True)
+class Reconstruction:
+    """Triangulated points with their error estimates.
+
+    Attributes
+    ----------
+    X : ndarray of shape (n_points, 3), mm; NaN where fewer than 2 cameras saw the point.
+    rpe : ndarray of shape (n_cameras, n_points), px; reprojection error, NaN where unseen.
+    covariance : ndarray of shape (n_points, 3, 3), mm^2; first-order covariance of X.
+    sigma : ndarray of shape (n_points,), px; image noise (one axis) the covariance assumes.
+    n_views : ndarray of shape (n_points,), int; cameras that saw each point.
+    """
+
+    X: np.ndarray
+    rpe: np.ndarray
+    covariance: np.ndarray
+    sigma: np.ndarray
+    n_views: np.ndarray
+
+    @property
+    def error_mm(self) -> np.ndarray:
+        """RMS 3D error estimate per point, sqrt(trace(covariance)), mm (n_points,)."""
+        return np.sqrt(np.trace(self.covariance, axis1=-2, axis2=-1))
+
+    @property
+    def std_mm(self) -> np.ndarray:
+        """Standard deviation of each coordinate, mm (n_points, 3)."""
+        return np.sqrt(np.diagonal(self.covariance, axis1=-2, axis2=-1))
+
+
+class CameraRig:
+    """An ordered set of named, calibrated cameras.
+
+    Parameters
+    ----------
+    cameras : sequence of Camera
+        Names must be unique.
+    report : dict, optional
+        The calibration report that produced these cameras, kept with them in files.
+    """
+
+    def __init__(self, cameras: Iterable[Camera], report: dict | None = None) -> None:
+        cams = tuple(cameras)
+        if not cams:
+            raise InputError("a camera rig needs at least one camera")
+        for c in cams:
+            if not isinstance(c, Camera):
+                raise InputError(f"not a Camera: {c!r}")
+        names = [c.name for c in cams]
+        if len(set(names)) != len(names):
+            raise InputError(f"camera names must be unique, got {names}")
+        self._cameras = cams
+        self.report = report
+
+    # ------------------------------------------------------------------ access
+    @property
+    def cameras(self) -> tuple[Camera, ...]:
+        return self._cameras
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self._cameras)
+
+    @property
+    def n_cameras(self) -> int:
+        return len(self._cameras)
+
+    def __len__(self) -> int:
+        return len(self._cameras)
+
+    def __iter__(self):
+        return iter(self._cameras)
+
+    def __getitem__(self, key: int | str) -> Camera:
+        if isinstance(key, str):
+            for c in self._cameras:
+                if c.name == key:
+                    return c
+            raise KeyError(f"no camera named {key!r}; cameras are {list(self.names)}")
+        return self._cameras[key]
+
+    def index(self, key: int | str) -> int:
+        """Index of a camera given by index or name."""
+        if isinstance(key, str):
+            return self.names.index(self[key].name)
+        if not -self.n_cameras <= key < self.n_cameras:
+            raise IndexError(f"camera index {key} out of range for {self.n_cameras} cameras")
+        return key % self.n_cameras
+
+    def subset(self, keys: Sequence[int | str]) -> CameraRig:
+        """A rig of some of the cameras, in the order given."""
+        return CameraRig([self[k] for k in keys], self.report)
+
+    def with_cameras(self, cameras: Iterable[Camera], report: dict | None = None) -> CameraRig:
+        return CameraRig(cameras, self.report if report is None else report)
+
+    def __repr__(self) -> str:
+        return f"CameraRig({list(self.names)})"
+
+    # -------------------------------------------------------------- projection
+    def project(self, X: np.ndarray) -> np.ndarray:
+        """Project object points (..., 3) mm into every camera -> (n_cameras, ..., 2) px."""
+        X = np.asarray(X, dtype=float)
+        if X.ndim == 0 or X.shape[-1] != 3:
+            raise InputError(f"X must have shape (..., 3); got {X.shape}")
+        return np.stack([c.project(X) for c in self._cameras])
+
+    # ----------------------------------------------------------- triangulation
+    def _check_uv(self, uv: np.ndarray) -> np.ndarray:
+        uv = np.asarray(uv, dtype=float)
+        if uv.ndim != 3 or uv.shape[0] != self.n_cameras or uv.shape[2] != 2:
+            raise InputError(
+                f"uv must have shape (n_cameras={self.n_cameras}, n_points, 2); got {uv.shape}"
+            )
+        return uv
+
+    def _linear(self, uv: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Linear least-squares intersection of the rays (n_points, 3).
+
+        Each view contributes the two equations (x r3 - r1).(X - C) = 0 and
+        (y r3 - r2).(X - C) = 0, in undistorted normalized coordinates. The
+        algebraic error is not the RPE, which is why `_refine` follows.
+        """
+        n = uv.shape[1]
+        A = np.zeros((n, 3, 3))
+        b = np.zeros((n, 3))
+        for k, cam in enumerate(self._cameras):
+            m = valid[k]
+            if not m.any():
+                continue
+            xy = cam.normalize(uv[k, m])
+            R = cam.R
+            a1 = xy[:, :1] * R[2] - R[0]
+            a2 = xy[:, 1:] * R[2] - R[1]
+            C = cam.perspective_centre
+            A[m] += a1[:, :, None] * a1[:, None, :] + a2[:, :, None] * a2[:, None, :]
+            b[m] += a1 * (a1 @ C)[:, None] + a2 * (a2 @ C)[:, None]
+        X = np.full((n, 3), np.nan)
+        ok = valid.sum(0) >= 2
+        if ok.any():
+            det = np.linalg.det(A[ok])
+            good = np.abs(det) > 1e-18
+            idx = np.flatnonzero(ok)[good]
+            X[idx] = np.linalg.solve(A[idx], b[idx][..., None])[..., 0]
+        return X
+
+    def _normal_equations(self, X, uv, valid):
+        """Residuals, Gauss-Newton normal matrix and gradient at X."""
+        n = X.shape[0]
+        H = np.zeros((n, 3, 3))
+        g = np.zeros((n, 3))
+        cost = np.zeros(n)
+        res = np.full(uv.shape, np.nan)
+        Xs = np.where(np.isfinite(X), X, 0.0)
+        for k, cam in enumerate(self._cameras):
+            proj, J = cam.project_with_point_jacobian(Xs)
+            r = uv[k] - proj
+            r = np.where(valid[k][:, None], r, 0.0)
+            J = np.where(valid[k][:, None, None], J, 0.0)
+            res[k] = np.where(valid[k][:, None], r, np.nan)
+            H += np.einsum("nij,nik->njk", J, J)
+            g += np.einsum("nij,ni->nj", J, r)
+            cost += np.einsum("ni,ni->n", r, r)
+        return res, H, g, cost
+
+    def _refine(self, X, uv, valid, max_iter=10, tol=1e-10):
+        """Gauss-Newton with per-point step halving, vectorized over points."""
+        active = np.isfinite(X).all(1)
+        res, H, g, cost = self._normal_equations(X, uv, valid)
+        for _ in range(max_iter):
+            if not active.any():
+                break
+            idx = np.flatnonzero(active)
+            Ha = H[idx] + np.eye(3) * 1e-12 * np.trace(H[idx], axis1=1, axis2=2)[:, None, None]
+            try:
+                delta = np.linalg.solve(Ha, g[idx][..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                delta = np.linalg.lstsq(Ha.reshape(-1, 3), g[idx].reshape(-1), rcond=None)[0]
+            step = np.ones(len(idx))
+            Xa = X[idx]
+            sub_uv, sub_valid = uv[:, idx], valid[:, idx]
+            new_X = Xa + delta
+            nres, nH, ng, ncost = self._normal_equations(new_X, sub_uv, sub_valid)
+            worse = ~(ncost <= cost[idx] * (1 + 1e-12))
+            for _halving in range(8):  # backtracking for the rare point that overshoots
+                if not worse.any():
+                    break
+                step[worse] *= 0.5
+                new_X[worse] = Xa[worse] + step[worse, None] * delta[worse]
+                w = np.flatnonzero(worse)
+                r2, H2, g2, c2 = self._normal_equations(new_X[w], sub_uv[:, w], sub_valid[:, w])
+                nres[:, w], nH[w], ng[w], ncost[w] = r2, H2, g2, c2
+                worse[w] = ~(c2 <= cost[idx][w] * (1 + 1e-12))
+            keep = ~worse
+            ki = idx[keep]
+            X[ki], H[ki], g[ki], cost[ki] = new_X[keep], nH[keep], ng[keep], ncost[keep]
+            res[:, ki] = nres[:, keep]
+            moved = np.abs(step[:, None] * delta).max(1)
+            done = (moved < tol * (1.0 + np.abs(Xa).max(1))) | worse
+            active[idx[done]] = False
+        return X, res, H, cost
+
+    def _solve(self, uv, refine):
+        uv = self._check_uv(uv)
+        valid = np.isfinite(uv).all(-1)
+        n_views = valid.sum(0)
+        X = self._linear(uv, valid)
+        if refine:
+            X, res, H, cost = self._refine(X, uv, valid)
+        else:
+            res, H, _, cost = self._normal_equations(X, uv, valid)
+        bad = ~np.isfinite(X).all(1) | (n_views < 2)
+        X[bad] = np.nan
+        rpe = np.linalg.norm(res, axis=-1)
+        rpe[:, bad] = np.nan
+        return X, rpe, H, cost, n_views, bad
+
+    def triangulate(self, uv: np.ndarray, *, refine: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Triangulate points from their pixels in any subset of two or more cameras.
+
+        Parameters
+        ----------
+        uv : ndarray of shape (n_cameras, n_points, 2), px
+            NaN where a camera did not see the point.
+        refine : bool
+            Refine the linear solution by nonlinear least squares (the paper's method).
+
+        Returns
+        -------
+        X : ndarray of shape (n_points, 3), mm; NaN where fewer than 2 cameras saw it.
+        rpe : ndarray of shape (n_cameras, n_points), px; NaN where unseen.
+        """
+        X, rpe, *_ = self._solve(uv, refine)
+        return X, rpe
+
+    def reconstruct(
+        self, uv: np.ndarray, *, sigma: float | np.ndarray | None = None, refine: bool = True
+    ) -> Reconstruction:
+        """Triangulate and propagate image noise into a 3D covariance per point.
+
+        Parameters
+        ----------
+        uv : ndarray of shape (n_cameras, n_points, 2), px, NaN where unseen
+        sigma : float or ndarray of shape (n_points,), optional
+            Image-coordinate noise (px, per axis). By default each point's own
+            residuals estimate it, s^2 = sum(r^2) / (2 n_views - 3); points seen
+            by exactly two cameras have one degree of freedom, so that estimate
+            is unbiased but noisy.
+
+        Returns
+        -------
+        Reconstruction
+        """
+        X, rpe, H, cost, n_views, bad = self._solve(uv, refine)
+        n = X.shape[0]
+        cov = np.full((n, 3, 3), np.nan)
+        good = ~bad
+        if sigma is None:
+            dof = 2 * n_views - 3
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s = np.sqrt(np.where(dof > 0, cost / np.maximum(dof, 1), np.nan))
+        else:
+            s = np.broadcast_to(np.asarray(sigma, dtype=float), (n,)).copy()
+        s[bad] = np.nan
+        if good.any():
+            Hi = np.full((int(good.sum()), 3, 3), np.nan)
+            Hg = H[good]
+            ok = np.abs(np.linalg.det(Hg)) > 1e-30
+            Hi[ok] = np.linalg.inv(Hg[ok])
+            cov[good] = Hi * (s[good] ** 2)[:, None, None]
+        return Reconstruction(X=X, rpe=rpe, covariance=cov, sigma=s, n_views=n_views)
+
+    # -------------------------------------------------------------- epipolar
+    def fundamental_matrix(self, i: int | str, j: int | str) -> np.ndarray:
+        """F (3, 3) with x_j^T F x_i = 0 for pinhole pixels of cameras i and j."""
+        ci, cj = self[i], self[j]
+        Rr = cj.R @ ci.R.T
+        t = cj.R @ (ci.perspective_centre - cj.perspective_centre)
+        tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+        F = np.linalg.inv(cj.K).T @ tx @ Rr @ np.linalg.inv(ci.K)
+        return F / np.linalg.norm(F)
+
+    def epipolar_curve(
+        self, i: int | str, uv_i: Sequence[float], j: int | str, *, n_samples: int = 200
+    ) -> np.ndarray:
+        """The epipolar curve in camera j of pixel ``uv_i`` in camera i.
+
+        The ray through ``uv_i`` is a straight line in camera j's undistorted
+        image; it is sampled there over the part in front of both cameras,
+        mapped through camera j's distortion (so it bends where the lens
+        bends it) and clipped to camera j's image.
+
+        Returns
+        -------
+        ndarray of shape (k, 2), px in camera j; k = 0 if the curve misses the image.
+        """
+        ci, cj = self[i], self[j]
+        uv_i = np.asarray(uv_i, float).reshape(2)
+        if not np.all(np.isfinite(uv_i)):
+            return np.empty((0, 2))
+        d = ci.rays(uv_i)
+        a = cj.R @ (ci.perspective_centre - cj.perspective_centre)  # ray origin, cam-j frame
+        b = cj.R @ d  # ray direction, cam-j frame
+        lo, hi = self._normalized_bounds(cj)
+        # Points on the ray: q(t) = (a + t b)_xy / (a + t b)_z for t > 0 and depth > 0.
+        # Sample in the normalized plane between the image-bounds crossings.
+        l_h = np.cross(a, b)  # homogeneous line in cam j's normalized plane
+        pts = _clip_line_to_box(l_h, lo, hi)
+        if pts is None:
+            return np.empty((0, 2))
+        s = np.linspace(0.0, 1.0, n_samples)
+        q = pts[0][None] * (1 - s[:, None]) + pts[1][None] * s[:, None]
+        # Solve for t at each sample and keep t > 0, depth > 0.
+        qh = np.concatenate([q, np.ones((len(q), 1))], 1)
+        # a + t b parallel to qh: minimise |(a + t b) x qh| over t
+        ca = np.cross(a, qh)
+        cb = np.cross(b, qh)
+        t = -np.einsum("ij,ij->i", ca, cb) / np.maximum(np.einsum("ij,ij->i", cb, cb), 1e-300)
+        depth = a[2] + t * b[2]
+        ok = (t > 0) & (depth > 0)
+        q = q[ok]
+        if len(q) < 2:
+            return np.empty((0, 2))
+        uv = cj.distort_normalized(q)
+        inside = cj.in_image(uv)
+        return uv[inside]
+
+    @staticmethod
+    def _normalized_bounds(cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """Bounding box of the image in undistorted normalized coordinates (slightly enlarged)."""
+        w, h = cam.image_size
+        t = np.linspace(0.0, 1.0, 33)
+        border = np.concatenate([
+            np.stack([-0.5 + t * w, np.full_like(t, -0.5)], 1),
+            np.stack([-0.5 + t * w, np.full_like(t, h - 0.5)], 1),
+            np.stack([np.full_like(t, -0.5), -0.5 + t * h], 1),
+            np.stack([np.full_like(t, w - 0.5), -0.5 + t * h], 1),
+        ])  # fmt: skip
+        xy = cam.normalize(border)
+        xy = xy[np.isfinite(xy).all(1)]
+        lo, hi = xy.min(0), xy.max(0)
+        pad = 0.02 * (hi - lo)
+        return lo - pad, hi + pad
+
+    def epipolar_distance(
+        self, i: int | str, uv_i: Sequence[float], j: int | str, uv_j: Sequence[float]
+    ) -> float:
+        """Distance (px) of pixel ``uv_j`` in camera j from the epipolar curve of ``uv_i``.
+
+        Exact for pinhole cameras (point-to-line distance); with distortion, the
+        distance to a densely sampled curve (error below 1e-3 px for usual lenses).
+        Returns NaN if the curve misses the image.
+        """
+        ci, cj = self[i], self[j]
+        uv_j = np.asarray(uv_j, float).reshape(2)
+        if not ci.has_distortion and not cj.has_distortion:
+            F = self.fundamental_matrix(i, j)
+            line = F @ np.array([*np.asarray(uv_i, float).reshape(2), 1.0])
+            return float(abs(line @ np.array([*uv_j, 1.0])) / np.hypot(line[0], line[1]))
+        curve = self.epipolar_curve(i, uv_i, j, n_samples=2000)
+        if len(curve) < 2:
+            return float("nan")
+        return float(_point_polyline_distance(uv_j, curve))
+
+
+def _clip_line_to_box(line: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:
+    """Intersect the homogeneous line l.(x, y, 1) = 0 with a box; returns two end points."""
+    a, b, c = line
+    pts = []
+    for x in (lo[0], hi[0]):
+        if abs(b) > 1e-300:
+            y = -(a * x + c) / b
+            if lo[1] - 1e-12 <= y <= hi[1] + 1e-12:
+                pts.append((x, y))
+    for y in (lo[1], hi[1]):
+        if abs(a) > 1e-300:
+            x = -(b * y + c) / a
+            if lo[0] - 1e-12 <= x <= hi[0] + 1e-12:
+                pts.append((x, y))
+    if len(pts) < 2:
+        return None
+    pts = np.array(pts)
+    # The two most distant intersections (corners may give duplicates).
+    dist = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+    k, m = np.unravel_index(np.argmax(dist), dist.shape)
+    if dist[k, m] == 0:
+        return None
+    return np.stack([pts[k], pts[m]])
+
+
+def _point_polyline_distance(p: np.ndarray, poly: np.ndarray) -> float:
+    a, b = poly[:-1], poly[1:]
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab),
+                                                            1e-300), 0, 1)  # fmt: skip
+    closest = a + t[:, None] * ab
+    return float(np.min(np.linalg.norm(closest - p, axis=1)))

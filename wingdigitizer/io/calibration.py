@@ -1,0 +1,203 @@
+"""The calibration file: a documented JSON format for a `CameraRig` and its report.
+
+Schema (version 1) in docs/calibration-format.md. Units: mm in object space,
+pixels in image space, pixel (0, 0) the centre of the top-left pixel, x right,
+y down. `load_calibration` / `save_calibration` are public API that outside
+scripts rely on: keep their names and behaviour stable.
+
+This module reads and writes our own format only; DLT coefficients are in
+`wingdigitizer.io.dlt`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from wingdigitizer.errors import InputError
+from wingdigitizer.geometry.camera import Camera
+from wingdigitizer.geometry.rig import CameraRig
+
+FORMAT_NAME = "wingdigitizer-calibration"
+SCHEMA_VERSION = 1
+PIXEL_CONVENTION = "pixel (0, 0) is the centre of the top-left pixel; x right, y down"
+
+
+def _json_safe(obj: Any) -> Any:
+    """Convert numpy types (and NaN) into plain JSON values."""
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _json_safe(obj.tolist())
+    if isinstance(obj, np.generic):
+        return _json_safe(obj.item())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def camera_to_dict(cam: Camera) -> dict:
+    k1, k2, k3, p1, p2 = (float(v) for v in cam.distortion)
+    return {
+        "name": cam.name,
+        "image_size": [int(cam.width), int(cam.height)],
+        "principal_distance": float(cam.principal_distance),
+        "principal_point": [float(v) for v in cam.principal_point],
+        "rotation_rodrigues": [float(v) for v in cam.rotation],
+        "perspective_centre": [float(v) for v in cam.perspective_centre],
+        "distortion": {"k1": k1, "k2": k2, "k3": k3, "p1": p1, "p2": p2},
+    }
+
+
+def rig_to_dict(rig: CameraRig, report: dict | None = None) -> dict:
+    """The JSON-ready dict of a rig (and its report; default ``rig.report``)."""
+    report = rig.report if report is None else report
+    return {
+        "format": FORMAT_NAME,
+        "schema_version": SCHEMA_VERSION,
+        "units": {"object": "mm", "image": "px"},
+        "pixel_convention": PIXEL_CONVENTION,
+        "rotation_convention": "R = rodrigues(rotation_rodrigues) maps object-frame vectors to "
+        "the camera frame (z forward, y down); p = R (X - perspective_centre)",
+        "cameras": [camera_to_dict(c) for c in rig.cameras],
+        "report": _json_safe(report) if report is not None else None,
+    }
+
+
+def _need(d: dict, key: str, where: str, source: str | None) -> Any:
+    if key not in d:
+        raise InputError(f"{where} is missing the field {key!r}", path=source)
+    return d[key]
+
+
+def _numbers(value: Any, n: int, what: str, source: str | None) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError(f"{what} must be {n} numbers, got {value!r}", path=source) from None
+    if arr.size != n:
+        raise InputError(f"{what} must be {n} numbers, got {arr.size}", path=source)
+    if not np.all(np.isfinite(arr)):
+        raise InputError(f"{what} has non-finite values {arr.tolist()}", path=source)
+    return arr
+
+
+def camera_from_dict(d: dict, *, source: str | None = None, index: int = 0) -> Camera:
+    where = f"camera {index + 1}"
+    if not isinstance(d, dict):
+        raise InputError(f"{where} is not an object", path=source)
+    name = str(_need(d, "name", where, source))
+    where = f"camera {index + 1} ({name!r})"
+    size = _numbers(_need(d, "image_size", where, source), 2, f"{where} image_size", source)
+    c = _numbers(_need(d, "principal_distance", where, source), 1, f"{where} principal_distance",
+                 source)[0]  # fmt: skip
+    rot = _numbers(_need(d, "rotation_rodrigues", where, source), 3,
+                   f"{where} rotation_rodrigues", source)  # fmt: skip
+    xo = _numbers(_need(d, "perspective_centre", where, source), 3,
+                  f"{where} perspective_centre", source)  # fmt: skip
+    pp = d.get("principal_point")
+    pp = None if pp is None else _numbers(pp, 2, f"{where} principal_point", source)
+    dist = d.get("distortion") or {}
+    if isinstance(dist, dict):
+        unknown = set(dist) - {"k1", "k2", "k3", "p1", "p2"}
+        if unknown:
+            raise InputError(f"{where} distortion has unknown terms {sorted(unknown)}", path=source)
+        dist = [dist.get(k, 0.0) for k in ("k1", "k2", "k3", "p1", "p2")]
+    dist = _numbers(dist, 5, f"{where} distortion", source)
+    if c <= 0 or np.any(size <= 0):
+        raise InputError(f"{where}: principal distance and image size must be > 0", path=source)
+    try:
+        return Camera(name, (int(size[0]), int(size[1])), c, rot, xo, pp, dist)
+    except InputError as e:
+        raise InputError(str(e), path=source) from None
+
+
+def rig_from_dict(d: Any, *, source: str | None = None) -> CameraRig:
+    """Build a rig from the dict of a calibration file; raises InputError naming ``source``."""
+    if not isinstance(d, dict) or d.get("format") != FORMAT_NAME:
+        raise InputError(
+            f"not a wingdigitizer calibration file (expected \"format\": \"{FORMAT_NAME}\")",
+            path=source,
+        )
+    version = d.get("schema_version")
+    if not isinstance(version, int) or version < 1:
+        raise InputError(f"invalid schema_version {version!r}", path=source)
+    if version > SCHEMA_VERSION:
+        raise InputError(
+            f"schema_version {version} is newer than this wingdigitizer understands "
+            f"({SCHEMA_VERSION}); update wingdigitizer to read it",
+            path=source,
+        )
+    cams = d.get("cameras")
+    if not isinstance(cams, list) or not cams:
+        raise InputError("the file lists no cameras", path=source)
+    cameras = [camera_from_dict(c, source=source, index=i) for i, c in enumerate(cams)]
+    try:
+        return CameraRig(cameras, report=d.get("report"))
+    except InputError as e:
+        raise InputError(str(e), path=source) from None
+
+
+def dumps(rig: CameraRig, report: dict | None = None) -> str:
+    """The calibration file's text for ``rig``."""
+    return json.dumps(rig_to_dict(rig, report), indent=2, allow_nan=False) + "\n"
+
+
+def loads(text: str, *, source: str | None = None) -> CameraRig:
+    """Parse a calibration file's text."""
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise InputError(f"not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})",
+                         path=source) from None  # fmt: skip
+    return rig_from_dict(d, source=source)
+
+
+def save_calibration(rig: CameraRig, path: str | os.PathLike, report: dict | None = None) -> Path:
+    """Write ``rig`` (and its report) to a calibration JSON file, atomically.
+
+    Returns the path written.
+    """
+    path = Path(path)
+    text = dumps(rig, report)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load_calibration(path: str | os.PathLike) -> CameraRig:
+    """Read a calibration JSON file into a `CameraRig` (its report in ``rig.report``).
+
+    Raises
+    ------
+    InputError
+        If the file is missing, is not a calibration file, has an unknown schema
+        version, or holds invalid camera parameters; the message names the file.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError("calibration file not found", path=path) from None
+    except UnicodeDecodeError:
+        raise InputError("not a text file; a calibration file is JSON", path=path) from None
+    except OSError as e:
+        raise InputError(f"cannot read: {e.strerror}", path=path) from None
+    return loads(text, source=str(path))
