@@ -73,6 +73,11 @@ class Camera:
         (u0, v0) in pixels; defaults to the image centre ((W-1)/2, (H-1)/2).
     distortion : array_like of shape (5,), optional
         (k1, k2, k3, p1, p2); zeros (the default) is the paper's pinhole model.
+    aspect_ratio, skew : float, optional
+        Fixed terms for cameras imported from DLT coefficients or other tools whose
+        intrinsics are not square: u = u0 + c (x' + skew y'), v = v0 + c aspect_ratio y'.
+        They are not among the 14 estimated `params`; our calibration keeps the
+        paper's square pixels (1 and 0, the defaults).
     """
 
     name: str
@@ -82,6 +87,8 @@ class Camera:
     perspective_centre: np.ndarray
     principal_point: np.ndarray | None = None
     distortion: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    aspect_ratio: float = 1.0
+    skew: float = 0.0
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -112,6 +119,11 @@ class Camera:
                 f"camera {self.name!r}: principal distance must be finite and > 0, "
                 f"got {self.principal_distance}"
             )
+        set_(self, "aspect_ratio", float(self.aspect_ratio))
+        set_(self, "skew", float(self.skew))
+        if not (np.isfinite(self.aspect_ratio) and self.aspect_ratio > 0 and np.isfinite(self.skew)):
+            raise InputError(f"camera {self.name!r}: aspect_ratio must be finite and > 0 and "
+                             f"skew finite, got {self.aspect_ratio}, {self.skew}")  # fmt: skip
         set_(self, "rotation", rot)
         set_(self, "perspective_centre", xo)
         set_(self, "principal_point", pp)
@@ -123,11 +135,11 @@ class Camera:
     # ------------------------------------------------------------------ basics
     @classmethod
     def from_matrix(cls, name: str, image_size, principal_distance, R, perspective_centre,
-                    principal_point=None, distortion=None) -> Camera:  # fmt: skip
+                    principal_point=None, distortion=None, **kw) -> Camera:  # fmt: skip
         """Build a camera from a rotation matrix instead of a Rodrigues vector."""
         return cls(name, image_size, principal_distance, matrix_to_rodrigues(R),
                    perspective_centre, principal_point,
-                   np.zeros(5) if distortion is None else distortion)  # fmt: skip
+                   np.zeros(5) if distortion is None else distortion, **kw)  # fmt: skip
 
     @classmethod
     def look_at(cls, name: str, image_size, principal_distance, centre, target,
@@ -162,7 +174,20 @@ class Camera:
         """Intrinsic matrix (3, 3) of the pinhole part."""
         c = self.principal_distance
         u0, v0 = self.principal_point
-        return np.array([[c, 0.0, u0], [0.0, c, v0], [0.0, 0.0, 1.0]])
+        return np.array([[c, c * self.skew, u0], [0.0, c * self.aspect_ratio, v0],
+                         [0.0, 0.0, 1.0]])  # fmt: skip
+
+    @property
+    def is_square(self) -> bool:
+        """True for the paper's square pixels (aspect ratio 1, no skew)."""
+        return self.aspect_ratio == 1.0 and self.skew == 0.0
+
+    def _to_pixels(self, xd, yd):
+        c = self.principal_distance
+        u0, v0 = self.principal_point
+        if self.is_square:
+            return np.stack([u0 + c * xd, v0 + c * yd], -1)
+        return np.stack([u0 + c * (xd + self.skew * yd), v0 + c * self.aspect_ratio * yd], -1)
 
     @property
     def P(self) -> np.ndarray:
@@ -188,7 +213,7 @@ class Camera:
         """A copy of this camera with the 14 parameters replaced."""
         p = np.asarray(params, dtype=float).reshape(N_PARAMS)
         return Camera(self.name if name is None else name, self.image_size, p[0], p[3:6],
-                      p[6:9], p[1:3], p[9:14])  # fmt: skip
+                      p[6:9], p[1:3], p[9:14], self.aspect_ratio, self.skew)  # fmt: skip
 
     def replace(self, **kw) -> Camera:
         """A copy with some fields replaced (dataclasses.replace)."""
@@ -218,8 +243,7 @@ class Camera:
             yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
         else:
             xd, yd = x, y
-        c = self.principal_distance
-        return np.stack([self.principal_point[0] + c * xd, self.principal_point[1] + c * yd], -1)
+        return self._to_pixels(xd, yd)
 
     def project(self, X: np.ndarray) -> np.ndarray:
         """Project object points (..., 3) mm to pixels (..., 2).
@@ -246,9 +270,13 @@ class Camera:
         dyy = radial + 2.0 * y * y * drad + 6.0 * p1 * y + 2.0 * p2 * x
         return xd, yd, r2, dxx, dxy, dyx, dyy
 
-    def project_with_point_jacobian(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pixels (..., 2) and d(u, v)/dX (..., 2, 3), px/mm. The fast path of triangulation."""
-        p = self.to_camera_frame(X)
+    def point_jacobian_rows(self, X: np.ndarray):
+        """Pixels and their derivative rows with respect to the point, unstacked.
+
+        For N points (N, 3) returns u, v (N,) and du, dv (N, 3) in px and px/mm.
+        The hot path of triangulation: plain (N,) arrays and two small GEMMs.
+        """
+        p = (X - self.perspective_centre) @ self.R.T
         with np.errstate(divide="ignore", invalid="ignore"):
             iz = 1.0 / p[..., 2]
         x, y = p[..., 0] * iz, p[..., 1] * iz
@@ -259,16 +287,25 @@ class Camera:
             xd, yd = x, y
             dxx = dyy = 1.0
             dxy = dyx = 0.0
-        uv = np.stack([self.principal_point[0] + c * xd, self.principal_point[1] + c * yd], -1)
+        u0, v0 = self.principal_point
+        if self.is_square:
+            u, v = u0 + c * xd, v0 + c * yd
+        else:  # rows of [[1, skew], [0, aspect]] @ d(x', y')/d(x, y)
+            u, v = u0 + c * (xd + self.skew * yd), v0 + c * self.aspect_ratio * yd
+            dxx, dxy = dxx + self.skew * dyx, dxy + self.skew * dyy
+            dyx, dyy = self.aspect_ratio * dyx, self.aspect_ratio * dyy
         # d(x, y)/dp = [[iz, 0, -x iz], [0, iz, -y iz]];  dp/dX = R
-        ax = c * iz * dxx
-        bx = c * iz * dxy
-        ay = c * iz * dyx
-        by = c * iz * dyy
-        du_dp = np.stack([ax, bx, -(ax * x + bx * y)], -1)
-        dv_dp = np.stack([ay, by, -(ay * x + by * y)], -1)
-        J = np.stack([du_dp, dv_dp], -2) @ self.R
-        return uv, J
+        ciz = c * iz
+        ax, bx, ay, by = ciz * dxx, ciz * dxy, ciz * dyx, ciz * dyy
+        du = np.stack([ax, bx, -(ax * x + bx * y)], -1) @ self.R
+        dv = np.stack([ay, by, -(ay * x + by * y)], -1) @ self.R
+        return u, v, du, dv
+
+    def project_with_point_jacobian(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (..., 2) and d(u, v)/dX (..., 2, 3), px/mm."""
+        X = _as_points(X, 3, "X")
+        u, v, du, dv = self.point_jacobian_rows(X)
+        return np.stack([u, v], -1), np.stack([du, dv], -2)
 
     def project_with_jacobians(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Project with analytic derivatives.
@@ -293,7 +330,10 @@ class Camera:
         x, y = p[..., 0] * iz, p[..., 1] * iz
         c = self.principal_distance
         xd, yd, r2, dxx, dxy, dyx, dyy = self._distortion_jac(x, y)
-        uv = np.stack([self.principal_point[0] + c * xd, self.principal_point[1] + c * yd], -1)
+        uv = self._to_pixels(xd, yd)
+        a, sk = self.aspect_ratio, self.skew
+        dxx, dxy = dxx + sk * dyx, dxy + sk * dyy
+        dyx, dyy = a * dyx, a * dyy
         shape = X.shape[:-1]
         # d(u,v)/dp, (..., 2, 3)
         ax, bx, ay, by = c * iz * dxx, c * iz * dxy, c * iz * dyx, c * iz * dyy
@@ -303,24 +343,20 @@ class Camera:
         ], -2)  # fmt: skip
         dX = dp @ R
         J = np.zeros(shape + (2, N_PARAMS))
-        J[..., 0, 0] = xd
-        J[..., 1, 0] = yd
+        J[..., 0, 0] = xd + sk * yd
+        J[..., 1, 0] = a * yd
         J[..., 0, 1] = 1.0
         J[..., 1, 2] = 1.0
         for i in range(3):  # rotation: dp/dr_i = dR_i d
             dpi = d @ dR[i].T
             J[..., :, 3 + i] = np.einsum("...ij,...j->...i", dp, dpi)
         J[..., :, 6:9] = -dX
-        J[..., 0, 9] = c * x * r2
-        J[..., 1, 9] = c * y * r2
-        J[..., 0, 10] = c * x * r2**2
-        J[..., 1, 10] = c * y * r2**2
-        J[..., 0, 11] = c * x * r2**3
-        J[..., 1, 11] = c * y * r2**3
-        J[..., 0, 12] = c * 2.0 * x * y
-        J[..., 1, 12] = c * (r2 + 2.0 * y * y)
-        J[..., 0, 13] = c * (r2 + 2.0 * x * x)
-        J[..., 1, 13] = c * 2.0 * x * y
+        # Lens terms: d(x', y')/d(term), then through [[1, skew], [0, aspect]].
+        dk = [(x * r2, y * r2), (x * r2**2, y * r2**2), (x * r2**3, y * r2**3),
+              (2.0 * x * y, r2 + 2.0 * y * y), (r2 + 2.0 * x * x, 2.0 * x * y)]  # fmt: skip
+        for i, (ddx, ddy) in enumerate(dk):
+            J[..., 0, 9 + i] = c * (ddx + sk * ddy)
+            J[..., 1, 9 + i] = c * a * ddy
         return uv, dX, J
 
     # ---------------------------------------------------------------- inverse
@@ -333,8 +369,8 @@ class Camera:
         """
         uv = _as_points(uv, 2, "uv")
         c = self.principal_distance
-        xd = (uv[..., 0] - self.principal_point[0]) / c
-        yd = (uv[..., 1] - self.principal_point[1]) / c
+        yd = (uv[..., 1] - self.principal_point[1]) / (c * self.aspect_ratio)
+        xd = (uv[..., 0] - self.principal_point[0]) / c - self.skew * yd
         if not self.has_distortion:
             return np.stack([xd, yd], -1)
         x, y = xd.copy(), yd.copy()
@@ -355,9 +391,7 @@ class Camera:
     def undistort_pixels(self, uv: np.ndarray) -> np.ndarray:
         """Pixels (..., 2) -> pixels of the ideal pinhole camera with the same c, u0, v0."""
         xy = self.normalize(uv)
-        c = self.principal_distance
-        return np.stack([self.principal_point[0] + c * xy[..., 0],
-                         self.principal_point[1] + c * xy[..., 1]], -1)  # fmt: skip
+        return self._to_pixels(xy[..., 0], xy[..., 1])
 
     def rays(self, uv: np.ndarray) -> np.ndarray:
         """Unit ray directions (..., 3) in the object frame through pixels (..., 2).

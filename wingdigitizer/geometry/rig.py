@@ -147,82 +147,107 @@ class CameraRig:
         algebraic error is not the RPE, which is why `_refine` follows.
         """
         n = uv.shape[1]
-        A = np.zeros((n, 3, 3))
-        b = np.zeros((n, 3))
+        A = np.zeros((6, n))  # unique entries of the symmetric 3x3 normal matrix
+        b = np.zeros((3, n))
         for k, cam in enumerate(self._cameras):
-            m = valid[k]
-            if not m.any():
+            w = valid[k]
+            if not w.any():
                 continue
-            xy = cam.normalize(uv[k, m])
+            xy = cam.normalize(np.where(w[:, None], uv[k], cam.principal_point))
             R = cam.R
-            a1 = xy[:, :1] * R[2] - R[0]
-            a2 = xy[:, 1:] * R[2] - R[1]
             C = cam.perspective_centre
-            A[m] += a1[:, :, None] * a1[:, None, :] + a2[:, :, None] * a2[:, None, :]
-            b[m] += a1 * (a1 @ C)[:, None] + a2 * (a2 @ C)[:, None]
-        X = np.full((n, 3), np.nan)
-        ok = valid.sum(0) >= 2
-        if ok.any():
-            det = np.linalg.det(A[ok])
-            good = np.abs(det) > 1e-18
-            idx = np.flatnonzero(ok)[good]
-            X[idx] = np.linalg.solve(A[idx], b[idx][..., None])[..., 0]
+            for coord, row in ((0, R[0]), (1, R[1])):
+                a = np.where(w, xy[:, coord], 0.0)[:, None] * R[2] - row  # (n, 3)
+                a *= w[:, None]
+                rhs = a @ C
+                _accumulate_sym(A, a[:, 0], a[:, 1], a[:, 2])
+                b += a.T * rhs
+        X = _solve_sym3(A, b).T
+        X[valid.sum(0) < 2] = np.nan
         return X
 
     def _normal_equations(self, X, uv, valid):
-        """Residuals, Gauss-Newton normal matrix and gradient at X."""
+        """Residuals (n_cameras, n, 2), normal matrix (6, n), gradient (3, n) and cost (n,)."""
         n = X.shape[0]
-        H = np.zeros((n, 3, 3))
-        g = np.zeros((n, 3))
+        H = np.zeros((6, n))
+        g = np.zeros((3, n))
         cost = np.zeros(n)
         res = np.full(uv.shape, np.nan)
         Xs = np.where(np.isfinite(X), X, 0.0)
         for k, cam in enumerate(self._cameras):
-            proj, J = cam.project_with_point_jacobian(Xs)
-            r = uv[k] - proj
-            r = np.where(valid[k][:, None], r, 0.0)
-            J = np.where(valid[k][:, None, None], J, 0.0)
-            res[k] = np.where(valid[k][:, None], r, np.nan)
-            H += np.einsum("nij,nik->njk", J, J)
-            g += np.einsum("nij,ni->nj", J, r)
-            cost += np.einsum("ni,ni->n", r, r)
+            w = valid[k]
+            u, v, du, dv = cam.point_jacobian_rows(Xs)
+            if w.all():
+                ru = uv[k, :, 0] - u
+                rv = uv[k, :, 1] - v
+                res[k, :, 0], res[k, :, 1] = ru, rv
+            else:
+                if not w.any():
+                    continue
+                ru = np.where(w, uv[k, :, 0] - u, 0.0)
+                rv = np.where(w, uv[k, :, 1] - v, 0.0)
+                du *= w[:, None]
+                dv *= w[:, None]
+                res[k, :, 0] = np.where(w, ru, np.nan)
+                res[k, :, 1] = np.where(w, rv, np.nan)
+            _accumulate_sym(H, du[:, 0], du[:, 1], du[:, 2])
+            _accumulate_sym(H, dv[:, 0], dv[:, 1], dv[:, 2])
+            g += du.T * ru + dv.T * rv
+            cost += ru * ru + rv * rv
         return res, H, g, cost
 
-    def _refine(self, X, uv, valid, max_iter=10, tol=1e-10):
-        """Gauss-Newton with per-point step halving, vectorized over points."""
+    def _refine(self, X, uv, valid, max_iter=10, tol=1e-6):
+        """Gauss-Newton with per-point step halving, vectorized over points.
+
+        A point is done when its next Gauss-Newton step would move it by less
+        than ``tol`` mm (1 nm, far below any measurement): that step is not
+        taken, so the residuals returned are those of the X returned. From the
+        linear start this takes one or two steps for nearly every point.
+        """
         active = np.isfinite(X).all(1)
         res, H, g, cost = self._normal_equations(X, uv, valid)
         for _ in range(max_iter):
-            if not active.any():
+            act = np.flatnonzero(active)
+            if act.size == 0:
                 break
-            idx = np.flatnonzero(active)
-            Ha = H[idx] + np.eye(3) * 1e-12 * np.trace(H[idx], axis1=1, axis2=2)[:, None, None]
-            try:
-                delta = np.linalg.solve(Ha, g[idx][..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                delta = np.linalg.lstsq(Ha.reshape(-1, 3), g[idx].reshape(-1), rcond=None)[0]
-            step = np.ones(len(idx))
+            full = act.size == X.shape[0]
+            idx = slice(None) if full else act
+            delta = _solve_sym3(H[:, idx], g[:, idx]).T
+            size = np.abs(delta).max(1)
+            converged = ~(size >= tol)  # includes NaN steps (singular): stop those too
+            if converged.any():
+                active[act[converged]] = False
+                if converged.all():
+                    break
+                go = ~converged
+                act, delta = act[go], delta[go]
+                full = False
+                idx = act
             Xa = X[idx]
-            sub_uv, sub_valid = uv[:, idx], valid[:, idx]
+            sub_uv, sub_valid = (uv, valid) if full else (uv[:, idx], valid[:, idx])
             new_X = Xa + delta
             nres, nH, ng, ncost = self._normal_equations(new_X, sub_uv, sub_valid)
-            worse = ~(ncost <= cost[idx] * (1 + 1e-12))
+            c_old = cost[idx]
+            worse = ~(ncost <= c_old * (1 + 1e-12))
+            step = np.ones(len(Xa))
             for _halving in range(8):  # backtracking for the rare point that overshoots
                 if not worse.any():
                     break
-                step[worse] *= 0.5
-                new_X[worse] = Xa[worse] + step[worse, None] * delta[worse]
                 w = np.flatnonzero(worse)
+                step[w] *= 0.5
+                new_X[w] = Xa[w] + step[w, None] * delta[w]
                 r2, H2, g2, c2 = self._normal_equations(new_X[w], sub_uv[:, w], sub_valid[:, w])
-                nres[:, w], nH[w], ng[w], ncost[w] = r2, H2, g2, c2
-                worse[w] = ~(c2 <= cost[idx][w] * (1 + 1e-12))
-            keep = ~worse
-            ki = idx[keep]
-            X[ki], H[ki], g[ki], cost[ki] = new_X[keep], nH[keep], ng[keep], ncost[keep]
-            res[:, ki] = nres[:, keep]
-            moved = np.abs(step[:, None] * delta).max(1)
-            done = (moved < tol * (1.0 + np.abs(Xa).max(1))) | worse
-            active[idx[done]] = False
+                nres[:, w], nH[:, w], ng[:, w], ncost[w] = r2, H2, g2, c2
+                worse[w] = ~(c2 <= c_old[w] * (1 + 1e-12))
+            if full and not worse.any():
+                X, H, g, cost, res = new_X, nH, ng, ncost, nres
+            else:
+                keep = ~worse
+                ki = act[keep]
+                X[ki], H[:, ki], g[:, ki], cost[ki] = (new_X[keep], nH[:, keep], ng[:, keep],
+                                                       ncost[keep])  # fmt: skip
+                res[:, ki] = nres[:, keep]
+                active[act[worse]] = False  # no descent even with a tiny step: at the optimum
         return X, res, H, cost
 
     def _solve(self, uv, refine):
@@ -288,11 +313,7 @@ class CameraRig:
             s = np.broadcast_to(np.asarray(sigma, dtype=float), (n,)).copy()
         s[bad] = np.nan
         if good.any():
-            Hi = np.full((int(good.sum()), 3, 3), np.nan)
-            Hg = H[good]
-            ok = np.abs(np.linalg.det(Hg)) > 1e-30
-            Hi[ok] = np.linalg.inv(Hg[ok])
-            cov[good] = Hi * (s[good] ** 2)[:, None, None]
+            cov[good] = _inv_sym3(H[:, good]) * (s[good] ** 2)[:, None, None]
         return Reconstruction(X=X, rpe=rpe, covariance=cov, sigma=s, n_views=n_views)
 
     # -------------------------------------------------------------- epipolar
@@ -386,6 +407,49 @@ class CameraRig:
         if len(curve) < 2:
             return float("nan")
         return float(_point_polyline_distance(uv_j, curve))
+
+
+def _accumulate_sym(A: np.ndarray, ax, ay, az) -> None:
+    """A (6, n) += unique entries of the outer product a a^T (order xx, xy, xz, yy, yz, zz)."""
+    A[0] += ax * ax
+    A[1] += ax * ay
+    A[2] += ax * az
+    A[3] += ay * ay
+    A[4] += ay * az
+    A[5] += az * az
+
+
+def _cofactors(A: np.ndarray):
+    a, b, c, d, e, f = A
+    c00 = d * f - e * e
+    c01 = c * e - b * f
+    c02 = b * e - c * d
+    c11 = a * f - c * c
+    c12 = b * c - a * e
+    c22 = a * d - b * b
+    det = a * c00 + b * c01 + c * c02
+    # A point whose rays are (nearly) parallel has a singular system: NaN, not garbage.
+    scale = (a + d + f) ** 3
+    with np.errstate(divide="ignore", invalid="ignore"):
+        idet = np.where(np.abs(det) > 1e-14 * np.abs(scale), 1.0 / det, np.nan)
+    return (c00, c01, c02, c11, c12, c22), idet
+
+
+def _solve_sym3(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve n symmetric 3x3 systems at once: A (6, n) unique entries, b (3, n) -> (3, n)."""
+    (c00, c01, c02, c11, c12, c22), idet = _cofactors(A)
+    return np.stack([
+        (c00 * b[0] + c01 * b[1] + c02 * b[2]) * idet,
+        (c01 * b[0] + c11 * b[1] + c12 * b[2]) * idet,
+        (c02 * b[0] + c12 * b[1] + c22 * b[2]) * idet,
+    ])  # fmt: skip
+
+
+def _inv_sym3(A: np.ndarray) -> np.ndarray:
+    """Inverses (n, 3, 3) of n symmetric 3x3 matrices given as (6, n) unique entries."""
+    (c00, c01, c02, c11, c12, c22), idet = _cofactors(A)
+    inv = np.stack([c00, c01, c02, c01, c11, c12, c02, c12, c22], -1) * idet[:, None]
+    return inv.reshape(-1, 3, 3)
 
 
 def _clip_line_to_box(line: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray | None:

@@ -54,6 +54,8 @@ def camera_to_dict(cam: Camera) -> dict:
         "rotation_rodrigues": [float(v) for v in cam.rotation],
         "perspective_centre": [float(v) for v in cam.perspective_centre],
         "distortion": {"k1": k1, "k2": k2, "k3": k3, "p1": p1, "p2": p2},
+        "aspect_ratio": float(cam.aspect_ratio),
+        "skew": float(cam.skew),
     }
 
 
@@ -112,10 +114,12 @@ def camera_from_dict(d: dict, *, source: str | None = None, index: int = 0) -> C
             raise InputError(f"{where} distortion has unknown terms {sorted(unknown)}", path=source)
         dist = [dist.get(k, 0.0) for k in ("k1", "k2", "k3", "p1", "p2")]
     dist = _numbers(dist, 5, f"{where} distortion", source)
+    aspect = _numbers(d.get("aspect_ratio", 1.0), 1, f"{where} aspect_ratio", source)[0]
+    skew = _numbers(d.get("skew", 0.0), 1, f"{where} skew", source)[0]
     if c <= 0 or np.any(size <= 0):
         raise InputError(f"{where}: principal distance and image size must be > 0", path=source)
     try:
-        return Camera(name, (int(size[0]), int(size[1])), c, rot, xo, pp, dist)
+        return Camera(name, (int(size[0]), int(size[1])), c, rot, xo, pp, dist, aspect, skew)
     except InputError as e:
         raise InputError(str(e), path=source) from None
 

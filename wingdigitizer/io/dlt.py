@@ -1,0 +1,207 @@
+"""DLT coefficients in DLTdv8 / easyWand layout: export a rig, import coefficients.
+
+The file is a header-less CSV of 11 rows (L1..L11) and one column per camera::
+
+    u = (L1 X + L2 Y + L3 Z + L4) / (L9 X + L10 Y + L11 Z + 1)
+    v = (L5 X + L6 Y + L7 Z + L8) / (L9 X + L10 Y + L11 Z + 1)
+
+DLTdv's image coordinates are MATLAB's and measured from the bottom of the
+image (Hedrick 2008; DLTdv8's `dlt_invert.m` converts older coefficients
+with a lower-left origin): the first pixel centre is (1, 1) at the
+bottom-left. With our convention (pixel (0, 0) the centre of the top-left
+pixel, y down) and an image H pixels high::
+
+    u_dltdv = x + 1,     v_dltdv = H - y
+
+so the conversion needs each camera's image height. DLT has 11 degrees of
+freedom: the paper's pinhole camera (square pixels, no skew) has 9, so an
+import keeps the DLT's aspect ratio and skew as fixed camera terms (exact),
+or, on request, fits square pixels and reports how far apart the two
+projections are over the image. No lens terms survive an export: the
+11-parameter DLT cannot hold them.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import scipy.linalg
+
+from wingdigitizer.errors import InputError
+from wingdigitizer.geometry.camera import Camera
+from wingdigitizer.geometry.rig import CameraRig
+
+
+def _to_dltdv_matrix(height: int) -> np.ndarray:
+    """Homogeneous map from our pixels to DLTdv's (x + 1, H - y)."""
+    return np.array([[1.0, 0.0, 1.0], [0.0, -1.0, float(height)], [0.0, 0.0, 1.0]])
+
+
+def camera_to_dlt(cam: Camera) -> np.ndarray:
+    """The 11 DLT coefficients (11,) of a camera's pinhole part, in DLTdv's pixel convention.
+
+    Lens distortion is ignored (the DLT cannot represent it); check
+    ``cam.has_distortion`` before exporting a distorted camera.
+    """
+    P = _to_dltdv_matrix(cam.height) @ cam.P
+    P = P / P[2, 3]
+    return np.concatenate([P[0], P[1], P[2, :3]])
+
+
+def dlt_matrix(coefs: np.ndarray) -> np.ndarray:
+    """3x4 projection matrix from 11 DLT coefficients (DLTdv pixels)."""
+    L = np.asarray(coefs, float).reshape(11)
+    return np.array([L[0:4], L[4:8], [L[8], L[9], L[10], 1.0]])
+
+
+def dlt_project(coefs: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Project object points (..., 3) with 11 DLT coefficients -> DLTdv pixels (..., 2)."""
+    P = dlt_matrix(coefs)
+    X = np.asarray(X, float)
+    h = X @ P[:, :3].T + P[:, 3]
+    return h[..., :2] / h[..., 2:3]
+
+
+@dataclass(frozen=True)
+class DltImport:
+    """Cameras fitted to DLT coefficients.
+
+    Attributes
+    ----------
+    rig : CameraRig
+        Pinhole cameras reproducing the coefficients (or the closest square-pixel ones).
+    coefficients : ndarray of shape (11, n_cameras)
+    model_error_px : ndarray of shape (n_cameras,)
+        Largest difference over the image between the DLT's projection and the
+        camera's: 0 unless square pixels were asked for.
+    aspect_ratio, skew : ndarray of shape (n_cameras,)
+        fy / fx and the skew term of the DLT's intrinsics (1 and 0 for an ideal camera).
+    """
+
+    rig: CameraRig
+    coefficients: np.ndarray
+    model_error_px: np.ndarray
+    aspect_ratio: np.ndarray
+    skew: np.ndarray
+
+
+def camera_from_projection_matrix(
+    P: np.ndarray, name: str, image_size: tuple[int, int], *, square: bool = False
+) -> tuple[Camera, float, float, float]:
+    """Decompose a 3x4 projection matrix in OUR pixel convention into a camera.
+
+    By default the camera keeps the matrix's aspect ratio and skew, so that it
+    reproduces P exactly; ``square=True`` fits the paper's square-pixel model instead.
+
+    Returns
+    -------
+    (camera, model_error_px, aspect_ratio, skew)
+        model_error_px is the largest difference over the image between P's projection
+        and the camera's (0 unless ``square``); aspect_ratio is fy / fx and skew the
+        K[0, 1] term in pixels.
+    """
+    P = np.asarray(P, float)
+    M = P[:, :3]
+    if abs(np.linalg.det(M)) < 1e-300:
+        raise InputError(f"camera {name!r}: the projection matrix is singular")
+    K, R = scipy.linalg.rq(M)
+    # Make the diagonal of K positive (R then absorbs the signs).
+    S = np.diag(np.sign(np.diag(K)))
+    K, R = K @ S, S @ R
+    scale = K[2, 2]
+    if np.linalg.det(R) < 0:  # P was defined up to sign: flip both
+        R, scale = -R, -scale
+    K = K / K[2, 2]
+    t = np.linalg.solve(K, P[:, 3]) / scale
+    # R and t must describe a camera whose points in front have positive depth.
+    centre = -R.T @ t
+    fx, fy, skew = K[0, 0], K[1, 1], K[0, 1]
+    if square:
+        c, extra = float(np.sqrt(fx * fy)), {}
+    else:
+        c, extra = float(fx), {"aspect_ratio": fy / fx, "skew": skew / fx}
+    cam = Camera.from_matrix(name, image_size, c, R, centre, principal_point=(K[0, 2], K[1, 2]),
+                             **extra)  # fmt: skip
+    # A square-pixel camera differs from the DLT by an affine map of the image plane;
+    # its largest effect is at the image corners, whatever the depth.
+    w, h = image_size
+    grid = np.stack(np.meshgrid(np.linspace(-0.5, w - 0.5, 9), np.linspace(-0.5, h - 0.5, 9)),
+                    -1).reshape(-1, 2)  # fmt: skip
+    A = cam.K @ np.linalg.inv(K)
+    mapped = grid @ A[:2, :2].T + A[:2, 2]
+    err = float(np.max(np.linalg.norm(mapped - grid, axis=1)))
+    return cam, err, float(fy / fx), float(skew)
+
+
+def rig_from_dlt(
+    coefs: np.ndarray, image_sizes: list[tuple[int, int]], names: list[str] | None = None,
+    *, square: bool = False,
+) -> DltImport:
+    """Cameras from DLT coefficients (11, n_cameras) in DLTdv's pixel convention.
+
+    The DLT's aspect ratio and skew are kept (exact) unless ``square``.
+    """
+    coefs = np.asarray(coefs, float)
+    if coefs.ndim != 2 or coefs.shape[0] != 11:
+        raise InputError(f"DLT coefficients must have shape (11, n_cameras); got {coefs.shape}")
+    n = coefs.shape[1]
+    if len(image_sizes) != n:
+        raise InputError(f"{n} cameras in the DLT coefficients but {len(image_sizes)} image sizes")
+    names = names or [f"cam{k + 1}" for k in range(n)]
+    cams, errs, aspects, skews = [], [], [], []
+    for k in range(n):
+        w, h = image_sizes[k]
+        P = np.linalg.inv(_to_dltdv_matrix(h)) @ dlt_matrix(coefs[:, k])
+        cam, err, asp, sk = camera_from_projection_matrix(P, names[k], (w, h), square=square)
+        cams.append(cam)
+        errs.append(err)
+        aspects.append(asp)
+        skews.append(sk)
+    return DltImport(CameraRig(cams), coefs, np.array(errs), np.array(aspects), np.array(skews))
+
+
+def save_dlt_coefficients(rig: CameraRig, path: str | os.PathLike) -> Path:
+    """Write the rig as a DLTdv8/easyWand coefficient CSV (11 rows, one column per camera)."""
+    path = Path(path)
+    L = np.stack([camera_to_dlt(c) for c in rig.cameras], axis=1)
+    np.savetxt(path, L, delimiter=",", fmt="%.17g")
+    return path
+
+
+def load_dlt_coefficients(path: str | os.PathLike) -> np.ndarray:
+    """Read a DLT coefficient CSV -> (11, n_cameras)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError("DLT coefficient file not found", path=path) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"cannot read as text: {e}", path=path) from None
+    rows = [r for r in text.replace(";", ",").splitlines() if r.strip()]
+    try:
+        L = np.array([[float(v) for v in r.replace("\t", ",").split(",") if v.strip()]
+                      for r in rows])  # fmt: skip
+    except ValueError:
+        raise InputError("DLT coefficients must be numbers (11 rows, one column per camera)",
+                         path=path) from None  # fmt: skip
+    if L.ndim != 2 or L.shape[0] != 11:
+        raise InputError(f"expected 11 rows of DLT coefficients, found {len(rows)}", path=path)
+    if not np.all(np.isfinite(L)):
+        raise InputError("DLT coefficients contain non-finite values", path=path)
+    return L
+
+
+def load_dlt_rig(
+    path: str | os.PathLike, image_sizes: list[tuple[int, int]], names: list[str] | None = None,
+    *, square: bool = False,
+) -> DltImport:
+    """Read a DLTdv8/easyWand coefficient CSV into cameras (see `rig_from_dlt`)."""
+    try:
+        return rig_from_dlt(load_dlt_coefficients(path), image_sizes, names, square=square)
+    except InputError as e:
+        if e.path is None:
+            raise InputError(str(e), path=path) from None
+        raise
