@@ -28,8 +28,11 @@ class DemoResult:
     error_rms_mm: float
     predicted_rms_mm: float
     within_2sigma: float
-    flagged: int
-    flagged_true_outliers: int
+    n_outliers: int
+    flagged_observations: int
+    flagged_points: int
+    outliers_caught: int
+    worst_is_wrong_camera: int
 
     def lines(self) -> list[str]:
         return [
@@ -43,8 +46,10 @@ class DemoResult:
             f"(per-point covariance, sigma estimated from each point's residuals)",
             f"truth within 2 sigma    {self.within_2sigma * 100:.1f} % "
             f"(ideal 3D Gaussian: 73.9 %)",
-            f"RPE > 4 px flagged      {self.flagged} "
-            f"({self.flagged_true_outliers} of them deliberate 15 px mis-clicks)",
+            f"RPE > 4 px gate         {self.flagged_observations} observations in "
+            f"{self.flagged_points} points flagged; {self.outliers_caught} of the "
+            f"{self.n_outliers} deliberate 15 px mis-clicks caught, the mis-clicked camera "
+            f"worst in {self.worst_is_wrong_camera}",
         ]
 
 
@@ -72,7 +77,9 @@ def run_headless_demo(
     ok = np.ones(X.shape[0], bool)
     ok[wrong] = False
     rpe = rec.rpe[:, ok]
-    flagged = np.argwhere(rec.rpe > 4.0)
+    flagged = rec.rpe > 4.0
+    flagged_points = np.flatnonzero(flagged.any(0))
+    worst_cam = np.nanargmax(np.where(np.isfinite(rec.rpe), rec.rpe, -1.0), axis=0)
     # Mahalanobis distance of the truth from each estimate, with the noise level known.
     rec_known = rig.reconstruct(uv[:, ok], sigma=noise_px)
     d = rec_known.X - X[ok]
@@ -87,6 +94,9 @@ def run_headless_demo(
         error_rms_mm=float(np.sqrt(np.mean(err[ok] ** 2))),
         predicted_rms_mm=float(np.sqrt(np.nanmean(rec.error_mm[ok] ** 2))),
         within_2sigma=float(np.mean(m2 < 4.0)),
-        flagged=int(len(flagged)),
-        flagged_true_outliers=int(np.isin(flagged[:, 1], wrong).sum()),
+        n_outliers=n_outliers,
+        flagged_observations=int(flagged.sum()),
+        flagged_points=int(len(flagged_points)),
+        outliers_caught=int(np.isin(wrong, flagged_points).sum()),
+        worst_is_wrong_camera=int((worst_cam[wrong] == 0).sum()),
     )
