@@ -21,12 +21,14 @@ def test_dlt_reproduces_projection_in_dltdv_pixels(rng):
     centre, radius = rig_volume("locust")
     X = random_points_in_volume(200, centre=centre, radius=radius, rng=rng)
     for cam in rig:
-        L = camera_to_dlt(cam)
         ours = cam.project(X)
-        theirs = dlt_project(L, X)
-        # DLTdv: 1-based, y measured from the bottom: (x + 1, H - y).
-        assert np.allclose(theirs[:, 0], ours[:, 0] + 1, atol=1e-8)
-        assert np.allclose(theirs[:, 1], cam.height - ours[:, 1], atol=1e-8)
+        # DLTdv8: 1-based, top-left origin: (x + 1, y + 1).
+        theirs = dlt_project(camera_to_dlt(cam), X)
+        assert np.allclose(theirs, ours + 1, atol=1e-8)
+        # DLTdv 5-7 / Argus: 1-based, y measured from the bottom: (x + 1, H - y).
+        old = dlt_project(camera_to_dlt(cam, origin="lower-left"), X)
+        assert np.allclose(old[:, 0], ours[:, 0] + 1, atol=1e-8)
+        assert np.allclose(old[:, 1], cam.height - ours[:, 1], atol=1e-8)
 
 
 def test_round_trip_through_csv(tmp_path, rng):
@@ -46,10 +48,24 @@ def test_round_trip_through_csv(tmp_path, rng):
     assert np.abs(imp.rig.project(X) - rig.project(X)).max() < 1e-6
 
 
+@pytest.mark.parametrize("origin", ["upper-left", "lower-left"])
+def test_round_trip_either_origin_and_mixing_them_is_wrong(tmp_path, origin, rng):
+    rig = locust_rig()
+    path = save_dlt_coefficients(rig, tmp_path / "dlt.csv", origin=origin)
+    sizes = [c.image_size for c in rig]
+    same = load_dlt_rig(path, sizes, origin=origin).rig
+    other = load_dlt_rig(path, sizes, origin=({"upper-left", "lower-left"} - {origin}).pop()).rig
+    X = random_points_in_volume(20, centre=(0, -30, 0), radius=20, rng=rng)
+    assert np.abs(same.project(X) - rig.project(X)).max() < 1e-6
+    # Mixing origins mirrors the camera: far-off pixels, or the points end up behind it.
+    wrong = np.nan_to_num(other.project(X), nan=1e9)
+    assert np.median(np.abs(wrong - rig.project(X))) > 5
+
+
 def test_wrong_image_height_is_visible(tmp_path):
     rig = locust_rig()
-    path = save_dlt_coefficients(rig, tmp_path / "dlt.csv")
-    wrong = load_dlt_rig(path, [(c.width, c.height + 100) for c in rig])
+    path = save_dlt_coefficients(rig, tmp_path / "dlt.csv", origin="lower-left")
+    wrong = load_dlt_rig(path, [(c.width, c.height + 100) for c in rig], origin="lower-left")
     # A wrong height shifts every pixel by the error: the principal point moves by 100 px.
     for a, b in zip(rig, wrong.rig, strict=True):
         assert b.principal_point[1] - a.principal_point[1] == pytest.approx(100.0)

@@ -53,8 +53,9 @@ def _cmd_export_dlt(args: argparse.Namespace) -> int:
     if distorted:
         print(f"warning: {', '.join(distorted)} have lens distortion, which DLT coefficients "
               "cannot hold; the export keeps only the pinhole part", file=sys.stderr)  # fmt: skip
-    save_dlt_coefficients(rig, args.output)
-    print(f"wrote {args.output} (11 DLT coefficients x {rig.n_cameras} cameras, DLTdv8 pixels)")
+    save_dlt_coefficients(rig, args.output, origin=args.origin)
+    print(f"wrote {args.output} (11 DLT coefficients x {rig.n_cameras} cameras, "
+          f"DLTdv pixels, {args.origin} origin)")  # fmt: skip
     return 0
 
 
@@ -63,7 +64,7 @@ def _cmd_import_dlt(args: argparse.Namespace) -> int:
     from wingdigitizer.io.dlt import load_dlt_rig
 
     sizes = [_parse_size(s) for s in args.image_size]
-    imp = load_dlt_rig(args.coefficients, sizes)
+    imp = load_dlt_rig(args.coefficients, sizes, origin=args.origin)
     for cam, err, asp in zip(imp.rig.cameras, imp.model_error_px, imp.aspect_ratio, strict=True):
         print(f"  {cam.name}: c = {cam.principal_distance:.2f} px, aspect {asp:.5f}, "
               f"largest difference from the DLT {err:.3f} px")  # fmt: skip
@@ -104,6 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("export-dlt", help="write a calibration as DLTdv8/easyWand DLT coefficients")
     e.add_argument("calibration")
     e.add_argument("-o", "--output", required=True)
+    e.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",
+                   help="DLTdv8: upper-left (default); DLTdv 5-7 and Argus: lower-left")
     e.set_defaults(func=_cmd_export_dlt)
 
     m = sub.add_parser("import-dlt", help="fit cameras to DLTdv8/easyWand DLT coefficients")
@@ -111,6 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--image-size", action="append", required=True, metavar="WxH",
                    help="once per camera, in column order")
     m.add_argument("-o", "--output", required=True)
+    m.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",
+                   help="DLTdv8: upper-left (default); DLTdv 5-7 and Argus: lower-left")
     m.set_defaults(func=_cmd_import_dlt)
 
     for module in ("wingdigitizer.calibration.cli", "wingdigitizer.gui.cli"):

@@ -1,1 +1,38 @@
-"""wingdigitizer.digitize"""
+"""The headless digitizing model (no Qt): points, observations, undo, events, live 3D.
+
+`Session` is the entry point; see `wingdigitizer.digitize.session`. Files are
+in `wingdigitizer.io.project` (the project file) and `wingdigitizer.io.dltdv`.
+"""
+
+from wingdigitizer.digitize.flags import DEFAULT_RPE_THRESHOLD_PX, Outlier, outlier_queue
+from wingdigitizer.digitize.observations import ObservationStore, Provenance, Review
+from wingdigitizer.digitize.points import PointDef, parse_point_names, read_point_names
+from wingdigitizer.digitize.session import (
+    FrameResult,
+    Observation,
+    Results,
+    Session,
+    SessionSnapshot,
+)
+from wingdigitizer.digitize.signals import Signal
+from wingdigitizer.digitize.undo import Command, UndoStack
+
+__all__ = [
+    "DEFAULT_RPE_THRESHOLD_PX",
+    "Command",
+    "FrameResult",
+    "Observation",
+    "ObservationStore",
+    "Outlier",
+    "PointDef",
+    "Provenance",
+    "Results",
+    "Review",
+    "Session",
+    "SessionSnapshot",
+    "Signal",
+    "UndoStack",
+    "outlier_queue",
+    "parse_point_names",
+    "read_point_names",
+]

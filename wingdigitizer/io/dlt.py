@@ -5,15 +5,18 @@ The file is a header-less CSV of 11 rows (L1..L11) and one column per camera::
     u = (L1 X + L2 Y + L3 Z + L4) / (L9 X + L10 Y + L11 Z + 1)
     v = (L5 X + L6 Y + L7 Z + L8) / (L9 X + L10 Y + L11 Z + 1)
 
-DLTdv's image coordinates are MATLAB's and measured from the bottom of the
-image (Hedrick 2008; DLTdv8's `dlt_invert.m` converts older coefficients
-with a lower-left origin): the first pixel centre is (1, 1) at the
-bottom-left. With our convention (pixel (0, 0) the centre of the top-left
-pixel, y down) and an image H pixels high::
+DLTdv's image coordinates are MATLAB's, 1-based. DLTdv8 puts the first pixel
+centre (1, 1) at the top-left, y down (``origin="upper-left"``, the default;
+its `dlt_invert.m` converts "old Hedrick style coefficients with the image
+origin in the lower left"); DLTdv 5-7 and Argus measure y from the bottom
+(``origin="lower-left"``). With our convention (pixel (0, 0) the centre of
+the top-left pixel, y down) and an image H pixels high::
 
-    u_dltdv = x + 1,     v_dltdv = H - y
+    upper-left (DLTdv8):            u_d = x + 1,  v_d = y + 1
+    lower-left (DLTdv 5-7, Argus):  u_d = x + 1,  v_d = H - y
 
-so the conversion needs each camera's image height. DLT has 11 degrees of
+The same ``origin`` must be used here and for the xypts files
+(`wingdigitizer.io.dltdv`), or DLTdv reconstructs wrong 3D points. DLT has 11 degrees of
 freedom: the paper's pinhole camera (square pixels, no skew) has 9, so an
 import keeps the DLT's aspect ratio and skew as fixed camera terms (exact),
 or, on request, fits square pixels and reports how far apart the two
@@ -34,19 +37,27 @@ from wingdigitizer.errors import InputError
 from wingdigitizer.geometry.camera import Camera
 from wingdigitizer.geometry.rig import CameraRig
 
+#: DLTdv8's pixel origin (the default); "lower-left" is DLTdv 5-7's and Argus's.
+DLTDV8_ORIGIN = "upper-left"
+ORIGINS = ("upper-left", "lower-left")
 
-def _to_dltdv_matrix(height: int) -> np.ndarray:
-    """Homogeneous map from our pixels to DLTdv's (x + 1, H - y)."""
-    return np.array([[1.0, 0.0, 1.0], [0.0, -1.0, float(height)], [0.0, 0.0, 1.0]])
+
+def _to_dltdv_matrix(height: int, origin: str = DLTDV8_ORIGIN) -> np.ndarray:
+    """Homogeneous map from our pixels to DLTdv's: (x + 1, y + 1) or (x + 1, H - y)."""
+    if origin == "upper-left":
+        return np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]])
+    if origin == "lower-left":
+        return np.array([[1.0, 0.0, 1.0], [0.0, -1.0, float(height)], [0.0, 0.0, 1.0]])
+    raise InputError(f"origin must be one of {ORIGINS}, got {origin!r}")
 
 
-def camera_to_dlt(cam: Camera) -> np.ndarray:
+def camera_to_dlt(cam: Camera, *, origin: str = DLTDV8_ORIGIN) -> np.ndarray:
     """The 11 DLT coefficients (11,) of a camera's pinhole part, in DLTdv's pixel convention.
 
     Lens distortion is ignored (the DLT cannot represent it); check
     ``cam.has_distortion`` before exporting a distorted camera.
     """
-    P = _to_dltdv_matrix(cam.height) @ cam.P
+    P = _to_dltdv_matrix(cam.height, origin) @ cam.P
     P = P / P[2, 3]
     return np.concatenate([P[0], P[1], P[2, :3]])
 
@@ -138,7 +149,7 @@ def camera_from_projection_matrix(
 
 def rig_from_dlt(
     coefs: np.ndarray, image_sizes: list[tuple[int, int]], names: list[str] | None = None,
-    *, square: bool = False,
+    *, square: bool = False, origin: str = DLTDV8_ORIGIN,
 ) -> DltImport:
     """Cameras from DLT coefficients (11, n_cameras) in DLTdv's pixel convention.
 
@@ -154,7 +165,7 @@ def rig_from_dlt(
     cams, errs, aspects, skews = [], [], [], []
     for k in range(n):
         w, h = image_sizes[k]
-        P = np.linalg.inv(_to_dltdv_matrix(h)) @ dlt_matrix(coefs[:, k])
+        P = np.linalg.inv(_to_dltdv_matrix(h, origin)) @ dlt_matrix(coefs[:, k])
         cam, err, asp, sk = camera_from_projection_matrix(P, names[k], (w, h), square=square)
         cams.append(cam)
         errs.append(err)
@@ -163,10 +174,12 @@ def rig_from_dlt(
     return DltImport(CameraRig(cams), coefs, np.array(errs), np.array(aspects), np.array(skews))
 
 
-def save_dlt_coefficients(rig: CameraRig, path: str | os.PathLike) -> Path:
+def save_dlt_coefficients(
+    rig: CameraRig, path: str | os.PathLike, *, origin: str = DLTDV8_ORIGIN
+) -> Path:
     """Write the rig as a DLTdv8/easyWand coefficient CSV (11 rows, one column per camera)."""
     path = Path(path)
-    L = np.stack([camera_to_dlt(c) for c in rig.cameras], axis=1)
+    L = np.stack([camera_to_dlt(c, origin=origin) for c in rig.cameras], axis=1)
     np.savetxt(path, L, delimiter=",", fmt="%.17g")
     return path
 
@@ -196,11 +209,12 @@ def load_dlt_coefficients(path: str | os.PathLike) -> np.ndarray:
 
 def load_dlt_rig(
     path: str | os.PathLike, image_sizes: list[tuple[int, int]], names: list[str] | None = None,
-    *, square: bool = False,
+    *, square: bool = False, origin: str = DLTDV8_ORIGIN,
 ) -> DltImport:
     """Read a DLTdv8/easyWand coefficient CSV into cameras (see `rig_from_dlt`)."""
     try:
-        return rig_from_dlt(load_dlt_coefficients(path), image_sizes, names, square=square)
+        return rig_from_dlt(load_dlt_coefficients(path), image_sizes, names, square=square,
+                            origin=origin)  # fmt: skip
     except InputError as e:
         if e.path is None:
             raise InputError(str(e), path=path) from None

@@ -1,0 +1,61 @@
+"""Reprojection-error (RPE) flags: the outlier queue a person works through.
+
+The paper (section 3.2.2) treats any point with an RPE above 4 px as a
+probable error of data association and has a person examine each one. Here
+an *outlier* is one observation (camera, frame, point) whose RPE exceeds the
+threshold and that nobody has accepted yet; the queue lists them worst first.
+
+This module only ranks; it does not reconstruct (the session does, and
+passes its cached RPE) and does not decide what to do with an outlier.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from wingdigitizer.digitize.observations import Review
+
+#: Default RPE threshold, px (paper section 3.2.2: about the diameter of the marked spots).
+DEFAULT_RPE_THRESHOLD_PX = 4.0
+
+
+class Outlier(NamedTuple):
+    """One flagged observation."""
+
+    frame: int
+    point: int
+    camera: int
+    rpe: float  #: px
+
+
+def outlier_queue(rpe: np.ndarray, review: np.ndarray, threshold: float,
+                  frames: np.ndarray | None = None) -> list[Outlier]:
+    """Observations with RPE above ``threshold`` that are not accepted, worst first.
+
+    Parameters
+    ----------
+    rpe : ndarray of shape (n_cameras, n_frames, n_points), px
+        NaN where there is no observation or no reconstruction.
+    review : ndarray of shape (n_cameras, n_frames, n_points), uint8 `Review` codes
+    threshold : float, px
+        Strictly greater RPE is flagged.
+    frames : ndarray of shape (n_frames,), bool, optional
+        Only consider these frames (e.g. the ones with an up-to-date reconstruction).
+
+    Returns
+    -------
+    list of Outlier
+        Sorted by decreasing RPE; ties by frame, point, camera.
+    """
+    if not np.isfinite(threshold) or threshold < 0:
+        raise ValueError(f"the RPE threshold must be a non-negative number of px, got {threshold}")
+    with np.errstate(invalid="ignore"):
+        mask = (rpe > threshold) & (review != Review.ACCEPTED)
+    if frames is not None:
+        mask &= np.asarray(frames, bool)[None, :, None]
+    c, f, p = np.nonzero(mask)
+    vals = rpe[c, f, p]
+    order = np.lexsort((c, p, f, -vals))
+    return [Outlier(int(f[i]), int(p[i]), int(c[i]), float(vals[i])) for i in order]

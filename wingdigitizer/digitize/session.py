@@ -1,0 +1,1316 @@
+"""The headless digitizing session: points, observations, undo, events, live 3D.
+
+`Session` is the model a GUI's views sit on. It owns
+
+- the point definitions (`PointList`: names in groups, in column order);
+- the observations (`ObservationStore`: dense ``(n_cameras, n_frames,
+  n_points, 2)`` pixels with provenance and review codes);
+- an unlimited undo history (`UndoStack`) through which *every* edit goes;
+- a per-frame cache of 3D reconstructions from the calibrated rig
+  (positions, per-point 3D error estimates, per-observation RPE), invalidated
+  frame by frame as observations change;
+- the RPE outlier queue (`outliers`);
+- project metadata: camera sources, fps, per-camera frame offsets, the
+  calibration, and a free-form view state for the GUI.
+
+Changes are announced through Qt-free `Signal` objects (see `Session`'s
+"Signals" section), emitted on the thread that made the change, after the
+session's lock is released.
+
+Conventions: pixels as in ``docs/architecture.md`` (``(0, 0)`` = centre of the
+top-left pixel, y down), millimetres in object space, and *frames* are
+synchronized frames: camera ``c`` shows video frame ``frame + frame_offsets[c]``.
+Points and cameras are given by index or by name; edit methods take
+``(point, camera, frame)`` in that order.
+
+What this module deliberately does not do: read video, draw anything, track,
+or touch files (see `wingdigitizer.io.project` and `wingdigitizer.io.dltdv`).
+Changing a frame offset does not move existing observations to other frames.
+"""
+
+from __future__ import annotations
+
+import copy
+import datetime as _dt
+import json
+import os
+import threading
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
+
+from wingdigitizer.digitize.flags import DEFAULT_RPE_THRESHOLD_PX, Outlier, outlier_queue
+from wingdigitizer.digitize.observations import ObservationStore, Patch, Provenance, Review
+from wingdigitizer.digitize.points import PointDef, PointList, check_group, read_point_names
+from wingdigitizer.digitize.signals import Signal
+from wingdigitizer.digitize.undo import Command, UndoStack
+from wingdigitizer.errors import (
+    CancelCallback,
+    InputError,
+    ProgressCallback,
+    check_cancel,
+    report_progress,
+)
+
+if TYPE_CHECKING:  # pragma: no cover
+    from wingdigitizer.geometry.rig import CameraRig
+
+PointKey = int | str
+CameraKey = int | str
+
+#: Observations reconstructed per call to the rig in `Session.reconstruct_all`.
+_CHUNK_OBSERVATIONS = 20000
+
+
+# ============================================================== result types
+class Observation(NamedTuple):
+    """One observation as the GUI reads it."""
+
+    xy: tuple[float, float] | None  #: px, None if absent
+    provenance: Provenance
+    review: Review
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """The 3D reconstruction of one frame.
+
+    Attributes
+    ----------
+    frame : int
+    X : ndarray of shape (n_points, 3), mm; NaN where fewer than 2 cameras saw the point
+    error_mm : ndarray of shape (n_points,), mm; RMS 3D error estimate (rig.reconstruct)
+    rpe : ndarray of shape (n_cameras, n_points), px; reprojection error per observation
+    n_views : ndarray of shape (n_points,), int; cameras that saw each point
+    """
+
+    frame: int
+    X: np.ndarray
+    error_mm: np.ndarray
+    rpe: np.ndarray
+    n_views: np.ndarray
+
+
+@dataclass(frozen=True)
+class Results:
+    """3D reconstructions of all frames (copies of the session's cache).
+
+    Attributes
+    ----------
+    X : ndarray of shape (n_frames, n_points, 3), mm
+    error_mm : ndarray of shape (n_frames, n_points), mm
+    rpe : ndarray of shape (n_cameras, n_frames, n_points), px
+    n_views : ndarray of shape (n_frames, n_points), int
+    up_to_date : ndarray of shape (n_frames,), bool
+        False for frames edited since they were last reconstructed (their
+        other arrays are NaN / 0).
+    """
+
+    X: np.ndarray
+    error_mm: np.ndarray
+    rpe: np.ndarray
+    n_views: np.ndarray
+    up_to_date: np.ndarray
+
+
+@dataclass(frozen=True)
+class SessionSnapshot:
+    """A consistent, detached copy of everything a project file stores.
+
+    Taken under the session lock by `Session.snapshot`; safe to serialize on
+    another thread. Sources are absolute paths (or None).
+    """
+
+    revision: int
+    created: str
+    camera_names: tuple[str, ...]
+    n_frames: int
+    fps: float | None
+    frame_offsets: np.ndarray
+    sources: tuple[str | None, ...]
+    calibration: Any
+    view_state_json: str
+    rpe_threshold_px: float
+    sigma_px: float | None
+    point_names: tuple[str, ...]
+    point_groups: tuple[str, ...]
+    xy: np.ndarray
+    provenance: np.ndarray
+    review: np.ndarray
+    results: Results
+
+
+# ================================================================ commands
+class _PatchCommand(Command):
+    """Set some observations; undo restores their previous values."""
+
+    def __init__(self, label: str, kind: str, before: Patch, after: Patch,
+                 merge_key: tuple | None = None) -> None:
+        self.label, self.kind = label, kind
+        self.before, self.after = before, after
+        self.merge_key = merge_key
+
+    def redo(self, target: Session) -> None:
+        target._apply_patch(self.after, self.kind)
+
+    def undo(self, target: Session) -> None:
+        target._apply_patch(self.before, "undo")
+
+    def merge(self, newer: Command) -> bool:
+        if (isinstance(newer, _PatchCommand) and self.merge_key is not None
+                and newer.merge_key == self.merge_key):
+            self.after = newer.after
+            return True
+        return False
+
+
+class _AddPoint(Command):
+    def __init__(self, index: int, point: PointDef, columns=None, label="Add point") -> None:
+        self.index, self.point, self.columns, self.label = index, point, columns, label
+
+    def redo(self, target: Session) -> None:
+        target._insert_point(self.index, self.point, self.columns)
+
+    def undo(self, target: Session) -> None:
+        target._remove_point(self.index)
+
+
+class _DeletePoint(Command):
+    def __init__(self, index: int, point: PointDef) -> None:
+        self.index, self.point, self.columns = index, point, None
+        self.label = f"Delete point {point.name}"
+
+    def redo(self, target: Session) -> None:
+        self.columns = target._remove_point(self.index)
+
+    def undo(self, target: Session) -> None:
+        target._insert_point(self.index, self.point, self.columns)
+
+
+class _UpdatePoint(Command):
+    def __init__(self, index: int, before: PointDef, after: PointDef, label: str) -> None:
+        self.index, self.before, self.after, self.label = index, before, after, label
+
+    def redo(self, target: Session) -> None:
+        target._replace_point(self.index, self.after)
+
+    def undo(self, target: Session) -> None:
+        target._replace_point(self.index, self.before)
+
+
+class _MovePoint(Command):
+    def __init__(self, old: int, new: int, name: str) -> None:
+        self.old, self.new, self.label = old, new, f"Reorder point {name}"
+
+    def redo(self, target: Session) -> None:
+        target._move_point(self.old, self.new)
+
+    def undo(self, target: Session) -> None:
+        target._move_point(self.new, self.old)
+
+
+# ============================================================== the cache
+class _ResultCache:
+    """Per-frame reconstruction arrays; invalid frames hold NaN."""
+
+    def __init__(self, n_cameras: int, n_frames: int, n_points: int) -> None:
+        self.X = np.full((n_frames, n_points, 3), np.nan)
+        self.error_mm = np.full((n_frames, n_points), np.nan)
+        self.rpe = np.full((n_cameras, n_frames, n_points), np.nan)
+        self.n_views = np.zeros((n_frames, n_points), np.int32)
+        self.valid = np.zeros(n_frames, bool)
+
+    def invalidate(self, frames: np.ndarray | slice) -> None:
+        self.valid[frames] = False
+        self.X[frames] = np.nan
+        self.error_mm[frames] = np.nan
+        self.rpe[:, frames] = np.nan
+        self.n_views[frames] = 0
+
+    def insert_point(self, index: int) -> None:
+        self.X = np.insert(self.X, index, np.nan, axis=1)
+        self.error_mm = np.insert(self.error_mm, index, np.nan, axis=1)
+        self.rpe = np.insert(self.rpe, index, np.nan, axis=2)
+        self.n_views = np.insert(self.n_views, index, 0, axis=1)
+
+    def delete_point(self, index: int) -> None:
+        self.X = np.delete(self.X, index, axis=1)
+        self.error_mm = np.delete(self.error_mm, index, axis=1)
+        self.rpe = np.delete(self.rpe, index, axis=2)
+        self.n_views = np.delete(self.n_views, index, axis=1)
+
+    def permute_points(self, order: np.ndarray) -> None:
+        self.X = self.X[:, order]
+        self.error_mm = self.error_mm[:, order]
+        self.rpe = self.rpe[:, :, order]
+        self.n_views = self.n_views[:, order]
+
+    def results(self) -> Results:
+        return Results(self.X.copy(), self.error_mm.copy(), self.rpe.copy(),
+                       self.n_views.copy(), self.valid.copy())
+
+
+def _now_iso() -> str:
+    return _dt.datetime.now(_dt.UTC).astimezone().isoformat(timespec="seconds")
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    v = a.view()
+    v.flags.writeable = False
+    return v
+
+
+# ================================================================= Session
+class Session:
+    """A digitizing session over synchronized footage from ``n_cameras`` cameras.
+
+    Parameters
+    ----------
+    n_cameras : int
+    n_frames : int
+        Synchronized frames (rows of the observation arrays).
+    camera_names : sequence of str, optional
+        Default: the calibration's camera names, else ``cam1``, ``cam2``, ...
+    calibration : CameraRig, optional
+        Needed for 3D reconstruction and the outlier queue; its camera count
+        must equal ``n_cameras``.
+    fps : float, optional
+        Recording frame rate (frames per second).
+    sources : sequence of (path or None), optional
+        One video/image-sequence source per camera.
+    frame_offsets : sequence of int, optional
+        Per-camera offset: camera ``c`` shows video frame ``frame + offset[c]``.
+    points : iterable of PointDef or str, optional
+        Initial point definitions (not undoable).
+
+    Signals
+    -------
+    changed(kind, cameras, frames, points)
+        Observations changed. ``kind`` is "place", "move", "delete", "review",
+        "set" or "undo"; ``cameras``, ``frames``, ``points`` are parallel int
+        arrays, one entry per touched observation.
+    points_changed(kind, indices)
+        Point definitions changed: "added", "deleted", "renamed", "regrouped",
+        "moved" (``indices`` = (old, new)). After "added", "deleted" and
+        "moved" the point axis of every array changed: redraw everything.
+    meta_changed(key)
+        "fps", "frame_offsets", "sources", "calibration", "view_state",
+        "rpe_threshold_px" or "sigma_px".
+    reconstructed(frames)
+        New 3D results for these frames (int array).
+    history_changed()
+        The undo/redo state changed (after every edit, undo and redo).
+
+    Threading: edit from one thread (the GUI's). `reconstruct_all` may run on
+    a worker thread while the user keeps editing (frames edited meanwhile
+    stay out of date), and `snapshot` may be taken from any thread (the
+    `wingdigitizer.io.project.Autosaver` does). Every signal is emitted on the
+    thread that caused it - ``reconstructed`` on the worker's - after the
+    session lock is released; a Qt GUI should connect through queued
+    connections where a worker is involved.
+    """
+
+    def __init__(
+        self,
+        n_cameras: int,
+        n_frames: int,
+        *,
+        camera_names: Sequence[str] | None = None,
+        calibration: CameraRig | None = None,
+        fps: float | None = None,
+        sources: Sequence[str | os.PathLike | None] | None = None,
+        frame_offsets: Sequence[int] | None = None,
+        points: Iterable[PointDef | str] = (),
+    ) -> None:
+        n_cameras, n_frames = int(n_cameras), int(n_frames)
+        self.lock = threading.RLock()
+        self._obs = ObservationStore(n_cameras, n_frames, 0)
+        self._points = PointList()
+        self._cache = _ResultCache(n_cameras, n_frames, 0)
+        self._frame_version = np.zeros(n_frames, np.int64)
+        self._structure_version = 0
+        self._undo = UndoStack(self)
+        self._revision = 0
+        self._saved_revision = 0
+        self._local = threading.local()  # per-thread pending events and batch depth
+
+        self.changed = Signal("changed")
+        self.points_changed = Signal("points_changed")
+        self.meta_changed = Signal("meta_changed")
+        self.reconstructed = Signal("reconstructed")
+        self.history_changed = Signal("history_changed")
+
+        if calibration is not None and calibration.n_cameras != n_cameras:
+            raise InputError(
+                f"the calibration has {calibration.n_cameras} cameras, the session {n_cameras}")
+        if camera_names is None:
+            camera_names = (calibration.names if calibration is not None
+                            else [f"cam{i + 1}" for i in range(n_cameras)])
+        self._camera_names = self._check_camera_names(camera_names, n_cameras)
+        self._rig = calibration
+        self._fps = self._check_fps(fps)
+        self._offsets = self._check_offsets(frame_offsets, n_cameras)
+        self._sources = self._check_sources(sources, n_cameras)
+        self._view_state: dict = {}
+        self._rpe_threshold = DEFAULT_RPE_THRESHOLD_PX
+        self._sigma: float | None = None
+        self.created = _now_iso()
+        #: Project file this session was loaded from / last saved to.
+        self.path: str | None = None
+        #: Set by `load_project`: ``[(camera index, absolute path), ...]`` of sources not found.
+        self.missing_sources: list[tuple[int, str]] = []
+        for p in points:
+            pdef = PointDef(p) if isinstance(p, str) else p
+            self._insert_point(len(self._points), pdef, None)
+        self._thread_state().pending.clear()
+        self._revision = self._saved_revision = 0
+
+    @classmethod
+    def from_rig(cls, rig: CameraRig, n_frames: int, **kwargs) -> Session:
+        """A session for a calibrated rig (camera count and names from the rig)."""
+        return cls(rig.n_cameras, n_frames, calibration=rig, **kwargs)
+
+    def __repr__(self) -> str:
+        return (f"Session({self.n_cameras} cameras, {self.n_frames} frames, "
+                f"{self.n_points} points, revision {self._revision})")
+
+    # ============================================================ validation
+    @staticmethod
+    def _check_camera_names(names: Sequence[str], n: int) -> tuple[str, ...]:
+        names = tuple(names)
+        if len(names) != n:
+            raise InputError(f"expected {n} camera names, got {len(names)}")
+        for nm in names:
+            if not isinstance(nm, str) or not nm.strip():
+                raise InputError(f"camera names must be non-empty text, got {nm!r}")
+        if len(set(names)) != n:
+            raise InputError(f"camera names must be unique, got {list(names)}")
+        return names
+
+    @staticmethod
+    def _check_fps(fps: float | None) -> float | None:
+        if fps is None:
+            return None
+        try:
+            f = float(fps)
+        except (TypeError, ValueError):
+            raise InputError(f"the frame rate must be a number, got {fps!r}") from None
+        if not np.isfinite(f) or f <= 0:
+            raise InputError(f"the frame rate must be a positive number of frames/s, got {fps!r}")
+        return f
+
+    @staticmethod
+    def _check_offsets(offsets: Sequence[int] | None, n: int) -> np.ndarray:
+        if offsets is None:
+            return np.zeros(n, np.int64)
+        arr = np.asarray(offsets)
+        if arr.shape != (n,):
+            raise InputError(f"expected {n} frame offsets, got shape {arr.shape}")
+        whole_floats = (arr.dtype.kind == "f" and bool(np.all(np.isfinite(arr)))
+                        and bool(np.all(arr == np.round(arr))))
+        if arr.dtype.kind not in "iu" and not whole_floats:
+            raise InputError(f"frame offsets must be whole numbers of frames, got {list(offsets)}")
+        return arr.astype(np.int64)
+
+    @staticmethod
+    def _check_sources(sources, n: int) -> list[str | None]:
+        if sources is None:
+            return [None] * n
+        src = list(sources)
+        if len(src) != n:
+            raise InputError(f"expected {n} camera sources, got {len(src)}")
+        return [None if s is None or str(s) == "" else os.path.abspath(os.fspath(s)) for s in src]
+
+    def _camera(self, camera: CameraKey) -> int:
+        n = self.n_cameras
+        if isinstance(camera, str):
+            try:
+                return self._camera_names.index(camera)
+            except ValueError:
+                raise InputError(
+                    f"no camera named {camera!r}; cameras are {list(self._camera_names)}") from None
+        try:
+            i = int(camera)
+        except (TypeError, ValueError):
+            raise InputError(f"a camera is given by its index or name, not {camera!r}") from None
+        if isinstance(camera, bool) or i != camera:
+            raise InputError(f"a camera is given by its index or name, not {camera!r}")
+        if not -n <= i < n:
+            raise InputError(f"camera index {i} is out of range for {n} cameras")
+        return i % n
+
+    def _frame(self, frame: int) -> int:
+        try:
+            f = int(frame)
+        except (TypeError, ValueError):
+            raise InputError(f"a frame is given by its index, not {frame!r}") from None
+        if isinstance(frame, bool) or f != frame:
+            raise InputError(f"a frame is given by its index, not {frame!r}")
+        if not 0 <= f < self.n_frames:
+            raise InputError(f"frame {f} is out of range (0..{self.n_frames - 1})")
+        return f
+
+    @staticmethod
+    def _xy(xy) -> np.ndarray:
+        a = np.asarray(xy, dtype=float)
+        if a.shape != (2,):
+            raise InputError(f"an image position is (x, y) in pixels, got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise InputError(f"an image position must be finite, got {tuple(a)}")
+        return a
+
+    def _indices(self, point: PointKey, camera: CameraKey, frame: int) -> tuple[int, int, int]:
+        return self._points.index(point), self._camera(camera), self._frame(frame)
+
+    # ================================================================ shape
+    @property
+    def n_cameras(self) -> int:
+        return self._obs.n_cameras
+
+    @property
+    def n_frames(self) -> int:
+        return self._obs.n_frames
+
+    @property
+    def n_points(self) -> int:
+        return self._obs.n_points
+
+    @property
+    def camera_names(self) -> tuple[str, ...]:
+        return self._camera_names
+
+    def camera_index(self, camera: CameraKey) -> int:
+        """Index of a camera given by index or name."""
+        return self._camera(camera)
+
+    # =============================================================== points
+    @property
+    def points(self) -> tuple[PointDef, ...]:
+        """The point definitions, in column order."""
+        return tuple(self._points)
+
+    @property
+    def point_names(self) -> tuple[str, ...]:
+        return self._points.names
+
+    @property
+    def point_groups(self) -> tuple[str, ...]:
+        """Group of each point, in column order."""
+        return self._points.groups
+
+    def group_names(self) -> tuple[str, ...]:
+        """Distinct groups, in order of first appearance."""
+        return self._points.group_names()
+
+    def points_in_group(self, group: str) -> tuple[int, ...]:
+        return self._points.in_group(group)
+
+    def point_index(self, point: PointKey) -> int:
+        """Index of a point given by index or name."""
+        return self._points.index(point)
+
+    def add_point(self, name: str, group: str = "", *, index: int | None = None) -> int:
+        """Add a point definition (an empty observation column); returns its index. Undoable."""
+        pdef = PointDef(name, group)
+        with self.lock:
+            i = len(self._points) if index is None else int(index)
+            if not 0 <= i <= len(self._points):
+                raise InputError(f"cannot insert a point at {i} (have {len(self._points)})")
+            if name in self._points:
+                raise InputError(f"there is already a point named {name!r}")
+            self._undo.push(_AddPoint(i, pdef, None, f"Add point {name}"))
+        self._flush()
+        return i
+
+    def rename_point(self, point: PointKey, name: str) -> None:
+        """Rename a point. Undoable."""
+        with self.lock:
+            i = self._points.index(point)
+            old = self._points[i]
+            if old.name == name:
+                return
+            new = PointDef(name, old.group)
+            self._points.replace(i, new)  # validate before pushing
+            self._points.replace(i, old)
+            self._undo.push(_UpdatePoint(i, old, new, f"Rename point {old.name}"))
+        self._flush()
+
+    def set_point_group(self, point: PointKey, group: str) -> None:
+        """Put a point in another group. Undoable."""
+        check_group(group)
+        with self.lock:
+            i = self._points.index(point)
+            old = self._points[i]
+            if old.group == group:
+                return
+            self._undo.push(_UpdatePoint(i, old, PointDef(old.name, group),
+                                         f"Move {old.name} to group {group or '(none)'}"))
+        self._flush()
+
+    def delete_point(self, point: PointKey) -> None:
+        """Delete a point and all its observations. Undoable (restores them)."""
+        with self.lock:
+            i = self._points.index(point)
+            self._undo.push(_DeletePoint(i, self._points[i]))
+        self._flush()
+
+    def move_point(self, point: PointKey, index: int) -> None:
+        """Move a point to position ``index`` in the column order. Undoable."""
+        with self.lock:
+            old = self._points.index(point)
+            n = len(self._points)
+            new = int(index)
+            if not 0 <= new < n:
+                raise InputError(f"cannot move a point to position {new} (have {n} points)")
+            if new == old:
+                return
+            self._undo.push(_MovePoint(old, new, self._points[old].name))
+        self._flush()
+
+    def import_point_names(self, source: str | os.PathLike | Iterable[PointDef]) -> list[int]:
+        """Add the points of a point-name file (or a list of `PointDef`) not yet defined.
+
+        A point already present by name keeps its group unless it has none and
+        the file gives one. One undo step. See
+        `wingdigitizer.digitize.points.parse_point_names` for the file format.
+
+        Returns
+        -------
+        list of int
+            Indices of the added points.
+        """
+        defs = (read_point_names(source) if isinstance(source, str | os.PathLike)
+                else list(source))
+        added: list[int] = []
+        with self.batch("Import point names"), self.lock:
+            for d in defs:
+                if d.name in self._points:
+                    i = self._points.index(d.name)
+                    old = self._points[i]
+                    if not old.group and d.group:
+                        self._undo.push(_UpdatePoint(i, old, d, f"Group {d.name}"))
+                    continue
+                i = len(self._points)
+                self._undo.push(_AddPoint(i, PointDef(d.name, d.group), None,
+                                          f"Add point {d.name}"))
+                added.append(i)
+        self._flush()
+        return added
+
+    # --- primitive structural operations (called by commands, under lock)
+    def _insert_point(self, index: int, pdef: PointDef, columns) -> None:
+        with self.lock:
+            self._points.insert(index, pdef)
+            if columns is None:
+                self._obs.insert_point(index)
+            else:
+                self._obs.insert_point(index, *columns)
+            self._cache.insert_point(index)
+            self._structure_version += 1
+            if columns is not None:
+                frames = np.flatnonzero((columns[1] != Provenance.NONE).any(0))
+                self._touch_frames(frames)
+            self._revision += 1
+            self._queue(self.points_changed, "added", np.array([index]))
+
+    def _remove_point(self, index: int):
+        with self.lock:
+            self._points.pop(index)
+            cols = self._obs.delete_point(index)
+            self._cache.delete_point(index)
+            self._structure_version += 1
+            self._touch_frames(np.flatnonzero((cols[1] != Provenance.NONE).any(0)))
+            self._revision += 1
+            self._queue(self.points_changed, "deleted", np.array([index]))
+            return cols
+
+    def _replace_point(self, index: int, pdef: PointDef) -> None:
+        with self.lock:
+            old = self._points[index]
+            self._points.replace(index, pdef)
+            self._revision += 1
+            kind = "renamed" if old.name != pdef.name else "regrouped"
+            self._queue(self.points_changed, kind, np.array([index]))
+
+    def _move_point(self, old: int, new: int) -> None:
+        with self.lock:
+            order = list(range(len(self._points)))
+            order.insert(new, order.pop(old))
+            order_arr = np.array(order, dtype=np.intp)
+            self._points.move(old, new)
+            self._obs.permute_points(order_arr)
+            self._cache.permute_points(order_arr)
+            self._structure_version += 1
+            self._revision += 1
+            self._queue(self.points_changed, "moved", np.array([old, new]))
+
+    # ========================================================= observations
+    @property
+    def xy(self) -> np.ndarray:
+        """Read-only view (n_cameras, n_frames, n_points, 2), px; NaN = absent.
+
+        Re-read it after ``points_changed``: adding, deleting or reordering
+        points replaces the arrays (a view taken before shows the old ones).
+        """
+        return _readonly(self._obs.xy)
+
+    @property
+    def provenance(self) -> np.ndarray:
+        """Read-only view (n_cameras, n_frames, n_points), uint8 `Provenance` codes."""
+        return _readonly(self._obs.provenance)
+
+    @property
+    def review(self) -> np.ndarray:
+        """Read-only view (n_cameras, n_frames, n_points), uint8 `Review` codes."""
+        return _readonly(self._obs.review)
+
+    def observation(self, point: PointKey, camera: CameraKey, frame: int) -> Observation:
+        """One observation: position (or None), provenance and review state."""
+        p, c, f = self._indices(point, camera, frame)
+        with self.lock:
+            xy = self._obs.xy[c, f, p]
+            prov = Provenance(int(self._obs.provenance[c, f, p]))
+            rev = Review(int(self._obs.review[c, f, p]))
+        return Observation(None if prov == Provenance.NONE else (float(xy[0]), float(xy[1])),
+                           prov, rev)
+
+    def frame_xy(self, frame: int) -> np.ndarray:
+        """Copy of one frame's observations (n_cameras, n_points, 2), px."""
+        f = self._frame(frame)
+        with self.lock:
+            return self._obs.xy[:, f].copy()
+
+    def n_observations(self) -> int:
+        """Number of present observations."""
+        with self.lock:
+            return int(self._obs.present().sum())
+
+    # --- edits
+    def place(self, point: PointKey, camera: CameraKey, frame: int, xy,
+              provenance: Provenance | str | int = "manual") -> None:
+        """Place (or re-place) an observation at ``xy`` (px). Undoable.
+
+        The observation becomes unreviewed; its frame's 3D result is invalidated.
+        """
+        p, c, f = self._indices(point, camera, frame)
+        prov = Provenance.parse(provenance)
+        if prov == Provenance.NONE:
+            raise InputError("use delete() to remove an observation, not provenance 'none'")
+        self._push_patch("Place point", "place", [c], [f], [p], self._xy(xy)[None], [prov],
+                         [Review.UNREVIEWED])
+
+    def move(self, point: PointKey, camera: CameraKey, frame: int, xy, *,
+             provenance: Provenance | str | int = "manual", merge: bool = True) -> None:
+        """Move an existing observation to ``xy`` (px). Undoable.
+
+        Consecutive moves of the same observation merge into one undo step
+        (one mouse drag) until `end_drag` is called or another edit happens.
+
+        Raises
+        ------
+        InputError
+            If there is no observation to move.
+        """
+        p, c, f = self._indices(point, camera, frame)
+        prov = Provenance.parse(provenance)
+        if prov == Provenance.NONE:
+            raise InputError("use delete() to remove an observation, not provenance 'none'")
+        with self.lock:
+            absent = self._obs.provenance[c, f, p] == Provenance.NONE
+        if absent:
+            raise InputError(
+                f"point {self._points[p].name!r} has no observation in camera "
+                f"{self._camera_names[c]!r}, frame {f}, to move")
+        self._push_patch("Move point", "move", [c], [f], [p], self._xy(xy)[None], [prov],
+                         [Review.UNREVIEWED], merge_key=("move", c, f, p) if merge else None)
+
+    def end_drag(self) -> None:
+        """End a drag: the next `move` starts a new undo step."""
+        with self.lock:
+            self._undo.seal()
+
+    def delete(self, point: PointKey, camera: CameraKey, frame: int) -> None:
+        """Remove an observation (no-op if absent). Undoable."""
+        p, c, f = self._indices(point, camera, frame)
+        self._push_patch("Delete point", "delete", [c], [f], [p], np.full((1, 2), np.nan),
+                         [Provenance.NONE], [Review.UNREVIEWED])
+
+    def accept(self, point: PointKey, camera: CameraKey, frame: int) -> None:
+        """Mark an observation as reviewed and accepted (drops it from the outlier queue)."""
+        self._set_review_one(point, camera, frame, Review.ACCEPTED, "Accept point")
+
+    def unaccept(self, point: PointKey, camera: CameraKey, frame: int) -> None:
+        """Mark an observation as unreviewed again."""
+        self._set_review_one(point, camera, frame, Review.UNREVIEWED, "Unaccept point")
+
+    def _set_review_one(self, point, camera, frame, review: Review, label: str) -> None:
+        p, c, f = self._indices(point, camera, frame)
+        with self.lock:
+            prov = self._obs.provenance[c, f, p]
+            xy = self._obs.xy[c, f, p].copy()
+        if prov == Provenance.NONE:
+            raise InputError(
+                f"point {self._points[p].name!r} has no observation in camera "
+                f"{self._camera_names[c]!r}, frame {f}, to review")
+        self._push_patch(label, "review", [c], [f], [p], xy[None], [prov], [review])
+
+    def accept_many(self, points, cameras, frames, *, accepted: bool = True) -> int:
+        """Accept (or un-accept) many observations in one undo step.
+
+        Parameters
+        ----------
+        points, cameras, frames : array-like of shape (n,) (or scalars, broadcast)
+            Absent observations are skipped.
+
+        Returns
+        -------
+        int
+            Number of observations whose state changed.
+        """
+        p, c, f = self._index_arrays(points, cameras, frames)
+        with self.lock:
+            keep = self._obs.provenance[c, f, p] != Provenance.NONE
+            p, c, f = p[keep], c[keep], f[keep]
+            xy, prov = self._obs.xy[c, f, p].copy(), self._obs.provenance[c, f, p].copy()
+        review = np.full(len(p), Review.ACCEPTED if accepted else Review.UNREVIEWED, np.uint8)
+        return self._push_patch("Accept points" if accepted else "Unaccept points", "review",
+                                c, f, p, xy, prov, review)
+
+    def set_many(self, points, cameras, frames, xy, *,
+                 provenance: Provenance | str | int | Sequence = "tracked",
+                 review: Review | str | int | None = None,
+                 label: str = "Set points") -> int:
+        """Set many observations in one undo step (tracker output, imports).
+
+        Parameters
+        ----------
+        points, cameras, frames : array-like of shape (n,) or scalars
+            Point (index or name), camera (index or name) and frame of each
+            observation; broadcast together.
+        xy : array-like of shape (n, 2) or (2,), px
+            A row of NaN deletes that observation.
+        provenance : Provenance, name or code, or array of shape (n,) of codes
+        review : Review, optional
+            Default: unreviewed.
+        label : str
+            The undo step's label.
+
+        Returns
+        -------
+        int
+            Number of observations that changed. When an observation is
+            given more than once, the last one wins.
+        """
+        p, c, f = self._index_arrays(points, cameras, frames)
+        n = len(p)
+        xy = np.asarray(xy, dtype=float)
+        if xy.shape == (2,):
+            xy = np.broadcast_to(xy, (n, 2))
+        if xy.shape != (n, 2):
+            raise InputError(f"xy must have shape ({n}, 2) or (2,), got {xy.shape}")
+        if isinstance(provenance, Provenance | str | int | np.integer):
+            prov = np.full(n, Provenance.parse(provenance), np.uint8)
+        else:
+            prov = np.array([Provenance.parse(v) for v in np.asarray(provenance).ravel()],
+                            np.uint8)
+            if prov.shape != (n,):
+                raise InputError(f"provenance must be one value or {n} values, got {prov.shape}")
+        rev = np.full(n, Review.UNREVIEWED if review is None else Review.parse(review), np.uint8)
+        absent = ~np.isfinite(xy).all(1)
+        if np.any(~absent & (prov == Provenance.NONE)):
+            raise InputError("an observation with a position cannot have provenance 'none'")
+        xy = np.where(absent[:, None], np.nan, xy)
+        prov = np.where(absent, np.uint8(Provenance.NONE), prov).astype(np.uint8)
+        rev = np.where(absent, np.uint8(Review.UNREVIEWED), rev).astype(np.uint8)
+        # last occurrence wins
+        lin = np.ravel_multi_index((c, f, p), self._obs.shape) if n else np.zeros(0, np.intp)
+        _, first_rev = np.unique(lin[::-1], return_index=True)
+        sel = np.sort(n - 1 - first_rev)
+        return self._push_patch(label, "set", c[sel], f[sel], p[sel], xy[sel], prov[sel], rev[sel])
+
+    def _index_arrays(self, points, cameras, frames) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        pts = np.asarray(points, dtype=object if _has_str(points) else None)
+        cams = np.asarray(cameras, dtype=object if _has_str(cameras) else None)
+        frs = np.asarray(frames)
+        pts, cams, frs = np.broadcast_arrays(pts, cams, frs)
+        pts, cams, frs = pts.ravel(), cams.ravel(), frs.ravel()
+        with self.lock:
+            if pts.dtype == object:
+                p = np.array([self._points.index(v) for v in pts], np.intp)
+            else:
+                p = self._check_int_array(pts, self.n_points, "point")
+            if cams.dtype == object:
+                c = np.array([self._camera(v) for v in cams], np.intp)
+            else:
+                c = self._check_int_array(cams, self.n_cameras, "camera")
+            f = self._check_int_array(frs, self.n_frames, "frame", negative=False)
+        return p, c, f
+
+    @staticmethod
+    def _check_int_array(a: np.ndarray, n: int, what: str, negative: bool = True) -> np.ndarray:
+        if a.size == 0:
+            return np.zeros(0, np.intp)
+        if a.dtype.kind not in "iu":
+            if a.dtype.kind == "f" and np.all(np.isfinite(a)) and np.all(a == np.round(a)):
+                a = a.astype(np.int64)
+            else:
+                raise InputError(f"{what} indices must be whole numbers, got dtype {a.dtype}")
+        lo = -n if negative else 0
+        bad = (a < lo) | (a >= n)
+        if bad.any():
+            raise InputError(f"{what} index {int(a[bad][0])} is out of range for {n} {what}s")
+        return (a % n).astype(np.intp) if negative else a.astype(np.intp)
+
+    def _push_patch(self, label, kind, cameras, frames, points, xy, provenance, review,
+                    merge_key=None) -> int:
+        with self.lock:
+            c = np.asarray(cameras, np.intp)
+            f = np.asarray(frames, np.intp)
+            p = np.asarray(points, np.intp)
+            after = Patch(c, f, p, np.asarray(xy, float).reshape(-1, 2).copy(),
+                          np.asarray(provenance, np.uint8).copy(),
+                          np.asarray(review, np.uint8).copy())
+            before = self._obs.get(c, f, p)
+            same = (((before.xy == after.xy) | (np.isnan(before.xy) & np.isnan(after.xy))).all(1)
+                    & (before.provenance == after.provenance) & (before.review == after.review))
+            if same.all():
+                return 0
+            if not same.any():
+                changed = slice(None)
+            else:
+                changed = ~same
+            before = Patch(before.cameras[changed], before.frames[changed], before.points[changed],
+                           before.xy[changed], before.provenance[changed], before.review[changed])
+            after = Patch(c[changed], f[changed], p[changed], after.xy[changed],
+                          after.provenance[changed], after.review[changed])
+            self._undo.push(_PatchCommand(label, kind, before, after, merge_key),
+                            mergeable=merge_key is not None)
+            n = len(after)
+        self._flush()
+        return n
+
+    def _apply_patch(self, patch: Patch, kind: str) -> None:
+        with self.lock:
+            self._obs.apply(patch)
+            if len(patch):
+                self._touch_frames(np.unique(patch.frames))
+            self._revision += 1
+            self._queue(self.changed, kind, patch.cameras.copy(), patch.frames.copy(),
+                        patch.points.copy())
+
+    def _touch_frames(self, frames: np.ndarray) -> None:
+        if len(frames):
+            self._frame_version[frames] += 1
+            self._cache.invalidate(frames)
+
+    # ================================================================= undo
+    @contextmanager
+    def batch(self, label: str) -> Iterator[None]:
+        """Group the edits made inside into one undo step (nests).
+
+        Events are held back until the outermost batch ends. If the block
+        raises, its edits are rolled back and the exception propagates.
+        """
+        state = self._thread_state()
+        state.depth += 1
+        try:
+            with self._undo.macro(label):
+                yield
+        finally:
+            state.depth -= 1
+            self._flush()
+
+    def undo(self) -> str | None:
+        """Undo the newest edit; returns its label (None if there was nothing to undo)."""
+        with self.lock:
+            cmd = self._undo.undo()
+        self._flush()
+        return None if cmd is None else cmd.label
+
+    def redo(self) -> str | None:
+        """Redo the oldest undone edit; returns its label (None if nothing to redo)."""
+        with self.lock:
+            cmd = self._undo.redo()
+        self._flush()
+        return None if cmd is None else cmd.label
+
+    @property
+    def can_undo(self) -> bool:
+        return self._undo.can_undo
+
+    @property
+    def can_redo(self) -> bool:
+        return self._undo.can_redo
+
+    @property
+    def undo_label(self) -> str | None:
+        """Label of the edit `undo` would undo (for an "Undo ..." menu entry)."""
+        return self._undo.undo_label
+
+    @property
+    def redo_label(self) -> str | None:
+        return self._undo.redo_label
+
+    def clear_history(self) -> None:
+        """Forget the undo history (the data stay)."""
+        with self.lock:
+            self._undo.clear()
+            self._queue(self.history_changed)
+        self._flush()
+
+    # ================================================================ dirty
+    @property
+    def revision(self) -> int:
+        """Increases with every change of anything a project file stores."""
+        return self._revision
+
+    @property
+    def dirty(self) -> bool:
+        """True if something changed since the last save (`mark_saved`)."""
+        return self._revision > self._saved_revision
+
+    def mark_saved(self, revision: int, path: str | os.PathLike | None = None) -> None:
+        """Record that the state at ``revision`` is on disk (called by the project writer).
+
+        Thread-safe; emits nothing (it may run on the autosave thread).
+        """
+        with self.lock:
+            self._saved_revision = max(self._saved_revision, int(revision))
+            if path is not None:
+                self.path = os.path.abspath(os.fspath(path))
+
+    # ================================================================= meta
+    @property
+    def fps(self) -> float | None:
+        """Recording frame rate, frames/s (None if unknown)."""
+        return self._fps
+
+    @fps.setter
+    def fps(self, value: float | None) -> None:
+        v = self._check_fps(value)
+        self._set_meta("fps", lambda: setattr(self, "_fps", v))
+
+    @property
+    def frame_offsets(self) -> np.ndarray:
+        """Copy of the per-camera frame offsets (n_cameras,), int: video frame = frame + offset."""
+        return self._offsets.copy()
+
+    @frame_offsets.setter
+    def frame_offsets(self, value: Sequence[int]) -> None:
+        v = self._check_offsets(value, self.n_cameras)
+        self._set_meta("frame_offsets", lambda: setattr(self, "_offsets", v))
+
+    def set_frame_offset(self, camera: CameraKey, offset: int) -> None:
+        """Set one camera's frame offset (existing observations stay on their frames)."""
+        c = self._camera(camera)
+        v = self._offsets.copy()
+        v[c] = self._check_offsets([offset], 1)[0]
+        self.frame_offsets = v
+
+    def video_frame(self, camera: CameraKey, frame: int) -> int:
+        """The video frame camera ``camera`` shows at synchronized frame ``frame``."""
+        return int(self._frame(frame) + self._offsets[self._camera(camera)])
+
+    @property
+    def sources(self) -> tuple[str | None, ...]:
+        """Absolute path of each camera's video / image sequence (None if not set)."""
+        return tuple(self._sources)
+
+    @sources.setter
+    def sources(self, value: Sequence[str | os.PathLike | None]) -> None:
+        v = self._check_sources(value, self.n_cameras)
+        self._set_meta("sources", lambda: setattr(self, "_sources", v))
+
+    def set_source(self, camera: CameraKey, path: str | os.PathLike | None) -> None:
+        """Set (or relocate) one camera's source; clears it from `missing_sources` if found."""
+        c = self._camera(camera)
+        v = list(self._sources)
+        v[c] = None if path is None or str(path) == "" else os.path.abspath(os.fspath(path))
+        self.missing_sources = [(i, p) for i, p in self.missing_sources
+                                if i != c or (v[c] is not None and not os.path.exists(v[c]))]
+        self.sources = v
+
+    @property
+    def calibration(self) -> CameraRig | None:
+        """The calibrated rig used for 3D (None if not calibrated yet)."""
+        return self._rig
+
+    @calibration.setter
+    def calibration(self, rig: CameraRig | None) -> None:
+        if rig is not None and rig.n_cameras != self.n_cameras:
+            raise InputError(
+                f"the calibration has {rig.n_cameras} cameras, the session {self.n_cameras}")
+
+        def apply():
+            self._rig = rig
+            self._structure_version += 1
+            self._cache.invalidate(slice(None))
+        self._set_meta("calibration", apply)
+
+    @property
+    def view_state(self) -> dict:
+        """A copy of the GUI's free-form view state (JSON-compatible dict)."""
+        with self.lock:
+            return copy.deepcopy(self._view_state)
+
+    @view_state.setter
+    def view_state(self, value: dict) -> None:
+        v = _check_json(value)
+        self._set_meta("view_state", lambda: setattr(self, "_view_state", v))
+
+    def update_view_state(self, **items: Any) -> None:
+        """Merge ``items`` into the view state (e.g. ``current_frame=12, zoom=2.0``)."""
+        with self.lock:
+            v = copy.deepcopy(self._view_state)
+            v.update(items)
+        self.view_state = v
+
+    @property
+    def rpe_threshold_px(self) -> float:
+        """RPE above which an unaccepted observation is flagged, px (default 4.0)."""
+        return self._rpe_threshold
+
+    @rpe_threshold_px.setter
+    def rpe_threshold_px(self, value: float) -> None:
+        v = float(value)
+        if not np.isfinite(v) or v < 0:
+            raise InputError(f"the RPE threshold must be a non-negative number of px, got {value}")
+        self._set_meta("rpe_threshold_px", lambda: setattr(self, "_rpe_threshold", v))
+
+    @property
+    def sigma_px(self) -> float | None:
+        """Image noise (px, per axis) for the 3D error estimate; None: each point's residuals."""
+        return self._sigma
+
+    @sigma_px.setter
+    def sigma_px(self, value: float | None) -> None:
+        if value is not None:
+            value = float(value)
+            if not np.isfinite(value) or value <= 0:
+                raise InputError(f"sigma must be a positive number of pixels, got {value}")
+
+        def apply():
+            self._sigma = value
+            self._structure_version += 1
+            self._cache.invalidate(slice(None))
+        self._set_meta("sigma_px", apply)
+
+    def _set_meta(self, key: str, apply) -> None:
+        with self.lock:
+            apply()
+            self._revision += 1
+            self._queue(self.meta_changed, key)
+        self._flush()
+
+    # ======================================================== reconstruction
+    def _require_rig(self) -> CameraRig:
+        if self._rig is None:
+            raise InputError("this session has no calibration: load or compute one before "
+                             "reconstructing 3D points")
+        return self._rig
+
+    def stale_frames(self) -> np.ndarray:
+        """Frames whose 3D results are out of date (int array)."""
+        with self.lock:
+            return np.flatnonzero(~self._cache.valid)
+
+    def reconstruct_frame(self, frame: int) -> FrameResult:
+        """The 3D reconstruction of one frame (from the cache if up to date)."""
+        f = self._frame(frame)
+        self._require_rig()
+        with self.lock:
+            fresh = self._cache.valid[f]
+        if not fresh:
+            self._reconstruct_frames(np.array([f]))
+            self._flush()
+        with self.lock:
+            c = self._cache
+            return FrameResult(f, c.X[f].copy(), c.error_mm[f].copy(), c.rpe[:, f].copy(),
+                               c.n_views[f].copy())
+
+    def reconstruct_all(self, *, progress: ProgressCallback | None = None,
+                        cancel: CancelCallback | None = None) -> Results:
+        """Reconstruct every out-of-date frame; returns all results.
+
+        Safe to run on a worker thread while the user keeps editing: frames
+        edited during the computation stay out of date. On cancel
+        (`wingdigitizer.errors.Cancelled`) the frames done so far are kept.
+        """
+        self._require_rig()
+        stale = self.stale_frames()
+        chunk = max(1, _CHUNK_OBSERVATIONS // max(1, self.n_points))
+        done = 0
+        report_progress(progress, 0.0, "reconstructing")
+        try:
+            for start in range(0, len(stale), chunk):
+                check_cancel(cancel)
+                frames = stale[start:start + chunk]
+                done += len(frames)
+                self._reconstruct_frames(frames)
+                report_progress(progress, done / len(stale),
+                                f"reconstructed {done} of {len(stale)} frames")
+        finally:
+            self._flush()
+        report_progress(progress, 1.0, "done")
+        return self.results()
+
+    def _reconstruct_frames(self, frames: np.ndarray) -> None:
+        with self.lock:
+            rig = self._rig
+            if rig is None:
+                return
+            uv = self._obs.xy[:, frames].copy()
+            versions = self._frame_version[frames].copy()
+            structure = self._structure_version
+            sigma = self._sigma
+        nc, nf, npts, _ = uv.shape
+        if npts:
+            rec = rig.reconstruct(uv.reshape(nc, nf * npts, 2), sigma=sigma)
+            X = rec.X.reshape(nf, npts, 3)
+            err = rec.error_mm.reshape(nf, npts)
+            rpe = rec.rpe.reshape(nc, nf, npts)
+            nv = rec.n_views.reshape(nf, npts)
+        with self.lock:
+            if structure != self._structure_version or rig is not self._rig:
+                return  # points or calibration changed meanwhile: results are void
+            ok = self._frame_version[frames] == versions
+            fr = frames[ok]
+            if npts:
+                c = self._cache
+                c.X[fr] = X[ok]
+                c.error_mm[fr] = err[ok]
+                c.rpe[:, fr] = rpe[:, ok]
+                c.n_views[fr] = nv[ok]
+            self._cache.valid[fr] = True
+            if len(fr):
+                self._queue(self.reconstructed, fr.copy())
+
+    def results(self) -> Results:
+        """Copies of the cached 3D results (no computation; see `Results.up_to_date`)."""
+        with self.lock:
+            return self._cache.results()
+
+    # =============================================================== flags
+    def outliers(self, threshold: float | None = None, *, compute: bool = True) -> list[Outlier]:
+        """The RPE outlier queue, worst first: ``[Outlier(frame, point, camera, rpe), ...]``.
+
+        Parameters
+        ----------
+        threshold : float, optional
+            px; default `rpe_threshold_px` (4.0, paper section 3.2.2).
+        compute : bool
+            Reconstruct out-of-date frames first (needs a calibration). If
+            False, only up-to-date frames are considered.
+        """
+        thr = self._rpe_threshold if threshold is None else float(threshold)
+        if compute and self._rig is not None:
+            self.reconstruct_all()
+        with self.lock:
+            return outlier_queue(self._cache.rpe, self._obs.review, thr, self._cache.valid)
+
+    # ============================================================ snapshot
+    def snapshot(self) -> SessionSnapshot:
+        """A detached copy of the whole state, taken under the lock (for saving)."""
+        with self.lock:
+            return SessionSnapshot(
+                revision=self._revision,
+                created=self.created,
+                camera_names=self._camera_names,
+                n_frames=self.n_frames,
+                fps=self._fps,
+                frame_offsets=self._offsets.copy(),
+                sources=tuple(self._sources),
+                calibration=self._rig,
+                view_state_json=json.dumps(self._view_state),
+                rpe_threshold_px=self._rpe_threshold,
+                sigma_px=self._sigma,
+                point_names=self._points.names,
+                point_groups=self._points.groups,
+                xy=self._obs.xy.copy(),
+                provenance=self._obs.provenance.copy(),
+                review=self._obs.review.copy(),
+                results=self._cache.results(),
+            )
+
+    @classmethod
+    def from_snapshot(cls, snap: SessionSnapshot) -> Session:
+        """Rebuild a session (with an empty undo history, not dirty) from a snapshot."""
+        nc = len(snap.camera_names)
+        s = cls(nc, snap.n_frames, camera_names=snap.camera_names, calibration=snap.calibration,
+                fps=snap.fps, frame_offsets=snap.frame_offsets)
+        s._sources = list(snap.sources)
+        names, groups = tuple(snap.point_names), tuple(snap.point_groups)
+        if len(names) != len(groups):
+            raise InputError(f"{len(names)} point names but {len(groups)} groups")
+        s._points = PointList(PointDef(n, g) for n, g in zip(names, groups, strict=True))
+        store = ObservationStore.from_arrays(snap.xy, snap.provenance, snap.review)
+        if store.shape != (nc, snap.n_frames, len(names)):
+            raise InputError(f"observations have shape {store.shape}, expected "
+                             f"{(nc, snap.n_frames, len(names))}")
+        s._obs = store
+        s._cache = _ResultCache(nc, snap.n_frames, len(names))
+        r = snap.results
+        if r is not None and snap.calibration is not None:
+            valid = np.asarray(r.up_to_date, bool)
+            shapes_ok = (r.X.shape == s._cache.X.shape and r.rpe.shape == s._cache.rpe.shape
+                         and r.error_mm.shape == s._cache.error_mm.shape
+                         and valid.shape == (snap.n_frames,))
+            if shapes_ok:
+                s._cache.X[valid] = r.X[valid]
+                s._cache.error_mm[valid] = r.error_mm[valid]
+                s._cache.rpe[:, valid] = r.rpe[:, valid]
+                s._cache.n_views[valid] = r.n_views[valid]
+                s._cache.valid[:] = valid
+        s._view_state = _check_json(json.loads(snap.view_state_json or "{}"))
+        s._rpe_threshold = float(snap.rpe_threshold_px)
+        s._sigma = None if snap.sigma_px is None else float(snap.sigma_px)
+        s.created = snap.created
+        s._thread_state().pending.clear()
+        s._revision = s._saved_revision = 0
+        return s
+
+    # ================================================================ events
+    def _thread_state(self):
+        st = self._local
+        if not hasattr(st, "pending"):
+            st.pending = []  # events queued by this thread, emitted by this thread
+            st.depth = 0  # open batches on this thread
+        return st
+
+    def _queue(self, signal: Signal, *args) -> None:
+        self._thread_state().pending.append((signal, args))
+
+    def _flush(self) -> None:
+        """Emit this thread's queued events (outside the lock, not while its batch is open)."""
+        st = self._thread_state()
+        if st.depth or not st.pending:
+            return
+        pending, st.pending = st.pending, []
+        if any(sig is self.changed or sig is self.points_changed for sig, _ in pending) and not any(
+                sig is self.history_changed for sig, _ in pending):
+            pending.append((self.history_changed, ()))
+        for signal, args in pending:
+            signal.emit(*args)
+
+
+def _has_str(a) -> bool:
+    if isinstance(a, str):
+        return True
+    if isinstance(a, np.ndarray):
+        return a.dtype.kind in "OUS"
+    if isinstance(a, list | tuple):
+        return any(isinstance(v, str) for v in a)
+    return False
+
+
+def _check_json(value: Any) -> dict:
+    if not isinstance(value, dict):
+        raise InputError(f"the view state must be a dict, got {type(value).__name__}")
+    try:
+        return json.loads(json.dumps(value, allow_nan=True))
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"the view state must be JSON-compatible: {exc}") from None
+
