@@ -76,6 +76,7 @@ class CameraRig:
             raise InputError(f"camera names must be unique, got {names}")
         self._cameras = cams
         self.report = report
+        self._bounds_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ access
     @property
@@ -347,7 +348,10 @@ class CameraRig:
         d = ci.rays(uv_i)
         a = cj.R @ (ci.perspective_centre - cj.perspective_centre)  # ray origin, cam-j frame
         b = cj.R @ d  # ray direction, cam-j frame
-        lo, hi = self._normalized_bounds(cj)
+        jj = self.index(j)
+        if jj not in self._bounds_cache:  # depends on the camera only; cameras are immutable
+            self._bounds_cache[jj] = self._normalized_bounds(cj)
+        lo, hi = self._bounds_cache[jj]
         # Points on the ray: q(t) = (a + t b)_xy / (a + t b)_z for t > 0 and depth > 0.
         # Sample in the normalized plane between the image-bounds crossings.
         l_h = np.cross(a, b)  # homogeneous line in cam j's normalized plane

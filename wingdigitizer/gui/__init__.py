@@ -1,1 +1,29 @@
-"""wingdigitizer.gui"""
+"""The Qt desktop GUI: a thin view over the headless model.
+
+This is the only subpackage that imports PySide6 or pyqtgraph, and it does so
+lazily: importing `wingdigitizer.gui` or `wingdigitizer.gui.cli` does not load
+Qt, so the command-line tool starts fast and works on machines without a
+display. Everything the GUI does to the data goes through the same model
+methods a script would call (`wingdigitizer.digitize.Session`,
+`wingdigitizer.io.project`, `wingdigitizer.media`).
+
+Modules
+-------
+app             `run_gui`: QApplication set-up, the demo, ``--screenshot``
+cli             `add_parsers`: the ``gui`` and ``demo`` subcommands (no Qt import)
+main_window     `MainWindow`: docks, menus, toolbar, status bar; views -> model calls
+camera_view     `CameraView`: one camera's image, zoom/pan, overlays, mouse digitizing
+overlays        light screen-space items: markers, labels, guides, the draggable ring
+coords          the one place that knows pyqtgraph's pixel convention
+navigation      `Navigation`: current frame, point, camera (GUI state, not data)
+bridge          `ModelBridge`: model signals -> Qt signals on the GUI thread
+frames          `open_frames`: sources -> `FrameCache` + offsets, problems (no Qt)
+new_project     the New-project dialog and the checks it makes
+points_panel    points table and point x frame coverage map
+outliers_panel  the RPE outlier queue
+info_panel      the selected point in 3D, and the 3D view (or its fallback)
+display_panel   black/white levels, gamma and histogram of the active view
+jobs            long jobs on a worker thread, with progress and cancel
+messages        message boxes and file dialogs behind a hook tests intercept
+style           dark palette (no style sheets: they slow painting down)
+"""

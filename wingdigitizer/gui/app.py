@@ -1,0 +1,183 @@
+"""`run_gui`: start the application, open a project or the demo, or render a screenshot.
+
+``wingdigitizer gui [PROJECT] [--screenshot PNG]`` and ``wingdigitizer demo
+[--screenshot PNG]`` call `run_gui`. With ``screenshot`` the window is laid
+out, drawn once into the PNG and the function returns without entering the
+event loop for user input; this works on the ``offscreen`` Qt platform (no
+display, no OpenGL), so documentation and CI can show the real window.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from wingdigitizer.errors import Cancelled, InputError
+from wingdigitizer.gui import style
+
+_CONFIGURED = False
+
+
+def configure_pyqtgraph() -> None:
+    """pyqtgraph options, set once: row-major images (OpenCV arrays display as they are)."""
+    global _CONFIGURED
+    if _CONFIGURED:
+        return
+    import pyqtgraph as pg
+
+    pg.setConfigOptions(
+        imageAxisOrder="row-major", antialias=False, foreground="#c8ced6", background="#15181d"
+    )
+    _CONFIGURED = True
+
+
+def make_app(argv: list[str] | None = None) -> QtWidgets.QApplication:
+    """The QApplication (created once), styled."""
+    app = QtWidgets.QApplication.instance()
+    if app is None:
+        app = QtWidgets.QApplication(argv if argv is not None else [sys.argv[0]])
+        app.setApplicationName("wingdigitizer")
+        app.setOrganizationName("wingdigitizer")
+        style.apply(app)
+    configure_pyqtgraph()
+    return app
+
+
+def demo_project_path(
+    demo_dir: str | os.PathLike | None = None,
+    *,
+    progress=None,
+    cancel=None,
+    n_frames: int | None = None,
+) -> Path:
+    """Build the demo once (cached) and return its project file."""
+    from wingdigitizer.synthetic.demo import build_demo
+
+    paths = build_demo(demo_dir, n_frames=n_frames, progress=progress, cancel=cancel)
+    if paths.project is None or not Path(paths.project).is_file():
+        raise InputError("the demo was built without a project file", path=paths.root)
+    return Path(paths.project)
+
+
+def build_demo_with_progress(
+    parent: QtWidgets.QWidget | None, demo_dir=None, n_frames: int | None = None
+) -> Path | None:
+    """Build the demo on a worker thread behind a progress dialog with Cancel."""
+    from wingdigitizer.gui import messages
+    from wingdigitizer.gui.jobs import Job
+
+    dlg = QtWidgets.QProgressDialog(
+        "Preparing the demo data (first time only)…", "Cancel", 0, 1000, parent
+    )
+    dlg.setWindowTitle("wingdigitizer demo")
+    dlg.setMinimumDuration(300)
+    dlg.setAutoClose(False)
+    dlg.setAutoReset(False)
+    job = Job("Building the demo", demo_project_path, demo_dir, n_frames=n_frames)
+    loop = QtCore.QEventLoop()
+    job.progress.connect(lambda f, m: (dlg.setValue(int(1000 * f)), dlg.setLabelText(m)))
+    job.done.connect(loop.quit)
+    dlg.canceled.connect(job.cancel)
+    job.start()
+    if not job.is_finished:
+        loop.exec()
+    dlg.close()
+    dlg.deleteLater()
+    if job.was_cancelled:
+        return None
+    if job.error is not None:
+        messages.error(parent, "Cannot build the demo", str(job.error))
+        return None
+    return job.result
+
+
+def render_screenshot(
+    window: QtWidgets.QWidget, path: str | os.PathLike, settle_s: float = 0.3
+) -> Path:
+    """Lay out and draw ``window`` into a PNG file (works offscreen)."""
+    app = QtWidgets.QApplication.instance()
+    end = time.monotonic() + settle_s
+    while time.monotonic() < end:  # let timers (deferred refreshes, read-ahead) run
+        app.processEvents(QtCore.QEventLoop.ProcessEventsFlag.AllEvents, 50)
+        time.sleep(0.01)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not window.grab().save(str(path)):
+        raise InputError("could not write the screenshot", path=path)
+    return path
+
+
+def run_gui(
+    project_path: str | os.PathLike | None = None,
+    *,
+    demo: bool = False,
+    screenshot: str | os.PathLike | None = None,
+    demo_dir: str | os.PathLike | None = None,
+) -> int:
+    """Run the GUI; returns the process exit code.
+
+    Parameters
+    ----------
+    project_path : path-like, optional
+        A ``.wdproj`` to open.
+    demo : bool
+        Build the demo once into its cache (`wingdigitizer.synthetic.demo.default_demo_dir`
+        or ``demo_dir``) and open its project.
+    screenshot : path-like, optional
+        Render the loaded window to this PNG and exit (no interaction).
+    demo_dir : path-like, optional
+        Where the demo data is built and cached.
+    """
+    from wingdigitizer.gui import messages
+    from wingdigitizer.gui.main_window import MainWindow
+
+    app = make_app()
+    settings = QtCore.QSettings("wingdigitizer", "wingdigitizer")
+    cache_mb = int(settings.value("cache_mb", 1024))
+    win = MainWindow(cache_bytes=cache_mb << 20, autosave_interval_s=None if screenshot else 3.0)
+    win.big_step = int(settings.value("big_step", 10))
+    if screenshot:
+        # Nothing may wait for a click: record messages instead, print them.
+        log_ctx = messages.intercept(answers={"question": False})
+        log = log_ctx.__enter__()
+    else:
+        log_ctx = log = None
+    code = 0
+    try:
+        win.show()
+        if demo:
+            if screenshot:
+                try:
+                    project_path = demo_project_path(demo_dir)
+                except (InputError, Cancelled, OSError) as exc:
+                    print(f"error: cannot build the demo: {exc}", file=sys.stderr)
+                    return 2
+            else:
+                project_path = build_demo_with_progress(win, demo_dir)
+        if project_path is not None and not win.open_project(project_path):
+            code = 2
+        if screenshot:
+            out = render_screenshot(win, screenshot)
+            for req in log or []:
+                print(f"{req.level}: {req.title}: {req.text}", file=sys.stderr)
+            print(f"wrote {out}")
+            win.close()
+            return code
+        return int(app.exec())
+    finally:
+        if log_ctx is not None:
+            log_ctx.__exit__(None, None, None)
+        if screenshot:
+            win.close()
+            win.deleteLater()
+            app.processEvents()
+
+
+def _set_window_icon(app: QtWidgets.QApplication) -> None:  # pragma: no cover - cosmetic
+    pix = QtGui.QPixmap(32, 32)
+    pix.fill(QtGui.QColor("#0b5f73"))
+    app.setWindowIcon(QtGui.QIcon(pix))

@@ -1,0 +1,543 @@
+"""One camera's view: the frame, zoom/pan, display levels, overlays and mouse digitizing.
+
+`CameraView` draws what it is told and reports what the user did; it never
+touches the model. Its coordinates are our pixel coordinates (see
+`wingdigitizer.gui.coords`): a mouse position mapped into the view box *is* a
+model pixel, and overlays are drawn with model pixels as they are.
+
+Mouse (DLTdv8 habits)
+---------------------
+- left click: ``placeRequested(camera, x, y)`` (the window places the selected point);
+- drag the selected point's marker: ``dragMoved`` while moving (live epipolar
+  curves), ``dragFinished`` on release (the window writes the model once);
+- left drag elsewhere: pan; wheel: zoom about the cursor; right drag: zoom;
+- right click: ``deleteRequested(camera)``; middle click: fit the image.
+
+Overlays: every digitized point of the current frame (``+``, coloured by
+group, with its name), the selected point's marker, epipolar curves from the
+other cameras, the reprojection of the triangulated point (a dashed circle,
+with the residual drawn from the click), and red squares on RPE outliers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from wingdigitizer.gui.coords import IMAGE_ITEM_OFFSET
+from wingdigitizer.gui.overlays import DragMarker, LabelsItem, SegmentItem, SymbolsItem
+from wingdigitizer.gui.style import muted, set_text_color
+
+# Colours: one per camera (epipolar curves take the colour of the camera they come
+# from), chosen to stay distinct on grey images and for red-green colour blindness.
+CAMERA_COLORS = ("#4fc3f7", "#ffb74d", "#ba68c8", "#81c784", "#f06292", "#fff176", "#90a4ae")
+GROUP_COLORS = ("#ffee58", "#4dd0e1", "#ff8a65", "#aed581", "#ce93d8", "#f48fb1", "#e0e0e0")
+SELECTED_COLOR = "#00e5ff"
+GUIDE_COLOR = "#ffffff"
+FLAG_COLOR = "#ff1744"
+
+
+class DisplayLevels:
+    """Black and white points (raw counts) and gamma of one view; a plain value object."""
+
+    __slots__ = ("black", "white", "gamma")
+
+    def __init__(self, black: float, white: float, gamma: float = 1.0) -> None:
+        if not white > black:
+            white = black + 1.0
+        self.black, self.white, self.gamma = float(black), float(white), float(gamma)
+
+    def as_dict(self) -> dict:
+        return {"black": self.black, "white": self.white, "gamma": self.gamma}
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, DisplayLevels) and self.as_dict() == other.as_dict()
+
+    def __repr__(self) -> str:
+        return f"DisplayLevels({self.black:g}, {self.white:g}, gamma={self.gamma:g})"
+
+
+def gamma_lut(gamma: float) -> np.ndarray | None:
+    """256-entry uint8 lookup table for display gamma (None for gamma = 1)."""
+    if abs(gamma - 1.0) < 1e-6:
+        return None
+    x = np.linspace(0.0, 1.0, 256)
+    return np.round(255.0 * x ** (1.0 / gamma)).astype(np.uint8)
+
+
+class _ImageViewBox(pg.ViewBox):
+    """A ViewBox that turns clicks into digitizing intents instead of menus."""
+
+    def __init__(self, owner: CameraView) -> None:
+        super().__init__(lockAspect=True, invertY=True, enableMenu=False, defaultPadding=0.0)
+        self._owner = owner
+
+    def mouseClickEvent(self, ev) -> None:  # noqa: N802 - Qt naming
+        p = self.mapSceneToView(ev.scenePos())
+        b = ev.button()
+        if b == QtCore.Qt.MouseButton.LeftButton:
+            ev.accept()
+            self._owner._left_click(p.x(), p.y())
+        elif b == QtCore.Qt.MouseButton.RightButton:
+            ev.accept()
+            self._owner._right_click(p.x(), p.y())
+        elif b == QtCore.Qt.MouseButton.MiddleButton:
+            ev.accept()
+            self._owner.fit()
+        else:
+            super().mouseClickEvent(ev)
+
+    def keyPressEvent(self, ev) -> None:  # noqa: N802 - the window owns the keyboard
+        ev.ignore()
+
+
+class _GraphicsView(pg.GraphicsView):
+    def __init__(self, owner: CameraView) -> None:
+        super().__init__(background="#111318")
+        self._owner = owner
+        self.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
+
+    def mousePressEvent(self, ev) -> None:  # noqa: N802
+        self._owner.activated.emit(self._owner.index)
+        super().mousePressEvent(ev)
+        ev.accept()  # also when no item took it: a press is always the start of a click/drag
+
+    def mouseReleaseEvent(self, ev) -> None:  # noqa: N802
+        super().mouseReleaseEvent(ev)
+        ev.accept()
+
+    def leaveEvent(self, ev) -> None:  # noqa: N802
+        self._owner.cursorMoved.emit(self._owner.index, math.nan, math.nan)
+        super().leaveEvent(ev)
+
+
+class CameraView(QtWidgets.QFrame):
+    """One camera: header line, image, overlays.
+
+    Parameters
+    ----------
+    index : int
+        Camera index (carried by every signal).
+    name : str
+    width, height : int
+        Image size, px.
+
+    Signals
+    -------
+    placeRequested(camera, x, y), deleteRequested(camera), dragMoved(camera, x, y),
+    dragFinished(camera, x, y), cursorMoved(camera, x, y) (NaN outside),
+    activated(camera), rangeChanged(camera)
+    """
+
+    placeRequested = QtCore.Signal(int, float, float)
+    deleteRequested = QtCore.Signal(int)
+    dragMoved = QtCore.Signal(int, float, float)
+    dragFinished = QtCore.Signal(int, float, float)
+    cursorMoved = QtCore.Signal(int, float, float)
+    activated = QtCore.Signal(int)
+    rangeChanged = QtCore.Signal(int)
+
+    def __init__(
+        self,
+        index: int,
+        name: str,
+        width: int,
+        height: int,
+        parent: QtWidgets.QWidget | None = None,
+    ) -> None:
+        super().__init__(parent)
+        self.index, self.name = int(index), str(name)
+        self.image_width, self.image_height = int(width), int(height)
+        self.color = CAMERA_COLORS[self.index % len(CAMERA_COLORS)]
+        self.setObjectName(f"cameraView{self.index}")
+        self.setFrameShape(QtWidgets.QFrame.Shape.NoFrame)
+        self._active = False
+        self._apply_style()
+
+        lay = QtWidgets.QVBoxLayout(self)
+        lay.setContentsMargins(2, 2, 2, 2)
+        lay.setSpacing(1)
+        head = QtWidgets.QHBoxLayout()
+        head.setContentsMargins(4, 0, 4, 0)
+        self.title = QtWidgets.QLabel()
+        self.title.setTextFormat(QtCore.Qt.TextFormat.RichText)
+        self.frame_text = QtWidgets.QLabel()  # plain text: cheap to change every frame
+        self.frame_text.setTextFormat(QtCore.Qt.TextFormat.PlainText)
+        set_text_color(self.frame_text, "#c8ced6")
+        self.info = QtWidgets.QLabel()
+        self.info.setAlignment(
+            QtCore.Qt.AlignmentFlag.AlignRight | QtCore.Qt.AlignmentFlag.AlignVCenter
+        )
+        muted(self.info)
+        head.addWidget(self.title)
+        head.addSpacing(8)
+        head.addWidget(self.frame_text, 1)
+        head.addWidget(self.info)
+        lay.addLayout(head)
+
+        self.graphics = _GraphicsView(self)
+        self.vb = _ImageViewBox(self)
+        self.graphics.setCentralItem(self.vb)
+        self.graphics.setCursor(QtCore.Qt.CursorShape.CrossCursor)
+        lay.addWidget(self.graphics, 1)
+
+        # placed by `_show_array` with setRect at IMAGE_ITEM_OFFSET (see gui.coords)
+        self.image_item = pg.ImageItem(axisOrder="row-major")
+        self.image_item.setZValue(-100)
+        self.vb.addItem(self.image_item)
+        self._placeholder = pg.TextItem("", color="#ffb74d", anchor=(0.5, 0.0))
+        self._placeholder.setZValue(30)
+        self.vb.addItem(self._placeholder)
+        # the image's outline, shown when there is no image (missing source, no frame)
+        self._outline = QtWidgets.QGraphicsRectItem(
+            QtCore.QRectF(-0.5, -0.5, self.image_width, self.image_height)
+        )
+        pen = QtGui.QPen(QtGui.QColor("#3b414c"), 1, QtCore.Qt.PenStyle.DashLine)
+        pen.setCosmetic(True)
+        self._outline.setPen(pen)
+        self._outline.setZValue(-90)
+        self._outline.hide()
+        self.vb.addItem(self._outline)
+        self._placeholder_text = ""
+        self._step = 1
+
+        self.levels = DisplayLevels(0, 255, 1.0)
+        self._lut: np.ndarray | None = None
+        self._frame: np.ndarray | None = None
+        self._frame_text = None
+        self._status = None
+
+        # overlays, back to front
+        self.flag_item = SymbolsItem("square", 24, pg.mkPen(FLAG_COLOR, width=2))
+        self._marker_items: dict[str, SymbolsItem] = {}  # one per colour
+        self.epipolar_items: list[pg.PlotCurveItem] = []
+        self.residual_item = SegmentItem(pg.mkPen(GUIDE_COLOR, width=1))
+        self.guide_item = SymbolsItem(
+            "circle", 22, pg.mkPen(GUIDE_COLOR, width=1.5, style=QtCore.Qt.PenStyle.DashLine)
+        )
+        self.labels_item = LabelsItem()
+        self.target = DragMarker(34, SELECTED_COLOR)
+        self.target.hide()
+        self.selected_label = LabelsItem(offset=(19.0, -12.0), bold=True)  # clear of the ring
+        for z, item in (
+            (0, self.flag_item),
+            (2, self.residual_item),
+            (4, self.guide_item),
+            (5, self.labels_item),
+            (20, self.target),
+            (21, self.selected_label),
+        ):
+            item.setZValue(z)
+            if item is not self.target:
+                item.setAcceptedMouseButtons(QtCore.Qt.MouseButton.NoButton)
+            self.vb.addItem(item)
+        self.target.sigPositionChanged.connect(self._target_moved)
+        self.target.sigPositionChangeFinished.connect(self._target_released)
+        self.show_labels = True
+        self._selected_name = ""
+
+        self._wanted_range: tuple[float, float, float, float] | None = None
+        self.graphics.scene().sigMouseMoved.connect(self._mouse_moved)
+        self.vb.sigRangeChanged.connect(lambda *_: self._range_changed())
+        self.vb.sigResized.connect(lambda *_: self._resized())
+        self.vb.sigRangeChangedManually.connect(self._manual_range)
+        self.set_title()
+        self.fit()
+
+    # ----------------------------------------------------------------- look
+    def _apply_style(self) -> None:
+        self.update()  # the border is painted in paintEvent (no style sheet: see gui.style)
+
+    def paintEvent(self, ev: QtGui.QPaintEvent) -> None:  # noqa: N802
+        p = QtGui.QPainter(self)
+        p.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing)
+        p.setPen(QtGui.QPen(QtGui.QColor(self.color if self._active else "#2a2f38"), 2))
+        p.setBrush(QtGui.QColor("#1a1d23"))
+        p.drawRoundedRect(QtCore.QRectF(self.rect()).adjusted(1, 1, -1, -1), 3, 3)
+        p.end()
+
+    def set_active(self, active: bool) -> None:
+        if active != self._active:
+            self._active = active
+            self._apply_style()
+
+    @property
+    def is_active(self) -> bool:
+        return self._active
+
+    def set_title(self, frame_text: str = "", status: str = "") -> None:
+        """Header: camera name (in its colour), frame text, a status word (e.g. 'missing')."""
+        if (frame_text, status) == (self._frame_text, self._status):
+            return
+        if status != self._status or not self.title.text():
+            warn = f"&nbsp;&nbsp;<span style='color:{FLAG_COLOR}'>{status}</span>" if status else ""
+            self.title.setText(f"<b style='color:{self.color}'>{self.name}</b>{warn}")
+        self._frame_text, self._status = frame_text, status
+        self.frame_text.setText(frame_text)
+
+    def _manual_range(self, *_) -> None:
+        self._wanted_range = None
+
+    def _range_changed(self) -> None:
+        self.info.setText(f"{self.zoom_percent():.0f}%")
+        if self._frame is not None and self._display_step() != self._step:
+            self._show_array()
+        self.rangeChanged.emit(self.index)
+
+    # ---------------------------------------------------------------- image
+    def set_image(self, frame: np.ndarray | None) -> None:
+        """Show ``frame`` ((h, w) or (h, w, 3) raw counts) with this view's levels; None: blank."""
+        self._frame = frame
+        if frame is None:
+            self.image_item.clear()
+            return
+        if self._placeholder_text:
+            self._placeholder_text = ""
+            self._placeholder.setText("")
+            self._outline.hide()
+        self._show_array()
+
+    def _display_step(self) -> int:
+        """Image pixels per drawn pixel: 1 when zoomed in, k >= 2 when k pixels share one
+        screen pixel (then only every k-th row and column is handed to Qt)."""
+        (x0, x1), _ = self.vb.viewRange()
+        w = self.vb.width()
+        if w <= 0 or x1 <= x0:
+            return 1
+        return max(1, int((x1 - x0) / w))
+
+    def _show_array(self) -> None:
+        # Zoomed out, Qt's unsmoothed drawImage shows one pixel of every k x k block anyway;
+        # striding the array first draws the same picture from k^2 fewer pixels. The item's
+        # rect keeps the image spanning [-0.5, W - 0.5], so the pixel convention is unchanged
+        # (a drawn block starts at its sampled pixel: < 1 screen pixel of shift).
+        frame = self._frame
+        k = self._display_step()
+        arr = frame if k == 1 else frame[::k, ::k]
+        self._step = k
+        self.image_item.setImage(
+            arr, autoLevels=False, levels=self._levels_tuple(), lut=self._lut_for(frame)
+        )
+        self.image_item.setRect(
+            QtCore.QRectF(
+                IMAGE_ITEM_OFFSET[0], IMAGE_ITEM_OFFSET[1], arr.shape[1] * k, arr.shape[0] * k
+            )
+        )
+
+    def show_placeholder(self, text: str) -> None:
+        """Centered grey message instead of an image ('source missing', 'reading…')."""
+        self._frame = None
+        self.image_item.clear()
+        if text != self._placeholder_text:
+            self._placeholder_text = text
+            self._placeholder.setText(text)
+        self._outline.show()
+        self._placeholder.setPos((self.image_width - 1) / 2, 0.04 * self.image_height)
+
+    @property
+    def frame(self) -> np.ndarray | None:
+        return self._frame
+
+    def _levels_tuple(self) -> tuple[float, float]:
+        return (self.levels.black, self.levels.white)
+
+    def _lut_for(self, frame: np.ndarray) -> np.ndarray | None:
+        return None if frame.ndim == 3 else self._lut
+
+    def set_levels(self, levels: DisplayLevels) -> None:
+        self.levels = DisplayLevels(levels.black, levels.white, levels.gamma)
+        self._lut = gamma_lut(self.levels.gamma)
+        if self._frame is not None:
+            self.image_item.setLevels(self._levels_tuple(), update=False)
+            self.image_item.setLookupTable(self._lut_for(self._frame), update=False)
+            self.image_item.updateImage()
+
+    # ----------------------------------------------------------- zoom, pan
+    # A range set by the program (fit, zoom to a point, a restored view state) is kept as
+    # the "wanted" range and re-applied when the view is resized, so that a fitted view
+    # stays fitted and a restored zoom survives the window's layout settling. Zooming or
+    # panning with the mouse replaces it.
+    def _set_range(self, x0: float, x1: float, y0: float, y1: float) -> None:
+        self._wanted_range = (x0, x1, y0, y1)
+        self.vb.setRange(xRange=(x0, x1), yRange=(y0, y1), padding=0.0)
+
+    def _resized(self) -> None:
+        if self._wanted_range is not None:
+            x0, x1, y0, y1 = self._wanted_range
+            self.vb.setRange(xRange=(x0, x1), yRange=(y0, y1), padding=0.0)
+
+    def fit(self) -> None:
+        """Show the whole image."""
+        self._set_range(-0.5, self.image_width - 0.5, -0.5, self.image_height - 0.5)
+
+    def view_range(self) -> list[list[float]]:
+        """[[x0, x1], [y0, y1]] shown, px (for the project's view state)."""
+        (x0, x1), (y0, y1) = self.vb.viewRange()
+        return [[float(x0), float(x1)], [float(y0), float(y1)]]
+
+    def set_view_range(self, rng: Sequence[Sequence[float]]) -> None:
+        (x0, x1), (y0, y1) = rng
+        self._set_range(float(x0), float(x1), float(y0), float(y1))
+
+    def center_on(self, x: float, y: float) -> None:
+        """Pan (keeping the zoom) so that pixel (x, y) is in the middle."""
+        (x0, x1), (y0, y1) = self.vb.viewRange()
+        hw, hh = (x1 - x0) / 2, (y1 - y0) / 2
+        self._set_range(x - hw, x + hw, y - hh, y + hh)
+
+    def zoom_to(self, x: float, y: float, half_width: float) -> None:
+        """Show pixel (x, y) in the middle with about ``half_width`` px either side."""
+        self._set_range(x - half_width, x + half_width, y - half_width, y + half_width)
+
+    def zoom_percent(self) -> float:
+        """Screen pixels per image pixel, in percent."""
+        (x0, x1), _ = self.vb.viewRange()
+        w = self.vb.width()
+        return 100.0 * w / (x1 - x0) if x1 > x0 and w > 0 else 100.0
+
+    def ensure_visible(self, x: float, y: float, margin: float = 0.1) -> None:
+        """Pan if (x, y) is outside the inner part of the view."""
+        (x0, x1), (y0, y1) = self.vb.viewRange()
+        mx, my = margin * (x1 - x0), margin * (y1 - y0)
+        if not (x0 + mx <= x <= x1 - mx and y0 + my <= y <= y1 - my):
+            self.center_on(x, y)
+
+    # ------------------------------------------------------ pixel <-> widget
+    def pixel_to_widget(self, x: float, y: float) -> QtCore.QPointF:
+        """Position in `graphics` (the QGraphicsView viewport) of model pixel (x, y)."""
+        scene = self.vb.mapViewToScene(QtCore.QPointF(x, y))
+        return self.graphics.viewportTransform().map(scene)  # float; mapFromScene rounds
+
+    def widget_to_pixel(self, pos: QtCore.QPointF | QtCore.QPoint) -> tuple[float, float]:
+        """Model pixel under a position in `graphics`' viewport."""
+        scene = self.graphics.mapToScene(QtCore.QPoint(int(pos.x()), int(pos.y())))
+        p = self.vb.mapSceneToView(scene)
+        return p.x(), p.y()
+
+    # ------------------------------------------------------------- overlays
+    def set_points(
+        self, xy: np.ndarray, names: Sequence[str], colors: Sequence[str], hide: int | None = None
+    ) -> None:
+        """Markers of the current frame's points ((n, 2) px, NaN rows skipped)."""
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        ok = np.isfinite(xy).all(1)
+        if hide is not None and 0 <= hide < len(ok):
+            ok[hide] = False
+        idx = np.flatnonzero(ok)
+        by_color: dict[str, list[int]] = {}
+        for i in idx:
+            by_color.setdefault(colors[i], []).append(i)
+        for color in set(by_color) - set(self._marker_items):
+            item = SymbolsItem("plus", 11, pg.mkPen(color, width=1.5))
+            item.setZValue(1)
+            self.vb.addItem(item)
+            self._marker_items[color] = item
+        for color, item in self._marker_items.items():
+            sel = by_color.get(color)
+            item.set_points(xy[sel] if sel else np.zeros((0, 2)))
+        if self.show_labels and len(idx):
+            self.labels_item.set_labels(xy[idx], [names[i] for i in idx], [colors[i] for i in idx])
+        else:
+            self.labels_item.set_labels(np.zeros((0, 2)), [], [])
+
+    def marker_positions(self) -> np.ndarray:
+        """(k, 2) px of the point markers drawn (all colours; for tests)."""
+        parts = [item.positions for item in self._marker_items.values()]
+        return np.concatenate(parts) if parts else np.zeros((0, 2))
+
+    def set_selected(self, xy: Sequence[float] | None, name: str = "") -> None:
+        """Move the draggable marker of the selected point (None or NaN: hide it)."""
+        if self.target.moving:
+            return  # never fight the user's drag
+        self._selected_name = name
+        if xy is None or not np.all(np.isfinite(xy)):
+            self.target.hide()
+            self.selected_label.set_labels(np.zeros((0, 2)), [], [])
+            return
+        self.target.set_position(float(xy[0]), float(xy[1]))
+        self.target.show()
+        self._place_selected_label(float(xy[0]), float(xy[1]))
+
+    def _place_selected_label(self, x: float, y: float) -> None:
+        self.selected_label.set_labels(np.array([[x, y]]), [self._selected_name], [SELECTED_COLOR])
+
+    def set_epipolar(self, curves: Sequence[tuple[np.ndarray, str]]) -> None:
+        """Epipolar curves: (polyline (k, 2) px, colour) per other camera."""
+        while len(self.epipolar_items) < len(curves):
+            item = pg.PlotCurveItem(antialias=False)
+            item.setZValue(3)
+            item.setAcceptedMouseButtons(QtCore.Qt.MouseButton.NoButton)
+            self.vb.addItem(item)
+            self.epipolar_items.append(item)
+        for k, item in enumerate(self.epipolar_items):
+            if k < len(curves) and len(curves[k][0]) >= 2:
+                poly, color = curves[k]
+                item.setData(poly[:, 0], poly[:, 1], pen=pg.mkPen(color, width=1.5))
+                item.show()
+            else:
+                item.hide()
+
+    def set_guide(
+        self, xy: Sequence[float] | None, observed: Sequence[float] | None = None
+    ) -> None:
+        """Reprojection of the 3D point (dashed circle); residual line from ``observed``."""
+        if xy is None or not np.all(np.isfinite(xy)):
+            self.guide_item.set_points(np.zeros((0, 2)))
+            self.residual_item.set_segment(None, None)
+            return
+        self.guide_item.set_points(np.array([[float(xy[0]), float(xy[1])]]))
+        if observed is not None and np.all(np.isfinite(observed)):
+            self.residual_item.set_segment(observed, xy)
+        else:
+            self.residual_item.set_segment(None, None)
+
+    def set_flags(self, xy: np.ndarray) -> None:
+        """Red squares on the RPE outliers of this frame ((k, 2) px)."""
+        self.flag_item.set_points(xy)
+
+    # ------------------------------------------------------------ user input
+    def _inside(self, x: float, y: float) -> bool:
+        return -0.5 <= x <= self.image_width - 0.5 and -0.5 <= y <= self.image_height - 0.5
+
+    def _left_click(self, x: float, y: float) -> None:
+        self.activated.emit(self.index)
+        if self._inside(x, y):
+            self.placeRequested.emit(self.index, x, y)
+
+    def _right_click(self, x: float, y: float) -> None:
+        self.activated.emit(self.index)
+        self.deleteRequested.emit(self.index)
+
+    def _target_moved(self, target: DragMarker) -> None:
+        x, y = target.position()
+        self._place_selected_label(x, y)
+        if target.moving:
+            self.dragMoved.emit(self.index, x, y)
+
+    def _target_released(self, target: DragMarker) -> None:
+        x, y = target.position()
+        x = min(max(x, -0.5), self.image_width - 0.5)
+        y = min(max(y, -0.5), self.image_height - 0.5)
+        self.activated.emit(self.index)
+        self.dragFinished.emit(self.index, x, y)
+
+    def _mouse_moved(self, scene_pos: QtCore.QPointF) -> None:
+        p = self.vb.mapSceneToView(scene_pos)
+        if self._inside(p.x(), p.y()):
+            self.cursorMoved.emit(self.index, p.x(), p.y())
+        else:
+            self.cursorMoved.emit(self.index, math.nan, math.nan)
+
+    def value_at(self, x: float, y: float) -> float | tuple | None:
+        """Raw pixel value at model pixel (x, y) of the shown frame, or None."""
+        if self._frame is None or not (math.isfinite(x) and math.isfinite(y)):
+            return None
+        c, r = int(round(x)), int(round(y))
+        if 0 <= r < self._frame.shape[0] and 0 <= c < self._frame.shape[1]:
+            v = self._frame[r, c]
+            return tuple(int(a) for a in v) if np.ndim(v) else int(v)
+        return None

@@ -1,0 +1,317 @@
+"""The 3D dock: the selected point's 3D position, error estimate and per-camera RPE,
+and a 3D view of the current frame's points.
+
+The numbers come from `Session.reconstruct_frame` (the paper's least-squares
+triangulation with its first-order error estimate). The 3D view uses
+``pyqtgraph.opengl`` where OpenGL works; where it does not (the ``offscreen``
+Qt platform, no PyOpenGL, no GL driver) the panel says so in a label and
+shows the points in two orthographic projections instead, so nothing else
+depends on OpenGL.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from wingdigitizer.digitize.observations import Provenance, Review
+from wingdigitizer.gui.camera_view import FLAG_COLOR, GROUP_COLORS, SELECTED_COLOR
+from wingdigitizer.gui.style import WARNING, muted, set_text_color
+
+
+def opengl_status() -> tuple[bool, str]:
+    """(available, reason): whether a pyqtgraph GLViewWidget can work here."""
+    app = QtGui.QGuiApplication.instance()
+    platform = app.platformName() if app is not None else ""
+    if platform in ("offscreen", "minimal", "vnc"):
+        return False, f"OpenGL is not available on the '{platform}' Qt platform"
+    try:
+        import pyqtgraph.opengl  # noqa: F401
+    except Exception as exc:  # ImportError, or a GL library that fails to load
+        return False, f"pyqtgraph.opengl cannot be loaded ({type(exc).__name__}: {exc})"
+    ctx = QtGui.QOpenGLContext()
+    if not ctx.create():
+        return False, "no OpenGL context could be created (graphics driver?)"
+    return True, ""
+
+
+class _Projections(QtWidgets.QWidget):
+    """Fallback 3D view: top (x, y) and side (x, z) orthographic projections, mm."""
+
+    def __init__(self, parent: QtWidgets.QWidget | None = None) -> None:
+        super().__init__(parent)
+        lay = QtWidgets.QHBoxLayout(self)
+        lay.setContentsMargins(0, 0, 0, 0)
+        self.plots: list[pg.PlotWidget] = []
+        self.selected: list[pg.ScatterPlotItem] = []
+        # per plot, one scatter item per colour (a single brush per item is fast to update)
+        self._items: list[dict[str, pg.ScatterPlotItem]] = [{}, {}]
+        for title, (a, b) in (("top  (x, y)", ("x", "y")), ("side  (x, z)", ("x", "z"))):
+            w = pg.PlotWidget(background="#15181d")
+            pi = w.getPlotItem()
+            pi.setMenuEnabled(False)
+            pi.hideButtons()
+            pi.setTitle(title, size="9pt", color="#9aa4b1")
+            pi.setLabel("bottom", f"{a} (mm)")
+            pi.setLabel("left", f"{b} (mm)")
+            pi.showGrid(x=True, y=True, alpha=0.15)
+            w.setAspectLocked(True)
+            sel = pg.ScatterPlotItem(
+                size=16, symbol="o", brush=None, pen=pg.mkPen(SELECTED_COLOR, width=2)
+            )
+            sel.setZValue(10)
+            w.addItem(sel)
+            lay.addWidget(w)
+            self.plots.append(w)
+            self.selected.append(sel)
+        self._extent: tuple | None = None
+
+    @property
+    def scatters(self) -> list[list[tuple[float, float]]]:
+        """Per plot, the points drawn (for tests)."""
+        out = []
+        for items in self._items:
+            pts = [
+                p
+                for it in items.values()
+                if it.isVisible()
+                for p in zip(*it.getData(), strict=True)
+            ]
+            out.append(pts)
+        return out
+
+    def set_points(self, X: np.ndarray, colors: list[str], selected: int) -> None:
+        ok = np.isfinite(X).all(1)
+        by_color: dict[str, list[int]] = {}
+        for n in np.flatnonzero(ok):
+            by_color.setdefault(colors[n], []).append(n)
+        for k, (i, j) in enumerate(((0, 1), (0, 2))):
+            items = self._items[k]
+            for color in set(by_color) - set(items):
+                items[color] = pg.ScatterPlotItem(size=7, pen=None, brush=pg.mkBrush(color))
+                self.plots[k].addItem(items[color])
+            for color, item in items.items():
+                sel = by_color.get(color)
+                if sel:
+                    item.setData(pos=X[sel][:, [i, j]])
+                    item.show()
+                else:
+                    item.hide()
+            if 0 <= selected < len(X) and ok[selected]:
+                self.selected[k].setData(pos=[X[selected, [i, j]]])
+            else:
+                self.selected[k].clear()
+        if ok.any():
+            lo, hi = X[ok].min(0), X[ok].max(0)
+            # Re-frame only when points leave the frame or shrink to a small part of it:
+            # a steady frame is easier to read (and redrawing axes is not free).
+            if self._extent is not None:
+                flo, fhi = self._extent
+                inside = np.all(lo >= flo) and np.all(hi <= fhi)
+                small = np.max(hi - lo) < 0.3 * np.max(fhi - flo)
+            if self._extent is None or not inside or small:
+                pad = max(2.0, 0.25 * float(np.max(hi - lo)))
+                self._extent = (lo - pad, hi + pad)
+                for k, (i, j) in enumerate(((0, 1), (0, 2))):
+                    self.plots[k].setRange(
+                        xRange=(lo[i] - pad, hi[i] + pad),
+                        yRange=(lo[j] - pad, hi[j] + pad),
+                        padding=0,
+                    )
+
+
+class Points3DView(QtWidgets.QWidget):
+    """The current frame's 3D points: OpenGL scatter, or projections plus a label."""
+
+    def __init__(self, parent: QtWidgets.QWidget | None = None) -> None:
+        super().__init__(parent)
+        lay = QtWidgets.QVBoxLayout(self)
+        lay.setContentsMargins(0, 0, 0, 0)
+        self.gl_available, reason = opengl_status()
+        self.gl_view = None
+        self.projections: _Projections | None = None
+        self.notice = QtWidgets.QLabel()
+        self.notice.setWordWrap(True)
+        set_text_color(self.notice, WARNING)
+        if self.gl_available:
+            try:
+                import pyqtgraph.opengl as gl
+
+                self.gl_view = gl.GLViewWidget()
+                self.gl_view.setBackgroundColor("#15181d")
+                grid = gl.GLGridItem()
+                grid.setSize(100, 100)
+                grid.setSpacing(10, 10)
+                self.gl_view.addItem(grid)
+                self._gl_scatter = gl.GLScatterPlotItem(pos=np.zeros((0, 3)), size=8)
+                self._gl_selected = gl.GLScatterPlotItem(
+                    pos=np.zeros((0, 3)), size=16, color=(0, 0.9, 1, 1)
+                )
+                self.gl_view.addItem(self._gl_scatter)
+                self.gl_view.addItem(self._gl_selected)
+                lay.addWidget(self.gl_view, 1)
+            except Exception as exc:  # never let a GL problem take the window down
+                self.gl_available, reason, self.gl_view = False, f"OpenGL failed: {exc}", None
+        if not self.gl_available:
+            self.notice.setText(
+                f"3D view unavailable: {reason}. Showing orthographic projections instead."
+            )
+            lay.addWidget(self.notice)
+            self.projections = _Projections()
+            lay.addWidget(self.projections, 1)
+        self._centred = False
+
+    def set_points(self, X: np.ndarray, colors: list[str], selected: int) -> None:
+        """``X`` (n_points, 3) mm, NaN rows skipped; ``colors`` one per point."""
+        X = np.asarray(X, float).reshape(-1, 3)
+        if self.projections is not None:
+            self.projections.set_points(X, colors, selected)
+            return
+        ok = np.isfinite(X).all(1)
+        rgba = np.array([pg.mkColor(c).getRgbF() for c in colors]).reshape(-1, 4)
+        self._gl_scatter.setData(
+            pos=X[ok] if ok.any() else np.zeros((0, 3)),
+            color=rgba[ok] if ok.any() else (1, 1, 1, 1),
+        )
+        if 0 <= selected < len(X) and ok[selected]:
+            self._gl_selected.setData(pos=X[selected][None])
+        else:
+            self._gl_selected.setData(pos=np.zeros((0, 3)))
+        if ok.any() and not self._centred:
+            self._centred = True
+            c = X[ok].mean(0)
+            self.gl_view.setCameraPosition(pos=QtGui.QVector3D(*c), distance=120)
+
+
+class InfoPanel(QtWidgets.QWidget):
+    """Selected point: 3D position, error estimate, per-camera observation and RPE."""
+
+    def __init__(self, parent: QtWidgets.QWidget | None = None) -> None:
+        super().__init__(parent)
+        lay = QtWidgets.QVBoxLayout(self)
+        lay.setContentsMargins(4, 4, 4, 4)
+        self.title = QtWidgets.QLabel("no point selected")
+        self.title.setTextFormat(QtCore.Qt.TextFormat.RichText)
+        lay.addWidget(self.title)
+        grid = QtWidgets.QGridLayout()
+        grid.setHorizontalSpacing(12)
+        self.value_labels: dict[str, QtWidgets.QLabel] = {}
+        mono = QtGui.QFontDatabase.systemFont(QtGui.QFontDatabase.SystemFont.FixedFont)
+        cells = (
+            ("X", "X", 0, 0),
+            ("Y", "Y", 1, 0),
+            ("Z", "Z", 2, 0),
+            ("err", "3D error", 0, 1),
+            ("views", "cameras", 1, 1),
+        )
+        grid.setColumnStretch(1, 1)
+        grid.setColumnStretch(3, 1)
+        grid.setVerticalSpacing(1)
+        for key, text, row, col in cells:
+            name = QtWidgets.QLabel(text)
+            muted(name)
+            val = QtWidgets.QLabel("–")
+            val.setFont(mono)
+            val.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
+            # Ignored: long numbers must never widen the dock (the views would jump).
+            val.setSizePolicy(
+                QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Preferred
+            )
+            val.setMinimumWidth(70)
+            grid.addWidget(name, row, 2 * col)
+            grid.addWidget(val, row, 2 * col + 1)
+            self.value_labels[key] = val
+        lay.addLayout(grid)
+        self.table = QtWidgets.QTableWidget(0, 5)
+        self.table.setHorizontalHeaderLabels(["Camera", "x px", "y px", "RPE px", "source"])
+        self.table.verticalHeader().hide()
+        self.table.verticalHeader().setDefaultSectionSize(19)
+        self.table.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
+        self.table.setSelectionMode(QtWidgets.QAbstractItemView.SelectionMode.NoSelection)
+        self.table.setFocusPolicy(QtCore.Qt.FocusPolicy.NoFocus)
+        self.table.horizontalHeader().setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.Stretch)
+        self.table.setFixedHeight(19 * 4 + self.table.horizontalHeader().sizeHint().height() + 4)
+        self.table.setVerticalScrollBarPolicy(QtCore.Qt.ScrollBarPolicy.ScrollBarAsNeeded)
+        lay.addWidget(self.table)
+        self.view3d = Points3DView()
+        lay.addWidget(self.view3d, 1)
+
+    def show_point(
+        self,
+        name: str | None,
+        group: str,
+        X: np.ndarray | None,
+        error_mm: float,
+        n_views: int,
+        camera_names,
+        xy: np.ndarray,
+        rpe: np.ndarray,
+        provenance: np.ndarray,
+        review: np.ndarray,
+        threshold: float,
+        calibrated: bool,
+    ) -> None:
+        """Fill in the numbers for one point at the current frame.
+
+        ``xy`` (n_cameras, 2), ``rpe`` (n_cameras,), ``provenance``/``review`` (n_cameras,) codes.
+        """
+        if name is None:
+            self.title.setText("no point selected")
+            for v in self.value_labels.values():
+                v.setText("–")
+            self.table.setRowCount(0)
+            return
+        g = f" <span style='color:#9aa4b1'>({group})</span>" if group else ""
+        self.title.setText(f"<b style='color:{SELECTED_COLOR}'>{name}</b>{g}")
+        ok3 = X is not None and np.all(np.isfinite(X))
+        for k, key in enumerate("XYZ"):
+            self.value_labels[key].setText(f"{X[k]:8.3f} mm" if ok3 else "–")
+        if ok3 and np.isfinite(error_mm):
+            self.value_labels["err"].setText(f"±{error_mm:.3f} mm")
+        elif ok3:
+            self.value_labels["err"].setText(
+                "n/a (2 cameras, exact fit)" if n_views == 2 else "n/a"
+            )
+        else:
+            self.value_labels["err"].setText(
+                "no calibration" if not calibrated else "needs 2 cameras"
+            )
+        self.value_labels["views"].setText(f"{n_views} of {len(camera_names)}")
+        self.table.setRowCount(len(camera_names))
+        red = QtGui.QColor(FLAG_COLOR)
+        for c, cam in enumerate(camera_names):
+            have = np.all(np.isfinite(xy[c]))
+            prov = Provenance(int(provenance[c])).name.lower() if have else ""
+            if have and int(review[c]) == Review.ACCEPTED:
+                prov += ", accepted"
+            vals = (
+                cam,
+                f"{xy[c, 0]:.2f}" if have else "–",
+                f"{xy[c, 1]:.2f}" if have else "–",
+                f"{rpe[c]:.2f}" if np.isfinite(rpe[c]) else "–",
+                prov,
+            )
+            for col, text in enumerate(vals):
+                item = self.table.item(c, col)
+                if item is None:
+                    item = QtWidgets.QTableWidgetItem()
+                    self.table.setItem(c, col, item)
+                if item.text() != text:
+                    item.setText(text)
+                if col == 3:
+                    flagged = (
+                        np.isfinite(rpe[c])
+                        and rpe[c] > threshold
+                        and int(review[c]) != Review.ACCEPTED
+                    )
+                    item.setForeground(red if flagged else self.palette().text().color())
+
+    def show_frame_points(self, X: np.ndarray, groups, selected: int, group_names) -> None:
+        colors = [
+            GROUP_COLORS[list(group_names).index(g) % len(GROUP_COLORS)]
+            if g in group_names
+            else GROUP_COLORS[0]
+            for g in groups
+        ]
+        self.view3d.set_points(X, colors, selected)

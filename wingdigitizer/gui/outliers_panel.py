@@ -1,0 +1,180 @@
+"""The RPE outliers dock: the queue of observations to examine, worst first.
+
+The paper (section 3.2.2) flags every observation whose reprojection error
+exceeds about 4 px as a probable error and has a person examine each one.
+This panel lists `Session.outliers` (unaccepted observations above
+`Session.rpe_threshold_px`), lets the user change the threshold (a spin box
+bound to the session property), and offers three answers for the chosen
+entry: Accept (`Session.accept`), Re-place (jump there and zoom in; the next
+click in that camera places the point again) and Delete (`Session.delete`).
+Choosing an entry asks the window to jump to its frame, point and camera.
+
+The queue is recomputed from the session every time it is refreshed.
+"""
+
+from __future__ import annotations
+
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from wingdigitizer.digitize.flags import Outlier
+
+#: Rows shown at most (the count label always gives the full number).
+MAX_ROWS = 2000
+
+
+class OutliersPanel(QtWidgets.QWidget):
+    """Outlier queue. Signals: ``jumpRequested(frame, point, camera)``,
+    ``acceptRequested(frame, point, camera)``, ``replaceRequested(frame, point, camera)``,
+    ``deleteRequested(frame, point, camera)``, ``thresholdChanged(px)``."""
+
+    jumpRequested = QtCore.Signal(int, int, int)
+    acceptRequested = QtCore.Signal(int, int, int)
+    replaceRequested = QtCore.Signal(int, int, int)
+    deleteRequested = QtCore.Signal(int, int, int)
+    thresholdChanged = QtCore.Signal(float)
+
+    def __init__(self, parent: QtWidgets.QWidget | None = None) -> None:
+        super().__init__(parent)
+        lay = QtWidgets.QVBoxLayout(self)
+        lay.setContentsMargins(4, 4, 4, 4)
+        top = QtWidgets.QHBoxLayout()
+        top.addWidget(QtWidgets.QLabel("RPE threshold"))
+        self.threshold = QtWidgets.QDoubleSpinBox()
+        self.threshold.setRange(0.0, 1000.0)
+        self.threshold.setDecimals(1)
+        self.threshold.setSingleStep(0.5)
+        self.threshold.setSuffix(" px")
+        self.threshold.setValue(4.0)
+        self.threshold.setToolTip(
+            "Observations whose reprojection error exceeds this are "
+            "flagged (paper: about the diameter of the marked spots, 4 px)"
+        )
+        self.threshold.setKeyboardTracking(False)
+        top.addWidget(self.threshold)
+        top.addStretch(1)
+        self.count = QtWidgets.QLabel("no outliers")
+        top.addWidget(self.count)
+        lay.addLayout(top)
+
+        self.table = QtWidgets.QTableWidget(0, 4)
+        self.table.setHorizontalHeaderLabels(["Frame", "Point", "Camera", "RPE px"])
+        self.table.verticalHeader().hide()
+        self.table.verticalHeader().setDefaultSectionSize(20)
+        self.table.setSelectionBehavior(QtWidgets.QAbstractItemView.SelectionBehavior.SelectRows)
+        self.table.setSelectionMode(QtWidgets.QAbstractItemView.SelectionMode.SingleSelection)
+        self.table.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
+        self.table.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
+        hh = self.table.horizontalHeader()
+        hh.setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.Stretch)
+        lay.addWidget(self.table, 1)
+
+        buttons = QtWidgets.QHBoxLayout()
+        self.accept_button = QtWidgets.QPushButton("Accept")
+        self.accept_button.setToolTip("The position is right: accept it and drop it from the queue")
+        self.replace_button = QtWidgets.QPushButton("Re-place")
+        self.replace_button.setToolTip("Zoom in on it; click the right position in that camera")
+        self.delete_button = QtWidgets.QPushButton("Delete")
+        self.delete_button.setToolTip("Remove this observation")
+        for b in (self.accept_button, self.replace_button, self.delete_button):
+            buttons.addWidget(b)
+        lay.addLayout(buttons)
+
+        self._queue: list[Outlier] = []
+        self._names: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
+        self._updating = False
+        self.table.currentCellChanged.connect(self._row_changed)
+        self.threshold.valueChanged.connect(self._threshold_changed)
+        self.accept_button.clicked.connect(lambda: self._act(self.acceptRequested))
+        self.replace_button.clicked.connect(lambda: self._act(self.replaceRequested))
+        self.delete_button.clicked.connect(lambda: self._act(self.deleteRequested))
+        self._set_buttons()
+
+    @property
+    def queue(self) -> list[Outlier]:
+        """The outliers shown, worst first (a copy)."""
+        return list(self._queue)
+
+    def set_threshold(self, px: float) -> None:
+        """Show the session's threshold (no `thresholdChanged`)."""
+        self.threshold.blockSignals(True)
+        self.threshold.setValue(px)
+        self.threshold.blockSignals(False)
+
+    def set_queue(
+        self,
+        queue: list[Outlier],
+        point_names,
+        camera_names,
+        keep: tuple[int, int, int] | None = None,
+    ) -> None:
+        """Show ``queue``; re-select the entry ``keep`` = (frame, point, camera) if still there."""
+        self._updating = True
+        try:
+            self._queue = list(queue)
+            self._names = (tuple(point_names), tuple(camera_names))
+            shown = self._queue[:MAX_ROWS]
+            self.table.setRowCount(len(shown))
+            bad = QtGui.QColor("#ff5252")
+            for r, o in enumerate(shown):
+                cells = (
+                    str(o.frame),
+                    point_names[o.point] if o.point < len(point_names) else str(o.point),
+                    camera_names[o.camera],
+                    f"{o.rpe:.2f}",
+                )
+                for col, text in enumerate(cells):
+                    item = self.table.item(r, col)
+                    if item is None:
+                        item = QtWidgets.QTableWidgetItem()
+                        self.table.setItem(r, col, item)
+                    item.setText(text)
+                    if col == 3:
+                        item.setForeground(bad)
+            n = len(self._queue)
+            more = f" (first {MAX_ROWS} shown)" if n > MAX_ROWS else ""
+            self.count.setText(
+                "no outliers" if n == 0 else f"{n} outlier{'s' if n != 1 else ''}{more}"
+            )
+            row = -1
+            if keep is not None:
+                for r, o in enumerate(shown):
+                    if (o.frame, o.point, o.camera) == keep:
+                        row = r
+                        break
+            if row >= 0:
+                self.table.setCurrentCell(row, 0)
+            else:
+                self.table.clearSelection()
+                self.table.setCurrentCell(-1, -1)
+        finally:
+            self._updating = False
+        self._set_buttons()
+
+    def current(self) -> Outlier | None:
+        r = self.table.currentRow()
+        return self._queue[r] if 0 <= r < len(self._queue) and r < MAX_ROWS else None
+
+    def choose(self, row: int) -> None:
+        """Select entry ``row`` as if clicked (emits `jumpRequested`)."""
+        self.table.setCurrentCell(row, 0)
+
+    def _set_buttons(self) -> None:
+        has = self.current() is not None
+        for b in (self.accept_button, self.replace_button, self.delete_button):
+            b.setEnabled(has)
+
+    def _row_changed(self, row: int, _col: int, _prow: int, _pcol: int) -> None:
+        self._set_buttons()
+        if self._updating:
+            return
+        o = self.current()
+        if o is not None:
+            self.jumpRequested.emit(o.frame, o.point, o.camera)
+
+    def _act(self, signal) -> None:
+        o = self.current()
+        if o is not None:
+            signal.emit(o.frame, o.point, o.camera)
+
+    def _threshold_changed(self, value: float) -> None:
+        self.thresholdChanged.emit(float(value))

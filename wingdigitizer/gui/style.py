@@ -1,0 +1,79 @@
+"""The window's look: a dark Fusion palette, and helpers to colour text without style sheets.
+
+Qt style sheets route every paint of every widget below them through
+`QStyleSheetStyle`, which made repainting the frame bar, the status bar and
+the tables a noticeable part of a frame step. The GUI therefore uses a
+palette (Fusion style) and sets colours per widget through palettes; the few
+decorations a palette cannot express (the active view's border) are painted
+by the widgets themselves.
+"""
+
+from __future__ import annotations
+
+from PySide6 import QtGui, QtWidgets
+
+BACKGROUND = "#1e2127"
+PANEL = "#23272e"
+BASE = "#15181d"
+ALT_BASE = "#1b1f25"
+TEXT = "#d6dbe1"
+MUTED = "#9aa4b1"
+ACCENT = "#0b8fa8"
+HIGHLIGHT = "#0b5f73"
+WARNING = "#ffb74d"
+
+
+def dark_palette() -> QtGui.QPalette:
+    p = QtGui.QPalette()
+    R = QtGui.QPalette.ColorRole
+    G = QtGui.QPalette.ColorGroup
+    c = QtGui.QColor
+    for role, color in (
+        (R.Window, BACKGROUND),
+        (R.WindowText, TEXT),
+        (R.Base, BASE),
+        (R.AlternateBase, ALT_BASE),
+        (R.ToolTipBase, PANEL),
+        (R.ToolTipText, TEXT),
+        (R.PlaceholderText, MUTED),
+        (R.Text, TEXT),
+        (R.Button, "#2d323b"),
+        (R.ButtonText, TEXT),
+        (R.BrightText, "#ff5252"),
+        (R.Link, ACCENT),
+        (R.Highlight, HIGHLIGHT),
+        (R.HighlightedText, "#ffffff"),
+        (R.Light, "#3b414c"),
+        (R.Midlight, "#30353e"),
+        (R.Mid, "#2a2f38"),
+        (R.Dark, "#121418"),
+        (R.Shadow, "#000000"),
+    ):
+        p.setColor(role, c(color))
+    for role in (R.WindowText, R.Text, R.ButtonText):
+        p.setColor(G.Disabled, role, c("#69717d"))
+    return p
+
+
+def apply(app: QtWidgets.QApplication) -> None:
+    """Fusion style with the dark palette (no application style sheet)."""
+    app.setStyle("Fusion")
+    app.setPalette(dark_palette())
+
+
+def set_text_color(widget: QtWidgets.QWidget, color: str) -> None:
+    """Colour a label's text through its palette (cheaper to paint than a style sheet)."""
+    pal = widget.palette()
+    pal.setColor(QtGui.QPalette.ColorRole.WindowText, QtGui.QColor(color))
+    pal.setColor(QtGui.QPalette.ColorRole.Text, QtGui.QColor(color))
+    widget.setPalette(pal)
+
+
+def muted(widget: QtWidgets.QWidget, point_size_delta: float = 0.0) -> QtWidgets.QWidget:
+    """Secondary text: grey, optionally smaller."""
+    set_text_color(widget, MUTED)
+    if point_size_delta:
+        f = widget.font()
+        f.setPointSizeF(max(6.0, f.pointSizeF() + point_size_delta))
+        widget.setFont(f)
+    return widget
