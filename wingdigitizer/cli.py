@@ -7,6 +7,7 @@ reported as one clear line (exit code 2), never a traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
@@ -14,14 +15,44 @@ from wingdigitizer import __version__
 from wingdigitizer.errors import Cancelled, InputError
 
 
+def has_display() -> bool:
+    """Whether a Qt window can be shown: a display server, or a Qt platform chosen explicitly."""
+    if os.environ.get("QT_QPA_PLATFORM"):
+        return True
+    if sys.platform.startswith("linux"):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True  # Windows and macOS always have one
+
+
+def use_offscreen_if_headless() -> bool:
+    """Render Qt offscreen where there is no display; returns True if it had to."""
+    if has_display():
+        return False
+    os.environ["QT_QPA_PLATFORM"] = "offscreen"
+    # The offscreen plugin warns about window hints it cannot honour; they mean nothing here.
+    os.environ.setdefault("QT_LOGGING_RULES", "qt.qpa.*=false")
+    return True
+
+
+DEMO_SCREENSHOT = "wingdigitizer-demo.png"
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     if not args.headless:
+        screenshot = args.screenshot
+        if use_offscreen_if_headless() and not screenshot:
+            screenshot = DEMO_SCREENSHOT
+            print(f"No display here: the demo window is rendered to {screenshot} and the "
+                  "measurements are printed below. On a desktop, `wingdigitizer demo` opens "
+                  "the window.")  # fmt: skip
         try:
             from wingdigitizer.gui.app import run_gui
         except ImportError as e:  # the GUI is optional at run time (e.g. no display libraries)
             print(f"GUI unavailable ({e}); running the headless demo instead.", file=sys.stderr)
         else:
-            return run_gui(demo=True, screenshot=args.screenshot, demo_dir=args.demo_dir)
+            code = run_gui(demo=True, screenshot=screenshot, demo_dir=args.demo_dir)
+            if args.screenshot or code != 0 or screenshot is None:
+                return code
     from wingdigitizer.headless_demo import run_headless_demo
 
     print("wingdigitizer headless demo: locust rig (4 cameras, distorted lenses), "

@@ -35,10 +35,27 @@ def configure_pyqtgraph() -> None:
     _CONFIGURED = True
 
 
+_previous_handler = None
+
+
+def _qt_messages(mode, context, message):
+    # The offscreen platform cannot honour window size hints and says so for every window;
+    # that is noise, not a problem. Everything else goes where it went before.
+    if "propagateSizeHints" in message:
+        return
+    if _previous_handler is not None:
+        _previous_handler(mode, context, message)
+    else:
+        sys.stderr.write(message + "\n")
+
+
 def make_app(argv: list[str] | None = None) -> QtWidgets.QApplication:
     """The QApplication (created once), styled."""
+    global _previous_handler
     app = QtWidgets.QApplication.instance()
     if app is None:
+        if os.environ.get("QT_QPA_PLATFORM") == "offscreen":
+            _previous_handler = QtCore.qInstallMessageHandler(_qt_messages)
         app = QtWidgets.QApplication(argv if argv is not None else [sys.argv[0]])
         app.setApplicationName("wingdigitizer")
         app.setOrganizationName("wingdigitizer")

@@ -9,9 +9,18 @@ CLI already defines (``demo``) is left as it is.
 from __future__ import annotations
 
 import argparse
+import sys
 
 
 def _run_gui(args: argparse.Namespace) -> int:
+    from wingdigitizer.cli import has_display, use_offscreen_if_headless
+
+    if args.screenshot:
+        use_offscreen_if_headless()
+    elif not has_display():
+        print("error: no display to open a window on (set DISPLAY, or use --screenshot PNG)",
+              file=sys.stderr)  # fmt: skip
+        return 2
     from wingdigitizer.gui.app import run_gui
 
     return run_gui(args.project, screenshot=args.screenshot)
