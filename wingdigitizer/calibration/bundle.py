@@ -1,0 +1,635 @@
+"""Bundle adjustment of a camera rig on a target of known geometry (paper section 2.4, appendix A).
+
+The unknowns are the cameras' parameters (any subset of the 14 of
+`wingdigitizer.geometry.camera.PARAM_NAMES` per camera) and one rigid pose of
+the target per instant: ``X = R(omega) P + t`` for target point ``P`` (mm,
+target frame), Rodrigues vector ``omega`` and translation ``t`` (mm, object
+frame). The target's known geometry is the constraint and the scale, as in
+the paper: only the target's pose is solved for in each instant, never its
+points. Camera 1's pose is usually held fixed, which makes its frame the
+object frame.
+
+The solver is a Levenberg-Marquardt on the dense normal equations
+(Nielsen 1999 damping, Marquardt's diagonal scaling), built from analytic
+per-observation Jacobian blocks: the 2 x 14 camera block of
+`Camera.project_with_jacobians` and the 2 x 6 pose block by the chain rule
+through the pose's Rodrigues rotation. ``J^T J`` is accumulated per camera
+with batched matrix products over instants (camera-camera, camera-pose and
+pose-pose blocks), so that one iteration of a 4-camera, 24-instant,
+484-point problem (200 parameters, 93 k residuals) costs a few
+milliseconds and the 200 x 200 system is solved by Cholesky. A
+finite-difference trust-region solver with an iterative inner solver
+(scipy's ``trf`` + LSMR) was measured to zig-zag on this problem; the exact
+Gauss-Newton model does not.
+
+Convergence is declared on the parameters, not on the cost: the iteration
+stops when the undamped Gauss-Newton step from the current estimate is
+smaller than ``xtol`` of every parameter's standard error (so that no
+further iteration could move any parameter by a meaningful amount), or when
+the gradient is orthogonal to the residuals to within ``gtol``. A small RPE
+alone proves nothing: a cost that has stopped falling by 1e-4 can still sit
+5 px of principal distance from the optimum.
+
+Robust losses (Huber, soft-L1, Cauchy on the 2D residual norm) are handled
+by iteratively reweighted least squares: the normal equations use the loss's
+weights ``rho'(|r|^2)``, and steps are accepted on the robust cost.
+
+This module does not make initial estimates (`wingdigitizer.calibration.initial`),
+reject outliers or write reports (`wingdigitizer.calibration.pipeline`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import LinAlgError, cho_factor, cho_solve
+
+from wingdigitizer.calibration._blas import single_threaded_blas
+from wingdigitizer.errors import (
+    CancelCallback,
+    InputError,
+    ProgressCallback,
+    check_cancel,
+    report_progress,
+)
+from wingdigitizer.geometry.camera import N_PARAMS, PARAM_NAMES, Camera
+from wingdigitizer.geometry.rotation import rodrigues_jacobian
+
+__all__ = [
+    "LOSSES",
+    "POSE_NAMES",
+    "BundleProblem",
+    "BundleResult",
+    "bundle_adjust",
+    "loss_weights",
+]
+
+#: Names of the six pose parameters of each instant: Rodrigues vector, translation (mm).
+POSE_NAMES = ("rx", "ry", "rz", "tx", "ty", "tz")
+#: Robust losses on the squared 2D residual norm s = |r|^2 (px^2), scale d (px).
+LOSSES = ("linear", "huber", "soft_l1", "cauchy")
+# Nielsen's damping update lowers mu by at most 3x per good step; on these ill-conditioned
+# problems (principal distance vs distance, ~1e-9 scaled eigenvalues) that costs ~10 extra
+# iterations once the model is good, so a step whose gain ratio is near 1 may lower it 10x.
+_MU_INITIAL = 1e-4
+_MU_FLOOR = 0.1
+
+
+
+def loss_weights(s: np.ndarray, loss: str, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """The loss rho(s) and its derivative rho'(s) (the IRLS weight) for squared norms s (px^2).
+
+    ``linear``: rho = s. ``huber``: s inside d^2, else 2 d sqrt(s) - d^2.
+    ``soft_l1``: 2 d^2 (sqrt(1 + s/d^2) - 1). ``cauchy``: d^2 log(1 + s/d^2).
+    All equal s for s << d^2.
+    """
+    if loss == "linear":
+        return s, np.ones_like(s)
+    d2 = float(scale) ** 2
+    z = s / d2
+    if loss == "huber":
+        root = np.sqrt(np.maximum(z, 1.0))
+        rho = np.where(z <= 1.0, s, d2 * (2.0 * root - 1.0))
+        return rho, np.where(z <= 1.0, 1.0, 1.0 / root)
+    if loss == "soft_l1":
+        t = np.sqrt(1.0 + z)
+        return 2.0 * d2 * (t - 1.0), 1.0 / t
+    if loss == "cauchy":
+        return d2 * np.log1p(z), 1.0 / (1.0 + z)
+    raise InputError(f"unknown loss {loss!r}; choose one of {', '.join(LOSSES)}")
+
+
+def _rotations(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation matrices (n, 3, 3) and derivatives (n, 3, 3, 3) of Rodrigues vectors (n, 3)."""
+    R = np.empty((len(r), 3, 3))
+    dR = np.empty((len(r), 3, 3, 3))
+    for i, ri in enumerate(r):
+        R[i], dR[i] = rodrigues_jacobian(ri)
+    return R, dR
+
+
+@dataclass(frozen=True, eq=False)
+class _Evaluation:
+    """Cost, residuals and normal equations at one parameter vector."""
+
+    x: np.ndarray  # full parameter vector
+    residuals: np.ndarray  # (n_cam, n_inst, n_pts, 2) obs - predicted, 0 where unused
+    cost: float  # 0.5 sum rho(|r|^2)
+    wss: float  # sum of weight * |r|^2
+    A: np.ndarray | None  # (n_free, n_free) J^T W J
+    g: np.ndarray | None  # (n_free,) J^T W r
+
+
+class BundleProblem:
+    """The least-squares problem: observations, target, which parameters are free.
+
+    Parameters
+    ----------
+    uv : ndarray of shape (n_cameras, n_instants, n_points, 2), px
+        Observed pixels, NaN where not observed.
+    points : ndarray of shape (n_points, 3), mm
+        Target points in the target frame.
+    cameras : sequence of Camera, length n_cameras
+        Templates: names, image sizes and the values of fixed parameters.
+    camera_free : ndarray of shape (n_cameras, 14), bool
+        Which of each camera's `PARAM_NAMES` are estimated.
+    pose_free : ndarray of shape (n_instants,), bool, optional
+        Which instants' target poses are estimated (default all).
+    valid : ndarray of shape (n_cameras, n_instants, n_points), bool, optional
+        Observations to use (default: all finite ones).
+    instant_names : sequence of str, optional
+        For parameter names; default "inst1", "inst2", ...
+    """
+
+    def __init__(
+        self,
+        uv: np.ndarray,
+        points: np.ndarray,
+        cameras: Sequence[Camera],
+        *,
+        camera_free: np.ndarray,
+        pose_free: np.ndarray | None = None,
+        valid: np.ndarray | None = None,
+        instant_names: Sequence[str] | None = None,
+    ) -> None:
+        uv = np.asarray(uv, dtype=float)
+        points = np.asarray(points, dtype=float)
+        self.cameras = tuple(cameras)
+        nc, ni, npts = uv.shape[:3]
+        if uv.shape != (nc, ni, npts, 2) or len(self.cameras) != nc or points.shape != (npts, 3):
+            raise InputError(
+                f"bundle adjustment: uv {uv.shape}, points {points.shape} and "
+                f"{len(self.cameras)} cameras do not agree"
+            )
+        finite = np.isfinite(uv).all(-1)
+        self.valid = finite if valid is None else (np.asarray(valid, bool) & finite)
+        self.obs = np.where(self.valid[..., None], uv, 0.0)
+        self.points = points
+        self.n_cameras, self.n_instants, self.n_points = nc, ni, npts
+        camera_free = np.asarray(camera_free, dtype=bool).reshape(nc, N_PARAMS)
+        pose_free = np.ones(ni, bool) if pose_free is None else np.asarray(pose_free, bool)
+        pose_free = pose_free & self.valid.any(axis=(0, 2))  # an unseen instant has no pose
+        self.camera_free = camera_free
+        self.pose_free = pose_free
+        self.free = np.concatenate([camera_free.reshape(-1), np.repeat(pose_free, 6)])
+        self.free_index = np.flatnonzero(self.free)
+        names = instant_names if instant_names is not None else [
+            f"inst{i + 1}" for i in range(ni)
+        ]  # fmt: skip
+        self.instant_names = tuple(str(n) for n in names)
+        self.full_names = tuple(
+            [f"{c.name}.{p}" for c in self.cameras for p in PARAM_NAMES]
+            + [f"{n}.{p}" for n in self.instant_names for p in POSE_NAMES]
+        )
+        self.n_observations = int(self.valid.sum())
+        self.n_residuals = 2 * self.n_observations
+
+    # ------------------------------------------------------------- vectors
+    @property
+    def n_free(self) -> int:
+        return int(self.free_index.size)
+
+    @property
+    def free_names(self) -> tuple[str, ...]:
+        """Names of the free parameters, e.g. ``"cam2.c"``, ``"inst07.tz"``."""
+        return tuple(self.full_names[i] for i in self.free_index)
+
+    def pack(self, cameras: Sequence[Camera], poses: np.ndarray) -> np.ndarray:
+        """Full parameter vector (14 n_cameras + 6 n_instants,) of cameras and poses (n_inst, 6)."""
+        cp = np.stack([c.params for c in cameras])
+        return np.concatenate([cp.reshape(-1), np.asarray(poses, float).reshape(-1)])
+
+    def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Camera parameters (n_cameras, 14) and poses (n_instants, 6) of a full vector."""
+        nc = self.n_cameras * N_PARAMS
+        return x[:nc].reshape(self.n_cameras, N_PARAMS), x[nc:].reshape(self.n_instants, 6)
+
+    def cameras_at(self, x: np.ndarray) -> tuple[Camera, ...]:
+        cp, _ = self.unpack(x)
+        return tuple(c.with_params(p) for c, p in zip(self.cameras, cp, strict=True))
+
+    # ----------------------------------------------------------- evaluation
+    def _blocks(self, x: np.ndarray):
+        """Per-observation residuals and Jacobian blocks of the predictions.
+
+        Returns (r, dP, Jp) lists per camera: r (n_inst, n_pts, 2) obs - predicted (0 where
+        unused), dP (n_inst, n_pts, 2, 14) d(uv)/d(camera params), Jp (n_inst, n_pts, 2, 6)
+        d(uv)/d(pose); or None if a used observation cannot be predicted (point behind a
+        camera, principal distance <= 0). The blocks of unused observations are finite but
+        not zero: callers weight them out.
+        """
+        cp, poses = self.unpack(x)
+        ni, npts = self.n_instants, self.n_points
+        Rg, dRg = _rotations(poses[:, :3])
+        P = self.points
+        X = np.einsum("iab,pb->ipa", Rg, P) + poses[:, None, 3:]
+        # dX/domega_a = dR_a P. With Q_b[i] = (dR_{i,a})_{m,b} as (m, a) matrices, the pose
+        # block's rotation part is sum_b P_b (dX @ Q_b): three batched products.
+        Q = dRg.transpose(0, 3, 2, 1)  # Q[i, b, m, a] = dR[i, a, m, b]
+        P_nonzero = [b for b in range(3) if np.any(P[:, b] != 0)]
+        out_r, out_dP, out_Jp = [], [], []
+        for k, cam in enumerate(self.cameras):
+            try:
+                cam_k = cam.with_params(cp[k])
+            except InputError:
+                return None
+            v = self.valid[k]
+            depth = (X - cam_k.perspective_centre) @ cam_k.R[2]
+            if not np.all(depth[v] > 0):
+                return None  # a used point behind the camera: not a valid estimate
+            with np.errstate(all="ignore"):
+                uv, dX, dP = cam_k.project_with_jacobians(X)
+            if not np.isfinite(uv).all():
+                # Unused points may be behind the camera; their blocks must be finite zeros.
+                if not np.isfinite(uv[v]).all():
+                    return None
+                uv = np.where(v[..., None], uv, 0.0)
+                dP = np.where(v[..., None, None], dP, 0.0)
+                dX = np.where(v[..., None, None], dX, 0.0)
+            r = self.obs[k] - uv
+            if not v.all():
+                r[~v] = 0.0
+            dXf = dX.reshape(ni, 2 * npts, 3)
+            Jrot = np.zeros((ni, npts, 2, 3))
+            for b in P_nonzero:
+                Jrot += P[None, :, b, None, None] * (dXf @ Q[:, b]).reshape(ni, npts, 2, 3)
+            out_r.append(r)
+            out_dP.append(dP)
+            out_Jp.append(np.concatenate([Jrot, dX], axis=-1))
+        return out_r, out_dP, out_Jp
+
+    def evaluate(self, x: np.ndarray, *, loss: str = "linear", loss_scale: float = 1.0,
+                 normal_equations: bool = True) -> _Evaluation | None:  # fmt: skip
+        """Cost and (optionally) the normal equations at full vector ``x``; None if invalid."""
+        blocks = self._blocks(x)
+        if blocks is None:
+            return None
+        rs, dPs, Jps = blocks
+        res = np.stack(rs)
+        s = np.einsum("...i,...i->...", res, res)
+        rho, w = loss_weights(s, loss, loss_scale)
+        cost = 0.5 * float(rho[self.valid].sum())
+        wss = float((w * s)[self.valid].sum())
+        if not normal_equations:
+            return _Evaluation(x, res, cost, wss, None, None)
+        nc, ni, npts = self.n_cameras, self.n_instants, self.n_points
+        nf = nc * N_PARAMS + 6 * ni
+        A = np.zeros((nf, nf))
+        g = np.zeros(nf)
+        App = np.zeros((ni, 6, 6))
+        gp = np.zeros((ni, 6))
+        po = nc * N_PARAMS
+        sw = np.sqrt(w) * self.valid  # unused observations carry no weight
+        for k in range(nc):
+            swk = sw[k][..., None, None]
+            Jc = (dPs[k] * swk).reshape(ni, 2 * npts, N_PARAMS)
+            Jp = (Jps[k] * swk).reshape(ni, 2 * npts, 6)
+            rr = (rs[k] * sw[k][..., None]).reshape(ni, 2 * npts)
+            Jc_flat = Jc.reshape(-1, N_PARAMS)
+            sl = slice(N_PARAMS * k, N_PARAMS * (k + 1))
+            A[sl, sl] = Jc_flat.T @ Jc_flat
+            g[sl] = Jc_flat.T @ rr.reshape(-1)
+            JcT = Jc.transpose(0, 2, 1)
+            Acp = JcT @ Jp  # (ni, 14, 6)
+            A[sl, po:] = Acp.transpose(1, 0, 2).reshape(N_PARAMS, 6 * ni)
+            JpT = Jp.transpose(0, 2, 1)
+            App += JpT @ Jp
+            gp += (JpT @ rr[..., None])[..., 0]
+        A[po:, :po] = A[:po, po:].T
+        for i in range(ni):
+            A[po + 6 * i : po + 6 * i + 6, po + 6 * i : po + 6 * i + 6] = App[i]
+        g[po:] = gp.reshape(-1)
+        fi = self.free_index
+        return _Evaluation(x, res, cost, wss, A[np.ix_(fi, fi)], g[fi])
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """Dense Jacobian (n_residuals, n_free) of the predicted pixels (for tests; small problems).
+
+        Rows are the used observations in (camera, instant, point) order, u then v.
+        """
+        blocks = self._blocks(x)
+        if blocks is None:
+            raise InputError("bundle adjustment: cannot evaluate the Jacobian here")
+        _, dPs, Jps = blocks
+        full = np.concatenate([
+            np.concatenate([
+                np.concatenate([np.zeros(dPs[k].shape[:3] + (N_PARAMS * k,)), dPs[k],
+                                np.zeros(dPs[k].shape[:3] + (N_PARAMS * (self.n_cameras - k - 1),))],
+                               -1),
+                self._pose_columns(Jps[k]),
+            ], -1)[self.valid[k]]
+            for k in range(self.n_cameras)
+        ])  # fmt: skip
+        return full.reshape(-1, full.shape[-1])[:, self.free_index]
+
+    def _pose_columns(self, Jp: np.ndarray) -> np.ndarray:
+        """Scatter pose blocks (n_inst, n_pts, 2, 6) into columns (n_inst, n_pts, 2, 6 n_inst)."""
+        ni = self.n_instants
+        out = np.zeros(Jp.shape[:3] + (6 * ni,))
+        for i in range(ni):
+            out[i, ..., 6 * i : 6 * i + 6] = Jp[i]
+        return out
+
+    def predicted(self, x: np.ndarray) -> np.ndarray:
+        """Predicted pixels (n_cameras, n_instants, n_points, 2) of every target point."""
+        cp, poses = self.unpack(x)
+        Rg, _ = _rotations(poses[:, :3])
+        X = np.einsum("iab,pb->ipa", Rg, self.points) + poses[:, None, 3:]
+        return np.stack([c.with_params(p).project(X) for c, p in zip(self.cameras, cp,
+                                                                     strict=True)])  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class BundleResult:
+    """The adjusted cameras and target poses, with their uncertainty.
+
+    Attributes
+    ----------
+    cameras : tuple of Camera
+    poses : ndarray of shape (n_instants, 6)
+        Rodrigues vector and translation (mm) of the target in each instant:
+        ``X = R P + t``; NaN for instants with no observation.
+    residuals : ndarray of shape (n_cameras, n_instants, n_points, 2), px
+        Observed minus predicted, NaN where the observation was not used.
+    valid : ndarray of shape (n_cameras, n_instants, n_points), bool
+        The observations used.
+    free_names : tuple of str
+        Names of the estimated parameters (``"cam2.c"``, ``"inst3.tz"``, ...).
+    estimates : ndarray of shape (n_free,)
+        Their values (px, rad, mm, dimensionless for distortion).
+    covariance : ndarray of shape (n_free, n_free)
+        ``sigma0^2 (J^T W J)^-1``: first-order covariance of the estimates.
+    sigma0 : float
+        A-posteriori standard deviation of an image coordinate, px:
+        ``sqrt(sum w r^2 / (n_residuals - n_free))``.
+    cost : float
+        Final cost ``0.5 sum rho(|r|^2)``, px^2.
+    initial_cost : float
+    n_iterations : int
+    converged : bool
+    reason : str
+        Why the iteration stopped.
+    max_step_sigma : float
+        Largest component of the (undamped) Gauss-Newton step from the solution, in
+        standard errors: the test that the solution is the optimum.
+    gradient_cosine : float
+        Largest cosine between a Jacobian column and the residual vector at the solution.
+    history : tuple of float
+        RMS of the residual norms after each accepted iteration, px.
+    loss : str
+    loss_scale : float
+    """
+
+    cameras: tuple[Camera, ...]
+    poses: np.ndarray
+    residuals: np.ndarray
+    valid: np.ndarray
+    free_names: tuple[str, ...]
+    estimates: np.ndarray
+    covariance: np.ndarray
+    sigma0: float
+    cost: float
+    initial_cost: float
+    n_iterations: int
+    converged: bool
+    reason: str
+    max_step_sigma: float
+    gradient_cosine: float
+    history: tuple[float, ...]
+    loss: str
+    loss_scale: float
+
+    @property
+    def std_errors(self) -> np.ndarray:
+        """Standard error of each estimate (n_free,), in the units of the estimate."""
+        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+
+    @property
+    def rpe(self) -> np.ndarray:
+        """Reprojection error |residual| (n_cameras, n_instants, n_points), px; NaN where unused."""
+        return np.linalg.norm(self.residuals, axis=-1)
+
+    @property
+    def rms(self) -> float:
+        """RMS of the reprojection errors of the used observations, px."""
+        r = self.rpe[self.valid]
+        return float(np.sqrt(np.mean(r**2))) if r.size else float("nan")
+
+    @property
+    def n_observations(self) -> int:
+        return int(self.valid.sum())
+
+    def std_error(self, name: str) -> float:
+        """Standard error of a parameter by name (NaN if it was held fixed)."""
+        try:
+            i = self.free_names.index(name)
+        except ValueError:
+            return float("nan")
+        return float(self.std_errors[i])
+
+    def camera_std_errors(self, k: int) -> np.ndarray:
+        """Standard errors (14,) of camera k's parameters in `PARAM_NAMES` order; NaN if fixed."""
+        name = self.cameras[k].name
+        return np.array([self.std_error(f"{name}.{p}") for p in PARAM_NAMES])
+
+
+def _std_units(A: np.ndarray, g: np.ndarray, wss: float, n_res: int):
+    """Undamped Gauss-Newton step in standard errors, the standard errors, and A^-1."""
+    n = len(g)
+    d = np.diag(A).copy()
+    S = 1.0 / np.sqrt(d)
+    As = A * S[:, None] * S[None, :]
+    try:
+        cf = cho_factor(As, check_finite=False)
+    except LinAlgError:
+        cf = cho_factor(As + 1e-10 * np.eye(n), check_finite=False)
+    Ainv = cho_solve(cf, np.eye(n), check_finite=False) * S[:, None] * S[None, :]
+    step = Ainv @ g
+    dof = max(n_res - n, 1)
+    sigma0 = np.sqrt(max(wss, 0.0) / dof)
+    std = np.sqrt(np.clip(np.diag(Ainv), 0.0, None)) * max(sigma0, 1e-12)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        step_sigma = float(np.max(np.abs(step) / std)) if n else 0.0
+    return step_sigma, std, Ainv, sigma0
+
+
+def bundle_adjust(
+    problem: BundleProblem,
+    cameras: Sequence[Camera],
+    poses: np.ndarray,
+    *,
+    loss: str = "linear",
+    loss_scale: float = 1.0,
+    max_iterations: int = 100,
+    xtol: float = 1e-3,
+    gtol: float = 1e-10,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> BundleResult:
+    """Levenberg-Marquardt bundle adjustment from initial cameras and target poses.
+
+    Parameters
+    ----------
+    problem : BundleProblem
+    cameras : sequence of Camera
+        Initial estimates (fixed parameters are taken from here too).
+    poses : ndarray of shape (n_instants, 6)
+        Initial target poses, Rodrigues vector and translation (mm); rows of
+        instants without observations are ignored.
+    loss : {"linear", "huber", "soft_l1", "cauchy"}
+    loss_scale : float
+        Residual norm (px) where a robust loss starts to down-weight.
+    max_iterations : int
+    xtol : float
+        Stop when the Gauss-Newton step is below ``xtol`` standard errors in every parameter.
+    gtol : float
+        Stop when every Jacobian column is this close to orthogonal to the residuals.
+    progress, cancel
+        See `wingdigitizer.errors`; progress is reported once per iteration.
+
+    Returns
+    -------
+    BundleResult
+
+    Raises
+    ------
+    InputError
+        If the initial estimate cannot be evaluated (a point behind a camera) or a
+        free parameter has no influence on any observation.
+    wingdigitizer.errors.Cancelled
+    """
+    with single_threaded_blas():
+        return _bundle_adjust(problem, cameras, poses, loss=loss, loss_scale=loss_scale,
+                              max_iterations=max_iterations, xtol=xtol, gtol=gtol,
+                              progress=progress, cancel=cancel)  # fmt: skip
+
+
+def _bundle_adjust(problem, cameras, poses, *, loss, loss_scale, max_iterations, xtol, gtol,
+                   progress, cancel) -> BundleResult:  # fmt: skip
+    if loss not in LOSSES:
+        raise InputError(f"unknown loss {loss!r}; choose one of {', '.join(LOSSES)}")
+    if problem.n_free == 0:
+        raise InputError("bundle adjustment: no free parameters")
+    if problem.n_residuals <= problem.n_free:
+        raise InputError(
+            f"bundle adjustment: {problem.n_residuals} residuals cannot determine "
+            f"{problem.n_free} parameters; give more images or points"
+        )
+    poses = np.where(np.isfinite(poses), poses, 0.0)
+    x = problem.pack(cameras, poses)
+    fi = problem.free_index
+    kw = {"loss": loss, "loss_scale": loss_scale}
+    ev = problem.evaluate(x, **kw)
+    if ev is None:
+        raise InputError(
+            "bundle adjustment: the initial estimate puts target points behind a camera; "
+            "the initial poses are wrong (check that the images of each instant show the "
+            "same grid position)"
+        )
+    dA = np.diag(ev.A)
+    if np.any(dA <= 0) or not np.all(np.isfinite(dA)):
+        bad = [problem.free_names[i] for i in np.flatnonzero(~(dA > 0))]
+        raise InputError(
+            f"bundle adjustment: parameters {bad[:6]} do not affect any observation; "
+            "a camera or instant has no usable detections"
+        )
+    initial_cost = ev.cost
+    n_res = problem.n_residuals
+
+    def rms(e: _Evaluation) -> float:
+        # RMS of the 2D residual norms (the RPE) over the used observations.
+        return float(np.sqrt(np.sum(e.residuals**2) / max(problem.n_observations, 1)))
+
+    history = [rms(ev)]
+    mu, nu = _MU_INITIAL, 2.0
+    converged, reason = False, "iteration limit reached"
+    it = 0
+    n = len(fi)
+    eye = np.eye(n)
+    step_sigma = float("inf")
+    while it < max_iterations:
+        check_cancel(cancel)
+        it += 1
+        A, g = ev.A, ev.g
+        d = np.diag(A)
+        S = 1.0 / np.sqrt(d)
+        As = A * S[:, None] * S[None, :]
+        gs = g * S
+        step_sigma, std, _, _ = _std_units(A, g, ev.wss, n_res)
+        wnorm = np.sqrt(max(ev.wss, 1e-300))
+        gcos = float(np.max(np.abs(gs)) / wnorm)
+        if step_sigma < xtol:
+            converged, reason = True, f"Gauss-Newton step below {xtol:g} standard errors"
+            it -= 1
+            break
+        if gcos < gtol:
+            converged, reason = True, f"gradient below {gtol:g}"
+            it -= 1
+            break
+        accepted = False
+        while not accepted:
+            check_cancel(cancel)
+            try:
+                cf = cho_factor(As + mu * eye, check_finite=False)
+                ds = cho_solve(cf, gs, check_finite=False)
+            except (LinAlgError, ValueError):
+                mu *= nu
+                nu *= 2.0
+                if mu > 1e16:
+                    break
+                continue
+            delta = ds * S
+            x_new = ev.x.copy()
+            x_new[fi] += delta
+            ev_new = problem.evaluate(x_new, **kw)
+            pred = 0.5 * float(ds @ (mu * ds + gs))
+            gain = (ev.cost - ev_new.cost) / pred if (ev_new is not None and pred > 0) else -1.0
+            if gain > 0:
+                ev = ev_new
+                mu *= max(_MU_FLOOR, 1.0 - (2.0 * gain - 1.0) ** 3)
+                nu = 2.0
+                accepted = True
+            else:
+                mu *= nu
+                nu *= 2.0
+                if mu > 1e16:
+                    break
+        if not accepted:
+            # No step decreases the cost: the solution is as good as floating point allows.
+            converged = step_sigma < 1.0
+            reason = "no step decreases the cost (numerical precision reached)"
+            break
+        history.append(rms(ev))
+        report_progress(progress, it / max_iterations,
+                        f"bundle adjustment iteration {it}: RMS RPE {history[-1]:.4f} px")  # fmt: skip
+    step_sigma, std, Ainv, sigma0 = _std_units(ev.A, ev.g, ev.wss, n_res)
+    wnorm = np.sqrt(max(ev.wss, 1e-300))
+    gcos = float(np.max(np.abs(ev.g / np.sqrt(np.diag(ev.A)))) / wnorm)
+    cams = problem.cameras_at(ev.x)
+    _, poses_out = problem.unpack(ev.x)
+    poses_out = poses_out.copy()
+    poses_out[~problem.valid.any(axis=(0, 2))] = np.nan
+    res = np.where(problem.valid[..., None], ev.residuals, np.nan)
+    report_progress(progress, 1.0, f"bundle adjustment: {reason} after {it} iterations")
+    return BundleResult(
+        cameras=cams,
+        poses=poses_out,
+        residuals=res,
+        valid=problem.valid.copy(),
+        free_names=problem.free_names,
+        estimates=ev.x[fi].copy(),
+        covariance=Ainv * sigma0**2,
+        sigma0=float(sigma0),
+        cost=float(ev.cost),
+        initial_cost=float(initial_cost),
+        n_iterations=it,
+        converged=bool(converged),
+        reason=reason,
+        max_step_sigma=float(step_sigma),
+        gradient_cosine=gcos,
+        history=tuple(history),
+        loss=loss,
+        loss_scale=float(loss_scale),
+    )

@@ -1,0 +1,151 @@
+"""`wingdigitizer calibrate`: the command line over `wingdigitizer.calibration.pipeline`.
+
+    wingdigitizer calibrate --grid 22x22 --pitch 2 [--dot-diameter 1] \\
+        [--distortion none|radial|brown] CAMDIR [CAMDIR ...] -o calib.json
+    wingdigitizer calibrate --points table.csv --image-size 1024x1024 [...] --pitch 2 -o calib.json
+    wingdigitizer calibrate --control object.csv --image-size 1024x1024 [...] -o calib.json
+
+Progress (per image, per optimizer iteration) goes to stderr, the report to
+stdout; the report is also stored in the calibration file. Bad input is one
+line on stderr and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from wingdigitizer.errors import Cancelled, InputError
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register the ``calibrate`` subcommand (``func=run``)."""
+    p = subparsers.add_parser(
+        "calibrate",
+        help="calibrate cameras from dot-grid images (or a table of detections) by bundle "
+        "adjustment",
+        description="Calibrate a camera rig by bundle adjustment on a dot grid of known geometry "
+        "(Walker, Thomas & Taylor 2009). Give one folder of grid images per camera, in camera "
+        "order; images with the same name in different folders were taken at the same instant.",
+    )
+    p.add_argument("camdirs", nargs="*", metavar="CAMDIR", help="one folder of images per camera")
+    p.add_argument("-o", "--output", required=True, metavar="CALIB.json",
+                   help="calibration file to write")  # fmt: skip
+    p.add_argument("--grid", metavar="ROWSxCOLS", help="dots per row and column, e.g. 22x22")
+    p.add_argument("--pitch", type=float, metavar="MM", help="dot centre spacing, mm")
+    p.add_argument("--dot-diameter", type=float, metavar="MM", help="dot diameter, mm "
+                   "(default half the pitch)")  # fmt: skip
+    p.add_argument("--distortion", choices=("none", "radial", "brown"), default="none",
+                   help="lens model: none (paper: c only, principal point at the image centre), "
+                   "radial (+ principal point, k1..k3), brown (+ p1, p2)")  # fmt: skip
+    p.add_argument("--bright-dots", action="store_true", help="bright dots on a dark field")
+    p.add_argument("--points", metavar="FILE.csv", help="calibrate from a table of detections "
+                   "(columns camera, instant, row, col, x, y) instead of images")  # fmt: skip
+    p.add_argument("--control", metavar="FILE.csv", help="calibrate from a 3D control object "
+                   "(columns camera, X, Y, Z, x, y) in one pose")  # fmt: skip
+    p.add_argument("--image-size", action="append", metavar="WxH",
+                   help="with --points/--control: once per camera, in order of first appearance")
+    p.add_argument("--holdout", type=int, metavar="N", help="instants held out for validation "
+                   "(default a fifth when there are at least 10)")  # fmt: skip
+    p.add_argument("--origin-grid", metavar="NAME", help="put the world frame on the grid of "
+                   "this instant (default: camera 1's frame)")  # fmt: skip
+    p.add_argument("--loss", choices=("linear", "huber", "soft_l1", "cauchy"), default="linear",
+                   help="robust loss on the reprojection error (default linear)")
+    p.add_argument("--loss-scale", type=float, default=1.0, metavar="PX",
+                   help="where the robust loss starts to down-weight (px)")
+    p.add_argument("--no-reject", action="store_true", help="keep detections with outlying RPE")
+    p.add_argument("--reject-sigma", type=float, default=5.0, metavar="K",
+                   help="reject detections with RPE above K robust standard deviations")
+    p.add_argument("--ellipse-correction", choices=("auto", "on", "off"), default="auto",
+                   help="correct the dots' perspective bias (auto: where it matters)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
+    p.set_defaults(func=run)
+    return p
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = str(text).lower().split("x")
+        w, h = int(w), int(h)
+    except ValueError:
+        raise InputError(f"image size must look like 1024x512 (width x height), got {text!r}") \
+            from None  # fmt: skip
+    if w <= 0 or h <= 0:
+        raise InputError(f"image size must be positive, got {text!r}")
+    return w, h
+
+
+def _progress_printer(quiet: bool):
+    if quiet:
+        return None
+    last = [""]
+
+    def show(fraction: float, message: str) -> None:
+        if message and message != last[0]:
+            print(f"[{100 * fraction:5.1f}%] {message}", file=sys.stderr, flush=True)
+            last[0] = message
+
+    return show
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``calibrate``; returns the exit code (0 done, 2 bad input, 130 cancelled)."""
+    try:
+        return _run(args)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except Cancelled:
+        print("cancelled", file=sys.stderr)
+        return 130
+
+
+def _run(args: argparse.Namespace) -> int:
+    from wingdigitizer.calibration import pipeline
+
+    progress = _progress_printer(args.quiet)
+    common = {
+        "distortion": args.distortion,
+        "loss": args.loss,
+        "loss_scale": args.loss_scale,
+        "reject_outliers": not args.no_reject,
+        "outlier_threshold": args.reject_sigma,
+    }
+    grid_kw = {"holdout": args.holdout, "origin_grid": args.origin_grid,
+               "ellipse_correction": args.ellipse_correction}  # fmt: skip
+    if args.pitch is not None and not args.pitch > 0:
+        raise InputError(f"--pitch must be > 0 mm, got {args.pitch}")
+    if args.points and args.control:
+        raise InputError("give --points or --control, not both")
+    if (args.points or args.control) and args.camdirs:
+        raise InputError("give image folders or --points/--control, not both")
+    if args.points or args.control:
+        if not args.image_size:
+            raise InputError("--points/--control need --image-size WxH once per camera")
+        sizes = [_size(s) for s in args.image_size]
+        if args.control:
+            result = pipeline.calibrate_control(args.control, sizes, progress=progress, **common)
+        else:
+            if args.pitch is None:
+                raise InputError("--points needs --pitch MM (the spacing of rows and columns)")
+            shape = pipeline.parse_grid(args.grid) if args.grid else None
+            result = pipeline.calibrate_points(args.points, sizes, pitch=args.pitch,
+                                               grid_shape=shape, dot_diameter=args.dot_diameter,
+                                               progress=progress, **common, **grid_kw)  # fmt: skip
+    else:
+        if not args.camdirs:
+            raise InputError("give one folder of grid images per camera (or --points FILE.csv)")
+        if not args.grid or args.pitch is None:
+            raise InputError("calibrating from images needs --grid ROWSxCOLS and --pitch MM")
+        if args.image_size:
+            raise InputError("--image-size is for --points/--control; image folders give sizes")
+        result = pipeline.calibrate(args.camdirs, grid=pipeline.parse_grid(args.grid),
+                                    pitch=args.pitch, dot_diameter=args.dot_diameter,
+                                    dark=not args.bright_dots, progress=progress, **common,
+                                    **grid_kw)  # fmt: skip
+    path = result.save(args.output)
+    print(result.summary())
+    print(f"wrote {path}")
+    return 0

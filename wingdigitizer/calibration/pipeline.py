@@ -1,0 +1,836 @@
+"""Calibrate a camera rig: images or detections in, a calibrated `CameraRig` and its report out.
+
+The steps, following Walker, Thomas & Taylor (2009, sections 2.4 and 3.2.1):
+
+1. Detection (images only): dots found and labelled in every image
+   (`wingdigitizer.calibration.detect`, `wingdigitizer.calibration.labelling`); an
+   image where the whole grid is not found is skipped and listed.
+2. Initial estimates, one camera at a time (`wingdigitizer.calibration.initial`):
+   Zhang's principal distance and grid poses, the labelling ambiguity of the
+   square grid resolved by multi-view consistency, and the poses of cameras
+   2..n relative to camera 1, robustly combined over instants.
+3. Instants held out for validation (default a fifth, when there are at least 10).
+4. Bundle adjustment (`wingdigitizer.calibration.bundle`): pinhole first, then
+   the chosen lens model; detections whose RPE marks them as outliers are
+   rejected and the adjustment repeated; the dots' perspective bias is
+   corrected where it matters against the measured noise.
+5. Validation (`wingdigitizer.calibration.validate`): held-out grids triangulated
+   dot by dot with the cameras fixed; mean spacing against the pitch,
+   correlation of spacing with x, y and z, held-out RPE.
+6. The world frame: camera 1's (the paper's) or a chosen instant's grid.
+
+`calibrate` (image folders), `calibrate_points` (a table of detections),
+`calibrate_control` (a 3D control object) and `calibrate_observations` (any
+`TargetObservations`) all return a frozen `CalibrationResult`. They take
+``progress`` and ``cancel`` callbacks so that a GUI can run them in a worker
+thread.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from wingdigitizer.calibration.bundle import (
+    LOSSES,
+    BundleProblem,
+    BundleResult,
+    bundle_adjust,
+)
+from wingdigitizer.calibration.initial import (
+    MIN_POINTS,
+    InitialEstimate,
+    control_dlt_camera,
+    initialize_rig,
+)
+from wingdigitizer.calibration.observations import TargetObservations
+from wingdigitizer.calibration.validate import (
+    HoldoutValidation,
+    dot_centre_bias,
+    validate_holdout,
+)
+from wingdigitizer.errors import (
+    CancelCallback,
+    InputError,
+    ProgressCallback,
+    check_cancel,
+    report_progress,
+)
+from wingdigitizer.geometry.camera import N_PARAMS, PARAM_NAMES, Camera
+from wingdigitizer.geometry.rig import CameraRig
+from wingdigitizer.geometry.rotation import matrix_to_rodrigues, rodrigues_to_matrix
+
+__all__ = [
+    "DISTORTION_MODELS",
+    "CalibrationResult",
+    "calibrate",
+    "calibrate_control",
+    "calibrate_observations",
+    "calibrate_points",
+]
+
+#: Free intrinsic parameters of each lens model (camera poses are free for all but camera 1).
+DISTORTION_MODELS = {
+    "none": ("c",),
+    "radial": ("c", "u0", "v0", "k1", "k2", "k3"),
+    "brown": ("c", "u0", "v0", "k1", "k2", "k3", "p1", "p2"),
+}
+#: Rayleigh median of |r| for per-axis sigma 1: median(|r|) = sigma sqrt(2 ln 2).
+_RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
+#: An image with more than this fraction of its points rejected is dropped whole.
+_DROP_IMAGE_FRACTION = 0.5
+#: Principal distance standard error (fraction of c) above which the report warns / which fails.
+_WARN_C_RELATIVE = 0.001
+_FAIL_C_RELATIVE = 0.05
+
+
+def _sub(progress: ProgressCallback | None, lo: float, hi: float) -> ProgressCallback | None:
+    """A progress callback mapping [0, 1] into [lo, hi] of ``progress``."""
+    if progress is None:
+        return None
+    return lambda f, m: progress(lo + (hi - lo) * min(1.0, max(0.0, f)), m)
+
+
+def _free_mask(n_cameras: int, model: str, *, fix_first_pose: bool) -> np.ndarray:
+    if model not in DISTORTION_MODELS:
+        raise InputError(f"unknown distortion model {model!r}; choose none, radial or brown")
+    free = np.zeros((n_cameras, N_PARAMS), bool)
+    for p in DISTORTION_MODELS[model]:
+        free[:, PARAM_NAMES.index(p)] = True
+    free[:, 3:9] = True
+    if fix_first_pose:
+        free[0, 3:9] = False
+    return free
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrationResult:
+    """A calibrated rig and what the calibration found out about itself.
+
+    Attributes
+    ----------
+    rig : CameraRig
+        The cameras in the chosen world frame, with ``rig.report`` set.
+    report : dict
+        JSON-ready report (see docs/calibration.md); also stored in the calibration file.
+    bundle : BundleResult
+        The final adjustment, in camera 1's frame (its standard errors refer to that frame).
+    observations : TargetObservations
+        The observations as adjusted: relabelled consistently across cameras and, where
+        applied, corrected for the dots' perspective bias; rejected ones NaN.
+    validation : HoldoutValidation or None
+        Held-out grids triangulated with the final rig (world frame).
+    world_transform : ndarray of shape (4, 4)
+        Homogeneous transform from camera 1's frame to the world frame (identity by default).
+    """
+
+    rig: CameraRig
+    report: dict
+    bundle: BundleResult
+    observations: TargetObservations
+    validation: HoldoutValidation | None
+    world_transform: np.ndarray
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the rig and report as a calibration file (`wingdigitizer.save_calibration`)."""
+        from wingdigitizer.io.calibration import save_calibration
+
+        return save_calibration(self.rig, path, self.report)
+
+    def summary(self) -> str:
+        """The report as text."""
+        from wingdigitizer.calibration.report import format_report
+
+        return format_report(self.report)
+
+
+# --------------------------------------------------------------------------- helpers
+def _choose_holdout(seen_by: np.ndarray, names: Sequence[str], holdout: int | None,
+                    n_cameras: int) -> np.ndarray:  # fmt: skip
+    """Indices of held-out instants: evenly spread over those seen by >= 2 cameras."""
+    usable = np.flatnonzero(seen_by >= 1)
+    n_usable = len(usable)
+    if holdout is None:
+        holdout = n_usable // 5 if n_usable >= 10 else 0
+    holdout = int(holdout)
+    if holdout < 0:
+        raise InputError(f"--holdout must be >= 0, got {holdout}")
+    if holdout == 0:
+        return np.zeros(0, int)
+    cand = np.flatnonzero(seen_by >= min(2, n_cameras))
+    if n_usable - holdout < 3 or holdout > len(cand):
+        raise InputError(
+            f"cannot hold out {holdout} of {n_usable} usable instants: at least 3 must remain "
+            f"for the adjustment and only {len(cand)} are seen by "
+            f"{'2 cameras' if n_cameras > 1 else 'a camera'}"
+        )
+    pos = np.floor((np.arange(holdout) + 0.5) * len(cand) / holdout).astype(int)
+    return cand[np.unique(pos)]
+
+
+def _pose_transform(pose: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = rodrigues_to_matrix(pose[:3])
+    T[:3, 3] = pose[3:]
+    return T
+
+
+def _transform_camera(cam: Camera, T: np.ndarray) -> Camera:
+    """The camera expressed in a new frame, X_new = T X_old (T rigid, 4 x 4)."""
+    R, t = T[:3, :3], T[:3, 3]
+    Rc = cam.R @ R.T
+    centre = R @ cam.perspective_centre + t
+    return cam.replace(rotation=matrix_to_rodrigues(Rc), perspective_centre=centre)
+
+
+def _fit_poses(uv: np.ndarray, points: np.ndarray, cameras: Sequence[Camera],
+               poses: np.ndarray, names: Sequence[str], cancel) -> BundleResult:  # fmt: skip
+    """Target poses with the cameras fixed (for held-out instants)."""
+    problem = BundleProblem(uv, points, cameras, camera_free=np.zeros((len(cameras), N_PARAMS),
+                                                                      bool),
+                            instant_names=names)  # fmt: skip
+    return bundle_adjust(problem, cameras, poses, max_iterations=50, cancel=cancel)
+
+
+# --------------------------------------------------------------------------- main
+def calibrate_observations(
+    obs: TargetObservations,
+    *,
+    distortion: str = "none",
+    holdout: int | None = None,
+    origin_grid: str | None = None,
+    loss: str = "linear",
+    loss_scale: float = 1.0,
+    reject_outliers: bool = True,
+    outlier_threshold: float = 5.0,
+    ellipse_correction: str = "auto",
+    resolve_symmetry: bool = True,
+    skipped: Sequence[tuple[int, int, str]] = (),
+    measured_diameters: np.ndarray | None = None,
+    input_description: dict | None = None,
+    max_iterations: int = 100,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> CalibrationResult:
+    """Calibrate a rig from labelled observations of a planar grid.
+
+    Parameters
+    ----------
+    obs : TargetObservations
+        Grid points per camera and instant (each image labelled on its own; the
+        labelling ambiguity is resolved here when ``resolve_symmetry``).
+    distortion : {"none", "radial", "brown"}
+        ``none``: one principal distance per camera, principal point at the image
+        centre (the paper's model); ``radial`` adds k1..k3 and the principal
+        point; ``brown`` adds p1, p2.
+    holdout : int, optional
+        Number of instants held out for validation; default a fifth when there are
+        at least 10 usable instants, else none.
+    origin_grid : str, optional
+        Name of an instant whose grid defines the world frame (origin at dot (0, 0),
+        x along its rows, z normal to the grid). Default: camera 1's frame.
+    loss : {"linear", "huber", "soft_l1", "cauchy"}
+    loss_scale : float
+        Where a robust loss starts to down-weight, px.
+    reject_outliers : bool
+        Reject detections with RPE above ``outlier_threshold`` robust standard deviations
+        and adjust again (repeated until none is left).
+    outlier_threshold : float
+    ellipse_correction : {"auto", "on", "off"}
+        Correct the dots' perspective bias: ``auto`` where its largest value exceeds a
+        tenth of the measured noise.
+    resolve_symmetry : bool
+    skipped : sequence of (camera, instant, reason)
+        Images already skipped (by detection), for the report.
+    measured_diameters : ndarray of shape (n_cameras, n_instants), optional
+        Median detected dot diameter per image, px; checked against the diameter the
+        calibration predicts (a wrong pitch or dot diameter shows there).
+    input_description : dict, optional
+        What the input was, for the report.
+    max_iterations : int
+    progress, cancel : callbacks (see `wingdigitizer.errors`)
+
+    Returns
+    -------
+    CalibrationResult
+
+    Raises
+    ------
+    InputError
+        Fewer than 3 usable instants, a camera without usable images, a rig that
+        cannot be connected, a principal distance that cannot be estimated, a pitch
+        or dot diameter that does not fit the images.
+    wingdigitizer.errors.Cancelled
+    """
+    if distortion not in DISTORTION_MODELS:
+        raise InputError(f"unknown distortion model {distortion!r}; choose none, radial or brown")
+    if loss not in LOSSES:
+        raise InputError(f"unknown loss {loss!r}; choose one of {', '.join(LOSSES)}")
+    if ellipse_correction not in ("auto", "on", "off"):
+        raise InputError(f"ellipse_correction must be auto, on or off, got {ellipse_correction!r}")
+    if not obs.is_planar:
+        raise InputError("calibrate_observations needs a planar grid; use calibrate_control "
+                         "for a 3D control object")  # fmt: skip
+    nc, ni = obs.n_cameras, obs.n_instants
+    if origin_grid is not None and str(origin_grid) not in obs.instant_names:
+        names_ = obs.instant_names
+        raise InputError(f"--origin-grid {origin_grid!r} is not one of the instants "
+                         f"({', '.join(names_[:8])}{', ...' if ni > 8 else ''})")  # fmt: skip
+    skipped_list = [(int(k), int(i), str(r)) for k, i, r in skipped]
+    usable = obs.n_seen >= MIN_POINTS
+    for k, i in zip(*np.nonzero(~usable & (obs.n_seen > 0)), strict=True):
+        skipped_list.append((int(k), int(i), f"only {obs.n_seen[k, i]} points (need {MIN_POINTS})"))
+    n_usable = int(usable.any(0).sum())
+    if n_usable < 3:
+        reasons = "; ".join(f"{obs.source(k, i)}: {r}" for k, i, r in skipped_list[:6])
+        raise InputError(
+            f"only {n_usable} usable instant{'s' if n_usable != 1 else ''} (need at least 3)"
+            + (f"; {reasons}" if reasons else "")
+        )
+    for k in range(nc):
+        if usable[k].sum() < 1:
+            raise InputError(f"camera {obs.camera_names[k]!r} has no usable image")
+    check_cancel(cancel)
+    report_progress(progress, 0.0, "initial estimates (Zhang's method, labelling consistency)")
+    init = initialize_rig(obs, usable=usable, resolve_symmetry=resolve_symmetry)
+    skipped_list += list(init.dropped)
+    used = init.observations
+    seen_by = (used.n_seen >= MIN_POINTS).sum(0)
+    if int((seen_by >= 1).sum()) < 3:
+        raise InputError(f"only {int((seen_by >= 1).sum())} usable instants after the labelling "
+                         "check (need at least 3)")  # fmt: skip
+    for cam in init.cameras:
+        report_progress(progress, 0.05, f"initial {cam.name}: c = {cam.principal_distance:.1f} px")
+    hold = _choose_holdout(seen_by, used.instant_names, holdout, nc)
+    calib = np.setdiff1d(np.flatnonzero(seen_by >= 1), hold)
+    for k in range(nc):
+        n_k = int((used.n_seen[k, calib] >= MIN_POINTS).sum())
+        if n_k < 1:
+            raise InputError(f"camera {obs.camera_names[k]!r} has no usable image among the "
+                             "instants left for the adjustment")  # fmt: skip
+    is_calib = np.zeros(ni, bool)
+    is_calib[calib] = True
+    base_valid = used.seen & is_calib[None, :, None]
+    names = used.instant_names
+    free = _free_mask(nc, distortion, fix_first_pose=True)
+    uv = used.uv.copy()
+    points = used.points
+    kw = {"loss": loss, "loss_scale": loss_scale, "max_iterations": max_iterations,
+          "cancel": cancel}  # fmt: skip
+
+    def adjust(free_mask, valid, cams, poses, lo, hi, uv_=None):
+        problem = BundleProblem(uv if uv_ is None else uv_, points, cams, camera_free=free_mask,
+                                valid=valid, instant_names=names)  # fmt: skip
+        return bundle_adjust(problem, cams, poses, progress=_sub(progress, lo, hi), **kw)
+
+    # Pinhole first (robust start), then the lens model.
+    pin = _free_mask(nc, "none", fix_first_pose=True)
+    res = adjust(pin, base_valid, init.cameras, init.poses, 0.1, 0.3)
+    if distortion != "none":
+        res = adjust(free, base_valid, res.cameras, res.poses, 0.3, 0.5)
+    valid = base_valid.copy()
+    rejected = np.zeros_like(valid)
+    dropped_images: list[tuple[int, int, str]] = []
+    threshold = float("nan")
+    rounds = 0
+    if reject_outliers:
+        while rounds < 6:
+            rpe = res.rpe
+            sigma = float(np.median(rpe[valid])) / _RAYLEIGH_MEDIAN
+            threshold = max(outlier_threshold * sigma, 1e-6)
+            new = valid & (rpe > threshold)
+            if not new.any():
+                break
+            rounds += 1
+            rejected |= new
+            valid &= ~new
+            frac = rejected.sum(-1) / np.maximum(base_valid.sum(-1), 1)
+            for k, i in zip(*np.nonzero((frac > _DROP_IMAGE_FRACTION) & valid.any(-1)),
+                            strict=True):  # fmt: skip
+                r_img = rpe[k, i][base_valid[k, i]]
+                dropped_images.append((int(k), int(i), (
+                    f"{100 * frac[k, i]:.0f}% of its points had RPE above {threshold:.3f} px "
+                    f"(RMS {np.sqrt(np.nanmean(r_img**2)):.2f} px): mislabelled, blurred or the "
+                    "grid moved between cameras"
+                )))  # fmt: skip
+                valid[k, i] = False
+            lo = 0.5 + 0.03 * (rounds - 1)
+            report_progress(progress, lo,
+                            f"rejected {int(new.sum())} detections with RPE > {threshold:.3f} px; "
+                            "adjusting again")  # fmt: skip
+            res = adjust(free, valid, res.cameras, res.poses, lo, lo + 0.03)
+    # The dots' perspective bias.
+    bias_info: dict = {"applicable": False}
+    if obs.dot_diameter is not None and obs.dot_diameter > 0:
+        radius = 0.5 * obs.dot_diameter
+        bias = np.stack([dot_centre_bias(c, res.poses, points, radius) for c in res.cameras])
+        bmag = np.linalg.norm(bias, axis=-1)
+        bmax = float(np.nanmax(np.where(valid, bmag, np.nan)))
+        brms = float(np.sqrt(np.nanmean(np.where(valid, bmag, np.nan) ** 2)))
+        apply = ellipse_correction == "on" or (
+            ellipse_correction == "auto" and bmax > 0.1 * res.sigma0
+        )
+        bias_info = {"applicable": True, "max_px": bmax, "rms_px": brms,
+                     "noise_px": res.sigma0, "corrected": bool(apply)}  # fmt: skip
+        if apply:
+            uv = np.where(np.isfinite(bias), uv - bias, uv)
+            res = adjust(free, valid, res.cameras, res.poses, 0.7, 0.8)
+            bias_info["rms_rpe_after_px"] = res.rms
+    check_cancel(cancel)
+    _check_principal_distances(res, init)
+    cams_c1 = res.cameras
+    # Held-out instants: poses with the cameras fixed (needed for the bias and a single camera).
+    hold_names = tuple(names[i] for i in hold)
+    hold_fit = None
+    uv_hold = uv[:, hold].copy() if len(hold) else None
+    if len(hold):
+        report_progress(progress, 0.85, f"validating on {len(hold)} held-out instants")
+        hold_fit = _fit_poses(uv_hold, points, cams_c1, init.poses[hold], hold_names, cancel)
+        if bias_info.get("corrected"):
+            radius = 0.5 * obs.dot_diameter
+            hb = np.stack([dot_centre_bias(c, hold_fit.poses, points, radius) for c in cams_c1])
+            uv_hold = np.where(np.isfinite(hb), uv_hold - hb, uv_hold)
+            uv[:, hold] = uv_hold
+            hold_fit = _fit_poses(uv_hold, points, cams_c1, hold_fit.poses, hold_names, cancel)
+    # World frame.
+    T = np.eye(4)
+    if origin_grid is not None:
+        name = str(origin_grid)
+        i = names.index(name)
+        if is_calib[i] and np.isfinite(res.poses[i]).all():
+            pose = res.poses[i]
+        elif i in hold:
+            pose = hold_fit.poses[list(hold).index(i)]
+        else:
+            raise InputError(f"--origin-grid {name!r}: that instant was not usable")
+        T = np.linalg.inv(_pose_transform(pose))
+    cams_w = tuple(_transform_camera(c, T) for c in cams_c1) if origin_grid else cams_c1
+    rig = CameraRig(cams_w)
+    validation = None
+    if len(hold) and nc >= 2 and used.grid_shape is not None:
+        # Held-out dots whose RPE marks them as outliers (as in the adjustment, but against
+        # the triangulation's RPE, which has 2 fewer degrees of freedom per 2n) are left out
+        # of the spacing.
+        validation = validate_holdout(rig, uv_hold, used.grid_shape, _pitch(obs), hold_names,
+                                      rpe_threshold=threshold if reject_outliers else None)
+    # Dot-size check: a wrong pitch or dot diameter shows as dots of the wrong size.
+    size_check = None
+    if measured_diameters is not None and obs.dot_diameter:
+        size_check = _dot_size_check(res, points, obs, measured_diameters, valid.any(-1))
+    final_uv = np.where(valid[..., None] | np.isin(np.arange(ni), hold)[None, :, None, None],
+                        uv, np.nan)  # fmt: skip
+    from wingdigitizer.calibration.report import build_report
+
+    report = build_report(
+        obs=obs,
+        used=used,
+        init=init,
+        result=res,
+        rig=rig,
+        distortion=distortion,
+        valid=valid,
+        base_valid=base_valid,
+        rejected=rejected,
+        threshold=threshold if reject_outliers else None,
+        skipped=skipped_list,
+        dropped=dropped_images,
+        hold=hold,
+        hold_fit=hold_fit,
+        validation=validation,
+        bias=bias_info,
+        size_check=size_check,
+        origin_grid=origin_grid,
+        input_description=input_description,
+        loss=loss,
+    )
+    rig = CameraRig(cams_w, report=report)
+    report_progress(progress, 1.0, "calibration done")
+    return CalibrationResult(rig=rig, report=report, bundle=res,
+                             observations=used.with_uv(final_uv), validation=validation,
+                             world_transform=T)  # fmt: skip
+
+
+def _check_principal_distances(res: BundleResult, init: InitialEstimate) -> None:
+    """Raise if a principal distance is not determined at all (grids parallel to the sensor)."""
+    for k, cam in enumerate(res.cameras):
+        se = res.camera_std_errors(k)[0]
+        c = cam.principal_distance
+        if not np.isfinite(se):
+            continue
+        if se > _FAIL_C_RELATIVE * c or (k in init.guessed and se > _WARN_C_RELATIVE * c):
+            raise InputError(
+                f"the principal distance of {cam.name} is not determined by these images: "
+                f"c = {c:.0f} +- {se:.0f} px ({100 * se / c:.1f}%); the grid is nearly parallel "
+                "to the sensor (or the grids to each other) in every image: take images with "
+                "the grid tilted 20-45 degrees in different directions"
+            )
+
+
+def _pitch(obs: TargetObservations) -> float:
+    """Nominal pitch of a grid's points (mm) from their coordinates."""
+    rows, cols = obs.grid_shape
+    p = obs.points
+    return float(p[1, 0] - p[0, 0]) if cols > 1 else float(p[cols, 1] - p[0, 1])
+
+
+def _dot_size_check(res: BundleResult, points, obs, measured, used_img) -> dict:
+    """Compare the detected dot diameters with the ones the calibration predicts."""
+    pred = np.full(measured.shape, np.nan)
+    centre = points.mean(0)
+    for k, cam in enumerate(res.cameras):
+        for i in range(obs.n_instants):
+            if not used_img[k, i] or not np.isfinite(res.poses[i]).all():
+                continue
+            Xc = rodrigues_to_matrix(res.poses[i, :3]) @ centre + res.poses[i, 3:]
+            depth = float(cam.to_camera_frame(Xc)[2])
+            pred[k, i] = cam.principal_distance * obs.dot_diameter / depth
+    ratio = measured / pred
+    ok = np.isfinite(ratio)
+    med = float(np.median(ratio[ok])) if ok.any() else float("nan")
+    info = {"median_measured_over_predicted": med, "n_images": int(ok.sum())}
+    if ok.any() and abs(med - 1.0) > 0.3:
+        d = obs.dot_diameter
+        pitch = _pitch(obs)
+        raise InputError(
+            f"the dots in the images are {med:.2f} times the size that a {d:g} mm dot at "
+            f"{pitch:g} mm pitch would have: the pitch or the dot diameter does not fit the "
+            f"images (their ratio is {d / pitch:.3f}; measured about {med * d / pitch:.3f}); "
+            "check --pitch and --dot-diameter"
+        )
+    return info
+
+
+# --------------------------------------------------------------------------- front ends
+def calibrate_points(
+    table: str | os.PathLike,
+    image_sizes: Sequence[tuple[int, int]],
+    *,
+    pitch: float,
+    grid_shape: tuple[int, int] | None = None,
+    dot_diameter: float | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+    **kw,
+) -> CalibrationResult:
+    """Calibrate from a ``camera, instant, row, col, x, y`` table of grid points.
+
+    See `wingdigitizer.calibration.points_table.read_points_table` for the table and
+    `calibrate_observations` for the keyword arguments.
+    """
+    from wingdigitizer.calibration.points_table import read_points_table
+
+    obs = read_points_table(table, image_sizes, pitch=pitch, grid_shape=grid_shape,
+                            dot_diameter=dot_diameter)  # fmt: skip
+    desc = {"kind": "points table", "file": str(table), "pitch_mm": pitch,
+            "grid": list(obs.grid_shape)}  # fmt: skip
+    return calibrate_observations(obs, input_description=desc, progress=progress, cancel=cancel,
+                                  **kw)  # fmt: skip
+
+
+def calibrate_control(
+    table: str | os.PathLike,
+    image_sizes: Sequence[tuple[int, int]],
+    *,
+    distortion: str = "none",
+    reject_outliers: bool = True,
+    outlier_threshold: float = 5.0,
+    loss: str = "linear",
+    loss_scale: float = 1.0,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> CalibrationResult:
+    """Calibrate from a ``camera, X, Y, Z, x, y`` table of a 3D control object in one pose.
+
+    Each camera is resected by the DLT, then all cameras are adjusted with the
+    control points fixed (their frame is the world frame). The report gives the
+    RPE and the 3D error of the control points triangulated with the result.
+    """
+    from wingdigitizer.calibration.points_table import read_control_table
+    from wingdigitizer.calibration.report import build_control_report
+
+    obs = read_control_table(table, image_sizes)
+    report_progress(progress, 0.0, f"{obs.n_points} control points, {obs.n_cameras} cameras")
+    cams = []
+    for k, name in enumerate(obs.camera_names):
+        m = obs.seen[k, 0]
+        if m.sum() < 6:
+            raise InputError(f"camera {name!r} sees {int(m.sum())} control points; the DLT needs "
+                             "at least 6", path=table)  # fmt: skip
+        cams.append(control_dlt_camera(obs.points[m], obs.uv[k, 0, m], name, obs.image_sizes[k]))
+    free = _free_mask(obs.n_cameras, distortion, fix_first_pose=False)
+    n_obs = obs.seen.sum(-1)[:, 0]
+    n_free = free.sum(1)
+    for k, name in enumerate(obs.camera_names):
+        if 2 * n_obs[k] <= n_free[k]:
+            raise InputError(f"camera {name!r}: {n_obs[k]} control points cannot determine "
+                             f"{n_free[k]} parameters of the {distortion!r} model", path=table)
+    poses = np.zeros((1, 6))
+    valid = obs.seen.copy()
+
+    def adjust(free_mask, cams_, lo, hi):
+        problem = BundleProblem(obs.uv, obs.points, cams_, camera_free=free_mask,
+                                pose_free=np.zeros(1, bool), valid=valid,
+                                instant_names=obs.instant_names)  # fmt: skip
+        return bundle_adjust(problem, cams_, poses, loss=loss, loss_scale=loss_scale,
+                             progress=_sub(progress, lo, hi), cancel=cancel)  # fmt: skip
+
+    res = adjust(_free_mask(obs.n_cameras, "none", fix_first_pose=False), cams, 0.1, 0.4)
+    if distortion != "none":
+        res = adjust(free, res.cameras, 0.4, 0.7)
+    rejected = np.zeros_like(valid)
+    threshold = None
+    if reject_outliers:
+        for _ in range(5):
+            rpe = res.rpe
+            threshold = max(outlier_threshold * float(np.median(rpe[valid])) / _RAYLEIGH_MEDIAN,
+                            1e-6)  # fmt: skip
+            new = valid & (rpe > threshold)
+            if not new.any():
+                break
+            rejected |= new
+            valid &= ~new
+            res = adjust(free, res.cameras, 0.7, 0.9)
+    rig = CameraRig(res.cameras)
+    report = build_control_report(obs=obs, result=res, rig=rig, distortion=distortion,
+                                  rejected=rejected, threshold=threshold, table=str(table))
+    rig = CameraRig(res.cameras, report=report)
+    report_progress(progress, 1.0, "calibration done")
+    return CalibrationResult(rig=rig, report=report, bundle=res,
+                             observations=obs.drop(rejected), validation=None,
+                             world_transform=np.eye(4))  # fmt: skip
+
+
+IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg")
+
+
+def list_image_sets(camera_dirs: Sequence[str | os.PathLike]) -> tuple[list[str], list[list[Path]]]:
+    """Instant names (file stems, sorted) and the image file of each camera per instant.
+
+    Raises
+    ------
+    InputError
+        A folder is missing or has no images, or the folders' image names differ.
+    """
+    if not camera_dirs:
+        raise InputError("give one folder of grid images per camera")
+    per_cam: list[dict[str, Path]] = []
+    for d in camera_dirs:
+        d = Path(d)
+        if not d.is_dir():
+            raise InputError("not a folder (give one folder of grid images per camera)", path=d)
+        files = {}
+        for f in sorted(d.iterdir()):
+            if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES:
+                if f.stem in files:
+                    raise InputError(f"two images named {f.stem!r} ({files[f.stem].name}, "
+                                     f"{f.name})", path=d)  # fmt: skip
+                files[f.stem] = f
+        if not files:
+            raise InputError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in this folder", path=d)
+        per_cam.append(files)
+    ref = set(per_cam[0])
+    for d, files in zip(camera_dirs[1:], per_cam[1:], strict=True):
+        if set(files) != ref:
+            missing = sorted(ref - set(files))
+            extra = sorted(set(files) - ref)
+            parts = []
+            if missing:
+                parts.append(f"lacks {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
+            if extra:
+                parts.append(f"has {', '.join(extra[:5])}{' ...' if len(extra) > 5 else ''} "
+                             "that it lacks")  # fmt: skip
+            raise InputError(
+                f"image names differ from the first folder ({camera_dirs[0]}): this folder "
+                + " and ".join(parts).replace("that it lacks", "that the first folder lacks")
+                + "; images taken at the same instant must have the same name in every folder",
+                path=d,
+            )
+    names = sorted(ref)
+    return names, [[files[n] for n in names] for files in per_cam]
+
+
+def read_image(path: Path) -> np.ndarray:
+    """A grey image (H, W), 8 or 16 bit, from PNG/TIFF/BMP/JPEG."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED | cv2.IMREAD_ANYDEPTH)
+    if img is None:
+        raise InputError("cannot read this image (corrupt or unsupported format)", path=path)
+    if img.ndim == 3:
+        if img.shape[2] == 4:
+            img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY)
+        elif img.shape[2] == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        else:
+            img = img[..., 0]
+    if img.dtype not in (np.uint8, np.uint16):
+        raise InputError(f"unsupported pixel type {img.dtype} (8 or 16 bit grey expected)",
+                         path=path)  # fmt: skip
+    return img
+
+
+def _camera_names(camera_dirs: Sequence[str | os.PathLike]) -> list[str]:
+    names = [Path(d).resolve().name for d in camera_dirs]
+    if len(set(names)) != len(names) or any(not n for n in names):
+        return [f"cam{k + 1}" for k in range(len(camera_dirs))]
+    return names
+
+
+def detect_grid_images(
+    camera_dirs: Sequence[str | os.PathLike],
+    grid,
+    *,
+    dark: bool = True,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> tuple[TargetObservations, list[tuple[int, int, str]], np.ndarray]:
+    """Detect and label the grid in every image of every camera folder.
+
+    Returns
+    -------
+    observations : TargetObservations
+        Each image labelled on its own (one canonical labelling).
+    skipped : list of (camera, instant, reason)
+    diameters : ndarray of shape (n_cameras, n_instants)
+        Median detected dot diameter per image (px; NaN where skipped).
+    """
+    from wingdigitizer.calibration.detect import detect_dots
+    from wingdigitizer.calibration.labelling import label_grid
+
+    names, files = list_image_sets(camera_dirs)
+    cams = _camera_names(camera_dirs)
+    nc, ni = len(cams), len(names)
+    pts = grid.points_mm()
+    uv = np.full((nc, ni, grid.n_dots, 2), np.nan)
+    diam = np.full((nc, ni), np.nan)
+    skipped: list[tuple[int, int, str]] = []
+    sizes: list[tuple[int, int] | None] = [None] * nc
+    first: list[Path | None] = [None] * nc
+    sources = {(cams[k], names[i]): str(files[k][i]) for k in range(nc) for i in range(ni)}
+    total = nc * ni
+
+    def one(f: Path):
+        img = read_image(f)
+        size = (img.shape[1], img.shape[0])
+        try:
+            det = detect_dots(img, expected=grid, dark=dark)
+            lab = label_grid(det, grid)
+        except InputError as e:
+            return size, None, None, f"detection failed: {e}"
+        return size, det, lab, "" if lab else str(getattr(lab, "reason", "") or "grid not found")
+
+    # Images are detected in a few threads (OpenCV and numpy release the GIL) and taken in
+    # order, so that messages and errors come in camera and file order.
+    jobs = [(k, i) for k in range(nc) for i in range(ni)]
+    with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:
+        futures = [pool.submit(one, files[k][i]) for k, i in jobs]
+        try:
+            for done, ((k, i), fut) in enumerate(zip(jobs, futures, strict=True), start=1):
+                check_cancel(cancel)
+                size, det, lab, reason = fut.result()
+                f = files[k][i]
+                if sizes[k] is None:
+                    sizes[k], first[k] = size, f
+                elif size != sizes[k]:
+                    raise InputError(
+                        f"images of different sizes in one camera folder: {first[k].name} is "
+                        f"{sizes[k][0]}x{sizes[k][1]} but {f.name} is {size[0]}x{size[1]}",
+                        path=f.parent,
+                    )
+                if not lab:
+                    skipped.append((k, i, reason))
+                    n_det = 0 if det is None else len(det.centres)
+                    report_progress(progress, done / total,
+                                    f"{cams[k]} {f.name}: {n_det} dots; skipped: {reason}")
+                    continue
+                uv[k, i] = lab.image_points
+                axes = getattr(det, "axes", None)
+                if axes is not None and len(axes):
+                    diam[k, i] = 2.0 * float(np.median(np.asarray(axes)[lab.detection_index, 0]))
+                report_progress(progress, done / total,
+                                f"{cams[k]} {f.name}: {grid.n_dots} dots labelled "
+                                f"(homography RMS {lab.rms:.2f} px)")
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+    obs = TargetObservations(cams, sizes, names, pts, uv, grid_shape=(grid.rows, grid.cols),
+                             dot_diameter=grid.dot_diameter_mm, sources=sources)  # fmt: skip
+    return obs, skipped, diam
+
+
+def calibrate(
+    camera_dirs: Sequence[str | os.PathLike],
+    *,
+    grid,
+    pitch: float | None = None,
+    dot_diameter: float | None = None,
+    dark: bool = True,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+    **kw,
+) -> CalibrationResult:
+    """Calibrate a rig from folders of dot-grid images, one folder per camera.
+
+    Parameters
+    ----------
+    camera_dirs : sequence of path-like
+        One folder per camera, in camera order; images with the same name (stem) in
+        different folders were taken at the same instant.
+    grid : DotGrid or (rows, cols) or "ROWSxCOLS"
+    pitch : float, mm
+        Needed unless ``grid`` is a DotGrid.
+    dot_diameter : float, mm, optional
+        Default half the pitch.
+    dark : bool
+        Dark dots on a bright field (back-lit glass grid).
+    progress, cancel : callbacks
+    **kw
+        Passed to `calibrate_observations` (distortion, holdout, origin_grid, ...).
+
+    Returns
+    -------
+    CalibrationResult
+    """
+    from wingdigitizer.calibration.target import DotGrid
+
+    grid = _as_grid(grid, pitch, dot_diameter, DotGrid)
+    report_progress(progress, 0.0, f"detecting {grid.rows}x{grid.cols} grids")
+    obs, skipped, diam = detect_grid_images(camera_dirs, grid, dark=dark,
+                                            progress=_sub(progress, 0.0, 0.6), cancel=cancel)
+    desc = {"kind": "grid images", "folders": [str(d) for d in camera_dirs],
+            "grid": [grid.rows, grid.cols], "pitch_mm": grid.pitch_mm,
+            "dot_diameter_mm": grid.dot_diameter_mm}  # fmt: skip
+    return calibrate_observations(obs, skipped=skipped, measured_diameters=diam,
+                                  input_description=desc, progress=_sub(progress, 0.6, 1.0),
+                                  cancel=cancel, **kw)  # fmt: skip
+
+
+def _as_grid(grid, pitch, dot_diameter, DotGrid):
+    if isinstance(grid, DotGrid):
+        return grid
+    if isinstance(grid, str):
+        grid = parse_grid(grid)
+    rows, cols = grid
+    if pitch is None:
+        raise InputError("give the grid's pitch (mm)")
+    d = 0.5 * pitch if dot_diameter is None else dot_diameter
+    return DotGrid(rows, cols, pitch, d)
+
+
+def parse_grid(text: str) -> tuple[int, int]:
+    """'22x22' -> (22, 22)."""
+    try:
+        r, c = str(text).lower().replace("*", "x").split("x")
+        rows, cols = int(r), int(c)
+    except ValueError:
+        raise InputError(f"the grid must look like 22x22 (rows x columns), got {text!r}") from None
+    if rows < 2 or cols < 2:
+        raise InputError(f"the grid needs at least 2 rows and 2 columns, got {text!r}")
+    return rows, cols
+

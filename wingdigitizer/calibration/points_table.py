@@ -1,0 +1,246 @@
+"""Tables of detections made elsewhere: grid points per image, or a 3D control object.
+
+Two CSV layouts (header row required; column order free; names case-insensitive):
+
+``camera, instant, row, col, x, y``
+    Points of a planar grid (dots, chessboard corners: any target whose points
+    are rows and columns at one pitch) seen by several cameras at several
+    instants. ``camera`` and ``instant`` are names; cameras are ordered by first
+    appearance. ``x, y`` are pixels in wingdigitizer's convention: pixel (0, 0)
+    is the centre of the top-left pixel, x right, y down (OpenCV's corner
+    coordinates are already in it). Rows may list only the points seen.
+
+``camera, X, Y, Z, x, y``
+    A 3D control object of known points (mm) in one pose, as DLTdv users
+    calibrate with; the object's frame becomes the world frame.
+
+This module reads and writes the tables; it does not calibrate.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from wingdigitizer.calibration.observations import TargetObservations, grid_points
+from wingdigitizer.errors import InputError
+
+__all__ = ["read_control_table", "read_points_table", "write_points_table"]
+
+POINT_COLUMNS = ("camera", "instant", "row", "col", "x", "y")
+CONTROL_COLUMNS = ("camera", "X", "Y", "Z", "x", "y")
+
+
+def _read_rows(path: Path, need: Sequence[str]) -> tuple[dict[str, int], list[list[str]]]:
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            rows = [r for r in csv.reader(f) if r and any(c.strip() for c in r)]
+    except FileNotFoundError:
+        raise InputError("file not found", path=path) from None
+    except UnicodeDecodeError:
+        raise InputError("not a text (CSV) file", path=path) from None
+    except OSError as e:
+        raise InputError(f"cannot read: {e.strerror}", path=path) from None
+    if not rows:
+        raise InputError("the table is empty", path=path)
+    header = [h.strip().lower() for h in rows[0]]
+    cols: dict[str, int] = {}
+    for name in need:
+        if name not in header:
+            raise InputError(
+                f"missing column {name!r}; the header must name the columns "
+                f"{', '.join(need)} (found {', '.join(header)})",
+                path=path,
+            )
+        cols[name] = header.index(name)
+    body = rows[1:]
+    if not body:
+        raise InputError("the table has a header but no rows", path=path)
+    return cols, body
+
+
+def _number(text: str, what: str, line: int, path: Path) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise InputError(f"line {line}: {what} must be a number, got {text!r}", path=path) from None
+    if not np.isfinite(v):
+        raise InputError(f"line {line}: {what} is not finite ({text!r})", path=path)
+    return v
+
+
+def read_points_table(
+    path: str | os.PathLike,
+    image_sizes: Sequence[tuple[int, int]],
+    *,
+    pitch: float,
+    grid_shape: tuple[int, int] | None = None,
+    dot_diameter: float | None = None,
+) -> TargetObservations:
+    """Read a ``camera, instant, row, col, x, y`` table of grid points.
+
+    Parameters
+    ----------
+    path : path-like
+    image_sizes : sequence of (width, height)
+        One per camera, in order of first appearance in the table.
+    pitch : float
+        Grid pitch, mm.
+    grid_shape : (rows, cols), optional
+        Default: one more than the largest row and column in the table.
+    dot_diameter : float, optional
+        Dot diameter (mm) for circular dots (perspective-bias estimate); None for corners.
+
+    Returns
+    -------
+    TargetObservations
+    """
+    path = Path(path)
+    cols, body = _read_rows(path, POINT_COLUMNS)
+    cams: list[str] = []
+    insts: list[str] = []
+    recs = []
+    for ln, r in enumerate(body, start=2):
+        try:
+            cam, inst = r[cols["camera"]].strip(), r[cols["instant"]].strip()
+            vals = [r[cols[c]] for c in ("row", "col", "x", "y")]
+        except IndexError:
+            raise InputError(f"line {ln}: too few columns", path=path) from None
+        row = _number(vals[0], "row", ln, path)
+        col = _number(vals[1], "col", ln, path)
+        if row != int(row) or col != int(col) or row < 0 or col < 0:
+            raise InputError(f"line {ln}: row and col must be integers >= 0, got "
+                             f"{vals[0]!r}, {vals[1]!r}", path=path)  # fmt: skip
+        x = _number(vals[2], "x", ln, path)
+        y = _number(vals[3], "y", ln, path)
+        if not cam or not inst:
+            raise InputError(f"line {ln}: camera and instant must not be empty", path=path)
+        if cam not in cams:
+            cams.append(cam)
+        if inst not in insts:
+            insts.append(inst)
+        recs.append((cams.index(cam), insts.index(inst), int(row), int(col), x, y, ln))
+    if len(image_sizes) != len(cams):
+        raise InputError(
+            f"the table has {len(cams)} cameras ({', '.join(cams)}) but {len(image_sizes)} image "
+            "sizes were given; give --image-size WxH once per camera, in order of first appearance",
+            path=path,
+        )
+    a = np.array([rec[:6] for rec in recs], float)
+    nr = int(a[:, 2].max()) + 1
+    ncol = int(a[:, 3].max()) + 1
+    if grid_shape is None:
+        grid_shape = (nr, ncol)
+    rows_, cols_ = grid_shape
+    if nr > rows_ or ncol > cols_:
+        raise InputError(f"the table has rows up to {nr - 1} and columns up to {ncol - 1}, "
+                         f"outside the {rows_}x{cols_} grid", path=path)  # fmt: skip
+    pts, _ = grid_points(rows_, cols_, pitch)
+    uv = np.full((len(cams), len(insts), rows_ * cols_, 2), np.nan)
+    k, i = a[:, 0].astype(int), a[:, 1].astype(int)
+    j = a[:, 2].astype(int) * cols_ + a[:, 3].astype(int)
+    key = (k * len(insts) + i) * rows_ * cols_ + j
+    uniq, count = np.unique(key, return_counts=True)
+    if np.any(count > 1):
+        dup = recs[int(np.flatnonzero(key == uniq[count > 1][0])[1])]
+        raise InputError(
+            f"line {dup[6]}: camera {cams[dup[0]]!r}, instant {insts[dup[1]]!r}, point "
+            f"({dup[2]}, {dup[3]}) is listed twice",
+            path=path,
+        )
+    uv[k, i, j] = a[:, 4:6]
+    for kk, (w, h) in enumerate(image_sizes):
+        xy = a[k == kk, 4:6]
+        if xy.size and (xy.min() < -0.5 - 1 or xy[:, 0].max() > w + 0.5 or xy[:, 1].max() > h + 0.5):
+            raise InputError(
+                f"camera {cams[kk]!r} has points outside its {w}x{h} image; check --image-size "
+                "and the order of the cameras",
+                path=path,
+            )
+    sources = {(c, n): f"{path.name}: camera {c}, instant {n}" for c in cams for n in insts}
+    return TargetObservations(cams, list(image_sizes), insts, pts, uv, grid_shape=(rows_, cols_),
+                              dot_diameter=dot_diameter, sources=sources)  # fmt: skip
+
+
+def read_control_table(
+    path: str | os.PathLike, image_sizes: Sequence[tuple[int, int]]
+) -> TargetObservations:
+    """Read a ``camera, X, Y, Z, x, y`` table of a 3D control object (one pose, one instant).
+
+    Points with the same (X, Y, Z) in different cameras are the same point.
+    """
+    path = Path(path)
+    # Column names X and x differ only in case: read the header case-sensitively.
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            rows = [r for r in csv.reader(f) if r and any(c.strip() for c in r)]
+    except FileNotFoundError:
+        raise InputError("file not found", path=path) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"cannot read: {e}", path=path) from None
+    if len(rows) < 2:
+        raise InputError("the table needs a header and rows", path=path)
+    header = [h.strip() for h in rows[0]]
+    need = CONTROL_COLUMNS
+    low = [h.lower() for h in header]
+    idx = {}
+    for n in need:
+        if n in header:
+            idx[n] = header.index(n)
+        elif n == "camera" and "camera" in low:
+            idx[n] = low.index("camera")
+        else:
+            raise InputError(
+                f"missing column {n!r}; a control table has the columns camera, X, Y, Z (mm), "
+                f"x, y (px) (found {', '.join(header)})",
+                path=path,
+            )
+    cams: list[str] = []
+    recs = []
+    for ln, r in enumerate(rows[1:], start=2):
+        try:
+            cam = r[idx["camera"]].strip()
+            v = [_number(r[idx[n]], n, ln, path) for n in ("X", "Y", "Z", "x", "y")]
+        except IndexError:
+            raise InputError(f"line {ln}: too few columns", path=path) from None
+        if cam not in cams:
+            cams.append(cam)
+        recs.append([cams.index(cam), *v])
+    if len(image_sizes) != len(cams):
+        raise InputError(
+            f"the table has {len(cams)} cameras ({', '.join(cams)}) but {len(image_sizes)} image "
+            "sizes were given; give --image-size WxH once per camera, in order of first appearance",
+            path=path,
+        )
+    a = np.array(recs, float)
+    pts, inv = np.unique(np.round(a[:, 1:4], 9), axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    uv = np.full((len(cams), 1, len(pts), 2), np.nan)
+    k = a[:, 0].astype(int)
+    if len(np.unique(k * len(pts) + inv)) != len(k):
+        raise InputError("a camera lists the same control point twice", path=path)
+    uv[k, 0, inv] = a[:, 4:6]
+    return TargetObservations(cams, list(image_sizes), ["control"], pts, uv,
+                              sources={(c, "control"): f"{path.name}: camera {c}"
+                                       for c in cams})  # fmt: skip
+
+
+def write_points_table(path: str | os.PathLike, obs: TargetObservations) -> Path:
+    """Write grid observations as a ``camera, instant, row, col, x, y`` table."""
+    path = Path(path)
+    lab = obs.labels
+    if lab is None:
+        raise InputError("write_points_table needs grid observations (with rows and columns)")
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(POINT_COLUMNS)
+        for k, cam in enumerate(obs.camera_names):
+            for i, inst in enumerate(obs.instant_names):
+                for j in np.flatnonzero(obs.seen[k, i]):
+                    w.writerow([cam, inst, int(lab[j, 0]), int(lab[j, 1]),
+                                repr(float(obs.uv[k, i, j, 0])), repr(float(obs.uv[k, i, j, 1]))])
+    return path

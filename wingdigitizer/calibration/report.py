@@ -1,0 +1,368 @@
+"""The calibration report: what was estimated, how well, from which images, and what was left out.
+
+`build_report` turns the pipeline's results into a JSON-ready dict (stored in
+the calibration file under ``"report"``); `format_report` prints it for a
+person. The fields are documented in docs/calibration.md. Lengths are mm,
+image quantities px, angles degrees unless a name says otherwise.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from collections.abc import Sequence
+
+import numpy as np
+
+from wingdigitizer.calibration.bundle import BundleResult
+from wingdigitizer.calibration.initial import InitialEstimate
+from wingdigitizer.calibration.observations import TargetObservations
+from wingdigitizer.calibration.validate import HoldoutValidation, rpe_stats
+from wingdigitizer.geometry.camera import PARAM_NAMES
+from wingdigitizer.geometry.rig import CameraRig
+
+__all__ = ["build_control_report", "build_report", "format_report"]
+
+_MODEL_TEXT = {
+    "none": "pinhole: one principal distance per camera, principal point at the image centre "
+    "(the paper's model)",
+    "radial": "principal distance, principal point, radial distortion k1, k2, k3",
+    "brown": "principal distance, principal point, radial k1, k2, k3 and tangential p1, p2 "
+    "(Brown 1966)",
+}
+_WARN_C_RELATIVE = 0.001  # as wingdigitizer.calibration.pipeline
+_MAX_LISTED_OUTLIERS = 500
+
+
+def _f(v) -> float | None:
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def _parameters(result: BundleResult, rig: CameraRig, frame_note: str) -> dict:
+    out = {}
+    for k, cam in enumerate(result.cameras):
+        se = result.camera_std_errors(k)
+        p = cam.params
+        d = {}
+        for j, name in enumerate(PARAM_NAMES):
+            d[name] = {"value": float(p[j]), "std_error": _f(se[j]), "estimated": bool(
+                np.isfinite(se[j]))}  # fmt: skip
+        w = rig[k]
+        d["world"] = {
+            "rotation_rodrigues": [float(v) for v in w.rotation],
+            "perspective_centre_mm": [float(v) for v in w.perspective_centre],
+        }
+        out[cam.name] = d
+    out["_frame"] = frame_note
+    return out
+
+
+def _optimizer(result: BundleResult) -> dict:
+    return {
+        "method": "Levenberg-Marquardt on the dense normal equations, analytic Jacobian",
+        "loss": result.loss,
+        "loss_scale_px": result.loss_scale if result.loss != "linear" else None,
+        "iterations": result.n_iterations,
+        "converged": result.converged,
+        "reason": result.reason,
+        "max_step_in_standard_errors": _f(result.max_step_sigma),
+        "gradient_cosine": _f(result.gradient_cosine),
+        "initial_cost_px2": _f(result.initial_cost),
+        "final_cost_px2": _f(result.cost),
+        "n_parameters": len(result.free_names),
+        "n_observations": result.n_observations,
+        "n_residuals": 2 * result.n_observations,
+        "sigma0_px": _f(result.sigma0),
+        "rms_history_px": [float(v) for v in result.history],
+    }
+
+
+def _principal_distance_warnings(result: BundleResult) -> list[str]:
+    out = []
+    for k, cam in enumerate(result.cameras):
+        se = result.camera_std_errors(k)[0]
+        c = cam.principal_distance
+        if np.isfinite(se) and se > _WARN_C_RELATIVE * c:
+            out.append(
+                f"principal distance of {cam.name} is poorly determined: c = {c:.1f} +- {se:.1f} "
+                f"px ({100 * se / c:.1f}%); the grid images are too nearly parallel to each other "
+                "or to the sensor: add images with the grid tilted 20-45 degrees in different "
+                "directions"
+            )
+    return out
+
+
+def build_report(
+    *,
+    obs: TargetObservations,
+    used: TargetObservations,
+    init: InitialEstimate,
+    result: BundleResult,
+    rig: CameraRig,
+    distortion: str,
+    valid: np.ndarray,
+    base_valid: np.ndarray,
+    rejected: np.ndarray,
+    threshold: float | None,
+    skipped: Sequence[tuple[int, int, str]],
+    dropped: Sequence[tuple[int, int, str]],
+    hold: np.ndarray,
+    hold_fit: BundleResult | None,
+    validation: HoldoutValidation | None,
+    bias: dict,
+    size_check: dict | None,
+    origin_grid: str | None,
+    input_description: dict | None,
+    loss: str,
+) -> dict:
+    """The report of a grid calibration (see docs/calibration.md for the fields)."""
+    from wingdigitizer import __version__
+
+    names = used.instant_names
+    cams = used.camera_names
+    lab = used.labels
+    rpe = result.rpe
+    per_image = []
+    for k, i in zip(*np.nonzero(base_valid.any(-1)), strict=True):
+        st = rpe_stats(np.where(valid[k, i], rpe[k, i], np.nan))
+        st.update({"camera": cams[k], "instant": names[i], "image": used.source(k, i),
+                   "n_rejected": int(rejected[k, i].sum()),
+                   "symmetry": int(init.symmetry[k, i])})  # fmt: skip
+        per_image.append(st)
+    outl = []
+    for k, i, j in zip(*np.nonzero(rejected), strict=True):
+        outl.append([cams[k], names[i], *(lab[j].tolist() if lab is not None else [int(j)]),
+                     float(rpe[k, i, j]) if np.isfinite(rpe[k, i, j]) else None])  # fmt: skip
+    outl.sort(key=lambda r: -(r[-1] or 0))
+    trimmed = [
+        {"camera": cams[k], "instant": names[i], "image": used.source(k, i),
+         "n_rejected": int(rejected[k, i].sum()), "n_points": int(base_valid[k, i].sum()),
+         "reason": f"detections with RPE above {threshold:.3f} px rejected as outliers"}
+        for k, i in zip(*np.nonzero(rejected.any(-1) & valid.any(-1)), strict=True)
+    ]  # fmt: skip
+    skipped_out = [{"camera": cams[k], "instant": names[i], "image": obs.source(k, i),
+                    "reason": r} for k, i, r in skipped]  # fmt: skip
+    skipped_out += [{"camera": cams[k], "instant": names[i], "image": obs.source(k, i),
+                     "reason": r} for k, i, r in dropped]  # fmt: skip
+    warnings = _principal_distance_warnings(result)
+    if not result.converged:
+        warnings.append(f"the adjustment did not converge ({result.reason})")
+    sem_ppm = (1e6 * validation.spacing_sem / validation.pitch) if validation is not None else 0
+    if validation is not None and abs(validation.scale_error_ppm) > max(500, 3 * sem_ppm):
+        warnings.append(f"held-out dot spacing is {validation.scale_error_ppm:+.0f} ppm from the "
+                        "nominal pitch")  # fmt: skip
+    n_c = len(cams)
+    if origin_grid:
+        frame = (f"grid of instant {origin_grid!r}: origin at dot (0, 0), x along its rows "
+                 "(increasing column), y along its columns, z normal to the grid")  # fmt: skip
+    else:
+        frame = "camera 1's frame: its perspective centre at the origin, identity rotation"
+    pitch = None
+    if used.grid_shape is not None and used.n_points > 1:
+        pitch = float(np.linalg.norm(used.points[1] - used.points[0]))
+    bias_out = dict(bias)
+    if bias.get("applicable"):
+        dpx = []
+        for k, cam in enumerate(result.cameras):
+            depth = []
+            for i in np.flatnonzero(valid[k].any(-1)):
+                from wingdigitizer.geometry.rotation import rodrigues_to_matrix
+
+                Xc = rodrigues_to_matrix(result.poses[i, :3]) @ used.points.mean(0) + \
+                    result.poses[i, 3:]  # fmt: skip
+                depth.append(cam.to_camera_frame(Xc)[2])
+            d = cam.principal_distance * obs.dot_diameter / float(np.median(depth))
+            dpx.append({"camera": cam.name, "dot_diameter_px": d,
+                        "rule_of_thumb_px": d * d / (8.0 * cam.principal_distance)})  # fmt: skip
+        bias_out["per_camera"] = dpx
+        bias_out["note"] = (
+            "the image of a circular dot's centre is not the projection of its centre: about "
+            "d^2/(8c) px at 45 degrees for a dot of d px and principal distance c px; computed "
+            "exactly from the fitted poses and corrected when its largest value exceeds a tenth "
+            "of the measured noise"
+        )
+    report = {
+        "method": "bundle adjustment on a grid of known geometry (Walker, Thomas & Taylor 2009, "
+        "section 2.4)",
+        "software": f"wingdigitizer {__version__}",
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "input": input_description or {"kind": "observations"},
+        "target": {"kind": "grid", "rows": used.grid_shape[0] if used.grid_shape else None,
+                   "cols": used.grid_shape[1] if used.grid_shape else None, "pitch_mm": pitch,
+                   "dot_diameter_mm": obs.dot_diameter},  # fmt: skip
+        "model": {"distortion": distortion, "description": _MODEL_TEXT[distortion]},
+        "world_frame": frame,
+        "cameras": list(cams),
+        "instants": {
+            "total": used.n_instants,
+            "adjusted": [names[i] for i in np.flatnonzero(valid.any(axis=(0, 2)))],
+            "held_out": [names[i] for i in hold],
+        },
+        "images_skipped": skipped_out,
+        "images_trimmed": trimmed,
+        "outliers": {
+            "rejection": threshold is not None,
+            "threshold_px": _f(threshold) if threshold is not None else None,
+            "n_rejected": int(rejected.sum()),
+            "n_detections": int(base_valid.sum()),
+            "rejected": outl[:_MAX_LISTED_OUTLIERS],
+            "rejected_columns": ["camera", "instant", "row", "col", "rpe_px"],
+        },
+        "optimizer": _optimizer(result),
+        "rpe": {
+            "all": rpe_stats(np.where(valid, rpe, np.nan)),
+            "per_camera": {cams[k]: rpe_stats(np.where(valid[k], rpe[k], np.nan))
+                           for k in range(n_c)},  # fmt: skip
+            "per_image": per_image,
+        },
+        "parameters": _parameters(result, rig, "values and standard errors in camera 1's frame "
+                                  "(the adjustment's); 'world' gives the pose in the world frame"),
+        "perspective_bias": bias_out,
+        "dot_size_check": size_check,
+        "validation": None,
+        "warnings": warnings,
+    }
+    if validation is not None:
+        v = validation.to_dict()
+        if hold_fit is not None:
+            v["rpe_grid_fit"] = rpe_stats(hold_fit.rpe)
+        report["validation"] = v
+    elif hold_fit is not None:
+        report["validation"] = {"instants": [names[i] for i in hold],
+                                "rpe_grid_fit": rpe_stats(hold_fit.rpe),
+                                "note": "one camera: held-out grids fitted by pose only "
+                                "(no triangulation)"}  # fmt: skip
+    return report
+
+
+def build_control_report(*, obs: TargetObservations, result: BundleResult, rig: CameraRig,
+                         distortion: str, rejected: np.ndarray, threshold: float | None,
+                         table: str) -> dict:  # fmt: skip
+    """The report of a control-object calibration."""
+    from wingdigitizer import __version__
+
+    cams = obs.camera_names
+    valid = result.valid
+    rpe = result.rpe
+    X, _ = rig.triangulate(np.where(valid[:, 0, :, None], obs.uv[:, 0], np.nan))
+    err = np.linalg.norm(X - obs.points, axis=1)
+    ok = np.isfinite(err)
+    report = {
+        "method": "DLT resection of each camera, then bundle adjustment with the control points "
+        "fixed",
+        "software": f"wingdigitizer {__version__}",
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "input": {"kind": "control object", "file": table},
+        "target": {"kind": "control", "n_points": obs.n_points},
+        "model": {"distortion": distortion, "description": _MODEL_TEXT[distortion]},
+        "world_frame": "the control object's frame",
+        "cameras": list(cams),
+        "outliers": {"rejection": threshold is not None, "threshold_px": threshold,
+                     "n_rejected": int(rejected.sum()), "n_detections": int(obs.seen.sum()),
+                     "rejected": [[cams[k], int(j), float(rpe[k, 0, j])
+                                   if np.isfinite(rpe[k, 0, j]) else None]
+                                  for k, _, j in zip(*np.nonzero(rejected), strict=True)],
+                     "rejected_columns": ["camera", "point", "rpe_px"]},  # fmt: skip
+        "optimizer": _optimizer(result),
+        "rpe": {"all": rpe_stats(np.where(valid, rpe, np.nan)),
+                "per_camera": {cams[k]: rpe_stats(np.where(valid[k], rpe[k], np.nan))
+                               for k in range(len(cams))}},  # fmt: skip
+        "parameters": _parameters(result, rig, "the control object's frame"),
+        "validation": {
+            "control_points_triangulated": int(ok.sum()),
+            "rms_3d_error_mm": _f(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else None,
+            "max_3d_error_mm": _f(err[ok].max()) if ok.any() else None,
+            "note": "in-sample: the same points fixed the cameras",
+        },
+        "warnings": _principal_distance_warnings(result)
+        + ([] if result.converged else [f"the adjustment did not converge ({result.reason})"]),
+    }
+    return report
+
+
+def _fmt(v, spec=".4f") -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def format_report(report: dict) -> str:
+    """A calibration report as text for a terminal."""
+    L = []
+    L.append(f"Calibration report ({report.get('software', 'wingdigitizer')})")
+    L.append(f"  method: {report.get('method')}")
+    L.append(f"  model: {report['model']['distortion']} ({report['model']['description']})")
+    L.append(f"  world frame: {report.get('world_frame')}")
+    tgt = report.get("target", {})
+    if tgt.get("kind") == "grid":
+        L.append(f"  target: {tgt.get('rows')}x{tgt.get('cols')} grid, pitch "
+                 f"{_fmt(tgt.get('pitch_mm'), 'g')} mm, dots {_fmt(tgt.get('dot_diameter_mm'), 'g')}"
+                 " mm")  # fmt: skip
+    inst = report.get("instants")
+    if inst:
+        L.append(f"  instants: {inst['total']} in all, {len(inst['adjusted'])} adjusted, "
+                 f"{len(inst['held_out'])} held out ({', '.join(inst['held_out']) or 'none'})")
+    opt = report["optimizer"]
+    L.append(f"  adjustment: {opt['n_parameters']} parameters, {opt['n_residuals']} residuals, "
+             f"{opt['iterations']} iterations, {'converged' if opt['converged'] else 'NOT converged'}"
+             f" ({opt['reason']}); largest remaining step "
+             f"{_fmt(opt['max_step_in_standard_errors'], '.2g')} standard errors")  # fmt: skip
+    a = report["rpe"]["all"]
+    L.append(f"  RPE (px): mean {_fmt(a['mean'])}, RMS {_fmt(a['rms'])}, max {_fmt(a['max'])} "
+             f"over {a['n']} detections; sigma0 {_fmt(opt['sigma0_px'])} px per axis")
+    L.append("  per camera:")
+    for name, st in report["rpe"]["per_camera"].items():
+        L.append(f"    {name:>10}: mean {_fmt(st['mean'])}, RMS {_fmt(st['rms'])}, "
+                 f"max {_fmt(st['max'])} ({st['n']} detections)")  # fmt: skip
+    L.append("  parameters (value +- standard error):")
+    for name, d in report["parameters"].items():
+        if name.startswith("_"):
+            continue
+        parts = []
+        for p in PARAM_NAMES:
+            e = d[p]
+            if e["estimated"]:
+                spec = ".6g" if p.startswith(("k", "p")) else ".4f"
+                parts.append(f"{p} {format(e['value'], spec)} +- {format(e['std_error'], '.2g')}")
+        L.append(f"    {name:>10}: " + "; ".join(parts))
+        C = d["world"]["perspective_centre_mm"]
+        L.append(f"    {'':>10}  perspective centre ({C[0]:.3f}, {C[1]:.3f}, {C[2]:.3f}) mm "
+                 "in the world frame")  # fmt: skip
+    if report["parameters"].get("_frame"):
+        L.append(f"    ({report['parameters']['_frame']})")
+    pb = report.get("perspective_bias") or {}
+    if pb.get("applicable"):
+        L.append(f"  dot perspective bias: largest {pb['max_px']:.4f} px, RMS {pb['rms_px']:.4f} "
+                 f"px vs noise {pb['noise_px']:.4f} px: "
+                 f"{'corrected' if pb['corrected'] else 'negligible, not corrected'}")
+        for c in pb.get("per_camera", []):
+            L.append(f"    {c['camera']:>10}: dots ~{c['dot_diameter_px']:.1f} px, d^2/(8c) = "
+                     f"{c['rule_of_thumb_px']:.4f} px")  # fmt: skip
+    v = report.get("validation")
+    if v and "mean_spacing_mm" in v:
+        corr = ", ".join(_fmt(c, "+.3f") for c in v["correlation_with_xyz"])
+        L.append(f"  validation on held-out grids ({', '.join(v['instants'])}): "
+                 f"{v['n_dots']} dots, {v['n_pairs']} neighbour pairs")  # fmt: skip
+        L.append(f"    mean dot spacing {v['mean_spacing_mm']:.5f} mm (nominal "
+                 f"{v['nominal_pitch_mm']:g}; {v['scale_error_ppm']:+.1f} ppm, standard error "
+                 f"{1e6 * v['mean_spacing_sem_mm'] / v['nominal_pitch_mm']:.1f} ppm)")
+        L.append(f"    correlation of spacing with x, y, z: {corr}")
+        r = v["rpe"]
+        L.append(f"    held-out RPE (px): mean {_fmt(r['mean'])}, RMS {_fmt(r['rms'])}, "
+                 f"max {_fmt(r['max'])}")  # fmt: skip
+    elif v and "rms_3d_error_mm" in v:
+        L.append(f"  control points triangulated: {v['control_points_triangulated']}, RMS 3D "
+                 f"error {_fmt(v['rms_3d_error_mm'])} mm ({v['note']})")  # fmt: skip
+    elif v:
+        r = v["rpe_grid_fit"]
+        L.append(f"  held-out grids ({', '.join(v['instants'])}) fitted with the cameras fixed: "
+                 f"RPE RMS {_fmt(r['rms'])} px, max {_fmt(r['max'])} px")  # fmt: skip
+    out = report.get("outliers", {})
+    if out.get("rejection"):
+        L.append(f"  outliers: {out['n_rejected']} of {out['n_detections']} detections rejected "
+                 f"(RPE above {_fmt(out['threshold_px'])} px)")  # fmt: skip
+    for s in report.get("images_skipped", []):
+        L.append(f"  skipped {s['image']}: {s['reason']}")
+    for s in report.get("images_trimmed", []):
+        L.append(f"  trimmed {s['image']}: {s['n_rejected']} of {s['n_points']} points rejected")
+    for w in report.get("warnings", []):
+        L.append(f"  WARNING: {w}")
+    return "\n".join(L)
