@@ -63,13 +63,18 @@ def test_parameters_within_their_standard_errors_and_spacing_within_50_ppm(name,
     if model == "radial":  # the truth without the tangential terms the model lacks
         rig = CameraRig([c.replace(distortion=np.r_[c.distortion[:3], 0, 0]) for c in rig])
     rows, pitch = (22, 2.0) if name == "locust" else (18, 1.5)
-    poses, obs = _session(rig, rows, pitch, 15, rng)
+    # 0.02 px: between the detector's noise on rendered grids (~0.007-0.015 px) and SIGMA.
+    # The held-out spacing's standard error is then ~18 ppm (3 grids), so that 50 ppm is a
+    # ~3-sigma bound; at 0.05 px it would be ~45 ppm (measured).
+    sigma = 0.02
+    poses, obs = _session(rig, rows, pitch, 15, rng, sigma=sigma)
     res = calibrate_observations(obs, distortion=model)
     assert isinstance(res, CalibrationResult)
     b = res.bundle
     assert b.converged and b.max_step_sigma < 1e-3
-    # The a-posteriori noise estimates the noise added (2 px^2 per point): measured 1.000.
-    assert abs(b.sigma0 / SIGMA - 1) < 0.03
+    # The a-posteriori noise estimates the noise added: 7000+ residuals give a ~1% standard
+    # error; measured 0.990-1.000.
+    assert abs(b.sigma0 / sigma - 1) < 0.04
     truth = _in_camera1_frame(rig)
     worst = 0.0
     for k, (est, tru) in enumerate(zip(b.cameras, truth, strict=True)):
@@ -80,15 +85,16 @@ def test_parameters_within_their_standard_errors_and_spacing_within_50_ppm(name,
         worst = max(worst, z.max())
         fixed = ~np.isfinite(se)
         assert np.allclose(est.params[fixed], tru.params[fixed], atol=1e-12)  # fixed: untouched
-    # Every estimated parameter within 4.5 standard errors (P ~ 1e-5 each): measured <= 3.3.
+    # Every estimated parameter within 4.5 standard errors (P ~ 1e-5 each): measured <= 2.5.
     assert worst < 4.5
     # Default world frame: camera 1 at the origin, identity rotation (the paper's).
     assert np.all(res.rig[0].rotation == 0) and np.all(res.rig[0].perspective_centre == 0)
     v = res.validation
     assert v is not None and len(v.instants) == 3  # a fifth of 15
-    # 0.05 px noise: spacing standard error ~40 ppm for 3 held-out grids; measured |err| <= 25.
-    assert abs(v.scale_error_ppm) < 50
-    assert abs(v.scale_error_ppm) < 4 * 1e6 * v.spacing_sem / v.pitch
+    sem_ppm = 1e6 * v.spacing_sem / v.pitch
+    assert sem_ppm < 25  # measured 17-21 ppm
+    assert abs(v.scale_error_ppm) < 50  # the acceptance bound; measured |error| <= 10 ppm
+    assert abs(v.scale_error_ppm) < 4 * sem_ppm
     assert np.all(np.abs(v.correlation) < 0.1)  # no scale trend across the volume
 
 
@@ -114,14 +120,14 @@ def test_3d_error_of_fresh_points_matches_the_oracle(name):
     X_grid = (X - tg) @ Rg  # the truth in the grid's frame
     e_oracle = np.sqrt(np.mean(np.sum((X_oracle - X) ** 2, 1)))
     e_est = np.sqrt(np.mean(np.sum((X_est - X_grid) ** 2, 1)))
-    # Measured ratios 1.0000 (locust) and 1.0001 (hoverfly); the acceptance bound is 3%.
+    # Measured ratios 1.0014 (locust) and 1.0002 (hoverfly); the acceptance bound is 3%.
     assert e_est < 1.03 * e_oracle
-    i, j = rng.integers(0, 3000, (2, 3000))
-    d_true = np.linalg.norm(X[i] - X[j], axis=1)
-    d_est = np.linalg.norm(X_est[i] - X_est[j], axis=1)
-    ok = d_true > 10
-    scale = np.sum(d_est[ok] * d_true[ok]) / np.sum(d_true[ok] ** 2) - 1
-    assert abs(scale) < 50e-6  # measured ~8 ppm (pair noise), i.e. within 50 ppm
+    # Scale from noise-free observations (with 0.5 px noise, point-pair distances scatter by
+    # ~35 ppm in their mean): the spread of the triangulated points about their centroid.
+    X_clean, _ = res.rig.triangulate(rig.project(X))
+    spread = np.sqrt(np.sum((X_clean - X_clean.mean(0)) ** 2) / np.sum((X - X.mean(0)) ** 2))
+    # 0.05 px calibration noise: measured -17.7 ppm (locust), +16.6 ppm (hoverfly).
+    assert abs(spread - 1) < 50e-6
 
 
 def test_origin_grid_puts_that_grid_at_the_origin():
@@ -142,18 +148,31 @@ def test_origin_grid_puts_that_grid_at_the_origin():
 def test_outliers_are_rejected_and_reported():
     rng = np.random.default_rng(9)
     rig = locust_rig()
-    poses, obs = _session(rig, 22, 2.0, 12, rng)
+    # Consistent labels, so that the report's (row, col) of a rejection are the planted ones.
+    poses, obs = _session(rig, 22, 2.0, 12, rng, scramble=False)
     uv = obs.uv.copy()
     bad = rng.random(uv.shape[:3]) < 0.003
     bad[:, [2, 7]] = False  # keep the held-out instants clean for the spacing check
     uv[bad] += rng.choice([-1, 1], size=(bad.sum(), 2)) * rng.uniform(2, 8, size=(bad.sum(), 2))
     uv[1, 4, :300] += 6.0  # most of one image off: dropped whole
-    res = calibrate_observations(obs.with_uv(uv), holdout=2)
+    res = calibrate_observations(obs.with_uv(uv), holdout=2)  # holds out 004 and 010
     rep = res.report
-    assert rep["outliers"]["n_rejected"] >= bad[:, :, :].sum() - 2
+    hold = [obs.instant_names.index(n) for n in rep["instants"]["held_out"]]
+    expect = bad.copy()
+    expect[:, hold] = False  # held-out dots are judged in the validation (below)
+    expect[1, 4] = False  # that image goes whole
+    rejected = {(r[0], r[1], r[2], r[3]) for r in rep["outliers"]["rejected"]}
+    lab = np.stack(np.divmod(np.arange(484), 22), 1)
+    for k, i, j in zip(*np.nonzero(expect), strict=True):
+        assert (f"cam{k + 1}", obs.instant_names[i], *lab[j]) in rejected
+    # Shifts of 2-8 px per axis against a 0.25 px threshold: all caught, and (the image that
+    # pulled them off gone) no good detection is kept out. Measured 48 rejected, 48 planted.
+    assert rep["outliers"]["n_rejected"] == expect.sum()
     assert rep["outliers"]["threshold_px"] < 0.5  # 5 sigma of 0.05 px per axis: measured 0.25
-    dropped = [s for s in rep["images_skipped"] if s["instant"] == obs.instant_names[4]]
-    assert dropped and "RPE above" in dropped[0]["reason"]
+    dropped = [s for s in rep["images_skipped"] if "RPE above" in s["reason"]]
+    assert len(dropped) == 1 and dropped[0]["instant"] == obs.instant_names[4]
+    assert dropped[0]["camera"] == "cam2"
+    assert res.validation.n_excluded >= bad[:, hold].sum() - 1  # measured 13 of 13
     assert rep["images_trimmed"] and all(t["n_rejected"] > 0 for t in rep["images_trimmed"])
     assert res.bundle.sigma0 < 1.1 * SIGMA  # the survivors are clean: measured 1.00
     assert abs(res.validation.scale_error_ppm) < 60

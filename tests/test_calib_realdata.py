@@ -73,12 +73,12 @@ def test_left_camera_brown_model_reaches_opencvs_rms(corners, tmp_path, capsys):
     assert rep["rpe"]["all"]["n"] == 13 * 54 and rep["optimizer"]["converged"]
     ocv_rms, K = _opencv_rms(corners)
     # The same model and corners as OpenCV's calibrateCamera (fx = fy, k1 k2 p1 p2 k3): the
-    # same least-squares optimum, so no worse (measured 0.19563 vs 0.19563 px), and below the
+    # same least-squares optimum, so no worse (measured 0.195636 vs 0.195636 px), and below the
     # 0.3926 px of OpenCV's published result from its own corners.
     assert rms <= ocv_rms + 1e-4
     assert rms <= OPENCV_RMS
     c = rep["parameters"]["left"]["c"]
-    assert abs(c["value"] - K[0, 0]) < 0.05  # measured 0.002 px apart
+    assert abs(c["value"] - K[0, 0]) < 0.05  # measured 2e-5 px apart
     assert abs(rep["parameters"]["left"]["u0"]["value"] - K[0, 2]) < 0.05
 
 
@@ -93,13 +93,13 @@ def test_stereo_pair_calibrates_jointly(corners, tmp_path, capsys):
     rep = rig.report
     assert rig.names == ("left", "right")
     assert not rep["images_skipped"]  # every view's corner order agreed (after symmetry check)
-    assert rep["rpe"]["all"]["rms"] < OPENCV_RMS  # measured 0.21 px
+    assert rep["rpe"]["all"]["rms"] < OPENCV_RMS  # measured 0.218 px
     base = np.linalg.norm(rig["right"].perspective_centre)
     # OpenCV's stereo sample finds T ~ 3.3 squares: about 83 mm (measured 83.2 mm).
     assert 75 < base < 90
     angle = np.degrees(np.linalg.norm(rig["right"].rotation))
-    assert angle < 3.0  # nearly parallel cameras (measured 0.5 deg)
+    assert angle < 3.0  # nearly parallel cameras (measured 0.59 deg)
     v = rep["validation"]
     assert v is not None and v["n_pairs"] > 0
-    # Two held-out views of a printed board: ~400 ppm standard error; within 3 of them.
+    # Two held-out views of a printed board: measured +796 ppm, standard error 477 ppm.
     assert abs(v["scale_error_ppm"]) < 3 * 1e6 * v["mean_spacing_sem_mm"] / 25 + 100

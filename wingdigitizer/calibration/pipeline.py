@@ -323,10 +323,11 @@ def calibrate_observations(
     kw = {"loss": loss, "loss_scale": loss_scale, "max_iterations": max_iterations,
           "cancel": cancel}  # fmt: skip
 
-    def adjust(free_mask, valid, cams, poses, lo, hi, uv_=None):
-        problem = BundleProblem(uv if uv_ is None else uv_, points, cams, camera_free=free_mask,
-                                valid=valid, instant_names=names)  # fmt: skip
-        return bundle_adjust(problem, cams, poses, progress=_sub(progress, lo, hi), **kw)
+    def adjust(free_mask, valid, cams, poses, lo, hi, **override):
+        problem = BundleProblem(uv, points, cams, camera_free=free_mask, valid=valid,
+                                instant_names=names)  # fmt: skip
+        return bundle_adjust(problem, cams, poses, progress=_sub(progress, lo, hi),
+                             **{**kw, **override})  # fmt: skip
 
     # Pinhole first (robust start), then the lens model.
     pin = _free_mask(nc, "none", fix_first_pose=True)
@@ -334,36 +335,54 @@ def calibrate_observations(
     if distortion != "none":
         res = adjust(free, base_valid, res.cameras, res.poses, 0.3, 0.5)
     valid = base_valid.copy()
-    rejected = np.zeros_like(valid)
     dropped_images: list[tuple[int, int, str]] = []
+    dropped = np.zeros(base_valid.shape[:2], bool)
     threshold = float("nan")
-    rounds = 0
     if reject_outliers:
-        while rounds < 6:
-            rpe = res.rpe
-            sigma = float(np.median(rpe[valid])) / _RAYLEIGH_MEDIAN
+        # Start from a Cauchy-loss solution (scale 3 robust sigmas), so that a bad image's
+        # majority of gross errors does not drag the other cameras' images of that instant.
+        sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
+        res = adjust(free, valid, res.cameras, res.poses, 0.48, 0.5, loss="cauchy",
+                     loss_scale=max(3.0 * sigma, 1e-6))  # fmt: skip
+        # Each round judges every detection against the current solution (so that one that a
+        # bad image pulled off is taken back once that image is gone) and drops at most the
+        # single worst image, whose majority of outliers would otherwise drag the others.
+        for rounds in range(1, 21):
+            problem = BundleProblem(uv, points, res.cameras, camera_free=free, valid=base_valid,
+                                    instant_names=names)  # fmt: skip
+            pred = problem.predicted(problem.pack(res.cameras, np.nan_to_num(res.poses)))
+            with np.errstate(invalid="ignore"):
+                rpe_all = np.where(base_valid, np.linalg.norm(uv - pred, axis=-1), np.nan)
+            sigma = float(np.median(rpe_all[valid])) / _RAYLEIGH_MEDIAN
             threshold = max(outlier_threshold * sigma, 1e-6)
-            new = valid & (rpe > threshold)
-            if not new.any():
-                break
-            rounds += 1
-            rejected |= new
-            valid &= ~new
-            frac = rejected.sum(-1) / np.maximum(base_valid.sum(-1), 1)
-            for k, i in zip(*np.nonzero((frac > _DROP_IMAGE_FRACTION) & valid.any(-1)),
-                            strict=True):  # fmt: skip
-                r_img = rpe[k, i][base_valid[k, i]]
+            with np.errstate(invalid="ignore"):
+                out = base_valid & ~(rpe_all <= threshold)
+            frac = out.sum(-1) / np.maximum(base_valid.sum(-1), 1)
+            frac[dropped] = 0.0
+            drop_now = None
+            if frac.max() > _DROP_IMAGE_FRACTION:
+                k, i = np.unravel_index(int(np.argmax(frac)), frac.shape)
+                drop_now = (int(k), int(i))
+                r_img = rpe_all[k, i][base_valid[k, i]]
                 dropped_images.append((int(k), int(i), (
                     f"{100 * frac[k, i]:.0f}% of its points had RPE above {threshold:.3f} px "
                     f"(RMS {np.sqrt(np.nanmean(r_img**2)):.2f} px): mislabelled, blurred or the "
                     "grid moved between cameras"
                 )))  # fmt: skip
-                valid[k, i] = False
-            lo = 0.5 + 0.03 * (rounds - 1)
+                dropped[k, i] = True
+            new_valid = base_valid & ~out & ~dropped[..., None]
+            if drop_now is None and np.array_equal(new_valid, valid):
+                break
+            valid = new_valid
+            lo = min(0.5 + 0.01 * (rounds - 1), 0.69)
             report_progress(progress, lo,
-                            f"rejected {int(new.sum())} detections with RPE > {threshold:.3f} px; "
-                            "adjusting again")  # fmt: skip
-            res = adjust(free, valid, res.cameras, res.poses, lo, lo + 0.03)
+                            f"rejected {int((base_valid & ~valid).sum())} detections with RPE > "
+                            f"{threshold:.3f} px; adjusting again")  # fmt: skip
+            res = adjust(free, valid, res.cameras, res.poses, lo, lo + 0.01)
+        if (res.loss, res.loss_scale) != (loss, float(loss_scale)):
+            # Nothing (more) rejected after the Cauchy start: finish with the chosen loss.
+            res = adjust(free, valid, res.cameras, res.poses, 0.69, 0.7)
+    rejected = base_valid & ~valid & ~dropped[..., None]
     # The dots' perspective bias.
     bias_info: dict = {"applicable": False}
     if obs.dot_diameter is not None and obs.dot_diameter > 0:
