@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +22,7 @@ import numpy as np
 from wingdigitizer.errors import InputError
 from wingdigitizer.geometry.camera import Camera
 from wingdigitizer.geometry.rig import CameraRig
+from wingdigitizer.io.atomic import write_text_atomic
 
 FORMAT_NAME = "wingdigitizer-calibration"
 SCHEMA_VERSION = 1
@@ -170,20 +170,7 @@ def save_calibration(rig: CameraRig, path: str | os.PathLike, report: dict | Non
 
     Returns the path written.
     """
-    path = Path(path)
-    text = dumps(rig, report)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent or ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return write_text_atomic(path, dumps(rig, report))
 
 
 def load_calibration(path: str | os.PathLike) -> CameraRig:

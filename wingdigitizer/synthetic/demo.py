@@ -51,6 +51,7 @@ from wingdigitizer.errors import (
     report_progress,
 )
 from wingdigitizer.geometry.rig import CameraRig
+from wingdigitizer.io.atomic import write_text_atomic
 from wingdigitizer.io.calibration import save_calibration
 from wingdigitizer.synthetic.rigs import locust_rig
 from wingdigitizer.synthetic.scene_render import RenderStyle, SceneRenderer, observe_truth
@@ -368,20 +369,6 @@ def _is_complete(paths: DemoPaths, expected: dict, want_project: bool) -> bool:
                for c in range(len(paths.camera_dirs)) for f in range(paths.n_frames))  # fmt: skip
 
 
-def _write_text_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def build_demo(out_dir: str | os.PathLike | None = None, *, n_beats: float = 3,
                n_frames: int | None = None, progress: ProgressCallback | None = None,
                cancel: CancelCallback | None = None, force: bool = False,
@@ -444,7 +431,7 @@ def build_demo(out_dir: str | os.PathLike | None = None, *, n_beats: float = 3,
     if want_project:
         report_progress(progress, 0.95, "writing the demo project")
         write_demo_project(paths)
-    _write_text_atomic(paths.manifest, _manifest_text(
+    write_text_atomic(paths.manifest, _manifest_text(
         scene, style, rig, paths.project.name if paths.project else None))  # fmt: skip
     report_progress(progress, 1.0, "demo data ready")
     return paths
