@@ -211,6 +211,36 @@ def test_pixel_convention_is_centre_of_pixel(qtbot):
     assert (p.x(), p.y()) == pytest.approx((37.0, 21.0), abs=0.05)
 
 
+def test_overlay_markers_are_drawn_on_their_pixels(qtbot):
+    """The '+' of a point, its name and the flag square are drawn where the model says,
+    zoomed out and zoomed in (the overlay maps positions to screen pixels itself)."""
+    v = CameraView(0, "cam1", 200, 150)
+    qtbot.addWidget(v)
+    v.resize(420, 380)
+    v.show()
+    v.set_image(np.zeros((150, 200), np.uint8))
+    v.show_labels = False
+    for centre, half in (((60.3, 40.7), 100.0), ((60.3, 40.7), 12.0)):
+        v.zoom_to(*centre, half)
+        v.set_points(np.array([centre]), ["a"], ["#ffff00"])
+        QtWidgets.QApplication.processEvents()
+        shot = v.graphics.grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB32)
+        w, h, bpl = shot.width(), shot.height(), shot.bytesPerLine()
+        arr = np.frombuffer(shot.constBits(), np.uint8, bpl * h).reshape(h, bpl // 4, 4)[:, :w]
+        yellow = (arr[..., 2] > 200) & (arr[..., 1] > 200) & (arr[..., 0] < 80)
+        ys, xs = np.nonzero(yellow)
+        assert len(xs) > 10
+        cx, cy = (xs.min() + xs.max() + 1) / 2, (ys.min() + ys.max() + 1) / 2
+        want = v.pixel_to_widget(*centre)
+        # within one screen pixel (symbols are placed on whole device pixels)
+        assert abs(cx - want.x()) <= 1.0 and abs(cy - want.y()) <= 1.0
+        assert 12 <= xs.max() - xs.min() + 1 <= 14  # a fixed 12 px cross at any zoom
+    assert np.allclose(v.marker_positions(), [[60.3, 40.7]])
+    v.show_labels = True
+    v.set_points(np.array([[60.3, 40.7], [np.nan, np.nan]]), ["a", "b"], ["#ffff00"] * 2)
+    assert v.labels_item.texts == ["a"]  # points not digitized here get no label
+
+
 # ================================================================ digitizing
 def test_click_places_observation_on_the_clicked_pixel(opened, demo):
     _, truth = demo
@@ -240,7 +270,7 @@ def test_two_clicks_triangulate_to_the_truth(opened, demo):
     click(w.views[c1], *seen[c1])
     # after one click: an epipolar curve in every other view, through the true pixel
     for c in range(s.n_cameras):
-        curves = [it for it in w.views[c].epipolar_items if it.isVisible()]
+        curves = w.views[c].epipolar_curves()
         assert len(curves) == (0 if c == c1 else 1)
     rig = s.calibration
     d = rig.epipolar_distance(c1, seen[c1], c2, seen[c2])
@@ -272,17 +302,17 @@ def test_drag_moves_live_and_writes_the_model_once_on_release(opened, demo):
     QtWidgets.QApplication.processEvents()
     start = np.array(s.observation("m01", c1, 0).xy)
     end = start + (6.0, -4.0)
-    curve_before = w.views[c2].epipolar_items[0].getData()
+    curve_before = w.views[c2].epipolar_curves()[0][0]
     seen_during = {}
 
     def during():
         seen_during["obs"] = s.observation("m01", c1, 0).xy
-        seen_during["curve"] = w.views[c2].epipolar_items[0].getData()
+        seen_during["curve"] = w.views[c2].epipolar_curves()[0][0]
 
     drag(v, start, end, before_release=during)
     # while dragging, the model is untouched but the epipolar curve followed
     assert np.allclose(seen_during["obs"], start)
-    assert not np.allclose(seen_during["curve"][1][:5], curve_before[1][:5])
+    assert not np.allclose(seen_during["curve"][:5, 1], curve_before[:5, 1])
     # on release: one undoable move to where the marker was dropped
     new = np.array(s.observation("m01", c1, 0).xy)
     assert np.abs(new - end).max() < 0.5  # the drop point is rounded to a screen pixel
@@ -691,7 +721,7 @@ def test_display_levels_gamma_and_3d_fallback(opened):
     v = w.views[0]
     w.nav.set_camera(0)
     w.display_panel.gamma.setValue(2.0)
-    assert v.levels.gamma == 2.0 and v.image_item.lut is not None
+    assert v.levels.gamma == 2.0 and v.image_item.lookup_table()[64] > 64  # brighter
     w.display_panel.black.setValue(60)
     assert v.levels.black == 60
     w.display_panel.auto_button.click()

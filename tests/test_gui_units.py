@@ -17,8 +17,10 @@ import pytest
 
 pytest.importorskip("PySide6")
 
+from PySide6 import QtWidgets  # noqa: E402
+
 from wingdigitizer.gui import coords, messages  # noqa: E402
-from wingdigitizer.gui.camera_view import DisplayLevels, gamma_lut  # noqa: E402
+from wingdigitizer.gui.camera_view import DisplayLevels  # noqa: E402
 from wingdigitizer.gui.display_panel import histogram  # noqa: E402
 from wingdigitizer.gui.frames import check_sources, open_frames  # noqa: E402
 from wingdigitizer.gui.navigation import Navigation  # noqa: E402
@@ -76,11 +78,80 @@ def test_messages_are_intercepted_and_the_handler_restored():
     assert messages.set_handler(before) is before  # restored after the block
 
 
-def test_display_levels_and_gamma_table():
-    assert gamma_lut(1.0) is None
-    lut = gamma_lut(2.0)
-    assert lut.dtype == np.uint8 and lut[0] == 0 and lut[-1] == 255
-    assert np.all(np.diff(lut.astype(int)) >= 0) and lut[64] > 64  # gamma > 1 brightens
+def _render_item(item, w, h, scale=1.0):
+    """Paint a scene holding only ``item`` into a w x h RGB32 image, 1 px = ``1/scale`` item
+    units, and return it as (h, w, 3) RGB."""
+    from PySide6 import QtCore, QtGui, QtWidgets
+
+    scene = QtWidgets.QGraphicsScene()
+    scene.addItem(item)
+    out = QtGui.QImage(w, h, QtGui.QImage.Format.Format_RGB32)
+    out.fill(0)
+    p = QtGui.QPainter(out)
+    scene.render(p, QtCore.QRectF(0, 0, w, h), QtCore.QRectF(-0.5, -0.5, w / scale, h / scale))
+    p.end()
+    scene.removeItem(item)
+    arr = np.frombuffer(out.constBits(), np.uint8, out.bytesPerLine() * h)
+    return arr.reshape(h, out.bytesPerLine() // 4, 4)[:, :w, :3][..., ::-1].copy()  # RGB
+
+
+@pytest.mark.parametrize("dtype, white", [(np.uint8, 200), (np.uint16, 3000)])
+def test_frame_image_item_draws_the_display_mapping(qapp, dtype, white):
+    """The drawn pixels are exactly `to_display_uint8` of the frame, grey and RGB, at 1:1,
+    zoomed out and zoomed in, and black/white/gamma changes reach the picture."""
+    from wingdigitizer.gui.image_item import FrameImageItem
+    from wingdigitizer.media.display import to_display_uint8
+
+    rng = np.random.default_rng(3)
+    grey = rng.integers(0, white + 40, (24, 33)).astype(dtype)
+    item = FrameImageItem()
+    item.set_frame(grey, (10, white, 1.0))
+    drawn = _render_item(item, 33, 24)
+    assert np.array_equal(drawn[..., 0], to_display_uint8(grey, 10, white))
+    assert np.array_equal(drawn[..., 0], drawn[..., 2])  # grey stays grey
+    item.set_levels((10, white, 2.0))  # gamma > 1 brightens the mid-tones
+    brighter = _render_item(item, 33, 24)[..., 1]
+    assert np.array_equal(brighter, to_display_uint8(grey, 10, white, 2.0))
+    mid = (grey > 10 + white // 4) & (grey < white * 3 // 4)
+    assert np.all(brighter[mid] > drawn[..., 1][mid])
+    rgb = rng.integers(0, white, (24, 33, 3)).astype(dtype)
+    item.set_frame(rgb, (0, white, 1.0))
+    assert np.array_equal(_render_item(item, 33, 24), to_display_uint8(rgb, 0, white))
+    # zoomed out 3x: each screen pixel shows the image pixel under its centre (3u + 1)
+    item.set_frame(grey, (10, white, 1.0))
+    small = _render_item(item, 11, 8, scale=1 / 3)[..., 0]
+    assert np.array_equal(small, to_display_uint8(grey, 10, white)[1::3, 1::3])
+    # zoomed in 4x: 4 x 4 blocks, each aligned on its pixel
+    big = _render_item(item, 132, 96, scale=4.0)[..., 0]
+    assert np.array_equal(big[::4, ::4], to_display_uint8(grey, 10, white))
+    assert np.array_equal(big[3::4, 3::4], big[::4, ::4])
+    item.clear()
+    assert item.display is None and item.boundingRect().isEmpty()
+
+
+@pytest.mark.qt_log_ignore("propagateSizeHints")  # the offscreen platform, on show()
+def test_frame_image_item_converts_once_per_change(qtbot):
+    """Repaints with the same frame, levels and zoom reuse the converted picture."""
+    from wingdigitizer.gui.camera_view import CameraView
+
+    v = CameraView(0, "cam1", 64, 48)
+    qtbot.addWidget(v)
+    v.resize(300, 260)
+    v.show()
+    v.set_image(np.full((48, 64), 90, np.uint8))
+    QtWidgets.QApplication.processEvents()
+    item = v.image_item
+    n = item.n_conversions
+    assert n >= 1 and item.display.shape[1] > 64  # screen pixels, not image pixels
+    for _ in range(3):
+        v.graphics.viewport().repaint()
+    assert item.n_conversions == n
+    v.zoom_to(20, 20, 5)
+    QtWidgets.QApplication.processEvents()
+    assert item.n_conversions == n + 1
+
+
+def test_display_levels_value_object():
     lv = DisplayLevels(100, 100)  # a degenerate range is widened, never inverted
     assert lv.white > lv.black
     edges, counts = histogram(np.full((300, 400), 4095, np.uint16), 4095)

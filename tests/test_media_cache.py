@@ -7,6 +7,8 @@ offsets without touching the disk.
 
 from __future__ import annotations
 
+import os
+import sys
 import threading
 import time
 
@@ -241,6 +243,29 @@ def test_close_stops_the_worker_threads():
     cache.close()
     assert not any(t.is_alive() for t in threads)
     assert cache.prefetch([3]) == 0
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice is Linux's")
+@pytest.mark.parametrize("nice", [0, 7])
+def test_read_ahead_threads_run_nicer_than_the_caller(nice):
+    """Decoding ahead yields the CPU to the thread that shows frames (see FrameCache)."""
+
+    class NiceProbe(CountingSource):
+        def _read(self, i):
+            self.nice = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+            return super()._read(i)
+
+    src = NiceProbe()
+    cache = FrameCache([src], worker_nice=nice)
+    try:
+        cache.prefetch([1])
+        assert cache.wait_idle(timeout=10)
+        own = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        assert src.nice == min(19, own + nice)
+        cache.get(0, 2)  # a read on the calling thread keeps the caller's priority
+        assert src.nice == own
+    finally:
+        cache.close()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -113,28 +113,93 @@ def build_project(root: Path, n_frames: int) -> Path:
     return save_project(s, root / "bench.wdproj")
 
 
-def timed(fn, repeat: int) -> tuple[list[float], list[float]]:
-    """Wall-clock and GUI-thread CPU time (ms) of each call.
+ROUNDS = 4  # each measurement is split in rounds, a short idle pause between them
+
+
+def _idle(seconds: float) -> None:
+    """Let the event loop run (timers, deferred panels) without measuring."""
+    from PySide6 import QtCore
+
+    loop = QtCore.QEventLoop()
+    QtCore.QTimer.singleShot(int(seconds * 1000), loop.quit)
+    loop.exec()
+
+
+def timed(fn, repeat: int, rounds: int = ROUNDS) -> tuple[list[float], list[float], list[float]]:
+    """Wall-clock and GUI-thread CPU time (ms) of each call, and each round's median wall time.
 
     The CPU time of the GUI thread (``time.thread_time``) is what the window itself costs;
-    on a shared machine the wall-clock time adds whatever other processes took.
+    on a shared machine the wall-clock time adds whatever other processes took. The calls
+    are made in ``rounds`` rounds with 0.3 s of idle event loop between them: on this VM the
+    speed of the same code drifts by up to 2x for seconds at a time, and the spread of the
+    round medians shows how much.
     """
-    wall, cpu = [], []
-    for _ in range(repeat):
-        t, c = time.perf_counter(), time.thread_time()
-        fn()
-        wall.append((time.perf_counter() - t) * 1e3)
-        cpu.append((time.thread_time() - c) * 1e3)
-    return wall, cpu
+    wall, cpu, medians = [], [], []
+    per = max(1, repeat // rounds)
+    for r in range(rounds):
+        if r:
+            _idle(0.3)
+        w_round = []
+        for _ in range(per):
+            t, c = time.perf_counter(), time.thread_time()
+            fn()
+            w_round.append((time.perf_counter() - t) * 1e3)
+            cpu.append((time.thread_time() - c) * 1e3)
+        wall.extend(w_round)
+        medians.append(statistics.median(w_round))
+    return wall, cpu, medians
 
 
-def summary(times: tuple[list[float], list[float]]) -> str:
-    wall, cpu = (sorted(x) for x in times)
+def summary(times: tuple[list[float], list[float], list[float]]) -> str:
+    wall, cpu = sorted(times[0]), sorted(times[1])
+    medians = times[2]
     p95 = wall[min(len(wall) - 1, int(round(0.95 * (len(wall) - 1))))]
+    spread = f"; round medians {min(medians):.1f}-{max(medians):.1f}" if len(medians) > 1 else ""
     return (
-        f"median {statistics.median(wall):.1f} ms (p95 {p95:.1f}); GUI-thread CPU median "
-        f"{statistics.median(cpu):.1f} ms (n={len(wall)})"
+        f"median {statistics.median(wall):.1f} ms (p95 {p95:.1f}{spread}); GUI-thread CPU "
+        f"median {statistics.median(cpu):.1f} ms (n={len(wall)})"
     )
+
+
+class BarePyqtgraph:
+    """The reference the issue quotes: four plain pyqtgraph `ImageItem` views in a window of
+    the same size, updated with the same cached frames (levels 0-255, no overlays)."""
+
+    def __init__(self, frames):
+        import pyqtgraph as pg
+        from PySide6 import QtWidgets
+
+        self.frames = frames
+        self.window = QtWidgets.QWidget()
+        grid = QtWidgets.QGridLayout(self.window)
+        self.items = []
+        for k in range(len(frames[0])):
+            view = pg.GraphicsView()
+            box = pg.ViewBox(lockAspect=True, invertY=True)
+            view.setCentralItem(box)
+            item = pg.ImageItem(axisOrder="row-major")
+            box.addItem(item)
+            self.items.append(item)
+            grid.addWidget(view, k // 2, k % 2)
+        self.window.resize(1600, 1000)
+        self.window.show()
+        self.i = 0
+        self.step()
+        for item in self.items:
+            item.getViewBox().autoRange(padding=0)
+        QtWidgets.QApplication.processEvents()
+
+    def step(self) -> None:
+        from PySide6 import QtWidgets
+
+        self.i = (self.i + 1) % len(self.frames)
+        for item, img in zip(self.items, self.frames[self.i], strict=True):
+            item.setImage(img, autoLevels=False, levels=(0, 255))
+        QtWidgets.QApplication.processEvents()
+
+    def close(self) -> None:
+        self.window.close()
+        self.window.deleteLater()
 
 
 def main(argv=None) -> int:
@@ -150,7 +215,7 @@ def main(argv=None) -> int:
     from wingdigitizer.gui.app import make_app
     from wingdigitizer.gui.main_window import MainWindow
 
-    app = make_app()
+    _app = make_app()  # keep a reference for the whole run
     process = QtWidgets.QApplication.processEvents
     results: dict[str, str] = {}
     with tempfile.TemporaryDirectory(prefix="wd-bench-gui-") as tmp:
@@ -183,7 +248,31 @@ def main(argv=None) -> int:
             process()
 
         step_forward()
-        cached = timed(step_forward, min(n_frames - 2, 120))
+        # the issue's reference, interleaved with our step so that both see the same machine
+        reference = BarePyqtgraph([[cache.get(c, f) for c in range(4)] for f in range(n_frames)])
+        w.activateWindow()
+        ours_t, bare_t, ratio = [], [], []
+
+        def pair():
+            t = time.perf_counter()
+            step_forward()
+            t1 = time.perf_counter()
+            reference.step()
+            t2 = time.perf_counter()
+            ours_t.append((t1 - t) * 1e3)
+            bare_t.append((t2 - t1) * 1e3)
+            ratio.append((t1 - t) / (t2 - t1))
+
+        timed(pair, 40 if args.quick else 120)
+        reference.close()
+        process()
+        results["step_vs_bare"] = (
+            f"ours median {statistics.median(ours_t):.1f} ms, bare pyqtgraph median "
+            f"{statistics.median(bare_t):.1f} ms (ratio median {statistics.median(ratio):.2f}, "
+            f"n={len(ratio)})"
+        )
+        _idle(0.5)
+        cached = timed(step_forward, 40 if args.quick else 160)
         results["step_cached"] = summary(cached)
 
         w.act_epipolar_all.setChecked(True)
@@ -220,8 +309,15 @@ def main(argv=None) -> int:
             w.play_stalls = 0
             w.play()
             start_frame, t = w.nav.frame, time.perf_counter()
-            while w.playing and time.perf_counter() - t < seconds:
-                app.processEvents(QtCore.QEventLoop.ProcessEventsFlag.AllEvents, 5)
+            # a real event loop, idle between timer ticks as in the application (a loop of
+            # processEvents() calls would spin and take a core from the decoders)
+            loop = QtCore.QEventLoop()
+            QtCore.QTimer.singleShot(int(seconds * 1000), loop.quit)
+            watch = QtCore.QTimer()
+            watch.timeout.connect(lambda: None if w.playing else loop.quit())
+            watch.start(20)
+            loop.exec()
+            watch.stop()
             dt = time.perf_counter() - t
             shown = w.nav.frame - start_frame
             w.stop()
@@ -290,6 +386,7 @@ def main(argv=None) -> int:
 
     goals = {
         "step_cached": "< 8 ms",
+        "step_vs_bare": "",
         "step_cached_all_epipolar": "",
         "step_cached_images_only": "",
         "step_uncached": "",
@@ -303,6 +400,7 @@ def main(argv=None) -> int:
     }
     labels = {
         "step_cached": "Step one frame, cached (4 views, 20 markers each, guides)",
+        "step_vs_bare": "... interleaved with a bare pyqtgraph update of four such images",
         "step_cached_all_epipolar": "... the same with 'epipolar curves in all views' (12 curves)",
         "step_cached_images_only": "Step one frame, cached, no point selected",
         "step_uncached": "Step one frame, uncached (4 PNG decodes)",

@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from wingdigitizer.errors import Cancelled, InputError
@@ -60,6 +61,11 @@ def make_app(argv: list[str] | None = None) -> QtWidgets.QApplication:
         app.setApplicationName("wingdigitizer")
         app.setOrganizationName("wingdigitizer")
         style.apply(app)
+        # The window's OpenCV calls (sampling, levels and colour conversion of a few hundred
+        # thousand screen pixels per view) are too small to gain from OpenCV's thread pool,
+        # whose threads spin after every parallel call: ~25 % of a core here, taken from the
+        # read-ahead decoders during playback. Decoding itself is one thread per camera.
+        cv2.setNumThreads(1)
     configure_pyqtgraph()
     return app
 

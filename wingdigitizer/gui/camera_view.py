@@ -28,9 +28,9 @@ import numpy as np
 import pyqtgraph as pg
 from PySide6 import QtCore, QtGui, QtWidgets
 
-from wingdigitizer.gui.coords import IMAGE_ITEM_OFFSET
-from wingdigitizer.gui.overlays import DragMarker, LabelsItem, SegmentItem, SymbolsItem
-from wingdigitizer.gui.style import muted, set_text_color
+from wingdigitizer.gui.image_item import FrameImageItem
+from wingdigitizer.gui.overlays import DragMarker, ViewOverlay
+from wingdigitizer.gui.style import fixed_size_for, muted, opaque, set_text_color
 
 # Colours: one per camera (epipolar curves take the colour of the camera they come
 # from), chosen to stay distinct on grey images and for red-green colour blindness.
@@ -39,6 +39,7 @@ GROUP_COLORS = ("#ffee58", "#4dd0e1", "#ff8a65", "#aed581", "#ce93d8", "#f48fb1"
 SELECTED_COLOR = "#00e5ff"
 GUIDE_COLOR = "#ffffff"
 FLAG_COLOR = "#ff1744"
+VIEW_BACKGROUND = "#1a1d23"
 
 
 class DisplayLevels:
@@ -59,14 +60,6 @@ class DisplayLevels:
 
     def __repr__(self) -> str:
         return f"DisplayLevels({self.black:g}, {self.white:g}, gamma={self.gamma:g})"
-
-
-def gamma_lut(gamma: float) -> np.ndarray | None:
-    """256-entry uint8 lookup table for display gamma (None for gamma = 1)."""
-    if abs(gamma - 1.0) < 1e-6:
-        return None
-    x = np.linspace(0.0, 1.0, 256)
-    return np.round(255.0 * x ** (1.0 / gamma)).astype(np.uint8)
 
 
 class _ImageViewBox(pg.ViewBox):
@@ -99,6 +92,10 @@ class _GraphicsView(pg.GraphicsView):
     def __init__(self, owner: CameraView) -> None:
         super().__init__(background="#111318")
         self._owner = owner
+        # One repaint of the whole viewport per change. pyqtgraph's MinimalViewportUpdate
+        # repaints a region made of every changed item's old and new bounds; the image is
+        # then drawn once per rectangle of that region, which cost twice a full repaint.
+        self.setViewportUpdateMode(QtWidgets.QGraphicsView.ViewportUpdateMode.FullViewportUpdate)
         self.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
 
     def mousePressEvent(self, ev) -> None:  # noqa: N802
@@ -168,6 +165,8 @@ class CameraView(QtWidgets.QFrame):
         self.frame_text = QtWidgets.QLabel()  # plain text: cheap to change every frame
         self.frame_text.setTextFormat(QtCore.Qt.TextFormat.PlainText)
         set_text_color(self.frame_text, "#c8ced6")
+        opaque(self.frame_text, VIEW_BACKGROUND)  # changes every frame: repaint it alone,
+        fixed_size_for(self.frame_text, "frame 000000  ·  video 000000")  # and no relayout
         self.info = QtWidgets.QLabel()
         self.info.setAlignment(
             QtCore.Qt.AlignmentFlag.AlignRight | QtCore.Qt.AlignmentFlag.AlignVCenter
@@ -175,7 +174,8 @@ class CameraView(QtWidgets.QFrame):
         muted(self.info)
         head.addWidget(self.title)
         head.addSpacing(8)
-        head.addWidget(self.frame_text, 1)
+        head.addWidget(self.frame_text)
+        head.addStretch(1)
         head.addWidget(self.info)
         lay.addLayout(head)
 
@@ -185,8 +185,8 @@ class CameraView(QtWidgets.QFrame):
         self.graphics.setCursor(QtCore.Qt.CursorShape.CrossCursor)
         lay.addWidget(self.graphics, 1)
 
-        # placed by `_show_array` with setRect at IMAGE_ITEM_OFFSET (see gui.coords)
-        self.image_item = pg.ImageItem(axisOrder="row-major")
+        # at IMAGE_ITEM_OFFSET in the view box (see gui.coords and gui.image_item)
+        self.image_item = FrameImageItem()
         self.image_item.setZValue(-100)
         self.vb.addItem(self.image_item)
         self._placeholder = pg.TextItem("", color="#ffb74d", anchor=(0.5, 0.0))
@@ -203,38 +203,25 @@ class CameraView(QtWidgets.QFrame):
         self._outline.hide()
         self.vb.addItem(self._outline)
         self._placeholder_text = ""
-        self._step = 1
 
         self.levels = DisplayLevels(0, 255, 1.0)
-        self._lut: np.ndarray | None = None
         self._frame: np.ndarray | None = None
         self._frame_text = None
         self._status = None
 
-        # overlays, back to front
-        self.flag_item = SymbolsItem("square", 24, pg.mkPen(FLAG_COLOR, width=2))
-        self._marker_items: dict[str, SymbolsItem] = {}  # one per colour
-        self.epipolar_items: list[pg.PlotCurveItem] = []
-        self.residual_item = SegmentItem(pg.mkPen(GUIDE_COLOR, width=1))
-        self.guide_item = SymbolsItem(
-            "circle", 22, pg.mkPen(GUIDE_COLOR, width=1.5, style=QtCore.Qt.PenStyle.DashLine)
-        )
-        self.labels_item = LabelsItem()
+        # overlays: one item for everything of the frame (see gui.overlays), the ring on top
+        self.overlay = ViewOverlay(self.image_width, self.image_height, FLAG_COLOR, GUIDE_COLOR)
+        self.overlay.setZValue(1)
+        self.vb.addItem(self.overlay, ignoreBounds=True)
+        self.flag_item = self.overlay.flag_layer
+        self.guide_item = self.overlay.guide_layer
+        self.residual_item = self.overlay.residual_layer
+        self.labels_item = self.overlay.label_layer
+        self.selected_label = self.overlay.selected_label_layer  # clear of the ring
         self.target = DragMarker(34, SELECTED_COLOR)
         self.target.hide()
-        self.selected_label = LabelsItem(offset=(19.0, -12.0), bold=True)  # clear of the ring
-        for z, item in (
-            (0, self.flag_item),
-            (2, self.residual_item),
-            (4, self.guide_item),
-            (5, self.labels_item),
-            (20, self.target),
-            (21, self.selected_label),
-        ):
-            item.setZValue(z)
-            if item is not self.target:
-                item.setAcceptedMouseButtons(QtCore.Qt.MouseButton.NoButton)
-            self.vb.addItem(item)
+        self.target.setZValue(20)
+        self.vb.addItem(self.target)
         self.target.sigPositionChanged.connect(self._target_moved)
         self.target.sigPositionChangeFinished.connect(self._target_released)
         self.show_labels = True
@@ -256,7 +243,7 @@ class CameraView(QtWidgets.QFrame):
         p = QtGui.QPainter(self)
         p.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing)
         p.setPen(QtGui.QPen(QtGui.QColor(self.color if self._active else "#2a2f38"), 2))
-        p.setBrush(QtGui.QColor("#1a1d23"))
+        p.setBrush(QtGui.QColor(VIEW_BACKGROUND))
         p.drawRoundedRect(QtCore.QRectF(self.rect()).adjusted(1, 1, -1, -1), 3, 3)
         p.end()
 
@@ -284,8 +271,6 @@ class CameraView(QtWidgets.QFrame):
 
     def _range_changed(self) -> None:
         self.info.setText(f"{self.zoom_percent():.0f}%")
-        if self._frame is not None and self._display_step() != self._step:
-            self._show_array()
         self.rangeChanged.emit(self.index)
 
     # ---------------------------------------------------------------- image
@@ -299,34 +284,7 @@ class CameraView(QtWidgets.QFrame):
             self._placeholder_text = ""
             self._placeholder.setText("")
             self._outline.hide()
-        self._show_array()
-
-    def _display_step(self) -> int:
-        """Image pixels per drawn pixel: 1 when zoomed in, k >= 2 when k pixels share one
-        screen pixel (then only every k-th row and column is handed to Qt)."""
-        (x0, x1), _ = self.vb.viewRange()
-        w = self.vb.width()
-        if w <= 0 or x1 <= x0:
-            return 1
-        return max(1, int((x1 - x0) / w))
-
-    def _show_array(self) -> None:
-        # Zoomed out, Qt's unsmoothed drawImage shows one pixel of every k x k block anyway;
-        # striding the array first draws the same picture from k^2 fewer pixels. The item's
-        # rect keeps the image spanning [-0.5, W - 0.5], so the pixel convention is unchanged
-        # (a drawn block starts at its sampled pixel: < 1 screen pixel of shift).
-        frame = self._frame
-        k = self._display_step()
-        arr = frame if k == 1 else frame[::k, ::k]
-        self._step = k
-        self.image_item.setImage(
-            arr, autoLevels=False, levels=self._levels_tuple(), lut=self._lut_for(frame)
-        )
-        self.image_item.setRect(
-            QtCore.QRectF(
-                IMAGE_ITEM_OFFSET[0], IMAGE_ITEM_OFFSET[1], arr.shape[1] * k, arr.shape[0] * k
-            )
-        )
+        self.image_item.set_frame(frame, self._levels_tuple())
 
     def show_placeholder(self, text: str) -> None:
         """Centered grey message instead of an image ('source missing', 'reading…')."""
@@ -342,19 +300,13 @@ class CameraView(QtWidgets.QFrame):
     def frame(self) -> np.ndarray | None:
         return self._frame
 
-    def _levels_tuple(self) -> tuple[float, float]:
-        return (self.levels.black, self.levels.white)
-
-    def _lut_for(self, frame: np.ndarray) -> np.ndarray | None:
-        return None if frame.ndim == 3 else self._lut
+    def _levels_tuple(self) -> tuple[float, float, float]:
+        return (self.levels.black, self.levels.white, self.levels.gamma)
 
     def set_levels(self, levels: DisplayLevels) -> None:
         self.levels = DisplayLevels(levels.black, levels.white, levels.gamma)
-        self._lut = gamma_lut(self.levels.gamma)
         if self._frame is not None:
-            self.image_item.setLevels(self._levels_tuple(), update=False)
-            self.image_item.setLookupTable(self._lut_for(self._frame), update=False)
-            self.image_item.updateImage()
+            self.image_item.set_levels(self._levels_tuple())
 
     # ----------------------------------------------------------- zoom, pan
     # A range set by the program (fit, zoom to a point, a restored view state) is kept as
@@ -424,30 +376,18 @@ class CameraView(QtWidgets.QFrame):
     ) -> None:
         """Markers of the current frame's points ((n, 2) px, NaN rows skipped)."""
         xy = np.asarray(xy, float).reshape(-1, 2)
-        ok = np.isfinite(xy).all(1)
-        if hide is not None and 0 <= hide < len(ok):
-            ok[hide] = False
-        idx = np.flatnonzero(ok)
-        by_color: dict[str, list[int]] = {}
-        for i in idx:
-            by_color.setdefault(colors[i], []).append(i)
-        for color in set(by_color) - set(self._marker_items):
-            item = SymbolsItem("plus", 11, pg.mkPen(color, width=1.5))
-            item.setZValue(1)
-            self.vb.addItem(item)
-            self._marker_items[color] = item
-        for color, item in self._marker_items.items():
-            sel = by_color.get(color)
-            item.set_points(xy[sel] if sel else np.zeros((0, 2)))
-        if self.show_labels and len(idx):
-            self.labels_item.set_labels(xy[idx], [names[i] for i in idx], [colors[i] for i in idx])
+        if hide is not None and 0 <= hide < len(xy):
+            xy = xy.copy()
+            xy[hide] = np.nan
+        self.overlay.marker_layer.set_points(xy, colors)
+        if self.show_labels:
+            self.labels_item.set_labels(xy, names, colors)
         else:
             self.labels_item.set_labels(np.zeros((0, 2)), [], [])
 
     def marker_positions(self) -> np.ndarray:
         """(k, 2) px of the point markers drawn (all colours; for tests)."""
-        parts = [item.positions for item in self._marker_items.values()]
-        return np.concatenate(parts) if parts else np.zeros((0, 2))
+        return self.overlay.marker_layer.positions
 
     def set_selected(self, xy: Sequence[float] | None, name: str = "") -> None:
         """Move the draggable marker of the selected point (None or NaN: hide it)."""
@@ -467,19 +407,11 @@ class CameraView(QtWidgets.QFrame):
 
     def set_epipolar(self, curves: Sequence[tuple[np.ndarray, str]]) -> None:
         """Epipolar curves: (polyline (k, 2) px, colour) per other camera."""
-        while len(self.epipolar_items) < len(curves):
-            item = pg.PlotCurveItem(antialias=False)
-            item.setZValue(3)
-            item.setAcceptedMouseButtons(QtCore.Qt.MouseButton.NoButton)
-            self.vb.addItem(item)
-            self.epipolar_items.append(item)
-        for k, item in enumerate(self.epipolar_items):
-            if k < len(curves) and len(curves[k][0]) >= 2:
-                poly, color = curves[k]
-                item.setData(poly[:, 0], poly[:, 1], pen=pg.mkPen(color, width=1.5))
-                item.show()
-            else:
-                item.hide()
+        self.overlay.curve_layer.set_curves(curves)
+
+    def epipolar_curves(self) -> list[tuple[np.ndarray, str]]:
+        """The epipolar curves drawn: (polyline (k, 2) px, colour)."""
+        return self.overlay.curve_layer.curves
 
     def set_guide(
         self, xy: Sequence[float] | None, observed: Sequence[float] | None = None

@@ -46,7 +46,7 @@ from wingdigitizer.gui.jobs import Job, JobPanel
 from wingdigitizer.gui.navigation import Navigation
 from wingdigitizer.gui.outliers_panel import OutliersPanel
 from wingdigitizer.gui.points_panel import PointsPanel
-from wingdigitizer.gui.style import muted
+from wingdigitizer.gui.style import fixed_size_for, muted, opaque
 from wingdigitizer.media import DEFAULT_CACHE_BYTES, auto_levels
 from wingdigitizer.media import open_source as media_open_source
 
@@ -97,6 +97,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.big_step = 10
         self.playback_fps = 30.0
         self._play_direction = 1
+        self._read_ahead_at: tuple | None = None  # (sync, frame, direction, count) last queued
         self.jobs: set[Job] = set()
         self._levels_set: set[int] = set()
         self._drag: tuple[int, float, float] | None = None
@@ -550,8 +551,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self.frame_total = QtWidgets.QLabel("/ 0")
         h.addWidget(self.frame_total)
         self.time_label = QtWidgets.QLabel("")
-        self.time_label.setMinimumWidth(120)
         muted(self.time_label)
+        opaque(self.time_label)
+        fixed_size_for(self.time_label, "t = ? (no frame rate)")
         h.addWidget(self.time_label)
         h.addWidget(QtWidgets.QLabel("play at"))
         self.fps_spin = QtWidgets.QSpinBox()
@@ -613,9 +615,7 @@ class MainWindow(QtWidgets.QMainWindow):
     def _build_statusbar(self) -> None:
         sb = self.statusBar()
         self.cursor_label = QtWidgets.QLabel("")
-        self.cursor_label.setMinimumWidth(300)
         self.frame_label = QtWidgets.QLabel("")
-        self.frame_label.setMinimumWidth(190)
         self.cache_label = QtWidgets.QLabel("")
         self.cache_label.setMinimumWidth(150)
         muted(self.cache_label)
@@ -630,6 +630,11 @@ class MainWindow(QtWidgets.QMainWindow):
             self.save_label,
         ):
             sb.addPermanentWidget(w)
+        for w in (self.cursor_label, self.frame_label, self.cache_label, self.save_label):
+            opaque(w)  # they change while playing or moving the mouse
+        # no relayout of the window when the frame or the cursor position changes
+        fixed_size_for(self.frame_label, "frame 000000 of 000000")
+        fixed_size_for(self.cursor_label, "camera_10   x 00000.00   y 00000.00   value 65535")
 
     def _connect(self) -> None:
         n = self.nav
@@ -921,9 +926,32 @@ class MainWindow(QtWidgets.QMainWindow):
                 self._levels_set.add(c)
             v.set_image(img)
             v.set_title(f"frame {f}" + (f"  ·  video {vf}" if offsets[c] else ""))
-        self._histogram_timer.start()  # the histogram follows at most ~5 times a second
-        # Read ahead ~2 s of playback (at least 32 frames): enough to stay ahead, cheap to queue.
-        sync.read_ahead(f, self._play_direction, count=max(32, int(2 * self.playback_fps)))
+        if not self.playing:  # the histogram follows at most ~5 times a second, and not
+            self._histogram_timer.start()  # during playback (it follows on stop)
+        self._read_ahead(f)
+
+    def _read_ahead(self, f: int, force: bool = False) -> None:
+        """Queue ~2 s of playback (at least 32 frames) after frame ``f`` for background decoding.
+
+        Re-queued when ``f`` has moved a quarter of that window from where it was last queued
+        (or the direction, the window or the project changed): stepping frame by frame does not
+        rebuild a queue of some hundred frames on every step.
+        """
+        sync = self.opened.sync if self.opened is not None else None
+        if sync is None:
+            return
+        d, count = self._play_direction, max(32, int(2 * self.playback_fps))
+        last = self._read_ahead_at
+        if (
+            not force
+            and last is not None
+            and last[0] is sync
+            and last[2:] == (d, count)
+            and 0 <= (f - last[1]) * d < count // 4
+        ):
+            return
+        self._read_ahead_at = (sync, f, d, count)
+        sync.read_ahead(f, d, count=count)
 
     def _update_histogram(self) -> None:
         if 0 <= self.nav.camera < len(self.views) and self.display_dock.isVisible():
@@ -954,6 +982,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.act_play.setIcon(
             self.style().standardIcon(QtWidgets.QStyle.StandardPixmap.SP_MediaPlay)
         )
+        self._histogram_timer.start()
         self._refresh_overlays()
 
     def _set_playback_fps(self, fps: int) -> None:
@@ -974,11 +1003,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 vf = sync.camera_frame(c, nxt)
                 if vf is not None and self.opened.available(c) and sync.cache.peek(c, vf) is None:
                     self.play_stalls += 1
-                    sync.read_ahead(
-                        self.nav.frame,
-                        self._play_direction,
-                        count=max(32, int(2 * self.playback_fps)),
-                    )
+                    self._read_ahead(self.nav.frame, force=True)
                     return
         self.nav.set_frame(nxt)
 
@@ -1384,7 +1409,9 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _schedule_frame_panels(self) -> None:
         if not self._frame_panel_timer.isActive():  # a throttle, not a debounce
-            self._frame_panel_timer.start()
+            # ~8 times a second while stepping or dragging; twice a second while playing,
+            # when the decoders need the CPU more than the panels do
+            self._frame_panel_timer.start(500 if self.playing else 120)
 
     def _refresh_frame_panels(self) -> None:
         """The panels that follow the frame, the selected point and a drag in progress."""
@@ -1861,6 +1888,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def set_cache_bytes(self, n: int) -> None:
         self.cache_bytes = int(n)
+        self._read_ahead_at = None  # evictions may have emptied the read-ahead window
         if self.opened is not None and self.opened.cache is not None:
             self.opened.cache.set_max_bytes(self.cache_bytes)
 

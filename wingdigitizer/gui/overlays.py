@@ -1,21 +1,32 @@
-"""Light overlay items for the camera views: symbols, labels and the draggable marker.
+"""What the camera views draw over the image: one overlay item per view, and the draggable ring.
 
-Each item keeps its positions in view (= model pixel) coordinates and paints
-its symbols at a fixed *screen* size, mapping every position through the
-painter's transform and drawing in device pixels. That is what pyqtgraph's
-`ScatterPlotItem`, `TextItem` and `TargetItem` do too, but with per-spot
-bookkeeping (and, for `TargetItem`, a path regenerated on every view change)
-that cost about 1 ms per item per repaint; with four views repainted on every
-frame step it was most of the step. These items draw the same things with a
-handful of `QPainter` calls.
+Everything a view shows on top of its frame for the current instant (the point
+markers and names, red squares on RPE outliers, the reprojection guide and its
+residual line, the selected point's name and the epipolar curves) is held by
+*layers* of one `ViewOverlay` item and painted in a single ``paint`` call:
 
-`DragMarker` keeps `TargetItem`'s contract: ``sigPositionChanged`` while the
-user drags (the window redraws epipolar curves live), ``sigPositionChangeFinished``
-on release (the window writes the model once).
+- positions are in view (= model pixel) coordinates and are mapped to device
+  pixels with one numpy product per layer;
+- markers and names are drawn as small pixmaps rendered once per (name,
+  colour) and cached, so a repaint is one ``drawPixmap`` per point; symbols
+  keep a fixed *screen* size at every zoom;
+- epipolar curves are drawn as polylines in data coordinates with a cosmetic
+  pen;
+- the item's bounds are fixed (the image and a wide margin), so updating a
+  layer is an ``update()`` and never a geometry change of the scene.
+
+One item per view replaced eight (pyqtgraph's ``ScatterPlotItem``,
+``TextItem``, ``PlotCurveItem`` and our earlier per-layer items), whose
+bookkeeping and per-item repaint cost dominated a frame step.
+
+`DragMarker` keeps pyqtgraph ``TargetItem``'s contract: ``sigPositionChanged``
+while the user drags (the window redraws epipolar curves live),
+``sigPositionChangeFinished`` on release (the window writes the model once).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Literal
 
@@ -25,13 +36,15 @@ from PySide6 import QtCore, QtGui
 
 Symbol = Literal["plus", "square", "circle"]
 
+_EMPTY = np.zeros((0, 2))
+
+
+def _as_xy(xy) -> np.ndarray:
+    return np.asarray(xy, float).reshape(-1, 2)
+
 
 def _device_scale(item: pg.GraphicsObject) -> tuple[float, float]:
-    """Size of one screen pixel in the item's coordinates (x, y), cached per view transform.
-
-    Qt asks for bounding rectangles many times per repaint; pyqtgraph's
-    ``pixelLength`` maps vectors through the device transform every time.
-    """
+    """Size of one screen pixel in the item's coordinates (x, y), cached per view transform."""
     cached = getattr(item, "_px_scale", None)
     if cached is None:
         px = item.pixelLength(pg.Point(1, 0)) or 1.0
@@ -42,143 +55,289 @@ def _device_scale(item: pg.GraphicsObject) -> tuple[float, float]:
     return cached
 
 
-class _ScreenItem(pg.GraphicsObject):
-    """Base: data positions, screen-size drawing, bounds padded by ``pad_px``."""
+class _Sprites:
+    """Small pixmaps drawn once and reused: marker symbols and text labels.
 
-    def __init__(self, pad_px: tuple[float, float, float, float]) -> None:
-        super().__init__()
-        self._xy = np.zeros((0, 2))
-        self._rect = QtCore.QRectF()
-        self._pad = pad_px  # left, top, right, bottom, screen pixels
-        self.setAcceptedMouseButtons(QtCore.Qt.MouseButton.NoButton)
+    Keys include the device pixel ratio, so that a label on a high-DPI screen is
+    rendered at that resolution.
+    """
 
-    def _set_xy(self, xy: np.ndarray) -> None:
-        self.prepareGeometryChange()
-        xy = np.asarray(xy, float).reshape(-1, 2)
-        self._xy = xy[np.isfinite(xy).all(1)]
-        if len(self._xy):
-            lo, hi = self._xy.min(0), self._xy.max(0)
-            self._rect = QtCore.QRectF(lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1])
+    def __init__(self, limit: int = 4096) -> None:
+        self._cache: dict[tuple, tuple[QtGui.QPixmap, float, float]] = {}
+        self._limit = limit
+
+    def _put(self, key, value):
+        if len(self._cache) >= self._limit:
+            self._cache.clear()
+        self._cache[key] = value
+        return value
+
+    def symbol(
+        self, symbol: Symbol, size: float, color: str, width: float, dashed: bool, dpr: float
+    ) -> tuple[QtGui.QPixmap, float, float]:
+        """(pixmap, dx, dy): drawn at (round(x) + dx, round(y) + dy), the symbol is centred on
+        device point (x, y) to within half a pixel.
+
+        The pixmap has an even side and the symbol's centre on the pixel corner in its
+        middle, so that a line of width 2 covers exactly two rows or columns of pixels.
+        """
+        key = ("sym", symbol, size, color, width, dashed, dpr)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        side = int(math.ceil(size + 2 * width + 2))
+        side += side % 2
+        pm = QtGui.QPixmap(max(1, round(side * dpr)), max(1, round(side * dpr)))
+        pm.setDevicePixelRatio(dpr)
+        pm.fill(QtCore.Qt.GlobalColor.transparent)
+        q = QtGui.QPainter(pm)
+        pen = QtGui.QPen(QtGui.QColor(color), width)
+        if dashed:
+            pen.setStyle(QtCore.Qt.PenStyle.DashLine)
+        q.setPen(pen)
+        c = side / 2
+        h = size / 2
+        if symbol == "plus":
+            q.drawLine(QtCore.QLineF(c - h, c, c + h, c))
+            q.drawLine(QtCore.QLineF(c, c - h, c, c + h))
+        elif symbol == "square":
+            q.drawRect(QtCore.QRectF(c - h, c - h, size, size))
         else:
-            self._rect = QtCore.QRectF()
-        self.update()
+            q.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing)
+            q.drawEllipse(QtCore.QPointF(c, c), h, h)
+        q.end()
+        return self._put(key, (pm, -c, -c))
+
+    def text(
+        self, text: str, color: str, font: QtGui.QFont, bold: bool, dpr: float
+    ) -> tuple[QtGui.QPixmap, float, float]:
+        """(pixmap, dx, dy): drawn at (floor(x) + dx, floor(y) + dy), the text starts at x on
+        baseline y."""
+        key = ("txt", text, color, bold, font.pixelSize(), dpr)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        fm = QtGui.QFontMetricsF(font)
+        w = max(1.0, fm.horizontalAdvance(text) + 2)
+        base = math.ceil(fm.ascent())
+        h = max(1.0, base + fm.descent() + 1)
+        pm = QtGui.QPixmap(max(1, math.ceil(w * dpr)), max(1, math.ceil(h * dpr)))
+        pm.setDevicePixelRatio(dpr)
+        pm.fill(QtCore.Qt.GlobalColor.transparent)
+        q = QtGui.QPainter(pm)
+        q.setFont(font)
+        q.setPen(QtGui.QColor(color))
+        q.drawText(QtCore.QPointF(1.0, base), text)
+        q.end()
+        return self._put(key, (pm, -1.0, -float(base)))
+
+
+SPRITES = _Sprites()
+
+
+class _Layer:
+    """Positions (view coordinates) of one kind of overlay; owned by a `ViewOverlay`."""
+
+    def __init__(self, overlay: ViewOverlay) -> None:
+        self._overlay = overlay
+        self._xy = _EMPTY
 
     @property
     def positions(self) -> np.ndarray:
         """(k, 2) px drawn (a copy)."""
         return self._xy.copy()
 
-    def viewTransformChanged(self) -> None:  # noqa: N802 - pyqtgraph hook
-        self._px_scale = None
-        self.prepareGeometryChange()  # the screen-size padding changed in data units
-
-    def boundingRect(self) -> QtCore.QRectF:  # noqa: N802
-        if not len(self._xy):
-            return QtCore.QRectF()
-        px, py = _device_scale(self)
-        left, top, right, bottom = self._pad
-        return self._rect.adjusted(-left * px, -top * py, right * px, bottom * py)
-
-    def _device_points(self, p: QtGui.QPainter) -> list[QtCore.QPointF]:
-        tr = p.transform()
-        p.resetTransform()
-        return [tr.map(QtCore.QPointF(x, y)) for x, y in self._xy]
+    def _set(self, xy: np.ndarray) -> None:
+        self._xy = xy
+        self._overlay.update()
 
 
-class SymbolsItem(_ScreenItem):
-    """Fixed-size symbols (plus, square or circle) at many positions, one pen."""
+class SymbolLayer(_Layer):
+    """The same fixed-size symbol (plus, square, circle) at many positions, one colour."""
 
-    def __init__(self, symbol: Symbol, size: float, pen: QtGui.QPen) -> None:
-        r = size / 2 + pen.widthF() + 1
-        super().__init__((r, r, r, r))
-        self.symbol, self.size, self.pen = symbol, float(size), QtGui.QPen(pen)
-        self.pen.setCosmetic(True)
+    def __init__(
+        self,
+        overlay: ViewOverlay,
+        symbol: Symbol,
+        size: float,
+        color: str,
+        width: float = 1.5,
+        dashed: bool = False,
+    ) -> None:
+        super().__init__(overlay)
+        self.style = (symbol, float(size), str(color), float(width), bool(dashed))
 
-    def set_points(self, xy: np.ndarray) -> None:
-        self._set_xy(xy)
+    def set_points(self, xy) -> None:
+        xy = _as_xy(xy)
+        self._set(xy[np.isfinite(xy).all(1)])
 
-    def paint(self, p: QtGui.QPainter, *_) -> None:
-        if not len(self._xy):
-            return
-        pts = self._device_points(p)
-        p.setPen(self.pen)
-        p.setBrush(QtCore.Qt.BrushStyle.NoBrush)
-        h = self.size / 2
-        if self.symbol == "plus":
-            lines = []
-            for c in pts:
-                lines.append(QtCore.QLineF(c.x() - h, c.y(), c.x() + h, c.y()))
-                lines.append(QtCore.QLineF(c.x(), c.y() - h, c.x(), c.y() + h))
-            p.drawLines(lines)
-        elif self.symbol == "square":
-            for c in pts:
-                p.drawRect(QtCore.QRectF(c.x() - h, c.y() - h, self.size, self.size))
-        else:
-            for c in pts:
-                p.drawEllipse(c, h, h)
+    def paint(self, p: QtGui.QPainter, dev: np.ndarray, dpr: float) -> None:
+        pm, dx, dy = SPRITES.symbol(*self.style, dpr)
+        for x, y in dev.tolist():
+            p.drawPixmap(QtCore.QPointF(math.floor(x + 0.5) + dx, math.floor(y + 0.5) + dy), pm)
 
 
-class SegmentItem(_ScreenItem):
-    """One straight line between two data points (the residual of a click), cosmetic pen."""
+class MarkerLayer(_Layer):
+    """Plus markers of the current frame's points, one colour per point (its group's)."""
 
-    def __init__(self, pen: QtGui.QPen) -> None:
-        super().__init__((2, 2, 2, 2))
-        self.pen = QtGui.QPen(pen)
-        self.pen.setCosmetic(True)
+    SIZE, WIDTH = 12.0, 2.0
 
-    def set_segment(self, a: Sequence[float] | None, b: Sequence[float] | None) -> None:
-        """From ``a`` to ``b`` (px); None hides it."""
-        if a is None or b is None:
-            self._set_xy(np.zeros((0, 2)))
-        else:
-            self._set_xy(np.array([a, b], float))
+    def __init__(self, overlay: ViewOverlay) -> None:
+        super().__init__(overlay)
+        self._colors: list[str] = []
 
-    def paint(self, p: QtGui.QPainter, *_) -> None:
-        if len(self._xy) != 2:
-            return
-        a, b = self._device_points(p)
-        p.setPen(self.pen)
-        p.drawLine(a, b)
+    def set_points(self, xy, colors: Sequence[str]) -> None:
+        xy = _as_xy(xy)
+        keep = np.isfinite(xy).all(1)
+        self._colors = [c for c, k in zip(colors, keep.tolist(), strict=True) if k]
+        self._set(xy[keep])
+
+    @property
+    def colors(self) -> list[str]:
+        return list(self._colors)
+
+    def paint(self, p: QtGui.QPainter, dev: np.ndarray, dpr: float) -> None:
+        for (x, y), color in zip(dev.tolist(), self._colors, strict=True):
+            pm, dx, dy = SPRITES.symbol("plus", self.SIZE, color, self.WIDTH, False, dpr)
+            p.drawPixmap(QtCore.QPointF(math.floor(x + 0.5) + dx, math.floor(y + 0.5) + dy), pm)
 
 
-class LabelsItem(_ScreenItem):
-    """Point names beside their positions, at a fixed screen size, one colour per label."""
+class LabelLayer(_Layer):
+    """Names beside positions, a fixed screen offset and size, one colour per label."""
 
-    def __init__(self, offset: tuple[float, float] = (7.0, -6.0), bold: bool = False) -> None:
-        super().__init__((4, 22 - offset[1], 160 + offset[0], 22))
-        self.offset = offset
+    def __init__(
+        self, overlay: ViewOverlay, offset: tuple[float, float] = (7.0, -6.0), bold: bool = False
+    ) -> None:
+        super().__init__(overlay)
+        self.offset = (float(offset[0]), float(offset[1]))
+        self.bold = bool(bold)
         self._texts: list[str] = []
-        self._pens: list[QtGui.QColor] = []
-        self._colors: dict[str, QtGui.QColor] = {}
+        self._colors: list[str] = []
         self._font = QtGui.QFont()
         self._font.setPixelSize(12 if bold else 11)
         self._font.setBold(bold)
 
-    def set_labels(self, xy: np.ndarray, texts: Sequence[str], colors: Sequence[str]) -> None:
-        xy = np.asarray(xy, float).reshape(-1, 2)
-        keep = np.isfinite(xy).all(1)
+    def set_labels(self, xy, texts: Sequence[str], colors: Sequence[str]) -> None:
+        xy = _as_xy(xy)
+        keep = np.isfinite(xy).all(1).tolist()
         self._texts = [t for t, k in zip(texts, keep, strict=True) if k]
-        self._pens = []
-        for c, k in zip(colors, keep, strict=True):
-            if k:
-                col = self._colors.get(c)
-                if col is None:
-                    col = self._colors[c] = QtGui.QColor(c)
-                self._pens.append(col)
-        self._set_xy(xy)
+        self._colors = [c for c, k in zip(colors, keep, strict=True) if k]
+        self._set(xy[np.asarray(keep, bool)] if len(keep) else _EMPTY)
 
     @property
     def texts(self) -> list[str]:
         return list(self._texts)
 
+    def paint(self, p: QtGui.QPainter, dev: np.ndarray, dpr: float) -> None:
+        ox, oy = self.offset
+        for (x, y), text, color in zip(dev.tolist(), self._texts, self._colors, strict=True):
+            if not text:
+                continue
+            pm, dx, dy = SPRITES.text(text, color, self._font, self.bold, dpr)
+            p.drawPixmap(QtCore.QPointF(math.floor(x + ox) + dx, math.floor(y + oy) + dy), pm)
+
+
+class SegmentLayer(_Layer):
+    """One straight line between two positions (the residual of a click), cosmetic pen."""
+
+    def __init__(self, overlay: ViewOverlay, color: str, width: float = 1.0) -> None:
+        super().__init__(overlay)
+        self.pen = QtGui.QPen(QtGui.QColor(color), width)
+        self.pen.setCosmetic(True)
+
+    def set_segment(self, a: Sequence[float] | None, b: Sequence[float] | None) -> None:
+        """From ``a`` to ``b`` (px); None hides it."""
+        if a is None or b is None:
+            self._set(_EMPTY)
+        else:
+            self._set(np.array([a, b], float).reshape(2, 2))
+
+    def paint(self, p: QtGui.QPainter, dev: np.ndarray, dpr: float) -> None:
+        if len(dev) == 2 and np.isfinite(dev).all():
+            p.setPen(self.pen)
+            (ax, ay), (bx, by) = dev.tolist()
+            p.drawLine(QtCore.QLineF(ax, ay, bx, by))
+
+
+class CurveLayer:
+    """Epipolar curves: polylines (k, 2) in view coordinates, each with its colour."""
+
+    def __init__(self, overlay: ViewOverlay, width: float = 1.5) -> None:
+        self._overlay = overlay
+        self._width = float(width)
+        self._curves: list[tuple[np.ndarray, str]] = []
+        self._polys: list[tuple[QtGui.QPolygonF, QtGui.QPen]] = []
+
+    def set_curves(self, curves: Sequence[tuple[np.ndarray, str]]) -> None:
+        self._curves, self._polys = [], []
+        for poly, color in curves:
+            poly = _as_xy(poly)
+            poly = poly[np.isfinite(poly).all(1)]
+            if len(poly) < 2:
+                continue
+            pen = QtGui.QPen(QtGui.QColor(color), self._width)
+            pen.setCosmetic(True)
+            self._curves.append((poly, str(color)))
+            self._polys.append((pg.functions.arrayToQPolygonF(poly[:, 0], poly[:, 1]), pen))
+        self._overlay.update()
+
+    @property
+    def curves(self) -> list[tuple[np.ndarray, str]]:
+        """The curves drawn: (polyline (k, 2) px, colour), copies."""
+        return [(poly.copy(), color) for poly, color in self._curves]
+
+
+class ViewOverlay(pg.GraphicsObject):
+    """Everything drawn over one view's image, in one item (see the module docstring).
+
+    Layers, back to front: ``curve_layer`` (epipolar), ``flag_layer`` (red squares),
+    ``marker_layer``, ``residual_layer``, ``guide_layer`` (dashed circle), ``label_layer``,
+    ``selected_label_layer``. (Not ``flags`` etc.: those names are `QGraphicsItem` methods,
+    which pyqtgraph's scene calls.)
+    """
+
+    def __init__(self, width: int, height: int, flag_color: str, guide_color: str) -> None:
+        super().__init__()
+        self.setAcceptedMouseButtons(QtCore.Qt.MouseButton.NoButton)
+        self.setFlag(self.GraphicsItemFlag.ItemUsesExtendedStyleOption, False)
+        # Fixed bounds: the image and a margin of four image sizes (names and symbols drawn
+        # at screen size beside points near the edge, at any sensible zoom).
+        m = 4.0 * max(width, height, 1)
+        self._bounds = QtCore.QRectF(-0.5 - m, -0.5 - m, width + 2 * m, height + 2 * m)
+        self.flag_layer = SymbolLayer(self, "square", 24, flag_color, width=2.0)
+        self.marker_layer = MarkerLayer(self)
+        self.curve_layer = CurveLayer(self)
+        self.residual_layer = SegmentLayer(self, guide_color, 1.0)
+        self.guide_layer = SymbolLayer(self, "circle", 22, guide_color, width=1.5, dashed=True)
+        self.label_layer = LabelLayer(self)
+        self.selected_label_layer = LabelLayer(self, offset=(19.0, -12.0), bold=True)
+        self._layers = (
+            self.flag_layer,
+            self.marker_layer,
+            self.residual_layer,
+            self.guide_layer,
+            self.label_layer,
+            self.selected_label_layer,
+        )
+
+    def boundingRect(self) -> QtCore.QRectF:  # noqa: N802 - Qt naming
+        return self._bounds
+
     def paint(self, p: QtGui.QPainter, *_) -> None:
-        if not len(self._xy):
-            return
-        pts = self._device_points(p)
-        p.setFont(self._font)
-        for c, text, color in zip(pts, self._texts, self._pens, strict=True):
-            p.setPen(color)
-            p.drawText(QtCore.QPointF(c.x() + self.offset[0], c.y() + self.offset[1]), text)
+        curves = self.curve_layer._polys
+        if curves:
+            for poly, pen in curves:
+                p.setPen(pen)
+                p.drawPolyline(poly)
+        tr = p.transform()
+        p.resetTransform()
+        m = np.array([[tr.m11(), tr.m12()], [tr.m21(), tr.m22()]])
+        d = np.array([tr.dx(), tr.dy()])
+        dev_ratio = p.device().devicePixelRatioF() if p.device() is not None else 1.0
+        for layer in self._layers:
+            xy = layer._xy
+            if len(xy):
+                layer.paint(p, xy @ m + d, dev_ratio)
 
 
 class DragMarker(pg.GraphicsObject):

@@ -77,3 +77,34 @@ def muted(widget: QtWidgets.QWidget, point_size_delta: float = 0.0) -> QtWidgets
         f.setPointSizeF(max(6.0, f.pointSizeF() + point_size_delta))
         widget.setFont(f)
     return widget
+
+
+def opaque(widget: QtWidgets.QWidget, background: str | None = None) -> QtWidgets.QWidget:
+    """Let ``widget`` paint its own background (``background``, or its palette's window colour).
+
+    For labels whose text changes on every frame: Qt then repaints only the label, not
+    the widgets beneath it (a transparent label's every change repaints its parents, down
+    to the main window, under its rectangle).
+    """
+    if background is not None:
+        pal = widget.palette()
+        pal.setColor(QtGui.QPalette.ColorRole.Window, QtGui.QColor(background))
+        widget.setPalette(pal)
+    widget.setAutoFillBackground(True)
+    return widget
+
+
+def fixed_size_for(label: QtWidgets.QLabel, longest: str) -> QtWidgets.QLabel:
+    """Fix ``label``'s size to fit ``longest`` (the widest text it will show).
+
+    A label whose size can change asks the window to lay itself out again on every
+    ``setText``; for a label that changes on every frame that relayout was ~5 % of a
+    frame step. With minimum = maximum size Qt skips it.
+    """
+    fm = label.fontMetrics()
+    m = label.contentsMargins()
+    label.setFixedSize(
+        fm.horizontalAdvance(longest) + m.left() + m.right() + 2 * label.margin() + 4,
+        max(label.sizeHint().height(), fm.height() + m.top() + m.bottom()),
+    )
+    return label

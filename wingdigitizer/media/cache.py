@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import collections
 import operator
+import os
+import sys
 import threading
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -32,6 +34,24 @@ DEFAULT_CACHE_BYTES = 1 << 30
 
 Key = tuple[int, int]  # (source index, frame in that source)
 _BACKWARD_BLOCK = 8  # read-ahead block (frames); see FrameCache.read_ahead
+#: Niceness added to read-ahead threads (Linux), so that they yield the CPU to the thread
+#: that shows the frames; see `FrameCache`.
+DEFAULT_WORKER_NICE = 10
+
+
+def _lower_this_thread_priority(nice: int) -> bool:
+    """Raise the calling thread's niceness by ``nice`` (Linux only, where ``setpriority`` on a
+    thread id applies to that thread alone; elsewhere it would apply to the whole process, so
+    nothing is done). Returns True if it was changed."""
+    if nice <= 0 or not sys.platform.startswith("linux"):
+        return False
+    try:
+        tid = threading.get_native_id()
+        current = os.getpriority(os.PRIO_PROCESS, tid)
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, current + int(nice)))
+    except (OSError, AttributeError):
+        return False
+    return True
 
 
 @dataclass(frozen=True)
@@ -88,6 +108,11 @@ class FrameCache:
     workers : int, default 1
         Background read-ahead threads (started on the first prefetch). Reads of one source
         are serialized; more workers help when several cameras are read ahead.
+    worker_nice : int, default `DEFAULT_WORKER_NICE` (10)
+        On Linux, read-ahead threads run this much nicer than the process, so that decoding
+        ahead never takes the CPU from the thread that shows frames (on two cores, four
+        decoders at equal priority left the window a third of a core and playback stuttered).
+        0 keeps them at the process's priority. Ignored on other systems.
 
     Notes
     -----
@@ -103,12 +128,14 @@ class FrameCache:
         *,
         max_bytes: int = DEFAULT_CACHE_BYTES,
         workers: int = 1,
+        worker_nice: int = DEFAULT_WORKER_NICE,
     ) -> None:
         self.sources: tuple[FrameSource, ...] = tuple(sources)
         if int(max_bytes) < 0:
             raise InputError(f"max_bytes must be >= 0, not {max_bytes}")
         self.max_bytes = int(max_bytes)
         self._n_workers = max(1, int(workers))
+        self._worker_nice = max(0, int(worker_nice))
         self._lock = threading.Lock()
         self._cv = threading.Condition(self._lock)  # signals queue changes and idleness
         self._data: collections.OrderedDict[Key, np.ndarray] = collections.OrderedDict()
@@ -358,6 +385,7 @@ class FrameCache:
             self._threads.append(t)
 
     def _worker(self) -> None:
+        _lower_this_thread_priority(self._worker_nice)
         while True:
             with self._cv:
                 while not self._stop and not self._queue:
