@@ -401,6 +401,34 @@ def test_keyboard_steps_frames_and_space_plays(opened):
 
 
 # =================================================================== outliers
+def test_playback_waits_for_read_ahead_without_losing_a_frame_interval(opened, monkeypatch):
+    """A frame that is not decoded yet is looked for again after a few ms, not a whole
+    frame interval later; once shown, the next is due one interval on. (Logic only: the
+    rate itself is measured in tests/benchmarks/bench_gui.py.)"""
+    w = opened
+    w.nav.set_frame(0)
+    w.fps_spin.setValue(2)  # 500 ms per frame
+    w.play()
+    cache = w.opened.sync.cache
+    real_peek = cache.peek
+    monkeypatch.setattr(cache, "peek", lambda c, f: None)  # nothing decoded yet
+    stalls = w.play_stalls
+    w._play_due = time.perf_counter()  # as when the timer fires: frame 1 is due now
+    w._play_tick()
+    assert w.nav.frame == 0 and w.play_stalls == stalls + 1 and w.playing
+    assert w._play_timer.interval() == w.PLAY_RETRY_MS
+    monkeypatch.setattr(cache, "peek", real_peek)
+    for c in range(w.session.n_cameras):
+        cache.get(c, w.opened.sync.camera_frame(c, 1))  # now it is there
+    w._play_tick()
+    assert w.nav.frame == 1
+    assert 400 <= w._play_timer.interval() <= 500 and w._play_timer.isActive()
+    w.stop()
+    assert not w.playing and not w._play_timer.isActive()
+    w._play_tick()  # a tick already queued when the user stopped does nothing
+    assert w.nav.frame == 1
+
+
 def test_wrong_click_enters_the_outlier_queue_and_is_answered_there(opened, demo):
     _, truth = demo
     w, s = opened, opened.session

@@ -161,6 +161,22 @@ def summary(times: tuple[list[float], list[float], list[float]]) -> str:
     )
 
 
+def cpu_reference_ms() -> float:
+    """A fixed piece of pure-Python work (median of 5 runs, ms): the machine's speed now.
+
+    On this VM the same code runs up to ~2x slower for minutes at a time (the host's load,
+    invisible to the guest); the figure printed beside the table tells which phase it saw.
+    """
+    times = []
+    for _ in range(5):
+        t = time.perf_counter()
+        s = 0
+        for i in range(300_000):
+            s += i
+        times.append((time.perf_counter() - t) * 1e3)
+    return statistics.median(times)
+
+
 class BarePyqtgraph:
     """The reference the issue quotes: four plain pyqtgraph `ImageItem` views in a window of
     the same size, updated with the same cached frames (levels 0-255, no overlays)."""
@@ -226,6 +242,7 @@ def main(argv=None) -> int:
             f"in {time.perf_counter() - t0:.1f} s"
         )
         cache_mb = 2048
+        ref_start = cpu_reference_ms()
         with messages.intercept():
             w = MainWindow(cache_bytes=cache_mb << 20, autosave_interval_s=None)
             w.resize(1600, 1000)
@@ -247,9 +264,19 @@ def main(argv=None) -> int:
             w.step(1) if w.nav.frame < n_frames - 1 else w.nav.set_frame(0)
             process()
 
-        step_forward()
+        # One untimed pass over all frames first: on this VM, memory the process has just
+        # filled (the frame cache) is ~3x slower to read for the first second or so (the
+        # host backs freed guest memory lazily), which is not what stepping costs.
+        t_warm = time.perf_counter()
+        for _ in range(n_frames):
+            step_forward()
+        results["warm_up"] = (
+            f"{1e3 * (time.perf_counter() - t_warm) / n_frames:.1f} ms per step (mean)"
+        )
         # the issue's reference, interleaved with our step so that both see the same machine
         reference = BarePyqtgraph([[cache.get(c, f) for c in range(4)] for f in range(n_frames)])
+        for _ in range(n_frames):
+            reference.step()  # its untimed pass
         w.activateWindow()
         ours_t, bare_t, ratio = [], [], []
 
@@ -385,6 +412,7 @@ def main(argv=None) -> int:
         process()
 
     goals = {
+        "warm_up": "",
         "step_cached": "< 8 ms",
         "step_vs_bare": "",
         "step_cached_all_epipolar": "",
@@ -399,6 +427,7 @@ def main(argv=None) -> int:
         "cache_small": "",
     }
     labels = {
+        "warm_up": "First pass over the frames just cached (untimed warm-up of the next rows)",
         "step_cached": "Step one frame, cached (4 views, 20 markers each, guides)",
         "step_vs_bare": "... interleaved with a bare pyqtgraph update of four such images",
         "step_cached_all_epipolar": "... the same with 'epipolar curves in all views' (12 curves)",
@@ -416,7 +445,10 @@ def main(argv=None) -> int:
     for key, text in labels.items():
         lines.append(f"| {text} | {results[key]} | {goals[key]} |")
     table = "\n".join(lines)
+    ref_end = cpu_reference_ms()
     machine = (
+        f"CPU reference (tests/benchmarks/bench_gui.py: cpu_reference_ms) {ref_start:.1f} ms "
+        f"at the start and {ref_end:.1f} ms at the end of the run; "
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, "
         f"Python {platform.python_version()}, Qt platform "
         f"{QtWidgets.QApplication.platformName()}, load average "

@@ -191,7 +191,8 @@ class CameraView(QtWidgets.QFrame):
         self.vb.addItem(self.image_item)
         self._placeholder = pg.TextItem("", color="#ffb74d", anchor=(0.5, 0.0))
         self._placeholder.setZValue(30)
-        self.vb.addItem(self._placeholder)
+        self._placeholder.hide()  # an empty TextItem still costs a paint per repaint
+        self.vb.addItem(self._placeholder, ignoreBounds=True)
         # the image's outline, shown when there is no image (missing source, no frame)
         self._outline = QtWidgets.QGraphicsRectItem(
             QtCore.QRectF(-0.5, -0.5, self.image_width, self.image_height)
@@ -221,7 +222,7 @@ class CameraView(QtWidgets.QFrame):
         self.target = DragMarker(34, SELECTED_COLOR)
         self.target.hide()
         self.target.setZValue(20)
-        self.vb.addItem(self.target)
+        self.vb.addItem(self.target, ignoreBounds=True)  # moved every frame: not a range bound
         self.target.sigPositionChanged.connect(self._target_moved)
         self.target.sigPositionChangeFinished.connect(self._target_released)
         self.show_labels = True
@@ -283,6 +284,7 @@ class CameraView(QtWidgets.QFrame):
         if self._placeholder_text:
             self._placeholder_text = ""
             self._placeholder.setText("")
+            self._placeholder.hide()
             self._outline.hide()
         self.image_item.set_frame(frame, self._levels_tuple())
 
@@ -293,6 +295,7 @@ class CameraView(QtWidgets.QFrame):
         if text != self._placeholder_text:
             self._placeholder_text = text
             self._placeholder.setText(text)
+        self._placeholder.setVisible(bool(text))
         self._outline.show()
         self._placeholder.setPos((self.image_width - 1) / 2, 0.04 * self.image_height)
 

@@ -119,14 +119,21 @@ class MainWindow(QtWidgets.QMainWindow):
         self._connect()
         self._update_enabled()
 
+        # Playback: a single-shot timer re-armed for the time the next frame is due (see
+        # _play_tick), so that a frame that read-ahead delivers late is shown as soon as it
+        # is there instead of a whole frame interval later.
         self._play_timer = QtCore.QTimer(self)
         self._play_timer.setTimerType(QtCore.Qt.TimerType.PreciseTimer)
+        self._play_timer.setSingleShot(True)
         self._play_timer.timeout.connect(self._play_tick)
-        # Panels (points table, 3D info) follow the frame at most ~12 times a second while
-        # the user holds a key or drags, so that the camera views get the time; edits
-        # refresh them at once (next event-loop turn).
+        self._playing = False
+        self._play_due = 0.0  # time.perf_counter() at which the next frame is due
+        # Panels (points table, 3D info) follow the frame with a throttle (see
+        # _schedule_frame_panels), so that the camera views get the time while the user
+        # holds a key, drags or plays; edits refresh them at once (next event-loop turn).
         self._panel_timer = self._single_shot(0, self._refresh_panels)
         self._frame_panel_timer = self._single_shot(120, self._refresh_frame_panels)
+        self._frame_panels_at = 0.0  # time.monotonic() of their last refresh
         self._outlier_timer = self._single_shot(150, self._refresh_outliers)
         self._view_state_timer = self._single_shot(1500, self.store_view_state)
         self._histogram_timer = self._single_shot(200, self._update_histogram)
@@ -960,7 +967,7 @@ class MainWindow(QtWidgets.QMainWindow):
     # ------------------------------------------------------------- playback
     @property
     def playing(self) -> bool:
-        return self._play_timer.isActive()
+        return self._playing
 
     def toggle_play(self) -> None:
         self.stop() if self.playing else self.play()
@@ -971,14 +978,16 @@ class MainWindow(QtWidgets.QMainWindow):
         self._play_direction = 1 if direction >= 0 else -1
         if self.nav.frame >= self.nav.n_frames - 1 and direction > 0:
             self.nav.set_frame(0)
+        self._playing = True
+        self._play_due = time.perf_counter() + 1.0 / self.playback_fps
         self._play_timer.start(max(1, int(round(1000.0 / self.playback_fps))))
         self.act_play.setIcon(
             self.style().standardIcon(QtWidgets.QStyle.StandardPixmap.SP_MediaPause)
         )
 
     def stop(self) -> None:
-        if self._play_timer.isActive():
-            self._play_timer.stop()
+        self._playing = False
+        self._play_timer.stop()
         self.act_play.setIcon(
             self.style().standardIcon(QtWidgets.QStyle.StandardPixmap.SP_MediaPlay)
         )
@@ -988,15 +997,26 @@ class MainWindow(QtWidgets.QMainWindow):
     def _set_playback_fps(self, fps: int) -> None:
         self.playback_fps = float(fps)
         if self.playing:
-            self._play_timer.setInterval(max(1, int(round(1000.0 / self.playback_fps))))
+            self._play_due = time.perf_counter() + 1.0 / self.playback_fps
+            self._play_timer.start(max(1, int(round(1000.0 / self.playback_fps))))
+
+    #: While the next frame is not decoded yet, playback looks again after this (ms).
+    PLAY_RETRY_MS = 4
 
     def _play_tick(self) -> None:
+        """Show the next frame if read-ahead has it for every camera, else look again soon.
+
+        Playback never blocks the GUI on a decoder. Frames are due every 1 / fps seconds;
+        one that arrives late is shown as soon as it is decoded, and the schedule never runs
+        more than one frame behind (no burst to catch up after a long wait), so playback
+        runs at the requested rate or, where decoding is slower, at the rate frames arrive.
+        """
+        if not self._playing:
+            return
         nxt = self.nav.frame + self._play_direction
         if not 0 <= nxt < self.nav.n_frames:
             self.stop()
             return
-        # Show the next frame only once read-ahead has it for every camera, so that
-        # playback never blocks the GUI on a decoder; a late frame costs a tick.
         sync = self.opened.sync if self.opened else None
         if sync is not None:
             for c in range(len(self.views)):
@@ -1004,8 +1024,15 @@ class MainWindow(QtWidgets.QMainWindow):
                 if vf is not None and self.opened.available(c) and sync.cache.peek(c, vf) is None:
                     self.play_stalls += 1
                     self._read_ahead(self.nav.frame, force=True)
+                    self._play_timer.start(self.PLAY_RETRY_MS)
                     return
+        now = time.perf_counter()
+        period = 1.0 / self.playback_fps
+        self._play_due = max(self._play_due + period, now)
         self.nav.set_frame(nxt)
+        if self._playing:  # showing the frame may have stopped playback (e.g. a dialog)
+            wait = self._play_due - time.perf_counter()
+            self._play_timer.start(max(0, int(round(1000.0 * wait))))
 
     # =============================================================== points
     def _recolor_points(self) -> None:
@@ -1408,13 +1435,18 @@ class MainWindow(QtWidgets.QMainWindow):
         self._schedule_frame_panels()
 
     def _schedule_frame_panels(self) -> None:
-        if not self._frame_panel_timer.isActive():  # a throttle, not a debounce
-            # ~8 times a second while stepping or dragging; twice a second while playing,
-            # when the decoders need the CPU more than the panels do
-            self._frame_panel_timer.start(500 if self.playing else 120)
+        """Refresh the frame panels soon: at once after a pause, then at most ~8 times a
+        second while dragging, 4 while stepping (a held key) and 2 while playing, when the
+        views and the decoders need the CPU more than the panels do."""
+        if self._frame_panel_timer.isActive():  # a throttle, not a debounce
+            return
+        interval = 0.5 if self.playing else 0.12 if self._drag is not None else 0.25
+        wait = self._frame_panels_at + interval - time.monotonic()
+        self._frame_panel_timer.start(max(10, int(1000 * wait)))
 
     def _refresh_frame_panels(self) -> None:
         """The panels that follow the frame, the selected point and a drag in progress."""
+        self._frame_panels_at = time.monotonic()
         if self.session is None:
             return
         if self.info_dock.isVisible():

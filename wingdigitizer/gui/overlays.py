@@ -108,6 +108,40 @@ class _Sprites:
         q.end()
         return self._put(key, (pm, -c, -c))
 
+    def ring(
+        self, size: float, pen: tuple[str, float], filled: bool, dpr: float
+    ) -> tuple[QtGui.QPixmap, float]:
+        """The selected point's marker: a circle of diameter 0.44 ``size`` and four ticks from
+        0.3 to 0.5 ``size`` off centre. (pixmap, d): drawn at (round(x) + d, round(y) + d)."""
+        key = ("ring", size, pen, filled, dpr)
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        color, width = pen
+        side = int(math.ceil(size + 2 * width + 2))
+        side += side % 2
+        pm = QtGui.QPixmap(max(1, round(side * dpr)), max(1, round(side * dpr)))
+        pm.setDevicePixelRatio(dpr)
+        pm.fill(QtCore.Qt.GlobalColor.transparent)
+        q = QtGui.QPainter(pm)
+        q.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing)
+        q.setPen(QtGui.QPen(QtGui.QColor(color), width))
+        q.setBrush(QtGui.QColor(255, 255, 255, 25) if filled else QtCore.Qt.BrushStyle.NoBrush)
+        c = side / 2
+        q.drawEllipse(QtCore.QPointF(c, c), 0.22 * size, 0.22 * size)
+        q.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing, False)
+        for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            q.drawLine(
+                QtCore.QLineF(
+                    c + 0.3 * size * dx,
+                    c + 0.3 * size * dy,
+                    c + 0.5 * size * dx,
+                    c + 0.5 * size * dy,
+                )
+            )
+        q.end()
+        return self._put(key, (pm, -c))
+
     def text(
         self, text: str, color: str, font: QtGui.QFont, bold: bool, dpr: float
     ) -> tuple[QtGui.QPixmap, float, float]:
@@ -152,7 +186,37 @@ class _Layer:
         self._overlay.update()
 
 
-class SymbolLayer(_Layer):
+class _SpriteLayer(_Layer):
+    """A layer drawn as one cached pixmap per position: ``drawPixmap(x, y, pixmap)`` with
+    integer device pixels computed for all positions in one numpy operation."""
+
+    #: added to device positions before flooring: 0.5 rounds to the nearest pixel
+    shift = (0.5, 0.5)
+
+    def __init__(self, overlay: ViewOverlay) -> None:
+        super().__init__(overlay)
+        self._keys: list = []  # what each position's sprite depends on (besides dpr)
+        self._drawn: tuple | None = None  # (dpr, keys, pixmaps, offsets (k, 2) int)
+
+    def _sprite(self, key, dpr: float) -> tuple[QtGui.QPixmap, float, float]:
+        raise NotImplementedError
+
+    def _set_keys(self, keys: list) -> None:
+        self._keys = keys
+
+    def paint(self, p: QtGui.QPainter, dev: np.ndarray, dpr: float) -> None:
+        drawn = self._drawn
+        if drawn is None or drawn[0] != dpr or drawn[1] != self._keys:
+            sprites = [self._sprite(k, dpr) for k in self._keys]
+            offsets = np.array([[dx, dy] for _, dx, dy in sprites], float).reshape(-1, 2)
+            drawn = self._drawn = (dpr, list(self._keys), [sp[0] for sp in sprites], offsets)
+        _, _, pixmaps, offsets = drawn
+        ij = (np.floor(dev + self.shift) + offsets).astype(np.int64).tolist()
+        for (x, y), pm in zip(ij, pixmaps, strict=True):
+            p.drawPixmap(x, y, pm)
+
+
+class SymbolLayer(_SpriteLayer):
     """The same fixed-size symbol (plus, square, circle) at many positions, one colour."""
 
     def __init__(
@@ -169,40 +233,34 @@ class SymbolLayer(_Layer):
 
     def set_points(self, xy) -> None:
         xy = _as_xy(xy)
-        self._set(xy[np.isfinite(xy).all(1)])
+        xy = xy[np.isfinite(xy).all(1)]
+        self._set_keys([None] * len(xy))
+        self._set(xy)
 
-    def paint(self, p: QtGui.QPainter, dev: np.ndarray, dpr: float) -> None:
-        pm, dx, dy = SPRITES.symbol(*self.style, dpr)
-        for x, y in dev.tolist():
-            p.drawPixmap(QtCore.QPointF(math.floor(x + 0.5) + dx, math.floor(y + 0.5) + dy), pm)
+    def _sprite(self, key, dpr):
+        return SPRITES.symbol(*self.style, dpr)
 
 
-class MarkerLayer(_Layer):
+class MarkerLayer(_SpriteLayer):
     """Plus markers of the current frame's points, one colour per point (its group's)."""
 
     SIZE, WIDTH = 12.0, 2.0
 
-    def __init__(self, overlay: ViewOverlay) -> None:
-        super().__init__(overlay)
-        self._colors: list[str] = []
-
     def set_points(self, xy, colors: Sequence[str]) -> None:
         xy = _as_xy(xy)
         keep = np.isfinite(xy).all(1)
-        self._colors = [c for c, k in zip(colors, keep.tolist(), strict=True) if k]
+        self._set_keys([c for c, k in zip(colors, keep.tolist(), strict=True) if k])
         self._set(xy[keep])
 
     @property
     def colors(self) -> list[str]:
-        return list(self._colors)
+        return list(self._keys)
 
-    def paint(self, p: QtGui.QPainter, dev: np.ndarray, dpr: float) -> None:
-        for (x, y), color in zip(dev.tolist(), self._colors, strict=True):
-            pm, dx, dy = SPRITES.symbol("plus", self.SIZE, color, self.WIDTH, False, dpr)
-            p.drawPixmap(QtCore.QPointF(math.floor(x + 0.5) + dx, math.floor(y + 0.5) + dy), pm)
+    def _sprite(self, color, dpr):
+        return SPRITES.symbol("plus", self.SIZE, color, self.WIDTH, False, dpr)
 
 
-class LabelLayer(_Layer):
+class LabelLayer(_SpriteLayer):
     """Names beside positions, a fixed screen offset and size, one colour per label."""
 
     def __init__(
@@ -210,31 +268,25 @@ class LabelLayer(_Layer):
     ) -> None:
         super().__init__(overlay)
         self.offset = (float(offset[0]), float(offset[1]))
+        self.shift = self.offset  # the text starts at floor(x + ox) on baseline floor(y + oy)
         self.bold = bool(bold)
-        self._texts: list[str] = []
-        self._colors: list[str] = []
         self._font = QtGui.QFont()
         self._font.setPixelSize(12 if bold else 11)
         self._font.setBold(bold)
 
     def set_labels(self, xy, texts: Sequence[str], colors: Sequence[str]) -> None:
         xy = _as_xy(xy)
-        keep = np.isfinite(xy).all(1).tolist()
-        self._texts = [t for t, k in zip(texts, keep, strict=True) if k]
-        self._colors = [c for c, k in zip(colors, keep, strict=True) if k]
+        keep = (np.isfinite(xy).all(1) & np.array([bool(t) for t in texts], bool)).tolist()
+        self._set_keys([(t, c) for t, c, k in zip(texts, colors, keep, strict=True) if k])
         self._set(xy[np.asarray(keep, bool)] if len(keep) else _EMPTY)
 
     @property
     def texts(self) -> list[str]:
-        return list(self._texts)
+        return [t for t, _ in self._keys]
 
-    def paint(self, p: QtGui.QPainter, dev: np.ndarray, dpr: float) -> None:
-        ox, oy = self.offset
-        for (x, y), text, color in zip(dev.tolist(), self._texts, self._colors, strict=True):
-            if not text:
-                continue
-            pm, dx, dy = SPRITES.text(text, color, self._font, self.bold, dpr)
-            p.drawPixmap(QtCore.QPointF(math.floor(x + ox) + dx, math.floor(y + oy) + dy), pm)
+    def _sprite(self, key, dpr):
+        text, color = key
+        return SPRITES.text(text, color, self._font, self.bold, dpr)
 
 
 class SegmentLayer(_Layer):
@@ -355,13 +407,13 @@ class DragMarker(pg.GraphicsObject):
     ) -> None:
         super().__init__()
         self.size = float(size)
-        self._pen = pg.mkPen(color, width=2)
-        self._hover_pen = pg.mkPen(hover_color, width=2)
-        for pen in (self._pen, self._hover_pen):
-            pen.setCosmetic(True)
+        # (colour, width) of the ring: normal, flagged (RPE above threshold), hovered/dragged
+        self._pens = {
+            "normal": (str(color), 2.0),
+            "flag": ("#ff1744", 2.5),
+            "hover": (str(hover_color), 2.0),
+        }
         self._hover = False
-        self._flag_pen = pg.mkPen("#ff1744", width=2.5)
-        self._flag_pen.setCosmetic(True)
         self.flagged = False
         self.moving = False
         self._offset = QtCore.QPointF()
@@ -401,31 +453,18 @@ class DragMarker(pg.GraphicsObject):
         return path
 
     def paint(self, p: QtGui.QPainter, *_) -> None:
-        c = p.transform().map(QtCore.QPointF(0, 0))
+        tr = p.transform()
+        device = p.device()
+        dpr = device.devicePixelRatioF() if device is not None else 1.0
+        if self.moving or self._hover:
+            state = "hover"
+        else:
+            state = "flag" if self.flagged else "normal"
+        pm, d = SPRITES.ring(self.size, self._pens[state], state == "hover", dpr)
         p.resetTransform()
-        p.setPen(
-            self._hover_pen
-            if self.moving
-            else self._flag_pen
-            if self.flagged
-            else self._hover_pen
-            if self._hover
-            else self._pen
+        p.drawPixmap(
+            QtCore.QPointF(math.floor(tr.dx() + 0.5) + d, math.floor(tr.dy() + 0.5) + d), pm
         )
-        p.setBrush(QtGui.QColor(255, 255, 255, 25) if self._hover else QtCore.Qt.BrushStyle.NoBrush)
-        s = self.size
-        p.drawEllipse(c, 0.22 * s, 0.22 * s)
-        ticks = []
-        for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-            ticks.append(
-                QtCore.QLineF(
-                    c.x() + 0.3 * s * dx,
-                    c.y() + 0.3 * s * dy,
-                    c.x() + 0.5 * s * dx,
-                    c.y() + 0.5 * s * dy,
-                )
-            )
-        p.drawLines(ticks)
 
     def hoverEvent(self, ev) -> None:  # noqa: N802 - pyqtgraph hook
         hover = (not ev.isExit()) and ev.acceptDrags(QtCore.Qt.MouseButton.LeftButton)
