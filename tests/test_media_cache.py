@@ -222,6 +222,19 @@ def test_get_waits_for_a_background_read_instead_of_decoding_twice():
         assert cache.stats().hits == 1
 
 
+def test_pending_is_true_while_queued_or_decoding():
+    src = CountingSource(delay=0.05)
+    cache = FrameCache([src])
+    try:
+        assert not cache.pending(0, 3)
+        cache.prefetch([3, 4])
+        assert cache.pending(0, 3) and cache.pending(0, 4)  # queued or being read
+        assert cache.wait_idle(timeout=10)
+        assert not cache.pending(0, 3) and (0, 3) in cache
+    finally:
+        cache.close()
+
+
 def test_prefetch_replaces_the_queue_and_failures_surface_on_get():
     src = CountingSource(delay=0.02, fail={3})
     with FrameCache([src]) as cache:
@@ -371,3 +384,11 @@ def test_to_display_uint8_uint8_colour_and_float():
         to_display_uint8(rgb, 10, 10)
     with pytest.raises(InputError, match="gamma"):
         to_display_uint8(rgb, 0, 10, gamma=0)
+    # into a caller's buffer: in place when contiguous, copied into a strided one
+    out = np.empty_like(rgb)
+    assert to_display_uint8(rgb, 0, 127.5, out=out) is out and np.array_equal(out, half)
+    wide = np.zeros((6, 14, 3), np.uint8)
+    assert np.array_equal(to_display_uint8(rgb, 0, 127.5, out=wide[:, ::2]), half)
+    assert np.array_equal(wide[:, ::2], half) and not wide[:, 1::2].any()
+    with pytest.raises(InputError, match="out must be"):
+        to_display_uint8(rgb, 0, 255, out=np.empty((6, 7), np.uint8))

@@ -264,15 +264,32 @@ def main(argv=None) -> int:
             w.step(1) if w.nav.frame < n_frames - 1 else w.nav.set_frame(0)
             process()
 
-        # One untimed pass over all frames first: on this VM, memory the process has just
-        # filled (the frame cache) is ~3x slower to read for the first second or so (the
-        # host backs freed guest memory lazily), which is not what stepping costs.
+        # One pass over all frames first, reported apart: on this VM the first second or so
+        # of stepping through frames just decoded into the cache ran up to ~3x slower than
+        # the steady state (with no page faults in the guest and the CPU reference
+        # unchanged), which is the machine warming up, not what a step costs.
         t_warm = time.perf_counter()
         for _ in range(n_frames):
             step_forward()
         results["warm_up"] = (
             f"{1e3 * (time.perf_counter() - t_warm) / n_frames:.1f} ms per step (mean)"
         )
+        cached = timed(step_forward, 40 if args.quick else 160)
+        results["step_cached"] = summary(cached)
+
+        w.act_epipolar_all.setChecked(True)
+        results["step_cached_all_epipolar"] = summary(timed(step_forward, min(n_frames - 2, 60)))
+        w.act_epipolar_all.setChecked(False)
+
+        # -------------------------------------------- cached, no overlays (images only)
+        saved_point = w.nav.point
+        w.nav.set_point(-1)
+        bare = timed(step_forward, min(n_frames - 2, 60))
+        results["step_cached_images_only"] = summary(bare)
+        w.nav.set_point(saved_point)
+
+        # Last of the cached steps: after this second window ran, our steps were slower for
+        # seconds (every round), so it comes after the figures above.
         # the reference, interleaved with our step so that both see the same machine
         reference = BarePyqtgraph([[cache.get(c, f) for c in range(4)] for f in range(n_frames)])
         for _ in range(n_frames):
@@ -299,19 +316,6 @@ def main(argv=None) -> int:
             f"n={len(ratio)})"
         )
         _idle(0.5)
-        cached = timed(step_forward, 40 if args.quick else 160)
-        results["step_cached"] = summary(cached)
-
-        w.act_epipolar_all.setChecked(True)
-        results["step_cached_all_epipolar"] = summary(timed(step_forward, min(n_frames - 2, 60)))
-        w.act_epipolar_all.setChecked(False)
-
-        # -------------------------------------------- cached, no overlays (images only)
-        saved_point = w.nav.point
-        w.nav.set_point(-1)
-        bare = timed(step_forward, min(n_frames - 2, 60))
-        results["step_cached_images_only"] = summary(bare)
-        w.nav.set_point(saved_point)
 
         # -------------------------------------------------- uncached stepping
         def step_uncached():
@@ -427,7 +431,7 @@ def main(argv=None) -> int:
         "cache_small": "",
     }
     labels = {
-        "warm_up": "First pass over the frames just cached (untimed warm-up of the next rows)",
+        "warm_up": "First pass over the frames just cached (warm-up, not in the rows below)",
         "step_cached": "Step one frame, cached (4 views, 20 markers each, guides)",
         "step_vs_bare": "... interleaved with a bare pyqtgraph update of four such images",
         "step_cached_all_epipolar": "... the same with 'epipolar curves in all views' (12 curves)",

@@ -60,6 +60,7 @@ class FrameImageItem(pg.GraphicsObject):
         self._qimage: QtGui.QImage | None = None
         self._origin = QtCore.QPointF()
         self._buffer: np.ndarray | None = None  # BGRA bytes behind the QImage
+        self._sampled: np.ndarray | None = None  # the frame's pixels under the screen pixels
         self.display: np.ndarray | None = None
         self.n_conversions = 0
 
@@ -71,7 +72,7 @@ class FrameImageItem(pg.GraphicsObject):
         self._levels = (float(levels[0]), float(levels[1]), float(levels[2]))
         self._version += 1
         if frame is None:
-            self._qimage = self._buffer = self.display = None
+            self._qimage = self._buffer = self._sampled = self.display = None
             self._key = None
         if (None if frame is None else frame.shape[:2]) != shape:
             self.prepareGeometryChange()
@@ -143,16 +144,26 @@ class FrameImageItem(pg.GraphicsObject):
                 [0.0, 1.0 / sy, (y0 + 0.5 - ty) / sy - 0.5],
             ]
         )
-        src = frame if frame.flags.c_contiguous or frame.ndim != 2 else np.ascontiguousarray(frame)
-        sampled = cv2.warpAffine(
+        src = frame if frame.flags.c_contiguous else np.ascontiguousarray(frame)
+        # buffers are reused from one conversion to the next (same view size, same frame
+        # type): no allocation per frame step
+        shape = (out_h, out_w) + src.shape[2:]
+        sampled = self._sampled
+        if sampled is None or sampled.shape != shape or sampled.dtype != src.dtype:
+            sampled = self._sampled = np.empty(shape, src.dtype)
+        cv2.warpAffine(
             src,
             m,
             (out_w, out_h),
+            dst=sampled,
             flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
             borderMode=cv2.BORDER_REPLICATE,
         )
         black, white, gamma = self._levels
-        disp = to_display_uint8(sampled, black, white, gamma)
+        disp = self.display
+        if disp is None or disp.shape != shape:
+            disp = np.empty(shape, np.uint8)
+        disp = to_display_uint8(sampled, black, white, gamma, out=disp)
         buf = self._buffer
         if buf is None or buf.shape[:2] != (out_h, out_w):
             buf = np.empty((out_h, out_w, 4), np.uint8)

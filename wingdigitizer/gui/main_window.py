@@ -1023,7 +1023,8 @@ class MainWindow(QtWidgets.QMainWindow):
                 vf = sync.camera_frame(c, nxt)
                 if vf is not None and self.opened.available(c) and sync.cache.peek(c, vf) is None:
                     self.play_stalls += 1
-                    self._read_ahead(self.nav.frame, force=True)
+                    # queue it (and what follows) again only if read-ahead is not on it
+                    self._read_ahead(self.nav.frame, force=not sync.cache.pending(c, vf))
                     self._play_timer.start(self.PLAY_RETRY_MS)
                     return
         now = time.perf_counter()

@@ -218,6 +218,13 @@ class FrameCache:
         with self._lock:
             return self._data.get(key)
 
+    def pending(self, source_index: int, frame: int) -> bool:
+        """True while frame ``frame`` of source ``source_index`` is queued for read-ahead or
+        being decoded by a read-ahead thread."""
+        key = (operator.index(source_index), operator.index(frame))
+        with self._lock:
+            return key in self._inflight or key in self._queue
+
     def __contains__(self, key: Key) -> bool:
         with self._lock:
             return (operator.index(key[0]), operator.index(key[1])) in self._data

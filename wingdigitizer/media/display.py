@@ -180,10 +180,12 @@ def to_display_uint8(
         raise InputError(f"out must be uint8 of shape {a.shape}, got {out.dtype} {out.shape}")
     if a.dtype == np.uint8:
         lut = display_lut(np.uint8, lo, hi, gamma)
-        res = cv2.LUT(np.ascontiguousarray(a), lut)
+        a = np.ascontiguousarray(a)
         if out is None:
-            return res
-        out[...] = res
+            return cv2.LUT(a, lut)
+        if out.flags.c_contiguous:
+            return cv2.LUT(a, lut, dst=out)  # in place, no temporary
+        out[...] = cv2.LUT(a, lut)
         return out
     if a.dtype == np.uint16:
         lut = display_lut(np.uint16, lo, hi, gamma)
