@@ -451,7 +451,7 @@ def main(argv=None) -> int:
     table = "\n".join(lines)
     ref_end = cpu_reference_ms()
     machine = (
-        f"CPU reference (tests/benchmarks/bench_gui.py: cpu_reference_ms) {ref_start:.1f} ms "
+        f"Machine: CPU reference (`cpu_reference_ms`) {ref_start:.1f} ms "
         f"at the start and {ref_end:.1f} ms at the end of the run; "
         f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, "
         f"Python {platform.python_version()}, Qt platform "
@@ -480,65 +480,88 @@ cd /work/main && QT_QPA_PLATFORM=offscreen python tests/benchmarks/bench_gui.py 
 ```
 
 Set-up: four synthetic 1024 x 1024 8-bit PNG sequences ({n_frames} frames each: bright
-vignetted background, a dark wing polygon, 20 marker dots, sensor noise, ~1 MB per file), a
+vignetted background, a dark wing polygon, 20 marker dots, sensor noise, ~0.5 MB per file), a
 calibrated rig of four 1024 x 1024 cameras, 20 points digitized in every frame and camera, opened
-in the real `MainWindow` (1600 x 1000, four views in a 2 x 2 grid, all docks shown, point labels
-on). Every figure goes through the calls the keyboard and mouse make (`Navigation.step`,
-`MainWindow.play`, `CameraView.dragMoved`) and includes drawing (`QApplication.processEvents()`,
-which paints into the offscreen backing store with Qt's CPU raster engine, as on a machine
-without GPU-accelerated widgets).
+in the real `MainWindow` (1600 x 1000, four views of ~400 x 420 screen pixels in a 2 x 2 grid,
+all docks shown, point labels on, a point selected). Every figure goes through the calls the
+keyboard and mouse make (`Navigation.step`, `MainWindow.play`, `CameraView.dragMoved`) and
+includes drawing (`QApplication.processEvents()`, which paints into the offscreen backing store
+with Qt's CPU raster engine, as on a machine without GPU-accelerated widgets). Playback runs in
+a real event loop (`QEventLoop.exec`), idle between timer ticks as in the application.
 
-Two times are given for each step: wall clock, and the CPU time of the GUI thread
-(`time.thread_time`). The machine below was shared with other test suites (see the load
-average: more runnable processes than cores), so the wall-clock figures include waiting for a
-core; the CPU figures are what the window itself costs.
+Two times are given per step: wall clock and the CPU time of the GUI thread
+(`time.thread_time`). Each step figure is measured in 4 rounds with 0.3 s of idle event loop
+between them, and the round medians are given: on this VM the same code runs up to 2-3x slower
+for seconds at a time (the host's load, invisible in the guest: no steal time, no page faults),
+so a single median can land in a slow phase. The CPU reference (a fixed pure-Python loop) at
+the start and end of the run, and the bare-pyqtgraph row (measured interleaved with our step, so
+both see the same machine), tell which phase a run saw.
 
-Machine: {machine}.
+{machine}.
 
 {table}
 
 ## Reading the figures
 
-- **Cached step** (holding `F`): the four images (already decoded in the `FrameCache`) go to
-  pyqtgraph with their levels and gamma as a 256-entry lookup table (no conversion in Python;
-  zoomed out, only every k-th row and column is handed to Qt, which draws the same picture);
-  the markers and names of all points, the selected point's ring, its reprojection guides and
-  residual lines and the RPE flags are redrawn. The goal of 8 ms is met in GUI-thread CPU time
-  on this 2-core VM and missed in wall-clock time only by the time spent waiting for a core
-  that other processes held. The four image repaints alone cost ~5 ms of CPU here.
-- **Epipolar curves** are drawn where the selected point is still to be placed, and, while
-  dragging, from the dragged camera into every view; in views that have the point, the guide
-  and its residual line say more. With *All epipolar* (12 curves for a point seen by four
-  cameras) a step costs ~10 ms more: `CameraRig.epipolar_curve` takes ~0.7 ms per curve, about
-  40 % of it in `_normalized_bounds`, which depends only on the camera and could be cached once
-  per camera in `geometry/rig.py` (not done: not a GUI file). The window caches curves per
-  (camera pair, pixel), so going back and forth over frames reuses them.
-- **Uncached step** adds decoding four 1 MB PNG files on the GUI thread (~12-25 ms each here).
-- **Playback** shows a frame only when read-ahead (one decoding thread per camera) has it for
-  every camera, so the GUI never waits for a decoder. From a cold cache it is bounded by PNG
-  decoding: "PNG decoding alone" is what four threads deliver on this machine with no GUI at
-  all (20 to 32 four-camera frames/s over our runs, on two shared cores); during playback the
-  decoders and the GUI share those cores, and decoding needs ~60 ms of CPU per 4-camera frame.
-  Once the frames are in the cache (a second pass, or any uncompressed/frame-cache source that
-  decodes faster) playback holds the requested 30 frames/s and reaches the figure in the table
-  when asked for more. 4 x 1 Mpx PNG at 30 frames/s needs about two free cores for decoding.
-- **Dragging** updates only what the drag changes: the curves from the dragged camera (the
-  others come from the cache), one triangulation of the dragged point, the guides and residual
-  lines; markers, labels and flags are left as they are and the panels follow at ~8 Hz. The
-  model is written once, on release.
+- **Cached step** (holding `F`): per view, `FrameImageItem` (`gui/image_item.py`) samples the
+  frame at the centre of each visible screen pixel (one nearest-neighbour `cv2.warpAffine`,
+  ~160 k pixels for a ~400 px view), applies the levels and gamma with
+  `media.to_display_uint8` (the lookup table a script uses) to those pixels only, expands them
+  to Qt's native 32-bit RGB and draws them unscaled; all buffers are reused. The overlays of
+  the frame (markers, names, flags, the guide and its residual, the epipolar curves) are one
+  item per view, `ViewOverlay` (`gui/overlays.py`), which maps all positions to screen pixels
+  with one numpy product and draws each marker and name as a cached pixmap. In a normal phase
+  a step costs ~5-6 ms here, about 1 ms of it before painting (the model's reconstruction of
+  the frame, the overlays' positions, the navigation widgets) and the rest painting.
+- **Bare pyqtgraph** (four plain `ImageItem` views, levels 0-255, nothing else drawn), timed
+  step for step alternately with ours: ours costs ~1.05-1.15x it while drawing twenty markers,
+  names, guides and flags per view on top. (Alternating the two costs both more than either
+  alone: each evicts the other's frames from the CPU caches.)
+- The **issue's "about 4 ms" for a bare pyqtgraph update** was measured in a smaller window:
+  with four views in a 640 x 480 window the bare update took 4.4 ms here, in the 1600 x 1000
+  window 10.5 ms (the same moment, `BarePyqtgraph` in this script).
+- **Epipolar curves in all views** (12 curves for a point seen by four cameras) add
+  `CameraRig.epipolar_curve` for 12 new curves per frame (~0.7 ms each); the window caches
+  curves per (camera pair, pixel). Not the default: by default curves are drawn where the
+  selected point is still to be placed and, while dragging, from the dragged camera.
+- **Uncached step** adds decoding four PNG files on the GUI thread (~11 ms each here).
+- **Playback** shows a frame once read-ahead has it for every camera, so the GUI never waits
+  for a decoder; a frame that is late is looked for again every 4 ms and shown as soon as it is
+  there (not a whole frame interval later), and the schedule never runs more than one frame
+  behind. The read-ahead threads (one per camera) run at nice +10 on Linux, so decoding never
+  takes the CPU from the window, and the window's own OpenCV calls are single-threaded (the
+  pool's spinning threads took ~25 % of a core). Cold, playback is bound by PNG decoding:
+  ~44 ms of CPU per four-camera frame, so on two cores "PNG decoding alone" (four threads, no
+  window) is the ceiling, and the window's own ~5-15 ms per frame comes out of the same two
+  cores. Once frames are cached (a second pass, or any source that decodes fast: TIFF, raw
+  frame caches, MRAW) playback holds the requested rate and far more when asked.
+- **Dragging** updates only what the drag changes: the curves from the dragged camera, one
+  triangulation of the dragged point, the guides and residual lines; the panels follow at
+  ~8 Hz; the model is written once, on release.
 - **Cache memory** never exceeds the bound (`FrameCache` evicts least recently used frames;
   read-ahead queues ~2 s of playback, never more than half the bound). The bound is set in
   Edit > Preferences and applied at once.
 
 ## What made the difference
 
-The first version stepped at ~60-80 ms per frame. Most of it was not the images: one pyqtgraph
-`TextItem` per point label, per-spot pens in `ScatterPlotItem`, `TargetItem`'s shape
-regeneration, panels (tables, 3D projections, histogram) redrawn on every step, and an
-application style sheet (which routes every widget paint through `QStyleSheetStyle`). The
-window now draws markers, labels, guides and the draggable ring with light screen-space items
-(`wingdigitizer.gui.overlays`), uses a palette instead of a style sheet, and throttles the
-panels that follow the frame.
+Session 1's window stepped at ~22 ms (idle machine) with pyqtgraph's `ImageItem` and nine
+overlay items per view. Profiles and experiments (`cProfile`, `py-spy --native`) showed, per
+view and step: ~2.5 ms in `ImageItem` (an 8-bit indexed image whose 256-entry colour table was
+rebuilt with `qRgb` calls on every frame, converted to 32 bits by Qt on every paint and then
+scaled), ~1 ms of overlay items, and pyqtgraph's `MinimalViewportUpdate`, which repainted the
+image once per rectangle of the changed region (twice the cost of one full repaint). Then,
+window-wide: every per-frame label change (`frame 12`, `t = ...`) relaid out the whole window
+and repainted the widgets beneath the transparent labels, an empty placeholder `TextItem` was
+painted in every view, the panels refreshed 8 times a second, the read-ahead queue (some 130
+keys) was rebuilt on every step, and during playback four decoder threads at the window's
+priority plus OpenCV's spinning pool left the window a third of a core.
+
+The changes, in order of effect: `FrameImageItem` (image at screen resolution, converted once
+per change: ~9 ms of the 22); full-viewport repaints; `ViewOverlay` with cached sprites;
+fixed-size opaque per-frame labels; throttled panels (4 Hz while stepping, 1 Hz while
+playing, 8 Hz while dragging, at once after a pause); read-ahead re-queued only after a
+quarter of its window; niced decoders; single-threaded OpenCV in the window; late frames shown
+when they arrive.
 """
 
 

@@ -1437,11 +1437,12 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _schedule_frame_panels(self) -> None:
         """Refresh the frame panels soon: at once after a pause, then at most ~8 times a
-        second while dragging, 4 while stepping (a held key) and 2 while playing, when the
-        views and the decoders need the CPU more than the panels do."""
+        second while dragging, 4 while stepping (a held key) and once a second while
+        playing, when the views and the decoders need the CPU more than the panels do (a
+        refresh of the 3D and RPE panels costs ~20 ms here)."""
         if self._frame_panel_timer.isActive():  # a throttle, not a debounce
             return
-        interval = 0.5 if self.playing else 0.12 if self._drag is not None else 0.25
+        interval = 1.0 if self.playing else 0.12 if self._drag is not None else 0.25
         wait = self._frame_panels_at + interval - time.monotonic()
         self._frame_panel_timer.start(max(10, int(1000 * wait)))
 
