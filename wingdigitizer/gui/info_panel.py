@@ -17,7 +17,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from wingdigitizer.digitize.observations import Provenance, Review
 from wingdigitizer.gui.camera_view import FLAG_COLOR, GROUP_COLORS, SELECTED_COLOR
-from wingdigitizer.gui.style import WARNING, muted, set_text_color
+from wingdigitizer.gui.style import WARNING, muted, opaque, set_text_color
 
 
 def opengl_status() -> tuple[bool, str]:
@@ -219,6 +219,7 @@ class InfoPanel(QtWidgets.QWidget):
                 QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Preferred
             )
             val.setMinimumWidth(70)
+            opaque(val)  # changes with the frame: repaint the label, not the panel beneath
             grid.addWidget(name, row, 2 * col)
             grid.addWidget(val, row, 2 * col + 1)
             self.value_labels[key] = val
