@@ -151,6 +151,20 @@ def test_frame_image_item_converts_once_per_change(qtbot):
     assert item.n_conversions == n + 1
 
 
+def test_software_opengl_is_recognised():
+    """The 3D view falls back to projections on software OpenGL (see info_panel)."""
+    from wingdigitizer.gui.info_panel import is_software_renderer
+
+    assert is_software_renderer("llvmpipe (LLVM 15.0.6, 256 bits)")
+    assert is_software_renderer("Google SwiftShader")
+    assert is_software_renderer("Microsoft Basic Render Driver")
+    assert is_software_renderer("Mesa softpipe")
+    assert not is_software_renderer("NVIDIA GeForce RTX 3060/PCIe/SSE2")
+    assert not is_software_renderer("Mesa Intel(R) UHD Graphics 620 (KBL GT2)")
+    assert not is_software_renderer("AMD Radeon Pro 5500M OpenGL Engine")
+    assert not is_software_renderer("Apple M1")
+
+
 def test_display_levels_value_object():
     lv = DisplayLevels(100, 100)  # a degenerate range is widened, never inverted
     assert lv.white > lv.black

@@ -13,7 +13,8 @@ app             `run_gui`: QApplication set-up, the demo, ``--screenshot``
 cli             `add_parsers`: the ``gui`` and ``demo`` subcommands (no Qt import)
 main_window     `MainWindow`: docks, menus, toolbar, status bar; views -> model calls
 camera_view     `CameraView`: one camera's image, zoom/pan, overlays, mouse digitizing
-overlays        light screen-space items: markers, labels, guides, the draggable ring
+image_item      `FrameImageItem`: the frame sampled at screen resolution, levels applied
+overlays        `ViewOverlay` (everything drawn over a frame, one item) and the ring
 coords          the one place that knows pyqtgraph's pixel convention
 navigation      `Navigation`: current frame, point, camera (GUI state, not data)
 bridge          `ModelBridge`: model signals -> Qt signals on the GUI thread

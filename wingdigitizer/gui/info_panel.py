@@ -11,6 +11,8 @@ depends on OpenGL.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pyqtgraph as pg
 from PySide6 import QtCore, QtGui, QtWidgets
@@ -19,13 +21,50 @@ from wingdigitizer.digitize.observations import Provenance, Review
 from wingdigitizer.gui.camera_view import FLAG_COLOR, GROUP_COLORS, SELECTED_COLOR
 from wingdigitizer.gui.style import WARNING, muted, opaque, set_text_color
 
+#: GL_RENDERER strings of software rasterizers (Mesa's llvmpipe/softpipe, SwiftShader,
+#: Windows' basic render driver, ...).
+_SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "software", "swiftshader", "basic render")
+
+
+def is_software_renderer(renderer: str) -> bool:
+    """True for the GL_RENDERER string of a software rasterizer."""
+    r = renderer.lower()
+    return any(name in r for name in _SOFTWARE_RENDERERS)
+
+
+def opengl_renderer(ctx: QtGui.QOpenGLContext) -> str:
+    """The GL_RENDERER string of a created context ('' if it cannot be made current)."""
+    surface = QtGui.QOffscreenSurface()
+    surface.setFormat(ctx.format())
+    surface.create()
+    try:
+        if not ctx.makeCurrent(surface):
+            return ""
+        renderer = ctx.functions().glGetString(0x1F01)  # GL_RENDERER
+        ctx.doneCurrent()
+    finally:
+        surface.destroy()
+    if isinstance(renderer, bytes):
+        renderer = renderer.decode("ascii", "replace")
+    return str(renderer or "")
+
 
 def opengl_status() -> tuple[bool, str]:
-    """(available, reason): whether a pyqtgraph GLViewWidget can work here."""
+    """(available, reason): whether the 3D view should use a pyqtgraph GLViewWidget here.
+
+    Not on the ``offscreen``/``minimal``/``vnc`` platforms, without PyOpenGL or a GL
+    driver, or with ``WINGDIGITIZER_NO_OPENGL`` set. Nor, by default, where OpenGL is
+    software-rendered (Mesa's llvmpipe on a virtual or remote display): one OpenGL widget
+    makes Qt composite the *whole window* through OpenGL, and in software that made every
+    frame step ~4x slower (94 ms instead of 21 ms under Xvfb here). ``WINGDIGITIZER_OPENGL=1``
+    uses it anyway.
+    """
     app = QtGui.QGuiApplication.instance()
     platform = app.platformName() if app is not None else ""
     if platform in ("offscreen", "minimal", "vnc"):
         return False, f"OpenGL is not available on the '{platform}' Qt platform"
+    if os.environ.get("WINGDIGITIZER_NO_OPENGL"):
+        return False, "OpenGL is switched off (WINGDIGITIZER_NO_OPENGL is set)"
     try:
         import pyqtgraph.opengl  # noqa: F401
     except Exception as exc:  # ImportError, or a GL library that fails to load
@@ -33,6 +72,13 @@ def opengl_status() -> tuple[bool, str]:
     ctx = QtGui.QOpenGLContext()
     if not ctx.create():
         return False, "no OpenGL context could be created (graphics driver?)"
+    if not os.environ.get("WINGDIGITIZER_OPENGL"):
+        renderer = opengl_renderer(ctx)
+        if is_software_renderer(renderer):
+            return False, (
+                f"OpenGL here is software-rendered ({renderer}), which would slow down the "
+                "whole window (set WINGDIGITIZER_OPENGL=1 to use it anyway)"
+            )
     return True, ""
 
 
