@@ -539,7 +539,7 @@ both see the same machine), tell which phase a run saw.
   triangulation of the dragged point, the guides and residual lines; the panels follow at
   ~8 Hz; the model is written once, on release.
 - **Cache memory** never exceeds the bound (`FrameCache` evicts least recently used frames;
-  read-ahead queues ~2 s of playback, never more than half the bound). The bound is set in
+  read-ahead queues as many frames as fit in half the bound). The bound is set in
   Edit > Preferences and applied at once.
 
 ## What made the difference
@@ -559,8 +559,8 @@ priority plus OpenCV's spinning pool left the window a third of a core.
 The changes, in order of effect: `FrameImageItem` (image at screen resolution, converted once
 per change: ~9 ms of the 22); full-viewport repaints; `ViewOverlay` with cached sprites;
 fixed-size opaque per-frame labels; throttled panels (4 Hz while stepping, 1 Hz while
-playing, 8 Hz while dragging, at once after a pause); read-ahead re-queued only after a
-quarter of its window; niced decoders; single-threaded OpenCV in the window; late frames shown
+playing, 8 Hz while dragging, at once after a pause); read-ahead re-queued only after half
+a second of playback; niced decoders; single-threaded OpenCV in the window; late frames shown
 when they arrive.
 """
 

@@ -97,7 +97,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.big_step = 10
         self.playback_fps = 30.0
         self._play_direction = 1
-        self._read_ahead_at: tuple | None = None  # (sync, frame, direction, count) last queued
+        self._read_ahead_at: tuple | None = None  # (sync, frame, direction) last queued
         self.jobs: set[Job] = set()
         self._levels_set: set[int] = set()
         self._drag: tuple[int, float, float] | None = None
@@ -938,27 +938,29 @@ class MainWindow(QtWidgets.QMainWindow):
         self._read_ahead(f)
 
     def _read_ahead(self, f: int, force: bool = False) -> None:
-        """Queue ~2 s of playback (at least 32 frames) after frame ``f`` for background decoding.
+        """Queue the frames after ``f`` (in the play direction) for background decoding: as
+        many as fit in half of the frame-cache bound (`FrameCache.read_ahead`), so that
+        stepping and playing after a pause find them decoded.
 
-        Re-queued when ``f`` has moved a quarter of that window from where it was last queued
-        (or the direction, the window or the project changed): stepping frame by frame does not
-        rebuild a queue of some hundred frames on every step.
+        Re-queued when ``f`` has moved half a second of playback (at least 8 frames) from
+        where it was last queued, or the direction or the project changed: stepping frame
+        by frame does not rebuild a queue of hundreds of frames on every step.
         """
         sync = self.opened.sync if self.opened is not None else None
         if sync is None:
             return
-        d, count = self._play_direction, max(32, int(2 * self.playback_fps))
+        d = self._play_direction
         last = self._read_ahead_at
         if (
             not force
             and last is not None
             and last[0] is sync
-            and last[2:] == (d, count)
-            and 0 <= (f - last[1]) * d < count // 4
+            and last[2] == d
+            and 0 <= (f - last[1]) * d < max(8, int(0.5 * self.playback_fps))
         ):
             return
-        self._read_ahead_at = (sync, f, d, count)
-        sync.read_ahead(f, d, count=count)
+        self._read_ahead_at = (sync, f, d)
+        sync.read_ahead(f, d)
 
     def _update_histogram(self) -> None:
         if 0 <= self.nav.camera < len(self.views) and self.display_dock.isVisible():
