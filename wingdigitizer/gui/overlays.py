@@ -72,6 +72,21 @@ class _Sprites:
         self._cache[key] = value
         return value
 
+    @staticmethod
+    def _canvas(w: float, h: float, dpr: float) -> tuple[QtGui.QPixmap, QtGui.QPainter]:
+        """A transparent pixmap of w x h device-independent pixels, and a painter on it."""
+        pm = QtGui.QPixmap(max(1, math.ceil(w * dpr)), max(1, math.ceil(h * dpr)))
+        pm.setDevicePixelRatio(dpr)
+        pm.fill(QtCore.Qt.GlobalColor.transparent)
+        return pm, QtGui.QPainter(pm)
+
+    @staticmethod
+    def _even_side(size: float, width: float) -> int:
+        """Side of a square pixmap for a symbol of ``size`` drawn with pen ``width``: even, so
+        that the centre falls on a pixel corner."""
+        side = int(math.ceil(size + 2 * width + 2))
+        return side + side % 2
+
     def symbol(
         self, symbol: Symbol, size: float, color: str, width: float, dashed: bool, dpr: float
     ) -> tuple[QtGui.QPixmap, float, float]:
@@ -85,12 +100,8 @@ class _Sprites:
         hit = self._cache.get(key)
         if hit is not None:
             return hit
-        side = int(math.ceil(size + 2 * width + 2))
-        side += side % 2
-        pm = QtGui.QPixmap(max(1, round(side * dpr)), max(1, round(side * dpr)))
-        pm.setDevicePixelRatio(dpr)
-        pm.fill(QtCore.Qt.GlobalColor.transparent)
-        q = QtGui.QPainter(pm)
+        side = self._even_side(size, width)
+        pm, q = self._canvas(side, side, dpr)
         pen = QtGui.QPen(QtGui.QColor(color), width)
         if dashed:
             pen.setStyle(QtCore.Qt.PenStyle.DashLine)
@@ -118,12 +129,8 @@ class _Sprites:
         if hit is not None:
             return hit
         color, width = pen
-        side = int(math.ceil(size + 2 * width + 2))
-        side += side % 2
-        pm = QtGui.QPixmap(max(1, round(side * dpr)), max(1, round(side * dpr)))
-        pm.setDevicePixelRatio(dpr)
-        pm.fill(QtCore.Qt.GlobalColor.transparent)
-        q = QtGui.QPainter(pm)
+        side = self._even_side(size, width)
+        pm, q = self._canvas(side, side, dpr)
         q.setRenderHint(QtGui.QPainter.RenderHint.Antialiasing)
         q.setPen(QtGui.QPen(QtGui.QColor(color), width))
         q.setBrush(QtGui.QColor(255, 255, 255, 25) if filled else QtCore.Qt.BrushStyle.NoBrush)
@@ -155,10 +162,7 @@ class _Sprites:
         w = max(1.0, fm.horizontalAdvance(text) + 2)
         base = math.ceil(fm.ascent())
         h = max(1.0, base + fm.descent() + 1)
-        pm = QtGui.QPixmap(max(1, math.ceil(w * dpr)), max(1, math.ceil(h * dpr)))
-        pm.setDevicePixelRatio(dpr)
-        pm.fill(QtCore.Qt.GlobalColor.transparent)
-        q = QtGui.QPainter(pm)
+        pm, q = self._canvas(w, h, dpr)
         q.setFont(font)
         q.setPen(QtGui.QColor(color))
         q.drawText(QtCore.QPointF(1.0, base), text)
