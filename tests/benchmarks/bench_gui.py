@@ -329,6 +329,8 @@ def main(argv=None) -> int:
 
         # ----------------------------------------------------------- playback
         def playback(fps: int, seconds: float, cold: bool = True) -> tuple[float, int]:
+            """Frames per second shown: (frames shown - 1) / (time from the first frame shown
+            to the last), so that the wait for the first frame is not counted."""
             w.stop()
             if cold:
                 cache.cancel_prefetch()
@@ -338,8 +340,13 @@ def main(argv=None) -> int:
             process()
             w.fps_spin.setValue(fps)
             w.play_stalls = 0
+            shown_at: list[float] = []
+
+            def record(_frame: int) -> None:
+                shown_at.append(time.perf_counter())
+
+            w.nav.frameChanged.connect(record)
             w.play()
-            start_frame, t = w.nav.frame, time.perf_counter()
             # a real event loop, idle between timer ticks as in the application (a loop of
             # processEvents() calls would spin and take a core from the decoders)
             loop = QtCore.QEventLoop()
@@ -349,10 +356,10 @@ def main(argv=None) -> int:
             watch.start(20)
             loop.exec()
             watch.stop()
-            dt = time.perf_counter() - t
-            shown = w.nav.frame - start_frame
             w.stop()
-            return shown / dt, w.play_stalls
+            w.nav.frameChanged.disconnect(record)
+            rate = (len(shown_at) - 1) / (shown_at[-1] - shown_at[0]) if len(shown_at) > 2 else 0
+            return rate, w.play_stalls
 
         sec = 2.0 if args.quick else 4.0
         fps30, stalls30 = playback(30, sec)
@@ -525,10 +532,11 @@ both see the same machine), tell which phase a run saw.
   curves per (camera pair, pixel). Not the default: by default curves are drawn where the
   selected point is still to be placed and, while dragging, from the dragged camera.
 - **Uncached step** adds decoding four PNG files on the GUI thread (~11 ms each here).
-- **Playback** shows a frame once read-ahead has it for every camera, so the GUI never waits
-  for a decoder; a frame that is late is looked for again every 4 ms and shown as soon as it is
-  there (not a whole frame interval later), and the schedule never runs more than one frame
-  behind. The read-ahead threads (one per camera) run at nice +10 on Linux, so decoding never
+- **Playback** rates are frames shown per second from the first frame shown to the last (4 s
+  of playback; a 150-frame sequence). Playback shows a frame once read-ahead has it for every
+  camera, so the GUI never waits for a decoder; a frame that is late is looked for again every
+  4 ms and shown as soon as it is there (not a whole frame interval later), and the schedule
+  never runs more than one frame behind (so a late frame may be followed by a quick one). The read-ahead threads (one per camera) run at nice +10 on Linux, so decoding never
   takes the CPU from the window, and the window's own OpenCV calls are single-threaded (the
   pool's spinning threads took ~25 % of a core). Cold, playback is bound by PNG decoding:
   ~44 ms of CPU per four-camera frame, so on two cores "PNG decoding alone" (four threads, no
