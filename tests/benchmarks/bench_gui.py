@@ -241,6 +241,13 @@ def main(argv=None) -> int:
             f"wrote {n_frames} frames x 4 cameras of {SIZE}x{SIZE} PNG "
             f"in {time.perf_counter() - t0:.1f} s"
         )
+        # Let the kernel write the new files out before measuring: its writeback of some
+        # hundred MB otherwise competes with the first figures (a user's recordings are on
+        # disk already).
+        t1 = time.perf_counter()
+        os.sync()
+        time.sleep(2.0)
+        print(f"synced to disk in {time.perf_counter() - t1 - 2.0:.1f} s (+2 s idle)")
         cache_mb = 2048
         ref_start = cpu_reference_ms()
         with messages.intercept():
