@@ -129,6 +129,37 @@ def test_frame_image_item_draws_the_display_mapping(qapp, dtype, white):
     assert item.display is None and item.boundingRect().isEmpty()
 
 
+def test_frame_image_item_on_high_dpi_and_rotated_painters(qapp):
+    """Device pixel ratio 2: each image pixel covers 2 x 2 device pixels, aligned. A rotated
+    painter (never used by the views) takes the whole-frame fallback and is still right."""
+    from PySide6 import QtGui
+
+    from wingdigitizer.gui.image_item import FrameImageItem
+    from wingdigitizer.media.display import to_display_uint8
+
+    rng = np.random.default_rng(5)
+    grey = rng.integers(0, 256, (24, 33)).astype(np.uint8)
+    want = to_display_uint8(grey, 0, 255)
+    item = FrameImageItem()
+    item.set_frame(grey, (0, 255, 1.0))
+
+    def draw(w, h, dpr, setup):
+        out = QtGui.QImage(w, h, QtGui.QImage.Format.Format_RGB32)
+        out.setDevicePixelRatio(dpr)
+        out.fill(0)
+        p = QtGui.QPainter(out)
+        setup(p)
+        item.paint(p)
+        p.end()
+        arr = np.frombuffer(out.constBits(), np.uint8, out.bytesPerLine() * h)
+        return arr.reshape(h, out.bytesPerLine() // 4, 4)[:, :w, 1].copy()
+
+    hi = draw(66, 48, 2.0, lambda p: None)  # item (0, 0) at the device's corner
+    assert np.array_equal(hi[::2, ::2], want) and np.array_equal(hi[1::2, 1::2], want)
+    rot = draw(24, 33, 1.0, lambda p: (p.translate(24, 0), p.rotate(90)))
+    assert np.array_equal(rot, np.rot90(want, -1))
+
+
 @pytest.mark.qt_log_ignore("propagateSizeHints")  # the offscreen platform, on show()
 def test_frame_image_item_converts_once_per_change(qtbot):
     """Repaints with the same frame, levels and zoom reuse the converted picture."""
