@@ -743,6 +743,35 @@ def test_a_job_can_be_cancelled_from_the_status_bar(window, qtbot):
     assert job.was_cancelled and job.result is None and not window.job_panel.isVisible()
 
 
+def test_the_job_panel_follows_the_next_job_and_hides_after_the_last(window, qtbot):
+    import threading
+
+    from wingdigitizer.gui.jobs import Job
+
+    release = threading.Event()
+
+    def quick(*, progress=None, cancel=None):
+        return "quick"
+
+    def held(*, progress=None, cancel=None):
+        progress(0.5, "waiting")
+        release.wait(10)
+        return "held"
+
+    slow = Job("Held job", held)
+    fast = Job("Quick job", quick)
+    window.run_job(fast)  # tracked by the panel
+    window.run_job(slow)
+    qtbot.waitUntil(lambda: fast not in window.jobs, timeout=5000)
+    # the finished job is forgotten on the GUI thread and the panel shows the one still running
+    assert window.jobs == {slow} and window.job_panel.job is slow
+    assert window.job_panel.isVisible()
+    release.set()
+    qtbot.waitUntil(lambda: not window.jobs, timeout=5000)
+    assert window.job_panel.job is None and not window.job_panel.isVisible()
+    assert (fast.result, slow.result) == ("quick", "held")
+
+
 # ===================================================================== looks
 def test_display_levels_gamma_and_3d_fallback(opened):
     w = opened

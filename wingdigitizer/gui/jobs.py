@@ -150,6 +150,7 @@ class JobPanel(QtWidgets.QWidget):
         job.progress.connect(self._on_progress)
         job.done.connect(self._on_done)
         self.show()
+        self._on_done()  # it may have finished before it was connected
 
     def _on_progress(self, fraction: float, message: str) -> None:
         self.bar.setValue(int(round(1000 * fraction)))
@@ -163,5 +164,7 @@ class JobPanel(QtWidgets.QWidget):
             self.label.setText(f"{self.job.title}: cancelling…")
 
     def _on_done(self) -> None:
-        self.job = None
-        self.hide()
+        """Hide once the tracked job has finished (any job's ``done`` lands here: check)."""
+        if self.job is not None and self.job.is_finished:
+            self.job = None
+            self.hide()

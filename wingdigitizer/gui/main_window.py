@@ -1881,11 +1881,19 @@ class MainWindow(QtWidgets.QMainWindow):
     def run_job(self, job: Job) -> Job:
         """Start ``job`` on the thread pool, show its progress, keep it alive until done."""
         self.jobs.add(job)
-        job.done.connect(lambda: self.jobs.discard(job))
         if self.job_panel.job is None:
             self.job_panel.track(job)
+        # A method of the window (not a lambda, which Qt would call on the worker thread):
+        # queued to the GUI thread, after the panel has let go of the job.
+        job.done.connect(self._job_done)
         job.start()
         return job
+
+    def _job_done(self) -> None:
+        """A job has finished: forget it, and show the progress of one still running."""
+        self.jobs = {j for j in self.jobs if not j.is_finished}
+        if self.job_panel.job is None and self.jobs:
+            self.job_panel.track(next(iter(self.jobs)))
 
     # ================================================================ dialogs
     def goto_frame_dialog(self) -> None:
