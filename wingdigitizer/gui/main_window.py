@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 import os
 import time
+import weakref
 from collections import OrderedDict
 from pathlib import Path
 
@@ -97,7 +98,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.big_step = 10
         self.playback_fps = 30.0
         self._play_direction = 1
-        self._read_ahead_at: tuple | None = None  # (sync, frame, direction) last queued
+        self._read_ahead_at: tuple | None = None  # (weakref to sync, frame, direction) queued
         self.jobs: set[Job] = set()
         self._levels_set: set[int] = set()
         self._drag: tuple[int, float, float] | None = None
@@ -954,12 +955,12 @@ class MainWindow(QtWidgets.QMainWindow):
         if (
             not force
             and last is not None
-            and last[0] is sync
+            and last[0]() is sync
             and last[2] == d
             and 0 <= (f - last[1]) * d < max(8, int(0.5 * self.playback_fps))
         ):
             return
-        self._read_ahead_at = (sync, f, d)
+        self._read_ahead_at = (weakref.ref(sync), f, d)  # weak: never keeps a closed project
         sync.read_ahead(f, d)
 
     def _update_histogram(self) -> None:
@@ -1441,7 +1442,7 @@ class MainWindow(QtWidgets.QMainWindow):
         """Refresh the frame panels soon: at once after a pause, then at most ~8 times a
         second while dragging, 4 while stepping (a held key) and once a second while
         playing, when the views and the decoders need the CPU more than the panels do (a
-        refresh of the 3D and RPE panels costs ~20 ms here)."""
+        refresh of the 3D and RPE panels costs ~5-20 ms here)."""
         if self._frame_panel_timer.isActive():  # a throttle, not a debounce
             return
         interval = 1.0 if self.playing else 0.12 if self._drag is not None else 0.25
