@@ -7,6 +7,7 @@ reported as one clear line (exit code 2), never a traceback.
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 from collections.abc import Sequence
@@ -33,6 +34,13 @@ def use_offscreen_if_headless() -> bool:
     os.environ.setdefault("QT_LOGGING_RULES", "qt.qpa.*=false")
     return True
 
+
+#: Modules that add subcommands: each has ``add_parser(subparsers)`` (or ``add_parsers``) and
+#: sets ``func`` on its parser. A new command adds one line here.
+COMMAND_MODULES: tuple[str, ...] = (
+    "wingdigitizer.calibration.cli",
+    "wingdigitizer.gui.cli",
+)
 
 DEMO_SCREENSHOT = "wingdigitizer-demo.png"
 
@@ -149,14 +157,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="DLTdv8: upper-left (default); DLTdv 5-7 and Argus: lower-left")
     m.set_defaults(func=_cmd_import_dlt)
 
-    for module in ("wingdigitizer.calibration.cli", "wingdigitizer.gui.cli"):
-        try:
-            mod = __import__(module, fromlist=["add_parser"])
-        except ImportError:
-            continue
+    for module in COMMAND_MODULES:
+        # Explicit imports: a broken command module is an error here, never a silently
+        # missing subcommand.
+        mod = importlib.import_module(module)
         adder = getattr(mod, "add_parser", None) or getattr(mod, "add_parsers", None)
-        if adder is not None:
-            adder(sub)
+        adder(sub)
     return p
 
 

@@ -1,0 +1,1 @@
+"""Installed as ``wingdigitizer.resources``: data files only (see wingdigitizer/_resources.py)."""
