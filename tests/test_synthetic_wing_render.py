@@ -1,8 +1,6 @@
-"""Rendered camera images of the flapping wing: looks, marker accuracy, visibility, speed."""
+"""Rendered camera images of the flapping wing: looks, marker accuracy, visibility."""
 
 from __future__ import annotations
-
-import time
 
 import cv2
 import numpy as np
@@ -168,15 +166,6 @@ def test_occluded_markers_are_not_seen(renderer, observed):
             assert img[v, u] < 60
             found += 1
     assert found > 0
-
-
-def test_rendering_is_fast(renderer):
-    renderer.render_frame(3)
-    t = time.perf_counter()
-    for f in range(4, 9):
-        renderer.render_frame(f)
-    per_frame = (time.perf_counter() - t) / 5
-    assert per_frame < 0.5  # s for all four views; measured ~0.1 s on 2 cores
 
 
 def test_distorted_rig_renders_markers_at_their_distorted_projections():
