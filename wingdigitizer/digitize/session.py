@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
+from wingdigitizer.digitize.blame import Blame, blame
 from wingdigitizer.digitize.flags import DEFAULT_RPE_THRESHOLD_PX, Outlier, outlier_queue
 from wingdigitizer.digitize.observations import ObservationStore, Patch, Provenance, Review
 from wingdigitizer.digitize.points import PointDef, PointList, check_group, read_point_names
@@ -1209,7 +1210,38 @@ class Session:
         if compute and self._rig is not None:
             self.reconstruct_all()
         with self.lock:
-            return outlier_queue(self._cache.rpe, self._obs.review, thr, self._cache.valid)
+            rig, c = self._rig, self._cache
+            rpe, review, valid = c.rpe.copy(), self._obs.review.copy(), c.valid.copy()
+            # points seen by 3+ cameras with an outlier: blame one camera if one explains it
+            with np.errstate(invalid="ignore"):
+                cand = (rpe > 0.5 * thr).any(0) & (c.n_views >= 3) & valid[:, None]
+            fr, pt = np.nonzero(cand)
+            uv = self._obs.xy[:, fr, pt].copy()
+            X = c.X[fr, pt].copy()
+        if rig is not None and fr.size:
+            b = blame(rig, uv, thr, X=X, rpe=rpe[:, fr, pt])
+            rpe[:, fr, pt] = np.where(b.flagged, b.residual, np.nan)
+        return outlier_queue(rpe, review, thr, valid)
+
+    def frame_flags(self, frame: int, threshold: float | None = None) -> Blame:
+        """The flags of one frame after leave-one-camera-out blame (`wingdigitizer.digitize.blame`).
+
+        ``flagged`` leaves out accepted observations; ``guide`` is where each camera should
+        have the point (for a blamed camera: where the *other* cameras put it). Without a
+        calibration nothing is flagged and the guides are NaN.
+        """
+        f = self._frame(frame)
+        thr = self._rpe_threshold if threshold is None else float(threshold)
+        nc, n = self.n_cameras, self.n_points
+        if self._rig is None or n == 0:
+            return Blame(np.zeros((nc, n), bool), np.full((nc, n), np.nan),
+                         np.full((nc, n, 2), np.nan), np.full(n, -1, np.int64))
+        res = self.reconstruct_frame(f)
+        with self.lock:
+            uv = self._obs.xy[:, f].copy()
+            accepted = self._obs.review[:, f] == Review.ACCEPTED
+        b = blame(self._rig, uv, thr, X=res.X, rpe=res.rpe)
+        return b._replace(flagged=b.flagged & ~accepted)
 
     # ============================================================ snapshot
     def snapshot(self) -> SessionSnapshot:
