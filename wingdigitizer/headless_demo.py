@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wingdigitizer.digitize.blame import blame
 from wingdigitizer.synthetic import add_pixel_noise, locust_rig, random_points_in_volume, rig_volume
 
 
@@ -48,8 +49,8 @@ class DemoResult:
             f"(ideal 3D Gaussian: 73.9 %)",
             f"RPE > 4 px gate         {self.flagged_observations} observations in "
             f"{self.flagged_points} points flagged; {self.outliers_caught} of the "
-            f"{self.n_outliers} deliberate 15 px mis-clicks caught, the mis-clicked camera "
-            f"worst in {self.worst_is_wrong_camera}",
+            f"{self.n_outliers} deliberate 15 px mis-clicks caught, only the mis-clicked "
+            f"camera flagged in {self.worst_is_wrong_camera} (leave-one-camera-out blame)",
         ]
 
 
@@ -77,9 +78,9 @@ def run_headless_demo(
     ok = np.ones(X.shape[0], bool)
     ok[wrong] = False
     rpe = rec.rpe[:, ok]
-    flagged = rec.rpe > 4.0
+    flagged = blame(rig, uv, 4.0, X=rec.X, rpe=rec.rpe).flagged
     flagged_points = np.flatnonzero(flagged.any(0))
-    worst_cam = np.nanargmax(np.where(np.isfinite(rec.rpe), rec.rpe, -1.0), axis=0)
+    only_wrong_camera = flagged[0] & (flagged.sum(0) == 1)
     # Mahalanobis distance of the truth from each estimate, with the noise level known.
     rec_known = rig.reconstruct(uv[:, ok], sigma=noise_px)
     d = rec_known.X - X[ok]
@@ -98,5 +99,5 @@ def run_headless_demo(
         flagged_observations=int(flagged.sum()),
         flagged_points=int(len(flagged_points)),
         outliers_caught=int(np.isin(wrong, flagged_points).sum()),
-        worst_is_wrong_camera=int((worst_cam[wrong] == 0).sum()),
+        worst_is_wrong_camera=int(only_wrong_camera[wrong].sum()),
     )
