@@ -230,7 +230,8 @@ def test_failed_save_leaves_the_old_file_and_no_temp(tmp_path, monkeypatch):
         save_project(s, p)
     monkeypatch.undo()
     assert _bytes(p) == good
-    assert os.listdir(tmp_path) == ["keep.wdproj"]
+    # no temporary file; the lock file is the session's (one writer per project)
+    assert sorted(os.listdir(tmp_path)) == ["keep.wdproj", "keep.wdproj.lock"]
     t = load_project(p)
     assert t.observation("a", 0, 1).xy == (3.0, 4.0) and t.observation("a", 1, 2).xy is None
 

@@ -362,6 +362,13 @@ class Session:
         self.path: str | None = None
         #: Set by `load_project`: ``[(camera index, absolute path), ...]`` of sources not found.
         self.missing_sources: list[tuple[int, str]] = []
+        #: Set by `load_project`: repairs made to a damaged file (one sentence each).
+        self.load_warnings: list[str] = []
+        #: True if opened read-only (another process holds the project): saving over
+        #: ``path`` is refused and the GUI disables edits.
+        self.read_only = False
+        #: The `wingdigitizer.io.lock.ProjectLock` held for ``path`` (None if none).
+        self.project_lock = None
         for p in points:
             pdef = PointDef(p) if isinstance(p, str) else p
             self._insert_point(len(self._points), pdef, None)

@@ -22,6 +22,7 @@ import numpy as np
 from wingdigitizer.errors import InputError
 from wingdigitizer.geometry.camera import Camera
 from wingdigitizer.geometry.rig import CameraRig
+from wingdigitizer.io import validate as v
 from wingdigitizer.io.atomic import write_text_atomic
 
 FORMAT_NAME = "wingdigitizer-calibration"
@@ -96,17 +97,31 @@ def camera_from_dict(d: dict, *, source: str | None = None, index: int = 0) -> C
     where = f"camera {index + 1}"
     if not isinstance(d, dict):
         raise InputError(f"{where} is not an object", path=source)
-    name = str(_need(d, "name", where, source))
+    name = _need(d, "name", where, source)
+    if not isinstance(name, str | int) or isinstance(name, bool) or not str(name).strip():
+        raise InputError(f"{where} name must be non-empty text, got {name!r}", path=source)
+    name = str(name)
     where = f"camera {index + 1} ({name!r})"
-    size = _numbers(_need(d, "image_size", where, source), 2, f"{where} image_size", source)
+    size = v.as_image_size(_need(d, "image_size", where, source), f"{where} image_size",
+                           path=source)  # fmt: skip
     c = _numbers(_need(d, "principal_distance", where, source), 1, f"{where} principal_distance",
                  source)[0]  # fmt: skip
+    v.as_float(c, f"{where} principal_distance (px)", positive=True,
+               hi=v.MAX_PRINCIPAL_DISTANCE, path=source)  # fmt: skip
     rot = _numbers(_need(d, "rotation_rodrigues", where, source), 3,
                    f"{where} rotation_rodrigues", source)  # fmt: skip
+    if np.linalg.norm(rot) > v.MAX_ROTATION_RAD:
+        raise InputError(f"{where} rotation_rodrigues is a rotation of {np.linalg.norm(rot):g} "
+                         f"rad (at most {v.MAX_ROTATION_RAD:g})", path=source)  # fmt: skip
     xo = _numbers(_need(d, "perspective_centre", where, source), 3,
                   f"{where} perspective_centre", source)  # fmt: skip
+    v.as_array(xo, f"{where} perspective_centre (mm)", lo=-v.MAX_OBJECT_MM, hi=v.MAX_OBJECT_MM,
+               path=source)  # fmt: skip
     pp = d.get("principal_point")
     pp = None if pp is None else _numbers(pp, 2, f"{where} principal_point", source)
+    if pp is not None:
+        v.as_array(pp, f"{where} principal_point (px)", lo=-v.MAX_PIXEL, hi=v.MAX_PIXEL,
+                   path=source)  # fmt: skip
     dist = d.get("distortion") or {}
     if isinstance(dist, dict):
         unknown = set(dist) - {"k1", "k2", "k3", "p1", "p2"}
@@ -114,14 +129,19 @@ def camera_from_dict(d: dict, *, source: str | None = None, index: int = 0) -> C
             raise InputError(f"{where} distortion has unknown terms {sorted(unknown)}", path=source)
         dist = [dist.get(k, 0.0) for k in ("k1", "k2", "k3", "p1", "p2")]
     dist = _numbers(dist, 5, f"{where} distortion", source)
+    v.as_array(dist, f"{where} distortion", lo=-v.MAX_DISTORTION, hi=v.MAX_DISTORTION,
+               path=source)  # fmt: skip
     aspect = _numbers(d.get("aspect_ratio", 1.0), 1, f"{where} aspect_ratio", source)[0]
+    v.as_float(aspect, f"{where} aspect_ratio", lo=1e-3, hi=1e3, path=source)
     skew = _numbers(d.get("skew", 0.0), 1, f"{where} skew", source)[0]
-    if c <= 0 or np.any(size <= 0):
-        raise InputError(f"{where}: principal distance and image size must be > 0", path=source)
+    v.as_float(skew, f"{where} skew", lo=-1e3, hi=1e3, path=source)
     try:
-        return Camera(name, (int(size[0]), int(size[1])), c, rot, xo, pp, dist, aspect, skew)
+        cam = Camera(name, size, c, rot, xo, pp, dist, aspect, skew)
     except InputError as e:
         raise InputError(str(e), path=source) from None
+    if not (np.all(np.isfinite(cam.R)) and np.all(np.isfinite(cam.P))):
+        raise InputError(f"{where} gives a non-finite projection", path=source)
+    return cam
 
 
 def rig_from_dict(d: Any, *, source: str | None = None) -> CameraRig:
@@ -144,8 +164,12 @@ def rig_from_dict(d: Any, *, source: str | None = None) -> CameraRig:
     if not isinstance(cams, list) or not cams:
         raise InputError("the file lists no cameras", path=source)
     cameras = [camera_from_dict(c, source=source, index=i) for i, c in enumerate(cams)]
+    report = d.get("report")
+    if report is not None and not isinstance(report, dict):
+        raise InputError(f"the report must be an object, got {type(report).__name__}",
+                         path=source)  # fmt: skip
     try:
-        return CameraRig(cameras, report=d.get("report"))
+        return CameraRig(cameras, report=report)
     except InputError as e:
         raise InputError(str(e), path=source) from None
 
@@ -157,11 +181,7 @@ def dumps(rig: CameraRig, report: dict | None = None) -> str:
 
 def loads(text: str, *, source: str | None = None) -> CameraRig:
     """Parse a calibration file's text."""
-    try:
-        d = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputError(f"not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})",
-                         path=source) from None  # fmt: skip
+    d = v.parse_json(text, "the calibration file", path=source)
     return rig_from_dict(d, source=source)
 
 

@@ -29,13 +29,27 @@ Layout (schema version 1)::
                                  up_to_date (n_frames,) bool
     /view_state           attr json: the GUI's free-form view state
 
-Saving is atomic: the file is written to a temporary file in the same folder
-(``.<name>.<pid>.<random>.tmp``), flushed to disk (fsync), then moved over
-the old file with `os.replace`, so a crash or power cut leaves either the
-old or the new project, never a broken one (a killed save leaves its
-temporary file, which a later save removes once its process is gone). `save_project` refuses to replace a file that is not a
+Saving is atomic (`wingdigitizer.io.atomic.replacing`): the file is written
+to a temporary file in the same folder (``.<name>.<pid>.<random>.tmp``),
+flushed to disk (fsync), then moved over the old file with `os.replace`, so
+a crash or power cut leaves either the old or the new project, never a
+broken one (a killed save leaves its temporary file, which a later save
+removes once its process is gone). A symlinked project is saved into the
+link's target. `save_project` refuses to replace a file that is not a
 wingdigitizer project (or is from a newer version). `Autosaver` saves in the
 background.
+
+One writer per project: `load_project` takes the project's lock
+(`wingdigitizer.io.lock`); a second process is refused with the holder's
+host and process id unless it asks for ``read_only=True``, and
+`save_project` never writes over a project another process holds, nor a
+read-only session over its own file. `close_project` lets go of the lock.
+
+Reading validates every field with its type and range
+(`wingdigitizer.io.validate`): a wrong-typed or absurd field is an
+`InputError` naming it; a damaged view state, unknown provenance or review
+codes and absurd positions are repaired and listed in
+``session.load_warnings``, so the points still open.
 
 What this module deliberately does not do: migrate older schemas (there are
 none yet), store video frames, or keep the undo history (a loaded project
@@ -46,9 +60,9 @@ from __future__ import annotations
 
 import json
 import os
-import secrets
 import threading
 import time
+import weakref
 from pathlib import Path
 
 import h5py
@@ -58,6 +72,9 @@ from wingdigitizer.digitize.observations import Provenance, Review, code_table
 from wingdigitizer.digitize.session import Results, Session, SessionSnapshot
 from wingdigitizer.digitize.signals import Signal
 from wingdigitizer.errors import InputError
+from wingdigitizer.io import validate as v
+from wingdigitizer.io.atomic import real_target, remove_stale_temps, replacing
+from wingdigitizer.io.lock import ProjectLock, ProjectLocked, locked_elsewhere
 
 FORMAT_NAME = "wingdigitizer-project"
 SCHEMA_VERSION = 1
@@ -123,10 +140,6 @@ def _dataset(group: h5py.Group, name: str, data: np.ndarray) -> None:
 
 def _strings(group: h5py.Group, name: str, values) -> None:
     group.create_dataset(name, data=np.array(list(values), dtype=object), dtype=_STR)
-
-
-def _read_strings(ds: h5py.Dataset) -> tuple[str, ...]:
-    return tuple(str(s) for s in ds.asstr()[()])
 
 
 def _nan_if_none(v: float | None) -> float:
@@ -202,23 +215,6 @@ def _write(h: h5py.File, snap: SessionSnapshot, folder: Path) -> None:
     assert (nc, nf, npts) == snap.provenance.shape
 
 
-def _fsync_path(path: Path, *, directory: bool = False) -> None:
-    flags = os.O_RDONLY if directory else os.O_RDWR
-    try:
-        fd = os.open(path, flags)
-    except OSError:
-        if directory:  # not possible on every platform (Windows); the file itself is synced
-            return
-        raise
-    try:
-        os.fsync(fd)
-    except OSError:
-        if not directory:
-            raise
-    finally:
-        os.close(fd)
-
-
 def _check_replaceable(path: Path) -> None:
     """Refuse to overwrite a file that is not (or is a newer) wingdigitizer project."""
     if not path.exists():
@@ -246,42 +242,6 @@ def _check_replaceable(path: Path) -> None:
                          path=path)
 
 
-def _remove_stale_temps(path: Path, min_age_s: float = 30.0) -> None:
-    """Best effort: delete temporary files left by earlier saves that were killed.
-
-    Only on POSIX, only files of processes that no longer exist, only files
-    older than ``min_age_s``; anything unexpected is left alone.
-    """
-    if os.name != "posix":
-        return
-    prefix = f".{path.name}."
-    now = time.time()
-    try:
-        candidates = [p for p in path.parent.iterdir()
-                      if p.name.startswith(prefix) and p.name.endswith(".tmp")]
-    except OSError:
-        return
-    for p in candidates:
-        try:
-            pid = int(p.name[len(prefix):].split(".", 1)[0])
-        except ValueError:
-            continue
-        if pid == os.getpid():
-            continue
-        try:
-            os.kill(pid, 0)
-            continue  # still running (or not ours to judge)
-        except ProcessLookupError:
-            pass
-        except OSError:
-            continue
-        try:
-            if now - p.stat().st_mtime >= min_age_s:
-                p.unlink()
-        except OSError:
-            pass
-
-
 def save_project(session: Session | SessionSnapshot, path: str | os.PathLike) -> Path:
     """Write a session (or a snapshot of one) to a project file, atomically.
 
@@ -307,36 +267,53 @@ def save_project(session: Session | SessionSnapshot, path: str | os.PathLike) ->
         If the disk refuses the write; the old file is left untouched.
     """
     path = _check_path(path)
-    snap = session.snapshot() if isinstance(session, Session) else session
-    _check_replaceable(path)
+    is_session = isinstance(session, Session)
+    if is_session and session.read_only and session.path \
+            and real_target(session.path) == real_target(path):
+        raise InputError("this project was opened read-only (another wingdigitizer has it open "
+                         "for writing): save a copy under another name", path=path)  # fmt: skip
+    snap = session.snapshot() if is_session else session
+    _check_replaceable(real_target(path))
     folder = path.parent
     if not folder.is_dir():
         raise InputError("the folder of the project file does not exist", path=path)
-    tmp = folder / f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
-    # create it ourselves so that the file gets the usual permissions (umask)
-    fd = os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
-    os.close(fd)
+    new_lock = None
+    if is_session:
+        held = session.project_lock
+        if held is None or not held.held or held.project != real_target(path):
+            new_lock = ProjectLock.acquire(path)  # raises ProjectLocked: nothing is written
+    else:
+        holder = locked_elsewhere(path)
+        if holder is not None:
+            raise ProjectLocked(real_target(path), holder)
     try:
-        with h5py.File(tmp, "w") as h:
+        with replacing(path) as tmp, h5py.File(tmp, "w") as h:
             _write(h, snap, folder)
-        if path.exists():
-            try:
-                os.chmod(tmp, os.stat(path).st_mode & 0o7777)
-            except OSError:
-                pass
-        _fsync_path(tmp)
-        os.replace(tmp, path)
     except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        if new_lock is not None:
+            new_lock.release()
         raise
-    _fsync_path(folder, directory=True)
-    _remove_stale_temps(path)
-    if isinstance(session, Session):
+    remove_stale_temps(path)
+    if is_session:
+        if new_lock is not None:
+            _attach_lock(session, new_lock)
         session.mark_saved(snap.revision, path)
     return path
+
+
+def _attach_lock(session: Session, lock: ProjectLock | None) -> None:
+    """Give ``session`` this lock (releasing the one it had); released with the session."""
+    old = session.project_lock
+    session.project_lock = lock
+    if old is not None and old is not lock:
+        old.release()
+    if lock is not None:
+        weakref.finalize(session, lock.release)
+
+
+def close_project(session: Session) -> None:
+    """Let go of the session's project lock (the session stays usable, read-only on disk)."""
+    _attach_lock(session, None)
 
 
 # ====================================================================== read
@@ -356,6 +333,39 @@ def _attr(obj, key: str, path: Path):
                          f"{obj.name!r} is missing", path=path) from None
 
 
+def _read_strings(ds, what: str, path: Path) -> tuple[str, ...]:
+    if not isinstance(ds, h5py.Dataset) or ds.dtype.kind not in "OSU":
+        raise InputError(f"the project file is damaged: {what} must be a list of text",
+                         path=path)  # fmt: skip
+    values = ds.asstr()[()]
+    if np.ndim(values) != 1:
+        raise InputError(f"the project file is damaged: {what} must be a list of text",
+                         path=path)  # fmt: skip
+    return tuple(str(x) for x in values)
+
+
+def _read_array(ds, what: str, dtype, path: Path) -> np.ndarray:
+    if not isinstance(ds, h5py.Dataset) or ds.dtype.kind not in "biuf":
+        raise InputError(f"the project file is damaged: {what} must be numbers", path=path)
+    try:
+        return np.asarray(ds[()], dtype)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"the project file is damaged: {what} must be numbers",
+                         path=path) from None  # fmt: skip
+
+
+def _codes(raw: np.ndarray, enum, what: str, present: np.ndarray, default,
+           warnings: list[str]) -> np.ndarray:
+    """Codes of an enum; unknown codes of present observations become ``default`` (a warning)."""
+    valid = np.isin(raw, [int(m) for m in enum])
+    bad = ~valid & present
+    if bad.any():
+        warnings.append(f"{int(bad.sum())} observations had unknown {what} codes "
+                        f"(e.g. {int(raw[bad][0])}); they are kept as '{default.name.lower()}'")
+    out = np.where(valid, raw, int(default)).astype(np.uint8)
+    return out
+
+
 def read_snapshot(path: str | os.PathLike) -> tuple[SessionSnapshot, list[tuple[int, str]]]:
     """Read a project file into a `SessionSnapshot` without building a session.
 
@@ -366,6 +376,11 @@ def read_snapshot(path: str | os.PathLike) -> tuple[SessionSnapshot, list[tuple[
     missing_sources : list of (camera index, absolute path)
         Sources that do not exist on this computer.
     """
+    snap, missing, _ = _read_project(path)
+    return snap, missing
+
+
+def _read_project(path: str | os.PathLike):
     path = Path(os.path.abspath(os.fspath(path)))
     if not path.exists():
         raise InputError("project file not found", path=path)
@@ -377,118 +392,190 @@ def read_snapshot(path: str | os.PathLike) -> tuple[SessionSnapshot, list[tuple[
         h = h5py.File(path, "r")
     except OSError as exc:
         raise InputError(f"cannot open the project file: {exc}", path=path) from None
-    with h:
-        if "meta" not in h or h["meta"].attrs.get("format") != FORMAT_NAME:
-            raise InputError("not a wingdigitizer project: an HDF5 file without the project "
-                             f"marker (/meta format = {FORMAT_NAME!r})", path=path)
-        meta = h["meta"]
+    try:
+        with h:
+            return _read_open(h, path)
+    except InputError:
+        raise
+    except (OSError, KeyError, TypeError, ValueError, AttributeError, RecursionError,
+            OverflowError, MemoryError) as exc:
+        # h5py reports damaged storage (bad chunks, truncated data) in many ways.
+        raise InputError(f"the project file is damaged ({type(exc).__name__}: {exc})",
+                         path=path) from None  # fmt: skip
+
+
+def _read_open(h: h5py.File, path: Path):
+    warnings: list[str] = []
+    if "meta" not in h or not isinstance(h["meta"], h5py.Group) \
+            or h["meta"].attrs.get("format") != FORMAT_NAME:
+        raise InputError("not a wingdigitizer project: an HDF5 file without the project "
+                         f"marker (/meta format = {FORMAT_NAME!r})", path=path)
+    meta = h["meta"]
+    version = v.as_int(_attr(meta, "schema_version", path), "the project's schema_version",
+                       path=path)  # fmt: skip
+    if version > SCHEMA_VERSION:
+        raise InputError(
+            f"this project was written by a newer wingdigitizer (project schema {version}; "
+            f"this version reads up to {SCHEMA_VERSION}). Update wingdigitizer to open it; "
+            "the file was not changed.", path=path)
+    if version < 1:
+        raise InputError(f"the project file has an invalid schema_version {version}", path=path)
+
+    def field(key, what, conv, **kw):
+        return conv(_attr(meta, key, path), f"{what} (/meta {key})", path=path, **kw)
+
+    folder = path.parent
+    nc = field("n_cameras", "the number of cameras", v.as_int, lo=1, hi=v.MAX_CAMERAS)
+    nf = field("n_frames", "the number of frames", v.as_int, lo=1, hi=v.MAX_FRAMES)
+    camera_names = _read_strings(_need(meta, "camera_names", path), "/meta/camera_names", path)
+    src = _need(h, "sources", path)
+    sources = tuple(_abs_source(x, folder)
+                    for x in _read_strings(_need(src, "paths", path), "/sources/paths", path))
+    offsets = _read_array(_need(src, "offsets", path), "/sources/offsets", np.float64, path)
+    if len(camera_names) != nc or len(sources) != nc or offsets.shape != (nc,):
+        raise InputError(f"the project file is inconsistent: {nc} cameras but "
+                         f"{len(camera_names)} names, {len(sources)} sources, "
+                         f"{offsets.shape[0] if offsets.ndim else 1} offsets", path=path)
+    offsets = np.array([v.as_int(o, f"the frame offset of camera {i + 1} (/sources/offsets)",
+                                 lo=-v.MAX_FRAME_OFFSET, hi=v.MAX_FRAME_OFFSET, path=path)
+                        for i, o in enumerate(offsets)], np.int64)  # fmt: skip
+    fps = field("fps", "the frame rate", v.as_float, allow_nan=True, positive=True, hi=1e9) \
+        if "fps" in meta.attrs else float("nan")
+    rpe_thr = field("rpe_threshold_px", "the RPE threshold", v.as_float, lo=0.0, hi=1e6) \
+        if "rpe_threshold_px" in meta.attrs else 4.0
+    sigma = field("sigma_px", "the image noise", v.as_float, allow_nan=True, positive=True,
+                  hi=1e6) if "sigma_px" in meta.attrs else float("nan")
+    revision = field("revision", "the revision", v.as_int, lo=0) \
+        if "revision" in meta.attrs else 0
+    created = field("created", "the creation time", v.as_str) if "created" in meta.attrs else ""
+
+    cal = _need(h, "calibration", path)
+    rig = None
+    if "json" in cal.attrs:
+        from wingdigitizer.io import calibration as calib_io
+
         try:
-            version = int(_attr(meta, "schema_version", path))
-        except (TypeError, ValueError):
-            raise InputError("the project file has an invalid schema_version", path=path) from None
-        if version > SCHEMA_VERSION:
-            raise InputError(
-                f"this project was written by a newer wingdigitizer (project schema {version}; "
-                f"this version reads up to {SCHEMA_VERSION}). Update wingdigitizer to open it; "
-                "the file was not changed.", path=path)
-        if version < 1:
-            raise InputError(f"the project file has an invalid schema_version {version}",
-                             path=path)
-        folder = path.parent
-        nc = int(_attr(meta, "n_cameras", path))
-        nf = int(_attr(meta, "n_frames", path))
-        camera_names = _read_strings(_need(meta, "camera_names", path))
-        src = _need(h, "sources", path)
-        sources = tuple(_abs_source(s, folder) for s in _read_strings(_need(src, "paths", path)))
-        offsets = np.asarray(_need(src, "offsets", path)[()], np.int64)
-        if len(camera_names) != nc or len(sources) != nc or offsets.shape != (nc,):
-            raise InputError(f"the project file is inconsistent: {nc} cameras but "
-                             f"{len(camera_names)} names, {len(sources)} sources, "
-                             f"{offsets.shape[0]} offsets", path=path)
-        cal = _need(h, "calibration", path)
-        rig = None
-        if "json" in cal.attrs:
-            from wingdigitizer.io import calibration as calib_io
-
-            try:
-                rig = calib_io.loads(str(cal.attrs["json"]))
-            except InputError as exc:
-                raise InputError(f"the calibration stored in the project is invalid: {exc}",
-                                 path=path) from None
-        pts = _need(h, "points", path)
-        names = _read_strings(_need(pts, "names", path))
-        groups = _read_strings(_need(pts, "groups", path))
-        obs = _need(h, "observations", path)
-        xy = np.asarray(_need(obs, "xy", path)[()], np.float64)
-        prov = np.asarray(_need(obs, "provenance", path)[()], np.uint8)
-        review = np.asarray(_need(obs, "review", path)[()], np.uint8)
-        npts = len(names)
-        if (xy.shape != (nc, nf, npts, 2) or prov.shape != (nc, nf, npts)
-                or review.shape != (nc, nf, npts) or len(groups) != npts):
-            raise InputError(
-                f"the project file is inconsistent: observations {xy.shape}, provenance "
-                f"{prov.shape}, review {review.shape} for {nc} cameras, {nf} frames, "
-                f"{npts} points", path=path)
-        results = None
-        if "results" in h:
-            r = h["results"]
-            try:
-                results = Results(
-                    X=np.asarray(r["X"][()], float), error_mm=np.asarray(r["error_mm"][()], float),
-                    rpe=np.asarray(r["rpe"][()], float),
-                    n_views=np.asarray(r["n_views"][()], np.int32),
-                    up_to_date=np.asarray(r["up_to_date"][()], bool))
-            except KeyError:
-                results = None  # results are a cache: recompute rather than fail
-        vs = h["view_state"].attrs.get("json", "{}") if "view_state" in h else "{}"
+            text = v.as_str(cal.attrs["json"], "/calibration json", path=None)
+            rig = calib_io.loads(text)
+        except InputError as exc:
+            raise InputError(f"the calibration stored in the project is invalid: {exc}",
+                             path=path) from None
+        if rig.n_cameras != nc:
+            raise InputError(f"the calibration stored in the project has {rig.n_cameras} "
+                             f"cameras, the project {nc}", path=path)  # fmt: skip
+    pts = _need(h, "points", path)
+    names = _read_strings(_need(pts, "names", path), "/points/names", path)
+    groups = _read_strings(_need(pts, "groups", path), "/points/groups", path)
+    obs = _need(h, "observations", path)
+    npts = len(names)
+    want = (nc, nf, npts)
+    shapes = {k: _need(obs, k, path).shape for k in ("xy", "provenance", "review")}
+    if shapes["xy"] != (*want, 2) or shapes["provenance"] != want \
+            or shapes["review"] != want or len(groups) != npts:
+        raise InputError(
+            f"the project file is inconsistent: observations {shapes['xy']}, provenance "
+            f"{shapes['provenance']}, review {shapes['review']} for {nc} cameras, {nf} frames, "
+            f"{npts} points", path=path)
+    xy = _read_array(obs["xy"], "/observations/xy", np.float64, path)
+    absurd = np.isfinite(xy).all(-1) & (np.abs(xy) > v.MAX_PIXEL).any(-1)
+    partial = np.isfinite(xy).any(-1) & ~np.isfinite(xy).all(-1)
+    if absurd.any() or partial.any():
+        warnings.append(f"{int(absurd.sum() + partial.sum())} observations had impossible "
+                        "positions (beyond 10 million px or half NaN) and were dropped")
+        xy[absurd | partial] = np.nan
+    present = np.isfinite(xy).all(-1)
+    prov = _codes(_read_array(obs["provenance"], "/observations/provenance", np.int64, path),
+                  Provenance, "provenance", present, Provenance.IMPORTED, warnings)
+    review = _codes(_read_array(obs["review"], "/observations/review", np.int64, path),
+                    Review, "review", present, Review.UNREVIEWED, warnings)
+    results = None
+    if "results" in h:
+        results = _read_results(h["results"], nc, nf, npts)
+    vs = "{}"
+    if "view_state" in h and "json" in h["view_state"].attrs:
         try:
-            json.loads(str(vs))
-        except ValueError:
-            vs = "{}"  # a damaged view state must not cost the user their data
-        snap = SessionSnapshot(
-            revision=int(meta.attrs.get("revision", 0)),
-            created=str(meta.attrs.get("created", "")),
-            camera_names=camera_names,
-            n_frames=nf,
-            fps=_none_if_nan(meta.attrs.get("fps", np.nan)),
-            frame_offsets=offsets,
-            sources=sources,
-            calibration=rig,
-            view_state_json=str(vs),
-            rpe_threshold_px=float(meta.attrs.get("rpe_threshold_px", 4.0)),
-            sigma_px=_none_if_nan(meta.attrs.get("sigma_px", np.nan)),
-            point_names=names,
-            point_groups=groups,
-            xy=xy,
-            provenance=prov,
-            review=review,
-            results=results,
-        )
-    missing = [(i, s) for i, s in enumerate(sources) if s is not None and not os.path.exists(s)]
-    return snap, missing
+            parsed = v.parse_json(h["view_state"].attrs["json"], "the view state")
+            if not isinstance(parsed, dict):
+                raise InputError(f"the view state must be an object, not "
+                                 f"{type(parsed).__name__}")  # fmt: skip
+            vs = json.dumps(parsed)
+        except (InputError, TypeError, ValueError) as exc:
+            warnings.append(f"the saved view state was damaged and was reset ({exc})")
+    snap = SessionSnapshot(
+        revision=revision,
+        created=created,
+        camera_names=camera_names,
+        n_frames=nf,
+        fps=_none_if_nan(fps),
+        frame_offsets=offsets,
+        sources=sources,
+        calibration=rig,
+        view_state_json=vs,
+        rpe_threshold_px=rpe_thr,
+        sigma_px=_none_if_nan(sigma),
+        point_names=names,
+        point_groups=groups,
+        xy=xy,
+        provenance=prov,
+        review=review,
+        results=results,
+    )
+    missing = [(i, x) for i, x in enumerate(sources) if x is not None and not os.path.exists(x)]
+    return snap, missing, warnings
 
 
-def load_project(path: str | os.PathLike) -> Session:
+def _read_results(r, nc: int, nf: int, npts: int) -> Results | None:
+    """The cached 3D results, or None if anything about them is off (they are recomputed)."""
+    try:
+        res = Results(
+            X=np.asarray(r["X"][()], float), error_mm=np.asarray(r["error_mm"][()], float),
+            rpe=np.asarray(r["rpe"][()], float),
+            n_views=np.asarray(r["n_views"][()], np.int32),
+            up_to_date=np.asarray(r["up_to_date"][()], bool))
+    except (KeyError, TypeError, ValueError, OverflowError, OSError, AttributeError):
+        return None
+    if (res.X.shape != (nf, npts, 3) or res.error_mm.shape != (nf, npts)
+            or res.rpe.shape != (nc, nf, npts) or res.n_views.shape != (nf, npts)
+            or res.up_to_date.shape != (nf,)):
+        return None
+    return res
+
+
+def load_project(path: str | os.PathLike, *, read_only: bool = False) -> Session:
     """Open a project file as a `Session` (empty undo history, not dirty).
+
+    Opening for writing (the default) takes the project's lock
+    (`wingdigitizer.io.lock`) for this process; `close_project` (or the end of
+    the process) lets go of it. ``read_only=True`` takes no lock: the session
+    can be looked at and saved under another name, never over ``path``
+    (``session.read_only``).
 
     Sources that no longer exist do not stop the load: they are listed in
     ``session.missing_sources`` as ``(camera index, absolute path)`` so the
-    GUI can ask the user to relocate them (`Session.set_source`).
+    GUI can ask the user to relocate them (`Session.set_source`). Repairs made
+    to a damaged file are listed in ``session.load_warnings``.
 
     Raises
     ------
+    ProjectLocked
+        (an `InputError`) If another process has the project open for writing;
+        its message names the host and process. Open read-only to look at it.
     InputError
         If the file is missing, is not a wingdigitizer project, was written
         by a newer version, or is damaged; the message names the file. The
         file is only ever opened read-only.
     """
-    snap, missing = read_snapshot(path)
+    snap, missing, warnings = _read_project(path)
     try:
         session = Session.from_snapshot(snap)
     except InputError as exc:
         raise InputError(f"the project file is inconsistent: {exc}", path=path) from None
+    lock = None if read_only else ProjectLock.acquire(path)
     session.path = os.path.abspath(os.fspath(path))
     session.missing_sources = missing
+    session.load_warnings = warnings
+    session.read_only = bool(read_only)
+    _attach_lock(session, lock)
     return session
 
 
@@ -532,6 +619,9 @@ class Autosaver:
             raise InputError(f"the autosave interval must be >= 0 s, got {interval_s}")
         self.session = session
         self.path = _check_path(path)
+        if session.read_only and session.path and real_target(session.path) == real_target(path):
+            raise InputError("this project was opened read-only: it cannot be autosaved over "
+                             "itself", path=path)  # fmt: skip
         self.interval_s = float(interval_s)
         self.mark_saved = mark_saved
         self.saved = Signal("saved")
