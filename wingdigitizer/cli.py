@@ -45,7 +45,18 @@ COMMAND_MODULES: tuple[str, ...] = (
 DEMO_SCREENSHOT = "wingdigitizer-demo.png"
 
 
+def check_output(path, what: str = "output file") -> None:
+    """Fail now, in one line, if a command's output could not be written (before the work)."""
+    from wingdigitizer.io.atomic import check_writable
+
+    check_writable(path, what=what)
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
+    if args.screenshot:
+        check_output(args.screenshot, "screenshot")
+    if not (args.noise >= 0 and args.noise <= 1000):  # also refuses NaN
+        raise InputError(f"--noise must be between 0 and 1000 px, got {args.noise}")
     if not args.headless:
         screenshot = args.screenshot
         if use_offscreen_if_headless() and not screenshot:
@@ -87,6 +98,7 @@ def _cmd_export_dlt(args: argparse.Namespace) -> int:
     from wingdigitizer.io.calibration import load_calibration
     from wingdigitizer.io.dlt import save_dlt_coefficients
 
+    check_output(args.output, "DLT coefficient file")
     rig = load_calibration(args.calibration)
     distorted = [c.name for c in rig.cameras if c.has_distortion]
     if distorted:
@@ -103,6 +115,7 @@ def _cmd_import_dlt(args: argparse.Namespace) -> int:
     from wingdigitizer.io.dlt import load_dlt_rig
 
     sizes = [_parse_size(s) for s in args.image_size]
+    check_output(args.output, "calibration file")
     imp = load_dlt_rig(args.coefficients, sizes, origin=args.origin)
     for cam, err, asp in zip(imp.rig.cameras, imp.model_error_px, imp.aspect_ratio, strict=True):
         print(f"  {cam.name}: c = {cam.principal_distance:.2f} px, aspect {asp:.5f}, "
@@ -114,11 +127,9 @@ def _cmd_import_dlt(args: argparse.Namespace) -> int:
 
 
 def _parse_size(text: str) -> tuple[int, int]:
-    try:
-        w, h = text.lower().split("x")
-        return int(w), int(h)
-    except ValueError:
-        raise InputError(f"image size must look like 1024x512, got {text!r}") from None
+    from wingdigitizer.io.validate import parse_image_size
+
+    return parse_image_size(text, "--image-size")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -175,7 +186,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except InputError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except OSError as e:  # a failed read or write the command did not foresee (disk full)
+        print(f"error: {_os_error_text(e)}", file=sys.stderr)
+        return 2
+    except RecursionError:
+        print("error: the input is nested too deeply to be a wingdigitizer file", file=sys.stderr)
         return 2
     except Cancelled:
         print("cancelled", file=sys.stderr)
@@ -183,6 +200,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split())
+
+
+def _os_error_text(e: OSError) -> str:
+    what = e.strerror or str(e) or type(e).__name__
+    where = e.filename if e.filename is not None else None
+    return _one_line(f"{where}: {what}" if where else what)
 
 
 if __name__ == "__main__":

@@ -58,6 +58,10 @@ def run_headless_demo(
     seed: int = 0,
 ) -> DemoResult:  # fmt: skip
     """Triangulate a synthetic point cloud seen by the locust rig and score it against truth."""
+    from wingdigitizer.errors import InputError
+
+    if not 0 <= noise_px <= 1000:  # also refuses NaN
+        raise InputError(f"the image noise must be between 0 and 1000 px, got {noise_px}")
     rng = np.random.default_rng(seed)
     rig = locust_rig(distortion=True)
     centre, radius = rig_volume("locust")

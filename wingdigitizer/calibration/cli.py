@@ -66,15 +66,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = str(text).lower().split("x")
-        w, h = int(w), int(h)
-    except ValueError:
-        raise InputError(f"image size must look like 1024x512 (width x height), got {text!r}") \
-            from None  # fmt: skip
-    if w <= 0 or h <= 0:
-        raise InputError(f"image size must be positive, got {text!r}")
-    return w, h
+    from wingdigitizer.io.validate import parse_image_size
+
+    return parse_image_size(text, "--image-size")
 
 
 def _progress_printer(quiet: bool):
@@ -95,7 +89,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         return _run(args)
     except InputError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    except OSError as e:  # a failed write the check before the work could not foresee
+        where = f"{e.filename}: " if e.filename is not None else ""
+        print(f"error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
     except Cancelled:
         print("cancelled", file=sys.stderr)
@@ -104,7 +102,10 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from wingdigitizer.calibration import pipeline
+    from wingdigitizer.io.atomic import check_writable
 
+    # Before minutes of bundle adjustment: can the result be written at all?
+    check_writable(args.output, what="calibration file")
     progress = _progress_printer(args.quiet)
     common = {
         "distortion": args.distortion,

@@ -28,10 +28,16 @@ import numpy as np
 
 from wingdigitizer.calibration.observations import TargetObservations, grid_points
 from wingdigitizer.errors import InputError
+from wingdigitizer.io import validate as v
+from wingdigitizer.io.atomic import replacing
 
 __all__ = ["read_control_table", "read_points_table", "write_points_table"]
 
 POINT_COLUMNS = ("camera", "instant", "row", "col", "x", "y")
+#: Most rows or columns a grid target may have.
+MAX_GRID_SIDE = 10_000
+#: Most grid positions (cameras x instants x grid points) a table may span (~3 GB as floats).
+MAX_TABLE_CELLS = 200_000_000
 CONTROL_COLUMNS = ("camera", "X", "Y", "Z", "x", "y")
 
 
@@ -100,6 +106,9 @@ def read_points_table(
     TargetObservations
     """
     path = Path(path)
+    if grid_shape is not None:
+        grid_shape = (v.as_int(grid_shape[0], "the grid rows", lo=1, hi=MAX_GRID_SIDE),
+                      v.as_int(grid_shape[1], "the grid columns", lo=1, hi=MAX_GRID_SIDE))
     cols, body = _read_rows(path, POINT_COLUMNS)
     cams: list[str] = []
     insts: list[str] = []
@@ -114,6 +123,14 @@ def read_points_table(
         col = _number(vals[1], "col", ln, path)
         if row != int(row) or col != int(col) or row < 0 or col < 0:
             raise InputError(f"line {ln}: row and col must be integers >= 0, got "
+                             f"{vals[0]!r}, {vals[1]!r}", path=path)  # fmt: skip
+        # Checked here, line by line, before anything is sized from these indices.
+        if grid_shape is not None and (row >= grid_shape[0] or col >= grid_shape[1]):
+            raise InputError(f"line {ln}: point ({int(row)}, {int(col)}) is outside the "
+                             f"{grid_shape[0]}x{grid_shape[1]} grid (rows and columns count "
+                             "from 0)", path=path)  # fmt: skip
+        if row >= MAX_GRID_SIDE or col >= MAX_GRID_SIDE:
+            raise InputError(f"line {ln}: row and col must be below {MAX_GRID_SIDE}, got "
                              f"{vals[0]!r}, {vals[1]!r}", path=path)  # fmt: skip
         x = _number(vals[2], "x", ln, path)
         y = _number(vals[3], "y", ln, path)
@@ -139,6 +156,11 @@ def read_points_table(
     if nr > rows_ or ncol > cols_:
         raise InputError(f"the table has rows up to {nr - 1} and columns up to {ncol - 1}, "
                          f"outside the {rows_}x{cols_} grid", path=path)  # fmt: skip
+    cells = len(cams) * len(insts) * rows_ * cols_
+    if cells > MAX_TABLE_CELLS:
+        raise InputError(f"{len(cams)} cameras x {len(insts)} instants x a {rows_}x{cols_} grid "
+                         f"is more than {MAX_TABLE_CELLS:.0e} grid positions; check --grid and "
+                         "the row and col columns", path=path)  # fmt: skip
     pts, _ = grid_points(rows_, cols_, pitch)
     uv = np.full((len(cams), len(insts), rows_ * cols_, 2), np.nan)
     k, i = a[:, 0].astype(int), a[:, 1].astype(int)
@@ -235,7 +257,7 @@ def write_points_table(path: str | os.PathLike, obs: TargetObservations) -> Path
     lab = obs.labels
     if lab is None:
         raise InputError("write_points_table needs grid observations (with rows and columns)")
-    with open(path, "w", newline="", encoding="utf-8") as f:
+    with replacing(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
         w.writerow(POINT_COLUMNS)
         for k, cam in enumerate(obs.camera_names):

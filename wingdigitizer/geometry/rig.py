@@ -23,6 +23,14 @@ from wingdigitizer.errors import InputError
 from wingdigitizer.geometry.camera import Camera
 
 
+class UnknownCamera(InputError, KeyError):
+    """A camera name or index the rig does not have (an `InputError`; a `KeyError` for
+    code that looks cameras up like dictionary keys)."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
 @dataclass(frozen=True)
 class Reconstruction:
     """Triangulated points with their error estimates.
@@ -102,8 +110,12 @@ class CameraRig:
             for c in self._cameras:
                 if c.name == key:
                     return c
-            raise KeyError(f"no camera named {key!r}; cameras are {list(self.names)}")
-        return self._cameras[key]
+            raise UnknownCamera(f"no camera named {key!r}; cameras are {list(self.names)}")
+        try:
+            return self._cameras[key]
+        except (IndexError, TypeError):
+            raise UnknownCamera(f"a camera is given by its name or an index below "
+                                f"{self.n_cameras}, not {key!r}") from None
 
     def index(self, key: int | str) -> int:
         """Index of a camera given by index or name."""
@@ -311,7 +323,14 @@ class CameraRig:
             with np.errstate(divide="ignore", invalid="ignore"):
                 s = np.sqrt(np.where(dof > 0, cost / np.maximum(dof, 1), np.nan))
         else:
-            s = np.broadcast_to(np.asarray(sigma, dtype=float), (n,)).copy()
+            try:
+                s = np.broadcast_to(np.asarray(sigma, dtype=float), (n,)).copy()
+            except (TypeError, ValueError):
+                raise InputError(f"sigma must be one number or one per point ({n}), got "
+                                 f"{sigma!r}") from None  # fmt: skip
+            if not np.all(np.isfinite(s) & (s > 0)):
+                raise InputError(f"sigma (image noise, px) must be positive and finite, got "
+                                 f"{sigma!r}")  # fmt: skip
         s[bad] = np.nan
         if good.any():
             cov[good] = _inv_sym3(H[:, good]) * (s[good] ** 2)[:, None, None]

@@ -13,9 +13,10 @@ import sys
 
 
 def _run_gui(args: argparse.Namespace) -> int:
-    from wingdigitizer.cli import has_display, use_offscreen_if_headless
+    from wingdigitizer.cli import check_output, has_display, use_offscreen_if_headless
 
     if args.screenshot:
+        check_output(args.screenshot, "screenshot")
         use_offscreen_if_headless()
     elif not has_display():
         print("error: no display to open a window on (set DISPLAY, or use --screenshot PNG)",
@@ -27,7 +28,11 @@ def _run_gui(args: argparse.Namespace) -> int:
 
 
 def _run_demo(args: argparse.Namespace) -> int:
+    from wingdigitizer.cli import check_output
     from wingdigitizer.gui.app import run_gui
+
+    if args.screenshot:
+        check_output(args.screenshot, "screenshot")
 
     return run_gui(demo=True, screenshot=args.screenshot, demo_dir=getattr(args, "demo_dir", None))
 

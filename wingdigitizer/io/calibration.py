@@ -139,9 +139,7 @@ def camera_from_dict(d: dict, *, source: str | None = None, index: int = 0) -> C
         cam = Camera(name, size, c, rot, xo, pp, dist, aspect, skew)
     except InputError as e:
         raise InputError(str(e), path=source) from None
-    if not (np.all(np.isfinite(cam.R)) and np.all(np.isfinite(cam.P))):
-        raise InputError(f"{where} gives a non-finite projection", path=source)
-    return cam
+    return v.check_camera(cam, where, path=source)
 
 
 def rig_from_dict(d: Any, *, source: str | None = None) -> CameraRig:

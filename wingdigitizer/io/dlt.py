@@ -36,6 +36,8 @@ import scipy.linalg
 from wingdigitizer.errors import InputError
 from wingdigitizer.geometry.camera import Camera
 from wingdigitizer.geometry.rig import CameraRig
+from wingdigitizer.io import validate as v
+from wingdigitizer.io.atomic import replacing
 
 #: DLTdv8's pixel origin (the default); "lower-left" is DLTdv 5-7's and Argus's.
 DLTDV8_ORIGIN = "upper-left"
@@ -161,12 +163,25 @@ def rig_from_dlt(
     n = coefs.shape[1]
     if len(image_sizes) != n:
         raise InputError(f"{n} cameras in the DLT coefficients but {len(image_sizes)} image sizes")
+    if not np.all(np.isfinite(coefs)):
+        raise InputError("DLT coefficients contain non-finite values")
     names = names or [f"cam{k + 1}" for k in range(n)]
     cams, errs, aspects, skews = [], [], [], []
     for k in range(n):
-        w, h = image_sizes[k]
+        w, h = v.as_image_size(image_sizes[k], f"the image size of camera {k + 1}")
         P = np.linalg.inv(_to_dltdv_matrix(h, origin)) @ dlt_matrix(coefs[:, k])
-        cam, err, asp, sk = camera_from_projection_matrix(P, names[k], (w, h), square=square)
+        try:
+            with np.errstate(all="ignore"):
+                cam, err, asp, sk = camera_from_projection_matrix(P, names[k], (w, h),
+                                                                  square=square)  # fmt: skip
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            if isinstance(exc, InputError):
+                raise
+            raise InputError(f"camera {k + 1}: the DLT coefficients do not describe a camera "
+                             f"({exc})") from None  # fmt: skip
+        v.check_camera(cam, f"camera {k + 1} of the DLT coefficients")
+        if not (np.isfinite(err) and np.isfinite(asp) and np.isfinite(sk)):
+            raise InputError(f"camera {k + 1}: the DLT coefficients do not describe a camera")
         cams.append(cam)
         errs.append(err)
         aspects.append(asp)
@@ -180,7 +195,12 @@ def save_dlt_coefficients(
     """Write the rig as a DLTdv8/easyWand coefficient CSV (11 rows, one column per camera)."""
     path = Path(path)
     L = np.stack([camera_to_dlt(c, origin=origin) for c in rig.cameras], axis=1)
-    np.savetxt(path, L, delimiter=",", fmt="%.17g")
+    if not np.all(np.isfinite(L)):
+        bad = [c.name for c, ok in zip(rig.cameras, np.isfinite(L).all(0), strict=True) if not ok]
+        raise InputError(f"the DLT coefficients of {', '.join(bad)} are not finite (a degenerate "
+                         "camera); nothing was written", path=path)  # fmt: skip
+    with replacing(path) as tmp:
+        np.savetxt(tmp, L, delimiter=",", fmt="%.17g")
     return path
 
 
@@ -195,12 +215,16 @@ def load_dlt_coefficients(path: str | os.PathLike) -> np.ndarray:
         raise InputError(f"cannot read as text: {e}", path=path) from None
     rows = [r for r in text.replace(";", ",").splitlines() if r.strip()]
     try:
-        L = np.array([[float(v) for v in r.replace("\t", ",").split(",") if v.strip()]
-                      for r in rows])  # fmt: skip
+        table = [[float(x) for x in r.replace("\t", ",").split(",") if x.strip()] for r in rows]
     except ValueError:
         raise InputError("DLT coefficients must be numbers (11 rows, one column per camera)",
                          path=path) from None  # fmt: skip
-    if L.ndim != 2 or L.shape[0] != 11:
+    widths = sorted({len(r) for r in table})
+    if len(widths) > 1:
+        raise InputError(f"the rows have different numbers of columns ({widths}); expected one "
+                         "column per camera in every row", path=path)  # fmt: skip
+    L = np.array(table, float)
+    if L.ndim != 2 or L.shape[0] != 11 or L.shape[1] == 0:
         raise InputError(f"expected 11 rows of DLT coefficients, found {len(rows)}", path=path)
     if not np.all(np.isfinite(L)):
         raise InputError("DLT coefficients contain non-finite values", path=path)

@@ -67,6 +67,8 @@ import numpy as np
 from wingdigitizer.digitize.observations import Provenance
 from wingdigitizer.digitize.session import Session
 from wingdigitizer.errors import InputError
+from wingdigitizer.io import validate as v
+from wingdigitizer.io.atomic import write_text_atomic
 
 ORIGINS = ("upper-left", "lower-left")
 #: The pixel origin of DLTdv8 (see the module docstring); the default everywhere here.
@@ -155,39 +157,53 @@ def _write_table(path: Path, header: list[str], rows: np.ndarray) -> None:
     buf.write(",".join(header) + "\n")
     for row in rows:
         buf.write(",".join(_fmt(v) for v in row) + "\n")
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8", newline="") as f:
-        f.write(buf.getvalue())
-    os.replace(tmp, path)
+    write_text_atomic(path, buf.getvalue())
 
 
 def _read_table(path: Path) -> tuple[list[str], np.ndarray]:
-    try:
-        with open(path, encoding="utf-8-sig", newline="") as f:
-            rows = list(csv.reader(f))
-    except FileNotFoundError:
-        raise InputError("file not found", path=path) from None
-    except UnicodeDecodeError:
-        raise InputError("not a text (CSV) file", path=path) from None
+    rows = _read_csv(path)
     rows = [r for r in rows if any(c.strip() for c in r)]
     if not rows:
         raise InputError("the file is empty", path=path)
     header = [h.strip() for h in rows[0]]
     data = np.full((len(rows) - 1, len(header)), np.nan)
     for i, r in enumerate(rows[1:]):
-        if len(r) > len(header) and any(c.strip() for c in r[len(header):]):
-            raise InputError(f"line {i + 2} has {len(r)} values but the header {len(header)}",
-                             path=path)
+        n = len(r)
+        while n > len(header) and not r[n - 1].strip():
+            n -= 1  # trailing empty cells (a trailing comma) are no values
+        if n != len(header):
+            # A short row is a truncated file (DLTdv writes every column, NaN where empty):
+            # padding it with NaN would hide the damage.
+            raise InputError(f"line {i + 2} has {n} values but the header {len(header)} "
+                             "(a truncated or damaged row)", path=path)  # fmt: skip
         for j, cell in enumerate(r[:len(header)]):
             cell = cell.strip()
             if cell == "" or cell.lower() in ("nan", "na"):
                 continue
             try:
-                data[i, j] = float(cell)
+                x = float(cell)
             except ValueError:
                 raise InputError(f"line {i + 2}, column {header[j]!r}: {cell!r} is not a number",
                                  path=path) from None
+            if not abs(x) <= v.MAX_PIXEL * 100:
+                raise InputError(f"line {i + 2}, column {header[j]!r}: {cell!r} is out of range",
+                                 path=path)  # fmt: skip
+            data[i, j] = x
     return header, data
+
+
+def _read_csv(path: Path) -> list[list[str]]:
+    try:
+        with open(path, encoding="utf-8-sig", newline="") as f:
+            return list(csv.reader(f))
+    except FileNotFoundError:
+        raise InputError("file not found", path=path) from None
+    except UnicodeDecodeError:
+        raise InputError("not a text (CSV) file", path=path) from None
+    except csv.Error as e:
+        raise InputError(f"not a readable CSV file ({e})", path=path) from None
+    except OSError as e:
+        raise InputError(f"cannot read: {e.strerror}", path=path) from None
 
 
 def xypts_header(n_points: int, n_cameras: int) -> list[str]:
@@ -321,17 +337,26 @@ def read_offsets(path: str | os.PathLike) -> np.ndarray:
                          "supported", path=path)
     if np.any(first != np.round(first)):
         raise InputError("non-integer (sub-frame) offsets are not supported", path=path)
+    if np.any(np.abs(first) > v.MAX_FRAME_OFFSET):
+        raise InputError(f"offsets of more than {v.MAX_FRAME_OFFSET} frames "
+                         f"({first[np.abs(first) > v.MAX_FRAME_OFFSET][0]:g}) are not a "
+                         "recording's", path=path)  # fmt: skip
     return first.astype(np.int64)
 
 
 def _read_point_names(path: Path, n: int) -> list[tuple[str, str]] | None:
     if not path.exists():
         return None
-    with open(path, encoding="utf-8-sig", newline="") as f:
-        rows = list(csv.reader(f))
+    rows = _read_csv(path)
     if not rows or [h.strip().lower() for h in rows[0][:3]] != ["index", "name", "group"]:
         raise InputError("expected a header 'index,name,group'", path=path)
-    out = [(r[1], r[2] if len(r) > 2 else "") for r in rows[1:] if r]
+    out = []
+    for ln, r in enumerate(rows[1:], start=2):
+        if not r:
+            continue
+        if len(r) < 2 or not r[1].strip():
+            raise InputError(f"line {ln}: a point needs a name", path=path)
+        out.append((r[1], r[2] if len(r) > 2 else ""))
     if len(out) != n:
         raise InputError(f"lists {len(out)} points but the xypts file has {n}", path=path)
     return out
@@ -392,7 +417,7 @@ def export_dltdv(session: Session, prefix: str | os.PathLike, *, origin: str = D
         w.writerow(["index", "name", "group"])
         for i, (n, g) in enumerate(zip(snap.point_names, snap.point_groups, strict=True)):
             w.writerow([f"pt{i + 1}", n, g])
-        p.write_text(buf.getvalue(), encoding="utf-8")
+        write_text_atomic(p, buf.getvalue())
         out["pointnames"] = p
     return out
 

@@ -125,7 +125,7 @@ def as_array(value: Any, what: str, *, shape: tuple[int | None, ...] | None = No
     except (TypeError, ValueError, OverflowError):
         raise _fail(f"{what} must be numbers, got {_show(value)}", path) from None
     if shape is not None and (a.ndim != len(shape)
-                              or any(s is not None and s != n for s, n in zip(shape, a.shape))):
+                              or any(s is not None and s != n for s, n in zip(shape, a.shape, strict=True))):
         want = "x".join("n" if s is None else str(s) for s in shape)
         raise _fail(f"{what} must have shape {want}, got {a.shape}", path)
     if finite and not np.all(np.isfinite(a)):
@@ -172,3 +172,37 @@ def parse_json(text: Any, what: str, *, path: object | None = None) -> Any:
     if json_depth(obj) > MAX_JSON_DEPTH:
         raise _fail(f"{what} is nested more than {MAX_JSON_DEPTH} levels deep", path)
     return obj
+
+
+def parse_image_size(text: Any, what: str = "image size") -> tuple[int, int]:
+    """``"1024x512"`` -> ``(1024, 512)``: whole numbers in 1..`MAX_IMAGE_SIDE` px."""
+    try:
+        w, h = str(text).lower().split("x")
+        w, h = int(w), int(h)
+    except ValueError:
+        raise InputError(f"{what} must look like 1024x512 (width x height in px), got "
+                         f"{text!r}") from None  # fmt: skip
+    if not (1 <= w <= MAX_IMAGE_SIDE and 1 <= h <= MAX_IMAGE_SIDE):
+        raise InputError(f"{what} must be 1 to {MAX_IMAGE_SIDE} px on each side, got {text!r}")
+    return w, h
+
+
+def check_camera(cam: Any, where: str, *, path: object | None = None) -> Any:
+    """Raise `InputError` unless a `Camera`'s parameters are finite and within the sanity bounds.
+
+    For cameras computed from a file (a DLT import) rather than read field by field.
+    """
+    as_image_size(cam.image_size, f"{where} image size", path=path)
+    as_float(cam.principal_distance, f"{where} principal distance (px)", positive=True,
+             hi=MAX_PRINCIPAL_DISTANCE, path=path)  # fmt: skip
+    as_array(cam.principal_point, f"{where} principal point (px)", lo=-MAX_PIXEL, hi=MAX_PIXEL,
+             path=path)  # fmt: skip
+    as_array(cam.perspective_centre, f"{where} perspective centre (mm)", lo=-MAX_OBJECT_MM,
+             hi=MAX_OBJECT_MM, path=path)  # fmt: skip
+    rot = as_array(cam.rotation, f"{where} rotation", shape=(3,), path=path)
+    if np.linalg.norm(rot) > MAX_ROTATION_RAD:
+        raise InputError(f"{where} rotation is {np.linalg.norm(rot):g} rad (at most "
+                         f"{MAX_ROTATION_RAD:g})", path=path)  # fmt: skip
+    if not (np.all(np.isfinite(cam.R)) and np.all(np.isfinite(cam.P))):
+        raise InputError(f"{where} gives a non-finite projection", path=path)
+    return cam

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import shutil
 import time
 from pathlib import Path
@@ -30,6 +29,7 @@ from wingdigitizer.errors import (
     check_cancel,
     report_progress,
 )
+from wingdigitizer.io.atomic import replacing, write_text_atomic
 
 from .base import ALLOWED_BIT_DEPTHS, FrameSource, bit_depth_from_max
 
@@ -132,8 +132,8 @@ def convert_to_frame_cache(
     """Decode every frame of ``source`` once into a frame-cache file.
 
     Frames are read in order (the fast path of video decoders) and written to
-    ``<out_path>.partial``, which is renamed to ``out_path`` only when complete; the sidecar
-    ``<out_path>.json`` is written last.
+    a temporary file beside ``out_path`` (`wingdigitizer.io.atomic.replacing`), which is
+    renamed to ``out_path`` only when complete; the sidecar ``<out_path>.json`` is written last.
 
     Parameters
     ----------
@@ -176,14 +176,15 @@ def convert_to_frame_cache(
             f"{free / 1e9:.2f} GB are free",
             path=out_path,
         )
-    partial = out_path.with_name(out_path.name + ".partial")
     report_progress(progress, 0.0, f"converting {source.path.name}")
     header = {
         "descr": np.lib.format.dtype_to_descr(source.dtype),
         "fortran_order": False,
         "shape": shape,
     }
-    try:
+    # The frames go to a temporary file beside out_path, renamed over it only when complete
+    # (and deleted on any failure or cancel): wingdigitizer.io.atomic.replacing.
+    with replacing(out_path) as partial:
         # Plain sequential writes (no memmap): no page faults on the new file, and nothing
         # left mapped that would keep the partial file from being deleted on Windows.
         with open(partial, "wb") as f:
@@ -206,11 +207,6 @@ def convert_to_frame_cache(
                     )
         with contextlib.suppress(FileNotFoundError):
             sidecar_path(out_path).unlink()  # a stale sidecar must not describe the new data
-        os.replace(partial, out_path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            partial.unlink()
-        raise
     meta = {
         "format": _FORMAT,
         "version": _VERSION,
@@ -224,9 +220,6 @@ def convert_to_frame_cache(
         st = source.path.stat()
         meta["source_size"] = st.st_size
         meta["source_mtime"] = st.st_mtime
-    side = sidecar_path(out_path)
-    tmp = side.with_name(side.name + ".partial")
-    tmp.write_text(json.dumps(meta, indent=1), encoding="utf-8")
-    os.replace(tmp, side)
+    write_text_atomic(sidecar_path(out_path), json.dumps(meta, indent=1))
     report_progress(progress, 1.0, "frame cache ready")
     return RawCacheSource(out_path)

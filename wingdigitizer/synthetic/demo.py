@@ -35,7 +35,6 @@ import json
 import multiprocessing as mp
 import os
 import re
-import tempfile
 import threading
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -51,7 +50,7 @@ from wingdigitizer.errors import (
     report_progress,
 )
 from wingdigitizer.geometry.rig import CameraRig
-from wingdigitizer.io.atomic import write_text_atomic
+from wingdigitizer.io.atomic import replacing, write_text_atomic
 from wingdigitizer.io.calibration import save_calibration
 from wingdigitizer.synthetic.rigs import locust_rig
 from wingdigitizer.synthetic.scene_render import RenderStyle, SceneRenderer, observe_truth
@@ -163,15 +162,8 @@ def write_truth(path: str | os.PathLike, scene: WingScene, rig: CameraRig,
     arrays["fps"] = np.array(scene.fps)
     arrays["scene_json"] = np.array(json.dumps(scene.to_dict()))
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp.npz", dir=path.parent)
-    os.close(fd)
-    try:
+    with replacing(path, suffix=".npz") as tmp:  # np.savez adds .npz to other names
         np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 
