@@ -159,10 +159,18 @@ def run_gui(
     from wingdigitizer.gui.main_window import MainWindow
 
     app = make_app()
+    from wingdigitizer.gui.view_state import clean_preference
+
     settings = QtCore.QSettings("wingdigitizer", "wingdigitizer")
-    cache_mb = int(settings.value("cache_mb", 1024))
+    # A damaged settings store must not stop the window: bad values fall back to defaults.
+    cache_mb, ok_cache = clean_preference(settings.value("cache_mb"), 1024, 64, 1 << 20)
+    big_step, ok_step = clean_preference(settings.value("big_step"), 10, 2, 10000)
     win = MainWindow(cache_bytes=cache_mb << 20, autosave_interval_s=None if screenshot else 3.0)
-    win.big_step = int(settings.value("big_step", 10))
+    win.big_step = big_step
+    bad_prefs = [n for n, ok in (("cache_mb", ok_cache), ("big_step", ok_step)) if not ok]
+    if bad_prefs:
+        win.statusBar().showMessage(f"Invalid preferences reset to defaults: "
+                                    f"{', '.join(bad_prefs)}", 15000)  # fmt: skip
     if screenshot:
         # Nothing may wait for a click: record messages instead, print them.
         log_ctx = messages.intercept(answers={"question": False})
@@ -192,12 +200,14 @@ def run_gui(
             return code
         return int(app.exec())
     finally:
-        if log_ctx is not None:
-            log_ctx.__exit__(None, None, None)
         if screenshot:
+            # Close while the intercept is still in place: whatever the window asks on the
+            # way out ("Save changes?") is answered, never shown as a modal box that waits.
             win.close()
             win.deleteLater()
             app.processEvents()
+        if log_ctx is not None:
+            log_ctx.__exit__(None, None, None)
 
 
 def _set_window_icon(app: QtWidgets.QApplication) -> None:  # pragma: no cover - cosmetic

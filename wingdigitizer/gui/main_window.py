@@ -683,15 +683,34 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def open_project(self, path: str | os.PathLike) -> bool:
         """Open a project file; on failure say why and keep the current one."""
+        from wingdigitizer.io.lock import ProjectLocked
         from wingdigitizer.io.project import load_project
 
         try:
-            session = load_project(path)
+            try:
+                session = load_project(path)
+            except ProjectLocked as exc:
+                if not messages.ask(self, "Project in use", f"{exc}.\n\nOpen it read-only?"):
+                    return False
+                session = load_project(path, read_only=True)
         except (InputError, OSError) as exc:
             messages.error(self, "Cannot open project", str(exc))
             return False
         self.set_session(session)
         return True
+
+    @property
+    def read_only(self) -> bool:
+        """True if the session was opened read-only (another process has the project)."""
+        return self.session is not None and bool(getattr(self.session, "read_only", False))
+
+    def _refuse_edit(self) -> bool:
+        """True (and says so in the status bar) if edits are off: a read-only project."""
+        if self.read_only:
+            self.statusBar().showMessage("This project is open read-only: edits are off "
+                                         "(File > Save as makes an editable copy)", 6000)
+            return True
+        return False
 
     def set_session(self, session: Session) -> None:
         """Show ``session`` (closing the current one), restoring its saved view state."""
@@ -703,7 +722,16 @@ class MainWindow(QtWidgets.QMainWindow):
         self._levels_set.clear()
         self._build_views()
         self._recolor_points()
-        vs = session.view_state.get(VIEW_STATE_KEY, {})
+        from wingdigitizer.gui.view_state import clean_view_state
+
+        vs, dropped = clean_view_state(session.view_state.get(VIEW_STATE_KEY, {}),
+                                       n_frames=session.n_frames,
+                                       camera_names=session.camera_names,
+                                       point_names=session.point_names)  # fmt: skip
+        warnings = list(getattr(session, "load_warnings", []))
+        if dropped:
+            warnings.append("the saved view state had invalid entries, reset to defaults: "
+                            + ", ".join(dropped))  # fmt: skip
         point = 0
         if vs.get("selected_point") in session.point_names:
             point = session.point_names.index(vs["selected_point"])
@@ -727,7 +755,7 @@ class MainWindow(QtWidgets.QMainWindow):
             point=point,
             camera=vs.get("active_camera", 0),
         )
-        if self.autosave_interval_s is not None and session.path:
+        if self.autosave_interval_s is not None and session.path and not self.read_only:
             from wingdigitizer.io.project import Autosaver
 
             self.autosaver = Autosaver(session, session.path, self.autosave_interval_s)
@@ -735,6 +763,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self._update_title()
         self._update_enabled()
         self._refresh_outliers()
+        if warnings:
+            self.statusBar().showMessage("Opened with repairs: " + "; ".join(warnings), 30000)
         self._report_source_problems()
 
     def close_session(self) -> bool:
@@ -756,12 +786,17 @@ class MainWindow(QtWidgets.QMainWindow):
                 self.autosaver = None
             elif (
                 self.session.dirty
+                and not self.read_only
                 and self.session.path
                 and messages.ask(
                     self, "Save changes?", f"Save the changes to {Path(self.session.path).name}?"
                 )
             ):
                 ok = self.save()
+        if self.session is not None:
+            from wingdigitizer.io.project import close_project
+
+            close_project(self.session)  # let go of the project lock
         self.bridge.detach()
         if self.opened is not None:
             self.opened.close()
@@ -1182,7 +1217,7 @@ class MainWindow(QtWidgets.QMainWindow):
     # ============================================================ digitizing
     def _on_place(self, camera: int, x: float, y: float) -> None:
         s, p = self.session, self.nav.point
-        if s is None:
+        if s is None or self._refuse_edit():
             return
         self.nav.set_camera(camera)
         if p < 0:
@@ -1216,13 +1251,13 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def delete_observation(self) -> None:
         s, p = self.session, self.nav.point
-        if s is None or p < 0:
+        if s is None or p < 0 or self._refuse_edit():
             return
         s.delete(p, self.nav.camera, self.nav.frame)
 
     def accept_observation(self) -> None:
         s, p, c, f = self.session, self.nav.point, self.nav.camera, self.nav.frame
-        if s is None or p < 0:
+        if s is None or p < 0 or self._refuse_edit():
             return
         if s.observation(p, c, f).xy is not None:
             s.accept(p, c, f)
@@ -1234,7 +1269,9 @@ class MainWindow(QtWidgets.QMainWindow):
     def _on_drag_finished(self, camera: int, x: float, y: float) -> None:
         self._drag = None
         s, p, f = self.session, self.nav.point, self.nav.frame
-        if s is None or p < 0:
+        if s is None or p < 0 or self._refuse_edit():
+            if s is not None:
+                self._refresh_overlays()  # put the dragged marker back
             return
         self.nav.set_camera(camera)
         if s.observation(p, camera, f).xy is not None:
@@ -1258,10 +1295,14 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # --------------------------------------------------------------- outliers
     def _accept_outlier(self, frame: int, point: int, camera: int) -> None:
+        if self._refuse_edit():
+            return
         self._outlier_keep_row = max(0, self.outliers_panel.table.currentRow())
         self.session.accept(point, camera, frame)
 
     def _delete_outlier(self, frame: int, point: int, camera: int) -> None:
+        if self._refuse_edit():
+            return
         self._outlier_keep_row = max(0, self.outliers_panel.table.currentRow())
         self.session.delete(point, camera, frame)
 
@@ -1639,6 +1680,9 @@ class MainWindow(QtWidgets.QMainWindow):
             self.setWindowTitle("wingdigitizer")
             return
         name = Path(s.path).name if s.path else "untitled"
+        if self.read_only:
+            self.setWindowTitle(f"{name} [read-only] — wingdigitizer")
+            return
         self.setWindowTitle(f"{name}{' *' if s.dirty else ''} — wingdigitizer")
 
     def _update_enabled(self) -> None:
@@ -1680,6 +1724,12 @@ class MainWindow(QtWidgets.QMainWindow):
         self.act_redo.setEnabled(has and s.can_redo)
         self.act_undo.setText(f"&Undo {s.undo_label}" if has and s.undo_label else "&Undo")
         self.act_redo.setText(f"&Redo {s.redo_label}" if has and s.redo_label else "&Redo")
+        if self.read_only:  # another process has the project: look, never edit
+            for a in (self.act_save, self.act_import, self.act_locate, self.act_convert,
+                      self.act_add_point, self.act_import_names, self.act_rename_point,
+                      self.act_delete_point, self.act_delete_obs, self.act_accept,
+                      self.act_undo, self.act_redo):  # fmt: skip
+                a.setEnabled(False)
 
     # ================================================================ files
     def new_project(self) -> None:
@@ -1747,6 +1797,8 @@ class MainWindow(QtWidgets.QMainWindow):
         except (InputError, OSError) as exc:
             messages.error(self, "Could not save the project", str(exc))
             return False
+        s.read_only = False  # a copy of our own (save_project took its lock): editable
+        self._update_enabled()
         if self.autosaver is not None:
             self.autosaver.stop(flush=False)
             self.bridge.detach()

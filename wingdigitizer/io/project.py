@@ -287,8 +287,8 @@ def save_project(session: Session | SessionSnapshot, path: str | os.PathLike) ->
         if holder is not None:
             raise ProjectLocked(real_target(path), holder)
     try:
-        with replacing(path) as tmp, h5py.File(tmp, "w") as h:
-            _write(h, snap, folder)
+        with replacing(path) as tmp, open(tmp, "wb") as f:
+            f.write(_file_image(snap, folder))
     except BaseException:
         if new_lock is not None:
             new_lock.release()
@@ -299,6 +299,23 @@ def save_project(session: Session | SessionSnapshot, path: str | os.PathLike) ->
             _attach_lock(session, new_lock)
         session.mark_saved(snap.revision, path)
     return path
+
+
+def _file_image(snap: SessionSnapshot, folder: Path) -> bytes:
+    """The project file's bytes, built in memory.
+
+    HDF5 writes straight to disk handle a full disk badly (h5py prints "Exception
+    ignored" for every open object and can even crash the process); in memory nothing
+    can fail but memory, and the one plain write that follows fails cleanly.
+    """
+    h = h5py.File(f"wingdigitizer-{os.getpid()}-{id(snap)}.h5", "w", driver="core",
+                  backing_store=False)  # fmt: skip
+    try:
+        _write(h, snap, folder)
+        h.flush()
+        return h.id.get_file_image()
+    finally:
+        h.close()
 
 
 def _attach_lock(session: Session, lock: ProjectLock | None) -> None:
