@@ -110,9 +110,10 @@ def camera_from_dict(d: dict, *, source: str | None = None, index: int = 0) -> C
                hi=v.MAX_PRINCIPAL_DISTANCE, path=source)  # fmt: skip
     rot = _numbers(_need(d, "rotation_rodrigues", where, source), 3,
                    f"{where} rotation_rodrigues", source)  # fmt: skip
-    if np.linalg.norm(rot) > v.MAX_ROTATION_RAD:
-        raise InputError(f"{where} rotation_rodrigues is a rotation of {np.linalg.norm(rot):g} "
-                         f"rad (at most {v.MAX_ROTATION_RAD:g})", path=source)  # fmt: skip
+    angle = float(np.linalg.norm(rot / max(1.0, np.abs(rot).max()))) * max(1.0, np.abs(rot).max())
+    if angle > v.MAX_ROTATION_RAD:
+        raise InputError(f"{where} rotation_rodrigues is a rotation of {angle:g} rad (at most "
+                         f"{v.MAX_ROTATION_RAD:g})", path=source)  # fmt: skip
     xo = _numbers(_need(d, "perspective_centre", where, source), 3,
                   f"{where} perspective_centre", source)  # fmt: skip
     v.as_array(xo, f"{where} perspective_centre (mm)", lo=-v.MAX_OBJECT_MM, hi=v.MAX_OBJECT_MM,

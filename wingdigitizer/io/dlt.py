@@ -194,7 +194,8 @@ def save_dlt_coefficients(
 ) -> Path:
     """Write the rig as a DLTdv8/easyWand coefficient CSV (11 rows, one column per camera)."""
     path = Path(path)
-    L = np.stack([camera_to_dlt(c, origin=origin) for c in rig.cameras], axis=1)
+    with np.errstate(all="ignore"):  # a degenerate camera is refused just below
+        L = np.stack([camera_to_dlt(c, origin=origin) for c in rig.cameras], axis=1)
     if not np.all(np.isfinite(L)):
         bad = [c.name for c, ok in zip(rig.cameras, np.isfinite(L).all(0), strict=True) if not ok]
         raise InputError(f"the DLT coefficients of {', '.join(bad)} are not finite (a degenerate "

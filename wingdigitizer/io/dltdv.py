@@ -185,7 +185,7 @@ def _read_table(path: Path) -> tuple[list[str], np.ndarray]:
             except ValueError:
                 raise InputError(f"line {i + 2}, column {header[j]!r}: {cell!r} is not a number",
                                  path=path) from None
-            if not abs(x) <= v.MAX_PIXEL * 100:
+            if not abs(x) <= 1e12:  # beyond any pixel, frame offset or mm a file holds
                 raise InputError(f"line {i + 2}, column {header[j]!r}: {cell!r} is out of range",
                                  path=path)  # fmt: skip
             data[i, j] = x
@@ -287,6 +287,11 @@ def read_xypts(path: str | os.PathLike, *, origin: str = DLTDV8_ORIGIN,
             d[c, :, p, 0] = data[:, cols[(pt, c + 1, "X")]]
             d[c, :, p, 1] = data[:, cols[(pt, c + 1, "Y")]]
     absent = ~np.isfinite(d).all(-1)
+    far = ~absent & (np.abs(np.where(absent[..., None], 0.0, d)) > v.MAX_PIXEL).any(-1)
+    if far.any():
+        c, f, p = (int(i[0]) for i in np.nonzero(far))
+        raise InputError(f"row {f + 2}: point {labels[p]!r} in camera {c + 1} is more than "
+                         f"{v.MAX_PIXEL:.0e} px from the image", path=path)  # fmt: skip
     try:
         xy = from_dltdv(d, origin=origin, image_heights=image_heights)
     except InputError as exc:

@@ -231,6 +231,7 @@ class ProjectLock:
     def _take(real: Path) -> _Held:
         lp = real.with_name(real.name + LOCK_SUFFIX)
         for _ in range(5):  # another process may remove or replace the file meanwhile
+            existed = lp.exists()
             try:
                 fd = os.open(lp, os.O_RDWR | os.O_CREAT, 0o666)
             except OSError as e:
@@ -240,6 +241,9 @@ class ProjectLock:
                 got = _os_lock(fd)
             except OSError:  # no OS locking on this file system: exclusive-file protocol
                 os.close(fd)
+                if not existed:
+                    with contextlib.suppress(OSError):
+                        lp.unlink()  # the empty file just created is nobody's lock
                 return ProjectLock._take_exclusive(real, lp)
             if not got:
                 text = _read_fd(fd)
@@ -266,8 +270,13 @@ class ProjectLock:
                 fd = os.open(lp, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
             except FileExistsError:
                 holder = holder_of(real)
-                if holder is not None and holder.host == socket.gethostname() \
-                        and holder.pid != os.getpid() and not _pid_alive(holder.pid):
+                dead = holder is not None and holder.host == socket.gethostname() \
+                    and holder.pid != os.getpid() and not _pid_alive(holder.pid)
+                try:  # a holder that crashed between creating and writing the file
+                    unwritten = holder is None and time.time() - lp.stat().st_mtime > 10
+                except FileNotFoundError:
+                    continue
+                if dead or unwritten:
                     with contextlib.suppress(FileNotFoundError):
                         lp.unlink()  # stale: its process is gone
                     continue

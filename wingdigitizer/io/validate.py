@@ -199,7 +199,8 @@ def check_camera(cam: Any, where: str, *, path: object | None = None) -> Any:
              path=path)  # fmt: skip
     as_array(cam.perspective_centre, f"{where} perspective centre (mm)", lo=-MAX_OBJECT_MM,
              hi=MAX_OBJECT_MM, path=path)  # fmt: skip
-    rot = as_array(cam.rotation, f"{where} rotation", shape=(3,), path=path)
+    rot = as_array(cam.rotation, f"{where} rotation", shape=(3,), lo=-MAX_ROTATION_RAD,
+                   hi=MAX_ROTATION_RAD, path=path)  # fmt: skip
     if np.linalg.norm(rot) > MAX_ROTATION_RAD:
         raise InputError(f"{where} rotation is {np.linalg.norm(rot):g} rad (at most "
                          f"{MAX_ROTATION_RAD:g})", path=path)  # fmt: skip
