@@ -170,10 +170,10 @@ def _write_truth(p):
 
 
 def _write_frame_cache(p):
+    import cv2
+
     from wingdigitizer.media.framecache_file import convert_to_frame_cache
     from wingdigitizer.media.images import ImageSequenceSource
-
-    import cv2
 
     d = p.parent / "frames"
     d.mkdir(exist_ok=True)
