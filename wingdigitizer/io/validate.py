@@ -138,7 +138,9 @@ def as_array(value: Any, what: str, *, shape: tuple[int | None, ...] | None = No
 
 def as_image_size(value: Any, what: str, *, path: object | None = None) -> tuple[int, int]:
     """``(width, height)``: two whole numbers in 1..`MAX_IMAGE_SIDE` px."""
-    if isinstance(value, str) or not hasattr(value, "__len__") or len(value) != 2:
+    if isinstance(value, np.ndarray):
+        value = value.tolist() if value.ndim == 1 else None
+    if not isinstance(value, list | tuple) or len(value) != 2:
         raise _fail(f"{what} must be [width, height] in px, got {_show(value)}", path)
     return (as_int(value[0], f"{what} width", lo=1, hi=MAX_IMAGE_SIDE, path=path),
             as_int(value[1], f"{what} height", lo=1, hi=MAX_IMAGE_SIDE, path=path))  # fmt: skip
