@@ -215,10 +215,11 @@ def project_bytes(tmp_path_factory) -> tuple[bytes, list[tuple[str, str | None]]
     d = tmp_path_factory.mktemp("proj")
     s = Session.from_rig(locust_rig(), 4, points=["a", "b", "c"])
     rng = np.random.default_rng(5)
-    for k in range(12):
+    for _ in range(12):
         s.place(int(rng.integers(3)), int(rng.integers(4)), int(rng.integers(4)),
                 tuple(rng.uniform(0, 500, 2)))
-    s.accept(0, 0, 0) if s.observation(0, 0, 0).xy is not None else None
+    s.place(0, 0, 0, (10.0, 10.0))
+    s.accept(0, 0, 0)
     s.reconstruct_all()
     s.update_view_state(gui={"current_frame": 1, "views": []})
     p = d / "p.wdproj"
