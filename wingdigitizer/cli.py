@@ -11,6 +11,7 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from wingdigitizer import __version__
 from wingdigitizer.errors import Cancelled, InputError
@@ -42,7 +43,17 @@ COMMAND_MODULES: tuple[str, ...] = (
     "wingdigitizer.gui.cli",
 )
 
+#: File name of the demo screenshot rendered where there is no display: written beside the
+#: demo's cached data (never into the current folder), and its path is printed.
 DEMO_SCREENSHOT = "wingdigitizer-demo.png"
+
+
+def _default_screenshot(demo_dir) -> str:
+    from wingdigitizer.synthetic.demo import default_demo_dir
+
+    folder = Path(demo_dir) if demo_dir else default_demo_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    return str(folder / DEMO_SCREENSHOT)
 
 
 def check_output(path, what: str = "output file") -> None:
@@ -60,7 +71,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if not args.headless:
         screenshot = args.screenshot
         if use_offscreen_if_headless() and not screenshot:
-            screenshot = DEMO_SCREENSHOT
+            screenshot = _default_screenshot(args.demo_dir)
             print(f"No display here: the demo window is rendered to {screenshot} and the "
                   "measurements are printed below. On a desktop, `wingdigitizer demo` opens "
                   "the window.")  # fmt: skip
@@ -74,9 +85,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                 return code
     from wingdigitizer.headless_demo import run_headless_demo
 
-    print("wingdigitizer headless demo: locust rig (4 cameras, distorted lenses), "
-          "synthetic points with known truth")  # fmt: skip
     result = run_headless_demo(noise_px=args.noise)
+    print(f"wingdigitizer headless demo: locust rig (4 cameras, lenses {result.lenses}), "
+          "synthetic points with known truth")  # fmt: skip
     for line in result.lines():
         print("  " + line)
     return 0
@@ -132,6 +143,11 @@ def _parse_size(text: str) -> tuple[int, int]:
     return parse_image_size(text, "--image-size")
 
 
+#: The pixel origins of DLT tools, as their own code states them (see wingdigitizer.io.dlt).
+ORIGIN_HELP = ("the DLT's pixel origin: upper-left for DLTdv8 (default; its code calls the "
+               "image origin upper left), lower-left for DLTdv 5-7, easyWand 5 and Argus")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="wingdigitizer",
@@ -149,23 +165,27 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=_cmd_demo)
 
     i = sub.add_parser("info", help="summarize a calibration file")
-    i.add_argument("calibration")
+    i.add_argument("calibration", metavar="CALIB.json", help="a wingdigitizer calibration file")
     i.set_defaults(func=_cmd_info)
 
     e = sub.add_parser("export-dlt", help="write a calibration as DLTdv8/easyWand DLT coefficients")
-    e.add_argument("calibration")
-    e.add_argument("-o", "--output", required=True)
+    e.add_argument("calibration", metavar="CALIB.json", help="the calibration file to export")
+    e.add_argument("-o", "--output", required=True, metavar="DLT.csv",
+                   help="DLT coefficient file to write (11 rows, one column per camera)")
     e.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",
-                   help="DLTdv8: upper-left (default); DLTdv 5-7 and Argus: lower-left")
+                   help=ORIGIN_HELP)
     e.set_defaults(func=_cmd_export_dlt)
 
     m = sub.add_parser("import-dlt", help="fit cameras to DLTdv8/easyWand DLT coefficients")
-    m.add_argument("coefficients")
-    m.add_argument("--image-size", action="append", required=True, metavar="WxH",
-                   help="once per camera, in column order")
-    m.add_argument("-o", "--output", required=True)
+    m.add_argument("coefficients", metavar="DLT.csv",
+                   help="DLT coefficients (11 rows, one column per camera)")
+    m.add_argument("--image-size", action="extend", nargs="+", required=True, metavar="WxH",
+                   help="each camera's image size in column order: several after one flag "
+                   "(--image-size 1024x1024 1280x512) or the flag repeated")  # fmt: skip
+    m.add_argument("-o", "--output", required=True, metavar="CALIB.json",
+                   help="calibration file to write")
     m.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",
-                   help="DLTdv8: upper-left (default); DLTdv 5-7 and Argus: lower-left")
+                   help=ORIGIN_HELP)
     m.set_defaults(func=_cmd_import_dlt)
 
     for module in COMMAND_MODULES:

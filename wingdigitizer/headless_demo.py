@@ -33,9 +33,12 @@ class DemoResult:
     flagged_points: int
     outliers_caught: int
     worst_is_wrong_camera: int
+    #: The lenses of the rig the points were projected and triangulated with.
+    lenses: str = ""
 
     def lines(self) -> list[str]:
         return [
+            f"lenses                  {self.lenses}",
             f"points x frames         {self.n_points}",
             f"2D observations         {self.n_observations}",
             f"image noise added       {self.noise_px:.2f} px (per axis)",
@@ -103,4 +106,14 @@ def run_headless_demo(
         flagged_points=int(len(flagged_points)),
         outliers_caught=int(np.isin(wrong, flagged_points).sum()),
         worst_is_wrong_camera=int((worst_cam[wrong] == 0).sum()),
+        lenses=lens_description(rig),
     )
+
+
+def lens_description(rig) -> str:
+    """What the rig's lenses are, from its cameras (so that what the demo says is true)."""
+    if not any(c.has_distortion for c in rig.cameras):
+        return "pinhole (no distortion)"
+    k1 = [float(c.distortion[0]) for c in rig.cameras]
+    return (f"distorted (radial k1 {min(k1):.3g} to {max(k1):.3g}; undistorted by the camera "
+            "model, not ignored)")
