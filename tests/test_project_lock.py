@@ -101,6 +101,9 @@ def test_second_process_is_refused_or_read_only_and_no_edit_is_lost(tmp_path):
             _edit(proc, k)
         # A copy under another name is allowed (and is then the reader's own project).
         save_project(ro, tmp_path / "copy.wdproj")
+        assert not ro.read_only and ro.path == str(tmp_path / "copy.wdproj")
+        save_project(ro, ro.path)
+        close_project(ro)
         proc.stdin.write("quit\n")
         proc.stdin.flush()
         assert proc.wait(30) == 0, proc.stderr.read()

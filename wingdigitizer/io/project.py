@@ -297,6 +297,7 @@ def save_project(session: Session | SessionSnapshot, path: str | os.PathLike) ->
     if is_session:
         if new_lock is not None:
             _attach_lock(session, new_lock)
+            session.read_only = False  # its own file now, locked for it: editable
         session.mark_saved(snap.revision, path)
     return path
 
