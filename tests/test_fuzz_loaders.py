@@ -68,16 +68,22 @@ def _set(obj, path, value):
     obj[path[-1]] = value
 
 
-@st.composite
-def text_mutations(draw, text: str) -> str:
-    """Delete, insert, replace or duplicate a few slices of ``text``."""
-    for _ in range(draw(st.integers(1, 3))):
+JUNK = st.text(alphabet=st.sampled_from(list(',;\n"{}[]:-.eE0123456789 xNa\t')), max_size=12)
+#: A few edits of a text: (operation, start, length, junk). Positions are drawn from a fixed
+#: range and taken modulo the text's length, so that what is drawn never depends on the
+#: text (hypothesis replays examples and needs the same draws each time).
+text_edits = st.lists(st.tuples(st.sampled_from(["delete", "insert", "replace", "duplicate",
+                                                 "truncate"]),
+                                st.integers(0, 10**6), st.integers(0, 40), JUNK),
+                      min_size=1, max_size=3)  # fmt: skip
+
+
+def mutate_text(text: str, edits) -> str:
+    """Apply `text_edits` to ``text``."""
+    for op, start, length, junk in edits:
         n = len(text)
-        i = draw(st.integers(0, n))
-        j = draw(st.integers(i, min(n, i + 40)))
-        op = draw(st.sampled_from(["delete", "insert", "replace", "duplicate", "truncate"]))
-        junk = draw(st.text(alphabet=st.sampled_from(list(',;\n"{}[]:-.eE0123456789 xNa\t')),
-                            max_size=12))
+        i = start % (n + 1)
+        j = min(n, i + length)
         if op == "delete":
             text = text[:i] + text[j:]
         elif op == "insert":
@@ -130,8 +136,9 @@ def test_fuzzed_calibration_fields(edits):
 
 
 @FUZZ
-@given(text_mutations(CALIB_TEXT))
-def test_fuzzed_calibration_text(text):
+@given(text_edits)
+def test_fuzzed_calibration_text(edits):
+    text = mutate_text(CALIB_TEXT, edits)
     try:
         rig = loads(text, source="fuzz.json")
     except InputError:
@@ -151,12 +158,10 @@ SIZES = [c.image_size for c in locust_rig().cameras]
 
 
 @FUZZ
-@given(data=st.data())
-def test_fuzzed_dlt_csv(tmp_path, dlt_text, data):
-    text = data.draw(text_mutations(dlt_text))
+@given(edits=text_edits, n=st.integers(1, 5))
+def test_fuzzed_dlt_csv(tmp_path, dlt_text, edits, n):
     p = tmp_path / "dlt.csv"
-    p.write_text(text)
-    n = data.draw(st.integers(1, 5))
+    p.write_text(mutate_text(dlt_text, edits))
     try:
         imp = load_dlt_rig(p, (SIZES * 2)[:n])
     except InputError:
@@ -178,14 +183,14 @@ def dltdv_texts(tmp_path_factory) -> tuple[str, str]:
 
 
 @FUZZ
-@given(data=st.data())
-def test_fuzzed_dltdv_csv(tmp_path, dltdv_texts, data):
+@given(xy_edits=text_edits, off_edits=text_edits,
+       origin=st.sampled_from(["upper-left", "lower-left"]))
+def test_fuzzed_dltdv_csv(tmp_path, dltdv_texts, xy_edits, off_edits, origin):
     xy_text, off_text = dltdv_texts
     p = tmp_path / "t_xypts.csv"
-    p.write_text(data.draw(text_mutations(xy_text)))
+    p.write_text(mutate_text(xy_text, xy_edits))
     try:
-        pts = read_xypts(p, origin=data.draw(st.sampled_from(["upper-left", "lower-left"])),
-                         image_heights=[512, 1024])  # fmt: skip
+        pts = read_xypts(p, origin=origin, image_heights=[512, 1024])
     except InputError:
         pass
     else:
@@ -201,7 +206,7 @@ def test_fuzzed_dltdv_csv(tmp_path, dltdv_texts, data):
             except InputError:
                 pass
     q = tmp_path / "t_offsets.csv"
-    q.write_text(data.draw(text_mutations(off_text)))
+    q.write_text(mutate_text(off_text, off_edits))
     try:
         off = read_offsets(q)
     except InputError:
@@ -210,6 +215,13 @@ def test_fuzzed_dltdv_csv(tmp_path, dltdv_texts, data):
 
 
 # ==================================================================== project
+class _Blob(tuple):
+    """(file bytes, places): a short repr for hypothesis's reports."""
+
+    def __repr__(self) -> str:
+        return f"<project file of {len(self[0])} bytes, {len(self[1])} fields>"
+
+
 @pytest.fixture(scope="module")
 def project_bytes(tmp_path_factory) -> tuple[bytes, list[tuple[str, str | None]]]:
     d = tmp_path_factory.mktemp("proj")
@@ -232,7 +244,7 @@ def project_bytes(tmp_path_factory) -> tuple[bytes, list[tuple[str, str | None]]
             places.extend((name, a) for a in obj.attrs)
         places.extend(("/", a) for a in h.attrs)
         h.visititems(visit)
-    return p.read_bytes(), places
+    return _Blob((p.read_bytes(), places))
 
 
 h5_values = st.one_of(
@@ -261,27 +273,30 @@ def _fresh() -> tempfile.TemporaryDirectory:
     return tempfile.TemporaryDirectory(prefix="wd-fuzz-")
 
 
+field_edits = st.lists(st.tuples(st.integers(0, 10**6), h5_values, st.booleans()),
+                       min_size=1, max_size=2)  # fmt: skip
+
+
 @settings(FUZZ, max_examples=60)
-@given(data=st.data())
-def test_fuzzed_project_fields(project_bytes, data):
+@given(edits=field_edits)
+def test_fuzzed_project_fields(project_bytes, edits):
     with _fresh() as d:
-        _project_fields(Path(d), project_bytes, data)
+        _project_fields(Path(d), project_bytes, edits)
 
 
-def _project_fields(tmp_path, project_bytes, data):
+def _project_fields(tmp_path, project_bytes, edits):
     blob, places = project_bytes
     p = tmp_path / "f.wdproj"
     p.write_bytes(blob)
     with h5py.File(p, "r+") as h:
-        for _ in range(data.draw(st.integers(1, 2))):
-            name, attr = data.draw(st.sampled_from(places))
-            value = data.draw(h5_values)
+        for k, value, remove_group in edits:
+            name, attr = places[k % len(places)]
             try:
                 if attr is None:
                     if name in h and isinstance(h[name], h5py.Dataset):
                         del h[name]
                         h.create_dataset(name, data=value)
-                    elif name in h and data.draw(st.booleans()):
+                    elif name in h and remove_group:
                         del h[name]  # a missing group
                 else:
                     obj = h[name] if name in h else None
@@ -296,22 +311,25 @@ def _project_fields(tmp_path, project_bytes, data):
     _check_session(s, tmp_path)
 
 
+byte_edits = st.lists(st.tuples(st.integers(0, 2**31), st.binary(min_size=1, max_size=16)),
+                      min_size=1, max_size=4)  # fmt: skip
+
+
 @settings(FUZZ, max_examples=40)
-@given(data=st.data())
-def test_fuzzed_project_bytes(project_bytes, data):
+@given(edits=byte_edits, cut=st.one_of(st.none(), st.integers(0, 2**31)))
+def test_fuzzed_project_bytes(project_bytes, edits, cut):
     with _fresh() as d:
-        _project_bytes(Path(d), project_bytes, data)
+        _project_bytes(Path(d), project_bytes, edits, cut)
 
 
-def _project_bytes(tmp_path, project_bytes, data):
+def _project_bytes(tmp_path, project_bytes, edits, cut):
     blob, _ = project_bytes
     b = bytearray(blob)
-    for _ in range(data.draw(st.integers(1, 4))):
-        i = data.draw(st.integers(0, len(b) - 1))
-        chunk = data.draw(st.binary(min_size=1, max_size=16))
+    for pos, chunk in edits:
+        i = pos % len(b)
         b[i:i + len(chunk)] = chunk
-    if data.draw(st.booleans()):
-        b = b[: data.draw(st.integers(0, len(b)))]
+    if cut is not None:
+        b = b[: cut % (len(b) + 1)]
     p = tmp_path / "b.wdproj"
     p.write_bytes(bytes(b))
     try:

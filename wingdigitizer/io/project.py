@@ -235,7 +235,7 @@ def _check_replaceable(path: Path) -> None:
                     if version > SCHEMA_VERSION:
                         problem = (f"it was written by a newer wingdigitizer (schema {version}; "
                                    f"this version writes {SCHEMA_VERSION})")
-    except OSError as exc:
+    except (OSError, RuntimeError, KeyError, TypeError, ValueError) as exc:
         problem = f"it cannot be read ({exc})"
     if problem:
         raise InputError(f"refusing to overwrite this file: {problem}. Choose another file name.",
@@ -415,7 +415,7 @@ def _read_project(path: str | os.PathLike):
             return _read_open(h, path)
     except InputError:
         raise
-    except (OSError, KeyError, TypeError, ValueError, AttributeError, RecursionError,
+    except (OSError, RuntimeError, KeyError, IndexError, TypeError, ValueError, AttributeError,
             OverflowError, MemoryError) as exc:
         # h5py reports damaged storage (bad chunks, truncated data) in many ways.
         raise InputError(f"the project file is damaged ({type(exc).__name__}: {exc})",
