@@ -203,3 +203,23 @@ def test_save_as_moves_the_lock_to_the_new_file(tmp_path):
     assert lock_path(b).exists() and not lock_path(a).exists()
     close_project(s)
     assert not lock_path(b).exists()
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
+def test_a_forked_child_does_not_hold_its_parents_lock(tmp_path):
+    p = tmp_path / "f.wdproj"
+    _new_project(p)
+    s = load_project(p)
+    pid = os.fork()
+    if pid == 0:  # the child: it must not think it holds the project, nor free it
+        code = 0 if not lock_mod.held_here(p) else 1
+        try:
+            load_project(p)
+            code = 2  # it was not refused
+        except ProjectLocked:
+            pass
+        os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert lock_path(p).exists() and holder_of(p).pid == os.getpid()
+    close_project(s)

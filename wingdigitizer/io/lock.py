@@ -385,6 +385,20 @@ def _write_fd(fd: int, holder: LockHolder) -> None:
         os.fsync(fd)
 
 
+def _forget_in_child() -> None:
+    # A forked child (a multiprocessing worker) does not hold its parent's projects: close
+    # its copies of the lock files (the parent's OS locks stay), unlink nothing.
+    for h in _registry.values():
+        if h.fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(h.fd)
+    _registry.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_in_child)
+
+
 @atexit.register
 def _release_all() -> None:
     with _registry_lock:
