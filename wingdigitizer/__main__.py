@@ -4,5 +4,5 @@ import sys
 
 from wingdigitizer.cli import main
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # importing the module (e.g. walking the package) runs nothing
     sys.exit(main())

@@ -11,6 +11,7 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from wingdigitizer import __version__
 from wingdigitizer.errors import Cancelled, InputError
@@ -42,14 +43,35 @@ COMMAND_MODULES: tuple[str, ...] = (
     "wingdigitizer.gui.cli",
 )
 
+#: File name of the demo screenshot rendered where there is no display: written beside the
+#: demo's cached data (never into the current folder), and its path is printed.
 DEMO_SCREENSHOT = "wingdigitizer-demo.png"
 
 
+def _default_screenshot(demo_dir) -> str:
+    from wingdigitizer.synthetic.demo import default_demo_dir
+
+    folder = Path(demo_dir) if demo_dir else default_demo_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    return str(folder / DEMO_SCREENSHOT)
+
+
+def check_output(path, what: str = "output file") -> None:
+    """Fail now, in one line, if a command's output could not be written (before the work)."""
+    from wingdigitizer.io.atomic import check_writable
+
+    check_writable(path, what=what)
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
+    if args.screenshot:
+        check_output(args.screenshot, "screenshot")
+    if not (args.noise >= 0 and args.noise <= 1000):  # also refuses NaN
+        raise InputError(f"--noise must be between 0 and 1000 px, got {args.noise}")
     if not args.headless:
         screenshot = args.screenshot
         if use_offscreen_if_headless() and not screenshot:
-            screenshot = DEMO_SCREENSHOT
+            screenshot = _default_screenshot(args.demo_dir)
             print(f"No display here: the demo window is rendered to {screenshot} and the "
                   "measurements are printed below. On a desktop, `wingdigitizer demo` opens "
                   "the window.")  # fmt: skip
@@ -63,9 +85,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                 return code
     from wingdigitizer.headless_demo import run_headless_demo
 
-    print("wingdigitizer headless demo: locust rig (4 cameras, distorted lenses), "
-          "synthetic points with known truth")  # fmt: skip
     result = run_headless_demo(noise_px=args.noise)
+    print(f"wingdigitizer headless demo: locust rig (4 cameras, lenses {result.lenses}), "
+          "synthetic points with known truth")  # fmt: skip
     for line in result.lines():
         print("  " + line)
     return 0
@@ -87,6 +109,7 @@ def _cmd_export_dlt(args: argparse.Namespace) -> int:
     from wingdigitizer.io.calibration import load_calibration
     from wingdigitizer.io.dlt import save_dlt_coefficients
 
+    check_output(args.output, "DLT coefficient file")
     rig = load_calibration(args.calibration)
     distorted = [c.name for c in rig.cameras if c.has_distortion]
     if distorted:
@@ -103,6 +126,7 @@ def _cmd_import_dlt(args: argparse.Namespace) -> int:
     from wingdigitizer.io.dlt import load_dlt_rig
 
     sizes = [_parse_size(s) for s in args.image_size]
+    check_output(args.output, "calibration file")
     imp = load_dlt_rig(args.coefficients, sizes, origin=args.origin)
     for cam, err, asp in zip(imp.rig.cameras, imp.model_error_px, imp.aspect_ratio, strict=True):
         print(f"  {cam.name}: c = {cam.principal_distance:.2f} px, aspect {asp:.5f}, "
@@ -114,11 +138,14 @@ def _cmd_import_dlt(args: argparse.Namespace) -> int:
 
 
 def _parse_size(text: str) -> tuple[int, int]:
-    try:
-        w, h = text.lower().split("x")
-        return int(w), int(h)
-    except ValueError:
-        raise InputError(f"image size must look like 1024x512, got {text!r}") from None
+    from wingdigitizer.io.validate import parse_image_size
+
+    return parse_image_size(text, "--image-size")
+
+
+#: The pixel origins of DLT tools, as their own code states them (see wingdigitizer.io.dlt).
+ORIGIN_HELP = ("the DLT's pixel origin: upper-left for DLTdv8 (default; its code calls the "
+               "image origin upper left), lower-left for DLTdv 5-7, easyWand 5 and Argus")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -138,23 +165,27 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=_cmd_demo)
 
     i = sub.add_parser("info", help="summarize a calibration file")
-    i.add_argument("calibration")
+    i.add_argument("calibration", metavar="CALIB.json", help="a wingdigitizer calibration file")
     i.set_defaults(func=_cmd_info)
 
     e = sub.add_parser("export-dlt", help="write a calibration as DLTdv8/easyWand DLT coefficients")
-    e.add_argument("calibration")
-    e.add_argument("-o", "--output", required=True)
+    e.add_argument("calibration", metavar="CALIB.json", help="the calibration file to export")
+    e.add_argument("-o", "--output", required=True, metavar="DLT.csv",
+                   help="DLT coefficient file to write (11 rows, one column per camera)")
     e.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",
-                   help="DLTdv8: upper-left (default); DLTdv 5-7 and Argus: lower-left")
+                   help=ORIGIN_HELP)
     e.set_defaults(func=_cmd_export_dlt)
 
     m = sub.add_parser("import-dlt", help="fit cameras to DLTdv8/easyWand DLT coefficients")
-    m.add_argument("coefficients")
-    m.add_argument("--image-size", action="append", required=True, metavar="WxH",
-                   help="once per camera, in column order")
-    m.add_argument("-o", "--output", required=True)
+    m.add_argument("coefficients", metavar="DLT.csv",
+                   help="DLT coefficients (11 rows, one column per camera)")
+    m.add_argument("--image-size", action="extend", nargs="+", required=True, metavar="WxH",
+                   help="each camera's image size in column order: several after one flag "
+                   "(--image-size 1024x1024 1280x512) or the flag repeated")  # fmt: skip
+    m.add_argument("-o", "--output", required=True, metavar="CALIB.json",
+                   help="calibration file to write")
     m.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",
-                   help="DLTdv8: upper-left (default); DLTdv 5-7 and Argus: lower-left")
+                   help=ORIGIN_HELP)
     m.set_defaults(func=_cmd_import_dlt)
 
     for module in COMMAND_MODULES:
@@ -175,7 +206,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except InputError as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except OSError as e:  # a failed read or write the command did not foresee (disk full)
+        print(f"error: {_os_error_text(e)}", file=sys.stderr)
+        return 2
+    except RecursionError:
+        print("error: the input is nested too deeply to be a wingdigitizer file", file=sys.stderr)
         return 2
     except Cancelled:
         print("cancelled", file=sys.stderr)
@@ -183,6 +220,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split())
+
+
+def _os_error_text(e: OSError) -> str:
+    what = e.strerror or str(e) or type(e).__name__
+    where = e.filename if e.filename is not None else None
+    return _one_line(f"{where}: {what}" if where else what)
 
 
 if __name__ == "__main__":
