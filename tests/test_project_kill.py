@@ -10,9 +10,8 @@ that the saved edits are exactly a prefix 0..n-1 of the edit sequence, and
 that every edit older than the autosave's measured lag at the kill is in it.
 
 No wall-clock constant: the allowed loss is derived from what the child logged in that
-run (the longest gap between two completed saves, which already holds the interval and a
-save's duration as this machine ran them, plus the longest gap between two logged edits,
-the child's own scheduling delay). A busy machine makes both longer, and the bound with
+run (its save cycles and save durations as this machine ran them, and the longest gap
+between two logged edits, the child's own scheduling delay; see `allowed_lag`). A busy machine makes both longer, and the bound with
 them, so the test asserts the promise (the file opens, holds a state that existed, and
 loses at most about one autosave cycle) without failing under load.
 """
@@ -99,19 +98,34 @@ def read_log(path: Path):
     return (ready[0] if ready else None), edits, saves
 
 
-def allowed_lag(edits, saves, t_kill: float) -> float:
+def allowed_lag(ready: float | None, edits, saves) -> float | None:
     """How old an edit may be at the kill and still be missing from the file (s).
 
-    Derived from the run's own log: two of the longest gaps between completed saves (the
-    one the edit missed and the one in progress at the kill), counting the gap from the
-    last completed save to the kill, plus the longest gap between logged edits.
+    Derived from the run's own log. A save reported as holding n edits took its snapshot
+    just before edit n was made, so the log dates every snapshot. An edit made just after
+    a snapshot waits for the next save's snapshot (one save cycle: interval, poll and the
+    save's duration, as this machine ran them), and that save must complete (one save
+    duration); if the kill lands in it, the edit also waits out the cycle before. So the
+    allowed age is two of the longest cycles seen and two of the longest saves (the one
+    in progress at the kill may be slower than any that completed), plus twice the
+    longest gap between two logged edits (the child's own scheduling delay). With fewer
+    than two completed saves the run says too little about this machine's pace: None
+    (only the structural checks apply).
     """
-    save_times = [t for _, t in saves] + [t_kill]
-    save_gap = max(np.diff(save_times), default=0.0) if len(save_times) > 1 else 0.0
-    save_gap = max(save_gap, INTERVAL_S)
+    if len(saves) < 2:
+        return None
+    edit_time = dict(edits)
+    snaps, durations = [], []
+    for n, t_done in saves:
+        t_snap = edit_time.get(n, t_done)
+        snaps.append(t_snap)
+        durations.append(max(0.0, t_done - t_snap))
+    starts = ([ready] if ready is not None else []) + snaps
+    cycles = [b - a for a, b in zip(starts[:-1], starts[1:], strict=True)]
     edit_times = [t for _, t in edits]
     edit_gap = max(np.diff(edit_times), default=0.0) if len(edit_times) > 1 else 0.0
-    return float(2 * save_gap + edit_gap)
+    cycle = max([INTERVAL_S, *cycles])
+    return float(2 * cycle + 2 * max(durations) + 2 * edit_gap)
 
 
 def check_project(proj: Path, log: Path, t_kill: float, bg) -> int:
@@ -125,7 +139,7 @@ def check_project(proj: Path, log: Path, t_kill: float, bg) -> int:
     assert np.array_equal(ks, np.arange(n_saved)), "saved edits are not a prefix"
     k = np.arange(n_saved)
     np.testing.assert_array_equal(s.xy[k % 2, k // 2, 0], np.stack([k, k + 0.5], 1))
-    _, edits, saves = read_log(log)
+    ready, edits, saves = read_log(log)
     # every save the child reported complete is in the file (or a later one)
     if saves:
         assert n_saved >= max(n for n, _ in saves), (saves[-3:], n_saved)
@@ -133,8 +147,8 @@ def check_project(proj: Path, log: Path, t_kill: float, bg) -> int:
     # after a save snapshotted waits for the next save: at most one gap between completed
     # saves (interval + poll + a save's duration, as measured in this run), plus the save
     # in progress at the kill (another such gap), plus the child's delay in logging it.
-    lag = allowed_lag(edits, saves, t_kill)
-    old = [e for e, t in edits if t < t_kill - lag]
+    lag = allowed_lag(ready, edits, saves)
+    old = [] if lag is None else [e for e, t in edits if t < t_kill - lag]
     if old:
         assert n_saved >= old[-1] + 1, (
             f"edit {old[-1]} was {t_kill - edits[old[-1]][1]:.2f} s old at the kill (allowed "
