@@ -45,9 +45,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    "(columns camera, instant, row, col, x, y) instead of images")  # fmt: skip
     p.add_argument("--control", metavar="FILE.csv", help="calibrate from a 3D control object "
                    "(columns camera, X, Y, Z, x, y) in one pose")  # fmt: skip
-    p.add_argument("--image-size", action="extend", nargs="+", metavar="WxH",
-                   help="with --points/--control: each camera's image size, in order of first "
-                   "appearance: several after one flag or the flag repeated")  # fmt: skip
+    p.add_argument("--image-size", action="append", metavar="WxH",
+                   help="with --points/--control: once per camera, in order of first appearance")
     p.add_argument("--holdout", type=int, metavar="N", help="instants held out for validation "
                    "(default a fifth when there are at least 10)")  # fmt: skip
     p.add_argument("--origin-grid", metavar="NAME", help="put the world frame on the grid of "
