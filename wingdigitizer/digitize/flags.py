@@ -30,6 +30,21 @@ class Outlier(NamedTuple):
     rpe: float  #: px
 
 
+def flag_mask(rpe: np.ndarray, review: np.ndarray, threshold: float) -> np.ndarray:
+    """The flag rule, in one place: RPE strictly above ``threshold`` and not accepted.
+
+    ``rpe`` (px, NaN: no RPE) and ``review`` (`Review` codes) broadcast together; NaN is
+    never flagged. Returns a bool array of their broadcast shape.
+
+    Examples
+    --------
+    >>> flag_mask(np.array([5.0, 5.0, 1.0, np.nan]), np.array([0, Review.ACCEPTED, 0, 0]), 4.0)
+    array([ True, False, False, False])
+    """
+    with np.errstate(invalid="ignore"):
+        return (np.asarray(rpe) > threshold) & (np.asarray(review) != Review.ACCEPTED)
+
+
 def outlier_queue(rpe: np.ndarray, review: np.ndarray, threshold: float,
                   frames: np.ndarray | None = None) -> list[Outlier]:
     """Observations with RPE above ``threshold`` that are not accepted, worst first.
@@ -51,8 +66,7 @@ def outlier_queue(rpe: np.ndarray, review: np.ndarray, threshold: float,
     """
     if not np.isfinite(threshold) or threshold < 0:
         raise ValueError(f"the RPE threshold must be a non-negative number of px, got {threshold}")
-    with np.errstate(invalid="ignore"):
-        mask = (rpe > threshold) & (review != Review.ACCEPTED)
+    mask = flag_mask(rpe, review, threshold)
     if frames is not None:
         mask &= np.asarray(frames, bool)[None, :, None]
     c, f, p = np.nonzero(mask)

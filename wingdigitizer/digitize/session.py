@@ -1051,6 +1051,18 @@ class Session:
         self._set_meta("calibration", apply)
 
     @property
+    def rig(self) -> CameraRig | None:
+        """The calibrated camera rig used for 3D (None if not calibrated yet).
+
+        The same as `calibration` (the older name, kept as an alias).
+        """
+        return self._rig
+
+    @rig.setter
+    def rig(self, rig: CameraRig | None) -> None:
+        self.calibration = rig
+
+    @property
     def view_state(self) -> dict:
         """A copy of the GUI's free-form view state (JSON-compatible dict)."""
         with self.lock:
@@ -1060,6 +1072,19 @@ class Session:
     def view_state(self, value: dict) -> None:
         v = _check_json(value)
         self._set_meta("view_state", lambda: setattr(self, "_view_state", v))
+
+    def remember_view_state(self, **items: Any) -> None:
+        """Merge ``items`` into the view state *without* editing the document.
+
+        Browsing (stepping frames, zooming) is not editing: this neither bumps the
+        `revision` (so the project is not `dirty` and autosave does not rewrite the file)
+        nor emits ``meta_changed``. The next save writes it (the GUI saves it on save and
+        close). `update_view_state` is the undoable-document variant.
+        """
+        with self.lock:
+            v = copy.deepcopy(self._view_state)
+            v.update(items)
+            self._view_state = _check_json(v)
 
     def update_view_state(self, **items: Any) -> None:
         """Merge ``items`` into the view state (e.g. ``current_frame=12, zoom=2.0``)."""
@@ -1111,6 +1136,33 @@ class Session:
             raise InputError("this session has no calibration: load or compute one before "
                              "reconstructing 3D points")
         return self._rig
+
+    def predicted_xy(self, point: PointKey, camera: CameraKey, frame: int, *,
+                     exclude_camera: bool = False) -> np.ndarray | None:
+        """Where the other cameras put ``point`` in ``camera`` at ``frame``, px, or None.
+
+        The point is triangulated from its observations in this frame (all cameras, or all
+        but ``camera`` with ``exclude_camera``) and reprojected into ``camera``: the dashed
+        guide circle of the GUI, and the prediction a tracker starts from. None without a
+        calibration or with fewer than two usable views.
+
+        Returns
+        -------
+        ndarray of shape (2,), px, or None
+        """
+        rig = self._rig
+        if rig is None:
+            return None
+        p, c, f = self._indices(point, camera, frame)
+        uv = self.frame_xy(f)[:, [p]]
+        if exclude_camera:
+            uv[c] = np.nan
+        if np.isfinite(uv[:, 0, 0]).sum() < 2:
+            return None
+        X, _ = rig.triangulate(uv)
+        if not np.all(np.isfinite(X[0])):
+            return None
+        return np.asarray(rig[c].project(X[0]), float)
 
     def stale_frames(self) -> np.ndarray:
         """Frames whose 3D results are out of date (int array)."""
