@@ -317,7 +317,7 @@ def test_drag_moves_live_and_writes_the_model_once_on_release(opened, demo):
     new = np.array(s.observation("m01", c1, 0).xy)
     assert np.abs(new - end).max() < 0.5  # the drop point is rounded to a screen pixel
     assert s.undo_label == "Move point"
-    w.undo()  # one step undoes the whole drag
+    w.workbench.undo()  # one step undoes the whole drag
     assert np.allclose(s.observation("m01", c1, 0).xy, start)
     assert s.undo_label == "Place point"
 
@@ -352,7 +352,7 @@ def test_right_click_and_delete_key_remove_and_undo_redo_round_trip(opened, demo
     for _ in range(2):
         key(w, QtCore.Qt.Key.Key_Y, QtCore.Qt.KeyboardModifier.ControlModifier)
     assert _nan_equal(s.xy, after) and not s.can_redo
-    assert w.act_undo.isEnabled() and not w.act_redo.isEnabled()
+    assert w.act["undo"].isEnabled() and not w.act["redo"].isEnabled()
 
 
 def test_auto_advance_next_camera_and_next_frame(opened, demo):
@@ -413,19 +413,19 @@ def test_playback_waits_for_read_ahead_without_losing_a_frame_interval(opened, m
     real_peek = cache.peek
     monkeypatch.setattr(cache, "peek", lambda c, f: None)  # nothing decoded yet
     stalls = w.play_stalls
-    w._play_due = time.perf_counter()  # as when the timer fires: frame 1 is due now
-    w._play_tick()
+    w.playback._due = time.perf_counter()  # as when the timer fires: frame 1 is due now
+    w.playback._tick()
     assert w.nav.frame == 0 and w.play_stalls == stalls + 1 and w.playing
-    assert w._play_timer.interval() == w.PLAY_RETRY_MS
+    assert w.playback.timer.interval() == w.playback.RETRY_MS
     monkeypatch.setattr(cache, "peek", real_peek)
     for c in range(w.session.n_cameras):
         cache.get(c, w.opened.sync.camera_frame(c, 1))  # now it is there
-    w._play_tick()
+    w.playback._tick()
     assert w.nav.frame == 1
-    assert 400 <= w._play_timer.interval() <= 500 and w._play_timer.isActive()
+    assert 400 <= w.playback.timer.interval() <= 500 and w.playback.timer.isActive()
     w.stop()
-    assert not w.playing and not w._play_timer.isActive()
-    w._play_tick()  # a tick already queued when the user stopped does nothing
+    assert not w.playing and not w.playback.timer.isActive()
+    w.playback._tick()  # a tick already queued when the user stopped does nothing
     assert w.nav.frame == 1
 
 
@@ -462,7 +462,7 @@ def test_wrong_click_enters_the_outlier_queue_and_is_answered_there(opened, demo
     w.flush_pending()
     assert all((o.frame, o.point, o.camera) != (frame, p, wrong) for o in w.outliers_panel.queue)
     assert s.observation(p, wrong, frame).review == Review.ACCEPTED
-    w.undo()
+    w.workbench.undo()
     w.flush_pending()
     assert (w.outliers_panel.queue[0].camera, w.outliers_panel.queue[0].point) == (wrong, p)
     # re-place: zooms in on where the other cameras put it; the next click fixes it
@@ -555,7 +555,7 @@ def test_missing_source_is_reported_and_can_be_located(window, demo, tmp_path, m
     assert window.views[0].frame is not None
     window.nav.set_camera(2)
     with messages.intercept(answers={"directory": str(moved)}):
-        window.locate_source()
+        window.project.locate_source()
     assert window.opened.available(2) and window.views[2].frame is not None
     assert Path(window.session.sources[2]) == moved
 
@@ -673,7 +673,7 @@ def test_dltdv_export_and_import_through_the_menu(opened, demo, tmp_path, qtbot)
     w, s = opened, opened.session
     target = tmp_path / "trial01_xypts.csv"
     with messages.intercept(answers={"save": str(target)}):
-        w.act_export.trigger()
+        w.act["export"].trigger()
         assert w.job_panel.isVisible() or w.job_panel.job is None
         qtbot.waitUntil(lambda: not w.jobs, timeout=10000)
     for kind in ("xypts", "xyzpts", "xyzres", "offsets"):
@@ -687,9 +687,9 @@ def test_dltdv_export_and_import_through_the_menu(opened, demo, tmp_path, qtbot)
     w.set_session(fresh)
     assert w.session.n_observations() == 0
     with messages.intercept(answers={"open": str(target)}):
-        w.act_import.trigger()
+        w.act["import"].trigger()
     assert np.allclose(w.session.xy, xy, equal_nan=True, atol=1e-6)
-    w.undo()
+    w.workbench.undo()
     assert w.session.n_observations() == 0
 
 
@@ -856,7 +856,7 @@ def test_a_project_without_points_or_calibration_still_works(window, tmp_path, d
     click(window.views[0], 100.0, 100.0)
     assert window.session.n_observations() == 0
     assert "Add a point first" in window.statusBar().currentMessage()
-    assert not window.act_reconstruct.isEnabled()
+    assert not window.act["reconstruct"].isEnabled()
     with messages.intercept(answers={"text": "tip"}):
         window.add_point_dialog()
     click(window.views[1], 100.25, 200.5)

@@ -267,7 +267,8 @@ def test_gui_cli_and_source_adapter_do_not_need_qt():
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr
 
 
-def test_add_parsers_leaves_an_existing_demo_command_alone():
+def test_add_parsers_adds_gui_only_and_leaves_the_main_clis_demo_alone():
+    # `demo` belongs to the main CLI (wingdigitizer/cli.py); the GUI's copy was dead code
     from wingdigitizer.gui.cli import add_parsers
 
     p = argparse.ArgumentParser()
@@ -278,8 +279,9 @@ def test_add_parsers_leaves_an_existing_demo_command_alone():
     assert p.parse_args(["demo"]).func == "main cli's"
     assert callable(p.parse_args(["gui"]).func)
     p2 = argparse.ArgumentParser()
-    add_parsers(p2.add_subparsers())
-    assert p2.parse_args(["demo", "--screenshot", "a.png"]).screenshot == "a.png"
+    sub2 = p2.add_subparsers()
+    add_parsers(sub2)
+    assert set(sub2.choices) == {"gui"}
 
 
 def test_job_reports_progress_result_and_failure(qtbot):

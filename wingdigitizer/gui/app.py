@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import cv2
-from PySide6 import QtCore, QtGui, QtWidgets
+from PySide6 import QtCore, QtWidgets
 
 from wingdigitizer.errors import Cancelled, InputError
 from wingdigitizer.gui import style
@@ -159,10 +159,13 @@ def run_gui(
     from wingdigitizer.gui.main_window import MainWindow
 
     app = make_app()
-    settings = QtCore.QSettings("wingdigitizer", "wingdigitizer")
-    cache_mb = int(settings.value("cache_mb", 1024))
-    win = MainWindow(cache_bytes=cache_mb << 20, autosave_interval_s=None if screenshot else 3.0)
-    win.big_step = int(settings.value("big_step", 10))
+    from wingdigitizer.gui import preferences
+    from wingdigitizer.gui.icons import app_icon
+
+    app.setWindowIcon(app_icon())
+    prefs = preferences.load()
+    win = MainWindow(cache_bytes=prefs.cache_bytes, autosave_interval_s=None if screenshot else 3.0)
+    win.apply_preferences(prefs)
     if screenshot:
         # Nothing may wait for a click: record messages instead, print them.
         log_ctx = messages.intercept(answers={"question": False})
@@ -198,9 +201,3 @@ def run_gui(
             win.close()
             win.deleteLater()
             app.processEvents()
-
-
-def _set_window_icon(app: QtWidgets.QApplication) -> None:  # pragma: no cover - cosmetic
-    pix = QtGui.QPixmap(32, 32)
-    pix.fill(QtGui.QColor("#0b5f73"))
-    app.setWindowIcon(QtGui.QIcon(pix))

@@ -284,33 +284,21 @@ class InfoPanel(QtWidgets.QWidget):
         self.view3d = Points3DView()
         lay.addWidget(self.view3d, 1)
 
-    def show_point(
-        self,
-        name: str | None,
-        group: str,
-        X: np.ndarray | None,
-        error_mm: float,
-        n_views: int,
-        camera_names,
-        xy: np.ndarray,
-        rpe: np.ndarray,
-        provenance: np.ndarray,
-        review: np.ndarray,
-        threshold: float,
-        calibrated: bool,
-    ) -> None:
-        """Fill in the numbers for one point at the current frame.
+    def show_point(self, info) -> None:
+        """Fill in the numbers of the selected point at the current frame.
 
-        ``xy`` (n_cameras, 2), ``rpe`` (n_cameras,), ``provenance``/``review`` (n_cameras,) codes.
+        ``info`` is a `wingdigitizer.digitize.frame_view.PointInfo` (None: no point selected).
         """
-        if name is None:
+        if info is None:
             self.title.setText("no point selected")
             for v in self.value_labels.values():
                 v.setText("–")
             self.table.setRowCount(0)
             return
-        g = f" <span style='color:#9aa4b1'>({group})</span>" if group else ""
-        self.title.setText(f"<b style='color:{SELECTED_COLOR}'>{name}</b>{g}")
+        X, error_mm, n_views, camera_names = info.X, info.error_mm, info.n_views, info.camera_names
+        xy, rpe, provenance, review = info.xy, info.rpe, info.provenance, info.review
+        g = f" <span style='color:#9aa4b1'>({info.group})</span>" if info.group else ""
+        self.title.setText(f"<b style='color:{SELECTED_COLOR}'>{info.name}</b>{g}")
         ok3 = X is not None and np.all(np.isfinite(X))
         for k, key in enumerate("XYZ"):
             self.value_labels[key].setText(f"{X[k]:8.3f} mm" if ok3 else "–")
@@ -322,7 +310,7 @@ class InfoPanel(QtWidgets.QWidget):
             )
         else:
             self.value_labels["err"].setText(
-                "no calibration" if not calibrated else "needs 2 cameras"
+                "no calibration" if not info.calibrated else "needs 2 cameras"
             )
         self.value_labels["views"].setText(f"{n_views} of {len(camera_names)}")
         self.table.setRowCount(len(camera_names))
@@ -346,12 +334,8 @@ class InfoPanel(QtWidgets.QWidget):
                     self.table.setItem(c, col, item)
                 if item.text() != text:
                     item.setText(text)
-                if col == 3:
-                    flagged = (
-                        np.isfinite(rpe[c])
-                        and rpe[c] > threshold
-                        and int(review[c]) != Review.ACCEPTED
-                    )
+                if col == 3:  # the flag rule is digitize.flags.flag_mask
+                    flagged = bool(info.flagged[c])
                     item.setForeground(red if flagged else self.palette().text().color())
 
     def show_frame_points(self, X: np.ndarray, groups, selected: int, group_names) -> None:

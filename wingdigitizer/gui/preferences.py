@@ -1,0 +1,77 @@
+"""The user's preferences: read and written in one place (`QSettings`), and their dialog.
+
+`Preferences` is a plain value (frame-cache memory, big step); `load` and `store` are the
+only code that touches the settings store, `edit` is the dialog. The window applies a
+`Preferences` with ``MainWindow.apply_preferences``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from PySide6 import QtCore, QtWidgets
+
+ORGANIZATION = APPLICATION = "wingdigitizer"
+
+
+@dataclass(frozen=True)
+class Preferences:
+    cache_mb: int = 1024  #: frame-cache memory bound, MB (all cameras together)
+    big_step: int = 10  #: frames per big step (Shift+F / Shift+B)
+
+    @property
+    def cache_bytes(self) -> int:
+        return int(self.cache_mb) << 20
+
+
+def _settings() -> QtCore.QSettings:
+    return QtCore.QSettings(ORGANIZATION, APPLICATION)
+
+
+def load() -> Preferences:
+    """The stored preferences (defaults for what is missing or unreadable)."""
+    s, d = _settings(), Preferences()
+
+    def value(key, default):
+        try:
+            return int(s.value(key, default))
+        except (TypeError, ValueError):
+            return default
+
+    return Preferences(cache_mb=value("cache_mb", d.cache_mb),
+                       big_step=value("big_step", d.big_step))
+
+
+def store(prefs: Preferences) -> None:
+    s = _settings()
+    s.setValue("cache_mb", int(prefs.cache_mb))
+    s.setValue("big_step", int(prefs.big_step))
+
+
+def edit(parent: QtWidgets.QWidget, prefs: Preferences) -> Preferences | None:
+    """The Preferences dialog; the new preferences, or None if cancelled."""
+    dlg = QtWidgets.QDialog(parent)
+    dlg.setWindowTitle("Preferences")
+    form = QtWidgets.QFormLayout(dlg)
+    mem = QtWidgets.QSpinBox()
+    mem.setRange(64, 1 << 20)
+    mem.setSuffix(" MB")
+    mem.setValue(prefs.cache_mb)
+    big = QtWidgets.QSpinBox()
+    big.setRange(2, 10000)
+    big.setValue(prefs.big_step)
+    form.addRow("Frame cache memory", mem)
+    form.addRow("Big step (Shift+F / Shift+B)", big)
+    box = QtWidgets.QDialogButtonBox(
+        QtWidgets.QDialogButtonBox.StandardButton.Ok
+        | QtWidgets.QDialogButtonBox.StandardButton.Cancel
+    )
+    box.accepted.connect(dlg.accept)
+    box.rejected.connect(dlg.reject)
+    form.addRow(box)
+    try:
+        if dlg.exec() == QtWidgets.QDialog.DialogCode.Accepted:
+            return replace(prefs, cache_mb=mem.value(), big_step=big.value())
+        return None
+    finally:
+        dlg.deleteLater()
