@@ -165,7 +165,7 @@ def run_gui(
     app.setWindowIcon(app_icon())
     prefs = preferences.load()
     win = MainWindow(cache_bytes=prefs.cache_bytes, autosave_interval_s=None if screenshot else 3.0)
-    win.apply_preferences(prefs)
+    preferences.apply(win, prefs)
     if screenshot:
         # Nothing may wait for a click: record messages instead, print them.
         log_ctx = messages.intercept(answers={"question": False})

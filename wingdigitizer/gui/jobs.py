@@ -168,3 +168,35 @@ class JobPanel(QtWidgets.QWidget):
         if self.job is not None and self.job.is_finished:
             self.job = None
             self.hide()
+
+
+class JobRunner(QtCore.QObject):
+    """Starts jobs, keeps them alive until done, and shows one in a `JobPanel` at a time."""
+
+    def __init__(self, panel: JobPanel, parent: QtCore.QObject | None = None) -> None:
+        super().__init__(parent)
+        self.panel = panel
+        self.jobs: set[Job] = set()
+
+    def run(self, job: Job) -> Job:
+        """Start ``job`` on the thread pool, show its progress, keep it alive until done."""
+        self.jobs.add(job)
+        if self.panel.job is None:
+            self.panel.track(job)
+        # A method of a QObject (not a lambda, which Qt would call on the worker thread):
+        # queued to the GUI thread, after the panel has let go of the job.
+        job.done.connect(self._job_done)
+        job.start()
+        return job
+
+    def _job_done(self) -> None:
+        """A job has finished: forget it, and show the progress of one still running."""
+        self.jobs = {j for j in self.jobs if not j.is_finished}
+        if self.panel.job is None and self.jobs:
+            self.panel.track(next(iter(self.jobs)))
+
+    def cancel_all(self, wait_s: float = 10) -> None:
+        for job in list(self.jobs):
+            job.cancel()
+        for job in list(self.jobs):
+            job.wait(wait_s)

@@ -75,3 +75,21 @@ def edit(parent: QtWidgets.QWidget, prefs: Preferences) -> Preferences | None:
         return None
     finally:
         dlg.deleteLater()
+
+
+def current(window) -> Preferences:
+    """The preferences in effect in ``window``."""
+    return Preferences(cache_mb=window.cache_bytes >> 20, big_step=window.big_step)
+
+
+def apply(window, prefs: Preferences) -> None:
+    window.set_cache_bytes(prefs.cache_bytes)
+    window.big_step = prefs.big_step
+
+
+def edit_and_apply(window) -> None:
+    """Edit > Preferences: the dialog, then apply and store what was chosen."""
+    p = edit(window, current(window))
+    if p is not None:
+        apply(window, p)
+        store(p)

@@ -6,8 +6,13 @@ Each builder takes the window only to store the widgets it creates on it (``slid
 
 from __future__ import annotations
 
+import math
+
 from PySide6 import QtCore, QtWidgets
 
+from wingdigitizer.digitize.workbench import AUTO_ADVANCE
+from wingdigitizer.gui import messages
+from wingdigitizer.gui.camera_view import GROUP_COLORS
 from wingdigitizer.gui.jobs import JobPanel
 from wingdigitizer.gui.style import fixed_size_for, muted, opaque
 
@@ -95,3 +100,117 @@ def build_status_bar(w) -> None:
     # no relayout of the window when the frame or the cursor position changes
     fixed_size_for(w.frame_label, "frame 000000 of 000000")
     fixed_size_for(w.cursor_label, "camera_10   x 00000.00   y 00000.00   value 65535")
+
+
+def build_toolbar_choosers(w, tb: QtWidgets.QToolBar, before) -> None:
+    """The point and auto-advance choosers of the toolbar, inserted before action ``before``."""
+    tb.setObjectName("mainToolbar")
+    tb.setMovable(False)
+    tb.setIconSize(QtCore.QSize(16, 16))
+    tb.setToolButtonStyle(QtCore.Qt.ToolButtonStyle.ToolButtonTextBesideIcon)
+    tb.insertWidget(before, QtWidgets.QLabel(" Point "))
+    w.point_combo = QtWidgets.QComboBox()
+    w.point_combo.setMinimumWidth(170)
+    w.point_combo.setToolTip("The point a left click places (N / P: next / previous)")
+    w.point_combo.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
+    tb.insertWidget(before, w.point_combo)
+    tb.insertSeparator(before)
+    tb.insertWidget(before, QtWidgets.QLabel(" Auto-advance "))
+    w.advance_combo = QtWidgets.QComboBox()
+    for key, text in AUTO_ADVANCE.items():
+        w.advance_combo.addItem(text, key)
+    w.advance_combo.setToolTip("After a click places the point, move on to …")
+    w.advance_combo.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
+    tb.insertWidget(before, w.advance_combo)
+    tb.insertSeparator(before)
+
+
+# ------------------------------------------------------------ status texts
+def show_cursor(w, camera: int, x: float, y: float) -> None:
+    """The camera, pixel and value under the cursor (NaN x: the cursor left the views)."""
+    if not math.isfinite(x):
+        w.cursor_label.setText("")
+        return
+    v = w.views[camera]
+    val = v.value_at(x, y)
+    vs = "" if val is None else f"   value {val}"
+    w.cursor_label.setText(f"{v.name}   x {x:8.2f}   y {y:8.2f}{vs}")
+
+
+def show_frame(w) -> None:
+    s, f = w.session, w.nav.frame
+    if s is None:
+        w.frame_label.setText("")
+        w.time_label.setText("")
+        return
+    w.time_label.setText(f"t = {1000.0 * f / s.fps:.3f} ms" if s.fps else "t = ? (no frame rate)")
+    w.frame_label.setText(f"frame {f} of {s.n_frames - 1}")
+
+
+def show_cache(w) -> None:
+    cache = w.opened.cache if w.opened is not None else None
+    if cache is None:
+        w.cache_label.setText("")
+        return
+    st = cache.stats()
+    w.cache_label.setText(f"cache {st.bytes / 2**20:.0f} / {st.max_bytes / 2**20:.0f} MB")
+
+
+def fill_point_combo(combo: QtWidgets.QComboBox, s, point: int) -> None:
+    """The toolbar's point chooser: "k. name  (group)" for each point, ``point`` chosen."""
+    combo.blockSignals(True)
+    combo.clear()
+    if s is not None:
+        for k, (n, g) in enumerate(zip(s.point_names, s.point_groups, strict=True)):
+            combo.addItem(f"{k + 1}. {n}" + (f"  ({g})" if g else ""))
+    combo.setCurrentIndex(point)
+    combo.blockSignals(False)
+
+
+def build_work_page(w) -> None:
+    """The central widget: a stack of the welcome page and the views above the frame bar."""
+    w.stack = QtWidgets.QStackedWidget()
+    w.setCentralWidget(w.stack)
+    w.stack.addWidget(build_welcome([w.act[k] for k in ("new", "open", "demo")]))
+    work = QtWidgets.QWidget()
+    v = QtWidgets.QVBoxLayout(work)
+    v.setContentsMargins(2, 2, 2, 2)
+    v.setSpacing(2)
+    w.grid_host = QtWidgets.QWidget()
+    w._grid_layout = QtWidgets.QGridLayout(w.grid_host)
+    w._grid_layout.setContentsMargins(0, 0, 0, 0)
+    w._grid_layout.setSpacing(3)
+    v.addWidget(w.grid_host, 1)
+    v.addWidget(build_frame_bar(w))
+    w.stack.addWidget(work)
+
+
+def set_frame_range(w, n: int) -> None:
+    for widget in (w.slider, w.frame_spin):
+        widget.blockSignals(True)
+        widget.setRange(0, n - 1)
+        widget.blockSignals(False)
+    w.slider.setPageStep(w.big_step)
+    w.frame_total.setText(f"/ {n - 1}")
+
+
+def point_colors(s) -> list[str]:
+    """One colour per point, by its group."""
+    if s is None:
+        return []
+    groups = list(s.group_names())
+    return [GROUP_COLORS[groups.index(g) % len(GROUP_COLORS)] for g in s.point_groups]
+
+
+def goto_frame_dialog(w) -> None:
+    text = messages.ask_text(w, "Go to frame", "Frame:", default=str(w.nav.frame))
+    if text and text.strip().lstrip("-").isdigit():
+        w.nav.set_frame(int(text))
+
+
+def about(w) -> None:
+    from wingdigitizer import __version__
+
+    messages.notify(w, "info", "About wingdigitizer",
+                    f"wingdigitizer {__version__}\n\nMulti-camera digitizing of insect wings "
+                    "after Walker, Thomas & Taylor (2009), J. R. Soc. Interface 6, 351-366.")
