@@ -336,3 +336,25 @@ def shortcuts_text(table: ActionTable) -> str:
     rows = [(k, h) for k, h in key_rows(table)] + list(MOUSE_ROWS)
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k.ljust(width)}   {h}" for k, h in rows) + "\n"
+
+
+KEYS_BEGIN = "<!-- keys: generated from wingdigitizer/gui/actions.py (python -m wingdigitizer.gui.actions) -->"
+KEYS_END = "<!-- /keys -->"
+
+
+def replace_key_table(text: str, table: ActionTable) -> str:
+    """``text`` with the part between the key-table markers replaced by the generated table."""
+    i, j = text.find(KEYS_BEGIN), text.find(KEYS_END)
+    if i < 0 or j < i:
+        raise ValueError("no key-table markers in the text")
+    return text[: i + len(KEYS_BEGIN)] + "\n" + key_table_markdown(table) + "\n" + text[j:]
+
+
+if __name__ == "__main__":  # rewrite the key tables of README.md and docs/gui.md
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    for doc in (root / "README.md", root / "docs" / "gui.md"):
+        doc.write_text(replace_key_table(doc.read_text(encoding="utf-8"), default_actions()),
+                       encoding="utf-8")
+        print(f"wrote the key table of {doc}")
