@@ -1,0 +1,103 @@
+"""Shipped resources (icons, point lists) are found in the source tree and in a wheel.
+
+The wheel test builds the package with ``python -m build``, installs it without
+dependencies in a fresh venv that sees the system's packages (Qt, numpy...), and checks
+from a neutral folder that the installed copy, not the source tree, is imported and finds
+every icon the action table names, the application icon and the point-name lists; it
+renders the toolbar with those icons to a PNG.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from wingdigitizer._resources import resource_path, resources_root
+from wingdigitizer.digitize import Session
+from wingdigitizer.errors import InputError
+from wingdigitizer.gui.actions import default_actions
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_every_action_icon_and_the_app_icon_are_shipped_in_the_source_tree():
+    assert resources_root() == ROOT / "resources"
+    names = {a.icon for a in default_actions() if a.icon} | {"pause", "wingdigitizer"}
+    for name in names:
+        svg = resource_path("icons", f"{name}.svg").read_text(encoding="utf-8")
+        assert svg.lstrip().startswith("<svg") and "</svg>" in svg
+    for ext in ("ico", "icns"):
+        assert resource_path("icons", f"wingdigitizer.{ext}").stat().st_size > 1000
+    with pytest.raises(InputError, match="no such file"):
+        resource_path("icons", "no-such-icon.svg")
+
+
+def test_the_point_name_list_imports_into_a_session():
+    s = Session(2, 3)
+    added = s.import_point_names(resource_path("points", "insect_wing_landmarks.txt"))
+    assert len(added) == 11 and s.group_names() == ("body", "wing")
+    assert s.point_names[7] == "tip"
+
+
+CHECK = textwrap.dedent("""
+    import os, sys
+    os.environ["QT_QPA_PLATFORM"] = "offscreen"
+    import wingdigitizer
+    from wingdigitizer._resources import resources_root, resource_path
+    venv = sys.argv[1]
+    assert wingdigitizer.__file__.startswith(venv), wingdigitizer.__file__
+    assert str(resources_root()).startswith(venv), resources_root()
+    from PySide6 import QtWidgets
+    app = QtWidgets.QApplication([])
+    from wingdigitizer.gui.actions import default_actions
+    from wingdigitizer.gui.icons import icon
+    names = {a.icon for a in default_actions() if a.icon} | {"pause", "wingdigitizer"}
+    for n in sorted(names):
+        assert not icon(n).pixmap(16, 16).isNull(), n
+    for ext in ("ico", "icns"):
+        assert resource_path("icons", "wingdigitizer." + ext).is_file()
+    assert resource_path("points", "insect_wing_landmarks.txt").is_file()
+    wings = resources_root() / "wings"
+    print("wings", sorted(p.name for p in wings.glob("*.json")) if wings.is_dir() else [])
+    from wingdigitizer.gui.main_window import MainWindow
+    w = MainWindow(autosave_interval_s=None)
+    w.resize(1000, 600)
+    w.show()
+    app.processEvents()
+    tb = w.findChild(QtWidgets.QToolBar)
+    shot = tb.grab()
+    assert shot.save(sys.argv[2])
+    w.close()
+    print("ok")
+""")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_a_wheel_in_a_fresh_venv_finds_the_icons_and_resources(tmp_path):
+    pytest.importorskip("build")
+    out = tmp_path / "dist"
+    r = subprocess.run([sys.executable, "-m", "build", "--wheel", "--outdir", str(out), str(ROOT)],
+                       capture_output=True, text=True, timeout=240)
+    if r.returncode != 0 and ("No matching distribution" in r.stdout + r.stderr
+                              or "Failed to establish" in r.stdout + r.stderr):
+        pytest.skip("python -m build needs PyPI for its isolated build environment")
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    wheel, = out.glob("*.whl")
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)],
+                   check=True, timeout=120)
+    py = venv / "bin" / "python"
+    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)],
+                   check=True, timeout=120)
+    png = tmp_path / "toolbar.png"
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    r = subprocess.run([str(py), "-c", CHECK, str(venv), str(png)], capture_output=True,
+                       text=True, timeout=120, cwd=tmp_path, env=env)
+    assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout + r.stderr
+    assert png.stat().st_size > 1000
