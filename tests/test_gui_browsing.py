@@ -86,3 +86,26 @@ def test_stepping_100_frames_and_zooming_leave_the_file_and_the_title_alone(qapp
         assert reopened.view_state["gui"]["current_frame"] == frame
         assert reopened.view_state["gui"]["selected_point"] == reopened.point_names[point]
     assert not [r for r in log if r.level in ("error", "warning")]
+
+
+def test_a_feature_module_adds_its_menu_action_and_dock(qapp):
+    from wingdigitizer.gui.actions import ActionSpec, has_session
+
+    configure_pyqtgraph()
+    w = MainWindow(autosave_interval_s=None)
+    try:
+        calls = []
+        a = w.add_action(ActionSpec("track", "&Track point", lambda wb: calls.append(wb),
+                                    ("Ctrl+T",), "Track the selected point", menu="&Tracking",
+                                    enabled=has_session))
+        assert w.act["track"] is a and not a.isEnabled()  # no project yet
+        titles = [m.title() for m in w.menuBar().findChildren(QtWidgets.QMenu)
+                  if m.menuAction() in w.menuBar().actions()]
+        order = [act.text() for act in w.menuBar().actions()]
+        assert "&Tracking" in titles and order.index("&Tracking") == order.index("&Help") - 1
+        w.binder.table["track"].run(w.workbench, w)
+        assert calls == [w.workbench]
+        dock = w.add_dock("Tracking", QtWidgets.QLabel("tracks"), "right", "trackingDock")
+        assert dock.toggleViewAction() in w.binder.menu("&View").actions()
+    finally:
+        _close(w)

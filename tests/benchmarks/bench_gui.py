@@ -284,9 +284,9 @@ def main(argv=None) -> int:
         cached = timed(step_forward, 40 if args.quick else 160)
         results["step_cached"] = summary(cached)
 
-        w.act_epipolar_all.setChecked(True)
+        w.act["epipolar_all"].setChecked(True)
         results["step_cached_all_epipolar"] = summary(timed(step_forward, min(n_frames - 2, 60)))
-        w.act_epipolar_all.setChecked(False)
+        w.act["epipolar_all"].setChecked(False)
 
         # -------------------------------------------- cached, no overlays (images only)
         saved_point = w.nav.point
@@ -406,7 +406,7 @@ def main(argv=None) -> int:
             process()
 
         drag_ms = timed(drag_step, 60 if args.quick else 200)
-        w._drag = None
+        w.workbench.drag = None
         results["drag"] = summary(drag_ms)
 
         # ------------------------------------------------------- cache memory

@@ -11,12 +11,22 @@ Modules
 -------
 app             `run_gui`: QApplication set-up, the demo, ``--screenshot``
 cli             `add_parsers`: the ``gui`` and ``demo`` subcommands (no Qt import)
-main_window     `MainWindow`: docks, menus, toolbar, status bar; views -> model calls
+main_window     `MainWindow`: layout and wiring; `add_action` / `add_dock` for feature modules
+actions         every action declared once (`ActionSpec`, `ActionTable`; no Qt); key tables
+menus           `ActionBinder`: QActions, menus, toolbar, enabled states from the table
+playback        `Playback`: play timer, read-ahead, stalls
+project_controller  `ProjectController`: open/save/close, autosave, DLTdv8, sources
+preferences     `Preferences` read/written in one place, and their dialog
+view_grid       `ViewGrid`: the camera views, frames, levels; renders a `FrameView`
+frame_panels    `FramePanels`: points table, 3D info, outlier queue and their throttles
+window_parts    welcome page, frame bar, status bar; view_state: what the project keeps
+point_dialogs   the Points menu's dialogs
+icons           icons from resources/icons (importlib.resources through _resources)
 camera_view     `CameraView`: one camera's image, zoom/pan, overlays, mouse digitizing
 image_item      `FrameImageItem`: the frame sampled at screen resolution, levels applied
 overlays        `ViewOverlay` (everything drawn over a frame, one item) and the ring
 coords          the one place that knows pyqtgraph's pixel convention
-navigation      `Navigation`: current frame, point, camera (GUI state, not data)
+navigation      re-exports the headless `digitize.navigation.Navigation`
 bridge          `ModelBridge`: model signals -> Qt signals on the GUI thread
 frames          `open_frames`: sources -> `FrameCache` + offsets, problems (no Qt)
 new_project     the New-project dialog and the checks it makes
