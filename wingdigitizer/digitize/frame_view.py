@@ -192,7 +192,7 @@ def frame_view(
     (True, 2)
     """
     s = session
-    rig = s.calibration
+    rig = s.rig
     xy = s.frame_xy(frame)  # a copy: the drag is applied to it
     p = int(point) if 0 <= point < s.n_points else -1
     res = s.reconstruct_frame(frame) if rig is not None and s.n_points else None

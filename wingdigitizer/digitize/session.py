@@ -23,6 +23,12 @@ synchronized frames: camera ``c`` shows video frame ``frame + frame_offsets[c]``
 Points and cameras are given by index or by name; edit methods take
 ``(point, camera, frame)`` in that order.
 
+The class is a facade over the session's parts, one module each: `commands` (the
+undoable edits), `results` (the versioned reconstruction cache), `meta` (metadata
+properties: fps, offsets, sources, `rig`, thresholds, view state) and `coerce` (the one
+place that checks inputs). `from_snapshot` builds a session through the private
+constructor `_restore`.
+
 What this module deliberately does not do: read video, draw anything, track,
 or touch files (see `wingdigitizer.io.project` and `wingdigitizer.io.dltdv`).
 Changing a frame offset does not move existing observations to other frames.
@@ -30,7 +36,6 @@ Changing a frame offset does not move existing observations to other frames.
 
 from __future__ import annotations
 
-import copy
 import datetime as _dt
 import json
 import os
@@ -42,11 +47,21 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
+from wingdigitizer.digitize import coerce
+from wingdigitizer.digitize.commands import (
+    _AddPoint,
+    _DeletePoint,
+    _MovePoint,
+    _PatchCommand,
+    _UpdatePoint,
+)
 from wingdigitizer.digitize.flags import DEFAULT_RPE_THRESHOLD_PX, Outlier, outlier_queue
+from wingdigitizer.digitize.meta import SessionMeta
 from wingdigitizer.digitize.observations import ObservationStore, Patch, Provenance, Review
 from wingdigitizer.digitize.points import PointDef, PointList, check_group, read_point_names
+from wingdigitizer.digitize.results import FrameResult, ResultCache, Results
 from wingdigitizer.digitize.signals import Signal
-from wingdigitizer.digitize.undo import Command, UndoStack
+from wingdigitizer.digitize.undo import UndoStack
 from wingdigitizer.errors import (
     CancelCallback,
     InputError,
@@ -72,48 +87,6 @@ class Observation(NamedTuple):
     xy: tuple[float, float] | None  #: px, None if absent
     provenance: Provenance
     review: Review
-
-
-@dataclass(frozen=True)
-class FrameResult:
-    """The 3D reconstruction of one frame.
-
-    Attributes
-    ----------
-    frame : int
-    X : ndarray of shape (n_points, 3), mm; NaN where fewer than 2 cameras saw the point
-    error_mm : ndarray of shape (n_points,), mm; RMS 3D error estimate (rig.reconstruct)
-    rpe : ndarray of shape (n_cameras, n_points), px; reprojection error per observation
-    n_views : ndarray of shape (n_points,), int; cameras that saw each point
-    """
-
-    frame: int
-    X: np.ndarray
-    error_mm: np.ndarray
-    rpe: np.ndarray
-    n_views: np.ndarray
-
-
-@dataclass(frozen=True)
-class Results:
-    """3D reconstructions of all frames (copies of the session's cache).
-
-    Attributes
-    ----------
-    X : ndarray of shape (n_frames, n_points, 3), mm
-    error_mm : ndarray of shape (n_frames, n_points), mm
-    rpe : ndarray of shape (n_cameras, n_frames, n_points), px
-    n_views : ndarray of shape (n_frames, n_points), int
-    up_to_date : ndarray of shape (n_frames,), bool
-        False for frames edited since they were last reconstructed (their
-        other arrays are NaN / 0).
-    """
-
-    X: np.ndarray
-    error_mm: np.ndarray
-    rpe: np.ndarray
-    n_views: np.ndarray
-    up_to_date: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -143,116 +116,6 @@ class SessionSnapshot:
     results: Results
 
 
-# ================================================================ commands
-class _PatchCommand(Command):
-    """Set some observations; undo restores their previous values."""
-
-    def __init__(self, label: str, kind: str, before: Patch, after: Patch,
-                 merge_key: tuple | None = None) -> None:
-        self.label, self.kind = label, kind
-        self.before, self.after = before, after
-        self.merge_key = merge_key
-
-    def redo(self, target: Session) -> None:
-        target._apply_patch(self.after, self.kind)
-
-    def undo(self, target: Session) -> None:
-        target._apply_patch(self.before, "undo")
-
-    def merge(self, newer: Command) -> bool:
-        if (isinstance(newer, _PatchCommand) and self.merge_key is not None
-                and newer.merge_key == self.merge_key):
-            self.after = newer.after
-            return True
-        return False
-
-
-class _AddPoint(Command):
-    def __init__(self, index: int, point: PointDef, columns=None, label="Add point") -> None:
-        self.index, self.point, self.columns, self.label = index, point, columns, label
-
-    def redo(self, target: Session) -> None:
-        target._insert_point(self.index, self.point, self.columns)
-
-    def undo(self, target: Session) -> None:
-        target._remove_point(self.index)
-
-
-class _DeletePoint(Command):
-    def __init__(self, index: int, point: PointDef) -> None:
-        self.index, self.point, self.columns = index, point, None
-        self.label = f"Delete point {point.name}"
-
-    def redo(self, target: Session) -> None:
-        self.columns = target._remove_point(self.index)
-
-    def undo(self, target: Session) -> None:
-        target._insert_point(self.index, self.point, self.columns)
-
-
-class _UpdatePoint(Command):
-    def __init__(self, index: int, before: PointDef, after: PointDef, label: str) -> None:
-        self.index, self.before, self.after, self.label = index, before, after, label
-
-    def redo(self, target: Session) -> None:
-        target._replace_point(self.index, self.after)
-
-    def undo(self, target: Session) -> None:
-        target._replace_point(self.index, self.before)
-
-
-class _MovePoint(Command):
-    def __init__(self, old: int, new: int, name: str) -> None:
-        self.old, self.new, self.label = old, new, f"Reorder point {name}"
-
-    def redo(self, target: Session) -> None:
-        target._move_point(self.old, self.new)
-
-    def undo(self, target: Session) -> None:
-        target._move_point(self.new, self.old)
-
-
-# ============================================================== the cache
-class _ResultCache:
-    """Per-frame reconstruction arrays; invalid frames hold NaN."""
-
-    def __init__(self, n_cameras: int, n_frames: int, n_points: int) -> None:
-        self.X = np.full((n_frames, n_points, 3), np.nan)
-        self.error_mm = np.full((n_frames, n_points), np.nan)
-        self.rpe = np.full((n_cameras, n_frames, n_points), np.nan)
-        self.n_views = np.zeros((n_frames, n_points), np.int32)
-        self.valid = np.zeros(n_frames, bool)
-
-    def invalidate(self, frames: np.ndarray | slice) -> None:
-        self.valid[frames] = False
-        self.X[frames] = np.nan
-        self.error_mm[frames] = np.nan
-        self.rpe[:, frames] = np.nan
-        self.n_views[frames] = 0
-
-    def insert_point(self, index: int) -> None:
-        self.X = np.insert(self.X, index, np.nan, axis=1)
-        self.error_mm = np.insert(self.error_mm, index, np.nan, axis=1)
-        self.rpe = np.insert(self.rpe, index, np.nan, axis=2)
-        self.n_views = np.insert(self.n_views, index, 0, axis=1)
-
-    def delete_point(self, index: int) -> None:
-        self.X = np.delete(self.X, index, axis=1)
-        self.error_mm = np.delete(self.error_mm, index, axis=1)
-        self.rpe = np.delete(self.rpe, index, axis=2)
-        self.n_views = np.delete(self.n_views, index, axis=1)
-
-    def permute_points(self, order: np.ndarray) -> None:
-        self.X = self.X[:, order]
-        self.error_mm = self.error_mm[:, order]
-        self.rpe = self.rpe[:, :, order]
-        self.n_views = self.n_views[:, order]
-
-    def results(self) -> Results:
-        return Results(self.X.copy(), self.error_mm.copy(), self.rpe.copy(),
-                       self.n_views.copy(), self.valid.copy())
-
-
 def _now_iso() -> str:
     return _dt.datetime.now(_dt.UTC).astimezone().isoformat(timespec="seconds")
 
@@ -264,7 +127,7 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 
 # ================================================================= Session
-class Session:
+class Session(SessionMeta):
     """A digitizing session over synchronized footage from ``n_cameras`` cameras.
 
     Parameters
@@ -326,10 +189,39 @@ class Session:
         points: Iterable[PointDef | str] = (),
     ) -> None:
         n_cameras, n_frames = int(n_cameras), int(n_frames)
+        if calibration is not None and calibration.n_cameras != n_cameras:
+            raise InputError(
+                f"the calibration has {calibration.n_cameras} cameras, the session {n_cameras}")
+        if camera_names is None:
+            camera_names = (calibration.names if calibration is not None
+                            else [f"cam{i + 1}" for i in range(n_cameras)])
+        self._init_state(
+            camera_names=coerce.camera_names(camera_names, n_cameras),
+            rig=calibration,
+            fps=coerce.fps(fps),
+            offsets=coerce.frame_offsets(frame_offsets, n_cameras),
+            sources=coerce.sources(sources, n_cameras),
+            points=PointList(),
+            obs=ObservationStore(n_cameras, n_frames, 0),
+            cache=ResultCache(n_cameras, n_frames, 0),
+        )
+        for p in points:
+            pdef = PointDef(p) if isinstance(p, str) else p
+            self._insert_point(len(self._points), pdef, None)
+        self._thread_state().pending.clear()
+        self._revision = self._saved_revision = 0
+
+    def _init_state(self, *, camera_names: tuple[str, ...], rig, fps, offsets, sources,
+                    points: PointList, obs: ObservationStore, cache: ResultCache,
+                    view_state: dict | None = None,
+                    rpe_threshold: float = DEFAULT_RPE_THRESHOLD_PX,
+                    sigma: float | None = None, created: str | None = None) -> None:
+        """Set every attribute from checked parts (`__init__` and `_restore` share it)."""
+        n_frames = obs.shape[1]
         self.lock = threading.RLock()
-        self._obs = ObservationStore(n_cameras, n_frames, 0)
-        self._points = PointList()
-        self._cache = _ResultCache(n_cameras, n_frames, 0)
+        self._obs = obs
+        self._points = points
+        self._cache = cache
         self._frame_version = np.zeros(n_frames, np.int64)
         self._structure_version = 0
         self._undo = UndoStack(self)
@@ -343,30 +235,26 @@ class Session:
         self.reconstructed = Signal("reconstructed")
         self.history_changed = Signal("history_changed")
 
-        if calibration is not None and calibration.n_cameras != n_cameras:
-            raise InputError(
-                f"the calibration has {calibration.n_cameras} cameras, the session {n_cameras}")
-        if camera_names is None:
-            camera_names = (calibration.names if calibration is not None
-                            else [f"cam{i + 1}" for i in range(n_cameras)])
-        self._camera_names = self._check_camera_names(camera_names, n_cameras)
-        self._rig = calibration
-        self._fps = self._check_fps(fps)
-        self._offsets = self._check_offsets(frame_offsets, n_cameras)
-        self._sources = self._check_sources(sources, n_cameras)
-        self._view_state: dict = {}
-        self._rpe_threshold = DEFAULT_RPE_THRESHOLD_PX
-        self._sigma: float | None = None
-        self.created = _now_iso()
+        self._camera_names = camera_names
+        self._rig = rig
+        self._fps = fps
+        self._offsets = offsets
+        self._sources = list(sources)
+        self._view_state: dict = {} if view_state is None else view_state
+        self._rpe_threshold = float(rpe_threshold)
+        self._sigma = sigma
+        self.created = _now_iso() if created is None else created
         #: Project file this session was loaded from / last saved to.
         self.path: str | None = None
         #: Set by `load_project`: ``[(camera index, absolute path), ...]`` of sources not found.
         self.missing_sources: list[tuple[int, str]] = []
-        for p in points:
-            pdef = PointDef(p) if isinstance(p, str) else p
-            self._insert_point(len(self._points), pdef, None)
-        self._thread_state().pending.clear()
-        self._revision = self._saved_revision = 0
+
+    @classmethod
+    def _restore(cls, **state) -> Session:
+        """The private constructor: a session from checked parts (no undo history, not dirty)."""
+        s = cls.__new__(cls)
+        s._init_state(**state)
+        return s
 
     @classmethod
     def from_rig(cls, rig: CameraRig, n_frames: int, **kwargs) -> Session:
@@ -376,53 +264,6 @@ class Session:
     def __repr__(self) -> str:
         return (f"Session({self.n_cameras} cameras, {self.n_frames} frames, "
                 f"{self.n_points} points, revision {self._revision})")
-
-    # ============================================================ validation
-    @staticmethod
-    def _check_camera_names(names: Sequence[str], n: int) -> tuple[str, ...]:
-        names = tuple(names)
-        if len(names) != n:
-            raise InputError(f"expected {n} camera names, got {len(names)}")
-        for nm in names:
-            if not isinstance(nm, str) or not nm.strip():
-                raise InputError(f"camera names must be non-empty text, got {nm!r}")
-        if len(set(names)) != n:
-            raise InputError(f"camera names must be unique, got {list(names)}")
-        return names
-
-    @staticmethod
-    def _check_fps(fps: float | None) -> float | None:
-        if fps is None:
-            return None
-        try:
-            f = float(fps)
-        except (TypeError, ValueError):
-            raise InputError(f"the frame rate must be a number, got {fps!r}") from None
-        if not np.isfinite(f) or f <= 0:
-            raise InputError(f"the frame rate must be a positive number of frames/s, got {fps!r}")
-        return f
-
-    @staticmethod
-    def _check_offsets(offsets: Sequence[int] | None, n: int) -> np.ndarray:
-        if offsets is None:
-            return np.zeros(n, np.int64)
-        arr = np.asarray(offsets)
-        if arr.shape != (n,):
-            raise InputError(f"expected {n} frame offsets, got shape {arr.shape}")
-        whole_floats = (arr.dtype.kind == "f" and bool(np.all(np.isfinite(arr)))
-                        and bool(np.all(arr == np.round(arr))))
-        if arr.dtype.kind not in "iu" and not whole_floats:
-            raise InputError(f"frame offsets must be whole numbers of frames, got {list(offsets)}")
-        return arr.astype(np.int64)
-
-    @staticmethod
-    def _check_sources(sources, n: int) -> list[str | None]:
-        if sources is None:
-            return [None] * n
-        src = list(sources)
-        if len(src) != n:
-            raise InputError(f"expected {n} camera sources, got {len(src)}")
-        return [None if s is None or str(s) == "" else os.path.abspath(os.fspath(s)) for s in src]
 
     def _camera(self, camera: CameraKey) -> int:
         n = self.n_cameras
@@ -452,15 +293,6 @@ class Session:
         if not 0 <= f < self.n_frames:
             raise InputError(f"frame {f} is out of range (0..{self.n_frames - 1})")
         return f
-
-    @staticmethod
-    def _xy(xy) -> np.ndarray:
-        a = np.asarray(xy, dtype=float)
-        if a.shape != (2,):
-            raise InputError(f"an image position is (x, y) in pixels, got shape {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise InputError(f"an image position must be finite, got {tuple(a)}")
-        return a
 
     def _indices(self, point: PointKey, camera: CameraKey, frame: int) -> tuple[int, int, int]:
         return self._points.index(point), self._camera(camera), self._frame(frame)
@@ -699,7 +531,7 @@ class Session:
         prov = Provenance.parse(provenance)
         if prov == Provenance.NONE:
             raise InputError("use delete() to remove an observation, not provenance 'none'")
-        self._push_patch("Place point", "place", [c], [f], [p], self._xy(xy)[None], [prov],
+        self._push_patch("Place point", "place", [c], [f], [p], coerce.image_xy(xy)[None], [prov],
                          [Review.UNREVIEWED])
 
     def move(self, point: PointKey, camera: CameraKey, frame: int, xy, *,
@@ -724,7 +556,7 @@ class Session:
             raise InputError(
                 f"point {self._points[p].name!r} has no observation in camera "
                 f"{self._camera_names[c]!r}, frame {f}, to move")
-        self._push_patch("Move point", "move", [c], [f], [p], self._xy(xy)[None], [prov],
+        self._push_patch("Move point", "move", [c], [f], [p], coerce.image_xy(xy)[None], [prov],
                          [Review.UNREVIEWED], merge_key=("move", c, f, p) if merge else None)
 
     def end_drag(self) -> None:
@@ -832,8 +664,8 @@ class Session:
         return self._push_patch(label, "set", c[sel], f[sel], p[sel], xy[sel], prov[sel], rev[sel])
 
     def _index_arrays(self, points, cameras, frames) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        pts = np.asarray(points, dtype=object if _has_str(points) else None)
-        cams = np.asarray(cameras, dtype=object if _has_str(cameras) else None)
+        pts = np.asarray(points, dtype=object if coerce.has_str(points) else None)
+        cams = np.asarray(cameras, dtype=object if coerce.has_str(cameras) else None)
         frs = np.asarray(frames)
         pts, cams, frs = np.broadcast_arrays(pts, cams, frs)
         pts, cams, frs = pts.ravel(), cams.ravel(), frs.ravel()
@@ -841,28 +673,13 @@ class Session:
             if pts.dtype == object:
                 p = np.array([self._points.index(v) for v in pts], np.intp)
             else:
-                p = self._check_int_array(pts, self.n_points, "point")
+                p = coerce.index_array(pts, self.n_points, "point")
             if cams.dtype == object:
                 c = np.array([self._camera(v) for v in cams], np.intp)
             else:
-                c = self._check_int_array(cams, self.n_cameras, "camera")
-            f = self._check_int_array(frs, self.n_frames, "frame", negative=False)
+                c = coerce.index_array(cams, self.n_cameras, "camera")
+            f = coerce.index_array(frs, self.n_frames, "frame", negative=False)
         return p, c, f
-
-    @staticmethod
-    def _check_int_array(a: np.ndarray, n: int, what: str, negative: bool = True) -> np.ndarray:
-        if a.size == 0:
-            return np.zeros(0, np.intp)
-        if a.dtype.kind not in "iu":
-            if a.dtype.kind == "f" and np.all(np.isfinite(a)) and np.all(a == np.round(a)):
-                a = a.astype(np.int64)
-            else:
-                raise InputError(f"{what} indices must be whole numbers, got dtype {a.dtype}")
-        lo = -n if negative else 0
-        bad = (a < lo) | (a >= n)
-        if bad.any():
-            raise InputError(f"{what} index {int(a[bad][0])} is out of range for {n} {what}s")
-        return (a % n).astype(np.intp) if negative else a.astype(np.intp)
 
     def _push_patch(self, label, kind, cameras, frames, points, xy, provenance, review,
                     merge_key=None) -> int:
@@ -981,154 +798,6 @@ class Session:
             self._saved_revision = max(self._saved_revision, int(revision))
             if path is not None:
                 self.path = os.path.abspath(os.fspath(path))
-
-    # ================================================================= meta
-    @property
-    def fps(self) -> float | None:
-        """Recording frame rate, frames/s (None if unknown)."""
-        return self._fps
-
-    @fps.setter
-    def fps(self, value: float | None) -> None:
-        v = self._check_fps(value)
-        self._set_meta("fps", lambda: setattr(self, "_fps", v))
-
-    @property
-    def frame_offsets(self) -> np.ndarray:
-        """Copy of the per-camera frame offsets (n_cameras,), int: video frame = frame + offset."""
-        return self._offsets.copy()
-
-    @frame_offsets.setter
-    def frame_offsets(self, value: Sequence[int]) -> None:
-        v = self._check_offsets(value, self.n_cameras)
-        self._set_meta("frame_offsets", lambda: setattr(self, "_offsets", v))
-
-    def set_frame_offset(self, camera: CameraKey, offset: int) -> None:
-        """Set one camera's frame offset (existing observations stay on their frames)."""
-        c = self._camera(camera)
-        v = self._offsets.copy()
-        v[c] = self._check_offsets([offset], 1)[0]
-        self.frame_offsets = v
-
-    def video_frame(self, camera: CameraKey, frame: int) -> int:
-        """The video frame camera ``camera`` shows at synchronized frame ``frame``."""
-        return int(self._frame(frame) + self._offsets[self._camera(camera)])
-
-    @property
-    def sources(self) -> tuple[str | None, ...]:
-        """Absolute path of each camera's video / image sequence (None if not set)."""
-        return tuple(self._sources)
-
-    @sources.setter
-    def sources(self, value: Sequence[str | os.PathLike | None]) -> None:
-        v = self._check_sources(value, self.n_cameras)
-        self._set_meta("sources", lambda: setattr(self, "_sources", v))
-
-    def set_source(self, camera: CameraKey, path: str | os.PathLike | None) -> None:
-        """Set (or relocate) one camera's source; clears it from `missing_sources` if found."""
-        c = self._camera(camera)
-        v = list(self._sources)
-        v[c] = None if path is None or str(path) == "" else os.path.abspath(os.fspath(path))
-        self.missing_sources = [(i, p) for i, p in self.missing_sources
-                                if i != c or (v[c] is not None and not os.path.exists(v[c]))]
-        self.sources = v
-
-    @property
-    def calibration(self) -> CameraRig | None:
-        """The calibrated rig used for 3D (None if not calibrated yet)."""
-        return self._rig
-
-    @calibration.setter
-    def calibration(self, rig: CameraRig | None) -> None:
-        if rig is not None and rig.n_cameras != self.n_cameras:
-            raise InputError(
-                f"the calibration has {rig.n_cameras} cameras, the session {self.n_cameras}")
-
-        def apply():
-            self._rig = rig
-            self._structure_version += 1
-            self._cache.invalidate(slice(None))
-        self._set_meta("calibration", apply)
-
-    @property
-    def rig(self) -> CameraRig | None:
-        """The calibrated camera rig used for 3D (None if not calibrated yet).
-
-        The same as `calibration` (the older name, kept as an alias).
-        """
-        return self._rig
-
-    @rig.setter
-    def rig(self, rig: CameraRig | None) -> None:
-        self.calibration = rig
-
-    @property
-    def view_state(self) -> dict:
-        """A copy of the GUI's free-form view state (JSON-compatible dict)."""
-        with self.lock:
-            return copy.deepcopy(self._view_state)
-
-    @view_state.setter
-    def view_state(self, value: dict) -> None:
-        v = _check_json(value)
-        self._set_meta("view_state", lambda: setattr(self, "_view_state", v))
-
-    def remember_view_state(self, **items: Any) -> None:
-        """Merge ``items`` into the view state *without* editing the document.
-
-        Browsing (stepping frames, zooming) is not editing: this neither bumps the
-        `revision` (so the project is not `dirty` and autosave does not rewrite the file)
-        nor emits ``meta_changed``. The next save writes it (the GUI saves it on save and
-        close). `update_view_state` is the undoable-document variant.
-        """
-        with self.lock:
-            v = copy.deepcopy(self._view_state)
-            v.update(items)
-            self._view_state = _check_json(v)
-
-    def update_view_state(self, **items: Any) -> None:
-        """Merge ``items`` into the view state (e.g. ``current_frame=12, zoom=2.0``)."""
-        with self.lock:
-            v = copy.deepcopy(self._view_state)
-            v.update(items)
-        self.view_state = v
-
-    @property
-    def rpe_threshold_px(self) -> float:
-        """RPE above which an unaccepted observation is flagged, px (default 4.0)."""
-        return self._rpe_threshold
-
-    @rpe_threshold_px.setter
-    def rpe_threshold_px(self, value: float) -> None:
-        v = float(value)
-        if not np.isfinite(v) or v < 0:
-            raise InputError(f"the RPE threshold must be a non-negative number of px, got {value}")
-        self._set_meta("rpe_threshold_px", lambda: setattr(self, "_rpe_threshold", v))
-
-    @property
-    def sigma_px(self) -> float | None:
-        """Image noise (px, per axis) for the 3D error estimate; None: each point's residuals."""
-        return self._sigma
-
-    @sigma_px.setter
-    def sigma_px(self, value: float | None) -> None:
-        if value is not None:
-            value = float(value)
-            if not np.isfinite(value) or value <= 0:
-                raise InputError(f"sigma must be a positive number of pixels, got {value}")
-
-        def apply():
-            self._sigma = value
-            self._structure_version += 1
-            self._cache.invalidate(slice(None))
-        self._set_meta("sigma_px", apply)
-
-    def _set_meta(self, key: str, apply) -> None:
-        with self.lock:
-            apply()
-            self._revision += 1
-            self._queue(self.meta_changed, key)
-        self._flush()
 
     # ======================================================== reconstruction
     def _require_rig(self) -> CameraRig:
@@ -1291,38 +960,44 @@ class Session:
     def from_snapshot(cls, snap: SessionSnapshot) -> Session:
         """Rebuild a session (with an empty undo history, not dirty) from a snapshot."""
         nc = len(snap.camera_names)
-        s = cls(nc, snap.n_frames, camera_names=snap.camera_names, calibration=snap.calibration,
-                fps=snap.fps, frame_offsets=snap.frame_offsets)
-        s._sources = list(snap.sources)
+        rig = snap.calibration
+        if rig is not None and rig.n_cameras != nc:
+            raise InputError(f"the calibration has {rig.n_cameras} cameras, the session {nc}")
         names, groups = tuple(snap.point_names), tuple(snap.point_groups)
         if len(names) != len(groups):
             raise InputError(f"{len(names)} point names but {len(groups)} groups")
-        s._points = PointList(PointDef(n, g) for n, g in zip(names, groups, strict=True))
+        points = PointList(PointDef(n, g) for n, g in zip(names, groups, strict=True))
         store = ObservationStore.from_arrays(snap.xy, snap.provenance, snap.review)
         if store.shape != (nc, snap.n_frames, len(names)):
             raise InputError(f"observations have shape {store.shape}, expected "
                              f"{(nc, snap.n_frames, len(names))}")
-        s._obs = store
-        s._cache = _ResultCache(nc, snap.n_frames, len(names))
+        cache = ResultCache(nc, snap.n_frames, len(names))
         r = snap.results
-        if r is not None and snap.calibration is not None:
+        if r is not None and rig is not None:
             valid = np.asarray(r.up_to_date, bool)
-            shapes_ok = (r.X.shape == s._cache.X.shape and r.rpe.shape == s._cache.rpe.shape
-                         and r.error_mm.shape == s._cache.error_mm.shape
+            shapes_ok = (r.X.shape == cache.X.shape and r.rpe.shape == cache.rpe.shape
+                         and r.error_mm.shape == cache.error_mm.shape
                          and valid.shape == (snap.n_frames,))
             if shapes_ok:
-                s._cache.X[valid] = r.X[valid]
-                s._cache.error_mm[valid] = r.error_mm[valid]
-                s._cache.rpe[:, valid] = r.rpe[:, valid]
-                s._cache.n_views[valid] = r.n_views[valid]
-                s._cache.valid[:] = valid
-        s._view_state = _check_json(json.loads(snap.view_state_json or "{}"))
-        s._rpe_threshold = float(snap.rpe_threshold_px)
-        s._sigma = None if snap.sigma_px is None else float(snap.sigma_px)
-        s.created = snap.created
-        s._thread_state().pending.clear()
-        s._revision = s._saved_revision = 0
-        return s
+                cache.X[valid] = r.X[valid]
+                cache.error_mm[valid] = r.error_mm[valid]
+                cache.rpe[:, valid] = r.rpe[:, valid]
+                cache.n_views[valid] = r.n_views[valid]
+                cache.valid[:] = valid
+        return cls._restore(
+            camera_names=coerce.camera_names(snap.camera_names, nc),
+            rig=rig,
+            fps=coerce.fps(snap.fps),
+            offsets=coerce.frame_offsets(snap.frame_offsets, nc),
+            sources=list(snap.sources),
+            points=points,
+            obs=store,
+            cache=cache,
+            view_state=coerce.json_dict(json.loads(snap.view_state_json or "{}")),
+            rpe_threshold=float(snap.rpe_threshold_px),
+            sigma=None if snap.sigma_px is None else float(snap.sigma_px),
+            created=snap.created,
+        )
 
     # ================================================================ events
     def _thread_state(self):
@@ -1346,23 +1021,3 @@ class Session:
             pending.append((self.history_changed, ()))
         for signal, args in pending:
             signal.emit(*args)
-
-
-def _has_str(a) -> bool:
-    if isinstance(a, str):
-        return True
-    if isinstance(a, np.ndarray):
-        return a.dtype.kind in "OUS"
-    if isinstance(a, list | tuple):
-        return any(isinstance(v, str) for v in a)
-    return False
-
-
-def _check_json(value: Any) -> dict:
-    if not isinstance(value, dict):
-        raise InputError(f"the view state must be a dict, got {type(value).__name__}")
-    try:
-        return json.loads(json.dumps(value, allow_nan=True))
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"the view state must be JSON-compatible: {exc}") from None
-

@@ -70,7 +70,7 @@ class Workbench:
 
     @property
     def has_rig(self) -> bool:
-        return self.session is not None and self.session.calibration is not None
+        return self.session is not None and self.session.rig is not None
 
     def set_session(self, session) -> None:
         """Work on ``session`` (or None); the caller resets `nav` to its sizes."""

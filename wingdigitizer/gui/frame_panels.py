@@ -125,7 +125,7 @@ class FramePanels(QtCore.QObject):
             self.outliers_panel.set_queue([], (), ())
             return
         queue = []
-        if s.calibration is not None:
+        if s.rig is not None:
             if len(s.stale_frames()) > STALE_FRAMES_IN_A_JOB:
                 # many frames to triangulate (an import, a new calibration): in a worker,
                 # showing the frames that are up to date meanwhile
@@ -145,7 +145,7 @@ class FramePanels(QtCore.QObject):
     def reconstruct_all(self) -> Job | None:
         """Triangulate every out-of-date frame on a worker thread (progress, cancel)."""
         s = self.wb.session
-        if s is None or s.calibration is None:
+        if s is None or s.rig is None:
             return None
         if self._reconstruct_job is not None and not self._reconstruct_job.is_finished:
             return self._reconstruct_job

@@ -63,8 +63,8 @@ class ViewGrid(QtCore.QObject):
             src = opened.sources[c] if opened else None
             if src is not None:
                 w, h = src.width, src.height
-            elif session.calibration is not None:
-                w, h = session.calibration[c].image_size
+            elif session.rig is not None:
+                w, h = session.rig[c].image_size
             else:
                 w, h = 640, 480
             v = CameraView(c, name, w, h)
