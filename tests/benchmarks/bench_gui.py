@@ -346,7 +346,7 @@ def main(argv=None) -> int:
             w.nav.set_frame(0)
             process()
             w.fps_spin.setValue(fps)
-            w.play_stalls = 0
+            w.playback.stalls = 0
             shown_at: list[float] = []
 
             def record(_frame: int) -> None:

@@ -160,6 +160,8 @@ def default_actions() -> ActionTable:
     t = ActionTable()
     A = t.register
     W = "window"
+    # A table: one action per entry reads better than one argument per line.
+    # fmt: off
     # ---------------------------------------------------------------- File
     F = "&File"
     A(ActionSpec("new", "&New project…", lambda w: w.project.new_project(), ("Ctrl+N",),
@@ -289,6 +291,7 @@ def default_actions() -> ActionTable:
     A(ActionSpec("shortcuts", "&Keyboard and mouse…", lambda w: w.show_shortcuts(), ("F1",),
                  help="this list of keys", menu="&Help", target=W))
     A(ActionSpec("about", "&About", lambda w: w.about(), menu="&Help", target=W))
+    # fmt: on
     return t
 
 
@@ -355,6 +358,7 @@ if __name__ == "__main__":  # rewrite the key tables of README.md and docs/gui.m
 
     root = Path(__file__).resolve().parents[2]
     for doc in (root / "README.md", root / "docs" / "gui.md"):
-        doc.write_text(replace_key_table(doc.read_text(encoding="utf-8"), default_actions()),
-                       encoding="utf-8")
+        doc.write_text(
+            replace_key_table(doc.read_text(encoding="utf-8"), default_actions()), encoding="utf-8"
+        )
         print(f"wrote the key table of {doc}")

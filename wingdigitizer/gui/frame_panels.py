@@ -25,14 +25,27 @@ STALE_FRAMES_IN_A_JOB = 200
 
 
 class FramePanels(QtCore.QObject):
-    def __init__(self, workbench, points_panel, info_panel, outliers_panel, *,
-                 info_visible: Callable[[], bool], playing: Callable[[], bool],
-                 run_job: Callable, refresh_overlays: Callable[[], None],
-                 zoom_to: Callable[[int, float, float, float], None], parent=None) -> None:
+    def __init__(
+        self,
+        workbench,
+        points_panel,
+        info_panel,
+        outliers_panel,
+        *,
+        info_visible: Callable[[], bool],
+        playing: Callable[[], bool],
+        run_job: Callable,
+        refresh_overlays: Callable[[], None],
+        zoom_to: Callable[[int, float, float, float], None],
+        parent=None,
+    ) -> None:
         super().__init__(parent)
         self.wb = workbench
         self.points_panel, self.info_panel, self.outliers_panel = (
-            points_panel, info_panel, outliers_panel)
+            points_panel,
+            info_panel,
+            outliers_panel,
+        )
         self._info_visible = info_visible
         self._playing = playing
         self._run_job = run_job
@@ -61,8 +74,11 @@ class FramePanels(QtCore.QObject):
 
     def timers(self):
         """(timer, slot) pairs, for the window's `flush_pending`."""
-        return ((self._panel_timer, self.refresh_data), (self._frame_timer, self.refresh_frame),
-                (self.outlier_timer, self.refresh_outliers))
+        return (
+            (self._panel_timer, self.refresh_data),
+            (self._frame_timer, self.refresh_frame),
+            (self.outlier_timer, self.refresh_outliers),
+        )
 
     # ------------------------------------------------------------ scheduling
     def schedule_data(self) -> None:
@@ -100,11 +116,11 @@ class FramePanels(QtCore.QObject):
         s = self.wb.session
         self.info_panel.show_point(fv.info)
         if fv.frame_X is not None:
-            self.info_panel.show_frame_points(fv.frame_X, s.point_groups, fv.point,
-                                              s.group_names())
+            self.info_panel.show_frame_points(fv.frame_X, s.point_groups, fv.point, s.group_names())
         elif not self._playing():
-            self.info_panel.show_frame_points(np.full((s.n_points, 3), np.nan), s.point_groups,
-                                              fv.point, s.group_names())
+            self.info_panel.show_frame_points(
+                np.full((s.n_points, 3), np.nan), s.point_groups, fv.point, s.group_names()
+            )
 
     def refresh_data(self, data_changed: bool = True) -> None:
         if self.wb.session is None:
@@ -157,8 +173,9 @@ class FramePanels(QtCore.QObject):
                 self.schedule_data()
 
         job.done.connect(finished)
-        job.failed.connect(lambda exc, tb: messages.error(
-            self.parent(), "Reconstruction failed", str(exc), tb))
+        job.failed.connect(
+            lambda exc, tb: messages.error(self.parent(), "Reconstruction failed", str(exc), tb)
+        )
         self._reconstruct_job = job
         return self._run_job(job)
 
@@ -185,4 +202,6 @@ class FramePanels(QtCore.QObject):
             self._zoom_to(camera, centre[0], centre[1], 40)
         self.wb.status.emit(
             f"Click the right position of {s.point_names[point]} in {s.camera_names[camera]} "
-            "(the dashed circle is where the other cameras put it)", 10000)
+            "(the dashed circle is where the other cameras put it)",
+            10000,
+        )

@@ -33,24 +33,22 @@ from wingdigitizer.gui import preferences as prefs_mod
 from wingdigitizer.gui.actions import ActionSpec, default_actions, shortcuts_text
 from wingdigitizer.gui.bridge import ModelBridge
 from wingdigitizer.gui.camera_view import CameraView, DisplayLevels
-from wingdigitizer.gui.display_panel import DisplayPanel
 from wingdigitizer.gui.frame_panels import FramePanels
 from wingdigitizer.gui.frames import OpenedFrames, open_frames
 from wingdigitizer.gui.icons import icon
-from wingdigitizer.gui.info_panel import InfoPanel
 from wingdigitizer.gui.jobs import Job, JobRunner
 from wingdigitizer.gui.menus import ActionBinder
-from wingdigitizer.gui.outliers_panel import OutliersPanel
 from wingdigitizer.gui.playback import Playback
-from wingdigitizer.gui.points_panel import PointsPanel
 from wingdigitizer.gui.project_controller import VIEW_STATE_KEY, ProjectController
 from wingdigitizer.gui.view_grid import ViewGrid
 from wingdigitizer.gui.window_parts import build_status_bar, build_toolbar_choosers, build_work_page
 from wingdigitizer.media import DEFAULT_CACHE_BYTES
 
-_AREAS = {"left": QtCore.Qt.DockWidgetArea.LeftDockWidgetArea,
-          "right": QtCore.Qt.DockWidgetArea.RightDockWidgetArea,
-          "bottom": QtCore.Qt.DockWidgetArea.BottomDockWidgetArea}
+_AREAS = {
+    "left": QtCore.Qt.DockWidgetArea.LeftDockWidgetArea,
+    "right": QtCore.Qt.DockWidgetArea.RightDockWidgetArea,
+    "bottom": QtCore.Qt.DockWidgetArea.BottomDockWidgetArea,
+}
 
 
 class MainWindow(QtWidgets.QMainWindow):
@@ -64,9 +62,13 @@ class MainWindow(QtWidgets.QMainWindow):
         Minimum time between background saves; None disables autosave.
     """
 
-    def __init__(self, *, cache_bytes: int = DEFAULT_CACHE_BYTES,
-                 autosave_interval_s: float | None = 3.0,
-                 parent: QtWidgets.QWidget | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        cache_bytes: int = DEFAULT_CACHE_BYTES,
+        autosave_interval_s: float | None = 3.0,
+        parent: QtWidgets.QWidget | None = None,
+    ) -> None:
         super().__init__(parent)
         self.setWindowTitle("wingdigitizer")
         self.setWindowIcon(icon("wingdigitizer"))
@@ -88,13 +90,20 @@ class MainWindow(QtWidgets.QMainWindow):
         self.act = self.binder.actions
         build_toolbar_choosers(self, toolbar, before=self.act["labels"])
         build_work_page(self)
-        self._build_docks()
+        window_parts.build_docks(self)
         self.grid = ViewGrid(self._grid_layout, self.workbench, lambda: self.opened, self)
         self.panels = FramePanels(
-            self.workbench, self.points_panel, self.info_panel, self.outliers_panel,
-            info_visible=self.info_dock.isVisible, playing=lambda: self.playing,
-            run_job=self.run_job, refresh_overlays=self._refresh_overlays,
-            zoom_to=lambda c, x, y, half: self.views[c].zoom_to(x, y, half), parent=self)
+            self.workbench,
+            self.points_panel,
+            self.info_panel,
+            self.outliers_panel,
+            info_visible=self.info_dock.isVisible,
+            playing=lambda: self.playing,
+            run_job=self.run_job,
+            refresh_overlays=self._refresh_overlays,
+            zoom_to=lambda c, x, y, half: self.views[c].zoom_to(x, y, half),
+            parent=self,
+        )
         build_status_bar(self)
         self.runner = JobRunner(self.job_panel, self)
         self._view_state_timer = self._single_shot(1500, self.store_view_state)
@@ -111,8 +120,9 @@ class MainWindow(QtWidgets.QMainWindow):
         """Add a feature's action (and its menu, if new) to the window; returns the QAction."""
         return self.binder.add(spec)
 
-    def add_dock(self, title: str, widget: QtWidgets.QWidget, area: str = "right",
-                 name: str | None = None) -> QtWidgets.QDockWidget:
+    def add_dock(
+        self, title: str, widget: QtWidgets.QWidget, area: str = "right", name: str | None = None
+    ) -> QtWidgets.QDockWidget:
         """Add a feature's panel as a dock (``area``: left, right or bottom), listed in View."""
         d = QtWidgets.QDockWidget(title, self)
         d.setObjectName(name or f"{title}Dock")
@@ -134,8 +144,7 @@ class MainWindow(QtWidgets.QMainWindow):
         The window coalesces redraws of its panels on short timers; tests and
         screenshots call this instead of waiting for them.
         """
-        for timer, slot in (*self.panels.timers(), (self._view_state_timer,
-                                                     self.store_view_state)):
+        for timer, slot in (*self.panels.timers(), (self._view_state_timer, self.store_view_state)):
             if timer.isActive():
                 timer.stop()
                 slot()
@@ -146,25 +155,6 @@ class MainWindow(QtWidgets.QMainWindow):
         t.setInterval(ms)
         t.timeout.connect(slot)
         return t
-
-    def _build_docks(self) -> None:
-        self.binder.menu("&View").addSeparator()
-        self.points_panel = PointsPanel(
-            [self.act[k] for k in ("add_point", "rename_point", "delete_point", "import_names")]
-        )
-        self.points_dock = self.add_dock("Points", self.points_panel, "left", "pointsDock")
-        self.info_panel = InfoPanel()
-        self.info_dock = self.add_dock("Selected point · 3D", self.info_panel, "right", "infoDock")
-        self.outliers_panel = OutliersPanel()
-        self.outliers_dock = self.add_dock("RPE outliers", self.outliers_panel, "right",
-                                           "outliersDock")
-        self.display_panel = DisplayPanel()
-        self.display_dock = self.add_dock("Display", self.display_panel, "left", "displayDock")
-        H, V = QtCore.Qt.Orientation.Horizontal, QtCore.Qt.Orientation.Vertical
-        self.resizeDocks([self.points_dock, self.info_dock], [400, 380], H)
-        self._docks = [self.points_dock, self.info_dock, self.outliers_dock, self.display_dock]
-        self._set_docks_visible(False)  # shown with the first project
-        self.resizeDocks([self.points_dock, self.display_dock], [640, 260], V)
 
     def _set_docks_visible(self, visible: bool) -> None:
         for d in self._docks:
@@ -186,24 +176,13 @@ class MainWindow(QtWidgets.QMainWindow):
         self.project.saved.connect(self.save_label.setText)
         self.project.titleChanged.connect(self._update_title)
         self.playback.playingChanged.connect(self._on_playing_changed)
-        self.slider.valueChanged.connect(self.nav.set_frame)
-        self.frame_spin.valueChanged.connect(self.nav.set_frame)
-        self.fps_spin.valueChanged.connect(self.playback.set_fps)
-        self.point_combo.currentIndexChanged.connect(self._point_combo_changed)
-        self.advance_combo.currentIndexChanged.connect(
-            lambda i: setattr(wb, "auto_advance", self.advance_combo.itemData(i)))
-        self.points_panel.pointChosen.connect(self.select_point)
-        self.points_panel.jumpRequested.connect(self._jump_frame_point)
+        window_parts.connect_controls(self)
         g = self.grid
         g.dragMoved.connect(self._on_drag_moved)
         g.dragFinished.connect(self._on_drag_finished)
         g.cursorMoved.connect(self._on_cursor)
         g.viewStateChanged.connect(self._view_state_timer.start)
         g.status.connect(self._show_status)
-        d = self.display_panel
-        d.levelsChanged.connect(self.set_view_levels)
-        d.autoRequested.connect(self.auto_levels_view)
-        d.autoAllRequested.connect(self.auto_levels_all)
 
     # ====================================================== state shortcuts
     @property
@@ -272,12 +251,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.grid.build(session, self.act["labels"].isChecked())
         self._point_colors = window_parts.point_colors(self.session)
         vs = session.view_state.get(VIEW_STATE_KEY, {})
-        point = 0
-        if vs.get("selected_point") in session.point_names:
-            point = session.point_names.index(vs["selected_point"])
-        elif session.n_points:  # a first visit: start on a point that has data
-            have = np.flatnonzero(np.isfinite(session.xy[:, 0, :, 0]).any(0))
-            point = int(have[0]) if len(have) else 0
+        point = view_state.initial_point(session, vs)
         window_parts.set_frame_range(self, session.n_frames)
         self.points_panel.set_session(session)
         self.outliers_panel.set_threshold(session.rpe_threshold_px)
@@ -287,9 +261,14 @@ class MainWindow(QtWidgets.QMainWindow):
             self._set_docks_visible(True)
             self._docks_shown_once = True
         view_state.apply(self, vs)
-        self.nav.reset(session.n_frames, session.n_cameras, session.n_points,
-                       frame=vs.get("current_frame", 0), point=point,
-                       camera=vs.get("active_camera", 0))
+        self.nav.reset(
+            session.n_frames,
+            session.n_cameras,
+            session.n_points,
+            frame=vs.get("current_frame", 0),
+            point=point,
+            camera=vs.get("active_camera", 0),
+        )
         self.project.attached(session)
         self._update_title()
         self.update_enabled()
@@ -352,10 +331,6 @@ class MainWindow(QtWidgets.QMainWindow):
     def _update_point_combo(self) -> None:
         window_parts.fill_point_combo(self.point_combo, self.session, self.nav.point)
 
-    def _point_combo_changed(self, i: int) -> None:
-        if i >= 0:
-            self.select_point(i)
-
     def _on_point_changed(self, p: int) -> None:
         self.point_combo.blockSignals(True)
         self.point_combo.setCurrentIndex(p)
@@ -377,12 +352,9 @@ class MainWindow(QtWidgets.QMainWindow):
             return
         v = self.views[c]
         src = self.opened.sources[c] if self.opened is not None else None
-        self.display_panel.show_view(c, v.name, v.color, src.bit_depth if src else 8, v.levels,
-                                     v.frame)
-
-    def _jump_frame_point(self, frame: int, point: int) -> None:
-        self.nav.set_frame(frame)
-        self.select_point(point)
+        self.display_panel.show_view(
+            c, v.name, v.color, src.bit_depth if src else 8, v.levels, v.frame
+        )
 
     def add_point_dialog(self) -> None:
         point_dialogs.add_point(self, self.workbench)
@@ -542,7 +514,9 @@ class MainWindow(QtWidgets.QMainWindow):
             return
         self.runner.cancel_all()
         if not self.close_session() and not messages.ask(
-            self, "Quit without saving?", "The project could not be saved. Quit anyway?",
+            self,
+            "Quit without saving?",
+            "The project could not be saved. Quit anyway?",
             default=False,
         ):
             ev.ignore()

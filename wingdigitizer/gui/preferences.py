@@ -38,8 +38,9 @@ def load() -> Preferences:
         except (TypeError, ValueError):
             return default
 
-    return Preferences(cache_mb=value("cache_mb", d.cache_mb),
-                       big_step=value("big_step", d.big_step))
+    return Preferences(
+        cache_mb=value("cache_mb", d.cache_mb), big_step=value("big_step", d.big_step)
+    )
 
 
 def store(prefs: Preferences) -> None:

@@ -52,8 +52,9 @@ class ProjectController(QtCore.QObject):
     saved = QtCore.Signal(str)
     titleChanged = QtCore.Signal()
 
-    def __init__(self, host: Host, bridge, autosave_interval_s: float | None,
-                 parent: QtWidgets.QWidget) -> None:
+    def __init__(
+        self, host: Host, bridge, autosave_interval_s: float | None, parent: QtWidgets.QWidget
+    ) -> None:
         super().__init__(parent)
         self.host = host
         self.bridge = bridge
@@ -161,7 +162,8 @@ class ProjectController(QtCore.QObject):
 
     def open_project_dialog(self) -> None:
         path = messages.choose_open_file(
-            self.parent_widget, "Open project",
+            self.parent_widget,
+            "Open project",
             filter="Projects (*.wdproj *.h5 *.hdf5);;All files (*)",
         )
         if path:
@@ -198,7 +200,9 @@ class ProjectController(QtCore.QObject):
         if s is None:
             return False
         path = messages.choose_save_file(
-            self.parent_widget, "Save project as", filter="Projects (*.wdproj)",
+            self.parent_widget,
+            "Save project as",
+            filter="Projects (*.wdproj)",
             start=s.path or "",
         )
         if not path:
@@ -261,7 +265,8 @@ class ProjectController(QtCore.QObject):
         if s is None:
             return
         path = messages.choose_open_file(
-            self.parent_widget, "Import DLTdv8 xypts",
+            self.parent_widget,
+            "Import DLTdv8 xypts",
             filter="DLTdv8 xypts (*xypts.csv);;CSV (*.csv)",
         )
         if not path:
@@ -339,7 +344,9 @@ class ProjectController(QtCore.QObject):
         ]
         w = self.parent_widget
         if not slow:
-            messages.notify(w, "info", "Nothing to convert", "All camera sources already seek fast.")
+            messages.notify(
+                w, "info", "Nothing to convert", "All camera sources already seek fast."
+            )
             return
         folder = (
             Path(s.path).parent / (Path(s.path).stem + "_framecache")

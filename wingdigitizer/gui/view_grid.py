@@ -38,8 +38,9 @@ class ViewGrid(QtCore.QObject):
     cursorMoved = QtCore.Signal(int, float, float)
     status = QtCore.Signal(str, int)
 
-    def __init__(self, grid: QtWidgets.QGridLayout, workbench, frames: Callable[[], object],
-                 parent=None) -> None:
+    def __init__(
+        self, grid: QtWidgets.QGridLayout, workbench, frames: Callable[[], object], parent=None
+    ) -> None:
         super().__init__(parent)
         self.grid = grid
         self.wb = workbench
@@ -173,8 +174,10 @@ class ViewGrid(QtCore.QObject):
             v.show_labels = on
 
     def view_states(self) -> list[dict]:
-        return [{"camera": v.name, "range": v.view_range(), "levels": v.levels.as_dict()}
-                for v in self.views]
+        return [
+            {"camera": v.name, "range": v.view_range(), "levels": v.levels.as_dict()}
+            for v in self.views
+        ]
 
     def apply_view_states(self, states) -> None:
         by_name = {d.get("camera"): d for d in states if isinstance(d, dict)}

@@ -6,6 +6,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 VIEW_STATE_VERSION = 1
 
 
@@ -38,3 +40,13 @@ def apply(w, vs: dict) -> None:
     w.toggle_labels()
     w.fps_spin.setValue(int(vs.get("playback_fps", w.playback.fps)))
     w.grid.apply_view_states(vs.get("views", []))
+
+
+def initial_point(session, vs: dict) -> int:
+    """The point to select on opening: the stored one, else (a first visit) one with data."""
+    if vs.get("selected_point") in session.point_names:
+        return session.point_names.index(vs["selected_point"])
+    if session.n_points:
+        have = np.flatnonzero(np.isfinite(session.xy[:, 0, :, 0]).any(0))
+        return int(have[0]) if len(have) else 0
+    return 0

@@ -211,6 +211,52 @@ def goto_frame_dialog(w) -> None:
 def about(w) -> None:
     from wingdigitizer import __version__
 
-    messages.notify(w, "info", "About wingdigitizer",
-                    f"wingdigitizer {__version__}\n\nMulti-camera digitizing of insect wings "
-                    "after Walker, Thomas & Taylor (2009), J. R. Soc. Interface 6, 351-366.")
+    messages.notify(
+        w,
+        "info",
+        "About wingdigitizer",
+        f"wingdigitizer {__version__}\n\nMulti-camera digitizing of insect wings "
+        "after Walker, Thomas & Taylor (2009), J. R. Soc. Interface 6, 351-366.",
+    )
+
+
+def build_docks(w) -> None:
+    """The points, 3D info, outlier queue and display docks (hidden until a project opens)."""
+    from wingdigitizer.gui.display_panel import DisplayPanel
+    from wingdigitizer.gui.info_panel import InfoPanel
+    from wingdigitizer.gui.outliers_panel import OutliersPanel
+    from wingdigitizer.gui.points_panel import PointsPanel
+
+    w.binder.menu("&View").addSeparator()
+    names = ("add_point", "rename_point", "delete_point", "import_names")
+    w.points_panel = PointsPanel([w.act[k] for k in names])
+    w.points_dock = w.add_dock("Points", w.points_panel, "left", "pointsDock")
+    w.info_panel = InfoPanel()
+    w.info_dock = w.add_dock("Selected point · 3D", w.info_panel, "right", "infoDock")
+    w.outliers_panel = OutliersPanel()
+    w.outliers_dock = w.add_dock("RPE outliers", w.outliers_panel, "right", "outliersDock")
+    w.display_panel = DisplayPanel()
+    w.display_dock = w.add_dock("Display", w.display_panel, "left", "displayDock")
+    H, V = QtCore.Qt.Orientation.Horizontal, QtCore.Qt.Orientation.Vertical
+    w.resizeDocks([w.points_dock, w.info_dock], [400, 380], H)
+    w._docks = [w.points_dock, w.info_dock, w.outliers_dock, w.display_dock]
+    w._set_docks_visible(False)  # shown with the first project
+    w.resizeDocks([w.points_dock, w.display_dock], [640, 260], V)
+
+
+def connect_controls(w) -> None:
+    """Frame bar, toolbar choosers and panels -> navigation, workbench and window."""
+    wb = w.workbench
+    w.slider.valueChanged.connect(w.nav.set_frame)
+    w.frame_spin.valueChanged.connect(w.nav.set_frame)
+    w.fps_spin.valueChanged.connect(w.playback.set_fps)
+    w.point_combo.currentIndexChanged.connect(lambda i: i >= 0 and wb.select_point(i))
+    w.advance_combo.currentIndexChanged.connect(
+        lambda i: setattr(wb, "auto_advance", w.advance_combo.itemData(i))
+    )
+    w.points_panel.pointChosen.connect(wb.select_point)
+    w.points_panel.jumpRequested.connect(lambda f, p: (w.nav.set_frame(f), wb.select_point(p)))
+    d = w.display_panel
+    d.levelsChanged.connect(w.set_view_levels)
+    d.autoRequested.connect(w.auto_levels_view)
+    d.autoAllRequested.connect(w.auto_levels_all)
