@@ -98,7 +98,7 @@ def test_valid_parts_of_a_view_state_survive(window):
     window.set_session(_session({"gui": vs}))
     QtWidgets.QApplication.processEvents()
     assert window.nav.frame == 5 and window.fps_spin.value() == 60
-    assert not window.act_labels.isChecked()
+    assert not window.act["labels"].isChecked()
     assert window.views[0].levels.as_dict() == GOOD_VIEW["levels"]
     assert "views[1].range of cam2" in window.statusBar().currentMessage()
 
@@ -180,22 +180,22 @@ def test_a_project_held_elsewhere_opens_read_only_with_edits_off(qapp, tmp_path)
         with messages.intercept(answers={"question": True}):
             assert w.open_project(p)
             QtWidgets.QApplication.processEvents()
-            assert w.read_only and "[read-only]" in w.windowTitle()
-            assert w.autosaver is None
-            for a in (w.act_add_point, w.act_delete_obs, w.act_accept, w.act_save,
-                      w.act_import, w.act_undo, w.act_rename_point):  # fmt: skip
+            assert w.workbench.read_only and "[read-only]" in w.windowTitle()
+            assert w.project.autosaver is None
+            for a in (w.act["add_point"], w.act["delete_obs"], w.act["accept"], w.act["save"],
+                      w.act["import"], w.act["undo"], w.act["rename_point"]):  # fmt: skip
                 assert not a.isEnabled()
-            assert w.act_save_as.isEnabled() and w.act_export.isEnabled()
+            assert w.act["save_as"].isEnabled() and w.act["export"].isEnabled()
             n = w.session.n_observations()
             w.nav.set_point(0)
-            w._on_place(0, 50.0, 60.0)  # what a click in camera 1 does
-            w.delete_observation()
+            w.workbench.place(0, 50.0, 60.0)  # what a click in camera 1 does
+            w.workbench.delete_observation()
             assert w.session.n_observations() == n
             assert "read-only" in w.statusBar().currentMessage()
             # Save as: a copy of one's own, editable from then on.
             with messages.intercept(answers={"save": str(tmp_path / "mine.wdproj")}):
-                assert w.save_as()
-            assert not w.read_only and w.act_add_point.isEnabled()
+                assert w.project.save_as()
+            assert not w.workbench.read_only and w.act["add_point"].isEnabled()
             assert "[read-only]" not in w.windowTitle()
             w.close()
             w.deleteLater()

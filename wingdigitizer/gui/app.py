@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import cv2
-from PySide6 import QtCore, QtGui, QtWidgets
+from PySide6 import QtCore, QtWidgets
 
 from wingdigitizer.errors import Cancelled, InputError
 from wingdigitizer.gui import style
@@ -159,15 +159,14 @@ def run_gui(
     from wingdigitizer.gui.main_window import MainWindow
 
     app = make_app()
-    from wingdigitizer.gui.view_state import clean_preference
+    from wingdigitizer.gui import preferences
+    from wingdigitizer.gui.icons import app_icon
 
-    settings = QtCore.QSettings("wingdigitizer", "wingdigitizer")
+    app.setWindowIcon(app_icon())
     # A damaged settings store must not stop the window: bad values fall back to defaults.
-    cache_mb, ok_cache = clean_preference(settings.value("cache_mb"), 1024, 64, 1 << 20)
-    big_step, ok_step = clean_preference(settings.value("big_step"), 10, 2, 10000)
-    win = MainWindow(cache_bytes=cache_mb << 20, autosave_interval_s=None if screenshot else 3.0)
-    win.big_step = big_step
-    bad_prefs = [n for n, ok in (("cache_mb", ok_cache), ("big_step", ok_step)) if not ok]
+    prefs, bad_prefs = preferences.load_checked()
+    win = MainWindow(cache_bytes=prefs.cache_bytes, autosave_interval_s=None if screenshot else 3.0)
+    preferences.apply(win, prefs)
     if bad_prefs:
         win.statusBar().showMessage(f"Invalid preferences reset to defaults: "
                                     f"{', '.join(bad_prefs)}", 15000)  # fmt: skip
@@ -208,9 +207,3 @@ def run_gui(
             app.processEvents()
         if log_ctx is not None:
             log_ctx.__exit__(None, None, None)
-
-
-def _set_window_icon(app: QtWidgets.QApplication) -> None:  # pragma: no cover - cosmetic
-    pix = QtGui.QPixmap(32, 32)
-    pix.fill(QtGui.QColor("#0b5f73"))
-    app.setWindowIcon(QtGui.QIcon(pix))

@@ -1,14 +1,15 @@
-"""Checking the GUI's saved view state (and preferences) before the window applies them.
+"""The window's view state as the project keeps it (``view_state["gui"]``), checked.
 
-The project stores the window's view state (frame, point, camera, zoom and
-levels per view, playback rate) as free-form JSON under ``"gui"``. A damaged
-or hand-edited file can hold anything there (``{"gui": [1]}``, a text
-``current_frame``, a range of 1e300 px). `clean_view_state` keeps every
-entry that is valid for this session and drops the others, each with one
-sentence for the status bar, so that the points always open.
+`collect` reads it from the window's widgets, `apply` restores it. It is browsing state:
+`ProjectController` keeps it in the session without marking the project modified.
+
+A damaged or hand-edited file can hold anything there (``{"gui": [1]}``, a text
+``current_frame``, a range of 1e300 px). `clean_view_state` keeps every entry that is
+valid for this session and drops the others, each with one sentence for the status bar,
+so that the points always open (`checked` does it for a session, with its load repairs).
 `clean_preference` does the same for one value from the settings store.
 
-Plain Python: no Qt is imported here, so it is tested without a window.
+No Qt is imported here: the checks are tested without a window.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import math
 import numbers
 from collections.abc import Sequence
 from typing import Any
+
+import numpy as np
 
 #: Largest |coordinate| of a saved view range, px (beyond it the view is lost in space).
 MAX_RANGE_PX = 1e7
@@ -152,3 +155,65 @@ def clean_preference(value: Any, default: int, lo: int, hi: int) -> tuple[int, b
     if not math.isfinite(f) or f != int(f) or not lo <= f <= hi:
         return default, False
     return int(f), True
+
+
+# ===================================================================== the window's
+VIEW_STATE_VERSION = 1
+
+
+def collect(w) -> dict:
+    """Frame, point, camera, auto-advance, overlay switches, playback rate, zoom and levels."""
+    s, p = w.session, w.nav.point
+    return {
+        "version": VIEW_STATE_VERSION,
+        "current_frame": w.nav.frame,
+        "selected_point": s.point_names[p] if s is not None and 0 <= p < s.n_points else None,
+        "active_camera": w.nav.camera,
+        "auto_advance": w.workbench.auto_advance,
+        "show_labels": w.act["labels"].isChecked(),
+        "epipolar_all_views": w.act["epipolar_all"].isChecked(),
+        "playback_fps": w.playback.fps,
+        "views": w.grid.view_states(),
+    }
+
+
+def apply(w, vs: dict) -> None:
+    """Restore what `collect` stored (the frame, point and camera go to `Navigation.reset`)."""
+    if not vs:
+        return
+    k = w.advance_combo.findData(vs.get("auto_advance", "off"))
+    if k >= 0:
+        w.advance_combo.setCurrentIndex(k)
+    w.act["labels"].setChecked(bool(vs.get("show_labels", True)))
+    w.act["epipolar_all"].setChecked(bool(vs.get("epipolar_all_views", False)))
+    w.workbench.epipolar_all = w.act["epipolar_all"].isChecked()
+    w.toggle_labels()
+    w.fps_spin.setValue(int(vs.get("playback_fps", w.playback.fps)))
+    w.grid.apply_view_states(vs.get("views", []))
+
+
+def initial_point(session, vs: dict) -> int:
+    """The point to select on opening: the stored one, else (a first visit) one with data."""
+    if vs.get("selected_point") in session.point_names:
+        return session.point_names.index(vs["selected_point"])
+    if session.n_points:
+        have = np.flatnonzero(np.isfinite(session.xy[:, 0, :, 0]).any(0))
+        return int(have[0]) if len(have) else 0
+    return 0
+
+
+def checked(session, key: str = "gui") -> tuple[dict, list[str]]:
+    """The session's stored view state cleaned for it, and every repair to report.
+
+    The repairs are the project loader's (``session.load_warnings``) and the view-state
+    entries dropped here.
+    """
+    vs, dropped = clean_view_state(session.view_state.get(key, {}),
+                                   n_frames=session.n_frames,
+                                   camera_names=session.camera_names,
+                                   point_names=session.point_names)  # fmt: skip
+    repairs = list(getattr(session, "load_warnings", []))
+    if dropped:
+        repairs.append("the saved view state had invalid entries, reset to defaults: "
+                       + ", ".join(dropped))  # fmt: skip
+    return vs, repairs
