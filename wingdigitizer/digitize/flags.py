@@ -3,7 +3,9 @@
 The paper (section 3.2.2) treats any point with an RPE above 4 px as a
 probable error of data association and has a person examine each one. Here
 an *outlier* is one observation (camera, frame, point) whose RPE exceeds the
-threshold and that nobody has accepted yet; the queue lists them worst first.
+threshold and that nobody has accepted yet, or one a tracker placed with review
+state FLAGGED (a poor match score or a high RPE when it was tracked, see
+`wingdigitizer.tracking`); the queue lists them together, worst first.
 
 This module only ranks; it does not reconstruct (the session does, and
 passes its cached RPE) and does not decide what to do with an outlier.
@@ -27,7 +29,8 @@ class Outlier(NamedTuple):
     frame: int
     point: int
     camera: int
-    rpe: float  #: px
+    rpe: float  #: px (NaN if not reconstructed)
+    reason: str = "rpe"  #: "rpe" (RPE above the threshold) or "tracking" (flagged by a tracker)
 
 
 def outlier_queue(rpe: np.ndarray, review: np.ndarray, threshold: float,
@@ -47,7 +50,11 @@ def outlier_queue(rpe: np.ndarray, review: np.ndarray, threshold: float,
     Returns
     -------
     list of Outlier
-        Sorted by decreasing RPE; ties by frame, point, camera.
+        Sorted by decreasing RPE; ties by frame, point, camera. Observations a
+        tracker flagged (review FLAGGED) are listed whatever their RPE (and in
+        every frame, reconstructed or not), with reason "tracking" unless their
+        RPE is above the threshold too; they rank as if their RPE were at least
+        the threshold (after the RPE outliers, before nothing).
     """
     if not np.isfinite(threshold) or threshold < 0:
         raise ValueError(f"the RPE threshold must be a non-negative number of px, got {threshold}")
@@ -55,7 +62,11 @@ def outlier_queue(rpe: np.ndarray, review: np.ndarray, threshold: float,
         mask = (rpe > threshold) & (review != Review.ACCEPTED)
     if frames is not None:
         mask &= np.asarray(frames, bool)[None, :, None]
-    c, f, p = np.nonzero(mask)
+    tracked = review == Review.FLAGGED
+    c, f, p = np.nonzero(mask | tracked)
     vals = rpe[c, f, p]
-    order = np.lexsort((c, p, f, -vals))
-    return [Outlier(int(f[i]), int(p[i]), int(c[i]), float(vals[i])) for i in order]
+    by_rpe = mask[c, f, p]
+    key = np.where(by_rpe, vals, np.fmax(np.nan_to_num(vals, nan=threshold), threshold))
+    order = np.lexsort((c, p, f, -key))
+    return [Outlier(int(f[i]), int(p[i]), int(c[i]), float(vals[i]),
+                    "rpe" if by_rpe[i] else "tracking") for i in order]

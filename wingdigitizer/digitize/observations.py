@@ -60,6 +60,7 @@ class Review(IntEnum):
 
     UNREVIEWED = 0  #: nobody has looked at it since it was placed
     ACCEPTED = 1  #: a person confirmed it (e.g. from the RPE outlier queue)
+    FLAGGED = 2  #: a tracker placed it but doubts it (poor match or RPE): in the outlier queue
 
     @classmethod
     def parse(cls, value: object) -> Review:

@@ -1,0 +1,277 @@
+"""What both trackers share: options, the run report, frames, and writing a run into a session.
+
+Rules every tracking run follows (issue #10):
+
+- an observation that is manual, imported, epipolar or accepted is never
+  replaced unless ``overwrite=True`` (tracked, predicted and interpolated ones
+  are the trackers' own and are replaced); kept observations still take part
+  in the triangulation that gates the new ones;
+- a run is *one* undoable edit (`Session.set_many` inside `Session.batch`);
+- every observation placed has provenance TRACKED; its match score (NCC at the
+  found position, -1..1) is in the run's `TrackReport` and in
+  `session_scores`;
+- an observation whose RPE is above the threshold (default the session's,
+  4 px) or whose score is below ``flag_score`` is placed with review state
+  FLAGGED: it joins the session's outlier queue until someone accepts it;
+- a camera where the prediction falls outside the image, whose template
+  would not fit, or where the best match is below ``skip_score`` (the point is
+  occluded or not there) is skipped for that point and frame;
+- progress and cancel: on cancel what was done is written (one undoable
+  edit) and `TrackingCancelled` (a `Cancelled`) is raised with the report.
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from wingdigitizer.digitize.observations import Provenance, Review
+from wingdigitizer.errors import Cancelled, InputError
+
+__all__ = ["FrameProvider", "ArrayFrames", "TrackOptions", "TrackReport", "TrackingCancelled",
+           "open_session_frames", "session_scores", "parse_frame_range"]  # fmt: skip
+
+#: Provenances a tracker may replace without being asked.
+REPLACEABLE = (Provenance.NONE, Provenance.TRACKED, Provenance.PREDICTED, Provenance.INTERPOLATED)
+
+
+class FrameProvider(Protocol):
+    """Anything with ``get_camera(camera, frame) -> image or None`` (e.g. `SynchronizedFrames`)."""
+
+    def get_camera(self, camera: int, frame: int) -> np.ndarray | None: ...
+
+
+class ArrayFrames:
+    """Frames in memory: one (n_frames, H, W) array (or sequence of images) per camera."""
+
+    def __init__(self, frames: Sequence[Sequence[np.ndarray]]) -> None:
+        self.frames = list(frames)
+
+    def get_camera(self, camera: int, frame: int) -> np.ndarray | None:
+        seq = self.frames[camera]
+        return seq[frame] if 0 <= frame < len(seq) else None
+
+
+@dataclass(frozen=True)
+class TrackOptions:
+    """Settings of a tracking run.
+
+    Attributes
+    ----------
+    search_px : float
+        Search radius around the prediction, px.
+    template_px : int
+        Template size (odd), px.
+    method : "ssd" or "ncc"
+        Matching criterion: least squared difference (paper) or normalized cross-correlation.
+    rpe_threshold_px : float, optional
+        Flag observations with a larger RPE; default the session's (4 px).
+    flag_score : float
+        Flag observations whose NCC score is below this.
+    skip_score : float
+        Do not place a match whose NCC score is below this (occluded or absent).
+    flag_ambiguity : float
+        Flag a match when another place in the search area matches nearly as well
+        (`MatchResult.ambiguity` above this; 1 = a tie).
+    flag_offset : float
+        Flag a match further than this fraction of ``search_px`` from its prediction (a
+        right match is rarely far from a good prediction; a neighbour is).
+    overwrite : bool
+        Replace manual, imported and accepted observations too.
+    center_templates : bool
+        Move template centres from the clicks to the feature's centre of symmetry where it
+        has one (see `wingdigitizer.tracking.match.symmetric_centres`).
+    workers : int
+        Threads matching cameras in parallel (OpenCV releases the GIL).
+    """
+
+    search_px: float = 8.0
+    template_px: int = 11
+    method: str = "ssd"
+    rpe_threshold_px: float | None = None
+    flag_score: float = 0.8
+    skip_score: float = 0.5
+    flag_ambiguity: float = 0.6
+    flag_offset: float = 0.6
+    overwrite: bool = False
+    center_templates: bool = True
+    workers: int = 2
+
+    def __post_init__(self) -> None:
+        from wingdigitizer.tracking.match import METHODS, check_template_size
+
+        if self.method not in METHODS:
+            raise InputError(f"unknown matching method {self.method!r}; use ssd or ncc")
+        if not (self.search_px >= 1):
+            raise InputError(f"the search radius must be at least 1 px, got {self.search_px}")
+        object.__setattr__(self, "template_px", check_template_size(self.template_px))
+        if not (-1 <= self.skip_score <= self.flag_score <= 1):
+            raise InputError("scores must satisfy -1 <= skip_score <= flag_score <= 1")
+
+
+    def doubtful(self, score: np.ndarray, ambiguity: np.ndarray, offset_px: np.ndarray
+                 ) -> np.ndarray:  # fmt: skip
+        """Bool: matches to flag by score, ambiguity or distance from the prediction."""
+        with np.errstate(invalid="ignore"):
+            return ((score < self.flag_score) | (ambiguity > self.flag_ambiguity)
+                    | (offset_px > self.flag_offset * self.search_px))  # fmt: skip
+
+
+@dataclass
+class TrackReport:
+    """What a tracking run did.
+
+    Attributes
+    ----------
+    placed, flagged, skipped, kept : int
+        Observations placed (flagged ones included); placed and flagged; (camera, frame,
+        point) searched but not placed (poor match, outside the image, template off the
+        edge); existing observations left as they were.
+    seconds : float
+    cameras, frames, points : ndarray of int
+        Index of every placed observation.
+    xy : ndarray (n, 2), px
+    score : ndarray (n,), NCC
+    rpe : ndarray (n,), px (NaN where not triangulated)
+    flagged_mask : ndarray (n,) bool
+    warnings : list of str
+        E.g. no calibration, points the reference lacks, frames without the guide.
+    stopped : list of (point name, frame, reason)
+        Points the predictive tracker gave up on.
+    missing_guide_frames : list of int
+    lacking_points : list of str
+    cancelled : bool
+    """
+
+    placed: int = 0
+    flagged: int = 0
+    skipped: int = 0
+    kept: int = 0
+    seconds: float = 0.0
+    cameras: np.ndarray = field(default_factory=lambda: np.zeros(0, np.intp))
+    frames: np.ndarray = field(default_factory=lambda: np.zeros(0, np.intp))
+    points: np.ndarray = field(default_factory=lambda: np.zeros(0, np.intp))
+    xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    score: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    rpe: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    flagged_mask: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    warnings: list[str] = field(default_factory=list)
+    stopped: list[tuple[str, int, str]] = field(default_factory=list)
+    missing_guide_frames: list[int] = field(default_factory=list)
+    lacking_points: list[str] = field(default_factory=list)
+    cancelled: bool = False
+
+    def summary(self) -> str:
+        """One line: placed, flagged, skipped, kept, seconds."""
+        return (f"{self.placed} observations placed ({self.flagged} flagged for review), "
+                f"{self.skipped} skipped, {self.kept} existing kept, {self.seconds:.1f} s"
+                + (" (cancelled: what was done is kept)" if self.cancelled else ""))  # fmt: skip
+
+
+class TrackingCancelled(Cancelled):
+    """A tracking run was cancelled; what it had done was written. ``report`` says what."""
+
+    def __init__(self, report: TrackReport) -> None:
+        super().__init__("tracking cancelled by the user; the frames done so far were kept")
+        self.report = report
+
+
+def parse_frame_range(text: str, n_frames: int, what: str = "frame range") -> tuple[int, int]:
+    """``"A:B"`` (frames A..B-1, 0-based; either end may be omitted) -> (A, B), checked."""
+    parts = str(text).split(":")
+    if len(parts) != 2:
+        raise InputError(f"{what} {text!r}: use A:B (frames A to B-1, 0-based)")
+    try:
+        a = int(parts[0]) if parts[0].strip() else 0
+        b = int(parts[1]) if parts[1].strip() else n_frames
+    except ValueError:
+        raise InputError(f"{what} {text!r}: A and B must be whole numbers") from None
+    if a < 0:
+        a += n_frames
+    if b < 0:
+        b += n_frames
+    if not (0 <= a < b <= n_frames):
+        raise InputError(f"{what} {text!r} is empty or outside the project's frames 0:{n_frames}")
+    return a, b
+
+
+def open_session_frames(session, *, max_bytes: int | None = None):
+    """`SynchronizedFrames` over the session's sources and offsets.
+
+    Raises
+    ------
+    InputError
+        A camera has no source, or its source is missing (the message lists them).
+    """
+    from wingdigitizer.media import FrameCache, SynchronizedFrames
+    from wingdigitizer.media.factory import open_source
+
+    missing = [f"{session.camera_names[i]} ({src or 'no source set'})"
+               for i, src in enumerate(session.sources) if not src]  # fmt: skip
+    missing += [f"{session.camera_names[i]} ({p})" for i, p in session.missing_sources]
+    if missing:
+        raise InputError("cannot track without the videos: missing " + ", ".join(missing)
+                         + "; relocate them in the GUI (File > Relocate) or edit the project")
+    srcs = [open_source(s) for s in session.sources]
+    kw = {} if max_bytes is None else {"max_bytes": max_bytes}
+    return SynchronizedFrames(FrameCache(srcs, **kw), list(session.frame_offsets))
+
+
+# Scores of tracked observations, per session (not saved in the project file: the review
+# state FLAGGED is). Keyed by (camera, frame, point) -> (x, y, score); valid only while the
+# observation is still tracked at that position.
+_SCORES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def session_scores(session) -> dict[tuple[int, int, int], float]:
+    """Match scores of the session's tracked observations still as the tracker placed them."""
+    raw = _SCORES.get(session, {})
+    out = {}
+    xy, prov = session.xy, session.provenance
+    for (c, f, p), (x, y, s) in raw.items():
+        if (c < xy.shape[0] and f < xy.shape[1] and p < xy.shape[2]
+                and prov[c, f, p] == Provenance.TRACKED
+                and xy[c, f, p, 0] == x and xy[c, f, p, 1] == y):  # fmt: skip
+            out[(c, f, p)] = s
+    return out
+
+
+def replaceable_mask(session, overwrite: bool) -> np.ndarray:
+    """Bool (n_cameras, n_frames, n_points): where a tracker may write."""
+    prov = session.provenance
+    if overwrite:
+        return np.ones(prov.shape, bool)
+    ok = np.isin(prov, np.array(REPLACEABLE, np.uint8))
+    return ok & (session.review != Review.ACCEPTED)
+
+
+def commit(session, report: TrackReport, label: str, t0: float) -> None:
+    """Write the report's observations into the session as one undoable edit."""
+    n = len(report.cameras)
+    if n:
+        review = np.where(report.flagged_mask, np.uint8(Review.FLAGGED),
+                          np.uint8(Review.UNREVIEWED))  # fmt: skip
+        with session.batch(label):
+            # set_many takes one review value: place everything, then flag the flagged.
+            session.set_many(report.points, report.cameras, report.frames, report.xy,
+                             provenance=Provenance.TRACKED, label=label)  # fmt: skip
+            fl = report.flagged_mask
+            if fl.any():
+                session.set_many(report.points[fl], report.cameras[fl], report.frames[fl],
+                                 report.xy[fl], provenance=Provenance.TRACKED,
+                                 review=Review.FLAGGED, label=label)  # fmt: skip
+        del review
+        store = _SCORES.setdefault(session, {})
+        xy = session.xy
+        for c, f, p, s in zip(report.cameras, report.frames, report.points, report.score,
+                              strict=True):  # fmt: skip
+            store[(int(c), int(f), int(p))] = (float(xy[c, f, p, 0]), float(xy[c, f, p, 1]),
+                                               float(s))  # fmt: skip
+    report.placed = n
+    report.flagged = int(report.flagged_mask.sum())
+    report.seconds = time.perf_counter() - t0
