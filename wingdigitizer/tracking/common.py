@@ -275,3 +275,34 @@ def commit(session, report: TrackReport, label: str, t0: float) -> None:
     report.placed = n
     report.flagged = int(report.flagged_mask.sum())
     report.seconds = time.perf_counter() - t0
+
+
+def robust_triangulate(rig, uv: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """Triangulate (n_cameras, n, 2) px, leaving out the worst view while an RPE is above
+    ``threshold`` and more than two views remain (one wrong match then does not drag the
+    point and with it the RPE of the right ones).
+
+    Returns X (n, 3) mm and, per observation, its distance (n_cameras, n) px to the
+    projection of X (the RPE for the views used; NaN where there is no observation).
+    """
+    uv = np.asarray(uv, float)
+    use = np.isfinite(uv).all(-1)
+    X, rpe = rig.triangulate(uv)
+    for _ in range(uv.shape[0] - 2):
+        with np.errstate(invalid="ignore"):
+            worst = np.nanargmax(np.where(use, np.nan_to_num(rpe, nan=-1.0), -1.0), axis=0)
+            bad = (np.nanmax(np.where(use, rpe, -np.inf), axis=0) > threshold) & (use.sum(0) > 2)
+        if not bad.any():
+            break
+        cols = np.flatnonzero(bad)
+        use[worst[cols], cols] = False
+        Xs, _ = rig.triangulate(np.where(use[:, cols, None], uv[:, cols], np.nan))
+        X[cols] = Xs
+        proj = rig.project(X[cols])
+        rpe[:, cols] = np.linalg.norm(proj - uv[:, cols], axis=-1)
+    fin = np.isfinite(X).all(1)
+    if fin.any():
+        proj = rig.project(X[fin])
+        rpe[:, fin] = np.linalg.norm(proj - uv[:, fin], axis=-1)
+    rpe[~np.isfinite(uv).all(-1)] = np.nan
+    return X, rpe

@@ -52,6 +52,7 @@ from wingdigitizer.tracking.common import (
     TrackReport,
     commit,
     replaceable_mask,
+    robust_triangulate,
 )
 
 __all__ = ["track_reference", "fit_sphere", "velocities"]
@@ -393,7 +394,7 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
             rpe = np.full((C, P), np.nan)
             if rig is not None and placed.any():
                 uvt = np.where((existing & ~write)[..., None], xy_all[:, f][:, pts_arr], new)
-                _, rpe = rig.triangulate(uvt)
+                _, rpe = robust_triangulate(rig, uvt, thr)
             flag = placed & (opts.doubtful(score, amb, dpred) | (rpe > thr))
             c_i, p_i = np.nonzero(placed)
             out_c.append(c_i)
