@@ -105,3 +105,36 @@ def render_sequence(*, n_beats: float = 3, wingbeat_frames: float = 30, scale: f
     obs["markers"] = truth.markers
     obs["tip"] = truth.tip
     return RenderedSequence(scene, rig, frames, obs)
+
+
+_CACHE: dict[tuple, RenderedSequence] = {}
+
+
+def cached_sequence(**kwargs) -> RenderedSequence:
+    """`render_sequence` once per set of keyword arguments in this process (test fixtures in
+    several modules share the frames; treat them as read-only)."""
+    key = tuple(sorted(kwargs.items()))
+    if key not in _CACHE:
+        _CACHE[key] = render_sequence(**kwargs)
+    return _CACHE[key]
+
+
+def digitize_from_truth(seq: RenderedSequence, session, frames, *, noise_px: float = 0.3,
+                        seed: int = 0, tip: bool = True, tip_frames=None) -> None:  # fmt: skip
+    """Place the visible markers (points 0..29) of ``frames`` and the tip (point 30) in
+    ``tip_frames`` (default every frame) from truth plus ``noise_px`` of seeded Gaussian noise
+    per axis, provenance "manual", as one edit; then clear the undo history."""
+    tr = seq.truth
+    rng = np.random.default_rng([seed, 0x7AC])
+    frames = np.asarray(list(frames), int)
+    c, fi, p = np.nonzero(tr["markers_visible"][:, frames])
+    f = frames[fi]
+    xy = tr["markers_uv"][c, f, p] + rng.normal(0, noise_px, (len(c), 2))
+    session.set_many(p, c, f, xy, provenance="manual")
+    if tip:
+        tf = np.arange(seq.n_frames) if tip_frames is None else np.asarray(list(tip_frames), int)
+        c, fi = np.nonzero(tr["tip_visible"][:, tf])
+        f = tf[fi]
+        xy = tr["tip_uv"][c, f] + rng.normal(0, noise_px, (len(c), 2))
+        session.set_many(np.full(len(c), 30), c, f, xy, provenance="manual")
+    session.clear_history()

@@ -95,7 +95,7 @@ class TrackOptions:
     method: str = "ssd"
     rpe_threshold_px: float | None = None
     flag_score: float = 0.8
-    skip_score: float = 0.5
+    skip_score: float = 0.6
     flag_ambiguity: float = 0.6
     flag_offset: float = 0.6
     overwrite: bool = False
@@ -239,6 +239,23 @@ def session_scores(session) -> dict[tuple[int, int, int], float]:
                 and xy[c, f, p, 0] == x and xy[c, f, p, 1] == y):  # fmt: skip
             out[(c, f, p)] = s
     return out
+
+
+class single_threaded_opencv:
+    """Context: OpenCV's own threads off (the trackers run cameras on their own threads; on
+    small regions OpenCV's parallel loops cost more than they save: ~45 -> ~26 us a match)."""
+
+    def __enter__(self):
+        import cv2
+
+        self._n = cv2.getNumThreads()
+        cv2.setNumThreads(1)
+        return self
+
+    def __exit__(self, *exc):
+        import cv2
+
+        cv2.setNumThreads(self._n)
 
 
 def replaceable_mask(session, overwrite: bool) -> np.ndarray:

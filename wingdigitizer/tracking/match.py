@@ -47,10 +47,10 @@ _MAX_REFINE_SHIFT_PX = 1.5
 
 
 def as_grey(image: np.ndarray) -> np.ndarray:
-    """Grey float32 copy (or view) of an image (RGB averaged)."""
+    """Grey float32 image (RGB averaged); a float32 2D array is returned as is."""
     a = np.asarray(image)
     if a.ndim == 3:
-        a = a.mean(-1)
+        return a.mean(-1, dtype=np.float32)
     if a.ndim != 2:
         raise InputError(f"an image must be 2D (grey) or 3D (colour); got shape {a.shape}")
     return a.astype(np.float32, copy=False)
@@ -67,14 +67,18 @@ def check_template_size(size: int) -> int:
 def patches(image: np.ndarray, centres: np.ndarray, size: int) -> np.ndarray:
     """Bilinearly resampled ``size x size`` patches centred at ``centres`` (n, 2) px.
 
-    Pixels beyond the image edge repeat the edge (``cv2.getRectSubPix``).
-    Returns (n, size, size) float32.
+    ``cv2.getRectSubPix`` per patch: exact float coordinates (``cv2.remap`` would round
+    them to 1/32 px, a bias the refinement would inherit); pixels beyond the image edge
+    repeat the edge; NaN centres give zero patches. Returns (n, size, size) float32.
     """
     img = as_grey(image)
     c = np.asarray(centres, float).reshape(-1, 2)
-    out = np.empty((len(c), size, size), np.float32)
-    for i, (x, y) in enumerate(c):
-        out[i] = cv2.getRectSubPix(img, (size, size), (float(x), float(y)))
+    out = np.zeros((len(c), size, size), np.float32)
+    get = cv2.getRectSubPix
+    shape = (size, size)
+    for i, (x, y) in enumerate(c.tolist()):
+        if x == x and y == y:  # not NaN
+            out[i] = get(img, shape, (x, y))
     return out
 
 
@@ -138,7 +142,8 @@ def search(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radi
     Returns
     -------
     xy : ndarray (n, 2), px (quadratic sub-pixel peak); NaN where no search was possible
-        (prediction outside the image, or the search area smaller than the template).
+        (the prediction outside the image or so near its edge that the template would run
+        off it, or the search area smaller than the template).
     ok : ndarray (n,) bool
 
     If ``ambiguity`` (n,) is given, it receives `MatchResult.ambiguity`.
@@ -160,8 +165,8 @@ def search(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radi
         if not (np.isfinite(px) and np.isfinite(py)):
             continue
         cx, cy = int(round(px)), int(round(py))
-        if not (0 <= cx < W and 0 <= cy < H):
-            continue
+        if not (h <= cx < W - h and h <= cy < H - h):
+            continue  # the template would run off the image edge there
         # The search area, clipped to the image: template centres from x0+h to x1-h.
         x0, x1 = max(0, cx - r - h), min(W - 1, cx + r + h)
         y0, y1 = max(0, cy - r - h), min(H - 1, cy + r + h)
@@ -180,15 +185,15 @@ def search(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radi
             ambiguity[i] = _ambiguity(res, ix, iy, h, method)
         dx = dy = 0.0
         if 0 < ix < res.shape[1] - 1:
-            a, b, c = score[iy, ix - 1], score[iy, ix], score[iy, ix + 1]
+            a, b, c = (float(v) for v in score[iy, ix - 1:ix + 2])
             den = a - 2 * b + c
             if den < 0:
-                dx = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+                dx = min(0.5, max(-0.5, 0.5 * (a - c) / den))
         if 0 < iy < res.shape[0] - 1:
-            a, b, c = score[iy - 1, ix], score[iy, ix], score[iy + 1, ix]
+            a, b, c = (float(v) for v in score[iy - 1:iy + 2, ix])
             den = a - 2 * b + c
             if den < 0:
-                dy = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+                dy = min(0.5, max(-0.5, 0.5 * (a - c) / den))
         out[i] = (x0 + h + ix + dx, y0 + h + iy + dy)
         ok[i] = True
     return out, ok
@@ -197,21 +202,26 @@ def search(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radi
 def _ambiguity(res: np.ndarray, ix: int, iy: int, h: int, method: str) -> float:
     """Best peak at least ``h`` px from (ix, iy) relative to the best one (see MatchResult)."""
     m = max(1, h)
-    ys, xs = np.ogrid[: res.shape[0], : res.shape[1]]
-    far = (np.abs(xs - ix) > m) | (np.abs(ys - iy) > m)
-    if not far.any():
+    rh, rw = res.shape
+    if rh <= 2 * m + 1 and rw <= 2 * m + 1:
         return float("nan")
     best = float(res[iy, ix])
+    work = res.copy()
+    fill = np.inf if method == "ssd" else -np.inf
+    work[max(0, iy - m):iy + m + 1, max(0, ix - m):ix + m + 1] = fill
+    lo, hi, _, _ = cv2.minMaxLoc(work)
     if method == "ssd":
-        other = float(res[far].min())
-        return float(np.clip(best / other, 0.0, 1.0)) if other > 0 else 1.0
-    other = float(res[far].max())
-    den = 1.0 - other
-    return float(np.clip((1.0 - best) / den, 0.0, 1.0)) if den > 1e-9 else 1.0
+        if not np.isfinite(lo):
+            return float("nan")
+        return float(min(max(best / lo, 0.0), 1.0)) if lo > 0 else 1.0
+    if not np.isfinite(hi):
+        return float("nan")
+    den = 1.0 - hi
+    return float(min(max((1.0 - best) / den, 0.0), 1.0)) if den > 1e-9 else 1.0
 
 
 def refine(image: np.ndarray, templates: np.ndarray, start: np.ndarray, method: str = "ssd",
-           *, iterations: int = 6, tol: float = 0.005) -> np.ndarray:  # fmt: skip
+           *, iterations: int = 5, tol: float = 0.01) -> np.ndarray:  # fmt: skip
     """Lucas-Kanade refinement of template positions (translation; gain/offset in "ncc").
 
     Parameters
@@ -277,7 +287,7 @@ def refine(image: np.ndarray, templates: np.ndarray, start: np.ndarray, method: 
 
 
 def match(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radius: float,
-          method: str = "ssd", *, refine_iterations: int = 6) -> MatchResult:  # fmt: skip
+          method: str = "ssd", *, refine_iterations: int = 5) -> MatchResult:  # fmt: skip
     """`search`, then `refine`, then the NCC score at the result (see the module docstring)."""
     img = as_grey(image)
     amb = np.full(len(np.asarray(templates)), np.nan)

@@ -51,6 +51,7 @@ from wingdigitizer.tracking.common import (
     commit,
     replaceable_mask,
     robust_triangulate,
+    single_threaded_opencv,
 )
 from wingdigitizer.tracking.reference import _fill
 
@@ -193,6 +194,24 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
             res.xy[j], res.score[j], res.ok[j] = xr, sc, rw.ok & fin
             res.ambiguity[j] = np.nan  # the wide template's neighbours are not the point's
             radius[c, idx[j]] = first_search_px
+            # The wing moves as a whole: where several points took their first step here,
+            # their median displacement predicts each of them better than its own wide
+            # search; a point whose match strays from it is searched for again there.
+            with np.errstate(invalid="ignore"):
+                sure = res.ok[j] & (res.score[j] >= opts.flag_score)
+            if sure.sum() >= 3:
+                d = np.median(res.xy[j[sure]] - pred[idx[j[sure]]], axis=0)
+                guess = pred[idx[j]] + d
+                stray = ~(np.linalg.norm(res.xy[j] - guess, axis=1) <= opts.search_px / 2)
+                if stray.any():
+                    k = j[stray]
+                    rr = M.match(img, T_last[c, idx[k]], guess[stray], opts.search_px,
+                                 opts.method)  # fmt: skip
+                    better = rr.ok & ~(rr.score < np.nan_to_num(res.score[k], nan=-1) - 0.02)
+                    kk = k[better]
+                    res.xy[kk], res.score[kk], res.ok[kk] = (rr.xy[better], rr.score[better],
+                                                             True)  # fmt: skip
+                    res.ambiguity[kk] = rr.ambiguity[better]
         # The original template, refined from there: taken when it matches well.
         man = has_man[c, idx] & res.ok
         if man.any():
@@ -227,6 +246,7 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
         uv = np.where(use[..., None], sub[:, f], np.nan)
         return rig.triangulate(uv)[0]
 
+    cv_threads = single_threaded_opencv().__enter__()
     try:
         for k, f in enumerate(order):
             f = int(f)
@@ -364,6 +384,7 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
         commit(session, report, f"{_label(direction)} {A}:{B} (cancelled)", t0)
         raise TrackingCancelled(report) from None
     finally:
+        cv_threads.__exit__()
         if pool:
             pool.shutdown(wait=True)
     _fill(report, out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag)
@@ -408,8 +429,10 @@ def _second_pass(rig, f, new, score, amb, dpred, preds, want, placed, opts, grey
         if has_man[c, pts].any():
             cands.append(np.where(has_man[c, pts][:, None, None], T_man[c, pts], T_last[c, pts]))
         donors = np.argmax(np.where(good[:, pts], score[:, pts], -np.inf), axis=0)
-        fresh = np.stack([M.patches(grey(int(d), f), new[int(d), i][None], t)[0]
-                          for d, i in zip(donors, pts, strict=True)])  # fmt: skip
+        fresh = np.zeros((len(pts), t, t), np.float32)
+        for d in np.unique(donors):
+            j = np.flatnonzero(donors == d)
+            fresh[j] = M.patches(grey(int(d), f), new[int(d), pts[j]], t)
         cands.append(fresh)
         best = None
         for T in cands:

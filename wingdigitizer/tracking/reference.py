@@ -53,6 +53,7 @@ from wingdigitizer.tracking.common import (
     commit,
     replaceable_mask,
     robust_triangulate,
+    single_threaded_opencv,
 )
 
 __all__ = ["track_reference", "fit_sphere", "velocities"]
@@ -310,6 +311,7 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
         res = M.match(img, tmpl[idx], pred[idx], opts.search_px, opts.method)
         return idx, res
 
+    cv_threads = single_threaded_opencv().__enter__()
     try:
         for k, f in enumerate(tgt):
             if k % 4 == 0:
@@ -410,6 +412,7 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
         commit(session, report, f"Track with reference beat {A}:{B} (cancelled)", t0)
         raise TrackingCancelled(report) from None
     finally:
+        cv_threads.__exit__()
         if pool:
             pool.shutdown(wait=True)
     _fill(report, out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag)
