@@ -40,6 +40,8 @@ def use_offscreen_if_headless() -> bool:
 COMMAND_MODULES: tuple[str, ...] = (
     "wingdigitizer.calibration.cli",
     "wingdigitizer.gui.cli",
+    "wingdigitizer.tracking.cli",
+    "wingdigitizer.digitize.project_cli",
 )
 
 DEMO_SCREENSHOT = "wingdigitizer-demo.png"

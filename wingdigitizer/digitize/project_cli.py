@@ -1,0 +1,141 @@
+"""Project commands for batch work: ``new-project``, ``import-points``, ``export-points``.
+
+    wingdigitizer new-project --calibration calib.json --camera NAME=PATH ... [--fps HZ]
+        [--points NAMES] -o PROJECT.wdproj
+    wingdigitizer import-points PROJECT xypts.csv      # DLTdv8 xypts CSV, as the GUI reads it
+    wingdigitizer export-points PROJECT -o PREFIX      # PREFIXxypts.csv, xyzpts, xyzres, ...
+
+Each is a thin wrapper over the library: `Session`, `wingdigitizer.io.project` and
+`wingdigitizer.io.dltdv` (the same functions File > Import/Export call in the GUI).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from wingdigitizer.errors import InputError
+
+__all__ = ["add_parsers"]
+
+
+def add_parsers(subparsers) -> None:
+    """Register ``new-project``, ``import-points`` and ``export-points``."""
+    n = subparsers.add_parser(
+        "new-project", help="create a project from a calibration and one video per camera",
+        description="Create a project file: the calibration, one frame source (video, image "
+        "folder or pattern, .mraw/.cihx, .cine, frame cache) per camera, and optionally the "
+        "point names.")  # fmt: skip
+    n.add_argument("--calibration", metavar="CALIB.json",
+                   help="the calibration (its camera names order the cameras; without one the "
+                   "project is 2D only)")  # fmt: skip
+    n.add_argument("--camera", action="append", required=True, metavar="NAME=PATH",
+                   help="a camera and its frames; once per camera")
+    n.add_argument("--fps", type=float, metavar="HZ", help="recording rate (default: from the "
+                   "videos where they say)")  # fmt: skip
+    n.add_argument("--points", metavar="NAMES", help="comma-separated point names to define")
+    n.add_argument("-o", "--output", required=True, metavar="PROJECT.wdproj")
+    n.set_defaults(func=_new_project)
+
+    i = subparsers.add_parser(
+        "import-points", help="import a DLTdv8 xypts CSV into a project (one undoable edit)",
+        description="Read a DLTdv8 (or Argus) ...xypts.csv into the project: points are matched "
+        "by name (from ...pointnames.csv beside it, else pt1, pt2, ...), missing ones added; "
+        "the file's observations replace the project's. The project is saved in place.")  # fmt: skip
+    i.add_argument("project", metavar="PROJECT")
+    i.add_argument("xypts", metavar="XYPTS.csv")
+    i.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",
+                   help="DLTdv8: upper-left (default); DLTdv 5-7 and Argus: lower-left")
+    i.add_argument("-o", "--output", metavar="OUT.wdproj", help="save here (default: in place)")
+    i.set_defaults(func=_import_points)
+
+    e = subparsers.add_parser(
+        "export-points", help="export a project's points as DLTdv8 CSV files",
+        description="Write PREFIXxypts.csv, PREFIXoffsets.csv, PREFIXpointnames.csv and, for a "
+        "calibrated project, PREFIXxyzpts.csv and PREFIXxyzres.csv (DLTdv8 formats).")  # fmt: skip
+    e.add_argument("project", metavar="PROJECT")
+    e.add_argument("-o", "--output", required=True, metavar="PREFIX",
+                   help="e.g. out/trial01_ -> out/trial01_xypts.csv")
+    e.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left")
+    e.set_defaults(func=_export_points)
+
+
+def _parse_cameras(items: list[str]) -> list[tuple[str, str]]:
+    out = []
+    for item in items:
+        name, sep, path = item.partition("=")
+        if not sep or not name.strip() or not path.strip():
+            raise InputError(f"--camera {item!r}: use NAME=PATH")
+        out.append((name.strip(), path.strip()))
+    names = [n for n, _ in out]
+    if len(set(names)) != len(names):
+        raise InputError(f"camera names repeat: {', '.join(names)}")
+    return out
+
+
+def _new_project(args: argparse.Namespace) -> int:
+    from wingdigitizer.digitize.session import Session
+    from wingdigitizer.io.calibration import load_calibration
+    from wingdigitizer.io.project import save_project
+    from wingdigitizer.media.factory import open_source
+
+    cams = _parse_cameras(args.camera)
+    rig = load_calibration(args.calibration) if args.calibration else None
+    if rig is not None:
+        given = dict(cams)
+        unknown = [n for n in given if n not in rig.names]
+        missing = [n for n in rig.names if n not in given]
+        if unknown or missing:
+            raise InputError(f"the calibration's cameras are {', '.join(rig.names)}; give "
+                             "--camera NAME=PATH for each of them"
+                             + (f" (unknown: {', '.join(unknown)})" if unknown else "")
+                             + (f" (missing: {', '.join(missing)})" if missing else ""),
+                             path=args.calibration)  # fmt: skip
+        cams = [(n, given[n]) for n in rig.names]
+    lengths, rates = [], []
+    for name, path in cams:
+        with open_source(path) as src:
+            lengths.append(src.n_frames)
+            rates.append(src.frame_rate)
+            if rig is not None:
+                cam = rig[name]
+                if (src.width, src.height) != tuple(cam.image_size):
+                    raise InputError(f"camera {name}: the frames are {src.width}x{src.height} px "
+                                     f"but the calibration says {cam.image_size[0]}x"
+                                     f"{cam.image_size[1]}", path=path)  # fmt: skip
+    fps = args.fps if args.fps is not None else next((r for r in rates if r), None)
+    points = [p.strip() for p in args.points.split(",") if p.strip()] if args.points else []
+    session = Session(len(cams), max(lengths), camera_names=[n for n, _ in cams],
+                      calibration=rig, fps=fps, sources=[os.path.abspath(p) for _, p in cams],
+                      points=points)  # fmt: skip
+    out = save_project(session, args.output)
+    print(f"wrote {out}: {len(cams)} cameras, {max(lengths)} frames"
+          + (f" (cameras have {', '.join(map(str, lengths))})" if len(set(lengths)) > 1 else "")
+          + (f", {fps:g} fps" if fps else "") + (", calibrated" if rig else ", no calibration")
+          + (f", {len(points)} points" if points else ""))  # fmt: skip
+    return 0
+
+
+def _import_points(args: argparse.Namespace) -> int:
+    from wingdigitizer.io.dltdv import import_xypts
+    from wingdigitizer.io.project import load_project, save_project
+
+    session = load_project(args.project)
+    n = import_xypts(session, args.xypts, origin=args.origin)
+    out = save_project(session, args.output or args.project)
+    print(f"imported {n} observations from {args.xypts} ({session.n_points} points); saved {out}")
+    return 0
+
+
+def _export_points(args: argparse.Namespace) -> int:
+    from wingdigitizer.io.dltdv import export_dltdv
+    from wingdigitizer.io.project import load_project
+
+    session = load_project(args.project)
+    files = export_dltdv(session, args.output, origin=args.origin)
+    for kind, path in files.items():
+        print(f"wrote {path} ({kind})")
+    if session.calibration is None:
+        print("no calibration: no xyzpts/xyzres written", file=sys.stderr)
+    return 0

@@ -1,0 +1,154 @@
+"""`wingdigitizer track`: the command line over `track_reference` and `track_predictive`.
+
+    wingdigitizer track PROJECT --reference A:B --guide NAME [--points NAMES] [--frames A:B]
+        [--search PX] [--template PX] [--method ssd|ncc] [--overwrite] [-o OUT]
+    wingdigitizer track PROJECT --predictive [--backward] [--points NAMES] [--frames A:B]
+        [--max-failures N] [...]
+
+Frame ranges ``A:B`` are frames A to B-1, 0-based (as in the API and the GUI). The
+project is saved in place (or to ``-o``) after the run; Ctrl+C stops the run, keeps what it
+did, saves it and exits with code 130. Progress goes to stderr, the summary to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+from wingdigitizer.errors import InputError
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register the ``track`` subcommand (``func=run``)."""
+    p = subparsers.add_parser(
+        "track",
+        help="track points by template matching (reference wingbeat or frame to frame)",
+        description="Track points through a project's frames by template matching, gated by "
+        "reprojection error (RPE > 4 px, or a poor match: placed but flagged for review). "
+        "--reference A:B uses a hand-digitized wingbeat and a guide point (the wing tip, "
+        "digitized in every frame), as in Walker, Thomas & Taylor (2009) section 2.5; "
+        "--predictive tracks frame to frame from where the points are digitized. Manual and "
+        "accepted observations are never replaced unless --overwrite is given.",
+    )
+    p.add_argument("project", metavar="PROJECT", help="the .wdproj project file")
+    mode = p.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--reference", metavar="A:B", help="the reference wingbeat, frames A..B-1")
+    mode.add_argument("--predictive", action="store_true", help="frame-to-frame tracking")
+    p.add_argument("--guide", metavar="NAME", help="with --reference: the guide point (wing tip)")
+    p.add_argument("--points", metavar="NAMES", help="comma-separated point names (default: "
+                   "all the reference has / all digitized where the run starts)")  # fmt: skip
+    p.add_argument("--frames", metavar="A:B", help="frames to track, A..B-1 (default: all "
+                   "frames outside the reference / all frames)")  # fmt: skip
+    p.add_argument("--search", type=float, default=8.0, metavar="PX",
+                   help="search radius around the prediction (default 8 px)")
+    p.add_argument("--template", type=int, default=11, metavar="PX",
+                   help="template size, odd (default 11 px)")
+    p.add_argument("--method", choices=("ssd", "ncc"), default="ssd",
+                   help="least squared difference (default, the paper's) or normalized "
+                   "cross-correlation (for flicker and exposure changes)")  # fmt: skip
+    p.add_argument("--rpe", type=float, metavar="PX",
+                   help="RPE threshold for flagging (default the project's, 4 px)")
+    p.add_argument("--backward", action="store_true", help="with --predictive: from B-1 down to A")
+    p.add_argument("--max-failures", type=int, default=3, metavar="N",
+                   help="with --predictive: stop a point after N failed frames in a row")
+    p.add_argument("--overwrite", action="store_true",
+                   help="also replace manual, imported and accepted observations")
+    p.add_argument("-o", "--output", metavar="OUT.wdproj", help="save here (default: in place)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+    return p
+
+
+def _progress_bar(quiet: bool):
+    if quiet:
+        return None
+    tty = sys.stderr.isatty()
+    state = {"last": -1}
+
+    def progress(fraction: float, message: str = "") -> None:
+        pct = int(100 * fraction)
+        if tty:
+            bar = "#" * (pct // 4) + "-" * (25 - pct // 4)
+            print(f"\r[{bar}] {pct:3d}% {message[:60]:<60}", end="", file=sys.stderr,
+                  flush=True)  # fmt: skip
+            if fraction >= 1:
+                print(file=sys.stderr)
+        elif pct // 10 != state["last"]:  # a line every 10% in logs
+            state["last"] = pct // 10
+            print(f"[{pct:3d}%] {message}", file=sys.stderr, flush=True)
+
+    return progress
+
+
+def run(args: argparse.Namespace) -> int:
+    from wingdigitizer.io.project import load_project, save_project
+    from wingdigitizer.tracking import (
+        TrackingCancelled,
+        TrackOptions,
+        open_session_frames,
+        track_predictive,
+        track_reference,
+    )
+    from wingdigitizer.tracking.common import parse_frame_range
+
+    session = load_project(args.project)
+    if args.reference and not args.guide:
+        raise InputError("--reference needs --guide NAME (the point digitized in every frame, "
+                         "e.g. the wing tip)")  # fmt: skip
+    if args.predictive and args.guide:
+        raise InputError("--guide is for --reference tracking")
+    nF = session.n_frames
+    points = None
+    if args.points:
+        points = [n.strip() for n in args.points.split(",") if n.strip()]
+        unknown = [n for n in points if n not in session.point_names]
+        if unknown:
+            raise InputError(f"unknown point(s) {', '.join(unknown)}; the project has "
+                             f"{', '.join(session.point_names) or 'no points'}", path=args.project)
+    if args.guide and args.guide not in session.point_names:
+        raise InputError(f"unknown guide point {args.guide!r}", path=args.project)
+    opts = TrackOptions(search_px=args.search, template_px=args.template, method=args.method,
+                        rpe_threshold_px=args.rpe, overwrite=args.overwrite)  # fmt: skip
+    frames = open_session_frames(session)
+    for cam, src in zip(session.camera_names, frames.sources, strict=True):
+        if src.n_frames < nF:
+            print(f"warning: camera {cam} has {src.n_frames} frames, the project {nF}; "
+                  "frames past its end are skipped there", file=sys.stderr)  # fmt: skip
+    stop = threading.Event()
+    old = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    progress = _progress_bar(args.quiet)
+    cancelled = False
+    try:
+        if args.reference:
+            ref = parse_frame_range(args.reference, nF, "--reference")
+            targets = parse_frame_range(args.frames, nF, "--frames") if args.frames else None
+            report = track_reference(session, frames, reference=ref, guide=args.guide,
+                                     points=points, targets=targets, options=opts,
+                                     progress=progress, cancel=stop.is_set)  # fmt: skip
+        else:
+            rng = parse_frame_range(args.frames, nF, "--frames") if args.frames else (0, nF)
+            report = track_predictive(session, frames, points=points, frame_range=rng,
+                                      direction=-1 if args.backward else 1,
+                                      max_failures=args.max_failures, options=opts,
+                                      progress=progress, cancel=stop.is_set)  # fmt: skip
+    except TrackingCancelled as exc:
+        report, cancelled = exc.report, True
+    finally:
+        signal.signal(signal.SIGINT, old)
+        frames.cache.close()
+    if session.calibration is not None:
+        session.reconstruct_all()
+    out = save_project(session, args.output or args.project)
+    for w in report.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    for name, frame, why in report.stopped:
+        print(f"stopped {name} at frame {frame}: {why}", file=sys.stderr)
+    print(report.summary())
+    n_queue = len(session.outliers(compute=False)) if session.calibration is not None else \
+        int((session.review == 2).sum())
+    print(f"{n_queue} observations in the review queue (RPE and tracking flags); saved {out}")
+    return 130 if cancelled else 0
