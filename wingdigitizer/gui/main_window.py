@@ -46,6 +46,7 @@ from wingdigitizer.gui.info_panel import InfoPanel
 from wingdigitizer.gui.jobs import Job, JobPanel
 from wingdigitizer.gui.navigation import Navigation
 from wingdigitizer.gui.outliers_panel import OutliersPanel
+from wingdigitizer.gui.tracking import install_tracking
 from wingdigitizer.gui.points_panel import PointsPanel
 from wingdigitizer.gui.style import fixed_size_for, muted, opaque
 from wingdigitizer.media import DEFAULT_CACHE_BYTES, auto_levels
@@ -119,6 +120,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._build_statusbar()
         self._connect()
         self._update_enabled()
+        install_tracking(self)  # Track menu and toolbar, tracked-point overlay (gui/tracking.py)
 
         # Playback: a single-shot timer re-armed for the time the next frame is due (see
         # _play_tick), so that a frame that read-ahead delivers late is shown as soon as it

@@ -3,7 +3,7 @@
 The paper (section 3.2.2) flags every observation whose reprojection error
 exceeds about 4 px as a probable error and has a person examine each one.
 This panel lists `Session.outliers` (unaccepted observations above
-`Session.rpe_threshold_px`), lets the user change the threshold (a spin box
+`Session.rpe_threshold_px`, and those a tracker flagged, marked "(tracker)"), lets the user change the threshold (a spin box
 bound to the session property), and offers three answers for the chosen
 entry: Accept (`Session.accept`), Re-place (jump there and zoom in; the next
 click in that camera places the point again) and Delete (`Session.delete`).
@@ -20,6 +20,12 @@ from wingdigitizer.digitize.flags import Outlier
 
 #: Rows shown at most (the count label always gives the full number).
 MAX_ROWS = 2000
+
+
+def _flag_text(o: Outlier) -> str:
+    """The last column: the RPE, and "tracked" for a tracker's flag (RPE may be unknown)."""
+    rpe = "-" if o.rpe != o.rpe else f"{o.rpe:.2f}"
+    return f"{rpe} (tracker)" if getattr(o, "reason", "rpe") == "tracking" else rpe
 
 
 class OutliersPanel(QtWidgets.QWidget):
@@ -57,7 +63,7 @@ class OutliersPanel(QtWidgets.QWidget):
         lay.addLayout(top)
 
         self.table = QtWidgets.QTableWidget(0, 4)
-        self.table.setHorizontalHeaderLabels(["Frame", "Point", "Camera", "RPE px"])
+        self.table.setHorizontalHeaderLabels(["Frame", "Point", "Camera", "RPE px / flag"])
         self.table.verticalHeader().hide()
         self.table.verticalHeader().setDefaultSectionSize(20)
         self.table.setSelectionBehavior(QtWidgets.QAbstractItemView.SelectionBehavior.SelectRows)
@@ -120,7 +126,7 @@ class OutliersPanel(QtWidgets.QWidget):
                     str(o.frame),
                     point_names[o.point] if o.point < len(point_names) else str(o.point),
                     camera_names[o.camera],
-                    f"{o.rpe:.2f}",
+                    _flag_text(o),
                 )
                 for col, text in enumerate(cells):
                     item = self.table.item(r, col)

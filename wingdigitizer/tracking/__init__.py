@@ -17,6 +17,7 @@ from wingdigitizer.tracking.common import (
     TrackingCancelled,
     TrackOptions,
     TrackReport,
+    apply_report,
     open_session_frames,
     session_scores,
 )
@@ -28,6 +29,7 @@ __all__ = [
     "TrackOptions",
     "TrackReport",
     "TrackingCancelled",
+    "apply_report",
     "open_session_frames",
     "session_scores",
     "track_predictive",

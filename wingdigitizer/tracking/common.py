@@ -34,7 +34,7 @@ from wingdigitizer.digitize.observations import Provenance, Review
 from wingdigitizer.errors import Cancelled, InputError
 
 __all__ = ["FrameProvider", "ArrayFrames", "TrackOptions", "TrackReport", "TrackingCancelled",
-           "open_session_frames", "session_scores", "parse_frame_range"]  # fmt: skip
+           "open_session_frames", "session_scores", "parse_frame_range", "apply_report"]  # fmt: skip
 
 #: Provenances a tracker may replace without being asked.
 REPLACEABLE = (Provenance.NONE, Provenance.TRACKED, Provenance.PREDICTED, Provenance.INTERPOLATED)
@@ -146,6 +146,8 @@ class TrackReport:
     missing_guide_frames : list of int
     lacking_points : list of str
     cancelled : bool
+    label : str
+        The undo step's label ("Track with reference beat 30:60", "Track forward 0:150").
     """
 
     placed: int = 0
@@ -165,6 +167,7 @@ class TrackReport:
     missing_guide_frames: list[int] = field(default_factory=list)
     lacking_points: list[str] = field(default_factory=list)
     cancelled: bool = False
+    label: str = ""
 
     def summary(self) -> str:
         """One line: placed, flagged, skipped, kept, seconds."""
@@ -267,31 +270,42 @@ def replaceable_mask(session, overwrite: bool) -> np.ndarray:
     return ok & (session.review != Review.ACCEPTED)
 
 
-def commit(session, report: TrackReport, label: str, t0: float) -> None:
-    """Write the report's observations into the session as one undoable edit."""
-    n = len(report.cameras)
-    if n:
-        review = np.where(report.flagged_mask, np.uint8(Review.FLAGGED),
-                          np.uint8(Review.UNREVIEWED))  # fmt: skip
-        with session.batch(label):
-            # set_many takes one review value: place everything, then flag the flagged.
-            session.set_many(report.points, report.cameras, report.frames, report.xy,
-                             provenance=Provenance.TRACKED, label=label)  # fmt: skip
-            fl = report.flagged_mask
-            if fl.any():
-                session.set_many(report.points[fl], report.cameras[fl], report.frames[fl],
-                                 report.xy[fl], provenance=Provenance.TRACKED,
-                                 review=Review.FLAGGED, label=label)  # fmt: skip
-        del review
-        store = _SCORES.setdefault(session, {})
-        xy = session.xy
-        for c, f, p, s in zip(report.cameras, report.frames, report.points, report.score,
-                              strict=True):  # fmt: skip
-            store[(int(c), int(f), int(p))] = (float(xy[c, f, p, 0]), float(xy[c, f, p, 1]),
-                                               float(s))  # fmt: skip
-    report.placed = n
+def commit(session, report: TrackReport, label: str, t0: float, write: bool = True) -> None:
+    """Finish a report (counts, label, seconds) and, if ``write``, apply it to the session."""
+    report.label = label
+    report.placed = len(report.cameras)
     report.flagged = int(report.flagged_mask.sum())
+    if write:
+        apply_report(session, report)
     report.seconds = time.perf_counter() - t0
+
+
+def apply_report(session, report: TrackReport) -> int:
+    """Write a run's observations into the session as one undoable edit (``report.label``).
+
+    The trackers do it themselves unless called with ``apply=False`` (the GUI computes on a
+    worker thread and applies on its own thread, where the session is edited). Returns the
+    number of observations that changed.
+    """
+    n = len(report.cameras)
+    if not n:
+        return 0
+    label = report.label or "Track"
+    with session.batch(label):
+        # set_many takes one review value: place everything, then flag the flagged.
+        changed = session.set_many(report.points, report.cameras, report.frames, report.xy,
+                                   provenance=Provenance.TRACKED, label=label)  # fmt: skip
+        fl = report.flagged_mask
+        if fl.any():
+            session.set_many(report.points[fl], report.cameras[fl], report.frames[fl],
+                             report.xy[fl], provenance=Provenance.TRACKED,
+                             review=Review.FLAGGED, label=label)  # fmt: skip
+    store = _SCORES.setdefault(session, {})
+    xy = session.xy
+    for c, f, p, sc in zip(report.cameras.tolist(), report.frames.tolist(),
+                           report.points.tolist(), report.score.tolist(), strict=True):  # fmt: skip
+        store[(c, f, p)] = (float(xy[c, f, p, 0]), float(xy[c, f, p, 1]), sc)
+    return changed
 
 
 def robust_triangulate(rig, uv: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:

@@ -63,7 +63,8 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
                      max_failures: int = 3, first_search_px: float | None = None,
                      options: TrackOptions | None = None,
                      progress: ProgressCallback | None = None,
-                     cancel: CancelCallback | None = None, **option_kw) -> TrackReport:  # fmt: skip
+                     cancel: CancelCallback | None = None, apply: bool = True,
+                     **option_kw) -> TrackReport:  # fmt: skip
     """Track points frame to frame through ``frame_range`` (A, B), forward or backward.
 
     Parameters
@@ -83,6 +84,8 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
         velocity yet); default 4 x ``search_px``.
     options : TrackOptions, optional (or its fields as keywords)
     progress, cancel : callbacks
+    apply : bool
+        Write the result into the session (False: only return it; see `apply_report`).
 
     Returns
     -------
@@ -110,7 +113,8 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
         raise InputError(f"the frame range {A}:{B} is empty or outside the project's 0:{nF}")
     order = np.arange(A, B) if direction == 1 else np.arange(B - 1, A - 1, -1)
     names = session.point_names
-    xy_all = np.array(session.xy)
+    with session.lock:
+        xy_all = np.array(session.xy)
     if points is None:
         pts = [p for p in range(session.n_points)
                if np.isfinite(xy_all[:, order[0], p]).all(-1).any()]  # fmt: skip
@@ -381,14 +385,14 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
     except Cancelled:
         _fill(report, out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag)
         report.cancelled = True
-        commit(session, report, f"{_label(direction)} {A}:{B} (cancelled)", t0)
+        commit(session, report, f"{_label(direction)} {A}:{B} (cancelled)", t0, apply)
         raise TrackingCancelled(report) from None
     finally:
         cv_threads.__exit__()
         if pool:
             pool.shutdown(wait=True)
     _fill(report, out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag)
-    commit(session, report, f"{_label(direction)} {A}:{B}", t0)
+    commit(session, report, f"{_label(direction)} {A}:{B}", t0, apply)
     report_progress(progress, 1.0, report.summary())
     return report
 

@@ -179,7 +179,8 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
                     guide: int | str, points=None, targets=None,
                     options: TrackOptions | None = None,
                     progress: ProgressCallback | None = None,
-                    cancel: CancelCallback | None = None, **option_kw) -> TrackReport:  # fmt: skip
+                    cancel: CancelCallback | None = None, apply: bool = True,
+                    **option_kw) -> TrackReport:  # fmt: skip
     """Track points through the frames ``targets`` with a reference wingbeat.
 
     Parameters
@@ -199,6 +200,8 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
     options : TrackOptions, optional
         Or its fields as keywords (``search_px=``, ``template_px=``, ``method=``, ...).
     progress, cancel : callbacks (see `wingdigitizer.errors`)
+    apply : bool
+        Write the result into the session (False: only return it; see `apply_report`).
 
     Returns
     -------
@@ -239,7 +242,8 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
     report = TrackReport()
     rig = session.calibration
     thr = session.rpe_threshold_px if opts.rpe_threshold_px is None else opts.rpe_threshold_px
-    xy_all = np.array(session.xy)  # copy
+    with session.lock:
+        xy_all = np.array(session.xy)  # copy
     C = session.n_cameras
     names = session.point_names
     if rig is None:
@@ -409,14 +413,14 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
     except Cancelled:
         _fill(report, out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag)
         report.cancelled = True
-        commit(session, report, f"Track with reference beat {A}:{B} (cancelled)", t0)
+        commit(session, report, f"Track with reference beat {A}:{B} (cancelled)", t0, apply)
         raise TrackingCancelled(report) from None
     finally:
         cv_threads.__exit__()
         if pool:
             pool.shutdown(wait=True)
     _fill(report, out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag)
-    commit(session, report, f"Track with reference beat {A}:{B}", t0)
+    commit(session, report, f"Track with reference beat {A}:{B}", t0, apply)
     report_progress(progress, 1.0, report.summary())
     return report
 

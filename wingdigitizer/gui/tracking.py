@@ -1,0 +1,426 @@
+"""The Track menu and toolbar, the reference-wingbeat dialog, and the tracked-point overlay.
+
+`install_tracking(window)` adds them to a `MainWindow` (one call from its constructor).
+Every action calls the headless trackers (`wingdigitizer.tracking.track_predictive`,
+`track_reference`) through a `wingdigitizer.gui.jobs.Job`: they compute on a worker
+thread with the window's frame cache (progress and Cancel in the status bar) and return
+their result without touching the session; the window's thread then writes it as one
+undoable edit (`apply_report`; Ctrl+Z takes back the whole run, also a cancelled one, which
+keeps what it had done).
+
+Actions (Track menu; the toolbar has the frame count):
+
+- Track forward / backward N frames (Ctrl+T / Ctrl+Shift+T), forward to the end, backward
+  to the start: the selected point, or every point digitized in the current frame when
+  "All points digitized here" is checked;
+- Re-track from here (T): the selected point forward to the end, replacing what the tracker
+  placed before (after you have corrected it here);
+- Track with reference wingbeat… (Ctrl+Alt+T): the dialog (reference frames, guide point,
+  search radius, template size, method).
+
+In the camera views, observations a tracker placed get a thin diamond around their marker
+(manual ones have none); those it flagged get an orange square. Flagged observations are in
+the outliers panel with the RPE outliers, worst first; A accepts the chosen one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from wingdigitizer.digitize.observations import Provenance, Review
+from wingdigitizer.gui import messages
+from wingdigitizer.gui.jobs import Job
+from wingdigitizer.tracking import (
+    TrackingCancelled,
+    TrackOptions,
+    TrackReport,
+    apply_report,
+    track_predictive,
+    track_reference,
+)
+
+__all__ = ["install_tracking", "TrackingController", "ReferenceDialog"]
+
+TRACKED_COLOR = "#80deea"
+TRACK_FLAG_COLOR = "#ffab40"
+
+
+def install_tracking(window) -> TrackingController:
+    """Add the Track menu, toolbar and overlay to ``window``; returns the controller."""
+    ctrl = TrackingController(window)
+    window.tracking = ctrl
+    return ctrl
+
+
+class _WindowFrames:
+    """The window's synchronized frames, with None for cameras whose source is missing."""
+
+    def __init__(self, opened) -> None:
+        self._sync = opened.sync
+        self._ok = [s is not None for s in opened.sources]
+
+    def get_camera(self, camera: int, frame: int):
+        if not self._ok[camera]:
+            return None
+        return self._sync.get_camera(camera, frame)
+
+
+def _run_catching_cancel(fn, *args, **kwargs) -> TrackReport:
+    """Run a tracker; a cancel returns its partial report (marked cancelled) instead."""
+    try:
+        return fn(*args, **kwargs)
+    except TrackingCancelled as exc:
+        return exc.report
+
+
+class TrackingController(QtCore.QObject):
+    """Owns the tracking actions, the running tracking job and the overlay items."""
+
+    def __init__(self, window) -> None:
+        super().__init__(window)
+        self.w = window
+        self.job: Job | None = None
+        self.last_report: TrackReport | None = None
+        self.options = TrackOptions(workers=1)  # leave a core to the window
+        self._items: dict[int, tuple[pg.ScatterPlotItem, pg.ScatterPlotItem]] = {}
+        self._build()
+        self._timer = QtCore.QTimer(self)
+        self._timer.setSingleShot(True)
+        self._timer.setInterval(0)
+        self._timer.timeout.connect(self.refresh_overlay)
+        window.nav.frameChanged.connect(lambda *_: self._timer.start())
+        window.bridge.changed.connect(lambda *_: self._timer.start())
+        window.bridge.points_changed.connect(lambda *_: self._timer.start())
+        window.bridge.history_changed.connect(self._update_enabled)
+        window.nav.pointChanged.connect(lambda *_: self._update_enabled())
+        self._update_enabled()
+
+    # ------------------------------------------------------------------ UI
+    def _action(self, text, slot, shortcut=None, tip="") -> QtGui.QAction:
+        a = QtGui.QAction(text, self.w)
+        if shortcut:
+            a.setShortcut(QtGui.QKeySequence(shortcut))
+            a.setShortcutContext(QtCore.Qt.ShortcutContext.WindowShortcut)
+        if tip:
+            a.setToolTip(tip)
+            a.setStatusTip(tip)
+        a.triggered.connect(lambda *_: slot())
+        return a
+
+    def _build(self) -> None:
+        A = self._action
+        self.act_forward = A("Track &forward N frames", lambda: self.track(1), "Ctrl+T",
+                             "Track the selected point frame to frame, N frames forward")
+        self.act_backward = A("Track &backward N frames", lambda: self.track(-1), "Ctrl+Shift+T",
+                              "Track the selected point frame to frame, N frames backward")
+        self.act_to_end = A("Track forward to the &end", lambda: self.track(1, to_limit=True),
+                            tip="Track the selected point frame to frame to the last frame")
+        self.act_to_start = A("Track backward to the &start",
+                              lambda: self.track(-1, to_limit=True),
+                              tip="Track the selected point frame to frame to frame 0")
+        self.act_retrack = A("&Re-track from here", self.retrack_from_here, "T",
+                             "Track the selected point from this frame to the end again, "
+                             "replacing what the tracker placed (not your clicks)")
+        self.act_reference = A("Track with &reference wingbeat…", self.reference_dialog,
+                               "Ctrl+Alt+T", "Track points with one hand-digitized wingbeat and "
+                               "the wing tip (paper section 2.5)")  # fmt: skip
+        self.act_all = QtGui.QAction("&All points digitized here", self.w)
+        self.act_all.setCheckable(True)
+        self.act_all.setToolTip("Track every point digitized in this frame, not only the "
+                                "selected one")  # fmt: skip
+        self.act_cancel = A("&Cancel tracking", self.cancel, tip="Stop the run (what it did "
+                            "is kept, as one undoable edit)")  # fmt: skip
+        self.menu = self.w.menuBar().addMenu("&Track")
+        # before Help
+        help_action = next((a for a in self.w.menuBar().actions() if a.text() == "&Help"), None)
+        if help_action is not None:
+            self.w.menuBar().insertMenu(help_action, self.menu)
+        for a in (self.act_forward, self.act_backward, self.act_to_end, self.act_to_start, None,
+                  self.act_retrack, None, self.act_reference, None, self.act_all,
+                  self.act_cancel):  # fmt: skip
+            self.menu.addSeparator() if a is None else self.menu.addAction(a)
+        self.toolbar = self.w.addToolBar("Tracking")
+        self.toolbar.setObjectName("trackingToolbar")
+        self.toolbar.setMovable(False)
+        self.toolbar.addWidget(QtWidgets.QLabel(" Track "))
+        self.n_frames = QtWidgets.QSpinBox()
+        self.n_frames.setRange(1, 100000)
+        self.n_frames.setValue(10)
+        self.n_frames.setSuffix(" frames")
+        self.n_frames.setToolTip("How many frames Track forward/backward goes")
+        self.toolbar.addWidget(self.n_frames)
+        for a, text in ((self.act_backward, "◀ Back"), (self.act_forward, "Forward ▶"),
+                        (self.act_retrack, "Re-track"), (self.act_reference, "Reference…"),
+                        (self.act_cancel, "Stop")):  # fmt: skip
+            a.setIconText(text)  # the toolbar shows the short text, the menu the long one
+            self.toolbar.addAction(a)
+        self.toolbar.setToolButtonStyle(QtCore.Qt.ToolButtonStyle.ToolButtonTextOnly)
+
+    def _update_enabled(self) -> None:
+        s = self.w.session
+        have = s is not None and self.w.opened is not None and self.w.opened.sync is not None
+        idle = self.job is None
+        has_point = have and 0 <= self.w.nav.point < s.n_points
+        for a in (self.act_forward, self.act_backward, self.act_to_end, self.act_to_start,
+                  self.act_retrack):  # fmt: skip
+            a.setEnabled(bool(has_point and idle))
+        self.act_reference.setEnabled(bool(have and idle and s.n_points >= 2))
+        self.act_cancel.setEnabled(not idle)
+
+    # ------------------------------------------------------------- actions
+    def _points_here(self) -> list[int] | None:
+        s, f, p = self.w.session, self.w.nav.frame, self.w.nav.point
+        if self.act_all.isChecked():
+            pts = np.flatnonzero(np.isfinite(s.xy[:, f]).all(-1).any(0)).tolist()
+            return pts or None
+        return [p] if p >= 0 else None
+
+    def track(self, direction: int, *, to_limit: bool = False, overwrite_tracked: bool = True,
+              points=None) -> Job | None:  # fmt: skip
+        """Frame-to-frame tracking from the current frame (the selected point or all here)."""
+        s = self.w.session
+        if s is None or self.job is not None:
+            return None
+        f = self.w.nav.frame
+        pts = points if points is not None else self._points_here()
+        if not pts:
+            messages.error(self.w, "Nothing to track", "Select a point digitized in this frame.")
+            return None
+        if not np.isfinite(s.xy[:, f, pts]).all(-1).any():
+            messages.error(self.w, "Nothing to track", f"{s.point_names[pts[0]]} is not "
+                           f"digitized in frame {f}: place it here first, then track.")  # fmt: skip
+            return None
+        n = self.n_frames.value()
+        if direction > 0:
+            rng = (f, s.n_frames if to_limit else min(s.n_frames, f + n + 1))
+        else:
+            rng = (0 if to_limit else max(0, f - n), f + 1)
+        what = s.point_names[pts[0]] if len(pts) == 1 else f"{len(pts)} points"
+        title = f"Tracking {what} {'forward' if direction > 0 else 'backward'}"
+        return self._start(title, track_predictive, s, points=pts, frame_range=rng,
+                           direction=direction)  # fmt: skip
+
+    def retrack_from_here(self) -> Job | None:
+        """The selected point from this frame to the end, replacing tracked observations."""
+        return self.track(1, to_limit=True)
+
+    def reference_dialog(self) -> Job | None:
+        s = self.w.session
+        if s is None or self.job is not None:
+            return None
+        dlg = ReferenceDialog(s, self.w.nav.frame, self.options, self.w)
+        if dlg.exec() != QtWidgets.QDialog.DialogCode.Accepted:
+            return None
+        return self.track_reference(**dlg.values())
+
+    def track_reference(self, *, reference, guide, points=None, targets=None, search_px=None,
+                        template_px=None, method=None) -> Job | None:  # fmt: skip
+        s = self.w.session
+        if s is None or self.job is not None:
+            return None
+        o = self.options
+        opts = TrackOptions(search_px=search_px or o.search_px,
+                            template_px=template_px or o.template_px, method=method or o.method,
+                            workers=o.workers)  # fmt: skip
+        return self._start(f"Tracking with reference beat {reference[0]}:{reference[1]}",
+                           track_reference, s, reference=reference, guide=guide, points=points,
+                           targets=targets, options=opts)  # fmt: skip
+
+    def cancel(self) -> None:
+        if self.job is not None:
+            self.job.cancel()
+
+    def _start(self, title: str, fn, session, **kwargs) -> Job | None:
+        if self.w.opened is None or self.w.opened.sync is None:
+            messages.error(self.w, "Cannot track", "No frames are open: relocate the videos "
+                           "(File > Locate videos) first.")  # fmt: skip
+            return None
+        if fn is track_predictive:
+            kwargs.setdefault("options", self.options)
+        frames = _WindowFrames(self.w.opened)
+        job = Job(title, _run_catching_cancel, fn, session, frames, apply=False, **kwargs)
+        job.succeeded.connect(self._finished)
+        job.failed.connect(self._failed)
+        job.done.connect(self._done)
+        self.job = job
+        self._session = session
+        self._update_enabled()
+        self.w.run_job(job)
+        return job
+
+    def _finished(self, report: TrackReport) -> None:
+        s = self.w.session
+        if s is None or s is not self._session:
+            return  # the project was closed meanwhile
+        apply_report(s, report)
+        self.last_report = report
+        text = report.summary()
+        for w in report.warnings:
+            text += f"; {w}"
+        if report.stopped:
+            text += "; stopped " + ", ".join(f"{n} at {f}" for n, f, _ in report.stopped[:5])
+        self.w.statusBar().showMessage(text, 15000)
+        if report.stopped or report.warnings:
+            details = "\n".join([*report.warnings, *(f"{n}: stopped at frame {f}: {why}"
+                                                     for n, f, why in report.stopped)])  # fmt: skip
+            messages.notify(self.w, "warning", "Tracking", report.summary(), details)
+        if s.calibration is not None:
+            self.w.reconstruct_all()
+
+    def _failed(self, exc, tb: str) -> None:
+        messages.error(self.w, "Tracking failed", str(exc), tb)
+
+    def _done(self) -> None:
+        self.job = None
+        self._update_enabled()
+
+    # ------------------------------------------------------------- overlay
+    def _view_items(self, view) -> tuple[pg.ScatterPlotItem, pg.ScatterPlotItem]:
+        key = id(view)
+        items = self._items.get(key)
+        if items is None or items[0].scene() is None:
+            tracked = pg.ScatterPlotItem(symbol="d", size=15, brush=None,
+                                         pen=pg.mkPen(TRACKED_COLOR, width=1.2), pxMode=True)  # fmt: skip
+            flagged = pg.ScatterPlotItem(symbol="s", size=17, brush=None,
+                                         pen=pg.mkPen(TRACK_FLAG_COLOR, width=2), pxMode=True)  # fmt: skip
+            for it in (tracked, flagged):
+                it.setZValue(40)
+                view.vb.addItem(it)
+            items = (tracked, flagged)
+            self._items[key] = items
+        return items
+
+    def refresh_overlay(self) -> None:
+        """Mark the current frame's tracked and tracker-flagged observations in every view."""
+        s = self.w.session
+        if s is None:
+            return
+        f = self.w.nav.frame
+        if not 0 <= f < s.n_frames:
+            return
+        xy = s.xy[:, f]
+        prov = s.provenance[:, f]
+        rev = s.review[:, f]
+        live = {id(v) for v in self.w.views}
+        self._items = {k: v for k, v in self._items.items() if k in live}
+        for c, v in enumerate(self.w.views):
+            tracked_item, flag_item = self._view_items(v)
+            t = prov[c] == Provenance.TRACKED
+            fl = t & (rev[c] == Review.FLAGGED)
+            pts = xy[c][t & ~fl]
+            tracked_item.setData(pos=pts if len(pts) else np.zeros((0, 2)))
+            pts = xy[c][fl]
+            flag_item.setData(pos=pts if len(pts) else np.zeros((0, 2)))
+
+    def overlay_positions(self, camera: int) -> tuple[np.ndarray, np.ndarray]:
+        """(tracked, flagged) positions drawn in a view (for tests)."""
+        items = self._items.get(id(self.w.views[camera]))
+        if items is None:
+            return np.zeros((0, 2)), np.zeros((0, 2))
+        out = []
+        for it in items:
+            x, y = it.getData()
+            out.append(np.stack([x, y], -1) if x is not None and len(x) else np.zeros((0, 2)))
+        return out[0], out[1]
+
+
+class ReferenceDialog(QtWidgets.QDialog):
+    """Reference frames, guide point, frames to track, search radius, template size, method."""
+
+    def __init__(self, session, frame: int, options: TrackOptions, parent=None) -> None:
+        super().__init__(parent)
+        self.setWindowTitle("Track with a reference wingbeat")
+        s = session
+        nF = s.n_frames
+        form = QtWidgets.QFormLayout(self)
+        intro = QtWidgets.QLabel(
+            "One wingbeat digitized by hand (the reference) and the guide point - the wing "
+            "tip - in every frame to track. Each frame's guide position and direction pick "
+            "the two closest reference frames; templates from the closer one are searched "
+            "for around the interpolated prediction (Walker et al. 2009, section 2.5).")
+        intro.setWordWrap(True)
+        form.addRow(intro)
+        self.ref_from = QtWidgets.QSpinBox()
+        self.ref_to = QtWidgets.QSpinBox()
+        for sb in (self.ref_from, self.ref_to):
+            sb.setRange(0, nF)
+        lo, hi = _guess_reference(s, frame)
+        self.ref_from.setValue(lo)
+        self.ref_to.setValue(hi)
+        row = QtWidgets.QHBoxLayout()
+        row.addWidget(self.ref_from)
+        row.addWidget(QtWidgets.QLabel("to (not included)"))
+        row.addWidget(self.ref_to)
+        form.addRow("Reference frames", row)
+        self.guide = QtWidgets.QComboBox()
+        self.guide.addItems(list(s.point_names))
+        if "tip" in s.point_names:
+            self.guide.setCurrentText("tip")
+        form.addRow("Guide point", self.guide)
+        self.all_frames = QtWidgets.QCheckBox("every frame outside the reference")
+        self.all_frames.setChecked(True)
+        self.t_from = QtWidgets.QSpinBox()
+        self.t_to = QtWidgets.QSpinBox()
+        for sb in (self.t_from, self.t_to):
+            sb.setRange(0, nF)
+        self.t_to.setValue(nF)
+        row = QtWidgets.QHBoxLayout()
+        row.addWidget(self.all_frames)
+        row.addWidget(self.t_from)
+        row.addWidget(QtWidgets.QLabel("to"))
+        row.addWidget(self.t_to)
+        form.addRow("Frames to track", row)
+        self.search = QtWidgets.QDoubleSpinBox()
+        self.search.setRange(1, 500)
+        self.search.setValue(options.search_px)
+        self.search.setSuffix(" px")
+        form.addRow("Search radius", self.search)
+        self.template = QtWidgets.QSpinBox()
+        self.template.setRange(3, 201)
+        self.template.setSingleStep(2)
+        self.template.setValue(options.template_px)
+        self.template.setSuffix(" px")
+        form.addRow("Template size", self.template)
+        self.method = QtWidgets.QComboBox()
+        self.method.addItem("least squared difference (paper)", "ssd")
+        self.method.addItem("normalized cross-correlation (flicker, exposure)", "ncc")
+        form.addRow("Matching", self.method)
+        bb = QtWidgets.QDialogButtonBox(QtWidgets.QDialogButtonBox.StandardButton.Ok
+                                        | QtWidgets.QDialogButtonBox.StandardButton.Cancel)  # fmt: skip
+        bb.button(QtWidgets.QDialogButtonBox.StandardButton.Ok).setText("Track")
+        bb.accepted.connect(self._accept)
+        bb.rejected.connect(self.reject)
+        form.addRow(bb)
+
+    def values(self) -> dict:
+        a, b = self.ref_from.value(), self.ref_to.value()
+        targets = None if self.all_frames.isChecked() else (self.t_from.value(), self.t_to.value())
+        return {"reference": (a, b), "guide": self.guide.currentText(), "targets": targets,
+                "search_px": self.search.value(), "template_px": self.template.value() | 1,
+                "method": self.method.currentData()}  # fmt: skip
+
+    def _accept(self) -> None:
+        a, b = self.ref_from.value(), self.ref_to.value()
+        if b - a < 2:
+            messages.error(self, "Reference frames", "The reference wingbeat needs at least two "
+                           "frames: 'to' is the first frame after it.")  # fmt: skip
+            return
+        self.accept()
+
+
+def _guess_reference(session, frame: int) -> tuple[int, int]:
+    """The longest run of frames where several points are digitized (the hand-done beat)."""
+    s = session
+    per_frame = np.isfinite(s.xy).all(-1).any(0).sum(-1)  # points seen per frame
+    good = per_frame >= max(2, int(0.5 * per_frame.max())) if per_frame.max() else per_frame > 0
+    best, start = (0, min(s.n_frames, 2)), None
+    for f in range(s.n_frames + 1):
+        if f < s.n_frames and good[f]:
+            start = f if start is None else start
+        elif start is not None:
+            if f - start > best[1] - best[0]:
+                best = (start, f)
+            start = None
+    return best
