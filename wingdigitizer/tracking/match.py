@@ -160,9 +160,10 @@ def search(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radi
     pred = np.asarray(predicted, float).reshape(n, 2)
     out = np.full((n, 2), np.nan)
     ok = np.zeros(n, bool)
-    for i in range(n):
-        px, py = pred[i]
-        if not (np.isfinite(px) and np.isfinite(py)):
+    sign = -1.0 if method == "ssd" else 1.0  # the quadratic fit wants a maximum
+    match_template, min_max_loc = cv2.matchTemplate, cv2.minMaxLoc
+    for i, (px, py) in enumerate(pred.tolist()):
+        if not (px == px and py == py):  # NaN
             continue
         cx, cy = int(round(px)), int(round(py))
         if not (h <= cx < W - h and h <= cy < H - h):
@@ -172,28 +173,23 @@ def search(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radi
         y0, y1 = max(0, cy - r - h), min(H - 1, cy + r + h)
         if x1 - x0 + 1 < t or y1 - y0 + 1 < t:
             continue  # the template does not fit in the image there
-        roi = img[y0:y1 + 1, x0:x1 + 1]
-        res = cv2.matchTemplate(roi, T[i], cv_method)
-        if method == "ssd":
-            _, _, loc, _ = cv2.minMaxLoc(res)
-            score = -res
-        else:
-            _, _, _, loc = cv2.minMaxLoc(res)
-            score = res
-        ix, iy = loc
+        res = match_template(img[y0:y1 + 1, x0:x1 + 1], T[i], cv_method)
+        _, _, lo_loc, hi_loc = min_max_loc(res)
+        ix, iy = lo_loc if sign < 0 else hi_loc
         if ambiguity is not None:
             ambiguity[i] = _ambiguity(res, ix, iy, h, method)
         dx = dy = 0.0
-        if 0 < ix < res.shape[1] - 1:
-            a, b, c = (float(v) for v in score[iy, ix - 1:ix + 2])
-            den = a - 2 * b + c
+        rh, rw = res.shape
+        if 0 < ix < rw - 1:
+            a, b, c = res[iy, ix - 1:ix + 2].tolist()
+            den = sign * (a - 2 * b + c)
             if den < 0:
-                dx = min(0.5, max(-0.5, 0.5 * (a - c) / den))
-        if 0 < iy < res.shape[0] - 1:
-            a, b, c = (float(v) for v in score[iy - 1:iy + 2, ix])
-            den = a - 2 * b + c
+                dx = min(0.5, max(-0.5, 0.5 * sign * (a - c) / den))
+        if 0 < iy < rh - 1:
+            a, b, c = res[iy - 1:iy + 2, ix].tolist()
+            den = sign * (a - 2 * b + c)
             if den < 0:
-                dy = min(0.5, max(-0.5, 0.5 * (a - c) / den))
+                dy = min(0.5, max(-0.5, 0.5 * sign * (a - c) / den))
         out[i] = (x0 + h + ix + dx, y0 + h + iy + dy)
         ok[i] = True
     return out, ok
