@@ -151,10 +151,12 @@ def test_reference_flags_join_outlier_queue_and_undo(beats3, ref_run):
     assert n_tracking + sum(o.reason == "rpe" for o in queue) == len(queue)
     flagged = int((np.asarray(s.review) == Review.FLAGGED).sum())
     assert n_tracking <= flagged
-    # worst first: RPE outliers (above the threshold) before the tracking-only flags
+    # worst first: RPE outliers (by RPE) before the tracking-only flags
     ranks = [o.reason for o in queue]
-    if "rpe" in ranks:
-        assert ranks.index("tracking") > max(i for i, r in enumerate(ranks) if r == "rpe") or True
+    assert "rpe" in ranks
+    assert ranks.index("tracking") > max(i for i, r in enumerate(ranks) if r == "rpe")
+    rpes = [o.rpe for o in queue if o.reason == "rpe"]
+    assert rpes == sorted(rpes, reverse=True)
     o = next(o for o in queue if o.reason == "tracking")
     s.accept(o.point, o.camera, o.frame)
     assert (o.frame, o.point, o.camera) not in {(q.frame, q.point, q.camera) for q in s.outliers()}
@@ -230,8 +232,7 @@ def test_reference_bad_input(beats3):
 
 def test_reference_2d_without_calibration(beats3):
     s0 = new_session(beats3, range(*REF))
-    s = Session(4, beats3.n_frames, points=[*MARKERS, "tip"])
-    s.set_many(np.repeat(np.arange(31), 1), 0, 0, np.full((31, 2), np.nan))  # nothing
+    s = Session(4, beats3.n_frames, points=[*MARKERS, "tip"])  # no calibration
     snap = s0.snapshot()
     c, f, p = np.nonzero(np.isfinite(snap.xy).all(-1))
     s.set_many(p, c, f, snap.xy[c, f, p], provenance="manual")
@@ -241,8 +242,9 @@ def test_reference_2d_without_calibration(beats3):
     mask = np.zeros(beats3.n_frames, bool)
     mask[62:75] = True
     e, placed, wrong, flagged = errors(beats3, s, mask)
-    assert np.mean(e <= 1.0) >= 0.85  # measured 0.93 (no RPE gate, 2D prediction)
-    assert (wrong & ~flagged).sum() / placed.sum() <= 0.03  # measured 0.006
+    assert np.mean(e <= 1.0) >= 0.90  # measured 0.954 (no RPE gate, 2D prediction)
+    assert np.median(e) <= 0.2  # measured 0.037 px
+    assert (wrong & ~flagged).sum() / placed.sum() <= 0.02  # measured 0.0066
 
 
 def test_cancel_keeps_what_was_done(beats3):
@@ -318,3 +320,23 @@ def test_predictive_stops_and_says_why(beat60):
     assert not np.isfinite(np.asarray(s.xy)[:, 10:, :3]).any()
     with pytest.raises(InputError, match="no point is digitized"):
         track_predictive(new_session(beat60, [0], tip=False), beat60, frame_range=(40, 50))
+
+
+def test_apply_later_and_flags_saved_in_the_project(beats3, tmp_path):
+    """apply=False returns the run without writing (the GUI applies it on its own thread);
+    the review state FLAGGED survives saving and loading."""
+    from wingdigitizer.io.project import load_project, save_project
+    from wingdigitizer.tracking import apply_report
+
+    s = new_session(beats3, range(*REF))
+    n0 = s.n_observations()
+    rep = track_reference(s, beats3, reference=REF, guide="tip", points=MARKERS,
+                          targets=(0, 10), apply=False)  # fmt: skip
+    assert s.n_observations() == n0 and rep.placed > 0 and rep.label.startswith("Track")
+    apply_report(s, rep)
+    assert s.n_observations() == n0 + rep.placed and s.undo_label == rep.label
+    flagged = np.asarray(s.review) == Review.FLAGGED
+    assert flagged.sum() == rep.flagged > 0
+    s2 = load_project(save_project(s, tmp_path / "t.wdproj"))
+    assert np.array_equal(np.asarray(s2.review) == Review.FLAGGED, flagged)
+    assert sum(o.reason == "tracking" for o in s2.outliers()) > 0
