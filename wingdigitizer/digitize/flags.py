@@ -53,8 +53,8 @@ def outlier_queue(rpe: np.ndarray, review: np.ndarray, threshold: float,
         Sorted by decreasing RPE; ties by frame, point, camera. Observations a
         tracker flagged (review FLAGGED) are listed whatever their RPE (and in
         every frame, reconstructed or not), with reason "tracking" unless their
-        RPE is above the threshold too; they rank as if their RPE were at least
-        the threshold (after the RPE outliers, before nothing).
+        RPE is above the threshold too; they rank as if their RPE were the
+        threshold, i.e. after the RPE outliers.
     """
     if not np.isfinite(threshold) or threshold < 0:
         raise ValueError(f"the RPE threshold must be a non-negative number of px, got {threshold}")

@@ -46,9 +46,9 @@ from wingdigitizer.gui.info_panel import InfoPanel
 from wingdigitizer.gui.jobs import Job, JobPanel
 from wingdigitizer.gui.navigation import Navigation
 from wingdigitizer.gui.outliers_panel import OutliersPanel
-from wingdigitizer.gui.tracking import install_tracking
 from wingdigitizer.gui.points_panel import PointsPanel
 from wingdigitizer.gui.style import fixed_size_for, muted, opaque
+from wingdigitizer.gui.tracking import install_tracking
 from wingdigitizer.media import DEFAULT_CACHE_BYTES, auto_levels
 from wingdigitizer.media import open_source as media_open_source
 

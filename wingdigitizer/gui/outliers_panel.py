@@ -3,8 +3,8 @@
 The paper (section 3.2.2) flags every observation whose reprojection error
 exceeds about 4 px as a probable error and has a person examine each one.
 This panel lists `Session.outliers` (unaccepted observations above
-`Session.rpe_threshold_px`, and those a tracker flagged, marked "(tracker)"), lets the user change the threshold (a spin box
-bound to the session property), and offers three answers for the chosen
+`Session.rpe_threshold_px`, and those a tracker flagged, marked "(tracker)"),
+lets the user change the threshold (a spin box bound to the session property), and offers three answers for the chosen
 entry: Accept (`Session.accept`), Re-place (jump there and zoom in; the next
 click in that camera places the point again) and Delete (`Session.delete`).
 Choosing an entry asks the window to jump to its frame, point and camera.
@@ -23,7 +23,7 @@ MAX_ROWS = 2000
 
 
 def _flag_text(o: Outlier) -> str:
-    """The last column: the RPE, and "tracked" for a tracker's flag (RPE may be unknown)."""
+    """The last column: the RPE, and "(tracker)" for a tracker's flag (RPE may be unknown)."""
     rpe = "-" if o.rpe != o.rpe else f"{o.rpe:.2f}"
     return f"{rpe} (tracker)" if getattr(o, "reason", "rpe") == "tracking" else rpe
 
