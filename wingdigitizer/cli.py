@@ -41,6 +41,8 @@ def use_offscreen_if_headless() -> bool:
 COMMAND_MODULES: tuple[str, ...] = (
     "wingdigitizer.calibration.cli",
     "wingdigitizer.gui.cli",
+    "wingdigitizer.tracking.cli",
+    "wingdigitizer.digitize.project_cli",
 )
 
 #: File name of the demo screenshot rendered where there is no display: written beside the

@@ -40,6 +40,7 @@ from wingdigitizer.gui.jobs import Job, JobRunner
 from wingdigitizer.gui.menus import ActionBinder
 from wingdigitizer.gui.playback import Playback
 from wingdigitizer.gui.project_controller import ProjectController
+from wingdigitizer.gui.tracking import install_tracking
 from wingdigitizer.gui.view_grid import ViewGrid
 from wingdigitizer.gui.window_parts import build_status_bar, build_toolbar_choosers, build_work_page
 from wingdigitizer.media import DEFAULT_CACHE_BYTES
@@ -114,6 +115,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._connect()
         self.update_enabled()
         # Feature modules: one install_xxx(self) call each, here.
+        install_tracking(self)  # Track menu and toolbar, tracked-point overlay (gui/tracking.py)
 
     # ============================================================ plug-in points
     def add_action(self, spec: ActionSpec) -> QtGui.QAction:

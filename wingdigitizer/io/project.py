@@ -63,6 +63,8 @@ import os
 import threading
 import time
 import weakref
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import h5py
@@ -335,6 +337,20 @@ def close_project(session: Session) -> None:
 
 
 # ====================================================================== read
+
+@contextmanager
+def opened_project(path: str | os.PathLike, *, read_only: bool = False) -> Iterator[Session]:
+    """``with opened_project(path) as session:`` load a project and let go of its lock after.
+
+    For commands and scripts: the lock is released however the block ends (an error, a
+    cancel), so the next command or another process can open the project.
+    """
+    session = load_project(path, read_only=read_only)
+    try:
+        yield session
+    finally:
+        close_project(session)
+
 def _need(h: h5py.Group, key: str, path: Path):
     try:
         return h[key]
