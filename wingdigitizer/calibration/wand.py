@@ -1,0 +1,727 @@
+"""Wand calibration and self-calibration: cameras from points of unknown 3D position.
+
+Wand calibration follows easyWand (Theriault et al. 2014, Bioinspir. Biomim.
+9, 014001): two points a known distance apart are waved through the volume
+and digitized in every camera; optional background points are seen by two
+or more cameras. Self-calibration (MultiCamSelfCal style: an LED or laser
+point) is the same without the wand; its scale comes from a known distance
+or is left arbitrary (with a warning in the report).
+
+1. Initial estimate: principal points at the image centres, principal
+   distances given (or estimated from the pairwise fundamental matrices,
+   Mendonça & Cipolla 1999); an essential matrix (5-point with RANSAC,
+   `cv2.findEssentialMat`) for every pair of cameras with enough common
+   points; cameras placed by chaining these relative poses from the best
+   pair outwards (each new camera's baseline length from the points already
+   triangulated), the scale from the median wand length.
+2. Held-out wand frames (default a fifth when there are at least 10).
+3. Sparse bundle adjustment (`wingdigitizer.calibration.sparse_bundle`):
+   camera 1's pose fixed, the wand length as a hard constraint; observations
+   with RPE above ``outlier_threshold`` robust standard deviations rejected
+   and the adjustment repeated.
+4. Report: wand length mean and SD from free triangulation of the calibration
+   frames, RPE per camera, held-out frames' length error, parameters with
+   standard errors.
+5. The world frame: camera 1's, or from axis points (origin, a point on +x,
+   a point on +z).
+
+It does not read files (see `wingdigitizer.calibration.wand_cli`, and
+`wingdigitizer.io.dltdv` for xypts files).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from wingdigitizer.calibration.sparse_bundle import (
+    SparseProblem,
+    SparseResult,
+    sparse_bundle_adjust,
+)
+from wingdigitizer.errors import (
+    CancelCallback,
+    InputError,
+    ProgressCallback,
+    check_cancel,
+    report_progress,
+)
+from wingdigitizer.geometry.camera import PARAM_NAMES, Camera
+from wingdigitizer.geometry.rig import CameraRig
+from wingdigitizer.geometry.rotation import matrix_to_rodrigues
+
+__all__ = [
+    "WandCalibrationResult",
+    "calibrate_wand",
+    "estimate_principal_distances",
+    "initial_cameras",
+    "self_calibrate",
+]
+
+#: Free intrinsic parameters per lens model (as `wingdigitizer.calibration.pipeline`).
+WAND_MODELS = {
+    "none": ("c",),
+    "radial": ("c", "u0", "v0", "k1", "k2"),
+    "brown": ("c", "u0", "v0", "k1", "k2", "p1", "p2"),
+}
+_RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
+_MIN_PAIR = 12
+
+
+def _sub(progress, lo, hi):
+    if progress is None:
+        return None
+    return lambda f, m: progress(lo + (hi - lo) * min(1.0, max(0.0, f)), m)
+
+
+def _param_names(cam: Camera) -> tuple[str, ...]:
+    return tuple(getattr(cam, "param_names", PARAM_NAMES))
+
+
+# --------------------------------------------------------------------------- initial estimate
+def _pinhole(name, size, c, R, t) -> Camera:
+    w, h = size
+    return Camera.from_matrix(name, size, c, R, -R.T @ t,
+                              principal_point=((w - 1) / 2.0, (h - 1) / 2.0))  # fmt: skip
+
+
+def _normalized(uv: np.ndarray, sizes, cs) -> np.ndarray:
+    out = np.empty_like(uv)
+    for k, ((w, h), c) in enumerate(zip(sizes, cs, strict=True)):
+        out[k] = (uv[k] - [(w - 1) / 2.0, (h - 1) / 2.0]) / c
+    return out
+
+
+def estimate_principal_distances(uv: np.ndarray, image_sizes) -> np.ndarray:
+    """Principal distances (n_cameras,) px from pairwise fundamental matrices.
+
+    Mendonça & Cipolla (1999): with the principal points at the image centres,
+    ``E = K_j^T F K_i`` has two equal singular values only for the right
+    principal distances; the ratio is minimized over all pairs, first for one
+    common value (a grid over 15-120 degrees of field of view), then per camera.
+    A start for the bundle adjustment, which refines them.
+    """
+    import cv2
+    from scipy.optimize import minimize
+
+    nc = uv.shape[0]
+    Fs = []
+    for i in range(nc):
+        for j in range(i + 1, nc):
+            m = np.isfinite(uv[i]).all(-1) & np.isfinite(uv[j]).all(-1)
+            if m.sum() < _MIN_PAIR:
+                continue
+            F, mask = cv2.findFundamentalMat(uv[i][m], uv[j][m], cv2.FM_RANSAC, 1.0, 0.999)
+            if F is None or F.shape != (3, 3):
+                continue
+            Fs.append((i, j, F, float(mask.sum())))
+    if not Fs:
+        raise InputError("no two cameras see 12 or more common points: cannot estimate the "
+                         "principal distances (give them with --focal)")  # fmt: skip
+    diag = np.array([np.hypot(*s) for s in image_sizes], float)
+
+    def K(k, c):
+        w, h = image_sizes[k]
+        return np.array([[c, 0, (w - 1) / 2.0], [0, c, (h - 1) / 2.0], [0, 0, 1.0]])
+
+    def cost(logc):
+        total = 0.0
+        for i, j, F, n in Fs:
+            s = np.linalg.svd(K(j, np.exp(logc[j])).T @ F @ K(i, np.exp(logc[i])),
+                              compute_uv=False)  # fmt: skip
+            total += n * ((s[0] - s[1]) / (s[0] + s[1])) ** 2
+        return total
+
+    fov = np.radians(np.linspace(15.0, 120.0, 64))
+    scales = 0.5 / np.tan(0.5 * fov)  # c / diagonal
+    best = min(scales, key=lambda f: cost(np.log(f * diag)))
+    res = minimize(cost, np.log(best * diag), method="Nelder-Mead",
+                   options={"xatol": 1e-4, "fatol": 1e-12, "maxiter": 400 * nc})  # fmt: skip
+    return np.exp(res.x)
+
+
+def _triangulate_linear(Ps: list[np.ndarray], xy: np.ndarray) -> np.ndarray:
+    """Linear triangulation of normalized points; Ps (m,) 3x4, xy (m, n, 2) NaN unseen."""
+    n = xy.shape[1]
+    A = np.zeros((n, 3, 3))
+    b = np.zeros((n, 3))
+    for P, x in zip(Ps, xy, strict=True):
+        ok = np.isfinite(x).all(-1)
+        # Rows x P3 - P1, y P3 - P2 for the seen points; accumulate the 3x3 normal equations.
+        r1 = x[:, :1] * P[2] - P[0]
+        r2 = x[:, 1:2] * P[2] - P[1]
+        for r in (r1, r2):
+            r = np.where(ok[:, None], r, 0.0)
+            A += r[:, :3, None] * r[:, None, :3]
+            b -= r[:, :3] * r[:, 3:4]
+    X = np.full((n, 3), np.nan)
+    good = np.linalg.det(A) > 1e-18
+    X[good] = np.linalg.solve(A[good], b[good][..., None])[..., 0]
+    return X
+
+
+def initial_cameras(uv: np.ndarray, image_sizes, principal_distances, names=None,
+                    ) -> tuple[list[Camera], np.ndarray, dict]:  # fmt: skip
+    """Pinhole cameras from chained pairwise essential matrices (arbitrary scale).
+
+    Parameters
+    ----------
+    uv : ndarray of shape (n_cameras, n_points, 2), px, NaN where unseen
+    image_sizes : sequence of (w, h)
+    principal_distances : sequence of float, px
+
+    Returns
+    -------
+    cameras : list of Camera, in camera 1's frame, baseline cam1-cam(first partner) = 1
+    X : ndarray of shape (n_points, 3), triangulated (NaN where not)
+    info : dict
+        Pairs used and their RANSAC inliers.
+    """
+    import cv2
+
+    nc = uv.shape[0]
+    names = names or [f"cam{k + 1}" for k in range(nc)]
+    cs = np.asarray(principal_distances, float)
+    xy = _normalized(uv, image_sizes, cs)
+    seen = np.isfinite(xy).all(-1)
+    pairs = {}
+    for i in range(nc):
+        for j in range(i + 1, nc):
+            m = seen[i] & seen[j]
+            if m.sum() < _MIN_PAIR:
+                continue
+            thr = 1.5 / np.sqrt(cs[i] * cs[j])  # ~1.5 px in normalized units
+            E, mask = cv2.findEssentialMat(xy[i][m], xy[j][m], np.eye(3), method=cv2.RANSAC,
+                                           prob=0.9999, threshold=thr)  # fmt: skip
+            if E is None or E.shape != (3, 3):
+                continue
+            n_in, R, t, mask2 = cv2.recoverPose(E, xy[i][m], xy[j][m], np.eye(3), mask=mask)
+            inl = np.zeros(len(m), bool)
+            inl[np.flatnonzero(m)] = mask2.ravel() > 0
+            pairs[(i, j)] = (R, t.ravel(), inl, int(inl.sum()))
+    if not pairs:
+        raise InputError("no two cameras see 12 or more common points: the cameras cannot be "
+                         "connected")  # fmt: skip
+
+    def rel(i, j):
+        """(R, t, inliers) with x_j = R x_i + t."""
+        if (i, j) in pairs:
+            R, t, inl, _ = pairs[(i, j)]
+            return R, t, inl
+        R, t, inl, _ = pairs[(j, i)]
+        return R.T, -R.T @ t, inl
+
+    (a, b), _ = max(pairs.items(), key=lambda kv: kv[1][3])
+    poses: dict[int, tuple[np.ndarray, np.ndarray]] = {a: (np.eye(3), np.zeros(3))}
+    R, t, _ = rel(a, b)
+    poses[b] = (R, t)
+    used_pairs = [(a, b, pairs[(a, b)][3])]
+
+    def triangulate(keys):
+        ks = sorted(keys)
+        return _triangulate_linear([np.hstack([poses[k][0], poses[k][1][:, None]]) for k in ks],
+                                   xy[ks])  # fmt: skip
+
+    X = triangulate(poses)
+    X[(seen[list(poses)].sum(0) < 2)] = np.nan
+    while len(poses) < nc:
+        cand = [(pairs[key][3], i, k) for key in pairs for i, k in (key, key[::-1])
+                if i in poses and k not in poses]  # fmt: skip
+        if not cand:
+            missing = [names[k] for k in range(nc) if k not in poses]
+            raise InputError(f"{', '.join(missing)} share(s) too few points with the other "
+                             "cameras to be placed (need 12 common points)")  # fmt: skip
+        n_in, i, k = max(cand)
+        Rik, tik, inl = rel(i, k)
+        Ri, ti = poses[i]
+        Rk = Rik @ Ri
+        base = Rik @ ti
+        # x_k ~ Rk X + base + s tik: one linear equation in s per coordinate.
+        m = seen[k] & np.isfinite(X).all(-1) & inl
+        if m.sum() < 3:
+            m = seen[k] & np.isfinite(X).all(-1)
+        if m.sum() < 3:
+            raise InputError(f"{names[k]} sees fewer than 3 points already placed")
+        q = X[m] @ Rk.T + base
+        x = xy[k][m]
+        num = np.concatenate([x[:, 0] * q[:, 2] - q[:, 0], x[:, 1] * q[:, 2] - q[:, 1]])
+        den = np.concatenate([tik[0] - x[:, 0] * tik[2], tik[1] - x[:, 1] * tik[2]])
+        ok = np.abs(den) > 1e-9
+        s = float(np.median(num[ok] / den[ok])) if ok.any() else 1.0
+        poses[k] = (Rk, base + s * tik)
+        used_pairs.append((i, k, n_in))
+        X = triangulate(poses)
+        X[(seen[list(poses)].sum(0) < 2)] = np.nan
+    # Camera 1's frame.
+    R0, t0 = poses[0]
+    cams = []
+    for k in range(nc):
+        Rk, tk = poses[k]
+        R = Rk @ R0.T
+        t = tk - R @ t0
+        cams.append(_pinhole(names[k], image_sizes[k], cs[k], R, t))
+    X = np.where(np.isfinite(X), X, np.nan)
+    Xc = X @ R0.T + t0
+    info = {"pairs": [{"cameras": [names[i], names[k]], "inliers": int(n)}
+                      for i, k, n in used_pairs]}  # fmt: skip
+    return cams, Xc, info
+
+
+# --------------------------------------------------------------------------- result
+@dataclass(frozen=True, eq=False)
+class WandCalibrationResult:
+    """A calibrated rig from a wand (or self-calibration) and its report.
+
+    Attributes
+    ----------
+    rig : CameraRig
+        The cameras in the world frame, ``rig.report`` set.
+    report : dict
+    bundle : SparseResult
+        The final adjustment (camera 1's frame; its standard errors refer to it).
+    world_transform : ndarray of shape (4, 4)
+        From camera 1's frame to the world frame.
+    """
+
+    rig: CameraRig
+    report: dict
+    bundle: SparseResult
+    world_transform: np.ndarray
+
+    def save(self, path: str | os.PathLike) -> Path:
+        from wingdigitizer.io.calibration import save_calibration
+
+        return save_calibration(self.rig, path, self.report)
+
+    def summary(self) -> str:
+        return format_wand_report(self.report)
+
+
+def _f(v):
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def _transform_camera(cam: Camera, T: np.ndarray) -> Camera:
+    R, t = T[:3, :3], T[:3, 3]
+    return cam.replace(rotation=matrix_to_rodrigues(cam.R @ R.T),
+                       perspective_centre=R @ cam.perspective_centre + t)  # fmt: skip
+
+
+def _axis_frame(rig: CameraRig, axis_uv: np.ndarray) -> np.ndarray:
+    """Transform (4, 4) to the frame of axis points: origin, a point on +x, a point on +z."""
+    X, _ = rig.triangulate(axis_uv)
+    if X.shape[0] < 3 or not np.isfinite(X[:3]).all():
+        raise InputError("the axis points (origin, +x, +z) must each be seen by 2 or more "
+                         "cameras")  # fmt: skip
+    o, px, pz = X[:3]
+    ex = px - o
+    ex /= np.linalg.norm(ex)
+    ez = (pz - o) - np.dot(pz - o, ex) * ex
+    if np.linalg.norm(ez) < 1e-6 * np.linalg.norm(pz - o):
+        raise InputError("the axis points are on one line")
+    ez /= np.linalg.norm(ez)
+    ey = np.cross(ez, ex)
+    R = np.stack([ex, ey, ez])
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = -R @ o
+    return T
+
+
+def _free_mask(cameras: Sequence[Camera], model: str) -> np.ndarray:
+    if model not in WAND_MODELS:
+        raise InputError(f"unknown lens model {model!r}; choose {', '.join(WAND_MODELS)}")
+    names = _param_names(cameras[0])
+    free = np.zeros((len(cameras), len(names)), bool)
+    for p in WAND_MODELS[model] + ("rx", "ry", "rz", "X0", "Y0", "Z0"):
+        free[:, names.index(p)] = True
+    for p in ("rx", "ry", "rz", "X0", "Y0", "Z0"):
+        free[0, names.index(p)] = False
+    return free
+
+
+def _choose_holdout(n: int, holdout: int | None) -> np.ndarray:
+    if holdout is None:
+        holdout = n // 5 if n >= 10 else 0
+    holdout = int(holdout)
+    if holdout < 0 or (holdout and n - holdout < 10):
+        raise InputError(f"cannot hold out {holdout} of {n} wand frames (at least 10 must remain)")
+    if holdout == 0:
+        return np.zeros(0, int)
+    return np.unique(np.floor((np.arange(holdout) + 0.5) * n / holdout).astype(int))
+
+
+# --------------------------------------------------------------------------- main
+def _calibrate(
+    *, wand_uv, wand_length, point_uv, image_sizes, names, focal, distortion, holdout,
+    axis_uv, scale_distance, reject_outliers, outlier_threshold, max_iterations, input_description,
+    progress, cancel,
+):
+    nc = len(image_sizes)
+    if nc < 2:
+        raise InputError("calibration from points needs at least 2 cameras")
+    names = list(names) if names else [f"cam{k + 1}" for k in range(nc)]
+    sizes = [tuple(int(v) for v in s) for s in image_sizes]
+    wand_uv = np.zeros((nc, 0, 2, 2)) if wand_uv is None else np.asarray(wand_uv, float)
+    point_uv = np.zeros((nc, 0, 2)) if point_uv is None else np.asarray(point_uv, float)
+    if wand_uv.shape[0] != nc or point_uv.shape[0] != nc:
+        raise InputError(f"{nc} image sizes but observations for {wand_uv.shape[0]} cameras")
+    for k, (w, h) in enumerate(sizes):
+        for arr in (wand_uv[k], point_uv[k]):
+            with np.errstate(invalid="ignore"):
+                out = (arr[..., 0] < -0.5 - 2) | (arr[..., 0] > w + 2) | (arr[..., 1] < -2.5) | \
+                    (arr[..., 1] > h + 2)  # fmt: skip
+            if out.any():
+                raise InputError(f"{names[k]}: {int(out.sum())} points lie outside its "
+                                 f"{w}x{h} image: wrong --image-size, camera order or "
+                                 "--origin?")  # fmt: skip
+    # Wand frames need both ends in 2+ cameras; background points 2+ cameras.
+    wseen = np.isfinite(wand_uv).all(-1)
+    wand_ok = (wseen.sum(0) >= 2).all(-1) if wand_uv.shape[1] else np.zeros(0, bool)
+    n_wand_dropped = int((~wand_ok & wseen.any((0, 2))).sum())
+    wand_idx = np.flatnonzero(wand_ok)
+    pseen = np.isfinite(point_uv).all(-1)
+    pt_idx = np.flatnonzero(pseen.sum(0) >= 2)
+    wand = wand_uv[:, wand_idx]
+    pts_uv = point_uv[:, pt_idx]
+    has_wand = wand.shape[1] > 0
+    if has_wand and not (wand_length and wand_length > 0):
+        raise InputError(f"the wand length must be > 0 mm, got {wand_length}")
+    hold = _choose_holdout(wand.shape[1], holdout) if has_wand else np.zeros(0, int)
+    calib = np.setdiff1d(np.arange(wand.shape[1]), hold)
+    wand_cal = wand[:, calib]
+    n_struct = 2 * len(calib) + pts_uv.shape[1]
+    if n_struct < 20:
+        raise InputError(f"only {n_struct} points seen by 2 or more cameras (need at least 20)")
+    check_cancel(cancel)
+    # 1. Initial estimate.
+    all_uv = np.concatenate([wand_cal.reshape(nc, -1, 2), pts_uv], axis=1)
+    if focal is None:
+        report_progress(progress, 0.0, "estimating principal distances (fundamental matrices)")
+        cs = estimate_principal_distances(all_uv, sizes)
+        focal_source = "estimated from the fundamental matrices (Mendonça & Cipolla 1999)"
+    else:
+        cs = np.broadcast_to(np.asarray(focal, float).reshape(-1), (nc,)).copy()
+        if not np.all(cs > 0):
+            raise InputError(f"principal distances must be > 0 px, got {list(cs)}")
+        focal_source = "given"
+    report_progress(progress, 0.05, "initial estimate (pairwise essential matrices, chained)")
+    cams0, X0, init_info = initial_cameras(all_uv, sizes, cs, names)
+    nw = wand_cal.shape[1]
+    ends0 = X0[: 2 * nw].reshape(nw, 2, 3)
+    pts0 = X0[2 * nw:]
+    if has_wand:
+        lengths = np.linalg.norm(ends0[:, 1] - ends0[:, 0], axis=1)
+        scale = float(wand_length / np.nanmedian(lengths))
+    else:
+        scale = 1.0
+    cams0 = [c.replace(perspective_centre=scale * c.perspective_centre) for c in cams0]
+    ends0 *= scale
+    pts0 = pts0 * scale
+    # Structure not triangulated by the start (an end seen by two cameras that were not both
+    # placed early): triangulate again with the start cameras.
+    rig0 = CameraRig(cams0)
+    if nw:
+        Xe, _ = rig0.triangulate(wand_cal.reshape(nc, -1, 2), refine=False)
+        ends0 = np.where(np.isfinite(ends0), ends0, Xe.reshape(nw, 2, 3))
+    if pts0.shape[0]:
+        Xp, _ = rig0.triangulate(pts_uv, refine=False)
+        pts0 = np.where(np.isfinite(pts0), pts0, Xp)
+    bad_w = ~np.isfinite(ends0).all((1, 2))
+    bad_p = ~np.isfinite(pts0).all(1)
+    wand_cal = np.where(bad_w[None, :, None, None], np.nan, wand_cal)
+    ends0[bad_w] = [[0, 0, 0], [1, 0, 0]]
+    pts_uv = np.where(bad_p[None, :, None], np.nan, pts_uv)
+    pts0[bad_p] = 0.0
+    free = _free_mask(cams0, "none")
+    pnames = _param_names(cams0[0])
+    gauge = None
+    if not has_wand:
+        # Scale gauge: camera 2's largest centre coordinate (camera 1 at the origin).
+        j = int(np.argmax(np.abs(cams0[1].perspective_centre)))
+        gauge = ("XYZ"[j], float(cams0[1].perspective_centre[j]))
+        for m in (free,):
+            m[1, pnames.index("X0") + j] = False
+
+    def gauged(mask):
+        mask = mask.copy()
+        if gauge is not None:
+            mask[1, pnames.index("X0") + "XYZ".index(gauge[0])] = False
+        return mask
+
+    free_model = gauged(_free_mask(cams0, distortion))
+    problem_kw = {"wand_length": wand_length if has_wand else None}
+    valid_w = np.isfinite(wand_cal).all(-1)
+    valid_p = np.isfinite(pts_uv).all(-1)
+
+    def adjust(mask, cams, pts, ends, lo, hi, **kw):
+        wu = np.where(valid_w[..., None], wand_cal, np.nan)
+        pu = np.where(valid_p[..., None], pts_uv, np.nan)
+        problem = SparseProblem(cams, mask, point_uv=pu, wand_uv=wu, **problem_kw)
+        return sparse_bundle_adjust(problem, cams, pts, ends, max_iterations=max_iterations,
+                                    progress=_sub(progress, lo, hi), cancel=cancel, **kw)
+
+    # 3. Adjustment: pinhole, then the lens model, then outlier rejection.
+    res = adjust(free, cams0, pts0, ends0, 0.1, 0.4)
+    if distortion != "none":
+        res = adjust(free_model, res.cameras, res.points, res.wand_ends, 0.4, 0.6)
+    n_rejected = 0
+    threshold = None
+    if reject_outliers:
+        for _ in range(5):
+            rpe = res.rpe
+            sigma = float(np.median(rpe)) / _RAYLEIGH_MEDIAN
+            threshold = max(outlier_threshold * sigma, 1e-6)
+            npo = int(valid_p.sum())
+            bad = rpe > threshold
+            if not bad.any():
+                break
+            pr = res.problem
+            valid_p[pr.p_cam[bad[:npo]], pr.p_blk[bad[:npo]]] = False
+            valid_w[pr.w_cam[bad[npo:]], pr.w_blk[bad[npo:]], pr.w_end[bad[npo:]]] = False
+            n_rejected += int(bad.sum())
+            report_progress(progress, 0.65, f"rejected {n_rejected} observations with RPE > "
+                            f"{threshold:.2f} px; adjusting again")  # fmt: skip
+            res = adjust(free_model, res.cameras, res.points, res.wand_ends, 0.65, 0.8)
+    cams_c1 = res.cameras
+    # Scale for self-calibration.
+    scale_info: dict = {}
+    if not has_wand:
+        if scale_distance is not None:
+            i, j, dist = scale_distance
+            cur = float(np.linalg.norm(cams_c1[i].perspective_centre -
+                                       cams_c1[j].perspective_centre))  # fmt: skip
+            s = float(dist) / cur
+            scale_info = {"kind": "camera distance", "cameras": [names[i], names[j]],
+                          "distance_mm": float(dist)}  # fmt: skip
+        else:
+            s = 1.0
+            scale_info = {"kind": "arbitrary",
+                          "warning": "no wand and no known distance: the scale is arbitrary "
+                          f"(camera 1 to camera 2's {gauge[0]} distance set to "
+                          f"{abs(gauge[1]):.4g}); 3D lengths from this calibration are in "
+                          "arbitrary units, not mm"}  # fmt: skip
+        cams_c1 = tuple(c.replace(perspective_centre=s * c.perspective_centre) for c in cams_c1)
+        scale_info["factor_applied"] = s
+    rig_c1 = CameraRig(cams_c1)
+    # 5. World frame.
+    T = np.eye(4)
+    if axis_uv is not None:
+        T = _axis_frame(rig_c1, np.asarray(axis_uv, float))
+    cams_w = tuple(_transform_camera(c, T) for c in cams_c1)
+    rig = CameraRig(cams_w)
+    # 4. Report.
+    report_progress(progress, 0.9, "validating")
+    wand_stats = None
+    holdout_stats = None
+    if has_wand:
+        Xc, _ = rig.triangulate(np.where(valid_w[..., None], wand_cal, np.nan).reshape(nc, -1, 2))
+        lc = np.linalg.norm(np.diff(Xc.reshape(-1, 2, 3), axis=1)[:, 0], axis=1)
+        lc = lc[np.isfinite(lc)]
+        wand_stats = {"given_mm": float(wand_length), "n_frames": int(len(lc)),
+                      "mean_mm": _f(np.mean(lc)), "sd_mm": _f(np.std(lc, ddof=1)),
+                      "sd_percent": _f(100 * np.std(lc, ddof=1) / wand_length),
+                      "note": "each frame's ends triangulated freely with the final cameras"}
+        if len(hold):
+            wh = wand[:, hold].reshape(nc, -1, 2)
+            Xh, rpe_h = rig.triangulate(wh)
+            lh = np.linalg.norm(np.diff(Xh.reshape(-1, 2, 3), axis=1)[:, 0], axis=1)
+            ok = np.isfinite(lh)
+            err = lh[ok] - wand_length
+            holdout_stats = {
+                "n_frames": int(ok.sum()), "mean_length_mm": _f(np.mean(lh[ok])),
+                "mean_error_mm": _f(np.mean(err)), "sd_mm": _f(np.std(err, ddof=1)),
+                "rms_error_mm": _f(np.sqrt(np.mean(err**2))),
+                "mean_error_percent": _f(100 * np.mean(err) / wand_length),
+                "rms_rpe_px": _f(np.sqrt(np.nanmean(rpe_h**2))),
+            }
+    rms_cam = res.rms_per_camera()
+    params = {}
+    for k, cam in enumerate(cams_c1):
+        se = res.camera_std_errors(k)
+        p = res.cameras[k].params
+        params[cam.name] = {
+            **{n: {"value": float(p[j]), "std_error": _f(se[j]) if free_model[k, j] else None}
+               for j, n in enumerate(pnames)},
+            "world": {"rotation_rodrigues": [float(v) for v in cams_w[k].rotation],
+                      "perspective_centre_mm": [float(v) for v in cams_w[k].perspective_centre]},
+        }  # fmt: skip
+    report = {
+        "kind": "wand calibration" if has_wand else "self-calibration",
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "input": input_description or {},
+        "method": "easyWand's (Theriault et al. 2014): pairwise essential matrices chained over "
+        "the cameras, then a sparse bundle adjustment with the 3D points as unknowns"
+        + (" and the wand length as a hard constraint" if has_wand else ""),
+        "lens_model": distortion,
+        "principal_distance_start": {"source": focal_source, "values_px": [float(c) for c in cs]},
+        "initial": init_info,
+        "cameras": list(names),
+        "n_wand_frames": {"used": int(len(calib)), "held_out": int(len(hold)),
+                          "dropped_fewer_than_2_cameras": n_wand_dropped},
+        "n_points": int(pts_uv.shape[1]),
+        "wand_length": wand_stats,
+        "holdout": holdout_stats,
+        "rpe": {"rms_px": _f(np.sqrt(np.mean(res.rpe**2))), "sigma0_px": _f(res.sigma0),
+                "per_camera_rms_px": {n: _f(v) for n, v in zip(names, rms_cam, strict=True)}},
+        "rejected": {"n_observations": n_rejected, "threshold_px": threshold},
+        "optimizer": {"method": "Levenberg-Marquardt, Schur complement on the cameras",
+                      "iterations": res.iterations, "converged": res.converged,
+                      "n_observations": res.problem.n_observations,
+                      "n_camera_parameters": int(len(res.problem.free_index)),
+                      "n_structure_parameters": int(res.problem.n_structure)},
+        "parameters": params,
+        "parameters_frame": "values and standard errors in camera 1's frame; 'world' in the "
+        "world frame",
+        "world_frame": "axis points (origin, +x, +z)" if axis_uv is not None else
+        "camera 1's frame",
+        "scale": scale_info if not has_wand else {"kind": "wand", "length_mm": wand_length},
+    }  # fmt: skip
+    from wingdigitizer.io.calibration import _json_safe
+
+    report = _json_safe(report)
+    report_progress(progress, 1.0, "calibration done")
+    return WandCalibrationResult(CameraRig(cams_w, report=report), report, res, T)
+
+
+def calibrate_wand(
+    wand_uv: np.ndarray,
+    wand_length: float,
+    image_sizes: Sequence[tuple[int, int]],
+    *,
+    background_uv: np.ndarray | None = None,
+    axis_uv: np.ndarray | None = None,
+    names: Sequence[str] | None = None,
+    focal: float | Sequence[float] | None = None,
+    distortion: str = "none",
+    holdout: int | None = None,
+    reject_outliers: bool = True,
+    outlier_threshold: float = 5.0,
+    max_iterations: int = 100,
+    input_description: dict | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> WandCalibrationResult:
+    """Calibrate a rig from a wand of known length (easyWand's method).
+
+    Parameters
+    ----------
+    wand_uv : ndarray of shape (n_cameras, n_frames, 2, 2), px, NaN where unseen
+        The two ends of the wand in every frame and camera (our pixel convention).
+    wand_length : float, mm
+    image_sizes : sequence of (width, height), one per camera
+    background_uv : ndarray of shape (n_cameras, n_points, 2), px, optional
+        Further points seen by two or more cameras (easyWand's background points).
+    axis_uv : ndarray of shape (n_cameras, 3, 2), px, optional
+        Origin, a point on +x and a point on +z of the world frame.
+    focal : float or sequence of float, px, optional
+        Principal distances to start from; default estimated from the data.
+    distortion : {"none", "radial", "brown"}
+        ``none``: principal distance only; ``radial`` adds the principal point, k1, k2;
+        ``brown`` adds p1, p2.
+    holdout : int, optional
+        Wand frames held out for validation (default a fifth when there are >= 10).
+
+    Returns
+    -------
+    WandCalibrationResult
+    """
+    return _calibrate(wand_uv=wand_uv, wand_length=float(wand_length), point_uv=background_uv,
+                      image_sizes=image_sizes, names=names, focal=focal, distortion=distortion,
+                      holdout=holdout, axis_uv=axis_uv, scale_distance=None,
+                      reject_outliers=reject_outliers, outlier_threshold=outlier_threshold,
+                      max_iterations=max_iterations, input_description=input_description,
+                      progress=progress, cancel=cancel)  # fmt: skip
+
+
+def self_calibrate(
+    uv: np.ndarray,
+    image_sizes: Sequence[tuple[int, int]],
+    *,
+    camera_distance: tuple[int, int, float] | None = None,
+    axis_uv: np.ndarray | None = None,
+    names: Sequence[str] | None = None,
+    focal: float | Sequence[float] | None = None,
+    distortion: str = "none",
+    reject_outliers: bool = True,
+    outlier_threshold: float = 5.0,
+    max_iterations: int = 100,
+    input_description: dict | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> WandCalibrationResult:
+    """Calibrate a rig from correspondences of unknown 3D (an LED or laser point).
+
+    Parameters
+    ----------
+    uv : ndarray of shape (n_cameras, n_points, 2), px, NaN where unseen
+    camera_distance : (i, j, mm), optional
+        Cameras i and j (0-based) are this far apart: sets the scale. Without it the
+        scale is arbitrary and the report says so.
+
+    Other parameters as `calibrate_wand`.
+    """
+    if camera_distance is not None:
+        i, j, d = camera_distance
+        nc = len(image_sizes)
+        if not (0 <= i < nc and 0 <= j < nc and i != j and d > 0):
+            raise InputError(f"camera distance {camera_distance}: need two different cameras "
+                             f"(of {nc}) and a distance > 0")  # fmt: skip
+    return _calibrate(wand_uv=None, wand_length=None, point_uv=uv, image_sizes=image_sizes,
+                      names=names, focal=focal, distortion=distortion, holdout=0,
+                      axis_uv=axis_uv, scale_distance=camera_distance,
+                      reject_outliers=reject_outliers, outlier_threshold=outlier_threshold,
+                      max_iterations=max_iterations, input_description=input_description,
+                      progress=progress, cancel=cancel)  # fmt: skip
+
+
+# --------------------------------------------------------------------------- text
+def format_wand_report(report: dict) -> str:
+    """The report of `calibrate_wand` / `self_calibrate` as text."""
+    lines = [f"{report['kind']}: {len(report['cameras'])} cameras, lens model "
+             f"{report['lens_model']}"]  # fmt: skip
+    nw = report["n_wand_frames"]
+    if report.get("wand_length"):
+        w = report["wand_length"]
+        lines.append(f"wand frames: {nw['used']} used, {nw['held_out']} held out, "
+                     f"{nw['dropped_fewer_than_2_cameras']} dropped (an end in fewer than 2 "
+                     "cameras)")  # fmt: skip
+        lines.append(f"wand length: given {w['given_mm']:.4g} mm; triangulated mean "
+                     f"{w['mean_mm']:.4f} mm, SD {w['sd_mm']:.4f} mm ({w['sd_percent']:.3f}%) "
+                     f"over {w['n_frames']} frames")  # fmt: skip
+    if report.get("n_points"):
+        lines.append(f"points: {report['n_points']}")
+    r = report["rpe"]
+    per = ", ".join(f"{n} {v:.3f}" for n, v in r["per_camera_rms_px"].items() if v is not None)
+    lines.append(f"RPE: RMS {r['rms_px']:.3f} px (sigma0 {r['sigma0_px']:.3f} px); per camera "
+                 f"{per}")  # fmt: skip
+    rej = report["rejected"]
+    if rej["n_observations"]:
+        lines.append(f"rejected {rej['n_observations']} observations with RPE > "
+                     f"{rej['threshold_px']:.3f} px")  # fmt: skip
+    h = report.get("holdout")
+    if h:
+        lines.append(f"held-out wand frames ({h['n_frames']}): length error mean "
+                     f"{h['mean_error_mm']:+.4f} mm ({h['mean_error_percent']:+.3f}%), SD "
+                     f"{h['sd_mm']:.4f} mm, RMS {h['rms_error_mm']:.4f} mm; RPE RMS "
+                     f"{h['rms_rpe_px']:.3f} px")  # fmt: skip
+    for name, p in report["parameters"].items():
+        c = p["c"]
+        se = f" +- {c['std_error']:.2f}" if c.get("std_error") is not None else ""
+        xo = p["world"]["perspective_centre_mm"]
+        lines.append(f"  {name}: c = {c['value']:.2f}{se} px, X_O = "
+                     f"[{xo[0]:.2f}, {xo[1]:.2f}, {xo[2]:.2f}] mm")  # fmt: skip
+    sc = report.get("scale") or {}
+    if sc.get("warning"):
+        lines.append(f"WARNING: {sc['warning']}")
+    lines.append(f"world frame: {report['world_frame']}")
+    opt = report["optimizer"]
+    lines.append(f"optimizer: {opt['iterations']} iterations, "
+                 f"{'converged' if opt['converged'] else 'NOT converged'}")  # fmt: skip
+    return "\n".join(lines)
