@@ -4,6 +4,8 @@
         [--distortion none|radial|brown] CAMDIR [CAMDIR ...] -o calib.json
     wingdigitizer calibrate --points table.csv --image-size 1024x1024 [...] --pitch 2 -o calib.json
     wingdigitizer calibrate --control object.csv --image-size 1024x1024 [...] -o calib.json
+    wingdigitizer calibrate --wand WAND_xypts.csv --wand-length L --image-size WxH [...] -o c.json
+    wingdigitizer calibrate --self POINTS_xypts.csv --image-size WxH [...] -o calib.json
 
 Progress (per image, per optimizer iteration) goes to stderr, the report to
 stdout; the report is also stored in the calibration file. Bad input is one
@@ -61,6 +63,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--ellipse-correction", choices=("auto", "on", "off"), default="auto",
                    help="correct the dots' perspective bias (auto: where it matters)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
+    from wingdigitizer.calibration import wand_cli  # --wand / --self (wand_cli.py)
+
+    wand_cli.add_arguments(p)
     p.set_defaults(func=run)
     return p
 
@@ -115,6 +120,12 @@ def _run(args: argparse.Namespace) -> int:
     }
     grid_kw = {"holdout": args.holdout, "origin_grid": args.origin_grid,
                "ellipse_correction": args.ellipse_correction}  # fmt: skip
+    from wingdigitizer.calibration import wand_cli
+
+    if wand_cli.wants_wand(args):
+        if not args.image_size:
+            raise InputError("--wand/--self need --image-size WxH once per camera")
+        return wand_cli.run(args, [_size(s) for s in args.image_size], progress)
     if args.pitch is not None and not args.pitch > 0:
         raise InputError(f"--pitch must be > 0 mm, got {args.pitch}")
     if args.points and args.control:

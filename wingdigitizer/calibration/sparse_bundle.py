@@ -239,6 +239,8 @@ def _reduced(U, gc, groups, mu, free_index):
         Vd = V.copy()
         idx = np.arange(V.shape[1])
         Vd[:, idx, idx] += mu * np.maximum(dV, 1e-12) + 1e-12
+        # A block without observations (all rejected) stays where it is.
+        Vd[dV.sum(1) == 0] = np.eye(V.shape[1])
         Vinv = np.linalg.inv(Vd)
         Vinvs.append(Vinv)
         Wf = Wd.reshape(len(V), nc * P, -1)  # (nb, ncP, b)

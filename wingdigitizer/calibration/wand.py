@@ -486,6 +486,10 @@ def _calibrate(
             valid_p[pr.p_cam[bad[:npo]], pr.p_blk[bad[:npo]]] = False
             valid_w[pr.w_cam[bad[npo:]], pr.w_blk[bad[npo:]], pr.w_end[bad[npo:]]] = False
             n_rejected += int(bad.sum())
+            # Structure left with fewer than 2 cameras is not determined: drop it whole.
+            valid_p[:, valid_p.sum(0) < 2] = False
+            weak = (valid_w.sum(0) < 2).any(-1)
+            valid_w[:, weak] = False
             report_progress(progress, 0.65, f"rejected {n_rejected} observations with RPE > "
                             f"{threshold:.2f} px; adjusting again")  # fmt: skip
             res = adjust(free_model, res.cameras, res.points, res.wand_ends, 0.65, 0.8)

@@ -1,0 +1,146 @@
+"""`wingdigitizer calibrate --wand ...` and `--self ...`: wand and self-calibration from xypts files.
+
+    wingdigitizer calibrate --wand WAND_xypts.csv --wand-length L [--units mm|m] \\
+        [--background BG_xypts.csv] [--axes AXES_xypts.csv] [--origin upper-left|lower-left] \\
+        --image-size WxH [--image-size WxH ...] [--focal PX ...] -o calib.json
+    wingdigitizer calibrate --self POINTS_xypts.csv [--camera-distance I,J,D] \\
+        --image-size WxH ... -o calib.json
+
+The files are DLTdv8 / easyWand xypts CSVs (``pt1_cam1_X, pt1_cam1_Y, ...``):
+the wand file has two points (the wand's ends), the background and
+self-calibration files any number of points (each point in each frame is one
+unknown 3D position), the axes file three points (origin, a point on +x, a
+point on +z). The arguments are added to the ``calibrate`` parser by
+`add_arguments`; `run` is called by `wingdigitizer.calibration.cli` when
+``--wand`` or ``--self`` is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from wingdigitizer.errors import InputError
+
+__all__ = ["add_arguments", "wants_wand", "run"]
+
+_UNITS_MM = {"mm": 1.0, "m": 1000.0}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``calibrate`` options of wand and self-calibration."""
+    g = p.add_argument_group("wand and self-calibration (DLTdv8/easyWand xypts files)")
+    g.add_argument("--wand", metavar="WAND_xypts.csv", help="wand calibration from a DLTdv8 / "
+                   "easyWand xypts CSV with two points, the wand's ends")  # fmt: skip
+    g.add_argument("--wand-length", type=float, metavar="L", help="distance between the wand's "
+                   "ends, in --units")  # fmt: skip
+    g.add_argument("--background", metavar="BG_xypts.csv", help="further points seen by two "
+                   "or more cameras (easyWand's background points)")  # fmt: skip
+    g.add_argument("--axes", metavar="AXES_xypts.csv", help="three points setting the world "
+                   "frame: origin, a point on +x, a point on +z")  # fmt: skip
+    g.add_argument("--self", dest="self_points", metavar="POINTS_xypts.csv",
+                   help="self-calibration from points of unknown 3D position (LED, laser)")
+    g.add_argument("--camera-distance", metavar="I,J,D", help="with --self: cameras I and J "
+                   "(1-based) are D apart (in --units); sets the scale")  # fmt: skip
+    g.add_argument("--origin", choices=("upper-left", "lower-left"), default="upper-left",
+                   help="pixel origin of the xypts files: DLTdv8 upper-left (default); "
+                   "DLTdv 5-7 / easyWand 5 / Argus lower-left")  # fmt: skip
+    g.add_argument("--units", choices=tuple(_UNITS_MM), default="mm",
+                   help="unit of --wand-length and --camera-distance (the calibration is in mm)")
+    g.add_argument("--focal", type=float, action="append", metavar="PX",
+                   help="principal distance to start from, px (once, or once per camera); "
+                   "default estimated from the points")  # fmt: skip
+
+
+def wants_wand(args: argparse.Namespace) -> bool:
+    return bool(getattr(args, "wand", None) or getattr(args, "self_points", None))
+
+
+def _read(path: str, origin: str, sizes, what: str, n_points: int | None = None):
+    from wingdigitizer.io.dltdv import read_xypts
+
+    heights = [h for _, h in sizes]
+    data = read_xypts(path, origin=origin, image_heights=heights if origin == "lower-left"
+                      else None)  # fmt: skip
+    xy = data.xy
+    if xy.shape[0] != len(sizes):
+        raise InputError(f"{xy.shape[0]} cameras in this {what} file but {len(sizes)} "
+                         "--image-size given", path=path)  # fmt: skip
+    if n_points is not None and xy.shape[2] != n_points:
+        raise InputError(f"a {what} file must have {n_points} points, this one has "
+                         f"{xy.shape[2]} ({', '.join(data.labels)})", path=path)  # fmt: skip
+    return xy
+
+
+def _axes(xy: np.ndarray, path: str) -> np.ndarray:
+    """(n_cameras, 3, 2): for each axis point the first frame where 2+ cameras see it."""
+    out = np.full((xy.shape[0], 3, 2), np.nan)
+    for p in range(3):
+        n = np.isfinite(xy[:, :, p]).all(-1).sum(0)
+        frames = np.flatnonzero(n >= 2)
+        if not len(frames):
+            raise InputError(f"axis point {p + 1} is not seen by 2 or more cameras in any "
+                             "frame", path=path)  # fmt: skip
+        out[:, p] = xy[:, frames[0], p]
+    return out
+
+
+def run(args: argparse.Namespace, sizes, progress) -> int:
+    """Run wand or self-calibration from the parsed ``calibrate`` arguments."""
+    from wingdigitizer.calibration.wand import calibrate_wand, self_calibrate
+
+    if args.wand and args.self_points:
+        raise InputError("give --wand or --self, not both")
+    if args.camdirs or args.points or args.control:
+        raise InputError("--wand/--self take xypts files, not image folders, --points or "
+                         "--control")  # fmt: skip
+    unit = _UNITS_MM[args.units]
+    focal = None
+    if args.focal:
+        if len(args.focal) not in (1, len(sizes)):
+            raise InputError(f"--focal: give one value or one per camera ({len(sizes)})")
+        focal = args.focal if len(args.focal) > 1 else args.focal * len(sizes)
+    axes = _axes(_read(args.axes, args.origin, sizes, "axes", 3), args.axes) if args.axes \
+        else None  # fmt: skip
+    common = {"distortion": args.distortion, "reject_outliers": not args.no_reject,
+              "outlier_threshold": args.reject_sigma, "focal": focal, "axis_uv": axes,
+              "progress": progress}  # fmt: skip
+    desc = {"origin": args.origin, "units_given": args.units, "image_sizes": [list(s)
+            for s in sizes]}  # fmt: skip
+    if args.wand:
+        if args.wand_length is None or not args.wand_length > 0:
+            raise InputError("--wand needs --wand-length L > 0 (the distance between its ends)")
+        if args.camera_distance:
+            raise InputError("--camera-distance is for --self; the wand sets the scale")
+        wand = _read(args.wand, args.origin, sizes, "wand", 2)
+        bg = None
+        if args.background:
+            b = _read(args.background, args.origin, sizes, "background")
+            bg = b.reshape(b.shape[0], -1, 2)
+        desc.update({"kind": "wand xypts", "wand_file": args.wand, "background_file":
+                     args.background, "wand_length": args.wand_length})  # fmt: skip
+        result = calibrate_wand(wand, args.wand_length * unit, sizes, background_uv=bg,
+                                holdout=args.holdout, input_description=desc, **common)
+    else:
+        if args.wand_length is not None or args.background:
+            raise InputError("--wand-length and --background are for --wand")
+        pts = _read(args.self_points, args.origin, sizes, "points")
+        dist = None
+        if args.camera_distance:
+            try:
+                i, j, d = args.camera_distance.split(",")
+                dist = (int(i) - 1, int(j) - 1, float(d) * unit)
+            except ValueError:
+                raise InputError("--camera-distance must look like 1,2,1500 (cameras I and J, "
+                                 "distance)") from None  # fmt: skip
+        desc.update({"kind": "self-calibration xypts", "file": args.self_points})
+        result = self_calibrate(pts.reshape(pts.shape[0], -1, 2), sizes, camera_distance=dist,
+                                input_description=desc, **common)  # fmt: skip
+    path = result.save(args.output)
+    print(result.summary())
+    if (result.report.get("scale") or {}).get("warning"):
+        print(f"warning: {result.report['scale']['warning']}", file=sys.stderr)
+    print(f"wrote {path}")
+    return 0
