@@ -54,12 +54,15 @@ def test_round_trip_either_origin_and_mixing_them_is_wrong(tmp_path, origin, rng
     path = save_dlt_coefficients(rig, tmp_path / "dlt.csv", origin=origin)
     sizes = [c.image_size for c in rig]
     same = load_dlt_rig(path, sizes, origin=origin).rig
-    other = load_dlt_rig(path, sizes, origin=({"upper-left", "lower-left"} - {origin}).pop()).rig
+    other_imp = load_dlt_rig(path, sizes, origin=({"upper-left", "lower-left"} - {origin}).pop())
+    other = other_imp.rig
     X = random_points_in_volume(20, centre=(0, -30, 0), radius=20, rng=rng)
     assert np.abs(same.project(X) - rig.project(X)).max() < 1e-6
-    # Mixing origins mirrors the camera: far-off pixels, or the points end up behind it.
+    # Mixing origins mirrors the world: detected (imported mirrored, cameras facing the
+    # scene) and the pixels are far off.
+    assert other_imp.mirrored and not load_dlt_rig(path, sizes, origin=origin).mirrored
     wrong = np.nan_to_num(other.project(X), nan=1e9)
-    assert np.median(np.abs(wrong - rig.project(X))) > 5
+    assert np.median(np.linalg.norm(wrong - rig.project(X), axis=-1)) > 5
 
 
 def test_wrong_image_height_is_visible(tmp_path):

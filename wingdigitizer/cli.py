@@ -107,8 +107,13 @@ def _cmd_import_dlt(args: argparse.Namespace) -> int:
     for cam, err, asp in zip(imp.rig.cameras, imp.model_error_px, imp.aspect_ratio, strict=True):
         print(f"  {cam.name}: c = {cam.principal_distance:.2f} px, aspect {asp:.5f}, "
               f"largest difference from the DLT {err:.3f} px")  # fmt: skip
-    save_calibration(imp.rig, args.output, report={"source": "DLT import",
-                                                   "dlt_model_error_px": imp.model_error_px})  # fmt: skip
+    report = {"source": "DLT import", "dlt_model_error_px": imp.model_error_px}
+    if imp.mirrored:  # wingdigitizer.io.dlt.detect_mirrored_dlt
+        from wingdigitizer.io.dlt import MIRROR_MESSAGE
+
+        print(f"note: {MIRROR_MESSAGE}")
+        report.update(imp.rig.report or {})
+    save_calibration(imp.rig, args.output, report=report)
     print(f"wrote {args.output}")
     return 0
 

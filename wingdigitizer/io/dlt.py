@@ -97,6 +97,9 @@ class DltImport:
     model_error_px: np.ndarray
     aspect_ratio: np.ndarray
     skew: np.ndarray
+    #: The coefficients describe a mirrored (left-handed) world; ``rig`` is in that world
+    #: with Z negated (see `detect_mirrored_dlt`), and exports mirror back.
+    mirrored: bool = False
 
 
 def camera_from_projection_matrix(
@@ -162,16 +165,20 @@ def rig_from_dlt(
     if len(image_sizes) != n:
         raise InputError(f"{n} cameras in the DLT coefficients but {len(image_sizes)} image sizes")
     names = names or [f"cam{k + 1}" for k in range(n)]
+    mirrored = detect_mirrored_dlt(coefs, image_sizes, origin=origin, names=names)
+    used = mirror_dlt(coefs) if mirrored else coefs
     cams, errs, aspects, skews = [], [], [], []
     for k in range(n):
         w, h = image_sizes[k]
-        P = np.linalg.inv(_to_dltdv_matrix(h, origin)) @ dlt_matrix(coefs[:, k])
+        P = np.linalg.inv(_to_dltdv_matrix(h, origin)) @ dlt_matrix(used[:, k])
         cam, err, asp, sk = camera_from_projection_matrix(P, names[k], (w, h), square=square)
         cams.append(cam)
         errs.append(err)
         aspects.append(asp)
         skews.append(sk)
-    return DltImport(CameraRig(cams), coefs, np.array(errs), np.array(aspects), np.array(skews))
+    report = {WORLD_MIRROR_KEY: dict(_MIRROR_INFO)} if mirrored else None
+    return DltImport(CameraRig(cams, report=report), coefs, np.array(errs), np.array(aspects),
+                     np.array(skews), mirrored)  # fmt: skip
 
 
 def save_dlt_coefficients(
@@ -180,6 +187,8 @@ def save_dlt_coefficients(
     """Write the rig as a DLTdv8/easyWand coefficient CSV (11 rows, one column per camera)."""
     path = Path(path)
     L = np.stack([camera_to_dlt(c, origin=origin) for c in rig.cameras], axis=1)
+    if world_mirror(rig) is not None:  # back into the mirrored world the DLT came from
+        L = mirror_dlt(L)
     np.savetxt(path, L, delimiter=",", fmt="%.17g")
     return path
 
@@ -194,6 +203,11 @@ def load_dlt_coefficients(path: str | os.PathLike) -> np.ndarray:
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(f"cannot read as text: {e}", path=path) from None
     rows = [r for r in text.replace(";", ",").splitlines() if r.strip()]
+    if rows and len(rows) == 12:  # a header line (camera names), as spreadsheets write
+        try:
+            [float(v) for v in rows[0].replace("\t", ",").split(",") if v.strip()]
+        except ValueError:
+            rows = rows[1:]
     try:
         L = np.array([[float(v) for v in r.replace("\t", ",").split(",") if v.strip()]
                       for r in rows])  # fmt: skip
@@ -219,3 +233,89 @@ def load_dlt_rig(
         if e.path is None:
             raise InputError(str(e), path=path) from None
         raise
+
+
+# --------------------------------------------------------------------------- mirrored worlds
+#: Key of the calibration report that marks a rig imported from a mirrored DLT set.
+WORLD_MIRROR_KEY = "dlt_world_mirror"
+#: The mirror applied: X_ours = diag(1, 1, -1) X_dlt.
+WORLD_MIRROR = np.diag([1.0, 1.0, -1.0])
+_MIRROR_INFO = {
+    "axis": "Z",
+    "matrix": WORLD_MIRROR.tolist(),
+    "note": "the DLT coefficients describe a mirrored (left-handed) world; the cameras are "
+    "in that world with Z negated, X_ours = diag(1, 1, -1) X_dlt, and every export to "
+    "DLT coefficients or DLTdv xyzpts mirrors back",
+}
+MIRROR_MESSAGE = (
+    "the DLT coefficients describe a mirrored world (easyWand 5 / DLTdv 7 coefficients used "
+    "with DLTdv8's origin, or the wrong --origin): imported with Z mirrored so that the "
+    "cameras face the scene; exports to DLT coefficients and xyzpts mirror back"
+)
+
+
+def mirror_dlt(coefs: np.ndarray) -> np.ndarray:
+    """DLT coefficients (11, n) for the world mirrored in Z (L3, L7, L11 negated)."""
+    L = np.array(coefs, float, copy=True)
+    L[[2, 6, 10]] *= -1.0
+    return L
+
+
+def world_mirror(rig: CameraRig) -> np.ndarray | None:
+    """The 3x3 mirror from the rig's world to its DLT's world, or None (not mirrored)."""
+    info = (rig.report or {}).get(WORLD_MIRROR_KEY) if isinstance(rig.report, dict) else None
+    return WORLD_MIRROR.copy() if info else None
+
+
+def _scene_point(Ps: list[np.ndarray]) -> np.ndarray:
+    """The point nearest to every camera's optical axis (the scene they look at).
+
+    Independent of the sign of each P. With one camera (or parallel axes) the world
+    origin, which a calibration puts in the volume.
+    """
+    if len(Ps) < 2:
+        return np.zeros(3)
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    for P in Ps:
+        M = P[:, :3]
+        C = -np.linalg.solve(M, P[:, 3])
+        a = M[2] / np.linalg.norm(M[2])
+        Q = np.eye(3) - np.outer(a, a)
+        A += Q
+        b += Q @ C
+    if np.linalg.cond(A) > 1e8:
+        return np.zeros(3)
+    return np.linalg.solve(A, b)
+
+
+def detect_mirrored_dlt(coefs: np.ndarray, image_sizes, *, origin: str = DLTDV8_ORIGIN,
+                        names=None) -> bool:  # fmt: skip
+    """Whether DLT coefficients (11, n) describe a mirrored (left-handed) world.
+
+    A real camera has ``P = K [R | t]`` with det R = +1, so in our pixel convention
+    (y down) ``det(P[:, :3])`` has the sign of the depth ``P[2] . (X, 1)`` of every
+    point in front of it. If the points the cameras look at (the point nearest to
+    all optical axes) have depth of the opposite sign to ``det`` for every camera,
+    no real camera fits: the world is mirrored (DLTdv8's "Flip DLT coefficients"
+    case, or a lower-left set read with an upper-left origin). Raises if only some
+    cameras are mirrored (coefficients from different calibrations).
+    """
+    coefs = np.asarray(coefs, float)
+    n = coefs.shape[1]
+    names = names or [f"cam{k + 1}" for k in range(n)]
+    Ps = []
+    for k in range(n):
+        h = image_sizes[k][1]
+        Ps.append(np.linalg.inv(_to_dltdv_matrix(h, origin)) @ dlt_matrix(coefs[:, k]))
+    X = np.append(_scene_point(Ps), 1.0)
+    signs = np.array([np.sign(np.linalg.det(P[:, :3])) * np.sign(P[2] @ X) for P in Ps])
+    if np.all(signs < 0):
+        return True
+    if np.any(signs < 0):
+        bad = [names[k] for k in np.flatnonzero(signs < 0)]
+        raise InputError(
+            f"the DLT coefficients of {', '.join(bad)} describe a mirrored world but those of "
+            "the other cameras do not: are they from different calibrations (or origins)?"
+        )
+    return False

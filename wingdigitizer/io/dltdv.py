@@ -383,7 +383,11 @@ def export_dltdv(session: Session, prefix: str | os.PathLike, *, origin: str = D
     out["offsets"] = write_offsets(prefix + "offsets.csv", snap.frame_offsets, snap.n_frames)
     if session.calibration is not None:
         results = session.reconstruct_all() if reconstruct else session.results()
-        out["xyzpts"] = write_xyzpts(prefix + "xyzpts.csv", results.X)
+        from wingdigitizer.io.dlt import world_mirror
+
+        mirror = world_mirror(session.calibration)  # a rig imported from a mirrored DLT set
+        X = results.X if mirror is None else results.X @ mirror.T
+        out["xyzpts"] = write_xyzpts(prefix + "xyzpts.csv", X)
         out["xyzres"] = write_xyzres(prefix + "xyzres.csv", dltdv_residual(results.rpe))
     if point_names:
         p = Path(prefix + "pointnames.csv")
