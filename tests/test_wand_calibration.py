@@ -25,8 +25,6 @@ from wingdigitizer.synthetic.wand_scenes import wand_rig, wand_scene
 
 FLYDRA = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / \
     "flydra_5cam_calibration" / "sample_calibration"  # fmt: skip
-if not FLYDRA.is_dir():
-    FLYDRA = Path("/work/shared/realdata/flydra_5cam_calibration/sample_calibration")
 
 
 def _in_cam1_frame(rig: CameraRig) -> tuple[CameraRig, np.ndarray]:

@@ -1,0 +1,104 @@
+"""`wingdigitizer import-dvproject` and `import-easywand`: DLTdv8 and easyWand .mat files.
+
+    wingdigitizer import-dvproject trial_dvProject.mat -o trial.wdproj [--origin ...]
+    wingdigitizer import-easywand cal_easyWandData.mat [--image-size WxH ...] -o calib.json
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from wingdigitizer.errors import InputError
+
+__all__ = ["add_parsers"]
+
+_ORIGIN_HELP = "pixel origin of the file's points and coefficients: DLTdv8 upper-left " \
+    "(default for projects); DLTdv 5-7 / easyWand 5 lower-left"  # fmt: skip
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = str(text).lower().split("x")
+        return int(w), int(h)
+    except ValueError:
+        raise InputError(f"image size must look like 1024x512, got {text!r}") from None
+
+
+def _cmd_dvproject(args: argparse.Namespace) -> int:
+    from wingdigitizer.io.dvproject import dvproject_to_session, read_dvproject
+    from wingdigitizer.io.project import save_project
+
+    dv = read_dvproject(args.project, origin=args.origin)
+    session, notes = dvproject_to_session(dv, folder=Path(args.project).parent,
+                                          origin=args.origin)  # fmt: skip
+    n_obs = int(np.isfinite(dv.xy).all(-1).sum())
+    print(f"{args.project}: DLTdv {dv.version or '?'}, {dv.n_cameras} cameras, "
+          f"{dv.xy.shape[1]} frames, {len(dv.point_names)} points "
+          f"({', '.join(dv.point_names[:6])}{', ...' if len(dv.point_names) > 6 else ''}), "
+          f"{n_obs} observations, offsets {dv.offsets.tolist()}, "
+          f"{'DLT calibration' if dv.dlt is not None else 'no calibration'}")  # fmt: skip
+    for n in notes:
+        print(f"note: {n}")
+    path = save_project(session, args.output)
+    print(f"wrote {path}")
+    return 0
+
+
+def _cmd_easywand(args: argparse.Namespace) -> int:
+    from wingdigitizer.io.calibration import save_calibration
+    from wingdigitizer.io.dlt import MIRROR_MESSAGE, rig_from_dlt
+    from wingdigitizer.io.dvproject import read_easywand
+
+    sizes = [_size(s) for s in args.image_size] if args.image_size else None
+    ew = read_easywand(args.file, image_sizes=sizes)
+    if ew.image_sizes is None:
+        raise InputError("this easyWand file does not store the image sizes: give "
+                         "--image-size WxH once per camera", path=args.file)  # fmt: skip
+    origin = args.origin or ew.origin
+    imp = rig_from_dlt(ew.coefficients, ew.image_sizes, origin=origin)
+    report = {"source": f"easyWand {ew.version} file", "file": str(args.file),
+              "origin": origin, "dlt_model_error_px": imp.model_error_px,
+              "wand_length_given": ew.wand_length}  # fmt: skip
+    if imp.mirrored:
+        print(f"note: {MIRROR_MESSAGE}")
+        report.update(imp.rig.report or {})
+    if ew.wand_uv is not None:
+        nc = ew.wand_uv.shape[0]
+        X, _ = imp.rig.triangulate(ew.wand_uv.reshape(nc, -1, 2))
+        L = np.linalg.norm(np.diff(X.reshape(-1, 2, 3), axis=1)[:, 0], axis=1)
+        L = L[np.isfinite(L)]
+        if len(L) > 1:
+            report["wand_length_triangulated"] = {"mean": float(L.mean()),
+                                                  "sd": float(L.std(ddof=1)), "n": len(L)}
+            print(f"wand length: given {ew.wand_length}; triangulated with these cameras mean "
+                  f"{L.mean():.4f}, SD {L.std(ddof=1):.4f} over {len(L)} frames (file units)")
+    for cam, err in zip(imp.rig.cameras, imp.model_error_px, strict=True):
+        print(f"  {cam.name}: c = {cam.principal_distance:.2f} px, largest difference from the "
+              f"DLT {err:.3f} px")  # fmt: skip
+    save_calibration(imp.rig, args.output, report=report)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    """Register ``import-dvproject`` and ``import-easywand``."""
+    p = sub.add_parser("import-dvproject", help="open a DLTdv8 project (*_dvProject.mat) as a "
+                       "wingdigitizer project")  # fmt: skip
+    p.add_argument("project", metavar="PROJECT_dvProject.mat")
+    p.add_argument("-o", "--output", required=True, metavar="PROJECT.wdproj")
+    p.add_argument("--origin", choices=("upper-left", "lower-left"), default="upper-left",
+                   help=_ORIGIN_HELP)
+    p.set_defaults(func=_cmd_dvproject)
+    e = sub.add_parser("import-easywand", help="cameras from an easyWand file "
+                       "(*_easyWandData.mat, *_easyWand6Data.mat)")  # fmt: skip
+    e.add_argument("file", metavar="FILE_easyWandData.mat")
+    e.add_argument("--image-size", action="append", metavar="WxH",
+                   help="once per camera, where the file does not store them")
+    e.add_argument("-o", "--output", required=True, metavar="calib.json")
+    e.add_argument("--origin", choices=("upper-left", "lower-left"), default=None,
+                   help="override the file's pixel origin (easyWand 5: lower-left; easyWand 6: "
+                   "as saved)")  # fmt: skip
+    e.set_defaults(func=_cmd_easywand)
