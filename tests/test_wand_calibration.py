@@ -236,14 +236,95 @@ def test_self_calibration_flydra_real_leds():
         P = np.loadtxt(FLYDRA / f"camera{k + 1}.Pmat.cal")
         h = rows[k][:, :4] @ P.T
         theirs = np.sqrt(np.mean(np.sum((h[:, :2] / h[:, 2:] - rows[k][:, 4:6]) ** 2, 1)))
-        # Flydra's P matrices (no lens terms): 0.68-2.84 px; ours with k1, k2: 0.13-0.24 px.
+        # Flydra's P matrices (no lens terms): 0.68-2.84 px; ours with k1, k2: 0.13-0.20 px.
         assert ours[f"cam{k + 1}"] < min(0.3, theirs)
     Cc = np.array([c.perspective_centre for c in res.rig.cameras])
     align, s = _similarity(Cc, C, scale=True)
     # Camera centres after a similarity: within 40 mm of flydra's over a ~2 m rig
-    # (measured 8-34 mm); the scale from the cam1-cam2 distance agrees within 2%
-    # (measured 0.7%).
+    # (measured 8.7-32.7 mm); the scale from the cam1-cam2 distance agrees within 2%
+    # (measured 0.4%).
     assert np.max(np.linalg.norm(align(Cc) - C, axis=1)) < 40.0
     assert abs(s - 1.0) < 0.02
     K11 = 1233.29  # flydra's basename1.rad
-    assert abs(res.rig.cameras[0].principal_distance / K11 - 1) < 0.02  # measured 0.25%
+    assert abs(res.rig.cameras[0].principal_distance / K11 - 1) < 0.02  # measured 0.7%
+
+
+def test_gross_digitizing_errors_are_rejected(scene, wand_result):
+    """2% of the observations 30 px off: the same cameras as from the clean data."""
+    rng = np.random.default_rng(8)
+    uv = scene.uv.copy()
+    bad = rng.random(uv.shape[:3]) < 0.02
+    uv[bad] += rng.normal(scale=30.0, size=(int(bad.sum()), 2))
+    res = calibrate_wand(uv, scene.wand_length, [c.image_size for c in scene.rig.cameras])
+    n_bad_calib = int(bad[:, np.setdiff1d(np.arange(300), _choose_holdout(300, None))].sum())
+    # Each gross error rejected, and few good observations with them (measured 30 of 30).
+    assert n_bad_calib <= res.report["rejected"]["n_observations"] <= n_bad_calib + 10
+    for k in range(1, 4):
+        d = res.bundle.cameras[k].perspective_centre - wand_result.bundle.cameras[k].perspective_centre
+        se = np.sqrt(np.diag(wand_result.bundle.centre_covariance(k)))
+        assert np.linalg.norm(d) < 2.0 * np.linalg.norm(se)  # measured 0.2-0.4 mm vs ~2 mm
+    # Held-out frames are screened the same way: their length error stays at the noise.
+    assert res.report["holdout"]["rms_error_mm"] < 0.5  # measured 0.28 mm (clean: 0.23)
+
+
+def test_radial_model_with_distorted_lenses():
+    rig = wand_rig(principal_point_offset=True, distortion=-0.15)
+    sc = wand_scene(rig, n_frames=300, noise_px=0.3, seed=9)
+    sizes = [c.image_size for c in rig.cameras]
+    pinhole = calibrate_wand(sc.uv, 200.0, sizes, reject_outliers=False)
+    radial = calibrate_wand(sc.uv, 200.0, sizes, distortion="radial")
+    # The pinhole model cannot fit k1 = -0.15 (RMS well above the noise); the radial one
+    # reaches the noise (0.35 px, as without distortion) and the wand length.
+    assert pinhole.report["rpe"]["rms_px"] > 0.5  # measured 0.587 px
+    assert radial.report["rpe"]["rms_px"] < 0.4  # measured 0.354 px
+    assert abs(radial.report["holdout"]["mean_error_percent"]) < 0.1  # measured -0.005%
+    for a, b in zip(radial.bundle.cameras, rig.cameras, strict=True):
+        assert abs(a.distortion[0] - b.distortion[0]) < 0.05  # measured <= 0.016
+
+
+def test_axis_points_set_the_world_frame(scene):
+    truth = scene.rig
+    axes = np.array([[0.0, 0.0, 0.0], [100.0, 0.0, 0.0], [0.0, 0.0, 100.0]])
+    axis_uv = truth.project(axes)
+    sizes = [c.image_size for c in truth.cameras]
+    res = calibrate_wand(scene.uv, scene.wand_length, sizes, axis_uv=axis_uv)
+    # The world frame is the truth's (whose origin and axes the points mark): camera centres
+    # agree to the calibration's precision (a few mm at 1.5-2.6 m).
+    for a, b in zip(res.rig.cameras, truth.cameras, strict=True):
+        assert np.linalg.norm(a.perspective_centre - b.perspective_centre) < 10.0
+    # Swapping +x and +z turns the frame: camera 2's centre moves.
+    swapped = calibrate_wand(scene.uv, scene.wand_length, sizes, axis_uv=axis_uv[:, [0, 2, 1]])
+    assert np.linalg.norm(swapped.rig.cameras[1].perspective_centre -
+                          res.rig.cameras[1].perspective_centre) > 500.0  # fmt: skip
+
+
+def test_cancel_and_progress(scene):
+    from wingdigitizer.errors import Cancelled
+
+    seen = []
+    sizes = [c.image_size for c in scene.rig.cameras]
+    with pytest.raises(Cancelled):
+        calibrate_wand(scene.uv, scene.wand_length, sizes, progress=lambda f, m: seen.append(f),
+                       cancel=lambda: len(seen) > 3)  # fmt: skip
+    assert seen and all(0.0 <= f <= 1.0 for f in seen)
+
+
+def test_cli_self_calibration_with_camera_distance(tmp_path, capsys):
+    sc = wand_scene(wand_rig(), n_frames=150, noise_px=0.3, seed=11)
+    f = tmp_path / "led_xypts.csv"
+    write_xypts(f, sc.uv.reshape(4, -1, 1, 2))  # one LED point, 300 frames
+    d12 = float(np.linalg.norm(sc.rig.cameras[0].perspective_centre -
+                               sc.rig.cameras[1].perspective_centre))  # fmt: skip
+    out = tmp_path / "c.json"
+    sizes = sum((["--image-size", "1280x1024"] for _ in range(4)), [])
+    assert main(["calibrate", "--self", str(f), "--camera-distance", f"1,2,{d12 / 1000}",
+                 "--units", "m", *sizes, "-o", str(out), "-q"]) == 0  # fmt: skip
+    cap = capsys.readouterr()
+    assert "self-calibration" in cap.out and "arbitrary" not in cap.err
+    rig = load_calibration(out)
+    assert np.linalg.norm(rig.cameras[0].perspective_centre - rig.cameras[1].perspective_centre) \
+        == pytest.approx(d12, rel=1e-9)  # fmt: skip
+    # Without a distance: a warning on stderr, and in the report.
+    assert main(["calibrate", "--self", str(f), *sizes, "-o", str(out), "-q"]) == 0
+    assert "arbitrary" in capsys.readouterr().err
+    assert "arbitrary" in load_calibration(out).report["scale"]["warning"]

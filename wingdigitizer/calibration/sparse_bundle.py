@@ -83,8 +83,10 @@ class SparseProblem:
     ----------
     cameras : sequence of Camera
         Templates (names, sizes, fixed terms).
-    camera_free : ndarray of shape (n_cameras, P), bool
-        Which of each camera's ``params`` are estimated.
+    camera_free : ndarray of shape (n_cameras, P) or sequence of (P_k,), bool
+        Which of each camera's ``params`` are estimated (P_k = ``len(camera.params)``,
+        which is ``dparams.shape[-1]`` of its `Camera.project_with_jacobians`; it may
+        differ between cameras, and P is the largest).
     point_uv : ndarray of shape (n_cameras, n_points, 2), px, NaN where unseen, optional
     wand_uv : ndarray of shape (n_cameras, n_wands, 2, 2), px, optional
         The two ends of the wand per frame.
@@ -98,9 +100,19 @@ class SparseProblem:
         self.cameras = tuple(cameras)
         nc = len(self.cameras)
         self.n_cameras = nc
-        P = len(self.cameras[0].params)
+        # Cameras may have different lens models (numbers of parameters): each camera's
+        # parameters fill the first P_k of P = max P_k slots; the rest are fixed zeros.
+        self.camera_sizes = np.array([len(c.params) for c in self.cameras])
+        P = int(self.camera_sizes.max())
         self.n_params = P
-        self.camera_free = np.asarray(camera_free, bool).reshape(nc, P)
+        free = np.zeros((nc, P), bool)
+        for k, (row, n) in enumerate(zip(camera_free, self.camera_sizes, strict=True)):
+            row = np.asarray(row, bool).reshape(-1)
+            if row.size not in (n, P):
+                raise InputError(f"camera {self.cameras[k].name!r}: camera_free has {row.size} "
+                                 f"entries for {n} parameters")  # fmt: skip
+            free[k, :n] = row[:n]
+        self.camera_free = free
         if point_uv is None:
             point_uv = np.zeros((nc, 0, 2))
         if wand_uv is None:
@@ -139,14 +151,16 @@ class SparseProblem:
         n = len(cam_of)
         uv = np.empty((n, 2))
         dX = np.empty((n, 2, 3)) if jacobians else None
-        dP = np.empty((n, 2, self.n_params)) if jacobians else None
+        dP = np.zeros((n, 2, self.n_params)) if jacobians else None
         for k in range(self.n_cameras):
             m = np.flatnonzero(cam_of == k)
             if not len(m):
                 continue
-            cam = self.cameras[k].with_params(s.params[k])
+            nk = self.camera_sizes[k]
+            cam = self.cameras[k].with_params(s.params[k, :nk])
             if jacobians:
-                uv[m], dX[m], dP[m] = cam.project_with_jacobians(X[m])
+                uv[m], dX[m], dPk = cam.project_with_jacobians(X[m])
+                dP[m, :, : dPk.shape[-1]] = dPk
             else:
                 uv[m] = cam.project(X[m])
         return uv, dX, dP
@@ -321,7 +335,8 @@ def _state_result(problem: SparseProblem, s: _State, loss, scale, iterations, co
         except np.linalg.LinAlgError:
             Sinv = np.full_like(S, np.nan)
         cov[np.ix_(problem.free_index, problem.free_index)] = sigma0**2 * Sinv
-    cams = tuple(c.with_params(p) for c, p in zip(problem.cameras, s.params, strict=True))
+    cams = tuple(c.with_params(p[:n]) for c, p, n in
+                 zip(problem.cameras, s.params, problem.camera_sizes, strict=True))  # fmt: skip
     L = problem.wand_length
     ends = np.stack([s.wand_a, s.wand_a + L * s.wand_u], 1) if problem.n_wands else \
         np.zeros((0, 2, 3))  # fmt: skip
@@ -363,7 +378,9 @@ def sparse_bundle_adjust(
     """
     if loss not in LOSSES:
         raise InputError(f"unknown loss {loss!r}; choose one of {', '.join(LOSSES)}")
-    params = np.stack([c.params for c in cameras])
+    params = np.zeros((problem.n_cameras, problem.n_params))
+    for k, c in enumerate(cameras):
+        params[k, : len(c.params)] = c.params
     pts = np.zeros((0, 3)) if points is None else np.asarray(points, float).reshape(-1, 3)
     if wand_ends is None:
         wand_ends = np.zeros((0, 2, 3))

@@ -272,6 +272,40 @@ def initial_cameras(uv: np.ndarray, image_sizes, principal_distances, names=None
     return cams, Xc, info
 
 
+def _triangulate(rig: CameraRig, uv: np.ndarray, *, refine: bool = True):
+    """`CameraRig.triangulate` of the points seen by 2+ cameras; NaN for the others."""
+    uv = np.asarray(uv, float)
+    ok = np.isfinite(uv).all(-1).sum(0) >= 2
+    X = np.full((uv.shape[1], 3), np.nan)
+    rpe = np.full(uv.shape[:2], np.nan)
+    if ok.any():
+        X[ok], rpe[:, ok] = rig.triangulate(uv[:, ok], refine=refine)
+    return X, rpe
+
+
+def _screened(rig: CameraRig, uv: np.ndarray, threshold: float | None):
+    """Triangulate, dropping each point's worst view while its RPE exceeds ``threshold``.
+
+    Returns X (n, 3) (NaN where fewer than 2 views are left) and the number of
+    observations dropped.
+    """
+    uv = np.array(uv, float, copy=True)
+    X, rpe = _triangulate(rig, uv)
+    n_dropped = 0
+    if threshold is None:
+        return X, n_dropped
+    for _ in range(uv.shape[0]):
+        with np.errstate(invalid="ignore"):
+            bad = np.nanmax(np.where(np.isfinite(rpe), rpe, -1.0), axis=0) > threshold
+        if not bad.any():
+            break
+        worst = np.nanargmax(np.where(np.isfinite(rpe[:, bad]), rpe[:, bad], -1.0), axis=0)
+        uv[worst, np.flatnonzero(bad)] = np.nan
+        n_dropped += int(bad.sum())
+        X, rpe = _triangulate(rig, uv)
+    return X, n_dropped
+
+
 # --------------------------------------------------------------------------- result
 @dataclass(frozen=True, eq=False)
 class WandCalibrationResult:
@@ -315,7 +349,7 @@ def _transform_camera(cam: Camera, T: np.ndarray) -> Camera:
 
 def _axis_frame(rig: CameraRig, axis_uv: np.ndarray) -> np.ndarray:
     """Transform (4, 4) to the frame of axis points: origin, a point on +x, a point on +z."""
-    X, _ = rig.triangulate(axis_uv)
+    X, _ = _triangulate(rig, axis_uv)
     if X.shape[0] < 3 or not np.isfinite(X[:3]).all():
         raise InputError("the axis points (origin, +x, +z) must each be seen by 2 or more "
                          "cameras")  # fmt: skip
@@ -428,10 +462,10 @@ def _calibrate(
     # placed early): triangulate again with the start cameras.
     rig0 = CameraRig(cams0)
     if nw:
-        Xe, _ = rig0.triangulate(wand_cal.reshape(nc, -1, 2), refine=False)
+        Xe, _ = _triangulate(rig0, wand_cal.reshape(nc, -1, 2), refine=False)
         ends0 = np.where(np.isfinite(ends0), ends0, Xe.reshape(nw, 2, 3))
     if pts0.shape[0]:
-        Xp, _ = rig0.triangulate(pts_uv, refine=False)
+        Xp, _ = _triangulate(rig0, pts_uv, refine=False)
         pts0 = np.where(np.isfinite(pts0), pts0, Xp)
     bad_w = ~np.isfinite(ends0).all((1, 2))
     bad_p = ~np.isfinite(pts0).all(1)
@@ -464,8 +498,12 @@ def _calibrate(
         wu = np.where(valid_w[..., None], wand_cal, np.nan)
         pu = np.where(valid_p[..., None], pts_uv, np.nan)
         problem = SparseProblem(cams, mask, point_uv=pu, wand_uv=wu, **problem_kw)
-        return sparse_bundle_adjust(problem, cams, pts, ends, max_iterations=max_iterations,
-                                    progress=_sub(progress, lo, hi), cancel=cancel, **kw)
+        if kw.get("loss", "linear") != "linear":
+            # Intermediate robust solutions only decide what to reject: a looser stop.
+            kw = {"max_iterations": min(max_iterations, 30), "ftol": 1e-8, **kw}
+        kw.setdefault("max_iterations", max_iterations)
+        return sparse_bundle_adjust(problem, cams, pts, ends, progress=_sub(progress, lo, hi),
+                                    cancel=cancel, **kw)  # fmt: skip
 
     # 3. Adjustment: pinhole, then the lens model, then outlier rejection.
     res = adjust(free, cams0, pts0, ends0, 0.1, 0.4)
@@ -474,7 +512,12 @@ def _calibrate(
     n_rejected = 0
     threshold = None
     if reject_outliers:
-        for _ in range(5):
+        # A Cauchy-loss solution first (scale 3 robust sigmas), so that a gross error does
+        # not drag the other observations of its wand frame over the threshold with it.
+        sigma = float(np.median(res.rpe)) / _RAYLEIGH_MEDIAN
+        res = adjust(free_model, res.cameras, res.points, res.wand_ends, 0.6, 0.65,
+                     loss="cauchy", loss_scale=max(3.0 * sigma, 1e-6))  # fmt: skip
+        for _ in range(10):
             rpe = res.rpe
             sigma = float(np.median(rpe)) / _RAYLEIGH_MEDIAN
             threshold = max(outlier_threshold * sigma, 1e-6)
@@ -492,7 +535,10 @@ def _calibrate(
             valid_w[:, weak] = False
             report_progress(progress, 0.65, f"rejected {n_rejected} observations with RPE > "
                             f"{threshold:.2f} px; adjusting again")  # fmt: skip
-            res = adjust(free_model, res.cameras, res.points, res.wand_ends, 0.65, 0.8)
+            res = adjust(free_model, res.cameras, res.points, res.wand_ends, 0.65, 0.8,
+                         loss="cauchy", loss_scale=max(3.0 * sigma, 1e-6))  # fmt: skip
+        # The inliers with the least-squares loss (the covariance assumes it).
+        res = adjust(free_model, res.cameras, res.points, res.wand_ends, 0.8, 0.85)
     cams_c1 = res.cameras
     # Scale for self-calibration.
     scale_info: dict = {}
@@ -525,7 +571,8 @@ def _calibrate(
     wand_stats = None
     holdout_stats = None
     if has_wand:
-        Xc, _ = rig.triangulate(np.where(valid_w[..., None], wand_cal, np.nan).reshape(nc, -1, 2))
+        Xc, _ = _triangulate(rig, np.where(valid_w[..., None], wand_cal, np.nan)
+                             .reshape(nc, -1, 2))  # fmt: skip
         lc = np.linalg.norm(np.diff(Xc.reshape(-1, 2, 3), axis=1)[:, 0], axis=1)
         lc = lc[np.isfinite(lc)]
         wand_stats = {"given_mm": float(wand_length), "n_frames": int(len(lc)),
@@ -533,13 +580,20 @@ def _calibrate(
                       "sd_percent": _f(100 * np.std(lc, ddof=1) / wand_length),
                       "note": "each frame's ends triangulated freely with the final cameras"}
         if len(hold):
+            # Held-out observations are screened as the adjustment's were: a view whose
+            # RPE exceeds the rejection threshold is dropped (worst first).
             wh = wand[:, hold].reshape(nc, -1, 2)
-            Xh, rpe_h = rig.triangulate(wh)
+            Xh, n_drop_h = _screened(rig, wh, threshold)
+            _, rpe_h = _triangulate(rig, np.where(np.isfinite(Xh).all(-1)[None, :, None], wh,
+                                                  np.nan))  # fmt: skip
+            if threshold is not None:
+                rpe_h = np.where(rpe_h <= threshold, rpe_h, np.nan)
             lh = np.linalg.norm(np.diff(Xh.reshape(-1, 2, 3), axis=1)[:, 0], axis=1)
             ok = np.isfinite(lh)
             err = lh[ok] - wand_length
             holdout_stats = {
-                "n_frames": int(ok.sum()), "mean_length_mm": _f(np.mean(lh[ok])),
+                "n_frames": int(ok.sum()), "n_observations_screened_out": n_drop_h,
+                "mean_length_mm": _f(np.mean(lh[ok])),
                 "mean_error_mm": _f(np.mean(err)), "sd_mm": _f(np.std(err, ddof=1)),
                 "rms_error_mm": _f(np.sqrt(np.mean(err**2))),
                 "mean_error_percent": _f(100 * np.mean(err) / wand_length),
@@ -714,7 +768,9 @@ def format_wand_report(report: dict) -> str:
         lines.append(f"held-out wand frames ({h['n_frames']}): length error mean "
                      f"{h['mean_error_mm']:+.4f} mm ({h['mean_error_percent']:+.3f}%), SD "
                      f"{h['sd_mm']:.4f} mm, RMS {h['rms_error_mm']:.4f} mm; RPE RMS "
-                     f"{h['rms_rpe_px']:.3f} px")  # fmt: skip
+                     f"{h['rms_rpe_px']:.3f} px"
+                     + (f"; {h['n_observations_screened_out']} outlying observations left out"
+                        if h.get("n_observations_screened_out") else ""))  # fmt: skip
     for name, p in report["parameters"].items():
         c = p["c"]
         se = f" +- {c['std_error']:.2f}" if c.get("std_error") is not None else ""
