@@ -14,6 +14,7 @@ Run from the repository root::
 from __future__ import annotations
 
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -39,22 +40,26 @@ def main() -> None:
         cmd = [sys.executable, "-m", "wingdigitizer", "calibrate", "--wand", str(wand),
                "--wand-length", "200", "--background", str(bg), "-q", "-o", str(out)]
         cmd += sum((["--image-size", "1280x1024"] for _ in range(4)), [])
-        times = []
+        times, cpu = [], []
         for _ in range(3):
+            r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             t = time.perf_counter()
             subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True)
             times.append(time.perf_counter() - t)
-        print(f"command end to end, 4 cameras x 1000 frames: {min(times):.2f} s "
-              f"(best of 3; all {', '.join(f'{t:.2f}' for t in times)})")
-    print("| frames | calibrate_wand (s) | per 1000 frames (s) |")
-    print("|---:|---:|---:|")
+            r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+        print(f"command end to end, 4 cameras x 1000 frames: {min(times):.2f} s wall "
+              f"(best of 3; all {', '.join(f'{t:.2f}' for t in times)}), CPU "
+              f"{', '.join(f'{c:.2f}' for c in cpu)} s")
+    print("| frames | calibrate_wand wall (s) | CPU (s) | CPU per 1000 frames (s) |")
+    print("|---:|---:|---:|---:|")
     for n in (250, 500, 1000, 2000, 4000):
         sc = wand_scene(rig, n_frames=n, noise_px=0.3, seed=2)
         sizes = [c.image_size for c in rig.cameras]
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         calibrate_wand(sc.uv, sc.wand_length, sizes)
-        dt = time.perf_counter() - t
-        print(f"| {n} | {dt:.2f} | {1000 * dt / n:.2f} |")
+        dt, dc = time.perf_counter() - t, time.process_time() - c
+        print(f"| {n} | {dt:.2f} | {dc:.2f} | {1000 * dc / n:.2f} |")
     print("load:", os.getloadavg())
 
 

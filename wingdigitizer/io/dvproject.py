@@ -212,7 +212,9 @@ def dvproject_to_session(dv: DvProject, *, folder: str | os.PathLike = ".",
     for k, f in enumerate(dv.video_files):
         found = _find_video(f, folder)
         if found is None and f:
-            notes.append(f"camera {k + 1}: video {f!r} not found (set it in the GUI)")
+            base = re.split(r"[\\/]", f)[-1]
+            notes.append(f"camera {k + 1}: video {f!r} not found, nor {base!r} in {folder} "
+                         "(set it in the GUI)")  # fmt: skip
         sources.append(found)
     nc, nf = dv.xy.shape[:2]
     session = Session(nc, nf, calibration=rig, sources=sources, frame_offsets=dv.offsets)
