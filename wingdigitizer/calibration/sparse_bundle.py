@@ -60,14 +60,6 @@ def tangent_basis(u: np.ndarray) -> np.ndarray:
     return np.stack([e1, e2], -1)
 
 
-def _scatter(shape: tuple[int, ...], idx: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """Sum ``values`` (n, *shape[1:]) into an array of ``shape`` at rows ``idx`` (n,)."""
-    m = int(np.prod(shape[1:])) if len(shape) > 1 else 1
-    flat = (idx[:, None] * m + np.arange(m)[None, :]).ravel()
-    out = np.bincount(flat, weights=np.asarray(values, float).reshape(-1), minlength=shape[0] * m)
-    return out.reshape(shape)
-
-
 @dataclass
 class _State:
     params: np.ndarray  # (n_cameras, P)
@@ -132,6 +124,9 @@ class SparseProblem:
         self.p_cam, self.p_blk, self.p_uv = pk, pj, point_uv[pk, pj]
         self.w_cam, self.w_blk, self.w_end, self.w_uv = wk, wj, we, wand_uv[wk, wj, we]
         self.n_observations = len(pk) + len(wk)
+        self._p_groups = [(k, np.flatnonzero(pk == k)) for k in range(nc)]
+        self._w_groups = [(k, np.flatnonzero((wk == k) & (we == e))) for k in range(nc)
+                          for e in (0, 1)]  # fmt: skip
         self.n_residuals = 2 * self.n_observations
         self.free_index = np.flatnonzero(self.camera_free.reshape(-1))
         self.n_structure = 3 * self.n_points + 5 * self.n_wands
@@ -194,14 +189,19 @@ class SparseProblem:
         nc, P = self.n_cameras, self.n_params
         cam_of = np.concatenate([self.p_cam, self.w_cam])
         wdP = dP * w[:, None, None]
-        U = _scatter((nc, P, P), cam_of, np.einsum("nip,niq->npq", wdP, dP))
-        gc = _scatter((nc, P), cam_of, np.einsum("nip,ni->np", wdP, r))
+        U = np.zeros((nc, P, P))
+        gc = np.zeros((nc, P))
+        for k in range(nc):  # one GEMM per camera
+            m = cam_of == k
+            A = wdP[m].reshape(-1, P)
+            U[k] = A.T @ dP[m].reshape(-1, P)
+            gc[k] = A.T @ r[m].reshape(-1)
         groups = []
         npo = len(self.p_cam)
         # Free points: d uv / d block = dX.
         Jb = dX[:npo]
         groups.append(self._group(self.n_points, 3, self.p_blk, self.p_cam, wdP[:npo], Jb,
-                                  w[:npo], r[:npo]))  # fmt: skip
+                                  w[:npo], r[:npo], self._p_groups))  # fmt: skip
         # Wands: d X / d (a, delta) = [I, end * L * E].
         if self.n_wands:
             E = tangent_basis(s.wand_u)[self.w_blk]  # (n, 3, 2)
@@ -209,18 +209,30 @@ class SparseProblem:
             end = (self.wand_length * self.w_end)[:, None, None]
             Jw = np.concatenate([dXw, end * (dXw @ E)], axis=-1)  # (n, 2, 5)
             groups.append(self._group(self.n_wands, 5, self.w_blk, self.w_cam, wdP[npo:], Jw,
-                                      w[npo:], r[npo:]))  # fmt: skip
+                                      w[npo:], r[npo:], self._w_groups))  # fmt: skip
         else:
             groups.append(None)
         return U, gc, groups, r, w
 
-    def _group(self, nb, b, blk, cam, wdP, Jb, w, r):
-        wJb = Jb * w[:, None, None]
-        V = _scatter((nb, b, b), blk, np.einsum("nia,nib->nab", wJb, Jb))
-        gb = _scatter((nb, b), blk, np.einsum("nia,ni->na", wJb, r))
-        Wd = _scatter((nb * self.n_cameras, self.n_params, b), blk * self.n_cameras + cam,
-                      np.einsum("nip,nib->npb", wdP, Jb))  # fmt: skip
-        return V, gb, Wd.reshape(nb, self.n_cameras, self.n_params, b)
+    def _group(self, nb, b, blk, cam, wdP, Jb, w, r, parts):
+        """V, gb, Wd of one kind of structure block.
+
+        ``parts`` splits the observations into sets without a repeated block (one camera,
+        one wand end), so that each set is summed in by plain fancy-index addition.
+        """
+        wJbT = (Jb * w[:, None, None]).transpose(0, 2, 1)  # (n, b, 2)
+        JtJ = wJbT @ Jb  # (n, b, b)
+        Jtr = (wJbT @ r[:, :, None])[..., 0]  # (n, b)
+        WtJ = wdP.transpose(0, 2, 1) @ Jb  # (n, P, b)
+        V = np.zeros((nb, b, b))
+        gb = np.zeros((nb, b))
+        Wd = np.zeros((nb, self.n_cameras, self.n_params, b))
+        for k, idx in parts:
+            j = blk[idx]
+            V[j] += JtJ[idx]
+            gb[j] += Jtr[idx]
+            Wd[j, k] += WtJ[idx]
+        return V, gb, Wd
 
     def step(self, s: _State, delta_params: np.ndarray, delta_groups) -> _State:
         """A new state from a parameter step (delta_params (nc, P); structure steps)."""
