@@ -317,7 +317,9 @@ class WandCalibrationResult:
         The cameras in the world frame, ``rig.report`` set.
     report : dict
     bundle : SparseResult
-        The final adjustment (camera 1's frame; its standard errors refer to it).
+        The final adjustment (camera 1's frame; its standard errors refer to it). For a
+        self-calibration, before the scale from a known distance was applied (the
+        report's parameters are after it).
     world_transform : ndarray of shape (4, 4)
         From camera 1's frame to the world frame.
     """
@@ -473,15 +475,12 @@ def _calibrate(
     ends0[bad_w] = [[0, 0, 0], [1, 0, 0]]
     pts_uv = np.where(bad_p[None, :, None], np.nan, pts_uv)
     pts0[bad_p] = 0.0
-    free = _free_mask(cams0, "none")
     pnames = _param_names(cams0[0])
     gauge = None
     if not has_wand:
         # Scale gauge: camera 2's largest centre coordinate (camera 1 at the origin).
         j = int(np.argmax(np.abs(cams0[1].perspective_centre)))
         gauge = ("XYZ"[j], float(cams0[1].perspective_centre[j]))
-        for m in (free,):
-            m[1, pnames.index("X0") + j] = False
 
     def gauged(mask):
         mask = mask.copy()
@@ -489,6 +488,7 @@ def _calibrate(
             mask[1, pnames.index("X0") + "XYZ".index(gauge[0])] = False
         return mask
 
+    free = gauged(_free_mask(cams0, "none"))
     free_model = gauged(_free_mask(cams0, distortion))
     problem_kw = {"wand_length": wand_length if has_wand else None}
     valid_w = np.isfinite(wand_cal).all(-1)
@@ -542,6 +542,7 @@ def _calibrate(
     cams_c1 = res.cameras
     # Scale for self-calibration.
     scale_info: dict = {}
+    s = 1.0
     if not has_wand:
         if scale_distance is not None:
             i, j, dist = scale_distance
@@ -551,7 +552,6 @@ def _calibrate(
             scale_info = {"kind": "camera distance", "cameras": [names[i], names[j]],
                           "distance_mm": float(dist)}  # fmt: skip
         else:
-            s = 1.0
             scale_info = {"kind": "arbitrary",
                           "warning": "no wand and no known distance: the scale is arbitrary "
                           f"(camera 1 to camera 2's {gauge[0]} distance set to "
@@ -601,9 +601,12 @@ def _calibrate(
             }
     rms_cam = res.rms_per_camera()
     params = {}
+    centre = [pnames.index(n) for n in ("X0", "Y0", "Z0")]
     for k, cam in enumerate(cams_c1):
-        se = res.camera_std_errors(k)
-        p = res.cameras[k].params
+        se = res.camera_std_errors(k).copy()
+        p = res.cameras[k].params.copy()
+        p[centre] *= s  # the self-calibration's scale (1 for a wand)
+        se[centre] *= s
         params[cam.name] = {
             **{n: {"value": float(p[j]), "std_error": _f(se[j]) if free_model[k, j] else None}
                for j, n in enumerate(pnames)},
