@@ -328,3 +328,16 @@ def test_cli_self_calibration_with_camera_distance(tmp_path, capsys):
     assert main(["calibrate", "--self", str(f), *sizes, "-o", str(out), "-q"]) == 0
     assert "arbitrary" in capsys.readouterr().err
     assert "arbitrary" in load_calibration(out).report["scale"]["warning"]
+
+
+def test_shared_options_are_not_redefined():
+    """`calibrate` options that another front end already defines (e.g. --units) are shared."""
+    import argparse
+
+    from wingdigitizer.calibration import wand_cli
+
+    p = argparse.ArgumentParser()
+    p.add_argument("--units", choices=("mm", "m"), default="mm")
+    wand_cli.add_arguments(p)  # no "conflicting option string" error
+    args = p.parse_args(["--wand", "w.csv", "--units", "m"])
+    assert args.units == "m" and wand_cli.wants_wand(args)

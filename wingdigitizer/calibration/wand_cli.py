@@ -31,7 +31,15 @@ _UNITS_MM = {"mm": 1.0, "m": 1000.0}
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The ``calibrate`` options of wand and self-calibration."""
-    g = p.add_argument_group("wand and self-calibration (DLTdv8/easyWand xypts files)")
+    group = p.add_argument_group("wand and self-calibration (DLTdv8/easyWand xypts files)")
+
+    class _Group:  # an option another part of `calibrate` already defines is shared, not redefined
+        @staticmethod
+        def add_argument(*names, **kw):
+            if not any(n in p._option_string_actions for n in names):
+                group.add_argument(*names, **kw)
+
+    g = _Group()
     g.add_argument("--wand", metavar="WAND_xypts.csv", help="wand calibration from a DLTdv8 / "
                    "easyWand xypts CSV with two points, the wand's ends")  # fmt: skip
     g.add_argument("--wand-length", type=float, metavar="L", help="distance between the wand's "
@@ -96,7 +104,9 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
     if args.camdirs or args.points or args.control:
         raise InputError("--wand/--self take xypts files, not image folders, --points or "
                          "--control")  # fmt: skip
-    unit = _UNITS_MM[args.units]
+    unit = _UNITS_MM.get(getattr(args, "units", None) or "mm")
+    if unit is None:
+        raise InputError(f"--units must be mm or m for --wand/--self, got {args.units!r}")
     focal = None
     if args.focal:
         if len(args.focal) not in (1, len(sizes)):
@@ -107,7 +117,7 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
     common = {"distortion": args.distortion, "reject_outliers": not args.no_reject,
               "outlier_threshold": args.reject_sigma, "focal": focal, "axis_uv": axes,
               "progress": progress}  # fmt: skip
-    desc = {"origin": args.origin, "units_given": args.units, "image_sizes": [list(s)
+    desc = {"origin": args.origin, "units_given": args.units or "mm", "image_sizes": [list(s)
             for s in sizes]}  # fmt: skip
     if args.wand:
         if args.wand_length is None or not args.wand_length > 0:
