@@ -255,3 +255,23 @@ def test_easywand5_file_lower_left(tmp_path, rng):
     X = random_points_in_volume(10, centre=(0, -30, 0), radius=15, rng=rng)
     assert np.abs(back.project(X) - rig.project(X)).max() < 1e-6
     assert "dlt_world_mirror" not in back.report
+
+
+def test_dvproject_in_an_older_mat_format(tmp_path, rng):
+    """A project saved without -v7.3 (scipy's reader): the same content."""
+    rig, X, xy = _scene(rng, n_frames=6, n_points=3)
+    table = _xypts_table(xy)
+    scipy.io.savemat(tmp_path / "old_dvProject.mat", {"udExport": {
+        "DLTdv_version": "8.0.0",
+        "data": {"nvid": 4.0, "xypts": scipy.sparse.csc_matrix(np.nan_to_num(table, nan=0.0)),
+                 "movsizes": np.array([[c.height, c.width] for c in rig], float),
+                 "dltcoef": np.stack([camera_to_dlt(c) for c in rig], 1),
+                 "pointNames": np.array(["a", "b", "c"], dtype=object)},
+        "video": {"files": np.array(["", "", "", ""], dtype=object),
+                  "offset": np.array(["0", "1", "0", "0"], dtype=object)},
+    }})  # fmt: skip
+    dv = read_dvproject(tmp_path / "old_dvProject.mat")
+    assert dv.point_names == ["a", "b", "c"] and dv.offsets.tolist() == [0, 1, 0, 0]
+    assert np.array_equal(np.isnan(dv.xy), np.isnan(xy))
+    assert np.nanmax(np.abs(dv.xy - xy)) < 1e-9
+    assert np.allclose(dv.dlt, np.stack([camera_to_dlt(c) for c in rig], 1))

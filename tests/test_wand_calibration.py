@@ -341,3 +341,20 @@ def test_shared_options_are_not_redefined():
     wand_cli.add_arguments(p)  # no "conflicting option string" error
     args = p.parse_args(["--wand", "w.csv", "--units", "m"])
     assert args.units == "m" and wand_cli.wants_wand(args)
+
+
+def test_six_cameras_each_seeing_part_of_the_volume():
+    """The essential matrices are chained across cameras that share only part of the volume."""
+    rig = wand_rig(6)
+    sc = wand_scene(rig, n_frames=400, noise_px=0.3, seed=3)
+    uv = sc.uv.copy()
+    centre = sc.ends.mean(1)
+    for k, cam in enumerate(rig.cameras):  # each camera sees the half of the volume near it
+        d = cam.perspective_centre[:2] / np.linalg.norm(cam.perspective_centre[:2])
+        uv[k, centre[:, :2] @ d < -50.0] = np.nan
+    # Opposite cameras share few frames (measured: 62% of all observations are left).
+    res = calibrate_wand(uv, 200.0, [c.image_size for c in rig.cameras])
+    for k, (a, b) in enumerate(zip(res.bundle.cameras, rig.cameras, strict=True)):
+        se_c = res.bundle.camera_std_errors(k)[0]
+        assert abs(a.principal_distance - b.principal_distance) < 3.0 * se_c  # measured <= 2.35 se (cam3)
+    assert abs(res.report["holdout"]["mean_error_percent"]) < 0.1  # measured +0.005%
