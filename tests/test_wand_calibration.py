@@ -358,3 +358,13 @@ def test_six_cameras_each_seeing_part_of_the_volume():
         se_c = res.bundle.camera_std_errors(k)[0]
         assert abs(a.principal_distance - b.principal_distance) < 3.0 * se_c  # measured <= 2.35 se (cam3)
     assert abs(res.report["holdout"]["mean_error_percent"]) < 0.1  # measured +0.005%
+
+
+def test_cli_one_image_size_for_all_cameras(tmp_path):
+    sc = wand_scene(wand_rig(), n_frames=60, noise_px=0.3, seed=12)
+    f = tmp_path / "w_xypts.csv"
+    write_xypts(f, sc.uv)
+    out = tmp_path / "c.json"
+    assert main(["calibrate", "--wand", str(f), "--wand-length", "200", "--image-size",
+                 "1280x1024", "-o", str(out), "-q"]) == 0  # fmt: skip
+    assert [c.image_size for c in load_calibration(out).cameras] == [(1280, 1024)] * 4

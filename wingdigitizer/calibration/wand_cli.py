@@ -104,6 +104,11 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
     if args.camdirs or args.points or args.control:
         raise InputError("--wand/--self take xypts files, not image folders, --points or "
                          "--control")  # fmt: skip
+    if len(sizes) == 1:  # one size for every camera of the file
+        from wingdigitizer.io.dltdv import read_xypts
+
+        first = args.wand or args.self_points
+        sizes = sizes * read_xypts(first, origin="upper-left").xy.shape[0]
     unit = _UNITS_MM.get(getattr(args, "units", None) or "mm")
     if unit is None:
         raise InputError(f"--units must be mm or m for --wand/--self, got {args.units!r}")
