@@ -122,7 +122,7 @@ def test_self_calibration_up_to_similarity(scene):
     uvh = scene.uv[:, hold].reshape(4, -1, 2)
     err_cal = _rms3(align(rig_c.triangulate(uvh)[0]), ends_t[hold].reshape(-1, 3))
     err_true = _rms3(truth.triangulate(uvh)[0], ends_t[hold].reshape(-1, 3))
-    assert err_cal <= 1.05 * err_true  # measured 0.3093 vs 0.3090 mm (ratio 1.001)
+    assert err_cal <= 1.05 * err_true  # measured 0.3092 vs 0.3090 mm (ratio 1.0006)
     # Centres after the similarity, within 3 standard errors (scaled by s). The gauge
     # (camera 1 and one coordinate of camera 2) differs from the similarity's, so this is
     # a check of size, not a strict test of the covariance.
@@ -130,7 +130,7 @@ def test_self_calibration_up_to_similarity(scene):
         d = align(res.bundle.cameras[k].perspective_centre[None])[0] - \
             truth.cameras[k].perspective_centre  # fmt: skip
         se = s * np.sqrt(np.diag(res.bundle.centre_covariance(k)))
-        assert np.linalg.norm(d) < 3.0 * np.linalg.norm(se), (k, d, se)  # measured 0.24-1.39 mm vs se 2.0-2.2 mm
+        assert np.linalg.norm(d) < 3.0 * np.linalg.norm(se), (k, d, se)  # measured 0.61-0.98 mm vs se 2.2-2.4 mm
 
 
 def test_schur_covariance_matches_dense():
@@ -182,14 +182,14 @@ def test_cli_wand_lower_left_and_metres(tmp_path, capsys):
     sizes = sum((["--image-size", "1280x1024"] for _ in range(4)), [])
     code = main(["calibrate", "--wand", str(wand), "--wand-length", "0.2", "--units", "m",
                  "--background", str(bg), "--origin", "lower-left", *sizes, "-o", str(out),
-                 "-q"])  # fmt: skip
+                 "-q", "--focal", "1400"])  # fmt: skip
     assert code == 0
     text = capsys.readouterr().out
     assert "wand length: given 200 mm" in text
     rig = load_calibration(out)
     # The same as the library on our pixels: the lower-left origin and metres converted.
     sizes_ = [c.image_size for c in sc.rig.cameras]
-    api = calibrate_wand(sc.uv, 200.0, sizes_, background_uv=sc.bg_uv).rig
+    api = calibrate_wand(sc.uv, 200.0, sizes_, background_uv=sc.bg_uv, focal=1400.0).rig
     for a, b in zip(rig.cameras, api.cameras, strict=True):
         assert abs(a.principal_distance - b.principal_distance) < 1e-6 * b.principal_distance
         assert np.allclose(a.perspective_centre, b.perspective_centre, atol=1e-5)
@@ -232,17 +232,21 @@ def test_self_calibration_flydra_real_leds():
     res = self_calibrate(uv, [(656, 491)] * 5, camera_distance=(0, 1, np.linalg.norm(C[0] - C[1])),
                          distortion="radial")  # fmt: skip
     ours = res.report["rpe"]["per_camera_rms_px"]
+    # A fifth of the LED points held out: their RPE with the final cameras is near the
+    # calibration's (measured 0.180 px RMS against 0.147 px).
+    assert res.report["holdout"]["n_points"] > 90
+    assert res.report["holdout"]["rms_rpe_px"] < 0.3
     for k in range(5):
         P = np.loadtxt(FLYDRA / f"camera{k + 1}.Pmat.cal")
         h = rows[k][:, :4] @ P.T
         theirs = np.sqrt(np.mean(np.sum((h[:, :2] / h[:, 2:] - rows[k][:, 4:6]) ** 2, 1)))
-        # Flydra's P matrices (no lens terms): 0.68-2.84 px; ours with k1, k2: 0.13-0.20 px.
+        # Flydra's P matrices (no lens terms): 0.68-2.84 px; ours with k1, k2: 0.12-0.19 px.
         assert ours[f"cam{k + 1}"] < min(0.3, theirs)
     Cc = np.array([c.perspective_centre for c in res.rig.cameras])
     align, s = _similarity(Cc, C, scale=True)
     # Camera centres after a similarity: within 40 mm of flydra's over a ~2 m rig
-    # (measured 8.7-32.7 mm); the scale from the cam1-cam2 distance agrees within 2%
-    # (measured 0.4%).
+    # (measured 7.8-32.8 mm); the scale from the cam1-cam2 distance agrees within 2%
+    # (measured 0.6%).
     assert np.max(np.linalg.norm(align(Cc) - C, axis=1)) < 40.0
     assert abs(s - 1.0) < 0.02
     K11 = 1233.29  # flydra's basename1.rad
@@ -255,28 +259,29 @@ def test_gross_digitizing_errors_are_rejected(scene, wand_result):
     uv = scene.uv.copy()
     bad = rng.random(uv.shape[:3]) < 0.02
     uv[bad] += rng.normal(scale=30.0, size=(int(bad.sum()), 2))
-    res = calibrate_wand(uv, scene.wand_length, [c.image_size for c in scene.rig.cameras])
+    res = calibrate_wand(uv, scene.wand_length, [c.image_size for c in scene.rig.cameras],
+                         focal=1400.0)  # fmt: skip
     n_bad_calib = int(bad[:, np.setdiff1d(np.arange(300), _choose_holdout(300, None))].sum())
-    # Each gross error rejected, and few good observations with them (measured 30 of 30).
+    # Each gross error rejected, and few good observations with them (measured 31 for 28).
     assert n_bad_calib <= res.report["rejected"]["n_observations"] <= n_bad_calib + 10
     for k in range(1, 4):
         d = res.bundle.cameras[k].perspective_centre - wand_result.bundle.cameras[k].perspective_centre
         se = np.sqrt(np.diag(wand_result.bundle.centre_covariance(k)))
-        assert np.linalg.norm(d) < 2.0 * np.linalg.norm(se)  # measured 0.2-0.4 mm vs ~2 mm
+        assert np.linalg.norm(d) < 2.0 * np.linalg.norm(se)  # measured 0.01-0.42 mm vs 1.8-1.9
     # Held-out frames are screened the same way: their length error stays at the noise.
-    assert res.report["holdout"]["rms_error_mm"] < 0.5  # measured 0.28 mm (clean: 0.23)
+    assert res.report["holdout"]["rms_error_mm"] < 0.5  # measured 0.224 mm (clean: 0.227)
 
 
 def test_radial_model_with_distorted_lenses():
     rig = wand_rig(principal_point_offset=True, distortion=-0.15)
     sc = wand_scene(rig, n_frames=300, noise_px=0.3, seed=9)
     sizes = [c.image_size for c in rig.cameras]
-    pinhole = calibrate_wand(sc.uv, 200.0, sizes, reject_outliers=False)
-    radial = calibrate_wand(sc.uv, 200.0, sizes, distortion="radial")
+    pinhole = calibrate_wand(sc.uv, 200.0, sizes, reject_outliers=False, focal=1400.0)
+    radial = calibrate_wand(sc.uv, 200.0, sizes, distortion="radial", focal=1400.0)
     # The pinhole model cannot fit k1 = -0.15 (RMS well above the noise); the radial one
     # reaches the noise (0.35 px, as without distortion) and the wand length.
     assert pinhole.report["rpe"]["rms_px"] > 0.5  # measured 0.587 px
-    assert radial.report["rpe"]["rms_px"] < 0.4  # measured 0.354 px
+    assert radial.report["rpe"]["rms_px"] < 0.4  # measured 0.352 px
     assert abs(radial.report["holdout"]["mean_error_percent"]) < 0.1  # measured -0.005%
     for a, b in zip(radial.bundle.cameras, rig.cameras, strict=True):
         assert abs(a.distortion[0] - b.distortion[0]) < 0.05  # measured <= 0.016
@@ -287,13 +292,14 @@ def test_axis_points_set_the_world_frame(scene):
     axes = np.array([[0.0, 0.0, 0.0], [100.0, 0.0, 0.0], [0.0, 0.0, 100.0]])
     axis_uv = truth.project(axes)
     sizes = [c.image_size for c in truth.cameras]
-    res = calibrate_wand(scene.uv, scene.wand_length, sizes, axis_uv=axis_uv)
+    res = calibrate_wand(scene.uv, scene.wand_length, sizes, axis_uv=axis_uv, focal=1400.0)
     # The world frame is the truth's (whose origin and axes the points mark): camera centres
-    # agree to the calibration's precision (a few mm at 1.5-2.6 m).
+    # agree to the calibration's precision (measured 0.3-1.8 mm at 1.5-2.6 m).
     for a, b in zip(res.rig.cameras, truth.cameras, strict=True):
         assert np.linalg.norm(a.perspective_centre - b.perspective_centre) < 10.0
     # Swapping +x and +z turns the frame: camera 2's centre moves.
-    swapped = calibrate_wand(scene.uv, scene.wand_length, sizes, axis_uv=axis_uv[:, [0, 2, 1]])
+    swapped = calibrate_wand(scene.uv, scene.wand_length, sizes, axis_uv=axis_uv[:, [0, 2, 1]],
+                             focal=1400.0)  # fmt: skip
     assert np.linalg.norm(swapped.rig.cameras[1].perspective_centre -
                           res.rig.cameras[1].perspective_centre) > 500.0  # fmt: skip
 
@@ -366,5 +372,5 @@ def test_cli_one_image_size_for_all_cameras(tmp_path):
     write_xypts(f, sc.uv)
     out = tmp_path / "c.json"
     assert main(["calibrate", "--wand", str(f), "--wand-length", "200", "--image-size",
-                 "1280x1024", "-o", str(out), "-q"]) == 0  # fmt: skip
+                 "1280x1024", "-o", str(out), "-q", "--focal", "1400"]) == 0  # fmt: skip
     assert [c.image_size for c in load_calibration(out).cameras] == [(1280, 1024)] * 4

@@ -306,6 +306,57 @@ def _screened(rig: CameraRig, uv: np.ndarray, threshold: float | None):
     return X, n_dropped
 
 
+def _start_rms(cams: list[Camera], X: np.ndarray, uv: np.ndarray) -> float:
+    """Median over points of the RMS reprojection error of a start (px; robust to outliers)."""
+    pred = CameraRig(cams).project(X)
+    with np.errstate(invalid="ignore"):
+        e = np.linalg.norm(pred - uv, axis=-1)
+    ok = np.isfinite(X).all(-1)
+    if ok.sum() < 10:
+        return float("inf")
+    per_point = np.sqrt(np.nanmean(np.where(np.isfinite(uv).all(-1), e, np.nan)[:, ok] ** 2, 0))
+    per_point = np.where(np.isfinite(per_point), per_point, 1e9)  # behind a camera
+    return float(np.median(per_point))
+
+
+def _start_without_focal(uv, sizes, names):
+    """Principal distances and initial cameras when the principal distances are unknown.
+
+    The fundamental-matrix estimate (`estimate_principal_distances`) is good on wide
+    baselines but can be far off on real data; so it competes with common fields of view
+    of 15-100 degrees: each candidate gets its chained essential-matrix start, and the one
+    whose triangulated points reproject best (median over points) is kept. The bundle
+    adjustment refines the principal distances from there.
+    """
+    diag = np.array([np.hypot(*s) for s in sizes], float)
+    candidates = []
+    try:
+        candidates.append(("fundamental matrices (Mendonça & Cipolla 1999)",
+                           estimate_principal_distances(uv, sizes)))  # fmt: skip
+    except InputError:
+        pass
+    for fov in (15.0, 25.0, 35.0, 45.0, 60.0, 75.0, 100.0):
+        candidates.append((f"a {fov:g} degree diagonal field of view",
+                           0.5 * diag / np.tan(np.radians(0.5 * fov))))  # fmt: skip
+    best = None
+    tried = []
+    for what, cs in candidates:
+        try:
+            cams, X, info = initial_cameras(uv, sizes, cs, names)
+        except InputError:
+            continue
+        rms = _start_rms(cams, X, uv)
+        tried.append({"start": what, "median_rpe_px": _f(rms)})
+        if best is None or rms < best[0]:
+            best = (rms, what, cs, cams, X, info)
+    if best is None:  # every candidate failed: the error of the first says why
+        initial_cameras(uv, sizes, candidates[0][1], names)
+    rms, what, cs, cams, X, info = best
+    info = {**info, "principal_distance_choice": f"estimated: {what} (best of "
+            f"{len(tried)} starts)", "starts": tried}  # fmt: skip
+    return np.asarray(cs, float), cams, X, info
+
+
 # --------------------------------------------------------------------------- result
 @dataclass(frozen=True, eq=False)
 class WandCalibrationResult:
@@ -396,8 +447,8 @@ def _choose_holdout(n: int, holdout: int | None) -> np.ndarray:
 # --------------------------------------------------------------------------- main
 def _calibrate(
     *, wand_uv, wand_length, point_uv, image_sizes, names, focal, distortion, holdout,
-    axis_uv, scale_distance, reject_outliers, outlier_threshold, max_iterations, input_description,
-    progress, cancel,
+    point_holdout, axis_uv, scale_distance, reject_outliers, outlier_threshold, max_iterations,
+    input_description, progress, cancel,
 ):
     nc = len(image_sizes)
     if nc < 2:
@@ -432,6 +483,11 @@ def _calibrate(
     hold = _choose_holdout(wand.shape[1], holdout) if has_wand else np.zeros(0, int)
     calib = np.setdiff1d(np.arange(wand.shape[1]), hold)
     wand_cal = wand[:, calib]
+    pts_hold = np.zeros((nc, 0, 2))
+    if not has_wand and point_holdout != 0:  # self-calibration: points held out
+        ph = _choose_holdout(pts_uv.shape[1], point_holdout)
+        pts_hold = pts_uv[:, ph]
+        pts_uv = pts_uv[:, np.setdiff1d(np.arange(pts_uv.shape[1]), ph)]
     n_struct = 2 * len(calib) + pts_uv.shape[1]
     if n_struct < 20:
         raise InputError(f"only {n_struct} points seen by 2 or more cameras (need at least 20)")
@@ -440,15 +496,15 @@ def _calibrate(
     all_uv = np.concatenate([wand_cal.reshape(nc, -1, 2), pts_uv], axis=1)
     if focal is None:
         report_progress(progress, 0.0, "estimating principal distances (fundamental matrices)")
-        cs = estimate_principal_distances(all_uv, sizes)
-        focal_source = "estimated from the fundamental matrices (Mendonça & Cipolla 1999)"
+        cs, cams0, X0, init_info = _start_without_focal(all_uv, sizes, names)
+        focal_source = init_info["principal_distance_choice"]
     else:
         cs = np.broadcast_to(np.asarray(focal, float).reshape(-1), (nc,)).copy()
         if not np.all(cs > 0):
             raise InputError(f"principal distances must be > 0 px, got {list(cs)}")
         focal_source = "given"
-    report_progress(progress, 0.05, "initial estimate (pairwise essential matrices, chained)")
-    cams0, X0, init_info = initial_cameras(all_uv, sizes, cs, names)
+        report_progress(progress, 0.05, "initial estimate (pairwise essential matrices, chained)")
+        cams0, X0, init_info = initial_cameras(all_uv, sizes, cs, names)
     nw = wand_cal.shape[1]
     ends0 = X0[: 2 * nw].reshape(nw, 2, 3)
     pts0 = X0[2 * nw:]
@@ -599,6 +655,22 @@ def _calibrate(
                 "mean_error_percent": _f(100 * np.mean(err) / wand_length),
                 "rms_rpe_px": _f(np.sqrt(np.nanmean(rpe_h**2))),
             }
+    if pts_hold.shape[1]:
+        # Held-out points (self-calibration): triangulated with the final cameras, screened
+        # as the adjustment's observations were; their RPE is the check.
+        Xh, n_drop_h = _screened(rig, pts_hold, threshold)
+        ok = np.isfinite(Xh).all(-1)
+        _, rpe_h = _triangulate(rig, np.where(ok[None, :, None], pts_hold, np.nan))
+        if threshold is not None:
+            rpe_h = np.where(rpe_h <= threshold, rpe_h, np.nan)
+        with np.errstate(invalid="ignore"):
+            per = [_f(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else None
+                   for r in rpe_h]  # fmt: skip
+        holdout_stats = {"n_points": int(ok.sum()), "n_observations_screened_out": n_drop_h,
+                         "rms_rpe_px": _f(np.sqrt(np.nanmean(rpe_h**2))),
+                         "per_camera_rms_px": dict(zip(names, per, strict=True)),
+                         "note": "held-out points triangulated freely with the final cameras; "
+                         "with 2 views the RPE has 1 degree of freedom per point, not 2"}
     rms_cam = res.rms_per_camera()
     params = {}
     centre = [pnames.index(n) for n in ("X0", "Y0", "Z0")]
@@ -695,7 +767,7 @@ def calibrate_wand(
     """
     return _calibrate(wand_uv=wand_uv, wand_length=float(wand_length), point_uv=background_uv,
                       image_sizes=image_sizes, names=names, focal=focal, distortion=distortion,
-                      holdout=holdout, axis_uv=axis_uv, scale_distance=None,
+                      holdout=holdout, point_holdout=0, axis_uv=axis_uv, scale_distance=None,
                       reject_outliers=reject_outliers, outlier_threshold=outlier_threshold,
                       max_iterations=max_iterations, input_description=input_description,
                       progress=progress, cancel=cancel)  # fmt: skip
@@ -706,6 +778,7 @@ def self_calibrate(
     image_sizes: Sequence[tuple[int, int]],
     *,
     camera_distance: tuple[int, int, float] | None = None,
+    holdout: int | None = None,
     axis_uv: np.ndarray | None = None,
     names: Sequence[str] | None = None,
     focal: float | Sequence[float] | None = None,
@@ -725,6 +798,9 @@ def self_calibrate(
     camera_distance : (i, j, mm), optional
         Cameras i and j (0-based) are this far apart: sets the scale. Without it the
         scale is arbitrary and the report says so.
+    holdout : int, optional
+        Points held out for validation (their RPE with the final cameras); default a
+        fifth when there are at least 10; 0 for none.
 
     Other parameters as `calibrate_wand`.
     """
@@ -736,7 +812,7 @@ def self_calibrate(
                              f"(of {nc}) and a distance > 0")  # fmt: skip
     return _calibrate(wand_uv=None, wand_length=None, point_uv=uv, image_sizes=image_sizes,
                       names=names, focal=focal, distortion=distortion, holdout=0,
-                      axis_uv=axis_uv, scale_distance=camera_distance,
+                      point_holdout=holdout, axis_uv=axis_uv, scale_distance=camera_distance,
                       reject_outliers=reject_outliers, outlier_threshold=outlier_threshold,
                       max_iterations=max_iterations, input_description=input_description,
                       progress=progress, cancel=cancel)  # fmt: skip
@@ -767,7 +843,11 @@ def format_wand_report(report: dict) -> str:
         lines.append(f"rejected {rej['n_observations']} observations with RPE > "
                      f"{rej['threshold_px']:.3f} px")  # fmt: skip
     h = report.get("holdout")
-    if h:
+    if h and "n_points" in h:
+        per = ", ".join(f"{n} {v:.3f}" for n, v in h["per_camera_rms_px"].items() if v is not None)
+        lines.append(f"held-out points ({h['n_points']}): RPE RMS {h['rms_rpe_px']:.3f} px; per "
+                     f"camera {per}")  # fmt: skip
+    elif h:
         lines.append(f"held-out wand frames ({h['n_frames']}): length error mean "
                      f"{h['mean_error_mm']:+.4f} mm ({h['mean_error_percent']:+.3f}%), SD "
                      f"{h['sd_mm']:.4f} mm, RMS {h['rms_error_mm']:.4f} mm; RPE RMS "

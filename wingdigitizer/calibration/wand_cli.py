@@ -152,7 +152,7 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
                                  "distance)") from None  # fmt: skip
         desc.update({"kind": "self-calibration xypts", "file": args.self_points})
         result = self_calibrate(pts.reshape(pts.shape[0], -1, 2), sizes, camera_distance=dist,
-                                input_description=desc, **common)  # fmt: skip
+                                holdout=args.holdout, input_description=desc, **common)  # fmt: skip
     path = result.save(args.output)
     print(result.summary())
     if (result.report.get("scale") or {}).get("warning"):
