@@ -71,6 +71,8 @@ WAND_MODELS = {
 }
 _RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
 _MIN_PAIR = 12
+#: Points on which the starts without known principal distances are compared.
+_START_POINTS = 600
 
 
 def _sub(progress, lo, hi):
@@ -125,17 +127,23 @@ def estimate_principal_distances(uv: np.ndarray, image_sizes) -> np.ndarray:
                          "principal distances (give them with --focal)")  # fmt: skip
     diag = np.array([np.hypot(*s) for s in image_sizes], float)
 
-    def K(k, c):
-        w, h = image_sizes[k]
-        return np.array([[c, 0, (w - 1) / 2.0], [0, c, (h - 1) / 2.0], [0, 0, 1.0]])
+    I = np.array([i for i, _, _, _ in Fs])
+    J = np.array([j for _, j, _, _ in Fs])
+    F = np.stack([f for _, _, f, _ in Fs])
+    n_in = np.array([n for _, _, _, n in Fs])
+    pp = np.array([[(w - 1) / 2.0, (h - 1) / 2.0] for w, h in image_sizes])
+
+    def Ks(c):  # (n_cameras, 3, 3)
+        K = np.zeros((nc, 3, 3))
+        K[:, 0, 0] = K[:, 1, 1] = c
+        K[:, :2, 2] = pp
+        K[:, 2, 2] = 1.0
+        return K
 
     def cost(logc):
-        total = 0.0
-        for i, j, F, n in Fs:
-            s = np.linalg.svd(K(j, np.exp(logc[j])).T @ F @ K(i, np.exp(logc[i])),
-                              compute_uv=False)  # fmt: skip
-            total += n * ((s[0] - s[1]) / (s[0] + s[1])) ** 2
-        return total
+        K = Ks(np.exp(logc))
+        s = np.linalg.svd(K[J].transpose(0, 2, 1) @ F @ K[I], compute_uv=False)
+        return float(np.sum(n_in * ((s[:, 0] - s[:, 1]) / (s[:, 0] + s[:, 1])) ** 2))
 
     fov = np.radians(np.linspace(15.0, 120.0, 64))
     scales = 0.5 / np.tan(0.5 * fov)  # c / diagonal
@@ -329,6 +337,9 @@ def _start_without_focal(uv, sizes, names):
     adjustment refines the principal distances from there.
     """
     diag = np.array([np.hypot(*s) for s in sizes], float)
+    full = uv
+    if uv.shape[1] > _START_POINTS:  # the starts are compared on evenly spaced points
+        uv = uv[:, np.linspace(0, uv.shape[1] - 1, _START_POINTS).astype(int)]
     candidates = []
     try:
         candidates.append(("fundamental matrices (Mendonça & Cipolla 1999)",
@@ -352,6 +363,8 @@ def _start_without_focal(uv, sizes, names):
     if best is None:  # every candidate failed: the error of the first says why
         initial_cameras(uv, sizes, candidates[0][1], names)
     rms, what, cs, cams, X, info = best
+    if full is not uv:
+        cams, X, info = initial_cameras(full, sizes, cs, names)
     info = {**info, "principal_distance_choice": f"estimated: {what} (best of "
             f"{len(tried)} starts)", "starts": tried}  # fmt: skip
     return np.asarray(cs, float), cams, X, info
