@@ -124,7 +124,8 @@ def _run(args: argparse.Namespace) -> int:
 
     if wand_cli.wants_wand(args):
         if not args.image_size:
-            raise InputError("--wand/--self need --image-size WxH once per camera")
+            raise InputError("--wand/--self need --image-size WxH (once per camera, or once "
+                             "for all)")
         return wand_cli.run(args, [_size(s) for s in args.image_size], progress)
     if args.pitch is not None and not args.pitch > 0:
         raise InputError(f"--pitch must be > 0 mm, got {args.pitch}")
