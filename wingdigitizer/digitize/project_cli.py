@@ -35,7 +35,8 @@ def add_parsers(subparsers) -> None:
     n.add_argument("--fps", type=float, metavar="HZ", help="recording rate (default: from the "
                    "videos where they say)")  # fmt: skip
     n.add_argument("--points", metavar="NAMES", help="comma-separated point names to define")
-    n.add_argument("-o", "--output", required=True, metavar="PROJECT.wdproj")
+    n.add_argument("-o", "--output", required=True, metavar="PROJECT.wdproj",
+                   help="the project file to write")
     n.set_defaults(func=_new_project)
 
     i = subparsers.add_parser(
@@ -43,8 +44,8 @@ def add_parsers(subparsers) -> None:
         description="Read a DLTdv8 (or Argus) ...xypts.csv into the project: points are matched "
         "by name (from ...pointnames.csv beside it, else pt1, pt2, ...), missing ones added; "
         "the file's observations replace the project's. The project is saved in place.")  # fmt: skip
-    i.add_argument("project", metavar="PROJECT")
-    i.add_argument("xypts", metavar="XYPTS.csv")
+    i.add_argument("project", metavar="PROJECT", help="the .wdproj project file")
+    i.add_argument("xypts", metavar="XYPTS.csv", help="the DLTdv8 xypts CSV to read")
     i.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",
                    help="DLTdv8: upper-left (default); DLTdv 5-7 and Argus: lower-left")
     i.add_argument("-o", "--output", metavar="OUT.wdproj", help="save here (default: in place)")
@@ -54,7 +55,7 @@ def add_parsers(subparsers) -> None:
         "export-points", help="export a project's points as DLTdv8 CSV files",
         description="Write PREFIXxypts.csv, PREFIXoffsets.csv, PREFIXpointnames.csv and, for a "
         "calibrated project, PREFIXxyzpts.csv and PREFIXxyzres.csv (DLTdv8 formats).")  # fmt: skip
-    e.add_argument("project", metavar="PROJECT")
+    e.add_argument("project", metavar="PROJECT", help="the .wdproj project file")
     e.add_argument("-o", "--output", required=True, metavar="PREFIX",
                    help="e.g. out/trial01_ -> out/trial01_xypts.csv")
     e.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left")

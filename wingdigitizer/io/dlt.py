@@ -99,6 +99,9 @@ class DltImport:
     model_error_px: np.ndarray
     aspect_ratio: np.ndarray
     skew: np.ndarray
+    #: The coefficients describe a mirrored (left-handed) world; ``rig`` is in that world
+    #: with Z negated (see `detect_mirrored_dlt`), and exports mirror back.
+    mirrored: bool = False
 
 
 def camera_from_projection_matrix(
@@ -166,10 +169,14 @@ def rig_from_dlt(
     if not np.all(np.isfinite(coefs)):
         raise InputError("DLT coefficients contain non-finite values")
     names = names or [f"cam{k + 1}" for k in range(n)]
+    image_sizes = [v.as_image_size(image_sizes[k], f"the image size of camera {k + 1}")
+                   for k in range(n)]  # fmt: skip
+    mirrored = detect_mirrored_dlt(coefs, image_sizes, origin=origin, names=names)
+    used = mirror_dlt(coefs) if mirrored else coefs
     cams, errs, aspects, skews = [], [], [], []
     for k in range(n):
-        w, h = v.as_image_size(image_sizes[k], f"the image size of camera {k + 1}")
-        P = np.linalg.inv(_to_dltdv_matrix(h, origin)) @ dlt_matrix(coefs[:, k])
+        w, h = image_sizes[k]
+        P = np.linalg.inv(_to_dltdv_matrix(h, origin)) @ dlt_matrix(used[:, k])
         try:
             with np.errstate(all="ignore"):
                 cam, err, asp, sk = camera_from_projection_matrix(P, names[k], (w, h),
@@ -186,7 +193,9 @@ def rig_from_dlt(
         errs.append(err)
         aspects.append(asp)
         skews.append(sk)
-    return DltImport(CameraRig(cams), coefs, np.array(errs), np.array(aspects), np.array(skews))
+    report = {WORLD_MIRROR_KEY: dict(_MIRROR_INFO)} if mirrored else None
+    return DltImport(CameraRig(cams, report=report), coefs, np.array(errs), np.array(aspects),
+                     np.array(skews), mirrored)  # fmt: skip
 
 
 def save_dlt_coefficients(
@@ -200,6 +209,8 @@ def save_dlt_coefficients(
         bad = [c.name for c, ok in zip(rig.cameras, np.isfinite(L).all(0), strict=True) if not ok]
         raise InputError(f"the DLT coefficients of {', '.join(bad)} are not finite (a degenerate "
                          "camera); nothing was written", path=path)  # fmt: skip
+    if world_mirror(rig) is not None:  # back into the mirrored world the DLT came from
+        L = mirror_dlt(L)
     with replacing(path) as tmp:
         np.savetxt(tmp, L, delimiter=",", fmt="%.17g")
     return path
@@ -215,6 +226,11 @@ def load_dlt_coefficients(path: str | os.PathLike) -> np.ndarray:
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(f"cannot read as text: {e}", path=path) from None
     rows = [r for r in text.replace(";", ",").splitlines() if r.strip()]
+    if rows and len(rows) == 12:  # a header line (camera names), as spreadsheets write
+        try:
+            [float(v) for v in rows[0].replace("\t", ",").split(",") if v.strip()]
+        except ValueError:
+            rows = rows[1:]
     try:
         table = [[float(x) for x in r.replace("\t", ",").split(",") if x.strip()] for r in rows]
     except ValueError:
@@ -244,3 +260,89 @@ def load_dlt_rig(
         if e.path is None:
             raise InputError(str(e), path=path) from None
         raise
+
+
+# --------------------------------------------------------------------------- mirrored worlds
+#: Key of the calibration report that marks a rig imported from a mirrored DLT set.
+WORLD_MIRROR_KEY = "dlt_world_mirror"
+#: The mirror applied: X_ours = diag(1, 1, -1) X_dlt.
+WORLD_MIRROR = np.diag([1.0, 1.0, -1.0])
+_MIRROR_INFO = {
+    "axis": "Z",
+    "matrix": WORLD_MIRROR.tolist(),
+    "note": "the DLT coefficients describe a mirrored (left-handed) world; the cameras are "
+    "in that world with Z negated, X_ours = diag(1, 1, -1) X_dlt, and every export to "
+    "DLT coefficients or DLTdv xyzpts mirrors back",
+}
+MIRROR_MESSAGE = (
+    "the DLT coefficients describe a mirrored world (easyWand 5 / DLTdv 7 coefficients used "
+    "with DLTdv8's origin, or the wrong --origin): imported with Z mirrored so that the "
+    "cameras face the scene; exports to DLT coefficients and xyzpts mirror back"
+)
+
+
+def mirror_dlt(coefs: np.ndarray) -> np.ndarray:
+    """DLT coefficients (11, n) for the world mirrored in Z (L3, L7, L11 negated)."""
+    L = np.array(coefs, float, copy=True)
+    L[[2, 6, 10]] *= -1.0
+    return L
+
+
+def world_mirror(rig: CameraRig) -> np.ndarray | None:
+    """The 3x3 mirror from the rig's world to its DLT's world, or None (not mirrored)."""
+    info = (rig.report or {}).get(WORLD_MIRROR_KEY) if isinstance(rig.report, dict) else None
+    return WORLD_MIRROR.copy() if info else None
+
+
+def _scene_point(Ps: list[np.ndarray]) -> np.ndarray:
+    """The point nearest to every camera's optical axis (the scene they look at).
+
+    Independent of the sign of each P. With one camera (or parallel axes) the world
+    origin, which a calibration puts in the volume.
+    """
+    if len(Ps) < 2:
+        return np.zeros(3)
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    for P in Ps:
+        M = P[:, :3]
+        C = -np.linalg.solve(M, P[:, 3])
+        a = M[2] / np.linalg.norm(M[2])
+        Q = np.eye(3) - np.outer(a, a)
+        A += Q
+        b += Q @ C
+    if np.linalg.cond(A) > 1e8:
+        return np.zeros(3)
+    return np.linalg.solve(A, b)
+
+
+def detect_mirrored_dlt(coefs: np.ndarray, image_sizes, *, origin: str = DLTDV8_ORIGIN,
+                        names=None) -> bool:  # fmt: skip
+    """Whether DLT coefficients (11, n) describe a mirrored (left-handed) world.
+
+    A real camera has ``P = K [R | t]`` with det R = +1, so in our pixel convention
+    (y down) ``det(P[:, :3])`` has the sign of the depth ``P[2] . (X, 1)`` of every
+    point in front of it. If the points the cameras look at (the point nearest to
+    all optical axes) have depth of the opposite sign to ``det`` for every camera,
+    no real camera fits: the world is mirrored (DLTdv8's "Flip DLT coefficients"
+    case, or a lower-left set read with an upper-left origin). Raises if only some
+    cameras are mirrored (coefficients from different calibrations).
+    """
+    coefs = np.asarray(coefs, float)
+    n = coefs.shape[1]
+    names = names or [f"cam{k + 1}" for k in range(n)]
+    Ps = []
+    for k in range(n):
+        h = image_sizes[k][1]
+        Ps.append(np.linalg.inv(_to_dltdv_matrix(h, origin)) @ dlt_matrix(coefs[:, k]))
+    X = np.append(_scene_point(Ps), 1.0)
+    signs = np.array([np.sign(np.linalg.det(P[:, :3])) * np.sign(P[2] @ X) for P in Ps])
+    if np.all(signs < 0):
+        return True
+    if np.any(signs < 0):
+        bad = [names[k] for k in np.flatnonzero(signs < 0)]
+        raise InputError(
+            f"the DLT coefficients of {', '.join(bad)} describe a mirrored world but those of "
+            "the other cameras do not: are they from different calibrations (or origins)?"
+        )
+    return False
