@@ -1,0 +1,430 @@
+"""Edges in one image, found along a curve: the 1D and local-2D measurements behind outline matching.
+
+A wing's outline in a back-lit frame is either a *step* (background to
+membrane) or, where a marginal vein runs along it, a thin dark *line*. This
+module finds both where a given curve (an epipolar curve) crosses them:
+
+1. `curve_candidates` samples the image along the curve (a three-sample band
+   across it, every `STEP_PX`), smooths the profile and takes the peaks of
+   the gradient along the curve as coarse candidates;
+2. `refine_edge` refines each candidate in 2D: the local edge direction from
+   the structure tensor of a small patch, then a profile *across the edge*
+   (averaged along it), in which a step is the gradient peak and a line is
+   the midpoint of its two opposite gradient peaks (the line's centre, where a
+   vein drawn along the outline has it). The refined point is moved along
+   the curve onto the edge, so it stays on the curve.
+
+Refining across the edge rather than along the curve keeps the localisation
+independent of how obliquely the curve crosses: along the curve an edge
+crossed at angle ``a`` is ``1 / sin a`` times wider and its position
+``1 / sin a`` times less certain, which `EdgeCandidate.sigma_px` reports.
+
+Pixels follow the package convention ((0, 0) = centre of the top-left pixel).
+Intensities are those of the image (any dtype; thresholds scale with the
+dtype's full range). This module does not know about cameras or 3D.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "STEP_PX",
+    "EdgeCandidate",
+    "EdgeFeature",
+    "as_float_image",
+    "curve_candidates",
+    "edge_normal",
+    "estimate_image_noise",
+    "find_edge_near",
+    "full_scale",
+    "refine_edge",
+    "resample_polyline",
+]
+
+#: Sampling step along curves and across edges, px.
+STEP_PX = 0.5
+#: Smoothing of profiles (Gaussian sigma, px) before differentiating.
+_SMOOTH_PX = 1.0
+#: Smoothing across an edge: small, so that the flanks of a vein stay apart.
+_CROSS_SMOOTH_PX = 0.6
+#: Widest dark or bright line taken as one edge (its centre), px across the edge.
+MAX_LINE_WIDTH_PX = 7.0
+#: Floor of the localisation error across an edge, px: model error of the renderer-free
+#: edge model (a vein is not exactly symmetric), not noise.
+_SIGMA_FLOOR_PX = 0.12
+#: Offsets along the edge averaged into each profile across it, px.
+_ALONG = np.linspace(-2.0, 2.0, 9)
+
+
+def full_scale(image: np.ndarray) -> float:
+    """The intensity range of an image's dtype (255 for uint8, 65535 for uint16, 1.0 for float)."""
+    dt = np.asarray(image).dtype
+    if dt.kind in "ui":
+        return float(np.iinfo(dt).max)
+    return 1.0
+
+
+def as_float_image(image: np.ndarray) -> np.ndarray:
+    """A 2D float32 copy of ``image`` (colour images averaged to grey)."""
+    a = np.asarray(image)
+    if a.ndim == 3:
+        a = a[..., :3].mean(-1) if a.shape[-1] >= 3 else a[..., 0]
+    if a.ndim != 2:
+        raise ValueError(f"an image must be 2D (or 2D colour), got shape {np.shape(image)}")
+    return np.ascontiguousarray(a, dtype=np.float32)
+
+
+def _sample(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a float32 image at pixels (..., 2); NaN outside the image."""
+    shape = pts.shape[:-1]
+    p = pts.reshape(-1, 2).astype(np.float32)
+    out = cv2.remap(img, p[:, 0].reshape(1, -1), p[:, 1].reshape(1, -1), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan).reshape(shape)  # fmt: skip
+    return out
+
+
+def _gauss_kernel(sigma_samples: float) -> np.ndarray:
+    r = max(1, int(np.ceil(3 * sigma_samples)))
+    x = np.arange(-r, r + 1, dtype=float)
+    k = np.exp(-0.5 * (x / sigma_samples) ** 2)
+    return k / k.sum()
+
+
+def _smooth_derivative(profile: np.ndarray, step: float) -> np.ndarray:
+    """d/ds of the Gaussian-smoothed profile (per px), same length; NaN stays NaN-ish."""
+    k = _gauss_kernel(_SMOOTH_PX / step)
+    p = np.where(np.isfinite(profile), profile, 0.0)
+    w = np.isfinite(profile).astype(float)
+    num = np.convolve(p, k, mode="same")
+    den = np.convolve(w, k, mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sm = np.where(den > 0.99, num / np.maximum(den, 1e-12), np.nan)
+    return np.gradient(sm, step)
+
+
+def _peaks(d: np.ndarray, threshold: float) -> np.ndarray:
+    """Indices of local maxima of |d| above threshold (interior samples)."""
+    a = np.abs(np.nan_to_num(d, nan=0.0))
+    if len(a) < 3:
+        return np.zeros(0, int)
+    mid = a[1:-1]
+    ok = (mid >= a[:-2]) & (mid > a[2:]) & (mid > threshold)
+    return np.flatnonzero(ok) + 1
+
+
+def _parabola(d: np.ndarray, i: int) -> tuple[float, float]:
+    """Sub-sample offset of the extremum of |d| at i, and the curvature of |d| there."""
+    y0, y1, y2 = np.abs(d[i - 1]), np.abs(d[i]), np.abs(d[i + 1])
+    den = y0 - 2 * y1 + y2
+    if not np.isfinite(den) or den >= 0:
+        return 0.0, 0.0
+    off = 0.5 * (y0 - y2) / den
+    return float(np.clip(off, -0.5, 0.5)), float(-den)
+
+
+def resample_polyline(poly: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points every ``step`` px of arc length along a polyline (k, 2), and their arc lengths."""
+    poly = np.asarray(poly, float)
+    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    if arc[-1] <= 0:
+        return poly[:1].copy(), np.zeros(1)
+    s = np.arange(0.0, arc[-1] + 1e-9, step)
+    pts = np.stack([np.interp(s, arc, poly[:, 0]), np.interp(s, arc, poly[:, 1])], -1)
+    return pts, s
+
+
+def _tangents(pts: np.ndarray) -> np.ndarray:
+    t = np.gradient(pts, axis=0)
+    n = np.linalg.norm(t, axis=1, keepdims=True)
+    return t / np.maximum(n, 1e-12)
+
+
+def edge_normal(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0) -> tuple[np.ndarray, float]:
+    """Unit normal (2,) of the edge or line at ``xy`` and its coherence (0..1).
+
+    The principal eigenvector of the Gaussian-weighted structure tensor of a
+    patch around ``xy``: sign-free, so it also finds the direction of a thin
+    line (whose gradients point both ways).
+    """
+    r = int(np.ceil(radius)) + 1
+    g = np.arange(-r, r + 1, dtype=float)
+    gx, gy = np.meshgrid(g, g)
+    pts = np.stack([gx + xy[0], gy + xy[1]], -1)
+    patch = _sample(img, pts).astype(float)
+    if not np.isfinite(patch).all():
+        patch = np.where(np.isfinite(patch), patch, np.nanmean(patch))
+    dy, dx = np.gradient(patch)
+    w = np.exp(-0.5 * (gx**2 + gy**2) / (0.6 * radius) ** 2)
+    jxx, jxy, jyy = (w * dx * dx).sum(), (w * dx * dy).sum(), (w * dy * dy).sum()
+    tr = jxx + jyy
+    if not tr > 0:
+        return np.array([1.0, 0.0]), 0.0
+    angle = 0.5 * np.arctan2(2 * jxy, jxx - jyy)
+    disc = np.hypot(jxx - jyy, 2 * jxy)
+    return np.array([np.cos(angle), np.sin(angle)]), float(disc / tr)
+
+
+def edge_normals(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0) -> np.ndarray:
+    """`edge_normal` for many points (m, 2) at once -> unit normals (m, 2)."""
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    r = int(np.ceil(radius)) + 1
+    g = np.arange(-r, r + 1, dtype=float)
+    gx, gy = np.meshgrid(g, g)
+    pts = np.stack([gx, gy], -1)[None] + xy[:, None, None, :]
+    patch = _sample(img, pts).astype(float)  # (m, 2r+1, 2r+1)
+    if not np.isfinite(patch).all():
+        fill = np.nanmean(patch, axis=(1, 2), keepdims=True)
+        patch = np.where(np.isfinite(patch), patch, np.nan_to_num(fill))
+    dy, dx = np.gradient(patch, axis=(1, 2))
+    w = np.exp(-0.5 * (gx**2 + gy**2) / (0.6 * radius) ** 2)[None]
+    jxx = (w * dx * dx).sum((1, 2))
+    jxy = (w * dx * dy).sum((1, 2))
+    jyy = (w * dy * dy).sum((1, 2))
+    angle = 0.5 * np.arctan2(2 * jxy, jxx - jyy)
+    return np.stack([np.cos(angle), np.sin(angle)], -1)
+
+
+def _cross_profiles(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, radius: float):
+    """Profiles across edges at points (m, 2) along normals (m, 2): t (T,), d (m, T)."""
+    half = radius + 0.5 * MAX_LINE_WIDTH_PX + 3.5 * _CROSS_SMOOTH_PX  # smoothing eats 3 sigma
+    t = np.arange(-half, half + 1e-9, 0.25)
+    e = np.stack([-normals[:, 1], normals[:, 0]], -1)
+    pts = (xy[:, None, None, :] + t[None, :, None, None] * normals[:, None, None, :]
+           + _ALONG[None, None, :, None] * e[:, None, None, :])  # fmt: skip
+    prof = _sample(img, pts).mean(2).astype(float)  # (m, T)
+    k = _gauss_kernel(_CROSS_SMOOTH_PX / 0.25)
+    h = len(k) // 2
+    ok = np.isfinite(prof).all(1)
+    prof = np.where(ok[:, None], prof, np.nan_to_num(prof))
+    sm = cv2.filter2D(prof, -1, k[None, :], borderType=cv2.BORDER_REPLICATE)
+    sm[:, :h] = np.nan
+    sm[:, -h:] = np.nan
+    d = np.gradient(sm, 0.25, axis=1)
+    d[~ok] = np.nan
+    return t, d
+
+
+def _cross_noise(noise: float) -> float:
+    """Std of the across-edge derivative profile for image noise ``noise``.
+
+    Samples 0.25 px apart are bilinear interpolations of the same pixels, so the
+    white-noise figure is doubled to stay on the safe side.
+    """
+    return _noise_of_derivative(max(noise, 1e-6), 0.25, len(_ALONG), _CROSS_SMOOTH_PX) * 2.0
+
+
+def _pick(feats: list, radius: float):
+    """The edge among features within ``radius``: the nearest line, else the nearest step.
+
+    A line (a vein along the outline) is the edge; the steps beside it are its flanks.
+    """
+    feats = [f for f in feats if abs(f.offset) <= radius]
+    if not feats:
+        return None
+    lines = [f for f in feats if f.kind == "line"]
+    return min(lines or feats, key=lambda f: (abs(f.offset), -f.strength))
+
+
+@dataclass(frozen=True)
+class EdgeFeature:
+    """An edge found in a profile across it.
+
+    offset : px along the normal from the profile's centre; kind : "line" or "step";
+    strength : the weaker gradient peak of a line, or the step's, intensity per px;
+    sigma_px : localisation error across the edge, px.
+    """
+
+    offset: float
+    kind: str
+    strength: float
+    sigma_px: float
+
+
+def _features(t: np.ndarray, d: np.ndarray, threshold: float, noise_d: float) -> list[EdgeFeature]:
+    """Steps and lines in a derivative profile d(t) (t in px, uniform step)."""
+    step = t[1] - t[0]
+    idx = _peaks(d, threshold)
+    ev = []  # (position, signed height, sigma)
+    for i in idx:
+        off, curv = _parabola(d, i)
+        pos = t[i] + off * step
+        sig = noise_d / (curv / step**2) if curv > 0 else np.inf
+        ev.append((pos, float(d[i]), sig))
+    used = [False] * len(ev)
+    out: list[EdgeFeature] = []
+    # Lines: adjacent events of opposite sign, similar height, no wider than MAX_LINE_WIDTH_PX.
+    order = sorted(range(len(ev)), key=lambda k: -abs(ev[k][1]))
+    for a in order:
+        if used[a]:
+            continue
+        best = None
+        for b in range(len(ev)):
+            if b == a or used[b] or np.sign(ev[b][1]) == np.sign(ev[a][1]):
+                continue
+            width = abs(ev[b][0] - ev[a][0])
+            ratio = abs(ev[b][1]) / abs(ev[a][1])
+            if width <= MAX_LINE_WIDTH_PX and 0.25 <= ratio <= 4.0:
+                if best is None or width < abs(ev[best][0] - ev[a][0]):
+                    best = b
+        if best is not None:
+            # No same-sign event of comparable height between them: else it is two steps.
+            lo, hi = sorted((ev[a][0], ev[best][0]))
+            used[a] = used[best] = True
+            sig = 0.5 * np.hypot(ev[a][2], ev[best][2])
+            out.append(EdgeFeature(0.5 * (lo + hi), "line", min(abs(ev[a][1]), abs(ev[best][1])),
+                                   float(max(sig, _SIGMA_FLOOR_PX))))  # fmt: skip
+    for k, (pos, h, sig) in enumerate(ev):
+        if not used[k]:
+            out.append(EdgeFeature(pos, "step", abs(h), float(max(sig, _SIGMA_FLOOR_PX))))
+    return out
+
+
+def _noise_of_derivative(img_noise: float, step: float, n_band: int,
+                         smooth: float = _SMOOTH_PX) -> float:
+    """Std of the smoothed derivative for white image noise ``img_noise`` (per sample)."""
+    k = _gauss_kernel(smooth / step)
+    dk = np.gradient(k, step)
+    return float(img_noise / np.sqrt(n_band) * np.sqrt(np.sum(dk**2)))
+
+
+def estimate_image_noise(img: np.ndarray) -> float:
+    """Robust std of the pixel noise of an image (MAD of second differences along rows).
+
+    Uses every 4th row: edges are rare, so the median ignores them.
+    """
+    a = np.asarray(img, np.float32)[::4]
+    if a.shape[1] < 3:
+        return 0.0
+    d2 = (a[:, 2:] - 2 * a[:, 1:-1] + a[:, :-2]).ravel()
+    return float(1.4826 * np.median(np.abs(d2)) / np.sqrt(6.0))
+
+
+def refine_edge(img: np.ndarray, xy: np.ndarray, *, threshold: float, noise: float,
+                radius: float = 5.0, normal: np.ndarray | None = None,
+                tangent: np.ndarray | None = None) -> tuple[np.ndarray, EdgeFeature, np.ndarray] | None:  # fmt: skip
+    """The edge nearest ``xy`` within ``radius`` px across it.
+
+    Parameters
+    ----------
+    img : float32 image
+    xy : (2,) px, the coarse position
+    threshold : minimum gradient (intensity per px) of an edge
+    noise : image noise std (intensity)
+    normal : (2,), optional; the edge normal (default: from `edge_normal`)
+    tangent : (2,), optional
+        If given, the result is moved along this direction (the curve's) onto the edge
+        instead of along the normal, so that it stays on the curve.
+
+    Returns
+    -------
+    (xy (2,), feature, normal (2,)) or None if there is no edge there.
+    """
+    xy = np.asarray(xy, float)
+    if normal is None:
+        normal, _ = edge_normal(img, xy)
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    t, d = _cross_profiles(img, xy[None], n[None], radius)
+    f = _pick(_features(t, d[0], threshold, _cross_noise(noise)), radius)
+    if f is None:
+        return None
+    if tangent is not None:
+        tt = np.asarray(tangent, float) / np.linalg.norm(tangent)
+        c = float(tt @ n)
+        if abs(c) < 1e-3:
+            return None
+        return xy + (f.offset / c) * tt, f, n
+    return xy + f.offset * n, f, n
+
+
+@dataclass(frozen=True)
+class EdgeCandidate:
+    """Where a curve crosses an edge.
+
+    Attributes
+    ----------
+    xy : ndarray (2,), px, on the curve
+    arc : float, px along the curve from its first point
+    strength : float, gradient across the edge (intensity per px)
+    crossing_deg : float, angle between the curve and the edge (90 = perpendicular)
+    sigma_px : float, localisation error along the curve, px (across-edge error / sin angle)
+    kind : "line" or "step"
+    """
+
+    xy: np.ndarray
+    arc: float
+    strength: float
+    crossing_deg: float
+    sigma_px: float
+    kind: str
+
+
+def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
+                     noise: float, max_candidates: int = 40) -> list[EdgeCandidate]:  # fmt: skip
+    """Every edge the curve (k, 2) px crosses, refined, strongest first.
+
+    ``threshold`` is the smallest gradient across an edge (intensity per px);
+    ``noise`` the image noise std (see `estimate_image_noise`).
+    """
+    pts, arc = resample_polyline(curve, STEP_PX)
+    if len(pts) < 5:
+        return []
+    tan = _tangents(pts)
+    nrm = np.stack([-tan[:, 1], tan[:, 0]], -1)
+    band = pts[None] + np.array([-1.0, 0.0, 1.0])[:, None, None] * nrm[None]
+    prof = _sample(img, band).mean(0)
+    d = _smooth_derivative(prof, STEP_PX)
+    # Along the curve an edge crossed at angle a has gradient g sin a: accept down to ~8 deg,
+    # and well above the noise of this profile.
+    noise_along = _noise_of_derivative(max(noise, 1e-6), STEP_PX, 3)
+    idx = _peaks(d, max(threshold * 0.14, 4.0 * noise_along))
+    if len(idx) > max_candidates * 2:
+        idx = np.sort(idx[np.argsort(-np.abs(d[idx]))[: max_candidates * 2]])
+    if len(idx) == 0:
+        return []
+    offs = np.array([_parabola(d, i)[0] for i in idx])
+    p0 = pts[idx] + (offs * STEP_PX)[:, None] * tan[idx]
+    normals = edge_normals(img, p0)
+    t, dd = _cross_profiles(img, p0, normals, 3.0)
+    noise_d = _noise_of_derivative(max(noise, 1e-6), 0.25, len(_ALONG), _CROSS_SMOOTH_PX) * 2.0
+    out: list[EdgeCandidate] = []
+    for row, i in enumerate(idx):
+        feats = [f for f in _features(t, dd[row], threshold, noise_d) if abs(f.offset) <= 3.0]
+        if not feats:
+            continue
+        lines = [f for f in feats if f.kind == "line"]
+        feat = min(lines or feats, key=lambda f: (abs(f.offset), -f.strength))
+        n_e = normals[row]
+        c = float(tan[i] @ n_e)
+        if abs(c) < 1e-3:
+            continue
+        xy = p0[row] + (feat.offset / c) * tan[i]
+        moved = float((xy - pts[i]) @ tan[i])
+        s = arc[i] + moved
+        if not (arc[0] <= s <= arc[-1]):
+            continue
+        sin_a = abs(float(tan[i] @ n_e))
+        ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
+        out.append(EdgeCandidate(xy=xy, arc=float(s), strength=feat.strength, crossing_deg=ang,
+                                 sigma_px=feat.sigma_px / max(sin_a, 1e-3), kind=feat.kind))
+    # The two flanks of a line refine to the same edge: keep one, the line before a step.
+    out.sort(key=lambda c: (c.kind != "line", -c.strength))
+    kept: list[EdgeCandidate] = []
+    for c in out:
+        sep = 0.5 * MAX_LINE_WIDTH_PX / max(np.sin(np.radians(c.crossing_deg)), 0.15)
+        if all(abs(c.arc - k.arc) > sep for k in kept):
+            kept.append(c)
+    kept.sort(key=lambda c: -c.strength)
+    return kept[:max_candidates]
+
+
+def find_edge_near(img: np.ndarray, xy: np.ndarray, *, threshold: float, radius: float,
+                   noise: float) -> tuple[np.ndarray, EdgeFeature, np.ndarray] | None:
+    """Snap a click to the nearest edge within ``radius`` px (None if there is none)."""
+    xy = np.asarray(xy, float)
+    n, _ = edge_normal(img, xy, radius=max(4.0, radius))
+    return refine_edge(img, xy, threshold=threshold, noise=noise, radius=radius, normal=n)

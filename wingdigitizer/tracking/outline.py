@@ -1,0 +1,539 @@
+"""Outline (edge) points matched between cameras along epipolar curves (paper section 2.6).
+
+A point clicked on the wing's outline in one camera has no texture to match,
+but its ray meets the outline once: in every other camera the match lies
+where the epipolar curve of the click crosses the outline. `OutlineMatcher`
+finds it:
+
+1. the click is snapped to the edge under it in its own view
+   (`~wingdigitizer.tracking.edges.find_edge_near`); a click with no edge
+   within `OutlineMatcher.snap_radius_px` is refused, with the reason;
+2. in each other camera the image is sampled along the epipolar curve
+   (`CameraRig.epipolar_curve`, curved where the lens distorts) and every edge
+   it crosses becomes a candidate, refined to sub-pixel across the edge
+   (`~wingdigitizer.tracking.edges.curve_candidates`);
+3. each candidate fixes a depth along the click's ray: triangulated with the
+   click and projected into the remaining cameras, the right one lands on an
+   edge there too. The hypothesis that most other cameras support (then the
+   strongest edges) wins, and each camera takes its candidate nearest the
+   winner's projection;
+4. every match reports the angle at which the curve crosses the edge. Below
+   `OutlineMatcher.min_crossing_deg` (15 deg) the position along the curve is
+   ill-determined (its error grows as ``1 / sin angle``): the match is flagged,
+   left out of the 3D point, and the flag names the camera pair the 3D point
+   comes from instead.
+
+`sample_polyline` spaces N points evenly along a drawn outline;
+`OutlineMatcher.propose` carries outline points to a new frame from their 3D
+positions on the previous one.
+
+What this module does not do: store anything (see
+`wingdigitizer.tracking.outline_session`), or draw (see
+`wingdigitizer.gui.outline_mode`).
+
+Examples
+--------
+>>> from wingdigitizer.synthetic import locust_rig
+>>> m = OutlineMatcher(locust_rig())
+>>> m.min_crossing_deg
+15.0
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from wingdigitizer.errors import InputError
+from wingdigitizer.geometry.rig import CameraRig
+from wingdigitizer.tracking.edges import (
+    EdgeCandidate,
+    as_float_image,
+    curve_candidates,
+    estimate_image_noise,
+    find_edge_near,
+    full_scale,
+)
+
+__all__ = [
+    "DEFAULT_MIN_CROSSING_DEG",
+    "EdgeImages",
+    "OutlineMatch",
+    "OutlineMatcher",
+    "ViewMatch",
+    "sample_polyline",
+]
+
+#: Matches whose epipolar curve crosses the edge at a shallower angle are flagged.
+DEFAULT_MIN_CROSSING_DEG = 15.0
+#: Smallest edge contrast, as a fraction of the image's full scale per px (uint8: ~5 grey/px).
+DEFAULT_MIN_GRADIENT = 0.02
+#: Error model of the cross-camera check: localisation error across an edge, a floor for
+#: everything else (calibration, edge model), px; and the gate, in standard deviations.
+_SIGMA_ACROSS_PX = 0.4
+_SIGMA_MODEL_PX = 0.6
+_GATE = 3.0
+
+
+class EdgeImages:
+    """One synchronized frame's images, checked against the rig and ready for edge finding.
+
+    Parameters
+    ----------
+    rig : CameraRig
+    images : sequence of 2D arrays (or None where a camera has no image), one per camera
+    frame : int, optional
+        Named in messages.
+
+    Raises
+    ------
+    InputError
+        If the number of images is not the number of cameras, or an image's size differs
+        from its camera's calibrated size.
+    """
+
+    def __init__(self, rig: CameraRig, images: Sequence[np.ndarray | None], *,
+                 frame: int | None = None) -> None:  # fmt: skip
+        if len(images) != rig.n_cameras:
+            raise InputError(f"{len(images)} images for {rig.n_cameras} cameras")
+        where = "" if frame is None else f" at frame {frame}"
+        self.rig = rig
+        self._raw = list(images)
+        for k, (cam, im) in enumerate(zip(rig.cameras, images, strict=True)):
+            if im is None:
+                continue
+            h, w = np.shape(im)[:2]
+            if (w, h) != tuple(cam.image_size):
+                raise InputError(
+                    f"camera {cam.name!r}{where}: the frame is {w} x {h} px but the "
+                    f"calibration is for {cam.image_size[0]} x {cam.image_size[1]} px; "
+                    "outline matching needs frames of the calibrated size")
+        self._float: dict[int, np.ndarray] = {}
+        self._noise: dict[int, float] = {}
+
+    def available(self, k: int) -> bool:
+        return self._raw[k] is not None
+
+    def image(self, k: int) -> np.ndarray:
+        if k not in self._float:
+            self._float[k] = as_float_image(self._raw[k])
+        return self._float[k]
+
+    def noise(self, k: int) -> float:
+        if k not in self._noise:
+            self._noise[k] = estimate_image_noise(self.image(k))
+        return self._noise[k]
+
+    def scale(self, k: int) -> float:
+        raw = self._raw[k]
+        fs = full_scale(raw)
+        if fs == 1.0 and np.asarray(raw).dtype.kind == "f":
+            fs = float(np.nanmax(self.image(k))) or 1.0
+        return fs
+
+
+@dataclass(frozen=True)
+class ViewMatch:
+    """The match of an outline point in one camera.
+
+    Attributes
+    ----------
+    camera : int
+    xy : ndarray (2,), px; NaN if there is none
+    crossing_deg : float; angle between the epipolar curve and the edge (NaN if none;
+        90 for the clicked camera)
+    flag : str; "" if trusted, else why not
+    candidates : tuple of EdgeCandidate; every edge on the curve, in the order Tab cycles
+        (the chosen one first)
+    chosen : int; index into candidates (-1: none, or a hand-placed position)
+    curve : ndarray (k, 2); the epipolar curve, px (empty for the clicked camera)
+    sigma_px : float; localisation error along the curve, px
+    """
+
+    camera: int
+    xy: np.ndarray
+    crossing_deg: float
+    flag: str
+    candidates: tuple[EdgeCandidate, ...] = ()
+    chosen: int = -1
+    curve: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
+    sigma_px: float = float("nan")
+
+    @property
+    def found(self) -> bool:
+        return bool(np.isfinite(self.xy).all())
+
+    @property
+    def trusted(self) -> bool:
+        return self.found and not self.flag
+
+
+@dataclass(frozen=True)
+class OutlineMatch:
+    """An outline point matched in every camera.
+
+    Attributes
+    ----------
+    reference : int; the clicked camera
+    click : ndarray (2,); where the user clicked, px
+    views : tuple of ViewMatch, one per camera (the reference's ``xy`` is the snapped click)
+    X : ndarray (3,), mm; triangulated from the reference and the trusted matches (NaN if
+        fewer than two)
+    error_mm : float; RMS 3D error estimate of X (from each view's localisation error)
+    used : tuple of int; the cameras X comes from
+    message : str; "" if the point was matched, else why not (nothing is placed then)
+    """
+
+    reference: int
+    click: np.ndarray
+    views: tuple[ViewMatch, ...]
+    X: np.ndarray
+    error_mm: float
+    used: tuple[int, ...]
+    message: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return not self.message
+
+    @property
+    def xy(self) -> np.ndarray:
+        """(n_cameras, 2) px, NaN where there is no match."""
+        return np.stack([v.xy for v in self.views])
+
+    @property
+    def crossing_deg(self) -> np.ndarray:
+        return np.array([v.crossing_deg for v in self.views])
+
+    @property
+    def flags(self) -> tuple[str, ...]:
+        return tuple(v.flag for v in self.views)
+
+
+def sample_polyline(points: np.ndarray, n: int = 10) -> np.ndarray:
+    """``n`` points evenly spaced by arc length along a drawn polyline (k, 2) px, ends included.
+
+    Examples
+    --------
+    >>> sample_polyline(np.array([[0.0, 0.0], [9.0, 0.0]]), 4)[:, 0]
+    array([0., 3., 6., 9.])
+    """
+    p = np.asarray(points, float)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise InputError(f"a drawn outline must have shape (k, 2), got {p.shape}")
+    p = p[np.isfinite(p).all(1)]
+    if n < 1:
+        raise InputError(f"the number of outline points must be at least 1, got {n}")
+    if len(p) < 2:
+        raise InputError("draw along the outline: at least two points are needed")
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    if arc[-1] <= 0:
+        raise InputError("the drawn outline has no length")
+    s = np.linspace(0.0, arc[-1], n) if n > 1 else np.array([arc[-1] / 2])
+    return np.stack([np.interp(s, arc, p[:, 0]), np.interp(s, arc, p[:, 1])], -1)
+
+
+class OutlineMatcher:
+    """Matches outline points clicked in one camera into the others.
+
+    Parameters
+    ----------
+    rig : CameraRig
+    min_crossing_deg : float
+        Matches crossing the edge at a shallower angle are flagged (default 15).
+    snap_radius_px : float
+        A click is snapped to an edge at most this far away (default 4 px); farther is
+        refused.
+    min_gradient : float
+        Smallest edge contrast, as a fraction of full scale per px.
+    max_candidates : int
+        Edges kept per epipolar curve.
+    """
+
+    def __init__(self, rig: CameraRig, *, min_crossing_deg: float = DEFAULT_MIN_CROSSING_DEG,
+                 snap_radius_px: float = 4.0, min_gradient: float = DEFAULT_MIN_GRADIENT,
+                 max_candidates: int = 24) -> None:  # fmt: skip
+        if rig is None:
+            raise InputError("outline matching needs a calibration: load or compute one first")
+        if rig.n_cameras < 2:
+            raise InputError("outline matching needs at least two calibrated cameras")
+        self.rig = rig
+        self.min_crossing_deg = float(min_crossing_deg)
+        self.snap_radius_px = float(snap_radius_px)
+        self.min_gradient = float(min_gradient)
+        self.max_candidates = int(max_candidates)
+
+    # ---------------------------------------------------------------- helpers
+    def _images(self, images, frame=None) -> EdgeImages:
+        return images if isinstance(images, EdgeImages) else EdgeImages(self.rig, images,
+                                                                        frame=frame)  # fmt: skip
+
+    def _threshold(self, ims: EdgeImages, k: int) -> float:
+        return max(self.min_gradient * ims.scale(k), 6.0 * ims.noise(k) * 0.35)
+
+    def snap(self, images, camera: int | str, xy, *, radius_px: float | None = None):
+        """The edge point nearest ``xy`` in ``camera`` within the snap radius, or None."""
+        ims = self._images(images)
+        k = self.rig.index(camera)
+        if not ims.available(k):
+            return None
+        r = find_edge_near(ims.image(k), np.asarray(xy, float), threshold=self._threshold(ims, k),
+                           radius=self.snap_radius_px if radius_px is None else radius_px,
+                           noise=ims.noise(k))  # fmt: skip
+        return r
+
+    # ----------------------------------------------------------------- match
+    def match(self, images, camera: int | str, xy, *, snap: bool = True,
+              frame: int | None = None) -> OutlineMatch:  # fmt: skip
+        """Match one outline point clicked at ``xy`` (px) in ``camera``.
+
+        Parameters
+        ----------
+        images : EdgeImages or sequence of 2D arrays (None where missing), one per camera
+        camera : index or name of the clicked camera
+        xy : (2,) px
+        snap : bool
+            Snap the click to the edge under it first (default). If False the click is
+            taken as it is (it must still be near an edge).
+
+        Returns
+        -------
+        OutlineMatch; ``ok`` is False (and nothing is matched) when the click is not near an
+        edge or its image is missing.
+        """
+        ims = self._images(images, frame)
+        rig = self.rig
+        i = rig.index(camera)
+        click = np.asarray(xy, float).reshape(2)
+        n = rig.n_cameras
+        nan2 = np.full(2, np.nan)
+        empty = tuple(ViewMatch(k, nan2.copy(), np.nan, "") for k in range(n))
+
+        def failed(msg: str) -> OutlineMatch:
+            views = tuple(replace(v, flag=msg) for v in empty)
+            return OutlineMatch(i, click, views, np.full(3, np.nan), np.nan, (), msg)
+
+        if not np.isfinite(click).all() or not rig[i].in_image(click):
+            return failed(f"the click {tuple(np.round(click, 1))} is outside "
+                          f"{rig.names[i]}'s image")
+        if not ims.available(i):
+            return failed(f"no image for {rig.names[i]}")
+        sn = self.snap(ims, i, click)
+        if sn is None:
+            return failed(f"no edge within {self.snap_radius_px:g} px of the click in "
+                          f"{rig.names[i]}: click on the wing's outline")
+        ref_xy, feat, _ = sn
+        if not snap:
+            ref_xy = click
+        ref_sigma = feat.sigma_px
+        # Candidates along each other camera's epipolar curve.
+        curves: dict[int, np.ndarray] = {}
+        cands: dict[int, list[EdgeCandidate]] = {}
+        notes: dict[int, str] = {}
+        for k in range(n):
+            if k == i:
+                continue
+            curve = rig.epipolar_curve(i, ref_xy, k)
+            curves[k] = curve
+            if len(curve) < 2:
+                notes[k] = f"the epipolar curve misses {rig.names[k]}'s image"
+                cands[k] = []
+                continue
+            if not ims.available(k):
+                notes[k] = f"no image for {rig.names[k]}"
+                cands[k] = []
+                continue
+            c = curve_candidates(ims.image(k), curve, threshold=self._threshold(ims, k),
+                                 noise=ims.noise(k), max_candidates=self.max_candidates)  # fmt: skip
+            cands[k] = c
+            if not c:
+                notes[k] = f"no edge along the epipolar curve in {rig.names[k]}"
+        chosen = self._choose(i, ref_xy, cands)
+        views = []
+        for k in range(n):
+            if k == i:
+                views.append(ViewMatch(k, ref_xy.copy(), 90.0, "", (), -1, np.empty((0, 2)),
+                                       ref_sigma))  # fmt: skip
+                continue
+            ck = cands[k]
+            j = chosen.get(k, -1)
+            order = list(range(len(ck)))
+            if j >= 0:
+                order.remove(j)
+                order.insert(0, j)
+            ordered = tuple(ck[m] for m in order)
+            if j < 0:
+                flag = notes.get(k) or (f"no edge in {rig.names[k]} agrees with the other cameras"
+                                        if ck else "")  # fmt: skip
+                views.append(ViewMatch(k, nan2.copy(), np.nan, flag, ordered, -1, curves[k]))
+                continue
+            c = ordered[0]
+            views.append(ViewMatch(k, c.xy.copy(), c.crossing_deg, "", ordered, 0, curves[k],
+                                   c.sigma_px))  # fmt: skip
+        return self._finish(OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, ()))
+
+    def _choose(self, i: int, ref_xy: np.ndarray, cands: dict[int, list[EdgeCandidate]]) -> dict[int, int]:
+        """Index of the chosen candidate per camera (absent: none)."""
+        rig = self.rig
+        n = rig.n_cameras
+        hyps = [(k, m) for k, c in cands.items() for m in range(len(c))]
+        if not hyps:
+            return {}
+        others = [k for k in cands if cands[k]]
+        if len(others) == 1:  # two cameras: nothing to check against; the strongest edge
+            k = others[0]
+            return {k: int(np.argmax([c.strength for c in cands[k]]))}
+        # Hypotheses come from steep crossings where there are any: along a shallow one the
+        # depth is ill-determined.
+        steep = [(k, m) for k, m in hyps if cands[k][m].crossing_deg >= self.min_crossing_deg]
+        gen = steep or hyps
+        uv = np.full((n, len(gen), 2), np.nan)
+        uv[i] = ref_xy
+        for h, (k, m) in enumerate(gen):
+            uv[k, h] = cands[k][m].xy
+        X, _ = rig.triangulate(uv, refine=False)
+        proj = rig.project(X)  # (n, H, 2)
+        cand_xy = {k: np.array([c.xy for c in cands[k]]) for k in others}
+        cand_sin = {k: np.sin(np.radians(np.maximum([c.crossing_deg for c in cands[k]], 3.0)))
+                    for k in others}  # fmt: skip
+        sn = _SIGMA_ACROSS_PX
+        best_key, best_assign = None, {}
+        for h, (k, m) in enumerate(gen):
+            if not np.isfinite(X[h]).all():
+                continue
+            ck = cands[k][m]
+            var_h = (sn / np.sin(np.radians(max(ck.crossing_deg, 3.0)))) ** 2
+            assign = {k: m}
+            support, cost, strength = 0, 0.0, ck.strength
+            for q in others:
+                if q == k:
+                    continue
+                d = np.linalg.norm(cand_xy[q] - proj[q, h], axis=1)
+                z2 = d**2 / (_SIGMA_MODEL_PX**2 + var_h + (sn / cand_sin[q]) ** 2)
+                r = int(np.argmin(z2))
+                if z2[r] <= _GATE**2:
+                    support += 1
+                    cost += z2[r]
+                    strength += cands[q][r].strength
+                    assign[q] = r
+                else:
+                    cost += _GATE**2
+            key = (support, -cost, strength)
+            if best_key is None or key > best_key:
+                best_key, best_assign = key, assign
+        if best_key is None or best_key[0] == 0:
+            # No camera agrees with any other: refuse to guess between several edges.
+            return {}
+        return best_assign
+
+    def _finish(self, m: OutlineMatch) -> OutlineMatch:
+        """Flags for shallow crossings, the 3D point and its error estimate."""
+        rig = self.rig
+        n = rig.n_cameras
+        i = m.reference
+        views = list(m.views)
+        shallow = [v.camera for v in views if v.camera != i and v.found
+                   and v.crossing_deg < self.min_crossing_deg]  # fmt: skip
+        good = [v.camera for v in views if v.camera != i and v.found and v.camera not in shallow]
+        used = tuple(sorted([i] + good)) if good else ()
+        if used:
+            best_pair = max(good, key=lambda k: views[k].crossing_deg)
+            pair_txt = f"3D from {rig.names[i]}+{rig.names[best_pair]}"
+        else:
+            pair_txt = "no camera pair crosses the edge steeply enough"
+        for k in shallow:
+            v = views[k]
+            views[k] = replace(v, flag=f"shallow crossing {v.crossing_deg:.1f} deg "
+                                       f"(< {self.min_crossing_deg:g}); {pair_txt}")  # fmt: skip
+        for k in range(n):  # hand-placed or cycled views lose stale flags that no longer apply
+            v = views[k]
+            if v.found and k not in shallow and v.flag.startswith("shallow"):
+                views[k] = replace(v, flag="")
+        X = np.full(3, np.nan)
+        err = np.nan
+        if len(used) >= 2:
+            uv = np.full((n, 1, 2), np.nan)
+            sig2 = []
+            for k in used:
+                uv[k, 0] = views[k].xy
+                s = views[k].sigma_px
+                sig2.append((s if np.isfinite(s) else 0.5) ** 2)
+            sigma = float(np.sqrt(np.mean(sig2)))
+            rec = rig.reconstruct(uv, sigma=sigma)
+            X = rec.X[0]
+            err = float(rec.error_mm[0])
+        return replace(m, views=tuple(views), X=X, error_mm=err, used=used)
+
+    # ------------------------------------------------------------ user edits
+    def with_candidate(self, m: OutlineMatch, camera: int | str, index: int) -> OutlineMatch:
+        """The match with ``camera``'s position taken from its candidate ``index`` (Tab)."""
+        k = self.rig.index(camera)
+        v = m.views[k]
+        if k == m.reference or not v.candidates:
+            return m
+        index %= len(v.candidates)
+        c = v.candidates[index]
+        views = list(m.views)
+        views[k] = replace(v, xy=c.xy.copy(), crossing_deg=c.crossing_deg, flag="", chosen=index,
+                           sigma_px=c.sigma_px)  # fmt: skip
+        return self._finish(replace(m, views=tuple(views)))
+
+    def next_candidate(self, m: OutlineMatch, camera: int | str) -> OutlineMatch:
+        """Cycle ``camera`` to its next candidate (wraps around)."""
+        k = self.rig.index(camera)
+        v = m.views[k]
+        if not v.candidates:
+            return m
+        return self.with_candidate(m, k, (v.chosen + 1) % len(v.candidates))
+
+    def with_position(self, m: OutlineMatch, camera: int | str, xy) -> OutlineMatch:
+        """The match with ``camera``'s position set by hand (a drag); it is trusted as given."""
+        k = self.rig.index(camera)
+        views = list(m.views)
+        xy = np.asarray(xy, float).reshape(2)
+        views[k] = replace(views[k], xy=xy.copy(), crossing_deg=90.0 if k == m.reference
+                           else views[k].crossing_deg, flag="", chosen=-1, sigma_px=0.5)  # fmt: skip
+        if k != m.reference and views[k].crossing_deg < self.min_crossing_deg:
+            views[k] = replace(views[k], crossing_deg=90.0)  # placed by hand: not along the curve
+        return self._finish(replace(m, views=tuple(views)))
+
+    # ------------------------------------------------------------- many points
+    def match_many(self, images, camera: int | str, xys, *, snap: bool = True,
+                   frame: int | None = None) -> list[OutlineMatch]:  # fmt: skip
+        """`match` for each of several clicks (k, 2) px in the same camera and frame."""
+        ims = self._images(images, frame)
+        return [self.match(ims, camera, xy, snap=snap) for xy in np.asarray(xys, float).reshape(-1, 2)]
+
+    def match_polyline(self, images, camera: int | str, polyline, n: int = 10, *,
+                       frame: int | None = None) -> list[OutlineMatch]:  # fmt: skip
+        """Space ``n`` points evenly along a drawn outline (k, 2) px and match each."""
+        return self.match_many(images, camera, sample_polyline(polyline, n), frame=frame)
+
+    def propose(self, images, X_previous, camera: int | str, *, search_px: float = 8.0,
+                frame: int | None = None) -> list[OutlineMatch]:  # fmt: skip
+        """Outline points on a new frame from their 3D positions (n, 3) mm on the previous one.
+
+        Each point is projected into ``camera`` (the reference view), snapped to the nearest
+        edge within ``search_px`` there and matched in the other cameras. Points without a
+        previous 3D position (NaN) give a match whose ``message`` says so.
+        """
+        ims = self._images(images, frame)
+        k = self.rig.index(camera)
+        X = np.asarray(X_previous, float).reshape(-1, 3)
+        uv = self.rig[k].project(X)
+        out = []
+        n = self.rig.n_cameras
+        for p in range(len(X)):
+            if not np.isfinite(uv[p]).all():
+                views = tuple(ViewMatch(c, np.full(2, np.nan), np.nan, "no 3D position on the "
+                                        "previous frame") for c in range(n))  # fmt: skip
+                out.append(OutlineMatch(k, uv[p], views, np.full(3, np.nan), np.nan, (),
+                                        "no 3D position on the previous frame"))  # fmt: skip
+                continue
+            sn = self.snap(ims, k, uv[p], radius_px=search_px)
+            start = uv[p] if sn is None else sn[0]
+            out.append(self.match(ims, k, start))
+        return out
