@@ -40,6 +40,7 @@ def use_offscreen_if_headless() -> bool:
 COMMAND_MODULES: tuple[str, ...] = (
     "wingdigitizer.calibration.cli",
     "wingdigitizer.gui.cli",
+    "wingdigitizer.tracking.outline_cli",
 )
 
 DEMO_SCREENSHOT = "wingdigitizer-demo.png"

@@ -30,11 +30,40 @@ class PointDef:
     name : str
         Unique within a session, no leading/trailing white space, not empty.
     group : str
-        Free text ("" = no group), e.g. "hindwing".
+        Free text ("" = no group), e.g. "hindwing" or, for outline points, "hindwing outline".
+    kind : str
+        "feature" (an anatomically identifiable landmark, the default) or "outline" (an
+        arbitrary point on the wing's edge, matched between cameras along epipolar curves;
+        "edge" is accepted as another name for it).
     """
 
     name: str
     group: str = ""
+    kind: str = "feature"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kind", check_kind(self.kind))
+
+    @property
+    def is_outline(self) -> bool:
+        return self.kind == "outline"
+
+
+#: The kinds of point; their names are stored in project files.
+POINT_KINDS = ("feature", "outline")
+_KIND_ALIASES = {"edge": "outline", "": "feature", "landmark": "feature"}
+
+
+def check_kind(kind: object) -> str:
+    """The canonical name of a point kind ("feature" or "outline"), else raise `InputError`."""
+    if not isinstance(kind, str):
+        raise InputError(f"a point kind must be text, got {type(kind).__name__}")
+    k = kind.strip().lower()
+    k = _KIND_ALIASES.get(k, k)
+    if k not in POINT_KINDS:
+        raise InputError(f"unknown point kind {kind!r}; use one of {', '.join(POINT_KINDS)} "
+                         "(or 'edge' for outline)")
+    return k
 
 
 def check_name(name: object, *, what: str = "point name") -> str:

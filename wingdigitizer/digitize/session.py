@@ -31,6 +31,7 @@ Changing a frame offset does not move existing observations to other frames.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import datetime as _dt
 import json
 import os
@@ -44,7 +45,13 @@ import numpy as np
 
 from wingdigitizer.digitize.flags import DEFAULT_RPE_THRESHOLD_PX, Outlier, outlier_queue
 from wingdigitizer.digitize.observations import ObservationStore, Patch, Provenance, Review
-from wingdigitizer.digitize.points import PointDef, PointList, check_group, read_point_names
+from wingdigitizer.digitize.points import (
+    PointDef,
+    PointList,
+    check_group,
+    check_kind,
+    read_point_names,
+)
 from wingdigitizer.digitize.signals import Signal
 from wingdigitizer.digitize.undo import Command, UndoStack
 from wingdigitizer.errors import (
@@ -141,6 +148,8 @@ class SessionSnapshot:
     provenance: np.ndarray
     review: np.ndarray
     results: Results
+    #: Kind of each point ("feature" or "outline"); empty = all features (older files).
+    point_kinds: tuple[str, ...] = ()
 
 
 # ================================================================ commands
@@ -512,9 +521,13 @@ class Session:
         """Index of a point given by index or name."""
         return self._points.index(point)
 
-    def add_point(self, name: str, group: str = "", *, index: int | None = None) -> int:
-        """Add a point definition (an empty observation column); returns its index. Undoable."""
-        pdef = PointDef(name, group)
+    def add_point(self, name: str, group: str = "", *, index: int | None = None,
+                  kind: str = "feature") -> int:
+        """Add a point definition (an empty observation column); returns its index. Undoable.
+
+        ``kind`` is "feature" (a landmark) or "outline" (an edge point; see `PointDef`).
+        """
+        pdef = PointDef(name, group, kind)
         with self.lock:
             i = len(self._points) if index is None else int(index)
             if not 0 <= i <= len(self._points):
@@ -532,7 +545,7 @@ class Session:
             old = self._points[i]
             if old.name == name:
                 return
-            new = PointDef(name, old.group)
+            new = dataclasses.replace(old, name=name)
             self._points.replace(i, new)  # validate before pushing
             self._points.replace(i, old)
             self._undo.push(_UpdatePoint(i, old, new, f"Rename point {old.name}"))
@@ -546,8 +559,25 @@ class Session:
             old = self._points[i]
             if old.group == group:
                 return
-            self._undo.push(_UpdatePoint(i, old, PointDef(old.name, group),
+            self._undo.push(_UpdatePoint(i, old, dataclasses.replace(old, group=group),
                                          f"Move {old.name} to group {group or '(none)'}"))
+        self._flush()
+
+    def point_kinds(self) -> tuple[str, ...]:
+        """The kind of each point ("feature" or "outline"), in point order."""
+        return tuple(p.kind for p in self._points)
+
+    def set_point_kind(self, point: PointKey, kind: str) -> None:
+        """Make a point a landmark ("feature") or an edge point ("outline"). Undoable."""
+        new_kind = check_kind(kind)
+        with self.lock:
+            i = self._points.index(point)
+            old = self._points[i]
+            if old.kind == new_kind:
+                return
+            self._undo.push(_UpdatePoint(i, old, dataclasses.replace(old, kind=new_kind),
+                                         f"Make {old.name} a{'n' if new_kind == 'outline' else ''} "
+                                         f"{new_kind} point"))  # fmt: skip
         self._flush()
 
     def delete_point(self, point: PointKey) -> None:
@@ -1233,6 +1263,7 @@ class Session:
                 provenance=self._obs.provenance.copy(),
                 review=self._obs.review.copy(),
                 results=self._cache.results(),
+                point_kinds=tuple(p.kind for p in self._points),
             )
 
     @classmethod
@@ -1245,7 +1276,11 @@ class Session:
         names, groups = tuple(snap.point_names), tuple(snap.point_groups)
         if len(names) != len(groups):
             raise InputError(f"{len(names)} point names but {len(groups)} groups")
-        s._points = PointList(PointDef(n, g) for n, g in zip(names, groups, strict=True))
+        kinds = tuple(snap.point_kinds) or ("feature",) * len(names)
+        if len(kinds) != len(names):
+            raise InputError(f"{len(names)} point names but {len(kinds)} point kinds")
+        s._points = PointList(PointDef(n, g, k) for n, g, k in zip(names, groups, kinds,
+                                                                    strict=True))  # fmt: skip
         store = ObservationStore.from_arrays(snap.xy, snap.provenance, snap.review)
         if store.shape != (nc, snap.n_frames, len(names)):
             raise InputError(f"observations have shape {store.shape}, expected "

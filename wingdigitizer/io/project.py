@@ -17,7 +17,9 @@ Layout (schema version 1)::
     /calibration          attr json: the calibration file's text
                                  (`wingdigitizer.io.calibration.dumps`); absent
                                  if the session has no calibration
-    /points               datasets names, groups (n_points,) str
+    /points               datasets names, groups (n_points,) str; kinds (n_points,) str
+                                 ("feature" or "outline"; absent in older files = all
+                                 features)
     /observations         datasets xy (n_cameras, n_frames, n_points, 2) float64 px,
                                  provenance, review (n_cameras, n_frames, n_points) uint8
                                  (chunked, gzip); attrs provenance_codes,
@@ -179,6 +181,8 @@ def _write(h: h5py.File, snap: SessionSnapshot, folder: Path) -> None:
     pts = h.create_group("points")
     _strings(pts, "names", snap.point_names)
     _strings(pts, "groups", snap.point_groups)
+    if snap.point_kinds:
+        _strings(pts, "kinds", snap.point_kinds)
 
     obs = h.create_group("observations")
     _dataset(obs, "xy", snap.xy.astype(np.float64))
@@ -418,6 +422,18 @@ def read_snapshot(path: str | os.PathLike) -> tuple[SessionSnapshot, list[tuple[
         pts = _need(h, "points", path)
         names = _read_strings(_need(pts, "names", path))
         groups = _read_strings(_need(pts, "groups", path))
+        kinds = _read_strings(pts["kinds"]) if "kinds" in pts else ()
+        if kinds:
+            from wingdigitizer.digitize.points import check_kind
+
+            try:
+                kinds = tuple(check_kind(k) for k in kinds)
+            except InputError as exc:
+                raise InputError(f"the project file's point kinds are invalid: {exc}",
+                                 path=path) from None
+            if len(kinds) != len(names):
+                raise InputError(f"the project file is inconsistent: {len(names)} points but "
+                                 f"{len(kinds)} point kinds", path=path)
         obs = _need(h, "observations", path)
         xy = np.asarray(_need(obs, "xy", path)[()], np.float64)
         prov = np.asarray(_need(obs, "provenance", path)[()], np.uint8)
@@ -463,6 +479,7 @@ def read_snapshot(path: str | os.PathLike) -> tuple[SessionSnapshot, list[tuple[
             provenance=prov,
             review=review,
             results=results,
+            point_kinds=kinds,
         )
     missing = [(i, s) for i, s in enumerate(sources) if s is not None and not os.path.exists(s)]
     return snap, missing

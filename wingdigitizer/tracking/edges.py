@@ -55,7 +55,7 @@ _CROSS_SMOOTH_PX = 0.6
 MAX_LINE_WIDTH_PX = 7.0
 #: Floor of the localisation error across an edge, px: model error of the renderer-free
 #: edge model (a vein is not exactly symmetric), not noise.
-_SIGMA_FLOOR_PX = 0.12
+_SIGMA_FLOOR_PX = 0.25
 #: Offsets along the edge averaged into each profile across it, px.
 _ALONG = np.linspace(-2.0, 2.0, 9)
 
@@ -245,39 +245,60 @@ class EdgeFeature:
     sigma_px: float
 
 
-def _features(t: np.ndarray, d: np.ndarray, threshold: float, noise_d: float) -> list[EdgeFeature]:
+def _events(t: np.ndarray, dd: np.ndarray, threshold: float, noise_d: float) -> list[list]:
+    """Gradient peaks of each row of dd (m, T): per row a list of (position, height, sigma)."""
+    step = float(t[1] - t[0])
+    a = np.abs(dd)
+    a = np.where(np.isfinite(a), a, 0.0)
+    mid = a[:, 1:-1]
+    rows, cols = np.nonzero((mid >= a[:, :-2]) & (mid > a[:, 2:]) & (mid > threshold))
+    cols = cols + 1
+    y0, y1, y2 = a[rows, cols - 1], a[rows, cols], a[rows, cols + 1]
+    den = y0 - 2 * y1 + y2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        off = np.where(den < 0, np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5), 0.0)
+        sig = np.where(den < 0, noise_d / (-den / step**2), np.inf)
+    pos = t[cols] + off * step
+    out: list[list] = [[] for _ in range(dd.shape[0])]
+    for r, p, h, sg in zip(rows.tolist(), pos.tolist(), dd[rows, cols].tolist(), sig.tolist(),
+                           strict=True):  # fmt: skip
+        out[r].append((p, h, sg))
+    return out
+
+
+def _features(t: np.ndarray, d: np.ndarray, threshold: float, noise_d: float,
+              ev: list | None = None) -> list[EdgeFeature]:  # fmt: skip
     """Steps and lines in a derivative profile d(t) (t in px, uniform step)."""
-    step = t[1] - t[0]
-    idx = _peaks(d, threshold)
-    ev = []  # (position, signed height, sigma)
-    for i in idx:
-        off, curv = _parabola(d, i)
-        pos = t[i] + off * step
-        sig = noise_d / (curv / step**2) if curv > 0 else np.inf
-        ev.append((pos, float(d[i]), sig))
+    if ev is None:
+        ev = _events(t, d[None], threshold, noise_d)[0]
     used = [False] * len(ev)
     out: list[EdgeFeature] = []
-    # Lines: adjacent events of opposite sign, similar height, no wider than MAX_LINE_WIDTH_PX.
-    order = sorted(range(len(ev)), key=lambda k: -abs(ev[k][1]))
-    for a in order:
-        if used[a]:
-            continue
-        best = None
-        for b in range(len(ev)):
-            if b == a or used[b] or np.sign(ev[b][1]) == np.sign(ev[a][1]):
+    # Lines: two events of opposite sign, similar height, at most MAX_LINE_WIDTH_PX apart.
+    # Dark lines (falling then rising: a vein in a back-lit frame) pair first, then bright
+    # ones, each strongest first; a line may hold a weaker same-sign step inside it (a vein
+    # on the edge of the membrane is a staircase on one side).
+    pairs = []
+    for a in range(len(ev)):
+        pa, ha, _ = ev[a]
+        for b in range(a + 1, len(ev)):
+            pb, hb, _ = ev[b]
+            if pb - pa > MAX_LINE_WIDTH_PX:
+                break  # events are in order of position
+            if (ha < 0) == (hb < 0) or not 0.25 * abs(ha) <= abs(hb) <= 4.0 * abs(ha):
                 continue
-            width = abs(ev[b][0] - ev[a][0])
-            ratio = abs(ev[b][1]) / abs(ev[a][1])
-            if width <= MAX_LINE_WIDTH_PX and 0.25 <= ratio <= 4.0:
-                if best is None or width < abs(ev[best][0] - ev[a][0]):
-                    best = b
-        if best is not None:
-            # No same-sign event of comparable height between them: else it is two steps.
-            lo, hi = sorted((ev[a][0], ev[best][0]))
-            used[a] = used[best] = True
-            sig = 0.5 * np.hypot(ev[a][2], ev[best][2])
-            out.append(EdgeFeature(0.5 * (lo + hi), "line", min(abs(ev[a][1]), abs(ev[best][1])),
-                                   float(max(sig, _SIGMA_FLOOR_PX))))  # fmt: skip
+            dark = ha < 0  # intensity falls first
+            pairs.append((not dark, -min(abs(ha), abs(hb)), pb - pa, a, b))
+    for *_, a, b in sorted(pairs):
+        if used[a] or used[b]:
+            continue
+        used[a] = used[b] = True
+        lo, hi = sorted((ev[a][0], ev[b][0]))
+        sig = 0.5 * np.hypot(ev[a][2], ev[b][2])
+        out.append(EdgeFeature(0.5 * (lo + hi), "line", min(abs(ev[a][1]), abs(ev[b][1])),
+                               float(max(sig, _SIGMA_FLOOR_PX))))  # fmt: skip
+        for k in range(len(ev)):  # steps inside the line are its own
+            if lo < ev[k][0] < hi:
+                used[k] = True
     for k, (pos, h, sig) in enumerate(ev):
         if not used[k]:
             out.append(EdgeFeature(pos, "step", abs(h), float(max(sig, _SIGMA_FLOOR_PX))))
@@ -387,30 +408,44 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
     if len(idx) == 0:
         return []
     offs = np.array([_parabola(d, i)[0] for i in idx])
-    p0 = pts[idx] + (offs * STEP_PX)[:, None] * tan[idx]
-    normals = edge_normals(img, p0)
-    t, dd = _cross_profiles(img, p0, normals, 3.0)
-    noise_d = _noise_of_derivative(max(noise, 1e-6), 0.25, len(_ALONG), _CROSS_SMOOTH_PX) * 2.0
+    tan_i = tan[idx]
+    p0 = pts[idx] + (offs * STEP_PX)[:, None] * tan_i
+    noise_d = _cross_noise(noise)
+    # Two passes: the first finds the edge near the coarse peak (which may be a line's
+    # flank), the second measures again on the edge itself, where an error in the edge's
+    # direction no longer moves the result.
+    xy, feats, normals = p0, [None] * len(idx), None
+    for radius in (3.0, 1.5):
+        normals = edge_normals(img, xy)
+        t, dd = _cross_profiles(img, xy, normals, radius)
+        events = _events(t, dd, threshold, noise_d)
+        new_xy = xy.copy()
+        for row in range(len(idx)):
+            if radius < 3.0 and feats[row] is None:
+                continue
+            f = _pick(_features(t, dd[row], threshold, noise_d, events[row]), radius)
+            if f is None or (feats[row] is not None and f.kind != feats[row].kind):
+                continue
+            c = float(tan_i[row] @ normals[row])
+            if abs(c) < 1e-3:
+                continue
+            new_xy[row] = xy[row] + (f.offset / c) * tan_i[row]
+            feats[row] = f
+        xy = new_xy
     out: list[EdgeCandidate] = []
     for row, i in enumerate(idx):
-        feats = [f for f in _features(t, dd[row], threshold, noise_d) if abs(f.offset) <= 3.0]
-        if not feats:
+        feat = feats[row]
+        if feat is None:
             continue
-        lines = [f for f in feats if f.kind == "line"]
-        feat = min(lines or feats, key=lambda f: (abs(f.offset), -f.strength))
         n_e = normals[row]
-        c = float(tan[i] @ n_e)
-        if abs(c) < 1e-3:
-            continue
-        xy = p0[row] + (feat.offset / c) * tan[i]
-        moved = float((xy - pts[i]) @ tan[i])
-        s = arc[i] + moved
+        s = arc[i] + float((xy[row] - pts[i]) @ tan[i])
         if not (arc[0] <= s <= arc[-1]):
             continue
         sin_a = abs(float(tan[i] @ n_e))
         ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
-        out.append(EdgeCandidate(xy=xy, arc=float(s), strength=feat.strength, crossing_deg=ang,
-                                 sigma_px=feat.sigma_px / max(sin_a, 1e-3), kind=feat.kind))
+        out.append(EdgeCandidate(xy=xy[row].copy(), arc=float(s), strength=feat.strength,
+                                 crossing_deg=ang, sigma_px=feat.sigma_px / max(sin_a, 1e-3),
+                                 kind=feat.kind))  # fmt: skip
     # The two flanks of a line refine to the same edge: keep one, the line before a step.
     out.sort(key=lambda c: (c.kind != "line", -c.strength))
     kept: list[EdgeCandidate] = []
@@ -427,4 +462,11 @@ def find_edge_near(img: np.ndarray, xy: np.ndarray, *, threshold: float, radius:
     """Snap a click to the nearest edge within ``radius`` px (None if there is none)."""
     xy = np.asarray(xy, float)
     n, _ = edge_normal(img, xy, radius=max(4.0, radius))
-    return refine_edge(img, xy, threshold=threshold, noise=noise, radius=radius, normal=n)
+    first = refine_edge(img, xy, threshold=threshold, noise=noise, radius=radius, normal=n)
+    if first is None:
+        return None
+    # Again on the edge itself (see `curve_candidates`), keeping the kind of edge found.
+    second = refine_edge(img, first[0], threshold=threshold, noise=noise, radius=1.5)
+    if second is None or second[1].kind != first[1].kind:
+        return first
+    return second

@@ -142,8 +142,8 @@ class ViewMatch:
     ----------
     camera : int
     xy : ndarray (2,), px; NaN if there is none
-    crossing_deg : float; angle between the epipolar curve and the edge (NaN if none;
-        90 for the clicked camera)
+    crossing_deg : float; angle between the epipolar curve and the edge, deg (NaN if none,
+        for the clicked camera and for a position placed by hand)
     flag : str; "" if trusted, else why not
     candidates : tuple of EdgeCandidate; every edge on the curve, in the order Tab cycles
         (the chosen one first)
@@ -351,11 +351,11 @@ class OutlineMatcher:
             cands[k] = c
             if not c:
                 notes[k] = f"no edge along the epipolar curve in {rig.names[k]}"
-        chosen = self._choose(i, ref_xy, cands)
+        chosen = self._choose(i, ref_xy, cands, feat.kind)
         views = []
         for k in range(n):
             if k == i:
-                views.append(ViewMatch(k, ref_xy.copy(), 90.0, "", (), -1, np.empty((0, 2)),
+                views.append(ViewMatch(k, ref_xy.copy(), np.nan, "", (), -1, np.empty((0, 2)),
                                        ref_sigma))  # fmt: skip
                 continue
             ck = cands[k]
@@ -375,17 +375,25 @@ class OutlineMatcher:
                                    c.sigma_px))  # fmt: skip
         return self._finish(OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, ()))
 
-    def _choose(self, i: int, ref_xy: np.ndarray, cands: dict[int, list[EdgeCandidate]]) -> dict[int, int]:
-        """Index of the chosen candidate per camera (absent: none)."""
+    def _choose(self, i: int, ref_xy: np.ndarray, cands: dict[int, list[EdgeCandidate]],
+                ref_kind: str) -> dict[int, int]:
+        """Index of the chosen candidate per camera (absent: none).
+
+        A hypothesis is a candidate in one camera (a depth along the click's ray). It is
+        supported by each other camera with a candidate where it projects (within the
+        gate), and more so by a candidate that looks like the clicked edge (a line where a
+        vein was clicked, a step where a silhouette was): a ray that grazes the body meets
+        its silhouette consistently in every view, but the body's edge is a step.
+        """
         rig = self.rig
         n = rig.n_cameras
         hyps = [(k, m) for k, c in cands.items() for m in range(len(c))]
         if not hyps:
             return {}
         others = [k for k in cands if cands[k]]
-        if len(others) == 1:  # two cameras: nothing to check against; the strongest edge
+        if len(others) == 1:  # two cameras: nothing to check against; the strongest alike edge
             k = others[0]
-            return {k: int(np.argmax([c.strength for c in cands[k]]))}
+            return {k: int(np.argmax([(c.kind == ref_kind, c.strength) for c in cands[k]]))}
         # Hypotheses come from steep crossings where there are any: along a shallow one the
         # depth is ill-determined.
         steep = [(k, m) for k, m in hyps if cands[k][m].crossing_deg >= self.min_crossing_deg]
@@ -407,7 +415,8 @@ class OutlineMatcher:
             ck = cands[k][m]
             var_h = (sn / np.sin(np.radians(max(ck.crossing_deg, 3.0)))) ** 2
             assign = {k: m}
-            support, cost, strength = 0, 0.0, ck.strength
+            support, cost, strength = 0.0, 0.0, ck.strength
+            alike = 1.0 if ck.kind == ref_kind else 0.5
             for q in others:
                 if q == k:
                     continue
@@ -415,13 +424,13 @@ class OutlineMatcher:
                 z2 = d**2 / (_SIGMA_MODEL_PX**2 + var_h + (sn / cand_sin[q]) ** 2)
                 r = int(np.argmin(z2))
                 if z2[r] <= _GATE**2:
-                    support += 1
+                    support += 1.0 if cands[q][r].kind == ref_kind else 0.5
                     cost += z2[r]
                     strength += cands[q][r].strength
                     assign[q] = r
                 else:
                     cost += _GATE**2
-            key = (support, -cost, strength)
+            key = (support * alike, -cost, strength)
             if best_key is None or key > best_key:
                 best_key, best_assign = key, assign
         if best_key is None or best_key[0] == 0:
@@ -440,7 +449,7 @@ class OutlineMatcher:
         good = [v.camera for v in views if v.camera != i and v.found and v.camera not in shallow]
         used = tuple(sorted([i] + good)) if good else ()
         if used:
-            best_pair = max(good, key=lambda k: views[k].crossing_deg)
+            best_pair = max(good, key=lambda k: np.nan_to_num(views[k].crossing_deg, nan=90.0))
             pair_txt = f"3D from {rig.names[i]}+{rig.names[best_pair]}"
         else:
             pair_txt = "no camera pair crosses the edge steeply enough"
@@ -490,14 +499,16 @@ class OutlineMatcher:
         return self.with_candidate(m, k, (v.chosen + 1) % len(v.candidates))
 
     def with_position(self, m: OutlineMatch, camera: int | str, xy) -> OutlineMatch:
-        """The match with ``camera``'s position set by hand (a drag); it is trusted as given."""
+        """The match with ``camera``'s position set by hand (a drag): trusted as placed.
+
+        A hand-placed position need not lie on the epipolar curve, so it has no crossing
+        angle and is never flagged as shallow.
+        """
         k = self.rig.index(camera)
         views = list(m.views)
         xy = np.asarray(xy, float).reshape(2)
-        views[k] = replace(views[k], xy=xy.copy(), crossing_deg=90.0 if k == m.reference
-                           else views[k].crossing_deg, flag="", chosen=-1, sigma_px=0.5)  # fmt: skip
-        if k != m.reference and views[k].crossing_deg < self.min_crossing_deg:
-            views[k] = replace(views[k], crossing_deg=90.0)  # placed by hand: not along the curve
+        views[k] = replace(views[k], xy=xy.copy(), crossing_deg=np.nan, flag="", chosen=-1,
+                           sigma_px=0.5)  # fmt: skip
         return self._finish(replace(m, views=tuple(views)))
 
     # ------------------------------------------------------------- many points

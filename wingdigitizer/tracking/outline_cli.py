@@ -1,0 +1,160 @@
+"""`wingdigitizer match-outline`: match outline points clicked in one camera into the others.
+
+    wingdigitizer match-outline PROJECT --clicks clicks.csv -o matched.csv [--save]
+
+``clicks.csv`` has columns ``camera,frame,point,x,y`` (camera by name, frame
+0-based, point by name, pixels in the project's convention). ``matched.csv``
+has the same columns for every camera, the clicked one included (its snapped
+position), plus ``flag`` (empty, or why the match is not trusted) and
+``crossing_deg`` (angle between the epipolar curve and the edge). ``--save``
+also stores the matches in the project, creating missing points as outline
+points. Bad input is one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from wingdigitizer.errors import InputError
+
+__all__ = ["CLICK_COLUMNS", "MATCH_COLUMNS", "add_parser", "read_clicks", "run"]
+
+CLICK_COLUMNS = ("camera", "frame", "point", "x", "y")
+MATCH_COLUMNS = CLICK_COLUMNS + ("flag", "crossing_deg")
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register the ``match-outline`` subcommand (``func=run``)."""
+    p = subparsers.add_parser(
+        "match-outline",
+        help="find outline points clicked in one camera in the other cameras (epipolar curves)",
+        description="For each point clicked on the wing's outline in one camera, find where the "
+        "epipolar curve crosses the outline in every other camera (Walker, Thomas & Taylor 2009, "
+        "section 2.6), choosing between candidate edges with the remaining cameras.",
+    )
+    p.add_argument("project", metavar="PROJECT", help="the project file (.wdproj)")
+    p.add_argument("--clicks", required=True, metavar="CLICKS.csv",
+                   help="columns camera,frame,point,x,y")  # fmt: skip
+    p.add_argument("-o", "--output", required=True, metavar="MATCHED.csv",
+                   help="columns camera,frame,point,x,y,flag,crossing_deg")  # fmt: skip
+    p.add_argument("--save", action="store_true", help="also store the matches in the project")
+    p.add_argument("--min-crossing", type=float, default=15.0, metavar="DEG",
+                   help="flag matches crossing the edge at a shallower angle (default 15)")
+    p.add_argument("--snap-radius", type=float, default=4.0, metavar="PX",
+                   help="snap each click to an edge at most this far away (default 4)")
+    p.set_defaults(func=run)
+    return p
+
+
+def read_clicks(path: str | Path, camera_names, n_frames: int) -> list[tuple[str, int, str, float, float]]:
+    """Rows (camera, frame, point, x, y) of a clicks file, checked; InputError names the line."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise InputError("clicks file not found", path=path) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read the clicks file: {exc}", path=path) from None
+    reader = csv.DictReader(text.splitlines())
+    cols = [c.strip().lower() for c in (reader.fieldnames or [])]
+    missing = [c for c in CLICK_COLUMNS if c not in cols]
+    if missing:
+        raise InputError(f"the clicks file needs columns {','.join(CLICK_COLUMNS)}; "
+                         f"missing {','.join(missing)}", path=path)  # fmt: skip
+    out = []
+    for lineno, row in enumerate(reader, start=2):
+        r = {k.strip().lower(): (v or "").strip() for k, v in row.items() if k is not None}
+        cam = r["camera"]
+        if cam not in camera_names:
+            raise InputError(f"line {lineno}: no camera named {cam!r}; cameras are "
+                             f"{', '.join(camera_names)}", path=path)  # fmt: skip
+        try:
+            frame = int(r["frame"])
+            x, y = float(r["x"]), float(r["y"])
+        except ValueError:
+            raise InputError(f"line {lineno}: frame must be a whole number and x, y numbers",
+                             path=path) from None  # fmt: skip
+        if not 0 <= frame < n_frames:
+            raise InputError(f"line {lineno}: frame {frame} is outside 0..{n_frames - 1}",
+                             path=path)  # fmt: skip
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise InputError(f"line {lineno}: x and y must be finite", path=path)
+        if not r["point"]:
+            raise InputError(f"line {lineno}: empty point name", path=path)
+        out.append((cam, frame, r["point"], x, y))
+    return out
+
+
+def _fmt(v: float) -> str:
+    return "" if not np.isfinite(v) else f"{v:.3f}"
+
+
+def _run(args: argparse.Namespace) -> int:
+    from wingdigitizer.io.project import load_project, save_project
+    from wingdigitizer.tracking.outline_session import (
+        apply_match,
+        ensure_outline_point,
+        matcher_for,
+        open_frame_sources,
+        read_frame_images,
+    )
+
+    session = load_project(args.project)
+    matcher = matcher_for(session, min_crossing_deg=args.min_crossing,
+                          snap_radius_px=args.snap_radius)  # fmt: skip
+    clicks = read_clicks(args.clicks, session.camera_names, session.n_frames)
+    sources = open_frame_sources(session)
+    names = session.camera_names
+    rows = []
+    n_ok = n_flagged = 0
+    try:
+        cache: dict[int, object] = {}
+        for cam, frame, point, x, y in clicks:
+            if frame not in cache:
+                cache.clear()
+                cache[frame] = read_frame_images(session, sources, frame)
+            m = matcher.match(cache[frame], cam, (x, y), frame=frame)
+            for v in m.views:
+                flag = v.flag if v.flag else ("" if m.ok else m.message)
+                xy = v.xy if (v.found or v.camera != m.reference) else np.array([x, y])
+                rows.append((names[v.camera], frame, point, _fmt(xy[0]), _fmt(xy[1]), flag,
+                             _fmt(v.crossing_deg)))  # fmt: skip
+            if m.ok:
+                n_ok += 1
+                n_flagged += any(v.flag for v in m.views)
+                if args.save:
+                    ensure_outline_point(session, point)
+                    apply_match(session, point, frame, m)
+    finally:
+        for s in sources:
+            if s is not None:
+                s.close()
+    out = Path(args.output)
+    try:
+        with open(out, "w", newline="", encoding="utf-8") as f:
+            w = csv.writer(f)
+            w.writerow(MATCH_COLUMNS)
+            w.writerows(rows)
+    except OSError as exc:
+        raise InputError(f"cannot write the matches: {exc.strerror}", path=out) from None
+    if args.save:
+        save_project(session, args.project)
+    print(f"{len(clicks)} clicks: {n_ok} matched ({n_flagged} with a flagged camera), "
+          f"{len(clicks) - n_ok} refused; wrote {out}" + (f" and saved {args.project}"
+                                                          if args.save else ""))  # fmt: skip
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``match-outline``; returns the exit code (0 done, 2 bad input)."""
+    try:
+        return _run(args)
+    except InputError as exc:
+        print(f"wingdigitizer match-outline: {exc}", file=sys.stderr)
+        return 2

@@ -1,0 +1,136 @@
+"""Outline matching on a `Session`: outline points, stored matches, frames from the sources.
+
+The glue between `wingdigitizer.tracking.outline` (pure geometry and images)
+and the session model, shared by the ``match-outline`` command and the GUI's
+outline mode, so that both store a match the same way: the clicked camera's
+(snapped) position as a manual observation, the other cameras' matches as
+epipolar observations, in one undo step. Flagged matches are stored too (the
+user decides), unmatched cameras are left as they were.
+
+What this module does not do: draw, or decide which camera the user clicked.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from wingdigitizer.digitize.session import Session
+from wingdigitizer.errors import InputError
+from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatcher
+
+__all__ = [
+    "DEFAULT_OUTLINE_GROUP",
+    "apply_match",
+    "ensure_outline_point",
+    "matcher_for",
+    "next_outline_name",
+    "open_frame_sources",
+    "outline_points",
+    "previous_outline_X",
+    "read_frame_images",
+]
+
+DEFAULT_OUTLINE_GROUP = "outline"
+
+
+def matcher_for(session: Session, **options) -> OutlineMatcher:
+    """An `OutlineMatcher` on the session's calibration (InputError if it has none)."""
+    rig = session.calibration
+    if rig is None:
+        raise InputError("outline matching needs a calibration; the project has none "
+                         "(load or compute one first)")  # fmt: skip
+    return OutlineMatcher(rig, **options)
+
+
+def outline_points(session: Session) -> tuple[int, ...]:
+    """Indices of the session's outline points."""
+    return tuple(i for i, p in enumerate(session.points) if p.kind == "outline")
+
+
+def next_outline_name(session: Session, group: str = DEFAULT_OUTLINE_GROUP) -> str:
+    """A new point name for the next outline point: ``o01``, ``o02``, ... (first unused)."""
+    names = set(session.point_names)
+    k = 1
+    while f"o{k:02d}" in names:
+        k += 1
+    return f"o{k:02d}"
+
+
+def ensure_outline_point(session: Session, name: str,
+                         group: str = DEFAULT_OUTLINE_GROUP) -> int:  # fmt: skip
+    """Index of point ``name``, added as an outline point in ``group`` if missing. Undoable."""
+    if name in session.point_names:
+        return session.point_index(name)
+    return session.add_point(name, group, kind="outline")
+
+
+def apply_match(session: Session, point: int | str, frame: int, match: OutlineMatch, *,
+                label: str | None = None) -> int:  # fmt: skip
+    """Store a match: every camera with a position, in one undo step. Returns the count.
+
+    Raises InputError if the match failed (``match.ok`` is False): nothing is stored then.
+    """
+    if not match.ok:
+        raise InputError(match.message)
+    p = session.point_index(point)
+    cams, xys, provs = [], [], []
+    for v in match.views:
+        if not v.found:
+            continue
+        cams.append(v.camera)
+        xys.append(v.xy)
+        provs.append("manual" if v.camera == match.reference else "epipolar")
+    if not cams:
+        return 0
+    from wingdigitizer.digitize.observations import Provenance
+
+    codes = [int(Provenance.parse(x)) for x in provs]
+    name = session.point_names[p]
+    return session.set_many(p, cams, frame, np.array(xys), provenance=codes,
+                            label=label or f"Outline point {name}")  # fmt: skip
+
+
+def previous_outline_X(session: Session, frame: int, points: Sequence[int] | None = None) -> np.ndarray:
+    """3D positions (n, 3) mm of outline points on ``frame - 1`` (NaN where unknown)."""
+    pts = list(outline_points(session) if points is None else points)
+    if frame < 1 or not pts:
+        return np.full((len(pts), 3), np.nan)
+    res = session.reconstruct_frame(frame - 1)
+    return np.asarray(res.X)[pts]
+
+
+def open_frame_sources(session: Session) -> list:
+    """One open `FrameSource` per camera (None where the session has no source)."""
+    from wingdigitizer.media.factory import open_source
+
+    out = []
+    for c, path in enumerate(session.sources):
+        if path is None:
+            out.append(None)
+            continue
+        try:
+            out.append(open_source(path))
+        except InputError as exc:
+            raise InputError(f"camera {session.camera_names[c]!r}: cannot open its frames: "
+                             f"{exc}") from None
+    return out
+
+
+def read_frame_images(session: Session, sources: Sequence, frame: int) -> EdgeImages:
+    """The images of synchronized ``frame`` (camera offsets applied), checked against the rig."""
+    rig = session.calibration
+    if rig is None:
+        raise InputError("outline matching needs a calibration; the project has none")
+    imgs = []
+    for c, src in enumerate(sources):
+        if src is None:
+            imgs.append(None)
+            continue
+        vf = session.video_frame(c, frame)
+        if not 0 <= vf < len(src):
+            imgs.append(None)
+            continue
+        imgs.append(src.read(vf))
+    return EdgeImages(rig, imgs, frame=frame)
