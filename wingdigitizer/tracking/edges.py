@@ -178,8 +178,10 @@ def edge_normals(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0) -> np.
     pts = np.stack([gx, gy], -1)[None] + xy[:, None, None, :]
     patch = _sample(img, pts).astype(float)  # (m, 2r+1, 2r+1)
     if not np.isfinite(patch).all():
-        fill = np.nanmean(patch, axis=(1, 2), keepdims=True)
-        patch = np.where(np.isfinite(patch), patch, np.nan_to_num(fill))
+        ok = np.isfinite(patch)
+        fill = np.where(ok, patch, 0.0).sum((1, 2), keepdims=True) / np.maximum(
+            ok.sum((1, 2), keepdims=True), 1)
+        patch = np.where(ok, patch, fill)
     dy, dx = np.gradient(patch, axis=(1, 2))
     w = np.exp(-0.5 * (gx**2 + gy**2) / (0.6 * radius) ** 2)[None]
     jxx = (w * dx * dx).sum((1, 2))

@@ -471,6 +471,11 @@ class OutlineMatcher:
                 s = views[k].sigma_px
                 sig2.append((s if np.isfinite(s) else 0.5) ** 2)
             sigma = float(np.sqrt(np.mean(sig2)))
+            if len(used) >= 3:
+                # The views' disagreement is evidence too: never claim less than it shows.
+                own = float(rig.reconstruct(uv).sigma[0])
+                if np.isfinite(own):
+                    sigma = max(sigma, own)
             rec = rig.reconstruct(uv, sigma=sigma)
             X = rec.X[0]
             err = float(rec.error_mm[0])
@@ -523,28 +528,48 @@ class OutlineMatcher:
         """Space ``n`` points evenly along a drawn outline (k, 2) px and match each."""
         return self.match_many(images, camera, sample_polyline(polyline, n), frame=frame)
 
-    def propose(self, images, X_previous, camera: int | str, *, search_px: float = 8.0,
+    def propose(self, images, X_previous, camera: int | str, *, X_before=None,
+                search_px: float = 8.0, max_jump_mm: float = 2.0,
                 frame: int | None = None) -> list[OutlineMatch]:  # fmt: skip
         """Outline points on a new frame from their 3D positions (n, 3) mm on the previous one.
 
-        Each point is projected into ``camera`` (the reference view), snapped to the nearest
-        edge within ``search_px`` there and matched in the other cameras. Points without a
-        previous 3D position (NaN) give a match whose ``message`` says so.
+        Each point is predicted (where it was, or, given ``X_before`` from the frame before
+        that, moved on at the same velocity), projected into ``camera`` (the reference
+        view), snapped to the nearest edge within ``search_px`` there and matched in the
+        other cameras. A proposal whose 3D point lands more than ``max_jump_mm`` from the
+        prediction is refused (``message`` says so): it has probably jumped to another edge.
+        Points without a previous 3D position (NaN) are refused too.
         """
         ims = self._images(images, frame)
         k = self.rig.index(camera)
         X = np.asarray(X_previous, float).reshape(-1, 3)
+        if X_before is not None:
+            Xb = np.asarray(X_before, float).reshape(-1, 3)
+            if Xb.shape != X.shape:
+                raise InputError(f"X_before has shape {Xb.shape}, X_previous {X.shape}")
+            X = np.where(np.isfinite(Xb), 2 * X - Xb, X)
         uv = self.rig[k].project(X)
         out = []
         n = self.rig.n_cameras
+
+        def refused(p: int, msg: str) -> OutlineMatch:
+            views = tuple(ViewMatch(c, np.full(2, np.nan), np.nan, msg) for c in range(n))
+            return OutlineMatch(k, uv[p], views, np.full(3, np.nan), np.nan, (), msg)
+
         for p in range(len(X)):
             if not np.isfinite(uv[p]).all():
-                views = tuple(ViewMatch(c, np.full(2, np.nan), np.nan, "no 3D position on the "
-                                        "previous frame") for c in range(n))  # fmt: skip
-                out.append(OutlineMatch(k, uv[p], views, np.full(3, np.nan), np.nan, (),
-                                        "no 3D position on the previous frame"))  # fmt: skip
+                out.append(refused(p, "no 3D position on the previous frame"))
                 continue
             sn = self.snap(ims, k, uv[p], radius_px=search_px)
-            start = uv[p] if sn is None else sn[0]
-            out.append(self.match(ims, k, start))
+            if sn is None:
+                out.append(refused(p, f"no edge within {search_px:g} px of the predicted "
+                                      f"position in {self.rig.names[k]}"))  # fmt: skip
+                continue
+            m = self.match(ims, k, sn[0])
+            if m.ok and np.isfinite(m.X).all():
+                jump = float(np.linalg.norm(m.X - X[p]))
+                if jump > max_jump_mm:
+                    m = refused(p, f"the proposal is {jump:.1f} mm from the prediction "
+                                   f"(> {max_jump_mm:g}): click it")  # fmt: skip
+            out.append(m)
         return out

@@ -92,12 +92,13 @@ def apply_match(session: Session, point: int | str, frame: int, match: OutlineMa
                             label=label or f"Outline point {name}")  # fmt: skip
 
 
-def previous_outline_X(session: Session, frame: int, points: Sequence[int] | None = None) -> np.ndarray:
-    """3D positions (n, 3) mm of outline points on ``frame - 1`` (NaN where unknown)."""
+def previous_outline_X(session: Session, frame: int, points: Sequence[int] | None = None,
+                       back: int = 1) -> np.ndarray:  # fmt: skip
+    """3D positions (n, 3) mm of outline points on ``frame - back`` (NaN where unknown)."""
     pts = list(outline_points(session) if points is None else points)
-    if frame < 1 or not pts:
+    if frame - back < 0 or not pts or session.calibration is None:
         return np.full((len(pts), 3), np.nan)
-    res = session.reconstruct_frame(frame - 1)
+    res = session.reconstruct_frame(frame - back)
     return np.asarray(res.X)[pts]
 
 
