@@ -119,6 +119,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self._build_statusbar()
         self._connect()
         self._update_enabled()
+        from wingdigitizer.gui.outline_mode import install_outline_mode
+
+        install_outline_mode(self)  # issue #11: outline (edge) points along epipolar curves
 
         # Playback: a single-shot timer re-armed for the time the next frame is due (see
         # _play_tick), so that a frame that read-ahead delivers late is shown as soon as it

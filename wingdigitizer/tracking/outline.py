@@ -212,6 +212,13 @@ class OutlineMatch:
         return tuple(v.flag for v in self.views)
 
 
+def _look(strength: float, ref_strength: float) -> float:
+    """Appearance cost of a candidate edge: 2 ln(its contrast / the clicked edge's)^2."""
+    if not (strength > 0 and ref_strength > 0):
+        return 0.0
+    return 2.0 * float(np.log(strength / ref_strength)) ** 2
+
+
 def sample_polyline(points: np.ndarray, n: int = 10) -> np.ndarray:
     """``n`` points evenly spaced by arc length along a drawn polyline (k, 2) px, ends included.
 
@@ -351,7 +358,7 @@ class OutlineMatcher:
             cands[k] = c
             if not c:
                 notes[k] = f"no edge along the epipolar curve in {rig.names[k]}"
-        chosen = self._choose(i, ref_xy, cands, feat.kind)
+        chosen = self._choose(i, ref_xy, cands, feat.kind, feat.strength)
         views = []
         for k in range(n):
             if k == i:
@@ -376,14 +383,18 @@ class OutlineMatcher:
         return self._finish(OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, ()))
 
     def _choose(self, i: int, ref_xy: np.ndarray, cands: dict[int, list[EdgeCandidate]],
-                ref_kind: str) -> dict[int, int]:
+                ref_kind: str, ref_strength: float) -> dict[int, int]:
         """Index of the chosen candidate per camera (absent: none).
 
         A hypothesis is a candidate in one camera (a depth along the click's ray). It is
         supported by each other camera with a candidate where it projects (within the
         gate), and more so by a candidate that looks like the clicked edge (a line where a
         vein was clicked, a step where a silhouette was): a ray that grazes the body meets
-        its silhouette consistently in every view, but the body's edge is a step.
+        its silhouette consistently in every view, but the body's edge is a step. Between
+        hypotheses with the same support the smaller cost wins: the squared distances in
+        standard deviations plus, per candidate, ``2 ln(contrast / clicked contrast)^2``
+        (a ray that runs along the wing meets fine veins consistently too, but they are
+        fainter than the outline).
         """
         rig = self.rig
         n = rig.n_cameras
@@ -415,7 +426,7 @@ class OutlineMatcher:
             ck = cands[k][m]
             var_h = (sn / np.sin(np.radians(max(ck.crossing_deg, 3.0)))) ** 2
             assign = {k: m}
-            support, cost, strength = 0.0, 0.0, ck.strength
+            support, cost, strength = 0.0, _look(ck.strength, ref_strength), ck.strength
             alike = 1.0 if ck.kind == ref_kind else 0.5
             for q in others:
                 if q == k:
@@ -425,7 +436,7 @@ class OutlineMatcher:
                 r = int(np.argmin(z2))
                 if z2[r] <= _GATE**2:
                     support += 1.0 if cands[q][r].kind == ref_kind else 0.5
-                    cost += z2[r]
+                    cost += z2[r] + _look(cands[q][r].strength, ref_strength)
                     strength += cands[q][r].strength
                     assign[q] = r
                 else:

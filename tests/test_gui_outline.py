@@ -1,0 +1,261 @@
+"""Outline mode in the window (issue #11), driven with mouse and keys (offscreen, pytest-qt).
+
+On the demo: 10 outline points are clicked on the wing's edge in cam1, each accepted with
+Enter; their matches in the other cameras land on the demo's true outline; Tab and a drag
+change a match; Undo takes a point back; the frame after is proposed from the 3D points;
+without a calibration the mode is disabled and says why. A screenshot of the window in
+outline mode is saved to ``$WINGDIGITIZER_SCREENSHOTS`` (default the test's tmp folder).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("PySide6")
+pytest.importorskip("pyqtgraph")
+
+from PySide6 import QtCore, QtGui, QtTest, QtWidgets  # noqa: E402
+
+from wingdigitizer.digitize import Provenance  # noqa: E402
+from wingdigitizer.digitize.session import Session  # noqa: E402
+from wingdigitizer.gui import messages  # noqa: E402
+from wingdigitizer.gui.app import configure_pyqtgraph  # noqa: E402
+from wingdigitizer.gui.main_window import MainWindow  # noqa: E402
+from wingdigitizer.io.project import load_project, save_project  # noqa: E402
+
+pytestmark = [
+    pytest.mark.gui,
+    pytest.mark.timeout(120),
+    pytest.mark.qt_log_level_fail("WARNING"),
+    pytest.mark.qt_log_ignore("propagateSizeHints"),
+]
+
+LEFT = QtCore.Qt.MouseButton.LeftButton
+N_FRAMES = 3
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    from wingdigitizer.synthetic.demo import build_demo, load_truth
+
+    paths = build_demo(tmp_path_factory.mktemp("outline_demo"), n_frames=N_FRAMES, workers=1)
+    return paths, load_truth(paths.truth)
+
+
+@pytest.fixture(autouse=True)
+def msgs():
+    with messages.intercept(answers={"question": False}) as log:
+        yield log
+    bad = [f"{r.level}: {r.title}: {r.text}" for r in log if r.level in ("error", "warning")]
+    assert not bad, f"unexpected messages: {bad}"
+
+
+@pytest.fixture
+def window(qapp, demo, tmp_path):
+    configure_pyqtgraph()
+    paths, _ = demo
+    project = save_project(load_project(paths.project), tmp_path / "outline.wdproj")
+    w = MainWindow(autosave_interval_s=None)
+    w.resize(1600, 1000)
+    w.show()
+    assert w.open_project(project)
+    QtWidgets.QApplication.processEvents()
+    yield w
+    w.close()
+    w.deleteLater()
+    for _ in range(3):
+        QtWidgets.QApplication.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete)
+        QtWidgets.QApplication.processEvents()
+
+
+def _wait_frames(w) -> None:
+    deadline = time.monotonic() + 20
+    while any(v.frame is None for v in w.views) and time.monotonic() < deadline:
+        QtWidgets.QApplication.processEvents()
+        time.sleep(0.01)
+    assert all(v.frame is not None for v in w.views)
+
+
+def _point(view, x, y) -> QtCore.QPoint:
+    p = view.pixel_to_widget(x, y)
+    return QtCore.QPoint(round(p.x()), round(p.y()))
+
+
+def click(view, x, y) -> None:
+    QtTest.QTest.mouseClick(view.graphics.viewport(), LEFT, QtCore.Qt.KeyboardModifier.NoModifier,
+                            _point(view, x, y))  # fmt: skip
+    QtWidgets.QApplication.processEvents()
+
+
+def _mouse(view, kind, pos, button, buttons) -> None:
+    vp = view.graphics.viewport()
+    ev = QtGui.QMouseEvent(kind, QtCore.QPointF(pos), QtCore.QPointF(vp.mapToGlobal(pos)), button,
+                           buttons, QtCore.Qt.KeyboardModifier.NoModifier)  # fmt: skip
+    QtWidgets.QApplication.sendEvent(vp, ev)
+
+
+def drag(view, start, end, steps=6) -> None:
+    a, b = _point(view, *start), _point(view, *end)
+    none = QtCore.Qt.MouseButton.NoButton
+    _mouse(view, QtCore.QEvent.Type.MouseButtonPress, a, LEFT, LEFT)
+    for k in range(1, steps + 1):
+        p = QtCore.QPoint(round(a.x() + (b.x() - a.x()) * k / steps),
+                          round(a.y() + (b.y() - a.y()) * k / steps))  # fmt: skip
+        _mouse(view, QtCore.QEvent.Type.MouseMove, p, none, LEFT)
+        QtWidgets.QApplication.processEvents()
+    _mouse(view, QtCore.QEvent.Type.MouseButtonRelease, b, LEFT, none)
+    QtWidgets.QApplication.processEvents()
+
+
+def key(w, k) -> None:
+    QtTest.QTest.keyClick(w, k)
+    QtWidgets.QApplication.processEvents()
+
+
+def _edge_clicks(truth, frame, n=10):
+    """n true outline pixels in cam1, spread along the outline, seen by every camera."""
+    vis = truth["outline_visible"][:, frame].all(0)
+    ow = truth["outline_wing"]
+    away = (np.linalg.norm(ow - truth["tip_wing"], axis=1) > 4) & (ow[:, 0] > 4)
+    idx = np.flatnonzero(vis & away)
+    pick = idx[np.linspace(0, len(idx) - 1, n).round().astype(int)]
+    return pick, truth["outline_uv"][0, frame, pick]
+
+
+def _dist_to_outline(xy, outline_uv):
+    poly = np.concatenate([outline_uv, outline_uv[:1]])
+    a, b = poly[:-1], poly[1:]
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", xy - a, ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
+    return float(np.min(np.linalg.norm(a + t[:, None] * ab - xy, axis=1)))
+
+
+def test_ten_outline_points_with_mouse_and_keys(window, demo, tmp_path):
+    w = window
+    paths, truth = demo
+    _wait_frames(w)
+    mode = w.outline_mode
+    assert mode.action.isEnabled()
+    key(w, QtCore.Qt.Key.Key_O)
+    assert mode.active
+    cam1 = w.views[0]
+    n_before = w.session.n_points
+    pick, clicks = _edge_clicks(truth, 0)
+    rng = np.random.default_rng(7)
+    shot = None
+    flagged = []
+    t0 = time.perf_counter()
+    for j, (x, y) in enumerate(clicks + rng.normal(0, 0.3, clicks.shape)):
+        cam1.zoom_to(x, y, 60)
+        QtWidgets.QApplication.processEvents()
+        click(cam1, x, y)
+        assert mode.pending is not None, w.statusBar().currentMessage()
+        drawn = [mode.view_state(k) for k in range(4)]
+        assert drawn[0]["match"] is not None  # the snapped click
+        assert all(d["curve_points"] > 10 for d in drawn[1:])  # a curve in every other view
+        if j == 4:
+            for v in w.views:
+                v.fit()
+            QtWidgets.QApplication.processEvents()
+            shot = Path(os.environ.get("WINGDIGITIZER_SCREENSHOTS", tmp_path)) / "outline_mode.png"
+            shot.parent.mkdir(parents=True, exist_ok=True)
+            w.grab().save(str(shot))
+        flagged.append({v.camera for v in mode.pending.views if v.flag})
+        key(w, QtCore.Qt.Key.Key_Return)
+        assert mode.pending is None
+    elapsed = time.perf_counter() - t0
+    s = w.session
+    outline = [i for i, p in enumerate(s.points) if p.kind == "outline"]
+    assert len(outline) == 10 and s.n_points == n_before + 10
+    xy = s.frame_xy(0)
+    errs = []
+    for p, fl in zip(outline, flagged, strict=True):
+        assert s.observation(p, 0, 0).provenance == Provenance.MANUAL
+        seen = [c for c in range(1, 4) if np.isfinite(xy[c, p]).all()]
+        assert len(seen) >= 2
+        for c in seen:
+            assert s.observation(p, c, 0).provenance == Provenance.EPIPOLAR
+            if c not in fl:  # flagged ones were drawn as flagged: the user checks them
+                errs.append(_dist_to_outline(xy[c, p], truth["outline_uv"][c, 0]))
+    # The trusted matches are on the true outline: measured median 0.1 px (the distance to
+    # the outline, not along the epipolar curve); at most one is off it (measured 0-1).
+    errs = np.array(errs)
+    assert len(errs) >= 20
+    assert np.median(errs) < 0.3 and np.sum(errs > 2.0) <= 1
+    # 10 points took a few seconds of machine time (a user's minute is their clicking).
+    assert elapsed < 60
+    # Undo: the last point's observations, then the point itself.
+    QtTest.QTest.keySequence(w, QtGui.QKeySequence("Ctrl+Z"))
+    QtWidgets.QApplication.processEvents()
+    assert s.n_points == n_before + 10 and not np.isfinite(s.frame_xy(0)[:, outline[-1]]).any()
+    QtTest.QTest.keySequence(w, QtGui.QKeySequence("Ctrl+Z"))
+    QtWidgets.QApplication.processEvents()
+    assert s.n_points == n_before + 9 and "o10" not in s.point_names
+    assert shot is not None and shot.stat().st_size > 10000
+
+
+def test_tab_drag_escape_and_the_next_frame(window, demo):
+    w = window
+    paths, truth = demo
+    _wait_frames(w)
+    mode = w.outline_mode
+    mode.action.trigger()
+    pick, clicks = _edge_clicks(truth, 0, 4)
+    cam1 = w.views[0]
+    # Tab: the view under the cursor cycles to its next candidate.
+    x, y = clicks[1]
+    cam1.zoom_to(x, y, 60)
+    click(cam1, x, y)
+    m = mode.pending
+    k = next(v.camera for v in m.views[1:] if v.found and len(v.candidates) >= 2)
+    mode.hover_camera = k  # the cursor is over view k (offscreen there is no real cursor)
+    key(w, QtCore.Qt.Key.Key_Tab)
+    assert mode.pending.views[k].chosen == 1
+    assert mode.view_state(k)["match"] != pytest.approx(tuple(m.views[k].xy))
+    # Drag the match in view k by hand.
+    view = w.views[k]
+    start = mode.pending.views[k].xy
+    view.zoom_to(*start, 40)
+    QtWidgets.QApplication.processEvents()
+    drag(view, start, start + [4.0, 3.0])
+    np.testing.assert_allclose(mode.pending.views[k].xy, start + [4.0, 3.0], atol=0.3)
+    key(w, QtCore.Qt.Key.Key_Escape)
+    assert mode.pending is None
+    # Accept all four on frame 0, go to frame 1 and propose them.
+    for x, y in clicks:
+        cam1.zoom_to(x, y, 60)
+        click(cam1, x, y)
+        key(w, QtCore.Qt.Key.Key_Return)
+    s = w.session
+    outline = [i for i, p in enumerate(s.points) if p.kind == "outline"]
+    assert len(outline) == 4
+    w.nav.set_frame(1)
+    _wait_frames(w)
+    QtWidgets.QApplication.processEvents()
+    QtTest.QTest.keyClick(w, QtCore.Qt.Key.Key_O, QtCore.Qt.KeyboardModifier.ShiftModifier)
+    QtWidgets.QApplication.processEvents()
+    xy1 = s.frame_xy(1)
+    proposed = [p for p in outline if np.isfinite(xy1[:, p]).all(1).sum() >= 3]
+    assert len(proposed) >= 3  # measured 4 of 4
+    for p in proposed:
+        c = 2
+        if np.isfinite(xy1[c, p]).all():
+            assert _dist_to_outline(xy1[c, p], truth["outline_uv"][c, 1]) < 1.0
+
+
+def test_disabled_without_calibration(window):
+    w = window
+    s = w.session
+    bare = Session(s.n_cameras, s.n_frames, camera_names=s.camera_names)
+    w.set_session(bare)
+    w.outline_mode.refresh_state()
+    a = w.outline_mode.action
+    assert not a.isEnabled()
+    assert "needs a calibration" in a.toolTip()
+    key(w, QtCore.Qt.Key.Key_O)
+    assert not w.outline_mode.active

@@ -1,0 +1,504 @@
+"""Outline mode: click the wing's edge in one view, see and accept its matches in all the others.
+
+`install_outline_mode(window)` adds a checkable *Outline mode* action (key O,
+toolbar button, Points menu) and a *Propose outline* action (Shift+O) to a
+`MainWindow`. While the mode is on, the left mouse button in a camera view
+belongs to it:
+
+* a click on an edge snaps to it and matches it along the epipolar curves
+  (`wingdigitizer.tracking.outline.OutlineMatcher`); every other view shows
+  the curve, the candidate edges (small rings) and the proposed match (a
+  green ring, or an orange cross with its reason when the crossing is too
+  shallow to trust);
+* Tab moves the match of the view under the cursor to its next candidate;
+* a drag that starts on a proposed match moves it by hand;
+* a drag elsewhere draws along the outline; Enter then spaces 10 points
+  evenly along it and matches each;
+* Enter stores the pending match (or the drawn points) in the session as the
+  next outline point of the frame, in one undo step; Escape drops it;
+* Shift+O proposes, on a new frame, every outline point from its 3D position
+  on the frames before (`OutlineMatcher.propose`).
+
+The actions are disabled, with the reason in their tooltip, when there is no
+session or no calibration. Everything stored goes through
+`wingdigitizer.tracking.outline_session.apply_match`, so Undo takes it back
+like any other edit. This module draws and routes input only; the matching is
+headless.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from wingdigitizer.errors import InputError
+from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatcher, sample_polyline
+from wingdigitizer.tracking.outline_session import (
+    DEFAULT_OUTLINE_GROUP,
+    apply_match,
+    ensure_outline_point,
+    next_outline_name,
+    outline_points,
+    previous_outline_X,
+)
+
+__all__ = ["OutlineMode", "install_outline_mode"]
+
+TRUSTED_COLOR = "#66e08a"
+FLAGGED_COLOR = "#ffa040"
+CANDIDATE_COLOR = "#d7dde6"
+CURVE_COLOR = "#4fc3f7"
+DRAWN_COLOR = "#f06292"
+#: Points spaced along a drawn outline (the paper's 10).
+N_DRAWN = 10
+#: A press this close (screen px) to a proposed match drags it.
+GRAB_PX = 10.0
+#: Mouse travel (screen px) below which a press and release are a click.
+CLICK_PX = 4.0
+
+
+class _ViewItems:
+    """The outline overlays of one camera view (pyqtgraph items in its view box)."""
+
+    def __init__(self, view) -> None:
+        self.view = view
+        z = 25
+        self.curve = pg.PlotCurveItem(pen=pg.mkPen(CURVE_COLOR, width=1.5, cosmetic=True))
+        self.drawn = pg.PlotCurveItem(pen=pg.mkPen(DRAWN_COLOR, width=2, cosmetic=True,
+                                                   style=QtCore.Qt.PenStyle.DashLine))  # fmt: skip
+        self.candidates = pg.ScatterPlotItem(size=9, symbol="o", brush=None,
+                                             pen=pg.mkPen(CANDIDATE_COLOR, width=1))  # fmt: skip
+        self.match = pg.ScatterPlotItem(size=16, pxMode=True)
+        self.label = pg.TextItem("", color=FLAGGED_COLOR, anchor=(0.0, 1.2))
+        for k, it in enumerate((self.curve, self.drawn, self.candidates, self.match, self.label)):
+            it.setZValue(z + k)
+            view.vb.addItem(it, ignoreBounds=True)
+        self.clear()
+
+    def clear(self) -> None:
+        self.curve.setData([], [])
+        self.drawn.setData([], [])
+        self.candidates.setData([], [])
+        self.match.setData([], [])
+        self.label.setText("")
+        self.label.hide()
+
+    def remove(self) -> None:
+        for it in (self.curve, self.drawn, self.candidates, self.match, self.label):
+            self.view.vb.removeItem(it)
+
+
+class OutlineMode(QtCore.QObject):
+    """The outline mode of one window (see the module docstring)."""
+
+    def __init__(self, window) -> None:
+        super().__init__(window)
+        self.window = window
+        self.active = False
+        self.pending: OutlineMatch | None = None
+        self.pending_frame = -1
+        self.drawn: list[tuple[float, float]] = []
+        self.drawn_camera = -1
+        self.hover_camera = -1
+        self._matcher: OutlineMatcher | None = None
+        self._matcher_rig = None
+        self._items: dict[int, _ViewItems] = {}
+        self._views: list = []
+        self._press: tuple | None = None  # (camera, screen pos, grabbed camera or -1)
+
+        self.action = QtGui.QAction("&Outline mode", window)
+        self.action.setCheckable(True)
+        self.action.setShortcut(QtGui.QKeySequence("O"))
+        self.action.setIconText("Outline")
+        self.action.toggled.connect(self.set_active)
+        self.propose_action = QtGui.QAction("&Propose outline from previous frames", window)
+        self.propose_action.setShortcut(QtGui.QKeySequence("Shift+O"))
+        self.propose_action.triggered.connect(self.propose)
+        window.addAction(self.action)
+        window.addAction(self.propose_action)
+        tb = window.findChild(QtWidgets.QToolBar, "mainToolbar")
+        if tb is not None:
+            tb.addSeparator()
+            tb.addAction(self.action)
+        menu = next((a.menu() for a in window.menuBar().actions()
+                     if a.menu() is not None and a.text().replace("&", "") == "Points"), None)  # fmt: skip
+        if menu is not None:
+            menu.addSeparator()
+            menu.addAction(self.action)
+            menu.addAction(self.propose_action)
+
+        self._shortcuts = []
+        for keys, slot in ((("Return", "Enter"), self.accept), (("Tab",), self.cycle),
+                           (("Escape",), self.cancel)):  # fmt: skip
+            for k in keys:
+                sc = QtGui.QShortcut(QtGui.QKeySequence(k), window)
+                sc.setContext(QtCore.Qt.ShortcutContext.WindowShortcut)
+                sc.activated.connect(slot)
+                sc.setEnabled(False)
+                self._shortcuts.append(sc)
+        window.nav.frameChanged.connect(lambda _f: self.cancel())
+        # State is computed from the window each time (views and sessions come and go).
+        self._timer = QtCore.QTimer(self)
+        self._timer.timeout.connect(self.refresh_state)
+        self._timer.start(400)
+        self.refresh_state()
+
+    # ------------------------------------------------------------------ state
+    def unavailable_reason(self) -> str:
+        """Why outline mode cannot be used now ("" if it can)."""
+        s = self.window.session
+        if s is None:
+            return "Open a project first"
+        if s.calibration is None:
+            return "Outline mode needs a calibration: the project has none"
+        if not self.window.views:
+            return "No camera views"
+        return ""
+
+    def refresh_state(self) -> None:
+        reason = self.unavailable_reason()
+        self.action.setEnabled(not reason)
+        self.propose_action.setEnabled(not reason)
+        tip = ("Outline mode (O): click the wing's edge in one view to find it in the others "
+               "along the epipolar curves; Enter accepts, Tab cycles, Esc drops")  # fmt: skip
+        self.action.setToolTip(reason or tip)
+        self.propose_action.setToolTip(reason or "Propose this frame's outline points from "
+                                       "their 3D positions on the frames before (Shift+O)")  # fmt: skip
+        if reason and self.active:
+            self.action.setChecked(False)
+        if self.window.views is not self._views or len(self._views) != len(self.window.views):
+            self._attach_views()
+
+    def _attach_views(self) -> None:
+        for it in self._items.values():
+            try:
+                it.remove()
+            except RuntimeError:  # the view is already gone
+                pass
+        for v in self._views:
+            try:
+                v.graphics.viewport().removeEventFilter(self)
+                v.cursorMoved.disconnect(self._on_cursor)
+            except (RuntimeError, TypeError):
+                pass
+        self._views = self.window.views
+        self._items = {}
+        for v in self._views:
+            v.graphics.viewport().installEventFilter(self)
+            v.cursorMoved.connect(self._on_cursor)
+            self._items[v.index] = _ViewItems(v)
+        self.pending = None
+        self.drawn = []
+
+    def matcher(self) -> OutlineMatcher:
+        rig = self.window.session.calibration
+        if self._matcher is None or self._matcher_rig is not rig:
+            self._matcher = OutlineMatcher(rig)
+            self._matcher_rig = rig
+        return self._matcher
+
+    def set_active(self, on: bool) -> None:
+        on = bool(on) and not self.unavailable_reason()
+        if on == self.active:
+            if self.action.isChecked() != on:
+                self.action.setChecked(on)
+            return
+        self.active = on
+        if self.action.isChecked() != on:
+            self.action.setChecked(on)
+        for sc in self._shortcuts:
+            sc.setEnabled(on)
+        if not on:
+            self.cancel()
+        self._status("Outline mode: click on the wing's edge in any view (drag to draw along "
+                     "it); Enter accepts, Tab cycles, Esc drops" if on else "Outline mode off")
+
+    def _status(self, text: str) -> None:
+        self.window.statusBar().showMessage(text, 10000)
+
+    def _on_cursor(self, camera: int, x: float, y: float) -> None:
+        if math.isfinite(x):
+            self.hover_camera = camera
+
+    # ------------------------------------------------------------------ input
+    def _pixel(self, view, pos: QtCore.QPointF) -> tuple[float, float]:
+        inv, _ok = view.graphics.viewportTransform().inverted()
+        p = view.vb.mapSceneToView(inv.map(QtCore.QPointF(pos)))
+        return p.x(), p.y()
+
+    def _grab(self, view, pos: QtCore.QPointF) -> bool:
+        m = self.pending
+        if m is None:
+            return False
+        xy = m.views[view.index].xy
+        if not np.isfinite(xy).all():
+            return False
+        w = view.pixel_to_widget(float(xy[0]), float(xy[1]))
+        return math.hypot(w.x() - pos.x(), w.y() - pos.y()) <= GRAB_PX
+
+    def eventFilter(self, obj, ev) -> bool:  # noqa: N802 - Qt naming
+        if not self.active:
+            return False
+        t = ev.type()
+        if t not in (QtCore.QEvent.Type.MouseButtonPress, QtCore.QEvent.Type.MouseMove,
+                     QtCore.QEvent.Type.MouseButtonRelease, QtCore.QEvent.Type.MouseButtonDblClick):  # fmt: skip
+            return False
+        view = next((v for v in self._views if v.graphics.viewport() is obj), None)
+        if view is None:
+            return False
+        left = QtCore.Qt.MouseButton.LeftButton
+        pos = ev.position()
+        if t in (QtCore.QEvent.Type.MouseButtonPress, QtCore.QEvent.Type.MouseButtonDblClick):
+            if ev.button() != left:
+                return False
+            view.activated.emit(view.index)
+            grabbed = view.index if self._grab(view, pos) else -1
+            self._press = (view.index, QtCore.QPointF(pos), grabbed, False)
+            return True
+        if self._press is None or self._press[0] != view.index:
+            return False
+        cam, start, grabbed, drawing = self._press
+        x, y = self._pixel(view, pos)
+        if t == QtCore.QEvent.Type.MouseMove:
+            if not ev.buttons() & left:
+                return False
+            moved = math.hypot(pos.x() - start.x(), pos.y() - start.y()) > CLICK_PX
+            if grabbed >= 0 and moved:
+                self._show_match_at(view.index, (x, y))
+            elif moved:
+                if not drawing:
+                    self.drawn = [self._pixel(view, start)]
+                    self.drawn_camera = view.index
+                    self.pending = None
+                    self._redraw()
+                    self._press = (cam, start, grabbed, True)
+                self.drawn.append((x, y))
+                self._items[view.index].drawn.setData(*np.array(self.drawn).T)
+            return True
+        # release
+        self._press = None
+        moved = math.hypot(pos.x() - start.x(), pos.y() - start.y()) > CLICK_PX
+        if grabbed >= 0 and moved:
+            self.override(view.index, (x, y))
+        elif drawing:
+            self.drawn.append((x, y))
+            n = len(self.drawn)
+            self._status(f"Drawn along the outline in {view.name} ({n} points): Enter spaces "
+                         f"{N_DRAWN} points along it and matches them, Esc drops it")  # fmt: skip
+        elif not moved:
+            self.click(view.index, x, y)
+        return True
+
+    # ---------------------------------------------------------------- actions
+    def _images(self) -> EdgeImages:
+        s = self.window.session
+        frames = [v.frame for v in self.window.views]
+        return EdgeImages(s.calibration, frames, frame=self.window.nav.frame)
+
+    def click(self, camera: int, x: float, y: float) -> OutlineMatch | None:
+        """Match an edge point clicked at (x, y) px in ``camera`` and show it (not stored)."""
+        if self.unavailable_reason():
+            self._status(self.unavailable_reason())
+            return None
+        self.drawn = []
+        try:
+            m = self.matcher().match(self._images(), camera, (x, y))
+        except InputError as exc:
+            self.pending = None
+            self._redraw()
+            self._status(str(exc))
+            return None
+        if not m.ok:
+            self.pending = None
+            self._redraw()
+            self._status(m.message)
+            return None
+        self.pending = m
+        self.pending_frame = self.window.nav.frame
+        self._redraw()
+        self._status(self._describe(m))
+        return m
+
+    def _describe(self, m: OutlineMatch) -> str:
+        names = self.window.session.camera_names
+        parts = []
+        for v in m.views:
+            if v.camera == m.reference:
+                continue
+            if not v.found:
+                parts.append(f"{names[v.camera]}: none ({v.flag})" if v.flag else
+                             f"{names[v.camera]}: none")  # fmt: skip
+            elif v.flag:
+                parts.append(f"{names[v.camera]}: FLAGGED {v.crossing_deg:.0f} deg")
+            else:
+                parts.append(f"{names[v.camera]}: {v.crossing_deg:.0f} deg")
+        err = f", 3D error {m.error_mm:.3f} mm" if np.isfinite(m.error_mm) else ""
+        return "Outline match  " + "; ".join(parts) + err + "  (Enter accepts, Tab cycles)"
+
+    def cycle(self) -> None:
+        """Tab: the next candidate in the view under the cursor."""
+        if self.pending is None:
+            return
+        cam = self.hover_camera if self.hover_camera >= 0 else self.window.nav.camera
+        if cam == self.pending.reference:
+            others = [v.camera for v in self.pending.views
+                      if v.camera != self.pending.reference and v.candidates]  # fmt: skip
+            if not others:
+                return
+            cam = others[0]
+        self.pending = self.matcher().next_candidate(self.pending, cam)
+        self._redraw()
+        self._status(self._describe(self.pending))
+
+    def override(self, camera: int, xy) -> None:
+        """A drag: the match in ``camera`` is where the user put it."""
+        if self.pending is None:
+            return
+        self.pending = self.matcher().with_position(self.pending, camera, xy)
+        self._redraw()
+        self._status(self._describe(self.pending))
+
+    def _show_match_at(self, camera: int, xy) -> None:
+        self._items[camera].match.setData([xy[0]], [xy[1]], symbol="o", brush=None,
+                                          pen=pg.mkPen(TRUSTED_COLOR, width=2))  # fmt: skip
+
+    def cancel(self) -> None:
+        if self.pending is not None or self.drawn:
+            self.pending = None
+            self.drawn = []
+            self._redraw()
+
+    def _targets(self, frame: int, n: int) -> list[int]:
+        """The outline points ``n`` new matches fill: those without observations on this
+        frame first, then new points (added in one undo step of their own, before the
+        observations, so that every view knows the points before it draws them)."""
+        s = self.window.session
+        xy = s.frame_xy(frame)
+        free = [p for p in outline_points(s) if not np.isfinite(xy[:, p]).any()][:n]
+        if len(free) < n:
+            with s.batch("Add outline points" if n - len(free) > 1 else "Add outline point"):
+                for _ in range(n - len(free)):
+                    free.append(ensure_outline_point(s, next_outline_name(s),
+                                                     DEFAULT_OUTLINE_GROUP))  # fmt: skip
+        return free
+
+    def accept(self) -> int:
+        """Enter: store the pending match (or the points drawn); returns how many points."""
+        s = self.window.session
+        if s is None:
+            return 0
+        frame = self.window.nav.frame
+        if self.drawn and len(self.drawn) >= 2:
+            try:
+                pts = sample_polyline(np.array(self.drawn), N_DRAWN)
+                ms = self.matcher().match_many(self._images(), self.drawn_camera, pts)
+            except InputError as exc:
+                self._status(str(exc))
+                return 0
+            good = [m for m in ms if m.ok]
+            if good:
+                targets = self._targets(frame, len(good))
+                with s.batch(f"Outline: {len(good)} points"):
+                    for p, m in zip(targets, good, strict=True):
+                        apply_match(s, p, frame, m)
+            self.drawn = []
+            self._redraw()
+            bad = len(ms) - len(good)
+            self._status(f"Stored {len(good)} outline points"
+                         + (f"; {bad} found no edge" if bad else ""))  # fmt: skip
+            return len(good)
+        m = self.pending
+        if m is None or self.pending_frame != frame:
+            return 0
+        (p,) = self._targets(frame, 1)
+        apply_match(s, p, frame, m)
+        self.pending = None
+        self._redraw()
+        flagged = sum(1 for v in m.views if v.flag)
+        self._status(f"Stored outline point {s.point_names[p]}"
+                     + (f" ({flagged} flagged view(s): check them)" if flagged else ""))  # fmt: skip
+        return 1
+
+    def propose(self) -> int:
+        """Shift+O: this frame's missing outline points from their 3D on the frames before."""
+        reason = self.unavailable_reason()
+        if reason:
+            self._status(reason)
+            return 0
+        s = self.window.session
+        frame = self.window.nav.frame
+        xy = s.frame_xy(frame)
+        pts = [p for p in outline_points(s) if not np.isfinite(xy[:, p]).any()]
+        if not pts:
+            self._status("Every outline point is placed on this frame")
+            return 0
+        prev = previous_outline_X(s, frame, pts, back=1)
+        before = previous_outline_X(s, frame, pts, back=2)
+        ref = self.hover_camera if self.hover_camera >= 0 else self.window.nav.camera
+        try:
+            ms = self.matcher().propose(self._images(), prev, ref, X_before=before)
+        except InputError as exc:
+            self._status(str(exc))
+            return 0
+        n = 0
+        with s.batch("Propose outline points"):
+            for p, m in zip(pts, ms, strict=True):
+                if m.ok:
+                    apply_match(s, p, frame, m)
+                    n += 1
+        self._status(f"Proposed {n} of {len(pts)} outline points from the previous frames"
+                     + ("" if n == len(pts) else "; click the others"))  # fmt: skip
+        return n
+
+    # ---------------------------------------------------------------- drawing
+    def _redraw(self) -> None:
+        m = self.pending
+        for cam, it in self._items.items():
+            it.clear()
+            if self.drawn and cam == self.drawn_camera:
+                it.drawn.setData(*np.array(self.drawn).T)
+            if m is None:
+                continue
+            v = m.views[cam]
+            if cam == m.reference:
+                it.match.setData([v.xy[0]], [v.xy[1]], symbol="+", brush=TRUSTED_COLOR,
+                                 pen=pg.mkPen(TRUSTED_COLOR, width=2))  # fmt: skip
+                continue
+            if len(v.curve):
+                it.curve.setData(v.curve[:, 0], v.curve[:, 1])
+            if v.candidates:
+                c = np.array([c.xy for c in v.candidates])
+                it.candidates.setData(c[:, 0], c[:, 1])
+            if v.found:
+                if v.flag:
+                    it.match.setData([v.xy[0]], [v.xy[1]], symbol="x", brush=FLAGGED_COLOR,
+                                     pen=pg.mkPen(FLAGGED_COLOR, width=2))  # fmt: skip
+                    it.label.setText(f"{v.crossing_deg:.0f}° shallow")
+                    it.label.setPos(float(v.xy[0]), float(v.xy[1]))
+                    it.label.show()
+                else:
+                    it.match.setData([v.xy[0]], [v.xy[1]], symbol="o", brush=None,
+                                     pen=pg.mkPen(TRUSTED_COLOR, width=2))  # fmt: skip
+
+    def view_state(self, camera: int) -> dict:
+        """What the outline overlays of one view show (for tests)."""
+        it = self._items[camera]
+        cx, cy = it.curve.getData()
+        mx, my = it.match.getData()
+        kx, _ = it.candidates.getData()
+        return {
+            "curve_points": 0 if cx is None else len(cx),
+            "match": None if mx is None or len(mx) == 0 else (float(mx[0]), float(my[0])),
+            "candidates": 0 if kx is None else len(kx),
+            "flag_label": it.label.toPlainText() if it.label.isVisible() else "",
+        }
+
+
+def install_outline_mode(window) -> OutlineMode:
+    """Add outline mode to a `MainWindow` (action, key O, toolbar button, Points menu)."""
+    mode = OutlineMode(window)
+    window.outline_mode = mode
+    return mode
