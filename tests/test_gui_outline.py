@@ -159,8 +159,10 @@ def test_ten_outline_points_with_mouse_and_keys(window, demo, tmp_path):
         assert drawn[0]["match"] is not None  # the snapped click
         assert all(d["curve_points"] > 10 for d in drawn[1:])  # a curve in every other view
         if j == 4:
-            for v in w.views:
-                v.fit()
+            for v in w.views:  # frame the wing around each view's match
+                c = mode.pending.views[v.index].xy
+                if np.isfinite(c).all():
+                    v.zoom_to(float(c[0]), float(c[1]), 110)
             QtWidgets.QApplication.processEvents()
             shot = Path(os.environ.get("WINGDIGITIZER_SCREENSHOTS", tmp_path)) / "outline_mode.png"
             shot.parent.mkdir(parents=True, exist_ok=True)
@@ -248,11 +250,13 @@ def test_tab_drag_escape_and_the_next_frame(window, demo):
             assert _dist_to_outline(xy1[c, p], truth["outline_uv"][c, 1]) < 1.0
 
 
-def test_disabled_without_calibration(window):
+def test_disabled_without_calibration(window, msgs):
     w = window
     s = w.session
     bare = Session(s.n_cameras, s.n_frames, camera_names=s.camera_names)
     w.set_session(bare)
+    assert any("no video" in r.text for r in msgs)  # the window says the sources are unset
+    msgs.clear()
     w.outline_mode.refresh_state()
     a = w.outline_mode.action
     assert not a.isEnabled()

@@ -42,7 +42,7 @@ from wingdigitizer.tracking.outline_session import (
     ensure_outline_point,
     next_outline_name,
     outline_points,
-    previous_outline_X,
+    predict_outline_X,
 )
 
 __all__ = ["OutlineMode", "install_outline_mode"]
@@ -50,7 +50,7 @@ __all__ = ["OutlineMode", "install_outline_mode"]
 TRUSTED_COLOR = "#66e08a"
 FLAGGED_COLOR = "#ffa040"
 CANDIDATE_COLOR = "#d7dde6"
-CURVE_COLOR = "#4fc3f7"
+CURVE_COLOR = "#c6ff00"  # not a camera colour: the window draws its own epipolar lines in those
 DRAWN_COLOR = "#f06292"
 #: Points spaced along a drawn outline (the paper's 10).
 N_DRAWN = 10
@@ -435,11 +435,10 @@ class OutlineMode(QtCore.QObject):
         if not pts:
             self._status("Every outline point is placed on this frame")
             return 0
-        prev = previous_outline_X(s, frame, pts, back=1)
-        before = previous_outline_X(s, frame, pts, back=2)
+        predicted, how = predict_outline_X(s, frame, pts)
         ref = self.hover_camera if self.hover_camera >= 0 else self.window.nav.camera
         try:
-            ms = self.matcher().propose(self._images(), prev, ref, X_before=before)
+            ms = self.matcher().propose(self._images(), predicted, ref)
         except InputError as exc:
             self._status(str(exc))
             return 0
@@ -449,7 +448,8 @@ class OutlineMode(QtCore.QObject):
                 if m.ok:
                     apply_match(s, p, frame, m)
                     n += 1
-        self._status(f"Proposed {n} of {len(pts)} outline points from the previous frames"
+        self._status(f"Proposed {n} of {len(pts)} outline points from the previous frames "
+                     f"(predicted from the {how})"
                      + ("" if n == len(pts) else "; click the others"))  # fmt: skip
         return n
 

@@ -28,6 +28,7 @@ __all__ = [
     "next_outline_name",
     "open_frame_sources",
     "outline_points",
+    "predict_outline_X",
     "previous_outline_X",
     "read_frame_images",
 ]
@@ -100,6 +101,42 @@ def previous_outline_X(session: Session, frame: int, points: Sequence[int] | Non
         return np.full((len(pts), 3), np.nan)
     res = session.reconstruct_frame(frame - back)
     return np.asarray(res.X)[pts]
+
+
+def _rigid(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """R, t minimising |R a + t - b| over point pairs (Kabsch); A, B (n, 3)."""
+    ca, cb = A.mean(0), B.mean(0)
+    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
+    d = np.sign(np.linalg.det(Vt.T @ U.T))
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    return R, cb - R @ ca
+
+
+def predict_outline_X(session: Session, frame: int,
+                      points: Sequence[int] | None = None) -> tuple[np.ndarray, str]:  # fmt: skip
+    """Where outline points should be on ``frame``, from the frames before, (n, 3) mm.
+
+    The best of: the motion of the landmarks (feature points with 3D positions on both
+    ``frame - 1`` and ``frame``, at least 3, fitted as a rigid motion and applied to the
+    outline points); the outline points' own velocity (``frame - 2`` to ``frame - 1``); or
+    simply their previous positions. Returns the prediction and which one it used.
+    """
+    pts = list(outline_points(session) if points is None else points)
+    prev = previous_outline_X(session, frame, pts)
+    if not np.isfinite(prev).any():
+        return prev, "none"
+    feats = [i for i, p in enumerate(session.points) if p.kind == "feature"]
+    if feats:
+        a = np.asarray(session.reconstruct_frame(frame - 1).X)[feats]
+        b = np.asarray(session.reconstruct_frame(frame).X)[feats]
+        ok = np.isfinite(a).all(1) & np.isfinite(b).all(1)
+        if ok.sum() >= 3 and np.linalg.matrix_rank(a[ok] - a[ok].mean(0), tol=1e-3) >= 2:
+            R, t = _rigid(a[ok], b[ok])
+            return prev @ R.T + t, "landmarks"
+    before = previous_outline_X(session, frame, pts, back=2)
+    if np.isfinite(before).any():
+        return np.where(np.isfinite(before), 2 * prev - before, prev), "velocity"
+    return prev, "previous"
 
 
 def open_frame_sources(session: Session) -> list:

@@ -1,0 +1,81 @@
+"""`wingdigitizer match-outline` on a small demo project (issue #11)."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from wingdigitizer.cli import main
+from wingdigitizer.io.project import load_project, save_project
+from wingdigitizer.tracking.outline_cli import MATCH_COLUMNS
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    from wingdigitizer.synthetic.demo import build_demo, load_truth
+
+    paths = build_demo(tmp_path_factory.mktemp("outline_cli_demo"), n_frames=2, workers=1)
+    return paths, load_truth(paths.truth)
+
+
+def _clicks(path, truth, frame=1, n=5):
+    vis = truth["outline_visible"][:, frame].all(0)
+    ow = truth["outline_wing"]
+    away = (np.linalg.norm(ow - truth["tip_wing"], axis=1) > 4) & (ow[:, 0] > 4)
+    idx = np.flatnonzero(vis & away)[:: max(1, int(vis.sum()) // n)][:n]
+    rows = [("cam1", frame, f"edge{k}", *truth["outline_uv"][0, frame, p]) for k, p in enumerate(idx)]
+    rows.append(("cam1", frame, "nowhere", 60.0, 60.0))  # plain background
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["camera", "frame", "point", "x", "y"])
+        w.writerows(rows)
+    return idx
+
+
+def test_match_outline_writes_every_camera_and_saves(demo, tmp_path, capsys):
+    paths, truth = demo
+    project = save_project(load_project(paths.project), tmp_path / "p.wdproj")
+    idx = _clicks(tmp_path / "clicks.csv", truth)
+    out = tmp_path / "matched.csv"
+    code = main(["match-outline", str(project), "--clicks", str(tmp_path / "clicks.csv"),
+                 "-o", str(out), "--save"])  # fmt: skip
+    assert code == 0
+    assert "5 matched" in capsys.readouterr().out
+    with open(out, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0].keys()) == MATCH_COLUMNS
+    assert MATCH_COLUMNS == ("camera", "frame", "point", "x", "y", "flag", "crossing_deg")
+    assert len(rows) == 4 * (len(idx) + 1)  # every camera, the clicked one included
+    far = [r for r in rows if r["point"] == "nowhere"]
+    assert all("no edge within" in r["flag"] for r in far)
+    assert all(r["x"] == "" for r in far if r["camera"] != "cam1")  # nothing placed elsewhere
+    good = [r for r in rows if r["point"] != "nowhere" and r["camera"] != "cam1"
+            and r["x"] and not r["flag"]]  # fmt: skip
+    assert len(good) >= 8
+    cams = {"cam2": 1, "cam3": 2, "cam4": 3}
+    for r in good:  # the trusted matches are on the true outline (measured < 0.3 px)
+        uv = truth["outline_uv"][cams[r["camera"]], 1]
+        d = np.min(np.linalg.norm(uv - [float(r["x"]), float(r["y"])], axis=1))
+        assert d < 1.5  # distance to the nearest of 240 outline samples (~3 px apart)
+        assert float(r["crossing_deg"]) >= 15
+    s = load_project(project)
+    assert [s.points[s.point_index(f"edge{k}")].kind for k in range(len(idx))] == ["outline"] * 5
+    assert "nowhere" not in s.point_names  # a refused click creates nothing
+    assert np.isfinite(s.frame_xy(1)[:, s.point_index("edge0")]).all(1).sum() >= 3
+
+
+def test_bad_clicks_are_one_line_and_exit_2(demo, tmp_path, capsys):
+    paths, _ = demo
+    bad = tmp_path / "bad.csv"
+    bad.write_text("camera,frame,point,x,y\ncam9,0,a,1,2\n")
+    code = main(["match-outline", str(paths.project), "--clicks", str(bad), "-o",
+                 str(tmp_path / "m.csv")])  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "\n" not in err
+    assert "bad.csv" in err and "no camera named 'cam9'" in err
+    bad.write_text("camera,frame,x,y\ncam1,0,1,2\n")
+    assert main(["match-outline", str(paths.project), "--clicks", str(bad), "-o",
+                 str(tmp_path / "m.csv")]) == 2  # fmt: skip
+    assert "missing point" in capsys.readouterr().err
