@@ -36,6 +36,7 @@ __all__ = [
     "EdgeCandidate",
     "EdgeFeature",
     "as_float_image",
+    "as_grey_image",
     "curve_candidates",
     "edge_normal",
     "estimate_image_noise",
@@ -70,12 +71,17 @@ def full_scale(image: np.ndarray) -> float:
 
 def as_float_image(image: np.ndarray) -> np.ndarray:
     """A 2D float32 copy of ``image`` (colour images averaged to grey)."""
+    return np.ascontiguousarray(as_grey_image(image), dtype=np.float32)
+
+
+def as_grey_image(image: np.ndarray) -> np.ndarray:
+    """``image`` as a 2D array, unconverted if it already is one (colour averaged to grey)."""
     a = np.asarray(image)
     if a.ndim == 3:
-        a = a[..., :3].mean(-1) if a.shape[-1] >= 3 else a[..., 0]
+        a = a[..., :3].mean(-1, dtype=np.float32) if a.shape[-1] >= 3 else a[..., 0]
     if a.ndim != 2:
         raise ValueError(f"an image must be 2D (or 2D colour), got shape {np.shape(image)}")
-    return np.ascontiguousarray(a, dtype=np.float32)
+    return a
 
 
 def _sample(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -318,13 +324,14 @@ def _noise_of_derivative(img_noise: float, step: float, n_band: int,
 def estimate_image_noise(img: np.ndarray) -> float:
     """Robust std of the pixel noise of an image (MAD of second differences along rows).
 
-    Uses every 4th row: edges are rare, so the median ignores them.
+    Uses every 8th row: edges are rare, so the median ignores them.
     """
-    a = np.asarray(img, np.float32)[::4]
+    a = np.asarray(img)[::8].astype(np.float32)
     if a.shape[1] < 3:
         return 0.0
-    d2 = (a[:, 2:] - 2 * a[:, 1:-1] + a[:, :-2]).ravel()
-    return float(1.4826 * np.median(np.abs(d2)) / np.sqrt(6.0))
+    d2 = np.abs(a[:, 2:] - 2 * a[:, 1:-1] + a[:, :-2]).ravel()
+    k = len(d2) // 2
+    return float(1.4826 * np.partition(d2, k)[k] / np.sqrt(6.0))
 
 
 def refine_edge(img: np.ndarray, xy: np.ndarray, *, threshold: float, noise: float,
@@ -416,24 +423,42 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
     # Two passes: the first finds the edge near the coarse peak (which may be a line's
     # flank), the second measures again on the edge itself, where an error in the edge's
     # direction no longer moves the result.
-    xy, feats, normals = p0, [None] * len(idx), None
-    for radius in (3.0, 1.5):
-        normals = edge_normals(img, xy)
-        t, dd = _cross_profiles(img, xy, normals, radius)
+    def refine(rows: np.ndarray, xy: np.ndarray, feats: list, radius: float):
+        normals = edge_normals(img, xy[rows])
+        t, dd = _cross_profiles(img, xy[rows], normals, radius)
         events = _events(t, dd, threshold, noise_d)
-        new_xy = xy.copy()
-        for row in range(len(idx)):
-            if radius < 3.0 and feats[row] is None:
-                continue
-            f = _pick(_features(t, dd[row], threshold, noise_d, events[row]), radius)
+        for j, row in enumerate(rows):
+            f = _pick(_features(t, dd[j], threshold, noise_d, events[j]), radius)
             if f is None or (feats[row] is not None and f.kind != feats[row].kind):
                 continue
-            c = float(tan_i[row] @ normals[row])
+            c = float(tan_i[row] @ normals[j])
             if abs(c) < 1e-3:
                 continue
-            new_xy[row] = xy[row] + (f.offset / c) * tan_i[row]
+            xy[row] = xy[row] + (f.offset / c) * tan_i[row]
             feats[row] = f
-        xy = new_xy
+            normal_of[row] = normals[j]
+
+    xy, feats = p0.copy(), [None] * len(idx)
+    normal_of = np.zeros((len(idx), 2))
+    offset1 = np.zeros(len(idx))
+    refine(np.arange(len(idx)), xy, feats, 3.0)
+    for row, f in enumerate(feats):
+        offset1[row] = abs(f.offset) if f is not None else 0.0
+    # The flanks of one line refine to the same point: measure it again once, and only
+    # where the first pass moved far enough for the edge direction's error to matter.
+    again, seen = [], []
+    for row in np.argsort([-(f.strength if f is not None else 0) for f in feats]):
+        if feats[row] is None:
+            continue
+        if any(np.hypot(*(xy[row] - xy[q])) < 1.0 for q in seen):
+            feats[row] = None
+            continue
+        seen.append(row)
+        if offset1[row] > 0.5:
+            again.append(row)
+    if again:
+        refine(np.array(again), xy, feats, 1.5)
+    normals = normal_of
     out: list[EdgeCandidate] = []
     for row, i in enumerate(idx):
         feat = feats[row]

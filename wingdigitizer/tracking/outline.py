@@ -112,6 +112,7 @@ class EdgeImages:
                     "outline matching needs frames of the calibrated size")
         self._float: dict[int, np.ndarray] = {}
         self._noise: dict[int, float] = {}
+        self._scale: dict[int, float] = {}
 
     def available(self, k: int) -> bool:
         return self._raw[k] is not None
@@ -127,11 +128,14 @@ class EdgeImages:
         return self._noise[k]
 
     def scale(self, k: int) -> float:
-        raw = self._raw[k]
-        fs = full_scale(raw)
-        if fs == 1.0 and np.asarray(raw).dtype.kind == "f":
-            fs = float(np.nanmax(self.image(k))) or 1.0
-        return fs
+        """Full scale of camera k's intensities (its dtype's; a float image's maximum)."""
+        if k not in self._scale:
+            raw = self._raw[k]
+            fs = full_scale(raw)
+            if np.asarray(raw).dtype.kind == "f":
+                fs = float(np.nanmax(self.image(k))) or 1.0
+            self._scale[k] = fs
+        return self._scale[k]
 
 
 @dataclass(frozen=True)
@@ -409,45 +413,79 @@ class OutlineMatcher:
         # depth is ill-determined.
         steep = [(k, m) for k, m in hyps if cands[k][m].crossing_deg >= self.min_crossing_deg]
         gen = steep or hyps
-        uv = np.full((n, len(gen), 2), np.nan)
-        uv[i] = ref_xy
-        for h, (k, m) in enumerate(gen):
-            uv[k, h] = cands[k][m].xy
-        X, _ = rig.triangulate(uv, refine=False)
+        X = self._depths(i, ref_xy, [(k, cands[k][m].xy) for k, m in gen])
         proj = rig.project(X)  # (n, H, 2)
-        cand_xy = {k: np.array([c.xy for c in cands[k]]) for k in others}
-        cand_sin = {k: np.sin(np.radians(np.maximum([c.crossing_deg for c in cands[k]], 3.0)))
-                    for k in others}  # fmt: skip
         sn = _SIGMA_ACROSS_PX
-        best_key, best_assign = None, {}
-        for h, (k, m) in enumerate(gen):
-            if not np.isfinite(X[h]).all():
-                continue
-            ck = cands[k][m]
-            var_h = (sn / np.sin(np.radians(max(ck.crossing_deg, 3.0)))) ** 2
-            assign = {k: m}
-            support, cost, strength = 0.0, _look(ck.strength, ref_strength), ck.strength
-            alike = 1.0 if ck.kind == ref_kind else 0.5
-            for q in others:
-                if q == k:
-                    continue
-                d = np.linalg.norm(cand_xy[q] - proj[q, h], axis=1)
-                z2 = d**2 / (_SIGMA_MODEL_PX**2 + var_h + (sn / cand_sin[q]) ** 2)
-                r = int(np.argmin(z2))
-                if z2[r] <= _GATE**2:
-                    support += 1.0 if cands[q][r].kind == ref_kind else 0.5
-                    cost += z2[r] + _look(cands[q][r].strength, ref_strength)
-                    strength += cands[q][r].strength
-                    assign[q] = r
-                else:
-                    cost += _GATE**2
-            key = (support * alike, -cost, strength)
-            if best_key is None or key > best_key:
-                best_key, best_assign = key, assign
-        if best_key is None or best_key[0] == 0:
+        H = len(gen)
+        h_sin = np.sin(np.radians(np.maximum([cands[k][m].crossing_deg for k, m in gen], 3.0)))
+        var_h = (sn / h_sin) ** 2
+        h_cam = np.array([k for k, _ in gen])
+        support = np.zeros(H)
+        cost = np.array([_look(cands[k][m].strength, ref_strength) for k, m in gen])
+        strength = np.array([cands[k][m].strength for k, m in gen])
+        alike = np.array([1.0 if cands[k][m].kind == ref_kind else 0.5 for k, m in gen])
+        nearest = {}
+        for q in others:  # every hypothesis against camera q's candidates at once
+            cq = cands[q]
+            cxy = np.array([c.xy for c in cq])
+            c_sin = np.sin(np.radians(np.maximum([c.crossing_deg for c in cq], 3.0)))
+            c_look = np.array([_look(c.strength, ref_strength) for c in cq])
+            c_alike = np.array([1.0 if c.kind == ref_kind else 0.5 for c in cq])
+            d2 = np.sum((proj[q][:, None, :] - cxy[None]) ** 2, -1)  # (H, m)
+            z2 = d2 / (_SIGMA_MODEL_PX**2 + var_h[:, None] + (sn / c_sin[None]) ** 2)
+            z2 = np.where(np.isfinite(z2), z2, np.inf)
+            r = np.argmin(z2, axis=1)
+            zr = z2[np.arange(H), r]
+            inside = (zr <= _GATE**2) & (h_cam != q)
+            support += np.where(inside, c_alike[r], 0.0)
+            cost += np.where(inside, zr + c_look[r], np.where(h_cam != q, _GATE**2, 0.0))
+            strength += np.where(inside, np.array([c.strength for c in cq])[r], 0.0)
+            nearest[q] = (r, inside)
+        ok = np.isfinite(X).all(1)
+        if not ok.any():
+            return {}
+        score = support * alike
+        # Best: most support, then least cost, then strongest (lexicographic, as a tuple).
+        order = sorted(np.flatnonzero(ok), key=lambda h: (score[h], -cost[h], strength[h]))
+        best = order[-1]
+        if score[best] == 0:
             # No camera agrees with any other: refuse to guess between several edges.
             return {}
+        k, m = gen[best]
+        best_assign = {k: m}
+        for q, (r, inside) in nearest.items():
+            if inside[best]:
+                best_assign[q] = int(r[best])
         return best_assign
+
+    def _depths(self, i: int, ref_xy: np.ndarray, hyps: list[tuple[int, np.ndarray]]) -> np.ndarray:
+        """The point (H, 3) mm on the click's ray nearest each hypothesis's ray.
+
+        A candidate lies on the epipolar curve, so its ray meets the click's ray: the
+        closed-form nearest point of two rays is the two-view triangulation, without the
+        iterations of `CameraRig.triangulate` (this runs for every candidate of a click).
+        """
+        rig = self.rig
+        ci = rig[i]
+        o1, d1 = ci.perspective_centre, ci.rays(ref_xy)
+        X = np.full((len(hyps), 3), np.nan)
+        by_cam: dict[int, list[int]] = {}
+        for h, (k, _xy) in enumerate(hyps):
+            by_cam.setdefault(k, []).append(h)
+        for k, hs in by_cam.items():
+            ck = rig[k]
+            d2 = ck.rays(np.array([hyps[h][1] for h in hs]))  # (m, 3)
+            w0 = o1 - ck.perspective_centre
+            b = d2 @ d1
+            dd = np.einsum("ij,ij->i", d2, d2)
+            d = d1 @ w0
+            e = d2 @ w0
+            den = (d1 @ d1) * dd - b * b
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lam = (b * e - dd * d) / den
+            X[hs] = o1 + lam[:, None] * d1
+            X[np.array(hs)[~(lam > 0)]] = np.nan  # behind the clicked camera
+        return X
 
     def _finish(self, m: OutlineMatch) -> OutlineMatch:
         """Flags for shallow crossings, the 3D point and its error estimate."""
@@ -475,19 +513,17 @@ class OutlineMatcher:
         X = np.full(3, np.nan)
         err = np.nan
         if len(used) >= 2:
-            uv = np.full((n, 1, 2), np.nan)
-            sig2 = []
-            for k in used:
-                uv[k, 0] = views[k].xy
-                s = views[k].sigma_px
-                sig2.append((s if np.isfinite(s) else 0.5) ** 2)
-            sigma = float(np.sqrt(np.mean(sig2)))
+            sub = rig.subset(list(used))  # the cameras not used cost nothing
+            uv = np.stack([views[k].xy for k in used])[:, None, :]
+            sig = np.array([views[k].sigma_px for k in used])
+            sigma = float(np.sqrt(np.mean(np.where(np.isfinite(sig), sig, 0.5) ** 2)))
+            rec = sub.reconstruct(uv, sigma=sigma)
             if len(used) >= 3:
-                # The views' disagreement is evidence too: never claim less than it shows.
-                own = float(rig.reconstruct(uv).sigma[0])
-                if np.isfinite(own):
-                    sigma = max(sigma, own)
-            rec = rig.reconstruct(uv, sigma=sigma)
+                # The views' disagreement is evidence too: never claim less than it shows
+                # (the residual estimate of the image noise, as `CameraRig.reconstruct`).
+                own = float(np.sqrt(np.nansum(rec.rpe[:, 0] ** 2) / (2 * len(used) - 3)))
+                if own > sigma:
+                    rec = replace(rec, covariance=rec.covariance * (own / sigma) ** 2)
             X = rec.X[0]
             err = float(rec.error_mm[0])
         return replace(m, views=tuple(views), X=X, error_mm=err, used=used)

@@ -1,0 +1,129 @@
+"""Benchmark: outline points matched along epipolar curves (issue 11).
+
+Run:  python tests/benchmarks/bench_outline.py
+Goals: one clicked point matched into three other 1024 x 1024 views in at most 10 ms (it runs
+on every click); 10 outline points proposed on a new frame in at most 100 ms. The rig is the
+locust rig (distorted lenses) with all four cameras 1024 x 1024; the frames are the demo's
+wing, rendered. Also times the whole `match-outline` command, start to exit, on a demo
+project (10 clicks). Prints medians (and minima) of repeated runs, and the load average.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+# This checkout's package and the tests' truth helpers, whatever is installed.
+sys.path[:0] = [str(Path(__file__).resolve().parents[2]), str(Path(__file__).resolve().parents[1])]
+from outline_truth import frame_truth, render  # noqa: E402
+
+from wingdigitizer.geometry.camera import Camera  # noqa: E402
+from wingdigitizer.geometry.rig import CameraRig  # noqa: E402
+from wingdigitizer.synthetic.demo import demo_scene  # noqa: E402
+from wingdigitizer.synthetic.rigs import locust_rig  # noqa: E402
+from wingdigitizer.tracking.outline import EdgeImages, OutlineMatcher  # noqa: E402
+
+
+def square_rig() -> CameraRig:
+    """The locust rig's cameras and lenses, every sensor 1024 x 1024."""
+    cams = []
+    for c in locust_rig(distortion=True).cameras:
+        cams.append(Camera.from_matrix(c.name, (1024, 1024), c.principal_distance, c.R,
+                                       c.perspective_centre, principal_point=np.array(
+                                           [511.5, 511.5]), distortion=c.distortion))  # fmt: skip
+    return CameraRig(cams)
+
+
+def _times(fn, repeat):
+    """Median and minimum wall time, ms (the minimum is the least disturbed by other load)."""
+    fn()
+    out = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return float(np.median(out)) * 1e3, float(np.min(out)) * 1e3
+
+
+def _cpu(fn, repeat):
+    """Median CPU time of this process, ms: what the work costs when the machine is shared."""
+    fn()
+    out = []
+    for _ in range(repeat):
+        t0 = time.process_time()
+        fn()
+        out.append(time.process_time() - t0)
+    return float(np.median(out)) * 1e3
+
+
+def main() -> None:
+    print("load average:", " ".join(f"{x:.2f}" for x in os.getloadavg()))
+    rig = square_rig()
+    scene = demo_scene()
+    m = OutlineMatcher(rig)
+    imgs0, imgs1 = render(scene, rig, 0), render(scene, rig, 1)
+    _, uv, vis, _ = frame_truth(scene, rig, 0, 40)
+    clicks = uv[0, np.flatnonzero(vis)]
+    print(f"{len(clicks)} outline clicks in cam1, each matched into cam2..cam4 (1024 x 1024)")
+    ims = EdgeImages(rig, imgs0)
+    for k in range(4):
+        ims.image(k), ims.noise(k)
+    per, mins = [], []
+    for xy in clicks:
+        med, mn = _times(lambda xy=xy: m.match(ims, 0, xy), 5)
+        per.append(med)
+        mins.append(mn)
+    per, mins = np.array(per), np.array(mins)
+    cpu = _cpu(lambda: [m.match(ims, 0, xy) for xy in clicks], 3) / len(clicks)
+    print(f"  match one click (frame prepared): wall median {np.median(per):.1f} ms, "
+          f"90th percentile {np.percentile(per, 90):.1f} ms, best-of-5 median "
+          f"{np.median(mins):.1f} ms; CPU {cpu:.1f} ms per click  (goal <= 10 ms)")
+    med, mn = _times(lambda: [EdgeImages(rig, imgs0).noise(k) for k in range(4)], 5)
+    print(f"  prepare a new frame (4 images to float, noise): median {med:.1f} ms (min {mn:.1f})")
+    med, mn = _times(lambda: m.match(EdgeImages(rig, imgs0), 0, clicks[len(clicks) // 2]), 5)
+    print(f"  first click on a new frame (prepare + match): median {med:.1f} ms (min {mn:.1f})")
+    # Frames 0 and 1 clicked, frame 2 proposed from them (constant velocity).
+    imgs2 = render(scene, rig, 2)
+    pick = np.flatnonzero(vis)[:: max(1, len(clicks) // 10)][:10]
+    _, uv1, _, _ = frame_truth(scene, rig, 1, 40)
+    X0 = np.array([r.X for r in m.match_many(imgs0, 0, uv[0, pick])])
+    X1 = np.array([r.X for r in m.match_many(imgs1, 0, uv1[0, pick])])
+    med, mn = _times(lambda: m.propose(imgs2, X1, 0, X_before=X0), 5)
+    cpu = _cpu(lambda: m.propose(imgs2, X1, 0, X_before=X0), 3)
+    n_ok = sum(r.ok for r in m.propose(imgs2, X1, 0, X_before=X0))
+    print(f"  10 outline points proposed on a new frame (incl. preparing it): wall median "
+          f"{med:.1f} ms (min {mn:.1f}); CPU {cpu:.1f} ms; {n_ok} of 10 proposed  "
+          "(goal <= 100 ms)")
+
+    # The whole command, start to exit, on a 2-frame demo project.
+    from wingdigitizer.synthetic.demo import build_demo, load_truth
+
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = build_demo(Path(tmp) / "demo", n_frames=2, workers=1)
+        truth = load_truth(paths.truth)
+        v = truth["outline_visible"][:, 0].all(0)
+        idx = np.flatnonzero(v)[:: max(1, int(v.sum()) // 10)][:10]
+        csv = Path(tmp) / "clicks.csv"
+        csv.write_text("camera,frame,point,x,y\n" + "".join(
+            f"cam1,0,o{k},{x:.2f},{y:.2f}\n" for k, (x, y) in
+            enumerate(truth["outline_uv"][0, 0, idx])))  # fmt: skip
+        cmd = [sys.executable, "-m", "wingdigitizer", "match-outline", str(paths.project),
+               "--clicks", str(csv), "-o", str(Path(tmp) / "matched.csv")]  # fmt: skip
+        walls = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True, cwd=Path(__file__).parents[2])
+            walls.append(time.perf_counter() - t0)
+        print(f"  `match-outline` start to exit, 10 clicks: median {np.median(walls):.2f} s "
+              f"(min {min(walls):.2f} s)")
+    print("load average:", " ".join(f"{x:.2f}" for x in os.getloadavg()))
+
+
+if __name__ == "__main__":
+    main()
