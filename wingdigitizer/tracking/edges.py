@@ -447,10 +447,11 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
     # The flanks of one line refine to the same point: measure it again once, and only
     # where the first pass moved far enough for the edge direction's error to matter.
     again, seen = [], []
+    close = np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, -1) < 1.0  # (m, m), within 1 px
     for row in np.argsort([-(f.strength if f is not None else 0) for f in feats]):
         if feats[row] is None:
             continue
-        if any(np.hypot(*(xy[row] - xy[q])) < 1.0 for q in seen):
+        if seen and close[row, seen].any():
             feats[row] = None
             continue
         seen.append(row)

@@ -298,7 +298,7 @@ class OutlineMatcher:
 
     # ----------------------------------------------------------------- match
     def match(self, images, camera: int | str, xy, *, snap: bool = True,
-              frame: int | None = None) -> OutlineMatch:  # fmt: skip
+              frame: int | None = None, _snapped=None) -> OutlineMatch:  # fmt: skip
         """Match one outline point clicked at ``xy`` (px) in ``camera``.
 
         Parameters
@@ -332,7 +332,7 @@ class OutlineMatcher:
                           f"{rig.names[i]}'s image")
         if not ims.available(i):
             return failed(f"no image for {rig.names[i]}")
-        sn = self.snap(ims, i, click)
+        sn = self.snap(ims, i, click) if _snapped is None else _snapped
         if sn is None:
             return failed(f"no edge within {self.snap_radius_px:g} px of the click in "
                           f"{rig.names[i]}: click on the wing's outline")
@@ -612,7 +612,7 @@ class OutlineMatcher:
                 out.append(refused(p, f"no edge within {search_px:g} px of the predicted "
                                       f"position in {self.rig.names[k]}"))  # fmt: skip
                 continue
-            m = self.match(ims, k, sn[0])
+            m = self.match(ims, k, sn[0], _snapped=sn)  # snapped once, farther
             if m.ok and np.isfinite(m.X).all():
                 jump = float(np.linalg.norm(m.X - X[p]))
                 if jump > max_jump_mm:
