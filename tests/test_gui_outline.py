@@ -263,3 +263,28 @@ def test_disabled_without_calibration(window, msgs):
     assert "needs a calibration" in a.toolTip()
     key(w, QtCore.Qt.Key.Key_O)
     assert not w.outline_mode.active
+
+
+def test_drawing_along_the_outline_places_ten_points(window, demo):
+    w = window
+    paths, truth = demo
+    _wait_frames(w)
+    mode = w.outline_mode
+    key(w, QtCore.Qt.Key.Key_O)
+    pick, _ = _edge_clicks(truth, 0, 20)
+    uv = truth["outline_uv"][0, 0]
+    a, b = uv[pick[12]], uv[pick[12] + 8]  # ~25 px apart along the trailing edge
+    cam1 = w.views[0]
+    cam1.zoom_to(*(0.5 * (a + b)), 40)
+    QtWidgets.QApplication.processEvents()
+    drag(cam1, a, b, steps=10)
+    assert len(mode.drawn) >= 10 and mode.pending is None
+    key(w, QtCore.Qt.Key.Key_Return)
+    s = w.session
+    outline = [i for i, p in enumerate(s.points) if p.kind == "outline"]
+    assert len(outline) >= 8  # measured 10: each spaced point snapped and matched
+    xy = s.frame_xy(0)
+    ref = np.array([xy[0, p] for p in outline])
+    gaps = np.linalg.norm(np.diff(ref, axis=0), axis=1)
+    assert np.all(gaps > 0.5)  # spread along the drawing, not piled up
+    assert max(_dist_to_outline(p, uv) for p in ref) < 1.0  # snapped onto the edge

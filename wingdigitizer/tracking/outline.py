@@ -101,7 +101,7 @@ class EdgeImages:
         where = "" if frame is None else f" at frame {frame}"
         self.rig = rig
         self._raw = list(images)
-        for k, (cam, im) in enumerate(zip(rig.cameras, images, strict=True)):
+        for cam, im in zip(rig.cameras, images, strict=True):
             if im is None:
                 continue
             h, w = np.shape(im)[:2]
@@ -401,7 +401,6 @@ class OutlineMatcher:
         fainter than the outline).
         """
         rig = self.rig
-        n = rig.n_cameras
         hyps = [(k, m) for k, c in cands.items() for m in range(len(c))]
         if not hyps:
             return {}
