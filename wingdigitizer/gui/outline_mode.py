@@ -140,6 +140,10 @@ class OutlineMode(QtCore.QObject):
                 sc.setEnabled(False)
                 self._shortcuts.append(sc)
         window.nav.frameChanged.connect(lambda _f: self.cancel())
+        # A project opened or closed resets the navigation: look again at once (the timer
+        # below also catches what no signal announces, e.g. a calibration set from a script).
+        window.nav.frameChanged.connect(lambda _f: self.refresh_state())
+        window.nav.cameraChanged.connect(lambda _c: self.refresh_state())
         # State is computed from the window each time (views and sessions come and go).
         self._timer = QtCore.QTimer(self)
         self._timer.timeout.connect(self.refresh_state)
