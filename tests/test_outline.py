@@ -76,31 +76,31 @@ def test_steep_crossings_match_the_true_outline(demo_accuracy):
     rows, _ = demo_accuracy
     err, ang, corner = rows[:, 0], rows[:, 1], rows[:, 3].astype(bool)
     steep = ang > 20
-    assert steep.sum() > 150  # measured 258 view matches over 4 frames
+    assert steep.sum() > 150  # measured 256 view matches over 4 frames
     frac = np.mean(err[steep] < 0.5)
     frac_edges = np.mean(err[steep & ~corner] < 0.5)
-    # Issue target: 95% within 0.5 px; NOT met yet. Measured: 0.85 of all steep matches
-    # (253 of them), 0.90 away from the tip and root corners (where the outline is not one
-    # edge; 0.90-0.93 over other seeds); median 0.16 px. The rest: the tip and root
+    # Issue target: 95% within 0.5 px; NOT met yet. Measured: 0.88 of all steep matches
+    # (256 of them), 0.925 away from the tip and root corners (where the outline is not one
+    # edge; the same with another seed); median 0.15 px. The rest: the tip and root
     # corners, and a ~0.15 px across-edge bias where the rendered vein is asymmetric.
-    assert frac >= 0.82, frac
-    assert frac_edges >= 0.87, frac_edges
-    assert np.median(err[steep]) < 0.25  # measured 0.16 px
+    assert frac >= 0.85, frac
+    assert frac_edges >= 0.90, frac_edges
+    assert np.median(err[steep]) < 0.25  # measured 0.15 px
 
 
 def test_shallow_crossings_are_flagged(demo_accuracy):
     rows, _ = demo_accuracy
     ang, flagged = rows[:, 1], rows[:, 2].astype(bool)
     shallow = ang < 10
-    assert shallow.sum() >= 20  # measured 41 (cam2 looks along the leading edge)
-    assert flagged[shallow].all()  # measured: all 41 (one in 43 missed with another seed)
+    assert shallow.sum() >= 20  # measured 42 (cam2 looks along the leading edge)
+    assert flagged[shallow].all()  # measured: all 42 (one in 43 missed with another seed)
 
 
 def test_crossing_angle_is_measured(demo_accuracy):
     rows, _ = demo_accuracy
     err, ang, meas = rows[:, 0], rows[:, 1], rows[:, 4]
     ok = (err < 0.5) & np.isfinite(meas)
-    # The angle comes from the local edge direction; measured median error 1.4 deg.
+    # The angle comes from the local edge direction; measured median error 1.45 deg.
     assert np.median(np.abs(meas[ok] - ang[ok])) < 3.0
 
 
@@ -109,9 +109,9 @@ def test_3d_points_lie_on_the_outline_within_their_error(demo_accuracy):
     assert len(pts3) > 60
     dist, est = pts3[:, 0], pts3[:, 1]
     # Issue: within 2x the point's own error estimate (NOT met for every point yet).
-    # Measured: 0.86 of 88 points (0.86-0.93 over seeds; the rest mostly at the corners);
+    # Measured: 0.91 of 90 points (0.93 with another seed; the rest mostly at the corners);
     # median distance 0.021 mm, median estimate 0.051 mm.
-    assert np.mean(dist <= 2 * est) >= 0.83
+    assert np.mean(dist <= 2 * est) >= 0.87
     assert np.median(dist) < 0.04
 
 
@@ -153,9 +153,9 @@ def test_match_follows_the_curved_epipolar_line():
     errs, bends, wrong = map(np.array, (errs, bends, wrong))
     assert len(errs) > 25  # measured 34
     assert np.median(bends) > 2.0  # measured 5.7 px: the curve is far from a straight line
-    assert np.mean(errs < 0.5) >= 0.85  # measured 0.94 (median 0.20 px)
+    assert np.mean(errs < 0.5) >= 0.85  # measured 0.91 (median 0.21 px)
     # Ignoring the distortion (straight epipolar lines) loses the crossings: measured 0.56
-    # within 0.5 px against 0.94 with the curve.
+    # within 0.5 px against 0.91 with the curve.
     assert np.mean(wrong < 0.5) < np.mean(errs < 0.5) - 0.2
 
 

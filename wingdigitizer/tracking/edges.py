@@ -58,7 +58,7 @@ MAX_LINE_WIDTH_PX = 7.0
 #: edge model (a vein is not exactly symmetric), not noise.
 _SIGMA_FLOOR_PX = 0.25
 #: Offsets along the edge averaged into each profile across it, px.
-_ALONG = np.linspace(-2.0, 2.0, 9)
+_ALONG = np.linspace(-2.0, 2.0, 5)
 
 
 def full_scale(image: np.ndarray) -> float:
@@ -408,10 +408,11 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
     band = pts[None] + np.array([-1.0, 0.0, 1.0])[:, None, None] * nrm[None]
     prof = _sample(img, band).mean(0)
     d = _smooth_derivative(prof, STEP_PX)
-    # Along the curve an edge crossed at angle a has gradient g sin a: accept down to ~8 deg,
+    # Along the curve an edge crossed at angle a has gradient g sin a: an edge of the threshold
+    # contrast is seen down to ~15 deg, a wing outline (~5x stronger) down to ~3 deg,
     # and well above the noise of this profile.
     noise_along = _noise_of_derivative(max(noise, 1e-6), STEP_PX, 3)
-    idx = _peaks(d, max(threshold * 0.14, 4.0 * noise_along))
+    idx = _peaks(d, max(threshold * 0.25, 5.0 * noise_along))
     if len(idx) > max_candidates * 2:
         idx = np.sort(idx[np.argsort(-np.abs(d[idx]))[: max_candidates * 2]])
     if len(idx) == 0:
