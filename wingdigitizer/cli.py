@@ -44,6 +44,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "wingdigitizer.gui.cli",
     "wingdigitizer.tracking.cli",
     "wingdigitizer.digitize.project_cli",
+    "wingdigitizer.tracking.outline_cli",
 )
 
 #: File name of the demo screenshot rendered where there is no display: written beside the
