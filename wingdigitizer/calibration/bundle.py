@@ -1,7 +1,8 @@
 """Bundle adjustment of a camera rig on a target of known geometry (paper section 2.4, appendix A).
 
-The unknowns are the cameras' parameters (any subset of the 14 of
-`wingdigitizer.geometry.camera.PARAM_NAMES` per camera) and one rigid pose of
+The unknowns are the cameras' parameters (any subset of each camera's
+`Camera.param_names`: the 14 `PARAM_NAMES` of a ``brown`` camera, more for the
+``rational`` lens model or a free aspect ratio) and one rigid pose of
 the target per instant: ``X = R(omega) P + t`` for target point ``P`` (mm,
 target frame), Rodrigues vector ``omega`` and translation ``t`` (mm, object
 frame). The target's known geometry is the constraint and the scale, as in
@@ -11,7 +12,7 @@ object frame.
 
 The solver is a Levenberg-Marquardt on the dense normal equations
 (Nielsen 1999 damping, Marquardt's diagonal scaling), built from analytic
-per-observation Jacobian blocks: the 2 x 14 camera block of
+per-observation Jacobian blocks: the 2 x n_params camera block of
 `Camera.project_with_jacobians` and the 2 x 6 pose block by the chain rule
 through the pose's Rodrigues rotation. ``J^T J`` is accumulated per camera
 with batched matrix products over instants (camera-camera, camera-pose and
@@ -54,7 +55,7 @@ from wingdigitizer.errors import (
     check_cancel,
     report_progress,
 )
-from wingdigitizer.geometry.camera import N_PARAMS, PARAM_NAMES, Camera
+from wingdigitizer.geometry.camera import Camera
 from wingdigitizer.geometry.rotation import rodrigues_jacobian
 
 __all__ = [
@@ -133,8 +134,9 @@ class BundleProblem:
         Target points in the target frame.
     cameras : sequence of Camera, length n_cameras
         Templates: names, image sizes and the values of fixed parameters.
-    camera_free : ndarray of shape (n_cameras, 14), bool
-        Which of each camera's `PARAM_NAMES` are estimated.
+    camera_free : ndarray of shape (n_cameras, n_params) or sequence of (n_params_k,), bool
+        Which of each camera's `Camera.param_names` are estimated (14 for ``brown``;
+        cameras of different layouts need the sequence form).
     pose_free : ndarray of shape (n_instants,), bool, optional
         Which instants' target poses are estimated (default all).
     valid : ndarray of shape (n_cameras, n_instants, n_points), bool, optional
@@ -168,19 +170,31 @@ class BundleProblem:
         self.obs = np.where(self.valid[..., None], uv, 0.0)
         self.points = points
         self.n_cameras, self.n_instants, self.n_points = nc, ni, npts
-        camera_free = np.asarray(camera_free, dtype=bool).reshape(nc, N_PARAMS)
+        self.n_cam_params = np.array([c.n_params for c in self.cameras], int)
+        self.cam_offsets = np.concatenate([[0], np.cumsum(self.n_cam_params)])
+        if isinstance(camera_free, np.ndarray) and camera_free.ndim == 2:
+            camera_free = list(camera_free)
+        if len(camera_free) != nc:
+            raise InputError(f"bundle adjustment: camera_free has {len(camera_free)} rows for "
+                             f"{nc} cameras")  # fmt: skip
+        camera_free = [np.asarray(f, dtype=bool).reshape(-1) for f in camera_free]
+        for c, f in zip(self.cameras, camera_free, strict=True):
+            if f.size != c.n_params:
+                raise InputError(f"bundle adjustment: camera {c.name!r} has {c.n_params} "
+                                 f"parameters ({', '.join(c.param_names)}); camera_free gives "
+                                 f"{f.size}")  # fmt: skip
         pose_free = np.ones(ni, bool) if pose_free is None else np.asarray(pose_free, bool)
         pose_free = pose_free & self.valid.any(axis=(0, 2))  # an unseen instant has no pose
         self.camera_free = camera_free
         self.pose_free = pose_free
-        self.free = np.concatenate([camera_free.reshape(-1), np.repeat(pose_free, 6)])
+        self.free = np.concatenate(camera_free + [np.repeat(pose_free, 6)])
         self.free_index = np.flatnonzero(self.free)
         names = instant_names if instant_names is not None else [
             f"inst{i + 1}" for i in range(ni)
         ]  # fmt: skip
         self.instant_names = tuple(str(n) for n in names)
         self.full_names = tuple(
-            [f"{c.name}.{p}" for c in self.cameras for p in PARAM_NAMES]
+            [f"{c.name}.{p}" for c in self.cameras for p in c.param_names]
             + [f"{n}.{p}" for n in self.instant_names for p in POSE_NAMES]
         )
         self.n_observations = int(self.valid.sum())
@@ -197,14 +211,19 @@ class BundleProblem:
         return tuple(self.full_names[i] for i in self.free_index)
 
     def pack(self, cameras: Sequence[Camera], poses: np.ndarray) -> np.ndarray:
-        """Full parameter vector (14 n_cameras + 6 n_instants,) of cameras and poses (n_inst, 6)."""
-        cp = np.stack([c.params for c in cameras])
-        return np.concatenate([cp.reshape(-1), np.asarray(poses, float).reshape(-1)])
+        """Full parameter vector (sum n_params + 6 n_instants,) of cameras and poses (n_inst, 6)."""
+        for c, t in zip(cameras, self.cameras, strict=True):
+            if c.n_params != t.n_params:
+                raise InputError(f"bundle adjustment: camera {c.name!r} has {c.n_params} "
+                                 f"parameters, the problem's {t.n_params}")  # fmt: skip
+        cp = [c.params for c in cameras]
+        return np.concatenate(cp + [np.asarray(poses, float).reshape(-1)])
 
-    def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Camera parameters (n_cameras, 14) and poses (n_instants, 6) of a full vector."""
-        nc = self.n_cameras * N_PARAMS
-        return x[:nc].reshape(self.n_cameras, N_PARAMS), x[nc:].reshape(self.n_instants, 6)
+    def unpack(self, x: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        """Camera parameter vectors (one per camera) and poses (n_instants, 6) of a full vector."""
+        o = self.cam_offsets
+        cp = [x[o[k]:o[k + 1]] for k in range(self.n_cameras)]
+        return cp, x[o[-1]:].reshape(self.n_instants, 6)
 
     def cameras_at(self, x: np.ndarray) -> tuple[Camera, ...]:
         cp, _ = self.unpack(x)
@@ -215,7 +234,7 @@ class BundleProblem:
         """Per-observation residuals and Jacobian blocks of the predictions.
 
         Returns (r, dP, Jp) lists per camera: r (n_inst, n_pts, 2) obs - predicted (0 where
-        unused), dP (n_inst, n_pts, 2, 14) d(uv)/d(camera params), Jp (n_inst, n_pts, 2, 6)
+        unused), dP (n_inst, n_pts, 2, n_params_k) d(uv)/d(camera params), Jp (n_inst, n_pts, 2, 6)
         d(uv)/d(pose); or None if a used observation cannot be predicted (point behind a
         camera, principal distance <= 0). The blocks of unused observations are finite but
         not zero: callers weight them out.
@@ -275,25 +294,26 @@ class BundleProblem:
         if not normal_equations:
             return _Evaluation(x, res, cost, wss, None, None)
         nc, ni, npts = self.n_cameras, self.n_instants, self.n_points
-        nf = nc * N_PARAMS + 6 * ni
+        po = int(self.cam_offsets[-1])
+        nf = po + 6 * ni
         A = np.zeros((nf, nf))
         g = np.zeros(nf)
         App = np.zeros((ni, 6, 6))
         gp = np.zeros((ni, 6))
-        po = nc * N_PARAMS
         sw = np.sqrt(w) * self.valid  # unused observations carry no weight
         for k in range(nc):
             swk = sw[k][..., None, None]
-            Jc = (dPs[k] * swk).reshape(ni, 2 * npts, N_PARAMS)
+            npk = int(self.n_cam_params[k])
+            Jc = (dPs[k] * swk).reshape(ni, 2 * npts, npk)
             Jp = (Jps[k] * swk).reshape(ni, 2 * npts, 6)
             rr = (rs[k] * sw[k][..., None]).reshape(ni, 2 * npts)
-            Jc_flat = Jc.reshape(-1, N_PARAMS)
-            sl = slice(N_PARAMS * k, N_PARAMS * (k + 1))
+            Jc_flat = Jc.reshape(-1, npk)
+            sl = slice(int(self.cam_offsets[k]), int(self.cam_offsets[k + 1]))
             A[sl, sl] = Jc_flat.T @ Jc_flat
             g[sl] = Jc_flat.T @ rr.reshape(-1)
             JcT = Jc.transpose(0, 2, 1)
-            Acp = JcT @ Jp  # (ni, 14, 6)
-            A[sl, po:] = Acp.transpose(1, 0, 2).reshape(N_PARAMS, 6 * ni)
+            Acp = JcT @ Jp  # (ni, n_params_k, 6)
+            A[sl, po:] = Acp.transpose(1, 0, 2).reshape(npk, 6 * ni)
             JpT = Jp.transpose(0, 2, 1)
             App += JpT @ Jp
             gp += (JpT @ rr[..., None])[..., 0]
@@ -313,10 +333,11 @@ class BundleProblem:
         if blocks is None:
             raise InputError("bundle adjustment: cannot evaluate the Jacobian here")
         _, dPs, Jps = blocks
+        o = self.cam_offsets
         full = np.concatenate([
             np.concatenate([
-                np.concatenate([np.zeros(dPs[k].shape[:3] + (N_PARAMS * k,)), dPs[k],
-                                np.zeros(dPs[k].shape[:3] + (N_PARAMS * (self.n_cameras - k - 1),))],
+                np.concatenate([np.zeros(dPs[k].shape[:3] + (int(o[k]),)), dPs[k],
+                                np.zeros(dPs[k].shape[:3] + (int(o[-1] - o[k + 1]),))],
                                -1),
                 self._pose_columns(Jps[k]),
             ], -1)[self.valid[k]]
@@ -430,9 +451,9 @@ class BundleResult:
         return float(self.std_errors[i])
 
     def camera_std_errors(self, k: int) -> np.ndarray:
-        """Standard errors (14,) of camera k's parameters in `PARAM_NAMES` order; NaN if fixed."""
-        name = self.cameras[k].name
-        return np.array([self.std_error(f"{name}.{p}") for p in PARAM_NAMES])
+        """Standard errors of camera k's parameters in `Camera.param_names` order; NaN if fixed."""
+        cam = self.cameras[k]
+        return np.array([self.std_error(f"{cam.name}.{p}") for p in cam.param_names])
 
 
 def _std_units(A: np.ndarray, g: np.ndarray, wss: float, n_res: int):

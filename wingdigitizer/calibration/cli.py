@@ -37,9 +37,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--pitch", type=float, metavar="MM", help="dot centre spacing, mm")
     p.add_argument("--dot-diameter", type=float, metavar="MM", help="dot diameter, mm "
                    "(default half the pitch)")  # fmt: skip
-    p.add_argument("--distortion", choices=("none", "radial", "brown"), default="none",
+    p.add_argument("--distortion", choices=("none", "radial", "brown", "rational"),
+                   default="none",
                    help="lens model: none (paper: c only, principal point at the image centre), "
-                   "radial (+ principal point, k1..k3), brown (+ p1, p2)")  # fmt: skip
+                   "radial (+ principal point, k1..k3), brown (+ p1, p2), rational (+ k4..k6, OpenCV's "
+                   "rational model, for wide-angle lenses)")  # fmt: skip
+    p.add_argument("--aspect", action="store_true", help="estimate non-square pixels "
+                   "(fy != fx, an aspect ratio per camera)")
     p.add_argument("--bright-dots", action="store_true", help="bright dots on a dark field")
     p.add_argument("--points", metavar="FILE.csv", help="calibrate from a table of detections "
                    "(columns camera, instant, row, col, x, y) instead of images")  # fmt: skip
@@ -108,6 +112,7 @@ def _run(args: argparse.Namespace) -> int:
     progress = _progress_printer(args.quiet)
     common = {
         "distortion": args.distortion,
+        "aspect": args.aspect,
         "loss": args.loss,
         "loss_scale": args.loss_scale,
         "reject_outliers": not args.no_reject,

@@ -61,7 +61,7 @@ from wingdigitizer.errors import (
     check_cancel,
     report_progress,
 )
-from wingdigitizer.geometry.camera import N_PARAMS, PARAM_NAMES, Camera
+from wingdigitizer.geometry.camera import Camera
 from wingdigitizer.geometry.rig import CameraRig
 from wingdigitizer.geometry.rotation import matrix_to_rodrigues, rodrigues_to_matrix
 
@@ -79,7 +79,9 @@ DISTORTION_MODELS = {
     "none": ("c",),
     "radial": ("c", "u0", "v0", "k1", "k2", "k3"),
     "brown": ("c", "u0", "v0", "k1", "k2", "k3", "p1", "p2"),
+    "rational": ("c", "u0", "v0", "k1", "k2", "k3", "p1", "p2", "k4", "k5", "k6"),
 }
+_MODEL_CHOICES = "none, radial, brown or rational"
 #: Rayleigh median of |r| for per-axis sigma 1: median(|r|) = sigma sqrt(2 ln 2).
 _RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
 #: An image with more than this fraction of its points rejected is dropped whole.
@@ -96,16 +98,27 @@ def _sub(progress: ProgressCallback | None, lo: float, hi: float) -> ProgressCal
     return lambda f, m: progress(lo + (hi - lo) * min(1.0, max(0.0, f)), m)
 
 
-def _free_mask(n_cameras: int, model: str, *, fix_first_pose: bool) -> np.ndarray:
+def _free_mask(cameras: Sequence[Camera], model: str, *, fix_first_pose: bool,
+               aspect: bool = False) -> list[np.ndarray]:  # fmt: skip
+    """Which of each camera's `Camera.param_names` the model estimates (poses always)."""
     if model not in DISTORTION_MODELS:
-        raise InputError(f"unknown distortion model {model!r}; choose none, radial or brown")
-    free = np.zeros((n_cameras, N_PARAMS), bool)
-    for p in DISTORTION_MODELS[model]:
-        free[:, PARAM_NAMES.index(p)] = True
-    free[:, 3:9] = True
-    if fix_first_pose:
-        free[0, 3:9] = False
+        raise InputError(f"unknown distortion model {model!r}; choose {_MODEL_CHOICES}")
+    wanted = set(DISTORTION_MODELS[model]) | {"rx", "ry", "rz", "X0", "Y0", "Z0"}
+    if aspect:
+        wanted.add("a")
+    free = []
+    for k, cam in enumerate(cameras):
+        f = np.array([n in wanted for n in cam.param_names])
+        if fix_first_pose and k == 0:
+            f[3:9] = False
+        free.append(f)
     return free
+
+
+def _with_model(cameras: Sequence[Camera], model: str, aspect: bool) -> list[Camera]:
+    """The cameras in the parameter layout that ``model`` (and a free aspect ratio) needs."""
+    lens = "rational" if model == "rational" else "brown"
+    return [c.with_lens_model(lens, aspect_in_params=aspect) for c in cameras]
 
 
 @dataclass(frozen=True, eq=False)
@@ -191,8 +204,8 @@ def _transform_camera(cam: Camera, T: np.ndarray) -> Camera:
 def _fit_poses(uv: np.ndarray, points: np.ndarray, cameras: Sequence[Camera],
                poses: np.ndarray, names: Sequence[str], cancel) -> BundleResult:  # fmt: skip
     """Target poses with the cameras fixed (for held-out instants)."""
-    problem = BundleProblem(uv, points, cameras, camera_free=np.zeros((len(cameras), N_PARAMS),
-                                                                      bool),
+    problem = BundleProblem(uv, points, cameras,
+                            camera_free=[np.zeros(c.n_params, bool) for c in cameras],
                             instant_names=names)  # fmt: skip
     return bundle_adjust(problem, cameras, poses, max_iterations=50, cancel=cancel)
 
@@ -202,6 +215,7 @@ def calibrate_observations(
     obs: TargetObservations,
     *,
     distortion: str = "none",
+    aspect: bool = False,
     holdout: int | None = None,
     origin_grid: str | None = None,
     loss: str = "linear",
@@ -224,10 +238,13 @@ def calibrate_observations(
     obs : TargetObservations
         Grid points per camera and instant (each image labelled on its own; the
         labelling ambiguity is resolved here when ``resolve_symmetry``).
-    distortion : {"none", "radial", "brown"}
+    distortion : {"none", "radial", "brown", "rational"}
         ``none``: one principal distance per camera, principal point at the image
         centre (the paper's model); ``radial`` adds k1..k3 and the principal
-        point; ``brown`` adds p1, p2.
+        point; ``brown`` adds p1, p2; ``rational`` adds OpenCV's k4..k6 (wide-angle
+        lenses).
+    aspect : bool
+        Estimate an aspect ratio (non-square pixels, fy != fx) per camera.
     holdout : int, optional
         Number of instants held out for validation; default a fifth when there are
         at least 10 usable instants, else none.
@@ -268,7 +285,7 @@ def calibrate_observations(
     wingdigitizer.errors.Cancelled
     """
     if distortion not in DISTORTION_MODELS:
-        raise InputError(f"unknown distortion model {distortion!r}; choose none, radial or brown")
+        raise InputError(f"unknown distortion model {distortion!r}; choose {_MODEL_CHOICES}")
     if loss not in LOSSES:
         raise InputError(f"unknown loss {loss!r}; choose one of {', '.join(LOSSES)}")
     if ellipse_correction not in ("auto", "on", "off"):
@@ -317,7 +334,6 @@ def calibrate_observations(
     is_calib[calib] = True
     base_valid = used.seen & is_calib[None, :, None]
     names = used.instant_names
-    free = _free_mask(nc, distortion, fix_first_pose=True)
     uv = used.uv.copy()
     points = used.points
     kw = {"loss": loss, "loss_scale": loss_scale, "max_iterations": max_iterations,
@@ -330,10 +346,12 @@ def calibrate_observations(
                              **{**kw, **override})  # fmt: skip
 
     # Pinhole first (robust start), then the lens model.
-    pin = _free_mask(nc, "none", fix_first_pose=True)
+    pin = _free_mask(init.cameras, "none", fix_first_pose=True)
     res = adjust(pin, base_valid, init.cameras, init.poses, 0.1, 0.3)
-    if distortion != "none":
-        res = adjust(free, base_valid, res.cameras, res.poses, 0.3, 0.5)
+    model_cams = _with_model(res.cameras, distortion, aspect)
+    free = _free_mask(model_cams, distortion, fix_first_pose=True, aspect=aspect)
+    if distortion != "none" or aspect:
+        res = adjust(free, base_valid, model_cams, res.poses, 0.3, 0.5)
     valid = base_valid.copy()
     dropped_images: list[tuple[int, int, str]] = []
     dropped = np.zeros(base_valid.shape[:2], bool)
@@ -466,6 +484,7 @@ def calibrate_observations(
         origin_grid=origin_grid,
         input_description=input_description,
         loss=loss,
+        aspect=aspect,
     )
     rig = CameraRig(cams_w, report=report)
     report_progress(progress, 1.0, "calibration done")
@@ -556,6 +575,7 @@ def calibrate_control(
     image_sizes: Sequence[tuple[int, int]],
     *,
     distortion: str = "none",
+    aspect: bool = False,
     reject_outliers: bool = True,
     outlier_threshold: float = 5.0,
     loss: str = "linear",
@@ -581,9 +601,10 @@ def calibrate_control(
             raise InputError(f"camera {name!r} sees {int(m.sum())} control points; the DLT needs "
                              "at least 6", path=table)  # fmt: skip
         cams.append(control_dlt_camera(obs.points[m], obs.uv[k, 0, m], name, obs.image_sizes[k]))
-    free = _free_mask(obs.n_cameras, distortion, fix_first_pose=False)
+    model_cams = _with_model(cams, distortion, aspect)
+    free = _free_mask(model_cams, distortion, fix_first_pose=False, aspect=aspect)
     n_obs = obs.seen.sum(-1)[:, 0]
-    n_free = free.sum(1)
+    n_free = [int(f.sum()) for f in free]
     for k, name in enumerate(obs.camera_names):
         if 2 * n_obs[k] <= n_free[k]:
             raise InputError(f"camera {name!r}: {n_obs[k]} control points cannot determine "
@@ -598,9 +619,9 @@ def calibrate_control(
         return bundle_adjust(problem, cams_, poses, loss=loss, loss_scale=loss_scale,
                              progress=_sub(progress, lo, hi), cancel=cancel)  # fmt: skip
 
-    res = adjust(_free_mask(obs.n_cameras, "none", fix_first_pose=False), cams, 0.1, 0.4)
-    if distortion != "none":
-        res = adjust(free, res.cameras, 0.4, 0.7)
+    res = adjust(_free_mask(cams, "none", fix_first_pose=False), cams, 0.1, 0.4)
+    if distortion != "none" or aspect:
+        res = adjust(free, _with_model(res.cameras, distortion, aspect), 0.4, 0.7)
     rejected = np.zeros_like(valid)
     threshold = None
     if reject_outliers:

@@ -17,7 +17,6 @@ from wingdigitizer.calibration.bundle import BundleResult
 from wingdigitizer.calibration.initial import InitialEstimate
 from wingdigitizer.calibration.observations import TargetObservations
 from wingdigitizer.calibration.validate import HoldoutValidation, rpe_stats
-from wingdigitizer.geometry.camera import PARAM_NAMES
 from wingdigitizer.geometry.rig import CameraRig
 
 __all__ = ["build_control_report", "build_report", "format_report"]
@@ -28,7 +27,15 @@ _MODEL_TEXT = {
     "radial": "principal distance, principal point, radial distortion k1, k2, k3",
     "brown": "principal distance, principal point, radial k1, k2, k3 and tangential p1, p2 "
     "(Brown 1966)",
+    "rational": "principal distance, principal point, rational radial (k1, k2, k3)/(k4, k5, k6) "
+    "and tangential p1, p2 (OpenCV's rational model)",
 }
+
+
+def model_text(distortion: str, aspect: bool = False) -> str:
+    """The report's description of a lens model (and of non-square pixels)."""
+    text = _MODEL_TEXT[distortion]
+    return text + ("; non-square pixels (aspect ratio a = fy/fx estimated)" if aspect else "")
 _WARN_C_RELATIVE = 0.001  # as wingdigitizer.calibration.pipeline
 _MAX_LISTED_OUTLIERS = 500
 
@@ -44,7 +51,7 @@ def _parameters(result: BundleResult, rig: CameraRig, frame_note: str) -> dict:
         se = result.camera_std_errors(k)
         p = cam.params
         d = {}
-        for j, name in enumerate(PARAM_NAMES):
+        for j, name in enumerate(cam.param_names):
             d[name] = {"value": float(p[j]), "std_error": _f(se[j]), "estimated": bool(
                 np.isfinite(se[j]))}  # fmt: skip
         w = rig[k]
@@ -114,6 +121,8 @@ def build_report(
     origin_grid: str | None,
     input_description: dict | None,
     loss: str,
+    aspect: bool = False,
+    readmitted: Sequence[tuple[int, int, str]] = (),
 ) -> dict:
     """The report of a grid calibration (see docs/calibration.md for the fields)."""
     from wingdigitizer import __version__
@@ -147,6 +156,10 @@ def build_report(
     warnings = _principal_distance_warnings(result)
     if not result.converged:
         warnings.append(f"the adjustment did not converge ({result.reason})")
+    by_radius = rpe_by_radius(result.cameras, used.uv, valid, rejected, rpe)
+    warnings += _model_warnings(base_valid, rejected, by_radius, distortion,
+                                [used.source(k, i) for k, i in np.ndindex(*base_valid.shape[:2])],
+                                base_valid.shape[1])  # fmt: skip
     sem_ppm = (1e6 * validation.spacing_sem / validation.pitch) if validation is not None else 0
     if validation is not None and abs(validation.scale_error_ppm) > max(500, 3 * sem_ppm):
         warnings.append(f"held-out dot spacing is {validation.scale_error_ppm:+.0f} ppm from the "
@@ -190,7 +203,8 @@ def build_report(
         "target": {"kind": "grid", "rows": used.grid_shape[0] if used.grid_shape else None,
                    "cols": used.grid_shape[1] if used.grid_shape else None, "pitch_mm": pitch,
                    "dot_diameter_mm": obs.dot_diameter},  # fmt: skip
-        "model": {"distortion": distortion, "description": _MODEL_TEXT[distortion]},
+        "model": {"distortion": distortion, "description": model_text(distortion, aspect),
+                  "aspect_ratio_estimated": bool(aspect)},
         "world_frame": frame,
         "cameras": list(cams),
         "instants": {
@@ -199,6 +213,9 @@ def build_report(
             "held_out": [names[i] for i in hold],
         },
         "images_skipped": skipped_out,
+        "images_readmitted": [{"camera": cams[k], "instant": names[i],
+                               "image": obs.source(k, i), "reason": r}
+                              for k, i, r in readmitted],
         "images_trimmed": trimmed,
         "outliers": {
             "rejection": threshold is not None,
@@ -214,6 +231,7 @@ def build_report(
             "per_camera": {cams[k]: rpe_stats(np.where(valid[k], rpe[k], np.nan))
                            for k in range(n_c)},  # fmt: skip
             "per_image": per_image,
+            "by_radius": by_radius,
         },
         "parameters": _parameters(result, rig, "values and standard errors in camera 1's frame "
                                   "(the adjustment's); 'world' gives the pose in the world frame"),
@@ -280,6 +298,75 @@ def build_control_report(*, obs: TargetObservations, result: BundleResult, rig: 
     return report
 
 
+#: Edges of the radius bins of `rpe_by_radius`, as fractions of the half-diagonal.
+RADIUS_BINS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
+#: An image losing more than this fraction of its points to rejection makes a warning.
+TRIM_WARN_FRACTION = 0.05
+
+
+def rpe_by_radius(cameras, uv: np.ndarray, valid: np.ndarray, rejected: np.ndarray,
+                  rpe: np.ndarray) -> dict:  # fmt: skip
+    """RMS RPE and rejections against the distance from the principal point, per camera.
+
+    The radius is in fractions of the image's half-diagonal (bins `RADIUS_BINS`, the last
+    open-ended). A lens model that cannot follow the lens shows as RPE growing with the
+    radius, or as rejections piling up in the outer bins.
+
+    Parameters
+    ----------
+    cameras : sequence of Camera
+    uv : ndarray of shape (n_cameras, ..., 2), px
+    valid, rejected : ndarray of shape (n_cameras, ...), bool
+    rpe : ndarray of shape (n_cameras, ...), px
+    """
+    out = {"bin_edges_half_diagonal": list(RADIUS_BINS), "per_camera": {}}
+    for k, cam in enumerate(cameras):
+        half = 0.5 * float(np.hypot(*cam.image_size))
+        with np.errstate(invalid="ignore"):
+            r = np.linalg.norm(uv[k] - cam.principal_point, axis=-1) / half
+        b = np.clip(np.digitize(r, RADIUS_BINS[1:-1]), 0, len(RADIUS_BINS) - 2)
+        rows = []
+        for j in range(len(RADIUS_BINS) - 1):
+            m = valid[k] & (b == j)
+            rj = rejected[k] & (b == j)
+            e = rpe[k][m]
+            e = e[np.isfinite(e)]
+            rows.append({"n": int(m.sum()), "rms_px": _f(np.sqrt(np.mean(e**2))) if e.size
+                         else None, "n_rejected": int(rj.sum())})  # fmt: skip
+        out["per_camera"][cam.name] = rows
+    return out
+
+
+def _model_warnings(base_valid, rejected, by_radius: dict, distortion: str, sources,
+                    n_instants: int) -> list[str]:  # fmt: skip
+    """Say that the lens model may be wrong when rejection trims images or grows with radius."""
+    out = []
+    n_pts = base_valid.sum(-1)
+    frac = rejected.sum(-1) / np.maximum(n_pts, 1)
+    heavy = np.argwhere(frac > TRIM_WARN_FRACTION)
+    suggestion = ("the lens model may be insufficient (see rpe.by_radius in the report): try "
+                  + ("--distortion rational" if distortion != "rational" else
+                     "checking the detections at the image's edge"))  # fmt: skip
+    if len(heavy):
+        k, i = max(heavy.tolist(), key=lambda ki: frac[ki[0], ki[1]])
+        out.append(f"{len(heavy)} image(s) lost more than {100 * TRIM_WARN_FRACTION:.0f}% of "
+                   f"their points to outlier rejection (worst {sources[k * n_instants + i]}: "
+                   f"{100 * frac[k, i]:.0f}%); {suggestion}")  # fmt: skip
+    for cam, rows in by_radius["per_camera"].items():
+        inner = [r["rms_px"] for r in rows[:2] if r["rms_px"] is not None]
+        outer = [r["rms_px"] for r in rows[3:] if r["rms_px"] is not None and r["n"] >= 10]
+        n_rej_out = sum(r["n_rejected"] for r in rows[3:])
+        n_out = sum(r["n"] + r["n_rejected"] for r in rows[3:])
+        if inner and outer and max(outer) > 2.0 * max(min(inner), 1e-9) and max(outer) > 0.3:
+            out.append(f"{cam}: RPE grows with the distance from the image centre (RMS "
+                       f"{min(inner):.2f} px near it, {max(outer):.2f} px at the edge); "
+                       f"{suggestion}")  # fmt: skip
+        elif n_out and n_rej_out > 0.05 * n_out and n_rej_out > 20:
+            out.append(f"{cam}: {n_rej_out} of {n_out} points far from the image centre were "
+                       f"rejected as outliers; {suggestion}")  # fmt: skip
+    return out
+
+
 def _fmt(v, spec=".4f") -> str:
     return "-" if v is None else format(v, spec)
 
@@ -317,8 +404,9 @@ def format_report(report: dict) -> str:
         if name.startswith("_"):
             continue
         parts = []
-        for p in PARAM_NAMES:
-            e = d[p]
+        for p, e in d.items():
+            if p == "world":
+                continue
             if e["estimated"]:
                 spec = ".6g" if p.startswith(("k", "p")) else ".4f"
                 parts.append(f"{p} {format(e['value'], spec)} +- {format(e['std_error'], '.2g')}")
@@ -361,6 +449,18 @@ def format_report(report: dict) -> str:
                  f"(RPE above {_fmt(out['threshold_px'])} px)")  # fmt: skip
     for s in report.get("images_skipped", []):
         L.append(f"  skipped {s['image']}: {s['reason']}")
+    for s in report.get("images_readmitted", []):
+        L.append(f"  re-admitted {s['image']}: {s['reason']}")
+    br = (report.get("rpe") or {}).get("by_radius")
+    if br:
+        edges = br["bin_edges_half_diagonal"]
+        L.append("  RPE RMS (px) against radius (fraction of the half-diagonal; rejected in []):")
+        head = "  ".join(f"{edges[j]:.1f}-{edges[j + 1]:.1f}" if j < len(edges) - 2 else
+                         f">{edges[j]:.1f}" for j in range(len(edges) - 1))  # fmt: skip
+        L.append(f"    {'':>10}  {head}")
+        for cam, rows in br["per_camera"].items():
+            cells = "  ".join(f"{_fmt(r['rms_px'], '.3f'):>5}[{r['n_rejected']}]" for r in rows)
+            L.append(f"    {cam:>10}: {cells}")
     for s in report.get("images_trimmed", []):
         L.append(f"  trimmed {s['image']}: {s['n_rejected']} of {s['n_points']} points rejected")
     for w in report.get("warnings", []):

@@ -21,7 +21,21 @@ that pixels are x right, y down, and pixel (0, 0) is the centre of the
 top-left pixel; the principal point defaults to the image centre
 ((W - 1) / 2, (H - 1) / 2).
 
-Analytic Jacobians with respect to the object point and to all 14 camera
+OpenCV's rational lens model (``lens_model == "rational"``, eight distortion
+terms k1, k2, k3, p1, p2, k4, k5, k6) replaces the radial factor by a ratio,
+for wide-angle lenses whose distortion a polynomial in r2 cannot follow::
+
+    radial = (1 + k1 r2 + k2 r2^2 + k3 r2^3) / (1 + k4 r2 + k5 r2^2 + k6 r2^3)
+
+and non-square pixels (``v = v0 + c a y'``, aspect ratio ``a = fy / fx``) may be
+among the estimated parameters (``aspect_in_params``).
+
+Parameter layouts (`Camera.param_names`): ``brown`` cameras have the 14
+`PARAM_NAMES`; a ``rational`` camera appends k4, k5, k6; ``aspect_in_params``
+appends ``a``. Code that estimates cameras takes the count from the camera
+(`Camera.n_params`), never from a constant.
+
+Analytic Jacobians with respect to the object point and to all camera
 parameters are provided for bundle adjustment, triangulation and the error
 propagation. This module does not estimate anything; see
 `wingdigitizer.calibration` and `wingdigitizer.geometry.rig`.
@@ -45,6 +59,12 @@ PARAM_NAMES = (
     "c", "u0", "v0", "rx", "ry", "rz", "X0", "Y0", "Z0", "k1", "k2", "k3", "p1", "p2",
 )  # fmt: skip
 N_PARAMS = len(PARAM_NAMES)
+#: Lens models: their distortion terms, in the order of `Camera.distortion`.
+LENS_MODELS = {
+    "brown": ("k1", "k2", "k3", "p1", "p2"),
+    "rational": ("k1", "k2", "k3", "p1", "p2", "k4", "k5", "k6"),
+}
+_N_DIST_TO_MODEL = {len(v): k for k, v in LENS_MODELS.items()}
 
 
 def _as_points(X: np.ndarray, last: int, what: str) -> np.ndarray:
@@ -71,13 +91,18 @@ class Camera:
         ``X_O`` in mm, object frame.
     principal_point : array_like of shape (2,), optional
         (u0, v0) in pixels; defaults to the image centre ((W-1)/2, (H-1)/2).
-    distortion : array_like of shape (5,), optional
-        (k1, k2, k3, p1, p2); zeros (the default) is the paper's pinhole model.
+    distortion : array_like of shape (5,) or (8,), optional
+        (k1, k2, k3, p1, p2) for Brown's model; zeros (the default) is the paper's
+        pinhole model. Eight values (k1, k2, k3, p1, p2, k4, k5, k6) select OpenCV's
+        rational model.
     aspect_ratio, skew : float, optional
         Fixed terms for cameras imported from DLT coefficients or other tools whose
         intrinsics are not square: u = u0 + c (x' + skew y'), v = v0 + c aspect_ratio y'.
-        They are not among the 14 estimated `params`; our calibration keeps the
-        paper's square pixels (1 and 0, the defaults).
+        By default they are not among the estimated `params`; our calibration keeps the
+        paper's square pixels (1 and 0, the defaults) unless asked otherwise.
+    aspect_in_params : bool, optional
+        Make the aspect ratio ``a`` the last of `params` (non-square pixels, fx != fy,
+        estimated by the calibration).
     """
 
     name: str
@@ -89,6 +114,7 @@ class Camera:
     distortion: np.ndarray = field(default_factory=lambda: np.zeros(5))
     aspect_ratio: float = 1.0
     skew: float = 0.0
+    aspect_in_params: bool = False
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -107,9 +133,9 @@ class Camera:
             ("rotation", rot, 3),
             ("perspective_centre", xo, 3),
             ("principal_point", pp, 2),
-            ("distortion", dist, 5),
+            ("distortion", dist, (5, 8)),
         ):
-            if arr.size != n:
+            if arr.size not in ((n,) if isinstance(n, int) else n):
                 raise InputError(f"camera {self.name!r}: {what} must have {n} values, got {arr.size}")
             if not np.all(np.isfinite(arr)):
                 raise InputError(f"camera {self.name!r}: {what} has non-finite values {arr}")
@@ -121,6 +147,7 @@ class Camera:
             )
         set_(self, "aspect_ratio", float(self.aspect_ratio))
         set_(self, "skew", float(self.skew))
+        set_(self, "aspect_in_params", bool(self.aspect_in_params))
         if not (np.isfinite(self.aspect_ratio) and self.aspect_ratio > 0 and np.isfinite(self.skew)):
             raise InputError(f"camera {self.name!r}: aspect_ratio must be finite and > 0 and "
                              f"skew finite, got {self.aspect_ratio}, {self.skew}")  # fmt: skip
@@ -140,6 +167,71 @@ class Camera:
         return cls(name, image_size, principal_distance, matrix_to_rodrigues(R),
                    perspective_centre, principal_point,
                    np.zeros(5) if distortion is None else distortion, **kw)  # fmt: skip
+
+    @property
+    def lens_model(self) -> str:
+        """``"brown"`` (5 distortion terms) or ``"rational"`` (8)."""
+        return _N_DIST_TO_MODEL[self.distortion.size]
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """Names of `params` for this camera's layout (14 for ``brown``)."""
+        extra = LENS_MODELS[self.lens_model][5:]
+        return PARAM_NAMES + extra + (("a",) if self.aspect_in_params else ())
+
+    @property
+    def n_params(self) -> int:
+        """Length of `params` (14 for a ``brown`` camera with square pixels)."""
+        return N_PARAMS + self.distortion.size - 5 + int(self.aspect_in_params)
+
+    def with_lens_model(self, model: str, *, aspect_in_params: bool | None = None) -> Camera:
+        """The same camera with another lens model (terms it lacks start at 0).
+
+        Going from ``rational`` to ``brown`` drops k4..k6 and is only exact when they are 0.
+        """
+        if model not in LENS_MODELS:
+            raise InputError(f"unknown lens model {model!r}; choose {', '.join(LENS_MODELS)}")
+        n = len(LENS_MODELS[model])
+        dist = np.zeros(n)
+        m = min(n, self.distortion.size)
+        dist[:m] = self.distortion[:m]
+        a = self.aspect_in_params if aspect_in_params is None else bool(aspect_in_params)
+        return self.replace(distortion=dist, aspect_in_params=a)
+
+    def opencv_intrinsics(self) -> tuple[np.ndarray, np.ndarray]:
+        """OpenCV's camera matrix (3, 3) and ``distCoeffs`` (5,) or (8,).
+
+        OpenCV orders the terms k1, k2, p1, p2, k3[, k4, k5, k6]. Its pixel origin
+        is ours (the centre of the top-left pixel), so nothing shifts.
+        """
+        d = self.distortion
+        cv = np.concatenate([d[[0, 1, 3, 4, 2]], d[5:]])
+        return self.K, cv
+
+    @classmethod
+    def from_opencv(cls, name: str, image_size, K, dist, rvec=None, tvec=None, **kw) -> Camera:
+        """A camera from OpenCV's matrix K, ``distCoeffs`` and a pose ``x_cam = R(rvec) X + tvec``.
+
+        ``distCoeffs`` of 4 or 5 values give a ``brown`` camera, 8 a ``rational`` one
+        (more terms, the thin-prism and tilt ones, are refused). K's fy/fx becomes the
+        aspect ratio and its skew term the skew.
+        """
+        K = np.asarray(K, float).reshape(3, 3)
+        d = np.zeros(8)
+        dv = np.asarray(dist, float).reshape(-1)
+        if dv.size not in (4, 5, 8) and not (dv.size > 8 and np.all(dv[8:] == 0)):
+            raise InputError(f"camera {name!r}: distCoeffs of {dv.size} terms are not supported "
+                             "(4, 5 or 8: k1 k2 p1 p2 [k3 [k4 k5 k6]])")
+        d[: min(dv.size, 8)] = dv[:8]
+        ours = np.array([d[0], d[1], d[4], d[2], d[3], d[5], d[6], d[7]])
+        if dv.size <= 5 or not np.any(ours[5:]):
+            ours = ours[:5]
+        rvec = np.zeros(3) if rvec is None else np.asarray(rvec, float).reshape(3)
+        tvec = np.zeros(3) if tvec is None else np.asarray(tvec, float).reshape(3)
+        R = rodrigues_to_matrix(rvec)
+        fx = K[0, 0]
+        return cls(name, image_size, fx, rvec, -R.T @ tvec, K[:2, 2], ours,
+                   aspect_ratio=K[1, 1] / fx, skew=K[0, 1] / fx, **kw)  # fmt: skip
 
     @classmethod
     def look_at(cls, name: str, image_size, principal_distance, centre, target,
@@ -205,15 +297,27 @@ class Camera:
 
     @property
     def params(self) -> np.ndarray:
-        """The 14 parameters [c, u0, v0, rx, ry, rz, X0, Y0, Z0, k1, k2, k3, p1, p2]."""
+        """The parameters, in the order of `param_names`.
+
+        For a ``brown`` camera the 14 [c, u0, v0, rx, ry, rz, X0, Y0, Z0, k1, k2, k3, p1, p2];
+        a ``rational`` one appends k4, k5, k6, and ``aspect_in_params`` the aspect ratio.
+        """
+        tail = [self.aspect_ratio] if self.aspect_in_params else []
         return np.concatenate([[self.principal_distance], self.principal_point, self.rotation,
-                               self.perspective_centre, self.distortion])  # fmt: skip
+                               self.perspective_centre, self.distortion, tail])  # fmt: skip
 
     def with_params(self, params: np.ndarray, name: str | None = None) -> Camera:
-        """A copy of this camera with the 14 parameters replaced."""
-        p = np.asarray(params, dtype=float).reshape(N_PARAMS)
+        """A copy of this camera with its `params` replaced (same layout)."""
+        n = self.n_params
+        p = np.asarray(params, dtype=float).reshape(-1)
+        if p.size != n:
+            raise InputError(f"camera {self.name!r}: {p.size} parameters given, its layout "
+                             f"has {n} ({', '.join(self.param_names)})")  # fmt: skip
+        nd = self.distortion.size
+        aspect = p[9 + nd] if self.aspect_in_params else self.aspect_ratio
         return Camera(self.name if name is None else name, self.image_size, p[0], p[3:6],
-                      p[6:9], p[1:3], p[9:14], self.aspect_ratio, self.skew)  # fmt: skip
+                      p[6:9], p[1:3], p[9:9 + nd], aspect, self.skew,
+                      self.aspect_in_params)  # fmt: skip
 
     def replace(self, **kw) -> Camera:
         """A copy with some fields replaced (dataclasses.replace)."""
@@ -235,12 +339,8 @@ class Camera:
         """Normalized undistorted coordinates (..., 2) -> pixels (..., 2)."""
         xy = _as_points(xy, 2, "xy")
         x, y = xy[..., 0], xy[..., 1]
-        k1, k2, k3, p1, p2 = self.distortion
         if self.has_distortion:
-            r2 = x * x + y * y
-            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-            yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            xd, yd = self._distortion_jac(x, y)[:2]
         else:
             xd, yd = x, y
         return self._to_pixels(xd, yd)
@@ -256,12 +356,27 @@ class Camera:
             xy = p[..., :2] / z[..., None]
         return self.distort_normalized(xy)
 
+    def _radial(self, r2):
+        """The radial factor, its derivative d/d r2, and the rational denominator (or 1)."""
+        d = self.distortion
+        k1, k2, k3 = d[0], d[1], d[2]
+        num = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dnum = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+        if d.size == 5:
+            return num, dnum, 1.0
+        k4, k5, k6 = d[5], d[6], d[7]
+        den = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
+        dden = k4 + r2 * (2.0 * k5 + 3.0 * k6 * r2)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            iden = 1.0 / den
+        radial = num * iden
+        return radial, (dnum - radial * dden) * iden, den
+
     def _distortion_jac(self, x, y):
         """Distorted normalized coords and their 2x2 derivative w.r.t. (x, y)."""
-        k1, k2, k3, p1, p2 = self.distortion
+        p1, p2 = self.distortion[3], self.distortion[4]
         r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
+        radial, drad, _ = self._radial(r2)  # drad: d radial / d r2
         xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
         yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
         dxx = radial + 2.0 * x * x * drad + 2.0 * p1 * y + 6.0 * p2 * x
@@ -318,8 +433,8 @@ class Camera:
         -------
         uv : ndarray of shape (..., 2), px
         dX : ndarray of shape (..., 2, 3), px/mm, derivative with respect to the object point
-        dparams : ndarray of shape (..., 2, 14)
-            Derivative with respect to `params` (order in `PARAM_NAMES`).
+        dparams : ndarray of shape (..., 2, n_params)
+            Derivative with respect to `params` (order in `param_names`; 14 for ``brown``).
         """
         X = _as_points(X, 3, "X")
         R, dR = rodrigues_jacobian(self.rotation)
@@ -342,7 +457,7 @@ class Camera:
             np.stack([ay, by, -(ay * x + by * y)], -1),
         ], -2)  # fmt: skip
         dX = dp @ R
-        J = np.zeros(shape + (2, N_PARAMS))
+        J = np.zeros(shape + (2, self.n_params))
         J[..., 0, 0] = xd + sk * yd
         J[..., 1, 0] = a * yd
         J[..., 0, 1] = 1.0
@@ -352,11 +467,20 @@ class Camera:
             J[..., :, 3 + i] = np.einsum("...ij,...j->...i", dp, dpi)
         J[..., :, 6:9] = -dX
         # Lens terms: d(x', y')/d(term), then through [[1, skew], [0, aspect]].
-        dk = [(x * r2, y * r2), (x * r2**2, y * r2**2), (x * r2**3, y * r2**3),
+        radial, _, den = self._radial(r2)
+        r4 = r2 * r2
+        r6 = r4 * r2
+        xn, yn = x / den, y / den  # d radial / d k1..k3 = r2^j / den
+        dk = [(xn * r2, yn * r2), (xn * r4, yn * r4), (xn * r6, yn * r6),
               (2.0 * x * y, r2 + 2.0 * y * y), (r2 + 2.0 * x * x, 2.0 * x * y)]  # fmt: skip
+        if self.distortion.size == 8:  # d radial / d k4..k6 = -radial r2^j / den
+            xr, yr = -xn * radial, -yn * radial
+            dk += [(xr * r2, yr * r2), (xr * r4, yr * r4), (xr * r6, yr * r6)]
         for i, (ddx, ddy) in enumerate(dk):
             J[..., 0, 9 + i] = c * (ddx + sk * ddy)
             J[..., 1, 9 + i] = c * a * ddy
+        if self.aspect_in_params:  # v = v0 + c a y'
+            J[..., 1, -1] = c * yd
         return uv, dX, J
 
     # ---------------------------------------------------------------- inverse

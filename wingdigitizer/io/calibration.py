@@ -1,6 +1,6 @@
 """The calibration file: a documented JSON format for a `CameraRig` and its report.
 
-Schema (version 1) in docs/calibration-format.md. Units: mm in object space,
+Schema (version 2; version 1 files are still read) in docs/calibration-format.md. Units: mm in object space,
 pixels in image space, pixel (0, 0) the centre of the top-left pixel, x right,
 y down. `load_calibration` / `save_calibration` are public API that outside
 scripts rely on: keep their names and behaviour stable.
@@ -20,12 +20,13 @@ from typing import Any
 import numpy as np
 
 from wingdigitizer.errors import InputError
-from wingdigitizer.geometry.camera import Camera
+from wingdigitizer.geometry.camera import LENS_MODELS, Camera
 from wingdigitizer.geometry.rig import CameraRig
 from wingdigitizer.io.atomic import write_text_atomic
 
 FORMAT_NAME = "wingdigitizer-calibration"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+#: Version 2 added ``lens_model`` ("brown" or "rational": k4..k6) and ``aspect_ratio_estimated``.
 PIXEL_CONVENTION = "pixel (0, 0) is the centre of the top-left pixel; x right, y down"
 
 
@@ -45,7 +46,7 @@ def _json_safe(obj: Any) -> Any:
 
 
 def camera_to_dict(cam: Camera) -> dict:
-    k1, k2, k3, p1, p2 = (float(v) for v in cam.distortion)
+    terms = LENS_MODELS[cam.lens_model]
     return {
         "name": cam.name,
         "image_size": [int(cam.width), int(cam.height)],
@@ -53,8 +54,10 @@ def camera_to_dict(cam: Camera) -> dict:
         "principal_point": [float(v) for v in cam.principal_point],
         "rotation_rodrigues": [float(v) for v in cam.rotation],
         "perspective_centre": [float(v) for v in cam.perspective_centre],
-        "distortion": {"k1": k1, "k2": k2, "k3": k3, "p1": p1, "p2": p2},
+        "lens_model": cam.lens_model,
+        "distortion": {t: float(v) for t, v in zip(terms, cam.distortion, strict=True)},
         "aspect_ratio": float(cam.aspect_ratio),
+        "aspect_ratio_estimated": bool(cam.aspect_in_params),
         "skew": float(cam.skew),
     }
 
@@ -92,7 +95,8 @@ def _numbers(value: Any, n: int, what: str, source: str | None) -> np.ndarray:
     return arr
 
 
-def camera_from_dict(d: dict, *, source: str | None = None, index: int = 0) -> Camera:
+def camera_from_dict(d: dict, *, source: str | None = None, index: int = 0,
+                     version: int = SCHEMA_VERSION) -> Camera:  # fmt: skip
     where = f"camera {index + 1}"
     if not isinstance(d, dict):
         raise InputError(f"{where} is not an object", path=source)
@@ -107,19 +111,31 @@ def camera_from_dict(d: dict, *, source: str | None = None, index: int = 0) -> C
                   f"{where} perspective_centre", source)  # fmt: skip
     pp = d.get("principal_point")
     pp = None if pp is None else _numbers(pp, 2, f"{where} principal_point", source)
+    model = d.get("lens_model", "brown") if version >= 2 else "brown"
+    if model not in LENS_MODELS:
+        raise InputError(f"{where}: unknown lens_model {model!r} (known: "
+                         f"{', '.join(LENS_MODELS)})", path=source)  # fmt: skip
+    terms = LENS_MODELS[model]
     dist = d.get("distortion") or {}
     if isinstance(dist, dict):
-        unknown = set(dist) - {"k1", "k2", "k3", "p1", "p2"}
+        unknown = set(dist) - set(terms)
         if unknown:
-            raise InputError(f"{where} distortion has unknown terms {sorted(unknown)}", path=source)
-        dist = [dist.get(k, 0.0) for k in ("k1", "k2", "k3", "p1", "p2")]
-    dist = _numbers(dist, 5, f"{where} distortion", source)
+            hint = " (they belong to lens_model \"rational\")" if model == "brown" and \
+                unknown <= set(LENS_MODELS["rational"]) else ""  # fmt: skip
+            raise InputError(f"{where} distortion has unknown terms {sorted(unknown)}{hint}",
+                             path=source)  # fmt: skip
+        dist = [dist.get(k, 0.0) for k in terms]
+    dist = _numbers(dist, len(terms), f"{where} distortion", source)
+    est = d.get("aspect_ratio_estimated", False)
+    if not isinstance(est, bool):
+        raise InputError(f"{where} aspect_ratio_estimated must be true or false", path=source)
     aspect = _numbers(d.get("aspect_ratio", 1.0), 1, f"{where} aspect_ratio", source)[0]
     skew = _numbers(d.get("skew", 0.0), 1, f"{where} skew", source)[0]
     if c <= 0 or np.any(size <= 0):
         raise InputError(f"{where}: principal distance and image size must be > 0", path=source)
     try:
-        return Camera(name, (int(size[0]), int(size[1])), c, rot, xo, pp, dist, aspect, skew)
+        return Camera(name, (int(size[0]), int(size[1])), c, rot, xo, pp, dist, aspect, skew,
+                      aspect_in_params=est)  # fmt: skip
     except InputError as e:
         raise InputError(str(e), path=source) from None
 
@@ -143,7 +159,8 @@ def rig_from_dict(d: Any, *, source: str | None = None) -> CameraRig:
     cams = d.get("cameras")
     if not isinstance(cams, list) or not cams:
         raise InputError("the file lists no cameras", path=source)
-    cameras = [camera_from_dict(c, source=source, index=i) for i, c in enumerate(cams)]
+    cameras = [camera_from_dict(c, source=source, index=i, version=version)
+               for i, c in enumerate(cams)]  # fmt: skip
     try:
         return CameraRig(cameras, report=d.get("report"))
     except InputError as e:
