@@ -2,6 +2,9 @@
 
     wingdigitizer calibrate --grid 22x22 --pitch 2 [--dot-diameter 1] \\
         [--distortion none|radial|brown] CAMDIR [CAMDIR ...] -o calib.json
+    wingdigitizer calibrate --target chessboard --grid 6x9 --pitch 25 CAMDIR [...] -o calib.json
+    wingdigitizer calibrate --target charuco --grid 5x7 --pitch 30 --marker-size 22 \
+        [--dictionary DICT_4X4_50] CAMDIR [...] -o calib.json
     wingdigitizer calibrate --points table.csv --image-size 1024x1024 [...] --pitch 2 -o calib.json
     wingdigitizer calibrate --control object.csv --image-size 1024x1024 [...] -o calib.json
 
@@ -33,8 +36,19 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("camdirs", nargs="*", metavar="CAMDIR", help="one folder of images per camera")
     p.add_argument("-o", "--output", required=True, metavar="CALIB.json",
                    help="calibration file to write")  # fmt: skip
-    p.add_argument("--grid", metavar="ROWSxCOLS", help="dots per row and column, e.g. 22x22")
-    p.add_argument("--pitch", type=float, metavar="MM", help="dot centre spacing, mm")
+    p.add_argument("--target", choices=("dots", "chessboard", "charuco"), default="dots",
+                   help="what the images show: a dot grid (default), a chessboard (--grid counts "
+                   "its inner corners) or a ChArUco board (--grid counts its squares, as "
+                   "OpenCV's CharucoBoard; partial views are fine)")  # fmt: skip
+    p.add_argument("--grid", metavar="ROWSxCOLS", help="dots per row and column, e.g. 22x22; "
+                   "chessboard: inner corners; charuco: squares")  # fmt: skip
+    p.add_argument("--pitch", type=float, metavar="MM", help="dot centre spacing (chessboard, "
+                   "ChArUco: square side), mm")  # fmt: skip
+    p.add_argument("--marker-size", type=float, metavar="MM", help="ChArUco marker side, mm")
+    p.add_argument("--dictionary", default="DICT_4X4_50", metavar="NAME",
+                   help="ChArUco: OpenCV's ArUco dictionary (default DICT_4X4_50)")
+    p.add_argument("--legacy-charuco", action="store_true", help="ChArUco board made with "
+                   "OpenCV before 4.6 (legacy pattern)")  # fmt: skip
     p.add_argument("--dot-diameter", type=float, metavar="MM", help="dot diameter, mm "
                    "(default half the pitch)")  # fmt: skip
     p.add_argument("--distortion", choices=("none", "radial", "brown", "rational"),
@@ -146,6 +160,12 @@ def _run(args: argparse.Namespace) -> int:
             raise InputError("calibrating from images needs --grid ROWSxCOLS and --pitch MM")
         if args.image_size:
             raise InputError("--image-size is for --points/--control; image folders give sizes")
+        if args.target != "dots":
+            result = _calibrate_boards(args, progress, {**common, **grid_kw})
+            path = result.save(args.output)
+            print(result.summary())
+            print(f"wrote {path}")
+            return 0
         result = pipeline.calibrate(args.camdirs, grid=pipeline.parse_grid(args.grid),
                                     pitch=args.pitch, dot_diameter=args.dot_diameter,
                                     dark=not args.bright_dots, progress=progress, **common,
@@ -154,3 +174,19 @@ def _run(args: argparse.Namespace) -> int:
     print(result.summary())
     print(f"wrote {path}")
     return 0
+
+
+def _calibrate_boards(args: argparse.Namespace, progress, kw: dict):
+    from wingdigitizer.calibration import boards
+    from wingdigitizer.calibration.pipeline import parse_grid
+
+    rows, cols = parse_grid(args.grid)
+    if args.target == "chessboard":
+        board = boards.Chessboard(rows, cols, args.pitch)
+    else:
+        if args.marker_size is None:
+            raise InputError("--target charuco needs --marker-size MM (the ArUco markers' side)")
+        board = boards.ChArUcoBoard(rows, cols, args.pitch, args.marker_size, args.dictionary,
+                                    args.legacy_charuco)  # fmt: skip
+    kw.pop("ellipse_correction", None)  # corners have no perspective bias
+    return boards.calibrate_boards(args.camdirs, board, progress=progress, **kw)

@@ -240,6 +240,9 @@ def build_report(
         "validation": None,
         "warnings": warnings,
     }
+    board = (input_description or {}).get("board")
+    if board:
+        report["target"] = {**report["target"], **board}
     if validation is not None:
         v = validation.to_dict()
         if hold_fit is not None:
@@ -383,6 +386,11 @@ def format_report(report: dict) -> str:
         L.append(f"  target: {tgt.get('rows')}x{tgt.get('cols')} grid, pitch "
                  f"{_fmt(tgt.get('pitch_mm'), 'g')} mm, dots {_fmt(tgt.get('dot_diameter_mm'), 'g')}"
                  " mm")  # fmt: skip
+    elif tgt.get("kind") in ("chessboard", "charuco"):
+        L.append(f"  target: {tgt['kind']}, {tgt.get('rows')}x{tgt.get('cols')} inner corners, "
+                 f"squares {_fmt(tgt.get('square_mm'), 'g')} mm"
+                 + (f", markers {_fmt(tgt.get('marker_mm'), 'g')} mm ({tgt.get('dictionary')})"
+                    if tgt["kind"] == "charuco" else ""))  # fmt: skip
     inst = report.get("instants")
     if inst:
         L.append(f"  instants: {inst['total']} in all, {len(inst['adjusted'])} adjusted, "

@@ -94,7 +94,8 @@ def chessboard_views(camera: Camera, rows: int, cols: int, square: float, n_view
 
 
 def render_board(board_image: np.ndarray, board_size_mm: tuple[float, float], camera: Camera,
-                 rvec, tvec, *, background: int = 128, blur: float = 0.7) -> np.ndarray:  # fmt: skip
+                 rvec, tvec, *, background: int = 128, blur: float = 0.7,
+                 oversample: int = 3) -> np.ndarray:  # fmt: skip
     """A grey uint8 image of a flat board picture seen by a pinhole ``camera``.
 
     Parameters
@@ -109,6 +110,10 @@ def render_board(board_image: np.ndarray, board_size_mm: tuple[float, float], ca
     blur : float
         Gaussian sigma (px) of the optics.
 
+    oversample : int
+        The warp is made at this many times the resolution and averaged down (pixel area
+        sampling; a plain warp aliases the edges of a tilted board by ~0.5 px).
+
     Lens distortion is ignored (a homography warp).
     """
     import cv2
@@ -118,9 +123,15 @@ def render_board(board_image: np.ndarray, board_size_mm: tuple[float, float], ca
     # Board pixel centre (j, i) is at ((j + 0.5) sx, (i + 0.5) sy) mm.
     S = np.array([[sx, 0, 0.5 * sx], [0, sy, 0.5 * sy], [0, 0, 1.0]])
     R = rodrigues_to_matrix(np.asarray(rvec, float))
-    H = camera.K @ np.column_stack([R[:, 0], R[:, 1], np.asarray(tvec, float)]) @ S
-    img = cv2.warpPerspective(board_image, H, camera.image_size, flags=cv2.INTER_AREA,
+    o = int(oversample)
+    # High-resolution pixel centres: u_h = o (u + 0.5) - 0.5.
+    up = np.array([[o, 0, (o - 1) / 2], [0, o, (o - 1) / 2], [0, 0, 1.0]])
+    H = up @ camera.K @ np.column_stack([R[:, 0], R[:, 1], np.asarray(tvec, float)]) @ S
+    w, h = camera.image_size
+    img = cv2.warpPerspective(board_image, H, (w * o, h * o), flags=cv2.INTER_LINEAR,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=background)  # fmt: skip
+    if o > 1:
+        img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
     if blur > 0:
         img = cv2.GaussianBlur(img, (0, 0), blur)
     return img
