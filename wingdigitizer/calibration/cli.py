@@ -63,6 +63,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    "(columns camera, instant, row, col, x, y) instead of images")  # fmt: skip
     p.add_argument("--control", metavar="FILE.csv", help="calibrate from a 3D control object "
                    "(columns camera, X, Y, Z, x, y) in one pose")  # fmt: skip
+    p.add_argument("--units", choices=("mm", "m"), default="mm", help="with --control: unit "
+                   "of the table's X, Y, Z (the calibration is in mm)")
     p.add_argument("--image-size", action="append", metavar="WxH",
                    help="with --points/--control: once per camera, in order of first appearance")
     p.add_argument("--holdout", type=int, metavar="N", help="instants held out for validation "
@@ -145,7 +147,8 @@ def _run(args: argparse.Namespace) -> int:
             raise InputError("--points/--control need --image-size WxH once per camera")
         sizes = [_size(s) for s in args.image_size]
         if args.control:
-            result = pipeline.calibrate_control(args.control, sizes, progress=progress, **common)
+            result = pipeline.calibrate_control(args.control, sizes, units=args.units,
+                                                progress=progress, **common)
         else:
             if args.pitch is None:
                 raise InputError("--points needs --pitch MM (the spacing of rows and columns)")

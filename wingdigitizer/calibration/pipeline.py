@@ -45,7 +45,6 @@ from wingdigitizer.calibration.bundle import (
 from wingdigitizer.calibration.initial import (
     MIN_POINTS,
     InitialEstimate,
-    control_dlt_camera,
     initialize_rig,
 )
 from wingdigitizer.calibration.observations import TargetObservations
@@ -576,6 +575,7 @@ def calibrate_control(
     *,
     distortion: str = "none",
     aspect: bool = False,
+    units: str = "mm",
     reject_outliers: bool = True,
     outlier_threshold: float = 5.0,
     loss: str = "linear",
@@ -583,34 +583,55 @@ def calibrate_control(
     progress: ProgressCallback | None = None,
     cancel: CancelCallback | None = None,
 ) -> CalibrationResult:
-    """Calibrate from a ``camera, X, Y, Z, x, y`` table of a 3D control object in one pose.
+    """Calibrate from a ``camera, X, Y, Z, x, y[, frame]`` table of a 3D control object.
 
-    Each camera is resected by the DLT, then all cameras are adjusted with the
-    control points fixed (their frame is the world frame). The report gives the
-    RPE and the 3D error of the control points triangulated with the result.
+    Each camera is resected robustly (`wingdigitizer.calibration.control`: RANSAC over
+    the DLT, or a homography for nearly planar points), then all cameras are adjusted
+    with the control points fixed (their frame is the world frame). Every observation
+    is judged against the adjusted cameras again, so that a RANSAC outlier that fits is
+    taken back. The report gives the RPE and the 3D error of the control points
+    triangulated with the result. ``units`` is the unit of X, Y, Z ("mm" or "m");
+    the calibration is in mm.
     """
+    from wingdigitizer.calibration.control import check_control_units, robust_control_camera
     from wingdigitizer.calibration.points_table import read_control_table
     from wingdigitizer.calibration.report import build_control_report
 
-    obs = read_control_table(table, image_sizes)
+    obs = read_control_table(table, image_sizes, units=units)
+    for k, name in enumerate(obs.camera_names):
+        if obs.seen[k, 0].sum() < 6:
+            raise InputError(f"camera {name!r} sees {int(obs.seen[k, 0].sum())} control points; "
+                             "the DLT needs at least 6", path=table)  # fmt: skip
+    check_control_units(obs.points, units, source=table)
     report_progress(progress, 0.0, f"{obs.n_points} control points, {obs.n_cameras} cameras")
     cams = []
+    starts = []
+    seen = obs.seen
+    valid = seen.copy()
     for k, name in enumerate(obs.camera_names):
-        m = obs.seen[k, 0]
-        if m.sum() < 6:
-            raise InputError(f"camera {name!r} sees {int(m.sum())} control points; the DLT needs "
-                             "at least 6", path=table)  # fmt: skip
-        cams.append(control_dlt_camera(obs.points[m], obs.uv[k, 0, m], name, obs.image_sizes[k]))
+        m = seen[k, 0]
+        try:
+            st = robust_control_camera(obs.points[m], obs.uv[k, 0, m], name, obs.image_sizes[k])
+        except InputError as e:
+            raise InputError(str(e), path=table) from None
+        cams.append(st.camera)
+        idx = np.flatnonzero(m)
+        valid[k, 0, idx[~st.inliers]] = False
+        starts.append({"camera": name, "method": st.method, "threshold_px": st.threshold_px,
+                       "n_points": int(m.sum()), "n_outliers": int((~st.inliers).sum()),
+                       "rms_px": st.rms_px})  # fmt: skip
+        report_progress(progress, 0.05, f"{name}: {st.method} start from {int(st.inliers.sum())} "
+                        f"of {int(m.sum())} points ({int((~st.inliers).sum())} set aside)")
     model_cams = _with_model(cams, distortion, aspect)
     free = _free_mask(model_cams, distortion, fix_first_pose=False, aspect=aspect)
-    n_obs = obs.seen.sum(-1)[:, 0]
+    n_obs = seen.sum(-1)[:, 0]
     n_free = [int(f.sum()) for f in free]
     for k, name in enumerate(obs.camera_names):
         if 2 * n_obs[k] <= n_free[k]:
             raise InputError(f"camera {name!r}: {n_obs[k]} control points cannot determine "
                              f"{n_free[k]} parameters of the {distortion!r} model", path=table)
     poses = np.zeros((1, 6))
-    valid = obs.seen.copy()
+    ransac_out = seen & ~valid
 
     def adjust(free_mask, cams_, lo, hi):
         problem = BundleProblem(obs.uv, obs.points, cams_, camera_free=free_mask,
@@ -622,22 +643,34 @@ def calibrate_control(
     res = adjust(_free_mask(cams, "none", fix_first_pose=False), cams, 0.1, 0.4)
     if distortion != "none" or aspect:
         res = adjust(free, _with_model(res.cameras, distortion, aspect), 0.4, 0.7)
-    rejected = np.zeros_like(valid)
     threshold = None
     if reject_outliers:
-        for _ in range(5):
-            rpe = res.rpe
-            threshold = max(outlier_threshold * float(np.median(rpe[valid])) / _RAYLEIGH_MEDIAN,
-                            1e-6)  # fmt: skip
-            new = valid & (rpe > threshold)
-            if not new.any():
+        # Each round judges every observation (the RANSAC outliers too) against the current
+        # cameras, so that one set aside wrongly comes back.
+        for _ in range(10):
+            problem = BundleProblem(obs.uv, obs.points, res.cameras, camera_free=free,
+                                    pose_free=np.zeros(1, bool), valid=seen)  # fmt: skip
+            with np.errstate(invalid="ignore"):
+                rpe_all = np.linalg.norm(obs.uv - problem.predicted(problem.pack(res.cameras,
+                                                                                  poses)), axis=-1)
+            threshold = max(outlier_threshold * float(np.median(rpe_all[valid])) /
+                            _RAYLEIGH_MEDIAN, 1e-6)  # fmt: skip
+            with np.errstate(invalid="ignore"):
+                new_valid = seen & (rpe_all <= threshold)
+            if np.array_equal(new_valid, valid):
                 break
-            rejected |= new
-            valid &= ~new
+            valid = new_valid
             res = adjust(free, res.cameras, 0.7, 0.9)
+    else:
+        valid = seen.copy()
+        res = adjust(free, res.cameras, 0.7, 0.9)
+    rejected = seen & ~valid
+    robust = {"starts": starts, "n_set_aside": int(ransac_out.sum()),
+              "n_taken_back": int((ransac_out & valid).sum())}  # fmt: skip
     rig = CameraRig(res.cameras)
     report = build_control_report(obs=obs, result=res, rig=rig, distortion=distortion,
-                                  rejected=rejected, threshold=threshold, table=str(table))
+                                  rejected=rejected, threshold=threshold, table=str(table),
+                                  units=units, robust_start=robust, aspect=aspect)  # fmt: skip
     rig = CameraRig(res.cameras, report=report)
     report_progress(progress, 1.0, "calibration done")
     return CalibrationResult(rig=rig, report=report, bundle=res,

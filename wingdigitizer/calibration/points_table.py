@@ -10,9 +10,12 @@ Two CSV layouts (header row required; column order free; names case-insensitive)
     is the centre of the top-left pixel, x right, y down (OpenCV's corner
     coordinates are already in it). Rows may list only the points seen.
 
-``camera, X, Y, Z, x, y``
-    A 3D control object of known points (mm) in one pose, as DLTdv users
-    calibrate with; the object's frame becomes the world frame.
+``camera, X, Y, Z, x, y`` [, ``frame``]
+    A 3D control object of known points (mm, or metres with ``units="m"``) in one
+    pose, as DLTdv users calibrate with; the object's frame becomes the world frame.
+    With a ``frame`` column (any label: a video frame, a survey pass) the same
+    control point may be listed again in other frames, each frame a separate
+    observation (GPS-surveyed marks seen in several frames of a field video).
 
 This module reads and writes the tables; it does not calibrate.
 """
@@ -33,6 +36,8 @@ __all__ = ["read_control_table", "read_points_table", "write_points_table"]
 
 POINT_COLUMNS = ("camera", "instant", "row", "col", "x", "y")
 CONTROL_COLUMNS = ("camera", "X", "Y", "Z", "x", "y")
+#: Units a control table's X, Y, Z may be in (converted to mm on reading).
+CONTROL_UNITS = ("mm", "m")
 
 
 def _read_rows(path: Path, need: Sequence[str]) -> tuple[dict[str, int], list[list[str]]]:
@@ -167,12 +172,15 @@ def read_points_table(
 
 
 def read_control_table(
-    path: str | os.PathLike, image_sizes: Sequence[tuple[int, int]]
+    path: str | os.PathLike, image_sizes: Sequence[tuple[int, int]], *, units: str = "mm"
 ) -> TargetObservations:
-    """Read a ``camera, X, Y, Z, x, y`` table of a 3D control object (one pose, one instant).
+    """Read a ``camera, X, Y, Z, x, y[, frame]`` table of a 3D control object (one instant).
 
-    Points with the same (X, Y, Z) in different cameras are the same point.
+    Points with the same (X, Y, Z) (and frame) in different cameras are the same point.
+    ``units`` ("mm" or "m") is the unit of X, Y, Z; the observations are in mm.
     """
+    if units not in CONTROL_UNITS:
+        raise InputError(f"control units must be one of {', '.join(CONTROL_UNITS)}, got {units!r}")
     path = Path(path)
     # Column names X and x differ only in case: read the header case-sensitively.
     try:
@@ -199,17 +207,22 @@ def read_control_table(
                 f"x, y (px) (found {', '.join(header)})",
                 path=path,
             )
+    frame_col = low.index("frame") if "frame" in low else None
     cams: list[str] = []
+    frames: list[str] = []
     recs = []
     for ln, r in enumerate(rows[1:], start=2):
         try:
             cam = r[idx["camera"]].strip()
             v = [_number(r[idx[n]], n, ln, path) for n in ("X", "Y", "Z", "x", "y")]
+            fr = r[frame_col].strip() if frame_col is not None else ""
         except IndexError:
             raise InputError(f"line {ln}: too few columns", path=path) from None
         if cam not in cams:
             cams.append(cam)
-        recs.append([cams.index(cam), *v])
+        if fr not in frames:
+            frames.append(fr)
+        recs.append([cams.index(cam), *v, frames.index(fr)])
     if len(image_sizes) != len(cams):
         raise InputError(
             f"the table has {len(cams)} cameras ({', '.join(cams)}) but {len(image_sizes)} image "
@@ -217,12 +230,20 @@ def read_control_table(
             path=path,
         )
     a = np.array(recs, float)
-    pts, inv = np.unique(np.round(a[:, 1:4], 9), axis=0, return_inverse=True)
+    if units == "m":
+        a[:, 1:4] *= 1000.0
+    # A point is (frame, X, Y, Z): the same mark in two frames is two observations of it.
+    keyed = np.column_stack([a[:, 6], np.round(a[:, 1:4], 9)])
+    uniq, inv = np.unique(keyed, axis=0, return_inverse=True)
+    pts = uniq[:, 1:]
     inv = inv.reshape(-1)
     uv = np.full((len(cams), 1, len(pts), 2), np.nan)
     k = a[:, 0].astype(int)
     if len(np.unique(k * len(pts) + inv)) != len(k):
-        raise InputError("a camera lists the same control point twice", path=path)
+        where = "" if frame_col is None else " in one frame"
+        raise InputError(f"a camera lists the same control point twice{where}"
+                         + ("; to use a point in several frames, add a 'frame' column"
+                            if frame_col is None else ""), path=path)  # fmt: skip
     uv[k, 0, inv] = a[:, 4:6]
     return TargetObservations(cams, list(image_sizes), ["control"], pts, uv,
                               sources={(c, "control"): f"{path.name}: camera {c}"

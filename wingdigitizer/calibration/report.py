@@ -258,7 +258,8 @@ def build_report(
 
 def build_control_report(*, obs: TargetObservations, result: BundleResult, rig: CameraRig,
                          distortion: str, rejected: np.ndarray, threshold: float | None,
-                         table: str) -> dict:  # fmt: skip
+                         table: str, units: str = "mm", robust_start: dict | None = None,
+                         aspect: bool = False) -> dict:  # fmt: skip
     """The report of a control-object calibration."""
     from wingdigitizer import __version__
 
@@ -273,9 +274,12 @@ def build_control_report(*, obs: TargetObservations, result: BundleResult, rig: 
         "fixed",
         "software": f"wingdigitizer {__version__}",
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "input": {"kind": "control object", "file": table},
+        "input": {"kind": "control object", "file": table, "units": units,
+                  "note": "control coordinates converted to mm" if units != "mm" else None},
         "target": {"kind": "control", "n_points": obs.n_points},
-        "model": {"distortion": distortion, "description": _MODEL_TEXT[distortion]},
+        "model": {"distortion": distortion, "description": model_text(distortion, aspect),
+                  "aspect_ratio_estimated": bool(aspect)},
+        "robust_start": robust_start,
         "world_frame": "the control object's frame",
         "cameras": list(cams),
         "outliers": {"rejection": threshold is not None, "threshold_px": threshold,
@@ -287,7 +291,8 @@ def build_control_report(*, obs: TargetObservations, result: BundleResult, rig: 
         "optimizer": _optimizer(result),
         "rpe": {"all": rpe_stats(np.where(valid, rpe, np.nan)),
                 "per_camera": {cams[k]: rpe_stats(np.where(valid[k], rpe[k], np.nan))
-                               for k in range(len(cams))}},  # fmt: skip
+                               for k in range(len(cams))},
+                "by_radius": rpe_by_radius(result.cameras, obs.uv, valid, rejected, rpe)},  # fmt: skip
         "parameters": _parameters(result, rig, "the control object's frame"),
         "validation": {
             "control_points_triangulated": int(ok.sum()),
@@ -451,6 +456,15 @@ def format_report(report: dict) -> str:
         r = v["rpe_grid_fit"]
         L.append(f"  held-out grids ({', '.join(v['instants'])}) fitted with the cameras fixed: "
                  f"RPE RMS {_fmt(r['rms'])} px, max {_fmt(r['max'])} px")  # fmt: skip
+    rs = report.get("robust_start")
+    if rs:
+        for st in rs["starts"]:
+            L.append(f"  start {st['camera']}: {st['method']}, {st['n_outliers']} of "
+                     f"{st['n_points']} points set aside (further than {st['threshold_px']:.1f} "
+                     f"px), RMS {st['rms_px']:.2f} px")  # fmt: skip
+        if rs["n_set_aside"]:
+            L.append(f"  {rs['n_taken_back']} of the {rs['n_set_aside']} points set aside at the "
+                     "start fitted the adjusted cameras and were taken back")  # fmt: skip
     out = report.get("outliers", {})
     if out.get("rejection"):
         L.append(f"  outliers: {out['n_rejected']} of {out['n_detections']} detections rejected "

@@ -1,0 +1,244 @@
+"""Robust starting cameras from control points: RANSAC over the DLT, and a homography start.
+
+A control table made by hand or from GPS-surveyed marks often holds a few
+gross mismatches (a point clicked on the wrong mark, a mark surveyed twice).
+One of them is enough to make the least-squares DLT of all points nonsense
+(a camera behind the points, or a principal distance ten times off). Here
+each camera's start is found by RANSAC: DLTs of random minimal sets of six
+points (four on a plane, by homography), scored by how many points they
+reproject within a threshold, refitted on the largest consensus set. When
+the control points are nearly on one plane (a flat field, a wall), the
+11-parameter DLT is ill-conditioned even without outliers, and the
+homography start (Zhang's principal distance from the plane-to-image map)
+is used instead.
+
+The outliers found here only keep the start clean; the bundle adjustment
+judges every observation again against the adjusted cameras.
+
+This module estimates starting cameras; it does not adjust them
+(`wingdigitizer.calibration.pipeline.calibrate_control` does).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from wingdigitizer.calibration.initial import control_dlt_camera, homography
+from wingdigitizer.errors import InputError
+from wingdigitizer.geometry.camera import Camera
+
+__all__ = ["RobustStart", "check_control_units", "robust_control_camera"]
+
+#: Relative thickness (smallest over largest singular value of the centred points) below
+#: which control points count as nearly planar and the homography start is used.
+PLANAR_THICKNESS = 0.02
+
+
+@dataclass(frozen=True, eq=False)
+class RobustStart:
+    """A starting camera and the control points that agree with it.
+
+    Attributes
+    ----------
+    camera : Camera
+        Pinhole start (principal point at the image centre).
+    inliers : ndarray of shape (n,), bool
+    threshold_px : float
+        The consensus threshold used.
+    method : str
+        ``"dlt"`` or ``"homography"`` (nearly planar points).
+    rms_px : float
+        RMS reprojection error of the inliers under ``camera``.
+    """
+
+    camera: Camera
+    inliers: np.ndarray
+    threshold_px: float
+    method: str
+    rms_px: float
+
+
+def _thickness(X: np.ndarray) -> float:
+    sv = np.linalg.svd(X - X.mean(0), compute_uv=False)
+    return float(sv[2] / sv[0]) if sv[0] > 0 else 0.0
+
+
+def _plane_frame(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Plane coordinates (n, 2) of nearly planar points and the 3D frame (mean, basis)."""
+    m = X.mean(0)
+    _, _, Vt = np.linalg.svd(X - m)
+    return (X - m) @ Vt[:2].T, Vt
+
+
+def _dlt_matrix(X: np.ndarray, uv: np.ndarray) -> np.ndarray | None:
+    """Least-squares DLT projection matrix (3, 4), normalized, from >= 6 points; None if degenerate."""
+    n = len(X)
+    mX = X.mean(0)
+    sX = np.sqrt(3) / max(np.sqrt(((X - mX) ** 2).sum(1)).mean(), 1e-300)
+    mu = uv.mean(0)
+    su = np.sqrt(2) / max(np.sqrt(((uv - mu) ** 2).sum(1)).mean(), 1e-300)
+    Xn = (X - mX) * sX
+    un = (uv - mu) * su
+    Xh = np.column_stack([Xn, np.ones(n)])
+    A = np.zeros((2 * n, 12))
+    A[0::2, 0:4] = Xh
+    A[0::2, 8:12] = -un[:, :1] * Xh
+    A[1::2, 4:8] = Xh
+    A[1::2, 8:12] = -un[:, 1:] * Xh
+    try:
+        _, sv, vt = np.linalg.svd(A)
+    except np.linalg.LinAlgError:
+        return None
+    if sv[-2] < 1e-9 * sv[0]:
+        return None  # a one-parameter family of solutions: degenerate sample
+    Pn = vt[-1].reshape(3, 4)
+    Tu = np.array([[su, 0, -su * mu[0]], [0, su, -su * mu[1]], [0, 0, 1.0]])
+    Tx = np.eye(4)
+    Tx[:3, :3] *= sX
+    Tx[:3, 3] = -sX * mX
+    P = np.linalg.solve(Tu, Pn @ Tx)
+    if np.linalg.det(P[:3, :3]) < 0:
+        P = -P
+    return P
+
+
+def _reproject(P: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (n, 2) under P and the depth sign test (n,) bool (in front)."""
+    h = np.column_stack([X, np.ones(len(X))]) @ P.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return h[:, :2] / h[:, 2:], h[:, 2] > 0
+
+
+def _homography_errors(H: np.ndarray, q: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    h = np.column_stack([q, np.ones(len(q))]) @ H.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.linalg.norm(h[:, :2] / h[:, 2:] - uv, axis=1)
+
+
+def robust_control_camera(
+    X: np.ndarray,
+    uv: np.ndarray,
+    name: str,
+    image_size: tuple[int, int],
+    *,
+    threshold_px: float | None = None,
+    iterations: int = 500,
+    rng: np.random.Generator | None = None,
+) -> RobustStart:
+    """A starting camera from control points (n, 3) mm and pixels (n, 2), robust to mismatches.
+
+    Parameters
+    ----------
+    threshold_px : float, optional
+        Consensus threshold; default 1% of the image diagonal (a pinhole start must
+        allow for the lens distortion it does not model), at least 3 px.
+    iterations : int
+        RANSAC samples (500 draws find an all-inlier sample of six with probability
+        > 0.999 at 30% outliers).
+    rng : numpy Generator, optional
+        Default seeded (0), so that a calibration is reproducible.
+
+    Raises
+    ------
+    InputError
+        Too few points, or no consensus of at least half of them (the table's points and
+        pixels do not belong together).
+    """
+    X = np.asarray(X, float)
+    uv = np.asarray(uv, float)
+    n = len(X)
+    rng = np.random.default_rng(0) if rng is None else rng
+    diag = float(np.hypot(*image_size))
+    thr = max(0.01 * diag, 3.0) if threshold_px is None else float(threshold_px)
+    planar = _thickness(X) < PLANAR_THICKNESS
+    m = 4 if planar else 6
+    if n < m:
+        raise InputError(f"camera {name!r}: {n} control points; the "
+                         f"{'homography' if planar else 'DLT'} needs at least {m}")  # fmt: skip
+    q = _plane_frame(X)[0] if planar else None
+
+    def errors(sample: np.ndarray) -> np.ndarray | None:
+        if planar:
+            H = homography(q[sample], uv[sample])
+            return None if H is None else _homography_errors(H, q, uv)
+        P = _dlt_matrix(X[sample], uv[sample])
+        if P is None:
+            return None
+        pred, front = _reproject(P, X)
+        e = np.linalg.norm(pred - uv, axis=1)
+        e[~front] = np.inf
+        return e
+
+    best = None
+    best_score = (-1, np.inf)
+    if n == m:
+        iterations = 1
+    for _ in range(iterations):
+        sample = rng.choice(n, m, replace=False) if n > m else np.arange(n)
+        e = errors(sample)
+        if e is None:
+            continue
+        inl = e < thr
+        score = (int(inl.sum()), float(np.sum(np.minimum(e, thr) ** 2)))
+        if score[0] > best_score[0] or (score[0] == best_score[0] and score[1] < best_score[1]):
+            best, best_score = inl, score
+            if score[0] == n:
+                break
+    if best is None or best_score[0] < max(m, (n + 1) // 2):
+        k = 0 if best is None else best_score[0]
+        raise InputError(f"camera {name!r}: no camera fits more than {k} of its {n} control "
+                         f"points within {thr:.1f} px; check that the table's points and pixels "
+                         "belong together (camera order, point order, units)")  # fmt: skip
+    # Local optimisation: refit on the consensus set, take the new consensus, twice.
+    inl = best
+    for _ in range(2):
+        idx = np.flatnonzero(inl)
+        e = errors(idx)
+        if e is None:
+            break
+        new = e < thr
+        if new.sum() < inl.sum():
+            break
+        inl = new
+    cam = control_dlt_camera(X[inl], uv[inl], name, image_size) if not planar else \
+        _planar_camera(X[inl], uv[inl], name, image_size)  # fmt: skip
+    e = np.linalg.norm(cam.project(X) - uv, axis=1)
+    rms = float(np.sqrt(np.nanmean(e[inl] ** 2)))
+    return RobustStart(cam, inl, thr, "homography" if planar else "dlt", rms)
+
+
+def _planar_camera(X: np.ndarray, uv: np.ndarray, name: str, image_size) -> Camera:
+    """`control_dlt_camera`'s homography route for points that are only nearly planar."""
+    q, Vt = _plane_frame(X)
+    flat = X.mean(0) + q @ Vt[:2]  # the points projected onto their best plane
+    return control_dlt_camera(flat, uv, name, image_size)
+
+
+#: Plausible extent of a control object, mm: from a 2 mm insect-scale target to a 5 km field.
+PLAUSIBLE_EXTENT_MM = (2.0, 5.0e6)
+
+
+def check_control_units(X_mm: np.ndarray, units: str, source=None) -> None:
+    """Raise if the control points' extent is implausible in the stated units.
+
+    Perspective images fix a scene only up to scale, so units cannot be measured;
+    but a control object smaller than 2 mm, or larger than 5 km, is almost
+    certainly in the wrong unit (metres read as millimetres, or the reverse).
+    """
+    X_mm = np.asarray(X_mm, float)
+    ext = float(np.max(X_mm.max(0) - X_mm.min(0))) if len(X_mm) else 0.0
+    lo, hi = PLAUSIBLE_EXTENT_MM
+    if ext < lo:
+        hint = (" The table looks like it is in metres: give --units m."
+                if units == "mm" and ext * 1000 >= lo else "")
+        raise InputError(f"the control points span only {ext:.4g} mm (reading the table in "
+                         f"{units}); that is too small for a calibration object.{hint}",
+                         path=source)  # fmt: skip
+    if ext > hi:
+        hint = (" The table looks like it is in millimetres: leave out --units m."
+                if units == "m" and ext / 1000 <= hi else "")
+        raise InputError(f"the control points span {ext / 1e6:.4g} km (reading the table in "
+                         f"{units}); that is too large for a calibration object.{hint}",
+                         path=source)  # fmt: skip
