@@ -399,6 +399,28 @@ def calibrate_observations(
         if (res.loss, res.loss_scale) != (loss, float(loss_scale)):
             # Nothing (more) rejected after the Cauchy start: finish with the chosen loss.
             res = adjust(free, valid, res.cameras, res.poses, 0.69, 0.7)
+    # Images that the first labelling check dropped, judged again against the solved rig.
+    readmitted: list[tuple[int, int, str]] = []
+    if init.dropped:
+        back = _reconsider_dropped(obs, init, res, free, uv, points, is_calib, threshold,
+                                   resolve_symmetry)  # fmt: skip
+        if back:
+            new_used = used.uv.copy()
+            poses_again = res.poses.copy()
+            for k, i, uv_ki, ok, why, pose_ki in back:
+                if not np.isfinite(poses_again[i]).all():
+                    poses_again[i] = pose_ki
+                uv[k, i] = uv_ki
+                new_used[k, i] = uv_ki
+                base_valid[k, i] = np.isfinite(uv_ki[:, 0])
+                valid[k, i] = ok
+                readmitted.append((k, i, why))
+            used = used.with_uv(new_used)
+            again = {(k, i) for k, i, _ in readmitted}
+            skipped_list = [s for s in skipped_list if (s[0], s[1]) not in again]
+            report_progress(progress, 0.7, f"{len(readmitted)} image(s) dropped by the labelling "
+                            "check fit the solved rig; adjusting again with them")  # fmt: skip
+            res = adjust(free, valid, res.cameras, poses_again, 0.7, 0.72)
     rejected = base_valid & ~valid & ~dropped[..., None]
     # The dots' perspective bias.
     bias_info: dict = {"applicable": False}
@@ -484,12 +506,97 @@ def calibrate_observations(
         input_description=input_description,
         loss=loss,
         aspect=aspect,
+        readmitted=readmitted,
     )
     rig = CameraRig(cams_w, report=report)
     report_progress(progress, 1.0, "calibration done")
     return CalibrationResult(rig=rig, report=report, bundle=res,
                              observations=used.with_uv(final_uv), validation=validation,
                              world_transform=T)  # fmt: skip
+
+
+#: A dropped image is re-admitted when this fraction of its points fits the solved rig.
+_READMIT_FRACTION = 0.9
+
+
+def _reconsider_dropped(obs: TargetObservations, init: InitialEstimate, res: BundleResult,
+                        free, uv: np.ndarray, points: np.ndarray, is_calib: np.ndarray,
+                        threshold: float, resolve_symmetry: bool) -> list:  # fmt: skip
+    """Images dropped by the labelling check that fit the solved cameras.
+
+    The first check compares every image's pose from Zhang's pinhole start with the other
+    cameras' (no lens model, principal point at the centre), so a strongly distorted or
+    oblique view can fail it and still fit the final rig at the noise level. Each such
+    image is predicted with its camera and the instant's adjusted pose (or, if no other
+    camera saw that instant, resected with the solved camera alone), under every labelling
+    of the grid; it comes back when at least `_READMIT_FRACTION` of its points lie within
+    the outlier threshold (3 sigma0 when rejection is off).
+
+    Returns a list of (camera, instant, uv (n_points, 2) in the chosen labelling,
+    used-point mask (n_points,), reason, pose (6,)).
+    """
+    from wingdigitizer.calibration.initial import apply_symmetry_uv, grid_symmetries
+
+    thr = threshold if np.isfinite(threshold) else 3.0 * max(res.sigma0, 1e-6) * np.sqrt(2)
+    if resolve_symmetry and obs.grid_shape is not None:
+        perms = grid_symmetries(*obs.grid_shape)
+    else:
+        perms = np.arange(obs.n_points)[None]
+    out = []
+    for k, i, _ in init.dropped:
+        if not is_calib[i] or obs.n_seen[k, i] < MIN_POINTS:
+            continue
+        pose = res.poses[i]
+        how = "with the instant's adjusted pose"
+        best = None
+        for perm in perms:
+            cand = apply_symmetry_uv(obs.uv[k, i], perm)
+            p = pose
+            if not np.isfinite(p).all():
+                p = _resect(res.cameras[k], cand, points)
+                how = "resected with the solved camera"
+                if p is None:
+                    continue
+                try:
+                    p = _fit_poses(cand[None, None], points, [res.cameras[k]], p[None],
+                                   ["resection"], None).poses[0]
+                except InputError:
+                    continue
+            problem = BundleProblem(cand[None, None], points, [res.cameras[k]],
+                                    camera_free=[np.zeros(res.cameras[k].n_params, bool)])
+            pred = problem.predicted(problem.pack([res.cameras[k]], p[None]))[0, 0]
+            with np.errstate(invalid="ignore"):
+                e = np.linalg.norm(cand - pred, axis=-1)
+            seen = np.isfinite(cand[:, 0])
+            ok = seen & (e <= thr)
+            score = ok.sum() / max(seen.sum(), 1)
+            if best is None or score > best[0]:
+                best = (score, cand, ok, float(np.sqrt(np.nanmean(e[ok] ** 2))) if ok.any()
+                        else np.nan, p)  # fmt: skip
+        if best is not None and best[0] >= _READMIT_FRACTION:
+            score, cand, ok, rms, p = best
+            out.append((int(k), int(i), cand, ok,
+                        f"dropped by the labelling check, but {100 * score:.0f}% of its points fit "
+                        f"the solved rig {how} (RMS {rms:.2f} px)", p))  # fmt: skip
+    return out
+
+
+def _resect(cam: Camera, uv: np.ndarray, points: np.ndarray) -> np.ndarray | None:
+    """Pose (6,) of a planar target from one calibrated camera's view; None if degenerate."""
+    from wingdigitizer.calibration.initial import homography, pose_from_homography
+
+    seen = np.isfinite(uv[:, 0])
+    if seen.sum() < MIN_POINTS:
+        return None
+    xy = cam.normalize(uv[seen])
+    H = homography(points[seen, :2], xy)
+    if H is None:
+        return None
+    R_cg, t_cg = pose_from_homography(H, 1.0, np.zeros(2))
+    # Camera frame -> object frame: X = R^T (x_cam) + X_O.
+    R = cam.R.T @ R_cg
+    t = cam.R.T @ t_cg + cam.perspective_centre
+    return np.concatenate([matrix_to_rodrigues(R), t])
 
 
 def _check_principal_distances(res: BundleResult, init: InitialEstimate) -> None:
