@@ -31,8 +31,9 @@ def test_file_is_documented_and_readable(tmp_path):
     path = save_calibration(hoverfly_rig(), tmp_path / "c.json")
     cam = json.loads(path.read_text())["cameras"][0]
     assert set(cam) == {"name", "image_size", "principal_distance", "principal_point",
-                        "rotation_rodrigues", "perspective_centre", "distortion",
-                        "aspect_ratio", "skew"}  # fmt: skip
+                        "rotation_rodrigues", "perspective_centre", "lens_model", "distortion",
+                        "aspect_ratio", "aspect_ratio_estimated", "skew"}  # fmt: skip
+    assert cam["lens_model"] == "brown"
     assert set(cam["distortion"]) == {"k1", "k2", "k3", "p1", "p2"}
 
 

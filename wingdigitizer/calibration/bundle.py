@@ -10,15 +10,17 @@ the paper: only the target's pose is solved for in each instant, never its
 points. Camera 1's pose is usually held fixed, which makes its frame the
 object frame.
 
-The solver is a Levenberg-Marquardt on the dense normal equations
-(Nielsen 1999 damping, Marquardt's diagonal scaling), built from analytic
-per-observation Jacobian blocks: the 2 x n_params camera block of
+The solver is a Levenberg-Marquardt on the normal equations (Nielsen 1999
+damping, Marquardt's diagonal scaling), solved by the Schur complement on the
+camera parameters (an instant's pose meets no other instant's, so the pose
+part is block diagonal and the cost is linear in the number of instants),
+built from analytic per-observation Jacobian blocks: the 2 x n_params camera block of
 `Camera.project_with_jacobians` and the 2 x 6 pose block by the chain rule
 through the pose's Rodrigues rotation. ``J^T J`` is accumulated per camera
 with batched matrix products over instants (camera-camera, camera-pose and
 pose-pose blocks), so that one iteration of a 4-camera, 24-instant,
 484-point problem (200 parameters, 93 k residuals) costs a few
-milliseconds and the 200 x 200 system is solved by Cholesky. A
+milliseconds; the reduced camera system (56 x 56 there) is solved by Cholesky. A
 finite-difference trust-region solver with an iterative inner solver
 (scipy's ``trf`` + LSMR) was measured to zig-zag on this problem; the exact
 Gauss-Newton model does not.
@@ -56,7 +58,7 @@ from wingdigitizer.errors import (
     report_progress,
 )
 from wingdigitizer.geometry.camera import Camera
-from wingdigitizer.geometry.rotation import rodrigues_jacobian
+from wingdigitizer.geometry.rotation import rodrigues_jacobians
 
 __all__ = [
     "LOSSES",
@@ -104,11 +106,138 @@ def loss_weights(s: np.ndarray, loss: str, scale: float) -> tuple[np.ndarray, np
 
 def _rotations(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotation matrices (n, 3, 3) and derivatives (n, 3, 3, 3) of Rodrigues vectors (n, 3)."""
-    R = np.empty((len(r), 3, 3))
-    dR = np.empty((len(r), 3, 3, 3))
-    for i, ri in enumerate(r):
-        R[i], dR[i] = rodrigues_jacobian(ri)
-    return R, dR
+    return rodrigues_jacobians(r)
+
+
+class _SymFactor:
+    """Cholesky factor of a symmetric matrix; an eigen-decomposition if that fails.
+
+    The Schur complement U - W V^-1 W^T is a difference, so with strongly correlated
+    parameters (the rational model's numerator and denominator) rounding can leave it
+    a hair from positive definite where the full matrix was not; its eigenvalues below
+    1e-14 of the largest are then raised to that floor (a pseudo-inverse in those
+    directions), which only touches directions the data do not determine.
+    """
+
+    def __init__(self, M: np.ndarray) -> None:
+        try:
+            self.chol = cho_factor(M, check_finite=False)
+            self.eig = None
+        except LinAlgError:
+            if not np.all(np.isfinite(M)):
+                raise
+            w, Q = np.linalg.eigh(0.5 * (M + M.T))
+            if w[-1] <= 0:
+                raise
+            self.chol = None
+            self.eig = (np.maximum(w, 1e-14 * w[-1]), Q)
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        if self.chol is not None:
+            return cho_solve(self.chol, b, check_finite=False)
+        w, Q = self.eig
+        return Q @ ((Q.T @ b) / (w[:, None] if b.ndim == 2 else w))
+
+
+@dataclass(frozen=True, eq=False)
+class _Normal:
+    """Normal equations ``J^T W J`` and ``J^T W r`` of the free parameters, in blocks.
+
+    The free camera parameters come first (``U``, n_c x n_c), then 6 per free
+    instant; the pose-pose part is block diagonal (``V``, (n_i, 6, 6)), since an
+    instant's target pose meets no other instant's, and ``W`` (n_c, 6 n_i) couples
+    cameras and poses. Systems are solved by the Schur complement on the camera
+    parameters, so that the cost grows linearly with the number of instants (186
+    chessboard views of one camera: an 18 x 18 reduced system, not a dense 1134 x 1134).
+    """
+
+    U: np.ndarray
+    W: np.ndarray
+    V: np.ndarray
+    gc: np.ndarray
+    gp: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.gc) + self.gp.size
+
+    @property
+    def g(self) -> np.ndarray:
+        return np.concatenate([self.gc, self.gp.reshape(-1)])
+
+    def diag(self) -> np.ndarray:
+        return np.concatenate([np.diag(self.U), np.diagonal(self.V, axis1=1, axis2=2).reshape(-1)])
+
+    def dense(self) -> np.ndarray:
+        """The full (n, n) matrix (for tests and small problems)."""
+        nc = len(self.gc)
+        A = np.zeros((self.n, self.n))
+        A[:nc, :nc] = self.U
+        A[:nc, nc:] = self.W
+        A[nc:, :nc] = self.W.T
+        for i in range(len(self.V)):
+            A[nc + 6 * i : nc + 6 * i + 6, nc + 6 * i : nc + 6 * i + 6] = self.V[i]
+        return A
+
+    def scaled(self, S: np.ndarray) -> _Normal:
+        """The system in the variables x / S (Marquardt's diagonal scaling: S A S, S g)."""
+        nc = len(self.gc)
+        Sc, Sp = S[:nc], S[nc:].reshape(-1, 6)
+        return _Normal(self.U * Sc[:, None] * Sc[None, :],
+                       self.W * Sc[:, None] * S[None, nc:],
+                       self.V * Sp[:, :, None] * Sp[:, None, :],
+                       self.gc * Sc, self.gp * Sp)  # fmt: skip
+
+    def factor(self, mu: float):
+        """Factors of A + mu I for `solve` (raises LinAlgError if not positive definite)."""
+        nc = len(self.gc)
+        Vd = self.V + mu * np.eye(6)[None]
+        Lv = np.linalg.cholesky(Vd)  # (n_i, 6, 6); raises if a block is not PD
+        Vinv = np.linalg.inv(Vd)
+        Wb = self.W.reshape(nc, len(self.V), 6).transpose(1, 0, 2)  # (n_i, n_c, 6)
+        WV = Wb @ Vinv  # (n_i, n_c, 6)
+        Sc = self.U + mu * np.eye(nc) - np.einsum("iak,ibk->ab", WV, Wb)
+        del Lv
+        return _SymFactor(Sc) if nc else None, Vinv, Wb, WV
+
+    def solve(self, factors, rhs_c: np.ndarray, rhs_p: np.ndarray) -> np.ndarray:
+        cf, Vinv, Wb, WV = factors
+        rhs_p = rhs_p.reshape(-1, 6)
+        if cf is not None:
+            dc = cf.solve(rhs_c - np.einsum("iak,ik->a", WV, rhs_p))
+        else:
+            dc = np.zeros(0)
+        dp = np.einsum("ikl,il->ik", Vinv, rhs_p - np.einsum("iak,a->ik", Wb, dc))
+        return np.concatenate([dc, dp.reshape(-1)])
+
+    def inverse_diagonal(self, factors) -> np.ndarray:
+        """diag(A^-1) without forming A^-1."""
+        cf, Vinv, Wb, WV = factors
+        nc = len(self.gc)
+        if cf is None:
+            return np.diagonal(Vinv, axis1=1, axis2=2).reshape(-1)
+        Sinv = cf.solve(np.eye(nc))
+        B = WV.transpose(0, 2, 1)  # (n_i, 6, n_c) = V^-1 W^T per instant
+        dp = np.diagonal(Vinv, axis1=1, axis2=2) + np.einsum("ika,ab,ikb->ik", B, Sinv, B)
+        return np.concatenate([np.diag(Sinv), dp.reshape(-1)])
+
+    def inverse(self, factors) -> np.ndarray:
+        """The full A^-1 (once, for the covariance of the result)."""
+        cf, Vinv, Wb, WV = factors
+        nc = len(self.gc)
+        ni = len(Vinv)
+        out = np.zeros((self.n, self.n))
+        for i in range(ni):
+            out[nc + 6 * i : nc + 6 * i + 6, nc + 6 * i : nc + 6 * i + 6] = Vinv[i]
+        if cf is None:
+            return out
+        Sinv = cf.solve(np.eye(nc))
+        B = WV.transpose(0, 2, 1).reshape(6 * ni, nc)  # V^-1 W^T
+        out[:nc, :nc] = Sinv
+        out[:nc, nc:] = -(Sinv @ B.T)
+        out[nc:, :nc] = out[:nc, nc:].T
+        out[nc:, nc:] += B @ Sinv @ B.T
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,8 +248,17 @@ class _Evaluation:
     residuals: np.ndarray  # (n_cam, n_inst, n_pts, 2) obs - predicted, 0 where unused
     cost: float  # 0.5 sum rho(|r|^2)
     wss: float  # sum of weight * |r|^2
-    A: np.ndarray | None  # (n_free, n_free) J^T W J
-    g: np.ndarray | None  # (n_free,) J^T W r
+    normal: _Normal | None  # J^T W J and J^T W r of the free parameters
+
+    @property
+    def A(self) -> np.ndarray | None:
+        """(n_free, n_free) J^T W J, dense."""
+        return None if self.normal is None else self.normal.dense()
+
+    @property
+    def g(self) -> np.ndarray | None:
+        """(n_free,) J^T W r."""
+        return None if self.normal is None else self.normal.g
 
 
 class BundleProblem:
@@ -189,6 +327,8 @@ class BundleProblem:
         self.pose_free = pose_free
         self.free = np.concatenate(camera_free + [np.repeat(pose_free, 6)])
         self.free_index = np.flatnonzero(self.free)
+        self.free_cam_index = np.flatnonzero(np.concatenate(camera_free))
+        self.free_instants = np.flatnonzero(pose_free)
         names = instant_names if instant_names is not None else [
             f"inst{i + 1}" for i in range(ni)
         ]  # fmt: skip
@@ -292,12 +432,12 @@ class BundleProblem:
         cost = 0.5 * float(rho[self.valid].sum())
         wss = float((w * s)[self.valid].sum())
         if not normal_equations:
-            return _Evaluation(x, res, cost, wss, None, None)
+            return _Evaluation(x, res, cost, wss, None)
         nc, ni, npts = self.n_cameras, self.n_instants, self.n_points
         po = int(self.cam_offsets[-1])
-        nf = po + 6 * ni
-        A = np.zeros((nf, nf))
-        g = np.zeros(nf)
+        Ucc = np.zeros((po, po))
+        gc = np.zeros(po)
+        Wcp = np.zeros((po, ni, 6))
         App = np.zeros((ni, 6, 6))
         gp = np.zeros((ni, 6))
         sw = np.sqrt(w) * self.valid  # unused observations carry no weight
@@ -309,20 +449,18 @@ class BundleProblem:
             rr = (rs[k] * sw[k][..., None]).reshape(ni, 2 * npts)
             Jc_flat = Jc.reshape(-1, npk)
             sl = slice(int(self.cam_offsets[k]), int(self.cam_offsets[k + 1]))
-            A[sl, sl] = Jc_flat.T @ Jc_flat
-            g[sl] = Jc_flat.T @ rr.reshape(-1)
+            Ucc[sl, sl] = Jc_flat.T @ Jc_flat
+            gc[sl] = Jc_flat.T @ rr.reshape(-1)
             JcT = Jc.transpose(0, 2, 1)
-            Acp = JcT @ Jp  # (ni, n_params_k, 6)
-            A[sl, po:] = Acp.transpose(1, 0, 2).reshape(npk, 6 * ni)
+            Wcp[sl] = (JcT @ Jp).transpose(1, 0, 2)  # (n_params_k, ni, 6)
             JpT = Jp.transpose(0, 2, 1)
             App += JpT @ Jp
             gp += (JpT @ rr[..., None])[..., 0]
-        A[po:, :po] = A[:po, po:].T
-        for i in range(ni):
-            A[po + 6 * i : po + 6 * i + 6, po + 6 * i : po + 6 * i + 6] = App[i]
-        g[po:] = gp.reshape(-1)
-        fi = self.free_index
-        return _Evaluation(x, res, cost, wss, A[np.ix_(fi, fi)], g[fi])
+        fc = self.free_cam_index
+        fi = self.free_instants
+        normal = _Normal(Ucc[np.ix_(fc, fc)], Wcp[fc][:, fi].reshape(len(fc), 6 * len(fi)),
+                         App[fi], gc[fc], gp[fi])  # fmt: skip
+        return _Evaluation(x, res, cost, wss, normal)
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         """Dense Jacobian (n_residuals, n_free) of the predicted pixels (for tests; small problems).
@@ -456,23 +594,24 @@ class BundleResult:
         return np.array([self.std_error(f"{cam.name}.{p}") for p in cam.param_names])
 
 
-def _std_units(A: np.ndarray, g: np.ndarray, wss: float, n_res: int):
-    """Undamped Gauss-Newton step in standard errors, the standard errors, and A^-1."""
-    n = len(g)
-    d = np.diag(A).copy()
-    S = 1.0 / np.sqrt(d)
-    As = A * S[:, None] * S[None, :]
+def _std_units(N: _Normal, wss: float, n_res: int, *, full: bool = False):
+    """Undamped Gauss-Newton step in standard errors, the standard errors, sigma0, and
+    (with ``full``) A^-1 -- all through the Schur complement of `_Normal`."""
+    n = N.n
+    S = 1.0 / np.sqrt(N.diag())
+    Ns = N.scaled(S)
     try:
-        cf = cho_factor(As, check_finite=False)
+        f = Ns.factor(0.0)
     except LinAlgError:
-        cf = cho_factor(As + 1e-10 * np.eye(n), check_finite=False)
-    Ainv = cho_solve(cf, np.eye(n), check_finite=False) * S[:, None] * S[None, :]
-    step = Ainv @ g
+        f = Ns.factor(1e-10)
+    step = Ns.solve(f, Ns.gc, Ns.gp) * S
     dof = max(n_res - n, 1)
     sigma0 = np.sqrt(max(wss, 0.0) / dof)
-    std = np.sqrt(np.clip(np.diag(Ainv), 0.0, None)) * max(sigma0, 1e-12)
+    dinv = Ns.inverse_diagonal(f) * S**2
+    std = np.sqrt(np.clip(dinv, 0.0, None)) * max(sigma0, 1e-12)
     with np.errstate(divide="ignore", invalid="ignore"):
         step_sigma = float(np.max(np.abs(step) / std)) if n else 0.0
+    Ainv = Ns.inverse(f) * S[:, None] * S[None, :] if full else None
     return step_sigma, std, Ainv, sigma0
 
 
@@ -549,7 +688,7 @@ def _bundle_adjust(problem, cameras, poses, *, loss, loss_scale, max_iterations,
             "the initial poses are wrong (check that the images of each instant show the "
             "same grid position)"
         )
-    dA = np.diag(ev.A)
+    dA = ev.normal.diag()
     if np.any(dA <= 0) or not np.all(np.isfinite(dA)):
         bad = [problem.free_names[i] for i in np.flatnonzero(~(dA > 0))]
         raise InputError(
@@ -567,18 +706,15 @@ def _bundle_adjust(problem, cameras, poses, *, loss, loss_scale, max_iterations,
     mu, nu = _MU_INITIAL, 2.0
     converged, reason = False, "iteration limit reached"
     it = 0
-    n = len(fi)
-    eye = np.eye(n)
     step_sigma = float("inf")
     while it < max_iterations:
         check_cancel(cancel)
         it += 1
-        A, g = ev.A, ev.g
-        d = np.diag(A)
-        S = 1.0 / np.sqrt(d)
-        As = A * S[:, None] * S[None, :]
-        gs = g * S
-        step_sigma, std, _, _ = _std_units(A, g, ev.wss, n_res)
+        N = ev.normal
+        S = 1.0 / np.sqrt(N.diag())
+        Ns = N.scaled(S)
+        gs = N.g * S
+        step_sigma, std, _, _ = _std_units(N, ev.wss, n_res)
         wnorm = np.sqrt(max(ev.wss, 1e-300))
         gcos = float(np.max(np.abs(gs)) / wnorm)
         if step_sigma < xtol:
@@ -593,8 +729,7 @@ def _bundle_adjust(problem, cameras, poses, *, loss, loss_scale, max_iterations,
         while not accepted:
             check_cancel(cancel)
             try:
-                cf = cho_factor(As + mu * eye, check_finite=False)
-                ds = cho_solve(cf, gs, check_finite=False)
+                ds = Ns.solve(Ns.factor(mu), Ns.gc, Ns.gp)
             except (LinAlgError, ValueError):
                 mu *= nu
                 nu *= 2.0
@@ -625,9 +760,9 @@ def _bundle_adjust(problem, cameras, poses, *, loss, loss_scale, max_iterations,
         history.append(rms(ev))
         report_progress(progress, it / max_iterations,
                         f"bundle adjustment iteration {it}: RMS RPE {history[-1]:.4f} px")  # fmt: skip
-    step_sigma, std, Ainv, sigma0 = _std_units(ev.A, ev.g, ev.wss, n_res)
+    step_sigma, std, Ainv, sigma0 = _std_units(ev.normal, ev.wss, n_res, full=True)
     wnorm = np.sqrt(max(ev.wss, 1e-300))
-    gcos = float(np.max(np.abs(ev.g / np.sqrt(np.diag(ev.A)))) / wnorm)
+    gcos = float(np.max(np.abs(ev.normal.g / np.sqrt(ev.normal.diag()))) / wnorm)
     cams = problem.cameras_at(ev.x)
     _, poses_out = problem.unpack(ev.x)
     poses_out = poses_out.copy()

@@ -97,9 +97,18 @@ def _sub(progress: ProgressCallback | None, lo: float, hi: float) -> ProgressCal
     return lambda f, m: progress(lo + (hi - lo) * min(1.0, max(0.0, f)), m)
 
 
-def _free_mask(cameras: Sequence[Camera], model: str, *, fix_first_pose: bool,
-               aspect: bool = False) -> list[np.ndarray]:  # fmt: skip
-    """Which of each camera's `Camera.param_names` the model estimates (poses always)."""
+def _free_mask(cameras: Sequence[Camera] | int, model: str, *, fix_first_pose: bool,
+               aspect: bool = False) -> list[np.ndarray] | np.ndarray:  # fmt: skip
+    """Which of each camera's `Camera.param_names` the model estimates (poses always).
+
+    Given a number of cameras instead, the (n, 14) mask of ``brown``-layout cameras.
+    """
+    if isinstance(cameras, int | np.integer):
+        from wingdigitizer.geometry.camera import PARAM_NAMES
+
+        probe = Camera("probe", (2, 2), 1.0, np.zeros(3), np.zeros(3))
+        assert probe.param_names == PARAM_NAMES
+        return np.stack(_free_mask([probe] * int(cameras), model, fix_first_pose=fix_first_pose))
     if model not in DISTORTION_MODELS:
         raise InputError(f"unknown distortion model {model!r}; choose {_MODEL_CHOICES}")
     wanted = set(DISTORTION_MODELS[model]) | {"rx", "ry", "rz", "X0", "Y0", "Z0"}
@@ -346,16 +355,48 @@ def calibrate_observations(
 
     # Pinhole first (robust start), then the lens model.
     pin = _free_mask(init.cameras, "none", fix_first_pose=True)
-    res = adjust(pin, base_valid, init.cameras, init.poses, 0.1, 0.3)
+    lens = distortion != "none" or aspect
+    # The pinhole fit is only a start for a lens model: on a wide-angle lens it is fitted to
+    # the image's centre, where the lens is nearly a pinhole (on all 186 views of a 100-degree
+    # lens it stalls at 37 px RMS and leaves poses that the lens model cannot recover).
+    res = adjust(pin, _central(base_valid, uv, init.cameras) if lens else base_valid,
+                 init.cameras, init.poses, 0.1, 0.3)  # fmt: skip
     model_cams = _with_model(res.cameras, distortion, aspect)
     free = _free_mask(model_cams, distortion, fix_first_pose=True, aspect=aspect)
-    if distortion != "none" or aspect:
-        res = adjust(free, base_valid, model_cams, res.poses, 0.3, 0.5)
+    if lens:
+        start = np.where(np.isfinite(res.poses), res.poses, init.poses)
+        for i in np.flatnonzero(~np.isfinite(res.poses).all(1) & base_valid.any(axis=(0, 2))):
+            # Left out of the central pinhole fit: resected with its camera instead of
+            # Zhang's start (whose principal distance the lens's edge distorts).
+            k = int(np.argmax(base_valid[:, i].sum(-1)))
+            p0 = _resect(res.cameras[k], np.where(base_valid[k, i, :, None], uv[k, i], np.nan),
+                         points)  # fmt: skip
+            if p0 is not None:
+                start[i] = p0
+        # At most 40 iterations before the poses are checked: a pose in a wrong minimum
+        # makes the rest crawl (measured: 100 iterations to 3.4 px, then 20 to 0.28 px).
+        res = adjust(free, base_valid, model_cams, start, 0.3, 0.4,
+                     max_iterations=min(max_iterations, 40))  # fmt: skip
+        # Poses in a wrong minimum, resected with the lens model, then to convergence.
+        poses_new, n_refreshed = _refresh_poses(res, uv, points, base_valid, outlier_threshold,
+                                                names, cancel)  # fmt: skip
+        if n_refreshed:
+            report_progress(progress, 0.4, f"{n_refreshed} grid pose(s) resected again with "
+                            "the adjusted cameras")  # fmt: skip
+        if n_refreshed or not res.converged:
+            res = adjust(free, base_valid, res.cameras, poses_new, 0.4, 0.5)
     valid = base_valid.copy()
     dropped_images: list[tuple[int, int, str]] = []
     dropped = np.zeros(base_valid.shape[:2], bool)
     threshold = float("nan")
+    clean = False
     if reject_outliers:
+        sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
+        with np.errstate(invalid="ignore"):
+            clean = not bool((res.rpe[valid] > outlier_threshold * sigma).any())
+        if clean:
+            threshold = max(outlier_threshold * sigma, 1e-6)
+    if reject_outliers and not clean:
         # Start from a Cauchy-loss solution (scale 3 robust sigmas), so that a bad image's
         # majority of gross errors does not drag the other cameras' images of that instant.
         sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
@@ -401,9 +442,9 @@ def calibrate_observations(
             res = adjust(free, valid, res.cameras, res.poses, 0.69, 0.7)
     # Images that the first labelling check dropped, judged again against the solved rig.
     readmitted: list[tuple[int, int, str]] = []
-    if init.dropped:
+    if init.dropped or dropped_images:
         back = _reconsider_dropped(obs, init, res, free, uv, points, is_calib, threshold,
-                                   resolve_symmetry)  # fmt: skip
+                                   resolve_symmetry, dropped_images)  # fmt: skip
         if back:
             new_used = used.uv.copy()
             poses_again = res.poses.copy()
@@ -418,6 +459,9 @@ def calibrate_observations(
             used = used.with_uv(new_used)
             again = {(k, i) for k, i, _ in readmitted}
             skipped_list = [s for s in skipped_list if (s[0], s[1]) not in again]
+            dropped_images = [s for s in dropped_images if (s[0], s[1]) not in again]
+            for k, i in again:
+                dropped[k, i] = False
             report_progress(progress, 0.7, f"{len(readmitted)} image(s) dropped by the labelling "
                             "check fit the solved rig; adjusting again with them")  # fmt: skip
             res = adjust(free, valid, res.cameras, poses_again, 0.7, 0.72)
@@ -519,10 +563,62 @@ def calibrate_observations(
 _READMIT_FRACTION = 0.9
 
 
+def _central(valid: np.ndarray, uv: np.ndarray, cameras, fraction: float = 0.5) -> np.ndarray:
+    """``valid`` limited to points within ``fraction`` of the half-diagonal from the image
+    centre, in images that keep at least `MIN_POINTS` there; ``valid`` itself if that would
+    leave a camera fewer than 3 images."""
+    out = valid.copy()
+    for k, cam in enumerate(cameras):
+        w, h = cam.image_size
+        with np.errstate(invalid="ignore"):
+            r = np.linalg.norm(uv[k] - [(w - 1) / 2, (h - 1) / 2], axis=-1) / (0.5 * np.hypot(w, h))
+        m = valid[k] & (r < fraction)
+        m &= (m.sum(-1) >= MIN_POINTS)[:, None]
+        if m.any(-1).sum() < 3:
+            return valid
+        out[k] = m
+    return out
+
+
+def _refresh_poses(res: BundleResult, uv: np.ndarray, points: np.ndarray, valid: np.ndarray,
+                   k_sigma: float, names, cancel) -> tuple[np.ndarray, int]:  # fmt: skip
+    """Poses of badly fitting instants resected again with the adjusted cameras.
+
+    An instant where most used points lie beyond ``k_sigma`` robust standard deviations is
+    resected with the camera that sees most of it, the pose refined with every camera
+    fixed, and kept if its RMS is lower. Returns the new poses and how many changed.
+    """
+    poses = res.poses.copy()
+    rpe = res.rpe
+    used = valid & np.isfinite(rpe)
+    if not used.any():
+        return poses, 0
+    thr = k_sigma * float(np.median(rpe[used])) / _RAYLEIGH_MEDIAN
+    with np.errstate(invalid="ignore"):
+        bad = (used & (rpe > thr)).sum(axis=(0, 2)) / np.maximum(used.sum(axis=(0, 2)), 1)
+    n = 0
+    for i in np.flatnonzero(bad > 0.5):
+        k = int(np.argmax(used[:, i].sum(-1)))
+        uv_i = np.where(used[:, i:i + 1, :, None], uv[:, i:i + 1], np.nan)
+        p0 = _resect(res.cameras[k], uv_i[k, 0], points)
+        if p0 is None:
+            continue
+        try:
+            fit = _fit_poses(uv_i, points, res.cameras, p0[None], [names[i]], cancel)
+        except InputError:
+            continue
+        old = float(np.sqrt(np.mean(rpe[:, i][used[:, i]] ** 2)))
+        if np.isfinite(fit.rms) and fit.rms < old:
+            poses[i] = fit.poses[0]
+            n += 1
+    return poses, n
+
+
 def _reconsider_dropped(obs: TargetObservations, init: InitialEstimate, res: BundleResult,
                         free, uv: np.ndarray, points: np.ndarray, is_calib: np.ndarray,
-                        threshold: float, resolve_symmetry: bool) -> list:  # fmt: skip
-    """Images dropped by the labelling check that fit the solved cameras.
+                        threshold: float, resolve_symmetry: bool,
+                        dropped_images=()) -> list:  # fmt: skip
+    """Images dropped by the labelling check (or whole by rejection) that fit the solved rig.
 
     The first check compares every image's pose from Zhang's pinhole start with the other
     cameras' (no lens model, principal point at the centre), so a strongly distorted or
@@ -543,7 +639,8 @@ def _reconsider_dropped(obs: TargetObservations, init: InitialEstimate, res: Bun
     else:
         perms = np.arange(obs.n_points)[None]
     out = []
-    for k, i, _ in init.dropped:
+    by_rejection = {(k, i) for k, i, _ in dropped_images}
+    for k, i, _ in list(init.dropped) + list(dropped_images):
         if not is_calib[i] or obs.n_seen[k, i] < MIN_POINTS:
             continue
         pose = res.poses[i]
@@ -575,8 +672,9 @@ def _reconsider_dropped(obs: TargetObservations, init: InitialEstimate, res: Bun
                         else np.nan, p)  # fmt: skip
         if best is not None and best[0] >= _READMIT_FRACTION:
             score, cand, ok, rms, p = best
+            first = "rejection" if (k, i) in by_rejection else "the labelling check"
             out.append((int(k), int(i), cand, ok,
-                        f"dropped by the labelling check, but {100 * score:.0f}% of its points fit "
+                        f"dropped by {first}, but {100 * score:.0f}% of its points fit "
                         f"the solved rig {how} (RMS {rms:.2f} px)", p))  # fmt: skip
     return out
 

@@ -105,6 +105,66 @@ def read_points_table(
     TargetObservations
     """
     path = Path(path)
+    fast = _read_points_fast(path)
+    if fast is not None:
+        cams, insts, recs = fast
+    else:
+        cams, insts, recs = _read_points_slow(path)
+    return _points_observations(path, cams, insts, recs, image_sizes, pitch, grid_shape,
+                                dot_diameter)  # fmt: skip
+
+
+def _read_points_fast(path: Path):
+    """The table parsed column-wise with numpy (46,000 rows in ~0.1 s), or None.
+
+    None (and the line-by-line reader, which names the bad line) for anything unusual:
+    quotes, ragged rows, non-numbers, non-integer rows or columns, empty names.
+    """
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError):
+        return None
+    if '"' in text:
+        return None
+    head, _, body = text.replace("\r\n", "\n").partition("\n")
+    header = [h.strip().lower() for h in head.split(",")]
+    if any(c not in header for c in POINT_COLUMNS):
+        return None
+    body = body.rstrip("\n")
+    if not body or "\n\n" in body:
+        return None
+    width = len(header)
+    n_rows = body.count("\n") + 1
+    flat = body.replace("\n", ",").split(",")
+    if len(flat) != n_rows * width:
+        return None  # ragged rows: the line-by-line reader names the line
+    try:
+        num = {c: np.array(flat[header.index(c)::width], dtype=float)
+               for c in ("row", "col", "x", "y")}  # fmt: skip
+    except ValueError:
+        return None
+    if not all(np.isfinite(v).all() for v in num.values()):
+        return None
+    rc = np.stack([num["row"], num["col"]])
+    if np.any(rc != np.round(rc)) or np.any(rc < 0):
+        return None
+    def first_order(col):
+        # Names in order of first appearance, and each row's index into them.
+        index: dict[str, int] = {}
+        idx = np.fromiter((index.setdefault(v.strip(), len(index)) for v in col), int,
+                          count=len(col))  # fmt: skip
+        return list(index), idx
+
+    cams, k = first_order(flat[header.index("camera")::width])
+    insts, i = first_order(flat[header.index("instant")::width])
+    if "" in cams or "" in insts:
+        return None
+    lines_no = np.arange(2, n_rows + 2)
+    recs = np.column_stack([k, i, num["row"], num["col"], num["x"], num["y"], lines_no])
+    return cams, insts, recs
+
+
+def _read_points_slow(path: Path):
     cols, body = _read_rows(path, POINT_COLUMNS)
     cams: list[str] = []
     insts: list[str] = []
@@ -129,13 +189,17 @@ def read_points_table(
         if inst not in insts:
             insts.append(inst)
         recs.append((cams.index(cam), insts.index(inst), int(row), int(col), x, y, ln))
+    return cams, insts, np.array(recs, float)
+
+
+def _points_observations(path, cams, insts, recs, image_sizes, pitch, grid_shape, dot_diameter):
     if len(image_sizes) != len(cams):
         raise InputError(
             f"the table has {len(cams)} cameras ({', '.join(cams)}) but {len(image_sizes)} image "
             "sizes were given; give --image-size WxH once per camera, in order of first appearance",
             path=path,
         )
-    a = np.array([rec[:6] for rec in recs], float)
+    a = recs[:, :6]
     nr = int(a[:, 2].max()) + 1
     ncol = int(a[:, 3].max()) + 1
     if grid_shape is None:
@@ -153,8 +217,8 @@ def read_points_table(
     if np.any(count > 1):
         dup = recs[int(np.flatnonzero(key == uniq[count > 1][0])[1])]
         raise InputError(
-            f"line {dup[6]}: camera {cams[dup[0]]!r}, instant {insts[dup[1]]!r}, point "
-            f"({dup[2]}, {dup[3]}) is listed twice",
+            f"line {int(dup[6])}: camera {cams[int(dup[0])]!r}, instant {insts[int(dup[1])]!r}, "
+            f"point ({int(dup[2])}, {int(dup[3])}) is listed twice",
             path=path,
         )
     uv[k, i, j] = a[:, 4:6]

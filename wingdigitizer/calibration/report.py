@@ -66,7 +66,8 @@ def _parameters(result: BundleResult, rig: CameraRig, frame_note: str) -> dict:
 
 def _optimizer(result: BundleResult) -> dict:
     return {
-        "method": "Levenberg-Marquardt on the dense normal equations, analytic Jacobian",
+        "method": "Levenberg-Marquardt on the normal equations (Schur complement on the camera "
+        "parameters), analytic Jacobian",
         "loss": result.loss,
         "loss_scale_px": result.loss_scale if result.loss != "linear" else None,
         "iterations": result.n_iterations,

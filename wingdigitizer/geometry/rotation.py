@@ -83,3 +83,40 @@ def rodrigues_jacobian(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     for i in range(3):
         dR[i] = (r[i] * K + skew(np.cross(r, IR[:, i]))) @ R / theta2
     return R, dR
+
+
+def _skew_n(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices (..., 3, 3) of vectors (..., 3)."""
+    z = np.zeros(v.shape[:-1])
+    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
+                     np.stack([v[..., 2], z, -v[..., 0]], -1),
+                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)  # fmt: skip
+
+
+def rodrigues_jacobians(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`rodrigues_jacobian` for many vectors at once: r (n, 3) -> R (n, 3, 3), dR (n, 3, 3, 3).
+
+    The same formulas, vectorized (bundle adjustment evaluates one per target pose and
+    iteration: 186 chessboard views made the per-vector loop the adjustment's hot spot).
+    """
+    r = np.asarray(r, dtype=float).reshape(-1, 3)
+    theta2 = np.einsum("ni,ni->n", r, r)
+    theta = np.sqrt(theta2)
+    K = _skew_n(r)
+    KK = K @ K
+    small = theta < 1e-12
+    safe = np.where(small, 1.0, theta)
+    s = np.where(small, 1.0, np.sin(safe) / safe)
+    c = np.where(small, 0.5, (1.0 - np.cos(safe)) / safe**2)
+    R = np.eye(3)[None] + s[:, None, None] * K + c[:, None, None] * KK
+    E = np.eye(3)
+    IR = np.eye(3)[None] - R
+    # dR/dr_i = (r_i K + [r x (I - R) e_i]x) R / theta^2; [e_i]x where theta^2 < 1e-16.
+    cr = np.cross(r[:, None, :], IR.transpose(0, 2, 1))  # (n, i, 3): r x (I - R)[:, i]
+    M = r[:, :, None, None] * K[:, None] + _skew_n(cr)  # (n, i, 3, 3)
+    zero = theta2 < 1e-16
+    t2 = np.where(zero, 1.0, theta2)
+    dR = (M @ R[:, None]) / t2[:, None, None, None]
+    if zero.any():
+        dR[zero] = _skew_n(E)[None]
+    return R, dR
