@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -38,14 +39,18 @@ sys.path.insert(0, str(REPO))
 from wingdigitizer.calibration.points_table import write_points_table  # noqa: E402
 
 
-def _run(cmd: list[str]) -> float:
+def _run(cmd: list[str]) -> tuple[float, float]:
+    """Wall-clock and CPU seconds (user + system) of a command, start to exit."""
     env = dict(os.environ, PYTHONPATH=str(REPO))
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
     dt = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if proc.returncode != 0:
         raise SystemExit(proc.stderr)
-    return dt
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return dt, cpu
 
 
 def bench_points(root: Path) -> list[str]:
@@ -60,10 +65,13 @@ def bench_points(root: Path) -> list[str]:
     sizes = [a for c in rig for a in ("--image-size", f"{c.width}x{c.height}")]
     cmd = [sys.executable, "-m", "wingdigitizer", "calibrate", "--points", str(table), *sizes,
            "--pitch", "2", "--dot-diameter", "1", "-o", str(root / "points.json"), "-q"]
-    times = [_run(cmd) for _ in range(3)]
+    runs = [_run(cmd) for _ in range(3)]
     n_rows = int(obs.seen.sum())
+    wall = ", ".join(f"{w:.2f}" for w, _ in runs)
+    cpu = ", ".join(f"{c:.2f}" for _, c in runs)
     return [f"| `calibrate --points`, 4 cameras x 24 instants x 484 dots ({n_rows} rows), "
-            f"whole command | {min(times):.2f} s (best of 3; {', '.join(f'{t:.2f}' for t in times)}) |"]
+            f"whole command | wall {min(w for w, _ in runs):.2f} s (runs {wall}); CPU "
+            f"{min(c for _, c in runs):.2f} s (runs {cpu}) |"]
 
 
 def bench_views(root: Path) -> list[str]:
@@ -82,26 +90,28 @@ def bench_views(root: Path) -> list[str]:
         m = obs.seen[0, i]
         objp.append(obs.points[m].astype(np.float32))
         imgp.append(obs.uv[0, i, m].astype(np.float32))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rms_cv, K, dist, *_ = cv2.calibrateCamera(objp, imgp, truth.image_size, None, None,
                                               flags=cv2.CALIB_RATIONAL_MODEL)  # fmt: skip
-    t_cv = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t_cv, c_cv = time.perf_counter() - t0, time.process_time() - c0
+    t0, c0 = time.perf_counter(), time.process_time()
     res = calibrate_observations(obs, distortion="rational", holdout=0)
-    t_ours = time.perf_counter() - t0
+    t_ours, c_ours = time.perf_counter() - t0, time.process_time() - c0
     table = write_points_table(root / "views.csv", obs)
     cmd = [sys.executable, "-m", "wingdigitizer", "calibrate", "--points", str(table),
            "--image-size", "6016x4016", "--pitch", "30", "--distortion", "rational",
            "--holdout", "0", "-o", str(root / "views.json"), "-q"]  # fmt: skip
-    t_cmd = _run(cmd)
+    t_cmd, c_cmd = _run(cmd)
     return [
         f"| 186 views of one 6016 x 4016 wide-angle camera ({n} corners): "
-        f"`cv2.calibrateCamera` (rational) | {t_cv:.2f} s, RMS {rms_cv:.4f} px |",
+        f"`cv2.calibrateCamera` (rational) | wall {t_cv:.2f} s, CPU {c_cv:.2f} s, RMS "
+        f"{rms_cv:.4f} px |",
         f"| same corners: `calibrate_observations(distortion='rational')` in process | "
-        f"{t_ours:.2f} s, RMS {res.bundle.rms:.4f} px ({res.report['outliers']['n_rejected']} "
-        "rejected) |",
+        f"wall {t_ours:.2f} s, CPU {c_ours:.2f} s, RMS {res.bundle.rms:.4f} px "
+        f"({res.report['outliers']['n_rejected']} rejected, "
+        f"{len(res.report['images_skipped'])} views skipped) |",
         f"| same corners: `calibrate --points --distortion rational`, whole command | "
-        f"{t_cmd:.2f} s |",
+        f"wall {t_cmd:.2f} s, CPU {c_cmd:.2f} s |",
     ]
 
 

@@ -422,6 +422,14 @@ class BundleProblem:
     def evaluate(self, x: np.ndarray, *, loss: str = "linear", loss_scale: float = 1.0,
                  normal_equations: bool = True) -> _Evaluation | None:  # fmt: skip
         """Cost and (optionally) the normal equations at full vector ``x``; None if invalid."""
+        if not normal_equations:
+            res = self._residuals(x)
+            if res is None:
+                return None
+            s = np.einsum("...i,...i->...", res, res)
+            rho, w = loss_weights(s, loss, loss_scale)
+            return _Evaluation(x, res, 0.5 * float(rho[self.valid].sum()),
+                               float((w * s)[self.valid].sum()), None)  # fmt: skip
         blocks = self._blocks(x)
         if blocks is None:
             return None
@@ -461,6 +469,29 @@ class BundleProblem:
         normal = _Normal(Ucc[np.ix_(fc, fc)], Wcp[fc][:, fi].reshape(len(fc), 6 * len(fi)),
                          App[fi], gc[fc], gp[fi])  # fmt: skip
         return _Evaluation(x, res, cost, wss, normal)
+
+    def _residuals(self, x: np.ndarray) -> np.ndarray | None:
+        """Residuals (n_cam, n_inst, n_pts, 2), 0 where unused, without Jacobians; None where
+        `_blocks` would be None (a used point behind a camera, an invalid camera)."""
+        cp, poses = self.unpack(x)
+        Rg = rodrigues_jacobians(poses[:, :3])[0]
+        X = np.einsum("iab,pb->ipa", Rg, self.points) + poses[:, None, 3:]
+        out = np.zeros(self.obs.shape)
+        for k, cam in enumerate(self.cameras):
+            try:
+                cam_k = cam.with_params(cp[k])
+            except InputError:
+                return None
+            v = self.valid[k]
+            depth = (X - cam_k.perspective_centre) @ cam_k.R[2]
+            if not np.all(depth[v] > 0):
+                return None
+            with np.errstate(all="ignore"):
+                uv = cam_k.project(X)
+            if not np.isfinite(uv[v]).all():
+                return None
+            out[k] = np.where(v[..., None], self.obs[k] - uv, 0.0)
+        return out
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         """Dense Jacobian (n_residuals, n_free) of the predicted pixels (for tests; small problems).
@@ -739,11 +770,16 @@ def _bundle_adjust(problem, cameras, poses, *, loss, loss_scale, max_iterations,
             delta = ds * S
             x_new = ev.x.copy()
             x_new[fi] += delta
-            ev_new = problem.evaluate(x_new, **kw)
+            # The cost first (no Jacobians); the normal equations only for an accepted step.
+            ev_new = problem.evaluate(x_new, normal_equations=False, **kw)
             pred = 0.5 * float(ds @ (mu * ds + gs))
             gain = (ev.cost - ev_new.cost) / pred if (ev_new is not None and pred > 0) else -1.0
             if gain > 0:
-                ev = ev_new
+                ev_full = problem.evaluate(x_new, **kw)
+                if ev_full is None:
+                    gain = -1.0
+            if gain > 0:
+                ev = ev_full
                 mu *= max(_MU_FLOOR, 1.0 - (2.0 * gain - 1.0) ** 3)
                 nu = 2.0
                 accepted = True
