@@ -153,3 +153,24 @@ def test_opencv_sample_from_images_matches_calibratecamera(tmp_path):
     assert np.abs(cam.opencv_intrinsics()[1] - dist.ravel()).max() < 1e-3
     # OpenCV's published calibration of the same camera (its own corner finder): fx 535.9 px.
     assert abs(cam.principal_distance - 535.916) < 6.0
+
+
+def test_opencv_stereo_pair_from_images_through_the_command_line(tmp_path, capsys):
+    if not REAL.is_dir():
+        pytest.skip(f"real data not found at {REAL} (only present beside the dev checkout)")
+    for side in ("left", "right"):
+        d = tmp_path / side
+        d.mkdir()
+        for f in sorted(REAL.glob(f"{side}*.jpg")):  # same names in both folders
+            (d / f.name.replace(side, "view")).write_bytes(f.read_bytes())
+    out = tmp_path / "stereo.json"
+    code = cli.main(["calibrate", "--target", "chessboard", "--grid", "6x9", "--pitch", "25",
+                     "--distortion", "brown", str(tmp_path / "left"), str(tmp_path / "right"),
+                     "-o", str(out), "-q"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    rig = load_calibration(out)
+    rep = rig.report
+    # findChessboardCornersSB misses right09 (measured); every other view is used.
+    assert len(rep["images_skipped"]) <= 1
+    assert rep["rpe"]["all"]["rms"] < 0.3926  # measured 0.214 px
+    assert 75 < np.linalg.norm(rig["right"].perspective_centre) < 90  # measured 83.07 mm
