@@ -61,7 +61,7 @@ def test_gross_mismatches_give_the_same_result(tmp_path):
         plain_err = abs(plain.principal_distance - rig[0].principal_distance)
     except InputError:
         plain_err = np.inf
-    assert plain_err > 50  # measured: the plain DLT's c is hundreds of px off (or it fails)
+    assert plain_err > 50  # measured: the plain DLT's c is 1253 px off
     # ... the robust start is not, and the adjustment then rejects exactly the mismatches.
     res = calibrate_control(_table(tmp_path / "bad.csv", rig, X, bad_uv), sizes)
     out = res.report["outliers"]
@@ -71,9 +71,9 @@ def test_gross_mismatches_give_the_same_result(tmp_path):
     less = calibrate_control(_table(tmp_path / "less.csv", rig, X, np.where(bad[..., None], np.nan,
                                                                             uv)), sizes)
     for a, b, c in zip(less.rig, res.rig, clean.rig, strict=True):
-        assert np.abs(a.project(X) - b.project(X)).max() < 1e-5  # measured ~1e-9 px
+        assert np.abs(a.project(X) - b.project(X)).max() < 1e-5  # measured 0 px: identical
         # and, having lost 10% of the points, within the noise of the clean result
-        assert np.abs(c.project(X) - b.project(X)).max() < 0.05  # measured 0.011 px
+        assert np.abs(c.project(X) - b.project(X)).max() < 0.05  # measured 0.008-0.015 px
     assert "set aside" in res.summary()
 
 

@@ -151,15 +151,15 @@ def test_wide_angle_lens_calibrated_with_the_rational_model():
     gx, gy = np.meshgrid(np.linspace(-0.5, w - 0.5, 64), np.linspace(-0.5, h - 0.5, 48))
     pix = np.stack([gx.ravel(), gy.ravel()], -1)
     plain, aligned = _frame_aligned_rms(truth, fit, pix)
-    # Over the whole image, corners included: measured 0.010 px after aligning the frame,
-    # 0.039 px before (a principal-point shift that the board poses take up).
+    # Over the whole image, corners included: measured 0.0093 px after aligning the frame,
+    # 0.038 px before (a principal-point shift that the board poses take up).
     assert aligned < 0.1
     assert plain < 0.3
     by_r = res.report["rpe"]["by_radius"]["per_camera"]["wide"]
     assert by_r[-1]["n"] > 0  # corners near the image's corners were used
     # Brown's polynomial on the same corners: the report says that the model may be wrong.
     brown = calibrate_observations(obs, distortion="brown", holdout=0)
-    # measured 0.60 px RMS with 448 corners rejected, against 0.14 px and none rejected.
+    # measured 0.57 px RMS with 449 corners rejected, against 0.14 px and none rejected.
     assert brown.bundle.rms > 3 * res.bundle.rms
     assert res.report["outliers"]["n_rejected"] <= 5
     assert any("lens model may be insufficient" in w for w in brown.report["warnings"])
