@@ -41,6 +41,7 @@ def use_offscreen_if_headless() -> bool:
 COMMAND_MODULES: tuple[str, ...] = (
     "wingdigitizer.calibration.cli",
     "wingdigitizer.io.dvproject_cli",
+    "wingdigitizer.io.interchange_cli",
     "wingdigitizer.gui.cli",
     "wingdigitizer.tracking.cli",
     "wingdigitizer.digitize.project_cli",

@@ -1,7 +1,8 @@
 """Bundle adjustment of a camera rig on a target of known geometry (paper section 2.4, appendix A).
 
-The unknowns are the cameras' parameters (any subset of the 14 of
-`wingdigitizer.geometry.camera.PARAM_NAMES` per camera) and one rigid pose of
+The unknowns are the cameras' parameters (any subset of each camera's
+`Camera.param_names`: the 14 `PARAM_NAMES` of a ``brown`` camera, more for the
+``rational`` lens model or a free aspect ratio) and one rigid pose of
 the target per instant: ``X = R(omega) P + t`` for target point ``P`` (mm,
 target frame), Rodrigues vector ``omega`` and translation ``t`` (mm, object
 frame). The target's known geometry is the constraint and the scale, as in
@@ -9,15 +10,17 @@ the paper: only the target's pose is solved for in each instant, never its
 points. Camera 1's pose is usually held fixed, which makes its frame the
 object frame.
 
-The solver is a Levenberg-Marquardt on the dense normal equations
-(Nielsen 1999 damping, Marquardt's diagonal scaling), built from analytic
-per-observation Jacobian blocks: the 2 x 14 camera block of
+The solver is a Levenberg-Marquardt on the normal equations (Nielsen 1999
+damping, Marquardt's diagonal scaling), solved by the Schur complement on the
+camera parameters (an instant's pose meets no other instant's, so the pose
+part is block diagonal and the cost is linear in the number of instants),
+built from analytic per-observation Jacobian blocks: the 2 x n_params camera block of
 `Camera.project_with_jacobians` and the 2 x 6 pose block by the chain rule
 through the pose's Rodrigues rotation. ``J^T J`` is accumulated per camera
 with batched matrix products over instants (camera-camera, camera-pose and
 pose-pose blocks), so that one iteration of a 4-camera, 24-instant,
 484-point problem (200 parameters, 93 k residuals) costs a few
-milliseconds and the 200 x 200 system is solved by Cholesky. A
+milliseconds; the reduced camera system (56 x 56 there) is solved by Cholesky. A
 finite-difference trust-region solver with an iterative inner solver
 (scipy's ``trf`` + LSMR) was measured to zig-zag on this problem; the exact
 Gauss-Newton model does not.
@@ -54,8 +57,8 @@ from wingdigitizer.errors import (
     check_cancel,
     report_progress,
 )
-from wingdigitizer.geometry.camera import N_PARAMS, PARAM_NAMES, Camera
-from wingdigitizer.geometry.rotation import rodrigues_jacobian
+from wingdigitizer.geometry.camera import Camera
+from wingdigitizer.geometry.rotation import rodrigues_jacobians
 
 __all__ = [
     "LOSSES",
@@ -103,11 +106,138 @@ def loss_weights(s: np.ndarray, loss: str, scale: float) -> tuple[np.ndarray, np
 
 def _rotations(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotation matrices (n, 3, 3) and derivatives (n, 3, 3, 3) of Rodrigues vectors (n, 3)."""
-    R = np.empty((len(r), 3, 3))
-    dR = np.empty((len(r), 3, 3, 3))
-    for i, ri in enumerate(r):
-        R[i], dR[i] = rodrigues_jacobian(ri)
-    return R, dR
+    return rodrigues_jacobians(r)
+
+
+class _SymFactor:
+    """Cholesky factor of a symmetric matrix; an eigen-decomposition if that fails.
+
+    The Schur complement U - W V^-1 W^T is a difference, so with strongly correlated
+    parameters (the rational model's numerator and denominator) rounding can leave it
+    a hair from positive definite where the full matrix was not; its eigenvalues below
+    1e-14 of the largest are then raised to that floor (a pseudo-inverse in those
+    directions), which only touches directions the data do not determine.
+    """
+
+    def __init__(self, M: np.ndarray) -> None:
+        try:
+            self.chol = cho_factor(M, check_finite=False)
+            self.eig = None
+        except LinAlgError:
+            if not np.all(np.isfinite(M)):
+                raise
+            w, Q = np.linalg.eigh(0.5 * (M + M.T))
+            if w[-1] <= 0:
+                raise
+            self.chol = None
+            self.eig = (np.maximum(w, 1e-14 * w[-1]), Q)
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        if self.chol is not None:
+            return cho_solve(self.chol, b, check_finite=False)
+        w, Q = self.eig
+        return Q @ ((Q.T @ b) / (w[:, None] if b.ndim == 2 else w))
+
+
+@dataclass(frozen=True, eq=False)
+class _Normal:
+    """Normal equations ``J^T W J`` and ``J^T W r`` of the free parameters, in blocks.
+
+    The free camera parameters come first (``U``, n_c x n_c), then 6 per free
+    instant; the pose-pose part is block diagonal (``V``, (n_i, 6, 6)), since an
+    instant's target pose meets no other instant's, and ``W`` (n_c, 6 n_i) couples
+    cameras and poses. Systems are solved by the Schur complement on the camera
+    parameters, so that the cost grows linearly with the number of instants (186
+    chessboard views of one camera: an 18 x 18 reduced system, not a dense 1134 x 1134).
+    """
+
+    U: np.ndarray
+    W: np.ndarray
+    V: np.ndarray
+    gc: np.ndarray
+    gp: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.gc) + self.gp.size
+
+    @property
+    def g(self) -> np.ndarray:
+        return np.concatenate([self.gc, self.gp.reshape(-1)])
+
+    def diag(self) -> np.ndarray:
+        return np.concatenate([np.diag(self.U), np.diagonal(self.V, axis1=1, axis2=2).reshape(-1)])
+
+    def dense(self) -> np.ndarray:
+        """The full (n, n) matrix (for tests and small problems)."""
+        nc = len(self.gc)
+        A = np.zeros((self.n, self.n))
+        A[:nc, :nc] = self.U
+        A[:nc, nc:] = self.W
+        A[nc:, :nc] = self.W.T
+        for i in range(len(self.V)):
+            A[nc + 6 * i : nc + 6 * i + 6, nc + 6 * i : nc + 6 * i + 6] = self.V[i]
+        return A
+
+    def scaled(self, S: np.ndarray) -> _Normal:
+        """The system in the variables x / S (Marquardt's diagonal scaling: S A S, S g)."""
+        nc = len(self.gc)
+        Sc, Sp = S[:nc], S[nc:].reshape(-1, 6)
+        return _Normal(self.U * Sc[:, None] * Sc[None, :],
+                       self.W * Sc[:, None] * S[None, nc:],
+                       self.V * Sp[:, :, None] * Sp[:, None, :],
+                       self.gc * Sc, self.gp * Sp)  # fmt: skip
+
+    def factor(self, mu: float):
+        """Factors of A + mu I for `solve` (raises LinAlgError if not positive definite)."""
+        nc = len(self.gc)
+        Vd = self.V + mu * np.eye(6)[None]
+        Lv = np.linalg.cholesky(Vd)  # (n_i, 6, 6); raises if a block is not PD
+        Vinv = np.linalg.inv(Vd)
+        Wb = self.W.reshape(nc, len(self.V), 6).transpose(1, 0, 2)  # (n_i, n_c, 6)
+        WV = Wb @ Vinv  # (n_i, n_c, 6)
+        Sc = self.U + mu * np.eye(nc) - np.einsum("iak,ibk->ab", WV, Wb)
+        del Lv
+        return _SymFactor(Sc) if nc else None, Vinv, Wb, WV
+
+    def solve(self, factors, rhs_c: np.ndarray, rhs_p: np.ndarray) -> np.ndarray:
+        cf, Vinv, Wb, WV = factors
+        rhs_p = rhs_p.reshape(-1, 6)
+        if cf is not None:
+            dc = cf.solve(rhs_c - np.einsum("iak,ik->a", WV, rhs_p))
+        else:
+            dc = np.zeros(0)
+        dp = np.einsum("ikl,il->ik", Vinv, rhs_p - np.einsum("iak,a->ik", Wb, dc))
+        return np.concatenate([dc, dp.reshape(-1)])
+
+    def inverse_diagonal(self, factors) -> np.ndarray:
+        """diag(A^-1) without forming A^-1."""
+        cf, Vinv, Wb, WV = factors
+        nc = len(self.gc)
+        if cf is None:
+            return np.diagonal(Vinv, axis1=1, axis2=2).reshape(-1)
+        Sinv = cf.solve(np.eye(nc))
+        B = WV.transpose(0, 2, 1)  # (n_i, 6, n_c) = V^-1 W^T per instant
+        dp = np.diagonal(Vinv, axis1=1, axis2=2) + np.einsum("ika,ab,ikb->ik", B, Sinv, B)
+        return np.concatenate([np.diag(Sinv), dp.reshape(-1)])
+
+    def inverse(self, factors) -> np.ndarray:
+        """The full A^-1 (once, for the covariance of the result)."""
+        cf, Vinv, Wb, WV = factors
+        nc = len(self.gc)
+        ni = len(Vinv)
+        out = np.zeros((self.n, self.n))
+        for i in range(ni):
+            out[nc + 6 * i : nc + 6 * i + 6, nc + 6 * i : nc + 6 * i + 6] = Vinv[i]
+        if cf is None:
+            return out
+        Sinv = cf.solve(np.eye(nc))
+        B = WV.transpose(0, 2, 1).reshape(6 * ni, nc)  # V^-1 W^T
+        out[:nc, :nc] = Sinv
+        out[:nc, nc:] = -(Sinv @ B.T)
+        out[nc:, :nc] = out[:nc, nc:].T
+        out[nc:, nc:] += B @ Sinv @ B.T
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,8 +248,17 @@ class _Evaluation:
     residuals: np.ndarray  # (n_cam, n_inst, n_pts, 2) obs - predicted, 0 where unused
     cost: float  # 0.5 sum rho(|r|^2)
     wss: float  # sum of weight * |r|^2
-    A: np.ndarray | None  # (n_free, n_free) J^T W J
-    g: np.ndarray | None  # (n_free,) J^T W r
+    normal: _Normal | None  # J^T W J and J^T W r of the free parameters
+
+    @property
+    def A(self) -> np.ndarray | None:
+        """(n_free, n_free) J^T W J, dense."""
+        return None if self.normal is None else self.normal.dense()
+
+    @property
+    def g(self) -> np.ndarray | None:
+        """(n_free,) J^T W r."""
+        return None if self.normal is None else self.normal.g
 
 
 class BundleProblem:
@@ -133,8 +272,9 @@ class BundleProblem:
         Target points in the target frame.
     cameras : sequence of Camera, length n_cameras
         Templates: names, image sizes and the values of fixed parameters.
-    camera_free : ndarray of shape (n_cameras, 14), bool
-        Which of each camera's `PARAM_NAMES` are estimated.
+    camera_free : ndarray of shape (n_cameras, n_params) or sequence of (n_params_k,), bool
+        Which of each camera's `Camera.param_names` are estimated (14 for ``brown``;
+        cameras of different layouts need the sequence form).
     pose_free : ndarray of shape (n_instants,), bool, optional
         Which instants' target poses are estimated (default all).
     valid : ndarray of shape (n_cameras, n_instants, n_points), bool, optional
@@ -168,19 +308,33 @@ class BundleProblem:
         self.obs = np.where(self.valid[..., None], uv, 0.0)
         self.points = points
         self.n_cameras, self.n_instants, self.n_points = nc, ni, npts
-        camera_free = np.asarray(camera_free, dtype=bool).reshape(nc, N_PARAMS)
+        self.n_cam_params = np.array([c.n_params for c in self.cameras], int)
+        self.cam_offsets = np.concatenate([[0], np.cumsum(self.n_cam_params)])
+        if isinstance(camera_free, np.ndarray) and camera_free.ndim == 2:
+            camera_free = list(camera_free)
+        if len(camera_free) != nc:
+            raise InputError(f"bundle adjustment: camera_free has {len(camera_free)} rows for "
+                             f"{nc} cameras")  # fmt: skip
+        camera_free = [np.asarray(f, dtype=bool).reshape(-1) for f in camera_free]
+        for c, f in zip(self.cameras, camera_free, strict=True):
+            if f.size != c.n_params:
+                raise InputError(f"bundle adjustment: camera {c.name!r} has {c.n_params} "
+                                 f"parameters ({', '.join(c.param_names)}); camera_free gives "
+                                 f"{f.size}")  # fmt: skip
         pose_free = np.ones(ni, bool) if pose_free is None else np.asarray(pose_free, bool)
         pose_free = pose_free & self.valid.any(axis=(0, 2))  # an unseen instant has no pose
         self.camera_free = camera_free
         self.pose_free = pose_free
-        self.free = np.concatenate([camera_free.reshape(-1), np.repeat(pose_free, 6)])
+        self.free = np.concatenate(camera_free + [np.repeat(pose_free, 6)])
         self.free_index = np.flatnonzero(self.free)
+        self.free_cam_index = np.flatnonzero(np.concatenate(camera_free))
+        self.free_instants = np.flatnonzero(pose_free)
         names = instant_names if instant_names is not None else [
             f"inst{i + 1}" for i in range(ni)
         ]  # fmt: skip
         self.instant_names = tuple(str(n) for n in names)
         self.full_names = tuple(
-            [f"{c.name}.{p}" for c in self.cameras for p in PARAM_NAMES]
+            [f"{c.name}.{p}" for c in self.cameras for p in c.param_names]
             + [f"{n}.{p}" for n in self.instant_names for p in POSE_NAMES]
         )
         self.n_observations = int(self.valid.sum())
@@ -197,14 +351,19 @@ class BundleProblem:
         return tuple(self.full_names[i] for i in self.free_index)
 
     def pack(self, cameras: Sequence[Camera], poses: np.ndarray) -> np.ndarray:
-        """Full parameter vector (14 n_cameras + 6 n_instants,) of cameras and poses (n_inst, 6)."""
-        cp = np.stack([c.params for c in cameras])
-        return np.concatenate([cp.reshape(-1), np.asarray(poses, float).reshape(-1)])
+        """Full parameter vector (sum n_params + 6 n_instants,) of cameras and poses (n_inst, 6)."""
+        for c, t in zip(cameras, self.cameras, strict=True):
+            if c.n_params != t.n_params:
+                raise InputError(f"bundle adjustment: camera {c.name!r} has {c.n_params} "
+                                 f"parameters, the problem's {t.n_params}")  # fmt: skip
+        cp = [c.params for c in cameras]
+        return np.concatenate(cp + [np.asarray(poses, float).reshape(-1)])
 
-    def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Camera parameters (n_cameras, 14) and poses (n_instants, 6) of a full vector."""
-        nc = self.n_cameras * N_PARAMS
-        return x[:nc].reshape(self.n_cameras, N_PARAMS), x[nc:].reshape(self.n_instants, 6)
+    def unpack(self, x: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        """Camera parameter vectors (one per camera) and poses (n_instants, 6) of a full vector."""
+        o = self.cam_offsets
+        cp = [x[o[k]:o[k + 1]] for k in range(self.n_cameras)]
+        return cp, x[o[-1]:].reshape(self.n_instants, 6)
 
     def cameras_at(self, x: np.ndarray) -> tuple[Camera, ...]:
         cp, _ = self.unpack(x)
@@ -215,7 +374,7 @@ class BundleProblem:
         """Per-observation residuals and Jacobian blocks of the predictions.
 
         Returns (r, dP, Jp) lists per camera: r (n_inst, n_pts, 2) obs - predicted (0 where
-        unused), dP (n_inst, n_pts, 2, 14) d(uv)/d(camera params), Jp (n_inst, n_pts, 2, 6)
+        unused), dP (n_inst, n_pts, 2, n_params_k) d(uv)/d(camera params), Jp (n_inst, n_pts, 2, 6)
         d(uv)/d(pose); or None if a used observation cannot be predicted (point behind a
         camera, principal distance <= 0). The blocks of unused observations are finite but
         not zero: callers weight them out.
@@ -263,6 +422,14 @@ class BundleProblem:
     def evaluate(self, x: np.ndarray, *, loss: str = "linear", loss_scale: float = 1.0,
                  normal_equations: bool = True) -> _Evaluation | None:  # fmt: skip
         """Cost and (optionally) the normal equations at full vector ``x``; None if invalid."""
+        if not normal_equations:
+            res = self._residuals(x)
+            if res is None:
+                return None
+            s = np.einsum("...i,...i->...", res, res)
+            rho, w = loss_weights(s, loss, loss_scale)
+            return _Evaluation(x, res, 0.5 * float(rho[self.valid].sum()),
+                               float((w * s)[self.valid].sum()), None)  # fmt: skip
         blocks = self._blocks(x)
         if blocks is None:
             return None
@@ -273,36 +440,58 @@ class BundleProblem:
         cost = 0.5 * float(rho[self.valid].sum())
         wss = float((w * s)[self.valid].sum())
         if not normal_equations:
-            return _Evaluation(x, res, cost, wss, None, None)
+            return _Evaluation(x, res, cost, wss, None)
         nc, ni, npts = self.n_cameras, self.n_instants, self.n_points
-        nf = nc * N_PARAMS + 6 * ni
-        A = np.zeros((nf, nf))
-        g = np.zeros(nf)
+        po = int(self.cam_offsets[-1])
+        Ucc = np.zeros((po, po))
+        gc = np.zeros(po)
+        Wcp = np.zeros((po, ni, 6))
         App = np.zeros((ni, 6, 6))
         gp = np.zeros((ni, 6))
-        po = nc * N_PARAMS
         sw = np.sqrt(w) * self.valid  # unused observations carry no weight
         for k in range(nc):
             swk = sw[k][..., None, None]
-            Jc = (dPs[k] * swk).reshape(ni, 2 * npts, N_PARAMS)
+            npk = int(self.n_cam_params[k])
+            Jc = (dPs[k] * swk).reshape(ni, 2 * npts, npk)
             Jp = (Jps[k] * swk).reshape(ni, 2 * npts, 6)
             rr = (rs[k] * sw[k][..., None]).reshape(ni, 2 * npts)
-            Jc_flat = Jc.reshape(-1, N_PARAMS)
-            sl = slice(N_PARAMS * k, N_PARAMS * (k + 1))
-            A[sl, sl] = Jc_flat.T @ Jc_flat
-            g[sl] = Jc_flat.T @ rr.reshape(-1)
+            Jc_flat = Jc.reshape(-1, npk)
+            sl = slice(int(self.cam_offsets[k]), int(self.cam_offsets[k + 1]))
+            Ucc[sl, sl] = Jc_flat.T @ Jc_flat
+            gc[sl] = Jc_flat.T @ rr.reshape(-1)
             JcT = Jc.transpose(0, 2, 1)
-            Acp = JcT @ Jp  # (ni, 14, 6)
-            A[sl, po:] = Acp.transpose(1, 0, 2).reshape(N_PARAMS, 6 * ni)
+            Wcp[sl] = (JcT @ Jp).transpose(1, 0, 2)  # (n_params_k, ni, 6)
             JpT = Jp.transpose(0, 2, 1)
             App += JpT @ Jp
             gp += (JpT @ rr[..., None])[..., 0]
-        A[po:, :po] = A[:po, po:].T
-        for i in range(ni):
-            A[po + 6 * i : po + 6 * i + 6, po + 6 * i : po + 6 * i + 6] = App[i]
-        g[po:] = gp.reshape(-1)
-        fi = self.free_index
-        return _Evaluation(x, res, cost, wss, A[np.ix_(fi, fi)], g[fi])
+        fc = self.free_cam_index
+        fi = self.free_instants
+        normal = _Normal(Ucc[np.ix_(fc, fc)], Wcp[fc][:, fi].reshape(len(fc), 6 * len(fi)),
+                         App[fi], gc[fc], gp[fi])  # fmt: skip
+        return _Evaluation(x, res, cost, wss, normal)
+
+    def _residuals(self, x: np.ndarray) -> np.ndarray | None:
+        """Residuals (n_cam, n_inst, n_pts, 2), 0 where unused, without Jacobians; None where
+        `_blocks` would be None (a used point behind a camera, an invalid camera)."""
+        cp, poses = self.unpack(x)
+        Rg = rodrigues_jacobians(poses[:, :3])[0]
+        X = np.einsum("iab,pb->ipa", Rg, self.points) + poses[:, None, 3:]
+        out = np.zeros(self.obs.shape)
+        for k, cam in enumerate(self.cameras):
+            try:
+                cam_k = cam.with_params(cp[k])
+            except InputError:
+                return None
+            v = self.valid[k]
+            depth = (X - cam_k.perspective_centre) @ cam_k.R[2]
+            if not np.all(depth[v] > 0):
+                return None
+            with np.errstate(all="ignore"):
+                uv = cam_k.project(X)
+            if not np.isfinite(uv[v]).all():
+                return None
+            out[k] = np.where(v[..., None], self.obs[k] - uv, 0.0)
+        return out
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         """Dense Jacobian (n_residuals, n_free) of the predicted pixels (for tests; small problems).
@@ -313,10 +502,11 @@ class BundleProblem:
         if blocks is None:
             raise InputError("bundle adjustment: cannot evaluate the Jacobian here")
         _, dPs, Jps = blocks
+        o = self.cam_offsets
         full = np.concatenate([
             np.concatenate([
-                np.concatenate([np.zeros(dPs[k].shape[:3] + (N_PARAMS * k,)), dPs[k],
-                                np.zeros(dPs[k].shape[:3] + (N_PARAMS * (self.n_cameras - k - 1),))],
+                np.concatenate([np.zeros(dPs[k].shape[:3] + (int(o[k]),)), dPs[k],
+                                np.zeros(dPs[k].shape[:3] + (int(o[-1] - o[k + 1]),))],
                                -1),
                 self._pose_columns(Jps[k]),
             ], -1)[self.valid[k]]
@@ -430,28 +620,29 @@ class BundleResult:
         return float(self.std_errors[i])
 
     def camera_std_errors(self, k: int) -> np.ndarray:
-        """Standard errors (14,) of camera k's parameters in `PARAM_NAMES` order; NaN if fixed."""
-        name = self.cameras[k].name
-        return np.array([self.std_error(f"{name}.{p}") for p in PARAM_NAMES])
+        """Standard errors of camera k's parameters in `Camera.param_names` order; NaN if fixed."""
+        cam = self.cameras[k]
+        return np.array([self.std_error(f"{cam.name}.{p}") for p in cam.param_names])
 
 
-def _std_units(A: np.ndarray, g: np.ndarray, wss: float, n_res: int):
-    """Undamped Gauss-Newton step in standard errors, the standard errors, and A^-1."""
-    n = len(g)
-    d = np.diag(A).copy()
-    S = 1.0 / np.sqrt(d)
-    As = A * S[:, None] * S[None, :]
+def _std_units(N: _Normal, wss: float, n_res: int, *, full: bool = False):
+    """Undamped Gauss-Newton step in standard errors, the standard errors, sigma0, and
+    (with ``full``) A^-1 -- all through the Schur complement of `_Normal`."""
+    n = N.n
+    S = 1.0 / np.sqrt(N.diag())
+    Ns = N.scaled(S)
     try:
-        cf = cho_factor(As, check_finite=False)
+        f = Ns.factor(0.0)
     except LinAlgError:
-        cf = cho_factor(As + 1e-10 * np.eye(n), check_finite=False)
-    Ainv = cho_solve(cf, np.eye(n), check_finite=False) * S[:, None] * S[None, :]
-    step = Ainv @ g
+        f = Ns.factor(1e-10)
+    step = Ns.solve(f, Ns.gc, Ns.gp) * S
     dof = max(n_res - n, 1)
     sigma0 = np.sqrt(max(wss, 0.0) / dof)
-    std = np.sqrt(np.clip(np.diag(Ainv), 0.0, None)) * max(sigma0, 1e-12)
+    dinv = Ns.inverse_diagonal(f) * S**2
+    std = np.sqrt(np.clip(dinv, 0.0, None)) * max(sigma0, 1e-12)
     with np.errstate(divide="ignore", invalid="ignore"):
         step_sigma = float(np.max(np.abs(step) / std)) if n else 0.0
+    Ainv = Ns.inverse(f) * S[:, None] * S[None, :] if full else None
     return step_sigma, std, Ainv, sigma0
 
 
@@ -528,7 +719,7 @@ def _bundle_adjust(problem, cameras, poses, *, loss, loss_scale, max_iterations,
             "the initial poses are wrong (check that the images of each instant show the "
             "same grid position)"
         )
-    dA = np.diag(ev.A)
+    dA = ev.normal.diag()
     if np.any(dA <= 0) or not np.all(np.isfinite(dA)):
         bad = [problem.free_names[i] for i in np.flatnonzero(~(dA > 0))]
         raise InputError(
@@ -546,18 +737,15 @@ def _bundle_adjust(problem, cameras, poses, *, loss, loss_scale, max_iterations,
     mu, nu = _MU_INITIAL, 2.0
     converged, reason = False, "iteration limit reached"
     it = 0
-    n = len(fi)
-    eye = np.eye(n)
     step_sigma = float("inf")
     while it < max_iterations:
         check_cancel(cancel)
         it += 1
-        A, g = ev.A, ev.g
-        d = np.diag(A)
-        S = 1.0 / np.sqrt(d)
-        As = A * S[:, None] * S[None, :]
-        gs = g * S
-        step_sigma, std, _, _ = _std_units(A, g, ev.wss, n_res)
+        N = ev.normal
+        S = 1.0 / np.sqrt(N.diag())
+        Ns = N.scaled(S)
+        gs = N.g * S
+        step_sigma, std, _, _ = _std_units(N, ev.wss, n_res)
         wnorm = np.sqrt(max(ev.wss, 1e-300))
         gcos = float(np.max(np.abs(gs)) / wnorm)
         if step_sigma < xtol:
@@ -572,8 +760,7 @@ def _bundle_adjust(problem, cameras, poses, *, loss, loss_scale, max_iterations,
         while not accepted:
             check_cancel(cancel)
             try:
-                cf = cho_factor(As + mu * eye, check_finite=False)
-                ds = cho_solve(cf, gs, check_finite=False)
+                ds = Ns.solve(Ns.factor(mu), Ns.gc, Ns.gp)
             except (LinAlgError, ValueError):
                 mu *= nu
                 nu *= 2.0
@@ -583,11 +770,16 @@ def _bundle_adjust(problem, cameras, poses, *, loss, loss_scale, max_iterations,
             delta = ds * S
             x_new = ev.x.copy()
             x_new[fi] += delta
-            ev_new = problem.evaluate(x_new, **kw)
+            # The cost first (no Jacobians); the normal equations only for an accepted step.
+            ev_new = problem.evaluate(x_new, normal_equations=False, **kw)
             pred = 0.5 * float(ds @ (mu * ds + gs))
             gain = (ev.cost - ev_new.cost) / pred if (ev_new is not None and pred > 0) else -1.0
             if gain > 0:
-                ev = ev_new
+                ev_full = problem.evaluate(x_new, **kw)
+                if ev_full is None:
+                    gain = -1.0
+            if gain > 0:
+                ev = ev_full
                 mu *= max(_MU_FLOOR, 1.0 - (2.0 * gain - 1.0) ** 3)
                 nu = 2.0
                 accepted = True
@@ -604,9 +796,9 @@ def _bundle_adjust(problem, cameras, poses, *, loss, loss_scale, max_iterations,
         history.append(rms(ev))
         report_progress(progress, it / max_iterations,
                         f"bundle adjustment iteration {it}: RMS RPE {history[-1]:.4f} px")  # fmt: skip
-    step_sigma, std, Ainv, sigma0 = _std_units(ev.A, ev.g, ev.wss, n_res)
+    step_sigma, std, Ainv, sigma0 = _std_units(ev.normal, ev.wss, n_res, full=True)
     wnorm = np.sqrt(max(ev.wss, 1e-300))
-    gcos = float(np.max(np.abs(ev.g / np.sqrt(np.diag(ev.A)))) / wnorm)
+    gcos = float(np.max(np.abs(ev.normal.g / np.sqrt(ev.normal.diag()))) / wnorm)
     cams = problem.cameras_at(ev.x)
     _, poses_out = problem.unpack(ev.x)
     poses_out = poses_out.copy()

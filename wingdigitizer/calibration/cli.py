@@ -2,6 +2,9 @@
 
     wingdigitizer calibrate --grid 22x22 --pitch 2 [--dot-diameter 1] \\
         [--distortion none|radial|brown] CAMDIR [CAMDIR ...] -o calib.json
+    wingdigitizer calibrate --target chessboard --grid 6x9 --pitch 25 CAMDIR [...] -o calib.json
+    wingdigitizer calibrate --target charuco --grid 5x7 --pitch 30 --marker-size 22 \
+        [--dictionary DICT_4X4_50] CAMDIR [...] -o calib.json
     wingdigitizer calibrate --points table.csv --image-size 1024x1024 [...] --pitch 2 -o calib.json
     wingdigitizer calibrate --control object.csv --image-size 1024x1024 [...] -o calib.json
     wingdigitizer calibrate --wand WAND_xypts.csv --wand-length L --image-size WxH [...] -o c.json
@@ -35,18 +38,35 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("camdirs", nargs="*", metavar="CAMDIR", help="one folder of images per camera")
     p.add_argument("-o", "--output", required=True, metavar="CALIB.json",
                    help="calibration file to write")  # fmt: skip
-    p.add_argument("--grid", metavar="ROWSxCOLS", help="dots per row and column, e.g. 22x22")
-    p.add_argument("--pitch", type=float, metavar="MM", help="dot centre spacing, mm")
+    p.add_argument("--target", choices=("dots", "chessboard", "charuco"), default="dots",
+                   help="what the images show: a dot grid (default), a chessboard (--grid counts "
+                   "its inner corners) or a ChArUco board (--grid counts its squares, as "
+                   "OpenCV's CharucoBoard; partial views are fine)")  # fmt: skip
+    p.add_argument("--grid", metavar="ROWSxCOLS", help="dots per row and column, e.g. 22x22; "
+                   "chessboard: inner corners; charuco: squares")  # fmt: skip
+    p.add_argument("--pitch", type=float, metavar="MM", help="dot centre spacing (chessboard, "
+                   "ChArUco: square side), mm")  # fmt: skip
+    p.add_argument("--marker-size", type=float, metavar="MM", help="ChArUco marker side, mm")
+    p.add_argument("--dictionary", default="DICT_4X4_50", metavar="NAME",
+                   help="ChArUco: OpenCV's ArUco dictionary (default DICT_4X4_50)")
+    p.add_argument("--legacy-charuco", action="store_true", help="ChArUco board made with "
+                   "OpenCV before 4.6 (legacy pattern)")  # fmt: skip
     p.add_argument("--dot-diameter", type=float, metavar="MM", help="dot diameter, mm "
                    "(default half the pitch)")  # fmt: skip
-    p.add_argument("--distortion", choices=("none", "radial", "brown"), default="none",
+    p.add_argument("--distortion", choices=("none", "radial", "brown", "rational"),
+                   default="none",
                    help="lens model: none (paper: c only, principal point at the image centre), "
-                   "radial (+ principal point, k1..k3), brown (+ p1, p2)")  # fmt: skip
+                   "radial (+ principal point, k1..k3), brown (+ p1, p2), rational (+ k4..k6, OpenCV's "
+                   "rational model, for wide-angle lenses)")  # fmt: skip
+    p.add_argument("--aspect", action="store_true", help="estimate non-square pixels "
+                   "(fy != fx, an aspect ratio per camera)")
     p.add_argument("--bright-dots", action="store_true", help="bright dots on a dark field")
     p.add_argument("--points", metavar="FILE.csv", help="calibrate from a table of detections "
                    "(columns camera, instant, row, col, x, y) instead of images")  # fmt: skip
     p.add_argument("--control", metavar="FILE.csv", help="calibrate from a 3D control object "
                    "(columns camera, X, Y, Z, x, y) in one pose")  # fmt: skip
+    p.add_argument("--units", choices=("mm", "m"), default="mm", help="with --control: unit "
+                   "of the table's X, Y, Z (the calibration is in mm)")
     p.add_argument("--image-size", action="append", metavar="WxH",
                    help="with --points/--control: once per camera, in order of first appearance")
     p.add_argument("--holdout", type=int, metavar="N", help="instants held out for validation "
@@ -114,6 +134,7 @@ def _run(args: argparse.Namespace) -> int:
     progress = _progress_printer(args.quiet)
     common = {
         "distortion": args.distortion,
+        "aspect": args.aspect,
         "loss": args.loss,
         "loss_scale": args.loss_scale,
         "reject_outliers": not args.no_reject,
@@ -139,7 +160,8 @@ def _run(args: argparse.Namespace) -> int:
             raise InputError("--points/--control need --image-size WxH once per camera")
         sizes = [_size(s) for s in args.image_size]
         if args.control:
-            result = pipeline.calibrate_control(args.control, sizes, progress=progress, **common)
+            result = pipeline.calibrate_control(args.control, sizes, units=args.units,
+                                                progress=progress, **common)
         else:
             if args.pitch is None:
                 raise InputError("--points needs --pitch MM (the spacing of rows and columns)")
@@ -154,6 +176,12 @@ def _run(args: argparse.Namespace) -> int:
             raise InputError("calibrating from images needs --grid ROWSxCOLS and --pitch MM")
         if args.image_size:
             raise InputError("--image-size is for --points/--control; image folders give sizes")
+        if args.target != "dots":
+            result = _calibrate_boards(args, progress, {**common, **grid_kw})
+            path = result.save(args.output)
+            print(result.summary())
+            print(f"wrote {path}")
+            return 0
         result = pipeline.calibrate(args.camdirs, grid=pipeline.parse_grid(args.grid),
                                     pitch=args.pitch, dot_diameter=args.dot_diameter,
                                     dark=not args.bright_dots, progress=progress, **common,
@@ -162,3 +190,19 @@ def _run(args: argparse.Namespace) -> int:
     print(result.summary())
     print(f"wrote {path}")
     return 0
+
+
+def _calibrate_boards(args: argparse.Namespace, progress, kw: dict):
+    from wingdigitizer.calibration import boards
+    from wingdigitizer.calibration.pipeline import parse_grid
+
+    rows, cols = parse_grid(args.grid)
+    if args.target == "chessboard":
+        board = boards.Chessboard(rows, cols, args.pitch)
+    else:
+        if args.marker_size is None:
+            raise InputError("--target charuco needs --marker-size MM (the ArUco markers' side)")
+        board = boards.ChArUcoBoard(rows, cols, args.pitch, args.marker_size, args.dictionary,
+                                    args.legacy_charuco)  # fmt: skip
+    kw.pop("ellipse_correction", None)  # corners have no perspective bias
+    return boards.calibrate_boards(args.camdirs, board, progress=progress, **kw)

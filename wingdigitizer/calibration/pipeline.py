@@ -45,7 +45,6 @@ from wingdigitizer.calibration.bundle import (
 from wingdigitizer.calibration.initial import (
     MIN_POINTS,
     InitialEstimate,
-    control_dlt_camera,
     initialize_rig,
 )
 from wingdigitizer.calibration.observations import TargetObservations
@@ -61,7 +60,7 @@ from wingdigitizer.errors import (
     check_cancel,
     report_progress,
 )
-from wingdigitizer.geometry.camera import N_PARAMS, PARAM_NAMES, Camera
+from wingdigitizer.geometry.camera import Camera
 from wingdigitizer.geometry.rig import CameraRig
 from wingdigitizer.geometry.rotation import matrix_to_rodrigues, rodrigues_to_matrix
 
@@ -79,7 +78,9 @@ DISTORTION_MODELS = {
     "none": ("c",),
     "radial": ("c", "u0", "v0", "k1", "k2", "k3"),
     "brown": ("c", "u0", "v0", "k1", "k2", "k3", "p1", "p2"),
+    "rational": ("c", "u0", "v0", "k1", "k2", "k3", "p1", "p2", "k4", "k5", "k6"),
 }
+_MODEL_CHOICES = "none, radial, brown or rational"
 #: Rayleigh median of |r| for per-axis sigma 1: median(|r|) = sigma sqrt(2 ln 2).
 _RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
 #: An image with more than this fraction of its points rejected is dropped whole.
@@ -96,16 +97,36 @@ def _sub(progress: ProgressCallback | None, lo: float, hi: float) -> ProgressCal
     return lambda f, m: progress(lo + (hi - lo) * min(1.0, max(0.0, f)), m)
 
 
-def _free_mask(n_cameras: int, model: str, *, fix_first_pose: bool) -> np.ndarray:
+def _free_mask(cameras: Sequence[Camera] | int, model: str, *, fix_first_pose: bool,
+               aspect: bool = False) -> list[np.ndarray] | np.ndarray:  # fmt: skip
+    """Which of each camera's `Camera.param_names` the model estimates (poses always).
+
+    Given a number of cameras instead, the (n, 14) mask of ``brown``-layout cameras.
+    """
+    if isinstance(cameras, int | np.integer):
+        from wingdigitizer.geometry.camera import PARAM_NAMES
+
+        probe = Camera("probe", (2, 2), 1.0, np.zeros(3), np.zeros(3))
+        assert probe.param_names == PARAM_NAMES
+        return np.stack(_free_mask([probe] * int(cameras), model, fix_first_pose=fix_first_pose))
     if model not in DISTORTION_MODELS:
-        raise InputError(f"unknown distortion model {model!r}; choose none, radial or brown")
-    free = np.zeros((n_cameras, N_PARAMS), bool)
-    for p in DISTORTION_MODELS[model]:
-        free[:, PARAM_NAMES.index(p)] = True
-    free[:, 3:9] = True
-    if fix_first_pose:
-        free[0, 3:9] = False
+        raise InputError(f"unknown distortion model {model!r}; choose {_MODEL_CHOICES}")
+    wanted = set(DISTORTION_MODELS[model]) | {"rx", "ry", "rz", "X0", "Y0", "Z0"}
+    if aspect:
+        wanted.add("a")
+    free = []
+    for k, cam in enumerate(cameras):
+        f = np.array([n in wanted for n in cam.param_names])
+        if fix_first_pose and k == 0:
+            f[3:9] = False
+        free.append(f)
     return free
+
+
+def _with_model(cameras: Sequence[Camera], model: str, aspect: bool) -> list[Camera]:
+    """The cameras in the parameter layout that ``model`` (and a free aspect ratio) needs."""
+    lens = "rational" if model == "rational" else "brown"
+    return [c.with_lens_model(lens, aspect_in_params=aspect) for c in cameras]
 
 
 @dataclass(frozen=True, eq=False)
@@ -191,8 +212,8 @@ def _transform_camera(cam: Camera, T: np.ndarray) -> Camera:
 def _fit_poses(uv: np.ndarray, points: np.ndarray, cameras: Sequence[Camera],
                poses: np.ndarray, names: Sequence[str], cancel) -> BundleResult:  # fmt: skip
     """Target poses with the cameras fixed (for held-out instants)."""
-    problem = BundleProblem(uv, points, cameras, camera_free=np.zeros((len(cameras), N_PARAMS),
-                                                                      bool),
+    problem = BundleProblem(uv, points, cameras,
+                            camera_free=[np.zeros(c.n_params, bool) for c in cameras],
                             instant_names=names)  # fmt: skip
     return bundle_adjust(problem, cameras, poses, max_iterations=50, cancel=cancel)
 
@@ -202,6 +223,7 @@ def calibrate_observations(
     obs: TargetObservations,
     *,
     distortion: str = "none",
+    aspect: bool = False,
     holdout: int | None = None,
     origin_grid: str | None = None,
     loss: str = "linear",
@@ -224,10 +246,13 @@ def calibrate_observations(
     obs : TargetObservations
         Grid points per camera and instant (each image labelled on its own; the
         labelling ambiguity is resolved here when ``resolve_symmetry``).
-    distortion : {"none", "radial", "brown"}
+    distortion : {"none", "radial", "brown", "rational"}
         ``none``: one principal distance per camera, principal point at the image
         centre (the paper's model); ``radial`` adds k1..k3 and the principal
-        point; ``brown`` adds p1, p2.
+        point; ``brown`` adds p1, p2; ``rational`` adds OpenCV's k4..k6 (wide-angle
+        lenses).
+    aspect : bool
+        Estimate an aspect ratio (non-square pixels, fy != fx) per camera.
     holdout : int, optional
         Number of instants held out for validation; default a fifth when there are
         at least 10 usable instants, else none.
@@ -268,7 +293,7 @@ def calibrate_observations(
     wingdigitizer.errors.Cancelled
     """
     if distortion not in DISTORTION_MODELS:
-        raise InputError(f"unknown distortion model {distortion!r}; choose none, radial or brown")
+        raise InputError(f"unknown distortion model {distortion!r}; choose {_MODEL_CHOICES}")
     if loss not in LOSSES:
         raise InputError(f"unknown loss {loss!r}; choose one of {', '.join(LOSSES)}")
     if ellipse_correction not in ("auto", "on", "off"):
@@ -317,7 +342,6 @@ def calibrate_observations(
     is_calib[calib] = True
     base_valid = used.seen & is_calib[None, :, None]
     names = used.instant_names
-    free = _free_mask(nc, distortion, fix_first_pose=True)
     uv = used.uv.copy()
     points = used.points
     kw = {"loss": loss, "loss_scale": loss_scale, "max_iterations": max_iterations,
@@ -330,15 +354,49 @@ def calibrate_observations(
                              **{**kw, **override})  # fmt: skip
 
     # Pinhole first (robust start), then the lens model.
-    pin = _free_mask(nc, "none", fix_first_pose=True)
-    res = adjust(pin, base_valid, init.cameras, init.poses, 0.1, 0.3)
-    if distortion != "none":
-        res = adjust(free, base_valid, res.cameras, res.poses, 0.3, 0.5)
+    pin = _free_mask(init.cameras, "none", fix_first_pose=True)
+    lens = distortion != "none" or aspect
+    # The pinhole fit is only a start for a lens model: on a wide-angle lens it is fitted to
+    # the image's centre, where the lens is nearly a pinhole (on all 186 views of a 100-degree
+    # lens it stalls at 37 px RMS and leaves poses that the lens model cannot recover).
+    res = adjust(pin, _central(base_valid, uv, init.cameras) if lens else base_valid,
+                 init.cameras, init.poses, 0.1, 0.3)  # fmt: skip
+    model_cams = _with_model(res.cameras, distortion, aspect)
+    free = _free_mask(model_cams, distortion, fix_first_pose=True, aspect=aspect)
+    if lens:
+        start = np.where(np.isfinite(res.poses), res.poses, init.poses)
+        for i in np.flatnonzero(~np.isfinite(res.poses).all(1) & base_valid.any(axis=(0, 2))):
+            # Left out of the central pinhole fit: resected with its camera instead of
+            # Zhang's start (whose principal distance the lens's edge distorts).
+            k = int(np.argmax(base_valid[:, i].sum(-1)))
+            p0 = _resect(res.cameras[k], np.where(base_valid[k, i, :, None], uv[k, i], np.nan),
+                         points)  # fmt: skip
+            if p0 is not None:
+                start[i] = p0
+        # At most 40 iterations before the poses are checked: a pose in a wrong minimum
+        # makes the rest crawl (measured: 100 iterations to 3.4 px, then 20 to 0.28 px).
+        res = adjust(free, base_valid, model_cams, start, 0.3, 0.4,
+                     max_iterations=min(max_iterations, 40))  # fmt: skip
+        # Poses in a wrong minimum, resected with the lens model, then to convergence.
+        poses_new, n_refreshed = _refresh_poses(res, uv, points, base_valid, outlier_threshold,
+                                                names, cancel)  # fmt: skip
+        if n_refreshed:
+            report_progress(progress, 0.4, f"{n_refreshed} grid pose(s) resected again with "
+                            "the adjusted cameras")  # fmt: skip
+        if n_refreshed or not res.converged:
+            res = adjust(free, base_valid, res.cameras, poses_new, 0.4, 0.5)
     valid = base_valid.copy()
     dropped_images: list[tuple[int, int, str]] = []
     dropped = np.zeros(base_valid.shape[:2], bool)
     threshold = float("nan")
+    clean = False
     if reject_outliers:
+        sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
+        with np.errstate(invalid="ignore"):
+            clean = not bool((res.rpe[valid] > outlier_threshold * sigma).any())
+        if clean:
+            threshold = max(outlier_threshold * sigma, 1e-6)
+    if reject_outliers and not clean:
         # Start from a Cauchy-loss solution (scale 3 robust sigmas), so that a bad image's
         # majority of gross errors does not drag the other cameras' images of that instant.
         sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
@@ -382,6 +440,31 @@ def calibrate_observations(
         if (res.loss, res.loss_scale) != (loss, float(loss_scale)):
             # Nothing (more) rejected after the Cauchy start: finish with the chosen loss.
             res = adjust(free, valid, res.cameras, res.poses, 0.69, 0.7)
+    # Images that the first labelling check dropped, judged again against the solved rig.
+    readmitted: list[tuple[int, int, str]] = []
+    if init.dropped or dropped_images:
+        back = _reconsider_dropped(obs, init, res, free, uv, points, is_calib, threshold,
+                                   resolve_symmetry, dropped_images)  # fmt: skip
+        if back:
+            new_used = used.uv.copy()
+            poses_again = res.poses.copy()
+            for k, i, uv_ki, ok, why, pose_ki in back:
+                if not np.isfinite(poses_again[i]).all():
+                    poses_again[i] = pose_ki
+                uv[k, i] = uv_ki
+                new_used[k, i] = uv_ki
+                base_valid[k, i] = np.isfinite(uv_ki[:, 0])
+                valid[k, i] = ok
+                readmitted.append((k, i, why))
+            used = used.with_uv(new_used)
+            again = {(k, i) for k, i, _ in readmitted}
+            skipped_list = [s for s in skipped_list if (s[0], s[1]) not in again]
+            dropped_images = [s for s in dropped_images if (s[0], s[1]) not in again]
+            for k, i in again:
+                dropped[k, i] = False
+            report_progress(progress, 0.7, f"{len(readmitted)} image(s) dropped by the labelling "
+                            "check fit the solved rig; adjusting again with them")  # fmt: skip
+            res = adjust(free, valid, res.cameras, poses_again, 0.7, 0.72)
     rejected = base_valid & ~valid & ~dropped[..., None]
     # The dots' perspective bias.
     bias_info: dict = {"applicable": False}
@@ -466,12 +549,152 @@ def calibrate_observations(
         origin_grid=origin_grid,
         input_description=input_description,
         loss=loss,
+        aspect=aspect,
+        readmitted=readmitted,
     )
     rig = CameraRig(cams_w, report=report)
     report_progress(progress, 1.0, "calibration done")
     return CalibrationResult(rig=rig, report=report, bundle=res,
                              observations=used.with_uv(final_uv), validation=validation,
                              world_transform=T)  # fmt: skip
+
+
+#: A dropped image is re-admitted when this fraction of its points fits the solved rig.
+_READMIT_FRACTION = 0.9
+
+
+def _central(valid: np.ndarray, uv: np.ndarray, cameras, fraction: float = 0.5) -> np.ndarray:
+    """``valid`` limited to points within ``fraction`` of the half-diagonal from the image
+    centre, in images that keep at least `MIN_POINTS` there; ``valid`` itself if that would
+    leave a camera fewer than 3 images."""
+    out = valid.copy()
+    for k, cam in enumerate(cameras):
+        w, h = cam.image_size
+        with np.errstate(invalid="ignore"):
+            r = np.linalg.norm(uv[k] - [(w - 1) / 2, (h - 1) / 2], axis=-1) / (0.5 * np.hypot(w, h))
+        m = valid[k] & (r < fraction)
+        m &= (m.sum(-1) >= MIN_POINTS)[:, None]
+        if m.any(-1).sum() < 3:
+            return valid
+        out[k] = m
+    return out
+
+
+def _refresh_poses(res: BundleResult, uv: np.ndarray, points: np.ndarray, valid: np.ndarray,
+                   k_sigma: float, names, cancel) -> tuple[np.ndarray, int]:  # fmt: skip
+    """Poses of badly fitting instants resected again with the adjusted cameras.
+
+    An instant where most used points lie beyond ``k_sigma`` robust standard deviations is
+    resected with the camera that sees most of it, the pose refined with every camera
+    fixed, and kept if its RMS is lower. Returns the new poses and how many changed.
+    """
+    poses = res.poses.copy()
+    rpe = res.rpe
+    used = valid & np.isfinite(rpe)
+    if not used.any():
+        return poses, 0
+    thr = k_sigma * float(np.median(rpe[used])) / _RAYLEIGH_MEDIAN
+    with np.errstate(invalid="ignore"):
+        bad = (used & (rpe > thr)).sum(axis=(0, 2)) / np.maximum(used.sum(axis=(0, 2)), 1)
+    n = 0
+    for i in np.flatnonzero(bad > 0.5):
+        k = int(np.argmax(used[:, i].sum(-1)))
+        uv_i = np.where(used[:, i:i + 1, :, None], uv[:, i:i + 1], np.nan)
+        p0 = _resect(res.cameras[k], uv_i[k, 0], points)
+        if p0 is None:
+            continue
+        try:
+            fit = _fit_poses(uv_i, points, res.cameras, p0[None], [names[i]], cancel)
+        except InputError:
+            continue
+        old = float(np.sqrt(np.mean(rpe[:, i][used[:, i]] ** 2)))
+        if np.isfinite(fit.rms) and fit.rms < old:
+            poses[i] = fit.poses[0]
+            n += 1
+    return poses, n
+
+
+def _reconsider_dropped(obs: TargetObservations, init: InitialEstimate, res: BundleResult,
+                        free, uv: np.ndarray, points: np.ndarray, is_calib: np.ndarray,
+                        threshold: float, resolve_symmetry: bool,
+                        dropped_images=()) -> list:  # fmt: skip
+    """Images dropped by the labelling check (or whole by rejection) that fit the solved rig.
+
+    The first check compares every image's pose from Zhang's pinhole start with the other
+    cameras' (no lens model, principal point at the centre), so a strongly distorted or
+    oblique view can fail it and still fit the final rig at the noise level. Each such
+    image is predicted with its camera and the instant's adjusted pose (or, if no other
+    camera saw that instant, resected with the solved camera alone), under every labelling
+    of the grid; it comes back when at least `_READMIT_FRACTION` of its points lie within
+    the outlier threshold (3 sigma0 when rejection is off).
+
+    Returns a list of (camera, instant, uv (n_points, 2) in the chosen labelling,
+    used-point mask (n_points,), reason, pose (6,)).
+    """
+    from wingdigitizer.calibration.initial import apply_symmetry_uv, grid_symmetries
+
+    thr = threshold if np.isfinite(threshold) else 3.0 * max(res.sigma0, 1e-6) * np.sqrt(2)
+    if resolve_symmetry and obs.grid_shape is not None:
+        perms = grid_symmetries(*obs.grid_shape)
+    else:
+        perms = np.arange(obs.n_points)[None]
+    out = []
+    by_rejection = {(k, i) for k, i, _ in dropped_images}
+    for k, i, _ in list(init.dropped) + list(dropped_images):
+        if not is_calib[i] or obs.n_seen[k, i] < MIN_POINTS:
+            continue
+        pose = res.poses[i]
+        how = "with the instant's adjusted pose"
+        best = None
+        for perm in perms:
+            cand = apply_symmetry_uv(obs.uv[k, i], perm)
+            p = pose
+            if not np.isfinite(p).all():
+                p = _resect(res.cameras[k], cand, points)
+                how = "resected with the solved camera"
+                if p is None:
+                    continue
+                try:
+                    p = _fit_poses(cand[None, None], points, [res.cameras[k]], p[None],
+                                   ["resection"], None).poses[0]
+                except InputError:
+                    continue
+            problem = BundleProblem(cand[None, None], points, [res.cameras[k]],
+                                    camera_free=[np.zeros(res.cameras[k].n_params, bool)])
+            pred = problem.predicted(problem.pack([res.cameras[k]], p[None]))[0, 0]
+            with np.errstate(invalid="ignore"):
+                e = np.linalg.norm(cand - pred, axis=-1)
+            seen = np.isfinite(cand[:, 0])
+            ok = seen & (e <= thr)
+            score = ok.sum() / max(seen.sum(), 1)
+            if best is None or score > best[0]:
+                best = (score, cand, ok, float(np.sqrt(np.nanmean(e[ok] ** 2))) if ok.any()
+                        else np.nan, p)  # fmt: skip
+        if best is not None and best[0] >= _READMIT_FRACTION:
+            score, cand, ok, rms, p = best
+            first = "rejection" if (k, i) in by_rejection else "the labelling check"
+            out.append((int(k), int(i), cand, ok,
+                        f"dropped by {first}, but {100 * score:.0f}% of its points fit "
+                        f"the solved rig {how} (RMS {rms:.2f} px)", p))  # fmt: skip
+    return out
+
+
+def _resect(cam: Camera, uv: np.ndarray, points: np.ndarray) -> np.ndarray | None:
+    """Pose (6,) of a planar target from one calibrated camera's view; None if degenerate."""
+    from wingdigitizer.calibration.initial import homography, pose_from_homography
+
+    seen = np.isfinite(uv[:, 0])
+    if seen.sum() < MIN_POINTS:
+        return None
+    xy = cam.normalize(uv[seen])
+    H = homography(points[seen, :2], xy)
+    if H is None:
+        return None
+    R_cg, t_cg = pose_from_homography(H, 1.0, np.zeros(2))
+    # Camera frame -> object frame: X = R^T (x_cam) + X_O.
+    R = cam.R.T @ R_cg
+    t = cam.R.T @ t_cg + cam.perspective_centre
+    return np.concatenate([matrix_to_rodrigues(R), t])
 
 
 def _check_principal_distances(res: BundleResult, init: InitialEstimate) -> None:
@@ -556,6 +779,8 @@ def calibrate_control(
     image_sizes: Sequence[tuple[int, int]],
     *,
     distortion: str = "none",
+    aspect: bool = False,
+    units: str = "mm",
     reject_outliers: bool = True,
     outlier_threshold: float = 5.0,
     loss: str = "linear",
@@ -563,33 +788,55 @@ def calibrate_control(
     progress: ProgressCallback | None = None,
     cancel: CancelCallback | None = None,
 ) -> CalibrationResult:
-    """Calibrate from a ``camera, X, Y, Z, x, y`` table of a 3D control object in one pose.
+    """Calibrate from a ``camera, X, Y, Z, x, y[, frame]`` table of a 3D control object.
 
-    Each camera is resected by the DLT, then all cameras are adjusted with the
-    control points fixed (their frame is the world frame). The report gives the
-    RPE and the 3D error of the control points triangulated with the result.
+    Each camera is resected robustly (`wingdigitizer.calibration.control`: RANSAC over
+    the DLT, or a homography for nearly planar points), then all cameras are adjusted
+    with the control points fixed (their frame is the world frame). Every observation
+    is judged against the adjusted cameras again, so that a RANSAC outlier that fits is
+    taken back. The report gives the RPE and the 3D error of the control points
+    triangulated with the result. ``units`` is the unit of X, Y, Z ("mm" or "m");
+    the calibration is in mm.
     """
+    from wingdigitizer.calibration.control import check_control_units, robust_control_camera
     from wingdigitizer.calibration.points_table import read_control_table
     from wingdigitizer.calibration.report import build_control_report
 
-    obs = read_control_table(table, image_sizes)
+    obs = read_control_table(table, image_sizes, units=units)
+    for k, name in enumerate(obs.camera_names):
+        if obs.seen[k, 0].sum() < 6:
+            raise InputError(f"camera {name!r} sees {int(obs.seen[k, 0].sum())} control points; "
+                             "the DLT needs at least 6", path=table)  # fmt: skip
+    check_control_units(obs.points, units, source=table)
     report_progress(progress, 0.0, f"{obs.n_points} control points, {obs.n_cameras} cameras")
     cams = []
+    starts = []
+    seen = obs.seen
+    valid = seen.copy()
     for k, name in enumerate(obs.camera_names):
-        m = obs.seen[k, 0]
-        if m.sum() < 6:
-            raise InputError(f"camera {name!r} sees {int(m.sum())} control points; the DLT needs "
-                             "at least 6", path=table)  # fmt: skip
-        cams.append(control_dlt_camera(obs.points[m], obs.uv[k, 0, m], name, obs.image_sizes[k]))
-    free = _free_mask(obs.n_cameras, distortion, fix_first_pose=False)
-    n_obs = obs.seen.sum(-1)[:, 0]
-    n_free = free.sum(1)
+        m = seen[k, 0]
+        try:
+            st = robust_control_camera(obs.points[m], obs.uv[k, 0, m], name, obs.image_sizes[k])
+        except InputError as e:
+            raise InputError(str(e), path=table) from None
+        cams.append(st.camera)
+        idx = np.flatnonzero(m)
+        valid[k, 0, idx[~st.inliers]] = False
+        starts.append({"camera": name, "method": st.method, "threshold_px": st.threshold_px,
+                       "n_points": int(m.sum()), "n_outliers": int((~st.inliers).sum()),
+                       "rms_px": st.rms_px})  # fmt: skip
+        report_progress(progress, 0.05, f"{name}: {st.method} start from {int(st.inliers.sum())} "
+                        f"of {int(m.sum())} points ({int((~st.inliers).sum())} set aside)")
+    model_cams = _with_model(cams, distortion, aspect)
+    free = _free_mask(model_cams, distortion, fix_first_pose=False, aspect=aspect)
+    n_obs = seen.sum(-1)[:, 0]
+    n_free = [int(f.sum()) for f in free]
     for k, name in enumerate(obs.camera_names):
         if 2 * n_obs[k] <= n_free[k]:
             raise InputError(f"camera {name!r}: {n_obs[k]} control points cannot determine "
                              f"{n_free[k]} parameters of the {distortion!r} model", path=table)
     poses = np.zeros((1, 6))
-    valid = obs.seen.copy()
+    ransac_out = seen & ~valid
 
     def adjust(free_mask, cams_, lo, hi):
         problem = BundleProblem(obs.uv, obs.points, cams_, camera_free=free_mask,
@@ -598,25 +845,37 @@ def calibrate_control(
         return bundle_adjust(problem, cams_, poses, loss=loss, loss_scale=loss_scale,
                              progress=_sub(progress, lo, hi), cancel=cancel)  # fmt: skip
 
-    res = adjust(_free_mask(obs.n_cameras, "none", fix_first_pose=False), cams, 0.1, 0.4)
-    if distortion != "none":
-        res = adjust(free, res.cameras, 0.4, 0.7)
-    rejected = np.zeros_like(valid)
+    res = adjust(_free_mask(cams, "none", fix_first_pose=False), cams, 0.1, 0.4)
+    if distortion != "none" or aspect:
+        res = adjust(free, _with_model(res.cameras, distortion, aspect), 0.4, 0.7)
     threshold = None
     if reject_outliers:
-        for _ in range(5):
-            rpe = res.rpe
-            threshold = max(outlier_threshold * float(np.median(rpe[valid])) / _RAYLEIGH_MEDIAN,
-                            1e-6)  # fmt: skip
-            new = valid & (rpe > threshold)
-            if not new.any():
+        # Each round judges every observation (the RANSAC outliers too) against the current
+        # cameras, so that one set aside wrongly comes back.
+        for _ in range(10):
+            problem = BundleProblem(obs.uv, obs.points, res.cameras, camera_free=free,
+                                    pose_free=np.zeros(1, bool), valid=seen)  # fmt: skip
+            with np.errstate(invalid="ignore"):
+                rpe_all = np.linalg.norm(obs.uv - problem.predicted(problem.pack(res.cameras,
+                                                                                  poses)), axis=-1)
+            threshold = max(outlier_threshold * float(np.median(rpe_all[valid])) /
+                            _RAYLEIGH_MEDIAN, 1e-6)  # fmt: skip
+            with np.errstate(invalid="ignore"):
+                new_valid = seen & (rpe_all <= threshold)
+            if np.array_equal(new_valid, valid):
                 break
-            rejected |= new
-            valid &= ~new
+            valid = new_valid
             res = adjust(free, res.cameras, 0.7, 0.9)
+    else:
+        valid = seen.copy()
+        res = adjust(free, res.cameras, 0.7, 0.9)
+    rejected = seen & ~valid
+    robust = {"starts": starts, "n_set_aside": int(ransac_out.sum()),
+              "n_taken_back": int((ransac_out & valid).sum())}  # fmt: skip
     rig = CameraRig(res.cameras)
     report = build_control_report(obs=obs, result=res, rig=rig, distortion=distortion,
-                                  rejected=rejected, threshold=threshold, table=str(table))
+                                  rejected=rejected, threshold=threshold, table=str(table),
+                                  units=units, robust_start=robust, aspect=aspect)  # fmt: skip
     rig = CameraRig(res.cameras, report=report)
     report_progress(progress, 1.0, "calibration done")
     return CalibrationResult(rig=rig, report=report, bundle=res,

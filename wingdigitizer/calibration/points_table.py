@@ -10,9 +10,12 @@ Two CSV layouts (header row required; column order free; names case-insensitive)
     is the centre of the top-left pixel, x right, y down (OpenCV's corner
     coordinates are already in it). Rows may list only the points seen.
 
-``camera, X, Y, Z, x, y``
-    A 3D control object of known points (mm) in one pose, as DLTdv users
-    calibrate with; the object's frame becomes the world frame.
+``camera, X, Y, Z, x, y`` [, ``frame``]
+    A 3D control object of known points (mm, or metres with ``units="m"``) in one
+    pose, as DLTdv users calibrate with; the object's frame becomes the world frame.
+    With a ``frame`` column (any label: a video frame, a survey pass) the same
+    control point may be listed again in other frames, each frame a separate
+    observation (GPS-surveyed marks seen in several frames of a field video).
 
 This module reads and writes the tables; it does not calibrate.
 """
@@ -39,6 +42,8 @@ MAX_GRID_SIDE = 10_000
 #: Most grid positions (cameras x instants x grid points) a table may span (~3 GB as floats).
 MAX_TABLE_CELLS = 200_000_000
 CONTROL_COLUMNS = ("camera", "X", "Y", "Z", "x", "y")
+#: Units a control table's X, Y, Z may be in (converted to mm on reading).
+CONTROL_UNITS = ("mm", "m")
 
 
 def _read_rows(path: Path, need: Sequence[str]) -> tuple[dict[str, int], list[list[str]]]:
@@ -109,6 +114,70 @@ def read_points_table(
     if grid_shape is not None:
         grid_shape = (v.as_int(grid_shape[0], "the grid rows", lo=1, hi=MAX_GRID_SIDE),
                       v.as_int(grid_shape[1], "the grid columns", lo=1, hi=MAX_GRID_SIDE))
+    fast = _read_points_fast(path, grid_shape)
+    if fast is not None:
+        cams, insts, recs = fast
+    else:
+        cams, insts, recs = _read_points_slow(path, grid_shape)
+    return _points_observations(path, cams, insts, recs, image_sizes, pitch, grid_shape,
+                                dot_diameter)  # fmt: skip
+
+
+def _read_points_fast(path: Path, grid_shape: tuple[int, int] | None):
+    """The table parsed column-wise with numpy (46,000 rows in ~0.1 s), or None.
+
+    None (and the line-by-line reader, which names the bad line) for anything unusual:
+    quotes, ragged rows, non-numbers, non-integer rows or columns, indices outside the
+    grid or above `MAX_GRID_SIDE`, empty names.
+    """
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError):
+        return None
+    if '"' in text:
+        return None
+    head, _, body = text.replace("\r\n", "\n").partition("\n")
+    header = [h.strip().lower() for h in head.split(",")]
+    if any(c not in header for c in POINT_COLUMNS):
+        return None
+    body = body.rstrip("\n")
+    if not body or "\n\n" in body:
+        return None
+    width = len(header)
+    n_rows = body.count("\n") + 1
+    flat = body.replace("\n", ",").split(",")
+    if len(flat) != n_rows * width:
+        return None  # ragged rows: the line-by-line reader names the line
+    try:
+        num = {c: np.array(flat[header.index(c)::width], dtype=float)
+               for c in ("row", "col", "x", "y")}  # fmt: skip
+    except ValueError:
+        return None
+    if not all(np.isfinite(v).all() for v in num.values()):
+        return None
+    rc = np.stack([num["row"], num["col"]])
+    if np.any(rc != np.round(rc)) or np.any(rc < 0) or np.any(rc >= MAX_GRID_SIDE):
+        return None
+    if grid_shape is not None and (np.any(rc[0] >= grid_shape[0]) or np.any(rc[1] >= grid_shape[1])):
+        return None
+
+    def first_order(col):
+        # Names in order of first appearance, and each row's index into them.
+        index: dict[str, int] = {}
+        idx = np.fromiter((index.setdefault(v.strip(), len(index)) for v in col), int,
+                          count=len(col))  # fmt: skip
+        return list(index), idx
+
+    cams, k = first_order(flat[header.index("camera")::width])
+    insts, i = first_order(flat[header.index("instant")::width])
+    if "" in cams or "" in insts:
+        return None
+    lines_no = np.arange(2, n_rows + 2)
+    recs = np.column_stack([k, i, num["row"], num["col"], num["x"], num["y"], lines_no])
+    return cams, insts, recs
+
+
+def _read_points_slow(path: Path, grid_shape: tuple[int, int] | None):
     cols, body = _read_rows(path, POINT_COLUMNS)
     cams: list[str] = []
     insts: list[str] = []
@@ -141,13 +210,17 @@ def read_points_table(
         if inst not in insts:
             insts.append(inst)
         recs.append((cams.index(cam), insts.index(inst), int(row), int(col), x, y, ln))
+    return cams, insts, np.array(recs, float)
+
+
+def _points_observations(path, cams, insts, recs, image_sizes, pitch, grid_shape, dot_diameter):
     if len(image_sizes) != len(cams):
         raise InputError(
             f"the table has {len(cams)} cameras ({', '.join(cams)}) but {len(image_sizes)} image "
             "sizes were given; give --image-size WxH once per camera, in order of first appearance",
             path=path,
         )
-    a = np.array([rec[:6] for rec in recs], float)
+    a = recs[:, :6]
     nr = int(a[:, 2].max()) + 1
     ncol = int(a[:, 3].max()) + 1
     if grid_shape is None:
@@ -170,8 +243,8 @@ def read_points_table(
     if np.any(count > 1):
         dup = recs[int(np.flatnonzero(key == uniq[count > 1][0])[1])]
         raise InputError(
-            f"line {dup[6]}: camera {cams[dup[0]]!r}, instant {insts[dup[1]]!r}, point "
-            f"({dup[2]}, {dup[3]}) is listed twice",
+            f"line {int(dup[6])}: camera {cams[int(dup[0])]!r}, instant {insts[int(dup[1])]!r}, "
+            f"point ({int(dup[2])}, {int(dup[3])}) is listed twice",
             path=path,
         )
     uv[k, i, j] = a[:, 4:6]
@@ -189,12 +262,15 @@ def read_points_table(
 
 
 def read_control_table(
-    path: str | os.PathLike, image_sizes: Sequence[tuple[int, int]]
+    path: str | os.PathLike, image_sizes: Sequence[tuple[int, int]], *, units: str = "mm"
 ) -> TargetObservations:
-    """Read a ``camera, X, Y, Z, x, y`` table of a 3D control object (one pose, one instant).
+    """Read a ``camera, X, Y, Z, x, y[, frame]`` table of a 3D control object (one instant).
 
-    Points with the same (X, Y, Z) in different cameras are the same point.
+    Points with the same (X, Y, Z) (and frame) in different cameras are the same point.
+    ``units`` ("mm" or "m") is the unit of X, Y, Z; the observations are in mm.
     """
+    if units not in CONTROL_UNITS:
+        raise InputError(f"control units must be one of {', '.join(CONTROL_UNITS)}, got {units!r}")
     path = Path(path)
     # Column names X and x differ only in case: read the header case-sensitively.
     try:
@@ -221,17 +297,22 @@ def read_control_table(
                 f"x, y (px) (found {', '.join(header)})",
                 path=path,
             )
+    frame_col = low.index("frame") if "frame" in low else None
     cams: list[str] = []
+    frames: list[str] = []
     recs = []
     for ln, r in enumerate(rows[1:], start=2):
         try:
             cam = r[idx["camera"]].strip()
             v = [_number(r[idx[n]], n, ln, path) for n in ("X", "Y", "Z", "x", "y")]
+            fr = r[frame_col].strip() if frame_col is not None else ""
         except IndexError:
             raise InputError(f"line {ln}: too few columns", path=path) from None
         if cam not in cams:
             cams.append(cam)
-        recs.append([cams.index(cam), *v])
+        if fr not in frames:
+            frames.append(fr)
+        recs.append([cams.index(cam), *v, frames.index(fr)])
     if len(image_sizes) != len(cams):
         raise InputError(
             f"the table has {len(cams)} cameras ({', '.join(cams)}) but {len(image_sizes)} image "
@@ -239,12 +320,20 @@ def read_control_table(
             path=path,
         )
     a = np.array(recs, float)
-    pts, inv = np.unique(np.round(a[:, 1:4], 9), axis=0, return_inverse=True)
+    if units == "m":
+        a[:, 1:4] *= 1000.0
+    # A point is (frame, X, Y, Z): the same mark in two frames is two observations of it.
+    keyed = np.column_stack([a[:, 6], np.round(a[:, 1:4], 9)])
+    uniq, inv = np.unique(keyed, axis=0, return_inverse=True)
+    pts = uniq[:, 1:]
     inv = inv.reshape(-1)
     uv = np.full((len(cams), 1, len(pts), 2), np.nan)
     k = a[:, 0].astype(int)
     if len(np.unique(k * len(pts) + inv)) != len(k):
-        raise InputError("a camera lists the same control point twice", path=path)
+        where = "" if frame_col is None else " in one frame"
+        raise InputError(f"a camera lists the same control point twice{where}"
+                         + ("; to use a point in several frames, add a 'frame' column"
+                            if frame_col is None else ""), path=path)  # fmt: skip
     uv[k, 0, inv] = a[:, 4:6]
     return TargetObservations(cams, list(image_sizes), ["control"], pts, uv,
                               sources={(c, "control"): f"{path.name}: camera {c}"
