@@ -94,7 +94,7 @@ class TemplateFitOptions:
     point_sigma_mm: float = 0.05
     outline_sigma_mm: float | None = None
     strain_sigma: float = 0.001
-    bending_sigma: float = 0.03
+    bending_sigma: float = 0.01
     area_tolerance: float = 1e-4
     n_ctrl: tuple[int, int] = (6, 4)
     n_quad: tuple[int, int] = (20, 8)
@@ -333,7 +333,7 @@ class LMResult:
     converged: bool
 
 
-def levenberg_marquardt(fun, jac, x, *, max_nfev: int = 50, xtol: float = 1e-4,
+def levenberg_marquardt(fun, jac, x, *, max_nfev: int = 50, xtol: float = 1e-5,
                         ftol: float = 1e-6) -> LMResult:  # fmt: skip
     """Minimise ``0.5 |fun(x)|^2`` by Levenberg-Marquardt with a dense Jacobian ``jac(x)``.
 
