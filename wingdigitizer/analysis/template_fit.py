@@ -47,6 +47,7 @@ import numpy as np
 from scipy.interpolate import BSpline
 
 from wingdigitizer.analysis.template import WingTemplate
+from wingdigitizer.calibration._blas import single_threaded_blas
 from wingdigitizer.errors import InputError, check_cancel, report_progress
 
 __all__ = [
@@ -181,15 +182,18 @@ class TemplateModel:
     def _bending_operator(self) -> np.ndarray:
         """Rows giving the surface's second derivatives at the Gauss points, area-weighted.
 
-        ``(D @ ctrl)`` stacks ``X_xx``, ``sqrt(2) X_xy`` and ``X_yy`` (1/mm) times
-        ``sqrt(w_q / A)``, so that ``|D @ ctrl|^2`` is the mean thin-plate bending energy
+        ``(D @ ctrl)`` has the norm of the stack of ``X_xx``, ``sqrt(2) X_xy`` and ``X_yy``
+        (1/mm) times ``sqrt(w_q / A)``, so that ``|D @ ctrl|^2`` is the mean thin-plate energy
         ``<|X_xx|^2 + 2 |X_xy|^2 + |X_yy|^2>`` over the planform; it is zero for the flat
         template and for any rigid motion of it.
         """
         s = np.sqrt(self.quad_w / self.flat_area)[:, None]
         xy = self.quad_xy
-        return np.vstack([s * self.basis(xy, (2, 0)), np.sqrt(2) * s * self.basis(xy, (1, 1)),
-                          s * self.basis(xy, (0, 2))])  # fmt: skip
+        D = np.vstack([s * self.basis(xy, (2, 0)), np.sqrt(2) * s * self.basis(xy, (1, 1)),
+                       s * self.basis(xy, (0, 2))])  # fmt: skip
+        # The energy is quadratic: its n_ctrl x n_ctrl triangular factor gives the same
+        # |D @ ctrl|^2 with 3 * n_ctrl rows instead of 3 * n_quad (a 3x smaller Jacobian).
+        return np.linalg.qr(D, mode="r")
 
     # ------------------------------------------------------------- evaluation
     def surface(self, ctrl: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -199,7 +203,7 @@ class TemplateModel:
 
     def area(self, ctrl: np.ndarray) -> float:
         """Area of the deformed planform (same quadrature as `flat_area`), mm^2."""
-        n = np.cross(self.Bu @ ctrl, self.Bv @ ctrl)
+        n = _cross(self.Bu @ ctrl, self.Bv @ ctrl)
         return float(self.quad_w @ np.linalg.norm(n, axis=1))
 
     def strain(self, ctrl: np.ndarray) -> np.ndarray:
@@ -288,7 +292,7 @@ class TemplateModel:
             Xu, Xv = su @ C, sv @ C  # scaled tangents (sq * X_u)
             rows = self._outline_rows(Bo_all @ C, Yo) if no else None
             cache["p"], cache["rows"] = p, rows
-            N = np.cross(Xu, Xv) / sq**2
+            N = _cross(Xu, Xv) / sq**2
             parts = [((Bf @ C - Yf) / sf).T.ravel()]
             if no:
                 parts.append(((rows @ C - Yo) / so).T.ravel())
@@ -311,9 +315,9 @@ class TemplateModel:
                 J[e:e + nq, cols] = su * Xu[:, [c]]
                 J[e + nq:e + 2 * nq, cols] = sv * Xv[:, [c]]
                 J[e + 2 * nq:e + 3 * nq, cols] = su * Xv[:, [c]] + sv * Xu[:, [c]]
-            N = np.cross(Xu, Xv)
+            N = _cross(Xu, Xv)
             N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-12)
-            g = self.Bu.T @ (W[:, None] * np.cross(Xv, N)) + self.Bv.T @ (W[:, None] * np.cross(N, Xu))
+            g = self.Bu.T @ (W[:, None] * _cross(Xv, N)) + self.Bv.T @ (W[:, None] * _cross(N, Xu))
             J[sl["a"].start] = g.T.ravel() / (A0 * at)
             return J
 
@@ -359,7 +363,8 @@ def levenberg_marquardt(fun, jac, x, *, max_nfev: int = 50, xtol: float = 1e-5,
             except np.linalg.LinAlgError:
                 lam *= 10.0
                 continue
-            r_new = fun(x + step)
+            x_new = x + step
+            r_new = fun(x_new)
             nfev += 1
             c_new = 0.5 * float(r_new @ r_new)
             if c_new <= cost:
@@ -369,12 +374,18 @@ def levenberg_marquardt(fun, jac, x, *, max_nfev: int = 50, xtol: float = 1e-5,
         if not accepted:
             break
         drop = cost - c_new
-        x, r, cost = x + step, r_new, c_new
+        x, r, cost = x_new, r_new, c_new  # the same object: jac may reuse fun's work
         lam = max(lam / 3.0, 1e-9)
         if np.max(np.abs(step)) < xtol or drop <= ftol * cost:
             converged = True
             break
     return LMResult(x, cost, nfev, njev, converged)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (n, 3) arrays (np.cross is slow on small arrays)."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], -1)  # fmt: skip
 
 
 def _kabsch(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -550,34 +561,43 @@ def fit_template_sequence(
     area = np.full(F, np.nan)
     frms, orms, srms, smax = (np.full(F, np.nan) for _ in range(4))
     nfev = np.zeros(F, int)
-    prev = None  # (ctrl, features of that fit)
-    for f in range(F):
-        check_cancel(cancel)
-        Y = Xf[f]
-        ok = np.all(np.isfinite(Y), axis=1)
-        if ok.sum() < 3:
-            continue
-        start = None if prev is None else rigid_start(model, Y, prev)
-        try:
-            C, res = model.fit(Y, None if Xo is None else Xo[f], start)
-        except InputError:
-            continue
-        ctrl[f] = C
-        nfev[f] = res.nfev
-        area[f] = model.area(C) / model.flat_area - 1
-        frms[f] = np.sqrt(np.mean(np.sum((model.B_features[ok] @ C - Y[ok]) ** 2, 1)))
-        if Xo is not None:
-            Yo = Xo[f][np.all(np.isfinite(Xo[f]), axis=1)]
-            if len(Yo):
-                rows = model._outline_rows(model.B_outline @ C, Yo)
-                orms[f] = np.sqrt(np.mean(np.sum((rows @ C - Yo) ** 2, 1)))
-        e = model.strain(C)
-        srms[f] = np.sqrt(np.average(np.mean(e**2, 1), weights=model.quad_w))
-        smax[f] = np.abs(e).max()
-        prev = C
-        if f % 10 == 0 or f == F - 1:
-            report_progress(progress, (f + 1) / F, f"template fit: frame {f + 1} of {F}")
+    prev = None
+    # One BLAS thread: the solves are 72 x 72; on a loaded 2-core machine multi-threaded
+    # OpenBLAS made a frame take ~900 ms instead of ~55 ms (bench_template.py).
+    with single_threaded_blas():
+        for f in range(F):
+            _fit_one(model, f, Xf, Xo, ctrl, area, frms, orms, srms, smax, nfev, prev, cancel)
+            if nfev[f] > 0:
+                prev = ctrl[f]
+            if f % 10 == 0 or f == F - 1:
+                report_progress(progress, (f + 1) / F, f"template fit: frame {f + 1} of {F}")
     return TemplateFit(model, ctrl, area, frms, orms, srms, smax, nfev)
+
+
+def _fit_one(model, f, Xf, Xo, ctrl, area, frms, orms, srms, smax, nfev, prev, cancel) -> None:
+    """Fit frame ``f`` into the output arrays (left NaN / 0 if under 3 features are seen)."""
+    check_cancel(cancel)
+    Y = Xf[f]
+    ok = np.all(np.isfinite(Y), axis=1)
+    if ok.sum() < 3:
+        return
+    start = None if prev is None else rigid_start(model, Y, prev)
+    try:
+        C, res = model.fit(Y, None if Xo is None else Xo[f], start)
+    except InputError:  # e.g. the seen features are collinear
+        return
+    ctrl[f] = C
+    nfev[f] = res.nfev
+    area[f] = model.area(C) / model.flat_area - 1
+    frms[f] = np.sqrt(np.mean(np.sum((model.B_features[ok] @ C - Y[ok]) ** 2, 1)))
+    if Xo is not None:
+        Yo = Xo[f][np.all(np.isfinite(Xo[f]), axis=1)]
+        if len(Yo):
+            rows = model._outline_rows(model.B_outline @ C, Yo)
+            orms[f] = np.sqrt(np.mean(np.sum((rows @ C - Yo) ** 2, 1)))
+    e = model.strain(C)
+    srms[f] = np.sqrt(np.average(np.mean(e**2, 1), weights=model.quad_w))
+    smax[f] = np.abs(e).max()
 
 
 def reproject_template(fit: TemplateFit, rig, frames=None) -> dict[str, dict[str, np.ndarray]]:
