@@ -65,6 +65,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--compare", action="store_true")
+    ap.add_argument("--cli", action="store_true",
+                    help="also time `python -m wingdigitizer fit-template` start to exit")
     a = ap.parse_args()
     print(f"load: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} (2 cores)")
     scene, rig, template, Yf, Yo = data(a.frames)
@@ -105,7 +107,47 @@ def main() -> None:
             dmesh = max(np.abs(f2.mesh(i) - ref.mesh(i)).max() for i in range(n))
             print(f"least_squares trf/{name}: {dt:.1f} ms/frame, nfev mean {f2.nfev.mean():.1f}; "
                   f"meshes differ from ours by at most {dmesh:.4f} mm")  # fmt: skip
+    if a.cli:
+        time_cli(a.frames)
     print(f"load after: {os.getloadavg()[0]:.2f}")
+
+
+def time_cli(n_frames: int) -> None:
+    """A project with the 31 template features and 10 outline points; the command timed."""
+    import subprocess
+    import tempfile
+
+    from wingdigitizer.analysis.template import example_template_path
+    from wingdigitizer.digitize.points import PointDef
+    from wingdigitizer.digitize.session import Session
+    from wingdigitizer.io.project import save_project
+
+    scene, rig = WingScene(), locust_rig()
+    rng = np.random.default_rng(5)
+    fr = np.arange(float(n_frames))
+    ow = scene.outline_wing(1000)
+    X = np.concatenate([scene.markers(fr), scene.tip(fr)[:, None],
+                        scene.wing_surface(fr[:, None], ow[::100, 0], ow[::100, 1])], 1)  # fmt: skip
+    pts = ([PointDef(n, "hindwing") for n in scene.marker_names] + [PointDef("tip", "hindwing")]
+           + [PointDef(f"edge{i}", "outline") for i in range(10)])  # fmt: skip
+    s = Session.from_rig(rig, n_frames, points=pts)
+    uv = rig.project(X) + rng.normal(0, 0.3, (rig.n_cameras, *X.shape[:2], 2))
+    c, f, p = np.meshgrid(np.arange(rig.n_cameras), np.arange(n_frames), np.arange(len(pts)),
+                          indexing="ij")  # fmt: skip
+    s.set_many([pts[i].name for i in p.ravel()], c.ravel(), f.ravel(), uv.reshape(-1, 2),
+               provenance="manual")  # fmt: skip
+    with tempfile.TemporaryDirectory() as d:
+        proj = Path(d) / "b.wdproj"
+        save_project(s, proj)
+        cmd = [sys.executable, "-m", "wingdigitizer", "fit-template", str(proj), "--template",
+               str(example_template_path()), "--outline-group", "outline", "-q",
+               "-o", str(Path(d) / "fit.npz")]  # fmt: skip
+        t0 = time.perf_counter()
+        r = subprocess.run(cmd, capture_output=True, text=True,
+                           cwd=Path(__file__).resolve().parents[2])  # fmt: skip
+        dt = time.perf_counter() - t0
+    print(f"`wingdigitizer fit-template` on {n_frames} frames x 41 points, start to exit: "
+          f"{dt:.2f} s (exit {r.returncode}); {r.stdout.strip().splitlines()[0] if r.stdout else r.stderr}")
 
 
 if __name__ == "__main__":
