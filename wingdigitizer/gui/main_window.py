@@ -48,6 +48,7 @@ from wingdigitizer.gui.navigation import Navigation
 from wingdigitizer.gui.outliers_panel import OutliersPanel
 from wingdigitizer.gui.points_panel import PointsPanel
 from wingdigitizer.gui.style import fixed_size_for, muted, opaque
+from wingdigitizer.gui.template_dialog import install_template_tools
 from wingdigitizer.media import DEFAULT_CACHE_BYTES, auto_levels
 from wingdigitizer.media import open_source as media_open_source
 
@@ -113,6 +114,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
         self._build_actions()
         self._build_menus()
+        install_template_tools(self)  # Points > New wing template from image (issue 14)
         self._build_toolbar()
         self._build_central()
         self._build_docks()
