@@ -343,8 +343,9 @@ def levenberg_marquardt(fun, jac, x, *, max_nfev: int = 50, xtol: float = 1e-5,
 
     Why not `scipy.optimize.least_squares`: the problem has only 3 x n_ctrl (~72) unknowns
     and ~1000 residuals, so the normal equations are a 72 x 72 solve; measured on this
-    problem, ``least_squares`` (trf with a sparse Jacobian and lsmr, or dense and exact) took
-    5-10x longer per frame for the same optimum. Stops when no control point moves more
+    problem (``tests/benchmarks/bench_template.py --compare``), ``least_squares`` took 16-36x
+    longer per frame with trf, a sparse Jacobian and lsmr (28 evaluations instead of 11), and
+    3-10x longer with trf, dense and exact, for the same optimum. Stops when no control point moves more
     than ``xtol`` (mm) or the cost falls by less than ``ftol`` relative.
     """
     r = fun(x)
