@@ -8,7 +8,7 @@ of Gaussian noise is added and they are triangulated again.
 Note on the truth: the synthetic wing is not inextensible. Its camber arcs and linear twist
 stretch it by up to 1.4% in area over a beat (its area, by a 200 x 200 mesh, is 1.0014-1.0137
 times the flat planform's), while the template keeps its flat area. That mismatch, not the
-noise, sets most of the error below: without any noise the incidence error is still ~0.40 deg
+noise, sets most of the error below: without any noise the incidence error is still 0.38 deg
 RMS, and the mesh is worst at the root edge, the most cambered part, where no feature is.
 """
 
@@ -124,7 +124,7 @@ def test_incidence_from_the_template(locust_fit):
     truth = scene.incidence(frames[:, None], st[None])
     err = inc - truth
     rms = float(np.sqrt(np.mean(err**2)))
-    assert rms < 0.5  # the issue's tolerance; measured 0.40 deg RMS (0.40 without noise too)
+    assert rms < 0.5  # the issue's tolerance; measured 0.40 deg RMS (0.38 without noise)
     # Mid-span stations, where the features are: measured 0.22 deg RMS.
     assert np.sqrt(np.mean(err[:, 2:9] ** 2)) < 0.3
     # Incidence swings over the beat (measured 69 deg at mid-span): the fit follows it.
