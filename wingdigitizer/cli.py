@@ -42,6 +42,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "wingdigitizer.calibration.cli",
     "wingdigitizer.io.dvproject_cli",
     "wingdigitizer.io.interchange_cli",
+    "wingdigitizer.analysis.template_cli",
     "wingdigitizer.gui.cli",
     "wingdigitizer.tracking.cli",
     "wingdigitizer.digitize.project_cli",

@@ -41,6 +41,7 @@ from wingdigitizer.gui.menus import ActionBinder
 from wingdigitizer.gui.outline_mode import install_outline_mode
 from wingdigitizer.gui.playback import Playback
 from wingdigitizer.gui.project_controller import ProjectController
+from wingdigitizer.gui.template_dialog import install_template_tools
 from wingdigitizer.gui.tracking import install_tracking
 from wingdigitizer.gui.view_grid import ViewGrid
 from wingdigitizer.gui.window_parts import build_status_bar, build_toolbar_choosers, build_work_page
@@ -118,6 +119,7 @@ class MainWindow(QtWidgets.QMainWindow):
         # Feature modules: one install_xxx(self) call each, here.
         install_tracking(self)  # Track menu and toolbar, tracked-point overlay (gui/tracking.py)
         install_outline_mode(self)  # outline (edge) points along epipolar curves
+        install_template_tools(self)  # Points > New wing template from image (issue 14)
 
     # ============================================================ plug-in points
     def add_action(self, spec: ActionSpec) -> QtGui.QAction:
