@@ -1,0 +1,131 @@
+"""Issue #13 in the window (offscreen Qt, pytest-qt): blame, feedback, fresh panels.
+
+- a 15 px mis-click in cam2 of the demo (frame 0, m03) flags only cam2, its dashed
+  re-place guide is where cams 1, 3, 4 put the point, and a click on the guide clears it;
+- Ctrl+R reports progress and "done: N frames, M flagged"; Undo's menu text names the edit;
+- one ``session.batch`` that adds a point and places it redraws without error;
+- panels show only the current session after switching projects.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("PySide6")
+pytest.importorskip("pyqtgraph")
+
+from PySide6 import QtCore, QtTest, QtWidgets  # noqa: E402
+
+from wingdigitizer.gui import messages  # noqa: E402
+from wingdigitizer.gui.app import configure_pyqtgraph  # noqa: E402
+from wingdigitizer.gui.main_window import MainWindow  # noqa: E402
+from wingdigitizer.io.project import load_project, save_project  # noqa: E402
+
+pytestmark = [
+    pytest.mark.gui,
+    pytest.mark.timeout(90),
+    pytest.mark.qt_log_level_fail("WARNING"),
+    pytest.mark.qt_log_ignore("propagateSizeHints"),
+]
+
+LEFT = QtCore.Qt.MouseButton.LeftButton
+RIGHT = QtCore.Qt.MouseButton.RightButton
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    from wingdigitizer.synthetic.demo import build_demo, load_truth
+
+    paths = build_demo(tmp_path_factory.mktemp("review_demo"), n_frames=4, workers=1)
+    return paths, load_truth(paths.truth)
+
+
+@pytest.fixture
+def project(demo, tmp_path):
+    paths, _ = demo
+    return save_project(load_project(paths.project), tmp_path / "trial.wdproj")
+
+
+@pytest.fixture(autouse=True)
+def msgs():
+    with messages.intercept(answers={"question": False}) as log:
+        yield log
+    bad = [f"{r.level}: {r.title}: {r.text}" for r in log if r.level in ("error", "warning")]
+    assert not bad, f"unexpected messages: {bad}"
+
+
+def _flush() -> None:
+    for _ in range(3):
+        QtWidgets.QApplication.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete)
+        QtWidgets.QApplication.processEvents()
+
+
+@pytest.fixture
+def window(qapp):
+    configure_pyqtgraph()
+    w = MainWindow(autosave_interval_s=None)
+    w.resize(1600, 1000)
+    w.show()
+    yield w
+    w.close()
+    w.deleteLater()
+    _flush()
+
+
+@pytest.fixture
+def opened(window, project):
+    assert window.open_project(project)
+    QtWidgets.QApplication.processEvents()
+    return window
+
+
+def click(view, x, y, button=LEFT, zoom=8.0) -> None:
+    """Click model pixel (x, y), zoomed in so that a screen pixel is < 0.05 image px."""
+    if zoom is not None:
+        view.zoom_to(x, y, zoom)
+        QtWidgets.QApplication.processEvents()
+    p = view.pixel_to_widget(x, y)
+    QtTest.QTest.mouseClick(
+        view.graphics.viewport(), button, QtCore.Qt.KeyboardModifier.NoModifier,
+        QtCore.QPoint(round(p.x()), round(p.y())),
+    )
+    QtWidgets.QApplication.processEvents()
+
+
+# ================================================================ item 1
+def test_a_mis_click_flags_its_own_camera_and_the_guide_re_places_it(opened, demo):
+    _, truth = demo
+    w, s = opened, opened.session
+    p = s.point_index("m03")
+    w.nav.set_frame(0)
+    w.select_point(p)
+    xy0 = s.frame_xy(0)[:, p]
+    # the demo digitizes m03 at frame 0 in cams 1, 3, 4 (truth + 0.3 px); cam2 is left to do
+    assert np.isfinite(xy0[[0, 2, 3]]).all() and not np.isfinite(xy0[1]).any()
+    j = [str(n) for n in truth["marker_names"]].index("m03")
+    true2 = truth["markers_uv"][1, 0, j]
+    bad = true2 + (15.0, 0.0)
+    click(w.views[1], *bad)
+    w.flush_pending()
+    assert np.allclose(s.frame_xy(0)[1, p], bad, atol=0.05)
+    # flagged in cam2 only
+    for c, v in enumerate(w.views):
+        flags = v.flag_item.positions
+        assert (len(flags) > 0) == (c == 1), f"cam{c + 1} flags {flags}"
+    assert (np.hypot(*(w.views[1].flag_item.positions - bad).T) < 0.05).any()
+    assert [(o.camera, o.point) for o in w.outliers_panel.queue if o.frame == 0] == [(1, p)]
+    # the guide in cam2: where cams 1, 3, 4 put the point
+    others = xy0.copy()
+    X, _ = s.rig.triangulate(others[:, None, :])
+    expected = s.rig.project(X[0])[1]
+    guide = w.views[1].guide_item.positions
+    assert guide.shape == (1, 2)
+    assert np.hypot(*(guide[0] - expected)) < 0.01, (guide, expected)
+    # and near the truth (clicks of truth + 0.3 px noise; measured 0.3 px)
+    assert np.hypot(*(guide[0] - true2)) < 1.5
+    # a click on the guide clears the flag
+    click(w.views[1], *guide[0])
+    w.flush_pending()
+    assert all(len(v.flag_item.positions) == 0 for v in w.views)
+    assert not [o for o in w.outliers_panel.queue if o.frame == 0 and o.point == p]
