@@ -129,3 +129,43 @@ def test_a_mis_click_flags_its_own_camera_and_the_guide_re_places_it(opened, dem
     w.flush_pending()
     assert all(len(v.flag_item.positions) == 0 for v in w.views)
     assert not [o for o in w.outliers_panel.queue if o.frame == 0 and o.point == p]
+
+
+# ================================================================ item 3
+def test_reconstruct_all_reports_progress_and_what_it_did(opened, qtbot):
+    w, s = opened, opened.session
+    p = s.point_index("m08")
+    s.place(p, 0, 1, s.frame_xy(1)[0, p] + (20.0, 0.0))  # one mis-click: one flag
+    messages_seen = []
+    w.statusBar().messageChanged.connect(messages_seen.append)
+    w.act["reconstruct"].trigger()
+    job = w.panels._reconstruct_job
+    assert job is not None
+    qtbot.waitUntil(lambda: job.is_finished and w.panels._reconstruct_job is None, timeout=20000)
+    QtWidgets.QApplication.processEvents()
+    progress = [m for m in messages_seen if m.startswith("Reconstructing")]
+    assert progress, messages_seen
+    assert any("%" in m for m in progress)  # the job's progress, in the status bar
+    n_with_3d = int(np.isfinite(s.results().X[..., 0]).any(axis=1).sum())
+    assert n_with_3d == 4  # the demo digitizes every frame (4 here)
+    flagged = len(s.outliers())
+    assert flagged >= 1
+    assert w.statusBar().currentMessage().startswith(
+        f"Reconstruct all frames: done: {n_with_3d} frames, {flagged} flagged")
+
+
+def test_undo_menu_text_names_the_edit(opened):
+    w, s = opened, opened.session
+    p = s.point_index("m03")
+    w.select_point(p)
+    w.nav.set_frame(0)
+    click(w.views[0], *s.frame_xy(0)[0, p], button=RIGHT)
+    w.flush_pending()
+    assert s.observation(p, 0, 0).xy is None
+    assert w.act["undo"].text().replace("&", "") == "Undo Delete observation"
+    w.act["undo"].trigger()
+    QtWidgets.QApplication.processEvents()
+    assert w.act["redo"].text().replace("&", "") == "Redo Delete observation"
+    w.act["accept"].trigger()
+    QtWidgets.QApplication.processEvents()
+    assert w.act["undo"].text().replace("&", "") == "Undo Accept observation"

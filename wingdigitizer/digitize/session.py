@@ -575,16 +575,16 @@ class Session(SessionMeta):
     def delete(self, point: PointKey, camera: CameraKey, frame: int) -> None:
         """Remove an observation (no-op if absent). Undoable."""
         p, c, f = self._indices(point, camera, frame)
-        self._push_patch("Delete point", "delete", [c], [f], [p], np.full((1, 2), np.nan),
+        self._push_patch("Delete observation", "delete", [c], [f], [p], np.full((1, 2), np.nan),
                          [Provenance.NONE], [Review.UNREVIEWED])
 
     def accept(self, point: PointKey, camera: CameraKey, frame: int) -> None:
         """Mark an observation as reviewed and accepted (drops it from the outlier queue)."""
-        self._set_review_one(point, camera, frame, Review.ACCEPTED, "Accept point")
+        self._set_review_one(point, camera, frame, Review.ACCEPTED, "Accept observation")
 
     def unaccept(self, point: PointKey, camera: CameraKey, frame: int) -> None:
         """Mark an observation as unreviewed again."""
-        self._set_review_one(point, camera, frame, Review.UNREVIEWED, "Unaccept point")
+        self._set_review_one(point, camera, frame, Review.UNREVIEWED, "Unaccept observation")
 
     def _set_review_one(self, point, camera, frame, review: Review, label: str) -> None:
         p, c, f = self._indices(point, camera, frame)

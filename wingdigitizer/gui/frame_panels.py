@@ -24,7 +24,26 @@ from wingdigitizer.gui.jobs import Job
 STALE_FRAMES_IN_A_JOB = 200
 
 
+def reconstruct_and_count(session, *, progress=None, cancel=None) -> tuple[int, int, int]:
+    """`Session.reconstruct_all`, then (frames with 3D points, frames recomputed, flagged)."""
+    recomputed = len(session.stale_frames())
+    res = session.reconstruct_all(progress=progress, cancel=cancel)
+    with_3d = int(np.isfinite(res.X[..., 0]).any(axis=1).sum()) if res.X.size else 0
+    flagged = len(session.outliers(compute=False))
+    return with_3d, recomputed, flagged
+
+
+def done_message(counts: tuple[int, int, int]) -> str:
+    """``"Reconstruct all frames: done: 10 frames, 1 flagged (3 recomputed)"``."""
+    with_3d, recomputed, flagged = counts
+    return (f"Reconstruct all frames: done: {with_3d} frame{'s' * (with_3d != 1)}, "
+            f"{flagged} flagged ({recomputed} recomputed)")
+
+
 class FramePanels(QtCore.QObject):
+    #: (text, milliseconds) for the status bar
+    status = QtCore.Signal(str, int)
+
     def __init__(
         self,
         workbench,
@@ -165,7 +184,11 @@ class FramePanels(QtCore.QObject):
             return None
         if self._reconstruct_job is not None and not self._reconstruct_job.is_finished:
             return self._reconstruct_job
-        job = Job("Reconstructing 3D", s.reconstruct_all)
+        job = Job("Reconstructing 3D", reconstruct_and_count, s)
+        self.status.emit("Reconstructing all frames…", 0)
+        job.progress.connect(self._reconstruct_progress)
+        job.succeeded.connect(self._reconstruct_done)
+        job.cancelled.connect(self._reconstruct_cancelled)
 
         def finished():
             self._reconstruct_job = None
@@ -178,6 +201,15 @@ class FramePanels(QtCore.QObject):
         )
         self._reconstruct_job = job
         return self._run_job(job)
+
+    def _reconstruct_progress(self, fraction: float, message: str) -> None:
+        self.status.emit(f"Reconstructing 3D: {message} ({100 * fraction:.0f} %)", 0)
+
+    def _reconstruct_done(self, counts) -> None:
+        self.status.emit(done_message(counts), 15000)
+
+    def _reconstruct_cancelled(self) -> None:
+        self.status.emit("Reconstruction cancelled (the frames done so far are kept)", 8000)
 
     # ------------------------------------------------------------ the queue's buttons
     def _accept_outlier(self, frame: int, point: int, camera: int) -> None:

@@ -186,6 +186,7 @@ class MainWindow(QtWidgets.QMainWindow):
         g.cursorMoved.connect(self._on_cursor)
         g.viewStateChanged.connect(self._view_state_timer.start)
         g.status.connect(self._show_status)
+        self.panels.status.connect(self._show_status)
 
     # ====================================================== state shortcuts
     @property
