@@ -169,3 +169,27 @@ def test_undo_menu_text_names_the_edit(opened):
     w.act["accept"].trigger()
     QtWidgets.QApplication.processEvents()
     assert w.act["undo"].text().replace("&", "") == "Undo Accept observation"
+
+
+# ==================================================== batch: add a point and place it
+def test_one_batch_that_adds_a_point_and_places_it_redraws_cleanly(opened):
+    w, s = opened, opened.session
+    w.nav.set_frame(0)
+    n = s.n_points
+    with s.batch("Add and place"):
+        # an edit of an existing point first: its `changed` event comes before `points_changed`
+        s.place(0, 0, 0, (50.0, 60.0))
+        s.add_point("new1", group="extra")
+        s.place("new1", 0, 0, (100.0, 120.0))
+        s.place("new1", 2, 0, (110.0, 130.0))
+    QtWidgets.QApplication.processEvents()
+    w.flush_pending()
+    assert s.n_points == n + 1
+    colors = w.views[0].overlay.marker_layer.colors
+    assert len(colors) == len(w.views[0].marker_positions())
+    assert (np.hypot(*(w.views[0].marker_positions() - (100.0, 120.0)).T) < 1e-6).any()
+    # the new group's colour, not a stale list's
+    from wingdigitizer.gui.window_parts import point_colors
+
+    assert len(point_colors(s)) == s.n_points
+    assert w._point_colors == point_colors(s)

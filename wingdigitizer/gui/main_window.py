@@ -439,6 +439,8 @@ class MainWindow(QtWidgets.QMainWindow):
         if s is None or not self.views:
             return
         fv = self.panels.frame_view = self.workbench.view(curves=not self.playing)
+        if len(self._point_colors) != s.n_points:  # a batch's edits came before points_changed
+            self._point_colors = window_parts.point_colors(s)
         self.grid.render(fv, s.point_names, self._point_colors)
         self.panels.schedule_frame()
 
