@@ -193,3 +193,53 @@ def test_one_batch_that_adds_a_point_and_places_it_redraws_cleanly(opened):
 
     assert len(point_colors(s)) == s.n_points
     assert w._point_colors == point_colors(s)
+
+
+# ================================================================ item 2
+def _one_point_session(demo):
+    from wingdigitizer.digitize import Session
+    from wingdigitizer.io.calibration import load_calibration
+
+    paths, _ = demo
+    s = Session.from_rig(load_calibration(paths.calibration), 4)
+    s.add_point("only")
+    s.sources = [str(d) for d in paths.camera_dirs]
+    return s
+
+
+def test_panels_show_only_the_current_session(window, project, demo):
+    w = window
+    w.set_session(_one_point_session(demo))
+    w.flush_pending()
+    assert w.open_project(project)
+    w.flush_pending()
+    s = w.session
+    cov = w.points_panel.coverage
+    (x0, x1), (y0, y1) = cov.getPlotItem().getViewBox().viewRange()
+    # every point row and every frame in view, not the 1-point project's range
+    assert y0 <= 0 and y1 >= s.n_points - 1 - 1e-6, (y0, y1, s.n_points)
+    assert x0 <= 0 and x1 >= s.n_frames - 1 - 1e-6
+    ticks = cov.getPlotItem().getAxis("left")._tickLevels[0]
+    assert all(float(v).is_integer() for v, _ in ticks) and ticks[0] == (0, "1")
+    # the 3D panel: the selected ring is on the selected point's 3D position
+    w.nav.set_frame(0)
+    w.select_point(s.point_index("m03"))
+    w.flush_pending()
+    proj = w.info_panel.view3d.projections
+    assert proj is not None  # offscreen: the orthographic fallback
+    assert all(sel.isVisible() for sel in proj.selected)
+    # a point without 3D at this frame: no ring anywhere (hidden, not cleared in place)
+    free = s.add_point("no3d")
+    w.select_point(free)
+    w.flush_pending()
+    assert not any(sel.isVisible() for sel in proj.selected)
+    # File > New (an empty session): nothing of the demo is left in the panels
+    w.select_point(s.point_index("m03"))
+    w.flush_pending()
+    w.set_session(_one_point_session(demo))
+    w.flush_pending()
+    assert not any(sel.isVisible() for sel in proj.selected)
+    assert all(len(pts) == 0 for pts in proj.scatters)
+    assert w.outliers_panel.queue == []
+    (x0, x1), (y0, y1) = cov.getPlotItem().getViewBox().viewRange()
+    assert y1 - y0 == pytest.approx(1.0) and x1 - x0 == pytest.approx(4.0)

@@ -121,6 +121,15 @@ class FramePanels(QtCore.QObject):
         self._frame_timer.stop()
         self.refresh_frame()
 
+    def reset(self) -> None:
+        """Forget what the panels showed of the previous session (File > New, Open)."""
+        for timer, _ in self.timers():
+            timer.stop()
+        self.frame_view = None
+        self.info_panel.clear()
+        self.points_panel.set_session(None)
+        self.outliers_panel.set_queue([], (), ())
+
     # ------------------------------------------------------------ refreshing
     def refresh_frame(self) -> None:
         """The panels that follow the frame, the selected point and a drag in progress."""

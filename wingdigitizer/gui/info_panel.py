@@ -127,6 +127,15 @@ class _Projections(QtWidgets.QWidget):
             out.append(pts)
         return out
 
+    def clear(self) -> None:
+        """Show nothing (a new session): no points, no selection, re-frame on the next points."""
+        for items in self._items:
+            for item in items.values():
+                item.hide()
+        for sel in self.selected:
+            sel.hide()
+        self._extent = None
+
     def set_points(self, X: np.ndarray, colors: list[str], selected: int) -> None:
         ok = np.isfinite(X).all(1)
         by_color: dict[str, list[int]] = {}
@@ -146,8 +155,11 @@ class _Projections(QtWidgets.QWidget):
                     item.hide()
             if 0 <= selected < len(X) and ok[selected]:
                 self.selected[k].setData(pos=[X[selected, [i, j]]])
+                self.selected[k].show()
             else:
-                self.selected[k].clear()
+                # hide, not clear(): ScatterPlotItem.clear() shrinks its bounds without
+                # telling the scene, which leaves fragments of the old ring on screen
+                self.selected[k].hide()
         if ok.any():
             lo, hi = X[ok].min(0), X[ok].max(0)
             # Re-frame only when points leave the frame or shrink to a small part of it:
@@ -206,6 +218,15 @@ class Points3DView(QtWidgets.QWidget):
             lay.addWidget(self.notice)
             self.projections = _Projections()
             lay.addWidget(self.projections, 1)
+        self._centred = False
+
+    def clear(self) -> None:
+        """Show nothing (a new session); the next points are framed afresh."""
+        if self.projections is not None:
+            self.projections.clear()
+            return
+        self._gl_scatter.setData(pos=np.zeros((0, 3)))
+        self._gl_selected.setData(pos=np.zeros((0, 3)))
         self._centred = False
 
     def set_points(self, X: np.ndarray, colors: list[str], selected: int) -> None:
@@ -283,6 +304,11 @@ class InfoPanel(QtWidgets.QWidget):
         lay.addWidget(self.table)
         self.view3d = Points3DView()
         lay.addWidget(self.view3d, 1)
+
+    def clear(self) -> None:
+        """Forget the previous session: no point, no 3D."""
+        self.show_point(None)
+        self.view3d.clear()
 
     def show_point(self, info) -> None:
         """Fill in the numbers of the selected point at the current frame.

@@ -277,6 +277,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._update_title()
         self.update_enabled()
         self._refresh_outliers()
+        self.panels.flush_frame()
         if repairs:
             self.statusBar().showMessage("Opened with repairs: " + "; ".join(repairs), 30000)
         self.project.report_source_problems()
@@ -291,6 +292,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.opened = None
         self.grid.clear()
         self.workbench.set_session(None)
+        self.panels.reset()
         return ok
 
     # ------------------------------------------------------- view state

@@ -177,6 +177,12 @@ class PointsTableModel(QtCore.QAbstractTableModel):
         return cls._font
 
 
+def point_ticks(n_points: int, max_ticks: int = 8) -> list[tuple[int, str]]:
+    """Whole-number ticks of the map's point axis, numbered from 1 as the point chooser is."""
+    step = max(1, -(-n_points // max_ticks))
+    return [(p, str(p + 1)) for p in range(0, n_points, step)]
+
+
 class CoverageMap(pg.PlotWidget):
     """Point x frame map of the number of cameras; click to jump (frame, point)."""
 
@@ -219,20 +225,23 @@ class CoverageMap(pg.PlotWidget):
         for k in range(2, n_cameras + 1):
             t = (k - 2) / max(1, n_cameras - 2)
             lut[k] = np.round(stops[2] * (1 - t) + stops[3] * t).astype(np.uint8)
+        vb = self.getPlotItem().getViewBox()
         if counts.size == 0:
             self.image.clear()
             self._shape = (0, 0)
+            vb.setLimits(xMin=None, xMax=None, yMin=None, yMax=None)
+            self.getPlotItem().getAxis("left").setTicks([[]])
             return
         new_shape = counts.shape
         self.image.setImage(counts, levels=(0, n_cameras + 1), lut=lut, autoLevels=False)
         if new_shape != self._shape:
             self._shape = new_shape
-            self.getPlotItem().getViewBox().setRange(
+            # limits first: the previous project's limits would clip the new range
+            vb.setLimits(xMin=-0.5, xMax=new_shape[1] - 0.5, yMin=-0.5, yMax=new_shape[0] - 0.5)
+            vb.setRange(
                 xRange=(-0.5, new_shape[1] - 0.5), yRange=(-0.5, new_shape[0] - 0.5), padding=0
             )
-            self.getPlotItem().getViewBox().setLimits(
-                xMin=-0.5, xMax=new_shape[1] - 0.5, yMin=-0.5, yMax=new_shape[0] - 0.5
-            )
+            self.getPlotItem().getAxis("left").setTicks([point_ticks(new_shape[0])])
 
     def set_position(self, frame: int, point: int) -> None:
         self.cursor.setValue(frame)
