@@ -243,3 +243,45 @@ def test_panels_show_only_the_current_session(window, project, demo):
     assert w.outliers_panel.queue == []
     (x0, x1), (y0, y1) = cov.getPlotItem().getViewBox().viewRange()
     assert y1 - y0 == pytest.approx(1.0) and x1 - x0 == pytest.approx(4.0)
+
+
+# ================================================================ item 6
+def test_frame_numbers_are_shown_from_one_and_files_stay_zero_based(opened):
+    from wingdigitizer.gui import frame_numbers, preferences
+
+    w, s = opened, opened.session
+    assert preferences.Preferences().first_frame == 1  # DLTdv8's habit by default
+    assert frame_numbers.first() == 1
+    w.nav.set_frame(0)
+    QtWidgets.QApplication.processEvents()
+    assert w.frame_spin.value() == 0 and w.frame_spin.text() == "1"
+    assert w.frame_label.text() == f"frame 1 of {s.n_frames}"
+    assert w.frame_total.text() == f"/ {s.n_frames}"
+    assert w.views[0].frame_text.text() == "frame 1"
+    # typing 3 in the spin box goes to frame index 2
+    w.frame_spin.lineEdit().setText("3")
+    w.frame_spin.interpretText()
+    assert w.nav.frame == 2
+    # Go to frame: the number typed as shown
+    with messages.intercept(answers={"text": "2"}) as log:
+        w.act["goto"].trigger()
+    assert log[0].options["default"] == "3" and w.nav.frame == 1
+    # the outlier queue numbers frames the same way
+    p = s.point_index("m08")
+    s.place(p, 0, 1, s.frame_xy(1)[0, p] + (20.0, 0.0))
+    w.flush_pending()
+    row = [r for r in range(w.outliers_panel.table.rowCount())
+           if w.outliers_panel.queue[r].frame == 1][0]
+    assert w.outliers_panel.table.item(row, 0).text() == "2"
+    # the API and the file stay 0-based
+    assert s.observation(p, 0, 1).xy is not None
+    # the preference switches to 0-based everywhere at once
+    try:
+        preferences.apply(w, preferences.Preferences(first_frame=0))
+        assert w.frame_spin.text() == "1" and w.nav.frame == 1
+        assert w.frame_label.text() == f"frame 1 of {s.n_frames - 1}"
+        assert w.views[0].frame_text.text() == "frame 1"
+        assert w.outliers_panel.table.item(row, 0).text() == "1"
+    finally:
+        preferences.apply(w, preferences.Preferences())
+    assert frame_numbers.first() == 1 and w.frame_spin.text() == "2"

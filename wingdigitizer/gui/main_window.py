@@ -514,6 +514,13 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.opened is not None and self.opened.cache is not None:
             self.opened.cache.set_max_bytes(self.cache_bytes)
 
+    def renumber_frames(self) -> None:
+        """Redraw every frame number after the numbering preference changed."""
+        window_parts.renumber_frames(self)
+        if self.session is not None:
+            self._show_frame()
+            self.panels.refresh_outliers()
+
     def show_shortcuts(self) -> None:
         messages.notify(self, "info", "Keyboard and mouse", shortcuts_text(self.binder.table))
 

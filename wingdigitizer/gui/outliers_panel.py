@@ -17,6 +17,7 @@ from __future__ import annotations
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from wingdigitizer.digitize.flags import Outlier
+from wingdigitizer.gui import frame_numbers
 
 #: Rows shown at most (the count label always gives the full number).
 MAX_ROWS = 2000
@@ -123,7 +124,7 @@ class OutliersPanel(QtWidgets.QWidget):
             bad = QtGui.QColor("#ff5252")
             for r, o in enumerate(shown):
                 cells = (
-                    str(o.frame),
+                    str(frame_numbers.shown(o.frame)),
                     point_names[o.point] if o.point < len(point_names) else str(o.point),
                     camera_names[o.camera],
                     _flag_text(o),

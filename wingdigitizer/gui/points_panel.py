@@ -19,6 +19,7 @@ import pyqtgraph as pg
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from wingdigitizer.gui.camera_view import GROUP_COLORS
+from wingdigitizer.gui.frame_numbers import FrameAxis
 from wingdigitizer.gui.style import muted
 
 COLUMNS = ("Point", "Group", "Cameras", "Frames", "RPE px")
@@ -189,7 +190,7 @@ class CoverageMap(pg.PlotWidget):
     jumpRequested = QtCore.Signal(int, int)
 
     def __init__(self, parent: QtWidgets.QWidget | None = None) -> None:
-        super().__init__(parent, background="#15181d")
+        super().__init__(parent, background="#15181d", axisItems={"bottom": FrameAxis("bottom")})
         self.setMinimumHeight(90)
         pi = self.getPlotItem()
         pi.setMenuEnabled(False)
@@ -242,6 +243,11 @@ class CoverageMap(pg.PlotWidget):
                 xRange=(-0.5, new_shape[1] - 0.5), yRange=(-0.5, new_shape[0] - 0.5), padding=0
             )
             self.getPlotItem().getAxis("left").setTicks([point_ticks(new_shape[0])])
+
+    def update_frame_axis(self) -> None:
+        """Relabel the frame axis (the frame numbering preference changed)."""
+        self.getPlotItem().getAxis("bottom").picture = None
+        self.getPlotItem().getAxis("bottom").update()
 
     def set_position(self, frame: int, point: int) -> None:
         self.cursor.setValue(frame)

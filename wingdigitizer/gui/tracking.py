@@ -31,6 +31,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from wingdigitizer.digitize.observations import Provenance, Review
 from wingdigitizer.gui import messages
+from wingdigitizer.gui.frame_numbers import FrameSpinBox, shown
 from wingdigitizer.gui.jobs import Job
 from wingdigitizer.tracking import (
     TrackingCancelled,
@@ -190,7 +191,7 @@ class TrackingController(QtCore.QObject):
             return None
         if not np.isfinite(s.xy[:, f, pts]).all(-1).any():
             messages.error(self.w, "Nothing to track", f"{s.point_names[pts[0]]} is not "
-                           f"digitized in frame {f}: place it here first, then track.")  # fmt: skip
+                           f"digitized in frame {shown(f)}: place it here first, then track.")  # fmt: skip
             return None
         n = self.n_frames.value()
         if direction > 0:
@@ -260,10 +261,10 @@ class TrackingController(QtCore.QObject):
         for w in report.warnings:
             text += f"; {w}"
         if report.stopped:
-            text += "; stopped " + ", ".join(f"{n} at {f}" for n, f, _ in report.stopped[:5])
+            text += "; stopped " + ", ".join(f"{n} at {shown(f)}" for n, f, _ in report.stopped[:5])
         self.w.statusBar().showMessage(text, 15000)
         if report.stopped or report.warnings:
-            details = "\n".join([*report.warnings, *(f"{n}: stopped at frame {f}: {why}"
+            details = "\n".join([*report.warnings, *(f"{n}: stopped at frame {shown(f)}: {why}"
                                                      for n, f, why in report.stopped)])  # fmt: skip
             messages.notify(self.w, "warning", "Tracking", report.summary(), details)
         if s.calibration is not None:
@@ -342,8 +343,8 @@ class ReferenceDialog(QtWidgets.QDialog):
             "for around the interpolated prediction (Walker et al. 2009, section 2.5).")
         intro.setWordWrap(True)
         form.addRow(intro)
-        self.ref_from = QtWidgets.QSpinBox()
-        self.ref_to = QtWidgets.QSpinBox()
+        self.ref_from = FrameSpinBox()
+        self.ref_to = FrameSpinBox()
         for sb in (self.ref_from, self.ref_to):
             sb.setRange(0, nF)
         lo, hi = _guess_reference(s, frame)
@@ -361,8 +362,8 @@ class ReferenceDialog(QtWidgets.QDialog):
         form.addRow("Guide point", self.guide)
         self.all_frames = QtWidgets.QCheckBox("every frame outside the reference")
         self.all_frames.setChecked(True)
-        self.t_from = QtWidgets.QSpinBox()
-        self.t_to = QtWidgets.QSpinBox()
+        self.t_from = FrameSpinBox()
+        self.t_to = FrameSpinBox()
         for sb in (self.t_from, self.t_to):
             sb.setRange(0, nF)
         self.t_to.setValue(nF)

@@ -16,6 +16,7 @@ from PySide6 import QtCore, QtWidgets
 
 from wingdigitizer.errors import InputError
 from wingdigitizer.gui.camera_view import CAMERA_COLORS, CameraView, DisplayLevels
+from wingdigitizer.gui.frame_numbers import shown
 from wingdigitizer.media import auto_levels
 
 
@@ -105,18 +106,18 @@ class ViewGrid(QtCore.QObject):
             if not opened.available(c):
                 path = session.sources[c]
                 v.show_placeholder(f"source not found:\n{path}" if path else "no source set")
-                v.set_title(f"frame {f}", "missing")
+                v.set_title(f"frame {shown(f)}", "missing")
                 continue
             vf = sync.camera_frame(c, f)
             if vf is None:
-                v.show_placeholder(f"no video frame {f + offsets[c]}\n(outside this recording)")
-                v.set_title(f"frame {f}", "no frame")
+                v.show_placeholder(f"no video frame {shown(f + offsets[c])}\n(outside this recording)")
+                v.set_title(f"frame {shown(f)}", "no frame")
                 continue
             try:
                 img = sync.cache.get(c, vf)
             except (InputError, OSError, IndexError) as exc:
-                v.show_placeholder(f"cannot read frame {vf}")
-                v.set_title(f"frame {f}", "read error")
+                v.show_placeholder(f"cannot read video frame {shown(vf)}")
+                v.set_title(f"frame {shown(f)}", "read error")
                 self.status.emit(str(exc), 8000)
                 continue
             if c not in self.levels_set:
@@ -125,7 +126,7 @@ class ViewGrid(QtCore.QObject):
                 v.set_levels(DisplayLevels(lo, hi, 1.0))
                 self.levels_set.add(c)
             v.set_image(img)
-            v.set_title(f"frame {f}" + (f"  ·  video {vf}" if offsets[c] else ""))
+            v.set_title(f"frame {shown(f)}" + (f"  ·  video {shown(vf)}" if offsets[c] else ""))
 
     def render(self, fv, names, colors) -> None:
         """Draw the view model ``fv`` (a `FrameView`) over the frames."""

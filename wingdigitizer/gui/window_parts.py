@@ -13,6 +13,7 @@ from PySide6 import QtCore, QtWidgets
 from wingdigitizer.digitize.workbench import AUTO_ADVANCE
 from wingdigitizer.gui import messages
 from wingdigitizer.gui.camera_view import GROUP_COLORS
+from wingdigitizer.gui.frame_numbers import FrameSpinBox, parsed, shown
 from wingdigitizer.gui.jobs import JobPanel
 from wingdigitizer.gui.style import fixed_size_for, muted, opaque
 
@@ -60,7 +61,7 @@ def build_frame_bar(w) -> QtWidgets.QWidget:
     w.slider = QtWidgets.QSlider(QtCore.Qt.Orientation.Horizontal)
     w.slider.setFocusPolicy(QtCore.Qt.FocusPolicy.NoFocus)
     h.addWidget(w.slider, 1)
-    w.frame_spin = QtWidgets.QSpinBox()
+    w.frame_spin = FrameSpinBox()
     w.frame_spin.setKeyboardTracking(False)
     w.frame_spin.setToolTip("Frame (synchronized; each camera shows frame + its offset)")
     w.frame_spin.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
@@ -144,7 +145,7 @@ def show_frame(w) -> None:
         w.time_label.setText("")
         return
     w.time_label.setText(f"t = {1000.0 * f / s.fps:.3f} ms" if s.fps else "t = ? (no frame rate)")
-    w.frame_label.setText(f"frame {f} of {s.n_frames - 1}")
+    w.frame_label.setText(f"frame {shown(f)} of {shown(s.n_frames - 1)}")
 
 
 def show_cache(w) -> None:
@@ -191,7 +192,16 @@ def set_frame_range(w, n: int) -> None:
         widget.setRange(0, n - 1)
         widget.blockSignals(False)
     w.slider.setPageStep(w.big_step)
-    w.frame_total.setText(f"/ {n - 1}")
+    w.frame_total.setText(f"/ {shown(n - 1)}")
+
+
+def renumber_frames(w) -> None:
+    """The frame bar and status texts after the frame numbering changed."""
+    w.frame_spin.refresh_text()
+    if w.session is not None:
+        w.frame_total.setText(f"/ {shown(w.session.n_frames - 1)}")
+    show_frame(w)
+    w.points_panel.coverage.update_frame_axis()
 
 
 def point_colors(s) -> list[str]:
@@ -203,9 +213,9 @@ def point_colors(s) -> list[str]:
 
 
 def goto_frame_dialog(w) -> None:
-    text = messages.ask_text(w, "Go to frame", "Frame:", default=str(w.nav.frame))
+    text = messages.ask_text(w, "Go to frame", "Frame:", default=str(shown(w.nav.frame)))
     if text and text.strip().lstrip("-").isdigit():
-        w.nav.set_frame(int(text))
+        w.nav.set_frame(parsed(int(text)))
 
 
 def about(w) -> None:
