@@ -285,3 +285,97 @@ def test_frame_numbers_are_shown_from_one_and_files_stay_zero_based(opened):
     finally:
         preferences.apply(w, preferences.Preferences())
     assert frame_numbers.first() == 1 and w.frame_spin.text() == "2"
+
+
+# ================================================================ item 5
+def _drawn_label_boxes(view):
+    from PySide6 import QtGui
+
+    from wingdigitizer.gui.label_declutter import label_boxes
+
+    lay = view.labels_item
+    fm = QtGui.QFontMetricsF(lay._font)
+    scale = view.zoom_percent() / 100.0
+    sizes = [(fm.horizontalAdvance(t) + 2, fm.height() + 1) for t in lay.texts]
+    return label_boxes(lay.positions * scale, np.array(sizes).reshape(-1, 2), lay.offset,
+                       fm.ascent())
+
+
+def _overlaps(boxes) -> int:
+    n = 0
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            a, b = boxes[i], boxes[j]
+            n += bool(a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3])
+    return n
+
+
+def test_labels_do_not_pile_up_at_low_zoom_and_the_selected_one_stays(opened):
+    w, s = opened, opened.session
+    w.nav.set_frame(0)
+    w.select_point(s.point_index("m08"))
+    w.fit_all()
+    w.flush_pending()
+    QtWidgets.QApplication.processEvents()
+    v = w.views[0]
+    assert v.zoom_percent() < 60
+    n_markers = len(v.marker_positions())  # the other points' markers (all drawn)
+    texts = v.labels_item.texts
+    assert _overlaps(_drawn_label_boxes(v)) == 0
+    assert len(texts) < n_markers, "some labels are hidden at this zoom"
+    assert v.selected_label.texts == ["m08"]  # the selected point's label is always drawn
+    v.graphics.grab().save("/tmp/s13/labels_low_zoom.png")
+    # zoomed in, every label of the points in view is drawn again
+    xy = s.frame_xy(0)[0]
+    c = np.nanmean(xy, axis=0)
+    v.zoom_to(*c, 200)
+    QtWidgets.QApplication.processEvents()
+    assert len(v.labels_item.texts) == n_markers
+    assert _overlaps(_drawn_label_boxes(v)) == 0
+    v.graphics.grab().save("/tmp/s13/labels_zoomed.png")
+
+
+def test_the_source_column_shows_all_of_its_text_after_accept(opened):
+    w, s = opened, opened.session
+    w.nav.set_frame(0)
+    w.select_point(s.point_index("m03"))
+    w.nav.set_camera(0)
+    w.act["accept"].trigger()
+    w.flush_pending()
+    QtWidgets.QApplication.processEvents()
+    t = w.info_panel.table
+    item = t.item(0, 4)
+    assert item.text() == "manual, accepted"
+    need = t.fontMetrics().horizontalAdvance(item.text())
+    assert t.columnWidth(4) >= need, (t.columnWidth(4), need)
+    w.info_panel.grab().save("/tmp/s13/info_panel.png")
+
+
+def test_f1_help_is_a_table_of_every_key_from_the_action_table(opened):
+    from wingdigitizer.gui.actions import MOUSE_ROWS, PANEL_ROWS, key_rows
+
+    w = opened
+    QtTest.QTest.keyClick(w, QtCore.Qt.Key.Key_F1)
+    QtWidgets.QApplication.processEvents()
+    dlg = w._help_dialog
+    assert dlg.isVisible()
+    doc = dlg.browser.document()
+    tables = [f for f in doc.rootFrame().childFrames()]
+    assert tables, "the help is a table, not padded text"
+    html = dlg.browser.toHtml()
+    text = dlg.browser.toPlainText()
+    rows = key_rows(w.binder.table)
+    assert len(rows) >= 20
+    for keys, what in rows:
+        assert keys in text and what in text, (keys, what)
+    for needed in ("Ctrl+P", "Ctrl+R", "Auto-advance", "RPE outliers panel"):
+        assert needed in text
+    for m, _ in (*MOUSE_ROWS, *PANEL_ROWS):
+        assert m in text
+    # feature actions (the Track menu) are in it too
+    track = [s for s in w.binder.table if s.menu and "Track" in s.menu and s.shortcuts and s.help]
+    for s in track:
+        assert s.help in text
+    assert "<table" in html or tables
+    dlg.grab().save("/tmp/s13/help.png")
+    dlg.close()

@@ -343,11 +343,39 @@ def key_table_markdown(table: ActionTable) -> str:
     return "\n".join(lines)
 
 
-def shortcuts_text(table: ActionTable) -> str:
-    """The plain-text help the window shows (Help > Keyboard and mouse)."""
-    rows = [(k, h) for k, h in key_rows(table)] + list(MOUSE_ROWS)
-    width = max(len(k) for k, _ in rows)
-    return "\n".join(f"{k.ljust(width)}   {h}" for k, h in rows) + "\n"
+#: Rows of the help about what has no key: the toolbar's choosers and the panels.
+PANEL_ROWS = (
+    ("Auto-advance (toolbar)", "after a click places the point: stay, or go on to the next "
+     "camera, frame or point"),
+    ("Point (toolbar)", "the point a left click places"),
+    ("RPE outliers panel", "observations above the RPE threshold, worst first: choose one to "
+     "jump there, then Accept, Re-place (click on the dashed circle) or Delete"),
+    ("Points panel", "one row per point; the coverage map below: click to jump"),
+    ("Selected point · 3D panel", "its 3D position, error, and each camera's RPE and source"),
+)
+
+
+def _html(text: str) -> str:
+    return text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+
+
+def shortcuts_html(table: ActionTable) -> str:
+    """The help the window shows for F1: an HTML table of every key (from the action table,
+    with the menu each action is in), the mouse, and the toolbar choosers and panels."""
+    head = "<tr><th align='left'>{}</th><th align='left'>{}</th><th align='left'>{}</th></tr>"
+    row = "<tr><td><b>{}</b></td><td>{}</td><td style='color:#9aa4b1'>{}</td></tr>"
+    parts = ["<table cellspacing='0' cellpadding='3'>", head.format("Key", "Action", "Menu")]
+    for s in table:
+        if s.help and s.shortcuts:
+            keys = " or ".join(_html(key_text(k)) for k in s.shortcuts)
+            menu = (s.menu or "").replace("&", "")
+            parts.append(row.format(keys, _html(s.help), _html(menu)))
+    parts.append(head.format("Mouse", "", ""))
+    parts += [row.format(_html(m), _html(w), "") for m, w in MOUSE_ROWS]
+    parts.append(head.format("Toolbar and panels", "", ""))
+    parts += [row.format(_html(m), _html(w), "") for m, w in PANEL_ROWS]
+    parts.append("</table>")
+    return "\n".join(parts)
 
 
 KEYS_BEGIN = "<!-- keys: generated from wingdigitizer/gui/actions.py (python -m wingdigitizer.gui.actions) -->"

@@ -29,6 +29,7 @@ import pyqtgraph as pg
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from wingdigitizer.gui.image_item import FrameImageItem
+from wingdigitizer.gui.label_declutter import declutter, label_boxes
 from wingdigitizer.gui.overlays import DragMarker, ViewOverlay
 from wingdigitizer.gui.style import fixed_size_for, muted, opaque, set_text_color
 
@@ -227,6 +228,10 @@ class CameraView(QtWidgets.QFrame):
         self.target.sigPositionChangeFinished.connect(self._target_released)
         self.show_labels = True
         self._selected_name = ""
+        self._selected_xy: tuple[float, float] | None = None
+        self._label_args = None  # (xy, names, colors) of the last set_points
+        self._label_scale = 1.0
+        self._text_sizes: dict = {}
 
         self._wanted_range: tuple[float, float, float, float] | None = None
         self.graphics.scene().sigMouseMoved.connect(self._mouse_moved)
@@ -272,6 +277,8 @@ class CameraView(QtWidgets.QFrame):
 
     def _range_changed(self) -> None:
         self.info.setText(f"{self.zoom_percent():.0f}%")
+        if abs(self.zoom_percent() / 100.0 - self._label_scale) > 0.01 * self._label_scale:
+            self._update_labels()  # zoomed: labels collide differently (panning changes nothing)
         self.rangeChanged.emit(self.index)
 
     # ---------------------------------------------------------------- image
@@ -383,10 +390,39 @@ class CameraView(QtWidgets.QFrame):
             xy = xy.copy()
             xy[hide] = np.nan
         self.overlay.marker_layer.set_points(xy, colors)
-        if self.show_labels:
-            self.labels_item.set_labels(xy, names, colors)
-        else:
+        self._label_args = (xy, list(names), list(colors))
+        self._update_labels()
+
+    def _update_labels(self) -> None:
+        """Draw the labels that do not collide (at low zoom nearby points' labels would)."""
+        if not self.show_labels or self._label_args is None:
             self.labels_item.set_labels(np.zeros((0, 2)), [], [])
+            return
+        xy, names, colors = self._label_args
+        self._label_scale = scale = self.zoom_percent() / 100.0
+        sizes = np.array([self._text_size(self.labels_item, n) for n in names]).reshape(-1, 2)
+        ascent = QtGui.QFontMetricsF(self.labels_item._font).ascent()
+        boxes = label_boxes(xy * scale, sizes, self.labels_item.offset, ascent)
+        reserved = None
+        sel = self._selected_xy
+        if sel is not None and self._selected_name:
+            lay = self.selected_label
+            a = np.asarray(sel) * scale
+            r = 0.5 * self.target.size  # the ring, and its label beside it
+            reserved = np.vstack([[a[0] - r, a[1] - r, a[0] + r, a[1] + r],
+                                  label_boxes(a[None], [self._text_size(lay, self._selected_name)],
+                                              lay.offset, QtGui.QFontMetricsF(lay._font).ascent())])
+        keep = declutter(boxes, reserved)
+        shown = np.where(keep[:, None], xy, np.nan)
+        self.labels_item.set_labels(shown, names, colors)
+
+    def _text_size(self, layer, text: str) -> tuple[float, float]:
+        key = (id(layer), text)
+        hit = self._text_sizes.get(key)
+        if hit is None:
+            fm = QtGui.QFontMetricsF(layer._font)
+            hit = self._text_sizes[key] = (fm.horizontalAdvance(text) + 2, fm.height() + 1)
+        return hit
 
     def marker_positions(self) -> np.ndarray:
         """(k, 2) px of the point markers drawn (all colours; for tests)."""
@@ -400,10 +436,15 @@ class CameraView(QtWidgets.QFrame):
         if xy is None or not np.all(np.isfinite(xy)):
             self.target.hide()
             self.selected_label.set_labels(np.zeros((0, 2)), [], [])
-            return
-        self.target.set_position(float(xy[0]), float(xy[1]))
-        self.target.show()
-        self._place_selected_label(float(xy[0]), float(xy[1]))
+            moved, self._selected_xy = self._selected_xy is not None, None
+        else:
+            self.target.set_position(float(xy[0]), float(xy[1]))
+            self.target.show()
+            self._place_selected_label(float(xy[0]), float(xy[1]))
+            new = (float(xy[0]), float(xy[1]))
+            moved, self._selected_xy = new != self._selected_xy, new
+        if moved:
+            self._update_labels()  # the selected label is always drawn: others make room
 
     def _place_selected_label(self, x: float, y: float) -> None:
         self.selected_label.set_labels(np.array([[x, y]]), [self._selected_name], [SELECTED_COLOR])

@@ -28,9 +28,9 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from wingdigitizer.digitize import Session
 from wingdigitizer.digitize.workbench import Workbench
-from wingdigitizer.gui import messages, point_dialogs, view_state, window_parts
+from wingdigitizer.gui import help_dialog, messages, point_dialogs, view_state, window_parts
 from wingdigitizer.gui import preferences as prefs_mod
-from wingdigitizer.gui.actions import ActionSpec, default_actions, shortcuts_text
+from wingdigitizer.gui.actions import ActionSpec, default_actions
 from wingdigitizer.gui.bridge import ModelBridge
 from wingdigitizer.gui.camera_view import CameraView, DisplayLevels
 from wingdigitizer.gui.frame_panels import FramePanels
@@ -522,7 +522,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.panels.refresh_outliers()
 
     def show_shortcuts(self) -> None:
-        messages.notify(self, "info", "Keyboard and mouse", shortcuts_text(self.binder.table))
+        help_dialog.show_help(self)
 
     def about(self) -> None:
         window_parts.about(self)
