@@ -379,3 +379,52 @@ def test_f1_help_is_a_table_of_every_key_from_the_action_table(opened):
     assert "<table" in html or tables
     dlg.grab().save("/tmp/s13/help.png")
     dlg.close()
+
+
+# ================================================================ item 4
+def test_an_offset_is_named_as_the_cause_once_and_not_again_after_opening(window, demo, tmp_path,
+                                                                          msgs):
+    from wingdigitizer.gui.new_project import check_spec, create_session, spec_from_paths
+
+    paths, _ = demo
+    n = paths.n_frames
+    spec = spec_from_paths(str(tmp_path / "off.wdproj"), [str(d) for d in paths.camera_dirs],
+                           calibration=str(paths.calibration), points=["tip"],
+                           offsets=[0, 0, 2, 0])
+    check = check_spec(spec)
+    assert not check.errors and check.n_frames == n - 2
+    [w] = check.warnings
+    assert w.kind == "frame_count"
+    assert "the offset of cam3 (2) leaves cam3 2 frames short at the end" in w.message
+    assert f"the {n - 2} frames all cameras share" in w.message
+    assert "different numbers of frames" not in w.message  # the recordings are alike
+    session = create_session(spec, check)
+    window.set_session(session)
+    QtWidgets.QApplication.processEvents()
+    assert window.opened.problems == []  # no second warning once it is open
+    assert [r for r in msgs if r.level in ("warning", "question")] == []
+
+
+def test_compressed_videos_are_reported_once_listing_the_cameras(window, tmp_path):
+    import cv2
+
+    from wingdigitizer.digitize import Session
+
+    videos = []
+    for c in range(2):
+        video = tmp_path / f"cam{c + 1}.avi"
+        wr = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30, (64, 48), False)
+        if not wr.isOpened():
+            pytest.skip("no MJPG encoder in this OpenCV build")
+        for f in range(12):
+            wr.write(np.full((48, 64), 40 + f, np.uint8))
+        wr.release()
+        videos.append(str(video))
+    s = Session(2, 12, sources=videos, points=["dot"])
+    with messages.intercept(answers={"question": False}) as log:
+        window.set_session(s)
+    asked = [r for r in log if r.level in ("question", "warning")]
+    assert len(asked) == 1, [r.text for r in asked]
+    text = asked[0].text
+    assert "compressed videos" in text and "cam1 (" in text and "cam2 (" in text
+    assert text.count("Convert them once") == 1

@@ -239,7 +239,8 @@ def test_source_problems_are_collected_not_raised(tmp_path):
         opened.close()
     with open_source(good) as a, open_source(good) as b:
         probs = check_sources([a, b], camera_names=["a", "b"], offsets=[0, 1])
-    assert [p.kind for p in probs] == ["frame_count"] and "a: 3, b: 3" in probs[0].message
+    assert [p.kind for p in probs] == ["frame_count"]
+    assert "the offset of b (1) leaves b 1 frame short at the end" in probs[0].message
 
 
 def test_gui_cli_and_source_adapter_do_not_need_qt():

@@ -124,6 +124,7 @@ def check_sources(
     camera_names: Sequence[str] = (),
     calibration=None,
     offsets: Sequence[int] | None = None,
+    n_frames: int | None = None,
 ) -> list[SourceProblem]:
     """Problems between opened sources and the calibration (no file access).
 
@@ -137,6 +138,8 @@ def check_sources(
         Its camera count and image sizes are checked against the sources.
     offsets : sequence of int, optional
         Per-camera frame offsets (frame counts are compared after applying them).
+    n_frames : int, optional
+        The open project's frame count (see `frame_count_problems`).
     """
     problems: list[SourceProblem] = []
     n = len(sources)
@@ -151,21 +154,7 @@ def check_sources(
             )
         )
     offs = [0] * n if offsets is None else [int(o) for o in offsets]
-    counts = {c: s.n_frames - offs[c] for c, s in enumerate(sources) if s is not None}
-    if len(set(counts.values())) > 1:
-        listing = ", ".join(
-            f"{_label(camera_names, c)}: {s.n_frames}"
-            for c, s in enumerate(sources)
-            if s is not None
-        )
-        problems.append(
-            SourceProblem(
-                "frame_count",
-                None,
-                f"the cameras have different numbers of frames ({listing}); frames past the end "
-                "of a shorter recording show no image",
-            )
-        )
+    problems += frame_count_problems(sources, camera_names, offs, n_frames)
     for c, s in enumerate(sources):
         if s is None:
             continue
@@ -182,16 +171,72 @@ def check_sources(
                         fatal=True,
                     )
                 )
-        if getattr(s, "seek_cost_hint", "fast") == "slow":
-            problems.append(
-                SourceProblem(
-                    "slow_seek",
-                    c,
-                    f"{s.path}: this is a compressed video; stepping backwards or jumping is slow. "
-                    "Convert it once into a fast frame cache (File > Convert video to frame cache).",
-                )
+    slow = [c for c, s in enumerate(sources)
+            if s is not None and getattr(s, "seek_cost_hint", "fast") == "slow"]
+    if slow:  # one message for all of them (not one dialog per camera)
+        listing = ", ".join(f"{_label(camera_names, c)} ({sources[c].path})" for c in slow)
+        one = len(slow) == 1
+        problems.append(
+            SourceProblem(
+                "slow_seek",
+                slow[0] if one else None,
+                f"{'This is a compressed video' if one else 'These are compressed videos'}: "
+                f"{listing}; stepping backwards or jumping is slow. Convert "
+                f"{'it' if one else 'them'} once into a fast frame cache "
+                "(File > Convert video to frame cache).",
             )
+        )
     return problems
+
+
+def frame_count_problems(sources, camera_names, offsets, n_frames=None) -> list[SourceProblem]:
+    """What the cameras' frame counts and offsets mean for the project's frames.
+
+    Camera c's frame f is its recording's frame ``f + offsets[c]``, so camera c has
+    ``n_frames(c) - offsets[c]`` frames; a new project has the fewest of them. With
+    ``n_frames`` (an open project) only cameras that have fewer frames than the project
+    are reported: longer recordings merely have frames that are not used.
+    """
+    have = {c: s.n_frames - offsets[c] for c, s in enumerate(sources) if s is not None}
+    if not have or len(set(have.values())) == 1:
+        return []
+    shared = min(have.values())
+
+    def name(c):
+        return _label(camera_names, c)
+
+    if n_frames is not None:
+        return [
+            SourceProblem(
+                "frame_count", c,
+                f"{name(c)}: its recording ends {n_frames - k} frame"
+                f"{'s' * (n_frames - k != 1)} before the project does"
+                + (f" (its offset is {offsets[c]})" if offsets[c] else "")
+                + f"; the last {n_frames - k} frames show no image in {name(c)}",
+            )
+            for c, k in have.items() if k < n_frames
+        ]
+    short = [c for c, k in have.items() if k == shared]
+    longer = [c for c in have if c not in short]
+    raw = {c: sources[c].n_frames for c in have}
+    unused = ", ".join(f"{name(c)}: {have[c] - shared}" for c in longer)
+    if len(set(raw.values())) == 1:  # same recordings: the offsets are the cause
+        cause = "; ".join(
+            f"the offset of {name(c)} ({offsets[c]}) leaves {name(c)} {offsets[c] - min(offsets)}"
+            f" frame{'s' * (offsets[c] - min(offsets) != 1)} short at the end" for c in short
+        )
+    else:
+        listing = ", ".join(f"{name(c)}: {raw[c]}" for c in have)
+        cause = f"the cameras have different numbers of frames ({listing})"
+        if any(offsets[c] for c in have):
+            cause += " and offsets (" + ", ".join(f"{name(c)}: {offsets[c]}" for c in have) + ")"
+    return [
+        SourceProblem(
+            "frame_count", None,
+            f"{cause}. The project has the {shared} frames all cameras share; frames at the end "
+            f"are left out (unused frames: {unused}). Nothing in the recordings is changed.",
+        )
+    ]
 
 
 def open_frames(
@@ -246,7 +291,8 @@ def open_frames(
             problems.append(SourceProblem("unreadable", c, f"{names[c]}: {exc}", fatal=True))
             opened.append(None)
     problems += check_sources(
-        opened, camera_names=names, calibration=session.calibration, offsets=session.frame_offsets
+        opened, camera_names=names, calibration=session.calibration,
+        offsets=session.frame_offsets, n_frames=session.n_frames,
     )
     if all(s is None for s in opened):
         return OpenedFrames(None, opened, problems)

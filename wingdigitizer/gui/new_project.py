@@ -105,7 +105,8 @@ def check_spec(spec: ProjectSpec) -> SpecCheck:
     offsets = list(spec.offsets) + [0] * (n - len(spec.offsets))
     problems = check_sources(opened, camera_names=names, calibration=rig, offsets=offsets)
     errors += [p.message for p in problems if p.fatal]
-    warnings = [p for p in problems if not p.fatal]
+    # a compressed video is no reason not to create: converting is offered once it is open
+    warnings = [p for p in problems if not p.fatal and p.kind != "slow_seek"]
     lengths = [s.n_frames - offsets[c] for c, s in enumerate(opened) if s is not None]
     rates = [s.frame_rate for s in opened if s is not None and s.frame_rate]
     for c, o in enumerate(offsets):
@@ -366,8 +367,6 @@ class NewProjectDialog(QtWidgets.QDialog):
             return False
         if check.warnings:
             text = "\n".join(f"• {w.message}" for w in check.warnings)
-            if any(w.kind == "frame_count" for w in check.warnings):
-                text += f"\n\nThe project will have the {check.n_frames} frames all cameras share."
             if not messages.ask(self, "Create the project anyway?", text + "\n\nContinue?"):
                 return False
         try:
