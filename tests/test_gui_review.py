@@ -428,3 +428,48 @@ def test_compressed_videos_are_reported_once_listing_the_cameras(window, tmp_pat
     text = asked[0].text
     assert "compressed videos" in text and "cam1 (" in text and "cam2 (" in text
     assert text.count("Convert them once") == 1
+
+
+# ================================================================ item 8
+def test_after_auto_advance_the_previous_and_predicted_positions_are_shown(opened, demo):
+    _, truth = demo
+    w, s = opened, opened.session
+    name = "m19"
+    p, j = s.point_index(name), [str(n) for n in truth["marker_names"]].index(name)
+    for c in range(s.n_cameras):  # frame 3 still to do
+        s.delete(p, c, 3)
+    w.nav.set_frame(2)
+    w.select_point(p)
+    w.advance_combo.setCurrentIndex(w.advance_combo.findData("frame"))
+    assert w.auto_advance == "frame"
+    QtWidgets.QApplication.processEvents()
+    before = {c: s.frame_xy(2)[c, p] for c in range(s.n_cameras)}
+    cam = next(c for c in range(s.n_cameras) if np.isfinite(before[c]).all())
+    click(w.views[cam], *before[cam])  # re-place at frame 2, then on to frame 3
+    assert w.nav.frame == 3
+    QtWidgets.QApplication.processEvents()
+    hints = w.motion_hints
+    assert hints.hint is not None and hints.hint.from_3d.all()
+    for c in range(s.n_cameras):
+        true = truth["markers_uv"][c, 3, j]
+        prev, pred = hints.positions(c)
+        if np.isfinite(before[c]).all():
+            assert np.allclose(prev, [before[c]], atol=0.05)
+        assert pred.shape == (1, 2)
+        # from its 3D motion over frames 0-2 (clicks of truth + 0.3 px): measured 0.48-0.92 px
+        # off the truth, where the point moved 15-20 px since frame 2
+        assert np.hypot(*(pred[0] - true)) < 3.0, (c, pred, true)
+    other = (cam + 1) % s.n_cameras
+    w.views[other].zoom_to(*truth["markers_uv"][other, 3, j], 40)
+    QtWidgets.QApplication.processEvents()
+    w.views[other].graphics.grab().save("/tmp/s13/motion_hint.png")
+    # placed in a camera: no hint there any more
+    click(w.views[cam], *truth["markers_uv"][cam, 3, j])
+    QtWidgets.QApplication.processEvents()
+    assert w.nav.frame == 3  # last frame: no advance
+    assert len(hints.positions(cam)[1]) == 0
+    # a jump shows nothing
+    w.nav.set_frame(0)
+    w.nav.set_frame(3)
+    QtWidgets.QApplication.processEvents()
+    assert hints.hint is None

@@ -38,6 +38,7 @@ from wingdigitizer.gui.frames import OpenedFrames, open_frames
 from wingdigitizer.gui.icons import icon
 from wingdigitizer.gui.jobs import Job, JobRunner
 from wingdigitizer.gui.menus import ActionBinder
+from wingdigitizer.gui.motion_hints import install_motion_hints
 from wingdigitizer.gui.playback import Playback
 from wingdigitizer.gui.project_controller import ProjectController
 from wingdigitizer.gui.tracking import install_tracking
@@ -116,6 +117,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.update_enabled()
         # Feature modules: one install_xxx(self) call each, here.
         install_tracking(self)  # Track menu and toolbar, tracked-point overlay (gui/tracking.py)
+        install_motion_hints(self)  # previous / predicted position after a step (gui/motion_hints.py)
 
     # ============================================================ plug-in points
     def add_action(self, spec: ActionSpec) -> QtGui.QAction:
