@@ -473,3 +473,51 @@ def test_after_auto_advance_the_previous_and_predicted_positions_are_shown(opene
     w.nav.set_frame(3)
     QtWidgets.QApplication.processEvents()
     assert hints.hint is None
+
+
+# ================================================================ item 7
+def test_double_clicking_a_source_cell_opens_one_chooser_for_videos_and_folders(qapp, demo,
+                                                                                 tmp_path):
+    from wingdigitizer.gui.new_project import NewProjectDialog
+    from wingdigitizer.gui.source_dialog import SourceFileDialog
+
+    paths, _ = demo
+    dlg = NewProjectDialog(None)
+    try:
+        dlg.show()
+        t = dlg.cameras
+        rect = t.visualItemRect(t.item(2, 1))
+        with messages.intercept(answers={"source": str(paths.camera_dirs[2])}) as log:
+            none = QtCore.Qt.KeyboardModifier.NoModifier
+            QtTest.QTest.mouseClick(t.viewport(), LEFT, none, rect.center())
+            QtTest.QTest.mouseDClick(t.viewport(), LEFT, none, rect.center())
+            QtWidgets.QApplication.processEvents()
+        assert [r.level for r in log] == ["source"]  # one dialog, not a folder then a file
+        assert "cam3" in log[0].title
+        assert t.item(2, 1).text() == str(paths.camera_dirs[2])
+        assert t.state() != QtWidgets.QAbstractItemView.State.EditingState
+        # the placeholder of the points box reads as a hint, not as point names
+        ph = dlg.points.placeholderText()
+        assert ph.startswith("(") and "\n" not in ph
+        dlg.grab().save("/tmp/s13/new_project.png")
+    finally:
+        dlg.close()
+        dlg.deleteLater()
+    # the chooser itself: a video with Open, a folder with "Use this folder"
+    video = tmp_path / "cam1.avi"
+    video.write_bytes(b"\0" * 10)
+    fd = SourceFileDialog(None, "Source", str(tmp_path))
+    try:
+        fd.setDirectory(str(paths.camera_dirs[0]))
+        fd.folder_button.click()
+        assert fd.path() == str(paths.camera_dirs[0])
+    finally:
+        fd.deleteLater()
+    fd = SourceFileDialog(None, "Source", str(tmp_path))
+    try:
+        fd.selectFile(str(video))
+        fd.accept()
+        assert fd.path() == str(video)
+    finally:
+        fd.deleteLater()
+    _flush()

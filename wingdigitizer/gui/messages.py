@@ -23,7 +23,9 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-Level = Literal["info", "warning", "error", "question", "text", "open", "save", "directory"]
+Level = Literal[
+    "info", "warning", "error", "question", "text", "open", "save", "directory", "source"
+]
 
 
 @dataclass(frozen=True)
@@ -56,6 +58,9 @@ _handler: Handler | None = None  # None: the Qt dialogs below
 
 def _qt_handler(parent: Any, req: Request) -> Any:
     from PySide6 import QtWidgets
+
+    if "show" in req.options:  # `ask_custom`
+        return req.options["show"](parent, req)
 
     if req.level in ("open", "save", "directory"):
         start = str(req.options.get("start", ""))
@@ -135,6 +140,13 @@ def choose_save_file(parent: Any, title: str, *, filter: str = "", start: str = 
 def choose_directory(parent: Any, title: str, *, start: str = "") -> str | None:
     """Ask for a folder; None if cancelled."""
     return _dispatch(parent, Request("directory", title, "", options={"start": start}))
+
+
+def ask_custom(parent: Any, level: str, title: str, show: Callable[[Any, Request], Any],
+               **options: Any) -> Any:
+    """A dialog of another module (``show(parent, request)`` opens it), interceptable as
+    ``level`` like the others (e.g. ``"source"``: `source_dialog.choose_source`)."""
+    return _dispatch(parent, Request(level, title, "", options={**options, "show": show}))  # type: ignore[arg-type]
 
 
 def set_handler(handler: Handler | None) -> Handler | None:

@@ -20,6 +20,7 @@ from wingdigitizer.digitize import Session, parse_point_names
 from wingdigitizer.errors import InputError
 from wingdigitizer.gui import messages
 from wingdigitizer.gui.frames import SourceProblem, check_sources, open_source
+from wingdigitizer.gui.source_dialog import choose_source
 from wingdigitizer.io.project import EXTENSIONS, save_project
 
 
@@ -188,6 +189,10 @@ class NewProjectDialog(QtWidgets.QDialog):
         hh = self.cameras.horizontalHeader()
         hh.setSectionResizeMode(1, QtWidgets.QHeaderView.ResizeMode.Stretch)
         self.cameras.verticalHeader().hide()
+        T = QtWidgets.QAbstractItemView.EditTrigger
+        self.cameras.setEditTriggers(T.EditKeyPressed | T.AnyKeyPressed | T.SelectedClicked)
+        self.cameras.cellDoubleClicked.connect(self._cell_double_clicked)
+        self.cameras.setToolTip("Double-click a Source cell to choose a video or image folder")
         lay.addWidget(self.cameras)
         row = QtWidgets.QHBoxLayout()
         add = QtWidgets.QPushButton("Add camera")
@@ -203,7 +208,9 @@ class NewProjectDialog(QtWidgets.QDialog):
 
         lay.addWidget(QtWidgets.QLabel("Points (one per line; 'group: name' puts it in a group)"))
         self.points = QtWidgets.QPlainTextEdit()
-        self.points.setPlaceholderText("hindwing: tip\nhindwing: node1\nbody: head")
+        self.points.setPlaceholderText(
+            "(none yet: type one name per line, e.g. “hindwing: tip”, or add points later)"
+        )
         self.points.setMaximumHeight(120)
         lay.addWidget(self.points)
         pr = QtWidgets.QHBoxLayout()
@@ -316,23 +323,20 @@ class NewProjectDialog(QtWidgets.QDialog):
         for c, name in enumerate(rig.names):
             self.cameras.item(c, 0).setText(name)
 
-    def _browse_source(self) -> None:
-        r = max(0, self.cameras.currentRow())
+    def _browse_source(self, row: int | None = None) -> None:
+        """Choose a video or a folder of images (one dialog) for ``row`` (default: current)."""
+        r = max(0, self.cameras.currentRow()) if row is None else row
         if self.cameras.rowCount() == 0:
             self.add_camera()
-        p = messages.choose_directory(
-            self, "Folder of images for this camera (Cancel: pick a video file)", start=self._start
-        )
-        if not p:
-            p = messages.choose_open_file(
-                self,
-                "Video or recording for this camera",
-                filter="Recordings (*.avi *.mp4 *.mov *.mkv *.cine "
-                "*.cihx *.cih *.mraw *.npy);;All files (*)",
-                start=self._start,
-            )
+        name = self.cameras.item(r, 0).text() if self.cameras.item(r, 0) else f"cam{r + 1}"
+        p = choose_source(self, f"Source of {name}: a video, or a folder of images",
+                          start=self._start)
         if p:
             self.cameras.item(r, 1).setText(p)
+
+    def _cell_double_clicked(self, row: int, column: int) -> None:
+        if column == 1:  # the Source cell: the chooser (type a path with F2 or a key)
+            self._browse_source(row)
 
     def _load_points(self) -> None:
         p = messages.choose_open_file(
