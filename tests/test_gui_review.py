@@ -521,3 +521,42 @@ def test_double_clicking_a_source_cell_opens_one_chooser_for_videos_and_folders(
     finally:
         fd.deleteLater()
     _flush()
+
+
+# ================================================================ item 9
+def test_3d_view_has_mm_axes_a_menu_with_reset_view_and_trails(opened):
+    w, s = opened, opened.session
+    w.nav.set_frame(3)
+    w.select_point(s.point_index("m19"))
+    w.flush_pending()
+    view3d = w.info_panel.view3d
+    proj = view3d.projections
+    texts = [a.text() for a in view3d.menu.actions()]
+    assert texts[0] == "Reset view" and "Trails" in texts
+    trail_texts = [a.text() for a in view3d.trail_actions.values()]
+    assert trail_texts[0] == "Off" and "10 frames" in trail_texts
+    for plot, (a, b) in zip(proj.plots, (("x", "y"), ("x", "z")), strict=True):
+        pi = plot.getPlotItem()
+        assert pi.getAxis("bottom").labelText == f"{a} (mm)"
+        assert pi.getAxis("left").labelText == f"{b} (mm)"
+    # trails: each point's path over the last frames, from the reconstruction
+    view3d.trail_actions[10].trigger()
+    QtWidgets.QApplication.processEvents()
+    assert view3d.trail_frames == 10
+    x, y = proj.trails[0].getData()
+    p = s.point_index("m19")
+    X = np.stack([s.reconstruct_frame(f).X[p] for f in range(4)])
+    seg = np.stack([x, y], 1).reshape(s.n_points, 5, 2)[p, :4]  # 4 frames + a NaN break
+    assert np.allclose(seg, X[:, [0, 1]])
+    w.info_panel.grab().save("/tmp/s13/trails.png")
+    # reset view: after zooming far in, the points are framed again
+    proj.plots[0].setRange(xRange=(1000, 1001), yRange=(1000, 1001), padding=0)
+    view3d.reset_action.trigger()
+    (x0, x1), (y0, y1) = proj.plots[0].getPlotItem().getViewBox().viewRange()
+    Xf = s.reconstruct_frame(3).X
+    Xf = Xf[np.isfinite(Xf).all(1)]
+    assert x0 <= Xf[:, 0].min() and Xf[:, 0].max() <= x1
+    assert y0 <= Xf[:, 1].min() and Xf[:, 1].max() <= y1
+    view3d.trail_actions[0].trigger()
+    x, _ = proj.trails[0].getData()
+    assert x is None or len(x) == 0

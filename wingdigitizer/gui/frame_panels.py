@@ -83,6 +83,7 @@ class FramePanels(QtCore.QObject):
         o.jumpRequested.connect(workbench.jump_to)
         o.replaceRequested.connect(self._replace_outlier)
         o.thresholdChanged.connect(self._set_threshold)
+        info_panel.view3d.trailsChanged.connect(lambda *_: self.flush_frame())
 
     def _single_shot(self, ms: int, slot) -> QtCore.QTimer:
         t = QtCore.QTimer(self)
@@ -143,6 +144,13 @@ class FramePanels(QtCore.QObject):
     def _refresh_info(self, fv) -> None:
         s = self.wb.session
         self.info_panel.show_point(fv.info)
+        view3d = self.info_panel.view3d
+        n = view3d.trail_frames
+        if n and s.rig is not None and not self._playing():
+            frames = range(max(0, fv.frame - n), fv.frame + 1)
+            view3d.set_trails(np.stack([s.reconstruct_frame(f).X for f in frames]))
+        elif n:
+            view3d.set_trails(None)
         if fv.frame_X is not None:
             self.info_panel.show_frame_points(fv.frame_X, s.point_groups, fv.point, s.group_names())
         elif not self._playing():

@@ -112,6 +112,27 @@ class _Projections(QtWidgets.QWidget):
             self.plots.append(w)
             self.selected.append(sel)
         self._extent: tuple | None = None
+        self.trails: list[pg.PlotCurveItem] = []
+        for w in self.plots:
+            tr = pg.PlotCurveItem(pen=pg.mkPen("#9aa4b1", width=1), connect="finite")
+            tr.setZValue(-1)
+            w.addItem(tr)
+            self.trails.append(tr)
+
+    def set_trails(self, T: np.ndarray | None) -> None:
+        """``T`` (n_frames, n_points, 3) mm: each point's path over the frames (None: none)."""
+        for k, (i, j) in enumerate(((0, 1), (0, 2))):
+            if T is None or len(T) < 2:
+                self.trails[k].setData(x=[], y=[])
+                continue
+            # one polyline per point, NaN between them (connect="finite" breaks there)
+            paths = np.concatenate([T, np.full((1,) + T.shape[1:], np.nan)], 0)
+            xy = paths.transpose(1, 0, 2).reshape(-1, 3)
+            self.trails[k].setData(x=xy[:, i], y=xy[:, j])
+
+    def reset_view(self) -> None:
+        """Frame the points afresh on the next update."""
+        self._extent = None
 
     @property
     def scatters(self) -> list[list[tuple[float, float]]]:
@@ -134,6 +155,7 @@ class _Projections(QtWidgets.QWidget):
                 item.hide()
         for sel in self.selected:
             sel.hide()
+        self.set_trails(None)
         self._extent = None
 
     def set_points(self, X: np.ndarray, colors: list[str], selected: int) -> None:
@@ -198,10 +220,20 @@ class Points3DView(QtWidgets.QWidget):
 
                 self.gl_view = gl.GLViewWidget()
                 self.gl_view.setBackgroundColor("#15181d")
-                grid = gl.GLGridItem()
+                self._gl_grid = grid = gl.GLGridItem()
                 grid.setSize(100, 100)
                 grid.setSpacing(10, 10)
                 self.gl_view.addItem(grid)
+                # axes with a scale: 10 mm arrows along x, y, z from the grid's centre
+                self._gl_axes = gl.GLAxisItem(size=QtGui.QVector3D(10, 10, 10))
+                self.gl_view.addItem(self._gl_axes)
+                self._gl_labels = [gl.GLTextItem(text=t, color=(200, 206, 214, 255))
+                                   for t in ("x 10 mm", "y", "z")]
+                for it in self._gl_labels:
+                    self.gl_view.addItem(it)
+                self._gl_trails = gl.GLLinePlotItem(pos=np.zeros((0, 3)), mode="lines",
+                                                    color=(0.6, 0.64, 0.7, 0.8), width=1)
+                self.gl_view.addItem(self._gl_trails)
                 self._gl_scatter = gl.GLScatterPlotItem(pos=np.zeros((0, 3)), size=8)
                 self._gl_selected = gl.GLScatterPlotItem(
                     pos=np.zeros((0, 3)), size=16, color=(0, 0.9, 1, 1)
@@ -219,19 +251,100 @@ class Points3DView(QtWidgets.QWidget):
             self.projections = _Projections()
             lay.addWidget(self.projections, 1)
         self._centred = False
+        self._last_X = np.zeros((0, 3))
+        self.trail_frames = 0  # frames of trail drawn behind each point (0: none)
+        self.menu = self._build_menu()
+        for w in (self, self.gl_view, *(self.projections.plots if self.projections else ())):
+            if w is not None:
+                w.setContextMenuPolicy(QtCore.Qt.ContextMenuPolicy.CustomContextMenu)
+                w.customContextMenuRequested.connect(
+                    lambda pos, w=w: self.menu.popup(w.mapToGlobal(pos)))
+
+    #: Trail lengths offered in the menu, frames.
+    TRAILS = (0, 5, 10, 25, 50)
+
+    def _build_menu(self) -> QtWidgets.QMenu:
+        m = QtWidgets.QMenu(self)
+        self.reset_action = m.addAction("Reset view", self.reset_view)
+        sub = m.addMenu("Trails")
+        group = QtGui.QActionGroup(self)
+        self.trail_actions: dict[int, QtGui.QAction] = {}
+        for n in self.TRAILS:
+            a = sub.addAction("Off" if n == 0 else f"{n} frames")
+            a.setCheckable(True)
+            a.setChecked(n == 0)
+            group.addAction(a)
+            a.triggered.connect(lambda _=False, n=n: self.set_trail_frames(n))
+            self.trail_actions[n] = a
+        return m
+
+    def set_trail_frames(self, n: int) -> None:
+        """Draw each point's path over the last ``n`` frames (0: no trails); see `trailsChanged`."""
+        self.trail_frames = int(n)
+        if n in self.trail_actions:
+            self.trail_actions[n].setChecked(True)
+        if n == 0:
+            self.set_trails(None)
+        self.trailsChanged.emit(self.trail_frames)
+
+    trailsChanged = QtCore.Signal(int)
+
+    def reset_view(self) -> None:
+        """Centre the view on the current points again, at a distance that shows them all."""
+        if self.projections is not None:
+            self.projections.reset_view()
+            X = self._last_X
+            if len(X):
+                self.projections.set_points(X, self._last_colors, self._last_selected)
+            return
+        self._centred = False
+        if len(self._last_X):
+            self._centre_gl(self._last_X)
+
+    def set_trails(self, T: np.ndarray | None) -> None:
+        """Paths of the points over the last frames, (n_frames, n_points, 3) mm, or None."""
+        if self.projections is not None:
+            self.projections.set_trails(T)
+            return
+        if T is None or len(T) < 2:
+            self._gl_trails.setData(pos=np.zeros((0, 3)))
+            return
+        a, b = T[:-1].reshape(-1, 3), T[1:].reshape(-1, 3)
+        ok = np.isfinite(a).all(1) & np.isfinite(b).all(1)
+        seg = np.stack([a[ok], b[ok]], 1).reshape(-1, 3)
+        self._gl_trails.setData(pos=seg if len(seg) else np.zeros((0, 3)))
+
+    def _centre_gl(self, X: np.ndarray) -> None:
+        """Camera, grid and axes centred on the points ``X`` (finite rows), grid in 10 mm."""
+        self._centred = True
+        c = X.mean(0)
+        extent = float(np.max(X.max(0) - X.min(0))) if len(X) > 1 else 10.0
+        size = max(20.0, 10.0 * np.ceil(1.5 * extent / 10.0))
+        self._gl_grid.resetTransform()
+        self._gl_grid.setSize(size, size)
+        self._gl_grid.translate(c[0], c[1], float(X[:, 2].min()))
+        self._gl_axes.resetTransform()
+        self._gl_axes.translate(*c)
+        for it, d in zip(self._gl_labels, np.eye(3) * 11.0, strict=True):
+            it.setData(pos=c + d)
+        self.gl_view.setCameraPosition(pos=QtGui.QVector3D(*c), distance=max(60.0, 2.5 * extent))
 
     def clear(self) -> None:
         """Show nothing (a new session); the next points are framed afresh."""
+        self._last_X = np.zeros((0, 3))
         if self.projections is not None:
             self.projections.clear()
             return
         self._gl_scatter.setData(pos=np.zeros((0, 3)))
         self._gl_selected.setData(pos=np.zeros((0, 3)))
+        self.set_trails(None)
         self._centred = False
 
     def set_points(self, X: np.ndarray, colors: list[str], selected: int) -> None:
         """``X`` (n_points, 3) mm, NaN rows skipped; ``colors`` one per point."""
         X = np.asarray(X, float).reshape(-1, 3)
+        self._last_X = X[np.isfinite(X).all(1)]
+        self._last_colors, self._last_selected = colors, selected
         if self.projections is not None:
             self.projections.set_points(X, colors, selected)
             return
@@ -246,9 +359,7 @@ class Points3DView(QtWidgets.QWidget):
         else:
             self._gl_selected.setData(pos=np.zeros((0, 3)))
         if ok.any() and not self._centred:
-            self._centred = True
-            c = X[ok].mean(0)
-            self.gl_view.setCameraPosition(pos=QtGui.QVector3D(*c), distance=120)
+            self._centre_gl(X[ok])
 
 
 class InfoPanel(QtWidgets.QWidget):
