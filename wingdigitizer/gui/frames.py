@@ -219,7 +219,14 @@ def frame_count_problems(sources, camera_names, offsets, n_frames=None) -> list[
     short = [c for c, k in have.items() if k == shared]
     longer = [c for c in have if c not in short]
     raw = {c: sources[c].n_frames for c in have}
-    unused = ", ".join(f"{name(c)}: {have[c] - shared}" for c in longer)
+    extra = {c: have[c] - shared for c in longer}
+    if len(set(extra.values())) == 1:
+        k = next(iter(extra.values()))
+        unused = (f"the last {k} frame{'s' * (k != 1)} of "
+                  f"{', '.join(name(c) for c in longer)} {'are' if k != 1 else 'is'} not used")
+    else:
+        unused = ("the last frames of "
+                  + ", ".join(f"{name(c)} ({extra[c]})" for c in longer) + " are not used")
     if len(set(raw.values())) == 1:  # same recordings: the offsets are the cause
         cause = "; ".join(
             f"the offset of {name(c)} ({offsets[c]}) leaves {name(c)} {offsets[c] - min(offsets)}"
@@ -233,8 +240,8 @@ def frame_count_problems(sources, camera_names, offsets, n_frames=None) -> list[
     return [
         SourceProblem(
             "frame_count", None,
-            f"{cause}. The project has the {shared} frames all cameras share; frames at the end "
-            f"are left out (unused frames: {unused}). Nothing in the recordings is changed.",
+            f"{cause}. The project has the {shared} frames all cameras share: {unused} "
+            "(nothing in the recordings is changed).",
         )
     ]
 
