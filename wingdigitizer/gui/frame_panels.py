@@ -24,7 +24,26 @@ from wingdigitizer.gui.jobs import Job
 STALE_FRAMES_IN_A_JOB = 200
 
 
+def reconstruct_and_count(session, *, progress=None, cancel=None) -> tuple[int, int, int]:
+    """`Session.reconstruct_all`, then (frames with 3D points, frames recomputed, flagged)."""
+    recomputed = len(session.stale_frames())
+    res = session.reconstruct_all(progress=progress, cancel=cancel)
+    with_3d = int(np.isfinite(res.X[..., 0]).any(axis=1).sum()) if res.X.size else 0
+    flagged = len(session.outliers(compute=False))
+    return with_3d, recomputed, flagged
+
+
+def done_message(counts: tuple[int, int, int]) -> str:
+    """``"Reconstruct all frames: done: 10 frames, 1 flagged (3 recomputed)"``."""
+    with_3d, recomputed, flagged = counts
+    return (f"Reconstruct all frames: done: {with_3d} frame{'s' * (with_3d != 1)}, "
+            f"{flagged} flagged ({recomputed} recomputed)")
+
+
 class FramePanels(QtCore.QObject):
+    #: (text, milliseconds) for the status bar
+    status = QtCore.Signal(str, int)
+
     def __init__(
         self,
         workbench,
@@ -64,6 +83,7 @@ class FramePanels(QtCore.QObject):
         o.jumpRequested.connect(workbench.jump_to)
         o.replaceRequested.connect(self._replace_outlier)
         o.thresholdChanged.connect(self._set_threshold)
+        info_panel.view3d.trailsChanged.connect(lambda *_: self.flush_frame())
 
     def _single_shot(self, ms: int, slot) -> QtCore.QTimer:
         t = QtCore.QTimer(self)
@@ -102,6 +122,15 @@ class FramePanels(QtCore.QObject):
         self._frame_timer.stop()
         self.refresh_frame()
 
+    def reset(self) -> None:
+        """Forget what the panels showed of the previous session (File > New, Open)."""
+        for timer, _ in self.timers():
+            timer.stop()
+        self.frame_view = None
+        self.info_panel.clear()
+        self.points_panel.set_session(None)
+        self.outliers_panel.set_queue([], (), ())
+
     # ------------------------------------------------------------ refreshing
     def refresh_frame(self) -> None:
         """The panels that follow the frame, the selected point and a drag in progress."""
@@ -115,6 +144,13 @@ class FramePanels(QtCore.QObject):
     def _refresh_info(self, fv) -> None:
         s = self.wb.session
         self.info_panel.show_point(fv.info)
+        view3d = self.info_panel.view3d
+        n = view3d.trail_frames
+        if n and s.rig is not None and not self._playing():
+            frames = range(max(0, fv.frame - n), fv.frame + 1)
+            view3d.set_trails(np.stack([s.reconstruct_frame(f).X for f in frames]))
+        elif n:
+            view3d.set_trails(None)
         if fv.frame_X is not None:
             self.info_panel.show_frame_points(fv.frame_X, s.point_groups, fv.point, s.group_names())
         elif not self._playing():
@@ -165,7 +201,11 @@ class FramePanels(QtCore.QObject):
             return None
         if self._reconstruct_job is not None and not self._reconstruct_job.is_finished:
             return self._reconstruct_job
-        job = Job("Reconstructing 3D", s.reconstruct_all)
+        job = Job("Reconstructing 3D", reconstruct_and_count, s)
+        self.status.emit("Reconstructing all frames…", 0)
+        job.progress.connect(self._reconstruct_progress)
+        job.succeeded.connect(self._reconstruct_done)
+        job.cancelled.connect(self._reconstruct_cancelled)
 
         def finished():
             self._reconstruct_job = None
@@ -178,6 +218,15 @@ class FramePanels(QtCore.QObject):
         )
         self._reconstruct_job = job
         return self._run_job(job)
+
+    def _reconstruct_progress(self, fraction: float, message: str) -> None:
+        self.status.emit(f"Reconstructing 3D: {message} ({100 * fraction:.0f} %)", 0)
+
+    def _reconstruct_done(self, counts) -> None:
+        self.status.emit(done_message(counts), 15000)
+
+    def _reconstruct_cancelled(self) -> None:
+        self.status.emit("Reconstruction cancelled (the frames done so far are kept)", 8000)
 
     # ------------------------------------------------------------ the queue's buttons
     def _accept_outlier(self, frame: int, point: int, camera: int) -> None:

@@ -28,9 +28,9 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from wingdigitizer.digitize import Session
 from wingdigitizer.digitize.workbench import Workbench
-from wingdigitizer.gui import messages, point_dialogs, view_state, window_parts
+from wingdigitizer.gui import help_dialog, messages, point_dialogs, view_state, window_parts
 from wingdigitizer.gui import preferences as prefs_mod
-from wingdigitizer.gui.actions import ActionSpec, default_actions, shortcuts_text
+from wingdigitizer.gui.actions import ActionSpec, default_actions
 from wingdigitizer.gui.bridge import ModelBridge
 from wingdigitizer.gui.camera_view import CameraView, DisplayLevels
 from wingdigitizer.gui.frame_panels import FramePanels
@@ -38,6 +38,7 @@ from wingdigitizer.gui.frames import OpenedFrames, open_frames
 from wingdigitizer.gui.icons import icon
 from wingdigitizer.gui.jobs import Job, JobRunner
 from wingdigitizer.gui.menus import ActionBinder
+from wingdigitizer.gui.motion_hints import install_motion_hints
 from wingdigitizer.gui.outline_mode import install_outline_mode
 from wingdigitizer.gui.playback import Playback
 from wingdigitizer.gui.project_controller import ProjectController
@@ -120,6 +121,7 @@ class MainWindow(QtWidgets.QMainWindow):
         install_tracking(self)  # Track menu and toolbar, tracked-point overlay (gui/tracking.py)
         install_outline_mode(self)  # outline (edge) points along epipolar curves
         install_template_tools(self)  # Points > New wing template from image (issue 14)
+        install_motion_hints(self)  # previous / predicted position after a step (gui/motion_hints.py)
 
     # ============================================================ plug-in points
     def add_action(self, spec: ActionSpec) -> QtGui.QAction:
@@ -190,6 +192,7 @@ class MainWindow(QtWidgets.QMainWindow):
         g.cursorMoved.connect(self._on_cursor)
         g.viewStateChanged.connect(self._view_state_timer.start)
         g.status.connect(self._show_status)
+        self.panels.status.connect(self._show_status)
 
     # ====================================================== state shortcuts
     @property
@@ -280,6 +283,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._update_title()
         self.update_enabled()
         self._refresh_outliers()
+        self.panels.flush_frame()
         if repairs:
             self.statusBar().showMessage("Opened with repairs: " + "; ".join(repairs), 30000)
         self.project.report_source_problems()
@@ -294,6 +298,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.opened = None
         self.grid.clear()
         self.workbench.set_session(None)
+        self.panels.reset()
         return ok
 
     # ------------------------------------------------------- view state
@@ -442,6 +447,8 @@ class MainWindow(QtWidgets.QMainWindow):
         if s is None or not self.views:
             return
         fv = self.panels.frame_view = self.workbench.view(curves=not self.playing)
+        if len(self._point_colors) != s.n_points:  # a batch's edits came before points_changed
+            self._point_colors = window_parts.point_colors(s)
         self.grid.render(fv, s.point_names, self._point_colors)
         self.panels.schedule_frame()
 
@@ -513,8 +520,15 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.opened is not None and self.opened.cache is not None:
             self.opened.cache.set_max_bytes(self.cache_bytes)
 
+    def renumber_frames(self) -> None:
+        """Redraw every frame number after the numbering preference changed."""
+        window_parts.renumber_frames(self)
+        if self.session is not None:
+            self._show_frame()
+            self.panels.refresh_outliers()
+
     def show_shortcuts(self) -> None:
-        messages.notify(self, "info", "Keyboard and mouse", shortcuts_text(self.binder.table))
+        help_dialog.show_help(self)
 
     def about(self) -> None:
         window_parts.about(self)

@@ -19,6 +19,7 @@ import pyqtgraph as pg
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from wingdigitizer.gui.camera_view import GROUP_COLORS
+from wingdigitizer.gui.frame_numbers import FrameAxis
 from wingdigitizer.gui.style import muted
 
 COLUMNS = ("Point", "Group", "Cameras", "Frames", "RPE px")
@@ -177,13 +178,19 @@ class PointsTableModel(QtCore.QAbstractTableModel):
         return cls._font
 
 
+def point_ticks(n_points: int, max_ticks: int = 8) -> list[tuple[int, str]]:
+    """Whole-number ticks of the map's point axis, numbered from 1 as the point chooser is."""
+    step = max(1, -(-n_points // max_ticks))
+    return [(p, str(p + 1)) for p in range(0, n_points, step)]
+
+
 class CoverageMap(pg.PlotWidget):
     """Point x frame map of the number of cameras; click to jump (frame, point)."""
 
     jumpRequested = QtCore.Signal(int, int)
 
     def __init__(self, parent: QtWidgets.QWidget | None = None) -> None:
-        super().__init__(parent, background="#15181d")
+        super().__init__(parent, background="#15181d", axisItems={"bottom": FrameAxis("bottom")})
         self.setMinimumHeight(90)
         pi = self.getPlotItem()
         pi.setMenuEnabled(False)
@@ -219,20 +226,28 @@ class CoverageMap(pg.PlotWidget):
         for k in range(2, n_cameras + 1):
             t = (k - 2) / max(1, n_cameras - 2)
             lut[k] = np.round(stops[2] * (1 - t) + stops[3] * t).astype(np.uint8)
+        vb = self.getPlotItem().getViewBox()
         if counts.size == 0:
             self.image.clear()
             self._shape = (0, 0)
+            vb.setLimits(xMin=None, xMax=None, yMin=None, yMax=None)
+            self.getPlotItem().getAxis("left").setTicks([[]])
             return
         new_shape = counts.shape
         self.image.setImage(counts, levels=(0, n_cameras + 1), lut=lut, autoLevels=False)
         if new_shape != self._shape:
             self._shape = new_shape
-            self.getPlotItem().getViewBox().setRange(
+            # limits first: the previous project's limits would clip the new range
+            vb.setLimits(xMin=-0.5, xMax=new_shape[1] - 0.5, yMin=-0.5, yMax=new_shape[0] - 0.5)
+            vb.setRange(
                 xRange=(-0.5, new_shape[1] - 0.5), yRange=(-0.5, new_shape[0] - 0.5), padding=0
             )
-            self.getPlotItem().getViewBox().setLimits(
-                xMin=-0.5, xMax=new_shape[1] - 0.5, yMin=-0.5, yMax=new_shape[0] - 0.5
-            )
+            self.getPlotItem().getAxis("left").setTicks([point_ticks(new_shape[0])])
+
+    def update_frame_axis(self) -> None:
+        """Relabel the frame axis (the frame numbering preference changed)."""
+        self.getPlotItem().getAxis("bottom").picture = None
+        self.getPlotItem().getAxis("bottom").update()
 
     def set_position(self, frame: int, point: int) -> None:
         self.cursor.setValue(frame)
