@@ -39,6 +39,7 @@ def use_offscreen_if_headless() -> bool:
 #: sets ``func`` on its parser. A new command adds one line here.
 COMMAND_MODULES: tuple[str, ...] = (
     "wingdigitizer.calibration.cli",
+    "wingdigitizer.analysis.cli",
     "wingdigitizer.gui.cli",
 )
 

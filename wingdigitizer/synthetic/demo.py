@@ -12,6 +12,9 @@
         demo.wdproj              a project: sources, fps 974, calibration, the 31 points of
                                  group "hindwing" (m01..m30, tip), and the tip and 5
                                  markers digitized on the first 10 frames (truth + 0.3 px)
+        demo_digitized.wdproj    the same plus root, outline and vein points, every point
+                                 digitized on every frame (for `wingdigitizer analyze`;
+                                 `wingdigitizer.synthetic.demo_digitized`)
 
 A later call with the same parameters finds the manifest (same `DEMO_VERSION`,
 same scene and style, every file present) and returns at once without
@@ -53,6 +56,10 @@ from wingdigitizer.errors import (
 from wingdigitizer.geometry.rig import CameraRig
 from wingdigitizer.io.atomic import write_text_atomic
 from wingdigitizer.io.calibration import save_calibration
+from wingdigitizer.synthetic.demo_digitized import (
+    digitized_project_path,
+    write_digitized_demo_project,
+)
 from wingdigitizer.synthetic.rigs import locust_rig
 from wingdigitizer.synthetic.scene_render import RenderStyle, SceneRenderer, observe_truth
 from wingdigitizer.synthetic.wing import WingScene, WingTruth
@@ -406,6 +413,8 @@ def build_demo(out_dir: str | os.PathLike | None = None, *, n_beats: float = 3,
     paths = _paths(root, scene, rig, want_project)
     expected = json.loads(_manifest_text(scene, style, rig, None))
     if not force and _is_complete(paths, expected, want_project):
+        if want_project and not digitized_project_path(root).is_file():
+            write_digitized_demo_project(paths)  # demo caches from before it existed
         report_progress(progress, 1.0, "demo data found")
         return paths
 
@@ -431,6 +440,7 @@ def build_demo(out_dir: str | os.PathLike | None = None, *, n_beats: float = 3,
     if want_project:
         report_progress(progress, 0.95, "writing the demo project")
         write_demo_project(paths)
+        write_digitized_demo_project(paths)
     write_text_atomic(paths.manifest, _manifest_text(
         scene, style, rig, paths.project.name if paths.project else None))  # fmt: skip
     report_progress(progress, 1.0, "demo data ready")

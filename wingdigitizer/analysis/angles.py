@@ -1,0 +1,176 @@
+"""Angle of incidence, spanwise twist, camber, and stroke timing (issue #12's definitions).
+
+Per station (a `WingSurface` section) with ``e_s`` the unit root-to-tip vector, ``z`` the unit
+vertical, ``d`` the unit chord vector from trailing to leading edge::
+
+    h = unit(z x e_s)  (right wing)   or  unit(e_s x z)  (left wing)   horizontal, leading-edge side
+    v = e_s x h        (right wing)   or  h x e_s        (left wing)   "up", perpendicular to e_s and h
+    incidence = atan2(d . v, d . h)   degrees in (-180, 180]
+
+0 for a flat wing at rest, positive with the leading edge up, past 90 deg when the wing
+is inverted (measured from the anatomical undersurface, as in the paper). Twist is the
+incidence minus that of the most proximal station (wrapped to (-180, 180]); camber the
+signed largest deviation of the section from its chordline over the chord, in percent,
+positive towards the dorsal side (`WingSurface.camber`).
+
+Stroke timing: the wing tip's stroke coordinate is the long axis ``e_s`` projected on the
+main direction of its motion (first principal component, signed so that it points up:
+the upstroke increases it). Its minima are the starts of the upstrokes (stroke reversal
+at the bottom), its maxima between them the starts of the downstrokes; ``t_hat`` runs
+linearly from 0 at one upstroke start to 1 at the next (the paper's "proportion of the way
+through the wingbeat from the start of the upstroke"). Before the first and after the last
+upstroke start it is extrapolated with the neighbouring beat's length, and flagged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import find_peaks
+
+from wingdigitizer.analysis.surface import WingSurface
+
+__all__ = ["wrap_deg", "horizontal_axes", "incidence_deg", "station_angles", "StrokeTiming",
+           "stroke_timing"]  # fmt: skip
+
+
+def wrap_deg(a) -> np.ndarray:
+    """Angles wrapped to (-180, 180] degrees."""
+    a = np.asarray(a, float)
+    w = np.mod(a + 180.0, 360.0) - 180.0
+    return np.where(w == -180.0, 180.0, w)
+
+
+def horizontal_axes(e_s: np.ndarray, vertical: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(h, v)`` for unit long axes ``e_s`` (..., 3) (NaN where ``e_s`` is vertical)."""
+    z = np.broadcast_to(np.asarray(vertical, float), np.shape(e_s))
+    h = np.cross(z, e_s) if side == "right" else np.cross(e_s, z)
+    nh = np.linalg.norm(h, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        h = np.where(nh > 1e-9, h / nh, np.nan)
+    v = np.cross(e_s, h) if side == "right" else np.cross(h, e_s)
+    return h, v
+
+
+def incidence_deg(d: np.ndarray, e_s: np.ndarray, vertical: np.ndarray, side: str) -> np.ndarray:
+    """Morphological angle of incidence (deg, (-180, 180]) of unit chord vectors ``d``
+    (..., 3), trailing to leading edge, for long axes ``e_s`` (broadcast)."""
+    d = np.asarray(d, float)
+    e_s = np.broadcast_to(np.asarray(e_s, float), d.shape)
+    h, v = horizontal_axes(e_s, vertical, side)
+    a = np.degrees(np.arctan2(np.sum(d * v, -1), np.sum(d * h, -1)))
+    return wrap_deg(a)
+
+
+def station_angles(surf: WingSurface, stations, vertical) -> dict[str, np.ndarray]:
+    """Incidence (deg), twist (deg, relative to the first station), camber (%) and chord (mm)
+    at ``stations`` (k,) of one frame's surface."""
+    st = np.atleast_1d(np.asarray(stations, float))
+    sec = surf.sections(st)
+    inc = incidence_deg(sec["d"], surf.e_s, vertical, surf.side)
+    twist = wrap_deg(inc - inc[0])
+    camber = 100.0 * surf.camber(st)
+    camber[~np.isfinite(inc)] = np.nan
+    return {"incidence": inc, "twist": twist, "camber": camber, "chord": sec["chord"]}
+
+
+@dataclass(frozen=True)
+class StrokeTiming:
+    """Stroke reversals and ``t_hat`` of one wing over ``F`` frames.
+
+    Attributes
+    ----------
+    stroke : ndarray (F,)
+        Stroke coordinate (the long axis along its main direction of motion, up +); NaN where
+        the wing was not measured.
+    upstroke_starts, downstroke_starts : ndarray of int
+        Frames of the stroke reversals (bottom, top).
+    t_hat : ndarray (F,)
+        Proportion of the way through the wingbeat from the start of the upstroke, [0, 1).
+    t_hat_extrapolated : ndarray (F,) of bool
+        Frames before the first or after the last upstroke start.
+    period_frames : float
+        Median beat length, frames (NaN with fewer than two upstroke starts).
+    """
+
+    stroke: np.ndarray
+    upstroke_starts: np.ndarray
+    downstroke_starts: np.ndarray
+    t_hat: np.ndarray
+    t_hat_extrapolated: np.ndarray
+    period_frames: float
+
+
+def _dominant_period(y: np.ndarray) -> float:
+    y = y - y.mean()
+    n = len(y)
+    spec = np.abs(np.fft.rfft(y * np.hanning(n), 4 * n)) ** 2
+    f = np.fft.rfftfreq(4 * n)
+    spec[f < 1.5 / n] = 0  # below 1.5 cycles per record: no beat to time
+    k = int(np.argmax(spec))
+    return 1.0 / f[k] if f[k] > 0 else float("nan")
+
+
+def stroke_timing(e_s: np.ndarray, vertical) -> StrokeTiming:
+    """Stroke reversals and ``t_hat`` from the long axis ``e_s`` (F, 3) (NaN rows allowed)."""
+    e_s = np.asarray(e_s, float)
+    F = len(e_s)
+    ok = np.isfinite(e_s).all(1)
+    stroke = np.full(F, np.nan)
+    empty = np.array([], int)
+    nan_t = np.full(F, np.nan)
+    if ok.sum() < 8:
+        return StrokeTiming(stroke, empty, empty, nan_t, np.zeros(F, bool), float("nan"))
+    E = e_s[ok] - e_s[ok].mean(0)
+    _, _, vt = np.linalg.svd(E, full_matrices=False)
+    p = vt[0]
+    if p @ np.asarray(vertical, float) < 0:
+        p = -p
+    stroke[ok] = e_s[ok] @ p
+    # Fill small holes for peak finding only.
+    idx = np.arange(F)
+    y = np.interp(idx, idx[ok], stroke[ok])
+    period = _dominant_period(y[ok.argmax(): F - ok[::-1].argmax()])
+    if not np.isfinite(period) or period < 4:
+        return StrokeTiming(stroke, empty, empty, nan_t, np.zeros(F, bool), float("nan"))
+    prom = 0.25 * (np.nanmax(stroke) - np.nanmin(stroke))
+    dist = max(1, int(0.6 * period))
+    mins, _ = find_peaks(-y, distance=dist, prominence=prom)
+    maxs, _ = find_peaks(y, distance=dist, prominence=prom)
+    mins = mins[ok[mins]]
+    maxs = maxs[ok[maxs]]
+    # Refine each reversal to a fractional frame with a parabola through its neighbours.
+    def refine(i):
+        out = []
+        for k in i:
+            if 0 < k < F - 1:
+                a, b, c = y[k - 1], y[k], y[k + 1]
+                den = a - 2 * b + c
+                out.append(k + (0.5 * (a - c) / den if den != 0 else 0.0))
+            else:
+                out.append(float(k))
+        return np.array(out)
+    t_min = refine(mins)
+    t_hat = np.full(F, np.nan)
+    extrap = np.zeros(F, bool)
+    if len(t_min) >= 2:
+        per = float(np.median(np.diff(t_min)))
+        knots = np.concatenate([[t_min[0] - np.diff(t_min)[0]], t_min,
+                                [t_min[-1] + np.diff(t_min)[-1]]])  # fmt: skip
+        j = np.clip(np.searchsorted(knots, idx, side="right") - 1, 0, len(knots) - 2)
+        t_hat = (idx - knots[j]) / (knots[j + 1] - knots[j])
+        t_hat = np.clip(t_hat, 0.0, np.nextafter(1.0, 0.0))
+        extrap = (idx < t_min[0]) | (idx >= t_min[-1])
+        # Frames beyond one extrapolated beat are not timed.
+        far = (idx < knots[0]) | (idx >= knots[-1])
+        t_hat[far] = np.nan
+    elif len(t_min) == 1:
+        per = period
+        t_hat = np.mod((idx - t_min[0]) / per, 1.0)
+        extrap[:] = True
+    else:
+        per = period
+    t_hat[~ok] = np.nan
+    return StrokeTiming(stroke, mins.astype(int), maxs.astype(int), t_hat, extrap,
+                        float(per))  # fmt: skip

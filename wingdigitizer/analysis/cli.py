@@ -1,0 +1,149 @@
+"""`wingdigitizer analyze`: wing kinematics from a project, written to results.h5 and friends.
+
+A thin wrapper over `wingdigitizer.analysis.pipeline.analyze_project` and the writers in
+`wingdigitizer.analysis.export`; prints a progress bar on stderr and a summary on stdout.
+The project file is only read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+
+from wingdigitizer.errors import InputError
+
+__all__ = ["add_parser", "parse_cutoff"]
+
+
+def parse_cutoff(text: str) -> float | str:
+    """``"auto"`` or a positive frequency in Hz."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--cutoff must be 'auto' or a frequency in Hz, got "
+                                         f"{text!r}") from None  # fmt: skip
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"--cutoff must be positive, got {text!r}")
+    return v
+
+
+class _Bar:
+    """A one-line progress bar on a terminal (a line per 10% elsewhere)."""
+
+    def __init__(self, stream=sys.stderr, width: int = 30) -> None:
+        self.stream, self.width = stream, width
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        self._last = -1
+        self._phase = ""
+
+    def phase(self, name: str) -> None:
+        self._phase, self._last = name, -1
+
+    def __call__(self, fraction: float, message: str) -> None:
+        pct = int(100 * fraction)
+        if self.tty:
+            n = int(self.width * fraction)
+            self.stream.write(f"\r{self._phase:<8} [{'#' * n}{'.' * (self.width - n)}] "
+                              f"{pct:3d}% {message[:40]:<40}")  # fmt: skip
+            self.stream.flush()
+        elif pct // 10 != self._last // 10:
+            self.stream.write(f"{self._phase}: {pct}% {message}\n")
+        self._last = pct
+
+    def end(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from wingdigitizer.analysis.export import write_kinematics_csv, write_meshes, write_results_h5
+    from wingdigitizer.analysis.pipeline import analyze_project
+    from wingdigitizer.analysis.wingdef import load_wing_definition
+
+    t0 = time.perf_counter()
+    if args.mesh_format and not args.mesh_dir:
+        raise InputError("--mesh-format needs --mesh-dir (the folder for the mesh files)")
+    from pathlib import Path
+
+    for opt, f in (("-o", args.output), ("--csv", args.csv)):
+        if f and not Path(f).absolute().parent.is_dir():
+            raise InputError(f"{opt}: the folder {Path(f).absolute().parent} does not exist",
+                             path=f)  # fmt: skip
+    wing = load_wing_definition(args.wing)
+    bar = _Bar()
+    bar.phase("analyse")
+    try:
+        result = analyze_project(args.project, wing, cutoff=args.cutoff,
+                                 cutoff_mode=args.cutoff_mode, max_gap=args.max_gap,
+                                 progress=None if args.quiet else bar)  # fmt: skip
+        bar.phase("write")
+        write_results_h5(result, args.output, progress=None if args.quiet else bar)
+        if args.csv:
+            write_kinematics_csv(result, args.csv)
+        meshes = []
+        if args.mesh_dir:
+            bar.phase("meshes")
+            meshes = write_meshes(result, args.mesh_dir, args.mesh_format or "vtk",
+                                  progress=None if args.quiet else bar)  # fmt: skip
+    finally:
+        if not args.quiet:
+            bar.end()
+    for w in result.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    n_ok = int(result.valid.sum())
+    print(f"{wing.name}: {n_ok} of {result.n_frames} frames measured"
+          + (f" ({len(result.skipped)} skipped)" if result.skipped else ""))  # fmt: skip
+    print(f"  filter cut-off: {result.cutoff_summary()}")
+    for label, ch in list(result.filtered.choices.items())[:6]:
+        print(f"    {label}: {ch.cutoff_hz:.1f} Hz"
+              + ("" if ch.white else " (no white residual; closest)"))  # fmt: skip
+    if len(result.filtered.choices) > 6:
+        print(f"    ... ({len(result.filtered.choices)} choices in {args.output})")
+    t = result.timing
+    if np.isfinite(t.period_frames):
+        print(f"  wingbeat: {t.period_frames:.1f} frames ({result.fps / t.period_frames:.1f} Hz), "
+              f"{len(t.upstroke_starts)} upstroke starts")  # fmt: skip
+    ok = result.valid
+    if ok.any():
+        inc = result.incidence[ok]
+        print(f"  incidence: {np.nanmin(inc):.1f} to {np.nanmax(inc):.1f} deg; twist "
+              f"{np.nanmin(result.twist[ok]):.1f} to {np.nanmax(result.twist[ok]):.1f} deg; "
+              f"camber {np.nanmin(result.camber[ok]):.1f} to "
+              f"{np.nanmax(result.camber[ok]):.1f} %")  # fmt: skip
+    print(f"  wrote {args.output}" + (f", {args.csv}" if args.csv else "")
+          + (f", {len(meshes)} files in {args.mesh_dir}" if meshes else ""))  # fmt: skip
+    print(f"  {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Add the ``analyze`` command."""
+    p = subparsers.add_parser(
+        "analyze", help="wing kinematics (incidence, twist, camber, meshes) from a project",
+        description="Filter the project's 3D points, fit the wing's surface in every frame "
+                    "and measure its angle of incidence, spanwise twist and camber. The "
+                    "project file is only read.",
+    )  # fmt: skip
+    p.add_argument("project", help="project file (.wdproj)")
+    p.add_argument("--wing", required=True, help="wing definition JSON (docs/wing-definition.md)")
+    p.add_argument("--cutoff", type=parse_cutoff, default="auto",
+                   help="filter cut-off in Hz, or 'auto' (residual whiteness; default)")
+    p.add_argument("--cutoff-mode", choices=("point", "axis", "wing"), default="point",
+                   help="with --cutoff auto: one cut-off per point (default), per point and "
+                        "axis, or one for the whole wing")  # fmt: skip
+    p.add_argument("--max-gap", type=int, default=3,
+                   help="longest gap (frames) filled by cubic interpolation (default 3)")
+    p.add_argument("-o", "--output", required=True, help="results file (.h5)")
+    p.add_argument("--csv", help="also write the kinematics table (CSV)")
+    p.add_argument("--mesh-dir", help="also write one mesh per frame into this folder")
+    p.add_argument("--mesh-format", choices=("vtk", "ply", "obj"),
+                   help="mesh file format (default vtk, with a .pvd series for ParaView)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_analyze)
+    return p

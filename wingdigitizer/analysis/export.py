@@ -1,0 +1,279 @@
+"""Write an `AnalysisResult`: ``results.h5``, ``kinematics.csv`` and per-frame meshes.
+
+Every file is written atomically: to a temporary file in the same folder, flushed,
+then renamed over the target (`os.replace`), so a crash or a cancel leaves either the
+old file or the new one. Meshes are written with meshio (VTK legacy ``.vtk`` plus a
+ParaView ``.pvd`` time series, PLY, or OBJ).
+
+``results.h5`` layout (all lengths mm, angles deg, camber percent of the chord)::
+
+    /                      attrs: format "wingdigitizer-analysis", format_version, software,
+                           software_version, created, source (project), calibration_sha256,
+                           wing (the wing definition JSON), parameters (JSON), warnings (JSON)
+    /points/names          (P,) str: the wing's points, then the body's
+    /points/raw            (F, P, 3) reconstructed positions before filtering
+    /points/filtered       (F, P, 3) after filtering (NaN in unfilled gaps)
+    /points/error_mm       (F, P) RMS 3D error of the filtered positions
+    /points/interpolated   (F, P) bool, filled across a short gap
+    /points/unfiltered     (F, P) bool, in a run too short to filter
+    /points/cutoff_hz      (P, 3) cut-off used per point and axis
+    /cutoff/labels         (G,) str: what each automatic choice covers (point, point:axis, wing)
+    /cutoff/chosen_hz, /cutoff/white, /cutoff/fraction_outside, /cutoff/band   (G,)
+    /cutoff/grid_hz        (G, n) cut-offs tried; /cutoff/statistic (G, n)
+    /cutoff/autocorrelation, /cutoff/white_autocorrelation   (G, lags) at the chosen cut-off
+    /kinematics/frames, time_s, t_hat, t_hat_extrapolated, valid, stroke   (F,)
+    /kinematics/stations   (K,) fractions of the root-to-tip length
+    /kinematics/incidence_deg, twist_deg, camber_pct, chord_mm   (F, K)
+    /kinematics/upstroke_starts, downstroke_starts   frames of the stroke reversals
+    /kinematics/skipped_frames (S,), skipped_reasons (S,) str
+    /mesh/vertices         (F, n_span, n_chord, 3) float32, NaN for skipped frames
+    /mesh/stations         (F, n_span) float32; /mesh/incidence_deg (F, n_span) float32
+
+This module writes files only; the numbers come from `wingdigitizer.analysis.pipeline`.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from datetime import datetime, timezone
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from wingdigitizer.analysis.pipeline import AnalysisResult
+from wingdigitizer.errors import (
+    CancelCallback,
+    InputError,
+    ProgressCallback,
+    check_cancel,
+    report_progress,
+)
+from wingdigitizer.io.atomic import write_text_atomic
+
+__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "MESH_FORMATS", "CSV_COLUMNS", "write_results_h5",
+           "kinematics_csv_text", "write_kinematics_csv", "write_meshes", "mesh_file_name"]  # fmt: skip
+
+FORMAT_NAME = "wingdigitizer-analysis"
+FORMAT_VERSION = 1
+MESH_FORMATS = {"vtk": ".vtk", "ply": ".ply", "obj": ".obj"}
+CSV_COLUMNS = ("frame", "time_s", "t_hat", "wing", "station", "incidence_deg", "twist_deg",
+               "camber_pct", "chord_mm")  # fmt: skip
+
+
+@contextmanager
+def _replacing(path: Path, suffix: str) -> Iterator[Path]:
+    """A temporary path beside ``path``; renamed over it if the block succeeds."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise InputError("the output folder does not exist", path=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp" + suffix,
+                               dir=path.parent)  # fmt: skip
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _software_version() -> str:
+    from wingdigitizer import __version__
+
+    return __version__
+
+
+def _strings(group, name: str, values) -> None:
+    import h5py
+
+    group.create_dataset(name, data=np.array([str(v) for v in values], dtype=object),
+                         dtype=h5py.string_dtype())  # fmt: skip
+
+
+def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
+                     progress: ProgressCallback | None = None,
+                     cancel: CancelCallback | None = None) -> Path:  # fmt: skip
+    """Write ``results.h5`` (layout in the module docstring); returns the path."""
+    import h5py
+
+    path = Path(path)
+    F = result.n_frames
+    ns, nc = result.n_span, result.n_chord
+    with _replacing(path, ".h5") as tmp, h5py.File(tmp, "w") as h:
+        h.attrs["format"] = FORMAT_NAME
+        h.attrs["format_version"] = FORMAT_VERSION
+        h.attrs["software"] = "wingdigitizer"
+        h.attrs["software_version"] = _software_version()
+        h.attrs["created"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        h.attrs["source"] = result.source or ""
+        h.attrs["calibration_sha256"] = result.calibration_sha256 or ""
+        h.attrs["wing"] = json.dumps(result.wing.to_dict())
+        h.attrs["parameters"] = json.dumps(result.parameters)
+        h.attrs["warnings"] = json.dumps(result.warnings)
+        fr = result.filtered
+        p = h.create_group("points")
+        _strings(p, "names", result.point_names)
+        p["raw"] = result.raw
+        p["filtered"] = fr.X
+        p["error_mm"] = fr.error_mm
+        p["interpolated"] = fr.interpolated
+        p["unfiltered"] = fr.unfiltered
+        p["cutoff_hz"] = fr.cutoff_hz
+        c = h.create_group("cutoff")
+        c.attrs["mode"] = fr.mode
+        labels = list(fr.choices)
+        _strings(c, "labels", labels)
+        if labels:
+            ch = [fr.choices[k] for k in labels]
+            c["chosen_hz"] = [x.cutoff_hz for x in ch]
+            c["white"] = [x.white for x in ch]
+            c["fraction_outside"] = [x.fraction_outside for x in ch]
+            c["band"] = [x.band for x in ch]
+            c["grid_hz"] = np.stack([x.grid_hz for x in ch])
+            c["statistic"] = np.stack([x.statistic for x in ch])
+            lags = max(len(x.autocorrelation) for x in ch)
+            pad = [np.pad(x.autocorrelation, (0, lags - len(x.autocorrelation)),
+                          constant_values=np.nan) for x in ch]  # fmt: skip
+            padw = [np.pad(x.white_autocorrelation, (0, lags - len(x.white_autocorrelation)),
+                           constant_values=np.nan) for x in ch]  # fmt: skip
+            c["autocorrelation"] = np.stack(pad)
+            c["white_autocorrelation"] = np.stack(padw)
+        k = h.create_group("kinematics")
+        k["frames"] = result.frames
+        k["time_s"] = result.time_s
+        k["t_hat"] = result.timing.t_hat
+        k["t_hat_extrapolated"] = result.timing.t_hat_extrapolated
+        k["valid"] = result.valid
+        k["stroke"] = result.timing.stroke
+        k["stations"] = result.stations
+        k["incidence_deg"] = result.incidence
+        k["twist_deg"] = result.twist
+        k["camber_pct"] = result.camber
+        k["chord_mm"] = result.chord
+        k["upstroke_starts"] = result.timing.upstroke_starts
+        k["downstroke_starts"] = result.timing.downstroke_starts
+        k["skipped_frames"] = np.array(sorted(result.skipped), dtype=int)
+        _strings(k, "skipped_reasons", [result.skipped[f] for f in sorted(result.skipped)])
+        m = h.create_group("mesh")
+        m.attrs["n_span"], m.attrs["n_chord"] = ns, nc
+        v = m.create_dataset("vertices", (F, ns, nc, 3), dtype=np.float32,
+                             chunks=(1, ns, nc, 3), fillvalue=np.nan)  # fmt: skip
+        st = m.create_dataset("stations", (F, ns), dtype=np.float32, fillvalue=np.nan)
+        mi = m.create_dataset("incidence_deg", (F, ns), dtype=np.float32, fillvalue=np.nan)
+        for i in range(F):
+            if i % 50 == 0:
+                check_cancel(cancel)
+                report_progress(progress, i / max(F, 1), f"meshes: frame {i} of {F}")
+            if result.surfaces[i] is None:
+                continue
+            v[i] = result.mesh(i).astype(np.float32)
+            st[i] = result.mesh_stations(i)
+            mi[i] = result.mesh_incidence(i)
+    report_progress(progress, 1.0, f"wrote {path.name}")
+    return path
+
+
+def _fmt(x: float, digits: int) -> str:
+    return "" if not np.isfinite(x) else f"{x:.{digits}f}"
+
+
+def kinematics_csv_text(result: AnalysisResult) -> str:
+    """The kinematics table as CSV text: one row per frame and station (`CSV_COLUMNS`;
+    empty fields where a frame was skipped or ``t_hat`` is undefined)."""
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(CSV_COLUMNS)
+    name = result.wing.name
+    for i, f in enumerate(result.frames):
+        t, th = result.time_s[i], result.timing.t_hat[i]
+        for k, s in enumerate(result.stations):
+            w.writerow([int(f), f"{t:.6f}", _fmt(th, 4), name, f"{s:g}",
+                        _fmt(result.incidence[i, k], 3), _fmt(result.twist[i, k], 3),
+                        _fmt(result.camber[i, k], 3), _fmt(result.chord[i, k], 3)])  # fmt: skip
+    return out.getvalue()
+
+
+def write_kinematics_csv(result: AnalysisResult, path: str | os.PathLike) -> Path:
+    """Write ``kinematics.csv`` atomically; returns the path."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise InputError("the output folder does not exist", path=path.parent)
+    return write_text_atomic(path, kinematics_csv_text(result))
+
+
+def mesh_file_name(result: AnalysisResult, frame: int, fmt: str) -> str:
+    """``<wing>_<frame:06d><ext>`` (spaces in the wing name become underscores)."""
+    stem = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in result.wing.name)
+    return f"{stem}_{int(frame):06d}{MESH_FORMATS[fmt]}"
+
+
+def _quads(ns: int, nc: int) -> np.ndarray:
+    i, j = np.meshgrid(np.arange(ns - 1), np.arange(nc - 1), indexing="ij")
+    a = (i * nc + j).ravel()
+    return np.stack([a, a + nc, a + nc + 1, a + 1], 1)
+
+
+def write_meshes(result: AnalysisResult, directory: str | os.PathLike, fmt: str = "vtk", *,
+                 progress: ProgressCallback | None = None,
+                 cancel: CancelCallback | None = None) -> list[Path]:  # fmt: skip
+    """Write one mesh file per measured frame into ``directory`` (created if missing).
+
+    Quads of the ``n_span x n_chord`` grid, with point data ``incidence_deg`` (the local
+    incidence of each vertex's station) and ``station`` for VTK and PLY (OBJ has no point
+    data). For VTK, also ``<wing>.pvd``, a ParaView time series (timestep = time in s).
+    Returns the files written (the .pvd last).
+    """
+    import meshio
+
+    if fmt not in MESH_FORMATS:
+        raise InputError(f"unknown mesh format {fmt!r} (one of {', '.join(MESH_FORMATS)})")
+    d = Path(directory)
+    if d.exists() and not d.is_dir():
+        raise InputError("the mesh folder is a file", path=d)
+    d.mkdir(parents=True, exist_ok=True)
+    quads = _quads(result.n_span, result.n_chord)
+    written: list[Path] = []
+    entries = []
+    idx = np.flatnonzero(result.valid)
+    for n, i in enumerate(idx):
+        if n % 20 == 0:
+            check_cancel(cancel)
+            report_progress(progress, n / max(len(idx), 1), f"meshes: {n} of {len(idx)}")
+        V = result.mesh(i).reshape(-1, 3)
+        pd = {}
+        if fmt != "obj":
+            inc = np.repeat(result.mesh_incidence(i), result.n_chord)
+            st = np.repeat(result.mesh_stations(i), result.n_chord)
+            pd = {"incidence_deg": inc.astype(np.float32), "station": st.astype(np.float32)}
+        mesh = meshio.Mesh(V, [("quad", quads)], point_data=pd)
+        target = d / mesh_file_name(result, result.frames[i], fmt)
+        with _replacing(target, MESH_FORMATS[fmt]) as tmp:
+            if fmt == "vtk":
+                meshio.write(tmp, mesh, file_format="vtk", binary=True)
+            elif fmt == "ply":
+                meshio.write(tmp, mesh, file_format="ply", binary=True)
+            else:
+                meshio.write(tmp, mesh, file_format="obj")
+        written.append(target)
+        entries.append((float(result.time_s[i]), target.name))
+    if fmt == "vtk":
+        lines = ['<?xml version="1.0"?>',
+                 '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
+                 "  <Collection>"]  # fmt: skip
+        lines += [f'    <DataSet timestep="{t:.9g}" group="" part="0" file={quoteattr(f)}/>'
+                  for t, f in entries]  # fmt: skip
+        lines += ["  </Collection>", "</VTKFile>", ""]
+        stem = mesh_file_name(result, 0, "vtk").rsplit("_", 1)[0]
+        written.append(write_text_atomic(d / f"{stem}.pvd", "\n".join(lines)))
+    report_progress(progress, 1.0, f"wrote {len(idx)} meshes")
+    return written

@@ -1,0 +1,387 @@
+"""From reconstructed 3D points to wing kinematics: filter, fit surfaces, measure angles.
+
+`analyze_points` runs the whole analysis on arrays (the tests and scripts call it with
+known points); `analyze_project` takes a project file or an open `Session`, reconstructs
+any out-of-date frames in memory and calls it. Neither writes anything: the project is
+never changed (files are written by `wingdigitizer.analysis.export`).
+
+Steps: (1) zero-phase Butterworth filtering with a fixed or automatic cut-off
+(`wingdigitizer.analysis.filtering`); (2) per frame, the wing's surface
+(`wingdigitizer.analysis.surface.fit_wing_surface`); frames without enough points are
+skipped and the reason kept; (3) incidence, twist and camber at the definition's stations
+(`wingdigitizer.analysis.angles`); (4) stroke reversals and ``t_hat`` from the long axis.
+
+Meshes are not stored: `AnalysisResult.mesh` builds a frame's 100 x 100 mesh on demand
+from its fitted surface (~0.3 ms), so 1,000 frames cost a few MB instead of 240 MB; the
+results file stores them as float32.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wingdigitizer.analysis.angles import StrokeTiming, incidence_deg, station_angles, stroke_timing
+from wingdigitizer.analysis.filtering import FilterResult, filter_trajectories
+from wingdigitizer.analysis.surface import WingSurface, fit_wing_surface
+from wingdigitizer.analysis.wingdef import WingDefinition
+from wingdigitizer.errors import (
+    CancelCallback,
+    InputError,
+    ProgressCallback,
+    check_cancel,
+    report_progress,
+)
+
+__all__ = ["AnalysisResult", "analyze_points", "analyze_project", "calibration_hash",
+           "calibration_in_camera_frame"]  # fmt: skip
+
+_WORLD_Z = np.array([0.0, 0.0, 1.0])
+_WORLD_Y = np.array([0.0, 1.0, 0.0])
+
+
+def calibration_in_camera_frame(rig) -> bool:
+    """True if the rig's world frame is camera 1's (its centre at the origin, unrotated)."""
+    if rig is None or not rig.cameras:
+        return False
+    c = rig.cameras[0]
+    return bool(np.allclose(c.rotation, 0.0, atol=1e-9)
+                and np.allclose(c.perspective_centre, 0.0, atol=1e-9))  # fmt: skip
+
+
+def calibration_hash(rig) -> str | None:
+    """SHA-256 of the rig's calibration JSON text (as `wingdigitizer.save_calibration` writes
+    it, without the report), or None without a rig."""
+    if rig is None:
+        return None
+    from wingdigitizer.io.calibration import dumps
+
+    return hashlib.sha256(dumps(rig).encode("utf-8")).hexdigest()
+
+
+@dataclass(frozen=True)
+class AnalysisResult:
+    """Everything the analysis measured for one wing (``F`` frames, ``P`` points, ``K``
+    stations).
+
+    Attributes
+    ----------
+    wing : WingDefinition
+    point_names : tuple of str (P,)
+        The wing's points, then the body's.
+    fps : float
+    frames : ndarray (F,) int
+    time_s : ndarray (F,)
+    raw : ndarray (F, P, 3), mm
+    filtered : FilterResult
+    stations : ndarray (K,)
+    incidence, twist : ndarray (F, K), deg
+    camber : ndarray (F, K), percent of the chord, dorsal +
+    chord : ndarray (F, K), mm
+    valid : ndarray (F,) bool
+        Frames measured (not skipped).
+    skipped : dict of int -> str
+        Why each skipped frame was skipped.
+    surfaces : list of WingSurface or None (F,)
+    timing : StrokeTiming
+    vertical : ndarray (3,)
+    warnings : list of str
+    parameters : dict
+        Everything the analysis was run with (JSON-ready).
+    calibration_sha256 : str or None
+    source : str or None
+        The project file analysed.
+    elapsed_s : float
+    """
+
+    wing: WingDefinition
+    point_names: tuple[str, ...]
+    fps: float
+    frames: np.ndarray
+    time_s: np.ndarray
+    raw: np.ndarray
+    filtered: FilterResult
+    stations: np.ndarray
+    incidence: np.ndarray
+    twist: np.ndarray
+    camber: np.ndarray
+    chord: np.ndarray
+    valid: np.ndarray
+    skipped: dict
+    surfaces: list
+    timing: StrokeTiming
+    vertical: np.ndarray
+    warnings: list = field(default_factory=list)
+    parameters: dict = field(default_factory=dict)
+    calibration_sha256: str | None = None
+    source: str | None = None
+    elapsed_s: float = 0.0
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frames)
+
+    @property
+    def n_span(self) -> int:
+        return int(self.parameters.get("n_span", 100))
+
+    @property
+    def n_chord(self) -> int:
+        return int(self.parameters.get("n_chord", 100))
+
+    @property
+    def t_hat(self) -> np.ndarray:
+        return self.timing.t_hat
+
+    def mesh(self, i: int) -> np.ndarray | None:
+        """The mesh (n_span, n_chord, 3) mm of frame index ``i``, or None if it was skipped."""
+        s = self.surfaces[i]
+        return None if s is None else s.mesh(self.n_span, self.n_chord)
+
+    def mesh_stations(self, i: int) -> np.ndarray | None:
+        """Stations (n_span,) of the rows of `mesh` ``(i)``."""
+        s = self.surfaces[i]
+        return None if s is None else s.mesh_stations(self.n_span)
+
+    def mesh_incidence(self, i: int) -> np.ndarray | None:
+        """Incidence (n_span,) deg of each mesh row of frame index ``i`` (for colouring)."""
+        s = self.surfaces[i]
+        if s is None:
+            return None
+        sec = s.sections(s.mesh_stations(self.n_span))
+        return incidence_deg(sec["d"], s.e_s, self.vertical, s.side)
+
+    def cutoff_summary(self) -> str:
+        """One line: the cut-offs used (range over points), and how they were chosen."""
+        c = self.filtered.cutoff_hz
+        c = c[np.isfinite(c)]
+        if not len(c):
+            return "no filtering"
+        how = "fixed" if self.filtered.mode == "fixed" else f"automatic per {self.filtered.mode}"
+        if np.ptp(c) < 1e-9:
+            return f"{c[0]:.1f} Hz ({how})"
+        return f"{c.min():.1f}-{c.max():.1f} Hz, median {np.median(c):.1f} Hz ({how})"
+
+
+def _frame_points(wing: WingDefinition, idx: dict[str, int], X: np.ndarray):
+    def get(names):
+        return X[[idx[n] for n in names]] if names else np.zeros((0, 3))
+
+    return {
+        "root": X[idx[wing.root]], "tip": X[idx[wing.tip]],
+        "leading_edge": get(wing.leading_edge), "trailing_edge": get(wing.trailing_edge),
+        "veins": [get(v) for v in wing.veins], "surface": get(wing.surface),
+    }  # fmt: skip
+
+
+def _skip_reason(wing: WingDefinition, pts: dict) -> str | None:
+    if not np.isfinite(pts["root"]).all():
+        return f"root {wing.root!r} not reconstructed"
+    if not np.isfinite(pts["tip"]).all():
+        return f"tip {wing.tip!r} not reconstructed"
+    for key in ("leading_edge", "trailing_edge"):
+        if not np.isfinite(pts[key]).all(1).any():
+            return f"no {key.replace('_', ' ')} point reconstructed (besides the tip)"
+    return None
+
+
+def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
+                   frames=None, rig=None, cutoff: float | str = "auto",
+                   cutoff_mode: str = "point", max_gap: int = 3, min_run: int | None = None,
+                   n_span: int = 100, n_chord: int = 100, source: str | None = None,
+                   progress: ProgressCallback | None = None,
+                   cancel: CancelCallback | None = None) -> AnalysisResult:  # fmt: skip
+    """Analyse one wing from 3D point trajectories.
+
+    Parameters
+    ----------
+    names : sequence of str (N,)
+        Point names of the columns of ``X``.
+    X : ndarray (F, N, 3), mm
+        Reconstructed (unfiltered) positions, NaN where not reconstructed.
+    wing : WingDefinition
+    fps : float
+        Frames per second.
+    error_mm : ndarray (F, N), optional
+        RMS 3D error estimates (propagated through the filter).
+    frames : ndarray (F,), optional
+        Frame numbers (default 0..F-1).
+    rig : CameraRig, optional
+        The calibration (for its hash and the world-frame check).
+    cutoff : float or "auto"
+        Filter cut-off, Hz, or "auto" (residual whiteness).
+    cutoff_mode : {"point", "axis", "wing"}
+        Granularity of the automatic cut-off.
+    max_gap : int
+        Longest gap (frames) filled by cubic interpolation.
+    n_span, n_chord : int
+        Mesh size.
+
+    Returns
+    -------
+    AnalysisResult
+
+    Raises
+    ------
+    InputError
+        If the wing names points that are not in ``names``, if root or tip have no 3D
+        position at all, or if no frame can be measured.
+    """
+    t0 = time.perf_counter()
+    names = [str(n) for n in names]
+    X = np.asarray(X, float)
+    if X.ndim != 3 or X.shape[1] != len(names) or X.shape[2] != 3:
+        raise InputError(f"points must have shape (frames, {len(names)}, 3), got {X.shape}")
+    if not (fps and np.isfinite(fps) and fps > 0):
+        raise InputError("the frame rate is not set (the project has no fps); set it in the "
+                         "project before analysing", path=source)  # fmt: skip
+    wing.check_points(names, where=f"the project{f' {source}' if source else ''}")
+    if n_span < 2 or n_chord < 2:
+        raise InputError(f"mesh size must be at least 2 x 2, got {n_span} x {n_chord}")
+    warnings: list[str] = []
+    pnames = list(wing.all_points)
+    cols = [names.index(n) for n in pnames]
+    raw = X[:, cols]
+    F = raw.shape[0]
+    frames = np.arange(F) if frames is None else np.asarray(frames, int)
+    err = None if error_mm is None else np.asarray(error_mm, float)[:, cols]
+    for key in ("root", "tip"):
+        n = getattr(wing, key)
+        if not np.isfinite(raw[:, pnames.index(n)]).all(-1).any():
+            raise InputError(f"wing {wing.name!r}: the {key} point {n!r} has no 3D position in "
+                             "any frame (digitize it in at least two cameras)",
+                             path=source)  # fmt: skip
+    vertical = _WORLD_Z if wing.vertical is None else np.asarray(wing.vertical, float)
+    if wing.vertical is None and calibration_in_camera_frame(rig):
+        warnings.append(
+            "the calibration's world frame is camera 1's own (camera 1 at the origin, "
+            "unrotated), and the wing definition gives no 'vertical': world +z is then camera "
+            "1's viewing direction, so 'horizontal' means camera 1's image plane. Give "
+            "'vertical' (a 3-vector in the calibration's frame) in the wing file, or calibrate "
+            "with a world frame (a level target defines z up)")  # fmt: skip
+    report_progress(progress, 0.0, "filtering")
+    filt = filter_trajectories(raw, fps, cutoff=cutoff, mode=cutoff_mode, names=pnames,
+                               error_mm=err, max_gap=max_gap, min_run=min_run,
+                               progress=(None if progress is None else
+                                         lambda f, m: progress(0.3 * f, m)),
+                               cancel=cancel)  # fmt: skip
+    warnings += filt.warnings
+    idx = {n: i for i, n in enumerate(pnames)}
+    # Sagittal plane (only needed for sagittal chordlines).
+    sag = np.broadcast_to(_WORLD_Y if wing.sagittal_normal is None else wing.sagittal_normal,
+                          (F, 3)).copy()  # fmt: skip
+    if wing.chordlines == "parallel-to-sagittal-plane":
+        if len(wing.body) >= 2:
+            a = filt.X[:, idx[wing.body[0]]] - filt.X[:, idx[wing.body[-1]]]
+            n = np.cross(vertical, a)
+            nn = np.linalg.norm(n, axis=1, keepdims=True)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                sag = n / nn
+        elif wing.sagittal_normal is None:
+            warnings.append("chordlines parallel to the sagittal plane, but no 'body' points "
+                            "and no 'sagittal_normal': the sagittal plane is taken as the "
+                            "world x-z plane (normal +y)")  # fmt: skip
+    K = len(wing.stations)
+    stations = np.asarray(wing.stations, float)
+    inc = np.full((F, K), np.nan)
+    twist = np.full((F, K), np.nan)
+    camber = np.full((F, K), np.nan)
+    chord = np.full((F, K), np.nan)
+    valid = np.zeros(F, bool)
+    skipped: dict[int, str] = {}
+    surfaces: list[WingSurface | None] = [None] * F
+    e_s = np.full((F, 3), np.nan)
+    for i in range(F):
+        if i % 25 == 0:
+            check_cancel(cancel)
+            report_progress(progress, 0.3 + 0.65 * i / F, f"surfaces: frame {i} of {F}")
+        pts = _frame_points(wing, idx, filt.X[i])
+        why = _skip_reason(wing, pts)
+        if why is None:
+            surf = fit_wing_surface(**pts, side=wing.side, chordlines=wing.chordlines,
+                                    sagittal_normal=sag[i])  # fmt: skip
+            if not surf:
+                why = surf.reason
+        if why is not None:
+            skipped[int(frames[i])] = why
+            continue
+        a = station_angles(surf, stations, vertical)
+        if not np.isfinite(a["incidence"]).any():
+            skipped[int(frames[i])] = "no station reached by both edges"
+            continue
+        inc[i], twist[i], camber[i], chord[i] = a["incidence"], a["twist"], a["camber"], a["chord"]
+        surfaces[i] = surf
+        valid[i] = True
+        e_s[i] = surf.e_s
+    if not valid.any():
+        first = next(iter(skipped.items()), (None, "no frames"))
+        raise InputError(f"wing {wing.name!r}: no frame could be measured (e.g. frame "
+                         f"{first[0]}: {first[1]})", path=source)  # fmt: skip
+    if skipped:
+        reasons: dict[str, list[int]] = {}
+        for f, r in skipped.items():
+            reasons.setdefault(r, []).append(f)
+        for r, fs in reasons.items():
+            shown = ", ".join(map(str, fs[:8])) + (" ..." if len(fs) > 8 else "")
+            warnings.append(f"{len(fs)} frame(s) skipped, {r}: frames {shown}")
+    timing = stroke_timing(e_s, vertical)
+    if len(timing.upstroke_starts) < 2:
+        warnings.append("fewer than two stroke reversals at the bottom of the stroke were "
+                        "found: t_hat is extrapolated or undefined")  # fmt: skip
+    params = {"cutoff": cutoff if isinstance(cutoff, str) else float(cutoff),
+              "cutoff_mode": cutoff_mode, "max_gap": int(max_gap),
+              "min_run": None if min_run is None else int(min_run), "fps": float(fps),
+              "n_span": int(n_span), "n_chord": int(n_chord),
+              "vertical": [float(v) for v in vertical],
+              "vertical_source": "wing definition" if wing.vertical is not None else "world +z",
+              "stations": [float(s) for s in stations], "wing": wing.to_dict()}  # fmt: skip
+    report_progress(progress, 1.0, "analysis done")
+    return AnalysisResult(
+        wing=wing, point_names=tuple(pnames), fps=float(fps), frames=frames,
+        time_s=frames / float(fps), raw=raw, filtered=filt, stations=stations, incidence=inc,
+        twist=twist, camber=camber, chord=chord, valid=valid, skipped=skipped,
+        surfaces=surfaces, timing=timing, vertical=vertical, warnings=warnings,
+        parameters=params, calibration_sha256=calibration_hash(rig), source=source,
+        elapsed_s=time.perf_counter() - t0,
+    )  # fmt: skip
+
+
+def analyze_project(project, wing: WingDefinition, *, progress: ProgressCallback | None = None,
+                    cancel: CancelCallback | None = None, **kwargs) -> AnalysisResult:  # fmt: skip
+    """Analyse a wing of a project (a path to a ``.wdproj`` file, or an open `Session`).
+
+    Out-of-date 3D results are reconstructed in memory; the project (file or session) is
+    not changed and not saved. Keyword arguments go to `analyze_points`.
+    """
+    from wingdigitizer.digitize.session import Session
+
+    if isinstance(project, Session):
+        session, source = project, getattr(project, "path", None)
+    else:
+        from wingdigitizer.io.project import load_project
+
+        source = os.fspath(project)
+        session = load_project(source)
+    rig = session.calibration
+    if rig is None:
+        raise InputError("the project has no calibration: 3D points cannot be reconstructed",
+                         path=source)  # fmt: skip
+    wing.check_points(session.point_names, where=f"the project {source}" if source else
+                      "the project")  # fmt: skip
+    report_progress(progress, 0.0, "reconstructing 3D points")
+    if isinstance(project, Session):
+        results = session.results()
+        if not results.up_to_date.all():
+            # Never touch the user's open session: reconstruct on a detached copy.
+            copy = Session.from_snapshot(session.snapshot())
+            results = copy.reconstruct_all(cancel=cancel)
+    else:
+        results = session.reconstruct_all(cancel=cancel)
+    sub = None if progress is None else (lambda f, m: progress(0.1 + 0.9 * f, m))
+    return analyze_points(session.point_names, results.X, wing, fps=session.fps,
+                          error_mm=results.error_mm, rig=rig, source=source, progress=sub,
+                          cancel=cancel, **kwargs)  # fmt: skip

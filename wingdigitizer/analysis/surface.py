@@ -1,0 +1,334 @@
+"""Wing surfaces: 3D cubic splines through the outline and veins, sections and a mesh.
+
+For one frame, `fit_wing_surface` takes the wing's 3D points and builds
+
+* the long axis: ``e_s`` the unit vector from the root (hinge) to the tip, ``L`` their
+  distance; spanwise station ``s`` is the section plane at ``root + s L e_s``, perpendicular
+  to ``e_s`` (``perpendicular-to-long-axis``) or parallel to the sagittal plane
+  (``parallel-to-sagittal-plane``);
+* the leading and trailing edges: 3D cubic splines (chord-length parameter) through the
+  edge points, root to tip, each ending at the tip; a station's leading and trailing edge
+  points are where the splines cross its plane;
+* the veins: 3D cubic splines through their points, sampled along their length;
+* the camber field: every vein sample and surface point is written in its own station's
+  section coordinates, ``xi`` (0 at the leading edge, 1 at the trailing edge, along the
+  chordline) and ``eta`` (distance from the chordline in the section plane over the chord,
+  positive towards the dorsal side); a smooth field
+  ``eta(s, xi) = xi (1 - xi) sum_ij a_ij P_i(s) xi^j`` (Legendre ``P_i`` in span) is fitted to
+  them by least squares, zero on both edges by construction. Without veins or surface
+  points the sections are straight (zero camber).
+
+`WingSurface.mesh` is the ``n_span x n_chord`` mesh (default 100 x 100) spaced evenly along the
+span (``s`` from the most proximal station both edges reach, to the tip) and across the chord
+(``xi`` from 0 to 1). Angles and camber are computed from the same sections in
+`wingdigitizer.analysis.angles`.
+
+This module is geometry for one frame; filtering and time are elsewhere.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.polynomial import legendre
+from scipy.interpolate import CubicSpline
+
+__all__ = ["SurfaceFailure", "WingSurface", "fit_wing_surface", "edge_spline", "crossings"]
+
+_DENSE = 400  # samples along an edge spline to locate its crossings with station planes
+_VEIN_SAMPLES = 24
+_MIN_PLANE_COS = 0.2  # station planes nearly containing the long axis are not measurable
+
+
+class SurfaceFailure:
+    """Why a frame's surface could not be fitted; evaluates False."""
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+
+    def __bool__(self) -> bool:
+        return False
+
+    def __repr__(self) -> str:
+        return f"SurfaceFailure({self.reason!r})"
+
+
+def edge_spline(points: np.ndarray) -> CubicSpline | None:
+    """A 3D cubic spline through ``points`` (k, 3) in order, parameter = chord length / total
+    (0..1); None for fewer than 2 distinct points. Two points give a straight line."""
+    p = np.asarray(points, float)
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-9])
+    p = p[keep]
+    if len(p) < 2:
+        return None
+    t = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    t /= t[-1]
+    if len(p) == 2:
+        return CubicSpline(t, p, bc_type=((2, np.zeros(3)), (2, np.zeros(3))))
+    return CubicSpline(t, p, bc_type="natural")
+
+
+def crossings(a: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Fractional index of the first crossing of each of ``values`` by the sampled sequence
+    ``a`` (n,), (k,) float, NaN where ``a`` never reaches the value."""
+    a = np.asarray(a, float)
+    v = np.asarray(values, float)
+    d = a[None, :] - v[:, None]
+    s = np.signbit(d)
+    change = s[:, :-1] != s[:, 1:]
+    exact = d[:, :-1] == 0
+    change |= exact
+    anyc = change.any(1)
+    i = np.argmax(change, axis=1)
+    rows = np.arange(len(v))
+    d0, d1 = d[rows, i], d[rows, i + 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.where(d0 == d1, 0.0, d0 / (d0 - d1))
+    out = i + np.clip(frac, 0.0, 1.0)
+    out[~anyc] = np.nan
+    # The last sample equal to the value (the tip at s = 1) counts as a crossing.
+    last = (~anyc) & (np.abs(d[:, -1]) < 1e-9)
+    out[last] = len(a) - 1
+    return out
+
+
+@dataclass(frozen=True)
+class WingSurface:
+    """The fitted surface of one wing in one frame (see the module docstring).
+
+    Attributes
+    ----------
+    root, tip : ndarray (3,), mm
+    e_s : ndarray (3,)
+        Unit root-to-tip vector.
+    length : float
+        Root-to-tip distance ``L``, mm.
+    plane_normal : ndarray (3,)
+        Normal of the station planes (``e_s``, or the sagittal normal).
+    side : str
+    span_range : tuple of float
+        Stations covered by both edges (fractions of ``L``).
+    coef : ndarray (ns, nc)
+        Camber-field coefficients (all zero when there are no interior points).
+    n_interior : int
+        Interior data points (vein samples and surface points) used for the camber field.
+    camber_rms : float
+        RMS misfit of the camber field at the interior points, mm (NaN without them).
+    """
+
+    root: np.ndarray
+    tip: np.ndarray
+    e_s: np.ndarray
+    length: float
+    plane_normal: np.ndarray
+    side: str
+    span_range: tuple[float, float]
+    le: CubicSpline
+    te: CubicSpline
+    le_station: np.ndarray  # (DENSE,) station of the dense edge samples
+    te_station: np.ndarray
+    coef: np.ndarray
+    n_interior: int
+    camber_rms: float
+
+    # ------------------------------------------------------------ sections
+    def _edge_at(self, spline: CubicSpline, st: np.ndarray, s: np.ndarray) -> np.ndarray:
+        idx = crossings(st, s)
+        t = idx / (_DENSE - 1)
+        out = np.full((len(s), 3), np.nan)
+        ok = np.isfinite(t)
+        out[ok] = spline(t[ok])
+        return out
+
+    def sections(self, s) -> dict[str, np.ndarray]:
+        """Section geometry at stations ``s`` (k,) (fractions of ``L``).
+
+        Returns
+        -------
+        dict
+            ``le``, ``te`` (k, 3) mm: the edges in the station plane; ``chord`` (k,) mm;
+            ``d`` (k, 3) unit chord vector from trailing to leading edge; ``m`` (k, 3) unit
+            in-plane normal to the chord towards the dorsal side. NaN where a station is not
+            reached by both edges.
+        """
+        s = np.atleast_1d(np.asarray(s, float))
+        le = self._edge_at(self.le, self.le_station, s)
+        te = self._edge_at(self.te, self.te_station, s)
+        c = le - te
+        chord = np.linalg.norm(c, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            d = c / chord[:, None]
+        dorsal = np.cross(self.e_s, d) if self.side == "right" else np.cross(d, self.e_s)
+        m = np.cross(self.plane_normal, d)
+        m /= np.linalg.norm(m, axis=1, keepdims=True)
+        m *= np.where(np.sum(m * dorsal, 1) < 0, -1.0, 1.0)[:, None]
+        return {"le": le, "te": te, "chord": chord, "d": d, "m": m}
+
+    def station_of(self, X: np.ndarray) -> np.ndarray:
+        """Station (fraction of ``L``) whose plane passes through each point ``X`` (k, 3)."""
+        n = self.plane_normal
+        return ((np.asarray(X, float) - self.root) @ n) / (self.length * (n @ self.e_s))
+
+    # -------------------------------------------------------------- camber
+    def _basis(self, s: np.ndarray, xi: np.ndarray) -> np.ndarray:
+        ns, nc = self.coef.shape
+        lo, hi = self.span_range
+        u = 2.0 * (np.asarray(s, float) - lo) / max(hi - lo, 1e-9) - 1.0
+        ps = legendre.legvander(u, ns - 1)  # (..., ns)
+        px = np.asarray(xi, float)[..., None] ** np.arange(nc)  # (..., nc)
+        w = (xi * (1.0 - xi))[..., None, None]
+        return w * ps[..., :, None] * px[..., None, :]
+
+    def eta(self, s, xi) -> np.ndarray:
+        """Camber field: distance from the chordline over the chord (dorsal +), broadcast."""
+        s, xi = np.broadcast_arrays(np.asarray(s, float), np.asarray(xi, float))
+        return np.einsum("...ij,ij->...", self._basis(s, xi), self.coef)
+
+    def camber(self, s, n_xi: int = 201) -> np.ndarray:
+        """Camber of stations ``s`` (k,): the signed largest deviation of the section from its
+        chordline over the chord (ratio; dorsal +)."""
+        s = np.atleast_1d(np.asarray(s, float))
+        xi = np.linspace(0.0, 1.0, n_xi)
+        e = self.eta(s[:, None], xi[None, :])
+        i = np.argmax(np.abs(e), axis=1)
+        return e[np.arange(len(s)), i]
+
+    # ---------------------------------------------------------------- mesh
+    def mesh_stations(self, n_span: int) -> np.ndarray:
+        """The ``n_span`` evenly spaced stations of the mesh, from the span range's start to
+        its end."""
+        return np.linspace(self.span_range[0], self.span_range[1], n_span)
+
+    def mesh(self, n_span: int = 100, n_chord: int = 100) -> np.ndarray:
+        """The surface mesh (n_span, n_chord, 3), mm: rows are stations (root to tip),
+        columns run from the leading (``xi = 0``) to the trailing edge (``xi = 1``)."""
+        s = self.mesh_stations(n_span)
+        xi = np.linspace(0.0, 1.0, n_chord)
+        sec = self.sections(s)
+        e = self.eta(s[:, None], xi[None, :])  # (n_span, n_chord)
+        ch = sec["chord"][:, None, None]
+        return (sec["le"][:, None, :] - xi[None, :, None] * ch * sec["d"][:, None, :]
+                + e[..., None] * ch * sec["m"][:, None, :])  # fmt: skip
+
+
+def _interior_coords(surf: WingSurface, Y: np.ndarray) -> tuple[np.ndarray, ...]:
+    s = surf.station_of(Y)
+    sec = surf.sections(s)
+    rel = Y - sec["le"]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        xi = -np.sum(rel * sec["d"], 1) / sec["chord"]
+        eta = np.sum(rel * sec["m"], 1) / sec["chord"]
+    return s, xi, eta, sec["chord"]
+
+
+def fit_wing_surface(*, root, tip, leading_edge, trailing_edge, veins=(), surface=None,
+                     side: str = "right", chordlines: str = "perpendicular-to-long-axis",
+                     sagittal_normal=None, span_degree: int = 3,
+                     chord_degree: int = 2) -> WingSurface | SurfaceFailure:  # fmt: skip
+    """Fit the surface of one wing in one frame.
+
+    Parameters
+    ----------
+    root, tip : array_like (3,), mm
+    leading_edge, trailing_edge : array_like (k, 3), mm
+        Edge points in order root to tip (rows with NaN are skipped); the tip is appended.
+    veins : sequence of array_like (k_i, 3)
+        Vein points in order (rows with NaN skipped; veins with < 2 points ignored).
+    surface : array_like (k, 3), optional
+        Further surface points.
+    side : {"right", "left"}
+    chordlines : str
+        ``perpendicular-to-long-axis`` or ``parallel-to-sagittal-plane``.
+    sagittal_normal : array_like (3,)
+        Needed for ``parallel-to-sagittal-plane``.
+    span_degree, chord_degree : int
+        Highest degrees of the camber field; lowered automatically when there are few
+        interior points.
+
+    Returns
+    -------
+    WingSurface, or SurfaceFailure (false) saying why not.
+    """
+    root = np.asarray(root, float)
+    tip = np.asarray(tip, float)
+    if not (np.isfinite(root).all() and np.isfinite(tip).all()):
+        return SurfaceFailure("root or tip missing")
+    axis = tip - root
+    L = float(np.linalg.norm(axis))
+    if L < 1e-6:
+        return SurfaceFailure("root and tip coincide")
+    e_s = axis / L
+    if chordlines == "parallel-to-sagittal-plane":
+        n = np.asarray(sagittal_normal, float)
+        if not np.isfinite(n).all() or np.linalg.norm(n) < 1e-12:
+            return SurfaceFailure("no sagittal plane (body points missing)")
+        n = n / np.linalg.norm(n)
+        if abs(n @ e_s) < _MIN_PLANE_COS:
+            return SurfaceFailure(f"the wing's long axis lies within {np.degrees(np.arcsin(_MIN_PLANE_COS)):.0f}"
+                                  " deg of the sagittal plane: sagittal sections are not defined")
+        if n @ e_s < 0:
+            n = -n
+    else:
+        n = e_s
+
+    def edge(pts):
+        p = np.asarray(pts, float).reshape(-1, 3)
+        p = p[np.isfinite(p).all(1)]
+        return np.concatenate([p, tip[None]])
+
+    le_pts, te_pts = edge(leading_edge), edge(trailing_edge)
+    if len(le_pts) < 2 or len(te_pts) < 2:
+        which = "leading" if len(le_pts) < 2 else "trailing"
+        return SurfaceFailure(f"no {which}-edge point besides the tip")
+    le, te = edge_spline(le_pts), edge_spline(te_pts)
+    if le is None or te is None:
+        return SurfaceFailure("an edge collapses to the tip")
+    t = np.linspace(0.0, 1.0, _DENSE)
+    denom = L * (n @ e_s)
+    le_st = ((le(t) - root) @ n) / denom
+    te_st = ((te(t) - root) @ n) / denom
+    lo = max(float(le_st[0]), float(te_st[0]), 0.0)
+    hi = min(float(le_st.max()), float(te_st.max()), 1.0)
+    if hi - lo < 0.05:
+        return SurfaceFailure("the edges cover less than 5% of the span")
+    surf = WingSurface(root=root, tip=tip, e_s=e_s, length=L, plane_normal=n, side=side,
+                       span_range=(lo, hi), le=le, te=te, le_station=le_st, te_station=te_st,
+                       coef=np.zeros((1, 1)), n_interior=0, camber_rms=float("nan"))  # fmt: skip
+    samples = []
+    for v in veins:
+        p = np.asarray(v, float).reshape(-1, 3)
+        p = p[np.isfinite(p).all(1)]
+        sp = edge_spline(p) if len(p) >= 2 else None
+        if sp is not None:
+            samples.append(sp(np.linspace(0.0, 1.0, _VEIN_SAMPLES)))
+    if surface is not None:
+        p = np.asarray(surface, float).reshape(-1, 3)
+        samples.append(p[np.isfinite(p).all(1)])
+    if not samples:
+        return surf
+    Y = np.concatenate(samples)
+    s, xi, eta, chord = _interior_coords(surf, Y)
+    ok = np.isfinite(xi) & (xi > 0.02) & (xi < 0.98) & (s >= lo) & (s <= hi)
+    s, xi, eta, chord = s[ok], xi[ok], eta[ok], chord[ok]
+    n_data = len(s)
+    if n_data < 1:
+        return surf
+    ns, nc = span_degree + 1, chord_degree + 1
+    while ns * nc > max(1, n_data // 3) and (ns > 1 or nc > 1):
+        if ns >= nc and ns > 1:
+            ns -= 1
+        else:
+            nc -= 1
+    probe = WingSurface(**{**surf.__dict__, "coef": np.zeros((ns, nc))})
+    A = probe._basis(s, xi).reshape(n_data, -1)
+    # Weight by chord so that the fit minimizes millimetres, with a whisper of ridge for
+    # stability where the data leave a coefficient poorly determined.
+    w = chord
+    lam = 1e-6 * float(np.sum((A * w[:, None]) ** 2)) / A.shape[1]
+    Aw = A * w[:, None]
+    coef = np.linalg.solve(Aw.T @ Aw + lam * np.eye(A.shape[1]), Aw.T @ (eta * w))
+    resid = (A @ coef - eta) * chord
+    return WingSurface(**{**surf.__dict__, "coef": coef.reshape(ns, nc), "n_interior": n_data,
+                          "camber_rms": float(np.sqrt(np.mean(resid**2)))})  # fmt: skip
