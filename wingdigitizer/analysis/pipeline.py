@@ -96,6 +96,8 @@ class AnalysisResult:
     source : str or None
         The project file analysed.
     elapsed_s : float
+    raw_error_mm : ndarray (F, P) or None
+        RMS 3D error estimates before filtering (from the reconstruction).
     """
 
     wing: WingDefinition
@@ -120,6 +122,7 @@ class AnalysisResult:
     calibration_sha256: str | None = None
     source: str | None = None
     elapsed_s: float = 0.0
+    raw_error_mm: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -153,7 +156,12 @@ class AnalysisResult:
         if s is None:
             return None
         sec = s.sections(s.mesh_stations(self.n_span))
-        return incidence_deg(sec["d"], s.e_s, self.vertical, s.side)
+        inc = incidence_deg(sec["d"], s.e_s, self.vertical, s.side)
+        bad = ~np.isfinite(inc)
+        if bad.any() and not bad.all():  # the tip row (zero chord) takes its neighbour's
+            k = np.arange(len(inc))
+            inc[bad] = np.interp(k[bad], k[~bad], inc[~bad])
+        return inc
 
     def cutoff_summary(self) -> str:
         """One line: the cut-offs used (range over points), and how they were chosen."""
@@ -346,7 +354,7 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
         twist=twist, camber=camber, chord=chord, valid=valid, skipped=skipped,
         surfaces=surfaces, timing=timing, vertical=vertical, warnings=warnings,
         parameters=params, calibration_sha256=calibration_hash(rig), source=source,
-        elapsed_s=time.perf_counter() - t0,
+        elapsed_s=time.perf_counter() - t0, raw_error_mm=err,
     )  # fmt: skip
 
 

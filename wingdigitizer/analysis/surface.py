@@ -159,11 +159,11 @@ class WingSurface:
         c = le - te
         chord = np.linalg.norm(c, axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
-            d = c / chord[:, None]
-        dorsal = np.cross(self.e_s, d) if self.side == "right" else np.cross(d, self.e_s)
-        m = np.cross(self.plane_normal, d)
-        m /= np.linalg.norm(m, axis=1, keepdims=True)
-        m *= np.where(np.sum(m * dorsal, 1) < 0, -1.0, 1.0)[:, None]
+            d = np.where((chord > 1e-12)[:, None], c / chord[:, None], np.nan)  # NaN at the tip
+            dorsal = np.cross(self.e_s, d) if self.side == "right" else np.cross(d, self.e_s)
+            m = np.cross(self.plane_normal, d)
+            m /= np.linalg.norm(m, axis=1, keepdims=True)
+            m *= np.where(np.sum(m * dorsal, 1) < 0, -1.0, 1.0)[:, None]
         return {"le": le, "te": te, "chord": chord, "d": d, "m": m}
 
     def station_of(self, X: np.ndarray) -> np.ndarray:
@@ -209,8 +209,10 @@ class WingSurface:
         sec = self.sections(s)
         e = self.eta(s[:, None], xi[None, :])  # (n_span, n_chord)
         ch = sec["chord"][:, None, None]
-        return (sec["le"][:, None, :] - xi[None, :, None] * ch * sec["d"][:, None, :]
-                + e[..., None] * ch * sec["m"][:, None, :])  # fmt: skip
+        # Where the chord vanishes (the tip) the row collapses onto the edge point.
+        d = np.nan_to_num(sec["d"])[:, None, :]
+        m = np.nan_to_num(sec["m"])[:, None, :]
+        return sec["le"][:, None, :] - xi[None, :, None] * ch * d + e[..., None] * ch * m
 
 
 def _interior_coords(surf: WingSurface, Y: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -86,7 +86,7 @@ def digitized_positions(scene: WingScene, frames=None) -> tuple[tuple[str, ...],
     return lay["names"], X
 
 
-def _bisect(fun, lo, hi, n_iter: int = 60):
+def _bisect(fun, lo, hi, n_iter: int = 44):
     flo = fun(lo)
     for _ in range(n_iter):
         mid = 0.5 * (lo + hi)
@@ -100,7 +100,7 @@ def _bisect(fun, lo, hi, n_iter: int = 60):
 
 def exact_sections(scene: WingScene, frames, stations, *, chordlines: str,
                    vertical=(0.0, 0.0, 1.0), sagittal_normal=(0.0, 1.0, 0.0),
-                   n_chord: int = 201) -> dict[str, np.ndarray]:  # fmt: skip
+                   n_chord: int = 81) -> dict[str, np.ndarray]:  # fmt: skip
     """Incidence, twist and camber of the analytic (right) wing by the analysis's definitions.
 
     Parameters

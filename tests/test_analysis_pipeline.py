@@ -1,0 +1,194 @@
+"""The whole analysis on the demo's fully digitized project: accuracy, files, CLI, bad input."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import h5py
+import meshio
+import numpy as np
+import pytest
+
+from wingdigitizer._resources import resource_path
+from wingdigitizer.analysis.angles import wrap_deg
+from wingdigitizer.analysis.export import (
+    CSV_COLUMNS,
+    write_kinematics_csv,
+    write_meshes,
+    write_results_h5,
+)
+from wingdigitizer.analysis.pipeline import analyze_points, analyze_project
+from wingdigitizer.analysis.wingdef import load_wing_definition, wing_definition_from_dict
+from wingdigitizer.cli import main
+from wingdigitizer.errors import InputError
+from wingdigitizer.io.calibration import save_calibration
+from wingdigitizer.synthetic.demo import _paths, demo_scene, write_truth
+from wingdigitizer.synthetic.demo_digitized import write_digitized_demo_project
+from wingdigitizer.synthetic.rigs import locust_rig
+from wingdigitizer.synthetic.wing_points import exact_sections
+
+HINDWING = resource_path("wings", "locust_hindwing.json")
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    """The demo's truth, calibration and fully digitized project (no images rendered: the
+    analysis reads only 2D observations; truth + 0.3 px noise, as the demo build writes)."""
+    root = tmp_path_factory.mktemp("demo")
+    scene, rig = demo_scene(), locust_rig()
+    save_calibration(rig, root / "calibration.json")
+    write_truth(root / "truth.npz", scene, rig)
+    project = write_digitized_demo_project(_paths(root, scene, rig, True))
+    wing = load_wing_definition(HINDWING)
+    result = analyze_project(project, wing)
+    return {"root": root, "scene": scene, "project": project, "wing": wing, "result": result}
+
+
+def _sha(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_whole_pipeline_incidence_within_one_degree(demo):
+    r, scene = demo["result"], demo["scene"]
+    assert r.valid.all() and not r.skipped
+    sub = slice(0, None, 3)  # every third frame keeps the exact truth quick
+    truth = exact_sections(scene, r.frames[sub], r.stations, chordlines=r.wing.chordlines)
+    e = wrap_deg(r.incidence[sub] - truth["incidence"])
+    # 0.3 px clicks in 4 cameras, triangulated, auto-filtered, fitted. Tolerance 1 deg RMS
+    # (the issue); measured 0.13 deg RMS overall, <= 0.16 at any station.
+    assert np.sqrt(np.mean(e**2)) < 1.0
+    assert np.sqrt(np.mean(e**2, 0)).max() < 1.0
+    # Camber and twist come along: measured 0.30 percentage points and 0.13 deg RMS.
+    assert np.sqrt(np.mean((r.camber[sub] - truth["camber"]) ** 2)) < 1.0
+    assert np.sqrt(np.mean(wrap_deg(r.twist[sub] - truth["twist"]) ** 2)) < 0.5
+    # Cut-offs: chosen per point, every residual white, in the band the paper used (150 Hz
+    # at 974 fps) or below it for slow points near the root.
+    c = r.filtered.cutoff_hz
+    assert np.isfinite(c).all() and 20 < c.min() and c.max() < 250
+    assert all(ch.white for ch in r.filtered.choices.values())
+    # Filtered errors are smaller than raw ones (measured ratio of medians ~0.5).
+    assert np.nanmedian(r.filtered.error_mm) < 0.8 * np.nanmedian(r.raw_error_mm)
+    # Stroke timing: 3 upstroke starts in 150 frames (3 beats from phase 0.68).
+    assert len(r.timing.upstroke_starts) == 3
+    th = np.mod(scene.truth(r.frames).beat_phase, 1.0)
+    d = np.mod(r.t_hat - th + 0.5, 1.0) - 0.5
+    assert np.nanmax(np.abs(d)) < 0.05  # measured 0.029
+
+
+def test_results_file_csv_and_meshes(demo, tmp_path):
+    r = demo["result"]
+    h5 = write_results_h5(r, tmp_path / "results.h5")
+    with h5py.File(h5, "r") as h:
+        assert h.attrs["format"] == "wingdigitizer-analysis" and h.attrs["software_version"]
+        assert len(h.attrs["calibration_sha256"]) == 64
+        params = json.loads(h.attrs["parameters"])
+        assert params["cutoff"] == "auto" and params["n_span"] == 100
+        assert json.loads(h.attrs["wing"])["name"] == "locust hindwing"
+        assert h["mesh/vertices"].shape == (150, 100, 100, 3)
+        assert h["mesh/vertices"].dtype == np.float32
+        np.testing.assert_allclose(h["mesh/vertices"][7], r.mesh(7), atol=1e-4)
+        np.testing.assert_array_equal(h["kinematics/incidence_deg"][()], r.incidence)
+        assert h["points/filtered"].shape == (150, len(r.point_names), 3)
+        assert h["cutoff/labels"].shape == (len(r.point_names),)
+        assert h["cutoff/autocorrelation"].shape[0] == len(r.point_names)
+        assert np.isfinite(h["kinematics/t_hat"][()]).sum() > 140
+    csv = write_kinematics_csv(r, tmp_path / "kinematics.csv")
+    lines = csv.read_text().splitlines()
+    assert lines[0] == ",".join(CSV_COLUMNS) and len(lines) == 1 + 150 * 9
+    row = lines[1 + 9 * 40 + 4].split(",")
+    assert row[0] == "40" and row[3] == "locust hindwing" and row[4] == "0.5"
+    assert float(row[5]) == pytest.approx(r.incidence[40, 4], abs=1e-3)
+    files = write_meshes(r, tmp_path / "vtk", "vtk")
+    assert files[-1].suffix == ".pvd" and len(files) == 151
+    m = meshio.read(files[10])
+    assert m.points.shape == (10000, 3) and m.cells_dict["quad"].shape == (99 * 99, 4)
+    np.testing.assert_allclose(m.points, r.mesh(10).reshape(-1, 3), atol=1e-9)
+    inc = m.point_data["incidence_deg"].reshape(100, 100)
+    np.testing.assert_allclose(inc[:, 0], r.mesh_incidence(10), atol=1e-4)
+    assert "locust_hindwing_000010.vtk" in files[-1].read_text()
+    for fmt in ("ply", "obj"):
+        f = write_meshes(r, tmp_path / fmt, fmt)[3]
+        m = meshio.read(f)
+        np.testing.assert_allclose(m.points, r.mesh(3).reshape(-1, 3), atol=1e-5)
+    assert not [p for p in tmp_path.rglob("*.tmp*")]  # atomic writes leave nothing behind
+
+
+def test_cli_analyze_and_the_project_is_unchanged(demo, tmp_path, capsys):
+    before = _sha(demo["project"])
+    out = tmp_path / "r.h5"
+    code = main(["analyze", str(demo["project"]), "--wing", str(HINDWING), "--cutoff", "150",
+                 "-o", str(out), "--csv", str(tmp_path / "k.csv"), "--mesh-dir",
+                 str(tmp_path / "m"), "--mesh-format", "ply", "-q"])  # fmt: skip
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "150 of 150 frames measured" in text and "150.0 Hz (fixed)" in text
+    assert out.is_file() and (tmp_path / "k.csv").is_file()
+    assert len(list((tmp_path / "m").glob("*.ply"))) == 150
+    assert _sha(demo["project"]) == before
+
+
+def test_cli_bad_input_is_one_line(demo, tmp_path, capsys):
+    bad = tmp_path / "w.json"
+    d = json.loads(HINDWING.read_text())
+    d["leading_edge"] = d["leading_edge"] + ["le99"]
+    bad.write_text(json.dumps(d))
+    code = main(["analyze", str(demo["project"]), "--wing", str(bad), "-o", str(tmp_path / "x.h5")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert str(bad) in err[0] and "'le99'" in err[0]
+    code = main(["analyze", str(demo["project"]), "--wing", str(HINDWING),
+                 "-o", str(tmp_path / "no" / "x.h5")])  # fmt: skip
+    assert code == 2 and "does not exist" in capsys.readouterr().err
+
+
+def _names_X(demo):
+    r = demo["result"]
+    return list(r.point_names), r.raw.copy()
+
+
+def test_camera_frame_calibration_warns_about_the_vertical(demo):
+    names, X = _names_X(demo)
+    rig = locust_rig()
+    # The same rig re-expressed in camera 1's frame.
+    from dataclasses import replace
+
+    from wingdigitizer.geometry.rig import CameraRig
+    from wingdigitizer.geometry.rotation import matrix_to_rodrigues, rodrigues_to_matrix
+
+    R1, C1 = rodrigues_to_matrix(rig[0].rotation), rig[0].perspective_centre
+    cams = [replace(c, rotation=matrix_to_rodrigues(rodrigues_to_matrix(c.rotation) @ R1.T),
+                    perspective_centre=R1 @ (c.perspective_centre - C1)) for c in rig.cameras]
+    cam_rig = CameraRig(cams)
+    wing = demo["wing"]
+    r = analyze_points(names, X, wing, fps=974.0, rig=cam_rig, cutoff=150.0)
+    assert any("camera 1's image plane" in w and "'vertical'" in w for w in r.warnings)
+    ok = wing_definition_from_dict({**wing.to_dict(), "vertical": [0, 0, 1]})
+    r2 = analyze_points(names, X, ok, fps=974.0, rig=cam_rig, cutoff=150.0)
+    assert not any("camera 1" in w for w in r2.warnings)
+
+
+def test_bad_data_messages(demo):
+    names, X = _names_X(demo)
+    wing = demo["wing"]
+    # A point never reconstructed, a short run, a frame without root: reported, rest kept.
+    X[:, names.index("m05")] = np.nan
+    X[:, names.index("te03")] = np.nan
+    X[60:65, names.index("te03")] = demo["result"].raw[60:65, names.index("te03")]
+    X[90, names.index("root")] = np.nan
+    r = analyze_points(names, X, wing, fps=974.0, cutoff="auto", max_gap=0)
+    w = "\n".join(r.warnings)
+    assert "m05: no 3D position in any frame" in w
+    assert ("te03: no run of at least 24 consecutive frames to choose a cut-off from; its runs "
+            "are kept unfiltered") in w
+    assert r.filtered.unfiltered[60:65, r.point_names.index("te03")].all()
+    # With a fixed cut-off the short run itself is reported.
+    r2 = analyze_points(names, X, wing, fps=974.0, cutoff=150.0, max_gap=0)
+    assert "te03: 1 run(s) shorter than 13 frames kept unfiltered (frames 60:65)" in "\n".join(
+        r2.warnings)
+    assert r.skipped == {90: "root 'root' not reconstructed"}
+    assert r.valid.sum() == 149
+    # The root never reconstructed: nothing to measure.
+    X[:, names.index("root")] = np.nan
+    with pytest.raises(InputError, match="root point 'root' has no 3D position"):
+        analyze_points(names, X, wing, fps=974.0)

@@ -1,0 +1,203 @@
+"""Wing definitions, surfaces and angles against the analytic synthetic wing."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from wingdigitizer._resources import resource_path
+from wingdigitizer.analysis.angles import incidence_deg, stroke_timing, wrap_deg
+from wingdigitizer.analysis.pipeline import analyze_points
+from wingdigitizer.analysis.surface import fit_wing_surface
+from wingdigitizer.analysis.wingdef import load_wing_definition, wing_definition_from_dict
+from wingdigitizer.errors import InputError
+from wingdigitizer.synthetic.demo import demo_scene
+from wingdigitizer.synthetic.wing import WingScene
+from wingdigitizer.synthetic.wing_points import digitized_layout, digitized_positions, exact_sections
+
+STATIONS = np.arange(1, 10) / 10
+HINDWING = resource_path("wings", "locust_hindwing.json")
+
+
+# ---------------------------------------------------------------- definitions
+@pytest.mark.parametrize("name", ["locust_hindwing.json", "locust_forewing.json", "hoverfly.json"])
+def test_example_wings_load(name):
+    w = load_wing_definition(resource_path("wings", name))
+    assert w.side in ("left", "right") and len(w.leading_edge) >= 1
+    assert w.stations == tuple(STATIONS.round(1))
+
+
+def test_hindwing_matches_the_demo_point_names():
+    w = load_wing_definition(HINDWING)
+    lay = digitized_layout(demo_scene())
+    w.check_points(lay["names"])
+    assert w.chordlines == "parallel-to-sagittal-plane"
+    assert set(lay["surface"]) == set(w.surface) == {f"m{i:02d}" for i in range(1, 31)}
+
+
+@pytest.mark.parametrize("change, key", [
+    ({"side": "middle"}, "side"), ({"root": 3}, "root"), ({"leading_edge": "le01"}, "leading_edge"),
+    ({"chordlines": "diagonal"}, "chordlines"), ({"vertical": [0, 0]}, "vertical"),
+    ({"stations": [0.5, 0.2]}, "stations"), ({"veins": [["a"]]}, "v"),
+])  # fmt: skip
+def test_bad_keys_name_the_file_and_key(tmp_path, change, key):
+    d = json.loads(HINDWING.read_text())
+    d.update(change)
+    f = tmp_path / "w.json"
+    f.write_text(json.dumps(d))
+    with pytest.raises(InputError) as e:
+        load_wing_definition(f)
+    assert str(f) in str(e.value) and repr(key) in str(e.value)
+
+
+def test_missing_key_unknown_key_and_bad_json(tmp_path):
+    d = json.loads(HINDWING.read_text())
+    del d["tip"]
+    with pytest.raises(InputError, match="'tip': missing"):
+        wing_definition_from_dict(d, source="w.json")
+    with pytest.raises(InputError, match="unknown key.*'colour'"):
+        wing_definition_from_dict({**json.loads(HINDWING.read_text()), "colour": 1})
+    f = tmp_path / "bad.json"
+    f.write_text("{ not json")
+    with pytest.raises(InputError, match="bad.json: not valid JSON"):
+        load_wing_definition(f)
+    with pytest.raises(InputError, match="not found"):
+        load_wing_definition(tmp_path / "none.json")
+
+
+def test_unknown_point_names_are_listed():
+    w = load_wing_definition(HINDWING)
+    with pytest.raises(InputError, match=r"names 2 point\(s\).*'le01', 'te05'"):
+        w.check_points([n for n in digitized_layout(demo_scene())["names"]
+                        if n not in ("le01", "te05")])  # fmt: skip
+
+
+# ------------------------------------------------------------------ geometry
+def _surfaces(scene, X, lay, chordlines, side="right", sag=(0.0, 1.0, 0.0)):
+    ix = {n: i for i, n in enumerate(lay["names"])}
+    out = []
+    for P in X:
+        out.append(fit_wing_surface(
+            root=P[ix["root"]], tip=P[ix["tip"]],
+            leading_edge=P[[ix[n] for n in lay["leading_edge"]]],
+            trailing_edge=P[[ix[n] for n in lay["trailing_edge"]]],
+            veins=[P[[ix[n] for n in v]] for v in lay["veins"]],
+            surface=P[[ix[n] for n in lay["surface"]]], side=side, chordlines=chordlines,
+            sagittal_normal=sag))  # fmt: skip
+    return out
+
+
+@pytest.mark.parametrize("chordlines", ["perpendicular-to-long-axis", "parallel-to-sagittal-plane"])
+def test_true_points_give_true_incidence_twist_camber(chordlines):
+    scene = WingScene(n_beats=1)  # one full beat, 50 frames, default kinematics
+    names, X = digitized_positions(scene)
+    lay = digitized_layout(scene)
+    wing = wing_definition_from_dict({
+        "name": "w", "side": "right", "root": "root", "tip": "tip",
+        "leading_edge": list(lay["leading_edge"]), "trailing_edge": list(lay["trailing_edge"]),
+        "veins": [list(v) for v in lay["veins"]], "surface": list(lay["surface"]),
+        "chordlines": chordlines, "sagittal_normal": [0, 1, 0]})  # fmt: skip
+    # Exact points: filter with a cut-off far above the wing's harmonics (no change).
+    r = analyze_points(names, X, wing, fps=scene.fps, cutoff=400.0)
+    truth = exact_sections(scene, scene.frames, STATIONS, chordlines=chordlines)
+    assert r.valid.all()
+    e_inc = np.sqrt(np.mean(wrap_deg(r.incidence - truth["incidence"]) ** 2, 0))
+    e_cam = np.sqrt(np.mean((r.camber - truth["camber"]) ** 2, 0))
+    e_tw = np.sqrt(np.mean(wrap_deg(r.twist - truth["twist"]) ** 2, 0))
+    # Tolerances from the issue. Measured (perpendicular / sagittal): incidence <= 0.09 / 0.08
+    # deg RMS per station; camber <= 0.07 / 0.21 percentage points; twist <= 0.01 / 0.06 deg.
+    assert e_inc.max() < 0.5, e_inc
+    assert e_cam.max() < 1.0, e_cam
+    assert e_tw.max() < 0.5, e_tw
+    # The truth is not trivial: incidence spans tens of degrees, twist and camber vary.
+    assert np.ptp(truth["incidence"]) > 40 and np.ptp(truth["twist"]) > 15
+    assert truth["camber"].min() > 0.5 and truth["camber"].max() > 7
+
+
+def test_scene_conventions_differ_from_the_issues_and_agree_at_rest():
+    # The scene's own incidence (stations along its pitch axis, asin of the chord's z) is not
+    # the issue's definition once the wing flaps: measured up to ~14.6 deg apart.
+    scene = WingScene(n_beats=1)
+    L = float(np.linalg.norm(scene.tip_wing))
+    f = scene.frames[::5]
+    tr = exact_sections(scene, f, STATIONS, chordlines="perpendicular-to-long-axis")
+    own = scene.incidence(f[:, None], STATIONS * L)
+    assert np.abs(tr["incidence"] - own).max() > 5
+    # With no stroke, no deviation and the tip on the pitch axis they are the same thing.
+    still = WingScene(n_beats=1, variation=0, stroke_amplitude=0, stroke_mean=0,
+                      deviation_amplitude=0, tip_chord_offset=0)  # fmt: skip
+    tr = exact_sections(still, f, STATIONS, chordlines="perpendicular-to-long-axis")
+    own = still.incidence(f[:, None], STATIONS * still.span)
+    np.testing.assert_allclose(tr["incidence"], own, atol=1e-6)
+    np.testing.assert_allclose(tr["camber"], 100 * still.camber(f[:, None], STATIONS * still.span),
+                               atol=0.02)  # fmt: skip
+
+
+def test_incidence_sign_conventions():
+    z = np.array([0, 0, 1.0])
+    # Right wing along -y (leading edge +x): flat = 0, leading edge up = +, inverted > 90.
+    e_r = np.array([0, -1.0, 0])
+    for ang in (0.0, 30.0, -20.0, 120.0, -150.0, 180.0):
+        a = np.radians(ang)
+        d = np.array([np.cos(a), 0, np.sin(a)])
+        assert incidence_deg(d, e_r, z, "right") == pytest.approx(ang)
+        # Its mirror image, a left wing along +y, has the same incidence.
+        assert incidence_deg(d, -e_r, z, "left") == pytest.approx(ang)
+    assert incidence_deg(np.array([-1.0, 0, 0]), e_r, z, "right") == 180.0  # in (-180, 180]
+
+
+def test_mirrored_left_wing_measures_the_same():
+    scene = WingScene(n_beats=0.5)
+    lay = digitized_layout(scene)
+    _, X = digitized_positions(scene)
+    flip = np.array([1.0, -1.0, 1.0])
+    right = _surfaces(scene, X, lay, "perpendicular-to-long-axis")
+    left = _surfaces(scene, X * flip, lay, "perpendicular-to-long-axis", side="left")
+    z = np.array([0, 0, 1.0])
+    for r, l in zip(right, left):
+        sr, sl = r.sections(STATIONS), l.sections(STATIONS)
+        np.testing.assert_allclose(incidence_deg(sr["d"], r.e_s, z, "right"),
+                                   incidence_deg(sl["d"], l.e_s, z, "left"), atol=1e-9)
+        np.testing.assert_allclose(r.camber(STATIONS), l.camber(STATIONS), atol=1e-9)
+        assert (r.camber(STATIONS) > 0).all()  # the scene's camber bulges dorsally
+    # Reversing the camber (the bulge ventral) flips its sign.
+    flat = WingScene(n_beats=0.2, camber_mean=-0.05, camber_amplitude=0.0)
+    s = _surfaces(flat, digitized_positions(flat)[1], digitized_layout(flat),
+                  "perpendicular-to-long-axis")  # fmt: skip
+    assert all((x.camber(STATIONS) < 0).all() for x in s)
+
+
+def test_too_few_points_in_a_frame_is_skipped_with_the_reason():
+    scene = WingScene(n_beats=1)
+    names, X = digitized_positions(scene)
+    X = X.copy()
+    lay = digitized_layout(scene)
+    wing = load_wing_definition(HINDWING)
+    te = [names.index(n) for n in lay["trailing_edge"]]
+    X[20][te] = np.nan  # no trailing edge in frame 20
+    X[30, names.index("root")] = np.nan
+    r = analyze_points(names, X, wing, fps=scene.fps, cutoff=400.0, max_gap=0)
+    assert r.skipped[20] == "no trailing edge point reconstructed (besides the tip)"
+    assert r.skipped[30] == "root 'root' not reconstructed"
+    assert r.valid.sum() == scene.n_frames - 2 and np.isnan(r.incidence[[20, 30]]).all()
+    assert any("frame(s) skipped" in w for w in r.warnings)
+
+
+def test_stroke_timing_finds_the_reversals():
+    scene = WingScene(n_beats=4, start_phase=0.3)  # reversals at ~35, 85, 135, 185
+    names, X = digitized_positions(scene)
+    e = X[:, names.index("tip")] - X[:, names.index("root")]
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    t = stroke_timing(e, [0, 0, 1])
+    truth = np.mod(scene.truth().beat_phase, 1.0)
+    d = np.mod(t.t_hat - truth + 0.5, 1.0) - 0.5
+    # The tip's lowest point is close to, not exactly at, the scene's phase 0 (the stroke is
+    # tilted and modulated): measured max |error| 0.03 of a beat within the timed beats, 0.044
+    # where t_hat is extrapolated before the first reversal.
+    inside = ~t.t_hat_extrapolated
+    assert np.nanmax(np.abs(d[inside])) < 0.04
+    assert np.nanmax(np.abs(d)) < 0.06
+    assert len(t.upstroke_starts) == 4 and len(t.downstroke_starts) >= 3
+    assert abs(t.period_frames - 50) < 2
