@@ -142,9 +142,9 @@ def test_cli_bad_input_is_one_line(demo, tmp_path, capsys):
     assert code == 2 and "does not exist" in capsys.readouterr().err
 
 
-def _names_X(demo):
+def _names_X(demo, n_frames=80):
     r = demo["result"]
-    return list(r.point_names), r.raw.copy()
+    return list(r.point_names), r.raw[:n_frames].copy()
 
 
 def test_camera_frame_calibration_warns_about_the_vertical(demo):
@@ -174,8 +174,8 @@ def test_bad_data_messages(demo):
     # A point never reconstructed, a short run, a frame without root: reported, rest kept.
     X[:, names.index("m05")] = np.nan
     X[:, names.index("te03")] = np.nan
-    X[60:65, names.index("te03")] = demo["result"].raw[60:65, names.index("te03")]
-    X[90, names.index("root")] = np.nan
+    X[60:65, names.index("te03")] = demo["result"].raw[60:65, names.index("te03")]  # 5 frames
+    X[70, names.index("root")] = np.nan
     r = analyze_points(names, X, wing, fps=974.0, cutoff="auto", max_gap=0)
     w = "\n".join(r.warnings)
     assert "m05: no 3D position in any frame" in w
@@ -186,8 +186,8 @@ def test_bad_data_messages(demo):
     r2 = analyze_points(names, X, wing, fps=974.0, cutoff=150.0, max_gap=0)
     assert "te03: 1 run(s) shorter than 13 frames kept unfiltered (frames 60:65)" in "\n".join(
         r2.warnings)
-    assert r.skipped == {90: "root 'root' not reconstructed"}
-    assert r.valid.sum() == 149
+    assert r.skipped == {70: "root 'root' not reconstructed"}
+    assert r.valid.sum() == 79
     # The root never reconstructed: nothing to measure.
     X[:, names.index("root")] = np.nan
     with pytest.raises(InputError, match="root point 'root' has no 3D position"):

@@ -43,6 +43,7 @@ from wingdigitizer.gui.camera_view import (
 from wingdigitizer.gui.display_panel import DisplayPanel
 from wingdigitizer.gui.frames import OpenedFrames, open_frames
 from wingdigitizer.gui.info_panel import InfoPanel
+from wingdigitizer.gui.analysis_panel import install_analysis
 from wingdigitizer.gui.jobs import Job, JobPanel
 from wingdigitizer.gui.navigation import Navigation
 from wingdigitizer.gui.outliers_panel import OutliersPanel
@@ -116,6 +117,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._build_toolbar()
         self._build_central()
         self._build_docks()
+        install_analysis(self)  # the Analysis menu and dock (gui/analysis_panel.py)
         self._build_statusbar()
         self._connect()
         self._update_enabled()

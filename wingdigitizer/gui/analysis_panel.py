@@ -1,0 +1,536 @@
+"""The analysis panel: run the wing analysis in the background, plot and export its results.
+
+`install_analysis(window)` adds an "Analysis" menu and a dock to the main window. The
+panel runs `wingdigitizer.analysis.pipeline.analyze_project` on the window's session
+as a `~wingdigitizer.gui.jobs.Job` (progress, cancel; the session is not changed) and
+shows, with pyqtgraph:
+
+* incidence against spanwise station at chosen t-hat (the paper's figure 10);
+* incidence, twist and camber against time for chosen stations;
+* the chosen filter cut-offs per point and the residual autocorrelation of one of them,
+  beside what white noise would leave and its 95 % band;
+* the current frame's mesh coloured by local incidence (figure 4): in OpenGL where the 3D
+  view has it (`~wingdigitizer.gui.info_panel.opengl_status`), else two orthographic
+  projections (top and side).
+
+Every plot can be saved as PNG or SVG; the export buttons write results.h5, the CSV and
+the meshes with the same functions as the command line. The numbers all come from the
+`AnalysisResult`; this module only draws them.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pyqtgraph as pg
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from wingdigitizer.analysis.pipeline import AnalysisResult, analyze_project
+from wingdigitizer.analysis.wingdef import load_wing_definition
+from wingdigitizer.errors import InputError
+from wingdigitizer.gui import messages
+from wingdigitizer.gui.info_panel import opengl_status
+from wingdigitizer.gui.jobs import Job
+
+__all__ = ["AnalysisPanel", "install_analysis", "incidence_colors"]
+
+_T_HAT_COLORS = ("#e05252", "#52b352", "#5288e0", "#dddddd")  # the paper's red/green/blue/black
+_STATION_COLORS = ("#f0a030", "#40c0c0", "#c070e0", "#a0d040", "#e06090")
+
+
+def incidence_colors(inc: np.ndarray, lo: float = -90.0, hi: float = 90.0) -> np.ndarray:
+    """RGBA floats (..., 4) of incidences (deg) on a blue-white-red scale over [lo, hi]."""
+    cmap = pg.colormap.get("CET-D1")
+    u = np.clip((np.asarray(inc, float) - lo) / (hi - lo), 0, 1)
+    return cmap.map(np.nan_to_num(u, nan=0.5), mode="float")
+
+
+def frame_at_t_hat(result: AnalysisResult, t_hat: float) -> int | None:
+    """Index of the measured frame whose t-hat is closest to ``t_hat`` (circularly), preferring
+    frames inside timed beats; None if no frame has a t-hat."""
+    th = result.timing.t_hat
+    ok = result.valid & np.isfinite(th)
+    if not ok.any():
+        return None
+    inside = ok & ~result.timing.t_hat_extrapolated
+    use = inside if inside.any() else ok
+    d = np.abs(np.mod(th - t_hat + 0.5, 1.0) - 0.5)
+    d[~use] = np.inf
+    return int(np.argmin(d))
+
+
+class _MeshView(QtWidgets.QWidget):
+    """The current frame's mesh coloured by incidence: OpenGL, or top and side projections."""
+
+    def __init__(self, parent=None) -> None:
+        super().__init__(parent)
+        lay = QtWidgets.QVBoxLayout(self)
+        lay.setContentsMargins(0, 0, 0, 0)
+        self.gl_available, reason = opengl_status()
+        self.gl_view = None
+        self._gl_mesh = None
+        self.notice = QtWidgets.QLabel()
+        self.notice.setWordWrap(True)
+        if self.gl_available:
+            try:
+                import pyqtgraph.opengl as gl
+
+                self.gl_view = gl.GLViewWidget()
+                self.gl_view.setBackgroundColor("#15181d")
+                lay.addWidget(self.notice)
+                lay.addWidget(self.gl_view, 1)
+            except Exception as exc:  # never let a GL problem take the panel down
+                self.gl_available, reason, self.gl_view = False, f"OpenGL failed: {exc}", None
+        self.layout_widget = pg.GraphicsLayoutWidget()
+        if not self.gl_available:
+            self.notice.setText(f"3D view unavailable: {reason}. Top and side projections of the "
+                                "mesh instead.")  # fmt: skip
+            lay.addWidget(self.notice)
+            lay.addWidget(self.layout_widget, 1)
+            self.top = self.layout_widget.addPlot(title="top (x-y)")
+            self.side = self.layout_widget.addPlot(title="side (x-z)")
+            for p, (a, b) in ((self.top, ("x", "y")), (self.side, ("x", "z"))):
+                p.setAspectLocked(True)
+                p.setLabel("bottom", f"{a} (mm)")
+                p.setLabel("left", f"{b} (mm)")
+            self.top_scatter = pg.ScatterPlotItem(size=3, pen=None)
+            self.side_scatter = pg.ScatterPlotItem(size=3, pen=None)
+            self.top.addItem(self.top_scatter)
+            self.side.addItem(self.side_scatter)
+
+    def show_mesh(self, V: np.ndarray | None, inc_rows: np.ndarray | None,
+                  limits: tuple[float, float] = (-90.0, 90.0)) -> None:  # fmt: skip
+        """``V`` (n_span, n_chord, 3) mm and per-row incidence (n_span,) coloured over
+        ``limits`` (deg, blue to red); None clears."""
+        if V is None:
+            if self.gl_view is None:
+                self.top_scatter.setData([])
+                self.side_scatter.setData([])
+            elif self._gl_mesh is not None:
+                self._gl_mesh.setVisible(False)
+            return
+        ns, nc, _ = V.shape
+        col = np.repeat(incidence_colors(inc_rows, *limits)[:, None, :], nc, axis=1)
+        if self.gl_view is not None:
+            import pyqtgraph.opengl as gl
+
+            i, j = np.meshgrid(np.arange(ns - 1), np.arange(nc - 1), indexing="ij")
+            a = (i * nc + j).ravel()
+            faces = np.concatenate([np.stack([a, a + nc, a + 1], 1),
+                                    np.stack([a + 1, a + nc, a + nc + 1], 1)])  # fmt: skip
+            md = gl.MeshData(vertexes=V.reshape(-1, 3), faces=faces,
+                             vertexColors=col.reshape(-1, 4))  # fmt: skip
+            if self._gl_mesh is None:
+                self._gl_mesh = gl.GLMeshItem(meshdata=md, smooth=True, shader="shaded")
+                self.gl_view.addItem(self._gl_mesh)
+                c = np.nanmean(V.reshape(-1, 3), 0)
+                self.gl_view.setCameraPosition(pos=QtGui.QVector3D(*c), distance=120)
+            else:
+                self._gl_mesh.setMeshData(meshdata=md)
+            self._gl_mesh.setVisible(True)
+            return
+        sub = V[::3, ::3].reshape(-1, 3)
+        brushes = [pg.mkBrush(*(255 * c).astype(int)) for c in col[::3, ::3].reshape(-1, 4)]
+        self.top_scatter.setData(sub[:, 0], sub[:, 1], brush=brushes)
+        self.side_scatter.setData(sub[:, 0], sub[:, 2], brush=brushes)
+
+
+class AnalysisPanel(QtWidgets.QWidget):
+    """Controls, plots and exports of one wing analysis (see the module docstring)."""
+
+    resultChanged = QtCore.Signal()
+
+    def __init__(self, window=None, parent=None) -> None:
+        super().__init__(parent)
+        self.window = window
+        self.result: AnalysisResult | None = None
+        self.job: Job | None = None
+        self._frame = 0
+        lay = QtWidgets.QVBoxLayout(self)
+        form = QtWidgets.QGridLayout()
+        self.wing_edit = QtWidgets.QLineEdit()
+        self.wing_edit.setPlaceholderText("wing definition JSON (docs/wing-definition.md)")
+        browse = QtWidgets.QPushButton("…")
+        browse.clicked.connect(self._browse_wing)
+        self.cutoff_combo = QtWidgets.QComboBox()
+        self.cutoff_combo.addItems(["auto (residual whiteness)", "fixed"])
+        self.cutoff_spin = QtWidgets.QDoubleSpinBox()
+        self.cutoff_spin.setRange(1.0, 100000.0)
+        self.cutoff_spin.setValue(150.0)
+        self.cutoff_spin.setSuffix(" Hz")
+        self.run_button = QtWidgets.QPushButton("Analyse")
+        self.run_button.clicked.connect(self.run)
+        form.addWidget(QtWidgets.QLabel("Wing"), 0, 0)
+        form.addWidget(self.wing_edit, 0, 1)
+        form.addWidget(browse, 0, 2)
+        form.addWidget(QtWidgets.QLabel("Cut-off"), 1, 0)
+        row = QtWidgets.QHBoxLayout()
+        row.addWidget(self.cutoff_combo)
+        row.addWidget(self.cutoff_spin)
+        row.addWidget(self.run_button)
+        form.addLayout(row, 1, 1, 1, 2)
+        lay.addLayout(form)
+        self.summary = QtWidgets.QLabel("No analysis yet.")
+        self.summary.setWordWrap(True)
+        lay.addWidget(self.summary)
+        # Plots.
+        self.tabs = QtWidgets.QTabWidget()
+        lay.addWidget(self.tabs, 1)
+        self.span_plot = pg.PlotWidget(title="incidence along the wing")
+        self.span_plot.setLabel("bottom", "spanwise station (fraction of wing length)")
+        self.span_plot.setLabel("left", "incidence (deg)")
+        self.span_plot.addLegend(offset=(-10, -10))
+        self.span_plot.getAxis("bottom").enableAutoSIPrefix(False)
+        w = QtWidgets.QWidget()
+        wl = QtWidgets.QVBoxLayout(w)
+        r = QtWidgets.QHBoxLayout()
+        r.addWidget(QtWidgets.QLabel("t-hat"))
+        self.t_hat_edit = QtWidgets.QLineEdit("0, 0.25, 0.5, 0.75")
+        self.t_hat_edit.editingFinished.connect(self.refresh_plots)
+        r.addWidget(self.t_hat_edit)
+        wl.addLayout(r)
+        wl.addWidget(self.span_plot, 1)
+        self.tabs.addTab(w, "vs station")
+        self.time_plots = pg.GraphicsLayoutWidget()
+        self.p_inc = self.time_plots.addPlot(row=0, col=0, title="incidence (deg)")
+        self.p_twist = self.time_plots.addPlot(row=1, col=0, title="twist (deg)")
+        self.p_camber = self.time_plots.addPlot(row=2, col=0, title="camber (% chord)")
+        self.p_inc.addLegend()
+        for p in (self.p_twist, self.p_camber):
+            p.setXLink(self.p_inc)
+        self.p_camber.setLabel("bottom", "time (s)")
+        for p in (self.p_inc, self.p_twist, self.p_camber):
+            p.getAxis("bottom").enableAutoSIPrefix(False)
+        self._time_lines = [pg.InfiniteLine(angle=90, pen=pg.mkPen("#888", style=QtCore.Qt.PenStyle.DashLine))
+                            for _ in range(3)]  # fmt: skip
+        for p, ln in zip((self.p_inc, self.p_twist, self.p_camber), self._time_lines):
+            p.addItem(ln)
+        w = QtWidgets.QWidget()
+        wl = QtWidgets.QVBoxLayout(w)
+        r = QtWidgets.QHBoxLayout()
+        r.addWidget(QtWidgets.QLabel("stations"))
+        self.stations_edit = QtWidgets.QLineEdit("0.1, 0.5, 0.9")
+        self.stations_edit.editingFinished.connect(self.refresh_plots)
+        r.addWidget(self.stations_edit)
+        wl.addLayout(r)
+        wl.addWidget(self.time_plots, 1)
+        self.tabs.addTab(w, "vs time")
+        self.filter_plots = pg.GraphicsLayoutWidget()
+        self.p_cut = self.filter_plots.addPlot(row=0, col=0, title="chosen cut-off per point")
+        self.p_cut.setLabel("left", "cut-off (Hz)")
+        self.p_ac = self.filter_plots.addPlot(row=1, col=0, title="residual autocorrelation")
+        self.p_ac.setLabel("bottom", "lag (frames)")
+        self.p_ac.addLegend()
+        w = QtWidgets.QWidget()
+        wl = QtWidgets.QVBoxLayout(w)
+        r = QtWidgets.QHBoxLayout()
+        r.addWidget(QtWidgets.QLabel("choice"))
+        self.choice_combo = QtWidgets.QComboBox()
+        self.choice_combo.currentIndexChanged.connect(self._plot_autocorrelation)
+        r.addWidget(self.choice_combo, 1)
+        wl.addLayout(r)
+        wl.addWidget(self.filter_plots, 1)
+        self.tabs.addTab(w, "filter")
+        self.mesh_view = _MeshView()
+        self.tabs.addTab(self.mesh_view, "mesh")
+        # Save and export.
+        row = QtWidgets.QHBoxLayout()
+        self.save_plot_button = QtWidgets.QPushButton("Save plot…")
+        self.save_plot_button.clicked.connect(self._save_plot_dialog)
+        self.export_h5_button = QtWidgets.QPushButton("results.h5…")
+        self.export_h5_button.clicked.connect(lambda: self._export_dialog("h5"))
+        self.export_csv_button = QtWidgets.QPushButton("CSV…")
+        self.export_csv_button.clicked.connect(lambda: self._export_dialog("csv"))
+        self.export_mesh_button = QtWidgets.QPushButton("Meshes…")
+        self.export_mesh_button.clicked.connect(lambda: self._export_dialog("mesh"))
+        self.mesh_format = QtWidgets.QComboBox()
+        self.mesh_format.addItems(["vtk", "ply", "obj"])
+        for b in (self.save_plot_button, self.export_h5_button, self.export_csv_button,
+                  self.export_mesh_button, self.mesh_format):  # fmt: skip
+            row.addWidget(b)
+        lay.addLayout(row)
+        self._update_enabled()
+
+    # ------------------------------------------------------------ running
+    def _browse_wing(self) -> None:
+        from wingdigitizer._resources import resources_root
+
+        start = str(resources_root() / "wings")
+        path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Wing definition", start,
+                                                        "Wing definition (*.json)")  # fmt: skip
+        if path:
+            self.wing_edit.setText(path)
+
+    def cutoff(self) -> float | str:
+        return "auto" if self.cutoff_combo.currentIndex() == 0 else float(self.cutoff_spin.value())
+
+    def run(self) -> Job | None:
+        """Analyse the window's session with the chosen wing and cut-off, in the background."""
+        session = getattr(self.window, "session", None)
+        if session is None:
+            messages.error(self, "Analysis", "Open a project first.")
+            return None
+        try:
+            wing = load_wing_definition(self.wing_edit.text().strip())
+        except InputError as e:
+            messages.error(self, "Analysis", str(e))
+            return None
+        job = Job(f"Analysing {wing.name}", analyze_project, session, wing, cutoff=self.cutoff())
+        job.succeeded.connect(self.set_result)
+        job.failed.connect(lambda exc, tb: messages.error(self, "Analysis failed", str(exc),
+                                                          "" if isinstance(exc, InputError) else tb))
+        self.job = job
+        if self.window is not None and hasattr(self.window, "run_job"):
+            return self.window.run_job(job)
+        return job.start()
+
+    def set_result(self, result: AnalysisResult | None) -> None:
+        """Show ``result`` (None clears)."""
+        self.result = result
+        if result is None:
+            self.summary.setText("No analysis yet.")
+        else:
+            lines = [f"<b>{result.wing.name}</b>: {int(result.valid.sum())} of {result.n_frames} "
+                     f"frames measured; cut-off {result.cutoff_summary()}; "
+                     f"{len(result.timing.upstroke_starts)} upstroke starts"]  # fmt: skip
+            lines += [f"<span style='color:#e0b040'>{w}</span>" for w in result.warnings[:4]]
+            if len(result.warnings) > 4:
+                lines.append(f"... and {len(result.warnings) - 4} more warnings")
+            self.summary.setText("<br>".join(lines))
+            self.choice_combo.blockSignals(True)
+            self.choice_combo.clear()
+            self.choice_combo.addItems(list(result.filtered.choices))
+            self.choice_combo.blockSignals(False)
+        self._update_enabled()
+        self.refresh_plots()
+        self.resultChanged.emit()
+
+    def _update_enabled(self) -> None:
+        ok = self.result is not None
+        for b in (self.save_plot_button, self.export_h5_button, self.export_csv_button,
+                  self.export_mesh_button):  # fmt: skip
+            b.setEnabled(ok)
+
+    # -------------------------------------------------------------- plots
+    @staticmethod
+    def _numbers(text: str) -> list[float]:
+        out = []
+        for part in text.replace(";", ",").split(","):
+            try:
+                out.append(float(part))
+            except ValueError:
+                continue
+        return out
+
+    def refresh_plots(self) -> None:
+        r = self.result
+        for p in (self.span_plot.getPlotItem(), self.p_inc, self.p_twist, self.p_camber,
+                  self.p_cut):  # fmt: skip
+            for item in list(p.listDataItems()):
+                p.removeItem(item)
+            if p.legend is not None:
+                p.legend.clear()
+        if r is None:
+            self.mesh_view.show_mesh(None, None)
+            return
+        for k, t in enumerate(self._numbers(self.t_hat_edit.text())[:8]):
+            i = frame_at_t_hat(r, t)
+            if i is None:
+                continue
+            c = _T_HAT_COLORS[k % len(_T_HAT_COLORS)]
+            self.span_plot.plot(r.stations, r.incidence[i], pen=pg.mkPen(c, width=2),
+                                symbol="o", symbolBrush=c, symbolSize=6,
+                                name=f"t-hat {t:g} (frame {int(r.frames[i])})")  # fmt: skip
+        sts = self._numbers(self.stations_edit.text())
+        for k, s in enumerate(sts[:5]):
+            j = int(np.argmin(np.abs(r.stations - s)))
+            c = _STATION_COLORS[k % len(_STATION_COLORS)]
+            pen = pg.mkPen(c, width=2)
+            self.p_inc.plot(r.time_s, r.incidence[:, j], pen=pen, name=f"s = {r.stations[j]:g}",
+                            connect="finite")  # fmt: skip
+            self.p_twist.plot(r.time_s, r.twist[:, j], pen=pen, connect="finite")
+            self.p_camber.plot(r.time_s, r.camber[:, j], pen=pen, connect="finite")
+        names = list(r.point_names)
+        cut = r.filtered.cutoff_hz
+        x = np.arange(len(names))
+        for a, (sym, col) in enumerate((("o", "#e05252"), ("s", "#52b352"), ("t", "#5288e0"))):
+            ok = np.isfinite(cut[:, a])
+            self.p_cut.plot(x[ok], cut[ok, a], pen=None, symbol=sym, symbolBrush=col,
+                            symbolSize=6)  # fmt: skip
+        ax = self.p_cut.getAxis("bottom")
+        step = max(1, len(names) // 12)
+        ax.setTicks([[(i, names[i]) for i in range(0, len(names), step)]])
+        self._plot_autocorrelation()
+        self.set_frame(self._frame)
+
+    def _plot_autocorrelation(self, *_args) -> None:
+        p = self.p_ac
+        p.clear()
+        if p.legend is not None:
+            p.legend.clear()
+        r = self.result
+        label = self.choice_combo.currentText()
+        if r is None or label not in r.filtered.choices:
+            return
+        ch = r.filtered.choices[label]
+        lags = np.arange(1, len(ch.autocorrelation) + 1)
+        p.plot(lags, ch.autocorrelation, pen=pg.mkPen("#f0a030", width=2), symbol="o",
+               symbolSize=5, name=f"residual at {ch.cutoff_hz:.1f} Hz")  # fmt: skip
+        p.plot(lags, ch.white_autocorrelation, pen=pg.mkPen("#cccccc", width=1),
+               name="white noise's residual")  # fmt: skip
+        for sgn in (-1, 1):
+            p.plot(lags, ch.white_autocorrelation + sgn * ch.band,
+                   pen=pg.mkPen("#888888", style=QtCore.Qt.PenStyle.DashLine))  # fmt: skip
+        p.setTitle(f"residual autocorrelation: {label}, {ch.cutoff_hz:.1f} Hz"
+                   + ("" if ch.white else " (never white)"))  # fmt: skip
+
+    def set_frame(self, frame: int) -> None:
+        """Follow the window's current frame: time cursors and the mesh."""
+        self._frame = int(frame)
+        r = self.result
+        if r is None:
+            return
+        hit = np.flatnonzero(r.frames == self._frame)
+        t = self._frame / r.fps
+        for ln in self._time_lines:
+            ln.setValue(t)
+        if len(hit):
+            i = int(hit[0])
+            lo, hi = self.color_limits()
+            self.mesh_view.show_mesh(r.mesh(i), r.mesh_incidence(i), (lo, hi))
+            self.mesh_view.notice.setText(
+                (self.mesh_view.notice.text().split(" | ")[0] + " | " if not
+                 self.mesh_view.gl_available else "")
+                + f"frame {self._frame}: coloured by local incidence, blue {lo:.0f} deg to red "
+                  f"{hi:.0f} deg")  # fmt: skip
+            if self.mesh_view.gl_available:
+                self.mesh_view.notice.setVisible(True)
+        else:
+            self.mesh_view.show_mesh(None, None)
+
+    def color_limits(self) -> tuple[float, float]:
+        """Incidence range (deg) of the mesh colours: the result's whole range, so that
+        colours compare between frames."""
+        r = self.result
+        if r is None or not np.isfinite(r.incidence).any():
+            return -90.0, 90.0
+        lo, hi = np.nanmin(r.incidence), np.nanmax(r.incidence)
+        return float(np.floor(lo / 5) * 5), float(np.ceil(hi / 5) * 5 + (5 if hi == lo else 0))
+
+    # ------------------------------------------------------- save, export
+    def current_plot_item(self):
+        """The graphics item of the visible tab (for saving)."""
+        i = self.tabs.currentIndex()
+        return [self.span_plot.getPlotItem(), self.time_plots.ci, self.filter_plots.ci,
+                self.mesh_view.layout_widget.ci][i]  # fmt: skip
+
+    def save_plot(self, path: str | os.PathLike) -> Path:
+        """Save the visible plot as PNG or SVG (by the extension)."""
+        import pyqtgraph.exporters as ex
+
+        path = Path(path)
+        item = self.current_plot_item()
+        if path.suffix.lower() == ".svg":
+            # pyqtgraph 0.14's SVGExporter cannot parse the path syntax of recent Qt SVG
+            # output; Qt's own generator draws the same scene.
+            from PySide6 import QtSvg
+
+            scene = item.scene()
+            rect = item.sceneBoundingRect()
+            gen = QtSvg.QSvgGenerator()
+            gen.setFileName(str(path))
+            gen.setSize(QtCore.QSize(int(rect.width()), int(rect.height())))
+            gen.setViewBox(QtCore.QRectF(0, 0, rect.width(), rect.height()))
+            gen.setTitle(f"wingdigitizer: {self.tabs.tabText(self.tabs.currentIndex())}")
+            painter = QtGui.QPainter(gen)
+            try:
+                scene.render(painter, QtCore.QRectF(0, 0, rect.width(), rect.height()), rect)
+            finally:
+                painter.end()
+            if not path.is_file():
+                raise InputError("could not write the SVG file", path=path)
+            return path
+        if path.suffix.lower() == ".png":
+            e = ex.ImageExporter(item)
+            e.parameters()["width"] = max(800, int(item.boundingRect().width()))
+        else:
+            raise InputError("plots are saved as .png or .svg", path=path)
+        e.export(str(path))
+        return path
+
+    def _save_plot_dialog(self) -> None:
+        path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Save plot", "plot.png",
+                                                        "PNG (*.png);;SVG (*.svg)")  # fmt: skip
+        if path:
+            try:
+                self.save_plot(path)
+            except (InputError, OSError) as e:
+                messages.error(self, "Save plot", str(e))
+
+    def export(self, kind: str, path: str | os.PathLike) -> Job | None:
+        """Write results.h5 (``h5``), the CSV (``csv``) or the meshes (``mesh``, a folder) in
+        the background."""
+        from wingdigitizer.analysis.export import (
+            write_kinematics_csv,
+            write_meshes,
+            write_results_h5,
+        )
+
+        r = self.result
+        if r is None:
+            return None
+        if kind == "h5":
+            job = Job(f"Writing {Path(path).name}", write_results_h5, r, path)
+        elif kind == "csv":
+            job = Job(f"Writing {Path(path).name}", write_kinematics_csv, r, path,
+                      pass_callbacks=False)  # fmt: skip
+        else:
+            job = Job("Writing meshes", write_meshes, r, path, self.mesh_format.currentText())
+        job.failed.connect(lambda exc, tb: messages.error(self, "Export failed", str(exc)))
+        if self.window is not None and hasattr(self.window, "run_job"):
+            return self.window.run_job(job)
+        return job.start()
+
+    def _export_dialog(self, kind: str) -> None:
+        if kind == "mesh":
+            path = QtWidgets.QFileDialog.getExistingDirectory(self, "Folder for the meshes")
+        else:
+            name, filt = (("results.h5", "HDF5 (*.h5)") if kind == "h5"
+                          else ("kinematics.csv", "CSV (*.csv)"))  # fmt: skip
+            path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Export", name, filt)
+        if path:
+            self.export(kind, path)
+
+
+def install_analysis(window) -> AnalysisPanel:
+    """Add the Analysis menu and dock to ``window`` (a `MainWindow`); returns the panel."""
+    panel = AnalysisPanel(window)
+    dock = QtWidgets.QDockWidget("Analysis", window)
+    dock.setObjectName("analysisDock")
+    dock.setWidget(panel)
+    window.addDockWidget(QtCore.Qt.DockWidgetArea.RightDockWidgetArea, dock)
+    dock.hide()
+    menu = window.menuBar().addMenu("&Analysis")
+    act_run = QtGui.QAction("Analyse wing…", window)
+    act_run.setStatusTip("Filter the 3D points, fit the wing surface, measure incidence, "
+                         "twist and camber (in the background)")  # fmt: skip
+
+    def run():
+        dock.show()
+        dock.raise_()
+        if not panel.wing_edit.text().strip():
+            panel._browse_wing()
+        if panel.wing_edit.text().strip():
+            panel.run()
+
+    act_run.triggered.connect(run)
+    menu.addAction(act_run)
+    menu.addAction(dock.toggleViewAction())
+    nav = getattr(window, "nav", None)
+    if nav is not None and hasattr(nav, "frameChanged"):
+        nav.frameChanged.connect(panel.set_frame)
+    window.analysis_panel = panel
+    window.analysis_dock = dock
+    return panel
