@@ -192,3 +192,20 @@ def test_bad_data_messages(demo):
     X[:, names.index("root")] = np.nan
     with pytest.raises(InputError, match="root point 'root' has no 3D position"):
         analyze_points(names, X, wing, fps=974.0)
+
+
+@pytest.mark.slow
+def test_cli_monte_carlo_adds_error_columns(demo, tmp_path, capsys):
+    out, csv = tmp_path / "mc.h5", tmp_path / "mc.csv"
+    code = main(["analyze", str(demo["project"]), "--wing", str(HINDWING), "--cutoff", "150",
+                 "--monte-carlo", "2", "-o", str(out), "--csv", str(csv), "-q"])  # fmt: skip
+    assert code == 0 and "Monte Carlo (2 draws" in capsys.readouterr().out
+    head = csv.read_text().splitlines()[0].split(",")
+    assert head[-3:] == ["incidence_sd_deg", "twist_sd_deg", "camber_sd_pct"]
+    with h5py.File(out, "r") as h:
+        assert h["kinematics/incidence_sd_deg"].shape == (150, 9)
+        # The noise is matched to the data's RPE: the demo was clicked with 0.3 px (measured
+        # 0.30 px).
+        assert abs(h["kinematics"].attrs["monte_carlo_sigma_px"] / 0.3 - 1) < 0.1
+    assert main(["analyze", str(demo["project"]), "--wing", str(HINDWING), "--monte-carlo", "1",
+                 "-o", str(out)]) == 2  # fmt: skip

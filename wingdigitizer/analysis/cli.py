@@ -35,8 +35,8 @@ def parse_cutoff(text: str) -> float | str:
 class _Bar:
     """A one-line progress bar on a terminal (a line per 10% elsewhere)."""
 
-    def __init__(self, stream=sys.stderr, width: int = 30) -> None:
-        self.stream, self.width = stream, width
+    def __init__(self, stream=None, width: int = 30) -> None:
+        self.stream, self.width = sys.stderr if stream is None else stream, width
         self.tty = hasattr(stream, "isatty") and stream.isatty()
         self._last = -1
         self._phase = ""
@@ -67,6 +67,9 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     from wingdigitizer.analysis.wingdef import load_wing_definition
 
     t0 = time.perf_counter()
+    if args.monte_carlo < 0 or args.monte_carlo == 1:
+        raise InputError(f"--monte-carlo needs at least 2 draws (or 0 for none), got "
+                         f"{args.monte_carlo}")  # fmt: skip
     if args.mesh_format and not args.mesh_dir:
         raise InputError("--mesh-format needs --mesh-dir (the folder for the mesh files)")
     from pathlib import Path
@@ -81,6 +84,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     try:
         result = analyze_project(args.project, wing, cutoff=args.cutoff,
                                  cutoff_mode=args.cutoff_mode, max_gap=args.max_gap,
+                                 monte_carlo=args.monte_carlo,
                                  progress=None if args.quiet else bar)  # fmt: skip
         bar.phase("write")
         write_results_h5(result, args.output, progress=None if args.quiet else bar)
@@ -116,6 +120,11 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
               f"{np.nanmin(result.twist[ok]):.1f} to {np.nanmax(result.twist[ok]):.1f} deg; "
               f"camber {np.nanmin(result.camber[ok]):.1f} to "
               f"{np.nanmax(result.camber[ok]):.1f} %")  # fmt: skip
+    if result.errors is not None:
+        ws = result.errors.worst_sd()
+        print(f"  Monte Carlo ({result.errors.n_draws} draws, {result.errors.sigma_px:.2f} px): "
+              f"worst SD incidence {ws['incidence_sd']:.2f} deg, twist {ws['twist_sd']:.2f} "
+              f"deg, camber {ws['camber_sd']:.2f} pp")  # fmt: skip
     print(f"  wrote {args.output}" + (f", {args.csv}" if args.csv else "")
           + (f", {len(meshes)} files in {args.mesh_dir}" if meshes else ""))  # fmt: skip
     print(f"  {time.perf_counter() - t0:.1f} s")
@@ -139,6 +148,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "axis, or one for the whole wing")  # fmt: skip
     p.add_argument("--max-gap", type=int, default=3,
                    help="longest gap (frames) filled by cubic interpolation (default 3)")
+    p.add_argument("--monte-carlo", type=int, default=0, metavar="N",
+                   help="N Monte Carlo draws for error estimates of the angles (adds SD "
+                        "columns; 0 = none)")  # fmt: skip
     p.add_argument("-o", "--output", required=True, help="results file (.h5)")
     p.add_argument("--csv", help="also write the kinematics table (CSV)")
     p.add_argument("--mesh-dir", help="also write one mesh per frame into this folder")

@@ -26,6 +26,7 @@ ParaView ``.pvd`` time series, PLY, or OBJ).
     /kinematics/incidence_deg, twist_deg, camber_pct, chord_mm   (F, K)
     /kinematics/upstroke_starts, downstroke_starts   frames of the stroke reversals
     /kinematics/skipped_frames (S,), skipped_reasons (S,) str
+    /kinematics/incidence_sd_deg, twist_sd_deg, camber_sd_pct   (F, K), with a Monte Carlo run
     /mesh/vertices         (F, n_span, n_chord, 3) float32, NaN for skipped frames
     /mesh/stations         (F, n_span) float32; /mesh/incidence_deg (F, n_span) float32
 
@@ -65,6 +66,8 @@ FORMAT_VERSION = 1
 MESH_FORMATS = {"vtk": ".vtk", "ply": ".ply", "obj": ".obj"}
 CSV_COLUMNS = ("frame", "time_s", "t_hat", "wing", "station", "incidence_deg", "twist_deg",
                "camber_pct", "chord_mm")  # fmt: skip
+#: Added when a Monte Carlo error analysis was run.
+ERROR_COLUMNS = ("incidence_sd_deg", "twist_sd_deg", "camber_sd_pct")
 
 
 @contextmanager
@@ -162,6 +165,13 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
         k["chord_mm"] = result.chord
         k["upstroke_starts"] = result.timing.upstroke_starts
         k["downstroke_starts"] = result.timing.downstroke_starts
+        if result.errors is not None:
+            e = result.errors
+            k["incidence_sd_deg"] = e.incidence_sd
+            k["twist_sd_deg"] = e.twist_sd
+            k["camber_sd_pct"] = e.camber_sd
+            k.attrs["monte_carlo_draws"] = e.n_draws
+            k.attrs["monte_carlo_sigma_px"] = e.sigma_px
         k["skipped_frames"] = np.array(sorted(result.skipped), dtype=int)
         _strings(k, "skipped_reasons", [result.skipped[f] for f in sorted(result.skipped)])
         m = h.create_group("mesh")
@@ -192,14 +202,19 @@ def kinematics_csv_text(result: AnalysisResult) -> str:
     empty fields where a frame was skipped or ``t_hat`` is undefined)."""
     out = io.StringIO()
     w = csv.writer(out, lineterminator="\n")
-    w.writerow(CSV_COLUMNS)
+    e = result.errors
+    w.writerow(CSV_COLUMNS + (ERROR_COLUMNS if e is not None else ()))
     name = result.wing.name
     for i, f in enumerate(result.frames):
         t, th = result.time_s[i], result.timing.t_hat[i]
         for k, s in enumerate(result.stations):
-            w.writerow([int(f), f"{t:.6f}", _fmt(th, 4), name, f"{s:g}",
-                        _fmt(result.incidence[i, k], 3), _fmt(result.twist[i, k], 3),
-                        _fmt(result.camber[i, k], 3), _fmt(result.chord[i, k], 3)])  # fmt: skip
+            row = [int(f), f"{t:.6f}", _fmt(th, 4), name, f"{s:g}",
+                   _fmt(result.incidence[i, k], 3), _fmt(result.twist[i, k], 3),
+                   _fmt(result.camber[i, k], 3), _fmt(result.chord[i, k], 3)]  # fmt: skip
+            if e is not None:
+                row += [_fmt(e.incidence_sd[i, k], 3), _fmt(e.twist_sd[i, k], 3),
+                        _fmt(e.camber_sd[i, k], 3)]  # fmt: skip
+            w.writerow(row)
     return out.getvalue()
 
 

@@ -421,8 +421,9 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
         Raw positions, NaN where missing.
     fps : float
         Frames per second.
-    cutoff : float or "auto"
-        -3 dB cut-off of the zero-phase filter in Hz, or "auto" (`choose_cutoff`).
+    cutoff : float, ndarray (P,) or (P, 3), or "auto"
+        -3 dB cut-off of the zero-phase filter in Hz (one for all, per point, or per point and
+        axis; NaN leaves a series unfiltered), or "auto" (`choose_cutoff`).
     mode : {"point", "axis", "wing"}
         With "auto": one cut-off per point (x, y, z pooled), per point and axis, or one for
         all points.
@@ -491,6 +492,15 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
                 cut[j, a] = ch.cutoff_hz
             report_progress(progress, 0.8 * (gi + 1) / max(1, len(groups)),
                             f"cut-off {label}: {ch.cutoff_hz:.1f} Hz")  # fmt: skip
+    elif np.ndim(cutoff) > 0:  # per point (P,) or per point and axis (P, 3), Hz
+        c = np.asarray(cutoff, float)
+        if c.shape not in ((P,), (P, 3)):
+            raise InputError(f"per-point cut-offs must have shape ({P},) or ({P}, 3), got "
+                             f"{c.shape}")  # fmt: skip
+        c = np.broadcast_to(c[:, None] if c.ndim == 1 else c, (P, 3))
+        cut[has] = c[has]
+        for v in np.unique(cut[np.isfinite(cut)]):
+            butterworth_coefficients(float(v), fps)  # validates the values
     else:
         cut[has] = float(cutoff)
         butterworth_coefficients(float(cutoff), fps)  # validates the value

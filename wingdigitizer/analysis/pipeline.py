@@ -98,6 +98,8 @@ class AnalysisResult:
     elapsed_s : float
     raw_error_mm : ndarray (F, P) or None
         RMS 3D error estimates before filtering (from the reconstruction).
+    errors : MonteCarloResult or None
+        Monte Carlo standard deviations (`wingdigitizer.analysis.montecarlo`), if run.
     """
 
     wing: WingDefinition
@@ -123,6 +125,7 @@ class AnalysisResult:
     source: str | None = None
     elapsed_s: float = 0.0
     raw_error_mm: np.ndarray | None = None
+    errors: object | None = None
 
     @property
     def n_frames(self) -> int:
@@ -340,7 +343,9 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
     if len(timing.upstroke_starts) < 2:
         warnings.append("fewer than two stroke reversals at the bottom of the stroke were "
                         "found: t_hat is extrapolated or undefined")  # fmt: skip
-    params = {"cutoff": cutoff if isinstance(cutoff, str) else float(cutoff),
+    cut_param = (cutoff if isinstance(cutoff, str) else
+                 np.asarray(cutoff, float).tolist() if np.ndim(cutoff) else float(cutoff))
+    params = {"cutoff": cut_param,
               "cutoff_mode": cutoff_mode, "max_gap": int(max_gap),
               "min_run": None if min_run is None else int(min_run), "fps": float(fps),
               "n_span": int(n_span), "n_chord": int(n_chord),
@@ -358,12 +363,15 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
     )  # fmt: skip
 
 
-def analyze_project(project, wing: WingDefinition, *, progress: ProgressCallback | None = None,
+def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed: int = 0,
+                    progress: ProgressCallback | None = None,
                     cancel: CancelCallback | None = None, **kwargs) -> AnalysisResult:  # fmt: skip
     """Analyse a wing of a project (a path to a ``.wdproj`` file, or an open `Session`).
 
     Out-of-date 3D results are reconstructed in memory; the project (file or session) is
-    not changed and not saved. Keyword arguments go to `analyze_points`.
+    not changed and not saved. Keyword arguments go to `analyze_points`. With
+    ``monte_carlo = N > 0``, N Monte Carlo draws give standard deviations of the angles
+    (`AnalysisResult.errors`), with image noise matching the data's RMS reprojection error.
     """
     from wingdigitizer.digitize.session import Session
 
@@ -389,7 +397,37 @@ def analyze_project(project, wing: WingDefinition, *, progress: ProgressCallback
             results = copy.reconstruct_all(cancel=cancel)
     else:
         results = session.reconstruct_all(cancel=cancel)
-    sub = None if progress is None else (lambda f, m: progress(0.1 + 0.9 * f, m))
-    return analyze_points(session.point_names, results.X, wing, fps=session.fps,
-                          error_mm=results.error_mm, rig=rig, source=source, progress=sub,
-                          cancel=cancel, **kwargs)  # fmt: skip
+    span = 0.9 if not monte_carlo else 0.4
+    sub = None if progress is None else (lambda f, m: progress(0.1 + span * f, m))
+    result = analyze_points(session.point_names, results.X, wing, fps=session.fps,
+                            error_mm=results.error_mm, rig=rig, source=source, progress=sub,
+                            cancel=cancel, **kwargs)  # fmt: skip
+    if not monte_carlo:
+        return result
+    import dataclasses
+
+    from wingdigitizer.analysis.montecarlo import monte_carlo_kinematics
+
+    cols = [session.point_index(n) for n in wing.all_points]
+    visible = np.isfinite(session.xy).all(-1)  # (C, F, N)
+    vw = visible[:, :, cols] & np.isfinite(results.X[:, cols]).all(-1)[None]
+    k = vw.sum(0)
+    rpe = results.rpe[:, :, cols]
+    ok = vw & (k >= 2)[None] & np.isfinite(rpe)
+    if not ok.any():
+        raise InputError("no point seen by two cameras: no Monte Carlo error analysis",
+                         path=source)  # fmt: skip
+    rms_rpe = float(np.sqrt(np.mean(rpe[ok] ** 2)))
+    kk = k[(k >= 2)]
+    # Least squares leaves (2k - 3) sigma^2 of squared residual over a point's k cameras.
+    sigma = rms_rpe / float(np.sqrt(np.sum(2 * kk - 3) / np.sum(kk)))
+    mc_sub = None if progress is None else (lambda f, m: progress(0.5 + 0.5 * f, m))
+    mc = monte_carlo_kinematics(rig, results.X, visible, session.point_names, wing,
+                                fps=session.fps, sigma_px=sigma,
+                                cutoff=result.filtered.cutoff_hz, n_draws=int(monte_carlo),
+                                max_gap=kwargs.get("max_gap", 3), seed=seed, progress=mc_sub,
+                                cancel=cancel)  # fmt: skip
+    params = {**result.parameters, "monte_carlo_draws": int(monte_carlo),
+              "monte_carlo_sigma_px": sigma, "monte_carlo_seed": int(seed),
+              "data_rms_rpe_px": rms_rpe}  # fmt: skip
+    return dataclasses.replace(result, errors=mc, parameters=params)
