@@ -45,7 +45,7 @@ def _wingbeat_signal(rng, n=1000, f0=19.48):
     t = np.arange(n) / FPS
     amps = [5, 2, 1, 0.6, 0.4, 0.2, 0.1, 0.05]  # 8 harmonics, up to ~156 Hz
     ph = rng.uniform(0, 2 * np.pi, 8)
-    return sum(a * np.sin(2 * np.pi * (k + 1) * f0 * t + p) for k, (a, p) in enumerate(zip(amps, ph)))
+    return sum(a * np.sin(2 * np.pi * (k + 1) * f0 * t + p) for k, (a, p) in enumerate(zip(amps, ph, strict=True)))
 
 
 @pytest.mark.parametrize("noise", [0.05, 0.2, 1.0])
@@ -57,7 +57,7 @@ def test_auto_cutoff_is_within_10_percent_of_the_best_fixed(noise):
         x = sig + rng.normal(0, noise, sig.shape)
         ch = choose_cutoff([x], FPS)
 
-        def rms(fc):
+        def rms(fc, x=x, sig=sig):
             b, a = butterworth_coefficients(fc, FPS)
             return np.sqrt(np.mean((signal.filtfilt(b, a, x) - sig) ** 2))
 

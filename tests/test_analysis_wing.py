@@ -15,7 +15,11 @@ from wingdigitizer.analysis.wingdef import load_wing_definition, wing_definition
 from wingdigitizer.errors import InputError
 from wingdigitizer.synthetic.demo import demo_scene
 from wingdigitizer.synthetic.wing import WingScene
-from wingdigitizer.synthetic.wing_points import digitized_layout, digitized_positions, exact_sections
+from wingdigitizer.synthetic.wing_points import (
+    digitized_layout,
+    digitized_positions,
+    exact_sections,
+)
 
 STATIONS = np.arange(1, 10) / 10
 HINDWING = resource_path("wings", "locust_hindwing.json")
@@ -156,7 +160,7 @@ def test_mirrored_left_wing_measures_the_same():
     right = _surfaces(scene, X, lay, "perpendicular-to-long-axis")
     left = _surfaces(scene, X * flip, lay, "perpendicular-to-long-axis", side="left")
     z = np.array([0, 0, 1.0])
-    for r, l in zip(right, left):
+    for r, l in zip(right, left, strict=True):
         sr, sl = r.sections(STATIONS), l.sections(STATIONS)
         np.testing.assert_allclose(incidence_deg(sr["d"], r.e_s, z, "right"),
                                    incidence_deg(sl["d"], l.e_s, z, "left"), atol=1e-9)

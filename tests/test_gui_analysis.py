@@ -65,7 +65,7 @@ def test_panel_runs_plots_saves_and_exports(qtbot, session, tmp_path):
     # vs station: one curve per t-hat with a frame; vs time: one curve per station.
     curves = panel.span_plot.getPlotItem().listDataItems()
     assert len(curves) == 4  # 60 frames from phase 0.68: every t-hat has a frame
-    for curve, t in zip(curves, (0, 0.25, 0.5, 0.75)):
+    for curve, t in zip(curves, (0, 0.25, 0.5, 0.75), strict=True):
         np.testing.assert_allclose(curve.yData, r.incidence[frame_at_t_hat(r, t)])
     assert len(panel.p_inc.listDataItems()) == 3 and len(panel.p_camber.listDataItems()) == 3
     assert panel.choice_combo.count() == len(r.point_names)

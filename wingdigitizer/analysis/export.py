@@ -42,7 +42,7 @@ import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -117,7 +117,7 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
         h.attrs["format_version"] = FORMAT_VERSION
         h.attrs["software"] = "wingdigitizer"
         h.attrs["software_version"] = _software_version()
-        h.attrs["created"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        h.attrs["created"] = datetime.now(UTC).isoformat(timespec="seconds")
         h.attrs["source"] = result.source or ""
         h.attrs["calibration_sha256"] = result.calibration_sha256 or ""
         h.attrs["wing"] = json.dumps(result.wing.to_dict())

@@ -205,7 +205,8 @@ class AnalysisPanel(QtWidgets.QWidget):
             p.getAxis("bottom").enableAutoSIPrefix(False)
         self._time_lines = [pg.InfiniteLine(angle=90, pen=pg.mkPen("#888", style=QtCore.Qt.PenStyle.DashLine))
                             for _ in range(3)]  # fmt: skip
-        for p, ln in zip((self.p_inc, self.p_twist, self.p_camber), self._time_lines):
+        for p, ln in zip((self.p_inc, self.p_twist, self.p_camber), self._time_lines,
+                         strict=True):  # fmt: skip
             p.addItem(ln)
         w = QtWidgets.QWidget()
         wl = QtWidgets.QVBoxLayout(w)

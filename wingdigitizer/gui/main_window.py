@@ -33,6 +33,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 from wingdigitizer.digitize import Review, Session
 from wingdigitizer.errors import InputError
 from wingdigitizer.gui import messages
+from wingdigitizer.gui.analysis_panel import install_analysis
 from wingdigitizer.gui.bridge import ModelBridge
 from wingdigitizer.gui.camera_view import (
     CAMERA_COLORS,
@@ -43,7 +44,6 @@ from wingdigitizer.gui.camera_view import (
 from wingdigitizer.gui.display_panel import DisplayPanel
 from wingdigitizer.gui.frames import OpenedFrames, open_frames
 from wingdigitizer.gui.info_panel import InfoPanel
-from wingdigitizer.gui.analysis_panel import install_analysis
 from wingdigitizer.gui.jobs import Job, JobPanel
 from wingdigitizer.gui.navigation import Navigation
 from wingdigitizer.gui.outliers_panel import OutliersPanel
