@@ -99,16 +99,16 @@ def test_results_file_csv_and_meshes(demo, tmp_path):
     row = lines[1 + 9 * 40 + 4].split(",")
     assert row[0] == "40" and row[3] == "locust hindwing" and row[4] == "0.5"
     assert float(row[5]) == pytest.approx(r.incidence[40, 4], abs=1e-3)
-    files = write_meshes(r, tmp_path / "vtk", "vtk")
-    assert files[-1].suffix == ".pvd" and len(files) == 151
-    m = meshio.read(files[10])
+    files = write_meshes(r, tmp_path / "vtk", "vtk", frames=range(0, 150, 10))
+    assert files[-1].suffix == ".pvd" and len(files) == 16
+    m = meshio.read(files[1])
     assert m.points.shape == (10000, 3) and m.cells_dict["quad"].shape == (99 * 99, 4)
     np.testing.assert_allclose(m.points, r.mesh(10).reshape(-1, 3), atol=1e-9)
     inc = m.point_data["incidence_deg"].reshape(100, 100)
     np.testing.assert_allclose(inc[:, 0], r.mesh_incidence(10), atol=1e-4)
     assert "locust_hindwing_000010.vtk" in files[-1].read_text()
     for fmt in ("ply", "obj"):
-        f = write_meshes(r, tmp_path / fmt, fmt)[3]
+        f = write_meshes(r, tmp_path / fmt, fmt, frames=[3])[0]
         m = meshio.read(f)
         np.testing.assert_allclose(m.points, r.mesh(3).reshape(-1, 3), atol=1e-5)
     assert not [p for p in tmp_path.rglob("*.tmp*")]  # atomic writes leave nothing behind

@@ -239,9 +239,10 @@ def _quads(ns: int, nc: int) -> np.ndarray:
 
 
 def write_meshes(result: AnalysisResult, directory: str | os.PathLike, fmt: str = "vtk", *,
-                 progress: ProgressCallback | None = None,
+                 frames=None, progress: ProgressCallback | None = None,
                  cancel: CancelCallback | None = None) -> list[Path]:  # fmt: skip
-    """Write one mesh file per measured frame into ``directory`` (created if missing).
+    """Write one mesh file per measured frame (or per measured frame of ``frames``, frame
+    numbers) into ``directory`` (created if missing).
 
     Quads of the ``n_span x n_chord`` grid, with point data ``incidence_deg`` (the local
     incidence of each vertex's station) and ``station`` for VTK and PLY (OBJ has no point
@@ -260,6 +261,8 @@ def write_meshes(result: AnalysisResult, directory: str | os.PathLike, fmt: str 
     written: list[Path] = []
     entries = []
     idx = np.flatnonzero(result.valid)
+    if frames is not None:
+        idx = idx[np.isin(result.frames[idx], np.asarray(list(frames), int))]
     for n, i in enumerate(idx):
         if n % 20 == 0:
             check_cancel(cancel)

@@ -364,6 +364,7 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
 
 
 def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed: int = 0,
+                    monte_carlo_workers: int | None = None,
                     progress: ProgressCallback | None = None,
                     cancel: CancelCallback | None = None, **kwargs) -> AnalysisResult:  # fmt: skip
     """Analyse a wing of a project (a path to a ``.wdproj`` file, or an open `Session`).
@@ -371,7 +372,9 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
     Out-of-date 3D results are reconstructed in memory; the project (file or session) is
     not changed and not saved. Keyword arguments go to `analyze_points`. With
     ``monte_carlo = N > 0``, N Monte Carlo draws give standard deviations of the angles
-    (`AnalysisResult.errors`), with image noise matching the data's RMS reprojection error.
+    (`AnalysisResult.errors`), with image noise matching the data's RMS reprojection error,
+    in ``monte_carlo_workers`` processes (default: up to 2; the GUI passes 1, since a process
+    pool started from a GUI worker thread would have to spawn fresh interpreters).
     """
     from wingdigitizer.digitize.session import Session
 
@@ -425,7 +428,8 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
     mc = monte_carlo_kinematics(rig, results.X, visible, session.point_names, wing,
                                 fps=session.fps, sigma_px=sigma,
                                 cutoff=result.filtered.cutoff_hz, n_draws=int(monte_carlo),
-                                max_gap=kwargs.get("max_gap", 3), seed=seed, progress=mc_sub,
+                                max_gap=kwargs.get("max_gap", 3), seed=seed,
+                                workers=monte_carlo_workers, progress=mc_sub,
                                 cancel=cancel)  # fmt: skip
     params = {**result.parameters, "monte_carlo_draws": int(monte_carlo),
               "monte_carlo_sigma_px": sigma, "monte_carlo_seed": int(seed),

@@ -148,6 +148,7 @@ class AnalysisPanel(QtWidgets.QWidget):
         self.result: AnalysisResult | None = None
         self.job: Job | None = None
         self._frame = 0
+        self._bands: list = []
         lay = QtWidgets.QVBoxLayout(self)
         form = QtWidgets.QGridLayout()
         self.wing_edit = QtWidgets.QLineEdit()
@@ -160,6 +161,11 @@ class AnalysisPanel(QtWidgets.QWidget):
         self.cutoff_spin.setRange(1.0, 100000.0)
         self.cutoff_spin.setValue(150.0)
         self.cutoff_spin.setSuffix(" Hz")
+        self.mc_spin = QtWidgets.QSpinBox()
+        self.mc_spin.setRange(0, 10000)
+        self.mc_spin.setValue(0)
+        self.mc_spin.setPrefix("Monte Carlo draws: ")
+        self.mc_spin.setToolTip("0 = no error analysis; N >= 2 draws give +-2 SD bands")
         self.run_button = QtWidgets.QPushButton("Analyse")
         self.run_button.clicked.connect(self.run)
         form.addWidget(QtWidgets.QLabel("Wing"), 0, 0)
@@ -169,6 +175,7 @@ class AnalysisPanel(QtWidgets.QWidget):
         row = QtWidgets.QHBoxLayout()
         row.addWidget(self.cutoff_combo)
         row.addWidget(self.cutoff_spin)
+        row.addWidget(self.mc_spin)
         row.addWidget(self.run_button)
         form.addLayout(row, 1, 1, 1, 2)
         lay.addLayout(form)
@@ -278,7 +285,12 @@ class AnalysisPanel(QtWidgets.QWidget):
         except InputError as e:
             messages.error(self, "Analysis", str(e))
             return None
-        job = Job(f"Analysing {wing.name}", analyze_project, session, wing, cutoff=self.cutoff())
+        n_mc = int(self.mc_spin.value())
+        if n_mc == 1:
+            messages.error(self, "Analysis", "Monte Carlo needs at least 2 draws (0 for none).")
+            return None
+        job = Job(f"Analysing {wing.name}", analyze_project, session, wing, cutoff=self.cutoff(),
+                  monte_carlo=n_mc, monte_carlo_workers=1)  # fmt: skip
         job.succeeded.connect(self.set_result)
         job.failed.connect(lambda exc, tb: messages.error(self, "Analysis failed", str(exc),
                                                           "" if isinstance(exc, InputError) else tb))
@@ -296,6 +308,12 @@ class AnalysisPanel(QtWidgets.QWidget):
             lines = [f"<b>{result.wing.name}</b>: {int(result.valid.sum())} of {result.n_frames} "
                      f"frames measured; cut-off {result.cutoff_summary()}; "
                      f"{len(result.timing.upstroke_starts)} upstroke starts"]  # fmt: skip
+            if result.errors is not None:
+                ws = result.errors.worst_sd()
+                lines.append(f"Monte Carlo ({result.errors.n_draws} draws, "
+                             f"{result.errors.sigma_px:.2f} px): worst SD incidence "
+                             f"{ws['incidence_sd']:.2f} deg, twist {ws['twist_sd']:.2f} deg, "
+                             f"camber {ws['camber_sd']:.2f} pp; bands are +-2 SD")  # fmt: skip
             lines += [f"<span style='color:#e0b040'>{w}</span>" for w in result.warnings[:4]]
             if len(result.warnings) > 4:
                 lines.append(f"... and {len(result.warnings) - 4} more warnings")
@@ -333,6 +351,9 @@ class AnalysisPanel(QtWidgets.QWidget):
                 p.removeItem(item)
             if p.legend is not None:
                 p.legend.clear()
+        for band in self._bands:
+            self.span_plot.removeItem(band)
+        self._bands = []
         if r is None:
             self.mesh_view.show_mesh(None, None)
             return
@@ -341,6 +362,15 @@ class AnalysisPanel(QtWidgets.QWidget):
             if i is None:
                 continue
             c = _T_HAT_COLORS[k % len(_T_HAT_COLORS)]
+            if r.errors is not None:  # the seed's figure 10: +-2 SD bands
+                sd = np.nan_to_num(r.errors.incidence_sd[i])
+                lo = self.span_plot.plot(r.stations, r.incidence[i] - 2 * sd, pen=None)
+                hi = self.span_plot.plot(r.stations, r.incidence[i] + 2 * sd, pen=None)
+                col = pg.mkColor(c)
+                col.setAlpha(70)
+                band = pg.FillBetweenItem(lo, hi, brush=pg.mkBrush(col))
+                self.span_plot.addItem(band)
+                self._bands.append(band)
             self.span_plot.plot(r.stations, r.incidence[i], pen=pg.mkPen(c, width=2),
                                 symbol="o", symbolBrush=c, symbolSize=6,
                                 name=f"t-hat {t:g} (frame {int(r.frames[i])})")  # fmt: skip
