@@ -43,6 +43,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "wingdigitizer.io.dvproject_cli",
     "wingdigitizer.io.interchange_cli",
     "wingdigitizer.analysis.template_cli",
+    "wingdigitizer.analysis.cli",
     "wingdigitizer.gui.cli",
     "wingdigitizer.tracking.cli",
     "wingdigitizer.digitize.project_cli",

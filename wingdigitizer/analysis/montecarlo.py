@@ -16,11 +16,15 @@ not, or where few cameras see a point.
 `noisy_reconstructions` yields independent noisy re-triangulations for running
 a whole analysis (filter, surface, angles) per draw; every draw has its own
 seed derived from one base seed, so a run is reproducible and draws can go to
-separate processes in any order.
+separate processes in any order. `monte_carlo` runs any analysis over such
+draws in a process pool and keeps the mean and standard deviation of each of
+its outputs; `monte_carlo_kinematics` does it for the wing's incidence, twist
+and camber (the seed's table 2 and the error bands of its figure 10).
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
@@ -31,8 +35,12 @@ from wingdigitizer.errors import InputError, check_cancel, report_progress
 from wingdigitizer.geometry.rig import CameraRig
 
 __all__ = [
+    "KinematicsErrors",
     "MonteCarloResult",
+    "data_noise_px",
     "monte_carlo",
+    "monte_carlo_kinematics",
+    "reprojections",
     "RpeRegression",
     "draw_seed",
     "noisy_observations",
@@ -442,3 +450,132 @@ def monte_carlo(
     mean, sd = acc.result()
     return MonteCarloResult(mean=mean, sd=sd, n_draws=n_draws, sigma_px=float(sigma_px),
                             seed=int(seed))
+
+
+# ====================================================== wing kinematics (issue 14)
+def reprojections(rig: CameraRig, X: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """Projections ``(n_cameras, n, 2)`` px of points ``X`` (n, 3) into the cameras that saw
+    them (``visible`` (n_cameras, n) bool); NaN elsewhere and for NaN points."""
+    X = np.asarray(X, float)
+    uv = rig.project(X)
+    ok = np.asarray(visible, bool) & np.isfinite(X).all(-1)[None]
+    return np.where(ok[..., None], uv, np.nan)
+
+
+def data_noise_px(rpe: np.ndarray, n_views: np.ndarray) -> tuple[float, float]:
+    """The image noise (px per axis) that explains a data set's RPEs, and their RMS.
+
+    Least squares leaves ``(2k - 3) sigma^2`` of squared residual over a point's ``k``
+    cameras, so ``sigma = rms_rpe / sqrt(sum(2k - 3) / sum(k))`` over points seen by 2+.
+
+    Parameters
+    ----------
+    rpe : ndarray (n_cameras, n), px; NaN where unseen
+    n_views : ndarray (n,), int
+    """
+    rpe = np.asarray(rpe, float)
+    k = np.asarray(n_views)
+    ok = (k >= 2)[None] & np.isfinite(rpe)
+    if not ok.any():
+        raise InputError("no point seen by two cameras: no Monte Carlo error analysis")
+    rms = float(np.sqrt(np.mean(rpe[ok] ** 2)))
+    kk = k[k >= 2]
+    return rms / float(np.sqrt(np.sum(2 * kk - 3) / np.sum(kk))), rms
+
+
+@dataclass(frozen=True)
+class KinematicsErrors:
+    """Standard deviations of the wing angles over Monte Carlo draws (F frames, K stations).
+
+    Attributes
+    ----------
+    n_draws : int
+    sigma_px : float
+        Image noise of the draws, px per axis.
+    incidence_sd, twist_sd : ndarray (F, K), deg
+        Circular standard deviations (angles near +-180 deg wrap), ``sqrt(-2 ln R)`` with
+        the small-sample factor ``sqrt(n / (n - 1))``.
+    camber_sd : ndarray (F, K), percentage points
+    seed : int
+    """
+
+    n_draws: int
+    sigma_px: float
+    incidence_sd: np.ndarray
+    twist_sd: np.ndarray
+    camber_sd: np.ndarray
+    seed: int
+
+    def worst_sd(self) -> dict[str, float]:
+        """The seed's table 2: the largest over stations of the RMS-over-frames SD."""
+        out = {}
+        for key in ("incidence_sd", "twist_sd", "camber_sd"):
+            a = getattr(self, key)
+            with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN stations
+                out[key] = float(np.nanmax(np.sqrt(np.nanmean(a**2, 0))))
+        return out
+
+
+def _wing_angles(X: np.ndarray, *, names, wing, fps, cutoff, max_gap) -> dict:
+    """One draw's angles as moments-friendly values: sin and cos of the angles, camber."""
+    from wingdigitizer.analysis.pipeline import analyze_points
+
+    r = analyze_points(names, X, wing, fps=fps, cutoff=cutoff, max_gap=max_gap,
+                       n_span=8, n_chord=8)  # fmt: skip
+    inc, tw = np.radians(r.incidence), np.radians(r.twist)
+    return {"inc_sin": np.sin(inc), "inc_cos": np.cos(inc), "tw_sin": np.sin(tw),
+            "tw_cos": np.cos(tw), "camber": r.camber}  # fmt: skip
+
+
+def _circular_sd(mean_sin: np.ndarray, mean_cos: np.ndarray, n: int) -> np.ndarray:
+    R = np.clip(np.hypot(mean_sin, mean_cos), 1e-300, 1.0)
+    return np.degrees(np.sqrt(-2.0 * np.log(R) * n / max(n - 1, 1)))
+
+
+def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, names, wing, *,
+                           fps: float, sigma_px: float, cutoff, n_draws: int = 100,
+                           max_gap: int = 3, seed: int = 0, workers: int | None = None,
+                           progress: Callable[[float, str], None] | None = None,
+                           cancel: Callable[[], bool] | None = None) -> KinematicsErrors:  # fmt: skip
+    """Standard deviations of incidence, twist and camber by Monte Carlo (seed 3.2.3).
+
+    Every draw reprojects the data's points into the cameras that saw them, adds noise of
+    ``sigma_px`` (e.g. `data_noise_px` of the data's RPEs), triangulates again and runs the
+    analysis (filter at the data's cut-offs, surface, angles) on it; draws run in
+    processes (`monte_carlo`) and are seeded by ``(seed, draw)``.
+
+    Parameters
+    ----------
+    rig : CameraRig
+    X : ndarray (F, N, 3), mm
+        The reconstructed (unfiltered) points of the data set.
+    visible : ndarray (n_cameras, F, N), bool
+        Which cameras saw each point in each frame.
+    names : sequence of str (N,)
+    wing : WingDefinition
+    fps : float
+    cutoff : float, ndarray or "auto"
+        The filter cut-off of every draw: pass the data's (``result.filtered.cutoff_hz``) so
+        each draw is filtered as the data were (and quickly).
+    """
+    import functools
+
+    X = np.asarray(X, float)
+    if X.ndim != 3 or X.shape[-1] != 3:
+        raise InputError(f"points must have shape (frames, points, 3), got {X.shape}")
+    F, N, _ = X.shape
+    vis = np.asarray(visible, bool)
+    if vis.shape != (rig.n_cameras, F, N):
+        raise InputError(f"visibility must have shape ({rig.n_cameras}, {F}, {N}), got "
+                         f"{vis.shape}")  # fmt: skip
+    fn = functools.partial(_wing_angles, names=[str(n) for n in names], wing=wing,
+                           fps=float(fps), cutoff=cutoff, max_gap=int(max_gap))  # fmt: skip
+    mc = monte_carlo(fn, rig, X, vis, sigma_px, n_draws, seed=seed, workers=workers,
+                     progress=progress, cancel=cancel)  # fmt: skip
+    m, n = mc.mean, mc.n_draws
+    return KinematicsErrors(
+        n_draws=n, sigma_px=float(sigma_px),
+        incidence_sd=_circular_sd(m["inc_sin"], m["inc_cos"], n),
+        twist_sd=_circular_sd(m["tw_sin"], m["tw_cos"], n),
+        camber_sd=mc.sd["camber"], seed=int(seed))

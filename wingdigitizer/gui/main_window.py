@@ -31,6 +31,7 @@ from wingdigitizer.digitize.workbench import Workbench
 from wingdigitizer.gui import help_dialog, messages, point_dialogs, view_state, window_parts
 from wingdigitizer.gui import preferences as prefs_mod
 from wingdigitizer.gui.actions import ActionSpec, default_actions
+from wingdigitizer.gui.analysis_panel import install_analysis
 from wingdigitizer.gui.bridge import ModelBridge
 from wingdigitizer.gui.camera_view import CameraView, DisplayLevels
 from wingdigitizer.gui.frame_panels import FramePanels
@@ -121,6 +122,7 @@ class MainWindow(QtWidgets.QMainWindow):
         install_tracking(self)  # Track menu and toolbar, tracked-point overlay (gui/tracking.py)
         install_outline_mode(self)  # outline (edge) points along epipolar curves
         install_template_tools(self)  # Points > New wing template from image (issue 14)
+        install_analysis(self)  # the Analysis menu and dock (gui/analysis_panel.py)
         install_motion_hints(self)  # previous / predicted position after a step (gui/motion_hints.py)
 
     # ============================================================ plug-in points
