@@ -62,8 +62,14 @@ CHECK = textwrap.dedent("""
     for ext in ("ico", "icns"):
         assert resource_path("icons", "wingdigitizer." + ext).is_file()
     assert resource_path("points", "insect_wing_landmarks.txt").is_file()
-    wings = resources_root() / "wings"
-    print("wings", sorted(p.name for p in wings.glob("*.json")) if wings.is_dir() else [])
+    # the example wing definitions and templates the analysis loads (issue 9: "finds the
+    # example wing definitions"), read through the same loaders a user's files go through
+    from wingdigitizer.analysis.wingdef import load_wing_definition
+    from wingdigitizer.analysis.template import load_template
+    for n in ("locust_hindwing", "locust_forewing", "hoverfly"):
+        load_wing_definition(resource_path("wings", n + ".json"))
+    for n in ("locust_hindwing", "hoverfly_wing"):
+        load_template(resource_path("templates", n + ".json"))
     from wingdigitizer.gui.main_window import MainWindow
     w = MainWindow(autosave_interval_s=None)
     w.resize(1000, 600)
