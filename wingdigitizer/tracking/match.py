@@ -39,7 +39,7 @@ import numpy as np
 
 from wingdigitizer.errors import InputError
 
-__all__ = ["MatchResult", "as_grey", "patches", "search", "refine", "match", "ncc",
+__all__ = ["MatchResult", "as_grey", "plane", "patches", "search", "refine", "match", "ncc",
            "symmetric_centres", "METHODS"]  # fmt: skip
 
 METHODS = ("ssd", "ncc")
@@ -64,21 +64,51 @@ def check_template_size(size: int) -> int:
     return size | 1
 
 
+def plane(image: np.ndarray) -> np.ndarray:
+    """A 2D image OpenCV's template matching takes as it is: uint8 and float32 grey images are
+    returned unchanged (no copy of the whole frame: the search areas are converted one by
+    one), colour is averaged, anything else converted to float32."""
+    a = np.asarray(image)
+    if a.ndim == 2 and a.dtype in (np.uint8, np.float32):
+        return a
+    return as_grey(a)
+
+
 def patches(image: np.ndarray, centres: np.ndarray, size: int) -> np.ndarray:
     """Bilinearly resampled ``size x size`` patches centred at ``centres`` (n, 2) px.
 
-    ``cv2.getRectSubPix`` per patch: exact float coordinates (``cv2.remap`` would round
-    them to 1/32 px, a bias the refinement would inherit); pixels beyond the image edge
-    repeat the edge; NaN centres give zero patches. Returns (n, size, size) float32.
+    The semantics of ``cv2.getRectSubPix`` (exact float coordinates - ``cv2.remap`` would
+    round them to 1/32 px, a bias the refinement would inherit; pixels beyond the image edge
+    repeat the edge; NaN centres give zero patches), vectorized over the patches with numpy
+    (one gather for all of them, no Python per patch). Returns (n, size, size) float32.
     """
-    img = as_grey(image)
+    img = plane(image)
     c = np.asarray(centres, float).reshape(-1, 2)
-    out = np.zeros((len(c), size, size), np.float32)
-    get = cv2.getRectSubPix
-    shape = (size, size)
-    for i, (x, y) in enumerate(c.tolist()):
-        if x == x and y == y:  # not NaN
-            out[i] = get(img, shape, (x, y))
+    n = len(c)
+    out = np.zeros((n, size, size), np.float32)
+    live = np.isfinite(c).all(1)
+    if not live.any():
+        return out
+    H, W = img.shape
+    cl = c[live]
+    h = (size - 1) / 2.0
+    org = cl - h  # position of the patch's first sample
+    base = np.floor(org)
+    frac = (org - base).astype(np.float32)  # the same for every sample of a patch
+    base = base.astype(np.intp)
+    k = np.arange(size + 1)
+    xi = np.clip(base[:, 0, None] + k, 0, W - 1)  # (m, size + 1): columns, edge repeated
+    yi = np.clip(base[:, 1, None] + k, 0, H - 1)
+    lin = (yi * W)[:, :, None] + xi[:, None, :]  # (m, size + 1, size + 1) flat indices
+    g = np.ascontiguousarray(img).ravel().take(lin).astype(np.float32, copy=False)
+    # Separable: along x, then along y (in place, few temporaries).
+    row = g[:, :, 1:] - g[:, :, :-1]
+    row *= frac[:, 0, None, None]
+    row += g[:, :, :-1]
+    res = row[:, 1:] - row[:, :-1]
+    res *= frac[:, 1, None, None]
+    res += row[:, :-1]
+    out[live] = res
     return out
 
 
@@ -94,6 +124,22 @@ def ncc(a: np.ndarray, b: np.ndarray, weights: np.ndarray | None = None) -> np.n
     den = np.sqrt((w * da * da).sum((1, 2)) * (w * db * db).sum((1, 2)))
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(den > 1e-6, num / np.maximum(den, 1e-12), 0.0)
+
+
+def _gradient(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.gradient(a, axis=(1, 2))`` of stacked patches (n, h, w), without its overhead:
+    central differences inside, one-sided at the edges."""
+    gy = np.empty_like(a)
+    gx = np.empty_like(a)
+    gy[:, 1:-1] = a[:, 2:] - a[:, :-2]
+    gy[:, 1:-1] *= 0.5
+    gy[:, 0] = a[:, 1] - a[:, 0]
+    gy[:, -1] = a[:, -1] - a[:, -2]
+    gx[:, :, 1:-1] = a[:, :, 2:] - a[:, :, :-2]
+    gx[:, :, 1:-1] *= 0.5
+    gx[:, :, 0] = a[:, :, 1] - a[:, :, 0]
+    gx[:, :, -1] = a[:, :, -1] - a[:, :, -2]
+    return gy, gx
 
 
 def _gauss_window(size: int) -> np.ndarray:
@@ -147,10 +193,14 @@ def search(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radi
     ok : ndarray (n,) bool
 
     If ``ambiguity`` (n,) is given, it receives `MatchResult.ambiguity`.
+
+    The only Python per template is the ``cv2.matchTemplate`` call on its search area (its
+    bounds computed for all at once); the score maps go into one padded (n, S, S) stack and
+    the peak, its quadratic sub-pixel fit and the ambiguity are found for all at once.
     """
     if method not in METHODS:
         raise InputError(f"unknown matching method {method!r}; use one of {', '.join(METHODS)}")
-    img = as_grey(image)
+    img = plane(image)
     H, W = img.shape
     T = np.asarray(templates, np.float32)
     n, t, _ = T.shape
@@ -160,60 +210,89 @@ def search(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radi
     pred = np.asarray(predicted, float).reshape(n, 2)
     out = np.full((n, 2), np.nan)
     ok = np.zeros(n, bool)
-    sign = -1.0 if method == "ssd" else 1.0  # the quadratic fit wants a maximum
-    match_template, min_max_loc = cv2.matchTemplate, cv2.minMaxLoc
-    for i, (px, py) in enumerate(pred.tolist()):
-        if not (px == px and py == py):  # NaN
-            continue
-        cx, cy = int(round(px)), int(round(py))
-        if not (h <= cx < W - h and h <= cy < H - h):
-            continue  # the template would run off the image edge there
-        # The search area, clipped to the image: template centres from x0+h to x1-h.
-        x0, x1 = max(0, cx - r - h), min(W - 1, cx + r + h)
-        y0, y1 = max(0, cy - r - h), min(H - 1, cy + r + h)
-        if x1 - x0 + 1 < t or y1 - y0 + 1 < t:
-            continue  # the template does not fit in the image there
-        res = match_template(img[y0:y1 + 1, x0:x1 + 1], T[i], cv_method)
-        _, _, lo_loc, hi_loc = min_max_loc(res)
-        ix, iy = lo_loc if sign < 0 else hi_loc
-        if ambiguity is not None:
-            ambiguity[i] = _ambiguity(res, ix, iy, h, method)
-        dx = dy = 0.0
+    fin = np.isfinite(pred).all(1)
+    cx = np.zeros(n, np.intp)
+    cy = np.zeros(n, np.intp)
+    cx[fin] = np.round(pred[fin, 0])
+    cy[fin] = np.round(pred[fin, 1])
+    # The search area, clipped to the image: template centres from x0+h to x1-h.
+    x0, x1 = np.maximum(0, cx - r - h), np.minimum(W - 1, cx + r + h)
+    y0, y1 = np.maximum(0, cy - r - h), np.minimum(H - 1, cy + r + h)
+    live = (fin & (h <= cx) & (cx < W - h) & (h <= cy) & (cy < H - h)  # template on the image
+            & (x1 - x0 + 1 >= t) & (y1 - y0 + 1 >= t))  # fmt: skip
+    idx = np.flatnonzero(live)
+    if idx.size == 0:
+        return out, ok
+    # Score maps in a stack padded by one cell (for the neighbours of a peak at the edge):
+    # cell (1 + j, 1 + i) is the template centre (cx - r + i, cy - r + j).
+    S = 2 * r + 1
+    fill = np.float32(np.inf if method == "ssd" else -np.inf)
+    R = np.full((idx.size, S + 2, S + 2), fill, np.float32)
+    ox = (x0 - (cx - r - h) + 1)[idx].tolist()
+    oy = (y0 - (cy - r - h) + 1)[idx].tolist()
+    match_template = cv2.matchTemplate
+    f32 = np.float32
+    conv = img.dtype != f32
+    for k, (i, a0, a1, b0, b1) in enumerate(zip(idx.tolist(), x0[idx].tolist(),
+                                                x1[idx].tolist(), y0[idx].tolist(),
+                                                y1[idx].tolist())):  # fmt: skip
+        roi = img[b0:b1 + 1, a0:a1 + 1]
+        res = match_template(roi.astype(f32) if conv else roi, T[i], cv_method)
         rh, rw = res.shape
-        if 0 < ix < rw - 1:
-            a, b, c = res[iy, ix - 1:ix + 2].tolist()
+        R[k, oy[k]:oy[k] + rh, ox[k]:ox[k] + rw] = res
+    m = idx.size
+    flat = R.reshape(m, -1)
+    best = flat.argmin(1) if method == "ssd" else flat.argmax(1)
+    iy, ix = np.divmod(best, S + 2)
+    rows = np.arange(m)
+    b = R[rows, iy, ix].astype(float)
+    sign = -1.0 if method == "ssd" else 1.0  # the quadratic fit wants a maximum
+
+    def vertex(a, c):
+        with np.errstate(invalid="ignore", over="ignore"):
             den = sign * (a - 2 * b + c)
-            if den < 0:
-                dx = min(0.5, max(-0.5, 0.5 * sign * (a - c) / den))
-        if 0 < iy < rh - 1:
-            a, b, c = res[iy - 1:iy + 2, ix].tolist()
-            den = sign * (a - 2 * b + c)
-            if den < 0:
-                dy = min(0.5, max(-0.5, 0.5 * sign * (a - c) / den))
-        out[i] = (x0 + h + ix + dx, y0 + h + iy + dy)
-        ok[i] = True
+            use = np.isfinite(a) & np.isfinite(c) & (den < 0)
+            d = np.where(use, 0.5 * sign * (a - c) / np.where(use, den, -1.0), 0.0)
+        return np.clip(d, -0.5, 0.5)
+
+    dx = vertex(R[rows, iy, ix - 1].astype(float), R[rows, iy, ix + 1].astype(float))
+    dy = vertex(R[rows, iy - 1, ix].astype(float), R[rows, iy + 1, ix].astype(float))
+    out[idx, 0] = (cx - r)[idx] + (ix - 1) + dx
+    out[idx, 1] = (cy - r)[idx] + (iy - 1) + dy
+    ok[idx] = True
+    if ambiguity is not None:
+        ambiguity[idx] = _ambiguity(R, iy, ix, b, h, method,
+                                    (x1 - x0 + 2 - t)[idx], (y1 - y0 + 2 - t)[idx])  # fmt: skip
     return out, ok
 
 
-def _ambiguity(res: np.ndarray, ix: int, iy: int, h: int, method: str) -> float:
-    """Best peak at least ``h`` px from (ix, iy) relative to the best one (see MatchResult)."""
-    m = max(1, h)
-    rh, rw = res.shape
-    if rh <= 2 * m + 1 and rw <= 2 * m + 1:
-        return float("nan")
-    best = float(res[iy, ix])
-    work = res.copy()
-    fill = np.inf if method == "ssd" else -np.inf
-    work[max(0, iy - m):iy + m + 1, max(0, ix - m):ix + m + 1] = fill
-    lo, hi, _, _ = cv2.minMaxLoc(work)
-    if method == "ssd":
-        if not np.isfinite(lo):
-            return float("nan")
-        return float(min(max(best / lo, 0.0), 1.0)) if lo > 0 else 1.0
-    if not np.isfinite(hi):
-        return float("nan")
-    den = 1.0 - hi
-    return float(min(max((1.0 - best) / den, 0.0), 1.0)) if den > 1e-9 else 1.0
+def _ambiguity(R: np.ndarray, iy: np.ndarray, ix: np.ndarray, best: np.ndarray, h: int,
+               method: str, rw: np.ndarray, rh: np.ndarray) -> np.ndarray:  # fmt: skip
+    """Best peak at least ``h`` px from each (ix, iy) relative to the best one (see
+    MatchResult), over the stack of score maps ``R`` (m, S, S) and its peaks."""
+    mrg = max(1, h)
+    m, S, _ = R.shape
+    k = np.arange(S)
+    near = ((np.abs(k[None, :, None] - iy[:, None, None]) <= mrg)
+            & (np.abs(k[None, None, :] - ix[:, None, None]) <= mrg))  # fmt: skip
+    fill = np.float32(np.inf if method == "ssd" else -np.inf)
+    other = np.where(near, fill, R).reshape(m, -1)
+    out = np.full(m, np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if method == "ssd":
+            lo = other.min(1).astype(float)
+            good = np.isfinite(lo)
+            ratio = np.where(lo > 0, np.clip(best / np.where(lo > 0, lo, 1.0), 0.0, 1.0), 1.0)
+        else:
+            hi = other.max(1).astype(float)
+            good = np.isfinite(hi)
+            den = 1.0 - hi
+            ratio = np.where(den > 1e-9,
+                             np.clip((1.0 - best) / np.where(den > 1e-9, den, 1.0), 0.0, 1.0),
+                             1.0)  # fmt: skip
+    out[good] = ratio[good]
+    out[(rh <= 2 * mrg + 1) & (rw <= 2 * mrg + 1)] = np.nan  # no room for another peak
+    return out
 
 
 def refine(image: np.ndarray, templates: np.ndarray, start: np.ndarray, method: str = "ssd",
@@ -234,7 +313,7 @@ def refine(image: np.ndarray, templates: np.ndarray, start: np.ndarray, method: 
     ndarray (n, 2), px: refined positions; rows whose refinement diverged (moved more than
     1.5 px, or a singular system) keep their start.
     """
-    img = as_grey(image)
+    img = plane(image)
     T = np.asarray(templates, np.float32)
     n, t, _ = T.shape
     p0 = np.asarray(start, float).reshape(n, 2)
@@ -243,7 +322,7 @@ def refine(image: np.ndarray, templates: np.ndarray, start: np.ndarray, method: 
     if not live.any():
         return p
     w = _gauss_window(t)
-    gy, gx = np.gradient(T, axis=(1, 2))
+    gy, gx = _gradient(T)
     # Normal matrix of the translation with the template's gradients (inverse compositional).
     hxx = (w * gx * gx).sum((1, 2))
     hxy = (w * gx * gy).sum((1, 2))
@@ -285,7 +364,7 @@ def refine(image: np.ndarray, templates: np.ndarray, start: np.ndarray, method: 
 def match(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radius: float,
           method: str = "ssd", *, refine_iterations: int = 5) -> MatchResult:  # fmt: skip
     """`search`, then `refine`, then the NCC score at the result (see the module docstring)."""
-    img = as_grey(image)
+    img = plane(image)
     amb = np.full(len(np.asarray(templates)), np.nan)
     xy, ok = search(img, templates, predicted, radius, method, ambiguity=amb)
     score = np.full(len(xy), np.nan)
@@ -318,7 +397,7 @@ def symmetric_centres(image: np.ndarray, centres: np.ndarray, size: int, *,
     centres : ndarray (n, 2), px
     moved : ndarray (n,) bool; True where the symmetric centre was taken
     """
-    img = as_grey(image)
+    img = plane(image)
     c0 = np.asarray(centres, float).reshape(-1, 2)
     c = c0.copy()
     live = np.isfinite(c).all(1)
@@ -329,7 +408,7 @@ def symmetric_centres(image: np.ndarray, centres: np.ndarray, size: int, *,
             break
         P = patches(img, c[idx], size)
         Q = P[:, ::-1, ::-1]
-        gy, gx = np.gradient(Q, axis=(1, 2))
+        gy, gx = _gradient(np.ascontiguousarray(Q))
         hxx = (w * gx * gx).sum((1, 2))
         hxy = (w * gx * gy).sum((1, 2))
         hyy = (w * gy * gy).sum((1, 2))

@@ -165,7 +165,7 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
         key = (c, f)
         if key not in grey_cache:
             img = frames.get_camera(c, f)
-            grey_cache[key] = None if img is None else M.as_grey(img)
+            grey_cache[key] = None if img is None else M.plane(img)
         return grey_cache[key]
 
     def templates_at(c: int, f: int, idx: np.ndarray, centres: np.ndarray) -> np.ndarray:

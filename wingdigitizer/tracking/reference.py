@@ -58,6 +58,8 @@ from wingdigitizer.tracking.common import (
 
 __all__ = ["track_reference", "fit_sphere", "velocities"]
 
+_CHUNK = 4  # frames matched and triangulated together (cancel is checked between chunks)
+
 
 def velocities(P: np.ndarray) -> np.ndarray:
     """Per-frame velocity (n, d) of positions (n, d) of consecutive frames (NaN = unknown):
@@ -166,7 +168,7 @@ def _reference_templates(frames: FrameProvider, xy_ref: np.ndarray, ref0: int,
             if img is None:
                 centres[c, r] = np.nan
                 continue
-            img = M.as_grey(img)
+            img = M.plane(img)
             cen = xy_ref[c, r, have]
             if opts.center_templates:
                 cen, _ = M.symmetric_centres(img, cen, t)
@@ -307,109 +309,129 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
     pool = ThreadPoolExecutor(max(1, int(opts.workers))) if opts.workers > 1 else None
 
     def do_camera(c: int, f: int, pred: np.ndarray, tmpl: np.ndarray, want: np.ndarray):
-        img = frames.get_camera(c, int(f))
-        if img is None or not want.any():
+        if not want.any():
             return None
-        img = M.as_grey(img)
+        img = frames.get_camera(c, int(f))
+        if img is None:
+            return None
+        img = M.plane(img)
         idx = np.flatnonzero(want)
         res = M.match(img, tmpl[idx], pred[idx], opts.search_px, opts.method)
         return idx, res
 
-    cv_threads = single_threaded_opencv().__enter__()
-    try:
-        for k, f in enumerate(tgt):
-            if k % 4 == 0:
-                check_cancel(cancel)
-                report_progress(progress, k / max(1, len(tgt)),
-                                f"frame {f} ({k + 1} of {len(tgt)})")  # fmt: skip
-            write = writable[:, f][:, pts_arr]  # (C, P)
-            existing = np.isfinite(xy_all[:, f][:, pts_arr]).all(-1)
-            report.kept += int((existing & ~write).sum())
-            preds = np.full((C, P, 2), np.nan)
-            tmpls = np.zeros((C, P, opts.template_px, opts.template_px), np.float32)
-            want = np.zeros((C, P), bool)
-            if rig is not None:
-                pair = _closest_pair(g_all[f], v_all[f], g_ref, v_ref)
+    def prepare(f: int):
+        """Predictions, templates and where to search in frame f (None: no reference pair)."""
+        write = writable[:, f][:, pts_arr]  # (C, P)
+        existing = np.isfinite(xy_all[:, f][:, pts_arr]).all(-1)
+        report.kept += int((existing & ~write).sum())
+        preds = np.full((C, P, 2), np.nan)
+        tmpls = np.zeros((C, P, opts.template_px, opts.template_px), np.float32)
+        want = np.zeros((C, P), bool)
+        if rig is not None:
+            pair = _closest_pair(g_all[f], v_all[f], g_ref, v_ref)
+            if pair is None:
+                return None
+            r1, r2, w = pair
+            X1, X2 = rec_ref[r1][keep_p], rec_ref[r2][keep_p]
+            X = np.where(np.isfinite(X1).all(1, keepdims=True)
+                         & np.isfinite(X2).all(1, keepdims=True),
+                         (1 - w) * X1 + w * X2,
+                         np.where(np.isfinite(X1).all(1, keepdims=True), X1, X2))  # fmt: skip
+            gi = (1 - w) * g_ref[r1] + w * g_ref[r2]
+            if sphere is not None and np.isfinite(gi).all():
+                H = sphere[0]
+                Rm = _rotation_between(gi - H, g_all[f] - H)
+                X = H + (X - H) @ Rm.T
+            uv = rig.project(X)  # (C, P, 2)
+            rt, ro = (r1, r2) if w <= 0.5 else (r2, r1)
+            for c in range(C):
+                cam = rig[c]
+                inside = cam.in_image(uv[c]) & np.isfinite(uv[c]).all(1)
+                src = np.where(has_ref[c, rt], rt, np.where(has_ref[c, ro], ro, -1))
+                want[c] = inside & (src >= 0) & write[c]
+                report.skipped += int((write[c] & ~want[c] & np.isfinite(X).all(1)).sum())
+                preds[c] = uv[c]
+                ii = np.flatnonzero(want[c])
+                tmpls[c, ii] = T_ref[c, src[ii], ii]
+        else:
+            for c in range(C):
+                gc = g2[c, f]
+                if not np.isfinite(gc).all():
+                    continue
+                G = g2[c, A:B]
+                pair = _closest_pair(gc, v2[c, f], G, v2[c, A:B])
                 if pair is None:
                     continue
                 r1, r2, w = pair
-                X1, X2 = rec_ref[r1][keep_p], rec_ref[r2][keep_p]
-                X = np.where(np.isfinite(X1).all(1, keepdims=True)
-                             & np.isfinite(X2).all(1, keepdims=True),
-                             (1 - w) * X1 + w * X2,
-                             np.where(np.isfinite(X1).all(1, keepdims=True), X1, X2))  # fmt: skip
-                gi = (1 - w) * g_ref[r1] + w * g_ref[r2]
-                if sphere is not None and np.isfinite(gi).all():
-                    H = sphere[0]
-                    Rm = _rotation_between(gi - H, g_all[f] - H)
-                    X = H + (X - H) @ Rm.T
-                uv = rig.project(X)  # (C, P, 2)
+                U1, U2 = xy_ref[c, r1], xy_ref[c, r2]
+                ok1, ok2 = np.isfinite(U1).all(1), np.isfinite(U2).all(1)
+                U = np.where((ok1 & ok2)[:, None], (1 - w) * U1 + w * U2,
+                             np.where(ok1[:, None], U1, U2))  # fmt: skip
+                U = U + (gc - ((1 - w) * G[r1] + w * G[r2]))  # follow the guide's offset
+                img_shape = _shape(frames, c, int(f))
+                inside = (np.isfinite(U).all(1) & (U[:, 0] >= -0.5) & (U[:, 1] >= -0.5)
+                          & (U[:, 0] <= img_shape[1] - 0.5) & (U[:, 1] <= img_shape[0] - 0.5))
                 rt, ro = (r1, r2) if w <= 0.5 else (r2, r1)
-                for c in range(C):
-                    cam = rig[c]
-                    inside = cam.in_image(uv[c]) & np.isfinite(uv[c]).all(1)
-                    src = np.where(has_ref[c, rt], rt, np.where(has_ref[c, ro], ro, -1))
-                    want[c] = inside & (src >= 0) & write[c]
-                    report.skipped += int((write[c] & ~want[c] & np.isfinite(X).all(1)).sum())
-                    preds[c] = uv[c]
-                    ii = np.flatnonzero(want[c])
-                    tmpls[c, ii] = T_ref[c, src[ii], ii]
-            else:
-                for c in range(C):
-                    gc = g2[c, f]
-                    if not np.isfinite(gc).all():
-                        continue
-                    G = g2[c, A:B]
-                    pair = _closest_pair(gc, v2[c, f], G, v2[c, A:B])
-                    if pair is None:
-                        continue
-                    r1, r2, w = pair
-                    U1, U2 = xy_ref[c, r1], xy_ref[c, r2]
-                    ok1, ok2 = np.isfinite(U1).all(1), np.isfinite(U2).all(1)
-                    U = np.where((ok1 & ok2)[:, None], (1 - w) * U1 + w * U2,
-                                 np.where(ok1[:, None], U1, U2))  # fmt: skip
-                    U = U + (gc - ((1 - w) * G[r1] + w * G[r2]))  # follow the guide's offset
-                    img_shape = _shape(frames, c, int(f))
-                    inside = (np.isfinite(U).all(1) & (U[:, 0] >= -0.5) & (U[:, 1] >= -0.5)
-                              & (U[:, 0] <= img_shape[1] - 0.5) & (U[:, 1] <= img_shape[0] - 0.5))
-                    rt, ro = (r1, r2) if w <= 0.5 else (r2, r1)
-                    src = np.where(has_ref[c, rt], rt, np.where(has_ref[c, ro], ro, -1))
-                    want[c] = inside & (src >= 0) & write[c]
-                    report.skipped += int((write[c] & ~want[c] & (ok1 | ok2)).sum())
-                    preds[c] = U
-                    ii = np.flatnonzero(want[c])
-                    tmpls[c, ii] = T_ref[c, src[ii], ii]
-            jobs = [(c, f, preds[c], tmpls[c], want[c]) for c in range(C)]
+                src = np.where(has_ref[c, rt], rt, np.where(has_ref[c, ro], ro, -1))
+                want[c] = inside & (src >= 0) & write[c]
+                report.skipped += int((write[c] & ~want[c] & (ok1 | ok2)).sum())
+                preds[c] = U
+                ii = np.flatnonzero(want[c])
+                tmpls[c, ii] = T_ref[c, src[ii], ii]
+        return preds, tmpls, want, write, existing
+
+    # Frames go in chunks of _CHUNK: their matches run in one pool (cameras x frames) and are
+    # triangulated in one call (triangulation costs mostly per call, not per point).
+    cv_threads = single_threaded_opencv().__enter__()
+    try:
+        for k0 in range(0, len(tgt), _CHUNK):
+            chunk = [int(f) for f in tgt[k0:k0 + _CHUNK]]
+            check_cancel(cancel)
+            report_progress(progress, k0 / max(1, len(tgt)),
+                            f"frame {chunk[0]} ({k0 + 1} of {len(tgt)})")  # fmt: skip
+            preps = [(f, prepare(f)) for f in chunk]
+            preps = [(f, pr) for f, pr in preps if pr is not None]
+            if not preps:
+                continue
+            jobs = [(c, f, pr[0][c], pr[1][c], pr[2][c]) for f, pr in preps for c in range(C)]
             results = list(pool.map(lambda a: do_camera(*a), jobs)) if pool else [
                 do_camera(*a) for a in jobs]
-            new = np.full((C, P, 2), np.nan)
-            score = np.full((C, P), np.nan)
-            amb = np.full((C, P), np.nan)
-            dpred = np.full((C, P), np.nan)
-            for c, r in enumerate(results):
+            nf = len(preps)
+            new = np.full((nf, C, P, 2), np.nan)
+            score = np.full((nf, C, P), np.nan)
+            amb = np.full((nf, C, P), np.nan)
+            dpred = np.full((nf, C, P), np.nan)
+            for j, r in enumerate(results):
                 if r is None:
                     continue
+                q, c = divmod(j, C)
+                preds = preps[q][1][0]
                 idx, res = r
                 good = res.ok & (res.score >= opts.skip_score)
                 report.skipped += int((~good).sum())
-                new[c, idx[good]] = res.xy[good]
-                score[c, idx[good]] = res.score[good]
-                amb[c, idx[good]] = res.ambiguity[good]
-                dpred[c, idx[good]] = np.linalg.norm(res.xy[good] - preds[c, idx[good]], axis=1)
-            placed = np.isfinite(new).all(-1)
-            rpe = np.full((C, P), np.nan)
+                ig = idx[good]
+                new[q, c, ig] = res.xy[good]
+                score[q, c, ig] = res.score[good]
+                amb[q, c, ig] = res.ambiguity[good]
+                dpred[q, c, ig] = np.linalg.norm(res.xy[good] - preds[c, ig], axis=1)
+            placed = np.isfinite(new).all(-1)  # (nf, C, P)
+            rpe = np.full((nf, C, P), np.nan)
             if rig is not None and placed.any():
-                uvt = np.where((existing & ~write)[..., None], xy_all[:, f][:, pts_arr], new)
-                _, rpe = robust_triangulate(rig, uvt, thr)
+                uvt = np.stack([np.where((pr[4] & ~pr[3])[..., None], xy_all[:, f][:, pts_arr],
+                                         new[q]) for q, (f, pr) in enumerate(preps)])  # fmt: skip
+                _, r_all = robust_triangulate(rig, uvt.transpose(1, 0, 2, 3).reshape(C, -1, 2),
+                                              thr)  # fmt: skip
+                rpe = r_all.reshape(C, nf, P).transpose(1, 0, 2)
             flag = placed & (opts.doubtful(score, amb, dpred) | (rpe > thr))
-            c_i, p_i = np.nonzero(placed)
-            out_c.append(c_i)
-            out_f.append(np.full(len(c_i), f))
-            out_p.append(pts_arr[p_i])
-            out_xy.append(new[c_i, p_i])
-            out_s.append(score[c_i, p_i])
-            out_rpe.append(rpe[c_i, p_i])
-            out_flag.append(flag[c_i, p_i])
+            for q, (f, _pr) in enumerate(preps):
+                c_i, p_i = np.nonzero(placed[q])
+                out_c.append(c_i)
+                out_f.append(np.full(len(c_i), f))
+                out_p.append(pts_arr[p_i])
+                out_xy.append(new[q, c_i, p_i])
+                out_s.append(score[q, c_i, p_i])
+                out_rpe.append(rpe[q, c_i, p_i])
+                out_flag.append(flag[q, c_i, p_i])
     except Cancelled:
         _fill(report, out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag)
         report.cancelled = True
