@@ -267,18 +267,19 @@ def test_cancel_keeps_what_was_done(beats3):
 
 
 # --------------------------------------------------------------- predictive tracking
-def test_predictive_over_one_beat(beat60):
-    s = new_session(beat60, [0])
+@pytest.mark.parametrize("seed", [0, 1])  # seed 1 was the worst of 0-7 before the fixes
+def test_predictive_over_one_beat(beat60, seed):
+    s = new_session(beat60, [0], seed=seed)
     rep = track_predictive(s, beat60, points=MARKERS, frame_range=(0, beat60.n_frames))
     mask = np.ones(beat60.n_frames, bool)
     mask[0] = False
     e, placed, wrong, flagged = errors(beat60, s, mask)
-    # The goal is 95%; measured 0.948 (0.913 with another seed of the clicks): the
-    # first step has no velocity (searched 4x wider with a context template) and two cameras
-    # see the wing edge-on mid-beat.
-    assert np.mean(e <= 1.0) >= 0.93
-    assert np.median(e) <= 0.2  # measured 0.038 px
-    assert (wrong & ~flagged).sum() / placed.sum() <= 0.005  # measured 0.0010
+    # Measured 0.972 (seed 0) and 0.972 (seed 1); 0.972-0.973 over click seeds 0-7 (was
+    # 0.948 and 0.940 before hand clicks up to 1.5 px off their spot were centred and
+    # observations the other cameras disagree with by > 1 px were matched again).
+    assert np.mean(e <= 1.0) >= 0.95
+    assert np.median(e) <= 0.2  # measured 0.0375 px (both seeds)
+    assert (wrong & ~flagged).sum() / placed.sum() <= 0.005  # measured 0.0008 (5 of 6514)
     assert s.undo_label == f"Track forward 0:{beat60.n_frames}"
     assert all(isinstance(f, int) and why for _, f, why in rep.stopped)
 

@@ -57,6 +57,13 @@ from wingdigitizer.tracking.reference import _fill
 
 __all__ = ["track_predictive"]
 
+#: How far a hand click may be from the centre of its spot for the template to be centred
+#: there (clicks with 0.3 px of noise per axis are more than 1 px off one time in 250).
+_SEED_SHIFT_PX = 1.5
+#: An observation further than this from where the point's other good observations put it
+#: is matched again there (`_consistency_pass`).
+_CONSISTENT_PX = 1.0
+
 
 def track_predictive(session, frames: FrameProvider, *, points=None,
                      frame_range: tuple[int, int] | None = None, direction: int = 1,
@@ -168,10 +175,11 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
             grey_cache[key] = None if img is None else M.plane(img)
         return grey_cache[key]
 
-    def templates_at(c: int, f: int, idx: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    def templates_at(c: int, f: int, idx: np.ndarray, centres: np.ndarray,
+                     max_shift: float = 1.0) -> np.ndarray:  # fmt: skip
         img = grey(c, f)
         if opts.center_templates:
-            centres, _ = M.symmetric_centres(img, centres, t, iterations=3)
+            centres, _ = M.symmetric_centres(img, centres, t, iterations=3, max_shift=max_shift)
         return M.patches(img, centres, t)
 
     def do_camera(c: int, f: int, pred: np.ndarray, want: np.ndarray):
@@ -235,7 +243,7 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
             if not have.any() or grey(c, f) is None:
                 continue
             idx = np.flatnonzero(have)
-            T = templates_at(c, f, idx, sub[c, f, idx])
+            T = templates_at(c, f, idx, sub[c, f, idx], max_shift=_SEED_SHIFT_PX)
             T_last[c, idx] = T
             T_man[c, idx] = T
             T_big[c, idx] = M.patches(grey(c, f), sub[c, f, idx], tb)
@@ -325,6 +333,8 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
                                                placed, opts, grey, T_last, T_man, has_man,
                                                thr, t)  # fmt: skip
                 placed = np.isfinite(new).all(-1)
+                _consistency_pass(rig, f, new, score, amb, dpred, placed, kept_here, sub[:, f],
+                                  opts, grey, t)  # fmt: skip
             sub[:, f][placed] = new[placed]
             rpe = np.full((C, P), np.nan)
             use = placed | kept_here
@@ -458,6 +468,65 @@ def _second_pass(rig, f, new, score, amb, dpred, preds, want, placed, opts, grey
         dpred[c, pi] = 0.0  # re-predicted from this frame: the offset test does not apply
         n_placed += int(fin.sum())
     return n_placed - n_wrong
+
+
+def _consistency_pass(rig, f, new, score, amb, dpred, placed, kept, sub_f, opts, grey, t,
+                      tol_px: float = _CONSISTENT_PX) -> None:  # fmt: skip
+    """Re-match observations that the other cameras disagree with, by more than ``tol_px``.
+
+    A template centred a little off the feature (a click off its spot, a spot next to
+    another mark) matches well but a little off, and the offset creeps on frame after frame;
+    the RPE gate (4 px) does not see it, and the 3D prediction it feeds is off too. Where a
+    point has at least three good observations (score >= ``flag_score``, or kept), each is
+    compared with its position triangulated from the others (leave one out) and projected
+    into its camera; where they are further apart than ``tol_px``, the camera is searched
+    again there with a template of the feature from the best other camera this frame (a
+    marked spot looks alike from every side), and the new match is taken when it scores well
+    and lands at most half as far from the others' position. In place, like `_second_pass`.
+    """
+    C, P = placed.shape
+    with np.errstate(invalid="ignore"):
+        good = (placed & (score >= opts.flag_score)) | kept
+    cols = np.flatnonzero((good.sum(0) >= 3) & placed.any(0))
+    if cols.size == 0:
+        return
+    uv = np.where(placed[:, cols, None], new[:, cols], sub_f[:, cols])
+    uv = np.where(good[:, cols, None], uv, np.nan)
+    n = cols.size
+    loo = np.repeat(uv[:, None], C, axis=1)  # (C views, C left out, n, 2)
+    for c in range(C):
+        loo[c, c] = np.nan
+    X, _ = rig.triangulate(loo.reshape(C, C * n, 2))
+    X = X.reshape(C, n, 3)
+    with np.errstate(invalid="ignore"):
+        own_score = np.where(placed[:, cols], score[:, cols], 1.0)  # kept ones score as 1
+    for c in range(C):
+        proj = rig[c].project(X[c])  # (n, 2): camera c from the others
+        resid = np.linalg.norm(new[c, cols] - proj, axis=1)
+        bad = placed[c, cols] & good[c, cols] & (resid > tol_px)
+        img = grey(c, f)
+        if not bad.any() or img is None:
+            continue
+        sel = np.flatnonzero(bad)
+        pts = cols[sel]
+        sc = np.where(good[:, pts], own_score[:, sel], -np.inf)
+        sc[c] = -np.inf
+        donors = np.argmax(sc, axis=0)
+        fresh = np.zeros((len(pts), t, t), np.float32)
+        for d in np.unique(donors):
+            j = np.flatnonzero(donors == d)
+            gd = grey(int(d), f)
+            if gd is not None:
+                fresh[j] = M.patches(gd, uv[int(d), sel[j]], t)
+        r = M.match(img, fresh, proj[sel], max(2.0, opts.search_px / 2), opts.method)
+        with np.errstate(invalid="ignore"):
+            take = (r.ok & (r.score >= opts.flag_score)
+                    & (np.linalg.norm(r.xy - proj[sel], axis=1) <= 0.5 * resid[sel]))  # fmt: skip
+        pi = pts[take]
+        new[c, pi] = r.xy[take]
+        score[c, pi] = np.maximum(r.score[take], 0.0)
+        amb[c, pi] = r.ambiguity[take]
+        dpred[c, pi] = 0.0  # re-predicted from this frame's other cameras
 
 
 def _label(direction: int) -> str:
