@@ -14,8 +14,10 @@ frame), and times:
 2. the same from PNG files through `SynchronizedFrames` (a fresh cache: every frame decoded);
 3. predictive tracking of the 30 spots through the second beat, frames in memory.
 
-Figures: frames/s (target frames per second of wall time) and template matches/s (point x
-camera searches placed or tried). It prints `uptime` so the load is on record.
+Figures: frames/s (target frames per second of wall time), template matches/s (point x
+camera searches placed or tried), and the CPU seconds of the process (``time.process_time``,
+every thread): on a shared, loaded machine the wall time says more about the others' load
+than about the tracker, the CPU time does not. It prints `uptime` so the load is on record.
 """
 
 from __future__ import annotations
@@ -75,30 +77,34 @@ def main() -> None:
     targets = (beat, seq.n_frames)
     n_t = targets[1] - targets[0]
     print(f"uptime: {subprocess.run(['uptime'], capture_output=True, text=True).stdout.strip()}")
-    print("\n| run | workers | frames | s | frames/s | matches/s | placed | flagged |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| run | workers | frames | wall s | frames/s | matches/s | CPU s | frames per "
+          "CPU s | placed | flagged |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|")
 
-    def row(label, workers, rep, dt, n_frames, tried):
+    def row(label, workers, rep, dt, n_frames, tried, cpu):
         print(f"| {label} | {workers} | {n_frames} | {dt:.2f} | {n_frames / dt:.0f} | "
-              f"{tried / dt:.0f} | {rep.placed} | {rep.flagged} |")  # fmt: skip
+              f"{tried / dt:.0f} | {cpu:.2f} | {n_frames / cpu:.0f} | {rep.placed} | "
+              f"{rep.flagged} |")  # fmt: skip
 
     for workers in (1, 2):
         opts = TrackOptions(workers=workers)
         s = session_for(seq, names, uv, vis, rng, ref)
-        t = time.perf_counter()  # one target frame: the reference templates' preparation
-        track_reference(s, seq, reference=ref, guide="tip", points=names,
+        t, c = time.perf_counter(), time.process_time()  # one target frame: the reference
+        track_reference(s, seq, reference=ref, guide="tip", points=names,  # templates' prep.
                         targets=(targets[0], targets[0] + 1), options=opts)  # fmt: skip
-        prep = time.perf_counter() - t
+        prep, prep_cpu = time.perf_counter() - t, time.process_time() - c
         s = session_for(seq, names, uv, vis, rng, ref)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         rep = track_reference(s, seq, reference=ref, guide="tip", points=names, targets=targets,
                               options=opts)  # fmt: skip
-        dt = time.perf_counter() - t
-        row("reference, in memory", workers, rep, dt, n_t, rep.placed + rep.skipped)
+        dt, cpu = time.perf_counter() - t, time.process_time() - c
+        row("reference, in memory", workers, rep, dt, n_t, rep.placed + rep.skipped, cpu)
         steady = max(1e-9, dt - prep)
-        print(f"| reference, in memory, after the {prep:.2f} s preparation | {workers} | "
-              f"{n_t - 1} | {steady:.2f} | {(n_t - 1) / steady:.0f} | "
-              f"{(rep.placed + rep.skipped) * (n_t - 1) / n_t / steady:.0f} | | |")  # fmt: skip
+        steady_cpu = max(1e-9, cpu - prep_cpu)
+        print(f"| reference, in memory, after the {prep:.2f} s ({prep_cpu:.2f} CPU s) "
+              f"preparation | {workers} | {n_t - 1} | {steady:.2f} | {(n_t - 1) / steady:.0f} | "
+              f"{(rep.placed + rep.skipped) * (n_t - 1) / n_t / steady:.0f} | {steady_cpu:.2f} | "
+              f"{(n_t - 1) / steady_cpu:.0f} | | |")  # fmt: skip
 
     with tempfile.TemporaryDirectory() as tmp:
         dirs = []
@@ -113,20 +119,20 @@ def main() -> None:
             s = session_for(seq, names, uv, vis, rng, ref)
             sync = SynchronizedFrames(FrameCache([ImageSequenceSource(d) for d in dirs]))
             opts = TrackOptions(workers=workers)
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             rep = track_reference(s, sync, reference=ref, guide="tip", points=names,
                                   targets=targets, options=opts)  # fmt: skip
-            dt = time.perf_counter() - t
-            row("reference, PNG (decoded)", workers, rep, dt, n_t, rep.placed + rep.skipped)
+            dt, cpu = time.perf_counter() - t, time.process_time() - c
+            row("reference, PNG (decoded)", workers, rep, dt, n_t, rep.placed + rep.skipped, cpu)
             sync.cache.close()
 
     s = session_for(seq, names, uv, vis, rng, (beat - 1, beat))
     spots = names[:30]
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     rep = track_predictive(s, seq, points=spots, frame_range=(beat - 1, seq.n_frames),
                            workers=2)  # fmt: skip
-    dt = time.perf_counter() - t
-    row("predictive (30 spots), in memory", 2, rep, dt, n_t, rep.placed + rep.skipped)
+    dt, cpu = time.perf_counter() - t, time.process_time() - c
+    row("predictive (30 spots), in memory", 2, rep, dt, n_t, rep.placed + rep.skipped, cpu)
     print(f"uptime: {subprocess.run(['uptime'], capture_output=True, text=True).stdout.strip()}")
 
 

@@ -333,10 +333,13 @@ def refine(image: np.ndarray, templates: np.ndarray, start: np.ndarray, method: 
     tm = (w * T).sum((1, 2)) / sw
     Tc = T - tm[:, None, None]
     tvar = (w * Tc * Tc).sum((1, 2))
+    # Weighted gradients, flattened: each step's two sums are one matrix product per patch.
+    wg = np.stack([w * gx, w * gy], 1).reshape(n, 2, t * t)
     for _ in range(iterations):
         idx = np.flatnonzero(live)
         if idx.size == 0:
             break
+        everyone = idx.size == n
         P = patches(img, p[idx], t)
         if method == "ncc":
             pm = (w * P).sum((1, 2)) / sw
@@ -346,9 +349,9 @@ def refine(image: np.ndarray, templates: np.ndarray, start: np.ndarray, method: 
             e = Pc - gain[:, None, None] * Tc[idx]
         else:
             gain = np.ones(idx.size)
-            e = P - T[idx]
-        bx = (w * gx[idx] * e).sum((1, 2))
-        by = (w * gy[idx] * e).sum((1, 2))
+            e = P - (T if everyone else T[idx])
+        b = np.matmul(wg if everyone else wg[idx], e.reshape(-1, t * t, 1))[..., 0]
+        bx, by = b[:, 0], b[:, 1]
         d = det[idx]
         dx = -(hyy[idx] * bx - hxy[idx] * by) / d / gain
         dy = -(hxx[idx] * by - hxy[idx] * bx) / d / gain
