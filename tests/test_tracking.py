@@ -83,8 +83,8 @@ def test_refinement_beats_quadratic_peak():
         r = M.match(img, T, pred[None], 6)
         e_quad.append(np.linalg.norm(q[0] - c))
         e_lk.append(np.linalg.norm(r.xy[0] - c))
-        assert r.score[0] > 0.95  # measured >= 0.968 (a sharp spot resampled bilinearly)
-    # Measured: quadratic median 0.060 px (max 0.086), LK 0.032 (max 0.044); the rest is the
+        assert r.score[0] > 0.95  # measured >= 0.956 (a sharp spot resampled bilinearly)
+    # Measured: quadratic median 0.060 px (max 0.086), LK 0.032 (max 0.043); the rest is the
     # bilinear resampling of a spot this sharp. On the rendered spots: 0.072 -> 0.037 px.
     assert np.median(e_lk) < 0.6 * np.median(e_quad)
     assert np.max(e_lk) < 0.06

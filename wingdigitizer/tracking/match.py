@@ -365,7 +365,7 @@ def refine(image: np.ndarray, templates: np.ndarray, start: np.ndarray, method: 
 
 
 def match(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radius: float,
-          method: str = "ssd", *, refine_iterations: int = 5) -> MatchResult:  # fmt: skip
+          method: str = "ssd", *, refine_iterations: int = 3) -> MatchResult:  # fmt: skip
     """`search`, then `refine`, then the NCC score at the result (see the module docstring)."""
     img = plane(image)
     amb = np.full(len(np.asarray(templates)), np.nan)
