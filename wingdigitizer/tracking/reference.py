@@ -153,13 +153,16 @@ def _closest_pair(g: np.ndarray, v: np.ndarray, G: np.ndarray, V: np.ndarray):
 
 
 def _reference_templates(frames: FrameProvider, xy_ref: np.ndarray, ref0: int,
-                         opts: TrackOptions) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """Templates (C, R, P, t, t) and their centres (C, R, P, 2) of the reference observations."""
+                         opts: TrackOptions, pool: ThreadPoolExecutor | None = None,
+                         ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Templates (C, R, P, t, t) and their centres (C, R, P, 2) of the reference observations
+    (cameras on ``pool``'s threads if given)."""
     C, R, P, _ = xy_ref.shape
     t = opts.template_px
     T = np.zeros((C, R, P, t, t), np.float32)
     centres = xy_ref.copy()
-    for c in range(C):
+
+    def camera(c: int) -> None:
         for r in range(R):
             have = np.isfinite(xy_ref[c, r]).all(1)
             if not have.any():
@@ -174,6 +177,9 @@ def _reference_templates(frames: FrameProvider, xy_ref: np.ndarray, ref0: int,
                 cen, _ = M.symmetric_centres(img, cen, t)
             centres[c, r, have] = cen
             T[c, r, have] = M.patches(img, cen, t)
+
+    for _ in pool.map(camera, range(C)) if pool is not None else map(camera, range(C)):
+        pass
     return T, centres
 
 
@@ -276,8 +282,6 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
     xy_ref = xy_ref[:, :, keep_p]
     has_ref = has_ref[:, :, keep_p]
     P = len(pts)
-    report_progress(progress, 0.0, "preparing reference templates")
-    T_ref, _centres = _reference_templates(frames, xy_ref, A, opts)
 
     # ---- the guide in the target frames
     if rig is not None:
@@ -306,7 +310,15 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
     writable = replaceable_mask(session, opts.overwrite)
     pts_arr = np.asarray(pts, np.intp)
     out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag = [], [], [], [], [], [], []
+    report_progress(progress, 0.0, "preparing reference templates")
     pool = ThreadPoolExecutor(max(1, int(opts.workers))) if opts.workers > 1 else None
+    try:
+        with single_threaded_opencv():
+            T_ref, _centres = _reference_templates(frames, xy_ref, A, opts, pool)
+    except BaseException:
+        if pool:
+            pool.shutdown(wait=True)
+        raise
 
     def do_camera(c: int, f: int, pred: np.ndarray, tmpl: np.ndarray, want: np.ndarray):
         if not want.any():
