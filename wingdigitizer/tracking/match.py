@@ -235,7 +235,7 @@ def search(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radi
     conv = img.dtype != f32
     for k, (i, a0, a1, b0, b1) in enumerate(zip(idx.tolist(), x0[idx].tolist(),
                                                 x1[idx].tolist(), y0[idx].tolist(),
-                                                y1[idx].tolist())):  # fmt: skip
+                                                y1[idx].tolist(), strict=True)):  # fmt: skip
         roi = img[b0:b1 + 1, a0:a1 + 1]
         res = match_template(roi.astype(f32) if conv else roi, T[i], cv_method)
         rh, rw = res.shape
