@@ -89,7 +89,9 @@ def test_demo_project(built):
 
     paths, _ = built
     assert paths.project is not None and paths.project.is_file()
-    s = load_project(paths.project)
+    # read-only: no lock file appears beside the cached project (and vanishes again when the
+    # session is collected, which made the reuse test below see a changed folder)
+    s = load_project(paths.project, read_only=True)
     assert s.n_cameras == 4 and s.n_frames == N and s.fps == 974.0
     assert list(s.frame_offsets) == [0, 0, 0, 0] and not s.missing_sources
     assert [Path(p) for p in s.sources] == list(paths.camera_dirs)
