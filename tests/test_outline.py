@@ -75,17 +75,25 @@ def demo_accuracy():
 def test_steep_crossings_match_the_true_outline(demo_accuracy):
     rows, _ = demo_accuracy
     err, ang, corner = rows[:, 0], rows[:, 1], rows[:, 3].astype(bool)
+    flagged = rows[:, 2].astype(bool)
     steep = ang > 20
-    assert steep.sum() > 150  # measured 256 view matches over 4 frames
-    frac = np.mean(err[steep] < 0.5)
-    frac_edges = np.mean(err[steep & ~corner] < 0.5)
-    # Issue target: 95% within 0.5 px; NOT met yet. Measured: 0.88 of all steep matches
-    # (256 of them), 0.925 away from the tip and root corners (where the outline is not one
-    # edge; the same with another seed); median 0.15 px. The rest: the tip and root
-    # corners, and a ~0.15 px across-edge bias where the rendered vein is asymmetric.
-    assert frac >= 0.85, frac
-    assert frac_edges >= 0.90, frac_edges
-    assert np.median(err[steep]) < 0.25  # measured 0.15 px
+    assert steep.sum() > 150  # measured 255 view matches over 4 frames
+    # Matches flagged because the edge's direction is ill-defined there (a corner or a
+    # junction: `OutlineMatcher.min_coherence`) are not trusted, so not counted; they must
+    # stay few: measured 13 of 255 (5%).
+    trusted = steep & ~flagged
+    assert np.mean(flagged[steep]) <= 0.1
+    frac = np.mean(err[trusted] < 0.5)
+    frac_edges = np.mean(err[trusted & ~corner] < 0.5)
+    # Issue target: 95% within 0.5 px; NOT met yet. Measured: 0.934 of the 242 trusted steep
+    # matches (0.894 of all 255 steep ones, flagged included; before the line-on-a-step fit
+    # and the corner flag 0.88), 0.954 away from the tip and root corners; median 0.043 px
+    # (was 0.15). The rest: the tip and root corners (a sliver of wing where the curve meets
+    # both sides within a few px), the body's silhouette beside the root, marker dots and
+    # fine veins touching the outline.
+    assert frac >= 0.91, frac
+    assert frac_edges >= 0.93, frac_edges
+    assert np.median(err[trusted]) < 0.1  # measured 0.043 px
 
 
 def test_shallow_crossings_are_flagged(demo_accuracy):
@@ -100,7 +108,7 @@ def test_crossing_angle_is_measured(demo_accuracy):
     rows, _ = demo_accuracy
     err, ang, meas = rows[:, 0], rows[:, 1], rows[:, 4]
     ok = (err < 0.5) & np.isfinite(meas)
-    # The angle comes from the local edge direction; measured median error 1.45 deg.
+    # The angle comes from the local edge direction; measured median error 1.41 deg.
     assert np.median(np.abs(meas[ok] - ang[ok])) < 3.0
 
 
@@ -109,10 +117,11 @@ def test_3d_points_lie_on_the_outline_within_their_error(demo_accuracy):
     assert len(pts3) > 60
     dist, est = pts3[:, 0], pts3[:, 1]
     # Issue: within 2x the point's own error estimate (NOT met for every point yet).
-    # Measured: 0.91 of 90 points (0.93 with another seed; the rest mostly at the corners);
-    # median distance 0.021 mm, median estimate 0.051 mm.
-    assert np.mean(dist <= 2 * est) >= 0.87
-    assert np.median(dist) < 0.04
+    # Measured: 0.966 of 88 points (0.91 before the line-on-a-step fit and the corner flag;
+    # the 3 others are beside the root and the tip); median distance 0.007 mm (was 0.021),
+    # median estimate 0.051 mm.
+    assert np.mean(dist <= 2 * est) >= 0.93
+    assert np.median(dist) < 0.02
 
 
 def _strongly_distorted(rig: CameraRig, factor: float) -> CameraRig:

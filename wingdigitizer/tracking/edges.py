@@ -26,7 +26,7 @@ dtype's full range). This module does not know about cameras or 3D.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -175,8 +175,9 @@ def edge_normal(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0) -> tupl
     return np.array([np.cos(angle), np.sin(angle)]), float(disc / tr)
 
 
-def edge_normals(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0) -> np.ndarray:
-    """`edge_normal` for many points (m, 2) at once -> unit normals (m, 2)."""
+def edge_normals(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0,
+                 coherence: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """`edge_normal` for many points (m, 2) at once -> unit normals (m, 2) (and coherences)."""
     xy = np.asarray(xy, float).reshape(-1, 2)
     r = int(np.ceil(radius)) + 1
     g = np.arange(-r, r + 1, dtype=float)
@@ -194,7 +195,13 @@ def edge_normals(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0) -> np.
     jxy = (w * dx * dy).sum((1, 2))
     jyy = (w * dy * dy).sum((1, 2))
     angle = 0.5 * np.arctan2(2 * jxy, jxx - jyy)
-    return np.stack([np.cos(angle), np.sin(angle)], -1)
+    normals = np.stack([np.cos(angle), np.sin(angle)], -1)
+    if not coherence:
+        return normals
+    tr = jxx + jyy
+    with np.errstate(divide="ignore", invalid="ignore"):
+        coh = np.where(tr > 0, np.hypot(jxx - jyy, 2 * jxy) / tr, 0.0)
+    return normals, coh
 
 
 def _cross_profiles(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, radius: float):
@@ -251,6 +258,7 @@ class EdgeFeature:
     kind: str
     strength: float
     sigma_px: float
+    width: float = float("nan")
 
 
 def _events(t: np.ndarray, dd: np.ndarray, threshold: float, noise_d: float) -> list[list]:
@@ -303,7 +311,7 @@ def _features(t: np.ndarray, d: np.ndarray, threshold: float, noise_d: float,
         lo, hi = sorted((ev[a][0], ev[b][0]))
         sig = 0.5 * np.hypot(ev[a][2], ev[b][2])
         out.append(EdgeFeature(0.5 * (lo + hi), "line", min(abs(ev[a][1]), abs(ev[b][1])),
-                               float(max(sig, _SIGMA_FLOOR_PX))))  # fmt: skip
+                               float(max(sig, _SIGMA_FLOOR_PX)), hi - lo))  # fmt: skip
         for k in range(len(ev)):  # steps inside the line are its own
             if lo < ev[k][0] < hi:
                 used[k] = True
@@ -334,6 +342,113 @@ def estimate_image_noise(img: np.ndarray) -> float:
     return float(1.4826 * np.partition(d2, k)[k] / np.sqrt(6.0))
 
 
+#: Blur of an edge in the image (pixel area and bilinear sampling), px: the line model's.
+_LINE_BLUR_PX = 0.55
+_FIT_SHIFTS = np.arange(-0.6, 0.6 + 1e-9, 0.05)
+_FIT_WIDTHS = np.array([-0.4, 0.0, 0.4])
+_FIT_STEP_AT = np.linspace(-1.0, 1.0, 9)
+_FIT_T = np.arange(-6.0, 6.0 + 1e-9, 0.25)
+
+
+def _erf(x: np.ndarray) -> np.ndarray:
+    # Abramowitz & Stegun 7.1.26 (|error| < 1.5e-7): scipy-free and vectorised.
+    s = np.sign(x)
+    a = np.abs(x)
+    t = 1.0 / (1.0 + 0.3275911 * a)
+    y = 1.0 - (((((1.061405429 * t - 1.453152027) * t) + 1.421413741) * t - 0.284496736) * t
+               + 0.254829592) * t * np.exp(-a * a)  # fmt: skip
+    return s * y
+
+
+def fit_line_offsets(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, offsets: np.ndarray,
+                     widths: np.ndarray) -> np.ndarray:  # fmt: skip
+    """The centres of dark or bright lines across edges, fitted with a line-on-a-step model.
+
+    A vein along a wing's outline has membrane on one side and background on the other,
+    so its profile is lopsided: a line of width ``w`` *and* a step at its centre (the
+    membrane's end). The midpoint of its two gradient peaks is pulled towards the step's
+    side (by ~0.1 px for the demo's 2 px outline vein). In a back-lit image intensities
+    multiply (transmittances), so in log intensity the profile across the edge is
+    ``b + a B(t - c; w) + m H(t - c)``: a blurred box and a blurred step, both at the
+    centre ``c``. For each line (points (m, 2), normals (m, 2), the peak midpoints
+    ``offsets`` (m,) px along the normals and the peak separations ``widths`` (m,) px),
+    ``c`` and ``w`` are searched on a grid (0.05 px, 0.3 px) with ``b, a, m`` solved
+    linearly, and ``c`` refined by a parabola. Returns the fitted offsets (m,) px.
+    """
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    m = len(xy)
+    if m == 0:
+        return np.zeros(0)
+    normals = np.asarray(normals, float).reshape(-1, 2)
+    offsets = np.asarray(offsets, float).reshape(-1)
+    widths = np.where(np.isfinite(widths), np.asarray(widths, float).reshape(-1), 2.0)
+    t = _FIT_T
+    e = np.stack([-normals[:, 1], normals[:, 0]], -1)
+    centre = xy + offsets[:, None] * normals
+    pts = (centre[:, None, None, :] + t[None, :, None, None] * normals[:, None, None, :]
+           + _ALONG[None, None, :, None] * e[:, None, None, :])  # fmt: skip
+    prof = _sample(img, pts).mean(2).astype(float)  # (m, T)
+    ok_rows = np.isfinite(prof).all(1)
+    y = np.log(np.maximum(np.nan_to_num(prof, nan=1.0), 1e-3 * full_scale(img) + 1e-6))
+    wq = np.clip(np.round(widths / _FIT_WIDTH_BIN), 2, round(MAX_LINE_WIDTH_PX / _FIT_WIDTH_BIN))
+    G, D = len(_FIT_SHIFTS), len(_FIT_STEP_AT)
+    c = np.zeros(m)
+    inside = np.zeros(m, bool)
+    for b in np.unique(wq).astype(int):
+        rows = np.flatnonzero(wq == b)
+        q, win = _line_basis(b)  # (T, G*K*3), (T,)
+        yr = y[rows] * win  # (r, T)
+        proj = (yr @ q).reshape(len(rows), G, -1, 3)
+        rss = np.einsum("rt,rt->r", yr, yr)[:, None, None] - np.einsum("rgkj,rgkj->rgk",
+                                                                        proj, proj)  # fmt: skip
+        best_k = np.argmin(rss.min(1), axis=1)
+        curve = rss[np.arange(len(rows)), :, best_k]  # (r, G)
+        g = np.argmin(curve, axis=1)
+        gi = np.clip(g, 1, G - 2)
+        ar = np.arange(len(rows))
+        y0, y1, y2 = curve[ar, gi - 1], curve[ar, gi], curve[ar, gi + 1]
+        den = y0 - 2 * y1 + y2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            off = np.where(den > 0, np.clip(0.5 * (y0 - y2) / den, -1.0, 1.0), 0.0)
+        c[rows] = _FIT_SHIFTS[gi] + off * (_FIT_SHIFTS[1] - _FIT_SHIFTS[0])
+        inside[rows] = (g > 0) & (g < G - 1)
+    del D
+    inside &= ok_rows
+    return np.where(inside, offsets + c, offsets)
+
+
+_FIT_WIDTH_BIN = 0.25
+_BASIS_CACHE: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _line_basis(width_bin: int) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal bases (T, G*W*D*3) of the windowed line-on-a-step models, and the window.
+
+    For peak separation ``width_bin * _FIT_WIDTH_BIN`` px: per centre shift (G), line width
+    and step position (W*D), the columns 1, box, step on the samples ``_FIT_T`` inside the
+    window, orthonormalised, so that a profile's residual is ``|y|^2 - |Q^T y|^2``.
+    """
+    hit = _BASIS_CACHE.get(width_bin)
+    if hit is not None:
+        return hit
+    t = _FIT_T
+    w0 = width_bin * _FIT_WIDTH_BIN
+    win = (np.abs(t) <= 0.5 * w0 + 2.5).astype(float)
+    k = 1.0 / (np.sqrt(2.0) * _LINE_BLUR_PX)
+    tc = t[None, None, None, :] - _FIT_SHIFTS[:, None, None, None]  # (G, 1, 1, T)
+    hw = 0.5 * np.maximum(w0 + _FIT_WIDTHS, 0.5)[None, :, None, None]  # (1, W, 1, 1)
+    box = 0.5 * (_erf((tc + hw) * k) - _erf((tc - hw) * k))  # (G, W, 1, T)
+    st = 0.5 * (1.0 + _erf((tc - _FIT_STEP_AT[None, None, :, None]) * k))  # (G, 1, D, T)
+    shape = np.broadcast_shapes(box.shape, st.shape)
+    G, W, D, T = shape
+    A = np.stack([np.ones(shape), np.broadcast_to(box, shape), np.broadcast_to(st, shape)], -1)
+    A = (A * win[:, None]).reshape(G, W * D, T, 3)
+    q, _ = np.linalg.qr(A)
+    q = np.ascontiguousarray(np.moveaxis(q, 2, 0).reshape(T, -1))  # (T, G*W*D*3)
+    _BASIS_CACHE[width_bin] = (q, win)
+    return q, win
+
+
 def refine_edge(img: np.ndarray, xy: np.ndarray, *, threshold: float, noise: float,
                 radius: float = 5.0, normal: np.ndarray | None = None,
                 tangent: np.ndarray | None = None) -> tuple[np.ndarray, EdgeFeature, np.ndarray] | None:  # fmt: skip
@@ -362,6 +477,9 @@ def refine_edge(img: np.ndarray, xy: np.ndarray, *, threshold: float, noise: flo
     f = _pick(_features(t, d[0], threshold, _cross_noise(noise)), radius)
     if f is None:
         return None
+    if f.kind == "line":
+        f = replace(f, offset=float(fit_line_offsets(img, xy[None], n[None], [f.offset],
+                                                     [f.width])[0]))  # fmt: skip
     if tangent is not None:
         tt = np.asarray(tangent, float) / np.linalg.norm(tangent)
         c = float(tt @ n)
@@ -383,6 +501,8 @@ class EdgeCandidate:
     crossing_deg : float, angle between the curve and the edge (90 = perpendicular)
     sigma_px : float, localisation error along the curve, px (across-edge error / sin angle)
     kind : "line" or "step"
+    coherence : float, 0..1, how well one direction describes the edge there (the structure
+        tensor's); low at a corner or a junction, where the crossing angle is meaningless
     """
 
     xy: np.ndarray
@@ -391,6 +511,7 @@ class EdgeCandidate:
     crossing_deg: float
     sigma_px: float
     kind: str
+    coherence: float = 1.0
 
 
 def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
@@ -425,11 +546,13 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
     # flank), the second measures again on the edge itself, where an error in the edge's
     # direction no longer moves the result.
     def refine(rows: np.ndarray, xy: np.ndarray, feats: list, radius: float):
-        normals = edge_normals(img, xy[rows])
+        normals, coh = edge_normals(img, xy[rows], coherence=True)
         t, dd = _cross_profiles(img, xy[rows], normals, radius)
         events = _events(t, dd, threshold, noise_d)
+        picked = [_pick(_features(t, dd[j], threshold, noise_d, events[j]), radius)
+                  for j in range(len(rows))]  # fmt: skip
         for j, row in enumerate(rows):
-            f = _pick(_features(t, dd[j], threshold, noise_d, events[j]), radius)
+            f = picked[j]
             if f is None or (feats[row] is not None and f.kind != feats[row].kind):
                 continue
             c = float(tan_i[row] @ normals[j])
@@ -438,9 +561,11 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
             xy[row] = xy[row] + (f.offset / c) * tan_i[row]
             feats[row] = f
             normal_of[row] = normals[j]
+            coherence_of[row] = coh[j]
 
     xy, feats = p0.copy(), [None] * len(idx)
     normal_of = np.zeros((len(idx), 2))
+    coherence_of = np.zeros(len(idx))
     offset1 = np.zeros(len(idx))
     refine(np.arange(len(idx)), xy, feats, 3.0)
     for row, f in enumerate(feats):
@@ -460,6 +585,14 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
             again.append(row)
     if again:
         refine(np.array(again), xy, feats, 1.5)
+    # Lines: the centre from the line-on-a-step model, once, on the kept ones.
+    lines = np.array([r for r in seen if feats[r] is not None and feats[r].kind == "line"], int)
+    if len(lines):
+        fitted = fit_line_offsets(img, xy[lines], normal_of[lines], np.zeros(len(lines)),
+                                  np.array([feats[r].width for r in lines]))  # fmt: skip
+        c = np.einsum("ij,ij->i", tan_i[lines], normal_of[lines])
+        ok = np.abs(c) >= 1e-3
+        xy[lines[ok]] += (fitted[ok] / c[ok])[:, None] * tan_i[lines[ok]]
     normals = normal_of
     out: list[EdgeCandidate] = []
     for row, i in enumerate(idx):
@@ -474,7 +607,7 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
         ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
         out.append(EdgeCandidate(xy=xy[row].copy(), arc=float(s), strength=feat.strength,
                                  crossing_deg=ang, sigma_px=feat.sigma_px / max(sin_a, 1e-3),
-                                 kind=feat.kind))  # fmt: skip
+                                 kind=feat.kind, coherence=float(coherence_of[row])))  # fmt: skip
     # The two flanks of a line refine to the same edge: keep one, the line before a step.
     out.sort(key=lambda c: (c.kind != "line", -c.strength))
     kept: list[EdgeCandidate] = []

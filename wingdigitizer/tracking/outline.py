@@ -58,6 +58,7 @@ from wingdigitizer.tracking.edges import (
 )
 
 __all__ = [
+    "DEFAULT_MIN_COHERENCE",
     "DEFAULT_MIN_CROSSING_DEG",
     "EdgeImages",
     "OutlineMatch",
@@ -68,6 +69,12 @@ __all__ = [
 
 #: Matches whose epipolar curve crosses the edge at a shallower angle are flagged.
 DEFAULT_MIN_CROSSING_DEG = 15.0
+#: Matches where one direction describes the edge this poorly (structure-tensor coherence,
+#: 0..1) are flagged: a corner (the wing's tip or root) or a junction (a vein, a marker, the
+#: body meeting the outline), where the crossing angle and the edge's position are
+#: ill-defined. Measured on the demo: 2% of correct matches fall below 0.8, a third of the
+#: wrong ones.
+DEFAULT_MIN_COHERENCE = 0.8
 #: Smallest edge contrast, as a fraction of the image's full scale per px (uint8: ~5 grey/px).
 DEFAULT_MIN_GRADIENT = 0.02
 #: Error model of the cross-camera check: localisation error across an edge, a floor for
@@ -262,11 +269,15 @@ class OutlineMatcher:
         Smallest edge contrast, as a fraction of full scale per px.
     max_candidates : int
         Edges kept per epipolar curve.
+    min_coherence : float
+        Matches where the edge's direction is this ill-defined (a corner, a junction) are
+        flagged (default 0.8; 0 turns the check off).
     """
 
     def __init__(self, rig: CameraRig, *, min_crossing_deg: float = DEFAULT_MIN_CROSSING_DEG,
                  snap_radius_px: float = 4.0, min_gradient: float = DEFAULT_MIN_GRADIENT,
-                 max_candidates: int = 24) -> None:  # fmt: skip
+                 max_candidates: int = 24,
+                 min_coherence: float = DEFAULT_MIN_COHERENCE) -> None:  # fmt: skip
         if rig is None:
             raise InputError("outline matching needs a calibration: load or compute one first")
         if rig.n_cameras < 2:
@@ -276,6 +287,7 @@ class OutlineMatcher:
         self.snap_radius_px = float(snap_radius_px)
         self.min_gradient = float(min_gradient)
         self.max_candidates = int(max_candidates)
+        self.min_coherence = float(min_coherence)
 
     # ---------------------------------------------------------------- helpers
     def _images(self, images, frame=None) -> EdgeImages:
@@ -494,7 +506,10 @@ class OutlineMatcher:
         views = list(m.views)
         shallow = [v.camera for v in views if v.camera != i and v.found
                    and v.crossing_deg < self.min_crossing_deg]  # fmt: skip
-        good = [v.camera for v in views if v.camera != i and v.found and v.camera not in shallow]
+        corner = [v.camera for v in views if v.camera != i and v.found and v.camera not in shallow
+                  and v.chosen >= 0 and v.candidates[v.chosen].coherence < self.min_coherence]
+        good = [v.camera for v in views if v.camera != i and v.found
+                and v.camera not in shallow and v.camera not in corner]  # fmt: skip
         used = tuple(sorted([i] + good)) if good else ()
         if used:
             best_pair = max(good, key=lambda k: np.nan_to_num(views[k].crossing_deg, nan=90.0))
@@ -505,9 +520,16 @@ class OutlineMatcher:
             v = views[k]
             views[k] = replace(v, flag=f"shallow crossing {v.crossing_deg:.1f} deg "
                                        f"(< {self.min_crossing_deg:g}); {pair_txt}")  # fmt: skip
+        for k in corner:
+            v = views[k]
+            coh = v.candidates[v.chosen].coherence
+            views[k] = replace(v, flag=f"edge direction ill-defined (coherence {coh:.2f} < "
+                                       f"{self.min_coherence:g}: a corner or a junction); "
+                                       f"{pair_txt}")  # fmt: skip
+        stale = ("shallow", "edge direction ill-defined")
         for k in range(n):  # hand-placed or cycled views lose stale flags that no longer apply
             v = views[k]
-            if v.found and k not in shallow and v.flag.startswith("shallow"):
+            if v.found and k not in shallow and k not in corner and v.flag.startswith(stale):
                 views[k] = replace(v, flag="")
         X = np.full(3, np.nan)
         err = np.nan
