@@ -80,12 +80,12 @@ def test_steep_crossings_match_the_true_outline(demo_accuracy):
     assert steep.sum() > 150  # measured 255 view matches over 4 frames
     # Matches flagged because the edge's direction is ill-defined there (a corner or a
     # junction: `OutlineMatcher.min_coherence`) are not trusted, so not counted; they must
-    # stay few: measured 13 of 255 (5%).
+    # stay few: measured 14 of 255 (5%).
     trusted = steep & ~flagged
     assert np.mean(flagged[steep]) <= 0.1
     frac = np.mean(err[trusted] < 0.5)
     frac_edges = np.mean(err[trusted & ~corner] < 0.5)
-    # Issue target: 95% within 0.5 px; NOT met yet. Measured: 0.934 of the 242 trusted steep
+    # Issue target: 95% within 0.5 px; NOT met yet. Measured: 0.934 of the 241 trusted steep
     # matches (0.894 of all 255 steep ones, flagged included; before the line-on-a-step fit
     # and the corner flag 0.88), 0.954 away from the tip and root corners; median 0.043 px
     # (was 0.15). The rest: the tip and root corners (a sliver of wing where the curve meets
@@ -162,9 +162,9 @@ def test_match_follows_the_curved_epipolar_line():
     errs, bends, wrong = map(np.array, (errs, bends, wrong))
     assert len(errs) > 25  # measured 34
     assert np.median(bends) > 2.0  # measured 5.7 px: the curve is far from a straight line
-    assert np.mean(errs < 0.5) >= 0.85  # measured 0.91 (median 0.21 px)
-    # Ignoring the distortion (straight epipolar lines) loses the crossings: measured 0.56
-    # within 0.5 px against 0.91 with the curve.
+    assert np.mean(errs < 0.5) >= 0.85  # measured 0.94 (median 0.056 px; was 0.91, 0.21 px)
+    # Ignoring the distortion (straight epipolar lines) loses the crossings: measured 0.59
+    # within 0.5 px against 0.94 with the curve.
     assert np.mean(wrong < 0.5) < np.mean(errs < 0.5) - 0.2
 
 

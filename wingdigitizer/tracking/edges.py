@@ -41,6 +41,8 @@ __all__ = [
     "edge_normal",
     "estimate_image_noise",
     "find_edge_near",
+    "fit_candidates",
+    "fit_line_offsets",
     "full_scale",
     "refine_edge",
     "resample_polyline",
@@ -512,14 +514,44 @@ class EdgeCandidate:
     sigma_px: float
     kind: str
     coherence: float = 1.0
+    #: For `fit_candidates`: the edge normal and the curve's tangent here (2,), the line's
+    #: width (peak separation, px), and whether the line's centre is already fitted.
+    normal: np.ndarray | None = None
+    tangent: np.ndarray | None = None
+    width: float = float("nan")
+    fitted: bool = True
+
+
+def fit_candidates(img: np.ndarray, cands: list[EdgeCandidate]) -> list[EdgeCandidate]:
+    """The candidates with every unfitted line's centre from `fit_line_offsets`, moved along
+    the curve (the others unchanged)."""
+    rows = [j for j, c in enumerate(cands) if not c.fitted and c.kind == "line"
+            and c.normal is not None and c.tangent is not None]  # fmt: skip
+    out = list(cands)
+    if not rows:
+        return out
+    sel = [cands[j] for j in rows]
+    fitted = fit_line_offsets(img, np.array([c.xy for c in sel]), np.array([c.normal for c in sel]),
+                              np.zeros(len(sel)), np.array([c.width for c in sel]))  # fmt: skip
+    for j, c, o in zip(rows, sel, fitted, strict=True):
+        ct = float(c.tangent @ c.normal)
+        if abs(ct) < 1e-3:
+            out[j] = replace(c, fitted=True)
+            continue
+        shift = o / ct
+        out[j] = replace(c, xy=c.xy + shift * c.tangent, arc=c.arc + shift, fitted=True)
+    return out
 
 
 def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
-                     noise: float, max_candidates: int = 40) -> list[EdgeCandidate]:  # fmt: skip
+                     noise: float, max_candidates: int = 40,
+                     fit_lines: bool = True) -> list[EdgeCandidate]:  # fmt: skip
     """Every edge the curve (k, 2) px crosses, refined, strongest first.
 
     ``threshold`` is the smallest gradient across an edge (intensity per px);
-    ``noise`` the image noise std (see `estimate_image_noise`).
+    ``noise`` the image noise std (see `estimate_image_noise`). With ``fit_lines`` False
+    the lines' centres are the midpoints of their gradient peaks, to be fitted later by
+    `fit_candidates` (for the few that are chosen: the fit is most of the cost).
     """
     pts, arc = resample_polyline(curve, STEP_PX)
     if len(pts) < 5:
@@ -587,7 +619,7 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
         refine(np.array(again), xy, feats, 1.5)
     # Lines: the centre from the line-on-a-step model, once, on the kept ones.
     lines = np.array([r for r in seen if feats[r] is not None and feats[r].kind == "line"], int)
-    if len(lines):
+    if len(lines) and fit_lines:
         fitted = fit_line_offsets(img, xy[lines], normal_of[lines], np.zeros(len(lines)),
                                   np.array([feats[r].width for r in lines]))  # fmt: skip
         c = np.einsum("ij,ij->i", tan_i[lines], normal_of[lines])
@@ -607,7 +639,9 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
         ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
         out.append(EdgeCandidate(xy=xy[row].copy(), arc=float(s), strength=feat.strength,
                                  crossing_deg=ang, sigma_px=feat.sigma_px / max(sin_a, 1e-3),
-                                 kind=feat.kind, coherence=float(coherence_of[row])))  # fmt: skip
+                                 kind=feat.kind, coherence=float(coherence_of[row]),
+                                 normal=n_e.copy(), tangent=tan_i[row].copy(), width=feat.width,
+                                 fitted=fit_lines or feat.kind != "line"))  # fmt: skip
     # The two flanks of a line refine to the same edge: keep one, the line before a step.
     out.sort(key=lambda c: (c.kind != "line", -c.strength))
     kept: list[EdgeCandidate] = []

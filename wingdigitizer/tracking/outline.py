@@ -52,6 +52,7 @@ from wingdigitizer.tracking.edges import (
     EdgeCandidate,
     as_float_image,
     curve_candidates,
+    fit_candidates,
     estimate_image_noise,
     find_edge_near,
     full_scale,
@@ -370,11 +371,17 @@ class OutlineMatcher:
                 cands[k] = []
                 continue
             c = curve_candidates(ims.image(k), curve, threshold=self._threshold(ims, k),
-                                 noise=ims.noise(k), max_candidates=self.max_candidates)  # fmt: skip
+                                 noise=ims.noise(k), max_candidates=self.max_candidates,
+                                 fit_lines=False)  # fmt: skip
             cands[k] = c
             if not c:
                 notes[k] = f"no edge along the epipolar curve in {rig.names[k]}"
         chosen = self._choose(i, ref_xy, cands, feat.kind, feat.strength)
+        # The chosen lines' centres fitted (`edges.fit_candidates`); the choice itself does
+        # not need it (its gate is several tenths of a pixel).
+        for k, j in chosen.items():
+            cands[k] = list(cands[k])
+            cands[k][j] = fit_candidates(ims.image(k), [cands[k][j]])[0]
         views = []
         for k in range(n):
             if k == i:
