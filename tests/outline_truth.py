@@ -17,6 +17,17 @@ def dense_outline(scene: WingScene, frame: float, n: int = 4000) -> np.ndarray:
     return scene.outline([frame], n)[0]
 
 
+def rendered_outline(scene: WingScene, rig: CameraRig, frame: float) -> np.ndarray:
+    """The 3D outline (k, 3) mm as `SceneRenderer` draws it (the vein's centre line), closed.
+
+    The renderer draws the outline vein through 360 vertices of the outline curve, so near the
+    tip and the root its chords cut the curve's corners: measured up to 0.69 px from the
+    4000-sample curve in the images (median 0.001 px, 99th percentile 0.05 px). What the
+    matcher can find is the drawn line, so that is the truth.
+    """
+    return SceneRenderer(scene, rig).frame_geometry(frame)["outline"]
+
+
 def _segment_hits(curve: np.ndarray, poly: np.ndarray):
     """Intersections of two polylines: points (h, 2) and the angle (deg) at each."""
     a0, a1 = curve[:-1], curve[1:]
@@ -77,14 +88,13 @@ def point_polyline_distance(X: np.ndarray, poly: np.ndarray) -> float:
 
 
 def frame_truth(scene: WingScene, rig: CameraRig, frame: int, n_points: int):
-    """Outline samples at a frame: true 3D (P, 3), their pixels (C, P, 2), visible in all (P,)."""
+    """Outline samples at a frame: true 3D (P, 3), their pixels (C, P, 2), visible in all (P,),
+    and the outline as rendered (k, 3) mm (`rendered_outline`)."""
     tr = scene.truth([frame], n_outline=n_points)
     obs = observe_truth(scene, rig, tr)
     uv = obs["outline_uv"][:, 0]
     vis = obs["outline_visible"][:, 0].all(0)
-    # Away from the body: a silhouette edge next to the body's is not the outline alone.
-    dense = dense_outline(scene, frame)
-    return tr.outline[0], uv, vis, dense
+    return tr.outline[0], uv, vis, rendered_outline(scene, rig, frame)
 
 
 def render(scene: WingScene, rig: CameraRig, frame: int, noise_sigma: float = 1.5):

@@ -3,8 +3,8 @@
 The frames are the demo's wing (`SceneRenderer`: 8-bit, sensor noise 1.5 grey levels), seen
 by the distorted locust rig; the truth is the scene's outline curve, projected. Clicks are
 the true outline points plus 0.3 px Gaussian noise (the demo's click noise). The "true
-crossing" in camera k is where the epipolar curve of the (snapped) click crosses the true
-projected outline (`outline_truth.true_crossing`).
+crossing" in camera k is where the epipolar curve of the (snapped) click crosses the outline
+as rendered, projected (`outline_truth.true_crossing`, `outline_truth.rendered_outline`).
 """
 
 from __future__ import annotations
@@ -77,23 +77,23 @@ def test_steep_crossings_match_the_true_outline(demo_accuracy):
     err, ang, corner = rows[:, 0], rows[:, 1], rows[:, 3].astype(bool)
     flagged = rows[:, 2].astype(bool)
     steep = ang > 20
-    assert steep.sum() > 150  # measured 255 view matches over 4 frames
+    assert steep.sum() > 150  # measured 257 view matches over 4 frames
     # Matches flagged because the edge's direction is ill-defined there (a corner or a
     # junction: `OutlineMatcher.min_coherence`) are not trusted, so not counted; they must
-    # stay few: measured 14 of 255 (5%).
+    # stay few: measured 15 of 257 (6%).
     trusted = steep & ~flagged
     assert np.mean(flagged[steep]) <= 0.1
     frac = np.mean(err[trusted] < 0.5)
     frac_edges = np.mean(err[trusted & ~corner] < 0.5)
-    # Issue target: 95% within 0.5 px; NOT met yet. Measured: 0.934 of the 241 trusted steep
-    # matches (0.894 of all 255 steep ones, flagged included; before the line-on-a-step fit
-    # and the corner flag 0.88), 0.954 away from the tip and root corners; median 0.043 px
+    # Issue target: 95% within 0.5 px; NOT met yet. Measured: 0.934 of the 242 trusted steep
+    # matches (0.891 of all 257 steep ones, flagged included; before the line-on-a-step fit
+    # and the corner flag 0.88), 0.954 away from the tip and root corners; median 0.041 px
     # (was 0.15). The rest: the tip and root corners (a sliver of wing where the curve meets
     # both sides within a few px), the body's silhouette beside the root, marker dots and
     # fine veins touching the outline.
     assert frac >= 0.91, frac
     assert frac_edges >= 0.93, frac_edges
-    assert np.median(err[trusted]) < 0.1  # measured 0.043 px
+    assert np.median(err[trusted]) < 0.1  # measured 0.041 px
 
 
 def test_shallow_crossings_are_flagged(demo_accuracy):
@@ -108,7 +108,7 @@ def test_crossing_angle_is_measured(demo_accuracy):
     rows, _ = demo_accuracy
     err, ang, meas = rows[:, 0], rows[:, 1], rows[:, 4]
     ok = (err < 0.5) & np.isfinite(meas)
-    # The angle comes from the local edge direction; measured median error 1.41 deg.
+    # The angle comes from the local edge direction; measured median error 1.40 deg.
     assert np.median(np.abs(meas[ok] - ang[ok])) < 3.0
 
 
@@ -117,7 +117,7 @@ def test_3d_points_lie_on_the_outline_within_their_error(demo_accuracy):
     assert len(pts3) > 60
     dist, est = pts3[:, 0], pts3[:, 1]
     # Issue: within 2x the point's own error estimate (NOT met for every point yet).
-    # Measured: 0.966 of 88 points (0.91 before the line-on-a-step fit and the corner flag;
+    # Measured: 0.966 of 89 points (0.91 before the line-on-a-step fit and the corner flag;
     # the 3 others are beside the root and the tip); median distance 0.007 mm (was 0.021),
     # median estimate 0.051 mm.
     assert np.mean(dist <= 2 * est) >= 0.93
@@ -162,7 +162,7 @@ def test_match_follows_the_curved_epipolar_line():
     errs, bends, wrong = map(np.array, (errs, bends, wrong))
     assert len(errs) > 25  # measured 34
     assert np.median(bends) > 2.0  # measured 5.7 px: the curve is far from a straight line
-    assert np.mean(errs < 0.5) >= 0.85  # measured 0.94 (median 0.056 px; was 0.91, 0.21 px)
+    assert np.mean(errs < 0.5) >= 0.85  # measured 0.94 (median 0.053 px; was 0.91, 0.21 px)
     # Ignoring the distortion (straight epipolar lines) loses the crossings: measured 0.59
     # within 0.5 px against 0.94 with the curve.
     assert np.mean(wrong < 0.5) < np.mean(errs < 0.5) - 0.2
@@ -277,8 +277,8 @@ def test_next_frame_proposals_follow_the_wing():
     dense2 = truth[2][3]
     d = np.array([point_polyline_distance(r.X, dense2) for r in props if r.ok])
     moved = np.array([point_polyline_distance(x, dense2) for x in prev[1]])
-    assert len(d) >= 8  # measured 10 of 10
-    # Back on the outline: measured median 0.02 mm, where the previous points are 1.5 mm off.
+    assert len(d) >= 8  # measured 9 of 10 (10 before the corner flag: one is refused)
+    # Back on the outline: measured median 0.006 mm, where the previous points are 2.6 mm off.
     assert np.median(d) < 0.06 and np.median(moved) > 10 * np.median(d)
     # Without the frame before, the prediction is the old position: a jump is refused, not
     # placed on another edge (measured: the proposals made are within 0.4 mm of the outline,
