@@ -105,7 +105,13 @@ def main() -> None:
     from wingdigitizer.synthetic.demo import build_demo, load_truth
 
     with tempfile.TemporaryDirectory() as tmp:
-        paths = build_demo(Path(tmp) / "demo", n_frames=2, workers=1)
+        # Built in a child process: the builder's saved session keeps the project's lock for
+        # as long as this process holds it, and the command would be refused.
+        subprocess.run([sys.executable, "-c", "import sys; from pathlib import Path; "
+                        "from wingdigitizer.synthetic.demo import build_demo; "
+                        "build_demo(Path(sys.argv[1]), n_frames=2, workers=1)",
+                        str(Path(tmp) / "demo")], check=True, cwd=Path(__file__).parents[2])  # fmt: skip
+        paths = build_demo(Path(tmp) / "demo", n_frames=2, workers=1)  # reuses it: no lock
         truth = load_truth(paths.truth)
         v = truth["outline_visible"][:, 0].all(0)
         idx = np.flatnonzero(v)[:: max(1, int(v.sum()) // 10)][:10]
