@@ -9,6 +9,7 @@ ending at the vein's centre, sensor noise 1.5 grey levels.
 from __future__ import annotations
 
 import numpy as np
+
 from wingdigitizer.tracking import edges
 
 

@@ -367,15 +367,18 @@ def fit_line_offsets(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, offse
     """The centres of dark or bright lines across edges, fitted with a line-on-a-step model.
 
     A vein along a wing's outline has membrane on one side and background on the other,
-    so its profile is lopsided: a line of width ``w`` *and* a step at its centre (the
+    so its profile is lopsided: a line of width ``w`` *and* a step near its centre (the
     membrane's end). The midpoint of its two gradient peaks is pulled towards the step's
-    side (by ~0.1 px for the demo's 2 px outline vein). In a back-lit image intensities
+    side (by ~0.1 px for the demo's outline vein). In a back-lit image intensities
     multiply (transmittances), so in log intensity the profile across the edge is
-    ``b + a B(t - c; w) + m H(t - c)``: a blurred box and a blurred step, both at the
-    centre ``c``. For each line (points (m, 2), normals (m, 2), the peak midpoints
-    ``offsets`` (m,) px along the normals and the peak separations ``widths`` (m,) px),
-    ``c`` and ``w`` are searched on a grid (0.05 px, 0.3 px) with ``b, a, m`` solved
-    linearly, and ``c`` refined by a parabola. Returns the fitted offsets (m,) px.
+    ``b + a B(t - c; w) + m H(t - c - d)``: a blurred box at the centre ``c`` and a blurred
+    step ``d`` from it (Gaussian blur ``_LINE_BLUR_PX``). For each line (points (m, 2),
+    normals (m, 2), the peak midpoints ``offsets`` (m,) px along the normals and the peak
+    separations ``widths`` (m,) px), ``c`` (+-0.6 px, 0.05 px steps), ``w`` (the peak
+    separation +-0.4 px) and ``d`` (+-1 px, 0.25 px steps) are searched on a grid with
+    ``b, a, m`` solved linearly (through cached orthonormal bases, `_line_basis`), and
+    ``c`` refined by a parabola; a fit at the grid's edge keeps the midpoint. Returns the
+    fitted offsets (m,) px.
     """
     xy = np.asarray(xy, float).reshape(-1, 2)
     m = len(xy)
@@ -393,12 +396,12 @@ def fit_line_offsets(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, offse
     ok_rows = np.isfinite(prof).all(1)
     y = np.log(np.maximum(np.nan_to_num(prof, nan=1.0), 1e-3 * full_scale(img) + 1e-6))
     wq = np.clip(np.round(widths / _FIT_WIDTH_BIN), 2, round(MAX_LINE_WIDTH_PX / _FIT_WIDTH_BIN))
-    G, D = len(_FIT_SHIFTS), len(_FIT_STEP_AT)
+    G = len(_FIT_SHIFTS)
     c = np.zeros(m)
     inside = np.zeros(m, bool)
     for b in np.unique(wq).astype(int):
         rows = np.flatnonzero(wq == b)
-        q, win = _line_basis(b)  # (T, G*K*3), (T,)
+        q, win = _line_basis(b)  # (T, G*W*D*3), (T,)
         yr = y[rows] * win  # (r, T)
         proj = (yr @ q).reshape(len(rows), G, -1, 3)
         rss = np.einsum("rt,rt->r", yr, yr)[:, None, None] - np.einsum("rgkj,rgkj->rgk",
@@ -414,7 +417,6 @@ def fit_line_offsets(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, offse
             off = np.where(den > 0, np.clip(0.5 * (y0 - y2) / den, -1.0, 1.0), 0.0)
         c[rows] = _FIT_SHIFTS[gi] + off * (_FIT_SHIFTS[1] - _FIT_SHIFTS[0])
         inside[rows] = (g > 0) & (g < G - 1)
-    del D
     inside &= ok_rows
     return np.where(inside, offsets + c, offsets)
 

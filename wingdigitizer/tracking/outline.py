@@ -52,9 +52,9 @@ from wingdigitizer.tracking.edges import (
     EdgeCandidate,
     as_float_image,
     curve_candidates,
-    fit_candidates,
     estimate_image_noise,
     find_edge_near,
+    fit_candidates,
     full_scale,
 )
 
