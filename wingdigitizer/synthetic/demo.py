@@ -211,7 +211,7 @@ def write_demo_project(paths: DemoPaths, *, truth: dict[str, np.ndarray] | None 
     from wingdigitizer.digitize.points import PointDef
     from wingdigitizer.digitize.session import Session
     from wingdigitizer.io.calibration import load_calibration
-    from wingdigitizer.io.project import save_project
+    from wingdigitizer.io.project import close_project, save_project
 
     truth = load_truth(paths.truth) if truth is None else truth
     rig = load_calibration(paths.calibration)
@@ -239,7 +239,10 @@ def write_demo_project(paths: DemoPaths, *, truth: dict[str, np.ndarray] | None 
                          provenance="manual", label="Demo clicks")  # fmt: skip
         session.reconstruct_all()
     session.clear_history()
-    return save_project(session, paths.root / "demo.wdproj")
+    try:
+        return save_project(session, paths.root / "demo.wdproj")
+    finally:
+        close_project(session)  # the demo is built, not opened: let go of its lock
 
 
 def _project_api_available() -> bool:

@@ -44,7 +44,7 @@ def write_digitized_demo_project(paths, *, truth: dict | None = None, seed: int 
     from wingdigitizer.digitize.points import PointDef
     from wingdigitizer.digitize.session import Session
     from wingdigitizer.io.calibration import load_calibration
-    from wingdigitizer.io.project import save_project
+    from wingdigitizer.io.project import close_project, save_project
     from wingdigitizer.synthetic.demo import load_truth
 
     truth = load_truth(paths.truth) if truth is None else truth
@@ -85,4 +85,7 @@ def write_digitized_demo_project(paths, *, truth: dict | None = None, seed: int 
                      provenance="manual", label="Demo: every point digitized")  # fmt: skip
     session.reconstruct_all()
     session.clear_history()
-    return save_project(session, digitized_project_path(paths.root))
+    try:
+        return save_project(session, digitized_project_path(paths.root))
+    finally:
+        close_project(session)  # the demo is built, not opened: let go of its lock
