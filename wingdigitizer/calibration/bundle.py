@@ -47,9 +47,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import LinAlgError, cho_factor, cho_solve
 
 from wingdigitizer.calibration._blas import single_threaded_blas
+from wingdigitizer.calibration._linalg import LinAlgError, cho_factor, cho_solve
 from wingdigitizer.errors import (
     CancelCallback,
     InputError,

@@ -14,18 +14,41 @@ The GUI (`wingdigitizer.gui.tracking`) and the CLI (`wingdigitizer track`,
 `wingdigitizer.tracking.cli`) call these same functions.
 """
 
-from wingdigitizer.tracking.common import (
-    ArrayFrames,
-    TrackingCancelled,
-    TrackOptions,
-    TrackReport,
-    apply_report,
-    open_session_frames,
-    session_scores,
-)
-from wingdigitizer.tracking.outline import OutlineMatch, OutlineMatcher, sample_polyline
-from wingdigitizer.tracking.predictive import track_predictive
-from wingdigitizer.tracking.reference import track_reference
+from __future__ import annotations
+
+import importlib
+
+# Resolved on first use (PEP 562), so that importing `wingdigitizer.tracking.cli` to
+# register the ``track`` command does not import OpenCV and the session for every other
+# command (``wingdigitizer calibrate`` starts 0.1 s sooner).
+_LAZY = {
+    "ArrayFrames": "common",
+    "TrackingCancelled": "common",
+    "TrackOptions": "common",
+    "TrackReport": "common",
+    "apply_report": "common",
+    "open_session_frames": "common",
+    "session_scores": "common",
+    "OutlineMatch": "outline",
+    "OutlineMatcher": "outline",
+    "sample_polyline": "outline",
+    "track_predictive": "predictive",
+    "track_reference": "reference",
+}
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
 
 __all__ = [
     "ArrayFrames",
