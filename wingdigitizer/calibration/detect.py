@@ -194,8 +194,8 @@ def _smooth_fill(values: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndar
     """
     h, w = values.shape
     f = int(max(1, min(8, sigma // 3)))
-    vv = (values * valid).astype(np.float32)
     vm = valid.astype(np.float32)
+    vv = np.multiply(values, vm, dtype=np.float32)  # valid is 0/1: exact in float32
     if f > 1:
         sw, sh = max(1, w // f), max(1, h // f)
         vv = cv2.resize(vv, (sw, sh), interpolation=cv2.INTER_AREA)
@@ -212,7 +212,7 @@ def _smooth_fill(values: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndar
     out = num / np.maximum(den, 1e-6)
     if f > 1:
         out = cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
-    return out.astype(np.float32)
+    return out.astype(np.float32, copy=False)
 
 
 def _contrast_threshold(d: np.ndarray, noise: float) -> tuple[float, float]:
@@ -390,12 +390,14 @@ def detect_dots(
     for it in range(2):
         bg = np.maximum(_smooth_fill(img, 1 - tails, sigma_b), bg_floor)
         d = (bg - img) / bg if dark else (img - bg) / bg
-        free = tails == 0
-        step = max(1, int(np.count_nonzero(free)) // 50000)
-        noise = _robust_sigma(d[free][::step])
+        # Noise from every step-th pixel off the dots (the same pixels as d[tails == 0][::step],
+        # gathered by index instead of masking whole images).
+        free = np.flatnonzero(tails.reshape(-1) == 0)
+        free = free[:: max(1, free.size // 50000)]
+        noise = _robust_sigma(d.reshape(-1)[free])
         if not np.isfinite(noise) or noise <= 0:
             noise = noise0
-        noise_dn = _robust_sigma((img - bg)[free][::step])  # sensor noise, grey levels
+        noise_dn = _robust_sigma(img.reshape(-1)[free] - bg.reshape(-1)[free])  # grey levels
         if it == 0:
             low = (d > max(0.3 * thr0, 4.0 * noise)).astype(np.uint8)
             tails = cv2.dilate(low, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
@@ -465,8 +467,10 @@ def detect_dots(
 
         ``fl`` (n_lab,): per-blob weight floor, as a fraction of the blob's contrast.
         """
-        ry, rx = np.nonzero((dist <= m_px) & use[region_lab])
+        ry, rx = np.nonzero(dist <= m_px)  # then the labels in use (fewer pixels to look up)
         rl = region_lab[ry, rx]
+        sel = use[rl]
+        ry, rx, rl = ry[sel], rx[sel], rl[sel]
         wv = d[ry, rx].astype(np.float64)
         if fl is not None and np.any(fl[use] > 0):
             f_px = fl[rl]
@@ -497,7 +501,12 @@ def detect_dots(
     edge[:-1, :] |= region_lab[:-1, :] != region_lab[1:, :]
     half_gap = np.full(n_lab, np.inf)
     ey_, ex_ = np.nonzero(edge)
-    np.minimum.at(half_gap, region_lab[ey_, ex_], dist[ey_, ex_])
+    el = region_lab[ey_, ex_]
+    if el.size:  # per-label minimum by sorting (np.minimum.at is 10x slower)
+        order = np.argsort(el, kind="stable")
+        el, ed = el[order], dist[ey_, ex_][order]
+        starts = np.flatnonzero(np.r_[True, el[1:] != el[:-1]])
+        half_gap[el[starts]] = np.minimum.reduceat(ed, starts)
     reach = 2.0 * half_gap - np.minimum(half_gap, margin_px)  # neighbour edge to our region
     floor_frac = np.where(reach < 2.6 * max(blur, 0.3), float(weight_floor), 0.0)
 
