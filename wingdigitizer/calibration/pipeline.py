@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -959,6 +958,67 @@ def _camera_names(camera_dirs: Sequence[str | os.PathLike]) -> list[str]:
     return names
 
 
+def _detect_label_image(f: Path, grid, dark: bool):
+    """(size, detections, labels, reason) of one grid image (runs in a worker process)."""
+    from wingdigitizer.calibration.detect import detect_dots
+    from wingdigitizer.calibration.labelling import label_grid
+
+    img = read_image(f)
+    size = (img.shape[1], img.shape[0])
+    try:
+        det = detect_dots(img, expected=grid, dark=dark)
+        lab = label_grid(det, grid)
+    except InputError as e:
+        return size, None, None, f"detection failed: {e}"
+    return size, det, lab, "" if lab else str(getattr(lab, "reason", "") or "grid not found")
+
+
+def _worker_init() -> None:
+    """One OpenCV thread per worker process: the processes already fill the cores."""
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+class _SerialPool:
+    """The `Executor` calls `detect_grid_images` makes, run in this process (one image)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        return None
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+
+        fut: Future = Future()
+        try:
+            fut.set_result(fn(*args))
+        except Exception as e:  # handed to the caller by fut.result()
+            fut.set_exception(e)
+        return fut
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        return None
+
+
+def _image_pool(n_images: int):
+    """A process pool over the cores for ``n_images`` images; in process for a single one.
+
+    The start method comes from `wingdigitizer.parallel.pool_context` (``fork`` only where
+    this process runs no other thread, so also safe from the GUI's job thread).
+    """
+    from concurrent.futures import ProcessPoolExecutor
+
+    from wingdigitizer.parallel import pool_context
+
+    workers = min(os.cpu_count() or 1, n_images, 8)
+    if workers <= 1:
+        return _SerialPool()
+    return ProcessPoolExecutor(workers, mp_context=pool_context(), initializer=_worker_init)
+
+
 def detect_grid_images(
     camera_dirs: Sequence[str | os.PathLike],
     grid,
@@ -977,8 +1037,7 @@ def detect_grid_images(
     diameters : ndarray of shape (n_cameras, n_instants)
         Median detected dot diameter per image (px; NaN where skipped).
     """
-    from wingdigitizer.calibration.detect import detect_dots
-    from wingdigitizer.calibration.labelling import label_grid
+    from concurrent.futures.process import BrokenProcessPool
 
     names, files = list_image_sets(camera_dirs)
     cams = _camera_names(camera_dirs)
@@ -992,26 +1051,20 @@ def detect_grid_images(
     sources = {(cams[k], names[i]): str(files[k][i]) for k in range(nc) for i in range(ni)}
     total = nc * ni
 
-    def one(f: Path):
-        img = read_image(f)
-        size = (img.shape[1], img.shape[0])
-        try:
-            det = detect_dots(img, expected=grid, dark=dark)
-            lab = label_grid(det, grid)
-        except InputError as e:
-            return size, None, None, f"detection failed: {e}"
-        return size, det, lab, "" if lab else str(getattr(lab, "reason", "") or "grid not found")
-
-    # Images are detected in a few threads (OpenCV and numpy release the GIL) and taken in
-    # order, so that messages and errors come in camera and file order.
+    # Images are detected in worker processes, one per core (detection holds the GIL for a
+    # good part of its 0.15 s per image, so threads could not fill the cores), and taken
+    # in order, so that messages and errors come in camera and file order.
     jobs = [(k, i) for k in range(nc) for i in range(ni)]
-    with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:
-        futures = [pool.submit(one, files[k][i]) for k, i in jobs]
+    with _image_pool(len(jobs)) as pool:
+        futures = [pool.submit(_detect_label_image, files[k][i], grid, dark) for k, i in jobs]
         try:
             for done, ((k, i), fut) in enumerate(zip(jobs, futures, strict=True), start=1):
                 check_cancel(cancel)
-                size, det, lab, reason = fut.result()
                 f = files[k][i]
+                try:
+                    size, det, lab, reason = fut.result()
+                except BrokenProcessPool:  # workers could not start (e.g. spawn from a REPL)
+                    size, det, lab, reason = _detect_label_image(f, grid, dark)
                 if sizes[k] is None:
                     sizes[k], first[k] = size, f
                 elif size != sizes[k]:
@@ -1034,8 +1087,9 @@ def detect_grid_images(
                                 f"{cams[k]} {f.name}: {grid.n_dots} dots labelled "
                                 f"(homography RMS {lab.rms:.2f} px)")
         except BaseException:
-            for fut in futures:
-                fut.cancel()
+            # Cancelled or failed: drop the queued images (the workers finish the one they
+            # are on, a fraction of a second) rather than detect them all first.
+            pool.shutdown(wait=False, cancel_futures=True)
             raise
     obs = TargetObservations(cams, sizes, names, pts, uv, grid_shape=(grid.rows, grid.cols),
                              dot_diameter=grid.dot_diameter_mm, sources=sources)  # fmt: skip
