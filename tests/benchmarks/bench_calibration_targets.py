@@ -39,9 +39,9 @@ sys.path.insert(0, str(REPO))
 from wingdigitizer.calibration.points_table import write_points_table  # noqa: E402
 
 
-def _run(cmd: list[str]) -> tuple[float, float]:
+def _run(cmd: list[str], pythonpath: str = "") -> tuple[float, float]:
     """Wall-clock and CPU seconds (user + system) of a command, start to exit."""
-    env = dict(os.environ, PYTHONPATH=str(REPO))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in (str(REPO), pythonpath) if p))
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
@@ -53,7 +53,7 @@ def _run(cmd: list[str]) -> tuple[float, float]:
     return dt, cpu
 
 
-def bench_points(root: Path) -> list[str]:
+def bench_points(root: Path, anipose: str | None = None) -> list[str]:
     from wingdigitizer.synthetic import locust_rig
     from wingdigitizer.synthetic.calibration_scenes import grid_observations, random_grid_poses
 
@@ -69,9 +69,19 @@ def bench_points(root: Path) -> list[str]:
     n_rows = int(obs.seen.sum())
     wall = ", ".join(f"{w:.2f}" for w, _ in runs)
     cpu = ", ".join(f"{c:.2f}" for _, c in runs)
-    return [f"| `calibrate --points`, 4 cameras x 24 instants x 484 dots ({n_rows} rows), "
-            f"whole command | wall {min(w for w, _ in runs):.2f} s (runs {wall}); CPU "
-            f"{min(c for _, c in runs):.2f} s (runs {cpu}) |"]
+    lines = [f"| `calibrate --points`, 4 cameras x 24 instants x 484 dots ({n_rows} rows), "
+             f"whole command | wall {min(w for w, _ in runs):.2f} s (runs {wall}); CPU "
+             f"{min(c for _, c in runs):.2f} s (runs {cpu}) |"]
+    if anipose is not None:
+        # The peer, whole process against whole process on the same table (one run: ~90 s).
+        peer = [sys.executable, str(REPO / "tests" / "benchmarks" / "anipose_points_peer.py"),
+                str(table), "22x22", "2", *(f"{c.width}x{c.height}" for c in rig)]
+        w_a, c_a = _run(peer, anipose)
+        w_o, c_o = min(w for w, _ in runs), min(c for _, c in runs)
+        lines.append(f"| aniposelib `calibrate_rows` on the same table, whole process | wall "
+                     f"{w_a:.1f} s, CPU {c_a:.1f} s: {w_a / w_o:.0f}x our wall time, "
+                     f"{c_a / c_o:.0f}x our CPU time |")
+    return lines
 
 
 def bench_views(root: Path) -> list[str]:
@@ -119,12 +129,16 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--points", action="store_true", help="part 1 only")
     ap.add_argument("--views", action="store_true", help="part 2 only")
+    ap.add_argument("--anipose", metavar="PYTHONPATH", nargs="?", const="",
+                    help="also time aniposelib's calibrate_rows on part 1's table (a whole "
+                    "process; aniposelib, importable with PYTHONPATH if given: 0.8 needs jax, "
+                    "0.7.2 does not)")
     args = ap.parse_args()
     both = not (args.points or args.views)
     root = Path(tempfile.mkdtemp(prefix="bench_targets_"))
     lines = ["| benchmark | result |", "|---|---|"]
     if both or args.points:
-        lines += bench_points(root)
+        lines += bench_points(root, args.anipose)
     if both or args.views:
         lines += bench_views(root)
     print("\n".join(lines))
