@@ -1007,8 +1007,13 @@ def _image_pool(n_images: int):
     """A process pool over the cores for ``n_images`` images; in process for a single one.
 
     The start method comes from `wingdigitizer.parallel.pool_context` (``fork`` only where
-    this process runs no other thread, so also safe from the GUI's job thread).
+    this process runs no other thread, so also safe from the GUI's job thread), and is
+    ``spawn`` once this process has imported OpenCV: a child forked after OpenCV started its
+    thread pool can hang in its first parallel call (seen in the test suite). The command
+    line imports OpenCV only in the workers, so it forks.
     """
+    import multiprocessing as mp
+    import sys
     from concurrent.futures import ProcessPoolExecutor
 
     from wingdigitizer.parallel import pool_context
@@ -1016,7 +1021,10 @@ def _image_pool(n_images: int):
     workers = min(os.cpu_count() or 1, n_images, 8)
     if workers <= 1:
         return _SerialPool()
-    return ProcessPoolExecutor(workers, mp_context=pool_context(), initializer=_worker_init)
+    ctx = pool_context()
+    if ctx.get_start_method() == "fork" and "cv2" in sys.modules:
+        ctx = mp.get_context("spawn")
+    return ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init)
 
 
 def detect_grid_images(
