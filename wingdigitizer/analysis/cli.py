@@ -79,12 +79,17 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
             raise InputError(f"{opt}: the folder {Path(f).absolute().parent} does not exist",
                              path=f)  # fmt: skip
     wing = load_wing_definition(args.wing)
+    template = None
+    if args.template:
+        from wingdigitizer.analysis.template import load_template
+
+        template = load_template(args.template)
     bar = _Bar()
     bar.phase("analyse")
     try:
         result = analyze_project(args.project, wing, cutoff=args.cutoff,
                                  cutoff_mode=args.cutoff_mode, max_gap=args.max_gap,
-                                 monte_carlo=args.monte_carlo,
+                                 monte_carlo=args.monte_carlo, template=template,
                                  progress=None if args.quiet else bar)  # fmt: skip
         bar.phase("write")
         write_results_h5(result, args.output, progress=None if args.quiet else bar)
@@ -101,6 +106,10 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     for w in result.warnings:
         print(f"warning: {w}", file=sys.stderr)
     n_ok = int(result.valid.sum())
+    if result.template_fit is not None:
+        dev = result.parameters["template"]["max_abs_area_deviation"]
+        print(f"template {template.name!r}: fitted {int(result.template_fit.fitted.sum())} "
+              f"frames" + ("" if dev is None else f", area kept to {100 * dev:.3f}%"))  # fmt: skip
     print(f"{wing.name}: {n_ok} of {result.n_frames} frames measured"
           + (f" ({len(result.skipped)} skipped)" if result.skipped else ""))  # fmt: skip
     print(f"  filter cut-off: {result.cutoff_summary()}")
@@ -151,6 +160,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--monte-carlo", type=int, default=0, metavar="N",
                    help="N Monte Carlo draws for error estimates of the angles (adds SD "
                         "columns; 0 = none)")  # fmt: skip
+    p.add_argument("--template", metavar="TEMPLATE.json",
+                   help="fit this deformable wing template per frame and take meshes and "
+                        "angles from it (docs/wing-template.md)")  # fmt: skip
     p.add_argument("-o", "--output", required=True, help="results file (.h5)")
     p.add_argument("--csv", help="also write the kinematics table (CSV)")
     p.add_argument("--mesh-dir", help="also write one mesh per frame into this folder")

@@ -9,7 +9,10 @@ ParaView ``.pvd`` time series, PLY, or OBJ).
 
     /                      attrs: format "wingdigitizer-analysis", format_version, software,
                            software_version, created, source (project), calibration_sha256,
-                           wing (the wing definition JSON), parameters (JSON), warnings (JSON)
+                           wing (the wing definition JSON), parameters (JSON), warnings (JSON),
+                           method ("spline", or "template" with --template)
+    /template/             with a template: fitted, area_deviation, feature_rms_mm,
+                           outline_rms_mm (F,), ctrl_mm (F, n_ctrl, 3); attrs name, path
     /points/names          (P,) str: the wing's points, then the body's
     /points/raw            (F, P, 3) reconstructed positions before filtering
     /points/filtered       (F, P, 3) after filtering (NaN in unfilled gaps)
@@ -123,6 +126,17 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
         h.attrs["wing"] = json.dumps(result.wing.to_dict())
         h.attrs["parameters"] = json.dumps(result.parameters)
         h.attrs["warnings"] = json.dumps(result.warnings)
+        h.attrs["method"] = result.method
+        if result.template_fit is not None:
+            tf = result.template_fit
+            tg = h.create_group("template")
+            tg.attrs["name"] = tf.template.name or ""
+            tg.attrs["path"] = tf.template.path or ""
+            tg["fitted"] = tf.fitted
+            tg["area_deviation"] = tf.area_deviation
+            tg["feature_rms_mm"] = tf.feature_rms_mm
+            tg["outline_rms_mm"] = tf.outline_rms_mm
+            tg["ctrl_mm"] = tf.ctrl
         fr = result.filtered
         p = h.create_group("points")
         _strings(p, "names", result.point_names)

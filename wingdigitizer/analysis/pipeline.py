@@ -100,6 +100,9 @@ class AnalysisResult:
         RMS 3D error estimates before filtering (from the reconstruction).
     errors : MonteCarloResult or None
         Monte Carlo standard deviations (`wingdigitizer.analysis.montecarlo`), if run.
+    template_fit : TemplateFit or None
+        The fitted template, when the analysis was run with one (``parameters["method"]``
+        is then ``"template"``, else ``"spline"``).
     """
 
     wing: WingDefinition
@@ -126,10 +129,16 @@ class AnalysisResult:
     elapsed_s: float = 0.0
     raw_error_mm: np.ndarray | None = None
     errors: object | None = None
+    template_fit: object | None = None
 
     @property
     def n_frames(self) -> int:
         return len(self.frames)
+
+    @property
+    def method(self) -> str:
+        """``"template"`` or ``"spline"``: where surfaces and angles come from."""
+        return str(self.parameters.get("method", "spline"))
 
     @property
     def n_span(self) -> int:
@@ -204,6 +213,7 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
                    frames=None, rig=None, cutoff: float | str = "auto",
                    cutoff_mode: str = "point", max_gap: int = 3, min_run: int | None = None,
                    n_span: int = 100, n_chord: int = 100, source: str | None = None,
+                   template=None, template_options=None,
                    progress: ProgressCallback | None = None,
                    cancel: CancelCallback | None = None) -> AnalysisResult:  # fmt: skip
     """Analyse one wing from 3D point trajectories.
@@ -231,6 +241,11 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
         Longest gap (frames) filled by cubic interpolation.
     n_span, n_chord : int
         Mesh size.
+    template : WingTemplate, optional
+        Fit this deformable template per frame (to the filtered features and the wing's
+        edge points) and take meshes and angles from it
+        (`wingdigitizer.analysis.template_analysis`) instead of the spline surfaces.
+    template_options : TemplateFitOptions, optional
 
     Returns
     -------
@@ -255,6 +270,11 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
         raise InputError(f"mesh size must be at least 2 x 2, got {n_span} x {n_chord}")
     warnings: list[str] = []
     pnames = list(wing.all_points)
+    if template is not None:
+        from wingdigitizer.analysis.template_analysis import template_columns
+
+        t_cols, _ = template_columns(template, names, wing)  # raises if features are missing
+        pnames += [names[c] for c in t_cols if names[c] not in pnames]
     cols = [names.index(n) for n in pnames]
     raw = X[:, cols]
     F = raw.shape[0]
@@ -306,13 +326,28 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
     skipped: dict[int, str] = {}
     surfaces: list[WingSurface | None] = [None] * F
     e_s = np.full((F, 3), np.nan)
+    t_surfaces = t_fit = None
+    if template is not None:
+        from wingdigitizer.analysis.template_analysis import template_columns, template_surfaces
+        from wingdigitizer.analysis.template_fit import fit_template_sequence
+
+        f_cols, o_cols = template_columns(template, pnames, wing)
+        t_fit = fit_template_sequence(
+            template, filt.X[:, f_cols], filt.X[:, o_cols] if o_cols else None,
+            options=template_options, cancel=cancel,
+            progress=None if progress is None else lambda f, m: progress(0.3 + 0.6 * f, m))
+        t_surfaces = template_surfaces(t_fit, filt.X[:, idx[wing.root]], wing, sag)
     for i in range(F):
         if i % 25 == 0:
             check_cancel(cancel)
             report_progress(progress, 0.3 + 0.65 * i / F, f"surfaces: frame {i} of {F}")
         pts = _frame_points(wing, idx, filt.X[i])
-        why = _skip_reason(wing, pts)
-        if why is None:
+        why = _skip_reason(wing, pts) if t_surfaces is None else None
+        if t_surfaces is not None:
+            surf = t_surfaces[i]
+            if isinstance(surf, str):
+                why = surf
+        elif why is None:
             surf = fit_wing_surface(**pts, side=wing.side, chordlines=wing.chordlines,
                                     sagittal_normal=sag[i])  # fmt: skip
             if not surf:
@@ -351,7 +386,14 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
               "n_span": int(n_span), "n_chord": int(n_chord),
               "vertical": [float(v) for v in vertical],
               "vertical_source": "wing definition" if wing.vertical is not None else "world +z",
-              "stations": [float(s) for s in stations], "wing": wing.to_dict()}  # fmt: skip
+              "stations": [float(s) for s in stations], "wing": wing.to_dict(),
+              "method": "spline" if template is None else "template"}  # fmt: skip
+    if t_fit is not None:
+        ok = t_fit.fitted
+        params["template"] = {"name": template.name, "path": template.path,
+                              "features": list(template.feature_names),
+                              "max_abs_area_deviation": float(np.nanmax(np.abs(
+                                  t_fit.area_deviation[ok]))) if ok.any() else None}  # fmt: skip
     report_progress(progress, 1.0, "analysis done")
     return AnalysisResult(
         wing=wing, point_names=tuple(pnames), fps=float(fps), frames=frames,
@@ -359,7 +401,7 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
         twist=twist, camber=camber, chord=chord, valid=valid, skipped=skipped,
         surfaces=surfaces, timing=timing, vertical=vertical, warnings=warnings,
         parameters=params, calibration_sha256=calibration_hash(rig), source=source,
-        elapsed_s=time.perf_counter() - t0, raw_error_mm=err,
+        elapsed_s=time.perf_counter() - t0, raw_error_mm=err, template_fit=t_fit,
     )  # fmt: skip
 
 
