@@ -243,6 +243,11 @@ class AnalysisPanel(QtWidgets.QWidget):
         self.tabs.addTab(w, "filter")
         self.mesh_view = _MeshView()
         self.tabs.addTab(self.mesh_view, "mesh")
+        from wingdigitizer.gui.error_plots import ErrorPlots
+
+        self.error_plots = ErrorPlots(window)  # figure 8 and RPE histograms (issue 14)
+        self.tabs.addTab(self.error_plots, "errors")
+        self.error_plots.reportChanged.connect(self._update_enabled)
         # Save and export.
         row = QtWidgets.QHBoxLayout()
         self.save_plot_button = QtWidgets.QPushButton("Save plot…")
@@ -331,6 +336,8 @@ class AnalysisPanel(QtWidgets.QWidget):
         for b in (self.save_plot_button, self.export_h5_button, self.export_csv_button,
                   self.export_mesh_button):  # fmt: skip
             b.setEnabled(ok)
+        if self.error_plots.report is not None:  # the errors tab can be saved on its own
+            self.save_plot_button.setEnabled(True)
 
     # -------------------------------------------------------------- plots
     @staticmethod
@@ -455,7 +462,7 @@ class AnalysisPanel(QtWidgets.QWidget):
         """The graphics item of the visible tab (for saving)."""
         i = self.tabs.currentIndex()
         return [self.span_plot.getPlotItem(), self.time_plots.ci, self.filter_plots.ci,
-                self.mesh_view.layout_widget.ci][i]  # fmt: skip
+                self.mesh_view.layout_widget.ci, self.error_plots.plots.ci][i]  # fmt: skip
 
     def save_plot(self, path: str | os.PathLike) -> Path:
         """Save the visible plot as PNG or SVG (by the extension)."""
