@@ -171,6 +171,14 @@ class AnalysisPanel(QtWidgets.QWidget):
         form.addWidget(QtWidgets.QLabel("Wing"), 0, 0)
         form.addWidget(self.wing_edit, 0, 1)
         form.addWidget(browse, 0, 2)
+        self.template_edit = QtWidgets.QLineEdit()
+        self.template_edit.setPlaceholderText("optional: wing template JSON (docs/wing-template.md);"
+                                              " meshes and angles from the fitted template")
+        tbrowse = QtWidgets.QPushButton("…")
+        tbrowse.clicked.connect(self._browse_template)
+        form.addWidget(QtWidgets.QLabel("Template"), 2, 0)
+        form.addWidget(self.template_edit, 2, 1)
+        form.addWidget(tbrowse, 2, 2)
         form.addWidget(QtWidgets.QLabel("Cut-off"), 1, 0)
         row = QtWidgets.QHBoxLayout()
         row.addWidget(self.cutoff_combo)
@@ -276,6 +284,14 @@ class AnalysisPanel(QtWidgets.QWidget):
         if path:
             self.wing_edit.setText(path)
 
+    def _browse_template(self) -> None:
+        from wingdigitizer._resources import resources_root
+
+        path, _ = QtWidgets.QFileDialog.getOpenFileName(
+            self, "Wing template", str(resources_root() / "templates"), "Wing template (*.json)")
+        if path:
+            self.template_edit.setText(path)
+
     def cutoff(self) -> float | str:
         return "auto" if self.cutoff_combo.currentIndex() == 0 else float(self.cutoff_spin.value())
 
@@ -290,12 +306,21 @@ class AnalysisPanel(QtWidgets.QWidget):
         except InputError as e:
             messages.error(self, "Analysis", str(e))
             return None
+        template = None
+        if self.template_edit.text().strip():
+            from wingdigitizer.analysis.template import load_template
+
+            try:
+                template = load_template(self.template_edit.text().strip())
+            except InputError as e:
+                messages.error(self, "Analysis", str(e))
+                return None
         n_mc = int(self.mc_spin.value())
         if n_mc == 1:
             messages.error(self, "Analysis", "Monte Carlo needs at least 2 draws (0 for none).")
             return None
         job = Job(f"Analysing {wing.name}", analyze_project, session, wing, cutoff=self.cutoff(),
-                  monte_carlo=n_mc, monte_carlo_workers=1)  # fmt: skip
+                  monte_carlo=n_mc, monte_carlo_workers=1, template=template)  # fmt: skip
         job.succeeded.connect(self.set_result)
         job.failed.connect(lambda exc, tb: messages.error(self, "Analysis failed", str(exc),
                                                           "" if isinstance(exc, InputError) else tb))
@@ -313,6 +338,11 @@ class AnalysisPanel(QtWidgets.QWidget):
             lines = [f"<b>{result.wing.name}</b>: {int(result.valid.sum())} of {result.n_frames} "
                      f"frames measured; cut-off {result.cutoff_summary()}; "
                      f"{len(result.timing.upstroke_starts)} upstroke starts"]  # fmt: skip
+            if result.template_fit is not None:
+                dev = result.parameters["template"]["max_abs_area_deviation"]
+                lines.append(f"surfaces and angles from the fitted template "
+                             f"{result.template_fit.template.name!r}"
+                             + ("" if dev is None else f" (area kept to {100 * dev:.3f}%)"))
             if result.errors is not None:
                 ws = result.errors.worst_sd()
                 lines.append(f"Monte Carlo ({result.errors.n_draws} draws, "
@@ -570,4 +600,7 @@ def install_analysis(window) -> AnalysisPanel:
     nav = getattr(window, "nav", None)
     if nav is not None and hasattr(nav, "frameChanged"):
         nav.frameChanged.connect(panel.set_frame)
+    from wingdigitizer.gui.template_overlay import install_template_overlay
+
+    install_template_overlay(window)  # Analysis > Show fitted template (issue 14)
     return panel
