@@ -34,6 +34,15 @@ from wingdigitizer.analysis.surface import WingSurface
 __all__ = ["wrap_deg", "horizontal_axes", "incidence_deg", "station_angles", "StrokeTiming",
            "stroke_timing"]  # fmt: skip
 
+def _cross(a, b) -> np.ndarray:
+    """``np.cross`` of (..., 3) arrays (broadcast), without its axis bookkeeping (a hot spot of
+    the Monte Carlo draws)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
+
+
 
 def wrap_deg(a) -> np.ndarray:
     """Angles wrapped to (-180, 180] degrees."""
@@ -45,11 +54,11 @@ def wrap_deg(a) -> np.ndarray:
 def horizontal_axes(e_s: np.ndarray, vertical: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:
     """``(h, v)`` for unit long axes ``e_s`` (..., 3) (NaN where ``e_s`` is vertical)."""
     z = np.broadcast_to(np.asarray(vertical, float), np.shape(e_s))
-    h = np.cross(z, e_s) if side == "right" else np.cross(e_s, z)
+    h = _cross(z, e_s) if side == "right" else _cross(e_s, z)
     nh = np.linalg.norm(h, axis=-1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         h = np.where(nh > 1e-9, h / nh, np.nan)
-    v = np.cross(e_s, h) if side == "right" else np.cross(h, e_s)
+    v = _cross(e_s, h) if side == "right" else _cross(h, e_s)
     return h, v
 
 

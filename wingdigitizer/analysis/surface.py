@@ -32,9 +32,17 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.polynomial import legendre
-from scipy.interpolate import CubicSpline
 
 __all__ = ["SurfaceFailure", "WingSurface", "fit_wing_surface", "edge_spline", "crossings"]
+
+def _cross(a, b) -> np.ndarray:
+    """``np.cross`` of (..., 3) arrays (broadcast), without its axis bookkeeping (a hot spot of
+    the Monte Carlo draws)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
+
 
 _DENSE = 400  # samples along an edge spline to locate its crossings with station planes
 _VEIN_SAMPLES = 24
@@ -54,7 +62,39 @@ class SurfaceFailure:
         return f"SurfaceFailure({self.reason!r})"
 
 
-def edge_spline(points: np.ndarray) -> CubicSpline | None:
+class NaturalCubic:
+    """A natural cubic spline through ``(t, y)`` (k,), (k, d): ``scipy``'s
+    ``CubicSpline(t, y, bc_type="natural")`` to rounding (extrapolating with the end pieces),
+    without its per-construction overhead (~0.3 ms, a third of a Monte Carlo draw's time;
+    tests/test_analysis_surface_speed.py checks the equality)."""
+
+    __slots__ = ("t", "y", "m")
+
+    def __init__(self, t: np.ndarray, y: np.ndarray) -> None:
+        self.t, self.y = t, y
+        k = len(t)
+        self.m = np.zeros_like(y)
+        if k > 2:
+            h = np.diff(t)
+            slope = np.diff(y, axis=0) / h[:, None]
+            A = np.zeros((k - 2, k - 2))
+            i = np.arange(k - 2)
+            A[i, i] = 2.0 * (h[:-1] + h[1:])
+            A[i[1:], i[:-1]] = h[1:-1]
+            A[i[:-1], i[1:]] = h[1:-1]
+            self.m[1:-1] = np.linalg.solve(A, 6.0 * np.diff(slope, axis=0))
+
+    def __call__(self, x) -> np.ndarray:
+        x = np.asarray(x, float)
+        t, y, m = self.t, self.y, self.m
+        i = np.clip(np.searchsorted(t, x, side="right") - 1, 0, len(t) - 2)
+        h = (t[i + 1] - t[i])[:, None]
+        a = (t[i + 1] - x)[:, None] / h
+        b = 1.0 - a
+        return a * y[i] + b * y[i + 1] + ((a**3 - a) * m[i] + (b**3 - b) * m[i + 1]) * h**2 / 6.0
+
+
+def edge_spline(points: np.ndarray) -> NaturalCubic | None:
     """A 3D cubic spline through ``points`` (k, 3) in order, parameter = chord length / total
     (0..1); None for fewer than 2 distinct points. Two points give a straight line."""
     p = np.asarray(points, float)
@@ -65,9 +105,7 @@ def edge_spline(points: np.ndarray) -> CubicSpline | None:
         return None
     t = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
     t /= t[-1]
-    if len(p) == 2:
-        return CubicSpline(t, p, bc_type=((2, np.zeros(3)), (2, np.zeros(3))))
-    return CubicSpline(t, p, bc_type="natural")
+    return NaturalCubic(t, p)  # two points: a straight line
 
 
 def crossings(a: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -125,8 +163,8 @@ class WingSurface:
     plane_normal: np.ndarray
     side: str
     span_range: tuple[float, float]
-    le: CubicSpline
-    te: CubicSpline
+    le: NaturalCubic
+    te: NaturalCubic
     le_station: np.ndarray  # (DENSE,) station of the dense edge samples
     te_station: np.ndarray
     coef: np.ndarray
@@ -134,7 +172,7 @@ class WingSurface:
     camber_rms: float
 
     # ------------------------------------------------------------ sections
-    def _edge_at(self, spline: CubicSpline, st: np.ndarray, s: np.ndarray) -> np.ndarray:
+    def _edge_at(self, spline: NaturalCubic, st: np.ndarray, s: np.ndarray) -> np.ndarray:
         idx = crossings(st, s)
         t = idx / (_DENSE - 1)
         out = np.full((len(s), 3), np.nan)
@@ -160,8 +198,8 @@ class WingSurface:
         chord = np.linalg.norm(c, axis=1)
         with np.errstate(invalid="ignore", divide="ignore"):
             d = np.where((chord > 1e-12)[:, None], c / chord[:, None], np.nan)  # NaN at the tip
-            dorsal = np.cross(self.e_s, d) if self.side == "right" else np.cross(d, self.e_s)
-            m = np.cross(self.plane_normal, d)
+            dorsal = _cross(self.e_s, d) if self.side == "right" else _cross(d, self.e_s)
+            m = _cross(self.plane_normal, d)
             m /= np.linalg.norm(m, axis=1, keepdims=True)
             m *= np.where(np.sum(m * dorsal, 1) < 0, -1.0, 1.0)[:, None]
         return {"le": le, "te": te, "chord": chord, "d": d, "m": m}
