@@ -63,6 +63,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--draws", type=int, default=100)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--template-frames", type=int, default=100,
+                    help="also time analyze_points with the locust template over this many "
+                         "frames (0: not)")  # fmt: skip
     a = ap.parse_args()
     print("uptime:", subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
     scene, rig, names, X, vis, wing = data(a.frames)
@@ -70,6 +73,20 @@ def main() -> None:
     r = analyze_points(names, X, wing, fps=scene.fps)
     print(f"data: {a.frames} frames x {len(names)} points, {rig.n_cameras} cameras; one full "
           f"analysis (auto cut-off, 100 x 100 meshes on demand) {time.perf_counter() - t0:.2f} s")
+    if a.template_frames:
+        from wingdigitizer.analysis.template import example_template_path, load_template
+
+        tscene = WingScene(n_frames=a.template_frames, start_phase=0.68)
+        tn, tX = digitized_positions(tscene)
+        full = load_wing_definition(resource_path("wings", "locust_hindwing.json"))
+        t = load_template(example_template_path("locust_hindwing"))
+        for tmpl in (None, t):
+            c0, t0 = _cpu(), time.perf_counter()
+            analyze_points(tn, tX, full, fps=tscene.fps, cutoff=150.0, template=tmpl)
+            wall, cpu = time.perf_counter() - t0, _cpu() - c0
+            print(f"analysis {'template' if tmpl else 'spline  '}: {1000 * wall / a.template_frames:.1f}"
+                  f" ms/frame wall, {1000 * cpu / a.template_frames:.1f} ms/frame CPU "
+                  f"({len(tn)} points)")  # fmt: skip
     for w in a.workers:
         c0, t0 = _cpu(), time.perf_counter()
         mc = monte_carlo_kinematics(rig, X, vis, names, wing, fps=scene.fps, sigma_px=0.3,

@@ -470,5 +470,8 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
                                 cancel=cancel)  # fmt: skip
     params = {**result.parameters, "monte_carlo_draws": int(monte_carlo),
               "monte_carlo_sigma_px": sigma, "monte_carlo_seed": int(seed),
-              "data_rms_rpe_px": rms_rpe}  # fmt: skip
+              "data_rms_rpe_px": rms_rpe,
+              # The draws run the spline surfaces even with a template (a template fit per
+              # frame and draw would cost 50 ms x frames x draws).
+              "monte_carlo_method": "spline"}  # fmt: skip
     return dataclasses.replace(result, errors=mc, parameters=params)
