@@ -92,3 +92,18 @@ def test_errors_tab_computes_in_the_background_and_saves(qtbot, session, tmp_pat
     out = panel.save_plot(tmp_path / "fig8.png")
     assert out.stat().st_size > 5000
     panel.grab().save("/tmp/errors_tab.png")
+
+
+def test_panel_refuses_a_bad_template(qtbot, session, tmp_path):
+    from wingdigitizer._resources import resource_path
+    from wingdigitizer.gui import messages
+
+    panel = AnalysisPanel(_Window(session))
+    qtbot.addWidget(panel)
+    panel.wing_edit.setText(str(resource_path("wings", "locust_hindwing.json")))
+    bad = tmp_path / "t.json"
+    bad.write_text('{"features": {"a": [0, 0]}}')  # no outline
+    panel.template_edit.setText(str(bad))
+    with messages.intercept() as log:
+        assert panel.run() is None
+    assert log and log[0].level == "error" and "outline" in log[0].text and "t.json" in log[0].text
