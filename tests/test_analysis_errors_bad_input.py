@@ -3,7 +3,6 @@ leaving the previous results file untouched (replaced atomically or not at all).
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from wingdigitizer._resources import resource_path

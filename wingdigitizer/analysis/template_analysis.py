@@ -23,7 +23,6 @@ import numpy as np
 
 from wingdigitizer.analysis.surface import WingSurface, fit_wing_surface
 from wingdigitizer.analysis.template import WingTemplate, match_feature_names
-from wingdigitizer.errors import InputError
 
 __all__ = ["TemplateWingSurface", "template_columns", "template_surfaces"]
 
