@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import gc
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -25,3 +27,22 @@ def realdata() -> Path:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(autouse=True)
+def _collect_qt_garbage_on_the_main_thread(request):
+    """After a test that used Qt, collect garbage here, on the main (GUI) thread.
+
+    Python's cycle collector runs on whichever thread happens to allocate when a threshold
+    is crossed. If the garbage holds Qt objects from an earlier test and that thread is a
+    worker (a demo build, a tracking run), their C++ destructors run there and can deadlock
+    against the GUI thread (seen in CI: a QObject destructor on a worker waiting for the
+    GIL while the main thread deleted widgets under a Qt mutex). The application itself
+    collects on a GUI-thread timer (`wingdigitizer.gui.app.collect_garbage_on_gui_thread`).
+    """
+    yield
+    if "PySide6" in sys.modules and (
+        {"qtbot", "qapp", "window"} & set(request.fixturenames)
+        or request.node.path.name.startswith(("test_gui", "test_template_dialog"))
+    ):
+        gc.collect()

@@ -70,6 +70,24 @@ def make_app(argv: list[str] | None = None) -> QtWidgets.QApplication:
     return app
 
 
+_GC = None
+
+
+def collect_garbage_on_gui_thread(interval_s: float = 1.0) -> None:
+    """Run Python's cycle collector only on the GUI thread, from a timer (once per app).
+
+    Left alone, the collector runs on whichever thread crosses its threshold: on a worker
+    (a tracking run, the demo build, Monte Carlo) it would destroy garbage Qt objects
+    there, which can crash or deadlock Qt. pyqtgraph's `GarbageCollector` disables the
+    automatic collection and collects on a QTimer instead.
+    """
+    global _GC
+    if _GC is None:
+        from pyqtgraph.util.garbage_collector import GarbageCollector
+
+        _GC = GarbageCollector(interval=interval_s)
+
+
 def demo_project_path(
     demo_dir: str | os.PathLike | None = None,
     *,
@@ -159,6 +177,8 @@ def run_gui(
     from wingdigitizer.gui.main_window import MainWindow
 
     app = make_app()
+    if not screenshot:  # an interactive session: workers run beside the GUI thread
+        collect_garbage_on_gui_thread()
     from wingdigitizer.gui import preferences
     from wingdigitizer.gui.icons import app_icon
 
