@@ -149,7 +149,6 @@ def test_ten_outline_points_with_mouse_and_keys(window, demo, tmp_path):
     rng = np.random.default_rng(7)
     shot = None
     flagged = []
-    t0 = time.perf_counter()
     for j, (x, y) in enumerate(clicks + rng.normal(0, 0.3, clicks.shape)):
         cam1.zoom_to(x, y, 60)
         QtWidgets.QApplication.processEvents()
@@ -170,7 +169,6 @@ def test_ten_outline_points_with_mouse_and_keys(window, demo, tmp_path):
         flagged.append({v.camera for v in mode.pending.views if v.flag})
         key(w, QtCore.Qt.Key.Key_Return)
         assert mode.pending is None
-    elapsed = time.perf_counter() - t0
     s = w.session
     outline = [i for i, p in enumerate(s.points) if p.kind == "outline"]
     assert len(outline) == 10 and s.n_points == n_before + 10
@@ -189,8 +187,8 @@ def test_ten_outline_points_with_mouse_and_keys(window, demo, tmp_path):
     errs = np.array(errs)
     assert len(errs) >= 20
     assert np.median(errs) < 0.3 and np.sum(errs > 2.0) <= 1
-    # 10 points took a few seconds of machine time (a user's minute is their clicking).
-    assert elapsed < 60
+    # How long the 10 points take is measured in tests/benchmarks/bench_outline.py, not
+    # asserted here (a wall-clock limit fails on a busy machine).
     # Undo: the last point's observations, then the point itself.
     QtTest.QTest.keySequence(w, QtGui.QKeySequence("Ctrl+Z"))
     QtWidgets.QApplication.processEvents()
