@@ -14,6 +14,7 @@ from wingdigitizer.gui.actions import (
     key_table_markdown,
     replace_key_table,
 )
+from wingdigitizer.gui.feature_actions import all_actions
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -21,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.mark.parametrize("doc", ["README.md", "docs/gui.md"])
 def test_the_docs_key_table_is_generated_from_the_action_table(doc):
     text = (ROOT / doc).read_text(encoding="utf-8")
-    table = default_actions()
+    table = all_actions()  # the built-in actions and the feature modules' (Track, outline)
     assert replace_key_table(text, table) == text, (
         f"{doc}: the key table differs from the actions; run python -m wingdigitizer.gui.actions")
     block = text[text.index(KEYS_BEGIN) + len(KEYS_BEGIN):text.index(KEYS_END)]

@@ -183,8 +183,10 @@ def test_a_project_held_elsewhere_opens_read_only_with_edits_off(qapp, tmp_path)
             assert w.workbench.read_only and "[read-only]" in w.windowTitle()
             assert w.project.autosaver is None
             for a in (w.act["add_point"], w.act["delete_obs"], w.act["accept"], w.act["save"],
-                      w.act["import"], w.act["undo"], w.act["rename_point"]):  # fmt: skip
-                assert not a.isEnabled()
+                      w.act["import"], w.act["undo"], w.act["rename_point"],
+                      w.act["track_forward"], w.act["track_retrack"], w.act["track_reference"],
+                      w.act["outline_mode"], w.act["outline_propose"]):  # fmt: skip
+                assert not a.isEnabled(), a.text()
             assert w.act["save_as"].isEnabled() and w.act["export"].isEnabled()
             n = w.session.n_observations()
             w.nav.set_point(0)
@@ -196,6 +198,7 @@ def test_a_project_held_elsewhere_opens_read_only_with_edits_off(qapp, tmp_path)
             with messages.intercept(answers={"save": str(tmp_path / "mine.wdproj")}):
                 assert w.project.save_as()
             assert not w.workbench.read_only and w.act["add_point"].isEnabled()
+            assert w.act["outline_propose"].isEnabled()  # (no videos here: no tracking)
             assert "[read-only]" not in w.windowTitle()
             w.close()
             w.deleteLater()

@@ -150,3 +150,52 @@ def test_reference_dialog_values(window):
     d.template.setValue(14)
     assert d.values()["method"] == "ncc" and d.values()["template_px"] == 15
     d.deleteLater()
+
+
+def test_track_and_outline_actions_come_from_the_action_table(window):
+    """The Track menu and outline mode are declared as ActionSpecs (gui/feature_actions.py):
+    the built window has exactly the table the key tables are generated from, every key is
+    bound once, and F1's table lists the tracking and outline keys with their menus."""
+    from wingdigitizer.gui.actions import key_text, shortcuts_html
+    from wingdigitizer.gui.feature_actions import all_actions
+
+    w, _seq, _log = window
+    table = all_actions()
+    assert {s.name for s in table} <= {s.name for s in w.binder.table}
+    # every key the window binds with a help text is in the generated key tables
+    assert {s.name for s in w.binder.table if s.shortcuts and s.help} <= set(table.specs)
+    keys = [key_text(k) for s in w.binder.table for k in s.shortcuts]
+    assert len(keys) == len(set(keys)), sorted(k for k in keys if keys.count(k) > 1)
+    html = shortcuts_html(w.binder.table)
+    for key, menu in (("Ctrl+T", "Track"), ("T", "Track"), ("O", "Points"),
+                      ("Shift+O", "Points")):  # fmt: skip
+        assert f"<td><b>{key}</b></td>" in html and f">{menu}</td>" in html
+    # the Track menu is where the table says, before Help, with its separators
+    titles = [a.text() for a in w.menuBar().actions()]
+    assert titles.index("&Track") < titles.index("&Help")
+    track = w.binder.menus["&Track"]
+    assert [a.text() for a in track.actions() if not a.isSeparator()][:2] == [
+        "Track &forward N frames", "Track &backward N frames"]
+    assert sum(a.isSeparator() for a in track.actions()) == 3
+    # the outline action is in the Points menu and the main toolbar, checkable
+    a = w.act["outline_mode"]
+    assert a.isCheckable() and a in w.binder.menus["&Points"].actions()
+    assert a in w.binder.toolbar.actions()
+
+
+def test_tracking_is_off_in_a_project_opened_read_only(window):
+    w, _seq, _log = window
+    w.nav.set_point(0)
+    w.update_enabled()
+    names = ("track_forward", "track_retrack", "track_reference", "outline_mode")
+    assert all(w.act[n].isEnabled() for n in names)
+    w.session.read_only = True  # what opening a project held elsewhere read-only sets
+    try:
+        w.update_enabled()
+        assert not any(w.act[n].isEnabled() for n in names)
+        assert w.tracking.track(1) is None and w.tracking.job is None
+        assert "read-only" in w.statusBar().currentMessage()
+    finally:
+        w.session.read_only = False
+        w.update_enabled()
+    assert all(w.act[n].isEnabled() for n in names)

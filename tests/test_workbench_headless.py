@@ -150,6 +150,8 @@ def test_the_action_table_and_the_workbench_import_without_qt():
         from wingdigitizer.digitize.frame_view import frame_view
         t = default_actions()
         assert "| `F` or `→` | next frame |" in key_table_markdown(t)
+        from wingdigitizer.gui.feature_actions import all_actions
+        assert "| `Shift+O` |" in key_table_markdown(all_actions())
         try:
             import PySide6.QtCore
         except ImportError:

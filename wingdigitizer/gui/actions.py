@@ -393,9 +393,11 @@ def replace_key_table(text: str, table: ActionTable) -> str:
 if __name__ == "__main__":  # rewrite the key tables of README.md and docs/gui.md
     from pathlib import Path
 
+    from wingdigitizer.gui.feature_actions import all_actions
+
     root = Path(__file__).resolve().parents[2]
     for doc in (root / "README.md", root / "docs" / "gui.md"):
         doc.write_text(
-            replace_key_table(doc.read_text(encoding="utf-8"), default_actions()), encoding="utf-8"
+            replace_key_table(doc.read_text(encoding="utf-8"), all_actions()), encoding="utf-8"
         )
         print(f"wrote the key table of {doc}")

@@ -144,8 +144,15 @@ class MainWindow(QtWidgets.QMainWindow):
         return d
 
     def update_enabled(self) -> None:
-        """Enabled states and texts of all actions, from the state (the action table)."""
+        """Enabled states and texts of all actions, from the state (the action table), then
+        the feature modules' own (those that also depend on a running job)."""
         self.binder.update()
+        for hook in getattr(self, "_enabled_hooks", ()):
+            hook()
+
+    def on_update_enabled(self, hook) -> None:
+        """Call ``hook()`` whenever the window updates its actions' enabled states."""
+        self.__dict__.setdefault("_enabled_hooks", []).append(hook)
 
     # ================================================================ build
     def flush_pending(self) -> None:

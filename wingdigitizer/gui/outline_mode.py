@@ -32,9 +32,10 @@ import math
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6 import QtCore, QtGui, QtWidgets
+from PySide6 import QtCore, QtGui
 
 from wingdigitizer.errors import InputError
+from wingdigitizer.gui.feature_actions import outline_actions
 from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatcher, sample_polyline
 from wingdigitizer.tracking.outline_session import (
     DEFAULT_OUTLINE_GROUP,
@@ -109,26 +110,12 @@ class OutlineMode(QtCore.QObject):
         self._views: list = []
         self._press: tuple | None = None  # (camera, screen pos, grabbed camera or -1)
 
-        self.action = QtGui.QAction("&Outline mode", window)
-        self.action.setCheckable(True)
-        self.action.setShortcut(QtGui.QKeySequence("O"))
-        self.action.setIconText("Outline")
-        self.action.toggled.connect(self.set_active)
-        self.propose_action = QtGui.QAction("&Propose outline from previous frames", window)
-        self.propose_action.setShortcut(QtGui.QKeySequence("Shift+O"))
-        self.propose_action.triggered.connect(self.propose)
-        window.addAction(self.action)
-        window.addAction(self.propose_action)
-        tb = window.findChild(QtWidgets.QToolBar, "mainToolbar")
-        if tb is not None:
-            tb.addSeparator()
-            tb.addAction(self.action)
-        menu = next((a.menu() for a in window.menuBar().actions()
-                     if a.menu() is not None and a.text().replace("&", "") == "Points"), None)  # fmt: skip
-        if menu is not None:
-            menu.addSeparator()
-            menu.addAction(self.action)
-            menu.addAction(self.propose_action)
+        # The actions are declared in gui/feature_actions.py (the key tables list them).
+        act = {spec.name: window.add_action(spec) for spec in outline_actions()}
+        self.action = act["outline_mode"]
+        self.action.toggled.connect(self.set_active)  # also when checked from a script
+        self.propose_action = act["outline_propose"]
+        window.on_update_enabled(self.refresh_state)
 
         self._shortcuts = []
         for keys, slot in ((("Return", "Enter"), self.accept), (("Tab",), self.cycle),
@@ -158,6 +145,8 @@ class OutlineMode(QtCore.QObject):
             return "Open a project first"
         if s.calibration is None:
             return "Outline mode needs a calibration: the project has none"
+        if not self.window.workbench.can_edit:
+            return "The project is open read-only"
         if not self.window.views:
             return "No camera views"
         return ""

@@ -27,10 +27,11 @@ from __future__ import annotations
 
 import numpy as np
 import pyqtgraph as pg
-from PySide6 import QtCore, QtGui, QtWidgets
+from PySide6 import QtCore, QtWidgets
 
 from wingdigitizer.digitize.observations import Provenance, Review
 from wingdigitizer.gui import messages
+from wingdigitizer.gui.feature_actions import TRACK_MENU, tracking_actions
 from wingdigitizer.gui.frame_numbers import FrameSpinBox, shown
 from wingdigitizer.gui.jobs import Job
 from wingdigitizer.tracking import (
@@ -96,52 +97,23 @@ class TrackingController(QtCore.QObject):
         window.bridge.points_changed.connect(lambda *_: self._timer.start())
         window.bridge.history_changed.connect(self._update_enabled)
         window.nav.pointChanged.connect(lambda *_: self._update_enabled())
+        window.on_update_enabled(self._update_enabled)  # e.g. read-only on or off
         self._update_enabled()
 
     # ------------------------------------------------------------------ UI
-    def _action(self, text, slot, shortcut=None, tip="") -> QtGui.QAction:
-        a = QtGui.QAction(text, self.w)
-        if shortcut:
-            a.setShortcut(QtGui.QKeySequence(shortcut))
-            a.setShortcutContext(QtCore.Qt.ShortcutContext.WindowShortcut)
-        if tip:
-            a.setToolTip(tip)
-            a.setStatusTip(tip)
-        a.triggered.connect(lambda *_: slot())
-        return a
-
     def _build(self) -> None:
-        A = self._action
-        self.act_forward = A("Track &forward N frames", lambda: self.track(1), "Ctrl+T",
-                             "Track the selected point frame to frame, N frames forward")
-        self.act_backward = A("Track &backward N frames", lambda: self.track(-1), "Ctrl+Shift+T",
-                              "Track the selected point frame to frame, N frames backward")
-        self.act_to_end = A("Track forward to the &end", lambda: self.track(1, to_limit=True),
-                            tip="Track the selected point frame to frame to the last frame")
-        self.act_to_start = A("Track backward to the &start",
-                              lambda: self.track(-1, to_limit=True),
-                              tip="Track the selected point frame to frame to frame 0")
-        self.act_retrack = A("&Re-track from here", self.retrack_from_here, "T",
-                             "Track the selected point from this frame to the end again, "
-                             "replacing what the tracker placed (not your clicks)")
-        self.act_reference = A("Track with &reference wingbeat…", self.reference_dialog,
-                               "Ctrl+Alt+T", "Track points with one hand-digitized wingbeat and "
-                               "the wing tip (paper section 2.5)")  # fmt: skip
-        self.act_all = QtGui.QAction("&All points digitized here", self.w)
-        self.act_all.setCheckable(True)
-        self.act_all.setToolTip("Track every point digitized in this frame, not only the "
-                                "selected one")  # fmt: skip
-        self.act_cancel = A("&Cancel tracking", self.cancel, tip="Stop the run (what it did "
-                            "is kept, as one undoable edit)")  # fmt: skip
-        self.menu = self.w.menuBar().addMenu("&Track")
-        # before Help
-        help_action = next((a for a in self.w.menuBar().actions() if a.text() == "&Help"), None)
-        if help_action is not None:
-            self.w.menuBar().insertMenu(help_action, self.menu)
-        for a in (self.act_forward, self.act_backward, self.act_to_end, self.act_to_start, None,
-                  self.act_retrack, None, self.act_reference, None, self.act_all,
-                  self.act_cancel):  # fmt: skip
-            self.menu.addSeparator() if a is None else self.menu.addAction(a)
+        # The actions are declared in gui/feature_actions.py (the key tables list them);
+        # the window builds them into the Track menu.
+        act = {spec.name: self.w.add_action(spec) for spec in tracking_actions()}
+        self.act_forward = act["track_forward"]
+        self.act_backward = act["track_backward"]
+        self.act_to_end = act["track_to_end"]
+        self.act_to_start = act["track_to_start"]
+        self.act_retrack = act["track_retrack"]
+        self.act_reference = act["track_reference"]
+        self.act_all = act["track_all_here"]
+        self.act_cancel = act["track_cancel"]
+        self.menu = self.w.binder.menu(TRACK_MENU)
         self.toolbar = self.w.addToolBar("Tracking")
         self.toolbar.setObjectName("trackingToolbar")
         self.toolbar.setMovable(False)
@@ -162,6 +134,7 @@ class TrackingController(QtCore.QObject):
     def _update_enabled(self) -> None:
         s = self.w.session
         have = s is not None and self.w.opened is not None and self.w.opened.sync is not None
+        have = have and self.w.workbench.can_edit  # not in a project opened read-only
         idle = self.job is None
         has_point = have and 0 <= self.w.nav.point < s.n_points
         for a in (self.act_forward, self.act_backward, self.act_to_end, self.act_to_start,
@@ -234,6 +207,10 @@ class TrackingController(QtCore.QObject):
             self.job.cancel()
 
     def _start(self, title: str, fn, session, **kwargs) -> Job | None:
+        if not self.w.workbench.can_edit:
+            self.w.statusBar().showMessage("The project is open read-only: nothing is tracked "
+                                           "(File > Save as makes an editable copy)", 10000)  # fmt: skip
+            return None
         if self.w.opened is None or self.w.opened.sync is None:
             messages.error(self.w, "Cannot track", "No frames are open: relocate the videos "
                            "(File > Locate videos) first.")  # fmt: skip
