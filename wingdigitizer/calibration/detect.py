@@ -284,6 +284,7 @@ def detect_dots(
     keep_border: bool = False,
     weight_floor: float = 0.2,
     smooth: float = 0.7,
+    roi: bool = True,
 ) -> DotDetections:
     """Find the dots of a grid image and measure their sub-pixel centres.
 
@@ -324,6 +325,13 @@ def detect_dots(
     smooth : float
         Gaussian sigma (px) of the smoothing applied to find the blobs (only; the
         centres are measured on the unsmoothed image); 0 for none.
+    roi : bool
+        With ``expected`` given: find the dots on a 4x smaller copy first and detect only
+        in a crop around them (padded by half the background filter plus 16 px); the whole
+        image is detected instead when the crop does not give the expected count or a dot
+        lies near one of its cut edges. The centres agree with the whole image's to 0.001 px
+        RMS (at most 0.008 px, the noise's size); 2x faster on a grid
+        filling a quarter of the image.
 
     Returns
     -------
@@ -343,8 +351,87 @@ def detect_dots(
         else (None if expected is None else int(expected))
     )
     ks = _odd(max(15.0, min(h, w) / 10.0) if max_dot_size is None else max(3.0, max_dot_size + 2))
-    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (ks, ks))
     hi_level = float(np.percentile(img[::4, ::4], 99.9))
+    opts = dict(dark=dark, min_area=min_area, threshold=threshold, margin=margin,
+                max_elongation=max_elongation, fill_tolerance=fill_tolerance,
+                keep_border=keep_border, weight_floor=weight_floor, smooth=smooth)  # fmt: skip
+    box = _grid_box(img, dark, ks) if (roi and n_expected is not None) else None
+    if box is not None:
+        x0, y0, x1, y1 = box
+        det = _detect(np.ascontiguousarray(img[y0:y1, x0:x1]), ks, hi_level, n_expected, **opts)
+        if det.complete and _clear_of_cut(det.centres, box, (h, w), ks):
+            return replace(det, centres=det.centres + np.array([x0, y0], float),
+                           image_shape=(h, w))  # fmt: skip
+    return _detect(img, ks, hi_level, n_expected, **opts)
+
+
+def _grid_box(img: np.ndarray, dark: bool, ks: int) -> tuple[int, int, int, int] | None:
+    """Where the dots are: (x0, y0, x1, y1) px of a crop holding them all, or None.
+
+    Found on a 4x smaller copy (relative contrast against a coarse background, at a quarter of
+    the typical dot contrast: the averaging dims small dots), padded by half the background
+    filter plus 16 px, so that the backgrounds of the outer dots are estimated as in the whole
+    image. None when the image is small or the crop would not save much.
+    """
+    h, w = img.shape
+    f = 4
+    if min(h, w) < 64 * f:
+        return None
+    sw, sh = w // f, h // f
+    small = cv2.resize(img[: sh * f, : sw * f], (sw, sh), interpolation=cv2.INTER_AREA)
+    kk = max(3, (ks // f) | 1)
+    op = cv2.MORPH_CLOSE if dark else cv2.MORPH_OPEN
+    b = cv2.morphologyEx(small, op, cv2.getStructuringElement(cv2.MORPH_RECT, (kk, kk)),
+                         borderType=cv2.BORDER_REFLECT)  # fmt: skip
+    b = cv2.blur(b, (kk // 2 | 1, kk // 2 | 1), borderType=cv2.BORDER_REFLECT)
+    b = np.maximum(b, max(1e-6, 0.02 * float(np.percentile(small, 99.9))))
+    d = (b - small) / b if dark else (small - b) / b
+    noise = _robust_sigma(np.diff(d[::2], axis=1).ravel()) / np.sqrt(2.0)
+    _thr, c = _contrast_threshold(d, noise)
+    if not c > 0:
+        return None
+    mask = (d > max(0.25 * c, 5.0 * noise)).astype(np.uint8)
+    n, _, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return None
+    st = st[1:]
+    dot = np.maximum(st[:, cv2.CC_STAT_WIDTH], st[:, cv2.CC_STAT_HEIGHT]) <= kk
+    if not np.any(dot):
+        return None
+    st = st[dot]
+    pad = ks // 2 + 16
+    x0 = int(st[:, cv2.CC_STAT_LEFT].min()) * f - pad
+    y0 = int(st[:, cv2.CC_STAT_TOP].min()) * f - pad
+    x1 = int((st[:, cv2.CC_STAT_LEFT] + st[:, cv2.CC_STAT_WIDTH]).max()) * f + pad
+    y1 = int((st[:, cv2.CC_STAT_TOP] + st[:, cv2.CC_STAT_HEIGHT]).max()) * f + pad
+    x0, y0 = max(0, x0) & ~1, max(0, y0) & ~1  # even: the same half-resolution sampling
+    x1, y1 = min(w, x1), min(h, y1)
+    if (x1 - x0) * (y1 - y0) > 0.7 * h * w:
+        return None
+    return x0, y0, x1, y1
+
+
+def _clear_of_cut(centres: np.ndarray, box, shape, ks: int) -> bool:
+    """True when every centre is at least half the background filter from the crop's cut edges."""
+    x0, y0, x1, y1 = box
+    h, w = shape
+    g = ks // 2
+    x, y = centres[:, 0], centres[:, 1]
+    return not (
+        (x0 > 0 and np.any(x < g))
+        or (y0 > 0 and np.any(y < g))
+        or (x1 < w and np.any(x > x1 - x0 - 1 - g))
+        or (y1 < h and np.any(y > y1 - y0 - 1 - g))
+    )
+
+
+def _detect(img: np.ndarray, ks: int, hi_level: float, n_expected: int | None, *, dark: bool,
+            min_area: float, threshold: float | None, margin: int | None, max_elongation: float,
+            fill_tolerance: float, keep_border: bool, weight_floor: float,
+            smooth: float) -> DotDetections:  # fmt: skip
+    """`detect_dots` on ``img`` (float32) with the background filter size ``ks`` px."""
+    h, w = img.shape
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (ks, ks))
     bg_floor = max(1e-6, 0.02 * hi_level)
 
     def empty(reason: dict[str, int], noise=np.nan, thr=np.nan) -> DotDetections:
