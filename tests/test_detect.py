@@ -136,6 +136,33 @@ def test_locust_rig_cameras():
         assert bias < 0.02 and rms < 0.05, cam.name  # measured <= 0.0005, <= 0.0109
 
 
+# A grid on part of the image (fill 0.4, 50 deg, blur 1.2 px, noise 0.8 %, vignetting and a
+# light gradient): found on a 4x smaller copy and detected in a crop around it. Measured: the
+# crop (0, 192)-(747, 1024) px; bias 0.0009, RMS 0.0155 px with the crop and 0.0009, 0.0155 px on
+# the whole image; the two agree to 0.0006 px RMS (0.005 px at most; centre SE 0.011 px).
+def test_grid_found_on_a_small_copy_is_detected_in_a_crop():
+    from scipy.spatial import cKDTree
+
+    from wingdigitizer.calibration.detect import _as_gray, _grid_box
+
+    r = _render(CAM, LOCUST_GRID, 50.0, axis=70.0, spin=15.0, fill=0.4, blur_sigma=1.2,
+                noise_sigma=0.008, vignetting=0.4, gradient=(0.3, -0.2))  # fmt: skip
+    x0, y0, x1, y1 = _grid_box(_as_gray(r.image), True, 103)
+    assert (x1 - x0) * (y1 - y0) < 0.7 * 1024 * 1024  # measured 0.59
+    crop = detect_dots(r.image, expected=LOCUST_GRID)
+    whole = detect_dots(r.image, expected=LOCUST_GRID, roi=False)
+    assert crop.complete and whole.complete and crop.image_shape == (1024, 1024)
+    stats = []
+    for det in (crop, whole):
+        e, n = _errors(det, r)
+        assert n == 484
+        stats.append(_stats(e))
+    assert stats[0][0] < 0.02 and stats[0][1] < 0.05  # measured 0.0009, 0.0155
+    assert stats[0][1] < 1.05 * stats[1][1]  # measured 0.01551 vs 0.01553
+    d, _ = cKDTree(whole.centres).query(crop.centres)
+    assert np.sqrt(np.mean(d**2)) < 0.2 * np.median(crop.sigma)  # measured 0.0006 vs 0.011
+
+
 def test_small_close_blurred_dots_use_the_weight_floor():
     """4 px wide dots 4 px apart (65 deg, grid at 35 % of the image) and blur sigma 1.2 px.
 

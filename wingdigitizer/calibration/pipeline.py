@@ -1024,6 +1024,10 @@ def _image_pool(n_images: int):
     ctx = pool_context()
     if ctx.get_start_method() == "fork" and "cv2" in sys.modules:
         ctx = mp.get_context("spawn")
+    if ctx.get_start_method() == "fork":
+        # The labelling's SciPy (0.35 s of CPU to import; no OpenCV, no threads), imported
+        # once here for the workers and this process's later use instead of once in each.
+        import scipy.spatial  # noqa: F401
     return ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init)
 
 
