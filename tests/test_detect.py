@@ -139,7 +139,7 @@ def test_locust_rig_cameras():
 # A grid on part of the image (fill 0.4, 50 deg, blur 1.2 px, noise 0.8 %, vignetting and a
 # light gradient): found on a 4x smaller copy and detected in a crop around it. Measured: the
 # crop (0, 192)-(747, 1024) px; bias 0.0009, RMS 0.0155 px with the crop and 0.0009, 0.0155 px on
-# the whole image; the two agree to 0.0006 px RMS (0.005 px at most; centre SE 0.011 px).
+# the whole image; the two agree to 0.0002 px RMS (0.002 px at most; centre SE 0.011 px).
 def test_grid_found_on_a_small_copy_is_detected_in_a_crop():
     from scipy.spatial import cKDTree
 
@@ -158,9 +158,9 @@ def test_grid_found_on_a_small_copy_is_detected_in_a_crop():
         assert n == 484
         stats.append(_stats(e))
     assert stats[0][0] < 0.02 and stats[0][1] < 0.05  # measured 0.0009, 0.0155
-    assert stats[0][1] < 1.05 * stats[1][1]  # measured 0.01551 vs 0.01553
+    assert stats[0][1] < 1.05 * stats[1][1]  # measured 0.01551 vs 0.01552
     d, _ = cKDTree(whole.centres).query(crop.centres)
-    assert np.sqrt(np.mean(d**2)) < 0.2 * np.median(crop.sigma)  # measured 0.0006 vs 0.011
+    assert np.sqrt(np.mean(d**2)) < 0.2 * np.median(crop.sigma)  # measured 0.0002 vs 0.011
 
 
 def test_small_close_blurred_dots_use_the_weight_floor():

@@ -215,11 +215,21 @@ def _smooth_fill(values: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndar
     return out.astype(np.float32, copy=False)
 
 
+def _percentile(x: np.ndarray, q: float) -> float:
+    """``np.percentile(x, q)`` (linear interpolation) by a two-element partition: 3x faster."""
+    x = np.ravel(x)
+    pos = q / 100.0 * (x.size - 1)
+    lo = int(np.floor(pos))
+    hi = min(lo + 1, x.size - 1)
+    part = np.partition(x, [lo, hi])
+    a, b = float(part[lo]), float(part[hi])
+    return a + (b - a) * (pos - lo)
+
+
 def _contrast_threshold(d: np.ndarray, noise: float) -> tuple[float, float]:
     """(threshold, typical dot contrast) from a relative-contrast image."""
-    step = max(1, int(np.sqrt(d.size / 150000)))
-    vals = d[::step, ::step].ravel()
-    hi = float(np.percentile(vals, 99.9))
+    vals = d.reshape(-1)[:: max(1, d.size // 65536)]  # a regular sample of 64k-128k pixels
+    hi = _percentile(vals, 99.9)
     if not hi > 0:
         return np.inf, 0.0
     q = np.clip(vals / hi * 255.0, 0, 255).astype(np.uint8)
@@ -330,7 +340,7 @@ def detect_dots(
         in a crop around them (padded by half the background filter plus 16 px); the whole
         image is detected instead when the crop does not give the expected count or a dot
         lies near one of its cut edges. The centres agree with the whole image's to 0.001 px
-        RMS (at most 0.008 px, the noise's size); 2x faster on a grid
+        RMS (at most 0.012 px, the noise's size); 2.4x faster on a grid
         filling a quarter of the image.
 
     Returns
@@ -351,7 +361,7 @@ def detect_dots(
         else (None if expected is None else int(expected))
     )
     ks = _odd(max(15.0, min(h, w) / 10.0) if max_dot_size is None else max(3.0, max_dot_size + 2))
-    hi_level = float(np.percentile(img[::4, ::4], 99.9))
+    hi_level = _percentile(img[::4, ::4], 99.9)
     opts = dict(dark=dark, min_area=min_area, threshold=threshold, margin=margin,
                 max_elongation=max_elongation, fill_tolerance=fill_tolerance,
                 keep_border=keep_border, weight_floor=weight_floor, smooth=smooth)  # fmt: skip
@@ -384,7 +394,7 @@ def _grid_box(img: np.ndarray, dark: bool, ks: int) -> tuple[int, int, int, int]
     b = cv2.morphologyEx(small, op, cv2.getStructuringElement(cv2.MORPH_RECT, (kk, kk)),
                          borderType=cv2.BORDER_REFLECT)  # fmt: skip
     b = cv2.blur(b, (kk // 2 | 1, kk // 2 | 1), borderType=cv2.BORDER_REFLECT)
-    b = np.maximum(b, max(1e-6, 0.02 * float(np.percentile(small, 99.9))))
+    b = np.maximum(b, max(1e-6, 0.02 * _percentile(small, 99.9)))
     d = (b - small) / b if dark else (small - b) / b
     noise = _robust_sigma(np.diff(d[::2], axis=1).ravel()) / np.sqrt(2.0)
     _thr, c = _contrast_threshold(d, noise)
@@ -480,14 +490,14 @@ def _detect(img: np.ndarray, ks: int, hi_level: float, n_expected: int | None, *
         # Noise from every step-th pixel off the dots (the same pixels as d[tails == 0][::step],
         # gathered by index instead of masking whole images).
         free = np.flatnonzero(tails.reshape(-1) == 0)
-        free = free[:: max(1, free.size // 50000)]
+        free = free[:: max(1, free.size // 20000)]
         noise = _robust_sigma(d.reshape(-1)[free])
         if not np.isfinite(noise) or noise <= 0:
             noise = noise0
-        noise_dn = _robust_sigma(img.reshape(-1)[free] - bg.reshape(-1)[free])  # grey levels
         if it == 0:
             low = (d > max(0.3 * thr0, 4.0 * noise)).astype(np.uint8)
             tails = cv2.dilate(low, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
+    noise_dn = _robust_sigma(img.reshape(-1)[free] - bg.reshape(-1)[free])  # grey levels
     if threshold is None:
         thr, _c = _contrast_threshold(d, noise)
         if not np.isfinite(thr):
