@@ -54,6 +54,8 @@ def main() -> int:
     cmd = [sys.executable, "-m", "wingdigitizer", "calibrate", "--grid", "22x22", "--pitch", "2",
            "--dot-diameter", "1", *dirs, "-o", str(root / "calib.json"), "-q"]  # fmt: skip
     env = dict(os.environ, PYTHONPATH=str(REPO))
+    print("Goal (issue 15): at most 10 s wall on 2 cores, total CPU well under 10 s "
+          "(before: 20-23 s wall; 15-17 s CPU at load 1.5-3).")
     print("| run | wall (s) | CPU (s), process + workers | load average before, after |")
     print("|---|---|---|---|")
     for run in range(args.runs):
