@@ -374,3 +374,37 @@ def test_cli_one_image_size_for_all_cameras(tmp_path):
     assert main(["calibrate", "--wand", str(f), "--wand-length", "200", "--image-size",
                  "1280x1024", "-o", str(out), "-q", "--focal", "1400"]) == 0  # fmt: skip
     assert [c.image_size for c in load_calibration(out).cameras] == [(1280, 1024)] * 4
+
+
+def test_axis_plane_sets_the_world_frame(scene):
+    """Axis points in a plane (origin, +x, points in the xy-plane): +z is its normal."""
+    from wingdigitizer.calibration.wand import _axis_frame
+
+    truth = scene.rig
+    rng = np.random.default_rng(15)
+    plane = np.array([[0.0, 0.0, 0.0], [100.0, 0.0, 0.0], [30.0, 80.0, 0.0], [-60.0, 50.0, 0.0],
+                      [70.0, -45.0, 0.0], [-40.0, -70.0, 0.0]])  # fmt: skip
+    uv = truth.project(plane) + rng.normal(0.0, 0.3, (4, 6, 2))  # 0.3 px, as the wand's
+    for n in (3, 6):
+        T = _axis_frame(truth, uv[:, :n], "plane")
+        ang = np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1, 1)))
+        # 0.3 px at 1.5 m triangulates each point to ~0.3 mm (measured 0.24-0.31 mm over 5
+        # seeds): ~0.3 mm / 100 mm = 0.17 deg per axis; tolerance 3x that.
+        assert ang < 1.0  # measured 0.31 deg (3 points), 0.31 deg (6 points)
+        assert np.linalg.norm(T[:3, 3]) < 1.0  # measured 0.43 mm, 0.43 mm
+    # The first in-plane point on the -y side turns the frame over (+z the other way).
+    flipped = plane[:3] * [1.0, -1.0, 1.0]
+    T = _axis_frame(truth, truth.project(flipped), "plane")
+    assert np.allclose(T[:3, :3], np.diag([1.0, -1.0, -1.0]), atol=1e-6)
+    with pytest.raises(Exception, match="one line"):
+        _axis_frame(truth, truth.project(np.array([[0.0, 0, 0], [100, 0, 0], [200, 0, 0]])),
+                    "plane")  # fmt: skip
+    # Through the whole calibration: the world frame is the truth's, to the frame's own
+    # precision (0.31 deg at 1.5 m is 8 mm; tolerance the 1 deg above at 1.5 m).
+    sizes = [c.image_size for c in truth.cameras]
+    res = calibrate_wand(scene.uv, scene.wand_length, sizes, axis_uv=uv, axis_mode="plane",
+                         focal=1400.0)  # fmt: skip
+    d = [np.linalg.norm(a.perspective_centre - b.perspective_centre)
+         for a, b in zip(res.rig.cameras, truth.cameras, strict=True)]  # fmt: skip
+    assert max(d) < 26.0, d  # measured 5.9-7.9 mm
+    assert "plane" in res.report["world_frame"]

@@ -23,7 +23,7 @@ or is left arbitrary (with a warning in the report).
    frames, RPE per camera, held-out frames' length error, parameters with
    standard errors.
 5. The world frame: camera 1's, or from axis points (origin, a point on +x,
-   a point on +z).
+   a point on +z; or origin, +x and points in the xy-plane, +z its normal).
 
 It does not read files (see `wingdigitizer.calibration.wand_cli`, and
 `wingdigitizer.io.dltdv` for xypts files).
@@ -413,19 +413,52 @@ def _transform_camera(cam: Camera, T: np.ndarray) -> Camera:
                        perspective_centre=R @ cam.perspective_centre + t)  # fmt: skip
 
 
-def _axis_frame(rig: CameraRig, axis_uv: np.ndarray) -> np.ndarray:
-    """Transform (4, 4) to the frame of axis points: origin, a point on +x, a point on +z."""
+AXIS_MODES = ("xz", "plane")
+
+
+def _axis_frame(rig: CameraRig, axis_uv: np.ndarray, mode: str = "xz") -> np.ndarray:
+    """Transform (4, 4) to the frame the axis points set.
+
+    ``xz``: origin, a point on +x, a point on +z (three points). ``plane``: origin, a point
+    on +x and one or more further points in the xy-plane, the first of them on the +y side;
+    +z is the plane's normal (right-handed), the plane fitted through all the points (least
+    squares) when there are more than three and the origin and +x direction put into it.
+    """
+    if mode not in AXIS_MODES:
+        raise InputError(f"unknown axis mode {mode!r}; choose {', '.join(AXIS_MODES)}")
     X, _ = _triangulate(rig, axis_uv)
-    if X.shape[0] < 3 or not np.isfinite(X[:3]).all():
-        raise InputError("the axis points (origin, +x, +z) must each be seen by 2 or more "
-                         "cameras")  # fmt: skip
-    o, px, pz = X[:3]
-    ex = px - o
-    ex /= np.linalg.norm(ex)
-    ez = (pz - o) - np.dot(pz - o, ex) * ex
-    if np.linalg.norm(ez) < 1e-6 * np.linalg.norm(pz - o):
-        raise InputError("the axis points are on one line")
-    ez /= np.linalg.norm(ez)
+    what = "origin, +x, +z" if mode == "xz" else "origin, +x, points in the xy-plane"
+    if X.shape[0] < 3 or (mode == "xz" and X.shape[0] != 3) or not np.isfinite(X).all():
+        many = "three" if mode == "xz" else "three or more"
+        raise InputError(f"the axis points ({what}) must be {many} "
+                         "points, each seen by 2 or more cameras")  # fmt: skip
+    o, px = X[0], X[1]
+    if mode == "xz":
+        pz = X[2]
+        ex = px - o
+        ex /= np.linalg.norm(ex)
+        ez = (pz - o) - np.dot(pz - o, ex) * ex
+        if np.linalg.norm(ez) < 1e-6 * np.linalg.norm(pz - o):
+            raise InputError("the axis points are on one line")
+        ez /= np.linalg.norm(ez)
+    else:
+        c = X.mean(0)
+        span = float(np.max(np.linalg.norm(X - c, axis=1)))
+        up = np.cross(px - o, X[2] - o)  # the side the first in-plane point sets
+        if X.shape[0] == 3:
+            n = up
+        else:
+            n = np.linalg.svd(X - c)[2][2]
+            if np.linalg.svd(X - c, compute_uv=False)[1] < 1e-6 * span:
+                raise InputError("the plane's points are on one line")
+        if np.linalg.norm(up) < 1e-6 * span**2 or np.linalg.norm(n) == 0:
+            raise InputError("the axis points are on one line")
+        ez = n / np.linalg.norm(n) * (1.0 if np.dot(n, up) >= 0 else -1.0)
+        o = o - np.dot(o - c, ez) * ez if X.shape[0] > 3 else o  # into the fitted plane
+        ex = (px - o) - np.dot(px - o, ez) * ez
+        if np.linalg.norm(ex) < 1e-6 * span:
+            raise InputError("the +x point is on the plane's normal through the origin")
+        ex /= np.linalg.norm(ex)
     ey = np.cross(ez, ex)
     R = np.stack([ex, ey, ez])
     T = np.eye(4)
@@ -461,7 +494,7 @@ def _choose_holdout(n: int, holdout: int | None) -> np.ndarray:
 def _calibrate(
     *, wand_uv, wand_length, point_uv, image_sizes, names, focal, distortion, holdout,
     point_holdout, axis_uv, scale_distance, reject_outliers, outlier_threshold, max_iterations,
-    input_description, progress, cancel,
+    input_description, progress, cancel, axis_mode="xz",
 ):
     nc = len(image_sizes)
     if nc < 2:
@@ -632,7 +665,7 @@ def _calibrate(
     # 5. World frame.
     T = np.eye(4)
     if axis_uv is not None:
-        T = _axis_frame(rig_c1, np.asarray(axis_uv, float))
+        T = _axis_frame(rig_c1, np.asarray(axis_uv, float), axis_mode)
     cams_w = tuple(_transform_camera(c, T) for c in cams_c1)
     rig = CameraRig(cams_w)
     # 4. Report.
@@ -725,7 +758,8 @@ def _calibrate(
         "parameters": params,
         "parameters_frame": "values and standard errors in camera 1's frame; 'world' in the "
         "world frame",
-        "world_frame": "axis points (origin, +x, +z)" if axis_uv is not None else
+        "world_frame": ("axis points (origin, +x, +z)" if axis_mode == "xz" else
+                        "axis points (origin, +x, the xy-plane)") if axis_uv is not None else
         "camera 1's frame",
         "scale": scale_info if not has_wand else {"kind": "wand", "length_mm": wand_length},
     }  # fmt: skip
@@ -743,6 +777,7 @@ def calibrate_wand(
     *,
     background_uv: np.ndarray | None = None,
     axis_uv: np.ndarray | None = None,
+    axis_mode: str = "xz",
     names: Sequence[str] | None = None,
     focal: float | Sequence[float] | None = None,
     distortion: str = "none",
@@ -764,8 +799,11 @@ def calibrate_wand(
     image_sizes : sequence of (width, height), one per camera
     background_uv : ndarray of shape (n_cameras, n_points, 2), px, optional
         Further points seen by two or more cameras (easyWand's background points).
-    axis_uv : ndarray of shape (n_cameras, 3, 2), px, optional
-        Origin, a point on +x and a point on +z of the world frame.
+    axis_uv : ndarray of shape (n_cameras, n, 2), px, optional
+        Points setting the world frame: with ``axis_mode="xz"`` three, the origin, a point
+        on +x and a point on +z; with ``"plane"`` three or more, the origin, a point on +x
+        and points in the xy-plane (the first on the +y side; +z is the plane's normal).
+    axis_mode : {"xz", "plane"}
     focal : float or sequence of float, px, optional
         Principal distances to start from; default estimated from the data.
     distortion : {"none", "radial", "brown"}
@@ -780,7 +818,8 @@ def calibrate_wand(
     """
     return _calibrate(wand_uv=wand_uv, wand_length=float(wand_length), point_uv=background_uv,
                       image_sizes=image_sizes, names=names, focal=focal, distortion=distortion,
-                      holdout=holdout, point_holdout=0, axis_uv=axis_uv, scale_distance=None,
+                      holdout=holdout, point_holdout=0, axis_uv=axis_uv, axis_mode=axis_mode,
+                      scale_distance=None,
                       reject_outliers=reject_outliers, outlier_threshold=outlier_threshold,
                       max_iterations=max_iterations, input_description=input_description,
                       progress=progress, cancel=cancel)  # fmt: skip
@@ -793,6 +832,7 @@ def self_calibrate(
     camera_distance: tuple[int, int, float] | None = None,
     holdout: int | None = None,
     axis_uv: np.ndarray | None = None,
+    axis_mode: str = "xz",
     names: Sequence[str] | None = None,
     focal: float | Sequence[float] | None = None,
     distortion: str = "none",
@@ -825,7 +865,8 @@ def self_calibrate(
                              f"(of {nc}) and a distance > 0")  # fmt: skip
     return _calibrate(wand_uv=None, wand_length=None, point_uv=uv, image_sizes=image_sizes,
                       names=names, focal=focal, distortion=distortion, holdout=0,
-                      point_holdout=holdout, axis_uv=axis_uv, scale_distance=camera_distance,
+                      point_holdout=holdout, axis_uv=axis_uv, axis_mode=axis_mode,
+                      scale_distance=camera_distance,
                       reject_outliers=reject_outliers, outlier_threshold=outlier_threshold,
                       max_iterations=max_iterations, input_description=input_description,
                       progress=progress, cancel=cancel)  # fmt: skip
