@@ -47,14 +47,15 @@ def _write(tmp_path, text, name="t.csv"):
     ("camera,instant,row,col,x,y\na,1,0,0,1,zz\n", "line 2: y must be a number"),
     ("camera,instant,row,col,x,y\na,1,0.5,0,1,2\n", "integers >= 0"),
     ("camera,instant,row,col,x,y\na,1,0,0,1,2\na,1,0,0,3,4\n", "listed twice"),
-    ("camera,instant,row,col,x,y\na,1,0,0,1,2\nb,1,0,0,1,2\n", "2 cameras .* but 1 image size"),
+    ("camera,instant,row,col,x,y\na,1,0,0,1,2\nb,1,0,0,1,2\nc,1,0,0,1,2\n",
+     "3 cameras .* but 2 image sizes"),
     ("camera,instant,row,col,x,y\na,1,0,0,1,2000\n", "outside its 100x100 image"),
     ("camera,instant,row,col,x,y\n", "no rows"),
 ])  # fmt: skip
 def test_points_table_errors_name_the_file_and_problem(tmp_path, text, match):
     p = _write(tmp_path, text)
     with pytest.raises(InputError, match=match) as e:
-        read_points_table(p, [(100, 100)], pitch=1.0)
+        read_points_table(p, [(100, 100)] * (2 if "image sizes" in match else 1), pitch=1.0)
     assert str(p) in str(e.value)
 
 

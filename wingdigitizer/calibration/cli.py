@@ -68,7 +68,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--units", choices=("mm", "m"), default="mm", help="with --control: unit "
                    "of the table's X, Y, Z (the calibration is in mm)")
     p.add_argument("--image-size", action="append", metavar="WxH",
-                   help="with --points/--control: once per camera, in order of first appearance")
+                   help="with --points/--control/--wand/--self: once for all cameras, once per "
+                   "camera (in order of first appearance), or NAME=WxH per camera")
     p.add_argument("--holdout", type=int, metavar="N", help="instants held out for validation "
                    "(default a fifth when there are at least 10)")  # fmt: skip
     p.add_argument("--origin-grid", metavar="NAME", help="put the world frame on the grid of "
@@ -90,10 +91,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
-def _size(text: str) -> tuple[int, int]:
-    from wingdigitizer.io.validate import parse_image_size
+def parse_image_sizes(texts):
+    from wingdigitizer.io.validate import parse_image_sizes as parse
 
-    return parse_image_size(text, "--image-size")
+    return parse(texts, "--image-size")
 
 
 def _progress_printer(quiet: bool):
@@ -144,11 +145,9 @@ def _run(args: argparse.Namespace) -> int:
                "ellipse_correction": args.ellipse_correction}  # fmt: skip
     from wingdigitizer.calibration import wand_cli
 
+    sizes_given = parse_image_sizes(args.image_size)
     if wand_cli.wants_wand(args):
-        if not args.image_size:
-            raise InputError("--wand/--self need --image-size WxH (once per camera, or once "
-                             "for all)")
-        return wand_cli.run(args, [_size(s) for s in args.image_size], progress)
+        return wand_cli.run(args, sizes_given, progress)
     if args.pitch is not None and not args.pitch > 0:
         raise InputError(f"--pitch must be > 0 mm, got {args.pitch}")
     if args.points and args.control:
@@ -157,8 +156,9 @@ def _run(args: argparse.Namespace) -> int:
         raise InputError("give image folders or --points/--control, not both")
     if args.points or args.control:
         if not args.image_size:
-            raise InputError("--points/--control need --image-size WxH once per camera")
-        sizes = [_size(s) for s in args.image_size]
+            raise InputError("--points/--control need --image-size WxH (once for all cameras, "
+                             "once per camera in order of first appearance, or NAME=WxH)")
+        sizes = sizes_given
         if args.control:
             result = pipeline.calibrate_control(args.control, sizes, units=args.units,
                                                 progress=progress, **common)

@@ -33,6 +33,7 @@ from wingdigitizer.calibration.observations import TargetObservations, grid_poin
 from wingdigitizer.errors import InputError
 from wingdigitizer.io import validate as v
 from wingdigitizer.io.atomic import replacing
+from wingdigitizer.io.validate import resolve_image_sizes
 
 __all__ = ["read_control_table", "read_points_table", "write_points_table"]
 
@@ -97,8 +98,8 @@ def read_points_table(
     Parameters
     ----------
     path : path-like
-    image_sizes : sequence of (width, height)
-        One per camera, in order of first appearance in the table.
+    image_sizes : sequence of (width, height), or dict of camera name to (width, height)
+        One per camera, in order of first appearance in the table; or one for all.
     pitch : float
         Grid pitch, mm.
     grid_shape : (rows, cols), optional
@@ -214,12 +215,7 @@ def _read_points_slow(path: Path, grid_shape: tuple[int, int] | None):
 
 
 def _points_observations(path, cams, insts, recs, image_sizes, pitch, grid_shape, dot_diameter):
-    if len(image_sizes) != len(cams):
-        raise InputError(
-            f"the table has {len(cams)} cameras ({', '.join(cams)}) but {len(image_sizes)} image "
-            "sizes were given; give --image-size WxH once per camera, in order of first appearance",
-            path=path,
-        )
+    image_sizes = resolve_image_sizes(image_sizes, cams, path=path)
     a = recs[:, :6]
     nr = int(a[:, 2].max()) + 1
     ncol = int(a[:, 3].max()) + 1
@@ -313,12 +309,7 @@ def read_control_table(
         if fr not in frames:
             frames.append(fr)
         recs.append([cams.index(cam), *v, frames.index(fr)])
-    if len(image_sizes) != len(cams):
-        raise InputError(
-            f"the table has {len(cams)} cameras ({', '.join(cams)}) but {len(image_sizes)} image "
-            "sizes were given; give --image-size WxH once per camera, in order of first appearance",
-            path=path,
-        )
+    image_sizes = resolve_image_sizes(image_sizes, cams, path=path)
     a = np.array(recs, float)
     if units == "m":
         a[:, 1:4] *= 1000.0

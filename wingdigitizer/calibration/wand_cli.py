@@ -31,7 +31,7 @@ _UNITS_MM = {"mm": 1.0, "m": 1000.0}
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The ``calibrate`` options of wand and self-calibration."""
-    group = p.add_argument_group("wand and self-calibration (DLTdv8/easyWand xypts files)")
+    group = p.add_argument_group("wand and self-calibration (xypts CSV, points table or project)")
 
     class _Group:  # an option another part of `calibrate` already defines is shared, not redefined
         @staticmethod
@@ -40,15 +40,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                 group.add_argument(*names, **kw)
 
     g = _Group()
-    g.add_argument("--wand", metavar="WAND_xypts.csv", help="wand calibration from a DLTdv8 / "
-                   "easyWand xypts CSV with two points, the wand's ends")  # fmt: skip
+    g.add_argument("--wand", metavar="WAND_FILE", help="wand calibration from a DLTdv8 / "
+                   "easyWand xypts CSV with two points (the wand's ends), a points table "
+                   "(camera,frame,point,x,y) or a wingdigitizer project (.wdproj, with "
+                   "--wand-points)")  # fmt: skip
     g.add_argument("--wand-length", type=float, metavar="L", help="distance between the wand's "
                    "ends, in --units")  # fmt: skip
     g.add_argument("--background", metavar="BG_xypts.csv", help="further points seen by two "
                    "or more cameras (easyWand's background points)")  # fmt: skip
-    g.add_argument("--axes", metavar="AXES_xypts.csv", help="three points setting the world "
-                   "frame: origin, a point on +x, a point on +z")  # fmt: skip
-    g.add_argument("--self", dest="self_points", metavar="POINTS_xypts.csv",
+    g.add_argument("--wand-points", metavar="END1,END2", help="the wand's ends: two point "
+                   "names of a project or points table (or xypts labels pt1,pt2)")  # fmt: skip
+    g.add_argument("--background-points", metavar="NAMES", help="points (comma-separated) of "
+                   "the --background file, or of the --wand project, used as background "
+                   "points; with --self: the points used")  # fmt: skip
+    g.add_argument("--axes", metavar="AXES_FILE", help="points setting the world frame: "
+                   "origin, a point on +x, a point on +z (or with --axes-plane: origin, +x, "
+                   "points in the xy-plane)")  # fmt: skip
+    g.add_argument("--axes-points", metavar="NAMES", help="the axis points of --axes, in order")
+    g.add_argument("--axes-plane", action="store_true", help="the axis points are the origin, "
+                   "a point on +x and 1+ points in the xy-plane (the first on the +y side); +z "
+                   "is the plane's normal")  # fmt: skip
+    g.add_argument("--self", dest="self_points", metavar="POINTS_FILE",
                    help="self-calibration from points of unknown 3D position (LED, laser)")
     g.add_argument("--camera-distance", metavar="I,J,D", help="with --self: cameras I and J "
                    "(1-based) are D apart (in --units); sets the scale")  # fmt: skip
@@ -66,26 +78,48 @@ def wants_wand(args: argparse.Namespace) -> bool:
     return bool(getattr(args, "wand", None) or getattr(args, "self_points", None))
 
 
-def _read(path: str, origin: str, sizes, what: str, n_points: int | None = None):
-    from wingdigitizer.io.dltdv import read_xypts
+def _names(arg: str | None, what: str) -> list[str] | None:
+    if not arg:
+        return None
+    names = [n.strip() for n in arg.split(",") if n.strip()]
+    if not names:
+        raise InputError(f"{what}: give point names separated by commas")
+    return names
 
-    heights = [h for _, h in sizes]
-    data = read_xypts(path, origin=origin, image_heights=heights if origin == "lower-left"
-                      else None)  # fmt: skip
-    xy = data.xy
-    if xy.shape[0] != len(sizes):
-        raise InputError(f"{xy.shape[0]} cameras in this {what} file but {len(sizes)} "
-                         "--image-size given", path=path)  # fmt: skip
+
+def _read(path: str, origin: str, heights, what: str, points: list[str] | None = None,
+          n_points: int | None = None, cameras: list[str] | None = None):  # fmt: skip
+    """The (n_cameras, n_frames, n_points, 2) points of ``path`` (any format wand_input reads),
+    the chosen points, in the order of ``cameras`` when both name their cameras."""
+    from wingdigitizer.calibration.wand_input import read_point_tracks
+
+    tracks = read_point_tracks(path, origin=origin, image_heights=heights)
+    if points is not None:
+        tracks = tracks.select(points, f"{what} points")
+    xy = tracks.xy
+    if cameras is not None and tracks.cameras is not None:
+        extra = [c for c in tracks.cameras if c not in cameras]
+        if extra:
+            raise InputError(f"the {what} file has cameras {', '.join(extra)} that the wand "
+                             f"file has not ({', '.join(cameras)})", path=path)  # fmt: skip
+        out = np.full((len(cameras), *xy.shape[1:]), np.nan)
+        for k, c in enumerate(tracks.cameras):
+            out[cameras.index(c)] = xy[k]
+        xy = out
+    if cameras is not None and xy.shape[0] != len(cameras):
+        raise InputError(f"{xy.shape[0]} cameras in this {what} file but {len(cameras)} in the "
+                         "wand (or points) file", path=path)  # fmt: skip
     if n_points is not None and xy.shape[2] != n_points:
         raise InputError(f"a {what} file must have {n_points} points, this one has "
-                         f"{xy.shape[2]} ({', '.join(data.labels)})", path=path)  # fmt: skip
-    return xy
+                         f"{xy.shape[2]} ({', '.join(tracks.points)}); choose them with "
+                         f"--{what}-points", path=path)  # fmt: skip
+    return xy, tracks
 
 
 def _axes(xy: np.ndarray, path: str) -> np.ndarray:
-    """(n_cameras, 3, 2): for each axis point the first frame where 2+ cameras see it."""
-    out = np.full((xy.shape[0], 3, 2), np.nan)
-    for p in range(3):
+    """(n_cameras, n, 2): for each axis point the first frame where 2+ cameras see it."""
+    out = np.full((xy.shape[0], xy.shape[2], 2), np.nan)
+    for p in range(xy.shape[2]):
         n = np.isfinite(xy[:, :, p]).all(-1).sum(0)
         frames = np.flatnonzero(n >= 2)
         if not len(frames):
@@ -104,11 +138,18 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
     if args.camdirs or args.points or args.control:
         raise InputError("--wand/--self take xypts files, not image folders, --points or "
                          "--control")  # fmt: skip
-    if len(sizes) == 1:  # one size for every camera of the file
-        from wingdigitizer.io.dltdv import read_xypts
+    from wingdigitizer.io.validate import resolve_image_sizes
 
-        first = args.wand or args.self_points
-        sizes = sizes * read_xypts(first, origin="upper-left").xy.shape[0]
+    first = args.wand or args.self_points
+    what = "wand" if args.wand else "points"
+    wand_points = _names(getattr(args, "wand_points", None), "--wand-points")
+    if wand_points is not None and not args.wand:
+        raise InputError("--wand-points is for --wand")
+    _, main = _read(first, "upper-left", None, what)  # cameras, names, sizes
+    cams = list(main.cameras) if main.cameras else [f"cam{k + 1}" for k in range(main.n_cameras)]
+    spec = sizes if sizes is not None else main.image_sizes
+    sizes = resolve_image_sizes(spec, cams, path=first, order="as in the file")
+    heights = [h for _, h in sizes] if args.origin == "lower-left" else None
     unit = _UNITS_MM.get(getattr(args, "units", None) or "mm")
     if unit is None:
         raise InputError(f"--units must be mm or m for --wand/--self, got {args.units!r}")
@@ -117,10 +158,19 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
         if len(args.focal) not in (1, len(sizes)):
             raise InputError(f"--focal: give one value or one per camera ({len(sizes)})")
         focal = args.focal if len(args.focal) > 1 else args.focal * len(sizes)
-    axes = _axes(_read(args.axes, args.origin, sizes, "axes", 3), args.axes) if args.axes \
-        else None  # fmt: skip
+    axes = None
+    axis_mode = "plane" if getattr(args, "axes_plane", False) else "xz"
+    if args.axes:
+        ax, _ = _read(args.axes, args.origin, heights, "axes",
+                      _names(getattr(args, "axes_points", None), "--axes-points"),
+                      3 if axis_mode == "xz" else None, cams)  # fmt: skip
+        if ax.shape[2] < 3:
+            raise InputError(f"--axes-plane needs 3 or more points, the file has {ax.shape[2]}",
+                             path=args.axes)  # fmt: skip
+        axes = _axes(ax, args.axes)
     common = {"distortion": args.distortion, "reject_outliers": not args.no_reject,
               "outlier_threshold": args.reject_sigma, "focal": focal, "axis_uv": axes,
+              "axis_mode": axis_mode, "names": cams if main.cameras else None,
               "progress": progress}  # fmt: skip
     desc = {"origin": args.origin, "units_given": args.units or "mm", "image_sizes": [list(s)
             for s in sizes]}  # fmt: skip
@@ -129,19 +179,24 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
             raise InputError("--wand needs --wand-length L > 0 (the distance between its ends)")
         if args.camera_distance:
             raise InputError("--camera-distance is for --self; the wand sets the scale")
-        wand = _read(args.wand, args.origin, sizes, "wand", 2)
+        wand, _ = _read(args.wand, args.origin, heights, "wand", wand_points, 2, cams)
         bg = None
-        if args.background:
-            b = _read(args.background, args.origin, sizes, "background")
+        bg_points = _names(getattr(args, "background_points", None), "--background-points")
+        if args.background or bg_points:
+            b, _ = _read(args.background or args.wand, args.origin, heights, "background",
+                         bg_points, None, cams)  # fmt: skip
             bg = b.reshape(b.shape[0], -1, 2)
-        desc.update({"kind": "wand xypts", "wand_file": args.wand, "background_file":
-                     args.background, "wand_length": args.wand_length})  # fmt: skip
+        desc.update({"kind": f"wand ({main.kind})", "wand_file": args.wand, "wand_points":
+                     wand_points, "background_file": args.background, "wand_length":
+                     args.wand_length})  # fmt: skip
         result = calibrate_wand(wand, args.wand_length * unit, sizes, background_uv=bg,
                                 holdout=args.holdout, input_description=desc, **common)
     else:
         if args.wand_length is not None or args.background:
             raise InputError("--wand-length and --background are for --wand")
-        pts = _read(args.self_points, args.origin, sizes, "points")
+        pts, _ = _read(args.self_points, args.origin, heights, "points",
+                       _names(getattr(args, "background_points", None), "--background-points"),
+                       None, cams)  # fmt: skip
         dist = None
         if args.camera_distance:
             try:
@@ -150,7 +205,7 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
             except ValueError:
                 raise InputError("--camera-distance must look like 1,2,1500 (cameras I and J, "
                                  "distance)") from None  # fmt: skip
-        desc.update({"kind": "self-calibration xypts", "file": args.self_points})
+        desc.update({"kind": f"self-calibration ({main.kind})", "file": args.self_points})
         result = self_calibrate(pts.reshape(pts.shape[0], -1, 2), sizes, camera_distance=dist,
                                 holdout=args.holdout, input_description=desc, **common)  # fmt: skip
     path = result.save(args.output)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import numbers
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -209,3 +210,52 @@ def check_camera(cam: Any, where: str, *, path: object | None = None) -> Any:
     if not (np.all(np.isfinite(cam.R)) and np.all(np.isfinite(cam.P))):
         raise InputError(f"{where} gives a non-finite projection", path=path)
     return cam
+
+
+def parse_image_sizes(texts: Sequence[str] | None, what: str = "--image-size"):
+    """``--image-size`` values: ``WxH`` (once for all cameras, or once per camera in order)
+    or ``NAME=WxH`` per camera. Returns a list of (w, h), a dict of name to (w, h), or None."""
+    if not texts:
+        return None
+    named = ["=" in str(t) for t in texts]
+    if any(named) and not all(named):
+        raise InputError(f"{what}: give every size as NAME=WxH or none of them, not a mix")
+    if not any(named):
+        return [parse_image_size(t, what) for t in texts]
+    out: dict[str, tuple[int, int]] = {}
+    for t in texts:
+        name, size = str(t).split("=", 1)
+        name = name.strip()
+        if not name or name in out:
+            raise InputError(f"{what} {t!r}: {'empty' if not name else 'repeated'} camera name")
+        out[name] = parse_image_size(size, f"{what} {name}")
+    return out
+
+
+def resolve_image_sizes(sizes, cameras: Sequence[str], *, path: object | None = None,
+                        order: str = "in order of first appearance") -> list[tuple[int, int]]:
+    """One (w, h) per camera of ``cameras`` from `parse_image_sizes`' result (or a sequence).
+
+    A single size is every camera's; a dict is looked up by camera name.
+    """
+    n = len(cameras)
+    if sizes is None:
+        raise InputError(f"the image sizes are needed: give --image-size WxH (once for all "
+                         f"{n} cameras, once per camera {order}, or NAME=WxH)", path=path)
+    if isinstance(sizes, Mapping):
+        missing = [c for c in cameras if c not in sizes]
+        extra = [k for k in sizes if k not in cameras]
+        if missing or extra:
+            raise InputError(
+                f"--image-size NAME=WxH: the cameras are {', '.join(cameras)}"
+                + (f"; no size for {', '.join(missing)}" if missing else "")
+                + (f"; no camera named {', '.join(extra)}" if extra else ""), path=path)
+        return [tuple(sizes[c]) for c in cameras]
+    sizes = [tuple(s) for s in sizes]
+    if len(sizes) == 1:
+        return sizes * n
+    if len(sizes) != n:
+        raise InputError(f"{n} cameras ({', '.join(cameras)}) but {len(sizes)} image sizes were "
+                         f"given; give --image-size WxH once for all, once per camera {order}, "
+                         "or NAME=WxH", path=path)  # fmt: skip
+    return sizes
