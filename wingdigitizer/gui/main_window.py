@@ -46,6 +46,7 @@ from wingdigitizer.gui.project_controller import ProjectController
 from wingdigitizer.gui.template_dialog import install_template_tools
 from wingdigitizer.gui.tracking import install_tracking
 from wingdigitizer.gui.view_grid import ViewGrid
+from wingdigitizer.gui.wand_dialog import install_wand_calibration
 from wingdigitizer.gui.window_parts import build_status_bar, build_toolbar_choosers, build_work_page
 from wingdigitizer.media import DEFAULT_CACHE_BYTES
 
@@ -124,6 +125,7 @@ class MainWindow(QtWidgets.QMainWindow):
         install_template_tools(self)  # Points > New wing template from image (issue 14)
         install_analysis(self)  # the Analysis menu and dock (gui/analysis_panel.py)
         install_motion_hints(self)  # previous / predicted position after a step (gui/motion_hints.py)
+        install_wand_calibration(self)  # Calibration > Calibrate from wand points (issue 15)
 
     # ============================================================ plug-in points
     def add_action(self, spec: ActionSpec) -> QtGui.QAction:
