@@ -165,3 +165,64 @@ def test_command_line_export_and_import(tmp_path, capsys):
     assert cli.main(["export-calibration", str(calib), "-o", str(tmp_path / "x.txt")]) == 2
     err = capsys.readouterr().err
     assert ".toml" in err and len(err.strip().splitlines()) == 1
+
+
+DATA = Path(__file__).resolve().parent / "data"  # provenance: tests/data/README.md
+
+
+def _file_cameras(path):
+    """(name, size, K, dist, R, t) per usable camera, straight from the TOML (file units)."""
+    import tomllib
+
+    data = tomllib.loads(path.read_text())
+    tables = data["cameras"] if "cameras" in data else {
+        k: v for k, v in data.items() if k.startswith("cam_")}  # fmt: skip
+    out = []
+    for key in sorted(tables, key=lambda k: int(k.rsplit("_", 1)[-1])):
+        d = tables[key]
+        if d.get("ignore") or "matrix" not in d:
+            continue
+        R = np.asarray(d["rotation"], float)
+        R = cv2.Rodrigues(R)[0] if R.shape == (3,) else R
+        out.append((d.get("name", f"cam_{d.get('cam_id', key)}"), tuple(d["size"]),
+                    np.asarray(d["matrix"], float), np.asarray(d["distortions"], float), R,
+                    np.asarray(d["translation"], float)))  # fmt: skip
+    return out
+
+
+@pytest.mark.parametrize("name,units", [
+    ("caliscope/base_data_camera_array.toml", "m"),  # [cameras.N], Rodrigues, camera 0 ignored
+    ("caliscope/post_optimization_camera_array.toml", "m"),  # [cameras.N], 3x3 rotations
+    ("caliscope/4_cam_recording_config.toml", "m"),  # older config.toml: [cam_N] + settings
+    ("anipose/calibration.toml", "mm"),  # aniposelib's dump, a board measured in mm
+])  # fmt: skip
+def test_real_caliscope_and_anipose_files(name, units, tmp_path):
+    """Real files of those tools project like cv2.projectPoints with their own numbers."""
+    path = DATA / name
+    skipped: list[str] = []
+    rig = read_anipose_toml(path, units=units, skipped=skipped)
+    ref = _file_cameras(path)
+    assert rig.names == tuple(r[0] for r in ref)
+    if "base_data" in name:
+        assert skipped == ["cam_0: marked ignore in caliscope"] and rig.names[0] == "cam_1"
+    mm = {"m": 1000.0, "mm": 1.0}[units]
+    rng = np.random.default_rng(4)
+    for cam, (nm, size, K, dist, R, t) in zip(rig.cameras, ref, strict=True):
+        assert cam.image_size == size
+        # The centre in mm: -R^T t in the file's unit, scaled.
+        assert np.allclose(cam.perspective_centre, -R.T @ t * mm, atol=1e-6 * mm)
+        # Points in front of the camera (its frame: 0.5-2 m or 500-2000 mm, inside the image).
+        z = rng.uniform(0.5, 2.0, 40) * (1000.0 / mm)
+        uv0 = rng.uniform([0.1 * size[0], 0.1 * size[1]], [0.9 * size[0], 0.9 * size[1]],
+                          (40, 2))  # fmt: skip
+        xc = np.column_stack([(uv0 - K[:2, 2]) / np.diag(K)[:2] * z[:, None], z])
+        Xw = (xc - t) @ R  # R^T (x_cam - t), file units
+        want = cv2.projectPoints(Xw, cv2.Rodrigues(R)[0], t, K, dist)[0].reshape(-1, 2)
+        got = cam.project(Xw * mm)
+        assert np.max(np.abs(got - want)) < 1e-6, nm  # measured <= 2e-12 px
+    with pytest.raises(InputError, match="no usable camera"):
+        bad = DATA / "caliscope" / "base_data_camera_array.toml"
+        text = bad.read_text().replace("ignore = false", "ignore = true")
+        tmp = tmp_path / "all_ignored.toml"
+        tmp.write_text(text)
+        read_anipose_toml(tmp)

@@ -91,6 +91,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
+def _size(text: str) -> tuple[int, int]:
+    from wingdigitizer.io.validate import parse_image_size
+
+    return parse_image_size(text, "--image-size")
+
+
 def parse_image_sizes(texts):
     from wingdigitizer.io.validate import parse_image_sizes as parse
 

@@ -126,15 +126,22 @@ def _array(v, shape, what: str, path) -> np.ndarray:
     return a
 
 
-def read_anipose_toml(path: str | os.PathLike, *, units: str = "m") -> CameraRig:
+def read_anipose_toml(path: str | os.PathLike, *, units: str = "m",
+                      skipped: list[str] | None = None) -> CameraRig:  # fmt: skip
     """Read an anipose/caliscope ``calibration.toml`` (lengths in ``units``) as a rig in mm.
 
     Cameras are taken in the order of their table names (``cam_0``, ``cam_1``, ...).
+    aniposelib's ``[cam_N]`` tables and caliscope's (``camera_array.toml``: ``[cameras.N]``;
+    older ``config.toml``: ``[cam_N]`` beside its session settings) are read; a caliscope
+    camera is named ``cam_<cam_id>`` as caliscope's own anipose export names it. Cameras that
+    caliscope marks ``ignore = true`` or that have no intrinsics or no pose (rotation and
+    translation: not yet calibrated together) are left out, each with one line appended to
+    ``skipped`` when a list is given.
 
     Raises
     ------
     InputError
-        Not TOML, no camera tables, a missing or malformed field, a fisheye camera.
+        Not TOML, no usable camera tables, a malformed field, a fisheye camera.
     """
     import tomllib
 
@@ -147,7 +154,7 @@ def read_anipose_toml(path: str | os.PathLike, *, units: str = "m") -> CameraRig
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
         raise InputError(f"not a TOML file ({e})", path=path) from None
     tables = {k: v for k, v in data.items() if isinstance(v, dict) and k != "metadata"
-              and ("matrix" in v or "camera_matrix" in v)}  # fmt: skip
+              and ("matrix" in v or "camera_matrix" in v or "cam_id" in v)}  # fmt: skip
     if not tables and isinstance(data.get("cameras"), dict):  # caliscope: [cameras.N]
         tables = {f"cam_{k}": v for k, v in data["cameras"].items() if isinstance(v, dict)}
     if not tables:
@@ -159,35 +166,52 @@ def read_anipose_toml(path: str | os.PathLike, *, units: str = "m") -> CameraRig
         return (0, int(tail), k) if tail.isdigit() else (1, 0, k)
 
     cams = []
+    left_out = []
     for key in sorted(tables, key=order):
         d = tables[key]
         where = f"[{key}]"
+        name = str(d.get("name", key))
+        for tag in ("cam_id", "port"):  # caliscope numbers its cameras
+            if tag in d and "name" not in d:
+                name = f"cam_{d[tag]}"
+        if d.get("ignore") is True:
+            left_out.append(f"{name}: marked ignore in caliscope")
+            continue
+        if d.get("matrix", d.get("camera_matrix")) is None:
+            left_out.append(f"{name}: no intrinsics (matrix)")
+            continue
+        if d.get("rotation") is None or d.get("translation") is None:
+            left_out.append(f"{name}: no pose (rotation and translation; intrinsics only)")
+            continue
         if d.get("fisheye"):
             raise InputError(f"{where} is a fisheye camera, which wingdigitizer does not model",
                              path=path)  # fmt: skip
-        name = str(d.get("name", d.get("port", key)))
-        if "port" in d and "name" not in d:
-            name = f"cam_{d['port']}"
         size = _array(_get(d, "size", where, path), (2,), f"{where} size", path).astype(int)
         K = _array(d.get("matrix", d.get("camera_matrix")), (3, 3), f"{where} matrix", path)
         dist = _array(d.get("distortions", d.get("dist", [0.0] * 5)), None,
                       f"{where} distortions", path).reshape(-1)  # fmt: skip
-        rot = _array(d.get("rotation", [0.0, 0.0, 0.0]), None, f"{where} rotation", path)
+        rot = _array(d["rotation"], None, f"{where} rotation", path)
         if rot.shape == (3, 3):
             import cv2
 
             rot = cv2.Rodrigues(rot)[0].reshape(3)
-        elif rot.shape != (3,):
+        elif rot.size == 3:
+            rot = rot.reshape(3)
+        else:
             raise InputError(f"{where} rotation must be a Rodrigues vector or a 3x3 matrix",
                              path=path)  # fmt: skip
-        t = _array(d.get("translation", [0.0, 0.0, 0.0]), None, f"{where} translation",
-                   path).reshape(-1) * scale  # fmt: skip
+        t = _array(d["translation"], None, f"{where} translation", path).reshape(-1) * scale
         if t.shape != (3,):
             raise InputError(f"{where} translation must have 3 values", path=path)
         try:
             cams.append(Camera.from_opencv(name, (int(size[0]), int(size[1])), K, dist, rot, t))
         except InputError as e:
             raise InputError(f"{where}: {e}", path=path) from None
+    if skipped is not None:
+        skipped.extend(left_out)
+    if not cams:
+        raise InputError("no usable camera in this file (" + "; ".join(left_out) + ")",
+                         path=path)  # fmt: skip
     try:
         return CameraRig(cams)
     except InputError as e:

@@ -106,8 +106,12 @@ def _import(args: argparse.Namespace) -> int:
         if len(paths) != 1:
             raise InputError("give one calibration.toml (it holds every camera)")
         units = args.units or "m"
-        rig = interchange.read_anipose_toml(paths[0], units=units)
-        source = {"source": "anipose/caliscope import", "file": str(paths[0]), "units": units}
+        skipped: list[str] = []
+        rig = interchange.read_anipose_toml(paths[0], units=units, skipped=skipped)
+        for line in skipped:
+            print(f"left out {line}", file=sys.stderr)
+        source = {"source": "anipose/caliscope import", "file": str(paths[0]), "units": units,
+                  "left_out": skipped}  # fmt: skip
     elif kinds == {"opencv"}:
         sizes = [_size(s) for s in args.image_size] if args.image_size else None
         if sizes is not None and len(sizes) != len(paths):
