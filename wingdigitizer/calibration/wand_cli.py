@@ -1,18 +1,20 @@
-"""`wingdigitizer calibrate --wand ...` and `--self ...`: wand and self-calibration from xypts files.
+"""`wingdigitizer calibrate --wand ...` and `--self ...`: wand and self-calibration from digitized points.
 
-    wingdigitizer calibrate --wand WAND_xypts.csv --wand-length L [--units mm|m] \\
-        [--background BG_xypts.csv] [--axes AXES_xypts.csv] [--origin upper-left|lower-left] \\
-        --image-size WxH [--image-size WxH ...] [--focal PX ...] -o calib.json
-    wingdigitizer calibrate --self POINTS_xypts.csv [--camera-distance I,J,D] \\
+    wingdigitizer calibrate --wand WAND_FILE [--wand-points END1,END2] --wand-length L \
+        [--units mm|m] [--background BG_FILE] [--background-points NAMES] \
+        [--axes AXES_FILE [--axes-points NAMES] [--axes-plane]] [--origin upper-left|lower-left] \
+        [--image-size WxH | --image-size NAME=WxH ...] [--focal PX ...] -o calib.json
+    wingdigitizer calibrate --self POINTS_FILE [--camera-distance I,J,D] \
         --image-size WxH ... -o calib.json
 
-The files are DLTdv8 / easyWand xypts CSVs (``pt1_cam1_X, pt1_cam1_Y, ...``):
-the wand file has two points (the wand's ends), the background and
-self-calibration files any number of points (each point in each frame is one
-unknown 3D position), the axes file three points (origin, a point on +x, a
-point on +z). The arguments are added to the ``calibrate`` parser by
-`add_arguments`; `run` is called by `wingdigitizer.calibration.cli` when
-``--wand`` or ``--self`` is given.
+The files are DLTdv8 / easyWand xypts CSVs (``pt1_cam1_X, pt1_cam1_Y, ...``), points tables
+(``camera,frame,point,x,y``) or wingdigitizer projects (`wingdigitizer.calibration.wand_input`
+tells them apart): the wand file has two points (the wand's ends; ``--wand-points`` chooses
+them from more), the background and self-calibration files any number of points (each point
+in each frame is one unknown 3D position), the axes file three points (origin, a point on +x,
+a point on +z) or, with ``--axes-plane``, the origin, a point on +x and points in the
+xy-plane. The arguments are added to the ``calibrate`` parser by `add_arguments`; `run` is
+called by `wingdigitizer.calibration.cli` when ``--wand`` or ``--self`` is given.
 """
 
 from __future__ import annotations
@@ -136,8 +138,8 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
     if args.wand and args.self_points:
         raise InputError("give --wand or --self, not both")
     if args.camdirs or args.points or args.control:
-        raise InputError("--wand/--self take xypts files, not image folders, --points or "
-                         "--control")  # fmt: skip
+        raise InputError("--wand/--self take files of digitized points, not image folders, "
+                         "--points or --control")  # fmt: skip
     from wingdigitizer.io.validate import resolve_image_sizes
 
     first = args.wand or args.self_points
