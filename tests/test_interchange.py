@@ -226,3 +226,11 @@ def test_real_caliscope_and_anipose_files(name, units, tmp_path):
         tmp = tmp_path / "all_ignored.toml"
         tmp.write_text(text)
         read_anipose_toml(tmp)
+
+
+def test_command_line_leaves_out_ignored_caliscope_cameras(tmp_path, capsys):
+    out = tmp_path / "c.json"
+    assert cli.main(["import-calibration", str(DATA / "caliscope" / "base_data_camera_array.toml"),
+                     "-o", str(out)]) == 0  # fmt: skip
+    assert "left out cam_0: marked ignore in caliscope" in capsys.readouterr().err
+    assert load_calibration(out).names == ("cam_1", "cam_2", "cam_3", "cam_4")

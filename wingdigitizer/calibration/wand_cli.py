@@ -133,7 +133,7 @@ def _axes(xy: np.ndarray, path: str) -> np.ndarray:
 
 def run(args: argparse.Namespace, sizes, progress) -> int:
     """Run wand or self-calibration from the parsed ``calibrate`` arguments."""
-    from wingdigitizer.calibration.wand import calibrate_wand, self_calibrate
+    from wingdigitizer.calibration.wand import self_calibrate
 
     if args.wand and args.self_points:
         raise InputError("give --wand or --self, not both")
@@ -181,7 +181,7 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
             raise InputError("--wand needs --wand-length L > 0 (the distance between its ends)")
         if args.camera_distance:
             raise InputError("--camera-distance is for --self; the wand sets the scale")
-        wand, _ = _read(args.wand, args.origin, heights, "wand", wand_points, 2, cams)
+        _, tracks = _read(args.wand, args.origin, heights, "wand", wand_points, 2, cams)
         bg = None
         bg_points = _names(getattr(args, "background_points", None), "--background-points")
         if args.background or bg_points:
@@ -191,8 +191,15 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
         desc.update({"kind": f"wand ({main.kind})", "wand_file": args.wand, "wand_points":
                      wand_points, "background_file": args.background, "wand_length":
                      args.wand_length})  # fmt: skip
-        result = calibrate_wand(wand, args.wand_length * unit, sizes, background_uv=bg,
-                                holdout=args.holdout, input_description=desc, **common)
+        # The call the GUI makes for a project's wand points (wand_input), on any file's points.
+        from wingdigitizer.calibration.wand_input import calibrate_wand_from_session
+
+        common.pop("names")
+        ends = wand_points or list(tracks.points)
+        result = calibrate_wand_from_session(tracks, ends, args.wand_length * unit,
+                                             image_sizes=sizes, background_uv=bg,
+                                             holdout=args.holdout, input_description=desc,
+                                             **common)  # fmt: skip
     else:
         if args.wand_length is not None or args.background:
             raise InputError("--wand-length and --background are for --wand")

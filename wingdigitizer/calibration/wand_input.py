@@ -280,6 +280,10 @@ def calibrate_wand_from_session(
         "kind": f"wand ({tracks.kind})", "wand_file": tracks.path, "wand_points":
         list(wand.points), "wand_length": float(wand_length_mm), "units_given": "mm",
         "image_sizes": [list(s) for s in sizes]}  # fmt: skip
+    if bg is None:
+        bg = kwargs.pop("background_uv", None)
+    elif kwargs.get("background_uv") is not None:
+        raise InputError("give background points by name or as an array, not both")
     result = calibrate_wand(wand.xy, float(wand_length_mm), sizes, background_uv=bg,
                             names=list(tracks.cameras) if tracks.cameras else None,
                             input_description=desc, progress=progress, cancel=cancel,
