@@ -552,7 +552,7 @@ def _detect(img: np.ndarray, ks: int, hi_level: float, n_expected: int | None, *
     good_mask[kys, kxs] = 0
     dist, dlab = cv2.distanceTransformWithLabels(good_mask, cv2.DIST_L2, 5,
                                                  labelType=cv2.DIST_LABEL_CCOMP)  # fmt: skip
-    to_cc = np.zeros(int(dlab.max()) + 1, dtype=np.int64)
+    to_cc = np.zeros(int(dlab.max()) + 1, dtype=np.int32)
     to_cc[dlab[kys, kxs]] = klb
     region_lab = to_cc[dlab]  # nearest accepted blob of every pixel
 
