@@ -261,6 +261,10 @@ class EdgeFeature:
     strength: float
     sigma_px: float
     width: float = float("nan")
+    #: A line whose gradient peaks pair two ways (see `_features`): the other reading's
+    #: centre offset and width, px (NaN if there is none).
+    alt_offset: float = float("nan")
+    alt_width: float = float("nan")
 
 
 def _events(t: np.ndarray, dd: np.ndarray, threshold: float, noise_d: float) -> list[list]:
@@ -306,17 +310,44 @@ def _features(t: np.ndarray, d: np.ndarray, threshold: float, noise_d: float,
                 continue
             dark = ha < 0  # intensity falls first
             pairs.append((not dark, -min(abs(ha), abs(hb)), pb - pa, a, b))
+    chosen = []
     for *_, a, b in sorted(pairs):
         if used[a] or used[b]:
             continue
         used[a] = used[b] = True
+        chosen.append((a, b))
         lo, hi = sorted((ev[a][0], ev[b][0]))
-        sig = 0.5 * np.hypot(ev[a][2], ev[b][2])
-        out.append(EdgeFeature(0.5 * (lo + hi), "line", min(abs(ev[a][1]), abs(ev[b][1])),
-                               float(max(sig, _SIGMA_FLOOR_PX)), hi - lo))  # fmt: skip
         for k in range(len(ev)):  # steps inside the line are its own
             if lo < ev[k][0] < hi:
                 used[k] = True
+    # A line may pair two ways: a staircase of two same-sign peaks and one opposite. Where
+    # the membrane ends under the vein (background, vein over background, vein over
+    # membrane, membrane) the two inner peaks pair as well as the outer ones, and as
+    # strongly (a vein over the background is about as dark as the membrane), but they are
+    # only the vein's half over the membrane: ~1 px off its centre. The wider reading is
+    # taken, the vein being the wing's outermost part (its margin); the narrower is kept as
+    # the alternative. On the demo every steep match with two readings had the wider one
+    # right (100 of them; the narrower 0.6-2.8 px off).
+    taken = {x for ab in chosen for x in ab}
+    for a, b in chosen:
+        lo, hi = sorted((ev[a][0], ev[b][0]))
+        alt = [(-min(abs(ev[a2][1]), abs(ev[b2][1])), a2, b2) for *_, a2, b2 in pairs
+               if (a2 == a) != (b2 == b) and (b2 if a2 == a else a2) not in taken]  # fmt: skip
+        off, width, alt_off, alt_w = 0.5 * (lo + hi), hi - lo, float("nan"), float("nan")
+        if alt:
+            _, a2, b2 = min(alt)
+            alt_off, alt_w = 0.5 * (ev[a2][0] + ev[b2][0]), abs(ev[b2][0] - ev[a2][0])
+            if alt_w > width:
+                off, width, alt_off, alt_w = alt_off, alt_w, off, width
+                a, b = a2, b2
+                lo, hi = sorted((ev[a][0], ev[b][0]))
+                for k in range(len(ev)):  # the outer peak and the inner one are its own
+                    if lo <= ev[k][0] <= hi:
+                        used[k] = True
+        sig = 0.5 * np.hypot(ev[a][2], ev[b][2])
+        out.append(EdgeFeature(off, "line", min(abs(ev[a][1]), abs(ev[b][1])),
+                               float(max(sig, _SIGMA_FLOOR_PX)), width, alt_off,
+                               alt_w))  # fmt: skip
     for k, (pos, h, sig) in enumerate(ev):
         if not used[k]:
             out.append(EdgeFeature(pos, "step", abs(h), float(max(sig, _SIGMA_FLOOR_PX))))
