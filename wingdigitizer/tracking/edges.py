@@ -26,7 +26,9 @@ dtype's full range). This module does not know about cameras or 3D.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -38,6 +40,7 @@ __all__ = [
     "as_float_image",
     "as_grey_image",
     "curve_candidates",
+    "curves_candidates",
     "edge_normal",
     "estimate_image_noise",
     "find_edge_near",
@@ -95,6 +98,30 @@ def _sample(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return out
 
 
+class _Multi:
+    """Several images sampled at once: row r of the points is sampled in ``imgs[ids[r]]``."""
+
+    def __init__(self, imgs: Sequence[np.ndarray], ids: np.ndarray) -> None:
+        self.imgs = imgs
+        self.ids = np.asarray(ids, int)
+
+    def sub(self, rows: np.ndarray) -> _Multi:
+        return _Multi(self.imgs, self.ids[rows])
+
+
+def _sample_rows(img, pts: np.ndarray) -> np.ndarray:
+    """`_sample` of points (m, ..., 2) in one image, or row by row in a `_Multi`'s images
+    (one `cv2.remap` per image)."""
+    if not isinstance(img, _Multi):
+        return _sample(img, pts)
+    out = np.empty(pts.shape[:-1], np.float32)
+    for k in np.unique(img.ids):
+        rows = np.flatnonzero(img.ids == k)
+        out[rows] = _sample(img.imgs[k], pts[rows])
+    return out
+
+
+@lru_cache(maxsize=64)
 def _gauss_kernel(sigma_samples: float) -> np.ndarray:
     r = max(1, int(np.ceil(3 * sigma_samples)))
     x = np.arange(-r, r + 1, dtype=float)
@@ -185,7 +212,7 @@ def edge_normals(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0,
     g = np.arange(-r, r + 1, dtype=float)
     gx, gy = np.meshgrid(g, g)
     pts = np.stack([gx, gy], -1)[None] + xy[:, None, None, :]
-    patch = _sample(img, pts).astype(float)  # (m, 2r+1, 2r+1)
+    patch = _sample_rows(img, pts).astype(float)  # (m, 2r+1, 2r+1)
     if not np.isfinite(patch).all():
         ok = np.isfinite(patch)
         fill = np.where(ok, patch, 0.0).sum((1, 2), keepdims=True) / np.maximum(
@@ -213,7 +240,7 @@ def _cross_profiles(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, radius
     e = np.stack([-normals[:, 1], normals[:, 0]], -1)
     pts = (xy[:, None, None, :] + t[None, :, None, None] * normals[:, None, None, :]
            + _ALONG[None, None, :, None] * e[:, None, None, :])  # fmt: skip
-    prof = _sample(img, pts).mean(2).astype(float)  # (m, T)
+    prof = _sample_rows(img, pts).mean(2).astype(float)  # (m, T)
     k = _gauss_kernel(_CROSS_SMOOTH_PX / 0.25)
     h = len(k) // 2
     ok = np.isfinite(prof).all(1)
@@ -273,13 +300,15 @@ def _events(t: np.ndarray, dd: np.ndarray, threshold: float, noise_d: float) -> 
     a = np.abs(dd)
     a = np.where(np.isfinite(a), a, 0.0)
     mid = a[:, 1:-1]
-    rows, cols = np.nonzero((mid >= a[:, :-2]) & (mid > a[:, 2:]) & (mid > threshold))
+    thr = np.reshape(threshold, (-1, 1))
+    rows, cols = np.nonzero((mid >= a[:, :-2]) & (mid > a[:, 2:]) & (mid > thr))
     cols = cols + 1
     y0, y1, y2 = a[rows, cols - 1], a[rows, cols], a[rows, cols + 1]
     den = y0 - 2 * y1 + y2
+    nd = np.broadcast_to(np.reshape(noise_d, -1), (dd.shape[0],))[rows]
     with np.errstate(divide="ignore", invalid="ignore"):
         off = np.where(den < 0, np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5), 0.0)
-        sig = np.where(den < 0, noise_d / (-den / step**2), np.inf)
+        sig = np.where(den < 0, nd / (-den / step**2), np.inf)
     pos = t[cols] + off * step
     out: list[list] = [[] for _ in range(dd.shape[0])]
     for r, p, h, sg in zip(rows.tolist(), pos.tolist(), dd[rows, cols].tolist(), sig.tolist(),
@@ -354,6 +383,7 @@ def _features(t: np.ndarray, d: np.ndarray, threshold: float, noise_d: float,
     return out
 
 
+@lru_cache(maxsize=256)
 def _noise_of_derivative(img_noise: float, step: float, n_band: int,
                          smooth: float = _SMOOTH_PX) -> float:
     """Std of the smoothed derivative for white image noise ``img_noise`` (per sample)."""
@@ -586,38 +616,74 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
     the lines' centres are the midpoints of their gradient peaks, to be fitted later by
     `fit_candidates` (for the few that are chosen: the fit is most of the cost).
     """
-    pts, arc = resample_polyline(curve, STEP_PX)
-    if len(pts) < 5:
-        return []
-    tan = _tangents(pts)
-    nrm = np.stack([-tan[:, 1], tan[:, 0]], -1)
-    band = pts[None] + np.array([-1.0, 0.0, 1.0])[:, None, None] * nrm[None]
-    prof = _sample(img, band).mean(0)
-    d = _smooth_derivative(prof, STEP_PX)
-    # Along the curve an edge crossed at angle a has gradient g sin a: an edge of the threshold
-    # contrast is seen down to ~15 deg, a wing outline (~5x stronger) down to ~3 deg,
-    # and well above the noise of this profile.
-    noise_along = _noise_of_derivative(max(noise, 1e-6), STEP_PX, 3)
-    idx = _peaks(d, max(threshold * 0.25, 5.0 * noise_along))
-    if len(idx) > max_candidates * 2:
-        idx = np.sort(idx[np.argsort(-np.abs(d[idx]))[: max_candidates * 2]])
-    if len(idx) == 0:
-        return []
-    offs = np.array([_parabola(d, i)[0] for i in idx])
-    tan_i = tan[idx]
-    p0 = pts[idx] + (offs * STEP_PX)[:, None] * tan_i
-    noise_d = _cross_noise(noise)
+    return curves_candidates([img], [curve], thresholds=[threshold], noises=[noise],
+                             max_candidates=max_candidates, fit_lines=fit_lines)[0]  # fmt: skip
+
+
+def curves_candidates(imgs: Sequence[np.ndarray], curves: Sequence[np.ndarray], *,
+                      thresholds: Sequence[float], noises: Sequence[float],
+                      max_candidates: int = 40,
+                      fit_lines: bool = True) -> list[list[EdgeCandidate]]:  # fmt: skip
+    """`curve_candidates` for several images at once, curve ``curves[k]`` in ``imgs[k]``.
+
+    The refinement runs on every curve's candidates together (one `cv2.remap` per image
+    and step): what one click costs in the other cameras.
+    """
+    n = len(imgs)
+    per = []  # per curve: (pts, arc, tan, idx) or None
+    rows_of = []
+    for k in range(n):
+        pts, arc = resample_polyline(curves[k], STEP_PX) if len(curves[k]) else (np.zeros((0, 2)),
+                                                                                 np.zeros(0))
+        if len(pts) < 5:
+            per.append(None)
+            continue
+        tan = _tangents(pts)
+        nrm = np.stack([-tan[:, 1], tan[:, 0]], -1)
+        band = pts[None] + np.array([-1.0, 0.0, 1.0])[:, None, None] * nrm[None]
+        prof = _sample(imgs[k], band).mean(0)
+        d = _smooth_derivative(prof, STEP_PX)
+        # Along the curve an edge crossed at angle a has gradient g sin a: an edge of the
+        # threshold contrast is seen down to ~15 deg, a wing outline (~5x stronger) down to
+        # ~3 deg, and well above the noise of this profile.
+        noise_along = _noise_of_derivative(max(float(noises[k]), 1e-6), STEP_PX, 3)
+        idx = _peaks(d, max(thresholds[k] * 0.25, 5.0 * noise_along))
+        if len(idx) > max_candidates * 2:
+            idx = np.sort(idx[np.argsort(-np.abs(d[idx]))[: max_candidates * 2]])
+        if len(idx) == 0:
+            per.append(None)
+            continue
+        y0, y1, y2 = np.abs(d[idx - 1]), np.abs(d[idx]), np.abs(d[idx + 1])
+        den = y0 - 2 * y1 + y2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            offs = np.where(np.isfinite(den) & (den < 0),
+                            np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5), 0.0)  # fmt: skip
+        per.append((pts, arc, tan, idx, pts[idx] + (offs * STEP_PX)[:, None] * tan[idx]))
+        rows_of.append(np.full(len(idx), k))
+    out_all: list[list[EdgeCandidate]] = [[] for _ in range(n)]
+    if not rows_of:
+        return out_all
+    cam = np.concatenate(rows_of)  # (m,) the curve of each coarse candidate
+    tan_i = np.concatenate([p[2][p[3]] for p in per if p is not None])
+    xy = np.concatenate([p[4] for p in per if p is not None])
+    m = len(cam)
+    thr = np.array([thresholds[k] for k in cam], float)
+    noise_d = np.array([_cross_noise(float(noises[k])) for k in cam])
+    multi = _Multi(imgs, cam)
+    feats: list = [None] * m
+    normal_of = np.zeros((m, 2))
+    coherence_of = np.zeros(m)
+
     # Two passes: the first finds the edge near the coarse peak (which may be a line's
     # flank), the second measures again on the edge itself, where an error in the edge's
     # direction no longer moves the result.
-    def refine(rows: np.ndarray, xy: np.ndarray, feats: list, radius: float):
-        normals, coh = edge_normals(img, xy[rows], coherence=True)
-        t, dd = _cross_profiles(img, xy[rows], normals, radius)
-        events = _events(t, dd, threshold, noise_d)
-        picked = [_pick(_features(t, dd[j], threshold, noise_d, events[j]), radius)
-                  for j in range(len(rows))]  # fmt: skip
+    def refine(rows: np.ndarray, radius: float):
+        sub = multi.sub(rows)
+        normals, coh = edge_normals(sub, xy[rows], coherence=True)
+        t, dd = _cross_profiles(sub, xy[rows], normals, radius)
+        events = _events(t, dd, thr[rows], noise_d[rows])
         for j, row in enumerate(rows):
-            f = picked[j]
+            f = _pick(_features(t, dd[j], thr[row], noise_d[row], events[j]), radius)
             if f is None or (feats[row] is not None and f.kind != feats[row].kind):
                 continue
             c = float(tan_i[row] @ normals[j])
@@ -628,18 +694,14 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
             normal_of[row] = normals[j]
             coherence_of[row] = coh[j]
 
-    xy, feats = p0.copy(), [None] * len(idx)
-    normal_of = np.zeros((len(idx), 2))
-    coherence_of = np.zeros(len(idx))
-    offset1 = np.zeros(len(idx))
-    refine(np.arange(len(idx)), xy, feats, 3.0)
-    for row, f in enumerate(feats):
-        offset1[row] = abs(f.offset) if f is not None else 0.0
+    refine(np.arange(m), 3.0)
+    offset1 = np.array([abs(f.offset) if f is not None else 0.0 for f in feats])
     # The flanks of one line refine to the same point: measure it again once, and only
     # where the first pass moved far enough for the edge direction's error to matter.
     again, seen = [], []
-    close = np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, -1) < 1.0  # (m, m), within 1 px
-    for row in np.argsort([-(f.strength if f is not None else 0) for f in feats]):
+    close = ((np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, -1) < 1.0)
+             & (cam[:, None] == cam[None, :]))  # (m, m), within 1 px on the same curve
+    for row in np.argsort([-(f.strength if f is not None else 0) for f in feats], kind="stable"):
         if feats[row] is None:
             continue
         if seen and close[row, seen].any():
@@ -649,41 +711,52 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
         if offset1[row] > 0.5:
             again.append(row)
     if again:
-        refine(np.array(again), xy, feats, 1.5)
+        refine(np.array(again), 1.5)
     # Lines: the centre from the line-on-a-step model, once, on the kept ones.
     lines = np.array([r for r in seen if feats[r] is not None and feats[r].kind == "line"], int)
     if len(lines) and fit_lines:
-        fitted = fit_line_offsets(img, xy[lines], normal_of[lines], np.zeros(len(lines)),
-                                  np.array([feats[r].width for r in lines]))  # fmt: skip
+        fitted = np.zeros(len(lines))
+        for k in np.unique(cam[lines]):
+            sel = np.flatnonzero(cam[lines] == k)
+            rr = lines[sel]
+            fitted[sel] = fit_line_offsets(imgs[k], xy[rr], normal_of[rr], np.zeros(len(rr)),
+                                           np.array([feats[r].width for r in rr]))  # fmt: skip
         c = np.einsum("ij,ij->i", tan_i[lines], normal_of[lines])
         ok = np.abs(c) >= 1e-3
         xy[lines[ok]] += (fitted[ok] / c[ok])[:, None] * tan_i[lines[ok]]
-    normals = normal_of
-    out: list[EdgeCandidate] = []
-    for row, i in enumerate(idx):
-        feat = feats[row]
-        if feat is None:
+    start = 0
+    for k in range(n):
+        if per[k] is None:
             continue
-        n_e = normals[row]
-        s = arc[i] + float((xy[row] - pts[i]) @ tan[i])
-        if not (arc[0] <= s <= arc[-1]):
-            continue
-        sin_a = abs(float(tan[i] @ n_e))
-        ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
-        out.append(EdgeCandidate(xy=xy[row].copy(), arc=float(s), strength=feat.strength,
-                                 crossing_deg=ang, sigma_px=feat.sigma_px / max(sin_a, 1e-3),
-                                 kind=feat.kind, coherence=float(coherence_of[row]),
-                                 normal=n_e.copy(), tangent=tan_i[row].copy(), width=feat.width,
-                                 fitted=fit_lines or feat.kind != "line"))  # fmt: skip
-    # The two flanks of a line refine to the same edge: keep one, the line before a step.
-    out.sort(key=lambda c: (c.kind != "line", -c.strength))
-    kept: list[EdgeCandidate] = []
-    for c in out:
-        sep = 0.5 * MAX_LINE_WIDTH_PX / max(np.sin(np.radians(c.crossing_deg)), 0.15)
-        if all(abs(c.arc - k.arc) > sep for k in kept):
-            kept.append(c)
-    kept.sort(key=lambda c: -c.strength)
-    return kept[:max_candidates]
+        pts, arc, tan, idx, _ = per[k]
+        out: list[EdgeCandidate] = []
+        for row, i in zip(range(start, start + len(idx)), idx, strict=True):
+            feat = feats[row]
+            if feat is None:
+                continue
+            n_e = normal_of[row]
+            s_ = arc[i] + float((xy[row] - pts[i]) @ tan[i])
+            if not (arc[0] <= s_ <= arc[-1]):
+                continue
+            sin_a = abs(float(tan[i] @ n_e))
+            ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
+            out.append(EdgeCandidate(xy=xy[row].copy(), arc=float(s_), strength=feat.strength,
+                                     crossing_deg=ang, sigma_px=feat.sigma_px / max(sin_a, 1e-3),
+                                     kind=feat.kind, coherence=float(coherence_of[row]),
+                                     normal=n_e.copy(), tangent=tan_i[row].copy(),
+                                     width=feat.width,
+                                     fitted=fit_lines or feat.kind != "line"))  # fmt: skip
+        start += len(idx)
+        # The two flanks of a line refine to the same edge: keep one, the line before a step.
+        out.sort(key=lambda c: (c.kind != "line", -c.strength))
+        kept: list[EdgeCandidate] = []
+        for c in out:
+            sep = 0.5 * MAX_LINE_WIDTH_PX / max(np.sin(np.radians(c.crossing_deg)), 0.15)
+            if all(abs(c.arc - q.arc) > sep for q in kept):
+                kept.append(c)
+        kept.sort(key=lambda c: -c.strength)
+        out_all[k] = kept[:max_candidates]
+    return out_all
 
 
 def find_edge_near(img: np.ndarray, xy: np.ndarray, *, threshold: float, radius: float,

@@ -51,7 +51,7 @@ from wingdigitizer.geometry.rig import CameraRig
 from wingdigitizer.tracking.edges import (
     EdgeCandidate,
     as_float_image,
-    curve_candidates,
+    curves_candidates,
     estimate_image_noise,
     find_edge_near,
     fit_candidates,
@@ -357,22 +357,24 @@ class OutlineMatcher:
         curves: dict[int, np.ndarray] = {}
         cands: dict[int, list[EdgeCandidate]] = {}
         notes: dict[int, str] = {}
+        todo = []
         for k in range(n):
             if k == i:
                 continue
             curve = rig.epipolar_curve(i, ref_xy, k)
             curves[k] = curve
+            cands[k] = []
             if len(curve) < 2:
                 notes[k] = f"the epipolar curve misses {rig.names[k]}'s image"
-                cands[k] = []
-                continue
-            if not ims.available(k):
+            elif not ims.available(k):
                 notes[k] = f"no image for {rig.names[k]}"
-                cands[k] = []
-                continue
-            c = curve_candidates(ims.image(k), curve, threshold=self._threshold(ims, k),
-                                 noise=ims.noise(k), max_candidates=self.max_candidates,
-                                 fit_lines=False)  # fmt: skip
+            else:
+                todo.append(k)
+        found = curves_candidates([ims.image(k) for k in todo], [curves[k] for k in todo],
+                                  thresholds=[self._threshold(ims, k) for k in todo],
+                                  noises=[ims.noise(k) for k in todo],
+                                  max_candidates=self.max_candidates, fit_lines=False)  # fmt: skip
+        for k, c in zip(todo, found, strict=True):
             cands[k] = c
             if not c:
                 notes[k] = f"no edge along the epipolar curve in {rig.names[k]}"
