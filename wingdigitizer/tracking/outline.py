@@ -543,20 +543,75 @@ class OutlineMatcher:
         X = np.full(3, np.nan)
         err = np.nan
         if len(used) >= 2:
-            sub = rig.subset(list(used))  # the cameras not used cost nothing
-            uv = np.stack([views[k].xy for k in used])[:, None, :]
-            sig = np.array([views[k].sigma_px for k in used])
-            sigma = float(np.sqrt(np.mean(np.where(np.isfinite(sig), sig, 0.5) ** 2)))
-            rec = sub.reconstruct(uv, sigma=sigma)
-            if len(used) >= 3:
-                # The views' disagreement is evidence too: never claim less than it shows
-                # (the residual estimate of the image noise, as `CameraRig.reconstruct`).
-                own = float(np.sqrt(np.nansum(rec.rpe[:, 0] ** 2) / (2 * len(used) - 3)))
-                if own > sigma:
-                    rec = replace(rec, covariance=rec.covariance * (own / sigma) ** 2)
-            X = rec.X[0]
-            err = float(rec.error_mm[0])
+            X, err = self._triangulate(i, views, used)
         return replace(m, views=tuple(views), X=X, error_mm=err, used=used)
+
+    def _triangulate(self, i: int, views: list[ViewMatch], used: tuple[int, ...]):
+        """The 3D point of a match and its RMS error estimate, mm.
+
+        The click is a point (its localisation error ``sigma_px`` either way); every other
+        view's match is an *edge* point: what it measures is only that the 3D point projects
+        onto the edge there, to the edge's localisation error across it (the fitted
+        profile's, at least `edges._SIGMA_FLOOR_PX`). Along the epipolar curve that error
+        is ``1 / sin(crossing angle)`` times larger: the propagation carries it, since an
+        edge crossed obliquely constrains the depth along the click's ray only weakly.
+        A hand-placed position is a point (0.5 px). Gauss-Newton from the rays' nearest
+        point; the covariance is the inverse of the normal matrix, scaled up by the
+        residuals' chi^2 per degree of freedom where there are any and it exceeds 1 (never
+        claim less than the views' disagreement shows).
+        """
+        rig = self.rig
+        rows = []  # (camera, xy, unit direction or None for a point, sigma)
+        for k in used:
+            v = views[k]
+            c = v.candidates[v.chosen] if (k != i and v.chosen >= 0) else None
+            if c is not None and c.normal is not None and np.isfinite(c.crossing_deg):
+                s_across = max(float(c.sigma_px) * np.sin(np.radians(c.crossing_deg)), 0.1)
+                rows.append((k, v.xy, np.asarray(c.normal, float), s_across))
+            else:
+                s_pt = float(v.sigma_px) if np.isfinite(v.sigma_px) else 0.5
+                rows.append((k, v.xy, None, max(s_pt, 0.1)))
+        # Start: the nearest point of the rays, weighted.
+        A = np.zeros((3, 3))
+        b = np.zeros(3)
+        for k, xy, _, sg in rows:
+            d = rig[k].rays(xy)
+            P = (np.eye(3) - np.outer(d, d)) / sg**2
+            A += P
+            b += P @ rig[k].perspective_centre
+        try:
+            X = np.linalg.solve(A, b)
+        except np.linalg.LinAlgError:
+            return np.full(3, np.nan), np.nan
+        n_eq = sum(2 if n is None else 1 for _, _, n, _ in rows)
+        for _ in range(4):
+            H = np.zeros((3, 3))
+            g = np.zeros(3)
+            chi2 = 0.0
+            for k, xy, nrm, sg in rows:
+                u, v, du, dv = rig[k].point_jacobian_rows(X[None])
+                r = np.array([u[0], v[0]]) - xy
+                J = np.stack([du[0], dv[0]])  # (2, 3)
+                if nrm is not None:
+                    r = np.array([nrm @ r])
+                    J = (nrm @ J)[None]
+                H += J.T @ J / sg**2
+                g += J.T @ r / sg**2
+                chi2 += float(r @ r) / sg**2
+            try:
+                step = np.linalg.solve(H, g)
+            except np.linalg.LinAlgError:
+                return np.full(3, np.nan), np.nan
+            X = X - step
+            if not np.all(np.isfinite(X)):
+                return np.full(3, np.nan), np.nan
+            if np.linalg.norm(step) < 1e-7:
+                break
+        cov = np.linalg.inv(H)
+        dof = n_eq - 3
+        if dof >= 1 and chi2 / dof > 1.0:
+            cov = cov * (chi2 / dof)
+        return X, float(np.sqrt(max(np.trace(cov), 0.0)))
 
     # ------------------------------------------------------------ user edits
     def with_candidate(self, m: OutlineMatch, camera: int | str, index: int) -> OutlineMatch:
