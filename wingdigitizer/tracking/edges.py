@@ -453,9 +453,10 @@ def fit_line_offsets(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, offse
     centre = xy + offsets[:, None] * normals
     pts = (centre[:, None, None, :] + t[None, :, None, None] * normals[:, None, None, :]
            + _ALONG[None, None, :, None] * e[:, None, None, :])  # fmt: skip
-    prof = _sample(img, pts).mean(2).astype(float)  # (m, T)
+    prof = _sample_rows(img, pts).mean(2).astype(float)  # (m, T)
     ok_rows = np.isfinite(prof).all(1)
-    y = np.log(np.maximum(np.nan_to_num(prof, nan=1.0), 1e-3 * full_scale(img) + 1e-6))
+    fs = full_scale(img.imgs[0] if isinstance(img, _Multi) else img)
+    y = np.log(np.maximum(np.nan_to_num(prof, nan=1.0), 1e-3 * fs + 1e-6))
     wq = np.clip(np.round(widths / _FIT_WIDTH_BIN), 2, round(MAX_LINE_WIDTH_PX / _FIT_WIDTH_BIN))
     G = len(_FIT_SHIFTS)
     c = np.zeros(m)
@@ -516,7 +517,8 @@ def _line_basis(width_bin: int) -> tuple[np.ndarray, np.ndarray]:
 
 def refine_edge(img: np.ndarray, xy: np.ndarray, *, threshold: float, noise: float,
                 radius: float = 5.0, normal: np.ndarray | None = None,
-                tangent: np.ndarray | None = None) -> tuple[np.ndarray, EdgeFeature, np.ndarray] | None:  # fmt: skip
+                tangent: np.ndarray | None = None,
+                fit: bool = True) -> tuple[np.ndarray, EdgeFeature, np.ndarray] | None:  # fmt: skip
     """The edge nearest ``xy`` within ``radius`` px across it.
 
     Parameters
@@ -529,6 +531,8 @@ def refine_edge(img: np.ndarray, xy: np.ndarray, *, threshold: float, noise: flo
     tangent : (2,), optional
         If given, the result is moved along this direction (the curve's) onto the edge
         instead of along the normal, so that it stays on the curve.
+    fit : bool
+        Fit a line's centre (`fit_line_offsets`); False: the midpoint of its peaks.
 
     Returns
     -------
@@ -542,7 +546,7 @@ def refine_edge(img: np.ndarray, xy: np.ndarray, *, threshold: float, noise: flo
     f = _pick(_features(t, d[0], threshold, _cross_noise(noise)), radius)
     if f is None:
         return None
-    if f.kind == "line":
+    if f.kind == "line" and fit:
         f = replace(f, offset=float(fit_line_offsets(img, xy[None], n[None], [f.offset],
                                                      [f.width])[0]))  # fmt: skip
     if tangent is not None:
@@ -585,14 +589,21 @@ class EdgeCandidate:
     fitted: bool = True
 
 
-def fit_candidates(img: np.ndarray, cands: list[EdgeCandidate]) -> list[EdgeCandidate]:
+def fit_candidates(img: np.ndarray | Sequence[np.ndarray],
+                   cands: list[EdgeCandidate]) -> list[EdgeCandidate]:  # fmt: skip
     """The candidates with every unfitted line's centre from `fit_line_offsets`, moved along
-    the curve (the others unchanged)."""
+    the curve (the others unchanged).
+
+    ``img`` is the candidates' image, or a sequence of images, one per candidate (one fit
+    for all of them: the chosen candidates of a click in every other camera).
+    """
     rows = [j for j, c in enumerate(cands) if not c.fitted and c.kind == "line"
             and c.normal is not None and c.tangent is not None]  # fmt: skip
     out = list(cands)
     if not rows:
         return out
+    if not isinstance(img, np.ndarray):
+        img = _Multi(list(img), np.arange(len(cands))).sub(np.array(rows))
     sel = [cands[j] for j in rows]
     fitted = fit_line_offsets(img, np.array([c.xy for c in sel]), np.array([c.normal for c in sel]),
                               np.zeros(len(sel)), np.array([c.width for c in sel]))  # fmt: skip
@@ -764,11 +775,12 @@ def find_edge_near(img: np.ndarray, xy: np.ndarray, *, threshold: float, radius:
     """Snap a click to the nearest edge within ``radius`` px (None if there is none)."""
     xy = np.asarray(xy, float)
     n, _ = edge_normal(img, xy, radius=max(4.0, radius))
-    first = refine_edge(img, xy, threshold=threshold, noise=noise, radius=radius, normal=n)
+    first = refine_edge(img, xy, threshold=threshold, noise=noise, radius=radius, normal=n,
+                        fit=False)  # fmt: skip
     if first is None:
         return None
     # Again on the edge itself (see `curve_candidates`), keeping the kind of edge found.
     second = refine_edge(img, first[0], threshold=threshold, noise=noise, radius=1.5)
     if second is None or second[1].kind != first[1].kind:
-        return first
+        return refine_edge(img, xy, threshold=threshold, noise=noise, radius=radius, normal=n)
     return second

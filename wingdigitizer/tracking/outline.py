@@ -83,6 +83,9 @@ DEFAULT_MIN_GRADIENT = 0.02
 _SIGMA_ACROSS_PX = 0.4
 _SIGMA_MODEL_PX = 0.6
 _GATE = 3.0
+#: Samples of each epipolar curve (`CameraRig.epipolar_curve`): ~10 px apart on a 1024 px
+#: view, where a curve bent by 6 px end to end departs from its chords by < 0.001 px.
+_CURVE_SAMPLES = 100
 
 
 class EdgeImages:
@@ -361,7 +364,7 @@ class OutlineMatcher:
         for k in range(n):
             if k == i:
                 continue
-            curve = rig.epipolar_curve(i, ref_xy, k)
+            curve = rig.epipolar_curve(i, ref_xy, k, n_samples=_CURVE_SAMPLES)
             curves[k] = curve
             cands[k] = []
             if len(curve) < 2:
@@ -381,9 +384,11 @@ class OutlineMatcher:
         chosen = self._choose(i, ref_xy, cands, feat.kind, feat.strength)
         # The chosen lines' centres fitted (`edges.fit_candidates`); the choice itself does
         # not need it (its gate is several tenths of a pixel).
-        for k, j in chosen.items():
+        ks = list(chosen)
+        fitted = fit_candidates([ims.image(k) for k in ks], [cands[k][chosen[k]] for k in ks])
+        for k, c in zip(ks, fitted, strict=True):
             cands[k] = list(cands[k])
-            cands[k][j] = fit_candidates(ims.image(k), [cands[k][j]])[0]
+            cands[k][chosen[k]] = c
         views = []
         for k in range(n):
             if k == i:
