@@ -86,6 +86,9 @@ _GATE = 3.0
 #: Samples of each epipolar curve (`CameraRig.epipolar_curve`): ~10 px apart on a 1024 px
 #: view, where a curve bent by 6 px end to end departs from its chords by < 0.001 px.
 _CURVE_SAMPLES = 100
+#: A view farther than this many standard deviations from where the other views place it
+#: is flagged (`OutlineMatcher._odd_one_out`).
+_ODD_SD = 2.0
 
 
 class EdgeImages:
@@ -524,6 +527,9 @@ class OutlineMatcher:
                   and v.chosen >= 0 and v.candidates[v.chosen].coherence < self.min_coherence]
         good = [v.camera for v in views if v.camera != i and v.found
                 and v.camera not in shallow and v.camera not in corner]  # fmt: skip
+        odd = self._odd_one_out(i, views, good)
+        if odd is not None:
+            good.remove(odd[0])
         used = tuple(sorted([i] + good)) if good else ()
         if used:
             best_pair = max(good, key=lambda k: np.nan_to_num(views[k].crossing_deg, nan=90.0))
@@ -540,10 +546,16 @@ class OutlineMatcher:
             views[k] = replace(v, flag=f"edge direction ill-defined (coherence {coh:.2f} < "
                                        f"{self.min_coherence:g}: a corner or a junction); "
                                        f"{pair_txt}")  # fmt: skip
-        stale = ("shallow", "edge direction ill-defined")
+        if odd is not None:
+            k, d, z = odd
+            views[k] = replace(views[k], flag=f"disagrees with the other cameras: {d:.1f} px "
+                                              f"({z:.1f} sd) from where they place it; "
+                                              f"{pair_txt}")  # fmt: skip
+        stale = ("shallow", "edge direction ill-defined", "disagrees with the other cameras")
+        flagged = set(shallow) | set(corner) | ({odd[0]} if odd is not None else set())
         for k in range(n):  # hand-placed or cycled views lose stale flags that no longer apply
             v = views[k]
-            if v.found and k not in shallow and k not in corner and v.flag.startswith(stale):
+            if v.found and k not in flagged and v.flag.startswith(stale):
                 views[k] = replace(v, flag="")
         X = np.full(3, np.nan)
         err = np.nan
@@ -551,7 +563,46 @@ class OutlineMatcher:
             X, err = self._triangulate(i, views, used)
         return replace(m, views=tuple(views), X=X, error_mm=err, used=used)
 
-    def _triangulate(self, i: int, views: list[ViewMatch], used: tuple[int, ...]):
+    def _odd_one_out(self, i: int, views: list[ViewMatch], good: list[int]):
+        """The matched view the others disagree with, if any: (camera, px, sd) or None.
+
+        With the click and three or more other views, each automatically matched view is
+        predicted from the rest (triangulated without it, projected): a view farther from
+        its prediction than `_ODD_SD` standard deviations (its own error along the curve
+        and the prediction's, from the covariance) is a wrong edge, typically where the
+        wing is seen edge-on and its two margins run a few pixels apart, or where the body
+        meets the outline. One wrong view inflates the others' misfits too, so the suspect is
+        the view without which the rest agree best (the smallest chi^2), and only it is
+        taken out.
+        """
+        if len(good) < 3:
+            return None
+        rig = self.rig
+        best = None
+        for k in good:
+            v = views[k]
+            if v.chosen < 0:  # placed by hand: trusted as placed
+                continue
+            others = tuple(sorted([i] + [q for q in good if q != k]))
+            X, C, chi2 = self._triangulate(i, views, others, covariance=True)
+            if not np.all(np.isfinite(X)):
+                continue
+            uv, J = rig[k].project_with_point_jacobian(X)
+            dv = uv - v.xy
+            d = float(np.linalg.norm(dv))
+            u = dv / max(d, 1e-12)
+            s2 = float(u @ J @ C @ J.T @ u) + float(np.nan_to_num(v.sigma_px, nan=0.5)) ** 2
+            if best is None or chi2 < best[3]:
+                best = (k, d, d / np.sqrt(s2), chi2)
+        if best is None or not best[2] > _ODD_SD:
+            return None
+        return best[:3]
+
+    def _triangulate(self, i: int, views: list[ViewMatch], used: tuple[int, ...], *,
+                     covariance: bool = False):
+        # Returns (X, RMS error mm), or with ``covariance`` (X, covariance, chi^2).
+        fail = ((np.full(3, np.nan), np.full((3, 3), np.nan), np.inf) if covariance
+                else (np.full(3, np.nan), np.nan))  # fmt: skip
         """The 3D point of a match and its RMS error estimate, mm.
 
         The click is a point (its localisation error ``sigma_px`` either way); every other
@@ -587,7 +638,7 @@ class OutlineMatcher:
         try:
             X = np.linalg.solve(A, b)
         except np.linalg.LinAlgError:
-            return np.full(3, np.nan), np.nan
+            return fail
         n_eq = sum(2 if n is None else 1 for _, _, n, _ in rows)
         for _ in range(4):
             H = np.zeros((3, 3))
@@ -606,16 +657,18 @@ class OutlineMatcher:
             try:
                 step = np.linalg.solve(H, g)
             except np.linalg.LinAlgError:
-                return np.full(3, np.nan), np.nan
+                return fail
             X = X - step
             if not np.all(np.isfinite(X)):
-                return np.full(3, np.nan), np.nan
+                return fail
             if np.linalg.norm(step) < 1e-7:
                 break
         cov = np.linalg.inv(H)
         dof = n_eq - 3
         if dof >= 1 and chi2 / dof > 1.0:
             cov = cov * (chi2 / dof)
+        if covariance:
+            return X, cov, chi2
         return X, float(np.sqrt(max(np.trace(cov), 0.0)))
 
     # ------------------------------------------------------------ user edits
