@@ -527,7 +527,9 @@ class OutlineMatcher:
                   and v.chosen >= 0 and v.candidates[v.chosen].coherence < self.min_coherence]
         good = [v.camera for v in views if v.camera != i and v.found
                 and v.camera not in shallow and v.camera not in corner]  # fmt: skip
-        odd = self._odd_one_out(i, views, good)
+        full = (self._triangulate(i, views, tuple(sorted([i] + good))) if len(good) >= 3
+                else None)  # fmt: skip
+        odd = self._odd_one_out(i, views, good, full)
         if odd is not None:
             good.remove(odd[0])
         used = tuple(sorted([i] + good)) if good else ()
@@ -560,10 +562,11 @@ class OutlineMatcher:
         X = np.full(3, np.nan)
         err = np.nan
         if len(used) >= 2:
-            X, err = self._triangulate(i, views, used)
+            X, err, _ = (full if (full is not None and odd is None)
+                         else self._triangulate(i, views, used))  # fmt: skip
         return replace(m, views=tuple(views), X=X, error_mm=err, used=used)
 
-    def _odd_one_out(self, i: int, views: list[ViewMatch], good: list[int]):
+    def _odd_one_out(self, i: int, views: list[ViewMatch], good: list[int], full):
         """The matched view the others disagree with, if any: (camera, px, sd) or None.
 
         With the click and three or more other views, each automatically matched view is
@@ -573,37 +576,45 @@ class OutlineMatcher:
         wing is seen edge-on and its two margins run a few pixels apart, or where the body
         meets the outline. One wrong view inflates the others' misfits too, so the suspect is
         the view without which the rest agree best (the smallest chi^2), and only it is
-        taken out.
+        taken out. The solutions without one view are one Gauss-Newton step from the full
+        one (``full``: `_triangulate`'s, with its linearization).
         """
-        if len(good) < 3:
+        if len(good) < 3 or full is None or not np.all(np.isfinite(full[0])):
             return None
-        rig = self.rig
+        lin = full[2]
         best = None
         for k in good:
-            v = views[k]
-            if v.chosen < 0:  # placed by hand: trusted as placed
+            if views[k].chosen < 0:  # placed by hand: trusted as placed
                 continue
-            others = tuple(sorted([i] + [q for q in good if q != k]))
-            X, C, chi2 = self._triangulate(i, views, others, covariance=True)
-            if not np.all(np.isfinite(X)):
+            rest = [row for row in lin if row[0] != k]
+            own = next((row for row in lin if row[0] == k), None)
+            if own is None:
                 continue
-            uv, J = rig[k].project_with_point_jacobian(X)
-            dv = uv - v.xy
+            H = sum(A.T @ A / sg**2 for _, A, r, sg, _ in rest)
+            g = sum(A.T @ r / sg**2 for _, A, r, sg, _ in rest)
+            try:
+                Hi = np.linalg.inv(H)
+            except np.linalg.LinAlgError:
+                continue
+            delta = -Hi @ g
+            chi2 = float(sum(np.sum((r + A @ delta) ** 2) / sg**2 for _, A, r, sg, _ in rest))
+            dof = sum(len(r) for _, _, r, _, _ in rest) - 3
+            if dof >= 1 and chi2 / dof > 1.0:
+                Hi = Hi * (chi2 / dof)
+            _, _, _, _, (uv0, J2) = own
+            dv = uv0 + J2 @ delta - views[k].xy
             d = float(np.linalg.norm(dv))
             u = dv / max(d, 1e-12)
-            s2 = float(u @ J @ C @ J.T @ u) + float(np.nan_to_num(v.sigma_px, nan=0.5)) ** 2
+            s2 = float(u @ J2 @ Hi @ J2.T @ u) + float(np.nan_to_num(views[k].sigma_px,
+                                                                     nan=0.5)) ** 2
             if best is None or chi2 < best[3]:
                 best = (k, d, d / np.sqrt(s2), chi2)
         if best is None or not best[2] > _ODD_SD:
             return None
         return best[:3]
 
-    def _triangulate(self, i: int, views: list[ViewMatch], used: tuple[int, ...], *,
-                     covariance: bool = False):
-        # Returns (X, RMS error mm), or with ``covariance`` (X, covariance, chi^2).
-        fail = ((np.full(3, np.nan), np.full((3, 3), np.nan), np.inf) if covariance
-                else (np.full(3, np.nan), np.nan))  # fmt: skip
-        """The 3D point of a match and its RMS error estimate, mm.
+    def _triangulate(self, i: int, views: list[ViewMatch], used: tuple[int, ...]):
+        """The 3D point of a match, its RMS error estimate (mm) and its linearization.
 
         The click is a point (its localisation error ``sigma_px`` either way); every other
         view's match is an *edge* point: what it measures is only that the 3D point projects
@@ -614,9 +625,12 @@ class OutlineMatcher:
         A hand-placed position is a point (0.5 px). Gauss-Newton from the rays' nearest
         point; the covariance is the inverse of the normal matrix, scaled up by the
         residuals' chi^2 per degree of freedom where there are any and it exceeds 1 (never
-        claim less than the views' disagreement shows).
+        claim less than the views' disagreement shows). The linearization at the solution
+        is a list of (camera, A, residual, sigma, (pixel, d pixel / dX)) per view, ``A`` the
+        residual's derivative (1 x 3 for an edge, 2 x 3 for a point).
         """
         rig = self.rig
+        fail = (np.full(3, np.nan), np.nan, [])
         rows = []  # (camera, xy, unit direction or None for a point, sigma)
         for k in used:
             v = views[k]
@@ -640,36 +654,37 @@ class OutlineMatcher:
         except np.linalg.LinAlgError:
             return fail
         n_eq = sum(2 if n is None else 1 for _, _, n, _ in rows)
-        for _ in range(4):
+        for it in range(6):
             H = np.zeros((3, 3))
             g = np.zeros(3)
             chi2 = 0.0
+            lin = []
             for k, xy, nrm, sg in rows:
                 u, v, du, dv = rig[k].point_jacobian_rows(X[None])
-                r = np.array([u[0], v[0]]) - xy
-                J = np.stack([du[0], dv[0]])  # (2, 3)
+                uv0 = np.array([u[0], v[0]])
+                J2 = np.stack([du[0], dv[0]])  # (2, 3)
+                r, J = uv0 - xy, J2
                 if nrm is not None:
                     r = np.array([nrm @ r])
-                    J = (nrm @ J)[None]
+                    J = (nrm @ J2)[None]
                 H += J.T @ J / sg**2
                 g += J.T @ r / sg**2
                 chi2 += float(r @ r) / sg**2
+                lin.append((k, J, r, sg, (uv0, J2)))
             try:
                 step = np.linalg.solve(H, g)
             except np.linalg.LinAlgError:
                 return fail
-            X = X - step
-            if not np.all(np.isfinite(X)):
+            if not np.all(np.isfinite(step)):
                 return fail
-            if np.linalg.norm(step) < 1e-7:
+            if np.linalg.norm(step) < 1e-6:  # mm: a thousandth of the error estimates
                 break
+            X = X - step
         cov = np.linalg.inv(H)
         dof = n_eq - 3
         if dof >= 1 and chi2 / dof > 1.0:
             cov = cov * (chi2 / dof)
-        if covariance:
-            return X, cov, chi2
-        return X, float(np.sqrt(max(np.trace(cov), 0.0)))
+        return X, float(np.sqrt(max(np.trace(cov), 0.0))), lin
 
     # ------------------------------------------------------------ user edits
     def with_candidate(self, m: OutlineMatch, camera: int | str, index: int) -> OutlineMatch:
