@@ -641,10 +641,15 @@ class OutlineMatcher:
             else:
                 s_pt = float(v.sigma_px) if np.isfinite(v.sigma_px) else 0.5
                 rows.append((k, v.xy, None, max(s_pt, 0.1)))
-        # Start: the nearest point of the rays, weighted.
+        # Start: the nearest point of the click's ray and the steepest crossing's (the
+        # Gauss-Newton steps then take in the rest).
+        ref_rows = [r for r in rows if r[0] == i]
+        other = [r for r in rows if r[0] != i]
+        other.sort(key=lambda r: -np.nan_to_num(views[r[0]].crossing_deg, nan=90.0))
+        start = (ref_rows + other)[:2]
         A = np.zeros((3, 3))
         b = np.zeros(3)
-        for k, xy, _, sg in rows:
+        for k, xy, _, sg in start:
             d = rig[k].rays(xy)
             P = (np.eye(3) - np.outer(d, d)) / sg**2
             A += P
