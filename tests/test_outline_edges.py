@@ -55,3 +55,39 @@ def test_fit_keeps_a_symmetric_line():
                                  np.array([0.3]), np.array([2.0]))  # fmt: skip
     # Noise-free the fit's phase error on a symmetric line is up to 0.053 px; measured 0.056 px.
     assert abs(20.0 + out[0] - 20.3) < 0.1
+
+
+def _staircase_image(centre: float, membrane_at: float, rng, noise=1.5, size=48):
+    """A 4 px vein (transmittance 0.6) whose membrane (0.5) begins under it, at ``membrane_at``:
+    background, vein over background, vein over membrane, membrane (a staircase and a rise)."""
+    f = 16
+    x = (np.arange(size * f) + 0.5) / f - 0.5
+    vein = (np.abs(x - centre) <= 2.0).astype(float)
+    memb = (x >= membrane_at).astype(float)
+    row = (217.0 * (1 - 0.4 * vein) * (1 - 0.5 * memb)).reshape(size, f).mean(1)
+    img = np.tile(row, (size, 1)) + rng.normal(0, noise, (size, size))
+    return np.clip(np.round(img), 0, 255).astype(np.float32)
+
+
+def test_a_vein_over_the_membranes_end_is_read_whole():
+    """The staircase's two inner peaks pair as strongly as the outer ones (the rise is the
+    weakest peak of both pairs) but are only the vein's half over the membrane; the wider
+    reading is the vein (on the demo every steep match with two readings had the wider one
+    right)."""
+    rng = np.random.default_rng(12)
+    errs, alt = [], []
+    for centre in np.linspace(23.0, 24.0, 9):
+        for inside in (0.0, 0.5):
+            img = _staircase_image(centre, centre + inside, rng)
+            xy0 = np.array([centre + rng.uniform(-0.4, 0.4), 24.0])
+            r = edges.refine_edge(img, xy0, threshold=5.0, noise=1.5, normal=np.array([1.0, 0.0]))
+            assert r is not None and r[1].kind == "line"
+            errs.append(r[0][0] - centre)
+            alt.append(r[1].alt_offset - r[1].offset)
+    errs, alt = np.abs(errs), np.abs(alt)
+    # Measured max |error| 0.075 px (before, the narrower reading was taken in 13 of the 18:
+    # max 1.15 px off).
+    assert errs.max() < 0.2, errs
+    # The narrower reading is kept as the alternative, ~1 px away: measured in 14 of 18,
+    # median 1.26 px.
+    assert np.isfinite(alt).sum() >= len(alt) // 2 and np.nanmedian(alt) > 0.5, alt

@@ -11,7 +11,7 @@ finds it:
 2. in each other camera the image is sampled along the epipolar curve
    (`CameraRig.epipolar_curve`, curved where the lens distorts) and every edge
    it crosses becomes a candidate, refined to sub-pixel across the edge
-   (`~wingdigitizer.tracking.edges.curve_candidates`);
+   (`~wingdigitizer.tracking.edges.curves_candidates`);
 3. each candidate fixes a depth along the click's ray: triangulated with the
    click and projected into the remaining cameras, the right one lands on an
    edge there too. The hypothesis that most other cameras support (then the
@@ -659,7 +659,7 @@ class OutlineMatcher:
         except np.linalg.LinAlgError:
             return fail
         n_eq = sum(2 if n is None else 1 for _, _, n, _ in rows)
-        for it in range(6):
+        for _ in range(6):
             H = np.zeros((3, 3))
             g = np.zeros(3)
             chi2 = 0.0
