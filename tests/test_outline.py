@@ -78,21 +78,23 @@ def test_steep_crossings_match_the_true_outline(demo_accuracy):
     flagged = rows[:, 2].astype(bool)
     steep = ang > 20
     assert steep.sum() > 150  # measured 257 view matches over 4 frames
-    # Matches flagged because the edge's direction is ill-defined there (a corner or a
-    # junction: `OutlineMatcher.min_coherence`) are not trusted, so not counted; they must
-    # stay few: measured 15 of 257 (6%).
+    # Flagged matches are not trusted, so not counted: the edge's direction ill-defined (a
+    # corner or a junction: `OutlineMatcher.min_coherence`), a shallow measured crossing, or
+    # a view the other three place elsewhere (`OutlineMatcher._odd_one_out`). They must stay
+    # few: measured 20 of 257 (7.8%; 22 of 210, 10.5%, on frames 4, 12, 24, 36), and they
+    # fall on wrong matches: 37 of the 42 flagged on both frame sets are > 0.5 px off.
     trusted = steep & ~flagged
     assert np.mean(flagged[steep]) <= 0.1
     frac = np.mean(err[trusted] < 0.5)
     frac_edges = np.mean(err[trusted & ~corner] < 0.5)
-    # Issue target: 95% within 0.5 px; NOT met yet. Measured: 0.934 of the 242 trusted steep
-    # matches (0.891 of all 257 steep ones, flagged included; before the line-on-a-step fit
-    # and the corner flag 0.88), 0.954 away from the tip and root corners; median 0.041 px
-    # (was 0.15). The rest: the tip and root corners (a sliver of wing where the curve meets
-    # both sides within a few px), the body's silhouette beside the root, marker dots and
-    # fine veins touching the outline.
-    assert frac >= 0.91, frac
-    assert frac_edges >= 0.93, frac_edges
+    # Issue target: 95% within 0.5 px. Measured: 0.983 of the 237 trusted steep matches
+    # (0.934 before lines that pair two ways took the wider reading and before the
+    # leave-one-out flag; 0.88 before the line-on-a-step fit), 0.995 away from the tip and
+    # root corners, 0.93 at them; median 0.041 px. On frames 4, 12, 24, 36 (seed 7): 0.979
+    # (was 0.902). What is left: the wing seen edge-on (its two margins a few px apart),
+    # the body's silhouette at the root, marker dots and veins touching the outline.
+    assert frac >= 0.95, frac
+    assert frac_edges >= 0.97, frac_edges
     assert np.median(err[trusted]) < 0.1  # measured 0.041 px
 
 
@@ -115,12 +117,18 @@ def test_crossing_angle_is_measured(demo_accuracy):
 def test_3d_points_lie_on_the_outline_within_their_error(demo_accuracy):
     _, pts3 = demo_accuracy
     assert len(pts3) > 60
-    dist, est = pts3[:, 0], pts3[:, 1]
-    # Issue: within 2x the point's own error estimate (NOT met for every point yet).
-    # Measured: 0.966 of 89 points (0.91 before the line-on-a-step fit and the corner flag;
-    # the 3 others are beside the root and the tip); median distance 0.007 mm (was 0.021),
-    # median estimate 0.051 mm.
-    assert np.mean(dist <= 2 * est) >= 0.93
+    dist, est = pts3[:, 0], pts3[:, 1]  # distance to the true (rendered) 3D outline curve
+    # Issue: within 2x the point's own error estimate. The estimate propagates each view's
+    # edge localisation across the edge (so 1 / sin(crossing) along the epipolar curve) and
+    # the click's, scaled up by the views' misfit (`OutlineMatcher._triangulate`).
+    # Measured: all 89 points (0.966 before: 3 failed, two from a click snapped to the wrong
+    # reading of a vein, one a wrong match at the root), largest ratio 1.88; on frames 4,
+    # 12, 24, 36: 61 of 62, the one a click at the root snapped onto the body's edge, matched
+    # consistently on the body in the other views (12.9 mm off, no check can see it).
+    assert np.mean(dist <= 2 * est) >= 0.98
+    # The estimate is not inflated to pass: measured median 0.048 mm (distances: median
+    # 0.005 mm; 0.978 within 1x).
+    assert np.median(est) < 0.08
     assert np.median(dist) < 0.02
 
 
@@ -162,7 +170,7 @@ def test_match_follows_the_curved_epipolar_line():
     errs, bends, wrong = map(np.array, (errs, bends, wrong))
     assert len(errs) > 25  # measured 34
     assert np.median(bends) > 2.0  # measured 5.7 px: the curve is far from a straight line
-    assert np.mean(errs < 0.5) >= 0.85  # measured 0.94 (median 0.053 px; was 0.91, 0.21 px)
+    assert np.mean(errs < 0.5) >= 0.85  # measured 0.94 (median 0.054 px; was 0.91, 0.21 px)
     # Ignoring the distortion (straight epipolar lines) loses the crossings: measured 0.59
     # within 0.5 px against 0.94 with the curve.
     assert np.mean(wrong < 0.5) < np.mean(errs < 0.5) - 0.2
@@ -277,7 +285,7 @@ def test_next_frame_proposals_follow_the_wing():
     dense2 = truth[2][3]
     d = np.array([point_polyline_distance(r.X, dense2) for r in props if r.ok])
     moved = np.array([point_polyline_distance(x, dense2) for x in prev[1]])
-    assert len(d) >= 8  # measured 9 of 10 (10 before the corner flag: one is refused)
+    assert len(d) >= 8  # measured: all 9 proposed (idx holds 9 points)
     # Back on the outline: measured median 0.006 mm, where the previous points are 2.6 mm off.
     assert np.median(d) < 0.06 and np.median(moved) > 10 * np.median(d)
     # Without the frame before, the prediction is the old position: a jump is refused, not
