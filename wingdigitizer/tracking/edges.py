@@ -109,16 +109,29 @@ class _Multi:
         return _Multi(self.imgs, self.ids[rows])
 
 
-def _sample_rows(img, pts: np.ndarray) -> np.ndarray:
-    """`_sample` of points (m, ..., 2) in one image, or row by row in a `_Multi`'s images
-    (one `cv2.remap` per image)."""
-    if not isinstance(img, _Multi):
-        return _sample(img, pts)
-    out = np.empty(pts.shape[:-1], np.float32)
-    for k in np.unique(img.ids):
-        rows = np.flatnonzero(img.ids == k)
-        out[rows] = _sample(img.imgs[k], pts[rows])
-    return out
+def _sample_xy(img, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear samples at pixel coordinates x, y (float32 arrays (m, ...) of one shape), NaN
+    outside the image; in a `_Multi`, row r in image ``ids[r]`` (one `cv2.remap` per image)."""
+    if isinstance(img, _Multi):
+        out = np.empty(x.shape, np.float32)
+        for k in np.unique(img.ids):
+            rows = np.flatnonzero(img.ids == k)
+            out[rows] = _sample_xy(img.imgs[k], x[rows], y[rows])
+        return out
+    return cv2.remap(img, x.reshape(1, -1), y.reshape(1, -1), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan).reshape(x.shape)
+
+
+def _across(img, xy: np.ndarray, normals: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Profiles (m, T) across edges: at points (m, 2) + t (T,) px along normals (m, 2), each
+    the mean of the samples `_ALONG` the edge."""
+    c = np.asarray(xy, np.float32)
+    n = np.asarray(normals, np.float32)
+    tt = np.asarray(t, np.float32)[None, None, :]
+    a = _ALONG.astype(np.float32)[None, :, None]
+    x = c[:, 0, None, None] + n[:, 0, None, None] * tt - n[:, 1, None, None] * a  # (m, A, T)
+    y = c[:, 1, None, None] + n[:, 1, None, None] * tt + n[:, 0, None, None] * a
+    return _sample_xy(img, x, y).mean(1, dtype=np.float64)
 
 
 @lru_cache(maxsize=64)
@@ -131,11 +144,12 @@ def _gauss_kernel(sigma_samples: float) -> np.ndarray:
 
 def _smooth_derivative(profile: np.ndarray, step: float) -> np.ndarray:
     """d/ds of the Gaussian-smoothed profile (per px), same length; NaN stays NaN-ish."""
-    k = _gauss_kernel(_SMOOTH_PX / step)
-    p = np.where(np.isfinite(profile), profile, 0.0)
-    w = np.isfinite(profile).astype(float)
-    num = np.convolve(p, k, mode="same")
-    den = np.convolve(w, k, mode="same")
+    k = _gauss_kernel(_SMOOTH_PX / step)[None]  # symmetric: correlation is convolution
+    fin = np.isfinite(profile)
+    p = np.where(fin, profile, 0.0).astype(np.float64)[None]
+    w = fin.astype(np.float64)[None]
+    num = cv2.filter2D(p, -1, k, borderType=cv2.BORDER_CONSTANT)[0]
+    den = cv2.filter2D(w, -1, k, borderType=cv2.BORDER_CONSTANT)[0]
     with np.errstate(invalid="ignore", divide="ignore"):
         sm = np.where(den > 0.99, num / np.maximum(den, 1e-12), np.nan)
     return np.gradient(sm, step)
@@ -174,8 +188,11 @@ def resample_polyline(poly: np.ndarray, step: float) -> tuple[np.ndarray, np.nda
 
 
 def _tangents(pts: np.ndarray) -> np.ndarray:
-    t = np.gradient(pts, axis=0)
-    n = np.linalg.norm(t, axis=1, keepdims=True)
+    t = np.empty_like(pts)
+    t[1:-1] = pts[2:] - pts[:-2]  # central differences (the scale is normalised away)
+    t[0] = pts[1] - pts[0]
+    t[-1] = pts[-1] - pts[-2]
+    n = np.sqrt(t[:, 0] ** 2 + t[:, 1] ** 2)[:, None]
     return t / np.maximum(n, 1e-12)
 
 
@@ -204,6 +221,19 @@ def edge_normal(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0) -> tupl
     return np.array([np.cos(angle), np.sin(angle)]), float(disc / tr)
 
 
+def _grad2(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """d/dy, d/dx of patches (m, h, w): `np.gradient` along the last two axes, faster."""
+    dy = np.empty_like(p)
+    dx = np.empty_like(p)
+    dy[:, 1:-1] = 0.5 * (p[:, 2:] - p[:, :-2])
+    dy[:, 0] = p[:, 1] - p[:, 0]
+    dy[:, -1] = p[:, -1] - p[:, -2]
+    dx[:, :, 1:-1] = 0.5 * (p[:, :, 2:] - p[:, :, :-2])
+    dx[:, :, 0] = p[:, :, 1] - p[:, :, 0]
+    dx[:, :, -1] = p[:, :, -1] - p[:, :, -2]
+    return dy, dx
+
+
 def edge_normals(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0,
                  coherence: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """`edge_normal` for many points (m, 2) at once -> unit normals (m, 2) (and coherences)."""
@@ -211,18 +241,20 @@ def edge_normals(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0,
     r = int(np.ceil(radius)) + 1
     g = np.arange(-r, r + 1, dtype=float)
     gx, gy = np.meshgrid(g, g)
-    pts = np.stack([gx, gy], -1)[None] + xy[:, None, None, :]
-    patch = _sample_rows(img, pts).astype(float)  # (m, 2r+1, 2r+1)
+    c = xy.astype(np.float32)
+    patch = _sample_xy(img, c[:, 0, None, None] + gx.astype(np.float32)[None],
+                       c[:, 1, None, None] + gy.astype(np.float32)[None]).astype(float)  # fmt: skip
     if not np.isfinite(patch).all():
         ok = np.isfinite(patch)
         fill = np.where(ok, patch, 0.0).sum((1, 2), keepdims=True) / np.maximum(
             ok.sum((1, 2), keepdims=True), 1)
         patch = np.where(ok, patch, fill)
-    dy, dx = np.gradient(patch, axis=(1, 2))
+    dy, dx = _grad2(patch)
     w = np.exp(-0.5 * (gx**2 + gy**2) / (0.6 * radius) ** 2)[None]
-    jxx = (w * dx * dx).sum((1, 2))
-    jxy = (w * dx * dy).sum((1, 2))
-    jyy = (w * dy * dy).sum((1, 2))
+    wdx = w * dx
+    jxx = np.einsum("mij,mij->m", wdx, dx)
+    jxy = np.einsum("mij,mij->m", wdx, dy)
+    jyy = np.einsum("mij,mij->m", w * dy, dy)
     angle = 0.5 * np.arctan2(2 * jxy, jxx - jyy)
     normals = np.stack([np.cos(angle), np.sin(angle)], -1)
     if not coherence:
@@ -237,10 +269,7 @@ def _cross_profiles(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, radius
     """Profiles across edges at points (m, 2) along normals (m, 2): t (T,), d (m, T)."""
     half = radius + 0.5 * MAX_LINE_WIDTH_PX + 3.5 * _CROSS_SMOOTH_PX  # smoothing eats 3 sigma
     t = np.arange(-half, half + 1e-9, 0.25)
-    e = np.stack([-normals[:, 1], normals[:, 0]], -1)
-    pts = (xy[:, None, None, :] + t[None, :, None, None] * normals[:, None, None, :]
-           + _ALONG[None, None, :, None] * e[:, None, None, :])  # fmt: skip
-    prof = _sample_rows(img, pts).mean(2).astype(float)  # (m, T)
+    prof = _across(img, xy, normals, t)  # (m, T)
     k = _gauss_kernel(_CROSS_SMOOTH_PX / 0.25)
     h = len(k) // 2
     ok = np.isfinite(prof).all(1)
@@ -448,12 +477,8 @@ def fit_line_offsets(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, offse
     normals = np.asarray(normals, float).reshape(-1, 2)
     offsets = np.asarray(offsets, float).reshape(-1)
     widths = np.where(np.isfinite(widths), np.asarray(widths, float).reshape(-1), 2.0)
-    t = _FIT_T
-    e = np.stack([-normals[:, 1], normals[:, 0]], -1)
     centre = xy + offsets[:, None] * normals
-    pts = (centre[:, None, None, :] + t[None, :, None, None] * normals[:, None, None, :]
-           + _ALONG[None, None, :, None] * e[:, None, None, :])  # fmt: skip
-    prof = _sample_rows(img, pts).mean(2).astype(float)  # (m, T)
+    prof = _across(img, centre, normals, _FIT_T)  # (m, T)
     ok_rows = np.isfinite(prof).all(1)
     fs = full_scale(img.imgs[0] if isinstance(img, _Multi) else img)
     y = np.log(np.maximum(np.nan_to_num(prof, nan=1.0), 1e-3 * fs + 1e-6))
