@@ -79,20 +79,21 @@ def test_steep_crossings_match_the_true_outline(demo_accuracy):
     steep = ang > 20
     assert steep.sum() > 150  # measured 257 view matches over 4 frames
     # Flagged matches are not trusted, so not counted: the edge's direction ill-defined (a
-    # corner or a junction: `OutlineMatcher.min_coherence`), a shallow measured crossing, or
-    # a view the other three place elsewhere (`OutlineMatcher._odd_one_out`). They must stay
-    # few: measured 20 of 257 (7.8%; 22 of 210, 10.5%, on frames 4, 12, 24, 36), and they
-    # fall on wrong matches: 37 of the 42 flagged on both frame sets are > 0.5 px off.
+    # corner or a junction: `OutlineMatcher.min_coherence`), a shallow measured crossing, a
+    # step where a line was clicked, or a view the other three place elsewhere
+    # (`OutlineMatcher._odd_one_out`). They must stay few: measured 22 of 257 (8.6%; 23 of
+    # 210, 11.0%, on frames 4, 12, 24, 36), and they fall on wrong matches: 40 of the 45
+    # flagged on both frame sets are > 0.5 px off.
     trusted = steep & ~flagged
     assert np.mean(flagged[steep]) <= 0.1
     frac = np.mean(err[trusted] < 0.5)
     frac_edges = np.mean(err[trusted & ~corner] < 0.5)
-    # Issue target: 95% within 0.5 px. Measured: 0.983 of the 237 trusted steep matches
-    # (0.934 before lines that pair two ways took the wider reading and before the
-    # leave-one-out flag; 0.88 before the line-on-a-step fit), 0.995 away from the tip and
-    # root corners, 0.93 at them; median 0.041 px. On frames 4, 12, 24, 36 (seed 7): 0.979
-    # (was 0.902). What is left: the wing seen edge-on (its two margins a few px apart),
-    # the body's silhouette at the root, marker dots and veins touching the outline.
+    # Issue target: 95% within 0.5 px. Measured: 0.991 of the 235 trusted steep matches
+    # (0.934 before lines that pair two ways took the wider reading and before the step and
+    # leave-one-out flags; 0.88 before the line-on-a-step fit), 0.995 away from the tip and
+    # root corners, 0.975 at them; median 0.040 px. On frames 4, 12, 24, 36 (seed 7): 0.984
+    # (was 0.902). What is left: a click at the root snapped onto the body's edge, a vein
+    # beside a marker dot read as one wider line.
     assert frac >= 0.95, frac
     assert frac_edges >= 0.97, frac_edges
     assert np.median(err[trusted]) < 0.1  # measured 0.041 px
@@ -122,12 +123,12 @@ def test_3d_points_lie_on_the_outline_within_their_error(demo_accuracy):
     # edge localisation across the edge (so 1 / sin(crossing) along the epipolar curve) and
     # the click's, scaled up by the views' misfit (`OutlineMatcher._triangulate`).
     # Measured: all 89 points (0.966 before: 3 failed, two from a click snapped to the wrong
-    # reading of a vein, one a wrong match at the root), largest ratio 1.88; on frames 4,
+    # reading of a vein, one a wrong match at the root), largest ratio 1.04; on frames 4,
     # 12, 24, 36: 61 of 62, the one a click at the root snapped onto the body's edge, matched
     # consistently on the body in the other views (12.9 mm off, no check can see it).
     assert np.mean(dist <= 2 * est) >= 0.98
     # The estimate is not inflated to pass: measured median 0.048 mm (distances: median
-    # 0.005 mm; 0.978 within 1x).
+    # 0.005 mm; 0.989 within 1x).
     assert np.median(est) < 0.08
     assert np.median(dist) < 0.02
 

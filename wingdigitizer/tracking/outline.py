@@ -202,6 +202,7 @@ class OutlineMatch:
     error_mm : float; RMS 3D error estimate of X (from each view's localisation error)
     used : tuple of int; the cameras X comes from
     message : str; "" if the point was matched, else why not (nothing is placed then)
+    kind : str; the clicked edge's kind ("line" or "step"; "" if unknown)
     """
 
     reference: int
@@ -211,6 +212,7 @@ class OutlineMatch:
     error_mm: float
     used: tuple[int, ...]
     message: str = ""
+    kind: str = ""
 
     @property
     def ok(self) -> bool:
@@ -413,7 +415,8 @@ class OutlineMatcher:
             c = ordered[0]
             views.append(ViewMatch(k, c.xy.copy(), c.crossing_deg, "", ordered, 0, curves[k],
                                    c.sigma_px))  # fmt: skip
-        return self._finish(OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, ()))
+        return self._finish(OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, (),
+                                         kind=feat.kind))  # fmt: skip
 
     def _choose(self, i: int, ref_xy: np.ndarray, cands: dict[int, list[EdgeCandidate]],
                 ref_kind: str, ref_strength: float) -> dict[int, int]:
@@ -525,8 +528,16 @@ class OutlineMatcher:
                    and v.crossing_deg < self.min_crossing_deg]  # fmt: skip
         corner = [v.camera for v in views if v.camera != i and v.found and v.camera not in shallow
                   and v.chosen >= 0 and v.candidates[v.chosen].coherence < self.min_coherence]
-        good = [v.camera for v in views if v.camera != i and v.found
-                and v.camera not in shallow and v.camera not in corner]  # fmt: skip
+        # The same edge looks alike in every view: a vein is a line in each, a silhouette a
+        # step. A step where a line was clicked is another edge (the body's silhouette at the
+        # root, the membrane's border beside the vein): on the demo all 3 such trusted steep
+        # matches were wrong. (A line where a step was clicked is let pass: a click beside
+        # a vein may snap to the membrane's border while the other views see the vein.)
+        unlike = [v.camera for v in views if v.camera != i and v.found and m.kind == "line"
+                  and v.camera not in shallow and v.camera not in corner and v.chosen >= 0
+                  and v.candidates[v.chosen].kind == "step"]  # fmt: skip
+        good = [v.camera for v in views if v.camera != i and v.found and v.camera not in shallow
+                and v.camera not in corner and v.camera not in unlike]  # fmt: skip
         full = (self._triangulate(i, views, tuple(sorted([i] + good))) if len(good) >= 3
                 else None)  # fmt: skip
         odd = self._odd_one_out(i, views, good, full)
@@ -548,13 +559,18 @@ class OutlineMatcher:
             views[k] = replace(v, flag=f"edge direction ill-defined (coherence {coh:.2f} < "
                                        f"{self.min_coherence:g}: a corner or a junction); "
                                        f"{pair_txt}")  # fmt: skip
+        for k in unlike:
+            views[k] = replace(views[k], flag=f"a step where a line was clicked: another edge; "
+                                              f"{pair_txt}")  # fmt: skip
         if odd is not None:
             k, d, z = odd
             views[k] = replace(views[k], flag=f"disagrees with the other cameras: {d:.1f} px "
                                               f"({z:.1f} sd) from where they place it; "
                                               f"{pair_txt}")  # fmt: skip
-        stale = ("shallow", "edge direction ill-defined", "disagrees with the other cameras")
-        flagged = set(shallow) | set(corner) | ({odd[0]} if odd is not None else set())
+        stale = ("shallow", "edge direction ill-defined", "disagrees with the other cameras",
+                 "a step where a line")
+        flagged = (set(shallow) | set(corner) | set(unlike)
+                   | ({odd[0]} if odd is not None else set()))  # fmt: skip
         for k in range(n):  # hand-placed or cycled views lose stale flags that no longer apply
             v = views[k]
             if v.found and k not in flagged and v.flag.startswith(stale):
