@@ -21,7 +21,11 @@ finds it:
    `OutlineMatcher.min_crossing_deg` (15 deg) the position along the curve is
    ill-determined (its error grows as ``1 / sin angle``): the match is flagged,
    left out of the 3D point, and the flag names the camera pair the 3D point
-   comes from instead.
+   comes from instead. So is a match where the edge's direction is ill-defined
+   (a corner, a junction), a step where a line was clicked, and a view that
+   the other three place elsewhere (`OutlineMatcher._odd_one_out`);
+5. the 3D point comes from the click and the trusted matches, each of those an
+   edge constraint (`OutlineMatcher._triangulate`), with its own covariance.
 
 `sample_polyline` spaces N points evenly along a drawn outline;
 `OutlineMatcher.propose` carries outline points to a new frame from their 3D
@@ -199,7 +203,8 @@ class OutlineMatch:
     views : tuple of ViewMatch, one per camera (the reference's ``xy`` is the snapped click)
     X : ndarray (3,), mm; triangulated from the reference and the trusted matches (NaN if
         fewer than two)
-    error_mm : float; RMS 3D error estimate of X (from each view's localisation error)
+    error_mm : float; RMS 3D error estimate of X (from the click's localisation error and each
+        other view's across its edge: `OutlineMatcher._triangulate`)
     used : tuple of int; the cameras X comes from
     message : str; "" if the point was matched, else why not (nothing is placed then)
     kind : str; the clicked edge's kind ("line" or "step"; "" if unknown)
@@ -530,8 +535,8 @@ class OutlineMatcher:
                   and v.chosen >= 0 and v.candidates[v.chosen].coherence < self.min_coherence]
         # The same edge looks alike in every view: a vein is a line in each, a silhouette a
         # step. A step where a line was clicked is another edge (the body's silhouette at the
-        # root, the membrane's border beside the vein): on the demo all 3 such trusted steep
-        # matches were wrong. (A line where a step was clicked is let pass: a click beside
+        # root, the membrane's border beside the vein): on the demo (8 frames) all 6 such
+        # trusted steep matches were wrong. (A line where a step was clicked is let pass: a click beside
         # a vein may snap to the membrane's border while the other views see the vein.)
         unlike = [v.camera for v in views if v.camera != i and v.found and m.kind == "line"
                   and v.camera not in shallow and v.camera not in corner and v.chosen >= 0
