@@ -26,7 +26,9 @@ dtype's full range). This module does not know about cameras or 3D.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -38,6 +40,7 @@ __all__ = [
     "as_float_image",
     "as_grey_image",
     "curve_candidates",
+    "curves_candidates",
     "edge_normal",
     "estimate_image_noise",
     "find_edge_near",
@@ -95,6 +98,43 @@ def _sample(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return out
 
 
+class _Multi:
+    """Several images sampled at once: row r of the points is sampled in ``imgs[ids[r]]``."""
+
+    def __init__(self, imgs: Sequence[np.ndarray], ids: np.ndarray) -> None:
+        self.imgs = imgs
+        self.ids = np.asarray(ids, int)
+
+    def sub(self, rows: np.ndarray) -> _Multi:
+        return _Multi(self.imgs, self.ids[rows])
+
+
+def _sample_xy(img, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear samples at pixel coordinates x, y (float32 arrays (m, ...) of one shape), NaN
+    outside the image; in a `_Multi`, row r in image ``ids[r]`` (one `cv2.remap` per image)."""
+    if isinstance(img, _Multi):
+        out = np.empty(x.shape, np.float32)
+        for k in np.unique(img.ids):
+            rows = np.flatnonzero(img.ids == k)
+            out[rows] = _sample_xy(img.imgs[k], x[rows], y[rows])
+        return out
+    return cv2.remap(img, x.reshape(1, -1), y.reshape(1, -1), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan).reshape(x.shape)
+
+
+def _across(img, xy: np.ndarray, normals: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Profiles (m, T) across edges: at points (m, 2) + t (T,) px along normals (m, 2), each
+    the mean of the samples `_ALONG` the edge."""
+    c = np.asarray(xy, np.float32)
+    n = np.asarray(normals, np.float32)
+    tt = np.asarray(t, np.float32)[None, None, :]
+    a = _ALONG.astype(np.float32)[None, :, None]
+    x = c[:, 0, None, None] + n[:, 0, None, None] * tt - n[:, 1, None, None] * a  # (m, A, T)
+    y = c[:, 1, None, None] + n[:, 1, None, None] * tt + n[:, 0, None, None] * a
+    return _sample_xy(img, x, y).mean(1, dtype=np.float64)
+
+
+@lru_cache(maxsize=64)
 def _gauss_kernel(sigma_samples: float) -> np.ndarray:
     r = max(1, int(np.ceil(3 * sigma_samples)))
     x = np.arange(-r, r + 1, dtype=float)
@@ -104,11 +144,12 @@ def _gauss_kernel(sigma_samples: float) -> np.ndarray:
 
 def _smooth_derivative(profile: np.ndarray, step: float) -> np.ndarray:
     """d/ds of the Gaussian-smoothed profile (per px), same length; NaN stays NaN-ish."""
-    k = _gauss_kernel(_SMOOTH_PX / step)
-    p = np.where(np.isfinite(profile), profile, 0.0)
-    w = np.isfinite(profile).astype(float)
-    num = np.convolve(p, k, mode="same")
-    den = np.convolve(w, k, mode="same")
+    k = _gauss_kernel(_SMOOTH_PX / step)[None]  # symmetric: correlation is convolution
+    fin = np.isfinite(profile)
+    p = np.where(fin, profile, 0.0).astype(np.float64)[None]
+    w = fin.astype(np.float64)[None]
+    num = cv2.filter2D(p, -1, k, borderType=cv2.BORDER_CONSTANT)[0]
+    den = cv2.filter2D(w, -1, k, borderType=cv2.BORDER_CONSTANT)[0]
     with np.errstate(invalid="ignore", divide="ignore"):
         sm = np.where(den > 0.99, num / np.maximum(den, 1e-12), np.nan)
     return np.gradient(sm, step)
@@ -147,8 +188,11 @@ def resample_polyline(poly: np.ndarray, step: float) -> tuple[np.ndarray, np.nda
 
 
 def _tangents(pts: np.ndarray) -> np.ndarray:
-    t = np.gradient(pts, axis=0)
-    n = np.linalg.norm(t, axis=1, keepdims=True)
+    t = np.empty_like(pts)
+    t[1:-1] = pts[2:] - pts[:-2]  # central differences (the scale is normalised away)
+    t[0] = pts[1] - pts[0]
+    t[-1] = pts[-1] - pts[-2]
+    n = np.sqrt(t[:, 0] ** 2 + t[:, 1] ** 2)[:, None]
     return t / np.maximum(n, 1e-12)
 
 
@@ -177,6 +221,19 @@ def edge_normal(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0) -> tupl
     return np.array([np.cos(angle), np.sin(angle)]), float(disc / tr)
 
 
+def _grad2(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """d/dy, d/dx of patches (m, h, w): `np.gradient` along the last two axes, faster."""
+    dy = np.empty_like(p)
+    dx = np.empty_like(p)
+    dy[:, 1:-1] = 0.5 * (p[:, 2:] - p[:, :-2])
+    dy[:, 0] = p[:, 1] - p[:, 0]
+    dy[:, -1] = p[:, -1] - p[:, -2]
+    dx[:, :, 1:-1] = 0.5 * (p[:, :, 2:] - p[:, :, :-2])
+    dx[:, :, 0] = p[:, :, 1] - p[:, :, 0]
+    dx[:, :, -1] = p[:, :, -1] - p[:, :, -2]
+    return dy, dx
+
+
 def edge_normals(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0,
                  coherence: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """`edge_normal` for many points (m, 2) at once -> unit normals (m, 2) (and coherences)."""
@@ -184,18 +241,20 @@ def edge_normals(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0,
     r = int(np.ceil(radius)) + 1
     g = np.arange(-r, r + 1, dtype=float)
     gx, gy = np.meshgrid(g, g)
-    pts = np.stack([gx, gy], -1)[None] + xy[:, None, None, :]
-    patch = _sample(img, pts).astype(float)  # (m, 2r+1, 2r+1)
+    c = xy.astype(np.float32)
+    patch = _sample_xy(img, c[:, 0, None, None] + gx.astype(np.float32)[None],
+                       c[:, 1, None, None] + gy.astype(np.float32)[None]).astype(float)  # fmt: skip
     if not np.isfinite(patch).all():
         ok = np.isfinite(patch)
         fill = np.where(ok, patch, 0.0).sum((1, 2), keepdims=True) / np.maximum(
             ok.sum((1, 2), keepdims=True), 1)
         patch = np.where(ok, patch, fill)
-    dy, dx = np.gradient(patch, axis=(1, 2))
+    dy, dx = _grad2(patch)
     w = np.exp(-0.5 * (gx**2 + gy**2) / (0.6 * radius) ** 2)[None]
-    jxx = (w * dx * dx).sum((1, 2))
-    jxy = (w * dx * dy).sum((1, 2))
-    jyy = (w * dy * dy).sum((1, 2))
+    wdx = w * dx
+    jxx = np.einsum("mij,mij->m", wdx, dx)
+    jxy = np.einsum("mij,mij->m", wdx, dy)
+    jyy = np.einsum("mij,mij->m", w * dy, dy)
     angle = 0.5 * np.arctan2(2 * jxy, jxx - jyy)
     normals = np.stack([np.cos(angle), np.sin(angle)], -1)
     if not coherence:
@@ -210,10 +269,7 @@ def _cross_profiles(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, radius
     """Profiles across edges at points (m, 2) along normals (m, 2): t (T,), d (m, T)."""
     half = radius + 0.5 * MAX_LINE_WIDTH_PX + 3.5 * _CROSS_SMOOTH_PX  # smoothing eats 3 sigma
     t = np.arange(-half, half + 1e-9, 0.25)
-    e = np.stack([-normals[:, 1], normals[:, 0]], -1)
-    pts = (xy[:, None, None, :] + t[None, :, None, None] * normals[:, None, None, :]
-           + _ALONG[None, None, :, None] * e[:, None, None, :])  # fmt: skip
-    prof = _sample(img, pts).mean(2).astype(float)  # (m, T)
+    prof = _across(img, xy, normals, t)  # (m, T)
     k = _gauss_kernel(_CROSS_SMOOTH_PX / 0.25)
     h = len(k) // 2
     ok = np.isfinite(prof).all(1)
@@ -261,6 +317,10 @@ class EdgeFeature:
     strength: float
     sigma_px: float
     width: float = float("nan")
+    #: A line whose gradient peaks pair two ways (see `_features`): the other reading's
+    #: centre offset and width, px (NaN if there is none).
+    alt_offset: float = float("nan")
+    alt_width: float = float("nan")
 
 
 def _events(t: np.ndarray, dd: np.ndarray, threshold: float, noise_d: float) -> list[list]:
@@ -269,13 +329,15 @@ def _events(t: np.ndarray, dd: np.ndarray, threshold: float, noise_d: float) -> 
     a = np.abs(dd)
     a = np.where(np.isfinite(a), a, 0.0)
     mid = a[:, 1:-1]
-    rows, cols = np.nonzero((mid >= a[:, :-2]) & (mid > a[:, 2:]) & (mid > threshold))
+    thr = np.reshape(threshold, (-1, 1))
+    rows, cols = np.nonzero((mid >= a[:, :-2]) & (mid > a[:, 2:]) & (mid > thr))
     cols = cols + 1
     y0, y1, y2 = a[rows, cols - 1], a[rows, cols], a[rows, cols + 1]
     den = y0 - 2 * y1 + y2
+    nd = np.broadcast_to(np.reshape(noise_d, -1), (dd.shape[0],))[rows]
     with np.errstate(divide="ignore", invalid="ignore"):
         off = np.where(den < 0, np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5), 0.0)
-        sig = np.where(den < 0, noise_d / (-den / step**2), np.inf)
+        sig = np.where(den < 0, nd / (-den / step**2), np.inf)
     pos = t[cols] + off * step
     out: list[list] = [[] for _ in range(dd.shape[0])]
     for r, p, h, sg in zip(rows.tolist(), pos.tolist(), dd[rows, cols].tolist(), sig.tolist(),
@@ -306,23 +368,51 @@ def _features(t: np.ndarray, d: np.ndarray, threshold: float, noise_d: float,
                 continue
             dark = ha < 0  # intensity falls first
             pairs.append((not dark, -min(abs(ha), abs(hb)), pb - pa, a, b))
+    chosen = []
     for *_, a, b in sorted(pairs):
         if used[a] or used[b]:
             continue
         used[a] = used[b] = True
+        chosen.append((a, b))
         lo, hi = sorted((ev[a][0], ev[b][0]))
-        sig = 0.5 * np.hypot(ev[a][2], ev[b][2])
-        out.append(EdgeFeature(0.5 * (lo + hi), "line", min(abs(ev[a][1]), abs(ev[b][1])),
-                               float(max(sig, _SIGMA_FLOOR_PX)), hi - lo))  # fmt: skip
         for k in range(len(ev)):  # steps inside the line are its own
             if lo < ev[k][0] < hi:
                 used[k] = True
+    # A line may pair two ways: a staircase of two same-sign peaks and one opposite. Where
+    # the membrane ends under the vein (background, vein over background, vein over
+    # membrane, membrane) the two inner peaks pair as well as the outer ones, and as
+    # strongly (a vein over the background is about as dark as the membrane), but they are
+    # only the vein's half over the membrane: ~1 px off its centre. The wider reading is
+    # taken, the vein being the wing's outermost part (its margin); the narrower is kept as
+    # the alternative. On the demo every steep match with two readings had the wider one
+    # right (100 of them; the narrower 0.6-2.8 px off).
+    taken = {x for ab in chosen for x in ab}
+    for a, b in chosen:
+        lo, hi = sorted((ev[a][0], ev[b][0]))
+        alt = [(-min(abs(ev[a2][1]), abs(ev[b2][1])), a2, b2) for *_, a2, b2 in pairs
+               if (a2 == a) != (b2 == b) and (b2 if a2 == a else a2) not in taken]  # fmt: skip
+        off, width, alt_off, alt_w = 0.5 * (lo + hi), hi - lo, float("nan"), float("nan")
+        if alt:
+            _, a2, b2 = min(alt)
+            alt_off, alt_w = 0.5 * (ev[a2][0] + ev[b2][0]), abs(ev[b2][0] - ev[a2][0])
+            if alt_w > width:
+                off, width, alt_off, alt_w = alt_off, alt_w, off, width
+                a, b = a2, b2
+                lo, hi = sorted((ev[a][0], ev[b][0]))
+                for k in range(len(ev)):  # the outer peak and the inner one are its own
+                    if lo <= ev[k][0] <= hi:
+                        used[k] = True
+        sig = 0.5 * np.hypot(ev[a][2], ev[b][2])
+        out.append(EdgeFeature(off, "line", min(abs(ev[a][1]), abs(ev[b][1])),
+                               float(max(sig, _SIGMA_FLOOR_PX)), width, alt_off,
+                               alt_w))  # fmt: skip
     for k, (pos, h, sig) in enumerate(ev):
         if not used[k]:
             out.append(EdgeFeature(pos, "step", abs(h), float(max(sig, _SIGMA_FLOOR_PX))))
     return out
 
 
+@lru_cache(maxsize=256)
 def _noise_of_derivative(img_noise: float, step: float, n_band: int,
                          smooth: float = _SMOOTH_PX) -> float:
     """Std of the smoothed derivative for white image noise ``img_noise`` (per sample)."""
@@ -387,14 +477,11 @@ def fit_line_offsets(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, offse
     normals = np.asarray(normals, float).reshape(-1, 2)
     offsets = np.asarray(offsets, float).reshape(-1)
     widths = np.where(np.isfinite(widths), np.asarray(widths, float).reshape(-1), 2.0)
-    t = _FIT_T
-    e = np.stack([-normals[:, 1], normals[:, 0]], -1)
     centre = xy + offsets[:, None] * normals
-    pts = (centre[:, None, None, :] + t[None, :, None, None] * normals[:, None, None, :]
-           + _ALONG[None, None, :, None] * e[:, None, None, :])  # fmt: skip
-    prof = _sample(img, pts).mean(2).astype(float)  # (m, T)
+    prof = _across(img, centre, normals, _FIT_T)  # (m, T)
     ok_rows = np.isfinite(prof).all(1)
-    y = np.log(np.maximum(np.nan_to_num(prof, nan=1.0), 1e-3 * full_scale(img) + 1e-6))
+    fs = full_scale(img.imgs[0] if isinstance(img, _Multi) else img)
+    y = np.log(np.maximum(np.nan_to_num(prof, nan=1.0), 1e-3 * fs + 1e-6))
     wq = np.clip(np.round(widths / _FIT_WIDTH_BIN), 2, round(MAX_LINE_WIDTH_PX / _FIT_WIDTH_BIN))
     G = len(_FIT_SHIFTS)
     c = np.zeros(m)
@@ -455,7 +542,8 @@ def _line_basis(width_bin: int) -> tuple[np.ndarray, np.ndarray]:
 
 def refine_edge(img: np.ndarray, xy: np.ndarray, *, threshold: float, noise: float,
                 radius: float = 5.0, normal: np.ndarray | None = None,
-                tangent: np.ndarray | None = None) -> tuple[np.ndarray, EdgeFeature, np.ndarray] | None:  # fmt: skip
+                tangent: np.ndarray | None = None,
+                fit: bool = True) -> tuple[np.ndarray, EdgeFeature, np.ndarray] | None:  # fmt: skip
     """The edge nearest ``xy`` within ``radius`` px across it.
 
     Parameters
@@ -468,6 +556,8 @@ def refine_edge(img: np.ndarray, xy: np.ndarray, *, threshold: float, noise: flo
     tangent : (2,), optional
         If given, the result is moved along this direction (the curve's) onto the edge
         instead of along the normal, so that it stays on the curve.
+    fit : bool
+        Fit a line's centre (`fit_line_offsets`); False: the midpoint of its peaks.
 
     Returns
     -------
@@ -481,7 +571,7 @@ def refine_edge(img: np.ndarray, xy: np.ndarray, *, threshold: float, noise: flo
     f = _pick(_features(t, d[0], threshold, _cross_noise(noise)), radius)
     if f is None:
         return None
-    if f.kind == "line":
+    if f.kind == "line" and fit:
         f = replace(f, offset=float(fit_line_offsets(img, xy[None], n[None], [f.offset],
                                                      [f.width])[0]))  # fmt: skip
     if tangent is not None:
@@ -524,14 +614,21 @@ class EdgeCandidate:
     fitted: bool = True
 
 
-def fit_candidates(img: np.ndarray, cands: list[EdgeCandidate]) -> list[EdgeCandidate]:
+def fit_candidates(img: np.ndarray | Sequence[np.ndarray],
+                   cands: list[EdgeCandidate]) -> list[EdgeCandidate]:  # fmt: skip
     """The candidates with every unfitted line's centre from `fit_line_offsets`, moved along
-    the curve (the others unchanged)."""
+    the curve (the others unchanged).
+
+    ``img`` is the candidates' image, or a sequence of images, one per candidate (one fit
+    for all of them: the chosen candidates of a click in every other camera).
+    """
     rows = [j for j, c in enumerate(cands) if not c.fitted and c.kind == "line"
             and c.normal is not None and c.tangent is not None]  # fmt: skip
     out = list(cands)
     if not rows:
         return out
+    if not isinstance(img, np.ndarray):
+        img = _Multi(list(img), np.arange(len(cands))).sub(np.array(rows))
     sel = [cands[j] for j in rows]
     fitted = fit_line_offsets(img, np.array([c.xy for c in sel]), np.array([c.normal for c in sel]),
                               np.zeros(len(sel)), np.array([c.width for c in sel]))  # fmt: skip
@@ -555,38 +652,74 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
     the lines' centres are the midpoints of their gradient peaks, to be fitted later by
     `fit_candidates` (for the few that are chosen: the fit is most of the cost).
     """
-    pts, arc = resample_polyline(curve, STEP_PX)
-    if len(pts) < 5:
-        return []
-    tan = _tangents(pts)
-    nrm = np.stack([-tan[:, 1], tan[:, 0]], -1)
-    band = pts[None] + np.array([-1.0, 0.0, 1.0])[:, None, None] * nrm[None]
-    prof = _sample(img, band).mean(0)
-    d = _smooth_derivative(prof, STEP_PX)
-    # Along the curve an edge crossed at angle a has gradient g sin a: an edge of the threshold
-    # contrast is seen down to ~15 deg, a wing outline (~5x stronger) down to ~3 deg,
-    # and well above the noise of this profile.
-    noise_along = _noise_of_derivative(max(noise, 1e-6), STEP_PX, 3)
-    idx = _peaks(d, max(threshold * 0.25, 5.0 * noise_along))
-    if len(idx) > max_candidates * 2:
-        idx = np.sort(idx[np.argsort(-np.abs(d[idx]))[: max_candidates * 2]])
-    if len(idx) == 0:
-        return []
-    offs = np.array([_parabola(d, i)[0] for i in idx])
-    tan_i = tan[idx]
-    p0 = pts[idx] + (offs * STEP_PX)[:, None] * tan_i
-    noise_d = _cross_noise(noise)
+    return curves_candidates([img], [curve], thresholds=[threshold], noises=[noise],
+                             max_candidates=max_candidates, fit_lines=fit_lines)[0]  # fmt: skip
+
+
+def curves_candidates(imgs: Sequence[np.ndarray], curves: Sequence[np.ndarray], *,
+                      thresholds: Sequence[float], noises: Sequence[float],
+                      max_candidates: int = 40,
+                      fit_lines: bool = True) -> list[list[EdgeCandidate]]:  # fmt: skip
+    """`curve_candidates` for several images at once, curve ``curves[k]`` in ``imgs[k]``.
+
+    The refinement runs on every curve's candidates together (one `cv2.remap` per image
+    and step): what one click costs in the other cameras.
+    """
+    n = len(imgs)
+    per = []  # per curve: (pts, arc, tan, idx) or None
+    rows_of = []
+    for k in range(n):
+        pts, arc = resample_polyline(curves[k], STEP_PX) if len(curves[k]) else (np.zeros((0, 2)),
+                                                                                 np.zeros(0))
+        if len(pts) < 5:
+            per.append(None)
+            continue
+        tan = _tangents(pts)
+        nrm = np.stack([-tan[:, 1], tan[:, 0]], -1)
+        band = pts[None] + np.array([-1.0, 0.0, 1.0])[:, None, None] * nrm[None]
+        prof = _sample(imgs[k], band).mean(0)
+        d = _smooth_derivative(prof, STEP_PX)
+        # Along the curve an edge crossed at angle a has gradient g sin a: an edge of the
+        # threshold contrast is seen down to ~15 deg, a wing outline (~5x stronger) down to
+        # ~3 deg, and well above the noise of this profile.
+        noise_along = _noise_of_derivative(max(float(noises[k]), 1e-6), STEP_PX, 3)
+        idx = _peaks(d, max(thresholds[k] * 0.25, 5.0 * noise_along))
+        if len(idx) > max_candidates * 2:
+            idx = np.sort(idx[np.argsort(-np.abs(d[idx]))[: max_candidates * 2]])
+        if len(idx) == 0:
+            per.append(None)
+            continue
+        y0, y1, y2 = np.abs(d[idx - 1]), np.abs(d[idx]), np.abs(d[idx + 1])
+        den = y0 - 2 * y1 + y2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            offs = np.where(np.isfinite(den) & (den < 0),
+                            np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5), 0.0)  # fmt: skip
+        per.append((pts, arc, tan, idx, pts[idx] + (offs * STEP_PX)[:, None] * tan[idx]))
+        rows_of.append(np.full(len(idx), k))
+    out_all: list[list[EdgeCandidate]] = [[] for _ in range(n)]
+    if not rows_of:
+        return out_all
+    cam = np.concatenate(rows_of)  # (m,) the curve of each coarse candidate
+    tan_i = np.concatenate([p[2][p[3]] for p in per if p is not None])
+    xy = np.concatenate([p[4] for p in per if p is not None])
+    m = len(cam)
+    thr = np.array([thresholds[k] for k in cam], float)
+    noise_d = np.array([_cross_noise(float(noises[k])) for k in cam])
+    multi = _Multi(imgs, cam)
+    feats: list = [None] * m
+    normal_of = np.zeros((m, 2))
+    coherence_of = np.zeros(m)
+
     # Two passes: the first finds the edge near the coarse peak (which may be a line's
     # flank), the second measures again on the edge itself, where an error in the edge's
     # direction no longer moves the result.
-    def refine(rows: np.ndarray, xy: np.ndarray, feats: list, radius: float):
-        normals, coh = edge_normals(img, xy[rows], coherence=True)
-        t, dd = _cross_profiles(img, xy[rows], normals, radius)
-        events = _events(t, dd, threshold, noise_d)
-        picked = [_pick(_features(t, dd[j], threshold, noise_d, events[j]), radius)
-                  for j in range(len(rows))]  # fmt: skip
+    def refine(rows: np.ndarray, radius: float):
+        sub = multi.sub(rows)
+        normals, coh = edge_normals(sub, xy[rows], coherence=True)
+        t, dd = _cross_profiles(sub, xy[rows], normals, radius)
+        events = _events(t, dd, thr[rows], noise_d[rows])
         for j, row in enumerate(rows):
-            f = picked[j]
+            f = _pick(_features(t, dd[j], thr[row], noise_d[row], events[j]), radius)
             if f is None or (feats[row] is not None and f.kind != feats[row].kind):
                 continue
             c = float(tan_i[row] @ normals[j])
@@ -597,18 +730,14 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
             normal_of[row] = normals[j]
             coherence_of[row] = coh[j]
 
-    xy, feats = p0.copy(), [None] * len(idx)
-    normal_of = np.zeros((len(idx), 2))
-    coherence_of = np.zeros(len(idx))
-    offset1 = np.zeros(len(idx))
-    refine(np.arange(len(idx)), xy, feats, 3.0)
-    for row, f in enumerate(feats):
-        offset1[row] = abs(f.offset) if f is not None else 0.0
+    refine(np.arange(m), 3.0)
+    offset1 = np.array([abs(f.offset) if f is not None else 0.0 for f in feats])
     # The flanks of one line refine to the same point: measure it again once, and only
     # where the first pass moved far enough for the edge direction's error to matter.
     again, seen = [], []
-    close = np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, -1) < 1.0  # (m, m), within 1 px
-    for row in np.argsort([-(f.strength if f is not None else 0) for f in feats]):
+    close = ((np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, -1) < 1.0)
+             & (cam[:, None] == cam[None, :]))  # (m, m), within 1 px on the same curve
+    for row in np.argsort([-(f.strength if f is not None else 0) for f in feats], kind="stable"):
         if feats[row] is None:
             continue
         if seen and close[row, seen].any():
@@ -618,41 +747,52 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
         if offset1[row] > 0.5:
             again.append(row)
     if again:
-        refine(np.array(again), xy, feats, 1.5)
+        refine(np.array(again), 1.5)
     # Lines: the centre from the line-on-a-step model, once, on the kept ones.
     lines = np.array([r for r in seen if feats[r] is not None and feats[r].kind == "line"], int)
     if len(lines) and fit_lines:
-        fitted = fit_line_offsets(img, xy[lines], normal_of[lines], np.zeros(len(lines)),
-                                  np.array([feats[r].width for r in lines]))  # fmt: skip
+        fitted = np.zeros(len(lines))
+        for k in np.unique(cam[lines]):
+            sel = np.flatnonzero(cam[lines] == k)
+            rr = lines[sel]
+            fitted[sel] = fit_line_offsets(imgs[k], xy[rr], normal_of[rr], np.zeros(len(rr)),
+                                           np.array([feats[r].width for r in rr]))  # fmt: skip
         c = np.einsum("ij,ij->i", tan_i[lines], normal_of[lines])
         ok = np.abs(c) >= 1e-3
         xy[lines[ok]] += (fitted[ok] / c[ok])[:, None] * tan_i[lines[ok]]
-    normals = normal_of
-    out: list[EdgeCandidate] = []
-    for row, i in enumerate(idx):
-        feat = feats[row]
-        if feat is None:
+    start = 0
+    for k in range(n):
+        if per[k] is None:
             continue
-        n_e = normals[row]
-        s = arc[i] + float((xy[row] - pts[i]) @ tan[i])
-        if not (arc[0] <= s <= arc[-1]):
-            continue
-        sin_a = abs(float(tan[i] @ n_e))
-        ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
-        out.append(EdgeCandidate(xy=xy[row].copy(), arc=float(s), strength=feat.strength,
-                                 crossing_deg=ang, sigma_px=feat.sigma_px / max(sin_a, 1e-3),
-                                 kind=feat.kind, coherence=float(coherence_of[row]),
-                                 normal=n_e.copy(), tangent=tan_i[row].copy(), width=feat.width,
-                                 fitted=fit_lines or feat.kind != "line"))  # fmt: skip
-    # The two flanks of a line refine to the same edge: keep one, the line before a step.
-    out.sort(key=lambda c: (c.kind != "line", -c.strength))
-    kept: list[EdgeCandidate] = []
-    for c in out:
-        sep = 0.5 * MAX_LINE_WIDTH_PX / max(np.sin(np.radians(c.crossing_deg)), 0.15)
-        if all(abs(c.arc - k.arc) > sep for k in kept):
-            kept.append(c)
-    kept.sort(key=lambda c: -c.strength)
-    return kept[:max_candidates]
+        pts, arc, tan, idx, _ = per[k]
+        out: list[EdgeCandidate] = []
+        for row, i in zip(range(start, start + len(idx)), idx, strict=True):
+            feat = feats[row]
+            if feat is None:
+                continue
+            n_e = normal_of[row]
+            s_ = arc[i] + float((xy[row] - pts[i]) @ tan[i])
+            if not (arc[0] <= s_ <= arc[-1]):
+                continue
+            sin_a = abs(float(tan[i] @ n_e))
+            ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
+            out.append(EdgeCandidate(xy=xy[row].copy(), arc=float(s_), strength=feat.strength,
+                                     crossing_deg=ang, sigma_px=feat.sigma_px / max(sin_a, 1e-3),
+                                     kind=feat.kind, coherence=float(coherence_of[row]),
+                                     normal=n_e.copy(), tangent=tan_i[row].copy(),
+                                     width=feat.width,
+                                     fitted=fit_lines or feat.kind != "line"))  # fmt: skip
+        start += len(idx)
+        # The two flanks of a line refine to the same edge: keep one, the line before a step.
+        out.sort(key=lambda c: (c.kind != "line", -c.strength))
+        kept: list[EdgeCandidate] = []
+        for c in out:
+            sep = 0.5 * MAX_LINE_WIDTH_PX / max(np.sin(np.radians(c.crossing_deg)), 0.15)
+            if all(abs(c.arc - q.arc) > sep for q in kept):
+                kept.append(c)
+        kept.sort(key=lambda c: -c.strength)
+        out_all[k] = kept[:max_candidates]
+    return out_all
 
 
 def find_edge_near(img: np.ndarray, xy: np.ndarray, *, threshold: float, radius: float,
@@ -660,11 +800,12 @@ def find_edge_near(img: np.ndarray, xy: np.ndarray, *, threshold: float, radius:
     """Snap a click to the nearest edge within ``radius`` px (None if there is none)."""
     xy = np.asarray(xy, float)
     n, _ = edge_normal(img, xy, radius=max(4.0, radius))
-    first = refine_edge(img, xy, threshold=threshold, noise=noise, radius=radius, normal=n)
+    first = refine_edge(img, xy, threshold=threshold, noise=noise, radius=radius, normal=n,
+                        fit=False)  # fmt: skip
     if first is None:
         return None
     # Again on the edge itself (see `curve_candidates`), keeping the kind of edge found.
     second = refine_edge(img, first[0], threshold=threshold, noise=noise, radius=1.5)
     if second is None or second[1].kind != first[1].kind:
-        return first
+        return refine_edge(img, xy, threshold=threshold, noise=noise, radius=radius, normal=n)
     return second

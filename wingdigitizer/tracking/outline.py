@@ -11,7 +11,7 @@ finds it:
 2. in each other camera the image is sampled along the epipolar curve
    (`CameraRig.epipolar_curve`, curved where the lens distorts) and every edge
    it crosses becomes a candidate, refined to sub-pixel across the edge
-   (`~wingdigitizer.tracking.edges.curve_candidates`);
+   (`~wingdigitizer.tracking.edges.curves_candidates`);
 3. each candidate fixes a depth along the click's ray: triangulated with the
    click and projected into the remaining cameras, the right one lands on an
    edge there too. The hypothesis that most other cameras support (then the
@@ -21,7 +21,11 @@ finds it:
    `OutlineMatcher.min_crossing_deg` (15 deg) the position along the curve is
    ill-determined (its error grows as ``1 / sin angle``): the match is flagged,
    left out of the 3D point, and the flag names the camera pair the 3D point
-   comes from instead.
+   comes from instead. So is a match where the edge's direction is ill-defined
+   (a corner, a junction), a step where a line was clicked, and a view that
+   the other three place elsewhere (`OutlineMatcher._odd_one_out`);
+5. the 3D point comes from the click and the trusted matches, each of those an
+   edge constraint (`OutlineMatcher._triangulate`), with its own covariance.
 
 `sample_polyline` spaces N points evenly along a drawn outline;
 `OutlineMatcher.propose` carries outline points to a new frame from their 3D
@@ -51,7 +55,7 @@ from wingdigitizer.geometry.rig import CameraRig
 from wingdigitizer.tracking.edges import (
     EdgeCandidate,
     as_float_image,
-    curve_candidates,
+    curves_candidates,
     estimate_image_noise,
     find_edge_near,
     fit_candidates,
@@ -83,6 +87,12 @@ DEFAULT_MIN_GRADIENT = 0.02
 _SIGMA_ACROSS_PX = 0.4
 _SIGMA_MODEL_PX = 0.6
 _GATE = 3.0
+#: Samples of each epipolar curve (`CameraRig.epipolar_curve`): ~10 px apart on a 1024 px
+#: view, where a curve bent by 6 px end to end departs from its chords by < 0.001 px.
+_CURVE_SAMPLES = 100
+#: A view farther than this many standard deviations from where the other views place it
+#: is flagged (`OutlineMatcher._odd_one_out`).
+_ODD_SD = 2.0
 
 
 class EdgeImages:
@@ -193,9 +203,11 @@ class OutlineMatch:
     views : tuple of ViewMatch, one per camera (the reference's ``xy`` is the snapped click)
     X : ndarray (3,), mm; triangulated from the reference and the trusted matches (NaN if
         fewer than two)
-    error_mm : float; RMS 3D error estimate of X (from each view's localisation error)
+    error_mm : float; RMS 3D error estimate of X (from the click's localisation error and each
+        other view's across its edge: `OutlineMatcher._triangulate`)
     used : tuple of int; the cameras X comes from
     message : str; "" if the point was matched, else why not (nothing is placed then)
+    kind : str; the clicked edge's kind ("line" or "step"; "" if unknown)
     """
 
     reference: int
@@ -205,6 +217,7 @@ class OutlineMatch:
     error_mm: float
     used: tuple[int, ...]
     message: str = ""
+    kind: str = ""
 
     @property
     def ok(self) -> bool:
@@ -357,31 +370,35 @@ class OutlineMatcher:
         curves: dict[int, np.ndarray] = {}
         cands: dict[int, list[EdgeCandidate]] = {}
         notes: dict[int, str] = {}
+        todo = []
         for k in range(n):
             if k == i:
                 continue
-            curve = rig.epipolar_curve(i, ref_xy, k)
+            curve = rig.epipolar_curve(i, ref_xy, k, n_samples=_CURVE_SAMPLES)
             curves[k] = curve
+            cands[k] = []
             if len(curve) < 2:
                 notes[k] = f"the epipolar curve misses {rig.names[k]}'s image"
-                cands[k] = []
-                continue
-            if not ims.available(k):
+            elif not ims.available(k):
                 notes[k] = f"no image for {rig.names[k]}"
-                cands[k] = []
-                continue
-            c = curve_candidates(ims.image(k), curve, threshold=self._threshold(ims, k),
-                                 noise=ims.noise(k), max_candidates=self.max_candidates,
-                                 fit_lines=False)  # fmt: skip
+            else:
+                todo.append(k)
+        found = curves_candidates([ims.image(k) for k in todo], [curves[k] for k in todo],
+                                  thresholds=[self._threshold(ims, k) for k in todo],
+                                  noises=[ims.noise(k) for k in todo],
+                                  max_candidates=self.max_candidates, fit_lines=False)  # fmt: skip
+        for k, c in zip(todo, found, strict=True):
             cands[k] = c
             if not c:
                 notes[k] = f"no edge along the epipolar curve in {rig.names[k]}"
         chosen = self._choose(i, ref_xy, cands, feat.kind, feat.strength)
         # The chosen lines' centres fitted (`edges.fit_candidates`); the choice itself does
         # not need it (its gate is several tenths of a pixel).
-        for k, j in chosen.items():
+        ks = list(chosen)
+        fitted = fit_candidates([ims.image(k) for k in ks], [cands[k][chosen[k]] for k in ks])
+        for k, c in zip(ks, fitted, strict=True):
             cands[k] = list(cands[k])
-            cands[k][j] = fit_candidates(ims.image(k), [cands[k][j]])[0]
+            cands[k][chosen[k]] = c
         views = []
         for k in range(n):
             if k == i:
@@ -403,7 +420,8 @@ class OutlineMatcher:
             c = ordered[0]
             views.append(ViewMatch(k, c.xy.copy(), c.crossing_deg, "", ordered, 0, curves[k],
                                    c.sigma_px))  # fmt: skip
-        return self._finish(OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, ()))
+        return self._finish(OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, (),
+                                         kind=feat.kind))  # fmt: skip
 
     def _choose(self, i: int, ref_xy: np.ndarray, cands: dict[int, list[EdgeCandidate]],
                 ref_kind: str, ref_strength: float) -> dict[int, int]:
@@ -515,8 +533,21 @@ class OutlineMatcher:
                    and v.crossing_deg < self.min_crossing_deg]  # fmt: skip
         corner = [v.camera for v in views if v.camera != i and v.found and v.camera not in shallow
                   and v.chosen >= 0 and v.candidates[v.chosen].coherence < self.min_coherence]
-        good = [v.camera for v in views if v.camera != i and v.found
-                and v.camera not in shallow and v.camera not in corner]  # fmt: skip
+        # The same edge looks alike in every view: a vein is a line in each, a silhouette a
+        # step. A step where a line was clicked is another edge (the body's silhouette at the
+        # root, the membrane's border beside the vein): on the demo (8 frames) all 6 such
+        # trusted steep matches were wrong. (A line where a step was clicked is let pass: a click beside
+        # a vein may snap to the membrane's border while the other views see the vein.)
+        unlike = [v.camera for v in views if v.camera != i and v.found and m.kind == "line"
+                  and v.camera not in shallow and v.camera not in corner and v.chosen >= 0
+                  and v.candidates[v.chosen].kind == "step"]  # fmt: skip
+        good = [v.camera for v in views if v.camera != i and v.found and v.camera not in shallow
+                and v.camera not in corner and v.camera not in unlike]  # fmt: skip
+        full = (self._triangulate(i, views, tuple(sorted([i] + good))) if len(good) >= 3
+                else None)  # fmt: skip
+        odd = self._odd_one_out(i, views, good, full)
+        if odd is not None:
+            good.remove(odd[0])
         used = tuple(sorted([i] + good)) if good else ()
         if used:
             best_pair = max(good, key=lambda k: np.nan_to_num(views[k].crossing_deg, nan=90.0))
@@ -533,28 +564,153 @@ class OutlineMatcher:
             views[k] = replace(v, flag=f"edge direction ill-defined (coherence {coh:.2f} < "
                                        f"{self.min_coherence:g}: a corner or a junction); "
                                        f"{pair_txt}")  # fmt: skip
-        stale = ("shallow", "edge direction ill-defined")
+        for k in unlike:
+            views[k] = replace(views[k], flag=f"a step where a line was clicked: another edge; "
+                                              f"{pair_txt}")  # fmt: skip
+        if odd is not None:
+            k, d, z = odd
+            views[k] = replace(views[k], flag=f"disagrees with the other cameras: {d:.1f} px "
+                                              f"({z:.1f} sd) from where they place it; "
+                                              f"{pair_txt}")  # fmt: skip
+        stale = ("shallow", "edge direction ill-defined", "disagrees with the other cameras",
+                 "a step where a line")
+        flagged = (set(shallow) | set(corner) | set(unlike)
+                   | ({odd[0]} if odd is not None else set()))  # fmt: skip
         for k in range(n):  # hand-placed or cycled views lose stale flags that no longer apply
             v = views[k]
-            if v.found and k not in shallow and k not in corner and v.flag.startswith(stale):
+            if v.found and k not in flagged and v.flag.startswith(stale):
                 views[k] = replace(v, flag="")
         X = np.full(3, np.nan)
         err = np.nan
         if len(used) >= 2:
-            sub = rig.subset(list(used))  # the cameras not used cost nothing
-            uv = np.stack([views[k].xy for k in used])[:, None, :]
-            sig = np.array([views[k].sigma_px for k in used])
-            sigma = float(np.sqrt(np.mean(np.where(np.isfinite(sig), sig, 0.5) ** 2)))
-            rec = sub.reconstruct(uv, sigma=sigma)
-            if len(used) >= 3:
-                # The views' disagreement is evidence too: never claim less than it shows
-                # (the residual estimate of the image noise, as `CameraRig.reconstruct`).
-                own = float(np.sqrt(np.nansum(rec.rpe[:, 0] ** 2) / (2 * len(used) - 3)))
-                if own > sigma:
-                    rec = replace(rec, covariance=rec.covariance * (own / sigma) ** 2)
-            X = rec.X[0]
-            err = float(rec.error_mm[0])
+            X, err, _ = (full if (full is not None and odd is None)
+                         else self._triangulate(i, views, used))  # fmt: skip
         return replace(m, views=tuple(views), X=X, error_mm=err, used=used)
+
+    def _odd_one_out(self, i: int, views: list[ViewMatch], good: list[int], full):
+        """The matched view the others disagree with, if any: (camera, px, sd) or None.
+
+        With the click and three or more other views, each automatically matched view is
+        predicted from the rest (triangulated without it, projected): a view farther from
+        its prediction than `_ODD_SD` standard deviations (its own error along the curve
+        and the prediction's, from the covariance) is a wrong edge, typically where the
+        wing is seen edge-on and its two margins run a few pixels apart, or where the body
+        meets the outline. One wrong view inflates the others' misfits too, so the suspect is
+        the view without which the rest agree best (the smallest chi^2), and only it is
+        taken out. The solutions without one view are one Gauss-Newton step from the full
+        one (``full``: `_triangulate`'s, with its linearization).
+        """
+        if len(good) < 3 or full is None or not np.all(np.isfinite(full[0])):
+            return None
+        lin = full[2]
+        best = None
+        for k in good:
+            if views[k].chosen < 0:  # placed by hand: trusted as placed
+                continue
+            rest = [row for row in lin if row[0] != k]
+            own = next((row for row in lin if row[0] == k), None)
+            if own is None:
+                continue
+            H = sum(A.T @ A / sg**2 for _, A, r, sg, _ in rest)
+            g = sum(A.T @ r / sg**2 for _, A, r, sg, _ in rest)
+            try:
+                Hi = np.linalg.inv(H)
+            except np.linalg.LinAlgError:
+                continue
+            delta = -Hi @ g
+            chi2 = float(sum(np.sum((r + A @ delta) ** 2) / sg**2 for _, A, r, sg, _ in rest))
+            dof = sum(len(r) for _, _, r, _, _ in rest) - 3
+            if dof >= 1 and chi2 / dof > 1.0:
+                Hi = Hi * (chi2 / dof)
+            _, _, _, _, (uv0, J2) = own
+            dv = uv0 + J2 @ delta - views[k].xy
+            d = float(np.linalg.norm(dv))
+            u = dv / max(d, 1e-12)
+            s2 = float(u @ J2 @ Hi @ J2.T @ u) + float(np.nan_to_num(views[k].sigma_px,
+                                                                     nan=0.5)) ** 2
+            if best is None or chi2 < best[3]:
+                best = (k, d, d / np.sqrt(s2), chi2)
+        if best is None or not best[2] > _ODD_SD:
+            return None
+        return best[:3]
+
+    def _triangulate(self, i: int, views: list[ViewMatch], used: tuple[int, ...]):
+        """The 3D point of a match, its RMS error estimate (mm) and its linearization.
+
+        The click is a point (its localisation error ``sigma_px`` either way); every other
+        view's match is an *edge* point: what it measures is only that the 3D point projects
+        onto the edge there, to the edge's localisation error across it (the fitted
+        profile's, at least `edges._SIGMA_FLOOR_PX`). Along the epipolar curve that error
+        is ``1 / sin(crossing angle)`` times larger: the propagation carries it, since an
+        edge crossed obliquely constrains the depth along the click's ray only weakly.
+        A hand-placed position is a point (0.5 px). Gauss-Newton from the rays' nearest
+        point; the covariance is the inverse of the normal matrix, scaled up by the
+        residuals' chi^2 per degree of freedom where there are any and it exceeds 1 (never
+        claim less than the views' disagreement shows). The linearization at the solution
+        is a list of (camera, A, residual, sigma, (pixel, d pixel / dX)) per view, ``A`` the
+        residual's derivative (1 x 3 for an edge, 2 x 3 for a point).
+        """
+        rig = self.rig
+        fail = (np.full(3, np.nan), np.nan, [])
+        rows = []  # (camera, xy, unit direction or None for a point, sigma)
+        for k in used:
+            v = views[k]
+            c = v.candidates[v.chosen] if (k != i and v.chosen >= 0) else None
+            if c is not None and c.normal is not None and np.isfinite(c.crossing_deg):
+                s_across = max(float(c.sigma_px) * np.sin(np.radians(c.crossing_deg)), 0.1)
+                rows.append((k, v.xy, np.asarray(c.normal, float), s_across))
+            else:
+                s_pt = float(v.sigma_px) if np.isfinite(v.sigma_px) else 0.5
+                rows.append((k, v.xy, None, max(s_pt, 0.1)))
+        # Start: the nearest point of the click's ray and the steepest crossing's (the
+        # Gauss-Newton steps then take in the rest).
+        ref_rows = [r for r in rows if r[0] == i]
+        other = [r for r in rows if r[0] != i]
+        other.sort(key=lambda r: -np.nan_to_num(views[r[0]].crossing_deg, nan=90.0))
+        start = (ref_rows + other)[:2]
+        A = np.zeros((3, 3))
+        b = np.zeros(3)
+        for k, xy, _, sg in start:
+            d = rig[k].rays(xy)
+            P = (np.eye(3) - np.outer(d, d)) / sg**2
+            A += P
+            b += P @ rig[k].perspective_centre
+        try:
+            X = np.linalg.solve(A, b)
+        except np.linalg.LinAlgError:
+            return fail
+        n_eq = sum(2 if n is None else 1 for _, _, n, _ in rows)
+        for _ in range(6):
+            H = np.zeros((3, 3))
+            g = np.zeros(3)
+            chi2 = 0.0
+            lin = []
+            for k, xy, nrm, sg in rows:
+                u, v, du, dv = rig[k].point_jacobian_rows(X[None])
+                uv0 = np.array([u[0], v[0]])
+                J2 = np.stack([du[0], dv[0]])  # (2, 3)
+                r, J = uv0 - xy, J2
+                if nrm is not None:
+                    r = np.array([nrm @ r])
+                    J = (nrm @ J2)[None]
+                H += J.T @ J / sg**2
+                g += J.T @ r / sg**2
+                chi2 += float(r @ r) / sg**2
+                lin.append((k, J, r, sg, (uv0, J2)))
+            try:
+                step = np.linalg.solve(H, g)
+            except np.linalg.LinAlgError:
+                return fail
+            if not np.all(np.isfinite(step)):
+                return fail
+            if np.linalg.norm(step) < 1e-6:  # mm: a thousandth of the error estimates
+                break
+            X = X - step
+        cov = np.linalg.inv(H)
+        dof = n_eq - 3
+        if dof >= 1 and chi2 / dof > 1.0:
+            cov = cov * (chi2 / dof)
+        return X, float(np.sqrt(max(np.trace(cov), 0.0))), lin
 
     # ------------------------------------------------------------ user edits
     def with_candidate(self, m: OutlineMatch, camera: int | str, index: int) -> OutlineMatch:
