@@ -36,6 +36,7 @@ from wingdigitizer.geometry.rig import CameraRig
 
 __all__ = [
     "KinematicsErrors",
+    "WingDraw",
     "MonteCarloResult",
     "data_noise_px",
     "monte_carlo",
@@ -517,15 +518,48 @@ class KinematicsErrors:
         return out
 
 
-def _wing_angles(X: np.ndarray, *, names, wing, fps, cutoff, max_gap) -> dict:
-    """One draw's angles as moments-friendly values: sin and cos of the angles, camber."""
-    from wingdigitizer.analysis.pipeline import analyze_points
+class WingDraw:
+    """One Monte Carlo draw's analysis of a wing: filter at fixed cut-offs, spline surfaces
+    and station angles of all frames at once (`wingdigitizer.analysis.batch`), as values
+    whose moments the draws accumulate (sin and cos of the angles, camber).
 
-    r = analyze_points(names, X, wing, fps=fps, cutoff=cutoff, max_gap=max_gap,
-                       n_span=8, n_chord=8)  # fmt: skip
-    inc, tw = np.radians(r.incidence), np.radians(r.twist)
-    return {"inc_sin": np.sin(inc), "inc_cos": np.cos(inc), "tw_sin": np.sin(tw),
-            "tw_cos": np.cos(tw), "camber": r.camber}  # fmt: skip
+    Built once per run (its per-run invariants: the columns, the filter's cut-offs, the
+    batched geometry's set-up) and called on every draw ``X`` (F, N, 3) in the columns
+    ``names``; picklable, so worker processes get it once.
+    """
+
+    def __init__(self, names, wing, *, fps: float, cutoff, max_gap: int = 3) -> None:
+        from wingdigitizer.analysis.batch import BatchAngles
+        from wingdigitizer.analysis.pipeline import _WORLD_Z
+
+        names = [str(n) for n in names]
+        self.pnames = list(wing.all_points)
+        self.cols = [names.index(n) for n in self.pnames]
+        self.idx = {n: i for i, n in enumerate(self.pnames)}
+        self.wing, self.fps, self.cutoff, self.max_gap = wing, float(fps), cutoff, int(max_gap)
+        self.vertical = _WORLD_Z if wing.vertical is None else np.asarray(wing.vertical, float)
+        self.batch = BatchAngles(wing, self.pnames, self.vertical)
+
+    def filtered(self, X: np.ndarray) -> np.ndarray:
+        """The draw's filtered points (F, P, 3) in the columns `pnames`."""
+        from wingdigitizer.analysis.filtering import filter_trajectories
+
+        return filter_trajectories(np.asarray(X, float)[:, self.cols], self.fps,
+                                   cutoff=self.cutoff, names=self.pnames,
+                                   max_gap=self.max_gap).X  # fmt: skip
+
+    def angles(self, Xf: np.ndarray) -> dict:
+        """Station angles of filtered points ``Xf`` (F, P, 3) (`BatchAngles` output)."""
+        from wingdigitizer.analysis.pipeline import sagittal_normals
+
+        sag, _ = sagittal_normals(self.wing, Xf, self.idx, self.vertical)
+        return self.batch(Xf, sag)
+
+    def __call__(self, X: np.ndarray) -> dict:
+        r = self.angles(self.filtered(X))
+        inc, tw = np.radians(r["incidence"]), np.radians(r["twist"])
+        return {"inc_sin": np.sin(inc), "inc_cos": np.cos(inc), "tw_sin": np.sin(tw),
+                "tw_cos": np.cos(tw), "camber": r["camber"]}  # fmt: skip
 
 
 def _circular_sd(mean_sin: np.ndarray, mean_cos: np.ndarray, n: int) -> np.ndarray:
@@ -559,8 +593,6 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
         The filter cut-off of every draw: pass the data's (``result.filtered.cutoff_hz``) so
         each draw is filtered as the data were (and quickly).
     """
-    import functools
-
     X = np.asarray(X, float)
     if X.ndim != 3 or X.shape[-1] != 3:
         raise InputError(f"points must have shape (frames, points, 3), got {X.shape}")
@@ -569,8 +601,7 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
     if vis.shape != (rig.n_cameras, F, N):
         raise InputError(f"visibility must have shape ({rig.n_cameras}, {F}, {N}), got "
                          f"{vis.shape}")  # fmt: skip
-    fn = functools.partial(_wing_angles, names=[str(n) for n in names], wing=wing,
-                           fps=float(fps), cutoff=cutoff, max_gap=int(max_gap))  # fmt: skip
+    fn = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap)
     mc = monte_carlo(fn, rig, X, vis, sigma_px, n_draws, seed=seed, workers=workers,
                      progress=progress, cancel=cancel)  # fmt: skip
     m, n = mc.mean, mc.n_draws

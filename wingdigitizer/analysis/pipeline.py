@@ -38,7 +38,7 @@ from wingdigitizer.errors import (
 )
 
 __all__ = ["AnalysisResult", "analyze_points", "analyze_project", "calibration_hash",
-           "calibration_in_camera_frame"]  # fmt: skip
+           "calibration_in_camera_frame", "sagittal_normals"]  # fmt: skip
 
 _WORLD_Z = np.array([0.0, 0.0, 1.0])
 _WORLD_Y = np.array([0.0, 1.0, 0.0])
@@ -187,6 +187,30 @@ class AnalysisResult:
         return f"{c.min():.1f}-{c.max():.1f} Hz, median {np.median(c):.1f} Hz ({how})"
 
 
+def sagittal_normals(wing: WingDefinition, X: np.ndarray, idx: dict[str, int],
+                     vertical: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Unit normals (F, 3) of the sagittal plane per frame of (filtered) points ``X`` (F, P, 3)
+    with columns ``idx``, and warnings: from the body points (vertical x body axis) when the
+    chordlines are parallel to the sagittal plane and the wing names two or more, else the
+    definition's ``sagittal_normal`` (world +y without one)."""
+    F = X.shape[0]
+    warnings: list[str] = []
+    sag = np.broadcast_to(_WORLD_Y if wing.sagittal_normal is None else wing.sagittal_normal,
+                          (F, 3)).copy()  # fmt: skip
+    if wing.chordlines == "parallel-to-sagittal-plane":
+        if len(wing.body) >= 2:
+            a = X[:, idx[wing.body[0]]] - X[:, idx[wing.body[-1]]]
+            n = np.cross(vertical, a)
+            nn = np.linalg.norm(n, axis=1, keepdims=True)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                sag = n / nn
+        elif wing.sagittal_normal is None:
+            warnings.append("chordlines parallel to the sagittal plane, but no 'body' points "
+                            "and no 'sagittal_normal': the sagittal plane is taken as the "
+                            "world x-z plane (normal +y)")  # fmt: skip
+    return sag, warnings
+
+
 def _frame_points(wing: WingDefinition, idx: dict[str, int], X: np.ndarray):
     def get(names):
         return X[[idx[n] for n in names]] if names else np.zeros((0, 3))
@@ -302,20 +326,8 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
                                cancel=cancel)  # fmt: skip
     warnings += filt.warnings
     idx = {n: i for i, n in enumerate(pnames)}
-    # Sagittal plane (only needed for sagittal chordlines).
-    sag = np.broadcast_to(_WORLD_Y if wing.sagittal_normal is None else wing.sagittal_normal,
-                          (F, 3)).copy()  # fmt: skip
-    if wing.chordlines == "parallel-to-sagittal-plane":
-        if len(wing.body) >= 2:
-            a = filt.X[:, idx[wing.body[0]]] - filt.X[:, idx[wing.body[-1]]]
-            n = np.cross(vertical, a)
-            nn = np.linalg.norm(n, axis=1, keepdims=True)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                sag = n / nn
-        elif wing.sagittal_normal is None:
-            warnings.append("chordlines parallel to the sagittal plane, but no 'body' points "
-                            "and no 'sagittal_normal': the sagittal plane is taken as the "
-                            "world x-z plane (normal +y)")  # fmt: skip
+    sag, sag_warn = sagittal_normals(wing, filt.X, idx, vertical)
+    warnings += sag_warn
     K = len(wing.stations)
     stations = np.asarray(wing.stations, float)
     inc = np.full((F, K), np.nan)

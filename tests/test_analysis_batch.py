@@ -1,0 +1,64 @@
+"""The batched surfaces and angles (the Monte Carlo's hot path) equal the per-frame ones."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wingdigitizer._resources import resource_path
+from wingdigitizer.analysis.batch import BatchAngles, _first_crossings
+from wingdigitizer.analysis.pipeline import analyze_points
+from wingdigitizer.analysis.surface import crossings
+from wingdigitizer.analysis.wingdef import load_wing_definition, wing_definition_from_dict
+from wingdigitizer.synthetic.wing import WingScene
+from wingdigitizer.synthetic.wing_points import digitized_positions
+
+
+@pytest.fixture(scope="module")
+def points():
+    scene = WingScene(n_frames=60, start_phase=0.68)
+    names, Xt = digitized_positions(scene)
+    rng = np.random.default_rng(14)
+    X = Xt + rng.normal(0, 0.05, Xt.shape)
+    for _ in range(120):  # gaps: many patterns of missing points
+        X[rng.integers(len(X)), rng.integers(X.shape[1])] = np.nan
+    X[5, names.index("root")] = np.nan  # a skipped frame
+    X[7, names.index("le03")] = X[7, names.index("le02")]  # coincident: the per-frame fallback
+    return scene, list(names), X
+
+
+@pytest.mark.parametrize("variant", ["locust", "perpendicular", "left", "few-interior"])
+def test_batch_equals_per_frame(points, variant):
+    scene, names, X = points
+    d = load_wing_definition(resource_path("wings", "locust_hindwing.json")).to_dict()
+    if variant == "perpendicular":
+        d["chordlines"] = "perpendicular-to-long-axis"
+    elif variant == "left":
+        d["side"] = "left"
+    elif variant == "few-interior":
+        d["veins"], d["surface"] = [], d["surface"][:5]
+    wing = wing_definition_from_dict(d)
+    r = analyze_points(names, X, wing, fps=scene.fps, cutoff=150.0, max_gap=0)
+    sag = np.broadcast_to(wing.sagittal_normal, (len(X), 3))
+    b = BatchAngles(wing, r.point_names, r.vertical)(r.filtered.X, sag)
+    for key in ("incidence", "twist", "camber", "chord"):
+        a = getattr(r, key)
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(b[key]))
+        # rounding only (measured <= 1e-13 deg for the angles, 5e-9 pp for camber)
+        np.testing.assert_allclose(b[key], a, rtol=0, atol=1e-6, err_msg=key)
+    skipped = {i for i in range(len(X)) if b["reason"][i] is not None}
+    assert skipped == set(r.skipped) and 5 in skipped
+    for i in skipped:
+        assert b["reason"][i] == r.skipped[i]
+
+
+def test_first_crossings_equal_crossings():
+    rng = np.random.default_rng(3)
+    t = np.linspace(0, 1, 400)
+    a = np.stack([t, 1 - t, np.sin(3 * t), t**2 - 0.1, np.round(4 * t) / 4])  # incl. plateaus
+    v = rng.uniform(-0.3, 1.2, (5, 40))
+    v[:, :5] = a[:, [0, 50, 399, 200, 120]]  # values on samples exactly
+    got = _first_crossings(a, v)
+    ref = np.stack([crossings(a[g], v[g]) for g in range(5)])
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
+    np.testing.assert_allclose(got, ref, atol=1e-12)
