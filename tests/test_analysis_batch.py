@@ -46,6 +46,7 @@ def test_batch_equals_per_frame(points, variant):
         np.testing.assert_array_equal(np.isnan(a), np.isnan(b[key]))
         # rounding only (measured <= 1e-13 deg for the angles, 5e-9 pp for camber)
         np.testing.assert_allclose(b[key], a, rtol=0, atol=1e-6, err_msg=key)
+    np.testing.assert_allclose(b["camber_gain"], r.camber_gain, rtol=1e-6, atol=1e-9)
     skipped = {i for i in range(len(X)) if b["reason"][i] is not None}
     assert skipped == set(r.skipped) and 5 in skipped
     for i in skipped:
@@ -62,3 +63,27 @@ def test_first_crossings_equal_crossings():
     ref = np.stack([crossings(a[g], v[g]) for g in range(5)])
     np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
     np.testing.assert_allclose(got, ref, atol=1e-12)
+
+
+def test_camber_not_determined_where_no_interior_point_reaches(points):
+    """The Monte Carlo benchmark's wing (one vein along the leading edge, 9 markers near the
+    root): beyond mid-span the camber field is extrapolated across the chord; its camber
+    there is NaN with a warning, not a number with a 23 pp Monte Carlo SD."""
+    scene, names, _ = points
+    _, Xt = digitized_positions(scene)
+    d = load_wing_definition(resource_path("wings", "locust_hindwing.json")).to_dict()
+    full = wing_definition_from_dict(d)
+    sparse = wing_definition_from_dict({**d, "veins": [d["veins"][0]], "surface": d["surface"][:9]})
+    rf = analyze_points(names, Xt, full, fps=scene.fps, cutoff=150.0)
+    rs = analyze_points(names, Xt, sparse, fps=scene.fps, cutoff=150.0)
+    # full wing: interior points everywhere; gain well below the limit of 10 (measured max
+    # 2.1, at the tip station); all measured
+    assert np.nanmax(rf.camber_gain) < 5.0 and np.isfinite(rf.camber).all()
+    assert not any("camber not determined" in w for w in rf.warnings)
+    # sparse wing: measured gains 1-7 at stations 0.1-0.2, 17-196 from 0.4 on
+    bad = ~np.isfinite(rs.camber)
+    assert bad[:, 3:].all() and not bad[:, :2].any()
+    assert any("camber not determined" in w for w in rs.warnings)
+    # where it is determined, it agrees with the full wing's to a few percent of the chord
+    # (measured <= 0.32 pp)
+    assert np.nanmax(np.abs(rs.camber[:, :2] - rf.camber[:, :2])) < 3.0

@@ -31,7 +31,7 @@ from scipy.signal import find_peaks
 
 from wingdigitizer.analysis.surface import WingSurface
 
-__all__ = ["wrap_deg", "horizontal_axes", "incidence_deg", "station_angles", "StrokeTiming",
+__all__ = ["CAMBER_MAX_GAIN", "wrap_deg", "horizontal_axes", "incidence_deg", "station_angles", "StrokeTiming",
            "stroke_timing"]  # fmt: skip
 
 def _cross(a, b) -> np.ndarray:
@@ -72,16 +72,26 @@ def incidence_deg(d: np.ndarray, e_s: np.ndarray, vertical: np.ndarray, side: st
     return wrap_deg(a)
 
 
+#: Camber is reported (not NaN) only where its noise gain (`WingSurface.camber_and_gain`: mm
+#: of camber SD per mm of point error) is at most this: beyond, the interior points do not
+#: reach the section and the camber field is extrapolated (docs/analysis.md).
+CAMBER_MAX_GAIN = 10.0
+
+
 def station_angles(surf: WingSurface, stations, vertical) -> dict[str, np.ndarray]:
     """Incidence (deg), twist (deg, relative to the first station), camber (%) and chord (mm)
-    at ``stations`` (k,) of one frame's surface."""
+    at ``stations`` (k,) of one frame's surface, and ``camber_gain`` (k,), the camber's noise
+    gain; camber is NaN where that gain exceeds `CAMBER_MAX_GAIN` (not determined)."""
     st = np.atleast_1d(np.asarray(stations, float))
     sec = surf.sections(st)
     inc = incidence_deg(sec["d"], surf.e_s, vertical, surf.side)
     twist = wrap_deg(inc - inc[0])
-    camber = 100.0 * surf.camber(st)
-    camber[~np.isfinite(inc)] = np.nan
-    return {"incidence": inc, "twist": twist, "camber": camber, "chord": sec["chord"]}
+    cam, gain = surf.camber_and_gain(st)
+    camber = 100.0 * cam
+    camber[~np.isfinite(inc) | (gain > CAMBER_MAX_GAIN)] = np.nan
+    gain[~np.isfinite(inc)] = np.nan
+    return {"incidence": inc, "twist": twist, "camber": camber, "chord": sec["chord"],
+            "camber_gain": gain}
 
 
 @dataclass(frozen=True)

@@ -30,9 +30,10 @@ import functools
 import numpy as np
 from numpy.polynomial import legendre
 
-from wingdigitizer.analysis.angles import incidence_deg, station_angles, wrap_deg
+from wingdigitizer.analysis.angles import CAMBER_MAX_GAIN, incidence_deg, station_angles, wrap_deg
 from wingdigitizer.analysis.surface import (
     _DENSE,
+    GAIN_XI,
     _MIN_PLANE_COS,
     _VEIN_SAMPLES,
     fit_wing_surface,
@@ -188,17 +189,20 @@ class BatchAngles:
         xi = np.linspace(0.0, 1.0, _N_XI)
         # chordwise factor of the camber evaluation: xi (1 - xi) xi^j, j = 0..2
         self._pxw = (xi * (1.0 - xi))[:, None] * xi[:, None] ** np.arange(3)
+        self._gain_px = (GAIN_XI * (1.0 - GAIN_XI))[:, None] * GAIN_XI[:, None] ** np.arange(3)
 
     # --------------------------------------------------------------------------------
     def __call__(self, X: np.ndarray, sagittal_normal=None) -> dict:
         """Incidence, twist (deg), camber (%), chord (mm), all (F, K), of frames ``X``
-        (F, P, 3) mm, and ``reason`` (F,) object: None for a measured frame, else why not
+        (F, P, 3) mm, ``camber_gain`` (F, K) (camber NaN where it exceeds `CAMBER_MAX_GAIN`,
+        as `station_angles` does), and ``reason`` (F,) object: None for a measured frame, else why not
         (the pipeline's skip reasons). ``n_interior`` (F,) int: interior points of each
         frame's camber field (0: flat sections)."""
         X = np.asarray(X, float)
         F = X.shape[0]
         K = len(self.stations)
-        out = {key: np.full((F, K), np.nan) for key in ("incidence", "twist", "camber", "chord")}
+        out = {key: np.full((F, K), np.nan) for key in ("incidence", "twist", "camber", "chord",
+                                                          "camber_gain")}  # fmt: skip
         out["reason"] = np.full(F, None, object)
         out["n_interior"] = np.zeros(F, int)
         sag = None
@@ -242,6 +246,7 @@ class BatchAngles:
         for key in ("incidence", "twist", "camber", "chord"):
             out[key][f] = a[key]
         out["n_interior"][f] = surf.n_interior
+        out["camber_gain"][f] = a["camber_gain"]
 
     def _names_for(self, X):
         # names only matter for the per-frame fallback: synthesize them from the indices
@@ -372,6 +377,7 @@ class BatchAngles:
         pl, chord, d, m = sections(s_all)
         inc = incidence_deg(d[:, :K], e_s[:, None], self.vertical, w.side)
         coef = np.zeros((G, 4, 3))
+        cov = np.full((G, 12, 12), np.nan)  # coefficient covariance per mm^2, (4 x 3) layout
         n_int = np.zeros(G, int)
         if samples:
             rel = Y - pl[:, K:]
@@ -404,13 +410,25 @@ class BatchAngles:
                 b = (AwT @ rhs[sel][..., None])[..., 0]
                 c = np.linalg.solve(N, b[..., None])[..., 0]
                 coef[sel, :ns, :nc] = c.reshape(len(sel), ns, nc)
+                full = (np.arange(ns)[:, None] * 3 + np.arange(nc)[None]).ravel()
+                cs = np.zeros((len(sel), 12, 12))
+                cs[:, full[:, None], full[None, :]] = np.linalg.inv(N)
+                cov[sel] = cs
         # camber at the stations: eta(s, xi) over 201 chordwise samples, signed extreme
         u = 2.0 * (st - lo[:, None]) / np.maximum(hi - lo, 1e-9)[:, None] - 1.0
         ps = legendre.legvander(u, 3)  # (G, K, 4)
         e = (ps @ coef) @ self._pxw.T  # (G, K, 201)
         j = np.argmax(np.abs(e), axis=2)
         camber = 100.0 * np.take_along_axis(e, j[..., None], 2)[..., 0]
-        camber[~np.isfinite(inc)] = np.nan
+        # noise gain: the largest over the chord (`WingSurface.camber_and_gain`)
+        bx = ps[..., None, :, None] * self._gain_px[None, None, :, None, :]  # (G, K, X, 4, 3)
+        bx = bx.reshape(G, K * len(GAIN_XI), 12)
+        var = np.sum((bx @ np.nan_to_num(cov)) * bx, -1).reshape(G, K, -1).max(2)
+        gain = chord[:, :K] * np.sqrt(np.clip(var, 0.0, None))
+        gain[~np.isfinite(cov[:, 0, 0])] = np.nan  # no camber field fitted
+        gain[~np.isfinite(inc)] = np.nan
+        with np.errstate(invalid="ignore"):
+            camber[~np.isfinite(inc) | (gain > CAMBER_MAX_GAIN)] = np.nan
         none = ~np.isfinite(inc).any(1)
         reason[fr[none]] = "no station reached by both edges"
         good = ~none
@@ -420,6 +438,7 @@ class BatchAngles:
         out["camber"][f] = camber[good]
         out["chord"][f] = chord[good][:, :K]
         out["n_interior"][f] = n_int[good]
+        out["camber_gain"][f] = gain[good]
 
 
 def batch_station_angles(wing, names, X, vertical, sagittal_normal=None) -> dict:

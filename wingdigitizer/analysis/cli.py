@@ -134,6 +134,11 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         print(f"  Monte Carlo ({result.errors.n_draws} draws, {result.errors.sigma_px:.2f} px): "
               f"worst SD incidence {ws['incidence_sd']:.2f} deg, twist {ws['twist_sd']:.2f} "
               f"deg, camber {ws['camber_sd']:.2f} pp")  # fmt: skip
+        if result.errors.analytic is not None:
+            wa = result.errors.worst_sd(analytic=True)
+            print(f"  analytic (linearised point covariance): worst SD incidence "
+                  f"{wa['incidence_sd']:.2f} deg, twist {wa['twist_sd']:.2f} deg, camber "
+                  f"{wa['camber_sd']:.2f} pp")  # fmt: skip
     print(f"  wrote {args.output}" + (f", {args.csv}" if args.csv else "")
           + (f", {len(meshes)} files in {args.mesh_dir}" if meshes else ""))  # fmt: skip
     print(f"  {time.perf_counter() - t0:.1f} s")

@@ -29,7 +29,14 @@ ParaView ``.pvd`` time series, PLY, or OBJ).
     /kinematics/incidence_deg, twist_deg, camber_pct, chord_mm   (F, K)
     /kinematics/upstroke_starts, downstroke_starts   frames of the stroke reversals
     /kinematics/skipped_frames (S,), skipped_reasons (S,) str
+    /kinematics/camber_gain  (F, K) the camber's noise gain (mm of camber SD per mm of point
+                           error); camber_pct is NaN where it exceeds 10 (not determined)
     /kinematics/incidence_sd_deg, twist_sd_deg, camber_sd_pct   (F, K), with a Monte Carlo run
+                           (attrs monte_carlo_draws, monte_carlo_sigma_px, monte_carlo_method:
+                           "spline" or "template", what the draws fitted)
+    /kinematics/incidence_sd_analytic_deg, twist_sd_analytic_deg, camber_sd_analytic_pct
+                           (F, K) the same SDs by linearised propagation of the points'
+                           covariance (docs/analysis.md)
     /mesh/vertices         (F, n_span, n_chord, 3) float32, NaN for skipped frames
     /mesh/stations         (F, n_span) float32; /mesh/incidence_deg (F, n_span) float32
 
@@ -177,6 +184,8 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
         k["twist_deg"] = result.twist
         k["camber_pct"] = result.camber
         k["chord_mm"] = result.chord
+        if result.camber_gain is not None:
+            k["camber_gain"] = result.camber_gain
         k["upstroke_starts"] = result.timing.upstroke_starts
         k["downstroke_starts"] = result.timing.downstroke_starts
         if result.errors is not None:
@@ -186,6 +195,12 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
             k["camber_sd_pct"] = e.camber_sd
             k.attrs["monte_carlo_draws"] = e.n_draws
             k.attrs["monte_carlo_sigma_px"] = e.sigma_px
+            k.attrs["monte_carlo_method"] = str(result.parameters.get("monte_carlo_method",
+                                                                      "spline"))  # fmt: skip
+            if getattr(e, "analytic", None) is not None:
+                k["incidence_sd_analytic_deg"] = e.analytic["incidence_sd"]
+                k["twist_sd_analytic_deg"] = e.analytic["twist_sd"]
+                k["camber_sd_analytic_pct"] = e.analytic["camber_sd"]
         k["skipped_frames"] = np.array(sorted(result.skipped), dtype=int)
         _strings(k, "skipped_reasons", [result.skipped[f] for f in sorted(result.skipped)])
         m = h.create_group("mesh")

@@ -37,6 +37,8 @@ from wingdigitizer.geometry.rig import CameraRig
 __all__ = [
     "KinematicsErrors",
     "WingDraw",
+    "analytic_kinematics_sd",
+    "filtered_covariance",
     "MonteCarloResult",
     "data_noise_px",
     "monte_carlo",
@@ -498,6 +500,9 @@ class KinematicsErrors:
         the small-sample factor ``sqrt(n / (n - 1))``.
     camber_sd : ndarray (F, K), percentage points
     seed : int
+    analytic : dict or None
+        The same SDs by linearisation (`analytic_kinematics_sd`): ``incidence_sd``,
+        ``twist_sd``, ``camber_sd`` (F, K), if computed.
     """
 
     n_draws: int
@@ -506,12 +511,20 @@ class KinematicsErrors:
     twist_sd: np.ndarray
     camber_sd: np.ndarray
     seed: int
+    analytic: dict | None = None
 
-    def worst_sd(self) -> dict[str, float]:
-        """The seed's table 2: the largest over stations of the RMS-over-frames SD."""
+    def worst_sd(self, analytic: bool = False) -> dict[str, float]:
+        """The seed's table 2: the largest over stations of the RMS-over-frames SD (of the
+        analytic SDs with ``analytic``; NaN without them)."""
         out = {}
         for key in ("incidence_sd", "twist_sd", "camber_sd"):
-            a = getattr(self, key)
+            if analytic and self.analytic is None:
+                out[key] = float("nan")
+                continue
+            a = self.analytic[key] if analytic else getattr(self, key)
+            if not np.isfinite(a).any():
+                out[key] = float("nan")
+                continue
             with np.errstate(invalid="ignore"), warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN stations
                 out[key] = float(np.nanmax(np.sqrt(np.nanmean(a**2, 0))))
@@ -610,3 +623,133 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
         incidence_sd=_circular_sd(m["inc_sin"], m["inc_cos"], n),
         twist_sd=_circular_sd(m["tw_sin"], m["tw_cos"], n),
         camber_sd=mc.sd["camber"], seed=int(seed))
+
+
+# ================================================= analytic (linearised) propagation
+def _filter_operator(n: int, b: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """The matrix (n, n) of `filtfilt_runs`' forwards-backwards filter on a run of n samples
+    (scipy's filtfilt with its default odd padding is linear: filter the identity)."""
+    from scipy import signal
+
+    return signal.filtfilt(b, a, np.eye(n), axis=0)
+
+
+def filtered_covariance(cov: np.ndarray, raw: np.ndarray, cutoff: np.ndarray, fps: float, *,
+                        max_gap: int = 3, min_run: int | None = None) -> np.ndarray:
+    """Covariances (F, P, 3, 3) of filtered points from those of the raw points (F, P, 3, 3).
+
+    Exactly as `filter_trajectories` filters (per point and axis cut-offs ``cutoff`` (P, 3),
+    each run on its own, runs shorter than ``min_run`` left raw), for errors independent from
+    frame to frame: ``cov_f[t]_ab = sum_s W_a[t, s] W_b[t, s] cov[s]_ab`` with ``W`` the
+    filter's matrix on the run. A sample filled across a short gap is given the covariance
+    of the worse of its neighbours (the cubic interpolation's own weights are not carried).
+    """
+    from wingdigitizer.analysis.filtering import _PADLEN, butterworth_coefficients, runs
+
+    cov = np.asarray(cov, float)
+    F, P = cov.shape[:2]
+    min_run = _PADLEN + 1 if min_run is None else max(int(min_run), _PADLEN + 1)
+    out = np.full(cov.shape, np.nan)
+    ops: dict[tuple[float, int], np.ndarray] = {}
+    for j in range(P):
+        ok = np.isfinite(raw[:, j]).all(-1) & np.isfinite(cov[:, j]).all((-1, -2))
+        c = np.where(ok[:, None, None], cov[:, j], np.nan)
+        # short gaps: the worse neighbour's covariance
+        r = runs(ok)
+        for (_, stop), (start, _) in zip(r[:-1], r[1:], strict=True):
+            if 0 < start - stop <= max_gap:
+                nb = [i for i in (stop - 1, start)]
+                worst = max(nb, key=lambda i: np.trace(c[i]))
+                c[stop:start] = c[worst]
+        fin = np.isfinite(c).all((-1, -2))
+        for s0, e0 in runs(fin):
+            n = e0 - s0
+            block = c[s0:e0]  # (n, 3, 3)
+            if n < min_run or not np.isfinite(cutoff[j]).any():
+                out[s0:e0, j] = block
+                continue
+            W = []
+            for ax in range(3):
+                fc = float(cutoff[j, ax])
+                if not np.isfinite(fc):
+                    W.append(None)
+                    continue
+                key = (fc, n)
+                if key not in ops:
+                    if len(ops) > 8:
+                        ops.clear()
+                    ops[key] = _filter_operator(n, *butterworth_coefficients(fc, fps))
+                W.append(ops[key])
+            res = np.empty_like(block)
+            for ax in range(3):
+                for bx in range(ax, 3):
+                    if W[ax] is None or W[bx] is None:  # an unfiltered axis
+                        wa = np.eye(n) if W[ax] is None else W[ax]
+                        wb = np.eye(n) if W[bx] is None else W[bx]
+                    else:
+                        wa, wb = W[ax], W[bx]
+                    res[:, ax, bx] = res[:, bx, ax] = (wa * wb) @ block[:, ax, bx]
+            out[s0:e0, j] = res
+    return out
+
+
+def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, names, wing, *,
+                           fps: float, sigma_px: float, cutoff, max_gap: int = 3,
+                           step_mm: float = 1e-4,
+                           cancel: Callable[[], bool] | None = None) -> dict:  # fmt: skip
+    """Standard deviations of incidence, twist and camber by linearisation (no draws).
+
+    The covariance of every reconstructed point that `CameraRig.reconstruct` gives for image
+    noise ``sigma_px`` (at the point's own reprojections, in the cameras that saw it) is
+    carried through the filter exactly (`filtered_covariance`) and then through the surface
+    and angles by their Jacobian with respect to each filtered point, by forward differences
+    of ``step_mm`` over the batched surfaces (`wingdigitizer.analysis.batch`; one pass per
+    point coordinate, all frames at once). Points are independent of each other, so the
+    variance of an angle is ``sum_p J_p cov_p J_p^T``.
+
+    Returns ``{"incidence_sd", "twist_sd", "camber_sd"}`` (F, K) (deg, deg, pp) and
+    ``"filtered_cov"`` (F, P, 3, 3) mm^2 of the wing's points (`WingDraw.pnames`).
+    """
+    from wingdigitizer.analysis.angles import wrap_deg
+    from wingdigitizer.analysis.filtering import filter_trajectories
+
+    X = np.asarray(X, float)
+    F = X.shape[0]
+    draw = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap)
+    cols = draw.cols
+    Xr = X[:, cols]
+    P = Xr.shape[1]
+    vis = np.asarray(visible, bool)[:, :, cols]
+    uv = reprojections(rig, Xr.reshape(-1, 3), vis.reshape(rig.n_cameras, -1))
+    ok = np.isfinite(uv).all(-1).sum(0) >= 2
+    cov_raw = np.full((F * P, 3, 3), np.nan)
+    if ok.any():
+        cov_raw[ok] = rig.reconstruct(uv[:, ok], sigma=float(sigma_px)).covariance
+    cov_raw = cov_raw.reshape(F, P, 3, 3)
+    filt = filter_trajectories(Xr, draw.fps, cutoff=cutoff, names=draw.pnames, max_gap=max_gap)
+    cut = filt.cutoff_hz
+    cov_f = filtered_covariance(cov_raw, Xr, cut, draw.fps, max_gap=max_gap)
+    Xf = filt.X
+    base = draw.angles(Xf)
+    K = base["incidence"].shape[1]
+    var = {k: np.zeros((F, K)) for k in ("incidence", "twist", "camber")}
+    h = float(step_mm)
+    for p in range(P):
+        check_cancel(cancel)
+        J = {k: np.zeros((F, K, 3)) for k in var}
+        for a in range(3):
+            Xp = Xf.copy()
+            Xp[:, p, a] += h
+            o = draw.angles(Xp)
+            for k in var:
+                d = o[k] - base[k]
+                if k != "camber":
+                    d = wrap_deg(d)
+                J[k][..., a] = d / h
+        C = np.nan_to_num(cov_f[:, p])  # an unreconstructed point does not move anything
+        for k in var:
+            var[k] += np.einsum("fka,fab,fkb->fk", J[k], C, J[k])
+    out = {f"{k}_sd": np.where(np.isfinite(base[k]), np.sqrt(np.clip(v, 0, None)), np.nan)
+           for k, v in var.items()}  # fmt: skip
+    out["filtered_cov"] = cov_f
+    return out

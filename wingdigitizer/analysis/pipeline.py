@@ -25,7 +25,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wingdigitizer.analysis.angles import StrokeTiming, incidence_deg, station_angles, stroke_timing
+from wingdigitizer.analysis.angles import (
+    CAMBER_MAX_GAIN,
+    StrokeTiming,
+    incidence_deg,
+    station_angles,
+    stroke_timing,
+)
 from wingdigitizer.analysis.filtering import FilterResult, filter_trajectories
 from wingdigitizer.analysis.surface import WingSurface, fit_wing_surface
 from wingdigitizer.analysis.wingdef import WingDefinition
@@ -81,6 +87,7 @@ class AnalysisResult:
     stations : ndarray (K,)
     incidence, twist : ndarray (F, K), deg
     camber : ndarray (F, K), percent of the chord, dorsal +
+        NaN where not determined (`camber_gain` above `CAMBER_MAX_GAIN`).
     chord : ndarray (F, K), mm
     valid : ndarray (F,) bool
         Frames measured (not skipped).
@@ -100,6 +107,9 @@ class AnalysisResult:
         RMS 3D error estimates before filtering (from the reconstruction).
     errors : MonteCarloResult or None
         Monte Carlo standard deviations (`wingdigitizer.analysis.montecarlo`), if run.
+    camber_gain : ndarray (F, K) or None
+        Noise gain of the camber (mm of camber SD per mm of point error,
+        `WingSurface.camber_and_gain`); NaN where no camber field was fitted.
     template_fit : TemplateFit or None
         The fitted template, when the analysis was run with one (``parameters["method"]``
         is then ``"template"``, else ``"spline"``).
@@ -130,6 +140,7 @@ class AnalysisResult:
     raw_error_mm: np.ndarray | None = None
     errors: object | None = None
     template_fit: object | None = None
+    camber_gain: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -334,6 +345,7 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
     twist = np.full((F, K), np.nan)
     camber = np.full((F, K), np.nan)
     chord = np.full((F, K), np.nan)
+    gain = np.full((F, K), np.nan)
     valid = np.zeros(F, bool)
     skipped: dict[int, str] = {}
     surfaces: list[WingSurface | None] = [None] * F
@@ -372,6 +384,7 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
             skipped[int(frames[i])] = "no station reached by both edges"
             continue
         inc[i], twist[i], camber[i], chord[i] = a["incidence"], a["twist"], a["camber"], a["chord"]
+        gain[i] = a["camber_gain"]
         surfaces[i] = surf
         valid[i] = True
         e_s[i] = surf.e_s
@@ -386,6 +399,16 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
         for r, fs in reasons.items():
             shown = ", ".join(map(str, fs[:8])) + (" ..." if len(fs) > 8 else "")
             warnings.append(f"{len(fs)} frame(s) skipped, {r}: frames {shown}")
+    with np.errstate(invalid="ignore"):
+        undetermined = gain > CAMBER_MAX_GAIN
+    if undetermined.any():
+        n_fr = int(undetermined.any(1).sum())
+        st_txt = ", ".join(f"{stations[k]:g}" for k in np.flatnonzero(undetermined.any(0)))
+        warnings.append(
+            f"camber not determined at stations {st_txt} in {n_fr} frame(s) (left NaN): no "
+            f"vein or surface point near those sections, so the camber field is extrapolated "
+            f"there (noise gain up to {np.nanmax(gain):.0f}x the points' error, limit "
+            f"{CAMBER_MAX_GAIN:g}); digitize a vein or markers across the chord there")
     timing = stroke_timing(e_s, vertical)
     if len(timing.upstroke_starts) < 2:
         warnings.append("fewer than two stroke reversals at the bottom of the stroke were "
@@ -414,6 +437,7 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
         surfaces=surfaces, timing=timing, vertical=vertical, warnings=warnings,
         parameters=params, calibration_sha256=calibration_hash(rig), source=source,
         elapsed_s=time.perf_counter() - t0, raw_error_mm=err, template_fit=t_fit,
+        camber_gain=gain,
     )  # fmt: skip
 
 
@@ -463,7 +487,11 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
         return result
     import dataclasses
 
-    from wingdigitizer.analysis.montecarlo import data_noise_px, monte_carlo_kinematics
+    from wingdigitizer.analysis.montecarlo import (
+        analytic_kinematics_sd,
+        data_noise_px,
+        monte_carlo_kinematics,
+    )
 
     cols = [session.point_index(n) for n in wing.all_points]
     visible = np.isfinite(session.xy).all(-1)  # (C, F, N)
@@ -473,17 +501,29 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
         sigma, rms_rpe = data_noise_px(rpe.reshape(rpe.shape[0], -1), vw.sum(0).ravel())
     except InputError as exc:
         raise InputError(str(exc), path=source) from None
-    mc_sub = None if progress is None else (lambda f, m: progress(0.5 + 0.5 * f, m))
+    mc_sub = None if progress is None else (lambda f, m: progress(0.5 + 0.45 * f, m))
     mc = monte_carlo_kinematics(rig, results.X, visible, session.point_names, wing,
                                 fps=session.fps, sigma_px=sigma,
                                 cutoff=result.filtered.cutoff_hz, n_draws=int(monte_carlo),
                                 max_gap=kwargs.get("max_gap", 3), seed=seed,
                                 workers=monte_carlo_workers, progress=mc_sub,
                                 cancel=cancel)  # fmt: skip
+    report_progress(progress, 0.95, "analytic error propagation")
+    an = analytic_kinematics_sd(rig, results.X, visible, session.point_names, wing,
+                                fps=session.fps, sigma_px=sigma,
+                                cutoff=result.filtered.cutoff_hz,
+                                max_gap=kwargs.get("max_gap", 3), cancel=cancel)  # fmt: skip
+    # where the data's camber is not determined (NaN), no SD either
+    undetermined = ~np.isfinite(result.camber)
+    mc = dataclasses.replace(
+        mc, camber_sd=np.where(undetermined, np.nan, mc.camber_sd),
+        analytic={k: np.where(undetermined, np.nan, an[k]) if k == "camber_sd" else an[k]
+                  for k in ("incidence_sd", "twist_sd", "camber_sd")})  # fmt: skip
     params = {**result.parameters, "monte_carlo_draws": int(monte_carlo),
               "monte_carlo_sigma_px": sigma, "monte_carlo_seed": int(seed),
               "data_rms_rpe_px": rms_rpe,
               # The draws run the spline surfaces even with a template (a template fit per
               # frame and draw would cost 50 ms x frames x draws).
               "monte_carlo_method": "spline"}  # fmt: skip
+    report_progress(progress, 1.0, "errors done")
     return dataclasses.replace(result, errors=mc, parameters=params)

@@ -44,6 +44,8 @@ def _cross(a, b) -> np.ndarray:
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
 
 
+#: Chordwise places where `WingSurface.camber_and_gain` evaluates the camber's noise gain.
+GAIN_XI = np.linspace(0.0, 1.0, 21)
 _DENSE = 400  # samples along an edge spline to locate its crossings with station planes
 _VEIN_SAMPLES = 24
 _MIN_PLANE_COS = 0.2  # station planes nearly containing the long axis are not measurable
@@ -154,6 +156,9 @@ class WingSurface:
         Interior data points (vein samples and surface points) used for the camber field.
     camber_rms : float
         RMS misfit of the camber field at the interior points, mm (NaN without them).
+    coef_cov : ndarray (ns nc, ns nc) or None
+        Covariance of the (flattened) coefficients per mm^2 of independent error of the
+        interior points (the inverse of the fit's normal matrix); None without a fit.
     """
 
     root: np.ndarray
@@ -170,6 +175,7 @@ class WingSurface:
     coef: np.ndarray
     n_interior: int
     camber_rms: float
+    coef_cov: np.ndarray | None = None
 
     # ------------------------------------------------------------ sections
     def _edge_at(self, spline: NaturalCubic, st: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -227,11 +233,27 @@ class WingSurface:
     def camber(self, s, n_xi: int = 201) -> np.ndarray:
         """Camber of stations ``s`` (k,): the signed largest deviation of the section from its
         chordline over the chord (ratio; dorsal +)."""
+        return self.camber_and_gain(s, n_xi)[0]
+
+    def camber_and_gain(self, s, n_xi: int = 201) -> tuple[np.ndarray, np.ndarray]:
+        """`camber` of stations ``s`` (k,) and its noise gain (k,): the largest, over the
+        chord, standard deviation of the section's distance from its chordline in mm (the
+        camber field times the chord) per mm of independent error of the interior points,
+        to first order. Near 1 or below where interior points surround the section; large
+        where the camber field is extrapolated (no vein or surface point there), and the
+        signed extreme is then not a measurement; NaN without a fit (straight sections,
+        camber 0 by assumption)."""
         s = np.atleast_1d(np.asarray(s, float))
         xi = np.linspace(0.0, 1.0, n_xi)
         e = self.eta(s[:, None], xi[None, :])
         i = np.argmax(np.abs(e), axis=1)
-        return e[np.arange(len(s)), i]
+        cam = e[np.arange(len(s)), i]
+        if self.coef_cov is None:
+            return cam, np.full(len(s), np.nan)
+        b = self._basis(s[:, None], GAIN_XI[None, :]).reshape(len(s), len(GAIN_XI), -1)
+        var = np.einsum("kxi,ij,kxj->kx", b, self.coef_cov, b).max(1)
+        chord = self.sections(s)["chord"]
+        return cam, chord * np.sqrt(np.clip(var, 0.0, None))
 
     # ---------------------------------------------------------------- mesh
     def mesh_stations(self, n_span: int) -> np.ndarray:
@@ -368,7 +390,9 @@ def fit_wing_surface(*, root, tip, leading_edge, trailing_edge, veins=(), surfac
     w = chord
     lam = 1e-6 * float(np.sum((A * w[:, None]) ** 2)) / A.shape[1]
     Aw = A * w[:, None]
-    coef = np.linalg.solve(Aw.T @ Aw + lam * np.eye(A.shape[1]), Aw.T @ (eta * w))
+    N = Aw.T @ Aw + lam * np.eye(A.shape[1])
+    coef = np.linalg.solve(N, Aw.T @ (eta * w))
     resid = (A @ coef - eta) * chord
     return WingSurface(**{**surf.__dict__, "coef": coef.reshape(ns, nc), "n_interior": n_data,
-                          "camber_rms": float(np.sqrt(np.mean(resid**2)))})  # fmt: skip
+                          "camber_rms": float(np.sqrt(np.mean(resid**2))),
+                          "coef_cov": np.linalg.inv(N)})  # fmt: skip
