@@ -33,9 +33,9 @@ from numpy.polynomial import legendre
 from wingdigitizer.analysis.angles import CAMBER_MAX_GAIN, incidence_deg, station_angles, wrap_deg
 from wingdigitizer.analysis.surface import (
     _DENSE,
-    GAIN_XI,
     _MIN_PLANE_COS,
     _VEIN_SAMPLES,
+    GAIN_XI,
     fit_wing_surface,
 )
 

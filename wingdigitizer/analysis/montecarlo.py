@@ -36,6 +36,7 @@ from wingdigitizer.geometry.rig import CameraRig
 
 __all__ = [
     "KinematicsErrors",
+    "TemplateWingDraw",
     "WingDraw",
     "analytic_kinematics_sd",
     "filtered_covariance",
@@ -575,6 +576,51 @@ class WingDraw:
                 "tw_cos": np.cos(tw), "camber": r["camber"]}  # fmt: skip
 
 
+class TemplateWingDraw(WingDraw):
+    """`WingDraw` with the deformable template (``analyze --template``): each draw is
+    filtered, the template fitted per frame (warm-started from the undisturbed data's fit,
+    ``start``, so a frame takes a few iterations) and the angles measured on the model as
+    `wingdigitizer.analysis.template_analysis` does for the data."""
+
+    def __init__(self, names, wing, template, *, fps: float, cutoff, max_gap: int = 3,
+                 options=None, start=None) -> None:  # fmt: skip
+        from wingdigitizer.analysis.template_analysis import template_columns
+        from wingdigitizer.analysis.template_fit import TemplateModel
+
+        super().__init__(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap)
+        names = [str(n) for n in names]
+        t_cols, _ = template_columns(template, names, wing)
+        self.pnames += [names[c] for c in t_cols if names[c] not in self.pnames]
+        self.cols = [names.index(n) for n in self.pnames]
+        self.idx = {n: i for i, n in enumerate(self.pnames)}
+        self.f_cols, self.o_cols = template_columns(template, self.pnames, wing)
+        self.template, self.options = template, options
+        self.model = TemplateModel(template, options)
+        self.start = None if start is None else np.asarray(start, float)
+
+    def angles(self, Xf: np.ndarray) -> dict:
+        from wingdigitizer.analysis.angles import station_angles
+        from wingdigitizer.analysis.pipeline import sagittal_normals
+        from wingdigitizer.analysis.template_analysis import template_surfaces
+        from wingdigitizer.analysis.template_fit import fit_template_sequence
+
+        sag, _ = sagittal_normals(self.wing, Xf, self.idx, self.vertical)
+        fit = fit_template_sequence(self.template, Xf[:, self.f_cols],
+                                    Xf[:, self.o_cols] if self.o_cols else None,
+                                    options=self.options, start=self.start,
+                                    model=self.model)  # fmt: skip
+        surfs = template_surfaces(fit, Xf[:, self.idx[self.wing.root]], self.wing, sag)
+        F, K = Xf.shape[0], len(self.wing.stations)
+        out = {k: np.full((F, K), np.nan) for k in ("incidence", "twist", "camber", "chord")}
+        for i, surf in enumerate(surfs):
+            if isinstance(surf, str):
+                continue
+            a = station_angles(surf, self.wing.stations, self.vertical)
+            for k in out:
+                out[k][i] = a[k]
+        return out
+
+
 def _circular_sd(mean_sin: np.ndarray, mean_cos: np.ndarray, n: int) -> np.ndarray:
     R = np.clip(np.hypot(mean_sin, mean_cos), 1e-300, 1.0)
     return np.degrees(np.sqrt(-2.0 * np.log(R) * n / max(n - 1, 1)))
@@ -583,6 +629,7 @@ def _circular_sd(mean_sin: np.ndarray, mean_cos: np.ndarray, n: int) -> np.ndarr
 def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, names, wing, *,
                            fps: float, sigma_px: float, cutoff, n_draws: int = 100,
                            max_gap: int = 3, seed: int = 0, workers: int | None = None,
+                           template=None, template_options=None, template_start=None,
                            progress: Callable[[float, str], None] | None = None,
                            cancel: Callable[[], bool] | None = None) -> KinematicsErrors:  # fmt: skip
     """Standard deviations of incidence, twist and camber by Monte Carlo (seed 3.2.3).
@@ -605,6 +652,11 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
     cutoff : float, ndarray or "auto"
         The filter cut-off of every draw: pass the data's (``result.filtered.cutoff_hz``) so
         each draw is filtered as the data were (and quickly).
+    template, template_options : optional
+        Fit this deformable template in every draw (`TemplateWingDraw`) instead of the
+        spline surfaces; ``template_start`` (F, n_ctrl, 3), the data's fitted control points
+        (``result.template_fit.ctrl``), warm-starts each frame. About 10-15 ms per frame
+        and draw (docs/analysis.md).
     """
     X = np.asarray(X, float)
     if X.ndim != 3 or X.shape[-1] != 3:
@@ -614,7 +666,11 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
     if vis.shape != (rig.n_cameras, F, N):
         raise InputError(f"visibility must have shape ({rig.n_cameras}, {F}, {N}), got "
                          f"{vis.shape}")  # fmt: skip
-    fn = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap)
+    if template is None:
+        fn = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap)
+    else:
+        fn = TemplateWingDraw(names, wing, template, fps=fps, cutoff=cutoff, max_gap=max_gap,
+                              options=template_options, start=template_start)  # fmt: skip
     mc = monte_carlo(fn, rig, X, vis, sigma_px, n_draws, seed=seed, workers=workers,
                      progress=progress, cancel=cancel)  # fmt: skip
     m, n = mc.mean, mc.n_draws
@@ -733,22 +789,30 @@ def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
     base = draw.angles(Xf)
     K = base["incidence"].shape[1]
     var = {k: np.zeros((F, K)) for k in ("incidence", "twist", "camber")}
+    J = {k: np.zeros((F, K, P, 3)) for k in var}
     h = float(step_mm)
-    for p in range(P):
+    # Every point coordinate's perturbation of all frames, stacked as extra frames into one
+    # batched call (in chunks of about 1,500 frames, which keeps the arrays in cache).
+    perts = [(p, a) for p in range(P) for a in range(3)]
+    per_chunk = max(1, 1500 // max(F, 1))
+    for c0 in range(0, len(perts), per_chunk):
         check_cancel(cancel)
-        J = {k: np.zeros((F, K, 3)) for k in var}
-        for a in range(3):
-            Xp = Xf.copy()
-            Xp[:, p, a] += h
-            o = draw.angles(Xp)
-            for k in var:
-                d = o[k] - base[k]
-                if k != "camber":
-                    d = wrap_deg(d)
-                J[k][..., a] = d / h
-        C = np.nan_to_num(cov_f[:, p])  # an unreconstructed point does not move anything
+        chunk = perts[c0: c0 + per_chunk]
+        Xs = np.repeat(Xf[None], len(chunk), 0)  # (n, F, P, 3)
+        for i, (p, a) in enumerate(chunk):
+            Xs[i, :, p, a] += h
+        o = draw.angles(Xs.reshape(-1, P, 3))
         for k in var:
-            var[k] += np.einsum("fka,fab,fkb->fk", J[k], C, J[k])
+            d = o[k].reshape(len(chunk), F, K) - base[k][None]
+            if k != "camber":
+                d = wrap_deg(d)
+            o[k] = d / h
+        for i, (p, a) in enumerate(chunk):
+            for k in var:
+                J[k][:, :, p, a] = o[k][i]
+    for k in var:
+        C = np.nan_to_num(cov_f)  # an unreconstructed point does not move anything
+        var[k] = np.einsum("fkpa,fpab,fkpb->fk", J[k], C, J[k], optimize=True)
     out = {f"{k}_sd": np.where(np.isfinite(base[k]), np.sqrt(np.clip(v, 0, None)), np.nan)
            for k, v in var.items()}  # fmt: skip
     out["filtered_cov"] = cov_f

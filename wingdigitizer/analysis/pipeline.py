@@ -442,7 +442,7 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
 
 
 def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed: int = 0,
-                    monte_carlo_workers: int | None = None,
+                    monte_carlo_workers: int | None = None, analytic_errors: bool = True,
                     progress: ProgressCallback | None = None,
                     cancel: CancelCallback | None = None, **kwargs) -> AnalysisResult:  # fmt: skip
     """Analyse a wing of a project (a path to a ``.wdproj`` file, or an open `Session`).
@@ -452,7 +452,10 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
     ``monte_carlo = N > 0``, N Monte Carlo draws give standard deviations of the angles
     (`AnalysisResult.errors`), with image noise matching the data's RMS reprojection error,
     in ``monte_carlo_workers`` processes (default: up to 2; the GUI passes 1, since a process
-    pool started from a GUI worker thread would have to spawn fresh interpreters).
+    pool started from a GUI worker thread would have to spawn fresh interpreters). With a
+    ``template`` the draws fit the template too. Beside the Monte Carlo SDs,
+    ``analytic_errors`` adds their linearised counterparts (`analytic_kinematics_sd`, spline
+    surfaces only; about 0.3 ms x frames x 3 x points of CPU).
     """
     from wingdigitizer.digitize.session import Session
 
@@ -493,6 +496,8 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
         monte_carlo_kinematics,
     )
 
+    template = kwargs.get("template")
+    start = None if template is None else result.template_fit.ctrl
     cols = [session.point_index(n) for n in wing.all_points]
     visible = np.isfinite(session.xy).all(-1)  # (C, F, N)
     vw = visible[:, :, cols] & np.isfinite(results.X[:, cols]).all(-1)[None]
@@ -507,23 +512,28 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
                                 cutoff=result.filtered.cutoff_hz, n_draws=int(monte_carlo),
                                 max_gap=kwargs.get("max_gap", 3), seed=seed,
                                 workers=monte_carlo_workers, progress=mc_sub,
+                                template=template, template_start=start,
+                                template_options=kwargs.get("template_options"),
                                 cancel=cancel)  # fmt: skip
-    report_progress(progress, 0.95, "analytic error propagation")
-    an = analytic_kinematics_sd(rig, results.X, visible, session.point_names, wing,
-                                fps=session.fps, sigma_px=sigma,
-                                cutoff=result.filtered.cutoff_hz,
-                                max_gap=kwargs.get("max_gap", 3), cancel=cancel)  # fmt: skip
     # where the data's camber is not determined (NaN), no SD either
     undetermined = ~np.isfinite(result.camber)
-    mc = dataclasses.replace(
-        mc, camber_sd=np.where(undetermined, np.nan, mc.camber_sd),
-        analytic={k: np.where(undetermined, np.nan, an[k]) if k == "camber_sd" else an[k]
-                  for k in ("incidence_sd", "twist_sd", "camber_sd")})  # fmt: skip
+    analytic = None
+    if template is None and analytic_errors:
+        report_progress(progress, 0.95, "analytic error propagation")
+        an = analytic_kinematics_sd(rig, results.X, visible, session.point_names, wing,
+                                    fps=session.fps, sigma_px=sigma,
+                                    cutoff=result.filtered.cutoff_hz,
+                                    max_gap=kwargs.get("max_gap", 3), cancel=cancel)  # fmt: skip
+        analytic = {k: np.where(undetermined, np.nan, an[k]) if k == "camber_sd" else an[k]
+                    for k in ("incidence_sd", "twist_sd", "camber_sd")}  # fmt: skip
+    mc = dataclasses.replace(mc, camber_sd=np.where(undetermined, np.nan, mc.camber_sd),
+                             analytic=analytic)  # fmt: skip
     params = {**result.parameters, "monte_carlo_draws": int(monte_carlo),
               "monte_carlo_sigma_px": sigma, "monte_carlo_seed": int(seed),
               "data_rms_rpe_px": rms_rpe,
-              # The draws run the spline surfaces even with a template (a template fit per
-              # frame and draw would cost 50 ms x frames x draws).
-              "monte_carlo_method": "spline"}  # fmt: skip
+              # what every draw fitted: the spline surfaces, or the template (warm-started
+              # from the data's fit)
+              "monte_carlo_method": "spline" if template is None else "template",
+              "analytic_errors": analytic is not None}  # fmt: skip
     report_progress(progress, 1.0, "errors done")
     return dataclasses.replace(result, errors=mc, parameters=params)

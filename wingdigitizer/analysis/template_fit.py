@@ -532,6 +532,8 @@ def fit_template_sequence(
     X_outline: np.ndarray | None = None,
     *,
     options: TemplateFitOptions | None = None,
+    start: np.ndarray | None = None,
+    model: TemplateModel | None = None,
     progress: Callable[[float, str], None] | None = None,
     cancel: Callable[[], bool] | None = None,
 ) -> TemplateFit:
@@ -546,6 +548,12 @@ def fit_template_sequence(
     X_outline : ndarray of shape (n_frames, n_outline, 3), mm, optional
         Tracked points anywhere along the wing outline (any order), NaN where missing.
     options : TemplateFitOptions, optional
+    start : ndarray (n_frames, n_ctrl, 3), optional
+        Per-frame starting control points (e.g. the fit of the undisturbed data, for a Monte
+        Carlo draw), moved rigidly onto each frame's features; frames with NaN starts
+        warm-start from the frame before as usual.
+    model : TemplateModel, optional
+        A model of ``template`` with ``options`` already built (re-used across draws).
     progress, cancel
         The usual callbacks; `wingdigitizer.errors.Cancelled` is raised on cancel.
 
@@ -556,7 +564,7 @@ def fit_template_sequence(
     Xf = _check_points("X_features", X_features, None, len(template.features))
     F = Xf.shape[0]
     Xo = None if X_outline is None else _check_points("X_outline", X_outline, F, None)
-    model = TemplateModel(template, options)
+    model = TemplateModel(template, options) if model is None else model
     n = model.n
     ctrl = np.full((F, n, 3), np.nan)
     area = np.full(F, np.nan)
@@ -567,6 +575,8 @@ def fit_template_sequence(
     # OpenBLAS made a frame take ~900 ms instead of ~55 ms (bench_template.py).
     with single_threaded_blas():
         for f in range(F):
+            if start is not None and np.isfinite(start[f]).all():
+                prev = start[f]
             _fit_one(model, f, Xf, Xo, ctrl, area, frms, orms, srms, smax, nfev, prev, cancel)
             if nfev[f] > 0:
                 prev = ctrl[f]
