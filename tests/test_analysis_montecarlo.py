@@ -8,6 +8,8 @@ import pytest
 from wingdigitizer._resources import resource_path
 from wingdigitizer.analysis.angles import wrap_deg
 from wingdigitizer.analysis.montecarlo import (
+    analytic_kinematics_sd,
+    filtered_covariance,
     monte_carlo_kinematics,
     reprojections,
     rpe_error_regression,
@@ -80,3 +82,80 @@ def test_bad_monte_carlo_input(data):
     with pytest.raises(InputError, match="visibility must have shape"):
         monte_carlo_kinematics(rig, Xt, vis[:2], names, wing, fps=scene.fps, sigma_px=0.3,
                                cutoff=150.0, n_draws=2)  # fmt: skip
+
+
+def _recording(data, k=0):
+    scene, rig, names, Xt, vis, wing = data
+    uv0 = reprojections(rig, Xt.reshape(-1, 3), vis.reshape(rig.n_cameras, -1))
+    rng = np.random.default_rng([k, 14])
+    Xn, _ = rig.triangulate(uv0 + rng.normal(0, SIGMA, uv0.shape))
+    return Xn.reshape(Xt.shape)
+
+
+def test_analytic_sds_match_the_monte_carlo(data):
+    """The points' covariance (CameraRig.reconstruct) through the filter and the surfaces'
+    Jacobian gives the Monte Carlo's SDs on the synthetic wing (0.3 px, 40 frames)."""
+    scene, rig, names, Xt, vis, wing = data
+    X0 = _recording(data)
+    cut = analyze_points(names, X0, wing, fps=scene.fps).filtered.cutoff_hz
+    an = analytic_kinematics_sd(rig, X0, vis, names, wing, fps=scene.fps, sigma_px=SIGMA,
+                                cutoff=cut)  # fmt: skip
+    mc = monte_carlo_kinematics(rig, X0, vis, names, wing, fps=scene.fps, sigma_px=SIGMA,
+                                cutoff=cut, n_draws=30, seed=5, workers=1)  # fmt: skip
+    ratios = {}
+    for key in ("incidence_sd", "twist_sd", "camber_sd"):
+        a, m = an[key], getattr(mc, key)
+        ok = np.isfinite(a) & np.isfinite(m)
+        if key == "twist_sd":
+            ok[:, 0] = False  # zero by definition at the first station
+        ratios[key] = float(np.sqrt(np.mean(a[ok] ** 2) / np.mean(m[ok] ** 2)))
+    # 30 draws estimate an SD to ~13% per value, ~5% in the RMS over 40 frames x 9 stations.
+    # Tolerance 15%; measured ratios 0.989 (incidence), 0.960 (twist), 1.007 (camber).
+    for key, r in ratios.items():
+        assert abs(r - 1) < 0.15, (key, ratios)
+    # the filter shrinks the points' covariance (cut-offs ~40-110 Hz at 1,000 fps)
+    cov_f = an["filtered_cov"]
+    assert np.nanmedian(np.trace(cov_f, axis1=-2, axis2=-1)) > 0
+
+
+def test_filtered_covariance_is_the_filters_own():
+    """Propagating a covariance through the filter = the spread of filtered white noise."""
+    F = 300
+    rng = np.random.default_rng(1)
+    cov = np.broadcast_to(np.diag([1.0, 4.0, 0.25]), (F, 1, 3, 3)).copy()
+    raw = np.zeros((F, 1, 3))
+    cut = np.array([[50.0, 80.0, 50.0]])
+    got = filtered_covariance(cov, raw, cut, 1000.0)
+    noise = rng.normal(size=(400, F, 1, 3)) * np.sqrt([1.0, 4.0, 0.25])
+    from wingdigitizer.analysis.filtering import filter_trajectories
+
+    filt = np.stack([filter_trajectories(n, 1000.0, cutoff=cut).X for n in noise])
+    emp = filt.var(0)  # (F, 1, 3)
+    diag = np.diagonal(got, axis1=-2, axis2=-1)
+    # 400 samples: variance to ~7% per frame, ~1% over frames: measured ratios 0.989-1.007;
+    # at the run's first 5 frames (where filtfilt's odd padding raises the variance up to
+    # 10-fold over the interior's) 1.004-1.034.
+    assert np.allclose(emp.mean(0), diag.mean(0), rtol=0.05)
+    assert np.allclose(emp[:5].mean(0), diag[:5].mean(0), rtol=0.15)
+
+
+@pytest.mark.slow
+def test_monte_carlo_with_the_template(data):
+    """With a template every draw fits the template (warm-started from the data's fit)."""
+    from wingdigitizer.analysis.template import example_template_path, load_template
+
+    scene, rig, names, Xt, vis, wing = data
+    X0 = _recording(data)[:12]
+    v0 = vis[:, :12]
+    t = load_template(example_template_path("locust_hindwing"))
+    r = analyze_points(names, X0, wing, fps=scene.fps, cutoff=150.0, template=t)
+    kw = dict(fps=scene.fps, sigma_px=SIGMA, cutoff=r.filtered.cutoff_hz, n_draws=4, seed=2,
+              workers=1)  # fmt: skip
+    mt = monte_carlo_kinematics(rig, X0, v0, names, wing, template=t,
+                                template_start=r.template_fit.ctrl, **kw)  # fmt: skip
+    spline_cut = r.filtered.cutoff_hz[: len(wing.all_points)]  # the wing's points come first
+    ms = monte_carlo_kinematics(rig, X0, v0, names, wing, **{**kw, "cutoff": spline_cut})
+    assert np.isfinite(mt.incidence_sd[:, 1:]).all() and (mt.incidence_sd > 0).any()
+    # the same order as the spline draws' (measured ratio of RMS 0.81), not the same numbers
+    ratio = np.sqrt(np.nanmean(mt.incidence_sd**2) / np.nanmean(ms.incidence_sd**2))
+    assert 0.3 < ratio < 3.0 and not np.allclose(mt.incidence_sd, ms.incidence_sd)
