@@ -749,9 +749,34 @@ def filtered_covariance(cov: np.ndarray, raw: np.ndarray, cutoff: np.ndarray, fp
     return out
 
 
+_JAC: dict = {}
+
+
+def _jac_init(draw, Xf, base, h) -> None:
+    _JAC.update(draw=draw, Xf=Xf, base=base, h=h)
+
+
+def _jac_run(chunk) -> dict:
+    """Forward differences (n, F, K) of the angles for the point coordinates ``chunk``."""
+    from wingdigitizer.analysis.angles import wrap_deg
+
+    draw, Xf, base, h = _JAC["draw"], _JAC["Xf"], _JAC["base"], _JAC["h"]
+    F, P, _ = Xf.shape
+    K = base["incidence"].shape[1]
+    Xs = np.repeat(Xf[None], len(chunk), 0)  # (n, F, P, 3)
+    for i, (p, a) in enumerate(chunk):
+        Xs[i, :, p, a] += h
+    o = draw.angles(Xs.reshape(-1, P, 3))
+    out = {}
+    for k in ("incidence", "twist", "camber"):
+        d = o[k].reshape(len(chunk), F, K) - base[k][None]
+        out[k] = (d if k == "camber" else wrap_deg(d)) / h
+    return out
+
+
 def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, names, wing, *,
                            fps: float, sigma_px: float, cutoff, max_gap: int = 3,
-                           step_mm: float = 1e-4,
+                           step_mm: float = 1e-4, workers: int | None = 1,
                            cancel: Callable[[], bool] | None = None) -> dict:  # fmt: skip
     """Standard deviations of incidence, twist and camber by linearisation (no draws).
 
@@ -761,12 +786,12 @@ def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
     and angles by their Jacobian with respect to each filtered point, by forward differences
     of ``step_mm`` over the batched surfaces (`wingdigitizer.analysis.batch`; one pass per
     point coordinate, all frames at once). Points are independent of each other, so the
-    variance of an angle is ``sum_p J_p cov_p J_p^T``.
+    variance of an angle is ``sum_p J_p cov_p J_p^T``. The 3 x points passes split over
+    ``workers`` processes (default 1: this process).
 
     Returns ``{"incidence_sd", "twist_sd", "camber_sd"}`` (F, K) (deg, deg, pp) and
     ``"filtered_cov"`` (F, P, 3, 3) mm^2 of the wing's points (`WingDraw.pnames`).
     """
-    from wingdigitizer.analysis.angles import wrap_deg
     from wingdigitizer.analysis.filtering import filter_trajectories
 
     X = np.asarray(X, float)
@@ -792,24 +817,43 @@ def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
     J = {k: np.zeros((F, K, P, 3)) for k in var}
     h = float(step_mm)
     # Every point coordinate's perturbation of all frames, stacked as extra frames into one
-    # batched call (in chunks of about 1,500 frames, which keeps the arrays in cache).
+    # batched call (in chunks of about 1,500 frames, which keeps the arrays in cache); the
+    # chunks go to ``workers`` processes.
     perts = [(p, a) for p in range(P) for a in range(3)]
     per_chunk = max(1, 1500 // max(F, 1))
-    for c0 in range(0, len(perts), per_chunk):
-        check_cancel(cancel)
-        chunk = perts[c0: c0 + per_chunk]
-        Xs = np.repeat(Xf[None], len(chunk), 0)  # (n, F, P, 3)
-        for i, (p, a) in enumerate(chunk):
-            Xs[i, :, p, a] += h
-        o = draw.angles(Xs.reshape(-1, P, 3))
-        for k in var:
-            d = o[k].reshape(len(chunk), F, K) - base[k][None]
-            if k != "camber":
-                d = wrap_deg(d)
-            o[k] = d / h
-        for i, (p, a) in enumerate(chunk):
+    chunks = [perts[c0: c0 + per_chunk] for c0 in range(0, len(perts), per_chunk)]
+    if workers is None:
+        workers = 1
+    workers = max(1, min(int(workers), len(chunks)))
+    if workers == 1:
+        _jac_init(draw, Xf, base, h)
+        try:
+            results = []
+            for ch in chunks:
+                check_cancel(cancel)
+                results.append(_jac_run(ch))
+        finally:
+            _JAC.clear()
+    else:
+        import concurrent.futures as cf
+
+        from wingdigitizer.parallel import pool_context
+
+        with cf.ProcessPoolExecutor(workers, mp_context=pool_context(), initializer=_jac_init,
+                                    initargs=(draw, Xf, base, h)) as pool:  # fmt: skip
+            futures = [pool.submit(_jac_run, ch) for ch in chunks]
+            try:
+                for _done in cf.as_completed(futures):
+                    check_cancel(cancel)
+            except BaseException:
+                for fut in futures:
+                    fut.cancel()
+                raise
+            results = [fut.result() for fut in futures]
+    for ch, res in zip(chunks, results, strict=True):
+        for i, (p, a) in enumerate(ch):
             for k in var:
-                J[k][:, :, p, a] = o[k][i]
+                J[k][:, :, p, a] = res[k][i]
     for k in var:
         C = np.nan_to_num(cov_f)  # an unreconstructed point does not move anything
         var[k] = np.einsum("fkpa,fpab,fkpb->fk", J[k], C, J[k], optimize=True)

@@ -523,7 +523,9 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
         an = analytic_kinematics_sd(rig, results.X, visible, session.point_names, wing,
                                     fps=session.fps, sigma_px=sigma,
                                     cutoff=result.filtered.cutoff_hz,
-                                    max_gap=kwargs.get("max_gap", 3), cancel=cancel)  # fmt: skip
+                                    max_gap=kwargs.get("max_gap", 3),
+                                    workers=2 if monte_carlo_workers is None else
+                                    monte_carlo_workers, cancel=cancel)  # fmt: skip
         analytic = {k: np.where(undetermined, np.nan, an[k]) if k == "camber_sd" else an[k]
                     for k in ("incidence_sd", "twist_sd", "camber_sd")}  # fmt: skip
     mc = dataclasses.replace(mc, camber_sd=np.where(undetermined, np.nan, mc.camber_sd),
