@@ -117,6 +117,34 @@ def test_mesh_lies_on_the_true_surface(locust_fit):
     assert np.median(d) < err3d  # measured 0.024 mm
 
 
+def test_mesh_within_2x_with_the_hinge_among_the_12_features():
+    """The issue's mesh tolerance over the whole mesh, root edge included: with the hinge (the
+    wing definition's root, tracked in every project) as one of the 12 features, in place of
+    a mid-span marker, the fit is pinned where the root edge had no feature."""
+    scene, rig = WingScene(), locust_rig()
+    rng = np.random.default_rng(1414)
+    frames = np.arange(0.0, 50.0, 2.0)
+    feats = [n for n in FEATURES if n != "m26"] + ["root"]
+    assert len(feats) == 12
+    Xm, Xo = _truth_points(scene, frames, rng)
+    Xf = np.concatenate([Xm[:, [FEATURES.index(n) for n in feats[:-1]]],
+                         np.broadcast_to(np.asarray(scene.hinge), (len(frames), 1, 3))], 1)
+    Yf, Yo = _noisy(rig, Xf, rng), _noisy(rig, Xo, rng)
+    fit = fit_template_sequence(template_from_wing_scene(scene, features=feats), Yf, Yo)
+    err3d = float(np.sqrt(np.mean(np.sum((Yf - Xf) ** 2, -1))))
+    idx = np.linspace(0, 99, 21).round().astype(int)
+    xy = fit.model.mesh_xy((100, 100))[np.ix_(idx, idx)]
+    meshes = fit.meshes((100, 100))
+    d = np.array([_distance_to_surface(scene, f, meshes[i][np.ix_(idx, idx)], xy[..., 0], xy[..., 1])
+                  for i, f in enumerate(frames)])  # fmt: skip
+    rms = float(np.sqrt(np.mean(d**2)))
+    assert rms < 2 * err3d  # whole mesh, root edge included: measured 1.85 x (0.068 mm)
+    assert np.abs(fit.area_deviation).max() < 1e-3  # measured 3.0e-5
+    st = scene.stations()
+    err = fit.incidence(st) - scene.incidence(frames[:, None], st[None])
+    assert np.sqrt(np.mean(err**2)) < 0.5  # measured 0.376 deg RMS
+
+
 def test_incidence_from_the_template(locust_fit):
     scene, rig, frames, template, fit, *_ = locust_fit
     st = scene.stations()  # 5% .. 95% of the span

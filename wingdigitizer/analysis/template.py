@@ -508,13 +508,17 @@ def template_from_wing_scene(scene=None, *, n_outline: int = 160,
     """The flat planform of `wingdigitizer.synthetic.wing.WingScene` as a template.
 
     Template coordinates are the scene's wing coordinates ``(s, c)``; the features are its
-    markers ``m01``..``m30`` and ``tip`` (the demo project's point names), or those named.
+    markers ``m01``..``m30`` and ``tip`` (the demo project's point names), or those named,
+    which may include ``root``: the hinge at ``(0, 0)`` (the demo's root point), which pins
+    the root edge of the fit where no marker lies (docs/wing-template.md).
     """
     from wingdigitizer.synthetic.wing import WingScene
 
     scene = WingScene() if scene is None else scene
     feats = {n: xy for n, xy in zip(scene.marker_names, scene.marker_wing, strict=True)}
     feats["tip"] = scene.tip_wing
+    if features is not None and "root" in features:
+        feats["root"] = np.zeros(2)  # the hinge: wing coordinates (0, 0)
     if features is not None:
         feats = {n: feats[n] for n in features}
     names = ["longitudinal_1", "longitudinal_2"] + [f"fan_{i}" for i in range(1, 8)]
