@@ -7,8 +7,10 @@ The synthetic locust hindwing (`WingScene`, 1,000 frames at its frame rate) digi
 points (root, tip, 9 leading- and 13 trailing-edge points, one vein of 7, 9 markers), seen by
 the locust rig's 4 cameras with the body's occlusion; every draw reprojects, adds 0.3 px,
 re-triangulates and runs filter (the data's cut-offs), surfaces and angles
-(`monte_carlo_kinematics`). Prints wall and CPU time (this process and its workers) per
-worker count, the per-draw cost, and `uptime` before and after (the machine is shared).
+(`monte_carlo_kinematics`: filter, then the batched surfaces and angles of
+`wingdigitizer.analysis.batch`). Prints wall and CPU time (this process and its workers) per
+worker count, the CPU per draw, the goal line, the linearised (analytic) propagation's cost
+(``--analytic``), and `uptime` before and after (the machine is shared).
 """
 
 from __future__ import annotations
@@ -63,6 +65,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--draws", type=int, default=100)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--analytic", action="store_true",
+                    help="also time analytic_kinematics_sd (the linearised SDs) on the data")
     ap.add_argument("--template-frames", type=int, default=100,
                     help="also time analyze_points with the locust template over this many "
                          "frames (0: not)")  # fmt: skip
@@ -87,17 +91,36 @@ def main() -> None:
             print(f"analysis {'template' if tmpl else 'spline  '}: {1000 * wall / a.template_frames:.1f}"
                   f" ms/frame wall, {1000 * cpu / a.template_frames:.1f} ms/frame CPU "
                   f"({len(tn)} points)")  # fmt: skip
+    walls = {}
     for w in a.workers:
+        load = os.getloadavg()[0]
         c0, t0 = _cpu(), time.perf_counter()
         mc = monte_carlo_kinematics(rig, X, vis, names, wing, fps=scene.fps, sigma_px=0.3,
                                     cutoff=r.filtered.cutoff_hz, n_draws=a.draws, seed=1,
                                     workers=w)  # fmt: skip
         wall, cpu = time.perf_counter() - t0, _cpu() - c0
+        walls[w] = wall
         ws = mc.worst_sd()
         print(f"workers={w}: {a.draws} draws wall {wall:.1f} s, CPU {cpu:.1f} s "
-              f"({1000 * wall / a.draws:.0f} ms/draw wall); worst SD incidence "
-              f"{ws['incidence_sd']:.3f} deg, twist {ws['twist_sd']:.3f}, camber "
-              f"{ws['camber_sd']:.3f} pp")  # fmt: skip
+              f"({1000 * cpu / a.draws:.0f} ms CPU/draw; load {load:.2f} at start); worst SD "
+              f"incidence {ws['incidence_sd']:.3f} deg, twist {ws['twist_sd']:.3f}, camber "
+              f"{ws['camber_sd']:.3f} pp (NaN where not determined)")  # fmt: skip
+    if len(walls) > 1:
+        w0, w1 = min(walls), max(walls)
+        print(f"scaling: {w0} -> {w1} workers x{walls[w0] / walls[w1]:.2f} wall")
+    best = min(walls.values())
+    print(f"GOAL: {a.draws} draws x {a.frames} frames in <= 60 s wall on 2 cores: "
+          f"{'met' if best <= 60 * a.draws / 100 * a.frames / 1000 else 'NOT met'} "
+          f"({best:.1f} s)")  # fmt: skip
+    if a.analytic:
+        from wingdigitizer.analysis.montecarlo import analytic_kinematics_sd
+
+        for w in a.workers:
+            c0, t0 = _cpu(), time.perf_counter()
+            analytic_kinematics_sd(rig, X, vis, names, wing, fps=scene.fps, sigma_px=0.3,
+                                   cutoff=r.filtered.cutoff_hz, workers=w)  # fmt: skip
+            print(f"analytic SDs (3 x {len(names)} Jacobian passes), workers={w}: wall "
+                  f"{time.perf_counter() - t0:.1f} s, CPU {_cpu() - c0:.1f} s")  # fmt: skip
     print("uptime:", subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
 
 
