@@ -199,7 +199,8 @@ def test_cli_monte_carlo_adds_error_columns(demo, tmp_path, capsys):
     out, csv = tmp_path / "mc.h5", tmp_path / "mc.csv"
     code = main(["analyze", str(demo["project"]), "--wing", str(HINDWING), "--cutoff", "150",
                  "--monte-carlo", "2", "-o", str(out), "--csv", str(csv), "-q"])  # fmt: skip
-    assert code == 0 and "Monte Carlo (2 draws" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert code == 0 and "Monte Carlo (2 draws" in text and "analytic (linearised" in text
     head = csv.read_text().splitlines()[0].split(",")
     assert head[-3:] == ["incidence_sd_deg", "twist_sd_deg", "camber_sd_pct"]
     with h5py.File(out, "r") as h:
@@ -207,5 +208,13 @@ def test_cli_monte_carlo_adds_error_columns(demo, tmp_path, capsys):
         # The noise is matched to the data's RPE: the demo was clicked with 0.3 px (measured
         # 0.30 px).
         assert abs(h["kinematics"].attrs["monte_carlo_sigma_px"] / 0.3 - 1) < 0.1
+        assert h["kinematics"].attrs["monte_carlo_method"] == "spline"
+        an, mc = h["kinematics/incidence_sd_analytic_deg"][:], h["kinematics/incidence_sd_deg"][:]
+        assert an.shape == (150, 9) and np.isfinite(an).all()
+        # 2 draws only (each SD uncertain by ~70%), but the RMS over 1,350 values agrees:
+        # measured ratio 1.085 (0.999 with 50 draws, docs/analysis.md)
+        assert 0.7 < np.sqrt(np.mean(an**2) / np.mean(mc**2)) < 1.4
+        # the full wing: camber determined everywhere (measured max gain 2.2, limit 10)
+        assert np.nanmax(h["kinematics/camber_gain"][:]) < 10
     assert main(["analyze", str(demo["project"]), "--wing", str(HINDWING), "--monte-carlo", "1",
                  "-o", str(out)]) == 2  # fmt: skip
