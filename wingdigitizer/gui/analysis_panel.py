@@ -348,7 +348,15 @@ class AnalysisPanel(QtWidgets.QWidget):
                 lines.append(f"Monte Carlo ({result.errors.n_draws} draws, "
                              f"{result.errors.sigma_px:.2f} px): worst SD incidence "
                              f"{ws['incidence_sd']:.2f} deg, twist {ws['twist_sd']:.2f} deg, "
-                             f"camber {ws['camber_sd']:.2f} pp; bands are +-2 SD")  # fmt: skip
+                             f"camber {ws['camber_sd']:.2f} pp; bands are +-2 SD"
+                             + (" (draws fitted the template)"
+                                if result.parameters.get("monte_carlo_method") == "template"
+                                else ""))  # fmt: skip
+                if result.errors.analytic is not None:
+                    wa = result.errors.worst_sd(analytic=True)
+                    lines.append(f"analytic (linearised point covariance): worst SD incidence "
+                                 f"{wa['incidence_sd']:.2f} deg, twist {wa['twist_sd']:.2f} deg, "
+                                 f"camber {wa['camber_sd']:.2f} pp")  # fmt: skip
             lines += [f"<span style='color:#e0b040'>{w}</span>" for w in result.warnings[:4]]
             if len(result.warnings) > 4:
                 lines.append(f"... and {len(result.warnings) - 4} more warnings")
