@@ -108,17 +108,20 @@ class _Splines:
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Values (G, n, d) at parameters ``x``: (G, n) per frame, or (n,) sorted for all."""
         t, y, m = self.t, self.y, self.m
-        G = t.shape[0]
+        G, k = t.shape
+        d = y.shape[-1]
         i = self._pieces(np.asarray(x, float))
         x = np.broadcast_to(x, i.shape)
-        ti = np.take_along_axis(t, i, 1)
-        ti1 = np.take_along_axis(t, i + 1, 1)
-        h = (ti1 - ti)[..., None]
-        a = (ti1 - x)[..., None] / h
+        flat = i + (np.arange(G) * k)[:, None]  # rows of the (G k, ...) arrays
+        tf, yf, mf = t.ravel(), y.reshape(G * k, d), m.reshape(G * k, d)
+        ti, ti1 = tf[flat], tf[flat + 1]
+        h = ti1 - ti
+        a = (ti1 - x) / h
         b = 1.0 - a
-        gi = np.arange(G)[:, None]
-        return (a * y[gi, i] + b * y[gi, i + 1]
-                + ((a**3 - a) * m[gi, i] + (b**3 - b) * m[gi, i + 1]) * h**2 / 6.0)  # fmt: skip
+        h2 = h * h / 6.0
+        ca, cb = (a * a * a - a) * h2, (b * b * b - b) * h2
+        return (a[..., None] * yf[flat] + b[..., None] * yf[flat + 1]
+                + ca[..., None] * mf[flat] + cb[..., None] * mf[flat + 1])  # fmt: skip
 
 
 def _first_crossings(a: np.ndarray, v: np.ndarray) -> np.ndarray:
