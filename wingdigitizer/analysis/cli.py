@@ -90,6 +90,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         result = analyze_project(args.project, wing, cutoff=args.cutoff,
                                  cutoff_mode=args.cutoff_mode, max_gap=args.max_gap,
                                  monte_carlo=args.monte_carlo, template=template,
+                                 analytic_errors=not args.no_analytic,
                                  progress=None if args.quiet else bar)  # fmt: skip
         bar.phase("write")
         write_results_h5(result, args.output, progress=None if args.quiet else bar)
@@ -165,6 +166,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--monte-carlo", type=int, default=0, metavar="N",
                    help="N Monte Carlo draws for error estimates of the angles (adds SD "
                         "columns; 0 = none)")  # fmt: skip
+    p.add_argument("--no-analytic", action="store_true",
+                   help="with --monte-carlo: skip the linearised (analytic) SDs beside the "
+                        "draws' (they cost about 3 x points passes of the surfaces)")  # fmt: skip
     p.add_argument("--template", metavar="TEMPLATE.json",
                    help="fit this deformable wing template per frame and take meshes and "
                         "angles from it (docs/wing-template.md)")  # fmt: skip
