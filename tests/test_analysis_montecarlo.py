@@ -159,3 +159,22 @@ def test_monte_carlo_with_the_template(data):
     # the same order as the spline draws' (measured ratio of RMS 0.81), not the same numbers
     ratio = np.sqrt(np.nanmean(mt.incidence_sd**2) / np.nanmean(ms.incidence_sd**2))
     assert 0.3 < ratio < 3.0 and not np.allclose(mt.incidence_sd, ms.incidence_sd)
+
+
+def test_filtered_covariance_of_a_long_run_in_windows(monkeypatch):
+    """Runs longer than the whole-matrix limit go in overlapping windows, exactly."""
+    import wingdigitizer.analysis.montecarlo as mcm
+
+    F = 1200
+    rng = np.random.default_rng(7)
+    A = rng.normal(size=(F, 2, 3, 3))
+    cov = A @ A.transpose(0, 1, 3, 2) + np.eye(3)
+    raw = np.zeros((F, 2, 3))
+    raw[500:502, 1] = np.nan  # a short gap, filled
+    cut = np.array([[40.0, 60.0, np.nan], [100.0, 100.0, 100.0]])  # one axis unfiltered
+    whole = filtered_covariance(cov, raw, cut, 974.0)
+    monkeypatch.setattr(mcm, "_MAX_OPERATOR", 300)
+    windows = filtered_covariance(cov, raw, cut, 974.0)
+    np.testing.assert_array_equal(np.isnan(windows), np.isnan(whole))
+    # measured 4e-16 relative (the impulse response's truncation is 1e-9)
+    np.testing.assert_allclose(windows, whole, rtol=1e-9, atol=1e-9 * np.nanmax(np.abs(whole)))

@@ -699,8 +699,15 @@ def filtered_covariance(cov: np.ndarray, raw: np.ndarray, cutoff: np.ndarray, fp
     frame to frame: ``cov_f[t]_ab = sum_s W_a[t, s] W_b[t, s] cov[s]_ab`` with ``W`` the
     filter's matrix on the run. A sample filled across a short gap is given the covariance
     of the worse of its neighbours (the cubic interpolation's own weights are not carried).
+    Runs longer than 1,500 frames are done in overlapping windows (exact to the impulse
+    response's truncation, 1e-9).
     """
-    from wingdigitizer.analysis.filtering import _PADLEN, butterworth_coefficients, runs
+    from wingdigitizer.analysis.filtering import (
+        _PADLEN,
+        _impulse_response,
+        butterworth_coefficients,
+        runs,
+    )
 
     cov = np.asarray(cov, float)
     F, P = cov.shape[:2]
@@ -714,63 +721,95 @@ def filtered_covariance(cov: np.ndarray, raw: np.ndarray, cutoff: np.ndarray, fp
         r = runs(ok)
         for (_, stop), (start, _) in zip(r[:-1], r[1:], strict=True):
             if 0 < start - stop <= max_gap:
-                nb = [i for i in (stop - 1, start)]
-                worst = max(nb, key=lambda i: np.trace(c[i]))
+                worst = max((stop - 1, start), key=lambda i: np.trace(c[i]))
                 c[stop:start] = c[worst]
         fin = np.isfinite(c).all((-1, -2))
+        cj = [float(x) for x in cutoff[j]]
         for s0, e0 in runs(fin):
             n = e0 - s0
             block = c[s0:e0]  # (n, 3, 3)
             if n < min_run or not np.isfinite(cutoff[j]).any():
                 out[s0:e0, j] = block
                 continue
-            W = []
-            for ax in range(3):
-                fc = float(cutoff[j, ax])
-                if not np.isfinite(fc):
-                    W.append(None)
-                    continue
-                key = (fc, n)
-                if key not in ops:
-                    if len(ops) > 8:
-                        ops.clear()
-                    ops[key] = _filter_operator(n, *butterworth_coefficients(fc, fps))
-                W.append(ops[key])
+            coefs = [None if not np.isfinite(fc) else butterworth_coefficients(fc, fps)
+                     for fc in cj]  # fmt: skip
+            if n <= _MAX_OPERATOR:
+                out[s0:e0, j] = _run_covariance(block, coefs, cj, ops)
+                continue
+            # A long run in overlapping windows: an output sample depends on the inputs (and
+            # the run's ends) within the impulse response's reach only, so a window's samples
+            # farther than that from its cut ends are exact.
+            reach = max(len(_impulse_response(*bc)) for bc in coefs if bc is not None)
+            margin = reach + _PADLEN
+            size = max(_MAX_OPERATOR, 4 * margin)
             res = np.empty_like(block)
-            for ax in range(3):
-                for bx in range(ax, 3):
-                    if W[ax] is None or W[bx] is None:  # an unfiltered axis
-                        wa = np.eye(n) if W[ax] is None else W[ax]
-                        wb = np.eye(n) if W[bx] is None else W[bx]
-                    else:
-                        wa, wb = W[ax], W[bx]
-                    res[:, ax, bx] = res[:, bx, ax] = (wa * wb) @ block[:, ax, bx]
+            a0 = 0
+            while True:
+                a1 = min(n, a0 + size)
+                r = _run_covariance(block[a0:a1], coefs, cj, ops)
+                lo = 0 if a0 == 0 else margin
+                hi = a1 - a0 if a1 == n else a1 - a0 - margin
+                res[a0 + lo: a0 + hi] = r[lo:hi]
+                if a1 == n:
+                    break
+                a0 = a0 + hi - margin
             out[s0:e0, j] = res
     return out
+
+
+_MAX_OPERATOR = 1500  # longest run whose filter matrix is built whole (18 MB)
+
+
+def _run_covariance(block: np.ndarray, coefs, cutoffs, ops: dict) -> np.ndarray:
+    """``sum_s W_a[t, s] W_b[t, s] block[s]_ab`` on one run (n, 3, 3); ``coefs`` per axis
+    ``(b, a)`` or None (unfiltered)."""
+    n = len(block)
+    W = []
+    for fc, bc in zip(cutoffs, coefs, strict=True):
+        if bc is None:
+            W.append(None)
+            continue
+        key = (fc, n)
+        if key not in ops:
+            if len(ops) > 6:
+                ops.clear()
+            ops[key] = _filter_operator(n, *bc)
+        W.append(ops[key])
+    res = np.empty_like(block)
+    for ax in range(3):
+        for bx in range(ax, 3):
+            wa = np.eye(n) if W[ax] is None else W[ax]
+            wb = np.eye(n) if W[bx] is None else W[bx]
+            res[:, ax, bx] = res[:, bx, ax] = (wa * wb) @ block[:, ax, bx]
+    return res
 
 
 _JAC: dict = {}
 
 
-def _jac_init(draw, Xf, base, h) -> None:
-    _JAC.update(draw=draw, Xf=Xf, base=base, h=h)
+def _jac_init(draw, Xf, base, h, cov) -> None:
+    _JAC.update(draw=draw, Xf=Xf, base=base, h=h, cov=cov)
 
 
-def _jac_run(chunk) -> dict:
-    """Forward differences (n, F, K) of the angles for the point coordinates ``chunk``."""
+def _jac_run(points) -> dict:
+    """Variance contributions (F, K) of the angles from the points ``points``: their
+    Jacobians by forward differences, times their filtered covariances."""
     from wingdigitizer.analysis.angles import wrap_deg
 
-    draw, Xf, base, h = _JAC["draw"], _JAC["Xf"], _JAC["base"], _JAC["h"]
+    draw, Xf, base, h, C = _JAC["draw"], _JAC["Xf"], _JAC["base"], _JAC["h"], _JAC["cov"]
     F, P, _ = Xf.shape
     K = base["incidence"].shape[1]
-    Xs = np.repeat(Xf[None], len(chunk), 0)  # (n, F, P, 3)
-    for i, (p, a) in enumerate(chunk):
-        Xs[i, :, p, a] += h
+    n = 3 * len(points)
+    Xs = np.repeat(Xf[None], n, 0)  # (n, F, P, 3)
+    for i, p in enumerate(points):
+        for a in range(3):
+            Xs[3 * i + a, :, p, a] += h
     o = draw.angles(Xs.reshape(-1, P, 3))
     out = {}
     for k in ("incidence", "twist", "camber"):
-        d = o[k].reshape(len(chunk), F, K) - base[k][None]
-        out[k] = (d if k == "camber" else wrap_deg(d)) / h
+        d = o[k].reshape(len(points), 3, F, K) - base[k][None, None]
+        J = (d if k == "camber" else wrap_deg(d)) / h  # (points, axis, F, K)
+        out[k] = np.einsum("pafk,fpab,pbfk->fk", J, C[:, points], J, optimize=True)
     return out
 
 
@@ -814,24 +853,27 @@ def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
     base = draw.angles(Xf)
     K = base["incidence"].shape[1]
     var = {k: np.zeros((F, K)) for k in ("incidence", "twist", "camber")}
-    J = {k: np.zeros((F, K, P, 3)) for k in var}
     h = float(step_mm)
-    # Every point coordinate's perturbation of all frames, stacked as extra frames into one
-    # batched call (in chunks of about 1,500 frames, which keeps the arrays in cache); the
-    # chunks go to ``workers`` processes.
-    perts = [(p, a) for p in range(P) for a in range(3)]
-    per_chunk = max(1, 1500 // max(F, 1))
-    chunks = [perts[c0: c0 + per_chunk] for c0 in range(0, len(perts), per_chunk)]
+    # Each point's three coordinates perturbed in all frames, stacked as extra frames into one
+    # batched call (about 1,500 frames or one point a call, which keeps the arrays in cache);
+    # a call returns the point's variance contributions. Calls go to ``workers`` processes.
+    per_chunk = max(1, 1500 // max(3 * F, 1))
+    chunks = [list(range(c0, min(P, c0 + per_chunk))) for c0 in range(0, P, per_chunk)]
     if workers is None:
         workers = 1
     workers = max(1, min(int(workers), len(chunks)))
+    C = np.nan_to_num(cov_f)  # an unreconstructed point does not move anything
+
+    def add(res) -> None:
+        for k in var:
+            var[k] += res[k]
+
     if workers == 1:
-        _jac_init(draw, Xf, base, h)
+        _jac_init(draw, Xf, base, h, C)
         try:
-            results = []
             for ch in chunks:
                 check_cancel(cancel)
-                results.append(_jac_run(ch))
+                add(_jac_run(ch))
         finally:
             _JAC.clear()
     else:
@@ -840,23 +882,16 @@ def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
         from wingdigitizer.parallel import pool_context
 
         with cf.ProcessPoolExecutor(workers, mp_context=pool_context(), initializer=_jac_init,
-                                    initargs=(draw, Xf, base, h)) as pool:  # fmt: skip
+                                    initargs=(draw, Xf, base, h, C)) as pool:  # fmt: skip
             futures = [pool.submit(_jac_run, ch) for ch in chunks]
             try:
-                for _done in cf.as_completed(futures):
+                for fut in cf.as_completed(futures):
+                    add(fut.result())
                     check_cancel(cancel)
             except BaseException:
-                for fut in futures:
-                    fut.cancel()
+                for f in futures:
+                    f.cancel()
                 raise
-            results = [fut.result() for fut in futures]
-    for ch, res in zip(chunks, results, strict=True):
-        for i, (p, a) in enumerate(ch):
-            for k in var:
-                J[k][:, :, p, a] = res[k][i]
-    for k in var:
-        C = np.nan_to_num(cov_f)  # an unreconstructed point does not move anything
-        var[k] = np.einsum("fkpa,fpab,fkpb->fk", J[k], C, J[k], optimize=True)
     out = {f"{k}_sd": np.where(np.isfinite(base[k]), np.sqrt(np.clip(v, 0, None)), np.nan)
            for k, v in var.items()}  # fmt: skip
     out["filtered_cov"] = cov_f
