@@ -19,7 +19,14 @@ seed derived from one base seed, so a run is reproducible and draws can go to
 separate processes in any order. `monte_carlo` runs any analysis over such
 draws in a process pool and keeps the mean and standard deviation of each of
 its outputs; `monte_carlo_kinematics` does it for the wing's incidence, twist
-and camber (the seed's table 2 and the error bands of its figure 10).
+and camber (the seed's table 2 and the error bands of its figure 10). A draw is a
+`WingDraw` (filter, then the surfaces and angles of all frames at once,
+`wingdigitizer.analysis.batch`) or, with a template, a `TemplateWingDraw`.
+
+`analytic_kinematics_sd` gives the same SDs without draws: the points' first-order
+covariance (`CameraRig.reconstruct`) through the filter (`filtered_covariance`, exact for
+frame-to-frame independent errors) and through the surfaces and angles by their Jacobian
+(forward differences over the batched surfaces). docs/analysis.md compares the two.
 """
 
 from __future__ import annotations
