@@ -19,7 +19,14 @@ seed derived from one base seed, so a run is reproducible and draws can go to
 separate processes in any order. `monte_carlo` runs any analysis over such
 draws in a process pool and keeps the mean and standard deviation of each of
 its outputs; `monte_carlo_kinematics` does it for the wing's incidence, twist
-and camber (the seed's table 2 and the error bands of its figure 10).
+and camber (the seed's table 2 and the error bands of its figure 10). A draw is a
+`WingDraw` (filter, then the surfaces and angles of all frames at once,
+`wingdigitizer.analysis.batch`) or, with a template, a `TemplateWingDraw`.
+
+`analytic_kinematics_sd` gives the same SDs without draws: the points' first-order
+covariance (`CameraRig.reconstruct`) through the filter (`filtered_covariance`, exact for
+frame-to-frame independent errors) and through the surfaces and angles by their Jacobian
+(forward differences over the batched surfaces). docs/analysis.md compares the two.
 """
 
 from __future__ import annotations
@@ -36,6 +43,10 @@ from wingdigitizer.geometry.rig import CameraRig
 
 __all__ = [
     "KinematicsErrors",
+    "TemplateWingDraw",
+    "WingDraw",
+    "analytic_kinematics_sd",
+    "filtered_covariance",
     "MonteCarloResult",
     "data_noise_px",
     "monte_carlo",
@@ -497,6 +508,9 @@ class KinematicsErrors:
         the small-sample factor ``sqrt(n / (n - 1))``.
     camber_sd : ndarray (F, K), percentage points
     seed : int
+    analytic : dict or None
+        The same SDs by linearisation (`analytic_kinematics_sd`): ``incidence_sd``,
+        ``twist_sd``, ``camber_sd`` (F, K), if computed.
     """
 
     n_draws: int
@@ -505,27 +519,113 @@ class KinematicsErrors:
     twist_sd: np.ndarray
     camber_sd: np.ndarray
     seed: int
+    analytic: dict | None = None
 
-    def worst_sd(self) -> dict[str, float]:
-        """The seed's table 2: the largest over stations of the RMS-over-frames SD."""
+    def worst_sd(self, analytic: bool = False) -> dict[str, float]:
+        """The seed's table 2: the largest over stations of the RMS-over-frames SD (of the
+        analytic SDs with ``analytic``; NaN without them)."""
         out = {}
         for key in ("incidence_sd", "twist_sd", "camber_sd"):
-            a = getattr(self, key)
+            if analytic and self.analytic is None:
+                out[key] = float("nan")
+                continue
+            a = self.analytic[key] if analytic else getattr(self, key)
+            if not np.isfinite(a).any():
+                out[key] = float("nan")
+                continue
             with np.errstate(invalid="ignore"), warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN stations
                 out[key] = float(np.nanmax(np.sqrt(np.nanmean(a**2, 0))))
         return out
 
 
-def _wing_angles(X: np.ndarray, *, names, wing, fps, cutoff, max_gap) -> dict:
-    """One draw's angles as moments-friendly values: sin and cos of the angles, camber."""
-    from wingdigitizer.analysis.pipeline import analyze_points
+class WingDraw:
+    """One Monte Carlo draw's analysis of a wing: filter at fixed cut-offs, spline surfaces
+    and station angles of all frames at once (`wingdigitizer.analysis.batch`), as values
+    whose moments the draws accumulate (sin and cos of the angles, camber).
 
-    r = analyze_points(names, X, wing, fps=fps, cutoff=cutoff, max_gap=max_gap,
-                       n_span=8, n_chord=8)  # fmt: skip
-    inc, tw = np.radians(r.incidence), np.radians(r.twist)
-    return {"inc_sin": np.sin(inc), "inc_cos": np.cos(inc), "tw_sin": np.sin(tw),
-            "tw_cos": np.cos(tw), "camber": r.camber}  # fmt: skip
+    Built once per run (its per-run invariants: the columns, the filter's cut-offs, the
+    batched geometry's set-up) and called on every draw ``X`` (F, N, 3) in the columns
+    ``names``; picklable, so worker processes get it once.
+    """
+
+    def __init__(self, names, wing, *, fps: float, cutoff, max_gap: int = 3) -> None:
+        from wingdigitizer.analysis.batch import BatchAngles
+        from wingdigitizer.analysis.pipeline import _WORLD_Z
+
+        names = [str(n) for n in names]
+        self.pnames = list(wing.all_points)
+        self.cols = [names.index(n) for n in self.pnames]
+        self.idx = {n: i for i, n in enumerate(self.pnames)}
+        self.wing, self.fps, self.cutoff, self.max_gap = wing, float(fps), cutoff, int(max_gap)
+        self.vertical = _WORLD_Z if wing.vertical is None else np.asarray(wing.vertical, float)
+        self.batch = BatchAngles(wing, self.pnames, self.vertical)
+
+    def filtered(self, X: np.ndarray) -> np.ndarray:
+        """The draw's filtered points (F, P, 3) in the columns `pnames`."""
+        from wingdigitizer.analysis.filtering import filter_trajectories
+
+        return filter_trajectories(np.asarray(X, float)[:, self.cols], self.fps,
+                                   cutoff=self.cutoff, names=self.pnames,
+                                   max_gap=self.max_gap).X  # fmt: skip
+
+    def angles(self, Xf: np.ndarray) -> dict:
+        """Station angles of filtered points ``Xf`` (F, P, 3) (`BatchAngles` output)."""
+        from wingdigitizer.analysis.pipeline import sagittal_normals
+
+        sag, _ = sagittal_normals(self.wing, Xf, self.idx, self.vertical)
+        return self.batch(Xf, sag)
+
+    def __call__(self, X: np.ndarray) -> dict:
+        r = self.angles(self.filtered(X))
+        inc, tw = np.radians(r["incidence"]), np.radians(r["twist"])
+        return {"inc_sin": np.sin(inc), "inc_cos": np.cos(inc), "tw_sin": np.sin(tw),
+                "tw_cos": np.cos(tw), "camber": r["camber"]}  # fmt: skip
+
+
+class TemplateWingDraw(WingDraw):
+    """`WingDraw` with the deformable template (``analyze --template``): each draw is
+    filtered, the template fitted per frame (warm-started from the undisturbed data's fit,
+    ``start``, so a frame takes a few iterations) and the angles measured on the model as
+    `wingdigitizer.analysis.template_analysis` does for the data."""
+
+    def __init__(self, names, wing, template, *, fps: float, cutoff, max_gap: int = 3,
+                 options=None, start=None) -> None:  # fmt: skip
+        from wingdigitizer.analysis.template_analysis import template_columns
+        from wingdigitizer.analysis.template_fit import TemplateModel
+
+        super().__init__(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap)
+        names = [str(n) for n in names]
+        t_cols, _ = template_columns(template, names, wing)
+        self.pnames += [names[c] for c in t_cols if names[c] not in self.pnames]
+        self.cols = [names.index(n) for n in self.pnames]
+        self.idx = {n: i for i, n in enumerate(self.pnames)}
+        self.f_cols, self.o_cols = template_columns(template, self.pnames, wing)
+        self.template, self.options = template, options
+        self.model = TemplateModel(template, options)
+        self.start = None if start is None else np.asarray(start, float)
+
+    def angles(self, Xf: np.ndarray) -> dict:
+        from wingdigitizer.analysis.angles import station_angles
+        from wingdigitizer.analysis.pipeline import sagittal_normals
+        from wingdigitizer.analysis.template_analysis import template_surfaces
+        from wingdigitizer.analysis.template_fit import fit_template_sequence
+
+        sag, _ = sagittal_normals(self.wing, Xf, self.idx, self.vertical)
+        fit = fit_template_sequence(self.template, Xf[:, self.f_cols],
+                                    Xf[:, self.o_cols] if self.o_cols else None,
+                                    options=self.options, start=self.start,
+                                    model=self.model)  # fmt: skip
+        surfs = template_surfaces(fit, Xf[:, self.idx[self.wing.root]], self.wing, sag)
+        F, K = Xf.shape[0], len(self.wing.stations)
+        out = {k: np.full((F, K), np.nan) for k in ("incidence", "twist", "camber", "chord")}
+        for i, surf in enumerate(surfs):
+            if isinstance(surf, str):
+                continue
+            a = station_angles(surf, self.wing.stations, self.vertical)
+            for k in out:
+                out[k][i] = a[k]
+        return out
 
 
 def _circular_sd(mean_sin: np.ndarray, mean_cos: np.ndarray, n: int) -> np.ndarray:
@@ -536,6 +636,7 @@ def _circular_sd(mean_sin: np.ndarray, mean_cos: np.ndarray, n: int) -> np.ndarr
 def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, names, wing, *,
                            fps: float, sigma_px: float, cutoff, n_draws: int = 100,
                            max_gap: int = 3, seed: int = 0, workers: int | None = None,
+                           template=None, template_options=None, template_start=None,
                            progress: Callable[[float, str], None] | None = None,
                            cancel: Callable[[], bool] | None = None) -> KinematicsErrors:  # fmt: skip
     """Standard deviations of incidence, twist and camber by Monte Carlo (seed 3.2.3).
@@ -558,9 +659,12 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
     cutoff : float, ndarray or "auto"
         The filter cut-off of every draw: pass the data's (``result.filtered.cutoff_hz``) so
         each draw is filtered as the data were (and quickly).
+    template, template_options : optional
+        Fit this deformable template in every draw (`TemplateWingDraw`) instead of the
+        spline surfaces; ``template_start`` (F, n_ctrl, 3), the data's fitted control points
+        (``result.template_fit.ctrl``), warm-starts each frame. About 10-15 ms per frame
+        and draw (docs/analysis.md).
     """
-    import functools
-
     X = np.asarray(X, float)
     if X.ndim != 3 or X.shape[-1] != 3:
         raise InputError(f"points must have shape (frames, points, 3), got {X.shape}")
@@ -569,8 +673,11 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
     if vis.shape != (rig.n_cameras, F, N):
         raise InputError(f"visibility must have shape ({rig.n_cameras}, {F}, {N}), got "
                          f"{vis.shape}")  # fmt: skip
-    fn = functools.partial(_wing_angles, names=[str(n) for n in names], wing=wing,
-                           fps=float(fps), cutoff=cutoff, max_gap=int(max_gap))  # fmt: skip
+    if template is None:
+        fn = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap)
+    else:
+        fn = TemplateWingDraw(names, wing, template, fps=fps, cutoff=cutoff, max_gap=max_gap,
+                              options=template_options, start=template_start)  # fmt: skip
     mc = monte_carlo(fn, rig, X, vis, sigma_px, n_draws, seed=seed, workers=workers,
                      progress=progress, cancel=cancel)  # fmt: skip
     m, n = mc.mean, mc.n_draws
@@ -579,3 +686,220 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
         incidence_sd=_circular_sd(m["inc_sin"], m["inc_cos"], n),
         twist_sd=_circular_sd(m["tw_sin"], m["tw_cos"], n),
         camber_sd=mc.sd["camber"], seed=int(seed))
+
+
+# ================================================= analytic (linearised) propagation
+def _filter_operator(n: int, b: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """The matrix (n, n) of `filtfilt_runs`' forwards-backwards filter on a run of n samples
+    (scipy's filtfilt with its default odd padding is linear: filter the identity)."""
+    from scipy import signal
+
+    return signal.filtfilt(b, a, np.eye(n), axis=0)
+
+
+def filtered_covariance(cov: np.ndarray, raw: np.ndarray, cutoff: np.ndarray, fps: float, *,
+                        max_gap: int = 3, min_run: int | None = None) -> np.ndarray:
+    """Covariances (F, P, 3, 3) of filtered points from those of the raw points (F, P, 3, 3).
+
+    Exactly as `filter_trajectories` filters (per point and axis cut-offs ``cutoff`` (P, 3),
+    each run on its own, runs shorter than ``min_run`` left raw), for errors independent from
+    frame to frame: ``cov_f[t]_ab = sum_s W_a[t, s] W_b[t, s] cov[s]_ab`` with ``W`` the
+    filter's matrix on the run. A sample filled across a short gap is given the covariance
+    of the worse of its neighbours (the cubic interpolation's own weights are not carried).
+    Runs longer than 1,500 frames are done in overlapping windows (exact to the impulse
+    response's truncation, 1e-9).
+    """
+    from wingdigitizer.analysis.filtering import (
+        _PADLEN,
+        _impulse_response,
+        butterworth_coefficients,
+        runs,
+    )
+
+    cov = np.asarray(cov, float)
+    F, P = cov.shape[:2]
+    min_run = _PADLEN + 1 if min_run is None else max(int(min_run), _PADLEN + 1)
+    out = np.full(cov.shape, np.nan)
+    ops: dict[tuple[float, int], np.ndarray] = {}
+    for j in range(P):
+        ok = np.isfinite(raw[:, j]).all(-1) & np.isfinite(cov[:, j]).all((-1, -2))
+        c = np.where(ok[:, None, None], cov[:, j], np.nan)
+        # short gaps: the worse neighbour's covariance
+        r = runs(ok)
+        for (_, stop), (start, _) in zip(r[:-1], r[1:], strict=True):
+            if 0 < start - stop <= max_gap:
+                worst = max((stop - 1, start), key=lambda i: np.trace(c[i]))
+                c[stop:start] = c[worst]
+        fin = np.isfinite(c).all((-1, -2))
+        cj = [float(x) for x in cutoff[j]]
+        for s0, e0 in runs(fin):
+            n = e0 - s0
+            block = c[s0:e0]  # (n, 3, 3)
+            if n < min_run or not np.isfinite(cutoff[j]).any():
+                out[s0:e0, j] = block
+                continue
+            coefs = [None if not np.isfinite(fc) else butterworth_coefficients(fc, fps)
+                     for fc in cj]  # fmt: skip
+            if n <= _MAX_OPERATOR:
+                out[s0:e0, j] = _run_covariance(block, coefs, cj, ops)
+                continue
+            # A long run in overlapping windows: an output sample depends on the inputs (and
+            # the run's ends) within the impulse response's reach only, so a window's samples
+            # farther than that from its cut ends are exact.
+            reach = max(len(_impulse_response(*bc)) for bc in coefs if bc is not None)
+            margin = reach + _PADLEN
+            size = max(_MAX_OPERATOR, 4 * margin)
+            res = np.empty_like(block)
+            a0 = 0
+            while True:
+                a1 = min(n, a0 + size)
+                r = _run_covariance(block[a0:a1], coefs, cj, ops)
+                lo = 0 if a0 == 0 else margin
+                hi = a1 - a0 if a1 == n else a1 - a0 - margin
+                res[a0 + lo: a0 + hi] = r[lo:hi]
+                if a1 == n:
+                    break
+                a0 = a0 + hi - margin
+            out[s0:e0, j] = res
+    return out
+
+
+_MAX_OPERATOR = 1500  # longest run whose filter matrix is built whole (18 MB)
+
+
+def _run_covariance(block: np.ndarray, coefs, cutoffs, ops: dict) -> np.ndarray:
+    """``sum_s W_a[t, s] W_b[t, s] block[s]_ab`` on one run (n, 3, 3); ``coefs`` per axis
+    ``(b, a)`` or None (unfiltered)."""
+    n = len(block)
+    W = []
+    for fc, bc in zip(cutoffs, coefs, strict=True):
+        if bc is None:
+            W.append(None)
+            continue
+        key = (fc, n)
+        if key not in ops:
+            if len(ops) > 6:
+                ops.clear()
+            ops[key] = _filter_operator(n, *bc)
+        W.append(ops[key])
+    res = np.empty_like(block)
+    for ax in range(3):
+        for bx in range(ax, 3):
+            wa = np.eye(n) if W[ax] is None else W[ax]
+            wb = np.eye(n) if W[bx] is None else W[bx]
+            res[:, ax, bx] = res[:, bx, ax] = (wa * wb) @ block[:, ax, bx]
+    return res
+
+
+_JAC: dict = {}
+
+
+def _jac_init(draw, Xf, base, h, cov) -> None:
+    _JAC.update(draw=draw, Xf=Xf, base=base, h=h, cov=cov)
+
+
+def _jac_run(points) -> dict:
+    """Variance contributions (F, K) of the angles from the points ``points``: their
+    Jacobians by forward differences, times their filtered covariances."""
+    from wingdigitizer.analysis.angles import wrap_deg
+
+    draw, Xf, base, h, C = _JAC["draw"], _JAC["Xf"], _JAC["base"], _JAC["h"], _JAC["cov"]
+    F, P, _ = Xf.shape
+    K = base["incidence"].shape[1]
+    n = 3 * len(points)
+    Xs = np.repeat(Xf[None], n, 0)  # (n, F, P, 3)
+    for i, p in enumerate(points):
+        for a in range(3):
+            Xs[3 * i + a, :, p, a] += h
+    o = draw.angles(Xs.reshape(-1, P, 3))
+    out = {}
+    for k in ("incidence", "twist", "camber"):
+        d = o[k].reshape(len(points), 3, F, K) - base[k][None, None]
+        J = (d if k == "camber" else wrap_deg(d)) / h  # (points, axis, F, K)
+        out[k] = np.einsum("pafk,fpab,pbfk->fk", J, C[:, points], J, optimize=True)
+    return out
+
+
+def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, names, wing, *,
+                           fps: float, sigma_px: float, cutoff, max_gap: int = 3,
+                           step_mm: float = 1e-4, workers: int | None = 1,
+                           cancel: Callable[[], bool] | None = None) -> dict:  # fmt: skip
+    """Standard deviations of incidence, twist and camber by linearisation (no draws).
+
+    The covariance of every reconstructed point that `CameraRig.reconstruct` gives for image
+    noise ``sigma_px`` (at the point's own reprojections, in the cameras that saw it) is
+    carried through the filter exactly (`filtered_covariance`) and then through the surface
+    and angles by their Jacobian with respect to each filtered point, by forward differences
+    of ``step_mm`` over the batched surfaces (`wingdigitizer.analysis.batch`; one pass per
+    point coordinate, all frames at once). Points are independent of each other, so the
+    variance of an angle is ``sum_p J_p cov_p J_p^T``. The 3 x points passes split over
+    ``workers`` processes (default 1: this process).
+
+    Returns ``{"incidence_sd", "twist_sd", "camber_sd"}`` (F, K) (deg, deg, pp) and
+    ``"filtered_cov"`` (F, P, 3, 3) mm^2 of the wing's points (`WingDraw.pnames`).
+    """
+    from wingdigitizer.analysis.filtering import filter_trajectories
+
+    X = np.asarray(X, float)
+    F = X.shape[0]
+    draw = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap)
+    cols = draw.cols
+    Xr = X[:, cols]
+    P = Xr.shape[1]
+    vis = np.asarray(visible, bool)[:, :, cols]
+    uv = reprojections(rig, Xr.reshape(-1, 3), vis.reshape(rig.n_cameras, -1))
+    ok = np.isfinite(uv).all(-1).sum(0) >= 2
+    cov_raw = np.full((F * P, 3, 3), np.nan)
+    if ok.any():
+        cov_raw[ok] = rig.reconstruct(uv[:, ok], sigma=float(sigma_px)).covariance
+    cov_raw = cov_raw.reshape(F, P, 3, 3)
+    filt = filter_trajectories(Xr, draw.fps, cutoff=cutoff, names=draw.pnames, max_gap=max_gap)
+    cut = filt.cutoff_hz
+    cov_f = filtered_covariance(cov_raw, Xr, cut, draw.fps, max_gap=max_gap)
+    Xf = filt.X
+    base = draw.angles(Xf)
+    K = base["incidence"].shape[1]
+    var = {k: np.zeros((F, K)) for k in ("incidence", "twist", "camber")}
+    h = float(step_mm)
+    # Each point's three coordinates perturbed in all frames, stacked as extra frames into one
+    # batched call (about 1,500 frames or one point a call, which keeps the arrays in cache);
+    # a call returns the point's variance contributions. Calls go to ``workers`` processes.
+    per_chunk = max(1, 1500 // max(3 * F, 1))
+    chunks = [list(range(c0, min(P, c0 + per_chunk))) for c0 in range(0, P, per_chunk)]
+    if workers is None:
+        workers = 1
+    workers = max(1, min(int(workers), len(chunks)))
+    C = np.nan_to_num(cov_f)  # an unreconstructed point does not move anything
+
+    def add(res) -> None:
+        for k in var:
+            var[k] += res[k]
+
+    if workers == 1:
+        _jac_init(draw, Xf, base, h, C)
+        try:
+            for ch in chunks:
+                check_cancel(cancel)
+                add(_jac_run(ch))
+        finally:
+            _JAC.clear()
+    else:
+        import concurrent.futures as cf
+
+        from wingdigitizer.parallel import pool_context
+
+        with cf.ProcessPoolExecutor(workers, mp_context=pool_context(), initializer=_jac_init,
+                                    initargs=(draw, Xf, base, h, C)) as pool:  # fmt: skip
+            futures = [pool.submit(_jac_run, ch) for ch in chunks]
+            try:
+                for fut in cf.as_completed(futures):
+                    add(fut.result())
+                    check_cancel(cancel)
+            except BaseException:
+                for f in futures:
+                    f.cancel()
+                raise
+    out = {f"{k}_sd": np.where(np.isfinite(base[k]), np.sqrt(np.clip(v, 0, None)), np.nan)
+           for k, v in var.items()}  # fmt: skip
+    out["filtered_cov"] = cov_f
+    return out

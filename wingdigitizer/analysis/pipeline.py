@@ -25,7 +25,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wingdigitizer.analysis.angles import StrokeTiming, incidence_deg, station_angles, stroke_timing
+from wingdigitizer.analysis.angles import (
+    CAMBER_MAX_GAIN,
+    StrokeTiming,
+    incidence_deg,
+    station_angles,
+    stroke_timing,
+)
 from wingdigitizer.analysis.filtering import FilterResult, filter_trajectories
 from wingdigitizer.analysis.surface import WingSurface, fit_wing_surface
 from wingdigitizer.analysis.wingdef import WingDefinition
@@ -38,7 +44,7 @@ from wingdigitizer.errors import (
 )
 
 __all__ = ["AnalysisResult", "analyze_points", "analyze_project", "calibration_hash",
-           "calibration_in_camera_frame"]  # fmt: skip
+           "calibration_in_camera_frame", "sagittal_normals"]  # fmt: skip
 
 _WORLD_Z = np.array([0.0, 0.0, 1.0])
 _WORLD_Y = np.array([0.0, 1.0, 0.0])
@@ -81,6 +87,7 @@ class AnalysisResult:
     stations : ndarray (K,)
     incidence, twist : ndarray (F, K), deg
     camber : ndarray (F, K), percent of the chord, dorsal +
+        NaN where not determined (`camber_gain` above `CAMBER_MAX_GAIN`).
     chord : ndarray (F, K), mm
     valid : ndarray (F,) bool
         Frames measured (not skipped).
@@ -100,6 +107,9 @@ class AnalysisResult:
         RMS 3D error estimates before filtering (from the reconstruction).
     errors : MonteCarloResult or None
         Monte Carlo standard deviations (`wingdigitizer.analysis.montecarlo`), if run.
+    camber_gain : ndarray (F, K) or None
+        Noise gain of the camber (mm of camber SD per mm of point error,
+        `WingSurface.camber_and_gain`); NaN where no camber field was fitted.
     template_fit : TemplateFit or None
         The fitted template, when the analysis was run with one (``parameters["method"]``
         is then ``"template"``, else ``"spline"``).
@@ -130,6 +140,7 @@ class AnalysisResult:
     raw_error_mm: np.ndarray | None = None
     errors: object | None = None
     template_fit: object | None = None
+    camber_gain: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -185,6 +196,30 @@ class AnalysisResult:
         if np.ptp(c) < 1e-9:
             return f"{c[0]:.1f} Hz ({how})"
         return f"{c.min():.1f}-{c.max():.1f} Hz, median {np.median(c):.1f} Hz ({how})"
+
+
+def sagittal_normals(wing: WingDefinition, X: np.ndarray, idx: dict[str, int],
+                     vertical: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Unit normals (F, 3) of the sagittal plane per frame of (filtered) points ``X`` (F, P, 3)
+    with columns ``idx``, and warnings: from the body points (vertical x body axis) when the
+    chordlines are parallel to the sagittal plane and the wing names two or more, else the
+    definition's ``sagittal_normal`` (world +y without one)."""
+    F = X.shape[0]
+    warnings: list[str] = []
+    sag = np.broadcast_to(_WORLD_Y if wing.sagittal_normal is None else wing.sagittal_normal,
+                          (F, 3)).copy()  # fmt: skip
+    if wing.chordlines == "parallel-to-sagittal-plane":
+        if len(wing.body) >= 2:
+            a = X[:, idx[wing.body[0]]] - X[:, idx[wing.body[-1]]]
+            n = np.cross(vertical, a)
+            nn = np.linalg.norm(n, axis=1, keepdims=True)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                sag = n / nn
+        elif wing.sagittal_normal is None:
+            warnings.append("chordlines parallel to the sagittal plane, but no 'body' points "
+                            "and no 'sagittal_normal': the sagittal plane is taken as the "
+                            "world x-z plane (normal +y)")  # fmt: skip
+    return sag, warnings
 
 
 def _frame_points(wing: WingDefinition, idx: dict[str, int], X: np.ndarray):
@@ -302,26 +337,15 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
                                cancel=cancel)  # fmt: skip
     warnings += filt.warnings
     idx = {n: i for i, n in enumerate(pnames)}
-    # Sagittal plane (only needed for sagittal chordlines).
-    sag = np.broadcast_to(_WORLD_Y if wing.sagittal_normal is None else wing.sagittal_normal,
-                          (F, 3)).copy()  # fmt: skip
-    if wing.chordlines == "parallel-to-sagittal-plane":
-        if len(wing.body) >= 2:
-            a = filt.X[:, idx[wing.body[0]]] - filt.X[:, idx[wing.body[-1]]]
-            n = np.cross(vertical, a)
-            nn = np.linalg.norm(n, axis=1, keepdims=True)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                sag = n / nn
-        elif wing.sagittal_normal is None:
-            warnings.append("chordlines parallel to the sagittal plane, but no 'body' points "
-                            "and no 'sagittal_normal': the sagittal plane is taken as the "
-                            "world x-z plane (normal +y)")  # fmt: skip
+    sag, sag_warn = sagittal_normals(wing, filt.X, idx, vertical)
+    warnings += sag_warn
     K = len(wing.stations)
     stations = np.asarray(wing.stations, float)
     inc = np.full((F, K), np.nan)
     twist = np.full((F, K), np.nan)
     camber = np.full((F, K), np.nan)
     chord = np.full((F, K), np.nan)
+    gain = np.full((F, K), np.nan)
     valid = np.zeros(F, bool)
     skipped: dict[int, str] = {}
     surfaces: list[WingSurface | None] = [None] * F
@@ -360,6 +384,7 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
             skipped[int(frames[i])] = "no station reached by both edges"
             continue
         inc[i], twist[i], camber[i], chord[i] = a["incidence"], a["twist"], a["camber"], a["chord"]
+        gain[i] = a["camber_gain"]
         surfaces[i] = surf
         valid[i] = True
         e_s[i] = surf.e_s
@@ -374,6 +399,16 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
         for r, fs in reasons.items():
             shown = ", ".join(map(str, fs[:8])) + (" ..." if len(fs) > 8 else "")
             warnings.append(f"{len(fs)} frame(s) skipped, {r}: frames {shown}")
+    with np.errstate(invalid="ignore"):
+        undetermined = gain > CAMBER_MAX_GAIN
+    if undetermined.any():
+        n_fr = int(undetermined.any(1).sum())
+        st_txt = ", ".join(f"{stations[k]:g}" for k in np.flatnonzero(undetermined.any(0)))
+        warnings.append(
+            f"camber not determined at stations {st_txt} in {n_fr} frame(s) (left NaN): no "
+            f"vein or surface point near those sections, so the camber field is extrapolated "
+            f"there (noise gain up to {np.nanmax(gain):.0f}x the points' error, limit "
+            f"{CAMBER_MAX_GAIN:g}); digitize a vein or markers across the chord there")
     timing = stroke_timing(e_s, vertical)
     if len(timing.upstroke_starts) < 2:
         warnings.append("fewer than two stroke reversals at the bottom of the stroke were "
@@ -402,11 +437,12 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
         surfaces=surfaces, timing=timing, vertical=vertical, warnings=warnings,
         parameters=params, calibration_sha256=calibration_hash(rig), source=source,
         elapsed_s=time.perf_counter() - t0, raw_error_mm=err, template_fit=t_fit,
+        camber_gain=gain,
     )  # fmt: skip
 
 
 def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed: int = 0,
-                    monte_carlo_workers: int | None = None,
+                    monte_carlo_workers: int | None = None, analytic_errors: bool = True,
                     progress: ProgressCallback | None = None,
                     cancel: CancelCallback | None = None, **kwargs) -> AnalysisResult:  # fmt: skip
     """Analyse a wing of a project (a path to a ``.wdproj`` file, or an open `Session`).
@@ -416,7 +452,10 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
     ``monte_carlo = N > 0``, N Monte Carlo draws give standard deviations of the angles
     (`AnalysisResult.errors`), with image noise matching the data's RMS reprojection error,
     in ``monte_carlo_workers`` processes (default: up to 2; the GUI passes 1, since a process
-    pool started from a GUI worker thread would have to spawn fresh interpreters).
+    pool started from a GUI worker thread would have to spawn fresh interpreters). With a
+    ``template`` the draws fit the template too. Beside the Monte Carlo SDs,
+    ``analytic_errors`` adds their linearised counterparts (`analytic_kinematics_sd`, spline
+    surfaces only; about 0.3 ms x frames x 3 x points of CPU).
     """
     from wingdigitizer.digitize.session import Session
 
@@ -451,8 +490,14 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
         return result
     import dataclasses
 
-    from wingdigitizer.analysis.montecarlo import data_noise_px, monte_carlo_kinematics
+    from wingdigitizer.analysis.montecarlo import (
+        analytic_kinematics_sd,
+        data_noise_px,
+        monte_carlo_kinematics,
+    )
 
+    template = kwargs.get("template")
+    start = None if template is None else result.template_fit.ctrl
     cols = [session.point_index(n) for n in wing.all_points]
     visible = np.isfinite(session.xy).all(-1)  # (C, F, N)
     vw = visible[:, :, cols] & np.isfinite(results.X[:, cols]).all(-1)[None]
@@ -461,17 +506,36 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
         sigma, rms_rpe = data_noise_px(rpe.reshape(rpe.shape[0], -1), vw.sum(0).ravel())
     except InputError as exc:
         raise InputError(str(exc), path=source) from None
-    mc_sub = None if progress is None else (lambda f, m: progress(0.5 + 0.5 * f, m))
+    mc_sub = None if progress is None else (lambda f, m: progress(0.5 + 0.45 * f, m))
     mc = monte_carlo_kinematics(rig, results.X, visible, session.point_names, wing,
                                 fps=session.fps, sigma_px=sigma,
                                 cutoff=result.filtered.cutoff_hz, n_draws=int(monte_carlo),
                                 max_gap=kwargs.get("max_gap", 3), seed=seed,
                                 workers=monte_carlo_workers, progress=mc_sub,
+                                template=template, template_start=start,
+                                template_options=kwargs.get("template_options"),
                                 cancel=cancel)  # fmt: skip
+    # where the data's camber is not determined (NaN), no SD either
+    undetermined = ~np.isfinite(result.camber)
+    analytic = None
+    if template is None and analytic_errors:
+        report_progress(progress, 0.95, "analytic error propagation")
+        an = analytic_kinematics_sd(rig, results.X, visible, session.point_names, wing,
+                                    fps=session.fps, sigma_px=sigma,
+                                    cutoff=result.filtered.cutoff_hz,
+                                    max_gap=kwargs.get("max_gap", 3),
+                                    workers=2 if monte_carlo_workers is None else
+                                    monte_carlo_workers, cancel=cancel)  # fmt: skip
+        analytic = {k: np.where(undetermined, np.nan, an[k]) if k == "camber_sd" else an[k]
+                    for k in ("incidence_sd", "twist_sd", "camber_sd")}  # fmt: skip
+    mc = dataclasses.replace(mc, camber_sd=np.where(undetermined, np.nan, mc.camber_sd),
+                             analytic=analytic)  # fmt: skip
     params = {**result.parameters, "monte_carlo_draws": int(monte_carlo),
               "monte_carlo_sigma_px": sigma, "monte_carlo_seed": int(seed),
               "data_rms_rpe_px": rms_rpe,
-              # The draws run the spline surfaces even with a template (a template fit per
-              # frame and draw would cost 50 ms x frames x draws).
-              "monte_carlo_method": "spline"}  # fmt: skip
+              # what every draw fitted: the spline surfaces, or the template (warm-started
+              # from the data's fit)
+              "monte_carlo_method": "spline" if template is None else "template",
+              "analytic_errors": analytic is not None}  # fmt: skip
+    report_progress(progress, 1.0, "errors done")
     return dataclasses.replace(result, errors=mc, parameters=params)
