@@ -26,6 +26,7 @@ from wingdigitizer.tracking import (
     track_reference,
 )
 from wingdigitizer.tracking import match as M
+from wingdigitizer.tracking.reference import _CHUNK
 
 MARKERS = [f"m{i + 1:02d}" for i in range(30)]
 REF = (30, 60)  # the second of three beats is the reference
@@ -253,13 +254,13 @@ def test_cancel_keeps_what_was_done(beats3):
 
     def cancel():
         calls["n"] += 1
-        return calls["n"] > 3  # after 12 frames (checked every 4)
+        return calls["n"] > 3  # after 3 chunks of frames (checked before each)
 
     with pytest.raises(TrackingCancelled) as info:
         track_reference(s, beats3, reference=REF, guide="tip", points=MARKERS, cancel=cancel)
     rep = info.value.report
     assert rep.cancelled and rep.placed > 0
-    assert set(np.unique(rep.frames)) == set(range(12))
+    assert set(np.unique(rep.frames)) == set(range(3 * _CHUNK))
     assert s.undo_label.endswith("(cancelled)")
     n = s.n_observations()
     s.undo()

@@ -172,6 +172,27 @@ class MatchResult:
     ambiguity: np.ndarray | None = None
 
 
+
+def _search_areas(shape, t: int, predicted, radius: float):
+    """Where each template is searched: the radius r (px, integer), the rounded prediction
+    (cx, cy), the search area clipped to the image (columns x0..x1, rows y0..y1: template
+    centres from x0 + h to x1 - h) and whether a search is possible (``live``)."""
+    H, W = shape[:2]
+    h = t // 2
+    r = max(1, int(np.ceil(radius)))
+    pred = np.asarray(predicted, float).reshape(-1, 2)
+    n = len(pred)
+    fin = np.isfinite(pred).all(1)
+    cx = np.zeros(n, np.intp)
+    cy = np.zeros(n, np.intp)
+    cx[fin] = np.round(pred[fin, 0])
+    cy[fin] = np.round(pred[fin, 1])
+    x0, x1 = np.maximum(0, cx - r - h), np.minimum(W - 1, cx + r + h)
+    y0, y1 = np.maximum(0, cy - r - h), np.minimum(H - 1, cy + r + h)
+    live = (fin & (h <= cx) & (cx < W - h) & (h <= cy) & (cy < H - h)  # template on the image
+            & (x1 - x0 + 1 >= t) & (y1 - y0 + 1 >= t))  # fmt: skip
+    return r, cx, cy, x0, x1, y0, y1, live
+
 def search(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radius: float,
            method: str = "ssd", *, ambiguity: np.ndarray | None = None,
            ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
@@ -201,25 +222,13 @@ def search(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radi
     if method not in METHODS:
         raise InputError(f"unknown matching method {method!r}; use one of {', '.join(METHODS)}")
     img = plane(image)
-    H, W = img.shape
     T = np.asarray(templates, np.float32)
     n, t, _ = T.shape
     h = t // 2
-    r = max(1, int(np.ceil(radius)))
     cv_method = cv2.TM_SQDIFF if method == "ssd" else cv2.TM_CCOEFF_NORMED
-    pred = np.asarray(predicted, float).reshape(n, 2)
     out = np.full((n, 2), np.nan)
     ok = np.zeros(n, bool)
-    fin = np.isfinite(pred).all(1)
-    cx = np.zeros(n, np.intp)
-    cy = np.zeros(n, np.intp)
-    cx[fin] = np.round(pred[fin, 0])
-    cy[fin] = np.round(pred[fin, 1])
-    # The search area, clipped to the image: template centres from x0+h to x1-h.
-    x0, x1 = np.maximum(0, cx - r - h), np.minimum(W - 1, cx + r + h)
-    y0, y1 = np.maximum(0, cy - r - h), np.minimum(H - 1, cy + r + h)
-    live = (fin & (h <= cx) & (cx < W - h) & (h <= cy) & (cy < H - h)  # template on the image
-            & (x1 - x0 + 1 >= t) & (y1 - y0 + 1 >= t))  # fmt: skip
+    r, cx, cy, x0, x1, y0, y1, live = _search_areas(img.shape, t, predicted, radius)
     idx = np.flatnonzero(live)
     if idx.size == 0:
         return out, ok
@@ -365,22 +374,42 @@ def refine(image: np.ndarray, templates: np.ndarray, start: np.ndarray, method: 
 
 
 def match(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radius: float,
-          method: str = "ssd", *, refine_iterations: int = 3) -> MatchResult:  # fmt: skip
-    """`search`, then `refine`, then the NCC score at the result (see the module docstring)."""
+          method: str = "ssd", *, refine_iterations: int = 3,
+          compiled: bool | None = None) -> MatchResult:  # fmt: skip
+    """`search`, then `refine`, then the NCC score at the result (see the module docstring).
+
+    ``compiled`` (default: whenever numba is there) runs all three in one compiled pass per
+    point (`wingdigitizer.tracking._kernels`; the same results to rounding, ~10x faster,
+    without the GIL); False runs the numpy functions.
+    """
+    from wingdigitizer.tracking import _kernels
+
+    if method not in METHODS:
+        raise InputError(f"unknown matching method {method!r}; use one of {', '.join(METHODS)}")
     img = plane(image)
-    amb = np.full(len(np.asarray(templates)), np.nan)
-    xy, ok = search(img, templates, predicted, radius, method, ambiguity=amb)
+    T = np.asarray(templates, np.float32)
+    if compiled is None:
+        compiled = _kernels.available()
+    if compiled and len(T):
+        t = T.shape[1]
+        r, cx, cy, x0, x1, y0, y1, live = _search_areas(img.shape, t, predicted, radius)
+        xy, score, amb = _kernels.match_points(img, T, cx, cy, x0, x1, y0, y1, live, r, method,
+                                               refine_iterations, 0.01, _MAX_REFINE_SHIFT_PX,
+                                               _gauss_window(t))  # fmt: skip
+        return MatchResult(xy, score, live, amb)
+    amb = np.full(len(T), np.nan)
+    xy, ok = search(img, T, predicted, radius, method, ambiguity=amb)
     score = np.full(len(xy), np.nan)
     if ok.any():
-        T = np.asarray(templates, np.float32)[ok]
-        xy[ok] = refine(img, T, xy[ok], method, iterations=refine_iterations)
-        score[ok] = ncc(patches(img, xy[ok], T.shape[1]), T, _gauss_window(T.shape[1]))
+        To = T[ok]
+        xy[ok] = refine(img, To, xy[ok], method, iterations=refine_iterations)
+        score[ok] = ncc(patches(img, xy[ok], To.shape[1]), To, _gauss_window(To.shape[1]))
     return MatchResult(xy, score, ok, amb)
 
 
 def symmetric_centres(image: np.ndarray, centres: np.ndarray, size: int, *,
-                      max_shift: float = 1.0, min_symmetry: float = 0.8,
-                      iterations: int = 5) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+                      max_shift: float = 1.0, min_symmetry: float = 0.8, iterations: int = 5,
+                      compiled: bool | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """Move positions to the nearby centre of point symmetry of the image.
 
     With ``P`` the patch at ``c`` and ``Q`` the patch rotated by 180 degrees, a
@@ -394,17 +423,26 @@ def symmetric_centres(image: np.ndarray, centres: np.ndarray, size: int, *,
     size : int, odd; the patch size
     max_shift : float, px; positions that would move further keep their start
     min_symmetry : float; NCC between P and Q required at the end (else keep the start)
+    compiled : bool, optional; the compiled loop (default where numba is there) or numpy
 
     Returns
     -------
     centres : ndarray (n, 2), px
     moved : ndarray (n,) bool; True where the symmetric centre was taken
     """
+    from wingdigitizer.tracking import _kernels
+
     img = plane(image)
     c0 = np.asarray(centres, float).reshape(-1, 2)
+    w = _gauss_window(size)
+    if (_kernels.available() if compiled is None else compiled) and len(c0):
+        c, sym = _kernels.symmetric_centres(img, c0, size, iterations, w)
+        fin = np.isfinite(c).all(1)
+        moved = fin & (np.abs(c - c0).max(1) <= max_shift) & (sym >= min_symmetry)
+        c[~moved] = c0[~moved]
+        return c, moved
     c = c0.copy()
     live = np.isfinite(c).all(1)
-    w = _gauss_window(size)
     for _ in range(iterations):
         idx = np.flatnonzero(live)
         if idx.size == 0:

@@ -32,6 +32,7 @@ that nothing can be gated by RPE.
 from __future__ import annotations
 
 import time
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -58,7 +59,7 @@ from wingdigitizer.tracking.common import (
 
 __all__ = ["track_reference", "fit_sphere", "velocities"]
 
-_CHUNK = 4  # frames matched and triangulated together (cancel is checked between chunks)
+_CHUNK = 8  # frames matched and triangulated together (cancel is checked between chunks)
 
 
 def velocities(P: np.ndarray) -> np.ndarray:
@@ -331,11 +332,11 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
         res = M.match(img, tmpl[idx], pred[idx], opts.search_px, opts.method)
         return idx, res
 
-    def prepare(f: int):
+    def prepare(f: int, counts: dict):
         """Predictions, templates and where to search in frame f (None: no reference pair)."""
         write = writable[:, f][:, pts_arr]  # (C, P)
         existing = np.isfinite(xy_all[:, f][:, pts_arr]).all(-1)
-        report.kept += int((existing & ~write).sum())
+        counts["kept"] += int((existing & ~write).sum())
         preds = np.full((C, P, 2), np.nan)
         tmpls = np.zeros((C, P, opts.template_px, opts.template_px), np.float32)
         want = np.zeros((C, P), bool)
@@ -361,7 +362,7 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
                 inside = cam.in_image(uv[c]) & np.isfinite(uv[c]).all(1)
                 src = np.where(has_ref[c, rt], rt, np.where(has_ref[c, ro], ro, -1))
                 want[c] = inside & (src >= 0) & write[c]
-                report.skipped += int((write[c] & ~want[c] & np.isfinite(X).all(1)).sum())
+                counts["skipped"] += int((write[c] & ~want[c] & np.isfinite(X).all(1)).sum())
                 preds[c] = uv[c]
                 ii = np.flatnonzero(want[c])
                 tmpls[c, ii] = T_ref[c, src[ii], ii]
@@ -386,73 +387,100 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
                 rt, ro = (r1, r2) if w <= 0.5 else (r2, r1)
                 src = np.where(has_ref[c, rt], rt, np.where(has_ref[c, ro], ro, -1))
                 want[c] = inside & (src >= 0) & write[c]
-                report.skipped += int((write[c] & ~want[c] & (ok1 | ok2)).sum())
+                counts["skipped"] += int((write[c] & ~want[c] & (ok1 | ok2)).sum())
                 preds[c] = U
                 ii = np.flatnonzero(want[c])
                 tmpls[c, ii] = T_ref[c, src[ii], ii]
         return preds, tmpls, want, write, existing
 
-    # Frames go in chunks of _CHUNK: their matches run in one pool (cameras x frames) and are
-    # triangulated in one call (triangulation costs mostly per call, not per point).
-    cv_threads = single_threaded_opencv().__enter__()
-    try:
-        for k0 in range(0, len(tgt), _CHUNK):
-            chunk = [int(f) for f in tgt[k0:k0 + _CHUNK]]
-            check_cancel(cancel)
-            report_progress(progress, k0 / max(1, len(tgt)),
-                            f"frame {chunk[0]} ({k0 + 1} of {len(tgt)})")  # fmt: skip
-            preps = [(f, prepare(f)) for f in chunk]
-            preps = [(f, pr) for f, pr in preps if pr is not None]
-            if not preps:
-                continue
-            jobs = [(c, f, pr[0][c], pr[1][c], pr[2][c]) for f, pr in preps for c in range(C)]
-            results = list(pool.map(lambda a: do_camera(*a), jobs)) if pool else [
-                do_camera(*a) for a in jobs]
-            nf = len(preps)
-            new = np.full((nf, C, P, 2), np.nan)
-            score = np.full((nf, C, P), np.nan)
-            amb = np.full((nf, C, P), np.nan)
-            dpred = np.full((nf, C, P), np.nan)
-            for j, r in enumerate(results):
+    def do_chunk(chunk: list[int]) -> tuple[dict, list]:
+        """Match, triangulate and gate the frames ``chunk``: the counts and, per frame, the
+        placed observations (cameras, points, xy, score, rpe, flag). Runs on a worker thread
+        (the matching is compiled code without the GIL) or the caller's."""
+        counts = {"kept": 0, "skipped": 0}
+        preps = [(f, prepare(f, counts)) for f in chunk]
+        preps = [(f, pr) for f, pr in preps if pr is not None]
+        if not preps:
+            return counts, []
+        nf = len(preps)
+        new = np.full((nf, C, P, 2), np.nan)
+        score = np.full((nf, C, P), np.nan)
+        amb = np.full((nf, C, P), np.nan)
+        dpred = np.full((nf, C, P), np.nan)
+        for q, (f, pr) in enumerate(preps):
+            preds = pr[0]
+            for c in range(C):
+                r = do_camera(c, f, preds[c], pr[1][c], pr[2][c])
                 if r is None:
                     continue
-                q, c = divmod(j, C)
-                preds = preps[q][1][0]
                 idx, res = r
                 good = res.ok & (res.score >= opts.skip_score)
-                report.skipped += int((~good).sum())
+                counts["skipped"] += int((~good).sum())
                 ig = idx[good]
                 new[q, c, ig] = res.xy[good]
                 score[q, c, ig] = res.score[good]
                 amb[q, c, ig] = res.ambiguity[good]
                 dpred[q, c, ig] = np.linalg.norm(res.xy[good] - preds[c, ig], axis=1)
-            placed = np.isfinite(new).all(-1)  # (nf, C, P)
-            rpe = np.full((nf, C, P), np.nan)
-            if rig is not None and placed.any():
-                uvt = np.stack([np.where((pr[4] & ~pr[3])[..., None], xy_all[:, f][:, pts_arr],
-                                         new[q]) for q, (f, pr) in enumerate(preps)])  # fmt: skip
-                _, r_all = robust_triangulate(rig, uvt.transpose(1, 0, 2, 3).reshape(C, -1, 2),
-                                              thr)  # fmt: skip
-                rpe = r_all.reshape(C, nf, P).transpose(1, 0, 2)
-            flag = placed & (opts.doubtful(score, amb, dpred) | (rpe > thr))
-            for q, (f, _pr) in enumerate(preps):
-                c_i, p_i = np.nonzero(placed[q])
+        placed = np.isfinite(new).all(-1)  # (nf, C, P)
+        rpe = np.full((nf, C, P), np.nan)
+        if rig is not None and placed.any():
+            uvt = np.stack([np.where((pr[4] & ~pr[3])[..., None], xy_all[:, f][:, pts_arr],
+                                     new[q]) for q, (f, pr) in enumerate(preps)])  # fmt: skip
+            _, r_all = robust_triangulate(rig, uvt.transpose(1, 0, 2, 3).reshape(C, -1, 2),
+                                          thr)  # fmt: skip
+            rpe = r_all.reshape(C, nf, P).transpose(1, 0, 2)
+        flag = placed & (opts.doubtful(score, amb, dpred) | (rpe > thr))
+        rows = []
+        for q, (f, _pr) in enumerate(preps):
+            c_i, p_i = np.nonzero(placed[q])
+            rows.append((f, c_i, pts_arr[p_i], new[q, c_i, p_i], score[q, c_i, p_i],
+                         rpe[q, c_i, p_i], flag[q, c_i, p_i]))  # fmt: skip
+        return counts, rows
+
+    # Frames go in chunks of _CHUNK, each matched, triangulated (in one call: triangulation
+    # costs mostly per call, not per point) and gated as a whole on one of the pool's threads;
+    # results are taken in order, so that a cancel keeps a prefix of the frames.
+    chunks = [[int(f) for f in tgt[k0:k0 + _CHUNK]] for k0 in range(0, len(tgt), _CHUNK)]
+    cv_threads = single_threaded_opencv().__enter__()
+    pending: deque = deque()
+    try:
+        done_frames = 0
+        nxt = 0  # the next chunk to start
+        for chunk in chunks:
+            check_cancel(cancel)
+            if pool is not None:
+                while nxt < len(chunks) and len(pending) < 2 * opts.workers:
+                    pending.append(pool.submit(do_chunk, chunks[nxt]))
+                    nxt += 1
+                counts, rows = pending.popleft().result()
+            else:
+                counts, rows = do_chunk(chunk)
+            report.kept += counts["kept"]
+            report.skipped += counts["skipped"]
+            for f, c_i, p_i, xy_i, s_i, rpe_i, fl_i in rows:
                 out_c.append(c_i)
                 out_f.append(np.full(len(c_i), f))
-                out_p.append(pts_arr[p_i])
-                out_xy.append(new[q, c_i, p_i])
-                out_s.append(score[q, c_i, p_i])
-                out_rpe.append(rpe[q, c_i, p_i])
-                out_flag.append(flag[q, c_i, p_i])
+                out_p.append(p_i)
+                out_xy.append(xy_i)
+                out_s.append(s_i)
+                out_rpe.append(rpe_i)
+                out_flag.append(fl_i)
+            done_frames += len(chunk)
+            report_progress(progress, done_frames / max(1, len(tgt)),
+                            f"frame {chunk[-1]} ({done_frames} of {len(tgt)})")  # fmt: skip
     except Cancelled:
+        for fut in pending:
+            fut.cancel()
         _fill(report, out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag)
         report.cancelled = True
         commit(session, report, f"Track with reference beat {A}:{B} (cancelled)", t0, apply)
         raise TrackingCancelled(report) from None
     finally:
-        cv_threads.__exit__()
+        for fut in pending:
+            fut.cancel()
         if pool:
             pool.shutdown(wait=True)
+        cv_threads.__exit__()
     _fill(report, out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag)
     commit(session, report, f"Track with reference beat {A}:{B}", t0, apply)
     report_progress(progress, 1.0, report.summary())
