@@ -20,6 +20,7 @@ from wingdigitizer.tracking import (
     ArrayFrames,
     TrackingCancelled,
     TrackOptions,
+    _kernels,
     open_session_frames,
     session_scores,
     track_predictive,
@@ -99,6 +100,41 @@ def test_symmetric_centre_removes_click_noise():
     assert moved.all()
     err = np.linalg.norm(c - [20.3, 19.6], axis=1)
     assert err.max() < 0.01  # measured 3e-4 px (clicks 0.3 px off)
+
+
+@pytest.mark.skipif(not _kernels.available(), reason="numba is not installed")
+@pytest.mark.parametrize("method", ["ssd", "ncc"])
+def test_compiled_matching_agrees_with_numpy(beats3, method):
+    """The compiled pass (`tracking._kernels`) finds what `search` + `refine` + `ncc` find, on
+    rendered frames (uint8) and a float image, predictions up to 3 px off, some near or past
+    the edge. Positions agree within the refinement's stopping step (0.01 px: rounding may
+    stop one of them an iteration earlier); scores and ambiguities to float32 rounding."""
+    rng = np.random.default_rng(5)
+    tr = beats3.truth
+    worst = {"xy": 0.0, "score": 0.0, "amb": 0.0, "sym": 0.0}
+    for c in range(4):
+        ref, img = beats3.frames[c][35], beats3.frames[c][70]
+        T = M.patches(ref, tr["markers_uv"][c, 35], 11)
+        pred = tr["markers_uv"][c, 70] + rng.uniform(-3, 3, (30, 2))
+        h, w = img.shape
+        pred[:3] = [[-4.0, 20.0], [w - 3.0, h / 2], [w / 2, h + 7.0]]  # off / at the edge
+        pred[3] = np.nan
+        for im in (img, img.astype(np.float32) * 0.7 + 9):
+            a = M.match(im, T, pred, 8, method, compiled=False)
+            b = M.match(im, T, pred, 8, method, compiled=True)
+            assert np.array_equal(a.ok, b.ok) and np.isnan(b.xy[~b.ok]).all()
+            assert np.array_equal(np.isnan(a.ambiguity), np.isnan(b.ambiguity))
+            worst["xy"] = max(worst["xy"], np.abs(a.xy - b.xy)[a.ok].max())
+            worst["score"] = max(worst["score"], np.abs(a.score - b.score)[a.ok].max())
+            worst["amb"] = max(worst["amb"], np.nanmax(np.abs(a.ambiguity - b.ambiguity)))
+        clicks = tr["markers_uv"][c, 35] + rng.normal(0, 0.3, (30, 2))
+        (ca, ma), (cb, mb) = (M.symmetric_centres(ref, clicks, 11, compiled=k) for k in (0, 1))
+        assert np.array_equal(ma, mb)
+        worst["sym"] = max(worst["sym"], np.abs(ca - cb).max())
+    assert worst["xy"] <= 0.01  # measured 0.00016 (ssd), 0.00007 px (ncc)
+    assert worst["score"] <= 1e-3  # measured 1.7e-5 (ssd), 1.5e-6 (ncc)
+    assert worst["amb"] <= 1e-3  # measured 7e-7 (ssd), 5e-5 (ncc)
+    assert worst["sym"] <= 0.005  # measured 1.4e-7 px
 
 
 def test_search_edges_and_sizes():
