@@ -34,12 +34,31 @@ try:  # numba comes with pyMRAW (a dependency); the numpy path is used without i
 except ImportError:  # pragma: no cover - depends on the installation
     numba = None
 
-__all__ = ["available", "match_points"]
+__all__ = ["available", "use_compiled", "match_points", "symmetric_centres"]
+
+_enabled = numba is not None
 
 
 def available() -> bool:
-    """Whether the compiled path is in use."""
-    return numba is not None
+    """Whether the compiled path is in use (numba is there and `use_compiled` allows it)."""
+    return _enabled
+
+
+class use_compiled:
+    """Context: the compiled path on (where numba is there) or off, e.g. to time the numpy
+    path in the same process (tests/benchmarks/bench_tracking.py)."""
+
+    def __init__(self, on: bool) -> None:
+        self.on = bool(on) and numba is not None
+
+    def __enter__(self):
+        global _enabled
+        self._was, _enabled = _enabled, self.on
+        return self
+
+    def __exit__(self, *exc):
+        global _enabled
+        _enabled = self._was
 
 
 def _bilinear(img, px, py, t, out):
@@ -341,6 +360,14 @@ if numba is not None:
     _match_points = numba.njit(nogil=True, cache=True)(_match_points)
 
 
+def _image(img: np.ndarray) -> np.ndarray:
+    """The image as numba sees it: C-contiguous and read-only (a read-only frame from the
+    frame cache and a writable one from memory are then one compiled version, not two)."""
+    v = np.ascontiguousarray(img).view()
+    v.flags.writeable = False
+    return v
+
+
 def match_points(img, T, cx, cy, x0, x1, y0, y1, live, r, method, iterations, tol, max_shift,
                  w):  # fmt: skip
     """Run the kernel; returns (xy (n, 2), score (n,), ambiguity (n,)), NaN where not live."""
@@ -349,7 +376,7 @@ def match_points(img, T, cx, cy, x0, x1, y0, y1, live, r, method, iterations, to
     score = np.full(n, np.nan)
     amb = np.full(n, np.nan)
     as_i = np.ascontiguousarray
-    _match_points(img, as_i(T, np.float32), as_i(cx, np.int64), as_i(cy, np.int64),
+    _match_points(_image(img), as_i(T, np.float32), as_i(cx, np.int64), as_i(cy, np.int64),
                   as_i(x0, np.int64), as_i(x1, np.int64), as_i(y0, np.int64),
                   as_i(y1, np.int64), as_i(live, np.bool_), int(r), method == "ncc",
                   int(iterations), float(tol), float(max_shift), as_i(w, np.float32), xy,
@@ -450,6 +477,6 @@ def symmetric_centres(img, c, t, iterations, w):
     c = np.ascontiguousarray(c, np.float64)
     out = np.empty_like(c)
     sym = np.zeros(len(c))
-    _symmetric_centres(img, c, np.isfinite(c).all(1), int(t), int(iterations),
+    _symmetric_centres(_image(img), c, np.isfinite(c).all(1), int(t), int(iterations),
                        np.ascontiguousarray(w, np.float32), out, sym)  # fmt: skip
     return out, sym

@@ -59,7 +59,7 @@ from wingdigitizer.tracking.common import (
 
 __all__ = ["track_reference", "fit_sphere", "velocities"]
 
-_CHUNK = 16  # frames matched and triangulated together (cancel is checked between chunks)
+_CHUNK = 8  # frames matched and triangulated together (cancel is checked between chunks)
 
 
 def velocities(P: np.ndarray) -> np.ndarray:
