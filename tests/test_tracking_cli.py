@@ -126,3 +126,34 @@ def test_bad_input(files, tmp_path, capsys):
     finally:
         moved.rename(cams[1])
     assert load_project(proj).n_observations() == before
+
+
+def test_read_ahead_keeps_decoding_ahead_of_the_tracker():
+    """`ReadAhead` (the command's frame provider) returns the frames it wraps and queues the
+    next ``count`` frames every ``count // 2`` frames in its direction, and again on a jump."""
+    from wingdigitizer.tracking import ReadAhead
+
+    class Frames:
+        def __init__(self):
+            self.calls = []
+
+        def get_camera(self, camera, frame):
+            return np.full((2, 2), 10 * frame + camera)
+
+        def read_ahead(self, frame, direction=1, *, count=None):
+            self.calls.append((frame, direction, count))
+            return count
+
+    inner = Frames()
+    ra = ReadAhead(inner, direction=1, count=8)
+    for f in range(20):
+        for c in range(4):
+            assert ra.get_camera(c, f)[0, 0] == 10 * f + c
+    assert inner.calls == [(0, 1, 8), (4, 1, 8), (8, 1, 8), (12, 1, 8), (16, 1, 8)]
+    ra.get_camera(0, 100)  # a jump (another range of frames)
+    assert inner.calls[-1] == (100, 1, 8)
+    back = Frames()
+    ra = ReadAhead(back, direction=-1, count=8)
+    for f in range(30, 20, -1):
+        ra.get_camera(0, f)
+    assert back.calls == [(30, -1, 8), (26, -1, 8), (22, -1, 8)]

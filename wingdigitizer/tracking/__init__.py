@@ -23,6 +23,7 @@ import importlib
 # command (``wingdigitizer calibrate`` starts 0.1 s sooner).
 _LAZY = {
     "ArrayFrames": "common",
+    "ReadAhead": "common",
     "TrackingCancelled": "common",
     "TrackOptions": "common",
     "TrackReport": "common",
@@ -54,6 +55,7 @@ __all__ = [
     "ArrayFrames",
     "OutlineMatch",
     "OutlineMatcher",
+    "ReadAhead",
     "TrackOptions",
     "TrackReport",
     "TrackingCancelled",

@@ -97,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
 def _track(args: argparse.Namespace, session) -> int:
     from wingdigitizer.io.project import save_project
     from wingdigitizer.tracking import (
+        ReadAhead,
         TrackingCancelled,
         TrackOptions,
         open_session_frames,
@@ -122,7 +123,10 @@ def _track(args: argparse.Namespace, session) -> int:
         raise InputError(f"unknown guide point {args.guide!r}", path=args.project)
     opts = TrackOptions(search_px=args.search, template_px=args.template, method=args.method,
                         rpe_threshold_px=args.rpe, overwrite=args.overwrite)  # fmt: skip
-    frames = open_session_frames(session)
+    # Decoding bounds a run from files: two decoding threads at the process's priority read
+    # ahead of the tracker (nothing else to keep responsive here, unlike the GUI).
+    frames = open_session_frames(session, read_workers=2, read_nice=0)
+    provider = ReadAhead(frames, -1 if (args.backward and not args.reference) else 1)
     for cam, src in zip(session.camera_names, frames.sources, strict=True):
         if src.n_frames < nF:
             print(f"warning: camera {cam} has {src.n_frames} frames, the project {nF}; "
@@ -135,12 +139,12 @@ def _track(args: argparse.Namespace, session) -> int:
         if args.reference:
             ref = parse_frame_range(args.reference, nF, "--reference")
             targets = parse_frame_range(args.frames, nF, "--frames") if args.frames else None
-            report = track_reference(session, frames, reference=ref, guide=args.guide,
+            report = track_reference(session, provider, reference=ref, guide=args.guide,
                                      points=points, targets=targets, options=opts,
                                      progress=progress, cancel=stop.is_set)  # fmt: skip
         else:
             rng = parse_frame_range(args.frames, nF, "--frames") if args.frames else (0, nF)
-            report = track_predictive(session, frames, points=points, frame_range=rng,
+            report = track_predictive(session, provider, points=points, frame_range=rng,
                                       direction=-1 if args.backward else 1,
                                       max_failures=args.max_failures, options=opts,
                                       progress=progress, cancel=stop.is_set)  # fmt: skip

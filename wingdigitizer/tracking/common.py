@@ -34,7 +34,7 @@ from wingdigitizer.digitize.observations import Provenance, Review
 from wingdigitizer.errors import Cancelled, InputError
 
 __all__ = ["FrameProvider", "ArrayFrames", "TrackOptions", "TrackReport", "TrackingCancelled",
-           "open_session_frames", "session_scores", "parse_frame_range", "apply_report"]  # fmt: skip
+           "open_session_frames", "ReadAhead", "session_scores", "parse_frame_range", "apply_report"]  # fmt: skip
 
 #: Provenances a tracker may replace without being asked.
 REPLACEABLE = (Provenance.NONE, Provenance.TRACKED, Provenance.PREDICTED, Provenance.INTERPOLATED)
@@ -203,8 +203,12 @@ def parse_frame_range(text: str, n_frames: int, what: str = "frame range") -> tu
     return a, b
 
 
-def open_session_frames(session, *, max_bytes: int | None = None):
+def open_session_frames(session, *, max_bytes: int | None = None, read_workers: int = 1,
+                        read_nice: int | None = None):  # fmt: skip
     """`SynchronizedFrames` over the session's sources and offsets.
+
+    ``read_workers`` and ``read_nice`` are the frame cache's background decoding threads and
+    their niceness (`FrameCache`'s ``workers`` and ``worker_nice``; see `ReadAhead`).
 
     Raises
     ------
@@ -222,7 +226,38 @@ def open_session_frames(session, *, max_bytes: int | None = None):
                          + "; relocate them in the GUI (File > Relocate) or edit the project")
     srcs = [open_source(s) for s in session.sources]
     kw = {} if max_bytes is None else {"max_bytes": max_bytes}
-    return SynchronizedFrames(FrameCache(srcs, **kw), list(session.frame_offsets))
+    if read_nice is not None:
+        kw["worker_nice"] = int(read_nice)
+    return SynchronizedFrames(FrameCache(srcs, workers=max(1, int(read_workers)), **kw),
+                              list(session.frame_offsets))  # fmt: skip
+
+
+class ReadAhead:
+    """A frame provider that keeps the background decoding of a `SynchronizedFrames` ahead of
+    the frames the tracker asks for: from image files or video, decoding (not matching) bounds
+    a run, and on the cache's threads it overlaps the matching instead of waiting for it.
+
+    Every ``count // 2`` frames (or on a jump) it queues the next ``count`` frames of every
+    camera in ``direction`` (`SynchronizedFrames.read_ahead`, bounded by half the cache).
+    The command line uses it; the GUI does not (its cache reads ahead for the display).
+    """
+
+    def __init__(self, frames, direction: int = 1, count: int = 16) -> None:
+        import threading
+
+        self.frames = frames
+        self.direction = 1 if direction >= 0 else -1
+        self.count = max(2, int(count))
+        self._mark: int | None = None
+        self._lock = threading.Lock()
+
+    def get_camera(self, camera: int, frame: int) -> np.ndarray | None:
+        with self._lock:
+            m = self._mark
+            if m is None or (frame - m) * self.direction >= 0 or abs(frame - m) > self.count:
+                self.frames.read_ahead(int(frame), self.direction, count=self.count)
+                self._mark = int(frame) + self.direction * (self.count // 2)
+        return self.frames.get_camera(camera, frame)
 
 
 # Scores of tracked observations, per session (not saved in the project file: the review
