@@ -19,7 +19,8 @@ frame), and times (best of 3 where it says so; the median beside it):
    ``cv2.matchTemplate`` search per point (no sub-pixel, no scoring), and the compiled
    match alone (search, Lucas-Kanade and score, no prediction or triangulation);
 4. reference tracking from PNG files through `SynchronizedFrames` (a fresh cache: every
-   frame decoded);
+   frame decoded), decoded when the tracker asks, and with two decoding threads reading
+   ahead (`ReadAhead`, as the command line does);
 5. predictive tracking of the 30 spots through the second beat, frames in memory.
 
 Figures: frames/s (target frames per second of wall time), CPU ms per frame (the process's
@@ -47,7 +48,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from wingdigitizer.digitize.session import Session  # noqa: E402
 from wingdigitizer.media import FrameCache, ImageSequenceSource, SynchronizedFrames  # noqa: E402
 from wingdigitizer.synthetic.sequences import render_sequence  # noqa: E402
-from wingdigitizer.tracking import TrackOptions, track_predictive, track_reference  # noqa: E402
+from wingdigitizer.tracking import (  # noqa: E402
+    ReadAhead,
+    TrackOptions,
+    track_predictive,
+    track_reference,
+)
 
 
 def build(beat: int, n_beats: float):
@@ -210,15 +216,20 @@ def main() -> None:
                 cv2.imwrite(str(d / f"frame_{f:06d}.png"), img)
             dirs.append(d)
         os.sync()
-        s = session_for(seq, names, uv, vis, rng, ref)
-        sync = SynchronizedFrames(FrameCache([ImageSequenceSource(d) for d in dirs]))
-        runs = _timed(lambda: track_reference(s, sync, reference=ref, guide="tip", points=names,
-                                              targets=targets, options=TrackOptions(workers=2)),
-                      1)  # fmt: skip
-        rep = runs[0][2]
-        row("reference, PNG (every frame decoded)", 2, n_t, runs, rep.placed + rep.skipped,
-            rep.placed, rep.flagged)  # fmt: skip
-        sync.cache.close()
+        for read_ahead in (False, True):
+            s = session_for(seq, names, uv, vis, rng, ref)
+            cache = (FrameCache([ImageSequenceSource(d) for d in dirs], workers=2, worker_nice=0)
+                     if read_ahead else FrameCache([ImageSequenceSource(d) for d in dirs]))
+            sync = SynchronizedFrames(cache)
+            provider = ReadAhead(sync) if read_ahead else sync
+            runs = _timed(lambda s=s, p=provider: track_reference(
+                s, p, reference=ref, guide="tip", points=names, targets=targets,
+                options=TrackOptions(workers=2)), 1)  # fmt: skip
+            rep = runs[0][2]
+            label = ("reference, PNG, 2 decoding threads reading ahead (as `wingdigitizer "
+                     "track`)" if read_ahead else "reference, PNG (decoded when asked for)")
+            row(label, 2, n_t, runs, rep.placed + rep.skipped, rep.placed, rep.flagged)
+            sync.cache.close()
 
     spots = names[:30]
     runs = _timed(lambda: track_predictive(session_for(seq, names, uv, vis, rng, (beat - 1, beat)),
