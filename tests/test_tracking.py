@@ -9,6 +9,10 @@ axis. Measured values are written beside each tolerance.
 
 from __future__ import annotations
 
+import os
+import sys
+import threading
+
 import numpy as np
 import pytest
 
@@ -378,3 +382,24 @@ def test_apply_later_and_flags_saved_in_the_project(beats3, tmp_path):
     s2 = load_project(save_project(s, tmp_path / "t.wdproj"))
     assert np.array_equal(np.asarray(s2.review) == Review.FLAGGED, flagged)
     assert sum(o.reason == "tracking" for o in s2.outliers()) > 0
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="per-thread nice is Linux's")
+def test_matching_threads_are_niced(beats3):
+    """``thread_nice`` (the GUI's 10) runs the matching on threads of lower priority, even with
+    one worker, so that the window comes first; the caller's thread keeps its priority."""
+    seen = set()
+
+    class Frames:
+        def get_camera(self, c, f):
+            seen.add((threading.get_native_id(), os.getpriority(os.PRIO_PROCESS, 0)))
+            return beats3.get_camera(c, f)
+
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    s = new_session(beats3, range(*REF))
+    rep = track_reference(s, Frames(), reference=REF, guide="tip", points=MARKERS[:5],
+                          targets=(0, 10), options=TrackOptions(workers=1, thread_nice=5))
+    assert rep.placed > 0
+    assert {nice for _, nice in seen} == {min(19, base + 5)}  # every frame read while niced
+    assert threading.get_native_id() not in {tid for tid, _ in seen}
+    assert os.getpriority(os.PRIO_PROCESS, 0) == base

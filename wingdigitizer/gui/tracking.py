@@ -84,7 +84,8 @@ class TrackingController(QtCore.QObject):
         self.w = window
         self.job: Job | None = None
         self.last_report: TrackReport | None = None
-        self.options = TrackOptions(workers=1)  # leave a core to the window
+        # One matching thread, niced: a core and the first call on the CPU stay the window's.
+        self.options = TrackOptions(workers=1, thread_nice=10)
         self._items: dict[int, tuple[pg.ScatterPlotItem, pg.ScatterPlotItem]] = {}
         self._build()
         self._timer = QtCore.QTimer(self)
@@ -224,7 +225,7 @@ class TrackingController(QtCore.QObject):
         o = self.options
         opts = TrackOptions(search_px=search_px or o.search_px,
                             template_px=template_px or o.template_px, method=method or o.method,
-                            workers=o.workers)  # fmt: skip
+                            workers=o.workers, thread_nice=o.thread_nice)  # fmt: skip
         return self._start(f"Tracking with reference beat {reference[0]}:{reference[1]}",
                            track_reference, s, reference=reference, guide=guide, points=points,
                            targets=targets, options=opts)  # fmt: skip

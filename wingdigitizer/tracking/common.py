@@ -87,7 +87,11 @@ class TrackOptions:
         Move template centres from the clicks to the feature's centre of symmetry where it
         has one (see `wingdigitizer.tracking.match.symmetric_centres`).
     workers : int
-        Threads matching cameras in parallel (OpenCV releases the GIL).
+        Threads matching in parallel (the compiled matching and OpenCV release the GIL).
+    thread_nice : int
+        Niceness added to the matching threads (Linux; 0: none). With it, even one worker
+        runs on a thread of its own at that lower priority, so that a window showing frames
+        meanwhile comes first (the GUI runs with 10).
     """
 
     search_px: float = 8.0
@@ -101,6 +105,7 @@ class TrackOptions:
     overwrite: bool = False
     center_templates: bool = True
     workers: int = 2
+    thread_nice: int = 0
 
     def __post_init__(self) -> None:
         from wingdigitizer.tracking.match import METHODS, check_template_size
@@ -277,6 +282,21 @@ def session_scores(session) -> dict[tuple[int, int, int], float]:
                 and xy[c, f, p, 0] == x and xy[c, f, p, 1] == y):  # fmt: skip
             out[(c, f, p)] = s
     return out
+
+
+def worker_pool(opts: TrackOptions):
+    """The trackers' thread pool: ``opts.workers`` threads, niced by ``opts.thread_nice``;
+    None (compute on the caller's thread) for one worker at normal priority."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from wingdigitizer.media.cache import _lower_this_thread_priority
+
+    n = max(1, int(opts.workers))
+    nice = max(0, int(opts.thread_nice))
+    if n == 1 and nice == 0:
+        return None
+    return ThreadPoolExecutor(n, thread_name_prefix="tracking", initializer=(
+        _lower_this_thread_priority if nice else None), initargs=(nice,) if nice else ())
 
 
 class single_threaded_opencv:

@@ -30,7 +30,6 @@ restart the point's templates and history there.
 from __future__ import annotations
 
 import time
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -52,6 +51,7 @@ from wingdigitizer.tracking.common import (
     replaceable_mask,
     robust_triangulate,
     single_threaded_opencv,
+    worker_pool,
 )
 from wingdigitizer.tracking.reference import _fill
 
@@ -163,7 +163,7 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
     hist_uv: list[list[list[tuple[int, np.ndarray]]]] = [[[] for _ in range(P)] for _ in range(C)]
     best_score = np.full(P, np.nan)
     out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag = [], [], [], [], [], [], []
-    pool = ThreadPoolExecutor(max(1, int(opts.workers))) if opts.workers > 1 else None
+    pool = worker_pool(opts)
     first_search_px = opts.search_px * 4 if first_search_px is None else float(first_search_px)
     radius = np.full((C, P), float(opts.search_px))
     grey_cache: dict[tuple[int, int], np.ndarray] = {}

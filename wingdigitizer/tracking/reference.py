@@ -55,6 +55,7 @@ from wingdigitizer.tracking.common import (
     replaceable_mask,
     robust_triangulate,
     single_threaded_opencv,
+    worker_pool,
 )
 
 __all__ = ["track_reference", "fit_sphere", "velocities"]
@@ -312,7 +313,7 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
     pts_arr = np.asarray(pts, np.intp)
     out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag = [], [], [], [], [], [], []
     report_progress(progress, 0.0, "preparing reference templates")
-    pool = ThreadPoolExecutor(max(1, int(opts.workers))) if opts.workers > 1 else None
+    pool = worker_pool(opts)
     try:
         with single_threaded_opencv():
             T_ref, _centres = _reference_templates(frames, xy_ref, A, opts, pool)
