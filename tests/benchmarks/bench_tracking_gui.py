@@ -25,6 +25,7 @@ import cv2  # noqa: E402
 from PySide6 import QtWidgets  # noqa: E402
 
 from wingdigitizer.digitize.session import Session  # noqa: E402
+from wingdigitizer.gui import messages  # noqa: E402
 from wingdigitizer.gui.main_window import MainWindow  # noqa: E402
 from wingdigitizer.io.project import save_project  # noqa: E402
 from wingdigitizer.synthetic.sequences import digitize_from_truth, render_sequence  # noqa: E402
@@ -86,7 +87,8 @@ def main() -> None:
                   f"{wall_s[int(0.95 * (len(wall_s) - 1))]:.1f} ms, GUI-thread CPU median "
                   f"{statistics.median(cpu):.1f} ms (n={len(wall)})")  # fmt: skip
         print(f"{runs} tracking runs meanwhile; {load}")
-        w.close()
+        with messages.intercept({"question": False}):  # no modal "Save changes?":
+            w.close()  # offscreen it would wait for an answer forever
 
 
 if __name__ == "__main__":
