@@ -199,3 +199,18 @@ def test_tracking_is_off_in_a_project_opened_read_only(window):
         w.session.read_only = False
         w.update_enabled()
     assert all(w.act[n].isEnabled() for n in names)
+
+
+def test_the_window_tracks_in_its_worker_process(window, qtbot):
+    """Runs go to the worker process (tracking/process.py), so the GUI thread keeps its
+    interpreter (bench_tracking_gui.py: a step costs 10.5 ms during a run that way, 24.7 ms
+    with the run on a thread, 9.5 ms with no run)."""
+    w, _seq, _log = window
+    w.nav.set_frame(29)
+    w.nav.set_point(0)
+    assert w.tracking._use_process(w.session)
+    w.tracking.n_frames.setValue(4)
+    job = w.tracking.track(1)
+    _wait(qtbot, w)
+    assert job is not None and w.tracking.last_report.placed > 0
+    assert w.tracking.process.alive and w.tracking.process._proc.pid != os.getpid()

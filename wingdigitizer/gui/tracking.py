@@ -25,6 +25,8 @@ the outliers panel with the RPE outliers, worst first; A accepts the chosen one.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pyqtgraph as pg
 from PySide6 import QtCore, QtWidgets
@@ -42,6 +44,7 @@ from wingdigitizer.tracking import (
     track_predictive,
     track_reference,
 )
+from wingdigitizer.tracking.process import TrackingProcess
 
 __all__ = ["install_tracking", "TrackingController", "ReferenceDialog"]
 
@@ -87,6 +90,14 @@ class TrackingController(QtCore.QObject):
         self.last_report: TrackReport | None = None
         # One matching thread, niced: a core and the first call on the CPU stay the window's.
         self.options = TrackOptions(workers=1, thread_nice=10)
+        # Runs go to a worker process (tracking/process.py), started when frames are open
+        # so that it has warmed up by the first run; closed with the application.
+        self.process = TrackingProcess(nice=10)
+        proc = self.process
+        window.destroyed.connect(lambda *_: proc.close())
+        app = QtCore.QCoreApplication.instance()
+        if app is not None:
+            app.aboutToQuit.connect(proc.close)
         self._items: dict[int, tuple[pg.ScatterPlotItem, pg.ScatterPlotItem]] = {}
         self._build()
         self._timer = QtCore.QTimer(self)
@@ -138,6 +149,8 @@ class TrackingController(QtCore.QObject):
         have = have and self.w.workbench.can_edit  # not in a project opened read-only
         idle = self.job is None
         has_point = have and 0 <= self.w.nav.point < s.n_points
+        if have and self._use_process(s) and os.environ.get("WINGDIGITIZER_TRACK_PREWARM", "1") == "1":
+            self.process.start()  # at once; it imports and warms up on its own
         for a in (self.act_forward, self.act_backward, self.act_to_end, self.act_to_start,
                   self.act_retrack):  # fmt: skip
             a.setEnabled(bool(has_point and idle))
@@ -207,6 +220,14 @@ class TrackingController(QtCore.QObject):
         if self.job is not None:
             self.job.cancel()
 
+    def _use_process(self, session) -> bool:
+        """Track in the worker process (the GUI thread keeps its interpreter to itself) when
+        every camera's video is there; on a thread with the window's frames otherwise, or
+        when ``WINGDIGITIZER_TRACK_IN_THREAD=1``."""
+        if os.environ.get("WINGDIGITIZER_TRACK_IN_THREAD") == "1":
+            return False
+        return all(session.sources) and not session.missing_sources
+
     def _start(self, title: str, fn, session, **kwargs) -> Job | None:
         if not self.w.workbench.can_edit:
             self.w.statusBar().showMessage("The project is open read-only: nothing is tracked "
@@ -218,8 +239,12 @@ class TrackingController(QtCore.QObject):
             return None
         if fn is track_predictive:
             kwargs.setdefault("options", self.options)
-        frames = _WindowFrames(self.w.opened)
-        job = Job(title, _run_catching_cancel, fn, session, frames, apply=False, **kwargs)
+        if self._use_process(session):
+            kind = "predictive" if fn is track_predictive else "reference"
+            job = Job(title, _run_catching_cancel, self.process.run, kind, session, **kwargs)
+        else:  # on a thread, with the window's frames (some camera has no video)
+            frames = _WindowFrames(self.w.opened)
+            job = Job(title, _run_catching_cancel, fn, session, frames, apply=False, **kwargs)
         job.succeeded.connect(self._finished)
         job.failed.connect(self._failed)
         job.done.connect(self._done)
