@@ -214,3 +214,23 @@ def test_the_window_tracks_in_its_worker_process(window, qtbot):
     _wait(qtbot, w)
     assert job is not None and w.tracking.last_report.placed > 0
     assert w.tracking.process.alive and w.tracking.process._proc.pid != os.getpid()
+
+
+def test_feature_overlays_with_nothing_to_draw_are_hidden(window):
+    """Tracked marks, motion hints and outline items hide while empty (pyqtgraph paints an
+    empty item too: that cost a frame step several ms, bench_gui 11.2 -> 7.9 ms)."""
+    from wingdigitizer.gui.overlays import HidingCurve, HidingScatter
+
+    w, _seq, _log = window
+    w.nav.set_frame(35)  # nothing tracked here yet
+    w.tracking.refresh_overlay()
+    items = [it for v in w.views for it in v.graphics.scene().items()
+             if isinstance(it, HidingScatter | HidingCurve)]  # fmt: skip
+    assert len(items) >= 4 * len(w.views)  # tracked, flagged, motion hints, outline
+    empty = [it for it in items if it.getData()[0] is None or len(it.getData()[0]) == 0]
+    assert empty and not any(it.isVisible() for it in empty)
+    s = HidingScatter()
+    s.setData(pos=np.array([[1.0, 2.0]]))
+    assert s.isVisible()
+    s.setData(pos=np.zeros((0, 2)))
+    assert not s.isVisible() and len(s.getData()[0]) == 0

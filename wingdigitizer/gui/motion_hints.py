@@ -15,6 +15,7 @@ import pyqtgraph as pg
 from PySide6 import QtCore
 
 from wingdigitizer.digitize.motion_hint import MotionHint, motion_hint
+from wingdigitizer.gui.overlays import HidingScatter
 
 __all__ = ["MotionHints", "install_motion_hints"]
 
@@ -52,9 +53,9 @@ class MotionHints(QtCore.QObject):
         key = id(view)
         items = self._items.get(key)
         if items is None or items[0].scene() is None:
-            prev = pg.ScatterPlotItem(symbol="o", size=10, brush=None,
+            prev = HidingScatter(symbol="o", size=10, brush=None,
                                       pen=pg.mkPen(PREVIOUS_COLOR, width=1.2), pxMode=True)
-            pred = pg.ScatterPlotItem(symbol="x", size=13, brush=None,
+            pred = HidingScatter(symbol="x", size=13, brush=None,
                                       pen=pg.mkPen(PREDICTED_COLOR, width=1.6), pxMode=True)
             line = pg.PlotCurveItem(pen=pg.mkPen(PREDICTED_COLOR, width=1,
                                                  style=QtCore.Qt.PenStyle.DotLine))

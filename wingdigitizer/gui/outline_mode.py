@@ -36,6 +36,7 @@ from PySide6 import QtCore, QtGui
 
 from wingdigitizer.errors import InputError
 from wingdigitizer.gui.feature_actions import outline_actions
+from wingdigitizer.gui.overlays import HidingCurve, HidingScatter
 from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatcher, sample_polyline
 from wingdigitizer.tracking.outline_session import (
     DEFAULT_OUTLINE_GROUP,
@@ -67,12 +68,12 @@ class _ViewItems:
     def __init__(self, view) -> None:
         self.view = view
         z = 25
-        self.curve = pg.PlotCurveItem(pen=pg.mkPen(CURVE_COLOR, width=1.5, cosmetic=True))
-        self.drawn = pg.PlotCurveItem(pen=pg.mkPen(DRAWN_COLOR, width=2, cosmetic=True,
+        self.curve = HidingCurve(pen=pg.mkPen(CURVE_COLOR, width=1.5, cosmetic=True))
+        self.drawn = HidingCurve(pen=pg.mkPen(DRAWN_COLOR, width=2, cosmetic=True,
                                                    style=QtCore.Qt.PenStyle.DashLine))  # fmt: skip
-        self.candidates = pg.ScatterPlotItem(size=9, symbol="o", brush=None,
+        self.candidates = HidingScatter(size=9, symbol="o", brush=None,
                                              pen=pg.mkPen(CANDIDATE_COLOR, width=1))  # fmt: skip
-        self.match = pg.ScatterPlotItem(size=16, pxMode=True)
+        self.match = HidingScatter(size=16, pxMode=True)
         self.label = pg.TextItem("", color=FLAGGED_COLOR, anchor=(0.0, 1.2))
         for k, it in enumerate((self.curve, self.drawn, self.candidates, self.match, self.label)):
             it.setZValue(z + k)

@@ -493,3 +493,42 @@ class DragMarker(pg.GraphicsObject):
             self.moving = False
             self.update()
             self.sigPositionChangeFinished.emit(self)
+
+
+def _no_points(args, kwargs) -> bool:
+    """Whether a pyqtgraph ``setData`` call sets no points (``pos=[]``, ``([], [])``)."""
+    if args:
+        return len(args[0]) == 0 if args[0] is not None else False
+    for key in ("pos", "x"):
+        if key in kwargs and kwargs[key] is not None:
+            return len(kwargs[key]) == 0
+    return False
+
+
+class HidingScatter(pg.ScatterPlotItem):
+    """A `pg.ScatterPlotItem` that hides itself while it has no points.
+
+    pyqtgraph paints an empty scatter item too (its bounds, its transforms); a window with a
+    few feature overlays per view (tracked marks, motion hints, outline candidates) paid
+    several milliseconds a frame step for items with nothing to draw. Emptying an item that
+    is already empty does nothing.
+    """
+
+    def setData(self, *args, **kwargs):  # noqa: N802 - pyqtgraph's name
+        if len(self.data) == 0 and _no_points(args, kwargs):
+            return
+        super().setData(*args, **kwargs)
+        self.setVisible(len(self.data) > 0)
+
+
+class HidingCurve(pg.PlotCurveItem):
+    """A `pg.PlotCurveItem` that hides itself while it has no points (see `HidingScatter`)."""
+
+    def setData(self, *args, **kwargs):  # noqa: N802 - pyqtgraph's name
+        x = self.xData
+        if (x is None or len(x) == 0) and _no_points(args, kwargs):
+            self.setVisible(False)
+            return
+        super().setData(*args, **kwargs)
+        x = self.xData
+        self.setVisible(x is not None and len(x) > 0)

@@ -36,6 +36,7 @@ from wingdigitizer.gui import messages
 from wingdigitizer.gui.feature_actions import TRACK_MENU, tracking_actions
 from wingdigitizer.gui.frame_numbers import FrameSpinBox, shown
 from wingdigitizer.gui.jobs import Job
+from wingdigitizer.gui.overlays import HidingScatter
 from wingdigitizer.tracking import (
     TrackingCancelled,
     TrackOptions,
@@ -285,9 +286,9 @@ class TrackingController(QtCore.QObject):
         key = id(view)
         items = self._items.get(key)
         if items is None or items[0].scene() is None:
-            tracked = pg.ScatterPlotItem(symbol="d", size=15, brush=None,
+            tracked = HidingScatter(symbol="d", size=15, brush=None,
                                          pen=pg.mkPen(TRACKED_COLOR, width=1.2), pxMode=True)  # fmt: skip
-            flagged = pg.ScatterPlotItem(symbol="s", size=17, brush=None,
+            flagged = HidingScatter(symbol="s", size=17, brush=None,
                                          pen=pg.mkPen(TRACK_FLAG_COLOR, width=2), pxMode=True)  # fmt: skip
             for it in (tracked, flagged):
                 it.setZValue(40)
