@@ -114,7 +114,7 @@ def test_reference_run_draws_tracked_points_and_fills_the_queue(window, qtbot):
     assert any("(tracker)" in t for t in texts)
     if SCREENSHOT:
         o = next(o for o in w.outliers_panel.queue if o.reason == "tracking")
-        w.jump_to(o.frame, o.point, o.camera)
+        w.workbench.jump_to(o.frame, o.point, o.camera)
         x, y = s.xy[o.camera, o.frame, o.point]
         w.views[o.camera].zoom_to(x, y, 40)
         qtbot.wait(300)
