@@ -218,3 +218,12 @@ def test_cli_monte_carlo_adds_error_columns(demo, tmp_path, capsys):
         assert np.nanmax(h["kinematics/camber_gain"][:]) < 10
     assert main(["analyze", str(demo["project"]), "--wing", str(HINDWING), "--monte-carlo", "1",
                  "-o", str(out)]) == 2  # fmt: skip
+
+
+def test_csv_numbers_have_no_negative_zero():
+    """A standard deviation of -0.000 (twist at the first station is 0 by definition and its
+    SD a rounding of -1e-17) would read as a negative SD."""
+    from wingdigitizer.analysis.export import _fmt
+
+    assert _fmt(-1e-17, 3) == "0.000" and _fmt(-0.0004, 3) == "0.000"
+    assert _fmt(-0.0006, 3) == "-0.001" and _fmt(2.5, 3) == "2.500" and _fmt(np.nan, 3) == ""

@@ -223,7 +223,10 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
 
 
 def _fmt(x: float, digits: int) -> str:
-    return "" if not np.isfinite(x) else f"{x:.{digits}f}"
+    if not np.isfinite(x):
+        return ""
+    text = f"{x:.{digits}f}"
+    return text[1:] if text[0] == "-" and float(text) == 0 else text  # no "-0.000"
 
 
 def kinematics_csv_text(result: AnalysisResult) -> str:
