@@ -34,6 +34,8 @@ from wingdigitizer.tracking.common import TrackingCancelled, TrackReport
 __all__ = ["TrackingProcess", "TrackingProcessError"]
 
 KINDS = ("reference", "predictive")
+#: The worker's frame cache bound (the window keeps its own cache beside it).
+WORKER_CACHE_BYTES = 512 * 2**20
 
 
 class TrackingProcessError(RuntimeError):
@@ -103,7 +105,7 @@ def _serve(conn, nice: int) -> None:  # pragma: no cover - runs in the worker pr
             key = (tuple(session.sources), tuple(int(o) for o in session.frame_offsets))
             if key != frames_key:
                 frames = None
-                frames = open_session_frames(session, read_workers=1)
+                frames = open_session_frames(session, read_workers=1, max_bytes=WORKER_CACHE_BYTES)
                 frames_key = key
             report = _tracker(kind)(session, frames, progress=progress, cancel=cancel,
                                     apply=False, **kwargs)  # fmt: skip
