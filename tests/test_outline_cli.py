@@ -62,6 +62,14 @@ def test_match_outline_writes_every_camera_and_saves(demo, tmp_path, capsys):
         assert float(r["crossing_deg"]) >= 15
     s = load_project(project)
     assert [s.points[s.point_index(f"edge{k}")].kind for k in range(len(idx))] == ["outline"] * 5
+    # a flagged view is stored flagged (it goes to the review queue), a trusted one is not
+    from wingdigitizer.digitize.observations import Review
+
+    for r in rows:
+        if r["point"] == "nowhere" or not r["x"] or r["camera"] == "cam1":
+            continue
+        rev = s.observation(r["point"], r["camera"], 1).review
+        assert (rev == Review.FLAGGED) == bool(r["flag"]), r
     assert "nowhere" not in s.point_names  # a refused click creates nothing
     assert np.isfinite(s.frame_xy(1)[:, s.point_index("edge0")]).all(1).sum() >= 3
 
@@ -79,3 +87,23 @@ def test_bad_clicks_are_one_line_and_exit_2(demo, tmp_path, capsys):
     assert main(["match-outline", str(paths.project), "--clicks", str(bad), "-o",
                  str(tmp_path / "m.csv")]) == 2  # fmt: skip
     assert "missing point" in capsys.readouterr().err
+
+
+def test_save_never_replaces_a_feature_points_clicks(demo, tmp_path, capsys):
+    """A click named like an existing feature point (a marker) is refused before any work,
+    with --save: its manual clicks stay as they were (no undo on the command line)."""
+    paths, truth = demo
+    project = save_project(load_project(paths.project), tmp_path / "p.wdproj")
+    before = load_project(project, read_only=True)
+    feature = before.point_names[0]
+    xy0 = before.frame_xy(1)[:, 0].copy()
+    clicks = tmp_path / "clicks.csv"
+    with open(clicks, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["camera", "frame", "point", "x", "y"])
+        w.writerow(["cam1", 1, feature, 300.0, 300.0])
+    code = main(["match-outline", str(project), "--clicks", str(clicks), "-o",
+                 str(tmp_path / "m.csv"), "--save"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and f"{feature} is a feature point" in err and "clicks.csv" in err
+    np.testing.assert_array_equal(load_project(project, read_only=True).frame_xy(1)[:, 0], xy0)

@@ -408,3 +408,17 @@ def test_axis_plane_sets_the_world_frame(scene):
          for a, b in zip(res.rig.cameras, truth.cameras, strict=True)]  # fmt: skip
     assert max(d) < 26.0, d  # measured 5.9-7.9 mm
     assert "plane" in res.report["world_frame"]
+
+
+def test_a_start_scores_points_its_cameras_do_not_see_without_a_warning():
+    """A wand end that none of a start's cameras sees counts as a bad point (1e9 px), with no
+    'Mean of empty slice' warning (the tests turn warnings into errors)."""
+    from wingdigitizer.calibration.wand import _start_rms
+
+    rig = wand_rig()
+    rng = np.random.default_rng(3)
+    X = rng.normal(0, 50, (40, 3)) + [0, 0, 0]
+    uv = rig.project(X)
+    uv[:, :5] = np.nan  # five points seen by no camera
+    rms = _start_rms(list(rig.cameras), X, uv)
+    assert np.isfinite(rms) and rms < 1e-6  # the median is over the 35 seen (measured ~1e-12)

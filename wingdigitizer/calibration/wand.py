@@ -322,8 +322,11 @@ def _start_rms(cams: list[Camera], X: np.ndarray, uv: np.ndarray) -> float:
     ok = np.isfinite(X).all(-1)
     if ok.sum() < 10:
         return float("inf")
-    per_point = np.sqrt(np.nanmean(np.where(np.isfinite(uv).all(-1), e, np.nan)[:, ok] ** 2, 0))
-    per_point = np.where(np.isfinite(per_point), per_point, 1e9)  # behind a camera
+    err = np.where(np.isfinite(uv).all(-1), e, np.nan)[:, ok]
+    seen = np.isfinite(err).any(0)
+    per_point = np.full(err.shape[1], 1e9)  # behind a camera, or unseen by the start's cameras
+    per_point[seen] = np.sqrt(np.nanmean(err[:, seen] ** 2, 0))
+    per_point = np.where(np.isfinite(per_point), per_point, 1e9)
     return float(np.median(per_point))
 
 

@@ -663,7 +663,7 @@ class Session(SessionMeta):
         xy : array-like of shape (n, 2) or (2,), px
             A row of NaN deletes that observation.
         provenance : Provenance, name or code, or array of shape (n,) of codes
-        review : Review, optional
+        review : Review, name or code, or array of shape (n,), optional
             Default: unreviewed.
         label : str
             The undo step's label.
@@ -688,7 +688,13 @@ class Session(SessionMeta):
                             np.uint8)
             if prov.shape != (n,):
                 raise InputError(f"provenance must be one value or {n} values, got {prov.shape}")
-        rev = np.full(n, Review.UNREVIEWED if review is None else Review.parse(review), np.uint8)
+        if review is None or isinstance(review, Review | str | int | np.integer):
+            rev = np.full(n, Review.UNREVIEWED if review is None else Review.parse(review),
+                          np.uint8)  # fmt: skip
+        else:
+            rev = np.array([Review.parse(v) for v in np.asarray(review).ravel()], np.uint8)
+            if rev.shape != (n,):
+                raise InputError(f"review must be one value or {n} values, got {rev.shape}")
         absent = ~np.isfinite(xy).all(1)
         if np.any(~absent & (prov == Provenance.NONE)):
             raise InputError("an observation with a position cannot have provenance 'none'")

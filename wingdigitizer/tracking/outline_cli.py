@@ -109,6 +109,14 @@ def _run(args: argparse.Namespace) -> int:
     matcher = matcher_for(session, min_crossing_deg=args.min_crossing,
                           snap_radius_px=args.snap_radius)  # fmt: skip
     clicks = read_clicks(args.clicks, session.camera_names, session.n_frames)
+    if args.save:  # before any work: a feature point's clicks are never replaced
+        kinds = dict(zip(session.point_names, session.point_kinds(), strict=True))
+        features = sorted({c[2] for c in clicks if kinds.get(c[2], "outline") != "outline"})
+        if features:
+            raise InputError(f"{args.clicks}: {', '.join(features)} "
+                             f"{'is a feature point' if len(features) == 1 else 'are feature points'}"
+                             " of the project, not outline points; --save would replace their "
+                             "clicks: give the outline clicks names of their own")  # fmt: skip
     sources = open_frame_sources(session)
     names = session.camera_names
     rows = []

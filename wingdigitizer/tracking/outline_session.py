@@ -61,9 +61,17 @@ def next_outline_name(session: Session, group: str = DEFAULT_OUTLINE_GROUP) -> s
 
 def ensure_outline_point(session: Session, name: str,
                          group: str = DEFAULT_OUTLINE_GROUP) -> int:  # fmt: skip
-    """Index of point ``name``, added as an outline point in ``group`` if missing. Undoable."""
+    """Index of point ``name``, added as an outline point in ``group`` if missing. Undoable.
+
+    Raises InputError if ``name`` is a feature point: outline matches never replace a
+    feature's clicks.
+    """
     if name in session.point_names:
-        return session.point_index(name)
+        i = session.point_index(name)
+        if session.point_kinds()[i] != "outline":
+            raise InputError(f"point {name!r} is a feature point, not an outline point: give "
+                             "the outline click a name of its own (its clicks are kept)")  # fmt: skip
+        return i
     return session.add_point(name, group, kind="outline")
 
 
@@ -76,20 +84,22 @@ def apply_match(session: Session, point: int | str, frame: int, match: OutlineMa
     if not match.ok:
         raise InputError(match.message)
     p = session.point_index(point)
-    cams, xys, provs = [], [], []
+    from wingdigitizer.digitize.observations import Provenance, Review
+
+    cams, xys, provs, revs = [], [], [], []
     for v in match.views:
         if not v.found:
             continue
         cams.append(v.camera)
         xys.append(v.xy)
-        provs.append("manual" if v.camera == match.reference else "epipolar")
+        provs.append(int(Provenance.MANUAL if v.camera == match.reference
+                         else Provenance.EPIPOLAR))  # fmt: skip
+        # a flagged view (shallow crossing, disagreement) goes to the review queue
+        revs.append(int(Review.FLAGGED if v.flag else Review.UNREVIEWED))
     if not cams:
         return 0
-    from wingdigitizer.digitize.observations import Provenance
-
-    codes = [int(Provenance.parse(x)) for x in provs]
     name = session.point_names[p]
-    return session.set_many(p, cams, frame, np.array(xys), provenance=codes,
+    return session.set_many(p, cams, frame, np.array(xys), provenance=provs, review=revs,
                             label=label or f"Outline point {name}")  # fmt: skip
 
 
