@@ -68,3 +68,21 @@ def test_cli_too_few_draws(n, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--monte-carlo needs at least 2 draws" in err[0]
     assert not (tmp_path / "r.h5").exists()
+
+
+def test_shipped_wings_and_templates_by_name_from_any_directory(tmp_path, monkeypatch):
+    """`analyze --wing locust_hindwing` works outside the repository (the shipped file), a
+    local file of that name wins, and a missing one lists the shipped names."""
+    monkeypatch.chdir(tmp_path)
+    assert load_wing_definition("locust_hindwing").name == "locust hindwing"
+    assert load_wing_definition("hoverfly.json").side in ("left", "right")
+    assert len(load_template("hoverfly_wing").outline) > 10
+    with pytest.raises(InputError, match="shipped definitions, usable by name: hoverfly, "
+                                         "locust_forewing, locust_hindwing"):
+        load_wing_definition("locust")
+    with pytest.raises(InputError, match="not found"):
+        load_wing_definition(tmp_path / "sub" / "locust_hindwing.json")  # a path is a path
+    mine = tmp_path / "locust_hindwing.json"
+    mine.write_text("{", encoding="utf-8")
+    with pytest.raises(InputError, match="not valid JSON"):  # the local file is the one read
+        load_wing_definition("locust_hindwing.json")

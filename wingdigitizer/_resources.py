@@ -33,3 +33,23 @@ def resource_path(*parts: str) -> Path:
         raise InputError(f"{'/'.join(parts)}: no such file in wingdigitizer's resources "
                          f"({resources_root()})")
     return path
+
+
+def shipped_or_path(path, folder: str) -> Path:
+    """``path`` itself if it exists; else the shipped file of that name in ``folder``
+    (``locust_hindwing`` or ``locust_hindwing.json`` in ``resources/<folder>/``), so that a
+    command works from any directory; else ``path`` (the caller reports it missing)."""
+    p = Path(path)
+    if p.exists() or p.parent != Path("."):
+        return p
+    root = resources_root() / folder
+    for name in (p.name, p.name + ".json"):
+        if (root / name).is_file():
+            return root / name
+    return p
+
+
+def shipped_names(folder: str) -> list[str]:
+    """Names (without .json) of the shipped files in ``resources/<folder>/``."""
+    root = resources_root() / folder
+    return sorted(f.stem for f in root.glob("*.json")) if root.is_dir() else []

@@ -337,11 +337,14 @@ def template_from_dict(d: Mapping, *, path: str | os.PathLike | None = None) -> 
 
 def load_template(path: str | os.PathLike) -> WingTemplate:
     """Read a wing template JSON file (``docs/wing-template.md``)."""
-    path = Path(path)
+    from wingdigitizer._resources import shipped_names, shipped_or_path
+
+    path = shipped_or_path(path, "templates")
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise InputError("no such wing template file", path=path) from None
+        raise InputError("no such wing template file (shipped templates, usable by name: "
+                         f"{', '.join(shipped_names('templates'))})", path=path) from None
     except OSError as e:
         raise InputError(f"cannot read the wing template: {e.strerror}", path=path) from None
     try:

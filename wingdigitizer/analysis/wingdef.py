@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -216,7 +215,7 @@ def wing_definition_from_dict(d, *, source: str | os.PathLike | None = None) -> 
 
 
 def load_wing_definition(path: str | os.PathLike) -> WingDefinition:
-    """Read a wing definition JSON file.
+    """Read a wing definition JSON file (or a shipped one by name: ``"locust_hindwing"``).
 
     Raises
     ------
@@ -231,11 +230,14 @@ def load_wing_definition(path: str | os.PathLike) -> WingDefinition:
     >>> wing.side, wing.chordlines
     ('right', 'parallel-to-sagittal-plane')
     """
-    path = Path(path)
+    from wingdigitizer._resources import shipped_names, shipped_or_path
+
+    path = shipped_or_path(path, "wings")
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise InputError("wing definition file not found", path=path) from None
+        raise InputError("wing definition file not found (shipped definitions, usable by name: "
+                         f"{', '.join(shipped_names('wings'))})", path=path) from None
     except OSError as e:
         raise InputError(f"cannot read the wing definition ({e.strerror})", path=path) from None
     try:
