@@ -146,3 +146,29 @@ def test_image_size_forms():
         parse_image_sizes(["a=640x480", "800x600"])
     with pytest.raises(InputError, match="3 cameras"):
         resolve_image_sizes([(1, 1), (2, 2)], ["a", "b", "c"])
+
+
+def test_a_tables_cameras_are_in_the_natural_order_of_their_names(tmp_path):
+    """Rows that start with cam10 or cam4 still give cam1, cam2, ..., cam10: camera 1 is the
+    same camera as in a DLTdv8 file of the same rig (a new user's table began with cam4)."""
+    path = tmp_path / "t.csv"
+    rows = [("cam10", 0, "a", 1.0, 2.0), ("cam4", 0, "a", 3.0, 4.0), ("cam2", 1, "b", 5.0, 6.0),
+            ("cam1", 0, "a", 7.0, 8.0)]  # fmt: skip
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["camera", "frame", "point", "x", "y"])
+        w.writerows(rows)
+    t = read_point_tracks(path)
+    assert t.cameras == ("cam1", "cam2", "cam4", "cam10") and t.points == ("a", "b")
+    np.testing.assert_array_equal(t.xy[0, 0, 0], [7.0, 8.0])  # cam1
+    np.testing.assert_array_equal(t.xy[3, 0, 0], [1.0, 2.0])  # cam10
+    np.testing.assert_array_equal(t.xy[1, 1, 1], [5.0, 6.0])  # cam2, frame 1, point b
+
+
+def test_wand_points_must_be_two_names(tmp_path, capsys):
+    t = tmp_path / "w.csv"
+    t.write_text("camera,frame,point,x,y\ncam1,0,a,1,2\ncam2,0,a,3,4\n")
+    code = main(["calibrate", "--wand", str(t), "--wand-length", "100", "--wand-points",
+                 "a,b,c", "--image-size", "64x64", "-o", str(tmp_path / "c.json")])  # fmt: skip
+    assert code == 2
+    assert "--wand-points takes exactly two names (the wand's ends), got 3" in capsys.readouterr().err

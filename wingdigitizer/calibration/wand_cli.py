@@ -112,7 +112,8 @@ def _read(path: str, origin: str, heights, what: str, points: list[str] | None =
         raise InputError(f"{xy.shape[0]} cameras in this {what} file but {len(cameras)} in the "
                          "wand (or points) file", path=path)  # fmt: skip
     if n_points is not None and xy.shape[2] != n_points:
-        raise InputError(f"a {what} file must have {n_points} points, this one has "
+        article = "an" if what[0] in "aeiou" else "a"
+        raise InputError(f"{article} {what} file must have {n_points} points, this one has "
                          f"{xy.shape[2]} ({', '.join(tracks.points)}); choose them with "
                          f"--{what}-points", path=path)  # fmt: skip
     return xy, tracks
@@ -147,6 +148,9 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
     wand_points = _names(getattr(args, "wand_points", None), "--wand-points")
     if wand_points is not None and not args.wand:
         raise InputError("--wand-points is for --wand")
+    if wand_points is not None and len(wand_points) != 2:
+        raise InputError(f"--wand-points takes exactly two names (the wand's ends), got "
+                         f"{len(wand_points)}: {','.join(wand_points)}")  # fmt: skip
     _, main = _read(first, "upper-left", None, what)  # cameras, names, sizes
     cams = list(main.cameras) if main.cameras else [f"cam{k + 1}" for k in range(main.n_cameras)]
     spec = sizes if sizes is not None else main.image_sizes

@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -135,9 +136,14 @@ def read_point_tracks(path: str | os.PathLike, *, origin: str = "upper-left",
         f"project (.wdproj); the first line is {','.join(header[:6])!r}", path=p)
 
 
+def _natural_key(name: str) -> list:
+    """Sort key: ``cam2`` before ``cam10`` (digits compared as numbers)."""
+    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", name)]
+
+
 def _read_table(path: Path) -> PointTracks:
-    """A long-format points table (camera,frame,point,x,y); cameras and points in order of
-    first appearance. Empty x or y (a point not found, as ``match-outline`` writes) is absent."""
+    """A long-format points table (camera,frame,point,x,y); cameras in natural order of their
+    names, points in order of first appearance. Empty x or y (a point not found, as ``match-outline`` writes) is absent."""
     text = path.read_text(encoding="utf-8-sig")
     reader = csv.DictReader(text.splitlines())
     rows = []
@@ -176,6 +182,12 @@ def _read_table(path: Path) -> PointTracks:
         rows.append((lineno, cams.index(cam), frame, pts.index(point), x, y))
     if not rows:
         raise InputError("the points table has no rows", path=path)
+    # cameras in natural order of their names (cam2 before cam10), whatever the rows' order:
+    # camera 1 is then the same camera as in the other tools' files (DLTdv8 columns, DLT CSVs)
+    order = sorted(range(len(cams)), key=lambda i: _natural_key(cams[i]))
+    rank = {old: new for new, old in enumerate(order)}
+    cams = [cams[i] for i in order]
+    rows = [(ln, rank[c], f, q, x, y) for ln, c, f, q, x, y in rows]
     nf = max(r[2] for r in rows) + 1
     xy = np.full((len(cams), nf, len(pts), 2), np.nan)
     seen: dict[tuple[int, int, int], int] = {}
