@@ -124,6 +124,15 @@ def test_import_without_names_and_into_existing_points(tmp_path):
     t = Session(2, 5, points=["tip", "base"])
     import_xypts(t, tmp_path / "a_xypts.csv", point_names=["tip", "base"])
     assert t.observation("tip", 0, 1).xy == (10.0, 20.0) and t.n_points == 2
+    # a plain DLTdv8 file (pt1, pt2) into a session with as many points, none of those
+    # names: point k is the session's k-th point (as DLTdv8 reads it), nothing duplicated
+    u = Session(2, 5, points=["tip", "base"])
+    assert import_xypts(u, tmp_path / "a_xypts.csv") == 2
+    assert u.point_names == ("tip", "base")
+    assert u.observation("base", 1, 4).xy == (30.0, 40.0)
+    v = Session(2, 5, points=["tip", "base", "root"])  # other count: the file's points are new
+    import_xypts(v, tmp_path / "a_xypts.csv")
+    assert v.point_names == ("tip", "base", "root", "pt1", "pt2")
 
 
 def test_read_argus_style_header(tmp_path):

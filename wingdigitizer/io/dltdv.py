@@ -440,7 +440,9 @@ def import_xypts(session: Session, path: str | os.PathLike, *, origin: str = DLT
     The file's points are matched to the session's by name; missing ones are
     added. Names come from ``point_names`` if given, else from a
     ``<prefix>pointnames.csv`` next to the file (written by `export_dltdv`),
-    else from the header (``pt1``, ``pt2``, ...). Observations in the file
+    else from the header (``pt1``, ``pt2``, ...); header names that match none of the
+    session's, in a file with as many points as the session, are its points in order (as
+    DLTdv8 reads them) rather than new points. Observations in the file
     replace the session's; the file's NaN cells leave the session's
     observations as they are.
 
@@ -490,6 +492,11 @@ def import_xypts(session: Session, path: str | os.PathLike, *, origin: str = DLT
             names, groups = [n for n, _ in side], [g for _, g in side]
         else:
             names = list(data.labels)
+            if (npts == session.n_points and npts
+                    and not set(names) & set(session.point_names)):  # fmt: skip
+                # a plain DLTdv8 file (pt1, pt2, ...) of as many points as the session has:
+                # point k is the session's k-th point, as in DLTdv8, not a new point
+                names = list(session.point_names)
     if len(set(names)) != len(names):
         raise InputError("the point names are not unique", path=path)
     new_offsets = None
