@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from wingdigitizer import cli, load_calibration
-from wingdigitizer.calibration import cli as calib_cli
 from wingdigitizer.calibration.points_table import write_points_table
+from wingdigitizer.cli import calibrate as calib_cli
+from wingdigitizer.errors import InputError
 from wingdigitizer.synthetic import locust_rig
 from wingdigitizer.synthetic.calibration_scenes import grid_observations, random_grid_poses
 
@@ -110,9 +111,12 @@ def test_bad_input_is_one_clear_line_and_exit_2(case, tmp_path, capsys, table):
     assert not (tmp_path / "out.json").exists()
 
 
-def test_run_catches_input_errors_itself(tmp_path, capsys):
+def test_bad_input_is_one_error_line_from_main(tmp_path, capsys):
+    # The commands raise InputError; `wingdigitizer.cli.main.main` turns it into one line.
     p = argparse.ArgumentParser()
     calib_cli.add_parser(p.add_subparsers())
-    args = p.parse_args(["calibrate", str(tmp_path / "none"), "-o", "x.json"])
-    assert calib_cli.run(args) == 2
-    assert "needs --grid" in capsys.readouterr().err
+    args = p.parse_args(["calibrate", str(tmp_path / "none"), "-o", str(tmp_path / "x.json")])
+    with pytest.raises(InputError, match="needs --grid"):
+        calib_cli.run(args)
+    assert cli.main(["calibrate", str(tmp_path / "none"), "-o", str(tmp_path / "x.json")]) == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].startswith("error: ")

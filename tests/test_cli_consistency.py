@@ -61,7 +61,7 @@ def test_demo_screenshot_goes_beside_the_demo_cache(tmp_path, monkeypatch, capsy
     import wingdigitizer.gui.app as app
 
     monkeypatch.setattr(app, "run_gui", fake_run_gui)
-    monkeypatch.setattr(cli, "use_offscreen_if_headless", lambda: True)
+    monkeypatch.setattr(cli.display, "use_offscreen_if_headless", lambda: True)
     monkeypatch.chdir(tmp_path)
     demo_dir = tmp_path / "cache" / "demo"
     assert main(["demo", "--demo-dir", str(demo_dir), "--noise", "0.5"]) == 0

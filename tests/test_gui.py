@@ -803,7 +803,7 @@ def test_screenshot_renders_the_window_in_process_and_from_the_cli(project, tmp_
         [
             sys.executable,
             "-c",
-            "import sys; from wingdigitizer.gui.cli import add_parsers; "
+            "import sys; from wingdigitizer.cli.gui import add_parsers; "
             "import argparse; p = argparse.ArgumentParser(); "
             "add_parsers(p.add_subparsers()); a = p.parse_args(sys.argv[1:]); "
             "sys.exit(a.func(a))",

@@ -249,7 +249,7 @@ def test_gui_cli_and_source_adapter_do_not_need_qt():
         sys.modules["PySide6"] = None      # importing PySide6 now raises ImportError
         sys.modules["pyqtgraph"] = None
         import argparse
-        from wingdigitizer.gui.cli import add_parsers
+        from wingdigitizer.cli.gui import add_parsers
         import wingdigitizer.gui.frames     # the Qt-free adapter over the media layer
         p = argparse.ArgumentParser()
         sub = p.add_subparsers()
@@ -270,7 +270,7 @@ def test_gui_cli_and_source_adapter_do_not_need_qt():
 
 def test_add_parsers_adds_gui_only_and_leaves_the_main_clis_demo_alone():
     # `demo` belongs to the main CLI (wingdigitizer/cli.py); the GUI's copy was dead code
-    from wingdigitizer.gui.cli import add_parsers
+    from wingdigitizer.cli.gui import add_parsers
 
     p = argparse.ArgumentParser()
     sub = p.add_subparsers()

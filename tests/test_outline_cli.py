@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from wingdigitizer.cli import main
+from wingdigitizer.cli.match_outline import MATCH_COLUMNS
 from wingdigitizer.io.project import load_project, save_project
-from wingdigitizer.tracking.outline_cli import MATCH_COLUMNS
 
 
 @pytest.fixture(scope="module")

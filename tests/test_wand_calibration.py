@@ -340,7 +340,7 @@ def test_shared_options_are_not_redefined():
     """`calibrate` options that another front end already defines (e.g. --units) are shared."""
     import argparse
 
-    from wingdigitizer.calibration import wand_cli
+    from wingdigitizer.cli import calibrate_wand as wand_cli
 
     p = argparse.ArgumentParser()
     p.add_argument("--units", choices=("mm", "m"), default="mm")

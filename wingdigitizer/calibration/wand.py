@@ -25,7 +25,7 @@ or is left arbitrary (with a warning in the report).
 5. The world frame: camera 1's, or from axis points (origin, a point on +x,
    a point on +z; or origin, +x and points in the xy-plane, +z its normal).
 
-It does not read files (see `wingdigitizer.calibration.wand_cli`, and
+It does not read files (see `wingdigitizer.cli.calibrate_wand`, and
 `wingdigitizer.io.dltdv` for xypts files).
 """
 

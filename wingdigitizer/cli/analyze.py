@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from wingdigitizer.cli import options
 from wingdigitizer.errors import InputError
 
 __all__ = ["add_parser", "parse_cutoff"]
@@ -30,35 +31,6 @@ def parse_cutoff(text: str) -> float | str:
     if not v > 0:
         raise argparse.ArgumentTypeError(f"--cutoff must be positive, got {text!r}")
     return v
-
-
-class _Bar:
-    """A one-line progress bar on a terminal (a line per 10% elsewhere)."""
-
-    def __init__(self, stream=None, width: int = 30) -> None:
-        self.stream, self.width = sys.stderr if stream is None else stream, width
-        self.tty = hasattr(stream, "isatty") and stream.isatty()
-        self._last = -1
-        self._phase = ""
-
-    def phase(self, name: str) -> None:
-        self._phase, self._last = name, -1
-
-    def __call__(self, fraction: float, message: str) -> None:
-        pct = int(100 * fraction)
-        if self.tty:
-            n = int(self.width * fraction)
-            self.stream.write(f"\r{self._phase:<8} [{'#' * n}{'.' * (self.width - n)}] "
-                              f"{pct:3d}% {message[:40]:<40}")  # fmt: skip
-            self.stream.flush()
-        elif pct // 10 != self._last // 10:
-            self.stream.write(f"{self._phase}: {pct}% {message}\n")
-        self._last = pct
-
-    def end(self) -> None:
-        if self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
@@ -84,7 +56,9 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         from wingdigitizer.analysis.template import load_template
 
         template = load_template(args.template)
-    bar = _Bar()
+    options.check_output(args.output, "results file", inputs=[args.project, args.wing,
+                         args.template], force=args.force)  # fmt: skip
+    bar = options.Progress()
     bar.phase("analyse")
     try:
         result = analyze_project(args.project, wing, cutoff=args.cutoff,
@@ -172,11 +146,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--template", metavar="TEMPLATE.json",
                    help="fit this deformable wing template per frame and take meshes and "
                         "angles from it (docs/wing-template.md)")  # fmt: skip
-    p.add_argument("-o", "--output", required=True, help="results file (.h5)")
+    options.add_output(p, metavar="RESULTS.h5", help="results file (.h5)")
     p.add_argument("--csv", help="also write the kinematics table (CSV)")
     p.add_argument("--mesh-dir", help="also write one mesh per frame into this folder")
     p.add_argument("--mesh-format", choices=("vtk", "ply", "obj"),
                    help="mesh file format (default vtk, with a .pvd series for ParaView)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    options.add_quiet(p, help="no progress bar")
     p.set_defaults(func=_cmd_analyze)
     return p

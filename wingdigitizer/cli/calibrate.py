@@ -18,9 +18,9 @@ line on stderr and exit code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
-import sys
 
-from wingdigitizer.errors import Cancelled, InputError
+from wingdigitizer.cli import calibrate_wand, options
+from wingdigitizer.errors import InputError
 
 __all__ = ["add_parser", "run"]
 
@@ -36,8 +36,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "order; images with the same name in different folders were taken at the same instant.",
     )
     p.add_argument("camdirs", nargs="*", metavar="CAMDIR", help="one folder of images per camera")
-    p.add_argument("-o", "--output", required=True, metavar="CALIB.json",
-                   help="calibration file to write")  # fmt: skip
+    options.add_output(p, metavar="CALIB.json", help="calibration file to write")
     p.add_argument("--target", choices=("dots", "chessboard", "charuco"), default="dots",
                    help="what the images show: a dot grid (default), a chessboard (--grid counts "
                    "its inner corners) or a ChArUco board (--grid counts its squares, as "
@@ -65,11 +64,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    "(columns camera, instant, row, col, x, y) instead of images")  # fmt: skip
     p.add_argument("--control", metavar="FILE.csv", help="calibrate from a 3D control object "
                    "(columns camera, X, Y, Z, x, y) in one pose")  # fmt: skip
-    p.add_argument("--units", choices=("mm", "m"), default="mm", help="with --control: unit "
-                   "of the table's X, Y, Z (the calibration is in mm)")
-    p.add_argument("--image-size", action="append", metavar="WxH",
-                   help="with --points/--control/--wand/--self: once for all cameras, once per "
-                   "camera (in order of first appearance), or NAME=WxH per camera")
+    options.add_units(p, choices=("mm", "m"), default="mm", help="with --control: unit of the "
+                      "table's X, Y, Z; with --wand/--self: unit of --wand-length and "
+                      "--camera-distance (the calibration is in mm)")  # fmt: skip
+    options.add_image_size(p, help="with --points/--control/--wand/--self: once for all "
+                           "cameras, once per camera (in order of first appearance), or "
+                           "NAME=WxH per camera")  # fmt: skip
     p.add_argument("--holdout", type=int, metavar="N", help="instants held out for validation "
                    "(default a fifth when there are at least 10)")  # fmt: skip
     p.add_argument("--origin-grid", metavar="NAME", help="put the world frame on the grid of "
@@ -83,62 +83,30 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="reject detections with RPE above K robust standard deviations")
     p.add_argument("--ellipse-correction", choices=("auto", "on", "off"), default="auto",
                    help="correct the dots' perspective bias (auto: where it matters)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
-    from wingdigitizer.calibration import wand_cli  # --wand / --self (wand_cli.py)
-
-    wand_cli.add_arguments(p)
+    options.add_quiet(p)
+    calibrate_wand.add_arguments(p)  # --wand / --self (calibrate_wand.py)
     p.set_defaults(func=run)
     return p
 
 
-def _size(text: str) -> tuple[int, int]:
-    from wingdigitizer.io.validate import parse_image_size
-
-    return parse_image_size(text, "--image-size")
-
-
-def parse_image_sizes(texts):
-    from wingdigitizer.io.validate import parse_image_sizes as parse
-
-    return parse(texts, "--image-size")
-
-
-def _progress_printer(quiet: bool):
-    if quiet:
-        return None
-    last = [""]
-
-    def show(fraction: float, message: str) -> None:
-        if message and message != last[0]:
-            print(f"[{100 * fraction:5.1f}%] {message}", file=sys.stderr, flush=True)
-            last[0] = message
-
-    return show
-
-
 def run(args: argparse.Namespace) -> int:
-    """Run ``calibrate``; returns the exit code (0 done, 2 bad input, 130 cancelled)."""
+    """Run ``calibrate``; returns the exit code (bad input and cancelling: see `cli.main`)."""
+    progress = options.progress_from(args)
     try:
-        return _run(args)
-    except InputError as e:
-        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
-    except OSError as e:  # a failed write the check before the work could not foresee
-        where = f"{e.filename}: " if e.filename is not None else ""
-        print(f"error: {where}{e.strerror or e}", file=sys.stderr)
-        return 2
-    except Cancelled:
-        print("cancelled", file=sys.stderr)
-        return 130
+        return _run(args, progress)
+    finally:
+        if progress is not None:
+            progress.end()
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace, progress) -> int:
     from wingdigitizer.calibration import pipeline
-    from wingdigitizer.io.atomic import check_writable
 
     # Before minutes of bundle adjustment: can the result be written at all?
-    check_writable(args.output, what="calibration file")
-    progress = _progress_printer(args.quiet)
+    inputs = [*args.camdirs, args.points, args.control, getattr(args, "wand", None),
+              getattr(args, "self_points", None), getattr(args, "background", None),
+              getattr(args, "axes", None)]  # fmt: skip
+    options.check_output(args.output, "calibration file", inputs=inputs, force=args.force)
     common = {
         "distortion": args.distortion,
         "aspect": args.aspect,
@@ -149,11 +117,9 @@ def _run(args: argparse.Namespace) -> int:
     }
     grid_kw = {"holdout": args.holdout, "origin_grid": args.origin_grid,
                "ellipse_correction": args.ellipse_correction}  # fmt: skip
-    from wingdigitizer.calibration import wand_cli
-
-    sizes_given = parse_image_sizes(args.image_size)
-    if wand_cli.wants_wand(args):
-        return wand_cli.run(args, sizes_given, progress)
+    sizes_given = options.image_sizes(args.image_size)
+    if calibrate_wand.wants_wand(args):
+        return calibrate_wand.run(args, sizes_given, progress)
     if args.pitch is not None and not args.pitch > 0:
         raise InputError(f"--pitch must be > 0 mm, got {args.pitch}")
     if args.points and args.control:

@@ -14,7 +14,7 @@ them from more), the background and self-calibration files any number of points 
 in each frame is one unknown 3D position), the axes file three points (origin, a point on +x,
 a point on +z) or, with ``--axes-plane``, the origin, a point on +x and points in the
 xy-plane. The arguments are added to the ``calibrate`` parser by `add_arguments`; `run` is
-called by `wingdigitizer.calibration.cli` when ``--wand`` or ``--self`` is given.
+called by `wingdigitizer.cli.calibrate` when ``--wand`` or ``--self`` is given.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import sys
 
 import numpy as np
 
+from wingdigitizer.cli import options
 from wingdigitizer.errors import InputError
 
 __all__ = ["add_arguments", "wants_wand", "run"]
@@ -66,11 +67,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="self-calibration from points of unknown 3D position (LED, laser)")
     g.add_argument("--camera-distance", metavar="I,J,D", help="with --self: cameras I and J "
                    "(1-based) are D apart (in --units); sets the scale")  # fmt: skip
-    g.add_argument("--origin", choices=("upper-left", "lower-left"), default="upper-left",
-                   help="pixel origin of the xypts files: DLTdv8 upper-left (default); "
-                   "DLTdv 5-7 / easyWand 5 / Argus lower-left")  # fmt: skip
-    g.add_argument("--units", choices=tuple(_UNITS_MM), default="mm",
-                   help="unit of --wand-length and --camera-distance (the calibration is in mm)")
+    options.add_origin(g, help="pixel origin of the xypts files: DLTdv8 upper-left (default); "
+                       "DLTdv 5-7 / easyWand 5 / Argus lower-left")  # fmt: skip
+    options.add_units(g, choices=tuple(_UNITS_MM), default="mm",
+                      help="unit of --wand-length and --camera-distance (the calibration is in mm)")
     g.add_argument("--focal", type=float, action="append", metavar="PX",
                    help="principal distance to start from, px (once, or once per camera); "
                    "default estimated from the points")  # fmt: skip

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from wingdigitizer.cli import options
 from wingdigitizer.errors import InputError
 
 __all__ = ["add_parsers"]
@@ -19,18 +20,11 @@ _ORIGIN_HELP = "pixel origin of the file's points and coefficients: DLTdv8 upper
     "(default for projects); DLTdv 5-7 / easyWand 5 lower-left"  # fmt: skip
 
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = str(text).lower().split("x")
-        return int(w), int(h)
-    except ValueError:
-        raise InputError(f"image size must look like 1024x512, got {text!r}") from None
-
-
 def _cmd_dvproject(args: argparse.Namespace) -> int:
     from wingdigitizer.io.dvproject import dvproject_to_session, read_dvproject
     from wingdigitizer.io.project import save_project
 
+    options.check_output(args.output, "project file", inputs=[args.project], force=args.force)
     dv = read_dvproject(args.project, origin=args.origin)
     session, notes = dvproject_to_session(dv, folder=Path(args.project).parent,
                                           origin=args.origin)  # fmt: skip
@@ -52,7 +46,8 @@ def _cmd_easywand(args: argparse.Namespace) -> int:
     from wingdigitizer.io.dlt import MIRROR_MESSAGE, rig_from_dlt
     from wingdigitizer.io.dvproject import read_easywand
 
-    sizes = [_size(s) for s in args.image_size] if args.image_size else None
+    sizes = options.image_size_list(args.image_size)
+    options.check_output(args.output, "calibration file", inputs=[args.file], force=args.force)
     ew = read_easywand(args.file, image_sizes=sizes)
     if ew.image_sizes is None:
         raise InputError("this easyWand file does not store the image sizes: give "
@@ -89,19 +84,14 @@ def add_parsers(sub) -> None:
                        "wingdigitizer project")  # fmt: skip
     p.add_argument("project", metavar="PROJECT_dvProject.mat",
                    help="the DLTdv8 project file (MATLAB v7.3 or older)")
-    p.add_argument("-o", "--output", required=True, metavar="PROJECT.wdproj",
-                   help="the wingdigitizer project to write")
-    p.add_argument("--origin", choices=("upper-left", "lower-left"), default="upper-left",
-                   help=_ORIGIN_HELP)
+    options.add_output(p, metavar="PROJECT.wdproj", help="the wingdigitizer project to write")
+    options.add_origin(p, help=_ORIGIN_HELP)
     p.set_defaults(func=_cmd_dvproject)
     e = sub.add_parser("import-easywand", help="cameras from an easyWand file "
                        "(*_easyWandData.mat, *_easyWand6Data.mat)")  # fmt: skip
     e.add_argument("file", metavar="FILE_easyWandData.mat", help="the easyWand 5 or 6 file")
-    e.add_argument("--image-size", action="append", metavar="WxH",
-                   help="once per camera, where the file does not store them")
-    e.add_argument("-o", "--output", required=True, metavar="calib.json",
-                   help="the calibration file to write")
-    e.add_argument("--origin", choices=("upper-left", "lower-left"), default=None,
-                   help="override the file's pixel origin (easyWand 5: lower-left; easyWand 6: "
-                   "as saved)")  # fmt: skip
+    options.add_image_size(e, help="once per camera, where the file does not store them")
+    options.add_output(e, metavar="calib.json", help="the calibration file to write")
+    options.add_origin(e, default=None, help="override the file's pixel origin (easyWand 5: "
+                       "lower-left; easyWand 6: as saved)")  # fmt: skip
     e.set_defaults(func=_cmd_easywand)

@@ -17,13 +17,13 @@ from __future__ import annotations
 import argparse
 import io
 import os
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from wingdigitizer.errors import Cancelled, InputError
+from wingdigitizer.cli import options
+from wingdigitizer.errors import InputError
 
 __all__ = ["add_parser", "run"]
 
@@ -50,22 +50,20 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--point-sigma", type=float, default=0.05, metavar="MM",
                    help="expected 3D error of the points, mm (default 0.05)")  # fmt: skip
     p.add_argument("--meshes", action="store_true", help="also store the 100 x 100 meshes")
-    p.add_argument("-o", "--output", required=True, metavar="FIT.npz", help="file to write")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    options.add_output(p, metavar="FIT.npz", help="file to write")
+    options.add_quiet(p, help="no progress on stderr")
     p.set_defaults(func=run)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``fit-template``; returns the exit code (0 done, 2 bad input, 130 cancelled)."""
+    """Run ``fit-template``; returns the exit code (bad input and cancelling: see `cli.main`)."""
+    progress = options.progress_from(args)
     try:
-        return _run(args)
-    except InputError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except Cancelled:
-        print("cancelled", file=sys.stderr)
-        return 130
+        return _run(args, progress)
+    finally:
+        if progress is not None:
+            progress.end()
 
 
 def _write_bytes_atomic(path: Path, data: bytes) -> None:
@@ -96,7 +94,7 @@ def _frame_range(text: str | None, n: int) -> range:
     return r
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace, progress) -> int:
     from wingdigitizer.analysis.template import load_template, match_feature_names
     from wingdigitizer.analysis.template_fit import TemplateFitOptions, fit_template_sequence
     from wingdigitizer.io.project import load_project
@@ -106,6 +104,7 @@ def _run(args: argparse.Namespace) -> int:
     out = Path(args.output)
     if not out.parent.is_dir():
         raise InputError("the folder to write to does not exist", path=out)
+    options.check_output(out, "fit file", inputs=[args.project, args.template], force=args.force)
     template = load_template(args.template)
     session = load_project(args.project)
     names = list(session.point_names)
@@ -125,17 +124,11 @@ def _run(args: argparse.Namespace) -> int:
     cols = match_feature_names(template, names, outline_names=outline)
     frames = _frame_range(args.frames, session.n_frames)
 
-    def progress(f: float, msg: str) -> None:
-        if not args.quiet:
-            print(f"\r{msg} ({100 * f:.0f}%)", end="", file=sys.stderr, flush=True)
-
     X = session.reconstruct_all(progress=None).X[frames.start:frames.stop:frames.step]
     Xo = X[:, [names.index(n) for n in outline]] if outline else None
     fit = fit_template_sequence(template, X[:, cols], Xo,
                                 options=TemplateFitOptions(point_sigma_mm=args.point_sigma),
                                 progress=progress)  # fmt: skip
-    if not args.quiet:
-        print(file=sys.stderr)
     x0, x1 = template.span_range
     stations = x0 + np.linspace(0.05, 0.95, args.stations) * (x1 - x0)
     data = {

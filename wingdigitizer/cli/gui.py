@@ -1,4 +1,4 @@
-"""The ``gui`` subcommand (``demo`` is the main CLI's).
+"""The ``gui`` subcommand (``demo`` is `wingdigitizer.cli.demo`).
 
 `add_parsers` registers it on the main parser's subparsers. It imports no
 Qt: the GUI is loaded only when the command runs, so ``wingdigitizer --help``
@@ -12,7 +12,8 @@ import sys
 
 
 def _run_gui(args: argparse.Namespace) -> int:
-    from wingdigitizer.cli import check_output, has_display, use_offscreen_if_headless
+    from wingdigitizer.cli.display import has_display, use_offscreen_if_headless
+    from wingdigitizer.cli.options import check_output
 
     if args.screenshot:
         check_output(args.screenshot, "screenshot")

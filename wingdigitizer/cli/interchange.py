@@ -16,6 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from wingdigitizer.cli import options
 from wingdigitizer.errors import InputError
 
 __all__ = ["add_parsers"]
@@ -33,11 +34,11 @@ def add_parsers(subparsers) -> None:
         ".yaml, .xml; one file per camera, named OUT_<camera> when there are several).",
     )
     p.add_argument("calibration", metavar="CALIB.json", help="the wingdigitizer calibration")
-    p.add_argument("-o", "--output", required=True, metavar="OUT.toml|OUT.yml|OUT.xml",
-                   help="the file to write; its ending chooses the format")
-    p.add_argument("--units", choices=("m", "mm", "cm"), default=None,
-                   help="length unit in the output (default: m for .toml, mm for OpenCV)")
-    p.set_defaults(func=_run_export)
+    options.add_output(p, metavar="OUT.toml|OUT.yml|OUT.xml",
+                       help="the file to write; its ending chooses the format")
+    options.add_units(p, choices=("m", "mm", "cm"), default=None,
+                      help="length unit in the output (default: m for .toml, mm for OpenCV)")
+    p.set_defaults(func=_export)
     q = subparsers.add_parser(
         "import-calibration",
         help="read an anipose/caliscope calibration.toml or OpenCV YAML/XML camera files",
@@ -46,36 +47,19 @@ def add_parsers(subparsers) -> None:
     )
     q.add_argument("inputs", nargs="+", metavar="FILE",
                    help="an anipose/caliscope calibration.toml, or OpenCV camera files")
-    q.add_argument("-o", "--output", required=True, metavar="CALIB.json",
-                   help="the calibration file to write")
-    q.add_argument("--units", choices=("m", "mm", "cm"), default=None,
-                   help="length unit of the input (default: m for .toml, mm for OpenCV files, "
-                   "unless the file says)")  # fmt: skip
-    q.add_argument("--image-size", action="append", metavar="WxH",
-                   help="OpenCV files without image_width/height: once per file")
-    q.set_defaults(func=_run_import)
-
-
-def _guard(fn, args) -> int:
-    try:
-        return fn(args)
-    except InputError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-
-
-def _run_export(args: argparse.Namespace) -> int:
-    return _guard(_export, args)
-
-
-def _run_import(args: argparse.Namespace) -> int:
-    return _guard(_import, args)
+    options.add_output(q, metavar="CALIB.json", help="the calibration file to write")
+    options.add_units(q, choices=("m", "mm", "cm"), default=None,
+                      help="length unit of the input (default: m for .toml, mm for OpenCV files, "
+                      "unless the file says)")  # fmt: skip
+    options.add_image_size(q, help="OpenCV files without image_width/height: once per file")
+    q.set_defaults(func=_import)
 
 
 def _export(args: argparse.Namespace) -> int:
     from wingdigitizer.io import interchange
     from wingdigitizer.io.calibration import load_calibration
 
+    options.check_output(args.output, "calibration", inputs=[args.calibration], force=args.force)
     rig = load_calibration(args.calibration)
     out = Path(args.output)
     suffix = out.suffix.lower()
@@ -95,10 +79,10 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _import(args: argparse.Namespace) -> int:
-    from wingdigitizer.calibration.cli import _size
     from wingdigitizer.io import interchange
     from wingdigitizer.io.calibration import save_calibration
 
+    options.check_output(args.output, "calibration file", inputs=args.inputs, force=args.force)
     paths = [Path(p) for p in args.inputs]
     kinds = {".toml" if p.suffix.lower() == ".toml" else
              "opencv" if p.suffix.lower() in _OPENCV else p.suffix for p in paths}  # fmt: skip
@@ -113,7 +97,7 @@ def _import(args: argparse.Namespace) -> int:
         source = {"source": "anipose/caliscope import", "file": str(paths[0]), "units": units,
                   "left_out": skipped}  # fmt: skip
     elif kinds == {"opencv"}:
-        sizes = [_size(s) for s in args.image_size] if args.image_size else None
+        sizes = options.image_size_list(args.image_size)
         if sizes is not None and len(sizes) != len(paths):
             raise InputError(f"{len(sizes)} --image-size for {len(paths)} files; give one per file")
         units = args.units or "mm"

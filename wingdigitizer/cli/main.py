@@ -1,163 +1,45 @@
-"""`wingdigitizer <command>`: the command-line entry points.
+"""`wingdigitizer <command>`: the top-level parser and `main`, the console script.
 
-Each subcommand is a thin wrapper over a library function; bad input is
-reported as one clear line (exit code 2), never a traceback.
+Each subcommand is a thin wrapper over a library function, in a module of its own in this
+package (`COMMAND_MODULES`). `main` turns every failure into one line: bad input is
+``error: ...`` with exit code 2, never a traceback; an unforeseen exception is
+``internal error: ...`` with exit code 1 and its traceback written to a log file; Ctrl+C
+exits with 130.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import os
 import sys
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
 
 from wingdigitizer import __version__
+from wingdigitizer.cli.options import add_verbosity
 from wingdigitizer.errors import Cancelled, InputError
 
-
-def has_display() -> bool:
-    """Whether a Qt window can be shown: a display server, or a Qt platform chosen explicitly."""
-    if os.environ.get("QT_QPA_PLATFORM"):
-        return True
-    if sys.platform.startswith("linux"):
-        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-    return True  # Windows and macOS always have one
-
-
-def use_offscreen_if_headless() -> bool:
-    """Render Qt offscreen where there is no display; returns True if it had to."""
-    if has_display():
-        return False
-    os.environ["QT_QPA_PLATFORM"] = "offscreen"
-    # The offscreen plugin warns about window hints it cannot honour; they mean nothing here.
-    os.environ.setdefault("QT_LOGGING_RULES", "qt.qpa.*=false")
-    return True
-
+log = logging.getLogger(__name__)
 
 #: Modules that add subcommands: each has ``add_parser(subparsers)`` (or ``add_parsers``) and
 #: sets ``func`` on its parser. A new command adds one line here.
 COMMAND_MODULES: tuple[str, ...] = (
-    "wingdigitizer.calibration.cli",
-    "wingdigitizer.io.dvproject_cli",
-    "wingdigitizer.io.interchange_cli",
-    "wingdigitizer.analysis.template_cli",
-    "wingdigitizer.analysis.cli",
-    "wingdigitizer.gui.cli",
-    "wingdigitizer.tracking.cli",
-    "wingdigitizer.digitize.project_cli",
-    "wingdigitizer.tracking.outline_cli",
+    "wingdigitizer.cli.demo",
+    "wingdigitizer.cli.info",
+    "wingdigitizer.cli.dlt",
+    "wingdigitizer.cli.calibrate",
+    "wingdigitizer.cli.dvproject",
+    "wingdigitizer.cli.interchange",
+    "wingdigitizer.cli.fit_template",
+    "wingdigitizer.cli.analyze",
+    "wingdigitizer.cli.gui",
+    "wingdigitizer.cli.track",
+    "wingdigitizer.cli.project",
+    "wingdigitizer.cli.match_outline",
 )
-
-#: File name of the demo screenshot rendered where there is no display: written beside the
-#: demo's cached data (never into the current folder), and its path is printed.
-DEMO_SCREENSHOT = "wingdigitizer-demo.png"
-
-
-def _default_screenshot(demo_dir) -> str:
-    from wingdigitizer.synthetic.demo import default_demo_dir
-
-    folder = Path(demo_dir) if demo_dir else default_demo_dir()
-    folder.mkdir(parents=True, exist_ok=True)
-    return str(folder / DEMO_SCREENSHOT)
-
-
-def check_output(path, what: str = "output file") -> None:
-    """Fail now, in one line, if a command's output could not be written (before the work)."""
-    from wingdigitizer.io.atomic import check_writable
-
-    check_writable(path, what=what)
-
-
-def _cmd_demo(args: argparse.Namespace) -> int:
-    if args.screenshot:
-        check_output(args.screenshot, "screenshot")
-    if not (args.noise >= 0 and args.noise <= 1000):  # also refuses NaN
-        raise InputError(f"--noise must be between 0 and 1000 px, got {args.noise}")
-    if not args.headless:
-        screenshot = args.screenshot
-        if use_offscreen_if_headless() and not screenshot:
-            screenshot = _default_screenshot(args.demo_dir)
-            print(f"No display here: the demo window is rendered to {screenshot} and the "
-                  "measurements are printed below. On a desktop, `wingdigitizer demo` opens "
-                  "the window.")  # fmt: skip
-        try:
-            from wingdigitizer.gui.app import run_gui
-        except ImportError as e:  # the GUI is optional at run time (e.g. no display libraries)
-            print(f"GUI unavailable ({e}); running the headless demo instead.", file=sys.stderr)
-        else:
-            code = run_gui(demo=True, screenshot=screenshot, demo_dir=args.demo_dir)
-            if args.screenshot or code != 0 or screenshot is None:
-                return code
-    from wingdigitizer.headless_demo import run_headless_demo
-
-    result = run_headless_demo(noise_px=args.noise)
-    print(f"wingdigitizer headless demo: locust rig (4 cameras, lenses {result.lenses}), "
-          "synthetic points with known truth")  # fmt: skip
-    for line in result.lines():
-        print("  " + line)
-    return 0
-
-
-def _cmd_info(args: argparse.Namespace) -> int:
-    from wingdigitizer.io.calibration import load_calibration
-
-    rig = load_calibration(args.calibration)
-    print(f"{args.calibration}: {rig.n_cameras} cameras")
-    for cam in rig.cameras:
-        print(f"  {cam.name}: {cam.width}x{cam.height} px, c = {cam.principal_distance:.2f} px, "
-              f"X_O = {[round(float(v), 3) for v in cam.perspective_centre]} mm, "
-              f"distortion = {[float(v) for v in cam.distortion]}")  # fmt: skip
-    return 0
-
-
-def _cmd_export_dlt(args: argparse.Namespace) -> int:
-    from wingdigitizer.io.calibration import load_calibration
-    from wingdigitizer.io.dlt import save_dlt_coefficients
-
-    check_output(args.output, "DLT coefficient file")
-    rig = load_calibration(args.calibration)
-    distorted = [c.name for c in rig.cameras if c.has_distortion]
-    if distorted:
-        print(f"warning: {', '.join(distorted)} have lens distortion, which DLT coefficients "
-              "cannot hold; the export keeps only the pinhole part", file=sys.stderr)  # fmt: skip
-    save_dlt_coefficients(rig, args.output, origin=args.origin)
-    print(f"wrote {args.output} (11 DLT coefficients x {rig.n_cameras} cameras, "
-          f"DLTdv pixels, {args.origin} origin)")  # fmt: skip
-    return 0
-
-
-def _cmd_import_dlt(args: argparse.Namespace) -> int:
-    from wingdigitizer.io.calibration import save_calibration
-    from wingdigitizer.io.dlt import load_dlt_rig
-
-    sizes = [_parse_size(s) for s in args.image_size]
-    check_output(args.output, "calibration file")
-    imp = load_dlt_rig(args.coefficients, sizes, origin=args.origin)
-    for cam, err, asp in zip(imp.rig.cameras, imp.model_error_px, imp.aspect_ratio, strict=True):
-        print(f"  {cam.name}: c = {cam.principal_distance:.2f} px, aspect {asp:.5f}, "
-              f"largest difference from the DLT {err:.3f} px")  # fmt: skip
-    report = {"source": "DLT import", "dlt_model_error_px": imp.model_error_px}
-    if imp.mirrored:  # wingdigitizer.io.dlt.detect_mirrored_dlt
-        from wingdigitizer.io.dlt import MIRROR_MESSAGE
-
-        print(f"note: {MIRROR_MESSAGE}")
-        report.update(imp.rig.report or {})
-    save_calibration(imp.rig, args.output, report=report)
-    print(f"wrote {args.output}")
-    return 0
-
-
-def _parse_size(text: str) -> tuple[int, int]:
-    from wingdigitizer.io.validate import parse_image_size
-
-    return parse_image_size(text, "--image-size")
-
-
-#: The pixel origins of DLT tools, as their own code states them (see wingdigitizer.io.dlt).
-ORIGIN_HELP = ("the DLT's pixel origin: upper-left for DLTdv8 (default; its code calls the "
-               "image origin upper left), lower-left for DLTdv 5-7, easyWand 5 and Argus")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -166,39 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Multi-camera high-speed digitizing and 3D insect-wing kinematics.",
     )
     p.add_argument("--version", action="version", version=f"wingdigitizer {__version__}")
+    add_verbosity(p, top_level=True)
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
-
-    d = sub.add_parser("demo", help="open the demo session (or --headless: print measurements)")
-    d.add_argument("--headless", action="store_true",
-                   help="run the measuring pipeline on synthetic truth and print what it measured")
-    d.add_argument("--noise", type=float, default=0.5, help="image noise in px (headless demo)")
-    d.add_argument("--screenshot", metavar="PNG", help="render the window to PNG and exit")
-    d.add_argument("--demo-dir", metavar="DIR", help="where the demo data is built and cached")
-    d.set_defaults(func=_cmd_demo)
-
-    i = sub.add_parser("info", help="summarize a calibration file")
-    i.add_argument("calibration", metavar="CALIB.json", help="a wingdigitizer calibration file")
-    i.set_defaults(func=_cmd_info)
-
-    e = sub.add_parser("export-dlt", help="write a calibration as DLTdv8/easyWand DLT coefficients")
-    e.add_argument("calibration", metavar="CALIB.json", help="the calibration file to export")
-    e.add_argument("-o", "--output", required=True, metavar="DLT.csv",
-                   help="DLT coefficient file to write (11 rows, one column per camera)")
-    e.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",
-                   help=ORIGIN_HELP)
-    e.set_defaults(func=_cmd_export_dlt)
-
-    m = sub.add_parser("import-dlt", help="fit cameras to DLTdv8/easyWand DLT coefficients")
-    m.add_argument("coefficients", metavar="DLT.csv",
-                   help="DLT coefficients (11 rows, one column per camera)")
-    m.add_argument("--image-size", action="extend", nargs="+", required=True, metavar="WxH",
-                   help="each camera's image size in column order: several after one flag "
-                   "(--image-size 1024x1024 1280x512) or the flag repeated")  # fmt: skip
-    m.add_argument("-o", "--output", required=True, metavar="CALIB.json",
-                   help="calibration file to write")
-    m.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",
-                   help=ORIGIN_HELP)
-    m.set_defaults(func=_cmd_import_dlt)
 
     for module in COMMAND_MODULES:
         # Explicit imports: a broken command module is an error here, never a silently
@@ -206,16 +57,70 @@ def build_parser() -> argparse.ArgumentParser:
         mod = importlib.import_module(module)
         adder = getattr(mod, "add_parser", None) or getattr(mod, "add_parsers", None)
         adder(sub)
+    for command in sub.choices.values():  # -v and --log-file after the command name too
+        add_verbosity(command)
     return p
 
 
+def default_log_file() -> Path:
+    """Where an internal error's traceback goes without ``--log-file``: the user cache folder
+    (``$WINGDIGITIZER_CACHE/logs`` if set, else ``~/.cache/wingdigitizer/logs``)."""
+    root = os.environ.get("WINGDIGITIZER_CACHE")
+    base = Path(root).expanduser() if root else Path.home() / ".cache" / "wingdigitizer"
+    return base / "logs" / "wingdigitizer.log"
+
+
+def configure_logging(verbose: int = 0, log_file=None) -> None:
+    """The package's log records to stderr (warnings; ``-v`` steps; ``-vv`` debug) and, with
+    ``log_file``, all of them to that file. Only the ``wingdigitizer`` logger is touched."""
+    configure_logging_off()
+    logger = logging.getLogger("wingdigitizer")
+    console = logging.StreamHandler(sys.stderr)
+    console.setLevel(logging.WARNING if verbose <= 0 else logging.INFO if verbose == 1
+                     else logging.DEBUG)  # fmt: skip
+    console.setFormatter(logging.Formatter("%(levelname)s: %(message)s" if verbose <= 1
+                                           else "%(levelname)s %(name)s: %(message)s"))  # fmt: skip
+    handlers: list[logging.Handler] = [console]
+    if log_file:
+        path = Path(log_file)
+        from wingdigitizer.io.atomic import check_writable
+
+        check_writable(path, what="log file")
+        f = logging.FileHandler(path, encoding="utf-8")
+        f.setLevel(logging.DEBUG)
+        f.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        handlers.append(f)
+    for h in handlers:
+        h._wingdigitizer_cli = True  # type: ignore[attr-defined]
+        logger.addHandler(h)
+    logger.setLevel(min(h.level for h in handlers))
+
+
+def _write_traceback(exc: BaseException, log_file) -> str:
+    """Append ``exc``'s traceback to the log file; returns the file's path (or why not)."""
+    path = Path(log_file) if log_file else default_log_file()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "a", encoding="utf-8") as f:
+            f.write(f"--- wingdigitizer {__version__}: {' '.join(sys.argv)}\n")
+            f.write("".join(traceback.format_exception(exc)))
+    except OSError as e:
+        return f"not written: {path}: {e.strerror or e}"
+    return str(path)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``wingdigitizer ARGS``; returns the exit code (0, 1 internal error, 2 bad input,
+    130 cancelled or interrupted). Never raises, but for ``--help``'s and argparse's exit."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
+    log_file = getattr(args, "log_file", None)
     try:
+        configure_logging(getattr(args, "verbose", 0) or 0, log_file)
+        log.debug("wingdigitizer %s: %s", __version__, args)
         return int(args.func(args) or 0)
     except InputError as e:
         print(f"error: {_one_line(e)}", file=sys.stderr)
@@ -232,6 +137,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except Exception as e:  # a fault of ours: one line here, the traceback in the log
+        where = _write_traceback(e, log_file)
+        print(f"internal error: {type(e).__name__}: {_one_line(e)} (traceback in {where})",
+              file=sys.stderr)  # fmt: skip
+        return 1
+    finally:
+        configure_logging_off()
+
+
+def configure_logging_off() -> None:
+    """Close and remove the handlers `configure_logging` added (tests call `main` repeatedly)."""
+    logger = logging.getLogger("wingdigitizer")
+    for h in list(logger.handlers):
+        if getattr(h, "_wingdigitizer_cli", False):
+            logger.removeHandler(h)
+            h.close()
+    logger.setLevel(logging.NOTSET)
 
 
 def _one_line(e: BaseException) -> str:

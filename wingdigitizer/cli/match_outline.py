@@ -16,11 +16,11 @@ from __future__ import annotations
 import argparse
 import csv
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from wingdigitizer.cli import options
 from wingdigitizer.errors import InputError
 
 __all__ = ["CLICK_COLUMNS", "MATCH_COLUMNS", "add_parser", "read_clicks", "run"]
@@ -41,8 +41,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("project", metavar="PROJECT", help="the project file (.wdproj)")
     p.add_argument("--clicks", required=True, metavar="CLICKS.csv",
                    help="columns camera,frame,point,x,y")  # fmt: skip
-    p.add_argument("-o", "--output", required=True, metavar="MATCHED.csv",
-                   help="columns camera,frame,point,x,y,flag,crossing_deg")  # fmt: skip
+    options.add_output(p, metavar="MATCHED.csv",
+                       help="columns camera,frame,point,x,y,flag,crossing_deg")
     p.add_argument("--save", action="store_true", help="also store the matches in the project")
     p.add_argument("--min-crossing", type=float, default=15.0, metavar="DEG",
                    help="flag matches crossing the edge at a shallower angle (default 15)")
@@ -105,6 +105,8 @@ def _run(args: argparse.Namespace) -> int:
         read_frame_images,
     )
 
+    options.check_output(args.output, "matches file", inputs=[args.project, args.clicks],
+                         force=args.force)  # fmt: skip
     session = load_project(args.project)
     matcher = matcher_for(session, min_crossing_deg=args.min_crossing,
                           snap_radius_px=args.snap_radius)  # fmt: skip
@@ -160,9 +162,5 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``match-outline``; returns the exit code (0 done, 2 bad input)."""
-    try:
-        return _run(args)
-    except InputError as exc:
-        print(f"wingdigitizer match-outline: {exc}", file=sys.stderr)
-        return 2
+    """Run ``match-outline``; returns the exit code (bad input: see `cli.main`)."""
+    return _run(args)

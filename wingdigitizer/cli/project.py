@@ -15,6 +15,7 @@ import argparse
 import os
 import sys
 
+from wingdigitizer.cli import options
 from wingdigitizer.errors import InputError
 
 __all__ = ["add_parsers"]
@@ -35,8 +36,7 @@ def add_parsers(subparsers) -> None:
     n.add_argument("--fps", type=float, metavar="HZ", help="recording rate (default: from the "
                    "videos where they say)")  # fmt: skip
     n.add_argument("--points", metavar="NAMES", help="comma-separated point names to define")
-    n.add_argument("-o", "--output", required=True, metavar="PROJECT.wdproj",
-                   help="the project file to write")
+    options.add_output(n, metavar="PROJECT.wdproj", help="the project file to write")
     n.set_defaults(func=_new_project)
 
     i = subparsers.add_parser(
@@ -46,9 +46,9 @@ def add_parsers(subparsers) -> None:
         "the file's observations replace the project's. The project is saved in place.")  # fmt: skip
     i.add_argument("project", metavar="PROJECT", help="the .wdproj project file")
     i.add_argument("xypts", metavar="XYPTS.csv", help="the DLTdv8 xypts CSV to read")
-    i.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",
-                   help="DLTdv8: upper-left (default); DLTdv 5-7 and Argus: lower-left")
-    i.add_argument("-o", "--output", metavar="OUT.wdproj", help="save here (default: in place)")
+    options.add_origin(i, help="DLTdv8: upper-left (default); DLTdv 5-7 and Argus: lower-left")
+    options.add_output(i, metavar="OUT.wdproj", help="save here (default: in place)",
+                       required=False, force=False)
     i.set_defaults(func=_import_points)
 
     e = subparsers.add_parser(
@@ -56,9 +56,10 @@ def add_parsers(subparsers) -> None:
         description="Write PREFIXxypts.csv, PREFIXoffsets.csv, PREFIXpointnames.csv and, for a "
         "calibrated project, PREFIXxyzpts.csv and PREFIXxyzres.csv (DLTdv8 formats).")  # fmt: skip
     e.add_argument("project", metavar="PROJECT", help="the .wdproj project file")
-    e.add_argument("-o", "--output", required=True, metavar="PREFIX",
-                   help="e.g. out/trial01_ -> out/trial01_xypts.csv")
-    e.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left")
+    options.add_output(e, metavar="PREFIX", help="e.g. out/trial01_ -> out/trial01_xypts.csv",
+                       force=False)
+    options.add_origin(e, help="pixel origin of the files written: DLTdv8 upper-left "
+                       "(default); DLTdv 5-7 and Argus lower-left")  # fmt: skip
     e.set_defaults(func=_export_points)
 
 
@@ -82,6 +83,8 @@ def _new_project(args: argparse.Namespace) -> int:
     from wingdigitizer.media.factory import open_source
 
     cams = _parse_cameras(args.camera)
+    options.check_output(args.output, "project file", force=args.force,
+                         inputs=[args.calibration, *(p for _, p in cams)])  # fmt: skip
     rig = load_calibration(args.calibration) if args.calibration else None
     if rig is not None:
         given = dict(cams)

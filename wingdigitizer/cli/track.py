@@ -17,6 +17,7 @@ import signal
 import sys
 import threading
 
+from wingdigitizer.cli import options
 from wingdigitizer.errors import InputError
 
 __all__ = ["add_parser", "run"]
@@ -57,31 +58,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="with --predictive: stop a point after N failed frames in a row")
     p.add_argument("--overwrite", action="store_true",
                    help="also replace manual, imported and accepted observations")
-    p.add_argument("-o", "--output", metavar="OUT.wdproj", help="save here (default: in place)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    options.add_output(p, metavar="OUT.wdproj", help="save here (default: in place)",
+                       required=False, force=False)
+    options.add_quiet(p, help="no progress bar")
     p.set_defaults(func=run)
     return p
-
-
-def _progress_bar(quiet: bool):
-    if quiet:
-        return None
-    tty = sys.stderr.isatty()
-    state = {"last": -1}
-
-    def progress(fraction: float, message: str = "") -> None:
-        pct = int(100 * fraction)
-        if tty:
-            bar = "#" * (pct // 4) + "-" * (25 - pct // 4)
-            print(f"\r[{bar}] {pct:3d}% {message[:60]:<60}", end="", file=sys.stderr,
-                  flush=True)  # fmt: skip
-            if fraction >= 1:
-                print(file=sys.stderr)
-        elif pct // 10 != state["last"]:  # a line every 10% in logs
-            state["last"] = pct // 10
-            print(f"[{pct:3d}%] {message}", file=sys.stderr, flush=True)
-
-    return progress
 
 
 def run(args: argparse.Namespace) -> int:
@@ -133,7 +114,7 @@ def _track(args: argparse.Namespace, session) -> int:
                   "frames past its end are skipped there", file=sys.stderr)  # fmt: skip
     stop = threading.Event()
     old = signal.signal(signal.SIGINT, lambda *_: stop.set())
-    progress = _progress_bar(args.quiet)
+    progress = options.progress_from(args)
     cancelled = False
     try:
         if args.reference:
@@ -153,6 +134,8 @@ def _track(args: argparse.Namespace, session) -> int:
     finally:
         signal.signal(signal.SIGINT, old)
         frames.cache.close()
+        if progress is not None:
+            progress.end()
     if session.calibration is not None:
         session.reconstruct_all()
     out = save_project(session, args.output or args.project)

@@ -1,7 +1,7 @@
 """The Qt desktop GUI: a thin view over the headless model.
 
 This is the only subpackage that imports PySide6 or pyqtgraph, and it does so
-lazily: importing `wingdigitizer.gui` or `wingdigitizer.gui.cli` does not load
+lazily: importing `wingdigitizer.gui` or `wingdigitizer.cli.gui` does not load
 Qt, so the command-line tool starts fast and works on machines without a
 display. Everything the GUI does to the data goes through the same model
 methods a script would call (`wingdigitizer.digitize.Session`,

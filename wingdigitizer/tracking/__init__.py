@@ -11,14 +11,14 @@
   camera found in the others along the epipolar curves (`OutlineMatcher`).
 
 The GUI (`wingdigitizer.gui.tracking`) and the CLI (`wingdigitizer track`,
-`wingdigitizer.tracking.cli`) call these same functions.
+`wingdigitizer.cli.track`) call these same functions.
 """
 
 from __future__ import annotations
 
 import importlib
 
-# Resolved on first use (PEP 562), so that importing `wingdigitizer.tracking.cli` to
+# Resolved on first use (PEP 562), so that importing `wingdigitizer.cli.track` to
 # register the ``track`` command does not import OpenCV and the session for every other
 # command (``wingdigitizer calibrate`` starts 0.1 s sooner).
 _LAZY = {

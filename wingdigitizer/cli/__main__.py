@@ -1,0 +1,8 @@
+"""`python -m wingdigitizer.cli ...`: the same as the `wingdigitizer` command."""
+
+import sys
+
+from wingdigitizer.cli.main import main
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,30 @@
+"""Whether a window can be shown here, for the commands that open one (``demo``, ``gui``).
+
+No Qt is imported: the GUI is loaded only when such a command runs.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+__all__ = ["has_display", "use_offscreen_if_headless"]
+
+
+def has_display() -> bool:
+    """Whether a Qt window can be shown: a display server, or a Qt platform chosen explicitly."""
+    if os.environ.get("QT_QPA_PLATFORM"):
+        return True
+    if sys.platform.startswith("linux"):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True  # Windows and macOS always have one
+
+
+def use_offscreen_if_headless() -> bool:
+    """Render Qt offscreen where there is no display; returns True if it had to."""
+    if has_display():
+        return False
+    os.environ["QT_QPA_PLATFORM"] = "offscreen"
+    # The offscreen plugin warns about window hints it cannot honour; they mean nothing here.
+    os.environ.setdefault("QT_LOGGING_RULES", "qt.qpa.*=false")
+    return True

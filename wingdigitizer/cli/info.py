@@ -1,0 +1,26 @@
+"""`wingdigitizer info CALIB.json`: a calibration file's cameras, one line each."""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    i = subparsers.add_parser("info", help="summarize a calibration file")
+    i.add_argument("calibration", metavar="CALIB.json", help="a wingdigitizer calibration file")
+    i.set_defaults(func=run)
+    return i
+
+
+def run(args: argparse.Namespace) -> int:
+    from wingdigitizer.io.calibration import load_calibration
+
+    rig = load_calibration(args.calibration)
+    print(f"{args.calibration}: {rig.n_cameras} cameras")
+    for cam in rig.cameras:
+        print(f"  {cam.name}: {cam.width}x{cam.height} px, c = {cam.principal_distance:.2f} px, "
+              f"X_O = {[round(float(v), 3) for v in cam.perspective_centre]} mm, "
+              f"distortion = {[float(v) for v in cam.distortion]}")  # fmt: skip
+    return 0
