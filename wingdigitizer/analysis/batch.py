@@ -233,7 +233,7 @@ class BatchAngles:
 
     # --------------------------------------------------------------------------------
     def _fallback(self, X, f, sag, out) -> None:
-        from wingdigitizer.analysis.pipeline import _frame_points
+        from wingdigitizer.analysis.wing_frame import frame_points as _frame_points
 
         idx = {n: i for i, n in enumerate(self._names_for(X))}
         pts = _frame_points(self.wing, idx, X[f])

@@ -551,7 +551,7 @@ class WingDraw:
 
     def __init__(self, names, wing, *, fps: float, cutoff, max_gap: int = 3) -> None:
         from wingdigitizer.analysis.batch import BatchAngles
-        from wingdigitizer.analysis.pipeline import _WORLD_Z
+        from wingdigitizer.analysis.wing_frame import _WORLD_Z
 
         names = [str(n) for n in names]
         self.pnames = list(wing.all_points)
@@ -571,7 +571,7 @@ class WingDraw:
 
     def angles(self, Xf: np.ndarray) -> dict:
         """Station angles of filtered points ``Xf`` (F, P, 3) (`BatchAngles` output)."""
-        from wingdigitizer.analysis.pipeline import sagittal_normals
+        from wingdigitizer.analysis.wing_frame import sagittal_normals
 
         sag, _ = sagittal_normals(self.wing, Xf, self.idx, self.vertical)
         return self.batch(Xf, sag)
@@ -607,9 +607,9 @@ class TemplateWingDraw(WingDraw):
 
     def angles(self, Xf: np.ndarray) -> dict:
         from wingdigitizer.analysis.angles import station_angles
-        from wingdigitizer.analysis.pipeline import sagittal_normals
         from wingdigitizer.analysis.template_analysis import template_surfaces
         from wingdigitizer.analysis.template_fit import fit_template_sequence
+        from wingdigitizer.analysis.wing_frame import sagittal_normals
 
         sag, _ = sagittal_normals(self.wing, Xf, self.idx, self.vertical)
         fit = fit_template_sequence(self.template, Xf[:, self.f_cols],

@@ -34,6 +34,8 @@ from wingdigitizer.analysis.angles import (
 )
 from wingdigitizer.analysis.filtering import FilterResult, filter_trajectories
 from wingdigitizer.analysis.surface import WingSurface, fit_wing_surface
+from wingdigitizer.analysis.wing_frame import _WORLD_Z, sagittal_normals
+from wingdigitizer.analysis.wing_frame import frame_points as _frame_points
 from wingdigitizer.analysis.wingdef import WingDefinition
 from wingdigitizer.errors import (
     CancelCallback,
@@ -46,8 +48,6 @@ from wingdigitizer.errors import (
 __all__ = ["AnalysisResult", "analyze_points", "analyze_project", "calibration_hash",
            "calibration_in_camera_frame", "sagittal_normals"]  # fmt: skip
 
-_WORLD_Z = np.array([0.0, 0.0, 1.0])
-_WORLD_Y = np.array([0.0, 1.0, 0.0])
 
 
 def calibration_in_camera_frame(rig) -> bool:
@@ -196,41 +196,6 @@ class AnalysisResult:
         if np.ptp(c) < 1e-9:
             return f"{c[0]:.1f} Hz ({how})"
         return f"{c.min():.1f}-{c.max():.1f} Hz, median {np.median(c):.1f} Hz ({how})"
-
-
-def sagittal_normals(wing: WingDefinition, X: np.ndarray, idx: dict[str, int],
-                     vertical: np.ndarray) -> tuple[np.ndarray, list[str]]:
-    """Unit normals (F, 3) of the sagittal plane per frame of (filtered) points ``X`` (F, P, 3)
-    with columns ``idx``, and warnings: from the body points (vertical x body axis) when the
-    chordlines are parallel to the sagittal plane and the wing names two or more, else the
-    definition's ``sagittal_normal`` (world +y without one)."""
-    F = X.shape[0]
-    warnings: list[str] = []
-    sag = np.broadcast_to(_WORLD_Y if wing.sagittal_normal is None else wing.sagittal_normal,
-                          (F, 3)).copy()  # fmt: skip
-    if wing.chordlines == "parallel-to-sagittal-plane":
-        if len(wing.body) >= 2:
-            a = X[:, idx[wing.body[0]]] - X[:, idx[wing.body[-1]]]
-            n = np.cross(vertical, a)
-            nn = np.linalg.norm(n, axis=1, keepdims=True)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                sag = n / nn
-        elif wing.sagittal_normal is None:
-            warnings.append("chordlines parallel to the sagittal plane, but no 'body' points "
-                            "and no 'sagittal_normal': the sagittal plane is taken as the "
-                            "world x-z plane (normal +y)")  # fmt: skip
-    return sag, warnings
-
-
-def _frame_points(wing: WingDefinition, idx: dict[str, int], X: np.ndarray):
-    def get(names):
-        return X[[idx[n] for n in names]] if names else np.zeros((0, 3))
-
-    return {
-        "root": X[idx[wing.root]], "tip": X[idx[wing.tip]],
-        "leading_edge": get(wing.leading_edge), "trailing_edge": get(wing.trailing_edge),
-        "veins": [get(v) for v in wing.veins], "surface": get(wing.surface),
-    }  # fmt: skip
 
 
 def _skip_reason(wing: WingDefinition, pts: dict) -> str | None:

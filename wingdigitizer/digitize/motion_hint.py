@@ -2,7 +2,7 @@
 
 After auto-advance to the next frame the point is still to be placed; showing where it was
 in the frame before and where its motion predicts it now makes the next click quick (the
-tracker's predictor, `wingdigitizer.tracking.predictive`, without the image matching).
+tracker's predictor, `wingdigitizer.geometry.extrapolation`, without the image matching).
 
 - ``previous``: the point's observation in each camera at ``frame - direction``;
 - ``predicted``: from its 3D motion where it has 3D in the frames before (the last one to
@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from wingdigitizer.tracking.predictive import _extrapolate  # the tracker's predictor
+from wingdigitizer.geometry.extrapolation import extrapolate as _extrapolate  # as the tracker does
 
 __all__ = ["MotionHint", "motion_hint"]
 

@@ -19,6 +19,7 @@ from PySide6 import QtCore, QtWidgets
 
 from wingdigitizer.errors import Cancelled, InputError
 from wingdigitizer.gui import style
+from wingdigitizer.synthetic.demo import demo_project_path  # Qt-free: the model layer's
 
 _CONFIGURED = False
 
@@ -86,22 +87,6 @@ def collect_garbage_on_gui_thread(interval_s: float = 1.0) -> None:
         from pyqtgraph.util.garbage_collector import GarbageCollector
 
         _GC = GarbageCollector(interval=interval_s)
-
-
-def demo_project_path(
-    demo_dir: str | os.PathLike | None = None,
-    *,
-    progress=None,
-    cancel=None,
-    n_frames: int | None = None,
-) -> Path:
-    """Build the demo once (cached) and return its project file."""
-    from wingdigitizer.synthetic.demo import build_demo
-
-    paths = build_demo(demo_dir, n_frames=n_frames, progress=progress, cancel=cancel)
-    if paths.project is None or not Path(paths.project).is_file():
-        raise InputError("the demo was built without a project file", path=paths.root)
-    return Path(paths.project)
 
 
 def build_demo_with_progress(

@@ -193,7 +193,7 @@ class ProjectController(QtCore.QObject):
             self.open_project(path)
 
     def open_demo(self) -> None:
-        from wingdigitizer.gui.app import demo_project_path
+        from wingdigitizer.synthetic.demo import demo_project_path
 
         try:
             path = demo_project_path()

@@ -55,8 +55,9 @@ from wingdigitizer.errors import (
 from wingdigitizer.geometry.rig import CameraRig
 from wingdigitizer.io.atomic import replacing, write_text_atomic
 from wingdigitizer.io.calibration import save_calibration
-from wingdigitizer.synthetic.demo_digitized import (
+from wingdigitizer.synthetic.demo_digitized import (  # load_truth: re-exported here
     digitized_project_path,
+    load_truth,
     write_digitized_demo_project,
 )
 from wingdigitizer.synthetic.rigs import locust_rig
@@ -68,6 +69,7 @@ __all__ = [
     "DemoPaths",
     "build_demo",
     "default_demo_dir",
+    "demo_project_path",
     "demo_scene",
     "load_truth",
     "write_demo_project",
@@ -172,15 +174,6 @@ def write_truth(path: str | os.PathLike, scene: WingScene, rig: CameraRig,
     with replacing(path, suffix=".npz") as tmp:  # np.savez adds .npz to other names
         np.savez(tmp, **arrays)
     return path
-
-
-def load_truth(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Read a ``truth.npz`` written by `write_truth` into a dict of arrays."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("demo truth file not found", path=path)
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
 
 
 # =================================================================== project
@@ -440,3 +433,18 @@ def build_demo(out_dir: str | os.PathLike | None = None, *, n_beats: float = 3,
         scene, style, rig, paths.project.name if paths.project else None))  # fmt: skip
     report_progress(progress, 1.0, "demo data ready")
     return paths
+
+
+def demo_project_path(
+    demo_dir: str | os.PathLike | None = None,
+    *,
+    progress=None,
+    cancel=None,
+    n_frames: int | None = None,
+) -> Path:
+    """Build the demo once (cached) and return its project file (what File > Open demo and
+    ``wingdigitizer demo`` open)."""
+    paths = build_demo(demo_dir, n_frames=n_frames, progress=progress, cancel=cancel)
+    if paths.project is None or not Path(paths.project).is_file():
+        raise InputError("the demo was built without a project file", path=paths.root)
+    return Path(paths.project)

@@ -16,19 +16,31 @@ This module writes one file; `wingdigitizer.synthetic.demo.build_demo` calls it.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 
+from wingdigitizer.errors import InputError
 from wingdigitizer.synthetic.scene_render import body_occludes
 from wingdigitizer.synthetic.wing import WingScene
 from wingdigitizer.synthetic.wing_points import digitized_layout
 
-__all__ = ["DIGITIZED_NAME", "DIGITIZED_NOISE_PX", "digitized_project_path",
+__all__ = ["DIGITIZED_NAME", "DIGITIZED_NOISE_PX", "digitized_project_path", "load_truth",
            "write_digitized_demo_project"]  # fmt: skip
 
 DIGITIZED_NAME = "demo_digitized.wdproj"
 DIGITIZED_NOISE_PX = 0.3
+
+
+def load_truth(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Read a ``truth.npz`` written by `~wingdigitizer.synthetic.demo.write_truth` into a dict
+    of arrays (here, below `wingdigitizer.synthetic.demo`, which imports this module)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("demo truth file not found", path=path)
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
 
 
 def digitized_project_path(root) -> Path:
@@ -45,8 +57,6 @@ def write_digitized_demo_project(paths, *, truth: dict | None = None, seed: int 
     from wingdigitizer.digitize.session import Session
     from wingdigitizer.io.calibration import load_calibration
     from wingdigitizer.io.project import close_project, save_project
-    from wingdigitizer.synthetic.demo import load_truth
-
     truth = load_truth(paths.truth) if truth is None else truth
     rig = load_calibration(paths.calibration)
     params = json.loads(str(truth["scene_json"]))

@@ -41,6 +41,7 @@ from wingdigitizer.errors import (
     check_cancel,
     report_progress,
 )
+from wingdigitizer.geometry.extrapolation import extrapolate as _extrapolate  # shared predictor
 from wingdigitizer.tracking import match as M
 from wingdigitizer.tracking.common import (
     FrameProvider,
@@ -537,25 +538,3 @@ def _push(hist: list, f: int, value: np.ndarray, keep: int = 3) -> None:
     hist.append((f, np.array(value, float)))
     if len(hist) > keep:
         del hist[0]
-
-
-def _extrapolate(hist: list, f: int, dim: int = 3) -> np.ndarray:
-    """Extrapolate entries (f_i, value_i) to frame f: constant acceleration through the last
-    three (a wingbeat is a near-sinusoid: at 30-60 frames per beat the acceleration changes
-    the position by several px per frame, its change by a fraction of one), constant
-    velocity through two, the last value alone."""
-    if not hist:
-        return np.full(dim, np.nan)
-    fs = np.array([h[0] for h in hist], float)
-    xs = np.stack([h[1] for h in hist])
-    if len(hist) == 1 or np.unique(fs).size < len(fs):
-        return xs[-1].copy()
-    # Lagrange interpolation through the (2 or 3) entries, evaluated at f.
-    out = np.zeros(xs.shape[1])
-    for i in range(len(fs)):
-        w = 1.0
-        for j in range(len(fs)):
-            if j != i:
-                w *= (f - fs[j]) / (fs[i] - fs[j])
-        out += w * xs[i]
-    return out
