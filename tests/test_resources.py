@@ -99,11 +99,31 @@ def test_a_wheel_in_a_fresh_venv_finds_the_icons_and_resources(tmp_path):
     subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)],
                    check=True, timeout=120)
     py = venv / "bin" / "python"
-    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)],
-                   check=True, timeout=120)
-    png = tmp_path / "toolbar.png"
+    # Without PYTHONPATH: pip would take the source tree's wingdigitizer.egg-info (which the
+    # build leaves there) for an installed copy and install nothing.
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)],
+                   check=True, timeout=120, env=env)  # fmt: skip
+    png = tmp_path / "toolbar.png"
     r = subprocess.run([str(py), "-c", CHECK, str(venv), str(png)], capture_output=True,
                        text=True, timeout=120, cwd=tmp_path, env=env)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout + r.stderr
     assert png.stat().st_size > 1000
+
+
+def test_pyproject_lists_every_package_and_resources_folder():
+    """The one packaging file names its packages explicitly: a package or resources folder
+    added to the tree must be added to ``[tool.setuptools]`` too, or the wheel lacks it."""
+    import tomllib
+
+    conf = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]
+    conf = conf["setuptools"]
+    code = {".".join(p.parent.relative_to(ROOT).parts)
+            for p in (ROOT / "wingdigitizer").rglob("__init__.py")}  # fmt: skip
+    data = {"wingdigitizer.resources"} | {
+        "wingdigitizer.resources." + ".".join(d.relative_to(ROOT / "resources").parts)
+        for d in (ROOT / "resources").rglob("*") if d.is_dir() and d.name != "__pycache__"}
+    assert sorted(conf["packages"]) == sorted(code | data)
+    assert conf["package-dir"] == {"wingdigitizer.resources": "resources"}
+    assert set(conf["package-data"]) == data | {"wingdigitizer"}
+    assert not (ROOT / "setup.py").exists()
