@@ -41,7 +41,7 @@ def fps(fps: float | None) -> float | None:
     return f
 
 
-def frame_offsets(offsets: Sequence[int] | None, n: int) -> np.ndarray:
+def frame_offsets(offsets: Sequence[int] | np.ndarray | None, n: int) -> np.ndarray:
     if offsets is None:
         return np.zeros(n, np.int64)
     arr = np.asarray(offsets)

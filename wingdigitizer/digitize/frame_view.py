@@ -25,6 +25,7 @@ import numpy as np
 
 from wingdigitizer.digitize.blame import blame
 from wingdigitizer.digitize.observations import Review
+from wingdigitizer.digitize.results import FrameResult
 
 #: A drag in progress: (camera, x, y), px.
 Drag = tuple[int, float, float]
@@ -107,7 +108,7 @@ class FrameView:
     dragging: bool
     overlays: tuple[FrameOverlay, ...]
     info: PointInfo | None
-    result: object | None
+    result: FrameResult | None
     frame_X: np.ndarray | None
 
     @property

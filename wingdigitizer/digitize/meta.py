@@ -28,6 +28,28 @@ CameraKey = int | str
 class SessionMeta:
     """Metadata properties of `Session` (see the module docstring)."""
 
+    if TYPE_CHECKING:  # the state and helpers `Session` defines, which these properties use
+        import threading
+
+        from wingdigitizer.digitize.signals import Signal
+
+        lock: threading.RLock
+        meta_changed: Signal
+        missing_sources: list[tuple[int, str]]
+        _fps: float | None
+        _offsets: np.ndarray
+        _sources: list[str | None]
+        _rpe_threshold: float
+        _revision: int
+        _view_state: dict[str, Any]
+
+        @property
+        def n_cameras(self) -> int: ...
+        def _camera(self, camera: CameraKey) -> int: ...
+        def _frame(self, frame: int) -> int: ...
+        def _queue(self, signal: Signal, *args: Any) -> None: ...
+        def _flush(self) -> None: ...
+
     @property
     def fps(self) -> float | None:
         """Recording frame rate, frames/s (None if unknown)."""
@@ -44,7 +66,7 @@ class SessionMeta:
         return self._offsets.copy()
 
     @frame_offsets.setter
-    def frame_offsets(self, value: Sequence[int]) -> None:
+    def frame_offsets(self, value: Sequence[int] | np.ndarray) -> None:
         v = coerce.frame_offsets(value, self.n_cameras)
         self._set_meta("frame_offsets", lambda: setattr(self, "_offsets", v))
 
@@ -73,9 +95,10 @@ class SessionMeta:
         """Set (or relocate) one camera's source; clears it from `missing_sources` if found."""
         c = self._camera(camera)
         v = list(self._sources)
-        v[c] = None if path is None or str(path) == "" else os.path.abspath(os.fspath(path))
+        new = None if path is None or str(path) == "" else os.path.abspath(os.fspath(path))
+        v[c] = new
         self.missing_sources = [(i, p) for i, p in self.missing_sources
-                                if i != c or (v[c] is not None and not os.path.exists(v[c]))]
+                                if i != c or (new is not None and not os.path.exists(new))]
         self.sources = v
 
     @property

@@ -155,7 +155,7 @@ class ObservationStore:
     @property
     def shape(self) -> tuple[int, int, int]:
         """(n_cameras, n_frames, n_points)."""
-        return self.provenance.shape  # type: ignore[return-value]
+        return self.provenance.shape
 
     @property
     def n_cameras(self) -> int:

@@ -79,7 +79,10 @@ class Signal:
                 ref = weakref.WeakMethod(slot)
                 self._slots.append((key, ref))
             else:
-                self._slots.append((key, lambda s=slot: s))
+                def strong(s: Slot = slot) -> Slot:
+                    return s
+
+                self._slots.append((key, strong))
         return slot
 
     def disconnect(self, slot: Slot | None = None) -> None:

@@ -110,7 +110,8 @@ class Camera:
     principal_distance: float
     rotation: np.ndarray
     perspective_centre: np.ndarray
-    principal_point: np.ndarray | None = None
+    # None (the default) is the image centre: __post_init__ always stores an array.
+    principal_point: np.ndarray = None  # type: ignore[assignment]
     distortion: np.ndarray = field(default_factory=lambda: np.zeros(5))
     aspect_ratio: float = 1.0
     skew: float = 0.0

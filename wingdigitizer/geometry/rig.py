@@ -361,10 +361,10 @@ class CameraRig:
         ndarray of shape (k, 2), px in camera j; k = 0 if the curve misses the image.
         """
         ci, cj = self[i], self[j]
-        uv_i = np.asarray(uv_i, float).reshape(2)
-        if not np.all(np.isfinite(uv_i)):
+        p_i = np.asarray(uv_i, float).reshape(2)
+        if not np.all(np.isfinite(p_i)):
             return np.empty((0, 2))
-        d = ci.rays(uv_i)
+        d = ci.rays(p_i)
         a = cj.R @ (ci.perspective_centre - cj.perspective_centre)  # ray origin, cam-j frame
         b = cj.R @ d  # ray direction, cam-j frame
         jj = self.index(j)
@@ -421,15 +421,15 @@ class CameraRig:
         Returns NaN if the curve misses the image.
         """
         ci, cj = self[i], self[j]
-        uv_j = np.asarray(uv_j, float).reshape(2)
+        p_j = np.asarray(uv_j, float).reshape(2)
         if not ci.has_distortion and not cj.has_distortion:
             F = self.fundamental_matrix(i, j)
             line = F @ np.array([*np.asarray(uv_i, float).reshape(2), 1.0])
-            return float(abs(line @ np.array([*uv_j, 1.0])) / np.hypot(line[0], line[1]))
+            return float(abs(line @ np.array([*p_j, 1.0])) / np.hypot(line[0], line[1]))
         curve = self.epipolar_curve(i, uv_i, j, n_samples=2000)
         if len(curve) < 2:
             return float("nan")
-        return float(_point_polyline_distance(uv_j, curve))
+        return float(_point_polyline_distance(p_j, curve))
 
 
 def _accumulate_sym(A: np.ndarray, ax, ay, az) -> None:
@@ -491,13 +491,13 @@ def _clip_line_to_box(line: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.nd
                 pts.append((x, y))
     if len(pts) < 2:
         return None
-    pts = np.array(pts)
+    ends = np.array(pts)
     # The two most distant intersections (corners may give duplicates).
-    dist = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+    dist = np.linalg.norm(ends[:, None] - ends[None], axis=-1)
     k, m = np.unravel_index(np.argmax(dist), dist.shape)
     if dist[k, m] == 0:
         return None
-    return np.stack([pts[k], pts[m]])
+    return np.stack([ends[k], ends[m]])
 
 
 def _point_polyline_distance(p: np.ndarray, poly: np.ndarray) -> float:

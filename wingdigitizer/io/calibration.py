@@ -154,7 +154,8 @@ def camera_from_dict(d: dict, *, source: str | None = None, index: int = 0,
     skew = _numbers(d.get("skew", 0.0), 1, f"{where} skew", source)[0]
     v.as_float(skew, f"{where} skew", lo=-1e3, hi=1e3, path=source)
     try:
-        cam = Camera(name, size, c, rot, xo, pp, dist, aspect, skew, aspect_in_params=est)
+        cam = Camera(name, size, c, rot, xo, pp, dist, aspect, skew,  # type: ignore[arg-type]
+                     aspect_in_params=est)  # pp None: the image centre
     except InputError as e:
         raise InputError(str(e), path=source) from None
     return v.check_camera(cam, where, path=source)

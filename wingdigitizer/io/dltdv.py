@@ -318,7 +318,8 @@ def write_xyzres(path: str | os.PathLike, residual: np.ndarray) -> Path:
     return path
 
 
-def write_offsets(path: str | os.PathLike, offsets: Sequence[int], n_frames: int) -> Path:
+def write_offsets(path: str | os.PathLike, offsets: Sequence[int] | np.ndarray,
+                  n_frames: int) -> Path:  # fmt: skip
     """Write per-camera frame offsets as a DLTdv offsets CSV (one identical row per frame)."""
     path = Path(path)
     off = np.asarray(offsets, float).reshape(-1)
