@@ -45,7 +45,8 @@ CHILD = textwrap.dedent(
     import sys, time
     import numpy as np
     from wingdigitizer.digitize import Session
-    from wingdigitizer.io.project import Autosaver, save_project
+    from wingdigitizer.io.autosave import Autosaver
+    from wingdigitizer.io.project import save_project
 
     proj, log, interval, n_frames, n_bg = sys.argv[1], sys.argv[2], float(sys.argv[3]), \\
         int(sys.argv[4]), int(sys.argv[5])

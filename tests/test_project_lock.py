@@ -24,8 +24,9 @@ import pytest
 from wingdigitizer.digitize.session import Session
 from wingdigitizer.errors import InputError
 from wingdigitizer.io import lock as lock_mod
+from wingdigitizer.io.autosave import Autosaver
 from wingdigitizer.io.lock import ProjectLock, ProjectLocked, holder_of, lock_path
-from wingdigitizer.io.project import Autosaver, close_project, load_project, save_project
+from wingdigitizer.io.project import close_project, load_project, save_project
 
 ROOT = Path(__file__).parents[1]
 

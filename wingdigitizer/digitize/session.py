@@ -180,7 +180,7 @@ class Session(SessionMeta):
     Threading: edit from one thread (the GUI's). `reconstruct_all` may run on
     a worker thread while the user keeps editing (frames edited meanwhile
     stay out of date), and `snapshot` may be taken from any thread (the
-    `wingdigitizer.io.project.Autosaver` does). Every signal is emitted on the
+    `wingdigitizer.io.autosave.Autosaver` does). Every signal is emitted on the
     thread that caused it - ``reconstructed`` on the worker's - after the
     session lock is released; a Qt GUI should connect through queued
     connections where a worker is involved.

@@ -108,7 +108,7 @@ class ProjectController(QtCore.QObject):
         self._vs_written = session.view_state
         read_only = bool(getattr(session, "read_only", False))
         if self.autosave_interval_s is not None and session.path and not read_only:
-            from wingdigitizer.io.project import Autosaver
+            from wingdigitizer.io.autosave import Autosaver
 
             self.autosaver = Autosaver(session, session.path, self.autosave_interval_s)
             self.bridge.attach_autosaver(self.autosaver)
@@ -232,7 +232,7 @@ class ProjectController(QtCore.QObject):
             return False
         if not path.lower().endswith((".wdproj", ".h5", ".hdf5")):
             path += ".wdproj"
-        from wingdigitizer.io.project import Autosaver
+        from wingdigitizer.io.autosave import Autosaver
 
         self.store_view_state()
         try:

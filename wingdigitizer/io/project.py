@@ -38,8 +38,8 @@ a crash or power cut leaves either the old or the new project, never a
 broken one (a killed save leaves its temporary file, which a later save
 removes once its process is gone). A symlinked project is saved into the
 link's target. `save_project` refuses to replace a file that is not a
-wingdigitizer project (or is from a newer version). `Autosaver` saves in the
-background.
+wingdigitizer project (or is from a newer version). `wingdigitizer.io.autosave.Autosaver`
+saves in the background.
 
 One writer per project: `load_project` takes the project's lock
 (`wingdigitizer.io.lock`); a second process is refused with the holder's
@@ -61,12 +61,13 @@ starts with an empty one).
 from __future__ import annotations
 
 import json
+import logging
 import os
-import threading
 import time
 import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
@@ -74,7 +75,6 @@ import numpy as np
 
 from wingdigitizer.digitize.observations import Provenance, Review, code_table
 from wingdigitizer.digitize.session import Results, Session, SessionSnapshot
-from wingdigitizer.digitize.signals import Signal
 from wingdigitizer.errors import InputError
 from wingdigitizer.io import validate as v
 from wingdigitizer.io.atomic import real_target, remove_stale_temps, replacing
@@ -87,6 +87,8 @@ PIXEL_CONVENTION = "pixel (0, 0) is the centre of the top-left pixel; x right, y
 FRAME_CONVENTION = "synchronized frames from 0; camera c shows video frame = frame + offsets[c]"
 
 _STR = h5py.string_dtype(encoding="utf-8")
+
+log = logging.getLogger(__name__)
 
 
 def _software_version() -> str:
@@ -592,8 +594,68 @@ def _read_results(r, nc: int, nf: int, npts: int) -> Results | None:
     return res
 
 
+@dataclass(frozen=True)
+class OpenedProject:
+    """A project file opened: the `Session` (the document) and the file's state beside it.
+
+    ``path`` is absolute; ``missing_sources`` lists ``(camera index, absolute path)`` of
+    sources that no longer exist; ``load_warnings`` the repairs made to a damaged file;
+    ``lock`` is the project's lock (None when opened read-only). `open_project` returns
+    one and writes nothing onto the session; `attach` gives the session this state for the
+    code that reads it there (`load_project`, `save_project`, the GUI).
+    """
+
+    session: Session
+    path: str
+    read_only: bool
+    missing_sources: list[tuple[int, str]]
+    load_warnings: list[str]
+    lock: ProjectLock | None
+
+    def attach(self) -> Session:
+        """The session with the file state on it (``path``, ``read_only``,
+        ``missing_sources``, ``load_warnings``, the lock); returns the session."""
+        s = self.session
+        s.path = self.path
+        s.missing_sources = list(self.missing_sources)
+        s.load_warnings = list(self.load_warnings)
+        s.read_only = self.read_only
+        _attach_lock(s, self.lock)
+        return s
+
+    def close(self) -> None:
+        """Let go of the project's lock (the session stays usable)."""
+        if self.session.project_lock is self.lock:
+            close_project(self.session)
+        elif self.lock is not None:
+            self.lock.release()
+
+
+def open_project(path: str | os.PathLike, *, read_only: bool = False) -> OpenedProject:
+    """Open a project file: its `Session` and file state as an `OpenedProject`.
+
+    Takes the project's lock unless ``read_only`` (see `load_project`, which raises the
+    same errors). Nothing is written onto the session: ``opened.attach()`` does that.
+    """
+    snap, missing, warnings = _read_project(path)
+    try:
+        session = Session.from_snapshot(snap)
+    except InputError as exc:
+        raise InputError(f"the project file is inconsistent: {exc}", path=path) from None
+    lock = None if read_only else ProjectLock.acquire(path)
+    log.info("opened %s%s: %d cameras, %d frames, %d points", path,
+             " read-only" if read_only else "", session.n_cameras, session.n_frames,
+             session.n_points)  # fmt: skip
+    return OpenedProject(session, os.path.abspath(os.fspath(path)), bool(read_only),
+                         list(missing), list(warnings), lock)  # fmt: skip
+
+
 def load_project(path: str | os.PathLike, *, read_only: bool = False) -> Session:
     """Open a project file as a `Session` (empty undo history, not dirty).
+
+    `open_project` with the file state attached to the session (``session.path``,
+    ``read_only``, ``missing_sources``, ``load_warnings`` and the lock), which
+    `save_project`, `close_project` and the GUI read there.
 
     Opening for writing (the default) takes the project's lock
     (`wingdigitizer.io.lock`) for this process; `close_project` (or the end of
@@ -616,141 +678,4 @@ def load_project(path: str | os.PathLike, *, read_only: bool = False) -> Session
         by a newer version, or is damaged; the message names the file. The
         file is only ever opened read-only.
     """
-    snap, missing, warnings = _read_project(path)
-    try:
-        session = Session.from_snapshot(snap)
-    except InputError as exc:
-        raise InputError(f"the project file is inconsistent: {exc}", path=path) from None
-    lock = None if read_only else ProjectLock.acquire(path)
-    session.path = os.path.abspath(os.fspath(path))
-    session.missing_sources = missing
-    session.load_warnings = warnings
-    session.read_only = bool(read_only)
-    _attach_lock(session, lock)
-    return session
-
-
-# ================================================================== autosave
-class Autosaver:
-    """Save a session in the background whenever it is dirty.
-
-    A daemon thread checks a few times per second; when the session changed
-    since the last save and at least ``interval_s`` passed since then, it
-    takes a snapshot (under the session lock: a copy of the arrays) and
-    writes it with `save_project` (atomic). The calling (GUI) thread never
-    writes, except in `flush`.
-
-    Parameters
-    ----------
-    session : Session
-    path : path-like
-        The project file (``.wdproj`` / ``.h5``) or a separate recovery file.
-    interval_s : float
-        Minimum time between two saves, s.
-    mark_saved : bool
-        Mark the session saved after each write (True when ``path`` is the
-        project file itself; False for a recovery file so that the session
-        stays dirty for the real save).
-    start : bool
-        Start the thread now (else call `start`).
-
-    Signals
-    -------
-    saved(path, revision)
-        After each successful write. Emitted on the autosave thread (or the
-        `flush` caller's): a GUI must hop to its own thread (queued connection).
-    failed(exception)
-        A write failed (disk full, file refused); retried after ``interval_s``.
-        Same threading caveat.
-    """
-
-    def __init__(self, session: Session, path: str | os.PathLike, interval_s: float = 3.0, *,
-                 mark_saved: bool = True, start: bool = True) -> None:
-        if not interval_s >= 0:
-            raise InputError(f"the autosave interval must be >= 0 s, got {interval_s}")
-        self.session = session
-        self.path = _check_path(path)
-        if session.read_only and session.path and real_target(session.path) == real_target(path):
-            raise InputError("this project was opened read-only: it cannot be autosaved over "
-                             "itself", path=path)  # fmt: skip
-        self.interval_s = float(interval_s)
-        self.mark_saved = mark_saved
-        self.saved = Signal("saved")
-        self.failed = Signal("failed")
-        self.last_error: BaseException | None = None
-        self.n_saves = 0
-        self._saved_revision = session.revision if not session.dirty else -1
-        self._last_save = -float("inf")
-        self._save_lock = threading.Lock()
-        self._stop = threading.Event()
-        self._poll = min(0.1, max(0.005, self.interval_s / 5))
-        self._thread: threading.Thread | None = None
-        if start:
-            self.start()
-
-    def start(self) -> None:
-        """Start the background thread (no-op if running)."""
-        if self._thread is not None and self._thread.is_alive():
-            return
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="wingdigitizer-autosave",
-                                        daemon=True)
-        self._thread.start()
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
-
-    @property
-    def pending(self) -> bool:
-        """True if the session has changes this autosaver has not written yet."""
-        return self.session.revision > self._saved_revision
-
-    def _run(self) -> None:
-        while not self._stop.wait(self._poll):
-            if self.pending and time.monotonic() - self._last_save >= self.interval_s:
-                self._save(raise_errors=False)
-
-    def _save(self, *, raise_errors: bool) -> bool:
-        with self._save_lock:
-            if not self.pending:
-                return False
-            try:
-                snap = self.session.snapshot()
-                save_project(snap, self.path)
-            except Exception as exc:
-                self.last_error = exc
-                self._last_save = time.monotonic()
-                if raise_errors:
-                    raise
-                self.failed.emit(exc)
-                return False
-            self._saved_revision = snap.revision
-            self._last_save = time.monotonic()
-            self.last_error = None
-            self.n_saves += 1
-            if self.mark_saved:
-                self.session.mark_saved(snap.revision, self.path)
-        self.saved.emit(self.path, snap.revision)
-        return True
-
-    def flush(self) -> bool:
-        """Save now on the calling thread if there are unsaved changes; True if it wrote.
-
-        Raises what `save_project` raises.
-        """
-        return self._save(raise_errors=True)
-
-    def stop(self, *, flush: bool = True, timeout: float | None = 10.0) -> None:
-        """Stop the thread (waiting for a save in progress), then `flush` if asked."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout)
-        if flush:
-            self.flush()
-
-    def __enter__(self) -> Autosaver:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop(flush=exc[0] is None)
+    return open_project(path, read_only=read_only).attach()
