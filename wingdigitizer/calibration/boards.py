@@ -204,7 +204,7 @@ def detect_board_images(
     observations : TargetObservations
     skipped : list of (camera, instant, reason)
     """
-    from wingdigitizer.calibration.pipeline import _camera_names, list_image_sets, read_image
+    from wingdigitizer.calibration.image_detection import _camera_names, list_image_sets, read_image
 
     names, files = list_image_sets(camera_dirs)
     cams = _camera_names(camera_dirs)
