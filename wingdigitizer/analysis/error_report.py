@@ -3,7 +3,7 @@
 `project_error_report(project)` takes a project file or an open `Session` (never changed:
 out-of-date frames are reconstructed on a detached copy), and returns an `ErrorReport`:
 
-* ``regression``: `wingdigitizer.analysis.montecarlo.rpe_error_regression` on the project's
+* ``regression``: `wingdigitizer.analysis.point_errors.rpe_error_regression` on the project's
   reconstructed points (mean 3D error against mean RPE at each added noise level, the fitted
   line through the origin and the slope the analytic covariance implies);
 * ``rpe``: per camera, the reprojection errors (px) of every reconstructed observation, for a
@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wingdigitizer.analysis.montecarlo import RpeRegression, rpe_error_regression
+from wingdigitizer.analysis.point_errors import RpeRegression, rpe_error_regression
 from wingdigitizer.errors import CancelCallback, InputError, ProgressCallback, report_progress
 
 __all__ = ["ErrorReport", "project_error_report", "rpe_histogram"]
