@@ -214,7 +214,7 @@ def test_dltdv_offsets_and_truncated_rows(tmp_path):
     with pytest.raises(InputError, match="'1e30' is out of range"):
         read_offsets(off)
     off.write_text("cam1_offset,cam2_offset\n0,5e9\n")
-    with pytest.raises(InputError, match="offsets of more than 1000000000 frames"):
+    with pytest.raises(InputError, match="offsets of more than 10000000 frames"):
         read_offsets(off)
     xy = tmp_path / "t_xypts.csv"
     xy.write_text("pt1_cam1_X,pt1_cam1_Y,pt1_cam2_X,pt1_cam2_Y\n1,2,3,4\n5,6\n")

@@ -339,14 +339,13 @@ def load_template(path: str | os.PathLike) -> WingTemplate:
     """Read a wing template JSON file (``docs/wing-template.md``)."""
     from wingdigitizer._resources import shipped_names, shipped_or_path
 
+    from wingdigitizer.io.validate import read_text
+
     path = shipped_or_path(path, "templates")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
+    if not path.exists():
         raise InputError("no such wing template file (shipped templates, usable by name: "
-                         f"{', '.join(shipped_names('templates'))})", path=path) from None
-    except OSError as e:
-        raise InputError(f"cannot read the wing template: {e.strerror}", path=path) from None
+                         f"{', '.join(shipped_names('templates'))})", path=path)
+    text = read_text(path, "wing template", max_bytes=64 * 2**20)
     try:
         d = json.loads(text)
     except json.JSONDecodeError as e:

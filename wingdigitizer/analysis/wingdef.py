@@ -232,14 +232,13 @@ def load_wing_definition(path: str | os.PathLike) -> WingDefinition:
     """
     from wingdigitizer._resources import shipped_names, shipped_or_path
 
+    from wingdigitizer.io.validate import read_text
+
     path = shipped_or_path(path, "wings")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
+    if not path.exists():
         raise InputError("wing definition file not found (shipped definitions, usable by name: "
-                         f"{', '.join(shipped_names('wings'))})", path=path) from None
-    except OSError as e:
-        raise InputError(f"cannot read the wing definition ({e.strerror})", path=path) from None
+                         f"{', '.join(shipped_names('wings'))})", path=path)
+    text = read_text(path, "wing definition", max_bytes=64 * 2**20)
     try:
         d = json.loads(text)
     except json.JSONDecodeError as e:

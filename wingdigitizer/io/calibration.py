@@ -84,7 +84,16 @@ def _need(d: dict, key: str, where: str, source: str | None) -> Any:
     return d[key]
 
 
+def _has_bool(value: Any) -> bool:
+    if isinstance(value, bool | np.bool_):
+        return True
+    return isinstance(value, list | tuple) and any(_has_bool(x) for x in value)
+
+
 def _numbers(value: Any, n: int, what: str, source: str | None) -> np.ndarray:
+    if _has_bool(value) or isinstance(value, str | bytes):
+        raise InputError(f"{what} must be {n} number{'s' if n > 1 else ''}, got {value!r}",
+                         path=source)  # fmt: skip
     try:
         arr = np.asarray(value, dtype=float).reshape(-1)
     except (TypeError, ValueError):
@@ -150,9 +159,9 @@ def camera_from_dict(d: dict, *, source: str | None = None, index: int = 0,
     v.as_array(dist, f"{where} distortion", lo=-v.MAX_DISTORTION, hi=v.MAX_DISTORTION,
                path=source)  # fmt: skip
     aspect = _numbers(d.get("aspect_ratio", 1.0), 1, f"{where} aspect_ratio", source)[0]
-    v.as_float(aspect, f"{where} aspect_ratio", lo=1e-3, hi=1e3, path=source)
+    v.as_float(aspect, f"{where} aspect_ratio", lo=v.MIN_ASPECT, hi=v.MAX_ASPECT, path=source)
     skew = _numbers(d.get("skew", 0.0), 1, f"{where} skew", source)[0]
-    v.as_float(skew, f"{where} skew", lo=-1e3, hi=1e3, path=source)
+    v.as_float(skew, f"{where} skew", lo=-v.MAX_SKEW, hi=v.MAX_SKEW, path=source)
     try:
         cam = Camera(name, size, c, rot, xo, pp, dist, aspect, skew, aspect_in_params=est)
     except InputError as e:
@@ -185,6 +194,7 @@ def rig_from_dict(d: Any, *, source: str | None = None) -> CameraRig:
     if report is not None and not isinstance(report, dict):
         raise InputError(f"the report must be an object, got {type(report).__name__}",
                          path=source)  # fmt: skip
+    v.check_rig_cameras(cameras, path=source)
     try:
         return CameraRig(cameras, report=report)
     except InputError as e:
@@ -205,9 +215,21 @@ def loads(text: str, *, source: str | None = None) -> CameraRig:
 def save_calibration(rig: CameraRig, path: str | os.PathLike, report: dict | None = None) -> Path:
     """Write ``rig`` (and its report) to a calibration JSON file, atomically.
 
-    Returns the path written.
+    Returns the path written. A rig that `load_calibration` would refuse (absurd
+    intrinsics, two cameras in one place) is refused here, before anything is written:
+    the tool never writes a file its own loader refuses. An existing file that is not a
+    calibration is not replaced (`wingdigitizer.io.atomic.check_replaceable`).
     """
-    return write_text_atomic(path, dumps(rig, report))
+    try:
+        text = dumps(rig, report)
+    except ValueError as e:  # NaN / inf in the parameters or the report
+        raise InputError(f"refusing to write this calibration: {e}", path=path) from None
+    try:
+        loads(text)
+    except InputError as e:
+        raise InputError(f"refusing to write a calibration that cannot be read back: {e}",
+                         path=path) from None  # fmt: skip
+    return write_text_atomic(path, text, kind="calibration", what="calibration file")
 
 
 def load_calibration(path: str | os.PathLike) -> CameraRig:
@@ -220,12 +242,5 @@ def load_calibration(path: str | os.PathLike) -> CameraRig:
         version, or holds invalid camera parameters; the message names the file.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError("calibration file not found", path=path) from None
-    except UnicodeDecodeError:
-        raise InputError("not a text file; a calibration file is JSON", path=path) from None
-    except OSError as e:
-        raise InputError(f"cannot read: {e.strerror}", path=path) from None
+    text = v.read_text(path, "calibration file", max_bytes=64 * 2**20)
     return loads(text, source=str(path))

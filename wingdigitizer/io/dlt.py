@@ -219,13 +219,12 @@ def save_dlt_coefficients(
 def load_dlt_coefficients(path: str | os.PathLike) -> np.ndarray:
     """Read a DLT coefficient CSV -> (11, n_cameras)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError("DLT coefficient file not found", path=path) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"cannot read as text: {e}", path=path) from None
-    rows = [r for r in text.replace(";", ",").splitlines() if r.strip()]
+    text = v.read_text(path, "DLT coefficient file", max_bytes=2**20)
+    if ";" in text:  # a spreadsheet's semicolon CSV: commas in it are decimal commas
+        text = text.replace(",", ".").replace(";", ",")
+    elif "\t" in text and "," in text and "." not in text:  # tab-separated, decimal commas
+        text = text.replace(",", ".")
+    rows = [r for r in text.splitlines() if r.strip()]
     if rows and len(rows) == 12:  # a header line (camera names), as spreadsheets write
         try:
             [float(v) for v in rows[0].replace("\t", ",").split(",") if v.strip()]

@@ -33,6 +33,7 @@ import numpy as np
 from wingdigitizer.errors import InputError
 from wingdigitizer.geometry.camera import Camera
 from wingdigitizer.geometry.rig import CameraRig
+from wingdigitizer.io import validate as v
 from wingdigitizer.io.atomic import write_text_atomic
 
 __all__ = [
@@ -148,10 +149,8 @@ def read_anipose_toml(path: str | os.PathLike, *, units: str = "m",
     path = Path(path)
     scale = _unit(units)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError("file not found", path=path) from None
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+        data = tomllib.loads(v.read_text(path, "calibration.toml", max_bytes=64 * 2**20))
+    except tomllib.TOMLDecodeError as e:
         raise InputError(f"not a TOML file ({e})", path=path) from None
     tables = {k: v for k, v in data.items() if isinstance(v, dict) and k != "metadata"
               and ("matrix" in v or "camera_matrix" in v or "cam_id" in v)}  # fmt: skip
@@ -194,6 +193,7 @@ def read_anipose_toml(path: str | os.PathLike, *, units: str = "m",
         if rot.shape == (3, 3):
             import cv2
 
+            rot = v.check_rotation_matrix(rot, f"{where} rotation", path=path)
             rot = cv2.Rodrigues(rot)[0].reshape(3)
         elif rot.size == 3:
             rot = rot.reshape(3)
@@ -204,14 +204,16 @@ def read_anipose_toml(path: str | os.PathLike, *, units: str = "m",
         if t.shape != (3,):
             raise InputError(f"{where} translation must have 3 values", path=path)
         try:
-            cams.append(Camera.from_opencv(name, (int(size[0]), int(size[1])), K, dist, rot, t))
+            cam = Camera.from_opencv(name, (int(size[0]), int(size[1])), K, dist, rot, t)
         except InputError as e:
             raise InputError(f"{where}: {e}", path=path) from None
+        cams.append(v.check_camera(cam, where, path=path))
     if skipped is not None:
         skipped.extend(left_out)
     if not cams:
         raise InputError("no usable camera in this file (" + "; ".join(left_out) + ")",
                          path=path)  # fmt: skip
+    v.check_rig_cameras(cams, path=path)
     try:
         return CameraRig(cams)
     except InputError as e:
@@ -269,9 +271,10 @@ def read_opencv_camera(path: str | os.PathLike, *, name: str | None = None,
     path = Path(path)
     if not path.is_file():
         raise InputError("file not found", path=path)
+    v.read_text(path, "OpenCV camera file", max_bytes=64 * 2**20)  # text, not random bytes
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as e:
+    except (cv2.error, SystemError) as e:
         raise InputError(f"not an OpenCV YAML/XML file ({str(e).strip().splitlines()[-1]})",
                          path=path) from None  # fmt: skip
     if not fs.isOpened():
@@ -302,6 +305,9 @@ def read_opencv_camera(path: str | os.PathLike, *, name: str | None = None,
         w, h = num("image_width"), num("image_height")
         file_name = text("camera_name")
         file_units = text("units")
+    except (cv2.error, SystemError, ValueError, TypeError) as e:
+        raise InputError(f"not a readable OpenCV camera file ({type(e).__name__}: "
+                         f"{str(e).strip()[-120:]})", path=path) from None  # fmt: skip
     finally:
         fs.release()
     if K is None or K.shape != (3, 3):
@@ -316,15 +322,16 @@ def read_opencv_camera(path: str | os.PathLike, *, name: str | None = None,
     if rvec is not None:
         rv = rvec.reshape(3)
     elif R is not None and R.shape == (3, 3):
-        rv = cv2.Rodrigues(R)[0].reshape(3)
+        rv = cv2.Rodrigues(v.check_rotation_matrix(R, "the rotation R", path=path))[0].reshape(3)
     else:
         rv = np.zeros(3)
     t = np.zeros(3) if T is None else T.reshape(3) * scale
     nm = name or file_name or path.stem
     try:
-        return Camera.from_opencv(nm, image_size, K, dist, rv, t)
+        cam = Camera.from_opencv(nm, image_size, K, dist, rv, t)
     except InputError as e:
         raise InputError(str(e), path=path) from None
+    return v.check_camera(cam, f"camera {nm!r}", path=path)
 
 
 def opencv_camera_paths(rig: CameraRig, path: str | os.PathLike) -> list[Path]:
@@ -347,4 +354,5 @@ def read_opencv_cameras(paths: Sequence[str | os.PathLike], *,
     names = [c.name for c in cams]
     if len(set(names)) != len(names):
         cams = [c.replace(name=Path(p).stem) for c, p in zip(cams, paths, strict=True)]
+    v.check_rig_cameras(cams)
     return CameraRig(cams)

@@ -40,12 +40,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from wingdigitizer.errors import InputError
-from wingdigitizer.io.atomic import real_target
+from wingdigitizer.io.atomic import fitting_name, real_target
 
 __all__ = ["LockHolder", "ProjectLock", "ProjectLocked", "break_lock", "holder_of", "lock_path"]
 
 LOCK_SUFFIX = ".lock"
 _WIN_LOCK_OFFSET = 1 << 16
+#: Never follow a symlink put where the lock file goes (it would write the link's target).
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
 
 try:
     import fcntl
@@ -78,17 +80,30 @@ class LockHolder:
 class ProjectLocked(InputError):
     """The project is open for writing in another process; ``holder`` says which."""
 
-    def __init__(self, path: Path, holder: LockHolder | None) -> None:
+    def __init__(self, path: Path, holder: LockHolder | None, hint: str | None = None) -> None:
         self.holder = holder
+        self.project = path
         who = holder.describe() if holder is not None else "another process"
-        super().__init__(f"this project is already open for writing by {who}. Close it there, "
-                         "or open it read-only", path=path)  # fmt: skip
+        self.who = who
+        hint = "Close it there, or open it read-only" if hint is None else hint
+        super().__init__(f"this project is already open for writing by {who}. {hint}",
+                         path=path)  # fmt: skip
+
+    def with_hint(self, hint: str) -> ProjectLocked:
+        """The same refusal, ending in ``hint`` (what the caller can do instead)."""
+        return ProjectLocked(self.project, self.holder, hint)
 
 
 def lock_path(project: str | os.PathLike) -> Path:
     """The lock file of a project: ``<real project path>.lock``."""
     t = real_target(project)
-    return t.with_name(t.name + LOCK_SUFFIX)
+    return t.with_name(fitting_name(t.name, len(LOCK_SUFFIX)) + LOCK_SUFFIX)
+
+
+def _refuse_link(lp: Path, real: Path) -> None:
+    if lp.is_symlink():
+        raise InputError(f"the lock file {lp.name} is a symbolic link; a lock file is never "
+                         "written through a link: remove the link", path=real)  # fmt: skip
 
 
 def _this_holder() -> LockHolder:
@@ -111,10 +126,15 @@ def _parse_holder(text: str) -> LockHolder | None:
 
 def holder_of(project: str | os.PathLike) -> LockHolder | None:
     """The holder written in a project's lock file, or None (no file, or unreadable)."""
+    lp = lock_path(project)
     try:
-        text = lock_path(project).read_text(encoding="utf-8", errors="replace")
+        fd = os.open(lp, os.O_RDONLY | _NOFOLLOW)
     except OSError:
         return None
+    try:
+        text = _read_fd(fd)
+    finally:
+        os.close(fd)
     return _parse_holder(text)
 
 
@@ -229,12 +249,14 @@ class ProjectLock:
 
     @staticmethod
     def _take(real: Path) -> _Held:
-        lp = real.with_name(real.name + LOCK_SUFFIX)
+        lp = lock_path(real)
         for _ in range(5):  # another process may remove or replace the file meanwhile
+            _refuse_link(lp, real)
             existed = lp.exists()
             try:
-                fd = os.open(lp, os.O_RDWR | os.O_CREAT, 0o666)
+                fd = os.open(lp, os.O_RDWR | os.O_CREAT | _NOFOLLOW, 0o666)
             except OSError as e:
+                _refuse_link(lp, real)
                 raise InputError(f"cannot create the lock file {lp.name} ({e.strerror}); open "
                                  "the project read-only", path=real) from None  # fmt: skip
             try:
@@ -266,8 +288,9 @@ class ProjectLock:
     @staticmethod
     def _take_exclusive(real: Path, lp: Path) -> _Held:
         for _ in range(3):
+            _refuse_link(lp, real)
             try:
-                fd = os.open(lp, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
+                fd = os.open(lp, os.O_RDWR | os.O_CREAT | os.O_EXCL | _NOFOLLOW, 0o666)
             except FileExistsError:
                 holder = holder_of(real)
                 dead = holder is not None and holder.host == socket.gethostname() \
@@ -332,8 +355,10 @@ def locked_elsewhere(project: str | os.PathLike) -> LockHolder | None:
     if held_here(project):
         return None
     lp = lock_path(project)
+    if lp.is_symlink():
+        return LockHolder("?", 0)  # not a lock we would follow: nobody may write over it
     try:
-        fd = os.open(lp, os.O_RDWR)
+        fd = os.open(lp, os.O_RDWR | _NOFOLLOW)
     except FileNotFoundError:
         return None
     except OSError:

@@ -34,12 +34,30 @@ MAX_PRINCIPAL_DISTANCE = 1e7
 MAX_ROTATION_RAD = 1e3
 #: Largest coordinate of a camera's perspective centre or an object point, mm (1000 km).
 MAX_OBJECT_MM = 1e9
-#: Largest image coordinate, px (positions this far outside an image are a damaged file).
-MAX_PIXEL = 1e7
+#: Largest image coordinate, px (twice the largest image side: positions this far outside
+#: an image are a damaged file).
+MAX_PIXEL = 2e5
 #: Largest magnitude of a lens distortion coefficient.
 MAX_DISTORTION = 1e6
-#: Largest frame offset between cameras, frames.
-MAX_FRAME_OFFSET = 10**9
+#: Largest frame offset between cameras, frames (10 s at 1 million frames/s).
+MAX_FRAME_OFFSET = 10**7
+#: Largest image noise (sigma), px.
+MAX_SIGMA_PX = 1e3
+#: Principal distance / the image's longer side: a fisheye is about 0.3, a 1000 mm lens on
+#: 5 um pixels of a 1000 px image 200.
+MIN_FOCAL_RATIO, MAX_FOCAL_RATIO = 0.05, 1000.0
+#: fy / fx (non-square pixels).
+MIN_ASPECT, MAX_ASPECT = 0.2, 5.0
+#: Largest skew term (u = u0 + c (x' + skew y')); 1 is axes at 45 degrees.
+MAX_SKEW = 1.0
+#: Radial distortion at the image's corners: the distorted / undistorted radius ratio.
+MIN_RADIAL_FACTOR, MAX_RADIAL_FACTOR = 0.1, 10.0
+#: Largest tangential distortion coefficient (p1, p2).
+MAX_TANGENTIAL = 1.0
+#: Closest two cameras' perspective centres may be, mm.
+MIN_CAMERA_SEPARATION_MM = 1e-6
+#: Largest deviation of R^T R from the identity (and of det R from 1) of a rotation matrix.
+ROTATION_TOLERANCE = 1e-6
 #: Largest number of synchronized frames a project may have.
 MAX_FRAMES = 10**9
 #: Largest number of cameras.
@@ -209,7 +227,88 @@ def check_camera(cam: Any, where: str, *, path: object | None = None) -> Any:
                          f"{MAX_ROTATION_RAD:g})", path=path)  # fmt: skip
     if not (np.all(np.isfinite(cam.R)) and np.all(np.isfinite(cam.P))):
         raise InputError(f"{where} gives a non-finite projection", path=path)
+    check_intrinsics(cam, where, path=path)
     return cam
+
+
+def check_intrinsics(cam: Any, where: str, *, path: object | None = None) -> Any:
+    """Raise `InputError` unless a camera's intrinsics are physically plausible for its image.
+
+    The principal distance is 0.05 to 1000 times the image's longer side, the principal
+    point within one image size of the image centre, the aspect ratio 0.2 to 5, the skew
+    at most 1, and the radial distortion keeps every radius up to the image's corners
+    within a factor of 0.1 to 10 (tangential terms at most 1).
+    """
+    w, h = cam.image_size
+    side = float(max(w, h))
+    c = float(cam.principal_distance)
+    if not MIN_FOCAL_RATIO * side <= c <= MAX_FOCAL_RATIO * side:
+        raise InputError(f"{where} principal distance {c:g} px is not plausible for a {w}x{h} "
+                         f"px image (expected {MIN_FOCAL_RATIO * side:g} to "
+                         f"{MAX_FOCAL_RATIO * side:g} px)", path=path)  # fmt: skip
+    pp = np.asarray(cam.principal_point, float)
+    centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    if np.any(np.abs(pp - centre) > np.array([w, h], float)):
+        raise InputError(f"{where} principal point ({pp[0]:g}, {pp[1]:g}) px is more than an "
+                         f"image size from the centre of its {w}x{h} px image", path=path)
+    a = float(cam.aspect_ratio)
+    if not MIN_ASPECT <= a <= MAX_ASPECT:
+        raise InputError(f"{where} aspect ratio {a:g} is not plausible (expected "
+                         f"{MIN_ASPECT:g} to {MAX_ASPECT:g})", path=path)  # fmt: skip
+    if not abs(float(cam.skew)) <= MAX_SKEW:
+        raise InputError(f"{where} skew {float(cam.skew):g} is not plausible (at most "
+                         f"{MAX_SKEW:g})", path=path)  # fmt: skip
+    d = np.asarray(cam.distortion, float)
+    if d.size >= 5:
+        k1, k2, p1, p2, k3 = d[:5]
+        k4, k5, k6 = d[5:8] if d.size >= 8 else (0.0, 0.0, 0.0)
+        if max(abs(p1), abs(p2)) > MAX_TANGENTIAL:
+            raise InputError(f"{where} tangential distortion ({p1:g}, {p2:g}) is not plausible "
+                             f"(at most {MAX_TANGENTIAL:g})", path=path)  # fmt: skip
+        corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], float)
+        r_max = float(np.max(np.linalg.norm(corners - pp, axis=1))) / c
+        r2 = np.linspace(0.0, r_max, 64) ** 2
+        with np.errstate(all="ignore"):
+            num = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
+            den = 1 + k4 * r2 + k5 * r2**2 + k6 * r2**3
+            factor = num / den
+        bad = ~np.isfinite(factor) | (factor < MIN_RADIAL_FACTOR) | (factor > MAX_RADIAL_FACTOR)
+        if bad.any():
+            worst = factor[np.flatnonzero(bad)[0]]
+            raise InputError(f"{where} lens distortion is not plausible: it scales radii within "
+                             f"the image by {worst:g} (expected {MIN_RADIAL_FACTOR:g} to "
+                             f"{MAX_RADIAL_FACTOR:g})", path=path)  # fmt: skip
+    return cam
+
+
+def check_rotation_matrix(R: Any, what: str, *, path: object | None = None) -> np.ndarray:
+    """A 3x3 rotation matrix (orthonormal and det +1 within `ROTATION_TOLERANCE`), or InputError.
+
+    A reflection, a scaled or sheared matrix or zeros are refused, never turned into a
+    rotation (which would move the camera silently).
+    """
+    M = as_array(R, what, shape=(3, 3), path=path)
+    err = float(np.max(np.abs(M.T @ M - np.eye(3))))
+    det = float(np.linalg.det(M))
+    if err > ROTATION_TOLERANCE or abs(det - 1) > ROTATION_TOLERANCE:
+        kind = "a reflection" if det < 0 else "not a rotation"
+        raise InputError(f"{what} is {kind} (det {det:.6g}, |R^T R - I| = {err:.3g}; a rotation "
+                         f"has det 1 and is orthonormal within {ROTATION_TOLERANCE:g})",
+                         path=path)  # fmt: skip
+    return M
+
+
+def check_rig_cameras(cameras: Sequence[Any], *, path: object | None = None) -> None:
+    """Raise `InputError` if two cameras of a rig are in the same place (not two views)."""
+    for i in range(len(cameras)):
+        for j in range(i + 1, len(cameras)):
+            a, b = cameras[i], cameras[j]
+            d = float(np.linalg.norm(np.asarray(a.perspective_centre, float)
+                                     - np.asarray(b.perspective_centre, float)))  # fmt: skip
+            if d <= MIN_CAMERA_SEPARATION_MM:
+                raise InputError(f"cameras {a.name!r} and {b.name!r} are at the same place "
+                                 f"({d:g} mm apart): two cameras must see the scene from two "
+                                 "places", path=path)  # fmt: skip
 
 
 def parse_image_sizes(texts: Sequence[str] | None, what: str = "--image-size"):
@@ -259,3 +358,43 @@ def resolve_image_sizes(sizes, cameras: Sequence[str], *, path: object | None = 
                          f"given; give --image-size WxH once for all, once per camera {order}, "
                          "or NAME=WxH", path=path)  # fmt: skip
     return sizes
+
+
+#: Largest text file (a calibration, a wing definition, a template, a CSV table) read, bytes.
+MAX_TEXT_BYTES = 256 * 1024 * 1024
+
+
+def read_text(path: Any, what: str, *, max_bytes: int = MAX_TEXT_BYTES) -> str:
+    """The UTF-8 text of a file (a leading BOM dropped), or one `InputError` naming the file.
+
+    Refuses what is not a regular file (a folder, ``/dev/zero``), a file larger than
+    ``max_bytes`` (before reading it all), and bytes that are not UTF-8.
+    """
+    import os
+    import stat
+
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise InputError(f"{what} not found", path=path) from None
+    except OSError as e:
+        raise InputError(f"cannot read the {what}: {e.strerror}", path=path) from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(f"is a folder, not a {what}", path=path)
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"is not a regular file (a device or a pipe), not a {what}", path=path)
+    if st.st_size > max_bytes:
+        raise InputError(f"is {st.st_size / 2**20:.0f} MiB, too large to be a {what} (at most "
+                         f"{max_bytes / 2**20:.0f} MiB)", path=path)  # fmt: skip
+    try:
+        with open(path, "rb") as f:
+            data = f.read(max_bytes + 1)
+    except OSError as e:
+        raise InputError(f"cannot read the {what}: {e.strerror}", path=path) from None
+    if len(data) > max_bytes:
+        raise InputError(f"is too large to be a {what}", path=path)
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise InputError(f"not a text file: a {what} is UTF-8 text, byte {e.start} is "
+                         f"{data[e.start:e.start + 1]!r}", path=path) from None  # fmt: skip
