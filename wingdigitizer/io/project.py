@@ -60,9 +60,11 @@ starts with an empty one).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import threading
+import numbers
 import time
 import weakref
 from collections.abc import Iterator
@@ -138,8 +140,10 @@ def _dataset(group: h5py.Group, name: str, data: np.ndarray) -> None:
         chunks[fa] = int(max(1, min(data.shape[fa], (256 * 1024) // per_frame)))
         if fa == 1:
             chunks[0] = 1
+    # fletcher32: a checksum per chunk, verified by HDF5 on every read (a flipped bit in
+    # the observations is a clear error, never a silently moved point)
     group.create_dataset(name, data=data, chunks=tuple(chunks), compression="gzip",
-                         compression_opts=1, shuffle=True)
+                         compression_opts=1, shuffle=True, fletcher32=True)
 
 
 def _strings(group: h5py.Group, name: str, values) -> None:
@@ -153,6 +157,95 @@ def _nan_if_none(v: float | None) -> float:
 def _none_if_nan(v) -> float | None:
     v = float(v)
     return None if not np.isfinite(v) else v
+
+
+# ================================================================= checksums
+#: Fields covered by /meta's ``checksums`` attribute (a SHA-256 of each, as text).
+CHECKED_FIELDS = ("n_cameras", "n_frames", "n_points", "fps", "rpe_threshold_px", "sigma_px",
+                  "created", "camera_names", "offsets", "sources", "point_names",
+                  "point_groups", "point_kinds")  # fmt: skip
+
+
+def _canon(value) -> str:
+    """A canonical text of a field's value (bit-exact for floats)."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, bytes):
+        value = value.decode("utf-8", "surrogateescape")
+    if isinstance(value, list | tuple):
+        return "[" + "\x1f".join(_canon(x) for x in value) + "]"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return value.hex()
+    return str(value)
+
+
+def _digest(text: str) -> str:
+    return hashlib.sha256(text.encode("utf-8", "surrogateescape")).hexdigest()
+
+
+def _field_checksums(values: dict) -> dict[str, str]:
+    return {k: _digest(_canon(values[k]))[:16] for k in CHECKED_FIELDS if k in values}
+
+
+def _verify_checksums(h: h5py.File, values: dict | None, path: Path) -> None:
+    """Raise `InputError` naming every checked field whose value differs from when it was saved.
+
+    Files written before checksums existed have none: nothing to verify.
+    """
+    changed = []
+    cal = h["calibration"] if "calibration" in h else None
+    if cal is not None and "sha256" in cal.attrs and "json" in cal.attrs:
+        stored = v.as_str(cal.attrs["sha256"], "/calibration sha256", path=path)
+        text = v.as_str(cal.attrs["json"], "/calibration json", path=path)
+        if _digest(text) != stored:
+            changed.append("the stored calibration (/calibration json)")
+    if values is None:
+        values = {}
+    meta = h["meta"]
+    if "checksums" in meta.attrs:
+        try:
+            sums = json.loads(v.as_str(meta.attrs["checksums"], "/meta checksums", path=path))
+            if not isinstance(sums, dict):
+                raise ValueError
+        except (ValueError, InputError):
+            raise InputError("the project file is damaged: its checksums (/meta checksums) "
+                             "cannot be read", path=path) from None  # fmt: skip
+        now = _field_checksums(values)
+        changed += [k for k in CHECKED_FIELDS if k in sums and k in now and sums[k] != now[k]]
+    if changed:
+        raise InputError(f"the project file was changed outside wingdigitizer or is damaged: "
+                         f"{', '.join(changed)} no longer match{'es' if len(changed) == 1 else ''}"
+                         " the checksum saved with the project. Nothing was opened; restore the "
+                         "file from a backup (or undo the edit)", path=path)  # fmt: skip
+
+
+def _check_snapshot(snap: SessionSnapshot, path: Path) -> None:
+    """Refuse to write what `load_project` would refuse (the tool never writes a file its
+    own loader rejects)."""
+    from wingdigitizer.io import calibration as calib_io
+
+    try:
+        if snap.fps is not None:
+            v.as_float(snap.fps, "the frame rate", positive=True, hi=1e9)
+        v.as_float(snap.rpe_threshold_px, "the RPE threshold (px)", lo=0.0, hi=1e6)
+        if snap.sigma_px is not None:
+            v.as_float(snap.sigma_px, "the image noise sigma (px)", positive=True,
+                       hi=v.MAX_SIGMA_PX)  # fmt: skip
+        for i, o in enumerate(np.asarray(snap.frame_offsets).tolist()):
+            v.as_int(o, f"the frame offset of camera {i + 1}", lo=-v.MAX_FRAME_OFFSET,
+                     hi=v.MAX_FRAME_OFFSET)  # fmt: skip
+        v.as_int(snap.n_frames, "the number of frames", lo=1, hi=v.MAX_FRAMES)
+        if snap.calibration is not None:
+            calib_io.loads(calib_io.dumps(snap.calibration))
+    except (InputError, ValueError) as exc:
+        raise InputError(f"refusing to save a project that could not be opened again: {exc}",
+                         path=path) from None  # fmt: skip
 
 
 # ===================================================================== write
@@ -184,20 +277,31 @@ def _write(h: h5py.File, snap: SessionSnapshot, folder: Path) -> None:
     _strings(meta, "camera_names", snap.camera_names)
 
     src = h.create_group("sources")
-    _strings(src, "paths", [_rel_source(s, folder) for s in snap.sources])
+    rel = [_rel_source(s, folder) for s in snap.sources]
+    _strings(src, "paths", rel)
     src.create_dataset("offsets", data=np.asarray(snap.frame_offsets, np.int64))
     src.attrs["paths_relative_to"] = "the folder of the project file"
 
     cal = h.create_group("calibration")
     if snap.calibration is not None:
-        cal.attrs["json"] = calib_io.dumps(snap.calibration)
+        text = calib_io.dumps(snap.calibration)
+        cal.attrs["json"] = text
         cal.attrs["format"] = getattr(calib_io, "FORMAT_NAME", "wingdigitizer-calibration")
+        cal.attrs["sha256"] = _digest(text)
 
     pts = h.create_group("points")
     _strings(pts, "names", snap.point_names)
     _strings(pts, "groups", snap.point_groups)
     if snap.point_kinds:
         _strings(pts, "kinds", snap.point_kinds)
+    checked = {k: meta.attrs[k] for k in ("n_cameras", "n_frames", "n_points", "fps",
+                                           "rpe_threshold_px", "sigma_px", "created")}
+    checked.update(camera_names=list(snap.camera_names),
+                   offsets=np.asarray(snap.frame_offsets, np.int64), sources=rel,
+                   point_names=list(snap.point_names), point_groups=list(snap.point_groups),
+                   point_kinds=list(snap.point_kinds or ()))  # fmt: skip
+    meta.attrs["checksums"] = json.dumps(_field_checksums(checked))
+    meta.attrs["checksums_of"] = "SHA-256 (first 16 hex digits) of each field's canonical text"
 
     obs = h.create_group("observations")
     _dataset(obs, "xy", snap.xy.astype(np.float64))
@@ -279,6 +383,7 @@ def save_project(session: Session | SessionSnapshot, path: str | os.PathLike) ->
         raise InputError("this project was opened read-only (another wingdigitizer has it open "
                          "for writing): save a copy under another name", path=path)  # fmt: skip
     snap = session.snapshot() if is_session else session
+    _check_snapshot(snap, path)
     _check_replaceable(real_target(path))
     folder = path.parent
     if not folder.is_dir():
@@ -467,8 +572,8 @@ def _read_open(h: h5py.File, path: Path):
     nf = field("n_frames", "the number of frames", v.as_int, lo=1, hi=v.MAX_FRAMES)
     camera_names = _read_strings(_need(meta, "camera_names", path), "/meta/camera_names", path)
     src = _need(h, "sources", path)
-    sources = tuple(_abs_source(x, folder)
-                    for x in _read_strings(_need(src, "paths", path), "/sources/paths", path))
+    raw_sources = _read_strings(_need(src, "paths", path), "/sources/paths", path)
+    sources = tuple(_abs_source(x, folder) for x in raw_sources)
     offsets = _read_array(_need(src, "offsets", path), "/sources/offsets", np.float64, path)
     if len(camera_names) != nc or len(sources) != nc or offsets.shape != (nc,):
         raise InputError(f"the project file is inconsistent: {nc} cameras but "
@@ -482,10 +587,17 @@ def _read_open(h: h5py.File, path: Path):
     rpe_thr = field("rpe_threshold_px", "the RPE threshold", v.as_float, lo=0.0, hi=1e6) \
         if "rpe_threshold_px" in meta.attrs else 4.0
     sigma = field("sigma_px", "the image noise", v.as_float, allow_nan=True, positive=True,
-                  hi=1e6) if "sigma_px" in meta.attrs else float("nan")
+                  hi=v.MAX_SIGMA_PX) if "sigma_px" in meta.attrs else float("nan")
     revision = field("revision", "the revision", v.as_int, lo=0) \
         if "revision" in meta.attrs else 0
-    created = field("created", "the creation time", v.as_str) if "created" in meta.attrs else ""
+    created_raw = v._scalar(meta.attrs["created"]) if "created" in meta.attrs else ""
+    if isinstance(created_raw, numbers.Real) and not isinstance(created_raw, bool) \
+            and np.isfinite(created_raw) and 0 <= created_raw < 1e11:
+        # a time stamp in seconds (another tool's writer): kept, as ISO 8601 text
+        created = time.strftime("%Y-%m-%dT%H:%M:%S+0000", time.gmtime(float(created_raw)))
+    else:
+        created = field("created", "the creation time", v.as_str) if "created" in meta.attrs \
+            else ""
 
     cal = _need(h, "calibration", path)
     rig = None
@@ -538,6 +650,13 @@ def _read_open(h: h5py.File, path: Path):
                   Provenance, "provenance", present, Provenance.IMPORTED, warnings)
     review = _codes(_read_array(obs["review"], "/observations/review", np.int64, path),
                     Review, "review", present, Review.UNREVIEWED, warnings)
+    checked = {k: meta.attrs[k] for k in ("n_cameras", "n_frames", "n_points", "fps",
+                                           "rpe_threshold_px", "sigma_px", "created")
+               if k in meta.attrs}  # fmt: skip
+    checked.update(camera_names=list(camera_names), offsets=src["offsets"][()],
+                   sources=list(raw_sources), point_names=list(names),
+                   point_groups=list(groups), point_kinds=list(kinds))  # fmt: skip
+    _verify_checksums(h, checked, path)
     results = None
     if "results" in h:
         results = _read_results(h["results"], nc, nf, npts)
