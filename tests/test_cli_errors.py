@@ -132,7 +132,7 @@ def test_import_dlt_image_size_bounds(dlt, tmp_path, capsys):
     assert "--image-size must look like 1024x512" in _one_error_line(capsys)
     args[5] = "200000x512"
     assert main(args) == 2
-    assert "1 to 100000 px" in _one_error_line(capsys)
+    assert "16 to 100000 px" in _one_error_line(capsys)
 
 
 def test_calibrate_points_outside_the_grid_exit_2(tmp_path, capsys):

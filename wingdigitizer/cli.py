@@ -63,16 +63,32 @@ def _default_screenshot(demo_dir) -> str:
     return str(folder / DEMO_SCREENSHOT)
 
 
-def check_output(path, what: str = "output file") -> None:
-    """Fail now, in one line, if a command's output could not be written (before the work)."""
+def check_output(path, what: str = "output file", *, kind: str | None = None,
+                 force: bool = False, option: str = "-o") -> None:
+    """Fail now, in one line, if a command's output could not be written (before the work).
+
+    With ``kind`` (`wingdigitizer.io.atomic.KINDS`) an existing file of another kind (a
+    project, above all) is refused unless ``force`` (the command's ``--force``).
+    """
     from wingdigitizer.io.atomic import check_writable
 
-    check_writable(path, what=what)
+    check_writable(path, what=what, kind=kind, force=force, option=option)
+
+
+#: The help of every command's ``--force``.
+FORCE_HELP = ("replace an existing output file even if it is of another kind (a project, a "
+              "calibration, ...); without it such a file is never overwritten")
+
+
+def add_force(parser: argparse.ArgumentParser) -> None:
+    """Add ``--force`` (replace an output file of another kind) to a command's parser."""
+    parser.add_argument("--force", action="store_true", help=FORCE_HELP)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     if args.screenshot:
-        check_output(args.screenshot, "screenshot")
+        check_output(args.screenshot, "screenshot", kind="png", force=args.force,
+                     option="--screenshot")  # fmt: skip
     if not (args.noise >= 0 and args.noise <= 1000):  # also refuses NaN
         raise InputError(f"--noise must be between 0 and 1000 px, got {args.noise}")
     if not args.headless:
@@ -116,7 +132,7 @@ def _cmd_export_dlt(args: argparse.Namespace) -> int:
     from wingdigitizer.io.calibration import load_calibration
     from wingdigitizer.io.dlt import save_dlt_coefficients
 
-    check_output(args.output, "DLT coefficient file")
+    check_output(args.output, "DLT coefficient file", kind="text", force=args.force)
     rig = load_calibration(args.calibration)
     distorted = [c.name for c in rig.cameras if c.has_distortion]
     if distorted:
@@ -133,7 +149,7 @@ def _cmd_import_dlt(args: argparse.Namespace) -> int:
     from wingdigitizer.io.dlt import load_dlt_rig
 
     sizes = [_parse_size(s) for s in args.image_size]
-    check_output(args.output, "calibration file")
+    check_output(args.output, "calibration file", kind="calibration", force=args.force)
     imp = load_dlt_rig(args.coefficients, sizes, origin=args.origin)
     for cam, err, asp in zip(imp.rig.cameras, imp.model_error_px, imp.aspect_ratio, strict=True):
         print(f"  {cam.name}: c = {cam.principal_distance:.2f} px, aspect {asp:.5f}, "
@@ -174,6 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--noise", type=float, default=0.5, help="image noise in px (headless demo)")
     d.add_argument("--screenshot", metavar="PNG", help="render the window to PNG and exit")
     d.add_argument("--demo-dir", metavar="DIR", help="where the demo data is built and cached")
+    add_force(d)
     d.set_defaults(func=_cmd_demo)
 
     i = sub.add_parser("info", help="summarize a calibration file")
@@ -186,6 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="DLT coefficient file to write (11 rows, one column per camera)")
     e.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",
                    help=ORIGIN_HELP)
+    add_force(e)
     e.set_defaults(func=_cmd_export_dlt)
 
     m = sub.add_parser("import-dlt", help="fit cameras to DLTdv8/easyWand DLT coefficients")
@@ -198,6 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="calibration file to write")
     m.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",
                    help=ORIGIN_HELP)
+    add_force(m)
     m.set_defaults(func=_cmd_import_dlt)
 
     for module in COMMAND_MODULES:

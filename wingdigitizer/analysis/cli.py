@@ -15,7 +15,11 @@ import numpy as np
 
 from wingdigitizer.errors import InputError
 
-__all__ = ["add_parser", "parse_cutoff"]
+__all__ = ["MAX_MONTE_CARLO", "add_parser", "parse_cutoff"]
+
+#: Most Monte Carlo draws ``analyze`` runs: the SDs are then known to 0.7% (1 / sqrt(2 N));
+#: more would only take hours (a billion draws never ended).
+MAX_MONTE_CARLO = 10_000
 
 
 def parse_cutoff(text: str) -> float | str:
@@ -27,8 +31,9 @@ def parse_cutoff(text: str) -> float | str:
     except ValueError:
         raise argparse.ArgumentTypeError(f"--cutoff must be 'auto' or a frequency in Hz, got "
                                          f"{text!r}") from None  # fmt: skip
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"--cutoff must be positive, got {text!r}")
+    if not (v > 0 and v < 1e9):  # also refuses NaN and inf
+        raise argparse.ArgumentTypeError(f"--cutoff must be a positive, finite frequency in Hz, "
+                                         f"got {text!r}")  # fmt: skip
     return v
 
 
@@ -67,17 +72,27 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     from wingdigitizer.analysis.wingdef import load_wing_definition
 
     t0 = time.perf_counter()
-    if args.monte_carlo < 0 or args.monte_carlo == 1:
-        raise InputError(f"--monte-carlo needs at least 2 draws (or 0 for none), got "
+    if args.monte_carlo < 0 or args.monte_carlo == 1 or args.monte_carlo > MAX_MONTE_CARLO:
+        raise InputError(f"--monte-carlo needs 2 to {MAX_MONTE_CARLO} draws (or 0 for none), got "
                          f"{args.monte_carlo}")  # fmt: skip
+    if not 0 <= args.max_gap <= 10**6:
+        raise InputError(f"--max-gap must be 0 to 1000000 frames, got {args.max_gap}")
     if args.mesh_format and not args.mesh_dir:
         raise InputError("--mesh-format needs --mesh-dir (the folder for the mesh files)")
     from pathlib import Path
+
+    from wingdigitizer.io.atomic import check_writable, real_target
 
     for opt, f in (("-o", args.output), ("--csv", args.csv)):
         if f and not Path(f).absolute().parent.is_dir():
             raise InputError(f"{opt}: the folder {Path(f).absolute().parent} does not exist",
                              path=f)  # fmt: skip
+    if args.csv and real_target(args.csv) == real_target(args.output):
+        raise InputError("-o and --csv are the same file; give them different names")
+    check_writable(args.output, what="results file", kind="results", force=args.force)
+    if args.csv:
+        check_writable(args.csv, what="kinematics table", kind="text", force=args.force,
+                       option="--csv")  # fmt: skip
     wing = load_wing_definition(args.wing)
     template = None
     if args.template:
@@ -178,5 +193,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--mesh-format", choices=("vtk", "ply", "obj"),
                    help="mesh file format (default vtk, with a .pvd series for ParaView)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    from wingdigitizer.cli import add_force
+
+    add_force(p)
     p.set_defaults(func=_cmd_analyze)
     return p

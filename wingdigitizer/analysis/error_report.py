@@ -67,7 +67,7 @@ def project_error_report(project, *, sigmas_px=None, max_points: int = 20000, se
         from wingdigitizer.io.project import load_project
 
         source = os.fspath(project)
-        session = load_project(source)
+        session = load_project(source, read_only=True)  # only read: no lock taken
     rig = session.calibration
     if rig is None:
         raise InputError("the project has no calibration: no reprojection errors", path=source)

@@ -49,7 +49,6 @@ import csv
 import io
 import json
 import os
-import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from datetime import UTC, datetime
@@ -66,7 +65,7 @@ from wingdigitizer.errors import (
     check_cancel,
     report_progress,
 )
-from wingdigitizer.io.atomic import write_text_atomic
+from wingdigitizer.io.atomic import real_target, replacing, write_text_atomic
 
 __all__ = ["FORMAT_NAME", "FORMAT_VERSION", "MESH_FORMATS", "CSV_COLUMNS", "write_results_h5",
            "kinematics_csv_text", "write_kinematics_csv", "write_meshes", "mesh_file_name"]  # fmt: skip
@@ -81,23 +80,17 @@ ERROR_COLUMNS = ("incidence_sd_deg", "twist_sd_deg", "camber_sd_pct")
 
 
 @contextmanager
-def _replacing(path: Path, suffix: str) -> Iterator[Path]:
-    """A temporary path beside ``path``; renamed over it if the block succeeds."""
+def _replacing(path: Path, suffix: str, kind: str, what: str) -> Iterator[Path]:
+    """A temporary path beside ``path``; renamed over it if the block succeeds.
+
+    `wingdigitizer.io.atomic.replacing`: the file mode from the umask, a symlink's target
+    replaced (the link kept), and an existing file of another kind (a project) refused.
+    """
     path = Path(path)
-    if not path.parent.is_dir():
+    if not real_target(path).parent.is_dir():
         raise InputError("the output folder does not exist", path=path.parent)
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp" + suffix,
-                               dir=path.parent)  # fmt: skip
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with replacing(path, suffix=suffix, kind=kind, what=what) as tmp:
+        yield tmp
 
 
 def _software_version() -> str:
@@ -122,7 +115,7 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
     path = Path(path)
     F = result.n_frames
     ns, nc = result.n_span, result.n_chord
-    with _replacing(path, ".h5") as tmp, h5py.File(tmp, "w") as h:
+    with _replacing(path, ".h5", "results", "results file") as tmp, h5py.File(tmp, "w") as h:
         h.attrs["format"] = FORMAT_NAME
         h.attrs["format_version"] = FORMAT_VERSION
         h.attrs["software"] = "wingdigitizer"
@@ -255,7 +248,8 @@ def write_kinematics_csv(result: AnalysisResult, path: str | os.PathLike) -> Pat
     path = Path(path)
     if not path.parent.is_dir():
         raise InputError("the output folder does not exist", path=path.parent)
-    return write_text_atomic(path, kinematics_csv_text(result))
+    return write_text_atomic(path, kinematics_csv_text(result), kind="text",
+                             what="kinematics table")  # fmt: skip
 
 
 def mesh_file_name(result: AnalysisResult, frame: int, fmt: str) -> str:
@@ -307,7 +301,7 @@ def write_meshes(result: AnalysisResult, directory: str | os.PathLike, fmt: str 
             pd = {"incidence_deg": inc.astype(np.float32), "station": st.astype(np.float32)}
         mesh = meshio.Mesh(V, [("quad", quads)], point_data=pd)
         target = d / mesh_file_name(result, result.frames[i], fmt)
-        with _replacing(target, MESH_FORMATS[fmt]) as tmp:
+        with _replacing(target, MESH_FORMATS[fmt], "mesh", "mesh file") as tmp:
             if fmt == "vtk":
                 meshio.write(tmp, mesh, file_format="vtk", binary=True)
             elif fmt == "ply":
@@ -324,6 +318,7 @@ def write_meshes(result: AnalysisResult, directory: str | os.PathLike, fmt: str 
                   for t, f in entries]  # fmt: skip
         lines += ["  </Collection>", "</VTKFile>", ""]
         stem = mesh_file_name(result, 0, "vtk").rsplit("_", 1)[0]
-        written.append(write_text_atomic(d / f"{stem}.pvd", "\n".join(lines)))
+        written.append(write_text_atomic(d / f"{stem}.pvd", "\n".join(lines), kind="text",
+                                         what="ParaView series file"))  # fmt: skip
     report_progress(progress, 1.0, f"wrote {len(idx)} meshes")
     return written

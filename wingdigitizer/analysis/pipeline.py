@@ -355,7 +355,10 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
         from wingdigitizer.analysis.template_analysis import template_columns, template_surfaces
         from wingdigitizer.analysis.template_fit import fit_template_sequence
 
+        from wingdigitizer.analysis.template import check_template_scale
+
         f_cols, o_cols = template_columns(template, pnames, wing)
+        check_template_scale(template, filt.X[:, f_cols], source=template.path)
         t_fit = fit_template_sequence(
             template, filt.X[:, f_cols], filt.X[:, o_cols] if o_cols else None,
             options=template_options, cancel=cancel,
@@ -465,7 +468,7 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
         from wingdigitizer.io.project import load_project
 
         source = os.fspath(project)
-        session = load_project(source)
+        session = load_project(source, read_only=True)  # only read: no lock taken
     rig = session.calibration
     if rig is None:
         raise InputError("the project has no calibration: 3D points cannot be reconstructed",

@@ -338,7 +338,6 @@ def template_from_dict(d: Mapping, *, path: str | os.PathLike | None = None) -> 
 def load_template(path: str | os.PathLike) -> WingTemplate:
     """Read a wing template JSON file (``docs/wing-template.md``)."""
     from wingdigitizer._resources import shipped_names, shipped_or_path
-
     from wingdigitizer.io.validate import read_text
 
     path = shipped_or_path(path, "templates")
@@ -361,7 +360,7 @@ def save_template(template: WingTemplate, path: str | os.PathLike) -> Path:
     text = json.dumps(template.to_dict(), indent=1)
     # One [x, y] pair per line: a readable file, and diffs that show which point moved.
     text = re.sub(r"\[\s+(-?[0-9.eE+-]+),\s+(-?[0-9.eE+-]+)\s+\]", r"[\1, \2]", text)
-    return write_text_atomic(path, text + "\n")
+    return write_text_atomic(path, text + "\n", kind="json", what="wing template")
 
 
 def example_template_path(name: str = "locust_hindwing") -> Path:
@@ -531,3 +530,39 @@ def template_from_wing_scene(scene=None, *, n_outline: int = 160,
                          "scene": {k: v for k, v in scene.to_dict().items()
                                    if k in ("span", "root_chord", "root_narrowing",
                                             "leading_edge_offset", "tip_chord_offset")}})  # fmt: skip
+
+
+#: How far the template's size may differ from the measured wing's (a factor either way)
+#: before the fit is refused: a wing template is bent, never stretched, so a factor of 2
+#: is already a wrong file or wrong units (mm vs m: 1000).
+MAX_SCALE_MISMATCH = 2.0
+
+
+def check_template_scale(template: WingTemplate, X: np.ndarray, *, source: object = None) -> float:
+    """Compare the template's feature distances with the measured 3D ones; return their ratio.
+
+    ``X`` is (n_frames, n_features, 3) mm, columns in the template's feature order. The
+    median over frames and feature pairs of measured / template distance must be within
+    a factor `MAX_SCALE_MISMATCH` of 1 (bending shortens chords a little, never by half),
+    else `InputError`: the template is in other units or for another wing.
+    """
+    F = np.asarray([template.features[n] for n in template.feature_names], float)
+    X = np.asarray(X, float)
+    if len(F) < 2 or X.ndim != 3 or X.shape[1] != len(F):
+        return float("nan")
+    i, j = np.triu_indices(len(F), 1)
+    d_t = np.linalg.norm(F[i] - F[j], axis=-1)
+    with np.errstate(invalid="ignore"):
+        d_m = np.linalg.norm(X[:, i] - X[:, j], axis=-1)
+    ok = np.isfinite(d_m) & (d_t > 0)[None]
+    if not ok.any():
+        return float("nan")
+    ratio = float(np.median((d_m / np.where(d_t > 0, d_t, 1.0))[ok]))
+    if not (1 / MAX_SCALE_MISMATCH <= ratio <= MAX_SCALE_MISMATCH):
+        bigger = "smaller" if ratio > 1 else "larger"
+        factor = ratio if ratio > 1 else 1 / ratio
+        raise InputError(f"the wing template is {factor:.3g} times {bigger} than the wing "
+                         "measured in the project (median distance between its features); "
+                         "wrong units or another wing's template? A template is bent, never "
+                         "stretched", path=source)  # fmt: skip
+    return ratio

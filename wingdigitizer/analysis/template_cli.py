@@ -16,16 +16,17 @@ from __future__ import annotations
 
 import argparse
 import io
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from wingdigitizer.errors import Cancelled, InputError
 
-__all__ = ["add_parser", "run"]
+__all__ = ["MAX_STATIONS", "add_parser", "run"]
+
+#: Most spanwise stations (one incidence per station and frame).
+MAX_STATIONS = 1000
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -52,6 +53,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--meshes", action="store_true", help="also store the 100 x 100 meshes")
     p.add_argument("-o", "--output", required=True, metavar="FIT.npz", help="file to write")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    from wingdigitizer.cli import add_force
+
+    add_force(p)
     p.set_defaults(func=run)
     return p
 
@@ -69,18 +73,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write beside the target, then replace: the old file or the new one, never half."""
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """`wingdigitizer.io.atomic.write_bytes_atomic`: the old file or the new one, never half;
+    the mode from the umask, a symlink's target replaced, never a file of another kind."""
+    from wingdigitizer.io.atomic import write_bytes_atomic
+
+    write_bytes_atomic(path, data, kind="npz", what="fit file")
 
 
 def _frame_range(text: str | None, n: int) -> range:
@@ -99,15 +96,18 @@ def _frame_range(text: str | None, n: int) -> range:
 def _run(args: argparse.Namespace) -> int:
     from wingdigitizer.analysis.template import load_template, match_feature_names
     from wingdigitizer.analysis.template_fit import TemplateFitOptions, fit_template_sequence
+    from wingdigitizer.io import validate as v
+    from wingdigitizer.io.atomic import check_writable
     from wingdigitizer.io.project import load_project
 
-    if args.stations < 2:
-        raise InputError(f"--stations must be >= 2, got {args.stations}")
+    v.as_int(args.stations, "--stations", lo=2, hi=MAX_STATIONS)
+    v.as_float(args.point_sigma, "--point-sigma", positive=True, hi=1e3)
     out = Path(args.output)
     if not out.parent.is_dir():
         raise InputError("the folder to write to does not exist", path=out)
+    check_writable(out, what="fit file", kind="npz", force=args.force)
     template = load_template(args.template)
-    session = load_project(args.project)
+    session = load_project(args.project, read_only=True)  # only read: no lock
     names = list(session.point_names)
     if args.outline_group is not None:
         outline = [p.name for p in session.points if p.group == args.outline_group]
@@ -130,6 +130,9 @@ def _run(args: argparse.Namespace) -> int:
             print(f"\r{msg} ({100 * f:.0f}%)", end="", file=sys.stderr, flush=True)
 
     X = session.reconstruct_all(progress=None).X[frames.start:frames.stop:frames.step]
+    from wingdigitizer.analysis.template import check_template_scale
+
+    check_template_scale(template, X[:, cols], source=args.template)
     Xo = X[:, [names.index(n) for n in outline]] if outline else None
     fit = fit_template_sequence(template, X[:, cols], Xo,
                                 options=TemplateFitOptions(point_sigma_mm=args.point_sigma),

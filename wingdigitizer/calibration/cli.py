@@ -84,6 +84,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--ellipse-correction", choices=("auto", "on", "off"), default="auto",
                    help="correct the dots' perspective bias (auto: where it matters)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
+    from wingdigitizer.cli import add_force
+
+    add_force(p)
     from wingdigitizer.calibration import wand_cli  # --wand / --self (wand_cli.py)
 
     wand_cli.add_arguments(p)
@@ -137,7 +140,8 @@ def _run(args: argparse.Namespace) -> int:
     from wingdigitizer.io.atomic import check_writable
 
     # Before minutes of bundle adjustment: can the result be written at all?
-    check_writable(args.output, what="calibration file")
+    check_writable(args.output, what="calibration file", kind="calibration", force=args.force)
+    _check_numbers(args)
     progress = _progress_printer(args.quiet)
     common = {
         "distortion": args.distortion,
@@ -154,8 +158,6 @@ def _run(args: argparse.Namespace) -> int:
     sizes_given = parse_image_sizes(args.image_size)
     if wand_cli.wants_wand(args):
         return wand_cli.run(args, sizes_given, progress)
-    if args.pitch is not None and not args.pitch > 0:
-        raise InputError(f"--pitch must be > 0 mm, got {args.pitch}")
     if args.points and args.control:
         raise InputError("give --points or --control, not both")
     if (args.points or args.control) and args.camdirs:
@@ -196,6 +198,33 @@ def _run(args: argparse.Namespace) -> int:
     print(result.summary())
     print(f"wrote {path}")
     return 0
+
+
+def _check_numbers(args: argparse.Namespace) -> None:
+    """Every numeric option within physical bounds (one error line naming it), before work."""
+    from wingdigitizer.io import validate as v
+
+    if args.pitch is not None:
+        v.as_float(args.pitch, "--pitch", positive=True, lo=1e-3, hi=1e5)
+    if args.dot_diameter is not None:
+        v.as_float(args.dot_diameter, "--dot-diameter", positive=True, lo=1e-4, hi=1e5)
+        if args.pitch is not None and args.dot_diameter >= args.pitch:
+            raise InputError(f"--dot-diameter ({args.dot_diameter:g} mm) must be smaller than "
+                             f"--pitch ({args.pitch:g} mm): the dots would touch")  # fmt: skip
+    if args.marker_size is not None:
+        v.as_float(args.marker_size, "--marker-size", positive=True, lo=1e-4, hi=1e5)
+        if args.pitch is not None and args.marker_size >= args.pitch:
+            raise InputError(f"--marker-size ({args.marker_size:g} mm) must be smaller than "
+                             f"--pitch, the square side ({args.pitch:g} mm)")  # fmt: skip
+    v.as_float(args.loss_scale, "--loss-scale", positive=True, hi=1e4)
+    v.as_float(args.reject_sigma, "--reject-sigma", lo=1.0, hi=1e3)
+    if args.holdout is not None:
+        v.as_int(args.holdout, "--holdout", lo=0, hi=10**6)
+    wl = getattr(args, "wand_length", None)
+    if wl is not None:
+        v.as_float(wl, "--wand-length", positive=True, hi=1e6)
+    for f in getattr(args, "focal", None) or ():
+        v.as_float(f, "--focal", positive=True, lo=1.0, hi=v.MAX_PRINCIPAL_DISTANCE)
 
 
 def _calibrate_boards(args: argparse.Namespace, progress, kw: dict):

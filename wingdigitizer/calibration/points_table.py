@@ -337,7 +337,8 @@ def write_points_table(path: str | os.PathLike, obs: TargetObservations) -> Path
     lab = obs.labels
     if lab is None:
         raise InputError("write_points_table needs grid observations (with rows and columns)")
-    with replacing(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as f:
+    with replacing(path, kind="text", what="points table") as tmp, \
+            open(tmp, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
         w.writerow(POINT_COLUMNS)
         for k, cam in enumerate(obs.camera_names):

@@ -164,6 +164,12 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
         if len(args.focal) not in (1, len(sizes)):
             raise InputError(f"--focal: give one value or one per camera ({len(sizes)})")
         focal = args.focal if len(args.focal) > 1 else args.focal * len(sizes)
+        from wingdigitizer.io import validate as v
+
+        for f, (w, h) in zip(focal, sizes, strict=True):
+            side = max(w, h)
+            v.as_float(f, f"--focal (px) for a {w}x{h} image", lo=v.MIN_FOCAL_RATIO * side,
+                       hi=v.MAX_FOCAL_RATIO * side)  # fmt: skip
     axes = None
     axis_mode = "plane" if getattr(args, "axes_plane", False) else "xz"
     if args.axes:
@@ -218,6 +224,13 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
             except ValueError:
                 raise InputError("--camera-distance must look like 1,2,1500 (cameras I and J, "
                                  "distance)") from None  # fmt: skip
+            from wingdigitizer.io import validate as v
+
+            n = len(sizes)
+            if not (0 <= dist[0] < n and 0 <= dist[1] < n) or dist[0] == dist[1]:
+                raise InputError(f"--camera-distance: I and J must be two different cameras, 1 "
+                                 f"to {n}, got {i},{j}")  # fmt: skip
+            v.as_float(dist[2], "--camera-distance D (mm)", positive=True, hi=1e7)
         desc.update({"kind": f"self-calibration ({main.kind})", "file": args.self_points})
         result = self_calibrate(pts.reshape(pts.shape[0], -1, 2), sizes, camera_distance=dist,
                                 holdout=args.holdout, input_description=desc, **common)  # fmt: skip

@@ -20,6 +20,12 @@ from wingdigitizer.errors import InputError
 __all__ = ["add_parsers"]
 
 
+def add_force(parser) -> None:
+    from wingdigitizer.cli import add_force as add
+
+    add(parser)
+
+
 def add_parsers(subparsers) -> None:
     """Register ``new-project``, ``import-points`` and ``export-points``."""
     n = subparsers.add_parser(
@@ -36,7 +42,9 @@ def add_parsers(subparsers) -> None:
                    "videos where they say)")  # fmt: skip
     n.add_argument("--points", metavar="NAMES", help="comma-separated point names to define")
     n.add_argument("-o", "--output", required=True, metavar="PROJECT.wdproj",
-                   help="the project file to write")
+                   help="the project file to write (never over an existing project, unless "
+                   "--force)")  # fmt: skip
+    add_force(n)
     n.set_defaults(func=_new_project)
 
     i = subparsers.add_parser(
@@ -49,6 +57,7 @@ def add_parsers(subparsers) -> None:
     i.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",
                    help="DLTdv8: upper-left (default); DLTdv 5-7 and Argus: lower-left")
     i.add_argument("-o", "--output", metavar="OUT.wdproj", help="save here (default: in place)")
+    add_force(i)
     i.set_defaults(func=_import_points)
 
     e = subparsers.add_parser(
@@ -59,6 +68,7 @@ def add_parsers(subparsers) -> None:
     e.add_argument("-o", "--output", required=True, metavar="PREFIX",
                    help="e.g. out/trial01_ -> out/trial01_xypts.csv")
     e.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left")
+    add_force(e)
     e.set_defaults(func=_export_points)
 
 
@@ -77,11 +87,15 @@ def _parse_cameras(items: list[str]) -> list[tuple[str, str]]:
 
 def _new_project(args: argparse.Namespace) -> int:
     from wingdigitizer.digitize.session import Session
+    from wingdigitizer.io import validate as v
     from wingdigitizer.io.calibration import load_calibration
-    from wingdigitizer.io.project import close_project, save_project
+    from wingdigitizer.io.project import check_project_output, close_project, save_project
     from wingdigitizer.media.factory import open_source
 
     cams = _parse_cameras(args.camera)
+    if args.fps is not None:
+        v.as_float(args.fps, "--fps", positive=True, hi=1e9)
+    check_project_output(args.output, force=args.force)
     rig = load_calibration(args.calibration) if args.calibration else None
     if rig is not None:
         given = dict(cams)
@@ -122,21 +136,42 @@ def _new_project(args: argparse.Namespace) -> int:
 
 
 def _import_points(args: argparse.Namespace) -> int:
+    from wingdigitizer.io.atomic import real_target
     from wingdigitizer.io.dltdv import import_xypts
-    from wingdigitizer.io.project import opened_project, save_project
+    from wingdigitizer.io.lock import ProjectLocked
+    from wingdigitizer.io.project import (
+        check_project_output,
+        close_project,
+        load_project,
+        save_project,
+    )
 
-    with opened_project(args.project) as session:
+    elsewhere = bool(args.output) and real_target(args.output) != real_target(args.project)
+    if args.output:
+        check_project_output(args.output, source=args.project, force=args.force)
+    try:
+        session = load_project(args.project, read_only=elsewhere)
+    except ProjectLocked as exc:
+        raise exc.with_hint("Close it there, or import into a copy with -o OTHER.wdproj") \
+            from None  # fmt: skip
+    try:
         n = import_xypts(session, args.xypts, origin=args.origin)
         out = save_project(session, args.output or args.project)
+    finally:
+        close_project(session)
     print(f"imported {n} observations from {args.xypts} ({session.n_points} points); saved {out}")
     return 0
 
 
 def _export_points(args: argparse.Namespace) -> int:
+    from wingdigitizer.io.atomic import allow_replacing
     from wingdigitizer.io.dltdv import export_dltdv
     from wingdigitizer.io.project import opened_project
 
     with opened_project(args.project, read_only=True) as session:
+        if args.force:
+            for suffix in ("xypts", "offsets", "pointnames", "xyzpts", "xyzres"):
+                allow_replacing(f"{args.output}{suffix}.csv")
         files = export_dltdv(session, args.output, origin=args.origin)
     for kind, path in files.items():
         print(f"wrote {path} ({kind})")

@@ -145,10 +145,15 @@ def render_screenshot(
     while time.monotonic() < end:  # let timers (deferred refreshes, read-ahead) run
         app.processEvents(QtCore.QEventLoop.ProcessEventsFlag.AllEvents, 50)
         time.sleep(0.01)
+    from wingdigitizer.io.atomic import replacing
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not window.grab().save(str(path)):
-        raise InputError("could not write the screenshot", path=path)
+    # Through the atomic writer: a failed grab leaves the old file, and an existing file of
+    # another kind (a project) is never replaced by an image.
+    with replacing(path, suffix=".png", kind="png", what="screenshot") as tmp:
+        if not window.grab().save(str(tmp), "PNG"):
+            raise InputError("could not write the screenshot", path=path)
     return path
 
 
@@ -208,7 +213,8 @@ def run_gui(
                     return 2
             else:
                 project_path = build_demo_with_progress(win, demo_dir)
-        if project_path is not None and not win.open_project(project_path):
+        if project_path is not None and not win.open_project(project_path,
+                                                             read_only=bool(screenshot)):
             code = 2
         if screenshot:
             out = render_screenshot(win, screenshot)

@@ -15,7 +15,8 @@ def _run_gui(args: argparse.Namespace) -> int:
     from wingdigitizer.cli import check_output, has_display, use_offscreen_if_headless
 
     if args.screenshot:
-        check_output(args.screenshot, "screenshot")
+        check_output(args.screenshot, "screenshot", kind="png", force=args.force,
+                     option="--screenshot")  # fmt: skip
         use_offscreen_if_headless()
     elif not has_display():
         print("error: no display to open a window on (set DISPLAY, or use --screenshot PNG)",
@@ -23,6 +24,8 @@ def _run_gui(args: argparse.Namespace) -> int:
         return 2
     from wingdigitizer.gui.app import run_gui
 
+    # A screenshot only looks: the project is opened read-only (no lock; a read-only mount
+    # or a project open in a window is fine).
     return run_gui(args.project, screenshot=args.screenshot)
 
 
@@ -37,6 +40,9 @@ def add_parsers(subparsers) -> None:
             metavar="PNG",
             help="render the loaded window to PNG and exit (works offscreen)",
         )
+        from wingdigitizer.cli import add_force
+
+        add_force(g)
         g.set_defaults(func=_run_gui)
 
 

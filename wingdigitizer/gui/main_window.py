@@ -258,9 +258,9 @@ class MainWindow(QtWidgets.QMainWindow):
             self.views[camera].ensure_visible(x, y)
 
     # ============================================================ session
-    def open_project(self, path) -> bool:
+    def open_project(self, path, *, read_only: bool = False) -> bool:
         """Open a project file; on failure say why and keep the current one."""
-        return self.project.open_project(path)
+        return self.project.open_project(path, read_only=read_only)
 
     def set_session(self, session: Session) -> None:
         """Show ``session`` (closing the current one), restoring its saved view state."""

@@ -113,17 +113,18 @@ class ProjectController(QtCore.QObject):
             self.autosaver = Autosaver(session, session.path, self.autosave_interval_s)
             self.bridge.attach_autosaver(self.autosaver)
 
-    def open_project(self, path: str | os.PathLike) -> bool:
+    def open_project(self, path: str | os.PathLike, *, read_only: bool = False) -> bool:
         """Open a project file; on failure say why and keep the current one.
 
         If another process has the project (its lock), offer to open it read-only.
+        ``read_only`` opens it read-only at once (no lock: a screenshot only looks).
         """
         from wingdigitizer.io.lock import ProjectLocked
         from wingdigitizer.io.project import load_project
 
         try:
             try:
-                session = load_project(path)
+                session = load_project(path, read_only=read_only)
             except ProjectLocked as exc:
                 if not messages.ask(self.parent_widget, "Project in use",
                                     f"{exc}.\n\nOpen it read-only?"):  # fmt: skip

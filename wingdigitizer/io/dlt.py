@@ -211,7 +211,7 @@ def save_dlt_coefficients(
                          "camera); nothing was written", path=path)  # fmt: skip
     if world_mirror(rig) is not None:  # back into the mirrored world the DLT came from
         L = mirror_dlt(L)
-    with replacing(path) as tmp:
+    with replacing(path, kind="text", what="DLT coefficient file") as tmp:
         np.savetxt(tmp, L, delimiter=",", fmt="%.17g")
     return path
 

@@ -157,7 +157,7 @@ def _write_table(path: Path, header: list[str], rows: np.ndarray) -> None:
     buf.write(",".join(header) + "\n")
     for row in rows:
         buf.write(",".join(_fmt(v) for v in row) + "\n")
-    write_text_atomic(path, buf.getvalue())
+    write_text_atomic(path, buf.getvalue(), kind="text", what="DLTdv CSV file")
 
 
 def _read_table(path: Path) -> tuple[list[str], np.ndarray]:
@@ -426,7 +426,7 @@ def export_dltdv(session: Session, prefix: str | os.PathLike, *, origin: str = D
         w.writerow(["index", "name", "group"])
         for i, (n, g) in enumerate(zip(snap.point_names, snap.point_groups, strict=True)):
             w.writerow([f"pt{i + 1}", n, g])
-        write_text_atomic(p, buf.getvalue())
+        write_text_atomic(p, buf.getvalue(), kind="text", what="point names CSV")
         out["pointnames"] = p
     return out
 

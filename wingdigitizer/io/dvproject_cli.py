@@ -20,17 +20,22 @@ _ORIGIN_HELP = "pixel origin of the file's points and coefficients: DLTdv8 upper
 
 
 def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = str(text).lower().split("x")
-        return int(w), int(h)
-    except ValueError:
-        raise InputError(f"image size must look like 1024x512, got {text!r}") from None
+    from wingdigitizer.io.validate import parse_image_size
+
+    return parse_image_size(text, "--image-size")
+
+
+def _add_force(parser) -> None:
+    from wingdigitizer.cli import add_force
+
+    add_force(parser)
 
 
 def _cmd_dvproject(args: argparse.Namespace) -> int:
     from wingdigitizer.io.dvproject import dvproject_to_session, read_dvproject
-    from wingdigitizer.io.project import save_project
+    from wingdigitizer.io.project import check_project_output, close_project, save_project
 
+    check_project_output(args.output, force=args.force)
     dv = read_dvproject(args.project, origin=args.origin)
     session, notes = dvproject_to_session(dv, folder=Path(args.project).parent,
                                           origin=args.origin)  # fmt: skip
@@ -42,16 +47,21 @@ def _cmd_dvproject(args: argparse.Namespace) -> int:
           f"{'DLT calibration' if dv.dlt is not None else 'no calibration'}")  # fmt: skip
     for n in notes:
         print(f"note: {n}")
-    path = save_project(session, args.output)
+    try:
+        path = save_project(session, args.output)
+    finally:
+        close_project(session)
     print(f"wrote {path}")
     return 0
 
 
 def _cmd_easywand(args: argparse.Namespace) -> int:
+    from wingdigitizer.io.atomic import check_writable
     from wingdigitizer.io.calibration import save_calibration
     from wingdigitizer.io.dlt import MIRROR_MESSAGE, rig_from_dlt
     from wingdigitizer.io.dvproject import read_easywand
 
+    check_writable(args.output, what="calibration file", kind="calibration", force=args.force)
     sizes = [_size(s) for s in args.image_size] if args.image_size else None
     ew = read_easywand(args.file, image_sizes=sizes)
     if ew.image_sizes is None:
@@ -93,6 +103,7 @@ def add_parsers(sub) -> None:
                    help="the wingdigitizer project to write")
     p.add_argument("--origin", choices=("upper-left", "lower-left"), default="upper-left",
                    help=_ORIGIN_HELP)
+    _add_force(p)
     p.set_defaults(func=_cmd_dvproject)
     e = sub.add_parser("import-easywand", help="cameras from an easyWand file "
                        "(*_easyWandData.mat, *_easyWand6Data.mat)")  # fmt: skip
@@ -104,4 +115,5 @@ def add_parsers(sub) -> None:
     e.add_argument("--origin", choices=("upper-left", "lower-left"), default=None,
                    help="override the file's pixel origin (easyWand 5: lower-left; easyWand 6: "
                    "as saved)")  # fmt: skip
+    _add_force(e)
     e.set_defaults(func=_cmd_easywand)

@@ -106,7 +106,8 @@ def write_anipose_toml(rig: CameraRig, path: str | os.PathLike, *, units: str = 
               "software = \"wingdigitizer\""]  # fmt: skip
     if rms is not None and math.isfinite(rms):
         lines.append(f"error = {_toml_number(rms)}")
-    return write_text_atomic(path, "\n".join(lines) + "\n")
+    return write_text_atomic(path, "\n".join(lines) + "\n", kind="text",
+                             what="calibration.toml")  # fmt: skip
 
 
 def _get(d: dict, key: str, where: str, path) -> object:

@@ -37,6 +37,7 @@ def add_parsers(subparsers) -> None:
                    help="the file to write; its ending chooses the format")
     p.add_argument("--units", choices=("m", "mm", "cm"), default=None,
                    help="length unit in the output (default: m for .toml, mm for OpenCV)")
+    _add_force(p)
     p.set_defaults(func=_run_export)
     q = subparsers.add_parser(
         "import-calibration",
@@ -53,7 +54,14 @@ def add_parsers(subparsers) -> None:
                    "unless the file says)")  # fmt: skip
     q.add_argument("--image-size", action="append", metavar="WxH",
                    help="OpenCV files without image_width/height: once per file")
+    _add_force(q)
     q.set_defaults(func=_run_import)
+
+
+def _add_force(parser) -> None:
+    from wingdigitizer.cli import add_force
+
+    add_force(parser)
 
 
 def _guard(fn, args) -> int:
@@ -74,11 +82,16 @@ def _run_import(args: argparse.Namespace) -> int:
 
 def _export(args: argparse.Namespace) -> int:
     from wingdigitizer.io import interchange
+    from wingdigitizer.io.atomic import check_writable
     from wingdigitizer.io.calibration import load_calibration
 
     rig = load_calibration(args.calibration)
     out = Path(args.output)
     suffix = out.suffix.lower()
+    targets = [out] if suffix == ".toml" else \
+        interchange.opencv_camera_paths(rig, out) if suffix in _OPENCV else []  # fmt: skip
+    for t in targets:
+        check_writable(t, what="calibration export", kind="text", force=args.force)
     if suffix == ".toml":
         units = args.units or "m"
         interchange.write_anipose_toml(rig, out, units=units)
@@ -97,8 +110,10 @@ def _export(args: argparse.Namespace) -> int:
 def _import(args: argparse.Namespace) -> int:
     from wingdigitizer.calibration.cli import _size
     from wingdigitizer.io import interchange
+    from wingdigitizer.io.atomic import check_writable
     from wingdigitizer.io.calibration import save_calibration
 
+    check_writable(args.output, what="calibration file", kind="calibration", force=args.force)
     paths = [Path(p) for p in args.inputs]
     kinds = {".toml" if p.suffix.lower() == ".toml" else
              "opencv" if p.suffix.lower() in _OPENCV else p.suffix for p in paths}  # fmt: skip

@@ -62,9 +62,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import numbers
 import os
 import threading
-import numbers
 import time
 import weakref
 from collections.abc import Iterator
@@ -325,10 +325,42 @@ def _write(h: h5py.File, snap: SessionSnapshot, folder: Path) -> None:
     assert (nc, nf, npts) == snap.provenance.shape
 
 
+def check_project_output(path: str | os.PathLike, *, source: str | os.PathLike | None = None,
+                         force: bool = False, option: str = "-o") -> Path:
+    """Raise `InputError` now unless a command may write its project to ``path``.
+
+    The folder must be writable; an existing file there is replaced only if it is
+    ``source`` itself (the project the command read), or with ``force`` (``--force``):
+    never another project (its points would be gone) or a file of another kind.
+    """
+    from wingdigitizer.io.atomic import allow_replacing, check_writable, file_kind
+
+    p = _check_path(path)
+    check_writable(p, what="project file")
+    if force:
+        allow_replacing(p)
+        return p
+    kind = file_kind(real_target(p))
+    if kind is None:
+        return p
+    if source is not None and real_target(source) == real_target(p):
+        return p
+    what = "another wingdigitizer project" if kind == "project" else \
+        "a file that is not a wingdigitizer project"  # fmt: skip
+    raise InputError(f"{option}: refusing to replace this file: it is {what}, and everything in "
+                     "it would be lost. Choose another file name, or give --force to replace it",
+                     path=p)  # fmt: skip
+
+
 def _check_replaceable(path: Path) -> None:
     """Refuse to overwrite a file that is not (or is a newer) wingdigitizer project."""
+    from wingdigitizer.io import atomic
+
     if not path.exists():
         return
+    with atomic._forced_lock:
+        if path in atomic._forced:  # the command's --force
+            return
     if path.is_dir():
         raise InputError("is a folder, not a project file", path=path)
     problem = None

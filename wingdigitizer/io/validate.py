@@ -28,6 +28,8 @@ from wingdigitizer.errors import InputError
 
 #: Largest image side, px.
 MAX_IMAGE_SIDE = 100_000
+#: Smallest image side an option may give, px (a 1x1 "image" is a typing error).
+MIN_IMAGE_SIDE = 16
 #: Largest principal distance, px (a 100 kpx image behind a 100x telephoto lens).
 MAX_PRINCIPAL_DISTANCE = 1e7
 #: Largest Rodrigues rotation angle, rad (any rotation fits in pi; optimizers may wander).
@@ -203,8 +205,9 @@ def parse_image_size(text: Any, what: str = "image size") -> tuple[int, int]:
     except ValueError:
         raise InputError(f"{what} must look like 1024x512 (width x height in px), got "
                          f"{text!r}") from None  # fmt: skip
-    if not (1 <= w <= MAX_IMAGE_SIDE and 1 <= h <= MAX_IMAGE_SIDE):
-        raise InputError(f"{what} must be 1 to {MAX_IMAGE_SIDE} px on each side, got {text!r}")
+    if not (MIN_IMAGE_SIDE <= w <= MAX_IMAGE_SIDE and MIN_IMAGE_SIDE <= h <= MAX_IMAGE_SIDE):
+        raise InputError(f"{what} must be {MIN_IMAGE_SIDE} to {MAX_IMAGE_SIDE} px on each side, "
+                         f"got {text!r}")  # fmt: skip
     return w, h
 
 

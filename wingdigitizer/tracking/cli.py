@@ -57,8 +57,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="with --predictive: stop a point after N failed frames in a row")
     p.add_argument("--overwrite", action="store_true",
                    help="also replace manual, imported and accepted observations")
-    p.add_argument("-o", "--output", metavar="OUT.wdproj", help="save here (default: in place)")
+    p.add_argument("-o", "--output", metavar="OUT.wdproj", help="save here (default: in place); "
+                   "PROJECT is then only read (it may be open in a window or read-only)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    from wingdigitizer.cli import add_force
+
+    add_force(p)
     p.set_defaults(func=run)
     return p
 
@@ -84,10 +88,39 @@ def _progress_bar(quiet: bool):
     return progress
 
 
-def run(args: argparse.Namespace) -> int:
-    from wingdigitizer.io.project import close_project, load_project
+#: Bounds of the numeric options (px; frames).
+MAX_SEARCH_PX = 2000.0
+MIN_TEMPLATE_PX, MAX_TEMPLATE_PX = 3, 255
 
-    session = load_project(args.project)
+
+def check_options(args: argparse.Namespace) -> None:
+    """Every numeric option within its bounds, one error line naming it (before any work)."""
+    from wingdigitizer.io import validate as v
+
+    v.as_float(args.search, "--search", positive=True, hi=MAX_SEARCH_PX)
+    v.as_int(args.template, "--template", lo=MIN_TEMPLATE_PX, hi=MAX_TEMPLATE_PX)
+    if args.template % 2 == 0:
+        raise InputError(f"--template must be an odd number of px, got {args.template}")
+    if args.rpe is not None:
+        v.as_float(args.rpe, "--rpe", positive=True, hi=1e4)
+    v.as_int(args.max_failures, "--max-failures", lo=1, hi=10**6)
+
+
+def run(args: argparse.Namespace) -> int:
+    from wingdigitizer.io.atomic import real_target
+    from wingdigitizer.io.lock import ProjectLocked
+    from wingdigitizer.io.project import check_project_output, close_project, load_project
+
+    check_options(args)
+    elsewhere = bool(args.output) and real_target(args.output) != real_target(args.project)
+    if args.output:
+        check_project_output(args.output, source=args.project, force=args.force)
+    try:
+        # Saved elsewhere, the project is only read: no lock, so it may be open in a window.
+        session = load_project(args.project, read_only=elsewhere)
+    except ProjectLocked as exc:
+        raise exc.with_hint("Close it there, or save the tracking to another project with "
+                            "-o OTHER.wdproj") from None  # fmt: skip
     try:
         return _track(args, session)
     finally:

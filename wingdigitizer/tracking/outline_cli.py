@@ -26,6 +26,8 @@ from wingdigitizer.errors import InputError
 __all__ = ["CLICK_COLUMNS", "MATCH_COLUMNS", "add_parser", "read_clicks", "run"]
 
 CLICK_COLUMNS = ("camera", "frame", "point", "x", "y")
+#: Largest --snap-radius, px (the edge search allocates around each click).
+MAX_SNAP_RADIUS_PX = 100.0
 MATCH_COLUMNS = CLICK_COLUMNS + ("flag", "crossing_deg")
 
 
@@ -48,6 +50,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="flag matches crossing the edge at a shallower angle (default 15)")
     p.add_argument("--snap-radius", type=float, default=4.0, metavar="PX",
                    help="snap each click to an edge at most this far away (default 4)")
+    from wingdigitizer.cli import add_force
+
+    add_force(p)
     p.set_defaults(func=run)
     return p
 
@@ -96,6 +101,9 @@ def _fmt(v: float) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from wingdigitizer.io import validate as val
+    from wingdigitizer.io.atomic import check_writable
+    from wingdigitizer.io.lock import ProjectLocked
     from wingdigitizer.io.project import load_project, save_project
     from wingdigitizer.tracking.outline_session import (
         apply_match,
@@ -105,7 +113,14 @@ def _run(args: argparse.Namespace) -> int:
         read_frame_images,
     )
 
-    session = load_project(args.project)
+    val.as_float(args.min_crossing, "--min-crossing", lo=0.0, hi=90.0)
+    val.as_float(args.snap_radius, "--snap-radius", lo=0.0, hi=MAX_SNAP_RADIUS_PX)
+    check_writable(args.output, what="matches table", kind="text", force=args.force)
+    try:  # without --save the project is only read: no lock
+        session = load_project(args.project, read_only=not args.save)
+    except ProjectLocked as exc:
+        raise exc.with_hint("Close it there, or run without --save (the matches go to -o)") \
+            from None  # fmt: skip
     matcher = matcher_for(session, min_crossing_deg=args.min_crossing,
                           snap_radius_px=args.snap_radius)  # fmt: skip
     clicks = read_clicks(args.clicks, session.camera_names, session.n_frames)
@@ -144,11 +159,16 @@ def _run(args: argparse.Namespace) -> int:
             if s is not None:
                 s.close()
     out = Path(args.output)
+    import io
+
+    from wingdigitizer.io.atomic import write_text_atomic
+
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(MATCH_COLUMNS)
+    w.writerows(rows)
     try:
-        with open(out, "w", newline="", encoding="utf-8") as f:
-            w = csv.writer(f)
-            w.writerow(MATCH_COLUMNS)
-            w.writerows(rows)
+        write_text_atomic(out, buf.getvalue(), kind="text", what="matches table")
     except OSError as exc:
         raise InputError(f"cannot write the matches: {exc.strerror}", path=out) from None
     if args.save:
