@@ -352,10 +352,9 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
     e_s = np.full((F, 3), np.nan)
     t_surfaces = t_fit = None
     if template is not None:
+        from wingdigitizer.analysis.template import check_template_scale
         from wingdigitizer.analysis.template_analysis import template_columns, template_surfaces
         from wingdigitizer.analysis.template_fit import fit_template_sequence
-
-        from wingdigitizer.analysis.template import check_template_scale
 
         f_cols, o_cols = template_columns(template, pnames, wing)
         check_template_scale(template, filt.X[:, f_cols], source=template.path)

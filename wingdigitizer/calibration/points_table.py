@@ -47,19 +47,22 @@ CONTROL_COLUMNS = ("camera", "X", "Y", "Z", "x", "y")
 CONTROL_UNITS = ("mm", "m")
 
 
+def _csv_rows(path: Path) -> list[list[str]]:
+    from wingdigitizer.io import validate as v
+
+    rows = v.split_csv_text(v.read_text(path, "table"))[0]
+    return [r for r in rows if r and any(c.strip() for c in r)]
+
+
 def _read_rows(path: Path, need: Sequence[str]) -> tuple[dict[str, int], list[list[str]]]:
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
-            rows = [r for r in csv.reader(f) if r and any(c.strip() for c in r)]
-    except FileNotFoundError:
-        raise InputError("file not found", path=path) from None
-    except UnicodeDecodeError:
-        raise InputError("not a text (CSV) file", path=path) from None
-    except OSError as e:
-        raise InputError(f"cannot read: {e.strerror}", path=path) from None
+    from wingdigitizer.io import validate as v
+
+    rows = _csv_rows(path)
     if not rows:
         raise InputError("the table is empty", path=path)
-    header = [h.strip().lower() for h in rows[0]]
+    header = [h.lower() for h in v.check_header(rows[0], path=path)]
+    for ln, r in enumerate(rows[1:], start=2):
+        v.check_row_width(r, len(header), ln, path=path)
     cols: dict[str, int] = {}
     for name in need:
         if name not in header:
@@ -135,12 +138,12 @@ def _read_points_fast(path: Path, grid_shape: tuple[int, int] | None):
         text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError):
         return None
-    if '"' in text:
+    if '"' in text or ";" in text or "\t" in text:
         return None
     head, _, body = text.replace("\r\n", "\n").partition("\n")
     header = [h.strip().lower() for h in head.split(",")]
-    if any(c not in header for c in POINT_COLUMNS):
-        return None
+    if any(c not in header for c in POINT_COLUMNS) or len(set(header)) != len(header):
+        return None  # the line-by-line reader says what is wrong
     body = body.rstrip("\n")
     if not body or "\n\n" in body:
         return None
@@ -269,16 +272,14 @@ def read_control_table(
         raise InputError(f"control units must be one of {', '.join(CONTROL_UNITS)}, got {units!r}")
     path = Path(path)
     # Column names X and x differ only in case: read the header case-sensitively.
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
-            rows = [r for r in csv.reader(f) if r and any(c.strip() for c in r)]
-    except FileNotFoundError:
-        raise InputError("file not found", path=path) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"cannot read: {e}", path=path) from None
+    from wingdigitizer.io import validate as v
+
+    rows = _csv_rows(path)
     if len(rows) < 2:
         raise InputError("the table needs a header and rows", path=path)
-    header = [h.strip() for h in rows[0]]
+    header = v.check_header(rows[0], path=path, case_sensitive=True)
+    for ln, r in enumerate(rows[1:], start=2):
+        v.check_row_width(r, len(header), ln, path=path)
     need = CONTROL_COLUMNS
     low = [h.lower() for h in header]
     idx = {}

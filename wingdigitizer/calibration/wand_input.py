@@ -20,7 +20,6 @@ make for a project's wand.
 
 from __future__ import annotations
 
-import csv
 import math
 import os
 import re
@@ -116,11 +115,13 @@ def read_point_tracks(path: str | os.PathLike, *, origin: str = "upper-left",
 
         session = load_project(p, read_only=True)
         return session_tracks(session, path=str(p))
-    try:
-        first = p.read_text(encoding="utf-8-sig").splitlines()[:1]
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read the file: {exc}", path=p) from None
-    header = [h.strip() for h in next(csv.reader(first), [])] if first else []
+    from wingdigitizer.io.validate import read_text, split_csv_text
+
+    rows, _ = split_csv_text(read_text(p, "file of digitized points"))
+    first = next((r for r in rows if any(c.strip() for c in r)), [])
+    header = [h.strip() for h in first]
+    while header and not header[-1]:
+        header.pop()  # a trailing comma
     lower = [h.lower() for h in header]
     if all(c in lower for c in TABLE_COLUMNS):
         return _read_table(p)
@@ -144,8 +145,16 @@ def _natural_key(name: str) -> list:
 def _read_table(path: Path) -> PointTracks:
     """A long-format points table (camera,frame,point,x,y); cameras in natural order of their
     names, points in order of first appearance. Empty x or y (a point not found, as ``match-outline`` writes) is absent."""
-    text = path.read_text(encoding="utf-8-sig")
-    reader = csv.DictReader(text.splitlines())
+    from wingdigitizer.io.validate import check_header, check_row_width, read_text, split_csv_text
+
+    text = read_text(path, "points table")
+    table, _ = split_csv_text(text)
+    table = [r for r in table if any(c.strip() for c in r)]
+    header = check_header(table[0], path=path) if table else []
+    for ln, r in enumerate(table[1:], start=2):
+        check_row_width(r, len(header), ln, path=path)
+    reader = [dict(zip(header, [*r, *[""] * (len(header) - len(r))], strict=False))
+              for r in table[1:]]  # fmt: skip
     rows = []
     cams: list[str] = []
     pts: list[str] = []
@@ -189,6 +198,11 @@ def _read_table(path: Path) -> PointTracks:
     cams = [cams[i] for i in order]
     rows = [(ln, rank[c], f, q, x, y) for ln, c, f, q, x, y in rows]
     nf = max(r[2] for r in rows) + 1
+    from wingdigitizer.io.validate import check_allocation
+
+    last = max(rows, key=lambda r: r[2])
+    check_allocation((len(cams), nf, len(pts), 2), f"frame {nf - 1} (line {last[0]}): the "
+                     "points table", path=path)  # fmt: skip
     xy = np.full((len(cams), nf, len(pts), 2), np.nan)
     seen: dict[tuple[int, int, int], int] = {}
     for lineno, c, f, q, x, y in rows:

@@ -165,7 +165,8 @@ def _read_table(path: Path) -> tuple[list[str], np.ndarray]:
     rows = [r for r in rows if any(c.strip() for c in r)]
     if not rows:
         raise InputError("the file is empty", path=path)
-    header = [h.strip() for h in rows[0]]
+    header = v.check_header(rows[0], path=path)
+    v.check_allocation((len(rows) - 1, len(header)), "the table", path=path)
     data = np.full((len(rows) - 1, len(header)), np.nan)
     for i, r in enumerate(rows[1:]):
         n = len(r)
@@ -193,17 +194,12 @@ def _read_table(path: Path) -> tuple[list[str], np.ndarray]:
 
 
 def _read_csv(path: Path) -> list[list[str]]:
+    """Rows of a CSV (a BOM, semicolon- or tab-separated with decimal commas accepted)."""
+    text = v.read_text(path, "CSV file")
     try:
-        with open(path, encoding="utf-8-sig", newline="") as f:
-            return list(csv.reader(f))
-    except FileNotFoundError:
-        raise InputError("file not found", path=path) from None
-    except UnicodeDecodeError:
-        raise InputError("not a text (CSV) file", path=path) from None
+        return v.split_csv_text(text)[0]
     except csv.Error as e:
         raise InputError(f"not a readable CSV file ({e})", path=path) from None
-    except OSError as e:
-        raise InputError(f"cannot read: {e.strerror}", path=path) from None
 
 
 def xypts_header(n_points: int, n_cameras: int) -> list[str]:

@@ -379,7 +379,8 @@ def read_text(path: Any, what: str, *, max_bytes: int = MAX_TEXT_BYTES) -> str:
     try:
         st = os.stat(path)
     except FileNotFoundError:
-        raise InputError(f"{what} not found", path=path) from None
+        raise InputError(f"{what} not found" if "file" in what else
+                         f"file not found (a {what})", path=path) from None  # fmt: skip
     except OSError as e:
         raise InputError(f"cannot read the {what}: {e.strerror}", path=path) from None
     if stat.S_ISDIR(st.st_mode):
@@ -401,3 +402,91 @@ def read_text(path: Any, what: str, *, max_bytes: int = MAX_TEXT_BYTES) -> str:
     except UnicodeDecodeError as e:
         raise InputError(f"not a text file: a {what} is UTF-8 text, byte {e.start} is "
                          f"{data[e.start:e.start + 1]!r}", path=path) from None  # fmt: skip
+
+
+def memory_budget() -> int:
+    """Bytes one array read from a file may take: half the machine's memory (4 GiB if unknown)."""
+    import os
+
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")) // 2
+    except (ValueError, OSError, AttributeError):  # not POSIX
+        return 4 * 2**30
+
+
+def check_allocation(shape: Sequence[int], what: str, *, itemsize: int = 8,
+                     path: object | None = None) -> None:
+    """Raise `InputError` before allocating an array of ``shape`` that memory cannot hold.
+
+    A frame number of 1e9 in a table would otherwise be a MemoryError (or swap for hours).
+    """
+    n = 1
+    for s in shape:
+        n *= max(int(s), 0)
+    need = n * itemsize
+    budget = memory_budget()
+    if need > budget:
+        raise InputError(f"{what} would need {need / 2**30:.1f} GiB of memory (this computer "
+                         f"allows {budget / 2**30:.1f} GiB): a frame number or count in the "
+                         "file is far too large", path=path)  # fmt: skip
+
+
+def check_header(header: Sequence[str], *, path: object | None = None,
+                 case_sensitive: bool = False) -> list[str]:
+    """A CSV header's column names, stripped, trailing empty names (a trailing comma) dropped.
+
+    Raises `InputError` if a name appears twice (which one would count?) or a column
+    before the last has no name.
+    """
+    names = [str(h).strip() for h in header]
+    while names and not names[-1]:
+        names.pop()  # "a,b," : a trailing comma, as spreadsheets write
+    seen: dict[str, int] = {}
+    for j, n in enumerate(names):
+        key = n if case_sensitive else n.lower()
+        if not n:
+            raise InputError(f"column {j + 1} of the header has no name", path=path)
+        if key in seen:
+            raise InputError(f"the column {n!r} appears twice in the header (columns "
+                             f"{seen[key] + 1} and {j + 1}); which one holds the values?",
+                             path=path)  # fmt: skip
+        seen[key] = j
+    return names
+
+
+def check_row_width(row: Sequence[str], width: int, line: int, *,
+                    path: object | None = None) -> None:
+    """Raise `InputError` if a CSV row has values beyond the header's ``width`` columns.
+
+    Decimal commas (``1,5``) in a comma-separated file do exactly that; taking the first
+    cells would misread every number after them.
+    """
+    extra = [c for c in row[width:] if str(c).strip()]
+    if extra:
+        raise InputError(f"line {line} has {len(row)} values but the header names {width} "
+                         "columns: decimal commas (1,5 for 1.5)? Write numbers with a point, "
+                         "or separate the columns with semicolons", path=path)  # fmt: skip
+
+
+def split_csv_text(text: str) -> tuple[list[list[str]], bool]:
+    """Rows of a CSV text; a semicolon- or tab-separated file is read with decimal commas.
+
+    Returns ``(rows, decimal_comma)``; with ``decimal_comma`` the data rows' commas are
+    already turned into points (the header is left as it is).
+    """
+    import csv
+    import io
+
+    first = next((ln for ln in text.splitlines() if ln.strip()), "")
+    delim = ","
+    if "," not in first and ";" in first:
+        delim = ";"
+    elif "," not in first and "\t" in first:
+        delim = "\t"
+    rows = list(csv.reader(io.StringIO(text, newline=""), delimiter=delim))
+    decimal = delim != ","
+    if decimal:
+        h = next((i for i, r in enumerate(rows) if any(c.strip() for c in r)), len(rows))
+        for r in rows[h + 1:]:
+            r[:] = [c.replace(",", ".") for c in r]
+    return rows, decimal

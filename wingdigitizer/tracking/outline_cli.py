@@ -66,8 +66,15 @@ def read_clicks(path: str | Path, camera_names, n_frames: int) -> list[tuple[str
         raise InputError("clicks file not found", path=path) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"cannot read the clicks file: {exc}", path=path) from None
-    reader = csv.DictReader(text.splitlines())
-    cols = [c.strip().lower() for c in (reader.fieldnames or [])]
+    from wingdigitizer.io.validate import check_header, check_row_width, split_csv_text
+
+    table = [r for r in split_csv_text(text)[0] if any(c.strip() for c in r)]
+    fields = check_header(table[0], path=path) if table else []
+    for ln, r in enumerate(table[1:], start=2):
+        check_row_width(r, len(fields), ln, path=path)
+    reader = [dict(zip(fields, [*r, *[""] * (len(fields) - len(r))], strict=False))
+              for r in table[1:]]  # fmt: skip
+    cols = [c.lower() for c in fields]
     missing = [c for c in CLICK_COLUMNS if c not in cols]
     if missing:
         raise InputError(f"the clicks file needs columns {','.join(CLICK_COLUMNS)}; "
