@@ -181,7 +181,9 @@ def _read_table(path: Path) -> PointTracks:
             except ValueError:
                 raise InputError(f"line {lineno}: x and y must be numbers, got "
                                  f"{r['x']!r}, {r['y']!r}", path=path) from None  # fmt: skip
-            if not (math.isfinite(x) and math.isfinite(y)) or max(abs(x), abs(y)) > 1e6:
+            from wingdigitizer.io.validate import MAX_PIXEL
+
+            if not (math.isfinite(x) and math.isfinite(y)) or max(abs(x), abs(y)) > MAX_PIXEL:
                 raise InputError(f"line {lineno}: x, y = {x}, {y} is not a pixel position",
                                  path=path)  # fmt: skip
         if cam not in cams:

@@ -36,8 +36,9 @@ def fps(fps: float | None) -> float | None:
         f = float(fps)
     except (TypeError, ValueError):
         raise InputError(f"the frame rate must be a number, got {fps!r}") from None
-    if not np.isfinite(f) or f <= 0:
-        raise InputError(f"the frame rate must be a positive number of frames/s, got {fps!r}")
+    if not np.isfinite(f) or f <= 0 or f > 1e9:
+        raise InputError(f"the frame rate must be a positive number of frames/s (at most 1e9), "
+                         f"got {fps!r}")  # fmt: skip
     return f
 
 
@@ -51,6 +52,11 @@ def frame_offsets(offsets: Sequence[int] | None, n: int) -> np.ndarray:
                     and bool(np.all(arr == np.round(arr))))
     if arr.dtype.kind not in "iu" and not whole_floats:
         raise InputError(f"frame offsets must be whole numbers of frames, got {list(offsets)}")
+    from wingdigitizer.io.validate import MAX_FRAME_OFFSET
+
+    if arr.size and np.max(np.abs(arr)) > MAX_FRAME_OFFSET:
+        raise InputError(f"frame offsets must be within {MAX_FRAME_OFFSET} frames, got "
+                         f"{list(offsets)}")  # fmt: skip
     return arr.astype(np.int64)
 
 
@@ -69,6 +75,11 @@ def image_xy(xy) -> np.ndarray:
         raise InputError(f"an image position is (x, y) in pixels, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
         raise InputError(f"an image position must be finite, got {tuple(a)}")
+    from wingdigitizer.io.validate import MAX_PIXEL
+
+    if np.any(np.abs(a) > MAX_PIXEL):
+        raise InputError(f"an image position must be within {MAX_PIXEL:g} px of the image, got "
+                         f"{tuple(a)}")  # fmt: skip
     return a
 
 

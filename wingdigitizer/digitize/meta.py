@@ -146,8 +146,9 @@ class SessionMeta:
     @rpe_threshold_px.setter
     def rpe_threshold_px(self, value: float) -> None:
         v = float(value)
-        if not np.isfinite(v) or v < 0:
-            raise InputError(f"the RPE threshold must be a non-negative number of px, got {value}")
+        if not np.isfinite(v) or v < 0 or v > 1e6:
+            raise InputError(f"the RPE threshold must be a non-negative number of px (at most "
+                             f"1e6), got {value}")  # fmt: skip
         self._set_meta("rpe_threshold_px", lambda: setattr(self, "_rpe_threshold", v))
 
     @property
@@ -159,8 +160,11 @@ class SessionMeta:
     def sigma_px(self, value: float | None) -> None:
         if value is not None:
             value = float(value)
-            if not np.isfinite(value) or value <= 0:
-                raise InputError(f"sigma must be a positive number of pixels, got {value}")
+            from wingdigitizer.io.validate import MAX_SIGMA_PX
+
+            if not np.isfinite(value) or value <= 0 or value > MAX_SIGMA_PX:
+                raise InputError(f"sigma must be a positive number of pixels, at most "
+                                 f"{MAX_SIGMA_PX:g}, got {value}")  # fmt: skip
 
         def apply():
             self._sigma = value

@@ -696,6 +696,12 @@ class Session(SessionMeta):
             if rev.shape != (n,):
                 raise InputError(f"review must be one value or {n} values, got {rev.shape}")
         absent = ~np.isfinite(xy).all(1)
+        from wingdigitizer.io.validate import MAX_PIXEL
+
+        far = ~absent & (np.abs(np.where(absent[:, None], 0.0, xy)) > MAX_PIXEL).any(1)
+        if far.any():
+            raise InputError(f"an image position must be within {MAX_PIXEL:g} px of the image, "
+                             f"got {tuple(xy[far][0])}")  # fmt: skip
         if np.any(~absent & (prov == Provenance.NONE)):
             raise InputError("an observation with a position cannot have provenance 'none'")
         xy = np.where(absent[:, None], np.nan, xy)
