@@ -171,7 +171,15 @@ def rig_from_dlt(
     names = names or [f"cam{k + 1}" for k in range(n)]
     image_sizes = [v.as_image_size(image_sizes[k], f"the image size of camera {k + 1}")
                    for k in range(n)]  # fmt: skip
-    mirrored = detect_mirrored_dlt(coefs, image_sizes, origin=origin, names=names)
+    for k in range(n):  # a column of zeros (or a degenerate one) describes no camera
+        if np.linalg.matrix_rank(dlt_matrix(coefs[:, k])[:, :3]) < 3:
+            raise InputError(f"camera {k + 1}: the DLT coefficients do not describe a camera "
+                             "(the column is zero or degenerate)")  # fmt: skip
+    try:
+        mirrored = detect_mirrored_dlt(coefs, image_sizes, origin=origin, names=names)
+    except np.linalg.LinAlgError as exc:
+        raise InputError(f"the DLT coefficients do not describe cameras that see one scene "
+                         f"({exc})") from None  # fmt: skip
     used = mirror_dlt(coefs) if mirrored else coefs
     cams, errs, aspects, skews = [], [], [], []
     for k in range(n):

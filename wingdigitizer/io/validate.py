@@ -100,7 +100,7 @@ def as_int(value: Any, what: str, *, lo: int | None = None, hi: int | None = Non
             raise _fail(f"{what} must be a whole number, got {_show(value)}", path)
         iv = int(f)
     if (lo is not None and iv < lo) or (hi is not None and iv > hi):
-        raise _fail(f"{what} must be between {lo} and {hi}, got {iv}", path)
+        raise _fail(f"{what} must be {_range(lo, hi)}, got {iv}", path)
     return iv
 
 
@@ -120,8 +120,19 @@ def as_float(value: Any, what: str, *, lo: float | None = None, hi: float | None
     if positive and not f > 0:
         raise _fail(f"{what} must be > 0, got {f}", path)
     if (lo is not None and f < lo) or (hi is not None and f > hi):
-        raise _fail(f"{what} must be between {lo} and {hi}, got {f:g}", path)
+        raise _fail(f"{what} must be {_range(lo, hi, positive)}, got {f:g}", path)
     return f
+
+
+def _range(lo, hi, positive: bool = False) -> str:
+    def num(x) -> str:
+        return str(x) if isinstance(x, int) else f"{x:g}"
+
+    if lo is None:
+        return f"{'> 0 and ' if positive else ''}at most {num(hi)}"
+    if hi is None:
+        return f"at least {num(lo)}"
+    return f"between {num(lo)} and {num(hi)}"
 
 
 def as_str(value: Any, what: str, *, path: object | None = None) -> str:
@@ -400,7 +411,8 @@ def read_text(path: Any, what: str, *, max_bytes: int = MAX_TEXT_BYTES) -> str:
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as e:
-        raise InputError(f"not a text file: a {what} is UTF-8 text, byte {e.start} is "
+        article = "an" if what[:1].lower() in "aeio" else "a"
+        raise InputError(f"not a text file: {article} {what} is UTF-8 text, byte {e.start} is "
                          f"{data[e.start:e.start + 1]!r}", path=path) from None  # fmt: skip
 
 
