@@ -16,14 +16,13 @@ import sys
 import textwrap
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
+from hostile_helpers import one_error_line, tiny_project
 
 from wingdigitizer.cli import main
-from wingdigitizer.digitize.session import Session
 from wingdigitizer.errors import InputError
-from wingdigitizer.io.atomic import check_replaceable, file_kind, replacing
+from wingdigitizer.io.atomic import check_replaceable, file_kind
 from wingdigitizer.io.calibration import save_calibration
 from wingdigitizer.io.dlt import save_dlt_coefficients
 from wingdigitizer.io.lock import lock_path
@@ -34,39 +33,10 @@ ROOT = Path(__file__).parents[1]
 SIZES = ["1024x1024", "1280x512", "1024x1024", "1280x512"]
 
 
-def _one_error_line(capsys) -> str:
-    err = capsys.readouterr().err
-    lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("warning")]
-    assert len(lines) == 1 and lines[0].startswith("error: "), err
-    assert "Traceback" not in err
-    return lines[0]
-
-
-def _tiny_project(root: Path, name: str = "P.wdproj", n_frames: int = 4) -> Path:
-    """Two cameras of 64x64 noise PNGs (shifted 1 px a frame), point ``a`` in frame 0."""
-    rng = np.random.default_rng(0)
-    cams = []
-    for c in range(2):
-        d = root / f"cam{c + 1}"
-        if not d.exists():
-            d.mkdir()
-            base = (rng.random((64, 64)) * 255).astype(np.uint8)
-            for f in range(n_frames):
-                cv2.imwrite(str(d / f"frame_{f:06d}.png"), np.roll(base, f, axis=1))
-        cams.append(str(d))
-    s = Session(2, n_frames, camera_names=["c1", "c2"], sources=cams, points=["a"])
-    s.place("a", 0, 0, (30.0, 30.0))
-    s.place("a", 1, 0, (30.0, 30.0))
-    p = root / name
-    save_project(s, p)
-    close_project(s)
-    return p
-
-
 @pytest.fixture
 def victim(tmp_path) -> Path:
     """An existing project full of work: the file every bad output would destroy."""
-    return _tiny_project(tmp_path, "victim.wdproj")
+    return tiny_project(tmp_path, "victim.wdproj")
 
 
 @pytest.fixture
@@ -80,7 +50,7 @@ def files(tmp_path):
     table.write_text("camera,instant,row,col,x,y\nc1,i1,0,0,1,1\n")
     clicks = tmp_path / "clicks.csv"
     clicks.write_text("camera,frame,point,x,y\nc1,0,o1,30,30\n")
-    other = _tiny_project(tmp_path, "other.wdproj")
+    other = tiny_project(tmp_path, "other.wdproj")
     xypts = tmp_path / "x_xypts.csv"
     xypts.write_text("pt1_cam1_X,pt1_cam1_Y,pt1_cam2_X,pt1_cam2_Y\n30,30,30,30\n")
     return {"calib": calib, "dlt": dlt, "toml": toml, "table": table, "clicks": clicks,
@@ -130,7 +100,7 @@ def test_no_output_replaces_an_existing_project(files, victim, tmp_path, capsys,
     before = out.read_bytes()
     args = _commands(files, out)[command]
     assert main(args) == 2
-    line = _one_error_line(capsys)
+    line = one_error_line(capsys)
     assert str(out) in line and "--force" in line, line
     assert out.read_bytes() == before
     if out.suffix == ".wdproj":
@@ -151,16 +121,16 @@ def test_force_replaces_and_the_rule_is_per_kind(files, victim, tmp_path, capsys
     # ... but a calibration never replaces a DLT table (nor the other way round).
     assert main(["import-dlt", str(files["dlt"]), "-o", str(tmp_path / "d.csv"),
                  *sum((["--image-size", s] for s in SIZES), [])]) == 2  # fmt: skip
-    assert "a text file" in _one_error_line(capsys)
+    assert "a text file" in one_error_line(capsys)
     assert main(["export-dlt", str(files["calib"]), "-o", str(tmp_path / "k.json")]) == 2
-    assert "a wingdigitizer calibration file" in _one_error_line(capsys)
+    assert "a wingdigitizer calibration file" in one_error_line(capsys)
 
 
 def test_a_project_output_onto_another_project_needs_force(files, tmp_path, capsys):
-    other, target = files["other"], _tiny_project(tmp_path, "target.wdproj")
+    other, target = files["other"], tiny_project(tmp_path, "target.wdproj")
     args = ["track", str(other), "--predictive", "-q", "-o", str(target)]
     assert main(args) == 2
-    assert "another wingdigitizer project" in _one_error_line(capsys)
+    assert "another wingdigitizer project" in one_error_line(capsys)
     assert main([*args, "--force"]) == 0
     # the same project in place is its own save: no --force needed
     assert main(["track", str(other), "--predictive", "-q", "-o", str(other)]) == 0
@@ -226,7 +196,7 @@ def _mesh(export, p):
 
 @pytest.mark.skipif(os.name != "posix", reason="symlinks")
 def test_the_lock_never_follows_a_symlink(tmp_path):
-    p = _tiny_project(tmp_path)
+    p = tiny_project(tmp_path)
     victim = tmp_path / "precious.txt"
     victim.write_text("precious")
     lock_path(p).symlink_to(victim)
@@ -239,7 +209,7 @@ def test_the_lock_never_follows_a_symlink(tmp_path):
 
 def test_a_255_byte_project_name(tmp_path):
     name = "p" * (255 - len(".wdproj")) + ".wdproj"
-    p = _tiny_project(tmp_path, name)
+    p = tiny_project(tmp_path, name)
     s = load_project(p)  # takes the lock: the lock's name is shortened, found again
     assert lock_path(p).exists() and len(lock_path(p).name.encode()) <= 255
     s.place("a", 0, 1, (31.0, 30.0))
@@ -275,7 +245,7 @@ HOLDER = textwrap.dedent("""
 @pytest.fixture
 def held(tmp_path):
     """A project held open for writing by another process (as a window would)."""
-    p = _tiny_project(tmp_path, "held.wdproj")
+    p = tiny_project(tmp_path, "held.wdproj")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-c", HOLDER, str(p)], stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, text=True, env=env)  # fmt: skip
@@ -293,7 +263,7 @@ def test_track_elsewhere_reads_a_project_open_in_another_process(held, tmp_path,
     # in place it is refused, and the message suggests what track really offers
     capsys.readouterr()
     assert main(["track", str(held), "--predictive", "-q"]) == 2
-    line = _one_error_line(capsys)
+    line = one_error_line(capsys)
     assert "-o OTHER.wdproj" in line and "read-only" not in line, line
 
 
