@@ -250,8 +250,8 @@ def check_intrinsics(cam: Any, where: str, *, path: object | None = None) -> Any
 
     The principal distance is 0.05 to 1000 times the image's longer side, the principal
     point within one image size of the image centre, the aspect ratio 0.2 to 5, the skew
-    at most 1, and the radial distortion keeps every radius up to the image's corners
-    within a factor of 0.1 to 10 (tangential terms at most 1).
+    at most 1, and the radial distortion keeps every radius within the image's inscribed
+    circle within a factor of 0.1 to 10 (tangential terms at most 1).
     """
     w, h = cam.image_size
     side = float(max(w, h))
@@ -274,13 +274,14 @@ def check_intrinsics(cam: Any, where: str, *, path: object | None = None) -> Any
                          f"{MAX_SKEW:g})", path=path)  # fmt: skip
     d = np.asarray(cam.distortion, float)
     if d.size >= 5:
-        k1, k2, p1, p2, k3 = d[:5]
+        k1, k2, k3, p1, p2 = d[:5]  # LENS_MODELS order
         k4, k5, k6 = d[5:8] if d.size >= 8 else (0.0, 0.0, 0.0)
         if max(abs(p1), abs(p2)) > MAX_TANGENTIAL:
             raise InputError(f"{where} tangential distortion ({p1:g}, {p2:g}) is not plausible "
                              f"(at most {MAX_TANGENTIAL:g})", path=path)  # fmt: skip
-        corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], float)
-        r_max = float(np.max(np.linalg.norm(corners - pp, axis=1))) / c
+        # Up to the image's inscribed circle: where a calibration target is seen. Past it
+        # a polynomial fitted on a target that covered the centre only may swing freely.
+        r_max = 0.5 * min(w, h) / c
         r2 = np.linspace(0.0, r_max, 64) ** 2
         with np.errstate(all="ignore"):
             num = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
