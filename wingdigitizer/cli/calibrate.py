@@ -106,7 +106,9 @@ def _run(args: argparse.Namespace, progress) -> int:
     inputs = [*args.camdirs, args.points, args.control, getattr(args, "wand", None),
               getattr(args, "self_points", None), getattr(args, "background", None),
               getattr(args, "axes", None)]  # fmt: skip
-    options.check_output(args.output, "calibration file", inputs=inputs, force=args.force)
+    options.check_output(args.output, "calibration file", inputs=inputs, force=args.force,
+                         kind="calibration")  # fmt: skip
+    _check_numbers(args)
     common = {
         "distortion": args.distortion,
         "aspect": args.aspect,
@@ -162,6 +164,33 @@ def _run(args: argparse.Namespace, progress) -> int:
     print(result.summary())
     print(f"wrote {path}")
     return 0
+
+
+def _check_numbers(args: argparse.Namespace) -> None:
+    """Every numeric option within physical bounds (one error line naming it), before work."""
+    from wingdigitizer.io import validate as v
+
+    if args.pitch is not None:
+        v.as_float(args.pitch, "--pitch", positive=True, lo=1e-3, hi=1e5)
+    if args.dot_diameter is not None:
+        v.as_float(args.dot_diameter, "--dot-diameter", positive=True, lo=1e-4, hi=1e5)
+        if args.pitch is not None and args.dot_diameter >= args.pitch:
+            raise InputError(f"--dot-diameter ({args.dot_diameter:g} mm) must be smaller than "
+                             f"--pitch ({args.pitch:g} mm): the dots would touch")  # fmt: skip
+    if args.marker_size is not None:
+        v.as_float(args.marker_size, "--marker-size", positive=True, lo=1e-4, hi=1e5)
+        if args.pitch is not None and args.marker_size >= args.pitch:
+            raise InputError(f"--marker-size ({args.marker_size:g} mm) must be smaller than "
+                             f"--pitch, the square side ({args.pitch:g} mm)")  # fmt: skip
+    v.as_float(args.loss_scale, "--loss-scale", positive=True, hi=1e4)
+    v.as_float(args.reject_sigma, "--reject-sigma", lo=1.0, hi=1e3)
+    if args.holdout is not None:
+        v.as_int(args.holdout, "--holdout", lo=0, hi=10**6)
+    wl = getattr(args, "wand_length", None)
+    if wl is not None:
+        v.as_float(wl, "--wand-length", positive=True, hi=1e6)
+    for f in getattr(args, "focal", None) or ():
+        v.as_float(f, "--focal", positive=True, lo=1.0, hi=v.MAX_PRINCIPAL_DISTANCE)
 
 
 def _calibrate_boards(args: argparse.Namespace, progress, kw: dict):

@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from wingdigitizer.cli import display
+from wingdigitizer.cli import display, options
 from wingdigitizer.cli.options import check_output
 from wingdigitizer.errors import InputError
 
@@ -29,6 +29,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     d.add_argument("--noise", type=float, default=0.5, help="image noise in px (headless demo)")
     d.add_argument("--screenshot", metavar="PNG", help="render the window to PNG and exit")
     d.add_argument("--demo-dir", metavar="DIR", help="where the demo data is built and cached")
+    options.add_force(d)
     d.set_defaults(func=run)
     return d
 
@@ -43,7 +44,8 @@ def _default_screenshot(demo_dir) -> str:
 
 def run(args: argparse.Namespace) -> int:
     if args.screenshot:
-        check_output(args.screenshot, "screenshot")
+        check_output(args.screenshot, "screenshot", kind="png", force=args.force,
+                     option="--screenshot")  # fmt: skip
     if not (args.noise >= 0 and args.noise <= 1000):  # also refuses NaN
         raise InputError(f"--noise must be between 0 and 1000 px, got {args.noise}")
     if not args.headless:

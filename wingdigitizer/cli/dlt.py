@@ -23,7 +23,7 @@ def _cmd_export_dlt(args: argparse.Namespace) -> int:
     from wingdigitizer.io.dlt import save_dlt_coefficients
 
     check_output(args.output, "DLT coefficient file", inputs=[args.calibration],
-                 force=args.force)  # fmt: skip
+                 force=args.force, kind="text")  # fmt: skip
     rig = load_calibration(args.calibration)
     distorted = [c.name for c in rig.cameras if c.has_distortion]
     if distorted:
@@ -40,7 +40,8 @@ def _cmd_import_dlt(args: argparse.Namespace) -> int:
     from wingdigitizer.io.dlt import load_dlt_rig
 
     sizes = options.image_size_list(args.image_size)
-    check_output(args.output, "calibration file", inputs=[args.coefficients], force=args.force)
+    check_output(args.output, "calibration file", inputs=[args.coefficients], force=args.force,
+                 kind="calibration")  # fmt: skip
     imp = load_dlt_rig(args.coefficients, sizes, origin=args.origin)
     for cam, err, asp in zip(imp.rig.cameras, imp.model_error_px, imp.aspect_ratio, strict=True):
         print(f"  {cam.name}: c = {cam.principal_distance:.2f} px, aspect {asp:.5f}, "

@@ -22,9 +22,10 @@ _ORIGIN_HELP = "pixel origin of the file's points and coefficients: DLTdv8 upper
 
 def _cmd_dvproject(args: argparse.Namespace) -> int:
     from wingdigitizer.io.dvproject import dvproject_to_session, read_dvproject
-    from wingdigitizer.io.project import save_project
+    from wingdigitizer.io.project import check_project_output, close_project, save_project
 
     options.check_output(args.output, "project file", inputs=[args.project], force=args.force)
+    check_project_output(args.output, force=args.force)
     dv = read_dvproject(args.project, origin=args.origin)
     session, notes = dvproject_to_session(dv, folder=Path(args.project).parent,
                                           origin=args.origin)  # fmt: skip
@@ -36,7 +37,10 @@ def _cmd_dvproject(args: argparse.Namespace) -> int:
           f"{'DLT calibration' if dv.dlt is not None else 'no calibration'}")  # fmt: skip
     for n in notes:
         print(f"note: {n}")
-    path = save_project(session, args.output)
+    try:
+        path = save_project(session, args.output)
+    finally:
+        close_project(session)
     print(f"wrote {path}")
     return 0
 
@@ -47,7 +51,8 @@ def _cmd_easywand(args: argparse.Namespace) -> int:
     from wingdigitizer.io.dvproject import read_easywand
 
     sizes = options.image_size_list(args.image_size)
-    options.check_output(args.output, "calibration file", inputs=[args.file], force=args.force)
+    options.check_output(args.output, "calibration file", inputs=[args.file], force=args.force,
+                         kind="calibration")  # fmt: skip
     ew = read_easywand(args.file, image_sizes=sizes)
     if ew.image_sizes is None:
         raise InputError("this easyWand file does not store the image sizes: give "

@@ -16,7 +16,8 @@ def _run_gui(args: argparse.Namespace) -> int:
     from wingdigitizer.cli.options import check_output
 
     if args.screenshot:
-        check_output(args.screenshot, "screenshot")
+        check_output(args.screenshot, "screenshot", kind="png", force=args.force,
+                     option="--screenshot")  # fmt: skip
         use_offscreen_if_headless()
     elif not has_display():
         print("error: no display to open a window on (set DISPLAY, or use --screenshot PNG)",
@@ -24,6 +25,8 @@ def _run_gui(args: argparse.Namespace) -> int:
         return 2
     from wingdigitizer.gui.app import run_gui
 
+    # A screenshot only looks: the project is opened read-only (no lock; a read-only mount
+    # or a project open in a window is fine).
     return run_gui(args.project, screenshot=args.screenshot)
 
 
@@ -38,6 +41,9 @@ def add_parsers(subparsers) -> None:
             metavar="PNG",
             help="render the loaded window to PNG and exit (works offscreen)",
         )
+        from wingdigitizer.cli import add_force
+
+        add_force(g)
         g.set_defaults(func=_run_gui)
 
 

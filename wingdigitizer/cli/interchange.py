@@ -57,12 +57,17 @@ def add_parsers(subparsers) -> None:
 
 def _export(args: argparse.Namespace) -> int:
     from wingdigitizer.io import interchange
+    from wingdigitizer.io.atomic import check_writable
     from wingdigitizer.io.calibration import load_calibration
 
     options.check_output(args.output, "calibration", inputs=[args.calibration], force=args.force)
     rig = load_calibration(args.calibration)
     out = Path(args.output)
     suffix = out.suffix.lower()
+    targets = [out] if suffix == ".toml" else \
+        interchange.opencv_camera_paths(rig, out) if suffix in _OPENCV else []  # fmt: skip
+    for t in targets:
+        check_writable(t, what="calibration export", kind="text", force=args.force)
     if suffix == ".toml":
         units = args.units or "m"
         interchange.write_anipose_toml(rig, out, units=units)
@@ -82,7 +87,8 @@ def _import(args: argparse.Namespace) -> int:
     from wingdigitizer.io import interchange
     from wingdigitizer.io.calibration import save_calibration
 
-    options.check_output(args.output, "calibration file", inputs=args.inputs, force=args.force)
+    options.check_output(args.output, "calibration file", inputs=args.inputs, force=args.force,
+                         kind="calibration")  # fmt: skip
     paths = [Path(p) for p in args.inputs]
     kinds = {".toml" if p.suffix.lower() == ".toml" else
              "opencv" if p.suffix.lower() in _OPENCV else p.suffix for p in paths}  # fmt: skip

@@ -26,6 +26,8 @@ from wingdigitizer.errors import InputError
 __all__ = ["CLICK_COLUMNS", "MATCH_COLUMNS", "add_parser", "read_clicks", "run"]
 
 CLICK_COLUMNS = ("camera", "frame", "point", "x", "y")
+#: Largest --snap-radius, px (the edge search allocates around each click).
+MAX_SNAP_RADIUS_PX = 100.0
 MATCH_COLUMNS = CLICK_COLUMNS + ("flag", "crossing_deg")
 
 
@@ -61,8 +63,15 @@ def read_clicks(path: str | Path, camera_names, n_frames: int) -> list[tuple[str
         raise InputError("clicks file not found", path=path) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"cannot read the clicks file: {exc}", path=path) from None
-    reader = csv.DictReader(text.splitlines())
-    cols = [c.strip().lower() for c in (reader.fieldnames or [])]
+    from wingdigitizer.io.validate import check_header, check_row_width, split_csv_text
+
+    table = [r for r in split_csv_text(text)[0] if any(c.strip() for c in r)]
+    fields = check_header(table[0], path=path) if table else []
+    for ln, r in enumerate(table[1:], start=2):
+        check_row_width(r, len(fields), ln, path=path)
+    reader = [dict(zip(fields, [*r, *[""] * (len(fields) - len(r))], strict=False))
+              for r in table[1:]]  # fmt: skip
+    cols = [c.lower() for c in fields]
     missing = [c for c in CLICK_COLUMNS if c not in cols]
     if missing:
         raise InputError(f"the clicks file needs columns {','.join(CLICK_COLUMNS)}; "
@@ -96,6 +105,8 @@ def _fmt(v: float) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from wingdigitizer.io import validate as val
+    from wingdigitizer.io.lock import ProjectLocked
     from wingdigitizer.io.project import load_project, save_project
     from wingdigitizer.tracking.outline_session import (
         apply_match,
@@ -105,9 +116,15 @@ def _run(args: argparse.Namespace) -> int:
         read_frame_images,
     )
 
-    options.check_output(args.output, "matches file", inputs=[args.project, args.clicks],
-                         force=args.force)  # fmt: skip
-    session = load_project(args.project)
+    val.as_float(args.min_crossing, "--min-crossing", lo=0.0, hi=90.0)
+    val.as_float(args.snap_radius, "--snap-radius", lo=0.0, hi=MAX_SNAP_RADIUS_PX)
+    options.check_output(args.output, "matches table", inputs=[args.project, args.clicks],
+                         force=args.force, kind="text")  # fmt: skip
+    try:  # without --save the project is only read: no lock
+        session = load_project(args.project, read_only=not args.save)
+    except ProjectLocked as exc:
+        raise exc.with_hint("Close it there, or run without --save (the matches go to -o)") \
+            from None  # fmt: skip
     matcher = matcher_for(session, min_crossing_deg=args.min_crossing,
                           snap_radius_px=args.snap_radius)  # fmt: skip
     clicks = read_clicks(args.clicks, session.camera_names, session.n_frames)
@@ -146,11 +163,16 @@ def _run(args: argparse.Namespace) -> int:
             if s is not None:
                 s.close()
     out = Path(args.output)
+    import io
+
+    from wingdigitizer.io.atomic import write_text_atomic
+
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(MATCH_COLUMNS)
+    w.writerows(rows)
     try:
-        with open(out, "w", newline="", encoding="utf-8") as f:
-            w = csv.writer(f)
-            w.writerow(MATCH_COLUMNS)
-            w.writerows(rows)
+        write_text_atomic(out, buf.getvalue(), kind="text", what="matches table")
     except OSError as exc:
         raise InputError(f"cannot write the matches: {exc.strerror}", path=out) from None
     if args.save:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from wingdigitizer.errors import InputError
 
-__all__ = ["ORIGINS", "ORIGIN_HELP", "Progress", "add_image_size", "add_origin", "add_output",
+__all__ = ["FORCE_HELP", "ORIGINS", "ORIGIN_HELP", "Progress", "add_force", "add_image_size", "add_origin", "add_output",
            "add_quiet", "add_units", "add_verbosity", "check_output", "image_size_list",
            "image_sizes", "progress_from"]  # fmt: skip
 
@@ -73,20 +73,32 @@ def add_units(p, *, choices: Sequence[str], default: str | None, help: str) -> N
     p.add_argument("--units", choices=tuple(choices), default=default, help=help)
 
 
+#: The help of every command's ``--force``.
+FORCE_HELP = ("replace an existing output file even if it is of another kind (a project, a "
+              "calibration, ...) or one of the command's inputs; without it such a file is never "
+              "overwritten")
+
+
+def add_force(p) -> None:
+    """``--force``: replace an output file of another kind (see `check_output`)."""
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
+
+
 def add_output(p, *, metavar: str, help: str, required: bool = True, force: bool = True) -> None:
     """``-o/--output`` and (``force``) ``--force``: see `check_output`."""
     p.add_argument("-o", "--output", required=required, metavar=metavar, help=help)
     if force:
-        p.add_argument("--force", action="store_true",
-                       help="write the output even where it is one of the command's input files")
+        add_force(p)
 
 
 def check_output(path, what: str = "output file", *, inputs: Sequence = (),
-                 force: bool = False) -> None:
+                 force: bool = False, kind: str | None = None, option: str = "-o") -> None:
     """Fail now, in one line, if a command's output could not be written (before the work).
 
     An output that is one of the command's ``inputs`` (``-o calib.json`` for the calibration
-    being exported) would replace what the command reads: refused unless ``force``.
+    being exported) would replace what the command reads: refused unless ``force``. With
+    ``kind`` (`wingdigitizer.io.atomic.KINDS`) an existing file of another kind (a project,
+    above all) is refused unless ``force``.
     """
     from wingdigitizer.io.atomic import check_writable, real_target
 
@@ -96,9 +108,9 @@ def check_output(path, what: str = "output file", *, inputs: Sequence = (),
         target = real_target(path)
         for given in inputs:
             if given is not None and Path(given).exists() and real_target(given) == target:
-                raise InputError(f"-o is the input file {given} too: writing the {what} would "
-                                 "replace it; give another name, or --force", path=path)  # fmt: skip
-    check_writable(path, what=what)
+                raise InputError(f"{option} is the input file {given} too: writing the {what} "
+                                 "would replace it; give another name, or --force", path=path)  # fmt: skip
+    check_writable(path, what=what, kind=kind, force=force, option=option)
 
 
 def add_quiet(p, help: str = "no progress messages") -> None:

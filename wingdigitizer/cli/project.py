@@ -36,7 +36,9 @@ def add_parsers(subparsers) -> None:
     n.add_argument("--fps", type=float, metavar="HZ", help="recording rate (default: from the "
                    "videos where they say)")  # fmt: skip
     n.add_argument("--points", metavar="NAMES", help="comma-separated point names to define")
-    options.add_output(n, metavar="PROJECT.wdproj", help="the project file to write")
+    options.add_output(n, metavar="PROJECT.wdproj",
+                       help="the project file to write (never over an existing project, unless "
+                       "--force)")  # fmt: skip
     n.set_defaults(func=_new_project)
 
     i = subparsers.add_parser(
@@ -48,7 +50,7 @@ def add_parsers(subparsers) -> None:
     i.add_argument("xypts", metavar="XYPTS.csv", help="the DLTdv8 xypts CSV to read")
     options.add_origin(i, help="DLTdv8: upper-left (default); DLTdv 5-7 and Argus: lower-left")
     options.add_output(i, metavar="OUT.wdproj", help="save here (default: in place)",
-                       required=False, force=False)
+                       required=False)
     i.set_defaults(func=_import_points)
 
     e = subparsers.add_parser(
@@ -56,8 +58,7 @@ def add_parsers(subparsers) -> None:
         description="Write PREFIXxypts.csv, PREFIXoffsets.csv, PREFIXpointnames.csv and, for a "
         "calibrated project, PREFIXxyzpts.csv and PREFIXxyzres.csv (DLTdv8 formats).")  # fmt: skip
     e.add_argument("project", metavar="PROJECT", help="the .wdproj project file")
-    options.add_output(e, metavar="PREFIX", help="e.g. out/trial01_ -> out/trial01_xypts.csv",
-                       force=False)
+    options.add_output(e, metavar="PREFIX", help="e.g. out/trial01_ -> out/trial01_xypts.csv")
     options.add_origin(e, help="pixel origin of the files written: DLTdv8 upper-left "
                        "(default); DLTdv 5-7 and Argus lower-left")  # fmt: skip
     e.set_defaults(func=_export_points)
@@ -78,13 +79,17 @@ def _parse_cameras(items: list[str]) -> list[tuple[str, str]]:
 
 def _new_project(args: argparse.Namespace) -> int:
     from wingdigitizer.digitize.session import Session
+    from wingdigitizer.io import validate as v
     from wingdigitizer.io.calibration import load_calibration
-    from wingdigitizer.io.project import close_project, save_project
+    from wingdigitizer.io.project import check_project_output, close_project, save_project
     from wingdigitizer.media.factory import open_source
 
     cams = _parse_cameras(args.camera)
+    if args.fps is not None:
+        v.as_float(args.fps, "--fps", positive=True, hi=1e9)
     options.check_output(args.output, "project file", force=args.force,
                          inputs=[args.calibration, *(p for _, p in cams)])  # fmt: skip
+    check_project_output(args.output, force=args.force)
     rig = load_calibration(args.calibration) if args.calibration else None
     if rig is not None:
         given = dict(cams)
@@ -125,21 +130,42 @@ def _new_project(args: argparse.Namespace) -> int:
 
 
 def _import_points(args: argparse.Namespace) -> int:
+    from wingdigitizer.io.atomic import real_target
     from wingdigitizer.io.dltdv import import_xypts
-    from wingdigitizer.io.project import opened_project, save_project
+    from wingdigitizer.io.lock import ProjectLocked
+    from wingdigitizer.io.project import (
+        check_project_output,
+        close_project,
+        load_project,
+        save_project,
+    )
 
-    with opened_project(args.project) as session:
+    elsewhere = bool(args.output) and real_target(args.output) != real_target(args.project)
+    if args.output:
+        check_project_output(args.output, source=args.project, force=args.force)
+    try:
+        session = load_project(args.project, read_only=elsewhere)
+    except ProjectLocked as exc:
+        raise exc.with_hint("Close it there, or import into a copy with -o OTHER.wdproj") \
+            from None  # fmt: skip
+    try:
         n = import_xypts(session, args.xypts, origin=args.origin)
         out = save_project(session, args.output or args.project)
+    finally:
+        close_project(session)
     print(f"imported {n} observations from {args.xypts} ({session.n_points} points); saved {out}")
     return 0
 
 
 def _export_points(args: argparse.Namespace) -> int:
+    from wingdigitizer.io.atomic import allow_replacing
     from wingdigitizer.io.dltdv import export_dltdv
     from wingdigitizer.io.project import opened_project
 
     with opened_project(args.project, read_only=True) as session:
+        if args.force:
+            for suffix in ("xypts", "offsets", "pointnames", "xyzpts", "xyzres"):
+                allow_replacing(f"{args.output}{suffix}.csv")
         files = export_dltdv(session, args.output, origin=args.origin)
     for kind, path in files.items():
         print(f"wrote {path} ({kind})")

@@ -171,7 +171,15 @@ def rig_from_dlt(
     names = names or [f"cam{k + 1}" for k in range(n)]
     image_sizes = [v.as_image_size(image_sizes[k], f"the image size of camera {k + 1}")
                    for k in range(n)]  # fmt: skip
-    mirrored = detect_mirrored_dlt(coefs, image_sizes, origin=origin, names=names)
+    for k in range(n):  # a column of zeros (or a degenerate one) describes no camera
+        if np.linalg.matrix_rank(dlt_matrix(coefs[:, k])[:, :3]) < 3:
+            raise InputError(f"camera {k + 1}: the DLT coefficients do not describe a camera "
+                             "(the column is zero or degenerate)")  # fmt: skip
+    try:
+        mirrored = detect_mirrored_dlt(coefs, image_sizes, origin=origin, names=names)
+    except np.linalg.LinAlgError as exc:
+        raise InputError(f"the DLT coefficients do not describe cameras that see one scene "
+                         f"({exc})") from None  # fmt: skip
     used = mirror_dlt(coefs) if mirrored else coefs
     cams, errs, aspects, skews = [], [], [], []
     for k in range(n):
@@ -211,7 +219,7 @@ def save_dlt_coefficients(
                          "camera); nothing was written", path=path)  # fmt: skip
     if world_mirror(rig) is not None:  # back into the mirrored world the DLT came from
         L = mirror_dlt(L)
-    with replacing(path) as tmp:
+    with replacing(path, kind="text", what="DLT coefficient file") as tmp:
         np.savetxt(tmp, L, delimiter=",", fmt="%.17g")
     return path
 
@@ -219,13 +227,12 @@ def save_dlt_coefficients(
 def load_dlt_coefficients(path: str | os.PathLike) -> np.ndarray:
     """Read a DLT coefficient CSV -> (11, n_cameras)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError("DLT coefficient file not found", path=path) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"cannot read as text: {e}", path=path) from None
-    rows = [r for r in text.replace(";", ",").splitlines() if r.strip()]
+    text = v.read_text(path, "DLT coefficient file", max_bytes=2**20)
+    if ";" in text:  # a spreadsheet's semicolon CSV: commas in it are decimal commas
+        text = text.replace(",", ".").replace(";", ",")
+    elif "\t" in text and "," in text and "." not in text:  # tab-separated, decimal commas
+        text = text.replace(",", ".")
+    rows = [r for r in text.splitlines() if r.strip()]
     if rows and len(rows) == 12:  # a header line (camera names), as spreadsheets write
         try:
             [float(v) for v in rows[0].replace("\t", ",").split(",") if v.strip()]
