@@ -73,7 +73,7 @@ def test_decimal_commas_are_read_right_or_refused(tmp_path):
 def test_a_duplicated_column_is_refused(tmp_path):
     from wingdigitizer.calibration.points_table import read_points_table
     from wingdigitizer.calibration.wand_input import read_point_tracks
-    from wingdigitizer.tracking.outline_cli import read_clicks
+    from wingdigitizer.cli.match_outline import read_clicks
 
     t = tmp_path / "t.csv"
     t.write_text("camera,frame,point,x,y,x\nc1,0,a,10,20,99\n")

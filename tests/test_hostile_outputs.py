@@ -161,7 +161,7 @@ def test_results_and_fit_files_mode_and_symlinks(tmp_path):
     import h5py
 
     from wingdigitizer.analysis import export
-    from wingdigitizer.analysis.template_cli import _write_bytes_atomic
+    from wingdigitizer.cli.fit_template import _write_bytes_atomic
 
     want = 0o666 & ~_umask()
     real = tmp_path / "real"
