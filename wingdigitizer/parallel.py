@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
 import threading
+
+log = logging.getLogger(__name__)
 
 
 def pool_context():
@@ -15,4 +18,5 @@ def pool_context():
     methods = mp.get_all_start_methods()
     if "fork" in methods and threading.active_count() == 1:
         return mp.get_context("fork")
+    log.debug("process pool: spawn (%d threads run here)", threading.active_count())
     return mp.get_context("spawn")

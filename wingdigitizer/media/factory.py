@@ -16,6 +16,7 @@ extension and fails with the reader's own `InputError`).
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,8 @@ from .mraw import MrawSource
 from .video import VIDEO_EXTENSIONS, VideoSource
 
 __all__ = ["SUPPORTED_EXTENSIONS", "open_source"]
+
+log = logging.getLogger(__name__)
 
 #: File extensions `open_source` accepts (besides folders and glob patterns).
 SUPPORTED_EXTENSIONS = (*VIDEO_EXTENSIONS, ".cihx", ".cih", ".mraw", ".cine", ".npy")
@@ -57,6 +60,7 @@ def open_source(path: str | Path, **options: Any) -> FrameSource:
         The path does not exist, or its type is not supported (the message lists what is).
     """
     text = os.fspath(path)
+    log.debug("opening frames %s", text)
     p = Path(text)
     if p.is_dir():
         return ImageSequenceSource(p, **options)

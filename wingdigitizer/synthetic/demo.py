@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import json
+import logging
 import multiprocessing as mp
 import os
 import re
@@ -75,6 +76,8 @@ __all__ = [
     "write_demo_project",
     "write_truth",
 ]
+
+log = logging.getLogger(__name__)
 
 #: Bump when the scene, the renderer or the file layout changes: old caches are rebuilt.
 DEMO_VERSION = 1
@@ -404,9 +407,12 @@ def build_demo(out_dir: str | os.PathLike | None = None, *, n_beats: float = 3,
         if want_project and not digitized_project_path(root).is_file():
             write_digitized_demo_project(paths)  # demo caches from before it existed
         report_progress(progress, 1.0, "demo data found")
+        log.info("demo data found in %s", root)
         return paths
 
     report_progress(progress, 0.0, "building the demo data")
+    log.info("building the demo data in %s (%d frames, %s workers)", root, scene.n_frames,
+             workers or "auto")  # fmt: skip
     if root.exists() and not root.is_dir():
         raise InputError("the demo folder is a file", path=root)
     root.mkdir(parents=True, exist_ok=True)
