@@ -54,6 +54,13 @@ def test_clicks_model_undo_and_missing_scale():
     assert c.scale == [(0.0, 0.0)]
 
 
+def _widget_pos(dlg, x: float, y: float) -> QtCore.QPoint:
+    """The viewport position of image pixel (x, y) in the dialog's view."""
+    scene = dlg.view.mapViewToScene(QtCore.QPointF(x, y))
+    p = dlg.plot.mapFromScene(scene)
+    return QtCore.QPoint(p.x(), p.y())
+
+
 def test_dialog_makes_the_template(qtbot, tmp_path):
     w, o, px, img = _scan()
     names = ["m01", "m02", "tip"]
@@ -75,19 +82,18 @@ def test_dialog_makes_the_template(qtbot, tmp_path):
     dlg.set_mode("axis")
     dlg.add_click(*ORIGIN)
     dlg.add_click(*(ORIGIN + PPM * np.array([w.span, 0.0])))
-    # A click's scene position maps to the image pixel under it (view coordinates = pixels).
+    # A real mouse click (press and release through Qt) lands on the image pixel under it
+    # (view coordinates = pixels); a middle click adds nothing.
     dlg.set_mode("outline")
-    target = QtCore.QPointF(300.0, 200.0)
-
-    class Click:
-        def button(self):
-            return 1
-
-        def scenePos(self):
-            return dlg.view.mapViewToScene(target)
-
-    dlg._on_click(Click())
-    assert np.hypot(*(np.array(dlg.clicks.outline[-1]) - [300, 200])) < 1e-6
+    n = len(dlg.clicks.outline)
+    qtbot.mouseClick(dlg.plot.viewport(), QtCore.Qt.MouseButton.MiddleButton,
+                     pos=_widget_pos(dlg, 300.0, 200.0))  # fmt: skip
+    assert len(dlg.clicks.outline) == n
+    qtbot.mouseClick(dlg.plot.viewport(), QtCore.Qt.MouseButton.LeftButton,
+                     pos=_widget_pos(dlg, 300.0, 200.0))  # fmt: skip
+    assert len(dlg.clicks.outline) == n + 1
+    # a widget pixel is ~0.7 image px here (the 700 px image in a ~500 px wide view)
+    assert np.hypot(*(np.array(dlg.clicks.outline[-1]) - [300, 200])) < 1.0
     dlg.undo()
     dlg.grab().save(str(tmp_path / "dialog.png"))
     t = dlg.save_to(str(tmp_path / "wing.json"))

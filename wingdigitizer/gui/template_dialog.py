@@ -216,7 +216,8 @@ class TemplateDialog(QtWidgets.QDialog):
         self.status.setText("; ".join(bits))
 
     def _on_click(self, ev) -> None:
-        if ev.button() != 1:
+        # A Qt.MouseButton enum: with PySide6 6.x it never equals the int 1.
+        if ev.button() != QtCore.Qt.MouseButton.LeftButton:
             return
         p = self.view.mapSceneToView(ev.scenePos())
         self.add_click(p.x(), p.y())
