@@ -75,7 +75,7 @@ FORMAT_NAME = "wingdigitizer-analysis"
 FORMAT_VERSION = 1
 MESH_FORMATS = {"vtk": ".vtk", "ply": ".ply", "obj": ".obj"}
 CSV_COLUMNS = ("frame", "time_s", "t_hat", "wing", "station", "incidence_deg", "twist_deg",
-               "camber_pct", "chord_mm")  # fmt: skip
+               "camber_pct", "chord_mm", "source")  # fmt: skip
 #: Added when a Monte Carlo error analysis was run.
 ERROR_COLUMNS = ("incidence_sd_deg", "twist_sd_deg", "camber_sd_pct")
 
@@ -237,12 +237,13 @@ def kinematics_csv_text(result: AnalysisResult) -> str:
     e = result.errors
     w.writerow(CSV_COLUMNS + (ERROR_COLUMNS if e is not None else ()))
     name = result.wing.name
+    source = result.source or ""  # the project analysed: results of two projects differ
     for i, f in enumerate(result.frames):
         t, th = result.time_s[i], result.timing.t_hat[i]
         for k, s in enumerate(result.stations):
             row = [int(f), f"{t:.6f}", _fmt(th, 4), name, f"{s:g}",
                    _fmt(result.incidence[i, k], 3), _fmt(result.twist[i, k], 3),
-                   _fmt(result.camber[i, k], 3), _fmt(result.chord[i, k], 3)]  # fmt: skip
+                   _fmt(result.camber[i, k], 3), _fmt(result.chord[i, k], 3), source]  # fmt: skip
             if e is not None:
                 row += [_fmt(e.incidence_sd[i, k], 3), _fmt(e.twist_sd[i, k], 3),
                         _fmt(e.camber_sd[i, k], 3)]  # fmt: skip

@@ -321,7 +321,7 @@ class AnalysisPanel(QtWidgets.QWidget):
             return None
         job = Job(f"Analysing {wing.name}", analyze_project, session, wing, cutoff=self.cutoff(),
                   monte_carlo=n_mc, monte_carlo_workers=1, template=template)  # fmt: skip
-        job.succeeded.connect(self.set_result)
+        job.succeeded.connect(lambda result: self._analysed(result, session))
         job.failed.connect(lambda exc, tb: messages.error(self, "Analysis failed", str(exc),
                                                           "" if isinstance(exc, InputError) else tb))
         self.job = job
@@ -329,13 +329,26 @@ class AnalysisPanel(QtWidgets.QWidget):
             return self.window.run_job(job)
         return job.start()
 
+    def _analysed(self, result: AnalysisResult, session) -> None:
+        """A run finished: show it if the window still shows the project it analysed."""
+        if getattr(self.window, "session", None) is session:
+            self.set_result(result)
+
+    def session_changed(self) -> None:
+        """The window shows another project (or none): drop the previous one's results."""
+        if self.job is not None and not self.job.is_finished:
+            self.job.cancel()
+        self.job = None
+        self.set_result(None)
+
     def set_result(self, result: AnalysisResult | None) -> None:
         """Show ``result`` (None clears)."""
         self.result = result
         if result is None:
             self.summary.setText("No analysis yet.")
         else:
-            lines = [f"<b>{result.wing.name}</b>: {int(result.valid.sum())} of {result.n_frames} "
+            of = f" of {Path(result.source).name}" if result.source else ""
+            lines = [f"<b>{result.wing.name}</b>{of}: {int(result.valid.sum())} of {result.n_frames} "
                      f"frames measured; cut-off {result.cutoff_summary()}; "
                      f"{len(result.timing.upstroke_starts)} upstroke starts"]  # fmt: skip
             if result.template_fit is not None:
@@ -605,6 +618,8 @@ def install_analysis(window) -> AnalysisPanel:
         tip="Filter the 3D points, fit the wing surface, measure incidence, twist and camber "
         "(in the background)", menu="&Analysis", section="run", enabled=has_session,
         target="window"))
+    if hasattr(window, "sessionChanged"):
+        window.sessionChanged.connect(panel.session_changed)
     nav = getattr(window, "nav", None)
     if nav is not None and hasattr(nav, "frameChanged"):
         nav.frameChanged.connect(panel.set_frame)

@@ -66,7 +66,12 @@ class MainWindow(QtWidgets.QMainWindow):
         Memory bound of the frame cache (all cameras together).
     autosave_interval_s : float
         Minimum time between background saves; None disables autosave.
+
+    Signals: ``sessionChanged()`` after another project was shown or the current one
+    closed (panels drop what they computed from the previous one).
     """
+
+    sessionChanged = QtCore.Signal()
 
     def __init__(
         self,
@@ -298,6 +303,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if repairs:
             self.statusBar().showMessage("Opened with repairs: " + "; ".join(repairs), 30000)
         self.project.report_source_problems()
+        self.sessionChanged.emit()
 
     def close_session(self) -> bool:
         """Save (flush the autosaver) and close the current session; False if saving failed."""
@@ -308,8 +314,13 @@ class MainWindow(QtWidgets.QMainWindow):
             self.opened.close()
             self.opened = None
         self.grid.clear()
+        had = self.workbench.session is not None
         self.workbench.set_session(None)
         self.panels.reset()
+        self.save_label.setText("")  # "saved 15:26" was the closed project's
+        self.statusBar().clearMessage()
+        if had:
+            self.sessionChanged.emit()
         return ok
 
     # ------------------------------------------------------- view state

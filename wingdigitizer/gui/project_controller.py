@@ -97,8 +97,9 @@ class ProjectController(QtCore.QObject):
 
     def _on_autosaved(self, path, revision) -> None:
         s = self.session
-        if s is not None:
-            self._vs_written = s.view_state
+        if s is None or not s.path or os.path.abspath(path) != os.path.abspath(s.path):
+            return  # the write of a project closed meanwhile (queued from the saver's thread)
+        self._vs_written = s.view_state
         self.saved.emit(f"saved {time.strftime('%H:%M:%S')}")
         self.titleChanged.emit()
 

@@ -235,8 +235,8 @@ class TrackingController(QtCore.QObject):
                                            "(File > Save as makes an editable copy)", 10000)  # fmt: skip
             return None
         if self.w.opened is None or self.w.opened.sync is None:
-            messages.error(self.w, "Cannot track", "No frames are open: relocate the videos "
-                           "(File > Locate videos) first.")  # fmt: skip
+            messages.error(self.w, "Cannot track", "No frames are open: point the window at the "
+                           "videos first (File > Locate camera source).")  # fmt: skip
             return None
         if fn is track_predictive:
             kwargs.setdefault("options", self.options)

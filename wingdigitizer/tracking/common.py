@@ -228,7 +228,7 @@ def open_session_frames(session, *, max_bytes: int | None = None, read_workers: 
     missing += [f"{session.camera_names[i]} ({p})" for i, p in session.missing_sources]
     if missing:
         raise InputError("cannot track without the videos: missing " + ", ".join(missing)
-                         + "; relocate them in the GUI (File > Relocate) or edit the project")
+                         + "; point the window at them (File > Locate camera source) or edit the project")
     srcs = [open_source(s) for s in session.sources]
     kw = {} if max_bytes is None else {"max_bytes": max_bytes}
     if read_nice is not None:
