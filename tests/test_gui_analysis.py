@@ -76,7 +76,7 @@ def test_panel_runs_plots_saves_and_exports(qtbot, session, tmp_path):
     V = r.mesh(20)[::3, ::3].reshape(-1, 3)
     np.testing.assert_allclose(x, V[:, 0])
     np.testing.assert_allclose(y, V[:, 1])
-    assert "frame 20" in panel.mesh_view.notice.text()
+    assert "frame 21" in panel.mesh_view.notice.text()  # frame 20 (0-based) as the window counts
     for k in range(4):
         panel.tabs.setCurrentIndex(k)
         QtWidgets.QApplication.processEvents()

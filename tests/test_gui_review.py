@@ -344,10 +344,10 @@ def test_the_source_column_shows_all_of_its_text_after_accept(opened):
     w.flush_pending()
     QtWidgets.QApplication.processEvents()
     t = w.info_panel.table
-    item = t.item(0, 4)
+    item = t.item(0, 5)  # after "RPE px" and "vs others" (issue 19, fault 9)
     assert item.text() == "manual, accepted"
     need = t.fontMetrics().horizontalAdvance(item.text())
-    assert t.columnWidth(4) >= need, (t.columnWidth(4), need)
+    assert t.columnWidth(5) >= need, (t.columnWidth(5), need)
     w.info_panel.grab().save("/tmp/s13/info_panel.png")
 
 

@@ -77,7 +77,7 @@ def test_track_menu_forward_one_undo(window, qtbot):
     err = np.linalg.norm(np.asarray(s.xy)[:, 30:36, 4] - seq.truth["markers_uv"][:, 30:36, 4],
                          axis=-1)[tracked]  # fmt: skip
     assert np.median(err) < 0.2  # measured 0.04 px
-    assert s.undo_label == "Track forward 29:36"
+    assert s.undo_label == "Track forward frames 30-36"  # the window counts from 1
     s.undo()
     assert s.n_observations() == n0
     assert w.tracking.act_forward.isEnabled()

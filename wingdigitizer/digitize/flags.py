@@ -31,6 +31,10 @@ class Outlier(NamedTuple):
     camera: int
     rpe: float  #: px (NaN if not reconstructed)
     reason: str = "rpe"  #: "rpe" (RPE above the threshold) or "tracking" (flagged by a tracker)
+    #: True: ``rpe`` is the leave-one-camera-out residual (the distance from the click to the
+    #: projection of the point triangulated from the *other* cameras, `digitize.blame`), not
+    #: the all-camera RPE, which the mis-click itself makes smaller.
+    others: bool = False
 
 
 def flag_mask(rpe: np.ndarray, review: np.ndarray, threshold: float) -> np.ndarray:
@@ -49,7 +53,8 @@ def flag_mask(rpe: np.ndarray, review: np.ndarray, threshold: float) -> np.ndarr
 
 
 def outlier_queue(rpe: np.ndarray, review: np.ndarray, threshold: float,
-                  frames: np.ndarray | None = None) -> list[Outlier]:
+                  frames: np.ndarray | None = None,
+                  others: np.ndarray | None = None) -> list[Outlier]:
     """Observations with RPE above ``threshold`` that are not accepted, worst first.
 
     Parameters
@@ -61,6 +66,8 @@ def outlier_queue(rpe: np.ndarray, review: np.ndarray, threshold: float,
         Strictly greater RPE is flagged.
     frames : ndarray of shape (n_frames,), bool, optional
         Only consider these frames (e.g. the ones with an up-to-date reconstruction).
+    others : ndarray of rpe's shape, bool, optional
+        Where ``rpe`` holds a leave-one-camera-out residual (`Outlier.others`).
 
     Returns
     -------
@@ -82,5 +89,6 @@ def outlier_queue(rpe: np.ndarray, review: np.ndarray, threshold: float,
     by_rpe = mask[c, f, p]
     key = np.where(by_rpe, vals, np.fmax(np.nan_to_num(vals, nan=threshold), threshold))
     order = np.lexsort((c, p, f, -key))
+    loo = np.zeros(len(c), bool) if others is None else np.asarray(others, bool)[c, f, p]
     return [Outlier(int(f[i]), int(p[i]), int(c[i]), float(vals[i]),
-                    "rpe" if by_rpe[i] else "tracking") for i in order]
+                    "rpe" if by_rpe[i] else "tracking", bool(loo[i])) for i in order]

@@ -74,8 +74,11 @@ class PointInfo:
     """The numbers of the selected point at one frame (the info panel's content).
 
     ``X`` (3,) mm or None; ``error_mm`` RMS 3D error estimate (NaN: none); ``xy``
-    (n_cameras, 2) px; ``rpe`` (n_cameras,) px; ``provenance``/``review`` (n_cameras,)
-    codes; ``flagged`` (n_cameras,) bool.
+    (n_cameras, 2) px; ``rpe`` (n_cameras,) px, the reprojection error of the point
+    triangulated with all cameras; ``provenance``/``review`` (n_cameras,) codes; ``flagged``
+    (n_cameras,) bool; ``rpe_others`` (n_cameras,) px, the distance from each observation to
+    the projection of the point triangulated from the *other* cameras (leave-one-camera-out,
+    the residual the outlier queue ranks a blamed camera by; NaN with fewer than 3 cameras).
     """
 
     name: str
@@ -91,6 +94,24 @@ class PointInfo:
     flagged: np.ndarray
     threshold: float
     calibrated: bool
+    rpe_others: np.ndarray | None = None
+
+
+def leave_one_out(rig, uv: np.ndarray) -> np.ndarray:
+    """(n_cameras,) px: each observation of one point ``uv`` (n_cameras, 2) against the
+    projection of the point triangulated without it (NaN where fewer than 2 others)."""
+    uv = np.asarray(uv, float)
+    out = np.full(len(uv), np.nan)
+    seen = np.isfinite(uv).all(1)
+    if rig is None or seen.sum() < 3:
+        return out
+    for c in np.flatnonzero(seen):
+        others = uv.copy()
+        others[c] = np.nan
+        X, _ = rig.triangulate(others[:, None])
+        if np.isfinite(X[0]).all():
+            out[c] = float(np.hypot(*(uv[c] - rig[c].project(X[:1])[0])))
+    return out
 
 
 @dataclass(frozen=True)
@@ -267,6 +288,7 @@ def frame_view(
             flagged=flagged[:, p].copy(),
             threshold=thr,
             calibrated=rig is not None,
+            rpe_others=leave_one_out(rig, xy[:, p]),
         )
     frame_X = None
     if res is not None:

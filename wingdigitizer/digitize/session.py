@@ -982,10 +982,12 @@ class Session(SessionMeta):
             fr, pt = np.nonzero(cand)
             uv = self._obs.xy[:, fr, pt].copy()
             X = c.X[fr, pt].copy()
+        others = np.zeros(rpe.shape, bool)  # where the residual is against the other cameras
         if rig is not None and fr.size:
             b = blame(rig, uv, thr, X=X, rpe=rpe[:, fr, pt])
             rpe[:, fr, pt] = np.where(b.flagged, b.residual, np.nan)
-        return outlier_queue(rpe, review, thr, valid)
+            others[:, fr, pt] = b.flagged & (b.blamed[None, :] == np.arange(rpe.shape[0])[:, None])
+        return outlier_queue(rpe, review, thr, valid, others)
 
     def frame_flags(self, frame: int, threshold: float | None = None) -> Blame:
         """The flags of one frame after leave-one-camera-out blame (`wingdigitizer.digitize.blame`).

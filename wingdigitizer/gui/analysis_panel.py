@@ -31,6 +31,7 @@ from wingdigitizer.analysis.pipeline import AnalysisResult, analyze_project
 from wingdigitizer.analysis.wingdef import load_wing_definition
 from wingdigitizer.errors import InputError
 from wingdigitizer.gui import messages
+from wingdigitizer.gui.frame_numbers import shown
 from wingdigitizer.gui.info_panel import opengl_status
 from wingdigitizer.gui.jobs import Job
 
@@ -38,6 +39,38 @@ __all__ = ["AnalysisPanel", "install_analysis", "incidence_colors"]
 
 _T_HAT_COLORS = ("#e05252", "#52b352", "#5288e0", "#dddddd")  # the paper's red/green/blue/black
 _STATION_COLORS = ("#f0a030", "#40c0c0", "#c070e0", "#a0d040", "#e06090")
+#: Least height of each plot, px: a short dock scrolls its tab instead of squeezing the plots
+#: (at 1920x1080 they were 40-80 px tall beside the other docks).
+MIN_PLOT_HEIGHT = 150
+
+
+def legend_title(title: str, entries, per_line: int = 3) -> str:
+    """A plot title with its legend below it: ``entries`` (colour, text) as coloured squares,
+    ``per_line`` to a line, above the plot, where no legend box can hide a curve."""
+    keys = [f"<span style='color:{c}'>&#9632;&nbsp;{t}</span>" for c, t in entries]
+    lines = ["&nbsp;&nbsp; ".join(keys[i:i + per_line]) for i in range(0, len(keys), per_line)]
+    return "<br>".join([title, *lines])
+
+
+def set_legend_title(plot: pg.PlotItem, title: str, entries=(), per_line: int = 3) -> None:
+    """`legend_title` as ``plot``'s title, its row as tall as its lines (pyqtgraph fixes the
+    title row at 30 px, one line)."""
+    text = legend_title(title, entries, per_line)
+    plot.setTitle(text)
+    h = 30 + 18 * text.count("<br>")
+    plot.titleLabel.setMaximumHeight(h)
+    plot.layout.setRowFixedHeight(0, h)
+
+
+def _scrolling(widget: QtWidgets.QWidget, min_height: int) -> QtWidgets.QScrollArea:
+    """``widget`` at least ``min_height`` px tall, in a scroll area that fills its tab."""
+    widget.setMinimumHeight(min_height)
+    area = QtWidgets.QScrollArea()
+    area.setWidgetResizable(True)
+    area.setFrameShape(QtWidgets.QFrame.Shape.NoFrame)
+    area.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+    area.setWidget(widget)
+    return area
 
 
 def incidence_colors(inc: np.ndarray, lo: float = -90.0, hi: float = 90.0) -> np.ndarray:
@@ -180,12 +213,16 @@ class AnalysisPanel(QtWidgets.QWidget):
         form.addWidget(self.template_edit, 2, 1)
         form.addWidget(tbrowse, 2, 2)
         form.addWidget(QtWidgets.QLabel("Cut-off"), 1, 0)
+        # Two short rows, not one long one: the panel fits the width of the right-hand dock
+        # column (its tab neighbour's), so showing it never narrows the camera views.
         row = QtWidgets.QHBoxLayout()
-        row.addWidget(self.cutoff_combo)
+        row.addWidget(self.cutoff_combo, 1)
         row.addWidget(self.cutoff_spin)
-        row.addWidget(self.mc_spin)
-        row.addWidget(self.run_button)
         form.addLayout(row, 1, 1, 1, 2)
+        row = QtWidgets.QHBoxLayout()
+        row.addWidget(self.mc_spin, 1)
+        row.addWidget(self.run_button)
+        form.addLayout(row, 3, 1, 1, 2)
         lay.addLayout(form)
         self.summary = QtWidgets.QLabel("No analysis yet.")
         self.summary.setWordWrap(True)
@@ -196,7 +233,6 @@ class AnalysisPanel(QtWidgets.QWidget):
         self.span_plot = pg.PlotWidget(title="incidence along the wing")
         self.span_plot.setLabel("bottom", "spanwise station (fraction of wing length)")
         self.span_plot.setLabel("left", "incidence (deg)")
-        self.span_plot.addLegend(offset=(-10, -10))
         self.span_plot.getAxis("bottom").enableAutoSIPrefix(False)
         w = QtWidgets.QWidget()
         wl = QtWidgets.QVBoxLayout(w)
@@ -207,12 +243,11 @@ class AnalysisPanel(QtWidgets.QWidget):
         r.addWidget(self.t_hat_edit)
         wl.addLayout(r)
         wl.addWidget(self.span_plot, 1)
-        self.tabs.addTab(w, "vs station")
+        self.tabs.addTab(_scrolling(w, 2 * MIN_PLOT_HEIGHT), "vs station")
         self.time_plots = pg.GraphicsLayoutWidget()
         self.p_inc = self.time_plots.addPlot(row=0, col=0, title="incidence (deg)")
         self.p_twist = self.time_plots.addPlot(row=1, col=0, title="twist (deg)")
         self.p_camber = self.time_plots.addPlot(row=2, col=0, title="camber (% chord)")
-        self.p_inc.addLegend()
         for p in (self.p_twist, self.p_camber):
             p.setXLink(self.p_inc)
         self.p_camber.setLabel("bottom", "time (s)")
@@ -232,13 +267,14 @@ class AnalysisPanel(QtWidgets.QWidget):
         r.addWidget(self.stations_edit)
         wl.addLayout(r)
         wl.addWidget(self.time_plots, 1)
-        self.tabs.addTab(w, "vs time")
+        self.tabs.addTab(_scrolling(w, 3 * MIN_PLOT_HEIGHT + 40), "vs time")
         self.filter_plots = pg.GraphicsLayoutWidget()
-        self.p_cut = self.filter_plots.addPlot(row=0, col=0, title="chosen cut-off per point")
+        self.p_cut = self.filter_plots.addPlot(row=0, col=0)
+        set_legend_title(self.p_cut, "chosen cut-off per point",
+                         [("#e05252", "x"), ("#52b352", "y"), ("#5288e0", "z")])  # fmt: skip
         self.p_cut.setLabel("left", "cut-off (Hz)")
         self.p_ac = self.filter_plots.addPlot(row=1, col=0, title="residual autocorrelation")
         self.p_ac.setLabel("bottom", "lag (frames)")
-        self.p_ac.addLegend()
         w = QtWidgets.QWidget()
         wl = QtWidgets.QVBoxLayout(w)
         r = QtWidgets.QHBoxLayout()
@@ -248,7 +284,7 @@ class AnalysisPanel(QtWidgets.QWidget):
         r.addWidget(self.choice_combo, 1)
         wl.addLayout(r)
         wl.addWidget(self.filter_plots, 1)
-        self.tabs.addTab(w, "filter")
+        self.tabs.addTab(_scrolling(w, 2 * MIN_PLOT_HEIGHT + 40), "filter")
         self.mesh_view = _MeshView()
         self.tabs.addTab(self.mesh_view, "mesh")
         from wingdigitizer.gui.error_plots import ErrorPlots
@@ -268,8 +304,14 @@ class AnalysisPanel(QtWidgets.QWidget):
         self.export_mesh_button.clicked.connect(lambda: self._export_dialog("mesh"))
         self.mesh_format = QtWidgets.QComboBox()
         self.mesh_format.addItems(["vtk", "ply", "obj"])
-        for b in (self.save_plot_button, self.export_h5_button, self.export_csv_button,
-                  self.export_mesh_button, self.mesh_format):  # fmt: skip
+        row.addWidget(self.save_plot_button)
+        row.addStretch(1)
+        lay.addLayout(row)
+        row = QtWidgets.QHBoxLayout()
+        row.addWidget(QtWidgets.QLabel("Export"))
+        row.addStretch(1)
+        for b in (self.export_h5_button, self.export_csv_button, self.export_mesh_button,
+                  self.mesh_format):  # fmt: skip
             row.addWidget(b)
         lay.addLayout(row)
         self._update_enabled()
@@ -412,9 +454,12 @@ class AnalysisPanel(QtWidgets.QWidget):
         for band in self._bands:
             self.span_plot.removeItem(band)
         self._bands = []
+        set_legend_title(self.span_plot.getPlotItem(), "incidence along the wing")
+        set_legend_title(self.p_inc, "incidence (deg)")
         if r is None:
             self.mesh_view.show_mesh(None, None)
             return
+        keys = []
         for k, t in enumerate(self._numbers(self.t_hat_edit.text())[:8]):
             i = frame_at_t_hat(r, t)
             if i is None:
@@ -431,7 +476,10 @@ class AnalysisPanel(QtWidgets.QWidget):
                 self._bands.append(band)
             self.span_plot.plot(r.stations, r.incidence[i], pen=pg.mkPen(c, width=2),
                                 symbol="o", symbolBrush=c, symbolSize=6,
-                                name=f"t-hat {t:g} (frame {int(r.frames[i])})")  # fmt: skip
+                                name=f"t-hat {t:g} (frame {shown(int(r.frames[i]))})")  # fmt: skip
+            keys.append((c, f"t-hat {t:g} (frame {shown(int(r.frames[i]))})"))
+        set_legend_title(self.span_plot.getPlotItem(), "incidence along the wing", keys, 2)
+        keys = []
         sts = self._numbers(self.stations_edit.text())
         for k, s in enumerate(sts[:5]):
             j = int(np.argmin(np.abs(r.stations - s)))
@@ -441,6 +489,8 @@ class AnalysisPanel(QtWidgets.QWidget):
                             connect="finite")  # fmt: skip
             self.p_twist.plot(r.time_s, r.twist[:, j], pen=pen, connect="finite")
             self.p_camber.plot(r.time_s, r.camber[:, j], pen=pen, connect="finite")
+            keys.append((c, f"s = {r.stations[j]:g}"))
+        set_legend_title(self.p_inc, "incidence (deg)", keys, 5)
         names = list(r.point_names)
         cut = r.filtered.cutoff_hz
         x = np.arange(len(names))
@@ -472,8 +522,11 @@ class AnalysisPanel(QtWidgets.QWidget):
         for sgn in (-1, 1):
             p.plot(lags, ch.white_autocorrelation + sgn * ch.band,
                    pen=pg.mkPen("#888888", style=QtCore.Qt.PenStyle.DashLine))  # fmt: skip
-        p.setTitle(f"residual autocorrelation: {label}, {ch.cutoff_hz:.1f} Hz"
-                   + ("" if ch.white else " (never white)"))  # fmt: skip
+        set_legend_title(p, f"residual autocorrelation: {label}, {ch.cutoff_hz:.1f} Hz"
+                         + ("" if ch.white else " (never white)"),
+                         [("#f0a030", f"residual at {ch.cutoff_hz:.1f} Hz"),
+                          ("#cccccc", "white noise's residual"),
+                          ("#888888", "its 95 % band (dashed)")])  # fmt: skip
 
     def set_frame(self, frame: int) -> None:
         """Follow the window's current frame: time cursors and the mesh."""
@@ -492,7 +545,7 @@ class AnalysisPanel(QtWidgets.QWidget):
             self.mesh_view.notice.setText(
                 (self.mesh_view.notice.text().split(" | ")[0] + " | " if not
                  self.mesh_view.gl_available else "")
-                + f"frame {self._frame}: coloured by local incidence, blue {lo:.0f} deg to red "
+                + f"frame {shown(self._frame)}: coloured by local incidence, blue {lo:.0f} deg to red "
                   f"{hi:.0f} deg")  # fmt: skip
             if self.mesh_view.gl_available:
                 self.mesh_view.notice.setVisible(True)
@@ -610,6 +663,11 @@ def install_analysis(window) -> AnalysisPanel:
 
     panel = AnalysisPanel(window)
     dock = window.add_dock("Analysis", panel, "right", "analysisDock")
+    # A tab beside the selected point's panel, not a fourth panel in the right column: there
+    # its plots were 40-80 px tall and the views shrank (issue 19). Float it to see both.
+    info = getattr(window, "info_dock", None)
+    if info is not None:
+        window.tabifyDockWidget(info, dock)
     dock.hide()
     window.analysis_panel = panel
     window.analysis_dock = dock

@@ -109,6 +109,7 @@ class _GraphicsView(pg.GraphicsView):
         ev.accept()
 
     def leaveEvent(self, ev) -> None:  # noqa: N802
+        self._owner._cursor_scene = None
         self._owner.cursorMoved.emit(self._owner.index, math.nan, math.nan)
         super().leaveEvent(ev)
 
@@ -234,6 +235,9 @@ class CameraView(QtWidgets.QFrame):
         self._text_sizes: dict = {}
 
         self._wanted_range: tuple[float, float, float, float] | None = None
+        # Where the mouse is (scene coordinates) while it is over the view: a zoom, a fit
+        # (Ctrl+0) or a new frame changes the pixel and value under it without a move.
+        self._cursor_scene: QtCore.QPointF | None = None
         self.graphics.scene().sigMouseMoved.connect(self._mouse_moved)
         self.vb.sigRangeChanged.connect(lambda *_: self._range_changed())
         self.vb.sigResized.connect(lambda *_: self._resized())
@@ -280,6 +284,7 @@ class CameraView(QtWidgets.QFrame):
         if abs(self.zoom_percent() / 100.0 - self._label_scale) > 0.01 * self._label_scale:
             self._update_labels()  # zoomed: labels collide differently (panning changes nothing)
         self.rangeChanged.emit(self.index)
+        self._cursor_again()
 
     # ---------------------------------------------------------------- image
     def set_image(self, frame: np.ndarray | None) -> None:
@@ -294,6 +299,7 @@ class CameraView(QtWidgets.QFrame):
             self._placeholder.hide()
             self._outline.hide()
         self.image_item.set_frame(frame, self._levels_tuple())
+        self._cursor_again()  # the value under the mouse is this frame's now
 
     def show_placeholder(self, text: str) -> None:
         """Centered grey message instead of an image ('source missing', 'reading…')."""
@@ -501,7 +507,13 @@ class CameraView(QtWidgets.QFrame):
         self.activated.emit(self.index)
         self.dragFinished.emit(self.index, x, y)
 
+    def _cursor_again(self) -> None:
+        """Say again what is under a mouse that did not move (the view or frame changed)."""
+        if self._cursor_scene is not None:
+            self._mouse_moved(self._cursor_scene)
+
     def _mouse_moved(self, scene_pos: QtCore.QPointF) -> None:
+        self._cursor_scene = QtCore.QPointF(scene_pos)
         p = self.vb.mapSceneToView(scene_pos)
         if self._inside(p.x(), p.y()):
             self.cursorMoved.emit(self.index, p.x(), p.y())

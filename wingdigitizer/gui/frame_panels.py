@@ -73,6 +73,7 @@ class FramePanels(QtCore.QObject):
         self._refresh_overlays = refresh_overlays
         self.frame_view = None  # the last FrameView the camera views drew
         self._outlier_keep_row = -1
+        self._replacing: tuple[int, int, int] | None = None  # (frame, point, camera) to re-place
         self._panel_timer = self._single_shot(0, self.refresh_data)
         self._frame_timer = self._single_shot(120, self.refresh_frame)
         self._frame_at = 0.0  # time.monotonic() of the last frame refresh
@@ -124,6 +125,7 @@ class FramePanels(QtCore.QObject):
 
     def reset(self) -> None:
         """Forget what the panels showed of the previous session (File > New, Open)."""
+        self._replacing = None
         for timer, _ in self.timers():
             timer.stop()
         self.frame_view = None
@@ -249,8 +251,29 @@ class FramePanels(QtCore.QObject):
         centre = guide if guide is not None else obs
         if centre is not None:
             self._zoom_to(camera, centre[0], centre[1], 40)
+        self._replacing = (int(frame), int(point), int(camera))
         self.wb.status.emit(
             f"Click the right position of {s.point_names[point]} in {s.camera_names[camera]} "
             "(the dashed circle is where the other cameras put it)",
             10000,
         )
+
+    def observations_changed(self, cameras, frames, points) -> None:
+        """After a Re-place: once that observation changed, its instruction gives way to
+        what happened (it stayed for 10 s before, over the next entries)."""
+        if self._replacing is None or self.wb.session is None:
+            return
+        f, p, c = self._replacing
+        hit = (np.asarray(cameras) == c) & (np.asarray(frames) == f) & (np.asarray(points) == p)
+        if not hit.any():
+            return
+        self._replacing = None
+        s = self.wb.session
+        self.status.emit(f"{s.point_names[p]} re-placed in {s.camera_names[c]}", 4000)
+
+    def frame_left(self, frame: int) -> None:
+        """The window moved to ``frame``: a Re-place instruction for another frame is void."""
+        r = self._replacing
+        if r is not None and r[0] != frame:
+            self._replacing = None
+            self.status.emit("", 1)

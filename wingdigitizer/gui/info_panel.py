@@ -402,8 +402,16 @@ class InfoPanel(QtWidgets.QWidget):
             grid.addWidget(val, row, 2 * col + 1)
             self.value_labels[key] = val
         lay.addLayout(grid)
-        self.table = QtWidgets.QTableWidget(0, 5)
-        self.table.setHorizontalHeaderLabels(["Camera", "x px", "y px", "RPE px", "source"])
+        self.table = QtWidgets.QTableWidget(0, 6)
+        self.table.setHorizontalHeaderLabels(["Camera", "x px", "y px", "RPE px", "vs others",
+                                              "source"])  # fmt: skip
+        tips = {3: "Reprojection error of the point triangulated with all cameras (px)",
+                4: "Distance (px) from this click to where the other cameras put the point "
+                   "(triangulated without this camera). The RPE outliers queue ranks a mis-click "
+                   "by this: the all-camera RPE is smaller, the mis-click pulls the 3D point "
+                   "towards itself."}  # fmt: skip
+        for col, tip in tips.items():
+            self.table.horizontalHeaderItem(col).setToolTip(tip)
         self.table.verticalHeader().hide()
         self.table.verticalHeader().setDefaultSectionSize(19)
         self.table.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
@@ -412,7 +420,7 @@ class InfoPanel(QtWidgets.QWidget):
         hh = self.table.horizontalHeader()
         hh.setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.Stretch)
         # the source ("manual, accepted") is never cut: it takes the width it needs
-        hh.setSectionResizeMode(4, QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
+        hh.setSectionResizeMode(5, QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
         self.table.setFixedHeight(19 * 4 + self.table.horizontalHeader().sizeHint().height() + 4)
         self.table.setVerticalScrollBarPolicy(QtCore.Qt.ScrollBarPolicy.ScrollBarAsNeeded)
         lay.addWidget(self.table)
@@ -437,6 +445,7 @@ class InfoPanel(QtWidgets.QWidget):
             return
         X, error_mm, n_views, camera_names = info.X, info.error_mm, info.n_views, info.camera_names
         xy, rpe, provenance, review = info.xy, info.rpe, info.provenance, info.review
+        loo = info.rpe_others if info.rpe_others is not None else np.full(len(rpe), np.nan)
         g = f" <span style='color:#9aa4b1'>({info.group})</span>" if info.group else ""
         self.title.setText(f"<b style='color:{SELECTED_COLOR}'>{info.name}</b>{g}")
         ok3 = X is not None and np.all(np.isfinite(X))
@@ -465,6 +474,7 @@ class InfoPanel(QtWidgets.QWidget):
                 f"{xy[c, 0]:.2f}" if have else "–",
                 f"{xy[c, 1]:.2f}" if have else "–",
                 f"{rpe[c]:.2f}" if np.isfinite(rpe[c]) else "–",
+                f"{loo[c]:.2f}" if np.isfinite(loo[c]) else "–",
                 prov,
             )
             for col, text in enumerate(vals):

@@ -342,6 +342,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._show_frame()
         self._refresh_overlays()
         self.panels.schedule_frame()
+        self.panels.frame_left(f)
         window_parts.show_frame(self)
         self._view_state_timer.start()
 
@@ -431,6 +432,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.nav.frame in set(np.asarray(frames).tolist()):
             self._refresh_overlays()
         self.panels.schedule_data()
+        self.panels.observations_changed(cameras, frames, points)
 
     def _on_meta_changed(self, key: str) -> None:
         s = self.session

@@ -24,9 +24,21 @@ MAX_ROWS = 2000
 
 
 def _flag_text(o: Outlier) -> str:
-    """The last column: the RPE, and "(tracker)" for a tracker's flag (RPE may be unknown)."""
+    """The last column: the residual, "vs others" where it is the leave-one-camera-out one
+    (the Selected point panel's column of that name; its RPE column is the all-camera RPE),
+    and "(tracker)" for a tracker's flag (RPE may be unknown)."""
     rpe = "-" if o.rpe != o.rpe else f"{o.rpe:.2f}"
+    if getattr(o, "others", False):
+        rpe += " vs others"
     return f"{rpe} (tracker)" if getattr(o, "reason", "rpe") == "tracking" else rpe
+
+
+def _flag_tip(o: Outlier) -> str:
+    if getattr(o, "others", False):
+        return ("px from this click to where the other cameras put the point (triangulated "
+                "without this camera); the RPE with all cameras is smaller: the mis-click pulls "
+                "the 3D point towards itself")  # fmt: skip
+    return "reprojection error (px) of the point triangulated with all cameras"
 
 
 class OutliersPanel(QtWidgets.QWidget):
@@ -65,6 +77,9 @@ class OutliersPanel(QtWidgets.QWidget):
 
         self.table = QtWidgets.QTableWidget(0, 4)
         self.table.setHorizontalHeaderLabels(["Frame", "Point", "Camera", "RPE px / flag"])
+        self.table.horizontalHeaderItem(3).setToolTip(
+            "The reprojection error with all cameras, or, marked \"vs others\", the distance to "
+            "where the other cameras put the point (one camera blamed for the outlier)")
         self.table.verticalHeader().hide()
         self.table.verticalHeader().setDefaultSectionSize(20)
         self.table.setSelectionBehavior(QtWidgets.QAbstractItemView.SelectionBehavior.SelectRows)
@@ -137,6 +152,7 @@ class OutliersPanel(QtWidgets.QWidget):
                     item.setText(text)
                     if col == 3:
                         item.setForeground(bad)
+                        item.setToolTip(_flag_tip(o))
             n = len(self._queue)
             more = f" (first {MAX_ROWS} shown)" if n > MAX_ROWS else ""
             self.count.setText(

@@ -32,6 +32,7 @@ import pyqtgraph as pg
 from PySide6 import QtCore, QtWidgets
 
 from wingdigitizer.digitize.observations import Provenance, Review
+from wingdigitizer.errors import InputError
 from wingdigitizer.gui import messages
 from wingdigitizer.gui.feature_actions import TRACK_MENU, tracking_actions
 from wingdigitizer.gui.frame_numbers import FrameSpinBox, shown
@@ -73,6 +74,11 @@ class _WindowFrames:
         return self._sync.get_camera(camera, frame)
 
 
+def frames_text(a: int, b: int) -> str:
+    """Frames ``a`` to ``b`` (both included, 0-based) as the window numbers them."""
+    return f"frame {shown(a)}" if a == b else f"frames {shown(a)}-{shown(b)}"
+
+
 def _run_catching_cancel(fn, *args, **kwargs) -> TrackReport:
     """Run a tracker; a cancel returns its partial report (marked cancelled) instead."""
     try:
@@ -89,6 +95,7 @@ class TrackingController(QtCore.QObject):
         self.w = window
         self.job: Job | None = None
         self.last_report: TrackReport | None = None
+        self._run: tuple[str, str] = ("Track", "")  # the running job's undo label, its A:B
         # One matching thread, niced: a core and the first call on the CPU stay the window's.
         self.options = TrackOptions(workers=1, thread_nice=10)
         # Runs go to a worker process (tracking/process.py), started when frames are open
@@ -187,9 +194,11 @@ class TrackingController(QtCore.QObject):
         else:
             rng = (0 if to_limit else max(0, f - n), f + 1)
         what = s.point_names[pts[0]] if len(pts) == 1 else f"{len(pts)} points"
-        title = f"Tracking {what} {'forward' if direction > 0 else 'backward'}"
-        return self._start(title, track_predictive, s, points=pts, frame_range=rng,
-                           direction=direction)  # fmt: skip
+        way = "forward" if direction > 0 else "backward"
+        a, b = (rng[0], rng[1] - 1) if direction > 0 else (rng[1] - 1, rng[0])
+        self._run = (f"Track {way} {frames_text(a, b)}", f"{rng[0]}:{rng[1]}")
+        return self._start(f"Tracking {what} {way}", track_predictive, s, points=pts,
+                           frame_range=rng, direction=direction)  # fmt: skip
 
     def retrack_from_here(self) -> Job | None:
         """The selected point from this frame to the end, replacing tracked observations."""
@@ -213,8 +222,9 @@ class TrackingController(QtCore.QObject):
         opts = TrackOptions(search_px=search_px or o.search_px,
                             template_px=template_px or o.template_px, method=method or o.method,
                             workers=o.workers, thread_nice=o.thread_nice)  # fmt: skip
-        return self._start(f"Tracking with reference beat {reference[0]}:{reference[1]}",
-                           track_reference, s, reference=reference, guide=guide, points=points,
+        beat = f"reference beat {frames_text(reference[0], reference[1] - 1)}"
+        self._run = (f"Track with {beat}", f"{reference[0]}:{reference[1]}")
+        return self._start(f"Tracking with {beat}", track_reference, s, reference=reference, guide=guide, points=points,
                            targets=targets, options=opts)  # fmt: skip
 
     def cancel(self) -> None:
@@ -259,22 +269,49 @@ class TrackingController(QtCore.QObject):
         s = self.w.session
         if s is None or s is not self._session:
             return  # the project was closed meanwhile
+        label, core_range = self._run
+        # the undo step in the window's frame numbers (the tracker names 0-based A:B)
+        report.label = label + (" (cancelled)" if report.cancelled else "")
         apply_report(s, report)
         self.last_report = report
-        text = report.summary()
-        for w in report.warnings:
-            text += f"; {w}"
-        if report.stopped:
-            text += "; stopped " + ", ".join(f"{n} at {shown(f)}" for n, f, _ in report.stopped[:5])
+        text = self.status_text(report)
         self.w.statusBar().showMessage(text, 15000)
         if report.stopped or report.warnings:
-            details = "\n".join([*report.warnings, *(f"{n}: stopped at frame {shown(f)}: {why}"
-                                                     for n, f, why in report.stopped)])  # fmt: skip
+            warnings = [self._window_frames(w, core_range) for w in report.warnings]
+            details = "\n".join([*warnings, *(f"{n}: stopped at frame {shown(f)}: {why}"
+                                              for n, f, why in report.stopped)])  # fmt: skip
             messages.notify(self.w, "warning", "Tracking", report.summary(), details)
         if s.calibration is not None:
-            self.w.reconstruct_all()
+            job = self.w.reconstruct_all()
+            if job is not None:  # its progress took the status bar: the run's line again
+                job.succeeded.connect(lambda *_: self.w.statusBar().showMessage(text, 15000))
+
+    @staticmethod
+    def status_text(report: TrackReport) -> str:
+        """The status bar's line after a run: short enough to be read whole; the message box
+        that follows a stop or a warning has the details."""
+        text = (f"Tracked: {report.placed} placed, {report.flagged} flagged for review"
+                + (" (cancelled; kept)" if report.cancelled else ""))  # fmt: skip
+        if report.stopped:
+            names = [f"{n} at frame {shown(f)}" for n, f, _ in report.stopped[:2]]
+            more = len(report.stopped) - len(names)
+            text += "; stopped: " + ", ".join(names) + (f" and {more} more" if more else "")
+        elif report.warnings:
+            text += f"; {len(report.warnings)} warning{'s' if len(report.warnings) > 1 else ''}"
+        return text
+
+    @staticmethod
+    def _window_frames(text: str, core_range: str) -> str:
+        """A tracker's message with its 0-based ``A:B`` range in the window's numbers."""
+        if not core_range or core_range not in text:
+            return text
+        a, b = (int(v) for v in core_range.split(":"))
+        return text.replace(core_range, frames_text(a, b - 1))
 
     def _failed(self, exc, tb: str) -> None:
+        if isinstance(exc, InputError):  # a refused value: its one line says it all
+            messages.error(self.w, "Tracking", str(exc))
+            return
         messages.error(self.w, "Tracking failed", str(exc), tb)
 
     def _done(self) -> None:
@@ -347,16 +384,17 @@ class ReferenceDialog(QtWidgets.QDialog):
             "for around the interpolated prediction (Walker et al. 2009, section 2.5).")
         intro.setWordWrap(True)
         form.addRow(intro)
+        # Both ends included, in the window's numbers (the tracker takes A:B, B excluded).
         self.ref_from = FrameSpinBox()
         self.ref_to = FrameSpinBox()
         for sb in (self.ref_from, self.ref_to):
-            sb.setRange(0, nF)
+            sb.setRange(0, nF - 1)
         lo, hi = _guess_reference(s, frame)
         self.ref_from.setValue(lo)
-        self.ref_to.setValue(hi)
+        self.ref_to.setValue(max(lo, hi - 1))
         row = QtWidgets.QHBoxLayout()
         row.addWidget(self.ref_from)
-        row.addWidget(QtWidgets.QLabel("to (not included)"))
+        row.addWidget(QtWidgets.QLabel("to"))
         row.addWidget(self.ref_to)
         form.addRow("Reference frames", row)
         self.guide = QtWidgets.QComboBox()
@@ -369,8 +407,8 @@ class ReferenceDialog(QtWidgets.QDialog):
         self.t_from = FrameSpinBox()
         self.t_to = FrameSpinBox()
         for sb in (self.t_from, self.t_to):
-            sb.setRange(0, nF)
-        self.t_to.setValue(nF)
+            sb.setRange(0, nF - 1)
+        self.t_to.setValue(nF - 1)
         row = QtWidgets.QHBoxLayout()
         row.addWidget(self.all_frames)
         row.addWidget(self.t_from)
@@ -400,17 +438,23 @@ class ReferenceDialog(QtWidgets.QDialog):
         form.addRow(bb)
 
     def values(self) -> dict:
-        a, b = self.ref_from.value(), self.ref_to.value()
-        targets = None if self.all_frames.isChecked() else (self.t_from.value(), self.t_to.value())
+        """The tracker's arguments (0-based, ``(A, B)`` with B excluded)."""
+        a, b = self.ref_from.value(), self.ref_to.value() + 1
+        targets = (None if self.all_frames.isChecked()
+                   else (self.t_from.value(), self.t_to.value() + 1))  # fmt: skip
         return {"reference": (a, b), "guide": self.guide.currentText(), "targets": targets,
                 "search_px": self.search.value(), "template_px": self.template.value() | 1,
                 "method": self.method.currentData()}  # fmt: skip
 
     def _accept(self) -> None:
         a, b = self.ref_from.value(), self.ref_to.value()
-        if b - a < 2:
+        if b - a < 1:
             messages.error(self, "Reference frames", "The reference wingbeat needs at least two "
-                           "frames: 'to' is the first frame after it.")  # fmt: skip
+                           "frames: 'to' is its last frame, after 'from'.")  # fmt: skip
+            return
+        if not self.all_frames.isChecked() and self.t_to.value() < self.t_from.value():
+            messages.error(self, "Frames to track", "'to' is the last frame to track: it cannot "
+                           "come before 'from'.")  # fmt: skip
             return
         self.accept()
 

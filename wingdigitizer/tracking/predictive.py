@@ -264,7 +264,7 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
             f = int(f)
             if k % 4 == 0:
                 check_cancel(cancel)
-                report_progress(progress, k / len(order), f"frame {f} ({k + 1} of {len(order)}), "
+                report_progress(progress, k / len(order), f"{k + 1} of {len(order)} frames, "
                                 f"{int(active.sum())} points tracked")  # fmt: skip
             kept_here = kept_mask[:, f]  # (C, P)
             new_start = ~started & kept_here.any(0)
@@ -368,9 +368,8 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
                     best_score[i] = np.nanmax(s) if np.isfinite(s).any() else np.nan
                     if failures[i] >= max_failures:
                         active[i] = False
-                        why = ("the prediction left every image" if not want[:, i].any()
-                               else f"no good match in {need} camera(s) for {max_failures} "
-                               f"frames (best score here {best_score[i]:.2f})")  # fmt: skip
+                        why = _lost_reason(opts, want[:, i], score[:, i], rpe[:, i],
+                                           dpred[:, i] / radius[:, i], thr, max_failures)  # fmt: skip
                         report.stopped.append((names[pts[i]], f, why))
             # Templates and 2D histories follow the good new observations.
             for c in range(C):
@@ -527,6 +526,39 @@ def _consistency_pass(rig, f, new, score, amb, dpred, placed, kept, sub_f, opts,
         score[c, pi] = np.maximum(r.score[take], 0.0)
         amb[c, pi] = r.ambiguity[take]
         dpred[c, pi] = 0.0  # re-predicted from this frame's other cameras
+
+
+def _lost_reason(opts: TrackOptions, want: np.ndarray, score: np.ndarray, rpe: np.ndarray,
+                 offset: np.ndarray, thr: float, max_failures: int) -> str:  # fmt: skip
+    """Why a point was given up, in words (per camera: ``score`` NaN where nothing was placed,
+    ``offset`` the distance from the prediction as a fraction of the search radius)."""
+    runs = f"{max_failures} frame{'s' if max_failures != 1 else ''} in a row"
+    if not want.any():
+        return "the predicted position left every image"
+    scale = "scores are the correlation with the point's template, 1 = identical"
+    ok = np.isfinite(score)
+    if not ok.any():
+        return (f"no camera found anything like the point's template for {runs} (every "
+                f"candidate scored below {opts.skip_score:.2f}; {scale})")  # fmt: skip
+    best = float(np.nanmax(score))
+    if best < opts.flag_score:
+        return (f"the best match scored {best:.2f}, below the {opts.flag_score:.2f} a match "
+                f"needs ({scale}), for {runs}")  # fmt: skip
+    with np.errstate(invalid="ignore"):
+        strong = ok & (score >= opts.flag_score)
+        bad_rpe = strong & (rpe > thr)
+        far = strong & (offset > opts.flag_offset)
+    if bad_rpe.any():
+        r = float(np.nanmin(rpe[bad_rpe]))
+        return (f"the matches (best score {best:.2f}) disagree between the cameras: a "
+                f"reprojection error of {r:.1f} px or more, above the {thr:g} px threshold, "
+                f"for {runs}")  # fmt: skip
+    if far.any():
+        d = float(np.nanmin(offset[far]))
+        return (f"the best match (score {best:.2f}) was {100 * d:.0f}% of the search radius "
+                f"away from the predicted position (more than {100 * opts.flag_offset:.0f}% "
+                f"is taken for a neighbour), for {runs}")  # fmt: skip
+    return f"no match both strong and consistent with the other cameras for {runs}"
 
 
 def _label(direction: int) -> str:

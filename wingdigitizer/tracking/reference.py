@@ -468,7 +468,7 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
                 out_flag.append(fl_i)
             done_frames += len(chunk)
             report_progress(progress, done_frames / max(1, len(tgt)),
-                            f"frame {chunk[-1]} ({done_frames} of {len(tgt)})")  # fmt: skip
+                            f"{done_frames} of {len(tgt)} frames")  # fmt: skip
     except Cancelled:
         for fut in pending:
             fut.cancel()
