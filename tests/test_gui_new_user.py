@@ -300,7 +300,8 @@ def test_a_lost_point_is_explained_in_words_never_nan():
     want = np.ones(4, bool)
     # nothing scored above the skip score: no number at all, and what the scores mean
     t = _lost_reason(o, want, np.full(4, nan), np.full(4, nan), np.full(4, nan), 4.0, 3)
-    assert "nan" not in t and "below 0.60" in t and "1 = identical" in t and "3 frames" in t
+    assert "nan" not in t and "below 0.60" in t and "1 = identical" in t
+    assert t.startswith("no good match for 3 frames in a row: ")
     # a strong match (0.97) that disagrees with the other cameras: says so, with the threshold
     t = _lost_reason(o, want, np.array([0.97, nan, nan, nan]), np.array([12.0, nan, nan, nan]),
                      np.array([0.1, nan, nan, nan]), 4.0, 3)  # fmt: skip

@@ -27,9 +27,16 @@ def has_display() -> bool:
 
 
 def use_offscreen_if_headless() -> bool:
-    """Render Qt offscreen where there is no display; returns True if it had to."""
+    """Render Qt offscreen where there is no display, or where Qt's X11 plugin lacks its
+    libraries (it would abort the process; the hint names the packages); returns True if
+    it had to."""
     if has_display():
-        return False
+        from wingdigitizer.gui.qt_platform import window_problem
+
+        problem = window_problem()
+        if problem is None:
+            return False
+        print(f"warning: {problem}", file=sys.stderr)
     os.environ["QT_QPA_PLATFORM"] = "offscreen"
     # The offscreen plugin warns about window hints it cannot honour; they mean nothing here.
     os.environ.setdefault("QT_LOGGING_RULES", "qt.qpa.*=false")
@@ -79,7 +86,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         screenshot = args.screenshot
         if use_offscreen_if_headless() and not screenshot:
             screenshot = _default_screenshot(args.demo_dir)
-            print(f"No display here: the demo window is rendered to {screenshot} and the "
+            print(f"No window here: the demo window is rendered to {screenshot} and the "
                   "measurements are printed below. On a desktop, `wingdigitizer demo` opens "
                   "the window.")  # fmt: skip
         try:

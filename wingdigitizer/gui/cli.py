@@ -21,6 +21,13 @@ def _run_gui(args: argparse.Namespace) -> int:
         print("error: no display to open a window on (set DISPLAY, or use --screenshot PNG)",
               file=sys.stderr)  # fmt: skip
         return 2
+    else:
+        from wingdigitizer.gui.qt_platform import window_problem
+
+        problem = window_problem()
+        if problem is not None:  # Qt would abort (exit code 134) creating the application
+            print(f"error: {problem}; or use --screenshot PNG", file=sys.stderr)
+            return 2
     from wingdigitizer.gui.app import run_gui
 
     return run_gui(args.project, screenshot=args.screenshot)

@@ -532,33 +532,32 @@ def _lost_reason(opts: TrackOptions, want: np.ndarray, score: np.ndarray, rpe: n
                  offset: np.ndarray, thr: float, max_failures: int) -> str:  # fmt: skip
     """Why a point was given up, in words (per camera: ``score`` NaN where nothing was placed,
     ``offset`` the distance from the prediction as a fraction of the search radius)."""
-    runs = f"{max_failures} frame{'s' if max_failures != 1 else ''} in a row"
     if not want.any():
         return "the predicted position left every image"
+    lost = f"no good match for {max_failures} frame{'s' if max_failures != 1 else ''} in a row: "
     scale = "scores are the correlation with the point's template, 1 = identical"
     ok = np.isfinite(score)
     if not ok.any():
-        return (f"no camera found anything like the point's template for {runs} (every "
-                f"candidate scored below {opts.skip_score:.2f}; {scale})")  # fmt: skip
+        return (lost + "no camera found anything like the point's template (every candidate "
+                f"scored below {opts.skip_score:.2f}; {scale})")  # fmt: skip
     best = float(np.nanmax(score))
     if best < opts.flag_score:
-        return (f"the best match scored {best:.2f}, below the {opts.flag_score:.2f} a match "
-                f"needs ({scale}), for {runs}")  # fmt: skip
+        return lost + f"the best match scored {best:.2f}, below the {opts.flag_score:.2f} a " \
+                      f"match needs ({scale})"
     with np.errstate(invalid="ignore"):
         strong = ok & (score >= opts.flag_score)
         bad_rpe = strong & (rpe > thr)
         far = strong & (offset > opts.flag_offset)
     if bad_rpe.any():
         r = float(np.nanmin(rpe[bad_rpe]))
-        return (f"the matches (best score {best:.2f}) disagree between the cameras: a "
-                f"reprojection error of {r:.1f} px or more, above the {thr:g} px threshold, "
-                f"for {runs}")  # fmt: skip
+        return (lost + f"the matches (best score {best:.2f}) disagree between the cameras, a "
+                f"reprojection error of {r:.1f} px or more, above the {thr:g} px threshold")  # fmt: skip
     if far.any():
         d = float(np.nanmin(offset[far]))
-        return (f"the best match (score {best:.2f}) was {100 * d:.0f}% of the search radius "
-                f"away from the predicted position (more than {100 * opts.flag_offset:.0f}% "
-                f"is taken for a neighbour), for {runs}")  # fmt: skip
-    return f"no match both strong and consistent with the other cameras for {runs}"
+        return (lost + f"the best match (score {best:.2f}) was {100 * d:.0f}% of the search "
+                f"radius away from the predicted position (more than "
+                f"{100 * opts.flag_offset:.0f}% is taken for a neighbour)")  # fmt: skip
+    return lost + "no match both strong and consistent with the other cameras"
 
 
 def _label(direction: int) -> str:
