@@ -452,3 +452,22 @@ def test_the_analysis_dock_leaves_room_for_the_views_and_its_plots(window, proje
     assert all(p.legend is None for p in items)
     # the selected point's panel is a tab away, not squeezed beside the plots
     assert w.info_dock in w.tabifiedDockWidgets(w.analysis_dock)
+
+
+def test_a_job_refused_for_bad_input_has_no_traceback_and_a_bug_has_one(qapp):
+    from wingdigitizer.errors import InputError
+    from wingdigitizer.gui.jobs import Job
+
+    def refuse(*, progress=None, cancel=None):
+        raise InputError("--search must be at most 500 px, got 1e9")
+
+    def bug(*, progress=None, cancel=None):
+        raise ValueError("a bug")
+
+    seen = []
+    for fn in (refuse, bug):
+        job = Job("t", fn)
+        job.failed.connect(lambda exc, tb: seen.append((type(exc).__name__, tb)))
+        _wait(job.start())
+    assert seen[0] == ("InputError", "")  # Show details had the traceback of a refused value
+    assert seen[1][0] == "ValueError" and "Traceback" in seen[1][1]

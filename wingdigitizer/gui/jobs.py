@@ -21,7 +21,7 @@ from typing import Any
 
 from PySide6 import QtCore, QtWidgets
 
-from wingdigitizer.errors import Cancelled
+from wingdigitizer.errors import Cancelled, InputError
 
 
 class _Runnable(QtCore.QRunnable):
@@ -39,7 +39,7 @@ class Job(QtCore.QObject):
 
     Signals (delivered on the GUI thread)
     -------------------------------------
-    progress(fraction, message), succeeded(result), failed(exception, traceback),
+    progress(fraction, message), succeeded(result), failed(exception, traceback: "" for an InputError),
     cancelled(), done()
 
     Parameters
@@ -112,7 +112,9 @@ class Job(QtCore.QObject):
         except Exception as exc:  # reported to the user through `failed`
             self.error = exc
             self._finished.set()
-            self.failed.emit(exc, traceback.format_exc())
+            # A refused value (InputError) says all in its one line: no traceback to show
+            # under "Show details"; a bug keeps its traceback there.
+            self.failed.emit(exc, "" if isinstance(exc, InputError) else traceback.format_exc())
         else:
             self._finished.set()
             self.succeeded.emit(self.result)
