@@ -37,6 +37,8 @@ LAYERS: dict[str, int] = {
 LAUNCHERS = {
     ("wingdigitizer.cli.demo", "wingdigitizer.gui.app"),
     ("wingdigitizer.cli.gui", "wingdigitizer.gui.app"),
+    # Qt's X11 libraries probed before a window is tried (no Qt imported).
+    ("wingdigitizer.cli.display", "wingdigitizer.gui.qt_platform"),
 }
 
 

@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         screenshot = args.screenshot
         if display.use_offscreen_if_headless() and not screenshot:
             screenshot = _default_screenshot(args.demo_dir)
-            print(f"No display here: the demo window is rendered to {screenshot} and the "
+            print(f"No window here: the demo window is rendered to {screenshot} and the "
                   "measurements are printed below. On a desktop, `wingdigitizer demo` opens "
                   "the window.")  # fmt: skip
         try:

@@ -21,9 +21,16 @@ def has_display() -> bool:
 
 
 def use_offscreen_if_headless() -> bool:
-    """Render Qt offscreen where there is no display; returns True if it had to."""
+    """Render Qt offscreen where there is no display, or where Qt's X11 plugin lacks its
+    libraries (it would abort the process; the hint names the packages); returns True if
+    it had to."""
     if has_display():
-        return False
+        from wingdigitizer.gui.qt_platform import window_problem
+
+        problem = window_problem()
+        if problem is None:
+            return False
+        print(f"warning: {problem}", file=sys.stderr)
     os.environ["QT_QPA_PLATFORM"] = "offscreen"
     # The offscreen plugin warns about window hints it cannot honour; they mean nothing here.
     os.environ.setdefault("QT_LOGGING_RULES", "qt.qpa.*=false")
