@@ -265,8 +265,10 @@ def edge_normals(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0,
     return normals, coh
 
 
-def _cross_profiles(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, radius: float):
-    """Profiles across edges at points (m, 2) along normals (m, 2): t (T,), d (m, T)."""
+def _cross_profiles(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, radius: float,
+                    with_profile: bool = False):  # fmt: skip
+    """Profiles across edges at points (m, 2) along normals (m, 2): t (T,), d (m, T) (and
+    the unsmoothed intensity profiles (m, T) with ``with_profile``)."""
     half = radius + 0.5 * MAX_LINE_WIDTH_PX + 3.5 * _CROSS_SMOOTH_PX  # smoothing eats 3 sigma
     t = np.arange(-half, half + 1e-9, 0.25)
     prof = _across(img, xy, normals, t)  # (m, T)
@@ -279,6 +281,8 @@ def _cross_profiles(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, radius
     sm[:, -h:] = np.nan
     d = np.gradient(sm, 0.25, axis=1)
     d[~ok] = np.nan
+    if with_profile:
+        return t, d, np.where(ok[:, None], prof, np.nan)
     return t, d
 
 

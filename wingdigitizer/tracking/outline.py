@@ -61,10 +61,16 @@ from wingdigitizer.tracking.edges import (
     fit_candidates,
     full_scale,
 )
+from wingdigitizer.tracking.outline_silhouette import (
+    Silhouette,
+    boundary_candidates,
+    snap_to_boundary,
+)
 
 __all__ = [
     "DEFAULT_MIN_COHERENCE",
     "DEFAULT_MIN_CROSSING_DEG",
+    "UNCHECKED_FLAG",
     "EdgeImages",
     "OutlineMatch",
     "OutlineMatcher",
@@ -80,6 +86,9 @@ DEFAULT_MIN_CROSSING_DEG = 15.0
 #: ill-defined. Measured on the demo: 2% of correct matches fall below 0.8, a third of the
 #: wrong ones.
 DEFAULT_MIN_COHERENCE = 0.8
+#: The clicked view's flag where there is no background model to check the click against.
+UNCHECKED_FLAG = ("not checked against the wing's silhouette (no background model): the "
+                  "click may have snapped to a vein inside the wing")
 #: Smallest edge contrast, as a fraction of the image's full scale per px (uint8: ~5 grey/px).
 DEFAULT_MIN_GRADIENT = 0.02
 #: Error model of the cross-camera check: localisation error across an edge, a floor for
@@ -104,16 +113,22 @@ class EdgeImages:
     images : sequence of 2D arrays (or None where a camera has no image), one per camera
     frame : int, optional
         Named in messages.
+    backgrounds : sequence of 2D arrays (or None), one per camera, optional
+        Each camera's background model (`outline_silhouette.background_model`: the median
+        of frames spread over the sequence). Where there is one, outline points lie only on
+        the wing's silhouette boundary against it (`Silhouette`); where there is none, on
+        any edge, and the clicked view is flagged as unchecked.
 
     Raises
     ------
     InputError
-        If the number of images is not the number of cameras, or an image's size differs
-        from its camera's calibrated size.
+        If the number of images is not the number of cameras, or an image's (or a
+        background's) size differs from its camera's calibrated size.
     """
 
     def __init__(self, rig: CameraRig, images: Sequence[np.ndarray | None], *,
-                 frame: int | None = None) -> None:  # fmt: skip
+                 frame: int | None = None,
+                 backgrounds: Sequence[np.ndarray | None] | None = None) -> None:  # fmt: skip
         if len(images) != rig.n_cameras:
             raise InputError(f"{len(images)} images for {rig.n_cameras} cameras")
         where = "" if frame is None else f" at frame {frame}"
@@ -128,9 +143,20 @@ class EdgeImages:
                     f"camera {cam.name!r}{where}: the frame is {w} x {h} px but the "
                     f"calibration is for {cam.image_size[0]} x {cam.image_size[1]} px; "
                     "outline matching needs frames of the calibrated size")
+        bgs = list(backgrounds) if backgrounds is not None else [None] * rig.n_cameras
+        if len(bgs) != rig.n_cameras:
+            raise InputError(f"{len(bgs)} background models for {rig.n_cameras} cameras")
+        for cam, bg in zip(rig.cameras, bgs, strict=True):
+            if bg is not None and tuple(np.shape(bg)[:2][::-1]) != tuple(cam.image_size):
+                h, w = np.shape(bg)[:2]
+                raise InputError(f"camera {cam.name!r}: the background model is {w} x {h} px "
+                                 f"but the calibration is for {cam.image_size[0]} x "
+                                 f"{cam.image_size[1]} px")  # fmt: skip
+        self._bg = bgs
         self._float: dict[int, np.ndarray] = {}
         self._noise: dict[int, float] = {}
         self._scale: dict[int, float] = {}
+        self._sil: dict[int, Silhouette | None] = {}
 
     def available(self, k: int) -> bool:
         return self._raw[k] is not None
@@ -144,6 +170,13 @@ class EdgeImages:
         if k not in self._noise:
             self._noise[k] = estimate_image_noise(self.image(k))
         return self._noise[k]
+
+    def silhouette(self, k: int) -> Silhouette | None:
+        """Camera k's `Silhouette` (None without an image or a background model)."""
+        if k not in self._sil:
+            ok = self._raw[k] is not None and self._bg[k] is not None
+            self._sil[k] = Silhouette(self.image(k), self._bg[k]) if ok else None
+        return self._sil[k]
 
     def scale(self, k: int) -> float:
         """Full scale of camera k's intensities (its dtype's; a float image's maximum)."""
@@ -317,6 +350,12 @@ class OutlineMatcher:
         k = self.rig.index(camera)
         if not ims.available(k):
             return None
+        radius = self.snap_radius_px if radius_px is None else radius_px
+        sil = ims.silhouette(k)
+        if sil is not None:
+            return snap_to_boundary(ims.image(k), sil, np.asarray(xy, float),
+                                    threshold=self._threshold(ims, k), noise=ims.noise(k),
+                                    radius=radius)  # fmt: skip
         r = find_edge_near(ims.image(k), np.asarray(xy, float), threshold=self._threshold(ims, k),
                            radius=self.snap_radius_px if radius_px is None else radius_px,
                            noise=ims.noise(k))  # fmt: skip
@@ -360,12 +399,19 @@ class OutlineMatcher:
             return failed(f"no image for {rig.names[i]}")
         sn = self.snap(ims, i, click) if _snapped is None else _snapped
         if sn is None:
+            if ims.silhouette(i) is not None:
+                return failed(f"no wing outline within {self.snap_radius_px:g} px of the click "
+                              f"in {rig.names[i]}: the outline is the wing's boundary against "
+                              "the background (a vein inside the wing is not); click on it")
             return failed(f"no edge within {self.snap_radius_px:g} px of the click in "
                           f"{rig.names[i]}: click on the wing's outline")
         ref_xy, feat, _ = sn
         if not snap:
             ref_xy = click
         ref_sigma = feat.sigma_px
+        # Without a silhouette the click may have snapped to a vein inside the wing: the
+        # stored point must show the doubt (it joins the review queue).
+        ref_flag = "" if ims.silhouette(i) is not None else UNCHECKED_FLAG
         # Candidates along each other camera's epipolar curve.
         curves: dict[int, np.ndarray] = {}
         cands: dict[int, list[EdgeCandidate]] = {}
@@ -383,10 +429,22 @@ class OutlineMatcher:
                 notes[k] = f"no image for {rig.names[k]}"
             else:
                 todo.append(k)
-        found = curves_candidates([ims.image(k) for k in todo], [curves[k] for k in todo],
-                                  thresholds=[self._threshold(ims, k) for k in todo],
-                                  noises=[ims.noise(k) for k in todo],
-                                  max_candidates=self.max_candidates, fit_lines=False)  # fmt: skip
+        # Where a camera has a silhouette, only the curve's crossings of its boundary are
+        # candidates (a vein inside the wing is never the outline); elsewhere every edge.
+        with_sil = [k for k in todo if ims.silhouette(k) is not None]
+        plain = [k for k in todo if k not in with_sil]
+        found_at: dict[int, list[EdgeCandidate]] = {}
+        for k in with_sil:
+            found_at[k] = boundary_candidates(ims.image(k), ims.silhouette(k), curves[k],
+                                              threshold=self._threshold(ims, k),
+                                              noise=ims.noise(k))[: self.max_candidates]  # fmt: skip
+        if plain:
+            got = curves_candidates([ims.image(k) for k in plain], [curves[k] for k in plain],
+                                    thresholds=[self._threshold(ims, k) for k in plain],
+                                    noises=[ims.noise(k) for k in plain],
+                                    max_candidates=self.max_candidates, fit_lines=False)  # fmt: skip
+            found_at.update(zip(plain, got, strict=True))
+        found = [found_at[k] for k in todo]
         for k, c in zip(todo, found, strict=True):
             cands[k] = c
             if not c:
@@ -402,8 +460,8 @@ class OutlineMatcher:
         views = []
         for k in range(n):
             if k == i:
-                views.append(ViewMatch(k, ref_xy.copy(), np.nan, "", (), -1, np.empty((0, 2)),
-                                       ref_sigma))  # fmt: skip
+                views.append(ViewMatch(k, ref_xy.copy(), np.nan, ref_flag, (), -1,
+                                       np.empty((0, 2)), ref_sigma))  # fmt: skip
                 continue
             ck = cands[k]
             j = chosen.get(k, -1)

@@ -1,0 +1,374 @@
+"""The wing's silhouette against the background: where outline points may lie.
+
+A wing's outline is its boundary against the background, wherever its veins run: a vein
+inside the wing, however strong, has wing on both sides. `Silhouette` tells the two apart
+from a model of the background (`background_model`: the per-pixel median of frames spread
+over the sequence, in which the moving wing is absent): in log intensity the difference of a
+frame from its background, smoothed, is about zero on the background and far from zero on
+the wing, the body and anything else that is not there in most frames.
+
+`boundary_candidates` finds where a curve (an epipolar curve) crosses the silhouette's
+boundary and locates each crossing to a fraction of a pixel on the image's own profile
+across the boundary (`boundary_feature`): the edge model is chosen from that profile:
+
+* a **step** (bare membrane against the background): the gradient peak;
+* a **line** no wider than `MAX_MARGIN_VEIN_PX` (a marginal vein, which the outline runs
+  along the middle of): its centre, fitted (`edges.fit_line_offsets`);
+* a wider dark band (a thick leading edge, veins running inside it): the band's outer
+  flank, where the wing ends; the veins inside are not the outline.
+
+`snap_to_boundary` does the same for a click: the boundary within the snap radius, or None.
+
+Pixels follow the package convention ((0, 0) = centre of the top-left pixel). This module
+does not know about cameras or 3D (see `wingdigitizer.tracking.outline`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import replace
+
+import cv2
+import numpy as np
+
+from wingdigitizer.errors import InputError
+from wingdigitizer.tracking import edges
+from wingdigitizer.tracking.edges import EdgeCandidate, EdgeFeature
+
+__all__ = [
+    "MAX_MARGIN_VEIN_PX",
+    "MIN_BACKGROUND_FRAMES",
+    "Silhouette",
+    "background_model",
+    "boundary_candidates",
+    "boundary_feature",
+    "snap_to_boundary",
+]
+
+#: A dark line at the boundary at most this wide (peak separation, px) is a marginal vein
+#: (the outline is its centre); a wider one is a band whose outer flank is the outline.
+MAX_MARGIN_VEIN_PX = 5.0
+#: Fewer frames than this make no background model (the wing would be in the median).
+MIN_BACKGROUND_FRAMES = 5
+#: Smoothing of the log difference image (Gaussian sigma, px).
+_SIL_SMOOTH_PX = 1.0
+#: The difference threshold: this many robust standard deviations of the background's
+#: difference, and at least this much in log intensity (2%).
+_SIL_SD = 6.0
+_SIL_MIN = 0.02
+#: How far from the silhouette's threshold crossing the image's edge may lie, px (the
+#: smoothed difference crosses the threshold early on a strong edge, late on a faint one).
+_COARSE_PX = 3.0
+#: Steps along a curve when looking for the silhouette's crossings, px.
+_CURVE_STEP_PX = 0.5
+
+
+def background_model(frames: Sequence[np.ndarray], *, brightest: int = 2) -> np.ndarray:
+    """The background (float32, 2D) from frames spread over a sequence: per pixel, its
+    ``brightest``-th brightest value (default the second brightest).
+
+    In a back-lit recording (the paper's: the insect silhouetted against white cards)
+    anything in front of the background darkens it, so the background is the brightest
+    value a pixel takes. The median is not enough: a flapping wing dwells at the ends of
+    its stroke, and there a pixel is on the wing in most frames (on the demo the median of
+    15 frames over 3 beats kept the wing across most of its span, the 80th percentile
+    still along much of the leading edge). The second brightest is the background wherever
+    the wing leaves a pixel in at least two of the frames, and ignores one frame brighter
+    than the rest (a flash, a bright noise spike). Its noise bias (~1.5 sd brighter) is the
+    same everywhere and `Silhouette` removes it. Whatever never moves (the body, a tether)
+    is part of the background. Colour frames are made grey. InputError for fewer than
+    `MIN_BACKGROUND_FRAMES` frames or frames of different sizes.
+    """
+    fr = [edges.as_grey_image(f) for f in frames if f is not None]
+    if len(fr) < MIN_BACKGROUND_FRAMES:
+        raise InputError(f"a background model needs at least {MIN_BACKGROUND_FRAMES} frames "
+                         f"spread over the sequence, got {len(fr)}")  # fmt: skip
+    shapes = {f.shape for f in fr}
+    if len(shapes) != 1:
+        raise InputError(f"the frames of a background model differ in size: {sorted(shapes)}")
+    stack = np.stack([np.asarray(f, np.float32) for f in fr])
+    k = len(fr) - max(1, min(int(brightest), len(fr)))
+    return np.ascontiguousarray(np.partition(stack, k, axis=0)[k], dtype=np.float32)
+
+
+class Silhouette:
+    """Where one frame differs from its background: the wing (and body) against it.
+
+    Parameters
+    ----------
+    image, background : 2D arrays of one size (any dtype; float32 used)
+    """
+
+    def __init__(self, image: np.ndarray, background: np.ndarray) -> None:
+        im = edges.as_float_image(image)
+        bg = edges.as_float_image(background)
+        if im.shape != bg.shape:
+            raise InputError(f"the background model is {bg.shape[1]} x {bg.shape[0]} px but "
+                             f"the frame is {im.shape[1]} x {im.shape[0]} px")  # fmt: skip
+        fs = max(float(np.nanmax(bg)), 1.0) if bg.size else 1.0
+        eps = np.float32(0.004 * fs)
+        r = np.log((im + eps) / (bg + eps))
+        r = cv2.GaussianBlur(r, (0, 0), _SIL_SMOOTH_PX)
+        # A global gain change (flicker) is not the wing: the background's level, the median
+        # of the pixels that differ little, is taken off.
+        sub = r[::7, ::7].ravel()
+        near = sub[np.abs(sub) < 0.1]
+        med = float(np.median(near)) if near.size else 0.0
+        r -= np.float32(med)
+        # Noise of the smoothed difference: the frame's noise relative to the background,
+        # times the smoothing's gain for white noise (1 / (2 sqrt(pi) sigma)), doubled for
+        # the background model's own noise and the image noise estimate's error.
+        level = max(float(np.median(bg[::7, ::7])), 1e-6)
+        sd = edges.estimate_image_noise(im) / level / (2.0 * np.sqrt(np.pi) * _SIL_SMOOTH_PX)
+        self.diff = np.ascontiguousarray(r, dtype=np.float32)
+        self.threshold = max(_SIL_SD * 2.0 * sd, _SIL_MIN)
+
+    def level(self, xy: np.ndarray) -> np.ndarray:
+        """|difference| / threshold at points (..., 2) px (NaN outside the image)."""
+        p = np.asarray(xy, np.float32)
+        shape = p.shape[:-1]
+        p = p.reshape(-1, 2)
+        v = edges._sample_xy(self.diff, p[:, 0].copy(), p[:, 1].copy())
+        return (np.abs(v) / self.threshold).reshape(shape)
+
+    def inside(self, xy: np.ndarray) -> np.ndarray:
+        """Whether points (..., 2) px are on the silhouette (the wing, the body), bool."""
+        return self.level(xy) > 1.0
+
+
+def _crossings(level: np.ndarray) -> list[tuple[float, int]]:
+    """Sub-sample positions where a level profile crosses 1, with the direction (+1: into
+    the silhouette going forwards). Runs shorter than 2 samples are ignored (noise)."""
+    fin = np.isfinite(level)
+    inside = np.where(fin, level > 1.0, False)
+    out = []
+    idx = np.flatnonzero(inside[1:] != inside[:-1])
+    for i in idx:
+        if not (fin[i] and fin[i + 1]):
+            continue
+        a, b = level[i], level[i + 1]
+        frac = (1.0 - a) / (b - a) if b != a else 0.5
+        out.append((i + float(np.clip(frac, 0.0, 1.0)), 1 if inside[i + 1] else -1))
+    # Drop a crossing pair that encloses fewer than 2 samples (a speck or a gap of noise).
+    keep = [True] * len(out)
+    for j in range(len(out) - 1):
+        if out[j + 1][0] - out[j][0] < 2.0:
+            keep[j] = keep[j + 1] = False
+    return [c for c, k in zip(out, keep, strict=True) if k]
+
+
+def _membrane_under_centre(t: np.ndarray, prof: np.ndarray, outer: float, width: float) -> bool:
+    """Whether a dark line at the boundary is a marginal vein with the membrane ending under
+    its centre (True) or a band lying on the membrane (False), from the intensity profile.
+
+    In a back-lit frame transmittances multiply, so in log intensity (relative to the
+    background beyond the line) a vein centred on the outline is ``a`` over its outer half
+    (the vein over the background) and ``a + m`` over its inner half (the vein over the
+    membrane), ``m`` beyond it (the membrane): the inner half is darker than the outer by
+    the membrane's own darkening. A band on the membrane is ``a + m`` across (or darker at
+    the margin). The ratio (inner - outer) / m is ~1 for a vein, <= 0 for a band; the
+    threshold is halfway. A membrane too clear to tell (|m| < 0.02) counts as a vein.
+    """
+    with np.errstate(invalid="ignore"):
+        L = np.log(np.maximum(prof, 1e-3))
+
+    def mean(lo: float, hi: float) -> float:
+        sel = (t >= lo) & (t <= hi) & np.isfinite(L)
+        return float(np.mean(L[sel])) if sel.any() else float("nan")
+
+    bg = mean(outer - 3.5, outer - 1.5)
+    inner = outer + width
+    m = mean(inner + 1.5, inner + 3.0) - bg
+    lo = mean(outer + 0.15 * width, outer + 0.4 * width) - bg
+    hi = mean(outer + 0.6 * width, outer + 0.85 * width) - bg
+    if not np.isfinite([bg, m, lo, hi]).all() or abs(m) < 0.02:
+        return True
+    return (hi - lo) / m > 0.5
+
+
+def boundary_feature(t: np.ndarray, d: np.ndarray, t_coarse: float, threshold: float,
+                     noise_d: float, prof: np.ndarray | None = None) -> EdgeFeature | None:  # fmt: skip
+    """The boundary's edge in a derivative profile d(t) across it (t towards the wing).
+
+    ``t_coarse`` is where the silhouette's difference crosses its threshold. Of the edges
+    (`edges._features`) whose outer flank lies within `_COARSE_PX` of it, the outermost is
+    the boundary. A line is a marginal vein (its centre returned, kind "line") when the
+    membrane ends under its centre (`_membrane_under_centre`, from the intensity profile
+    ``prof`` at t; without it, when it is at most `MAX_MARGIN_VEIN_PX` wide), else a band
+    on the membrane (its outer flank returned, kind "step"); a step is a step. Returns the
+    feature (offset along t) or None.
+    """
+    feats = edges._features(t, d, threshold, noise_d)
+    best = None
+    for f in feats:
+        w = f.width if f.kind == "line" else 0.0
+        outer = f.offset - 0.5 * w
+        if abs(outer - t_coarse) > _COARSE_PX:
+            continue
+        if best is None or outer < best[0] - 1e-9:
+            best = (outer, f)
+    if best is None:
+        return None
+    outer, f = best
+    if f.kind == "line":
+        vein = (f.width <= MAX_MARGIN_VEIN_PX if prof is None
+                else _membrane_under_centre(t, prof, outer, f.width))  # fmt: skip
+        if not vein:
+            return EdgeFeature(outer, "step", f.strength, f.sigma_px, width=float(f.width))
+    return f
+
+
+def _oriented(sil: Silhouette, xy: np.ndarray, normals: np.ndarray, reach: float = 4.0):
+    """The normals (m, 2) turned to point from the background into the silhouette (by the
+    difference at +-``reach`` px), and whether the two sides differ (one out, one in)."""
+    a = sil.level(xy - reach * normals)
+    b = sil.level(xy + reach * normals)
+    flip = np.nan_to_num(a, nan=0.0) > np.nan_to_num(b, nan=0.0)
+    n = np.where(flip[:, None], -normals, normals)
+    lo = np.where(flip, b, a)
+    hi = np.where(flip, a, b)
+    return n, (lo < 1.0) & (hi > 1.0)
+
+
+def _refine(img, sil: Silhouette, xy: np.ndarray, normals: np.ndarray, t_coarse: np.ndarray,
+            thresholds: np.ndarray, noise_d: np.ndarray, radius: float):  # fmt: skip
+    """Boundary features at points (m, 2) along normals (m, 2) (towards the wing): per row
+    an `EdgeFeature` (offset along the normal) or None."""
+    t, dd, prof = edges._cross_profiles(img, xy, normals, radius, with_profile=True)
+    out = []
+    for j in range(len(xy)):
+        out.append(boundary_feature(t, dd[j], float(t_coarse[j]), float(thresholds[j]),
+                                    float(noise_d[j]), prof[j]))  # fmt: skip
+    return out
+
+
+def _fit_vein(img, xy: np.ndarray, normal: np.ndarray, f: EdgeFeature) -> float:
+    return float(edges.fit_line_offsets(img, xy[None], normal[None], [f.offset], [f.width])[0])
+
+
+def snap_to_boundary(img: np.ndarray, sil: Silhouette, xy, *, threshold: float, noise: float,
+                     radius: float) -> tuple[np.ndarray, EdgeFeature, np.ndarray] | None:  # fmt: skip
+    """The silhouette's boundary nearest a click within ``radius`` px across it, or None.
+
+    The boundary's direction comes from the image's structure tensor at the click; the
+    silhouette's difference, sampled across it, must cross its threshold within ``radius``
+    (+ the coarse tolerance) of the click, and the image's edge there (`boundary_feature`)
+    within ``radius``. Measured again on the edge itself. Returns (xy (2,), feature, normal
+    pointing into the wing) like `edges.find_edge_near`.
+    """
+    xy = np.asarray(xy, float).reshape(2)
+    nd = edges._cross_noise(noise)
+    n0, _ = edges.edge_normal(img, xy, radius=max(4.0, radius))
+    pos = None
+    for _ in range(2):  # on the click, then again on the edge found (its direction there)
+        n = n0
+        span = radius + _COARSE_PX
+        tt = np.arange(-span, span + 1e-9, _CURVE_STEP_PX)
+        lev = sil.level(xy[None] + tt[:, None] * n[None])
+        cr = _crossings(lev)
+        if not cr:
+            return None
+        i, sgn = min(cr, key=lambda c: abs(tt[0] + c[0] * _CURVE_STEP_PX))
+        tc = tt[0] + i * _CURVE_STEP_PX
+        if sgn < 0:  # into the wing is -n
+            n, tc = -n, -tc
+        f = _refine(img, sil, xy[None], n[None], np.array([tc]), np.array([threshold]),
+                    np.array([nd]), radius + 0.5 * edges.MAX_LINE_WIDTH_PX)[0]  # fmt: skip
+        if f is None:
+            return None
+        if f.kind == "line":
+            f = replace(f, offset=_fit_vein(img, xy, n, f))
+        if pos is None:
+            if abs(f.offset) > radius:
+                return None
+            pos = xy + f.offset * n
+            n0, _ = edges.edge_normal(img, pos)
+            xy = pos
+            radius = 1.5
+            continue
+        if abs(f.offset) > 1.5:
+            return pos, f, n
+        return xy + f.offset * n, f, n
+    return None  # pragma: no cover - the loop returns
+
+
+def boundary_candidates(img: np.ndarray, sil: Silhouette, curve: np.ndarray, *,
+                        threshold: float, noise: float) -> list[EdgeCandidate]:  # fmt: skip
+    """Where a curve (k, 2) px crosses the silhouette's boundary, refined, strongest first.
+
+    Each crossing of the smoothed difference through its threshold along the curve is a
+    coarse position; the boundary's edge there is located across it (`boundary_feature`,
+    its direction from the image's structure tensor) and the point moved along the curve
+    onto it, then measured again on the edge itself. Veins get their centre fitted.
+    """
+    if len(curve) < 2:
+        return []
+    pts, arc = edges.resample_polyline(curve, _CURVE_STEP_PX)
+    if len(pts) < 5:
+        return []
+    lev = sil.level(pts)
+    cr = _crossings(lev)
+    if not cr:
+        return []
+    tan_all = edges._tangents(pts)
+    idx = np.array([min(int(np.floor(c)), len(pts) - 2) for c, _ in cr])
+    frac = np.array([c - np.floor(c) for c, _ in cr])
+    xy = pts[idx] + frac[:, None] * (pts[idx + 1] - pts[idx])
+    tan = tan_all[idx]
+    s0 = arc[idx] + frac * _CURVE_STEP_PX
+    nd = edges._cross_noise(noise)
+    m = len(xy)
+    feats: list = [None] * m
+    normals = np.zeros((m, 2))
+    coh = np.zeros(m)
+    t_c = np.zeros(m)
+    rows = np.arange(m)
+    for radius in (_COARSE_PX + 1.0, 1.5):
+        if not len(rows):
+            break
+        nr, cohr = edges.edge_normals(img, xy[rows], coherence=True)
+        nr, _ = _oriented(sil, xy[rows], nr)
+        fs = _refine(img, sil, xy[rows], nr, t_c[rows], np.full(len(rows), threshold),
+                     np.full(len(rows), nd), radius + 0.5 * edges.MAX_LINE_WIDTH_PX)  # fmt: skip
+        nxt = []
+        for j, r in enumerate(rows):
+            f = fs[j]
+            if f is None or (feats[r] is not None and f.kind != feats[r].kind):
+                continue
+            c = float(tan[r] @ nr[j])
+            if abs(c) < 1e-3:
+                continue
+            xy[r] = xy[r] + (f.offset / c) * tan[r]
+            s0[r] += f.offset / c
+            feats[r] = f
+            normals[r] = nr[j]
+            coh[r] = cohr[j]
+            if abs(f.offset) > 0.5:
+                nxt.append(r)
+        rows = np.array(nxt, int)
+    out: list[EdgeCandidate] = []
+    for r in range(m):
+        f = feats[r]
+        if f is None:
+            continue
+        n_e = normals[r]
+        c = float(tan[r] @ n_e)
+        if f.kind == "line":
+            o = _fit_vein(img, xy[r], n_e, replace(f, offset=0.0))
+            xy[r] = xy[r] + (o / c) * tan[r]
+            s0[r] += o / c
+        if not (arc[0] <= s0[r] <= arc[-1]):
+            continue
+        sin_a = abs(c)
+        ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
+        out.append(EdgeCandidate(xy=xy[r].copy(), arc=float(s0[r]), strength=f.strength,
+                                 crossing_deg=ang, sigma_px=f.sigma_px / max(sin_a, 1e-3),
+                                 kind=f.kind, coherence=float(coh[r]), normal=n_e.copy(),
+                                 tangent=tan[r].copy(), width=f.width, fitted=True))  # fmt: skip
+    # Two coarse crossings may refine onto one edge: keep one.
+    out.sort(key=lambda c: -c.strength)
+    kept: list[EdgeCandidate] = []
+    for c in out:
+        if all(np.hypot(*(c.xy - q.xy)) > 1.0 for q in kept):
+            kept.append(c)
+    return kept
