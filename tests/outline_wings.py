@@ -155,30 +155,55 @@ def background_frames(renderer: SceneRenderer, n: int = 9) -> list[list[np.ndarr
     return [[imgs[k] for imgs in per_frame] for k in range(renderer.rig.n_cameras)]
 
 
+def _pick_clicks(uv, vis, wing_xy, tip_wing, n):
+    """Indices of ``n`` outline samples visible in every camera, evenly along the outline,
+    away from the tip and the root corners (3 mm; where one does not click "along" it)."""
+    idx = np.flatnonzero(vis)
+    span = float(tip_wing[0])
+    far = (np.linalg.norm(wing_xy - tip_wing, axis=1) > 0.07 * span) & (wing_xy[:, 0] > 0.07 * span)
+    idx = idx[far[idx]]
+    if not len(idx):
+        return idx
+    return idx[np.linspace(0, len(idx) - 1, min(n, len(idx))).round().astype(int)]
+
+
 def outline_clicks(scene, rig, frame: int, ref: int, n: int = 10):
     """``n`` points evenly along the true outline visible in every camera: true 3D (n, 3) mm,
-    pixels (C, n, 2), and the outline as drawn (k, 3) mm."""
+    pixels (C, n, 2), and the outline as drawn (k, 3) mm (for `SceneRenderer` scenes)."""
     from outline_truth import frame_truth
 
     X, uv, vis, dense = frame_truth(scene, rig, frame, 120)
-    idx = np.flatnonzero(vis)
-    # Away from the tip and the root corners (the outline's ends are not where one clicks
-    # "along the outline"), evenly spread over the rest.
-    ow = scene.outline_wing(120)
-    far = (np.linalg.norm(ow - scene.tip_wing, axis=1) > 3.0) & (ow[:, 0] > 3.0)
-    idx = idx[far[idx]]
-    pick = idx[np.linspace(0, len(idx) - 1, min(n, len(idx))).round().astype(int)]
+    pick = _pick_clicks(uv, vis, scene.outline_wing(120), scene.tip_wing, n)
     return X[pick], uv[:, pick], dense
 
 
+def corpus_clicks(seq, renderer):
+    """A truth function for `evaluate` on a corpus sequence (`wingdigitizer.synthetic.corpus`):
+    the analytic outline's samples (``truth["outline_uv"]``) and the outline as drawn."""
+    tr = seq.truth
+    wing_xy = tr["outline_wing"] if "outline_wing" in tr else seq.scene.outline_wing(
+        tr["outline_uv"].shape[2])  # fmt: skip
+
+    def clicks(frame: int, ref: int, n: int):
+        uv = tr["outline_uv"][:, frame]
+        vis = tr["outline_visible"][:, frame].all(0)
+        pick = _pick_clicks(uv, vis, np.asarray(wing_xy), seq.scene.tip_wing, n)
+        dense = renderer.frame_geometry(frame)["outline"]
+        return tr["outline"][frame][pick], uv[:, pick], dense
+
+    return clicks
+
+
 def evaluate(renderer, frames, ref: int, matcher, *, backgrounds=None, n_points: int = 10,
-             click_noise_px: float = 0.0, rng=None):  # fmt: skip
+             click_noise_px: float = 0.0, rng=None, clicks=None):  # fmt: skip
     """Clicks on the true outline in camera ``ref`` on each frame, matched into the others.
 
-    Returns a dict of arrays: per other-camera view ``err`` (px from the true crossing, inf if
-    none), ``flagged``, ``found``, ``angle`` (true crossing, deg); per click ``snap`` (px the
-    snap moved a click on the true edge), ``refused``, ``d3`` (mm from the true 3D outline,
-    NaN if no 3D point).
+    ``clicks(frame, ref, n)`` gives the truth (default `outline_clicks` of the renderer's
+    scene). Returns a dict of arrays: per other-camera view ``err`` (px from where the
+    epipolar curve of the snapped click crosses the outline as drawn; inf if no match),
+    ``flagged`` (flagged or no match), ``found``, ``angle`` (true crossing, deg); per click
+    ``snap`` (px the snap moved a click on the true edge), ``refused``, ``d3`` (mm from the
+    drawn 3D outline, NaN if no 3D point).
     """
     from outline_truth import point_polyline_distance, true_crossing
 
@@ -187,10 +212,13 @@ def evaluate(renderer, frames, ref: int, matcher, *, backgrounds=None, n_points:
     rig = renderer.rig
     scene = renderer.scene
     rng = rng or np.random.default_rng(0)
+    if clicks is None:
+        def clicks(frame, ref, n):
+            return outline_clicks(scene, rig, frame, ref, n)
     err, flagged, found, angle, snap, refused, d3 = [], [], [], [], [], [], []
     for frame in frames:
         imgs = renderer.render_frame(int(frame))
-        X, uv, dense = outline_clicks(scene, rig, int(frame), ref, n_points)
+        X, uv, dense = clicks(int(frame), ref, n_points)
         duv = rig.project(dense)
         ims = EdgeImages(rig, imgs, backgrounds=backgrounds)
         for p in range(X.shape[0]):
@@ -231,4 +259,6 @@ def summary(r) -> dict:
         "snap_median_px": float(np.nanmedian(r["snap"])) if np.isfinite(r["snap"]).any()
         else float("nan"),
         "refused": int(np.sum(r["refused"])),
+        "flagged_steep": float(np.mean(r["flagged"][r["angle"] >= 15]))
+        if (r["angle"] >= 15).any() else float("nan"),
     }

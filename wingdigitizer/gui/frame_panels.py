@@ -185,6 +185,9 @@ class FramePanels(QtCore.QObject):
                 queue = s.outliers(compute=False)
             else:
                 queue = s.outliers(compute=True)
+        from wingdigitizer.tracking.outline_session import with_outline_reasons
+
+        queue = with_outline_reasons(s, queue)  # why outline matches were flagged
         panel = self.outliers_panel
         cur = panel.current()
         keep = (cur.frame, cur.point, cur.camera) if cur is not None else None

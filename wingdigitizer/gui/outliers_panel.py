@@ -26,7 +26,10 @@ MAX_ROWS = 2000
 def _flag_text(o: Outlier) -> str:
     """The last column: the RPE, and "(tracker)" for a tracker's flag (RPE may be unknown)."""
     rpe = "-" if o.rpe != o.rpe else f"{o.rpe:.2f}"
-    return f"{rpe} (tracker)" if getattr(o, "reason", "rpe") == "tracking" else rpe
+    reason = getattr(o, "reason", "rpe")
+    if reason.startswith("outline: "):  # an outline match's flag: its reason, in short
+        return f"{rpe} (outline: {reason[9:].split(';')[0].split(':')[0].split('(')[0].strip()})"
+    return f"{rpe} (tracker)" if reason == "tracking" else rpe
 
 
 class OutliersPanel(QtWidgets.QWidget):
@@ -137,6 +140,8 @@ class OutliersPanel(QtWidgets.QWidget):
                     item.setText(text)
                     if col == 3:
                         item.setForeground(bad)
+                        why = getattr(o, "reason", "rpe")
+                        item.setToolTip(why[9:] if why.startswith("outline: ") else "")
             n = len(self._queue)
             more = f" (first {MAX_ROWS} shown)" if n > MAX_ROWS else ""
             self.count.setText(

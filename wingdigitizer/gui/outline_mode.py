@@ -5,11 +5,14 @@ toolbar button, Points menu) and a *Propose outline* action (Shift+O) to a
 `MainWindow`. While the mode is on, the left mouse button in a camera view
 belongs to it:
 
-* a click on an edge snaps to it and matches it along the epipolar curves
+* a click on the wing's outline snaps to it and matches it along the epipolar curves
   (`wingdigitizer.tracking.outline.OutlineMatcher`); every other view shows
   the curve, the candidate edges (small rings) and the proposed match (a
   green ring, or an orange cross with its reason when the crossing is too
-  shallow to trust);
+  shallow to trust); the outline is the wing's silhouette boundary against each camera's
+  background model (built on first use from frames spread over the sequence), so a click
+  or a stroke more than 4 px from it (on a vein inside the wing) is refused, with the
+  reason in the status bar;
 * Tab moves the match of the view under the cursor to its next candidate;
 * a drag that starts on a proposed match moves it by hand;
 * a drag elsewhere draws along the outline; Enter then spaces 10 points
@@ -41,6 +44,7 @@ from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatc
 from wingdigitizer.tracking.outline_session import (
     DEFAULT_OUTLINE_GROUP,
     apply_match,
+    background_models,
     ensure_outline_point,
     next_outline_name,
     outline_points,
@@ -60,6 +64,20 @@ N_DRAWN = 10
 GRAB_PX = 10.0
 #: Mouse travel (screen px) below which a press and release are a click.
 CLICK_PX = 4.0
+
+
+def _short_flag(v) -> str:
+    """A flagged match's label beside it: the reason in a few words."""
+    f = v.flag
+    if f.startswith("shallow"):
+        return f"{v.crossing_deg:.0f}° shallow"
+    if f.startswith("edge direction"):
+        return "corner / junction"
+    if f.startswith("disagrees"):
+        return "other cameras disagree"
+    if f.startswith("a step where"):
+        return "another edge"
+    return f.split(";")[0][:40]
 
 
 class _ViewItems:
@@ -110,6 +128,10 @@ class OutlineMode(QtCore.QObject):
         self._items: dict[int, _ViewItems] = {}
         self._views: list = []
         self._press: tuple | None = None  # (camera, screen pos, grabbed camera or -1)
+        # Each camera's background model (built once per session and frame sources, from
+        # frames spread over the sequence): matches then lie on the wing's silhouette.
+        self._backgrounds: list | None = None
+        self._backgrounds_key: tuple | None = None
 
         # The actions are declared in gui/feature_actions.py (the key tables list them).
         act = {spec.name: window.add_action(spec) for spec in outline_actions()}
@@ -287,10 +309,39 @@ class OutlineMode(QtCore.QObject):
         return True
 
     # ---------------------------------------------------------------- actions
+    def backgrounds(self) -> list | None:
+        """Each camera's background model (None where a camera has too few frames), built
+        on first use for the session's frames; None if the window has no frames open."""
+        w = self.window
+        opened = getattr(w, "opened", None)
+        s = w.session
+        if s is None or opened is None or opened.sync is None:
+            return None
+        key = (id(s), id(opened), tuple(id(x) for x in opened.sources))
+        if self._backgrounds_key != key:
+            self._status("Outline mode: building each camera's background model from "
+                         f"{min(15, s.n_frames)} frames spread over the sequence...")
+            sync, ok = opened.sync, [x is not None for x in opened.sources]
+
+            def frames_of(c: int, f: int):
+                return sync.get_camera(c, f) if c < len(ok) and ok[c] else None
+
+            try:
+                self._backgrounds = background_models(frames_of, s.n_cameras, s.n_frames)
+            except (InputError, OSError) as exc:
+                self._status(f"Outline mode: no background model ({exc}); clicked points "
+                             "are flagged as unchecked")  # fmt: skip
+                self._backgrounds = None
+            self._backgrounds_key = key
+        return self._backgrounds
+
     def _images(self) -> EdgeImages:
         s = self.window.session
         frames = [v.frame for v in self.window.views]
-        return EdgeImages(s.calibration, frames, frame=self.window.nav.frame)
+        bgs = self.backgrounds()
+        if bgs is not None and len(bgs) != len(frames):
+            bgs = None
+        return EdgeImages(s.calibration, frames, frame=self.window.nav.frame, backgrounds=bgs)
 
     def click(self, camera: int, x: float, y: float) -> OutlineMatch | None:
         """Match an edge point clicked at (x, y) px in ``camera`` and show it (not stored)."""
@@ -400,9 +451,14 @@ class OutlineMode(QtCore.QObject):
                         apply_match(s, p, frame, m)
             self.drawn = []
             self._redraw()
-            bad = len(ms) - len(good)
-            self._status(f"Stored {len(good)} outline points"
-                         + (f"; {bad} found no edge" if bad else ""))  # fmt: skip
+            bad = [m for m in ms if not m.ok]
+            flagged = sum(1 for m in good if any(v.flag for v in m.views))
+            msg = f"Stored {len(good)} outline point{'s' if len(good) != 1 else ''}"
+            if flagged:
+                msg += f" ({flagged} with flagged views: in the review queue)"
+            if bad:
+                msg += f"; {len(bad)} refused: {bad[0].message}"
+            self._status(msg)
             return len(good)
         m = self.pending
         if m is None or self.pending_frame != frame:
@@ -413,7 +469,8 @@ class OutlineMode(QtCore.QObject):
         self._redraw()
         flagged = sum(1 for v in m.views if v.flag)
         self._status(f"Stored outline point {s.point_names[p]}"
-                     + (f" ({flagged} flagged view(s): check them)" if flagged else ""))  # fmt: skip
+                     + (f" ({flagged} flagged view(s), in the review queue: check them)"
+                        if flagged else ""))  # fmt: skip
         return 1
 
     def propose(self) -> int:
@@ -458,8 +515,13 @@ class OutlineMode(QtCore.QObject):
                 continue
             v = m.views[cam]
             if cam == m.reference:
-                it.match.setData([v.xy[0]], [v.xy[1]], symbol="+", brush=TRUSTED_COLOR,
-                                 pen=pg.mkPen(TRUSTED_COLOR, width=2))  # fmt: skip
+                col = FLAGGED_COLOR if v.flag else TRUSTED_COLOR
+                it.match.setData([v.xy[0]], [v.xy[1]], symbol="+", brush=col,
+                                 pen=pg.mkPen(col, width=2))  # fmt: skip
+                if v.flag:
+                    it.label.setText("unchecked: no background model")
+                    it.label.setPos(float(v.xy[0]), float(v.xy[1]))
+                    it.label.show()
                 continue
             if len(v.curve):
                 it.curve.setData(v.curve[:, 0], v.curve[:, 1])
@@ -470,7 +532,7 @@ class OutlineMode(QtCore.QObject):
                 if v.flag:
                     it.match.setData([v.xy[0]], [v.xy[1]], symbol="x", brush=FLAGGED_COLOR,
                                      pen=pg.mkPen(FLAGGED_COLOR, width=2))  # fmt: skip
-                    it.label.setText(f"{v.crossing_deg:.0f}° shallow")
+                    it.label.setText(_short_flag(v))
                     it.label.setPos(float(v.xy[0]), float(v.xy[1]))
                     it.label.show()
                 else:

@@ -6,7 +6,9 @@
 0-based, point by name, pixels in the project's convention). ``matched.csv``
 has the same columns for every camera, the clicked one included (its snapped
 position), plus ``flag`` (empty, or why the match is not trusted) and
-``crossing_deg`` (angle between the epipolar curve and the edge). ``--save``
+``crossing_deg`` (angle between the epipolar curve and the edge). Each camera's
+background model is built first from 15 frames spread over the sequence, so that matches
+lie on the wing's silhouette boundary (``--no-background`` skips it). ``--save``
 also stores the matches in the project, creating missing points as outline
 points. Bad input is one line on stderr and exit code 2.
 """
@@ -48,6 +50,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="flag matches crossing the edge at a shallower angle (default 15)")
     p.add_argument("--snap-radius", type=float, default=4.0, metavar="PX",
                    help="snap each click to an edge at most this far away (default 4)")
+    p.add_argument("--no-background", action="store_true",
+                   help="do not build a background model from the sequence: match on any "
+                   "edge (a vein inside the wing included), flagging every clicked view")
     p.set_defaults(func=run)
     return p
 
@@ -103,6 +108,7 @@ def _run(args: argparse.Namespace) -> int:
         matcher_for,
         open_frame_sources,
         read_frame_images,
+        session_backgrounds,
     )
 
     session = load_project(args.project)
@@ -122,11 +128,18 @@ def _run(args: argparse.Namespace) -> int:
     rows = []
     n_ok = n_flagged = 0
     try:
+        bgs = None
+        if not getattr(args, "no_background", False) and clicks:
+            bgs = session_backgrounds(session, sources)
+            missing = [names[c] for c, b in enumerate(bgs) if b is None]
+            if missing:
+                print(f"note: no background model for {', '.join(missing)} (too few frames): "
+                      "its clicks and matches are flagged as unchecked", file=sys.stderr)
         cache: dict[int, object] = {}
         for cam, frame, point, x, y in clicks:
             if frame not in cache:
                 cache.clear()
-                cache[frame] = read_frame_images(session, sources, frame)
+                cache[frame] = read_frame_images(session, sources, frame, backgrounds=bgs)
             m = matcher.match(cache[frame], cam, (x, y), frame=frame)
             for v in m.views:
                 flag = v.flag if v.flag else ("" if m.ok else m.message)

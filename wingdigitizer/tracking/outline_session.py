@@ -7,12 +7,21 @@ outline mode, so that both store a match the same way: the clicked camera's
 epipolar observations, in one undo step. Flagged matches are stored too (the
 user decides), unmatched cameras are left as they were.
 
+Flagged views are stored with review state FLAGGED, so they join the session's review
+queue; why each was flagged is kept for the session (`outline_flag_reasons`,
+`with_outline_reasons`: the queue shows it while the observation is where the match put it).
+
+`background_models` builds each camera's background model from frames spread over the
+sequence (`outline_silhouette.background_model`), so that outline points are found on the
+wing's silhouette, never on a vein inside it.
+
 What this module does not do: draw, or decide which camera the user clicked.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import weakref
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -21,19 +30,29 @@ from wingdigitizer.errors import InputError
 from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatcher
 
 __all__ = [
+    "BACKGROUND_FRAMES",
     "DEFAULT_OUTLINE_GROUP",
     "apply_match",
+    "background_models",
     "ensure_outline_point",
     "matcher_for",
     "next_outline_name",
     "open_frame_sources",
+    "outline_flag_reasons",
     "outline_points",
     "predict_outline_X",
     "previous_outline_X",
     "read_frame_images",
+    "session_backgrounds",
+    "with_outline_reasons",
 ]
 
 DEFAULT_OUTLINE_GROUP = "outline"
+#: Frames spread over the sequence for each camera's background model.
+BACKGROUND_FRAMES = 15
+# Why stored outline views were flagged, per session (not saved: the review state FLAGGED
+# is). (camera, frame, point) -> (x, y, reason); valid while the observation is still there.
+_REASONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def matcher_for(session: Session, **options) -> OutlineMatcher:
@@ -99,8 +118,84 @@ def apply_match(session: Session, point: int | str, frame: int, match: OutlineMa
     if not cams:
         return 0
     name = session.point_names[p]
-    return session.set_many(p, cams, frame, np.array(xys), provenance=provs, review=revs,
-                            label=label or f"Outline point {name}")  # fmt: skip
+    n = session.set_many(p, cams, frame, np.array(xys), provenance=provs, review=revs,
+                         label=label or f"Outline point {name}")  # fmt: skip
+    reasons = _REASONS.setdefault(session, {})
+    for v in match.views:
+        key = (int(v.camera), int(frame), int(p))
+        if v.found and v.flag:
+            reasons[key] = (float(v.xy[0]), float(v.xy[1]), v.flag)
+        else:
+            reasons.pop(key, None)
+    return n
+
+
+def outline_flag_reasons(session: Session) -> dict[tuple[int, int, int], str]:
+    """Why stored outline observations were flagged: (camera, frame, point) -> reason, for
+    those still flagged where the match put them."""
+    from wingdigitizer.digitize.observations import Review
+
+    raw = _REASONS.get(session, {})
+    xy, rev = session.xy, session.review
+    out = {}
+    for (c, f, p), (x, y, why) in raw.items():
+        if (c < xy.shape[0] and f < xy.shape[1] and p < xy.shape[2]
+                and rev[c, f, p] == Review.FLAGGED
+                and xy[c, f, p, 0] == x and xy[c, f, p, 1] == y):  # fmt: skip
+            out[(c, f, p)] = why
+    return out
+
+
+def with_outline_reasons(session: Session, queue: list) -> list:
+    """The review queue (`Session.outliers`) with each flagged outline observation's reason
+    ``"outline: ..."`` in place of ``"tracking"``."""
+    why = outline_flag_reasons(session)
+    if not why:
+        return list(queue)
+    return [o._replace(reason=f"outline: {why[(o.camera, o.frame, o.point)]}")
+            if o.reason == "tracking" and (o.camera, o.frame, o.point) in why else o
+            for o in queue]  # fmt: skip
+
+
+def background_models(frames_of: Callable[[int, int], np.ndarray | None], n_cameras: int,
+                      n_frames: int, *, count: int = BACKGROUND_FRAMES, progress=None,
+                      cancel=None) -> list[np.ndarray | None]:  # fmt: skip
+    """Each camera's background model from ``count`` frames spread over the sequence.
+
+    ``frames_of(camera, frame)`` returns a synchronized frame's image (None where there is
+    none). A camera with fewer than `outline_silhouette.MIN_BACKGROUND_FRAMES` images gets
+    None (its outline points are then found on any edge, and flagged as unchecked).
+    ``progress(fraction, text)`` and ``cancel()`` (True stops: `InputError`) as for long jobs.
+    """
+    from wingdigitizer.tracking.outline_silhouette import MIN_BACKGROUND_FRAMES, background_model
+
+    frames = np.unique(np.linspace(0, max(n_frames - 1, 0), max(1, int(count))).round().astype(int))
+    out: list[np.ndarray | None] = []
+    for c in range(n_cameras):
+        imgs = []
+        for j, f in enumerate(frames):
+            if cancel is not None and cancel():
+                raise InputError("the background model was cancelled")
+            im = frames_of(c, int(f))
+            if im is not None:
+                imgs.append(np.asarray(im))
+            if progress is not None:
+                progress((c * len(frames) + j + 1) / (n_cameras * len(frames)),
+                         f"background model: camera {c + 1} of {n_cameras}")  # fmt: skip
+        out.append(background_model(imgs) if len(imgs) >= MIN_BACKGROUND_FRAMES else None)
+    return out
+
+
+def session_backgrounds(session: Session, sources: Sequence, **kw) -> list[np.ndarray | None]:
+    """`background_models` from the session's frame sources (`open_frame_sources`)."""
+    def frames_of(c: int, frame: int):
+        src = sources[c] if c < len(sources) else None
+        if src is None:
+            return None
+        vf = session.video_frame(c, frame)
+        return src.read(vf) if 0 <= vf < len(src) else None
+
+    return background_models(frames_of, session.n_cameras, session.n_frames, **kw)
 
 
 def previous_outline_X(session: Session, frame: int, points: Sequence[int] | None = None,
@@ -166,8 +261,10 @@ def open_frame_sources(session: Session) -> list:
     return out
 
 
-def read_frame_images(session: Session, sources: Sequence, frame: int) -> EdgeImages:
-    """The images of synchronized ``frame`` (camera offsets applied), checked against the rig."""
+def read_frame_images(session: Session, sources: Sequence, frame: int, *,
+                      backgrounds: Sequence | None = None) -> EdgeImages:  # fmt: skip
+    """The images of synchronized ``frame`` (camera offsets applied), checked against the rig
+    (with each camera's background model, `session_backgrounds`, where given)."""
     rig = session.calibration
     if rig is None:
         raise InputError("outline matching needs a calibration; the project has none")
@@ -181,4 +278,4 @@ def read_frame_images(session: Session, sources: Sequence, frame: int) -> EdgeIm
             imgs.append(None)
             continue
         imgs.append(src.read(vf))
-    return EdgeImages(rig, imgs, frame=frame)
+    return EdgeImages(rig, imgs, frame=frame, backgrounds=backgrounds)

@@ -40,6 +40,7 @@ __all__ = [
     "MIN_BACKGROUND_FRAMES",
     "Silhouette",
     "background_model",
+    "lighting_of",
     "boundary_candidates",
     "boundary_feature",
     "snap_to_boundary",
@@ -63,20 +64,36 @@ _COARSE_PX = 3.0
 _CURVE_STEP_PX = 0.5
 
 
-def background_model(frames: Sequence[np.ndarray], *, brightest: int = 2) -> np.ndarray:
-    """The background (float32, 2D) from frames spread over a sequence: per pixel, its
-    ``brightest``-th brightest value (default the second brightest).
+def lighting_of(stack: np.ndarray) -> str:
+    """"backlit" or "frontlit": whether what moves darkens the background or brightens it.
+
+    Each frame's difference from the per-pixel median: where it is large (more than 10%
+    of full scale), darker or brighter, by majority over every frame's pixels.
+    """
+    med = np.median(stack, axis=0)
+    d = stack - med[None]
+    big = max(0.1 * float(np.max(med)), 1e-6)
+    darker = int(np.count_nonzero(d < -big))
+    brighter = int(np.count_nonzero(d > big))
+    return "frontlit" if brighter > darker else "backlit"
+
+
+def background_model(frames: Sequence[np.ndarray], *, lighting: str = "auto",
+                     rank: int = 2) -> np.ndarray:  # fmt: skip
+    """The background (float32, 2D) from frames spread over a sequence.
 
     In a back-lit recording (the paper's: the insect silhouetted against white cards)
     anything in front of the background darkens it, so the background is the brightest
-    value a pixel takes. The median is not enough: a flapping wing dwells at the ends of
-    its stroke, and there a pixel is on the wing in most frames (on the demo the median of
-    15 frames over 3 beats kept the wing across most of its span, the 80th percentile
-    still along much of the leading edge). The second brightest is the background wherever
-    the wing leaves a pixel in at least two of the frames, and ignores one frame brighter
-    than the rest (a flash, a bright noise spike). Its noise bias (~1.5 sd brighter) is the
-    same everywhere and `Silhouette` removes it. Whatever never moves (the body, a tether)
-    is part of the background. Colour frames are made grey. InputError for fewer than
+    value a pixel takes; front-lit (a dark background, the wing lit), the darkest. Per
+    pixel the ``rank``-th brightest (back-lit) or darkest (front-lit) value is taken
+    (default the second: one frame brighter or darker than the rest, a flash or a noise
+    spike, is ignored). The median is not enough: a flapping wing dwells at the ends of its
+    stroke, and there a pixel is on the wing in most frames (on the demo the median of 15
+    frames over 3 beats kept the wing across most of its span). The rank statistic is the
+    background wherever the wing leaves a pixel in at least ``rank`` of the frames; its
+    noise bias (~1.5 sd) is the same everywhere and `Silhouette` removes it. Whatever never
+    moves (the body, a tether) is part of the background. ``lighting`` "auto" decides
+    from the frames (`lighting_of`). Colour frames are made grey. InputError for fewer than
     `MIN_BACKGROUND_FRAMES` frames or frames of different sizes.
     """
     fr = [edges.as_grey_image(f) for f in frames if f is not None]
@@ -86,8 +103,13 @@ def background_model(frames: Sequence[np.ndarray], *, brightest: int = 2) -> np.
     shapes = {f.shape for f in fr}
     if len(shapes) != 1:
         raise InputError(f"the frames of a background model differ in size: {sorted(shapes)}")
+    if lighting not in ("auto", "backlit", "frontlit"):
+        raise InputError(f"lighting must be auto, backlit or frontlit, not {lighting!r}")
     stack = np.stack([np.asarray(f, np.float32) for f in fr])
-    k = len(fr) - max(1, min(int(brightest), len(fr)))
+    if lighting == "auto":
+        lighting = lighting_of(stack[:, ::4, ::4])
+    r = max(1, min(int(rank), len(fr)))
+    k = len(fr) - r if lighting == "backlit" else r - 1
     return np.ascontiguousarray(np.partition(stack, k, axis=0)[k], dtype=np.float32)
 
 
@@ -260,9 +282,11 @@ def snap_to_boundary(img: np.ndarray, sil: Silhouette, xy, *, threshold: float, 
     nd = edges._cross_noise(noise)
     n0, _ = edges.edge_normal(img, xy, radius=max(4.0, radius))
     pos = None
+    # The silhouette's crossing lies outside the edge: up to half a marginal vein beyond
+    # its centre, plus the coarse tolerance.
+    span = radius + _COARSE_PX + 0.5 * edges.MAX_LINE_WIDTH_PX
     for _ in range(2):  # on the click, then again on the edge found (its direction there)
         n = n0
-        span = radius + _COARSE_PX
         tt = np.arange(-span, span + 1e-9, _CURVE_STEP_PX)
         lev = sil.level(xy[None] + tt[:, None] * n[None])
         cr = _crossings(lev)
