@@ -24,11 +24,12 @@ MAX_ROWS = 2000
 
 
 def _flag_text(o: Outlier) -> str:
-    """The last column: the RPE, and "(tracker)" for a tracker's flag (RPE may be unknown)."""
+    """The last column: the RPE, and "(tracker)" for a tracker's flag, "(outline)" for an
+    outline match's (RPE may be unknown)."""
     rpe = "-" if o.rpe != o.rpe else f"{o.rpe:.2f}"
     reason = getattr(o, "reason", "rpe")
-    if reason.startswith("outline: "):  # an outline match's flag: its reason, in short
-        return f"{rpe} (outline: {reason[9:].split(';')[0].split(':')[0].split('(')[0].strip()})"
+    if reason.startswith("outline: "):  # an outline match's flag (the reason in the tooltip)
+        return f"{rpe} (outline)"
     return f"{rpe} (tracker)" if reason == "tracking" else rpe
 
 

@@ -335,6 +335,17 @@ class OutlineMode(QtCore.QObject):
             self._backgrounds_key = key
         return self._backgrounds
 
+    def set_backgrounds(self, backgrounds) -> None:
+        """Use these background models (one 2D array or None per camera) for the session's
+        frames now open instead of building them (a script's own; None: build again)."""
+        w = self.window
+        opened = getattr(w, "opened", None)
+        if backgrounds is None or w.session is None or opened is None:
+            self._backgrounds = self._backgrounds_key = None
+            return
+        self._backgrounds = list(backgrounds)
+        self._backgrounds_key = (id(w.session), id(opened), tuple(id(x) for x in opened.sources))
+
     def _images(self) -> EdgeImages:
         s = self.window.session
         frames = [v.frame for v in self.window.views]
