@@ -216,6 +216,7 @@ def evaluate(renderer, frames, ref: int, matcher, *, backgrounds=None, n_points:
         def clicks(frame, ref, n):
             return outline_clicks(scene, rig, frame, ref, n)
     err, flagged, found, angle, snap, refused, d3 = [], [], [], [], [], [], []
+    why: list[str] = []
     for frame in frames:
         imgs = renderer.render_frame(int(frame))
         X, uv, dense = clicks(int(frame), ref, n_points)
@@ -241,10 +242,13 @@ def evaluate(renderer, frames, ref: int, matcher, *, backgrounds=None, n_points:
                 err.append(float(np.linalg.norm(v.xy - xy_t)) if v.found and np.isfinite(
                     xy_t).all() else np.inf)  # fmt: skip
                 flagged.append(bool(v.flag) or not v.found)
+                why.append(" ".join(v.flag.split()[:3]) if v.flag else ("" if v.found
+                                                                        else "no match"))
                 found.append(v.found)
                 angle.append(ang)
     return {k: np.array(v) for k, v in dict(err=err, flagged=flagged, found=found, angle=angle,
-                                            snap=snap, refused=refused, d3=d3).items()}
+                                            snap=snap, refused=refused, d3=d3,
+                                            why=why).items()}
 
 
 def summary(r) -> dict:

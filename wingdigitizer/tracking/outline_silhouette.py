@@ -46,9 +46,11 @@ __all__ = [
     "snap_to_boundary",
 ]
 
-#: A dark line at the boundary at most this wide (peak separation, px) is a marginal vein
-#: (the outline is its centre); a wider one is a band whose outer flank is the outline.
-MAX_MARGIN_VEIN_PX = 5.0
+#: A dark line at the boundary at most this wide (peak separation, px) is taken as a marginal
+#: vein (the outline is its centre): its two halves are too narrow to tell apart (each
+#: pixel mixes them). A wider one is a vein or a band as its profile says
+#: (`_membrane_under_centre`).
+MAX_MARGIN_VEIN_PX = 3.0
 #: Fewer frames than this make no background model (the wing would be in the median).
 MIN_BACKGROUND_FRAMES = 5
 #: Smoothing of the log difference image (Gaussian sigma, px).
@@ -65,17 +67,15 @@ _CURVE_STEP_PX = 0.5
 
 
 def lighting_of(stack: np.ndarray) -> str:
-    """"backlit" or "frontlit": whether what moves darkens the background or brightens it.
+    """"backlit" or "frontlit": whether what is in front of the background darkens it or
+    brightens it.
 
-    Each frame's difference from the per-pixel median: where it is large (more than 10%
-    of full scale), darker or brighter, by majority over every frame's pixels.
+    Most of a frame is background, so its median is the background's level and what is
+    in front of it pulls the mean away: below the median in a back-lit frame, above it in a
+    front-lit one (over all the frames together).
     """
-    med = np.median(stack, axis=0)
-    d = stack - med[None]
-    big = max(0.1 * float(np.max(med)), 1e-6)
-    darker = int(np.count_nonzero(d < -big))
-    brighter = int(np.count_nonzero(d > big))
-    return "frontlit" if brighter > darker else "backlit"
+    a = np.asarray(stack, np.float32)
+    return "frontlit" if float(a.mean()) > float(np.median(a)) else "backlit"
 
 
 def background_model(frames: Sequence[np.ndarray], *, lighting: str = "auto",
@@ -214,10 +214,10 @@ def boundary_feature(t: np.ndarray, d: np.ndarray, t_coarse: float, threshold: f
 
     ``t_coarse`` is where the silhouette's difference crosses its threshold. Of the edges
     (`edges._features`) whose outer flank lies within `_COARSE_PX` of it, the outermost is
-    the boundary. A line is a marginal vein (its centre returned, kind "line") when the
-    membrane ends under its centre (`_membrane_under_centre`, from the intensity profile
-    ``prof`` at t; without it, when it is at most `MAX_MARGIN_VEIN_PX` wide), else a band
-    on the membrane (its outer flank returned, kind "step"); a step is a step. Returns the
+    the boundary. A line is a marginal vein (its centre returned, kind "line") when it is
+    at most `MAX_MARGIN_VEIN_PX` wide or the membrane ends under its centre
+    (`_membrane_under_centre`, from the intensity profile ``prof`` at t), else a band on
+    the membrane (its outer flank returned, kind "step"); a step is a step. Returns the
     feature (offset along t) or None.
     """
     feats = edges._features(t, d, threshold, noise_d)
@@ -233,8 +233,8 @@ def boundary_feature(t: np.ndarray, d: np.ndarray, t_coarse: float, threshold: f
         return None
     outer, f = best
     if f.kind == "line":
-        vein = (f.width <= MAX_MARGIN_VEIN_PX if prof is None
-                else _membrane_under_centre(t, prof, outer, f.width))  # fmt: skip
+        vein = f.width <= MAX_MARGIN_VEIN_PX or (
+            prof is not None and _membrane_under_centre(t, prof, outer, f.width))
         if not vein:
             return EdgeFeature(outer, "step", f.strength, f.sigma_px, width=float(f.width))
     return f
@@ -396,3 +396,4 @@ def boundary_candidates(img: np.ndarray, sil: Silhouette, curve: np.ndarray, *,
         if all(np.hypot(*(c.xy - q.xy)) > 1.0 for q in kept):
             kept.append(c)
     return kept
+

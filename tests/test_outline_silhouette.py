@@ -1,0 +1,151 @@
+"""The wing's silhouette against the background, and outline points on its boundary (issue 22).
+
+Exact renderings (pixel areas integrated on a 16x finer grid, transmittances multiplied as in
+`SceneRenderer`, sensor noise 1.5 grey levels) of the three kinds of margin: a bare membrane
+(a step), a marginal vein centred on the outline (the membrane ends under its centre), and a
+dark band inside the wing from the outline with a fine vein running parallel inside it; then
+the demo wing drawn with a soft dark leading-edge band and parallel veins
+(`outline_wings.MarginRenderer`), matched end to end.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wingdigitizer.errors import InputError
+from wingdigitizer.tracking.outline_silhouette import (
+    Silhouette,
+    background_model,
+    lighting_of,
+    snap_to_boundary,
+)
+
+BG = 217.0
+NOISE = 1.5
+
+
+def _margin(kind: str, edge: float, rng, size=64, front=False):
+    """An image whose wing (x >= edge) has the given margin; columns are x (px)."""
+    f = 16
+    x = (np.arange(size * f) + 0.5) / f - 0.5
+    memb = (x >= edge).astype(float)
+    vein = np.zeros_like(x)
+    if kind == "vein":  # 2 px, centred on the outline
+        vein = (np.abs(x - edge) <= 1.0).astype(float)
+    elif kind == "band":  # 6 px inside, with a 1 px vein 3 px inside the outline
+        vein = 0.5 * ((x >= edge) & (x <= edge + 6.0)) + 0.5 * (np.abs(x - edge - 3.0) <= 0.5)
+    fine = ((np.abs(x - edge - 20.0) <= 0.6)).astype(float)  # an interior vein, 20 px in
+    if front:
+        row = (38.0 * (1 - memb) + 175.0 * memb) * (1 - 0.45 * vein) * (1 - 0.4 * fine)
+    else:
+        row = BG * (1 - 0.35 * memb) * (1 - 0.45 * vein) * (1 - 0.5 * fine)
+    row = row.reshape(size, f).mean(1)
+    img = np.tile(row, (size, 1)) + rng.normal(0, NOISE, (size, size))
+    bg = np.full((size, size), 38.0 if front else BG) + rng.normal(0, NOISE / 3, (size, size))
+    return (np.clip(np.round(img), 0, 255).astype(np.float32),
+            np.clip(bg, 0, 255).astype(np.float32))  # fmt: skip
+
+
+def _snap(img, bg, x, y=32.0, radius=4.0):
+    return snap_to_boundary(img, Silhouette(img, bg), np.array([x, y]), threshold=5.1,
+                            noise=NOISE, radius=radius)  # fmt: skip
+
+
+@pytest.mark.parametrize("kind", ["step", "vein", "band"])
+def test_a_click_snaps_to_the_membranes_end_whatever_the_margin(kind):
+    rng = np.random.default_rng({"step": 1, "vein": 2, "band": 3}[kind])
+    errs = []
+    for edge in np.linspace(20.0, 21.0, 9):
+        img, bg = _margin(kind, edge, rng)
+        r = _snap(img, bg, edge + rng.uniform(-0.5, 0.5))
+        assert r is not None
+        errs.append(r[0][0] - edge)
+        assert r[2] @ [1.0, 0.0] > 0.99  # the normal points into the wing
+    errs = np.abs(errs)
+    # Noise alone moves a step of 76 grey levels by ~0.03 px (1.5 grey levels, 5 rows along
+    # the edge). Measured max |error| step 0.05 px, vein 0.12 px (the line-on-a-step fit,
+    # `edges.fit_line_offsets`), band 0.07 px (its outer flank; the band's centre would be
+    # 3 px in and the vein inside it 3 px).
+    assert errs.max() < 0.2, errs
+
+
+def test_a_click_on_a_vein_inside_the_wing_is_refused():
+    rng = np.random.default_rng(4)
+    for kind in ("step", "vein", "band"):
+        img, bg = _margin(kind, 20.3, rng)
+        # On the interior vein (20 px inside) and beside it: wing on both sides.
+        for x in (40.3, 41.5, 38.0):
+            assert _snap(img, bg, x) is None, (kind, x)
+        # 3 px outside, on the background: snapped onto the outline.
+        r = _snap(img, bg, 17.3)
+        assert r is not None and abs(r[0][0] - 20.3) < 0.2, (kind, r and r[0])
+
+
+def test_the_snap_radius_bounds_how_far_a_click_moves():
+    rng = np.random.default_rng(5)
+    img, bg = _margin("step", 30.0, rng, size=80)
+    assert _snap(img, bg, 24.5, radius=4.0) is None  # 5.5 px off: refused
+    r = _snap(img, bg, 24.5, radius=6.0)
+    assert r is not None and abs(r[0][0] - 30.0) < 0.1
+
+
+def test_front_lit_boundary_and_background():
+    rng = np.random.default_rng(6)
+    img, bg = _margin("step", 20.4, rng, front=True)
+    r = _snap(img, bg, 21.0)
+    assert r is not None and abs(r[0][0] - 20.4) < 0.2  # measured 0.03 px
+
+
+def test_background_model_takes_the_background_where_the_wing_dwells():
+    rng = np.random.default_rng(7)
+    frames = []
+    for k in range(12):
+        im = np.full((40, 60), BG) + rng.normal(0, NOISE, (40, 60))
+        x0 = 10 if k < 9 else 40  # the wing dwells over x 10..30 in 9 of 12 frames
+        im[:, x0:x0 + 20] *= 0.65
+        frames.append(im.astype(np.float32))
+    bg = background_model(frames)
+    assert lighting_of(np.stack(frames)) == "backlit"
+    # The median would be the wing (141) over x 10..30; the second brightest is the
+    # background: there the median of the 3 frames without the wing (measured lowest
+    # 213.5, 2.4 sd low), elsewhere ~1.5 sd high (measured mean 217 + 1.4).
+    assert np.all(bg[:, 10:30] > 205), bg[:, 10:30].min()
+    np.testing.assert_allclose(bg.mean(), BG + 1.0, atol=1.0)
+    front = [255 - f for f in frames]
+    assert lighting_of(np.stack(front)) == "frontlit"
+    assert np.all(background_model(front)[:, 10:30] < 255 - 205)
+
+
+def test_background_model_refuses_too_few_or_mismatched_frames():
+    with pytest.raises(InputError, match="at least 5 frames"):
+        background_model([np.zeros((4, 4))] * 3)
+    with pytest.raises(InputError, match="differ in size"):
+        background_model([np.zeros((4, 4))] * 4 + [np.zeros((5, 4))])
+    with pytest.raises(InputError, match="lighting"):
+        background_model([np.zeros((4, 4))] * 5, lighting="sideways")
+
+
+@pytest.mark.slow
+def test_a_band_and_parallel_veins_on_the_demo_wing():
+    """End to end on the demo wing drawn with a soft dark leading-edge band and two veins
+    parallel to it inside (`outline_wings.MarginRenderer`), 2 frames, 10 clicks each exactly
+    on the true outline in cam1, matched into cam2..cam4."""
+    from outline_wings import MarginRenderer, background_frames, evaluate, summary
+
+    from wingdigitizer.synthetic.demo import demo_scene
+    from wingdigitizer.synthetic.rigs import locust_rig
+    from wingdigitizer.tracking.outline import OutlineMatcher
+
+    rig = locust_rig(distortion=True)
+    r = MarginRenderer(demo_scene(), rig, "band")
+    m = OutlineMatcher(rig)
+    bgs = [background_model(f) for f in background_frames(r, 9)]
+    after = summary(evaluate(r, (10, 30), 0, m, backgrounds=bgs))
+    before = summary(evaluate(r, (10, 30), 0, m))
+    # Measured (frames 10, 30): after 0.944 of the 36 unflagged matches within 0.5 px (one
+    # miss), 3D median 0.013 mm; before 0.31 mm (the band read as a line and its centre
+    # taken, or a vein inside it).
+    assert after["within_0.5"] >= 0.9, (after, before)
+    assert after["d3_median_um"] <= 40.0 and after["snap_median_px"] <= 0.2, after
+    assert before["d3_median_um"] > 100.0, before
