@@ -26,11 +26,15 @@ MAX_ROWS = 2000
 def _flag_text(o: Outlier) -> str:
     """The last column: the residual, "vs others" where it is the leave-one-camera-out one
     (the Selected point panel's column of that name; its RPE column is the all-camera RPE),
-    and "(tracker)" for a tracker's flag (RPE may be unknown)."""
+    "(tracker)" for a tracker's flag and "(outline)" for an outline match's (RPE may be
+    unknown)."""
     rpe = "-" if o.rpe != o.rpe else f"{o.rpe:.2f}"
     if getattr(o, "others", False):
         rpe += " vs others"
-    return f"{rpe} (tracker)" if getattr(o, "reason", "rpe") == "tracking" else rpe
+    reason = getattr(o, "reason", "rpe")
+    if reason.startswith("outline: "):  # an outline match's flag (the reason in the tooltip)
+        return f"{rpe} (outline)"
+    return f"{rpe} (tracker)" if reason == "tracking" else rpe
 
 
 def _flag_tip(o: Outlier) -> str:
@@ -152,7 +156,8 @@ class OutliersPanel(QtWidgets.QWidget):
                     item.setText(text)
                     if col == 3:
                         item.setForeground(bad)
-                        item.setToolTip(_flag_tip(o))
+                        why = getattr(o, "reason", "rpe")
+                        item.setToolTip(why[9:] if why.startswith("outline: ") else _flag_tip(o))
             n = len(self._queue)
             more = f" (first {MAX_ROWS} shown)" if n > MAX_ROWS else ""
             self.count.setText(
