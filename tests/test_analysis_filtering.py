@@ -19,7 +19,7 @@ FPS = 974.0
 
 @pytest.mark.parametrize("fc", [20.0, 150.0, 300.0, 450.0])
 def test_two_pass_response_is_minus_3db_at_the_cutoff(fc):
-    b, a = butterworth_coefficients(fc, FPS)
+    b, a = butterworth_coefficients(fc, FPS, "two-pass")
 
     def two_pass(f):  # forwards-backwards magnitude = |H|^2
         return abs(signal.freqz(b, a, worN=[f], fs=FPS)[1][0]) ** 2 - 1 / np.sqrt(2)
@@ -32,6 +32,45 @@ def test_two_pass_response_is_minus_3db_at_the_cutoff(fc):
     y = signal.filtfilt(b, a, np.sin(2 * np.pi * fc * t))
     amp = np.sqrt(2 * np.mean(y[1000:3000] ** 2))
     assert abs(amp * np.sqrt(2) - 1) < 0.01  # measured < 0.002
+
+
+def test_matlab_convention_is_butter_then_filtfilt():
+    # The default: MATLAB's butter(3, fc / (fs / 2)) designed at the cut-off (issue 23).
+    b, a = butterworth_coefficients(150.0, FPS)
+    b0, a0 = signal.butter(3, 150.0 / (FPS / 2))
+    np.testing.assert_allclose(b, b0, rtol=1e-12)
+    np.testing.assert_allclose(a, a0, rtol=1e-12)
+    # The single pass is -3 dB at the cut-off, so the two-pass response is -6 dB there and
+    # -3 dB at 132 Hz (the issue's figure; measured 132.2 Hz).
+    f3 = optimize.brentq(lambda f: abs(signal.freqz(b, a, worN=[f], fs=FPS)[1][0]) ** 2
+                         - 1 / np.sqrt(2), 1.0, 150.0)  # fmt: skip
+    assert 131.5 < f3 < 133.0, f3
+    with pytest.raises(InputError, match="convention"):
+        butterworth_coefficients(150.0, FPS, "butterworth")
+    X = np.cumsum(np.random.default_rng(2).normal(size=(100, 1, 3)), 0)
+    two = filter_trajectories(X, FPS, cutoff=100.0, convention="two-pass")
+    mat = filter_trajectories(X, FPS, cutoff=100.0)
+    assert mat.convention == "matlab" and two.convention == "two-pass"
+    b2, a2 = butterworth_coefficients(100.0, FPS, "two-pass")
+    np.testing.assert_allclose(two.X[:, 0], signal.filtfilt(b2, a2, X[:, 0], axis=0))
+
+
+@pytest.mark.parametrize("noise", [0.0, 1e-3])
+def test_noise_free_input_is_not_over_smoothed(noise):
+    # Exact (or nearly exact) samples of a wingbeat: no residual is ever white, because
+    # what the filter removes is signal. The choice must then not smooth (issue 23: the
+    # knee took 3.9 deg of incidence off exact points).
+    rng = np.random.default_rng([4, 1])
+    sig = _wingbeat_signal(rng)
+    x = sig + rng.normal(0, noise, sig.shape)
+    ch = choose_cutoff([x], FPS)
+    b, a = butterworth_coefficients(ch.cutoff_hz, FPS)
+    err = np.sqrt(np.mean((signal.filtfilt(b, a, x) - sig)[50:-50] ** 2))
+    # At least as good as leaving the samples alone plus what a 3rd-order filter at the
+    # top of the grid (fps/4) takes from the 8th harmonic (~156 Hz): measured 0.0029 at no
+    # noise (the 8th harmonic's amplitude is 0.05), 0.0031 at 1e-3.
+    assert ch.cutoff_hz >= 200.0, ch.cutoff_hz
+    assert err < 0.01, err
 
 
 def test_bad_cutoff():

@@ -1,25 +1,45 @@
-"""Angle of incidence, spanwise twist, camber, and stroke timing (issue #12's definitions).
+"""Angle of incidence, spanwise twist, camber, and stroke timing.
 
-Per station (a `WingSurface` section) with ``e_s`` the unit root-to-tip vector, ``z`` the unit
-vertical, ``d`` the unit chord vector from trailing to leading edge::
+Incidence (issue 23: the paper's definitions, Walker et al. 2009 sections 2.7 and 3.1) of a
+unit chord vector ``d`` from trailing to leading edge, with ``z`` the unit vertical:
 
-    h = unit(z x e_s)  (right wing)   or  unit(e_s x z)  (left wing)   horizontal, leading-edge side
-    v = e_s x h        (right wing)   or  h x e_s        (left wing)   "up", perpendicular to e_s and h
-    incidence = atan2(d . v, d . h)   degrees in (-180, 180]
+* chordlines parallel to the sagittal plane (the locust; "relative to the x-axis"): with
+  ``n`` the sagittal plane's normal towards the insect's left, the horizontal forward axis
+  within the plane ``f = unit(n x z)`` and the plane's "up" ``u = f x n``::
 
-0 for a flat wing at rest, positive with the leading edge up, past 90 deg when the wing
-is inverted (measured from the anatomical undersurface, as in the paper). Twist is the
-incidence minus that of the most proximal station (wrapped to (-180, 180]); camber the
-signed largest deviation of the section from its chordline over the chord, in percent,
-positive towards the dorsal side (`WingSurface.camber`).
+      incidence = atan2(d . u, d . f)
 
-Stroke timing: the wing tip's stroke coordinate is the long axis ``e_s`` projected on the
-main direction of its motion (first principal component, signed so that it points up:
-the upstroke increases it). Its minima are the starts of the upstrokes (stroke reversal
-at the bottom), its maxima between them the starts of the downstrokes; ``t_hat`` runs
-linearly from 0 at one upstroke start to 1 at the next (the paper's "proportion of the way
-through the wingbeat from the start of the upstroke"). Before the first and after the last
-upstroke start it is extrapolated with the neighbouring beat's length, and flagged.
+  the angle of the chord to the horizontal x axis within the sagittal plane (+ leading edge
+  up; the same formula for both sides);
+* chordlines perpendicular to the long axis ``e_s`` (the hoverfly; "relative to the
+  horizontal"): with ``h = unit(z x e_s)`` (right wing; ``unit(e_s x z)`` left), the horizontal
+  direction perpendicular to the long axis, on the leading-edge side at rest::
+
+      incidence = atan2(d . z, d . h)
+
+  the angle of the chord to the horizontal, measured in the vertical plane ``(h, z)`` (the
+  plane of the wing's sweeping motion, perpendicular to the horizontal projection of the long
+  axis), from the anatomical undersurface: an inverted wing (leading edge on the other side,
+  ``d . h < 0``) reads beyond 90 deg.
+
+`INCIDENCE_DEFINITIONS`: ``"paper"`` (the above; the default) and ``"long-axis-rotation"``
+(before issue 23, for every chordline choice: the rotation of the chord about the long axis,
+``atan2(d . v, d . h)`` with ``v = e_s x h`` (right) or ``h x e_s`` (left)). All in (-180,
+180], 0 for a flat wing at rest.
+
+Twist is the incidence minus that of the most proximal station (wrapped to (-180, 180]);
+camber the signed largest deviation of the section from its chordline over the chord, in
+percent, positive towards the dorsal side (`WingSurface.camber`).
+
+Stroke timing (`stroke_timing`): without a body frame, the wing tip's stroke coordinate is the
+long axis ``e_s`` projected on the main direction of its motion (first principal component,
+signed so that it points up); its minima are the starts of the upstrokes. With a body frame
+(`wingdigitizer.analysis.body`), the upstroke starts at the anterior reversal of the wing tip
+in the body frame: the maxima of ``(tip - root) . x_b`` (independent of the world's vertical).
+Reversals are refined to sub-frame precision by a parabola through the neighbouring frames;
+``t_hat`` runs linearly from 0 at one upstroke start to 1 at the next. Before the first and
+after the last upstroke start it is extrapolated with the neighbouring beat's length, and
+flagged.
 """
 
 from __future__ import annotations
@@ -31,7 +51,7 @@ from scipy.signal import find_peaks
 
 from wingdigitizer.analysis.surface import WingSurface
 
-__all__ = ["CAMBER_MAX_GAIN", "wrap_deg", "horizontal_axes", "incidence_deg", "station_angles", "StrokeTiming",
+__all__ = ["CAMBER_MAX_GAIN", "INCIDENCE_DEFINITIONS", "wrap_deg", "horizontal_axes", "incidence_deg", "station_angles", "surface_incidence", "StrokeTiming",
            "stroke_timing"]  # fmt: skip
 
 def _cross(a, b) -> np.ndarray:
@@ -62,14 +82,47 @@ def horizontal_axes(e_s: np.ndarray, vertical: np.ndarray, side: str) -> tuple[n
     return h, v
 
 
-def incidence_deg(d: np.ndarray, e_s: np.ndarray, vertical: np.ndarray, side: str) -> np.ndarray:
+#: Incidence definitions: the paper's (per chordline choice; the default) and the rotation
+#: about the long axis used before issue 23.
+INCIDENCE_DEFINITIONS = ("paper", "long-axis-rotation")
+
+
+def _unit(a: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(a, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 1e-9, a / n, np.nan)
+
+
+def incidence_deg(d: np.ndarray, e_s: np.ndarray, vertical: np.ndarray, side: str, *,
+                  chordlines: str = "perpendicular-to-long-axis", sagittal_normal=None,
+                  definition: str = "paper") -> np.ndarray:  # fmt: skip
     """Morphological angle of incidence (deg, (-180, 180]) of unit chord vectors ``d``
-    (..., 3), trailing to leading edge, for long axes ``e_s`` (broadcast)."""
+    (..., 3), trailing to leading edge, for long axes ``e_s`` (broadcast); see the module
+    docstring. ``sagittal_normal`` (..., 3) is needed with sagittal chordlines and the
+    ``"paper"`` definition (its sign does not matter: it is turned towards the insect's left,
+    away from a right wing's long axis, towards a left wing's)."""
     d = np.asarray(d, float)
     e_s = np.broadcast_to(np.asarray(e_s, float), d.shape)
-    h, v = horizontal_axes(e_s, vertical, side)
-    a = np.degrees(np.arctan2(np.sum(d * v, -1), np.sum(d * h, -1)))
-    return wrap_deg(a)
+    if definition == "long-axis-rotation":
+        h, v = horizontal_axes(e_s, vertical, side)
+        return wrap_deg(np.degrees(np.arctan2(np.sum(d * v, -1), np.sum(d * h, -1))))
+    if definition != "paper":
+        raise ValueError(f"unknown incidence definition {definition!r}")
+    z = np.broadcast_to(np.asarray(vertical, float), d.shape)
+    if chordlines == "parallel-to-sagittal-plane":
+        n = np.broadcast_to(np.asarray(sagittal_normal, float), d.shape)
+        # towards the insect's left: away from a right wing, towards a left one
+        towards_wing = np.sum(n * e_s, -1, keepdims=True)
+        sign = np.where(towards_wing > 0, -1.0, 1.0) if side == "right" else np.where(
+            towards_wing < 0, -1.0, 1.0)  # fmt: skip
+        n = _unit(n * sign)
+        f = _unit(_cross(n, z))
+        u = _cross(f, n)
+        a = np.arctan2(np.sum(d * u, -1), np.sum(d * f, -1))
+    else:
+        h, _ = horizontal_axes(e_s, vertical, side)
+        a = np.arctan2(np.sum(d * z, -1), np.sum(d * h, -1))
+    return wrap_deg(np.degrees(a))
 
 
 #: Camber is reported (not NaN) only where its noise gain (`WingSurface.camber_and_gain`: mm
@@ -78,13 +131,22 @@ def incidence_deg(d: np.ndarray, e_s: np.ndarray, vertical: np.ndarray, side: st
 CAMBER_MAX_GAIN = 10.0
 
 
-def station_angles(surf: WingSurface, stations, vertical) -> dict[str, np.ndarray]:
-    """Incidence (deg), twist (deg, relative to the first station), camber (%) and chord (mm)
-    at ``stations`` (k,) of one frame's surface, and ``camber_gain`` (k,), the camber's noise
-    gain; camber is NaN where that gain exceeds `CAMBER_MAX_GAIN` (not determined)."""
+def surface_incidence(surf: WingSurface, d: np.ndarray, vertical, definition: str = "paper"):
+    """`incidence_deg` of chord vectors ``d`` (k, 3) of one frame's surface (its chordline
+    choice and sagittal normal)."""
+    return incidence_deg(d, surf.e_s, vertical, surf.side, chordlines=surf.chordlines,
+                         sagittal_normal=surf.plane_normal, definition=definition)
+
+
+def station_angles(surf: WingSurface, stations, vertical,
+                   definition: str = "paper") -> dict[str, np.ndarray]:  # fmt: skip
+    """Incidence (deg, by ``definition``, `INCIDENCE_DEFINITIONS`), twist (deg, relative to
+    the first station), camber (%) and chord (mm) at ``stations`` (k,) of one frame's surface,
+    and ``camber_gain`` (k,), the camber's noise gain; camber is NaN where that gain exceeds
+    `CAMBER_MAX_GAIN` (not determined)."""
     st = np.atleast_1d(np.asarray(stations, float))
     sec = surf.sections(st)
-    inc = incidence_deg(sec["d"], surf.e_s, vertical, surf.side)
+    inc = surface_incidence(surf, sec["d"], vertical, definition)
     twist = wrap_deg(inc - inc[0])
     cam, gain = surf.camber_and_gain(st)
     camber = 100.0 * cam
@@ -131,10 +193,20 @@ def _dominant_period(y: np.ndarray) -> float:
     return 1.0 / f[k] if f[k] > 0 else float("nan")
 
 
-def stroke_timing(e_s: np.ndarray, vertical) -> StrokeTiming:
-    """Stroke reversals and ``t_hat`` from the long axis ``e_s`` (F, 3) (NaN rows allowed)."""
+def stroke_timing(e_s: np.ndarray, vertical, *, forward=None) -> StrokeTiming:
+    """Stroke reversals and ``t_hat`` from the long axis ``e_s`` (F, 3) (NaN rows allowed).
+
+    With ``forward`` (F, 3), the body's forward axis ``x_b`` per frame, ``e_s`` may be the
+    unnormalised root-to-tip vector: the stroke coordinate is then ``e_s . x_b`` (forward +)
+    and the upstrokes start at its maxima, the anterior reversals (the world's vertical is
+    not used); the downstrokes at its minima."""
     e_s = np.asarray(e_s, float)
     F = len(e_s)
+    if forward is not None:
+        fwd = np.asarray(forward, float)
+        ok = np.isfinite(e_s).all(1) & np.isfinite(fwd).all(1)
+        coord = np.where(ok, np.sum(np.nan_to_num(e_s) * np.nan_to_num(fwd), 1), np.nan)
+        return _timing_from(-coord, ok, stroke=coord)
     ok = np.isfinite(e_s).all(1)
     stroke = np.full(F, np.nan)
     empty = np.array([], int)
@@ -147,13 +219,23 @@ def stroke_timing(e_s: np.ndarray, vertical) -> StrokeTiming:
     if p @ np.asarray(vertical, float) < 0:
         p = -p
     stroke[ok] = e_s[ok] @ p
+    return _timing_from(stroke, ok, stroke=stroke)
+
+
+def _timing_from(sig: np.ndarray, ok: np.ndarray, *, stroke: np.ndarray) -> StrokeTiming:
+    """Timing from a signal whose minima are the upstroke starts (``stroke`` is reported)."""
+    F = len(sig)
+    empty = np.array([], int)
+    nan_t = np.full(F, np.nan)
+    if ok.sum() < 8:
+        return StrokeTiming(stroke, empty, empty, nan_t, np.zeros(F, bool), float("nan"))
     # Fill small holes for peak finding only.
     idx = np.arange(F)
-    y = np.interp(idx, idx[ok], stroke[ok])
+    y = np.interp(idx, idx[ok], sig[ok])
     period = _dominant_period(y[ok.argmax(): F - ok[::-1].argmax()])
     if not np.isfinite(period) or period < 4:
         return StrokeTiming(stroke, empty, empty, nan_t, np.zeros(F, bool), float("nan"))
-    prom = 0.25 * (np.nanmax(stroke) - np.nanmin(stroke))
+    prom = 0.25 * (np.nanmax(sig[ok]) - np.nanmin(sig[ok]))
     dist = max(1, int(0.6 * period))
     mins, _ = find_peaks(-y, distance=dist, prominence=prom)
     maxs, _ = find_peaks(y, distance=dist, prominence=prom)

@@ -200,13 +200,15 @@ class BatchAngles:
         (F, P, 3) mm, ``camber_gain`` (F, K) (camber NaN where it exceeds `CAMBER_MAX_GAIN`,
         as `station_angles` does), and ``reason`` (F,) object: None for a measured frame, else why not
         (the pipeline's skip reasons). ``n_interior`` (F,) int: interior points of each
-        frame's camber field (0: flat sections)."""
+        frame's camber field (0: flat sections). ``d`` (F, K, 3): the unit chord vectors
+        (trailing to leading edge) at the stations."""
         X = np.asarray(X, float)
         F = X.shape[0]
         K = len(self.stations)
         out = {key: np.full((F, K), np.nan) for key in ("incidence", "twist", "camber", "chord",
                                                           "camber_gain")}  # fmt: skip
         out["reason"] = np.full(F, None, object)
+        out["d"] = np.full((F, K, 3), np.nan)
         out["n_interior"] = np.zeros(F, int)
         sag = None
         if self.sagittal:
@@ -225,6 +227,11 @@ class BatchAngles:
         go = root_ok & tip_ok & le_ok & te_ok
         if not go.any():
             return out
+        if w.surface_model != "smooth":  # the interpolating surface: frame by frame
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                for f in np.flatnonzero(go):
+                    self._fallback(X, f, sag, out)
+            return out
         patterns, inverse = np.unique(fin[go], axis=0, return_inverse=True)
         frames = np.flatnonzero(go)
         for p in range(len(patterns)):
@@ -238,11 +245,12 @@ class BatchAngles:
         idx = {n: i for i, n in enumerate(self._names_for(X))}
         pts = _frame_points(self.wing, idx, X[f])
         surf = fit_wing_surface(**pts, side=self.wing.side, chordlines=self.wing.chordlines,
-                                sagittal_normal=None if sag is None else sag[f])  # fmt: skip
+                                sagittal_normal=None if sag is None else sag[f],
+                                model=self.wing.surface_model)  # fmt: skip
         if not surf:
             out["reason"][f] = surf.reason
             return
-        a = station_angles(surf, self.stations, self.vertical)
+        a = station_angles(surf, self.stations, self.vertical, self.wing.incidence)
         if not np.isfinite(a["incidence"]).any():
             out["reason"][f] = "no station reached by both edges"
             return
@@ -250,6 +258,7 @@ class BatchAngles:
             out[key][f] = a[key]
         out["n_interior"][f] = surf.n_interior
         out["camber_gain"][f] = a["camber_gain"]
+        out["d"][f] = surf.sections(self.stations)["d"]
 
     def _names_for(self, X):
         # names only matter for the per-frame fallback: synthesize them from the indices
@@ -378,7 +387,9 @@ class BatchAngles:
         else:
             s_all = st
         pl, chord, d, m = sections(s_all)
-        inc = incidence_deg(d[:, :K], e_s[:, None], self.vertical, w.side)
+        inc = incidence_deg(d[:, :K], e_s[:, None], self.vertical, w.side,
+                            chordlines=w.chordlines, sagittal_normal=n[:, None],
+                            definition=w.incidence)  # fmt: skip
         coef = np.zeros((G, 4, 3))
         cov = np.full((G, 12, 12), np.nan)  # coefficient covariance per mm^2, (4 x 3) layout
         n_int = np.zeros(G, int)
@@ -442,6 +453,7 @@ class BatchAngles:
         out["chord"][f] = chord[good][:, :K]
         out["n_interior"][f] = n_int[good]
         out["camber_gain"][f] = gain[good]
+        out["d"][f] = d[good][:, :K]
 
 
 def batch_station_angles(wing, names, X, vertical, sagittal_normal=None) -> dict:

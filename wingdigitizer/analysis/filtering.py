@@ -1,12 +1,15 @@
 """Zero-phase low-pass filtering of 3D point trajectories, with an automatic cut-off.
 
 The paper's filter (Walker et al. 2009, section 2.7): a third-order low-pass
-Butterworth run forwards and backwards (zero phase). Running it twice squares
-the magnitude response, so a filter designed for ``fc`` would be -6 dB at
-``fc``; `butterworth_coefficients` corrects the design frequency so that the
-*two-pass* response is -3 dB at the requested cut-off (the usual correction,
-Winter 2009 "Biomechanics and motor control of human movement" 3.4.4.3,
-done exactly in the bilinear transform's warped frequency).
+Butterworth run forwards and backwards (zero phase). By default (``convention=
+"matlab"``, issue 23) the single pass is designed at the cut-off, as MATLAB's
+``butter(3, fc / (fs / 2))`` then ``filtfilt`` (the usual way to do what the paper
+describes): running it twice squares the magnitude response, so the zero-phase
+filter is -6 dB at ``fc`` (-3 dB at 132 Hz for ``fc`` = 150 Hz at 974 fps). With
+``convention="two-pass"`` `butterworth_coefficients` corrects the design
+frequency so that the *two-pass* response is -3 dB at the requested cut-off (the
+usual correction, Winter 2009 "Biomechanics and motor control of human movement"
+3.4.4.3, done exactly in the bilinear transform's warped frequency).
 
 Automatic cut-off (`choose_cutoff`): the paper picks "the lowest cut-off
 frequency at which the autocorrelation function [of the residual] had the
@@ -23,8 +26,10 @@ lowest one on a log grid at which ``Q`` is below its 95 % point (chi-squared wit
 degrees of freedom), i.e. the residual is indistinguishable from filtered-out white
 noise -- or, since ``Q`` wanders about its plateau once all the signal passes, within
 `KNEE_FACTOR` of the smallest ``Q`` on the grid (so that a chance excursion at the right
-cut-off does not push the choice far up). If no cut-off's residual is white, the
-choice is still the knee, and the report says so.
+cut-off does not push the choice far up). If no cut-off's residual is white, there
+is no noise the test can find (noise-free or nearly noise-free data, or noise coloured
+like the signal): the highest cut-off on the grid is taken, so that the signal is never
+smoothed away, and the report says so.
 
 Gaps (NaN samples): each contiguous run is filtered on its own; a gap of at
 most ``max_gap`` frames between two runs is first filled by cubic
@@ -61,6 +66,7 @@ from wingdigitizer.errors import (
 )
 
 __all__ = [
+    "CONVENTIONS",
     "ORDER",
     "butterworth_coefficients",
     "filtfilt_runs",
@@ -90,33 +96,59 @@ def _correction(n_passes: int = 2, order: int = ORDER) -> float:
     return (2.0 ** (1.0 / n_passes) - 1.0) ** (1.0 / (2 * order))
 
 
-def butterworth_coefficients(cutoff_hz: float, fps: float) -> tuple[np.ndarray, np.ndarray]:
-    """Coefficients (b, a) of the single-pass 3rd-order Butterworth whose forwards-backwards
-    response is -3 dB (half power) at ``cutoff_hz``.
+#: How a cut-off is turned into a filter: ``"matlab"`` (the default, issue 23) designs the
+#: single pass at the cut-off, as MATLAB's ``butter(3, fc / (fs / 2))`` then ``filtfilt`` do
+#: (the two-pass response is then -6 dB at ``fc``); ``"two-pass"`` corrects the design so that
+#: the forwards-backwards response is -3 dB at ``fc``.
+CONVENTIONS = ("matlab", "two-pass")
+
+
+def _check_convention(convention: str) -> str:
+    if convention not in CONVENTIONS:
+        raise InputError(f"unknown cut-off convention {convention!r} (matlab or two-pass)")
+    return convention
+
+
+def butterworth_coefficients(cutoff_hz: float, fps: float,
+                             convention: str = "matlab") -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Coefficients (b, a) of the single-pass 3rd-order Butterworth for a cut-off.
 
     Parameters
     ----------
     cutoff_hz : float
-        Requested -3 dB frequency of the two-pass (zero-phase) filter, Hz; ``0 < cutoff_hz
-        < fps / 2``.
+        The cut-off, Hz; ``0 < cutoff_hz < fps / 2``.
     fps : float
         Sampling rate, frames/s.
+    convention : {"matlab", "two-pass"}
+        ``"matlab"``: the single pass is -3 dB at ``cutoff_hz`` (``butter(3, fc / (fs / 2))``);
+        ``"two-pass"``: the forwards-backwards response is -3 dB (half power) at ``cutoff_hz``.
+
+    Designs are cached (an automatic cut-off tries the same grid for every point).
 
     Examples
     --------
-    >>> b, a = butterworth_coefficients(150.0, 974.0)
+    >>> b, a = butterworth_coefficients(150.0, 974.0, "two-pass")
     >>> from scipy.signal import freqz
     >>> round(float(abs(freqz(b, a, worN=[150.0], fs=974.0)[1][0]) ** 2), 4)
     0.7071
     """
-    fps = float(fps)
-    fc = float(cutoff_hz)
+    b, a = _butter(float(cutoff_hz), float(fps), _check_convention(convention))
+    return b.copy(), a.copy()
+
+
+@functools.lru_cache(maxsize=4096)
+def _butter(fc: float, fps: float, convention: str) -> tuple[np.ndarray, np.ndarray]:
     if not (fps > 0 and 0 < fc < fps / 2):
         raise InputError(f"filter cut-off {fc:g} Hz must lie between 0 and the Nyquist "
                          f"frequency ({fps / 2:g} Hz at {fps:g} frames/s)")  # fmt: skip
-    warped = np.tan(np.pi * fc / fps) / _correction()
-    design = fps / np.pi * np.arctan(warped)
+    if convention == "two-pass":
+        warped = np.tan(np.pi * fc / fps) / _correction()
+        design = fps / np.pi * np.arctan(warped)
+    else:
+        design = fc
     b, a = signal.butter(ORDER, 2.0 * design / fps)
+    b.setflags(write=False)
+    a.setflags(write=False)
     return b, a
 
 
@@ -191,9 +223,9 @@ def _impulse_response(b: np.ndarray, a: np.ndarray, n: int = 401) -> np.ndarray:
     return h[n - k: n + k + 1]
 
 
-@functools.lru_cache(maxsize=1024)
-def _white_ac(cutoff_hz: float, fps: float, lags: int) -> np.ndarray:
-    b, a = butterworth_coefficients(cutoff_hz, fps)
+@functools.lru_cache(maxsize=4096)
+def _white_ac(cutoff_hz: float, fps: float, lags: int, convention: str = "matlab") -> np.ndarray:
+    b, a = _butter(cutoff_hz, fps, convention)
     h = _impulse_response(b, a)
     g = -h
     g[len(h) // 2] += 1.0
@@ -205,12 +237,12 @@ def _white_ac(cutoff_hz: float, fps: float, lags: int) -> np.ndarray:
     return out
 
 
-@functools.lru_cache(maxsize=1024)
-def _bartlett(cutoff_hz: float, fps: float, lags: int) -> np.ndarray:
+@functools.lru_cache(maxsize=4096)
+def _bartlett(cutoff_hz: float, fps: float, lags: int, convention: str = "matlab") -> np.ndarray:
     """N x variance of the sample autocorrelation at lags 1..lags of white noise's residual
     (Bartlett's formula with the residual's own autocorrelation)."""
     J = lags + 200
-    r = np.concatenate([[1.0], _white_ac(cutoff_hz, fps, 2 * J)])  # rho_0 .. rho_2J
+    r = np.concatenate([[1.0], _white_ac(cutoff_hz, fps, 2 * J, convention)])  # rho_0 .. rho_2J
     def rho(i):
         return r[np.minimum(np.abs(i), 2 * J)]
     j = np.arange(-J, J + 1)
@@ -223,10 +255,12 @@ def _bartlett(cutoff_hz: float, fps: float, lags: int) -> np.ndarray:
     return out
 
 
-def white_residual_autocorrelation(cutoff_hz: float, fps: float, lags: int = DEFAULT_LAGS) -> np.ndarray:
+def white_residual_autocorrelation(cutoff_hz: float, fps: float, lags: int = DEFAULT_LAGS,
+                                   convention: str = "matlab") -> np.ndarray:  # fmt: skip
     """Autocorrelation at lags 1..``lags`` of what white noise leaves as residual (raw minus
     filtered) through the zero-phase filter at ``cutoff_hz``, (lags,)."""
-    return _white_ac(float(cutoff_hz), float(fps), int(lags)).copy()
+    return _white_ac(float(cutoff_hz), float(fps), int(lags),
+                     _check_convention(convention)).copy()  # fmt: skip
 
 
 def residual_autocorrelation(residuals: list[np.ndarray], lags: int = DEFAULT_LAGS) -> tuple[np.ndarray, int]:
@@ -257,7 +291,7 @@ class CutoffChoice:
         The chosen -3 dB cut-off of the zero-phase filter.
     white : bool
         True if some cut-off on the grid left a residual that passed the whiteness test
-        (``Q`` below its 95 % point); False if none did (the knee was taken all the same).
+        (``Q`` below its 95 % point); False if none did (the highest grid cut-off was taken).
     fraction_outside : float
         Fraction of lags outside the 95 % band at ``cutoff_hz``.
     grid_hz : ndarray (G,)
@@ -301,7 +335,8 @@ def default_grid(fps: float, n: int = 48) -> np.ndarray:
 
 
 def choose_cutoff(series: list[np.ndarray], fps: float, *, grid: np.ndarray | None = None,
-                  lags: int = DEFAULT_LAGS, min_run: int = 2 * _PADLEN) -> CutoffChoice:  # fmt: skip
+                  lags: int = DEFAULT_LAGS, min_run: int = 2 * _PADLEN,
+                  convention: str = "matlab") -> CutoffChoice:  # fmt: skip
     """The lowest cut-off whose residual is indistinguishable from white noise's.
 
     Parameters
@@ -313,6 +348,13 @@ def choose_cutoff(series: list[np.ndarray], fps: float, *, grid: np.ndarray | No
         Frames per second.
     grid : ndarray, optional
         Cut-offs to try (Hz, ascending); default `default_grid`.
+    convention : {"matlab", "two-pass"}
+        How a cut-off becomes a filter (`butterworth_coefficients`).
+
+    Noise-free data: if no cut-off leaves a white residual, what every cut-off removes is
+    (mostly) signal: the noise is too small to be found below ``fps/4``, and the highest
+    cut-off on the grid is taken, never the knee (which over-smoothed exact points by 3.9 deg
+    of incidence, issue 23). Coloured noise is then left in, never the signal taken out.
 
     Raises
     ------
@@ -334,8 +376,9 @@ def choose_cutoff(series: list[np.ndarray], fps: float, *, grid: np.ndarray | No
     lengths = sorted({len(p) for p in pieces})
     by_len = [np.stack([p for p in pieces if len(p) == n]) for n in lengths]
     stats, q, fracs, acs, acw = [], [], [], [], []
+    convention = _check_convention(convention)
     for fc in grid:
-        b, a = butterworth_coefficients(fc, fps)
+        b, a = _butter(float(fc), float(fps), convention)
         # The filter's start-up transients at the ends of a run are not noise: leave them out.
         trim = int(min(np.ceil(fps / fc), lengths[0] // 8))
         res = []
@@ -343,10 +386,11 @@ def choose_cutoff(series: list[np.ndarray], fps: float, *, grid: np.ndarray | No
             r = stack - signal.filtfilt(b, a, stack, axis=-1)
             res.extend(r[:, trim: r.shape[1] - trim])
         rho, _ = residual_autocorrelation(res, lags)
-        w = _white_ac(float(fc), float(fps), lags)
+        w = _white_ac(float(fc), float(fps), lags, convention)
         d = rho - w
         stats.append(float(d @ d))
-        q.append(n_eff * float(np.sum(d**2 / _bartlett(float(fc), float(fps), lags))))
+        q.append(n_eff * float(np.sum(d**2 / _bartlett(float(fc), float(fps), lags,
+                                                       convention))))  # fmt: skip
         fracs.append(float(np.mean(np.abs(d) > band)))
         acs.append(rho)
         acw.append(w)
@@ -356,6 +400,8 @@ def choose_cutoff(series: list[np.ndarray], fps: float, *, grid: np.ndarray | No
     # within KNEE_FACTOR of the whitest residual (the knee of Q is steep, a grid step or two).
     white = bool(q_a.min() <= q_crit)
     i = int(np.flatnonzero(q_a <= max(q_crit, KNEE_FACTOR * q_a.min()))[0])
+    if not white:  # no residual looks like noise: there is none to find, do not smooth
+        i = len(grid) - 1
     return CutoffChoice(cutoff_hz=float(grid[i]), white=white, fraction_outside=float(fracs_a[i]),
                         grid_hz=grid, statistic=stats_a, autocorrelation=acs[i],
                         white_autocorrelation=acw[i], band=float(band),
@@ -385,6 +431,8 @@ class FilterResult:
     mode : str
         ``"fixed"``, ``"axis"``, ``"point"`` or ``"wing"``.
     warnings : list of str
+    convention : str
+        ``"matlab"`` or ``"two-pass"`` (`butterworth_coefficients`).
     """
 
     X: np.ndarray
@@ -395,6 +443,7 @@ class FilterResult:
     choices: dict = field(default_factory=dict)
     mode: str = "fixed"
     warnings: list = field(default_factory=list)
+    convention: str = "matlab"
 
 
 def _propagate_error(err: np.ndarray, h2: np.ndarray) -> np.ndarray:
@@ -411,6 +460,7 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
                         mode: str = "point", names: list[str] | None = None,
                         error_mm: np.ndarray | None = None, max_gap: int = 3,
                         min_run: int | None = None, grid: np.ndarray | None = None,
+                        convention: str = "matlab",
                         progress: ProgressCallback | None = None,
                         cancel: CancelCallback | None = None) -> FilterResult:  # fmt: skip
     """Zero-phase filter 3D trajectories; fixed or automatic cut-off.
@@ -436,6 +486,9 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
     min_run : int, optional
         Shortest run that is filtered (default 13 = filtfilt's padding + 1); shorter runs are
         kept raw and reported.
+    convention : {"matlab", "two-pass"}
+        How a cut-off becomes a filter (`butterworth_coefficients`; default as MATLAB's
+        ``butter`` + ``filtfilt``).
     progress, cancel : callables, optional
 
     Returns
@@ -450,6 +503,7 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
     min_run = _PADLEN + 1 if min_run is None else max(int(min_run), _PADLEN + 1)
     if mode not in ("point", "axis", "wing"):
         raise InputError(f"unknown cut-off mode {mode!r} (point, axis or wing)")
+    convention = _check_convention(convention)
     warnings: list[str] = []
     filled = np.full_like(X, np.nan)
     interp = np.zeros((F, P), bool)
@@ -480,14 +534,16 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
             check_cancel(cancel)
             try:
                 ch = choose_cutoff([filled[:, j, a] for j, a in members], fps, grid=grid,
-                                   min_run=max(min_run, 2 * _PADLEN))  # fmt: skip
+                                   min_run=max(min_run, 2 * _PADLEN),
+                                   convention=convention)  # fmt: skip
             except InputError as e:
                 warnings.append(f"{label}: {e}; its runs are kept unfiltered")
                 continue
             choices[label] = ch
             if not ch.white:
-                warnings.append(f"{label}: no cut-off left a white residual; took "
-                                f"{ch.cutoff_hz:.1f} Hz, the closest")  # fmt: skip
+                warnings.append(f"{label}: no cut-off left a white residual (no noise found: "
+                                f"noise-free data?); took {ch.cutoff_hz:.1f} Hz, the highest "
+                                "tried, so as not to smooth the signal away")  # fmt: skip
             for j, a in members:
                 cut[j, a] = ch.cutoff_hz
             report_progress(progress, 0.8 * (gi + 1) / max(1, len(groups)),
@@ -500,10 +556,10 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
         c = np.broadcast_to(c[:, None] if c.ndim == 1 else c, (P, 3))
         cut[has] = c[has]
         for v in np.unique(cut[np.isfinite(cut)]):
-            butterworth_coefficients(float(v), fps)  # validates the values
+            butterworth_coefficients(float(v), fps, convention)  # validates the values
     else:
         cut[has] = float(cutoff)
-        butterworth_coefficients(float(cutoff), fps)  # validates the value
+        butterworth_coefficients(float(cutoff), fps, convention)  # validates the value
     out = np.full_like(X, np.nan)
     unf = np.zeros((F, P), bool)
     err_out = np.full((F, P), np.nan)
@@ -519,7 +575,7 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
                 unf[:, j] |= np.isfinite(x)
                 continue
             if fc not in cache:
-                b, aa = butterworth_coefficients(fc, fps)
+                b, aa = _butter(float(fc), float(fps), convention)
                 cache[fc] = (b, aa, _impulse_response(b, aa) ** 2)
             b, aa, _ = cache[fc]
             out[:, j, a], u = filtfilt_runs(x, b, aa, min_run)
@@ -547,4 +603,4 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
     return FilterResult(X=out, error_mm=err_out, interpolated=interp, unfiltered=unf,
                         cutoff_hz=cut, choices=choices,
                         mode="fixed" if not isinstance(cutoff, str) else mode,
-                        warnings=warnings)  # fmt: skip
+                        warnings=warnings, convention=convention)  # fmt: skip

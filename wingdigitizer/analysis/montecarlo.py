@@ -549,7 +549,8 @@ class WingDraw:
     ``names``; picklable, so worker processes get it once.
     """
 
-    def __init__(self, names, wing, *, fps: float, cutoff, max_gap: int = 3) -> None:
+    def __init__(self, names, wing, *, fps: float, cutoff, max_gap: int = 3,
+                 convention: str = "matlab") -> None:  # fmt: skip
         from wingdigitizer.analysis.batch import BatchAngles
         from wingdigitizer.analysis.pipeline import _WORLD_Z
 
@@ -558,6 +559,7 @@ class WingDraw:
         self.cols = [names.index(n) for n in self.pnames]
         self.idx = {n: i for i, n in enumerate(self.pnames)}
         self.wing, self.fps, self.cutoff, self.max_gap = wing, float(fps), cutoff, int(max_gap)
+        self.convention = convention
         self.vertical = _WORLD_Z if wing.vertical is None else np.asarray(wing.vertical, float)
         self.batch = BatchAngles(wing, self.pnames, self.vertical)
 
@@ -567,7 +569,7 @@ class WingDraw:
 
         return filter_trajectories(np.asarray(X, float)[:, self.cols], self.fps,
                                    cutoff=self.cutoff, names=self.pnames,
-                                   max_gap=self.max_gap).X  # fmt: skip
+                                   max_gap=self.max_gap, convention=self.convention).X  # fmt: skip
 
     def angles(self, Xf: np.ndarray) -> dict:
         """Station angles of filtered points ``Xf`` (F, P, 3) (`BatchAngles` output)."""
@@ -590,11 +592,12 @@ class TemplateWingDraw(WingDraw):
     `wingdigitizer.analysis.template_analysis` does for the data."""
 
     def __init__(self, names, wing, template, *, fps: float, cutoff, max_gap: int = 3,
-                 options=None, start=None) -> None:  # fmt: skip
+                 options=None, start=None, convention: str = "matlab") -> None:  # fmt: skip
         from wingdigitizer.analysis.template_analysis import template_columns
         from wingdigitizer.analysis.template_fit import TemplateModel
 
-        super().__init__(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap)
+        super().__init__(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap,
+                         convention=convention)  # fmt: skip
         names = [str(n) for n in names]
         t_cols, _ = template_columns(template, names, wing)
         self.pnames += [names[c] for c in t_cols if names[c] not in self.pnames]
@@ -622,7 +625,7 @@ class TemplateWingDraw(WingDraw):
         for i, surf in enumerate(surfs):
             if isinstance(surf, str):
                 continue
-            a = station_angles(surf, self.wing.stations, self.vertical)
+            a = station_angles(surf, self.wing.stations, self.vertical, self.wing.incidence)
             for k in out:
                 out[k][i] = a[k]
         return out
@@ -637,6 +640,7 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
                            fps: float, sigma_px: float, cutoff, n_draws: int = 100,
                            max_gap: int = 3, seed: int = 0, workers: int | None = None,
                            template=None, template_options=None, template_start=None,
+                           convention: str = "matlab",
                            progress: Callable[[float, str], None] | None = None,
                            cancel: Callable[[], bool] | None = None) -> KinematicsErrors:  # fmt: skip
     """Standard deviations of incidence, twist and camber by Monte Carlo (seed 3.2.3).
@@ -674,10 +678,12 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
         raise InputError(f"visibility must have shape ({rig.n_cameras}, {F}, {N}), got "
                          f"{vis.shape}")  # fmt: skip
     if template is None:
-        fn = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap)
+        fn = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap,
+                      convention=convention)  # fmt: skip
     else:
         fn = TemplateWingDraw(names, wing, template, fps=fps, cutoff=cutoff, max_gap=max_gap,
-                              options=template_options, start=template_start)  # fmt: skip
+                              options=template_options, start=template_start,
+                              convention=convention)  # fmt: skip
     mc = monte_carlo(fn, rig, X, vis, sigma_px, n_draws, seed=seed, workers=workers,
                      progress=progress, cancel=cancel)  # fmt: skip
     m, n = mc.mean, mc.n_draws
@@ -698,7 +704,8 @@ def _filter_operator(n: int, b: np.ndarray, a: np.ndarray) -> np.ndarray:
 
 
 def filtered_covariance(cov: np.ndarray, raw: np.ndarray, cutoff: np.ndarray, fps: float, *,
-                        max_gap: int = 3, min_run: int | None = None) -> np.ndarray:
+                        max_gap: int = 3, min_run: int | None = None,
+                        convention: str = "matlab") -> np.ndarray:  # fmt: skip
     """Covariances (F, P, 3, 3) of filtered points from those of the raw points (F, P, 3, 3).
 
     Exactly as `filter_trajectories` filters (per point and axis cut-offs ``cutoff`` (P, 3),
@@ -738,7 +745,7 @@ def filtered_covariance(cov: np.ndarray, raw: np.ndarray, cutoff: np.ndarray, fp
             if n < min_run or not np.isfinite(cutoff[j]).any():
                 out[s0:e0, j] = block
                 continue
-            coefs = [None if not np.isfinite(fc) else butterworth_coefficients(fc, fps)
+            coefs = [None if not np.isfinite(fc) else butterworth_coefficients(fc, fps, convention)
                      for fc in cj]  # fmt: skip
             if n <= _MAX_OPERATOR:
                 out[s0:e0, j] = _run_covariance(block, coefs, cj, ops)
@@ -823,6 +830,7 @@ def _jac_run(points) -> dict:
 def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, names, wing, *,
                            fps: float, sigma_px: float, cutoff, max_gap: int = 3,
                            step_mm: float = 1e-4, workers: int | None = 1,
+                           convention: str = "matlab",
                            cancel: Callable[[], bool] | None = None) -> dict:  # fmt: skip
     """Standard deviations of incidence, twist and camber by linearisation (no draws).
 
@@ -842,7 +850,7 @@ def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
 
     X = np.asarray(X, float)
     F = X.shape[0]
-    draw = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap)
+    draw = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap, convention=convention)
     cols = draw.cols
     Xr = X[:, cols]
     P = Xr.shape[1]
@@ -853,9 +861,11 @@ def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
     if ok.any():
         cov_raw[ok] = rig.reconstruct(uv[:, ok], sigma=float(sigma_px)).covariance
     cov_raw = cov_raw.reshape(F, P, 3, 3)
-    filt = filter_trajectories(Xr, draw.fps, cutoff=cutoff, names=draw.pnames, max_gap=max_gap)
+    filt = filter_trajectories(Xr, draw.fps, cutoff=cutoff, names=draw.pnames, max_gap=max_gap,
+                               convention=convention)  # fmt: skip
     cut = filt.cutoff_hz
-    cov_f = filtered_covariance(cov_raw, Xr, cut, draw.fps, max_gap=max_gap)
+    cov_f = filtered_covariance(cov_raw, Xr, cut, draw.fps, max_gap=max_gap,
+                                convention=convention)  # fmt: skip
     Xf = filt.X
     base = draw.angles(Xf)
     K = base["incidence"].shape[1]

@@ -28,9 +28,9 @@ import numpy as np
 from wingdigitizer.analysis.angles import (
     CAMBER_MAX_GAIN,
     StrokeTiming,
-    incidence_deg,
     station_angles,
     stroke_timing,
+    surface_incidence,
 )
 from wingdigitizer.analysis.filtering import FilterResult, filter_trajectories
 from wingdigitizer.analysis.surface import WingSurface, fit_wing_surface
@@ -110,6 +110,12 @@ class AnalysisResult:
     camber_gain : ndarray (F, K) or None
         Noise gain of the camber (mm of camber SD per mm of point error,
         `WingSurface.camber_and_gain`); NaN where no camber field was fitted.
+    body : BodyKinematics or None
+        Body pitch, yaw, bank and axes per frame (`wingdigitizer.analysis.body`), when the
+        wing definition's ``body`` is the three-point mapping.
+    wing_angles : dict or None
+        The wing's ``stroke_deg``, ``deviation_deg``, ``pitch_deg`` (F,) in the body frame
+        (`wingdigitizer.analysis.body.wing_body_angles`), with a body.
     template_fit : TemplateFit or None
         The fitted template, when the analysis was run with one (``parameters["method"]``
         is then ``"template"``, else ``"spline"``).
@@ -141,6 +147,8 @@ class AnalysisResult:
     errors: object | None = None
     template_fit: object | None = None
     camber_gain: np.ndarray | None = None
+    body: object | None = None
+    wing_angles: dict | None = None
 
     @property
     def n_frames(self) -> int:
@@ -179,7 +187,7 @@ class AnalysisResult:
         if s is None:
             return None
         sec = s.sections(s.mesh_stations(self.n_span))
-        inc = incidence_deg(sec["d"], s.e_s, self.vertical, s.side)
+        inc = surface_incidence(s, sec["d"], self.vertical, self.wing.incidence)
         bad = ~np.isfinite(inc)
         if bad.any() and not bad.all():  # the tip row (zero chord) takes its neighbour's
             k = np.arange(len(inc))
@@ -202,14 +210,21 @@ def sagittal_normals(wing: WingDefinition, X: np.ndarray, idx: dict[str, int],
                      vertical: np.ndarray) -> tuple[np.ndarray, list[str]]:
     """Unit normals (F, 3) of the sagittal plane per frame of (filtered) points ``X`` (F, P, 3)
     with columns ``idx``, and warnings: from the body points (vertical x body axis) when the
-    chordlines are parallel to the sagittal plane and the wing names two or more, else the
-    definition's ``sagittal_normal`` (world +y without one)."""
+    chordlines are parallel to the sagittal plane and the wing names two or more (with the
+    three-point body mapping: the body frame's left axis ``y_b``), else the definition's
+    ``sagittal_normal`` (world +y without one)."""
     F = X.shape[0]
     warnings: list[str] = []
     sag = np.broadcast_to(_WORLD_Y if wing.sagittal_normal is None else wing.sagittal_normal,
                           (F, 3)).copy()  # fmt: skip
     if wing.chordlines == "parallel-to-sagittal-plane":
-        if len(wing.body) >= 2:
+        if wing.body_frame:  # the body frame's left axis y_b
+            from wingdigitizer.analysis.body import body_frame
+
+            bf = wing.body_frame
+            sag = body_frame(*(X[:, idx[bf[r]]] for r in ("antennae_base", "labrum_tip",
+                                                           "abdomen_tip")))[:, 1]  # fmt: skip
+        elif len(wing.body) >= 2:
             a = X[:, idx[wing.body[0]]] - X[:, idx[wing.body[-1]]]
             n = np.cross(vertical, a)
             nn = np.linalg.norm(n, axis=1, keepdims=True)
@@ -244,9 +259,58 @@ def _skip_reason(wing: WingDefinition, pts: dict) -> str | None:
     return None
 
 
+class LazySurfaces:
+    """The per-frame `WingSurface` of every measured frame, fitted when first asked for
+    (the angles come from the batched path, `wingdigitizer.analysis.batch`; a mesh needs the
+    surface object). A sequence of WingSurface or None (skipped frames)."""
+
+    def __init__(self, wing: WingDefinition, idx: dict, X: np.ndarray, sag: np.ndarray,
+                 valid: np.ndarray) -> None:  # fmt: skip
+        self.wing, self.idx, self.X, self.sag, self.valid = wing, idx, X, sag, valid
+        self._cache: dict[int, WingSurface | None] = {}
+
+    def __len__(self) -> int:
+        return len(self.valid)
+
+    def __getitem__(self, i: int):
+        i = int(i)
+        if i < 0:
+            i += len(self)
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        if i not in self._cache:
+            surf = None
+            if self.valid[i]:
+                pts = _frame_points(self.wing, self.idx, self.X[i])
+                surf = fit_wing_surface(**pts, side=self.wing.side,
+                                        chordlines=self.wing.chordlines,
+                                        sagittal_normal=self.sag[i],
+                                        model=self.wing.surface_model)  # fmt: skip
+                surf = surf if surf else None
+            self._cache[i] = surf
+        return self._cache[i]
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+
+def _timing_vectors(wing: WingDefinition, idx: dict, X: np.ndarray, body_axes):
+    """``(vector, forward)`` for `stroke_timing`: the timing wing's root-to-tip vectors (F, 3)
+    (the definition's ``t_hat_from`` wing, else this one), and the body's forward axis (F, 3)
+    or None."""
+    src = wing.t_hat_from or {"root": wing.root, "tip": wing.tip}
+    v = X[:, idx[src["tip"]]] - X[:, idx[src["root"]]]
+    if body_axes is None:
+        n = np.linalg.norm(v, axis=1, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return v / n, None
+    return v, body_axes[:, 0]
+
+
 def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
                    frames=None, rig=None, cutoff: float | str = "auto",
-                   cutoff_mode: str = "point", max_gap: int = 3, min_run: int | None = None,
+                   cutoff_mode: str = "wing", max_gap: int = 3, min_run: int | None = None,
+                   cutoff_convention: str = "matlab",
                    n_span: int = 100, n_chord: int = 100, source: str | None = None,
                    template=None, template_options=None,
                    progress: ProgressCallback | None = None,
@@ -270,8 +334,12 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
         The calibration (for its hash and the world-frame check).
     cutoff : float or "auto"
         Filter cut-off, Hz, or "auto" (residual whiteness).
-    cutoff_mode : {"point", "axis", "wing"}
-        Granularity of the automatic cut-off.
+    cutoff_mode : {"wing", "point", "axis"}
+        Granularity of the automatic cut-off: one for the wing (all its points and the body's
+        over the sequence; the default, as the paper chose one per species), per point, or
+        per point and axis.
+    cutoff_convention : {"matlab", "two-pass"}
+        How the cut-off becomes a filter (`wingdigitizer.analysis.filtering`).
     max_gap : int
         Longest gap (frames) filled by cubic interpolation.
     n_span, n_chord : int
@@ -332,6 +400,7 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
     report_progress(progress, 0.0, "filtering")
     filt = filter_trajectories(raw, fps, cutoff=cutoff, mode=cutoff_mode, names=pnames,
                                error_mm=err, max_gap=max_gap, min_run=min_run,
+                               convention=cutoff_convention,
                                progress=(None if progress is None else
                                          lambda f, m: progress(0.3 * f, m)),
                                cancel=cancel)  # fmt: skip
@@ -346,10 +415,10 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
     camber = np.full((F, K), np.nan)
     chord = np.full((F, K), np.nan)
     gain = np.full((F, K), np.nan)
+    chord_d = np.full((F, K, 3), np.nan)
     valid = np.zeros(F, bool)
     skipped: dict[int, str] = {}
-    surfaces: list[WingSurface | None] = [None] * F
-    e_s = np.full((F, 3), np.nan)
+    surfaces: list[WingSurface | None] | LazySurfaces = [None] * F
     t_surfaces = t_fit = None
     if template is not None:
         from wingdigitizer.analysis.template_analysis import template_columns, template_surfaces
@@ -361,33 +430,40 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
             options=template_options, cancel=cancel,
             progress=None if progress is None else lambda f, m: progress(0.3 + 0.6 * f, m))
         t_surfaces = template_surfaces(t_fit, filt.X[:, idx[wing.root]], wing, sag)
-    for i in range(F):
-        if i % 25 == 0:
-            check_cancel(cancel)
-            report_progress(progress, 0.3 + 0.65 * i / F, f"surfaces: frame {i} of {F}")
-        pts = _frame_points(wing, idx, filt.X[i])
-        why = _skip_reason(wing, pts) if t_surfaces is None else None
-        if t_surfaces is not None:
+        for i in range(F):
+            if i % 25 == 0:
+                check_cancel(cancel)
+                report_progress(progress, 0.9 + 0.05 * i / F, f"angles: frame {i} of {F}")
             surf = t_surfaces[i]
             if isinstance(surf, str):
-                why = surf
-        elif why is None:
-            surf = fit_wing_surface(**pts, side=wing.side, chordlines=wing.chordlines,
-                                    sagittal_normal=sag[i])  # fmt: skip
-            if not surf:
-                why = surf.reason
-        if why is not None:
-            skipped[int(frames[i])] = why
-            continue
-        a = station_angles(surf, stations, vertical)
-        if not np.isfinite(a["incidence"]).any():
-            skipped[int(frames[i])] = "no station reached by both edges"
-            continue
-        inc[i], twist[i], camber[i], chord[i] = a["incidence"], a["twist"], a["camber"], a["chord"]
-        gain[i] = a["camber_gain"]
-        surfaces[i] = surf
-        valid[i] = True
-        e_s[i] = surf.e_s
+                skipped[int(frames[i])] = surf
+                continue
+            a = station_angles(surf, stations, vertical, wing.incidence)
+            if not np.isfinite(a["incidence"]).any():
+                skipped[int(frames[i])] = "no station reached by both edges"
+                continue
+            inc[i], twist[i], camber[i], chord[i] = (a["incidence"], a["twist"], a["camber"],
+                                                     a["chord"])  # fmt: skip
+            gain[i] = a["camber_gain"]
+            chord_d[i] = surf.sections(stations)["d"]
+            surfaces[i] = surf
+            valid[i] = True
+    else:
+        # all frames at once (the Monte Carlo's batched path; the per-frame
+        # fit_wing_surface + station_angles to rounding, tests/test_analysis_batch.py)
+        from wingdigitizer.analysis.batch import BatchAngles
+
+        check_cancel(cancel)
+        report_progress(progress, 0.35, f"surfaces and angles of {F} frames")
+        a = BatchAngles(wing, pnames, vertical)(filt.X, sag)
+        reason = a["reason"]
+        valid = np.array([r is None for r in reason], bool)
+        for i in np.flatnonzero(~valid):
+            skipped[int(frames[i])] = str(reason[i])
+        inc, twist, camber, chord, gain = (a["incidence"], a["twist"], a["camber"], a["chord"],
+                                           a["camber_gain"])  # fmt: skip
+        chord_d = a["d"]
+        surfaces = LazySurfaces(wing, idx, filt.X, sag, valid)
     if not valid.any():
         first = next(iter(skipped.items()), (None, "no frames"))
         raise InputError(f"wing {wing.name!r}: no frame could be measured (e.g. frame "
@@ -409,14 +485,33 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
             f"vein or surface point near those sections, so the camber field is extrapolated "
             f"there (noise gain up to {np.nanmax(gain):.0f}x the points' error, limit "
             f"{CAMBER_MAX_GAIN:g}); digitize a vein or markers across the chord there")
-    timing = stroke_timing(e_s, vertical)
+    body = wing_angles = None
+    if wing.body_frame:
+        from wingdigitizer.analysis.body import body_kinematics, wing_body_angles
+
+        bf = wing.body_frame
+        body = body_kinematics(*(filt.X[:, idx[bf[r]]] for r in ("antennae_base", "labrum_tip",
+                                                                  "abdomen_tip")), vertical)  # fmt: skip
+        k_mid = int(np.argmin(np.abs(stations - 0.5)))
+        wing_angles = wing_body_angles(body.axes, filt.X[:, idx[wing.root]],
+                                       filt.X[:, idx[wing.tip]], chord_d[:, k_mid], wing.side)
+        wing_angles = {k: np.where(valid, v, np.nan) for k, v in wing_angles.items()}
+        if not body.valid.any():
+            warnings.append("the body points are never all reconstructed in one frame: no "
+                            "body kinematics, and t_hat from the world's vertical")  # fmt: skip
+    vec, forward = _timing_vectors(wing, idx, filt.X,
+                                   body.axes if body is not None and body.valid.any() else None)
+    if not wing.t_hat_from:
+        vec = np.where(valid[:, None], vec, np.nan)
+    timing = stroke_timing(vec, vertical, forward=forward)
     if len(timing.upstroke_starts) < 2:
         warnings.append("fewer than two stroke reversals at the bottom of the stroke were "
                         "found: t_hat is extrapolated or undefined")  # fmt: skip
     cut_param = (cutoff if isinstance(cutoff, str) else
                  np.asarray(cutoff, float).tolist() if np.ndim(cutoff) else float(cutoff))
     params = {"cutoff": cut_param,
-              "cutoff_mode": cutoff_mode, "max_gap": int(max_gap),
+              "cutoff_mode": cutoff_mode, "cutoff_convention": filt.convention,
+              "max_gap": int(max_gap),
               "min_run": None if min_run is None else int(min_run), "fps": float(fps),
               "n_span": int(n_span), "n_chord": int(n_chord),
               "vertical": [float(v) for v in vertical],
@@ -437,7 +532,7 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
         surfaces=surfaces, timing=timing, vertical=vertical, warnings=warnings,
         parameters=params, calibration_sha256=calibration_hash(rig), source=source,
         elapsed_s=time.perf_counter() - t0, raw_error_mm=err, template_fit=t_fit,
-        camber_gain=gain,
+        camber_gain=gain, body=body, wing_angles=wing_angles,
     )  # fmt: skip
 
 
@@ -510,6 +605,7 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
     mc = monte_carlo_kinematics(rig, results.X, visible, session.point_names, wing,
                                 fps=session.fps, sigma_px=sigma,
                                 cutoff=result.filtered.cutoff_hz, n_draws=int(monte_carlo),
+                                convention=result.filtered.convention,
                                 max_gap=kwargs.get("max_gap", 3), seed=seed,
                                 workers=monte_carlo_workers, progress=mc_sub,
                                 template=template, template_start=start,
@@ -524,6 +620,7 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
                                     fps=session.fps, sigma_px=sigma,
                                     cutoff=result.filtered.cutoff_hz,
                                     max_gap=kwargs.get("max_gap", 3),
+                                    convention=result.filtered.convention,
                                     workers=2 if monte_carlo_workers is None else
                                     monte_carlo_workers, cancel=cancel)  # fmt: skip
         analytic = {k: np.where(undetermined, np.nan, an[k]) if k == "camber_sd" else an[k]

@@ -159,6 +159,11 @@ class WingSurface:
     coef_cov : ndarray (ns nc, ns nc) or None
         Covariance of the (flattened) coefficients per mm^2 of independent error of the
         interior points (the inverse of the fit's normal matrix); None without a fit.
+    chordlines : str
+        The chordline choice the station planes follow.
+    interp : _CamberInterpolant or None
+        With ``model="interpolate"``: the camber field through the interior points (then
+        ``coef`` is unused and the camber's noise gain is NaN).
     """
 
     root: np.ndarray
@@ -176,6 +181,8 @@ class WingSurface:
     n_interior: int
     camber_rms: float
     coef_cov: np.ndarray | None = None
+    chordlines: str = "perpendicular-to-long-axis"
+    interp: object | None = None  # the "interpolate" model's eta(s, xi) (`_CamberInterpolant`)
 
     # ------------------------------------------------------------ sections
     def _edge_at(self, spline: NaturalCubic, st: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -228,6 +235,8 @@ class WingSurface:
     def eta(self, s, xi) -> np.ndarray:
         """Camber field: distance from the chordline over the chord (dorsal +), broadcast."""
         s, xi = np.broadcast_arrays(np.asarray(s, float), np.asarray(xi, float))
+        if self.interp is not None:
+            return self.interp(s, xi)
         return np.einsum("...ij,ij->...", self._basis(s, xi), self.coef)
 
     def camber(self, s, n_xi: int = 201) -> np.ndarray:
@@ -275,6 +284,49 @@ class WingSurface:
         return sec["le"][:, None, :] - xi[None, :, None] * ch * d + e[..., None] * ch * m
 
 
+class _CamberInterpolant:
+    """A thin-plate spline camber field ``eta(s, xi)`` through interior points, zero on both
+    edges (``xi`` = 0 and 1 at 41 stations over the span range).
+
+    Coordinates in millimetres, so that the spline's bending is isotropic on the wing:
+    ``(s L, xi c(s))`` with ``c(s)`` the local chord; the value fitted is the distance from the
+    chordline in mm (``eta c``). ``smoothing_mm`` is the points' expected error (scipy's
+    ``RBFInterpolator`` smoothing, scaled so that the spline stays within about that of
+    them)."""
+
+    def __init__(self, surf: WingSurface, s, xi, eta, chord, smoothing_mm: float = 0.0) -> None:
+        from scipy.interpolate import RBFInterpolator
+
+        lo, hi = surf.span_range
+        sb = np.linspace(lo, hi, 41)
+        cb = surf.sections(sb)["chord"]
+        okb = np.isfinite(cb) & (cb > 1e-9)
+        sb, cb = sb[okb], cb[okb]
+        self.L = surf.length
+        self._sec = surf  # for the chord at evaluation points
+        S = np.concatenate([s, sb, sb])
+        XI = np.concatenate([xi, np.zeros(len(sb)), np.ones(len(sb))])
+        C = np.concatenate([chord, cb, cb])
+        H = np.concatenate([eta * chord, np.zeros(2 * len(sb))])
+        P = np.stack([S * self.L, XI * C], -1)
+        w = np.concatenate([np.full(len(s), float(smoothing_mm) ** 2), np.zeros(2 * len(sb))])
+        # scipy's smoothing is per point: lambda_i; ~sigma^2 x a kernel scale keeps the misfit
+        # near sigma for a thin-plate spline over a few-mm point spacing
+        self._rbf = RBFInterpolator(P, H, kernel="thin_plate_spline", degree=1,
+                                    smoothing=w * 50.0)  # fmt: skip
+
+    def __call__(self, s, xi) -> np.ndarray:
+        s, xi = np.broadcast_arrays(np.asarray(s, float), np.asarray(xi, float))
+        flat_s = s.ravel()
+        u, inv = np.unique(flat_s, return_inverse=True)
+        ch = self._sec.sections(u)["chord"][inv]
+        P = np.stack([flat_s * self.L, xi.ravel() * np.nan_to_num(ch)], -1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out = self._rbf(P) / ch
+        out = np.where(np.isfinite(out), out, 0.0)
+        return out.reshape(s.shape)
+
+
 def _interior_coords(surf: WingSurface, Y: np.ndarray) -> tuple[np.ndarray, ...]:
     s = surf.station_of(Y)
     sec = surf.sections(s)
@@ -288,7 +340,8 @@ def _interior_coords(surf: WingSurface, Y: np.ndarray) -> tuple[np.ndarray, ...]
 def fit_wing_surface(*, root, tip, leading_edge, trailing_edge, veins=(), surface=None,
                      side: str = "right", chordlines: str = "perpendicular-to-long-axis",
                      sagittal_normal=None, span_degree: int = 3,
-                     chord_degree: int = 2) -> WingSurface | SurfaceFailure:  # fmt: skip
+                     chord_degree: int = 2, model: str = "smooth",
+                     smoothing_mm: float = 0.0) -> WingSurface | SurfaceFailure:  # fmt: skip
     """Fit the surface of one wing in one frame.
 
     Parameters
@@ -308,6 +361,14 @@ def fit_wing_surface(*, root, tip, leading_edge, trailing_edge, veins=(), surfac
     span_degree, chord_degree : int
         Highest degrees of the camber field; lowered automatically when there are few
         interior points.
+    model : {"smooth", "interpolate"}
+        The camber field: ``"smooth"``, the least-squares field above (12 coefficients: a
+        smooth cambered wing, robust to noise, but no corrugation); ``"interpolate"``, a
+        thin-plate spline through every vein sample and surface point (and zero on both
+        edges), so that folds between the veins appear (`_CamberInterpolant`).
+    smoothing_mm : float
+        With ``"interpolate"``: the expected error of the interior points, mm (the spline
+        then passes within about that of them instead of through them; 0 = exactly).
 
     Returns
     -------
@@ -357,7 +418,8 @@ def fit_wing_surface(*, root, tip, leading_edge, trailing_edge, veins=(), surfac
         return SurfaceFailure("the edges cover less than 5% of the span")
     surf = WingSurface(root=root, tip=tip, e_s=e_s, length=L, plane_normal=n, side=side,
                        span_range=(lo, hi), le=le, te=te, le_station=le_st, te_station=te_st,
-                       coef=np.zeros((1, 1)), n_interior=0, camber_rms=float("nan"))  # fmt: skip
+                       coef=np.zeros((1, 1)), n_interior=0, camber_rms=float("nan"),
+                       chordlines=chordlines)  # fmt: skip
     samples = []
     for v in veins:
         p = np.asarray(v, float).reshape(-1, 3)
@@ -377,6 +439,13 @@ def fit_wing_surface(*, root, tip, leading_edge, trailing_edge, veins=(), surfac
     n_data = len(s)
     if n_data < 1:
         return surf
+    if model == "interpolate":
+        ip = _CamberInterpolant(surf, s, xi, eta, chord, smoothing_mm)
+        resid = (ip(s, xi) - eta) * chord
+        return WingSurface(**{**surf.__dict__, "interp": ip, "n_interior": n_data,
+                              "camber_rms": float(np.sqrt(np.mean(resid**2)))})  # fmt: skip
+    if model != "smooth":
+        raise ValueError(f"unknown surface model {model!r}")
     ns, nc = span_degree + 1, chord_degree + 1
     while ns * nc > max(1, n_data // 3) and (ns > 1 or nc > 1):
         if ns >= nc and ns > 1:

@@ -19,11 +19,16 @@ import numpy as np
 
 from wingdigitizer.errors import InputError
 
-__all__ = ["CHORDLINES", "WingDefinition", "load_wing_definition", "wing_definition_from_dict"]
+__all__ = ["BODY_ROLES", "CHORDLINES", "INCIDENCE", "SURFACE_MODELS", "WingDefinition", "load_wing_definition", "wing_definition_from_dict"]
 
 CHORDLINES = ("perpendicular-to-long-axis", "parallel-to-sagittal-plane")
 _KNOWN = {"name", "side", "root", "tip", "leading_edge", "trailing_edge", "veins", "surface",
-          "chordlines", "vertical", "body", "sagittal_normal", "stations", "description"}  # fmt: skip
+          "chordlines", "vertical", "body", "sagittal_normal", "stations", "description",
+          "incidence", "t_hat_from", "surface_model"}  # fmt: skip
+INCIDENCE = ("paper", "long-axis-rotation")
+SURFACE_MODELS = ("smooth", "interpolate")
+#: The paper's three body points (the body frame, `wingdigitizer.analysis.body`).
+BODY_ROLES = ("antennae_base", "labrum_tip", "abdomen_tip")
 
 
 @dataclass(frozen=True)
@@ -48,7 +53,21 @@ class WingDefinition:
         Unit vertical in the calibration's world frame; None = not given (world +z is used).
     body : tuple of str
         Body points, anterior first and posterior last (e.g. labrum tip ... abdomen tip): the
-        body's long axis runs from the last to the first.
+        body's long axis runs from the last to the first. With `body_frame`, its three points
+        (antennae base, labrum tip, abdomen tip).
+    body_frame : dict or None
+        ``{"antennae_base": NAME, "labrum_tip": NAME, "abdomen_tip": NAME}`` when ``body`` was
+        given as that mapping: body kinematics (pitch, yaw, bank), the sagittal plane from the
+        body frame and ``t_hat`` from the tip's anterior reversal in the body frame.
+    incidence : str
+        One of `INCIDENCE` (`wingdigitizer.analysis.angles`): ``"paper"`` (default) or
+        ``"long-axis-rotation"``.
+    t_hat_from : dict or None
+        ``{"root": NAME, "tip": NAME}`` of the wing that times the beat (the locust's
+        hindwing for its forewing), or None (this wing).
+    surface_model : str
+        One of `SURFACE_MODELS` (`wingdigitizer.analysis.surface`): ``"smooth"`` (default) or
+        ``"interpolate"``.
     sagittal_normal : ndarray (3,) or None
         Normal of the sagittal plane (towards the insect's left) if there are no body points;
         None = world +y.
@@ -72,6 +91,10 @@ class WingDefinition:
     sagittal_normal: np.ndarray | None = None
     stations: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
     source: str | None = field(default=None, compare=False)
+    body_frame: dict | None = None
+    incidence: str = "paper"
+    t_hat_from: dict | None = None
+    surface_model: str = "smooth"
 
     @property
     def wing_points(self) -> tuple[str, ...]:
@@ -85,7 +108,12 @@ class WingDefinition:
     @property
     def all_points(self) -> tuple[str, ...]:
         """`wing_points` followed by the body points."""
-        return self.wing_points + tuple(n for n in self.body if n not in self.wing_points)
+        extra = list(self.body) + list((self.t_hat_from or {}).values())
+        out: dict[str, None] = {}
+        for n in extra:
+            if n not in self.wing_points:
+                out.setdefault(n, None)
+        return self.wing_points + tuple(out)
 
     def check_points(self, available, *, where: str = "the project") -> None:
         """Raise `InputError` if the definition names points that ``available`` lacks."""
@@ -101,8 +129,12 @@ class WingDefinition:
         d = {"name": self.name, "side": self.side, "root": self.root, "tip": self.tip,
              "leading_edge": list(self.leading_edge), "trailing_edge": list(self.trailing_edge),
              "veins": [list(v) for v in self.veins], "surface": list(self.surface),
-             "chordlines": self.chordlines, "body": list(self.body),
-             "stations": list(self.stations)}  # fmt: skip
+             "chordlines": self.chordlines,
+             "body": dict(self.body_frame) if self.body_frame else list(self.body),
+             "stations": list(self.stations), "incidence": self.incidence,
+             "surface_model": self.surface_model}  # fmt: skip
+        if self.t_hat_from:
+            d["t_hat_from"] = dict(self.t_hat_from)
         if self.vertical is not None:
             d["vertical"] = [float(v) for v in self.vertical]
         if self.sagittal_normal is not None:
@@ -194,7 +226,20 @@ def wing_definition_from_dict(d, *, source: str | os.PathLike | None = None) -> 
     chord = d.get("chordlines", "perpendicular-to-long-axis")
     if chord not in CHORDLINES:
         raise _err(f"must be one of {', '.join(CHORDLINES)}, got {chord!r}", "chordlines", src)
-    body = _names(d, "body", src, required=False)
+    body_frame = None
+    if isinstance(d.get("body"), dict):
+        bd = d["body"]
+        bad = sorted(set(bd) - set(BODY_ROLES))
+        if bad or set(bd) != set(BODY_ROLES):
+            raise _err(f"as a mapping must have exactly the keys {', '.join(BODY_ROLES)}"
+                       + (f" (unknown: {', '.join(bad)})" if bad else ""), "body", src)
+        body = tuple(_name(bd, r, src) for r in BODY_ROLES)
+        if len(set(body)) != 3:
+            raise _err("names a point twice (three different body points are needed)", "body",
+                       src)  # fmt: skip
+        body_frame = dict(zip(BODY_ROLES, body, strict=True))
+    else:
+        body = _names(d, "body", src, required=False)
     if chord == "parallel-to-sagittal-plane" and len(body) == 1:
         raise _err("needs at least two points (anterior first, posterior last) to give the "
                    "body's long axis", "body", src)  # fmt: skip
@@ -206,11 +251,27 @@ def wing_definition_from_dict(d, *, source: str | os.PathLike | None = None) -> 
                    src) from None  # fmt: skip
     if not st or not all(0.0 < s <= 1.0 for s in st) or list(st) != sorted(set(st)):
         raise _err(f"must be increasing numbers in (0, 1], got {stations!r}", "stations", src)
+    incidence = d.get("incidence", "paper")
+    if incidence not in INCIDENCE:
+        raise _err(f"must be one of {', '.join(INCIDENCE)}, got {incidence!r}", "incidence", src)
+    model = d.get("surface_model", "smooth")
+    if model not in SURFACE_MODELS:
+        raise _err(f"must be one of {', '.join(SURFACE_MODELS)}, got {model!r}",
+                   "surface_model", src)  # fmt: skip
+    t_from = d.get("t_hat_from")
+    if t_from is not None:
+        if not isinstance(t_from, dict) or set(t_from) != {"root", "tip"}:
+            raise _err("must be a mapping {\"root\": NAME, \"tip\": NAME} of the wing that "
+                       f"times the beat, got {t_from!r}", "t_hat_from", src)  # fmt: skip
+        t_from = {"root": _name(t_from, "root", src), "tip": _name(t_from, "tip", src)}
+        if t_from["root"] == t_from["tip"]:
+            raise _err("root and tip must be different points", "t_hat_from", src)
     return WingDefinition(
         name=name, side=side, root=root, tip=tip, leading_edge=le, trailing_edge=te,
         veins=tuple(veins), surface=surface, chordlines=chord,
         vertical=_vector(d, "vertical", src), body=body,
         sagittal_normal=_vector(d, "sagittal_normal", src), stations=st, source=src,
+        body_frame=body_frame, incidence=incidence, t_hat_from=t_from, surface_model=model,
     )  # fmt: skip
 
 

@@ -9,7 +9,8 @@ trailing edges, and along veins. `digitized_layout` names them (the names of
 `exact_sections` is the ground truth of the analysis: incidence, twist and camber
 computed by root finding on the *analytic* surface with the definitions of
 `wingdigitizer.analysis.angles` (stations perpendicular to the root-to-tip line, or
-parallel to the sagittal plane; incidence ``atan2(d . v, d . h)``). It is needed
+parallel to the sagittal plane; incidence by the paper's definition for each, or the
+``long-axis-rotation`` one, see `exact_sections`). It is needed
 because `WingScene.incidence` uses the scene's own conventions: stations are planes
 perpendicular to the straight *pitch axis* (which runs from the hinge along -y at rest, not
 through the tip: the tip lies ``tip_chord_offset`` behind it), measured in mm, and incidence is
@@ -100,7 +101,7 @@ def _bisect(fun, lo, hi, n_iter: int = 44):
 
 def exact_sections(scene: WingScene, frames, stations, *, chordlines: str,
                    vertical=(0.0, 0.0, 1.0), sagittal_normal=(0.0, 1.0, 0.0),
-                   n_chord: int = 81) -> dict[str, np.ndarray]:  # fmt: skip
+                   n_chord: int = 81, definition: str = "paper") -> dict[str, np.ndarray]:  # fmt: skip
     """Incidence, twist and camber of the analytic (right) wing by the analysis's definitions.
 
     Parameters
@@ -110,6 +111,14 @@ def exact_sections(scene: WingScene, frames, stations, *, chordlines: str,
         Fractions of the hinge-to-tip distance.
     chordlines : str
         ``perpendicular-to-long-axis`` or ``parallel-to-sagittal-plane``.
+    sagittal_normal : array_like (3,)
+        The sagittal plane's normal towards the insect's left.
+    definition : {"paper", "long-axis-rotation"}
+        The incidence (`wingdigitizer.analysis.angles`, written out again here):
+        ``"paper"`` with sagittal chords ``atan2(d . u, d . f)``, ``f = unit(n x z)``,
+        ``u = f x n``; with chords perpendicular to the long axis ``atan2(d . z, d . h)``,
+        ``h = unit(z x e_s)``; ``"long-axis-rotation"`` ``atan2(d . v, d . h)``,
+        ``v = e_s x h``.
 
     Returns
     -------
@@ -153,7 +162,16 @@ def exact_sections(scene: WingScene, frames, stations, *, chordlines: str,
     h = np.cross(z, es)
     h /= np.linalg.norm(h, axis=-1, keepdims=True)
     v = np.cross(es, h)
-    inc = np.degrees(np.arctan2(np.sum(d * v, -1), np.sum(d * h, -1)))
+    if definition == "long-axis-rotation":
+        inc = np.degrees(np.arctan2(np.sum(d * v, -1), np.sum(d * h, -1)))
+    elif chordlines == "parallel-to-sagittal-plane":
+        n_left = np.asarray(sagittal_normal, float) / np.linalg.norm(sagittal_normal)
+        fwd = np.cross(n_left, z)
+        fwd /= np.linalg.norm(fwd)
+        up = np.cross(fwd, n_left)
+        inc = np.degrees(np.arctan2(d @ up, d @ fwd))
+    else:
+        inc = np.degrees(np.arctan2(d @ z, np.sum(d * h, -1)))
     dorsal = np.cross(es, d)
     m = np.cross(nn, d)
     m /= np.linalg.norm(m, axis=-1, keepdims=True)
