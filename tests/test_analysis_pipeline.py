@@ -90,8 +90,9 @@ def test_results_file_csv_and_meshes(demo, tmp_path):
         np.testing.assert_allclose(h["mesh/vertices"][7], r.mesh(7), atol=1e-4)
         np.testing.assert_array_equal(h["kinematics/incidence_deg"][()], r.incidence)
         assert h["points/filtered"].shape == (150, len(r.point_names), 3)
-        assert h["cutoff/labels"].shape == (len(r.point_names),)
-        assert h["cutoff/autocorrelation"].shape[0] == len(r.point_names)
+        # one automatic cut-off for the wing and sequence (the default, issue 23)
+        assert [x.decode() for x in h["cutoff/labels"][()]] == ["wing"]
+        assert h["cutoff/autocorrelation"].shape[0] == 1
         assert np.isfinite(h["kinematics/t_hat"][()]).sum() > 140
     csv = write_kinematics_csv(r, tmp_path / "kinematics.csv")
     lines = csv.read_text().splitlines()
@@ -176,7 +177,7 @@ def test_bad_data_messages(demo):
     X[:, names.index("te03")] = np.nan
     X[60:65, names.index("te03")] = demo["result"].raw[60:65, names.index("te03")]  # 5 frames
     X[70, names.index("root")] = np.nan
-    r = analyze_points(names, X, wing, fps=974.0, cutoff="auto", max_gap=0)
+    r = analyze_points(names, X, wing, fps=974.0, cutoff="auto", cutoff_mode="point", max_gap=0)
     w = "\n".join(r.warnings)
     assert "m05: no 3D position in any frame" in w
     assert ("te03: no run of at least 24 consecutive frames to choose a cut-off from; its runs "

@@ -62,7 +62,13 @@ class _Bar:
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from wingdigitizer.analysis.export import write_kinematics_csv, write_meshes, write_results_h5
+    from wingdigitizer.analysis.export import (
+        write_body_csv,
+        write_kinematics_csv,
+        write_meshes,
+        write_results_h5,
+        write_wing_angles_csv,
+    )
     from wingdigitizer.analysis.pipeline import analyze_project
     from wingdigitizer.analysis.wingdef import load_wing_definition
 
@@ -74,11 +80,17 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         raise InputError("--mesh-format needs --mesh-dir (the folder for the mesh files)")
     from pathlib import Path
 
-    for opt, f in (("-o", args.output), ("--csv", args.csv)):
+    for opt, f in (("-o", args.output), ("--csv", args.csv), ("--body-csv", args.body_csv),
+                   ("--wing-angles-csv", args.wing_angles_csv)):  # fmt: skip
         if f and not Path(f).absolute().parent.is_dir():
             raise InputError(f"{opt}: the folder {Path(f).absolute().parent} does not exist",
                              path=f)  # fmt: skip
     wing = load_wing_definition(args.wing)
+    if (args.body_csv or args.wing_angles_csv) and not wing.body_frame:
+        opt = "--body-csv" if args.body_csv else "--wing-angles-csv"
+        raise InputError(f"{opt} needs body kinematics: give the wing definition's 'body' as "
+                         '{"antennae_base": NAME, "labrum_tip": NAME, "abdomen_tip": NAME}',
+                         path=wing.source)  # fmt: skip
     template = None
     if args.template:
         from wingdigitizer.analysis.template import load_template
@@ -89,6 +101,7 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     try:
         result = analyze_project(args.project, wing, cutoff=args.cutoff,
                                  cutoff_mode=args.cutoff_mode, max_gap=args.max_gap,
+                                 cutoff_convention=args.cutoff_convention,
                                  monte_carlo=args.monte_carlo, template=template,
                                  analytic_errors=not args.no_analytic,
                                  progress=None if args.quiet else bar)  # fmt: skip
@@ -96,6 +109,10 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         write_results_h5(result, args.output, progress=None if args.quiet else bar)
         if args.csv:
             write_kinematics_csv(result, args.csv)
+        if args.body_csv:
+            write_body_csv(result, args.body_csv)
+        if args.wing_angles_csv:
+            write_wing_angles_csv(result, args.wing_angles_csv)
         meshes = []
         if args.mesh_dir:
             bar.phase("meshes")
@@ -116,13 +133,18 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     print(f"  filter cut-off: {result.cutoff_summary()}")
     for label, ch in list(result.filtered.choices.items())[:6]:
         print(f"    {label}: {ch.cutoff_hz:.1f} Hz"
-              + ("" if ch.white else " (no white residual; closest)"))  # fmt: skip
+              + ("" if ch.white else " (no white residual: the highest tried)"))  # fmt: skip
     if len(result.filtered.choices) > 6:
         print(f"    ... ({len(result.filtered.choices)} choices in {args.output})")
     t = result.timing
     if np.isfinite(t.period_frames):
         print(f"  wingbeat: {t.period_frames:.1f} frames ({result.fps / t.period_frames:.1f} Hz), "
               f"{len(t.upstroke_starts)} upstroke starts")  # fmt: skip
+    if result.body is not None and result.body.valid.any():
+        b, okb = result.body, result.body.valid
+        print(f"  body: pitch {np.nanmin(b.pitch_deg[okb]):.1f} to {np.nanmax(b.pitch_deg[okb]):.1f}"
+              f" deg, yaw {np.nanmin(b.yaw_deg[okb]):.1f} to {np.nanmax(b.yaw_deg[okb]):.1f} deg,"
+              f" bank {np.nanmin(b.bank_deg[okb]):.1f} to {np.nanmax(b.bank_deg[okb]):.1f} deg")
     ok = result.valid
     if ok.any():
         inc = result.incidence[ok]
@@ -140,7 +162,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
             print(f"  analytic (linearised point covariance): worst SD incidence "
                   f"{wa['incidence_sd']:.2f} deg, twist {wa['twist_sd']:.2f} deg, camber "
                   f"{wa['camber_sd']:.2f} pp")  # fmt: skip
-    print(f"  wrote {args.output}" + (f", {args.csv}" if args.csv else "")
+    extra = [f for f in (args.csv, args.body_csv, args.wing_angles_csv) if f]
+    print(f"  wrote {args.output}" + "".join(f", {f}" for f in extra)
           + (f", {len(meshes)} files in {args.mesh_dir}" if meshes else ""))  # fmt: skip
     print(f"  {time.perf_counter() - t0:.1f} s")
     return 0
@@ -158,9 +181,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--wing", required=True, help="wing definition JSON (docs/wing-definition.md)")
     p.add_argument("--cutoff", type=parse_cutoff, default="auto",
                    help="filter cut-off in Hz, or 'auto' (residual whiteness; default)")
-    p.add_argument("--cutoff-mode", choices=("point", "axis", "wing"), default="point",
-                   help="with --cutoff auto: one cut-off per point (default), per point and "
-                        "axis, or one for the whole wing")  # fmt: skip
+    p.add_argument("--cutoff-mode", choices=("wing", "point", "axis"), default="wing",
+                   help="with --cutoff auto: one cut-off for the wing and sequence (default, "
+                        "as the paper), per point, or per point and axis")  # fmt: skip
+    p.add_argument("--cutoff-convention", choices=("matlab", "two-pass"), default="matlab",
+                   help="matlab (default): the single pass designed at the cut-off, as "
+                        "butter + filtfilt; two-pass: the zero-phase response is -3 dB at "
+                        "the cut-off")  # fmt: skip
     p.add_argument("--max-gap", type=int, default=3,
                    help="longest gap (frames) filled by cubic interpolation (default 3)")
     p.add_argument("--monte-carlo", type=int, default=0, metavar="N",
@@ -174,6 +201,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "angles from it (docs/wing-template.md)")  # fmt: skip
     p.add_argument("-o", "--output", required=True, help="results file (.h5)")
     p.add_argument("--csv", help="also write the kinematics table (CSV)")
+    p.add_argument("--body-csv", metavar="BODY.csv",
+                   help="also write body pitch, yaw and bank per frame (needs the wing "
+                        "definition's three-point 'body')")  # fmt: skip
+    p.add_argument("--wing-angles-csv", metavar="ANGLES.csv",
+                   help="also write the wing's stroke, deviation and pitch in the body frame "
+                        "per frame (needs the three-point 'body')")  # fmt: skip
     p.add_argument("--mesh-dir", help="also write one mesh per frame into this folder")
     p.add_argument("--mesh-format", choices=("vtk", "ply", "obj"),
                    help="mesh file format (default vtk, with a .pvd series for ParaView)")

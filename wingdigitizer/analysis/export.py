@@ -37,6 +37,10 @@ ParaView ``.pvd`` time series, PLY, or OBJ).
     /kinematics/incidence_sd_analytic_deg, twist_sd_analytic_deg, camber_sd_analytic_pct
                            (F, K) the same SDs by linearised propagation of the points'
                            covariance (docs/analysis.md)
+    /body/frame, time_s, pitch_deg, yaw_deg, bank_deg   (F,) with the three-point body
+                           (`wingdigitizer.analysis.body`); /body/axes (F, 3, 3) rows x_b, y_b,
+                           z_b; /body/stroke_deg, deviation_deg, wing_pitch_deg (F,) the wing
+                           in the body frame
     /mesh/vertices         (F, n_span, n_chord, 3) float32, NaN for skipped frames
     /mesh/stations         (F, n_span) float32; /mesh/incidence_deg (F, n_span) float32
 
@@ -69,7 +73,9 @@ from wingdigitizer.errors import (
 from wingdigitizer.io.atomic import write_text_atomic
 
 __all__ = ["FORMAT_NAME", "FORMAT_VERSION", "MESH_FORMATS", "CSV_COLUMNS", "write_results_h5",
-           "kinematics_csv_text", "write_kinematics_csv", "write_meshes", "mesh_file_name"]  # fmt: skip
+           "kinematics_csv_text", "write_kinematics_csv", "write_meshes", "mesh_file_name",
+           "BODY_CSV_COLUMNS", "WING_ANGLES_CSV_COLUMNS", "body_csv_text", "wing_angles_csv_text",
+           "write_body_csv", "write_wing_angles_csv"]  # fmt: skip
 
 FORMAT_NAME = "wingdigitizer-analysis"
 FORMAT_VERSION = 1
@@ -203,6 +209,14 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
                 k["camber_sd_analytic_pct"] = e.analytic["camber_sd"]
         k["skipped_frames"] = np.array(sorted(result.skipped), dtype=int)
         _strings(k, "skipped_reasons", [result.skipped[f] for f in sorted(result.skipped)])
+        if result.body is not None:
+            b = h.create_group("body")
+            b["frame"], b["time_s"] = result.frames, result.time_s
+            b["pitch_deg"], b["yaw_deg"] = result.body.pitch_deg, result.body.yaw_deg
+            b["bank_deg"], b["axes"] = result.body.bank_deg, result.body.axes
+            for key, name in (("stroke_deg", "stroke_deg"), ("deviation_deg", "deviation_deg"),
+                              ("pitch_deg", "wing_pitch_deg")):  # fmt: skip
+                b[name] = result.wing_angles[key]
         m = h.create_group("mesh")
         m.attrs["n_span"], m.attrs["n_chord"] = ns, nc
         v = m.create_dataset("vertices", (F, ns, nc, 3), dtype=np.float32,
@@ -248,6 +262,62 @@ def kinematics_csv_text(result: AnalysisResult) -> str:
                         _fmt(e.camber_sd[i, k], 3)]  # fmt: skip
             w.writerow(row)
     return out.getvalue()
+
+
+BODY_CSV_COLUMNS = ("frame", "time_s", "pitch_deg", "yaw_deg", "bank_deg")
+WING_ANGLES_CSV_COLUMNS = ("frame", "time_s", "wing", "stroke_deg", "deviation_deg", "pitch_deg")
+
+
+def _no_body(result: AnalysisResult, what: str) -> InputError:
+    return InputError(f"{what} needs body kinematics: give the wing definition's 'body' as "
+                      '{"antennae_base": NAME, "labrum_tip": NAME, "abdomen_tip": NAME}',
+                      path=result.wing.source)  # fmt: skip
+
+
+def body_csv_text(result: AnalysisResult) -> str:
+    """Body pitch, yaw and bank per frame as CSV (`BODY_CSV_COLUMNS`)."""
+    if result.body is None:
+        raise _no_body(result, "the body CSV")
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(BODY_CSV_COLUMNS)
+    b = result.body
+    for i, f in enumerate(result.frames):
+        w.writerow([int(f), f"{result.time_s[i]:.6f}", _fmt(b.pitch_deg[i], 3),
+                    _fmt(b.yaw_deg[i], 3), _fmt(b.bank_deg[i], 3)])  # fmt: skip
+    return out.getvalue()
+
+
+def wing_angles_csv_text(result: AnalysisResult) -> str:
+    """The wing's stroke, deviation and pitch in the body frame per frame as CSV
+    (`WING_ANGLES_CSV_COLUMNS`)."""
+    if result.wing_angles is None:
+        raise _no_body(result, "the wing angles CSV")
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(WING_ANGLES_CSV_COLUMNS)
+    a = result.wing_angles
+    for i, f in enumerate(result.frames):
+        w.writerow([int(f), f"{result.time_s[i]:.6f}", result.wing.name,
+                    _fmt(a["stroke_deg"][i], 3), _fmt(a["deviation_deg"][i], 3),
+                    _fmt(a["pitch_deg"][i], 3)])  # fmt: skip
+    return out.getvalue()
+
+
+def write_body_csv(result: AnalysisResult, path: str | os.PathLike) -> Path:
+    """Write ``body.csv`` (`body_csv_text`) atomically; returns the path."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise InputError("the output folder does not exist", path=path.parent)
+    return write_text_atomic(path, body_csv_text(result))
+
+
+def write_wing_angles_csv(result: AnalysisResult, path: str | os.PathLike) -> Path:
+    """Write the wing-angles CSV (`wing_angles_csv_text`) atomically; returns the path."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise InputError("the output folder does not exist", path=path.parent)
+    return write_text_atomic(path, wing_angles_csv_text(result))
 
 
 def write_kinematics_csv(result: AnalysisResult, path: str | os.PathLike) -> Path:

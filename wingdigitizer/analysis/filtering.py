@@ -460,7 +460,7 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
                         mode: str = "point", names: list[str] | None = None,
                         error_mm: np.ndarray | None = None, max_gap: int = 3,
                         min_run: int | None = None, grid: np.ndarray | None = None,
-                        convention: str = "matlab",
+                        convention: str = "matlab", group_labels=None,
                         progress: ProgressCallback | None = None,
                         cancel: CancelCallback | None = None) -> FilterResult:  # fmt: skip
     """Zero-phase filter 3D trajectories; fixed or automatic cut-off.
@@ -489,6 +489,9 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
     convention : {"matlab", "two-pass"}
         How a cut-off becomes a filter (`butterworth_coefficients`; default as MATLAB's
         ``butter`` + ``filtfilt``).
+    group_labels : sequence of str (P,), optional
+        With mode "wing": one automatic cut-off per label (e.g. ``"wing"`` for the wing's
+        points and ``"body"`` for the body's, which move differently); default one for all.
     progress, cancel : callables, optional
 
     Returns
@@ -524,7 +527,11 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
             raise InputError(f"cut-off must be a frequency in Hz or 'auto', got {cutoff!r}")
         groups: list[tuple[str, list[tuple[int, int]]]] = []
         if mode == "wing":
-            groups.append(("wing", [(j, a) for j in range(P) for a in range(3) if has[j, a]]))
+            lab = ["wing"] * P if group_labels is None else [str(g) for g in group_labels]
+            for g in dict.fromkeys(lab):
+                members = [(j, a) for j in range(P) for a in range(3) if has[j, a] and lab[j] == g]
+                if members:
+                    groups.append((g, members))
         elif mode == "point":
             groups += [(names[j], [(j, a) for a in range(3)]) for j in range(P) if has[j].all()]
         else:
