@@ -205,3 +205,58 @@ def test_stroke_timing_finds_the_reversals():
     assert np.nanmax(np.abs(d)) < 0.06
     assert len(t.upstroke_starts) == 4 and len(t.downstroke_starts) >= 3
     assert abs(t.period_frames - 50) < 2
+
+
+@pytest.mark.parametrize("chordlines", ["parallel-to-sagittal-plane", "perpendicular-to-long-axis"])
+def test_paper_incidence_is_the_default_and_the_old_one_is_named(chordlines):
+    # Issue 23: the demo's wing, exact points. The default incidence is the paper's for the
+    # chordline choice (sagittal: the chord's angle to the x axis within the sagittal plane;
+    # perpendicular: its angle to the horizontal from the anatomical undersurface);
+    # "long-axis-rotation" keeps the rotation about the root-tip axis used before.
+    scene = demo_scene()
+    names, X = digitized_positions(scene)
+    base = load_wing_definition(HINDWING).to_dict()
+    wing = wing_definition_from_dict({**base, "chordlines": chordlines})
+    assert wing.incidence == "paper"
+    old = wing_definition_from_dict({**base, "chordlines": chordlines,
+                                     "incidence": "long-axis-rotation"})  # fmt: skip
+    r = analyze_points(names, X, wing, fps=scene.fps, cutoff=400.0)
+    r_old = analyze_points(names, X, old, fps=scene.fps, cutoff=400.0)
+    sub = np.union1d(np.arange(0, scene.n_frames, 8), [44])  # 20 frames keep it quick
+    paper = exact_sections(scene, sub, STATIONS, chordlines=chordlines)
+    rot = exact_sections(scene, sub, STATIONS, chordlines=chordlines,
+                         definition="long-axis-rotation")  # fmt: skip
+    e = np.abs(wrap_deg(r.incidence[sub] - paper["incidence"]))
+    e_old = np.abs(wrap_deg(r_old.incidence[sub] - rot["incidence"]))
+    # Exact points, splines through them: tolerance 0.5 deg at any value (measured max 0.11
+    # sagittal, 0.2 perpendicular; the old definition against its own truth 0.19 / 0.2).
+    assert e.max() < 0.5 and e_old.max() < 0.5, (e.max(), e_old.max())
+    # The two definitions are different numbers (sagittal, measured: median 1.7 deg apart,
+    # 28.9 at the 95th percentile; frame 44 reads -12.9 at 10 % span where the old read +16.2).
+    d = np.abs(wrap_deg(paper["incidence"] - rot["incidence"]))
+    assert np.percentile(d, 95) > 5
+    if chordlines == "parallel-to-sagittal-plane":
+        assert r.incidence[44, 0] < -10 and r_old.incidence[44, 0] > 10
+        k44 = int(np.flatnonzero(sub == 44)[0])
+        assert paper["incidence"][k44, 0] == pytest.approx(r.incidence[44, 0], abs=0.2)
+        # The sagittal chord's angle to the x axis, straight from the exact section ends.
+        le, te = paper_chord_ends(scene, 44, 0.5)
+        c = le - te
+        assert r.incidence[44, 4] == pytest.approx(np.degrees(np.arctan2(c[2], c[0])), abs=0.2)
+
+
+def paper_chord_ends(scene, frame, station):
+    """Leading- and trailing-edge points of a sagittal (y = const) section of the exact wing
+    at fraction ``station`` of the root-to-tip length, by bisection along each edge."""
+    names, X = digitized_positions(scene, [frame])
+    root, tip = X[0, names.index("root")], X[0, names.index("tip")]
+    y0 = root[1] + station * (tip[1] - root[1])
+    out = []
+    for edge in (scene.leading_edge, scene.trailing_edge):
+        lo, hi = 0.0, scene.span
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            p = scene.wing_surface(float(frame), mid, float(edge(mid)))
+            lo, hi = (mid, hi) if p[1] > y0 else (lo, mid)  # right wing: y falls outwards
+        out.append(scene.wing_surface(float(frame), lo, float(edge(lo))))
+    return out
