@@ -6,7 +6,15 @@ demand; the benchmark builds all 1,000 (and, separately, writes them to results.
 float32). Also times the whole ``python -m wingdigitizer analyze`` command on the demo's
 digitized project (150 frames x 68 points) from start to exit.
 
-Run from the worktree root:  python tests/benchmarks/bench_analysis.py [--no-cli]
+Issue 25's goal (owned by issue 23): the analysis of 1,000 frames x 40 points in <= 1.5 s
+of CPU, with the old path as the peer: `speed_goal` times `analyze_points` (the batched
+surfaces and angles of `wingdigitizer.analysis.batch`, cached filter designs, one cut-off per
+wing) against `old_path` (the per-frame `fit_wing_surface` + `station_angles` loop, a
+Butterworth design per grid cut-off and point, one cut-off per point: the pipeline before
+issue 23) on the same data, CPU seconds (``time.process_time``, best of 3), and checks that
+both give the same angles at the same cut-offs.
+
+Run from the worktree root:  python tests/benchmarks/bench_analysis.py [--no-cli] [--speed-only]
 """
 
 from __future__ import annotations
@@ -48,7 +56,84 @@ def forty_points(scene: WingScene):
     return names, w, wing
 
 
+def _data():
+    scene = WingScene(n_frames=1000)
+    names, w, wing = forty_points(scene)
+    f = scene.frames
+    X = scene.wing_surface(f[:, None], w[None, :, 0], w[None, :, 1])
+    X = X + np.random.default_rng(0).normal(0, 0.05, X.shape)  # ~0.09 mm RMS 3D noise
+    return scene, names, X, np.full(X.shape[:2], 0.09), wing
+
+
+def old_path(names, X, wing, fps, err, cutoff="auto"):
+    """The analysis as before issue 23 (the peer): filter with a fresh Butterworth design
+    per grid cut-off and point (one cut-off per point), then surfaces and angles frame by
+    frame. Returns (incidence (F, K), filtered X)."""
+    from wingdigitizer.analysis import filtering
+    from wingdigitizer.analysis.angles import station_angles
+    from wingdigitizer.analysis.pipeline import _frame_points, sagittal_normals
+    from wingdigitizer.analysis.surface import fit_wing_surface
+
+    cached = filtering._butter
+    filtering._butter = cached.__wrapped__  # no design cache
+    try:
+        pnames = list(wing.all_points)
+        cols = [names.index(n) for n in pnames]
+        filt = filtering.filter_trajectories(X[:, cols], fps, cutoff=cutoff, mode="point",
+                                             names=pnames, error_mm=err[:, cols],
+                                             convention="two-pass")  # fmt: skip
+    finally:
+        filtering._butter = cached
+    idx = {n: i for i, n in enumerate(pnames)}
+    vertical = np.array([0.0, 0.0, 1.0])
+    sag, _ = sagittal_normals(wing, filt.X, idx, vertical)
+    inc = np.full((len(X), len(wing.stations)), np.nan)
+    for i in range(len(X)):
+        surf = fit_wing_surface(**_frame_points(wing, idx, filt.X[i]), side=wing.side,
+                                chordlines=wing.chordlines, sagittal_normal=sag[i])  # fmt: skip
+        if surf:
+            inc[i] = station_angles(surf, wing.stations, vertical, wing.incidence)["incidence"]
+    return inc, filt
+
+
+def speed_goal() -> None:
+    scene, names, X, err, wing = _data()
+    print(f"uptime: {os.popen('uptime').read().strip()}")
+
+    def cpu(fn, n=3):
+        best = np.inf
+        for _ in range(n):
+            t = time.process_time()
+            out = fn()
+            best = min(best, time.process_time() - t)
+        return best, out
+
+    from wingdigitizer.analysis import filtering
+
+    def new():
+        filtering._butter.cache_clear()  # every run designs its filters afresh
+        return analyze_points(names, X, wing, fps=scene.fps, error_mm=err)
+
+    t_new, r = cpu(new)
+    t_pt, r_pt = cpu(lambda: analyze_points(names, X, wing, fps=scene.fps, error_mm=err,
+                                            cutoff_mode="point"))  # fmt: skip
+    t_old, (inc_old, filt_old) = cpu(lambda: old_path(names, X, wing, scene.fps, err))
+    # the same angles: the batched path at the old path's own cut-offs and filter
+    same = analyze_points(names, X, wing, fps=scene.fps, error_mm=err,
+                          cutoff=filt_old.cutoff_hz, cutoff_convention="two-pass")  # fmt: skip
+    d = np.nanmax(np.abs(same.incidence - inc_old))
+    print(f"analysis of 1000 frames x 40 points, CPU s (best of 3):\n"
+          f"  new (batched, cut-off per wing):  {t_new:.2f} s  (goal <= 1.5 s)\n"
+          f"  new, cut-off per point:           {t_pt:.2f} s\n"
+          f"  old path (per-frame, per point):  {t_old:.2f} s  ({t_old / t_new:.1f}x the new)\n"
+          f"  batched vs per-frame incidence at the same cut-offs: max |diff| {d:.1e} deg")
+    print(f"uptime: {os.popen('uptime').read().strip()}")
+
+
 def main() -> None:
+    speed_goal()
+    if "--speed-only" in sys.argv:
+        return
     scene = WingScene(n_frames=1000)
     names, w, wing = forty_points(scene)
     f = scene.frames

@@ -281,6 +281,19 @@ def residual_autocorrelation(residuals: list[np.ndarray], lags: int = DEFAULT_LA
     return (num / den if den > 0 else np.zeros(lags)), n
 
 
+def _stacked_autocorrelation(stacks: list[np.ndarray], lags: int) -> np.ndarray:
+    """`residual_autocorrelation` of the rows of 2D arrays (runs of equal length stacked),
+    vectorized over the rows."""
+    num = np.zeros(lags)
+    den = 0.0
+    for r in stacks:
+        r = r - r.mean(1, keepdims=True)
+        den += float(np.sum(r * r))
+        for k in range(1, min(lags, r.shape[1] - 1) + 1):
+            num[k - 1] += float(np.sum(r[:, :-k] * r[:, k:]))
+    return num / den if den > 0 else np.zeros(lags)
+
+
 @dataclass(frozen=True)
 class CutoffChoice:
     """The automatic cut-off of one group of series (a point axis, a point, or the wing).
@@ -384,8 +397,8 @@ def choose_cutoff(series: list[np.ndarray], fps: float, *, grid: np.ndarray | No
         res = []
         for stack in by_len:  # one filtfilt call per run length
             r = stack - signal.filtfilt(b, a, stack, axis=-1)
-            res.extend(r[:, trim: r.shape[1] - trim])
-        rho, _ = residual_autocorrelation(res, lags)
+            res.append(r[:, trim: r.shape[1] - trim])
+        rho = _stacked_autocorrelation(res, lags)
         w = _white_ac(float(fc), float(fps), lags, convention)
         d = rho - w
         stats.append(float(d @ d))
