@@ -44,6 +44,8 @@ __all__ = ["BatchAngles", "batch_station_angles", "camber_degrees"]
 _T_DENSE = np.linspace(0.0, 1.0, _DENSE)
 _T_VEIN = np.linspace(0.0, 1.0, _VEIN_SAMPLES)
 _N_XI = 201
+#: Interior points within this fraction of the span of a station give its local misfit.
+LOCAL_SPAN = 0.1
 
 
 def _cross(a, b):
@@ -201,7 +203,13 @@ class BatchAngles:
         as `station_angles` does), and ``reason`` (F,) object: None for a measured frame, else why not
         (the pipeline's skip reasons). ``n_interior`` (F,) int: interior points of each
         frame's camber field (0: flat sections). ``d`` (F, K, 3): the unit chord vectors
-        (trailing to leading edge) at the stations."""
+        (trailing to leading edge) at the stations. ``camber_rms`` (F,) mm: the camber field's
+        RMS misfit at its interior points; ``camber_local_rms`` (F, K) mm the same of the
+        points within `LOCAL_SPAN` of each station (the whole field's where there are none, and
+        on the per-frame path), of the leave-one-out residuals ``r_i / (1 - h_ii)``;
+        ``camber_loo_noise_gain`` (F, K) the mean of ``1 / (1 - h_ii)`` there (the factor by
+        which a point's own noise variance enters its leave-one-out residual);
+        ``camber_n_par`` (F,) the camber field's number of coefficients."""
         X = np.asarray(X, float)
         F = X.shape[0]
         K = len(self.stations)
@@ -209,6 +217,10 @@ class BatchAngles:
                                                           "camber_gain")}  # fmt: skip
         out["reason"] = np.full(F, None, object)
         out["d"] = np.full((F, K, 3), np.nan)
+        out["camber_rms"] = np.full(F, np.nan)
+        out["camber_local_rms"] = np.full((F, K), np.nan)
+        out["camber_loo_noise_gain"] = np.ones((F, K))
+        out["camber_n_par"] = np.zeros(F, int)
         out["n_interior"] = np.zeros(F, int)
         sag = None
         if self.sagittal:
@@ -259,6 +271,9 @@ class BatchAngles:
         out["n_interior"][f] = surf.n_interior
         out["camber_gain"][f] = a["camber_gain"]
         out["d"][f] = surf.sections(self.stations)["d"]
+        out["camber_rms"][f] = surf.camber_rms
+        out["camber_local_rms"][f] = surf.camber_rms
+        out["camber_n_par"][f] = surf.coef.size if surf.interp is None else surf.n_interior
 
     def _names_for(self, X):
         # names only matter for the per-frame fallback: synthesize them from the indices
@@ -411,6 +426,7 @@ class BatchAngles:
             wc = np.where(ok, ch, 0.0)
             rhs = np.where(ok, eta, 0.0) * wc
             degs = np.array([camber_degrees(int(k)) if k >= 1 else (0, 0) for k in n_int])
+            lev = np.zeros(ok.shape)
             for ns, nc in {tuple(x) for x in degs.tolist()}:
                 if ns == 0:
                     continue
@@ -424,10 +440,33 @@ class BatchAngles:
                 b = (AwT @ rhs[sel][..., None])[..., 0]
                 c = np.linalg.solve(N, b[..., None])[..., 0]
                 coef[sel, :ns, :nc] = c.reshape(len(sel), ns, nc)
+                Ninv = np.linalg.inv(N)
+                lev[sel] = np.einsum("gmi,gij,gmj->gm", Aw, Ninv, Aw)  # leverages h_ii
                 full = (np.arange(ns)[:, None] * 3 + np.arange(nc)[None]).ravel()
                 cs = np.zeros((len(sel), 12, 12))
-                cs[:, full[:, None], full[None, :]] = np.linalg.inv(N)
+                cs[:, full[:, None], full[None, :]] = Ninv
                 cov[sel] = cs
+            pred = np.einsum("gmij,gij->gm", A, coef)
+            with np.errstate(invalid="ignore"):
+                r2 = np.where(ok, ((pred - np.where(ok, eta, 0.0)) * wc) ** 2, 0.0).sum(1)
+                c_rms = np.where(n_int > 0, np.sqrt(r2 / np.maximum(n_int, 1)), np.nan)
+            n_par = degs[:, 0] * degs[:, 1]
+            # the misfit near each station (interior points within 0.1 of the span)
+            near = ok[:, None, :] & (np.abs(s_y[:, None, :] - self.stations[None, :, None])
+                                     <= LOCAL_SPAN)  # (G, K, M)  # fmt: skip
+            # leave-one-out residuals r_i / (1 - h_ii): each point predicted by the others
+            loo = (pred - np.where(ok, eta, 0.0)) * wc / np.maximum(1.0 - lev, 1e-3)
+            r2m = np.where(ok, loo**2, 0.0)
+            cnt = near.sum(2)
+            inv_1h = np.where(ok, 1.0 / np.maximum(1.0 - lev, 1e-3), 0.0)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                c_local = np.where(cnt > 0, np.sqrt(np.sum(near * r2m[:, None, :], 2) / cnt),
+                                   c_rms[:, None])  # fmt: skip
+                c_gain = np.where(cnt > 0, np.sum(near * inv_1h[:, None, :], 2) / cnt, 1.0)
+        else:
+            c_rms, n_par = np.full(G, np.nan), np.zeros(G, int)
+            c_local = np.full((G, K), np.nan)
+            c_gain = np.ones((G, K))
         # camber at the stations: eta(s, xi) over 201 chordwise samples, signed extreme
         u = 2.0 * (st - lo[:, None]) / np.maximum(hi - lo, 1e-9)[:, None] - 1.0
         ps = legendre.legvander(u, 3)  # (G, K, 4)
@@ -454,6 +493,10 @@ class BatchAngles:
         out["n_interior"][f] = n_int[good]
         out["camber_gain"][f] = gain[good]
         out["d"][f] = d[good][:, :K]
+        out["camber_rms"][f] = c_rms[good]
+        out["camber_local_rms"][f] = c_local[good]
+        out["camber_loo_noise_gain"][f] = c_gain[good]
+        out["camber_n_par"][f] = n_par[good]
 
 
 def batch_station_angles(wing, names, X, vertical, sagittal_normal=None) -> dict:

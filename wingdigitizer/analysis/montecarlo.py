@@ -51,6 +51,8 @@ __all__ = [
     "data_noise_px",
     "monte_carlo",
     "monte_carlo_kinematics",
+    "systematic_errors",
+    "with_systematic",
     "reprojections",
     "RpeRegression",
     "draw_seed",
@@ -511,6 +513,16 @@ class KinematicsErrors:
     analytic : dict or None
         The same SDs by linearisation (`analytic_kinematics_sd`): ``incidence_sd``,
         ``twist_sd``, ``camber_sd`` (F, K), if computed.
+    components : dict or None
+        With `with_systematic`: what the SDs cover, (F, K) each: ``noise_*`` the Monte Carlo
+        draws' (click noise through filter, surfaces and angles), ``filter_*`` the filter's
+        own error (the angles' change when the signal the filter removed is put back,
+        `systematic_errors`), ``model_*`` the surface model's (camber only: the
+        leave-one-out misfit of the camber field near each station); the SDs are then
+        ``sqrt(noise^2 + filter^2 + model^2)``.
+    camber_loo2 : ndarray (F, K) or None
+        Mean over the draws of the camber field's squared leave-one-out misfit near each
+        station, mm^2 (`systematic_errors` takes the noise's share of it from there).
     """
 
     n_draws: int
@@ -520,6 +532,8 @@ class KinematicsErrors:
     camber_sd: np.ndarray
     seed: int
     analytic: dict | None = None
+    components: dict | None = None
+    camber_loo2: np.ndarray | None = None
 
     def worst_sd(self, analytic: bool = False) -> dict[str, float]:
         """The seed's table 2: the largest over stations of the RMS-over-frames SD (of the
@@ -581,8 +595,11 @@ class WingDraw:
     def __call__(self, X: np.ndarray) -> dict:
         r = self.angles(self.filtered(X))
         inc, tw = np.radians(r["incidence"]), np.radians(r["twist"])
-        return {"inc_sin": np.sin(inc), "inc_cos": np.cos(inc), "tw_sin": np.sin(tw),
-                "tw_cos": np.cos(tw), "camber": r["camber"]}  # fmt: skip
+        out = {"inc_sin": np.sin(inc), "inc_cos": np.cos(inc), "tw_sin": np.sin(tw),
+               "tw_cos": np.cos(tw), "camber": r["camber"]}  # fmt: skip
+        if "camber_local_rms" in r:  # the camber field's leave-one-out misfit (squared)
+            out["camber_loo2"] = r["camber_local_rms"] ** 2
+        return out
 
 
 class TemplateWingDraw(WingDraw):
@@ -629,6 +646,93 @@ class TemplateWingDraw(WingDraw):
             for k in out:
                 out[k][i] = a[k]
         return out
+
+
+def systematic_errors(result, camber_loo2=None) -> dict:
+    """The errors a Monte Carlo of the click noise does not see, per frame and station (F, K):
+
+    * ``filter_incidence``, ``filter_twist``, ``filter_camber``: the filter's distortion of the
+      signal: with ``H`` the zero-phase filter (same cut-offs and convention) and ``y = H s``
+      the filtered points, the signal it removed is ``(1 - H) s = sum_n>=1 (1 - H)^n y``;
+      three terms of the series are added back to ``y`` and the angles measured again (exact
+      to 1/8 where ``H >= 1/2``, the signal's band; where ``H`` is small ``y`` holds little and
+      three terms cannot amplify its noise);
+    * ``model_camber``: the smooth camber field's own error near each station: the RMS of
+      its leave-one-out residuals (each interior point predicted by the fit without it,
+      ``r_i / (1 - h_ii)``) within 0.1 of the span of the station, less what the points' own
+      noise (their filtered error, normal component) puts into them (``sigma^2 / (1 - h_ii)``),
+      over the local chord, in percentage points. Zero with
+      the interpolating surface (it passes through the points) and without interior points.
+
+    With ``camber_loo2`` (F, K), the Monte Carlo draws' mean squared leave-one-out misfit
+    (`KinematicsErrors.camber_loo2`), the noise's share is measured instead: a draw adds
+    the data's noise once more, so ``noise^2 = camber_loo2 - L^2`` and the model's
+    ``L^2 - noise^2 = 2 L^2 - camber_loo2`` (``L`` the data's local misfit).
+
+    ``result`` is an `AnalysisResult` (spline path)."""
+    from wingdigitizer.analysis.angles import wrap_deg
+    from wingdigitizer.analysis.batch import BatchAngles
+    from wingdigitizer.analysis.filtering import filter_trajectories
+    from wingdigitizer.analysis.pipeline import sagittal_normals
+
+    filt = result.filtered
+    wing = result.wing
+    names = list(result.point_names)
+    idx = {n: i for i, n in enumerate(names)}
+    def H(Y):
+        return filter_trajectories(Y, result.fps, cutoff=filt.cutoff_hz, names=names,
+                                   max_gap=0, convention=filt.convention).X  # fmt: skip
+
+    # the signal the filter removed, (1 - H) s = sum_n (1 - H)^n H s, from the filtered
+    # points H s: three terms (exact where H >= 0.5 to 1/8, and they cannot blow up the
+    # noise where H is small)
+    term = filt.X - H(filt.X)
+    removed = term.copy()
+    for _ in range(2):
+        term = term - H(term)
+        removed += term
+    again = filt.X + removed
+    batch = BatchAngles(wing, names, result.vertical)
+    sag2, _ = sagittal_normals(wing, again, idx, result.vertical)
+    a2 = batch(again, sag2)
+    out = {"filter_incidence": np.abs(wrap_deg(a2["incidence"] - result.incidence)),
+           "filter_twist": np.abs(wrap_deg(a2["twist"] - result.twist)),
+           "filter_camber": np.abs(a2["camber"] - result.camber)}  # fmt: skip
+    sag, _ = sagittal_normals(wing, filt.X, idx, result.vertical)
+    a = batch(filt.X, sag)
+    if wing.surface_model == "smooth":
+        inner = [idx[n] for v in wing.veins for n in v] + [idx[n] for n in wing.surface]
+        err = filt.error_mm[:, inner] if inner else np.zeros((result.n_frames, 0))
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            # the normal component of the points' RMS 3D error
+            noise = np.nan_to_num(np.sqrt(np.nanmean(err**2, 1)) / np.sqrt(3.0))
+            L2 = a["camber_local_rms"] ** 2
+            if camber_loo2 is not None:
+                mm = np.sqrt(np.clip(2.0 * L2 - camber_loo2, 0.0, None))
+            else:
+                mm = np.sqrt(np.clip(L2 - a["camber_loo_noise_gain"] * noise[:, None] ** 2,
+                                     0.0, None))  # fmt: skip
+            out["model_camber"] = np.nan_to_num(100.0 * mm / a["chord"])
+    else:
+        out["model_camber"] = np.zeros_like(result.camber)
+    return out
+
+
+def with_systematic(errors: KinematicsErrors, result) -> KinematicsErrors:
+    """``errors`` (the Monte Carlo's) with the `systematic_errors` of ``result`` added in
+    quadrature; `KinematicsErrors.components` keeps each part."""
+    import dataclasses
+
+    sy = systematic_errors(result, errors.camber_loo2)
+    comp = {"noise_incidence": errors.incidence_sd, "noise_twist": errors.twist_sd,
+            "noise_camber": errors.camber_sd, **sy,
+            "model_incidence": np.zeros_like(errors.incidence_sd),
+            "model_twist": np.zeros_like(errors.twist_sd)}  # fmt: skip
+    total = {k: np.sqrt(comp[f"noise_{k}"] ** 2 + np.nan_to_num(comp[f"filter_{k}"]) ** 2
+                        + comp[f"model_{k}"] ** 2) for k in ("incidence", "twist", "camber")}
+    return dataclasses.replace(errors, incidence_sd=total["incidence"], twist_sd=total["twist"],
+                               camber_sd=total["camber"], components=comp)  # fmt: skip
 
 
 def _circular_sd(mean_sin: np.ndarray, mean_cos: np.ndarray, n: int) -> np.ndarray:
@@ -691,7 +795,7 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
         n_draws=n, sigma_px=float(sigma_px),
         incidence_sd=_circular_sd(m["inc_sin"], m["inc_cos"], n),
         twist_sd=_circular_sd(m["tw_sin"], m["tw_cos"], n),
-        camber_sd=mc.sd["camber"], seed=int(seed))
+        camber_sd=mc.sd["camber"], seed=int(seed), camber_loo2=m.get("camber_loo2"))
 
 
 # ================================================= analytic (linearised) propagation

@@ -625,6 +625,10 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
                                     monte_carlo_workers, cancel=cancel)  # fmt: skip
         analytic = {k: np.where(undetermined, np.nan, an[k]) if k == "camber_sd" else an[k]
                     for k in ("incidence_sd", "twist_sd", "camber_sd")}  # fmt: skip
+    if template is None:  # the filter's and the surface model's own errors (issue 23)
+        from wingdigitizer.analysis.montecarlo import with_systematic
+
+        mc = with_systematic(mc, result)
     mc = dataclasses.replace(mc, camber_sd=np.where(undetermined, np.nan, mc.camber_sd),
                              analytic=analytic)  # fmt: skip
     params = {**result.parameters, "monte_carlo_draws": int(monte_carlo),
@@ -633,6 +637,11 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
               # what every draw fitted: the spline surfaces, or the template (warm-started
               # from the data's fit)
               "monte_carlo_method": "spline" if template is None else "template",
-              "analytic_errors": analytic is not None}  # fmt: skip
+              "analytic_errors": analytic is not None,
+              # what the SDs cover (docs/analysis.md)
+              "sd_covers": ("click noise (Monte Carlo, noise from the RPE with its degrees of "
+                            "freedom corrected) + the filter's own error + the camber field's "
+                            "leave-one-out error" if template is None else
+                            "click noise (Monte Carlo, template fits)")}  # fmt: skip
     report_progress(progress, 1.0, "errors done")
     return dataclasses.replace(result, errors=mc, parameters=params)
