@@ -157,6 +157,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         print(f"  Monte Carlo ({result.errors.n_draws} draws, {result.errors.sigma_px:.2f} px): "
               f"worst SD incidence {ws['incidence_sd']:.2f} deg, twist {ws['twist_sd']:.2f} "
               f"deg, camber {ws['camber_sd']:.2f} pp")  # fmt: skip
+        if result.parameters.get("sd_covers"):
+            print(f"    (the SDs cover: {result.parameters['sd_covers']})")
         if result.errors.analytic is not None:
             wa = result.errors.worst_sd(analytic=True)
             print(f"  analytic (linearised point covariance): worst SD incidence "

@@ -34,6 +34,8 @@ ParaView ``.pvd`` time series, PLY, or OBJ).
     /kinematics/incidence_sd_deg, twist_sd_deg, camber_sd_pct   (F, K), with a Monte Carlo run
                            (attrs monte_carlo_draws, monte_carlo_sigma_px, monte_carlo_method:
                            "spline" or "template", what the draws fitted)
+    /kinematics/sd_component_{noise,filter,model}_{incidence,twist,camber}   (F, K) what
+                           the SDs above are made of (in quadrature; attr sd_covers)
     /kinematics/incidence_sd_analytic_deg, twist_sd_analytic_deg, camber_sd_analytic_pct
                            (F, K) the same SDs by linearised propagation of the points'
                            covariance (docs/analysis.md)
@@ -203,6 +205,10 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
             k.attrs["monte_carlo_sigma_px"] = e.sigma_px
             k.attrs["monte_carlo_method"] = str(result.parameters.get("monte_carlo_method",
                                                                       "spline"))  # fmt: skip
+            if getattr(e, "components", None):  # what the SDs cover (issue 23)
+                k.attrs["sd_covers"] = str(result.parameters.get("sd_covers", ""))
+                for name, arr in e.components.items():
+                    k[f"sd_component_{name}"] = arr
             if getattr(e, "analytic", None) is not None:
                 k["incidence_sd_analytic_deg"] = e.analytic["incidence_sd"]
                 k["twist_sd_analytic_deg"] = e.analytic["twist_sd"]
