@@ -62,6 +62,8 @@ __all__ = [
     "data_noise_px",
     "monte_carlo",
     "monte_carlo_kinematics",
+    "systematic_errors",
+    "with_systematic",
     "reprojections",
     "RpeRegression",
     "draw_seed",
@@ -119,6 +121,16 @@ class KinematicsErrors:
     analytic : dict or None
         The same SDs by linearisation (`analytic_kinematics_sd`): ``incidence_sd``,
         ``twist_sd``, ``camber_sd`` (F, K), if computed.
+    components : dict or None
+        With `with_systematic`: what the SDs cover, (F, K) each: ``noise_*`` the Monte Carlo
+        draws' (click noise through filter, surfaces and angles), ``filter_*`` the filter's
+        own error (the angles' change when the signal the filter removed is put back,
+        `systematic_errors`), ``model_*`` the surface model's (camber only: the
+        leave-one-out misfit of the camber field near each station); the SDs are then
+        ``sqrt(noise^2 + filter^2 + model^2)``.
+    camber_loo2 : ndarray (F, K) or None
+        Mean over the draws of the camber field's squared leave-one-out misfit near each
+        station, mm^2 (`systematic_errors` takes the noise's share of it from there).
     """
 
     n_draws: int
@@ -128,6 +140,8 @@ class KinematicsErrors:
     camber_sd: np.ndarray
     seed: int
     analytic: dict | None = None
+    components: dict | None = None
+    camber_loo2: np.ndarray | None = None
 
     def worst_sd(self, analytic: bool = False) -> dict[str, float]:
         """The seed's table 2: the largest over stations of the RMS-over-frames SD (of the
@@ -157,7 +171,8 @@ class WingDraw:
     ``names``; picklable, so worker processes get it once.
     """
 
-    def __init__(self, names, wing, *, fps: float, cutoff, max_gap: int = 3) -> None:
+    def __init__(self, names, wing, *, fps: float, cutoff, max_gap: int = 3,
+                 convention: str = "matlab") -> None:  # fmt: skip
         from wingdigitizer.analysis.batch import BatchAngles
         from wingdigitizer.analysis.wing_frame import _WORLD_Z
 
@@ -166,6 +181,7 @@ class WingDraw:
         self.cols = [names.index(n) for n in self.pnames]
         self.idx = {n: i for i, n in enumerate(self.pnames)}
         self.wing, self.fps, self.cutoff, self.max_gap = wing, float(fps), cutoff, int(max_gap)
+        self.convention = convention
         self.vertical = _WORLD_Z if wing.vertical is None else np.asarray(wing.vertical, float)
         self.batch = BatchAngles(wing, self.pnames, self.vertical)
 
@@ -175,7 +191,7 @@ class WingDraw:
 
         return filter_trajectories(np.asarray(X, float)[:, self.cols], self.fps,
                                    cutoff=self.cutoff, names=self.pnames,
-                                   max_gap=self.max_gap).X  # fmt: skip
+                                   max_gap=self.max_gap, convention=self.convention).X  # fmt: skip
 
     def angles(self, Xf: np.ndarray) -> dict:
         """Station angles of filtered points ``Xf`` (F, P, 3) (`BatchAngles` output)."""
@@ -187,8 +203,11 @@ class WingDraw:
     def __call__(self, X: np.ndarray) -> dict:
         r = self.angles(self.filtered(X))
         inc, tw = np.radians(r["incidence"]), np.radians(r["twist"])
-        return {"inc_sin": np.sin(inc), "inc_cos": np.cos(inc), "tw_sin": np.sin(tw),
-                "tw_cos": np.cos(tw), "camber": r["camber"]}  # fmt: skip
+        out = {"inc_sin": np.sin(inc), "inc_cos": np.cos(inc), "tw_sin": np.sin(tw),
+               "tw_cos": np.cos(tw), "camber": r["camber"]}  # fmt: skip
+        if "camber_local_rms" in r:  # the camber field's leave-one-out misfit (squared)
+            out["camber_loo2"] = r["camber_local_rms"] ** 2
+        return out
 
 
 class TemplateWingDraw(WingDraw):
@@ -198,11 +217,12 @@ class TemplateWingDraw(WingDraw):
     `wingdigitizer.analysis.template_analysis` does for the data."""
 
     def __init__(self, names, wing, template, *, fps: float, cutoff, max_gap: int = 3,
-                 options=None, start=None) -> None:  # fmt: skip
+                 options=None, start=None, convention: str = "matlab") -> None:  # fmt: skip
         from wingdigitizer.analysis.template_analysis import template_columns
         from wingdigitizer.analysis.template_fit import TemplateModel
 
-        super().__init__(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap)
+        super().__init__(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap,
+                         convention=convention)  # fmt: skip
         names = [str(n) for n in names]
         t_cols, _ = template_columns(template, names, wing)
         self.pnames += [names[c] for c in t_cols if names[c] not in self.pnames]
@@ -230,10 +250,97 @@ class TemplateWingDraw(WingDraw):
         for i, surf in enumerate(surfs):
             if isinstance(surf, str):
                 continue
-            a = station_angles(surf, self.wing.stations, self.vertical)
+            a = station_angles(surf, self.wing.stations, self.vertical, self.wing.incidence)
             for k in out:
                 out[k][i] = a[k]
         return out
+
+
+def systematic_errors(result, camber_loo2=None) -> dict:
+    """The errors a Monte Carlo of the click noise does not see, per frame and station (F, K):
+
+    * ``filter_incidence``, ``filter_twist``, ``filter_camber``: the filter's distortion of the
+      signal: with ``H`` the zero-phase filter (same cut-offs and convention) and ``y = H s``
+      the filtered points, the signal it removed is ``(1 - H) s = sum_n>=1 (1 - H)^n y``;
+      three terms of the series are added back to ``y`` and the angles measured again (exact
+      to 1/8 where ``H >= 1/2``, the signal's band; where ``H`` is small ``y`` holds little and
+      three terms cannot amplify its noise);
+    * ``model_camber``: the smooth camber field's own error near each station: the RMS of
+      its leave-one-out residuals (each interior point predicted by the fit without it,
+      ``r_i / (1 - h_ii)``) within 0.1 of the span of the station, less what the points' own
+      noise (their filtered error, normal component) puts into them (``sigma^2 / (1 - h_ii)``),
+      over the local chord, in percentage points. Zero with
+      the interpolating surface (it passes through the points) and without interior points.
+
+    With ``camber_loo2`` (F, K), the Monte Carlo draws' mean squared leave-one-out misfit
+    (`KinematicsErrors.camber_loo2`), the noise's share is measured instead: a draw adds
+    the data's noise once more, so ``noise^2 = camber_loo2 - L^2`` and the model's
+    ``L^2 - noise^2 = 2 L^2 - camber_loo2`` (``L`` the data's local misfit).
+
+    ``result`` is an `AnalysisResult` (spline path)."""
+    from wingdigitizer.analysis.angles import wrap_deg
+    from wingdigitizer.analysis.batch import BatchAngles
+    from wingdigitizer.analysis.filtering import filter_trajectories
+    from wingdigitizer.analysis.pipeline import sagittal_normals
+
+    filt = result.filtered
+    wing = result.wing
+    names = list(result.point_names)
+    idx = {n: i for i, n in enumerate(names)}
+    def H(Y):
+        return filter_trajectories(Y, result.fps, cutoff=filt.cutoff_hz, names=names,
+                                   max_gap=0, convention=filt.convention).X  # fmt: skip
+
+    # the signal the filter removed, (1 - H) s = sum_n (1 - H)^n H s, from the filtered
+    # points H s: three terms (exact where H >= 0.5 to 1/8, and they cannot blow up the
+    # noise where H is small)
+    term = filt.X - H(filt.X)
+    removed = term.copy()
+    for _ in range(2):
+        term = term - H(term)
+        removed += term
+    again = filt.X + removed
+    batch = BatchAngles(wing, names, result.vertical)
+    sag2, _ = sagittal_normals(wing, again, idx, result.vertical)
+    a2 = batch(again, sag2)
+    out = {"filter_incidence": np.abs(wrap_deg(a2["incidence"] - result.incidence)),
+           "filter_twist": np.abs(wrap_deg(a2["twist"] - result.twist)),
+           "filter_camber": np.abs(a2["camber"] - result.camber)}  # fmt: skip
+    sag, _ = sagittal_normals(wing, filt.X, idx, result.vertical)
+    a = batch(filt.X, sag)
+    if wing.surface_model == "smooth":
+        inner = [idx[n] for v in wing.veins for n in v] + [idx[n] for n in wing.surface]
+        err = filt.error_mm[:, inner] if inner else np.zeros((result.n_frames, 0))
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            # the normal component of the points' RMS 3D error
+            noise = np.nan_to_num(np.sqrt(np.nanmean(err**2, 1)) / np.sqrt(3.0))
+            L2 = a["camber_local_rms"] ** 2
+            if camber_loo2 is not None:
+                mm = np.sqrt(np.clip(2.0 * L2 - camber_loo2, 0.0, None))
+            else:
+                mm = np.sqrt(np.clip(L2 - a["camber_loo_noise_gain"] * noise[:, None] ** 2,
+                                     0.0, None))  # fmt: skip
+            out["model_camber"] = np.nan_to_num(100.0 * mm / a["chord"])
+    else:
+        out["model_camber"] = np.zeros_like(result.camber)
+    return out
+
+
+def with_systematic(errors: KinematicsErrors, result) -> KinematicsErrors:
+    """``errors`` (the Monte Carlo's) with the `systematic_errors` of ``result`` added in
+    quadrature; `KinematicsErrors.components` keeps each part."""
+    import dataclasses
+
+    sy = systematic_errors(result, errors.camber_loo2)
+    comp = {"noise_incidence": errors.incidence_sd, "noise_twist": errors.twist_sd,
+            "noise_camber": errors.camber_sd, **sy,
+            "model_incidence": np.zeros_like(errors.incidence_sd),
+            "model_twist": np.zeros_like(errors.twist_sd)}  # fmt: skip
+    total = {k: np.sqrt(comp[f"noise_{k}"] ** 2 + np.nan_to_num(comp[f"filter_{k}"]) ** 2
+                        + comp[f"model_{k}"] ** 2) for k in ("incidence", "twist", "camber")}
+    return dataclasses.replace(errors, incidence_sd=total["incidence"], twist_sd=total["twist"],
+                               camber_sd=total["camber"], components=comp)  # fmt: skip
 
 
 def _circular_sd(mean_sin: np.ndarray, mean_cos: np.ndarray, n: int) -> np.ndarray:
@@ -245,6 +352,7 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
                            fps: float, sigma_px: float, cutoff, n_draws: int = 100,
                            max_gap: int = 3, seed: int = 0, workers: int | None = None,
                            template=None, template_options=None, template_start=None,
+                           convention: str = "matlab",
                            progress: Callable[[float, str], None] | None = None,
                            cancel: Callable[[], bool] | None = None) -> KinematicsErrors:  # fmt: skip
     """Standard deviations of incidence, twist and camber by Monte Carlo (seed 3.2.3).
@@ -282,10 +390,12 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
         raise InputError(f"visibility must have shape ({rig.n_cameras}, {F}, {N}), got "
                          f"{vis.shape}")  # fmt: skip
     if template is None:
-        fn = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap)
+        fn = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap,
+                      convention=convention)  # fmt: skip
     else:
         fn = TemplateWingDraw(names, wing, template, fps=fps, cutoff=cutoff, max_gap=max_gap,
-                              options=template_options, start=template_start)  # fmt: skip
+                              options=template_options, start=template_start,
+                              convention=convention)  # fmt: skip
     mc = monte_carlo(fn, rig, X, vis, sigma_px, n_draws, seed=seed, workers=workers,
                      progress=progress, cancel=cancel)  # fmt: skip
     m, n = mc.mean, mc.n_draws
@@ -293,7 +403,7 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
         n_draws=n, sigma_px=float(sigma_px),
         incidence_sd=_circular_sd(m["inc_sin"], m["inc_cos"], n),
         twist_sd=_circular_sd(m["tw_sin"], m["tw_cos"], n),
-        camber_sd=mc.sd["camber"], seed=int(seed))
+        camber_sd=mc.sd["camber"], seed=int(seed), camber_loo2=m.get("camber_loo2"))
 
 
 # ================================================= analytic (linearised) propagation
@@ -306,7 +416,8 @@ def _filter_operator(n: int, b: np.ndarray, a: np.ndarray) -> np.ndarray:
 
 
 def filtered_covariance(cov: np.ndarray, raw: np.ndarray, cutoff: np.ndarray, fps: float, *,
-                        max_gap: int = 3, min_run: int | None = None) -> np.ndarray:
+                        max_gap: int = 3, min_run: int | None = None,
+                        convention: str = "matlab") -> np.ndarray:  # fmt: skip
     """Covariances (F, P, 3, 3) of filtered points from those of the raw points (F, P, 3, 3).
 
     Exactly as `filter_trajectories` filters (per point and axis cut-offs ``cutoff`` (P, 3),
@@ -346,7 +457,7 @@ def filtered_covariance(cov: np.ndarray, raw: np.ndarray, cutoff: np.ndarray, fp
             if n < min_run or not np.isfinite(cutoff[j]).any():
                 out[s0:e0, j] = block
                 continue
-            coefs = [None if not np.isfinite(fc) else butterworth_coefficients(fc, fps)
+            coefs = [None if not np.isfinite(fc) else butterworth_coefficients(fc, fps, convention)
                      for fc in cj]  # fmt: skip
             if n <= _MAX_OPERATOR:
                 out[s0:e0, j] = _run_covariance(block, coefs, cj, ops)
@@ -431,6 +542,7 @@ def _jac_run(points) -> dict:
 def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, names, wing, *,
                            fps: float, sigma_px: float, cutoff, max_gap: int = 3,
                            step_mm: float = 1e-4, workers: int | None = 1,
+                           convention: str = "matlab",
                            cancel: Callable[[], bool] | None = None) -> dict:  # fmt: skip
     """Standard deviations of incidence, twist and camber by linearisation (no draws).
 
@@ -450,7 +562,7 @@ def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
 
     X = np.asarray(X, float)
     F = X.shape[0]
-    draw = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap)
+    draw = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap, convention=convention)
     cols = draw.cols
     Xr = X[:, cols]
     P = Xr.shape[1]
@@ -461,9 +573,11 @@ def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
     if ok.any():
         cov_raw[ok] = rig.reconstruct(uv[:, ok], sigma=float(sigma_px)).covariance
     cov_raw = cov_raw.reshape(F, P, 3, 3)
-    filt = filter_trajectories(Xr, draw.fps, cutoff=cutoff, names=draw.pnames, max_gap=max_gap)
+    filt = filter_trajectories(Xr, draw.fps, cutoff=cutoff, names=draw.pnames, max_gap=max_gap,
+                               convention=convention)  # fmt: skip
     cut = filt.cutoff_hz
-    cov_f = filtered_covariance(cov_raw, Xr, cut, draw.fps, max_gap=max_gap)
+    cov_f = filtered_covariance(cov_raw, Xr, cut, draw.fps, max_gap=max_gap,
+                                convention=convention)  # fmt: skip
     Xf = filt.X
     base = draw.angles(Xf)
     K = base["incidence"].shape[1]

@@ -23,14 +23,21 @@ def sagittal_normals(wing: WingDefinition, X: np.ndarray, idx: dict[str, int],
                      vertical: np.ndarray) -> tuple[np.ndarray, list[str]]:
     """Unit normals (F, 3) of the sagittal plane per frame of (filtered) points ``X`` (F, P, 3)
     with columns ``idx``, and warnings: from the body points (vertical x body axis) when the
-    chordlines are parallel to the sagittal plane and the wing names two or more, else the
-    definition's ``sagittal_normal`` (world +y without one)."""
+    chordlines are parallel to the sagittal plane and the wing names two or more (with the
+    three-point body mapping: the body frame's left axis ``y_b``), else the definition's
+    ``sagittal_normal`` (world +y without one)."""
     F = X.shape[0]
     warnings: list[str] = []
     sag = np.broadcast_to(_WORLD_Y if wing.sagittal_normal is None else wing.sagittal_normal,
                           (F, 3)).copy()  # fmt: skip
     if wing.chordlines == "parallel-to-sagittal-plane":
-        if len(wing.body) >= 2:
+        if wing.body_frame:  # the body frame's left axis y_b
+            from wingdigitizer.analysis.body import body_frame
+
+            bf = wing.body_frame
+            sag = body_frame(*(X[:, idx[bf[r]]] for r in ("antennae_base", "labrum_tip",
+                                                           "abdomen_tip")))[:, 1]  # fmt: skip
+        elif len(wing.body) >= 2:
             a = X[:, idx[wing.body[0]]] - X[:, idx[wing.body[-1]]]
             n = np.cross(vertical, a)
             nn = np.linalg.norm(n, axis=1, keepdims=True)
