@@ -53,13 +53,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    "OpenCV before 4.6 (legacy pattern)")  # fmt: skip
     p.add_argument("--dot-diameter", type=float, metavar="MM", help="dot diameter, mm "
                    "(default half the pitch)")  # fmt: skip
-    p.add_argument("--distortion", choices=("none", "radial", "brown", "rational"),
-                   default="none",
-                   help="lens model: none (paper: c only, principal point at the image centre), "
-                   "radial (+ principal point, k1..k3), brown (+ p1, p2), rational (+ k4..k6, OpenCV's "
-                   "rational model, for wide-angle lenses)")  # fmt: skip
+    p.add_argument("--distortion", choices=("auto", "none", "radial", "brown", "rational"),
+                   default="auto",
+                   help="lens model: auto (default: chosen per camera, with the aspect ratio, by "
+                   "held-out error), none (paper: c only, principal point at the image centre), "
+                   "radial (+ principal point, k1..k3), brown (+ p1, p2), rational (+ k4..k6, "
+                   "OpenCV's rational model, for wide-angle lenses)")  # fmt: skip
     p.add_argument("--aspect", action="store_true", help="estimate non-square pixels "
-                   "(fy != fx, an aspect ratio per camera)")
+                   "(fy != fx, an aspect ratio per camera; with auto: for every camera)")
     p.add_argument("--bright-dots", action="store_true", help="bright dots on a dark field")
     p.add_argument("--points", metavar="FILE.csv", help="calibrate from a table of detections "
                    "(columns camera, instant, row, col, x, y) instead of images")  # fmt: skip

@@ -79,7 +79,7 @@ DISTORTION_MODELS = {
     "brown": ("c", "u0", "v0", "k1", "k2", "k3", "p1", "p2"),
     "rational": ("c", "u0", "v0", "k1", "k2", "k3", "p1", "p2", "k4", "k5", "k6"),
 }
-_MODEL_CHOICES = "none, radial, brown or rational"
+_MODEL_CHOICES = "auto, none, radial, brown or rational"
 #: Rayleigh median of |r| for per-axis sigma 1: median(|r|) = sigma sqrt(2 ln 2).
 _RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
 #: An image with more than this fraction of its points rejected is dropped whole.
@@ -122,10 +122,28 @@ def _free_mask(cameras: Sequence[Camera] | int, model: str, *, fix_first_pose: b
     return free
 
 
-def _with_model(cameras: Sequence[Camera], model: str, aspect: bool) -> list[Camera]:
-    """The cameras in the parameter layout that ``model`` (and a free aspect ratio) needs."""
-    lens = "rational" if model == "rational" else "brown"
-    return [c.with_lens_model(lens, aspect_in_params=aspect) for c in cameras]
+def _with_model(cameras: Sequence[Camera], model, aspect) -> list[Camera]:
+    """The cameras in the parameter layout that ``model`` (and a free aspect ratio) needs.
+
+    ``model`` and ``aspect`` are one value for all cameras or one per camera.
+    """
+    n = len(cameras)
+    models = [model] * n if isinstance(model, str) else list(model)
+    aspects = [aspect] * n if isinstance(aspect, bool | np.bool_) else list(aspect)
+    return [c.with_lens_model("rational" if m == "rational" else "brown", aspect_in_params=bool(a))
+            for c, m, a in zip(cameras, models, aspects, strict=True)]  # fmt: skip
+
+
+def _free_masks(cameras: Sequence[Camera], models: Sequence[str], aspects: Sequence[bool], *,
+                fix_first_pose: bool) -> list[np.ndarray]:  # fmt: skip
+    """`_free_mask` with a model and an aspect flag per camera."""
+    return [_free_mask([c], m, fix_first_pose=fix_first_pose and k == 0, aspect=bool(a))[0]
+            for k, (c, m, a) in enumerate(zip(cameras, models, aspects, strict=True))]
+
+
+def _model_label(models: Sequence[str]) -> str:
+    """One model's name, or ``"auto"`` when the cameras' models differ."""
+    return models[0] if len(set(models)) == 1 else "auto"
 
 
 @dataclass(frozen=True, eq=False)
@@ -245,13 +263,15 @@ def calibrate_observations(
     obs : TargetObservations
         Grid points per camera and instant (each image labelled on its own; the
         labelling ambiguity is resolved here when ``resolve_symmetry``).
-    distortion : {"none", "radial", "brown", "rational"}
+    distortion : {"none", "radial", "brown", "rational", "auto"}
         ``none``: one principal distance per camera, principal point at the image
         centre (the paper's model); ``radial`` adds k1..k3 and the principal
         point; ``brown`` adds p1, p2; ``rational`` adds OpenCV's k4..k6 (wide-angle
-        lenses).
+        lenses); ``auto`` chooses one of them and the aspect ratio per camera by
+        cross-validation over the instants (`wingdigitizer.calibration.model_select`).
     aspect : bool
-        Estimate an aspect ratio (non-square pixels, fy != fx) per camera.
+        Estimate an aspect ratio (non-square pixels, fy != fx) per camera (with
+        ``auto``: always, instead of where the held-out error calls for it).
     holdout : int, optional
         Number of instants held out for validation; default a fifth when there are
         at least 10 usable instants, else none.
@@ -291,7 +311,7 @@ def calibrate_observations(
         or dot diameter that does not fit the images.
     wingdigitizer.errors.Cancelled
     """
-    if distortion not in DISTORTION_MODELS:
+    if distortion not in DISTORTION_MODELS and distortion != "auto":
         raise InputError(f"unknown distortion model {distortion!r}; choose {_MODEL_CHOICES}")
     if loss not in LOSSES:
         raise InputError(f"unknown loss {loss!r}; choose one of {', '.join(LOSSES)}")
@@ -352,16 +372,34 @@ def calibrate_observations(
         return bundle_adjust(problem, cams, poses, progress=_sub(progress, lo, hi),
                              **{**kw, **override})  # fmt: skip
 
+    # The lens model of each camera: given, or chosen by cross-validation over the instants.
+    selection = None
+    if distortion == "auto":
+        from wingdigitizer.calibration.model_select import choose_models_planar
+
+        report_progress(progress, 0.08, "choosing each camera's lens model by cross-validation")
+        choices = choose_models_planar(uv, points, base_valid, used.camera_names,
+                                       used.image_sizes,
+                                       [c.principal_distance for c in init.cameras],
+                                       views=is_calib, cancel=cancel)  # fmt: skip
+        models = [c.model for c in choices]
+        aspects = [c.aspect or aspect for c in choices]
+        selection = [c.to_dict() for c in choices]
+        for c in choices:
+            report_progress(progress, 0.09, f"{c.camera}: lens model {c.model}"
+                            + (" with aspect ratio" if c.aspect else ""))  # fmt: skip
+    else:
+        models, aspects = [distortion] * nc, [bool(aspect)] * nc
     # Pinhole first (robust start), then the lens model.
     pin = _free_mask(init.cameras, "none", fix_first_pose=True)
-    lens = distortion != "none" or aspect
+    lens = any(m != "none" for m in models) or any(aspects)
     # The pinhole fit is only a start for a lens model: on a wide-angle lens it is fitted to
     # the image's centre, where the lens is nearly a pinhole (on all 186 views of a 100-degree
     # lens it stalls at 37 px RMS and leaves poses that the lens model cannot recover).
     res = adjust(pin, _central(base_valid, uv, init.cameras) if lens else base_valid,
                  init.cameras, init.poses, 0.1, 0.3)  # fmt: skip
-    model_cams = _with_model(res.cameras, distortion, aspect)
-    free = _free_mask(model_cams, distortion, fix_first_pose=True, aspect=aspect)
+    model_cams = _with_model(res.cameras, models, aspects)
+    free = _free_masks(model_cams, models, aspects, fix_first_pose=True)
     if lens:
         start = np.where(np.isfinite(res.poses), res.poses, init.poses)
         for i in np.flatnonzero(~np.isfinite(res.poses).all(1) & base_valid.any(axis=(0, 2))):
@@ -533,7 +571,7 @@ def calibrate_observations(
         init=init,
         result=res,
         rig=rig,
-        distortion=distortion,
+        distortion=_model_label(models) if distortion == "auto" else distortion,
         valid=valid,
         base_valid=base_valid,
         rejected=rejected,
@@ -548,8 +586,10 @@ def calibrate_observations(
         origin_grid=origin_grid,
         input_description=input_description,
         loss=loss,
-        aspect=aspect,
+        aspect=aspect if distortion != "auto" else any(aspects),
         readmitted=readmitted,
+        per_camera_models=list(zip(used.camera_names, models, aspects, strict=True)),
+        model_selection=selection,
     )
     rig = CameraRig(cams_w, report=report)
     report_progress(progress, 1.0, "calibration done")

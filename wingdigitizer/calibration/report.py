@@ -29,6 +29,7 @@ _MODEL_TEXT = {
     "(Brown 1966)",
     "rational": "principal distance, principal point, rational radial (k1, k2, k3)/(k4, k5, k6) "
     "and tangential p1, p2 (OpenCV's rational model)",
+    "auto": "a lens model per camera, chosen by held-out error (see model.per_camera)",
 }
 
 
@@ -36,6 +37,26 @@ def model_text(distortion: str, aspect: bool = False) -> str:
     """The report's description of a lens model (and of non-square pixels)."""
     text = _MODEL_TEXT[distortion]
     return text + ("; non-square pixels (aspect ratio a = fy/fx estimated)" if aspect else "")
+
+
+def model_dict(distortion: str, aspect: bool, per_camera=None, selection=None) -> dict:
+    """The report's ``model``: the model, and with ``auto`` each camera's and the choice."""
+    out = {"distortion": distortion, "description": model_text(distortion, aspect),
+           "aspect_ratio_estimated": bool(aspect)}  # fmt: skip
+    if per_camera is not None:
+        out["per_camera"] = {name: {"distortion": m, "aspect_ratio_estimated": bool(a)}
+                             for name, m, a in per_camera}  # fmt: skip
+    if selection is not None:
+        out["selection"] = selection
+        out["selection_method"] = (
+            "per camera, each candidate fitted on the other folds' instants and scored on the "
+            "held-out instants' points (their poses fitted with the intrinsics fixed); the "
+            "simplest candidate within 1% of the lowest held-out RMS is chosen, never one "
+            "with an undetermined parameter"
+        )
+    return out
+
+
 _WARN_C_RELATIVE = 0.001  # as wingdigitizer.calibration.pipeline
 _MAX_LISTED_OUTLIERS = 500
 
@@ -124,6 +145,8 @@ def build_report(
     loss: str,
     aspect: bool = False,
     readmitted: Sequence[tuple[int, int, str]] = (),
+    per_camera_models: Sequence[tuple[str, str, bool]] | None = None,
+    model_selection: list | None = None,
 ) -> dict:
     """The report of a grid calibration (see docs/calibration.md for the fields)."""
     from wingdigitizer import __version__
@@ -204,8 +227,7 @@ def build_report(
         "target": {"kind": "grid", "rows": used.grid_shape[0] if used.grid_shape else None,
                    "cols": used.grid_shape[1] if used.grid_shape else None, "pitch_mm": pitch,
                    "dot_diameter_mm": obs.dot_diameter},  # fmt: skip
-        "model": {"distortion": distortion, "description": model_text(distortion, aspect),
-                  "aspect_ratio_estimated": bool(aspect)},
+        "model": model_dict(distortion, aspect, per_camera_models, model_selection),
         "world_frame": frame,
         "cameras": list(cams),
         "instants": {
@@ -386,6 +408,12 @@ def format_report(report: dict) -> str:
     L.append(f"Calibration report ({report.get('software', 'wingdigitizer')})")
     L.append(f"  method: {report.get('method')}")
     L.append(f"  model: {report['model']['distortion']} ({report['model']['description']})")
+    sel = report["model"].get("selection")
+    if sel:
+        from wingdigitizer.calibration.model_select import format_choices
+
+        L.append("  lens model per camera (held-out RMS of every candidate; chosen in []):")
+        L += ["  " + line for line in format_choices(sel)]
     L.append(f"  world frame: {report.get('world_frame')}")
     tgt = report.get("target", {})
     if tgt.get("kind") == "grid":

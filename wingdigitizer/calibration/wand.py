@@ -470,13 +470,17 @@ def _axis_frame(rig: CameraRig, axis_uv: np.ndarray, mode: str = "xz") -> np.nda
     return T
 
 
-def _free_mask(cameras: Sequence[Camera], model: str) -> np.ndarray:
-    if model not in WAND_MODELS:
-        raise InputError(f"unknown lens model {model!r}; choose {', '.join(WAND_MODELS)}")
+def _free_mask(cameras: Sequence[Camera], model) -> np.ndarray:
+    """Free parameters: ``model`` one name for all cameras or one per camera."""
+    models = [model] * len(cameras) if isinstance(model, str) else list(model)
+    for m in models:
+        if m not in WAND_MODELS:
+            raise InputError(f"unknown lens model {m!r}; choose auto, {', '.join(WAND_MODELS)}")
     names = _param_names(cameras[0])
     free = np.zeros((len(cameras), len(names)), bool)
-    for p in WAND_MODELS[model] + ("rx", "ry", "rz", "X0", "Y0", "Z0"):
-        free[:, names.index(p)] = True
+    for k, m in enumerate(models):
+        for p in WAND_MODELS[m] + ("rx", "ry", "rz", "X0", "Y0", "Z0"):
+            free[k, names.index(p)] = True
     for p in ("rx", "ry", "rz", "X0", "Y0", "Z0"):
         free[0, names.index(p)] = False
     return free
@@ -612,7 +616,8 @@ def _calibrate(
 
     # 3. Adjustment: pinhole, then the lens model, then outlier rejection.
     res = adjust(free, cams0, pts0, ends0, 0.1, 0.4)
-    if distortion != "none":
+    models = [distortion] * nc if isinstance(distortion, str) else list(distortion)
+    if any(m != "none" for m in models):
         res = adjust(free_model, res.cameras, res.points, res.wand_ends, 0.4, 0.6)
     n_rejected = 0
     threshold = None
@@ -696,7 +701,12 @@ def _calibrate(
             lh = np.linalg.norm(np.diff(Xh.reshape(-1, 2, 3), axis=1)[:, 0], axis=1)
             ok = np.isfinite(lh)
             err = lh[ok] - wand_length
+            with np.errstate(invalid="ignore"):
+                per_h = [_f(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else None
+                         for r in rpe_h]  # fmt: skip
             holdout_stats = {
+                "_rpe": rpe_h,
+                "per_camera_rms_px": dict(zip(names, per_h, strict=True)),
                 "n_frames": int(ok.sum()), "n_observations_screened_out": n_drop_h,
                 "mean_length_mm": _f(np.mean(lh[ok])),
                 "mean_error_mm": _f(np.mean(err)), "sd_mm": _f(np.std(err, ddof=1)),
@@ -715,7 +725,8 @@ def _calibrate(
         with np.errstate(invalid="ignore"):
             per = [_f(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else None
                    for r in rpe_h]  # fmt: skip
-        holdout_stats = {"n_points": int(ok.sum()), "n_observations_screened_out": n_drop_h,
+        holdout_stats = {"_rpe": rpe_h, "n_points": int(ok.sum()),
+                         "n_observations_screened_out": n_drop_h,
                          "rms_rpe_px": _f(np.sqrt(np.nanmean(rpe_h**2))),
                          "per_camera_rms_px": dict(zip(names, per, strict=True)),
                          "note": "held-out points triangulated freely with the final cameras; "
@@ -741,7 +752,8 @@ def _calibrate(
         "method": "easyWand's (Theriault et al. 2014): pairwise essential matrices chained over "
         "the cameras, then a sparse bundle adjustment with the 3D points as unknowns"
         + (" and the wand length as a hard constraint" if has_wand else ""),
-        "lens_model": distortion,
+        "lens_model": models[0] if len(set(models)) == 1 else "auto",
+        "lens_model_per_camera": dict(zip(names, models, strict=True)),
         "principal_distance_start": {"source": focal_source, "values_px": [float(c) for c in cs]},
         "initial": init_info,
         "cameras": list(names),
@@ -768,9 +780,100 @@ def _calibrate(
     }  # fmt: skip
     from wingdigitizer.io.calibration import _json_safe
 
+    raw_holdout = holdout_stats.pop("_rpe") if holdout_stats else None
     report = _json_safe(report)
+    report["_holdout_rpe"] = raw_holdout  # for _calibrate_any; removed there
     report_progress(progress, 1.0, "calibration done")
     return WandCalibrationResult(CameraRig(cams_w, report=report), report, res, T)
+
+
+#: A richer lens model must lower a camera's held-out RPE by more than this to be chosen.
+_AUTO_TOLERANCE = 0.01
+#: Standard error (fraction of c) above which a lens model's parameter is undetermined.
+_AUTO_MAX_SE = 0.05
+
+
+def _calibrate_any(**kw):
+    """`_calibrate`, with ``distortion="auto"`` choosing each camera's model by held-out RPE.
+
+    Every candidate of `WAND_MODELS` is calibrated on the same frames; each camera takes the
+    simplest model within `_AUTO_TOLERANCE` of its lowest held-out RPE (held-out wand
+    frames or points, triangulated freely with the candidate's cameras) whose c, u0, v0 are
+    determined (standard error at most `_AUTO_MAX_SE` of c). Without held-out data the
+    a-posteriori sigma0 (which counts the parameters) decides. Cameras whose choices differ
+    are calibrated again together with their own models.
+    """
+    if kw["distortion"] != "auto":
+        res = _calibrate(**kw)
+        res.report.pop("_holdout_rpe", None)
+        return res
+    progress = kw.get("progress")
+    runs = {}
+    errors = {}
+    for j, m in enumerate(WAND_MODELS):
+        report_progress(progress, 0.0, f"lens model auto: trying {m}")
+        try:
+            runs[m] = _calibrate(**{**kw, "distortion": m,
+                                    "progress": _sub(progress, j / 4, (j + 1) / 4)})
+        except InputError as e:
+            errors[m] = str(e)
+    if not runs:
+        raise InputError(next(iter(errors.values())))
+    any_run = next(iter(runs.values()))
+    names = any_run.report["cameras"]
+    table = {n: [] for n in names}
+    chosen = []
+    for n in names:
+        for m in WAND_MODELS:
+            if m not in runs:
+                table[n].append({"model": m, "aspect": False, "determined": False,
+                                 "reason": errors[m], "held_out_rms_px": None})
+                continue
+            rep = runs[m].report
+            h = (rep.get("holdout") or {}).get("per_camera_rms_px") or {}
+            fig = h.get(n)
+            par = rep["parameters"][n]
+            c = par["c"]["value"]
+            why = [f"{p} +- {par[p]['std_error']:.3g}" for p in ("c", "u0", "v0")
+                   if par[p].get("std_error") is not None and
+                   not par[p]["std_error"] <= _AUTO_MAX_SE * c]  # fmt: skip
+            table[n].append({"model": m, "aspect": False, "n_parameters": len(WAND_MODELS[m]),
+                             "held_out_rms_px": fig,
+                             "in_sample_rms_px": rep["rpe"]["per_camera_rms_px"].get(n),
+                             "sigma0_px": rep["rpe"]["sigma0_px"], "determined": not why,
+                             **({"reason": "undetermined: " + "; ".join(why)} if why else {})})
+        k = names.index(n)
+        errs = []
+        for m in WAND_MODELS:
+            raw = runs[m].report.get("_holdout_rpe") if m in runs else None
+            errs.append(None if raw is None else np.asarray(raw, float)[k])
+        from wingdigitizer.calibration.model_select import pick_simplest
+
+        j = pick_simplest(table[n], errs, tolerance=_AUTO_TOLERANCE) if all(
+            e is not None for e in errs if e is not None) and any(
+            e is not None for e in errs) else None  # fmt: skip
+        if j is None:  # no held-out data: sigma0 (which counts the parameters) decides
+            ok = [r for r in table[n] if r["determined"] and r.get("sigma0_px") is not None]
+            lo = min((r["sigma0_px"] for r in ok), default=None)
+            pick = "none" if lo is None else min(
+                (r for r in ok if r["sigma0_px"] <= lo * (1 + _AUTO_TOLERANCE)),
+                key=lambda r: r["n_parameters"])["model"]  # fmt: skip
+        else:
+            pick = table[n][j]["model"]
+        for r in table[n]:
+            r["chosen"] = r["model"] == pick
+        chosen.append(pick)
+    if len(set(chosen)) == 1 and chosen[0] in runs:
+        result = runs[chosen[0]]
+    else:
+        result = _calibrate(**{**kw, "distortion": chosen})
+    for r in list(runs.values()) + [result]:
+        r.report.pop("_holdout_rpe", None)
+    sel = [{"camera": n, "model": m, "aspect": False, "candidates": table[n],
+            "note": "held-out RPE of each candidate's calibration"}
+           for n, m in zip(names, chosen, strict=True)]  # fmt: skip
+    result.report["lens_model_selection"] = sel
+    return result
 
 
 def calibrate_wand(
@@ -809,9 +912,10 @@ def calibrate_wand(
     axis_mode : {"xz", "plane"}
     focal : float or sequence of float, px, optional
         Principal distances to start from; default estimated from the data.
-    distortion : {"none", "radial", "brown"}
+    distortion : {"none", "radial", "brown", "auto"}
         ``none``: principal distance only; ``radial`` adds the principal point, k1, k2;
-        ``brown`` adds p1, p2.
+        ``brown`` adds p1, p2; ``auto`` chooses per camera by held-out RPE
+        (`_calibrate_any`).
     holdout : int, optional
         Wand frames held out for validation (default a fifth when there are >= 10).
 
@@ -819,7 +923,7 @@ def calibrate_wand(
     -------
     WandCalibrationResult
     """
-    return _calibrate(wand_uv=wand_uv, wand_length=float(wand_length), point_uv=background_uv,
+    return _calibrate_any(wand_uv=wand_uv, wand_length=float(wand_length), point_uv=background_uv,
                       image_sizes=image_sizes, names=names, focal=focal, distortion=distortion,
                       holdout=holdout, point_holdout=0, axis_uv=axis_uv, axis_mode=axis_mode,
                       scale_distance=None,
@@ -866,7 +970,7 @@ def self_calibrate(
         if not (0 <= i < nc and 0 <= j < nc and i != j and d > 0):
             raise InputError(f"camera distance {camera_distance}: need two different cameras "
                              f"(of {nc}) and a distance > 0")  # fmt: skip
-    return _calibrate(wand_uv=None, wand_length=None, point_uv=uv, image_sizes=image_sizes,
+    return _calibrate_any(wand_uv=None, wand_length=None, point_uv=uv, image_sizes=image_sizes,
                       names=names, focal=focal, distortion=distortion, holdout=0,
                       point_holdout=holdout, axis_uv=axis_uv, axis_mode=axis_mode,
                       scale_distance=camera_distance,
@@ -880,6 +984,11 @@ def format_wand_report(report: dict) -> str:
     """The report of `calibrate_wand` / `self_calibrate` as text."""
     lines = [f"{report['kind']}: {len(report['cameras'])} cameras, lens model "
              f"{report['lens_model']}"]  # fmt: skip
+    if report.get("lens_model_selection"):
+        from wingdigitizer.calibration.model_select import format_choices
+
+        lines.append("lens model per camera (held-out RPE of every candidate; chosen in []):")
+        lines += format_choices(report["lens_model_selection"])
     nw = report["n_wand_frames"]
     if report.get("wand_length"):
         w = report["wand_length"]

@@ -1,0 +1,377 @@
+"""``--distortion auto``: each camera's lens model chosen by held-out error.
+
+For every camera on its own, each candidate model (`CANDIDATES`: none, radial, brown,
+rational; then the best of them with a free aspect ratio) is fitted to that camera's views
+of the target and scored by K-fold cross-validation over the views (instants): the
+camera's intrinsics are fitted on the other folds' views, each held-out view's pose alone
+is fitted to its points with those intrinsics fixed, and the points of the held-out views
+are the score. A model whose extra terms only fit the noise gains nothing on views it has
+not seen, and one that follows the lens better than a simpler one gains on all of them.
+
+The score of a candidate is the RMS of its held-out reprojection errors, each capped at
+`CAP_SIGMA` robust standard deviations of the best candidate's held-out errors (the same
+cap for every candidate of a camera), so that a gross detection error weighs the same in
+every model and cannot decide the choice. The simplest candidate within `TOLERANCE` of the
+lowest score is chosen. A candidate with an undetermined parameter (a principal distance,
+principal point or aspect ratio whose standard error exceeds `MAX_RELATIVE_SE` of the
+principal distance, or a radial map that folds back within the field the points cover) is
+never chosen; it is listed with the reason.
+
+The fits are OpenCV's ``calibrateCamera`` (Levenberg-Marquardt, the same lens models and
+pixel convention as ours) on a thinned copy of the points (at most `POINTS_PER_VIEW` per
+view, spread over the target), which is fast: the choice costs well under a second for 96
+views of a 484-dot grid. The joint bundle adjustment then fits the chosen models.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wingdigitizer.errors import CancelCallback, check_cancel
+
+__all__ = ["CANDIDATES", "CameraChoice", "choose_models", "choose_models_planar",
+           "richer_model"]  # fmt: skip
+
+#: Candidate lens models, simplest first.
+CANDIDATES = ("none", "radial", "brown", "rational")
+#: A richer model must lower the held-out score by more than this fraction to be chosen.
+TOLERANCE = 0.01
+#: Held-out errors are capped at this many robust standard deviations.
+CAP_SIGMA = 5.0
+#: Standard error, as a fraction of the principal distance, above which a parameter is
+#: undetermined (c, u0, v0, the aspect ratio's fy).
+MAX_RELATIVE_SE = 0.05
+#: Points per view used for the choice (thinned evenly over the target).
+POINTS_PER_VIEW = 50
+#: Views per camera used for the choice (spread evenly over the instants), and points per
+#: held-out view scored.
+MAX_VIEWS = 16
+SCORED_PER_VIEW = 150
+#: Folds of the cross-validation (fewer when a camera has fewer views).
+FOLDS = 3
+_RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
+
+
+def _f(v) -> float | None:
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def pick_simplest(cands: Sequence[dict], errors: Sequence[np.ndarray], *,
+                  tolerance: float = TOLERANCE) -> int | None:
+    """Index of the simplest candidate not worse than the best on the held-out errors.
+
+    ``errors[j]`` holds candidate j's held-out errors, the same observations in the same
+    order for every candidate (capped, NaN where missing). The best has the lowest mean
+    squared error; a simpler candidate is taken unless its excess over the best, observation
+    by observation, is both above ``tolerance`` of the best's RMS and significant (more than
+    2 standard errors of the paired mean difference). Candidates with ``determined`` False
+    are skipped. None if none is usable.
+    """
+    ok = [j for j, c in enumerate(cands) if c.get("determined", True)
+          and errors[j] is not None and np.isfinite(errors[j]).any()]  # fmt: skip
+    if not ok:
+        return None
+    common = np.all([np.isfinite(errors[j]) for j in ok], axis=0)
+    if not common.any():
+        return None
+    sq = {j: errors[j][common] ** 2 for j in ok}
+    best = min(ok, key=lambda j: float(np.mean(sq[j])))
+    best_ms = float(np.mean(sq[best]))
+    for j in sorted(ok, key=lambda j: cands[j].get("n_parameters", 0)):
+        d = sq[j] - sq[best]
+        m = float(np.mean(d))
+        se = float(np.std(d, ddof=1) / np.sqrt(d.size)) if d.size > 1 else 0.0
+        within = np.sqrt(best_ms + m) <= (1.0 + tolerance) * np.sqrt(best_ms)
+        if within or m <= 2.0 * se:
+            return j
+    return best
+
+
+def richer_model(model: str) -> str | None:
+    """The next candidate after ``model`` (None after rational)."""
+    i = CANDIDATES.index(model)
+    return CANDIDATES[i + 1] if i + 1 < len(CANDIDATES) else None
+
+
+@dataclass
+class CameraChoice:
+    """The choice for one camera: the model, the aspect ratio, and every candidate's figures."""
+
+    camera: str
+    model: str
+    aspect: bool
+    candidates: list[dict] = field(default_factory=list)
+    note: str = ""
+
+    def to_dict(self) -> dict:
+        return {"camera": self.camera, "model": self.model, "aspect": self.aspect,
+                "candidates": self.candidates, "note": self.note or None}  # fmt: skip
+
+
+def _flags(model: str, aspect: bool) -> int:
+    import cv2
+
+    f = cv2.CALIB_USE_INTRINSIC_GUESS
+    if not aspect:
+        f |= cv2.CALIB_FIX_ASPECT_RATIO
+    if model == "none":
+        f |= (cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1
+              | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3)  # fmt: skip
+    elif model == "radial":
+        f |= cv2.CALIB_ZERO_TANGENT_DIST
+    elif model == "rational":
+        f |= cv2.CALIB_RATIONAL_MODEL
+    return f
+
+
+def _n_params(model: str, aspect: bool) -> int:
+    return {"none": 1, "radial": 6, "brown": 8, "rational": 11}[model] + int(aspect)
+
+
+def _radial_folds(dist: np.ndarray, r_max: float) -> bool:
+    """Whether the radial map r -> r * factor(r) stops increasing within [0, r_max]."""
+    d = np.zeros(8)
+    d[: min(8, dist.size)] = dist[:8]
+    k1, k2, _, _, k3, k4, k5, k6 = d  # OpenCV's order
+    r = np.linspace(0.0, r_max, 200)
+    r2 = r * r
+    num = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    den = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
+    if np.any(den <= 0):
+        return True
+    rd = r * num / den
+    return bool(np.any(np.diff(rd) <= 0) or np.any(rd < 0))
+
+
+def _thin(n: int, limit: int) -> np.ndarray:
+    if n <= limit:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, limit).round().astype(int))
+
+
+def choose_models_planar(
+    uv: np.ndarray,
+    points: np.ndarray,
+    valid: np.ndarray,
+    camera_names: Sequence[str],
+    image_sizes: Sequence[tuple[int, int]],
+    principal_distances: Sequence[float],
+    *,
+    views: np.ndarray | None = None,
+    cancel: CancelCallback | None = None,
+) -> list[CameraChoice]:
+    """Each camera's lens model by cross-validation over its views of a planar target.
+
+    Parameters
+    ----------
+    uv : ndarray (n_cameras, n_instants, n_points, 2), px
+    points : ndarray (n_points, 3), mm, z = 0 (the target's plane)
+    valid : ndarray (n_cameras, n_instants, n_points), bool
+    camera_names, image_sizes : per camera
+    principal_distances : per camera, px: the start (e.g. from the pinhole adjustment)
+    views : ndarray (n_instants,), bool, optional
+        Instants that may be used (default all).
+    """
+    import cv2
+
+    nc, ni = uv.shape[:2]
+    views = np.ones(ni, bool) if views is None else np.asarray(views, bool)
+    obj = np.asarray(points, float).copy()
+    obj[:, 2] = 0.0
+    def one(k: int) -> CameraChoice:
+        check_cancel(cancel)
+        name = camera_names[k]
+        w, h = image_sizes[k]
+        per_view = []
+        for i in np.flatnonzero(views):
+            m = np.flatnonzero(valid[k, i] & np.isfinite(uv[k, i]).all(-1))
+            if m.size >= 8:
+                per_view.append(m)
+        vidx = [i for i in np.flatnonzero(views)
+                if (valid[k, i] & np.isfinite(uv[k, i]).all(-1)).sum() >= 8]  # fmt: skip
+        keep = _thin(len(vidx), MAX_VIEWS)
+        vidx = [vidx[j] for j in keep]
+        per_view = [per_view[j] for j in keep]
+        if len(vidx) < 3:
+            return CameraChoice(name, "none", False, [], f"{len(vidx)} views of 8 or more "
+                                "points: too few to compare models; the paper's pinhole model "
+                                "is used")  # fmt: skip
+        per_view = [m[_thin(len(m), SCORED_PER_VIEW)] for m in per_view]
+        objs = [obj[m].astype(np.float32) for m in per_view]
+        imgs = [uv[k, i, m].astype(np.float32) for i, m in zip(vidx, per_view, strict=True)]
+        thin = [_thin(len(m), POINTS_PER_VIEW) for m in per_view]
+        objs_t = [o[t] for o, t in zip(objs, thin, strict=True)]
+        imgs_t = [p[t] for p, t in zip(imgs, thin, strict=True)]
+        c0 = float(principal_distances[k])
+        K0 = np.array([[c0, 0, (w - 1) / 2.0], [0, c0, (h - 1) / 2.0], [0, 0, 1]])
+        allpix = np.concatenate(imgs)
+        r_obs = float(np.max(np.hypot(allpix[:, 0] - K0[0, 2], allpix[:, 1] - K0[1, 2]))) / c0
+        n_folds = min(FOLDS, len(vidx))
+        fold_of = np.arange(len(vidx)) % n_folds
+        crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 30, 1e-7)
+        cands: list[dict] = []
+        raw: dict[tuple[str, bool], np.ndarray] = {}
+
+        def start_for(model: str, aspect: bool, K_start, d_start):
+            nd = 8 if model == "rational" else 5
+            d0 = np.zeros(nd)
+            d0[: min(nd, d_start.size)] = d_start[: min(nd, d_start.size)]
+            K_in = K_start.copy()
+            if model == "none":
+                K_in[0, 2], K_in[1, 2] = K0[0, 2], K0[1, 2]
+                d0[:] = 0.0
+            if not aspect:
+                K_in[1, 1] = K_in[0, 0]
+            return K_in, d0
+
+        def evaluate(model: str, aspect: bool, starts) -> tuple[dict, list]:
+            """Cross-validation over the views: fitted on the other folds, scored on one."""
+            flags = _flags(model, aspect)
+            rec = {"model": model, "aspect": aspect, "n_parameters": _n_params(model, aspect),
+                   "determined": True}  # fmt: skip
+            errs, fits, folds_fold = [], [], False
+            for f in range(n_folds):
+                tr = np.flatnonzero(fold_of != f)
+                te = np.flatnonzero(fold_of == f)
+                K_in, d0 = start_for(model, aspect, *starts[f])
+                try:
+                    _, Kf, df, _, _ = cv2.calibrateCamera(
+                        [objs_t[j] for j in tr], [imgs_t[j] for j in tr], (w, h), K_in, d0,
+                        flags=flags, criteria=crit)  # fmt: skip
+                except cv2.error:
+                    errs.append(np.full(sum(len(objs[j]) for j in te), np.inf))
+                    fits.append(starts[f])
+                    continue
+                df = df.ravel()
+                fits.append((Kf, df))
+                if model != "none" and _radial_folds(df, 1.15 * r_obs * c0 / Kf[0, 0]):
+                    folds_fold = True
+                for j in te:
+                    ok, rv, tv = cv2.solvePnP(objs[j], imgs[j], Kf, df)
+                    if not ok:
+                        errs.append(np.full(len(objs[j]), np.inf))
+                        continue
+                    pr, _ = cv2.projectPoints(objs[j], rv, tv, Kf, df)
+                    errs.append(np.linalg.norm(pr.reshape(-1, 2) - imgs[j], axis=1))
+            if folds_fold:
+                rec["determined"] = False
+                rec["reason"] = ("undetermined: its radial map folds back within the field "
+                                 "the points cover")  # fmt: skip
+            raw[(model, aspect)] = np.concatenate(errs)
+            return rec, fits
+
+        def determined(rec: dict, fits) -> bool:
+            """The standard errors of a fit on all the views (checked for the choice only)."""
+            model, aspect = rec["model"], rec["aspect"]
+            K_in, d0 = start_for(model, aspect, *fits[0])
+            try:
+                rms, K, dist, _, _, std_in, _, _ = cv2.calibrateCameraExtended(
+                    objs_t, imgs_t, (w, h), K_in, d0, flags=_flags(model, aspect),
+                    criteria=crit)  # fmt: skip
+            except cv2.error as e:
+                rec["determined"] = False
+                rec["reason"] = f"OpenCV could not fit it ({str(e).splitlines()[-1][:80]})"
+                return False
+            std_in = std_in.ravel()
+            fx = float(K[0, 0])
+            rec["in_sample_rms_px"] = float(rms)
+            rec["fx_px"] = fx
+            why = []
+            if not np.isfinite(std_in[:4]).all() or std_in[0] > MAX_RELATIVE_SE * fx:
+                why.append(f"principal distance {fx:.0f} +- {std_in[0]:.0f} px")
+            if model != "none" and max(std_in[2], std_in[3]) > MAX_RELATIVE_SE * fx:
+                why.append(f"principal point +- {max(std_in[2], std_in[3]):.0f} px")
+            if aspect and std_in[1] > MAX_RELATIVE_SE * fx:
+                why.append(f"aspect ratio (fy +- {std_in[1]:.0f} px)")
+            if not np.isfinite(dist).all() or not np.isfinite(K).all():
+                why.append("non-finite estimate")
+            if why:
+                rec["determined"] = False
+                rec["reason"] = "undetermined: " + "; ".join(why)
+            return not why
+
+        starts = [(K0, np.zeros(5))] * n_folds
+        fits_of = {}
+        for model in CANDIDATES:
+            rec, fits = evaluate(model, False, starts)
+            cands.append(rec)
+            fits_of[(model, False)] = fits
+            if rec["determined"]:
+                starts = fits  # the next, richer model starts from this one, fold by fold
+        # The aspect ratio, on the best model so far (by median held-out error).
+        ok_c = [c for c in cands if c["determined"]]
+        if ok_c:
+            best = min(ok_c, key=lambda c: float(np.median(raw[(c["model"], False)])))
+            rec, fits = evaluate(best["model"], True, fits_of[(best["model"], False)])
+            cands.append(rec)
+            fits_of[(best["model"], True)] = fits
+        # The common cap: CAP_SIGMA robust sigmas of the best candidate's held-out errors.
+        meds = [float(np.median(e)) for e in raw.values()]
+        finite = [m for m in meds if np.isfinite(m)]
+        sigma = (min(finite) if finite else 1.0) / _RAYLEIGH_MEDIAN
+        cap = CAP_SIGMA * sigma
+        for c in cands:
+            e = raw[(c["model"], c["aspect"])]
+            c["held_out_rms_px"] = _f(np.sqrt(np.mean(np.minimum(e, cap) ** 2)))
+            c["held_out_median_px"] = _f(np.median(e))
+            c["n_held_out"] = int(e.size)
+        pick = None
+        capped = [np.minimum(raw[(c["model"], c["aspect"])], cap) for c in cands]
+        while True:
+            j = pick_simplest(cands, capped)
+            if j is None:
+                break
+            pick = cands[j]
+            if determined(pick, fits_of[(pick["model"], pick["aspect"])]):
+                break
+            pick = None
+        if pick is None:
+            choice = CameraChoice(name, "none", False, [], "no candidate was determined; the "
+                                  "paper's pinhole model is used")  # fmt: skip
+        else:
+            choice = CameraChoice(name, pick["model"], bool(pick["aspect"]), [],
+                                  f"{len(vidx)} views, {n_folds}-fold cross-validation over "
+                                  f"views; held-out errors capped at {cap:.3f} px")  # fmt: skip
+        for c in cands:
+            c["chosen"] = (c["model"], c["aspect"]) == (choice.model, choice.aspect)
+        choice.candidates = cands
+        return choice
+
+    # OpenCV's fits release the GIL: the cameras run in threads, one per core.
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    workers = max(1, min(nc, os.cpu_count() or 1))
+    if workers == 1:
+        return [one(k) for k in range(nc)]
+    with ThreadPoolExecutor(workers) as ex:
+        return list(ex.map(one, range(nc)))
+
+
+def choose_models(*args, **kw) -> list[CameraChoice]:
+    """Alias of `choose_models_planar` (the planar-target choice)."""
+    return choose_models_planar(*args, **kw)
+
+
+def format_choices(choices: Sequence[CameraChoice | dict]) -> list[str]:
+    """Lines for the report: each camera's candidates' held-out figures beside the choice."""
+    lines = []
+    for ch in choices:
+        d = ch.to_dict() if isinstance(ch, CameraChoice) else ch
+        parts = []
+        for c in d["candidates"]:
+            tag = c["model"] + ("+aspect" if c["aspect"] else "")
+            fig = c.get("held_out_rms_px")
+            txt = f"{tag} {fig:.4f}" if fig is not None else f"{tag} -"
+            if not c.get("determined", True):
+                txt += " (undetermined)"
+            if c.get("chosen"):
+                txt = f"[{txt}]"
+            parts.append(txt)
+        model = d["model"] + (" + aspect" if d["aspect"] else "")
+        lines.append(f"{d['camera']:>10}: {model}; held-out RMS (px): {', '.join(parts) or '-'}")
+    return lines
