@@ -20,7 +20,7 @@ def test_add_parser_registers_calibrate():
     sub = p.add_subparsers()
     calib_cli.add_parser(sub)
     args = p.parse_args(["calibrate", "--grid", "22x22", "--pitch", "2", "d1", "-o", "x.json"])
-    assert args.func is calib_cli.run and args.camdirs == ["d1"] and args.distortion == "none"
+    assert args.func is calib_cli.run and args.camdirs == ["d1"] and args.distortion == "auto"
 
 
 @pytest.fixture

@@ -103,3 +103,35 @@ def test_stereo_pair_calibrates_jointly(corners, tmp_path, capsys):
     assert v is not None and v["n_pairs"] > 0
     # Two held-out views of a printed board: measured +796 ppm, standard error 477 ppm.
     assert abs(v["scale_error_ppm"]) < 3 * 1e6 * v["mean_spacing_sem_mm"] / 25 + 100
+
+
+def test_left_camera_defaults_choose_a_lens_and_keep_the_good_corners(corners, tmp_path, capsys):
+    """Issue 24: with no option but the target's, the left camera reaches OpenCV's own fit.
+
+    `--distortion auto` (the default) chooses the lens model by cross-validation over the
+    views, and the default rejection keeps the corners that OpenCV's fit keeps.
+    """
+    table = _table(tmp_path / "left.csv", corners, {"left"})
+    out = tmp_path / "left.json"
+    code = cli.main(["calibrate", "--points", str(table), "--image-size", "640x480", "--pitch",
+                     "25", "-o", str(out), "-q"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    printed = capsys.readouterr().out
+    rep = load_calibration(out).report
+    sel = rep["model"]["selection"][0]
+    # Every candidate's held-out figure is reported beside the choice, and printed.
+    assert {c["model"] for c in sel["candidates"]} >= {"none", "radial", "brown", "rational"}
+    assert all(c["held_out_rms_px"] is not None for c in sel["candidates"])
+    assert "held-out RMS" in printed and "[brown" in printed
+    # Measured held-out RMS: none 0.657, radial 0.217, brown 0.204, rational 0.206
+    # (undetermined: its radial map folds back), brown + aspect 0.207: brown is chosen.
+    assert sel["model"] == "brown" and not sel["aspect"]
+    assert rep["outliers"]["n_rejected"] == 0  # measured 0 (the 'none' default rejected 27)
+    adjusted = rep["instants"]["adjusted"]
+    sub = {k: v for k, v in corners.items() if k[0] == "left" and k[1] in adjusted}
+    ocv_rms, K = _opencv_rms(sub)
+    # The same optimum as OpenCV's calibrateCamera on the same 11 adjusted views (2 held
+    # out): measured 0.198173 against 0.198173 px, below OpenCV's published 0.3926 px.
+    assert rep["rpe"]["all"]["rms"] <= ocv_rms + 1e-4
+    assert rep["rpe"]["all"]["rms"] <= OPENCV_RMS
+    assert abs(rep["parameters"]["left"]["c"]["value"] - K[0, 0]) < 0.05

@@ -83,3 +83,75 @@ def test_triangulation_with_real_cameras(flydra):
     flipped[..., 1] = SIZE[1] - 1 - flipped[..., 1]
     _, rpe_f = rig.triangulate(flipped)
     assert np.nanmedian(rpe_f) > 10 * np.nanmedian(rpe)
+
+
+def _rad(d, k):
+    """flydra's basenameN.rad: K and the radial/tangential terms kc1..kc4."""
+    import re
+
+    v = dict(re.findall(r"(\w+) = ([-\d.eE]+)", (d / f"basename{k + 1}.rad").read_text()))
+    K = np.array([[float(v[f"K{i}{j}"]) for j in (1, 2, 3)] for i in (1, 2, 3)])
+    return K, np.array([float(v[f"kc{i}"]) for i in (1, 2, 3, 4)])
+
+
+def _flydra_own_rpe(d, obs, k):
+    """RMS RPE of flydra's camera k (P and its .rad lens) at its own 3D points, px."""
+    P = np.loadtxt(d / f"camera{k + 1}.Pmat.cal")
+    h = obs[k][:, :4] @ P.T
+    K, kc = _rad(d, k)
+    xn = (np.c_[h[:, :2] / h[:, 2:], np.ones(len(h))] @ np.linalg.inv(K).T)[:, :2]
+    x, y = xn.T
+    r2 = x * x + y * y
+    f = 1 + kc[0] * r2 + kc[1] * r2**2
+    xd = np.c_[x * f + 2 * kc[2] * x * y + kc[3] * (r2 + 2 * x * x),
+               y * f + kc[2] * (r2 + 2 * y * y) + 2 * kc[3] * x * y]  # fmt: skip
+    pd = (np.c_[xd, np.ones(len(xd))] @ K.T)[:, :2]
+    return float(np.sqrt(np.mean(np.sum((pd - obs[k][:, 4:6]) ** 2, axis=1))))
+
+
+@pytest.mark.slow
+def test_self_calibration_with_defaults_beats_flydras_own(flydra, realdata, tmp_path, capsys):
+    """Issue 24: `calibrate --self` with defaults only (lens model auto) against flydra's
+    own calibration (MultiCamSelfCal's P matrices with its .rad radial terms), every
+    observation scored: ours by free triangulation with our cameras, nothing left out."""
+    from wingdigitizer import cli, load_calibration
+    from wingdigitizer.io.dltdv import write_xypts
+
+    d = realdata / "flydra_5cam_calibration" / "sample_calibration"
+    _, obs = flydra
+    keys = np.unique(np.round(np.concatenate([o[:, :3] for o in obs]), 3), axis=0)
+    index = {tuple(k): i for i, k in enumerate(keys)}
+    uv = np.full((5, len(keys), 2), np.nan)
+    for k, o in enumerate(obs):
+        for row in o:
+            uv[k, index[tuple(np.round(row[:3], 3))]] = row[4:6]
+    f = tmp_path / "leds_xypts.csv"
+    write_xypts(f, uv[:, :, None, :])
+    out = tmp_path / "c.json"
+    code = cli.main(["calibrate", "--self", str(f), "--image-size", "656x491", "-o", str(out)])
+    assert code == 0, capsys.readouterr().err
+    printed = capsys.readouterr().out
+    assert "held-out RMS" in printed  # every candidate's figure printed beside the choice
+    rig = load_calibration(out)
+    sel = rig.report["lens_model_selection"]
+    # Held-out RPE per camera (measured): none 0.27-0.50, radial 0.16-0.25, brown 0.16-0.23
+    # px; brown's gain (1-7%) is not significant on the 101 held-out points (and it loosens
+    # c from 0.3% to 2.5% of its value), so radial is chosen for every camera.
+    assert [s["model"] for s in sel] == ["radial"] * 5
+    held = rig.report["holdout"]["per_camera_rms_px"]
+    _, rpe = rig.triangulate(uv)
+    for k in range(5):
+        theirs = _flydra_own_rpe(d, obs, k)
+        # Flydra's own RPE (P with its .rad radial term, at its own 3D points, the points it
+        # calibrated from): measured 0.269/0.238/0.271/0.327/0.317 px. Ours on the fifth of
+        # the LED points our adjustment never saw, triangulated freely: measured
+        # 0.177/0.171/0.162/0.194/0.249 px.
+        assert held[f"cam{k + 1}"] < 0.85 * theirs, (k, held, theirs)
+        # Every observation, the rejected and held-out ones too, each LED triangulated
+        # freely with our cameras: measured 0.222/0.210/0.173/0.235/0.327 px, better than
+        # flydra's in-sample figure on 4 cameras and within 4% of it on cam5 (fewest
+        # points: 240).
+        ours = float(np.sqrt(np.nanmean(rpe[k] ** 2)))
+        assert ours < 1.05 * theirs, (k, ours, theirs)
+    assert sum(float(np.sqrt(np.nanmean(rpe[k] ** 2))) < _flydra_own_rpe(d, obs, k)
+               for k in range(5)) >= 4  # fmt: skip

@@ -61,14 +61,15 @@ def _f(v) -> float | None:
 
 
 def pick_simplest(cands: Sequence[dict], errors: Sequence[np.ndarray], *,
-                  tolerance: float = TOLERANCE) -> int | None:
+                  tolerance: float = TOLERANCE, significance: float = 2.0) -> int | None:
     """Index of the simplest candidate not worse than the best on the held-out errors.
 
     ``errors[j]`` holds candidate j's held-out errors, the same observations in the same
     order for every candidate (capped, NaN where missing). The best has the lowest mean
     squared error; a simpler candidate is taken unless its excess over the best, observation
     by observation, is both above ``tolerance`` of the best's RMS and significant (more than
-    2 standard errors of the paired mean difference). Candidates with ``determined`` False
+    ``significance`` standard errors of the paired mean difference; 0 for the tolerance
+    alone). Candidates with ``determined`` False
     are skipped. None if none is usable.
     """
     ok = [j for j, c in enumerate(cands) if c.get("determined", True)
@@ -86,7 +87,7 @@ def pick_simplest(cands: Sequence[dict], errors: Sequence[np.ndarray], *,
         m = float(np.mean(d))
         se = float(np.std(d, ddof=1) / np.sqrt(d.size)) if d.size > 1 else 0.0
         within = np.sqrt(best_ms + m) <= (1.0 + tolerance) * np.sqrt(best_ms)
-        if within or m <= 2.0 * se:
+        if within or m <= significance * se:
             return j
     return best
 
@@ -212,7 +213,7 @@ def choose_models_planar(
         r_obs = float(np.max(np.hypot(allpix[:, 0] - K0[0, 2], allpix[:, 1] - K0[1, 2]))) / c0
         n_folds = min(FOLDS, len(vidx))
         fold_of = np.arange(len(vidx)) % n_folds
-        crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 30, 1e-7)
+        crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-7)
         cands: list[dict] = []
         raw: dict[tuple[str, bool], np.ndarray] = {}
 
@@ -357,6 +358,95 @@ def choose_models(*args, **kw) -> list[CameraChoice]:
     return choose_models_planar(*args, **kw)
 
 
+def choose_models_control(points: np.ndarray, uv: np.ndarray, valid: np.ndarray, cameras,
+                          *, folds: int = 5, cancel: CancelCallback | None = None
+                          ) -> list[CameraChoice]:  # fmt: skip
+    """Each camera's lens model for a 3D control object in one pose, by cross-validation
+    over the control points: the camera (intrinsics and pose) is fitted to the other folds'
+    points from its start (``cameras``, e.g. the robust DLT's) and scored on the held-out
+    points' reprojection. ``uv`` (n_cameras, n_points, 2), ``valid`` (n_cameras, n_points).
+    """
+    import cv2
+
+    out = []
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-9)
+    for k, cam in enumerate(cameras):
+        check_cancel(cancel)
+        m = np.flatnonzero(valid[k] & np.isfinite(uv[k]).all(-1))
+        obj = np.asarray(points, float)[m].astype(np.float32)
+        img = uv[k, m].astype(np.float32)
+        w, h = cam.image_size
+        K0, _ = cam.opencv_intrinsics()
+        K0 = K0.copy()
+        K0[0, 1] = 0.0
+        R = cam.R
+        rv0 = cv2.Rodrigues(R)[0]
+        tv0 = (-R @ cam.perspective_centre).reshape(3, 1)
+        n_f = min(folds, max(2, len(m) // 6))
+        fold_of = np.arange(len(m)) % n_f
+        planar = np.ptp(obj[:, 2]) < 1e-9 * max(float(np.ptp(obj)), 1.0)
+        cands, errs = [], []
+        for model in CANDIDATES:
+            for aspect in (False, True):
+                if aspect and model == "none":
+                    continue
+                rec = {"model": model, "aspect": aspect,
+                       "n_parameters": _n_params(model, aspect), "determined": True}
+                e = np.full(len(m), np.nan)
+                flags = _flags(model, aspect)
+                for f in range(n_f):
+                    tr, te = fold_of != f, fold_of == f
+                    if 2 * tr.sum() <= rec["n_parameters"] + 6 + 4:
+                        rec.update(determined=False, reason="too few points for its parameters")
+                        break
+                    Kin = K0.copy()
+                    if not aspect:
+                        Kin[1, 1] = Kin[0, 0]
+                    try:
+                        if planar:
+                            raise cv2.error("planar")
+                        _, Kf, df, rvs, tvs = cv2.calibrateCamera(
+                            [obj[tr]], [img[tr]], (w, h), Kin,
+                            np.zeros(8 if model == "rational" else 5), flags=flags,
+                            criteria=crit)  # fmt: skip
+                    except cv2.error:
+                        rec.update(determined=False, reason="OpenCV could not fit it")
+                        break
+                    pr, _ = cv2.projectPoints(obj[te], rvs[0], tvs[0], Kf, df)
+                    e[te] = np.linalg.norm(pr.reshape(-1, 2) - img[te], axis=1)
+                    if model != "none" and _radial_folds(df.ravel(), 1.15 * float(np.max(
+                            np.hypot(img[:, 0] - Kf[0, 2], img[:, 1] - Kf[1, 2]))) / Kf[0, 0]):
+                        rec.update(determined=False, reason="undetermined: its radial map folds "
+                                   "back within the field the points cover")  # fmt: skip
+                    if not (abs(Kf[0, 0] / K0[0, 0] - 1) < 0.5):
+                        rec.update(determined=False, reason=f"undetermined: principal distance "
+                                   f"{Kf[0, 0]:.0f} px in one fold (start {K0[0, 0]:.0f})")
+                cands.append(rec)
+                errs.append(e)
+        del rv0, tv0
+        fin = [x for x in errs if np.isfinite(x).any()]
+        sigma = (min(float(np.nanmedian(x)) for x in fin) if fin else 1.0) / _RAYLEIGH_MEDIAN
+        cap = CAP_SIGMA * sigma
+        capped = [np.minimum(x, cap) for x in errs]
+        for c, x in zip(cands, capped, strict=True):
+            c["held_out_rms_px"] = _f(np.sqrt(np.nanmean(x**2))) if np.isfinite(x).any() \
+                else None  # fmt: skip
+            c["n_held_out"] = int(np.isfinite(x).sum())
+        j = pick_simplest(cands, capped)
+        if j is None:
+            choice = CameraChoice(cam.name, "none", False, [], "no candidate could be scored; "
+                                  "the pinhole model is used")  # fmt: skip
+        else:
+            choice = CameraChoice(cam.name, cands[j]["model"], cands[j]["aspect"], [],
+                                  f"{len(m)} points, {n_f}-fold cross-validation over the "
+                                  f"points; held-out errors capped at {cap:.3f} px")  # fmt: skip
+        for c in cands:
+            c["chosen"] = (c["model"], c["aspect"]) == (choice.model, choice.aspect)
+        choice.candidates = cands
+        out.append(choice)
+    return out
+
+
 def format_choices(choices: Sequence[CameraChoice | dict]) -> list[str]:
     """Lines for the report: each camera's candidates' held-out figures beside the choice."""
     lines = []
@@ -373,5 +463,7 @@ def format_choices(choices: Sequence[CameraChoice | dict]) -> list[str]:
                 txt = f"[{txt}]"
             parts.append(txt)
         model = d["model"] + (" + aspect" if d["aspect"] else "")
-        lines.append(f"{d['camera']:>10}: {model}; held-out RMS (px): {', '.join(parts) or '-'}")
+        note = f" ({d['note']})" if d.get("note") else ""
+        lines.append(f"{d['camera']:>10}: {model}; held-out RMS (px): {', '.join(parts) or '-'}"
+                     f"{note}")  # fmt: skip
     return lines

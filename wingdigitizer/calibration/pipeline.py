@@ -398,85 +398,123 @@ def calibrate_observations(
     # lens it stalls at 37 px RMS and leaves poses that the lens model cannot recover).
     res = adjust(pin, _central(base_valid, uv, init.cameras) if lens else base_valid,
                  init.cameras, init.poses, 0.1, 0.3)  # fmt: skip
-    model_cams = _with_model(res.cameras, models, aspects)
-    free = _free_masks(model_cams, models, aspects, fix_first_pose=True)
-    if lens:
-        start = np.where(np.isfinite(res.poses), res.poses, init.poses)
-        for i in np.flatnonzero(~np.isfinite(res.poses).all(1) & base_valid.any(axis=(0, 2))):
-            # Left out of the central pinhole fit: resected with its camera instead of
-            # Zhang's start (whose principal distance the lens's edge distorts).
-            k = int(np.argmax(base_valid[:, i].sum(-1)))
-            p0 = _resect(res.cameras[k], np.where(base_valid[k, i, :, None], uv[k, i], np.nan),
-                         points)  # fmt: skip
-            if p0 is not None:
-                start[i] = p0
-        # At most 40 iterations before the poses are checked: a pose in a wrong minimum
-        # makes the rest crawl (measured: 100 iterations to 3.4 px, then 20 to 0.28 px).
-        res = adjust(free, base_valid, model_cams, start, 0.3, 0.4,
-                     max_iterations=min(max_iterations, 40))  # fmt: skip
-        # Poses in a wrong minimum, resected with the lens model, then to convergence.
-        poses_new, n_refreshed = _refresh_poses(res, uv, points, base_valid, outlier_threshold,
-                                                names, cancel)  # fmt: skip
-        if n_refreshed:
-            report_progress(progress, 0.4, f"{n_refreshed} grid pose(s) resected again with "
-                            "the adjusted cameras")  # fmt: skip
-        if n_refreshed or not res.converged:
-            res = adjust(free, base_valid, res.cameras, poses_new, 0.4, 0.5)
-    valid = base_valid.copy()
-    dropped_images: list[tuple[int, int, str]] = []
-    dropped = np.zeros(base_valid.shape[:2], bool)
-    threshold = float("nan")
-    clean = False
-    if reject_outliers:
-        sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
-        with np.errstate(invalid="ignore"):
-            clean = not bool((res.rpe[valid] > outlier_threshold * sigma).any())
-        if clean:
-            threshold = max(outlier_threshold * sigma, 1e-6)
-    if reject_outliers and not clean:
-        # Start from a Cauchy-loss solution (scale 3 robust sigmas), so that a bad image's
-        # majority of gross errors does not drag the other cameras' images of that instant.
-        sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
-        res = adjust(free, valid, res.cameras, res.poses, 0.48, 0.5, loss="cauchy",
-                     loss_scale=max(3.0 * sigma, 1e-6))  # fmt: skip
-        # Each round judges every detection against the current solution (so that one that a
-        # bad image pulled off is taken back once that image is gone) and drops at most the
-        # single worst image, whose majority of outliers would otherwise drag the others.
-        for rounds in range(1, 21):
-            problem = BundleProblem(uv, points, res.cameras, camera_free=free, valid=base_valid,
-                                    instant_names=names)  # fmt: skip
-            pred = problem.predicted(problem.pack(res.cameras, np.nan_to_num(res.poses)))
+    res_pin = res
+
+    def fit_and_reject(models, aspects):
+        """The lens models fitted from the pinhole start, then outliers rejected."""
+        res = res_pin
+        lens = any(m != "none" for m in models) or any(aspects)
+        model_cams = _with_model(res.cameras, models, aspects)
+        free = _free_masks(model_cams, models, aspects, fix_first_pose=True)
+        if lens:
+            start = np.where(np.isfinite(res.poses), res.poses, init.poses)
+            for i in np.flatnonzero(~np.isfinite(res.poses).all(1) & base_valid.any(axis=(0, 2))):
+                # Left out of the central pinhole fit: resected with its camera instead of
+                # Zhang's start (whose principal distance the lens's edge distorts).
+                k = int(np.argmax(base_valid[:, i].sum(-1)))
+                p0 = _resect(res.cameras[k], np.where(base_valid[k, i, :, None], uv[k, i], np.nan),
+                             points)  # fmt: skip
+                if p0 is not None:
+                    start[i] = p0
+            # At most 40 iterations before the poses are checked: a pose in a wrong minimum
+            # makes the rest crawl (measured: 100 iterations to 3.4 px, then 20 to 0.28 px).
+            res = adjust(free, base_valid, model_cams, start, 0.3, 0.4,
+                         max_iterations=min(max_iterations, 40))  # fmt: skip
+            # Poses in a wrong minimum, resected with the lens model, then to convergence.
+            poses_new, n_refreshed = _refresh_poses(res, uv, points, base_valid, outlier_threshold,
+                                                    names, cancel)  # fmt: skip
+            if n_refreshed:
+                report_progress(progress, 0.4, f"{n_refreshed} grid pose(s) resected again with "
+                                "the adjusted cameras")  # fmt: skip
+            if n_refreshed or not res.converged:
+                res = adjust(free, base_valid, res.cameras, poses_new, 0.4, 0.5)
+        valid = base_valid.copy()
+        dropped_images: list[tuple[int, int, str]] = []
+        dropped = np.zeros(base_valid.shape[:2], bool)
+        threshold = float("nan")
+        clean = False
+        if reject_outliers:
+            sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
             with np.errstate(invalid="ignore"):
-                rpe_all = np.where(base_valid, np.linalg.norm(uv - pred, axis=-1), np.nan)
-            sigma = float(np.median(rpe_all[valid])) / _RAYLEIGH_MEDIAN
-            threshold = max(outlier_threshold * sigma, 1e-6)
-            with np.errstate(invalid="ignore"):
-                out = base_valid & ~(rpe_all <= threshold)
-            frac = out.sum(-1) / np.maximum(base_valid.sum(-1), 1)
-            frac[dropped] = 0.0
-            drop_now = None
-            if frac.max() > _DROP_IMAGE_FRACTION:
-                k, i = np.unravel_index(int(np.argmax(frac)), frac.shape)
-                drop_now = (int(k), int(i))
-                r_img = rpe_all[k, i][base_valid[k, i]]
-                dropped_images.append((int(k), int(i), (
-                    f"{100 * frac[k, i]:.0f}% of its points had RPE above {threshold:.3f} px "
-                    f"(RMS {np.sqrt(np.nanmean(r_img**2)):.2f} px): mislabelled, blurred or the "
-                    "grid moved between cameras"
-                )))  # fmt: skip
-                dropped[k, i] = True
-            new_valid = base_valid & ~out & ~dropped[..., None]
-            if drop_now is None and np.array_equal(new_valid, valid):
-                break
-            valid = new_valid
-            lo = min(0.5 + 0.01 * (rounds - 1), 0.69)
-            report_progress(progress, lo,
-                            f"rejected {int((base_valid & ~valid).sum())} detections with RPE > "
-                            f"{threshold:.3f} px; adjusting again")  # fmt: skip
-            res = adjust(free, valid, res.cameras, res.poses, lo, lo + 0.01)
-        if (res.loss, res.loss_scale) != (loss, float(loss_scale)):
-            # Nothing (more) rejected after the Cauchy start: finish with the chosen loss.
-            res = adjust(free, valid, res.cameras, res.poses, 0.69, 0.7)
+                clean = not bool((res.rpe[valid] > outlier_threshold * sigma).any())
+            if clean:
+                threshold = max(outlier_threshold * sigma, 1e-6)
+        if reject_outliers and not clean:
+            # Start from a Cauchy-loss solution (scale 3 robust sigmas), so that a bad image's
+            # majority of gross errors does not drag the other cameras' images of that instant.
+            sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
+            res = adjust(free, valid, res.cameras, res.poses, 0.48, 0.5, loss="cauchy",
+                         loss_scale=max(3.0 * sigma, 1e-6))  # fmt: skip
+            # Each round judges every detection against the current solution (so that one that a
+            # bad image pulled off is taken back once that image is gone) and drops at most the
+            # single worst image, whose majority of outliers would otherwise drag the others.
+            for rounds in range(1, 21):
+                problem = BundleProblem(uv, points, res.cameras, camera_free=free, valid=base_valid,
+                                        instant_names=names)  # fmt: skip
+                pred = problem.predicted(problem.pack(res.cameras, np.nan_to_num(res.poses)))
+                with np.errstate(invalid="ignore"):
+                    rpe_all = np.where(base_valid, np.linalg.norm(uv - pred, axis=-1), np.nan)
+                # The scale from every detection not in a dropped image (not only the kept
+                # ones: re-estimated from the survivors it would shrink round by round).
+                sigma = float(np.median(rpe_all[base_valid & ~dropped[..., None]])) / \
+                    _RAYLEIGH_MEDIAN  # fmt: skip
+                threshold = max(outlier_threshold * sigma, 1e-6)
+                with np.errstate(invalid="ignore"):
+                    out = base_valid & ~(rpe_all <= threshold)
+                frac = out.sum(-1) / np.maximum(base_valid.sum(-1), 1)
+                frac[dropped] = 0.0
+                drop_now = None
+                if frac.max() > _DROP_IMAGE_FRACTION:
+                    k, i = np.unravel_index(int(np.argmax(frac)), frac.shape)
+                    drop_now = (int(k), int(i))
+                    r_img = rpe_all[k, i][base_valid[k, i]]
+                    dropped_images.append((int(k), int(i), (
+                        f"{100 * frac[k, i]:.0f}% of its points had RPE above {threshold:.3f} px "
+                        f"(RMS {np.sqrt(np.nanmean(r_img**2)):.2f} px): mislabelled, blurred or the "
+                        "grid moved between cameras"
+                    )))  # fmt: skip
+                    dropped[k, i] = True
+                new_valid = base_valid & ~out & ~dropped[..., None]
+                if drop_now is None and np.array_equal(new_valid, valid):
+                    break
+                valid = new_valid
+                lo = min(0.5 + 0.01 * (rounds - 1), 0.69)
+                report_progress(progress, lo,
+                                f"rejected {int((base_valid & ~valid).sum())} detections with RPE > "
+                                f"{threshold:.3f} px; adjusting again")  # fmt: skip
+                res = adjust(free, valid, res.cameras, res.poses, lo, lo + 0.01)
+            if (res.loss, res.loss_scale) != (loss, float(loss_scale)):
+                # Nothing (more) rejected after the Cauchy start: finish with the chosen loss.
+                res = adjust(free, valid, res.cameras, res.poses, 0.69, 0.7)
+        return res, free, valid, dropped_images, dropped, threshold
+
+    res, free, valid, dropped_images, dropped, threshold = fit_and_reject(models, aspects)
+    # Rejections piling up at the field's edge call for a richer model, not more rejection.
+    upgrades: list[str] = []
+    for _ in range(3):
+        if distortion != "auto" or not reject_outliers:
+            break
+        changed = False
+        for k, cam in enumerate(res.cameras):
+            richer = _richer(models[k])
+            if richer is None:
+                continue
+            edge = _edge_rejections(cam, uv[k], base_valid[k], base_valid[k] & ~valid[k]
+                                    & ~dropped[k][:, None])  # fmt: skip
+            if edge is not None:
+                upgrades.append(f"{cam.name}: {edge}; {models[k]} -> {richer}")
+                report_progress(progress, 0.7, f"{cam.name}: {edge}: trying {richer}")
+                models[k] = richer
+                changed = True
+        if not changed:
+            break
+        res, free, valid, dropped_images, dropped, threshold = fit_and_reject(models, aspects)
+    if selection is not None:
+        for sel, m in zip(selection, models, strict=True):
+            if sel["model"] != m:
+                sel["note"] = (sel.get("note") or "") + f"; upgraded to {m}: rejections " \
+                    "clustered at the field's edge"  # fmt: skip
+                sel["model"] = m
     # Images that the first labelling check dropped, judged again against the solved rig.
     readmitted: list[tuple[int, int, str]] = []
     if init.dropped or dropped_images:
@@ -591,6 +629,13 @@ def calibrate_observations(
         per_camera_models=list(zip(used.camera_names, models, aspects, strict=True)),
         model_selection=selection,
     )
+    if reject_outliers and np.isfinite(threshold):
+        report["outliers"]["robust_sigma_px"] = threshold / outlier_threshold
+        report["outliers"]["rule"] = (
+            f"RPE above {outlier_threshold:g} robust standard deviations (sigma = median RPE "
+            "/ sqrt(2 ln 2) over every detection of the images kept, the chosen model's "
+            "residuals)")  # fmt: skip
+    report["outliers"]["model_upgrades"] = upgrades
     rig = CameraRig(cams_w, report=report)
     report_progress(progress, 1.0, "calibration done")
     return CalibrationResult(rig=rig, report=report, bundle=res,
@@ -600,6 +645,37 @@ def calibrate_observations(
 
 #: A dropped image is re-admitted when this fraction of its points fits the solved rig.
 _READMIT_FRACTION = 0.9
+
+
+def _richer(model: str) -> str | None:
+    from wingdigitizer.calibration.model_select import richer_model
+
+    return richer_model(model)
+
+
+def _edge_rejections(cam: Camera, uv: np.ndarray, seen: np.ndarray,
+                     rejected: np.ndarray) -> str | None:  # fmt: skip
+    """A description when a camera's rejected detections cluster at the field's edge.
+
+    Edge: beyond 0.6 of the half-diagonal from the principal point. Clustered: at least
+    10 rejected there, more than 1% of the edge's detections, and more than 3 times the
+    rejected fraction nearer the centre. None otherwise.
+    """
+    half = 0.5 * float(np.hypot(*cam.image_size))
+    with np.errstate(invalid="ignore"):
+        r = np.linalg.norm(uv - cam.principal_point, axis=-1) / half
+    outer = seen & (r > 0.6)
+    inner = seen & ~(r > 0.6)
+    n_out, n_in = int(outer.sum()), int(inner.sum())
+    rej_out, rej_in = int((rejected & outer).sum()), int((rejected & inner).sum())
+    if n_out == 0 or rej_out < 10:
+        return None
+    f_out = rej_out / n_out
+    f_in = rej_in / max(n_in, 1)
+    if f_out > 0.01 and f_out > 3.0 * f_in:
+        return (f"{rej_out} of {n_out} detections beyond 0.6 of the half-diagonal rejected "
+                f"({100 * f_out:.1f}%, against {100 * f_in:.1f}% nearer the centre)")
+    return None
 
 
 def _central(valid: np.ndarray, uv: np.ndarray, cameras, fraction: float = 0.5) -> np.ndarray:
@@ -866,14 +942,27 @@ def calibrate_control(
                        "rms_px": st.rms_px})  # fmt: skip
         report_progress(progress, 0.05, f"{name}: {st.method} start from {int(st.inliers.sum())} "
                         f"of {int(m.sum())} points ({int((~st.inliers).sum())} set aside)")
-    model_cams = _with_model(cams, distortion, aspect)
-    free = _free_mask(model_cams, distortion, fix_first_pose=False, aspect=aspect)
+    selection = None
+    if distortion == "auto":
+        from wingdigitizer.calibration.model_select import choose_models_control
+
+        choices = choose_models_control(obs.points, obs.uv[:, 0], valid[:, 0], cams,
+                                        cancel=cancel)  # fmt: skip
+        models = [c.model for c in choices]
+        aspects = [c.aspect or aspect for c in choices]
+        selection = [c.to_dict() for c in choices]
+    elif distortion in DISTORTION_MODELS:
+        models, aspects = [distortion] * len(cams), [bool(aspect)] * len(cams)
+    else:
+        raise InputError(f"unknown distortion model {distortion!r}; choose {_MODEL_CHOICES}")
+    model_cams = _with_model(cams, models, aspects)
+    free = _free_masks(model_cams, models, aspects, fix_first_pose=False)
     n_obs = seen.sum(-1)[:, 0]
     n_free = [int(f.sum()) for f in free]
     for k, name in enumerate(obs.camera_names):
         if 2 * n_obs[k] <= n_free[k]:
             raise InputError(f"camera {name!r}: {n_obs[k]} control points cannot determine "
-                             f"{n_free[k]} parameters of the {distortion!r} model", path=table)
+                             f"{n_free[k]} parameters of the {models[k]!r} model", path=table)
     poses = np.zeros((1, 6))
     ransac_out = seen & ~valid
 
@@ -885,8 +974,8 @@ def calibrate_control(
                              progress=_sub(progress, lo, hi), cancel=cancel)  # fmt: skip
 
     res = adjust(_free_mask(cams, "none", fix_first_pose=False), cams, 0.1, 0.4)
-    if distortion != "none" or aspect:
-        res = adjust(free, _with_model(res.cameras, distortion, aspect), 0.4, 0.7)
+    if any(m != "none" for m in models) or any(aspects):
+        res = adjust(free, _with_model(res.cameras, models, aspects), 0.4, 0.7)
     threshold = None
     if reject_outliers:
         # Each round judges every observation (the RANSAC outliers too) against the current
@@ -912,9 +1001,13 @@ def calibrate_control(
     robust = {"starts": starts, "n_set_aside": int(ransac_out.sum()),
               "n_taken_back": int((ransac_out & valid).sum())}  # fmt: skip
     rig = CameraRig(res.cameras)
-    report = build_control_report(obs=obs, result=res, rig=rig, distortion=distortion,
+    label = _model_label(models) if distortion == "auto" else distortion
+    report = build_control_report(obs=obs, result=res, rig=rig, distortion=label,
                                   rejected=rejected, threshold=threshold, table=str(table),
-                                  units=units, robust_start=robust, aspect=aspect)  # fmt: skip
+                                  units=units, robust_start=robust, aspect=any(aspects),
+                                  per_camera_models=list(zip(obs.camera_names, models, aspects,
+                                                             strict=True)),
+                                  model_selection=selection)  # fmt: skip
     rig = CameraRig(res.cameras, report=report)
     report_progress(progress, 1.0, "calibration done")
     return CalibrationResult(rig=rig, report=report, bundle=res,

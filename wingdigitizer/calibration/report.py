@@ -282,7 +282,8 @@ def build_report(
 def build_control_report(*, obs: TargetObservations, result: BundleResult, rig: CameraRig,
                          distortion: str, rejected: np.ndarray, threshold: float | None,
                          table: str, units: str = "mm", robust_start: dict | None = None,
-                         aspect: bool = False) -> dict:  # fmt: skip
+                         aspect: bool = False, per_camera_models=None,
+                         model_selection=None) -> dict:  # fmt: skip
     """The report of a control-object calibration."""
     from wingdigitizer import __version__
 
@@ -300,8 +301,7 @@ def build_control_report(*, obs: TargetObservations, result: BundleResult, rig: 
         "input": {"kind": "control object", "file": table, "units": units,
                   "note": "control coordinates converted to mm" if units != "mm" else None},
         "target": {"kind": "control", "n_points": obs.n_points},
-        "model": {"distortion": distortion, "description": model_text(distortion, aspect),
-                  "aspect_ratio_estimated": bool(aspect)},
+        "model": model_dict(distortion, aspect, per_camera_models, model_selection),
         "robust_start": robust_start,
         "world_frame": "the control object's frame",
         "cameras": list(cams),

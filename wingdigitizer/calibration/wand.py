@@ -627,9 +627,13 @@ def _calibrate(
         sigma = float(np.median(res.rpe)) / _RAYLEIGH_MEDIAN
         res = adjust(free_model, res.cameras, res.points, res.wand_ends, 0.6, 0.65,
                      loss="cauchy", loss_scale=max(3.0 * sigma, 1e-6))  # fmt: skip
-        for _ in range(10):
+        for round_ in range(10):
             rpe = res.rpe
-            sigma = float(np.median(rpe)) / _RAYLEIGH_MEDIAN
+            if round_ == 0:
+                # The scale comes from every observation once (the robust solution's median
+                # RPE) and is kept: re-estimated from the survivors, it would shrink round by
+                # round and reject inliers of a heavy-tailed but clean set.
+                sigma = float(np.median(rpe)) / _RAYLEIGH_MEDIAN
             threshold = max(outlier_threshold * sigma, 1e-6)
             npo = int(valid_p.sum())
             bad = rpe > threshold
