@@ -94,3 +94,22 @@ def test_main_window_has_the_calibration_menu(qtbot):
     qtbot.addWidget(w)
     assert "&Calibration" in [a.text() for a in w.menuBar().actions()]
     assert "wand_calibration" in w.act
+
+
+def test_a_result_that_cannot_be_right_is_a_warning(qtbot, tmp_path):
+    """Issue 24: two wands in one project (200 mm and 20 mm frames): the window warns."""
+    a = wand_scene(wand_rig(), n_frames=50, wand_length=200, noise_px=0.3, seed=5)
+    b = wand_scene(wand_rig(), n_frames=50, wand_length=20, noise_px=0.3, seed=6)
+    uv = np.concatenate([a.uv, b.uv], axis=1)
+    s = Session(4, 100, points=["wand tip A", "wand tip B"])
+    c, f, p = np.meshgrid(np.arange(4), np.arange(100), np.arange(2), indexing="ij")
+    ok = np.isfinite(uv).all(-1)
+    s.set_many(p[ok], c[ok], f[ok], uv[ok])
+    v = {"wand_points": ("wand tip A", "wand tip B"), "wand_length_mm": 200.0,
+         "distortion": "none", "output": str(tmp_path / "w.json"),
+         "image_sizes": [cam.image_size for cam in a.rig.cameras]}  # fmt: skip
+    with messages.intercept() as log:
+        job = start_wand_calibration(_Window(s), v)
+        _wait(job)
+    assert job.error is None, job.error
+    assert log[-1].level == "warning" and "cannot be right" in log[-1].text

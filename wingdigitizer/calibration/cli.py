@@ -85,6 +85,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--ellipse-correction", choices=("auto", "on", "off"), default="auto",
                    help="correct the dots' perspective bias (auto: where it matters)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
+    p.add_argument("--force", action="store_true", help="write a result that cannot be right "
+                   "(not converged, a parameter's standard error above 5%%, a wand length SD "
+                   "above 10%%, a 3D error far beyond the RPE's) instead of refusing it")
     from wingdigitizer.calibration import wand_cli  # --wand / --self (wand_cli.py)
 
     wand_cli.add_arguments(p)
@@ -135,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from wingdigitizer.calibration import pipeline
+    from wingdigitizer.calibration.sanity import write_unless_absurd
     from wingdigitizer.io.atomic import check_writable
 
     # Before minutes of bundle adjustment: can the result be written at all?
@@ -185,18 +189,12 @@ def _run(args: argparse.Namespace) -> int:
             raise InputError("--image-size is for --points/--control; image folders give sizes")
         if args.target != "dots":
             result = _calibrate_boards(args, progress, {**common, **grid_kw})
-            path = result.save(args.output)
-            print(result.summary())
-            print(f"wrote {path}")
-            return 0
+            return write_unless_absurd(result, args.output, force=args.force)
         result = pipeline.calibrate(args.camdirs, grid=pipeline.parse_grid(args.grid),
                                     pitch=args.pitch, dot_diameter=args.dot_diameter,
                                     dark=not args.bright_dots, progress=progress, **common,
                                     **grid_kw)  # fmt: skip
-    path = result.save(args.output)
-    print(result.summary())
-    print(f"wrote {path}")
-    return 0
+    return write_unless_absurd(result, args.output, force=args.force)
 
 
 def _calibrate_boards(args: argparse.Namespace, progress, kw: dict):

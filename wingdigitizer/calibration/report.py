@@ -321,12 +321,31 @@ def build_control_report(*, obs: TargetObservations, result: BundleResult, rig: 
             "control_points_triangulated": int(ok.sum()),
             "rms_3d_error_mm": _f(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else None,
             "max_3d_error_mm": _f(err[ok].max()) if ok.any() else None,
-            "note": "in-sample: the same points fixed the cameras",
+            "expected_3d_error_mm": _expected_3d_error(rig, obs.points, valid[:, 0], rpe[:, 0]),
+            "note": "in-sample: the same points fixed the cameras; expected: the RPE scaled by "
+            "each observation's mm per px and sqrt(1.5 / views), the error that image noise "
+            "alone would give with well spread cameras",
         },
         "warnings": _principal_distance_warnings(result)
         + ([] if result.converged else [f"the adjustment did not converge ({result.reason})"]),
     }
     return report
+
+
+def _expected_3d_error(rig: CameraRig, points: np.ndarray, valid: np.ndarray,
+                       rpe: np.ndarray) -> float | None:  # fmt: skip
+    """RMS 3D error (mm) that the RPE implies for points triangulated by these cameras."""
+    num, n = 0.0, 0
+    views = valid.sum(0)
+    for k, cam in enumerate(rig.cameras):
+        m = valid[k] & np.isfinite(rpe[k]) & (views >= 2)
+        if not m.any():
+            continue
+        depth = cam.to_camera_frame(points[m])[:, 2]
+        mmpx = np.abs(depth) / cam.principal_distance
+        num += float(np.sum((rpe[k][m] * mmpx) ** 2 * 1.5 / views[m]))
+        n += int(m.sum())
+    return _f(np.sqrt(num / n)) if n else None
 
 
 #: Edges of the radius bins of `rpe_by_radius`, as fractions of the half-diagonal.

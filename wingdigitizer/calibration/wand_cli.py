@@ -221,9 +221,8 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
         desc.update({"kind": f"self-calibration ({main.kind})", "file": args.self_points})
         result = self_calibrate(pts.reshape(pts.shape[0], -1, 2), sizes, camera_distance=dist,
                                 holdout=args.holdout, input_description=desc, **common)  # fmt: skip
-    path = result.save(args.output)
-    print(result.summary())
+    from wingdigitizer.calibration.sanity import write_unless_absurd
+
     if (result.report.get("scale") or {}).get("warning"):
         print(f"warning: {result.report['scale']['warning']}", file=sys.stderr)
-    print(f"wrote {path}")
-    return 0
+    return write_unless_absurd(result, args.output, force=getattr(args, "force", False))

@@ -22,7 +22,7 @@ from wingdigitizer.gui.jobs import Job
 __all__ = ["WandDialog", "install_wand_calibration", "start_wand_calibration"]
 
 UNITS_MM = {"mm": 1.0, "m": 1000.0}
-LENS_MODELS = ("none", "radial", "brown")
+LENS_MODELS = ("auto", "none", "radial", "brown")
 
 
 class WandDialog(QtWidgets.QDialog):
@@ -63,8 +63,9 @@ class WandDialog(QtWidgets.QDialog):
         form.addRow("Wand length", row)
         self.lens = QtWidgets.QComboBox()
         self.lens.addItems(list(LENS_MODELS))
-        self.lens.setToolTip("none: principal distance only; radial: + principal point, k1, "
-                             "k2; brown: + p1, p2")  # fmt: skip
+        self.lens.setToolTip("auto: chosen per camera by held-out error; none: principal "
+                             "distance only; radial: + principal point, k1, k2; brown: + p1, "
+                             "p2")  # fmt: skip
         form.addRow("Lens model", self.lens)
         self.size_edit = QtWidgets.QLineEdit()
         if self.image_sizes is None:
@@ -133,6 +134,19 @@ class WandDialog(QtWidgets.QDialog):
         self.accept()
 
 
+def _notify_result(window, res, out) -> None:
+    """The result: a warning, with the reasons first, when it cannot be right."""
+    from wingdigitizer.calibration.sanity import absurd_reasons
+
+    reasons = absurd_reasons(res.report)
+    if reasons:
+        text = ("This calibration cannot be right:\n- " + "\n- ".join(reasons)
+                + f"\n\n{res.summary()}\n\nwrote {out}")  # fmt: skip
+        messages.notify(window, "warning", "Wand calibration", text)
+    else:
+        messages.notify(window, "info", "Wand calibration", f"{res.summary()}\n\nwrote {out}")
+
+
 def start_wand_calibration(window, values: dict) -> Job:
     """Run the wand calibration of ``window.session`` with the dialog's ``values`` as a job."""
     from wingdigitizer.calibration.wand_input import calibrate_wand_from_session, session_tracks
@@ -146,8 +160,7 @@ def start_wand_calibration(window, values: dict) -> Job:
     job = Job(f"Wand calibration → {os.path.basename(out)}", calibrate_wand_from_session,
               tracks, v.pop("wand_points"), v.pop("wand_length_mm"), image_sizes=sizes,
               **v)  # fmt: skip
-    job.succeeded.connect(lambda res: messages.notify(
-        window, "info", "Wand calibration", f"{res.summary()}\n\nwrote {out}"))
+    job.succeeded.connect(lambda res: _notify_result(window, res, out))
     job.failed.connect(lambda exc, tb: messages.error(
         window, "Wand calibration failed", str(exc), "" if isinstance(exc, InputError) else tb))
     window.wand_job = job
