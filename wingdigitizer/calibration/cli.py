@@ -63,11 +63,15 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    "(fy != fx, an aspect ratio per camera; with auto: for every camera)")
     p.add_argument("--bright-dots", action="store_true", help="bright dots on a dark field")
     p.add_argument("--points", metavar="FILE.csv", help="calibrate from a table of detections "
-                   "(columns camera, instant, row, col, x, y) instead of images")  # fmt: skip
+                   "(columns camera, instant, row, col, x, y) or caliscope's xy_<BOARD>.csv "
+                   "instead of images")  # fmt: skip
     p.add_argument("--control", metavar="FILE.csv", help="calibrate from a 3D control object "
                    "(columns camera, X, Y, Z, x, y) in one pose")  # fmt: skip
-    p.add_argument("--units", choices=("mm", "m"), default="mm", help="with --control: unit "
-                   "of the table's X, Y, Z (the calibration is in mm)")
+    p.add_argument("--units", choices=("mm", "m"), default=None, help="with --control: unit "
+                   "of the table's X, Y, Z (default mm); with a caliscope xy file for --points: "
+                   "of its obj_loc (default detected: metres, as caliscope writes, for a board "
+                   "under 5 units across); --wand/--self: of the lengths (default mm); the "
+                   "calibration is in mm")
     p.add_argument("--image-size", action="append", metavar="WxH",
                    help="with --points/--control/--wand/--self: once for all cameras, once per "
                    "camera (in order of first appearance), or NAME=WxH per camera")
@@ -171,15 +175,14 @@ def _run(args: argparse.Namespace) -> int:
                              "once per camera in order of first appearance, or NAME=WxH)")
         sizes = sizes_given
         if args.control:
-            result = pipeline.calibrate_control(args.control, sizes, units=args.units,
+            result = pipeline.calibrate_control(args.control, sizes, units=args.units or "mm",
                                                 progress=progress, **common)
         else:
-            if args.pitch is None:
-                raise InputError("--points needs --pitch MM (the spacing of rows and columns)")
             shape = pipeline.parse_grid(args.grid) if args.grid else None
             result = pipeline.calibrate_points(args.points, sizes, pitch=args.pitch,
                                                grid_shape=shape, dot_diameter=args.dot_diameter,
-                                               progress=progress, **common, **grid_kw)  # fmt: skip
+                                               units=args.units, progress=progress, **common,
+                                               **grid_kw)  # fmt: skip
     else:
         if not args.camdirs:
             raise InputError("give one folder of grid images per camera (or --points FILE.csv)")

@@ -867,20 +867,36 @@ def calibrate_points(
     table: str | os.PathLike,
     image_sizes: Sequence[tuple[int, int]],
     *,
-    pitch: float,
+    pitch: float | None = None,
     grid_shape: tuple[int, int] | None = None,
     dot_diameter: float | None = None,
+    units: str | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelCallback | None = None,
     **kw,
 ) -> CalibrationResult:
-    """Calibrate from a ``camera, instant, row, col, x, y`` table of grid points.
+    """Calibrate from a ``camera, instant, row, col, x, y`` table of grid points, or from
+    caliscope's ``xy_<BOARD>.csv`` (recognised by its header; its board's geometry is in the
+    file, so ``pitch`` is not needed, and ``units`` is that of its obj_loc: default
+    detected, see `wingdigitizer.calibration.points_table.read_caliscope_xy`).
 
     See `wingdigitizer.calibration.points_table.read_points_table` for the table and
     `calibrate_observations` for the keyword arguments.
     """
-    from wingdigitizer.calibration.points_table import read_points_table
+    from wingdigitizer.calibration.points_table import (
+        is_caliscope_xy,
+        read_caliscope_xy,
+        read_points_table,
+    )
 
+    if is_caliscope_xy(table):
+        # caliscope's xy_<BOARD>.csv: the board's geometry from obj_loc, points by id.
+        obs, desc = read_caliscope_xy(table, image_sizes, units=units)
+        kw.setdefault("resolve_symmetry", False)
+        return calibrate_observations(obs, input_description=desc, progress=progress,
+                                      cancel=cancel, **kw)  # fmt: skip
+    if pitch is None:
+        raise InputError("--points needs --pitch MM (the spacing of rows and columns)")
     obs = read_points_table(table, image_sizes, pitch=pitch, grid_shape=grid_shape,
                             dot_diameter=dot_diameter)  # fmt: skip
     desc = {"kind": "points table", "file": str(table), "pitch_mm": pitch,

@@ -346,3 +346,147 @@ def write_points_table(path: str | os.PathLike, obs: TargetObservations) -> Path
                     w.writerow([cam, inst, int(lab[j, 0]), int(lab[j, 1]),
                                 repr(float(obs.uv[k, i, j, 0])), repr(float(obs.uv[k, i, j, 1]))])
     return path
+
+
+#: caliscope's ``xy_<BOARD>.csv`` columns (``point_id`` in older files, ``keypoint_id`` now).
+CALISCOPE_COLUMNS = ("sync_index", "cam_id", "img_loc_x", "img_loc_y", "obj_loc_x",
+                     "obj_loc_y", "obj_loc_z")  # fmt: skip
+
+
+def is_caliscope_xy(path: str | os.PathLike) -> bool:
+    """Whether the CSV's header is caliscope's ``xy_<BOARD>.csv`` (img_loc_x, obj_loc_x, ...)."""
+    try:
+        with open(path, encoding="utf-8-sig") as fh:
+            head = [h.strip().lower() for h in fh.readline().split(",")]
+    except (OSError, UnicodeDecodeError):
+        return False
+    return all(c in head for c in CALISCOPE_COLUMNS) and (
+        "keypoint_id" in head or "point_id" in head)
+
+
+def read_caliscope_xy(path: str | os.PathLike, image_sizes, *,
+                      units: str | None = None) -> tuple[TargetObservations, dict]:  # fmt: skip
+    """caliscope's board detections (``xy_CHARUCO.csv`` and the like) as observations.
+
+    Columns ``sync_index, cam_id, point_id|keypoint_id, img_loc_x, img_loc_y, obj_loc_x,
+    obj_loc_y, obj_loc_z`` (others, such as ``object_id``, ignored). Cameras are
+    ``cam_<cam_id>`` in cam_id order (caliscope's own export names), instants the
+    sync indices; the board's geometry is its points' ``obj_loc`` (the same for every row
+    of a point id; z = 0: a flat board). A board whose points fill a lattice (a ChArUco
+    board's inner corners) keeps its rows and columns for the validation's spacing.
+
+    ``units`` is the unit of obj_loc, ``"m"`` or ``"mm"``; default: detected, metres (what
+    caliscope writes) when the board is smaller than 5 units across, else mm. Pixels are
+    OpenCV's, which are ours.
+
+    Returns the observations (mm) and a description for the report.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except OSError as e:
+        raise InputError(f"cannot read it ({e.strerror or e})", path=path) from None
+    except UnicodeDecodeError:
+        raise InputError("not a text CSV file", path=path) from None
+    lines = [ln for ln in text.replace("\r\n", "\n").split("\n") if ln.strip()]
+    if len(lines) < 2:
+        raise InputError("no detections below the header", path=path)
+    header = [h.strip().lower() for h in lines[0].split(",")]
+    idc = "keypoint_id" if "keypoint_id" in header else "point_id"
+    need = (*CALISCOPE_COLUMNS, idc)
+    missing = [c for c in need if c not in header]
+    if missing:
+        raise InputError(f"not a caliscope xy file: missing column {missing[0]!r} (needs "
+                         f"{', '.join(need)})", path=path)  # fmt: skip
+    width = len(header)
+    rows = [ln.split(",") for ln in lines[1:]]
+    for ln, r in enumerate(rows, start=2):
+        if len(r) != width:
+            raise InputError(f"line {ln}: {len(r)} fields, the header has {width}", path=path)
+    try:
+        col = {c: np.array([r[header.index(c)] for r in rows], dtype=float) for c in need}
+    except ValueError:
+        for ln, r in enumerate(rows, start=2):
+            for c in need:
+                try:
+                    float(r[header.index(c)])
+                except ValueError:
+                    raise InputError(f"line {ln}: {c} is not a number: "
+                                     f"{r[header.index(c)]!r}", path=path) from None
+        raise
+    for c in need:
+        bad = ~np.isfinite(col[c])
+        if bad.any():
+            raise InputError(f"line {int(np.argmax(bad)) + 2}: {c} is not finite", path=path)
+    for c in ("sync_index", "cam_id", idc):
+        if np.any(col[c] != np.round(col[c])) or np.any(col[c] < 0):
+            ln = int(np.argmax((col[c] != np.round(col[c])) | (col[c] < 0))) + 2
+            raise InputError(f"line {ln}: {c} must be an integer >= 0", path=path)
+    cam_ids = np.unique(col["cam_id"]).astype(int)
+    syncs = np.unique(col["sync_index"]).astype(int)
+    pids = np.unique(col[idc]).astype(int)
+    obj = np.stack([col["obj_loc_x"], col["obj_loc_y"], col["obj_loc_z"]], -1)
+    j_of = np.searchsorted(pids, col[idc].astype(int))
+    _, first = np.unique(j_of, return_index=True)
+    pts = obj[first]  # each point's obj_loc on its first line
+    extent = float(np.ptp(pts[:, :2], axis=0).max()) if len(pids) > 1 else 0.0
+    spread = np.abs(obj - pts[j_of]).max(-1)
+    if np.any(spread > 1e-6 * max(extent, 1e-9)):
+        ln = int(np.argmax(spread)) + 2
+        raise InputError(f"line {ln}: point {int(col[idc][ln - 2])} has another obj_loc than on "
+                         "its other lines (one board per file)", path=path)  # fmt: skip
+    if np.ptp(pts[:, 2]) > 1e-6 * max(extent, 1e-9):
+        raise InputError("obj_loc_z varies: the board must be flat (a 3D target is a --control "
+                         "table)", path=path)  # fmt: skip
+    detected = units is None
+    if units is None:
+        units = "m" if extent < 5.0 else "mm"
+    if units not in ("m", "mm"):
+        raise InputError(f"--units must be mm or m, got {units!r}")
+    scale = 1000.0 if units == "m" else 1.0
+    pts = (pts - [0.0, 0.0, pts[0, 2]]) * scale
+    cams = [f"cam_{c}" for c in cam_ids]
+    insts = [str(s) for s in syncs]
+    image_sizes = resolve_image_sizes(image_sizes, cams, path=path, order="in cam_id order")
+    k = np.searchsorted(cam_ids, col["cam_id"].astype(int))
+    i = np.searchsorted(syncs, col["sync_index"].astype(int))
+    key = (k * len(syncs) + i) * len(pids) + j_of
+    uniq, count = np.unique(key, return_counts=True)
+    if np.any(count > 1):
+        ln = int(np.flatnonzero(key == uniq[count > 1][0])[1]) + 2
+        raise InputError(f"line {ln}: camera {cams[k[ln - 2]]}, sync_index {insts[i[ln - 2]]}, "
+                         f"point {pids[j_of[ln - 2]]} is listed twice", path=path)  # fmt: skip
+    # A lattice (ChArUco inner corners, point ids row-major): rows and columns kept.
+    grid_shape = None
+    ux = np.unique(np.round(pts[:, 0], 6))
+    uy = np.unique(np.round(pts[:, 1], 6))
+    order = np.arange(len(pids))
+    if len(ux) * len(uy) == len(pids) and len(pids) >= 4:
+        r = np.searchsorted(uy, np.round(pts[:, 1], 6))
+        c = np.searchsorted(ux, np.round(pts[:, 0], 6))
+        lattice = r * len(ux) + c
+        if len(np.unique(lattice)) == len(pids):
+            pitch_x, pitch_y = np.diff(ux), np.diff(uy)
+            if (len(ux) < 2 or np.allclose(pitch_x, pitch_x[0], rtol=1e-6)) and (
+                    len(uy) < 2 or np.allclose(pitch_y, pitch_y[0], rtol=1e-6)):
+                order = np.argsort(lattice)
+                grid_shape = (len(uy), len(ux))
+    inv = np.empty_like(order)
+    inv[order] = np.arange(len(order))
+    uv = np.full((len(cams), len(insts), len(pids), 2), np.nan)
+    uv[k, i, inv[j_of]] = np.stack([col["img_loc_x"], col["img_loc_y"]], -1)
+    for kk, (w, h) in enumerate(image_sizes):
+        xy = uv[kk][np.isfinite(uv[kk, ..., 0])]
+        if xy.size and (xy.min() < -1.5 or xy[:, 0].max() > w + 0.5 or xy[:, 1].max() > h + 0.5):
+            raise InputError(f"{cams[kk]} has points outside its {w}x{h} image; check "
+                             "--image-size", path=path)  # fmt: skip
+    sources = {(c, n): f"{path.name}: {c}, sync_index {n}" for c in cams for n in insts}
+    obs = TargetObservations(cams, image_sizes, insts, pts[order], uv, grid_shape=grid_shape,
+                             sources=sources)  # fmt: skip
+    desc = {"kind": "caliscope xy", "file": str(path), "units": units,
+            "units_detected": detected, "point_id_column": idc,
+            "n_points": len(pids), "grid": list(grid_shape) if grid_shape else None,
+            "note": f"board geometry from obj_loc (in {units}"
+            + (", detected: the board is smaller than 5 units across" if detected and
+               units == "m" else "") + "), converted to mm"}  # fmt: skip
+    return obs, desc

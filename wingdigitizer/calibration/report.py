@@ -170,7 +170,9 @@ def build_report(
     trimmed = [
         {"camera": cams[k], "instant": names[i], "image": used.source(k, i),
          "n_rejected": int(rejected[k, i].sum()), "n_points": int(base_valid[k, i].sum()),
-         "reason": f"detections with RPE above {threshold:.3f} px rejected as outliers"}
+         "reason": f"detections with RPE above {threshold:.3f} px rejected as outliers"
+         if threshold is not None else "detections of a re-admitted image that did not fit "
+         "the solved rig (beyond 3 sigma0) left out"}
         for k, i in zip(*np.nonzero(rejected.any(-1) & valid.any(-1)), strict=True)
     ]  # fmt: skip
     skipped_out = [{"camera": cams[k], "instant": names[i], "image": obs.source(k, i),

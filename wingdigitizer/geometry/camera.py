@@ -394,7 +394,7 @@ class Camera:
         p = (X - self.perspective_centre) @ self.R.T
         with np.errstate(divide="ignore", invalid="ignore"):
             iz = 1.0 / p[..., 2]
-        x, y = p[..., 0] * iz, p[..., 1] * iz
+            x, y = p[..., 0] * iz, p[..., 1] * iz  # a point at infinity: NaN, no warning
         c = self.principal_distance
         if self.has_distortion:
             xd, yd, _, dxx, dxy, dyx, dyy = self._distortion_jac(x, y)
