@@ -231,7 +231,7 @@ def test_easywand6_file(tmp_path, rng, capsys):
     assert main(["import-easywand", str(tmp_path / "cal_easyWand6Data.mat"), *sizes, "-o",
                  str(out)]) == 0  # fmt: skip
     rep = load_calibration(out).report
-    assert abs(rep["wand_length_triangulated"]["mean"] - 30.0) < 1e-6
+    assert abs(rep["wand_length_triangulated"]["mean_mm"] - 30.0) < 1e-6
 
 
 def test_easywand5_file_lower_left(tmp_path, rng):

@@ -135,16 +135,21 @@ def _cmd_import_dlt(args: argparse.Namespace) -> int:
     sizes = [_parse_size(s) for s in args.image_size]
     check_output(args.output, "calibration file")
     imp = load_dlt_rig(args.coefficients, sizes, origin=args.origin)
-    for cam, err, asp in zip(imp.rig.cameras, imp.model_error_px, imp.aspect_ratio, strict=True):
+    from wingdigitizer.io.dlt import rig_in_mm
+
+    rig, units = rig_in_mm(imp.rig, args.units, source=args.coefficients)
+    print(f"world: {units['note']}")
+    for cam, err, asp in zip(rig.cameras, imp.model_error_px, imp.aspect_ratio, strict=True):
         print(f"  {cam.name}: c = {cam.principal_distance:.2f} px, aspect {asp:.5f}, "
               f"largest difference from the DLT {err:.3f} px")  # fmt: skip
-    report = {"source": "DLT import", "dlt_model_error_px": imp.model_error_px}
+    report = {"source": "DLT import", "dlt_model_error_px": imp.model_error_px,
+              "units": units}  # fmt: skip
     if imp.mirrored:  # wingdigitizer.io.dlt.detect_mirrored_dlt
         from wingdigitizer.io.dlt import MIRROR_MESSAGE
 
         print(f"note: {MIRROR_MESSAGE}")
         report.update(imp.rig.report or {})
-    save_calibration(imp.rig, args.output, report=report)
+    save_calibration(rig, args.output, report=report)
     print(f"wrote {args.output}")
     return 0
 
@@ -158,6 +163,12 @@ def _parse_size(text: str) -> tuple[int, int]:
 #: The pixel origins of DLT tools, as their own code states them (see wingdigitizer.io.dlt).
 ORIGIN_HELP = ("the DLT's pixel origin: upper-left for DLTdv8 (default; its code calls the "
                "image origin upper left), lower-left for DLTdv 5-7, easyWand 5 and Argus")
+
+
+#: --units of the DLT imports (wingdigitizer.io.dlt.rig_in_mm).
+UNITS_HELP = ("unit of the file's world (the coefficients' X, Y, Z); default detected from "
+              "its scale (cameras under 10 units apart: m; over 100: mm; between: give it); "
+              "the calibration is written in mm")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -198,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="calibration file to write")
     m.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",
                    help=ORIGIN_HELP)
+    m.add_argument("--units", choices=["mm", "cm", "m"], default=None, help=UNITS_HELP)
     m.set_defaults(func=_cmd_import_dlt)
 
     for module in COMMAND_MODULES:

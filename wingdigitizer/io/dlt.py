@@ -346,3 +346,62 @@ def detect_mirrored_dlt(coefs: np.ndarray, image_sizes, *, origin: str = DLTDV8_
             "the other cameras do not: are they from different calibrations (or origins)?"
         )
     return False
+
+
+#: Units a DLT file's world may be in, and their size in mm.
+UNITS_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+
+
+def detect_units(rig: CameraRig, *, wand_length: float | None = None) -> str | None:
+    """The unit of a DLT world, from its scale: ``"m"``, ``"mm"`` or None (ambiguous).
+
+    A rig's cameras stand tens of mm to metres from each other and from the scene: in a
+    file in metres the largest distance between camera centres (or, with one camera, from
+    the origin) is below 10 units; in mm, above 100. Between the two it cannot be told
+    (and cm is possible): None. A stored wand length (easyWand) decides when given: below 5
+    units, metres; above 20, mm.
+    """
+    if wand_length is not None and np.isfinite(wand_length) and wand_length > 0:
+        if wand_length < 5.0:
+            return "m"
+        if wand_length > 20.0:
+            return "mm"
+    C = np.array([c.perspective_centre for c in rig.cameras])
+    if len(C) > 1:
+        d = float(np.max(np.linalg.norm(C[:, None] - C[None], axis=-1)))
+    else:
+        d = float(np.linalg.norm(C[0]))
+    if d < 10.0:
+        return "m"
+    if d > 100.0:
+        return "mm"
+    return None
+
+
+def rig_in_mm(rig: CameraRig, units: str | None, *, source: object = None,
+              wand_length: float | None = None) -> tuple[CameraRig, dict]:
+    """The rig with its world in mm: ``units`` the file's unit, or None to detect it.
+
+    Returns the rig (perspective centres scaled; the pixels do not change) and a dict for
+    the report (``units``, ``detected``, ``factor_to_mm``). A unit that cannot be told from
+    the file is an error asking for ``--units``.
+    """
+    detected = units is None
+    if units is None:
+        units = detect_units(rig, wand_length=wand_length)
+        if units is None:
+            C = np.array([c.perspective_centre for c in rig.cameras])
+            d = float(np.max(np.linalg.norm(C[:, None] - C[None], axis=-1))) if len(C) > 1 \
+                else float(np.linalg.norm(C[0]))  # fmt: skip
+            raise InputError(f"the unit of this file's world cannot be told from it (the cameras "
+                             f"are {d:.3g} units apart): give --units mm, cm or m", path=source)
+    if units not in UNITS_MM:
+        raise InputError(f"--units must be one of {', '.join(UNITS_MM)}, got {units!r}")
+    s = UNITS_MM[units]
+    cams = [c.replace(perspective_centre=s * c.perspective_centre) for c in rig.cameras]
+    info = {"units": units, "detected": detected, "factor_to_mm": s,
+            "note": f"the file's world is in {units}"
+            + (" (detected from its scale: camera distances, or the wand's length)" if detected
+               else "")
+            + ("; converted to mm" if s != 1.0 else "")}  # fmt: skip
+    return CameraRig(cams, rig.report), info

@@ -184,12 +184,13 @@ def _find_video(stored: str, folder: Path) -> str | None:
 
 
 def dvproject_to_session(dv: DvProject, *, folder: str | os.PathLike = ".",
-                         origin: str = "upper-left"):  # fmt: skip
+                         origin: str = "upper-left", units: str | None = "mm"):  # fmt: skip
     """A `Session` (videos, offsets, point names, observations, calibration) and notes.
 
     Videos are looked for where the project says, then by file name in ``folder`` (a
     project moved from another machine). The DLT coefficients become the calibration
-    (`wingdigitizer.io.dlt.rig_from_dlt`, mirrored worlds detected).
+    (`wingdigitizer.io.dlt.rig_from_dlt`, mirrored worlds detected), its world converted
+    from ``units`` (mm, cm or m; None: detected, `wingdigitizer.io.dlt.rig_in_mm`) to mm.
 
     Returns
     -------
@@ -201,8 +202,12 @@ def dvproject_to_session(dv: DvProject, *, folder: str | os.PathLike = ".",
     notes: list[str] = []
     rig = None
     if dv.dlt is not None:
+        from wingdigitizer.io.dlt import rig_in_mm
+
         imp = rig_from_dlt(dv.dlt, dv.image_sizes, origin=origin)
-        rig = imp.rig
+        rig, info = rig_in_mm(imp.rig, units)
+        rig = rig.with_cameras(rig.cameras, {**(rig.report or {}), "units": info})
+        notes.append(info["note"])
         if imp.mirrored:
             notes.append(MIRROR_MESSAGE)
     else:

@@ -19,6 +19,10 @@ _ORIGIN_HELP = "pixel origin of the file's points and coefficients: DLTdv8 upper
     "(default for projects); DLTdv 5-7 / easyWand 5 lower-left"  # fmt: skip
 
 
+_UNITS_HELP = "unit of the file's DLT world; default detected from its scale (cameras " \
+    "under 10 units apart: m; over 100: mm; between: give it); written in mm"  # fmt: skip
+
+
 def _size(text: str) -> tuple[int, int]:
     try:
         w, h = str(text).lower().split("x")
@@ -32,8 +36,11 @@ def _cmd_dvproject(args: argparse.Namespace) -> int:
     from wingdigitizer.io.project import save_project
 
     dv = read_dvproject(args.project, origin=args.origin)
-    session, notes = dvproject_to_session(dv, folder=Path(args.project).parent,
-                                          origin=args.origin)  # fmt: skip
+    try:
+        session, notes = dvproject_to_session(dv, folder=Path(args.project).parent,
+                                              origin=args.origin, units=args.units)  # fmt: skip
+    except InputError as e:
+        raise InputError(str(e), path=args.project) from None
     n_obs = int(np.isfinite(dv.xy).all(-1).sum())
     print(f"{args.project}: DLTdv {dv.version or '?'}, {dv.n_cameras} cameras, "
           f"{dv.xy.shape[1]} frames, {len(dv.point_names)} points "
@@ -59,26 +66,34 @@ def _cmd_easywand(args: argparse.Namespace) -> int:
                          "--image-size WxH once per camera", path=args.file)  # fmt: skip
     origin = args.origin or ew.origin
     imp = rig_from_dlt(ew.coefficients, ew.image_sizes, origin=origin)
+    from wingdigitizer.io.dlt import UNITS_MM, rig_in_mm
+
+    wl = float(ew.wand_length) if ew.wand_length is not None else None
+    rig, units = rig_in_mm(imp.rig, args.units, source=args.file, wand_length=wl)
+    print(f"world: {units['note']}")
+    scale = UNITS_MM[units["units"]]
     report = {"source": f"easyWand {ew.version} file", "file": str(args.file),
               "origin": origin, "dlt_model_error_px": imp.model_error_px,
-              "wand_length_given": ew.wand_length}  # fmt: skip
+              "wand_length_given": ew.wand_length, "units": units,
+              "wand_length_given_mm": None if wl is None else wl * scale}  # fmt: skip
     if imp.mirrored:
         print(f"note: {MIRROR_MESSAGE}")
         report.update(imp.rig.report or {})
     if ew.wand_uv is not None:
         nc = ew.wand_uv.shape[0]
-        X, _ = imp.rig.triangulate(ew.wand_uv.reshape(nc, -1, 2))
+        X, _ = rig.triangulate(ew.wand_uv.reshape(nc, -1, 2))
         L = np.linalg.norm(np.diff(X.reshape(-1, 2, 3), axis=1)[:, 0], axis=1)
         L = L[np.isfinite(L)]
         if len(L) > 1:
-            report["wand_length_triangulated"] = {"mean": float(L.mean()),
-                                                  "sd": float(L.std(ddof=1)), "n": len(L)}
-            print(f"wand length: given {ew.wand_length}; triangulated with these cameras mean "
-                  f"{L.mean():.4f}, SD {L.std(ddof=1):.4f} over {len(L)} frames (file units)")
-    for cam, err in zip(imp.rig.cameras, imp.model_error_px, strict=True):
+            report["wand_length_triangulated"] = {"mean_mm": float(L.mean()),
+                                                  "sd_mm": float(L.std(ddof=1)), "n": len(L)}
+            given = f"{wl * scale:.4g} mm" if wl is not None else "not stored"
+            print(f"wand length: given {given}; triangulated with these cameras mean "
+                  f"{L.mean():.4f} mm, SD {L.std(ddof=1):.4f} mm over {len(L)} frames")
+    for cam, err in zip(rig.cameras, imp.model_error_px, strict=True):
         print(f"  {cam.name}: c = {cam.principal_distance:.2f} px, largest difference from the "
               f"DLT {err:.3f} px")  # fmt: skip
-    save_calibration(imp.rig, args.output, report=report)
+    save_calibration(rig, args.output, report=report)
     print(f"wrote {args.output}")
     return 0
 
@@ -93,6 +108,7 @@ def add_parsers(sub) -> None:
                    help="the wingdigitizer project to write")
     p.add_argument("--origin", choices=("upper-left", "lower-left"), default="upper-left",
                    help=_ORIGIN_HELP)
+    p.add_argument("--units", choices=("mm", "cm", "m"), default=None, help=_UNITS_HELP)
     p.set_defaults(func=_cmd_dvproject)
     e = sub.add_parser("import-easywand", help="cameras from an easyWand file "
                        "(*_easyWandData.mat, *_easyWand6Data.mat)")  # fmt: skip
@@ -104,4 +120,6 @@ def add_parsers(sub) -> None:
     e.add_argument("--origin", choices=("upper-left", "lower-left"), default=None,
                    help="override the file's pixel origin (easyWand 5: lower-left; easyWand 6: "
                    "as saved)")  # fmt: skip
+    e.add_argument("--units", choices=("mm", "cm", "m"), default=None, help=_UNITS_HELP + "; "
+                   "the stored wand length decides first (under 5 units: m)")
     e.set_defaults(func=_cmd_easywand)
