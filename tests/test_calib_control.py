@@ -9,6 +9,7 @@ from wingdigitizer import cli, load_calibration
 from wingdigitizer.calibration.control import robust_control_camera
 from wingdigitizer.calibration.pipeline import calibrate_control
 from wingdigitizer.calibration.points_table import read_control_table
+from wingdigitizer.calibration.sanity import absurd_reasons
 from wingdigitizer.errors import InputError
 from wingdigitizer.synthetic import locust_rig
 
@@ -155,3 +156,56 @@ def test_the_same_point_in_several_frames(tmp_path):
     path2 = _table(tmp_path / "noframes.csv", rig, XX, np.nan_to_num(uv, nan=5.0))
     with pytest.raises(InputError, match="add a 'frame' column"):
         read_control_table(path2, [c.image_size for c in rig])
+
+
+def _two_plane_target_table(path, frac_wrong, seed, keep_wrong=True):
+    """A 3D target (two 7 x 7 planes 30 mm apart) seen by 3 cameras, 0.3 px noise; a
+    fraction of each camera's matches wrong the way nearest-neighbour matching errs: the
+    pixel of the nearest other target point's image."""
+    from wingdigitizer.geometry.camera import Camera
+
+    rng = np.random.default_rng(seed)
+    g = np.mgrid[0:7, 0:7].reshape(2, -1).T * 15.0 - 45
+    X = np.concatenate([np.c_[g, np.zeros(49)], np.c_[g + 7.5, np.full(49, 30.0)]])
+    cams = [Camera.look_at(f"cam{k + 1}", (1280, 1024), 2000.0, c, (0, 0, 15))
+            for k, c in enumerate([(500, 0, 400), (0, 500, 400), (-500, -100, 400)])]  # fmt: skip
+    rows, wrong = ["camera,X,Y,Z,x,y"], []
+    for cam in cams:
+        uv = cam.project(X) + rng.normal(0, 0.3, (len(X), 2))
+        bad = rng.random(len(X)) < frac_wrong
+        d = np.linalg.norm(uv[:, None] - uv[None], axis=-1)
+        np.fill_diagonal(d, np.inf)
+        uvb = uv.copy()
+        uvb[bad] = uv[np.argmin(d, 1)[bad]]
+        wrong.append(bad)
+        for j in range(len(X)):
+            if bad[j] and not keep_wrong:
+                continue
+            rows.append(f"{cam.name},{X[j, 0]},{X[j, 1]},{X[j, 2]},{uvb[j, 0]},{uvb[j, 1]}")
+    path.write_text("\n".join(rows) + "\n")
+    return cams, np.array(wrong)
+
+
+def test_forty_percent_wrong_matches_are_set_aside(tmp_path):
+    """Issue 24: raw matches of a 3D target with 40% wrong (nearest-neighbour mistakes, a
+    few px to 20 px off, many within the start's 16 px threshold): every wrong match is set
+    aside and the cameras are those of the right matches alone."""
+    truth, wrong = _two_plane_target_table(tmp_path / "raw.csv", 0.4, 3)
+    _two_plane_target_table(tmp_path / "right.csv", 0.4, 3, keep_wrong=False)
+    raw = calibrate_control(tmp_path / "raw.csv", [(1280, 1024)], distortion="auto")
+    right = calibrate_control(tmp_path / "right.csv", [(1280, 1024)], distortion="auto")
+    rej = raw.report["outliers"]
+    # Measured: 115 wrong matches of 294 (39%); 115 rejected, exactly the wrong ones.
+    assert rej["n_rejected"] == int(wrong.sum())
+    assert raw.report["optimizer"]["converged"] and not absurd_reasons(raw.report)
+    for a, b, t in zip(raw.rig.cameras, right.rig.cameras, truth, strict=True):
+        # The same optimum to the adjustment's stopping rule (a thousandth of a standard
+        # error): measured 0.003 px apart in c (standard error 16 px), 0.001 mm in centre.
+        se_c = raw.report["parameters"][a.name]["c"]["std_error"]
+        assert abs(a.principal_distance - b.principal_distance) < 0.01 * se_c
+        assert np.allclose(a.perspective_centre, b.perspective_centre, atol=0.02)
+        # Against the truth, within 3 standard errors (measured 0.5-13.7 mm, 0.2-1.9 SE).
+        k = raw.rig.names.index(a.name)
+        se = np.linalg.norm([raw.report["parameters"][a.name][p]["std_error"]
+                             for p in ("X0", "Y0", "Z0")])  # fmt: skip
+        assert np.linalg.norm(a.perspective_centre - t.perspective_centre) < 3 * se, k

@@ -958,61 +958,75 @@ def calibrate_control(
                        "rms_px": st.rms_px})  # fmt: skip
         report_progress(progress, 0.05, f"{name}: {st.method} start from {int(st.inliers.sum())} "
                         f"of {int(m.sum())} points ({int((~st.inliers).sum())} set aside)")
+    if distortion != "auto" and distortion not in DISTORTION_MODELS:
+        raise InputError(f"unknown distortion model {distortion!r}; choose {_MODEL_CHOICES}")
+    n_obs = seen.sum(-1)[:, 0]
+    poses = np.zeros((1, 6))
+    ransac_out = seen & ~valid
+
+    def fit(models, aspects, valid, cams0, lo, hi):
+        """The cameras with these lens models from ``cams0``, outliers judged again."""
+        model_cams = _with_model(cams0, models, aspects)
+        free = _free_masks(model_cams, models, aspects, fix_first_pose=False)
+        n_free = [int(f.sum()) for f in free]
+        for k, name in enumerate(obs.camera_names):
+            if 2 * n_obs[k] <= n_free[k]:
+                raise InputError(f"camera {name!r}: {n_obs[k]} control points cannot determine "
+                                 f"{n_free[k]} parameters of the {models[k]!r} model",
+                                 path=table)  # fmt: skip
+
+        def adjust(free_mask, cams_, a, b):
+            problem = BundleProblem(obs.uv, obs.points, cams_, camera_free=free_mask,
+                                    pose_free=np.zeros(1, bool), valid=valid,
+                                    instant_names=obs.instant_names)  # fmt: skip
+            return bundle_adjust(problem, cams_, poses, loss=loss, loss_scale=loss_scale,
+                                 progress=_sub(progress, lo + (hi - lo) * a, lo + (hi - lo) * b),
+                                 cancel=cancel)  # fmt: skip
+
+        res = adjust(_free_mask(cams0, "none", fix_first_pose=False), cams0, 0.0, 0.4)
+        if any(m != "none" for m in models) or any(aspects):
+            res = adjust(free, _with_model(res.cameras, models, aspects), 0.4, 0.7)
+        threshold = None
+        if reject_outliers:
+            # Each round judges every observation (the RANSAC outliers too) against the
+            # current cameras, so that one set aside wrongly comes back.
+            for _ in range(10):
+                problem = BundleProblem(obs.uv, obs.points, res.cameras, camera_free=free,
+                                        pose_free=np.zeros(1, bool), valid=seen)  # fmt: skip
+                with np.errstate(invalid="ignore"):
+                    rpe_all = np.linalg.norm(obs.uv - problem.predicted(
+                        problem.pack(res.cameras, poses)), axis=-1)  # fmt: skip
+                threshold = max(outlier_threshold * float(np.median(rpe_all[valid])) /
+                                _RAYLEIGH_MEDIAN, 1e-6)  # fmt: skip
+                with np.errstate(invalid="ignore"):
+                    new_valid = seen & (rpe_all <= threshold)
+                if np.array_equal(new_valid, valid):
+                    break
+                valid = new_valid
+                res = adjust(free, res.cameras, 0.7, 1.0)
+        else:
+            valid = seen.copy()
+            res = adjust(free, res.cameras, 0.7, 1.0)
+        return res, valid, threshold
+
     selection = None
+    nc_ = len(cams)
     if distortion == "auto":
         from wingdigitizer.calibration.model_select import choose_models_control
 
-        choices = choose_models_control(obs.points, obs.uv[:, 0], valid[:, 0], cams,
+        # The pinhole cameras and their inliers first, so that the candidates are scored on
+        # observations that belong together (wrong matches near the right ones pass the
+        # start's threshold); then every observation is judged again with the chosen models.
+        res0, valid0, _ = fit(["none"] * nc_, [False] * nc_, valid, cams, 0.1, 0.4)
+        choices = choose_models_control(obs.points, obs.uv[:, 0], valid0[:, 0], res0.cameras,
                                         cancel=cancel)  # fmt: skip
         models = [c.model for c in choices]
         aspects = [c.aspect or aspect for c in choices]
         selection = [c.to_dict() for c in choices]
-    elif distortion in DISTORTION_MODELS:
-        models, aspects = [distortion] * len(cams), [bool(aspect)] * len(cams)
+        res, valid, threshold = fit(models, aspects, valid0, list(res0.cameras), 0.4, 0.9)
     else:
-        raise InputError(f"unknown distortion model {distortion!r}; choose {_MODEL_CHOICES}")
-    model_cams = _with_model(cams, models, aspects)
-    free = _free_masks(model_cams, models, aspects, fix_first_pose=False)
-    n_obs = seen.sum(-1)[:, 0]
-    n_free = [int(f.sum()) for f in free]
-    for k, name in enumerate(obs.camera_names):
-        if 2 * n_obs[k] <= n_free[k]:
-            raise InputError(f"camera {name!r}: {n_obs[k]} control points cannot determine "
-                             f"{n_free[k]} parameters of the {models[k]!r} model", path=table)
-    poses = np.zeros((1, 6))
-    ransac_out = seen & ~valid
-
-    def adjust(free_mask, cams_, lo, hi):
-        problem = BundleProblem(obs.uv, obs.points, cams_, camera_free=free_mask,
-                                pose_free=np.zeros(1, bool), valid=valid,
-                                instant_names=obs.instant_names)  # fmt: skip
-        return bundle_adjust(problem, cams_, poses, loss=loss, loss_scale=loss_scale,
-                             progress=_sub(progress, lo, hi), cancel=cancel)  # fmt: skip
-
-    res = adjust(_free_mask(cams, "none", fix_first_pose=False), cams, 0.1, 0.4)
-    if any(m != "none" for m in models) or any(aspects):
-        res = adjust(free, _with_model(res.cameras, models, aspects), 0.4, 0.7)
-    threshold = None
-    if reject_outliers:
-        # Each round judges every observation (the RANSAC outliers too) against the current
-        # cameras, so that one set aside wrongly comes back.
-        for _ in range(10):
-            problem = BundleProblem(obs.uv, obs.points, res.cameras, camera_free=free,
-                                    pose_free=np.zeros(1, bool), valid=seen)  # fmt: skip
-            with np.errstate(invalid="ignore"):
-                rpe_all = np.linalg.norm(obs.uv - problem.predicted(problem.pack(res.cameras,
-                                                                                  poses)), axis=-1)
-            threshold = max(outlier_threshold * float(np.median(rpe_all[valid])) /
-                            _RAYLEIGH_MEDIAN, 1e-6)  # fmt: skip
-            with np.errstate(invalid="ignore"):
-                new_valid = seen & (rpe_all <= threshold)
-            if np.array_equal(new_valid, valid):
-                break
-            valid = new_valid
-            res = adjust(free, res.cameras, 0.7, 0.9)
-    else:
-        valid = seen.copy()
-        res = adjust(free, res.cameras, 0.7, 0.9)
+        models, aspects = [distortion] * nc_, [bool(aspect)] * nc_
+        res, valid, threshold = fit(models, aspects, valid, cams, 0.1, 0.9)
     rejected = seen & ~valid
     robust = {"starts": starts, "n_set_aside": int(ransac_out.sum()),
               "n_taken_back": int((ransac_out & valid).sum())}  # fmt: skip
