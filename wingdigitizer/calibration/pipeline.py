@@ -86,7 +86,7 @@ DISTORTION_MODELS = {
     "brown": ("c", "u0", "v0", "k1", "k2", "k3", "p1", "p2"),
     "rational": ("c", "u0", "v0", "k1", "k2", "k3", "p1", "p2", "k4", "k5", "k6"),
 }
-_MODEL_CHOICES = "none, radial, brown or rational"
+_MODEL_CHOICES = "auto, none, radial, brown or rational"
 #: Rayleigh median of |r| for per-axis sigma 1: median(|r|) = sigma sqrt(2 ln 2).
 _RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
 #: An image with more than this fraction of its points rejected is dropped whole.
@@ -129,10 +129,28 @@ def _free_mask(cameras: Sequence[Camera] | int, model: str, *, fix_first_pose: b
     return free
 
 
-def _with_model(cameras: Sequence[Camera], model: str, aspect: bool) -> list[Camera]:
-    """The cameras in the parameter layout that ``model`` (and a free aspect ratio) needs."""
-    lens = "rational" if model == "rational" else "brown"
-    return [c.with_lens_model(lens, aspect_in_params=aspect) for c in cameras]
+def _with_model(cameras: Sequence[Camera], model, aspect) -> list[Camera]:
+    """The cameras in the parameter layout that ``model`` (and a free aspect ratio) needs.
+
+    ``model`` and ``aspect`` are one value for all cameras or one per camera.
+    """
+    n = len(cameras)
+    models = [model] * n if isinstance(model, str) else list(model)
+    aspects = [aspect] * n if isinstance(aspect, bool | np.bool_) else list(aspect)
+    return [c.with_lens_model("rational" if m == "rational" else "brown", aspect_in_params=bool(a))
+            for c, m, a in zip(cameras, models, aspects, strict=True)]  # fmt: skip
+
+
+def _free_masks(cameras: Sequence[Camera], models: Sequence[str], aspects: Sequence[bool], *,
+                fix_first_pose: bool) -> list[np.ndarray]:  # fmt: skip
+    """`_free_mask` with a model and an aspect flag per camera."""
+    return [_free_mask([c], m, fix_first_pose=fix_first_pose and k == 0, aspect=bool(a))[0]
+            for k, (c, m, a) in enumerate(zip(cameras, models, aspects, strict=True))]
+
+
+def _model_label(models: Sequence[str]) -> str:
+    """One model's name, or ``"auto"`` when the cameras' models differ."""
+    return models[0] if len(set(models)) == 1 else "auto"
 
 
 @dataclass(frozen=True, eq=False)
@@ -252,13 +270,15 @@ def calibrate_observations(
     obs : TargetObservations
         Grid points per camera and instant (each image labelled on its own; the
         labelling ambiguity is resolved here when ``resolve_symmetry``).
-    distortion : {"none", "radial", "brown", "rational"}
+    distortion : {"none", "radial", "brown", "rational", "auto"}
         ``none``: one principal distance per camera, principal point at the image
         centre (the paper's model); ``radial`` adds k1..k3 and the principal
         point; ``brown`` adds p1, p2; ``rational`` adds OpenCV's k4..k6 (wide-angle
-        lenses).
+        lenses); ``auto`` chooses one of them and the aspect ratio per camera by
+        cross-validation over the instants (`wingdigitizer.calibration.model_select`).
     aspect : bool
-        Estimate an aspect ratio (non-square pixels, fy != fx) per camera.
+        Estimate an aspect ratio (non-square pixels, fy != fx) per camera (with
+        ``auto``: always, instead of where the held-out error calls for it).
     holdout : int, optional
         Number of instants held out for validation; default a fifth when there are
         at least 10 usable instants, else none.
@@ -298,7 +318,7 @@ def calibrate_observations(
         or dot diameter that does not fit the images.
     wingdigitizer.errors.Cancelled
     """
-    if distortion not in DISTORTION_MODELS:
+    if distortion not in DISTORTION_MODELS and distortion != "auto":
         raise InputError(f"unknown distortion model {distortion!r}; choose {_MODEL_CHOICES}")
     if loss not in LOSSES:
         raise InputError(f"unknown loss {loss!r}; choose one of {', '.join(LOSSES)}")
@@ -359,93 +379,149 @@ def calibrate_observations(
         return bundle_adjust(problem, cams, poses, progress=_sub(progress, lo, hi),
                              **{**kw, **override})  # fmt: skip
 
+    # The lens model of each camera: given, or chosen by cross-validation over the instants.
+    selection = None
+    if distortion == "auto":
+        from wingdigitizer.calibration.model_select import choose_models_planar
+
+        report_progress(progress, 0.08, "choosing each camera's lens model by cross-validation")
+        choices = choose_models_planar(uv, points, base_valid, used.camera_names,
+                                       used.image_sizes,
+                                       [c.principal_distance for c in init.cameras],
+                                       views=is_calib, cancel=cancel)  # fmt: skip
+        models = [c.model for c in choices]
+        aspects = [c.aspect or aspect for c in choices]
+        selection = [c.to_dict() for c in choices]
+        for c in choices:
+            report_progress(progress, 0.09, f"{c.camera}: lens model {c.model}"
+                            + (" with aspect ratio" if c.aspect else ""))  # fmt: skip
+    else:
+        models, aspects = [distortion] * nc, [bool(aspect)] * nc
     # Pinhole first (robust start), then the lens model.
     pin = _free_mask(init.cameras, "none", fix_first_pose=True)
-    lens = distortion != "none" or aspect
+    lens = any(m != "none" for m in models) or any(aspects)
     # The pinhole fit is only a start for a lens model: on a wide-angle lens it is fitted to
     # the image's centre, where the lens is nearly a pinhole (on all 186 views of a 100-degree
     # lens it stalls at 37 px RMS and leaves poses that the lens model cannot recover).
     res = adjust(pin, _central(base_valid, uv, init.cameras) if lens else base_valid,
                  init.cameras, init.poses, 0.1, 0.3)  # fmt: skip
-    model_cams = _with_model(res.cameras, distortion, aspect)
-    free = _free_mask(model_cams, distortion, fix_first_pose=True, aspect=aspect)
-    if lens:
-        start = np.where(np.isfinite(res.poses), res.poses, init.poses)
-        for i in np.flatnonzero(~np.isfinite(res.poses).all(1) & base_valid.any(axis=(0, 2))):
-            # Left out of the central pinhole fit: resected with its camera instead of
-            # Zhang's start (whose principal distance the lens's edge distorts).
-            k = int(np.argmax(base_valid[:, i].sum(-1)))
-            p0 = _resect(res.cameras[k], np.where(base_valid[k, i, :, None], uv[k, i], np.nan),
-                         points)  # fmt: skip
-            if p0 is not None:
-                start[i] = p0
-        # At most 40 iterations before the poses are checked: a pose in a wrong minimum
-        # makes the rest crawl (measured: 100 iterations to 3.4 px, then 20 to 0.28 px).
-        res = adjust(free, base_valid, model_cams, start, 0.3, 0.4,
-                     max_iterations=min(max_iterations, 40))  # fmt: skip
-        # Poses in a wrong minimum, resected with the lens model, then to convergence.
-        poses_new, n_refreshed = _refresh_poses(res, uv, points, base_valid, outlier_threshold,
-                                                names, cancel)  # fmt: skip
-        if n_refreshed:
-            report_progress(progress, 0.4, f"{n_refreshed} grid pose(s) resected again with "
-                            "the adjusted cameras")  # fmt: skip
-        if n_refreshed or not res.converged:
-            res = adjust(free, base_valid, res.cameras, poses_new, 0.4, 0.5)
-    valid = base_valid.copy()
-    dropped_images: list[tuple[int, int, str]] = []
-    dropped = np.zeros(base_valid.shape[:2], bool)
-    threshold = float("nan")
-    clean = False
-    if reject_outliers:
-        sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
-        with np.errstate(invalid="ignore"):
-            clean = not bool((res.rpe[valid] > outlier_threshold * sigma).any())
-        if clean:
-            threshold = max(outlier_threshold * sigma, 1e-6)
-    if reject_outliers and not clean:
-        # Start from a Cauchy-loss solution (scale 3 robust sigmas), so that a bad image's
-        # majority of gross errors does not drag the other cameras' images of that instant.
-        sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
-        res = adjust(free, valid, res.cameras, res.poses, 0.48, 0.5, loss="cauchy",
-                     loss_scale=max(3.0 * sigma, 1e-6))  # fmt: skip
-        # Each round judges every detection against the current solution (so that one that a
-        # bad image pulled off is taken back once that image is gone) and drops at most the
-        # single worst image, whose majority of outliers would otherwise drag the others.
-        for rounds in range(1, 21):
-            problem = BundleProblem(uv, points, res.cameras, camera_free=free, valid=base_valid,
-                                    instant_names=names)  # fmt: skip
-            pred = problem.predicted(problem.pack(res.cameras, np.nan_to_num(res.poses)))
+    res_pin = res
+
+    def fit_and_reject(models, aspects):
+        """The lens models fitted from the pinhole start, then outliers rejected."""
+        res = res_pin
+        lens = any(m != "none" for m in models) or any(aspects)
+        model_cams = _with_model(res.cameras, models, aspects)
+        free = _free_masks(model_cams, models, aspects, fix_first_pose=True)
+        if lens:
+            start = np.where(np.isfinite(res.poses), res.poses, init.poses)
+            for i in np.flatnonzero(~np.isfinite(res.poses).all(1) & base_valid.any(axis=(0, 2))):
+                # Left out of the central pinhole fit: resected with its camera instead of
+                # Zhang's start (whose principal distance the lens's edge distorts).
+                k = int(np.argmax(base_valid[:, i].sum(-1)))
+                p0 = _resect(res.cameras[k], np.where(base_valid[k, i, :, None], uv[k, i], np.nan),
+                             points)  # fmt: skip
+                if p0 is not None:
+                    start[i] = p0
+            # At most 40 iterations before the poses are checked: a pose in a wrong minimum
+            # makes the rest crawl (measured: 100 iterations to 3.4 px, then 20 to 0.28 px).
+            res = adjust(free, base_valid, model_cams, start, 0.3, 0.4,
+                         max_iterations=min(max_iterations, 40))  # fmt: skip
+            # Poses in a wrong minimum, resected with the lens model, then to convergence.
+            poses_new, n_refreshed = _refresh_poses(res, uv, points, base_valid, outlier_threshold,
+                                                    names, cancel)  # fmt: skip
+            if n_refreshed:
+                report_progress(progress, 0.4, f"{n_refreshed} grid pose(s) resected again with "
+                                "the adjusted cameras")  # fmt: skip
+            if n_refreshed or not res.converged:
+                res = adjust(free, base_valid, res.cameras, poses_new, 0.4, 0.5)
+        valid = base_valid.copy()
+        dropped_images: list[tuple[int, int, str]] = []
+        dropped = np.zeros(base_valid.shape[:2], bool)
+        threshold = float("nan")
+        clean = False
+        if reject_outliers:
+            sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
             with np.errstate(invalid="ignore"):
-                rpe_all = np.where(base_valid, np.linalg.norm(uv - pred, axis=-1), np.nan)
-            sigma = float(np.median(rpe_all[valid])) / _RAYLEIGH_MEDIAN
-            threshold = max(outlier_threshold * sigma, 1e-6)
-            with np.errstate(invalid="ignore"):
-                out = base_valid & ~(rpe_all <= threshold)
-            frac = out.sum(-1) / np.maximum(base_valid.sum(-1), 1)
-            frac[dropped] = 0.0
-            drop_now = None
-            if frac.max() > _DROP_IMAGE_FRACTION:
-                k, i = np.unravel_index(int(np.argmax(frac)), frac.shape)
-                drop_now = (int(k), int(i))
-                r_img = rpe_all[k, i][base_valid[k, i]]
-                dropped_images.append((int(k), int(i), (
-                    f"{100 * frac[k, i]:.0f}% of its points had RPE above {threshold:.3f} px "
-                    f"(RMS {np.sqrt(np.nanmean(r_img**2)):.2f} px): mislabelled, blurred or the "
-                    "grid moved between cameras"
-                )))  # fmt: skip
-                dropped[k, i] = True
-            new_valid = base_valid & ~out & ~dropped[..., None]
-            if drop_now is None and np.array_equal(new_valid, valid):
-                break
-            valid = new_valid
-            lo = min(0.5 + 0.01 * (rounds - 1), 0.69)
-            report_progress(progress, lo,
-                            f"rejected {int((base_valid & ~valid).sum())} detections with RPE > "
-                            f"{threshold:.3f} px; adjusting again")  # fmt: skip
-            res = adjust(free, valid, res.cameras, res.poses, lo, lo + 0.01)
-        if (res.loss, res.loss_scale) != (loss, float(loss_scale)):
-            # Nothing (more) rejected after the Cauchy start: finish with the chosen loss.
-            res = adjust(free, valid, res.cameras, res.poses, 0.69, 0.7)
+                clean = not bool((res.rpe[valid] > outlier_threshold * sigma).any())
+            if clean:
+                threshold = max(outlier_threshold * sigma, 1e-6)
+        if reject_outliers and not clean:
+            # Start from a Cauchy-loss solution (scale 3 robust sigmas), so that a bad image's
+            # majority of gross errors does not drag the other cameras' images of that instant.
+            sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
+            res = adjust(free, valid, res.cameras, res.poses, 0.48, 0.5, loss="cauchy",
+                         loss_scale=max(3.0 * sigma, 1e-6))  # fmt: skip
+            # Each round judges every detection against the current solution (so that one that a
+            # bad image pulled off is taken back once that image is gone) and drops at most the
+            # single worst image, whose majority of outliers would otherwise drag the others.
+            for rounds in range(1, 21):
+                problem = BundleProblem(uv, points, res.cameras, camera_free=free, valid=base_valid,
+                                        instant_names=names)  # fmt: skip
+                pred = problem.predicted(problem.pack(res.cameras, np.nan_to_num(res.poses)))
+                with np.errstate(invalid="ignore"):
+                    rpe_all = np.where(base_valid, np.linalg.norm(uv - pred, axis=-1), np.nan)
+                # The scale from every detection not in a dropped image (not only the kept
+                # ones: re-estimated from the survivors it would shrink round by round).
+                sigma = float(np.median(rpe_all[base_valid & ~dropped[..., None]])) / \
+                    _RAYLEIGH_MEDIAN  # fmt: skip
+                threshold = max(outlier_threshold * sigma, 1e-6)
+                with np.errstate(invalid="ignore"):
+                    out = base_valid & ~(rpe_all <= threshold)
+                frac = out.sum(-1) / np.maximum(base_valid.sum(-1), 1)
+                frac[dropped] = 0.0
+                drop_now = None
+                if frac.max() > _DROP_IMAGE_FRACTION:
+                    k, i = np.unravel_index(int(np.argmax(frac)), frac.shape)
+                    drop_now = (int(k), int(i))
+                    r_img = rpe_all[k, i][base_valid[k, i]]
+                    dropped_images.append((int(k), int(i), (
+                        f"{100 * frac[k, i]:.0f}% of its points had RPE above {threshold:.3f} px "
+                        f"(RMS {np.sqrt(np.nanmean(r_img**2)):.2f} px): mislabelled, blurred or the "
+                        "grid moved between cameras"
+                    )))  # fmt: skip
+                    dropped[k, i] = True
+                new_valid = base_valid & ~out & ~dropped[..., None]
+                if drop_now is None and np.array_equal(new_valid, valid):
+                    break
+                valid = new_valid
+                lo = min(0.5 + 0.01 * (rounds - 1), 0.69)
+                report_progress(progress, lo,
+                                f"rejected {int((base_valid & ~valid).sum())} detections with RPE > "
+                                f"{threshold:.3f} px; adjusting again")  # fmt: skip
+                res = adjust(free, valid, res.cameras, res.poses, lo, lo + 0.01)
+            if (res.loss, res.loss_scale) != (loss, float(loss_scale)):
+                # Nothing (more) rejected after the Cauchy start: finish with the chosen loss.
+                res = adjust(free, valid, res.cameras, res.poses, 0.69, 0.7)
+        return res, free, valid, dropped_images, dropped, threshold
+
+    res, free, valid, dropped_images, dropped, threshold = fit_and_reject(models, aspects)
+    # Rejections piling up at the field's edge call for a richer model, not more rejection.
+    upgrades: list[str] = []
+    for _ in range(3):
+        if distortion != "auto" or not reject_outliers:
+            break
+        changed = False
+        for k, cam in enumerate(res.cameras):
+            richer = _richer(models[k])
+            if richer is None:
+                continue
+            edge = _edge_rejections(cam, uv[k], base_valid[k], base_valid[k] & ~valid[k]
+                                    & ~dropped[k][:, None])  # fmt: skip
+            if edge is not None:
+                upgrades.append(f"{cam.name}: {edge}; {models[k]} -> {richer}")
+                report_progress(progress, 0.7, f"{cam.name}: {edge}: trying {richer}")
+                models[k] = richer
+                changed = True
+        if not changed:
+            break
+        res, free, valid, dropped_images, dropped, threshold = fit_and_reject(models, aspects)
+    if selection is not None:
+        for sel, m in zip(selection, models, strict=True):
+            if sel["model"] != m:
+                sel["note"] = (sel.get("note") or "") + f"; upgraded to {m}: rejections " \
+                    "clustered at the field's edge"  # fmt: skip
+                sel["model"] = m
     # Images that the first labelling check dropped, judged again against the solved rig.
     readmitted: list[tuple[int, int, str]] = []
     if init.dropped or dropped_images:
@@ -540,7 +616,7 @@ def calibrate_observations(
         init=init,
         result=res,
         rig=rig,
-        distortion=distortion,
+        distortion=_model_label(models) if distortion == "auto" else distortion,
         valid=valid,
         base_valid=base_valid,
         rejected=rejected,
@@ -555,9 +631,18 @@ def calibrate_observations(
         origin_grid=origin_grid,
         input_description=input_description,
         loss=loss,
-        aspect=aspect,
+        aspect=aspect if distortion != "auto" else any(aspects),
         readmitted=readmitted,
+        per_camera_models=list(zip(used.camera_names, models, aspects, strict=True)),
+        model_selection=selection,
     )
+    if reject_outliers and np.isfinite(threshold):
+        report["outliers"]["robust_sigma_px"] = threshold / outlier_threshold
+        report["outliers"]["rule"] = (
+            f"RPE above {outlier_threshold:g} robust standard deviations (sigma = median RPE "
+            "/ sqrt(2 ln 2) over every detection of the images kept, the chosen model's "
+            "residuals)")  # fmt: skip
+    report["outliers"]["model_upgrades"] = upgrades
     rig = CameraRig(cams_w, report=report)
     report_progress(progress, 1.0, "calibration done")
     return CalibrationResult(rig=rig, report=report, bundle=res,
@@ -567,6 +652,37 @@ def calibrate_observations(
 
 #: A dropped image is re-admitted when this fraction of its points fits the solved rig.
 _READMIT_FRACTION = 0.9
+
+
+def _richer(model: str) -> str | None:
+    from wingdigitizer.calibration.model_select import richer_model
+
+    return richer_model(model)
+
+
+def _edge_rejections(cam: Camera, uv: np.ndarray, seen: np.ndarray,
+                     rejected: np.ndarray) -> str | None:  # fmt: skip
+    """A description when a camera's rejected detections cluster at the field's edge.
+
+    Edge: beyond 0.6 of the half-diagonal from the principal point. Clustered: at least
+    10 rejected there, more than 1% of the edge's detections, and more than 3 times the
+    rejected fraction nearer the centre. None otherwise.
+    """
+    half = 0.5 * float(np.hypot(*cam.image_size))
+    with np.errstate(invalid="ignore"):
+        r = np.linalg.norm(uv - cam.principal_point, axis=-1) / half
+    outer = seen & (r > 0.6)
+    inner = seen & ~(r > 0.6)
+    n_out, n_in = int(outer.sum()), int(inner.sum())
+    rej_out, rej_in = int((rejected & outer).sum()), int((rejected & inner).sum())
+    if n_out == 0 or rej_out < 10:
+        return None
+    f_out = rej_out / n_out
+    f_in = rej_in / max(n_in, 1)
+    if f_out > 0.01 and f_out > 3.0 * f_in:
+        return (f"{rej_out} of {n_out} detections beyond 0.6 of the half-diagonal rejected "
+                f"({100 * f_out:.1f}%, against {100 * f_in:.1f}% nearer the centre)")
+    return None
 
 
 def _central(valid: np.ndarray, uv: np.ndarray, cameras, fraction: float = 0.5) -> np.ndarray:
@@ -758,20 +874,36 @@ def calibrate_points(
     table: str | os.PathLike,
     image_sizes: Sequence[tuple[int, int]],
     *,
-    pitch: float,
+    pitch: float | None = None,
     grid_shape: tuple[int, int] | None = None,
     dot_diameter: float | None = None,
+    units: str | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelCallback | None = None,
     **kw,
 ) -> CalibrationResult:
-    """Calibrate from a ``camera, instant, row, col, x, y`` table of grid points.
+    """Calibrate from a ``camera, instant, row, col, x, y`` table of grid points, or from
+    caliscope's ``xy_<BOARD>.csv`` (recognised by its header; its board's geometry is in the
+    file, so ``pitch`` is not needed, and ``units`` is that of its obj_loc: default
+    detected, see `wingdigitizer.calibration.points_table.read_caliscope_xy`).
 
     See `wingdigitizer.calibration.points_table.read_points_table` for the table and
     `calibrate_observations` for the keyword arguments.
     """
-    from wingdigitizer.calibration.points_table import read_points_table
+    from wingdigitizer.calibration.points_table import (
+        is_caliscope_xy,
+        read_caliscope_xy,
+        read_points_table,
+    )
 
+    if is_caliscope_xy(table):
+        # caliscope's xy_<BOARD>.csv: the board's geometry from obj_loc, points by id.
+        obs, desc = read_caliscope_xy(table, image_sizes, units=units)
+        kw.setdefault("resolve_symmetry", False)
+        return calibrate_observations(obs, input_description=desc, progress=progress,
+                                      cancel=cancel, **kw)  # fmt: skip
+    if pitch is None:
+        raise InputError("--points needs --pitch MM (the spacing of rows and columns)")
     obs = read_points_table(table, image_sizes, pitch=pitch, grid_shape=grid_shape,
                             dot_diameter=dot_diameter)  # fmt: skip
     desc = {"kind": "points table", "file": str(table), "pitch_mm": pitch,
@@ -833,55 +965,86 @@ def calibrate_control(
                        "rms_px": st.rms_px})  # fmt: skip
         report_progress(progress, 0.05, f"{name}: {st.method} start from {int(st.inliers.sum())} "
                         f"of {int(m.sum())} points ({int((~st.inliers).sum())} set aside)")
-    model_cams = _with_model(cams, distortion, aspect)
-    free = _free_mask(model_cams, distortion, fix_first_pose=False, aspect=aspect)
+    if distortion != "auto" and distortion not in DISTORTION_MODELS:
+        raise InputError(f"unknown distortion model {distortion!r}; choose {_MODEL_CHOICES}")
     n_obs = seen.sum(-1)[:, 0]
-    n_free = [int(f.sum()) for f in free]
-    for k, name in enumerate(obs.camera_names):
-        if 2 * n_obs[k] <= n_free[k]:
-            raise InputError(f"camera {name!r}: {n_obs[k]} control points cannot determine "
-                             f"{n_free[k]} parameters of the {distortion!r} model", path=table)
     poses = np.zeros((1, 6))
     ransac_out = seen & ~valid
 
-    def adjust(free_mask, cams_, lo, hi):
-        problem = BundleProblem(obs.uv, obs.points, cams_, camera_free=free_mask,
-                                pose_free=np.zeros(1, bool), valid=valid,
-                                instant_names=obs.instant_names)  # fmt: skip
-        return bundle_adjust(problem, cams_, poses, loss=loss, loss_scale=loss_scale,
-                             progress=_sub(progress, lo, hi), cancel=cancel)  # fmt: skip
+    def fit(models, aspects, valid, cams0, lo, hi):
+        """The cameras with these lens models from ``cams0``, outliers judged again."""
+        model_cams = _with_model(cams0, models, aspects)
+        free = _free_masks(model_cams, models, aspects, fix_first_pose=False)
+        n_free = [int(f.sum()) for f in free]
+        for k, name in enumerate(obs.camera_names):
+            if 2 * n_obs[k] <= n_free[k]:
+                raise InputError(f"camera {name!r}: {n_obs[k]} control points cannot determine "
+                                 f"{n_free[k]} parameters of the {models[k]!r} model",
+                                 path=table)  # fmt: skip
 
-    res = adjust(_free_mask(cams, "none", fix_first_pose=False), cams, 0.1, 0.4)
-    if distortion != "none" or aspect:
-        res = adjust(free, _with_model(res.cameras, distortion, aspect), 0.4, 0.7)
-    threshold = None
-    if reject_outliers:
-        # Each round judges every observation (the RANSAC outliers too) against the current
-        # cameras, so that one set aside wrongly comes back.
-        for _ in range(10):
-            problem = BundleProblem(obs.uv, obs.points, res.cameras, camera_free=free,
-                                    pose_free=np.zeros(1, bool), valid=seen)  # fmt: skip
-            with np.errstate(invalid="ignore"):
-                rpe_all = np.linalg.norm(obs.uv - problem.predicted(problem.pack(res.cameras,
-                                                                                  poses)), axis=-1)
-            threshold = max(outlier_threshold * float(np.median(rpe_all[valid])) /
-                            _RAYLEIGH_MEDIAN, 1e-6)  # fmt: skip
-            with np.errstate(invalid="ignore"):
-                new_valid = seen & (rpe_all <= threshold)
-            if np.array_equal(new_valid, valid):
-                break
-            valid = new_valid
-            res = adjust(free, res.cameras, 0.7, 0.9)
+        def adjust(free_mask, cams_, a, b):
+            problem = BundleProblem(obs.uv, obs.points, cams_, camera_free=free_mask,
+                                    pose_free=np.zeros(1, bool), valid=valid,
+                                    instant_names=obs.instant_names)  # fmt: skip
+            return bundle_adjust(problem, cams_, poses, loss=loss, loss_scale=loss_scale,
+                                 progress=_sub(progress, lo + (hi - lo) * a, lo + (hi - lo) * b),
+                                 cancel=cancel)  # fmt: skip
+
+        res = adjust(_free_mask(cams0, "none", fix_first_pose=False), cams0, 0.0, 0.4)
+        if any(m != "none" for m in models) or any(aspects):
+            res = adjust(free, _with_model(res.cameras, models, aspects), 0.4, 0.7)
+        threshold = None
+        if reject_outliers:
+            # Each round judges every observation (the RANSAC outliers too) against the
+            # current cameras, so that one set aside wrongly comes back.
+            for _ in range(10):
+                problem = BundleProblem(obs.uv, obs.points, res.cameras, camera_free=free,
+                                        pose_free=np.zeros(1, bool), valid=seen)  # fmt: skip
+                with np.errstate(invalid="ignore"):
+                    rpe_all = np.linalg.norm(obs.uv - problem.predicted(
+                        problem.pack(res.cameras, poses)), axis=-1)  # fmt: skip
+                threshold = max(outlier_threshold * float(np.median(rpe_all[valid])) /
+                                _RAYLEIGH_MEDIAN, 1e-6)  # fmt: skip
+                with np.errstate(invalid="ignore"):
+                    new_valid = seen & (rpe_all <= threshold)
+                if np.array_equal(new_valid, valid):
+                    break
+                valid = new_valid
+                res = adjust(free, res.cameras, 0.7, 1.0)
+        else:
+            valid = seen.copy()
+            res = adjust(free, res.cameras, 0.7, 1.0)
+        return res, valid, threshold
+
+    selection = None
+    nc_ = len(cams)
+    if distortion == "auto":
+        from wingdigitizer.calibration.model_select import choose_models_control
+
+        # The pinhole cameras and their inliers first, so that the candidates are scored on
+        # observations that belong together (wrong matches near the right ones pass the
+        # start's threshold); then every observation is judged again with the chosen models.
+        res0, valid0, _ = fit(["none"] * nc_, [False] * nc_, valid, cams, 0.1, 0.4)
+        choices = choose_models_control(obs.points, obs.uv[:, 0], valid0[:, 0], res0.cameras,
+                                        cancel=cancel)  # fmt: skip
+        models = [c.model for c in choices]
+        aspects = [c.aspect or aspect for c in choices]
+        selection = [c.to_dict() for c in choices]
+        res, valid, threshold = fit(models, aspects, valid0, list(res0.cameras), 0.4, 0.9)
     else:
-        valid = seen.copy()
-        res = adjust(free, res.cameras, 0.7, 0.9)
+        models, aspects = [distortion] * nc_, [bool(aspect)] * nc_
+        res, valid, threshold = fit(models, aspects, valid, cams, 0.1, 0.9)
     rejected = seen & ~valid
     robust = {"starts": starts, "n_set_aside": int(ransac_out.sum()),
               "n_taken_back": int((ransac_out & valid).sum())}  # fmt: skip
     rig = CameraRig(res.cameras)
-    report = build_control_report(obs=obs, result=res, rig=rig, distortion=distortion,
+    label = _model_label(models) if distortion == "auto" else distortion
+    report = build_control_report(obs=obs, result=res, rig=rig, distortion=label,
                                   rejected=rejected, threshold=threshold, table=str(table),
-                                  units=units, robust_start=robust, aspect=aspect)  # fmt: skip
+                                  units=units, robust_start=robust, aspect=any(aspects),
+                                  per_camera_models=list(zip(obs.camera_names, models, aspects,
+                                                             strict=True)),
+                                  model_selection=selection)  # fmt: skip
     rig = CameraRig(res.cameras, report=report)
     report_progress(progress, 1.0, "calibration done")
     return CalibrationResult(rig=rig, report=report, bundle=res,

@@ -29,6 +29,7 @@ _MODEL_TEXT = {
     "(Brown 1966)",
     "rational": "principal distance, principal point, rational radial (k1, k2, k3)/(k4, k5, k6) "
     "and tangential p1, p2 (OpenCV's rational model)",
+    "auto": "a lens model per camera, chosen by held-out error (see model.per_camera)",
 }
 
 
@@ -36,6 +37,26 @@ def model_text(distortion: str, aspect: bool = False) -> str:
     """The report's description of a lens model (and of non-square pixels)."""
     text = _MODEL_TEXT[distortion]
     return text + ("; non-square pixels (aspect ratio a = fy/fx estimated)" if aspect else "")
+
+
+def model_dict(distortion: str, aspect: bool, per_camera=None, selection=None) -> dict:
+    """The report's ``model``: the model, and with ``auto`` each camera's and the choice."""
+    out = {"distortion": distortion, "description": model_text(distortion, aspect),
+           "aspect_ratio_estimated": bool(aspect)}  # fmt: skip
+    if per_camera is not None:
+        out["per_camera"] = {name: {"distortion": m, "aspect_ratio_estimated": bool(a)}
+                             for name, m, a in per_camera}  # fmt: skip
+    if selection is not None:
+        out["selection"] = selection
+        out["selection_method"] = (
+            "per camera, each candidate fitted on the other folds' instants and scored on the "
+            "held-out instants' points (their poses fitted with the intrinsics fixed); the "
+            "simplest candidate within 1% of the lowest held-out RMS is chosen, never one "
+            "with an undetermined parameter"
+        )
+    return out
+
+
 _WARN_C_RELATIVE = 0.001  # as wingdigitizer.calibration.pipeline
 _MAX_LISTED_OUTLIERS = 500
 
@@ -124,6 +145,8 @@ def build_report(
     loss: str,
     aspect: bool = False,
     readmitted: Sequence[tuple[int, int, str]] = (),
+    per_camera_models: Sequence[tuple[str, str, bool]] | None = None,
+    model_selection: list | None = None,
 ) -> dict:
     """The report of a grid calibration (see docs/calibration.md for the fields)."""
     from wingdigitizer import __version__
@@ -147,7 +170,9 @@ def build_report(
     trimmed = [
         {"camera": cams[k], "instant": names[i], "image": used.source(k, i),
          "n_rejected": int(rejected[k, i].sum()), "n_points": int(base_valid[k, i].sum()),
-         "reason": f"detections with RPE above {threshold:.3f} px rejected as outliers"}
+         "reason": f"detections with RPE above {threshold:.3f} px rejected as outliers"
+         if threshold is not None else "detections of a re-admitted image that did not fit "
+         "the solved rig (beyond 3 sigma0) left out"}
         for k, i in zip(*np.nonzero(rejected.any(-1) & valid.any(-1)), strict=True)
     ]  # fmt: skip
     skipped_out = [{"camera": cams[k], "instant": names[i], "image": obs.source(k, i),
@@ -204,8 +229,7 @@ def build_report(
         "target": {"kind": "grid", "rows": used.grid_shape[0] if used.grid_shape else None,
                    "cols": used.grid_shape[1] if used.grid_shape else None, "pitch_mm": pitch,
                    "dot_diameter_mm": obs.dot_diameter},  # fmt: skip
-        "model": {"distortion": distortion, "description": model_text(distortion, aspect),
-                  "aspect_ratio_estimated": bool(aspect)},
+        "model": model_dict(distortion, aspect, per_camera_models, model_selection),
         "world_frame": frame,
         "cameras": list(cams),
         "instants": {
@@ -260,7 +284,8 @@ def build_report(
 def build_control_report(*, obs: TargetObservations, result: BundleResult, rig: CameraRig,
                          distortion: str, rejected: np.ndarray, threshold: float | None,
                          table: str, units: str = "mm", robust_start: dict | None = None,
-                         aspect: bool = False) -> dict:  # fmt: skip
+                         aspect: bool = False, per_camera_models=None,
+                         model_selection=None) -> dict:  # fmt: skip
     """The report of a control-object calibration."""
     from wingdigitizer import __version__
 
@@ -278,8 +303,7 @@ def build_control_report(*, obs: TargetObservations, result: BundleResult, rig: 
         "input": {"kind": "control object", "file": table, "units": units,
                   "note": "control coordinates converted to mm" if units != "mm" else None},
         "target": {"kind": "control", "n_points": obs.n_points},
-        "model": {"distortion": distortion, "description": model_text(distortion, aspect),
-                  "aspect_ratio_estimated": bool(aspect)},
+        "model": model_dict(distortion, aspect, per_camera_models, model_selection),
         "robust_start": robust_start,
         "world_frame": "the control object's frame",
         "cameras": list(cams),
@@ -299,12 +323,31 @@ def build_control_report(*, obs: TargetObservations, result: BundleResult, rig: 
             "control_points_triangulated": int(ok.sum()),
             "rms_3d_error_mm": _f(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else None,
             "max_3d_error_mm": _f(err[ok].max()) if ok.any() else None,
-            "note": "in-sample: the same points fixed the cameras",
+            "expected_3d_error_mm": _expected_3d_error(rig, obs.points, valid[:, 0], rpe[:, 0]),
+            "note": "in-sample: the same points fixed the cameras; expected: the RPE scaled by "
+            "each observation's mm per px and sqrt(1.5 / views), the error that image noise "
+            "alone would give with well spread cameras",
         },
         "warnings": _principal_distance_warnings(result)
         + ([] if result.converged else [f"the adjustment did not converge ({result.reason})"]),
     }
     return report
+
+
+def _expected_3d_error(rig: CameraRig, points: np.ndarray, valid: np.ndarray,
+                       rpe: np.ndarray) -> float | None:  # fmt: skip
+    """RMS 3D error (mm) that the RPE implies for points triangulated by these cameras."""
+    num, n = 0.0, 0
+    views = valid.sum(0)
+    for k, cam in enumerate(rig.cameras):
+        m = valid[k] & np.isfinite(rpe[k]) & (views >= 2)
+        if not m.any():
+            continue
+        depth = cam.to_camera_frame(points[m])[:, 2]
+        mmpx = np.abs(depth) / cam.principal_distance
+        num += float(np.sum((rpe[k][m] * mmpx) ** 2 * 1.5 / views[m]))
+        n += int(m.sum())
+    return _f(np.sqrt(num / n)) if n else None
 
 
 #: Edges of the radius bins of `rpe_by_radius`, as fractions of the half-diagonal.
@@ -386,6 +429,12 @@ def format_report(report: dict) -> str:
     L.append(f"Calibration report ({report.get('software', 'wingdigitizer')})")
     L.append(f"  method: {report.get('method')}")
     L.append(f"  model: {report['model']['distortion']} ({report['model']['description']})")
+    sel = report["model"].get("selection")
+    if sel:
+        from wingdigitizer.calibration.model_select import format_choices
+
+        L.append("  lens model per camera (held-out RMS of every candidate; chosen in []):")
+        L += ["  " + line for line in format_choices(sel)]
     L.append(f"  world frame: {report.get('world_frame')}")
     tgt = report.get("target", {})
     if tgt.get("kind") == "grid":

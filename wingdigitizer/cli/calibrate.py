@@ -36,7 +36,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "order; images with the same name in different folders were taken at the same instant.",
     )
     p.add_argument("camdirs", nargs="*", metavar="CAMDIR", help="one folder of images per camera")
-    options.add_output(p, metavar="CALIB.json", help="calibration file to write")
+    options.add_output(p, metavar="CALIB.json", help="calibration file to write",
+                       force_extra="; also write a result that cannot be right (not converged, "
+                       "a parameter's standard error above 5%%, a wand length SD above 10%%, a "
+                       "3D error far beyond the RPE's) instead of refusing it")  # fmt: skip
     p.add_argument("--target", choices=("dots", "chessboard", "charuco"), default="dots",
                    help="what the images show: a dot grid (default), a chessboard (--grid counts "
                    "its inner corners) or a ChArUco board (--grid counts its squares, as "
@@ -52,21 +55,25 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    "OpenCV before 4.6 (legacy pattern)")  # fmt: skip
     p.add_argument("--dot-diameter", type=float, metavar="MM", help="dot diameter, mm "
                    "(default half the pitch)")  # fmt: skip
-    p.add_argument("--distortion", choices=("none", "radial", "brown", "rational"),
-                   default="none",
-                   help="lens model: none (paper: c only, principal point at the image centre), "
-                   "radial (+ principal point, k1..k3), brown (+ p1, p2), rational (+ k4..k6, OpenCV's "
-                   "rational model, for wide-angle lenses)")  # fmt: skip
+    p.add_argument("--distortion", choices=("auto", "none", "radial", "brown", "rational"),
+                   default="auto",
+                   help="lens model: auto (default: chosen per camera, with the aspect ratio, by "
+                   "held-out error), none (paper: c only, principal point at the image centre), "
+                   "radial (+ principal point, k1..k3), brown (+ p1, p2), rational (+ k4..k6, "
+                   "OpenCV's rational model, for wide-angle lenses)")  # fmt: skip
     p.add_argument("--aspect", action="store_true", help="estimate non-square pixels "
-                   "(fy != fx, an aspect ratio per camera)")
+                   "(fy != fx, an aspect ratio per camera; with auto: for every camera)")
     p.add_argument("--bright-dots", action="store_true", help="bright dots on a dark field")
     p.add_argument("--points", metavar="FILE.csv", help="calibrate from a table of detections "
-                   "(columns camera, instant, row, col, x, y) instead of images")  # fmt: skip
+                   "(columns camera, instant, row, col, x, y) or caliscope's xy_<BOARD>.csv "
+                   "instead of images")  # fmt: skip
     p.add_argument("--control", metavar="FILE.csv", help="calibrate from a 3D control object "
                    "(columns camera, X, Y, Z, x, y) in one pose")  # fmt: skip
-    options.add_units(p, choices=("mm", "m"), default="mm", help="with --control: unit of the "
-                      "table's X, Y, Z; with --wand/--self: unit of --wand-length and "
-                      "--camera-distance (the calibration is in mm)")  # fmt: skip
+    options.add_units(p, choices=("mm", "m"), default=None, help="with --control: unit "
+                      "of the table's X, Y, Z (default mm); with a caliscope xy file for --points: "
+                      "of its obj_loc (default detected: metres, as caliscope writes, for a board "
+                      "under 5 units across); --wand/--self: of the lengths (default mm); the "
+                      "calibration is in mm")  # fmt: skip
     options.add_image_size(p, help="with --points/--control/--wand/--self: once for all "
                            "cameras, once per camera (in order of first appearance), or "
                            "NAME=WxH per camera")  # fmt: skip
@@ -101,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, progress) -> int:
     from wingdigitizer.calibration import pipeline
+    from wingdigitizer.calibration.sanity import write_unless_absurd
 
     # Before minutes of bundle adjustment: can the result be written at all?
     inputs = [*args.camdirs, args.points, args.control, getattr(args, "wand", None),
@@ -134,15 +142,14 @@ def _run(args: argparse.Namespace, progress) -> int:
                              "once per camera in order of first appearance, or NAME=WxH)")
         sizes = sizes_given
         if args.control:
-            result = pipeline.calibrate_control(args.control, sizes, units=args.units,
+            result = pipeline.calibrate_control(args.control, sizes, units=args.units or "mm",
                                                 progress=progress, **common)
         else:
-            if args.pitch is None:
-                raise InputError("--points needs --pitch MM (the spacing of rows and columns)")
             shape = pipeline.parse_grid(args.grid) if args.grid else None
             result = pipeline.calibrate_points(args.points, sizes, pitch=args.pitch,
                                                grid_shape=shape, dot_diameter=args.dot_diameter,
-                                               progress=progress, **common, **grid_kw)  # fmt: skip
+                                               units=args.units, progress=progress, **common,
+                                               **grid_kw)  # fmt: skip
     else:
         if not args.camdirs:
             raise InputError("give one folder of grid images per camera (or --points FILE.csv)")
@@ -152,18 +159,12 @@ def _run(args: argparse.Namespace, progress) -> int:
             raise InputError("--image-size is for --points/--control; image folders give sizes")
         if args.target != "dots":
             result = _calibrate_boards(args, progress, {**common, **grid_kw})
-            path = result.save(args.output)
-            print(result.summary())
-            print(f"wrote {path}")
-            return 0
+            return write_unless_absurd(result, args.output, force=args.force)
         result = pipeline.calibrate(args.camdirs, grid=pipeline.parse_grid(args.grid),
                                     pitch=args.pitch, dot_diameter=args.dot_diameter,
                                     dark=not args.bright_dots, progress=progress, **common,
                                     **grid_kw)  # fmt: skip
-    path = result.save(args.output)
-    print(result.summary())
-    print(f"wrote {path}")
-    return 0
+    return write_unless_absurd(result, args.output, force=args.force)
 
 
 def _check_numbers(args: argparse.Namespace) -> None:

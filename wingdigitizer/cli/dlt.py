@@ -43,18 +43,29 @@ def _cmd_import_dlt(args: argparse.Namespace) -> int:
     check_output(args.output, "calibration file", inputs=[args.coefficients], force=args.force,
                  kind="calibration")  # fmt: skip
     imp = load_dlt_rig(args.coefficients, sizes, origin=args.origin)
-    for cam, err, asp in zip(imp.rig.cameras, imp.model_error_px, imp.aspect_ratio, strict=True):
+    from wingdigitizer.io.dlt import rig_in_mm
+
+    rig, units = rig_in_mm(imp.rig, args.units, source=args.coefficients)
+    print(f"world: {units['note']}")
+    for cam, err, asp in zip(rig.cameras, imp.model_error_px, imp.aspect_ratio, strict=True):
         print(f"  {cam.name}: c = {cam.principal_distance:.2f} px, aspect {asp:.5f}, "
               f"largest difference from the DLT {err:.3f} px")  # fmt: skip
-    report = {"source": "DLT import", "dlt_model_error_px": imp.model_error_px}
+    report = {"source": "DLT import", "dlt_model_error_px": imp.model_error_px,
+              "units": units}  # fmt: skip
     if imp.mirrored:  # wingdigitizer.io.dlt.detect_mirrored_dlt
         from wingdigitizer.io.dlt import MIRROR_MESSAGE
 
         print(f"note: {MIRROR_MESSAGE}")
         report.update(imp.rig.report or {})
-    save_calibration(imp.rig, args.output, report=report)
+    save_calibration(rig, args.output, report=report)
     print(f"wrote {args.output}")
     return 0
+
+
+#: --units of the DLT imports (wingdigitizer.io.dlt.rig_in_mm).
+UNITS_HELP = ("unit of the file's world (the coefficients' X, Y, Z); default detected from "
+              "its scale (cameras under 10 units apart: m; over 100: mm; between: give it); "
+              "the calibration is written in mm")
 
 
 def add_parsers(sub) -> None:
@@ -74,4 +85,5 @@ def add_parsers(sub) -> None:
                            "flag (--image-size 1024x1024 1280x512) or the flag repeated")  # fmt: skip
     options.add_output(m, metavar="CALIB.json", help="calibration file to write")
     options.add_origin(m)
+    options.add_units(m, choices=("mm", "cm", "m"), default=None, help=UNITS_HELP)
     m.set_defaults(func=_cmd_import_dlt)

@@ -79,16 +79,18 @@ FORCE_HELP = ("replace an existing output file even if it is of another kind (a 
               "overwritten")
 
 
-def add_force(p) -> None:
-    """``--force``: replace an output file of another kind (see `check_output`)."""
-    p.add_argument("--force", action="store_true", help=FORCE_HELP)
+def add_force(p, extra: str = "") -> None:
+    """``--force``: replace an output file of another kind (see `check_output`); ``extra``
+    adds what else the command then does (e.g. write a result that cannot be right)."""
+    p.add_argument("--force", action="store_true", help=FORCE_HELP + extra)
 
 
-def add_output(p, *, metavar: str, help: str, required: bool = True, force: bool = True) -> None:
+def add_output(p, *, metavar: str, help: str, required: bool = True, force: bool = True,
+               force_extra: str = "") -> None:
     """``-o/--output`` and (``force``) ``--force``: see `check_output`."""
     p.add_argument("-o", "--output", required=required, metavar=metavar, help=help)
     if force:
-        add_force(p)
+        add_force(p, force_extra)
 
 
 def check_output(path, what: str = "output file", *, inputs: Sequence = (),
