@@ -62,8 +62,7 @@ class _Bar:
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from wingdigitizer.analysis.export import write_kinematics_csv, write_meshes, write_results_h5
-    from wingdigitizer.analysis.pipeline import analyze_project
+    from wingdigitizer.analysis.export import analyze_to_files
     from wingdigitizer.analysis.wingdef import load_wing_definition
 
     t0 = time.perf_counter()
@@ -85,25 +84,18 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
         template = load_template(args.template)
     bar = _Bar()
-    bar.phase("analyse")
     try:
-        result = analyze_project(args.project, wing, cutoff=args.cutoff,
-                                 cutoff_mode=args.cutoff_mode, max_gap=args.max_gap,
-                                 monte_carlo=args.monte_carlo, template=template,
-                                 analytic_errors=not args.no_analytic,
-                                 progress=None if args.quiet else bar)  # fmt: skip
-        bar.phase("write")
-        write_results_h5(result, args.output, progress=None if args.quiet else bar)
-        if args.csv:
-            write_kinematics_csv(result, args.csv)
-        meshes = []
-        if args.mesh_dir:
-            bar.phase("meshes")
-            meshes = write_meshes(result, args.mesh_dir, args.mesh_format or "vtk",
-                                  progress=None if args.quiet else bar)  # fmt: skip
+        done = analyze_to_files(args.project, wing, args.output, csv_path=args.csv,
+                                mesh_dir=args.mesh_dir, mesh_format=args.mesh_format or "vtk",
+                                template=template, cutoff=args.cutoff,
+                                cutoff_mode=args.cutoff_mode, max_gap=args.max_gap,
+                                monte_carlo=args.monte_carlo,
+                                analytic_errors=not args.no_analytic, phase=bar.phase,
+                                progress=None if args.quiet else bar)  # fmt: skip
     finally:
         if not args.quiet:
             bar.end()
+    result, meshes = done.result, done.meshes
     for w in result.warnings:
         print(f"warning: {w}", file=sys.stderr)
     n_ok = int(result.valid.sum())

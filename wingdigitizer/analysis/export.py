@@ -52,6 +52,7 @@ import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -69,7 +70,8 @@ from wingdigitizer.errors import (
 from wingdigitizer.io.atomic import write_text_atomic
 
 __all__ = ["FORMAT_NAME", "FORMAT_VERSION", "MESH_FORMATS", "CSV_COLUMNS", "write_results_h5",
-           "kinematics_csv_text", "write_kinematics_csv", "write_meshes", "mesh_file_name"]  # fmt: skip
+           "kinematics_csv_text", "write_kinematics_csv", "write_meshes", "mesh_file_name",
+           "analyze_to_files", "AnalysisFiles"]  # fmt: skip
 
 FORMAT_NAME = "wingdigitizer-analysis"
 FORMAT_VERSION = 1
@@ -327,3 +329,71 @@ def write_meshes(result: AnalysisResult, directory: str | os.PathLike, fmt: str 
         written.append(write_text_atomic(d / f"{stem}.pvd", "\n".join(lines)))
     report_progress(progress, 1.0, f"wrote {len(idx)} meshes")
     return written
+
+
+@dataclass(frozen=True)
+class AnalysisFiles:
+    """What `analyze_to_files` wrote: the result and the files."""
+
+    result: AnalysisResult
+    results_h5: Path
+    csv: Path | None = None
+    meshes: tuple[Path, ...] = ()
+
+
+def analyze_to_files(project, wing, output: str | os.PathLike, *, csv_path=None,
+                     mesh_dir=None, mesh_format: str = "vtk", template=None,
+                     cutoff: float | str = "auto", cutoff_mode: str = "point", max_gap: int = 3,
+                     monte_carlo: int = 0, analytic_errors: bool = True,
+                     monte_carlo_workers: int | None = None,
+                     phase=None, progress: ProgressCallback | None = None,
+                     cancel: CancelCallback | None = None) -> AnalysisFiles:  # fmt: skip
+    """What ``wingdigitizer analyze`` does: analyse ``project`` (a path, opened read-only, or
+    a `Session`) for ``wing`` (a `WingDefinition`) and write ``results.h5`` to ``output``,
+    the kinematics table to ``csv_path`` and one mesh per frame into ``mesh_dir`` (each
+    optional). The project is only read. ``phase(name)``, if given, is called as the work
+    moves from "analyse" to "write" to "meshes" (the command's progress bar shows it);
+    ``progress`` and ``cancel`` go to every part. The batch runner
+    (`wingdigitizer.batch`) calls this same function.
+    """
+    from wingdigitizer.analysis.pipeline import analyze_project
+
+    if monte_carlo < 0 or monte_carlo == 1:
+        raise InputError(f"--monte-carlo needs at least 2 draws (or 0 for none), got "
+                         f"{monte_carlo}")  # fmt: skip
+    for opt, f in (("-o", output), ("--csv", csv_path)):
+        if f and not Path(f).absolute().parent.is_dir():
+            raise InputError(f"{opt}: the folder {Path(f).absolute().parent} does not exist",
+                             path=f)  # fmt: skip
+    if mesh_format not in MESH_FORMATS:
+        raise InputError(f"unknown mesh format {mesh_format!r} (one of {', '.join(MESH_FORMATS)})")
+    if phase is not None:
+        phase("analyse")
+    from wingdigitizer.digitize.session import Session
+
+    if isinstance(project, Session):
+        result = analyze_project(project, wing, cutoff=cutoff, cutoff_mode=cutoff_mode,
+                                 max_gap=max_gap, monte_carlo=monte_carlo, template=template,
+                                 analytic_errors=analytic_errors,
+                                 monte_carlo_workers=monte_carlo_workers, progress=progress,
+                                 cancel=cancel)  # fmt: skip
+    else:
+        from wingdigitizer.io.project import opened_project
+
+        # Read-only: no lock file beside the project, and never a write to it.
+        with opened_project(project, read_only=True) as session:
+            result = analyze_project(session, wing, cutoff=cutoff, cutoff_mode=cutoff_mode,
+                                     max_gap=max_gap, monte_carlo=monte_carlo,
+                                     template=template, analytic_errors=analytic_errors,
+                                     monte_carlo_workers=monte_carlo_workers,
+                                     progress=progress, cancel=cancel)  # fmt: skip
+    if phase is not None:
+        phase("write")
+    h5 = write_results_h5(result, output, progress=progress, cancel=cancel)
+    csv_out = write_kinematics_csv(result, csv_path) if csv_path else None
+    meshes: list[Path] = []
+    if mesh_dir:
+        if phase is not None:
+            phase("meshes")
+        meshes = write_meshes(result, mesh_dir, mesh_format, progress=progress, cancel=cancel)
+    return AnalysisFiles(result, h5, csv_out, tuple(meshes))

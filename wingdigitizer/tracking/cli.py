@@ -17,8 +17,6 @@ import signal
 import sys
 import threading
 
-from wingdigitizer.errors import InputError
-
 __all__ = ["add_parser", "run"]
 
 
@@ -85,83 +83,27 @@ def _progress_bar(quiet: bool):
 
 
 def run(args: argparse.Namespace) -> int:
-    from wingdigitizer.io.project import close_project, load_project
+    from wingdigitizer.tracking import TrackOptions
+    from wingdigitizer.tracking.run import track_project
 
-    session = load_project(args.project)
-    try:
-        return _track(args, session)
-    finally:
-        close_project(session)
-
-
-def _track(args: argparse.Namespace, session) -> int:
-    from wingdigitizer.io.project import save_project
-    from wingdigitizer.tracking import (
-        ReadAhead,
-        TrackingCancelled,
-        TrackOptions,
-        open_session_frames,
-        track_predictive,
-        track_reference,
-    )
-    from wingdigitizer.tracking.common import parse_frame_range
-
-    if args.reference and not args.guide:
-        raise InputError("--reference needs --guide NAME (the point digitized in every frame, "
-                         "e.g. the wing tip)")  # fmt: skip
-    if args.predictive and args.guide:
-        raise InputError("--guide is for --reference tracking")
-    nF = session.n_frames
-    points = None
-    if args.points:
-        points = [n.strip() for n in args.points.split(",") if n.strip()]
-        unknown = [n for n in points if n not in session.point_names]
-        if unknown:
-            raise InputError(f"unknown point(s) {', '.join(unknown)}; the project has "
-                             f"{', '.join(session.point_names) or 'no points'}", path=args.project)
-    if args.guide and args.guide not in session.point_names:
-        raise InputError(f"unknown guide point {args.guide!r}", path=args.project)
     opts = TrackOptions(search_px=args.search, template_px=args.template, method=args.method,
                         rpe_threshold_px=args.rpe, overwrite=args.overwrite)  # fmt: skip
-    # Decoding bounds a run from files: two decoding threads at the process's priority read
-    # ahead of the tracker (nothing else to keep responsive here, unlike the GUI).
-    frames = open_session_frames(session, read_workers=2, read_nice=0)
-    provider = ReadAhead(frames, -1 if (args.backward and not args.reference) else 1)
-    for cam, src in zip(session.camera_names, frames.sources, strict=True):
-        if src.n_frames < nF:
-            print(f"warning: camera {cam} has {src.n_frames} frames, the project {nF}; "
-                  "frames past its end are skipped there", file=sys.stderr)  # fmt: skip
     stop = threading.Event()
     old = signal.signal(signal.SIGINT, lambda *_: stop.set())
-    progress = _progress_bar(args.quiet)
-    cancelled = False
     try:
-        if args.reference:
-            ref = parse_frame_range(args.reference, nF, "--reference")
-            targets = parse_frame_range(args.frames, nF, "--frames") if args.frames else None
-            report = track_reference(session, provider, reference=ref, guide=args.guide,
-                                     points=points, targets=targets, options=opts,
-                                     progress=progress, cancel=stop.is_set)  # fmt: skip
-        else:
-            rng = parse_frame_range(args.frames, nF, "--frames") if args.frames else (0, nF)
-            report = track_predictive(session, provider, points=points, frame_range=rng,
-                                      direction=-1 if args.backward else 1,
-                                      max_failures=args.max_failures, options=opts,
-                                      progress=progress, cancel=stop.is_set)  # fmt: skip
-    except TrackingCancelled as exc:
-        report, cancelled = exc.report, True
+        done = track_project(args.project, output=args.output, reference=args.reference,
+                             guide=args.guide, predictive=args.predictive, points=args.points,
+                             frames=args.frames, backward=args.backward,
+                             max_failures=args.max_failures, options=opts,
+                             progress=_progress_bar(args.quiet), cancel=stop.is_set)  # fmt: skip
     finally:
         signal.signal(signal.SIGINT, old)
-        frames.cache.close()
-    if session.calibration is not None:
-        session.reconstruct_all()
-    out = save_project(session, args.output or args.project)
-    for w in report.warnings:
+    report = done.report
+    for w in done.warnings:
         print(f"warning: {w}", file=sys.stderr)
     for name, frame, why in report.stopped:
         print(f"stopped {name} at frame {frame}: {why}", file=sys.stderr)
     print(report.summary())
-    n_queue = len(session.outliers(compute=False)) if session.calibration is not None else \
-        int((session.review == 2).sum())
-    print(f"{n_queue} observations in the review queue (RPE and tracking flags); saved {out}")
-    return 130 if cancelled else 0
+    print(f"{done.review_queue} observations in the review queue (RPE and tracking flags); "
+          f"saved {done.saved}")  # fmt: skip
+    return 130 if done.cancelled else 0
