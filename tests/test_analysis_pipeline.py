@@ -14,6 +14,7 @@ from wingdigitizer._resources import resource_path
 from wingdigitizer.analysis.angles import wrap_deg
 from wingdigitizer.analysis.export import (
     CSV_COLUMNS,
+    read_meshes,
     write_kinematics_csv,
     write_meshes,
     write_results_h5,
@@ -85,9 +86,13 @@ def test_results_file_csv_and_meshes(demo, tmp_path):
         params = json.loads(h.attrs["parameters"])
         assert params["cutoff"] == "auto" and params["n_span"] == 100
         assert json.loads(h.attrs["wing"])["name"] == "locust hindwing"
-        assert h["mesh/vertices"].shape == (150, 100, 100, 3)
-        assert h["mesh/vertices"].dtype == np.float32
-        np.testing.assert_allclose(h["mesh/vertices"][7], r.mesh(7), atol=1e-4)
+        assert h.attrs["format_version"] == 2 and h["mesh"].attrs["layout"] == "rows"
+        meshes = read_meshes(h)  # rebuilt from the stored rows and camber coefficients
+        assert meshes.shape == (150, 100, 100, 3)
+        # the same arithmetic as WingSurface.mesh: measured 1.1e-14 mm apart
+        np.testing.assert_allclose(meshes[7], r.mesh(7), atol=1e-9)
+        np.testing.assert_allclose(read_meshes(h, [40, 3])[1], r.mesh(3), atol=1e-9)
+        np.testing.assert_allclose(h["mesh/incidence_deg"][7], r.mesh_incidence(7), atol=1e-4)
         np.testing.assert_array_equal(h["kinematics/incidence_deg"][()], r.incidence)
         assert h["points/filtered"].shape == (150, len(r.point_names), 3)
         assert h["cutoff/labels"].shape == (len(r.point_names),)

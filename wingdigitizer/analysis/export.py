@@ -37,8 +37,18 @@ ParaView ``.pvd`` time series, PLY, or OBJ).
     /kinematics/incidence_sd_analytic_deg, twist_sd_analytic_deg, camber_sd_analytic_pct
                            (F, K) the same SDs by linearised propagation of the points'
                            covariance (docs/analysis.md)
-    /mesh/vertices         (F, n_span, n_chord, 3) float32, NaN for skipped frames
+    /mesh                  attrs n_span, n_chord, layout ("rows" or "vertices")
     /mesh/stations         (F, n_span) float32; /mesh/incidence_deg (F, n_span) float32
+    spline surfaces (layout "rows", format 2): the meshes are rebuilt on demand
+    (`read_meshes`, `rebuild_meshes`; 1,000 frames in well under a second) from
+    /mesh/leading_edge, chord_vector, normal_vector   (F, n_span, 3) float64 mm: each mesh
+                           row's leading-edge point, chord vector (LE to TE) and in-plane
+                           normal (dorsal) times the chord
+    /mesh/camber_coef      (F, I, J) the camber field's coefficients (zero-padded)
+    /mesh/span_range       (F, 2) the stations of the first and last rows
+    template fits (layout "vertices"), and every format-1 file:
+    /mesh/vertices         (F, n_span, n_chord, 3) float32, NaN for skipped frames
+    Large arrays are chunked along frames and gzip-compressed (lossless; any HDF5 reader).
 
 This module writes files only; the numbers come from `wingdigitizer.analysis.pipeline`.
 """
@@ -71,10 +81,11 @@ from wingdigitizer.io.atomic import write_text_atomic
 
 __all__ = ["FORMAT_NAME", "FORMAT_VERSION", "MESH_FORMATS", "CSV_COLUMNS", "write_results_h5",
            "kinematics_csv_text", "write_kinematics_csv", "write_meshes", "mesh_file_name",
-           "analyze_to_files", "AnalysisFiles"]  # fmt: skip
+           "analyze_to_files", "AnalysisFiles", "read_meshes", "rebuild_meshes",
+           "ResultsFile"]  # fmt: skip
 
 FORMAT_NAME = "wingdigitizer-analysis"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 MESH_FORMATS = {"vtk": ".vtk", "ply": ".ply", "obj": ".obj"}
 CSV_COLUMNS = ("frame", "time_s", "t_hat", "wing", "station", "incidence_deg", "twist_deg",
                "camber_pct", "chord_mm")  # fmt: skip
@@ -122,8 +133,6 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
     import h5py
 
     path = Path(path)
-    F = result.n_frames
-    ns, nc = result.n_span, result.n_chord
     with _replacing(path, ".h5") as tmp, h5py.File(tmp, "w") as h:
         h.attrs["format"] = FORMAT_NAME
         h.attrs["format_version"] = FORMAT_VERSION
@@ -145,15 +154,15 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
             tg["area_deviation"] = tf.area_deviation
             tg["feature_rms_mm"] = tf.feature_rms_mm
             tg["outline_rms_mm"] = tf.outline_rms_mm
-            tg["ctrl_mm"] = tf.ctrl
+            _put(tg, "ctrl_mm", tf.ctrl)
         fr = result.filtered
         p = h.create_group("points")
         _strings(p, "names", result.point_names)
-        p["raw"] = result.raw
-        p["filtered"] = fr.X
-        p["error_mm"] = fr.error_mm
-        p["interpolated"] = fr.interpolated
-        p["unfiltered"] = fr.unfiltered
+        _put(p, "raw", result.raw)
+        _put(p, "filtered", fr.X)
+        _put(p, "error_mm", fr.error_mm)
+        _put(p, "interpolated", fr.interpolated)
+        _put(p, "unfiltered", fr.unfiltered)
         p["cutoff_hz"] = fr.cutoff_hz
         c = h.create_group("cutoff")
         c.attrs["mode"] = fr.mode
@@ -205,23 +214,184 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
                 k["camber_sd_analytic_pct"] = e.analytic["camber_sd"]
         k["skipped_frames"] = np.array(sorted(result.skipped), dtype=int)
         _strings(k, "skipped_reasons", [result.skipped[f] for f in sorted(result.skipped)])
-        m = h.create_group("mesh")
-        m.attrs["n_span"], m.attrs["n_chord"] = ns, nc
-        v = m.create_dataset("vertices", (F, ns, nc, 3), dtype=np.float32,
-                             chunks=(1, ns, nc, 3), fillvalue=np.nan)  # fmt: skip
-        st = m.create_dataset("stations", (F, ns), dtype=np.float32, fillvalue=np.nan)
-        mi = m.create_dataset("incidence_deg", (F, ns), dtype=np.float32, fillvalue=np.nan)
+        _write_mesh_group(h, result, progress, cancel)
+    report_progress(progress, 1.0, f"wrote {path.name}")
+    return path
+
+
+#: Datasets at least this big (elements) are written chunked and compressed (gzip 1 with the
+#: shuffle filter: lossless, and read back by any HDF5 reader without asking).
+_COMPRESS_MIN = 4096
+
+
+def _put(group, name: str, data, dtype=None) -> None:
+    """A dataset, chunked along its first axis and compressed where it is large."""
+    a = np.asarray(data) if dtype is None else np.asarray(data, dtype)
+    if a.ndim == 0 or a.size < _COMPRESS_MIN or a.dtype.kind not in "fiub":
+        group.create_dataset(name, data=a)
+        return
+    per_row = max(1, int(np.prod(a.shape[1:])) * a.itemsize)
+    rows = int(max(1, min(a.shape[0], (512 * 1024) // per_row)))
+    group.create_dataset(name, data=a, chunks=(rows, *a.shape[1:]), compression="gzip",
+                         compression_opts=1, shuffle=True)  # fmt: skip
+
+
+def _spline_mesh_rows(surf, n_span: int, vertical) -> dict:
+    """One frame's mesh as rows: what `rebuild_meshes` needs to give back
+    `WingSurface.mesh` (n_span, n_chord, 3) for any ``n_chord``, and the rows' incidence."""
+    from wingdigitizer.analysis.angles import incidence_deg
+
+    st = surf.mesh_stations(n_span)
+    sec = surf.sections(st)
+    ch = sec["chord"][:, None]
+    d, m = np.nan_to_num(sec["d"]), np.nan_to_num(sec["m"])
+    inc = incidence_deg(sec["d"], surf.e_s, vertical, surf.side)
+    bad = ~np.isfinite(inc)
+    if bad.any() and not bad.all():  # as AnalysisResult.mesh_incidence: the tip row
+        k = np.arange(len(inc))
+        inc[bad] = np.interp(k[bad], k[~bad], inc[~bad])
+    return {"stations": st, "leading_edge": sec["le"], "chord_vector": ch * d,
+            "normal_vector": ch * m, "incidence": inc, "coef": np.asarray(surf.coef, float),
+            "span_range": np.asarray(surf.span_range, float)}  # fmt: skip
+
+
+def rebuild_meshes(leading_edge, chord_vector, normal_vector, camber_coef, span_range,
+                   n_chord: int) -> np.ndarray:
+    """Meshes (F, n_span, n_chord, 3) mm from the rows ``results.h5`` stores (format 2):
+    vertex ``[j, k] = le[j] - xi_k c[j] + eta(s_j, xi_k) n[j]`` with ``xi`` evenly spaced
+    from 0 (leading edge) to 1 (trailing edge), ``c`` the chord vector, ``n`` the in-plane
+    normal times the chord and ``eta`` the camber field
+    ``xi (1 - xi) sum_ij a_ij P_i(u) xi^j`` (Legendre ``P_i`` of the station mapped from the
+    span range to -1..1), exactly as `WingSurface.mesh` computes it. NaN rows stay NaN.
+    """
+    from numpy.polynomial import legendre
+
+    le = np.asarray(leading_edge, float)
+    F, ns = le.shape[:2]
+    coef = np.asarray(camber_coef, float)
+    sr = np.asarray(span_range, float)
+    xi = np.linspace(0.0, 1.0, int(n_chord))
+    px = xi[:, None] ** np.arange(coef.shape[2])  # (nc, J)
+    w = xi * (1.0 - xi)
+    t = np.linspace(0.0, 1.0, ns)
+    lo, hi = sr[:, :1], sr[:, 1:]
+    s = lo + t[None, :] * (hi - lo)  # == np.linspace(lo, hi, ns) per frame
+    u = 2.0 * (s - lo) / np.maximum(hi - lo, 1e-9) - 1.0
+    ps = legendre.legvander(np.nan_to_num(u), coef.shape[1] - 1)  # (F, ns, I)
+    eta = ((ps @ np.nan_to_num(coef)) @ px.T) * w  # (F, ns, nc)
+    c = np.asarray(chord_vector, float)[:, :, None, :]
+    n = np.asarray(normal_vector, float)[:, :, None, :]
+    return le[:, :, None, :] - xi[None, None, :, None] * c + eta[..., None] * n
+
+
+def _write_mesh_group(h, result: AnalysisResult, progress, cancel) -> None:
+    """``/mesh`` (format 2): rows and camber coefficients of spline surfaces (meshes rebuilt
+    on demand, `rebuild_meshes`), or compressed float32 vertices of template fits."""
+    F, ns, nc = result.n_frames, result.n_span, result.n_chord
+    m = h.create_group("mesh")
+    m.attrs["n_span"], m.attrs["n_chord"] = ns, nc
+    st = np.full((F, ns), np.nan, np.float32)
+    mi = np.full((F, ns), np.nan, np.float32)
+    if result.method == "template":
+        m.attrs["layout"] = "vertices"
+        v = np.full((F, ns, nc, 3), np.nan, np.float32)
         for i in range(F):
             if i % 50 == 0:
                 check_cancel(cancel)
                 report_progress(progress, i / max(F, 1), f"meshes: frame {i} of {F}")
             if result.surfaces[i] is None:
                 continue
-            v[i] = result.mesh(i).astype(np.float32)
+            v[i] = result.mesh(i)
             st[i] = result.mesh_stations(i)
             mi[i] = result.mesh_incidence(i)
-    report_progress(progress, 1.0, f"wrote {path.name}")
-    return path
+        _put(m, "vertices", v)
+    else:
+        m.attrs["layout"] = "rows"
+        rows = [None] * F
+        shape = [1, 1]
+        for i in range(F):
+            if i % 100 == 0:
+                check_cancel(cancel)
+                report_progress(progress, i / max(F, 1), f"meshes: frame {i} of {F}")
+            if result.surfaces[i] is not None:
+                rows[i] = _spline_mesh_rows(result.surfaces[i], ns, result.vertical)
+                shape = [max(a, b) for a, b in zip(shape, rows[i]["coef"].shape, strict=True)]
+        le = np.full((F, ns, 3), np.nan)
+        cv, nv = le.copy(), le.copy()
+        coef = np.zeros((F, *shape))
+        sr = np.full((F, 2), np.nan)
+        for i, r in enumerate(rows):
+            if r is None:
+                continue
+            le[i], cv[i], nv[i] = r["leading_edge"], r["chord_vector"], r["normal_vector"]
+            a = r["coef"]
+            coef[i, : a.shape[0], : a.shape[1]] = a
+            sr[i], st[i], mi[i] = r["span_range"], r["stations"], r["incidence"]
+        _put(m, "leading_edge", le)
+        _put(m, "chord_vector", cv)
+        _put(m, "normal_vector", nv)
+        _put(m, "camber_coef", coef)
+        _put(m, "span_range", sr)
+    _put(m, "stations", st)
+    _put(m, "incidence_deg", mi)
+
+
+def read_meshes(h5, frames=None) -> np.ndarray:
+    """Meshes (n, n_span, n_chord, 3) mm of frame indices ``frames`` (default all) from an
+    open ``results.h5`` (an ``h5py.File``) of any format version: stored vertices (format 1,
+    template fits) or rebuilt from the stored rows (`rebuild_meshes`). Skipped frames are
+    NaN."""
+    m = h5["mesh"]
+    idx = np.arange(m["stations"].shape[0]) if frames is None else np.atleast_1d(
+        np.asarray(frames, int))  # fmt: skip
+    if "vertices" in m:
+        return np.asarray(m["vertices"][np.sort(idx)][np.argsort(np.argsort(idx))], float)
+    take = {k: m[k][()][idx] for k in ("leading_edge", "chord_vector", "normal_vector",
+                                        "camber_coef", "span_range")}  # fmt: skip
+    return rebuild_meshes(take["leading_edge"], take["chord_vector"], take["normal_vector"],
+                          take["camber_coef"], take["span_range"], int(m.attrs["n_chord"]))
+
+
+class ResultsFile:
+    """A ``results.h5`` read back as far as `write_meshes` needs (``frames``, ``time_s``,
+    ``valid``, ``n_span``, ``n_chord``, ``wing.name``, ``mesh(i)``, ``mesh_stations(i)``,
+    ``mesh_incidence(i)``): meshes are written from the file, rebuilt on demand, without
+    running the analysis again (the batch runner's ``meshes`` step)."""
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        import h5py
+
+        from wingdigitizer.analysis.wingdef import wing_definition_from_dict
+
+        self.path = Path(path)
+        try:
+            with h5py.File(self.path, "r") as h:
+                if h.attrs.get("format") != FORMAT_NAME:
+                    raise InputError("not a wingdigitizer results file", path=self.path)
+                k, m = h["kinematics"], h["mesh"]
+                self.frames = k["frames"][()]
+                self.time_s = k["time_s"][()]
+                self.valid = k["valid"][()].astype(bool)
+                self.n_span, self.n_chord = int(m.attrs["n_span"]), int(m.attrs["n_chord"])
+                self.wing = wing_definition_from_dict(json.loads(h.attrs["wing"]))
+                self._stations = m["stations"][()].astype(float)
+                self._incidence = m["incidence_deg"][()].astype(float)
+                self._meshes = read_meshes(h)
+        except OSError as e:
+            raise InputError(f"cannot read the results file ({e})", path=self.path) from None
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frames)
+
+    def mesh(self, i: int) -> np.ndarray | None:
+        return self._meshes[i] if self.valid[i] else None
+
+    def mesh_stations(self, i: int) -> np.ndarray | None:
+        return self._stations[i] if self.valid[i] else None
+
+    def mesh_incidence(self, i: int) -> np.ndarray | None:
+        return self._incidence[i] if self.valid[i] else None
 
 
 def _fmt(x: float, digits: int) -> str:

@@ -1,0 +1,396 @@
+"""The batch spec: a TOML file listing recordings and what to do with each (docs/batch.md).
+
+    [defaults]
+    wing = "locust_hindwing"          # or a path, as analyze --wing
+    steps = ["track", "analyze"]      # any of: track, analyze, monte-carlo, export-points, meshes
+    monte_carlo = 20
+    track = { reference = "100:150", guide = "tip" }   # or predictive = true, frames = "0:1000"
+
+    [[recording]]
+    project = "2026-06-01/trial01.wdproj"     # relative to the spec's folder
+    name = "trial01"                          # optional; default: the project's stem
+    track = { reference = "200:250", guide = "tip" }   # overrides defaults
+
+`load_spec` reads and checks the whole spec before any work: every problem of every
+recording (an unknown key, a missing project, a bad range, a missing wing file) is one line
+of the `SpecError` it raises (`SpecError.problems`). What it returns, `Recording` by
+`Recording`, is what the runner (`wingdigitizer.batch.runner`) runs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from wingdigitizer.errors import InputError
+
+__all__ = ["STEPS", "SpecError", "Recording", "BatchSpec", "load_spec", "parse_spec",
+           "file_sha256"]  # fmt: skip
+
+#: The steps a recording can run, in the order they run (whatever order the spec lists).
+STEPS = ("track", "analyze", "monte-carlo", "meshes", "export-points")
+
+#: Keys of [defaults] and of each [[recording]] (``project`` and ``name``: recordings only).
+SETTING_KEYS = ("wing", "template", "steps", "monte_carlo", "seed", "track", "analyze",
+                "mesh_format", "origin")  # fmt: skip
+RECORDING_KEYS = ("project", "name", *SETTING_KEYS)
+TRACK_KEYS = ("reference", "guide", "predictive", "frames", "points", "backward",
+              "max_failures", "search", "template", "method", "rpe", "overwrite")  # fmt: skip
+ANALYZE_KEYS = ("cutoff", "cutoff_mode", "max_gap", "analytic")
+#: track keys of one mode, dropped from [defaults] when a recording picks the other mode.
+_REFERENCE_ONLY = ("reference", "guide")
+_PREDICTIVE_ONLY = ("predictive", "backward", "max_failures")
+_NAME_OK = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")
+_RANGE = re.compile(r"^\s*(-?\d+)?\s*:\s*(-?\d+)?\s*$")
+
+
+class SpecError(InputError):
+    """A spec with problems: ``problems`` holds one line for each."""
+
+    def __init__(self, problems: list[str]) -> None:
+        self.problems = list(problems)
+        super().__init__(f"{len(self.problems)} problem(s) in the batch spec: "
+                         + "; ".join(self.problems))  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One recording of a batch: its project, output name, steps and settings.
+
+    ``wing`` and ``template`` are resolved file paths (None where not given); ``track`` and
+    ``analyze`` the merged option tables; ``settings()`` the JSON-ready record of all of it
+    that the manifest keeps.
+    """
+
+    name: str
+    project: Path
+    steps: tuple[str, ...]
+    wing: Path | None = None
+    template: Path | None = None
+    monte_carlo: int = 0
+    seed: int = 0
+    track: dict = field(default_factory=dict)
+    analyze: dict = field(default_factory=dict)
+    mesh_format: str = "vtk"
+    origin: str = "upper-left"
+
+    def settings(self) -> dict:
+        """Everything but the input files' contents that decides the outputs (JSON-ready)."""
+        return {"steps": list(self.steps), "wing": None if self.wing is None else str(self.wing),
+                "template": None if self.template is None else str(self.template),
+                "monte_carlo": self.monte_carlo if "monte-carlo" in self.steps else 0,
+                "seed": self.seed, "track": self.track if "track" in self.steps else {},
+                "analyze": self.analyze, "mesh_format": self.mesh_format,
+                "origin": self.origin}  # fmt: skip
+
+    def input_files(self) -> dict[str, Path]:
+        """The input files whose contents the manifest hashes."""
+        files = {"project": self.project}
+        if self.wing is not None:
+            files["wing"] = self.wing
+        if self.template is not None:
+            files["template"] = self.template
+        return files
+
+
+@dataclass(frozen=True)
+class BatchSpec:
+    path: Path | None
+    recordings: tuple[Recording, ...]
+
+    def select(self, only) -> tuple[Recording, ...]:
+        """The recordings named in ``only`` (names; None: all). Unknown names: `InputError`."""
+        if not only:
+            return self.recordings
+        names = {r.name for r in self.recordings}
+        unknown = [n for n in only if n not in names]
+        if unknown:
+            raise InputError(f"--only: no recording named {', '.join(unknown)} in the spec "
+                             f"(it has {', '.join(sorted(names))})")  # fmt: skip
+        return tuple(r for r in self.recordings if r.name in set(only))
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def load_spec(path: str | os.PathLike) -> BatchSpec:
+    """Read and check a spec file (see the module docstring); relative paths in it are
+    relative to its folder. Raises `SpecError` listing every problem, or `InputError` if the
+    file cannot be read or is not TOML."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError("batch spec not found", path=path) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"cannot read the batch spec ({e})", path=path) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"not valid TOML ({e})", path=path) from None
+    return parse_spec(data, path.absolute().parent, path=path)
+
+
+def parse_spec(data: dict, folder: str | os.PathLike, *, path=None) -> BatchSpec:
+    """Check a spec already parsed from TOML (``folder``: where relative paths start)."""
+    folder = Path(folder)
+    problems: list[str] = []
+    where = f"{path}: " if path else ""
+    for k in data:
+        if k not in ("defaults", "recording"):
+            problems.append(f"{where}unknown table or key {k!r} (the spec has [defaults] and "
+                            "[[recording]] tables)")  # fmt: skip
+    defaults = data.get("defaults", {})
+    if not isinstance(defaults, dict):
+        problems.append(f"{where}[defaults] must be a table")
+        defaults = {}
+    for k in defaults:
+        if k not in SETTING_KEYS:
+            hint = " (only in a [[recording]])" if k in ("project", "name") else ""
+            problems.append(f"{where}[defaults]: unknown key {k!r}{hint}; known: "
+                            f"{', '.join(SETTING_KEYS)}")  # fmt: skip
+    recs = data.get("recording", [])
+    if not isinstance(recs, list) or not recs:
+        problems.append(f"{where}no [[recording]] tables: nothing to do")
+        recs = []
+    out: list[Recording] = []
+    names: dict[str, int] = {}
+    for i, rec in enumerate(recs, 1):
+        label = f"{where}recording {i}"
+        if not isinstance(rec, dict):
+            problems.append(f"{label}: must be a table")
+            continue
+        r = _recording(rec, defaults, folder, label, problems)
+        if r is None:
+            continue
+        if r.name in names:
+            problems.append(f"{label} ({r.name}): the name {r.name!r} is also recording "
+                            f"{names[r.name]}'s; give each a distinct name")  # fmt: skip
+        names.setdefault(r.name, i)
+        out.append(r)
+    if problems:
+        raise SpecError(problems)
+    return BatchSpec(None if path is None else Path(path), tuple(out))
+
+
+def _merged_track(defaults: dict, own: dict) -> dict:
+    base = dict(defaults)
+    if "predictive" in own and own.get("predictive"):
+        for k in _REFERENCE_ONLY:
+            base.pop(k, None)
+    if "reference" in own:
+        for k in _PREDICTIVE_ONLY:
+            base.pop(k, None)
+    base.update(own)
+    return base
+
+
+def _recording(rec: dict, defaults: dict, folder: Path, label: str,
+               problems: list[str]) -> Recording | None:  # fmt: skip
+    n0 = len(problems)
+    for k in rec:
+        if k not in RECORDING_KEYS:
+            problems.append(f"{label}: unknown key {k!r}; known: {', '.join(RECORDING_KEYS)}")
+    proj = rec.get("project")
+    if not isinstance(proj, str) or not proj.strip():
+        problems.append(f"{label}: needs project = \"PATH.wdproj\" (relative to the spec's "
+                        "folder)")  # fmt: skip
+        return None
+    project = Path(os.path.normpath(folder / proj))
+    name = rec.get("name", project.stem)
+    if not isinstance(name, str) or not _NAME_OK.match(name):
+        problems.append(f"{label}: name {name!r} must be letters, digits, '.', '_', '+' or '-' "
+                        "(it names the output folder)")  # fmt: skip
+        name = project.stem
+    label = f"{label} ({name})"
+    if not project.is_file():
+        problems.append(f"{label}: project not found: {project}" if not project.exists() else
+                        f"{label}: project is not a file: {project}")  # fmt: skip
+
+    def get(key, default=None):
+        return rec.get(key, defaults.get(key, default))
+
+    steps = get("steps", ["analyze"])
+    if isinstance(steps, str):
+        steps = [steps]
+    if not isinstance(steps, list) or not steps or not all(isinstance(s, str) for s in steps):
+        problems.append(f"{label}: steps must be a list of step names ({', '.join(STEPS)})")
+        steps = []
+    bad = [s for s in steps if s not in STEPS]
+    if bad:
+        problems.append(f"{label}: unknown step(s) {', '.join(map(repr, bad))}; steps are "
+                        f"{', '.join(STEPS)}")  # fmt: skip
+    steps = tuple(s for s in STEPS if s in steps)
+    analyses = "analyze" in steps or "monte-carlo" in steps
+    if "monte-carlo" in steps and "analyze" not in steps:
+        steps = tuple(s for s in STEPS if s in (*steps, "analyze"))  # Monte Carlo analyses
+    if "meshes" in steps and not analyses:
+        problems.append(f"{label}: the meshes step needs analyze (meshes come from the analysis)")
+
+    mc = get("monte_carlo", 20 if "monte-carlo" in steps else 0)
+    if isinstance(mc, bool) or not isinstance(mc, int) or mc < 0 or mc == 1:
+        problems.append(f"{label}: monte_carlo must be a whole number of draws >= 2 (or 0), "
+                        f"got {mc!r}")  # fmt: skip
+        mc = 0
+    if "monte-carlo" in steps and mc == 0:
+        problems.append(f"{label}: the monte-carlo step needs monte_carlo = N draws (N >= 2)")
+    seed = get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        problems.append(f"{label}: seed must be a whole number >= 0, got {seed!r}")
+        seed = 0
+
+    wing = template = None
+    w = get("wing")
+    if analyses:
+        if w is None:
+            problems.append(f"{label}: analyze needs wing = \"NAME or PATH\" (as analyze --wing)")
+        else:
+            wing = _resolve_file(w, folder, "wings", f"{label}: wing", problems)
+    elif w is not None:
+        wing = _resolve_file(w, folder, "wings", f"{label}: wing", problems)
+    t = get("template")
+    if t is not None:
+        template = _resolve_file(t, folder, "templates", f"{label}: template", problems)
+
+    n_frames = _n_frames(project) if project.is_file() else None
+    track = _merged_track(_table(defaults.get("track", {}), f"{label}: [defaults] track",
+                                 problems), _table(rec.get("track", {}), f"{label}: track",
+                                                   problems))  # fmt: skip
+    if "track" in steps:
+        _check_track(track, f"{label}: track", n_frames, problems)
+    elif rec.get("track"):
+        problems.append(f"{label}: a track table but no track step (add \"track\" to steps)")
+    analyze = {**_table(defaults.get("analyze", {}), f"{label}: [defaults] analyze", problems),
+               **_table(rec.get("analyze", {}), f"{label}: analyze", problems)}  # fmt: skip
+    _check_analyze(analyze, f"{label}: analyze", problems)
+    mesh_format = get("mesh_format", "vtk")
+    if mesh_format not in ("vtk", "ply", "obj"):
+        problems.append(f"{label}: mesh_format must be vtk, ply or obj, got {mesh_format!r}")
+    origin = get("origin", "upper-left")
+    if origin not in ("upper-left", "lower-left"):
+        problems.append(f"{label}: origin must be upper-left or lower-left, got {origin!r}")
+    if len(problems) > n0:
+        return Recording(name, project, steps)  # for the name check only; never run
+    return Recording(name, project, steps, wing, template, mc, seed, track, analyze,
+                     mesh_format, origin)  # fmt: skip
+
+
+def _table(value, label: str, problems: list[str]) -> dict:
+    if not isinstance(value, dict):
+        problems.append(f"{label} must be a table, e.g. {{ reference = \"100:150\", "
+                        "guide = \"tip\" }")  # fmt: skip
+        return {}
+    return dict(value)
+
+
+def _resolve_file(value, folder: Path, shipped: str, label: str, problems: list[str]):
+    from wingdigitizer._resources import shipped_names, shipped_or_path
+
+    if not isinstance(value, str) or not value.strip():
+        problems.append(f"{label} must be a file name or path")
+        return None
+    p = folder / value
+    if p.is_file():
+        return Path(os.path.normpath(p))
+    s = shipped_or_path(value, shipped)
+    if s.is_file():
+        return s.absolute()
+    problems.append(f"{label} not found: {p} (shipped, usable by name: "
+                    f"{', '.join(shipped_names(shipped)) or 'none'})")  # fmt: skip
+    return None
+
+
+def _n_frames(project: Path) -> int | None:
+    """The project's frame count from its header (None if it cannot be read: the run then
+    fails on it with the reader's own message)."""
+    try:
+        import h5py
+
+        with h5py.File(project, "r") as h:
+            return int(h["meta"].attrs["n_frames"])
+    except Exception:  # a damaged file: reported when its recording runs
+        return None
+
+
+def _range(text, n_frames: int | None, label: str, problems: list[str]) -> None:
+    if not isinstance(text, str):
+        problems.append(f"{label} must be text \"A:B\" (frames A to B-1), got {text!r}")
+        return
+    m = _RANGE.match(text)
+    if not m:
+        problems.append(f"{label} {text!r}: use \"A:B\" (frames A to B-1, 0-based)")
+        return
+    if n_frames is None:
+        return
+    from wingdigitizer.tracking.common import parse_frame_range
+
+    try:
+        parse_frame_range(text, n_frames, label)
+    except InputError as e:
+        problems.append(str(e))
+
+
+def _check_track(t: dict, label: str, n_frames: int | None, problems: list[str]) -> None:
+    for k in t:
+        if k not in TRACK_KEYS:
+            problems.append(f"{label}: unknown key {k!r}; known: {', '.join(TRACK_KEYS)}")
+    ref, pred = t.get("reference"), t.get("predictive", False)
+    if not isinstance(pred, bool):
+        problems.append(f"{label}: predictive must be true or false")
+    if bool(ref) == bool(pred):
+        problems.append(f"{label}: give reference = \"A:B\" with guide = \"NAME\", or "
+                        "predictive = true")  # fmt: skip
+    if ref is not None:
+        _range(ref, n_frames, f"{label}: reference", problems)
+        if not isinstance(t.get("guide"), str):
+            problems.append(f"{label}: reference needs guide = \"NAME\" (the point digitized "
+                            "in every frame, e.g. the wing tip)")  # fmt: skip
+    elif "guide" in t:
+        problems.append(f"{label}: guide is for reference tracking")
+    if "frames" in t:
+        _range(t["frames"], n_frames, f"{label}: frames", problems)
+    pts = t.get("points")
+    if pts is not None and not (isinstance(pts, str) or (
+            isinstance(pts, list) and all(isinstance(p, str) for p in pts))):  # fmt: skip
+        problems.append(f"{label}: points must be a list of names or comma-separated text")
+    for k, kind, lo in (("search", (int, float), 1), ("template", int, 3),
+                        ("max_failures", int, 1), ("rpe", (int, float), 0)):  # fmt: skip
+        if k in t and (isinstance(t[k], bool) or not isinstance(t[k], kind) or not t[k] >= lo):
+            problems.append(f"{label}: {k} must be a number >= {lo}, got {t[k]!r}")
+    if "template" in t and isinstance(t["template"], int) and t["template"] % 2 == 0:
+        problems.append(f"{label}: template must be an odd size in px, got {t['template']}")
+    if "method" in t and t["method"] not in ("ssd", "ncc"):
+        problems.append(f"{label}: method must be ssd or ncc, got {t['method']!r}")
+    for k in ("backward", "overwrite"):
+        if k in t and not isinstance(t[k], bool):
+            problems.append(f"{label}: {k} must be true or false")
+
+
+def _check_analyze(a: dict, label: str, problems: list[str]) -> None:
+    for k in a:
+        if k not in ANALYZE_KEYS:
+            problems.append(f"{label}: unknown key {k!r}; known: {', '.join(ANALYZE_KEYS)}")
+    c = a.get("cutoff", "auto")
+    if not (c == "auto" or (isinstance(c, int | float) and not isinstance(c, bool) and c > 0)):
+        problems.append(f"{label}: cutoff must be \"auto\" or a frequency in Hz > 0, got {c!r}")
+    if a.get("cutoff_mode", "point") not in ("point", "axis", "wing"):
+        problems.append(f"{label}: cutoff_mode must be point, axis or wing")
+    g = a.get("max_gap", 3)
+    if isinstance(g, bool) or not isinstance(g, int) or g < 0:
+        problems.append(f"{label}: max_gap must be a whole number of frames >= 0, got {g!r}")
+    if "analytic" in a and not isinstance(a["analytic"], bool):
+        problems.append(f"{label}: analytic must be true or false")
+
+
+def settings_json(rec: Recording) -> str:
+    return json.dumps(rec.settings(), sort_keys=True)
