@@ -48,6 +48,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "wingdigitizer.tracking.cli",
     "wingdigitizer.digitize.project_cli",
     "wingdigitizer.tracking.outline_cli",
+    "wingdigitizer.batch.command",
 )
 
 #: File name of the demo screenshot rendered where there is no display: written beside the

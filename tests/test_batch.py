@@ -1,0 +1,293 @@
+"""`wingdigitizer batch`: the spec's checks, a 4-recording season on a LocalCluster of 2
+workers (3 good copies of the demo's digitized project, 1 damaged file), --resume, and the
+same spec through a `dask scheduler` with two `dask worker` processes on 127.0.0.1."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from wingdigitizer.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+N_FRAMES = 40  # a wingbeat: enough to filter and fit, small enough for seconds per analysis
+
+SPEC = """
+[defaults]
+wing = "locust_hindwing"
+steps = ["analyze", "export-points"]
+analyze = { cutoff = 80 }
+
+[[recording]]
+project = "day1/trial01.wdproj"
+steps = ["analyze", "monte-carlo", "meshes"]
+monte_carlo = 2
+mesh_format = "ply"
+analyze = { cutoff = 80, analytic = false }
+
+[[recording]]
+project = "day1/trial02.wdproj"
+name = "second"
+
+[[recording]]
+project = "day2/trial03.wdproj"
+
+[[recording]]
+project = "day2/damaged.wdproj"
+"""
+
+
+@pytest.fixture(scope="module")
+def season(tmp_path_factory):
+    from wingdigitizer.io.calibration import save_calibration
+    from wingdigitizer.synthetic.demo import _paths, demo_scene, write_truth
+    from wingdigitizer.synthetic.demo_digitized import write_digitized_demo_project
+    from wingdigitizer.synthetic.rigs import locust_rig
+
+    root = tmp_path_factory.mktemp("season")
+    demo = root / "demo"
+    demo.mkdir()
+    scene, rig = demo_scene(n_frames=N_FRAMES), locust_rig()
+    save_calibration(rig, demo / "calibration.json")
+    write_truth(demo / "truth.npz", scene, rig)
+    project = write_digitized_demo_project(_paths(demo, scene, rig, True))
+    for folder, name in (("day1", "trial01"), ("day1", "trial02"), ("day2", "trial03")):
+        (root / folder).mkdir(exist_ok=True)
+        shutil.copy(project, root / folder / f"{name}.wdproj")
+    data = project.read_bytes()
+    (root / "day2" / "damaged.wdproj").write_bytes(data[: len(data) // 3])  # cut short
+    (root / "spec.toml").write_text(SPEC)
+    return root
+
+
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _datasets(path: Path) -> dict:
+    out = {}
+    with h5py.File(path, "r") as h:
+        h.visititems(lambda k, v: out.__setitem__(k, v[()]) if isinstance(v, h5py.Dataset)
+                     else None)  # fmt: skip
+    return out
+
+
+def _same_results(a: Path, b: Path) -> None:
+    da, db = _datasets(a), _datasets(b)
+    assert sorted(da) == sorted(db)
+    for k in da:
+        x, y = da[k], db[k]
+        if x.dtype.kind in "fc":
+            np.testing.assert_array_equal(x, y, err_msg=k)  # NaN == NaN here
+        else:
+            assert np.array_equal(x, y), k
+
+
+def _snapshot(folder: Path) -> dict:
+    return {p: p.stat().st_mtime_ns for p in folder.rglob("*") if p.is_file()}
+
+
+def test_spec_problems_are_one_line_each_before_any_work(tmp_path, capsys):
+    (tmp_path / "a.wdproj").write_bytes(b"")
+    spec = tmp_path / "bad.toml"
+    spec.write_text("""
+[defaults]
+wing = "locust_hindwing"
+steps = ["track", "analyze"]
+colour = "red"
+track = { reference = "100:150", guide = "tip" }
+
+[[recording]]
+project = "missing.wdproj"
+
+[[recording]]
+project = "a.wdproj"
+track = { reference = "1-5", guide = "tip", speed = 3 }
+
+[[recording]]
+project = "a.wdproj"
+name = "a2"
+steps = ["analyse"]
+""")
+    out = tmp_path / "out"
+    assert main(["batch", str(spec), "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    problems = [line for line in err if line.startswith("error: ")]
+    text = "\n".join(problems)
+    assert "[defaults]: unknown key 'colour'" in text
+    assert "recording 1 (missing): project not found" in text
+    assert "recording 2 (a): track: reference '1-5'" in text
+    assert "recording 2 (a): track: unknown key 'speed'" in text
+    assert "recording 3 (a2): unknown step(s) 'analyse'" in text
+    assert len(problems) == 5 and err[-1].endswith("nothing was run")
+    assert not out.exists()  # nothing started
+    # a range outside the project's frames, checked against its header
+    from wingdigitizer.batch.spec import SpecError, parse_spec
+
+    with pytest.raises(SpecError) as e:
+        parse_spec({"recording": [{"project": "x.wdproj", "steps": ["analyze"]}]}, tmp_path)
+    assert e.value.problems == [f"recording 1 (x): project not found: {tmp_path / 'x.wdproj'}",
+                                "recording 1 (x): analyze needs wing = \"NAME or PATH\" (as "
+                                "analyze --wing)"]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_season_on_a_local_cluster_then_resume(season, tmp_path, capsys):
+    out = tmp_path / "out"
+    before = {p: p.read_bytes() for p in season.rglob("*.wdproj")}
+    code = main(["batch", str(season / "spec.toml"), "-o", str(out), "--workers", "2", "-q"])
+    text = capsys.readouterr()
+    assert code == 3, text  # one failed
+    assert "3 of 4 recordings done, 1 failed" in text.out
+    rows = _rows(out / "summary.csv")
+    assert list(rows[0])[:8] == ["name", "project", "status", "error", "frames", "points",
+                                 "seconds", "incidence_sd_deg_worst"]  # fmt: skip
+    by = {r["name"]: r for r in rows}
+    assert [r["name"] for r in rows] == ["trial01", "second", "trial03", "damaged"]
+    for name in ("trial01", "second", "trial03"):
+        assert by[name]["status"] == "done" and by[name]["error"] == ""
+        assert by[name]["frames"] == str(N_FRAMES) and int(by[name]["points"]) > 30
+    assert float(by["trial01"]["incidence_sd_deg_worst"]) > 0  # the Monte Carlo draws ran
+    assert by["second"]["incidence_sd_deg_worst"] == ""
+    bad = by["damaged"]
+    assert bad["status"] == "failed" and bad["failed_step"] == "analyze"
+    assert "damaged.wdproj" in bad["error"] and "\n" not in bad["error"]
+    # The projects were only read: same bytes, no lock files beside them.
+    assert {p: p.read_bytes() for p in season.rglob("*.wdproj")} == before
+    assert not list(season.rglob("*.lock"))
+
+    # Each result equals a single `analyze` of it (same options).
+    single = tmp_path / "single"
+    single.mkdir()
+    assert main(["analyze", str(season / "day1/trial01.wdproj"), "--wing", "locust_hindwing",
+                 "--cutoff", "80", "--monte-carlo", "2", "--no-analytic", "-o",
+                 str(single / "t1.h5"), "--csv", str(single / "t1.csv"), "--mesh-dir",
+                 str(single / "m"), "--mesh-format", "ply", "-q"]) == 0  # fmt: skip
+    assert main(["analyze", str(season / "day1/trial02.wdproj"), "--wing", "locust_hindwing",
+                 "--cutoff", "80", "-o", str(single / "t2.h5"), "--csv", str(single / "t2.csv"),
+                 "-q"]) == 0  # fmt: skip
+    capsys.readouterr()
+    _same_results(out / "trial01" / "results.h5", single / "t1.h5")
+    _same_results(out / "second" / "results.h5", single / "t2.h5")
+    assert (out / "trial01/kinematics.csv").read_text() == (single / "t1.csv").read_text()
+    assert (out / "second/kinematics.csv").read_text() == (single / "t2.csv").read_text()
+    # meshes: from results.h5 in the batch, from the analysis in the command; the same files
+    ours = sorted((out / "trial01/meshes").glob("*.ply"))
+    theirs = sorted((single / "m").glob("*.ply"))
+    assert [p.name for p in ours] == [p.name for p in theirs] and len(ours) == N_FRAMES
+    import meshio
+
+    for k in (0, N_FRAMES // 2):
+        a, b = meshio.read(ours[k]), meshio.read(theirs[k])
+        np.testing.assert_allclose(a.points, b.points, atol=1e-5)  # float32 in PLY
+    assert (out / "second/points/second_xypts.csv").is_file()
+    assert not (out / "trial01/points").exists()  # not one of its steps
+
+    # kinematics_all.csv: every done recording's rows behind a leading `recording` column
+    allrows = _rows(out / "kinematics_all.csv")
+    header = (out / "kinematics_all.csv").read_text().splitlines()[0].split(",")
+    assert header[:3] == ["recording", "frame", "time_s"] and "incidence_sd_deg" in header
+    per = {n: _rows(out / n / "kinematics.csv") for n in ("trial01", "second", "trial03")}
+    assert [r["recording"] for r in allrows] == [n for n in per for _ in per[n]]
+    assert allrows[len(per["trial01"])]["incidence_deg"] == per["second"][0]["incidence_deg"]
+    assert allrows[len(per["trial01"])]["incidence_sd_deg"] == ""
+
+    manifest = json.loads((out / "manifest.json").read_text())
+    entry = manifest["recordings"]["trial01"]
+    assert entry["status"] == "done" and len(entry["inputs"]["project"]["sha256"]) == 64
+    assert len(entry["inputs"]["wing"]["sha256"]) == 64
+    assert len(entry["inputs"]["calibration"]["sha256"]) == 64
+    assert entry["settings"]["monte_carlo"] == 2
+    assert manifest["recordings"]["damaged"]["status"] == "failed"
+
+    # --resume recomputes nothing that was done (the failed one is tried again).
+    snap = _snapshot(out / "trial01") | _snapshot(out / "second") | _snapshot(out / "trial03")
+    code = main(["batch", str(season / "spec.toml"), "-o", str(out), "--workers", "2",
+                 "--resume", "-q"])  # fmt: skip
+    text = capsys.readouterr()
+    assert code == 3 and "(3 unchanged, kept)" in text.out
+    assert (_snapshot(out / "trial01") | _snapshot(out / "second")
+            | _snapshot(out / "trial03")) == snap  # fmt: skip
+    rows2 = {r["name"]: r for r in _rows(out / "summary.csv")}
+    assert rows2["trial01"]["resumed"] == "yes" and rows2["damaged"]["status"] == "failed"
+    assert rows2["trial01"]["seconds"] == by["trial01"]["seconds"]
+    # A changed input (the wing's settings here: a different cut-off) runs again.
+    spec2 = season / "spec2.toml"
+    spec2.write_text(SPEC.replace('name = "second"', 'name = "second"\nanalyze = { cutoff = 60 }'))
+    code = main(["batch", str(spec2), "-o", str(out), "--workers", "2", "--resume", "--only",
+                 "second,trial03", "-q"])  # fmt: skip
+    assert code == 0 and "(2 unchanged, kept)" in capsys.readouterr().out  # trial01, trial03
+    assert _snapshot(out / "trial03") == {p: t for p, t in snap.items() if "trial03" in str(p)}
+    assert (out / "second/results.h5").stat().st_mtime_ns != snap[out / "second/results.h5"]
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_the_same_spec_through_a_dask_scheduler_and_two_workers(season, tmp_path, capsys):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO),
+                                                        os.environ.get("PYTHONPATH", "")])}
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    procs = []
+    logs = [open(tmp_path / f"{n}.log", "wb") for n in ("scheduler", "worker1", "worker2")]
+
+    def start(args, log):
+        procs.append(subprocess.Popen([sys.executable, "-m", "dask", *args], env=env,
+                                      stdout=log, stderr=subprocess.STDOUT, cwd=tmp_path,
+                                      start_new_session=True))  # fmt: skip
+
+    try:
+        start(["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+              logs[0])  # fmt: skip
+        for log in logs[1:]:
+            start(["worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
+                   "--memory-limit", "2GB", "--death-timeout", "60"], log)  # fmt: skip
+        from distributed import Client
+
+        deadline = time.monotonic() + 60
+        with Client(address, timeout="30s", set_as_default=False) as c:
+            while len(c.scheduler_info()["workers"]) < 2:
+                assert time.monotonic() < deadline, "the dask workers did not start in 60 s"
+                assert all(p.poll() is None for p in procs), "a dask process exited"
+                time.sleep(0.2)
+        out = tmp_path / "out"
+        code = main(["batch", str(season / "spec.toml"), "-o", str(out), "--scheduler", address,
+                     "--only", "second,trial03,damaged"])  # fmt: skip
+        text = capsys.readouterr()
+        assert code == 3, text
+        assert f"Dask scheduler {address} (2 workers now)" in text.err
+        by = {r["name"]: r for r in _rows(out / "summary.csv")}
+        assert by["second"]["status"] == by["trial03"]["status"] == "done"
+        assert by["damaged"]["status"] == "failed" and by["trial01"]["status"] == "not run"
+        _same_results(out / "second/results.h5", out / "trial03/results.h5")  # same project
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(timeout=5)
+        for log in logs:
+            log.close()

@@ -1,0 +1,95 @@
+"""`wingdigitizer batch SPEC.toml -o OUT`: the command line over `wingdigitizer.batch`.
+
+    wingdigitizer batch SPEC.toml -o OUT [--workers N | --scheduler ADDRESS]
+        [--memory-limit SIZE] [--resume] [--only NAME,...] [-q]
+
+Exit codes: 0 every recording done, 2 a bad spec or option (one ``error:`` line for each
+problem, before any work), 3 some recordings failed, 130 cancelled (Ctrl+C; finished
+recordings are kept and ``--resume`` runs the rest).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register the ``batch`` subcommand (``func=run``)."""
+    p = subparsers.add_parser(
+        "batch", help="run track / analyze / Monte Carlo / exports over many projects on Dask",
+        description="Run the steps a TOML spec lists (track, analyze, monte-carlo, meshes, "
+        "export-points) for every recording in it, in parallel on an embedded Dask "
+        "LocalCluster or an existing Dask cluster. Projects are only read; each recording's "
+        "outputs go to OUT/NAME/, with OUT/summary.csv, OUT/kinematics_all.csv and "
+        "OUT/manifest.json beside them (docs/batch.md).")  # fmt: skip
+    p.add_argument("spec", metavar="SPEC.toml", help="the batch spec (docs/batch.md)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT",
+                   help="output folder (created if missing)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, metavar="N",
+                       help="worker processes of the embedded cluster (default: the cores)")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="use this Dask scheduler instead, e.g. tcp://host:8786 (its "
+                       "workers must see the files under the same paths)")  # fmt: skip
+    p.add_argument("--memory-limit", default="auto", metavar="SIZE",
+                   help="memory limit per worker of the embedded cluster, e.g. 4GB (default "
+                   "auto: the machine's memory shared out between the workers)")  # fmt: skip
+    p.add_argument("--resume", action="store_true",
+                   help="skip recordings done before with unchanged inputs and settings")
+    p.add_argument("--only", metavar="NAME,...", help="run only these recordings")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from wingdigitizer.batch.progress import TerminalProgress
+    from wingdigitizer.batch.runner import run_batch
+    from wingdigitizer.batch.spec import SpecError, load_spec
+    from wingdigitizer.errors import InputError
+
+    if args.workers is not None and args.workers < 1:
+        raise InputError(f"--workers must be at least 1, got {args.workers}")
+    try:
+        spec = load_spec(args.spec)
+    except SpecError as e:
+        for line in e.problems:
+            print(f"error: {line}", file=sys.stderr)
+        print(f"{len(e.problems)} problem(s) in {args.spec}; nothing was run", file=sys.stderr)
+        return 2
+    only = [n.strip() for n in args.only.split(",") if n.strip()] if args.only else None
+    spec.select(only)  # unknown names: one error line now
+    ui = TerminalProgress(quiet=args.quiet)
+    stop = threading.Event()
+
+    def interrupted(*_):
+        if stop.is_set():  # a second Ctrl+C: stop waiting
+            raise KeyboardInterrupt
+        stop.set()
+        ui.log("stopping: cancelling the recordings not finished (Ctrl+C again to quit now)")
+
+    old = signal.signal(signal.SIGINT, interrupted)
+    try:
+        outcome = run_batch(spec, args.output, workers=args.workers, scheduler=args.scheduler,
+                            memory_limit=args.memory_limit, resume=args.resume, only=only,
+                            progress=ui.progress, cancel=stop.is_set, log=ui.log)  # fmt: skip
+    finally:
+        signal.signal(signal.SIGINT, old)
+        ui.end()
+    n = len(outcome.rows)
+    done, failed = outcome.count("done"), outcome.count("failed")
+    resumed = sum(r["status"] == "done" and r["resumed"] == "yes" for r in outcome.rows)
+    print(f"{done} of {n} recordings done" + (f" ({resumed} unchanged, kept)" if resumed else "")
+          + (f", {failed} failed" if failed else "")
+          + (", cancelled" if outcome.cancelled else ""))  # fmt: skip
+    for r in outcome.rows:
+        if r["status"] == "failed":
+            print(f"  failed {r['name']}: {r['error']}")
+    print(f"  wrote {outcome.files['summary']}, {outcome.files['kinematics_all']}, "
+          f"{outcome.files['manifest']}")  # fmt: skip
+    return outcome.exit_code

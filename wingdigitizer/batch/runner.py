@@ -1,0 +1,452 @@
+"""Run a batch spec on Dask: every recording one task graph of its steps, in order.
+
+`run_batch` fans the recordings of a `BatchSpec` out over a Dask cluster: an embedded
+`distributed.LocalCluster` (one worker process per core by default, one thread each, a
+memory limit per worker so that one large recording cannot take the machine) or an existing
+scheduler (``scheduler="tcp://host:8786"``: a plain ``dask scheduler`` with ``dask worker``
+processes, or dask-jobqueue on an HPC queue; the workers must see the same files under the
+same paths). Each recording is a chain of tasks, one per step (`wingdigitizer.batch.steps`),
+each the library function the step's command calls; projects are only read, outputs go to
+``OUT/NAME/``.
+
+Around the cluster:
+
+- **failure isolation**: a step's error (a damaged file, a missing video, a worker that
+  died) ends its recording with a one-line reason; the others go on;
+- **the manifest** ``OUT/manifest.json`` holds, per recording, the sha256 of its inputs
+  (project, the calibration inside it, wing and template files), its settings and what it
+  gave. It is rewritten (atomically) as each recording ends, and a recording about to run
+  again loses its entry first, so that however the batch stops the manifest only vouches
+  for outputs that are there. ``resume=True`` skips recordings whose inputs and settings
+  are unchanged and whose last run was done;
+- **gathered results**: ``OUT/summary.csv`` (one row per recording, `SUMMARY_COLUMNS`) and
+  ``OUT/kinematics_all.csv`` (every done recording's kinematics.csv rows behind a leading
+  ``recording`` column);
+- **progress** over recordings and steps (``progress(fraction, message)``), ``log(line)``
+  for each recording's end, and ``cancel()`` polled a few times a second (Ctrl+C in the
+  command): pending work is cancelled, finished recordings are kept.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import os
+import time
+import uuid
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+from wingdigitizer.batch.spec import BatchSpec, Recording, file_sha256
+from wingdigitizer.batch.steps import start_state, task_steps
+from wingdigitizer.errors import InputError
+
+__all__ = ["SUMMARY_COLUMNS", "MANIFEST", "BatchOutcome", "run_batch", "recording_inputs"]
+
+MANIFEST = "manifest.json"
+MANIFEST_FORMAT = "wingdigitizer-batch-manifest"
+SUMMARY_COLUMNS = ("name", "project", "status", "error", "frames", "points", "seconds",
+                   "incidence_sd_deg_worst", "twist_sd_deg_worst", "camber_sd_pct_worst",
+                   "frames_measured", "frames_skipped", "wingbeat_hz", "incidence_min_deg",
+                   "incidence_max_deg", "cutoff", "tracked_placed", "tracked_flagged",
+                   "review_queue", "warnings", "steps", "failed_step", "resumed",
+                   "worker_peak_mb", "output")  # fmt: skip
+#: Exit codes of the batch command.
+EXIT_OK, EXIT_FAILED, EXIT_CANCELLED = 0, 3, 130
+
+
+@dataclass
+class BatchOutcome:
+    """What `run_batch` did: one row per recording of the spec (`SUMMARY_COLUMNS`)."""
+
+    out: Path
+    rows: list[dict]
+    exit_code: int
+    cancelled: bool = False
+    dashboard: str | None = None
+    cluster: str = ""
+    files: dict = field(default_factory=dict)
+
+    def count(self, status: str) -> int:
+        return sum(r["status"] == status for r in self.rows)
+
+
+# ------------------------------------------------------------------------- manifest
+def _calibration_sha(project: Path) -> str | None:
+    """sha256 of the calibration stored in the project (None if it has none or is unreadable)."""
+    import hashlib
+
+    try:
+        import h5py
+
+        with h5py.File(project, "r") as h:
+            text = h["calibration"].attrs.get("json") if "calibration" in h else None
+    except Exception:  # a damaged file fails in its run, with the reader's message
+        return None
+    if text is None:
+        return None
+    if isinstance(text, bytes):
+        text = text.decode("utf-8", "replace")
+    return hashlib.sha256(str(text).encode("utf-8")).hexdigest()
+
+
+def recording_inputs(rec: Recording) -> dict:
+    """``{kind: {"path", "sha256"}}`` of a recording's input files (and its calibration)."""
+    out = {}
+    for kind, p in rec.input_files().items():
+        try:
+            sha = file_sha256(p)
+        except OSError:
+            sha = None
+        out[kind] = {"path": str(p), "sha256": sha}
+    out["calibration"] = {"path": f"{rec.project} (stored in the project)",
+                          "sha256": _calibration_sha(rec.project)}  # fmt: skip
+    return out
+
+
+def _read_manifest(out: Path) -> dict:
+    p = out / MANIFEST
+    if not p.is_file():
+        return {}
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise InputError(f"cannot read the batch manifest ({e}); remove it to start afresh",
+                         path=p) from None  # fmt: skip
+    if not isinstance(data, dict) or data.get("format") != MANIFEST_FORMAT:
+        raise InputError("not a wingdigitizer batch manifest", path=p)
+    recs = data.get("recordings", {})
+    return recs if isinstance(recs, dict) else {}
+
+
+def _write_manifest(out: Path, entries: dict, spec: BatchSpec) -> None:
+    from wingdigitizer import __version__
+    from wingdigitizer.io.atomic import write_text_atomic
+
+    data = {"format": MANIFEST_FORMAT, "format_version": 1, "software_version": __version__,
+            "spec": None if spec.path is None else str(Path(spec.path).absolute()),
+            "written": datetime.now(UTC).isoformat(timespec="seconds"),
+            "recordings": entries}  # fmt: skip
+    write_text_atomic(out / MANIFEST, json.dumps(data, indent=1, sort_keys=True) + "\n")
+
+
+def _unchanged(entry: dict | None, inputs: dict, settings: dict, out: Path) -> bool:
+    if not entry or entry.get("status") != "done":
+        return False
+    if entry.get("inputs") != inputs or entry.get("settings") != settings:
+        return False
+    if any(v["sha256"] is None for v in inputs.values() if v["path"]):
+        return False
+    folder = out / entry.get("name", "")
+    need = ["results.h5"] if "analyze" in settings.get("steps", []) else []
+    return folder.is_dir() and all((folder / n).exists() for n in need)
+
+
+# -------------------------------------------------------------------------- cluster
+def _bokeh_available() -> bool:
+    try:
+        import bokeh  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def start_client(*, workers: int | None = None, scheduler: str | None = None,
+                 memory_limit: str | int | None = "auto", dashboard: bool = True):  # fmt: skip
+    """A ``distributed.Client`` and the `LocalCluster` it runs on (None for ``scheduler``),
+    and a one-line description."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="30s", set_as_default=False)
+        except (OSError, TimeoutError) as e:
+            raise InputError(f"--scheduler {scheduler}: cannot reach the Dask scheduler "
+                             f"({e})") from None
+        n = len(client.scheduler_info().get("workers", {}))
+        return client, None, f"Dask scheduler {scheduler} ({n} workers now)"
+    n = int(workers or os.cpu_count() or 1)
+    if n < 1:
+        raise InputError(f"--workers must be at least 1, got {workers}")
+    # A worker killed (over its memory limit) fails its recording at once, not three times.
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               memory_limit=memory_limit or "auto",
+                               dashboard_address=":0" if dashboard and _bokeh_available()
+                               else None, silence_logs=logging.ERROR)  # fmt: skip
+    client = Client(cluster, set_as_default=False)
+    lim = next(iter(client.scheduler_info()["workers"].values()), {}).get("memory_limit")
+    lim_text = f", memory limit {lim / 2**30:.1f} GiB each" if lim else ""
+    return client, cluster, f"LocalCluster: {n} worker processes x 1 thread{lim_text}"
+
+
+# --------------------------------------------------------------------------- rows
+def _row(rec: Recording, status: str, state: dict | None = None, error: str | None = None,
+         resumed: bool = False, out: Path | None = None) -> dict:  # fmt: skip
+    row = dict.fromkeys(SUMMARY_COLUMNS, "")
+    row.update(name=rec.name, project=str(rec.project), status=status, steps=" ".join(rec.steps),
+               resumed="yes" if resumed else "no")  # fmt: skip
+    if out is not None:
+        row["output"] = str(out / rec.name)
+    if state is not None:
+        for k, v in state.get("metrics", {}).items():
+            if k in row:
+                row[k] = "" if v is None else v
+        row["seconds"] = round(float(state.get("seconds", 0.0)), 2)
+        row["failed_step"] = state.get("failed_step") or ""
+        if state.get("error"):
+            row["error"] = state["error"]
+    if error:
+        row["error"] = error
+    return row
+
+
+def _csv_text(rows: list[dict], columns) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n", extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow(r)
+    return buf.getvalue()
+
+
+def _kinematics_all(out: Path, rows: list[dict]) -> str:
+    """Every done recording's kinematics.csv behind a leading ``recording`` column (the
+    union of their columns; a recording without Monte Carlo leaves the SD columns empty)."""
+    from wingdigitizer.analysis.export import CSV_COLUMNS, ERROR_COLUMNS
+
+    tables = []
+    for r in rows:
+        f = out / r["name"] / "kinematics.csv"
+        if r["status"] == "done" and f.is_file():
+            with open(f, newline="", encoding="utf-8") as fh:
+                tables.append((r["name"], list(csv.reader(fh))))
+    extra = [c for _, t in tables for c in (t[0] if t else []) if c not in CSV_COLUMNS]
+    cols = list(CSV_COLUMNS) + [c for c in ERROR_COLUMNS if c in extra]
+    cols += [c for c in dict.fromkeys(extra) if c not in cols]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["recording", *cols])
+    for name, t in tables:
+        if not t:
+            continue
+        pos = {c: i for i, c in enumerate(t[0])}
+        for line in t[1:]:
+            w.writerow([name, *(line[pos[c]] if c in pos and pos[c] < len(line) else ""
+                                for c in cols)])  # fmt: skip
+    return buf.getvalue()
+
+
+# --------------------------------------------------------------------------- run
+def run_batch(spec: BatchSpec, out: str | os.PathLike, *, workers: int | None = None,
+              scheduler: str | None = None, memory_limit: str | int | None = "auto",
+              resume: bool = False, only=None, dashboard: bool = True, progress=None,
+              cancel=None, log=None, on_client=None) -> BatchOutcome:  # fmt: skip
+    """Run the recordings of ``spec`` (those named in ``only``; default all) into ``out``.
+
+    Parameters
+    ----------
+    workers, memory_limit : the embedded `LocalCluster` (default: a worker per core, the
+        machine's memory shared out between them, e.g. ``"4GB"`` each).
+    scheduler : address of an existing Dask scheduler instead.
+    resume : skip recordings done before with the same inputs and settings.
+    progress : ``progress(fraction, message)`` over the steps of the recordings run.
+    cancel : polled; True stops the batch (finished recordings kept).
+    log : ``log(line)`` for the cluster, the dashboard and each recording's end.
+    on_client : called with the ``distributed.Client`` once it is up.
+
+    Returns
+    -------
+    BatchOutcome, with ``exit_code`` 0 (all done), 3 (some failed) or 130 (cancelled).
+    """
+    from wingdigitizer.io.atomic import write_text_atomic
+
+    out = Path(out).absolute()
+    if out.exists() and not out.is_dir():
+        raise InputError("the output folder is a file", path=out)
+    out.mkdir(parents=True, exist_ok=True)
+    say = log or (lambda line: None)
+    selected = spec.select(only)
+    manifest = _read_manifest(out)
+    rows: dict[str, dict] = {}
+    to_run: list[tuple[Recording, dict, dict]] = []
+    for rec in spec.recordings:
+        entry = manifest.get(rec.name)
+        if rec not in selected:
+            if entry:
+                rows[rec.name] = dict(entry.get("summary") or _row(rec, entry.get("status", "")),
+                                      resumed="yes")  # fmt: skip
+            else:
+                rows[rec.name] = _row(rec, "not run", out=out)
+            continue
+        inputs, settings = recording_inputs(rec), rec.settings()
+        if resume and _unchanged(entry, inputs, settings, out):
+            rows[rec.name] = dict(entry["summary"], resumed="yes")
+            say(f"unchanged {rec.name}: kept (--resume)")
+            continue
+        to_run.append((rec, inputs, settings))
+    # Recordings about to run lose their entries first: the manifest never vouches for a
+    # folder being rewritten.
+    for rec, _, _ in to_run:
+        manifest.pop(rec.name, None)
+    _write_manifest(out, manifest, spec)
+
+    cancelled = False
+    dash = None
+    cluster_text = ""
+    if to_run:
+        cancelled, dash, cluster_text = _run_on_dask(
+            to_run, out, spec, manifest, rows, workers=workers, scheduler=scheduler,
+            memory_limit=memory_limit, dashboard=dashboard, progress=progress,
+            cancel=cancel, say=say, on_client=on_client)  # fmt: skip
+    ordered = [rows[r.name] for r in spec.recordings]
+    files = {"summary": write_text_atomic(out / "summary.csv",
+                                          _csv_text(ordered, SUMMARY_COLUMNS)),
+             "kinematics_all": write_text_atomic(out / "kinematics_all.csv",
+                                                 _kinematics_all(out, ordered)),
+             "manifest": out / MANIFEST}  # fmt: skip
+    sel = {r.name for r in selected}
+    statuses = [rows[n]["status"] for n in sel]
+    code = (EXIT_CANCELLED if cancelled else EXIT_FAILED if any(s != "done" for s in statuses)
+            else EXIT_OK)  # fmt: skip
+    return BatchOutcome(out, ordered, code, cancelled, dash, cluster_text, files)
+
+
+def _run_on_dask(to_run, out, spec, manifest, rows, *, workers, scheduler, memory_limit,
+                 dashboard, progress, cancel, say, on_client):  # fmt: skip
+    from distributed import as_completed
+
+    from wingdigitizer.batch.steps import run_step
+
+    client, cluster, cluster_text = start_client(workers=workers, scheduler=scheduler,
+                                                 memory_limit=memory_limit,
+                                                 dashboard=dashboard)  # fmt: skip
+    say(cluster_text)
+    dash = None
+    if cluster is None or dashboard:
+        dash = client.dashboard_link if (scheduler or _bokeh_available()) else None
+    say(f"Dask dashboard: {dash}" if dash else
+        "Dask dashboard: none (install bokeh >= 3.1 to watch the workers in a browser)")
+    if on_client is not None:
+        on_client(client)
+    tag = uuid.uuid4().hex[:8]
+    last: dict = {}  # future -> recording (for its last step)
+    owner: dict = {}  # future key -> (recording, inputs, settings, step)
+    every = []
+    total = 0
+    t_start = time.perf_counter()
+    try:
+        for rec, inputs, settings in to_run:
+            prev = start_state(rec, str(out))
+            f = None
+            for step in task_steps(rec):
+                f = client.submit(run_step, step, rec, prev, key=f"{rec.name}-{step}-{tag}",
+                                  pure=False)  # fmt: skip
+                owner[f.key] = (rec, inputs, settings, step)
+                every.append(f)
+                prev = f
+                total += 1
+            last[f.key] = f
+        done_steps, ended = 0, set()
+        n_rec = len(to_run)
+        ac = as_completed(every, loop=client.loop)
+        pending = set(f.key for f in every)
+        while pending:
+            if cancel is not None and cancel():
+                raise KeyboardInterrupt
+            batch = ac.next_batch(block=False)
+            if not batch:
+                time.sleep(0.1)
+                continue
+            for f in batch:
+                pending.discard(f.key)
+                rec, inputs, settings, step = owner[f.key]
+                if rec.name in ended:
+                    continue
+                done_steps += 1
+                state, error = None, None
+                if f.status == "finished":
+                    state = f.result()
+                    if state.get("error") is None and f.key not in last:
+                        _report(progress, done_steps, total, len(ended), n_rec,
+                                f"{rec.name}: {step} done")  # fmt: skip
+                        continue
+                elif f.status == "cancelled":
+                    continue
+                else:
+                    error = _dask_error(f, step, memory_limit)
+                _finish(rec, inputs, settings, state, error, out, spec, manifest, rows)
+                ended.add(rec.name)
+                # the recording's later steps would only pass its error on
+                rest = [g for g in every if owner[g.key][0].name == rec.name
+                        and g.key in pending]  # fmt: skip
+                if rest:
+                    client.cancel(rest)
+                    for g in rest:
+                        pending.discard(g.key)
+                    done_steps += len(rest)
+                r = rows[rec.name]
+                say(f"{'done' if r['status'] == 'done' else 'FAILED'} {rec.name}"
+                    + (f" ({r['seconds']} s)" if r["status"] == "done" else
+                       f" at {r['failed_step'] or step}: {r['error']}"))  # fmt: skip
+                _report(progress, done_steps, total, len(ended), n_rec,
+                        f"{rec.name}: {r['status']}")  # fmt: skip
+        say(f"{n_rec} recording(s) in {time.perf_counter() - t_start:.1f} s")
+        return False, dash, cluster_text
+    except KeyboardInterrupt:
+        left = [f for f in every if f.key in pending]
+        if left:
+            client.cancel(left, force=True)
+        for rec, _, _ in to_run:
+            if rec.name not in rows or rows[rec.name].get("status") not in ("done", "failed"):
+                rows[rec.name] = _row(rec, "cancelled", out=out)
+        say("cancelled: finished recordings are kept (and in the manifest); "
+            "`--resume` runs the rest")  # fmt: skip
+        return True, dash, cluster_text
+    finally:
+        _close(client, cluster)
+
+
+def _report(progress, done_steps, total, n_ended, n_rec, message) -> None:
+    if progress is not None:
+        progress(done_steps / max(total, 1), f"{n_ended}/{n_rec} recordings; {message}")
+
+
+def _dask_error(f, step: str, memory_limit) -> str:
+    from wingdigitizer.batch.steps import one_line_reason
+
+    try:
+        exc = f.exception(timeout=5)
+    except Exception as e:  # the scheduler went away
+        return f"{step}: {one_line_reason(e)}"
+    name = type(exc).__name__
+    if name == "KilledWorker":
+        return (f"{step}: the worker running it died (out of memory? each worker may use "
+                f"{memory_limit or 'auto'}; give --memory-limit more or --workers fewer)")
+    return f"{step}: {one_line_reason(exc)}"
+
+
+def _finish(rec, inputs, settings, state, error, out, spec, manifest, rows) -> None:
+    failed = error is not None or state is None or state.get("error") is not None
+    row = _row(rec, "failed" if failed else "done", state, error, out=out)
+    rows[rec.name] = row
+    manifest[rec.name] = {"name": rec.name, "project": str(rec.project), "inputs": inputs,
+                          "settings": settings, "status": row["status"],
+                          "error": row["error"] or None,
+                          "finished": datetime.now(UTC).isoformat(timespec="seconds"),
+                          "summary": row}  # fmt: skip
+    _write_manifest(out, manifest, spec)
+
+
+def _close(client, cluster) -> None:
+    import contextlib
+
+    with contextlib.suppress(Exception):
+        client.close(timeout=10)
+    if cluster is not None:
+        with contextlib.suppress(Exception):
+            cluster.close(timeout=10)
