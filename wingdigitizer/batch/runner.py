@@ -34,6 +34,8 @@ import io
 import json
 import logging
 import os
+import signal
+import threading
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -173,11 +175,20 @@ def start_client(*, workers: int | None = None, scheduler: str | None = None,
     if n < 1:
         raise InputError(f"--workers must be at least 1, got {workers}")
     # A worker killed (over its memory limit) fails its recording at once, not three times.
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               memory_limit=memory_limit or "auto",
-                               dashboard_address=":0" if dashboard and _bokeh_available()
-                               else None, silence_logs=logging.ERROR)  # fmt: skip
+    # The worker processes start with Ctrl+C ignored (an ignored signal stays ignored in a
+    # child): the terminal sends it to the whole process group, and the batch, not each
+    # worker, decides what a Ctrl+C stops.
+    main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                   memory_limit=memory_limit or "auto",
+                                   dashboard_address=":0" if dashboard and _bokeh_available()
+                                   else None, silence_logs=logging.ERROR)  # fmt: skip
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, old)
     client = Client(cluster, set_as_default=False)
     lim = next(iter(client.scheduler_info()["workers"].values()), {}).get("memory_limit")
     lim_text = f", memory limit {lim / 2**30:.1f} GiB each" if lim else ""
@@ -326,9 +337,8 @@ def _run_on_dask(to_run, out, spec, manifest, rows, *, workers, scheduler, memor
                                                  memory_limit=memory_limit,
                                                  dashboard=dashboard)  # fmt: skip
     say(cluster_text)
-    dash = None
-    if cluster is None or dashboard:
-        dash = client.dashboard_link if (scheduler or _bokeh_available()) else None
+    services = client.scheduler_info().get("services", {})
+    dash = client.dashboard_link if "dashboard" in services else None
     say(f"Dask dashboard: {dash}" if dash else
         "Dask dashboard: none (install bokeh >= 3.1 to watch the workers in a browser)")
     if on_client is not None:
