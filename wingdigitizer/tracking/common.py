@@ -266,22 +266,65 @@ class ReadAhead:
 
 
 # Scores of tracked observations, per session (not saved in the project file: the review
-# state FLAGGED is). Keyed by (camera, frame, point) -> (x, y, score); valid only while the
-# observation is still tracked at that position.
+# state FLAGGED is): for each (camera, frame, point) the position the tracker placed and its
+# score, valid only while the observation is still tracked at that position. Kept as compact
+# arrays (`_ScoreStore`, 28 bytes an observation), not one dict entry per observation (~300).
 _SCORES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+_F_BITS, _P_BITS = 26, 24  # key = (camera << 50) | (frame << 24) | point
+
+
+class _ScoreStore:
+    """Scores of one session's tracked observations: sorted int64 keys (camera, frame,
+    point), float64 positions, float32 scores; a later run's entry replaces an earlier one."""
+
+    __slots__ = ("key", "x", "y", "score")
+
+    def __init__(self) -> None:
+        self.key = np.zeros(0, np.int64)
+        self.x = np.zeros(0)
+        self.y = np.zeros(0)
+        self.score = np.zeros(0, np.float32)
+
+    @staticmethod
+    def keys(c, f, p) -> np.ndarray:
+        return ((np.asarray(c, np.int64) << (_F_BITS + _P_BITS))
+                | (np.asarray(f, np.int64) << _P_BITS) | np.asarray(p, np.int64))  # fmt: skip
+
+    def add(self, c, f, p, x, y, score) -> None:
+        key = np.concatenate([self.key, self.keys(c, f, p)])
+        # the last of equal keys wins: unique over the reversed order keeps it
+        uniq, first = np.unique(key[::-1], return_index=True)
+        take = len(key) - 1 - first
+        self.key = uniq
+        self.x = np.concatenate([self.x, np.asarray(x, float)])[take]
+        self.y = np.concatenate([self.y, np.asarray(y, float)])[take]
+        self.score = np.concatenate([self.score, np.asarray(score, np.float32)])[take]
+
+    def cfp(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        k = self.key
+        return (k >> (_F_BITS + _P_BITS), (k >> _P_BITS) & ((1 << _F_BITS) - 1),
+                k & ((1 << _P_BITS) - 1))  # fmt: skip
+
+    @property
+    def nbytes(self) -> int:
+        return self.key.nbytes + self.x.nbytes + self.y.nbytes + self.score.nbytes
 
 
 def session_scores(session) -> dict[tuple[int, int, int], float]:
     """Match scores of the session's tracked observations still as the tracker placed them."""
-    raw = _SCORES.get(session, {})
-    out = {}
+    store = _SCORES.get(session)
+    if store is None or not len(store.key):
+        return {}
+    c, f, p = store.cfp()
     xy, prov = session.xy, session.provenance
-    for (c, f, p), (x, y, s) in raw.items():
-        if (c < xy.shape[0] and f < xy.shape[1] and p < xy.shape[2]
-                and prov[c, f, p] == Provenance.TRACKED
-                and xy[c, f, p, 0] == x and xy[c, f, p, 1] == y):  # fmt: skip
-            out[(c, f, p)] = s
-    return out
+    inside = (c < xy.shape[0]) & (f < xy.shape[1]) & (p < xy.shape[2])
+    c, f, p = c[inside], f[inside], p[inside]
+    still = ((prov[c, f, p] == Provenance.TRACKED) & (xy[c, f, p, 0] == store.x[inside])
+             & (xy[c, f, p, 1] == store.y[inside]))  # fmt: skip
+    sc = store.score[inside][still].astype(float)
+    return dict(zip(zip(c[still].tolist(), f[still].tolist(), p[still].tolist(), strict=True),
+                    sc.tolist(), strict=True))  # fmt: skip
 
 
 def worker_pool(opts: TrackOptions):
@@ -355,11 +398,12 @@ def apply_report(session, report: TrackReport) -> int:
             session.set_many(report.points[fl], report.cameras[fl], report.frames[fl],
                              report.xy[fl], provenance=Provenance.TRACKED,
                              review=Review.FLAGGED, label=label)  # fmt: skip
-    store = _SCORES.setdefault(session, {})
+    store = _SCORES.get(session)
+    if store is None:
+        store = _SCORES[session] = _ScoreStore()
     xy = session.xy
-    for c, f, p, sc in zip(report.cameras.tolist(), report.frames.tolist(),
-                           report.points.tolist(), report.score.tolist(), strict=True):  # fmt: skip
-        store[(c, f, p)] = (float(xy[c, f, p, 0]), float(xy[c, f, p, 1]), sc)
+    c, f, p = report.cameras, report.frames, report.points
+    store.add(c, f, p, xy[c, f, p, 0], xy[c, f, p, 1], report.score)
     return changed
 
 
