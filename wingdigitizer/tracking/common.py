@@ -390,14 +390,14 @@ def apply_report(session, report: TrackReport) -> int:
         return 0
     label = report.label or "Track"
     with session.batch(label):
-        # set_many takes one review value: place everything, then flag the flagged.
+        # One patch, each observation with its own review state (the undo step then holds
+        # every observation once, not the flagged ones twice).
+        fl = np.asarray(report.flagged_mask, bool)
+        review = np.where(fl, np.uint8(Review.FLAGGED), np.uint8(Review.UNREVIEWED)) \
+            if fl.any() else None
         changed = session.set_many(report.points, report.cameras, report.frames, report.xy,
-                                   provenance=Provenance.TRACKED, label=label)  # fmt: skip
-        fl = report.flagged_mask
-        if fl.any():
-            session.set_many(report.points[fl], report.cameras[fl], report.frames[fl],
-                             report.xy[fl], provenance=Provenance.TRACKED,
-                             review=Review.FLAGGED, label=label)  # fmt: skip
+                                   provenance=Provenance.TRACKED, review=review,
+                                   label=label)  # fmt: skip
     store = _SCORES.get(session)
     if store is None:
         store = _SCORES[session] = _ScoreStore()
