@@ -35,7 +35,7 @@ def _margin(kind: str, edge: float, rng, size=64, front=False):
         vein = (np.abs(x - edge) <= 1.0).astype(float)
     elif kind == "band":  # 6 px inside, with a 1 px vein 3 px inside the outline
         vein = 0.5 * ((x >= edge) & (x <= edge + 6.0)) + 0.5 * (np.abs(x - edge - 3.0) <= 0.5)
-    fine = ((np.abs(x - edge - 20.0) <= 0.6)).astype(float)  # an interior vein, 20 px in
+    fine = (np.abs(x - edge - 20.0) <= 0.6).astype(float)  # an interior vein, 20 px in
     if front:
         row = (38.0 * (1 - memb) + 175.0 * memb) * (1 - 0.45 * vein) * (1 - 0.4 * fine)
     else:

@@ -44,7 +44,18 @@ ParaView ``.pvd`` time series, PLY, or OBJ).
                            z_b; /body/stroke_deg, deviation_deg, wing_pitch_deg (F,) the wing
                            in the body frame
     /mesh/vertices         (F, n_span, n_chord, 3) float32, NaN for skipped frames
+    /mesh                  attrs n_span, n_chord, layout ("rows" or "vertices")
     /mesh/stations         (F, n_span) float32; /mesh/incidence_deg (F, n_span) float32
+    spline surfaces (layout "rows", format 2): the meshes are rebuilt on demand
+    (`read_meshes`, `rebuild_meshes`; 1,000 frames in well under a second) from
+    /mesh/leading_edge, chord_vector, normal_vector   (F, n_span, 3) float64 mm: each mesh
+                           row's leading-edge point, chord vector (LE to TE) and in-plane
+                           normal (dorsal) times the chord
+    /mesh/camber_coef      (F, I, J) the camber field's coefficients (zero-padded)
+    /mesh/span_range       (F, 2) the stations of the first and last rows
+    template fits (layout "vertices"), and every format-1 file:
+    /mesh/vertices         (F, n_span, n_chord, 3) float32, NaN for skipped frames
+    Large arrays are chunked along frames and gzip-compressed (lossless; any HDF5 reader).
 
 This module writes files only; the numbers come from `wingdigitizer.analysis.pipeline`.
 """
@@ -57,6 +68,7 @@ import json
 import os
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -76,10 +88,12 @@ from wingdigitizer.io.atomic import real_target, replacing, write_text_atomic
 __all__ = ["FORMAT_NAME", "FORMAT_VERSION", "MESH_FORMATS", "CSV_COLUMNS", "write_results_h5",
            "kinematics_csv_text", "write_kinematics_csv", "write_meshes", "mesh_file_name",
            "BODY_CSV_COLUMNS", "WING_ANGLES_CSV_COLUMNS", "body_csv_text", "wing_angles_csv_text",
-           "write_body_csv", "write_wing_angles_csv"]  # fmt: skip
+           "write_body_csv", "write_wing_angles_csv",
+           "analyze_to_files", "AnalysisFiles", "read_meshes", "rebuild_meshes",
+           "ResultsFile"]  # fmt: skip
 
 FORMAT_NAME = "wingdigitizer-analysis"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 MESH_FORMATS = {"vtk": ".vtk", "ply": ".ply", "obj": ".obj"}
 CSV_COLUMNS = ("frame", "time_s", "t_hat", "wing", "station", "incidence_deg", "twist_deg",
                "camber_pct", "chord_mm", "source")  # fmt: skip
@@ -121,8 +135,6 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
     import h5py
 
     path = Path(path)
-    F = result.n_frames
-    ns, nc = result.n_span, result.n_chord
     with _replacing(path, ".h5", "results", "results file") as tmp, h5py.File(tmp, "w") as h:
         h.attrs["format"] = FORMAT_NAME
         h.attrs["format_version"] = FORMAT_VERSION
@@ -144,15 +156,15 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
             tg["area_deviation"] = tf.area_deviation
             tg["feature_rms_mm"] = tf.feature_rms_mm
             tg["outline_rms_mm"] = tf.outline_rms_mm
-            tg["ctrl_mm"] = tf.ctrl
+            _put(tg, "ctrl_mm", tf.ctrl)
         fr = result.filtered
         p = h.create_group("points")
         _strings(p, "names", result.point_names)
-        p["raw"] = result.raw
-        p["filtered"] = fr.X
-        p["error_mm"] = fr.error_mm
-        p["interpolated"] = fr.interpolated
-        p["unfiltered"] = fr.unfiltered
+        _put(p, "raw", result.raw)
+        _put(p, "filtered", fr.X)
+        _put(p, "error_mm", fr.error_mm)
+        _put(p, "interpolated", fr.interpolated)
+        _put(p, "unfiltered", fr.unfiltered)
         p["cutoff_hz"] = fr.cutoff_hz
         c = h.create_group("cutoff")
         c.attrs["mode"] = fr.mode
@@ -216,23 +228,187 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
             for key, name in (("stroke_deg", "stroke_deg"), ("deviation_deg", "deviation_deg"),
                               ("pitch_deg", "wing_pitch_deg")):  # fmt: skip
                 b[name] = result.wing_angles[key]
-        m = h.create_group("mesh")
-        m.attrs["n_span"], m.attrs["n_chord"] = ns, nc
-        v = m.create_dataset("vertices", (F, ns, nc, 3), dtype=np.float32,
-                             chunks=(1, ns, nc, 3), fillvalue=np.nan)  # fmt: skip
-        st = m.create_dataset("stations", (F, ns), dtype=np.float32, fillvalue=np.nan)
-        mi = m.create_dataset("incidence_deg", (F, ns), dtype=np.float32, fillvalue=np.nan)
+        _write_mesh_group(h, result, progress, cancel)
+    report_progress(progress, 1.0, f"wrote {path.name}")
+    return path
+
+
+#: Datasets at least this big (elements) are written chunked and compressed (gzip 1 with the
+#: shuffle filter: lossless, and read back by any HDF5 reader without asking).
+_COMPRESS_MIN = 4096
+
+
+def _put(group, name: str, data, dtype=None) -> None:
+    """A dataset, chunked along its first axis and compressed where it is large."""
+    a = np.asarray(data) if dtype is None else np.asarray(data, dtype)
+    if a.ndim == 0 or a.size < _COMPRESS_MIN or a.dtype.kind not in "fiub":
+        group.create_dataset(name, data=a)
+        return
+    per_row = max(1, int(np.prod(a.shape[1:])) * a.itemsize)
+    rows = int(max(1, min(a.shape[0], (512 * 1024) // per_row)))
+    group.create_dataset(name, data=a, chunks=(rows, *a.shape[1:]), compression="gzip",
+                         compression_opts=1, shuffle=True)  # fmt: skip
+
+
+def _spline_mesh_rows(surf, n_span: int, vertical, incidence_def) -> dict:
+    """One frame's mesh as rows: what `rebuild_meshes` needs to give back
+    `WingSurface.mesh` (n_span, n_chord, 3) for any ``n_chord``, and the rows' incidence."""
+    from wingdigitizer.analysis.angles import surface_incidence
+
+    st = surf.mesh_stations(n_span)
+    sec = surf.sections(st)
+    ch = sec["chord"][:, None]
+    d, m = np.nan_to_num(sec["d"]), np.nan_to_num(sec["m"])
+    inc = surface_incidence(surf, sec["d"], vertical, incidence_def)
+    bad = ~np.isfinite(inc)
+    if bad.any() and not bad.all():  # as AnalysisResult.mesh_incidence: the tip row
+        k = np.arange(len(inc))
+        inc[bad] = np.interp(k[bad], k[~bad], inc[~bad])
+    return {"stations": st, "leading_edge": sec["le"], "chord_vector": ch * d,
+            "normal_vector": ch * m, "incidence": inc, "coef": np.asarray(surf.coef, float),
+            "span_range": np.asarray(surf.span_range, float)}  # fmt: skip
+
+
+def rebuild_meshes(leading_edge, chord_vector, normal_vector, camber_coef, span_range,
+                   n_chord: int) -> np.ndarray:
+    """Meshes (F, n_span, n_chord, 3) mm from the rows ``results.h5`` stores (format 2):
+    vertex ``[j, k] = le[j] - xi_k c[j] + eta(s_j, xi_k) n[j]`` with ``xi`` evenly spaced
+    from 0 (leading edge) to 1 (trailing edge), ``c`` the chord vector, ``n`` the in-plane
+    normal times the chord and ``eta`` the camber field
+    ``xi (1 - xi) sum_ij a_ij P_i(u) xi^j`` (Legendre ``P_i`` of the station mapped from the
+    span range to -1..1), exactly as `WingSurface.mesh` computes it. NaN rows stay NaN.
+    """
+    from numpy.polynomial import legendre
+
+    le = np.asarray(leading_edge, float)
+    F, ns = le.shape[:2]
+    coef = np.asarray(camber_coef, float)
+    sr = np.asarray(span_range, float)
+    xi = np.linspace(0.0, 1.0, int(n_chord))
+    px = xi[:, None] ** np.arange(coef.shape[2])  # (nc, J)
+    w = xi * (1.0 - xi)
+    t = np.linspace(0.0, 1.0, ns)
+    lo, hi = sr[:, :1], sr[:, 1:]
+    s = lo + t[None, :] * (hi - lo)  # == np.linspace(lo, hi, ns) per frame
+    u = 2.0 * (s - lo) / np.maximum(hi - lo, 1e-9) - 1.0
+    ps = legendre.legvander(np.nan_to_num(u), coef.shape[1] - 1)  # (F, ns, I)
+    eta = ((ps @ np.nan_to_num(coef)) @ px.T) * w  # (F, ns, nc)
+    c = np.asarray(chord_vector, float)[:, :, None, :]
+    n = np.asarray(normal_vector, float)[:, :, None, :]
+    return le[:, :, None, :] - xi[None, None, :, None] * c + eta[..., None] * n
+
+
+def _write_mesh_group(h, result: AnalysisResult, progress, cancel) -> None:
+    """``/mesh`` (format 2): rows and camber coefficients of spline surfaces (meshes rebuilt
+    on demand, `rebuild_meshes`), or compressed float32 vertices of template fits."""
+    F, ns, nc = result.n_frames, result.n_span, result.n_chord
+    m = h.create_group("mesh")
+    m.attrs["n_span"], m.attrs["n_chord"] = ns, nc
+    st = np.full((F, ns), np.nan, np.float32)
+    mi = np.full((F, ns), np.nan, np.float32)
+    interpolated = any(getattr(s, "interp", None) is not None for s in result.surfaces
+                       if s is not None)  # fmt: skip
+    if result.method == "template" or interpolated:  # no rows to rebuild these from
+        m.attrs["layout"] = "vertices"
+        v = np.full((F, ns, nc, 3), np.nan, np.float32)
         for i in range(F):
             if i % 50 == 0:
                 check_cancel(cancel)
                 report_progress(progress, i / max(F, 1), f"meshes: frame {i} of {F}")
             if result.surfaces[i] is None:
                 continue
-            v[i] = result.mesh(i).astype(np.float32)
+            v[i] = result.mesh(i)
             st[i] = result.mesh_stations(i)
             mi[i] = result.mesh_incidence(i)
-    report_progress(progress, 1.0, f"wrote {path.name}")
-    return path
+        _put(m, "vertices", v)
+    else:
+        m.attrs["layout"] = "rows"
+        rows = [None] * F
+        shape = [1, 1]
+        for i in range(F):
+            if i % 100 == 0:
+                check_cancel(cancel)
+                report_progress(progress, i / max(F, 1), f"meshes: frame {i} of {F}")
+            if result.surfaces[i] is not None:
+                rows[i] = _spline_mesh_rows(result.surfaces[i], ns, result.vertical,
+                                            result.wing.incidence)  # fmt: skip
+                shape = [max(a, b) for a, b in zip(shape, rows[i]["coef"].shape, strict=True)]
+        le = np.full((F, ns, 3), np.nan)
+        cv, nv = le.copy(), le.copy()
+        coef = np.zeros((F, *shape))
+        sr = np.full((F, 2), np.nan)
+        for i, r in enumerate(rows):
+            if r is None:
+                continue
+            le[i], cv[i], nv[i] = r["leading_edge"], r["chord_vector"], r["normal_vector"]
+            a = r["coef"]
+            coef[i, : a.shape[0], : a.shape[1]] = a
+            sr[i], st[i], mi[i] = r["span_range"], r["stations"], r["incidence"]
+        _put(m, "leading_edge", le)
+        _put(m, "chord_vector", cv)
+        _put(m, "normal_vector", nv)
+        _put(m, "camber_coef", coef)
+        _put(m, "span_range", sr)
+    _put(m, "stations", st)
+    _put(m, "incidence_deg", mi)
+
+
+def read_meshes(h5, frames=None) -> np.ndarray:
+    """Meshes (n, n_span, n_chord, 3) mm of frame indices ``frames`` (default all) from an
+    open ``results.h5`` (an ``h5py.File``) of any format version: stored vertices (format 1,
+    template fits) or rebuilt from the stored rows (`rebuild_meshes`). Skipped frames are
+    NaN."""
+    m = h5["mesh"]
+    idx = np.arange(m["stations"].shape[0]) if frames is None else np.atleast_1d(
+        np.asarray(frames, int))  # fmt: skip
+    if "vertices" in m:
+        return np.asarray(m["vertices"][np.sort(idx)][np.argsort(np.argsort(idx))], float)
+    take = {k: m[k][()][idx] for k in ("leading_edge", "chord_vector", "normal_vector",
+                                        "camber_coef", "span_range")}  # fmt: skip
+    return rebuild_meshes(take["leading_edge"], take["chord_vector"], take["normal_vector"],
+                          take["camber_coef"], take["span_range"], int(m.attrs["n_chord"]))
+
+
+class ResultsFile:
+    """A ``results.h5`` read back as far as `write_meshes` needs (``frames``, ``time_s``,
+    ``valid``, ``n_span``, ``n_chord``, ``wing.name``, ``mesh(i)``, ``mesh_stations(i)``,
+    ``mesh_incidence(i)``): meshes are written from the file, rebuilt on demand, without
+    running the analysis again (the batch runner's ``meshes`` step)."""
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        import h5py
+
+        from wingdigitizer.analysis.wingdef import wing_definition_from_dict
+
+        self.path = Path(path)
+        try:
+            with h5py.File(self.path, "r") as h:
+                if h.attrs.get("format") != FORMAT_NAME:
+                    raise InputError("not a wingdigitizer results file", path=self.path)
+                k, m = h["kinematics"], h["mesh"]
+                self.frames = k["frames"][()]
+                self.time_s = k["time_s"][()]
+                self.valid = k["valid"][()].astype(bool)
+                self.n_span, self.n_chord = int(m.attrs["n_span"]), int(m.attrs["n_chord"])
+                self.wing = wing_definition_from_dict(json.loads(h.attrs["wing"]))
+                self._stations = m["stations"][()].astype(float)
+                self._incidence = m["incidence_deg"][()].astype(float)
+                self._meshes = read_meshes(h)
+        except OSError as e:
+            raise InputError(f"cannot read the results file ({e})", path=self.path) from None
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frames)
+
+    def mesh(self, i: int) -> np.ndarray | None:
+        return self._meshes[i] if self.valid[i] else None
+
+    def mesh_stations(self, i: int) -> np.ndarray | None:
+        return self._stations[i] if self.valid[i] else None
+
+    def mesh_incidence(self, i: int) -> np.ndarray | None:
+        return self._incidence[i] if self.valid[i] else None
 
 
 def _fmt(x: float, digits: int) -> str:
@@ -399,3 +575,81 @@ def write_meshes(result: AnalysisResult, directory: str | os.PathLike, fmt: str 
                                          what="ParaView series file"))  # fmt: skip
     report_progress(progress, 1.0, f"wrote {len(idx)} meshes")
     return written
+
+
+@dataclass(frozen=True)
+class AnalysisFiles:
+    """What `analyze_to_files` wrote: the result and the files."""
+
+    result: AnalysisResult
+    results_h5: Path
+    csv: Path | None = None
+    meshes: tuple[Path, ...] = ()
+
+
+def analyze_to_files(project, wing, output: str | os.PathLike, *, csv_path=None,
+                     body_csv=None, wing_angles_csv=None,
+                     mesh_dir=None, mesh_format: str = "vtk", template=None,
+                     cutoff: float | str = "auto", cutoff_mode: str = "wing",
+                     cutoff_convention: str = "matlab", max_gap: int = 3,
+                     monte_carlo: int = 0, analytic_errors: bool = True,
+                     monte_carlo_workers: int | None = None,
+                     phase=None, progress: ProgressCallback | None = None,
+                     cancel: CancelCallback | None = None) -> AnalysisFiles:  # fmt: skip
+    """What ``wingdigitizer analyze`` does: analyse ``project`` (a path, opened read-only, or
+    a `Session`) for ``wing`` (a `WingDefinition`) and write ``results.h5`` to ``output``,
+    the kinematics table to ``csv_path``, the body angles to ``body_csv``, the wing's angles
+    in the body frame to ``wing_angles_csv`` and one mesh per frame into ``mesh_dir`` (each
+    optional). The project is only read. ``phase(name)``, if given, is called as the work
+    moves from "analyse" to "write" to "meshes" (the command's progress bar shows it);
+    ``progress`` and ``cancel`` go to every part. The batch runner
+    (`wingdigitizer.batch`) calls this same function.
+    """
+    from wingdigitizer.analysis.pipeline import analyze_project
+
+    if monte_carlo < 0 or monte_carlo == 1:
+        raise InputError(f"--monte-carlo needs at least 2 draws (or 0 for none), got "
+                         f"{monte_carlo}")  # fmt: skip
+    for opt, f in (("-o", output), ("--csv", csv_path), ("--body-csv", body_csv),
+                   ("--wing-angles-csv", wing_angles_csv)):  # fmt: skip
+        if f and not Path(f).absolute().parent.is_dir():
+            raise InputError(f"{opt}: the folder {Path(f).absolute().parent} does not exist",
+                             path=f)  # fmt: skip
+    if mesh_format not in MESH_FORMATS:
+        raise InputError(f"unknown mesh format {mesh_format!r} (one of {', '.join(MESH_FORMATS)})")
+    if phase is not None:
+        phase("analyse")
+    from wingdigitizer.digitize.session import Session
+
+    if isinstance(project, Session):
+        result = analyze_project(project, wing, cutoff=cutoff, cutoff_mode=cutoff_mode,
+                                 cutoff_convention=cutoff_convention,
+                                 max_gap=max_gap, monte_carlo=monte_carlo, template=template,
+                                 analytic_errors=analytic_errors,
+                                 monte_carlo_workers=monte_carlo_workers, progress=progress,
+                                 cancel=cancel)  # fmt: skip
+    else:
+        from wingdigitizer.io.project import opened_project
+
+        # Read-only: no lock file beside the project, and never a write to it.
+        with opened_project(project, read_only=True) as session:
+            result = analyze_project(session, wing, cutoff=cutoff, cutoff_mode=cutoff_mode,
+                                     cutoff_convention=cutoff_convention,
+                                     max_gap=max_gap, monte_carlo=monte_carlo,
+                                     template=template, analytic_errors=analytic_errors,
+                                     monte_carlo_workers=monte_carlo_workers,
+                                     progress=progress, cancel=cancel)  # fmt: skip
+    if phase is not None:
+        phase("write")
+    h5 = write_results_h5(result, output, progress=progress, cancel=cancel)
+    csv_out = write_kinematics_csv(result, csv_path) if csv_path else None
+    if body_csv:
+        write_body_csv(result, body_csv)
+    if wing_angles_csv:
+        write_wing_angles_csv(result, wing_angles_csv)
+    meshes: list[Path] = []
+    if mesh_dir:
+        if phase is not None:
+            phase("meshes")
+        meshes = write_meshes(result, mesh_dir, mesh_format, progress=progress, cancel=cancel)
+    return AnalysisFiles(result, h5, csv_out, tuple(meshes))

@@ -39,14 +39,7 @@ def parse_cutoff(text: str) -> float | str:
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from wingdigitizer.analysis.export import (
-        write_body_csv,
-        write_kinematics_csv,
-        write_meshes,
-        write_results_h5,
-        write_wing_angles_csv,
-    )
-    from wingdigitizer.analysis.pipeline import analyze_project
+    from wingdigitizer.analysis.export import analyze_to_files
     from wingdigitizer.analysis.wingdef import load_wing_definition
 
     t0 = time.perf_counter()
@@ -86,30 +79,20 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     options.check_output(args.output, "results file", inputs=[args.project, args.wing,
                          args.template], force=args.force)  # fmt: skip
     bar = options.Progress()
-    bar.phase("analyse")
     try:
-        result = analyze_project(args.project, wing, cutoff=args.cutoff,
-                                 cutoff_mode=args.cutoff_mode, max_gap=args.max_gap,
-                                 cutoff_convention=args.cutoff_convention,
-                                 monte_carlo=args.monte_carlo, template=template,
-                                 analytic_errors=not args.no_analytic,
-                                 progress=None if args.quiet else bar)  # fmt: skip
-        bar.phase("write")
-        write_results_h5(result, args.output, progress=None if args.quiet else bar)
-        if args.csv:
-            write_kinematics_csv(result, args.csv)
-        if args.body_csv:
-            write_body_csv(result, args.body_csv)
-        if args.wing_angles_csv:
-            write_wing_angles_csv(result, args.wing_angles_csv)
-        meshes = []
-        if args.mesh_dir:
-            bar.phase("meshes")
-            meshes = write_meshes(result, args.mesh_dir, args.mesh_format or "vtk",
-                                  progress=None if args.quiet else bar)  # fmt: skip
+        done = analyze_to_files(args.project, wing, args.output, csv_path=args.csv,
+                                body_csv=args.body_csv, wing_angles_csv=args.wing_angles_csv,
+                                mesh_dir=args.mesh_dir, mesh_format=args.mesh_format or "vtk",
+                                template=template, cutoff=args.cutoff,
+                                cutoff_mode=args.cutoff_mode,
+                                cutoff_convention=args.cutoff_convention, max_gap=args.max_gap,
+                                monte_carlo=args.monte_carlo,
+                                analytic_errors=not args.no_analytic, phase=bar.phase,
+                                progress=None if args.quiet else bar)  # fmt: skip
     finally:
         if not args.quiet:
             bar.end()
+    result, meshes = done.result, done.meshes
     for w in result.warnings:
         print(f"warning: {w}", file=sys.stderr)
     n_ok = int(result.valid.sum())

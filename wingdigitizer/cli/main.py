@@ -39,6 +39,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "wingdigitizer.cli.track",
     "wingdigitizer.cli.project",
     "wingdigitizer.cli.match_outline",
+    "wingdigitizer.cli.batch",
 )
 
 

@@ -87,94 +87,39 @@ def check_options(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     from wingdigitizer.io.atomic import real_target
     from wingdigitizer.io.lock import ProjectLocked
-    from wingdigitizer.io.project import check_project_output, close_project, load_project
+    from wingdigitizer.io.project import check_project_output
+    from wingdigitizer.tracking import TrackOptions
+    from wingdigitizer.tracking.run import track_project
 
     check_options(args)
     elsewhere = bool(args.output) and real_target(args.output) != real_target(args.project)
     if args.output:
         check_project_output(args.output, source=args.project, force=args.force)
-    try:
-        # Saved elsewhere, the project is only read: no lock, so it may be open in a window.
-        session = load_project(args.project, read_only=elsewhere)
-    except ProjectLocked as exc:
-        raise exc.with_hint("Close it there, or save the tracking to another project with "
-                            "-o OTHER.wdproj") from None  # fmt: skip
-    try:
-        return _track(args, session)
-    finally:
-        close_project(session)
-
-
-def _track(args: argparse.Namespace, session) -> int:
-    from wingdigitizer.io.project import save_project
-    from wingdigitizer.tracking import (
-        ReadAhead,
-        TrackingCancelled,
-        TrackOptions,
-        open_session_frames,
-        track_predictive,
-        track_reference,
-    )
-    from wingdigitizer.tracking.common import parse_frame_range
-
-    if args.reference and not args.guide:
-        raise InputError("--reference needs --guide NAME (the point digitized in every frame, "
-                         "e.g. the wing tip)")  # fmt: skip
-    if args.predictive and args.guide:
-        raise InputError("--guide is for --reference tracking")
-    nF = session.n_frames
-    points = None
-    if args.points:
-        points = [n.strip() for n in args.points.split(",") if n.strip()]
-        unknown = [n for n in points if n not in session.point_names]
-        if unknown:
-            raise InputError(f"unknown point(s) {', '.join(unknown)}; the project has "
-                             f"{', '.join(session.point_names) or 'no points'}", path=args.project)
-    if args.guide and args.guide not in session.point_names:
-        raise InputError(f"unknown guide point {args.guide!r}", path=args.project)
     opts = TrackOptions(search_px=args.search, template_px=args.template, method=args.method,
                         rpe_threshold_px=args.rpe, overwrite=args.overwrite)  # fmt: skip
-    # Decoding bounds a run from files: two decoding threads at the process's priority read
-    # ahead of the tracker (nothing else to keep responsive here, unlike the GUI).
-    frames = open_session_frames(session, read_workers=2, read_nice=0)
-    provider = ReadAhead(frames, -1 if (args.backward and not args.reference) else 1)
-    for cam, src in zip(session.camera_names, frames.sources, strict=True):
-        if src.n_frames < nF:
-            print(f"warning: camera {cam} has {src.n_frames} frames, the project {nF}; "
-                  "frames past its end are skipped there", file=sys.stderr)  # fmt: skip
     stop = threading.Event()
     old = signal.signal(signal.SIGINT, lambda *_: stop.set())
     progress = options.progress_from(args)
-    cancelled = False
     try:
-        if args.reference:
-            ref = parse_frame_range(args.reference, nF, "--reference")
-            targets = parse_frame_range(args.frames, nF, "--frames") if args.frames else None
-            report = track_reference(session, provider, reference=ref, guide=args.guide,
-                                     points=points, targets=targets, options=opts,
-                                     progress=progress, cancel=stop.is_set)  # fmt: skip
-        else:
-            rng = parse_frame_range(args.frames, nF, "--frames") if args.frames else (0, nF)
-            report = track_predictive(session, provider, points=points, frame_range=rng,
-                                      direction=-1 if args.backward else 1,
-                                      max_failures=args.max_failures, options=opts,
-                                      progress=progress, cancel=stop.is_set)  # fmt: skip
-    except TrackingCancelled as exc:
-        report, cancelled = exc.report, True
+        # Saved elsewhere, the project is only read: no lock, so it may be open in a window.
+        done = track_project(args.project, output=args.output, reference=args.reference,
+                             guide=args.guide, predictive=args.predictive, points=args.points,
+                             frames=args.frames, backward=args.backward,
+                             max_failures=args.max_failures, options=opts, read_only=elsewhere,
+                             progress=progress, cancel=stop.is_set)  # fmt: skip
+    except ProjectLocked as exc:
+        raise exc.with_hint("Close it there, or save the tracking to another project with "
+                            "-o OTHER.wdproj") from None  # fmt: skip
     finally:
         signal.signal(signal.SIGINT, old)
-        frames.cache.close()
         if progress is not None:
             progress.end()
-    if session.calibration is not None:
-        session.reconstruct_all()
-    out = save_project(session, args.output or args.project)
-    for w in report.warnings:
+    report = done.report
+    for w in done.warnings:
         print(f"warning: {w}", file=sys.stderr)
     for name, frame, why in report.stopped:
         print(f"stopped {name} at frame {frame}: {why}", file=sys.stderr)
     print(report.summary())
-    n_queue = len(session.outliers(compute=False)) if session.calibration is not None else \
-        int((session.review == 2).sum())
-    print(f"{n_queue} observations in the review queue (RPE and tracking flags); saved {out}")
-    return 130 if cancelled else 0
+    print(f"{done.review_queue} observations in the review queue (RPE and tracking flags); "
+          f"saved {done.saved}")  # fmt: skip
+    return 130 if done.cancelled else 0
