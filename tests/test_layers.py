@@ -1,6 +1,6 @@
 """The package's layers, read from the source with `ast` (imports inside functions count too).
 
-    errors, parallel, _resources  <  geometry  <  digitize  <  io  <  media
+    errors, parallel, _resources, validate  <  geometry  <  digitize  <  io  <  media
         <  calibration, tracking  <  analysis, synthetic, batch  <  cli  <  gui
 
 A module may import its own layer and the layers below it, never one above; and no two
@@ -22,7 +22,7 @@ PKG = Path(__file__).parents[1] / "wingdigitizer"
 
 #: Layer of each top-level module or package of wingdigitizer (a new one must be placed here).
 LAYERS: dict[str, int] = {
-    "errors": 0, "parallel": 0, "_resources": 0,
+    "errors": 0, "parallel": 0, "_resources": 0, "validate": 0,
     "geometry": 1,
     "digitize": 2,
     "io": 3,
@@ -39,6 +39,7 @@ LAUNCHERS = {
     ("wingdigitizer.cli.gui", "wingdigitizer.gui.app"),
     # Qt's X11 libraries probed before a window is tried (no Qt imported).
     ("wingdigitizer.cli.display", "wingdigitizer.gui.qt_platform"),
+    ("wingdigitizer.cli.gui", "wingdigitizer.gui.qt_platform"),
 }
 
 

@@ -52,7 +52,7 @@ def frame_offsets(offsets: Sequence[int] | np.ndarray | None, n: int) -> np.ndar
                     and bool(np.all(arr == np.round(arr))))
     if arr.dtype.kind not in "iu" and not whole_floats:
         raise InputError(f"frame offsets must be whole numbers of frames, got {list(offsets)}")
-    from wingdigitizer.io.validate import MAX_FRAME_OFFSET
+    from wingdigitizer.validate import MAX_FRAME_OFFSET
 
     if arr.size and np.max(np.abs(arr)) > MAX_FRAME_OFFSET:
         raise InputError(f"frame offsets must be within {MAX_FRAME_OFFSET} frames, got "
@@ -75,7 +75,7 @@ def image_xy(xy) -> np.ndarray:
         raise InputError(f"an image position is (x, y) in pixels, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
         raise InputError(f"an image position must be finite, got {tuple(a)}")
-    from wingdigitizer.io.validate import MAX_PIXEL
+    from wingdigitizer.validate import MAX_PIXEL
 
     if np.any(np.abs(a) > MAX_PIXEL):
         raise InputError(f"an image position must be within {MAX_PIXEL:g} px of the image, got "

@@ -183,7 +183,7 @@ class SessionMeta:
     def sigma_px(self, value: float | None) -> None:
         if value is not None:
             value = float(value)
-            from wingdigitizer.io.validate import MAX_SIGMA_PX
+            from wingdigitizer.validate import MAX_SIGMA_PX
 
             if not np.isfinite(value) or value <= 0 or value > MAX_SIGMA_PX:
                 raise InputError(f"sigma must be a positive number of pixels, at most "

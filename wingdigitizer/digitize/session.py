@@ -696,7 +696,7 @@ class Session(SessionMeta):
             if rev.shape != (n,):
                 raise InputError(f"review must be one value or {n} values, got {rev.shape}")
         absent = ~np.isfinite(xy).all(1)
-        from wingdigitizer.io.validate import MAX_PIXEL
+        from wingdigitizer.validate import MAX_PIXEL
 
         far = ~absent & (np.abs(np.where(absent[:, None], 0.0, xy)) > MAX_PIXEL).any(1)
         if far.any():
