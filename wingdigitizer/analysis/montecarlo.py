@@ -281,7 +281,7 @@ def systematic_errors(result, camber_loo2=None) -> dict:
     from wingdigitizer.analysis.angles import wrap_deg
     from wingdigitizer.analysis.batch import BatchAngles
     from wingdigitizer.analysis.filtering import filter_trajectories
-    from wingdigitizer.analysis.pipeline import sagittal_normals
+    from wingdigitizer.analysis.wing_frame import sagittal_normals
 
     filt = result.filtered
     wing = result.wing
