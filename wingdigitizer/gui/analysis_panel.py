@@ -279,16 +279,17 @@ class AnalysisPanel(QtWidgets.QWidget):
         from wingdigitizer._resources import resources_root
 
         start = str(resources_root() / "wings")
-        path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Wing definition", start,
-                                                        "Wing definition (*.json)")  # fmt: skip
+        path = messages.choose_open_file(self, "Wing definition", start=start,
+                                         filter="Wing definition (*.json)")  # fmt: skip
         if path:
             self.wing_edit.setText(path)
 
     def _browse_template(self) -> None:
         from wingdigitizer._resources import resources_root
 
-        path, _ = QtWidgets.QFileDialog.getOpenFileName(
-            self, "Wing template", str(resources_root() / "templates"), "Wing template (*.json)")
+        path = messages.choose_open_file(
+            self, "Wing template", start=str(resources_root() / "templates"),
+            filter="Wing template (*.json)")
         if path:
             self.template_edit.setText(path)
 
@@ -537,8 +538,8 @@ class AnalysisPanel(QtWidgets.QWidget):
         return path
 
     def _save_plot_dialog(self) -> None:
-        path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Save plot", "plot.png",
-                                                        "PNG (*.png);;SVG (*.svg)")  # fmt: skip
+        path = messages.choose_save_file(self, "Save plot", start="plot.png",
+                                         filter="PNG (*.png);;SVG (*.svg)")  # fmt: skip
         if path:
             try:
                 self.save_plot(path)
@@ -571,11 +572,11 @@ class AnalysisPanel(QtWidgets.QWidget):
 
     def _export_dialog(self, kind: str) -> None:
         if kind == "mesh":
-            path = QtWidgets.QFileDialog.getExistingDirectory(self, "Folder for the meshes")
+            path = messages.choose_directory(self, "Folder for the meshes")
         else:
             name, filt = (("results.h5", "HDF5 (*.h5)") if kind == "h5"
                           else ("kinematics.csv", "CSV (*.csv)"))  # fmt: skip
-            path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Export", name, filt)
+            path = messages.choose_save_file(self, "Export", start=name, filter=filt)
         if path:
             self.export(kind, path)
 

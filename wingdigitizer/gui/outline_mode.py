@@ -36,6 +36,7 @@ from PySide6 import QtCore, QtGui
 
 from wingdigitizer.errors import InputError
 from wingdigitizer.gui.feature_actions import outline_actions
+from wingdigitizer.gui.features import FeatureHost
 from wingdigitizer.gui.overlays import HidingCurve, HidingScatter
 from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatcher, sample_polyline
 from wingdigitizer.tracking.outline_session import (
@@ -96,8 +97,8 @@ class _ViewItems:
 class OutlineMode(QtCore.QObject):
     """The outline mode of one window (see the module docstring)."""
 
-    def __init__(self, window) -> None:
-        super().__init__(window)
+    def __init__(self, window: FeatureHost) -> None:
+        super().__init__(window)  # the host is the QMainWindow: the Qt parent
         self.window = window
         self.active = False
         self.pending: OutlineMatch | None = None

@@ -22,6 +22,7 @@ from wingdigitizer.analysis.template import (
     template_from_image_clicks,
 )
 from wingdigitizer.errors import InputError
+from wingdigitizer.gui import messages
 from wingdigitizer.gui.coords import IMAGE_ITEM_OFFSET
 
 MODES = ("outline", "feature", "scale", "axis")
@@ -225,31 +226,31 @@ class TemplateDialog(QtWidgets.QDialog):
         try:
             self.build_template()
         except InputError as e:
-            QtWidgets.QMessageBox.warning(self, "Wing template", str(e))
+            messages.notify(self, "warning", "Wing template", str(e))
             return
-        path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Save wing template", "",
-                                                        "Wing template (*.json)")  # fmt: skip
+        path = messages.choose_save_file(self, "Save wing template",
+                                         filter="Wing template (*.json)")  # fmt: skip
         if path:
             try:
                 self.save_to(path)
             except (InputError, OSError) as e:
-                QtWidgets.QMessageBox.warning(self, "Wing template", str(e))
+                messages.notify(self, "warning", "Wing template", str(e))
                 return
             self.status.setText(f"saved {path}")
 
 
 def open_template_dialog(window) -> None:
     """Points > New wing template from image: choose the image, then click the template."""
-    path, _ = QtWidgets.QFileDialog.getOpenFileName(
-        window, "Image of the flat wing (with a scale bar)", "",
-        "Images (*.png *.jpg *.jpeg *.tif *.tiff *.bmp)")  # fmt: skip
+    path = messages.choose_open_file(
+        window, "Image of the flat wing (with a scale bar)",
+        filter="Images (*.png *.jpg *.jpeg *.tif *.tiff *.bmp)")  # fmt: skip
     if not path:
         return
     import cv2
 
     img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
     if img is None:
-        QtWidgets.QMessageBox.warning(window, "Wing template", f"{path}: cannot read the image")
+        messages.notify(window, "warning", "Wing template", f"{path}: cannot read the image")
         return
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)

@@ -34,6 +34,7 @@ from PySide6 import QtCore, QtWidgets
 from wingdigitizer.digitize.observations import Provenance, Review
 from wingdigitizer.gui import messages
 from wingdigitizer.gui.feature_actions import TRACK_MENU, tracking_actions
+from wingdigitizer.gui.features import FeatureHost
 from wingdigitizer.gui.frame_numbers import FrameSpinBox, shown
 from wingdigitizer.gui.jobs import Job
 from wingdigitizer.gui.overlays import HidingScatter
@@ -84,8 +85,8 @@ def _run_catching_cancel(fn, *args, **kwargs) -> TrackReport:
 class TrackingController(QtCore.QObject):
     """Owns the tracking actions, the running tracking job and the overlay items."""
 
-    def __init__(self, window) -> None:
-        super().__init__(window)
+    def __init__(self, window: FeatureHost) -> None:
+        super().__init__(window)  # the host is the QMainWindow: the Qt parent
         self.w = window
         self.job: Job | None = None
         self.last_report: TrackReport | None = None
