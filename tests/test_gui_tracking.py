@@ -107,7 +107,7 @@ def test_reference_run_draws_tracked_points_and_fills_the_queue(window, qtbot):
     flagged_here = int(((rev[:, frame] == Review.FLAGGED) & (prov[:, frame] == 2)).sum())
     assert n_flag == flagged_here
     # the outliers panel lists tracking and RPE flags together
-    w.flush_refreshes() if hasattr(w, "flush_refreshes") else None
+    w.flush_pending()  # the deferred outlier-queue refresh, now
     qtbot.waitUntil(lambda: len(w.outliers_panel.queue) > 0, timeout=20000)
     texts = [w.outliers_panel.table.item(r, 3).text()
              for r in range(w.outliers_panel.table.rowCount())]  # fmt: skip

@@ -439,9 +439,14 @@ def _detect(img: np.ndarray, ks: int, hi_level: float, n_expected: int | None, *
             min_area: float, threshold: float | None, margin: int | None, max_elongation: float,
             fill_tolerance: float, keep_border: bool, weight_floor: float,
             smooth: float) -> DotDetections:  # fmt: skip
-    """`detect_dots` on ``img`` (float32) with the background filter size ``ks`` px."""
+    """`detect_dots` on ``img`` (float32) with the background filter size ``ks`` px.
+
+    The steps of the module docstring, one function each: the coarse contrast and its
+    threshold (1-2), the fine background (3), the candidate blobs and their shape tests (4),
+    each pixel's nearest blob, the blur and the centroid margin (5a), the weight floors
+    near neighbours, and the centroids with their noise (5b).
+    """
     h, w = img.shape
-    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (ks, ks))
     bg_floor = max(1e-6, 0.02 * hi_level)
 
     def empty(reason: dict[str, int], noise=np.nan, thr=np.nan) -> DotDetections:
@@ -451,7 +456,63 @@ def _detect(img: np.ndarray, ks: int, hi_level: float, n_expected: int | None, *
             float(thr), float("nan"), 0, n_expected, reason,
         )  # fmt: skip
 
-    # 1-2. Coarse background and threshold.
+    d0, noise0 = _coarse_contrast(img, ks, dark, bg_floor)
+    thr0, _c0 = _contrast_threshold(d0, noise0)
+    if threshold is not None:
+        thr0 = float(threshold)
+    if not np.isfinite(thr0):
+        return empty({"no contrast": 1}, noise0)
+    bg, d, noise, noise_dn = _fine_contrast(img, d0, thr0, noise0, ks, dark, bg_floor)
+    if threshold is None:
+        thr, _c = _contrast_threshold(d, noise)
+        if not np.isfinite(thr):
+            return empty({"no contrast": 1}, noise)
+    else:
+        thr = float(threshold)
+
+    blobs = _find_blobs(d, thr, smooth)
+    if blobs is None:
+        return empty({}, noise, thr)
+    _reject_shapes(blobs, ks, min_area, max_elongation, fill_tolerance, n_expected)
+    regions = _Regions.of(blobs, d, (h, w))
+    blur, margin_px = _blur_and_margin(blobs, regions, margin)
+    floor_frac = _weight_floors(regions, blobs.n, margin_px, blur, weight_floor)
+    if not keep_border:
+        _reject_at_border(blobs, margin_px, (h, w))
+    if not np.any(blobs.ok):
+        return empty(blobs.rejected, noise, thr)
+    cx, cy, s0, sig = _centroids(blobs, regions, margin_px, floor_frac, noise, noise_dn, bg)
+
+    ok = blobs.ok
+    idx = np.flatnonzero(ok)
+    # Raster order of the centres (top to bottom, then left to right) for reproducibility.
+    idx = idx[np.lexsort((cx[idx], cy[idx]))]
+    return DotDetections(
+        centres=np.stack([cx[idx], cy[idx]], axis=1),
+        areas=blobs.area[idx].astype(float),
+        integrated=s0[idx],
+        contrast=regions.contrast[idx],
+        axes=np.stack([blobs.a_ax[idx], blobs.b_ax[idx]], axis=1),
+        angles=blobs.angle[idx],
+        fill=blobs.fill[idx],
+        sigma=sig[idx],
+        floor=floor_frac[idx],
+        image_shape=(h, w),
+        dark=bool(dark),
+        noise=float(noise),
+        threshold=float(thr),
+        blur_sigma=blur,
+        margin=margin_px,
+        expected=n_expected,
+        rejected=blobs.rejected,
+    )
+
+
+def _coarse_contrast(img: np.ndarray, ks: int, dark: bool,
+                     bg_floor: float) -> tuple[np.ndarray, float]:  # fmt: skip
+    """Steps 1-2: the relative contrast ``d0`` (h, w) against a coarse background (a grey-level
+    closing, an opening for bright dots, with a ``ks`` square, then smoothed) and its noise."""
+    h, w = img.shape
     op = cv2.MORPH_CLOSE if dark else cv2.MORPH_OPEN
     if ks >= 31:  # on every other pixel: the coarse background needs no more
         half = np.ascontiguousarray(img[::2, ::2])
@@ -460,20 +521,22 @@ def _detect(img: np.ndarray, ks: int, hi_level: float, n_expected: int | None, *
         b0 = cv2.blur(b0, (ks // 4 | 1, ks // 4 | 1), borderType=cv2.BORDER_REFLECT)
         b0 = cv2.resize(b0, (w, h), interpolation=cv2.INTER_LINEAR)
     else:
+        kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (ks, ks))
         b0 = cv2.morphologyEx(img, op, kernel, borderType=cv2.BORDER_REFLECT)
         b0 = cv2.blur(b0, (ks // 2 | 1, ks // 2 | 1), borderType=cv2.BORDER_REFLECT)
     b0 = np.maximum(b0, bg_floor)
     d0 = (b0 - img) / b0 if dark else (img - b0) / b0
     noise0 = _robust_sigma(np.diff(d0[::4, ::2], axis=1).ravel()) / np.sqrt(2.0)
-    thr0, c0 = _contrast_threshold(d0, noise0)
-    if threshold is not None:
-        thr0 = float(threshold)
-    if not np.isfinite(thr0):
-        return empty({"no contrast": 1}, noise0)
+    return d0, noise0
 
-    # 3. Fine background: mask the dots (half contrast, grown to cover their blur tails) and
-    #    fill in by normalized convolution; then once more, masking the tails as seen against
-    #    that better background (the coarse one is biased by the noise and the slopes).
+
+def _fine_contrast(img: np.ndarray, d0: np.ndarray, thr0: float, noise0: float, ks: int,
+                   dark: bool, bg_floor: float):  # fmt: skip
+    """Step 3: the fine background ``bg`` (h, w): the dots masked (half contrast, grown to
+    cover their blur tails) and filled in by normalized convolution; then once more, masking
+    the tails as seen against that better background (the coarse one is biased by the noise
+    and the slopes). Returns ``bg``, the contrast ``d`` against it, its noise (relative) and
+    the noise in grey levels."""
     core = (d0 > thr0).astype(np.uint8)
     n0, _, st0, _ = cv2.connectedComponentsWithStats(core, connectivity=8)
     if n0 > 1:
@@ -498,21 +561,45 @@ def _detect(img: np.ndarray, ks: int, hi_level: float, n_expected: int | None, *
             low = (d > max(0.3 * thr0, 4.0 * noise)).astype(np.uint8)
             tails = cv2.dilate(low, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
     noise_dn = _robust_sigma(img.reshape(-1)[free] - bg.reshape(-1)[free])  # grey levels
-    if threshold is None:
-        thr, _c = _contrast_threshold(d, noise)
-        if not np.isfinite(thr):
-            return empty({"no contrast": 1}, noise)
-    else:
-        thr = float(threshold)
+    return bg, d, noise, noise_dn
 
-    # 4. Candidate blobs (found on a lightly smoothed copy, so that noise neither
-    #    breaks a dot's outline nor sprinkles specks) and their shapes.
+
+@dataclass(eq=False)
+class _Blobs:
+    """The candidate blobs of one image (step 4), per label (label 0 is the background)."""
+
+    n: int  # labels, the background included
+    stats: np.ndarray  # (n, 5) OpenCV's connected-component stats
+    ys: np.ndarray  # the blobs' pixels: rows, columns, labels
+    xs: np.ndarray
+    lb: np.ndarray
+    ref: np.ndarray  # (n, 2) reference point of each label's moments (its box centre)
+    moments: tuple  # the pixels' (unweighted) moments per label, `_label_moments`
+    area: np.ndarray  # (n,) px
+    a_ax: np.ndarray  # (n,) semi-axes of the moment ellipse, px
+    b_ax: np.ndarray
+    angle: np.ndarray
+    fill: np.ndarray  # area over the moment ellipse's
+    ok: np.ndarray  # (n,) bool: still a dot
+    rejected: dict[str, int] = field(default_factory=dict)  # why others are not, counted
+
+    def reject(self, cond: np.ndarray, why: str) -> None:
+        bad = self.ok & cond
+        if np.any(bad):
+            self.rejected[why] = self.rejected.get(why, 0) + int(bad.sum())
+        self.ok[bad] = False
+
+
+def _find_blobs(d: np.ndarray, thr: float, smooth: float) -> _Blobs | None:
+    """Step 4: connected components of ``d > thr`` (found on a lightly smoothed copy, so that
+    noise neither breaks a dot's outline nor sprinkles specks) and their shapes; None if
+    there are none."""
     ds = cv2.GaussianBlur(d, (0, 0), float(smooth)) if smooth > 0 else d
     mask = (ds > thr).astype(np.uint8)
     n_lab, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     n_lab = int(n_lab)
     if n_lab <= 1:
-        return empty({}, noise, thr)
+        return None
     ys, xs = np.nonzero(mask)
     lb = lab[ys, xs]
     ref = np.zeros((n_lab, 2))
@@ -526,74 +613,100 @@ def _detect(img: np.ndarray, ks: int, hi_level: float, n_expected: int | None, *
         fill = area / (np.pi * a_ax * b_ax)
     ok = np.ones(n_lab, bool)
     ok[0] = False
-    rejected: dict[str, int] = {}
+    return _Blobs(n_lab, stats, ys, xs, lb, ref, mb, area, a_ax, b_ax, ang, fill, ok)
 
-    def reject(cond: np.ndarray, why: str) -> None:
-        bad = ok & cond
-        if np.any(bad):
-            rejected[why] = rejected.get(why, 0) + int(bad.sum())
-        ok[bad] = False
 
-    reject(area < min_area, "too small")
-    reject(np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]) > ks,
-           "too large")  # fmt: skip
+def _reject_shapes(blobs: _Blobs, ks: int, min_area: float, max_elongation: float,
+                   fill_tolerance: float, n_expected: int | None) -> None:  # fmt: skip
+    """Step 4: drop blobs too small, too large, elongated, not elliptical, or specks."""
+    area, stats = blobs.area, blobs.stats
+    blobs.reject(area < min_area, "too small")
+    blobs.reject(np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]) > ks,
+                 "too large")  # fmt: skip
     with np.errstate(invalid="ignore", divide="ignore"):
-        reject(a_ax / b_ax > max_elongation, "elongated")
+        blobs.reject(blobs.a_ax / blobs.b_ax > max_elongation, "elongated")
         tol = fill_tolerance + 1.0 / np.sqrt(np.maximum(area, 1.0))
-        reject(np.abs(fill - 1.0) > tol, "not elliptical")
-    if n_expected is not None and ok.sum() > n_expected:
-        med = np.median(area[ok])
-        reject(area < 0.25 * med, "specks")
+        blobs.reject(np.abs(blobs.fill - 1.0) > tol, "not elliptical")
+    if n_expected is not None and blobs.ok.sum() > n_expected:
+        med = np.median(area[blobs.ok])
+        blobs.reject(area < 0.25 * med, "specks")
 
-    # Regions: every pixel goes to the nearest accepted blob (rejected specks take no share).
-    keep_px = ok[lb]
-    kys, kxs, klb = ys[keep_px], xs[keep_px], lb[keep_px]
-    good_mask = np.ones((h, w), np.uint8)
-    good_mask[kys, kxs] = 0
-    dist, dlab = cv2.distanceTransformWithLabels(good_mask, cv2.DIST_L2, 5,
-                                                 labelType=cv2.DIST_LABEL_CCOMP)  # fmt: skip
-    to_cc = np.zeros(int(dlab.max()) + 1, dtype=np.int32)
-    to_cc[dlab[kys, kxs]] = klb
-    region_lab = to_cc[dlab]  # nearest accepted blob of every pixel
 
-    with np.errstate(divide="ignore", invalid="ignore"):
-        contrast = np.bincount(lb, d[ys, xs].astype(np.float64), n_lab) / area
+@dataclass(eq=False)
+class _Regions:
+    """Every pixel's nearest accepted blob (rejected specks take no share) and its distance."""
 
-    def region_moments(m_px: float, use: np.ndarray, fl: np.ndarray | None = None):
-        """Pixels of the regions (blob grown by m_px) of the labels in ``use``, and moments.
+    dist: np.ndarray  # (h, w) px to the nearest accepted blob pixel
+    label: np.ndarray  # (h, w) that blob's label
+    d: np.ndarray  # (h, w) the relative contrast the centroids weigh by
+    contrast: np.ndarray  # (n,) mean contrast of each blob
+    ref: np.ndarray  # (n, 2) the blobs' reference points
+    n: int
+
+    @classmethod
+    def of(cls, blobs: _Blobs, d: np.ndarray, shape: tuple[int, int]) -> _Regions:
+        h, w = shape
+        keep_px = blobs.ok[blobs.lb]
+        kys, kxs, klb = blobs.ys[keep_px], blobs.xs[keep_px], blobs.lb[keep_px]
+        good_mask = np.ones((h, w), np.uint8)
+        good_mask[kys, kxs] = 0
+        dist, dlab = cv2.distanceTransformWithLabels(good_mask, cv2.DIST_L2, 5,
+                                                     labelType=cv2.DIST_LABEL_CCOMP)  # fmt: skip
+        to_cc = np.zeros(int(dlab.max()) + 1, dtype=np.int32)
+        to_cc[dlab[kys, kxs]] = klb
+        region_lab = to_cc[dlab]  # nearest accepted blob of every pixel
+        with np.errstate(divide="ignore", invalid="ignore"):
+            contrast = np.bincount(blobs.lb, d[blobs.ys, blobs.xs].astype(np.float64),
+                                   blobs.n) / blobs.area  # fmt: skip
+        return cls(dist, region_lab, d, contrast, blobs.ref, blobs.n)
+
+    def moments(self, m_px: float, use: np.ndarray, fl: np.ndarray | None = None):
+        """Pixels of the regions (blob grown by ``m_px``) of the labels in ``use``, their
+        weights and the weighted moments per label.
 
         ``fl`` (n_lab,): per-blob weight floor, as a fraction of the blob's contrast.
         """
-        ry, rx = np.nonzero(dist <= m_px)  # then the labels in use (fewer pixels to look up)
-        rl = region_lab[ry, rx]
+        ry, rx = np.nonzero(self.dist <= m_px)  # then the labels in use (fewer pixels to look up)
+        rl = self.label[ry, rx]
         sel = use[rl]
         ry, rx, rl = ry[sel], rx[sel], rl[sel]
-        wv = d[ry, rx].astype(np.float64)
+        wv = self.d[ry, rx].astype(np.float64)
         if fl is not None and np.any(fl[use] > 0):
             f_px = fl[rl]
-            wv = np.where(f_px > 0, np.maximum(wv - f_px * contrast[rl], 0.0), wv)
+            wv = np.where(f_px > 0, np.maximum(wv - f_px * self.contrast[rl], 0.0), wv)
         rx, ry = rx.astype(np.float64), ry.astype(np.float64)
-        return rl, rx, ry, wv, _label_moments(rl, n_lab, rx, ry, wv, ref)
+        return rl, rx, ry, wv, _label_moments(rl, self.n, rx, ry, wv, self.ref)
 
-    # 5a. Blur (first pass on ~100 dots with a generous margin) and the centroid margin.
-    minor = np.median(b_ax[ok]) if np.any(ok) else 2.0
+
+def _blur_and_margin(blobs: _Blobs, regions: _Regions, margin: int | None) -> tuple[float, int]:
+    """Step 5a: the image's blur sigma (px; weighted second moments of ~100 dots with a
+    generous margin exceed the blobs' by sigma^2) and the centroid margin in px (``margin``
+    if given)."""
+    ok = blobs.ok
+    minor = np.median(blobs.b_ax[ok]) if np.any(ok) else 2.0
     m1 = float(np.clip(minor, 3.0, 8.0))
     sample = np.zeros_like(ok)  # the blur is a property of the image: ~100 dots suffice
     ok_idx = np.flatnonzero(ok)
     sample[ok_idx[:: max(1, ok_idx.size // 100)]] = True
-    *_, mw = region_moments(m1, sample)
+    *_, mw = regions.moments(m1, sample)
     _, _, wl1, wl2, _ = _ellipse(*mw)
-    _, _, bl1, bl2, _ = _ellipse(*mb)
+    _, _, bl1, bl2, _ = _ellipse(*blobs.moments)
     s2 = 0.5 * ((wl1 + wl2) - (bl1 + bl2)) - 1.0 / 6.0
     good = sample & np.isfinite(s2)
     blur = float(np.sqrt(max(np.median(s2[good]), 0.0))) if np.any(good) else 1.0
     # Truncating a dot's blur tails symmetrically costs no bias but the noise of every extra
     # pixel costs precision: 1.5 sigma + 1.5 px beyond the half-contrast outline (at least 3).
     margin_px = int(np.clip(round(1.5 * blur + 1.5), 3, 12)) if margin is None else int(margin)
+    return blur, margin_px
 
-    # Half the gap to the nearest other dot: the distance from the blob at which its
-    # region meets another's. Where the neighbours' blur tails reach into the region, the floor.
-    edge = np.zeros((h, w), bool)
+
+def _weight_floors(regions: _Regions, n_lab: int, margin_px: int, blur: float,
+                   weight_floor: float) -> np.ndarray:  # fmt: skip
+    """(n_lab,) the weight floor of each blob (a fraction of its contrast; 0 for none): where
+    a neighbour's blur tails reach into the region. Half the gap to the nearest other dot is
+    the distance from the blob at which its region meets another's."""
+    region_lab, dist = regions.label, regions.dist
+    edge = np.zeros(region_lab.shape, bool)
     edge[:, :-1] |= region_lab[:, :-1] != region_lab[:, 1:]
     edge[:-1, :] |= region_lab[:-1, :] != region_lab[1:, :]
     half_gap = np.full(n_lab, np.inf)
@@ -605,20 +718,30 @@ def _detect(img: np.ndarray, ks: int, hi_level: float, n_expected: int | None, *
         starts = np.flatnonzero(np.r_[True, el[1:] != el[:-1]])
         half_gap[el[starts]] = np.minimum.reduceat(ed, starts)
     reach = 2.0 * half_gap - np.minimum(half_gap, margin_px)  # neighbour edge to our region
-    floor_frac = np.where(reach < 2.6 * max(blur, 0.3), float(weight_floor), 0.0)
+    return np.where(reach < 2.6 * max(blur, 0.3), float(weight_floor), 0.0)
 
-    # Regions that reach the border give truncated (biased) centroids.
+
+def _reject_at_border(blobs: _Blobs, margin_px: int, shape: tuple[int, int]) -> None:
+    """Regions that reach the border give truncated (biased) centroids: dropped."""
+    h, w = shape
+    stats = blobs.stats
     x0 = stats[:, cv2.CC_STAT_LEFT] - margin_px
     y0 = stats[:, cv2.CC_STAT_TOP] - margin_px
     x1 = stats[:, cv2.CC_STAT_LEFT] + stats[:, cv2.CC_STAT_WIDTH] - 1 + margin_px
     y1 = stats[:, cv2.CC_STAT_TOP] + stats[:, cv2.CC_STAT_HEIGHT] - 1 + margin_px
-    if not keep_border:
-        reject((x0 < 0) | (y0 < 0) | (x1 > w - 1) | (y1 > h - 1), "at the border")
-    if not np.any(ok):
-        return empty(rejected, noise, thr)
+    blobs.reject((x0 < 0) | (y0 < 0) | (x1 > w - 1) | (y1 > h - 1), "at the border")
 
-    # 5b. The centroid of the relative contrast over each region.
-    rl, rx, ry, wv, mw = region_moments(float(margin_px), ok, floor_frac)
+
+def _centroids(blobs: _Blobs, regions: _Regions, margin_px: int, floor_frac: np.ndarray,
+               noise: float, noise_dn: float, bg: np.ndarray):  # fmt: skip
+    """Step 5b: the centroid of the relative contrast over each region and its noise.
+
+    Returns ``cx``, ``cy``, the integrated contrast ``s0`` and the centre's standard error
+    ``sig`` (px), each (n_lab,); blobs without signal are rejected.
+    """
+    h, w = bg.shape
+    n_lab, ok, ref = blobs.n, blobs.ok, blobs.ref
+    rl, rx, ry, wv, mw = regions.moments(float(margin_px), ok, floor_frac)
     s0, sx, sy, sxx, sxy, syy = mw
     idx0 = np.flatnonzero(ok & (s0 > 0))
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -637,26 +760,5 @@ def _detect(img: np.ndarray, ks: int, hi_level: float, n_expected: int | None, *
         local = np.full(n_lab, noise)
         local[idx0] = noise_dn / bg[at]
         sig = local * np.sqrt(0.5 * (ex + ey)) / s0
-    reject(~(s0 > 0) | (npx == 0), "no signal")
-    idx = np.flatnonzero(ok)
-    # Raster order of the centres (top to bottom, then left to right) for reproducibility.
-    idx = idx[np.lexsort((cx[idx], cy[idx]))]
-    return DotDetections(
-        centres=np.stack([cx[idx], cy[idx]], axis=1),
-        areas=area[idx].astype(float),
-        integrated=s0[idx],
-        contrast=contrast[idx],
-        axes=np.stack([a_ax[idx], b_ax[idx]], axis=1),
-        angles=ang[idx],
-        fill=fill[idx],
-        sigma=sig[idx],
-        floor=floor_frac[idx],
-        image_shape=(h, w),
-        dark=bool(dark),
-        noise=float(noise),
-        threshold=float(thr),
-        blur_sigma=blur,
-        margin=margin_px,
-        expected=n_expected,
-        rejected=rejected,
-    )
+    blobs.reject(~(s0 > 0) | (npx == 0), "no signal")
+    return cx, cy, s0, sig
