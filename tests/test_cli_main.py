@@ -101,3 +101,15 @@ def test_python_dash_m_runs_the_cli():
         r = subprocess.run([sys.executable, "-m", mod, "--version"], capture_output=True,
                            text=True, timeout=120)  # fmt: skip
         assert r.returncode == 0 and r.stdout.startswith("wingdigitizer "), r.stderr
+
+
+def test_force_is_declared_once_however_often_it_is_asked_for():
+    import argparse
+
+    from wingdigitizer.cli import add_force
+    from wingdigitizer.cli.options import add_output
+
+    p = argparse.ArgumentParser()
+    add_output(p, metavar="X", help="x")
+    add_force(p)  # a helper asking again: no "conflicting option string" error
+    assert p.parse_args(["-o", "x", "--force"]).force

@@ -21,9 +21,9 @@ from pathlib import Path
 
 from wingdigitizer.errors import InputError
 
-__all__ = ["ORIGINS", "ORIGIN_HELP", "Progress", "add_image_size", "add_origin", "add_output",
-           "add_quiet", "add_units", "add_verbosity", "check_output", "image_size_list",
-           "image_sizes", "progress_from"]  # fmt: skip
+__all__ = ["FORCE_HELP", "ORIGINS", "ORIGIN_HELP", "Progress", "add_force", "add_image_size",
+           "add_origin", "add_output", "add_quiet", "add_units", "add_verbosity", "check_output",
+           "image_size_list", "image_sizes", "progress_from"]  # fmt: skip
 
 #: The two pixel origins of the DLT tools (see wingdigitizer.io.dlt).
 ORIGINS = ("upper-left", "lower-left")
@@ -73,20 +73,33 @@ def add_units(p, *, choices: Sequence[str], default: str | None, help: str) -> N
     p.add_argument("--units", choices=tuple(choices), default=default, help=help)
 
 
+#: The help of every command's ``--force`` (one option, declared once by `add_force`).
+FORCE_HELP = ("write the output even where a check refuses it: it is one of the command's "
+              "input files, or an existing file of another kind")
+
+
+def add_force(p, help: str = FORCE_HELP) -> None:
+    """``--force`` (see `check_output`), once: a second call on the same parser adds nothing,
+    so a command and the helpers it uses may each ask for it."""
+    if "--force" not in getattr(p, "_option_string_actions", {}):
+        p.add_argument("--force", action="store_true", help=help)
+
+
 def add_output(p, *, metavar: str, help: str, required: bool = True, force: bool = True) -> None:
     """``-o/--output`` and (``force``) ``--force``: see `check_output`."""
     p.add_argument("-o", "--output", required=required, metavar=metavar, help=help)
     if force:
-        p.add_argument("--force", action="store_true",
-                       help="write the output even where it is one of the command's input files")
+        add_force(p)
 
 
 def check_output(path, what: str = "output file", *, inputs: Sequence = (),
-                 force: bool = False) -> None:
+                 force: bool = False, kind: str | None = None, option: str = "-o") -> None:
     """Fail now, in one line, if a command's output could not be written (before the work).
 
     An output that is one of the command's ``inputs`` (``-o calib.json`` for the calibration
-    being exported) would replace what the command reads: refused unless ``force``.
+    being exported) would replace what the command reads: refused unless ``force``. With
+    ``kind``, `wingdigitizer.io.atomic.check_writable` also judges an existing file's kind
+    (``force`` and ``option`` passed on).
     """
     from wingdigitizer.io.atomic import check_writable, real_target
 
@@ -96,9 +109,11 @@ def check_output(path, what: str = "output file", *, inputs: Sequence = (),
         target = real_target(path)
         for given in inputs:
             if given is not None and Path(given).exists() and real_target(given) == target:
-                raise InputError(f"-o is the input file {given} too: writing the {what} would "
-                                 "replace it; give another name, or --force", path=path)  # fmt: skip
-    check_writable(path, what=what)
+                raise InputError(f"{option} is the input file {given} too: writing the {what} "
+                                 "would replace it; give another name, or --force",
+                                 path=path)  # fmt: skip
+    extra = {} if kind is None else {"kind": kind, "force": force, "option": option}
+    check_writable(path, what=what, **extra)
 
 
 def add_quiet(p, help: str = "no progress messages") -> None:
