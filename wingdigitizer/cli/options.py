@@ -21,9 +21,9 @@ from pathlib import Path
 
 from wingdigitizer.errors import InputError
 
-__all__ = ["FORCE_HELP", "ORIGINS", "ORIGIN_HELP", "Progress", "add_force", "add_image_size", "add_origin", "add_output",
-           "add_quiet", "add_units", "add_verbosity", "check_output", "image_size_list",
-           "image_sizes", "progress_from"]  # fmt: skip
+__all__ = ["FORCE_HELP", "ORIGINS", "ORIGIN_HELP", "Progress", "add_force", "add_image_size",
+           "add_origin", "add_output", "add_quiet", "add_units", "add_verbosity", "check_output",
+           "image_size_list", "image_sizes", "progress_from"]  # fmt: skip
 
 #: The two pixel origins of the DLT tools (see wingdigitizer.io.dlt).
 ORIGINS = ("upper-left", "lower-left")
@@ -73,24 +73,25 @@ def add_units(p, *, choices: Sequence[str], default: str | None, help: str) -> N
     p.add_argument("--units", choices=tuple(choices), default=default, help=help)
 
 
-#: The help of every command's ``--force``.
-FORCE_HELP = ("replace an existing output file even if it is of another kind (a project, a "
-              "calibration, ...) or one of the command's inputs; without it such a file is never "
-              "overwritten")
+#: The help of every command's ``--force`` (one option, declared once by `add_force`).
+FORCE_HELP = ("write the output even where a check refuses it: it is one of the command's "
+              "input files, or an existing file of another kind")
 
 
-def add_force(p, extra: str = "") -> None:
-    """``--force``: replace an output file of another kind (see `check_output`); ``extra``
-    adds what else the command then does (e.g. write a result that cannot be right)."""
-    p.add_argument("--force", action="store_true", help=FORCE_HELP + extra)
+def add_force(p, help: str = FORCE_HELP) -> None:
+    """``--force`` (see `check_output`), once: a second call on the same parser adds nothing,
+    so a command and the helpers it uses may each ask for it."""
+    if "--force" not in getattr(p, "_option_string_actions", {}):
+        p.add_argument("--force", action="store_true", help=help)
 
 
 def add_output(p, *, metavar: str, help: str, required: bool = True, force: bool = True,
                force_extra: str = "") -> None:
-    """``-o/--output`` and (``force``) ``--force``: see `check_output`."""
+    """``-o/--output`` and (``force``) ``--force``: see `check_output`; ``force_extra`` adds
+    to ``--force``'s help what else the command then does."""
     p.add_argument("-o", "--output", required=required, metavar=metavar, help=help)
     if force:
-        add_force(p, force_extra)
+        add_force(p, FORCE_HELP + force_extra)
 
 
 def check_output(path, what: str = "output file", *, inputs: Sequence = (),
@@ -99,8 +100,8 @@ def check_output(path, what: str = "output file", *, inputs: Sequence = (),
 
     An output that is one of the command's ``inputs`` (``-o calib.json`` for the calibration
     being exported) would replace what the command reads: refused unless ``force``. With
-    ``kind`` (`wingdigitizer.io.atomic.KINDS`) an existing file of another kind (a project,
-    above all) is refused unless ``force``.
+    ``kind``, `wingdigitizer.io.atomic.check_writable` also judges an existing file's kind
+    (``force`` and ``option`` passed on).
     """
     from wingdigitizer.io.atomic import check_writable, real_target
 
@@ -111,8 +112,10 @@ def check_output(path, what: str = "output file", *, inputs: Sequence = (),
         for given in inputs:
             if given is not None and Path(given).exists() and real_target(given) == target:
                 raise InputError(f"{option} is the input file {given} too: writing the {what} "
-                                 "would replace it; give another name, or --force", path=path)  # fmt: skip
-    check_writable(path, what=what, kind=kind, force=force, option=option)
+                                 "would replace it; give another name, or --force",
+                                 path=path)  # fmt: skip
+    extra = {} if kind is None else {"kind": kind, "force": force, "option": option}
+    check_writable(path, what=what, **extra)
 
 
 def add_quiet(p, help: str = "no progress messages") -> None:
