@@ -83,6 +83,34 @@ CHECK = textwrap.dedent("""
 """)
 
 
+def _venv_seeing_our_dependencies(venv: Path) -> Path:
+    """A new venv that sees this test run's dependencies but not this checkout; its python.
+
+    From inside a venv, ``--system-site-packages`` would show the *base* interpreter's
+    packages, not the venv's (where ``pip install -e ".[test]"`` put PySide6, numpy, ...):
+    the new venv is made from the base interpreter, and a ``.pth`` file lists this run's
+    own import path (its site-packages, wherever they are), minus the checkout.
+    """
+    base = getattr(sys, "_base_executable", None) or sys.executable
+    subprocess.run([base, "-m", "venv", str(venv)], check=True, timeout=120)
+    py = venv / ("Scripts" if os.name == "nt" else "bin") / ("python.exe" if os.name == "nt"
+                                                             else "python")  # fmt: skip
+    purelib = subprocess.run([str(py), "-c", "import sysconfig; "
+                              "print(sysconfig.get_paths()['purelib'])"], check=True,
+                             capture_output=True, text=True, timeout=60).stdout.strip()  # fmt: skip
+    root = ROOT.resolve()
+    keep = []
+    for entry in sys.path:
+        if not entry or not Path(entry).is_dir():
+            continue
+        e = Path(entry).resolve()
+        if e == root or root in e.parents:
+            continue  # the checkout itself: the wheel must be what is imported
+        keep.append(str(e))
+    Path(purelib, "outer_environment.pth").write_text("\n".join(keep) + "\n")
+    return py
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_a_wheel_in_a_fresh_venv_finds_the_icons_and_resources(tmp_path):
@@ -96,13 +124,13 @@ def test_a_wheel_in_a_fresh_venv_finds_the_icons_and_resources(tmp_path):
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     wheel, = out.glob("*.whl")
     venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)],
-                   check=True, timeout=120)
-    py = venv / "bin" / "python"
-    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)],
-                   check=True, timeout=120)
-    png = tmp_path / "toolbar.png"
+    py = _venv_seeing_our_dependencies(venv)
+    # Without PYTHONPATH: a checkout on it (with the egg-info a build leaves there) would
+    # make pip think the package is installed already, and be imported instead of the wheel.
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)],
+                   check=True, timeout=120, env=env)  # fmt: skip
+    png = tmp_path / "toolbar.png"
     r = subprocess.run([str(py), "-c", CHECK, str(venv), str(png)], capture_output=True,
                        text=True, timeout=120, cwd=tmp_path, env=env)
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout + r.stderr
