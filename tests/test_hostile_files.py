@@ -205,3 +205,41 @@ def test_json_loaders_refuse_huge_files_before_reading(tmp_path):
     p.write_text(json.dumps({"format": "wingdigitizer-calibration"}))
     with pytest.raises(InputError):
         load_calibration(p)
+
+
+# ------------------------------------------------- fault 2: re-importing one's own export
+def test_reimporting_the_own_dltdv_export_keeps_flags_and_provenance(tmp_path):
+    """The old import replaced every observation: the review queue went from 242 to 0."""
+    from wingdigitizer.digitize.observations import Provenance, Review
+    from wingdigitizer.digitize.session import Session
+    from wingdigitizer.io.dltdv import export_dltdv, import_xypts
+
+    rig = locust_rig()
+    rng = np.random.default_rng(5)
+    s = Session.from_rig(rig, 20, points=["a", "b", "c"])
+    n = 4 * 20 * 3
+    c, f, p = np.unravel_index(np.arange(n), (4, 20, 3))
+    xy = rng.uniform(50, 500, (n, 2))
+    prov = rng.choice([int(Provenance.MANUAL), int(Provenance.TRACKED)], n)
+    rev = np.where(prov == int(Provenance.TRACKED),
+                   rng.choice([int(Review.FLAGGED), int(Review.UNREVIEWED)], n),
+                   rng.choice([int(Review.ACCEPTED), int(Review.UNREVIEWED)], n))  # fmt: skip
+    s.set_many(p, c, f, xy, provenance=prov, review=rev)
+    before_prov, before_rev = np.array(s.provenance), np.array(s.review)
+    flagged = int((before_rev == int(Review.FLAGGED)).sum())
+    assert flagged > 20
+    files = export_dltdv(s, str(tmp_path / "t_"), reconstruct=False)
+    assert import_xypts(s, files["xypts"]) == 0  # nothing moved: nothing set
+    np.testing.assert_array_equal(s.provenance, before_prov)
+    np.testing.assert_array_equal(s.review, before_rev)
+    # one position moved in the file: only that observation becomes "imported"
+    text = Path(files["xypts"]).read_text().splitlines()
+    cells = text[3].split(",")
+    cells[0] = repr(float(cells[0]) + 2.5)
+    text[3] = ",".join(cells)
+    Path(files["xypts"]).write_text("\n".join(text) + "\n")
+    assert import_xypts(s, files["xypts"]) == 1
+    changed = np.argwhere(np.array(s.provenance) != before_prov)
+    assert changed.tolist() == [[0, 2, 0]]
+    assert s.provenance[0, 2, 0] == int(Provenance.IMPORTED)
+    assert int((np.array(s.review) == int(Review.FLAGGED)).sum()) >= flagged - 1

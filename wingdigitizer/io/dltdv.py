@@ -440,7 +440,9 @@ def import_xypts(session: Session, path: str | os.PathLike, *, origin: str = DLT
     session's, in a file with as many points as the session, are its points in order (as
     DLTdv8 reads them) rather than new points. Observations in the file
     replace the session's; the file's NaN cells leave the session's
-    observations as they are.
+    observations as they are, and so do cells at the session's own position (within
+    1e-6 px): re-importing the session's own export keeps every provenance and review
+    flag (the review queue) of the observations that did not move.
 
     Parameters
     ----------
@@ -457,7 +459,7 @@ def import_xypts(session: Session, path: str | os.PathLike, *, origin: str = DLT
     Returns
     -------
     int
-        Number of observations set.
+        Number of observations set (moved or new; unchanged ones are not counted).
 
     Raises
     ------
@@ -512,8 +514,19 @@ def import_xypts(session: Session, path: str | os.PathLike, *, origin: str = DLT
                 idx.append(session.point_index(name))
             else:
                 idx.append(session.add_point(name, group))
-        n = session.set_many(np.asarray(idx, np.intp)[p], c, f, data.xy[c, f, p],
-                             provenance=provenance, label=f"Import {path.name}") if len(c) else 0
+        pi = np.asarray(idx, np.intp)[p]
+        new = data.xy[c, f, p]
+        if len(c):
+            # An observation the file gives where the session already has it (the session's
+            # own export read back) keeps its provenance and review flag: only moved or new
+            # positions are imported. 1e-6 px: far below any digitizing, above the rounding
+            # of the origin's +-1 px shift.
+            old_xy = np.asarray(session.xy, float)[c, f, pi]
+            with np.errstate(invalid="ignore"):
+                same = (np.abs(new - old_xy) <= 1e-6).all(-1)
+            c, f, pi, new = c[~same], f[~same], pi[~same], new[~same]
+        n = session.set_many(pi, c, f, new, provenance=provenance,
+                             label=f"Import {path.name}") if len(c) else 0
     if new_offsets is not None:
         session.frame_offsets = new_offsets
     return n
