@@ -243,3 +243,13 @@ def test_reimporting_the_own_dltdv_export_keeps_flags_and_provenance(tmp_path):
     assert changed.tolist() == [[0, 2, 0]]
     assert s.provenance[0, 2, 0] == int(Provenance.IMPORTED)
     assert int((np.array(s.review) == int(Review.FLAGGED)).sum()) >= flagged - 1
+
+
+def test_the_headless_demo_describes_the_lenses_of_the_demo_calibration(tmp_path):
+    """Fault 11: it printed distorted lenses where the demo's calibration.json has none."""
+    from wingdigitizer.headless_demo import lens_description, run_headless_demo
+    from wingdigitizer.synthetic.demo import build_demo
+
+    paths = build_demo(tmp_path / "demo", n_frames=2, workers=1, project=False)
+    shipped = lens_description(load_calibration(paths.calibration))
+    assert run_headless_demo(n_points=10, n_frames=4, n_outliers=2).lenses == shipped

@@ -67,7 +67,9 @@ def run_headless_demo(
     if not 0 <= noise_px <= 1000:  # also refuses NaN
         raise InputError(f"the image noise must be between 0 and 1000 px, got {noise_px}")
     rng = np.random.default_rng(seed)
-    rig = locust_rig(distortion=True)
+    # The rig of the demo's calibration.json (`wingdigitizer.synthetic.demo`: locust_rig(),
+    # pinhole): what is printed about the lenses is what the demo's files hold.
+    rig = locust_rig()
     centre, radius = rig_volume("locust")
     X = random_points_in_volume(n_points * n_frames, centre=centre, radius=radius * 0.7, rng=rng)
     uv = add_pixel_noise(rig.project(X), noise_px, rng)
