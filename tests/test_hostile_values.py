@@ -289,3 +289,30 @@ def test_a_template_a_million_times_too_small_is_refused():
         check_template_scale(t, X * 1e-6)
     with pytest.raises(InputError, match="times smaller"):
         check_template_scale(t, X * 1000)  # the template in m, the points in mm
+
+
+# ------------------------------------------- item 6: rejection never removes a camera
+def test_one_outlier_and_one_noisy_camera_still_calibrate(tmp_path):
+    """The old rejection dropped every image of the noisier camera and failed with
+    "parameters ['cam4.c', ...] do not affect any observation"; the 40 px detection is
+    rejected and the rest calibrate."""
+    from wingdigitizer.calibration.pipeline import calibrate_points
+    from wingdigitizer.calibration.points_table import write_points_table
+    from wingdigitizer.synthetic.calibration_scenes import grid_observations, random_grid_poses
+
+    rng = np.random.default_rng(0)
+    rig = locust_rig()
+    poses = random_grid_poses(rig, 8, 10, 2.0, 10, rng=rng)
+    obs = grid_observations(rig, 8, 10, 2.0, poses, sigma=0.05, rng=rng)
+    uv = obs.uv.copy()
+    uv[3] += rng.normal(0, 1.5, uv[3].shape)  # a blurred camera: 30 x the others' noise
+    uv[2, 3, 17] += [40.0, 0.0]  # one detection moved by 40 px
+    table = write_points_table(tmp_path / "pts.csv", obs.with_uv(uv))
+    r = calibrate_points(table, [c.image_size for c in rig], pitch=2.0)
+    rejected = r.report["outliers"]["rejected"]
+    assert [x[:4] for x in rejected] == [["cam3", "004", 1, 7]]
+    assert r.report["rpe"]["per_camera"]["cam4"]["n"] == 640
+    # principal distances: measured within 1.5% (0.5% without the noisy camera; the tool
+    # itself reports them poorly determined, +-0.6%, on this near-parallel grid set)
+    for got, true in zip(r.rig.cameras, rig.cameras, strict=True):
+        assert abs(got.principal_distance / true.principal_distance - 1) < 0.03

@@ -84,6 +84,8 @@ _MODEL_CHOICES = "none, radial, brown or rational"
 _RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
 #: An image with more than this fraction of its points rejected is dropped whole.
 _DROP_IMAGE_FRACTION = 0.5
+#: Fewest detections rejection may leave a camera (its parameters need observations).
+_MIN_CAMERA_DETECTIONS = 12
 #: Principal distance standard error (fraction of c) above which the report warns / which fails.
 _WARN_C_RELATIVE = 0.001
 _FAIL_C_RELATIVE = 0.05
@@ -428,6 +430,17 @@ def calibrate_observations(
                 )))  # fmt: skip
                 dropped[k, i] = True
             new_valid = base_valid & ~out & ~dropped[..., None]
+            # Never reject a camera away: with all its detections gone its parameters would
+            # "affect no observation" and the whole calibration fail. A camera that would
+            # keep fewer than a third of its detections keeps the ones it has; it is the
+            # solution (dragged by another camera's outlier) that is off, not the camera.
+            for k in range(new_valid.shape[0]):
+                if new_valid[k].sum() < max(_MIN_CAMERA_DETECTIONS, base_valid[k].sum() // 3):
+                    new_valid[k] = valid[k]
+                    if drop_now is not None and drop_now[0] == k:
+                        dropped[drop_now] = False
+                        dropped_images.pop()
+                        drop_now = None
             if drop_now is None and np.array_equal(new_valid, valid):
                 break
             valid = new_valid
