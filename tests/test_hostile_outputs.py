@@ -280,3 +280,13 @@ def test_read_only_commands_take_no_lock(held, files, tmp_path, capsys, command)
     main(args)  # the tiny project has no calibration: a clear error later, not the lock
     err = capsys.readouterr().err
     assert "already open for writing" not in err and "Traceback" not in err, err
+
+
+@pytest.mark.gui
+@pytest.mark.slow
+def test_gui_screenshot_of_a_project_open_elsewhere(held, tmp_path, capsys):
+    """``gui P --screenshot`` only looks: it opened P for writing and was refused."""
+    png = tmp_path / "shot.png"
+    assert main(["gui", str(held), "--screenshot", str(png)]) == 0
+    assert file_kind(png) == "png"
+    assert "already open" not in capsys.readouterr().err
