@@ -90,6 +90,6 @@ def test_headless_demo_says_which_lenses_it_used(capsys):
     assert main(["demo", "--headless"]) == 0
     out = capsys.readouterr().out
     first = out.splitlines()[0]
-    assert f"lenses {lens_description(locust_rig(distortion=True))}" in first
-    assert "distorted (radial k1" in first
+    # the lenses of the demo's calibration.json (issue 19, fault 11: it said "distorted")
+    assert f"lenses {lens_description(locust_rig())}" in first
 

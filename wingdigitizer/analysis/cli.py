@@ -73,8 +73,8 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     if args.monte_carlo < 0 or args.monte_carlo == 1 or args.monte_carlo > MAX_MONTE_CARLO:
-        raise InputError(f"--monte-carlo needs 2 to {MAX_MONTE_CARLO} draws (or 0 for none), got "
-                         f"{args.monte_carlo}")  # fmt: skip
+        raise InputError(f"--monte-carlo needs at least 2 draws and at most {MAX_MONTE_CARLO} "
+                         f"(or 0 for none), got {args.monte_carlo}")  # fmt: skip
     if not 0 <= args.max_gap <= 10**6:
         raise InputError(f"--max-gap must be 0 to 1000000 frames, got {args.max_gap}")
     if args.mesh_format and not args.mesh_dir:
