@@ -316,3 +316,28 @@ def test_one_outlier_and_one_noisy_camera_still_calibrate(tmp_path):
     # itself reports them poorly determined, +-0.6%, on this near-parallel grid set)
     for got, true in zip(r.rig.cameras, rig.cameras, strict=True):
         assert abs(got.principal_distance / true.principal_distance - 1) < 0.03
+
+
+@pytest.mark.parametrize("edit, match", [
+    (lambda h: h["sources/offsets"].__setitem__(1, 999_999_999), "frame offset"),
+    (lambda h: h["meta"].attrs.__setitem__("sigma_px", 1e5), "image noise"),
+])  # fmt: skip
+def test_absurd_stored_offsets_and_sigma_are_refused(calibrated, edit, match):
+    def both(h):
+        del h["meta"].attrs["checksums"]  # as a file from another writer: the bounds decide
+        edit(h)
+
+    _edit(calibrated, both)
+    with pytest.raises(InputError, match=match):
+        load_project(calibrated, read_only=True)
+
+
+def test_absurd_stored_positions_are_dropped_with_a_warning(calibrated):
+    def far(h):
+        xy = h["observations/xy"][()]
+        xy[0, 1, 0] = (5e6, 10.0)
+        h["observations/xy"][...] = xy
+
+    _edit(calibrated, far)
+    s = load_project(calibrated, read_only=True)
+    assert s.n_observations() == 0 and "impossible positions" in s.load_warnings[0]

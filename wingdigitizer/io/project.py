@@ -675,7 +675,7 @@ def _read_open(h: h5py.File, path: Path):
     partial = np.isfinite(xy).any(-1) & ~np.isfinite(xy).all(-1)
     if absurd.any() or partial.any():
         warnings.append(f"{int(absurd.sum() + partial.sum())} observations had impossible "
-                        "positions (beyond 10 million px or half NaN) and were dropped")
+                        f"positions (beyond {v.MAX_PIXEL:,.0f} px or half NaN) and were dropped")
         xy[absurd | partial] = np.nan
     present = np.isfinite(xy).all(-1)
     prov = _codes(_read_array(obs["provenance"], "/observations/provenance", np.int64, path),
