@@ -88,6 +88,8 @@ class OutliersPanel(QtWidgets.QWidget):
         self.table.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
         hh = self.table.horizontalHeader()
         hh.setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.Stretch)
+        # "20.37 vs others (tracker)" is never cut: the residual column takes what it needs
+        hh.setSectionResizeMode(3, QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
         lay.addWidget(self.table, 1)
 
         buttons = QtWidgets.QHBoxLayout()
