@@ -330,6 +330,7 @@ def test_a_refused_tracking_value_is_one_line_without_a_traceback(opened, monkey
     e = errors[0]
     assert e.details == "" and "Traceback" not in e.text and "\n" not in e.text
     assert s.point_names[never] in e.text
+    assert "0:3" not in e.text and "frames 1-3" in e.text  # the reference beat, as shown here
     msgs.clear()
 
 

@@ -310,7 +310,7 @@ class TrackingController(QtCore.QObject):
 
     def _failed(self, exc, tb: str) -> None:
         if isinstance(exc, InputError):  # a refused value: its one line says it all
-            messages.error(self.w, "Tracking", str(exc))
+            messages.error(self.w, "Tracking", self._window_frames(str(exc), self._run[1]))
             return
         messages.error(self.w, "Tracking failed", str(exc), tb)
 
