@@ -140,9 +140,12 @@ def test_analysis_results_are_dropped_when_another_project_opens(window, digitiz
     assert header.split(",") == list(CSV_COLUMNS) and CSV_COLUMNS[-1] == "source"
     assert first.split(",")[-1] == str(r.source)
     assert panel.export_csv_button.isEnabled()
+    _wait(panel.error_plots.compute())  # the errors tab (figure 8) of this project
+    assert panel.error_plots.report is not None
 
     assert window.open_project(other)
     assert panel.result is None  # was: the first project's results, exported as the second's
+    assert panel.error_plots.report is None and not panel.save_plot_button.isEnabled()
     assert not panel.export_csv_button.isEnabled() and not panel.export_h5_button.isEnabled()
     assert panel.summary.text() == "No analysis yet."
     assert panel.export("csv", tmp_path / "k.csv") is None
@@ -449,7 +452,7 @@ def test_the_analysis_dock_leaves_room_for_the_views_and_its_plots(window, proje
     assert min(heights) >= 0.8 * MIN_PLOT_HEIGHT, heights
     # no legend box over the curves: each plot's legend is in its title
     items = [panel.span_plot.getPlotItem(), panel.p_inc, panel.p_twist, panel.p_camber,
-             panel.p_cut, panel.p_ac]  # fmt: skip
+             panel.p_cut, panel.p_ac, panel.error_plots.p_reg, panel.error_plots.p_hist]  # fmt: skip
     assert all(p.legend is None for p in items)
     # the selected point's panel is a tab away, not squeezed beside the plots
     assert w.info_dock in w.tabifiedDockWidgets(w.analysis_dock)

@@ -34,6 +34,7 @@ from wingdigitizer.gui import messages
 from wingdigitizer.gui.frame_numbers import shown
 from wingdigitizer.gui.info_panel import opengl_status
 from wingdigitizer.gui.jobs import Job
+from wingdigitizer.gui.plot_legends import set_legend_title
 
 __all__ = ["AnalysisPanel", "install_analysis", "incidence_colors"]
 
@@ -42,24 +43,6 @@ _STATION_COLORS = ("#f0a030", "#40c0c0", "#c070e0", "#a0d040", "#e06090")
 #: Least height of each plot, px: a short dock scrolls its tab instead of squeezing the plots
 #: (at 1920x1080 they were 40-80 px tall beside the other docks).
 MIN_PLOT_HEIGHT = 150
-
-
-def legend_title(title: str, entries, per_line: int = 3) -> str:
-    """A plot title with its legend below it: ``entries`` (colour, text) as coloured squares,
-    ``per_line`` to a line, above the plot, where no legend box can hide a curve."""
-    keys = [f"<span style='color:{c}'>&#9632;&nbsp;{t}</span>" for c, t in entries]
-    lines = ["&nbsp;&nbsp; ".join(keys[i:i + per_line]) for i in range(0, len(keys), per_line)]
-    return "<br>".join([title, *lines])
-
-
-def set_legend_title(plot: pg.PlotItem, title: str, entries=(), per_line: int = 3) -> None:
-    """`legend_title` as ``plot``'s title, its row as tall as its lines (pyqtgraph fixes the
-    title row at 30 px, one line)."""
-    text = legend_title(title, entries, per_line)
-    plot.setTitle(text)
-    h = 30 + 18 * text.count("<br>")
-    plot.titleLabel.setMaximumHeight(h)
-    plot.layout.setRowFixedHeight(0, h)
 
 
 def _scrolling(widget: QtWidgets.QWidget, min_height: int) -> QtWidgets.QScrollArea:
@@ -290,7 +273,7 @@ class AnalysisPanel(QtWidgets.QWidget):
         from wingdigitizer.gui.error_plots import ErrorPlots
 
         self.error_plots = ErrorPlots(window)  # figure 8 and RPE histograms (issue 14)
-        self.tabs.addTab(self.error_plots, "errors")
+        self.tabs.addTab(_scrolling(self.error_plots, 2 * MIN_PLOT_HEIGHT + 320), "errors")
         self.error_plots.reportChanged.connect(self._update_enabled)
         # Save and export.
         row = QtWidgets.QHBoxLayout()
@@ -381,6 +364,7 @@ class AnalysisPanel(QtWidgets.QWidget):
         if self.job is not None and not self.job.is_finished:
             self.job.cancel()
         self.job = None
+        self.error_plots.session_changed()
         self.set_result(None)
 
     def set_result(self, result: AnalysisResult | None) -> None:
@@ -499,7 +483,7 @@ class AnalysisPanel(QtWidgets.QWidget):
             self.p_cut.plot(x[ok], cut[ok, a], pen=None, symbol=sym, symbolBrush=col,
                             symbolSize=6)  # fmt: skip
         ax = self.p_cut.getAxis("bottom")
-        step = max(1, len(names) // 12)
+        step = max(1, len(names) // 6)  # names readable in the dock's width
         ax.setTicks([[(i, names[i]) for i in range(0, len(names), step)]])
         self._plot_autocorrelation()
         self.set_frame(self._frame)
@@ -526,7 +510,7 @@ class AnalysisPanel(QtWidgets.QWidget):
                          + ("" if ch.white else " (never white)"),
                          [("#f0a030", f"residual at {ch.cutoff_hz:.1f} Hz"),
                           ("#cccccc", "white noise's residual"),
-                          ("#888888", "its 95 % band (dashed)")])  # fmt: skip
+                          ("#888888", "its 95 % band (dashed)")], 2)  # fmt: skip
 
     def set_frame(self, frame: int) -> None:
         """Follow the window's current frame: time cursors and the mesh."""

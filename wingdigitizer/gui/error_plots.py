@@ -18,10 +18,15 @@ from wingdigitizer.analysis.error_report import ErrorReport, project_error_repor
 from wingdigitizer.errors import InputError
 from wingdigitizer.gui import messages
 from wingdigitizer.gui.jobs import Job
+from wingdigitizer.gui.plot_legends import set_legend_title
 
 __all__ = ["ErrorPlots"]
 
 _CAMERA_COLORS = ("#e05252", "#52b352", "#5288e0", "#e0b040", "#c070e0", "#40c0c0")
+
+
+REG_TITLE = "3D error against RPE (figure 8)"
+HIST_TITLE = "reprojection error per camera"
 
 
 class ErrorPlots(QtWidgets.QWidget):
@@ -47,14 +52,12 @@ class ErrorPlots(QtWidgets.QWidget):
         row.addWidget(self.label, 1)
         lay.addLayout(row)
         self.plots = pg.GraphicsLayoutWidget()
-        self.p_reg = self.plots.addPlot(row=0, col=0, title="3D error against RPE (figure 8)")
+        self.p_reg = self.plots.addPlot(row=0, col=0, title=REG_TITLE)
         self.p_reg.setLabel("bottom", "mean reprojection error (px)")
         self.p_reg.setLabel("left", "mean 3D error (mm)")
-        self.p_reg.addLegend(offset=(10, 10))
-        self.p_hist = self.plots.addPlot(row=1, col=0, title="reprojection error per camera")
+        self.p_hist = self.plots.addPlot(row=1, col=0, title=HIST_TITLE)
         self.p_hist.setLabel("bottom", "reprojection error (px)")
         self.p_hist.setLabel("left", "observations")
-        self.p_hist.addLegend(offset=(-10, 10))
         for p in (self.p_reg, self.p_hist):
             p.getAxis("bottom").enableAutoSIPrefix(False)
             p.getAxis("left").enableAutoSIPrefix(False)
@@ -67,13 +70,22 @@ class ErrorPlots(QtWidgets.QWidget):
             messages.error(self, "Errors", "Open a project first.")
             return None
         job = Job("Error analysis (figure 8)", project_error_report, session)
-        job.succeeded.connect(self.set_report)
+        # shown only while the window still shows the project it was computed for
+        job.succeeded.connect(lambda report: self.set_report(report)
+                              if getattr(self.window, "session", None) is session else None)
         job.failed.connect(lambda exc, tb: messages.error(self, "Error analysis failed", str(exc),
                                                           "" if isinstance(exc, InputError) else tb))
         self.job = job
         if self.window is not None and hasattr(self.window, "run_job"):
             return self.window.run_job(job)
         return job.start()
+
+    def session_changed(self) -> None:
+        """Another project is shown (or none): the previous one's report goes."""
+        if self.job is not None and not self.job.is_finished:
+            self.job.cancel()
+        self.job = None
+        self.set_report(None)
 
     def set_report(self, report: ErrorReport | None) -> None:
         """Draw ``report`` (None clears)."""
@@ -82,6 +94,9 @@ class ErrorPlots(QtWidgets.QWidget):
             p.clear()
             if p.legend is not None:
                 p.legend.clear()
+        # legends under the titles: in the dock's width a legend box covered the points
+        set_legend_title(self.p_reg, REG_TITLE)
+        set_legend_title(self.p_hist, HIST_TITLE)
         if report is None:
             self.label.setText("No error analysis yet.")
             self.reportChanged.emit()
@@ -100,6 +115,12 @@ class ErrorPlots(QtWidgets.QWidget):
         self.p_reg.plot([report.data_rms_rpe_px], [e], pen=None, symbol="x", symbolSize=14,
                         symbolBrush="#52b3ff", symbolPen="#52b3ff",
                         name=f"this data: {report.data_rms_rpe_px:.2f} px -> {e:.3f} mm")
+        set_legend_title(self.p_reg, REG_TITLE, [
+            ("#f0a030", "Monte Carlo (a dot per noise level)"),
+            ("#f0a030", f"fit: {g.slope_mm_per_px:.4f} mm/px, R² {g.r2:.4f}"),
+            ("#cccccc", f"analytic (dashed): {g.analytic_slope_mm_per_px:.4f} mm/px"),
+            ("#52b3ff", f"this data (x): {report.data_rms_rpe_px:.2f} px, {e:.3f} mm")], 1)
+        keys = []
         allr = np.concatenate([r for r in report.rpe if len(r)])
         top = max(0.1, float(np.percentile(allr, 99)))
         for k, (name, r) in enumerate(zip(report.camera_names, report.rpe, strict=True)):
@@ -109,6 +130,8 @@ class ErrorPlots(QtWidgets.QWidget):
             c = _CAMERA_COLORS[k % len(_CAMERA_COLORS)]
             self.p_hist.plot(edges, counts, stepMode="center", pen=pg.mkPen(c, width=2),
                              name=f"{name}: RMS {np.sqrt(np.mean(r**2)):.2f} px (n={len(r)})")
+            keys.append((c, f"{name}: RMS {np.sqrt(np.mean(r**2)):.2f} px (n={len(r)})"))
+        set_legend_title(self.p_hist, HIST_TITLE, keys, 1)
         diff = 100 * (g.slope_mm_per_px / g.analytic_slope_mm_per_px - 1)
         self.label.setText(f"{g.n_points} points, {g.n_observations} observations; slope "
                            f"{g.slope_mm_per_px:.4f} mm/px, analytic {g.analytic_slope_mm_per_px:.4f}"
