@@ -209,7 +209,8 @@ def _membrane_under_centre(t: np.ndarray, prof: np.ndarray, outer: float, width:
 
 
 def boundary_feature(t: np.ndarray, d: np.ndarray, t_coarse: float, threshold: float,
-                     noise_d: float, prof: np.ndarray | None = None) -> EdgeFeature | None:  # fmt: skip
+                     noise_d: float, prof: np.ndarray | None = None,
+                     brighter: bool = False) -> EdgeFeature | None:  # fmt: skip
     """The boundary's edge in a derivative profile d(t) across it (t towards the wing).
 
     ``t_coarse`` is where the silhouette's difference crosses its threshold. Of the edges
@@ -220,6 +221,8 @@ def boundary_feature(t: np.ndarray, d: np.ndarray, t_coarse: float, threshold: f
     the membrane (its outer flank returned, kind "step"); a step is a step. Returns the
     feature (offset along t) or None.
     """
+    if brighter:
+        return _front_lit_feature(t, d, t_coarse, threshold, noise_d)
     feats = edges._features(t, d, threshold, noise_d)
     best = None
     for f in feats:
@@ -240,6 +243,24 @@ def boundary_feature(t: np.ndarray, d: np.ndarray, t_coarse: float, threshold: f
     return f
 
 
+def _front_lit_feature(t, d, t_coarse, threshold, noise_d) -> EdgeFeature | None:
+    """`boundary_feature` where the wing is brighter than the background (front-lit).
+
+    Going in from the background, a marginal vein centred on the outline is first darker
+    than the background (its outer half over it: background x vein), then brighter (its
+    inner half over the lit membrane), then the membrane: the outline, where the membrane
+    ends, is the first rise, whether or not a dark rim comes before it; a bare margin is
+    that rise alone. Returns it as a step (offset along t) or None.
+    """
+    ev = edges._events(t, d[None], threshold, noise_d)[0]
+    lo, hi = t_coarse - _COARSE_PX, t_coarse + _COARSE_PX + 0.5 * edges.MAX_LINE_WIDTH_PX
+    rises = [e for e in ev if e[1] > 0 and lo <= e[0] <= hi]
+    if not rises:
+        return None
+    pos, h, sg = min(rises, key=lambda e: e[0])
+    return EdgeFeature(float(pos), "step", abs(float(h)), float(max(sg, edges._SIGMA_FLOOR_PX)))
+
+
 def _oriented(sil: Silhouette, xy: np.ndarray, normals: np.ndarray, reach: float = 4.0):
     """The normals (m, 2) turned to point from the background into the silhouette (by the
     difference at +-``reach`` px), and whether the two sides differ (one out, one in)."""
@@ -257,10 +278,12 @@ def _refine(img, sil: Silhouette, xy: np.ndarray, normals: np.ndarray, t_coarse:
     """Boundary features at points (m, 2) along normals (m, 2) (towards the wing): per row
     an `EdgeFeature` (offset along the normal) or None."""
     t, dd, prof = edges._cross_profiles(img, xy, normals, radius, with_profile=True)
+    p_in = np.asarray(xy, np.float32) + 4.0 * np.asarray(normals, np.float32)
+    brighter = edges._sample_xy(sil.diff, p_in[:, 0].copy(), p_in[:, 1].copy()) > 0
     out = []
     for j in range(len(xy)):
         out.append(boundary_feature(t, dd[j], float(t_coarse[j]), float(thresholds[j]),
-                                    float(noise_d[j]), prof[j]))  # fmt: skip
+                                    float(noise_d[j]), prof[j], bool(brighter[j])))  # fmt: skip
     return out
 
 
