@@ -84,6 +84,29 @@ def main() -> None:
     print(f"  match one click (frame prepared): wall median {np.median(per):.1f} ms, "
           f"90th percentile {np.percentile(per, 90):.1f} ms, best-of-5 median "
           f"{np.median(mins):.1f} ms; CPU {cpu:.1f} ms per click  (goal <= 10 ms)")
+    # The same clicks with each camera's background model (issue 22): matches on the wing's
+    # silhouette boundary. The model is built once per sequence, the silhouette once a frame.
+    from wingdigitizer.synthetic.scene_render import SceneRenderer
+    from wingdigitizer.tracking.outline_silhouette import background_model
+
+    sr = SceneRenderer(scene, rig)
+    per_frame = [sr.render_frame(int(f)) for f in np.linspace(0, scene.n_frames - 1, 15).round()]
+    stacks = [[p[k] for p in per_frame] for k in range(4)]
+    t0 = time.perf_counter()
+    bgs = [background_model(st) for st in stacks]
+    t_bg = (time.perf_counter() - t0) * 1e3
+    ims_s = EdgeImages(rig, imgs0, backgrounds=bgs)
+    for k in range(4):
+        ims_s.image(k), ims_s.noise(k), ims_s.silhouette(k)
+    per_s = [_times(lambda xy=xy: m.match(ims_s, 0, xy), 5)[0] for xy in clicks]
+    cpu_s = _cpu(lambda: [m.match(ims_s, 0, xy) for xy in clicks], 3) / len(clicks)
+    print(f"  with background models: match one click (frame prepared): wall median "
+          f"{np.median(per_s):.1f} ms, 90th percentile {np.percentile(per_s, 90):.1f} ms; CPU "
+          f"{cpu_s:.1f} ms per click  (goal <= 10 ms)")
+    med, mn = _times(lambda: [EdgeImages(rig, imgs0, backgrounds=bgs).silhouette(k)
+                              for k in range(4)], 3)  # fmt: skip
+    print(f"  silhouettes of a new frame (4 images): median {med:.1f} ms (min {mn:.1f}); "
+          f"background models from 15 frames x 4 cameras: {t_bg:.0f} ms")
     med, mn = _times(lambda: [EdgeImages(rig, imgs0).noise(k) for k in range(4)], 5)
     print(f"  prepare a new frame (4 images to float, noise): median {med:.1f} ms (min {mn:.1f})")
     med, mn = _times(lambda: m.match(EdgeImages(rig, imgs0), 0, clicks[len(clicks) // 2]), 5)
