@@ -49,7 +49,10 @@ __all__ = [
 #: A dark line at the boundary at most this wide (peak separation, px) is taken as a marginal
 #: vein (the outline is its centre): its two halves are too narrow to tell apart (each
 #: pixel mixes them). A wider one is a vein or a band as its profile says
-#: (`_membrane_under_centre`).
+#: (`_membrane_under_centre`); wider than `edges.MAX_LINE_WIDTH_PX` (7 px) it is not paired
+#: as a line at all, and the outermost step (a band's outer flank) is the outline. (6 px
+#: instead: on the demo band wing 70% of the unflagged matches within 0.5 px instead of 99%;
+#: on locust_marked the same 96.6%.)
 MAX_MARGIN_VEIN_PX = 3.0
 #: Fewer frames than this make no background model (the wing would be in the median).
 MIN_BACKGROUND_FRAMES = 5
@@ -387,6 +390,7 @@ def boundary_candidates(img: np.ndarray, sil: Silhouette, curve: np.ndarray, *,
                 continue
             xy[r] = xy[r] + (f.offset / c) * tan[r]
             s0[r] += f.offset / c
+            t_c[r] -= f.offset  # the silhouette's crossing, seen from the moved point
             feats[r] = f
             normals[r] = nr[j]
             coh[r] = cohr[j]
