@@ -184,7 +184,8 @@ def _crossings(level: np.ndarray) -> list[tuple[float, int]]:
 
 def _membrane_under_centre(t: np.ndarray, prof: np.ndarray, outer: float, width: float) -> bool:
     """Whether a dark line at the boundary is a marginal vein with the membrane ending under
-    its centre (True) or a band lying on the membrane (False), from the intensity profile.
+    its centre (True) or a band lying on the membrane (False), from the profile ``prof`` of
+    log intensity at ``t`` (uniform).
 
     In a back-lit frame transmittances multiply, so in log intensity (relative to the
     background beyond the line) a vein centred on the outline is ``a`` over its outer half
@@ -194,12 +195,13 @@ def _membrane_under_centre(t: np.ndarray, prof: np.ndarray, outer: float, width:
     the margin). The ratio (inner - outer) / m is ~1 for a vein, <= 0 for a band; the
     threshold is halfway. A membrane too clear to tell (|m| < 0.02) counts as a vein.
     """
-    with np.errstate(invalid="ignore"):
-        L = np.log(np.maximum(prof, 1e-3))
+    L = prof  # log intensities (`_refine` takes the log once for all rows)
+    t0, dt, n = float(t[0]), float(t[1] - t[0]), len(t)
 
     def mean(lo: float, hi: float) -> float:
-        sel = (t >= lo) & (t <= hi) & np.isfinite(L)
-        return float(np.mean(L[sel])) if sel.any() else float("nan")
+        a = max(int(np.ceil((lo - t0) / dt - 1e-9)), 0)
+        b = min(int(np.floor((hi - t0) / dt + 1e-9)), n - 1)
+        return float(L[a : b + 1].mean()) if b >= a else float("nan")
 
     bg = mean(outer - 3.5, outer - 1.5)
     inner = outer + width
@@ -213,20 +215,22 @@ def _membrane_under_centre(t: np.ndarray, prof: np.ndarray, outer: float, width:
 
 def boundary_feature(t: np.ndarray, d: np.ndarray, t_coarse: float, threshold: float,
                      noise_d: float, prof: np.ndarray | None = None,
-                     brighter: bool = False) -> EdgeFeature | None:  # fmt: skip
+                     brighter: bool = False, ev: list | None = None) -> EdgeFeature | None:  # fmt: skip
     """The boundary's edge in a derivative profile d(t) across it (t towards the wing).
 
     ``t_coarse`` is where the silhouette's difference crosses its threshold. Of the edges
     (`edges._features`) whose outer flank lies within `_COARSE_PX` of it, the outermost is
     the boundary. A line is a marginal vein (its centre returned, kind "line") when it is
     at most `MAX_MARGIN_VEIN_PX` wide or the membrane ends under its centre
-    (`_membrane_under_centre`, from the intensity profile ``prof`` at t), else a band on
+    (`_membrane_under_centre`, from the log-intensity profile ``prof`` at t), else a band on
     the membrane (its outer flank returned, kind "step"); a step is a step. Returns the
     feature (offset along t) or None.
     """
+    if ev is None:
+        ev = edges._events(t, d[None], threshold, noise_d)[0]
     if brighter:
-        return _front_lit_feature(t, d, t_coarse, threshold, noise_d)
-    feats = edges._features(t, d, threshold, noise_d)
+        return _front_lit_feature(ev, t_coarse)
+    feats = edges._features(t, d, threshold, noise_d, ev)
     best = None
     for f in feats:
         w = f.width if f.kind == "line" else 0.0
@@ -246,16 +250,16 @@ def boundary_feature(t: np.ndarray, d: np.ndarray, t_coarse: float, threshold: f
     return f
 
 
-def _front_lit_feature(t, d, t_coarse, threshold, noise_d) -> EdgeFeature | None:
+def _front_lit_feature(ev: list, t_coarse: float) -> EdgeFeature | None:
     """`boundary_feature` where the wing is brighter than the background (front-lit).
 
     Going in from the background, a marginal vein centred on the outline is first darker
     than the background (its outer half over it: background x vein), then brighter (its
     inner half over the lit membrane), then the membrane: the outline, where the membrane
     ends, is the first rise, whether or not a dark rim comes before it; a bare margin is
-    that rise alone. Returns it as a step (offset along t) or None.
+    that rise alone. ``ev`` are the profile's gradient peaks (`edges._events`). Returns it
+    as a step (offset along t) or None.
     """
-    ev = edges._events(t, d[None], threshold, noise_d)[0]
     lo, hi = t_coarse - _COARSE_PX, t_coarse + _COARSE_PX + 0.5 * edges.MAX_LINE_WIDTH_PX
     rises = [e for e in ev if e[1] > 0 and lo <= e[0] <= hi]
     if not rises:
@@ -281,12 +285,16 @@ def _refine(img, sil: Silhouette, xy: np.ndarray, normals: np.ndarray, t_coarse:
     """Boundary features at points (m, 2) along normals (m, 2) (towards the wing): per row
     an `EdgeFeature` (offset along the normal) or None."""
     t, dd, prof = edges._cross_profiles(img, xy, normals, radius, with_profile=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        prof = np.log(np.maximum(prof, 1e-3))
     p_in = np.asarray(xy, np.float32) + 4.0 * np.asarray(normals, np.float32)
     brighter = edges._sample_xy(sil.diff, p_in[:, 0].copy(), p_in[:, 1].copy()) > 0
+    events = edges._events(t, dd, np.asarray(thresholds, float), np.asarray(noise_d, float))
     out = []
     for j in range(len(xy)):
         out.append(boundary_feature(t, dd[j], float(t_coarse[j]), float(thresholds[j]),
-                                    float(noise_d[j]), prof[j], bool(brighter[j])))  # fmt: skip
+                                    float(noise_d[j]), prof[j], bool(brighter[j]),
+                                    events[j]))  # fmt: skip
     return out
 
 
@@ -349,7 +357,9 @@ def boundary_candidates(img: np.ndarray, sil: Silhouette, curve: np.ndarray, *,
     Each crossing of the smoothed difference through its threshold along the curve is a
     coarse position; the boundary's edge there is located across it (`boundary_feature`,
     its direction from the image's structure tensor) and the point moved along the curve
-    onto it, then measured again on the edge itself. Veins get their centre fitted.
+    onto it, then measured again on the edge itself. A vein's centre is the midpoint of its
+    gradient peaks here (``fitted`` False): `edges.fit_candidates` fits it, for the chosen
+    candidates only (the fit is most of the cost).
     """
     if len(curve) < 2:
         return []
@@ -404,10 +414,6 @@ def boundary_candidates(img: np.ndarray, sil: Silhouette, curve: np.ndarray, *,
             continue
         n_e = normals[r]
         c = float(tan[r] @ n_e)
-        if f.kind == "line":
-            o = _fit_vein(img, xy[r], n_e, replace(f, offset=0.0))
-            xy[r] = xy[r] + (o / c) * tan[r]
-            s0[r] += o / c
         if not (arc[0] <= s0[r] <= arc[-1]):
             continue
         sin_a = abs(c)
@@ -415,7 +421,8 @@ def boundary_candidates(img: np.ndarray, sil: Silhouette, curve: np.ndarray, *,
         out.append(EdgeCandidate(xy=xy[r].copy(), arc=float(s0[r]), strength=f.strength,
                                  crossing_deg=ang, sigma_px=f.sigma_px / max(sin_a, 1e-3),
                                  kind=f.kind, coherence=float(coh[r]), normal=n_e.copy(),
-                                 tangent=tan[r].copy(), width=f.width, fitted=True))  # fmt: skip
+                                 tangent=tan[r].copy(), width=f.width,
+                                 fitted=f.kind != "line"))  # fmt: skip
     # Two coarse crossings may refine onto one edge: keep one.
     out.sort(key=lambda c: -c.strength)
     kept: list[EdgeCandidate] = []
