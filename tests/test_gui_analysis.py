@@ -68,7 +68,7 @@ def test_panel_runs_plots_saves_and_exports(qtbot, session, tmp_path):
     for curve, t in zip(curves, (0, 0.25, 0.5, 0.75), strict=True):
         np.testing.assert_allclose(curve.yData, r.incidence[frame_at_t_hat(r, t)])
     assert len(panel.p_inc.listDataItems()) == 3 and len(panel.p_camber.listDataItems()) == 3
-    assert panel.choice_combo.count() == len(r.point_names)
+    assert panel.choice_combo.count() == len(r.filtered.choices) == 1  # one per wing (default)
     # The mesh follows the frame (2D projections offscreen).
     panel.set_frame(20)
     assert not panel.mesh_view.gl_available
@@ -112,3 +112,23 @@ def test_main_window_has_the_analysis_menu_and_dock(qtbot):
     titles = [a.text() for a in w.menuBar().actions()]
     assert "&Analysis" in titles
     assert isinstance(w.analysis_panel, AnalysisPanel) and w.analysis_dock.widget() is w.analysis_panel
+
+
+def test_body_tab_plots_the_body_and_wing_angles(qtbot, tmp_path):
+    from test_analysis_body import _wing, free_flight
+
+    from wingdigitizer.analysis.pipeline import analyze_points
+
+    scene, names, X, (pitch, yaw, bank), _ = free_flight(n_beats=2)
+    r = analyze_points(names, X, _wing(scene), fps=scene.fps, cutoff=400.0)
+    panel = AnalysisPanel(_Window(None))
+    qtbot.addWidget(panel)
+    panel.set_result(r)
+    body = panel.p_body.listDataItems()
+    assert len(body) == 3 and len(panel.p_wbody.listDataItems()) == 3
+    np.testing.assert_allclose(body[0].yData, pitch, atol=1e-3)  # exact points, 400 Hz filter
+    panel.tabs.setCurrentWidget(panel.body_plots)
+    assert panel.save_plot(tmp_path / "body.png").stat().st_size > 5000
+    panel.set_result(analyze_points(names, X, _wing(scene, body=[]), fps=scene.fps,
+                                    cutoff=400.0))  # fmt: skip
+    assert not panel.p_body.listDataItems() and "three-point" in panel.p_body.titleLabel.text

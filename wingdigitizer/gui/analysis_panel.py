@@ -256,6 +256,16 @@ class AnalysisPanel(QtWidgets.QWidget):
         self.error_plots = ErrorPlots(window)  # figure 8 and RPE histograms (issue 14)
         self.tabs.addTab(self.error_plots, "errors")
         self.error_plots.reportChanged.connect(self._update_enabled)
+        # body kinematics (issue 23): the body's angles and the wing's in the body frame
+        self.body_plots = pg.GraphicsLayoutWidget()
+        self.p_body = self.body_plots.addPlot(row=0, col=0, title="body angles (deg)")
+        self.p_wbody = self.body_plots.addPlot(row=1, col=0, title="wing in the body frame (deg)")
+        self.p_wbody.setXLink(self.p_body)
+        self.p_wbody.setLabel("bottom", "time (s)")
+        for p in (self.p_body, self.p_wbody):
+            p.addLegend()
+            p.getAxis("bottom").enableAutoSIPrefix(False)
+        self.tabs.addTab(self.body_plots, "body")
         # Save and export.
         row = QtWidgets.QHBoxLayout()
         self.save_plot_button = QtWidgets.QPushButton("Save plot…")
@@ -391,7 +401,7 @@ class AnalysisPanel(QtWidgets.QWidget):
     def refresh_plots(self) -> None:
         r = self.result
         for p in (self.span_plot.getPlotItem(), self.p_inc, self.p_twist, self.p_camber,
-                  self.p_cut):  # fmt: skip
+                  self.p_cut, self.p_body, self.p_wbody):  # fmt: skip
             for item in list(p.listDataItems()):
                 p.removeItem(item)
             if p.legend is not None:
@@ -435,11 +445,27 @@ class AnalysisPanel(QtWidgets.QWidget):
             ok = np.isfinite(cut[:, a])
             self.p_cut.plot(x[ok], cut[ok, a], pen=None, symbol=sym, symbolBrush=col,
                             symbolSize=6)  # fmt: skip
+        self._plot_body(r)
         ax = self.p_cut.getAxis("bottom")
         step = max(1, len(names) // 12)
         ax.setTicks([[(i, names[i]) for i in range(0, len(names), step)]])
         self._plot_autocorrelation()
         self.set_frame(self._frame)
+
+    def _plot_body(self, r: AnalysisResult) -> None:
+        """Body pitch, yaw, bank and the wing's stroke, deviation, pitch against time."""
+        if r.body is None:
+            self.p_body.setTitle("body angles: give the wing definition's three-point 'body'")
+            return
+        self.p_body.setTitle("body angles (deg)")
+        cols = ("#e05252", "#52b352", "#5288e0")
+        for (name, y), c in zip((("pitch", r.body.pitch_deg), ("yaw", r.body.yaw_deg),
+                                 ("bank", r.body.bank_deg)), cols, strict=True):  # fmt: skip
+            self.p_body.plot(r.time_s, y, pen=pg.mkPen(c, width=2), name=name, connect="finite")
+        for (name, key), c in zip((("stroke", "stroke_deg"), ("deviation", "deviation_deg"),
+                                   ("pitch", "pitch_deg")), cols, strict=True):  # fmt: skip
+            self.p_wbody.plot(r.time_s, r.wing_angles[key], pen=pg.mkPen(c, width=2), name=name,
+                              connect="finite")  # fmt: skip
 
     def _plot_autocorrelation(self, *_args) -> None:
         p = self.p_ac
@@ -500,7 +526,8 @@ class AnalysisPanel(QtWidgets.QWidget):
         """The graphics item of the visible tab (for saving)."""
         i = self.tabs.currentIndex()
         return [self.span_plot.getPlotItem(), self.time_plots.ci, self.filter_plots.ci,
-                self.mesh_view.layout_widget.ci, self.error_plots.plots.ci][i]  # fmt: skip
+                self.mesh_view.layout_widget.ci, self.error_plots.plots.ci,
+                self.body_plots.ci][i]  # fmt: skip
 
     def save_plot(self, path: str | os.PathLike) -> Path:
         """Save the visible plot as PNG or SVG (by the extension)."""
