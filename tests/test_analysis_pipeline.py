@@ -56,10 +56,11 @@ def test_whole_pipeline_incidence_within_one_degree(demo):
     truth = exact_sections(scene, r.frames[sub], r.stations, chordlines=r.wing.chordlines)
     e = wrap_deg(r.incidence[sub] - truth["incidence"])
     # 0.3 px clicks in 4 cameras, triangulated, auto-filtered, fitted. Tolerance 1 deg RMS
-    # (the issue); measured 0.13 deg RMS overall, <= 0.16 at any station.
+    # (the issue); measured 0.155 deg RMS overall, <= 0.184 at any station (one cut-off for
+    # the wing, 105.9 Hz, matlab convention; per point, two-pass: 0.13 and 0.16).
     assert np.sqrt(np.mean(e**2)) < 1.0
     assert np.sqrt(np.mean(e**2, 0)).max() < 1.0
-    # Camber and twist come along: measured 0.30 percentage points and 0.13 deg RMS.
+    # Camber and twist come along: measured 0.28 percentage points and 0.13 deg RMS.
     assert np.sqrt(np.mean((r.camber[sub] - truth["camber"]) ** 2)) < 1.0
     assert np.sqrt(np.mean(wrap_deg(r.twist[sub] - truth["twist"]) ** 2)) < 0.5
     # Cut-offs: chosen per point, every residual white, in the band the paper used (150 Hz

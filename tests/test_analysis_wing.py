@@ -228,8 +228,8 @@ def test_paper_incidence_is_the_default_and_the_old_one_is_named(chordlines):
                          definition="long-axis-rotation")  # fmt: skip
     e = np.abs(wrap_deg(r.incidence[sub] - paper["incidence"]))
     e_old = np.abs(wrap_deg(r_old.incidence[sub] - rot["incidence"]))
-    # Exact points, splines through them: tolerance 0.5 deg at any value (measured max 0.11
-    # sagittal, 0.2 perpendicular; the old definition against its own truth 0.19 / 0.2).
+    # Exact points, splines through them: tolerance 0.5 deg at any value (measured max 0.08
+    # sagittal, 0.10 perpendicular; the old definition against its own truth 0.17 / 0.20).
     assert e.max() < 0.5 and e_old.max() < 0.5, (e.max(), e_old.max())
     # The two definitions are different numbers (sagittal, measured: median 1.7 deg apart,
     # 28.9 at the 95th percentile; frame 44 reads -12.9 at 10 % span where the old read +16.2).
