@@ -162,9 +162,13 @@ def build_report(
                                 [used.source(k, i) for k, i in np.ndindex(*base_valid.shape[:2])],
                                 base_valid.shape[1])  # fmt: skip
     sem_ppm = (1e6 * validation.spacing_sem / validation.pitch) if validation is not None else 0
-    if validation is not None and abs(validation.scale_error_ppm) > max(500, 3 * sem_ppm):
-        warnings.append(f"held-out dot spacing is {validation.scale_error_ppm:+.0f} ppm from the "
-                        "nominal pitch")  # fmt: skip
+    # the scale error less the spacing's expected noise bias (validate.py)
+    scale_ppm = None if validation is None else (
+        validation.scale_error_corrected_ppm if np.isfinite(validation.scale_error_corrected_ppm)
+        else validation.scale_error_ppm)  # fmt: skip
+    if validation is not None and abs(scale_ppm) > max(500, 3 * sem_ppm):
+        warnings.append(f"held-out dot spacing is {scale_ppm:+.0f} ppm from the "
+                        "nominal pitch (its expected noise bias removed)")  # fmt: skip
     n_c = len(cams)
     if origin_grid:
         frame = (f"grid of instant {origin_grid!r}: origin at dot (0, 0), x along its rows "
@@ -446,6 +450,11 @@ def format_report(report: dict) -> str:
         L.append(f"    mean dot spacing {v['mean_spacing_mm']:.5f} mm (nominal "
                  f"{v['nominal_pitch_mm']:g}; {v['scale_error_ppm']:+.1f} ppm, standard error "
                  f"{1e6 * v['mean_spacing_sem_mm'] / v['nominal_pitch_mm']:.1f} ppm)")
+        if v.get("expected_noise_bias_ppm") is not None:
+            L.append(f"    of which expected from the held-out dots' noise "
+                     f"({v['noise_px']:.3f} px): {v['expected_noise_bias_ppm']:+.1f} ppm (a noisy "
+                     f"spacing reads long); corrected scale error "
+                     f"{v['scale_error_corrected_ppm']:+.1f} ppm")  # fmt: skip
         L.append(f"    correlation of spacing with x, y, z: {corr}")
         r = v["rpe"]
         L.append(f"    held-out RPE (px): mean {_fmt(r['mean'])}, RMS {_fmt(r['rms'])}, "

@@ -8,6 +8,17 @@ for 2 mm); the correlation of the local spacing with the x, y and z of the
 dots shows scale varying across the volume, as an unmodelled lens
 distortion would make it.
 
+The distance between two noisy points is biased upwards: with ``D`` the
+error of the difference of the two dots (covariance ``S``, the sum of theirs)
+and ``u`` the unit vector between them, ``E|d u + D| = d + (tr S - u^T S u)
+/ (2 d)`` to second order (the error across the pair lengthens it, whatever
+its sign). `HoldoutValidation.expected_noise_bias_ppm` is that bias for the
+held-out dots' own first-order covariances at the image noise their RPEs
+imply (degrees of freedom corrected: ``(2k - 3) sigma^2`` of squared residual
+over a dot's ``k`` cameras), and ``scale_error_corrected_ppm`` the scale
+error with it removed (issue 23: at the paper's 0.515 px the bias alone is
+several hundred ppm on a 2 mm pitch).
+
 `dot_centre_bias` is the perspective bias of a circular dot's image: the
 centre of the ellipse that a circle projects to is not the projection of the
 circle's centre. For a dot of diameter d px seen at 45 degrees by a camera
@@ -82,6 +93,8 @@ class HoldoutValidation:
     pitch: float
     camera_names: tuple[str, ...]
     rpe_threshold: float | None = None
+    expected_noise_bias_ppm: float = float("nan")
+    noise_px: float = float("nan")
 
     @property
     def n_excluded(self) -> int:
@@ -99,6 +112,11 @@ class HoldoutValidation:
     def scale_error_ppm(self) -> float:
         """(mean spacing / pitch - 1) x 1e6."""
         return (self.mean_spacing / self.pitch - 1.0) * 1e6
+
+    @property
+    def scale_error_corrected_ppm(self) -> float:
+        """`scale_error_ppm` less the spacing's expected noise bias."""
+        return self.scale_error_ppm - self.expected_noise_bias_ppm
 
     @property
     def spacing_sem(self) -> float:
@@ -124,6 +142,11 @@ class HoldoutValidation:
             "spacing_std_mm": float(np.std(sp, ddof=1)) if sp.size > 1 else None,
             "mean_spacing_sem_mm": self.spacing_sem,
             "scale_error_ppm": self.scale_error_ppm,
+            "noise_px": None if not np.isfinite(self.noise_px) else self.noise_px,
+            "expected_noise_bias_ppm": (None if not np.isfinite(self.expected_noise_bias_ppm)
+                                        else self.expected_noise_bias_ppm),
+            "scale_error_corrected_ppm": (None if not np.isfinite(self.scale_error_corrected_ppm)
+                                          else self.scale_error_corrected_ppm),
             "correlation_with_xyz": [None if not np.isfinite(c) else float(c)
                                      for c in self.correlation],  # fmt: skip
             "rpe": rpe_stats(self.rpe),
@@ -160,7 +183,7 @@ def validate_holdout(
     X = np.full((ni, npts, 3), np.nan)
     rpe = np.full((nc, ni, npts), np.nan)
     pairs = _grid_pairs(*grid_shape)
-    spacing, mids = [], []
+    spacing, mids, pair_cov = [], [], []
     for i in range(ni):
         X[i], rpe[:, i] = rig.triangulate(uv[:, i])
         Xi = X[i].copy()
@@ -170,6 +193,29 @@ def validate_holdout(
         ok = np.isfinite(a).all(1) & np.isfinite(b).all(1)
         spacing.append(np.linalg.norm(a[ok] - b[ok], axis=1))
         mids.append(0.5 * (a[ok] + b[ok]))
+        pair_cov.append((i, pairs[ok], a[ok] - b[ok]))
+    # the spacing's expected noise bias (module docstring)
+    bias_ppm, sigma = float("nan"), float("nan")
+    seen = np.isfinite(uv).all(-1)  # (nc, ni, npts)
+    k = seen.sum(0)
+    use = np.isfinite(rpe) & (k >= 2)[None]
+    if use.any() and np.sum(2 * k[k >= 2] - 3) > 0:
+        kk = k[k >= 2]
+        sigma = float(np.sqrt(np.mean(rpe[use] ** 2)) / np.sqrt(np.sum(2 * kk - 3) / np.sum(kk)))
+        num, n = 0.0, 0
+        for i, pr, dv in pair_cov:
+            if not len(pr):
+                continue
+            cov = rig.reconstruct(uv[:, i], sigma=sigma).covariance
+            S = cov[pr[:, 0]] + cov[pr[:, 1]]
+            d = np.linalg.norm(dv, axis=1)
+            u = dv / d[:, None]
+            b = (np.trace(S, axis1=1, axis2=2) - np.einsum("mi,mij,mj->m", u, S, u)) / (2 * d)
+            fin = np.isfinite(b)
+            num += float(np.sum(b[fin]))
+            n += int(fin.sum())
+        if n:
+            bias_ppm = 1e6 * (num / n) / float(pitch)
     return HoldoutValidation(
         instants=tuple(instants),
         X=X,
@@ -179,6 +225,8 @@ def validate_holdout(
         pitch=float(pitch),
         camera_names=rig.names,
         rpe_threshold=rpe_threshold,
+        expected_noise_bias_ppm=bias_ppm,
+        noise_px=sigma,
     )
 
 

@@ -101,7 +101,8 @@ def _bisect(fun, lo, hi, n_iter: int = 44):
 
 def exact_sections(scene: WingScene, frames, stations, *, chordlines: str,
                    vertical=(0.0, 0.0, 1.0), sagittal_normal=(0.0, 1.0, 0.0),
-                   n_chord: int = 81, definition: str = "paper") -> dict[str, np.ndarray]:  # fmt: skip
+                   n_chord: int = 81, definition: str = "paper",
+                   root=None) -> dict[str, np.ndarray]:  # fmt: skip
     """Incidence, twist and camber of the analytic (right) wing by the analysis's definitions.
 
     Parameters
@@ -113,6 +114,9 @@ def exact_sections(scene: WingScene, frames, stations, *, chordlines: str,
         ``perpendicular-to-long-axis`` or ``parallel-to-sagittal-plane``.
     sagittal_normal : array_like (3,)
         The sagittal plane's normal towards the insect's left.
+    root : array_like (3,) or (F, 3), optional
+        The root point (default the scene's hinge; give the digitized root's world position
+        per frame for a scene on a moving body).
     definition : {"paper", "long-axis-rotation"}
         The incidence (`wingdigitizer.analysis.angles`, written out again here):
         ``"paper"`` with sagittal chords ``atan2(d . u, d . f)``, ``f = unit(n x z)``,
@@ -129,7 +133,8 @@ def exact_sections(scene: WingScene, frames, stations, *, chordlines: str,
     f = np.atleast_1d(np.asarray(frames, float))
     st = np.atleast_1d(np.asarray(stations, float))
     z = np.asarray(vertical, float)
-    root = np.asarray(scene.hinge)
+    root = np.broadcast_to(np.asarray(scene.hinge if root is None else root, float),
+                           (len(f), 3))  # fmt: skip
     tip = scene.tip(f)  # (F, 3)
     L = np.linalg.norm(tip - root, axis=1)
     e_s = (tip - root) / L[:, None]
@@ -140,7 +145,7 @@ def exact_sections(scene: WingScene, frames, stations, *, chordlines: str,
         n = e_s
     ff = np.broadcast_to(f[:, None], (len(f), len(st)))
     nn = n[:, None, :]
-    Q = root + (st[None, :, None] * L[:, None, None]) * e_s[:, None, :]  # (F, K, 3)
+    Q = root[:, None, :] + (st[None, :, None] * L[:, None, None]) * e_s[:, None, :]  # (F, K, 3)
 
     def plane(X):
         return np.sum((X - Q) * nn, -1)
