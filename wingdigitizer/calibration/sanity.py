@@ -54,7 +54,10 @@ def absurd_reasons(report: dict) -> list[str]:
                 out.append(f"{name}: {p} = {v:.4g} +- {se:.3g}{unit}: the standard error is "
                            f"{100 * se / ref:.0f}% of {'it' if p in ('c', 'a') else 'c'} "
                            f"(at most {100 * MAX_RELATIVE_SE:.0f}%)")  # fmt: skip
-    wl = report.get("wand_length") or {}
+    wl = dict(report.get("wand_length") or {})
+    scr = ((report.get("wand_points") or {}).get("screened") or {}).get("sd_percent")
+    if scr is not None and (wl.get("sd_percent") is None or scr > wl["sd_percent"]):
+        wl["sd_percent"] = scr  # every usable frame, not only the adjusted ones
     if wl.get("sd_percent") is not None and wl["sd_percent"] > MAX_WAND_SD:
         out.append(f"the wand's length, triangulated frame by frame, varies by "
                    f"{wl['sd_percent']:.0f}% (SD; at most {MAX_WAND_SD:.0f}%): wrong "

@@ -57,6 +57,7 @@ from wingdigitizer.geometry.rotation import matrix_to_rodrigues
 
 __all__ = [
     "WandCalibrationResult",
+    "wand_points_score",
     "calibrate_wand",
     "estimate_principal_distances",
     "initial_cameras",
@@ -312,6 +313,57 @@ def _screened(rig: CameraRig, uv: np.ndarray, threshold: float | None):
         n_dropped += int(bad.sum())
         X, rpe = _triangulate(rig, uv)
     return X, n_dropped
+
+
+def wand_points_score(rig: CameraRig, wand_uv: np.ndarray, wand_length: float, *,
+                      threshold: float | None = None) -> dict:
+    """A rig scored on a wand's own points over every usable frame, by free triangulation.
+
+    Every frame whose two ends are each seen by 2 or more cameras is usable; each end is
+    triangulated freely (the wand length not imposed) from all its observations. Gives the
+    per-camera RMS RPE of the wand points, and the length's mean and SD, over all usable
+    frames (``all``) and, with ``threshold`` (px), after each end's views beyond it are
+    dropped worst first (``screened``; frames left with an end in fewer than 2 views are
+    not scored, and counted). The same figures for any rig (ours, a DLT's) on the same
+    observations: the comparison easyWand's users make.
+
+    ``wand_uv`` (n_cameras, n_frames, 2, 2) px, NaN unseen; ``wand_length`` mm.
+    """
+    uv = np.asarray(wand_uv, float)
+    nc = uv.shape[0]
+    seen = np.isfinite(uv).all(-1)
+    usable = (seen.sum(0) >= 2).all(-1)
+    u = uv[:, usable].reshape(nc, -1, 2)
+    names = list(rig.names)
+
+    def stats(X, rpe, n_frames):
+        L = np.linalg.norm(np.diff(X.reshape(-1, 2, 3), axis=1)[:, 0], axis=1)
+        ok = np.isfinite(L)
+        with np.errstate(invalid="ignore"):
+            per = {n: _f(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else None
+                   for n, r in zip(names, rpe, strict=True)}  # fmt: skip
+        return {"n_frames": int(ok.sum()), "n_frames_not_scored": int(n_frames - ok.sum()),
+                "rms_rpe_px": _f(np.sqrt(np.nanmean(rpe**2))) if np.isfinite(rpe).any()
+                else None, "per_camera_rms_px": per,
+                "mean_length_mm": _f(np.mean(L[ok])) if ok.any() else None,
+                "sd_mm": _f(np.std(L[ok], ddof=1)) if ok.sum() > 1 else None,
+                "sd_percent": _f(100 * np.std(L[ok], ddof=1) / wand_length)
+                if ok.sum() > 1 else None}  # fmt: skip
+
+    n = int(usable.sum())
+    X, rpe = _triangulate(rig, u)
+    out = {"n_usable_frames": n, "all": stats(X, rpe, n),
+           "note": "every frame with both ends in 2+ cameras, each end triangulated freely "
+           "(length not imposed) with the final cameras"}  # fmt: skip
+    if threshold is not None:
+        Xs, n_drop = _screened(rig, u, threshold)
+        ok = np.isfinite(Xs).all(-1)
+        _, rpe_s = _triangulate(rig, np.where(ok[None, :, None], u, np.nan))
+        with np.errstate(invalid="ignore"):
+            rpe_s = np.where(rpe_s <= threshold, rpe_s, np.nan)
+        out["screened"] = {**stats(Xs, rpe_s, n), "threshold_px": float(threshold),
+                           "n_observations_dropped": int(n_drop)}  # fmt: skip
+    return out
 
 
 def _start_rms(cams: list[Camera], X: np.ndarray, uv: np.ndarray) -> float:
@@ -711,13 +763,20 @@ def _calibrate(
             holdout_stats = {
                 "_rpe": rpe_h,
                 "per_camera_rms_px": dict(zip(names, per_h, strict=True)),
-                "n_frames": int(ok.sum()), "n_observations_screened_out": n_drop_h,
+                "n_held_out": int(len(hold)),
+                "n_frames": int(ok.sum()),
+                "n_frames_not_scored": int(len(hold) - ok.sum()),
+                "n_observations_screened_out": n_drop_h,
                 "mean_length_mm": _f(np.mean(lh[ok])),
                 "mean_error_mm": _f(np.mean(err)), "sd_mm": _f(np.std(err, ddof=1)),
                 "rms_error_mm": _f(np.sqrt(np.mean(err**2))),
                 "mean_error_percent": _f(100 * np.mean(err) / wand_length),
                 "rms_rpe_px": _f(np.sqrt(np.nanmean(rpe_h**2))),
             }
+    wand_points = None
+    if has_wand:
+        # The wand's own points over every usable frame (calibration and held-out alike).
+        wand_points = wand_points_score(rig, wand, float(wand_length), threshold=threshold)
     if pts_hold.shape[1]:
         # Held-out points (self-calibration): triangulated with the final cameras, screened
         # as the adjustment's observations were; their RPE is the check.
@@ -765,6 +824,7 @@ def _calibrate(
                           "dropped_fewer_than_2_cameras": n_wand_dropped},
         "n_points": int(pts_uv.shape[1]),
         "wand_length": wand_stats,
+        "wand_points": wand_points,
         "holdout": holdout_stats,
         "rpe": {"rms_px": _f(np.sqrt(np.mean(res.rpe**2))), "sigma0_px": _f(res.sigma0),
                 "per_camera_rms_px": {n: _f(v) for n, v in zip(names, rms_cam, strict=True)}},
@@ -1002,6 +1062,17 @@ def format_wand_report(report: dict) -> str:
         lines.append(f"wand length: given {w['given_mm']:.4g} mm; triangulated mean "
                      f"{w['mean_mm']:.4f} mm, SD {w['sd_mm']:.4f} mm ({w['sd_percent']:.3f}%) "
                      f"over {w['n_frames']} frames")  # fmt: skip
+    wp = report.get("wand_points")
+    if wp:
+        for key, what in (("all", "all observations"), ("screened", "outliers screened")):
+            st = wp.get(key)
+            if not st or st.get("sd_percent") is None:
+                continue
+            per = ", ".join(f"{n} {v:.3f}" for n, v in st["per_camera_rms_px"].items()
+                            if v is not None)  # fmt: skip
+            lines.append(f"wand points, every usable frame ({st['n_frames']} of "
+                         f"{wp['n_usable_frames']}, {what}), free triangulation: length SD "
+                         f"{st['sd_percent']:.3f}%, RPE per camera {per}")  # fmt: skip
     if report.get("n_points"):
         lines.append(f"points: {report['n_points']}")
     r = report["rpe"]
@@ -1018,6 +1089,10 @@ def format_wand_report(report: dict) -> str:
         lines.append(f"held-out points ({h['n_points']}): RPE RMS {h['rms_rpe_px']:.3f} px; per "
                      f"camera {per}")  # fmt: skip
     elif h:
+        if h.get("n_frames_not_scored"):
+            lines.append(f"held-out wand frames: {h['n_held_out']} held out, {h['n_frames']} "
+                         f"scored ({h['n_frames_not_scored']} left with an end in fewer than 2 "
+                         "views after screening)")  # fmt: skip
         lines.append(f"held-out wand frames ({h['n_frames']}): length error mean "
                      f"{h['mean_error_mm']:+.4f} mm ({h['mean_error_percent']:+.3f}%), SD "
                      f"{h['sd_mm']:.4f} mm, RMS {h['rms_error_mm']:.4f} mm; RPE RMS "

@@ -94,3 +94,57 @@ def wand_scene(rig: CameraRig | None = None, *, n_frames: int = 300, wand_length
         bg_uv[k][~cam.in_image(bg_uv[k])] = np.nan
     bg_uv = bg_uv + rng.normal(scale=noise_px, size=bg_uv.shape)
     return WandScene(rig, ends, uv, uv_true, bg, bg_uv, float(wand_length), float(noise_px))
+
+
+def troubled_wand_sequence(rig: CameraRig | None = None, *, n_frames: int = 240,
+                           wand_length: float = 200.0, radius: float = 300.0,
+                           noise_px: float = 0.4, misclick_fraction: float = 0.02,
+                           misclick_px: tuple[float, float] = (8.0, 40.0),
+                           hidden_fraction: float = 0.08, lag_camera: int | None = 2,
+                           lag_frames: float = 0.5, seed: int = 0) -> WandScene:  # fmt: skip
+    """A wand waved smoothly through the volume, digitized with the troubles of real data.
+
+    The wand's centre follows a Lissajous path in a ball of ``radius`` mm and turns twice
+    over the sequence, so that consecutive frames are near each other, as in a video (its
+    ends move about 7 px per frame in the default rig at 240 frames). On top of ``noise_px`` per axis:
+
+    - mis-clicks: ``misclick_fraction`` of the observations moved by ``misclick_px`` px
+      (uniform in that range, random direction): a click on the wrong end or on a blur;
+    - an end hidden: ``hidden_fraction`` of each camera's (frame, end) observations missing
+      (behind the wand, out of the image, not digitized);
+    - unsynchronised: camera ``lag_camera`` (0-based, None for none) sees each frame
+      ``lag_frames`` frames late (a trigger offset), so its points are where the wand was
+      then.
+
+    ``uv_true`` are the synchronised noise-free projections, ``ends`` the true ends.
+    """
+    rig = wand_rig() if rig is None else rig
+    rng = np.random.default_rng(seed)
+    ph = rng.uniform(0, 2 * np.pi, 6)
+
+    def ends_at(t):
+        t = np.asarray(t, float)
+        w = 2 * np.pi / n_frames
+        centre = 0.75 * radius * np.stack([np.sin(w * t + ph[0]), np.sin(1.3 * w * t + ph[1]),
+                                           np.sin(1.7 * w * t + ph[2])], -1)  # fmt: skip
+        th = 2 * w * t + ph[3]
+        phi = 0.9 * np.sin(1.1 * w * t + ph[4])
+        u = np.stack([np.cos(phi) * np.cos(th), np.cos(phi) * np.sin(th), np.sin(phi)], -1)
+        return np.stack([centre - 0.5 * wand_length * u, centre + 0.5 * wand_length * u], -2)
+
+    f = np.arange(n_frames, dtype=float)
+    ends = ends_at(f)
+    uv_true = rig.project(ends)  # (nc, nf, 2, 2)
+    uv = uv_true.copy()
+    if lag_camera is not None:
+        uv[lag_camera] = rig.cameras[lag_camera].project(ends_at(f + lag_frames))
+    uv = uv + rng.normal(scale=noise_px, size=uv.shape)
+    for k, cam in enumerate(rig.cameras):
+        uv[k][~cam.in_image(uv_true[k])] = np.nan
+    m = rng.random(uv.shape[:3]) < misclick_fraction
+    ang = rng.uniform(0, 2 * np.pi, int(m.sum()))
+    mag = rng.uniform(*misclick_px, int(m.sum()))
+    uv[m] += np.stack([np.cos(ang), np.sin(ang)], -1) * mag[:, None]
+    uv[rng.random(uv.shape[:3]) < hidden_fraction] = np.nan
+    return WandScene(rig, ends, uv, uv_true, np.zeros((0, 3)),
+                     np.zeros((rig.n_cameras, 0, 2)), wand_length, noise_px)
