@@ -49,6 +49,8 @@ POINTS_PER_VIEW = 50
 #: Views per camera used for the choice (spread evenly over the instants), and points per
 #: held-out view scored.
 MAX_VIEWS = 16
+#: ... or as many views as hold this many (thinned) points.
+POINT_BUDGET = 800
 SCORED_PER_VIEW = 150
 #: Folds of the cross-validation (fewer when a camera has fewer views).
 FOLDS = 3
@@ -194,7 +196,9 @@ def choose_models_planar(
                 per_view.append(m)
         vidx = [i for i in np.flatnonzero(views)
                 if (valid[k, i] & np.isfinite(uv[k, i]).all(-1)).sum() >= 8]  # fmt: skip
-        keep = _thin(len(vidx), MAX_VIEWS)
+        # At most MAX_VIEWS views, more when they have few points (a small board's).
+        med = int(np.median([len(m) for m in per_view])) if per_view else 1
+        keep = _thin(len(vidx), max(MAX_VIEWS, POINT_BUDGET // max(min(med, POINTS_PER_VIEW), 1)))
         vidx = [vidx[j] for j in keep]
         per_view = [per_view[j] for j in keep]
         if len(vidx) < 3:
