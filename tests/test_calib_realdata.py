@@ -123,7 +123,7 @@ def test_left_camera_defaults_choose_a_lens_and_keep_the_good_corners(corners, t
     assert {c["model"] for c in sel["candidates"]} >= {"none", "radial", "brown", "rational"}
     assert all(c["held_out_rms_px"] is not None for c in sel["candidates"])
     assert "held-out RMS" in printed and "[brown" in printed
-    # Measured held-out RMS: none 0.657, radial 0.217, brown 0.204, rational 0.206
+    # Measured held-out RMS: none 0.656, radial 0.220, brown 0.206, rational 0.206
     # (undetermined: its radial map folds back), brown + aspect 0.207: brown is chosen.
     assert sel["model"] == "brown" and not sel["aspect"]
     assert rep["outliers"]["n_rejected"] == 0  # measured 0 (the 'none' default rejected 27)

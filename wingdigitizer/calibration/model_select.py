@@ -45,13 +45,13 @@ CAP_SIGMA = 5.0
 #: undetermined (c, u0, v0, the aspect ratio's fy).
 MAX_RELATIVE_SE = 0.05
 #: Points per view used for the choice (thinned evenly over the target).
-POINTS_PER_VIEW = 50
+POINTS_PER_VIEW = 32
 #: Views per camera used for the choice (spread evenly over the instants), and points per
 #: held-out view scored.
 MAX_VIEWS = 16
 #: ... or as many views as hold this many (thinned) points.
-POINT_BUDGET = 800
-SCORED_PER_VIEW = 150
+POINT_BUDGET = 512
+SCORED_PER_VIEW = 100
 #: Folds of the cross-validation (fewer when a camera has fewer views).
 FOLDS = 3
 _RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
