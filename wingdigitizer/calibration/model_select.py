@@ -45,11 +45,13 @@ CAP_SIGMA = 5.0
 #: undetermined (c, u0, v0, the aspect ratio's fy).
 MAX_RELATIVE_SE = 0.05
 #: Points per view used for the choice (thinned evenly over the target).
-POINTS_PER_VIEW = 50
+POINTS_PER_VIEW = 32
 #: Views per camera used for the choice (spread evenly over the instants), and points per
 #: held-out view scored.
 MAX_VIEWS = 16
-SCORED_PER_VIEW = 150
+#: ... or as many views as hold this many (thinned) points.
+POINT_BUDGET = 512
+SCORED_PER_VIEW = 100
 #: Folds of the cross-validation (fewer when a camera has fewer views).
 FOLDS = 3
 _RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
@@ -194,7 +196,9 @@ def choose_models_planar(
                 per_view.append(m)
         vidx = [i for i in np.flatnonzero(views)
                 if (valid[k, i] & np.isfinite(uv[k, i]).all(-1)).sum() >= 8]  # fmt: skip
-        keep = _thin(len(vidx), MAX_VIEWS)
+        # At most MAX_VIEWS views, more when they have few points (a small board's).
+        med = int(np.median([len(m) for m in per_view])) if per_view else 1
+        keep = _thin(len(vidx), max(MAX_VIEWS, POINT_BUDGET // max(min(med, POINTS_PER_VIEW), 1)))
         vidx = [vidx[j] for j in keep]
         per_view = [per_view[j] for j in keep]
         if len(vidx) < 3:
