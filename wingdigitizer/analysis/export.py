@@ -40,7 +40,7 @@ ParaView ``.pvd`` time series, PLY, or OBJ).
     /mesh                  attrs n_span, n_chord, layout ("rows" or "vertices")
     /mesh/stations         (F, n_span) float32; /mesh/incidence_deg (F, n_span) float32
     spline surfaces (layout "rows", format 2): the meshes are rebuilt on demand
-    (`read_meshes`, `rebuild_meshes`; 1,000 frames in well under a second) from
+    (`read_meshes`, `rebuild_meshes`, `ResultsFile.mesh`: ~1 ms a 100 x 100 mesh) from
     /mesh/leading_edge, chord_vector, normal_vector   (F, n_span, 3) float64 mm: each mesh
                            row's leading-edge point, chord vector (LE to TE) and in-plane
                            normal (dorsal) times the chord
@@ -355,8 +355,11 @@ def read_meshes(h5, frames=None) -> np.ndarray:
 class ResultsFile:
     """A ``results.h5`` read back as far as `write_meshes` needs (``frames``, ``time_s``,
     ``valid``, ``n_span``, ``n_chord``, ``wing.name``, ``mesh(i)``, ``mesh_stations(i)``,
-    ``mesh_incidence(i)``): meshes are written from the file, rebuilt on demand, without
-    running the analysis again (the batch runner's ``meshes`` step)."""
+    ``mesh_incidence(i)``): meshes are written from the file, each rebuilt when asked for
+    (the rows in memory are ~10 KB a frame), without running the analysis again (the batch
+    runner's ``meshes`` step)."""
+
+    _ROWS = ("leading_edge", "chord_vector", "normal_vector", "camber_coef", "span_range")
 
     def __init__(self, path: str | os.PathLike) -> None:
         import h5py
@@ -376,16 +379,24 @@ class ResultsFile:
                 self.wing = wing_definition_from_dict(json.loads(h.attrs["wing"]))
                 self._stations = m["stations"][()].astype(float)
                 self._incidence = m["incidence_deg"][()].astype(float)
-                self._meshes = read_meshes(h)
-        except OSError as e:
+                self._rows = None if "vertices" in m else {n: m[n][()] for n in self._ROWS}
+        except (OSError, KeyError) as e:
             raise InputError(f"cannot read the results file ({e})", path=self.path) from None
+
+    def mesh(self, i: int) -> np.ndarray | None:
+        if not self.valid[i]:
+            return None
+        if self._rows is None:  # stored vertices (template fits, format 1)
+            import h5py
+
+            with h5py.File(self.path, "r") as h:
+                return np.asarray(h["mesh/vertices"][i], float)
+        r = self._rows
+        return rebuild_meshes(*(r[n][i:i + 1] for n in self._ROWS), self.n_chord)[0]
 
     @property
     def n_frames(self) -> int:
         return len(self.frames)
-
-    def mesh(self, i: int) -> np.ndarray | None:
-        return self._meshes[i] if self.valid[i] else None
 
     def mesh_stations(self, i: int) -> np.ndarray | None:
         return self._stations[i] if self.valid[i] else None
