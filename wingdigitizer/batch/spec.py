@@ -394,3 +394,52 @@ def _check_analyze(a: dict, label: str, problems: list[str]) -> None:
 
 def settings_json(rec: Recording) -> str:
     return json.dumps(rec.settings(), sort_keys=True)
+
+
+# ------------------------------------------------------------------ writing a spec
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string is a JSON string for these characters
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {type(v).__name__} to a spec")
+
+
+def spec_text(projects, *, folder, defaults: dict | None = None,
+              names: dict | None = None) -> str:  # fmt: skip
+    """A spec (TOML text) for ``projects`` (paths), relative to ``folder`` where they are
+    below it, with ``defaults`` as its [defaults] table (keys as in `SETTING_KEYS`) and
+    optional ``names`` {project path: name}. What File > Batch... writes; `load_spec` reads
+    it back."""
+    folder = Path(folder).absolute()
+    lines = ["# wingdigitizer batch spec (docs/batch.md)", "[defaults]"]
+    for k, v in (defaults or {}).items():
+        if v is not None and v != {}:
+            lines.append(f"{k} = {_toml_value(v)}")
+    taken: set[str] = set()
+    for p in projects:
+        p = Path(p).absolute()
+        try:
+            rel = p.relative_to(folder).as_posix()
+        except ValueError:
+            rel = str(p)
+        lines += ["", "[[recording]]", f"project = {_toml_value(rel)}"]
+        name = (names or {}).get(str(p)) or (names or {}).get(p)
+        stem = re.sub(r"[^A-Za-z0-9._+-]", "_", p.stem) or "recording"
+        if not _NAME_OK.match(stem):
+            stem = "r" + stem
+        if name is None and (stem in taken or stem != p.stem):
+            k, name = 2, f"{stem}-2" if stem in taken else stem
+            while name in taken:
+                k += 1
+                name = f"{stem}-{k}"
+        if name is not None:
+            lines.append(f"name = {_toml_value(name)}")
+        taken.add(name or stem)
+    return "\n".join(lines) + "\n"

@@ -32,6 +32,7 @@ from wingdigitizer.gui import help_dialog, messages, point_dialogs, view_state, 
 from wingdigitizer.gui import preferences as prefs_mod
 from wingdigitizer.gui.actions import ActionSpec, default_actions
 from wingdigitizer.gui.analysis_panel import install_analysis
+from wingdigitizer.gui.batch_dialog import install_batch
 from wingdigitizer.gui.bridge import ModelBridge
 from wingdigitizer.gui.camera_view import CameraView, DisplayLevels
 from wingdigitizer.gui.frame_panels import FramePanels
@@ -126,6 +127,7 @@ class MainWindow(QtWidgets.QMainWindow):
         install_analysis(self)  # the Analysis menu and dock (gui/analysis_panel.py)
         install_motion_hints(self)  # previous / predicted position after a step (gui/motion_hints.py)
         install_wand_calibration(self)  # Calibration > Calibrate from wand points (issue 15)
+        install_batch(self)  # File > Batch... (gui/batch_dialog.py, issue 25)
 
     # ============================================================ plug-in points
     def add_action(self, spec: ActionSpec) -> QtGui.QAction:

@@ -1,0 +1,104 @@
+"""File > Batch...: the dialog builds a spec from the open project and a folder, runs it as a
+job (progress, cancel) and shows summary.csv."""
+
+from __future__ import annotations
+
+import shutil
+import time
+
+import pytest
+
+pytest.importorskip("pytestqt")
+from PySide6 import QtCore, QtWidgets  # noqa: E402
+
+from wingdigitizer.gui import messages  # noqa: E402
+from wingdigitizer.gui.batch_dialog import BatchDialog  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def projects(tmp_path_factory):
+    from wingdigitizer.io.calibration import save_calibration
+    from wingdigitizer.synthetic.demo import _paths, demo_scene, write_truth
+    from wingdigitizer.synthetic.demo_digitized import write_digitized_demo_project
+    from wingdigitizer.synthetic.rigs import locust_rig
+
+    root = tmp_path_factory.mktemp("gui_batch")
+    scene, rig = demo_scene(n_frames=40), locust_rig()
+    save_calibration(rig, root / "calibration.json")
+    write_truth(root / "truth.npz", scene, rig)
+    opened = write_digitized_demo_project(_paths(root, scene, rig, True))
+    season = root / "season"
+    (season / "day1").mkdir(parents=True)
+    shutil.copy(opened, season / "day1" / "trial01.wdproj")
+    (season / "day1" / "broken.wdproj").write_bytes(b"not a project")
+    return opened, season
+
+
+def _wait(job, timeout=300.0):
+    t0 = time.monotonic()
+    while not job.is_finished and time.monotonic() - t0 < timeout:
+        QtWidgets.QApplication.processEvents()
+        time.sleep(0.02)
+    for _ in range(10):
+        QtWidgets.QApplication.processEvents()
+    assert job.is_finished
+
+
+def test_file_menu_has_batch_above_quit(qtbot):
+    from wingdigitizer.gui.main_window import MainWindow
+
+    w = MainWindow(autosave_interval_s=None)
+    qtbot.addWidget(w)
+    texts = [a.text() for a in w.binder.menu("&File").actions() if not a.isSeparator()]
+    assert texts[-2:] == ["&Batch…", "&Quit"]
+
+
+def test_spec_problems_are_one_message_and_nothing_runs(qtbot, projects, tmp_path):
+    from wingdigitizer.io.project import load_project
+
+    opened, season = projects
+    s = load_project(opened, read_only=True)
+    d = BatchDialog(None, session=s, folder=str(season))
+    qtbot.addWidget(d)
+    d.out.setText(str(tmp_path / "out"))
+    d.steps["track"].setChecked(True)  # no reference given
+    with messages.intercept() as log:
+        d.run()
+    assert d.job is None and [r.level for r in log] == ["error"]
+    assert "nothing was run" in log[0].text and "reference" in log[0].details
+
+
+@pytest.mark.slow
+def test_dialog_runs_the_batch_and_shows_the_summary(qtbot, projects, tmp_path):
+    from wingdigitizer.io.project import load_project
+
+    opened, season = projects
+    s = load_project(opened, read_only=True)
+    d = BatchDialog(None, session=s, folder=str(season))
+    qtbot.addWidget(d)
+    # the open project and the folder's two, all checked
+    assert d.projects.count() == 3 and len(d.chosen_projects()) == 3
+    assert d.out.text() == str(season / "batch-out")
+    d.out.setText(str(tmp_path / "out"))
+    d.workers.setValue(2)
+    d.steps["export-points"].setChecked(True)
+    d.show()
+    d.grab().save(str(tmp_path / "batch-dialog.png"))
+    d.run()
+    assert d.spec_path == tmp_path / "out" / "batch.toml"
+    assert "wingdigitizer batch" in d.command.text()
+    _wait(d.job)
+    assert d.job.error is None, d.job.error
+    sd = d.summary_dialog
+    assert sd is not None
+    qtbot.addWidget(sd)
+    status = {r["name"]: r["status"] for r in sd.rows}
+    assert status == {"demo_digitized": "done", "trial01": "done", "broken": "failed"}
+    assert sd.table.rowCount() == 3
+    failed_row = [r["name"] for r in sd.rows].index("broken")
+    assert "broken.wdproj" in sd.table.item(failed_row, 2).text()
+    assert sd.table.item(failed_row, 1).foreground().color().red() == 200
+    sd.grab().save(str(tmp_path / "batch-summary.png"))
+    assert (tmp_path / "out" / "trial01" / "results.h5").is_file()
+    assert (tmp_path / "out" / "kinematics_all.csv").is_file()
+    assert QtCore.QFileInfo(str(tmp_path / "out" / "summary.csv")).exists()
