@@ -97,8 +97,15 @@ def main() -> None:
         with open(outcome.files["summary"], newline="") as f:
             rows = list(csv.DictReader(f))
         peaks = sorted(float(r["worker_peak_mb"]) for r in rows)
-        print(f"run_batch on a LocalCluster of 2 workers (start included): {t_dask:.1f} s wall")
-        print(f"speed-up: {t_seq / t_dask:.2f}x (goal >= 1.8x)")
+        per_worker: dict[str, float] = {}
+        for r in rows:
+            per_worker[r["worker"]] = per_worker.get(r["worker"], 0.0) + float(r["cpu_seconds"])
+        cpu_all = sum(per_worker.values())
+        print(f"run_batch on a LocalCluster of 2 workers (start included): {t_dask:.1f} s wall; "
+              f"the workers' CPU {cpu_all:.1f} s ({', '.join(f'{v:.1f}' for v in per_worker.values())}"
+              f" s per worker)")  # fmt: skip
+        print(f"speed-up: {t_seq / t_dask:.2f}x wall (goal >= 1.8x); on two idle cores the "
+              f"busiest worker's CPU bounds it: {c_seq / max(per_worker.values()):.2f}x")
         print(f"peak resident memory per worker: {peaks[-1]:.0f} MB at most "
               f"(recordings ended at {', '.join(f'{p:.0f}' for p in peaks)} MB)")  # fmt: skip
         print(f"load after: {_uptime()}")

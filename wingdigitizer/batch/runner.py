@@ -55,7 +55,7 @@ SUMMARY_COLUMNS = ("name", "project", "status", "error", "frames", "points", "se
                    "frames_measured", "frames_skipped", "wingbeat_hz", "incidence_min_deg",
                    "incidence_max_deg", "cutoff", "tracked_placed", "tracked_flagged",
                    "review_queue", "warnings", "steps", "failed_step", "resumed",
-                   "worker_peak_mb", "output")  # fmt: skip
+                   "cpu_seconds", "worker_peak_mb", "worker", "output")  # fmt: skip
 #: Exit codes of the batch command.
 EXIT_OK, EXIT_FAILED, EXIT_CANCELLED = 0, 3, 130
 

@@ -58,7 +58,7 @@ def run_step(step: str, rec: Recording, state: dict) -> dict:
     state = dict(state, metrics=dict(state["metrics"]), done_steps=list(state["done_steps"]))
     if state["error"] is not None:
         return state
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         out = Path(state["out"])
         if not state["done_steps"]:
@@ -69,6 +69,8 @@ def run_step(step: str, rec: Recording, state: dict) -> dict:
         state["error"] = one_line_reason(exc)
         state["failed_step"] = step
     state["seconds"] += time.perf_counter() - t0
+    state["metrics"]["cpu_seconds"] = round(state["metrics"].get("cpu_seconds", 0.0)
+                                            + time.process_time() - c0, 2)  # fmt: skip
     state["metrics"]["worker_peak_mb"] = round(_peak_mb(), 1)
     state["metrics"]["worker"] = f"{os.uname().nodename}:{os.getpid()}"
     return state
