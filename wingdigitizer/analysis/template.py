@@ -338,7 +338,7 @@ def template_from_dict(d: Mapping, *, path: str | os.PathLike | None = None) -> 
 def load_template(path: str | os.PathLike) -> WingTemplate:
     """Read a wing template JSON file (``docs/wing-template.md``)."""
     from wingdigitizer._resources import shipped_names, shipped_or_path
-    from wingdigitizer.io.validate import read_text
+    from wingdigitizer.validate import read_text
 
     path = shipped_or_path(path, "templates")
     if not path.exists():

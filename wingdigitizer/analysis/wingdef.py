@@ -292,7 +292,7 @@ def load_wing_definition(path: str | os.PathLike) -> WingDefinition:
     ('right', 'parallel-to-sagittal-plane')
     """
     from wingdigitizer._resources import shipped_names, shipped_or_path
-    from wingdigitizer.io.validate import read_text
+    from wingdigitizer.validate import read_text
 
     path = shipped_or_path(path, "wings")
     if not path.exists():

@@ -31,9 +31,9 @@ import numpy as np
 
 from wingdigitizer.calibration.observations import TargetObservations, grid_points
 from wingdigitizer.errors import InputError
-from wingdigitizer.io import validate as v
+from wingdigitizer import validate as v
 from wingdigitizer.io.atomic import replacing
-from wingdigitizer.io.validate import resolve_image_sizes
+from wingdigitizer.validate import resolve_image_sizes
 
 __all__ = ["read_control_table", "read_points_table", "write_points_table"]
 
@@ -48,14 +48,14 @@ CONTROL_UNITS = ("mm", "m")
 
 
 def _csv_rows(path: Path) -> list[list[str]]:
-    from wingdigitizer.io import validate as v
+    from wingdigitizer import validate as v
 
     rows = v.split_csv_text(v.read_text(path, "table"))[0]
     return [r for r in rows if r and any(c.strip() for c in r)]
 
 
 def _read_rows(path: Path, need: Sequence[str]) -> tuple[dict[str, int], list[list[str]]]:
-    from wingdigitizer.io import validate as v
+    from wingdigitizer import validate as v
 
     rows = _csv_rows(path)
     if not rows:
@@ -272,7 +272,7 @@ def read_control_table(
         raise InputError(f"control units must be one of {', '.join(CONTROL_UNITS)}, got {units!r}")
     path = Path(path)
     # Column names X and x differ only in case: read the header case-sensitively.
-    from wingdigitizer.io import validate as v
+    from wingdigitizer import validate as v
 
     rows = _csv_rows(path)
     if len(rows) < 2:

@@ -115,7 +115,7 @@ def read_point_tracks(path: str | os.PathLike, *, origin: str = "upper-left",
 
         session = load_project(p, read_only=True)
         return session_tracks(session, path=str(p))
-    from wingdigitizer.io.validate import read_text, split_csv_text
+    from wingdigitizer.validate import read_text, split_csv_text
 
     rows, _ = split_csv_text(read_text(p, "file of digitized points"))
     first = next((r for r in rows if any(c.strip() for c in r)), [])
@@ -145,7 +145,7 @@ def _natural_key(name: str) -> list:
 def _read_table(path: Path) -> PointTracks:
     """A long-format points table (camera,frame,point,x,y); cameras in natural order of their
     names, points in order of first appearance. Empty x or y (a point not found, as ``match-outline`` writes) is absent."""
-    from wingdigitizer.io.validate import check_header, check_row_width, read_text, split_csv_text
+    from wingdigitizer.validate import check_header, check_row_width, read_text, split_csv_text
 
     text = read_text(path, "points table")
     table, _ = split_csv_text(text)
@@ -181,7 +181,7 @@ def _read_table(path: Path) -> PointTracks:
             except ValueError:
                 raise InputError(f"line {lineno}: x and y must be numbers, got "
                                  f"{r['x']!r}, {r['y']!r}", path=path) from None  # fmt: skip
-            from wingdigitizer.io.validate import MAX_PIXEL
+            from wingdigitizer.validate import MAX_PIXEL
 
             if not (math.isfinite(x) and math.isfinite(y)) or max(abs(x), abs(y)) > MAX_PIXEL:
                 raise InputError(f"line {lineno}: x, y = {x}, {y} is not a pixel position",
@@ -200,7 +200,7 @@ def _read_table(path: Path) -> PointTracks:
     cams = [cams[i] for i in order]
     rows = [(ln, rank[c], f, q, x, y) for ln, c, f, q, x, y in rows]
     nf = max(r[2] for r in rows) + 1
-    from wingdigitizer.io.validate import check_allocation
+    from wingdigitizer.validate import check_allocation
 
     last = max(rows, key=lambda r: r[2])
     check_allocation((len(cams), nf, len(pts), 2), f"frame {nf - 1} (line {last[0]}): the "

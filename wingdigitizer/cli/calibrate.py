@@ -169,7 +169,7 @@ def _run(args: argparse.Namespace, progress) -> int:
 
 def _check_numbers(args: argparse.Namespace) -> None:
     """Every numeric option within physical bounds (one error line naming it), before work."""
-    from wingdigitizer.io import validate as v
+    from wingdigitizer import validate as v
 
     if args.pitch is not None:
         v.as_float(args.pitch, "--pitch", positive=True, lo=1e-3, hi=1e5)

@@ -141,7 +141,7 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
     if args.camdirs or args.points or args.control:
         raise InputError("--wand/--self take files of digitized points, not image folders, "
                          "--points or --control")  # fmt: skip
-    from wingdigitizer.io.validate import resolve_image_sizes
+    from wingdigitizer.validate import resolve_image_sizes
 
     first = args.wand or args.self_points
     what = "wand" if args.wand else "points"
@@ -164,7 +164,7 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
         if len(args.focal) not in (1, len(sizes)):
             raise InputError(f"--focal: give one value or one per camera ({len(sizes)})")
         focal = args.focal if len(args.focal) > 1 else args.focal * len(sizes)
-        from wingdigitizer.io import validate as v
+        from wingdigitizer import validate as v
 
         for f, (w, h) in zip(focal, sizes, strict=True):
             side = max(w, h)
@@ -224,7 +224,7 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
             except ValueError:
                 raise InputError("--camera-distance must look like 1,2,1500 (cameras I and J, "
                                  "distance)") from None  # fmt: skip
-            from wingdigitizer.io import validate as v
+            from wingdigitizer import validate as v
 
             n = len(sizes)
             if not (0 <= dist[0] < n and 0 <= dist[1] < n) or dist[0] == dist[1]:

@@ -69,7 +69,7 @@ def read_clicks(path: str | Path, camera_names, n_frames: int) -> list[tuple[str
         raise InputError("clicks file not found", path=path) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"cannot read the clicks file: {exc}", path=path) from None
-    from wingdigitizer.io.validate import check_header, check_row_width, split_csv_text
+    from wingdigitizer.validate import check_header, check_row_width, split_csv_text
 
     table = [r for r in split_csv_text(text)[0] if any(c.strip() for c in r)]
     fields = check_header(table[0], path=path) if table else []
@@ -111,7 +111,7 @@ def _fmt(v: float) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from wingdigitizer.io import validate as val
+    from wingdigitizer import validate as val
     from wingdigitizer.io.lock import ProjectLocked
     from wingdigitizer.io.project import load_project, save_project
     from wingdigitizer.tracking.outline_session import (

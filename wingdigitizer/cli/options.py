@@ -55,7 +55,7 @@ def add_image_size(p, *, help: str, required: bool = False, several: bool = Fals
 
 def image_sizes(values: Sequence[str] | None):
     """The ``--image-size`` values: a list of (w, h), a dict camera name -> (w, h), or None."""
-    from wingdigitizer.io.validate import parse_image_sizes
+    from wingdigitizer.validate import parse_image_sizes
 
     return parse_image_sizes(values, "--image-size")
 

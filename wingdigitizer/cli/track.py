@@ -73,7 +73,7 @@ MIN_TEMPLATE_PX, MAX_TEMPLATE_PX = 3, 255
 
 def check_options(args: argparse.Namespace) -> None:
     """Every numeric option within its bounds, one error line naming it (before any work)."""
-    from wingdigitizer.io import validate as v
+    from wingdigitizer import validate as v
 
     v.as_float(args.search, "--search", positive=True, hi=MAX_SEARCH_PX)
     v.as_int(args.template, "--template", lo=MIN_TEMPLATE_PX, hi=MAX_TEMPLATE_PX)

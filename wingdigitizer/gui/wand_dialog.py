@@ -118,7 +118,7 @@ class WandDialog(QtWidgets.QDialog):
             raise InputError("choose the calibration file to write")
         sizes = self.image_sizes
         if sizes is None:
-            from wingdigitizer.io.validate import parse_image_size
+            from wingdigitizer.validate import parse_image_size
 
             sizes = parse_image_size(self.size_edit.text().strip(), "image size")
         return {"wand_points": (a, b), "wand_length_mm": self.length.value()

@@ -36,7 +36,7 @@ import scipy.linalg
 from wingdigitizer.errors import InputError
 from wingdigitizer.geometry.camera import Camera
 from wingdigitizer.geometry.rig import CameraRig
-from wingdigitizer.io import validate as v
+from wingdigitizer import validate as v
 from wingdigitizer.io.atomic import replacing
 
 #: DLTdv8's pixel origin (the default); "lower-left" is DLTdv 5-7's and Argus's.

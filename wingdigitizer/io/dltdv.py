@@ -67,7 +67,7 @@ import numpy as np
 from wingdigitizer.digitize.observations import Provenance
 from wingdigitizer.digitize.session import Session
 from wingdigitizer.errors import InputError
-from wingdigitizer.io import validate as v
+from wingdigitizer import validate as v
 from wingdigitizer.io.atomic import write_text_atomic
 
 ORIGINS = ("upper-left", "lower-left")

@@ -33,7 +33,7 @@ import numpy as np
 from wingdigitizer.errors import InputError
 from wingdigitizer.geometry.camera import Camera
 from wingdigitizer.geometry.rig import CameraRig
-from wingdigitizer.io import validate as v
+from wingdigitizer import validate as v
 from wingdigitizer.io.atomic import write_text_atomic
 
 __all__ = [

@@ -48,7 +48,7 @@ host and process id unless it asks for ``read_only=True``, and
 read-only session over its own file. `close_project` lets go of the lock.
 
 Reading validates every field with its type and range
-(`wingdigitizer.io.validate`): a wrong-typed or absurd field is an
+(`wingdigitizer.validate`): a wrong-typed or absurd field is an
 `InputError` naming it; a damaged view state, unknown provenance or review
 codes and absurd positions are repaired and listed in
 ``session.load_warnings``, so the points still open.
@@ -78,7 +78,7 @@ import numpy as np
 from wingdigitizer.digitize.observations import Provenance, Review, code_table
 from wingdigitizer.digitize.session import Results, Session, SessionSnapshot
 from wingdigitizer.errors import InputError
-from wingdigitizer.io import validate as v
+from wingdigitizer import validate as v
 from wingdigitizer.io.atomic import real_target, remove_stale_temps, replacing
 from wingdigitizer.io.lock import ProjectLock, ProjectLocked, locked_elsewhere
 
