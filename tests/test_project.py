@@ -12,9 +12,9 @@ import pytest
 from wingdigitizer.digitize import PointDef, Provenance, Review, Session
 from wingdigitizer.errors import InputError
 from wingdigitizer.io import project as project_io
+from wingdigitizer.io.autosave import Autosaver
 from wingdigitizer.io.project import (
     SCHEMA_VERSION,
-    Autosaver,
     load_project,
     read_snapshot,
     save_project,
