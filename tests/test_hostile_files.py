@@ -253,3 +253,66 @@ def test_the_headless_demo_describes_the_lenses_of_the_demo_calibration(tmp_path
     paths = build_demo(tmp_path / "demo", n_frames=2, workers=1, project=False)
     shipped = lens_description(load_calibration(paths.calibration))
     assert run_headless_demo(n_points=10, n_frames=4, n_outliers=2).lenses == shipped
+
+
+# ------------------------------------------------- fuzz of the text loaders
+TEXT_SAMPLES = {
+    "points": ("pts.csv", "camera,instant,row,col,x,y\nc1,i1,0,0,10.5,20.25\nc2,i1,0,1,11,21\n"),
+    "wand": ("wand.csv", "camera,frame,point,x,y\nc1,0,a,10,20\nc2,0,a,11,21\nc1,1,b,5,6\n"),
+    "xypts": ("t_xypts.csv", "pt1_cam1_X,pt1_cam1_Y,pt1_cam2_X,pt1_cam2_Y\n1,2,3,4\nNaN,NaN,5,6\n"),
+    "clicks": ("clicks.csv", "camera,frame,point,x,y\nc1,0,o1,30,30\nc2,1,o2,31.5,29\n"),
+    "toml": ("calibration.toml", '[cam_0]\nname = "A"\nsize = [ 1280, 1024,]\nmatrix = [ [ '
+             '1500.0, 0.0, 640.0,], [ 0.0, 1500.0, 512.0,], [ 0.0, 0.0, 1.0,],]\ndistortions '
+             '= [ -0.1, 0.0, 0.0, 0.0, 0.0,]\nrotation = [ 0.1, -0.2, 0.05,]\ntranslation = '
+             '[ 0.05, -0.02, 0.9,]\n'),
+    "opencv": ("cam.yml", "%YAML:1.0\n---\nimage_width: 1280\nimage_height: 1024\n"
+               "camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: "
+               "[ 1500., 0., 640., 0., 1500., 512., 0., 0., 1. ]\n"),
+    "dlt": ("dlt.csv", None),
+}
+
+
+def _load(kind: str, path: Path):
+    from wingdigitizer.calibration.points_table import read_points_table
+    from wingdigitizer.calibration.wand_input import read_point_tracks
+    from wingdigitizer.io.interchange import read_anipose_toml, read_opencv_camera
+    from wingdigitizer.tracking.outline_cli import read_clicks
+
+    if kind == "points":
+        return read_points_table(path, [(1024, 1024)], pitch=1.0)
+    if kind in ("wand", "xypts"):
+        return read_point_tracks(path)
+    if kind == "clicks":
+        return read_clicks(path, ["c1", "c2"], 10)
+    if kind == "toml":
+        return read_anipose_toml(path)
+    if kind == "opencv":
+        return read_opencv_camera(path)
+    return load_dlt_coefficients(path)
+
+
+edits = st.lists(st.tuples(st.integers(0, 10**6), st.sampled_from(
+    ["", ",", ";", "\n", "\t", "\ufeff", "nan", "1e308", "-", "1,5", '"', "x", "\xff", "0",
+     "99999999999", "[", "]", "=", "#"])), min_size=1, max_size=5)  # fmt: skip
+
+
+@settings(max_examples=60, deadline=None, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])  # fmt: skip
+@given(kind=st.sampled_from(sorted(TEXT_SAMPLES)), cuts=edits)
+def test_fuzzed_text_files_load_or_raise_input_error(tmp_path_factory, kind, cuts):
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="wd-fuzz-") as d:
+        name, text = TEXT_SAMPLES[kind]
+        path = Path(d) / name
+        if text is None:
+            save_dlt_coefficients(locust_rig(), path)
+            text = path.read_text()
+        for pos, piece in cuts:
+            i = pos % (len(text) + 1)
+            text = text[:i] + piece + text[i + 1:]
+        path.write_bytes(text.encode("utf-8", "surrogatepass"))
+        try:
+            _load(kind, path)
+        except InputError:
+            pass
