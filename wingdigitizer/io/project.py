@@ -384,6 +384,10 @@ def _check_replaceable(path: Path) -> None:
                          path=path)
 
 
+#: What a save refused by another process's lock can do instead.
+_SAVE_ELSEWHERE = "Close it there, or save under another file name"
+
+
 def save_project(session: Session | SessionSnapshot, path: str | os.PathLike) -> Path:
     """Write a session (or a snapshot of one) to a project file, atomically.
 
@@ -424,11 +428,14 @@ def save_project(session: Session | SessionSnapshot, path: str | os.PathLike) ->
     if is_session:
         held = session.project_lock
         if held is None or not held.held or held.project != real_target(path):
-            new_lock = ProjectLock.acquire(path)  # raises ProjectLocked: nothing is written
+            try:
+                new_lock = ProjectLock.acquire(path)  # nothing is written
+            except ProjectLocked as exc:
+                raise exc.with_hint(_SAVE_ELSEWHERE) from None
     else:
         holder = locked_elsewhere(path)
         if holder is not None:
-            raise ProjectLocked(real_target(path), holder)
+            raise ProjectLocked(real_target(path), holder, _SAVE_ELSEWHERE)
     try:
         with replacing(path) as tmp, open(tmp, "wb") as f:
             f.write(_file_image(snap, folder))
