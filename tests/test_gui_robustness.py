@@ -138,7 +138,7 @@ def test_screenshot_closes_inside_the_intercept(qapp, monkeypatch, tmp_path):
     s.path = str(tmp_path / "x.wdproj")
     s.place("a", 2, 2, (1.0, 1.0))  # dirty, so closing asks "Save changes?"
 
-    def open_and_fail(self, path):
+    def open_and_fail(self, path, **kw):  # kw: read_only (a screenshot only looks)
         self.set_session(s)
         raise RuntimeError("half-way")
 
