@@ -213,8 +213,10 @@ def run_gui(
                     return 2
             else:
                 project_path = build_demo_with_progress(win, demo_dir)
-        if project_path is not None and not win.open_project(project_path,
-                                                             read_only=bool(screenshot)):
+        # A screenshot only looks: a project open elsewhere (or on a read-only mount) is
+        # shown read-only instead of refused.
+        if project_path is not None and not win.open_project(
+                project_path, read_only=None if screenshot else False):
             code = 2
         if screenshot:
             out = render_screenshot(win, screenshot)

@@ -258,7 +258,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.views[camera].ensure_visible(x, y)
 
     # ============================================================ session
-    def open_project(self, path, *, read_only: bool = False) -> bool:
+    def open_project(self, path, *, read_only: bool | None = False) -> bool:
         """Open a project file; on failure say why and keep the current one."""
         return self.project.open_project(path, read_only=read_only)
 

@@ -113,23 +113,29 @@ class ProjectController(QtCore.QObject):
             self.autosaver = Autosaver(session, session.path, self.autosave_interval_s)
             self.bridge.attach_autosaver(self.autosaver)
 
-    def open_project(self, path: str | os.PathLike, *, read_only: bool = False) -> bool:
+    def open_project(self, path: str | os.PathLike, *, read_only: bool | None = False) -> bool:
         """Open a project file; on failure say why and keep the current one.
 
         If another process has the project (its lock), offer to open it read-only.
-        ``read_only`` opens it read-only at once (no lock: a screenshot only looks).
+        ``read_only=True`` opens it read-only at once; ``None`` opens it for writing if it
+        can, else read-only without asking (a screenshot only looks).
         """
-        from wingdigitizer.io.lock import ProjectLocked
+        from wingdigitizer.io.lock import LockUnavailable, ProjectLocked
         from wingdigitizer.io.project import load_project
 
         try:
             try:
-                session = load_project(path, read_only=read_only)
-            except ProjectLocked as exc:
-                if not messages.ask(self.parent_widget, "Project in use",
-                                    f"{exc}.\n\nOpen it read-only?"):  # fmt: skip
+                session = load_project(path, read_only=bool(read_only))
+            except (ProjectLocked, LockUnavailable) as exc:
+                if read_only is not None and isinstance(exc, LockUnavailable):
+                    raise
+                if read_only is None:  # only looking: read-only, no question
+                    session = load_project(path, read_only=True)
+                elif not messages.ask(self.parent_widget, "Project in use",
+                                      f"{exc}.\n\nOpen it read-only?"):  # fmt: skip
                     return False
-                session = load_project(path, read_only=True)
+                else:
+                    session = load_project(path, read_only=True)
         except (InputError, OSError) as exc:
             messages.error(self.parent_widget, "Cannot open project", str(exc))
             return False

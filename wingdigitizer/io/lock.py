@@ -42,7 +42,8 @@ from pathlib import Path
 from wingdigitizer.errors import InputError
 from wingdigitizer.io.atomic import fitting_name, real_target
 
-__all__ = ["LockHolder", "ProjectLock", "ProjectLocked", "break_lock", "holder_of", "lock_path"]
+__all__ = ["LockHolder", "LockUnavailable", "ProjectLock", "ProjectLocked", "break_lock",
+           "holder_of", "lock_path"]  # fmt: skip
 
 LOCK_SUFFIX = ".lock"
 _WIN_LOCK_OFFSET = 1 << 16
@@ -94,6 +95,11 @@ class ProjectLocked(InputError):
         return ProjectLocked(self.project, self.holder, hint)
 
 
+class LockUnavailable(InputError):
+    """The lock file cannot be made (a read-only folder, a symlink in its place): the project
+    can only be opened read-only."""
+
+
 def lock_path(project: str | os.PathLike) -> Path:
     """The lock file of a project: ``<real project path>.lock``."""
     t = real_target(project)
@@ -102,7 +108,7 @@ def lock_path(project: str | os.PathLike) -> Path:
 
 def _refuse_link(lp: Path, real: Path) -> None:
     if lp.is_symlink():
-        raise InputError(f"the lock file {lp.name} is a symbolic link; a lock file is never "
+        raise LockUnavailable(f"the lock file {lp.name} is a symbolic link; a lock file is never "
                          "written through a link: remove the link", path=real)  # fmt: skip
 
 
@@ -257,8 +263,8 @@ class ProjectLock:
                 fd = os.open(lp, os.O_RDWR | os.O_CREAT | _NOFOLLOW, 0o666)
             except OSError as e:
                 _refuse_link(lp, real)
-                raise InputError(f"cannot create the lock file {lp.name} ({e.strerror}); open "
-                                 "the project read-only", path=real) from None  # fmt: skip
+                raise LockUnavailable(f"cannot create the lock file {lp.name} ({e.strerror}); "
+                                      "open the project read-only", path=real) from None  # fmt: skip
             try:
                 got = _os_lock(fd)
             except OSError:  # no OS locking on this file system: exclusive-file protocol
@@ -305,8 +311,8 @@ class ProjectLock:
                     continue
                 raise ProjectLocked(real, holder) from None
             except OSError as e:
-                raise InputError(f"cannot create the lock file {lp.name} ({e.strerror}); open "
-                                 "the project read-only", path=real) from None  # fmt: skip
+                raise LockUnavailable(f"cannot create the lock file {lp.name} ({e.strerror}); "
+                                      "open the project read-only", path=real) from None  # fmt: skip
             _write_fd(fd, _this_holder())
             os.close(fd)
             return _Held(real, lp, None, "exclusive-file")
