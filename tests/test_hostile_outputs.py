@@ -22,7 +22,7 @@ from hostile_helpers import one_error_line, tiny_project
 
 from wingdigitizer.cli import main
 from wingdigitizer.errors import InputError
-from wingdigitizer.io.atomic import check_replaceable, file_kind
+from wingdigitizer.io.atomic import check_replaceable, file_kind, replacing
 from wingdigitizer.io.calibration import save_calibration
 from wingdigitizer.io.dlt import save_dlt_coefficients
 from wingdigitizer.io.lock import lock_path
@@ -290,3 +290,15 @@ def test_gui_screenshot_of_a_project_open_elsewhere(held, tmp_path, capsys):
     assert main(["gui", str(held), "--screenshot", str(png)]) == 0
     assert file_kind(png) == "png"
     assert "already open" not in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="named pipes")
+def test_a_device_or_pipe_is_never_replaced(files, tmp_path, capsys):
+    """``-o /dev/null`` as root replaced the device node with a regular file."""
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)
+    assert main(["export-dlt", str(files["calib"]), "-o", str(fifo)]) == 2
+    assert "not a regular file" in one_error_line(capsys)
+    assert stat.S_ISFIFO(fifo.stat().st_mode)
+    with pytest.raises(InputError, match="not a regular file"), replacing(fifo):
+        pass

@@ -216,6 +216,20 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
+def _refuse_special(target: Path, path) -> None:
+    """A device, a pipe or a socket is never replaced by a file (``-o /dev/null`` as root
+    would otherwise replace the device node)."""
+    import stat
+
+    try:
+        mode = os.stat(target).st_mode
+    except OSError:
+        return
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        raise InputError("is not a regular file (a device, a pipe or a socket): refusing to "
+                         "replace it with a file", path=path)  # fmt: skip
+
+
 def _temp_prefix(target: Path) -> str:
     # "." + name + "." + pid (<= 10) + "." + 8 hex + ".tmp" + a suffix (<= 16): 40 bytes
     return f".{fitting_name(target.name, 40)}."
@@ -265,6 +279,7 @@ def replacing(path: str | os.PathLike, *, suffix: str = "", kind: str | None = N
     target = real_target(path)
     if target.is_dir():
         raise IsADirectoryError(21, "is a folder, not a file", str(target))
+    _refuse_special(target, path)
     if kind is not None:
         check_replaceable(path, kind, what=what)
     try:
@@ -322,6 +337,7 @@ def check_writable(path: str | os.PathLike, *, what: str = "output file",
     folder = target.parent
     if target.is_dir():
         raise InputError(f"the {what} is a folder, not a file", path=path)
+    _refuse_special(target, path)
     if not folder.exists():
         raise InputError(f"cannot write the {what}: the folder {folder} does not exist",
                          path=path)  # fmt: skip
