@@ -138,7 +138,7 @@ def _new_project(args: argparse.Namespace) -> int:
 def _import_points(args: argparse.Namespace) -> int:
     from wingdigitizer.io.atomic import real_target
     from wingdigitizer.io.dltdv import import_xypts
-    from wingdigitizer.io.lock import ProjectLocked
+    from wingdigitizer.io.lock import LockUnavailable, ProjectLocked, with_alternative
     from wingdigitizer.io.project import (
         check_project_output,
         close_project,
@@ -151,9 +151,8 @@ def _import_points(args: argparse.Namespace) -> int:
         check_project_output(args.output, source=args.project, force=args.force)
     try:
         session = load_project(args.project, read_only=elsewhere)
-    except ProjectLocked as exc:
-        raise exc.with_hint("Close it there, or import into a copy with -o OTHER.wdproj") \
-            from None  # fmt: skip
+    except (ProjectLocked, LockUnavailable) as exc:
+        raise with_alternative(exc, "import into a copy with -o OTHER.wdproj") from None
     try:
         n = import_xypts(session, args.xypts, origin=args.origin)
         out = save_project(session, args.output or args.project)

@@ -43,7 +43,7 @@ from wingdigitizer.errors import InputError
 from wingdigitizer.io.atomic import fitting_name, real_target
 
 __all__ = ["LockHolder", "LockUnavailable", "ProjectLock", "ProjectLocked", "break_lock",
-           "holder_of", "lock_path"]  # fmt: skip
+           "holder_of", "lock_path", "with_alternative"]  # fmt: skip
 
 LOCK_SUFFIX = ".lock"
 _WIN_LOCK_OFFSET = 1 << 16
@@ -97,7 +97,26 @@ class ProjectLocked(InputError):
 
 class LockUnavailable(InputError):
     """The lock file cannot be made (a read-only folder, a symlink in its place): the project
-    can only be opened read-only."""
+    can only be opened read-only. ``problem`` is the reason, without the advice."""
+
+    def __init__(self, problem: str, *, path: object, hint: str = "open the project "
+                 "read-only") -> None:  # fmt: skip
+        self.problem, self.project = problem, path
+        super().__init__(f"{problem}; {hint}", path=path)
+
+    def with_hint(self, hint: str) -> LockUnavailable:
+        """The same refusal, ending in ``hint`` (what the caller can do instead)."""
+        return LockUnavailable(self.problem, path=self.project, hint=hint)
+
+
+def with_alternative(exc: ProjectLocked | LockUnavailable, alternative: str) -> InputError:
+    """The refusal ``exc``, ending in what a command can do instead (only options it has).
+
+    ``alternative`` is a clause such as "track into another project with -o OTHER.wdproj".
+    """
+    if isinstance(exc, ProjectLocked):
+        return exc.with_hint(f"Close it there, or {alternative}")
+    return exc.with_hint(alternative)
 
 
 def lock_path(project: str | os.PathLike) -> Path:
@@ -108,8 +127,9 @@ def lock_path(project: str | os.PathLike) -> Path:
 
 def _refuse_link(lp: Path, real: Path) -> None:
     if lp.is_symlink():
-        raise LockUnavailable(f"the lock file {lp.name} is a symbolic link; a lock file is never "
-                         "written through a link: remove the link", path=real)  # fmt: skip
+        raise LockUnavailable(f"the lock file {lp.name} is a symbolic link (a lock file is never "
+                              "written through a link)", path=real,
+                              hint="remove the link, or open the project read-only")  # fmt: skip
 
 
 def _this_holder() -> LockHolder:
@@ -263,8 +283,8 @@ class ProjectLock:
                 fd = os.open(lp, os.O_RDWR | os.O_CREAT | _NOFOLLOW, 0o666)
             except OSError as e:
                 _refuse_link(lp, real)
-                raise LockUnavailable(f"cannot create the lock file {lp.name} ({e.strerror}); "
-                                      "open the project read-only", path=real) from None  # fmt: skip
+                raise LockUnavailable(f"cannot create the lock file {lp.name} ({e.strerror})",
+                                      path=real) from None  # fmt: skip
             try:
                 got = _os_lock(fd)
             except OSError:  # no OS locking on this file system: exclusive-file protocol
@@ -311,8 +331,8 @@ class ProjectLock:
                     continue
                 raise ProjectLocked(real, holder) from None
             except OSError as e:
-                raise LockUnavailable(f"cannot create the lock file {lp.name} ({e.strerror}); "
-                                      "open the project read-only", path=real) from None  # fmt: skip
+                raise LockUnavailable(f"cannot create the lock file {lp.name} ({e.strerror})",
+                                      path=real) from None  # fmt: skip
             _write_fd(fd, _this_holder())
             os.close(fd)
             return _Held(real, lp, None, "exclusive-file")

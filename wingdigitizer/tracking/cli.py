@@ -108,7 +108,7 @@ def check_options(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from wingdigitizer.io.atomic import real_target
-    from wingdigitizer.io.lock import ProjectLocked
+    from wingdigitizer.io.lock import LockUnavailable, ProjectLocked, with_alternative
     from wingdigitizer.io.project import check_project_output, close_project, load_project
 
     check_options(args)
@@ -118,9 +118,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         # Saved elsewhere, the project is only read: no lock, so it may be open in a window.
         session = load_project(args.project, read_only=elsewhere)
-    except ProjectLocked as exc:
-        raise exc.with_hint("Close it there, or save the tracking to another project with "
-                            "-o OTHER.wdproj") from None  # fmt: skip
+    except (ProjectLocked, LockUnavailable) as exc:
+        raise with_alternative(exc, "save the tracking to another project with -o "
+                               "OTHER.wdproj") from None  # fmt: skip
     try:
         return _track(args, session)
     finally:

@@ -110,7 +110,7 @@ def _fmt(v: float) -> str:
 def _run(args: argparse.Namespace) -> int:
     from wingdigitizer.io import validate as val
     from wingdigitizer.io.atomic import check_writable
-    from wingdigitizer.io.lock import ProjectLocked
+    from wingdigitizer.io.lock import LockUnavailable, ProjectLocked, with_alternative
     from wingdigitizer.io.project import load_project, save_project
     from wingdigitizer.tracking.outline_session import (
         apply_match,
@@ -125,9 +125,8 @@ def _run(args: argparse.Namespace) -> int:
     check_writable(args.output, what="matches table", kind="text", force=args.force)
     try:  # without --save the project is only read: no lock
         session = load_project(args.project, read_only=not args.save)
-    except ProjectLocked as exc:
-        raise exc.with_hint("Close it there, or run without --save (the matches go to -o)") \
-            from None  # fmt: skip
+    except (ProjectLocked, LockUnavailable) as exc:
+        raise with_alternative(exc, "run without --save (the matches go to -o)") from None
     matcher = matcher_for(session, min_crossing_deg=args.min_crossing,
                           snap_radius_px=args.snap_radius)  # fmt: skip
     clicks = read_clicks(args.clicks, session.camera_names, session.n_frames)
