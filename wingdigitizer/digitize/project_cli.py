@@ -51,7 +51,9 @@ def add_parsers(subparsers) -> None:
         "import-points", help="import a DLTdv8 xypts CSV into a project (one undoable edit)",
         description="Read a DLTdv8 (or Argus) ...xypts.csv into the project: points are matched "
         "by name (from ...pointnames.csv beside it, else pt1, pt2, ...), missing ones added; "
-        "the file's observations replace the project's. The project is saved in place.")  # fmt: skip
+        "the file's observations replace the project's (those at the project's own position keep "
+        "their provenance and review flags: the project's own export reads back unchanged). The "
+        "project is saved in place.")  # fmt: skip
     i.add_argument("project", metavar="PROJECT", help="the .wdproj project file")
     i.add_argument("xypts", metavar="XYPTS.csv", help="the DLTdv8 xypts CSV to read")
     i.add_argument("--origin", choices=["upper-left", "lower-left"], default="upper-left",

@@ -151,8 +151,9 @@ def render_screenshot(
     path.parent.mkdir(parents=True, exist_ok=True)
     # Through the atomic writer: a failed grab leaves the old file, and an existing file of
     # another kind (a project) is never replaced by an image.
-    with replacing(path, suffix=".png", kind="png", what="screenshot") as tmp:
-        if not window.grab().save(str(tmp), "PNG"):
+    # The temporary name ends like the target, so Qt picks the format the name asks for.
+    with replacing(path, suffix=path.suffix or ".png", kind="png", what="screenshot") as tmp:
+        if not window.grab().save(str(tmp)):
             raise InputError("could not write the screenshot", path=path)
     return path
 

@@ -58,8 +58,8 @@ KINDS: dict[str, frozenset[str]] = {
     "calibration": frozenset({"calibration"}),
     "text": frozenset({"text"}),
     "json": frozenset({"json"}),
-    "png": frozenset({"png"}),
-    "npz": frozenset({"npz"}),
+    "png": frozenset({"png", "image"}),  # a screenshot: PNG, or what its name asks for
+    "npz": frozenset({"npz", "zip"}),
     "mesh": frozenset({"text", "mesh"}),
 }
 
@@ -72,6 +72,7 @@ _KIND_WORDS = {
     "json": "a JSON file",
     "text": "a text file",
     "png": "a PNG image",
+    "image": "an image",
     "npz": "a NumPy .npz archive",
     "zip": "a zip archive",
     "mesh": "a mesh file",
@@ -98,7 +99,8 @@ def fitting_name(name: str, extra: int) -> str:
 
 def file_kind(path: str | os.PathLike) -> str | None:
     """What an existing file is: ``"project"``, ``"results"``, ``"hdf5"``, ``"calibration"``,
-    ``"json"``, ``"png"``, ``"npz"``, ``"zip"``, ``"mesh"``, ``"text"`` or ``"binary"``.
+    ``"json"``, ``"png"``, ``"image"`` (JPEG, BMP, GIF, TIFF, WebP), ``"npz"``, ``"zip"``,
+    ``"mesh"``, ``"text"`` or ``"binary"``.
 
     None if there is no such file or it is empty (nothing to lose). Reads at most the first
     64 KiB (and an HDF5 file's root attributes).
@@ -115,6 +117,9 @@ def file_kind(path: str | os.PathLike) -> str | None:
         return _hdf5_kind(p)
     if head.startswith(b"\x89PNG\r\n\x1a\n"):
         return "png"
+    if head[:3] == b"\xff\xd8\xff" or head[:2] == b"BM" or head[:4] in (
+            b"GIF8", b"II*\x00", b"MM\x00*") or (head[:4] == b"RIFF" and head[8:12] == b"WEBP"):
+        return "image"
     if head.startswith(b"PK\x03\x04"):
         return "npz" if p.suffix.lower() == ".npz" else "zip"
     if head.startswith(b"# vtk DataFile") or head.startswith(b"ply\n"):
