@@ -142,6 +142,8 @@ FUZZED = {
     "match-outline": ["--snap-radius", "--min-crossing"],
     "calibrate": ["--pitch", "--dot-diameter", "--loss-scale", "--reject-sigma",
                   "--wand-length", "--holdout"],
+    "analyze": ["--max-gap", "--monte-carlo", "--cutoff"],
+    "fit-template": ["--stations", "--point-sigma"],
 }  # fmt: skip
 
 
@@ -164,10 +166,14 @@ def _line(command: str, d: Path) -> list[str]:
                           "-o", str(d / "m.csv")],
         "calibrate": ["calibrate", "--points", str(d / "pts.csv"), "--image-size", "100x100",
                       "-o", str(d / "k.json")],
+        "analyze": ["analyze", str(d / "P.wdproj"), "--wing", "locust_hindwing", "-q", "-o",
+                    str(d / "r.h5")],
+        "fit-template": ["fit-template", str(d / "P.wdproj"), "--template", "locust_hindwing",
+                         "-q", "-o", str(d / "f.npz")],
     }[command]  # fmt: skip
 
 
-@settings(max_examples=30, deadline=None, derandomize=True,
+@settings(max_examples=40, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture])  # fmt: skip
 @given(command=st.sampled_from(sorted(FUZZED)), data=st.data())
 def test_fuzzed_numeric_options_give_a_result_or_one_error_line(fuzz_dir, capsys, command,
