@@ -412,9 +412,14 @@ def read_text(path: Any, what: str, *, max_bytes: int = MAX_TEXT_BYTES) -> str:
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as e:
+        from wingdigitizer.io.atomic import _KIND_WORDS, file_kind
+
         article = "an" if what[:1].lower() in "aeio" else "a"
-        raise InputError(f"not a text file: {article} {what} is UTF-8 text, byte {e.start} is "
-                         f"{data[e.start:e.start + 1]!r}", path=path) from None  # fmt: skip
+        kind = file_kind(path)
+        found = f" (it is {_KIND_WORDS[kind]})" if kind in _KIND_WORDS and kind not in (
+            "text", "binary") else ""  # fmt: skip
+        raise InputError(f"not a text file{found}: {article} {what} is UTF-8 text, byte "
+                         f"{e.start} is {data[e.start:e.start + 1]!r}", path=path) from None
 
 
 def memory_budget() -> int:
