@@ -123,6 +123,10 @@ def _new_project(args: argparse.Namespace) -> int:
                                      f"{cam.image_size[1]}", path=path)  # fmt: skip
     fps = args.fps if args.fps is not None else next((r for r in rates if r), None)
     points = [p.strip() for p in args.points.split(",") if p.strip()] if args.points else []
+    v.as_int(max(lengths), "the number of frames the sources report", lo=1, hi=v.MAX_FRAMES)
+    # a damaged video header claiming a billion frames: refused before the arrays exist
+    v.check_allocation((len(cams), max(lengths), max(1, len(points)), 2),
+                       f"{max(lengths)} frames x {len(cams)} cameras of observations")
     session = Session(len(cams), max(lengths), camera_names=[n for n, _ in cams],
                       calibration=rig, fps=fps, sources=[os.path.abspath(p) for _, p in cams],
                       points=points)  # fmt: skip
