@@ -302,3 +302,15 @@ def test_a_device_or_pipe_is_never_replaced(files, tmp_path, capsys):
     assert stat.S_ISFIFO(fifo.stat().st_mode)
     with pytest.raises(InputError, match="not a regular file"), replacing(fifo):
         pass
+
+
+@pytest.mark.skipif(os.name != "posix", reason="symlinks")
+def test_a_project_that_cannot_be_locked_is_tracked_elsewhere(tmp_path, capsys):
+    """A lock that cannot be made (here a symlink in its place; a read-only mount alike):
+    in place is refused with the option track has; -o elsewhere only reads the project."""
+    p = tiny_project(tmp_path)
+    lock_path(p).symlink_to(tmp_path / "elsewhere")
+    assert main(["track", str(p), "--predictive", "-q"]) == 2
+    line = one_error_line(capsys)
+    assert "-o OTHER.wdproj" in line and "read-only" not in line, line
+    assert main(["track", str(p), "--predictive", "-q", "-o", str(tmp_path / "t.wdproj")]) == 0
