@@ -22,7 +22,7 @@ from hostile_helpers import one_error_line, tiny_project
 
 from wingdigitizer.cli import main
 from wingdigitizer.errors import InputError
-from wingdigitizer.io.atomic import check_replaceable, file_kind
+from wingdigitizer.io.atomic import check_replaceable, file_kind, replacing
 from wingdigitizer.io.calibration import save_calibration
 from wingdigitizer.io.dlt import save_dlt_coefficients
 from wingdigitizer.io.lock import lock_path
@@ -290,3 +290,27 @@ def test_gui_screenshot_of_a_project_open_elsewhere(held, tmp_path, capsys):
     assert main(["gui", str(held), "--screenshot", str(png)]) == 0
     assert file_kind(png) == "png"
     assert "already open" not in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="named pipes")
+def test_a_device_or_pipe_is_never_replaced(files, tmp_path, capsys):
+    """``-o /dev/null`` as root replaced the device node with a regular file."""
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)
+    assert main(["export-dlt", str(files["calib"]), "-o", str(fifo)]) == 2
+    assert "not a regular file" in one_error_line(capsys)
+    assert stat.S_ISFIFO(fifo.stat().st_mode)
+    with pytest.raises(InputError, match="not a regular file"), replacing(fifo):
+        pass
+
+
+@pytest.mark.skipif(os.name != "posix", reason="symlinks")
+def test_a_project_that_cannot_be_locked_is_tracked_elsewhere(tmp_path, capsys):
+    """A lock that cannot be made (here a symlink in its place; a read-only mount alike):
+    in place is refused with the option track has; -o elsewhere only reads the project."""
+    p = tiny_project(tmp_path)
+    lock_path(p).symlink_to(tmp_path / "elsewhere")
+    assert main(["track", str(p), "--predictive", "-q"]) == 2
+    line = one_error_line(capsys)
+    assert "-o OTHER.wdproj" in line and "read-only" not in line, line
+    assert main(["track", str(p), "--predictive", "-q", "-o", str(tmp_path / "t.wdproj")]) == 0

@@ -45,7 +45,9 @@ def add_parsers(subparsers) -> None:
         "import-points", help="import a DLTdv8 xypts CSV into a project (one undoable edit)",
         description="Read a DLTdv8 (or Argus) ...xypts.csv into the project: points are matched "
         "by name (from ...pointnames.csv beside it, else pt1, pt2, ...), missing ones added; "
-        "the file's observations replace the project's. The project is saved in place.")  # fmt: skip
+        "the file's observations replace the project's (those at the project's own position keep "
+        "their provenance and review flags: the project's own export reads back unchanged). The "
+        "project is saved in place.")  # fmt: skip
     i.add_argument("project", metavar="PROJECT", help="the .wdproj project file")
     i.add_argument("xypts", metavar="XYPTS.csv", help="the DLTdv8 xypts CSV to read")
     options.add_origin(i, help="DLTdv8: upper-left (default); DLTdv 5-7 and Argus: lower-left")
@@ -115,6 +117,10 @@ def _new_project(args: argparse.Namespace) -> int:
                                      f"{cam.image_size[1]}", path=path)  # fmt: skip
     fps = args.fps if args.fps is not None else next((r for r in rates if r), None)
     points = [p.strip() for p in args.points.split(",") if p.strip()] if args.points else []
+    v.as_int(max(lengths), "the number of frames the sources report", lo=1, hi=v.MAX_FRAMES)
+    # a damaged video header claiming a billion frames: refused before the arrays exist
+    v.check_allocation((len(cams), max(lengths), max(1, len(points)), 2),
+                       f"{max(lengths)} frames x {len(cams)} cameras of observations")
     session = Session(len(cams), max(lengths), camera_names=[n for n, _ in cams],
                       calibration=rig, fps=fps, sources=[os.path.abspath(p) for _, p in cams],
                       points=points)  # fmt: skip
@@ -132,7 +138,7 @@ def _new_project(args: argparse.Namespace) -> int:
 def _import_points(args: argparse.Namespace) -> int:
     from wingdigitizer.io.atomic import real_target
     from wingdigitizer.io.dltdv import import_xypts
-    from wingdigitizer.io.lock import ProjectLocked
+    from wingdigitizer.io.lock import LockUnavailable, ProjectLocked, with_alternative
     from wingdigitizer.io.project import (
         check_project_output,
         close_project,
@@ -145,9 +151,8 @@ def _import_points(args: argparse.Namespace) -> int:
         check_project_output(args.output, source=args.project, force=args.force)
     try:
         session = load_project(args.project, read_only=elsewhere)
-    except ProjectLocked as exc:
-        raise exc.with_hint("Close it there, or import into a copy with -o OTHER.wdproj") \
-            from None  # fmt: skip
+    except (ProjectLocked, LockUnavailable) as exc:
+        raise with_alternative(exc, "import into a copy with -o OTHER.wdproj") from None
     try:
         n = import_xypts(session, args.xypts, origin=args.origin)
         out = save_project(session, args.output or args.project)

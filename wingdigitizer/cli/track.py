@@ -86,7 +86,7 @@ def check_options(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from wingdigitizer.io.atomic import real_target
-    from wingdigitizer.io.lock import ProjectLocked
+    from wingdigitizer.io.lock import LockUnavailable, ProjectLocked, with_alternative
     from wingdigitizer.io.project import check_project_output
     from wingdigitizer.tracking import TrackOptions
     from wingdigitizer.tracking.run import track_project
@@ -107,9 +107,9 @@ def run(args: argparse.Namespace) -> int:
                              frames=args.frames, backward=args.backward,
                              max_failures=args.max_failures, options=opts, read_only=elsewhere,
                              progress=progress, cancel=stop.is_set)  # fmt: skip
-    except ProjectLocked as exc:
-        raise exc.with_hint("Close it there, or save the tracking to another project with "
-                            "-o OTHER.wdproj") from None  # fmt: skip
+    except (ProjectLocked, LockUnavailable) as exc:
+        raise with_alternative(exc, "save the tracking to another project with -o "
+                               "OTHER.wdproj") from None  # fmt: skip
     finally:
         signal.signal(signal.SIGINT, old)
         if progress is not None:

@@ -136,8 +136,9 @@ def render_screenshot(
     path.parent.mkdir(parents=True, exist_ok=True)
     # Through the atomic writer: a failed grab leaves the old file, and an existing file of
     # another kind (a project) is never replaced by an image.
-    with replacing(path, suffix=".png", kind="png", what="screenshot") as tmp:
-        if not window.grab().save(str(tmp), "PNG"):
+    # The temporary name ends like the target, so Qt picks the format the name asks for.
+    with replacing(path, suffix=path.suffix or ".png", kind="png", what="screenshot") as tmp:
+        if not window.grab().save(str(tmp)):
             raise InputError("could not write the screenshot", path=path)
     return path
 
@@ -198,8 +199,10 @@ def run_gui(
                     return 2
             else:
                 project_path = build_demo_with_progress(win, demo_dir)
-        if project_path is not None and not win.open_project(project_path,
-                                                             read_only=bool(screenshot)):
+        # A screenshot only looks: a project open elsewhere (or on a read-only mount) is
+        # shown read-only instead of refused.
+        if project_path is not None and not win.open_project(
+                project_path, read_only=None if screenshot else False):
             code = 2
         if screenshot:
             out = render_screenshot(win, screenshot)
