@@ -18,7 +18,7 @@ def test_holdout_spacing_bias_is_predicted_and_removed():
     P = np.c_[P, np.zeros(len(P))]
     rng = np.random.default_rng(23)
     uv = []
-    for i in range(30):  # 30 held-out grid poses, tilted by ~15-25 deg
+    for _ in range(30):  # 30 held-out grid poses, tilted by ~15-25 deg
         R = rodrigues_to_matrix(rng.normal(0, 0.25, 3))
         X = np.asarray(centre) + rng.uniform(-0.3, 0.3, 3) * half + P @ R.T
         uv.append(rig.project(X))

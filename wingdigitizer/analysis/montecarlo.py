@@ -667,7 +667,8 @@ def systematic_errors(result, camber_loo2=None) -> dict:
     With ``camber_loo2`` (F, K), the Monte Carlo draws' mean squared leave-one-out misfit
     (`KinematicsErrors.camber_loo2`), the noise's share is measured instead: a draw adds
     the data's noise once more, so ``noise^2 = camber_loo2 - L^2`` and the model's
-    ``L^2 - noise^2 = 2 L^2 - camber_loo2`` (``L`` the data's local misfit).
+    ``L^2 - noise^2 = 2 L^2 - camber_loo2`` (``L`` the data's local misfit), averaged over
+    the frames per station (one model SD per station).
 
     ``result`` is an `AnalysisResult` (spline path)."""
     from wingdigitizer.analysis.angles import wrap_deg
@@ -709,7 +710,11 @@ def systematic_errors(result, camber_loo2=None) -> dict:
             noise = np.nan_to_num(np.sqrt(np.nanmean(err**2, 1)) / np.sqrt(3.0))
             L2 = a["camber_local_rms"] ** 2
             if camber_loo2 is not None:
-                mm = np.sqrt(np.clip(2.0 * L2 - camber_loo2, 0.0, None))
+                # averaged over frames per station before the clip: each frame's difference
+                # is noisy, and clipping noise at zero would inflate the estimate
+                m2 = np.nanmean(np.where(np.isfinite(L2) & np.isfinite(camber_loo2),
+                                         2.0 * L2 - camber_loo2, np.nan), 0)
+                mm = np.broadcast_to(np.sqrt(np.clip(np.nan_to_num(m2), 0.0, None)), L2.shape)
             else:
                 mm = np.sqrt(np.clip(L2 - a["camber_loo_noise_gain"] * noise[:, None] ** 2,
                                      0.0, None))  # fmt: skip
