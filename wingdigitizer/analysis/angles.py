@@ -163,10 +163,10 @@ class StrokeTiming:
     Attributes
     ----------
     stroke : ndarray (F,)
-        Stroke coordinate (the long axis along its main direction of motion, up +); NaN where
-        the wing was not measured.
+        Stroke coordinate (the long axis along its main direction of motion, up +; with a body
+        frame ``(tip - root) . x_b``, forward +); NaN where the wing was not measured.
     upstroke_starts, downstroke_starts : ndarray of int
-        Frames of the stroke reversals (bottom, top).
+        Frames of the stroke reversals (bottom, top; with a body frame anterior, posterior).
     t_hat : ndarray (F,)
         Proportion of the way through the wingbeat from the start of the upstroke, [0, 1).
     t_hat_extrapolated : ndarray (F,) of bool

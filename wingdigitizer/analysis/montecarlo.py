@@ -27,6 +27,11 @@ and camber (the seed's table 2 and the error bands of its figure 10). A draw is 
 covariance (`CameraRig.reconstruct`) through the filter (`filtered_covariance`, exact for
 frame-to-frame independent errors) and through the surfaces and angles by their Jacobian
 (forward differences over the batched surfaces). docs/analysis.md compares the two.
+
+The draws see only the click noise. `systematic_errors` estimates what they miss, the
+filter's own error (the signal it removed, put back) and the camber field's (leave-one-out),
+and `with_systematic` adds both in quadrature (`analyze_project` does, issue 23);
+`KinematicsErrors.components` keeps each part.
 """
 
 from __future__ import annotations
