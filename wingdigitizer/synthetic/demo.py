@@ -162,6 +162,11 @@ def write_truth(path: str | os.PathLike, scene: WingScene, rig: CameraRig,
     (C, F, 2), ``tip_in_image``, ``tip_occluded``, ``tip_visible`` (C, F), ``outline_uv``
     (C, F, P, 2), ``outline_in_image``, ``outline_visible`` (C, F, P), ``camera_names``
     (C,)), plus ``fps`` () and ``scene_json`` (the `WingScene` parameters as JSON text).
+
+    ``incidence`` is the scene's own definition (`WingScene.incidence`: stations in mm along its
+    pitch axis, the angle of the chord to the horizontal plane, asin of its vertical
+    component), not the analysis's: the paper's incidence per chordline choice, at stations
+    along the root-to-tip line, is `wingdigitizer.synthetic.wing_points.exact_sections`.
     """
     truth = scene.truth() if truth is None else truth
     arrays = truth.as_dict()
