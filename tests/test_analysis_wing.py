@@ -260,3 +260,25 @@ def paper_chord_ends(scene, frame, station):
             lo, hi = (mid, hi) if p[1] > y0 else (lo, mid)  # right wing: y falls outwards
         out.append(scene.wing_surface(float(frame), lo, float(edge(lo))))
     return out
+
+
+@pytest.mark.parametrize("sigma_px", [0.0, 0.05])
+def test_auto_cutoff_never_over_smooths_as_the_noise_vanishes(sigma_px):
+    # Issue 23: clicks at exactly the true positions made the automatic cut-off over-smooth
+    # (incidence 3.9 deg RMS) where 0.05 px gave 0.09. The demo's wing in its 4-camera rig.
+    from wingdigitizer.synthetic.rigs import locust_rig
+
+    scene, rig = demo_scene(), locust_rig()
+    names, X = digitized_positions(scene)
+    F, N, _ = X.shape
+    uv = rig.project(X.reshape(-1, 3))
+    uv = uv + np.random.default_rng([5, 23]).normal(0, sigma_px, uv.shape)
+    Xr = rig.reconstruct(uv).X.reshape(F, N, 3)
+    r = analyze_points(names, Xr, load_wing_definition(HINDWING), fps=scene.fps)
+    sub = np.union1d(np.arange(0, F, 8), [44])
+    truth = exact_sections(scene, sub, STATIONS, chordlines=r.wing.chordlines)
+    e = np.sqrt(np.mean(wrap_deg(r.incidence[sub] - truth["incidence"]) ** 2))
+    # Tolerance 0.2 deg RMS (twice what 0.05 px left before, 0.09); measured 0.023 deg at
+    # 0 px (cut-off 243.5 Hz, the top of the grid: no noise found) and 0.026 at 0.05 px
+    # (160.6 Hz).
+    assert e < 0.2, (e, r.cutoff_summary())
