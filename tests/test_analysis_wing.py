@@ -282,3 +282,27 @@ def test_auto_cutoff_never_over_smooths_as_the_noise_vanishes(sigma_px):
     # 0 px (cut-off 243.5 Hz, the top of the grid: no noise found) and 0.026 at 0.05 px
     # (160.6 Hz).
     assert e < 0.2, (e, r.cutoff_summary())
+
+
+def test_sagittal_incidence_sign_conventions():
+    # The chord's angle to the x axis within the sagittal plane (+ leading edge up); the
+    # normal's sign does not matter, nor the side; the long axis only orients the normal.
+    z = np.array([0, 0, 1.0])
+    for ang in (0.0, 30.0, -20.0, 120.0, -150.0):
+        a = np.radians(ang)
+        d = np.array([np.cos(a), 0, np.sin(a)])
+        for n in ([0, 1.0, 0], [0, -1.0, 0]):
+            r = incidence_deg(d, [0, -1.0, 0], z, "right", chordlines="parallel-to-sagittal-plane",
+                              sagittal_normal=n)  # fmt: skip
+            l_ = incidence_deg(d, [0, 1.0, 0], z, "left", chordlines="parallel-to-sagittal-plane",
+                               sagittal_normal=n)  # fmt: skip
+            assert r == pytest.approx(ang) and l_ == pytest.approx(ang)
+    # A long axis swept forward or raised does not change it (unlike the rotation about it).
+    d = np.array([np.cos(0.3), 0, np.sin(0.3)])
+    e = np.array([0.5, -0.6, 0.62])
+    e /= np.linalg.norm(e)
+    got = incidence_deg(d, e, z, "right", chordlines="parallel-to-sagittal-plane",
+                        sagittal_normal=[0, 1.0, 0])  # fmt: skip
+    assert got == pytest.approx(np.degrees(0.3))
+    old = incidence_deg(d, e, z, "right", definition="long-axis-rotation")
+    assert abs(old - np.degrees(0.3)) > 5
