@@ -260,3 +260,49 @@ def paper_chord_ends(scene, frame, station):
             lo, hi = (mid, hi) if p[1] > y0 else (lo, mid)  # right wing: y falls outwards
         out.append(scene.wing_surface(float(frame), lo, float(edge(lo))))
     return out
+
+
+@pytest.mark.parametrize("sigma_px", [0.0, 0.05])
+def test_auto_cutoff_never_over_smooths_as_the_noise_vanishes(sigma_px):
+    # Issue 23: clicks at exactly the true positions made the automatic cut-off over-smooth
+    # (incidence 3.9 deg RMS) where 0.05 px gave 0.09. The demo's wing in its 4-camera rig.
+    from wingdigitizer.synthetic.rigs import locust_rig
+
+    scene, rig = demo_scene(), locust_rig()
+    names, X = digitized_positions(scene)
+    F, N, _ = X.shape
+    uv = rig.project(X.reshape(-1, 3))
+    uv = uv + np.random.default_rng([5, 23]).normal(0, sigma_px, uv.shape)
+    Xr = rig.reconstruct(uv).X.reshape(F, N, 3)
+    r = analyze_points(names, Xr, load_wing_definition(HINDWING), fps=scene.fps)
+    sub = np.union1d(np.arange(0, F, 8), [44])
+    truth = exact_sections(scene, sub, STATIONS, chordlines=r.wing.chordlines)
+    e = np.sqrt(np.mean(wrap_deg(r.incidence[sub] - truth["incidence"]) ** 2))
+    # Tolerance 0.2 deg RMS (twice what 0.05 px left before, 0.09); measured 0.023 deg at
+    # 0 px (cut-off 243.5 Hz, the top of the grid: no noise found) and 0.026 at 0.05 px
+    # (160.6 Hz).
+    assert e < 0.2, (e, r.cutoff_summary())
+
+
+def test_sagittal_incidence_sign_conventions():
+    # The chord's angle to the x axis within the sagittal plane (+ leading edge up); the
+    # normal's sign does not matter, nor the side; the long axis only orients the normal.
+    z = np.array([0, 0, 1.0])
+    for ang in (0.0, 30.0, -20.0, 120.0, -150.0):
+        a = np.radians(ang)
+        d = np.array([np.cos(a), 0, np.sin(a)])
+        for n in ([0, 1.0, 0], [0, -1.0, 0]):
+            r = incidence_deg(d, [0, -1.0, 0], z, "right", chordlines="parallel-to-sagittal-plane",
+                              sagittal_normal=n)  # fmt: skip
+            l_ = incidence_deg(d, [0, 1.0, 0], z, "left", chordlines="parallel-to-sagittal-plane",
+                               sagittal_normal=n)  # fmt: skip
+            assert r == pytest.approx(ang) and l_ == pytest.approx(ang)
+    # A long axis swept forward or raised does not change it (unlike the rotation about it).
+    d = np.array([np.cos(0.3), 0, np.sin(0.3)])
+    e = np.array([0.5, -0.6, 0.62])
+    e /= np.linalg.norm(e)
+    got = incidence_deg(d, e, z, "right", chordlines="parallel-to-sagittal-plane",
+                        sagittal_normal=[0, 1.0, 0])  # fmt: skip
+    assert got == pytest.approx(np.degrees(0.3))
+    old = incidence_deg(d, e, z, "right", definition="long-axis-rotation")
+    assert abs(old - np.degrees(0.3)) > 5
