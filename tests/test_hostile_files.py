@@ -281,8 +281,8 @@ TEXT_SAMPLES = {
 def _load(kind: str, path: Path):
     from wingdigitizer.calibration.points_table import read_points_table
     from wingdigitizer.calibration.wand_input import read_point_tracks
-    from wingdigitizer.io.interchange import read_anipose_toml, read_opencv_camera
     from wingdigitizer.cli.match_outline import read_clicks
+    from wingdigitizer.io.interchange import read_anipose_toml, read_opencv_camera
 
     if kind == "points":
         return read_points_table(path, [(1024, 1024)], pitch=1.0)

@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 from hostile_helpers import one_error_line, tiny_project
 
+from wingdigitizer import validate as v
 from wingdigitizer.cli import main
 from wingdigitizer.digitize.session import Session
 from wingdigitizer.errors import InputError
-from wingdigitizer import validate as v
 from wingdigitizer.io.calibration import load_calibration, rig_to_dict, save_calibration
 from wingdigitizer.io.project import close_project, load_project, save_project
 from wingdigitizer.synthetic import locust_rig

@@ -18,8 +18,8 @@ from wingdigitizer.digitize.session import Session
 from wingdigitizer.errors import InputError
 from wingdigitizer.io.dltdv import write_xypts
 from wingdigitizer.io.project import save_project
-from wingdigitizer.validate import parse_image_sizes, resolve_image_sizes
 from wingdigitizer.synthetic.wand_scenes import wand_rig, wand_scene
+from wingdigitizer.validate import parse_image_sizes, resolve_image_sizes
 
 NAMES = ("left", "right", "top", "floor")
 

@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
+from wingdigitizer import validate as v
 from wingdigitizer.calibration.observations import TargetObservations, grid_points
 from wingdigitizer.errors import InputError
-from wingdigitizer import validate as v
 from wingdigitizer.io.atomic import replacing
 from wingdigitizer.validate import resolve_image_sizes
 

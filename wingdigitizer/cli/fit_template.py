@@ -89,9 +89,9 @@ def _frame_range(text: str | None, n: int) -> range:
 
 
 def _run(args: argparse.Namespace, progress) -> int:
+    from wingdigitizer import validate as v
     from wingdigitizer.analysis.template import load_template, match_feature_names
     from wingdigitizer.analysis.template_fit import TemplateFitOptions, fit_template_sequence
-    from wingdigitizer import validate as v
     from wingdigitizer.io.project import load_project
 
     v.as_int(args.stations, "--stations", lo=2, hi=MAX_STATIONS)

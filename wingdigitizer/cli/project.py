@@ -80,8 +80,8 @@ def _parse_cameras(items: list[str]) -> list[tuple[str, str]]:
 
 
 def _new_project(args: argparse.Namespace) -> int:
-    from wingdigitizer.digitize.session import Session
     from wingdigitizer import validate as v
+    from wingdigitizer.digitize.session import Session
     from wingdigitizer.io.calibration import load_calibration
     from wingdigitizer.io.project import check_project_output, close_project, save_project
     from wingdigitizer.media.factory import open_source

@@ -19,10 +19,10 @@ from typing import Any
 
 import numpy as np
 
+from wingdigitizer import validate as v
 from wingdigitizer.errors import InputError
 from wingdigitizer.geometry.camera import LENS_MODELS, Camera
 from wingdigitizer.geometry.rig import CameraRig
-from wingdigitizer import validate as v
 from wingdigitizer.io.atomic import write_text_atomic
 
 FORMAT_NAME = "wingdigitizer-calibration"

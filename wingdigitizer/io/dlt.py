@@ -33,10 +33,10 @@ from pathlib import Path
 import numpy as np
 import scipy.linalg
 
+from wingdigitizer import validate as v
 from wingdigitizer.errors import InputError
 from wingdigitizer.geometry.camera import Camera
 from wingdigitizer.geometry.rig import CameraRig
-from wingdigitizer import validate as v
 from wingdigitizer.io.atomic import replacing
 
 #: DLTdv8's pixel origin (the default); "lower-left" is DLTdv 5-7's and Argus's.

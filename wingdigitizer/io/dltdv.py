@@ -64,10 +64,10 @@ from pathlib import Path
 
 import numpy as np
 
+from wingdigitizer import validate as v
 from wingdigitizer.digitize.observations import Provenance
 from wingdigitizer.digitize.session import Session
 from wingdigitizer.errors import InputError
-from wingdigitizer import validate as v
 from wingdigitizer.io.atomic import write_text_atomic
 
 ORIGINS = ("upper-left", "lower-left")

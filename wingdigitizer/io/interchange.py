@@ -30,10 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
+from wingdigitizer import validate as v
 from wingdigitizer.errors import InputError
 from wingdigitizer.geometry.camera import Camera
 from wingdigitizer.geometry.rig import CameraRig
-from wingdigitizer import validate as v
 from wingdigitizer.io.atomic import write_text_atomic
 
 __all__ = [

@@ -75,10 +75,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from wingdigitizer import validate as v
 from wingdigitizer.digitize.observations import Provenance, Review, code_table
 from wingdigitizer.digitize.session import Results, Session, SessionSnapshot
 from wingdigitizer.errors import InputError
-from wingdigitizer import validate as v
 from wingdigitizer.io.atomic import real_target, remove_stale_temps, replacing
 from wingdigitizer.io.lock import ProjectLock, ProjectLocked, locked_elsewhere
 
