@@ -33,10 +33,17 @@ LAYERS: dict[str, int] = {
     "gui": 8,
 }  # fmt: skip
 
-#: The commands that open the window start the GUI (which never imports the CLI back).
+#: Modules placed apart from their package: `io.validate` holds the field checks that every
+#: loader and the session's own coercion (`digitize.coerce`) use; it imports only `errors` and
+#: numpy, which this test keeps true (an upward import from layer 0 fails like any other).
+MODULE_LAYERS: dict[str, int] = {"wingdigitizer.io.validate": 0}
+
+#: The commands that open the window start the GUI (which never imports the CLI back): the
+#: window itself and the check of Qt's platform libraries before it.
 LAUNCHERS = {
-    ("wingdigitizer.cli.demo", "wingdigitizer.gui.app"),
-    ("wingdigitizer.cli.gui", "wingdigitizer.gui.app"),
+    (cli, gui)
+    for cli in ("wingdigitizer.cli.demo", "wingdigitizer.cli.gui")
+    for gui in ("wingdigitizer.gui.app", "wingdigitizer.gui.qt_platform")
 }
 
 
@@ -110,6 +117,8 @@ def _package_graph() -> dict[str, set[str]]:
 
 def _layer(module: str) -> int | None:
     parts = module.split(".")
+    if module in MODULE_LAYERS:
+        return MODULE_LAYERS[module]
     return None if len(parts) == 1 else LAYERS.get(parts[1], -1)
 
 

@@ -94,9 +94,21 @@ class MainWindow(QtWidgets.QMainWindow):
         self.binder = ActionBinder(self, default_actions(), self.workbench)
         self.binder.build(toolbar)
         self.act = self.binder.actions
-        build_toolbar_choosers(self, toolbar, before=self.act["labels"])
-        build_work_page(self)
-        window_parts.build_docks(self)
+        # The window's parts (gui/window_parts.py), each named here.
+        choosers = build_toolbar_choosers(toolbar, before=self.act["labels"])
+        self.point_combo, self.advance_combo = choosers.point_combo, choosers.advance_combo
+        page = build_work_page(self)
+        self.stack, self.grid_host, self._grid_layout = page.stack, page.grid_host, page.grid_layout
+        bar = page.frame_bar
+        self.play_button, self.slider, self.frame_spin = bar.play_button, bar.slider, bar.frame_spin
+        self.frame_total, self.time_label = bar.frame_total, bar.time_label
+        self.fps_spin = bar.fps_spin
+        docks = window_parts.build_docks(self)
+        self.points_panel, self.points_dock = docks.points_panel, docks.points_dock
+        self.info_panel, self.info_dock = docks.info_panel, docks.info_dock
+        self.outliers_panel, self.outliers_dock = docks.outliers_panel, docks.outliers_dock
+        self.display_panel, self.display_dock = docks.display_panel, docks.display_dock
+        self._docks = docks.all
         self.grid = ViewGrid(self._grid_layout, self.workbench, lambda: self.opened, self)
         self.panels = FramePanels(
             self.workbench,
@@ -110,7 +122,10 @@ class MainWindow(QtWidgets.QMainWindow):
             zoom_to=lambda c, x, y, half: self.views[c].zoom_to(x, y, half),
             parent=self,
         )
-        build_status_bar(self)
+        status = build_status_bar(self)
+        self.cursor_label, self.frame_label = status.cursor_label, status.frame_label
+        self.cache_label, self.save_label = status.cache_label, status.save_label
+        self.job_panel = status.job_panel
         self.runner = JobRunner(self.job_panel, self)
         self._view_state_timer = self._single_shot(1500, self.store_view_state)
         self._histogram_timer = self._single_shot(200, self._update_histogram)

@@ -1,12 +1,16 @@
 """Widgets of the main window that are pure layout: welcome page, frame bar, status bar.
 
-Each builder takes the window only to store the widgets it creates on it (``slider``,
-``frame_spin``...) and to reach the QActions of the action table (``window.act``).
+Each builder returns the widgets it makes as a frozen dataclass (`FrameBar`, `StatusParts`,
+`Choosers`, `WorkPage`, `Docks`), which `MainWindow.__init__` unpacks into the attributes it
+names; it takes the window only to reach the QActions of the action table (``window.act``)
+and to place what it builds (central widget, docks, status bar).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any
 
 from PySide6 import QtCore, QtWidgets
 
@@ -16,6 +20,66 @@ from wingdigitizer.gui.camera_view import GROUP_COLORS
 from wingdigitizer.gui.frame_numbers import FrameSpinBox, parsed, shown
 from wingdigitizer.gui.jobs import JobPanel
 from wingdigitizer.gui.style import fixed_size_for, muted, opaque
+
+
+@dataclass(frozen=True)
+class FrameBar:
+    """The frame bar below the views: step buttons, slider, frame number, time, rate."""
+
+    widget: QtWidgets.QWidget
+    play_button: QtWidgets.QToolButton
+    slider: QtWidgets.QSlider
+    frame_spin: FrameSpinBox
+    frame_total: QtWidgets.QLabel
+    time_label: QtWidgets.QLabel
+    fps_spin: QtWidgets.QSpinBox
+
+
+@dataclass(frozen=True)
+class StatusParts:
+    """The status bar's permanent widgets."""
+
+    cursor_label: QtWidgets.QLabel
+    frame_label: QtWidgets.QLabel
+    cache_label: QtWidgets.QLabel
+    save_label: QtWidgets.QLabel
+    job_panel: JobPanel
+
+
+@dataclass(frozen=True)
+class Choosers:
+    """The toolbar's point and auto-advance choosers."""
+
+    point_combo: QtWidgets.QComboBox
+    advance_combo: QtWidgets.QComboBox
+
+
+@dataclass(frozen=True)
+class WorkPage:
+    """The central stack (welcome page, views over the frame bar) and the views' grid."""
+
+    stack: QtWidgets.QStackedWidget
+    grid_host: QtWidgets.QWidget
+    grid_layout: QtWidgets.QGridLayout
+    frame_bar: FrameBar
+
+
+@dataclass(frozen=True)
+class Docks:
+    """The points, 3D info, outlier queue and display panels and their docks."""
+
+    points_panel: Any
+    points_dock: QtWidgets.QDockWidget
+    info_panel: Any
+    info_dock: QtWidgets.QDockWidget
+    outliers_panel: Any
+    outliers_dock: QtWidgets.QDockWidget
+    display_panel: Any
+    display_dock: QtWidgets.QDockWidget
+
+    @property
+    def all(self) -> list[QtWidgets.QDockWidget]:
+        return [self.points_dock, self.info_dock, self.outliers_dock, self.display_dock]
 
 
 def build_welcome(actions) -> QtWidgets.QWidget:
@@ -44,8 +108,9 @@ def build_welcome(actions) -> QtWidgets.QWidget:
     return welcome
 
 
-def build_frame_bar(w) -> QtWidgets.QWidget:
-    """Play and step buttons, slider, frame number, time and playback rate."""
+def build_frame_bar(w) -> FrameBar:
+    """Play and step buttons, slider, frame number, time and playback rate (``w.act``,
+    ``w.playback``)."""
     bar = QtWidgets.QFrame()
     bar.setObjectName("frameBar")
     h = QtWidgets.QHBoxLayout(bar)
@@ -57,73 +122,76 @@ def build_frame_bar(w) -> QtWidgets.QWidget:
         b.setFocusPolicy(QtCore.Qt.FocusPolicy.NoFocus)
         h.addWidget(b)
         if name == "play":
-            w.play_button = b
-    w.slider = QtWidgets.QSlider(QtCore.Qt.Orientation.Horizontal)
-    w.slider.setFocusPolicy(QtCore.Qt.FocusPolicy.NoFocus)
-    h.addWidget(w.slider, 1)
-    w.frame_spin = FrameSpinBox()
-    w.frame_spin.setKeyboardTracking(False)
-    w.frame_spin.setToolTip("Frame (synchronized; each camera shows frame + its offset)")
-    w.frame_spin.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
-    h.addWidget(w.frame_spin)
-    w.frame_total = QtWidgets.QLabel("/ 0")
-    h.addWidget(w.frame_total)
-    w.time_label = QtWidgets.QLabel("")
-    muted(w.time_label)
-    opaque(w.time_label)
-    fixed_size_for(w.time_label, "t = ? (no frame rate)")
-    h.addWidget(w.time_label)
+            play_button = b
+    slider = QtWidgets.QSlider(QtCore.Qt.Orientation.Horizontal)
+    slider.setFocusPolicy(QtCore.Qt.FocusPolicy.NoFocus)
+    h.addWidget(slider, 1)
+    frame_spin = FrameSpinBox()
+    frame_spin.setKeyboardTracking(False)
+    frame_spin.setToolTip("Frame (synchronized; each camera shows frame + its offset)")
+    frame_spin.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
+    h.addWidget(frame_spin)
+    frame_total = QtWidgets.QLabel("/ 0")
+    h.addWidget(frame_total)
+    time_label = QtWidgets.QLabel("")
+    muted(time_label)
+    opaque(time_label)
+    fixed_size_for(time_label, "t = ? (no frame rate)")
+    h.addWidget(time_label)
     h.addWidget(QtWidgets.QLabel("play at"))
-    w.fps_spin = QtWidgets.QSpinBox()
-    w.fps_spin.setRange(1, 240)
-    w.fps_spin.setValue(int(w.playback.fps))
-    w.fps_spin.setSuffix(" fps")
-    w.fps_spin.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
-    h.addWidget(w.fps_spin)
-    return bar
+    fps_spin = QtWidgets.QSpinBox()
+    fps_spin.setRange(1, 240)
+    fps_spin.setValue(int(w.playback.fps))
+    fps_spin.setSuffix(" fps")
+    fps_spin.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
+    h.addWidget(fps_spin)
+    return FrameBar(bar, play_button, slider, frame_spin, frame_total, time_label, fps_spin)
 
 
-def build_status_bar(w) -> None:
-    """Job progress, pixel under the cursor, frame, cache use and the last save."""
+def build_status_bar(w) -> StatusParts:
+    """Job progress, pixel under the cursor, frame, cache use and the last save, in
+    ``w.statusBar()``."""
     sb = w.statusBar()
-    w.cursor_label = QtWidgets.QLabel("")
-    w.frame_label = QtWidgets.QLabel("")
-    w.cache_label = QtWidgets.QLabel("")
-    w.cache_label.setMinimumWidth(150)
-    muted(w.cache_label)
-    w.save_label = QtWidgets.QLabel("")
-    muted(w.save_label)
-    w.job_panel = JobPanel()
-    for lab in (w.job_panel, w.cursor_label, w.frame_label, w.cache_label, w.save_label):
+    cursor_label = QtWidgets.QLabel("")
+    frame_label = QtWidgets.QLabel("")
+    cache_label = QtWidgets.QLabel("")
+    cache_label.setMinimumWidth(150)
+    muted(cache_label)
+    save_label = QtWidgets.QLabel("")
+    muted(save_label)
+    job_panel = JobPanel()
+    for lab in (job_panel, cursor_label, frame_label, cache_label, save_label):
         sb.addPermanentWidget(lab)
-    for lab in (w.cursor_label, w.frame_label, w.cache_label, w.save_label):
+    for lab in (cursor_label, frame_label, cache_label, save_label):
         opaque(lab)  # they change while playing or moving the mouse
     # no relayout of the window when the frame or the cursor position changes
-    fixed_size_for(w.frame_label, "frame 000000 of 000000")
-    fixed_size_for(w.cursor_label, "camera_10   x 00000.00   y 00000.00   value 65535")
+    fixed_size_for(frame_label, "frame 000000 of 000000")
+    fixed_size_for(cursor_label, "camera_10   x 00000.00   y 00000.00   value 65535")
+    return StatusParts(cursor_label, frame_label, cache_label, save_label, job_panel)
 
 
-def build_toolbar_choosers(w, tb: QtWidgets.QToolBar, before) -> None:
+def build_toolbar_choosers(tb: QtWidgets.QToolBar, before) -> Choosers:
     """The point and auto-advance choosers of the toolbar, inserted before action ``before``."""
     tb.setObjectName("mainToolbar")
     tb.setMovable(False)
     tb.setIconSize(QtCore.QSize(16, 16))
     tb.setToolButtonStyle(QtCore.Qt.ToolButtonStyle.ToolButtonTextBesideIcon)
     tb.insertWidget(before, QtWidgets.QLabel(" Point "))
-    w.point_combo = QtWidgets.QComboBox()
-    w.point_combo.setMinimumWidth(170)
-    w.point_combo.setToolTip("The point a left click places (N / P: next / previous)")
-    w.point_combo.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
-    tb.insertWidget(before, w.point_combo)
+    point_combo = QtWidgets.QComboBox()
+    point_combo.setMinimumWidth(170)
+    point_combo.setToolTip("The point a left click places (N / P: next / previous)")
+    point_combo.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
+    tb.insertWidget(before, point_combo)
     tb.insertSeparator(before)
     tb.insertWidget(before, QtWidgets.QLabel(" Auto-advance "))
-    w.advance_combo = QtWidgets.QComboBox()
+    advance_combo = QtWidgets.QComboBox()
     for key, text in AUTO_ADVANCE.items():
-        w.advance_combo.addItem(text, key)
-    w.advance_combo.setToolTip("After a click places the point, move on to …")
-    w.advance_combo.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
-    tb.insertWidget(before, w.advance_combo)
+        advance_combo.addItem(text, key)
+    advance_combo.setToolTip("After a click places the point, move on to …")
+    advance_combo.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
+    tb.insertWidget(before, advance_combo)
     tb.insertSeparator(before)
+    return Choosers(point_combo, advance_combo)
 
 
 # ------------------------------------------------------------ status texts
@@ -168,22 +236,25 @@ def fill_point_combo(combo: QtWidgets.QComboBox, s, point: int) -> None:
     combo.blockSignals(False)
 
 
-def build_work_page(w) -> None:
-    """The central widget: a stack of the welcome page and the views above the frame bar."""
-    w.stack = QtWidgets.QStackedWidget()
-    w.setCentralWidget(w.stack)
-    w.stack.addWidget(build_welcome([w.act[k] for k in ("new", "open", "demo")]))
+def build_work_page(w) -> WorkPage:
+    """The central widget (set on ``w``): a stack of the welcome page and the views above the
+    frame bar."""
+    stack = QtWidgets.QStackedWidget()
+    w.setCentralWidget(stack)
+    stack.addWidget(build_welcome([w.act[k] for k in ("new", "open", "demo")]))
     work = QtWidgets.QWidget()
     v = QtWidgets.QVBoxLayout(work)
     v.setContentsMargins(2, 2, 2, 2)
     v.setSpacing(2)
-    w.grid_host = QtWidgets.QWidget()
-    w._grid_layout = QtWidgets.QGridLayout(w.grid_host)
-    w._grid_layout.setContentsMargins(0, 0, 0, 0)
-    w._grid_layout.setSpacing(3)
-    v.addWidget(w.grid_host, 1)
-    v.addWidget(build_frame_bar(w))
-    w.stack.addWidget(work)
+    grid_host = QtWidgets.QWidget()
+    grid_layout = QtWidgets.QGridLayout(grid_host)
+    grid_layout.setContentsMargins(0, 0, 0, 0)
+    grid_layout.setSpacing(3)
+    v.addWidget(grid_host, 1)
+    frame_bar = build_frame_bar(w)
+    v.addWidget(frame_bar.widget)
+    stack.addWidget(work)
+    return WorkPage(stack, grid_host, grid_layout, frame_bar)
 
 
 def set_frame_range(w, n: int) -> None:
@@ -230,8 +301,9 @@ def about(w) -> None:
     )
 
 
-def build_docks(w) -> None:
-    """The points, 3D info, outlier queue and display docks (hidden until a project opens)."""
+def build_docks(w) -> Docks:
+    """The points, 3D info, outlier queue and display docks, added to ``w`` (hidden until a
+    project opens: ``w._set_docks_visible``)."""
     from wingdigitizer.gui.display_panel import DisplayPanel
     from wingdigitizer.gui.info_panel import InfoPanel
     from wingdigitizer.gui.outliers_panel import OutliersPanel
@@ -239,19 +311,21 @@ def build_docks(w) -> None:
 
     w.binder.menu("&View").addSeparator()
     names = ("add_point", "rename_point", "delete_point", "import_names")
-    w.points_panel = PointsPanel([w.act[k] for k in names])
-    w.points_dock = w.add_dock("Points", w.points_panel, "left", "pointsDock")
-    w.info_panel = InfoPanel()
-    w.info_dock = w.add_dock("Selected point · 3D", w.info_panel, "right", "infoDock")
-    w.outliers_panel = OutliersPanel()
-    w.outliers_dock = w.add_dock("RPE outliers", w.outliers_panel, "right", "outliersDock")
-    w.display_panel = DisplayPanel()
-    w.display_dock = w.add_dock("Display", w.display_panel, "left", "displayDock")
+    points_panel = PointsPanel([w.act[k] for k in names])
+    points_dock = w.add_dock("Points", points_panel, "left", "pointsDock")
+    info_panel = InfoPanel()
+    info_dock = w.add_dock("Selected point · 3D", info_panel, "right", "infoDock")
+    outliers_panel = OutliersPanel()
+    outliers_dock = w.add_dock("RPE outliers", outliers_panel, "right", "outliersDock")
+    display_panel = DisplayPanel()
+    display_dock = w.add_dock("Display", display_panel, "left", "displayDock")
     H, V = QtCore.Qt.Orientation.Horizontal, QtCore.Qt.Orientation.Vertical
-    w.resizeDocks([w.points_dock, w.info_dock], [400, 380], H)
-    w._docks = [w.points_dock, w.info_dock, w.outliers_dock, w.display_dock]
-    w._set_docks_visible(False)  # shown with the first project
-    w.resizeDocks([w.points_dock, w.display_dock], [640, 260], V)
+    w.resizeDocks([points_dock, info_dock], [400, 380], H)
+    for d in (points_dock, info_dock, outliers_dock, display_dock):
+        d.setVisible(False)  # shown with the first project
+    w.resizeDocks([points_dock, display_dock], [640, 260], V)
+    return Docks(points_panel, points_dock, info_panel, info_dock, outliers_panel,
+                 outliers_dock, display_panel, display_dock)  # fmt: skip
 
 
 def connect_controls(w) -> None:
