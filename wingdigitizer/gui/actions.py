@@ -165,7 +165,9 @@ def _redo_text(m) -> str:
 
 
 def default_actions() -> ActionTable:
-    """The window's built-in actions."""
+    """Every action of the window: the built-in ones, then the feature modules'
+    (`feature_actions`), in menu order. The one registry: menus, toolbar, keys, F1 and the
+    docs' key tables are all built from it."""
     t = ActionTable()
     A = t.register
     W = "window"
@@ -301,7 +303,96 @@ def default_actions() -> ActionTable:
                  help="this list of keys", menu="&Help", target=W))
     A(ActionSpec("about", "&About", lambda w: w.about(), menu="&Help", target=W))
     # fmt: on
+    for spec in feature_actions():  # the Track menu's and outline mode's, declared below
+        A(spec)
     return t
+
+
+# ------------------------------------------------------------ feature modules' actions
+# The Track menu (`gui/tracking.py`) and outline mode (`gui/outline_mode.py`): their
+# controllers take the QActions the window built from this table (``window.add_action(spec)``
+# returns the one already built) and keep their enabled states (they depend on the running
+# job, not only on the session, so ``enabled`` is None here). Their handlers take the window.
+
+TRACK_MENU = "&Track"
+POINTS_MENU = "&Points"
+W = "window"
+
+
+def tracking_actions() -> list[ActionSpec]:
+    """The Track menu (the controller is ``window.tracking``)."""
+    T = TRACK_MENU
+    # fmt: off
+    return [
+        ActionSpec("track_forward", "Track &forward N frames",
+                   lambda w: w.tracking.track(1), ("Ctrl+T",),
+                   "Track the selected point frame to frame, N frames forward",
+                   help="track the selected point (or all digitized here) N frames forward",
+                   menu=T, section="frames", target=W),
+        ActionSpec("track_backward", "Track &backward N frames",
+                   lambda w: w.tracking.track(-1), ("Ctrl+Shift+T",),
+                   "Track the selected point frame to frame, N frames backward",
+                   help="track N frames backward", menu=T, section="frames", target=W),
+        ActionSpec("track_to_end", "Track forward to the &end",
+                   lambda w: w.tracking.track(1, to_limit=True),
+                   tip="Track the selected point frame to frame to the last frame",
+                   menu=T, section="frames", target=W),
+        ActionSpec("track_to_start", "Track backward to the &start",
+                   lambda w: w.tracking.track(-1, to_limit=True),
+                   tip="Track the selected point frame to frame to frame 0",
+                   menu=T, section="frames", target=W),
+        ActionSpec("track_retrack", "&Re-track from here",
+                   lambda w: w.tracking.retrack_from_here(), ("T",),
+                   "Track the selected point from this frame to the end again, replacing what "
+                   "the tracker placed (not your clicks)",
+                   help="re-track the selected point from here to the end (after a correction)",
+                   menu=T, section="retrack", target=W),
+        ActionSpec("track_reference", "Track with &reference wingbeat…",
+                   lambda w: w.tracking.reference_dialog(), ("Ctrl+Alt+T",),
+                   "Track points with one hand-digitized wingbeat and the wing tip "
+                   "(paper section 2.5)",
+                   help="track with a reference wingbeat (dialog)", menu=T,
+                   section="reference", target=W),
+        ActionSpec("track_all_here", "&All points digitized here", lambda w: None,
+                   tip="Track every point digitized in this frame, not only the selected one",
+                   menu=T, section="options", checkable=True, target=W),
+        ActionSpec("track_cancel", "&Cancel tracking", lambda w: w.tracking.cancel(),
+                   tip="Stop the run (what it did is kept, as one undoable edit)",
+                   menu=T, section="options", target=W),
+    ]
+    # fmt: on
+
+
+def outline_actions() -> list[ActionSpec]:
+    """Outline mode, in the Points menu and the main toolbar (``window.outline_mode``)."""
+    # fmt: off
+    return [
+        ActionSpec("outline_mode", "&Outline mode",
+                   lambda w: w.outline_mode.set_active(w.act["outline_mode"].isChecked()),
+                   ("O",),
+                   "Click on the wing's edge in one view: the matches along the epipolar "
+                   "curves are proposed in the others (Enter accepts, Tab cycles, Esc drops)",
+                   help="outline mode on / off: click on the wing's edge, Enter accepts, Tab "
+                   "cycles the candidate, Esc drops",
+                   menu=POINTS_MENU, section="outline", toolbar="Outline",
+                   toolbar_section="outline", checkable=True, target=W),
+        ActionSpec("outline_propose", "&Propose outline from previous frames",
+                   lambda w: w.outline_mode.propose(), ("Shift+O",),
+                   "Propose this frame's outline points from the previous frames' 3D",
+                   help="propose the outline points here from the previous frames",
+                   menu=POINTS_MENU, section="outline", target=W),
+    ]
+    # fmt: on
+
+
+def feature_actions() -> list[ActionSpec]:
+    """Every feature module's action spec, in menu order."""
+    return [*tracking_actions(), *outline_actions()]
+
+
+def all_actions() -> ActionTable:
+    """Every action (`default_actions`; the name the key tables and older code use)."""
+    return default_actions()
 
 
 # ------------------------------------------------------------------ key tables
@@ -392,8 +483,6 @@ def replace_key_table(text: str, table: ActionTable) -> str:
 
 if __name__ == "__main__":  # rewrite the key tables of README.md and docs/gui.md
     from pathlib import Path
-
-    from wingdigitizer.gui.feature_actions import all_actions
 
     root = Path(__file__).resolve().parents[2]
     for doc in (root / "README.md", root / "docs" / "gui.md"):

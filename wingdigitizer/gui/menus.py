@@ -94,7 +94,13 @@ class ActionBinder:
             self._place(spec, self._qaction(spec))
 
     def add(self, spec: ActionSpec) -> QtGui.QAction:
-        """Register ``spec`` and build it now (a feature module's action)."""
+        """Register ``spec`` and build it now (a feature module's action); an action the
+        table already holds (`actions.default_actions` declares the features' too) is
+        returned as built."""
+        built = self.table.specs.get(spec.name)
+        if spec.name in self.actions and built is not None and \
+                (built.text, built.menu, built.shortcuts) == (spec.text, spec.menu, spec.shortcuts):
+            return self.actions[spec.name]
         self.table.register(spec)
         a = self._qaction(spec)
         self._place(spec, a)
