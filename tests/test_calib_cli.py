@@ -112,7 +112,7 @@ def test_bad_input_is_one_clear_line_and_exit_2(case, tmp_path, capsys, table):
 
 
 def test_bad_input_is_one_error_line_from_main(tmp_path, capsys):
-    # The commands raise InputError; `wingdigitizer.cli.main.main` turns it into one line.
+    # The commands raise InputError; `wingdigitizer.cli.entry.main` turns it into one line.
     p = argparse.ArgumentParser()
     calib_cli.add_parser(p.add_subparsers())
     args = p.parse_args(["calibrate", str(tmp_path / "none"), "-o", str(tmp_path / "x.json")])

@@ -1,4 +1,4 @@
-"""`wingdigitizer.cli.main.main`: every failure is one line with the right exit code, the
+"""`wingdigitizer.cli.entry.main`: every failure is one line with the right exit code, the
 verbosity options, the log file, and the CLI package's shape (issue 20)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from wingdigitizer.cli import info, main
-from wingdigitizer.cli.main import COMMAND_MODULES, build_parser, default_log_file
+from wingdigitizer.cli.entry import COMMAND_MODULES, build_parser, default_log_file
 from wingdigitizer.io.calibration import save_calibration
 from wingdigitizer.synthetic import locust_rig
 

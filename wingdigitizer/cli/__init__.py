@@ -3,11 +3,11 @@
 One module per command (``demo.py``, ``calibrate.py``, ``track.py``, ``analyze.py``, ...),
 each with ``add_parser(subparsers)`` (or ``add_parsers``) and a ``run``-like function that
 calls the library; the options several commands share are declared once in `options`.
-`main.main` is the console script. This is the only package that imports argparse.
+`entry.main` (exported here as `main`) is the console script. This is the only package that imports argparse.
 """
 
 from wingdigitizer.cli.display import has_display, use_offscreen_if_headless
-from wingdigitizer.cli.main import COMMAND_MODULES, build_parser, main
+from wingdigitizer.cli.entry import COMMAND_MODULES, build_parser, main
 from wingdigitizer.cli.options import FORCE_HELP, add_force, check_output
 
 __all__ = ["COMMAND_MODULES", "FORCE_HELP", "add_force", "build_parser", "check_output",

@@ -2,7 +2,7 @@
 
 import sys
 
-from wingdigitizer.cli.main import main
+from wingdigitizer.cli.entry import main
 
 if __name__ == "__main__":
     sys.exit(main())

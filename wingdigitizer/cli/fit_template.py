@@ -57,7 +57,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``fit-template``; returns the exit code (bad input and cancelling: see `cli.main`)."""
+    """Run ``fit-template``; returns the exit code (bad input and cancelling: see `cli.entry.main`)."""
     progress = options.progress_from(args)
     try:
         return _run(args, progress)

@@ -162,5 +162,5 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``match-outline``; returns the exit code (bad input: see `cli.main`)."""
+    """Run ``match-outline``; returns the exit code (bad input: see `cli.entry.main`)."""
     return _run(args)

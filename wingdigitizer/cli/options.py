@@ -7,7 +7,7 @@ log file every command takes (``-v``, ``--log-file``). A new command uses these 
 declaring its own, as pip's ``cli/cmdoptions.py`` does for its commands.
 
 Values are checked after parsing (not by an ``argparse`` ``type=``), so that bad input is
-one ``error:`` line from `wingdigitizer.cli.main.main`, never argparse's usage block.
+one ``error:`` line from `wingdigitizer.cli.entry.main`, never argparse's usage block.
 
 This module holds no command and does no work; it imports the model only inside functions.
 """
