@@ -12,11 +12,13 @@ from __future__ import annotations
 import copy
 import os
 from collections.abc import Sequence
+from enum import StrEnum
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from wingdigitizer.digitize import coerce
+from wingdigitizer.digitize.signals import Signal
 from wingdigitizer.errors import InputError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -25,16 +27,46 @@ if TYPE_CHECKING:  # pragma: no cover
 CameraKey = int | str
 
 
+class MetaKey(StrEnum):
+    """The metadata fields, as ``meta_changed(key)`` names them (a key equals its string)."""
+
+    FPS = "fps"
+    FRAME_OFFSETS = "frame_offsets"
+    SOURCES = "sources"
+    CALIBRATION = "calibration"
+    VIEW_STATE = "view_state"
+    RPE_THRESHOLD = "rpe_threshold_px"
+    SIGMA = "sigma_px"
+
+
+class MetaEvents:
+    """One event per metadata field, as napari's ``Dims`` gives each of its fields its own:
+    ``session.meta_events.fps.connect(slot)``; ``slot()`` is called with no argument, right
+    after ``meta_changed(key)`` (on the thread that made the change, outside the lock)."""
+
+    def __init__(self) -> None:
+        self.fps = Signal("fps_changed")
+        self.frame_offsets = Signal("frame_offsets_changed")
+        self.sources = Signal("sources_changed")
+        self.calibration = Signal("calibration_changed")
+        self.view_state = Signal("view_state_changed")
+        self.rpe_threshold_px = Signal("rpe_threshold_px_changed")
+        self.sigma_px = Signal("sigma_px_changed")
+
+    def __getitem__(self, key: str) -> Signal:
+        """The event of field ``key`` (a `MetaKey` or its string)."""
+        return getattr(self, MetaKey(key).value)
+
+
 class SessionMeta:
     """Metadata properties of `Session` (see the module docstring)."""
 
     if TYPE_CHECKING:  # the state and helpers `Session` defines, which these properties use
         import threading
 
-        from wingdigitizer.digitize.signals import Signal
-
         lock: threading.RLock
         meta_changed: Signal
+        meta_events: MetaEvents
         missing_sources: list[tuple[int, str]]
         _fps: float | None
         _offsets: np.ndarray
@@ -196,4 +228,5 @@ class SessionMeta:
             apply()
             self._revision += 1
             self._queue(self.meta_changed, key)
+            self._queue(self.meta_events[key])
         self._flush()

@@ -58,7 +58,7 @@ from wingdigitizer.digitize.commands import (
     _UpdatePoint,
 )
 from wingdigitizer.digitize.flags import DEFAULT_RPE_THRESHOLD_PX, Outlier, outlier_queue
-from wingdigitizer.digitize.meta import SessionMeta
+from wingdigitizer.digitize.meta import MetaEvents, SessionMeta
 from wingdigitizer.digitize.observations import ObservationStore, Patch, Provenance, Review
 from wingdigitizer.digitize.points import (
     PointDef,
@@ -171,7 +171,8 @@ class Session(SessionMeta):
         "moved" the point axis of every array changed: redraw everything.
     meta_changed(key)
         "fps", "frame_offsets", "sources", "calibration", "view_state",
-        "rpe_threshold_px" or "sigma_px".
+        "rpe_threshold_px" or "sigma_px" (`~wingdigitizer.digitize.meta.MetaKey`); each field
+        also has its own event, ``meta_events.<key>()`` (`~wingdigitizer.digitize.meta.MetaEvents`).
     reconstructed(frames)
         New 3D results for these frames (int array).
     history_changed()
@@ -242,6 +243,7 @@ class Session(SessionMeta):
         self.changed = Signal("changed")
         self.points_changed = Signal("points_changed")
         self.meta_changed = Signal("meta_changed")
+        self.meta_events = MetaEvents()  # one event per field (meta.MetaKey)
         self.reconstructed = Signal("reconstructed")
         self.history_changed = Signal("history_changed")
 

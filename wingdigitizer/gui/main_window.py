@@ -27,6 +27,7 @@ import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from wingdigitizer.digitize import Session
+from wingdigitizer.digitize.meta import MetaKey
 from wingdigitizer.digitize.workbench import Workbench
 from wingdigitizer.gui import help_dialog, messages, point_dialogs, view_state, window_parts
 from wingdigitizer.gui import preferences as prefs_mod
@@ -436,17 +437,25 @@ class MainWindow(QtWidgets.QMainWindow):
             self._refresh_overlays()
         self.panels.schedule_data()
 
+    def _meta_reactions(self) -> dict[MetaKey, tuple]:
+        """What the window does when a metadata field changes, per field (then the title)."""
+        redraw = (self._refresh_overlays, self.panels.schedule_data)
+
+        def threshold() -> None:
+            self.outliers_panel.set_threshold(self.session.rpe_threshold_px)
+
+        K = MetaKey
+        return {
+            K.RPE_THRESHOLD: (threshold, *redraw),
+            K.CALIBRATION: (self.workbench.epipolar.clear, *redraw),
+            K.SIGMA: (self.workbench.epipolar.clear, *redraw),
+            K.SOURCES: (self._reopen_frames,),
+            K.FRAME_OFFSETS: (self._reopen_frames,),
+        }
+
     def _on_meta_changed(self, key: str) -> None:
-        s = self.session
-        if key == "rpe_threshold_px":
-            self.outliers_panel.set_threshold(s.rpe_threshold_px)
-        if key in ("calibration", "sigma_px"):
-            self.workbench.epipolar.clear()
-        if key in ("rpe_threshold_px", "calibration", "sigma_px"):
-            self._refresh_overlays()
-            self.panels.schedule_data()
-        elif key in ("sources", "frame_offsets"):
-            self._reopen_frames()
+        for react in self._meta_reactions().get(MetaKey(key), ()):
+            react()
         self._update_title()
 
     def _on_history_changed(self) -> None:
