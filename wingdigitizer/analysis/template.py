@@ -464,7 +464,7 @@ def template_from_image_clicks(
     }
     if (root_px is None) != (tip_px is None):
         raise InputError("click both the wing root and the tip (or neither)", path=where)
-    if root_px is not None:
+    if root_px is not None and tip_px is not None:  # both or neither (checked above)
         d["axis"] = {"root": list(map(float, root_px)), "tip": list(map(float, tip_px))}
     return template_from_dict(d, path=image)
 

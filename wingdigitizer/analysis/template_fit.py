@@ -193,7 +193,7 @@ class TemplateModel:
                        s * self.basis(xy, (0, 2))])  # fmt: skip
         # The energy is quadratic: its n_ctrl x n_ctrl triangular factor gives the same
         # |D @ ctrl|^2 with 3 * n_ctrl rows instead of 3 * n_quad (a 3x smaller Jacobian).
-        return np.linalg.qr(D, mode="r")
+        return np.asarray(np.linalg.qr(D, mode="r"))  # mode "r": the factor alone
 
     # ------------------------------------------------------------- evaluation
     def surface(self, ctrl: np.ndarray, xy: np.ndarray) -> np.ndarray:

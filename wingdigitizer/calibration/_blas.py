@@ -14,21 +14,23 @@ from __future__ import annotations
 
 import ctypes
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 _LOCK = threading.Lock()
 _DEPTH = 0
-_HANDLES: list[tuple[object, object]] | None = None
+#: (get_num_threads, set_num_threads) pairs: ctypes functions () -> int and (int) -> None.
+_Handle = tuple[Callable[[], int], Callable[[int], None]]
+_HANDLES: list[_Handle] | None = None
 
 
-def _openblas_handles() -> list[tuple[object, object]]:
+def _openblas_handles() -> list[_Handle]:
     """(get_num_threads, set_num_threads) of every OpenBLAS loaded in this process."""
     global _HANDLES
     if _HANDLES is not None:
         return _HANDLES
-    handles = []
+    handles: list[_Handle] = []
     try:
         maps = Path("/proc/self/maps").read_text()
     except OSError:

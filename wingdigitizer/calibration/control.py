@@ -160,7 +160,7 @@ def robust_control_camera(
     q = _plane_frame(X)[0] if planar else None
 
     def errors(sample: np.ndarray) -> np.ndarray | None:
-        if planar:
+        if q is not None:  # planar
             H = homography(q[sample], uv[sample])
             return None if H is None else _homography_errors(H, q, uv)
         P = _dlt_matrix(X[sample], uv[sample])

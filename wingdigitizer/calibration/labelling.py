@@ -573,7 +573,7 @@ def _rectangle(lat: dict[tuple[int, int], int], P: np.ndarray, grid: DotGrid
 
 def _canonical_symmetry(labels: np.ndarray, P: np.ndarray, grid: DotGrid) -> int:
     """The symmetry that makes a labelling canonical (see the module docstring)."""
-    best = None
+    best: tuple[tuple[float, float], int] | None = None
     for k in valid_symmetries(grid.rows, grid.cols):
         lab = apply_symmetry(labels, k, grid.rows, grid.cols)
 
@@ -587,6 +587,7 @@ def _canonical_symmetry(labels: np.ndarray, P: np.ndarray, grid: DotGrid) -> int
         key = (round(float(p00[0] + p00[1]), 6), -row_down)
         if best is None or key < best[0]:
             best = (key, k)
+    assert best is not None  # valid_symmetries always holds the identity
     return best[1]
 
 

@@ -153,7 +153,7 @@ class SparseProblem:
                 continue
             nk = self.camera_sizes[k]
             cam = self.cameras[k].with_params(s.params[k, :nk])
-            if jacobians:
+            if dX is not None and dP is not None:  # jacobians
                 uv[m], dX[m], dPk = cam.project_with_jacobians(X[m])
                 dP[m, :, : dPk.shape[-1]] = dPk
             else:

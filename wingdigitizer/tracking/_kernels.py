@@ -32,7 +32,7 @@ try:  # numba comes with pyMRAW (a dependency); the numpy path is used without i
         raise ImportError("numba switched off by WINGDIGITIZER_NUMBA=0")
     import numba
 except ImportError:  # pragma: no cover - depends on the installation
-    numba = None
+    numba = None  # type: ignore[assignment]  # the numpy path
 
 __all__ = ["available", "use_compiled", "match_points", "symmetric_centres"]
 
