@@ -33,13 +33,19 @@ LAYERS: dict[str, int] = {
     "gui": 8,
 }  # fmt: skip
 
-#: The commands that open the window start the GUI (which never imports the CLI back).
+#: Modules placed apart from their package: `io.validate` holds the field checks that every
+#: loader and the session's own coercion (`digitize.coerce`) use; it imports only `errors` and
+#: numpy, which this test keeps true (an upward import from layer 0 fails like any other).
+MODULE_LAYERS: dict[str, int] = {"wingdigitizer.validate": 0}
+
+#: The commands that open the window start the GUI (which never imports the CLI back): the
+#: window itself and the check of Qt's platform libraries before it.
 LAUNCHERS = {
-    ("wingdigitizer.cli.demo", "wingdigitizer.gui.app"),
-    ("wingdigitizer.cli.gui", "wingdigitizer.gui.app"),
+    *((cli, gui)
+      for cli in ("wingdigitizer.cli.demo", "wingdigitizer.cli.gui")
+      for gui in ("wingdigitizer.gui.app", "wingdigitizer.gui.qt_platform")),
     # Qt's X11 libraries probed before a window is tried (no Qt imported).
     ("wingdigitizer.cli.display", "wingdigitizer.gui.qt_platform"),
-    ("wingdigitizer.cli.gui", "wingdigitizer.gui.qt_platform"),
 }
 
 
@@ -52,6 +58,11 @@ def _module_name(path: Path) -> str:
 
 def _modules() -> dict[str, Path]:
     return {_module_name(p): p for p in sorted(PKG.rglob("*.py"))}
+
+
+@functools.cache
+def _parse(path: Path) -> ast.Module:
+    return ast.parse(path.read_text(encoding="utf-8"), str(path))
 
 
 def import_graph(modules: dict[str, Path]) -> dict[str, set[str]]:
@@ -68,7 +79,7 @@ def import_graph(modules: dict[str, Path]) -> dict[str, set[str]]:
 
     graph: dict[str, set[str]] = {}
     for name, path in modules.items():
-        tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+        tree = _parse(path)
         package = name if path.name == "__init__.py" else name.rpartition(".")[0]
         found: set[str] = set()
         for node in _runtime_nodes(tree):
@@ -113,6 +124,8 @@ def _package_graph() -> dict[str, set[str]]:
 
 def _layer(module: str) -> int | None:
     parts = module.split(".")
+    if module in MODULE_LAYERS:
+        return MODULE_LAYERS[module]
     return None if len(parts) == 1 else LAYERS.get(parts[1], -1)
 
 
@@ -182,8 +195,7 @@ def test_no_argparse_outside_the_cli_package():
     for name, path in _modules().items():
         if name.startswith("wingdigitizer.cli"):
             continue
-        tree = ast.parse(path.read_text(encoding="utf-8"))
-        for node in ast.walk(tree):
+        for node in ast.walk(_parse(path)):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
                 [node.module] if isinstance(node, ast.ImportFrom) else []  # fmt: skip
             if any(n and n.split(".")[0] == "argparse" for n in names):

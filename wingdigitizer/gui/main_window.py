@@ -27,6 +27,7 @@ import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from wingdigitizer.digitize import Session
+from wingdigitizer.digitize.meta import MetaKey
 from wingdigitizer.digitize.workbench import Workbench
 from wingdigitizer.gui import help_dialog, messages, point_dialogs, view_state, window_parts
 from wingdigitizer.gui import preferences as prefs_mod
@@ -100,9 +101,21 @@ class MainWindow(QtWidgets.QMainWindow):
         self.binder = ActionBinder(self, default_actions(), self.workbench)
         self.binder.build(toolbar)
         self.act = self.binder.actions
-        build_toolbar_choosers(self, toolbar, before=self.act["labels"])
-        build_work_page(self)
-        window_parts.build_docks(self)
+        # The window's parts (gui/window_parts.py), each named here.
+        choosers = build_toolbar_choosers(toolbar, before=self.act["labels"])
+        self.point_combo, self.advance_combo = choosers.point_combo, choosers.advance_combo
+        page = build_work_page(self)
+        self.stack, self.grid_host, self._grid_layout = page.stack, page.grid_host, page.grid_layout
+        bar = page.frame_bar
+        self.play_button, self.slider, self.frame_spin = bar.play_button, bar.slider, bar.frame_spin
+        self.frame_total, self.time_label = bar.frame_total, bar.time_label
+        self.fps_spin = bar.fps_spin
+        docks = window_parts.build_docks(self)
+        self.points_panel, self.points_dock = docks.points_panel, docks.points_dock
+        self.info_panel, self.info_dock = docks.info_panel, docks.info_dock
+        self.outliers_panel, self.outliers_dock = docks.outliers_panel, docks.outliers_dock
+        self.display_panel, self.display_dock = docks.display_panel, docks.display_dock
+        self._docks = docks.all
         self.grid = ViewGrid(self._grid_layout, self.workbench, lambda: self.opened, self)
         self.panels = FramePanels(
             self.workbench,
@@ -116,7 +129,10 @@ class MainWindow(QtWidgets.QMainWindow):
             zoom_to=lambda c, x, y, half: self.views[c].zoom_to(x, y, half),
             parent=self,
         )
-        build_status_bar(self)
+        status = build_status_bar(self)
+        self.cursor_label, self.frame_label = status.cursor_label, status.frame_label
+        self.cache_label, self.save_label = status.cache_label, status.save_label
+        self.job_panel = status.job_panel
         self.runner = JobRunner(self.job_panel, self)
         self._view_state_timer = self._single_shot(1500, self.store_view_state)
         self._histogram_timer = self._single_shot(200, self._update_histogram)
@@ -436,17 +452,25 @@ class MainWindow(QtWidgets.QMainWindow):
         self.panels.schedule_data()
         self.panels.observations_changed(cameras, frames, points)
 
+    def _meta_reactions(self) -> dict[MetaKey, tuple]:
+        """What the window does when a metadata field changes, per field (then the title)."""
+        redraw = (self._refresh_overlays, self.panels.schedule_data)
+
+        def threshold() -> None:
+            self.outliers_panel.set_threshold(self.session.rpe_threshold_px)
+
+        K = MetaKey
+        return {
+            K.RPE_THRESHOLD: (threshold, *redraw),
+            K.CALIBRATION: (self.workbench.epipolar.clear, *redraw),
+            K.SIGMA: (self.workbench.epipolar.clear, *redraw),
+            K.SOURCES: (self._reopen_frames,),
+            K.FRAME_OFFSETS: (self._reopen_frames,),
+        }
+
     def _on_meta_changed(self, key: str) -> None:
-        s = self.session
-        if key == "rpe_threshold_px":
-            self.outliers_panel.set_threshold(s.rpe_threshold_px)
-        if key in ("calibration", "sigma_px"):
-            self.workbench.epipolar.clear()
-        if key in ("rpe_threshold_px", "calibration", "sigma_px"):
-            self._refresh_overlays()
-            self.panels.schedule_data()
-        elif key in ("sources", "frame_offsets"):
-            self._reopen_frames()
+        for react in self._meta_reactions().get(MetaKey(key), ()):
+            react()
         self._update_title()
 
     def _on_history_changed(self) -> None:
