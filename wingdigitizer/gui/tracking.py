@@ -284,7 +284,15 @@ class TrackingController(QtCore.QObject):
         if s.calibration is not None:
             job = self.w.reconstruct_all()
             if job is not None:  # its progress took the status bar: the run's line again
-                job.succeeded.connect(lambda *_: self.w.statusBar().showMessage(text, 15000))
+                self._status_after_3d = (s, text)
+                job.succeeded.connect(self._show_status_again)  # a method: gone with the window
+                if job.is_finished:  # a reconstruction that was running already: after its
+                    QtCore.QTimer.singleShot(0, self._show_status_again)  # queued "done"
+
+    def _show_status_again(self, *_args) -> None:
+        s, text = getattr(self, "_status_after_3d", (None, ""))
+        if s is not None and s is self.w.session:
+            self.w.statusBar().showMessage(text, 15000)
 
     @staticmethod
     def status_text(report: TrackReport) -> str:
