@@ -77,7 +77,9 @@ def msgs():
 
 
 @pytest.fixture
-def window(qapp, msgs):
+def window(qapp, msgs, monkeypatch):
+    # tracking on a thread of this process: no worker process to start and stop per test
+    monkeypatch.setenv("WINGDIGITIZER_TRACK_IN_THREAD", "1")
     configure_pyqtgraph()
     w = MainWindow(autosave_interval_s=None)
     w.resize(1600, 1000)
@@ -408,7 +410,9 @@ def test_save_time_is_the_open_projects_and_the_tracking_status_is_read_whole(
     # After a run that stopped: the status bar's line says where, in full.
     rep = TrackReport(placed=412, flagged=37, skipped=12, kept=60, seconds=12.3,
                       stopped=[("tip", 4, "why"), ("m06", 5, "why"), ("m07", 5, "why")],
-                      warnings=["not digitized in 0:6, not tracked: m09"])  # fmt: skip
+                      warnings=["not digitized in 0:6, not tracked: m09",
+                                "the guide 'tip' is missing in 3 target frame(s), skipped: 2-4"],
+                      missing_guide_frames=[2, 3, 4])  # fmt: skip
     w.tracking._session = w.session
     w.tracking._run = ("Track forward frames 1-6", "0:6")
     w.tracking._finished(rep)
@@ -425,6 +429,7 @@ def test_save_time_is_the_open_projects_and_the_tracking_status_is_read_whole(
     warn = next(r for r in msgs if r.title == "Tracking")
     assert "not digitized in frames 1-6" in warn.details  # the tracker's 0:6, as shown here
     assert "tip: stopped at frame 5: why" in warn.details
+    assert "skipped: frames 3-5" in warn.details  # the guide's missing frames 2-4 (0-based)
     msgs.clear()
 
 
@@ -458,7 +463,7 @@ def test_the_analysis_dock_leaves_room_for_the_views_and_its_plots(window, proje
     assert w.info_dock in w.tabifiedDockWidgets(w.analysis_dock)
 
 
-def test_a_job_refused_for_bad_input_has_no_traceback_and_a_bug_has_one(qapp):
+def test_a_job_refused_for_bad_input_has_no_traceback_and_a_bug_has_one(qtbot):
     from wingdigitizer.errors import InputError
     from wingdigitizer.gui.jobs import Job
 
@@ -468,10 +473,13 @@ def test_a_job_refused_for_bad_input_has_no_traceback_and_a_bug_has_one(qapp):
     def bug(*, progress=None, cancel=None):
         raise ValueError("a bug")
 
-    seen = []
+    seen, jobs = [], []
     for fn in (refuse, bug):
         job = Job("t", fn)
+        jobs.append(job)
         job.failed.connect(lambda exc, tb: seen.append((type(exc).__name__, tb)))
-        _wait(job.start())
+        with qtbot.waitSignal(job.done, timeout=30000):
+            job.start()
+    qtbot.waitUntil(lambda: len(seen) == 2, timeout=30000)
     assert seen[0] == ("InputError", "")  # Show details had the traceback of a refused value
     assert seen[1][0] == "ValueError" and "Traceback" in seen[1][1]

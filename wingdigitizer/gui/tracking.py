@@ -278,6 +278,13 @@ class TrackingController(QtCore.QObject):
         self.w.statusBar().showMessage(text, 15000)
         if report.stopped or report.warnings:
             warnings = [self._window_frames(w, core_range) for w in report.warnings]
+            if report.missing_guide_frames:  # the tracker lists them 0-based
+                from wingdigitizer.tracking.reference import _ranges
+
+                core, here = (_ranges(list(report.missing_guide_frames)),
+                              _ranges([shown(f) for f in report.missing_guide_frames]))  # fmt: skip
+                warnings = [w.replace(f"skipped: {core}", f"skipped: frames {here}")
+                            for w in warnings]  # fmt: skip
             details = "\n".join([*warnings, *(f"{n}: stopped at frame {shown(f)}: {why}"
                                               for n, f, why in report.stopped)])  # fmt: skip
             messages.notify(self.w, "warning", "Tracking", report.summary(), details)
