@@ -279,13 +279,28 @@ class TrackingController(QtCore.QObject):
         self.w.statusBar().showMessage(text, 15000)
         if report.stopped or report.warnings:
             warnings = [self._window_frames(w, core_range) for w in report.warnings]
+            if report.missing_guide_frames:  # the tracker lists them 0-based
+                from wingdigitizer.tracking.reference import _ranges
+
+                core, here = (_ranges(list(report.missing_guide_frames)),
+                              _ranges([shown(f) for f in report.missing_guide_frames]))  # fmt: skip
+                warnings = [w.replace(f"skipped: {core}", f"skipped: frames {here}")
+                            for w in warnings]  # fmt: skip
             details = "\n".join([*warnings, *(f"{n}: stopped at frame {shown(f)}: {why}"
                                               for n, f, why in report.stopped)])  # fmt: skip
             messages.notify(self.w, "warning", "Tracking", report.summary(), details)
         if s.calibration is not None:
             job = self.w.reconstruct_all()
             if job is not None:  # its progress took the status bar: the run's line again
-                job.succeeded.connect(lambda *_: self.w.statusBar().showMessage(text, 15000))
+                self._status_after_3d = (s, text)
+                job.succeeded.connect(self._show_status_again)  # a method: gone with the window
+                if job.is_finished:  # a reconstruction that was running already: after its
+                    QtCore.QTimer.singleShot(0, self._show_status_again)  # queued "done"
+
+    def _show_status_again(self, *_args) -> None:
+        s, text = getattr(self, "_status_after_3d", (None, ""))
+        if s is not None and s is self.w.session:
+            self.w.statusBar().showMessage(text, 15000)
 
     @staticmethod
     def status_text(report: TrackReport) -> str:
