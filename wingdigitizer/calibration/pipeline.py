@@ -517,9 +517,17 @@ def calibrate_observations(
                 sel["model"] = m
     # Images that the first labelling check dropped, judged again against the solved rig.
     readmitted: list[tuple[int, int, str]] = []
-    if init.dropped or dropped_images:
+    # Images with too few points for a start of their own (4 to MIN_POINTS - 1, e.g. a
+    # board mostly out of view) whose instant has a pose from the other cameras: judged like
+    # the dropped ones, with that pose; only for points that carry their ids (ChArUco,
+    # caliscope: no labelling to search, which so few points could not tell).
+    few = [(int(k), int(i), "too few points for a start") for k, i in
+           zip(*np.nonzero((obs.n_seen >= 4) & (obs.n_seen < MIN_POINTS)), strict=True)
+           if is_calib[i] and np.isfinite(res.poses[i]).all()
+           and not resolve_symmetry]  # fmt: skip
+    if init.dropped or dropped_images or few:
         back = _reconsider_dropped(obs, init, res, free, uv, points, is_calib, threshold,
-                                   resolve_symmetry, dropped_images)  # fmt: skip
+                                   resolve_symmetry, dropped_images, few)  # fmt: skip
         if back:
             new_used = used.uv.copy()
             poses_again = res.poses.copy()
@@ -732,7 +740,7 @@ def _refresh_poses(res: BundleResult, uv: np.ndarray, points: np.ndarray, valid:
 def _reconsider_dropped(obs: TargetObservations, init: InitialEstimate, res: BundleResult,
                         free, uv: np.ndarray, points: np.ndarray, is_calib: np.ndarray,
                         threshold: float, resolve_symmetry: bool,
-                        dropped_images=()) -> list:  # fmt: skip
+                        dropped_images=(), few_points=()) -> list:  # fmt: skip
     """Images dropped by the labelling check (or whole by rejection) that fit the solved rig.
 
     The first check compares every image's pose from Zhang's pinhole start with the other
@@ -755,13 +763,14 @@ def _reconsider_dropped(obs: TargetObservations, init: InitialEstimate, res: Bun
         perms = np.arange(obs.n_points)[None]
     out = []
     by_rejection = {(k, i) for k, i, _ in dropped_images}
-    for k, i, _ in list(init.dropped) + list(dropped_images):
-        if not is_calib[i] or obs.n_seen[k, i] < MIN_POINTS:
+    few = {(k, i) for k, i, _ in few_points}
+    for k, i, _ in list(init.dropped) + list(dropped_images) + list(few_points):
+        if not is_calib[i] or (obs.n_seen[k, i] < MIN_POINTS and (k, i) not in few):
             continue
         pose = res.poses[i]
         how = "with the instant's adjusted pose"
         best = None
-        for perm in perms:
+        for perm in (perms[:1] if (k, i) in few else perms):
             cand = apply_symmetry_uv(obs.uv[k, i], perm)
             p = pose
             if not np.isfinite(p).all():
@@ -787,7 +796,8 @@ def _reconsider_dropped(obs: TargetObservations, init: InitialEstimate, res: Bun
                         else np.nan, p)  # fmt: skip
         if best is not None and best[0] >= _READMIT_FRACTION:
             score, cand, ok, rms, p = best
-            first = "rejection" if (k, i) in by_rejection else "the labelling check"
+            first = "rejection" if (k, i) in by_rejection else "too few points for a start" \
+                if (k, i) in few else "the labelling check"  # fmt: skip
             out.append((int(k), int(i), cand, ok,
                         f"dropped by {first}, but {100 * score:.0f}% of its points fit "
                         f"the solved rig {how} (RMS {rms:.2f} px)", p))  # fmt: skip
