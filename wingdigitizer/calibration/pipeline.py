@@ -905,6 +905,10 @@ def calibrate_points(
         kw.setdefault("resolve_symmetry", False)
         return calibrate_observations(obs, input_description=desc, progress=progress,
                                       cancel=cancel, **kw)  # fmt: skip
+    if units not in (None, "mm"):
+        raise InputError(f"--units {units}: a points table's rows and columns are at --pitch "
+                         "in mm; --units is for --control tables, caliscope xy files and "
+                         "--wand/--self lengths")  # fmt: skip
     if pitch is None:
         raise InputError("--points needs --pitch MM (the spacing of rows and columns)")
     obs = read_points_table(table, image_sizes, pitch=pitch, grid_shape=grid_shape,
