@@ -180,7 +180,8 @@ def test_cli_wand_lower_left_and_metres(tmp_path, capsys):
     write_xypts(bg, sc.bg_uv[:, None], origin="lower-left", image_heights=heights)
     out = tmp_path / "calib.json"
     sizes = sum((["--image-size", "1280x1024"] for _ in range(4)), [])
-    code = main(["calibrate", "--wand", str(wand), "--wand-length", "0.2", "--units", "m",
+    code = main(["calibrate", "--distortion", "none", "--wand", str(wand), "--wand-length",
+                 "0.2", "--units", "m",
                  "--background", str(bg), "--origin", "lower-left", *sizes, "-o", str(out),
                  "-q", "--focal", "1400"])  # fmt: skip
     assert code == 0
@@ -198,7 +199,8 @@ def test_cli_wand_lower_left_and_metres(tmp_path, capsys):
     # Read with the wrong origin, the y axis flips: the world comes out mirrored
     # (camera 2 on the other side of camera 1's x-z plane).
     out2 = tmp_path / "calib2.json"
-    assert main(["calibrate", "--wand", str(wand), "--wand-length", "200", *sizes, "-o",
+    assert main(["calibrate", "--distortion", "none", "--wand", str(wand), "--wand-length", "200",
+                 *sizes, "-o",
                  str(out2), "-q", "--focal", "1400"]) == 0  # fmt: skip
     y_right = rig.cameras[1].perspective_centre[1]
     y_wrong = load_calibration(out2).cameras[1].perspective_centre[1]
@@ -323,7 +325,8 @@ def test_cli_self_calibration_with_camera_distance(tmp_path, capsys):
                                sc.rig.cameras[1].perspective_centre))  # fmt: skip
     out = tmp_path / "c.json"
     sizes = sum((["--image-size", "1280x1024"] for _ in range(4)), [])
-    assert main(["calibrate", "--self", str(f), "--camera-distance", f"1,2,{d12 / 1000}",
+    assert main(["calibrate", "--distortion", "none", "--self", str(f), "--camera-distance",
+                 f"1,2,{d12 / 1000}",
                  "--units", "m", *sizes, "-o", str(out), "-q"]) == 0  # fmt: skip
     cap = capsys.readouterr()
     assert "self-calibration" in cap.out and "arbitrary" not in cap.err
@@ -331,7 +334,8 @@ def test_cli_self_calibration_with_camera_distance(tmp_path, capsys):
     assert np.linalg.norm(rig.cameras[0].perspective_centre - rig.cameras[1].perspective_centre) \
         == pytest.approx(d12, rel=1e-9)  # fmt: skip
     # Without a distance: a warning on stderr, and in the report.
-    assert main(["calibrate", "--self", str(f), *sizes, "-o", str(out), "-q"]) == 0
+    assert main(["calibrate", "--distortion", "none", "--self", str(f), *sizes, "-o", str(out),
+                 "-q"]) == 0
     assert "arbitrary" in capsys.readouterr().err
     assert "arbitrary" in load_calibration(out).report["scale"]["warning"]
 

@@ -65,7 +65,7 @@ def test_table_and_project_reach_the_same_calibration(tmp_path, scene):
     out = {}
     xy = tmp_path / "wand_xypts.csv"
     write_xypts(xy, scene.uv)
-    assert main(["calibrate", "--wand", str(xy), "--wand-length", str(scene.wand_length),
+    assert main(["calibrate", "--distortion", "none", "--wand", str(xy), "--wand-length", str(scene.wand_length),
                  *sum((["--image-size", f"{w}x{h}"] for w, h in sizes), []),
                  "-o", str(tmp_path / "x.json")]) == 0  # fmt: skip
     out["xypts"] = json.loads((tmp_path / "x.json").read_text())
@@ -73,13 +73,13 @@ def test_table_and_project_reach_the_same_calibration(tmp_path, scene):
     _write_table(table, scene.uv, extra=True)
     t = read_point_tracks(table)
     assert t.kind == "points table" and set(t.cameras) == set(NAMES)
-    assert main(["calibrate", "--wand", str(table), "--wand-length", str(scene.wand_length),
+    assert main(["calibrate", "--distortion", "none", "--wand", str(table), "--wand-length", str(scene.wand_length),
                  *size_args, "-o", str(tmp_path / "t.json")]) == 0  # fmt: skip
     out["table"] = json.loads((tmp_path / "t.json").read_text())
     proj = tmp_path / "wand.wdproj"
     _project(proj, scene)
     # The project has no calibration and no videos: the sizes are given (by name, any order).
-    assert main(["calibrate", "--wand", str(proj), "--wand-points", "wandA,wandB",
+    assert main(["calibrate", "--distortion", "none", "--wand", str(proj), "--wand-points", "wandA,wandB",
                  "--wand-length", str(scene.wand_length), *size_args[::-1][::-1],
                  "-o", str(tmp_path / "p.json")]) == 0  # fmt: skip
     out["project"] = json.loads((tmp_path / "p.json").read_text())
