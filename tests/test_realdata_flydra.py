@@ -134,10 +134,12 @@ def test_self_calibration_with_defaults_beats_flydras_own(flydra, realdata, tmp_
     assert "held-out RMS" in printed  # every candidate's figure printed beside the choice
     rig = load_calibration(out)
     sel = rig.report["lens_model_selection"]
-    # Held-out RPE per camera (measured): none 0.27-0.50, radial 0.16-0.25, brown 0.16-0.23
-    # px; brown's gain (1-7%) is not significant on the 101 held-out points (and it loosens
-    # c from 0.3% to 2.5% of its value), so radial is chosen for every camera.
-    assert [s["model"] for s in sel] == ["radial"] * 5
+    # Held-out RPE per camera (measured): none 0.27-0.52, radial 0.16-0.24, brown 0.16-0.23
+    # px: every camera takes a lens model with the radial terms (radial for cameras 1, 3, 4;
+    # brown, significantly better there, for 2 and 5), and camera 1's principal distance
+    # agrees with flydra's .rad (K11 = 1233.29 px) to 0.3% (measured 1237.4 +- 6.6 px).
+    assert all(s["model"] in ("radial", "brown") for s in sel)
+    assert abs(rig.cameras[0].principal_distance / 1233.29 - 1) < 0.02
     held = rig.report["holdout"]["per_camera_rms_px"]
     _, rpe = rig.triangulate(uv)
     for k in range(5):
@@ -145,13 +147,9 @@ def test_self_calibration_with_defaults_beats_flydras_own(flydra, realdata, tmp_
         # Flydra's own RPE (P with its .rad radial term, at its own 3D points, the points it
         # calibrated from): measured 0.269/0.238/0.271/0.327/0.317 px. Ours on the fifth of
         # the LED points our adjustment never saw, triangulated freely: measured
-        # 0.177/0.171/0.162/0.194/0.249 px.
+        # 0.185/0.178/0.158/0.194/0.245 px.
         assert held[f"cam{k + 1}"] < 0.85 * theirs, (k, held, theirs)
-        # Every observation, the rejected and held-out ones too, each LED triangulated
-        # freely with our cameras: measured 0.222/0.210/0.173/0.235/0.327 px, better than
-        # flydra's in-sample figure on 4 cameras and within 4% of it on cam5 (fewest
-        # points: 240).
+        # Every observation, the rejected (38 of 2,122) and held-out ones too, each LED
+        # triangulated freely with our cameras: measured 0.219/0.209/0.171/0.234/0.308 px.
         ours = float(np.sqrt(np.nanmean(rpe[k] ** 2)))
-        assert ours < 1.05 * theirs, (k, ours, theirs)
-    assert sum(float(np.sqrt(np.nanmean(rpe[k] ** 2))) < _flydra_own_rpe(d, obs, k)
-               for k in range(5)) >= 4  # fmt: skip
+        assert ours < theirs, (k, ours, theirs)

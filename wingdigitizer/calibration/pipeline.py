@@ -456,8 +456,7 @@ def calibrate_observations(
                     rpe_all = np.where(base_valid, np.linalg.norm(uv - pred, axis=-1), np.nan)
                 # The scale from every detection not in a dropped image (not only the kept
                 # ones: re-estimated from the survivors it would shrink round by round).
-                sigma = float(np.median(rpe_all[base_valid & ~dropped[..., None]])) / \
-                    _RAYLEIGH_MEDIAN  # fmt: skip
+                sigma = robust_sigma(rpe_all[base_valid & ~dropped[..., None]])
                 threshold = max(outlier_threshold * sigma, 1e-6)
                 with np.errstate(invalid="ignore"):
                     out = base_valid & ~(rpe_all <= threshold)
@@ -611,6 +610,13 @@ def calibrate_observations(
                         uv, np.nan)  # fmt: skip
     from wingdigitizer.calibration.report import build_report
 
+    # Every rejected detection's RPE against the final solution, for the report's list.
+    problem = BundleProblem(uv, points, res.cameras, camera_free=free, valid=base_valid,
+                            instant_names=names)  # fmt: skip
+    with np.errstate(invalid="ignore"):
+        rpe_final = np.where(base_valid, np.linalg.norm(
+            uv - problem.predicted(problem.pack(res.cameras, np.nan_to_num(res.poses))),
+            axis=-1), np.nan)  # fmt: skip
     report = build_report(
         obs=obs,
         used=used,
@@ -636,6 +642,7 @@ def calibrate_observations(
         readmitted=readmitted,
         per_camera_models=list(zip(used.camera_names, models, aspects, strict=True)),
         model_selection=selection,
+        rpe_all=rpe_final,
     )
     if reject_outliers and np.isfinite(threshold):
         report["outliers"]["robust_sigma_px"] = threshold / outlier_threshold
@@ -653,6 +660,29 @@ def calibrate_observations(
 
 #: A dropped image is re-admitted when this fraction of its points fits the solved rig.
 _READMIT_FRACTION = 0.9
+
+
+#: Rayleigh quantile at 0.8 for per-axis sigma 1: sqrt(-2 ln 0.2).
+_RAYLEIGH_Q80 = float(np.sqrt(-2.0 * np.log(0.2)))
+
+
+def robust_sigma(rpe: np.ndarray) -> float:
+    """Per-axis noise (px) from reprojection errors, robust to gross errors and tail-aware.
+
+    The median gives sigma for Gaussian noise (median |r| = sigma sqrt(2 ln 2)) whatever a
+    minority of gross errors does; real detections have heavier tails than a Gaussian (blur,
+    corner finders), so the 80th percentile's estimate is taken where it is larger, at most
+    1.5 times the median's: a threshold of K sigma then keeps a heavy but continuous tail
+    (OpenCV's chessboard corners: 27 of 594 beyond 5 median sigmas, all of them kept by
+    OpenCV's own fit) and still rejects errors many times the noise.
+    """
+    r = np.asarray(rpe, float)
+    r = r[np.isfinite(r)]
+    if not r.size:
+        return float("nan")
+    s_med = float(np.median(r)) / _RAYLEIGH_MEDIAN
+    s_q80 = float(np.quantile(r, 0.8)) / _RAYLEIGH_Q80
+    return min(max(s_med, s_q80), 1.5 * s_med)
 
 
 def _richer(model: str) -> str | None:

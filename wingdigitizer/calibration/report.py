@@ -147,8 +147,13 @@ def build_report(
     readmitted: Sequence[tuple[int, int, str]] = (),
     per_camera_models: Sequence[tuple[str, str, bool]] | None = None,
     model_selection: list | None = None,
+    rpe_all: np.ndarray | None = None,
 ) -> dict:
-    """The report of a grid calibration (see docs/calibration.md for the fields)."""
+    """The report of a grid calibration (see docs/calibration.md for the fields).
+
+    ``rpe_all`` (the shape of ``rejected``): every detection's RPE against the final
+    solution, for the rejected ones' listed RPE (else NaN for them).
+    """
     from wingdigitizer import __version__
 
     names = used.instant_names
@@ -163,9 +168,10 @@ def build_report(
                    "symmetry": int(init.symmetry[k, i])})  # fmt: skip
         per_image.append(st)
     outl = []
+    r_out = rpe if rpe_all is None else rpe_all
     for k, i, j in zip(*np.nonzero(rejected), strict=True):
         outl.append([cams[k], names[i], *(lab[j].tolist() if lab is not None else [int(j)]),
-                     float(rpe[k, i, j]) if np.isfinite(rpe[k, i, j]) else None])  # fmt: skip
+                     float(r_out[k, i, j]) if np.isfinite(r_out[k, i, j]) else None])  # fmt: skip
     outl.sort(key=lambda r: -(r[-1] or 0))
     trimmed = [
         {"camera": cams[k], "instant": names[i], "image": used.source(k, i),

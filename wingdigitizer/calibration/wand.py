@@ -685,7 +685,9 @@ def _calibrate(
                 # The scale comes from every observation once (the robust solution's median
                 # RPE) and is kept: re-estimated from the survivors, it would shrink round by
                 # round and reject inliers of a heavy-tailed but clean set.
-                sigma = float(np.median(rpe)) / _RAYLEIGH_MEDIAN
+                from wingdigitizer.calibration.pipeline import robust_sigma
+
+                sigma = robust_sigma(rpe)
             threshold = max(outlier_threshold * sigma, 1e-6)
             npo = int(valid_p.sum())
             bad = rpe > threshold
