@@ -65,6 +65,6 @@ def test_calibrate_points_reads_it_with_defaults(tmp_path, capsys):
     assert rep["input"]["kind"] == "caliscope xy" and rep["input"]["units"] == "m"
     assert len(rep["model"]["selection"]) == 4
     # Held-out boards triangulated corner by corner: the 54 mm spacing to within 3 standard
-    # errors (measured +111 ppm, standard error 856 ppm: a printed board, 12 corners).
+    # errors (measured +121 ppm, standard error 867 ppm: a printed board, 12 corners).
     v = rep["validation"]
     assert abs(v["scale_error_ppm"]) < 3 * 1e6 * v["mean_spacing_sem_mm"] / 54 + 100
