@@ -64,19 +64,18 @@ def test_wand_calibration_is_as_good_as_easywands_dlt():
     ours = res.report["wand_points"]["screened"]
     theirs = wand_points_score(dlt, sc.uv, 200.0, threshold=thr)["screened"]
     assert res.report["wand_points"]["n_usable_frames"] == len(usable)
-    # Every usable frame (measured): length SD ours 0.947% against the DLT's 0.959%; RPE per
-    # camera 1.019/0.965/1.194/0.784 against 1.042/0.941/1.375/0.724 px (the DLT's 11 free
-    # terms follow the late camera's motion better in two cameras, ours better on average).
-    # Not better on every sequence: over seeds 1-3 of 160 frames ours is 7-53% lower in SD
-    # and 3-5% lower in mean RPE on two, 4-5% higher in both on the third; hence 6%.
-    assert ours["sd_percent"] <= theirs["sd_percent"] * 1.06
+    # Every usable frame (measured): length SD ours 0.977% against the DLT's 1.120%; RPE per
+    # camera 0.871/0.864/1.172/0.703 against 1.060/0.912/1.438/0.734 px. Not better on every
+    # sequence: over seeds 1-3 of 160 frames ours is 6% lower in SD and 10% in mean RPE on
+    # one, and 0.2-2% higher in both on the two where auto keeps the pinhole; hence 3%.
+    assert ours["sd_percent"] <= theirs["sd_percent"] * 1.03
     mean = lambda st: np.mean(list(st["per_camera_rms_px"].values()))  # noqa: E731
-    assert mean(ours) <= mean(theirs) * 1.06
-    # The held-out frames, which neither fit saw: SD 0.375% against 0.415% (seeds 1-3 of
-    # 160 frames: 0.439/0.727/0.522% against 0.575/0.857/0.465%).
+    assert mean(ours) <= mean(theirs) * 1.03
+    # The held-out frames, which neither fit saw: SD 0.395% against 0.642% (seeds 1-3 of
+    # 160 frames: 0.627/0.555/0.508% against 0.916/0.523/0.479%).
     oh = wand_points_score(res.rig, sc.uv[:, hold], 200.0, threshold=thr)["screened"]
     th = wand_points_score(dlt, sc.uv[:, hold], 200.0, threshold=thr)["screened"]
-    assert oh["sd_percent"] <= th["sd_percent"] * 1.15
+    assert oh["sd_percent"] <= th["sd_percent"] * 1.1
     # The report's counts agree: held out = scored + not scored.
     h = res.report["holdout"]
     assert h["n_held_out"] == h["n_frames"] + h["n_frames_not_scored"] == len(hold)
