@@ -465,8 +465,7 @@ def calibrate_observations(
                     rpe_all = np.where(base_valid, np.linalg.norm(uv - pred, axis=-1), np.nan)
                 # The scale from every detection not in a dropped image (not only the kept
                 # ones: re-estimated from the survivors it would shrink round by round).
-                sigma = float(np.median(rpe_all[base_valid & ~dropped[..., None]])) / \
-                    _RAYLEIGH_MEDIAN  # fmt: skip
+                sigma = robust_sigma(rpe_all[base_valid & ~dropped[..., None]])
                 threshold = max(outlier_threshold * sigma, 1e-6)
                 with np.errstate(invalid="ignore"):
                     out = base_valid & ~(rpe_all <= threshold)
@@ -537,9 +536,17 @@ def calibrate_observations(
                 sel["model"] = m
     # Images that the first labelling check dropped, judged again against the solved rig.
     readmitted: list[tuple[int, int, str]] = []
-    if init.dropped or dropped_images:
+    # Images with too few points for a start of their own (4 to MIN_POINTS - 1, e.g. a
+    # board mostly out of view) whose instant has a pose from the other cameras: judged like
+    # the dropped ones, with that pose; only for points that carry their ids (ChArUco,
+    # caliscope: no labelling to search, which so few points could not tell).
+    few = [(int(k), int(i), "too few points for a start") for k, i in
+           zip(*np.nonzero((obs.n_seen >= 4) & (obs.n_seen < MIN_POINTS)), strict=True)
+           if is_calib[i] and np.isfinite(res.poses[i]).all()
+           and not resolve_symmetry]  # fmt: skip
+    if init.dropped or dropped_images or few:
         back = _reconsider_dropped(obs, init, res, free, uv, points, is_calib, threshold,
-                                   resolve_symmetry, dropped_images)  # fmt: skip
+                                   resolve_symmetry, dropped_images, few)  # fmt: skip
         if back:
             new_used = used.uv.copy()
             poses_again = res.poses.copy()
@@ -623,6 +630,13 @@ def calibrate_observations(
                         uv, np.nan)  # fmt: skip
     from wingdigitizer.calibration.report import build_report
 
+    # Every rejected detection's RPE against the final solution, for the report's list.
+    problem = BundleProblem(uv, points, res.cameras, camera_free=free, valid=base_valid,
+                            instant_names=names)  # fmt: skip
+    with np.errstate(invalid="ignore"):
+        rpe_final = np.where(base_valid, np.linalg.norm(
+            uv - problem.predicted(problem.pack(res.cameras, np.nan_to_num(res.poses))),
+            axis=-1), np.nan)  # fmt: skip
     report = build_report(
         obs=obs,
         used=used,
@@ -648,6 +662,7 @@ def calibrate_observations(
         readmitted=readmitted,
         per_camera_models=list(zip(used.camera_names, models, aspects, strict=True)),
         model_selection=selection,
+        rpe_all=rpe_final,
     )
     if reject_outliers and np.isfinite(threshold):
         report["outliers"]["robust_sigma_px"] = threshold / outlier_threshold
@@ -665,6 +680,29 @@ def calibrate_observations(
 
 #: A dropped image is re-admitted when this fraction of its points fits the solved rig.
 _READMIT_FRACTION = 0.9
+
+
+#: Rayleigh quantile at 0.8 for per-axis sigma 1: sqrt(-2 ln 0.2).
+_RAYLEIGH_Q80 = float(np.sqrt(-2.0 * np.log(0.2)))
+
+
+def robust_sigma(rpe: np.ndarray) -> float:
+    """Per-axis noise (px) from reprojection errors, robust to gross errors and tail-aware.
+
+    The median gives sigma for Gaussian noise (median |r| = sigma sqrt(2 ln 2)) whatever a
+    minority of gross errors does; real detections have heavier tails than a Gaussian (blur,
+    corner finders), so the 80th percentile's estimate is taken where it is larger, at most
+    1.5 times the median's: a threshold of K sigma then keeps a heavy but continuous tail
+    (OpenCV's chessboard corners: 27 of 594 beyond 5 median sigmas, all of them kept by
+    OpenCV's own fit) and still rejects errors many times the noise.
+    """
+    r = np.asarray(rpe, float)
+    r = r[np.isfinite(r)]
+    if not r.size:
+        return float("nan")
+    s_med = float(np.median(r)) / _RAYLEIGH_MEDIAN
+    s_q80 = float(np.quantile(r, 0.8)) / _RAYLEIGH_Q80
+    return min(max(s_med, s_q80), 1.5 * s_med)
 
 
 def _richer(model: str) -> str | None:
@@ -752,7 +790,7 @@ def _refresh_poses(res: BundleResult, uv: np.ndarray, points: np.ndarray, valid:
 def _reconsider_dropped(obs: TargetObservations, init: InitialEstimate, res: BundleResult,
                         free, uv: np.ndarray, points: np.ndarray, is_calib: np.ndarray,
                         threshold: float, resolve_symmetry: bool,
-                        dropped_images=()) -> list:  # fmt: skip
+                        dropped_images=(), few_points=()) -> list:  # fmt: skip
     """Images dropped by the labelling check (or whole by rejection) that fit the solved rig.
 
     The first check compares every image's pose from Zhang's pinhole start with the other
@@ -775,13 +813,14 @@ def _reconsider_dropped(obs: TargetObservations, init: InitialEstimate, res: Bun
         perms = np.arange(obs.n_points)[None]
     out = []
     by_rejection = {(k, i) for k, i, _ in dropped_images}
-    for k, i, _ in list(init.dropped) + list(dropped_images):
-        if not is_calib[i] or obs.n_seen[k, i] < MIN_POINTS:
+    few = {(k, i) for k, i, _ in few_points}
+    for k, i, _ in list(init.dropped) + list(dropped_images) + list(few_points):
+        if not is_calib[i] or (obs.n_seen[k, i] < MIN_POINTS and (k, i) not in few):
             continue
         pose = res.poses[i]
         how = "with the instant's adjusted pose"
         best = None
-        for perm in perms:
+        for perm in (perms[:1] if (k, i) in few else perms):
             cand = apply_symmetry_uv(obs.uv[k, i], perm)
             p = pose
             if not np.isfinite(p).all():
@@ -807,7 +846,8 @@ def _reconsider_dropped(obs: TargetObservations, init: InitialEstimate, res: Bun
                         else np.nan, p)  # fmt: skip
         if best is not None and best[0] >= _READMIT_FRACTION:
             score, cand, ok, rms, p = best
-            first = "rejection" if (k, i) in by_rejection else "the labelling check"
+            first = "rejection" if (k, i) in by_rejection else "too few points for a start" \
+                if (k, i) in few else "the labelling check"  # fmt: skip
             out.append((int(k), int(i), cand, ok,
                         f"dropped by {first}, but {100 * score:.0f}% of its points fit "
                         f"the solved rig {how} (RMS {rms:.2f} px)", p))  # fmt: skip
@@ -915,6 +955,10 @@ def calibrate_points(
         kw.setdefault("resolve_symmetry", False)
         return calibrate_observations(obs, input_description=desc, progress=progress,
                                       cancel=cancel, **kw)  # fmt: skip
+    if units not in (None, "mm"):
+        raise InputError(f"--units {units}: a points table's rows and columns are at --pitch "
+                         "in mm; --units is for --control tables, caliscope xy files and "
+                         "--wand/--self lengths")  # fmt: skip
     if pitch is None:
         raise InputError("--points needs --pitch MM (the spacing of rows and columns)")
     obs = read_points_table(table, image_sizes, pitch=pitch, grid_shape=grid_shape,
