@@ -81,7 +81,7 @@ def test_an_ambiguous_world_must_be_named(tmp_path, capsys):
 def test_import_dvproject_and_easywand_take_units(units):
     import argparse
 
-    from wingdigitizer.io import dvproject_cli
+    from wingdigitizer.cli import dvproject as dvproject_cli
 
     p = argparse.ArgumentParser()
     dvproject_cli.add_parsers(p.add_subparsers())

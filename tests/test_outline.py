@@ -348,8 +348,9 @@ def test_project_file_keeps_kinds_and_reads_old_files(tmp_path, frame0):
     path = tmp_path / "p.wdproj"
     save_project(s, path)
     assert load_project(path).point_kinds() == ("feature", "outline")
-    with h5py.File(path, "a") as h:  # a file from before point kinds
+    with h5py.File(path, "a") as h:  # a file from before point kinds (and checksums)
         del h["points/kinds"]
+        del h["meta"].attrs["checksums"]
     assert load_project(path).point_kinds() == ("feature", "feature")
     with h5py.File(path, "a") as h:
         h["points"].create_dataset("kinds", data=np.array(["feature", "blob"], dtype=object),
