@@ -291,3 +291,46 @@ def test_the_same_spec_through_a_dask_scheduler_and_two_workers(season, tmp_path
                 p.wait(timeout=5)
         for log in logs:
             log.close()
+
+
+@pytest.mark.slow
+def test_track_step_equals_the_track_command(tmp_path, capsys):
+    """The track step on the demo's rendered frames (12 of them; a few points clicked on
+    frames 0-9): the batch's tracked.wdproj holds what `wingdigitizer track` saves."""
+    from wingdigitizer.io.project import load_project
+    from wingdigitizer.synthetic.demo import build_demo
+
+    paths = build_demo(tmp_path / "demo", n_frames=12, workers=1)
+    project = paths.project
+    before = project.read_bytes()
+    spec = tmp_path / "track.toml"
+    spec.write_text(f"""
+[defaults]
+steps = ["track", "export-points"]
+track = {{ predictive = true, points = ["m03", "m08"] }}
+
+[[recording]]
+project = {json.dumps(str(project))}
+name = "demo"
+""")
+    out = tmp_path / "out"
+    assert main(["batch", str(spec), "-o", str(out), "--workers", "1", "-q"]) == 0
+    assert main(["track", str(project), "--predictive", "--points", "m03,m08", "-o",
+                 str(tmp_path / "cli.wdproj"), "-q"]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert project.read_bytes() == before  # read in place, never written
+    a = load_project(out / "demo" / "tracked.wdproj", read_only=True)
+    b = load_project(tmp_path / "cli.wdproj", read_only=True)
+    np.testing.assert_array_equal(np.asarray(a.xy), np.asarray(b.xy))
+    assert np.array_equal(np.asarray(a.provenance), np.asarray(b.provenance))
+    assert np.array_equal(np.asarray(a.review), np.asarray(b.review))
+    row = _rows(out / "summary.csv")[0]
+    assert row["status"] == "done" and int(row["tracked_placed"]) > 0
+    from wingdigitizer.digitize.observations import Provenance
+
+    assert (np.asarray(a.provenance) == Provenance.TRACKED).sum() == int(row["tracked_placed"])
+    assert row["review_queue"] != ""
+    # the tracked project's sources point at the same frames from its new folder
+    assert [os.path.normpath(s) for s in a.sources] == [os.path.normpath(s)
+                                                         for s in b.sources]  # fmt: skip
+    assert (out / "demo" / "points" / "demo_xypts.csv").is_file()

@@ -83,13 +83,16 @@ def main() -> None:
         print(f"load before: {_uptime()}")
         out1 = root / "sequential"
         t, c = time.perf_counter(), time.process_time()
+        seq = []
         for rec in spec.recordings:
             state = start_state(rec, str(out1))
             for step in task_steps(rec):
                 state = run_step(step, rec, state)
             assert state["error"] is None, state["error"]
+            seq.append(f"{state['metrics']['cpu_seconds']} s CPU / {state['seconds']:.2f} s")
         t_seq, c_seq = time.perf_counter() - t, time.process_time() - c
-        print(f"one after another (this process): {t_seq:.1f} s wall, {c_seq:.1f} s CPU")
+        print(f"one after another (this process): {t_seq:.1f} s wall, {c_seq:.1f} s CPU "
+              f"({', '.join(seq)})")
         t = time.perf_counter()
         outcome = run_batch(spec, root / "dask", workers=2, dashboard=False)
         t_dask = time.perf_counter() - t
@@ -106,6 +109,8 @@ def main() -> None:
               f" s per worker)")  # fmt: skip
         print(f"speed-up: {t_seq / t_dask:.2f}x wall (goal >= 1.8x); on two idle cores the "
               f"busiest worker's CPU bounds it: {c_seq / max(per_worker.values()):.2f}x")
+        print("per recording on the workers: " + ", ".join(
+            f"{r['name']} {r['cpu_seconds']} s CPU / {r['seconds']} s" for r in rows))
         print(f"peak resident memory per worker: {peaks[-1]:.0f} MB at most "
               f"(recordings ended at {', '.join(f'{p:.0f}' for p in peaks)} MB)")  # fmt: skip
         print(f"load after: {_uptime()}")

@@ -181,11 +181,14 @@ def start_client(*, workers: int | None = None, scheduler: str | None = None,
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
-        with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        # The workers' statistical profiler feeds only the dashboard: off without one.
+        dash = bool(dashboard and _bokeh_available())
+        with dask.config.set({"distributed.scheduler.allowed-failures": 0,
+                              "distributed.worker.profile.enabled": dash}):  # fmt: skip
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                    memory_limit=memory_limit or "auto",
-                                   dashboard_address=":0" if dashboard and _bokeh_available()
-                                   else None, silence_logs=logging.ERROR)  # fmt: skip
+                                   dashboard_address=":0" if dash else None,
+                                   silence_logs=logging.ERROR)  # fmt: skip
     finally:
         if main:
             signal.signal(signal.SIGINT, old)
