@@ -187,7 +187,9 @@ def start_client(*, workers: int | None = None, scheduler: str | None = None,
                               "distributed.worker.profile.enabled": dash}):  # fmt: skip
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                    memory_limit=memory_limit or "auto",
-                                   dashboard_address=":0" if dash else None,
+                                   # a free port (Dask's HTTP server runs either way;
+                                   # its dashboard pages need bokeh)
+                                   dashboard_address=":0",
                                    silence_logs=logging.ERROR)  # fmt: skip
     finally:
         if main:
@@ -341,8 +343,10 @@ def _run_on_dask(to_run, out, spec, manifest, rows, *, workers, scheduler, memor
                                                  dashboard=dashboard)  # fmt: skip
     say(cluster_text)
     services = client.scheduler_info().get("services", {})
-    dash = client.dashboard_link if "dashboard" in services else None
-    say(f"Dask dashboard: {dash}" if dash else
+    has_pages = scheduler or (dashboard and _bokeh_available())
+    dash = client.dashboard_link if "dashboard" in services and has_pages else None
+    say(f"Dask dashboard: {dash}" if dash else "Dask dashboard: none (the scheduler has none)"
+        if scheduler else
         "Dask dashboard: none (install bokeh >= 3.1 to watch the workers in a browser)")
     if on_client is not None:
         on_client(client)
