@@ -334,3 +334,30 @@ name = "demo"
     assert [os.path.normpath(s) for s in a.sources] == [os.path.normpath(s)
                                                          for s in b.sources]  # fmt: skip
     assert (out / "demo" / "points" / "demo_xypts.csv").is_file()
+
+
+@pytest.mark.slow
+def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_path):
+    from wingdigitizer.batch.runner import run_batch
+    from wingdigitizer.batch.spec import load_spec
+
+    spec = load_spec(season / "spec.toml")
+    lines: list[str] = []
+    out = tmp_path / "out"
+    # one worker: the recordings run one by one; cancel as soon as the first is done
+    outcome = run_batch(spec, out, workers=1, dashboard=False, only=["second", "trial03"],
+                        log=lines.append, cancel=lambda: any(x.startswith("done ") for x in lines))
+    assert outcome.cancelled and outcome.exit_code == 130
+    status = {r["name"]: r["status"] for r in outcome.rows}
+    assert status["second"] == "done" and status["trial03"] == "cancelled"
+    assert status["trial01"] == status["damaged"] == "not run"
+    manifest = json.loads((out / "manifest.json").read_text())["recordings"]
+    assert sorted(manifest) == ["second"] and manifest["second"]["status"] == "done"
+    assert (out / "second" / "results.h5").is_file()
+    assert [r["recording"] for r in _rows(out / "kinematics_all.csv")][0] == "second"
+    # --resume then runs only what is left
+    again = run_batch(spec, out, workers=1, dashboard=False, only=["second", "trial03"],
+                      resume=True)  # fmt: skip
+    assert again.exit_code == 0
+    rows = {r["name"]: r for r in again.rows}
+    assert rows["second"]["resumed"] == "yes" and rows["trial03"]["resumed"] == "no"
