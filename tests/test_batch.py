@@ -133,6 +133,8 @@ steps = ["analyse"]
     assert "recording 3 (a2): unknown step(s) 'analyse'" in text
     assert len(problems) == 5 and err[-1].endswith("nothing was run")
     assert not out.exists()  # nothing started
+    assert main(["batch", str(spec), "-o", str(out), "--memory-limit", "lots"]) == 2
+    assert "--memory-limit 'lots'" in capsys.readouterr().err
     # a range outside the project's frames, checked against its header
     from wingdigitizer.batch.spec import SpecError, parse_spec
 

@@ -102,3 +102,18 @@ def test_dialog_runs_the_batch_and_shows_the_summary(qtbot, projects, tmp_path):
     assert (tmp_path / "out" / "trial01" / "results.h5").is_file()
     assert (tmp_path / "out" / "kinematics_all.csv").is_file()
     assert QtCore.QFileInfo(str(tmp_path / "out" / "summary.csv")).exists()
+
+
+def test_find_projects_skips_earlier_batch_outputs(tmp_path):
+    from wingdigitizer.gui.batch_dialog import find_projects
+
+    (tmp_path / "day1").mkdir()
+    (tmp_path / "day1" / "a.wdproj").write_bytes(b"")
+    (tmp_path / ".hidden").mkdir()
+    (tmp_path / ".hidden" / "h.wdproj").write_bytes(b"")
+    out = tmp_path / "batch-out"
+    (out / "a").mkdir(parents=True)
+    for name in ("manifest.json", "summary.csv"):
+        (out / name).write_text("")
+    (out / "a" / "tracked.wdproj").write_bytes(b"")
+    assert find_projects(tmp_path) == [tmp_path / "day1" / "a.wdproj"]

@@ -55,6 +55,15 @@ def run(args: argparse.Namespace) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise InputError(f"--workers must be at least 1, got {args.workers}")
+    if args.memory_limit != "auto":
+        from dask.utils import parse_bytes
+
+        try:
+            if parse_bytes(args.memory_limit) <= 0:
+                raise ValueError
+        except (ValueError, TypeError):
+            raise InputError(f"--memory-limit {args.memory_limit!r}: give a size such as 4GB "
+                             "or 3.5GiB, or auto") from None  # fmt: skip
     try:
         spec = load_spec(args.spec)
     except SpecError as e:

@@ -32,9 +32,13 @@ STEP_TIPS = {
 
 
 def find_projects(folder: str | os.PathLike, limit: int = 5000) -> list[Path]:
-    """The ``.wdproj`` files under ``folder`` (sorted; hidden folders skipped)."""
+    """The ``.wdproj`` files under ``folder`` (sorted; hidden folders and the output folders
+    of earlier batches, with their tracked.wdproj files, skipped)."""
     out: list[Path] = []
     for root, dirs, files in os.walk(folder):
+        if "manifest.json" in files and "summary.csv" in files:  # a batch's output
+            dirs[:] = []
+            continue
         dirs[:] = sorted(d for d in dirs if not d.startswith("."))
         out += [Path(root) / f for f in sorted(files) if f.lower().endswith(".wdproj")]
         if len(out) >= limit:
