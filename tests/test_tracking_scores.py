@@ -31,7 +31,11 @@ def test_scores_follow_the_observations_and_later_runs_replace_earlier_ones():
     assert (1, 3, 0) not in session_scores(s) and len(session_scores(s)) == 3
     # 28 bytes an observation (int64 key, two float64, a float32), not a dict entry each
     assert _SCORES[s].nbytes == 4 * 28
-    # large indices survive the packed key
-    big = Session(1, 3_000_000, camera_names=["a"], points=["p"])
-    apply_report(big, _report([0], [2_999_999], [0], [[5, 6]], [0.75]))
-    assert session_scores(big) == {(0, 2_999_999, 0): np.float32(0.75)}
+    # large indices survive the packed key (26 bits of frame, 24 of point)
+    from wingdigitizer.tracking.common import _ScoreStore
+
+    st = _ScoreStore()
+    st.add([63, 1], [2**26 - 1, 5], [2**24 - 1, 0], [1.0, 2.0], [3.0, 4.0], [0.5, 0.25])
+    c, f, p = st.cfp()
+    assert sorted(zip(c.tolist(), f.tolist(), p.tolist(), strict=True)) == [(1, 5, 0),
+        (63, 2**26 - 1, 2**24 - 1)]
