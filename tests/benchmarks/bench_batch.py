@@ -9,12 +9,16 @@ Builds the demo's digitized project (150 frames x 68 points; ``--quick``: 80 fra
 copies it 8 times, with a spec running ``analyze`` and ``monte-carlo`` (5 draws, no analytic
 SDs) on each. Times, in the same run:
 
-1. one after another: every recording's steps called in this process, in order, with the
-   same step functions and settings the workers run (`wingdigitizer.batch.steps.run_step`);
-2. `run_batch` on an embedded LocalCluster of 2 worker processes (its start included).
+1. one after another: every recording's steps called in order in one fresh process (with
+   numpy single-threaded, as Dask's Nanny starts its workers), with the same step functions
+   and settings the workers run (`wingdigitizer.batch.steps.run_step`), its start included;
+2. `run_batch` on an embedded LocalCluster of 2 worker processes (its start included);
+3. `run_batch` through a `dask scheduler` and two `dask worker` processes, each started as a
+   session of its own (`pair`: Linux shares the CPU between sessions first, so on a machine
+   loaded by others this is what gives two workers twice the CPU of one process).
 
-Figures: wall time of each, the speed-up (goal >= 1.8x), CPU time of this process for the
-peer, the peak resident memory of each worker (from the summary's ``worker_peak_mb``), and
+Figures: wall time of each, the speed-up (goal >= 1.8x), the CPU time of the peer and of
+each worker, the peak resident memory of each worker (from the summary's ``worker_peak_mb``), and
 the load average before and after (the machine is shared: a load above 2 takes cores from
 the workers).
 """
@@ -23,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
 import shutil
 import subprocess
 import sys
@@ -69,7 +74,23 @@ def build(root: Path, n_frames: int, n: int) -> Path:
     return root / "spec.toml"
 
 
+def sequential(spec_path: str, out: str) -> None:
+    """The peer: every recording's steps, one after another, in this process."""
+    c = time.process_time()
+    seq = []
+    for rec in load_spec(spec_path).recordings:
+        state = start_state(rec, out)
+        for step in task_steps(rec):
+            state = run_step(step, rec, state)
+        assert state["error"] is None, state["error"]
+        seq.append(f"{state['metrics']['cpu_seconds']} s CPU / {state['seconds']:.2f} s")
+    print(", ".join(seq))
+    print(time.process_time() - c)
+
+
 def main() -> None:
+    if sys.argv[1:2] == ["--sequential"]:
+        return sequential(sys.argv[2], sys.argv[3])
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
@@ -81,18 +102,20 @@ def main() -> None:
         print(f"{n} recordings of {frames} frames x 68 points, steps analyze + monte-carlo "
               f"(5 draws)")  # fmt: skip
         print(f"load before: {_uptime()}")
-        out1 = root / "sequential"
-        t, c = time.perf_counter(), time.process_time()
-        seq = []
-        for rec in spec.recordings:
-            state = start_state(rec, str(out1))
-            for step in task_steps(rec):
-                state = run_step(step, rec, state)
-            assert state["error"] is None, state["error"]
-            seq.append(f"{state['metrics']['cpu_seconds']} s CPU / {state['seconds']:.2f} s")
-        t_seq, c_seq = time.perf_counter() - t, time.process_time() - c
-        print(f"one after another (this process): {t_seq:.1f} s wall, {c_seq:.1f} s CPU "
-              f"({', '.join(seq)})")
+        # The peer: a fresh process with the environment Dask's Nanny gives a worker (numpy
+        # single-threaded), calling the same step functions one recording after another.
+        env = {**os.environ, **{k: "1" for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS",
+                                                 "OPENBLAS_NUM_THREADS")}}  # fmt: skip
+        env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2]),
+                                             env.get("PYTHONPATH", "")])  # fmt: skip
+        t = time.perf_counter()
+        res = subprocess.run([sys.executable, __file__, "--sequential", str(spec_path),
+                              str(root / "sequential")], env=env, capture_output=True,
+                             text=True, check=True, start_new_session=True)  # fmt: skip
+        t_seq = time.perf_counter() - t
+        c_seq = float(res.stdout.strip().splitlines()[-1])
+        print(f"one after another (a fresh process, start included): {t_seq:.1f} s wall, "
+              f"{c_seq:.1f} s CPU ({res.stdout.strip().splitlines()[0]})")  # fmt: skip
         t = time.perf_counter()
         outcome = run_batch(spec, root / "dask", workers=2, dashboard=False)
         t_dask = time.perf_counter() - t
@@ -113,7 +136,55 @@ def main() -> None:
             f"{r['name']} {r['cpu_seconds']} s CPU / {r['seconds']} s" for r in rows))
         print(f"peak resident memory per worker: {peaks[-1]:.0f} MB at most "
               f"(recordings ended at {', '.join(f'{p:.0f}' for p in peaks)} MB)")  # fmt: skip
+        t_pair = pair(spec, root / "pair", env)
+        print(f"the same through a `dask scheduler` and two `dask worker` processes, each in a "
+              f"session of its own (start not included): {t_pair:.1f} s wall; speed-up "
+              f"{t_seq / t_pair:.2f}x (goal >= 1.8x)")  # fmt: skip
         print(f"load after: {_uptime()}")
+
+
+def pair(spec, out: Path, env: dict) -> float:
+    """Wall time of `run_batch` through a scheduler and two single-threaded workers started as
+    separate sessions: Linux's autogroup scheduling shares the CPU between sessions, not
+    processes, so on a machine loaded by other sessions a LocalCluster's workers (in the
+    batch's own session) share one session's part; here each worker gets its own, as the one
+    process of the peer does (and as an idle machine gives both)."""
+    import signal
+    import socket
+
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    procs = [subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1",
+                               "--port", str(port), "--no-dashboard"], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                              start_new_session=True)]  # fmt: skip
+    try:
+        for _ in range(2):
+            procs.append(subprocess.Popen([sys.executable, "-m", "dask", "worker", address,
+                                           "--nthreads", "1", "--nworkers", "1",
+                                           "--no-dashboard"], env=env,
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                          start_new_session=True))  # fmt: skip
+        from distributed import Client
+
+        with Client(address, timeout="60s", set_as_default=False) as c:
+            c.wait_for_workers(2, timeout=120)
+        t = time.perf_counter()
+        outcome = run_batch(spec, out, scheduler=address)
+        wall = time.perf_counter() - t
+        assert outcome.exit_code == 0, [r["error"] for r in outcome.rows]
+        return wall
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
 
 
 if __name__ == "__main__":
