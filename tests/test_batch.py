@@ -133,6 +133,8 @@ steps = ["analyse"]
     assert "recording 3 (a2): unknown step(s) 'analyse'" in text
     assert len(problems) == 5 and err[-1].endswith("nothing was run")
     assert not out.exists()  # nothing started
+    assert main(["batch", str(spec), "-o", str(out), "--memory-limit", "lots"]) == 2
+    assert "--memory-limit 'lots'" in capsys.readouterr().err
     # a range outside the project's frames, checked against its header
     from wingdigitizer.batch.spec import SpecError, parse_spec
 
@@ -291,3 +293,73 @@ def test_the_same_spec_through_a_dask_scheduler_and_two_workers(season, tmp_path
                 p.wait(timeout=5)
         for log in logs:
             log.close()
+
+
+@pytest.mark.slow
+def test_track_step_equals_the_track_command(tmp_path, capsys):
+    """The track step on the demo's rendered frames (12 of them; a few points clicked on
+    frames 0-9): the batch's tracked.wdproj holds what `wingdigitizer track` saves."""
+    from wingdigitizer.io.project import load_project
+    from wingdigitizer.synthetic.demo import build_demo
+
+    paths = build_demo(tmp_path / "demo", n_frames=12, workers=1)
+    project = paths.project
+    before = project.read_bytes()
+    spec = tmp_path / "track.toml"
+    spec.write_text(f"""
+[defaults]
+steps = ["track", "export-points"]
+track = {{ predictive = true, points = ["m03", "m08"] }}
+
+[[recording]]
+project = {json.dumps(str(project))}
+name = "demo"
+""")
+    out = tmp_path / "out"
+    assert main(["batch", str(spec), "-o", str(out), "--workers", "1", "-q"]) == 0
+    assert main(["track", str(project), "--predictive", "--points", "m03,m08", "-o",
+                 str(tmp_path / "cli.wdproj"), "-q"]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert project.read_bytes() == before  # read in place, never written
+    a = load_project(out / "demo" / "tracked.wdproj", read_only=True)
+    b = load_project(tmp_path / "cli.wdproj", read_only=True)
+    np.testing.assert_array_equal(np.asarray(a.xy), np.asarray(b.xy))
+    assert np.array_equal(np.asarray(a.provenance), np.asarray(b.provenance))
+    assert np.array_equal(np.asarray(a.review), np.asarray(b.review))
+    row = _rows(out / "summary.csv")[0]
+    assert row["status"] == "done" and int(row["tracked_placed"]) > 0
+    from wingdigitizer.digitize.observations import Provenance
+
+    assert (np.asarray(a.provenance) == Provenance.TRACKED).sum() == int(row["tracked_placed"])
+    assert row["review_queue"] != ""
+    # the tracked project's sources point at the same frames from its new folder
+    assert [os.path.normpath(s) for s in a.sources] == [os.path.normpath(s)
+                                                         for s in b.sources]  # fmt: skip
+    assert (out / "demo" / "points" / "demo_xypts.csv").is_file()
+
+
+@pytest.mark.slow
+def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_path):
+    from wingdigitizer.batch.runner import run_batch
+    from wingdigitizer.batch.spec import load_spec
+
+    spec = load_spec(season / "spec.toml")
+    lines: list[str] = []
+    out = tmp_path / "out"
+    # one worker: the recordings run one by one; cancel as soon as the first is done
+    outcome = run_batch(spec, out, workers=1, dashboard=False, only=["second", "trial03"],
+                        log=lines.append, cancel=lambda: any(x.startswith("done ") for x in lines))
+    assert outcome.cancelled and outcome.exit_code == 130
+    status = {r["name"]: r["status"] for r in outcome.rows}
+    assert status["second"] == "done" and status["trial03"] == "cancelled"
+    assert status["trial01"] == status["damaged"] == "not run"
+    manifest = json.loads((out / "manifest.json").read_text())["recordings"]
+    assert sorted(manifest) == ["second"] and manifest["second"]["status"] == "done"
+    assert (out / "second" / "results.h5").is_file()
+    assert [r["recording"] for r in _rows(out / "kinematics_all.csv")][0] == "second"
+    # --resume then runs only what is left
+    again = run_batch(spec, out, workers=1, dashboard=False, only=["second", "trial03"],
+                      resume=True)  # fmt: skip
+    assert again.exit_code == 0
+    rows = {r["name"]: r for r in again.rows}
+    assert rows["second"]["resumed"] == "yes" and rows["trial03"]["resumed"] == "no"
