@@ -35,7 +35,7 @@ def _margin(kind: str, edge: float, rng, size=64, front=False):
         vein = (np.abs(x - edge) <= 1.0).astype(float)
     elif kind == "band":  # 6 px inside, with a 1 px vein 3 px inside the outline
         vein = 0.5 * ((x >= edge) & (x <= edge + 6.0)) + 0.5 * (np.abs(x - edge - 3.0) <= 0.5)
-    fine = ((np.abs(x - edge - 20.0) <= 0.6)).astype(float)  # an interior vein, 20 px in
+    fine = (np.abs(x - edge - 20.0) <= 0.6).astype(float)  # an interior vein, 20 px in
     if front:
         row = (38.0 * (1 - memb) + 175.0 * memb) * (1 - 0.45 * vein) * (1 - 0.4 * fine)
     else:
@@ -149,3 +149,36 @@ def test_a_band_and_parallel_veins_on_the_demo_wing():
     assert after["within_0.5"] >= 0.9, (after, before)
     assert after["d3_median_um"] <= 40.0 and after["snap_median_px"] <= 0.2, after
     assert before["d3_median_um"] > 100.0, before
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["le_veins", "fly_bare_edge"])
+def test_corpus_outline_on_the_silhouette(name):
+    """A corpus sequence (half size, the tests' seed 0): veins parallel to the leading edge a
+    few px inside it, front-lit with motion blur (le_veins); a bare membrane margin, back-lit,
+    noise 3 (fly_bare_edge). 10 clicks exactly on the true outline in cam1 on 3 frames."""
+    from outline_wings import background_frames, corpus_clicks, evaluate, summary
+
+    from wingdigitizer.synthetic import corpus
+    from wingdigitizer.synthetic.corpus_scene import FlightRenderer
+    from wingdigitizer.tracking.outline import OutlineMatcher
+
+    seq = corpus.render(name, scale=0.5, images=False)
+    r = FlightRenderer(seq.scene, seq.rig, seq.style, seed=0)
+    m = OutlineMatcher(seq.rig)
+    bgs = [background_model(f) for f in background_frames(r, 9)]
+    frames = (10, 60, 110)
+    after = summary(evaluate(r, frames, 0, m, backgrounds=bgs, clicks=corpus_clicks(seq, r)))
+    before = summary(evaluate(r, frames, 0, m, clicks=corpus_clicks(seq, r)))
+    assert after["d3_median_um"] <= LIMITS[name][0], (after, before)
+    assert after["within_0.5"] >= LIMITS[name][1], (after, before)
+    assert after["within_0.5"] > before["within_0.5"], (after, before)
+    assert after["snap_median_px"] <= 0.2, after
+
+
+#: Per sequence: the 3D median (um) and the fraction of unflagged matches within 0.5 px the
+#: test requires. Measured (half size, frames 10, 60, 110): le_veins 108 um, 0.65 (before:
+#: 615 um, 0.07: the matches on the parallel veins); fly_bare_edge 7.9 um, 0.90 (before
+#: 8.3 um, 0.79). Front-lit with motion blur the trailing edge is read up to ~2 px inside
+#: (docs/outline.md), hence le_veins' looser limits (the goal is 40 um and 0.95).
+LIMITS = {"le_veins": (150.0, 0.55), "fly_bare_edge": (40.0, 0.85)}
