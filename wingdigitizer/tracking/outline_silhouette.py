@@ -108,12 +108,21 @@ def background_model(frames: Sequence[np.ndarray], *, lighting: str = "auto",
         raise InputError(f"the frames of a background model differ in size: {sorted(shapes)}")
     if lighting not in ("auto", "backlit", "frontlit"):
         raise InputError(f"lighting must be auto, backlit or frontlit, not {lighting!r}")
-    stack = np.stack([np.asarray(f, np.float32) for f in fr])
     if lighting == "auto":
-        lighting = lighting_of(stack[:, ::4, ::4])
+        lighting = lighting_of(np.stack([np.asarray(f[::4, ::4], np.float32) for f in fr]))
     r = max(1, min(int(rank), len(fr)))
-    k = len(fr) - r if lighting == "backlit" else r - 1
-    return np.ascontiguousarray(np.partition(stack, k, axis=0)[k], dtype=np.float32)
+    # The r brightest (darkest) values so far, in order, updated frame by frame: 2 r array
+    # operations a frame instead of sorting a stack of all of them (np.partition over 15
+    # frames of 1024 x 1024 took ~3 s a camera).
+    sign = 1.0 if lighting == "backlit" else -1.0
+    buf = [np.full(fr[0].shape, -np.inf, np.float32) for _ in range(r)]
+    for f in fr:
+        v = sign * np.asarray(f, np.float32)
+        for j in range(r):
+            hi = np.maximum(buf[j], v)
+            v = np.minimum(buf[j], v)
+            buf[j] = hi
+    return np.ascontiguousarray(sign * buf[r - 1], dtype=np.float32)
 
 
 class Silhouette:
