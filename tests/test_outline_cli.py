@@ -107,3 +107,22 @@ def test_save_never_replaces_a_feature_points_clicks(demo, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and f"{feature} is a feature point" in err and "clicks.csv" in err
     np.testing.assert_array_equal(load_project(project, read_only=True).frame_xy(1)[:, 0], xy0)
+
+
+@pytest.mark.parametrize("flag", [[], ["--no-background"]])
+def test_without_a_background_model_the_clicked_view_is_flagged(demo, tmp_path, capsys, flag):
+    """A 2-frame project is too short for a background model (issue 22): the command says
+    so, and every clicked view is flagged as unchecked (it may be a vein inside the wing);
+    so with --no-background."""
+    paths, truth = demo
+    _clicks(tmp_path / "clicks.csv", truth, n=2)
+    out = tmp_path / "m.csv"
+    code = main(["match-outline", str(paths.project), "--clicks", str(tmp_path / "clicks.csv"),
+                 "-o", str(out), *flag])  # fmt: skip
+    assert code == 0
+    err = capsys.readouterr().err
+    assert ("no background model for cam1, cam2, cam3, cam4" in err) == (not flag), err
+    with open(out, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["camera"] == "cam1" and r["point"] != "nowhere"]
+    assert rows and all(r["flag"].startswith("not checked against the wing's silhouette")
+                        for r in rows), rows  # fmt: skip
