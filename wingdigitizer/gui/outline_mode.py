@@ -321,6 +321,7 @@ class OutlineMode(QtCore.QObject):
         if self._backgrounds_key != key:
             self._status("Outline mode: building each camera's background model from "
                          f"{min(15, s.n_frames)} frames spread over the sequence...")
+            w.statusBar().repaint()  # shown before the work (a few seconds on long videos)
             sync, ok = opened.sync, [x is not None for x in opened.sources]
 
             def frames_of(c: int, f: int):
