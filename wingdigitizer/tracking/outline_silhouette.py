@@ -273,7 +273,9 @@ def _front_lit_feature(ev: list, t_coarse: float) -> EdgeFeature | None:
     rises = [e for e in ev if e[1] > 0 and lo <= e[0] <= hi]
     if not rises:
         return None
-    pos, h, sg = min(rises, key=lambda e: e[0])
+    # A rise much weaker than the strongest is noise on the dark background (or shading).
+    top = max(e[1] for e in rises)
+    pos, h, sg = min((e for e in rises if e[1] >= 0.3 * top), key=lambda e: e[0])
     return EdgeFeature(float(pos), "step", abs(float(h)), float(max(sg, edges._SIGMA_FLOOR_PX)))
 
 
@@ -335,9 +337,14 @@ def snap_to_boundary(img: np.ndarray, sil: Silhouette, xy, *, threshold: float, 
         cr = _crossings(lev)
         if not cr:
             return None
-        i, sgn = min(cr, key=lambda c: abs(tt[0] + c[0] * _CURVE_STEP_PX))
+        i, _sgn = min(cr, key=lambda c: abs(tt[0] + c[0] * _CURVE_STEP_PX))
         tc = tt[0] + i * _CURVE_STEP_PX
-        if sgn < 0:  # into the wing is -n
+        # Into the wing by the levels 4 px either side of the click, not by the crossing's
+        # direction: front-lit, a marginal vein's dark rim is a silhouette of its own, and
+        # its inner crossing goes out of it (the vein over the membrane is about as dark
+        # as the background).
+        n2, _ = _oriented(sil, xy[None], n[None])
+        if float(n2[0] @ n) < 0:
             n, tc = -n, -tc
         f = _refine(img, sil, xy[None], n[None], np.array([tc]), np.array([threshold]),
                     np.array([nd]), radius + 0.5 * edges.MAX_LINE_WIDTH_PX)[0]  # fmt: skip
