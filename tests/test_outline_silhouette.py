@@ -177,7 +177,7 @@ def test_corpus_outline_on_the_silhouette(name):
 
 
 #: Per sequence: the 3D median (um) and the fraction of unflagged matches within 0.5 px the
-#: test requires. Measured (half size, frames 10, 60, 110): le_veins 108 um, 0.65 (before:
+#: test requires. Measured (half size, frames 10, 60, 110): le_veins 111 um, 0.64 (before:
 #: 615 um, 0.07: the matches on the parallel veins); fly_bare_edge 7.9 um, 0.90 (before
 #: 8.3 um, 0.79). Front-lit with motion blur the trailing edge is read up to ~2 px inside
 #: (docs/outline.md), hence le_veins' looser limits (the goal is 40 um and 0.95).
