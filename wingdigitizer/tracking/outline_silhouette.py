@@ -108,12 +108,21 @@ def background_model(frames: Sequence[np.ndarray], *, lighting: str = "auto",
         raise InputError(f"the frames of a background model differ in size: {sorted(shapes)}")
     if lighting not in ("auto", "backlit", "frontlit"):
         raise InputError(f"lighting must be auto, backlit or frontlit, not {lighting!r}")
-    stack = np.stack([np.asarray(f, np.float32) for f in fr])
     if lighting == "auto":
-        lighting = lighting_of(stack[:, ::4, ::4])
+        lighting = lighting_of(np.stack([np.asarray(f[::4, ::4], np.float32) for f in fr]))
     r = max(1, min(int(rank), len(fr)))
-    k = len(fr) - r if lighting == "backlit" else r - 1
-    return np.ascontiguousarray(np.partition(stack, k, axis=0)[k], dtype=np.float32)
+    # The r brightest (darkest) values so far, in order, updated frame by frame: 2 r array
+    # operations a frame instead of sorting a stack of all of them (np.partition over 15
+    # frames of 1024 x 1024 took ~3 s a camera).
+    sign = 1.0 if lighting == "backlit" else -1.0
+    buf = [np.full(fr[0].shape, -np.inf, np.float32) for _ in range(r)]
+    for f in fr:
+        v = sign * np.asarray(f, np.float32)
+        for j in range(r):
+            hi = np.maximum(buf[j], v)
+            v = np.minimum(buf[j], v)
+            buf[j] = hi
+    return np.ascontiguousarray(sign * buf[r - 1], dtype=np.float32)
 
 
 class Silhouette:
@@ -264,7 +273,9 @@ def _front_lit_feature(ev: list, t_coarse: float) -> EdgeFeature | None:
     rises = [e for e in ev if e[1] > 0 and lo <= e[0] <= hi]
     if not rises:
         return None
-    pos, h, sg = min(rises, key=lambda e: e[0])
+    # A rise much weaker than the strongest is noise on the dark background (or shading).
+    top = max(e[1] for e in rises)
+    pos, h, sg = min((e for e in rises if e[1] >= 0.3 * top), key=lambda e: e[0])
     return EdgeFeature(float(pos), "step", abs(float(h)), float(max(sg, edges._SIGMA_FLOOR_PX)))
 
 
@@ -326,9 +337,14 @@ def snap_to_boundary(img: np.ndarray, sil: Silhouette, xy, *, threshold: float, 
         cr = _crossings(lev)
         if not cr:
             return None
-        i, sgn = min(cr, key=lambda c: abs(tt[0] + c[0] * _CURVE_STEP_PX))
+        i, _sgn = min(cr, key=lambda c: abs(tt[0] + c[0] * _CURVE_STEP_PX))
         tc = tt[0] + i * _CURVE_STEP_PX
-        if sgn < 0:  # into the wing is -n
+        # Into the wing by the levels 4 px either side of the click, not by the crossing's
+        # direction: front-lit, a marginal vein's dark rim is a silhouette of its own, and
+        # its inner crossing goes out of it (the vein over the membrane is about as dark
+        # as the background).
+        n2, _ = _oriented(sil, xy[None], n[None])
+        if float(n2[0] @ n) < 0:
             n, tc = -n, -tc
         f = _refine(img, sil, xy[None], n[None], np.array([tc]), np.array([threshold]),
                     np.array([nd]), radius + 0.5 * edges.MAX_LINE_WIDTH_PX)[0]  # fmt: skip
