@@ -151,6 +151,10 @@ class TrackReport:
     missing_guide_frames : list of int
     lacking_points : list of str
     cancelled : bool
+    reasons : list of str
+        Per placed observation, why it is flagged ("" where it is not), e.g. "RPE 5.2 px
+        above the threshold", "1.9 px from where the other cameras put it" (reference
+        tracking; empty where a tracker gives no reasons).
     label : str
         The undo step's label ("Track with reference beat 30:60", "Track forward 0:150").
     """
@@ -173,6 +177,7 @@ class TrackReport:
     lacking_points: list[str] = field(default_factory=list)
     cancelled: bool = False
     label: str = ""
+    reasons: list[str] = field(default_factory=list)
 
     def summary(self) -> str:
         """One line: placed, flagged, skipped, kept, seconds."""

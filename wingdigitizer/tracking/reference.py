@@ -1,28 +1,39 @@
 """Reference-wingbeat tracking (Walker, Thomas & Taylor 2009, section 2.5).
 
 One wingbeat (frames A..B-1) is digitized by hand for the points to track,
-and a *guide* point (the wing tip) in every frame to track. For each target
-frame:
+and a *guide* point (the wing tip) in every frame to track; where three or
+more points of group "body" are digitized too (the paper's hoverflies flew
+freely), the body's pose in every frame carries the prediction. For each
+target frame (`track_reference` runs the steps of this module in order):
 
-1. the guide's 3D position and its direction of motion (central difference
-   of its positions, so that the upstroke and the downstroke, which pass
-   through the same places, are told apart) are compared with those of the
-   reference frames, in the state distance
+1. the guide's position and its direction of motion, *in the body's frame*
+   (central difference of its positions, so that the upstroke and the
+   downstroke, which pass through the same places, are told apart), are
+   compared with those of the reference frames in the state distance
    ``|G - G_r|^2 + |V - V_r|^2`` (mm, mm per frame); the closest reference
    frame and the neighbour on the guide's side of it are the two closest
-   matching frames;
-2. every point's expected 3D position is linearly interpolated between them
-   (at the guide's fraction along the segment between the two reference guide
-   positions), then turned about the wing hinge (the centre of the sphere
-   the reference guide moves on, fitted) by the rotation that takes the
-   interpolated guide to the observed one (beats differ in amplitude), and
-   projected into each camera with the full lens model;
-3. each point's template comes from the closer of the two reference frames in
-   that camera (centred on the feature's centre of symmetry where it has one,
-   so the click noise of the reference stays out of the results) and is
-   searched for around the prediction (`wingdigitizer.tracking.match`);
-4. the matches are triangulated together with any observation that is kept,
-   and gated: RPE above the threshold or a poor score -> placed but FLAGGED.
+   matching frames (a beat of another phase or period finds its own);
+2. every point's expected position is linearly interpolated between them,
+   turned about the wing hinge (the centre of the sphere the reference guide
+   moves on, fitted in the body frame) by the rotation that takes the
+   interpolated guide to the observed one (beats differ in amplitude and
+   stroke plane), carried into the world by the body's pose and projected
+   into each camera with the full lens model; its uncertainty (the spread
+   between the two reference frames, a tenth of the hinge rotation's effect,
+   the point's recent match residuals) sets the search radius (3 standard
+   deviations), which is doubled once where nothing good is found;
+3. each point's template comes from the reference frame, of the closest and
+   its neighbours, that saw the point from the direction (in wing
+   coordinates) closest to the predicted one (centred on the feature's centre
+   of symmetry where it has one, so the click noise of the reference stays
+   out of the results); a point seen nearly edge-on (the surface normal,
+   from its neighbours, almost across the line of sight) is not searched;
+4. the cameras decide together: a match that agrees within 1.5 px with where
+   two or more other cameras' good matches put the point is confirmed; a
+   camera that disagrees, or found nothing, is searched again there; then all
+   are triangulated with any observation that is kept, and gated: RPE above
+   the threshold, disagreement, a poor, ambiguous or far (unconfirmed) match
+   or an edge-on view -> placed but FLAGGED, with the reason in the report.
 
 Without a calibration the same is done in 2D, per camera (guide position and
 direction in the image; points interpolated in the image), with a warning
@@ -185,6 +196,31 @@ def _reference_templates(frames: FrameProvider, xy_ref: np.ndarray, ref0: int,
     return T, centres
 
 
+#: Search radius bounds as multiples of `TrackOptions.search_px` (8 px: 4 to 24 px), the
+#: radius in standard deviations of the prediction, and the widened retry's factor.
+_MIN_RADIUS = 0.5
+_MAX_RADIUS = 3.0
+_RADIUS_SIGMAS = 3.0
+_WIDEN = 2.0
+#: Cameras agree on a point when each is within this of where the others put it, px.
+_AGREE_PX = 1.5
+#: Estimated |cos| between a line of sight and the wing's normal below which a point is not
+#: searched (seen edge-on: a spot is a line), and below which a match is flagged.
+_EDGE_SKIP = 0.2
+_EDGE_FLAG = 0.27
+#: Reference frames either side of the closest one whose templates compete on viewing
+#: direction.
+_VIEW_WINDOW = 3
+
+#: Why a tracked observation is flagged (`TrackReport.reasons`).
+REASON_RPE = "RPE {:.1f} px above the threshold"
+REASON_DISAGREE = "{:.1f} px from where the other cameras put it"
+REASON_SCORE = "poor match (score {:.2f})"
+REASON_AMBIGUOUS = "ambiguous: another place in the search area matches nearly as well"
+REASON_FAR = "{:.1f} px from the prediction ({:.1f} standard deviations)"
+REASON_EDGE = "the wing is seen nearly edge-on here"
+
+
 def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int],
                     guide: int | str, points=None, targets=None,
                     options: TrackOptions | None = None,
@@ -192,6 +228,16 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
                     cancel: CancelCallback | None = None, apply: bool = True,
                     **option_kw) -> TrackReport:  # fmt: skip
     """Track points through the frames ``targets`` with a reference wingbeat.
+
+    The run is a sequence of steps (each a function of this module): `_check_run` (ranges,
+    points), `_reference_beat` (the reference's 2D and 3D points), `_body_poses` (the body's
+    pose per frame from the points of group "body", when at least three are digitized),
+    `_guide_states` (the guide in the body frame, its velocity, the hinge),
+    `_reference_model` (templates, surface normals, wing orientations of the reference
+    frames), then per chunk of frames `_predict` (3D prediction, its uncertainty, the
+    template closest in viewing direction), `_match_frame` (search, widened retry) and
+    `_decide_together` (3D agreement between the cameras, re-matching a camera that
+    disagrees, flags with reasons).
 
     Parameters
     ----------
@@ -204,11 +250,15 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
     guide : int or str
         The guide point (the wing tip).
     points : sequence of (int or str), optional
-        Points to track; default every point but the guide that the reference has.
+        Points to track; default every point but the guide (and the body points) that the
+        reference has.
     targets : sequence of int or (A, B), optional
         Frames to track; default every frame outside the reference.
     options : TrackOptions, optional
         Or its fields as keywords (``search_px=``, ``template_px=``, ``method=``, ...).
+        ``search_px`` is the base of the search radius: each point's radius is 3 standard
+        deviations of its prediction, within 0.5 to 3 x ``search_px``, doubled once where
+        nothing good is found.
     progress, cancel : callbacks (see `wingdigitizer.errors`)
     apply : bool
         Write the result into the session (False: only return it; see `apply_report`).
@@ -216,7 +266,8 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
     Returns
     -------
     TrackReport
-        Also written into the session as one undoable edit ("Track with reference beat").
+        Also written into the session as one undoable edit ("Track with reference beat");
+        ``reasons`` says why each flagged observation is flagged.
 
     Raises
     ------
@@ -230,13 +281,95 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
     opts = options if options is not None else TrackOptions(**option_kw)
     if options is not None and option_kw:
         raise InputError("give either options= or option keywords, not both")
+    A, B, g, pts, tgt = _check_run(session, reference, guide, points, targets)
+    report = TrackReport()
+    rig = session.calibration
+    thr = session.rpe_threshold_px if opts.rpe_threshold_px is None else opts.rpe_threshold_px
+    with session.lock:
+        xy_all = np.array(session.xy)  # copy
+    if rig is None:
+        report.warnings.append("no calibration: tracking in 2D per camera; nothing can be "
+                               "gated by RPE (only by match score)")  # fmt: skip
+    beat = _reference_beat(session, rig, xy_all, A, B, pts, g, report)
+    pts = beat["pts"]
+    body = _body_poses(session, rig, xy_all, A, B, exclude=set(pts) | {g})
+    if body["names"]:
+        report.warnings.append("predicting in the body's frame (from "
+                               + ", ".join(body["names"]) + ")")
+    guide_st = _guide_states(session, rig, xy_all, A, B, g, tgt, body, report)
+    tgt = guide_st["targets"]
+
+    writable = replaceable_mask(session, opts.overwrite)
+    report_progress(progress, 0.0, "preparing reference templates")
+    pool = worker_pool(opts)
+    try:
+        with single_threaded_opencv():
+            model = _reference_model(frames, rig, beat, body, guide_st, A, opts, pool)
+    except BaseException:
+        if pool:
+            pool.shutdown(wait=True)
+        raise
+    ctx = {"session": session, "frames": frames, "rig": rig, "opts": opts, "thr": thr,
+           "xy_all": xy_all, "writable": writable, "beat": beat, "body": body,
+           "guide": guide_st, "model": model, "A": A, "B": B,
+           "resid": np.full((session.n_cameras, len(pts)), 1.0)}  # fmt: skip
+
+    # Frames go in chunks of _CHUNK, each predicted, matched, decided and gated as a whole on
+    # one of the pool's threads; results are taken in order, so that a cancel keeps a prefix
+    # of the frames, and each taken chunk updates the points' recent residuals.
+    chunks = [[int(f) for f in tgt[k0:k0 + _CHUNK]] for k0 in range(0, len(tgt), _CHUNK)]
+    rows_all: list = []
+    cv_threads = single_threaded_opencv().__enter__()
+    pending: deque = deque()
+    try:
+        done_frames = 0
+        nxt = 0
+        for chunk in chunks:
+            check_cancel(cancel)
+            if pool is not None:
+                while nxt < len(chunks) and len(pending) < 2 * opts.workers:
+                    pending.append(pool.submit(_track_chunk, ctx, chunks[nxt]))
+                    nxt += 1
+                counts, rows = pending.popleft().result()
+            else:
+                counts, rows = _track_chunk(ctx, chunk)
+            report.kept += counts["kept"]
+            report.skipped += counts["skipped"]
+            _update_residuals(ctx, rows)
+            rows_all.extend(rows)
+            done_frames += len(chunk)
+            report_progress(progress, done_frames / max(1, len(tgt)),
+                            f"frame {chunk[-1]} ({done_frames} of {len(tgt)})")  # fmt: skip
+    except Cancelled:
+        for fut in pending:
+            fut.cancel()
+        _fill_rows(report, rows_all)
+        report.cancelled = True
+        commit(session, report, f"Track with reference beat {A}:{B} (cancelled)", t0, apply)
+        raise TrackingCancelled(report) from None
+    finally:
+        for fut in pending:
+            fut.cancel()
+        if pool:
+            pool.shutdown(wait=True)
+        cv_threads.__exit__()
+    _fill_rows(report, rows_all)
+    commit(session, report, f"Track with reference beat {A}:{B}", t0, apply)
+    report_progress(progress, 1.0, report.summary())
+    return report
+
+
+# ===================================================================== the steps
+def _check_run(session, reference, guide, points, targets):
+    """Step 1: the reference range (A, B), the guide's index, the points and target frames."""
     nF = session.n_frames
     A, B = (int(reference[0]), int(reference[1]))
     if not (0 <= A < B <= nF) or B - A < 2:
         raise InputError(f"the reference beat {A}:{B} must be at least 2 frames within 0:{nF}")
     g = session.point_index(guide)
     if points is None:
-        pts = [i for i in range(session.n_points) if i != g]
+        body = {i for i, pd in enumerate(session.points) if _is_body(pd)}
+        pts = [i for i in range(session.n_points) if i != g and i not in body]
     else:
         pts = [session.point_index(p) for p in points]
         pts = [p for p in pts if p != g]
@@ -249,56 +382,119 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
     if len(tgt) and (tgt.min() < 0 or tgt.max() >= nF):
         raise InputError(f"target frames must be within 0:{nF}")
     tgt = tgt[(tgt < A) | (tgt >= B)]  # never re-track the reference itself
-    report = TrackReport()
-    rig = session.calibration
-    thr = session.rpe_threshold_px if opts.rpe_threshold_px is None else opts.rpe_threshold_px
-    with session.lock:
-        xy_all = np.array(session.xy)  # copy
+    return A, B, g, pts, tgt
+
+
+def _is_body(pd) -> bool:
+    return str(getattr(pd, "group", "")).strip().lower() == "body"
+
+
+def _reference_beat(session, rig, xy_all, A, B, pts, g, report) -> dict:
+    """Step 2: the reference observations (C, R, P, 2), their 3D positions (R, P, 3) and the
+    points the reference has (in two cameras with a calibration); warns about the others."""
     C = session.n_cameras
     names = session.point_names
-    if rig is None:
-        report.warnings.append("no calibration: tracking in 2D per camera; nothing can be "
-                               "gated by RPE (only by match score)")  # fmt: skip
-
-    # ---- the reference beat
-    xy_ref = xy_all[:, A:B][:, :, pts]  # (C, R, P, 2)
-    has_ref = np.isfinite(xy_ref).all(-1)  # (C, R, P)
+    xy_ref = xy_all[:, A:B][:, :, pts]
+    has_ref = np.isfinite(xy_ref).all(-1)
     if rig is not None:
         rec_ref = rig.triangulate(xy_ref.reshape(C, -1, 2))[0].reshape(B - A, len(pts), 3)
         usable = np.isfinite(rec_ref).all(-1).any(0)
-        g_ref = rig.triangulate(xy_all[:, A:B, g])[0]
     else:
+        rec_ref = None
         usable = has_ref.any((0, 1))
-        g_ref = None
     lacking = [names[p] for p, u in zip(pts, usable, strict=True) if not u]
     if lacking:
         report.lacking_points = lacking
         report.warnings.append(f"the reference beat {A}:{B} lacks {', '.join(lacking)}"
                                + (" (not in 2 cameras)" if rig is not None else "")
                                + ": not tracked")  # fmt: skip
-    keep_p = np.flatnonzero(usable)
-    if len(keep_p) == 0:
+    keep = np.flatnonzero(usable)
+    if len(keep) == 0:
         raise InputError(f"the reference beat {A}:{B} has none of the points to track "
                          "digitized (in at least two cameras); digitize one wingbeat first")
-    pts = [pts[i] for i in keep_p]
-    xy_ref = xy_ref[:, :, keep_p]
-    has_ref = has_ref[:, :, keep_p]
-    P = len(pts)
+    return {"pts": [pts[i] for i in keep], "xy_ref": xy_ref[:, :, keep],
+            "has_ref": has_ref[:, :, keep],
+            "rec_ref": None if rec_ref is None else rec_ref[:, keep]}  # fmt: skip
 
-    # ---- the guide in the target frames
+
+def _kabsch(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation R and translation t with ``Q ~ P R^T + t`` (least squares; P, Q (n, 3))."""
+    mp, mq = P.mean(0), Q.mean(0)
+    U, _, Vt = np.linalg.svd((P - mp).T @ (Q - mq))
+    d = np.sign(np.linalg.det(Vt.T @ U.T))
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    return R, mq - R @ mp
+
+
+def _body_poses(session, rig, xy_all, A, B, exclude) -> dict:
+    """Step 3: the body's pose per frame, ``X_world = R X_body + t`` (R (F, 3, 3), t (F, 3)),
+    from the points of group "body" (three or more, not in a line, triangulated), relative to
+    the reference frame where most of them are digitized; frames without a pose take the
+    nearest frame's. Identity (and no ``names``) when there are no body points: the world
+    frame is the body frame (a tethered insect)."""
+    F = session.n_frames
+    out = {"R": np.broadcast_to(np.eye(3), (F, 3, 3)).copy(), "t": np.zeros((F, 3)),
+           "names": []}  # fmt: skip
+    body = [i for i, pd in enumerate(session.points) if _is_body(pd) and i not in exclude]
+    if rig is None or len(body) < 3:
+        return out
+    C = session.n_cameras
+    Xb = rig.triangulate(xy_all[:, :, body].reshape(C, -1, 2))[0].reshape(F, len(body), 3)
+    fin = np.isfinite(Xb).all(-1)
+    f0 = A + int(np.argmax(fin[A:B].sum(1)))
+    if fin[f0].sum() < 3:
+        return out
+    R = np.full((F, 3, 3), np.nan)
+    t = np.full((F, 3), np.nan)
+    for f in range(F):
+        sel = fin[f] & fin[f0]
+        if sel.sum() < 3:
+            continue
+        P0 = Xb[f0, sel]
+        sv = np.linalg.svd(P0 - P0.mean(0), compute_uv=False)
+        if sv[1] < 1e-3 * sv[0]:
+            continue  # in a line: the roll about it is unknown
+        R[f], t[f] = _kabsch(P0, Xb[f, sel])
+    ok = np.isfinite(t).all(1)
+    if not ok[A:B].any():
+        return out
+    idx = np.flatnonzero(ok)
+    k = np.clip(np.searchsorted(idx, np.arange(F)), 1, max(1, len(idx) - 1))
+    lo, hi = idx[np.clip(k - 1, 0, len(idx) - 1)], idx[np.clip(k, 0, len(idx) - 1)]
+    near = np.where(np.abs(np.arange(F) - lo) <= np.abs(hi - np.arange(F)), lo, hi)
+    out["R"], out["t"] = R[near], t[near]
+    out["names"] = [session.point_names[i] for i in body]
+    return out
+
+
+def _to_body(body: dict, frames: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """World points X (n, ..., 3) at ``frames`` (n,) into the body frame."""
+    R, t = body["R"][frames], body["t"][frames]
+    extra = X.ndim - 2
+    t = t.reshape(t.shape[:1] + (1,) * extra + (3,))
+    d = X - t
+    return np.einsum("n...j,nji->n...i", d, R)  # R^T (X - t)
+
+
+def _guide_states(session, rig, xy_all, A, B, g, tgt, body, report) -> dict:
+    """Step 4: the guide in the body frame in every frame, its velocity, the hinge (centre of
+    the sphere the reference guide moves on, body frame); drops target frames without it."""
+    names = session.point_names
+    C = session.n_cameras
+    out: dict = {}
     if rig is not None:
-        g_all = np.full((nF, 3), np.nan)
-        g_all[:] = rig.triangulate(xy_all[:, :, g])[0]
+        g_all = rig.triangulate(xy_all[:, :, g])[0]
+        g_c = _to_body(body, np.arange(session.n_frames), g_all)
+        g_ref = g_c[A:B]
         if not np.isfinite(g_ref).all(1).sum() >= 2:
             raise InputError(f"the guide point {names[g]!r} is not digitized (in two cameras) in "
                              f"enough frames of the reference beat {A}:{B}")
-        v_all = velocities(g_all)
-        v_ref = velocities(g_ref)
-        sphere = fit_sphere(g_ref)
-        missing = [int(f) for f in tgt if not np.isfinite(g_all[f]).all()]
+        v_c = velocities(g_c)
+        out.update(g=g_c, v=v_c, g_ref=g_ref, v_ref=v_c[A:B], sphere=fit_sphere(g_ref))
+        missing = [int(f) for f in tgt if not np.isfinite(g_c[f]).all()]
     else:
-        g2 = xy_all[:, :, g]  # (C, F, 2)
-        v2 = np.stack([velocities(g2[c]) for c in range(C)])
+        g2 = xy_all[:, :, g]
+        out.update(g2=g2, v2=np.stack([velocities(g2[c]) for c in range(C)]))
         missing = [int(f) for f in tgt if not np.isfinite(g2[:, f]).all(-1).any()]
     if missing:
         report.missing_guide_frames = missing
@@ -308,189 +504,486 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
     if len(tgt) == 0 and missing:
         raise InputError(f"the guide point {names[g]!r} is not digitized in any frame to track; "
                          "digitize it (the wing tip) in every frame first")
+    out["targets"] = tgt
+    return out
 
-    writable = replaceable_mask(session, opts.overwrite)
-    pts_arr = np.asarray(pts, np.intp)
-    out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag = [], [], [], [], [], [], []
-    report_progress(progress, 0.0, "preparing reference templates")
-    pool = worker_pool(opts)
-    try:
-        with single_threaded_opencv():
-            T_ref, _centres = _reference_templates(frames, xy_ref, A, opts, pool)
-    except BaseException:
-        if pool:
-            pool.shutdown(wait=True)
-        raise
 
-    def do_camera(c: int, f: int, pred: np.ndarray, tmpl: np.ndarray, want: np.ndarray):
+def _normals(X: np.ndarray, k: int = 6) -> np.ndarray:
+    """Unit normals (R, P, 3) of the surface through each frame's points (R, P, 3): the
+    least-variance direction of each point's ``k`` nearest neighbours (NaN where the
+    neighbourhood is in a line or too few points are known)."""
+    Rn, P, _ = X.shape
+    out = np.full((Rn, P, 3), np.nan)
+    for r in range(Rn):
+        fin = np.flatnonzero(np.isfinite(X[r]).all(1))
+        if len(fin) < 4:
+            continue
+        Y = X[r, fin]
+        kk = min(k, len(fin) - 1)
+        d = np.linalg.norm(Y[:, None] - Y[None], axis=-1)
+        nb = np.argsort(d, axis=1)[:, : kk + 1]
+        Z = Y[nb] - Y[nb].mean(1, keepdims=True)
+        w, v = np.linalg.eigh(np.einsum("nki,nkj->nij", Z, Z))
+        good = w[:, 1] > 4 * np.maximum(w[:, 0], 1e-12)
+        n = v[:, :, 0]
+        out[r, fin[good]] = n[good]
+    return out
+
+
+def _reference_model(frames, rig, beat, body, guide_st, A, opts, pool) -> dict:
+    """Step 5: templates of the reference observations (centred on the features' centres of
+    symmetry) and, with a calibration, the reference points in the body frame, their surface
+    normals, each reference frame's wing orientation and every camera's viewing direction
+    of every point in wing coordinates (for choosing templates by viewing direction)."""
+    T_ref, _centres = _reference_templates(frames, beat["xy_ref"], A, opts, pool)
+    model = {"T": T_ref}
+    if rig is None:
+        return model
+    rec = beat["rec_ref"]
+    R_n = rec.shape[0]
+    rf = np.arange(A, A + R_n)
+    rec_c = _to_body(body, rf, rec)
+    model["rec_c"] = rec_c
+    model["normals"] = _normals(rec_c)
+    # Wing orientation of each reference frame relative to the frame with most points.
+    fin = np.isfinite(rec_c).all(-1)
+    r0 = int(np.argmax(fin.sum(1)))
+    Q = np.full((R_n, 3, 3), np.nan)
+    for r in range(R_n):
+        sel = fin[r] & fin[r0]
+        if sel.sum() >= 3:
+            Q[r] = _kabsch(rec_c[r0, sel], rec_c[r, sel])[0]
+    model["Q"] = Q
+    # Viewing direction of camera c at point p in frame r, in wing coordinates (C, R, P, 3).
+    Rw = np.einsum("rij,rjk->rik", body["R"][rf], Q)  # wing -> world
+    u = np.full((rig.n_cameras,) + rec.shape, np.nan)
+    for c, cam in enumerate(rig.cameras):
+        d = rec - np.asarray(cam.perspective_centre, float)
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        u[c] = np.einsum("rpj,rjk->rpk", d, Rw)
+    model["u_ref"] = u
+    return model
+
+
+def _predict(ctx: dict, f: int, counts: dict):
+    """Step 6: where every point is expected in frame f and how well that is known.
+
+    The guide (body frame) picks the two closest reference frames; the points are
+    interpolated between them, turned about the hinge by the rotation that takes the
+    interpolated guide to the observed one (beats differ in amplitude and stroke plane), and
+    carried into the world by the body's pose. The uncertainty (px, per camera and point) adds
+    the spread between the two reference frames, a tenth of the hinge rotation's effect and
+    the point's recent match residual; the search radius is 3 of it. The template is the
+    reference frame, of the closest and its neighbours, whose viewing direction of the point
+    (in wing coordinates) is closest. A point seen nearly edge-on is not searched.
+
+    Returns None when no reference frame has the guide, else a dict (C, P arrays).
+    """
+    rig, opts, beat, body, gs, model = (ctx[k] for k in ("rig", "opts", "beat", "body",
+                                                         "guide", "model"))  # fmt: skip
+    pts_arr = np.asarray(beat["pts"], np.intp)
+    C, P = rig.n_cameras, len(pts_arr)
+    write = ctx["writable"][:, f][:, pts_arr]
+    existing = np.isfinite(ctx["xy_all"][:, f][:, pts_arr]).all(-1)
+    counts["kept"] += int((existing & ~write).sum())
+    pair = _closest_pair(gs["g"][f], gs["v"][f], gs["g_ref"], gs["v_ref"])
+    if pair is None:
+        return None
+    r1, r2, w = pair
+    rec_c = model["rec_c"]
+    X1, X2 = rec_c[r1], rec_c[r2]
+    ok1 = np.isfinite(X1).all(1, keepdims=True)
+    ok2 = np.isfinite(X2).all(1, keepdims=True)
+    Xc = np.where(ok1 & ok2, (1 - w) * X1 + w * X2, np.where(ok1, X1, X2))
+    gi = (1 - w) * gs["g_ref"][r1] + w * gs["g_ref"][r2]
+    Rm = np.eye(3)
+    H = np.zeros(3)
+    if gs["sphere"] is not None and np.isfinite(gi).all():
+        H = gs["sphere"][0]
+        Rm = _rotation_between(gi - H, gs["g"][f] - H)
+    Rb, tb = body["R"][f], body["t"][f]
+
+    def world(Y):
+        return (H + (Y - H) @ Rm.T) @ Rb.T + tb
+
+    X = world(Xc)
+    uv = rig.project(X)
+    uv1, uv2 = rig.project(world(X1)), rig.project(world(X2))
+    uvn = rig.project(Xc @ Rb.T + tb)
+    d12 = np.nan_to_num(np.linalg.norm(uv1 - uv2, axis=-1))
+    drot = np.nan_to_num(np.linalg.norm(uv - uvn, axis=-1))
+    sigma = np.sqrt((0.15 * d12) ** 2 + (0.1 * drot) ** 2 + ctx["resid"] ** 2 + 0.25)
+    lo, hi = _MIN_RADIUS * opts.search_px, _MAX_RADIUS * opts.search_px
+    radius = np.clip(np.ceil(_RADIUS_SIGMAS * sigma), max(2.0, np.ceil(lo)), np.ceil(hi))
+    # Surface normal and obliquity.
+    nrm = model["normals"]
+    n1, n2 = nrm[r1], nrm[r2]
+    n2 = np.where((np.sum(n1 * n2, -1) < 0)[:, None], -n2, n2)
+    n = np.where(np.isfinite(n1).all(1, keepdims=True) & np.isfinite(n2).all(1, keepdims=True),
+                 (1 - w) * n1 + w * n2, np.where(np.isfinite(n1).all(1, keepdims=True), n1, n2))
+    n = n @ Rm.T @ Rb.T
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    cosv = np.full((C, P), np.nan)
+    # Template choice by viewing direction (wing coordinates).
+    rt, ro = (r1, r2) if w <= 0.5 else (r2, r1)
+    Qw = Rb @ Rm @ (model["Q"][rt] if np.isfinite(model["Q"][rt]).all() else np.eye(3))
+    has_ref = beat["has_ref"]
+    R_n = has_ref.shape[1]
+    window = np.arange(max(0, rt - _VIEW_WINDOW), min(R_n, rt + _VIEW_WINDOW + 1))
+    src = np.full((C, P), -1)
+    alt = np.full((C, P), -1)
+    want = np.zeros((C, P), bool)
+    edge = np.zeros((C, P), bool)
+    for c, cam in enumerate(rig.cameras):
+        d = X - np.asarray(cam.perspective_centre, float)
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        cosv[c] = np.abs(np.sum(d * n, -1))
+        u_t = d @ Qw  # viewing direction in wing coordinates
+        dots = np.einsum("rpk,pk->rp", model["u_ref"][c, window], u_t)
+        dots = np.where(has_ref[c, window] & np.isfinite(dots), dots, -np.inf)
+        best = window[np.argmax(dots, axis=0)]
+        first = np.where(has_ref[c, rt], rt, np.where(has_ref[c, ro], ro, -1))
+        src[c] = np.where(np.isfinite(dots.max(0)), best, first)
+        alt[c] = np.where(src[c] != first, first, np.where(has_ref[c, ro] & (src[c] != ro), ro, -1))
+        inside = cam.in_image(uv[c]) & np.isfinite(uv[c]).all(1)
+        seen = ~(cosv[c] < _EDGE_SKIP)
+        want[c] = inside & (src[c] >= 0) & write[c] & seen
+        edge[c] = ~(cosv[c] >= _EDGE_FLAG)
+        counts["skipped"] += int((write[c] & ~want[c] & np.isfinite(X).all(1)).sum())
+    return {"uv": uv, "sigma": sigma, "radius": radius, "src": src, "alt": alt, "want": want,
+            "write": write, "existing": existing, "edge": edge, "cosv": cosv}  # fmt: skip
+
+
+def _match_radii(img, T, pred, radii, method):
+    """`match` with a radius per template (grouped by radius)."""
+    n = len(T)
+    out = M.MatchResult(np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros(n, bool),
+                        np.full(n, np.nan))  # fmt: skip
+    for r in np.unique(radii):
+        j = np.flatnonzero(radii == r)
+        res = M.match(img, T[j], pred[j], float(r), method)
+        out.xy[j], out.score[j], out.ok[j] = res.xy, res.score, res.ok
+        out.ambiguity[j] = res.ambiguity
+    return out
+
+
+def _match_frame(ctx: dict, f: int, pr: dict) -> dict:
+    """Step 7: search every wanted (camera, point) of frame f around its prediction, near
+    first: within 1.5 standard deviations of the prediction (at least 3 px), then, where
+    nothing good is found there (a poor score or another place nearly as good), within the
+    point's full radius (3 standard deviations), then within twice that and with the other
+    template (the reference frame closest in state when the first was chosen by viewing
+    direction); a later search's match is taken where it scores better. Near first, because
+    neighbouring features look alike: the one closest to a good prediction is the one.
+    ``wide`` marks matches found only by the widened search (flagged unless the cameras
+    confirm them)."""
+    opts, frames, model = ctx["opts"], ctx["frames"], ctx["model"]
+    T_ref = model["T"]
+    C, P = pr["want"].shape
+    res = {k: np.full((C, P), np.nan) for k in ("score", "amb", "dpred")}
+    res["xy"] = np.full((C, P, 2), np.nan)
+    res["wide"] = np.zeros((C, P), bool)
+    skipped = 0
+    cap = np.ceil(_MAX_RADIUS * opts.search_px * _WIDEN)
+    for c in range(C):
+        want = pr["want"][c]
         if not want.any():
-            return None
+            continue
         img = frames.get_camera(c, int(f))
         if img is None:
-            return None
+            continue
         img = M.plane(img)
         idx = np.flatnonzero(want)
-        res = M.match(img, tmpl[idx], pred[idx], opts.search_px, opts.method)
-        return idx, res
+        T = T_ref[c, pr["src"][c, idx], idx]
+        pred = pr["uv"][c, idx]
+        rad = pr["radius"][c, idx]
+        near = np.minimum(np.maximum(3.0, np.ceil(0.5 * rad)), rad)
+        r = _match_radii(img, T, pred, near, opts.method)
+        a = pr["alt"][c, idx]
+        stages = [(T, rad, False), (T, np.minimum(np.ceil(rad * _WIDEN), cap), True),
+                  (np.where((a >= 0)[:, None, None], T_ref[c, np.maximum(a, 0), idx], T),
+                   rad, False)]  # fmt: skip
+        for Tc, rc, is_wide in stages:
+            with np.errstate(invalid="ignore"):
+                poor = ~r.ok | ~(r.score >= opts.flag_score) | (r.ambiguity > opts.flag_ambiguity)
+            if not poor.any():
+                break
+            j = np.flatnonzero(poor)
+            rr = _match_radii(img, Tc[j], pred[j], rc[j], opts.method)
+            with np.errstate(invalid="ignore"):
+                better = rr.ok & (np.nan_to_num(rr.score, nan=-2)
+                                  > np.nan_to_num(r.score[j], nan=-2) + 0.01)  # fmt: skip
+            jj = j[better]
+            r.xy[jj], r.score[jj], r.ok[jj] = rr.xy[better], rr.score[better], True
+            r.ambiguity[jj] = rr.ambiguity[better]
+            res["wide"][c, idx[jj]] = is_wide
+        good = r.ok & (r.score >= opts.skip_score)
+        skipped += int((~good).sum())
+        ig = idx[good]
+        res["xy"][c, ig] = r.xy[good]
+        res["score"][c, ig] = r.score[good]
+        res["amb"][c, ig] = r.ambiguity[good]
+        res["dpred"][c, ig] = np.linalg.norm(r.xy[good] - pred[good], axis=1)
+    res["skipped"] = skipped
+    return res
 
-    def prepare(f: int, counts: dict):
-        """Predictions, templates and where to search in frame f (None: no reference pair)."""
-        write = writable[:, f][:, pts_arr]  # (C, P)
-        existing = np.isfinite(xy_all[:, f][:, pts_arr]).all(-1)
-        counts["kept"] += int((existing & ~write).sum())
-        preds = np.full((C, P, 2), np.nan)
-        tmpls = np.zeros((C, P, opts.template_px, opts.template_px), np.float32)
-        want = np.zeros((C, P), bool)
-        if rig is not None:
-            pair = _closest_pair(g_all[f], v_all[f], g_ref, v_ref)
-            if pair is None:
-                return None
-            r1, r2, w = pair
-            X1, X2 = rec_ref[r1][keep_p], rec_ref[r2][keep_p]
-            X = np.where(np.isfinite(X1).all(1, keepdims=True)
-                         & np.isfinite(X2).all(1, keepdims=True),
-                         (1 - w) * X1 + w * X2,
-                         np.where(np.isfinite(X1).all(1, keepdims=True), X1, X2))  # fmt: skip
-            gi = (1 - w) * g_ref[r1] + w * g_ref[r2]
-            if sphere is not None and np.isfinite(gi).all():
-                H = sphere[0]
-                Rm = _rotation_between(gi - H, g_all[f] - H)
-                X = H + (X - H) @ Rm.T
-            uv = rig.project(X)  # (C, P, 2)
-            rt, ro = (r1, r2) if w <= 0.5 else (r2, r1)
-            for c in range(C):
-                cam = rig[c]
-                inside = cam.in_image(uv[c]) & np.isfinite(uv[c]).all(1)
-                src = np.where(has_ref[c, rt], rt, np.where(has_ref[c, ro], ro, -1))
-                want[c] = inside & (src >= 0) & write[c]
-                counts["skipped"] += int((write[c] & ~want[c] & np.isfinite(X).all(1)).sum())
-                preds[c] = uv[c]
-                ii = np.flatnonzero(want[c])
-                tmpls[c, ii] = T_ref[c, src[ii], ii]
-        else:
-            for c in range(C):
-                gc = g2[c, f]
-                if not np.isfinite(gc).all():
-                    continue
-                G = g2[c, A:B]
-                pair = _closest_pair(gc, v2[c, f], G, v2[c, A:B])
-                if pair is None:
-                    continue
-                r1, r2, w = pair
-                U1, U2 = xy_ref[c, r1], xy_ref[c, r2]
-                ok1, ok2 = np.isfinite(U1).all(1), np.isfinite(U2).all(1)
-                U = np.where((ok1 & ok2)[:, None], (1 - w) * U1 + w * U2,
-                             np.where(ok1[:, None], U1, U2))  # fmt: skip
-                U = U + (gc - ((1 - w) * G[r1] + w * G[r2]))  # follow the guide's offset
-                img_shape = _shape(frames, c, int(f))
-                inside = (np.isfinite(U).all(1) & (U[:, 0] >= -0.5) & (U[:, 1] >= -0.5)
-                          & (U[:, 0] <= img_shape[1] - 0.5) & (U[:, 1] <= img_shape[0] - 0.5))
-                rt, ro = (r1, r2) if w <= 0.5 else (r2, r1)
-                src = np.where(has_ref[c, rt], rt, np.where(has_ref[c, ro], ro, -1))
-                want[c] = inside & (src >= 0) & write[c]
-                counts["skipped"] += int((write[c] & ~want[c] & (ok1 | ok2)).sum())
-                preds[c] = U
-                ii = np.flatnonzero(want[c])
-                tmpls[c, ii] = T_ref[c, src[ii], ii]
-        return preds, tmpls, want, write, existing
 
-    def do_chunk(chunk: list[int]) -> tuple[dict, list]:
-        """Match, triangulate and gate the frames ``chunk``: the counts and, per frame, the
-        placed observations (cameras, points, xy, score, rpe, flag). Runs on a worker thread
-        (the matching is compiled code without the GIL) or the caller's."""
-        counts = {"kept": 0, "skipped": 0}
-        preps = [(f, prepare(f, counts)) for f in chunk]
-        preps = [(f, pr) for f, pr in preps if pr is not None]
-        if not preps:
-            return counts, []
-        nf = len(preps)
-        new = np.full((nf, C, P, 2), np.nan)
-        score = np.full((nf, C, P), np.nan)
-        amb = np.full((nf, C, P), np.nan)
-        dpred = np.full((nf, C, P), np.nan)
-        for q, (f, pr) in enumerate(preps):
-            preds = pr[0]
-            for c in range(C):
-                r = do_camera(c, f, preds[c], pr[1][c], pr[2][c])
-                if r is None:
-                    continue
-                idx, res = r
-                good = res.ok & (res.score >= opts.skip_score)
-                counts["skipped"] += int((~good).sum())
-                ig = idx[good]
-                new[q, c, ig] = res.xy[good]
-                score[q, c, ig] = res.score[good]
-                amb[q, c, ig] = res.ambiguity[good]
-                dpred[q, c, ig] = np.linalg.norm(res.xy[good] - preds[c, ig], axis=1)
-        placed = np.isfinite(new).all(-1)  # (nf, C, P)
-        rpe = np.full((nf, C, P), np.nan)
-        if rig is not None and placed.any():
-            uvt = np.stack([np.where((pr[4] & ~pr[3])[..., None], xy_all[:, f][:, pts_arr],
-                                     new[q]) for q, (f, pr) in enumerate(preps)])  # fmt: skip
-            _, r_all = robust_triangulate(rig, uvt.transpose(1, 0, 2, 3).reshape(C, -1, 2),
-                                          thr)  # fmt: skip
-            rpe = r_all.reshape(C, nf, P).transpose(1, 0, 2)
-        flag = placed & (opts.doubtful(score, amb, dpred) | (rpe > thr))
-        rows = []
-        for q, (f, _pr) in enumerate(preps):
-            c_i, p_i = np.nonzero(placed[q])
-            rows.append((f, c_i, pts_arr[p_i], new[q, c_i, p_i], score[q, c_i, p_i],
-                         rpe[q, c_i, p_i], flag[q, c_i, p_i]))  # fmt: skip
-        return counts, rows
+def _leave_one_out(rig, uv: np.ndarray, good: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each camera c, where the *other* cameras' good observations put each point.
 
-    # Frames go in chunks of _CHUNK, each matched, triangulated (in one call: triangulation
-    # costs mostly per call, not per point) and gated as a whole on one of the pool's threads;
-    # results are taken in order, so that a cancel keeps a prefix of the frames.
-    chunks = [[int(f) for f in tgt[k0:k0 + _CHUNK]] for k0 in range(0, len(tgt), _CHUNK)]
-    cv_threads = single_threaded_opencv().__enter__()
-    pending: deque = deque()
-    try:
-        done_frames = 0
-        nxt = 0  # the next chunk to start
-        for chunk in chunks:
-            check_cancel(cancel)
-            if pool is not None:
-                while nxt < len(chunks) and len(pending) < 2 * opts.workers:
-                    pending.append(pool.submit(do_chunk, chunks[nxt]))
-                    nxt += 1
-                counts, rows = pending.popleft().result()
+    uv (C, n, 2), good (C, n) -> proj (C, n, 2) (NaN where fewer than two others are good)
+    and the worst residual of those others (C, n) (their own agreement)."""
+    C, n = good.shape
+    loo = np.repeat(np.where(good[..., None], uv, np.nan)[:, None], C, axis=1)  # (view, out)
+    for c in range(C):
+        loo[c, c] = np.nan
+    X, rpe = rig.triangulate(loo.reshape(C, C * n, 2))
+    X = X.reshape(C, n, 3)
+    worst = np.nanmax(np.where(np.isfinite(rpe), rpe, -1.0).reshape(C, C, n), axis=0)
+    proj = np.stack([rig[c].project(X[c]) for c in range(C)])
+    return proj, np.where(worst < 0, np.nan, worst)
+
+
+def _decide_together(ctx: dict, preps: list, mats: list) -> list:
+    """Step 8: the cameras decide together on each point of the frames of a chunk.
+
+    A match is *confirmed* when it lies within `_AGREE_PX` of where two or more other
+    cameras' good matches (score and ambiguity within the flag limits, or kept
+    observations) put the point, themselves agreeing; a confirmed match is not flagged for
+    its score, ambiguity or distance from the prediction. A camera that disagrees with
+    agreeing others, or that found nothing, is searched again at the others' position
+    (small radius; its template, the other template, and a fresh one from the best other
+    camera) and the match taken if it agrees. Then every placed observation is triangulated
+    with the kept ones (leaving out the worst view while one is above the RPE threshold)
+    and flagged, with its reason, for RPE above the threshold, disagreement with the other
+    cameras, a poor or ambiguous match, a match far (in standard deviations) from its
+    prediction, or a wing seen nearly edge-on.
+
+    Returns per frame (f, cameras, points, xy, score, rpe, flagged, reasons, dpred, sigma).
+    """
+    rig, opts, thr, frames, model = (ctx[k] for k in ("rig", "opts", "thr", "frames", "model"))
+    pts_arr = np.asarray(ctx["beat"]["pts"], np.intp)
+    xy_all = ctx["xy_all"]
+    nf = len(preps)
+    C, P = preps[0][1]["want"].shape
+    new = np.stack([m["xy"] for m in mats])  # (nf, C, P, 2)
+    score = np.stack([m["score"] for m in mats])
+    amb = np.stack([m["amb"] for m in mats])
+    dpred = np.stack([m["dpred"] for m in mats])
+    wide = np.stack([m["wide"] for m in mats])
+    sigma = np.stack([pr["sigma"] for _, pr in preps])
+    kept = np.stack([pr["existing"] & ~pr["write"] for _, pr in preps])
+    kept_xy = np.stack([xy_all[:, f][:, pts_arr] for f, _ in preps])
+    with np.errstate(invalid="ignore"):
+        good = (np.isfinite(new).all(-1) & (score >= opts.flag_score)
+                & ~(amb > opts.flag_ambiguity)) | kept  # fmt: skip
+    uv = np.where(kept[..., None], kept_xy, new)
+    # Leave one out, the whole chunk in one triangulation.
+    flat = lambda a: a.transpose(1, 0, 2, *range(3, a.ndim)).reshape(C, nf * P, *a.shape[3:])  # noqa: E731
+    unflat = lambda a: a.reshape(C, nf, P, *a.shape[2:]).transpose(1, 0, 2, *range(3, a.ndim + 1))  # noqa: E731
+    proj, others = _leave_one_out(rig, flat(uv), flat(good))
+    proj, others = unflat(proj), unflat(others)
+    resid = np.linalg.norm(new - proj, axis=-1)
+    with np.errstate(invalid="ignore"):
+        agreeing = others <= _AGREE_PX
+        placed = np.isfinite(new).all(-1)
+        confirmed = placed & agreeing & (resid <= _AGREE_PX)
+        redo = ((placed & agreeing & (resid > _AGREE_PX))
+                | (~placed & agreeing & np.stack([pr["want"] for _, pr in preps])))  # fmt: skip
+    # Re-match the cameras that disagree (or found nothing) at the others' position.
+    T_ref = model["T"]
+    for q, (f, pr) in enumerate(preps):
+        for c in range(C):
+            j = np.flatnonzero(redo[q, c])
+            if j.size == 0:
+                continue
+            img = frames.get_camera(c, int(f))
+            if img is None:
+                continue
+            img = M.plane(img)
+            at = proj[q, c, j]
+            cands = [T_ref[c, np.maximum(pr["src"][c, j], 0), j]]
+            a = pr["alt"][c, j]
+            cands.append(np.where((a >= 0)[:, None, None], T_ref[c, np.maximum(a, 0), j],
+                                  cands[0]))  # fmt: skip
+            sc_o = np.where(good[q][:, j], np.nan_to_num(score[q][:, j], nan=1.0), -np.inf)
+            sc_o[c] = -np.inf
+            donor = np.argmax(sc_o, axis=0)
+            fresh = np.zeros_like(cands[0])
+            for d in np.unique(donor):
+                k = np.flatnonzero(donor == d)
+                gd = frames.get_camera(int(d), int(f))
+                if gd is not None:
+                    fresh[k] = M.patches(M.plane(gd), uv[q, int(d), j[k]], opts.template_px)
+            cands.append(fresh)
+            best_s = np.full(len(j), -np.inf)
+            best_xy = np.full((len(j), 2), np.nan)
+            best_a = np.full(len(j), np.nan)
+            for Tc in cands:
+                r = M.match(img, Tc, at, 3.0, opts.method)
+                with np.errstate(invalid="ignore"):
+                    ok = (r.ok & (r.score >= opts.skip_score)
+                          & (np.linalg.norm(r.xy - at, axis=1) <= _AGREE_PX)
+                          & (r.score > best_s))  # fmt: skip
+                best_s[ok], best_xy[ok], best_a[ok] = r.score[ok], r.xy[ok], r.ambiguity[ok]
+            took = np.isfinite(best_xy).all(1)
+            jt = j[took]
+            new[q, c, jt] = best_xy[took]
+            score[q, c, jt] = best_s[took]
+            amb[q, c, jt] = best_a[took]
+            dpred[q, c, jt] = np.linalg.norm(best_xy[took] - pr["uv"][c, jt], axis=1)
+            confirmed[q, c, jt] = True
+            wide[q, c, jt] = False
+            resid[q, c, jt] = np.linalg.norm(best_xy[took] - proj[q, c, jt], axis=1)
+    placed = np.isfinite(new).all(-1)
+    # RPE with the kept observations, the chunk in one call.
+    rpe = np.full((nf, C, P), np.nan)
+    if placed.any():
+        uvt = np.where(kept[..., None], kept_xy, new)
+        _, r_all = robust_triangulate(rig, flat(uvt), thr)
+        rpe = unflat(r_all)
+    edge = np.stack([pr["edge"] for _, pr in preps])
+    with np.errstate(invalid="ignore"):
+        nsig = dpred / np.maximum(sigma, 1e-9)
+        f_rpe = placed & (rpe > thr)
+        f_dis = placed & ~confirmed & agreeing & (resid > _AGREE_PX)
+        f_score = placed & ~confirmed & (score < opts.flag_score)
+        f_amb = placed & ~confirmed & (amb > opts.flag_ambiguity)
+        # Far: beyond the radius the prediction's uncertainty gave, or found only by the
+        # widened search (a neighbour is further away than a right match usually is).
+        f_far = placed & ~confirmed & ((nsig > _RADIUS_SIGMAS * opts.flag_offset / 0.6) | wide)
+        f_edge = placed & edge
+    flag = f_rpe | f_dis | f_score | f_amb | f_far | f_edge
+    rows = []
+    for q, (f, _pr) in enumerate(preps):
+        c_i, p_i = np.nonzero(placed[q])
+        reasons = []
+        for c, p in zip(c_i.tolist(), p_i.tolist(), strict=True):
+            if not flag[q, c, p]:
+                reasons.append("")
+            elif f_rpe[q, c, p]:
+                reasons.append(REASON_RPE.format(rpe[q, c, p]))
+            elif f_dis[q, c, p]:
+                reasons.append(REASON_DISAGREE.format(resid[q, c, p]))
+            elif f_score[q, c, p]:
+                reasons.append(REASON_SCORE.format(score[q, c, p]))
+            elif f_amb[q, c, p]:
+                reasons.append(REASON_AMBIGUOUS)
+            elif f_far[q, c, p]:
+                reasons.append(REASON_FAR.format(dpred[q, c, p], nsig[q, c, p]))
             else:
-                counts, rows = do_chunk(chunk)
-            report.kept += counts["kept"]
-            report.skipped += counts["skipped"]
-            for f, c_i, p_i, xy_i, s_i, rpe_i, fl_i in rows:
-                out_c.append(c_i)
-                out_f.append(np.full(len(c_i), f))
-                out_p.append(p_i)
-                out_xy.append(xy_i)
-                out_s.append(s_i)
-                out_rpe.append(rpe_i)
-                out_flag.append(fl_i)
-            done_frames += len(chunk)
-            report_progress(progress, done_frames / max(1, len(tgt)),
-                            f"frame {chunk[-1]} ({done_frames} of {len(tgt)})")  # fmt: skip
-    except Cancelled:
-        for fut in pending:
-            fut.cancel()
-        _fill(report, out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag)
-        report.cancelled = True
-        commit(session, report, f"Track with reference beat {A}:{B} (cancelled)", t0, apply)
-        raise TrackingCancelled(report) from None
-    finally:
-        for fut in pending:
-            fut.cancel()
-        if pool:
-            pool.shutdown(wait=True)
-        cv_threads.__exit__()
-    _fill(report, out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag)
-    commit(session, report, f"Track with reference beat {A}:{B}", t0, apply)
-    report_progress(progress, 1.0, report.summary())
-    return report
+                reasons.append(REASON_EDGE)
+        rows.append((f, c_i, pts_arr[p_i], new[q, c_i, p_i], score[q, c_i, p_i],
+                     rpe[q, c_i, p_i], flag[q, c_i, p_i], reasons,
+                     np.where(confirmed[q, c_i, p_i], dpred[q, c_i, p_i], np.nan), p_i))  # fmt: skip
+    return rows
 
 
-def _shape(frames: FrameProvider, c: int, f: int) -> tuple[int, int]:
-    img = frames.get_camera(c, f)
-    return (0, 0) if img is None else img.shape[:2]
+def _track_chunk(ctx: dict, chunk: list[int]) -> tuple[dict, list]:
+    """Predict, match and decide the frames ``chunk`` (on a worker thread or the caller's)."""
+    counts = {"kept": 0, "skipped": 0}
+    if ctx["rig"] is None:
+        return _track_chunk_2d(ctx, chunk, counts)
+    preps = [(f, _predict(ctx, f, counts)) for f in chunk]
+    preps = [(f, pr) for f, pr in preps if pr is not None]
+    if not preps:
+        return counts, []
+    mats = [_match_frame(ctx, f, pr) for f, pr in preps]
+    counts["skipped"] += sum(m["skipped"] for m in mats)
+    return counts, _decide_together(ctx, preps, mats)
+
+
+def _update_residuals(ctx: dict, rows: list) -> None:
+    """The points' recent match residuals (px, per camera): a running RMS of how far the
+    confirmed matches lay from their predictions (part of the next predictions'
+    uncertainty)."""
+    resid = ctx["resid"]
+    for row in rows:
+        c_i, d, p_i = row[1], row[8], row[9]
+        ok = np.isfinite(d)
+        if ok.any():
+            c, p = c_i[ok], p_i[ok]
+            resid[c, p] = np.sqrt(0.7 * resid[c, p] ** 2 + 0.3 * d[ok] ** 2)
+
+
+def _track_chunk_2d(ctx: dict, chunk: list[int], counts: dict) -> tuple[dict, list]:
+    """Without a calibration: per camera in 2D (guide position and direction in the image,
+    points interpolated in the image and moved with the guide's offset), a fixed search
+    radius, flags by score, ambiguity and distance from the prediction."""
+    opts, frames, beat, gs, model = (ctx[k] for k in ("opts", "frames", "beat", "guide",
+                                                      "model"))  # fmt: skip
+    xy_ref, has_ref, T_ref = beat["xy_ref"], beat["has_ref"], model["T"]
+    pts_arr = np.asarray(beat["pts"], np.intp)
+    C, R_n, P, _ = xy_ref.shape
+    A, B = ctx["A"], ctx["B"]
+    g2, v2 = gs["g2"], gs["v2"]
+    rows = []
+    for f in chunk:
+        write = ctx["writable"][:, f][:, pts_arr]
+        existing = np.isfinite(ctx["xy_all"][:, f][:, pts_arr]).all(-1)
+        counts["kept"] += int((existing & ~write).sum())
+        c_l, p_l, xy_l, s_l, fl_l, why_l = [], [], [], [], [], []
+        for c in range(C):
+            gc = g2[c, f]
+            if not np.isfinite(gc).all():
+                continue
+            G = g2[c, A:B]
+            pair = _closest_pair(gc, v2[c, f], G, v2[c, A:B])
+            if pair is None:
+                continue
+            r1, r2, w = pair
+            U1, U2 = xy_ref[c, r1], xy_ref[c, r2]
+            ok1, ok2 = np.isfinite(U1).all(1), np.isfinite(U2).all(1)
+            U = np.where((ok1 & ok2)[:, None], (1 - w) * U1 + w * U2,
+                         np.where(ok1[:, None], U1, U2))  # fmt: skip
+            U = U + (gc - ((1 - w) * G[r1] + w * G[r2]))  # follow the guide's offset
+            img = frames.get_camera(c, int(f))
+            if img is None:
+                continue
+            img = M.plane(img)
+            H, W = img.shape[:2]
+            inside = (np.isfinite(U).all(1) & (U[:, 0] >= -0.5) & (U[:, 1] >= -0.5)
+                      & (U[:, 0] <= W - 0.5) & (U[:, 1] <= H - 0.5))  # fmt: skip
+            rt, ro = (r1, r2) if w <= 0.5 else (r2, r1)
+            src = np.where(has_ref[c, rt], rt, np.where(has_ref[c, ro], ro, -1))
+            want = inside & (src >= 0) & write[c]
+            counts["skipped"] += int((write[c] & ~want & (ok1 | ok2)).sum())
+            idx = np.flatnonzero(want)
+            if idx.size == 0:
+                continue
+            res = M.match(img, T_ref[c, src[idx], idx], U[idx], opts.search_px, opts.method)
+            good = res.ok & (res.score >= opts.skip_score)
+            counts["skipped"] += int((~good).sum())
+            ig = idx[good]
+            d = np.linalg.norm(res.xy[good] - U[ig], axis=1)
+            sc, am = res.score[good], res.ambiguity[good]
+            with np.errstate(invalid="ignore"):
+                fs, fa = sc < opts.flag_score, am > opts.flag_ambiguity
+                ff = d > opts.flag_offset * opts.search_px
+            c_l.append(np.full(len(ig), c))
+            p_l.append(ig)
+            xy_l.append(res.xy[good])
+            s_l.append(sc)
+            fl_l.append(fs | fa | ff)
+            why_l += [REASON_SCORE.format(s) if a else REASON_AMBIGUOUS if b else
+                      REASON_FAR.format(dd, dd / max(opts.search_px / 3, 1e-9)) if e else ""
+                      for s, a, b, e, dd in zip(sc, fs, fa, ff, d, strict=True)]  # fmt: skip
+        if c_l:
+            p_i = np.concatenate(p_l)
+            rows.append((f, np.concatenate(c_l), pts_arr[p_i], np.concatenate(xy_l),
+                         np.concatenate(s_l), np.full(len(p_i), np.nan), np.concatenate(fl_l),
+                         why_l, np.full(len(p_i), np.nan), p_i))  # fmt: skip
+    return counts, rows
+
+
+def _fill_rows(report: TrackReport, rows: list) -> None:
+    """The report's arrays from the chunks' rows."""
+    if not rows:
+        return
+    _fill(report, [r[1] for r in rows], [np.full(len(r[1]), r[0]) for r in rows],
+          [r[2] for r in rows], [r[3] for r in rows], [r[4] for r in rows],
+          [r[5] for r in rows], [r[6] for r in rows])  # fmt: skip
+    report.reasons = [w for r in rows for w in r[7]]
 
 
 def _fill(report, cs, fs, ps, xys, ss, rpes, flags) -> None:
