@@ -53,7 +53,7 @@ from wingdigitizer.tracking.common import (
     single_threaded_opencv,
     worker_pool,
 )
-from wingdigitizer.tracking.reference import _fill
+from wingdigitizer.tracking.reference import _fill, _match_radii
 
 __all__ = ["track_predictive"]
 
@@ -167,6 +167,8 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
     first_search_px = opts.search_px * 4 if first_search_px is None else float(first_search_px)
     radius = np.full((C, P), float(opts.search_px))
     grey_cache: dict[tuple[int, int], np.ndarray] = {}
+    X_prev = np.full((P, 3), np.nan)  # each point's latest 3D position (measured or estimated)
+    hist_E: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(P)]  # estimated 3D
 
     def grey(c: int, f: int) -> np.ndarray | None:
         key = (c, f)
@@ -189,7 +191,7 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
         if img is None:
             return None
         idx = np.flatnonzero(want)
-        res = M.match(img, T_last[c, idx], pred[idx], opts.search_px, opts.method)
+        res = _match_radii(img, T_last[c, idx], pred[idx], radius[c, idx], opts.method)
         # Points with no velocity yet (one position known): search wider, once.
         wide = np.array([len(hist_X[i]) < 2 and len(hist_uv[c][i]) < 2 for i in idx], bool)
         if wide.any() and first_search_px > opts.search_px:
@@ -279,11 +281,20 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
             if todo.any():
                 Xp = np.array([_extrapolate(hist_X[i], f) for i in range(P)])
                 uvp = rig.project(Xp) if rig is not None else np.full((C, P, 2), np.nan)
+                Xe = np.array([_extrapolate(hist_E[i], f) for i in range(P)])
+                uve = rig.project(Xe) if rig is not None else np.full((C, P, 2), np.nan)
                 for c in range(C):
                     for i in np.flatnonzero(todo):
                         # 2D where there is no 3D, or where this camera saw the point more
-                        # recently than two cameras did (extrapolating stale 3D diverges).
-                        h2, h3 = hist_uv[c][i], hist_X[i]
+                        # recently than two cameras did (extrapolating stale 3D diverges);
+                        # the wing's rigid-motion estimate where it is newer than both (the
+                        # point left most cameras: found again wider, once it is back).
+                        h2, h3, he = hist_uv[c][i], hist_X[i], hist_E[i]
+                        if (_age(he, f) < min(_age(h2, f), _age(h3, f))
+                                and np.isfinite(uve[c, i]).all()):  # fmt: skip
+                            uvp[c, i] = uve[c, i]
+                            radius[c, i] = 2 * opts.search_px
+                            continue
                         stale = bool(h2) and (not h3 or abs(f - h2[-1][0]) < abs(f - h3[-1][0]))
                         if not np.isfinite(uvp[c, i]).all() or stale:
                             u2 = _extrapolate(h2, f, dim=2)
@@ -350,6 +361,12 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
                 good_obs = (placed & (score >= opts.flag_score) & ~(rpe > thr) & near) | kept_here
             # The 3D position that carries the prediction: good observations where two remain.
             X_state = to_3d(f, good_obs) if rig is not None else np.full((P, 3), np.nan)
+            if rig is not None:
+                X_est = _wing_moves_as_a_whole(rig, X_state, X_prev, good_obs, sub[:, f],
+                                               active & ~new_start)  # fmt: skip
+                for i in np.flatnonzero(np.isfinite(X_est).all(1) & ~np.isfinite(X_state).all(1)):
+                    _push(hist_E[i], f, X_est[i])
+                X_prev = np.where(np.isfinite(X_est).all(1, keepdims=True), X_est, X_prev)
             need = 1  # with one camera left, the point goes on in 2D there
             for i in range(P):
                 if not (active[i] or new_start[i]):
@@ -527,6 +544,64 @@ def _consistency_pass(rig, f, new, score, amb, dpred, placed, kept, sub_f, opts,
         score[c, pi] = np.maximum(r.score[take], 0.0)
         amb[c, pi] = r.ambiguity[take]
         dpred[c, pi] = 0.0  # re-predicted from this frame's other cameras
+
+
+def _wing_moves_as_a_whole(rig, X_state: np.ndarray, X_prev: np.ndarray, good: np.ndarray,
+                           uv: np.ndarray, active: np.ndarray) -> np.ndarray:  # fmt: skip
+    """3D positions for the active points that fewer than two cameras see well this frame.
+
+    When the wing turns edge-on to most cameras, a point is left in one camera (or none) and
+    has no 3D position; extrapolated from before, its prediction drifts off in the cameras
+    that lost it, and when it comes back there it is not found. But the wing moves as a
+    whole: the rigid motion that takes the points' latest 3D positions (``X_prev``) to where
+    every camera's good observations now see them (a reprojection fit of the 6 pose
+    parameters, with 6 or more observations of 4 or more points) gives each such point a 3D
+    estimate, carried into the next frame's predictions in every camera. Returns
+    ``X_state`` with those estimates filled in.
+    """
+    from scipy.optimize import least_squares
+
+    lack = active & ~np.isfinite(X_state).all(1) & np.isfinite(X_prev).all(1)
+    if not lack.any():
+        return X_state
+    use = good & np.isfinite(X_prev).all(1)[None] & np.isfinite(uv).all(-1)
+    pts_used = use.any(0)
+    if pts_used.sum() < 4 or use.sum() < 6:
+        return X_state
+    cams, idx = np.nonzero(use)
+    Y = X_prev[idx]
+    m = X_prev[pts_used].mean(0)
+    target = uv[cams, idx]
+
+    def moved(x, Z):
+        from wingdigitizer.geometry.camera import rodrigues_to_matrix
+
+        R = rodrigues_to_matrix(x[:3])
+        return (Z - m) @ R.T + m + x[3:]
+
+    def resid(x):
+        Xm = moved(x, Y)
+        out = np.empty((len(idx), 2))
+        for c in np.unique(cams):
+            k = cams == c
+            out[k] = rig[int(c)].project(Xm[k]) - target[k]
+        return out.ravel()
+
+    try:
+        sol = least_squares(resid, np.zeros(6), method="lm", max_nfev=60)
+    except (ValueError, np.linalg.LinAlgError):
+        return X_state
+    r = np.abs(sol.fun).reshape(-1, 2)
+    if not sol.success or not np.isfinite(sol.x).all() or np.median(np.hypot(*r.T)) > 3.0:
+        return X_state  # the wing did not move rigidly enough to say
+    out = X_state.copy()
+    out[lack] = moved(sol.x, X_prev[lack])
+    return out
+
+
+def _age(hist: list, f: int) -> float:
+    """Frames since the latest entry of a history (inf when empty)."""
+    return abs(f - hist[-1][0]) if hist else np.inf
 
 
 def _label(direction: int) -> str:
