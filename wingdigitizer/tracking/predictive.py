@@ -63,6 +63,9 @@ _SEED_SHIFT_PX = 1.5
 #: An observation further than this from where the point's other good observations put it
 #: is matched again there (`_consistency_pass`).
 _CONSISTENT_PX = 1.0
+#: Points that most cameras lost are carried by the wing's rigid motion (see
+#: `_wing_moves_as_a_whole`).
+_RIGID_REACQUIRE = True
 
 
 def track_predictive(session, frames: FrameProvider, *, points=None,
@@ -278,6 +281,7 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
             todo = active & ~new_start
             preds = np.full((C, P, 2), np.nan)
             radius[:] = opts.search_px
+            reacquire = np.zeros((C, P), bool)
             if todo.any():
                 Xp = np.array([_extrapolate(hist_X[i], f) for i in range(P)])
                 uvp = rig.project(Xp) if rig is not None else np.full((C, P, 2), np.nan)
@@ -294,6 +298,7 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
                                 and np.isfinite(uve[c, i]).all()):  # fmt: skip
                             uvp[c, i] = uve[c, i]
                             radius[c, i] = 2 * opts.search_px
+                            reacquire[c, i] = True
                             continue
                         stale = bool(h2) and (not h3 or abs(f - h2[-1][0]) < abs(f - h3[-1][0]))
                         if not np.isfinite(uvp[c, i]).all() or stale:
@@ -354,6 +359,10 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
                                             thr)  # fmt: skip
             doubt = placed & opts.doubtful(score, amb, dpred * opts.search_px / radius)
             flag = doubt | (placed & (rpe > thr))
+            if rig is not None:
+                # Seen in one camera only: nothing checks it (a neighbour looks the same), and
+                # found again from the wing's estimated motion: the first frame back is doubtful.
+                flag |= placed & (use.sum(0) < 2)[None] | (placed & reacquire)
             # What carries the track on: consistent observations (good score, RPE below the
             # threshold), even if flagged as ambiguous or far from the prediction for review.
             with np.errstate(invalid="ignore"):
@@ -361,7 +370,7 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
                 good_obs = (placed & (score >= opts.flag_score) & ~(rpe > thr) & near) | kept_here
             # The 3D position that carries the prediction: good observations where two remain.
             X_state = to_3d(f, good_obs) if rig is not None else np.full((P, 3), np.nan)
-            if rig is not None:
+            if rig is not None and _RIGID_REACQUIRE:
                 X_est = _wing_moves_as_a_whole(rig, X_state, X_prev, good_obs, sub[:, f],
                                                active & ~new_start)  # fmt: skip
                 for i in np.flatnonzero(np.isfinite(X_est).all(1) & ~np.isfinite(X_state).all(1)):
@@ -555,9 +564,9 @@ def _wing_moves_as_a_whole(rig, X_state: np.ndarray, X_prev: np.ndarray, good: n
     that lost it, and when it comes back there it is not found. But the wing moves as a
     whole: the rigid motion that takes the points' latest 3D positions (``X_prev``) to where
     every camera's good observations now see them (a reprojection fit of the 6 pose
-    parameters, with 6 or more observations of 4 or more points) gives each such point a 3D
-    estimate, carried into the next frame's predictions in every camera. Returns
-    ``X_state`` with those estimates filled in.
+    parameters, with 4 or more points, three or more of them in each of two or more cameras)
+    gives each such point a 3D estimate, carried into the next frame's predictions in the
+    cameras that lost it. Returns ``X_state`` with those estimates filled in.
     """
     from scipy.optimize import least_squares
 
@@ -566,7 +575,9 @@ def _wing_moves_as_a_whole(rig, X_state: np.ndarray, X_prev: np.ndarray, good: n
         return X_state
     use = good & np.isfinite(X_prev).all(1)[None] & np.isfinite(uv).all(-1)
     pts_used = use.any(0)
-    if pts_used.sum() < 4 or use.sum() < 6:
+    # Two cameras seeing three or more of the points each: from one camera alone the depth
+    # is poorly known (~10 px off on the corpus's fly), enough to find a neighbour instead.
+    if pts_used.sum() < 4 or (use.sum(1) >= 3).sum() < 2:
         return X_state
     cams, idx = np.nonzero(use)
     Y = X_prev[idx]
