@@ -211,6 +211,8 @@ _AGREE_PX = 1.5
 #: searched (seen edge-on: a spot is a line), and below which a match is flagged.
 _EDGE_SKIP = 0.15
 _EDGE_FLAG = 0.25
+#: A match is dropped where the frame's own surface says it is seen more edge-on than this.
+_EDGE_DROP = 0.17
 #: Reference frames either side of the closest one whose templates compete on viewing
 #: direction.
 _VIEW_WINDOW = 3
@@ -855,11 +857,21 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
     placed = np.isfinite(new).all(-1)
     # RPE with the kept observations, the chunk in one call.
     rpe = np.full((nf, C, P), np.nan)
+    edge = np.stack([pr["edge"] for _, pr in preps])
     if placed.any():
         uvt = np.where(kept[..., None], kept_xy, new)
-        _, r_all = robust_triangulate(rig, flat(uvt), thr)
+        X_all, r_all = robust_triangulate(rig, flat(uvt), thr)
         rpe = unflat(r_all)
-    edge = np.stack([pr["edge"] for _, pr in preps])
+        # Obliquity again, from the surface through this frame's own 3D points (the
+        # prediction's normal misses the beat's own pitch and stroke-plane changes): a
+        # match seen more edge-on than the limits is dropped or flagged.
+        cos_now = _obliquity(rig, X_all.reshape(nf, P, 3))
+        with np.errstate(invalid="ignore"):
+            drop = placed & (cos_now < _EDGE_DROP)
+            edge = np.where(np.isfinite(cos_now), cos_now < _EDGE_FLAG, edge)
+        new[drop] = np.nan
+        placed &= ~drop
+        rpe[drop] = np.nan
     with np.errstate(invalid="ignore"):
         nsig = dpred / np.maximum(sigma, 1e-9)
         f_rpe = placed & (rpe > thr)
@@ -894,6 +906,18 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
                      rpe[q, c_i, p_i], flag[q, c_i, p_i], reasons,
                      np.where(confirmed[q, c_i, p_i], dpred[q, c_i, p_i], np.nan), p_i))  # fmt: skip
     return rows
+
+
+def _obliquity(rig, X: np.ndarray) -> np.ndarray:
+    """|cos| (nf, C, P) between each camera's line of sight and the surface normal at each
+    point, the normals from each frame's points X (nf, P, 3) (`_normals`; NaN where unknown)."""
+    n = _normals(X)
+    out = np.full((X.shape[0], rig.n_cameras, X.shape[1]), np.nan)
+    for c, cam in enumerate(rig.cameras):
+        d = X - np.asarray(cam.perspective_centre, float)
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        out[:, c] = np.abs(np.sum(d * n, -1))
+    return out
 
 
 def _track_chunk(ctx: dict, chunk: list[int]) -> tuple[dict, list]:
