@@ -673,9 +673,18 @@ def _predict(ctx: dict, f: int, counts: dict):
             "write": write, "existing": existing, "edge": edge, "cosv": cosv}  # fmt: skip
 
 
+#: Search radii are rounded up to one of these (px; fewer calls of `match`), or to a
+#: multiple of 16 beyond.
+_RADII = np.array([3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 32, 40, 48])
+
+
 def _match_radii(img, T, pred, radii, method):
-    """`match` with a radius per template (grouped by radius)."""
+    """`match` with a radius per template (grouped by radius, rounded up to `_RADII`)."""
     n = len(T)
+    radii = np.asarray(radii, float)
+    k = np.searchsorted(_RADII, radii)
+    radii = np.where(k < len(_RADII), _RADII[np.minimum(k, len(_RADII) - 1)],
+                     16 * np.ceil(radii / 16))  # fmt: skip
     out = M.MatchResult(np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros(n, bool),
                         np.full(n, np.nan))  # fmt: skip
     for r in np.unique(radii):
@@ -722,9 +731,13 @@ def _match_frame(ctx: dict, f: int, pr: dict) -> dict:
         stages = [(T, rad, False), (T, np.minimum(np.ceil(rad * _WIDEN), cap), True),
                   (np.where((a >= 0)[:, None, None], T_ref[c, np.maximum(a, 0), idx], T),
                    rad, False)]  # fmt: skip
-        for Tc, rc, is_wide in stages:
+        for k, (Tc, rc, is_wide) in enumerate(stages):
             with np.errstate(invalid="ignore"):
-                poor = ~r.ok | ~(r.score >= opts.flag_score) | (r.ambiguity > opts.flag_ambiguity)
+                poor = ~r.ok | ~(r.score >= opts.flag_score)
+                if k == 0:  # a wider area cannot make a match less ambiguous, only find it
+                    poor |= r.ambiguity > opts.flag_ambiguity
+                if k == 2:
+                    poor &= a >= 0  # there is another template to try
             if not poor.any():
                 break
             j = np.flatnonzero(poor)
@@ -835,16 +848,20 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
                 if gd is not None:
                     fresh[k] = M.patches(M.plane(gd), uv[q, int(d), j[k]], opts.template_px)
             cands.append(fresh)
-            best_s = np.full(len(j), -np.inf)
-            best_xy = np.full((len(j), 2), np.nan)
-            best_a = np.full(len(j), np.nan)
-            for Tc in cands:
-                r = M.match(img, Tc, at, 3.0, opts.method)
-                with np.errstate(invalid="ignore"):
-                    ok = (r.ok & (r.score >= opts.skip_score)
-                          & (np.linalg.norm(r.xy - at, axis=1) <= _AGREE_PX)
-                          & (r.score > best_s))  # fmt: skip
-                best_s[ok], best_xy[ok], best_a[ok] = r.score[ok], r.xy[ok], r.ambiguity[ok]
+            # The candidates in one search: (3 n) templates, each at its point's position.
+            nj = len(j)
+            r = M.match(img, np.concatenate(cands), np.tile(at, (len(cands), 1)), 3.0,
+                        opts.method)  # fmt: skip
+            with np.errstate(invalid="ignore"):
+                ok = (r.ok & (r.score >= opts.skip_score)
+                      & (np.linalg.norm(r.xy - np.tile(at, (len(cands), 1)), axis=1)
+                         <= _AGREE_PX))  # fmt: skip
+            sc = np.where(ok, r.score, -np.inf).reshape(len(cands), nj)
+            pick = np.argmax(sc, axis=0)
+            rows_ = pick * nj + np.arange(nj)
+            best_s = sc[pick, np.arange(nj)]
+            best_xy = np.where(np.isfinite(best_s)[:, None], r.xy[rows_], np.nan)
+            best_a = r.ambiguity[rows_]
             took = np.isfinite(best_xy).all(1)
             jt = j[took]
             new[q, c, jt] = best_xy[took]
