@@ -213,6 +213,9 @@ _EDGE_SKIP = 0.15
 _EDGE_FLAG = 0.25
 #: A match is dropped where the frame's own surface says it is seen more edge-on than this.
 _EDGE_DROP = 0.17
+#: The guide further off the reference beat's sphere about the hinge than this many times
+#: the reference's own RMS distance from it: the prediction is off (the body moved).
+_GUIDE_OFF = 8.0
 #: Reference frames either side of the closest one whose templates compete on viewing
 #: direction.
 _VIEW_WINDOW = 3
@@ -224,6 +227,8 @@ REASON_SCORE = "poor match (score {:.2f})"
 REASON_AMBIGUOUS = "ambiguous: another place in the search area matches nearly as well"
 REASON_FAR = "{:.1f} px from the prediction ({:.1f} standard deviations)"
 REASON_EDGE = "the wing is seen nearly edge-on here"
+REASON_GUIDE = ("the guide is {:.2f} mm off the reference beat's sphere about the hinge: has "
+                "the body moved? (digitize 3 body points, group \"body\")")
 
 
 def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int],
@@ -495,7 +500,12 @@ def _guide_states(session, rig, xy_all, A, B, g, tgt, body, report) -> dict:
             raise InputError(f"the guide point {names[g]!r} is not digitized (in two cameras) in "
                              f"enough frames of the reference beat {A}:{B}")
         v_c = velocities(g_c)
-        out.update(g=g_c, v=v_c, g_ref=g_ref, v_ref=v_c[A:B], sphere=fit_sphere(g_ref))
+        sphere = fit_sphere(g_ref)
+        spread = np.nan
+        if sphere is not None:
+            d = np.linalg.norm(g_ref - sphere[0], axis=1) - sphere[1]
+            spread = float(np.sqrt(np.nanmean(d * d)))
+        out.update(g=g_c, v=v_c, g_ref=g_ref, v_ref=v_c[A:B], sphere=sphere, spread=spread)
         missing = [int(f) for f in tgt if not np.isfinite(g_c[f]).all()]
     else:
         g2 = xy_all[:, :, g]
@@ -626,11 +636,23 @@ def _predict(ctx: dict, f: int, counts: dict):
 
     X = world(Xc)
     uv = rig.project(X)
+    # The guide's distance from the hinge: off the reference's sphere (by more than
+    # `_GUIDE_OFF` times the reference's own spread), the body moved or the wing bent: the prediction is off by as
+    # much, and says so.
+    off = np.zeros(3)
+    if gs["sphere"] is not None:
+        rad_now = gs["g"][f] - H
+        off = rad_now / max(np.linalg.norm(rad_now), 1e-12) * (np.linalg.norm(rad_now)
+                                                                - np.linalg.norm(gi - H))  # fmt: skip
+    off_mm = float(np.linalg.norm(off))
+    guide_off = off_mm > _GUIDE_OFF * gs["spread"] + 1e-9 if np.isfinite(gs["spread"]) else False
+    doff = np.nan_to_num(np.linalg.norm(rig.project(X + off @ Rb.T) - uv, axis=-1))
     uv1, uv2 = rig.project(world(X1)), rig.project(world(X2))
     uvn = rig.project(Xc @ Rb.T + tb)
     d12 = np.nan_to_num(np.linalg.norm(uv1 - uv2, axis=-1))
     drot = np.nan_to_num(np.linalg.norm(uv - uvn, axis=-1))
-    sigma = np.sqrt((0.15 * d12) ** 2 + (0.1 * drot) ** 2 + ctx["resid"] ** 2 + 0.25)
+    sigma = np.sqrt((0.15 * d12) ** 2 + (0.1 * drot) ** 2 + ctx["resid"] ** 2 + 0.25
+                    + (doff ** 2 if guide_off else 0.0))  # fmt: skip
     lo, hi = _MIN_RADIUS * opts.search_px, _MAX_RADIUS * opts.search_px
     radius = np.clip(np.ceil(_RADIUS_SIGMAS * sigma), max(2.0, np.ceil(lo)), np.ceil(hi))
     # Surface normal and obliquity.
@@ -670,7 +692,8 @@ def _predict(ctx: dict, f: int, counts: dict):
         edge[c] = ~(cosv[c] >= _EDGE_FLAG)
         counts["skipped"] += int((write[c] & ~want[c] & np.isfinite(X).all(1)).sum())
     return {"uv": uv, "sigma": sigma, "radius": radius, "src": src, "alt": alt, "want": want,
-            "write": write, "existing": existing, "edge": edge, "cosv": cosv}  # fmt: skip
+            "write": write, "existing": existing, "edge": edge, "cosv": cosv,
+            "guide_off": off_mm if guide_off else 0.0}  # fmt: skip
 
 
 #: Search radii are rounded up to one of these (px; fewer calls of `match`), or to a
@@ -897,9 +920,12 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
         f_amb = placed & ~confirmed & (amb > opts.flag_ambiguity)
         # Far: beyond the radius the prediction's uncertainty gave, or found only by the
         # widened search (a neighbour is further away than a right match usually is).
-        f_far = placed & ~confirmed & ((nsig > _FAR_SIGMAS * opts.flag_offset / 0.6) | wide)
+        # (A consistent shift of every camera is no confirmation: the prediction is off as a
+        # whole, and the cameras agree on a neighbour.)
+        f_far = placed & ((nsig > _FAR_SIGMAS * opts.flag_offset / 0.6) | (wide & ~confirmed))
         f_edge = placed & edge
-    flag = f_rpe | f_dis | f_score | f_amb | f_far | f_edge
+    f_guide = placed & np.array([pr["guide_off"] > 0 for _, pr in preps])[:, None, None]
+    flag = f_rpe | f_dis | f_score | f_amb | f_far | f_edge | f_guide
     rows = []
     for q, (f, _pr) in enumerate(preps):
         c_i, p_i = np.nonzero(placed[q])
@@ -917,8 +943,10 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
                 reasons.append(REASON_AMBIGUOUS)
             elif f_far[q, c, p]:
                 reasons.append(REASON_FAR.format(dpred[q, c, p], nsig[q, c, p]))
-            else:
+            elif f_edge[q, c, p]:
                 reasons.append(REASON_EDGE)
+            else:
+                reasons.append(REASON_GUIDE.format(_pr["guide_off"]))
         rows.append((f, c_i, pts_arr[p_i], new[q, c_i, p_i], score[q, c_i, p_i],
                      rpe[q, c_i, p_i], flag[q, c_i, p_i], reasons,
                      np.where(confirmed[q, c_i, p_i], dpred[q, c_i, p_i], np.nan), p_i))  # fmt: skip

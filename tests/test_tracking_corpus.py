@@ -1,0 +1,86 @@
+"""Tracking on the flight corpus (issue #21): free flight, edge-on cameras, flags with reasons.
+
+Half-size renders (`corpus_fixtures`), the reference beat 0:50 clicked (truth + 0.3 px), the
+tip and the body points in every frame, the 20 frames after the reference tracked. Measured
+values beside the tolerances; the full-size figures of every sequence are in docs/tracking.md
+(`tests/benchmarks/bench_tracking_corpus.py`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from corpus_fixtures import corpus_sequence
+
+from wingdigitizer.digitize.observations import Review
+from wingdigitizer.synthetic import corpus
+from wingdigitizer.tracking import ArrayFrames, track_predictive, track_reference
+
+FRAMES = 70  # the reference beat and 20 frames of the next
+
+
+def _reference_run(name, **session_kw):
+    seq = corpus_sequence(name, frames=FRAMES)
+    s = corpus.make_session(seq, **session_kw)
+    rep = track_reference(s, ArrayFrames(seq.frames), reference=seq.reference, guide="tip",
+                          points=seq.point_names)  # fmt: skip
+    N = len(seq.point_names)
+    fm = np.zeros(seq.n_frames, bool)
+    fm[seq.reference[1]:] = True
+    res = corpus.truth_errors(seq, np.asarray(s.xy)[:, :, :N], fm,
+                              np.asarray(s.review)[:, :, :N] == Review.FLAGGED)  # fmt: skip
+    return seq, s, rep, res
+
+
+@pytest.fixture(scope="module")
+def hoverfly_run():
+    return _reference_run("hoverfly_junctions")
+
+
+def test_free_flight_predicted_in_the_body_frame(hoverfly_run):
+    """The hoverfly-like wing in free flight (body drifting and turning): predicted in the
+    body's frame from the body points."""
+    seq, s, rep, res = hoverfly_run
+    assert any("body's frame" in w for w in rep.warnings)
+    assert res["recall_1px"] >= 0.95  # measured 0.989 (before issue 21: 0.03 at full size)
+    assert res["median_px"] <= 0.2  # measured 0.097 px (half size: spots ~3 px across)
+    assert res["flagged_frac"] <= 0.10  # measured 0.024
+    assert res["unflagged_wrong_frac"] <= 0.005  # measured 0
+
+
+def test_every_flag_says_why(hoverfly_run):
+    _, s, rep, _ = hoverfly_run
+    assert len(rep.reasons) == rep.placed
+    fl = rep.flagged_mask
+    assert fl.any()
+    assert all(r for r, f in zip(rep.reasons, fl, strict=True) if f)
+    assert not any(r for r, f in zip(rep.reasons, fl, strict=True) if not f)
+    known = ("RPE", "from where the other cameras", "poor match", "ambiguous",
+             "from the prediction", "edge-on")
+    assert all(any(k in r for k in known) for r in rep.reasons if r)
+
+
+def test_edge_on_cameras_flagged_or_skipped():
+    """fly_bare_edge: two cameras see the wing nearly edge-on for part of the stroke; the
+    features there are not placed unflagged (invisible: truth |cos| < 0.2)."""
+    seq, s, rep, res = _reference_run("fly_bare_edge")
+    assert res["unflagged_wrong_frac"] <= 0.012  # measured 0.0063 (goal 0.005: not met here)
+    assert res["recall_1px"] >= 0.78  # measured 0.818 (full size, 150 frames: 0.91)
+    assert res["median_px"] <= 0.2  # measured 0.093 px
+    assert any("edge-on" in r for r in rep.reasons)
+
+
+def test_predictive_through_a_corpus_beat():
+    """Predictive tracking from one clicked frame (no tip, no body) through 40 frames of the
+    marked locust wing at full size."""
+    seq = corpus_sequence("locust_marked", frames=40, scale=1.0)
+    s = corpus.make_session(seq, digitized_frames=[0], tip=False, body=False)
+    track_predictive(s, ArrayFrames(seq.frames), points=seq.point_names, frame_range=(0, 40))
+    N = len(seq.point_names)
+    fm = np.ones(40, bool)
+    fm[0] = False
+    res = corpus.truth_errors(seq, np.asarray(s.xy)[:, :, :N], fm,
+                              np.asarray(s.review)[:, :, :N] == Review.FLAGGED)  # fmt: skip
+    assert res["recall_1px"] >= 0.9  # measured 0.924
+    assert res["median_px"] <= 0.2  # measured 0.036 px
+    assert res["unflagged_wrong_frac"] <= 0.06  # measured 0.036 (goal 0.005: not met)
