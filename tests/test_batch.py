@@ -343,23 +343,32 @@ def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_
     from wingdigitizer.batch.runner import run_batch
     from wingdigitizer.batch.spec import load_spec
 
-    spec = load_spec(season / "spec.toml")
+    # two recordings with many draws: one of them is still to run when the first is done
+    slow = season / "slow.toml"
+    slow.write_text(SPEC.replace("monte_carlo = 2", "monte_carlo = 100").replace(
+        'project = "day2/trial03.wdproj"', 'project = "day2/trial03.wdproj"\nsteps = '
+        '["analyze", "monte-carlo"]\nmonte_carlo = 100'))  # fmt: skip
+    spec = load_spec(slow)
     lines: list[str] = []
     out = tmp_path / "out"
-    # one worker: the recordings run one by one; cancel as soon as the first is done
-    outcome = run_batch(spec, out, workers=1, dashboard=False, only=["second", "trial03"],
-                        log=lines.append, cancel=lambda: any(x.startswith("done ") for x in lines))
-    assert outcome.cancelled and outcome.exit_code == 130
+    chosen = ["trial01", "second", "trial03"]
+    # one worker: cancel as soon as a recording is done
+    outcome = run_batch(spec, out, workers=1, dashboard=False, only=chosen, log=lines.append,
+                        cancel=lambda: any(x.startswith("done ") for x in lines))  # fmt: skip
+    assert outcome.cancelled and outcome.exit_code == 130, lines
     status = {r["name"]: r["status"] for r in outcome.rows}
-    assert status["second"] == "done" and status["trial03"] == "cancelled"
-    assert status["trial01"] == status["damaged"] == "not run"
+    done = {n for n in chosen if status[n] == "done"}
+    assert done and len(done) < 3, status
+    assert all(status[n] == "cancelled" for n in chosen if n not in done), status
+    assert status["damaged"] == "not run"
+    # the manifest and the gathered table hold exactly the finished recordings
     manifest = json.loads((out / "manifest.json").read_text())["recordings"]
-    assert sorted(manifest) == ["second"] and manifest["second"]["status"] == "done"
-    assert (out / "second" / "results.h5").is_file()
-    assert [r["recording"] for r in _rows(out / "kinematics_all.csv")][0] == "second"
+    assert set(manifest) == done and all(manifest[n]["status"] == "done" for n in done)
+    assert all((out / n / "results.h5").is_file() for n in done)
+    assert {r["recording"] for r in _rows(out / "kinematics_all.csv")} == done
     # --resume then runs only what is left
-    again = run_batch(spec, out, workers=1, dashboard=False, only=["second", "trial03"],
-                      resume=True)  # fmt: skip
+    again = run_batch(spec, out, workers=1, dashboard=False, only=chosen, resume=True)
     assert again.exit_code == 0
     rows = {r["name"]: r for r in again.rows}
-    assert rows["second"]["resumed"] == "yes" and rows["trial03"]["resumed"] == "no"
+    assert {n for n in chosen if rows[n]["resumed"] == "yes"} == done
+    assert all(rows[n]["status"] == "done" for n in chosen)

@@ -183,7 +183,11 @@ def start_client(*, workers: int | None = None, scheduler: str | None = None,
     try:
         # The workers' statistical profiler feeds only the dashboard: off without one.
         dash = bool(dashboard and _bokeh_available())
+        # worker-saturation 1: a worker holds only the task it runs, so that as a step ends
+        # the scheduler hands out the next by priority (a recording's next step before the
+        # next recording: the spec's order, one recording finished after another).
         with dask.config.set({"distributed.scheduler.allowed-failures": 0,
+                              "distributed.scheduler.worker-saturation": 1.0,
                               "distributed.worker.profile.enabled": dash}):  # fmt: skip
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                    memory_limit=memory_limit or "auto",
@@ -357,12 +361,13 @@ def _run_on_dask(to_run, out, spec, manifest, rows, *, workers, scheduler, memor
     total = 0
     t_start = time.perf_counter()
     try:
-        for rec, inputs, settings in to_run:
+        for i, (rec, inputs, settings) in enumerate(to_run):
             prev = start_state(rec, str(out))
             f = None
             for step in task_steps(rec):
+                # the spec's order, a recording's later steps before the next recording
                 f = client.submit(run_step, step, rec, prev, key=f"{rec.name}-{step}-{tag}",
-                                  pure=False)  # fmt: skip
+                                  pure=False, priority=len(to_run) - i)  # fmt: skip
                 owner[f.key] = (rec, inputs, settings, step)
                 every.append(f)
                 prev = f
