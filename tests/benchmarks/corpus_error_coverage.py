@@ -13,7 +13,9 @@ exact points equals the corpus's own body pose (checked, to 1e-14 deg). The trut
 angles is `exact_sections` (the paper's definitions; a few frames where its root finding fails
 at a fly's wing tip, |camber| > 50 %, are left out). Takes ~15-30 s per run.
 
-Run from the worktree root:  python tests/benchmarks/corpus_error_coverage.py [NAME ...] [--px 0.3,1]
+Run from the worktree root:
+  python tests/benchmarks/corpus_error_coverage.py [NAME ...] [--px 0.3,1] [--seed N]
+(``--seed``: the corpus flight's and the clicks' seed, default 0).
 """
 
 from __future__ import annotations
@@ -121,13 +123,17 @@ def main() -> None:
     if "--px" in sys.argv:
         pxs = [float(x) for x in sys.argv[sys.argv.index("--px") + 1].split(",")]
         args = [a for a in args if a != sys.argv[sys.argv.index("--px") + 1]]
-    print(f"uptime: {os.popen('uptime').read().strip()}")
+    seed = 0
+    if "--seed" in sys.argv:
+        seed = int(sys.argv[sys.argv.index("--seed") + 1])
+        args = [a for a in args if a != sys.argv[sys.argv.index("--seed") + 1]]
+    print(f"uptime: {os.popen('uptime').read().strip()}; seed {seed}")
     print("| sequence | px | body pitch / yaw / bank RMS deg | t_hat RMS | incidence | twist | "
           "camber (ratio; Monte Carlo alone) |")
     print("|---|---|---|---|---|---|---|")
     for name in args or corpus.names():
         for px in pxs:
-            o = run(name, px)
+            o = run(name, px, seed=seed)
             print(f"| {name}{' (free)' if o['free'] else ''} | {px:g} | {o['pitch']:.3f} / "
                   f"{o['yaw']:.3f} / {o['bank']:.3f} | {o['t_hat']:.4f} | "
                   f"{o['incidence_ratio']:.2f} ({o['incidence_ratio_mc']:.2f}) | "

@@ -195,6 +195,10 @@ class BatchAngles:
         # chordwise factor of the camber evaluation: xi (1 - xi) xi^j, j = 0..2
         self._pxw = (xi * (1.0 - xi))[:, None] * xi[:, None] ** np.arange(3)
         self._gain_px = (GAIN_XI * (1.0 - GAIN_XI))[:, None] * GAIN_XI[:, None] ** np.arange(3)
+        #: (F, K) int or None: chordwise sample (of 201) at which to read the camber instead
+        #: of the signed extreme (-1: the extreme); the Monte Carlo sets it to the data's
+        #: extreme (`WingDraw`), the first-order propagation of a maximum
+        self.camber_at = None
 
     # --------------------------------------------------------------------------------
     def __call__(self, X: np.ndarray, sagittal_normal=None) -> dict:
@@ -221,6 +225,7 @@ class BatchAngles:
         out["camber_local_rms"] = np.full((F, K), np.nan)
         out["camber_loo_noise_gain"] = np.ones((F, K))
         out["camber_n_par"] = np.zeros(F, int)
+        out["camber_xi_index"] = np.full((F, K), -1)
         out["n_interior"] = np.zeros(F, int)
         sag = None
         if self.sagittal:
@@ -472,6 +477,10 @@ class BatchAngles:
         ps = legendre.legvander(u, 3)  # (G, K, 4)
         e = (ps @ coef) @ self._pxw.T  # (G, K, 201)
         j = np.argmax(np.abs(e), axis=2)
+        j_ext = j
+        if self.camber_at is not None:
+            jr = np.asarray(self.camber_at)[fr]
+            j = np.where(jr >= 0, jr, j)
         camber = 100.0 * np.take_along_axis(e, j[..., None], 2)[..., 0]
         # noise gain: the largest over the chord (`WingSurface.camber_and_gain`)
         bx = ps[..., None, :, None] * self._gain_px[None, None, :, None, :]  # (G, K, X, 4, 3)
@@ -497,6 +506,7 @@ class BatchAngles:
         out["camber_local_rms"][f] = c_local[good]
         out["camber_loo_noise_gain"][f] = c_gain[good]
         out["camber_n_par"][f] = n_par[good]
+        out["camber_xi_index"][f] = j_ext[good]
 
 
 def batch_station_angles(wing, names, X, vertical, sagittal_normal=None) -> dict:

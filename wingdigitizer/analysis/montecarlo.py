@@ -406,6 +406,12 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
         fn = TemplateWingDraw(names, wing, template, fps=fps, cutoff=cutoff, max_gap=max_gap,
                               options=template_options, start=template_start,
                               convention=convention)  # fmt: skip
+    if template is None:
+        # every draw reads its camber where the data's section is most cambered: the
+        # first-order spread of a maximum (envelope theorem). Re-searching the extreme in
+        # each draw, around points that are already noisy, over-reads the spread where the
+        # camber noise gain is high (docs/analysis.md, "What the SDs cover")
+        fn.batch.camber_at = fn.angles(fn.filtered(X))["camber_xi_index"]
     mc = monte_carlo(fn, rig, X, vis, sigma_px, n_draws, seed=seed, workers=workers,
                      progress=progress, cancel=cancel)  # fmt: skip
     m, n = mc.mean, mc.n_draws
