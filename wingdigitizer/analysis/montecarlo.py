@@ -370,7 +370,11 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
     Every draw reprojects the data's points into the cameras that saw them, adds noise of
     ``sigma_px`` (e.g. `data_noise_px` of the data's RPEs), triangulates again and runs the
     analysis (filter at the data's cut-offs, surface, angles) on it; draws run in
-    processes (`monte_carlo`) and are seeded by ``(seed, draw)``.
+    processes (`monte_carlo`) and are seeded by ``(seed, draw)``. With the spline surfaces
+    (smooth camber field) a draw reads its camber at the chordwise place of the data's own
+    extreme (`BatchAngles.camber_at`), the first-order spread of a maximum: a draw's points
+    carry the data's noise once more, and re-searching the extreme in each draw over-reads
+    the spread wherever the noise gain is high (issue 23, docs/analysis.md).
 
     Parameters
     ----------
