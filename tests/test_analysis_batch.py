@@ -87,3 +87,30 @@ def test_camber_not_determined_where_no_interior_point_reaches(points):
     # where it is determined, it agrees with the full wing's to a few percent of the chord
     # (measured <= 0.32 pp)
     assert np.nanmax(np.abs(rs.camber[:, :2] - rf.camber[:, :2])) < 3.0
+
+
+def test_camber_read_at_given_chord_places(points):
+    # The Monte Carlo reads a draw's camber at the data's extreme (`camber_at`, issue 23):
+    # where the draw's own extreme is at the same place it is the same value, elsewhere it is
+    # smaller in magnitude; frames of every finite-point pattern keep their own place.
+    scene, names, X = points
+    wing = load_wing_definition(resource_path("wings", "locust_hindwing.json"))
+    r = analyze_points(names, X, wing, fps=scene.fps, cutoff=150.0, max_gap=0)
+    sag = np.broadcast_to(wing.sagittal_normal, (len(X), 3))
+    ba = BatchAngles(wing, r.point_names, r.vertical)
+    ref = ba(r.filtered.X, sag)
+    j0 = ref["camber_xi_index"]
+    fin = np.isfinite(ref["camber"])
+    assert (j0[fin] >= 0).all() and len(np.unique(j0[fin])) > 5
+    draw = r.filtered.X + np.random.default_rng(5).normal(0, 0.05, r.filtered.X.shape)
+    own = ba(draw, sag)
+    ba.camber_at = j0
+    at = ba(draw, sag)
+    ok = np.isfinite(own["camber"]) & np.isfinite(at["camber"])
+    same = ok & (own["camber_xi_index"] == j0)
+    moved = ok & ~same
+    assert same.sum() > 20 and moved.sum() > 20
+    np.testing.assert_array_equal(at["camber"][same], own["camber"][same])
+    assert (np.abs(at["camber"][moved]) <= np.abs(own["camber"][moved]) + 1e-12).all()
+    assert (np.abs(at["camber"][moved]) < np.abs(own["camber"][moved])).mean() > 0.5
+    np.testing.assert_array_equal(at["incidence"], own["incidence"])
