@@ -110,7 +110,8 @@ def test_analytic_sds_match_the_monte_carlo(data):
             ok[:, 0] = False  # zero by definition at the first station
         ratios[key] = float(np.sqrt(np.mean(a[ok] ** 2) / np.mean(m[ok] ** 2)))
     # 30 draws estimate an SD to ~13% per value, ~5% in the RMS over 40 frames x 9 stations.
-    # Tolerance 15%; measured ratios 0.989 (incidence), 0.960 (twist), 1.007 (camber).
+    # Tolerance 15%; measured ratios 0.994 (incidence), 0.970 (twist), 1.007 (camber; the draws
+    # read it at the data's extreme, issue 23).
     for key, r in ratios.items():
         assert abs(r - 1) < 0.15, (key, ratios)
     # the filter shrinks the points' covariance (cut-offs ~40-110 Hz at 1,000 fps)
