@@ -213,7 +213,9 @@ class BatchAngles:
         on the per-frame path), of the leave-one-out residuals ``r_i / (1 - h_ii)``;
         ``camber_loo_noise_gain`` (F, K) the mean of ``1 / (1 - h_ii)`` there (the factor by
         which a point's own noise variance enters its leave-one-out residual);
-        ``camber_n_par`` (F,) the camber field's number of coefficients."""
+        ``camber_n_par`` (F,) the camber field's number of coefficients;
+        ``camber_xi_index`` (F, K) int: the chordwise sample (of 201) of each section's signed
+        extreme (-1 where none; the camber is read there unless `camber_at` says otherwise)."""
         X = np.asarray(X, float)
         F = X.shape[0]
         K = len(self.stations)
