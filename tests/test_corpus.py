@@ -179,15 +179,38 @@ def test_render_to_disk_project_and_reload(tmp_path):
 
 
 def test_cli(tmp_path, capsys):
-    assert corpus.main(["--list"]) == 0
+    from wingdigitizer.cli import corpus as corpus_cli
+    from wingdigitizer.cli.entry import main
+
+    assert main(["corpus", "--list"]) == 0  # `wingdigitizer corpus --list`
     out = capsys.readouterr().out
     assert all(n in out for n in NAMES)
-    assert corpus.main(["--render", "nope", "--out", str(tmp_path)]) == 2
+    assert corpus_cli.main(["--render", "nope", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and "unknown corpus sequence" in err
     assert not any(tmp_path.iterdir())
-    assert corpus.main(["--render", "le_veins"]) == 2
+    assert corpus_cli.main(["--render", "le_veins"]) == 2
     assert "--out" in capsys.readouterr().err
+
+
+def test_the_older_command_form(tmp_path):
+    """``python -m wingdigitizer.synthetic.corpus`` still runs the command (its __main__ block)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = str(Path(__file__).parents[1])
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
+    r = subprocess.run([sys.executable, "-m", "wingdigitizer.synthetic.corpus", "--list"],
+                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert [line.split()[0] for line in r.stdout.splitlines()] == NAMES
+    r = subprocess.run([sys.executable, "-m", "wingdigitizer.synthetic.corpus", "--render", "nope",
+                        "--out", str(tmp_path / "o")], capture_output=True, text=True, env=env,
+                       cwd=tmp_path, timeout=120)  # fmt: skip
+    assert r.returncode == 2 and r.stderr.startswith("error:") and "unknown corpus" in r.stderr
+    assert not (tmp_path / "o").exists()
 
 
 def test_scoring():

@@ -40,6 +40,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "wingdigitizer.cli.project",
     "wingdigitizer.cli.match_outline",
     "wingdigitizer.cli.batch",
+    "wingdigitizer.cli.corpus",
 )
 
 

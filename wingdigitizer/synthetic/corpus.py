@@ -39,11 +39,11 @@ Python::
     seq = corpus.render("fly_bare_edge", "out/fly", seed=3)   # PNGs, truth.npz, a project
     seq.project                                      # out/fly/sequence.wdproj
 
-Command line::
+Command line (`wingdigitizer.cli.corpus`; ``python -m wingdigitizer.synthetic.corpus`` takes
+the same options)::
 
-    python -m wingdigitizer.synthetic.corpus --list
-    python -m wingdigitizer.synthetic.corpus --render NAME --out DIR [--seed S] [--scale X]
-        [--frames N] [--force]
+    wingdigitizer corpus --list
+    wingdigitizer corpus --render NAME --out DIR [--seed S] [--scale X] [--frames N] [--force]
 
 A folder written by `render` holds ``manifest.json`` (written last: the folder is complete),
 ``cam1/ .. camK/frame_000000.png ...``, ``calibration.json``, ``truth.npz`` (`load_truth`;
@@ -60,7 +60,6 @@ loads it (``force=True`` renders again).
 
 from __future__ import annotations
 
-import argparse
 import concurrent.futures as cf
 import json
 import os
@@ -865,60 +864,7 @@ def truth_errors(seq: CorpusSequence, xy: np.ndarray, frame_mask: np.ndarray | N
     }  # fmt: skip
 
 
-# ====================================================================== CLI
-def main(argv: list[str] | None = None) -> int:
-    """``python -m wingdigitizer.synthetic.corpus --list | --render NAME --out DIR ...``."""
-    p = argparse.ArgumentParser(prog="python -m wingdigitizer.synthetic.corpus",
-                                description="The flight corpus: rendered wingbeat sequences "
-                                "with truth, for tracking, outline and analysis tests.")  # fmt: skip
-    g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--list", action="store_true", help="list the sequences")
-    g.add_argument("--render", metavar="NAME", help="render a sequence ('all': every one, "
-                   "into OUT/NAME)")  # fmt: skip
-    p.add_argument("--out", metavar="DIR", help="output folder (with --render)")
-    p.add_argument("--seed", type=int, default=0, help="draw of the sequence (default 0)")
-    p.add_argument("--scale", type=float, default=1.0, help="image scale (default 1)")
-    p.add_argument("--frames", type=int, help="render only the first N frames")
-    p.add_argument("--workers", type=int, help="rendering processes (default 2)")
-    p.add_argument("--force", action="store_true", help="render again even if found")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress")
-    a = p.parse_args(argv)
-    try:
-        if a.list:
-            for n in names():
-                s = spec(n)
-                print(f"{n:20s} {s.n_frames} frames, {s.reference[0]}:{s.reference[1]} "
-                      f"reference; {s.description}")  # fmt: skip
-            return 0
-        if not a.out:
-            raise InputError("--render needs --out DIR")
-        todo = names() if a.render == "all" else [a.render]
-        for n in todo:
-            spec(n)  # unknown names fail before anything is written
-        for n in todo:
-            out = Path(a.out) / n if a.render == "all" else Path(a.out)
+if __name__ == "__main__":  # the older command form; the command is wingdigitizer.cli.corpus
+    from wingdigitizer.cli.corpus import main
 
-            def prog(frac, msg="", _n=n):
-                if not a.quiet:
-                    print(f"\r{_n}: {int(100 * frac):3d}% {msg:<40}", end="", file=sys.stderr,
-                          flush=True)  # fmt: skip
-
-            seq = render(n, out, seed=a.seed, frames=a.frames, scale=a.scale, workers=a.workers,
-                         force=a.force, progress=prog)  # fmt: skip
-            if not a.quiet:
-                print(file=sys.stderr)
-            ref = seq.reference
-            print(f"{n}: {seq.n_frames} frames x {seq.n_cameras} cameras in {seq.root} "
-                  f"({seq.seconds:.1f} s); truth {seq.root / 'truth.npz'}; project "
-                  f"{seq.project} (reference {ref[0]}:{ref[1]}, tip and body in every frame)")
-        return 0
-    except InputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
-        return 130
-
-
-if __name__ == "__main__":
     sys.exit(main())
