@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from wingdigitizer import cli, load_calibration
-from wingdigitizer.calibration.control import robust_control_camera
-from wingdigitizer.calibration.pipeline import calibrate_control
+from wingdigitizer.calibration.control import calibrate_control, robust_control_camera
 from wingdigitizer.calibration.points_table import read_control_table
 from wingdigitizer.calibration.sanity import absurd_reasons
 from wingdigitizer.errors import InputError

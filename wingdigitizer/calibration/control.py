@@ -15,21 +15,37 @@ is used instead.
 The outliers found here only keep the start clean; the bundle adjustment
 judges every observation again against the adjusted cameras.
 
-This module estimates starting cameras; it does not adjust them
-(`wingdigitizer.calibration.pipeline.calibrate_control` does).
+`calibrate_control` is the whole calibration from a control table: these starts, then the
+bundle adjustment of all cameras with the control points fixed (also importable from
+`wingdigitizer.calibration.pipeline`, where the other calibrations are).
 """
 
 from __future__ import annotations
 
+import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from wingdigitizer.calibration.bundle import BundleProblem, bundle_adjust
 from wingdigitizer.calibration.initial import control_dlt_camera, homography
-from wingdigitizer.errors import InputError
+from wingdigitizer.calibration.result import (
+    _MODEL_CHOICES,
+    _RAYLEIGH_MEDIAN,
+    DISTORTION_MODELS,
+    CalibrationResult,
+    _free_mask,
+    _free_masks,
+    _model_label,
+    _sub,
+    _with_model,
+)
+from wingdigitizer.errors import CancelCallback, InputError, ProgressCallback, report_progress
 from wingdigitizer.geometry.camera import Camera
+from wingdigitizer.geometry.rig import CameraRig
 
-__all__ = ["RobustStart", "check_control_units", "robust_control_camera"]
+__all__ = ["RobustStart", "calibrate_control", "check_control_units", "robust_control_camera"]
 
 #: Relative thickness (smallest over largest singular value of the centred points) below
 #: which control points count as nearly planar and the homography start is used.
@@ -242,3 +258,142 @@ def check_control_units(X_mm: np.ndarray, units: str, source=None) -> None:
         raise InputError(f"the control points span {ext / 1e6:.4g} km (reading the table in "
                          f"{units}); that is too large for a calibration object.{hint}",
                          path=source)  # fmt: skip
+
+
+def calibrate_control(
+    table: str | os.PathLike,
+    image_sizes: Sequence[tuple[int, int]],
+    *,
+    distortion: str = "none",
+    aspect: bool = False,
+    units: str = "mm",
+    reject_outliers: bool = True,
+    outlier_threshold: float = 5.0,
+    loss: str = "linear",
+    loss_scale: float = 1.0,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> CalibrationResult:
+    """Calibrate from a ``camera, X, Y, Z, x, y[, frame]`` table of a 3D control object.
+
+    Each camera is resected robustly (`wingdigitizer.calibration.control`: RANSAC over
+    the DLT, or a homography for nearly planar points), then all cameras are adjusted
+    with the control points fixed (their frame is the world frame). Every observation
+    is judged against the adjusted cameras again, so that a RANSAC outlier that fits is
+    taken back. The report gives the RPE and the 3D error of the control points
+    triangulated with the result. ``units`` is the unit of X, Y, Z ("mm" or "m");
+    the calibration is in mm.
+    """
+    from wingdigitizer.calibration.points_table import read_control_table
+    from wingdigitizer.calibration.report import build_control_report
+
+    obs = read_control_table(table, image_sizes, units=units)
+    for k, name in enumerate(obs.camera_names):
+        if obs.seen[k, 0].sum() < 6:
+            raise InputError(f"camera {name!r} sees {int(obs.seen[k, 0].sum())} control points; "
+                             "the DLT needs at least 6", path=table)  # fmt: skip
+    check_control_units(obs.points, units, source=table)
+    report_progress(progress, 0.0, f"{obs.n_points} control points, {obs.n_cameras} cameras")
+    cams = []
+    starts = []
+    seen = obs.seen
+    valid = seen.copy()
+    for k, name in enumerate(obs.camera_names):
+        m = seen[k, 0]
+        try:
+            st = robust_control_camera(obs.points[m], obs.uv[k, 0, m], name, obs.image_sizes[k])
+        except InputError as e:
+            raise InputError(str(e), path=table) from None
+        cams.append(st.camera)
+        idx = np.flatnonzero(m)
+        valid[k, 0, idx[~st.inliers]] = False
+        starts.append({"camera": name, "method": st.method, "threshold_px": st.threshold_px,
+                       "n_points": int(m.sum()), "n_outliers": int((~st.inliers).sum()),
+                       "rms_px": st.rms_px})  # fmt: skip
+        report_progress(progress, 0.05, f"{name}: {st.method} start from {int(st.inliers.sum())} "
+                        f"of {int(m.sum())} points ({int((~st.inliers).sum())} set aside)")
+    if distortion != "auto" and distortion not in DISTORTION_MODELS:
+        raise InputError(f"unknown distortion model {distortion!r}; choose {_MODEL_CHOICES}")
+    n_obs = seen.sum(-1)[:, 0]
+    poses = np.zeros((1, 6))
+    ransac_out = seen & ~valid
+
+    def fit(models, aspects, valid, cams0, lo, hi):
+        """The cameras with these lens models from ``cams0``, outliers judged again."""
+        model_cams = _with_model(cams0, models, aspects)
+        free = _free_masks(model_cams, models, aspects, fix_first_pose=False)
+        n_free = [int(f.sum()) for f in free]
+        for k, name in enumerate(obs.camera_names):
+            if 2 * n_obs[k] <= n_free[k]:
+                raise InputError(f"camera {name!r}: {n_obs[k]} control points cannot determine "
+                                 f"{n_free[k]} parameters of the {models[k]!r} model",
+                                 path=table)  # fmt: skip
+
+        def adjust(free_mask, cams_, a, b):
+            problem = BundleProblem(obs.uv, obs.points, cams_, camera_free=free_mask,
+                                    pose_free=np.zeros(1, bool), valid=valid,
+                                    instant_names=obs.instant_names)  # fmt: skip
+            return bundle_adjust(problem, cams_, poses, loss=loss, loss_scale=loss_scale,
+                                 progress=_sub(progress, lo + (hi - lo) * a, lo + (hi - lo) * b),
+                                 cancel=cancel)  # fmt: skip
+
+        res = adjust(_free_mask(cams0, "none", fix_first_pose=False), cams0, 0.0, 0.4)
+        if any(m != "none" for m in models) or any(aspects):
+            res = adjust(free, _with_model(res.cameras, models, aspects), 0.4, 0.7)
+        threshold = None
+        if reject_outliers:
+            # Each round judges every observation (the RANSAC outliers too) against the
+            # current cameras, so that one set aside wrongly comes back.
+            for _ in range(10):
+                problem = BundleProblem(obs.uv, obs.points, res.cameras, camera_free=free,
+                                        pose_free=np.zeros(1, bool), valid=seen)  # fmt: skip
+                with np.errstate(invalid="ignore"):
+                    rpe_all = np.linalg.norm(obs.uv - problem.predicted(
+                        problem.pack(res.cameras, poses)), axis=-1)  # fmt: skip
+                threshold = max(outlier_threshold * float(np.median(rpe_all[valid])) /
+                                _RAYLEIGH_MEDIAN, 1e-6)  # fmt: skip
+                with np.errstate(invalid="ignore"):
+                    new_valid = seen & (rpe_all <= threshold)
+                if np.array_equal(new_valid, valid):
+                    break
+                valid = new_valid
+                res = adjust(free, res.cameras, 0.7, 1.0)
+        else:
+            valid = seen.copy()
+            res = adjust(free, res.cameras, 0.7, 1.0)
+        return res, valid, threshold
+
+    selection = None
+    nc_ = len(cams)
+    if distortion == "auto":
+        from wingdigitizer.calibration.model_select import choose_models_control
+
+        # The pinhole cameras and their inliers first, so that the candidates are scored on
+        # observations that belong together (wrong matches near the right ones pass the
+        # start's threshold); then every observation is judged again with the chosen models.
+        res0, valid0, _ = fit(["none"] * nc_, [False] * nc_, valid, cams, 0.1, 0.4)
+        choices = choose_models_control(obs.points, obs.uv[:, 0], valid0[:, 0], res0.cameras,
+                                        cancel=cancel)  # fmt: skip
+        models = [c.model for c in choices]
+        aspects = [c.aspect or aspect for c in choices]
+        selection = [c.to_dict() for c in choices]
+        res, valid, threshold = fit(models, aspects, valid0, list(res0.cameras), 0.4, 0.9)
+    else:
+        models, aspects = [distortion] * nc_, [bool(aspect)] * nc_
+        res, valid, threshold = fit(models, aspects, valid, cams, 0.1, 0.9)
+    rejected = seen & ~valid
+    robust = {"starts": starts, "n_set_aside": int(ransac_out.sum()),
+              "n_taken_back": int((ransac_out & valid).sum())}  # fmt: skip
+    rig = CameraRig(res.cameras)
+    label = _model_label(models) if distortion == "auto" else distortion
+    report = build_control_report(obs=obs, result=res, rig=rig, distortion=label,
+                                  rejected=rejected, threshold=threshold, table=str(table),
+                                  units=units, robust_start=robust, aspect=any(aspects),
+                                  per_camera_models=list(zip(obs.camera_names, models, aspects,
+                                                             strict=True)),
+                                  model_selection=selection)  # fmt: skip
+    rig = CameraRig(res.cameras, report=report)
+    report_progress(progress, 1.0, "calibration done")
+    return CalibrationResult(rig=rig, report=report, bundle=res,
+                             observations=obs.drop(rejected), validation=None,
+                             world_transform=np.eye(4))  # fmt: skip

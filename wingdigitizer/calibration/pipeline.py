@@ -20,7 +20,7 @@ The steps, following Walker, Thomas & Taylor (2009, sections 2.4 and 3.2.1):
 6. The world frame: camera 1's (the paper's) or a chosen instant's grid.
 
 `calibrate` (image folders), `calibrate_points` (a table of detections),
-`calibrate_control` (a 3D control object) and `calibrate_observations` (any
+`calibrate_control` (a 3D control object; in `wingdigitizer.calibration.control`) and `calibrate_observations` (any
 `TargetObservations`) all return a frozen `CalibrationResult`. They take
 ``progress`` and ``cancel`` callbacks so that a GUI can run them in a worker
 thread.
@@ -30,8 +30,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -41,6 +39,7 @@ from wingdigitizer.calibration.bundle import (
     BundleResult,
     bundle_adjust,
 )
+from wingdigitizer.calibration.control import calibrate_control
 from wingdigitizer.calibration.image_detection import (  # noqa: F401 (the old names here)
     IMAGE_SUFFIXES,
     _camera_names,
@@ -54,8 +53,18 @@ from wingdigitizer.calibration.initial import (
     initialize_rig,
 )
 from wingdigitizer.calibration.observations import TargetObservations
+from wingdigitizer.calibration.result import (  # noqa: F401 (the old names here)
+    _MODEL_CHOICES,
+    _RAYLEIGH_MEDIAN,
+    DISTORTION_MODELS,
+    CalibrationResult,
+    _free_mask,
+    _free_masks,
+    _model_label,
+    _sub,
+    _with_model,
+)
 from wingdigitizer.calibration.validate import (
-    HoldoutValidation,
     dot_centre_bias,
     validate_holdout,
 )
@@ -79,16 +88,6 @@ __all__ = [
     "calibrate_points",
 ]
 
-#: Free intrinsic parameters of each lens model (camera poses are free for all but camera 1).
-DISTORTION_MODELS = {
-    "none": ("c",),
-    "radial": ("c", "u0", "v0", "k1", "k2", "k3"),
-    "brown": ("c", "u0", "v0", "k1", "k2", "k3", "p1", "p2"),
-    "rational": ("c", "u0", "v0", "k1", "k2", "k3", "p1", "p2", "k4", "k5", "k6"),
-}
-_MODEL_CHOICES = "auto, none, radial, brown or rational"
-#: Rayleigh median of |r| for per-axis sigma 1: median(|r|) = sigma sqrt(2 ln 2).
-_RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
 #: An image with more than this fraction of its points rejected is dropped whole.
 _DROP_IMAGE_FRACTION = 0.5
 #: Fewest detections rejection may leave a camera (its parameters need observations).
@@ -96,104 +95,6 @@ _MIN_CAMERA_DETECTIONS = 12
 #: Principal distance standard error (fraction of c) above which the report warns / which fails.
 _WARN_C_RELATIVE = 0.001
 _FAIL_C_RELATIVE = 0.05
-
-
-def _sub(progress: ProgressCallback | None, lo: float, hi: float) -> ProgressCallback | None:
-    """A progress callback mapping [0, 1] into [lo, hi] of ``progress``."""
-    if progress is None:
-        return None
-    return lambda f, m: progress(lo + (hi - lo) * min(1.0, max(0.0, f)), m)
-
-
-def _free_mask(cameras: Sequence[Camera] | int, model: str, *, fix_first_pose: bool,
-               aspect: bool = False) -> list[np.ndarray] | np.ndarray:  # fmt: skip
-    """Which of each camera's `Camera.param_names` the model estimates (poses always).
-
-    Given a number of cameras instead, the (n, 14) mask of ``brown``-layout cameras.
-    """
-    if isinstance(cameras, int | np.integer):
-        from wingdigitizer.geometry.camera import PARAM_NAMES
-
-        probe = Camera("probe", (2, 2), 1.0, np.zeros(3), np.zeros(3))
-        assert probe.param_names == PARAM_NAMES
-        return np.stack(_free_mask([probe] * int(cameras), model, fix_first_pose=fix_first_pose))
-    if model not in DISTORTION_MODELS:
-        raise InputError(f"unknown distortion model {model!r}; choose {_MODEL_CHOICES}")
-    wanted = set(DISTORTION_MODELS[model]) | {"rx", "ry", "rz", "X0", "Y0", "Z0"}
-    if aspect:
-        wanted.add("a")
-    free = []
-    for k, cam in enumerate(cameras):
-        f = np.array([n in wanted for n in cam.param_names])
-        if fix_first_pose and k == 0:
-            f[3:9] = False
-        free.append(f)
-    return free
-
-
-def _with_model(cameras: Sequence[Camera], model, aspect) -> list[Camera]:
-    """The cameras in the parameter layout that ``model`` (and a free aspect ratio) needs.
-
-    ``model`` and ``aspect`` are one value for all cameras or one per camera.
-    """
-    n = len(cameras)
-    models = [model] * n if isinstance(model, str) else list(model)
-    aspects = [aspect] * n if isinstance(aspect, bool | np.bool_) else list(aspect)
-    return [c.with_lens_model("rational" if m == "rational" else "brown", aspect_in_params=bool(a))
-            for c, m, a in zip(cameras, models, aspects, strict=True)]  # fmt: skip
-
-
-def _free_masks(cameras: Sequence[Camera], models: Sequence[str], aspects: Sequence[bool], *,
-                fix_first_pose: bool) -> list[np.ndarray]:  # fmt: skip
-    """`_free_mask` with a model and an aspect flag per camera."""
-    return [_free_mask([c], m, fix_first_pose=fix_first_pose and k == 0, aspect=bool(a))[0]
-            for k, (c, m, a) in enumerate(zip(cameras, models, aspects, strict=True))]
-
-
-def _model_label(models: Sequence[str]) -> str:
-    """One model's name, or ``"auto"`` when the cameras' models differ."""
-    return models[0] if len(set(models)) == 1 else "auto"
-
-
-@dataclass(frozen=True, eq=False)
-class CalibrationResult:
-    """A calibrated rig and what the calibration found out about itself.
-
-    Attributes
-    ----------
-    rig : CameraRig
-        The cameras in the chosen world frame, with ``rig.report`` set.
-    report : dict
-        JSON-ready report (see docs/calibration.md); also stored in the calibration file.
-    bundle : BundleResult
-        The final adjustment, in camera 1's frame (its standard errors refer to that frame).
-    observations : TargetObservations
-        The observations as adjusted: relabelled consistently across cameras and, where
-        applied, corrected for the dots' perspective bias; rejected ones NaN.
-    validation : HoldoutValidation or None
-        Held-out grids triangulated with the final rig (world frame).
-    world_transform : ndarray of shape (4, 4)
-        Homogeneous transform from camera 1's frame to the world frame (identity by default).
-    """
-
-    rig: CameraRig
-    report: dict
-    bundle: BundleResult
-    observations: TargetObservations
-    validation: HoldoutValidation | None
-    world_transform: np.ndarray
-
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write the rig and report as a calibration file (`wingdigitizer.save_calibration`)."""
-        from wingdigitizer.io.calibration import save_calibration
-
-        return save_calibration(self.rig, path, self.report)
-
-    def summary(self) -> str:
-        """The report as text."""
-        from wingdigitizer.calibration.report import format_report
-
-        return format_report(self.report)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -967,146 +868,6 @@ def calibrate_points(
             "grid": list(obs.grid_shape)}  # fmt: skip
     return calibrate_observations(obs, input_description=desc, progress=progress, cancel=cancel,
                                   **kw)  # fmt: skip
-
-
-def calibrate_control(
-    table: str | os.PathLike,
-    image_sizes: Sequence[tuple[int, int]],
-    *,
-    distortion: str = "none",
-    aspect: bool = False,
-    units: str = "mm",
-    reject_outliers: bool = True,
-    outlier_threshold: float = 5.0,
-    loss: str = "linear",
-    loss_scale: float = 1.0,
-    progress: ProgressCallback | None = None,
-    cancel: CancelCallback | None = None,
-) -> CalibrationResult:
-    """Calibrate from a ``camera, X, Y, Z, x, y[, frame]`` table of a 3D control object.
-
-    Each camera is resected robustly (`wingdigitizer.calibration.control`: RANSAC over
-    the DLT, or a homography for nearly planar points), then all cameras are adjusted
-    with the control points fixed (their frame is the world frame). Every observation
-    is judged against the adjusted cameras again, so that a RANSAC outlier that fits is
-    taken back. The report gives the RPE and the 3D error of the control points
-    triangulated with the result. ``units`` is the unit of X, Y, Z ("mm" or "m");
-    the calibration is in mm.
-    """
-    from wingdigitizer.calibration.control import check_control_units, robust_control_camera
-    from wingdigitizer.calibration.points_table import read_control_table
-    from wingdigitizer.calibration.report import build_control_report
-
-    obs = read_control_table(table, image_sizes, units=units)
-    for k, name in enumerate(obs.camera_names):
-        if obs.seen[k, 0].sum() < 6:
-            raise InputError(f"camera {name!r} sees {int(obs.seen[k, 0].sum())} control points; "
-                             "the DLT needs at least 6", path=table)  # fmt: skip
-    check_control_units(obs.points, units, source=table)
-    report_progress(progress, 0.0, f"{obs.n_points} control points, {obs.n_cameras} cameras")
-    cams = []
-    starts = []
-    seen = obs.seen
-    valid = seen.copy()
-    for k, name in enumerate(obs.camera_names):
-        m = seen[k, 0]
-        try:
-            st = robust_control_camera(obs.points[m], obs.uv[k, 0, m], name, obs.image_sizes[k])
-        except InputError as e:
-            raise InputError(str(e), path=table) from None
-        cams.append(st.camera)
-        idx = np.flatnonzero(m)
-        valid[k, 0, idx[~st.inliers]] = False
-        starts.append({"camera": name, "method": st.method, "threshold_px": st.threshold_px,
-                       "n_points": int(m.sum()), "n_outliers": int((~st.inliers).sum()),
-                       "rms_px": st.rms_px})  # fmt: skip
-        report_progress(progress, 0.05, f"{name}: {st.method} start from {int(st.inliers.sum())} "
-                        f"of {int(m.sum())} points ({int((~st.inliers).sum())} set aside)")
-    if distortion != "auto" and distortion not in DISTORTION_MODELS:
-        raise InputError(f"unknown distortion model {distortion!r}; choose {_MODEL_CHOICES}")
-    n_obs = seen.sum(-1)[:, 0]
-    poses = np.zeros((1, 6))
-    ransac_out = seen & ~valid
-
-    def fit(models, aspects, valid, cams0, lo, hi):
-        """The cameras with these lens models from ``cams0``, outliers judged again."""
-        model_cams = _with_model(cams0, models, aspects)
-        free = _free_masks(model_cams, models, aspects, fix_first_pose=False)
-        n_free = [int(f.sum()) for f in free]
-        for k, name in enumerate(obs.camera_names):
-            if 2 * n_obs[k] <= n_free[k]:
-                raise InputError(f"camera {name!r}: {n_obs[k]} control points cannot determine "
-                                 f"{n_free[k]} parameters of the {models[k]!r} model",
-                                 path=table)  # fmt: skip
-
-        def adjust(free_mask, cams_, a, b):
-            problem = BundleProblem(obs.uv, obs.points, cams_, camera_free=free_mask,
-                                    pose_free=np.zeros(1, bool), valid=valid,
-                                    instant_names=obs.instant_names)  # fmt: skip
-            return bundle_adjust(problem, cams_, poses, loss=loss, loss_scale=loss_scale,
-                                 progress=_sub(progress, lo + (hi - lo) * a, lo + (hi - lo) * b),
-                                 cancel=cancel)  # fmt: skip
-
-        res = adjust(_free_mask(cams0, "none", fix_first_pose=False), cams0, 0.0, 0.4)
-        if any(m != "none" for m in models) or any(aspects):
-            res = adjust(free, _with_model(res.cameras, models, aspects), 0.4, 0.7)
-        threshold = None
-        if reject_outliers:
-            # Each round judges every observation (the RANSAC outliers too) against the
-            # current cameras, so that one set aside wrongly comes back.
-            for _ in range(10):
-                problem = BundleProblem(obs.uv, obs.points, res.cameras, camera_free=free,
-                                        pose_free=np.zeros(1, bool), valid=seen)  # fmt: skip
-                with np.errstate(invalid="ignore"):
-                    rpe_all = np.linalg.norm(obs.uv - problem.predicted(
-                        problem.pack(res.cameras, poses)), axis=-1)  # fmt: skip
-                threshold = max(outlier_threshold * float(np.median(rpe_all[valid])) /
-                                _RAYLEIGH_MEDIAN, 1e-6)  # fmt: skip
-                with np.errstate(invalid="ignore"):
-                    new_valid = seen & (rpe_all <= threshold)
-                if np.array_equal(new_valid, valid):
-                    break
-                valid = new_valid
-                res = adjust(free, res.cameras, 0.7, 1.0)
-        else:
-            valid = seen.copy()
-            res = adjust(free, res.cameras, 0.7, 1.0)
-        return res, valid, threshold
-
-    selection = None
-    nc_ = len(cams)
-    if distortion == "auto":
-        from wingdigitizer.calibration.model_select import choose_models_control
-
-        # The pinhole cameras and their inliers first, so that the candidates are scored on
-        # observations that belong together (wrong matches near the right ones pass the
-        # start's threshold); then every observation is judged again with the chosen models.
-        res0, valid0, _ = fit(["none"] * nc_, [False] * nc_, valid, cams, 0.1, 0.4)
-        choices = choose_models_control(obs.points, obs.uv[:, 0], valid0[:, 0], res0.cameras,
-                                        cancel=cancel)  # fmt: skip
-        models = [c.model for c in choices]
-        aspects = [c.aspect or aspect for c in choices]
-        selection = [c.to_dict() for c in choices]
-        res, valid, threshold = fit(models, aspects, valid0, list(res0.cameras), 0.4, 0.9)
-    else:
-        models, aspects = [distortion] * nc_, [bool(aspect)] * nc_
-        res, valid, threshold = fit(models, aspects, valid, cams, 0.1, 0.9)
-    rejected = seen & ~valid
-    robust = {"starts": starts, "n_set_aside": int(ransac_out.sum()),
-              "n_taken_back": int((ransac_out & valid).sum())}  # fmt: skip
-    rig = CameraRig(res.cameras)
-    label = _model_label(models) if distortion == "auto" else distortion
-    report = build_control_report(obs=obs, result=res, rig=rig, distortion=label,
-                                  rejected=rejected, threshold=threshold, table=str(table),
-                                  units=units, robust_start=robust, aspect=any(aspects),
-                                  per_camera_models=list(zip(obs.camera_names, models, aspects,
-                                                             strict=True)),
-                                  model_selection=selection)  # fmt: skip
-    rig = CameraRig(res.cameras, report=report)
-    report_progress(progress, 1.0, "calibration done")
-    return CalibrationResult(rig=rig, report=report, bundle=res,
-                             observations=obs.drop(rejected), validation=None,
-                             world_transform=np.eye(4))  # fmt: skip
 
 
 def calibrate(

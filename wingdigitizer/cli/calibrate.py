@@ -142,8 +142,10 @@ def _run(args: argparse.Namespace, progress) -> int:
                              "once per camera in order of first appearance, or NAME=WxH)")
         sizes = sizes_given
         if args.control:
-            result = pipeline.calibrate_control(args.control, sizes, units=args.units or "mm",
-                                                progress=progress, **common)
+            from wingdigitizer.calibration.control import calibrate_control
+
+            result = calibrate_control(args.control, sizes, units=args.units or "mm",
+                                       progress=progress, **common)
         else:
             shape = pipeline.parse_grid(args.grid) if args.grid else None
             result = pipeline.calibrate_points(args.points, sizes, pitch=args.pitch,
