@@ -555,6 +555,40 @@ def _calibrate(
     point_holdout, axis_uv, scale_distance, reject_outliers, outlier_threshold, max_iterations,
     input_description, progress, cancel, axis_mode="xz",
 ):
+    """One calibration with one lens model (or one per camera): the steps below in order."""
+    names, sizes, wand_uv, point_uv = _checked_inputs(wand_uv, point_uv, image_sizes, names)
+    obs = _split_observations(wand_uv, point_uv, wand_length, holdout, point_holdout)
+    check_cancel(cancel)
+    start = _initial_estimate(obs, sizes, names, focal, wand_length, progress)
+    fit = _adjust(obs, start, distortion, wand_length, reject_outliers=reject_outliers,
+                  outlier_threshold=outlier_threshold, max_iterations=max_iterations,
+                  progress=progress, cancel=cancel)  # fmt: skip
+    cams_c1, s, scale_info = _scaled(fit, obs, scale_distance, names)
+    T, cams_w = _world_frame(cams_c1, axis_uv, axis_mode)
+    rig = CameraRig(cams_w)
+    report_progress(progress, 0.9, "validating")
+    wand_stats = _wand_length_stats(rig, fit, obs, wand_length)
+    holdout_stats = _wand_holdout_stats(rig, obs, fit.threshold, wand_length, names)
+    wand_points = None
+    if obs.has_wand:
+        # The wand's own points over every usable frame (calibration and held-out alike).
+        wand_points = wand_points_score(rig, obs.wand, float(wand_length),
+                                        threshold=fit.threshold)  # fmt: skip
+    if obs.pts_hold.shape[1]:
+        holdout_stats = _point_holdout_stats(rig, obs.pts_hold, fit.threshold, names)
+    params = _parameter_table(fit, cams_c1, cams_w, s)
+    report = _report(
+        obs=obs, start=start, fit=fit, names=names, input_description=input_description,
+        wand_length=wand_length, wand_stats=wand_stats, wand_points=wand_points,
+        holdout_stats=holdout_stats, params=params, axis_uv=axis_uv, axis_mode=axis_mode,
+        scale_info=scale_info)  # fmt: skip
+    report_progress(progress, 1.0, "calibration done")
+    return WandCalibrationResult(CameraRig(cams_w, report=report), report, fit.res, T)
+
+
+def _checked_inputs(wand_uv, point_uv, image_sizes, names):
+    """The inputs checked: (camera names, image sizes as int pairs, wand_uv (C, F, 2, 2),
+    point_uv (C, N, 2)), empty arrays for the missing kind; every point inside its image."""
     nc = len(image_sizes)
     if nc < 2:
         raise InputError("calibration from points needs at least 2 cameras")
@@ -573,7 +607,27 @@ def _calibrate(
                 raise InputError(f"{names[k]}: {int(out.sum())} points lie outside its "
                                  f"{w}x{h} image: wrong --image-size, camera order or "
                                  "--origin?")  # fmt: skip
-    # Wand frames need both ends in 2+ cameras; background points 2+ cameras.
+    return names, sizes, wand_uv, point_uv
+
+
+@dataclass(eq=False)
+class _Observations:
+    """The observations a calibration uses, split (`_split_observations`)."""
+
+    wand: np.ndarray  # (C, F, 2, 2) the usable wand frames (both ends in 2+ cameras)
+    hold: np.ndarray  # indices into ``wand`` of the held-out frames
+    calib: np.ndarray  # indices into ``wand`` of the calibration frames
+    wand_cal: np.ndarray  # (C, len(calib), 2, 2); NaN where the start placed no end
+    pts_uv: np.ndarray  # (C, N, 2) background points (seen by 2+ cameras), not held out
+    pts_hold: np.ndarray  # (C, H, 2) points held out (self-calibration)
+    n_wand_dropped: int  # wand frames seen but not by 2 cameras at both ends
+    has_wand: bool
+
+
+def _split_observations(wand_uv, point_uv, wand_length, holdout, point_holdout) -> _Observations:
+    """Checked observations in; the usable ones split into calibration and held-out sets out
+    (wand frames need both ends in 2+ cameras, points 2+ cameras; at least 20 points)."""
+    nc = wand_uv.shape[0]
     wseen = np.isfinite(wand_uv).all(-1)
     wand_ok = (wseen.sum(0) >= 2).all(-1) if wand_uv.shape[1] else np.zeros(0, bool)
     n_wand_dropped = int((~wand_ok & wseen.any((0, 2))).sum())
@@ -596,8 +650,27 @@ def _calibrate(
     n_struct = 2 * len(calib) + pts_uv.shape[1]
     if n_struct < 20:
         raise InputError(f"only {n_struct} points seen by 2 or more cameras (need at least 20)")
-    check_cancel(cancel)
-    # 1. Initial estimate.
+    return _Observations(wand, hold, calib, wand_cal, pts_uv, pts_hold, n_wand_dropped, has_wand)
+
+
+@dataclass(eq=False)
+class _Start:
+    """The initial estimate (`_initial_estimate`)."""
+
+    cs: np.ndarray  # the principal distances started from, px
+    focal_source: str
+    init_info: dict
+    cams: list  # the start cameras, scaled to the wand's length
+    ends: np.ndarray  # (F, 2, 3) wand ends, mm
+    pts: np.ndarray  # (N, 3) background points
+
+
+def _initial_estimate(obs: _Observations, sizes, names, focal, wand_length, progress) -> _Start:
+    """The observations in; the start cameras and structure out, scaled so that the median
+    wand is ``wand_length`` long. Structure the start cannot place is set aside:
+    ``obs.wand_cal`` and ``obs.pts_uv`` become NaN there (changed in place on ``obs``)."""
+    nc = len(sizes)
+    wand_cal, pts_uv = obs.wand_cal, obs.pts_uv
     all_uv = np.concatenate([wand_cal.reshape(nc, -1, 2), pts_uv], axis=1)
     if focal is None:
         report_progress(progress, 0.0, "estimating principal distances (fundamental matrices)")
@@ -613,7 +686,7 @@ def _calibrate(
     nw = wand_cal.shape[1]
     ends0 = X0[: 2 * nw].reshape(nw, 2, 3)
     pts0 = X0[2 * nw:]
-    if has_wand:
+    if obs.has_wand:
         lengths = np.linalg.norm(ends0[:, 1] - ends0[:, 0], axis=1)
         scale = float(wand_length / np.nanmedian(lengths))
     else:
@@ -632,10 +705,35 @@ def _calibrate(
         pts0 = np.where(np.isfinite(pts0), pts0, Xp)
     bad_w = ~np.isfinite(ends0).all((1, 2))
     bad_p = ~np.isfinite(pts0).all(1)
-    wand_cal = np.where(bad_w[None, :, None, None], np.nan, wand_cal)
+    obs.wand_cal = np.where(bad_w[None, :, None, None], np.nan, wand_cal)
     ends0[bad_w] = [[0, 0, 0], [1, 0, 0]]
-    pts_uv = np.where(bad_p[None, :, None], np.nan, pts_uv)
+    obs.pts_uv = np.where(bad_p[None, :, None], np.nan, pts_uv)
     pts0[bad_p] = 0.0
+    return _Start(cs, focal_source, init_info, cams0, ends0, pts0)
+
+
+@dataclass(eq=False)
+class _Fit:
+    """The adjustment (`_adjust`)."""
+
+    res: SparseResult  # the final least-squares solution, camera 1's frame
+    models: list  # lens model per camera
+    free_model: np.ndarray  # (C, P) the parameters the lens model frees (gauge fixed)
+    pnames: tuple  # parameter names of the cameras' layout
+    gauge: tuple | None  # self-calibration's scale gauge: (axis, camera 2's coordinate)
+    valid_w: np.ndarray  # (C, F, 2) wand observations kept
+    n_rejected: int
+    threshold: float | None  # the rejection threshold, px (None without rejection)
+
+
+def _adjust(obs: _Observations, start: _Start, distortion, wand_length, *, reject_outliers,
+            outlier_threshold, max_iterations, progress, cancel) -> _Fit:  # fmt: skip
+    """The start in; the adjusted cameras out: pinhole first, then the lens model, then
+    outliers rejected (Cauchy-loss rounds) and the inliers adjusted with least squares."""
+    nc = len(start.cams)
+    cams0 = start.cams
+    has_wand = obs.has_wand
+    wand_cal, pts_uv = obs.wand_cal, obs.pts_uv
     pnames = _param_names(cams0[0])
     gauge = None
     if not has_wand:
@@ -666,8 +764,7 @@ def _calibrate(
         return sparse_bundle_adjust(problem, cams, pts, ends, progress=_sub(progress, lo, hi),
                                     cancel=cancel, **kw)  # fmt: skip
 
-    # 3. Adjustment: pinhole, then the lens model, then outlier rejection.
-    res = adjust(free, cams0, pts0, ends0, 0.1, 0.4)
+    res = adjust(free, cams0, start.pts, start.ends, 0.1, 0.4)
     models = [distortion] * nc if isinstance(distortion, str) else list(distortion)
     if any(m != "none" for m in models):
         res = adjust(free_model, res.cameras, res.points, res.wand_ends, 0.4, 0.6)
@@ -707,11 +804,17 @@ def _calibrate(
                          loss="cauchy", loss_scale=max(3.0 * sigma, 1e-6))  # fmt: skip
         # The inliers with the least-squares loss (the covariance assumes it).
         res = adjust(free_model, res.cameras, res.points, res.wand_ends, 0.8, 0.85)
-    cams_c1 = res.cameras
-    # Scale for self-calibration.
+    return _Fit(res, models, free_model, pnames, gauge, valid_w, n_rejected, threshold)
+
+
+def _scaled(fit: _Fit, obs: _Observations, scale_distance, names):
+    """The adjusted cameras in; (cameras in camera 1's frame at the final scale, the factor
+    applied, the report's scale entry without ``kind: wand``) out. Only a self-calibration is
+    rescaled: to the known camera distance, else left arbitrary (and said so)."""
+    cams_c1 = fit.res.cameras
     scale_info: dict = {}
     s = 1.0
-    if not has_wand:
+    if not obs.has_wand:
         if scale_distance is not None:
             i, j, dist = scale_distance
             cur = float(np.linalg.norm(cams_c1[i].perspective_centre -
@@ -720,6 +823,8 @@ def _calibrate(
             scale_info = {"kind": "camera distance", "cameras": [names[i], names[j]],
                           "distance_mm": float(dist)}  # fmt: skip
         else:
+            gauge = fit.gauge
+            assert gauge is not None
             scale_info = {"kind": "arbitrary",
                           "warning": "no wand and no known distance: the scale is arbitrary "
                           f"(camera 1 to camera 2's {gauge[0]} distance set to "
@@ -727,76 +832,93 @@ def _calibrate(
                           "arbitrary units, not mm"}  # fmt: skip
         cams_c1 = tuple(c.replace(perspective_centre=s * c.perspective_centre) for c in cams_c1)
         scale_info["factor_applied"] = s
-    rig_c1 = CameraRig(cams_c1)
-    # 5. World frame.
+    return cams_c1, s, scale_info
+
+
+def _world_frame(cams_c1, axis_uv, axis_mode):
+    """Cameras in camera 1's frame in; (T (4, 4) from that frame to the world's, the cameras
+    in the world frame) out: the axis points' frame if given, else camera 1's."""
     T = np.eye(4)
     if axis_uv is not None:
-        T = _axis_frame(rig_c1, np.asarray(axis_uv, float), axis_mode)
-    cams_w = tuple(_transform_camera(c, T) for c in cams_c1)
-    rig = CameraRig(cams_w)
-    # 4. Report.
-    report_progress(progress, 0.9, "validating")
-    wand_stats = None
-    holdout_stats = None
-    if has_wand:
-        Xc, _ = _triangulate(rig, np.where(valid_w[..., None], wand_cal, np.nan)
-                             .reshape(nc, -1, 2))  # fmt: skip
-        lc = np.linalg.norm(np.diff(Xc.reshape(-1, 2, 3), axis=1)[:, 0], axis=1)
-        lc = lc[np.isfinite(lc)]
-        wand_stats = {"given_mm": float(wand_length), "n_frames": int(len(lc)),
-                      "mean_mm": _f(np.mean(lc)), "sd_mm": _f(np.std(lc, ddof=1)),
-                      "sd_percent": _f(100 * np.std(lc, ddof=1) / wand_length),
-                      "note": "each frame's ends triangulated freely with the final cameras"}
-        if len(hold):
-            # Held-out observations are screened as the adjustment's were: a view whose
-            # RPE exceeds the rejection threshold is dropped (worst first).
-            wh = wand[:, hold].reshape(nc, -1, 2)
-            Xh, n_drop_h = _screened(rig, wh, threshold)
-            _, rpe_h = _triangulate(rig, np.where(np.isfinite(Xh).all(-1)[None, :, None], wh,
-                                                  np.nan))  # fmt: skip
-            if threshold is not None:
-                rpe_h = np.where(rpe_h <= threshold, rpe_h, np.nan)
-            lh = np.linalg.norm(np.diff(Xh.reshape(-1, 2, 3), axis=1)[:, 0], axis=1)
-            ok = np.isfinite(lh)
-            err = lh[ok] - wand_length
-            with np.errstate(invalid="ignore"):
-                per_h = [_f(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else None
-                         for r in rpe_h]  # fmt: skip
-            holdout_stats = {
-                "_rpe": rpe_h,
-                "per_camera_rms_px": dict(zip(names, per_h, strict=True)),
-                "n_held_out": int(len(hold)),
-                "n_frames": int(ok.sum()),
-                "n_frames_not_scored": int(len(hold) - ok.sum()),
-                "n_observations_screened_out": n_drop_h,
-                "mean_length_mm": _f(np.mean(lh[ok])),
-                "mean_error_mm": _f(np.mean(err)), "sd_mm": _f(np.std(err, ddof=1)),
-                "rms_error_mm": _f(np.sqrt(np.mean(err**2))),
-                "mean_error_percent": _f(100 * np.mean(err) / wand_length),
-                "rms_rpe_px": _f(np.sqrt(np.nanmean(rpe_h**2))),
-            }
-    wand_points = None
-    if has_wand:
-        # The wand's own points over every usable frame (calibration and held-out alike).
-        wand_points = wand_points_score(rig, wand, float(wand_length), threshold=threshold)
-    if pts_hold.shape[1]:
-        # Held-out points (self-calibration): triangulated with the final cameras, screened
-        # as the adjustment's observations were; their RPE is the check.
-        Xh, n_drop_h = _screened(rig, pts_hold, threshold)
-        ok = np.isfinite(Xh).all(-1)
-        _, rpe_h = _triangulate(rig, np.where(ok[None, :, None], pts_hold, np.nan))
-        if threshold is not None:
-            rpe_h = np.where(rpe_h <= threshold, rpe_h, np.nan)
-        with np.errstate(invalid="ignore"):
-            per = [_f(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else None
-                   for r in rpe_h]  # fmt: skip
-        holdout_stats = {"_rpe": rpe_h, "n_points": int(ok.sum()),
-                         "n_observations_screened_out": n_drop_h,
-                         "rms_rpe_px": _f(np.sqrt(np.nanmean(rpe_h**2))),
-                         "per_camera_rms_px": dict(zip(names, per, strict=True)),
-                         "note": "held-out points triangulated freely with the final cameras; "
-                         "with 2 views the RPE has 1 degree of freedom per point, not 2"}
-    rms_cam = res.rms_per_camera()
+        T = _axis_frame(CameraRig(cams_c1), np.asarray(axis_uv, float), axis_mode)
+    return T, tuple(_transform_camera(c, T) for c in cams_c1)
+
+
+def _wand_length_stats(rig: CameraRig, fit: _Fit, obs: _Observations, wand_length):
+    """The final rig in; the calibration frames' wand lengths (each frame triangulated
+    freely) out, or None without a wand."""
+    if not obs.has_wand:
+        return None
+    nc = rig.n_cameras
+    Xc, _ = _triangulate(rig, np.where(fit.valid_w[..., None], obs.wand_cal, np.nan)
+                         .reshape(nc, -1, 2))  # fmt: skip
+    lc = np.linalg.norm(np.diff(Xc.reshape(-1, 2, 3), axis=1)[:, 0], axis=1)
+    lc = lc[np.isfinite(lc)]
+    return {"given_mm": float(wand_length), "n_frames": int(len(lc)),
+            "mean_mm": _f(np.mean(lc)), "sd_mm": _f(np.std(lc, ddof=1)),
+            "sd_percent": _f(100 * np.std(lc, ddof=1) / wand_length),
+            "note": "each frame's ends triangulated freely with the final cameras"}  # fmt: skip
+
+
+def _wand_holdout_stats(rig: CameraRig, obs: _Observations, threshold, wand_length, names):
+    """The final rig in; the held-out wand frames' lengths and RPE out (with the raw RPE
+    under ``_rpe``), or None when no frame is held out."""
+    if not (obs.has_wand and len(obs.hold)):
+        return None
+    nc = rig.n_cameras
+    # Held-out observations are screened as the adjustment's were: a view whose
+    # RPE exceeds the rejection threshold is dropped (worst first).
+    wh = obs.wand[:, obs.hold].reshape(nc, -1, 2)
+    Xh, n_drop_h = _screened(rig, wh, threshold)
+    _, rpe_h = _triangulate(rig, np.where(np.isfinite(Xh).all(-1)[None, :, None], wh,
+                                          np.nan))  # fmt: skip
+    if threshold is not None:
+        rpe_h = np.where(rpe_h <= threshold, rpe_h, np.nan)
+    lh = np.linalg.norm(np.diff(Xh.reshape(-1, 2, 3), axis=1)[:, 0], axis=1)
+    ok = np.isfinite(lh)
+    err = lh[ok] - wand_length
+    with np.errstate(invalid="ignore"):
+        per_h = [_f(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else None
+                 for r in rpe_h]  # fmt: skip
+    return {
+        "_rpe": rpe_h,
+        "per_camera_rms_px": dict(zip(names, per_h, strict=True)),
+        "n_held_out": int(len(obs.hold)),
+        "n_frames": int(ok.sum()),
+        "n_frames_not_scored": int(len(obs.hold) - ok.sum()),
+        "n_observations_screened_out": n_drop_h,
+        "mean_length_mm": _f(np.mean(lh[ok])),
+        "mean_error_mm": _f(np.mean(err)), "sd_mm": _f(np.std(err, ddof=1)),
+        "rms_error_mm": _f(np.sqrt(np.mean(err**2))),
+        "mean_error_percent": _f(100 * np.mean(err) / wand_length),
+        "rms_rpe_px": _f(np.sqrt(np.nanmean(rpe_h**2))),
+    }
+
+
+def _point_holdout_stats(rig: CameraRig, pts_hold, threshold, names) -> dict:
+    """The final rig and the held-out points (self-calibration) in; their RPE out (raw RPE
+    under ``_rpe``): triangulated with the final cameras, screened as the adjustment's
+    observations were."""
+    Xh, n_drop_h = _screened(rig, pts_hold, threshold)
+    ok = np.isfinite(Xh).all(-1)
+    _, rpe_h = _triangulate(rig, np.where(ok[None, :, None], pts_hold, np.nan))
+    if threshold is not None:
+        rpe_h = np.where(rpe_h <= threshold, rpe_h, np.nan)
+    with np.errstate(invalid="ignore"):
+        per = [_f(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else None
+               for r in rpe_h]  # fmt: skip
+    return {"_rpe": rpe_h, "n_points": int(ok.sum()),
+            "n_observations_screened_out": n_drop_h,
+            "rms_rpe_px": _f(np.sqrt(np.nanmean(rpe_h**2))),
+            "per_camera_rms_px": dict(zip(names, per, strict=True)),
+            "note": "held-out points triangulated freely with the final cameras; "
+            "with 2 views the RPE has 1 degree of freedom per point, not 2"}  # fmt: skip
+
+
+def _parameter_table(fit: _Fit, cams_c1, cams_w, s: float) -> dict:
+    """The adjustment in; each camera's parameters with standard errors (camera 1's frame,
+    at the final scale ``s``) and its world pose out, by camera name."""
+    res, pnames = fit.res, fit.pnames
     params = {}
     centre = [pnames.index(n) for n in ("X0", "Y0", "Z0")]
     for k, cam in enumerate(cams_c1):
@@ -805,11 +927,21 @@ def _calibrate(
         p[centre] *= s  # the self-calibration's scale (1 for a wand)
         se[centre] *= s
         params[cam.name] = {
-            **{n: {"value": float(p[j]), "std_error": _f(se[j]) if free_model[k, j] else None}
+            **{n: {"value": float(p[j]), "std_error": _f(se[j]) if fit.free_model[k, j] else None}
                for j, n in enumerate(pnames)},
             "world": {"rotation_rodrigues": [float(v) for v in cams_w[k].rotation],
                       "perspective_centre_mm": [float(v) for v in cams_w[k].perspective_centre]},
         }  # fmt: skip
+    return params
+
+
+def _report(*, obs: _Observations, start: _Start, fit: _Fit, names, input_description,
+            wand_length, wand_stats, wand_points, holdout_stats, params, axis_uv, axis_mode,
+            scale_info) -> dict:  # fmt: skip
+    """Every step's results in; the JSON-ready report out (the held-out RPE kept raw under
+    ``_holdout_rpe`` for `_calibrate_any`, which removes it)."""
+    res, models, has_wand = fit.res, fit.models, obs.has_wand
+    rms_cam = res.rms_per_camera()
     report = {
         "kind": "wand calibration" if has_wand else "self-calibration",
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
@@ -819,18 +951,19 @@ def _calibrate(
         + (" and the wand length as a hard constraint" if has_wand else ""),
         "lens_model": models[0] if len(set(models)) == 1 else "auto",
         "lens_model_per_camera": dict(zip(names, models, strict=True)),
-        "principal_distance_start": {"source": focal_source, "values_px": [float(c) for c in cs]},
-        "initial": init_info,
+        "principal_distance_start": {"source": start.focal_source,
+                                     "values_px": [float(c) for c in start.cs]},
+        "initial": start.init_info,
         "cameras": list(names),
-        "n_wand_frames": {"used": int(len(calib)), "held_out": int(len(hold)),
-                          "dropped_fewer_than_2_cameras": n_wand_dropped},
-        "n_points": int(pts_uv.shape[1]),
+        "n_wand_frames": {"used": int(len(obs.calib)), "held_out": int(len(obs.hold)),
+                          "dropped_fewer_than_2_cameras": obs.n_wand_dropped},
+        "n_points": int(obs.pts_uv.shape[1]),
         "wand_length": wand_stats,
         "wand_points": wand_points,
         "holdout": holdout_stats,
         "rpe": {"rms_px": _f(np.sqrt(np.mean(res.rpe**2))), "sigma0_px": _f(res.sigma0),
                 "per_camera_rms_px": {n: _f(v) for n, v in zip(names, rms_cam, strict=True)}},
-        "rejected": {"n_observations": n_rejected, "threshold_px": threshold},
+        "rejected": {"n_observations": fit.n_rejected, "threshold_px": fit.threshold},
         "optimizer": {"method": "Levenberg-Marquardt, Schur complement on the cameras",
                       "iterations": res.iterations, "converged": res.converged,
                       "n_observations": res.problem.n_observations,
@@ -849,8 +982,7 @@ def _calibrate(
     raw_holdout = holdout_stats.pop("_rpe") if holdout_stats else None
     report = _json_safe(report)
     report["_holdout_rpe"] = raw_holdout  # for _calibrate_any; removed there
-    report_progress(progress, 1.0, "calibration done")
-    return WandCalibrationResult(CameraRig(cams_w, report=report), report, res, T)
+    return report
 
 
 #: A richer lens model must lower a camera's held-out RPE by more than this to be chosen.
