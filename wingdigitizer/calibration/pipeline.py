@@ -28,6 +28,7 @@ thread.
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Sequence
 
@@ -221,6 +222,107 @@ def calibrate_observations(
         or dot diameter that does not fit the images.
     wingdigitizer.errors.Cancelled
     """
+    _check_options(obs, distortion, loss, ellipse_correction, origin_grid)
+    nc, ni = obs.n_cameras, obs.n_instants
+    usable, skipped_list = _usable_images(obs, skipped)
+    check_cancel(cancel)
+    init, used, seen_by = _initial_estimates(obs, usable, resolve_symmetry, skipped_list, progress)
+    hold, is_calib = _split_instants(obs, used, seen_by, holdout)
+    base_valid = used.seen & is_calib[None, :, None]
+    names = used.instant_names
+    points = used.points
+    adjust = _Adjust(used.uv.copy(), points, names, progress, loss=loss, loss_scale=loss_scale,
+                     max_iterations=max_iterations, cancel=cancel)  # fmt: skip
+    models, aspects, selection = _lens_models(distortion, aspect, used, init, adjust.uv,
+                                              base_valid, is_calib, progress, cancel)  # fmt: skip
+    res_pin = _pinhole_start(adjust, init, base_valid, models, aspects)
+    fit = functools.partial(_fit_and_reject, adjust, res_pin, init, base_valid,
+                            reject_outliers=reject_outliers, outlier_threshold=outlier_threshold,
+                            max_iterations=max_iterations, loss=loss, loss_scale=loss_scale,
+                            cancel=cancel, progress=progress)  # fmt: skip
+    res, free, valid, dropped_images, dropped, threshold = fit(models, aspects)
+    if distortion == "auto" and reject_outliers:
+        (res, free, valid, dropped_images, dropped, threshold), upgrades = _upgrade_models(
+            fit, (res, free, valid, dropped_images, dropped, threshold), models, aspects,
+            adjust.uv, base_valid, progress)  # fmt: skip
+    else:
+        upgrades = []
+    _note_upgrades(selection, models)
+    res, used, skipped_list, dropped_images, readmitted = _readmit(
+        adjust, obs, init, used, res, free, base_valid, valid, dropped, is_calib, threshold,
+        resolve_symmetry, skipped_list, dropped_images, progress)  # fmt: skip
+    rejected = base_valid & ~valid & ~dropped[..., None]
+    res, bias_info = _perspective_bias(adjust, obs, res, free, valid, ellipse_correction)
+    check_cancel(cancel)
+    _check_principal_distances(res, init)
+    cams_c1 = res.cameras
+    hold_names = tuple(names[i] for i in hold)
+    hold_fit, uv_hold = _held_out_poses(adjust.uv, points, cams_c1, init, hold, hold_names,
+                                        obs, bias_info, progress, cancel)  # fmt: skip
+    T = _world_transform(origin_grid, names, is_calib, res, hold, hold_fit)
+    cams_w = tuple(_transform_camera(c, T) for c in cams_c1) if origin_grid else cams_c1
+    rig = CameraRig(cams_w)
+    validation = None
+    if len(hold) and nc >= 2 and used.grid_shape is not None:
+        # Held-out dots whose RPE marks them as outliers (as in the adjustment, but against
+        # the triangulation's RPE, which has 2 fewer degrees of freedom per 2n) are left out
+        # of the spacing.
+        validation = validate_holdout(rig, uv_hold, used.grid_shape, _pitch(obs), hold_names,
+                                      rpe_threshold=threshold if reject_outliers else None)
+    # Dot-size check: a wrong pitch or dot diameter shows as dots of the wrong size.
+    size_check = None
+    if measured_diameters is not None and obs.dot_diameter:
+        size_check = _dot_size_check(res, points, obs, measured_diameters, valid.any(-1))
+    uv = adjust.uv
+    final_uv = np.where(valid[..., None] | np.isin(np.arange(ni), hold)[None, :, None, None],
+                        uv, np.nan)  # fmt: skip
+    from wingdigitizer.calibration.report import build_report
+
+    report = build_report(
+        obs=obs,
+        used=used,
+        init=init,
+        result=res,
+        rig=rig,
+        distortion=_model_label(models) if distortion == "auto" else distortion,
+        valid=valid,
+        base_valid=base_valid,
+        rejected=rejected,
+        threshold=threshold if reject_outliers else None,
+        skipped=skipped_list,
+        dropped=dropped_images,
+        hold=hold,
+        hold_fit=hold_fit,
+        validation=validation,
+        bias=bias_info,
+        size_check=size_check,
+        origin_grid=origin_grid,
+        input_description=input_description,
+        loss=loss,
+        aspect=aspect if distortion != "auto" else any(aspects),
+        readmitted=readmitted,
+        per_camera_models=list(zip(used.camera_names, models, aspects, strict=True)),
+        model_selection=selection,
+        rpe_all=_rpe_all(uv, points, res, free, base_valid, names),
+    )
+    if reject_outliers and np.isfinite(threshold):
+        report["outliers"]["robust_sigma_px"] = threshold / outlier_threshold
+        report["outliers"]["rule"] = (
+            f"RPE above {outlier_threshold:g} robust standard deviations (sigma = median RPE "
+            "/ sqrt(2 ln 2) over every detection of the images kept, the chosen model's "
+            "residuals)")  # fmt: skip
+    report["outliers"]["model_upgrades"] = upgrades
+    rig = CameraRig(cams_w, report=report)
+    report_progress(progress, 1.0, "calibration done")
+    return CalibrationResult(rig=rig, report=report, bundle=res,
+                             observations=used.with_uv(final_uv), validation=validation,
+                             world_transform=T)  # fmt: skip
+
+
+# ------------------------------------------------------------ calibrate_observations' steps
+def _check_options(obs: TargetObservations, distortion, loss, ellipse_correction,
+                   origin_grid) -> None:  # fmt: skip
+    """The options in; an `InputError` out for any that does not fit (nothing else)."""
     if distortion not in DISTORTION_MODELS and distortion != "auto":
         raise InputError(f"unknown distortion model {distortion!r}; choose {_MODEL_CHOICES}")
     if loss not in LOSSES:
@@ -230,11 +332,18 @@ def calibrate_observations(
     if not obs.is_planar:
         raise InputError("calibrate_observations needs a planar grid; use calibrate_control "
                          "for a 3D control object")  # fmt: skip
-    nc, ni = obs.n_cameras, obs.n_instants
+    ni = obs.n_instants
     if origin_grid is not None and str(origin_grid) not in obs.instant_names:
         names_ = obs.instant_names
         raise InputError(f"--origin-grid {origin_grid!r} is not one of the instants "
                          f"({', '.join(names_[:8])}{', ...' if ni > 8 else ''})")  # fmt: skip
+
+
+def _usable_images(obs: TargetObservations, skipped) -> tuple[np.ndarray, list]:
+    """The observations and the images detection skipped in; (usable (C, I): images with
+    at least MIN_POINTS points, the skipped list with the images that have fewer) out.
+    Fewer than 3 usable instants, or a camera without one, is an `InputError`."""
+    nc = obs.n_cameras
     skipped_list = [(int(k), int(i), str(r)) for k, i, r in skipped]
     usable = obs.n_seen >= MIN_POINTS
     for k, i in zip(*np.nonzero(~usable & (obs.n_seen > 0)), strict=True):
@@ -249,7 +358,13 @@ def calibrate_observations(
     for k in range(nc):
         if usable[k].sum() < 1:
             raise InputError(f"camera {obs.camera_names[k]!r} has no usable image")
-    check_cancel(cancel)
+    return usable, skipped_list
+
+
+def _initial_estimates(obs, usable, resolve_symmetry, skipped_list, progress):
+    """The usable images in; (the initial estimate, its relabelled observations, the number
+    of cameras seeing each instant) out. Images the labelling check drops are appended to
+    ``skipped_list``."""
     report_progress(progress, 0.0, "initial estimates (Zhang's method, labelling consistency)")
     init = initialize_rig(obs, usable=usable, resolve_symmetry=resolve_symmetry)
     skipped_list += list(init.dropped)
@@ -260,6 +375,13 @@ def calibrate_observations(
                          "check (need at least 3)")  # fmt: skip
     for cam in init.cameras:
         report_progress(progress, 0.05, f"initial {cam.name}: c = {cam.principal_distance:.1f} px")
+    return init, used, seen_by
+
+
+def _split_instants(obs, used, seen_by, holdout):
+    """The instants in; (the held-out instants' indices, is_calib (I,): the instants the
+    adjustment uses) out. Every camera must keep an image among the adjustment's."""
+    nc, ni = obs.n_cameras, obs.n_instants
     hold = _choose_holdout(seen_by, used.instant_names, holdout, nc)
     calib = np.setdiff1d(np.flatnonzero(seen_by >= 1), hold)
     for k in range(nc):
@@ -269,151 +391,180 @@ def calibrate_observations(
                              "instants left for the adjustment")  # fmt: skip
     is_calib = np.zeros(ni, bool)
     is_calib[calib] = True
-    base_valid = used.seen & is_calib[None, :, None]
-    names = used.instant_names
-    uv = used.uv.copy()
-    points = used.points
-    kw = {"loss": loss, "loss_scale": loss_scale, "max_iterations": max_iterations,
-          "cancel": cancel}  # fmt: skip
+    return hold, is_calib
 
-    def adjust(free_mask, valid, cams, poses, lo, hi, **override):
-        problem = BundleProblem(uv, points, cams, camera_free=free_mask, valid=valid,
-                                instant_names=names)  # fmt: skip
-        return bundle_adjust(problem, cams, poses, progress=_sub(progress, lo, hi),
-                             **{**kw, **override})  # fmt: skip
 
-    # The lens model of each camera: given, or chosen by cross-validation over the instants.
-    selection = None
-    if distortion == "auto":
-        from wingdigitizer.calibration.model_select import choose_models_planar
+class _Adjust:
+    """``adjust(free_mask, valid, cams, poses, lo, hi, **override)``: one bundle adjustment of
+    the detections ``uv`` (an attribute: the later steps correct it) with the fixed options,
+    its progress mapped into [lo, hi]; returns the `BundleResult`."""
 
-        report_progress(progress, 0.08, "choosing each camera's lens model by cross-validation")
-        choices = choose_models_planar(uv, points, base_valid, used.camera_names,
-                                       used.image_sizes,
-                                       [c.principal_distance for c in init.cameras],
-                                       views=is_calib, cancel=cancel)  # fmt: skip
-        models = [c.model for c in choices]
-        aspects = [c.aspect or aspect for c in choices]
-        selection = [c.to_dict() for c in choices]
-        for c in choices:
-            report_progress(progress, 0.09, f"{c.camera}: lens model {c.model}"
-                            + (" with aspect ratio" if c.aspect else ""))  # fmt: skip
-    else:
-        models, aspects = [distortion] * nc, [bool(aspect)] * nc
-    # Pinhole first (robust start), then the lens model.
+    def __init__(self, uv, points, names, progress, **kw) -> None:
+        self.uv, self.points, self.names, self.progress, self.kw = uv, points, names, progress, kw
+
+    def __call__(self, free_mask, valid, cams, poses, lo, hi, **override) -> BundleResult:
+        problem = BundleProblem(self.uv, self.points, cams, camera_free=free_mask, valid=valid,
+                                instant_names=self.names)  # fmt: skip
+        return bundle_adjust(problem, cams, poses, progress=_sub(self.progress, lo, hi),
+                             **{**self.kw, **override})  # fmt: skip
+
+
+def _lens_models(distortion, aspect, used, init, uv, base_valid, is_calib, progress, cancel):
+    """The option in; (lens model per camera, aspect flag per camera, the model selection
+    for the report or None) out: given, or chosen by cross-validation over the instants."""
+    nc = used.n_cameras
+    if distortion != "auto":
+        return [distortion] * nc, [bool(aspect)] * nc, None
+    from wingdigitizer.calibration.model_select import choose_models_planar
+
+    report_progress(progress, 0.08, "choosing each camera's lens model by cross-validation")
+    choices = choose_models_planar(uv, used.points, base_valid, used.camera_names,
+                                   used.image_sizes,
+                                   [c.principal_distance for c in init.cameras],
+                                   views=is_calib, cancel=cancel)  # fmt: skip
+    models = [c.model for c in choices]
+    aspects = [c.aspect or aspect for c in choices]
+    selection = [c.to_dict() for c in choices]
+    for c in choices:
+        report_progress(progress, 0.09, f"{c.camera}: lens model {c.model}"
+                        + (" with aspect ratio" if c.aspect else ""))  # fmt: skip
+    return models, aspects, selection
+
+
+def _pinhole_start(adjust: _Adjust, init, base_valid, models, aspects) -> BundleResult:
+    """The initial estimate in; the pinhole adjustment out (the lens model's start)."""
     pin = _free_mask(init.cameras, "none", fix_first_pose=True)
     lens = any(m != "none" for m in models) or any(aspects)
     # The pinhole fit is only a start for a lens model: on a wide-angle lens it is fitted to
     # the image's centre, where the lens is nearly a pinhole (on all 186 views of a 100-degree
     # lens it stalls at 37 px RMS and leaves poses that the lens model cannot recover).
-    res = adjust(pin, _central(base_valid, uv, init.cameras) if lens else base_valid,
-                 init.cameras, init.poses, 0.1, 0.3)  # fmt: skip
-    res_pin = res
+    return adjust(pin, _central(base_valid, adjust.uv, init.cameras) if lens else base_valid,
+                  init.cameras, init.poses, 0.1, 0.3)  # fmt: skip
 
-    def fit_and_reject(models, aspects):
-        """The lens models fitted from the pinhole start, then outliers rejected."""
-        res = res_pin
-        lens = any(m != "none" for m in models) or any(aspects)
-        model_cams = _with_model(res.cameras, models, aspects)
-        free = _free_masks(model_cams, models, aspects, fix_first_pose=True)
-        if lens:
-            start = np.where(np.isfinite(res.poses), res.poses, init.poses)
-            for i in np.flatnonzero(~np.isfinite(res.poses).all(1) & base_valid.any(axis=(0, 2))):
-                # Left out of the central pinhole fit: resected with its camera instead of
-                # Zhang's start (whose principal distance the lens's edge distorts).
-                k = int(np.argmax(base_valid[:, i].sum(-1)))
-                p0 = _resect(res.cameras[k], np.where(base_valid[k, i, :, None], uv[k, i], np.nan),
-                             points)  # fmt: skip
-                if p0 is not None:
-                    start[i] = p0
-            # At most 40 iterations before the poses are checked: a pose in a wrong minimum
-            # makes the rest crawl (measured: 100 iterations to 3.4 px, then 20 to 0.28 px).
-            res = adjust(free, base_valid, model_cams, start, 0.3, 0.4,
-                         max_iterations=min(max_iterations, 40))  # fmt: skip
-            # Poses in a wrong minimum, resected with the lens model, then to convergence.
-            poses_new, n_refreshed = _refresh_poses(res, uv, points, base_valid, outlier_threshold,
-                                                    names, cancel)  # fmt: skip
-            if n_refreshed:
-                report_progress(progress, 0.4, f"{n_refreshed} grid pose(s) resected again with "
-                                "the adjusted cameras")  # fmt: skip
-            if n_refreshed or not res.converged:
-                res = adjust(free, base_valid, res.cameras, poses_new, 0.4, 0.5)
-        valid = base_valid.copy()
-        dropped_images: list[tuple[int, int, str]] = []
-        dropped = np.zeros(base_valid.shape[:2], bool)
-        threshold = float("nan")
-        clean = False
-        if reject_outliers:
-            sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
+
+def _fit_and_reject(adjust: _Adjust, res_pin, init, base_valid, models, aspects, *,
+                    reject_outliers, outlier_threshold, max_iterations, loss, loss_scale,
+                    cancel, progress):  # fmt: skip
+    """The pinhole start and the lens models in; the models fitted, then outliers rejected:
+    (result, free masks, valid (C, I, N), images dropped whole [(k, i, why)], dropped (C, I),
+    the rejection threshold in px (NaN without rejection)) out."""
+    uv, points, names = adjust.uv, adjust.points, adjust.names
+    res = res_pin
+    lens = any(m != "none" for m in models) or any(aspects)
+    model_cams = _with_model(res.cameras, models, aspects)
+    free = _free_masks(model_cams, models, aspects, fix_first_pose=True)
+    if lens:
+        res = _fit_lens_model(adjust, res, init, base_valid, free, model_cams,
+                              outlier_threshold=outlier_threshold,
+                              max_iterations=max_iterations, cancel=cancel,
+                              progress=progress)  # fmt: skip
+    valid = base_valid.copy()
+    dropped_images: list[tuple[int, int, str]] = []
+    dropped = np.zeros(base_valid.shape[:2], bool)
+    threshold = float("nan")
+    clean = False
+    if reject_outliers:
+        sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
+        with np.errstate(invalid="ignore"):
+            clean = not bool((res.rpe[valid] > outlier_threshold * sigma).any())
+        if clean:
+            threshold = max(outlier_threshold * sigma, 1e-6)
+    if reject_outliers and not clean:
+        # Start from a Cauchy-loss solution (scale 3 robust sigmas), so that a bad image's
+        # majority of gross errors does not drag the other cameras' images of that instant.
+        sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
+        res = adjust(free, valid, res.cameras, res.poses, 0.48, 0.5, loss="cauchy",
+                     loss_scale=max(3.0 * sigma, 1e-6))  # fmt: skip
+        # Each round judges every detection against the current solution (so that one that a
+        # bad image pulled off is taken back once that image is gone) and drops at most the
+        # single worst image, whose majority of outliers would otherwise drag the others.
+        for rounds in range(1, 21):
+            problem = BundleProblem(uv, points, res.cameras, camera_free=free, valid=base_valid,
+                                    instant_names=names)  # fmt: skip
+            pred = problem.predicted(problem.pack(res.cameras, np.nan_to_num(res.poses)))
             with np.errstate(invalid="ignore"):
-                clean = not bool((res.rpe[valid] > outlier_threshold * sigma).any())
-            if clean:
-                threshold = max(outlier_threshold * sigma, 1e-6)
-        if reject_outliers and not clean:
-            # Start from a Cauchy-loss solution (scale 3 robust sigmas), so that a bad image's
-            # majority of gross errors does not drag the other cameras' images of that instant.
-            sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
-            res = adjust(free, valid, res.cameras, res.poses, 0.48, 0.5, loss="cauchy",
-                         loss_scale=max(3.0 * sigma, 1e-6))  # fmt: skip
-            # Each round judges every detection against the current solution (so that one that a
-            # bad image pulled off is taken back once that image is gone) and drops at most the
-            # single worst image, whose majority of outliers would otherwise drag the others.
-            for rounds in range(1, 21):
-                problem = BundleProblem(uv, points, res.cameras, camera_free=free, valid=base_valid,
-                                        instant_names=names)  # fmt: skip
-                pred = problem.predicted(problem.pack(res.cameras, np.nan_to_num(res.poses)))
-                with np.errstate(invalid="ignore"):
-                    rpe_all = np.where(base_valid, np.linalg.norm(uv - pred, axis=-1), np.nan)
-                # The scale from every detection not in a dropped image (not only the kept
-                # ones: re-estimated from the survivors it would shrink round by round).
-                sigma = robust_sigma(rpe_all[base_valid & ~dropped[..., None]])
-                threshold = max(outlier_threshold * sigma, 1e-6)
-                with np.errstate(invalid="ignore"):
-                    out = base_valid & ~(rpe_all <= threshold)
-                frac = out.sum(-1) / np.maximum(base_valid.sum(-1), 1)
-                frac[dropped] = 0.0
-                drop_now = None
-                if frac.max() > _DROP_IMAGE_FRACTION:
-                    k, i = np.unravel_index(int(np.argmax(frac)), frac.shape)
-                    drop_now = (int(k), int(i))
-                    r_img = rpe_all[k, i][base_valid[k, i]]
-                    dropped_images.append((int(k), int(i), (
-                        f"{100 * frac[k, i]:.0f}% of its points had RPE above {threshold:.3f} px "
-                        f"(RMS {np.sqrt(np.nanmean(r_img**2)):.2f} px): mislabelled, blurred or the "
-                        "grid moved between cameras"
-                    )))  # fmt: skip
-                    dropped[k, i] = True
-                new_valid = base_valid & ~out & ~dropped[..., None]
-                # Never reject a camera away: with all its detections gone its parameters would
-                # "affect no observation" and the whole calibration fail. A camera that would
-                # keep fewer than a third of its detections keeps the ones it has; it is the
-                # solution (dragged by another camera's outlier) that is off, not the camera.
-                for kc in range(new_valid.shape[0]):
-                    if new_valid[kc].sum() < max(_MIN_CAMERA_DETECTIONS, base_valid[kc].sum() // 3):
-                        new_valid[kc] = valid[kc]
-                        if drop_now is not None and drop_now[0] == kc:
-                            dropped[drop_now] = False
-                            dropped_images.pop()
-                            drop_now = None
-                if drop_now is None and np.array_equal(new_valid, valid):
-                    break
-                valid = new_valid
-                lo = min(0.5 + 0.01 * (rounds - 1), 0.69)
-                report_progress(progress, lo,
-                                f"rejected {int((base_valid & ~valid).sum())} detections with RPE > "
-                                f"{threshold:.3f} px; adjusting again")  # fmt: skip
-                res = adjust(free, valid, res.cameras, res.poses, lo, lo + 0.01)
-            if (res.loss, res.loss_scale) != (loss, float(loss_scale)):
-                # Nothing (more) rejected after the Cauchy start: finish with the chosen loss.
-                res = adjust(free, valid, res.cameras, res.poses, 0.69, 0.7)
-        return res, free, valid, dropped_images, dropped, threshold
+                rpe_all = np.where(base_valid, np.linalg.norm(uv - pred, axis=-1), np.nan)
+            # The scale from every detection not in a dropped image (not only the kept
+            # ones: re-estimated from the survivors it would shrink round by round).
+            sigma = robust_sigma(rpe_all[base_valid & ~dropped[..., None]])
+            threshold = max(outlier_threshold * sigma, 1e-6)
+            with np.errstate(invalid="ignore"):
+                out = base_valid & ~(rpe_all <= threshold)
+            frac = out.sum(-1) / np.maximum(base_valid.sum(-1), 1)
+            frac[dropped] = 0.0
+            drop_now = None
+            if frac.max() > _DROP_IMAGE_FRACTION:
+                k, i = np.unravel_index(int(np.argmax(frac)), frac.shape)
+                drop_now = (int(k), int(i))
+                r_img = rpe_all[k, i][base_valid[k, i]]
+                dropped_images.append((int(k), int(i), (
+                    f"{100 * frac[k, i]:.0f}% of its points had RPE above {threshold:.3f} px "
+                    f"(RMS {np.sqrt(np.nanmean(r_img**2)):.2f} px): mislabelled, blurred or the "
+                    "grid moved between cameras"
+                )))  # fmt: skip
+                dropped[k, i] = True
+            new_valid = base_valid & ~out & ~dropped[..., None]
+            # Never reject a camera away: with all its detections gone its parameters would
+            # "affect no observation" and the whole calibration fail. A camera that would
+            # keep fewer than a third of its detections keeps the ones it has; it is the
+            # solution (dragged by another camera's outlier) that is off, not the camera.
+            for kc in range(new_valid.shape[0]):
+                if new_valid[kc].sum() < max(_MIN_CAMERA_DETECTIONS, base_valid[kc].sum() // 3):
+                    new_valid[kc] = valid[kc]
+                    if drop_now is not None and drop_now[0] == kc:
+                        dropped[drop_now] = False
+                        dropped_images.pop()
+                        drop_now = None
+            if drop_now is None and np.array_equal(new_valid, valid):
+                break
+            valid = new_valid
+            lo = min(0.5 + 0.01 * (rounds - 1), 0.69)
+            report_progress(progress, lo,
+                            f"rejected {int((base_valid & ~valid).sum())} detections with RPE > "
+                            f"{threshold:.3f} px; adjusting again")  # fmt: skip
+            res = adjust(free, valid, res.cameras, res.poses, lo, lo + 0.01)
+        if (res.loss, res.loss_scale) != (loss, float(loss_scale)):
+            # Nothing (more) rejected after the Cauchy start: finish with the chosen loss.
+            res = adjust(free, valid, res.cameras, res.poses, 0.69, 0.7)
+    return res, free, valid, dropped_images, dropped, threshold
 
-    res, free, valid, dropped_images, dropped, threshold = fit_and_reject(models, aspects)
-    # Rejections piling up at the field's edge call for a richer model, not more rejection.
+
+def _fit_lens_model(adjust: _Adjust, res, init, base_valid, free, model_cams, *,
+                    outlier_threshold, max_iterations, cancel, progress) -> BundleResult:  # fmt: skip
+    """The pinhole result in; the lens model adjusted from it out: poses the central pinhole
+    fit left out resected, and poses found in a wrong minimum resected again."""
+    uv, points, names = adjust.uv, adjust.points, adjust.names
+    start = np.where(np.isfinite(res.poses), res.poses, init.poses)
+    for i in np.flatnonzero(~np.isfinite(res.poses).all(1) & base_valid.any(axis=(0, 2))):
+        # Left out of the central pinhole fit: resected with its camera instead of
+        # Zhang's start (whose principal distance the lens's edge distorts).
+        k = int(np.argmax(base_valid[:, i].sum(-1)))
+        p0 = _resect(res.cameras[k], np.where(base_valid[k, i, :, None], uv[k, i], np.nan),
+                     points)  # fmt: skip
+        if p0 is not None:
+            start[i] = p0
+    # At most 40 iterations before the poses are checked: a pose in a wrong minimum
+    # makes the rest crawl (measured: 100 iterations to 3.4 px, then 20 to 0.28 px).
+    res = adjust(free, base_valid, model_cams, start, 0.3, 0.4,
+                 max_iterations=min(max_iterations, 40))  # fmt: skip
+    # Poses in a wrong minimum, resected with the lens model, then to convergence.
+    poses_new, n_refreshed = _refresh_poses(res, uv, points, base_valid, outlier_threshold,
+                                            names, cancel)  # fmt: skip
+    if n_refreshed:
+        report_progress(progress, 0.4, f"{n_refreshed} grid pose(s) resected again with "
+                        "the adjusted cameras")  # fmt: skip
+    if n_refreshed or not res.converged:
+        res = adjust(free, base_valid, res.cameras, poses_new, 0.4, 0.5)
+    return res
+
+
+def _upgrade_models(fit, fitted, models, aspects, uv, base_valid, progress):
+    """A fit (`_fit_and_reject`'s tuple) in; (the fit again with richer models where the
+    rejections pile up at a camera's field edge, the upgrades as text) out (``models`` is
+    changed in place). At most three rounds."""
+    res, free, valid, dropped_images, dropped, threshold = fitted
     upgrades: list[str] = []
     for _ in range(3):
-        if distortion != "auto" or not reject_outliers:
-            break
         changed = False
         for k, cam in enumerate(res.cameras):
             richer = _richer(models[k])
@@ -428,14 +579,29 @@ def calibrate_observations(
                 changed = True
         if not changed:
             break
-        res, free, valid, dropped_images, dropped, threshold = fit_and_reject(models, aspects)
+        res, free, valid, dropped_images, dropped, threshold = fit(models, aspects)
+    return (res, free, valid, dropped_images, dropped, threshold), upgrades
+
+
+def _note_upgrades(selection, models) -> None:
+    """The model selection (or None) and the final models in; the selection's entries of
+    upgraded cameras changed in place to say so."""
     if selection is not None:
         for sel, m in zip(selection, models, strict=True):
             if sel["model"] != m:
                 sel["note"] = (sel.get("note") or "") + f"; upgraded to {m}: rejections " \
                     "clustered at the field's edge"  # fmt: skip
                 sel["model"] = m
-    # Images that the first labelling check dropped, judged again against the solved rig.
+
+
+def _readmit(adjust: _Adjust, obs, init, used, res, free, base_valid, valid, dropped, is_calib,
+             threshold, resolve_symmetry, skipped_list, dropped_images, progress):  # fmt: skip
+    """The fit in; images dropped by the labelling check or by rejection (and images with
+    too few points for a start of their own) judged against the solved rig, those that fit
+    taken back and the rig adjusted again. Out: (result, observations used, skipped list,
+    dropped images, readmitted [(k, i, why)]); ``adjust.uv``, ``base_valid``, ``valid`` and
+    ``dropped`` are updated in place."""
+    uv, points = adjust.uv, adjust.points
     readmitted: list[tuple[int, int, str]] = []
     # Images with too few points for a start of their own (4 to MIN_POINTS - 1, e.g. a
     # board mostly out of view) whose instant has a pose from the other cameras: judged like
@@ -468,12 +634,18 @@ def calibrate_observations(
             report_progress(progress, 0.7, f"{len(readmitted)} image(s) dropped by the labelling "
                             "check fit the solved rig; adjusting again with them")  # fmt: skip
             res = adjust(free, valid, res.cameras, poses_again, 0.7, 0.72)
-    rejected = base_valid & ~valid & ~dropped[..., None]
-    # The dots' perspective bias.
+    return res, used, skipped_list, dropped_images, readmitted
+
+
+def _perspective_bias(adjust: _Adjust, obs, res, free, valid, ellipse_correction):
+    """The fit in; (the fit, corrected for the dots' perspective bias and adjusted again
+    where that matters, the report's bias entry) out; ``adjust.uv`` is the corrected
+    detections then."""
     bias_info: dict = {"applicable": False}
     if obs.dot_diameter is not None and obs.dot_diameter > 0:
         radius = 0.5 * obs.dot_diameter
-        bias = np.stack([dot_centre_bias(c, res.poses, points, radius) for c in res.cameras])
+        bias = np.stack([dot_centre_bias(c, res.poses, adjust.points, radius)
+                         for c in res.cameras])  # fmt: skip
         bmag = np.linalg.norm(bias, axis=-1)
         bmax = float(np.nanmax(np.where(valid, bmag, np.nan)))
         brms = float(np.sqrt(np.nanmean(np.where(valid, bmag, np.nan) ** 2)))
@@ -483,26 +655,34 @@ def calibrate_observations(
         bias_info = {"applicable": True, "max_px": bmax, "rms_px": brms,
                      "noise_px": res.sigma0, "corrected": bool(apply)}  # fmt: skip
         if apply:
-            uv = np.where(np.isfinite(bias), uv - bias, uv)
+            adjust.uv = np.where(np.isfinite(bias), adjust.uv - bias, adjust.uv)
             res = adjust(free, valid, res.cameras, res.poses, 0.7, 0.8)
             bias_info["rms_rpe_after_px"] = res.rms
-    check_cancel(cancel)
-    _check_principal_distances(res, init)
-    cams_c1 = res.cameras
-    # Held-out instants: poses with the cameras fixed (needed for the bias and a single camera).
-    hold_names = tuple(names[i] for i in hold)
-    hold_fit = None
-    uv_hold = uv[:, hold].copy() if len(hold) else None
-    if len(hold):
-        report_progress(progress, 0.85, f"validating on {len(hold)} held-out instants")
-        hold_fit = _fit_poses(uv_hold, points, cams_c1, init.poses[hold], hold_names, cancel)
-        if bias_info.get("corrected"):
-            radius = 0.5 * obs.dot_diameter
-            hb = np.stack([dot_centre_bias(c, hold_fit.poses, points, radius) for c in cams_c1])
-            uv_hold = np.where(np.isfinite(hb), uv_hold - hb, uv_hold)
-            uv[:, hold] = uv_hold
-            hold_fit = _fit_poses(uv_hold, points, cams_c1, hold_fit.poses, hold_names, cancel)
-    # World frame.
+    return res, bias_info
+
+
+def _held_out_poses(uv, points, cams_c1, init, hold, hold_names, obs, bias_info, progress,
+                    cancel):  # fmt: skip
+    """The final cameras in; (the held-out instants' poses with the cameras fixed, or None,
+    their detections (bias-corrected as the adjustment's were), or None) out. The corrected
+    detections are also written into ``uv``."""
+    if not len(hold):
+        return None, None
+    uv_hold = uv[:, hold].copy()
+    report_progress(progress, 0.85, f"validating on {len(hold)} held-out instants")
+    hold_fit = _fit_poses(uv_hold, points, cams_c1, init.poses[hold], hold_names, cancel)
+    if bias_info.get("corrected"):
+        radius = 0.5 * obs.dot_diameter
+        hb = np.stack([dot_centre_bias(c, hold_fit.poses, points, radius) for c in cams_c1])
+        uv_hold = np.where(np.isfinite(hb), uv_hold - hb, uv_hold)
+        uv[:, hold] = uv_hold
+        hold_fit = _fit_poses(uv_hold, points, cams_c1, hold_fit.poses, hold_names, cancel)
+    return hold_fit, uv_hold
+
+
+def _world_transform(origin_grid, names, is_calib, res, hold, hold_fit) -> np.ndarray:
+    """The option in; the (4, 4) transform from camera 1's frame to the world frame out:
+    that instant's grid frame, or the identity."""
     T = np.eye(4)
     if origin_grid is not None:
         name = str(origin_grid)
@@ -514,69 +694,18 @@ def calibrate_observations(
         else:
             raise InputError(f"--origin-grid {name!r}: that instant was not usable")
         T = np.linalg.inv(_pose_transform(pose))
-    cams_w = tuple(_transform_camera(c, T) for c in cams_c1) if origin_grid else cams_c1
-    rig = CameraRig(cams_w)
-    validation = None
-    if len(hold) and nc >= 2 and used.grid_shape is not None:
-        # Held-out dots whose RPE marks them as outliers (as in the adjustment, but against
-        # the triangulation's RPE, which has 2 fewer degrees of freedom per 2n) are left out
-        # of the spacing.
-        validation = validate_holdout(rig, uv_hold, used.grid_shape, _pitch(obs), hold_names,
-                                      rpe_threshold=threshold if reject_outliers else None)
-    # Dot-size check: a wrong pitch or dot diameter shows as dots of the wrong size.
-    size_check = None
-    if measured_diameters is not None and obs.dot_diameter:
-        size_check = _dot_size_check(res, points, obs, measured_diameters, valid.any(-1))
-    final_uv = np.where(valid[..., None] | np.isin(np.arange(ni), hold)[None, :, None, None],
-                        uv, np.nan)  # fmt: skip
-    from wingdigitizer.calibration.report import build_report
+    return T
 
-    # Every rejected detection's RPE against the final solution, for the report's list.
+
+def _rpe_all(uv, points, res, free, base_valid, names) -> np.ndarray:
+    """The final solution in; every detection's RPE against it (C, I, N) out (NaN where none),
+    for the report's list of rejections."""
     problem = BundleProblem(uv, points, res.cameras, camera_free=free, valid=base_valid,
                             instant_names=names)  # fmt: skip
     with np.errstate(invalid="ignore"):
-        rpe_final = np.where(base_valid, np.linalg.norm(
+        return np.where(base_valid, np.linalg.norm(
             uv - problem.predicted(problem.pack(res.cameras, np.nan_to_num(res.poses))),
             axis=-1), np.nan)  # fmt: skip
-    report = build_report(
-        obs=obs,
-        used=used,
-        init=init,
-        result=res,
-        rig=rig,
-        distortion=_model_label(models) if distortion == "auto" else distortion,
-        valid=valid,
-        base_valid=base_valid,
-        rejected=rejected,
-        threshold=threshold if reject_outliers else None,
-        skipped=skipped_list,
-        dropped=dropped_images,
-        hold=hold,
-        hold_fit=hold_fit,
-        validation=validation,
-        bias=bias_info,
-        size_check=size_check,
-        origin_grid=origin_grid,
-        input_description=input_description,
-        loss=loss,
-        aspect=aspect if distortion != "auto" else any(aspects),
-        readmitted=readmitted,
-        per_camera_models=list(zip(used.camera_names, models, aspects, strict=True)),
-        model_selection=selection,
-        rpe_all=rpe_final,
-    )
-    if reject_outliers and np.isfinite(threshold):
-        report["outliers"]["robust_sigma_px"] = threshold / outlier_threshold
-        report["outliers"]["rule"] = (
-            f"RPE above {outlier_threshold:g} robust standard deviations (sigma = median RPE "
-            "/ sqrt(2 ln 2) over every detection of the images kept, the chosen model's "
-            "residuals)")  # fmt: skip
-    report["outliers"]["model_upgrades"] = upgrades
-    rig = CameraRig(cams_w, report=report)
-    report_progress(progress, 1.0, "calibration done")
-    return CalibrationResult(rig=rig, report=report, bundle=res,
-                             observations=used.with_uv(final_uv), validation=validation,
-                             world_transform=T)  # fmt: skip
 
 
 #: A dropped image is re-admitted when this fraction of its points fits the solved rig.
