@@ -45,6 +45,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -120,6 +121,8 @@ class _SymFactor:
     """
 
     def __init__(self, M: np.ndarray) -> None:
+        self.chol: Any  # cho_factor's (c, lower) pair (scipy's stubs say an array), or None
+        self.eig: tuple[np.ndarray, np.ndarray] | None
         try:
             self.chol = cho_factor(M, check_finite=False)
             self.eig = None
@@ -135,6 +138,7 @@ class _SymFactor:
     def solve(self, b: np.ndarray) -> np.ndarray:
         if self.chol is not None:
             return cho_solve(self.chol, b, check_finite=False)
+        assert self.eig is not None  # set whenever the Cholesky factor is not
         w, Q = self.eig
         return Q @ ((Q.T @ b) / (w[:, None] if b.ndim == 2 else w))
 
@@ -289,7 +293,7 @@ class BundleProblem:
         points: np.ndarray,
         cameras: Sequence[Camera],
         *,
-        camera_free: np.ndarray,
+        camera_free: np.ndarray | Sequence[np.ndarray],
         pose_free: np.ndarray | None = None,
         valid: np.ndarray | None = None,
         instant_names: Sequence[str] | None = None,
@@ -310,24 +314,24 @@ class BundleProblem:
         self.n_cameras, self.n_instants, self.n_points = nc, ni, npts
         self.n_cam_params = np.array([c.n_params for c in self.cameras], int)
         self.cam_offsets = np.concatenate([[0], np.cumsum(self.n_cam_params)])
-        if isinstance(camera_free, np.ndarray) and camera_free.ndim == 2:
-            camera_free = list(camera_free)
-        if len(camera_free) != nc:
-            raise InputError(f"bundle adjustment: camera_free has {len(camera_free)} rows for "
+        rows = list(camera_free) if isinstance(camera_free, np.ndarray) and camera_free.ndim == 2 \
+            else camera_free  # fmt: skip
+        if len(rows) != nc:
+            raise InputError(f"bundle adjustment: camera_free has {len(rows)} rows for "
                              f"{nc} cameras")  # fmt: skip
-        camera_free = [np.asarray(f, dtype=bool).reshape(-1) for f in camera_free]
-        for c, f in zip(self.cameras, camera_free, strict=True):
+        free_rows = [np.asarray(f, dtype=bool).reshape(-1) for f in rows]
+        for c, f in zip(self.cameras, free_rows, strict=True):
             if f.size != c.n_params:
                 raise InputError(f"bundle adjustment: camera {c.name!r} has {c.n_params} "
                                  f"parameters ({', '.join(c.param_names)}); camera_free gives "
                                  f"{f.size}")  # fmt: skip
         pose_free = np.ones(ni, bool) if pose_free is None else np.asarray(pose_free, bool)
         pose_free = pose_free & self.valid.any(axis=(0, 2))  # an unseen instant has no pose
-        self.camera_free = camera_free
+        self.camera_free = free_rows
         self.pose_free = pose_free
-        self.free = np.concatenate(camera_free + [np.repeat(pose_free, 6)])
+        self.free = np.concatenate(free_rows + [np.repeat(pose_free, 6)])
         self.free_index = np.flatnonzero(self.free)
-        self.free_cam_index = np.flatnonzero(np.concatenate(camera_free))
+        self.free_cam_index = np.flatnonzero(np.concatenate(free_rows))
         self.free_instants = np.flatnonzero(pose_free)
         names = instant_names if instant_names is not None else [
             f"inst{i + 1}" for i in range(ni)

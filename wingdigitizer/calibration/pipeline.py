@@ -920,6 +920,7 @@ def _check_principal_distances(res: BundleResult, init: InitialEstimate) -> None
 
 def _pitch(obs: TargetObservations) -> float:
     """Nominal pitch of a grid's points (mm) from their coordinates."""
+    assert obs.grid_shape is not None  # only grids (whose points are rows x cols) get here
     rows, cols = obs.grid_shape
     p = obs.points
     return float(p[1, 0] - p[0, 0]) if cols > 1 else float(p[cols, 1] - p[0, 1])
@@ -993,6 +994,7 @@ def calibrate_points(
         raise InputError("--points needs --pitch MM (the spacing of rows and columns)")
     obs = read_points_table(table, image_sizes, pitch=pitch, grid_shape=grid_shape,
                             dot_diameter=dot_diameter)  # fmt: skip
+    assert obs.grid_shape is not None  # a table read with a pitch is a grid's
     desc = {"kind": "points table", "file": str(table), "pitch_mm": pitch,
             "grid": list(obs.grid_shape)}  # fmt: skip
     return calibrate_observations(obs, input_description=desc, progress=progress, cancel=cancel,
