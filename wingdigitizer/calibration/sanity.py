@@ -64,8 +64,8 @@ def absurd_reasons(report: dict) -> list[str]:
                    f"--wand-length ({wl.get('given_mm', 0):.4g} mm given, "
                    f"{wl.get('mean_mm') or float('nan'):.4g} mm found), wrong --units, or "
                    "the wand's ends mixed up")  # fmt: skip
-    v = report.get("validation") or {}
-    e3, ex = v.get("rms_3d_error_mm"), v.get("expected_3d_error_mm")
+    validation = report.get("validation") or {}
+    e3, ex = validation.get("rms_3d_error_mm"), validation.get("expected_3d_error_mm")
     if e3 is not None and ex is not None and ex > 0 and e3 > MAX_3D_OVER_EXPECTED * ex:
         out.append(f"the control points' 3D error ({e3:.3g} mm RMS) is {e3 / ex:.0f} times what "
                    f"their RPE implies ({ex:.3g} mm): the cameras fit the images but not the "

@@ -343,8 +343,10 @@ def worker_pool(opts: TrackOptions):
     nice = max(0, int(opts.thread_nice))
     if n == 1 and nice == 0:
         return None
-    return ThreadPoolExecutor(n, thread_name_prefix="tracking", initializer=(
-        _lower_this_thread_priority if nice else None), initargs=(nice,) if nice else ())
+    if nice:
+        return ThreadPoolExecutor(n, thread_name_prefix="tracking",
+                                  initializer=_lower_this_thread_priority, initargs=(nice,))
+    return ThreadPoolExecutor(n, thread_name_prefix="tracking")
 
 
 class single_threaded_opencv:
