@@ -84,3 +84,27 @@ def test_predictive_through_a_corpus_beat():
     assert res["recall_1px"] >= 0.9  # measured 0.924
     assert res["median_px"] <= 0.2  # measured 0.036 px
     assert res["unflagged_wrong_frac"] <= 0.06  # measured 0.036 (goal 0.005: not met)
+
+
+def test_flag_reasons_reach_the_review_queue(hoverfly_run, qtbot):
+    """The reasons stay with the session's flagged observations (while unchanged) and the
+    outliers panel shows them beside "(tracker)"."""
+    from wingdigitizer.gui.outliers_panel import OutliersPanel
+    from wingdigitizer.tracking import session_flag_reasons
+
+    seq, s, rep, _ = hoverfly_run
+    why = session_flag_reasons(s)
+    k = int(np.flatnonzero(rep.flagged_mask)[0])
+    key = (int(rep.cameras[k]), int(rep.frames[k]), int(rep.points[k]))
+    assert why[key] == rep.reasons[k]
+    assert len(why) <= int(rep.flagged_mask.sum())
+    queue = [o for o in s.outliers(compute=False) if (o.camera, o.frame, o.point) in why]
+    assert queue
+    panel = OutliersPanel()
+    qtbot.addWidget(panel)
+    panel.set_queue(queue, s.point_names, s.camera_names, reasons=why)
+    o = queue[0]
+    assert panel.table.item(0, 3).text().endswith(f"(tracker) {why[(o.camera, o.frame, o.point)]}")
+    # Changed by hand: no longer the tracker's, no reason.
+    s.set_many([key[2]], [key[0]], [key[1]], [[1.0, 1.0]], provenance="manual")
+    assert key not in session_flag_reasons(s)

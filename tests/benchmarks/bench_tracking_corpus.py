@@ -163,6 +163,8 @@ def main(argv=None) -> int:
     for name in a.names.split(","):
         for seed in [int(x) for x in a.seeds.split(",")]:
             seq, t_load = get_sequence(name, seed, a.scale, a.frames, root)
+            print(f"# {name} seed {seed}: rendered or found and read in {t_load:.1f} s "
+                  f"(load average {os.getloadavg()[0]:.1f})", flush=True)  # fmt: skip
             for m in a.methods.split(","):
                 r = METHODS[m](seq)
                 print(f"{name:20s} {seed:4d} {m:10s} {r['recall_1px']:8.3f} {r['median_px']:7.3f} "

@@ -189,7 +189,10 @@ class FramePanels(QtCore.QObject):
         cur = panel.current()
         keep = (cur.frame, cur.point, cur.camera) if cur is not None else None
         row, self._outlier_keep_row = self._outlier_keep_row, -1
-        panel.set_queue(queue, s.point_names, s.camera_names, keep=keep)
+        from wingdigitizer.tracking.common import session_flag_reasons
+
+        panel.set_queue(queue, s.point_names, s.camera_names, keep=keep,
+                        reasons=session_flag_reasons(s))  # fmt: skip
         if row >= 0 and queue and panel.current() is None:
             panel.choose(min(row, len(queue) - 1))  # work on through the queue
         self._refresh_overlays()  # flags may have changed (an accept elsewhere in this frame)

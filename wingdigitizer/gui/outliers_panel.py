@@ -23,10 +23,13 @@ from wingdigitizer.gui import frame_numbers
 MAX_ROWS = 2000
 
 
-def _flag_text(o: Outlier) -> str:
-    """The last column: the RPE, and "(tracker)" for a tracker's flag (RPE may be unknown)."""
+def _flag_text(o: Outlier, why: str = "") -> str:
+    """The last column: the RPE, and "(tracker)" for a tracker's flag (RPE may be unknown),
+    with the tracker's reason where it gave one."""
     rpe = "-" if o.rpe != o.rpe else f"{o.rpe:.2f}"
-    return f"{rpe} (tracker)" if getattr(o, "reason", "rpe") == "tracking" else rpe
+    if getattr(o, "reason", "rpe") != "tracking":
+        return rpe
+    return f"{rpe} (tracker) {why}" if why else f"{rpe} (tracker)"
 
 
 class OutliersPanel(QtWidgets.QWidget):
@@ -113,8 +116,12 @@ class OutliersPanel(QtWidgets.QWidget):
         point_names,
         camera_names,
         keep: tuple[int, int, int] | None = None,
+        reasons: dict | None = None,
     ) -> None:
-        """Show ``queue``; re-select the entry ``keep`` = (frame, point, camera) if still there."""
+        """Show ``queue``; re-select the entry ``keep`` = (frame, point, camera) if still there.
+        ``reasons``: {(camera, frame, point): why} of the tracker's flags
+        (`wingdigitizer.tracking.session_flag_reasons`), shown with them."""
+        reasons = reasons or {}
         self._updating = True
         try:
             self._queue = list(queue)
@@ -127,7 +134,7 @@ class OutliersPanel(QtWidgets.QWidget):
                     str(frame_numbers.shown(o.frame)),
                     point_names[o.point] if o.point < len(point_names) else str(o.point),
                     camera_names[o.camera],
-                    _flag_text(o),
+                    _flag_text(o, reasons.get((o.camera, o.frame, o.point), "")),
                 )
                 for col, text in enumerate(cells):
                     item = self.table.item(r, col)
@@ -137,6 +144,7 @@ class OutliersPanel(QtWidgets.QWidget):
                     item.setText(text)
                     if col == 3:
                         item.setForeground(bad)
+                        item.setToolTip(text)
             n = len(self._queue)
             more = f" (first {MAX_ROWS} shown)" if n > MAX_ROWS else ""
             self.count.setText(

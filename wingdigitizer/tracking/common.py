@@ -34,7 +34,8 @@ from wingdigitizer.digitize.observations import Provenance, Review
 from wingdigitizer.errors import Cancelled, InputError
 
 __all__ = ["FrameProvider", "ArrayFrames", "TrackOptions", "TrackReport", "TrackingCancelled",
-           "open_session_frames", "ReadAhead", "session_scores", "parse_frame_range", "apply_report"]  # fmt: skip
+           "open_session_frames", "ReadAhead", "session_scores", "session_flag_reasons",
+           "parse_frame_range", "apply_report"]  # fmt: skip
 
 #: Provenances a tracker may replace without being asked.
 REPLACEABLE = (Provenance.NONE, Provenance.TRACKED, Provenance.PREDICTED, Provenance.INTERPOLATED)
@@ -365,7 +366,37 @@ def apply_report(session, report: TrackReport) -> int:
     for c, f, p, sc in zip(report.cameras.tolist(), report.frames.tolist(),
                            report.points.tolist(), report.score.tolist(), strict=True):  # fmt: skip
         store[(c, f, p)] = (float(xy[c, f, p, 0]), float(xy[c, f, p, 1]), sc)
+    _remember_reasons(session, report)
     return changed
+
+
+# Why tracked observations were flagged, per session (like the scores: not saved in the
+# project file; valid while the observation is the tracker's, unchanged and still flagged).
+_REASONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _remember_reasons(session, report: TrackReport) -> None:
+    if len(report.reasons) != len(report.cameras):
+        return
+    store = _REASONS.setdefault(session, {})
+    xy = session.xy
+    for k in np.flatnonzero(report.flagged_mask):
+        c, f, p = int(report.cameras[k]), int(report.frames[k]), int(report.points[k])
+        store[(c, f, p)] = (float(xy[c, f, p, 0]), float(xy[c, f, p, 1]), report.reasons[k])
+
+
+def session_flag_reasons(session) -> dict[tuple[int, int, int], str]:
+    """Why the tracker flagged each of the session's flagged tracked observations still as it
+    placed them: {(camera, frame, point): reason} (the review queue shows them)."""
+    raw = _REASONS.get(session, {})
+    out = {}
+    xy, prov, rev = session.xy, session.provenance, session.review
+    for (c, f, p), (x, y, why) in raw.items():
+        if (c < xy.shape[0] and f < xy.shape[1] and p < xy.shape[2] and why
+                and prov[c, f, p] == Provenance.TRACKED and rev[c, f, p] == Review.FLAGGED
+                and xy[c, f, p, 0] == x and xy[c, f, p, 1] == y):  # fmt: skip
+            out[(c, f, p)] = why
+    return out
 
 
 def robust_triangulate(rig, uv: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
