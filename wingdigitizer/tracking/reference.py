@@ -214,7 +214,8 @@ _EDGE_FLAG = 0.25
 #: A match is dropped where the frame's own surface says it is seen more edge-on than this.
 _EDGE_DROP = 0.17
 #: The guide further off the reference beat's sphere about the hinge than this many times
-#: the reference's own RMS distance from it: the prediction is off (the body moved).
+#: the reference's own RMS distance from it (and than 1% of the sphere's radius): the
+#: prediction is off (the body moved).
 _GUIDE_OFF = 8.0
 #: Reference frames either side of the closest one whose templates compete on viewing
 #: direction.
@@ -645,7 +646,10 @@ def _predict(ctx: dict, f: int, counts: dict):
         off = rad_now / max(np.linalg.norm(rad_now), 1e-12) * (np.linalg.norm(rad_now)
                                                                 - np.linalg.norm(gi - H))  # fmt: skip
     off_mm = float(np.linalg.norm(off))
-    guide_off = off_mm > _GUIDE_OFF * gs["spread"] + 1e-9 if np.isfinite(gs["spread"]) else False
+    guide_off = False
+    if gs["sphere"] is not None and np.isfinite(gs["spread"]):
+        # (at least 1% of the hinge-to-guide distance: a guide on an exact sphere has no spread)
+        guide_off = off_mm > max(_GUIDE_OFF * gs["spread"], 0.01 * gs["sphere"][1])
     doff = np.nan_to_num(np.linalg.norm(rig.project(X + off @ Rb.T) - uv, axis=-1))
     uv1, uv2 = rig.project(world(X1)), rig.project(world(X2))
     uvn = rig.project(Xc @ Rb.T + tb)
