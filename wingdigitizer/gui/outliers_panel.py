@@ -23,18 +23,20 @@ from wingdigitizer.gui import frame_numbers
 MAX_ROWS = 2000
 
 
-def _flag_text(o: Outlier) -> str:
+def _flag_text(o: Outlier, why: str = "") -> str:
     """The last column: the residual, "vs others" where it is the leave-one-camera-out one
     (the Selected point panel's column of that name; its RPE column is the all-camera RPE),
-    "(tracker)" for a tracker's flag and "(outline)" for an outline match's (RPE may be
-    unknown)."""
+    "(tracker)" for a tracker's flag, with the tracker's reason where it gave one, and
+    "(outline)" for an outline match's (RPE may be unknown)."""
     rpe = "-" if o.rpe != o.rpe else f"{o.rpe:.2f}"
     if getattr(o, "others", False):
         rpe += " vs others"
     reason = getattr(o, "reason", "rpe")
     if reason.startswith("outline: "):  # an outline match's flag (the reason in the tooltip)
         return f"{rpe} (outline)"
-    return f"{rpe} (tracker)" if reason == "tracking" else rpe
+    if reason != "tracking":
+        return rpe
+    return f"{rpe} (tracker) {why}" if why else f"{rpe} (tracker)"
 
 
 def _flag_tip(o: Outlier) -> str:
@@ -134,8 +136,12 @@ class OutliersPanel(QtWidgets.QWidget):
         point_names,
         camera_names,
         keep: tuple[int, int, int] | None = None,
+        reasons: dict | None = None,
     ) -> None:
-        """Show ``queue``; re-select the entry ``keep`` = (frame, point, camera) if still there."""
+        """Show ``queue``; re-select the entry ``keep`` = (frame, point, camera) if still there.
+        ``reasons``: {(camera, frame, point): why} of the tracker's flags
+        (`wingdigitizer.tracking.session_flag_reasons`), shown with them."""
+        reasons = reasons or {}
         self._updating = True
         try:
             self._queue = list(queue)
@@ -148,7 +154,7 @@ class OutliersPanel(QtWidgets.QWidget):
                     str(frame_numbers.shown(o.frame)),
                     point_names[o.point] if o.point < len(point_names) else str(o.point),
                     camera_names[o.camera],
-                    _flag_text(o),
+                    _flag_text(o, reasons.get((o.camera, o.frame, o.point), "")),
                 )
                 for col, text in enumerate(cells):
                     item = self.table.item(r, col)
@@ -159,7 +165,8 @@ class OutliersPanel(QtWidgets.QWidget):
                     if col == 3:
                         item.setForeground(bad)
                         why = getattr(o, "reason", "rpe")
-                        item.setToolTip(why[9:] if why.startswith("outline: ") else _flag_tip(o))
+                        item.setToolTip(why[9:] if why.startswith("outline: ") else
+                                        text if why == "tracking" else _flag_tip(o))  # fmt: skip
             n = len(self._queue)
             more = f" (first {MAX_ROWS} shown)" if n > MAX_ROWS else ""
             self.count.setText(
