@@ -22,8 +22,13 @@ TEST_FRAMES = 30
 
 
 @functools.cache
-def corpus_sequence(name: str, seed: int = 0, frames: int = TEST_FRAMES,
-                    scale: float = TEST_SCALE, images: bool = True) -> _corpus.CorpusSequence:  # fmt: skip
+def corpus_sequence(
+    name: str,
+    seed: int = 0,
+    frames: int = TEST_FRAMES,
+    scale: float = TEST_SCALE,
+    images: bool = True,
+) -> _corpus.CorpusSequence:
     """`corpus.render` in memory, once per argument set in this process (``images=False``:
     the truth only, ~0.5 s)."""
     return _corpus.render(name, seed=seed, frames=frames, scale=scale, images=images)

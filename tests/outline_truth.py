@@ -47,8 +47,9 @@ def _segment_hits(curve: np.ndarray, poly: np.ndarray):
     return pts, ang
 
 
-def true_crossing(rig: CameraRig, i: int, uv_i: np.ndarray, k: int, outline_uv_k: np.ndarray,
-                  near: np.ndarray) -> tuple[np.ndarray, float]:
+def true_crossing(
+    rig: CameraRig, i: int, uv_i: np.ndarray, k: int, outline_uv_k: np.ndarray, near: np.ndarray
+) -> tuple[np.ndarray, float]:
     """Where the epipolar curve of ``uv_i`` (camera i) crosses the true outline in camera k.
 
     ``outline_uv_k`` is the projected dense outline (n, 2); of several crossings, the one
@@ -69,7 +70,7 @@ def true_crossing(rig: CameraRig, i: int, uv_i: np.ndarray, k: int, outline_uv_k
     cidx = np.flatnonzero(csel)
     if len(cidx) < 2:
         return np.full(2, np.nan), float("nan")
-    c = curve[max(cidx.min() - 1, 0): cidx.max() + 2]
+    c = curve[max(cidx.min() - 1, 0) : cidx.max() + 2]
     pts, ang = _segment_hits(c, poly[lo:hi])
     if len(pts) == 0:
         return np.full(2, np.nan), float("nan")
@@ -82,8 +83,9 @@ def point_polyline_distance(X: np.ndarray, poly: np.ndarray) -> float:
     a = poly
     b = np.roll(poly, -1, axis=0)
     ab = b - a
-    t = np.clip(np.einsum("ij,ij->i", X - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab),
-                                                            1e-300), 0, 1)  # fmt: skip
+    t = np.clip(
+        np.einsum("ij,ij->i", X - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0, 1
+    )
     return float(np.min(np.linalg.norm(a + t[:, None] * ab - X, axis=1)))
 
 

@@ -50,15 +50,27 @@ def fill_exact(layer: np.ndarray, poly: np.ndarray) -> None:
     roi = layer[y0 : y1 + 1, x0 : x1 + 1]
     np.maximum(roi, small, out=roi)
 
+
 KINDS = ("vein", "band", "bare")
 
 
 class MarginRenderer(SceneRenderer):
     """`SceneRenderer` with the membrane filled to the outline and a chosen margin kind."""
 
-    def __init__(self, scene, rig, kind: str = "band", *, noise_sigma: float = 1.5,
-                 membrane: float = 0.65, band_mm: float = 1.5, band: float = 0.55,
-                 vein_offsets_mm=(0.5, 0.9), psf_px: float = 0.6, seed: int | None = None):  # fmt: skip
+    def __init__(
+        self,
+        scene,
+        rig,
+        kind: str = "band",
+        *,
+        noise_sigma: float = 1.5,
+        membrane: float = 0.65,
+        band_mm: float = 1.5,
+        band: float = 0.55,
+        vein_offsets_mm=(0.5, 0.9),
+        psf_px: float = 0.6,
+        seed: int | None = None,
+    ):
         if kind not in KINDS:
             raise ValueError(kind)
         style = replace(RenderStyle(), noise_sigma=noise_sigma, membrane=membrane)
@@ -77,11 +89,11 @@ class MarginRenderer(SceneRenderer):
         for frac in (1.0, 0.45):
             d = self.band_mm * frac
             inner = np.minimum(le + d, sc.trailing_edge(s) - 0.2)
-            self._band_wing.append(np.concatenate([np.stack([s, le], -1),
-                                                   np.stack([s, inner], -1)[::-1]]))  # fmt: skip
+            self._band_wing.append(
+                np.concatenate([np.stack([s, le], -1), np.stack([s, inner], -1)[::-1]])
+            )
         s2 = np.linspace(0.03, 0.9, 80) * sc.span
-        self._par_wing = [np.stack([s2, sc.leading_edge(s2) + o], -1)
-                          for o in self.vein_offsets_mm]  # fmt: skip
+        self._par_wing = [np.stack([s2, sc.leading_edge(s2) + o], -1) for o in self.vein_offsets_mm]
 
     def render(self, frame, camera=0, *, geometry=None, noise=True):
         k = self.rig.index(camera)
@@ -89,8 +101,9 @@ class MarginRenderer(SceneRenderer):
         st = self.style
         sc = self.scene
         w, h = cam.image_size
-        outline = cam.project(sc.wing_surface(frame, self._outline_wing[:, 0],
-                                              self._outline_wing[:, 1]))  # fmt: skip
+        outline = cam.project(
+            sc.wing_surface(frame, self._outline_wing[:, 0], self._outline_wing[:, 1])
+        )
         img = self._bg[k].copy()
         factor = np.ones((h, w), np.float32)
         layer = np.zeros((h, w), np.uint8)
@@ -102,7 +115,7 @@ class MarginRenderer(SceneRenderer):
             return layer
 
         def lut(t):
-            return (1.0 - (1.0 - t) * layer.astype(np.float32) / 255.0)
+            return 1.0 - (1.0 - t) * layer.astype(np.float32) / 255.0
 
         poly_layer(outline)
         factor *= lut(st.membrane)
@@ -114,14 +127,22 @@ class MarginRenderer(SceneRenderer):
                 layer[:] = 0
                 p = cam.project(sc.wing_surface(frame, pw[:, 0], pw[:, 1]))
                 if np.isfinite(p).all():
-                    cv2.polylines(layer, [np.round(p * 16).astype(np.int32)], False, 255, 1,
-                                  cv2.LINE_AA, 4)  # fmt: skip
+                    cv2.polylines(
+                        layer, [np.round(p * 16).astype(np.int32)], False, 255, 1, cv2.LINE_AA, 4
+                    )
                 factor *= lut(0.5)
         elif self.kind == "vein":
             layer[:] = 0
             if np.isfinite(outline).all():
-                cv2.polylines(layer, [np.round(outline * 16).astype(np.int32)], True, 255,
-                              st.outline_px, cv2.LINE_AA, 4)  # fmt: skip
+                cv2.polylines(
+                    layer,
+                    [np.round(outline * 16).astype(np.int32)],
+                    True,
+                    255,
+                    st.outline_px,
+                    cv2.LINE_AA,
+                    4,
+                )
             factor *= lut(st.vein)
         # Markers and body as the base renderer draws them (dark dots; the body silhouette).
         g = self.frame_geometry(frame)
@@ -181,8 +202,11 @@ def corpus_clicks(seq, renderer):
     """A truth function for `evaluate` on a corpus sequence (`wingdigitizer.synthetic.corpus`):
     the analytic outline's samples (``truth["outline_uv"]``) and the outline as drawn."""
     tr = seq.truth
-    wing_xy = tr["outline_wing"] if "outline_wing" in tr else seq.scene.outline_wing(
-        tr["outline_uv"].shape[2])  # fmt: skip
+    wing_xy = (
+        tr["outline_wing"]
+        if "outline_wing" in tr
+        else seq.scene.outline_wing(tr["outline_uv"].shape[2])
+    )
 
     def clicks(frame: int, ref: int, n: int):
         uv = tr["outline_uv"][:, frame]
@@ -194,8 +218,18 @@ def corpus_clicks(seq, renderer):
     return clicks
 
 
-def evaluate(renderer, frames, ref: int, matcher, *, backgrounds=None, n_points: int = 10,
-             click_noise_px: float = 0.0, rng=None, clicks=None):  # fmt: skip
+def evaluate(
+    renderer,
+    frames,
+    ref: int,
+    matcher,
+    *,
+    backgrounds=None,
+    n_points: int = 10,
+    click_noise_px: float = 0.0,
+    rng=None,
+    clicks=None,
+):
     """Clicks on the true outline in camera ``ref`` on each frame, matched into the others.
 
     ``clicks(frame, ref, n)`` gives the truth (default `outline_clicks` of the renderer's
@@ -213,8 +247,10 @@ def evaluate(renderer, frames, ref: int, matcher, *, backgrounds=None, n_points:
     scene = renderer.scene
     rng = rng or np.random.default_rng(0)
     if clicks is None:
+
         def clicks(frame, ref, n):
             return outline_clicks(scene, rig, frame, ref, n)
+
     err, flagged, found, angle, snap, refused, d3 = [], [], [], [], [], [], []
     why: list[str] = []
     for frame in frames:
@@ -232,23 +268,36 @@ def evaluate(renderer, frames, ref: int, matcher, *, backgrounds=None, n_points:
                 continue
             refused.append(False)
             snap.append(float(np.linalg.norm(res.views[ref].xy - uv[ref, p])))
-            d3.append(point_polyline_distance(res.X, dense) if np.isfinite(res.X).all()
-                      else np.nan)  # fmt: skip
+            d3.append(point_polyline_distance(res.X, dense) if np.isfinite(res.X).all() else np.nan)
             for k in range(rig.n_cameras):
                 if k == ref:
                     continue
                 xy_t, ang = true_crossing(rig, ref, res.views[ref].xy, k, duv[k], uv[k, p])
                 v = res.views[k]
-                err.append(float(np.linalg.norm(v.xy - xy_t)) if v.found and np.isfinite(
-                    xy_t).all() else np.inf)  # fmt: skip
+                err.append(
+                    float(np.linalg.norm(v.xy - xy_t))
+                    if v.found and np.isfinite(xy_t).all()
+                    else np.inf
+                )
                 flagged.append(bool(v.flag) or not v.found)
-                why.append(" ".join(v.flag.split()[:3]) if v.flag else ("" if v.found
-                                                                        else "no match"))
+                why.append(
+                    " ".join(v.flag.split()[:3]) if v.flag else ("" if v.found else "no match")
+                )
                 found.append(v.found)
                 angle.append(ang)
-    return {k: np.array(v) for k, v in dict(err=err, flagged=flagged, found=found, angle=angle,
-                                            snap=snap, refused=refused, d3=d3,
-                                            why=why).items()}
+    return {
+        k: np.array(v)
+        for k, v in dict(
+            err=err,
+            flagged=flagged,
+            found=found,
+            angle=angle,
+            snap=snap,
+            refused=refused,
+            d3=d3,
+            why=why,
+        ).items()
+    }
 
 
 def summary(r) -> dict:
@@ -258,11 +307,14 @@ def summary(r) -> dict:
         "views": int(len(r["err"])),
         "within_0.5": float(np.mean(r["err"][trusted] < 0.5)) if trusted.any() else float("nan"),
         "flagged": float(np.mean(r["flagged"])) if len(r["flagged"]) else float("nan"),
-        "d3_median_um": float(np.nanmedian(r["d3"]) * 1e3) if np.isfinite(r["d3"]).any()
+        "d3_median_um": float(np.nanmedian(r["d3"]) * 1e3)
+        if np.isfinite(r["d3"]).any()
         else float("nan"),
-        "snap_median_px": float(np.nanmedian(r["snap"])) if np.isfinite(r["snap"]).any()
+        "snap_median_px": float(np.nanmedian(r["snap"]))
+        if np.isfinite(r["snap"]).any()
         else float("nan"),
         "refused": int(np.sum(r["refused"])),
         "flagged_steep": float(np.mean(r["flagged"][r["angle"] >= 15]))
-        if (r["angle"] >= 15).any() else float("nan"),
+        if (r["angle"] >= 15).any()
+        else float("nan"),
     }

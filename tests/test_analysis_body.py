@@ -20,8 +20,11 @@ from wingdigitizer.synthetic.wing_points import digitized_layout, digitized_posi
 # Body points in the scene's (tethered) frame: x forward, y left, z up; mid(antennae base,
 # labrum tip) lies on the x axis ahead of the abdomen tip, the antennae base dorsal, 4 mm
 # from the labrum tip (a locust's head; the bank and z_b rest on that distance).
-BODY_POINTS = {"antennae_base": (20.0, 0.0, 2.0), "labrum_tip": (20.0, 0.0, -2.0),
-               "abdomen_tip": (-30.0, 0.0, 0.0)}  # fmt: skip
+BODY_POINTS = {
+    "antennae_base": (20.0, 0.0, 2.0),
+    "labrum_tip": (20.0, 0.0, -2.0),
+    "abdomen_tip": (-30.0, 0.0, 0.0),
+}
 
 
 def _rot(yaw, pitch, bank):
@@ -29,12 +32,30 @@ def _rot(yaw, pitch, bank):
     y, p, b = (np.radians(np.asarray(a, float)) for a in (yaw, pitch, bank))
     cy, sy, cp, sp, cb, sb = np.cos(y), np.sin(y), np.cos(p), np.sin(p), np.cos(b), np.sin(b)
     one, zero = np.ones_like(y), np.zeros_like(y)
-    Rz = np.stack([np.stack([cy, -sy, zero], -1), np.stack([sy, cy, zero], -1),
-                   np.stack([zero, zero, one], -1)], -2)  # fmt: skip
-    Ry = np.stack([np.stack([cp, zero, -sp], -1), np.stack([zero, one, zero], -1),
-                   np.stack([sp, zero, cp], -1)], -2)  # Ry(-pitch)  # fmt: skip
-    Rx = np.stack([np.stack([one, zero, zero], -1), np.stack([zero, cb, -sb], -1),
-                   np.stack([zero, sb, cb], -1)], -2)  # fmt: skip
+    Rz = np.stack(
+        [
+            np.stack([cy, -sy, zero], -1),
+            np.stack([sy, cy, zero], -1),
+            np.stack([zero, zero, one], -1),
+        ],
+        -2,
+    )
+    Ry = np.stack(
+        [
+            np.stack([cp, zero, -sp], -1),
+            np.stack([zero, one, zero], -1),
+            np.stack([sp, zero, cp], -1),
+        ],
+        -2,
+    )  # Ry(-pitch)
+    Rx = np.stack(
+        [
+            np.stack([one, zero, zero], -1),
+            np.stack([zero, cb, -sb], -1),
+            np.stack([zero, sb, cb], -1),
+        ],
+        -2,
+    )
     return Rz @ Ry @ Rx
 
 
@@ -59,11 +80,18 @@ def free_flight(n_beats=4, seed=0):
 
 def _wing(scene, **extra):
     lay = digitized_layout(scene)
-    d = {"name": "hindwing", "side": "right", "root": "root", "tip": "tip",
-         "leading_edge": list(lay["leading_edge"]), "trailing_edge": list(lay["trailing_edge"]),
-         "veins": [list(v) for v in lay["veins"]], "surface": list(lay["surface"]),
-         "chordlines": "parallel-to-sagittal-plane",
-         "body": {k: k for k in BODY_POINTS}}  # fmt: skip
+    d = {
+        "name": "hindwing",
+        "side": "right",
+        "root": "root",
+        "tip": "tip",
+        "leading_edge": list(lay["leading_edge"]),
+        "trailing_edge": list(lay["trailing_edge"]),
+        "veins": [list(v) for v in lay["veins"]],
+        "surface": list(lay["surface"]),
+        "chordlines": "parallel-to-sagittal-plane",
+        "body": {k: k for k in BODY_POINTS},
+    }
     d.update(extra)
     return wing_definition_from_dict(d)
 
@@ -119,8 +147,10 @@ def test_free_flight_body_and_t_hat_at_03_px():
     b = r.body
     ok = b.valid
     assert ok.all()
-    e = [np.sqrt(np.mean(wrap_deg(m - t)[ok] ** 2)) for m, t in
-         ((b.pitch_deg, pitch), (b.yaw_deg, yaw), (b.bank_deg, bank))]  # fmt: skip
+    e = [
+        np.sqrt(np.mean(wrap_deg(m - t)[ok] ** 2))
+        for m, t in ((b.pitch_deg, pitch), (b.yaw_deg, yaw), (b.bank_deg, bank))
+    ]
     # Tolerance 0.3 deg RMS (the issue); measured pitch 0.014, yaw 0.016, bank 0.21 deg (the
     # bank rests on the 4 mm between antennae base and labrum tip: 0.28 with 3 mm).
     assert max(e) < 0.3, e
@@ -147,8 +177,9 @@ def test_free_flight_body_and_t_hat_at_03_px():
 def test_t_hat_does_not_depend_on_the_vertical_with_a_body():
     scene, names, X, _, R = free_flight(n_beats=3)
     base = analyze_points(names, X, _wing(scene), fps=scene.fps, cutoff=400.0)
-    tilted = analyze_points(names, X, _wing(scene, vertical=[0.3, -0.2, 1.0]), fps=scene.fps,
-                            cutoff=400.0)  # fmt: skip
+    tilted = analyze_points(
+        names, X, _wing(scene, vertical=[0.3, -0.2, 1.0]), fps=scene.fps, cutoff=400.0
+    )
     np.testing.assert_array_equal(base.timing.upstroke_starts, tilted.timing.upstroke_starts)
     np.testing.assert_allclose(base.t_hat, tilted.t_hat, atol=1e-12, equal_nan=True)
     # Exact points: t_hat within 0.005 of its definition (measured 0.0007: the parabola
@@ -168,17 +199,29 @@ def test_t_hat_from_another_wing():
     names2 = names + fore_names
     X2 = np.concatenate([X, Xf], 1)
     lay = digitized_layout(scene)
-    fw = wing_definition_from_dict({
-        "name": "forewing", "side": "right", "root": "f_root", "tip": "f_tip",
-        "leading_edge": [f"f_{n}" for n in lay["leading_edge"]],
-        "trailing_edge": [f"f_{n}" for n in lay["trailing_edge"]],
-        "chordlines": "parallel-to-sagittal-plane", "body": {k: k for k in BODY_POINTS},
-        "t_hat_from": {"root": "root", "tip": "tip"}})  # fmt: skip
+    fw = wing_definition_from_dict(
+        {
+            "name": "forewing",
+            "side": "right",
+            "root": "f_root",
+            "tip": "f_tip",
+            "leading_edge": [f"f_{n}" for n in lay["leading_edge"]],
+            "trailing_edge": [f"f_{n}" for n in lay["trailing_edge"]],
+            "chordlines": "parallel-to-sagittal-plane",
+            "body": {k: k for k in BODY_POINTS},
+            "t_hat_from": {"root": "root", "tip": "tip"},
+        }
+    )
     hind = analyze_points(names, X, _wing(scene), fps=scene.fps, cutoff=400.0)
     fore = analyze_points(names2, X2, fw, fps=scene.fps, cutoff=400.0)
     np.testing.assert_allclose(fore.t_hat, hind.t_hat, atol=1e-9, equal_nan=True)
-    alone = analyze_points(names2, X2, wing_definition_from_dict(
-        {**fw.to_dict(), "t_hat_from": None}), fps=scene.fps, cutoff=400.0)  # fmt: skip
+    alone = analyze_points(
+        names2,
+        X2,
+        wing_definition_from_dict({**fw.to_dict(), "t_hat_from": None}),
+        fps=scene.fps,
+        cutoff=400.0,
+    )
     assert not np.allclose(alone.t_hat, hind.t_hat, equal_nan=True)
 
 

@@ -49,8 +49,16 @@ def _points(scene):
         names += v
         s += list(VEIN_SPAN * L)
         u += [uf] * len(v)
-    wing = {"name": "fan", "side": "right", "root": "root", "tip": "tip", "leading_edge": le,
-            "trailing_edge": te, "veins": veins, "chordlines": "perpendicular-to-long-axis"}
+    wing = {
+        "name": "fan",
+        "side": "right",
+        "root": "root",
+        "tip": "tip",
+        "leading_edge": le,
+        "trailing_edge": te,
+        "veins": veins,
+        "chordlines": "perpendicular-to-long-axis",
+    }
     return names, np.array(s), np.array(u), wing
 
 
@@ -76,8 +84,9 @@ def _fold_height_errors(scene, result, frames):
     return np.concatenate(out)
 
 
-@pytest.mark.parametrize("model, sigma", [("interpolate", 0.3), ("interpolate", 0.0),
-                                          ("smooth", 0.3)])  # fmt: skip
+@pytest.mark.parametrize(
+    "model, sigma", [("interpolate", 0.3), ("interpolate", 0.0), ("smooth", 0.3)]
+)
 def test_corrugated_fan_folds(model, sigma):
     scene = WingScene(n_beats=1)  # 50 frames of the default flapping
     names, s, u, wing = _points(scene)

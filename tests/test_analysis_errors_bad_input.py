@@ -62,8 +62,18 @@ def test_template_features_not_in_the_points(small):
 
 @pytest.mark.parametrize("n", ["1", "-3"])
 def test_cli_too_few_draws(n, tmp_path, capsys):
-    rc = main(["analyze", str(tmp_path / "none.wdproj"), "--wing", str(WING), "--monte-carlo", n,
-               "-o", str(tmp_path / "r.h5")])
+    rc = main(
+        [
+            "analyze",
+            str(tmp_path / "none.wdproj"),
+            "--wing",
+            str(WING),
+            "--monte-carlo",
+            n,
+            "-o",
+            str(tmp_path / "r.h5"),
+        ]
+    )
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--monte-carlo needs at least 2 draws" in err[0]
@@ -77,8 +87,10 @@ def test_shipped_wings_and_templates_by_name_from_any_directory(tmp_path, monkey
     assert load_wing_definition("locust_hindwing").name == "locust hindwing"
     assert load_wing_definition("hoverfly.json").side in ("left", "right")
     assert len(load_template("hoverfly_wing").outline) > 10
-    with pytest.raises(InputError, match="shipped definitions, usable by name: hoverfly, "
-                                         "locust_forewing, locust_hindwing"):
+    with pytest.raises(
+        InputError,
+        match="shipped definitions, usable by name: hoverfly, locust_forewing, locust_hindwing",
+    ):
         load_wing_definition("locust")
     with pytest.raises(InputError, match="not found"):
         load_wing_definition(tmp_path / "sub" / "locust_hindwing.json")  # a path is a path

@@ -42,8 +42,9 @@ def test_matlab_convention_is_butter_then_filtfilt():
     np.testing.assert_allclose(a, a0, rtol=1e-12)
     # The single pass is -3 dB at the cut-off, so the two-pass response is -6 dB there and
     # -3 dB at 132 Hz (the figure; measured 132.2 Hz).
-    f3 = optimize.brentq(lambda f: abs(signal.freqz(b, a, worN=[f], fs=FPS)[1][0]) ** 2
-                         - 1 / np.sqrt(2), 1.0, 150.0)  # fmt: skip
+    f3 = optimize.brentq(
+        lambda f: abs(signal.freqz(b, a, worN=[f], fs=FPS)[1][0]) ** 2 - 1 / np.sqrt(2), 1.0, 150.0
+    )
     assert 131.5 < f3 < 133.0, f3
     with pytest.raises(InputError, match="convention"):
         butterworth_coefficients(150.0, FPS, "butterworth")
@@ -84,7 +85,10 @@ def _wingbeat_signal(rng, n=1000, f0=19.48):
     t = np.arange(n) / FPS
     amps = [5, 2, 1, 0.6, 0.4, 0.2, 0.1, 0.05]  # 8 harmonics, up to ~156 Hz
     ph = rng.uniform(0, 2 * np.pi, 8)
-    return sum(a * np.sin(2 * np.pi * (k + 1) * f0 * t + p) for k, (a, p) in enumerate(zip(amps, ph, strict=True)))
+    return sum(
+        a * np.sin(2 * np.pi * (k + 1) * f0 * t + p)
+        for k, (a, p) in enumerate(zip(amps, ph, strict=True))
+    )
 
 
 @pytest.mark.parametrize("noise", [0.05, 0.2, 1.0])
@@ -166,7 +170,10 @@ def test_auto_modes_label_their_choices(mode):
     sig = _wingbeat_signal(rng, n=300)
     X = np.stack([sig, 0.5 * sig, -sig], -1)[:, None, :] + rng.normal(0, 0.1, (300, 2, 3))
     res = filter_trajectories(X, FPS, cutoff="auto", mode=mode, names=["p", "q"])
-    want = {"point": {"p", "q"}, "axis": {f"{n}:{a}" for n in "pq" for a in "xyz"},
-            "wing": {"wing"}}[mode]  # fmt: skip
+    want = {
+        "point": {"p", "q"},
+        "axis": {f"{n}:{a}" for n in "pq" for a in "xyz"},
+        "wing": {"wing"},
+    }[mode]
     assert set(res.choices) == want
     assert np.isfinite(res.cutoff_hz).all() and (res.cutoff_hz > 40).all()

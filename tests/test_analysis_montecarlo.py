@@ -29,8 +29,12 @@ SIGMA = 0.3  # px per axis, the demo's click noise
 def data():
     scene, rig = WingScene(n_frames=40, start_phase=0.68), locust_rig()
     names, Xt = digitized_positions(scene)
-    vis = np.stack([c.in_image(c.project(Xt)) & ~body_occludes(scene.body, c.perspective_centre, Xt)
-                    for c in rig.cameras])  # fmt: skip
+    vis = np.stack(
+        [
+            c.in_image(c.project(Xt)) & ~body_occludes(scene.body, c.perspective_centre, Xt)
+            for c in rig.cameras
+        ]
+    )
     wing = load_wing_definition(resource_path("wings", "locust_hindwing.json"))
     return scene, rig, names, Xt, vis, wing
 
@@ -61,27 +65,51 @@ def test_monte_carlo_sd_predicts_the_actual_error(data):
         # The error the noise causes (the fit's own bias, ~0.09 deg, is the same in all).
         errs.append(wrap_deg(r.incidence - clean.incidence))
     actual = float(np.sqrt(np.mean(np.square(errs))))
-    mc = monte_carlo_kinematics(rig, X0, vis, names, wing, fps=scene.fps, sigma_px=SIGMA,
-                                cutoff=cut, n_draws=8, seed=3, workers=2)  # fmt: skip
+    mc = monte_carlo_kinematics(
+        rig,
+        X0,
+        vis,
+        names,
+        wing,
+        fps=scene.fps,
+        sigma_px=SIGMA,
+        cutoff=cut,
+        n_draws=8,
+        seed=3,
+        workers=2,
+    )
     predicted = float(np.sqrt(np.mean(mc.incidence_sd**2)))
     # Tolerance 25% (the issue); measured 4.2% (0.0862 vs 0.0827 deg, 40 frames, 8 draws).
     assert abs(predicted / actual - 1) < 0.25, (predicted, actual)
     worst = mc.worst_sd()
     assert set(worst) == {"incidence_sd", "twist_sd", "camber_sd"} and worst["incidence_sd"] > 0
     # Reproducible: the same seed gives the same draws, in one process or two.
-    again = monte_carlo_kinematics(rig, X0, vis, names, wing, fps=scene.fps, sigma_px=SIGMA,
-                                   cutoff=cut, n_draws=8, seed=3, workers=1)  # fmt: skip
+    again = monte_carlo_kinematics(
+        rig,
+        X0,
+        vis,
+        names,
+        wing,
+        fps=scene.fps,
+        sigma_px=SIGMA,
+        cutoff=cut,
+        n_draws=8,
+        seed=3,
+        workers=1,
+    )
     np.testing.assert_allclose(again.incidence_sd, mc.incidence_sd, rtol=1e-6, atol=1e-9)
 
 
 def test_bad_monte_carlo_input(data):
     scene, rig, names, Xt, vis, wing = data
     with pytest.raises(InputError, match="at least 2 draws"):
-        monte_carlo_kinematics(rig, Xt, vis, names, wing, fps=scene.fps, sigma_px=0.3,
-                               cutoff=150.0, n_draws=0)  # fmt: skip
+        monte_carlo_kinematics(
+            rig, Xt, vis, names, wing, fps=scene.fps, sigma_px=0.3, cutoff=150.0, n_draws=0
+        )
     with pytest.raises(InputError, match="visibility must have shape"):
-        monte_carlo_kinematics(rig, Xt, vis[:2], names, wing, fps=scene.fps, sigma_px=0.3,
-                               cutoff=150.0, n_draws=2)  # fmt: skip
+        monte_carlo_kinematics(
+            rig, Xt, vis[:2], names, wing, fps=scene.fps, sigma_px=0.3, cutoff=150.0, n_draws=2
+        )
 
 
 def _recording(data, k=0):
@@ -98,10 +126,22 @@ def test_analytic_sds_match_the_monte_carlo(data):
     scene, rig, names, Xt, vis, wing = data
     X0 = _recording(data)
     cut = analyze_points(names, X0, wing, fps=scene.fps).filtered.cutoff_hz
-    an = analytic_kinematics_sd(rig, X0, vis, names, wing, fps=scene.fps, sigma_px=SIGMA,
-                                cutoff=cut)  # fmt: skip
-    mc = monte_carlo_kinematics(rig, X0, vis, names, wing, fps=scene.fps, sigma_px=SIGMA,
-                                cutoff=cut, n_draws=30, seed=5, workers=1)  # fmt: skip
+    an = analytic_kinematics_sd(
+        rig, X0, vis, names, wing, fps=scene.fps, sigma_px=SIGMA, cutoff=cut
+    )
+    mc = monte_carlo_kinematics(
+        rig,
+        X0,
+        vis,
+        names,
+        wing,
+        fps=scene.fps,
+        sigma_px=SIGMA,
+        cutoff=cut,
+        n_draws=30,
+        seed=5,
+        workers=1,
+    )
     ratios = {}
     for key in ("incidence_sd", "twist_sd", "camber_sd"):
         a, m = an[key], getattr(mc, key)
@@ -150,10 +190,12 @@ def test_monte_carlo_with_the_template(data):
     v0 = vis[:, :12]
     t = load_template(example_template_path("locust_hindwing"))
     r = analyze_points(names, X0, wing, fps=scene.fps, cutoff=150.0, template=t)
-    kw = dict(fps=scene.fps, sigma_px=SIGMA, cutoff=r.filtered.cutoff_hz, n_draws=4, seed=2,
-              workers=1)  # fmt: skip
-    mt = monte_carlo_kinematics(rig, X0, v0, names, wing, template=t,
-                                template_start=r.template_fit.ctrl, **kw)  # fmt: skip
+    kw = dict(
+        fps=scene.fps, sigma_px=SIGMA, cutoff=r.filtered.cutoff_hz, n_draws=4, seed=2, workers=1
+    )
+    mt = monte_carlo_kinematics(
+        rig, X0, v0, names, wing, template=t, template_start=r.template_fit.ctrl, **kw
+    )
     spline_cut = r.filtered.cutoff_hz[: len(wing.all_points)]  # the wing's points come first
     ms = monte_carlo_kinematics(rig, X0, v0, names, wing, **{**kw, "cutoff": spline_cut})
     assert np.isfinite(mt.incidence_sd[:, 1:]).all() and (mt.incidence_sd > 0).any()

@@ -124,9 +124,25 @@ def test_results_file_csv_and_meshes(demo, tmp_path):
 def test_cli_analyze_and_the_project_is_unchanged(demo, tmp_path, capsys):
     before = _sha(demo["project"])
     out = tmp_path / "r.h5"
-    code = main(["analyze", str(demo["project"]), "--wing", str(HINDWING), "--cutoff", "150",
-                 "-o", str(out), "--csv", str(tmp_path / "k.csv"), "--mesh-dir",
-                 str(tmp_path / "m"), "--mesh-format", "ply", "-q"])  # fmt: skip
+    code = main(
+        [
+            "analyze",
+            str(demo["project"]),
+            "--wing",
+            str(HINDWING),
+            "--cutoff",
+            "150",
+            "-o",
+            str(out),
+            "--csv",
+            str(tmp_path / "k.csv"),
+            "--mesh-dir",
+            str(tmp_path / "m"),
+            "--mesh-format",
+            "ply",
+            "-q",
+        ]
+    )
     assert code == 0
     text = capsys.readouterr().out
     assert "150 of 150 frames measured" in text and "150.0 Hz (fixed)" in text
@@ -144,8 +160,16 @@ def test_cli_bad_input_is_one_line(demo, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1
     assert str(bad) in err[0] and "'le99'" in err[0]
-    code = main(["analyze", str(demo["project"]), "--wing", str(HINDWING),
-                 "-o", str(tmp_path / "no" / "x.h5")])  # fmt: skip
+    code = main(
+        [
+            "analyze",
+            str(demo["project"]),
+            "--wing",
+            str(HINDWING),
+            "-o",
+            str(tmp_path / "no" / "x.h5"),
+        ]
+    )
     assert code == 2 and "does not exist" in capsys.readouterr().err
 
 
@@ -164,8 +188,14 @@ def test_camera_frame_calibration_warns_about_the_vertical(demo):
     from wingdigitizer.geometry.rotation import matrix_to_rodrigues, rodrigues_to_matrix
 
     R1, C1 = rodrigues_to_matrix(rig[0].rotation), rig[0].perspective_centre
-    cams = [replace(c, rotation=matrix_to_rodrigues(rodrigues_to_matrix(c.rotation) @ R1.T),
-                    perspective_centre=R1 @ (c.perspective_centre - C1)) for c in rig.cameras]
+    cams = [
+        replace(
+            c,
+            rotation=matrix_to_rodrigues(rodrigues_to_matrix(c.rotation) @ R1.T),
+            perspective_centre=R1 @ (c.perspective_centre - C1),
+        )
+        for c in rig.cameras
+    ]
     cam_rig = CameraRig(cams)
     wing = demo["wing"]
     r = analyze_points(names, X, wing, fps=974.0, rig=cam_rig, cutoff=150.0)
@@ -186,13 +216,16 @@ def test_bad_data_messages(demo):
     r = analyze_points(names, X, wing, fps=974.0, cutoff="auto", cutoff_mode="point", max_gap=0)
     w = "\n".join(r.warnings)
     assert "m05: no 3D position in any frame" in w
-    assert ("te03: no run of at least 24 consecutive frames to choose a cut-off from; its runs "
-            "are kept unfiltered") in w
+    assert (
+        "te03: no run of at least 24 consecutive frames to choose a cut-off from; its runs "
+        "are kept unfiltered"
+    ) in w
     assert r.filtered.unfiltered[60:65, r.point_names.index("te03")].all()
     # With a fixed cut-off the short run itself is reported.
     r2 = analyze_points(names, X, wing, fps=974.0, cutoff=150.0, max_gap=0)
     assert "te03: 1 run(s) shorter than 13 frames kept unfiltered (frames 60:65)" in "\n".join(
-        r2.warnings)
+        r2.warnings
+    )
     assert r.skipped == {70: "root 'root' not reconstructed"}
     assert r.valid.sum() == 79
     # The root never reconstructed: nothing to measure.
@@ -204,8 +237,23 @@ def test_bad_data_messages(demo):
 @pytest.mark.slow
 def test_cli_monte_carlo_adds_error_columns(demo, tmp_path, capsys):
     out, csv = tmp_path / "mc.h5", tmp_path / "mc.csv"
-    code = main(["analyze", str(demo["project"]), "--wing", str(HINDWING), "--cutoff", "150",
-                 "--monte-carlo", "2", "-o", str(out), "--csv", str(csv), "-q"])  # fmt: skip
+    code = main(
+        [
+            "analyze",
+            str(demo["project"]),
+            "--wing",
+            str(HINDWING),
+            "--cutoff",
+            "150",
+            "--monte-carlo",
+            "2",
+            "-o",
+            str(out),
+            "--csv",
+            str(csv),
+            "-q",
+        ]
+    )
     text = capsys.readouterr().out
     assert code == 0 and "Monte Carlo (2 draws" in text and "analytic (linearised" in text
     head = csv.read_text().splitlines()[0].split(",")
@@ -223,8 +271,21 @@ def test_cli_monte_carlo_adds_error_columns(demo, tmp_path, capsys):
         assert 0.7 < np.sqrt(np.mean(an**2) / np.mean(mc**2)) < 1.4
         # the full wing: camber determined everywhere (measured max gain 2.2, limit 10)
         assert np.nanmax(h["kinematics/camber_gain"][:]) < 10
-    assert main(["analyze", str(demo["project"]), "--wing", str(HINDWING), "--monte-carlo", "1",
-                 "-o", str(out)]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "analyze",
+                str(demo["project"]),
+                "--wing",
+                str(HINDWING),
+                "--monte-carlo",
+                "1",
+                "-o",
+                str(out),
+            ]
+        )
+        == 2
+    )
 
 
 def test_csv_numbers_have_no_negative_zero():
@@ -242,13 +303,17 @@ def test_error_bars_cover_the_real_error(demo):
     # for incidence, twist and camber. The SDs: click noise by Monte Carlo (noise from the
     # RPE, degrees of freedom corrected) + the filter's own error + the camber field's
     # leave-one-out error. Without the last two the incidence ratio was 1.61.
-    r = analyze_project(demo["project"], demo["wing"], monte_carlo=16, analytic_errors=False,
-                        monte_carlo_workers=1)  # fmt: skip
+    r = analyze_project(
+        demo["project"], demo["wing"], monte_carlo=16, analytic_errors=False, monte_carlo_workers=1
+    )
     sub = slice(0, None, 3)
     truth = exact_sections(demo["scene"], r.frames[sub], r.stations, chordlines=r.wing.chordlines)
     ratios = {}
-    for key, sd_key in (("incidence", "incidence_sd"), ("twist", "twist_sd"),
-                        ("camber", "camber_sd")):  # fmt: skip
+    for key, sd_key in (
+        ("incidence", "incidence_sd"),
+        ("twist", "twist_sd"),
+        ("camber", "camber_sd"),
+    ):
         e = getattr(r, key)[sub] - truth[key]
         e = e if key == "camber" else wrap_deg(e)
         sd = getattr(r.errors, sd_key)[sub]

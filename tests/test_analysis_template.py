@@ -81,8 +81,19 @@ def test_outputs_say_template(demo, tmp_path):
 
 def test_cli_template_and_missing_features(demo, tmp_path, capsys):
     out = tmp_path / "r.h5"
-    rc = main(["analyze", str(demo["project"]), "--wing", str(HINDWING), "--template",
-               str(TEMPLATE), "-o", str(out), "-q"])
+    rc = main(
+        [
+            "analyze",
+            str(demo["project"]),
+            "--wing",
+            str(HINDWING),
+            "--template",
+            str(TEMPLATE),
+            "-o",
+            str(out),
+            "-q",
+        ]
+    )
     assert rc == 0
     assert "area kept to" in capsys.readouterr().out
     with h5py.File(out) as h:
@@ -94,8 +105,19 @@ def test_cli_template_and_missing_features(demo, tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(d))
     out2 = tmp_path / "r2.h5"
-    rc = main(["analyze", str(demo["project"]), "--wing", str(HINDWING), "--template", str(bad),
-               "-o", str(out2), "-q"])
+    rc = main(
+        [
+            "analyze",
+            str(demo["project"]),
+            "--wing",
+            str(HINDWING),
+            "--template",
+            str(bad),
+            "-o",
+            str(out2),
+            "-q",
+        ]
+    )
     assert rc == 2
     err = capsys.readouterr().err
     assert "m99" in err and "not in the project" in err and "bad.json" in err

@@ -41,11 +41,18 @@ def test_hindwing_matches_the_demo_point_names():
     assert set(lay["surface"]) == set(w.surface) == {f"m{i:02d}" for i in range(1, 31)}
 
 
-@pytest.mark.parametrize("change, key", [
-    ({"side": "middle"}, "side"), ({"root": 3}, "root"), ({"leading_edge": "le01"}, "leading_edge"),
-    ({"chordlines": "diagonal"}, "chordlines"), ({"vertical": [0, 0]}, "vertical"),
-    ({"stations": [0.5, 0.2]}, "stations"), ({"veins": [["a"]]}, "v"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "change, key",
+    [
+        ({"side": "middle"}, "side"),
+        ({"root": 3}, "root"),
+        ({"leading_edge": "le01"}, "leading_edge"),
+        ({"chordlines": "diagonal"}, "chordlines"),
+        ({"vertical": [0, 0]}, "vertical"),
+        ({"stations": [0.5, 0.2]}, "stations"),
+        ({"veins": [["a"]]}, "v"),
+    ],
+)
 def test_bad_keys_name_the_file_and_key(tmp_path, change, key):
     d = json.loads(HINDWING.read_text())
     d.update(change)
@@ -74,8 +81,9 @@ def test_missing_key_unknown_key_and_bad_json(tmp_path):
 def test_unknown_point_names_are_listed():
     w = load_wing_definition(HINDWING)
     with pytest.raises(InputError, match=r"names 2 point\(s\).*'le01', 'te05'"):
-        w.check_points([n for n in digitized_layout(demo_scene())["names"]
-                        if n not in ("le01", "te05")])  # fmt: skip
+        w.check_points(
+            [n for n in digitized_layout(demo_scene())["names"] if n not in ("le01", "te05")]
+        )
 
 
 # ------------------------------------------------------------------ geometry
@@ -83,13 +91,19 @@ def _surfaces(scene, X, lay, chordlines, side="right", sag=(0.0, 1.0, 0.0)):
     ix = {n: i for i, n in enumerate(lay["names"])}
     out = []
     for P in X:
-        out.append(fit_wing_surface(
-            root=P[ix["root"]], tip=P[ix["tip"]],
-            leading_edge=P[[ix[n] for n in lay["leading_edge"]]],
-            trailing_edge=P[[ix[n] for n in lay["trailing_edge"]]],
-            veins=[P[[ix[n] for n in v]] for v in lay["veins"]],
-            surface=P[[ix[n] for n in lay["surface"]]], side=side, chordlines=chordlines,
-            sagittal_normal=sag))  # fmt: skip
+        out.append(
+            fit_wing_surface(
+                root=P[ix["root"]],
+                tip=P[ix["tip"]],
+                leading_edge=P[[ix[n] for n in lay["leading_edge"]]],
+                trailing_edge=P[[ix[n] for n in lay["trailing_edge"]]],
+                veins=[P[[ix[n] for n in v]] for v in lay["veins"]],
+                surface=P[[ix[n] for n in lay["surface"]]],
+                side=side,
+                chordlines=chordlines,
+                sagittal_normal=sag,
+            )
+        )
     return out
 
 
@@ -98,11 +112,20 @@ def test_true_points_give_true_incidence_twist_camber(chordlines):
     scene = WingScene(n_beats=1)  # one full beat, 50 frames, default kinematics
     names, X = digitized_positions(scene)
     lay = digitized_layout(scene)
-    wing = wing_definition_from_dict({
-        "name": "w", "side": "right", "root": "root", "tip": "tip",
-        "leading_edge": list(lay["leading_edge"]), "trailing_edge": list(lay["trailing_edge"]),
-        "veins": [list(v) for v in lay["veins"]], "surface": list(lay["surface"]),
-        "chordlines": chordlines, "sagittal_normal": [0, 1, 0]})  # fmt: skip
+    wing = wing_definition_from_dict(
+        {
+            "name": "w",
+            "side": "right",
+            "root": "root",
+            "tip": "tip",
+            "leading_edge": list(lay["leading_edge"]),
+            "trailing_edge": list(lay["trailing_edge"]),
+            "veins": [list(v) for v in lay["veins"]],
+            "surface": list(lay["surface"]),
+            "chordlines": chordlines,
+            "sagittal_normal": [0, 1, 0],
+        }
+    )
     # Exact points: filter with a cut-off far above the wing's harmonics (no change).
     r = analyze_points(names, X, wing, fps=scene.fps, cutoff=400.0)
     truth = exact_sections(scene, scene.frames, STATIONS, chordlines=chordlines)
@@ -130,13 +153,20 @@ def test_scene_conventions_differ_from_the_issues_and_agree_at_rest():
     own = scene.incidence(f[:, None], STATIONS * L)
     assert np.abs(tr["incidence"] - own).max() > 5
     # With no stroke, no deviation and the tip on the pitch axis they are the same thing.
-    still = WingScene(n_beats=1, variation=0, stroke_amplitude=0, stroke_mean=0,
-                      deviation_amplitude=0, tip_chord_offset=0)  # fmt: skip
+    still = WingScene(
+        n_beats=1,
+        variation=0,
+        stroke_amplitude=0,
+        stroke_mean=0,
+        deviation_amplitude=0,
+        tip_chord_offset=0,
+    )
     tr = exact_sections(still, f, STATIONS, chordlines="perpendicular-to-long-axis")
     own = still.incidence(f[:, None], STATIONS * still.span)
     np.testing.assert_allclose(tr["incidence"], own, atol=1e-6)
-    np.testing.assert_allclose(tr["camber"], 100 * still.camber(f[:, None], STATIONS * still.span),
-                               atol=0.02)  # fmt: skip
+    np.testing.assert_allclose(
+        tr["camber"], 100 * still.camber(f[:, None], STATIONS * still.span), atol=0.02
+    )
 
 
 def test_incidence_sign_conventions():
@@ -162,14 +192,18 @@ def test_mirrored_left_wing_measures_the_same():
     z = np.array([0, 0, 1.0])
     for r, l in zip(right, left, strict=True):
         sr, sl = r.sections(STATIONS), l.sections(STATIONS)
-        np.testing.assert_allclose(incidence_deg(sr["d"], r.e_s, z, "right"),
-                                   incidence_deg(sl["d"], l.e_s, z, "left"), atol=1e-9)
+        np.testing.assert_allclose(
+            incidence_deg(sr["d"], r.e_s, z, "right"),
+            incidence_deg(sl["d"], l.e_s, z, "left"),
+            atol=1e-9,
+        )
         np.testing.assert_allclose(r.camber(STATIONS), l.camber(STATIONS), atol=1e-9)
         assert (r.camber(STATIONS) > 0).all()  # the scene's camber bulges dorsally
     # Reversing the camber (the bulge ventral) flips its sign.
     flat = WingScene(n_beats=0.2, camber_mean=-0.05, camber_amplitude=0.0)
-    s = _surfaces(flat, digitized_positions(flat)[1], digitized_layout(flat),
-                  "perpendicular-to-long-axis")  # fmt: skip
+    s = _surfaces(
+        flat, digitized_positions(flat)[1], digitized_layout(flat), "perpendicular-to-long-axis"
+    )
     assert all((x.camber(STATIONS) < 0).all() for x in s)
 
 
@@ -218,14 +252,16 @@ def test_paper_incidence_is_the_default_and_the_old_one_is_named(chordlines):
     base = load_wing_definition(HINDWING).to_dict()
     wing = wing_definition_from_dict({**base, "chordlines": chordlines})
     assert wing.incidence == "paper"
-    old = wing_definition_from_dict({**base, "chordlines": chordlines,
-                                     "incidence": "long-axis-rotation"})  # fmt: skip
+    old = wing_definition_from_dict(
+        {**base, "chordlines": chordlines, "incidence": "long-axis-rotation"}
+    )
     r = analyze_points(names, X, wing, fps=scene.fps, cutoff=400.0)
     r_old = analyze_points(names, X, old, fps=scene.fps, cutoff=400.0)
     sub = np.union1d(np.arange(0, scene.n_frames, 8), [44])  # 20 frames keep it quick
     paper = exact_sections(scene, sub, STATIONS, chordlines=chordlines)
-    rot = exact_sections(scene, sub, STATIONS, chordlines=chordlines,
-                         definition="long-axis-rotation")  # fmt: skip
+    rot = exact_sections(
+        scene, sub, STATIONS, chordlines=chordlines, definition="long-axis-rotation"
+    )
     e = np.abs(wrap_deg(r.incidence[sub] - paper["incidence"]))
     e_old = np.abs(wrap_deg(r_old.incidence[sub] - rot["incidence"]))
     # Exact points, splines through them: tolerance 0.5 deg at any value (measured max 0.08
@@ -292,17 +328,30 @@ def test_sagittal_incidence_sign_conventions():
         a = np.radians(ang)
         d = np.array([np.cos(a), 0, np.sin(a)])
         for n in ([0, 1.0, 0], [0, -1.0, 0]):
-            r = incidence_deg(d, [0, -1.0, 0], z, "right", chordlines="parallel-to-sagittal-plane",
-                              sagittal_normal=n)  # fmt: skip
-            l_ = incidence_deg(d, [0, 1.0, 0], z, "left", chordlines="parallel-to-sagittal-plane",
-                               sagittal_normal=n)  # fmt: skip
+            r = incidence_deg(
+                d,
+                [0, -1.0, 0],
+                z,
+                "right",
+                chordlines="parallel-to-sagittal-plane",
+                sagittal_normal=n,
+            )
+            l_ = incidence_deg(
+                d,
+                [0, 1.0, 0],
+                z,
+                "left",
+                chordlines="parallel-to-sagittal-plane",
+                sagittal_normal=n,
+            )
             assert r == pytest.approx(ang) and l_ == pytest.approx(ang)
     # A long axis swept forward or raised does not change it (unlike the rotation about it).
     d = np.array([np.cos(0.3), 0, np.sin(0.3)])
     e = np.array([0.5, -0.6, 0.62])
     e /= np.linalg.norm(e)
-    got = incidence_deg(d, e, z, "right", chordlines="parallel-to-sagittal-plane",
-                        sagittal_normal=[0, 1.0, 0])  # fmt: skip
+    got = incidence_deg(
+        d, e, z, "right", chordlines="parallel-to-sagittal-plane", sagittal_normal=[0, 1.0, 0]
+    )
     assert got == pytest.approx(np.degrees(0.3))
     old = incidence_deg(d, e, z, "right", definition="long-axis-rotation")
     assert abs(old - np.degrees(0.3)) > 5

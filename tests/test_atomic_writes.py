@@ -287,8 +287,13 @@ FULL_DISK = textwrap.dedent(
 
 @pytest.mark.skipif(not hasattr(__import__("signal"), "SIGXFSZ"), reason="needs RLIMIT_FSIZE")
 def test_full_disk_leaves_no_temp_files_and_no_h5py_noise(tmp_path):
-    r = subprocess.run([sys.executable, "-c", FULL_DISK, str(tmp_path)], capture_output=True,
-                       text=True, timeout=120, cwd=Path(__file__).parents[1])  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-c", FULL_DISK, str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=Path(__file__).parents[1],
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     lines = r.stdout.splitlines()
     assert lines[0] == "project OSError 27" and lines[1] == "dltdv OSError 27", r.stdout

@@ -79,8 +79,9 @@ def _rows(path: Path) -> list[dict]:
 def _datasets(path: Path) -> dict:
     out = {}
     with h5py.File(path, "r") as h:
-        h.visititems(lambda k, v: out.__setitem__(k, v[()]) if isinstance(v, h5py.Dataset)
-                     else None)  # fmt: skip
+        h.visititems(
+            lambda k, v: out.__setitem__(k, v[()]) if isinstance(v, h5py.Dataset) else None
+        )
     return out
 
 
@@ -140,9 +141,10 @@ steps = ["analyse"]
 
     with pytest.raises(SpecError) as e:
         parse_spec({"recording": [{"project": "x.wdproj", "steps": ["analyze"]}]}, tmp_path)
-    assert e.value.problems == [f"recording 1 (x): project not found: {tmp_path / 'x.wdproj'}",
-                                "recording 1 (x): analyze needs wing = \"NAME or PATH\" (as "
-                                "analyze --wing)"]  # fmt: skip
+    assert e.value.problems == [
+        f"recording 1 (x): project not found: {tmp_path / 'x.wdproj'}",
+        'recording 1 (x): analyze needs wing = "NAME or PATH" (as analyze --wing)',
+    ]
 
 
 @pytest.mark.slow
@@ -154,8 +156,16 @@ def test_season_on_a_local_cluster_then_resume(season, tmp_path, capsys):
     assert code == 3, text  # one failed
     assert "3 of 4 recordings done, 1 failed" in text.out
     rows = _rows(out / "summary.csv")
-    assert list(rows[0])[:8] == ["name", "project", "status", "error", "frames", "points",
-                                 "seconds", "incidence_sd_deg_worst"]  # fmt: skip
+    assert list(rows[0])[:8] == [
+        "name",
+        "project",
+        "status",
+        "error",
+        "frames",
+        "points",
+        "seconds",
+        "incidence_sd_deg_worst",
+    ]
     by = {r["name"]: r for r in rows}
     assert [r["name"] for r in rows] == ["trial01", "second", "trial03", "damaged"]
     for name in ("trial01", "second", "trial03"):
@@ -173,13 +183,49 @@ def test_season_on_a_local_cluster_then_resume(season, tmp_path, capsys):
     # Each result equals a single `analyze` of it (same options).
     single = tmp_path / "single"
     single.mkdir()
-    assert main(["analyze", str(season / "day1/trial01.wdproj"), "--wing", "locust_hindwing",
-                 "--cutoff", "80", "--monte-carlo", "2", "--no-analytic", "-o",
-                 str(single / "t1.h5"), "--csv", str(single / "t1.csv"), "--mesh-dir",
-                 str(single / "m"), "--mesh-format", "ply", "-q"]) == 0  # fmt: skip
-    assert main(["analyze", str(season / "day1/trial02.wdproj"), "--wing", "locust_hindwing",
-                 "--cutoff", "80", "-o", str(single / "t2.h5"), "--csv", str(single / "t2.csv"),
-                 "-q"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "analyze",
+                str(season / "day1/trial01.wdproj"),
+                "--wing",
+                "locust_hindwing",
+                "--cutoff",
+                "80",
+                "--monte-carlo",
+                "2",
+                "--no-analytic",
+                "-o",
+                str(single / "t1.h5"),
+                "--csv",
+                str(single / "t1.csv"),
+                "--mesh-dir",
+                str(single / "m"),
+                "--mesh-format",
+                "ply",
+                "-q",
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "analyze",
+                str(season / "day1/trial02.wdproj"),
+                "--wing",
+                "locust_hindwing",
+                "--cutoff",
+                "80",
+                "-o",
+                str(single / "t2.h5"),
+                "--csv",
+                str(single / "t2.csv"),
+                "-q",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     _same_results(out / "trial01" / "results.h5", single / "t1.h5")
     _same_results(out / "second" / "results.h5", single / "t2.h5")
@@ -216,20 +262,34 @@ def test_season_on_a_local_cluster_then_resume(season, tmp_path, capsys):
 
     # --resume recomputes nothing that was done (the failed one is tried again).
     snap = _snapshot(out / "trial01") | _snapshot(out / "second") | _snapshot(out / "trial03")
-    code = main(["batch", str(season / "spec.toml"), "-o", str(out), "--workers", "2",
-                 "--resume", "-q"])  # fmt: skip
+    code = main(
+        ["batch", str(season / "spec.toml"), "-o", str(out), "--workers", "2", "--resume", "-q"]
+    )
     text = capsys.readouterr()
     assert code == 3 and "(3 unchanged, kept)" in text.out
-    assert (_snapshot(out / "trial01") | _snapshot(out / "second")
-            | _snapshot(out / "trial03")) == snap  # fmt: skip
+    assert (
+        _snapshot(out / "trial01") | _snapshot(out / "second") | _snapshot(out / "trial03")
+    ) == snap
     rows2 = {r["name"]: r for r in _rows(out / "summary.csv")}
     assert rows2["trial01"]["resumed"] == "yes" and rows2["damaged"]["status"] == "failed"
     assert rows2["trial01"]["seconds"] == by["trial01"]["seconds"]
     # A changed input (the wing's settings here: a different cut-off) runs again.
     spec2 = season / "spec2.toml"
     spec2.write_text(SPEC.replace('name = "second"', 'name = "second"\nanalyze = { cutoff = 60 }'))
-    code = main(["batch", str(spec2), "-o", str(out), "--workers", "2", "--resume", "--only",
-                 "second,trial03", "-q"])  # fmt: skip
+    code = main(
+        [
+            "batch",
+            str(spec2),
+            "-o",
+            str(out),
+            "--workers",
+            "2",
+            "--resume",
+            "--only",
+            "second,trial03",
+            "-q",
+        ]
+    )
     assert code == 0 and "(2 unchanged, kept)" in capsys.readouterr().out  # trial01, trial03
     assert _snapshot(out / "trial03") == {p: t for p, t in snap.items() if "trial03" in str(p)}
     assert (out / "second/results.h5").stat().st_mtime_ns != snap[out / "second/results.h5"]
@@ -245,24 +305,46 @@ def _free_port() -> int:
 
 @pytest.mark.slow
 def test_the_same_spec_through_a_dask_scheduler_and_two_workers(season, tmp_path, capsys):
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO),
-                                                        os.environ.get("PYTHONPATH", "")])}
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+    }
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
     procs = []
     logs = [open(tmp_path / f"{n}.log", "wb") for n in ("scheduler", "worker1", "worker2")]
 
     def start(args, log):
-        procs.append(subprocess.Popen([sys.executable, "-m", "dask", *args], env=env,
-                                      stdout=log, stderr=subprocess.STDOUT, cwd=tmp_path,
-                                      start_new_session=True))  # fmt: skip
+        procs.append(
+            subprocess.Popen(
+                [sys.executable, "-m", "dask", *args],
+                env=env,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                cwd=tmp_path,
+                start_new_session=True,
+            )
+        )
 
     try:
-        start(["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-              logs[0])  # fmt: skip
+        start(["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"], logs[0])
         for log in logs[1:]:
-            start(["worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
-                   "--memory-limit", "2GB", "--death-timeout", "60"], log)  # fmt: skip
+            start(
+                [
+                    "worker",
+                    address,
+                    "--nthreads",
+                    "1",
+                    "--nworkers",
+                    "1",
+                    "--no-dashboard",
+                    "--memory-limit",
+                    "2GB",
+                    "--death-timeout",
+                    "60",
+                ],
+                log,
+            )
         from distributed import Client
 
         deadline = time.monotonic() + 60
@@ -272,8 +354,18 @@ def test_the_same_spec_through_a_dask_scheduler_and_two_workers(season, tmp_path
                 assert all(p.poll() is None for p in procs), "a dask process exited"
                 time.sleep(0.2)
         out = tmp_path / "out"
-        code = main(["batch", str(season / "spec.toml"), "-o", str(out), "--scheduler", address,
-                     "--only", "second,trial03,damaged"])  # fmt: skip
+        code = main(
+            [
+                "batch",
+                str(season / "spec.toml"),
+                "-o",
+                str(out),
+                "--scheduler",
+                address,
+                "--only",
+                "second,trial03,damaged",
+            ]
+        )
         text = capsys.readouterr()
         assert code == 3, text
         assert f"Dask scheduler {address} (2 workers now)" in text.err
@@ -317,8 +409,21 @@ name = "demo"
 """)
     out = tmp_path / "out"
     assert main(["batch", str(spec), "-o", str(out), "--workers", "1", "-q"]) == 0
-    assert main(["track", str(project), "--predictive", "--points", "m03,m08", "-o",
-                 str(tmp_path / "cli.wdproj"), "-q"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "track",
+                str(project),
+                "--predictive",
+                "--points",
+                "m03,m08",
+                "-o",
+                str(tmp_path / "cli.wdproj"),
+                "-q",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     assert project.read_bytes() == before  # read in place, never written
     a = load_project(out / "demo" / "tracked.wdproj", read_only=True)
@@ -333,8 +438,7 @@ name = "demo"
     assert (np.asarray(a.provenance) == Provenance.TRACKED).sum() == int(row["tracked_placed"])
     assert row["review_queue"] != ""
     # the tracked project's sources point at the same frames from its new folder
-    assert [os.path.normpath(s) for s in a.sources] == [os.path.normpath(s)
-                                                         for s in b.sources]  # fmt: skip
+    assert [os.path.normpath(s) for s in a.sources] == [os.path.normpath(s) for s in b.sources]
     assert (out / "demo" / "points" / "demo_xypts.csv").is_file()
 
 
@@ -345,16 +449,27 @@ def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_
 
     # two recordings with many draws: one of them is still to run when the first is done
     slow = season / "slow.toml"
-    slow.write_text(SPEC.replace("monte_carlo = 2", "monte_carlo = 100").replace(
-        'project = "day2/trial03.wdproj"', 'project = "day2/trial03.wdproj"\nsteps = '
-        '["analyze", "monte-carlo"]\nmonte_carlo = 100'))  # fmt: skip
+    slow.write_text(
+        SPEC.replace("monte_carlo = 2", "monte_carlo = 100").replace(
+            'project = "day2/trial03.wdproj"',
+            'project = "day2/trial03.wdproj"\nsteps = '
+            '["analyze", "monte-carlo"]\nmonte_carlo = 100',
+        )
+    )
     spec = load_spec(slow)
     lines: list[str] = []
     out = tmp_path / "out"
     chosen = ["trial01", "second", "trial03"]
     # one worker: cancel as soon as a recording is done
-    outcome = run_batch(spec, out, workers=1, dashboard=False, only=chosen, log=lines.append,
-                        cancel=lambda: any(x.startswith("done ") for x in lines))  # fmt: skip
+    outcome = run_batch(
+        spec,
+        out,
+        workers=1,
+        dashboard=False,
+        only=chosen,
+        log=lines.append,
+        cancel=lambda: any(x.startswith("done ") for x in lines),
+    )
     assert outcome.cancelled and outcome.exit_code == 130, lines
     status = {r["name"]: r["status"] for r in outcome.rows}
     done = {n for n in chosen if status[n] == "done"}

@@ -29,8 +29,9 @@ def _observations(rng, n_frames=50):
     uv = RIG.project(X)
     w = np.array([c.width for c in RIG.cameras])[:, None]
     h = np.array([c.height for c in RIG.cameras])[:, None]
-    inside = ((uv[..., 0] > 0) & (uv[..., 0] < w - 1) & (uv[..., 1] > 0)
-              & (uv[..., 1] < h - 1)).all(0)
+    inside = (
+        (uv[..., 0] > 0) & (uv[..., 0] < w - 1) & (uv[..., 1] > 0) & (uv[..., 1] < h - 1)
+    ).all(0)
     uv = uv[:, inside] + rng.normal(0, NOISE_PX, uv[:, inside].shape)
     return X[inside], uv
 

@@ -124,8 +124,9 @@ def _solve(rng, sigma=0.1, **kw):
     # Well posed (a 10 x 10 grid filling the hoverfly cameras' views in 8 poses): LM needs
     # ~12 iterations. A 6 x 6 grid in 6 poses with the full Brown model is "sloppy" (k2, k3
     # barely determined): MINPACK's LM and ours both need ~130 iterations there.
-    rig, poses, obs = _small(rng, sigma=sigma, n_inst=8, rows=10, pitch=2.5,
-                             rig=hoverfly_rig(distortion=True))
+    rig, poses, obs = _small(
+        rng, sigma=sigma, n_inst=8, rows=10, pitch=2.5, rig=hoverfly_rig(distortion=True)
+    )
     problem = BundleProblem(obs.uv, obs.points, list(rig), camera_free=_free(4))
     return rig, poses, problem, bundle_adjust(problem, list(rig), poses, **kw)
 
@@ -162,8 +163,10 @@ def test_lm_recovers_from_a_perturbed_start_and_reports_its_iterations():
     msgs = []
     kick = np.r_[20.0, 3.0, -3.0, 0.01, -0.01, 0.01, 1.0, -1.0, 2.0, 0.02, 0, 0, 1e-4, -1e-4]
     # Camera 1's pose is held fixed (it defines the frame): kick only its free parameters.
-    cams = [c.with_params(c.params + kick * (problem.camera_free[k] | (k > 0)))
-            for k, c in enumerate(rig)]
+    cams = [
+        c.with_params(c.params + kick * (problem.camera_free[k] | (k > 0)))
+        for k, c in enumerate(rig)
+    ]
     start = poses + np.r_[0.01, -0.02, 0.01, 0.5, -0.5, 1.0]
     res2 = bundle_adjust(problem, cams, start, progress=lambda f, m: msgs.append((f, m)))
     assert res2.converged
@@ -194,8 +197,9 @@ def test_standard_errors_predict_the_scatter_of_repeated_calibrations():
         obs = grid_observations(rig, 6, 6, 8.0, poses, sigma=0.2, rng=rng)
         problem = BundleProblem(obs.uv, obs.points, list(rig), camera_free=_free(4, "none"))
         res = bundle_adjust(problem, list(rig), poses)
-        errs.append([res.cameras[k].principal_distance - rig[k].principal_distance
-                     for k in range(4)])  # fmt: skip
+        errs.append(
+            [res.cameras[k].principal_distance - rig[k].principal_distance for k in range(4)]
+        )
         ses.append([res.std_error(f"cam{k + 1}.c") for k in range(4)])
     ratio = np.std(errs, axis=0) / np.mean(ses, axis=0)
     # 40 samples: the sample std scatters by ~11%; measured ratios 0.86-1.07.

@@ -14,11 +14,17 @@ from wingdigitizer.synthetic.wand_scenes import wand_rig, wand_scene
 
 
 def _report(**kw):
-    rep = {"optimizer": {"converged": True, "reason": "ok"},
-           "parameters": {"cam1": {"c": {"value": 1000.0, "std_error": 2.0},
-                                   "u0": {"value": 640.0, "std_error": 1.0},
-                                   "v0": {"value": 512.0, "std_error": None}},
-                          "_frame": "camera 1's"}}  # fmt: skip
+    rep = {
+        "optimizer": {"converged": True, "reason": "ok"},
+        "parameters": {
+            "cam1": {
+                "c": {"value": 1000.0, "std_error": 2.0},
+                "u0": {"value": 640.0, "std_error": 1.0},
+                "v0": {"value": 512.0, "std_error": None},
+            },
+            "_frame": "camera 1's",
+        },
+    }
     rep.update(kw)
     return rep
 
@@ -36,15 +42,15 @@ def test_reasons_of_each_kind():
     assert len(absurd_reasons(bad_pp)) == 1
     bad_pp["parameters"]["cam1"]["u0"]["std_error"] = 49.0
     assert absurd_reasons(bad_pp) == []
-    r = absurd_reasons(_report(wand_length={"sd_percent": 154.0, "given_mm": 3.0,
-                                            "mean_mm": 9.1}))  # fmt: skip
+    r = absurd_reasons(_report(wand_length={"sd_percent": 154.0, "given_mm": 3.0, "mean_mm": 9.1}))
     assert len(r) == 1 and "154%" in r[0] and "--wand-length" in r[0]
     assert absurd_reasons(_report(wand_length={"sd_percent": 2.0})) == []
-    r = absurd_reasons(_report(validation={"rms_3d_error_mm": 63.0,
-                                           "expected_3d_error_mm": 0.4}))  # fmt: skip
+    r = absurd_reasons(_report(validation={"rms_3d_error_mm": 63.0, "expected_3d_error_mm": 0.4}))
     assert len(r) == 1 and "158 times" in r[0]
-    assert absurd_reasons(_report(validation={"rms_3d_error_mm": 0.094,
-                                              "expected_3d_error_mm": 0.05})) == []
+    assert (
+        absurd_reasons(_report(validation={"rms_3d_error_mm": 0.094, "expected_3d_error_mm": 0.05}))
+        == []
+    )
 
 
 def test_wand_whose_length_does_not_hold_exits_2_and_writes_nothing(tmp_path, capsys):
@@ -56,8 +62,21 @@ def test_wand_whose_length_does_not_hold_exits_2_and_writes_nothing(tmp_path, ca
     write_xypts(wand, np.concatenate([a.uv, b.uv], axis=1))
     sizes = sum((["--image-size", "1280x1024"] for _ in range(4)), [])
     out = tmp_path / "calib.json"
-    args = ["calibrate", "--wand", str(wand), "--wand-length", "200", *sizes, "--focal",
-            "1400", "--distortion", "none", "-o", str(out), "-q"]
+    args = [
+        "calibrate",
+        "--wand",
+        str(wand),
+        "--wand-length",
+        "200",
+        *sizes,
+        "--focal",
+        "1400",
+        "--distortion",
+        "none",
+        "-o",
+        str(out),
+        "-q",
+    ]
     assert main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("error: this calibration cannot be right") and "wand" in err[-1]
@@ -80,20 +99,35 @@ def test_control_object_with_wrong_matches_is_not_written(tmp_path, capsys):
 
     rng = np.random.default_rng(3)
     X = rng.uniform(-50, 50, size=(60, 3))
-    cams = [Camera.look_at(f"cam{k + 1}", (1024, 1024), 1500.0, c, (0, 0, 0))
-            for k, c in enumerate([(600, 0, 300), (0, 600, 300), (-600, 0, 300)])]  # fmt: skip
+    cams = [
+        Camera.look_at(f"cam{k + 1}", (1024, 1024), 1500.0, c, (0, 0, 0))
+        for k, c in enumerate([(600, 0, 300), (0, 600, 300), (-600, 0, 300)])
+    ]
     rows = ["camera,X,Y,Z,x,y"]
     for cam in cams:
         uv = cam.project(X) + rng.normal(0, 0.3, (60, 2))
         perm = rng.permutation(60)
         for j in range(60):
-            rows.append(f"{cam.name},{X[j, 0]},{X[j, 1]},{X[j, 2]},{uv[perm[j], 0]},"
-                        f"{uv[perm[j], 1]}")  # fmt: skip
+            rows.append(
+                f"{cam.name},{X[j, 0]},{X[j, 1]},{X[j, 2]},{uv[perm[j], 0]},{uv[perm[j], 1]}"
+            )
     table = tmp_path / "control.csv"
     table.write_text("\n".join(rows) + "\n")
     out = tmp_path / "c.json"
-    code = main(["calibrate", "--control", str(table), "--image-size", "1024x1024",
-                 "--distortion", "none", "-o", str(out), "-q"])  # fmt: skip
+    code = main(
+        [
+            "calibrate",
+            "--control",
+            str(table),
+            "--image-size",
+            "1024x1024",
+            "--distortion",
+            "none",
+            "-o",
+            str(out),
+            "-q",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and not out.exists(), err
     assert "cannot be right" in err or err.startswith("error:")

@@ -40,8 +40,7 @@ def test_pinhole_camera_gets_the_pinhole_model():
     """A lens without distortion: no candidate beats 'none' on held-out views."""
     truth = Camera("pin", (1280, 1024), 1500.0, np.zeros(3), np.zeros(3))
     rng = np.random.default_rng(11)
-    obs = chessboard_views(truth, 8, 11, 15.0, 18, rng, noise=0.2, distance=(250, 600),
-                           min_seen=30)  # fmt: skip
+    obs = chessboard_views(truth, 8, 11, 15.0, 18, rng, noise=0.2, distance=(250, 600), min_seen=30)
     res = calibrate_observations(obs, distortion="auto")
     sel = res.report["model"]["selection"][0]
     figs = {(c["model"], c["aspect"]): c["held_out_rms_px"] for c in sel["candidates"]}
@@ -56,8 +55,7 @@ def test_wide_angle_lens_reaches_the_rational_model_by_default():
     """A 100-degree lens: brown leaves its edge unfitted, auto picks rational (issue 24)."""
     truth = wide_angle_camera()
     rng = np.random.default_rng(5)
-    obs = chessboard_views(truth, 9, 14, 20.0, 30, rng, noise=0.1, distance=(150, 500),
-                           min_seen=20)  # fmt: skip
+    obs = chessboard_views(truth, 9, 14, 20.0, 30, rng, noise=0.1, distance=(150, 500), min_seen=20)
     res = calibrate_observations(obs, distortion="auto", holdout=0)
     sel = res.report["model"]["selection"][0]
     figs = {c["model"]: c["held_out_rms_px"] for c in sel["candidates"] if not c["aspect"]}
@@ -74,10 +72,12 @@ def test_wide_angle_lens_reaches_the_rational_model_by_default():
 def test_model_choice_is_reported_and_printed():
     truth = wide_angle_camera(fov_deg=70.0)
     rng = np.random.default_rng(2)
-    obs = chessboard_views(truth, 7, 10, 20.0, 12, rng, noise=0.15, distance=(200, 500),
-                           min_seen=20)  # fmt: skip
-    choices = choose_models_planar(obs.uv, obs.points, obs.seen, obs.camera_names,
-                                   obs.image_sizes, [truth.principal_distance])  # fmt: skip
+    obs = chessboard_views(
+        truth, 7, 10, 20.0, 12, rng, noise=0.15, distance=(200, 500), min_seen=20
+    )
+    choices = choose_models_planar(
+        obs.uv, obs.points, obs.seen, obs.camera_names, obs.image_sizes, [truth.principal_distance]
+    )
     d = choices[0].to_dict()
     assert sum(c["chosen"] for c in d["candidates"]) == 1
     chosen = next(c for c in d["candidates"] if c["chosen"])

@@ -25,15 +25,23 @@ TRUTH = Camera("cam", (1280, 960), 1100.0, np.zeros(3), np.zeros(3))
 REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "opencv_stereo_chessboard"
 
 # (distance mm, tilt deg, tilt axis deg, spin deg, shift of the board in x, y mm)
-POSES = [(520, 35, 0, 5, 0, 0), (560, 35, 90, -10, 0, 0), (600, 30, 45, 15, 0, 0),
-         (540, 40, 135, 0, 0, 0), (620, 25, 200, -5, 0, 0), (500, 30, 290, 10, 0, 0),
-         (560, 30, 20, 0, 230, 0), (560, 30, 250, 0, -260, -180)]  # fmt: skip
+POSES = [
+    (520, 35, 0, 5, 0, 0),
+    (560, 35, 90, -10, 0, 0),
+    (600, 30, 45, 15, 0, 0),
+    (540, 40, 135, 0, 0, 0),
+    (620, 25, 200, -5, 0, 0),
+    (500, 30, 290, 10, 0, 0),
+    (560, 30, 20, 0, 230, 0),
+    (560, 30, 250, 0, -260, -180),
+]
 
 
 def _charuco_image(board: ChArUcoBoard, ppm=5):
     sx, sy = board.squares_x, board.squares_y
-    img = board.opencv_board().generateImage((sx * int(board.square) * ppm,
-                                              sy * int(board.square) * ppm), marginSize=0)
+    img = board.opencv_board().generateImage(
+        (sx * int(board.square) * ppm, sy * int(board.square) * ppm), marginSize=0
+    )
     return img, (sx * board.square, sy * board.square)
 
 
@@ -83,9 +91,27 @@ def test_charuco_command_line_calibration(tmp_path, capsys):
     img, size = _charuco_image(board)
     _write_views(tmp_path / "cam", img, size, (105.0, 75.0, 0.0))
     out = tmp_path / "c.json"
-    code = cli.main(["calibrate", "--target", "charuco", "--grid", "5x7", "--pitch", "30",
-                     "--marker-size", "22", "--distortion", "radial", "--holdout", "0",
-                     str(tmp_path / "cam"), "-o", str(out), "-q"])  # fmt: skip
+    code = cli.main(
+        [
+            "calibrate",
+            "--target",
+            "charuco",
+            "--grid",
+            "5x7",
+            "--pitch",
+            "30",
+            "--marker-size",
+            "22",
+            "--distortion",
+            "radial",
+            "--holdout",
+            "0",
+            str(tmp_path / "cam"),
+            "-o",
+            str(out),
+            "-q",
+        ]
+    )
     text = capsys.readouterr()
     assert code == 0, text.err
     rig = load_calibration(out)
@@ -106,8 +132,23 @@ def test_chessboard_command_line_calibration(tmp_path, capsys):
     img, size, sq = _chessboard_image(6, 9, 25.0)
     _write_views(tmp_path / "cam", img, size, (6 * sq, 4.5 * sq, 0.0))
     out = tmp_path / "c.json"
-    code = cli.main(["calibrate", "--target", "chessboard", "--grid", "6x9", "--pitch", "25",
-                     "--holdout", "0", str(tmp_path / "cam"), "-o", str(out), "-q"])  # fmt: skip
+    code = cli.main(
+        [
+            "calibrate",
+            "--target",
+            "chessboard",
+            "--grid",
+            "6x9",
+            "--pitch",
+            "25",
+            "--holdout",
+            "0",
+            str(tmp_path / "cam"),
+            "-o",
+            str(out),
+            "-q",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     rig = load_calibration(out)
     rep = rig.report
@@ -120,8 +161,20 @@ def test_chessboard_command_line_calibration(tmp_path, capsys):
 
 def test_bad_board_arguments_are_one_line_errors(tmp_path, capsys):
     (tmp_path / "cam").mkdir()
-    code = cli.main(["calibrate", "--target", "charuco", "--grid", "5x7", "--pitch", "30",
-                     str(tmp_path / "cam"), "-o", str(tmp_path / "x.json")])  # fmt: skip
+    code = cli.main(
+        [
+            "calibrate",
+            "--target",
+            "charuco",
+            "--grid",
+            "5x7",
+            "--pitch",
+            "30",
+            str(tmp_path / "cam"),
+            "-o",
+            str(tmp_path / "x.json"),
+        ]
+    )
     assert code == 2 and "--marker-size" in capsys.readouterr().err
     with pytest.raises(InputError, match="dictionary"):
         ChArUcoBoard(5, 7, 30.0, 22.0, "DICT_NOPE")
@@ -142,8 +195,9 @@ def test_opencv_sample_from_images_matches_calibratecamera(tmp_path):
     assert obs.n_seen.tolist() == [[54] * 13]  # every one of the 13 views found
     objp = board.points_mm().astype(np.float32)
     pts = [obs.uv[0, i].astype(np.float32) for i in range(obs.n_instants)]
-    rms, K, dist, _, _ = cv2.calibrateCamera([objp] * len(pts), pts, (640, 480), None, None,
-                                             flags=cv2.CALIB_FIX_ASPECT_RATIO)  # fmt: skip
+    rms, K, dist, _, _ = cv2.calibrateCamera(
+        [objp] * len(pts), pts, (640, 480), None, None, flags=cv2.CALIB_FIX_ASPECT_RATIO
+    )
     cam = res.rig["left"]
     # The same model (fx = fy, k1 k2 p1 p2 k3) on the same corners: the same optimum
     # (measured RMS 0.255973 vs 0.255973 px, c 531.8744 vs 531.8744 px).
@@ -164,9 +218,24 @@ def test_opencv_stereo_pair_from_images_through_the_command_line(tmp_path, capsy
         for f in sorted(REAL.glob(f"{side}*.jpg")):  # same names in both folders
             (d / f.name.replace(side, "view")).write_bytes(f.read_bytes())
     out = tmp_path / "stereo.json"
-    code = cli.main(["calibrate", "--target", "chessboard", "--grid", "6x9", "--pitch", "25",
-                     "--distortion", "brown", str(tmp_path / "left"), str(tmp_path / "right"),
-                     "-o", str(out), "-q"])  # fmt: skip
+    code = cli.main(
+        [
+            "calibrate",
+            "--target",
+            "chessboard",
+            "--grid",
+            "6x9",
+            "--pitch",
+            "25",
+            "--distortion",
+            "brown",
+            str(tmp_path / "left"),
+            str(tmp_path / "right"),
+            "-o",
+            str(out),
+            "-q",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     rig = load_calibration(out)
     rep = rig.report

@@ -58,8 +58,9 @@ def test_reader_errors_name_the_line(tmp_path):
 @pytest.mark.slow
 def test_calibrate_points_reads_it_with_defaults(tmp_path, capsys):
     out = tmp_path / "cs.json"
-    code = main(["calibrate", "--points", str(XY), "--image-size", "1280x720", "-o", str(out),
-                 "-q"])  # fmt: skip
+    code = main(
+        ["calibrate", "--points", str(XY), "--image-size", "1280x720", "-o", str(out), "-q"]
+    )
     assert code == 0, capsys.readouterr().err
     rep = json.loads(out.read_text())["report"]
     assert rep["input"]["kind"] == "caliscope xy" and rep["input"]["units"] == "m"

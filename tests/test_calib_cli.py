@@ -43,8 +43,20 @@ def _sizes(rig):
 def test_points_path_writes_a_loadable_calibration(table, tmp_path, capsys):
     rig, path = table
     out = tmp_path / "calib.json"
-    code = cli.main(["calibrate", "--points", str(path), "--pitch", "4", *_sizes(rig),
-                     "--origin-grid", "003", "-o", str(out)])  # fmt: skip
+    code = cli.main(
+        [
+            "calibrate",
+            "--points",
+            str(path),
+            "--pitch",
+            "4",
+            *_sizes(rig),
+            "--origin-grid",
+            "003",
+            "-o",
+            str(out),
+        ]
+    )
     cap = capsys.readouterr()
     assert code == 0, cap.err
     assert "held-out grids" in cap.out and f"wrote {out}" in cap.out
@@ -64,8 +76,9 @@ def _blank(path, size=(64, 48), value=255):
     cv2.imwrite(str(path), np.full((size[1], size[0]), value, np.uint8))
 
 
-@pytest.mark.parametrize("case", ["sizes", "missing_dir", "few_instants", "grid_text",
-                                  "no_image_size", "pitch", "both"])  # fmt: skip
+@pytest.mark.parametrize(
+    "case", ["sizes", "missing_dir", "few_instants", "grid_text", "no_image_size", "pitch", "both"]
+)
 def test_bad_input_is_one_clear_line_and_exit_2(case, tmp_path, capsys, table):
     rig, path = table
     a, b = tmp_path / "a", tmp_path / "b"

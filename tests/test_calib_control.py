@@ -16,9 +16,11 @@ from wingdigitizer.synthetic import locust_rig
 def _box(offset=(0.0, -30.0, 0.0)):
     g = np.linspace(-20, 20, 6)
     a, b = np.meshgrid(g, g)
-    faces = [np.stack([a.ravel(), b.ravel(), np.full(36, -20.0)], 1),
-             np.stack([a.ravel(), np.full(36, -20.0), b.ravel()], 1),
-             np.stack([np.full(36, -20.0), a.ravel(), b.ravel()], 1)]  # fmt: skip
+    faces = [
+        np.stack([a.ravel(), b.ravel(), np.full(36, -20.0)], 1),
+        np.stack([a.ravel(), np.full(36, -20.0), b.ravel()], 1),
+        np.stack([np.full(36, -20.0), a.ravel(), b.ravel()], 1),
+    ]
     return np.unique(np.concatenate(faces), axis=0) + offset
 
 
@@ -27,8 +29,11 @@ def _table(path, rig, X, uv, scale=1.0, frames=None):
     for k, cam in enumerate(rig):
         for j, (p, q) in enumerate(zip(X, uv[k], strict=True)):
             if np.isfinite(q).all():
-                lines.append(f"{cam.name}," + ",".join(repr(float(v)) for v in (*(p * scale), *q))
-                             + (f",{frames[j]}" if frames is not None else ""))  # fmt: skip
+                lines.append(
+                    f"{cam.name},"
+                    + ",".join(repr(float(v)) for v in (*(p * scale), *q))
+                    + (f",{frames[j]}" if frames is not None else "")
+                )
     path.write_text("\n".join(lines) + "\n")
     return path
 
@@ -68,8 +73,9 @@ def test_gross_mismatches_give_the_same_result(tmp_path):
     assert out["n_rejected"] == int(bad.sum()) + clean.report["outliers"]["n_rejected"]
     assert res.report["robust_start"]["n_set_aside"] >= int(bad.sum())
     # The clean table without the mismatched observations: the same cameras to rounding.
-    less = calibrate_control(_table(tmp_path / "less.csv", rig, X, np.where(bad[..., None], np.nan,
-                                                                            uv)), sizes)
+    less = calibrate_control(
+        _table(tmp_path / "less.csv", rig, X, np.where(bad[..., None], np.nan, uv)), sizes
+    )
     for a, b, c in zip(less.rig, res.rig, clean.rig, strict=True):
         assert np.abs(a.project(X) - b.project(X)).max() < 1e-5  # measured 0 px: identical
         # and, having lost 10% of the points, within the noise of the clean result
@@ -99,8 +105,7 @@ def test_nearly_planar_control_uses_the_homography_start(tmp_path):
     # A flat field with 0.3 mm of relief over 50 mm: the DLT is ill-conditioned there.
     X = np.stack([a.ravel(), b.ravel() - 30, rng.uniform(-0.3, 0.3, a.size) - 15], 1)
     uv = rig.project(X) + rng.normal(scale=0.05, size=(4, len(X), 2))
-    res = calibrate_control(_table(tmp_path / "flat.csv", rig, X, uv),
-                            [c.image_size for c in rig])  # fmt: skip
+    res = calibrate_control(_table(tmp_path / "flat.csv", rig, X, uv), [c.image_size for c in rig])
     assert {s["method"] for s in res.report["robust_start"]["starts"]} == {"homography"}
     for k, cam in enumerate(res.rig):
         se = res.bundle.camera_std_errors(k)
@@ -118,8 +123,9 @@ def test_units_in_metres_and_a_table_in_the_wrong_unit(tmp_path, capsys):
     path_m = _table(tmp_path / "m.csv", rig, X, uv, scale=1e-3)
     out = tmp_path / "m.json"
     size_args = [a for c in rig for a in ("--image-size", f"{c.width}x{c.height}")]
-    code = cli.main(["calibrate", "--control", str(path_m), "--units", "m", *size_args, "-o",
-                     str(out), "-q"])  # fmt: skip
+    code = cli.main(
+        ["calibrate", "--control", str(path_m), "--units", "m", *size_args, "-o", str(out), "-q"]
+    )
     assert code == 0, capsys.readouterr().err
     rig_m = load_calibration(out)
     assert rig_m.report["input"]["units"] == "m"
@@ -166,8 +172,10 @@ def _two_plane_target_table(path, frac_wrong, seed, keep_wrong=True):
     rng = np.random.default_rng(seed)
     g = np.mgrid[0:7, 0:7].reshape(2, -1).T * 15.0 - 45
     X = np.concatenate([np.c_[g, np.zeros(49)], np.c_[g + 7.5, np.full(49, 30.0)]])
-    cams = [Camera.look_at(f"cam{k + 1}", (1280, 1024), 2000.0, c, (0, 0, 15))
-            for k, c in enumerate([(500, 0, 400), (0, 500, 400), (-500, -100, 400)])]  # fmt: skip
+    cams = [
+        Camera.look_at(f"cam{k + 1}", (1280, 1024), 2000.0, c, (0, 0, 15))
+        for k, c in enumerate([(500, 0, 400), (0, 500, 400), (-500, -100, 400)])
+    ]
     rows, wrong = ["camera,X,Y,Z,x,y"], []
     for cam in cams:
         uv = cam.project(X) + rng.normal(0, 0.3, (len(X), 2))
@@ -205,6 +213,7 @@ def test_forty_percent_wrong_matches_are_set_aside(tmp_path):
         assert np.allclose(a.perspective_centre, b.perspective_centre, atol=0.02)
         # Against the truth, within 3 standard errors (measured 0.5-13.7 mm, 0.2-1.9 SE).
         k = raw.rig.names.index(a.name)
-        se = np.linalg.norm([raw.report["parameters"][a.name][p]["std_error"]
-                             for p in ("X0", "Y0", "Z0")])  # fmt: skip
+        se = np.linalg.norm(
+            [raw.report["parameters"][a.name][p]["std_error"] for p in ("X0", "Y0", "Z0")]
+        )
         assert np.linalg.norm(a.perspective_centre - t.perspective_centre) < 3 * se, k

@@ -33,7 +33,10 @@ def test_holdout_spacing_bias_is_predicted_and_removed():
     # +676 expected (standard error of the mean spacing 151 ppm over 30 grids; the issue's
     # +761 ppm on its rig).
     assert v.scale_error_ppm > 3 * sem_ppm and v.expected_noise_bias_ppm > 3 * sem_ppm
-    assert abs(v.scale_error_corrected_ppm) < 3 * sem_ppm, (v.scale_error_ppm,
-                                                           v.expected_noise_bias_ppm, sem_ppm)
+    assert abs(v.scale_error_corrected_ppm) < 3 * sem_ppm, (
+        v.scale_error_ppm,
+        v.expected_noise_bias_ppm,
+        sem_ppm,
+    )
     d = v.to_dict()
     assert d["expected_noise_bias_ppm"] == v.expected_noise_bias_ppm

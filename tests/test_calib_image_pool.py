@@ -21,16 +21,18 @@ def grid_dirs(tmp_path_factory):
     rng = np.random.default_rng(5)
     rig = CameraRig(list(hoverfly_rig())[:2])
     g = HOVERFLY_GRID
-    poses = random_grid_poses(rig, g.rows, g.cols, g.pitch_mm, 3, rng=rng,
-                              dot_diameter=g.dot_diameter_mm)  # fmt: skip
+    poses = random_grid_poses(
+        rig, g.rows, g.cols, g.pitch_mm, 3, rng=rng, dot_diameter=g.dot_diameter_mm
+    )
     root = tmp_path_factory.mktemp("pool_grids")
     return render_calibration_images(rig, g, poses, root, rng=rng)
 
 
 def test_pool_gives_the_in_process_labels_in_order(grid_dirs):
     messages = []
-    obs, skipped, diam = detect_grid_images(grid_dirs, HOVERFLY_GRID,
-                                            progress=lambda f, m: messages.append((f, m)))  # fmt: skip
+    obs, skipped, diam = detect_grid_images(
+        grid_dirs, HOVERFLY_GRID, progress=lambda f, m: messages.append((f, m))
+    )
     assert skipped == [] and np.isfinite(diam).all()
     for k, d in enumerate(grid_dirs):
         for i, f in enumerate(sorted(d.iterdir())):
@@ -52,8 +54,9 @@ def test_cancel_stops_the_pool(grid_dirs):
 
     messages = []
     with pytest.raises(Cancelled):
-        detect_grid_images(grid_dirs, HOVERFLY_GRID, cancel=cancel,
-                           progress=lambda f, m: messages.append(m))  # fmt: skip
+        detect_grid_images(
+            grid_dirs, HOVERFLY_GRID, cancel=cancel, progress=lambda f, m: messages.append(m)
+        )
     assert len(messages) == 2
 
 

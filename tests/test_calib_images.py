@@ -24,8 +24,9 @@ def rendered(tmp_path_factory):
     rng = np.random.default_rng(31)
     rig = hoverfly_rig(distortion=True)
     g = HOVERFLY_GRID
-    poses = random_grid_poses(rig, g.rows, g.cols, g.pitch_mm, N_INSTANTS, rng=rng,
-                              dot_diameter=g.dot_diameter_mm)  # fmt: skip
+    poses = random_grid_poses(
+        rig, g.rows, g.cols, g.pitch_mm, N_INSTANTS, rng=rng, dot_diameter=g.dot_diameter_mm
+    )
     root = tmp_path_factory.mktemp("grids")
     dirs = []
     for k, cam in enumerate(rig):
@@ -43,8 +44,24 @@ def rendered(tmp_path_factory):
 def test_calibrate_rendered_images_end_to_end(rendered, tmp_path, capsys):
     rig, poses, dirs = rendered
     out = tmp_path / "calib.json"
-    code = cli.main(["calibrate", "--grid", "18x18", "--pitch", "1.5", "--dot-diameter", "0.75",
-                     "--distortion", "brown", "--holdout", "2", *map(str, dirs), "-o", str(out)])
+    code = cli.main(
+        [
+            "calibrate",
+            "--grid",
+            "18x18",
+            "--pitch",
+            "1.5",
+            "--dot-diameter",
+            "0.75",
+            "--distortion",
+            "brown",
+            "--holdout",
+            "2",
+            *map(str, dirs),
+            "-o",
+            str(out),
+        ]
+    )
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert "labelled" in captured.err and "bundle adjustment iteration" in captured.err
@@ -62,8 +79,11 @@ def test_calibrate_rendered_images_end_to_end(rendered, tmp_path, capsys):
     R1, C1 = rig[0].R, rig[0].perspective_centre
     for k, cam in enumerate(cal.cameras):
         p = rep["parameters"][cam.name]
-        for name, truth in (("c", rig[k].principal_distance), ("u0", rig[k].principal_point[0]),
-                            ("v0", rig[k].principal_point[1])):  # fmt: skip
+        for name, truth in (
+            ("c", rig[k].principal_distance),
+            ("u0", rig[k].principal_point[0]),
+            ("v0", rig[k].principal_point[1]),
+        ):
             assert abs(p[name]["value"] - truth) < 4.5 * p[name]["std_error"], (cam.name, name)
         C = R1 @ (rig[k].perspective_centre - C1)
         for j, name in enumerate(("X0", "Y0", "Z0")):
@@ -83,8 +103,19 @@ def test_images_whose_names_differ_between_folders(rendered, tmp_path, capsys):
     shutil.copytree(dirs[0], a)
     shutil.copytree(dirs[1], b)
     (b / "002.png").rename(b / "099.png")
-    code = cli.main(["calibrate", "--grid", "18x18", "--pitch", "1.5", str(a), str(b),
-                     "-o", str(tmp_path / "c.json")])  # fmt: skip
+    code = cli.main(
+        [
+            "calibrate",
+            "--grid",
+            "18x18",
+            "--pitch",
+            "1.5",
+            str(a),
+            str(b),
+            "-o",
+            str(tmp_path / "c.json"),
+        ]
+    )
     last = capsys.readouterr().err.strip().splitlines()[-1]
     assert code == 2 and last.startswith("error: ")
     assert "lacks 002" in last and "099" in last

@@ -56,8 +56,9 @@ def test_zhang_principal_distance():
         obs = grid_observations(rig, 18, 18, 1.5, poses, sigma=sigma, rng=rng)
         for k, cam in enumerate(rig):
             Hs = np.stack([homography(obs.points[:, :2], obs.uv[k, i]) for i in range(8)])
-            c, per_image = principal_distance_from_homographies(Hs, cam.principal_point,
-                                                                cam.image_size)  # fmt: skip
+            c, per_image = principal_distance_from_homographies(
+                Hs, cam.principal_point, cam.image_size
+            )
             # Exact data: exact (measured 1e-9 relative). 0.1 px noise: measured <= 0.4%.
             assert abs(c / cam.principal_distance - 1) < tol
             assert per_image.shape == (8,)
@@ -74,8 +75,9 @@ def test_fronto_parallel_grids_cannot_give_the_principal_distance():
         Hs.append(cam.K @ np.column_stack([Rs[:, 0], Rs[:, 1], [1.0, -2.0, 300.0]]))
     del R
     with pytest.raises(InputError, match="parallel to the sensor"):
-        principal_distance_from_homographies(np.stack(Hs), cam.principal_point, cam.image_size,
-                                             name="cam1")  # fmt: skip
+        principal_distance_from_homographies(
+            np.stack(Hs), cam.principal_point, cam.image_size, name="cam1"
+        )
 
 
 def test_our_symmetries_are_the_labelling_modules():
@@ -97,8 +99,12 @@ def test_labelling_ambiguity_is_resolved_by_the_rig(rig_fn):
     obs = grid_observations(rig, rows, rows, 2.0, poses, sigma=0.1, rng=rng)
     perms = grid_symmetries(rows, rows)
     sym = rng.integers(0, 8, size=(4, 10))
-    uv = np.stack([np.stack([apply_symmetry_uv(obs.uv[k, i], perms[sym[k, i]])
-                             for i in range(10)]) for k in range(4)])  # fmt: skip
+    uv = np.stack(
+        [
+            np.stack([apply_symmetry_uv(obs.uv[k, i], perms[sym[k, i]]) for i in range(10)])
+            for k in range(4)
+        ]
+    )
     init = initialize_rig(obs.with_uv(uv))
     assert not init.dropped
     out = init.observations.uv
@@ -156,5 +162,9 @@ def test_dlt_camera_from_a_3d_control_object():
         assert np.linalg.norm(est.perspective_centre - cam.perspective_centre) < 10.0
         assert _angle_deg(est.R, cam.R) < 1.0
     with pytest.raises(InputError, match="at least 6"):
-        control_dlt_camera(X[:5] + [[0, 0, 1]] * 5 * np.arange(5)[:, None], rig[0].project(X[:5]),
-                           "cam1", (1024, 1024))  # fmt: skip
+        control_dlt_camera(
+            X[:5] + [[0, 0, 1]] * 5 * np.arange(5)[:, None],
+            rig[0].project(X[:5]),
+            "cam1",
+            (1024, 1024),
+        )

@@ -29,9 +29,15 @@ def _tsai(path: Path) -> dict:
     Ry = np.array([[cos(ty), 0, sin(ty)], [0, 1, 0], [-sin(ty), 0, cos(ty)]])
     Rz = np.array([[cos(tz), -sin(tz), 0], [sin(tz), cos(tz), 0], [0, 0, 1]])
     xh, yh = (float(s) for s in L[6].split())
-    return {"res": [int(s) for s in L[2].split()], "O": np.array(L[3].split(), float),
-            "f": float(L[5]), "xh": xh, "yh": yh, "R": Rx @ Ry @ Rz,
-            "E": np.array([L[7 + i].split() for i in range(3)], float)}  # fmt: skip
+    return {
+        "res": [int(s) for s in L[2].split()],
+        "O": np.array(L[3].split(), float),
+        "f": float(L[5]),
+        "xh": xh,
+        "yh": yh,
+        "R": Rx @ Ry @ Rz,
+        "E": np.array([L[7 + i].split() for i in range(3)], float),
+    }
 
 
 def _tsai_project(c: dict, X: np.ndarray) -> np.ndarray:
@@ -42,8 +48,10 @@ def _tsai_project(c: dict, X: np.ndarray) -> np.ndarray:
     y = v[:, 1] / a + c["res"][1] / 2 + c["yh"]
     E = c["E"]
     e = E @ np.stack([x, y, x**2, y**2, x * y])
-    d = [(E[r, 0] + 2 * E[r, 2] * x + E[r, 4] * y, E[r, 1] + 2 * E[r, 3] * y + E[r, 4] * x)
-         for r in (0, 1)]  # fmt: skip
+    d = [
+        (E[r, 0] + 2 * E[r, 2] * x + E[r, 4] * y, E[r, 1] + 2 * E[r, 3] * y + E[r, 4] * x)
+        for r in (0, 1)
+    ]
     A11, A12, A21, A22 = 1 + d[0][0], d[0][1], d[1][0], 1 + d[1][1]
     r1 = x * A11 + y * A12 - e[0]
     r2 = y * A22 + x * A21 - e[1]
@@ -55,8 +63,14 @@ def _tsai_ray(c: dict, uv: np.ndarray) -> np.ndarray:
     """MyPTV's `camera_Tsai.get_r`: the unit ray of pixels (n, 2)."""
     x, y = uv[:, 0], uv[:, 1]
     e = (c["E"] @ np.stack([x, y, x**2, y**2, x * y])).T
-    b = np.stack([-(x - c["res"][0] / 2 - c["xh"]), -(y - c["res"][1] / 2 - c["yh"]),
-                  np.full_like(x, -c["f"])], -1)  # fmt: skip
+    b = np.stack(
+        [
+            -(x - c["res"][0] / 2 - c["xh"]),
+            -(y - c["res"][1] / 2 - c["yh"]),
+            np.full_like(x, -c["f"]),
+        ],
+        -1,
+    )
     r = (b - e) @ c["R"]
     return r / np.linalg.norm(r, axis=1, keepdims=True)
 
@@ -79,8 +93,10 @@ def target():
 
 def test_myptvs_own_cameras_reproduce_its_figures(target):
     pts, tsai, X, uv = target
-    rms = [float(np.sqrt(np.mean(np.sum((_tsai_project(c, p[:, 2:5]) - p[:, :2]) ** 2, 1))))
-           for c, p in zip(tsai, pts, strict=True)]  # fmt: skip
+    rms = [
+        float(np.sqrt(np.mean(np.sum((_tsai_project(c, p[:, 2:5]) - p[:, :2]) ** 2, 1))))
+        for c, p in zip(tsai, pts, strict=True)
+    ]
     # Measured 0.288/0.648/0.677 px, as MyPTV's own calibration reports them.
     assert np.allclose(rms, [0.288, 0.648, 0.677], atol=0.001)
     err = []
@@ -100,19 +116,35 @@ def test_myptvs_own_cameras_reproduce_its_figures(target):
 def test_defaults_against_myptvs_calibration(target, tmp_path, capsys):
     pts, _, X, uv = target
     table = tmp_path / "control.csv"
-    rows = ["camera,X,Y,Z,x,y"] + [f"cam{k + 1},{r[2]},{r[3]},{r[4]},{r[0]},{r[1]}"
-                                   for k, p in enumerate(pts) for r in p]  # fmt: skip
+    rows = ["camera,X,Y,Z,x,y"] + [
+        f"cam{k + 1},{r[2]},{r[3]},{r[4]},{r[0]},{r[1]}" for k, p in enumerate(pts) for r in p
+    ]
     table.write_text("\n".join(rows) + "\n")
     out = tmp_path / "c.json"
-    assert main(["calibrate", "--control", str(table), "--image-size", "1280x1024", "-o",
-                 str(out), "-q"]) == 0, capsys.readouterr().err  # fmt: skip
+    assert (
+        main(
+            [
+                "calibrate",
+                "--control",
+                str(table),
+                "--image-size",
+                "1280x1024",
+                "-o",
+                str(out),
+                "-q",
+            ]
+        )
+        == 0
+    ), capsys.readouterr().err
     rig = load_calibration(out)
     sel = rig.report["model"]["selection"]
     # auto: brown + aspect, brown + aspect, radial + aspect (the aspect ratio matters here:
     # held-out 0.58 against 0.72-0.79 px without it in cameras 2 and 3).
     assert all(s["aspect"] for s in sel)
-    rms = [float(np.sqrt(np.mean(np.sum((rig.cameras[k].project(p[:, 2:5]) - p[:, :2]) ** 2,
-                                        1)))) for k, p in enumerate(pts)]  # fmt: skip
+    rms = [
+        float(np.sqrt(np.mean(np.sum((rig.cameras[k].project(p[:, 2:5]) - p[:, :2]) ** 2, 1))))
+        for k, p in enumerate(pts)
+    ]
     Xh, _ = rig.triangulate(uv)
     e3 = float(np.sqrt(np.nanmean(np.sum((Xh - X) ** 2, 1))))
     # Every observation (measured): ours 0.352/0.599/0.617 px against MyPTV's

@@ -23,21 +23,31 @@ SIGMA = 0.05  # px per axis, the noise added to every synthetic detection
 
 def _session(rig, rows, pitch, n, rng, *, sigma=SIGMA, scramble=True, **kw):
     poses = random_grid_poses(rig, rows, rows, pitch, n, rng=rng, **kw)
-    obs = grid_observations(rig, rows, rows, pitch, poses, sigma=sigma, rng=rng,
-                            dot_diameter=pitch / 2)  # fmt: skip
+    obs = grid_observations(
+        rig, rows, rows, pitch, poses, sigma=sigma, rng=rng, dot_diameter=pitch / 2
+    )
     if scramble:  # each image labelled on its own, as the labelling module does
         perms = grid_symmetries(rows, rows)
         s = rng.integers(0, len(perms), size=obs.uv.shape[:2])
-        uv = np.stack([np.stack([apply_symmetry_uv(obs.uv[k, i], perms[s[k, i]])
-                                 for i in range(n)]) for k in range(rig.n_cameras)])  # fmt: skip
+        uv = np.stack(
+            [
+                np.stack([apply_symmetry_uv(obs.uv[k, i], perms[s[k, i]]) for i in range(n)])
+                for k in range(rig.n_cameras)
+            ]
+        )
         obs = obs.with_uv(uv)
     return poses, obs
 
 
 def _in_camera1_frame(rig):
     R1, C1 = rig[0].R, rig[0].perspective_centre
-    return [c.replace(rotation=matrix_to_rodrigues(c.R @ R1.T),
-                      perspective_centre=R1 @ (c.perspective_centre - C1)) for c in rig]  # fmt: skip
+    return [
+        c.replace(
+            rotation=matrix_to_rodrigues(c.R @ R1.T),
+            perspective_centre=R1 @ (c.perspective_centre - C1),
+        )
+        for c in rig
+    ]
 
 
 def _nearest_rodrigues(r, near):
@@ -184,8 +194,18 @@ def test_report_contents_and_calibration_file(tmp_path):
     poses, obs = _session(rig, 18, 1.5, 10, rng)
     res = calibrate_observations(obs)
     rep = res.report
-    for key in ("rpe", "parameters", "optimizer", "validation", "images_skipped",
-                "images_trimmed", "outliers", "perspective_bias", "warnings", "world_frame"):
+    for key in (
+        "rpe",
+        "parameters",
+        "optimizer",
+        "validation",
+        "images_skipped",
+        "images_trimmed",
+        "outliers",
+        "perspective_bias",
+        "warnings",
+        "world_frame",
+    ):
         assert key in rep
     assert set(rep["rpe"]["per_camera"]) == set(rig.names)
     assert len(rep["rpe"]["per_image"]) == 4 * 8  # 10 instants, 2 held out
@@ -249,8 +269,9 @@ def _parallel_rig():
 def test_nearly_parallel_grids_warn_with_the_standard_error():
     rng = np.random.default_rng(13)
     rig = _parallel_rig()
-    poses, obs = _session(rig, 22, 2.0, 12, rng, normal=(0, 0, 1), normal_spread_deg=2.0,
-                          radius=10.0, scramble=False)  # fmt: skip
+    poses, obs = _session(
+        rig, 22, 2.0, 12, rng, normal=(0, 0, 1), normal_spread_deg=2.0, radius=10.0, scramble=False
+    )
     res = calibrate_observations(obs, holdout=0)
     w = " ".join(res.report["warnings"])
     # Measured c = 3495 +- 6.6 px (0.2%), against 0.35 px with 20 degree tilts.
@@ -262,8 +283,9 @@ def test_nearly_parallel_grids_warn_with_the_standard_error():
 def test_grids_parallel_to_the_sensor_are_input_error_with_the_standard_error():
     rng = np.random.default_rng(14)
     rig = _parallel_rig()
-    poses, obs = _session(rig, 22, 2.0, 12, rng, normal=(0, 0, 1), normal_spread_deg=0.1,
-                          radius=10.0, scramble=False)  # fmt: skip
+    poses, obs = _session(
+        rig, 22, 2.0, 12, rng, normal=(0, 0, 1), normal_spread_deg=0.1, radius=10.0, scramble=False
+    )
     with pytest.raises(InputError, match=r"not determined.*c = \d+ \+- \d+ px"):
         calibrate_observations(obs, holdout=0)
 
@@ -283,7 +305,14 @@ def test_a_pitch_that_does_not_fit_the_images_is_input_error():
     # The user says 2 mm pitch (1 mm dots) for the 1.5 mm grid: the calibration comes out 4/3
     # larger, the 1 mm dots it predicts are the same size as the real 0.75 mm ones... unless the
     # dot diameter is given wrong against the pitch, which shows:
-    wrong = obs.__class__(obs.camera_names, obs.image_sizes, obs.instant_names, obs.points,
-                          obs.uv, grid_shape=obs.grid_shape, dot_diameter=1.2)  # fmt: skip
+    wrong = obs.__class__(
+        obs.camera_names,
+        obs.image_sizes,
+        obs.instant_names,
+        obs.points,
+        obs.uv,
+        grid_shape=obs.grid_shape,
+        dot_diameter=1.2,
+    )
     with pytest.raises(InputError, match="pitch or the dot diameter does not fit"):
         calibrate_observations(wrong, measured_diameters=truth)

@@ -42,16 +42,21 @@ def _write(tmp_path, text, name="t.csv"):
     return p
 
 
-@pytest.mark.parametrize("text,match", [
-    ("camera,instant,row,x,y\na,1,0,1,2\n", "missing column 'col'"),
-    ("camera,instant,row,col,x,y\na,1,0,0,1,zz\n", "line 2: y must be a number"),
-    ("camera,instant,row,col,x,y\na,1,0.5,0,1,2\n", "integers >= 0"),
-    ("camera,instant,row,col,x,y\na,1,0,0,1,2\na,1,0,0,3,4\n", "listed twice"),
-    ("camera,instant,row,col,x,y\na,1,0,0,1,2\nb,1,0,0,1,2\nc,1,0,0,1,2\n",
-     "3 cameras .* but 2 image sizes"),
-    ("camera,instant,row,col,x,y\na,1,0,0,1,2000\n", "outside its 100x100 image"),
-    ("camera,instant,row,col,x,y\n", "no rows"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        ("camera,instant,row,x,y\na,1,0,1,2\n", "missing column 'col'"),
+        ("camera,instant,row,col,x,y\na,1,0,0,1,zz\n", "line 2: y must be a number"),
+        ("camera,instant,row,col,x,y\na,1,0.5,0,1,2\n", "integers >= 0"),
+        ("camera,instant,row,col,x,y\na,1,0,0,1,2\na,1,0,0,3,4\n", "listed twice"),
+        (
+            "camera,instant,row,col,x,y\na,1,0,0,1,2\nb,1,0,0,1,2\nc,1,0,0,1,2\n",
+            "3 cameras .* but 2 image sizes",
+        ),
+        ("camera,instant,row,col,x,y\na,1,0,0,1,2000\n", "outside its 100x100 image"),
+        ("camera,instant,row,col,x,y\n", "no rows"),
+    ],
+)
 def test_points_table_errors_name_the_file_and_problem(tmp_path, text, match):
     p = _write(tmp_path, text)
     with pytest.raises(InputError, match=match) as e:
@@ -94,9 +99,11 @@ def test_calibrate_from_a_3d_control_object(tmp_path):
     # A 3D object: points on three faces of a 40 mm box round the volume centre.
     g = np.linspace(-20, 20, 6)
     a, b = np.meshgrid(g, g)
-    faces = [np.stack([a.ravel(), b.ravel(), np.full(36, -20.0)], 1),
-             np.stack([a.ravel(), np.full(36, -20.0), b.ravel()], 1),
-             np.stack([np.full(36, -20.0), a.ravel(), b.ravel()], 1)]  # fmt: skip
+    faces = [
+        np.stack([a.ravel(), b.ravel(), np.full(36, -20.0)], 1),
+        np.stack([a.ravel(), np.full(36, -20.0), b.ravel()], 1),
+        np.stack([np.full(36, -20.0), a.ravel(), b.ravel()], 1),
+    ]
     X = np.unique(np.concatenate(faces), axis=0) + [0, -30, 0]
     uv = rig.project(X) + rng.normal(scale=0.05, size=(4, len(X), 2))
     path = _control_csv(tmp_path, rig, X, uv)

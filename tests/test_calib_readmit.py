@@ -36,8 +36,9 @@ def test_dropped_images_that_fit_come_back(monkeypatch):
             u[k, i] = np.nan
             extra.append((k, i, "grid pose inconsistent with the other cameras (forced)"))
         kept = [d for d in init.dropped if (d[0], d[1]) not in drops]
-        return dataclasses.replace(init, observations=init.observations.with_uv(u),
-                                   dropped=tuple(kept + extra))  # fmt: skip
+        return dataclasses.replace(
+            init, observations=init.observations.with_uv(u), dropped=tuple(kept + extra)
+        )
 
     monkeypatch.setattr(pipeline, "initialize_rig", first_check)
     res = calibrate_observations(obs, holdout=0)
@@ -46,7 +47,10 @@ def test_dropped_images_that_fit_come_back(monkeypatch):
     assert back == [("cam2", obs.instant_names[3])]
     assert "fit the solved rig" in rep["images_readmitted"][0]["reason"]
     skipped = [(s["camera"], s["instant"]) for s in rep["images_skipped"]]
-    assert ("cam3", obs.instant_names[5]) in skipped and ("cam2", obs.instant_names[3]) not in skipped
+    assert ("cam3", obs.instant_names[5]) in skipped and (
+        "cam2",
+        obs.instant_names[3],
+    ) not in skipped
     # The re-admitted image is used: every camera sees 12 grids again except cam3's bad one.
     used = res.bundle.valid.any(-1)
     assert used[1, 3] and not used[2, 5]

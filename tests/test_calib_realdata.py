@@ -37,7 +37,7 @@ def corners():
             # Half-window 5 px: the squares are ~25-35 px, and OpenCV's sample's 11 px window
             # reaches into neighbouring squares (0.408 px RMS in OpenCV's own calibration).
             c = cv2.cornerSubPix(img, c, (5, 5), (-1, -1), crit)
-            found[(side, f.stem[len(side):])] = c.reshape(-1, 2).astype(float)
+            found[(side, f.stem[len(side) :])] = c.reshape(-1, 2).astype(float)
     return found
 
 
@@ -56,17 +56,34 @@ def _opencv_rms(corners):
     objp = np.zeros((ROWS * COLS, 3), np.float32)
     objp[:, :2] = np.mgrid[0:COLS, 0:ROWS].T.reshape(-1, 2) * 25.0
     pts = [c.astype(np.float32) for (s, _), c in sorted(corners.items()) if s == "left"]
-    rms, K, *_ = cv2.calibrateCamera([objp] * len(pts), pts, (640, 480), None, None,
-                                     flags=cv2.CALIB_FIX_ASPECT_RATIO)  # fmt: skip
+    rms, K, *_ = cv2.calibrateCamera(
+        [objp] * len(pts), pts, (640, 480), None, None, flags=cv2.CALIB_FIX_ASPECT_RATIO
+    )
     return rms, K
 
 
 def test_left_camera_brown_model_reaches_opencvs_rms(corners, tmp_path, capsys):
     table = _table(tmp_path / "left.csv", corners, {"left"})
     out = tmp_path / "left.json"
-    code = cli.main(["calibrate", "--points", str(table), "--image-size", "640x480", "--pitch",
-                     "25", "--distortion", "brown", "--holdout", "0", "--no-reject", "-o",
-                     str(out), "-q"])  # fmt: skip
+    code = cli.main(
+        [
+            "calibrate",
+            "--points",
+            str(table),
+            "--image-size",
+            "640x480",
+            "--pitch",
+            "25",
+            "--distortion",
+            "brown",
+            "--holdout",
+            "0",
+            "--no-reject",
+            "-o",
+            str(out),
+            "-q",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     rep = load_calibration(out).report
     rms = rep["rpe"]["all"]["rms"]
@@ -85,9 +102,24 @@ def test_left_camera_brown_model_reaches_opencvs_rms(corners, tmp_path, capsys):
 def test_stereo_pair_calibrates_jointly(corners, tmp_path, capsys):
     table = _table(tmp_path / "both.csv", corners, {"left", "right"})
     out = tmp_path / "stereo.json"
-    code = cli.main(["calibrate", "--points", str(table), "--image-size", "640x480",
-                     "--image-size", "640x480", "--pitch", "25", "--distortion", "brown", "-o",
-                     str(out), "-q"])  # fmt: skip
+    code = cli.main(
+        [
+            "calibrate",
+            "--points",
+            str(table),
+            "--image-size",
+            "640x480",
+            "--image-size",
+            "640x480",
+            "--pitch",
+            "25",
+            "--distortion",
+            "brown",
+            "-o",
+            str(out),
+            "-q",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     rig = load_calibration(out)
     rep = rig.report
@@ -113,8 +145,20 @@ def test_left_camera_defaults_choose_a_lens_and_keep_the_good_corners(corners, t
     """
     table = _table(tmp_path / "left.csv", corners, {"left"})
     out = tmp_path / "left.json"
-    code = cli.main(["calibrate", "--points", str(table), "--image-size", "640x480", "--pitch",
-                     "25", "-o", str(out), "-q"])  # fmt: skip
+    code = cli.main(
+        [
+            "calibrate",
+            "--points",
+            str(table),
+            "--image-size",
+            "640x480",
+            "--pitch",
+            "25",
+            "-o",
+            str(out),
+            "-q",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     printed = capsys.readouterr().out
     rep = load_calibration(out).report

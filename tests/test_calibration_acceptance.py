@@ -91,8 +91,14 @@ class Grid:
 
     @property
     def cli(self) -> list[str]:
-        return ["--grid", f"{self.rows}x{self.cols}", "--pitch", f"{self.pitch:g}",
-                "--dot-diameter", f"{self.diameter:g}"]  # fmt: skip
+        return [
+            "--grid",
+            f"{self.rows}x{self.cols}",
+            "--pitch",
+            f"{self.pitch:g}",
+            "--dot-diameter",
+            f"{self.diameter:g}",
+        ]
 
 
 LOCUST_GRID = Grid(22, 22, 2.0, 1.0)  # the paper's locust grid
@@ -106,8 +112,9 @@ def make_rig(rig_name: str, lens: str) -> CameraRig:
         return factory(distortion=False)
     rig = factory(distortion=True)
     if lens == "radial":
-        rig = CameraRig([c.replace(distortion=np.r_[c.distortion[:3], 0.0, 0.0])
-                         for c in rig.cameras])  # fmt: skip
+        rig = CameraRig(
+            [c.replace(distortion=np.r_[c.distortion[:3], 0.0, 0.0]) for c in rig.cameras]
+        )
     return rig
 
 
@@ -128,8 +135,14 @@ def _perp_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, np.cross(n, e1)
 
 
-def grid_fits(rig: CameraRig, grid: Grid, Rg: np.ndarray, t: np.ndarray,
-              margin_px: float = MARGIN_PX, max_obliquity_deg: float = MAX_OBLIQUITY_DEG) -> bool:  # fmt: skip
+def grid_fits(
+    rig: CameraRig,
+    grid: Grid,
+    Rg: np.ndarray,
+    t: np.ndarray,
+    margin_px: float = MARGIN_PX,
+    max_obliquity_deg: float = MAX_OBLIQUITY_DEG,
+) -> bool:
     """Whole grid inside every image, in front of every camera, not too oblique."""
     P = grid.points()
     X = P @ Rg.T + t
@@ -147,14 +160,24 @@ def grid_fits(rig: CameraRig, grid: Grid, Rg: np.ndarray, t: np.ndarray,
         r_px = cam.principal_distance * grid.radius / p[:, 2]
         w, h = cam.image_size
         m = margin_px + r_px
-        if not (np.all(uv[:, 0] >= -0.5 + m) and np.all(uv[:, 0] <= w - 0.5 - m)
-                and np.all(uv[:, 1] >= -0.5 + m) and np.all(uv[:, 1] <= h - 0.5 - m)):  # fmt: skip
+        if not (
+            np.all(uv[:, 0] >= -0.5 + m)
+            and np.all(uv[:, 0] <= w - 0.5 - m)
+            and np.all(uv[:, 1] >= -0.5 + m)
+            and np.all(uv[:, 1] <= h - 0.5 - m)
+        ):
             return False
     return True
 
 
-def random_grid_poses(rig: CameraRig, rig_name: str, grid: Grid, n: int,
-                      rng: np.random.Generator, max_tries: int = 200_000) -> list[tuple[np.ndarray, np.ndarray]]:  # fmt: skip
+def random_grid_poses(
+    rig: CameraRig,
+    rig_name: str,
+    grid: Grid,
+    n: int,
+    rng: np.random.Generator,
+    max_tries: int = 200_000,
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """``n`` grid poses (R grid->object, t) with random orientation and position.
 
     Normal within MAX_TILT_DEG of the rig's best-seen normal (either face up: the plate is
@@ -242,8 +265,9 @@ def _bilinear(Q: np.ndarray, v: np.ndarray, u: np.ndarray, o: np.ndarray) -> np.
     return lo[:, :, None] + (hi - lo)[:, :, None] * o[None, None, :]
 
 
-def dot_coverage(raster: CameraRaster, grid: Grid, Rg: np.ndarray, t: np.ndarray,
-                 s: int = SUPERSAMPLE) -> np.ndarray:  # fmt: skip
+def dot_coverage(
+    raster: CameraRaster, grid: Grid, Rg: np.ndarray, t: np.ndarray, s: int = SUPERSAMPLE
+) -> np.ndarray:
     """Fraction (H, W) of each pixel covered by dots.
 
     The ray through normalized (x, y) meets the plate at grid point (q0, q1) / q2 with
@@ -264,8 +288,10 @@ def dot_coverage(raster: CameraRaster, grid: Grid, Rg: np.ndarray, t: np.ndarray
     cx, cy, f = _nearest_dot(grid, gx, gy)
     f4 = np.stack([f[:-1, :-1], f[:-1, 1:], f[1:, :-1], f[1:, 1:]])
     with np.errstate(invalid="ignore"):
-        diag = np.fmax(np.hypot(gx[1:, 1:] - gx[:-1, :-1], gy[1:, 1:] - gy[:-1, :-1]),
-                       np.hypot(gx[1:, :-1] - gx[:-1, 1:], gy[1:, :-1] - gy[:-1, 1:]))  # fmt: skip
+        diag = np.fmax(
+            np.hypot(gx[1:, 1:] - gx[:-1, :-1], gy[1:, 1:] - gy[:-1, :-1]),
+            np.hypot(gx[1:, :-1] - gx[:-1, 1:], gy[1:, :-1] - gy[:-1, 1:]),
+        )
     cov = np.zeros(f4.shape[1:], np.float64)
     full = f4.max(0) < 0  # all four corners inside (one dot: the dots are far apart)
     cov[full] = 1.0
@@ -293,8 +319,9 @@ def dot_coverage(raster: CameraRaster, grid: Grid, Rg: np.ndarray, t: np.ndarray
     return cov
 
 
-def render_image(raster: CameraRaster, grid: Grid, Rg: np.ndarray, t: np.ndarray,
-                 rng: np.random.Generator) -> np.ndarray:  # fmt: skip
+def render_image(
+    raster: CameraRaster, grid: Grid, Rg: np.ndarray, t: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
     """8-bit image of dark dots on a bright back-lit field."""
     cov = dot_coverage(raster, grid, Rg, t)
     img = BRIGHT - (BRIGHT - DARK) * cov
@@ -329,10 +356,20 @@ def calibrate_command() -> list[str]:
     return [exe] if exe else [sys.executable, "-m", "wingdigitizer.cli"]
 
 
-def run_calibrate(dirs: list[Path], grid: Grid, distortion: str, out: Path,
-                  extra: list[str] | None = None) -> tuple[subprocess.CompletedProcess, float]:  # fmt: skip
-    cmd = [*calibrate_command(), "calibrate", *grid.cli, "--distortion", distortion,
-           *[str(d) for d in dirs], "-o", str(out), *(extra or [])]  # fmt: skip
+def run_calibrate(
+    dirs: list[Path], grid: Grid, distortion: str, out: Path, extra: list[str] | None = None
+) -> tuple[subprocess.CompletedProcess, float]:
+    cmd = [
+        *calibrate_command(),
+        "calibrate",
+        *grid.cli,
+        "--distortion",
+        distortion,
+        *[str(d) for d in dirs],
+        "-o",
+        str(out),
+        *(extra or []),
+    ]
     env = dict(os.environ)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1800)
@@ -382,8 +419,9 @@ class Score:
     n_points: int
 
 
-def score_rig(true_rig: CameraRig, cal_rig: CameraRig, rig_name: str, seed: int,
-              n_points: int = 4000) -> Score:  # fmt: skip
+def score_rig(
+    true_rig: CameraRig, cal_rig: CameraRig, rig_name: str, seed: int, n_points: int = 4000
+) -> Score:
     """The oracle comparison (see the module docstring)."""
     rng = np.random.default_rng(seed)
     X = oracle_points(true_rig, rig_name, n_points, rng)
@@ -404,28 +442,45 @@ def score_rig(true_rig: CameraRig, cal_rig: CameraRig, rig_name: str, seed: int,
     true_c = np.array([c.perspective_centre for c in true_rig.cameras])
     cal_c = np.array([c.perspective_centre for c in cal_rig.cameras])
     i, j = np.triu_indices(len(true_c), 1)
-    base = np.mean(np.linalg.norm(cal_c[i] - cal_c[j], axis=1)
-                   / np.linalg.norm(true_c[i] - true_c[j], axis=1))  # fmt: skip
+    base = np.mean(
+        np.linalg.norm(cal_c[i] - cal_c[j], axis=1) / np.linalg.norm(true_c[i] - true_c[j], axis=1)
+    )
     # 3D error with a rigid (not similarity) alignment, fitted on the noise-free points.
     R, tt, _ = _kabsch(Xc_clean, Xt)
     Xc_al = Xc @ R.T + tt
     sys_mm = float(np.sqrt(np.mean(np.sum((Xc_clean @ R.T + tt - Xt) ** 2, 1))))
     rms_c = float(np.sqrt(np.mean(np.sum((Xc_al - Xt) ** 2, 1))))
     rms_o = float(np.sqrt(np.mean(np.sum((Xo - Xt) ** 2, 1))))
-    return Score(error_ratio=rms_c / rms_o, rms_calibrated_mm=rms_c, rms_oracle_mm=rms_o,
-                 scale_ppm=1e6 * (sc - 1.0), baseline_ppm=1e6 * (base - 1.0),
-                 systematic_mm=sys_mm,
-                 frame_rotation_deg=float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2,
-                                                                       -1, 1)))),
-                 frame_translation_mm=float(np.linalg.norm(tt)), n_points=int(ok.sum()))  # fmt: skip
+    return Score(
+        error_ratio=rms_c / rms_o,
+        rms_calibrated_mm=rms_c,
+        rms_oracle_mm=rms_o,
+        scale_ppm=1e6 * (sc - 1.0),
+        baseline_ppm=1e6 * (base - 1.0),
+        systematic_mm=sys_mm,
+        frame_rotation_deg=float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))),
+        frame_translation_mm=float(np.linalg.norm(tt)),
+        n_points=int(ok.sum()),
+    )
 
 
 def rig_in_camera1_frame(rig: CameraRig) -> CameraRig:
     """The same cameras expressed in camera 1's frame (the calibration's convention)."""
     R1, C1 = rig.cameras[0].R, rig.cameras[0].perspective_centre
-    return CameraRig([Camera.from_matrix(c.name, c.image_size, c.principal_distance, c.R @ R1.T,
-                                         R1 @ (c.perspective_centre - C1), c.principal_point,
-                                         c.distortion) for c in rig.cameras])  # fmt: skip
+    return CameraRig(
+        [
+            Camera.from_matrix(
+                c.name,
+                c.image_size,
+                c.principal_distance,
+                c.R @ R1.T,
+                R1 @ (c.perspective_centre - C1),
+                c.principal_point,
+                c.distortion,
+            )
+            for c in rig.cameras
+        ]
+    )
 
 
 # --------------------------------------------------------------------------- one case end to end
@@ -448,8 +503,9 @@ class CaseResult:
     calib_path: Path
 
 
-def run_case(rig_name: str, lens: str, distortion: str, n_instants: int, workdir: Path,
-             seed: int) -> CaseResult:  # fmt: skip
+def run_case(
+    rig_name: str, lens: str, distortion: str, n_instants: int, workdir: Path, seed: int
+) -> CaseResult:
     rng = np.random.default_rng(seed)
     true_rig = make_rig(rig_name, lens)
     grid = LOCUST_GRID if rig_name == "locust" else HOVERFLY_GRID
@@ -466,9 +522,23 @@ def run_case(rig_name: str, lens: str, distortion: str, n_instants: int, workdir
         cal = load_calibration(out)
         report = cal.report
         score = score_rig(true_rig, cal, rig_name, seed + 1)
-    return CaseResult(rig_name, lens, distortion, n_instants, int(n_back), tilt, obl,
-                      proc.returncode,
-                      proc.stdout, proc.stderr, dt, render_s, score, report, out)  # fmt: skip
+    return CaseResult(
+        rig_name,
+        lens,
+        distortion,
+        n_instants,
+        int(n_back),
+        tilt,
+        obl,
+        proc.returncode,
+        proc.stdout,
+        proc.stderr,
+        dt,
+        render_s,
+        score,
+        report,
+        out,
+    )
 
 
 # =========================================================================== the tests
@@ -483,8 +553,9 @@ _RESULTS: dict[tuple, CaseResult] = {}
 
 @pytest.fixture(scope="module")
 def cli_available() -> None:
-    proc = subprocess.run([*calibrate_command(), "calibrate", "--help"], capture_output=True,
-                          text=True, timeout=120)  # fmt: skip
+    proc = subprocess.run(
+        [*calibrate_command(), "calibrate", "--help"], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 0, f"`wingdigitizer calibrate --help` failed: {proc.stderr[-2000:]}"
 
 
@@ -509,8 +580,9 @@ def _case(cli_available, case_dir: Path, rig_name, lens, distortion, n, seed) ->
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("rig_name", "lens", "distortion", "n", "seed"), CASES)
-def test_scene_is_what_the_issue_describes(cli_available, case_dir, rig_name, lens, distortion,
-                                           n, seed):  # fmt: skip
+def test_scene_is_what_the_issue_describes(
+    cli_available, case_dir, rig_name, lens, distortion, n, seed
+):
     r = _case(cli_available, case_dir, rig_name, lens, distortion, n, seed)
     assert 12 <= r.n_instants <= 16
     # Strong tilts are in the set. (The locust cameras look from above and below: no plane is
@@ -522,19 +594,23 @@ def test_scene_is_what_the_issue_describes(cli_available, case_dir, rig_name, le
         assert r.n_back >= 3
     names = sorted(p.name for p in (r.calib_path.parent / "images" / "cam1").iterdir())
     for k in range(2, 5):
-        assert sorted(p.name for p in (r.calib_path.parent / "images" / f"cam{k}").iterdir()) \
-            == names  # fmt: skip
+        assert (
+            sorted(p.name for p in (r.calib_path.parent / "images" / f"cam{k}").iterdir()) == names
+        )
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("rig_name", "lens", "distortion", "n", "seed"), CASES)
-def test_3d_error_within_3_percent_of_oracle(cli_available, case_dir, rig_name, lens, distortion,
-                                             n, seed):  # fmt: skip
+def test_3d_error_within_3_percent_of_oracle(
+    cli_available, case_dir, rig_name, lens, distortion, n, seed
+):
     r = _case(cli_available, case_dir, rig_name, lens, distortion, n, seed)
     s = r.score
-    print(f"{rig_name}/{lens} --distortion {distortion}: 3D error ratio {s.error_ratio:.5f} "
-          f"({1e3 * s.rms_calibrated_mm:.2f} vs {1e3 * s.rms_oracle_mm:.2f} um), scale "
-          f"{s.scale_ppm:+.2f} ppm, calibrate {r.calibrate_s:.1f} s")  # fmt: skip
+    print(
+        f"{rig_name}/{lens} --distortion {distortion}: 3D error ratio {s.error_ratio:.5f} "
+        f"({1e3 * s.rms_calibrated_mm:.2f} vs {1e3 * s.rms_oracle_mm:.2f} um), scale "
+        f"{s.scale_ppm:+.2f} ppm, calibrate {r.calibrate_s:.1f} s"
+    )
     assert s.error_ratio <= MAX_ERROR_RATIO, (
         f"{rig_name}/{lens} --distortion {distortion}: RMS 3D error {s.rms_calibrated_mm:.5f} mm "
         f"with the calibrated rig vs {s.rms_oracle_mm:.5f} mm with the true rig "
@@ -570,8 +646,7 @@ def test_rig_is_in_camera_1_frame(cli_available, case_dir, rig_name, lens, disto
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("rig_name", "lens", "distortion", "n", "seed"), CASES)
-def test_report_in_file_and_printed(cli_available, case_dir, rig_name, lens, distortion, n,
-                                    seed):  # fmt: skip
+def test_report_in_file_and_printed(cli_available, case_dir, rig_name, lens, distortion, n, seed):
     import re
 
     r = _case(cli_available, case_dir, rig_name, lens, distortion, n, seed)
@@ -595,8 +670,9 @@ def test_oracle_score_catches_scale_and_pose_errors():
     s = score_rig(true_rig, perfect, "hoverfly", seed=7, n_points=2000)
     assert s.error_ratio == pytest.approx(1.0, abs=1e-6)
     assert abs(s.scale_ppm) < 1e-2 and s.systematic_mm < 1e-6
-    scaled = CameraRig([c.replace(perspective_centre=c.perspective_centre * (1 + 100e-6))
-                        for c in perfect.cameras])  # fmt: skip
+    scaled = CameraRig(
+        [c.replace(perspective_centre=c.perspective_centre * (1 + 100e-6)) for c in perfect.cameras]
+    )
     s = score_rig(true_rig, scaled, "hoverfly", seed=7, n_points=2000)
     assert s.scale_ppm == pytest.approx(100.0, abs=1.0)
     # A scale error hardly shows in the 3D error of a rigid fit (2 um at 20 mm for 100 ppm):

@@ -30,9 +30,19 @@ def test_round_trip_is_exact(tmp_path):
 def test_file_is_documented_and_readable(tmp_path):
     path = save_calibration(hoverfly_rig(), tmp_path / "c.json")
     cam = json.loads(path.read_text())["cameras"][0]
-    assert set(cam) == {"name", "image_size", "principal_distance", "principal_point",
-                        "rotation_rodrigues", "perspective_centre", "lens_model", "distortion",
-                        "aspect_ratio", "aspect_ratio_estimated", "skew"}  # fmt: skip
+    assert set(cam) == {
+        "name",
+        "image_size",
+        "principal_distance",
+        "principal_point",
+        "rotation_rodrigues",
+        "perspective_centre",
+        "lens_model",
+        "distortion",
+        "aspect_ratio",
+        "aspect_ratio_estimated",
+        "skew",
+    }
     assert cam["lens_model"] == "brown"
     assert set(cam["distortion"]) == {"k1", "k2", "k3", "p1", "p2"}
 
@@ -47,18 +57,30 @@ def _valid(tmp_path):
     return json.loads(save_calibration(locust_rig(), tmp_path / "ok.json").read_text())
 
 
-@pytest.mark.parametrize("mutate,message", [
-    (lambda d: d.update(format="something-else"), "not a wingdigitizer calibration file"),
-    (lambda d: d.update(schema_version=99), "schema_version 99 is newer"),
-    (lambda d: d.update(schema_version="1"), "invalid schema_version"),
-    (lambda d: d.update(cameras=[]), "lists no cameras"),
-    (lambda d: d["cameras"][1].update(principal_distance=None), "camera 2 .*principal_distance"),
-    (lambda d: d["cameras"][0].update(rotation_rodrigues=[0, 0]), "rotation_rodrigues must be 3"),
-    (lambda d: d["cameras"][0].pop("perspective_centre"), "missing the field 'perspective_centre'"),
-    (lambda d: d["cameras"][2]["distortion"].update(k9=1), "unknown terms"),
-    (lambda d: d["cameras"][3].update(principal_distance=-3), "must be > 0"),
-    (lambda d: d["cameras"][1].update(name="cam1"), "unique"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "mutate,message",
+    [
+        (lambda d: d.update(format="something-else"), "not a wingdigitizer calibration file"),
+        (lambda d: d.update(schema_version=99), "schema_version 99 is newer"),
+        (lambda d: d.update(schema_version="1"), "invalid schema_version"),
+        (lambda d: d.update(cameras=[]), "lists no cameras"),
+        (
+            lambda d: d["cameras"][1].update(principal_distance=None),
+            "camera 2 .*principal_distance",
+        ),
+        (
+            lambda d: d["cameras"][0].update(rotation_rodrigues=[0, 0]),
+            "rotation_rodrigues must be 3",
+        ),
+        (
+            lambda d: d["cameras"][0].pop("perspective_centre"),
+            "missing the field 'perspective_centre'",
+        ),
+        (lambda d: d["cameras"][2]["distortion"].update(k9=1), "unknown terms"),
+        (lambda d: d["cameras"][3].update(principal_distance=-3), "must be > 0"),
+        (lambda d: d["cameras"][1].update(name="cam1"), "unique"),
+    ],
+)
 def test_bad_files_give_clear_messages(tmp_path, mutate, message):
     d = _valid(tmp_path)
     mutate(d)
@@ -70,18 +92,23 @@ def test_bad_files_give_clear_messages(tmp_path, mutate, message):
 
 def test_non_finite_parameters_rejected(tmp_path):
     p = tmp_path / "nan.json"
-    text = json.dumps(_valid(tmp_path)).replace('"principal_distance": 3500.0',
-                                                '"principal_distance": NaN')  # fmt: skip
+    text = json.dumps(_valid(tmp_path)).replace(
+        '"principal_distance": 3500.0', '"principal_distance": NaN'
+    )
     p.write_text(text)
     with pytest.raises(InputError, match="non-finite") as e:
         load_calibration(p)
     assert "nan.json" in str(e.value)
 
 
-@pytest.mark.parametrize("content,message", [
-    ("{not json", "not valid JSON"), ("[1, 2]", "not a wingdigitizer calibration file"),
-    (b"\x89PNG\r\n\x1a\n\xff\xfe", "not a text file"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "content,message",
+    [
+        ("{not json", "not valid JSON"),
+        ("[1, 2]", "not a wingdigitizer calibration file"),
+        (b"\x89PNG\r\n\x1a\n\xff\xfe", "not a text file"),
+    ],
+)
 def test_not_a_calibration_file(tmp_path, content, message):
     p = tmp_path / "x.json"
     p.write_bytes(content if isinstance(content, bytes) else content.encode())

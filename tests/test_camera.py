@@ -22,8 +22,17 @@ def _points_in_front(cam: Camera, n: int, rng) -> np.ndarray:
     return cam.perspective_centre + d * depth[:, None]
 
 
-@pytest.mark.parametrize("r", [[0, 0, 0], [1e-9, -2e-9, 1e-9], [0.3, -0.2, 0.5],
-                               [np.pi - 1e-6, 0, 0], [2.0, 1.0, -1.5], [0, 0, np.pi]])
+@pytest.mark.parametrize(
+    "r",
+    [
+        [0, 0, 0],
+        [1e-9, -2e-9, 1e-9],
+        [0.3, -0.2, 0.5],
+        [np.pi - 1e-6, 0, 0],
+        [2.0, 1.0, -1.5],
+        [0, 0, np.pi],
+    ],
+)
 def test_rodrigues_round_trip(r):
     R = rodrigues_to_matrix(r)
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-14)
@@ -47,8 +56,7 @@ def test_rotation_direction_convention():
     # seen along camera -y. Changing the sign of the rotation must change the answer.
     R = rodrigues_to_matrix([0, 0, np.pi / 2])
     assert np.allclose(R @ [1, 0, 0], [0, 1, 0], atol=1e-15)
-    assert np.allclose(rodrigues_to_matrix([0, 0, -np.pi / 2]) @ [1, 0, 0], [0, -1, 0],
-                       atol=1e-15)  # fmt: skip
+    assert np.allclose(rodrigues_to_matrix([0, 0, -np.pi / 2]) @ [1, 0, 0], [0, -1, 0], atol=1e-15)
 
 
 def test_pixel_convention_principal_point_is_image_centre():
@@ -91,13 +99,15 @@ def test_jacobians_match_finite_differences(distorted):
     uv2, dX2 = cam.project_with_point_jacobian(X)
     assert np.allclose(uv2, uv) and np.allclose(dX2, dX)
     eps = 1e-5
-    num = np.stack([(cam.project(X + eps * e) - cam.project(X - eps * e)) / (2 * eps)
-                    for e in np.eye(3)], -1)  # fmt: skip
+    num = np.stack(
+        [(cam.project(X + eps * e) - cam.project(X - eps * e)) / (2 * eps) for e in np.eye(3)], -1
+    )
     # Central differences: truncation ~ eps^2 * d3f; measured 1e-7 px/mm of ~13 px/mm.
     assert np.allclose(dX, num, rtol=1e-6, atol=1e-6)
     p = cam.params
-    steps = np.array([1e-3, 1e-4, 1e-4, 1e-7, 1e-7, 1e-7, 1e-5, 1e-5, 1e-5, 1e-6, 1e-6, 1e-6,
-                      1e-7, 1e-7])  # fmt: skip
+    steps = np.array(
+        [1e-3, 1e-4, 1e-4, 1e-7, 1e-7, 1e-7, 1e-5, 1e-5, 1e-5, 1e-6, 1e-6, 1e-6, 1e-7, 1e-7]
+    )
     for i in range(N_PARAMS):
         e = np.zeros(N_PARAMS)
         e[i] = steps[i]
@@ -111,15 +121,17 @@ def test_undistortion_accurate_across_whole_image():
     for rig in (locust_rig(distortion=True), hoverfly_rig(distortion=True)):
         for cam in rig:
             w, h = cam.image_size
-            g = np.stack(np.meshgrid(np.linspace(-0.5, w - 0.5, 81),
-                                     np.linspace(-0.5, h - 0.5, 81)), -1).reshape(-1, 2)  # fmt: skip
+            g = np.stack(
+                np.meshgrid(np.linspace(-0.5, w - 0.5, 81), np.linspace(-0.5, h - 0.5, 81)), -1
+            ).reshape(-1, 2)
             back = cam.distort_normalized(cam.normalize(g))
             err = np.abs(back - g).max()
             assert err < 1e-4, (cam.name, err)  # measured: 2e-13 px
     # Strong barrel distortion too (k1 = -0.5 at r ~ 0.25 moves corners ~20 px).
     cam = locust_rig()[0].replace(distortion=DEFAULT_DISTORTION * 2)
-    g = np.stack(np.meshgrid(np.linspace(-0.5, 1023.5, 41), np.linspace(-0.5, 1023.5, 41)),
-                 -1).reshape(-1, 2)  # fmt: skip
+    g = np.stack(
+        np.meshgrid(np.linspace(-0.5, 1023.5, 41), np.linspace(-0.5, 1023.5, 41)), -1
+    ).reshape(-1, 2)
     assert np.abs(cam.distort_normalized(cam.normalize(g)) - g).max() < 1e-4
 
 
@@ -146,14 +158,25 @@ def test_look_at_points_the_camera_at_target():
     assert cam.project([0, 0, 10])[1] < cam.principal_point[1]
 
 
-@pytest.mark.parametrize("field,value", [
-    ("principal_distance", np.nan), ("principal_distance", -5.0),
-    ("rotation", [np.inf, 0, 0]), ("perspective_centre", [0, np.nan, 0]),
-    ("distortion", [0, 0, 0, 0]), ("image_size", (0, 100)),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("principal_distance", np.nan),
+        ("principal_distance", -5.0),
+        ("rotation", [np.inf, 0, 0]),
+        ("perspective_centre", [0, np.nan, 0]),
+        ("distortion", [0, 0, 0, 0]),
+        ("image_size", (0, 100)),
+    ],
+)
 def test_bad_camera_parameters_are_rejected(field, value):
-    kw = dict(name="c", image_size=(100, 100), principal_distance=100.0, rotation=[0, 0, 0],
-              perspective_centre=[0, 0, 0])  # fmt: skip
+    kw = dict(
+        name="c",
+        image_size=(100, 100),
+        principal_distance=100.0,
+        rotation=[0, 0, 0],
+        perspective_centre=[0, 0, 0],
+    )
     kw[field] = value
     with pytest.raises(InputError, match="camera 'c'"):
         Camera(**kw)
@@ -181,8 +204,9 @@ def test_non_square_camera_jacobians_and_inverse(rng):
     _, dX2 = cam.project_with_point_jacobian(X)
     assert np.allclose(dX, dX2)
     eps = 1e-5
-    num = np.stack([(cam.project(X + eps * e) - cam.project(X - eps * e)) / (2 * eps)
-                    for e in np.eye(3)], -1)  # fmt: skip
+    num = np.stack(
+        [(cam.project(X + eps * e) - cam.project(X - eps * e)) / (2 * eps) for e in np.eye(3)], -1
+    )
     assert np.allclose(dX, num, rtol=1e-6, atol=1e-6)
     p = cam.params
     for i in (0, 9, 12):

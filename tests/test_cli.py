@@ -20,8 +20,12 @@ def test_help_lists_subcommands(capsys):
 
 
 def test_console_script_runs():
-    r = subprocess.run([sys.executable, "-m", "wingdigitizer.cli", "--help"], capture_output=True,
-                       text=True, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "wingdigitizer.cli", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0 and "demo" in r.stdout
 
 

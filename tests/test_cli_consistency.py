@@ -31,8 +31,9 @@ def test_import_dlt_image_sizes_after_one_flag_or_repeated(tmp_path, form, capsy
     else:
         sizes = ["--image-size", *SIZES[:2], "--image-size", *SIZES[2:]]
     assert main(["import-dlt", str(dlt), *sizes, "-o", str(out)]) == 0
-    assert [c.image_size for c in load_calibration(out).cameras] == \
-        [tuple(int(v) for v in s.split("x")) for s in SIZES]
+    assert [c.image_size for c in load_calibration(out).cameras] == [
+        tuple(int(v) for v in s.split("x")) for s in SIZES
+    ]
 
 
 def _subparsers(parser: argparse.ArgumentParser):
@@ -92,4 +93,3 @@ def test_headless_demo_says_which_lenses_it_used(capsys):
     first = out.splitlines()[0]
     # the lenses of the demo's calibration.json (issue 19, fault 11: it said "distorted")
     assert f"lenses {lens_description(locust_rig())}" in first
-

@@ -60,8 +60,19 @@ def test_calibrate_checks_its_output_before_calibrating(tmp_path, monkeypatch, c
     table = tmp_path / "pts.csv"
     table.write_text("camera,instant,row,col,x,y\nc1,i1,0,0,1,1\n")
     for out in _unwritable(tmp_path):
-        code = main(["calibrate", "--points", str(table), "--image-size", "100x100",
-                     "--pitch", "1", "-o", str(out)])  # fmt: skip
+        code = main(
+            [
+                "calibrate",
+                "--points",
+                str(table),
+                "--image-size",
+                "100x100",
+                "--pitch",
+                "1",
+                "-o",
+                str(out),
+            ]
+        )
         assert code == 2
         line = _one_error_line(capsys)
         assert str(out) in line and "cannot write the calibration file" in line
@@ -74,7 +85,8 @@ def test_dlt_commands_check_their_output_first(tmp_path, calib, dlt, capsys, com
             args = ["export-dlt", str(calib), "-o", str(out)]
         else:
             args = ["import-dlt", str(dlt), "-o", str(out)] + sum(
-                (["--image-size", s] for s in SIZES), [])
+                (["--image-size", s] for s in SIZES), []
+            )
         assert main(args) == 2
         assert str(out) in _one_error_line(capsys)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "c.json", "dlt.csv"]
@@ -126,8 +138,14 @@ def test_export_dlt_of_an_absurd_calibration_exits_2_and_writes_nothing(tmp_path
 
 
 def test_import_dlt_image_size_bounds(dlt, tmp_path, capsys):
-    args = ["import-dlt", str(dlt), "-o", str(tmp_path / "b.json"),
-            "--image-size", "1e30x512"] + sum((["--image-size", s] for s in SIZES[1:]), [])
+    args = [
+        "import-dlt",
+        str(dlt),
+        "-o",
+        str(tmp_path / "b.json"),
+        "--image-size",
+        "1e30x512",
+    ] + sum((["--image-size", s] for s in SIZES[1:]), [])
     assert main(args) == 2
     assert "--image-size must look like 1024x512" in _one_error_line(capsys)
     args[5] = "200000x512"
@@ -138,14 +156,38 @@ def test_import_dlt_image_size_bounds(dlt, tmp_path, capsys):
 def test_calibrate_points_outside_the_grid_exit_2(tmp_path, capsys):
     table = tmp_path / "pts.csv"
     table.write_text("camera,instant,row,col,x,y\nc1,i1,0,0,1,1\nc1,i1,1000000,0,2,2\n")
-    code = main(["calibrate", "--points", str(table), "--image-size", "100x100", "--pitch", "1",
-                 "--grid", "5x5", "-o", str(tmp_path / "k.json")])  # fmt: skip
+    code = main(
+        [
+            "calibrate",
+            "--points",
+            str(table),
+            "--image-size",
+            "100x100",
+            "--pitch",
+            "1",
+            "--grid",
+            "5x5",
+            "-o",
+            str(tmp_path / "k.json"),
+        ]
+    )
     assert code == 2 and "outside the 5x5 grid" in _one_error_line(capsys)
 
 
 def test_screenshot_path_checked_before_the_window(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "wingdigitizer", "gui", "--screenshot",
-                        str(tmp_path / "missing" / "x.png")], capture_output=True, text=True,
-                       timeout=120, cwd=ROOT)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "wingdigitizer",
+            "gui",
+            "--screenshot",
+            str(tmp_path / "missing" / "x.png"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().count("\n") == 0 and "does not exist" in r.stderr

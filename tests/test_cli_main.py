@@ -22,8 +22,9 @@ def _fail_with(exc):
     return run
 
 
-def test_an_internal_error_is_one_line_and_its_traceback_goes_to_the_log(tmp_path, monkeypatch,
-                                                                        capsys):  # fmt: skip
+def test_an_internal_error_is_one_line_and_its_traceback_goes_to_the_log(
+    tmp_path, monkeypatch, capsys
+):
     monkeypatch.setattr(info, "run", _fail_with(ZeroDivisionError("division by zero")))
     log = tmp_path / "run.log"
     assert main(["info", "x.json", "--log-file", str(log)]) == 1
@@ -75,8 +76,11 @@ def test_verbose_shows_the_librarys_log_records(tmp_path, monkeypatch, capsys, w
     assert "a step" in log.read_text() and "a detail" in log.read_text()  # the file gets all
     assert main(["info", "x.json"]) == 0
     assert "a step" not in capsys.readouterr().err  # quiet by default
-    assert not [h for h in logging.getLogger("wingdigitizer").handlers
-                if getattr(h, "_wingdigitizer_cli", False)]  # main removed its handlers
+    assert not [
+        h
+        for h in logging.getLogger("wingdigitizer").handlers
+        if getattr(h, "_wingdigitizer_cli", False)
+    ]  # main removed its handlers
 
 
 def test_force_guards_an_output_that_is_an_input(tmp_path, capsys):
@@ -98,8 +102,9 @@ def test_one_module_per_command_and_every_command_takes_verbosity():
 
 def test_python_dash_m_runs_the_cli():
     for mod in ("wingdigitizer", "wingdigitizer.cli"):
-        r = subprocess.run([sys.executable, "-m", mod, "--version"], capture_output=True,
-                           text=True, timeout=120)  # fmt: skip
+        r = subprocess.run(
+            [sys.executable, "-m", mod, "--version"], capture_output=True, text=True, timeout=120
+        )
         assert r.returncode == 0 and r.stdout.startswith("wingdigitizer "), r.stderr
 
 

@@ -20,8 +20,13 @@ NAMES = corpus.names()
 def test_the_corpus_differs_as_recordings_do():
     specs = [corpus.spec(n) for n in NAMES]
     assert len(specs) >= 5
-    assert {s.wing for s in specs} >= {"locust_marked", "forewing_patches",
-                                       "hoverfly_junctions", "fly_bare_edge", "le_veins"}
+    assert {s.wing for s in specs} >= {
+        "locust_marked",
+        "forewing_patches",
+        "hoverfly_junctions",
+        "fly_bare_edge",
+        "le_veins",
+    }
     assert {s.lighting for s in specs} == {"backlit", "frontlit"}
     assert any(s.free_flight for s in specs) and any(not s.free_flight for s in specs)
     assert any(s.rig == "locust_distorted" for s in specs)
@@ -61,13 +66,15 @@ def test_features_are_drawn_where_truth_says(name):
     for f in (3, 25):
         imgs = r.render_frame(f, noise=False)
         for c, img in enumerate(imgs):
-            for p in np.flatnonzero(tr["points_visible"][c, f] & (tr["points_cos_view"][c, f] > 0.7)):
+            for p in np.flatnonzero(
+                tr["points_visible"][c, f] & (tr["points_cos_view"][c, f] > 0.7)
+            ):
                 u, v = tr["points_uv"][c, f, p]
                 others = np.delete(tr["points_uv"][c, f], p, 0)
                 if np.min(np.linalg.norm(others - [u, v], axis=1)) < 9:
                     continue
                 x0, y0 = int(round(u)) - 4, int(round(v)) - 4
-                win = img[y0:y0 + 9, x0:x0 + 9].astype(float)
+                win = img[y0 : y0 + 9, x0 : x0 + 9].astype(float)
                 if win.shape != (9, 9):
                     continue
                 d = np.clip(np.percentile(win, 90) - win, 0, None)
@@ -98,7 +105,7 @@ def test_free_flight_moves_the_body_tethered_does_not():
 def test_beats_differ_in_amplitude_and_stroke_plane():
     sp = corpus.spec("locust_marked", n_beats=6)
     k = corpus.make_scene(sp).kinematics(np.arange(sp.n_frames))
-    amp = [np.ptp(k["stroke"][i * 50:(i + 1) * 50]) / 2 for i in range(6)]
+    amp = [np.ptp(k["stroke"][i * 50 : (i + 1) * 50]) / 2 for i in range(6)]
     # +-10% extra amplitude on top of WingScene's 4%: measured 46.4..52.9 deg (13% of the mean).
     assert (max(amp) - min(amp)) / np.mean(amp) > 0.1
     assert np.ptp(k["stroke_plane"]) > 5  # measured 8.0 deg (+-4)
@@ -106,8 +113,10 @@ def test_beats_differ_in_amplitude_and_stroke_plane():
 
 def test_edge_on_cameras():
     """fly_bare_edge: cam3 and cam4 see the wing near edge-on for part of the stroke."""
-    tr = corpus.observe_flight(corpus.make_scene(corpus.spec("fly_bare_edge")),
-                               corpus.make_rig(corpus.spec("fly_bare_edge")))
+    tr = corpus.observe_flight(
+        corpus.make_scene(corpus.spec("fly_bare_edge")),
+        corpus.make_rig(corpus.spec("fly_bare_edge")),
+    )
     edge = np.median(tr["points_cos_view"], axis=2) < 0.2  # (C, F)
     frac = edge.mean(1)
     assert frac[0] == 0  # the camera above never (measured 0)
@@ -120,8 +129,10 @@ def test_motion_blur_is_largest_mid_stroke():
     sharp = FlightRenderer(seq.scene, seq.rig, corpus.replace(seq.style, blur=0.0))
     speed = np.linalg.norm(np.gradient(seq.truth["tip"], axis=0), axis=1)
     fast, slow = int(np.argmax(speed[5:-5])) + 5, int(np.argmin(speed[5:-5])) + 5
-    diff = [np.abs(r.render(f, 0, noise=False).astype(float)
-                   - sharp.render(f, 0, noise=False)).sum() for f in (fast, slow)]
+    diff = [
+        np.abs(r.render(f, 0, noise=False).astype(float) - sharp.render(f, 0, noise=False)).sum()
+        for f in (fast, slow)
+    ]
     assert diff[0] > 2 * diff[1]  # measured ratio 3.4 (the slowest frame still pitches)
 
 
@@ -133,7 +144,7 @@ def test_lighting():
         tip = seq.truth["tip_uv"][0, 10]
         hinge_uv = seq.rig[0].project(seq.truth["hinge"][10])
         mid = np.round(0.5 * (tip + hinge_uv)).astype(int)
-        wing = img[mid[1] - 1:mid[1] + 2, mid[0] - 1:mid[0] + 2].mean()
+        wing = img[mid[1] - 1 : mid[1] + 2, mid[0] - 1 : mid[0] + 2].mean()
         bg = np.median(img)
         assert (wing > bg + 40) if brighter else (wing < bg - 40)
 
@@ -164,14 +175,14 @@ def test_render_to_disk_project_and_reload(tmp_path):
     s = load_project(seq.project)
     try:
         names = s.point_names
-        assert list(names[:len(seq.point_names)]) == seq.point_names and "tip" in names
+        assert list(names[: len(seq.point_names)]) == seq.point_names and "tip" in names
         xy = np.asarray(s.xy)
         tip = names.index("tip")
         vis = seq.truth["tip_visible"]
         assert np.isfinite(xy[:, :, tip]).all(-1)[vis].all()  # the tip in every frame
         err = np.linalg.norm(xy[:, :, tip] - seq.truth["tip_uv"], axis=-1)[vis]
         assert 0.1 < np.median(err) < 0.6  # 0.3 px per axis: median 0.35 px measured
-        feats = np.isfinite(xy[:, :, :len(seq.point_names)]).all(-1)
+        feats = np.isfinite(xy[:, :, : len(seq.point_names)]).all(-1)
         assert np.array_equal(feats, seq.truth["points_visible"])  # frames 0..11 = reference
         assert s.points[names.index("head")].group == "body"
     finally:
@@ -202,13 +213,32 @@ def test_the_older_command_form(tmp_path):
 
     root = str(Path(__file__).parents[1])
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
-    r = subprocess.run([sys.executable, "-m", "wingdigitizer.synthetic.corpus", "--list"],
-                       capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "wingdigitizer.synthetic.corpus", "--list"],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     assert [line.split()[0] for line in r.stdout.splitlines()] == NAMES
-    r = subprocess.run([sys.executable, "-m", "wingdigitizer.synthetic.corpus", "--render", "nope",
-                        "--out", str(tmp_path / "o")], capture_output=True, text=True, env=env,
-                       cwd=tmp_path, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "wingdigitizer.synthetic.corpus",
+            "--render",
+            "nope",
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=120,
+    )
     assert r.returncode == 2 and r.stderr.startswith("error:") and "unknown corpus" in r.stderr
     assert not (tmp_path / "o").exists()
 

@@ -21,8 +21,9 @@ from wingdigitizer.synthetic import DEFAULT_DISTORTION, hoverfly_rig, locust_rig
 from wingdigitizer.synthetic.grid_render import grid_pose_in_view, grid_truth, render_grid
 
 CAM = Camera("cam", (1024, 1024), 3500.0, np.zeros(3), np.zeros(3))
-CAM_DIST = Camera("cam", (1024, 1024), 3500.0, np.zeros(3), np.zeros(3),
-                  distortion=DEFAULT_DISTORTION)  # fmt: skip
+CAM_DIST = Camera(
+    "cam", (1024, 1024), 3500.0, np.zeros(3), np.zeros(3), distortion=DEFAULT_DISTORTION
+)
 
 
 def _errors(det: DotDetections, render) -> tuple[np.ndarray, int]:
@@ -42,8 +43,9 @@ def _pose(cam, grid, tilt, axis=30.0, spin=10.0, fill=0.8, margin_px=6.0):
     """A pose as large as ``fill`` asks, shrunk until the whole grid is in the image."""
     w, h = cam.image_size
     for _ in range(40):
-        rot, t = grid_pose_in_view(cam, grid, tilt_deg=tilt, tilt_axis_deg=axis, spin_deg=spin,
-                                   fill=fill)  # fmt: skip
+        rot, t = grid_pose_in_view(
+            cam, grid, tilt_deg=tilt, tilt_axis_deg=axis, spin_deg=spin, fill=fill
+        )
         b = grid_truth(cam, grid, rot, t, n_boundary=32)["boundary"]
         if (
             b.min() > margin_px
@@ -85,8 +87,18 @@ def test_accuracy_by_obliquity(tilt):
 # the noise model predicts 0.015 px RMS).
 @pytest.mark.parametrize("bits", [8, 16])
 def test_accuracy_with_blur_noise_vignetting_and_uneven_light(bits):
-    r = _render(CAM, LOCUST_GRID, 55.0, axis=120.0, spin=-25.0, blur_sigma=1.5, noise_sigma=0.01,
-                vignetting=0.4, gradient=(0.3, -0.2), bit_depth=bits)  # fmt: skip
+    r = _render(
+        CAM,
+        LOCUST_GRID,
+        55.0,
+        axis=120.0,
+        spin=-25.0,
+        blur_sigma=1.5,
+        noise_sigma=0.01,
+        vignetting=0.4,
+        gradient=(0.3, -0.2),
+        bit_depth=bits,
+    )
     det = detect_dots(r.image, expected=LOCUST_GRID)
     assert det.complete, det.message
     e, n = _errors(det, r)
@@ -145,8 +157,18 @@ def test_grid_found_on_a_small_copy_is_detected_in_a_crop():
 
     from wingdigitizer.calibration.detect import _as_gray, _grid_box
 
-    r = _render(CAM, LOCUST_GRID, 50.0, axis=70.0, spin=15.0, fill=0.4, blur_sigma=1.2,
-                noise_sigma=0.008, vignetting=0.4, gradient=(0.3, -0.2))  # fmt: skip
+    r = _render(
+        CAM,
+        LOCUST_GRID,
+        50.0,
+        axis=70.0,
+        spin=15.0,
+        fill=0.4,
+        blur_sigma=1.2,
+        noise_sigma=0.008,
+        vignetting=0.4,
+        gradient=(0.3, -0.2),
+    )
     x0, y0, x1, y1 = _grid_box(_as_gray(r.image), True, 103)
     assert (x1 - x0) * (y1 - y0) < 0.7 * 1024 * 1024  # measured 0.59
     crop = detect_dots(r.image, expected=LOCUST_GRID)
@@ -185,8 +207,15 @@ def test_small_close_blurred_dots_use_the_weight_floor():
 def test_extreme_light_noise_and_blur():
     """2 % noise, blur 2 px, 60 % vignetting and a 50 % / 40 % gradient: the dark corner is at
     ~25 % of the centre's light. Measured: all 484 found, bias 0.0041, RMS 0.032 px."""
-    r = _render(CAM, LOCUST_GRID, 50.0, blur_sigma=2.0, noise_sigma=0.02, vignetting=0.6,
-                gradient=(0.5, 0.4))  # fmt: skip
+    r = _render(
+        CAM,
+        LOCUST_GRID,
+        50.0,
+        blur_sigma=2.0,
+        noise_sigma=0.02,
+        vignetting=0.6,
+        gradient=(0.5, 0.4),
+    )
     det = detect_dots(r.image, expected=LOCUST_GRID)
     assert det.complete, det.message
     bias, rms = _stats(_errors(det, r)[0])

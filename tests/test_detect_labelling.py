@@ -25,8 +25,7 @@ from wingdigitizer.geometry import Camera
 from wingdigitizer.synthetic import DEFAULT_DISTORTION
 from wingdigitizer.synthetic.grid_render import grid_pose_in_view, grid_truth, render_grid
 
-CAM = Camera("cam", (1024, 1024), 3500.0, np.zeros(3), np.zeros(3),
-             distortion=DEFAULT_DISTORTION)  # fmt: skip
+CAM = Camera("cam", (1024, 1024), 3500.0, np.zeros(3), np.zeros(3), distortion=DEFAULT_DISTORTION)
 WIDE = Camera("wide", (1280, 512), 3000.0, np.zeros(3), np.zeros(3))
 
 
@@ -102,8 +101,9 @@ def test_canonical_labelling_of_a_plain_view():
     assert _symmetry_of(lab, r.area_centroids) == 0  # grid (0, 0) top-left, rows down
 
 
-@pytest.mark.parametrize("pose", [dict(tilt_deg=0.0), dict(tilt_deg=60.0, tilt_axis_deg=30.0,
-                                                           spin_deg=100.0)])  # fmt: skip
+@pytest.mark.parametrize(
+    "pose", [dict(tilt_deg=0.0), dict(tilt_deg=60.0, tilt_axis_deg=30.0, spin_deg=100.0)]
+)
 def test_hoverfly_grid_in_a_wide_image(pose):
     r = _render(WIDE, HOVERFLY_GRID, fill=0.8, **pose)
     lab = find_grid(r.image, HOVERFLY_GRID)
@@ -151,8 +151,12 @@ def test_stray_detections_are_ignored():
     r = _render(CAM, LOCUST_GRID, tilt_deg=50.0, tilt_axis_deg=100.0, spin_deg=15.0)
     det = detect_dots(r.image, expected=LOCUST_GRID)
     rng = np.random.default_rng(5)
-    strays = np.vstack([rng.uniform(0, 1024, (30, 2)),  # anywhere, including between dots
-                        det.centres[:3] + [0.0, 4.0]])  # and right next to dots  # fmt: skip
+    strays = np.vstack(
+        [
+            rng.uniform(0, 1024, (30, 2)),  # anywhere, including between dots
+            det.centres[:3] + [0.0, 4.0],
+        ]
+    )  # and right next to dots
     pts = np.vstack([det.centres, strays])
     lab = label_grid(pts, LOCUST_GRID)
     assert lab, lab.reason
@@ -226,8 +230,7 @@ def test_symmetry_permutation_and_relabelled_results():
         other = lab.with_symmetry(k)
         assert other.symmetry == k
         # the same detections, relabelled consistently
-        assert np.array_equal(other.image_points[symmetry_permutation(k, 22, 22)],
-                              lab.image_points)  # fmt: skip
+        assert np.array_equal(other.image_points[symmetry_permutation(k, 22, 22)], lab.image_points)
         assert np.array_equal(other.detections.centres[other.detection_index], other.image_points)
         assert np.array_equal(other.labels[other.detection_index], LOCUST_GRID.labels())
         # the homography still maps each grid position onto its (relabelled) dot

@@ -107,8 +107,11 @@ def test_import_point_names_one_undo_step(tmp_path):
     p.write_text("hindwing: tip\nhindwing: base\nbody: head\n", encoding="utf-8")
     added = s.import_point_names(p)
     assert added == [1, 2]
-    assert s.points == (PointDef("tip", "hindwing"), PointDef("base", "hindwing"),
-                        PointDef("head", "body"))
+    assert s.points == (
+        PointDef("tip", "hindwing"),
+        PointDef("base", "hindwing"),
+        PointDef("head", "body"),
+    )
     assert s.undo() == "Import point names"
     assert s.points == (PointDef("tip", ""),)
     assert not s.can_undo

@@ -27,10 +27,12 @@ def filled(rig, n_frames=20, n_points=5, noise=0.1, seed=0):
     X, uv = truth(rig, n_frames, n_points, seed)
     uv = add_pixel_noise(uv, noise, np.random.default_rng(seed + 1))
     s = Session.from_rig(rig, n_frames, points=[f"p{i}" for i in range(n_points)])
-    c, f, p = np.meshgrid(np.arange(rig.n_cameras), np.arange(n_frames), np.arange(n_points),
-                          indexing="ij")
-    s.set_many(p.ravel(), c.ravel(), f.ravel(), uv[c.ravel(), f.ravel(), p.ravel()],
-               provenance="tracked")
+    c, f, p = np.meshgrid(
+        np.arange(rig.n_cameras), np.arange(n_frames), np.arange(n_points), indexing="ij"
+    )
+    s.set_many(
+        p.ravel(), c.ravel(), f.ravel(), uv[c.ravel(), f.ravel(), p.ravel()], provenance="tracked"
+    )
     return s, X, uv
 
 
@@ -285,7 +287,8 @@ def test_events_are_emitted_on_the_thread_that_caused_them(rig):
     s, X, uv = filled(rig, n_frames=6, n_points=2)
     where = {}
     s.reconstructed.connect(
-        lambda fr: where.setdefault("reconstructed", threading.current_thread().name))
+        lambda fr: where.setdefault("reconstructed", threading.current_thread().name)
+    )
     s.changed.connect(lambda *a: where.setdefault("changed", threading.current_thread().name))
     with s.batch("held on the main thread"):
         t = threading.Thread(target=s.reconstruct_all, name="worker")

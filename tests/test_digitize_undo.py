@@ -17,26 +17,61 @@ def state(s: Session):
 
 
 def same(a, b) -> bool:
-    return (a[0].shape == b[0].shape and np.array_equal(a[0], b[0], equal_nan=True)
-            and np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2])
-            and a[3] == b[3] and a[4] == b[4])
+    return (
+        a[0].shape == b[0].shape
+        and np.array_equal(a[0], b[0], equal_nan=True)
+        and np.array_equal(a[1], b[1])
+        and np.array_equal(a[2], b[2])
+        and a[3] == b[3]
+        and a[4] == b[4]
+    )
 
 
 coord = st.floats(-50, 1500, allow_nan=False, width=32)
 op = st.one_of(
-    st.tuples(st.just("place"), st.integers(0, 9), st.integers(0, N_CAM - 1),
-              st.integers(0, N_FRAMES - 1), coord, coord,
-              st.sampled_from(["manual", "tracked", "epipolar"])),
-    st.tuples(st.just("move"), st.integers(0, 9), st.integers(0, N_CAM - 1),
-              st.integers(0, N_FRAMES - 1), coord, coord),
+    st.tuples(
+        st.just("place"),
+        st.integers(0, 9),
+        st.integers(0, N_CAM - 1),
+        st.integers(0, N_FRAMES - 1),
+        coord,
+        coord,
+        st.sampled_from(["manual", "tracked", "epipolar"]),
+    ),
+    st.tuples(
+        st.just("move"),
+        st.integers(0, 9),
+        st.integers(0, N_CAM - 1),
+        st.integers(0, N_FRAMES - 1),
+        coord,
+        coord,
+    ),
     st.tuples(st.just("end_drag")),
-    st.tuples(st.just("delete"), st.integers(0, 9), st.integers(0, N_CAM - 1),
-              st.integers(0, N_FRAMES - 1)),
-    st.tuples(st.just("accept"), st.integers(0, 9), st.integers(0, N_CAM - 1),
-              st.integers(0, N_FRAMES - 1)),
-    st.tuples(st.just("set_many"), st.lists(st.tuples(
-        st.integers(0, 9), st.integers(0, N_CAM - 1), st.integers(0, N_FRAMES - 1),
-        st.one_of(coord, st.just(float("nan")))), min_size=1, max_size=6)),
+    st.tuples(
+        st.just("delete"),
+        st.integers(0, 9),
+        st.integers(0, N_CAM - 1),
+        st.integers(0, N_FRAMES - 1),
+    ),
+    st.tuples(
+        st.just("accept"),
+        st.integers(0, 9),
+        st.integers(0, N_CAM - 1),
+        st.integers(0, N_FRAMES - 1),
+    ),
+    st.tuples(
+        st.just("set_many"),
+        st.lists(
+            st.tuples(
+                st.integers(0, 9),
+                st.integers(0, N_CAM - 1),
+                st.integers(0, N_FRAMES - 1),
+                st.one_of(coord, st.just(float("nan"))),
+            ),
+            min_size=1,
+            max_size=6,
+        ),
+    ),
     st.tuples(st.just("add_point"), st.integers(0, 9)),
     st.tuples(st.just("delete_point"), st.integers(0, 9)),
     st.tuples(st.just("rename_point"), st.integers(0, 9), st.integers(0, 99)),
@@ -66,8 +101,13 @@ def apply(s: Session, o, counter=[0]) -> None:  # noqa: B006 - a deliberate name
                 s.accept(o[1] % n, o[2], o[3])
         elif kind == "set_many" and n:
             pts, cams, frs, v = zip(*o[1], strict=True)
-            s.set_many([p % n for p in pts], list(cams), list(frs),
-                       np.stack([v, v], 1), provenance="tracked")
+            s.set_many(
+                [p % n for p in pts],
+                list(cams),
+                list(frs),
+                np.stack([v, v], 1),
+                provenance="tracked",
+            )
         elif kind == "add_point":
             counter[0] += 1
             s.add_point(f"p{counter[0]}", index=o[1] % (n + 1))

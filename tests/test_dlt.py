@@ -75,10 +75,14 @@ def test_wrong_image_height_is_visible(tmp_path):
         assert np.allclose(a.perspective_centre, b.perspective_centre, atol=1e-6)
 
 
-@pytest.mark.parametrize("text,message", [
-    ("1,2\n3,4\n", "expected 11 rows"), ("a,b\n" * 11, "must be numbers"),
-    ("1\n" * 10 + "nan\n", "non-finite"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("1,2\n3,4\n", "expected 11 rows"),
+        ("a,b\n" * 11, "must be numbers"),
+        ("1\n" * 10 + "nan\n", "non-finite"),
+    ],
+)
 def test_bad_dlt_files(tmp_path, text, message):
     p = tmp_path / "bad.csv"
     p.write_text(text)

@@ -53,9 +53,16 @@ def calibrated_session(n_frames=8, seed=0):
     centre, radius = rig_volume("locust")
     X = random_points_in_volume(n_frames * 3, centre=centre, radius=radius / 2, rng=rng)
     uv = add_pixel_noise(rig.project(X.reshape(n_frames, 3, 3)), 0.3, rng)
-    s = Session.from_rig(rig, n_frames, frame_offsets=[0, 3, -2, 1],
-                         points=[PointDef("tip", "hindwing"), PointDef("base, left", "hindwing"),
-                                 PointDef("head", "body")])
+    s = Session.from_rig(
+        rig,
+        n_frames,
+        frame_offsets=[0, 3, -2, 1],
+        points=[
+            PointDef("tip", "hindwing"),
+            PointDef("base, left", "hindwing"),
+            PointDef("head", "body"),
+        ],
+    )
     keep = rng.random(uv.shape[:3]) > 0.25
     c, f, p = np.nonzero(keep)
     s.set_many(p, c, f, uv[c, f, p], provenance="manual")
@@ -66,12 +73,21 @@ def test_export_files_and_headers(tmp_path):
     s = calibrated_session()
     files = export_dltdv(s, tmp_path / "trial01_")
     assert {k: v.name for k, v in files.items()} == {
-        "xypts": "trial01_xypts.csv", "offsets": "trial01_offsets.csv",
-        "xyzpts": "trial01_xyzpts.csv", "xyzres": "trial01_xyzres.csv",
-        "pointnames": "trial01_pointnames.csv"}
+        "xypts": "trial01_xypts.csv",
+        "offsets": "trial01_offsets.csv",
+        "xyzpts": "trial01_xyzpts.csv",
+        "xyzres": "trial01_xyzres.csv",
+        "pointnames": "trial01_pointnames.csv",
+    }
     lines = files["xypts"].read_text().splitlines()
-    assert lines[0].split(",")[:6] == ["pt1_cam1_X", "pt1_cam1_Y", "pt1_cam2_X", "pt1_cam2_Y",
-                                       "pt1_cam3_X", "pt1_cam3_Y"]
+    assert lines[0].split(",")[:6] == [
+        "pt1_cam1_X",
+        "pt1_cam1_Y",
+        "pt1_cam2_X",
+        "pt1_cam2_Y",
+        "pt1_cam3_X",
+        "pt1_cam3_Y",
+    ]
     assert len(lines[0].split(",")) == 3 * 4 * 2 and len(lines) == 1 + s.n_frames
     assert "NaN" in files["xypts"].read_text()
     # first row, point 1 camera 1, is our pixel + 1 (DLTdv8 convention)
@@ -137,8 +153,10 @@ def test_import_without_names_and_into_existing_points(tmp_path):
 
 def test_read_argus_style_header(tmp_path):
     p = tmp_path / "argus-xypts.csv"
-    p.write_text("wingtip_cam_1_x,wingtip_cam_1_y,wingtip_cam_2_x,wingtip_cam_2_y\n"
-                 "11,21,NaN,NaN\n,,5,6\n", encoding="utf-8")
+    p.write_text(
+        "wingtip_cam_1_x,wingtip_cam_1_y,wingtip_cam_2_x,wingtip_cam_2_y\n11,21,NaN,NaN\n,,5,6\n",
+        encoding="utf-8",
+    )
     d = read_xypts(p, origin="lower-left", image_heights=[100, 200])
     assert d.labels == ("wingtip",)
     np.testing.assert_array_equal(d.xy[0, 0, 0], (10.0, 79.0))
@@ -198,8 +216,10 @@ def test_lower_left_xypts_agree_with_exported_dlt_coefficients():
     rig = locust_rig()
     centre, radius = rig_volume("locust")
     X = random_points_in_volume(20, centre=centre, radius=radius, rng=np.random.default_rng(1))
-    uv_d = to_dltdv(rig.project(X), origin="lower-left",
-                    image_heights=[c.image_size[1] for c in rig.cameras])
+    uv_d = to_dltdv(
+        rig.project(X), origin="lower-left", image_heights=[c.image_size[1] for c in rig.cameras]
+    )
     for k, cam in enumerate(rig.cameras):
-        np.testing.assert_allclose(dlt_project(camera_to_dlt(cam, origin="lower-left"), X),
-                                   uv_d[k], atol=1e-6)  # fmt: skip
+        np.testing.assert_allclose(
+            dlt_project(camera_to_dlt(cam, origin="lower-left"), X), uv_d[k], atol=1e-6
+        )

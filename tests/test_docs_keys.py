@@ -24,8 +24,9 @@ def test_the_docs_key_table_is_generated_from_the_action_table(doc):
     text = (ROOT / doc).read_text(encoding="utf-8")
     table = all_actions()  # the built-in actions and the feature modules' (Track, outline)
     assert replace_key_table(text, table) == text, (
-        f"{doc}: the key table differs from the actions; run python -m wingdigitizer.gui.actions")
-    block = text[text.index(KEYS_BEGIN) + len(KEYS_BEGIN):text.index(KEYS_END)]
+        f"{doc}: the key table differs from the actions; run python -m wingdigitizer.gui.actions"
+    )
+    block = text[text.index(KEYS_BEGIN) + len(KEYS_BEGIN) : text.index(KEYS_END)]
     # every action with keys and a help text has its row, with all its keys
     for spec in table:
         if spec.help and spec.shortcuts:

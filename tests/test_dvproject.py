@@ -37,8 +37,10 @@ class _Mat73:
 
     def close(self):
         self.f.close()
-        head = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Thu Dec 17 2026 HDF5 " \
-            b"schema 1.00 ."  # fmt: skip
+        head = (
+            b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Thu Dec 17 2026 HDF5 "
+            b"schema 1.00 ."
+        )
         with open(self.path, "r+b") as fh:
             fh.write(head.ljust(512, b" ")[:512])
 
@@ -112,23 +114,37 @@ def _write_dvproject(path, rig, xy, *, names, offsets, files, dlt):
     sparse = scipy.sparse.csc_matrix(np.nan_to_num(table, nan=0.0))  # DLTdv's full2sp
     nc = rig.n_cameras
     w = _Mat73(path)
-    w.var("udExport", {
-        "DLTdv_version": "8.4.1",
-        "data": {
-            "nvid": float(nc), "dltpts": scipy.sparse.csc_matrix((xy.shape[1], 3)),
-            "offset": scipy.sparse.csc_matrix((xy.shape[1], nc)), "xypts": sparse,
-            "numpts": float(xy.shape[2]), "sp": 1.0, "reloadVid": 1.0, "gapJump": 0.0,
-            "movsizes": np.array([[c.height, c.width] for c in rig], float),
-            "dltcoef": dlt if dlt is not None else np.zeros((0, 0)),
-            "dltFileName": "cal_dltCoefs.csv", "pointNames": list(names),
-            "movFrameRates": np.full((1, nc), 1000.0),
+    w.var(
+        "udExport",
+        {
+            "DLTdv_version": "8.4.1",
+            "data": {
+                "nvid": float(nc),
+                "dltpts": scipy.sparse.csc_matrix((xy.shape[1], 3)),
+                "offset": scipy.sparse.csc_matrix((xy.shape[1], nc)),
+                "xypts": sparse,
+                "numpts": float(xy.shape[2]),
+                "sp": 1.0,
+                "reloadVid": 1.0,
+                "gapJump": 0.0,
+                "movsizes": np.array([[c.height, c.width] for c in rig], float),
+                "dltcoef": dlt if dlt is not None else np.zeros((0, 0)),
+                "dltFileName": "cal_dltCoefs.csv",
+                "pointNames": list(names),
+                "movFrameRates": np.full((1, nc), 1000.0),
+            },
+            "deepLearningNetworks": [],
+            "ui": {"gamma": {"props": {"value": 1.0}}},
+            "video": {
+                "files": list(files),
+                "offset": [str(o) for o in offsets],
+                "mirror": [0.0] * nc,
+                "undistortString": [""] * nc,
+            },
+            "currframe": 1.0,
+            "saveTime": "2026-12-17 10:00:00.000 AM",
         },
-        "deepLearningNetworks": [],
-        "ui": {"gamma": {"props": {"value": 1.0}}},
-        "video": {"files": list(files), "offset": [str(o) for o in offsets],
-                  "mirror": [0.0] * nc, "undistortString": [""] * nc},
-        "currframe": 1.0, "saveTime": "2026-12-17 10:00:00.000 AM",
-    })  # fmt: skip
+    )
     w.close()
 
 
@@ -151,8 +167,9 @@ def test_import_dvproject(tmp_path, rng, capsys):
     (tmp_path / "cam2.avi").write_bytes(b"")  # moved from another machine: found by name
     files = [r"C:\data\trial\cam1.avi", r"C:\data\trial\cam2.avi", "/x/cam3.avi", "/x/cam4.avi"]
     src = tmp_path / "trial_dvProject.mat"
-    _write_dvproject(src, rig, xy, names=["tip", "base", "node"], offsets=[0, 2, 0, -1],
-                     files=files, dlt=dlt)  # fmt: skip
+    _write_dvproject(
+        src, rig, xy, names=["tip", "base", "node"], offsets=[0, 2, 0, -1], files=files, dlt=dlt
+    )
     dv = read_dvproject(src)
     assert dv.point_names == ["tip", "base", "node"]
     assert dv.offsets.tolist() == [0, 2, 0, -1]
@@ -179,8 +196,7 @@ def test_import_dvproject_mirrored_dlt(tmp_path, rng, capsys):
     dlt = np.stack([camera_to_dlt(c) for c in rig], axis=1)
     dlt[[1, 5, 9]] *= -1  # the world mirrored in y
     src = tmp_path / "m_dvProject.mat"
-    _write_dvproject(src, rig, xy, names=["a", "b", "c"], offsets=[0] * 4, files=[""] * 4,
-                     dlt=dlt)  # fmt: skip
+    _write_dvproject(src, rig, xy, names=["a", "b", "c"], offsets=[0] * 4, files=[""] * 4, dlt=dlt)
     out = tmp_path / "m.wdproj"
     assert main(["import-dvproject", str(src), "-o", str(out)]) == 0
     assert sum("mirrored world" in ln for ln in capsys.readouterr().out.splitlines()) == 1
@@ -200,8 +216,10 @@ def test_not_a_dvproject(tmp_path):
         read_dvproject(tmp_path / "other.mat")
     assert "other.mat" in str(e.value)
     (tmp_path / "junk.mat").write_bytes(b"not a mat file at all" * 10)
-    assert main(["import-dvproject", str(tmp_path / "junk.mat"), "-o",
-                 str(tmp_path / "o.wdproj")]) == 2  # fmt: skip
+    assert (
+        main(["import-dvproject", str(tmp_path / "junk.mat"), "-o", str(tmp_path / "o.wdproj")])
+        == 2
+    )
 
 
 def _wand(rig, rng, n=40, length=150.0):
@@ -217,19 +235,32 @@ def test_easywand6_file(tmp_path, rng, capsys):
     rig = locust_rig()
     ends, uv = _wand(rig, rng, length=30.0)
     w = _Mat73(tmp_path / "cal_easyWand6Data.mat")
-    w.var("ew6Save", {"easyWand_version": np.array([[6.0, 0.0]]), "data": {
-        "dltcoefs": np.stack([camera_to_dlt(c) for c in rig], 1), "numCams": 4.0,
-        "imageOriginLowerLeft": 0.0,
-        "wandPts": {"data": _xypts_table(uv), "wandLength": 30.0, "filename": "w_xypts.csv"},
-    }})  # fmt: skip
+    w.var(
+        "ew6Save",
+        {
+            "easyWand_version": np.array([[6.0, 0.0]]),
+            "data": {
+                "dltcoefs": np.stack([camera_to_dlt(c) for c in rig], 1),
+                "numCams": 4.0,
+                "imageOriginLowerLeft": 0.0,
+                "wandPts": {
+                    "data": _xypts_table(uv),
+                    "wandLength": 30.0,
+                    "filename": "w_xypts.csv",
+                },
+            },
+        },
+    )
     w.close()
     ew = read_easywand(tmp_path / "cal_easyWand6Data.mat")
     assert ew.version == 6 and ew.origin == "upper-left" and ew.wand_length == 30.0
     assert np.nanmax(np.abs(ew.wand_uv - uv)) < 1e-9
     out = tmp_path / "c.json"
     sizes = sum((["--image-size", f"{c.width}x{c.height}"] for c in rig), [])
-    assert main(["import-easywand", str(tmp_path / "cal_easyWand6Data.mat"), *sizes, "-o",
-                 str(out)]) == 0  # fmt: skip
+    assert (
+        main(["import-easywand", str(tmp_path / "cal_easyWand6Data.mat"), *sizes, "-o", str(out)])
+        == 0
+    )
     rep = load_calibration(out).report
     assert abs(rep["wand_length_triangulated"]["mean_mm"] - 30.0) < 1e-6
 
@@ -239,12 +270,18 @@ def test_easywand5_file_lower_left(tmp_path, rng):
     rig = locust_rig()
     ends, uv = _wand(rig, rng, length=30.0)
     heights = [c.height for c in rig]
-    scipy.io.savemat(tmp_path / "cal_easyWandData.mat", {"easyWandData": {
-        "coefs": np.stack([camera_to_dlt(c, origin="lower-left") for c in rig], 1),
-        "wandLen": 30.0, "imageWidth": np.array([c.width for c in rig], float),
-        "imageHeight": np.array(heights, float),
-        "wandPts": _xypts_table(uv, "lower-left", heights),
-    }})  # fmt: skip
+    scipy.io.savemat(
+        tmp_path / "cal_easyWandData.mat",
+        {
+            "easyWandData": {
+                "coefs": np.stack([camera_to_dlt(c, origin="lower-left") for c in rig], 1),
+                "wandLen": 30.0,
+                "imageWidth": np.array([c.width for c in rig], float),
+                "imageHeight": np.array(heights, float),
+                "wandPts": _xypts_table(uv, "lower-left", heights),
+            }
+        },
+    )
     ew = read_easywand(tmp_path / "cal_easyWandData.mat")
     assert ew.version == 5 and ew.origin == "lower-left"
     assert ew.image_sizes == [c.image_size for c in rig]
@@ -261,15 +298,25 @@ def test_dvproject_in_an_older_mat_format(tmp_path, rng):
     """A project saved without -v7.3 (scipy's reader): the same content."""
     rig, X, xy = _scene(rng, n_frames=6, n_points=3)
     table = _xypts_table(xy)
-    scipy.io.savemat(tmp_path / "old_dvProject.mat", {"udExport": {
-        "DLTdv_version": "8.0.0",
-        "data": {"nvid": 4.0, "xypts": scipy.sparse.csc_matrix(np.nan_to_num(table, nan=0.0)),
-                 "movsizes": np.array([[c.height, c.width] for c in rig], float),
-                 "dltcoef": np.stack([camera_to_dlt(c) for c in rig], 1),
-                 "pointNames": np.array(["a", "b", "c"], dtype=object)},
-        "video": {"files": np.array(["", "", "", ""], dtype=object),
-                  "offset": np.array(["0", "1", "0", "0"], dtype=object)},
-    }})  # fmt: skip
+    scipy.io.savemat(
+        tmp_path / "old_dvProject.mat",
+        {
+            "udExport": {
+                "DLTdv_version": "8.0.0",
+                "data": {
+                    "nvid": 4.0,
+                    "xypts": scipy.sparse.csc_matrix(np.nan_to_num(table, nan=0.0)),
+                    "movsizes": np.array([[c.height, c.width] for c in rig], float),
+                    "dltcoef": np.stack([camera_to_dlt(c) for c in rig], 1),
+                    "pointNames": np.array(["a", "b", "c"], dtype=object),
+                },
+                "video": {
+                    "files": np.array(["", "", "", ""], dtype=object),
+                    "offset": np.array(["0", "1", "0", "0"], dtype=object),
+                },
+            }
+        },
+    )
     dv = read_dvproject(tmp_path / "old_dvProject.mat")
     assert dv.point_names == ["a", "b", "c"] and dv.offsets.tolist() == [0, 1, 0, 0]
     assert np.array_equal(np.isnan(dv.xy), np.isnan(xy))

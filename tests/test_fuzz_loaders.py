@@ -32,20 +32,28 @@ from wingdigitizer.synthetic import locust_rig
 
 pytestmark = pytest.mark.timeout(180)
 
-FUZZ = settings(max_examples=80, derandomize=True, deadline=None, database=None,
-                suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                       HealthCheck.too_slow])  # fmt: skip
+FUZZ = settings(
+    max_examples=80,
+    derandomize=True,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 
 # Values of every JSON type, including the absurd ones the issue found.
 json_scalars = st.one_of(
-    st.none(), st.booleans(), st.integers(-(10**30), 10**30),
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**30), 10**30),
     st.floats(allow_nan=False, allow_infinity=False),
     st.sampled_from([0, -1, 1e300, -1e308, 1e-320, 2.5, 100_001, 2**63]),
     st.text(max_size=8),
 )
-json_values = st.recursive(json_scalars, lambda c: st.lists(c, max_size=4)
-                           | st.dictionaries(st.text(max_size=5), c, max_size=3),
-                           max_leaves=10)  # fmt: skip
+json_values = st.recursive(
+    json_scalars,
+    lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=5), c, max_size=3),
+    max_leaves=10,
+)
 
 
 def _paths(obj, prefix=()):
@@ -72,10 +80,16 @@ JUNK = st.text(alphabet=st.sampled_from(list(',;\n"{}[]:-.eE0123456789 xNa\t')),
 #: A few edits of a text: (operation, start, length, junk). Positions are drawn from a fixed
 #: range and taken modulo the text's length, so that what is drawn never depends on the
 #: text (hypothesis replays examples and needs the same draws each time).
-text_edits = st.lists(st.tuples(st.sampled_from(["delete", "insert", "replace", "duplicate",
-                                                 "truncate"]),
-                                st.integers(0, 10**6), st.integers(0, 40), JUNK),
-                      min_size=1, max_size=3)  # fmt: skip
+text_edits = st.lists(
+    st.tuples(
+        st.sampled_from(["delete", "insert", "replace", "duplicate", "truncate"]),
+        st.integers(0, 10**6),
+        st.integers(0, 40),
+        JUNK,
+    ),
+    min_size=1,
+    max_size=3,
+)
 
 
 def mutate_text(text: str, edits) -> str:
@@ -102,8 +116,9 @@ CALIB = rig_to_dict(locust_rig(distortion=True))
 CALIB_PATHS = _paths(CALIB)
 # Mostly the camera parameters: that is where a wrong value does harm.
 CAMERA_PATHS = [p for p in CALIB_PATHS if p[0] == "cameras" and len(p) >= 3]
-calib_paths = st.one_of(st.sampled_from(CAMERA_PATHS), st.sampled_from(CAMERA_PATHS),
-                        st.sampled_from(CALIB_PATHS))  # fmt: skip
+calib_paths = st.one_of(
+    st.sampled_from(CAMERA_PATHS), st.sampled_from(CAMERA_PATHS), st.sampled_from(CALIB_PATHS)
+)
 CALIB_TEXT = json.dumps(CALIB, indent=1)
 X_TEST = np.array([[0.0, -30.0, 0.0], [5.0, -25.0, 3.0]])
 
@@ -183,8 +198,9 @@ def dltdv_texts(tmp_path_factory) -> tuple[str, str]:
 
 
 @FUZZ
-@given(xy_edits=text_edits, off_edits=text_edits,
-       origin=st.sampled_from(["upper-left", "lower-left"]))
+@given(
+    xy_edits=text_edits, off_edits=text_edits, origin=st.sampled_from(["upper-left", "lower-left"])
+)
 def test_fuzzed_dltdv_csv(tmp_path, dltdv_texts, xy_edits, off_edits, origin):
     xy_text, off_text = dltdv_texts
     p = tmp_path / "t_xypts.csv"
@@ -228,8 +244,12 @@ def project_bytes(tmp_path_factory) -> tuple[bytes, list[tuple[str, str | None]]
     s = Session.from_rig(locust_rig(), 4, points=["a", "b", "c"])
     rng = np.random.default_rng(5)
     for _ in range(12):
-        s.place(int(rng.integers(3)), int(rng.integers(4)), int(rng.integers(4)),
-                tuple(rng.uniform(0, 500, 2)))
+        s.place(
+            int(rng.integers(3)),
+            int(rng.integers(4)),
+            int(rng.integers(4)),
+            tuple(rng.uniform(0, 500, 2)),
+        )
     s.place(0, 0, 0, (10.0, 10.0))
     s.accept(0, 0, 0)
     s.reconstruct_all()
@@ -239,9 +259,11 @@ def project_bytes(tmp_path_factory) -> tuple[bytes, list[tuple[str, str | None]]
     close_project(s)
     places: list[tuple[str, str | None]] = []
     with h5py.File(p, "r") as h:
+
         def visit(name, obj):
             places.append((name, None))  # the object itself (datasets: replace the data)
             places.extend((name, a) for a in obj.attrs)
+
         places.extend(("/", a) for a in h.attrs)
         h.visititems(visit)
     return _Blob((p.read_bytes(), places))
@@ -249,10 +271,12 @@ def project_bytes(tmp_path_factory) -> tuple[bytes, list[tuple[str, str | None]]
 
 h5_values = st.one_of(
     json_scalars.filter(lambda v: v is not None and not (isinstance(v, int) and abs(v) > 2**62)),
-    st.builds(lambda n, v: np.full(n, v), st.integers(0, 5), st.sampled_from([0, -1, 200, 1e300,
-                                                                              np.nan])),
-    st.builds(lambda a: np.array(a, dtype=object).astype(str), st.lists(st.text(max_size=4),
-                                                                         max_size=4)),
+    st.builds(
+        lambda n, v: np.full(n, v), st.integers(0, 5), st.sampled_from([0, -1, 200, 1e300, np.nan])
+    ),
+    st.builds(
+        lambda a: np.array(a, dtype=object).astype(str), st.lists(st.text(max_size=4), max_size=4)
+    ),
     st.sampled_from(["[1]", "{}", "[" * 5000, '{"gui": [1]}', "abc"]),
 )
 
@@ -273,8 +297,9 @@ def _fresh() -> tempfile.TemporaryDirectory:
     return tempfile.TemporaryDirectory(prefix="wd-fuzz-")
 
 
-field_edits = st.lists(st.tuples(st.integers(0, 10**6), h5_values, st.booleans()),
-                       min_size=1, max_size=2)  # fmt: skip
+field_edits = st.lists(
+    st.tuples(st.integers(0, 10**6), h5_values, st.booleans()), min_size=1, max_size=2
+)
 
 
 @settings(FUZZ, max_examples=60)
@@ -311,8 +336,9 @@ def _project_fields(tmp_path, project_bytes, edits):
     _check_session(s, tmp_path)
 
 
-byte_edits = st.lists(st.tuples(st.integers(0, 2**31), st.binary(min_size=1, max_size=16)),
-                      min_size=1, max_size=4)  # fmt: skip
+byte_edits = st.lists(
+    st.tuples(st.integers(0, 2**31), st.binary(min_size=1, max_size=16)), min_size=1, max_size=4
+)
 
 
 @settings(FUZZ, max_examples=40)
@@ -327,7 +353,7 @@ def _project_bytes(tmp_path, project_bytes, edits, cut):
     b = bytearray(blob)
     for pos, chunk in edits:
         i = pos % len(b)
-        b[i:i + len(chunk)] = chunk
+        b[i : i + len(chunk)] = chunk
     if cut is not None:
         b = b[: cut % (len(b) + 1)]
     p = tmp_path / "b.wdproj"

@@ -37,8 +37,14 @@ class PinholeStandIn:
 
 
 def _camera(distortion: bool = False, size=(1024, 1024), c=3500.0) -> Camera:
-    return Camera("cam", size, c, np.zeros(3), np.zeros(3),
-                  distortion=DEFAULT_DISTORTION if distortion else np.zeros(5))  # fmt: skip
+    return Camera(
+        "cam",
+        size,
+        c,
+        np.zeros(3),
+        np.zeros(3),
+        distortion=DEFAULT_DISTORTION if distortion else np.zeros(5),
+    )
 
 
 def _coverage_moments(cov: np.ndarray, boxes: np.ndarray):
@@ -75,8 +81,16 @@ def test_dotgrid_points_and_labels():
     assert LOCUST_GRID.dot_radius_mm == 0.5 and HOVERFLY_GRID.pitch_mm == 1.5
 
 
-@pytest.mark.parametrize("args", [(1, 4, 2.0, 1.0), (3, 4, 2.0, 2.0), (3, 4, -1.0, 0.5),
-                                  (3, 2.5, 2.0, 1.0), (3, 4, np.nan, 1.0)])  # fmt: skip
+@pytest.mark.parametrize(
+    "args",
+    [
+        (1, 4, 2.0, 1.0),
+        (3, 4, 2.0, 2.0),
+        (3, 4, -1.0, 0.5),
+        (3, 2.5, 2.0, 1.0),
+        (3, 4, np.nan, 1.0),
+    ],
+)
 def test_dotgrid_rejects_bad_values(args):
     with pytest.raises(InputError):
         DotGrid(*args)
@@ -115,8 +129,9 @@ def test_pose_in_view_obliquity(tilt):
 def test_coverage_is_the_exact_projected_area(distortion):
     """Per-dot coverage sums match the projected areas; coverage centroids the area centroids."""
     cam = _camera(distortion)
-    rot, t = grid_pose_in_view(cam, LOCUST_GRID, tilt_deg=65, tilt_axis_deg=30, spin_deg=10,
-                               fill=0.8)  # fmt: skip
+    rot, t = grid_pose_in_view(
+        cam, LOCUST_GRID, tilt_deg=65, tilt_axis_deg=30, spin_deg=10, fill=0.8
+    )
     truth = grid_truth(cam, LOCUST_GRID, rot, t)
     cov = dot_coverage(cam, LOCUST_GRID, rot, t, supersample=8)
     idx = np.arange(0, 484, 11)
@@ -176,8 +191,10 @@ def test_render_options():
     n2 = render_grid(cam, HOVERFLY_GRID, rot, t, rng=np.random.default_rng(7))
     n3 = render_grid(cam, HOVERFLY_GRID, rot, t, rng=8)
     assert np.array_equal(n1.image, n2.image) and not np.array_equal(n1.image, n3.image)
-    clean, noisy = (render_grid(cam, HOVERFLY_GRID, rot, t, noise_sigma=s, blur_sigma=0,
-                                bit_depth=16) for s in (0.0, 0.01))  # fmt: skip
+    clean, noisy = (
+        render_grid(cam, HOVERFLY_GRID, rot, t, noise_sigma=s, blur_sigma=0, bit_depth=16)
+        for s in (0.0, 0.01)
+    )
     diff = (noisy.image[outside].astype(float) - clean.image[outside]) / 65535
     assert np.std(diff) == pytest.approx(0.01, rel=0.1)
 

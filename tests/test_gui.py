@@ -389,7 +389,9 @@ def test_keyboard_steps_frames_and_space_plays(opened):
         key(w, k, mod or QtCore.Qt.KeyboardModifier.NoModifier)
         assert w.nav.frame == expect, (k, mod)
         assert w.slider.value() == expect and w.frame_spin.value() == expect
-    assert "frame 1 of 6" in w.frame_label.text()  # shown 1-based (issue #13) and "0.000 ms" in w.time_label.text()
+    assert (
+        "frame 1 of 6" in w.frame_label.text()
+    )  # shown 1-based (issue #13) and "0.000 ms" in w.time_label.text()
     key(w, Key.Key_Space)
     assert w.playing
     deadline = time.monotonic() + 5

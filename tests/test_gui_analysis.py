@@ -111,7 +111,9 @@ def test_main_window_has_the_analysis_menu_and_dock(qtbot):
     qtbot.addWidget(w)
     titles = [a.text() for a in w.menuBar().actions()]
     assert "&Analysis" in titles
-    assert isinstance(w.analysis_panel, AnalysisPanel) and w.analysis_dock.widget() is w.analysis_panel
+    assert (
+        isinstance(w.analysis_panel, AnalysisPanel) and w.analysis_dock.widget() is w.analysis_panel
+    )
 
 
 def test_body_tab_plots_the_body_and_wing_angles(qtbot, tmp_path):
@@ -129,6 +131,5 @@ def test_body_tab_plots_the_body_and_wing_angles(qtbot, tmp_path):
     np.testing.assert_allclose(body[0].yData, pitch, atol=1e-3)  # exact points, 400 Hz filter
     panel.tabs.setCurrentWidget(panel.body_plots)
     assert panel.save_plot(tmp_path / "body.png").stat().st_size > 5000
-    panel.set_result(analyze_points(names, X, _wing(scene, body=[]), fps=scene.fps,
-                                    cutoff=400.0))  # fmt: skip
+    panel.set_result(analyze_points(names, X, _wing(scene, body=[]), fps=scene.fps, cutoff=400.0))
     assert not panel.p_body.listDataItems() and "three-point" in panel.p_body.titleLabel.text

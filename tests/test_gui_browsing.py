@@ -95,12 +95,23 @@ def test_a_feature_module_adds_its_menu_action_and_dock(qapp):
     w = MainWindow(autosave_interval_s=None)
     try:
         calls = []
-        a = w.add_action(ActionSpec("track", "&Track point", lambda wb: calls.append(wb),
-                                    ("Ctrl+T",), "Track the selected point", menu="&Tracking",
-                                    enabled=has_session))
+        a = w.add_action(
+            ActionSpec(
+                "track",
+                "&Track point",
+                lambda wb: calls.append(wb),
+                ("Ctrl+T",),
+                "Track the selected point",
+                menu="&Tracking",
+                enabled=has_session,
+            )
+        )
         assert w.act["track"] is a and not a.isEnabled()  # no project yet
-        titles = [m.title() for m in w.menuBar().findChildren(QtWidgets.QMenu)
-                  if m.menuAction() in w.menuBar().actions()]
+        titles = [
+            m.title()
+            for m in w.menuBar().findChildren(QtWidgets.QMenu)
+            if m.menuAction() in w.menuBar().actions()
+        ]
         order = [act.text() for act in w.menuBar().actions()]
         assert "&Tracking" in titles and order.index("&Tracking") == order.index("&Help") - 1
         w.binder.table["track"].run(w.workbench, w)

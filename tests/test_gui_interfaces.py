@@ -14,8 +14,10 @@ pytest.importorskip("PySide6")
 GUI = Path(__file__).parents[1] / "wingdigitizer" / "gui"
 
 #: Controller classes and the name each keeps its host under.
-CONTROLLERS = {"tracking.py": ("TrackingController", "w"),
-               "outline_mode.py": ("OutlineMode", "window")}  # fmt: skip
+CONTROLLERS = {
+    "tracking.py": ("TrackingController", "w"),
+    "outline_mode.py": ("OutlineMode", "window"),
+}
 
 
 def _host_uses(path: Path, cls: str, attr: str) -> set[str]:
@@ -30,8 +32,12 @@ def _host_uses(path: Path, cls: str, attr: str) -> set[str]:
         v = n.value
         if isinstance(v, ast.Name) and v.id == "window":
             used.add(n.attr)
-        elif (isinstance(v, ast.Attribute) and v.attr == attr and isinstance(v.value, ast.Name)
-              and v.value.id == "self"):  # fmt: skip
+        elif (
+            isinstance(v, ast.Attribute)
+            and v.attr == attr
+            and isinstance(v.value, ast.Name)
+            and v.value.id == "self"
+        ):
             used.add(n.attr)
     return used
 
@@ -48,8 +54,10 @@ def test_controllers_use_only_what_the_feature_host_declares(module):
 
 def test_the_scan_sees_an_undeclared_use(tmp_path):
     src = tmp_path / "c.py"
-    src.write_text("class C:\n    def __init__(self, window):\n        self.w = window\n"
-                   "        window.nav.x\n    def f(self):\n        self.w.grid.views\n")
+    src.write_text(
+        "class C:\n    def __init__(self, window):\n        self.w = window\n"
+        "        window.nav.x\n    def f(self):\n        self.w.grid.views\n"
+    )
     assert _host_uses(src, "C", "w") == {"nav", "grid"}
 
 
@@ -74,7 +82,10 @@ def test_every_dialog_goes_through_the_messages_hook():
         if path.name in ("messages.py", "source_dialog.py"):
             continue
         for n in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            if isinstance(n, ast.Attribute) and n.attr in ("QMessageBox", "QFileDialog",
-                                                           "QInputDialog"):  # fmt: skip
+            if isinstance(n, ast.Attribute) and n.attr in (
+                "QMessageBox",
+                "QFileDialog",
+                "QInputDialog",
+            ):
                 offenders.append(f"{path.name}:{n.lineno}")
     assert offenders == []

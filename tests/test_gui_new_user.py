@@ -112,6 +112,7 @@ def _wait(job, timeout: float = 120.0) -> None:
 
 def _menus(window) -> dict[str, set[str]]:
     """Menu title -> the texts of its items (no '&', no trailing '…' or '...')."""
+
     def clean(t: str) -> str:
         return t.replace("&", "").removesuffix("…").removesuffix("...").strip()
 
@@ -123,8 +124,7 @@ def _menus(window) -> dict[str, set[str]]:
 
 
 # ================================================================ fault 3
-def test_analysis_results_are_dropped_when_another_project_opens(window, digitized, tmp_path,
-                                                                 msgs):  # fmt: skip
+def test_analysis_results_are_dropped_when_another_project_opens(window, digitized, tmp_path, msgs):
     from wingdigitizer._resources import resource_path
     from wingdigitizer.analysis.export import CSV_COLUMNS, kinematics_csv_text
 
@@ -174,13 +174,19 @@ def _menu_references() -> list[tuple[str, int, str, str]]:
         docstrings = set()
         for node in ast.walk(tree):
             body = getattr(node, "body", None)
-            if (isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef)
-                    and body and isinstance(body[0], ast.Expr)
-                    and isinstance(body[0].value, ast.Constant)):  # fmt: skip
+            if (
+                isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef)
+                and body
+                and isinstance(body[0], ast.Expr)
+                and isinstance(body[0].value, ast.Constant)
+            ):
                 docstrings.add(id(body[0].value))
         for node in ast.walk(tree):
-            if (isinstance(node, ast.Constant) and isinstance(node.value, str)
-                    and id(node) not in docstrings):  # fmt: skip
+            if (
+                isinstance(node, ast.Constant)
+                and isinstance(node.value, str)
+                and id(node) not in docstrings
+            ):
                 for m in _MENU_REF.finditer(node.value):
                     refs.append((py.relative_to(root).as_posix(), node.lineno, m[1], m[2]))
     return refs
@@ -191,8 +197,11 @@ def test_every_menu_item_a_message_names_exists(window):
     refs = _menu_references()
     # the messages of the window, the tracker and the workbench name menu items
     assert len(refs) >= 6 and {r[2] for r in refs} >= {"File", "Points", "Edit"}
-    wrong = [f"{where}:{line}: {menu} > {rest}" for where, line, menu, rest in refs
-             if not any(rest.startswith(item) for item in menus.get(menu, ()))]  # fmt: skip
+    wrong = [
+        f"{where}:{line}: {menu} > {rest}"
+        for where, line, menu, rest in refs
+        if not any(rest.startswith(item) for item in menus.get(menu, ()))
+    ]
     assert not wrong, f"messages name menu items that do not exist: {wrong}"
     assert any(r[3].startswith("Locate camera source") for r in refs)
 
@@ -209,8 +218,12 @@ def _widget_point(view, x: float, y: float) -> QtCore.QPoint:
 def _click(view, x: float, y: float) -> None:
     view.zoom_to(x, y, 8.0)
     QtWidgets.QApplication.processEvents()
-    QtTest.QTest.mouseClick(view.graphics.viewport(), LEFT, QtCore.Qt.KeyboardModifier.NoModifier,
-                            _widget_point(view, x, y))  # fmt: skip
+    QtTest.QTest.mouseClick(
+        view.graphics.viewport(),
+        LEFT,
+        QtCore.Qt.KeyboardModifier.NoModifier,
+        _widget_point(view, x, y),
+    )
     QtWidgets.QApplication.processEvents()
 
 
@@ -218,9 +231,14 @@ def _move_mouse(view, pos: QtCore.QPoint) -> None:
     vp = view.graphics.viewport()
     none = QtCore.Qt.MouseButton.NoButton
     time.sleep(0.015)  # pyqtgraph drops mouse moves closer than 10 ms apart
-    ev = QtGui.QMouseEvent(QtCore.QEvent.Type.MouseMove, QtCore.QPointF(pos),
-                           QtCore.QPointF(vp.mapToGlobal(pos)), none, none,
-                           QtCore.Qt.KeyboardModifier.NoModifier)  # fmt: skip
+    ev = QtGui.QMouseEvent(
+        QtCore.QEvent.Type.MouseMove,
+        QtCore.QPointF(pos),
+        QtCore.QPointF(vp.mapToGlobal(pos)),
+        none,
+        none,
+        QtCore.Qt.KeyboardModifier.NoModifier,
+    )
     QtWidgets.QApplication.sendEvent(vp, ev)
     QtWidgets.QApplication.processEvents()
 
@@ -285,10 +303,17 @@ def test_tracking_counts_frames_from_1_like_the_window(opened, monkeypatch, msgs
             for c in range(s.n_cameras):
                 if np.isfinite(np.asarray(s.xy)[c, f, p]).all():
                     s.delete(p, c, f)
-    guide = next(q for q in range(s.n_points) if q != p
-                 and np.isfinite(np.asarray(s.xy)[:, :, q]).all(-1).sum(0).min() >= 2)  # fmt: skip
-    job = w.tracking.track_reference(reference=(0, 3), guide=s.point_names[guide],
-                                     points=[s.point_names[p]], targets=(3, N_FRAMES))  # fmt: skip
+    guide = next(
+        q
+        for q in range(s.n_points)
+        if q != p and np.isfinite(np.asarray(s.xy)[:, :, q]).all(-1).sum(0).min() >= 2
+    )
+    job = w.tracking.track_reference(
+        reference=(0, 3),
+        guide=s.point_names[guide],
+        points=[s.point_names[p]],
+        targets=(3, N_FRAMES),
+    )
     assert job.title == "Tracking with reference beat frames 1-3"
     _wait(job)
     assert s.undo_label == "Track with reference beat frames 1-3"
@@ -308,27 +333,42 @@ def test_a_lost_point_is_explained_in_words_never_nan():
     assert "nan" not in t and "below 0.60" in t and "1 = identical" in t
     assert t.startswith("no good match for 3 frames in a row: ")
     # a strong match (0.97) that disagrees with the other cameras: says so, with the threshold
-    t = _lost_reason(o, want, np.array([0.97, nan, nan, nan]), np.array([12.0, nan, nan, nan]),
-                     np.array([0.1, nan, nan, nan]), 4.0, 3)  # fmt: skip
+    t = _lost_reason(
+        o,
+        want,
+        np.array([0.97, nan, nan, nan]),
+        np.array([12.0, nan, nan, nan]),
+        np.array([0.1, nan, nan, nan]),
+        4.0,
+        3,
+    )
     assert "0.97" in t and "12.0 px" in t and "4 px threshold" in t and "nan" not in t
     # a strong match far from the prediction
-    t = _lost_reason(o, want, np.array([0.95, nan, nan, nan]), np.array([1.0, nan, nan, nan]),
-                     np.array([0.9, nan, nan, nan]), 4.0, 3)  # fmt: skip
+    t = _lost_reason(
+        o,
+        want,
+        np.array([0.95, nan, nan, nan]),
+        np.array([1.0, nan, nan, nan]),
+        np.array([0.9, nan, nan, nan]),
+        4.0,
+        3,
+    )
     assert "90% of the search radius" in t and "60%" in t
     # a weak best match: its score against the one needed
-    t = _lost_reason(o, want, np.array([0.7, 0.65, nan, nan]), np.full(4, nan),
-                     np.full(4, 0.1), 4.0, 3)  # fmt: skip
+    t = _lost_reason(
+        o, want, np.array([0.7, 0.65, nan, nan]), np.full(4, nan), np.full(4, 0.1), 4.0, 3
+    )
     assert "0.70, below the 0.80" in t
-    assert "left every image" in _lost_reason(o, np.zeros(4, bool), *[np.full(4, nan)] * 3,
-                                              4.0, 3)  # fmt: skip
+    assert "left every image" in _lost_reason(o, np.zeros(4, bool), *[np.full(4, nan)] * 3, 4.0, 3)
 
 
 def test_a_refused_tracking_value_is_one_line_without_a_traceback(opened, monkeypatch, msgs):
     w, s = opened, opened.session
     _track_in_thread(monkeypatch, w)
     never = int(np.flatnonzero(~np.isfinite(np.asarray(s.xy)).all(-1).any((0, 1)))[0])
-    job = w.tracking.track_reference(reference=(0, 3), guide=s.point_names[never],
-                                     targets=(3, N_FRAMES))  # fmt: skip
+    job = w.tracking.track_reference(
+        reference=(0, 3), guide=s.point_names[never], targets=(3, N_FRAMES)
+    )
     _wait(job)
     errors = [r for r in msgs if r.level == "error"]
     assert len(errors) == 1, errors
@@ -396,7 +436,8 @@ def test_replace_message_rpe_labels_and_readout_follow_what_happened(opened, msg
 
 
 def test_save_time_is_the_open_projects_and_the_tracking_status_is_read_whole(
-        opened, project, tmp_path, msgs, qtbot):  # fmt: skip
+    opened, project, tmp_path, msgs, qtbot
+):
     from wingdigitizer.tracking import TrackReport
 
     w = opened
@@ -408,11 +449,19 @@ def test_save_time_is_the_open_projects_and_the_tracking_status_is_read_whole(
     QtWidgets.QApplication.processEvents()
     assert w.save_label.text() == ""  # was: "saved 15:26:09" of the project closed
     # After a run that stopped: the status bar's line says where, in full.
-    rep = TrackReport(placed=412, flagged=37, skipped=12, kept=60, seconds=12.3,
-                      stopped=[("tip", 4, "why"), ("m06", 5, "why"), ("m07", 5, "why")],
-                      warnings=["not digitized in 0:6, not tracked: m09",
-                                "the guide 'tip' is missing in 3 target frame(s), skipped: 2-4"],
-                      missing_guide_frames=[2, 3, 4])  # fmt: skip
+    rep = TrackReport(
+        placed=412,
+        flagged=37,
+        skipped=12,
+        kept=60,
+        seconds=12.3,
+        stopped=[("tip", 4, "why"), ("m06", 5, "why"), ("m07", 5, "why")],
+        warnings=[
+            "not digitized in 0:6, not tracked: m09",
+            "the guide 'tip' is missing in 3 target frame(s), skipped: 2-4",
+        ],
+        missing_guide_frames=[2, 3, 4],
+    )
     w.tracking._session = w.session
     w.tracking._run = ("Track forward frames 1-6", "0:6")
     w.tracking._finished(rep)
@@ -421,10 +470,14 @@ def test_save_time_is_the_open_projects_and_the_tracking_status_is_read_whole(
     text = w.statusBar().currentMessage()
     assert "stopped: tip at frame 5, m06 at frame 6 and 1 more" in text
     sb = w.statusBar()
-    right = min(x.geometry().left() for x in sb.findChildren(QtWidgets.QWidget)
-                if x.isVisible() and x.parent() is sb and x.geometry().left() > 0
-                and x in (w.cursor_label, w.frame_label, w.cache_label, w.save_label,
-                          w.job_panel))  # fmt: skip
+    right = min(
+        x.geometry().left()
+        for x in sb.findChildren(QtWidgets.QWidget)
+        if x.isVisible()
+        and x.parent() is sb
+        and x.geometry().left() > 0
+        and x in (w.cursor_label, w.frame_label, w.cache_label, w.save_label, w.job_panel)
+    )
     assert sb.fontMetrics().horizontalAdvance(text) + 12 < right, (text, right)
     warn = next(r for r in msgs if r.title == "Tracking")
     assert "not digitized in frames 1-6" in warn.details  # the tracker's 0:6, as shown here
@@ -452,12 +505,19 @@ def test_the_analysis_dock_leaves_room_for_the_views_and_its_plots(window, proje
     # the views keep their size (they were squeezed to a quarter of the window)
     assert sum(v.width() * v.height() for v in w.views) >= 0.95 * sum(views_before)
     # three stacked plots, each a readable height (were 52, 52 and 70 px at 1920x1080)
-    heights = [p.sceneBoundingRect().height() for p in (panel.p_inc, panel.p_twist,
-                                                        panel.p_camber)]  # fmt: skip
+    heights = [p.sceneBoundingRect().height() for p in (panel.p_inc, panel.p_twist, panel.p_camber)]
     assert min(heights) >= 0.8 * MIN_PLOT_HEIGHT, heights
     # no legend box over the curves: each plot's legend is in its title
-    items = [panel.span_plot.getPlotItem(), panel.p_inc, panel.p_twist, panel.p_camber,
-             panel.p_cut, panel.p_ac, panel.error_plots.p_reg, panel.error_plots.p_hist]  # fmt: skip
+    items = [
+        panel.span_plot.getPlotItem(),
+        panel.p_inc,
+        panel.p_twist,
+        panel.p_camber,
+        panel.p_cut,
+        panel.p_ac,
+        panel.error_plots.p_reg,
+        panel.error_plots.p_hist,
+    ]
     assert all(p.legend is None for p in items)
     # the selected point's panel is a tab away, not squeezed beside the plots
     assert w.info_dock in w.tabifiedDockWidgets(w.analysis_dock)

@@ -90,15 +90,22 @@ def _point(view, x, y) -> QtCore.QPoint:
 
 
 def click(view, x, y) -> None:
-    QtTest.QTest.mouseClick(view.graphics.viewport(), LEFT, QtCore.Qt.KeyboardModifier.NoModifier,
-                            _point(view, x, y))  # fmt: skip
+    QtTest.QTest.mouseClick(
+        view.graphics.viewport(), LEFT, QtCore.Qt.KeyboardModifier.NoModifier, _point(view, x, y)
+    )
     QtWidgets.QApplication.processEvents()
 
 
 def _mouse(view, kind, pos, button, buttons) -> None:
     vp = view.graphics.viewport()
-    ev = QtGui.QMouseEvent(kind, QtCore.QPointF(pos), QtCore.QPointF(vp.mapToGlobal(pos)), button,
-                           buttons, QtCore.Qt.KeyboardModifier.NoModifier)  # fmt: skip
+    ev = QtGui.QMouseEvent(
+        kind,
+        QtCore.QPointF(pos),
+        QtCore.QPointF(vp.mapToGlobal(pos)),
+        button,
+        buttons,
+        QtCore.Qt.KeyboardModifier.NoModifier,
+    )
     QtWidgets.QApplication.sendEvent(vp, ev)
 
 
@@ -107,8 +114,9 @@ def drag(view, start, end, steps=6) -> None:
     none = QtCore.Qt.MouseButton.NoButton
     _mouse(view, QtCore.QEvent.Type.MouseButtonPress, a, LEFT, LEFT)
     for k in range(1, steps + 1):
-        p = QtCore.QPoint(round(a.x() + (b.x() - a.x()) * k / steps),
-                          round(a.y() + (b.y() - a.y()) * k / steps))  # fmt: skip
+        p = QtCore.QPoint(
+            round(a.x() + (b.x() - a.x()) * k / steps), round(a.y() + (b.y() - a.y()) * k / steps)
+        )
         _mouse(view, QtCore.QEvent.Type.MouseMove, p, none, LEFT)
         QtWidgets.QApplication.processEvents()
     _mouse(view, QtCore.QEvent.Type.MouseButtonRelease, b, LEFT, none)
@@ -311,6 +319,7 @@ def backgrounds():
 # outside snaps onto it. Without one, a click on a vein inside the wing is stored but its
 # clicked view is flagged, and the review queue shows it with the reason.
 
+
 def _shot(w, tmp_path, name):
     out = Path(os.environ.get("WINGDIGITIZER_SCREENSHOTS", tmp_path)) / name
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -324,8 +333,9 @@ def _inside(truth, frame, d_px, lo=0.25, hi=0.55):
     uv = truth["outline_uv"][0, frame]
     ow = truth["outline_wing"]
     span = ow[:, 0].max()
-    le = np.flatnonzero((ow[:, 0] > lo * span) & (ow[:, 0] < hi * span)
-                        & (np.arange(len(ow)) < np.argmax(ow[:, 0])))  # fmt: skip
+    le = np.flatnonzero(
+        (ow[:, 0] > lo * span) & (ow[:, 0] < hi * span) & (np.arange(len(ow)) < np.argmax(ow[:, 0]))
+    )
     centre = uv.mean(0)
     p = uv[le]
     inward = centre - p
@@ -386,15 +396,18 @@ def test_a_stroke_just_outside_the_margin_snaps_onto_it(window, demo, background
     d_ref = [_dist_to_outline(xy[0, p], uv[0, 0]) for p in outline]
     # The snapped clicks lie on the outline (the vein's centre): measured max 0.1 px.
     assert max(d_ref) < 0.5, d_ref
-    trusted = [(c, p) for p in outline for c in range(1, 4)
-               if np.isfinite(xy[c, p]).all() and s.review[c, 0, p] != Review.FLAGGED]  # fmt: skip
+    trusted = [
+        (c, p)
+        for p in outline
+        for c in range(1, 4)
+        if np.isfinite(xy[c, p]).all() and s.review[c, 0, p] != Review.FLAGGED
+    ]
     errs = np.array([_dist_to_outline(xy[c, p], uv[c, 0]) for c, p in trusted])
     assert len(errs) >= 12 and np.median(errs) < 0.3 and np.mean(errs < 1.0) >= 0.9, errs
     _shot(w, tmp_path, "outline_stroke_outside_snapped.png")
 
 
-def test_without_a_background_a_click_on_a_vein_is_flagged_with_its_reason(window, demo,
-                                                                          tmp_path):  # fmt: skip
+def test_without_a_background_a_click_on_a_vein_is_flagged_with_its_reason(window, demo, tmp_path):
     w = window
     _, truth = demo
     _wait_frames(w)
@@ -416,7 +429,9 @@ def test_without_a_background_a_click_on_a_vein_is_flagged_with_its_reason(windo
     click(cam1, *xy)
     assert mode.pending is not None, w.statusBar().currentMessage()
     assert mode.pending.views[0].flag.startswith("not checked against the wing's silhouette")
-    assert _dist_to_outline(mode.pending.views[0].xy, truth["outline_uv"][0, 0]) > 5  # measured 9.4 px
+    assert (
+        _dist_to_outline(mode.pending.views[0].xy, truth["outline_uv"][0, 0]) > 5
+    )  # measured 9.4 px
     key(w, QtCore.Qt.Key.Key_Return)
     p = s.point_index("o01")
     assert s.review[0, 0, p] == Review.FLAGGED  # never unflagged: it is in the queue

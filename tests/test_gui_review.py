@@ -87,7 +87,9 @@ def click(view, x, y, button=LEFT, zoom=8.0) -> None:
         QtWidgets.QApplication.processEvents()
     p = view.pixel_to_widget(x, y)
     QtTest.QTest.mouseClick(
-        view.graphics.viewport(), button, QtCore.Qt.KeyboardModifier.NoModifier,
+        view.graphics.viewport(),
+        button,
+        QtCore.Qt.KeyboardModifier.NoModifier,
         QtCore.QPoint(round(p.x()), round(p.y())),
     )
     QtWidgets.QApplication.processEvents()
@@ -150,8 +152,11 @@ def test_reconstruct_all_reports_progress_and_what_it_did(opened, qtbot):
     assert n_with_3d == 4  # the demo digitizes every frame (4 here)
     flagged = len(s.outliers())
     assert flagged >= 1
-    assert w.statusBar().currentMessage().startswith(
-        f"Reconstruct all frames: done: {n_with_3d} frames, {flagged} flagged")
+    assert (
+        w.statusBar()
+        .currentMessage()
+        .startswith(f"Reconstruct all frames: done: {n_with_3d} frames, {flagged} flagged")
+    )
 
 
 def test_undo_menu_text_names_the_edit(opened):
@@ -270,8 +275,9 @@ def test_frame_numbers_are_shown_from_one_and_files_stay_zero_based(opened):
     p = s.point_index("m08")
     s.place(p, 0, 1, s.frame_xy(1)[0, p] + (20.0, 0.0))
     w.flush_pending()
-    row = [r for r in range(w.outliers_panel.table.rowCount())
-           if w.outliers_panel.queue[r].frame == 1][0]
+    row = [
+        r for r in range(w.outliers_panel.table.rowCount()) if w.outliers_panel.queue[r].frame == 1
+    ][0]
     assert w.outliers_panel.table.item(row, 0).text() == "2"
     # the API and the file stay 0-based
     assert s.observation(p, 0, 1).xy is not None
@@ -297,8 +303,9 @@ def _drawn_label_boxes(view):
     fm = QtGui.QFontMetricsF(lay._font)
     scale = view.zoom_percent() / 100.0
     sizes = [(fm.horizontalAdvance(t) + 2, fm.height() + 1) for t in lay.texts]
-    return label_boxes(lay.positions * scale, np.array(sizes).reshape(-1, 2), lay.offset,
-                       fm.ascent())
+    return label_boxes(
+        lay.positions * scale, np.array(sizes).reshape(-1, 2), lay.offset, fm.ascent()
+    )
 
 
 def _overlaps(boxes) -> int:
@@ -382,15 +389,20 @@ def test_f1_help_is_a_table_of_every_key_from_the_action_table(opened):
 
 
 # ================================================================ item 4
-def test_an_offset_is_named_as_the_cause_once_and_not_again_after_opening(window, demo, tmp_path,
-                                                                          msgs):
+def test_an_offset_is_named_as_the_cause_once_and_not_again_after_opening(
+    window, demo, tmp_path, msgs
+):
     from wingdigitizer.gui.new_project import check_spec, create_session, spec_from_paths
 
     paths, _ = demo
     n = paths.n_frames
-    spec = spec_from_paths(str(tmp_path / "off.wdproj"), [str(d) for d in paths.camera_dirs],
-                           calibration=str(paths.calibration), points=["tip"],
-                           offsets=[0, 0, 2, 0])
+    spec = spec_from_paths(
+        str(tmp_path / "off.wdproj"),
+        [str(d) for d in paths.camera_dirs],
+        calibration=str(paths.calibration),
+        points=["tip"],
+        offsets=[0, 0, 2, 0],
+    )
     check = check_spec(spec)
     assert not check.errors and check.n_frames == n - 2
     [w] = check.warnings
@@ -476,8 +488,9 @@ def test_after_auto_advance_the_previous_and_predicted_positions_are_shown(opene
 
 
 # ================================================================ item 7
-def test_double_clicking_a_source_cell_opens_one_chooser_for_videos_and_folders(qapp, demo,
-                                                                                 tmp_path):
+def test_double_clicking_a_source_cell_opens_one_chooser_for_videos_and_folders(
+    qapp, demo, tmp_path
+):
     from wingdigitizer.gui.new_project import NewProjectDialog
     from wingdigitizer.gui.source_dialog import SourceFileDialog
 

@@ -67,8 +67,11 @@ def _session(view_state=None) -> Session:
 
 
 # ------------------------------------------------------------ item 2: view state
-GOOD_VIEW = {"camera": "cam1", "range": [[0, 100], [0, 80]],
-             "levels": {"black": 0, "white": 200, "gamma": 1.0}}  # fmt: skip
+GOOD_VIEW = {
+    "camera": "cam1",
+    "range": [[0, 100], [0, 80]],
+    "levels": {"black": 0, "white": 200, "gamma": 1.0},
+}
 DAMAGED = {
     "list": {"gui": [1]},
     "text frame": {"gui": {"current_frame": "3"}},
@@ -93,8 +96,12 @@ def test_damaged_view_state_is_dropped_with_a_warning(window, case):
 
 
 def test_valid_parts_of_a_view_state_survive(window):
-    vs = {"current_frame": 5, "playback_fps": 60, "show_labels": False,
-          "views": [GOOD_VIEW, {"camera": "cam2", "range": "nonsense"}]}  # fmt: skip
+    vs = {
+        "current_frame": 5,
+        "playback_fps": 60,
+        "show_labels": False,
+        "views": [GOOD_VIEW, {"camera": "cam2", "range": "nonsense"}],
+    }
     window.set_session(_session({"gui": vs}))
     QtWidgets.QApplication.processEvents()
     assert window.nav.frame == 5 and window.fps_spin.value() == 60
@@ -104,8 +111,12 @@ def test_valid_parts_of_a_view_state_survive(window):
 
 
 def test_clean_view_state_and_preferences_headless():
-    clean, dropped = clean_view_state({"current_frame": True, "selected_point": 3, "x": 1},
-                                      n_frames=4, camera_names=["c"], point_names=["a"])
+    clean, dropped = clean_view_state(
+        {"current_frame": True, "selected_point": 3, "x": 1},
+        n_frames=4,
+        camera_names=["c"],
+        point_names=["a"],
+    )
     assert clean == {"x": 1} and sorted(dropped) == ["current_frame (True)", "selected_point (3)"]
     assert clean_preference("abc", 10, 2, 100) == (10, False)
     assert clean_preference("1e300", 10, 2, 100) == (10, False)
@@ -121,9 +132,14 @@ def test_screenshot_of_a_damaged_project_never_waits_on_a_dialog(tmp_path):
     save_project(s, p)
     close_project(s)
     png = tmp_path / "shot.png"
-    r = subprocess.run([sys.executable, "-m", "wingdigitizer", "gui", str(p), "--screenshot",
-                        str(png)], capture_output=True, text=True, timeout=90, cwd=ROOT,
-                       env={**__import__("os").environ, "QT_QPA_PLATFORM": "offscreen"})  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "wingdigitizer", "gui", str(p), "--screenshot", str(png)],
+        capture_output=True,
+        text=True,
+        timeout=90,
+        cwd=ROOT,
+        env={**__import__("os").environ, "QT_QPA_PLATFORM": "offscreen"},
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert png.is_file() and png.stat().st_size > 1000
 
@@ -167,8 +183,13 @@ def test_a_project_held_elsewhere_opens_read_only_with_edits_off(qapp, tmp_path)
     p = tmp_path / "held.wdproj"
     save_project(s, p)
     close_project(s)
-    proc = subprocess.Popen([sys.executable, "-c", HOLDER, str(p)], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True, cwd=ROOT)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, str(p)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
     try:
         assert proc.stdout.readline().strip() == "open"
         with messages.intercept(answers={"question": False}) as log:
@@ -182,10 +203,20 @@ def test_a_project_held_elsewhere_opens_read_only_with_edits_off(qapp, tmp_path)
             QtWidgets.QApplication.processEvents()
             assert w.workbench.read_only and "[read-only]" in w.windowTitle()
             assert w.project.autosaver is None
-            for a in (w.act["add_point"], w.act["delete_obs"], w.act["accept"], w.act["save"],
-                      w.act["import"], w.act["undo"], w.act["rename_point"],
-                      w.act["track_forward"], w.act["track_retrack"], w.act["track_reference"],
-                      w.act["outline_mode"], w.act["outline_propose"]):  # fmt: skip
+            for a in (
+                w.act["add_point"],
+                w.act["delete_obs"],
+                w.act["accept"],
+                w.act["save"],
+                w.act["import"],
+                w.act["undo"],
+                w.act["rename_point"],
+                w.act["track_forward"],
+                w.act["track_retrack"],
+                w.act["track_reference"],
+                w.act["outline_mode"],
+                w.act["outline_propose"],
+            ):
                 assert not a.isEnabled(), a.text()
             assert w.act["save_as"].isEnabled() and w.act["export"].isEnabled()
             n = w.session.n_observations()

@@ -43,9 +43,11 @@ def test_overlay_follows_the_fit_and_the_frame(qtbot, tmp_path):
     QtWidgets.QApplication.processEvents()
     act = w.act["template_overlay"]
     assert act.isCheckable() and not act.isChecked()
-    result = analyze_project(w.session, load_wing_definition(resource_path(
-        "wings", "locust_hindwing.json")), template=load_template(example_template_path(
-            "locust_hindwing")))  # fmt: skip
+    result = analyze_project(
+        w.session,
+        load_wing_definition(resource_path("wings", "locust_hindwing.json")),
+        template=load_template(example_template_path("locust_hindwing")),
+    )
     w.analysis_panel.set_result(result)
     act.trigger()  # on
     assert act.isChecked() and w.template_overlay.enabled
@@ -62,8 +64,11 @@ def test_overlay_follows_the_fit_and_the_frame(qtbot, tmp_path):
             outline = curves[0][0]
             # The clicked edge points (truth + 0.3 px) lie on the drawn outline: the fit is
             # within the 3D error (0.04 mm ~ 0.5 px); median distance measured 0.3-0.6 px.
-            d = [_dist_to_polyline(s.xy[c, frame, j], outline) for j in edge
-                 if np.isfinite(s.xy[c, frame, j]).all()]
+            d = [
+                _dist_to_polyline(s.xy[c, frame, j], outline)
+                for j in edge
+                if np.isfinite(s.xy[c, frame, j]).all()
+            ]
             assert len(d) > 10 and np.median(d) < 1.5
     v = w.views[0]
     o = w.template_overlay.items()[0].curves[0][0]

@@ -74,8 +74,9 @@ def test_track_menu_forward_one_undo(window, qtbot):
     _wait(qtbot, w)
     tracked = np.asarray(s.provenance)[:, 30:36, 4] == Provenance.TRACKED
     assert tracked.sum() >= 3 * 6
-    err = np.linalg.norm(np.asarray(s.xy)[:, 30:36, 4] - seq.truth["markers_uv"][:, 30:36, 4],
-                         axis=-1)[tracked]  # fmt: skip
+    err = np.linalg.norm(
+        np.asarray(s.xy)[:, 30:36, 4] - seq.truth["markers_uv"][:, 30:36, 4], axis=-1
+    )[tracked]
     assert np.median(err) < 0.2  # measured 0.04 px
     assert s.undo_label == "Track forward frames 30-36"  # the window counts from 1
     s.undo()
@@ -87,8 +88,9 @@ def test_track_menu_forward_one_undo(window, qtbot):
 def test_reference_run_draws_tracked_points_and_fills_the_queue(window, qtbot):
     w, seq, log = window
     s = w.session
-    job = w.tracking.track_reference(reference=(0, 30), guide="tip", points=MARKERS,
-                                     targets=(30, 42))  # fmt: skip
+    job = w.tracking.track_reference(
+        reference=(0, 30), guide="tip", points=MARKERS, targets=(30, 42)
+    )
     assert job is not None
     _wait(qtbot, w)
     qtbot.waitUntil(lambda: not s.stale_frames().size, timeout=60000)
@@ -109,8 +111,9 @@ def test_reference_run_draws_tracked_points_and_fills_the_queue(window, qtbot):
     # the outliers panel lists tracking and RPE flags together
     w.flush_pending()  # the deferred outlier-queue refresh, now
     qtbot.waitUntil(lambda: len(w.outliers_panel.queue) > 0, timeout=20000)
-    texts = [w.outliers_panel.table.item(r, 3).text()
-             for r in range(w.outliers_panel.table.rowCount())]  # fmt: skip
+    texts = [
+        w.outliers_panel.table.item(r, 3).text() for r in range(w.outliers_panel.table.rowCount())
+    ]
     assert any("(tracker)" in t for t in texts)
     if SCREENSHOT:
         o = next(o for o in w.outliers_panel.queue if o.reason == "tracking")
@@ -129,8 +132,9 @@ def test_cancel_keeps_what_was_done(window, qtbot):
     w, seq, log = window
     s = w.session
     n0 = s.n_observations()
-    job = w.tracking.track_reference(reference=(0, 30), guide="tip", points=MARKERS,
-                                     targets=(30, 42))  # fmt: skip
+    job = w.tracking.track_reference(
+        reference=(0, 30), guide="tip", points=MARKERS, targets=(30, 42)
+    )
     job.cancel()
     _wait(qtbot, w)
     rep = w.tracking.last_report
@@ -167,15 +171,16 @@ def test_track_and_outline_actions_come_from_the_action_table(window):
     keys = [key_text(k) for s in w.binder.table for k in s.shortcuts]
     assert len(keys) == len(set(keys)), sorted(k for k in keys if keys.count(k) > 1)
     html = shortcuts_html(w.binder.table)
-    for key, menu in (("Ctrl+T", "Track"), ("T", "Track"), ("O", "Points"),
-                      ("Shift+O", "Points")):  # fmt: skip
+    for key, menu in (("Ctrl+T", "Track"), ("T", "Track"), ("O", "Points"), ("Shift+O", "Points")):
         assert f"<td><b>{key}</b></td>" in html and f">{menu}</td>" in html
     # the Track menu is where the table says, before Help, with its separators
     titles = [a.text() for a in w.menuBar().actions()]
     assert titles.index("&Track") < titles.index("&Help")
     track = w.binder.menus["&Track"]
     assert [a.text() for a in track.actions() if not a.isSeparator()][:2] == [
-        "Track &forward N frames", "Track &backward N frames"]
+        "Track &forward N frames",
+        "Track &backward N frames",
+    ]
     assert sum(a.isSeparator() for a in track.actions()) == 3
     # the outline action is in the Points menu and the main toolbar, checkable
     a = w.act["outline_mode"]
@@ -224,8 +229,12 @@ def test_feature_overlays_with_nothing_to_draw_are_hidden(window):
     w, _seq, _log = window
     w.nav.set_frame(35)  # nothing tracked here yet
     w.tracking.refresh_overlay()
-    items = [it for v in w.views for it in v.graphics.scene().items()
-             if isinstance(it, HidingScatter | HidingCurve)]  # fmt: skip
+    items = [
+        it
+        for v in w.views
+        for it in v.graphics.scene().items()
+        if isinstance(it, HidingScatter | HidingCurve)
+    ]
     assert len(items) >= 4 * len(w.views)  # tracked, flagged, motion hints, outline
     empty = [it for it in items if it.getData()[0] is None or len(it.getData()[0]) == 0]
     assert empty and not any(it.isVisible() for it in empty)

@@ -47,8 +47,12 @@ def _wait(job, timeout=120.0):
 def test_dialog_values_and_job(qtbot, tmp_path):
     s, sc = _session()
     sizes = [c.image_size for c in sc.rig.cameras]
-    dlg = WandDialog(s.point_names, image_sizes=sizes, camera_names=s.camera_names,
-                     output=str(tmp_path / "w.json"))  # fmt: skip
+    dlg = WandDialog(
+        s.point_names,
+        image_sizes=sizes,
+        camera_names=s.camera_names,
+        output=str(tmp_path / "w.json"),
+    )
     qtbot.addWidget(dlg)
     # The points named like a wand are chosen.
     assert (dlg.end1.currentText(), dlg.end2.currentText()) == ("wand tip A", "wand tip B")
@@ -105,9 +109,13 @@ def test_a_result_that_cannot_be_right_is_a_warning(qtbot, tmp_path):
     c, f, p = np.meshgrid(np.arange(4), np.arange(100), np.arange(2), indexing="ij")
     ok = np.isfinite(uv).all(-1)
     s.set_many(p[ok], c[ok], f[ok], uv[ok])
-    v = {"wand_points": ("wand tip A", "wand tip B"), "wand_length_mm": 200.0,
-         "distortion": "none", "output": str(tmp_path / "w.json"),
-         "image_sizes": [cam.image_size for cam in a.rig.cameras]}  # fmt: skip
+    v = {
+        "wand_points": ("wand tip A", "wand tip B"),
+        "wand_length_mm": 200.0,
+        "distortion": "none",
+        "output": str(tmp_path / "w.json"),
+        "image_sizes": [cam.image_size for cam in a.rig.cameras],
+    }
     with messages.intercept() as log:
         job = start_wand_calibration(_Window(s), v)
         _wait(job)

@@ -24,16 +24,18 @@ print(len(names))
 
 
 def _run(code: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120)  # fmt: skip
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
 
 
 def test_core_imports_without_qt():
     r = _run(CHECK)
     assert r.returncode == 0, r.stderr
     n_modules = int(r.stdout.strip().splitlines()[-1])
-    expected = [m.name for m in pkgutil.walk_packages(wingdigitizer.__path__, "wingdigitizer.")
-                if not m.name.startswith("wingdigitizer.gui")]  # fmt: skip
+    expected = [
+        m.name
+        for m in pkgutil.walk_packages(wingdigitizer.__path__, "wingdigitizer.")
+        if not m.name.startswith("wingdigitizer.gui")
+    ]
     assert n_modules == len(expected) >= 10
 
 

@@ -111,13 +111,43 @@ def test_tracebacks_of_the_hostile_run_are_one_line(tmp_path, capsys):
     cases = [
         (["info", "/dev/zero"], "not a regular file"),
         (["import-dlt", str(d), "-o", str(tmp_path / "k.json"), *sizes], "camera 2"),
-        (["import-calibration", str(rand), "--image-size", "100x100", "-o",
-          str(tmp_path / "k.json")], "not a text file"),
-        (["fit-template", str(tmp_path / "none.wdproj"), "--template", str(tmp_path / "w.json"),
-          "-o", str(tmp_path / "f.npz")], "not a text file"),
-        (["calibrate", "--wand", str(big), "--wand-length", "100", "--image-size", "100x100",
-          "-o", str(tmp_path / "k.json")], "GiB"),
-    ]  # fmt: skip
+        (
+            [
+                "import-calibration",
+                str(rand),
+                "--image-size",
+                "100x100",
+                "-o",
+                str(tmp_path / "k.json"),
+            ],
+            "not a text file",
+        ),
+        (
+            [
+                "fit-template",
+                str(tmp_path / "none.wdproj"),
+                "--template",
+                str(tmp_path / "w.json"),
+                "-o",
+                str(tmp_path / "f.npz"),
+            ],
+            "not a text file",
+        ),
+        (
+            [
+                "calibrate",
+                "--wand",
+                str(big),
+                "--wand-length",
+                "100",
+                "--image-size",
+                "100x100",
+                "-o",
+                str(tmp_path / "k.json"),
+            ],
+            "GiB",
+        ),
+    ]
     if not Path("/dev/zero").exists():
         cases = cases[1:]
     for args, words in cases:
@@ -133,18 +163,24 @@ def test_tracebacks_of_the_hostile_run_are_one_line(tmp_path, capsys):
 # --------------------------------------------------------- fuzz of the options
 NUMBERS = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
-    st.integers(-10**12, 10**12),
+    st.integers(-(10**12), 10**12),
     st.sampled_from(["nan", "-inf", "1e300", "-1", "0", "1e-300"]),
 )
 
 FUZZED = {
     "track": ["--search", "--rpe", "--template", "--max-failures"],
     "match-outline": ["--snap-radius", "--min-crossing"],
-    "calibrate": ["--pitch", "--dot-diameter", "--loss-scale", "--reject-sigma",
-                  "--wand-length", "--holdout"],
+    "calibrate": [
+        "--pitch",
+        "--dot-diameter",
+        "--loss-scale",
+        "--reject-sigma",
+        "--wand-length",
+        "--holdout",
+    ],
     "analyze": ["--max-gap", "--monte-carlo", "--cutoff"],
     "fit-template": ["--stations", "--point-sigma"],
-}  # fmt: skip
+}
 
 
 @pytest.fixture(scope="module")
@@ -160,24 +196,61 @@ def fuzz_dir(tmp_path_factory):
 
 def _line(command: str, d: Path) -> list[str]:
     return {
-        "track": ["track", str(d / "P.wdproj"), "--predictive", "-q", "-o", str(d / "T.wdproj"),
-                  "--force"],
-        "match-outline": ["match-outline", str(d / "P.wdproj"), "--clicks", str(d / "c.csv"),
-                          "-o", str(d / "m.csv")],
-        "calibrate": ["calibrate", "--points", str(d / "pts.csv"), "--image-size", "100x100",
-                      "-o", str(d / "k.json")],
-        "analyze": ["analyze", str(d / "P.wdproj"), "--wing", "locust_hindwing", "-q", "-o",
-                    str(d / "r.h5")],
-        "fit-template": ["fit-template", str(d / "P.wdproj"), "--template", "locust_hindwing",
-                         "-q", "-o", str(d / "f.npz")],
-    }[command]  # fmt: skip
+        "track": [
+            "track",
+            str(d / "P.wdproj"),
+            "--predictive",
+            "-q",
+            "-o",
+            str(d / "T.wdproj"),
+            "--force",
+        ],
+        "match-outline": [
+            "match-outline",
+            str(d / "P.wdproj"),
+            "--clicks",
+            str(d / "c.csv"),
+            "-o",
+            str(d / "m.csv"),
+        ],
+        "calibrate": [
+            "calibrate",
+            "--points",
+            str(d / "pts.csv"),
+            "--image-size",
+            "100x100",
+            "-o",
+            str(d / "k.json"),
+        ],
+        "analyze": [
+            "analyze",
+            str(d / "P.wdproj"),
+            "--wing",
+            "locust_hindwing",
+            "-q",
+            "-o",
+            str(d / "r.h5"),
+        ],
+        "fit-template": [
+            "fit-template",
+            str(d / "P.wdproj"),
+            "--template",
+            "locust_hindwing",
+            "-q",
+            "-o",
+            str(d / "f.npz"),
+        ],
+    }[command]
 
 
-@settings(max_examples=40, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])  # fmt: skip
+@settings(
+    max_examples=40,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 @given(command=st.sampled_from(sorted(FUZZED)), data=st.data())
-def test_fuzzed_numeric_options_give_a_result_or_one_error_line(fuzz_dir, capsys, command,
-                                                                data):  # fmt: skip
+def test_fuzzed_numeric_options_give_a_result_or_one_error_line(fuzz_dir, capsys, command, data):
     option = data.draw(st.sampled_from(FUZZED[command]))
     value = data.draw(NUMBERS)
     args = [*_line(command, fuzz_dir), f"{option}={value}"]
@@ -227,9 +300,11 @@ def test_reimporting_the_own_dltdv_export_keeps_flags_and_provenance(tmp_path):
     c, f, p = np.unravel_index(np.arange(n), (4, 20, 3))
     xy = rng.uniform(50, 500, (n, 2))
     prov = rng.choice([int(Provenance.MANUAL), int(Provenance.TRACKED)], n)
-    rev = np.where(prov == int(Provenance.TRACKED),
-                   rng.choice([int(Review.FLAGGED), int(Review.UNREVIEWED)], n),
-                   rng.choice([int(Review.ACCEPTED), int(Review.UNREVIEWED)], n))  # fmt: skip
+    rev = np.where(
+        prov == int(Provenance.TRACKED),
+        rng.choice([int(Review.FLAGGED), int(Review.UNREVIEWED)], n),
+        rng.choice([int(Review.ACCEPTED), int(Review.UNREVIEWED)], n),
+    )
     s.set_many(p, c, f, xy, provenance=prov, review=rev)
     before_prov, before_rev = np.array(s.provenance), np.array(s.review)
     flagged = int((before_rev == int(Review.FLAGGED)).sum())
@@ -267,13 +342,19 @@ TEXT_SAMPLES = {
     "wand": ("wand.csv", "camera,frame,point,x,y\nc1,0,a,10,20\nc2,0,a,11,21\nc1,1,b,5,6\n"),
     "xypts": ("t_xypts.csv", "pt1_cam1_X,pt1_cam1_Y,pt1_cam2_X,pt1_cam2_Y\n1,2,3,4\nNaN,NaN,5,6\n"),
     "clicks": ("clicks.csv", "camera,frame,point,x,y\nc1,0,o1,30,30\nc2,1,o2,31.5,29\n"),
-    "toml": ("calibration.toml", '[cam_0]\nname = "A"\nsize = [ 1280, 1024,]\nmatrix = [ [ '
-             '1500.0, 0.0, 640.0,], [ 0.0, 1500.0, 512.0,], [ 0.0, 0.0, 1.0,],]\ndistortions '
-             '= [ -0.1, 0.0, 0.0, 0.0, 0.0,]\nrotation = [ 0.1, -0.2, 0.05,]\ntranslation = '
-             '[ 0.05, -0.02, 0.9,]\n'),
-    "opencv": ("cam.yml", "%YAML:1.0\n---\nimage_width: 1280\nimage_height: 1024\n"
-               "camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: "
-               "[ 1500., 0., 640., 0., 1500., 512., 0., 0., 1. ]\n"),
+    "toml": (
+        "calibration.toml",
+        '[cam_0]\nname = "A"\nsize = [ 1280, 1024,]\nmatrix = [ [ '
+        "1500.0, 0.0, 640.0,], [ 0.0, 1500.0, 512.0,], [ 0.0, 0.0, 1.0,],]\ndistortions "
+        "= [ -0.1, 0.0, 0.0, 0.0, 0.0,]\nrotation = [ 0.1, -0.2, 0.05,]\ntranslation = "
+        "[ 0.05, -0.02, 0.9,]\n",
+    ),
+    "opencv": (
+        "cam.yml",
+        "%YAML:1.0\n---\nimage_width: 1280\nimage_height: 1024\n"
+        "camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: "
+        "[ 1500., 0., 640., 0., 1500., 512., 0., 0., 1. ]\n",
+    ),
     "dlt": ("dlt.csv", None),
 }
 
@@ -297,13 +378,45 @@ def _load(kind: str, path: Path):
     return load_dlt_coefficients(path)
 
 
-edits = st.lists(st.tuples(st.integers(0, 10**6), st.sampled_from(
-    ["", ",", ";", "\n", "\t", "\ufeff", "nan", "1e308", "-", "1,5", '"', "x", "\xff", "0",
-     "99999999999", "[", "]", "=", "#"])), min_size=1, max_size=5)  # fmt: skip
+edits = st.lists(
+    st.tuples(
+        st.integers(0, 10**6),
+        st.sampled_from(
+            [
+                "",
+                ",",
+                ";",
+                "\n",
+                "\t",
+                "\ufeff",
+                "nan",
+                "1e308",
+                "-",
+                "1,5",
+                '"',
+                "x",
+                "\xff",
+                "0",
+                "99999999999",
+                "[",
+                "]",
+                "=",
+                "#",
+            ]
+        ),
+    ),
+    min_size=1,
+    max_size=5,
+)
 
 
-@settings(max_examples=60, deadline=None, derandomize=True, database=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])  # fmt: skip
+@settings(
+    max_examples=60,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 @given(kind=st.sampled_from(sorted(TEXT_SAMPLES)), cuts=edits)
 def test_fuzzed_text_files_load_or_raise_input_error(tmp_path_factory, kind, cuts):
     import tempfile
@@ -316,7 +429,7 @@ def test_fuzzed_text_files_load_or_raise_input_error(tmp_path_factory, kind, cut
             text = path.read_text()
         for pos, piece in cuts:
             i = pos % (len(text) + 1)
-            text = text[:i] + piece + text[i + 1:]
+            text = text[:i] + piece + text[i + 1 :]
         path.write_bytes(text.encode("utf-8", "surrogatepass"))
         try:
             _load(kind, path)

@@ -53,8 +53,16 @@ def files(tmp_path):
     other = tiny_project(tmp_path, "other.wdproj")
     xypts = tmp_path / "x_xypts.csv"
     xypts.write_text("pt1_cam1_X,pt1_cam1_Y,pt1_cam2_X,pt1_cam2_Y\n30,30,30,30\n")
-    return {"calib": calib, "dlt": dlt, "toml": toml, "table": table, "clicks": clicks,
-            "other": other, "xypts": xypts, "dir": tmp_path}  # fmt: skip
+    return {
+        "calib": calib,
+        "dlt": dlt,
+        "toml": toml,
+        "table": table,
+        "clicks": clicks,
+        "other": other,
+        "xypts": xypts,
+        "dir": tmp_path,
+    }
 
 
 def _commands(f: dict, out: Path) -> dict[str, list[str]]:
@@ -62,32 +70,66 @@ def _commands(f: dict, out: Path) -> dict[str, list[str]]:
     sizes = sum((["--image-size", s] for s in SIZES), [])
     return {
         "analyze -o": ["analyze", str(f["other"]), "--wing", "locust_hindwing", "-o", o],
-        "analyze --csv": ["analyze", str(f["other"]), "--wing", "locust_hindwing", "-o",
-                          str(f["dir"] / "r.h5"), "--csv", o],
-        "calibrate -o": ["calibrate", "--points", str(f["table"]), "--image-size", "100x100",
-                         "--pitch", "1", "-o", o],
-        "match-outline -o": ["match-outline", str(f["other"]), "--clicks", str(f["clicks"]),
-                             "-o", o],
+        "analyze --csv": [
+            "analyze",
+            str(f["other"]),
+            "--wing",
+            "locust_hindwing",
+            "-o",
+            str(f["dir"] / "r.h5"),
+            "--csv",
+            o,
+        ],
+        "calibrate -o": [
+            "calibrate",
+            "--points",
+            str(f["table"]),
+            "--image-size",
+            "100x100",
+            "--pitch",
+            "1",
+            "-o",
+            o,
+        ],
+        "match-outline -o": [
+            "match-outline",
+            str(f["other"]),
+            "--clicks",
+            str(f["clicks"]),
+            "-o",
+            o,
+        ],
         "export-dlt -o": ["export-dlt", str(f["calib"]), "-o", o],
         "import-dlt -o": ["import-dlt", str(f["dlt"]), "-o", o, *sizes],
         "import-calibration -o": ["import-calibration", str(f["toml"]), "-o", o],
         "export-calibration -o": ["export-calibration", str(f["calib"]), "-o", o],
-        "fit-template -o": ["fit-template", str(f["other"]), "--template", "locust_hindwing",
-                            "-o", o],
+        "fit-template -o": [
+            "fit-template",
+            str(f["other"]),
+            "--template",
+            "locust_hindwing",
+            "-o",
+            o,
+        ],
         "demo --screenshot": ["demo", "--screenshot", o],
         "gui --screenshot": ["gui", str(f["other"]), "--screenshot", o],
         "new-project -o": ["new-project", "--camera", f"c1={f['dir'] / 'cam1'}", "-o", o],
         "track -o": ["track", str(f["other"]), "--predictive", "-q", "-o", o],
         "import-points -o": ["import-points", str(f["other"]), str(f["xypts"]), "-o", o],
-        "import-dvproject -o": ["import-dvproject", str(f["dir"] / "none_dvProject.mat"),
-                                "-o", o],
-        "import-easywand -o": ["import-easywand", str(f["dir"] / "none_easyWandData.mat"),
-                               "-o", o],
-    }  # fmt: skip
+        "import-dvproject -o": ["import-dvproject", str(f["dir"] / "none_dvProject.mat"), "-o", o],
+        "import-easywand -o": ["import-easywand", str(f["dir"] / "none_easyWandData.mat"), "-o", o],
+    }
 
 
-COMMANDS = list(_commands({k: Path("x") for k in ("other", "dir", "table", "clicks", "calib",
-                                                  "dlt", "toml", "xypts")}, Path("o")))
+COMMANDS = list(
+    _commands(
+        {
+            k: Path("x")
+            for k in ("other", "dir", "table", "clicks", "calib", "dlt", "toml", "xypts")
+        },
+        Path("o"),
+    )
+)
 
 
 @pytest.mark.parametrize("command", COMMANDS)
@@ -116,11 +158,31 @@ def test_force_replaces_and_the_rule_is_per_kind(files, victim, tmp_path, capsys
     # A calibration replaces a calibration, a CSV a CSV: re-running a command is no error.
     for _ in range(2):
         assert main(["export-dlt", str(files["calib"]), "-o", str(tmp_path / "d.csv")]) == 0
-        assert main(["import-dlt", str(files["dlt"]), "-o", str(tmp_path / "k.json"),
-                     *sum((["--image-size", s] for s in SIZES), [])]) == 0  # fmt: skip
+        assert (
+            main(
+                [
+                    "import-dlt",
+                    str(files["dlt"]),
+                    "-o",
+                    str(tmp_path / "k.json"),
+                    *sum((["--image-size", s] for s in SIZES), []),
+                ]
+            )
+            == 0
+        )
     # ... but a calibration never replaces a DLT table (nor the other way round).
-    assert main(["import-dlt", str(files["dlt"]), "-o", str(tmp_path / "d.csv"),
-                 *sum((["--image-size", s] for s in SIZES), [])]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "import-dlt",
+                str(files["dlt"]),
+                "-o",
+                str(tmp_path / "d.csv"),
+                *sum((["--image-size", s] for s in SIZES), []),
+            ]
+        )
+        == 2
+    )
     assert "a text file" in one_error_line(capsys)
     assert main(["export-dlt", str(files["calib"]), "-o", str(tmp_path / "k.json")]) == 2
     assert "a wingdigitizer calibration file" in one_error_line(capsys)
@@ -170,7 +232,7 @@ def test_results_and_fit_files_mode_and_symlinks(tmp_path):
         ("out.h5", lambda p: _h5(export, p, h5py)),
         ("fit.npz", lambda p: _write_bytes_atomic(p, b"PK\x03\x04" + b"\0" * 20)),
         ("m.vtk", lambda p: _mesh(export, p)),
-    ]:  # fmt: skip
+    ]:
         write(tmp_path / name)
         assert stat.S_IMODE((tmp_path / name).stat().st_mode) == want, name
         target = real / name
@@ -184,8 +246,10 @@ def test_results_and_fit_files_mode_and_symlinks(tmp_path):
 
 
 def _h5(export, p, h5py):
-    with export._replacing(Path(p), ".h5", "results", "results file") as tmp, \
-            h5py.File(tmp, "w") as h:  # fmt: skip
+    with (
+        export._replacing(Path(p), ".h5", "results", "results file") as tmp,
+        h5py.File(tmp, "w") as h,
+    ):
         h.attrs["format"] = export.FORMAT_NAME
 
 
@@ -247,8 +311,13 @@ def held(tmp_path):
     """A project held open for writing by another process (as a window would)."""
     p = tiny_project(tmp_path, "held.wdproj")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen([sys.executable, "-c", HOLDER, str(p)], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True, env=env)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, str(p)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     assert proc.stdout.readline().strip() == "open"
     yield p
     proc.communicate("quit\n", timeout=30)
@@ -270,13 +339,31 @@ def test_track_elsewhere_reads_a_project_open_in_another_process(held, tmp_path,
 @pytest.mark.parametrize("command", ["fit-template", "match-outline", "analyze"])
 def test_read_only_commands_take_no_lock(held, files, tmp_path, capsys, command):
     args = {
-        "fit-template": ["fit-template", str(held), "--template", "locust_hindwing", "-o",
-                         str(tmp_path / "f.npz")],
-        "match-outline": ["match-outline", str(held), "--clicks", str(files["clicks"]), "-o",
-                          str(tmp_path / "m.csv")],
-        "analyze": ["analyze", str(held), "--wing", "locust_hindwing", "-o",
-                    str(tmp_path / "r.h5")],
-    }[command]  # fmt: skip
+        "fit-template": [
+            "fit-template",
+            str(held),
+            "--template",
+            "locust_hindwing",
+            "-o",
+            str(tmp_path / "f.npz"),
+        ],
+        "match-outline": [
+            "match-outline",
+            str(held),
+            "--clicks",
+            str(files["clicks"]),
+            "-o",
+            str(tmp_path / "m.csv"),
+        ],
+        "analyze": [
+            "analyze",
+            str(held),
+            "--wing",
+            "locust_hindwing",
+            "-o",
+            str(tmp_path / "r.h5"),
+        ],
+    }[command]
     main(args)  # the tiny project has no calibration: a clear error later, not the lock
     err = capsys.readouterr().err
     assert "already open for writing" not in err and "Traceback" not in err, err

@@ -26,8 +26,7 @@ from wingdigitizer.io.calibration import load_calibration, rig_to_dict, save_cal
 from wingdigitizer.io.project import close_project, load_project, save_project
 from wingdigitizer.synthetic import locust_rig
 
-SIZES = sum((["--image-size", s] for s in ["1024x1024", "1280x512", "1024x1024", "1280x512"]),
-            [])  # fmt: skip
+SIZES = sum((["--image-size", s] for s in ["1024x1024", "1280x512", "1024x1024", "1280x512"]), [])
 
 
 @pytest.fixture(scope="module")
@@ -49,46 +48,80 @@ OPTIONS = [
     ("--template", "track {d}/P.wdproj --predictive -q --template 10"),
     ("--max-failures", "track {d}/P.wdproj --predictive -q --max-failures 0"),
     ("--max-gap", "analyze {d}/P.wdproj --wing locust_hindwing -o {d}/r.h5 --max-gap -1"),
-    ("--monte-carlo", "analyze {d}/P.wdproj --wing locust_hindwing -o {d}/r.h5 "
-                      "--monte-carlo 1000000000"),
-    ("--min-crossing", "match-outline {d}/P.wdproj --clicks {d}/clicks.csv -o {d}/m.csv "
-                       "--min-crossing nan"),
-    ("--min-crossing", "match-outline {d}/P.wdproj --clicks {d}/clicks.csv -o {d}/m.csv "
-                       "--min-crossing -1"),
-    ("--min-crossing", "match-outline {d}/P.wdproj --clicks {d}/clicks.csv -o {d}/m.csv "
-                       "--min-crossing 1000"),
-    ("--snap-radius", "match-outline {d}/P.wdproj --clicks {d}/clicks.csv -o {d}/m.csv "
-                      "--snap-radius -1"),
-    ("--snap-radius", "match-outline {d}/P.wdproj --clicks {d}/clicks.csv -o {d}/m.csv "
-                      "--snap-radius nan"),
-    ("--snap-radius", "match-outline {d}/P.wdproj --clicks {d}/clicks.csv -o {d}/m.csv "
-                      "--snap-radius 1e9"),
-    ("--stations", "fit-template {d}/P.wdproj --template locust_hindwing -o {d}/f.npz "
-                   "--stations 1000000000"),
-    ("--point-sigma", "fit-template {d}/P.wdproj --template locust_hindwing -o {d}/f.npz "
-                      "--point-sigma -1"),
-    ("--pitch", "calibrate --points {d}/pts.csv --image-size 100x100 --pitch 1e-9 "
-                "-o {d}/k.json"),
+    (
+        "--monte-carlo",
+        "analyze {d}/P.wdproj --wing locust_hindwing -o {d}/r.h5 --monte-carlo 1000000000",
+    ),
+    (
+        "--min-crossing",
+        "match-outline {d}/P.wdproj --clicks {d}/clicks.csv -o {d}/m.csv --min-crossing nan",
+    ),
+    (
+        "--min-crossing",
+        "match-outline {d}/P.wdproj --clicks {d}/clicks.csv -o {d}/m.csv --min-crossing -1",
+    ),
+    (
+        "--min-crossing",
+        "match-outline {d}/P.wdproj --clicks {d}/clicks.csv -o {d}/m.csv --min-crossing 1000",
+    ),
+    (
+        "--snap-radius",
+        "match-outline {d}/P.wdproj --clicks {d}/clicks.csv -o {d}/m.csv --snap-radius -1",
+    ),
+    (
+        "--snap-radius",
+        "match-outline {d}/P.wdproj --clicks {d}/clicks.csv -o {d}/m.csv --snap-radius nan",
+    ),
+    (
+        "--snap-radius",
+        "match-outline {d}/P.wdproj --clicks {d}/clicks.csv -o {d}/m.csv --snap-radius 1e9",
+    ),
+    (
+        "--stations",
+        "fit-template {d}/P.wdproj --template locust_hindwing -o {d}/f.npz --stations 1000000000",
+    ),
+    (
+        "--point-sigma",
+        "fit-template {d}/P.wdproj --template locust_hindwing -o {d}/f.npz --point-sigma -1",
+    ),
+    ("--pitch", "calibrate --points {d}/pts.csv --image-size 100x100 --pitch 1e-9 -o {d}/k.json"),
     ("--image-size", "calibrate --points {d}/pts.csv --image-size 1x1 --pitch 1 -o {d}/k.json"),
-    ("--wand-length", "calibrate --wand {d}/pts.csv --wand-length 1e300 --image-size 100x100 "
-                      "-o {d}/k.json"),
-    ("--wand-length", "calibrate --wand {d}/pts.csv --wand-length nan --image-size 100x100 "
-                      "-o {d}/k.json"),
-    ("--dot-diameter", "calibrate --points {d}/pts.csv --image-size 100x100 --pitch 1 "
-                       "--dot-diameter 2 -o {d}/k.json"),
-    ("--reject-sigma", "calibrate --points {d}/pts.csv --image-size 100x100 --pitch 1 "
-                       "--reject-sigma nan -o {d}/k.json"),
-    ("--loss-scale", "calibrate --points {d}/pts.csv --image-size 100x100 --pitch 1 "
-                     "--loss-scale -1 -o {d}/k.json"),
-    ("--focal", "calibrate --wand {d}/pts.csv --wand-length 100 --image-size 100x100 "
-                "--focal 1e300 -o {d}/k.json"),
+    (
+        "--wand-length",
+        "calibrate --wand {d}/pts.csv --wand-length 1e300 --image-size 100x100 -o {d}/k.json",
+    ),
+    (
+        "--wand-length",
+        "calibrate --wand {d}/pts.csv --wand-length nan --image-size 100x100 -o {d}/k.json",
+    ),
+    (
+        "--dot-diameter",
+        "calibrate --points {d}/pts.csv --image-size 100x100 --pitch 1 "
+        "--dot-diameter 2 -o {d}/k.json",
+    ),
+    (
+        "--reject-sigma",
+        "calibrate --points {d}/pts.csv --image-size 100x100 --pitch 1 "
+        "--reject-sigma nan -o {d}/k.json",
+    ),
+    (
+        "--loss-scale",
+        "calibrate --points {d}/pts.csv --image-size 100x100 --pitch 1 "
+        "--loss-scale -1 -o {d}/k.json",
+    ),
+    (
+        "--focal",
+        "calibrate --wand {d}/pts.csv --wand-length 100 --image-size 100x100 "
+        "--focal 1e300 -o {d}/k.json",
+    ),
     ("--fps", "new-project --camera c1={d}/cam1 --fps 1e300 -o {d}/n.wdproj"),
     ("--noise", "demo --headless --noise nan"),
-]  # fmt: skip
+]
 
 
-@pytest.mark.parametrize("option, line", OPTIONS, ids=[f"{o}:{i}" for i, (o, _) in
-                                                       enumerate(OPTIONS)])  # fmt: skip
+@pytest.mark.parametrize(
+    "option, line", OPTIONS, ids=[f"{o}:{i}" for i, (o, _) in enumerate(OPTIONS)]
+)
 def test_absurd_options_areone_error_line(work, capsys, option, line):
     args = line.format(d=work).split()
     assert main(args) == 2
@@ -102,8 +135,22 @@ def test_camera_distance_bounds(work, tmp_path, capsys):
     xy = np.random.default_rng(1).uniform(100, 900, (2, 20, 3, 2))
     pts = write_xypts(tmp_path / "s_xypts.csv", xy)
     for value in ("1,2,1e300", "1,1,100", "1,3,100", "1,2,-5"):
-        assert main(["calibrate", "--self", str(pts), "--camera-distance", value,
-                     "--image-size", "1024x1024", "-o", str(tmp_path / "k.json")]) == 2
+        assert (
+            main(
+                [
+                    "calibrate",
+                    "--self",
+                    str(pts),
+                    "--camera-distance",
+                    value,
+                    "--image-size",
+                    "1024x1024",
+                    "-o",
+                    str(tmp_path / "k.json"),
+                ]
+            )
+            == 2
+        )
         assert "--camera-distance" in one_error_line(capsys)
     assert not (tmp_path / "k.json").exists()
 
@@ -112,16 +159,19 @@ def _calib_dict() -> dict:
     return rig_to_dict(locust_rig())
 
 
-@pytest.mark.parametrize("field, value, match", [
-    ("principal_distance", 1e-9, "principal distance"),
-    ("principal_distance", 9.9e6, "principal distance"),
-    ("principal_distance", True, "principal_distance"),
-    ("principal_point", [1e6, 512], "principal.point"),
-    ("aspect_ratio", 1e-3, "aspect_ratio"),
-    ("skew", 1e3, "skew"),
-    ("distortion", {"k1": 1e5}, "distortion"),
-    ("distortion", {"p1": 5.0}, "tangential"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "field, value, match",
+    [
+        ("principal_distance", 1e-9, "principal distance"),
+        ("principal_distance", 9.9e6, "principal distance"),
+        ("principal_distance", True, "principal_distance"),
+        ("principal_point", [1e6, 512], "principal.point"),
+        ("aspect_ratio", 1e-3, "aspect_ratio"),
+        ("skew", 1e3, "skew"),
+        ("distortion", {"k1": 1e5}, "distortion"),
+        ("distortion", {"p1": 5.0}, "tangential"),
+    ],
+)
 def test_absurd_intrinsics_are_refused_on_load(tmp_path, field, value, match):
     d = _calib_dict()
     d["cameras"][1][field] = value
@@ -165,11 +215,13 @@ def test_non_rotations_are_never_imported_as_rotations(tmp_path, capsys, kind):
     R = ROTATIONS[kind]
     rows = ", ".join("[" + ", ".join(repr(float(x)) for x in r) + "]" for r in R)
     text = "\n".join(
-        f"[cam_{i}]\nname = \"{n}\"\nsize = [1280, 1024]\n"
+        f'[cam_{i}]\nname = "{n}"\nsize = [1280, 1024]\n'
         "matrix = [[1500.0, 0.0, 640.0], [0.0, 1500.0, 512.0], [0.0, 0.0, 1.0]]\n"
         "distortions = [0.0, 0.0, 0.0, 0.0, 0.0]\n"
         f"rotation = [{rows if i == 1 else '[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]'}]\n"
-        f"translation = [{0.1 * i}, 0.0, 0.9]\n" for i, n in enumerate("AB"))
+        f"translation = [{0.1 * i}, 0.0, 0.9]\n"
+        for i, n in enumerate("AB")
+    )
     toml = tmp_path / "calibration.toml"
     toml.write_text(text)
     assert main(["import-calibration", str(toml), "-o", str(tmp_path / "k.json")]) == 2
@@ -211,24 +263,28 @@ def _flip_calibration(h):
     text = h["calibration"].attrs["json"]
     i = text.index('"principal_distance": ') + len('"principal_distance": ')
     digit = text[i]
-    h["calibration"].attrs["json"] = text[:i] + ("2" if digit != "2" else "3") + text[i + 1:]
+    h["calibration"].attrs["json"] = text[:i] + ("2" if digit != "2" else "3") + text[i + 1 :]
 
 
 def _rename_camera(h):
     names = [n.decode() if isinstance(n, bytes) else n for n in h["meta/camera_names"][()]]
     names[1] = names[1][:-1] + chr(ord(names[1][-1]) ^ 1)
     del h["meta/camera_names"]
-    h["meta"].create_dataset("camera_names", data=np.array(names, dtype=object),
-                             dtype=h5py.string_dtype())  # fmt: skip
+    h["meta"].create_dataset(
+        "camera_names", data=np.array(names, dtype=object), dtype=h5py.string_dtype()
+    )
 
 
-@pytest.mark.parametrize("edit, named", [
-    (_flip_calibration, "calibration"),
-    (lambda h: h["meta"].attrs.__setitem__("fps", 975.0), "fps"),
-    (lambda h: h["meta"].attrs.__setitem__("sigma_px", 0.75), "sigma_px"),
-    (_rename_camera, "camera_names"),
-    (lambda h: h["sources/offsets"].__setitem__(1, 3), "offsets"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "edit, named",
+    [
+        (_flip_calibration, "calibration"),
+        (lambda h: h["meta"].attrs.__setitem__("fps", 975.0), "fps"),
+        (lambda h: h["meta"].attrs.__setitem__("sigma_px", 0.75), "sigma_px"),
+        (_rename_camera, "camera_names"),
+        (lambda h: h["sources/offsets"].__setitem__(1, 3), "offsets"),
+    ],
+)
 def test_a_changed_calibration_or_metadata_is_named_on_open(calibrated, edit, named):
     """Bit flips in a stored calibration, fps or a camera name opened silently before."""
     _edit(calibrated, edit)
@@ -239,8 +295,11 @@ def test_a_changed_calibration_or_metadata_is_named_on_open(calibrated, edit, na
 
 def test_a_flipped_observation_is_a_clear_error(calibrated):
     with h5py.File(calibrated, "r+") as h:
-        off = h["observations/xy"].id.get_offset() if h["observations/xy"].chunks is None \
-            else h["observations/xy"].id.get_chunk_info(0).byte_offset  # fmt: skip
+        off = (
+            h["observations/xy"].id.get_offset()
+            if h["observations/xy"].chunks is None
+            else h["observations/xy"].id.get_chunk_info(0).byte_offset
+        )
     data = bytearray(calibrated.read_bytes())
     data[off + 3] ^= 0x10
     calibrated.write_bytes(bytes(data))
@@ -318,10 +377,13 @@ def test_one_outlier_and_one_noisy_camera_still_calibrate(tmp_path):
         assert abs(got.principal_distance / true.principal_distance - 1) < 0.03
 
 
-@pytest.mark.parametrize("edit, match", [
-    (lambda h: h["sources/offsets"].__setitem__(1, 999_999_999), "frame offset"),
-    (lambda h: h["meta"].attrs.__setitem__("sigma_px", 1e5), "image noise"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda h: h["sources/offsets"].__setitem__(1, 999_999_999), "frame offset"),
+        (lambda h: h["meta"].attrs.__setitem__("sigma_px", 1e5), "image noise"),
+    ],
+)
 def test_absurd_stored_offsets_and_sigma_are_refused(calibrated, edit, match):
     def both(h):
         del h["meta"].attrs["checksums"]  # as a file from another writer: the bounds decide

@@ -63,8 +63,9 @@ def test_import_dlt_in_metres_is_detected_and_info_prints_mm(tmp_path, capsys):
 
 def test_an_ambiguous_world_must_be_named(tmp_path, capsys):
     truth = locust_rig()
-    d = max(np.linalg.norm(a.perspective_centre - b.perspective_centre) for a in truth
-            for b in truth)  # fmt: skip
+    d = max(
+        np.linalg.norm(a.perspective_centre - b.perspective_centre) for a in truth for b in truth
+    )
     dlt = _dlt_file(tmp_path, _scaled(truth, 50.0 / d), "cm")
     out = tmp_path / "c.json"
     capsys.readouterr()

@@ -64,17 +64,32 @@ def test_anipose_file_projects_like_opencv(tmp_path):
     X_m = _points(np.random.default_rng(1))
     for cam, key in zip(rig, ("cam_0", "cam_1"), strict=True):
         c = d[key]
-        ref, _ = cv2.projectPoints(X_m, np.array(c["rotation"]), np.array(c["translation"]),
-                                   np.array(c["matrix"]), np.array(c["distortions"]))  # fmt: skip
+        ref, _ = cv2.projectPoints(
+            X_m,
+            np.array(c["rotation"]),
+            np.array(c["translation"]),
+            np.array(c["matrix"]),
+            np.array(c["distortions"]),
+        )
         # Our rig is in mm: the same points 1000 times larger.
         assert np.abs(cam.project(X_m * 1000.0) - ref.reshape(-1, 2)).max() < 1e-8
     assert abs(rig["A"].aspect_ratio - 1502.0 / 1500.5) < 1e-12
 
 
 def test_anipose_round_trip_keeps_every_lens_model(tmp_path):
-    cams = [Camera("r", (1000, 800), 600.0, [0.1, -0.2, 0.05], [10.0, -5.0, -300.0], [510, 390],
-                   [0.1, -0.05, 0.01, 0.001, -0.002, 0.05, 0.01, -0.003], aspect_ratio=1.01),
-            *locust_rig(distortion=True).cameras[:2]]  # fmt: skip
+    cams = [
+        Camera(
+            "r",
+            (1000, 800),
+            600.0,
+            [0.1, -0.2, 0.05],
+            [10.0, -5.0, -300.0],
+            [510, 390],
+            [0.1, -0.05, 0.01, 0.001, -0.002, 0.05, 0.01, -0.003],
+            aspect_ratio=1.01,
+        ),
+        *locust_rig(distortion=True).cameras[:2],
+    ]
     rig = CameraRig(cams)
     for units in ("m", "mm"):
         path = write_anipose_toml(rig, tmp_path / f"c_{units}.toml", units=units)
@@ -93,9 +108,11 @@ def test_anipose_round_trip_keeps_every_lens_model(tmp_path):
 
 def test_caliscope_style_matrix_rotation_and_ports(tmp_path):
     R = cv2.Rodrigues(np.array([0.2, 0.1, -0.3]))[0]
-    text = ("[cam_0]\nport = 0\nsize = [640, 480]\nmatrix = [[500.0, 0.0, 320.0], [0.0, 500.0, "
-            "240.0], [0.0, 0.0, 1.0]]\ndistortions = [0.0, 0.0, 0.0, 0.0, 0.0]\n"
-            f"rotation = {R.tolist()}\ntranslation = [0.1, 0.0, 0.5]\n")  # fmt: skip
+    text = (
+        "[cam_0]\nport = 0\nsize = [640, 480]\nmatrix = [[500.0, 0.0, 320.0], [0.0, 500.0, "
+        "240.0], [0.0, 0.0, 1.0]]\ndistortions = [0.0, 0.0, 0.0, 0.0, 0.0]\n"
+        f"rotation = {R.tolist()}\ntranslation = [0.1, 0.0, 0.5]\n"
+    )
     (tmp_path / "cs.toml").write_text(text)
     rig = read_anipose_toml(tmp_path / "cs.toml")
     assert rig.names == ("cam_0",)
@@ -111,15 +128,25 @@ def test_bad_toml_files(tmp_path):
     p.write_text("[metadata]\nerror = 1.0\n")
     with pytest.raises(InputError, match="no camera tables"):
         read_anipose_toml(p)
-    p.write_text(ANIPOSE.replace("size = [ 1280, 1024,]\nmatrix = [ [ 1480.0", "matrix = [ [ 1480.0"))
+    p.write_text(
+        ANIPOSE.replace("size = [ 1280, 1024,]\nmatrix = [ [ 1480.0", "matrix = [ [ 1480.0")
+    )
     with pytest.raises(InputError, match=r"\[cam_1\] has no 'size'"):
         read_anipose_toml(p)
 
 
 @pytest.mark.parametrize("suffix", [".yml", ".xml"])
 def test_opencv_camera_files_round_trip(tmp_path, suffix):
-    cam = Camera("r", (1000, 800), 600.0, [0.1, -0.2, 0.05], [10.0, -5.0, -300.0], [510, 390],
-                 [0.1, -0.05, 0.01, 0.001, -0.002, 0.05, 0.01, -0.003], aspect_ratio=0.99)
+    cam = Camera(
+        "r",
+        (1000, 800),
+        600.0,
+        [0.1, -0.2, 0.05],
+        [10.0, -5.0, -300.0],
+        [510, 390],
+        [0.1, -0.05, 0.01, 0.001, -0.002, 0.05, 0.01, -0.003],
+        aspect_ratio=0.99,
+    )
     path = write_opencv_camera(cam, tmp_path / f"cam{suffix}")
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     K = fs.getNode("camera_matrix").mat()
@@ -143,16 +170,21 @@ def test_opencv_sample_intrinsics_file():
     assert cam.image_size == (640, 480)
     assert abs(cam.principal_distance - 535.9157) < 1e-3 and cam.aspect_ratio == 1.0
     assert np.allclose(cam.principal_point, [342.2832, 235.5708], atol=1e-3)
-    assert np.allclose(cam.opencv_intrinsics()[1], [-0.26637, -0.038589, 0.0017832, -0.00028122,
-                                                    0.23839], atol=1e-5)  # fmt: skip
+    assert np.allclose(
+        cam.opencv_intrinsics()[1],
+        [-0.26637, -0.038589, 0.0017832, -0.00028122, 0.23839],
+        atol=1e-5,
+    )
 
 
 def test_command_line_export_and_import(tmp_path, capsys):
     rig = locust_rig(distortion=True)
     calib = save_calibration(rig, tmp_path / "calib.json")
     assert cli.main(["export-calibration", str(calib), "-o", str(tmp_path / "a.toml")]) == 0
-    assert cli.main(["import-calibration", str(tmp_path / "a.toml"), "-o",
-                     str(tmp_path / "b.json")]) == 0  # fmt: skip
+    assert (
+        cli.main(["import-calibration", str(tmp_path / "a.toml"), "-o", str(tmp_path / "b.json")])
+        == 0
+    )
     assert cli.main(["export-calibration", str(calib), "-o", str(tmp_path / "cams.yml")]) == 0
     ymls = sorted(tmp_path.glob("cams_*.yml"))
     assert len(ymls) == 4
@@ -175,8 +207,11 @@ def _file_cameras(path):
     import tomllib
 
     data = tomllib.loads(path.read_text())
-    tables = data["cameras"] if "cameras" in data else {
-        k: v for k, v in data.items() if k.startswith("cam_")}  # fmt: skip
+    tables = (
+        data["cameras"]
+        if "cameras" in data
+        else {k: v for k, v in data.items() if k.startswith("cam_")}
+    )
     out = []
     for key in sorted(tables, key=lambda k: int(k.rsplit("_", 1)[-1])):
         d = tables[key]
@@ -184,18 +219,28 @@ def _file_cameras(path):
             continue
         R = np.asarray(d["rotation"], float)
         R = cv2.Rodrigues(R)[0] if R.shape == (3,) else R
-        out.append((d.get("name", f"cam_{d.get('cam_id', key)}"), tuple(d["size"]),
-                    np.asarray(d["matrix"], float), np.asarray(d["distortions"], float), R,
-                    np.asarray(d["translation"], float)))  # fmt: skip
+        out.append(
+            (
+                d.get("name", f"cam_{d.get('cam_id', key)}"),
+                tuple(d["size"]),
+                np.asarray(d["matrix"], float),
+                np.asarray(d["distortions"], float),
+                R,
+                np.asarray(d["translation"], float),
+            )
+        )
     return out
 
 
-@pytest.mark.parametrize("name,units", [
-    ("caliscope/base_data_camera_array.toml", "m"),  # [cameras.N], Rodrigues, camera 0 ignored
-    ("caliscope/post_optimization_camera_array.toml", "m"),  # [cameras.N], 3x3 rotations
-    ("caliscope/4_cam_recording_config.toml", "m"),  # older config.toml: [cam_N] + settings
-    ("anipose/calibration.toml", "mm"),  # aniposelib's dump, a board measured in mm
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "name,units",
+    [
+        ("caliscope/base_data_camera_array.toml", "m"),  # [cameras.N], Rodrigues, camera 0 ignored
+        ("caliscope/post_optimization_camera_array.toml", "m"),  # [cameras.N], 3x3 rotations
+        ("caliscope/4_cam_recording_config.toml", "m"),  # older config.toml: [cam_N] + settings
+        ("anipose/calibration.toml", "mm"),  # aniposelib's dump, a board measured in mm
+    ],
+)
 def test_real_caliscope_and_anipose_files(name, units, tmp_path):
     """Real files of those tools project like cv2.projectPoints with their own numbers."""
     path = DATA / name
@@ -213,8 +258,7 @@ def test_real_caliscope_and_anipose_files(name, units, tmp_path):
         assert np.allclose(cam.perspective_centre, -R.T @ t * mm, atol=1e-6 * mm)
         # Points in front of the camera (its frame: 0.5-2 m or 500-2000 mm, inside the image).
         z = rng.uniform(0.5, 2.0, 40) * (1000.0 / mm)
-        uv0 = rng.uniform([0.1 * size[0], 0.1 * size[1]], [0.9 * size[0], 0.9 * size[1]],
-                          (40, 2))  # fmt: skip
+        uv0 = rng.uniform([0.1 * size[0], 0.1 * size[1]], [0.9 * size[0], 0.9 * size[1]], (40, 2))
         xc = np.column_stack([(uv0 - K[:2, 2]) / np.diag(K)[:2] * z[:, None], z])
         Xw = (xc - t) @ R  # R^T (x_cam - t), file units
         want = cv2.projectPoints(Xw, cv2.Rodrigues(R)[0], t, K, dist)[0].reshape(-1, 2)
@@ -230,7 +274,16 @@ def test_real_caliscope_and_anipose_files(name, units, tmp_path):
 
 def test_command_line_leaves_out_ignored_caliscope_cameras(tmp_path, capsys):
     out = tmp_path / "c.json"
-    assert cli.main(["import-calibration", str(DATA / "caliscope" / "base_data_camera_array.toml"),
-                     "-o", str(out)]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            [
+                "import-calibration",
+                str(DATA / "caliscope" / "base_data_camera_array.toml"),
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert "left out cam_0: marked ignore in caliscope" in capsys.readouterr().err
     assert load_calibration(out).names == ("cam_1", "cam_2", "cam_3", "cam_4")

@@ -22,16 +22,24 @@ PKG = Path(__file__).parents[1] / "wingdigitizer"
 
 #: Layer of each top-level module or package of wingdigitizer (a new one must be placed here).
 LAYERS: dict[str, int] = {
-    "errors": 0, "parallel": 0, "_resources": 0, "validate": 0,
+    "errors": 0,
+    "parallel": 0,
+    "_resources": 0,
+    "validate": 0,
     "geometry": 1,
     "digitize": 2,
     "io": 3,
     "media": 4,
-    "calibration": 5, "tracking": 5,
-    "analysis": 6, "synthetic": 6, "batch": 6, "headless_demo": 6,
-    "cli": 7, "__main__": 7,
+    "calibration": 5,
+    "tracking": 5,
+    "analysis": 6,
+    "synthetic": 6,
+    "batch": 6,
+    "headless_demo": 6,
+    "cli": 7,
+    "__main__": 7,
     "gui": 8,
-}  # fmt: skip
+}
 
 #: Modules placed apart from their package: `io.validate` holds the field checks that every
 #: loader and the session's own coercion (`digitize.coerce`) use; it imports only `errors` and
@@ -41,9 +49,11 @@ MODULE_LAYERS: dict[str, int] = {"wingdigitizer.validate": 0}
 #: The commands that open the window start the GUI (which never imports the CLI back): the
 #: window itself and the check of Qt's platform libraries before it.
 LAUNCHERS = {
-    *((cli, gui)
-      for cli in ("wingdigitizer.cli.demo", "wingdigitizer.cli.gui")
-      for gui in ("wingdigitizer.gui.app", "wingdigitizer.gui.qt_platform")),
+    *(
+        (cli, gui)
+        for cli in ("wingdigitizer.cli.demo", "wingdigitizer.cli.gui")
+        for gui in ("wingdigitizer.gui.app", "wingdigitizer.gui.qt_platform")
+    ),
     # Qt's X11 libraries probed before a window is tried (no Qt imported).
     ("wingdigitizer.cli.display", "wingdigitizer.gui.qt_platform"),
 }
@@ -110,8 +120,10 @@ def _runtime_nodes(tree: ast.AST):
         yield node
         for child in ast.iter_child_nodes(node):
             test = ast.unparse(child.test) if isinstance(child, ast.If) else ""
-            if "TYPE_CHECKING" in test or test in ("__name__ == '__main__'",
-                                                   '__name__ == "__main__"'):  # fmt: skip
+            if "TYPE_CHECKING" in test or test in (
+                "__name__ == '__main__'",
+                '__name__ == "__main__"',
+            ):
                 todo.extend(child.orelse)
             else:
                 todo.append(child)
@@ -196,8 +208,13 @@ def test_no_argparse_outside_the_cli_package():
         if name.startswith("wingdigitizer.cli"):
             continue
         for node in ast.walk(_parse(path)):
-            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
-                [node.module] if isinstance(node, ast.ImportFrom) else []  # fmt: skip
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module]
+                if isinstance(node, ast.ImportFrom)
+                else []
+            )
             if any(n and n.split(".")[0] == "argparse" for n in names):
                 offenders.append(name)
     assert offenders == []
@@ -223,12 +240,14 @@ def test_the_checks_can_fail(tmp_path, case):
     else:
         (pkg / "io" / "a.py").write_text("from . import b\n")
         (pkg / "io" / "b.py").write_text("from .a import f\n")
-    mods = {".".join(p.relative_to(tmp_path).with_suffix("").parts).removesuffix(".__init__"): p
-            for p in pkg.rglob("*.py")}  # fmt: skip
+    mods = {
+        ".".join(p.relative_to(tmp_path).with_suffix("").parts).removesuffix(".__init__"): p
+        for p in pkg.rglob("*.py")
+    }
     graph = import_graph(mods)
     if case == "upward":
-        assert upward_imports(graph) == ["wingdigitizer.geometry.a (layer 1) imports "
-                                         "wingdigitizer.gui.b (layer 8)"]  # fmt: skip
+        assert upward_imports(graph) == [
+            "wingdigitizer.geometry.a (layer 1) imports wingdigitizer.gui.b (layer 8)"
+        ]
     else:
         assert cycles(graph) == [["wingdigitizer.io.a", "wingdigitizer.io.b"]]
-

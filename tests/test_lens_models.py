@@ -25,8 +25,9 @@ RATIONAL = [0.1, -0.05, 0.01, 0.001, -0.002, 0.05, 0.01, -0.003]
 
 
 def _rational(**kw) -> Camera:
-    return Camera("r", (1000, 800), 600.0, [0.1, -0.2, 0.05], [10.0, -5.0, -300.0], [510, 390],
-                  RATIONAL, **kw)  # fmt: skip
+    return Camera(
+        "r", (1000, 800), 600.0, [0.1, -0.2, 0.05], [10.0, -5.0, -300.0], [510, 390], RATIONAL, **kw
+    )
 
 
 def test_brown_layout_is_unchanged():
@@ -52,12 +53,15 @@ def test_rational_jacobian_matches_finite_differences(aspect):
         h = 1e-6 * max(1.0, abs(p[i]))
         e = np.zeros_like(p)
         e[i] = h
-        num[..., i] = (cam.with_params(p + e).project(X) - cam.with_params(p - e).project(X)) / (2 * h)
+        num[..., i] = (cam.with_params(p + e).project(X) - cam.with_params(p - e).project(X)) / (
+            2 * h
+        )
     scale = np.abs(num).max(axis=(0, 1)) + 1.0
     # Central differences are good to ~1e-7 of the column's scale (measured <= 1.3e-7 px/unit).
     assert np.all(np.abs(num - J).max(axis=(0, 1)) / scale < 1e-6)
-    numX = np.stack([(cam.project(X + d) - cam.project(X - d)) / 2e-5
-                     for d in 1e-5 * np.eye(3)], -1)  # fmt: skip
+    numX = np.stack(
+        [(cam.project(X + d) - cam.project(X - d)) / 2e-5 for d in 1e-5 * np.eye(3)], -1
+    )
     assert np.abs(numX - dX).max() < 1e-5
     # The point-Jacobian hot path of triangulation agrees with the full one.
     u, v, du, dv = cam.point_jacobian_rows(X)
@@ -95,9 +99,10 @@ def test_rational_inverse_over_a_wide_angle_image():
 
 
 def test_calibration_file_v2_round_trip_and_v1_still_read():
-    cams = [_rational(aspect_ratio=1.01, aspect_in_params=True),
-            Camera("b", (640, 480), 500.0, [0.0, 0.1, 0.0], [5.0, 0, 0],
-                   distortion=[0.01, 0, 0, 0, 0])]  # fmt: skip
+    cams = [
+        _rational(aspect_ratio=1.01, aspect_in_params=True),
+        Camera("b", (640, 480), 500.0, [0.0, 0.1, 0.0], [5.0, 0, 0], distortion=[0.01, 0, 0, 0, 0]),
+    ]
     text = dumps(CameraRig(cams))
     d = json.loads(text)
     assert d["schema_version"] == 2
@@ -140,8 +145,9 @@ def test_wide_angle_lens_calibrated_with_the_rational_model():
     truth = wide_angle_camera()
     rng = np.random.default_rng(5)
     noise = 0.1
-    obs = chessboard_views(truth, 9, 14, 20.0, 60, rng, noise=noise, distance=(150, 500),
-                           min_seen=20)  # fmt: skip
+    obs = chessboard_views(
+        truth, 9, 14, 20.0, 60, rng, noise=noise, distance=(150, 500), min_seen=20
+    )
     res = calibrate_observations(obs, distortion="rational", holdout=0)
     fit = res.rig[0]
     assert fit.lens_model == "rational"

@@ -49,16 +49,19 @@ def _load(path: Path) -> Session:
 
 
 # ---------------------------------------------------- item 4: wrong-typed metadata
-@pytest.mark.parametrize("key, value, field", [
-    ("n_cameras", "abc", "n_cameras"),
-    ("n_cameras", 2.5, "n_cameras"),
-    ("n_frames", -3, "n_frames"),
-    ("rpe_threshold_px", "high", "rpe_threshold_px"),
-    ("rpe_threshold_px", np.inf, "rpe_threshold_px"),
-    ("fps", -10.0, "fps"),
-    ("revision", "x", "revision"),
-    ("schema_version", "one", "schema_version"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "key, value, field",
+    [
+        ("n_cameras", "abc", "n_cameras"),
+        ("n_cameras", 2.5, "n_cameras"),
+        ("n_frames", -3, "n_frames"),
+        ("rpe_threshold_px", "high", "rpe_threshold_px"),
+        ("rpe_threshold_px", np.inf, "rpe_threshold_px"),
+        ("fps", -10.0, "fps"),
+        ("revision", "x", "revision"),
+        ("schema_version", "one", "schema_version"),
+    ],
+)
 def test_wrong_typed_meta_is_one_clear_error(project, key, value, field):
     _edit(project, lambda h: h["meta"].attrs.__setitem__(key, value))
     with pytest.raises(InputError, match=field) as info:
@@ -114,7 +117,7 @@ def test_absurd_positions_are_dropped_with_a_warning(project):
 
 
 # ------------------------------------------------- item 2: the view state (model side)
-@pytest.mark.parametrize("text", ['[1]', '"just text"', "{bad json", "[" * 50_000])
+@pytest.mark.parametrize("text", ["[1]", '"just text"', "{bad json", "[" * 50_000])
 def test_damaged_view_state_is_reset_and_the_points_open(project, text):
     _edit(project, lambda h: h["view_state"].attrs.__setitem__("json", text))
     s = _load(project)
@@ -131,15 +134,18 @@ def _calib(tmp_path, mutate) -> Path:
     return p
 
 
-@pytest.mark.parametrize("field, value, match", [
-    ("rotation_rodrigues", [1e300, 0, 0], "rotation_rodrigues is a rotation of 1e"),
-    ("principal_distance", 1e308, "principal_distance"),
-    ("image_size", [1e30, 512], "image_size width must be between 1 and 100000"),
-    ("image_size", [1024.5, 512], "image_size width must be a whole number"),
-    ("image_size", ["1024", 512], "image_size width must be a whole number"),
-    ("perspective_centre", [0, 0, 1e200], "perspective_centre"),
-    ("aspect_ratio", 0.0, "aspect_ratio"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "field, value, match",
+    [
+        ("rotation_rodrigues", [1e300, 0, 0], "rotation_rodrigues is a rotation of 1e"),
+        ("principal_distance", 1e308, "principal_distance"),
+        ("image_size", [1e30, 512], "image_size width must be between 1 and 100000"),
+        ("image_size", [1024.5, 512], "image_size width must be a whole number"),
+        ("image_size", ["1024", 512], "image_size width must be a whole number"),
+        ("perspective_centre", [0, 0, 1e200], "perspective_centre"),
+        ("aspect_ratio", 0.0, "aspect_ratio"),
+    ],
+)
 def test_absurd_camera_fields_name_the_field(tmp_path, field, value, match):
     p = _calib(tmp_path, lambda c: c.__setitem__(field, value))
     with pytest.raises(InputError, match=match) as info:
@@ -233,8 +239,9 @@ def test_points_table_index_outside_the_grid_fails_before_allocating(tmp_path):
         read_points_table(p, [(100, 100)], pitch=1.0, grid_shape=(5, 5))
     with pytest.raises(InputError, match="line 3: row and col must be below"):
         read_points_table(p, [(100, 100)], pitch=1.0)  # no --grid: still no 7 TiB
-    p.write_text("camera,instant,row,col,x,y\n" + "".join(
-        f"c1,i{i},9999,9999,1,1\n" for i in range(3)))
+    p.write_text(
+        "camera,instant,row,col,x,y\n" + "".join(f"c1,i{i},9999,9999,1,1\n" for i in range(3))
+    )
     with pytest.raises(InputError, match="more than"):
         read_points_table(p, [(100, 100)], pitch=1.0)
 

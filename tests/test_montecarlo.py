@@ -89,8 +89,7 @@ def test_noisy_reconstructions_are_seeded_per_draw():
 
 def test_cancel_and_bad_input():
     with pytest.raises(Cancelled):
-        monte_carlo(chord_angle, RIG, TRUTH, None, 0.3, n_draws=10, workers=1,
-                    cancel=lambda: True)  # fmt: skip
+        monte_carlo(chord_angle, RIG, TRUTH, None, 0.3, n_draws=10, workers=1, cancel=lambda: True)
     with pytest.raises(InputError, match="at least 2 draws"):
         monte_carlo(chord_angle, RIG, TRUTH, None, 0.3, n_draws=0)
     with pytest.raises(InputError, match="positive number of px"):

@@ -134,8 +134,9 @@ def test_3d_points_lie_on_the_outline_within_their_error(demo_accuracy):
 
 
 def _strongly_distorted(rig: CameraRig, factor: float) -> CameraRig:
-    return rig.with_cameras([dataclasses.replace(c, distortion=c.distortion * factor)
-                             for c in rig.cameras])  # fmt: skip
+    return rig.with_cameras(
+        [dataclasses.replace(c, distortion=c.distortion * factor) for c in rig.cameras]
+    )
 
 
 def test_match_follows_the_curved_epipolar_line():
@@ -202,8 +203,14 @@ def test_click_far_from_any_edge_places_nothing(frame0):
 
 def test_curve_missing_an_image_is_said(frame0):
     rig, _, imgs, X, uv, vis = frame0
-    away = Camera.look_at("cam4", (1280, 512), 3050.0, (-120.0, -300.0, -210.0),
-                          (-120.0, -300.0, -1000.0), up=(0, 1, 0))  # looks straight down
+    away = Camera.look_at(
+        "cam4",
+        (1280, 512),
+        3050.0,
+        (-120.0, -300.0, -210.0),
+        (-120.0, -300.0, -1000.0),
+        up=(0, 1, 0),
+    )  # looks straight down
     rig2 = rig.with_cameras(list(rig.cameras[:3]) + [away])
     imgs2 = list(imgs[:3]) + [np.zeros((512, 1280), np.uint8)]
     p = int(np.flatnonzero(vis)[20])
@@ -279,8 +286,10 @@ def test_next_frame_proposals_follow_the_wing():
     truth = [frame_truth(scene, rig, f, N_OUTLINE) for f in (0, 1, 2)]
     ok = np.logical_and.reduce([t[2] for t in truth]) & ~_corner_mask(scene, N_OUTLINE)
     idx = np.flatnonzero(ok)[::3][:10]
-    prev = [np.array([r.X for r in m.match_many(render(scene, rig, f), 0, truth[f][1][0, idx])])
-            for f in (0, 1)]  # fmt: skip
+    prev = [
+        np.array([r.X for r in m.match_many(render(scene, rig, f), 0, truth[f][1][0, idx])])
+        for f in (0, 1)
+    ]
     props = m.propose(render(scene, rig, 2), prev[1], 0, X_before=prev[0])
     assert len(props) == len(idx)
     dense2 = truth[2][3]
@@ -353,7 +362,8 @@ def test_project_file_keeps_kinds_and_reads_old_files(tmp_path, frame0):
         del h["meta"].attrs["checksums"]
     assert load_project(path).point_kinds() == ("feature", "feature")
     with h5py.File(path, "a") as h:
-        h["points"].create_dataset("kinds", data=np.array(["feature", "blob"], dtype=object),
-                                   dtype=h5py.string_dtype())  # fmt: skip
+        h["points"].create_dataset(
+            "kinds", data=np.array(["feature", "blob"], dtype=object), dtype=h5py.string_dtype()
+        )
     with pytest.raises(InputError, match="point kinds are invalid"):
         load_project(path)

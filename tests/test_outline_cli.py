@@ -25,7 +25,9 @@ def _clicks(path, truth, frame=1, n=5):
     ow = truth["outline_wing"]
     away = (np.linalg.norm(ow - truth["tip_wing"], axis=1) > 4) & (ow[:, 0] > 4)
     idx = np.flatnonzero(vis & away)[:: max(1, int(vis.sum()) // n)][:n]
-    rows = [("cam1", frame, f"edge{k}", *truth["outline_uv"][0, frame, p]) for k, p in enumerate(idx)]
+    rows = [
+        ("cam1", frame, f"edge{k}", *truth["outline_uv"][0, frame, p]) for k, p in enumerate(idx)
+    ]
     rows.append(("cam1", frame, "nowhere", 60.0, 60.0))  # plain background
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
@@ -39,8 +41,17 @@ def test_match_outline_writes_every_camera_and_saves(demo, tmp_path, capsys):
     project = save_project(load_project(paths.project), tmp_path / "p.wdproj")
     idx = _clicks(tmp_path / "clicks.csv", truth)
     out = tmp_path / "matched.csv"
-    code = main(["match-outline", str(project), "--clicks", str(tmp_path / "clicks.csv"),
-                 "-o", str(out), "--save"])  # fmt: skip
+    code = main(
+        [
+            "match-outline",
+            str(project),
+            "--clicks",
+            str(tmp_path / "clicks.csv"),
+            "-o",
+            str(out),
+            "--save",
+        ]
+    )
     assert code == 0
     assert "5 matched" in capsys.readouterr().out
     with open(out, newline="") as f:
@@ -51,8 +62,11 @@ def test_match_outline_writes_every_camera_and_saves(demo, tmp_path, capsys):
     far = [r for r in rows if r["point"] == "nowhere"]
     assert all("no edge within" in r["flag"] for r in far)
     assert all(r["x"] == "" for r in far if r["camera"] != "cam1")  # nothing placed elsewhere
-    good = [r for r in rows if r["point"] != "nowhere" and r["camera"] != "cam1"
-            and r["x"] and not r["flag"]]  # fmt: skip
+    good = [
+        r
+        for r in rows
+        if r["point"] != "nowhere" and r["camera"] != "cam1" and r["x"] and not r["flag"]
+    ]
     assert len(good) >= 8
     cams = {"cam2": 1, "cam3": 2, "cam4": 3}
     for r in good:  # the trusted matches are on the true outline (measured < 0.3 px)
@@ -78,14 +92,26 @@ def test_bad_clicks_are_one_line_and_exit_2(demo, tmp_path, capsys):
     paths, _ = demo
     bad = tmp_path / "bad.csv"
     bad.write_text("camera,frame,point,x,y\ncam9,0,a,1,2\n")
-    code = main(["match-outline", str(paths.project), "--clicks", str(bad), "-o",
-                 str(tmp_path / "m.csv")])  # fmt: skip
+    code = main(
+        ["match-outline", str(paths.project), "--clicks", str(bad), "-o", str(tmp_path / "m.csv")]
+    )
     err = capsys.readouterr().err.strip()
     assert code == 2 and "\n" not in err
     assert "bad.csv" in err and "no camera named 'cam9'" in err
     bad.write_text("camera,frame,x,y\ncam1,0,1,2\n")
-    assert main(["match-outline", str(paths.project), "--clicks", str(bad), "-o",
-                 str(tmp_path / "m.csv")]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "match-outline",
+                str(paths.project),
+                "--clicks",
+                str(bad),
+                "-o",
+                str(tmp_path / "m.csv"),
+            ]
+        )
+        == 2
+    )
     assert "missing point" in capsys.readouterr().err
 
 
@@ -102,8 +128,17 @@ def test_save_never_replaces_a_feature_points_clicks(demo, tmp_path, capsys):
         w = csv.writer(f)
         w.writerow(["camera", "frame", "point", "x", "y"])
         w.writerow(["cam1", 1, feature, 300.0, 300.0])
-    code = main(["match-outline", str(project), "--clicks", str(clicks), "-o",
-                 str(tmp_path / "m.csv"), "--save"])  # fmt: skip
+    code = main(
+        [
+            "match-outline",
+            str(project),
+            "--clicks",
+            str(clicks),
+            "-o",
+            str(tmp_path / "m.csv"),
+            "--save",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 2 and f"{feature} is a feature point" in err and "clicks.csv" in err
     np.testing.assert_array_equal(load_project(project, read_only=True).frame_xy(1)[:, 0], xy0)
@@ -117,12 +152,22 @@ def test_without_a_background_model_the_clicked_view_is_flagged(demo, tmp_path, 
     paths, truth = demo
     _clicks(tmp_path / "clicks.csv", truth, n=2)
     out = tmp_path / "m.csv"
-    code = main(["match-outline", str(paths.project), "--clicks", str(tmp_path / "clicks.csv"),
-                 "-o", str(out), *flag])  # fmt: skip
+    code = main(
+        [
+            "match-outline",
+            str(paths.project),
+            "--clicks",
+            str(tmp_path / "clicks.csv"),
+            "-o",
+            str(out),
+            *flag,
+        ]
+    )
     assert code == 0
     err = capsys.readouterr().err
     assert ("no background model for cam1, cam2, cam3, cam4" in err) == (not flag), err
     with open(out, newline="") as f:
         rows = [r for r in csv.DictReader(f) if r["camera"] == "cam1" and r["point"] != "nowhere"]
-    assert rows and all(r["flag"].startswith("not checked against the wing's silhouette")
-                        for r in rows), rows  # fmt: skip
+    assert rows and all(
+        r["flag"].startswith("not checked against the wing's silhouette") for r in rows
+    ), rows

@@ -51,8 +51,9 @@ def test_line_centre_is_less_biased_beside_a_step():
 def test_fit_keeps_a_symmetric_line():
     rng = np.random.default_rng(5)
     img = _vein_image(20.3, 1e9, rng)  # no membrane
-    out = edges.fit_line_offsets(img, np.array([[20.0, 24.0]]), np.array([[1.0, 0.0]]),
-                                 np.array([0.3]), np.array([2.0]))  # fmt: skip
+    out = edges.fit_line_offsets(
+        img, np.array([[20.0, 24.0]]), np.array([[1.0, 0.0]]), np.array([0.3]), np.array([2.0])
+    )
     # Noise-free the fit's phase error on a symmetric line is up to 0.053 px; measured 0.056 px.
     assert abs(20.0 + out[0] - 20.3) < 0.1
 

@@ -43,13 +43,16 @@ def _margin(kind: str, edge: float, rng, size=64, front=False):
     row = row.reshape(size, f).mean(1)
     img = np.tile(row, (size, 1)) + rng.normal(0, NOISE, (size, size))
     bg = np.full((size, size), 38.0 if front else BG) + rng.normal(0, NOISE / 3, (size, size))
-    return (np.clip(np.round(img), 0, 255).astype(np.float32),
-            np.clip(bg, 0, 255).astype(np.float32))  # fmt: skip
+    return (
+        np.clip(np.round(img), 0, 255).astype(np.float32),
+        np.clip(bg, 0, 255).astype(np.float32),
+    )
 
 
 def _snap(img, bg, x, y=32.0, radius=4.0):
-    return snap_to_boundary(img, Silhouette(img, bg), np.array([x, y]), threshold=5.1,
-                            noise=NOISE, radius=radius)  # fmt: skip
+    return snap_to_boundary(
+        img, Silhouette(img, bg), np.array([x, y]), threshold=5.1, noise=NOISE, radius=radius
+    )
 
 
 @pytest.mark.parametrize("kind", ["step", "vein", "band"])
@@ -103,7 +106,7 @@ def test_background_model_takes_the_background_where_the_wing_dwells():
     for k in range(12):
         im = np.full((40, 60), BG) + rng.normal(0, NOISE, (40, 60))
         x0 = 10 if k < 9 else 40  # the wing dwells over x 10..30 in 9 of 12 frames
-        im[:, x0:x0 + 20] *= 0.65
+        im[:, x0 : x0 + 20] *= 0.65
         frames.append(im.astype(np.float32))
     bg = background_model(frames)
     assert lighting_of(np.stack(frames)) == "backlit"

@@ -32,10 +32,20 @@ def make_session(tmp_path, *, calibrated=True, n_frames=15):
         p = videos / f"cam{i + 1}.cine"
         p.write_bytes(b"fake video")
         sources.append(p)
-    s = Session(rig.n_cameras, n_frames, calibration=rig if calibrated else None, fps=974.0,
-                sources=sources, frame_offsets=[0, 2, -1, 5],
-                points=[PointDef("hw1", "hindwing"), PointDef("hw2", "hindwing"),
-                        PointDef("fw1", "forewing"), PointDef("head", "body")])
+    s = Session(
+        rig.n_cameras,
+        n_frames,
+        calibration=rig if calibrated else None,
+        fps=974.0,
+        sources=sources,
+        frame_offsets=[0, 2, -1, 5],
+        points=[
+            PointDef("hw1", "hindwing"),
+            PointDef("hw2", "hindwing"),
+            PointDef("fw1", "forewing"),
+            PointDef("head", "body"),
+        ],
+    )
     centre, radius = rig_volume("locust")
     X = random_points_in_volume(n_frames * 4, centre=centre, radius=radius / 2, rng=rng)
     uv = add_pixel_noise(rig.project(X.reshape(n_frames, 4, 3)), 0.3, rng)
@@ -344,8 +354,12 @@ def test_stale_temp_files_of_dead_processes_are_cleaned_up(tmp_path):
     import subprocess
     import sys
 
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                          capture_output=True, text=True, check=True)
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     pid = int(dead.stdout)
     p = tmp_path / "p.wdproj"
     stale = tmp_path / f".p.wdproj.{pid}.dead.tmp"

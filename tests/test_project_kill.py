@@ -76,8 +76,9 @@ CHILD = textwrap.dedent(
 
 def expected_background():
     rng = np.random.default_rng(12345)
-    p, c, f = np.meshgrid(np.arange(1, N_BACKGROUND + 1), np.arange(2),
-                          np.arange(0, N_FRAMES, 10), indexing="ij")
+    p, c, f = np.meshgrid(
+        np.arange(1, N_BACKGROUND + 1), np.arange(2), np.arange(0, N_FRAMES, 10), indexing="ij"
+    )
     vals = rng.uniform(0, 1000, (p.size, 2))
     return p.ravel(), c.ravel(), f.ravel(), vals
 
@@ -153,7 +154,8 @@ def check_project(proj: Path, log: Path, t_kill: float, bg) -> int:
     if old:
         assert n_saved >= old[-1] + 1, (
             f"edit {old[-1]} was {t_kill - edits[old[-1]][1]:.2f} s old at the kill (allowed "
-            f"lag {lag:.2f} s from this run's log) but only {n_saved} edits are in the file")
+            f"lag {lag:.2f} s from this run's log) but only {n_saved} edits are in the file"
+        )
     # and nothing that was never made (the edit in flight may be unlogged)
     assert n_saved <= (edits[-1][0] + 2 if edits else 1)
     return n_saved
@@ -171,9 +173,20 @@ def test_sigkill_during_autosave_never_breaks_the_project(tmp_path):
             i = batch * PARALLEL + j
             proj, log = tmp_path / f"kill{i}.wdproj", tmp_path / f"kill{i}.log"
             proc = subprocess.Popen(
-                [sys.executable, "-c", CHILD, str(proj), str(log), str(INTERVAL_S),
-                 str(N_FRAMES), str(N_BACKGROUND)],
-                env=env, cwd=str(root), stderr=subprocess.PIPE)
+                [
+                    sys.executable,
+                    "-c",
+                    CHILD,
+                    str(proj),
+                    str(log),
+                    str(INTERVAL_S),
+                    str(N_FRAMES),
+                    str(N_BACKGROUND),
+                ],
+                env=env,
+                cwd=str(root),
+                stderr=subprocess.PIPE,
+            )
             runs.append((proc, proj, log, float(rng.uniform(0.05, 1.2))))
         for proc, _proj, log, _delay in runs:
             deadline = time.monotonic() + 30

@@ -57,9 +57,14 @@ def _new_project(path: Path, n_frames: int = 40) -> None:
 
 
 def _start_holder(path: Path) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-c", HOLDER, str(path)], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=ROOT)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, str(path)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
     line = proc.stdout.readline()
     assert line.strip() == "open", proc.stderr.read()
     return proc
@@ -118,8 +123,9 @@ def test_second_process_is_refused_or_read_only_and_no_edit_is_lost(tmp_path):
     # The holder is gone: the lock was released (file removed), and every edit is there.
     assert not lock_path(p).exists()
     s = load_project(p)
-    assert [s.observation("a", k % 2, k).xy for k in range(6)] == \
-        [(float(k), k + 0.5) for k in range(6)]
+    assert [s.observation("a", k % 2, k).xy for k in range(6)] == [
+        (float(k), k + 0.5) for k in range(6)
+    ]
     assert s.observation("a", 1, 30).xy is None  # the reader's in-memory edit never landed
     close_project(s)
 

@@ -27,8 +27,10 @@ from wingdigitizer.gui.qt_platform import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-linux_only = pytest.mark.skipif(not sys.platform.startswith("linux") or not shutil.which("ldd"),
-                                reason="Qt's xcb plugin and ldd are Linux's")  # fmt: skip
+linux_only = pytest.mark.skipif(
+    not sys.platform.startswith("linux") or not shutil.which("ldd"),
+    reason="Qt's xcb plugin and ldd are Linux's",
+)
 
 
 def test_debian_package_names():
@@ -43,18 +45,22 @@ def test_debian_package_names():
 
 
 def test_ldd_output_is_read_and_the_hint_names_the_packages():
-    out = ("\tlinux-vdso.so.1 (0x00007ffd)\n"
-           "\tlibQt6XcbQpa.so.6 => /x/PySide6/Qt/lib/libQt6XcbQpa.so.6 (0x00007f)\n"
-           "\tlibxcb-icccm.so.4 => not found\n"
-           "\tlibxcb-keysyms.so.1 => not found\n"
-           "\tlibxcb-icccm.so.4 => not found\n")  # fmt: skip
+    out = (
+        "\tlinux-vdso.so.1 (0x00007ffd)\n"
+        "\tlibQt6XcbQpa.so.6 => /x/PySide6/Qt/lib/libQt6XcbQpa.so.6 (0x00007f)\n"
+        "\tlibxcb-icccm.so.4 => not found\n"
+        "\tlibxcb-keysyms.so.1 => not found\n"
+        "\tlibxcb-icccm.so.4 => not found\n"
+    )
     missing = missing_libraries(ldd_output=out)
     assert missing == ["libxcb-icccm.so.4", "libxcb-keysyms.so.1"]
     text = window_problem({"DISPLAY": ":0"}, missing=missing)
     assert "sudo apt-get install libxcb-icccm4 libxcb-keysyms1" in text
     assert "libxcb-icccm.so.4, libxcb-keysyms.so.1" in text and "\n" not in text
     # Qt will not use the xcb plugin: nothing to say
-    assert window_problem({"DISPLAY": ":0", "QT_QPA_PLATFORM": "offscreen"}, missing=missing) is None
+    assert (
+        window_problem({"DISPLAY": ":0", "QT_QPA_PLATFORM": "offscreen"}, missing=missing) is None
+    )
     assert window_problem({}, missing=missing) is None  # no X display
     assert window_problem({"QT_QPA_PLATFORM": "xcb"}, missing=missing) is not None
     assert window_problem({"DISPLAY": ":0"}, missing=[]) is None
@@ -71,8 +77,10 @@ def _plugin_lacking_two_libraries(tmp_path: Path) -> Path:
     platforms.mkdir(parents=True)
     (tmp_path / "lib").symlink_to(real.parents[2] / "lib")
     data = real.read_bytes()
-    for old, new in ((b"libxcb-icccm.so.4\0", b"libxcb-icccX.so.4\0"),
-                     (b"libxcb-keysyms.so.1\0", b"libxcb-keysXms.so.1\0")):  # fmt: skip
+    for old, new in (
+        (b"libxcb-icccm.so.4\0", b"libxcb-icccX.so.4\0"),
+        (b"libxcb-keysyms.so.1\0", b"libxcb-keysXms.so.1\0"),
+    ):
         if data.count(old) != 1:
             pytest.skip(f"this PySide6's xcb plugin does not name {old!r} once")
         data = data.replace(old, new)
@@ -91,16 +99,24 @@ def test_the_copy_of_the_plugin_lacks_its_two_libraries(tmp_path):
     platforms = _plugin_lacking_two_libraries(tmp_path)
     env = _env(platforms)
     assert xcb_plugin(env) == platforms / "libqxcb.so"
-    assert missing_libraries(platforms / "libqxcb.so") == ["libxcb-icccX.so.4",
-                                                           "libxcb-keysXms.so.1"]  # fmt: skip
+    assert missing_libraries(platforms / "libqxcb.so") == [
+        "libxcb-icccX.so.4",
+        "libxcb-keysXms.so.1",
+    ]
     assert "libxcb-icccX.so.4" in window_problem(env)
 
 
 @linux_only
 def test_gui_says_which_packages_are_missing_instead_of_aborting(tmp_path):
     env = _env(_plugin_lacking_two_libraries(tmp_path))
-    r = subprocess.run([sys.executable, "-m", "wingdigitizer", "gui"], env=env, cwd=tmp_path,
-                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "wingdigitizer", "gui"],
+        env=env,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2, (r.returncode, r.stderr[-2000:])  # was -6 (SIGABRT, shell's 134)
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: Qt cannot open a window here")

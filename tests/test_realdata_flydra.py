@@ -66,8 +66,9 @@ def test_decomposition_reproduces_projection_matrices(flydra):
 
 def test_triangulation_with_real_cameras(flydra):
     Ps, obs = flydra
-    rig = CameraRig([camera_from_projection_matrix(P, f"cam{k + 1}", SIZE)[0]
-                     for k, P in enumerate(Ps)])  # fmt: skip
+    rig = CameraRig(
+        [camera_from_projection_matrix(P, f"cam{k + 1}", SIZE)[0] for k, P in enumerate(Ps)]
+    )
     X, uv = _matched(obs)
     assert len(X) > 200  # 506 points are seen by 3 or more cameras
     Xh, rpe = rig.triangulate(uv)
@@ -103,8 +104,10 @@ def _flydra_own_rpe(d, obs, k):
     x, y = xn.T
     r2 = x * x + y * y
     f = 1 + kc[0] * r2 + kc[1] * r2**2
-    xd = np.c_[x * f + 2 * kc[2] * x * y + kc[3] * (r2 + 2 * x * x),
-               y * f + kc[2] * (r2 + 2 * y * y) + 2 * kc[3] * x * y]  # fmt: skip
+    xd = np.c_[
+        x * f + 2 * kc[2] * x * y + kc[3] * (r2 + 2 * x * x),
+        y * f + kc[2] * (r2 + 2 * y * y) + 2 * kc[3] * x * y,
+    ]
     pd = (np.c_[xd, np.ones(len(xd))] @ K.T)[:, :2]
     return float(np.sqrt(np.mean(np.sum((pd - obs[k][:, 4:6]) ** 2, axis=1))))
 

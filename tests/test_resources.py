@@ -93,11 +93,18 @@ def _venv_seeing_our_dependencies(venv: Path) -> Path:
     """
     base = getattr(sys, "_base_executable", None) or sys.executable
     subprocess.run([base, "-m", "venv", str(venv)], check=True, timeout=120)
-    py = venv / ("Scripts" if os.name == "nt" else "bin") / ("python.exe" if os.name == "nt"
-                                                             else "python")  # fmt: skip
-    purelib = subprocess.run([str(py), "-c", "import sysconfig; "
-                              "print(sysconfig.get_paths()['purelib'])"], check=True,
-                             capture_output=True, text=True, timeout=60).stdout.strip()  # fmt: skip
+    py = (
+        venv
+        / ("Scripts" if os.name == "nt" else "bin")
+        / ("python.exe" if os.name == "nt" else "python")
+    )
+    purelib = subprocess.run(
+        [str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    ).stdout.strip()
     root = ROOT.resolve()
     keep = []
     for entry in sys.path:
@@ -116,23 +123,39 @@ def _venv_seeing_our_dependencies(venv: Path) -> Path:
 def test_a_wheel_in_a_fresh_venv_finds_the_icons_and_resources(tmp_path):
     pytest.importorskip("build")
     out = tmp_path / "dist"
-    r = subprocess.run([sys.executable, "-m", "build", "--wheel", "--outdir", str(out), str(ROOT)],
-                       capture_output=True, text=True, timeout=240)
-    if r.returncode != 0 and ("No matching distribution" in r.stdout + r.stderr
-                              or "Failed to establish" in r.stdout + r.stderr):
+    r = subprocess.run(
+        [sys.executable, "-m", "build", "--wheel", "--outdir", str(out), str(ROOT)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    if r.returncode != 0 and (
+        "No matching distribution" in r.stdout + r.stderr
+        or "Failed to establish" in r.stdout + r.stderr
+    ):
         pytest.skip("python -m build needs PyPI for its isolated build environment")
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    wheel, = out.glob("*.whl")
+    (wheel,) = out.glob("*.whl")
     venv = tmp_path / "venv"
     py = _venv_seeing_our_dependencies(venv)
     # Without PYTHONPATH: a checkout on it (with the egg-info a build leaves there) would
     # make pip think the package is installed already, and be imported instead of the wheel.
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)],
-                   check=True, timeout=120, env=env)  # fmt: skip
+    subprocess.run(
+        [str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)],
+        check=True,
+        timeout=120,
+        env=env,
+    )
     png = tmp_path / "toolbar.png"
-    r = subprocess.run([str(py), "-c", CHECK, str(venv), str(png)], capture_output=True,
-                       text=True, timeout=120, cwd=tmp_path, env=env)
+    r = subprocess.run(
+        [str(py), "-c", CHECK, str(venv), str(png)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+        env=env,
+    )
     assert r.returncode == 0 and r.stdout.strip().endswith("ok"), r.stdout + r.stderr
     assert png.stat().st_size > 1000
 
@@ -144,11 +167,15 @@ def test_pyproject_lists_every_package_and_resources_folder():
 
     conf = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]
     conf = conf["setuptools"]
-    code = {".".join(p.parent.relative_to(ROOT).parts)
-            for p in (ROOT / "wingdigitizer").rglob("__init__.py")}  # fmt: skip
+    code = {
+        ".".join(p.parent.relative_to(ROOT).parts)
+        for p in (ROOT / "wingdigitizer").rglob("__init__.py")
+    }
     data = {"wingdigitizer.resources"} | {
         "wingdigitizer.resources." + ".".join(d.relative_to(ROOT / "resources").parts)
-        for d in (ROOT / "resources").rglob("*") if d.is_dir() and d.name != "__pycache__"}
+        for d in (ROOT / "resources").rglob("*")
+        if d.is_dir() and d.name != "__pycache__"
+    }
     assert sorted(conf["packages"]) == sorted(code | data)
     assert conf["package-dir"] == {"wingdigitizer.resources": "resources"}
     assert set(conf["package-data"]) == data | {"wingdigitizer"}

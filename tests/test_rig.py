@@ -111,8 +111,10 @@ def test_points_seen_by_fewer_than_two_cameras_are_nan(rng):
 
 
 @settings(max_examples=60, deadline=None)
-@given(mask=st.lists(st.lists(st.booleans(), min_size=6, max_size=6), min_size=4, max_size=4),
-       seed=st.integers(0, 2**16))  # fmt: skip
+@given(
+    mask=st.lists(st.lists(st.booleans(), min_size=6, max_size=6), min_size=4, max_size=4),
+    seed=st.integers(0, 2**16),
+)
 def test_any_camera_subset(mask, seed):
     rng = np.random.default_rng(seed)
     rig = locust_rig(distortion=True)

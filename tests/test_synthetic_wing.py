@@ -50,9 +50,17 @@ def test_outline_is_closed_and_passes_through_the_tip():
 
 def test_rest_pose_conventions():
     """All angles zero: flat in z = 0, span along -y from the hinge, trailing edge towards -x."""
-    flat = WingScene(stroke_amplitude=0, stroke_mean=0, deviation_amplitude=0, pitch_mean=0,
-                     pitch_amplitude=0, twist_amplitude=0, camber_mean=0, camber_amplitude=0,
-                     variation=0)  # fmt: skip
+    flat = WingScene(
+        stroke_amplitude=0,
+        stroke_mean=0,
+        deviation_amplitude=0,
+        pitch_mean=0,
+        pitch_amplitude=0,
+        twist_amplitude=0,
+        camber_mean=0,
+        camber_amplitude=0,
+        variation=0,
+    )
     s, c = np.array([0.0, 10.0, 30.0]), np.array([0.0, 5.0, -0.5])
     X = flat.wing_surface(3.0, s, c)
     np.testing.assert_allclose(X, np.stack([-c, -8.0 - s, np.zeros(3)], -1), atol=1e-12)
@@ -184,8 +192,9 @@ def test_triangulating_truth_projections_recovers_truth():
 def test_body_occlusion_geometry():
     body = (Ellipsoid((0.0, 0.0, 0.0), (10.0, 2.0, 2.0)),)
     cam = np.array([0.0, 0.0, 100.0])
-    pts = np.array([[0.0, 0.0, -20.0], [0.0, 0.0, 5.0], [0.0, 5.0, 0.0], [9.0, 0.0, -5.0],
-                    [11.0, 0.0, -5.0]])  # fmt: skip
+    pts = np.array(
+        [[0.0, 0.0, -20.0], [0.0, 0.0, 5.0], [0.0, 5.0, 0.0], [9.0, 0.0, -5.0], [11.0, 0.0, -5.0]]
+    )
     # behind, in front (silhouette: also lost), beside, behind near the end, past the end
     np.testing.assert_array_equal(body_occludes(body, cam, pts), [True, True, False, True, False])
     # the default body does not cut the wing

@@ -132,8 +132,9 @@ def test_marker_centroids_match_the_projected_truth(renderer, observed):
     assert radial.max() < 0.3  # px, measured 0.22
     assert np.sqrt(np.mean(radial**2)) < 0.12  # px, measured 0.082
     assert np.abs(e.mean(0)).max() < 0.03  # no bias, measured 0.006
-    pure = SceneRenderer(SCENE, RIG, RenderStyle(noise_sigma=0.0, vein=1.0, fine_vein=1.0,
-                                                  body=1.0))  # fmt: skip
+    pure = SceneRenderer(
+        SCENE, RIG, RenderStyle(noise_sigma=0.0, vein=1.0, fine_vein=1.0, body=1.0)
+    )
     e = centroid_errors(pure, observed, noise=False)
     radial = np.hypot(*e.T)
     assert radial.max() < 0.06  # px, measured 0.048

@@ -83,10 +83,20 @@ def test_self_crossing_outline_is_refused(tmp_path):
         ({"outline": SQUARE}, r"missing key 'features'"),
         ({"outline": SQUARE, "features": {}}, r"features must be a non-empty"),
         ({"outline": SQUARE, "features": {"a": [1]}}, r"features\['a'\]"),
-        ({"outline": [[0, 0], [1, 1]], "features": {"a": [1, 1]}}, r"outline must be a list of at least 3"),
+        (
+            {"outline": [[0, 0], [1, 1]], "features": {"a": [1, 1]}},
+            r"outline must be a list of at least 3",
+        ),
         ({"outline": SQUARE, "features": {"a": [1, 1]}, "units": "px"}, r"'scale' is missing"),
-        ({"outline": SQUARE, "features": {"a": [1, 1]}, "units": "px", "scale": {"bar_px": [[0, 0], [10, 0]]}},
-         r"missing key scale\.'bar_mm'"),
+        (
+            {
+                "outline": SQUARE,
+                "features": {"a": [1, 1]},
+                "units": "px",
+                "scale": {"bar_px": [[0, 0], [10, 0]]},
+            },
+            r"missing key scale\.'bar_mm'",
+        ),
         ({"outline": SQUARE, "features": {"a": [1, 1]}, "units": "inch"}, r"units must be"),
         ({"outline": SQUARE, "features": {"a": [20, 20]}}, r"none of the features lies inside"),
         ({"outline": SQUARE, "features": {"a": [1, 1]}, "version": 7}, r"version 7"),
@@ -110,7 +120,9 @@ def test_unreadable_files(tmp_path):
 def test_features_must_match_the_projects_points():
     t = WingTemplate("sq", SQUARE, {"a": [1, 1], "b": [2, 2], "c": [3, 3]}, path="w.json")
     assert match_feature_names(t, ["x", "c", "a", "b"], outline_names=["x"]) == [2, 3, 1]
-    with pytest.raises(InputError, match=r"w\.json: .*3 features and the project 2.*not in the project: c"):
+    with pytest.raises(
+        InputError, match=r"w\.json: .*3 features and the project 2.*not in the project: c"
+    ):
         match_feature_names(t, ["a", "b"])
     with pytest.raises(InputError, match=r"not in the template: d"):
         match_feature_names(t, ["a", "b", "c", "d"])
@@ -128,32 +140,48 @@ def test_template_from_image_clicks_scale_and_axis():
     mm = np.array([[0, 0], [40, 0], [40, 10], [0, 10]], float)
     bar = np.array([[50.0, 900.0], [50.0 + 5 * ppm, 900.0]])  # a 5 mm bar
     t = template_from_image_clicks(
-        outline_px=to_px(mm), features_px={"f1": to_px(np.array([10.0, 4.0]))},
-        scale_bar_px=bar, scale_bar_mm=5.0, root_px=to_px(np.zeros(2)),
-        tip_px=to_px(np.array([40.0, 0.0])), veins_px={"v": to_px(np.array([[1.0, 1], [30, 2]]))},
-        image="wing.png")  # fmt: skip
+        outline_px=to_px(mm),
+        features_px={"f1": to_px(np.array([10.0, 4.0]))},
+        scale_bar_px=bar,
+        scale_bar_mm=5.0,
+        root_px=to_px(np.zeros(2)),
+        tip_px=to_px(np.array([40.0, 0.0])),
+        veins_px={"v": to_px(np.array([[1.0, 1], [30, 2]]))},
+        image="wing.png",
+    )
     np.testing.assert_allclose(t.outline, mm, atol=1e-9)
     np.testing.assert_allclose(t.features["f1"], [10, 4], atol=1e-9)
     np.testing.assert_allclose(t.veins["v"], [[1, 1], [30, 2]], atol=1e-9)
     assert abs(t.area - 400.0) < 1e-9
     m = template_from_image_clicks(
-        outline_px=to_px(mm), features_px={"f1": to_px(np.array([10.0, 4.0]))},
-        scale_bar_px=bar, scale_bar_mm=5.0, root_px=to_px(np.zeros(2)),
-        tip_px=to_px(np.array([40.0, 0.0])), mirror=True)  # fmt: skip
+        outline_px=to_px(mm),
+        features_px={"f1": to_px(np.array([10.0, 4.0]))},
+        scale_bar_px=bar,
+        scale_bar_mm=5.0,
+        root_px=to_px(np.zeros(2)),
+        tip_px=to_px(np.array([40.0, 0.0])),
+        mirror=True,
+    )
     np.testing.assert_allclose(m.features["f1"], [10, -4], atol=1e-9)
     # Halving the bar's stated length doubles every length.
-    h = template_from_image_clicks(outline_px=to_px(mm), features_px={"f1": to_px(np.array([10.0, 4.0]))},
-                                   scale_bar_px=bar, scale_bar_mm=10.0)  # fmt: skip
+    h = template_from_image_clicks(
+        outline_px=to_px(mm),
+        features_px={"f1": to_px(np.array([10.0, 4.0]))},
+        scale_bar_px=bar,
+        scale_bar_mm=10.0,
+    )
     assert abs(h.area - 4 * 400.0) < 1e-6
 
 
 def test_image_clicks_without_a_scale_are_refused():
     kw = dict(outline_px=SQUARE, features_px={"a": [1, 1]})
     with pytest.raises(InputError, match=r"scan\.png: no scale"):
-        template_from_image_clicks(**kw, scale_bar_px=[[0, 0], [10, 0]], scale_bar_mm=None,
-                                   image="scan.png")  # fmt: skip
+        template_from_image_clicks(
+            **kw, scale_bar_px=[[0, 0], [10, 0]], scale_bar_mm=None, image="scan.png"
+        )
     with pytest.raises(InputError, match="both of its ends"):
         template_from_image_clicks(**kw, scale_bar_px=[[0, 0]], scale_bar_mm=1.0)
     with pytest.raises(InputError, match="root and the tip"):
-        template_from_image_clicks(**kw, scale_bar_px=[[0, 0], [10, 0]], scale_bar_mm=1.0,
-                                   root_px=[0, 0])  # fmt: skip
+        template_from_image_clicks(
+            **kw, scale_bar_px=[[0, 0], [10, 0]], scale_bar_mm=1.0, root_px=[0, 0]
+        )

@@ -26,15 +26,22 @@ def project(tmp_path_factory):
     ow = scene.outline_wing(800)
     Xo = scene.wing_surface(frames[:, None], ow[::100, 0], ow[::100, 1])
     names = list(scene.marker_names) + ["tip"]
-    points = [PointDef(n, "hindwing") for n in names] + [PointDef(f"edge{i}", "outline")
-                                                        for i in range(8)]  # fmt: skip
+    points = [PointDef(n, "hindwing") for n in names] + [
+        PointDef(f"edge{i}", "outline") for i in range(8)
+    ]
     s = Session.from_rig(rig, N_FRAMES, points=points)
     allX = np.concatenate([X, Xo], 1)  # (F, 39, 3)
     uv = rig.project(allX) + rng.normal(0, 0.3, (rig.n_cameras, *allX.shape[:2], 2))
-    c, f, p = np.meshgrid(np.arange(rig.n_cameras), np.arange(N_FRAMES), np.arange(len(points)),
-                          indexing="ij")  # fmt: skip
-    s.set_many([points[i].name for i in p.ravel()], c.ravel(), f.ravel(),
-               uv.reshape(-1, 2), provenance="manual")  # fmt: skip
+    c, f, p = np.meshgrid(
+        np.arange(rig.n_cameras), np.arange(N_FRAMES), np.arange(len(points)), indexing="ij"
+    )
+    s.set_many(
+        [points[i].name for i in p.ravel()],
+        c.ravel(),
+        f.ravel(),
+        uv.reshape(-1, 2),
+        provenance="manual",
+    )
     path = tmp_path_factory.mktemp("proj") / "wing.wdproj"
     save_project(s, path)
     return path, scene
@@ -43,8 +50,20 @@ def project(tmp_path_factory):
 def test_fit_template_command(project, tmp_path, capsys):
     path, scene = project
     out = tmp_path / "fit.npz"
-    rc = main(["fit-template", str(path), "--template", str(example_template_path()),
-               "--outline-group", "outline", "--meshes", "-q", "-o", str(out)])  # fmt: skip
+    rc = main(
+        [
+            "fit-template",
+            str(path),
+            "--template",
+            str(example_template_path()),
+            "--outline-group",
+            "outline",
+            "--meshes",
+            "-q",
+            "-o",
+            str(out),
+        ]
+    )
     assert rc == 0
     text = capsys.readouterr().out
     assert "fitted 6 of 6 frames (31 features, 8 outline points)" in text
@@ -65,13 +84,43 @@ def test_fit_template_command_bad_input(project, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "locust_hindwing.json" in err and "not in the template: edge0" in err
     assert len(err.strip().splitlines()) == 1
-    assert main(["fit-template", str(path), "--template", str(example_template_path("hoverfly_wing")),
-                 "--outline-group", "outline", "-o", out]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "fit-template",
+                str(path),
+                "--template",
+                str(example_template_path("hoverfly_wing")),
+                "--outline-group",
+                "outline",
+                "-o",
+                out,
+            ]
+        )
+        == 2
+    )
     assert "not in the project: humeral" in capsys.readouterr().err
-    assert main(["fit-template", str(path), "--template", tpl, "--outline-group", "nope",
-                 "-o", out]) == 2  # fmt: skip
+    assert (
+        main(["fit-template", str(path), "--template", tpl, "--outline-group", "nope", "-o", out])
+        == 2
+    )
     assert "group 'nope'" in capsys.readouterr().err
-    assert main(["fit-template", str(path), "--template", tpl, "--outline-group", "outline",
-                 "--frames", "9:12", "-o", out]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "fit-template",
+                str(path),
+                "--template",
+                tpl,
+                "--outline-group",
+                "outline",
+                "--frames",
+                "9:12",
+                "-o",
+                out,
+            ]
+        )
+        == 2
+    )
     assert "selects no frame" in capsys.readouterr().err
     assert not (tmp_path / "x.npz").exists()

@@ -17,8 +17,11 @@ from wingdigitizer.gui.template_dialog import (  # noqa: E402
 )
 from wingdigitizer.synthetic.wing import WingScene  # noqa: E402
 
-pytestmark = [pytest.mark.gui, pytest.mark.qt_log_level_fail("WARNING"),
-              pytest.mark.qt_log_ignore("propagateSizeHints")]  # offscreen platform, on show()
+pytestmark = [
+    pytest.mark.gui,
+    pytest.mark.qt_log_level_fail("WARNING"),
+    pytest.mark.qt_log_ignore("propagateSizeHints"),
+]  # offscreen platform, on show()
 
 PPM = 12.0  # px per mm of the synthetic scan
 ORIGIN = np.array([60.0, 80.0])  # pixel of the wing root (s = c = 0)
@@ -86,11 +89,13 @@ def test_dialog_makes_the_template(qtbot, tmp_path):
     # (view coordinates = pixels); a middle click adds nothing.
     dlg.set_mode("outline")
     n = len(dlg.clicks.outline)
-    qtbot.mouseClick(dlg.plot.viewport(), QtCore.Qt.MouseButton.MiddleButton,
-                     pos=_widget_pos(dlg, 300.0, 200.0))  # fmt: skip
+    qtbot.mouseClick(
+        dlg.plot.viewport(), QtCore.Qt.MouseButton.MiddleButton, pos=_widget_pos(dlg, 300.0, 200.0)
+    )
     assert len(dlg.clicks.outline) == n
-    qtbot.mouseClick(dlg.plot.viewport(), QtCore.Qt.MouseButton.LeftButton,
-                     pos=_widget_pos(dlg, 300.0, 200.0))  # fmt: skip
+    qtbot.mouseClick(
+        dlg.plot.viewport(), QtCore.Qt.MouseButton.LeftButton, pos=_widget_pos(dlg, 300.0, 200.0)
+    )
     assert len(dlg.clicks.outline) == n + 1
     # a widget pixel is ~0.7 image px here (the 700 px image in a ~500 px wide view)
     assert np.hypot(*(np.array(dlg.clicks.outline[-1]) - [300, 200])) < 1.0

@@ -41,8 +41,10 @@ def _truth_points(scene, frames, rng, n_outline=10):
     Xf = np.concatenate([X, scene.tip(frames)[:, None]], 1)
     ow = scene.outline_wing(1000)
     # Arbitrary points along the edge: evenly spaced in arc length, a new offset each frame.
-    sel = (np.arange(n_outline)[None] * (1000 // n_outline)
-           + rng.integers(0, 1000 // n_outline, (len(frames), 1))) % 1000  # fmt: skip
+    sel = (
+        np.arange(n_outline)[None] * (1000 // n_outline)
+        + rng.integers(0, 1000 // n_outline, (len(frames), 1))
+    ) % 1000
     Xo = scene.wing_surface(frames[:, None], ow[sel][..., 0], ow[sel][..., 1])
     return Xf, Xo
 
@@ -66,8 +68,11 @@ def _distance_to_surface(scene, frame, P, s, c, iterations=8):
         det = a11 * a22 - a12**2
         s = np.clip(s + np.clip((a22 * b1 - a12 * b2) / det, -2, 2), 0.0, scene.span - 1e-3)
         # Stay on the planform: the camber arc is not defined beyond the edges.
-        c = np.clip(c + np.clip((a11 * b2 - a12 * b1) / det, -2, 2), scene.leading_edge(s),
-                    scene.trailing_edge(s))  # fmt: skip
+        c = np.clip(
+            c + np.clip((a11 * b2 - a12 * b1) / det, -2, 2),
+            scene.leading_edge(s),
+            scene.trailing_edge(s),
+        )
     return np.linalg.norm(P - scene.wing_surface(frame, s, c), axis=-1)
 
 
@@ -105,8 +110,12 @@ def test_mesh_lies_on_the_true_surface(locust_fit):
     assert meshes.shape == (len(frames), 100, 100, 3)
     idx = np.linspace(0, 99, 21).round().astype(int)
     xy = fit.model.mesh_xy((100, 100))[np.ix_(idx, idx)]
-    d = np.array([_distance_to_surface(scene, f, meshes[i][np.ix_(idx, idx)], xy[..., 0], xy[..., 1])
-                  for i, f in enumerate(frames)])  # fmt: skip
+    d = np.array(
+        [
+            _distance_to_surface(scene, f, meshes[i][np.ix_(idx, idx)], xy[..., 0], xy[..., 1])
+            for i, f in enumerate(frames)
+        ]
+    )
     rms = float(np.sqrt(np.mean(d**2)))
     rms_off_root = float(np.sqrt(np.mean(d[:, 1:] ** 2)))
     # The issue's tolerance, within 2 x the points' 3D error (RMS over the mesh nodes), holds
@@ -127,16 +136,25 @@ def test_mesh_within_2x_with_the_hinge_among_the_12_features():
     feats = [n for n in FEATURES if n != "m26"] + ["root"]
     assert len(feats) == 12
     Xm, Xo = _truth_points(scene, frames, rng)
-    Xf = np.concatenate([Xm[:, [FEATURES.index(n) for n in feats[:-1]]],
-                         np.broadcast_to(np.asarray(scene.hinge), (len(frames), 1, 3))], 1)
+    Xf = np.concatenate(
+        [
+            Xm[:, [FEATURES.index(n) for n in feats[:-1]]],
+            np.broadcast_to(np.asarray(scene.hinge), (len(frames), 1, 3)),
+        ],
+        1,
+    )
     Yf, Yo = _noisy(rig, Xf, rng), _noisy(rig, Xo, rng)
     fit = fit_template_sequence(template_from_wing_scene(scene, features=feats), Yf, Yo)
     err3d = float(np.sqrt(np.mean(np.sum((Yf - Xf) ** 2, -1))))
     idx = np.linspace(0, 99, 21).round().astype(int)
     xy = fit.model.mesh_xy((100, 100))[np.ix_(idx, idx)]
     meshes = fit.meshes((100, 100))
-    d = np.array([_distance_to_surface(scene, f, meshes[i][np.ix_(idx, idx)], xy[..., 0], xy[..., 1])
-                  for i, f in enumerate(frames)])  # fmt: skip
+    d = np.array(
+        [
+            _distance_to_surface(scene, f, meshes[i][np.ix_(idx, idx)], xy[..., 0], xy[..., 1])
+            for i, f in enumerate(frames)
+        ]
+    )
     rms = float(np.sqrt(np.mean(d**2)))
     assert rms < 2 * err3d  # whole mesh, root edge included: measured 1.85 x (0.068 mm)
     assert np.abs(fit.area_deviation).max() < 1e-3  # measured 3.0e-5
@@ -229,8 +247,14 @@ def test_hoverfly_like_template_fits_a_small_wing():
     from wingdigitizer.synthetic import hoverfly_rig
 
     t = load_template(example_template_path("hoverfly_wing"))
-    scene = WingScene(span=10.0, root_chord=3.6, root_narrowing=0.55, leading_edge_offset=0.25,
-                      tip_chord_offset=1.0, hinge=(0.0, -1.0, 0.0))  # fmt: skip
+    scene = WingScene(
+        span=10.0,
+        root_chord=3.6,
+        root_narrowing=0.55,
+        leading_edge_offset=0.25,
+        tip_chord_offset=1.0,
+        hinge=(0.0, -1.0, 0.0),
+    )
     frames = np.arange(0.0, 50.0, 5.0)
     rng = np.random.default_rng(11)
     f_xy = t.feature_xy
@@ -273,5 +297,3 @@ def test_bad_input_progress_and_cancel():
         fit_template_sequence(template, Xf, Xo, cancel=lambda: True)
     with pytest.raises(InputError, match="at least 3"):
         TemplateModel(template).fit(Xg[1], Xo[1])
-
-

@@ -169,7 +169,7 @@ def ref_run(beats3):
 def test_reference_accuracy(beats3, ref_run):
     s, rep = ref_run
     mask = np.ones(beats3.n_frames, bool)
-    mask[REF[0]:REF[1]] = False
+    mask[REF[0] : REF[1]] = False
     e, placed, wrong, flagged = errors(beats3, s, mask)
     assert len(e) > 4000  # 5172 truth-visible observations in the two other beats
     assert np.mean(e <= 1.0) >= 0.95  # measured 0.980
@@ -180,7 +180,7 @@ def test_reference_accuracy(beats3, ref_run):
     assert rep.flagged == (placed & flagged).sum()  # measured 217 flagged (4.0%)
     assert np.all(np.asarray(s.provenance)[:, :, :30][placed] == Provenance.TRACKED)
     # the reference beat and the tip are untouched (manual)
-    assert np.all(np.isin(np.asarray(s.provenance)[:, REF[0]:REF[1]], [0, Provenance.MANUAL]))
+    assert np.all(np.isin(np.asarray(s.provenance)[:, REF[0] : REF[1]], [0, Provenance.MANUAL]))
 
 
 def test_reference_flags_join_outlier_queue_and_undo(beats3, ref_run):
@@ -219,8 +219,15 @@ def test_reference_ncc_under_flicker(beats3):
     for arr in frames:
         arr[: REF[0]] = np.clip(arr[: REF[0]] * 0.75 + 25, 0, 255).astype(np.uint8)
     s = new_session(beats3, range(*REF))
-    track_reference(s, ArrayFrames(frames), reference=REF, guide="tip", points=MARKERS,
-                    targets=(0, 15), method="ncc")  # fmt: skip
+    track_reference(
+        s,
+        ArrayFrames(frames),
+        reference=REF,
+        guide="tip",
+        points=MARKERS,
+        targets=(0, 15),
+        method="ncc",
+    )
     mask = np.zeros(beats3.n_frames, bool)
     mask[:15] = True
     e, placed, wrong, flagged = errors(beats3, s, mask)
@@ -237,12 +244,12 @@ def test_reference_keeps_manual_unless_asked(beats3):
     s.set_many(p, c, f, tr["markers_uv"][c, f, p] + 2.0, provenance="manual")
     s.accept(3, 0, 6) if np.isfinite(s.xy[0, 6, 3]).all() else None
     kept = np.asarray(s.xy)[c, f, p].copy()
-    rep = track_reference(s, beats3, reference=REF, guide="tip", points=MARKERS[:3],
-                          targets=(5, 6))  # fmt: skip
+    rep = track_reference(s, beats3, reference=REF, guide="tip", points=MARKERS[:3], targets=(5, 6))
     assert np.array_equal(np.asarray(s.xy)[c, f, p], kept)
     assert rep.kept == len(c)
-    rep = track_reference(s, beats3, reference=REF, guide="tip", points=MARKERS[:3],
-                          targets=(5, 6), overwrite=True)  # fmt: skip
+    rep = track_reference(
+        s, beats3, reference=REF, guide="tip", points=MARKERS[:3], targets=(5, 6), overwrite=True
+    )
     assert np.linalg.norm(np.asarray(s.xy)[c, f, p] - tr["markers_uv"][c, f, p], axis=1).max() < 1
 
 
@@ -250,8 +257,9 @@ def test_reference_bad_input(beats3):
     s = new_session(beats3, range(*REF), tip_frames=[f for f in range(90) if not 10 <= f < 13])
     # a point the reference lacks, and a guide missing in some target frames
     s.add_point("vein_x")
-    rep = track_reference(s, beats3, reference=REF, guide="tip", points=[*MARKERS[:2], "vein_x"],
-                          targets=(8, 16))  # fmt: skip
+    rep = track_reference(
+        s, beats3, reference=REF, guide="tip", points=[*MARKERS[:2], "vein_x"], targets=(8, 16)
+    )
     assert rep.lacking_points == ["vein_x"]
     assert rep.missing_guide_frames == [10, 11, 12]
     assert any("vein_x" in w for w in rep.warnings) and any("10-12" in w for w in rep.warnings)
@@ -266,8 +274,9 @@ def test_reference_bad_input(beats3):
         open_session_frames(s)  # this session has no sources
     # a search radius larger than the image: still works, nothing lost
     n0 = s.n_observations()
-    track_reference(s, beats3, reference=REF, guide="tip", points=MARKERS[:2], targets=(0, 1),
-                    search_px=5000)  # fmt: skip
+    track_reference(
+        s, beats3, reference=REF, guide="tip", points=MARKERS[:2], targets=(0, 1), search_px=5000
+    )
     assert s.n_observations() >= n0
 
 
@@ -277,8 +286,7 @@ def test_reference_2d_without_calibration(beats3):
     snap = s0.snapshot()
     c, f, p = np.nonzero(np.isfinite(snap.xy).all(-1))
     s.set_many(p, c, f, snap.xy[c, f, p], provenance="manual")
-    rep = track_reference(s, beats3, reference=REF, guide="tip", points=MARKERS,
-                          targets=(62, 75))  # fmt: skip
+    rep = track_reference(s, beats3, reference=REF, guide="tip", points=MARKERS, targets=(62, 75))
     assert any("no calibration" in w for w in rep.warnings)
     mask = np.zeros(beats3.n_frames, bool)
     mask[62:75] = True
@@ -337,8 +345,9 @@ def test_predictive_backward_and_occlusion(beat60):
         u, v = tr["markers_uv"][0, f, j]
         frames[0][f][(xx - u) ** 2 + (yy - v) ** 2 < 6**2] = 30
     s = new_session(beat60, [45])
-    rep = track_predictive(s, ArrayFrames(frames), points=[MARKERS[j]], frame_range=(20, 46),
-                           direction=-1)  # fmt: skip
+    rep = track_predictive(
+        s, ArrayFrames(frames), points=[MARKERS[j]], frame_range=(20, 46), direction=-1
+    )
     xy = np.asarray(s.xy)[:, :, j]
     placed_hidden = np.isfinite(xy[0, 30:36]).all(-1)
     assert not placed_hidden.any()  # measured: none placed in the 6 hidden frames (with
@@ -372,8 +381,9 @@ def test_apply_later_and_flags_saved_in_the_project(beats3, tmp_path):
 
     s = new_session(beats3, range(*REF))
     n0 = s.n_observations()
-    rep = track_reference(s, beats3, reference=REF, guide="tip", points=MARKERS,
-                          targets=(0, 10), apply=False)  # fmt: skip
+    rep = track_reference(
+        s, beats3, reference=REF, guide="tip", points=MARKERS, targets=(0, 10), apply=False
+    )
     assert s.n_observations() == n0 and rep.placed > 0 and rep.label.startswith("Track")
     apply_report(s, rep)
     assert s.n_observations() == n0 + rep.placed and s.undo_label == rep.label
@@ -397,8 +407,15 @@ def test_matching_threads_are_niced(beats3):
 
     base = os.getpriority(os.PRIO_PROCESS, 0)
     s = new_session(beats3, range(*REF))
-    rep = track_reference(s, Frames(), reference=REF, guide="tip", points=MARKERS[:5],
-                          targets=(0, 10), options=TrackOptions(workers=1, thread_nice=5))
+    rep = track_reference(
+        s,
+        Frames(),
+        reference=REF,
+        guide="tip",
+        points=MARKERS[:5],
+        targets=(0, 10),
+        options=TrackOptions(workers=1, thread_nice=5),
+    )
     assert rep.placed > 0
     assert {nice for _, nice in seen} == {min(19, base + 5)}  # every frame read while niced
     assert threading.get_native_id() not in {tid for tid, _ in seen}

@@ -56,8 +56,12 @@ def test_batch_workflow(files, capsys):
     assert s.point_names == (*MARKERS, "tip")
     n0 = s.n_observations()
 
-    assert main(["track", str(proj), "--reference", "0:30", "--guide", "tip",
-                 "--frames", "30:42", "-q"]) == 0  # fmt: skip
+    assert (
+        main(
+            ["track", str(proj), "--reference", "0:30", "--guide", "tip", "--frames", "30:42", "-q"]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "observations placed" in out and "review queue" in out
     s = load_project(proj)
@@ -86,9 +90,26 @@ def test_track_command_start_to_exit(files, tmp_path):
     assert main(["import-points", str(proj), str(root / "clicks_xypts.csv")]) == 0
     out = tmp_path / "tracked.wdproj"
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
-    r = subprocess.run([sys.executable, "-m", "wingdigitizer", "track", str(proj), "--predictive",
-                        "--frames", "28:36", "--points", "m01,m02,m03", "-o", str(out)],
-                       capture_output=True, text=True, env=env, timeout=300)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "wingdigitizer",
+            "track",
+            str(proj),
+            "--predictive",
+            "--frames",
+            "28:36",
+            "--points",
+            "m01,m02,m03",
+            "-o",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     assert "observations placed" in r.stdout
     s = load_project(out)
@@ -99,8 +120,20 @@ def test_bad_input(files, tmp_path, capsys):
     seq, root, cams, calib = files
     proj = tmp_path / "p.wdproj"
     # camera names that are not the calibration's
-    assert main(["new-project", "--calibration", str(calib), "--camera", f"x={cams[0]}",
-                 "-o", str(proj)]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "new-project",
+                "--calibration",
+                str(calib),
+                "--camera",
+                f"x={cams[0]}",
+                "-o",
+                str(proj),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "cam1, cam2, cam3, cam4" in err
     assert main(["new-project", "--camera", "bad", "-o", str(proj)]) == 2

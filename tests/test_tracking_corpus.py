@@ -22,13 +22,15 @@ FRAMES = 70  # the reference beat and 20 frames of the next
 def _reference_run(name, **session_kw):
     seq = corpus_sequence(name, frames=FRAMES)
     s = corpus.make_session(seq, **session_kw)
-    rep = track_reference(s, ArrayFrames(seq.frames), reference=seq.reference, guide="tip",
-                          points=seq.point_names)  # fmt: skip
+    rep = track_reference(
+        s, ArrayFrames(seq.frames), reference=seq.reference, guide="tip", points=seq.point_names
+    )
     N = len(seq.point_names)
     fm = np.zeros(seq.n_frames, bool)
-    fm[seq.reference[1]:] = True
-    res = corpus.truth_errors(seq, np.asarray(s.xy)[:, :, :N], fm,
-                              np.asarray(s.review)[:, :, :N] == Review.FLAGGED)  # fmt: skip
+    fm[seq.reference[1] :] = True
+    res = corpus.truth_errors(
+        seq, np.asarray(s.xy)[:, :, :N], fm, np.asarray(s.review)[:, :, :N] == Review.FLAGGED
+    )
     return seq, s, rep, res
 
 
@@ -55,8 +57,14 @@ def test_every_flag_says_why(hoverfly_run):
     assert fl.any()
     assert all(r for r, f in zip(rep.reasons, fl, strict=True) if f)
     assert not any(r for r, f in zip(rep.reasons, fl, strict=True) if not f)
-    known = ("RPE", "from where the other cameras", "poor match", "ambiguous",
-             "from the prediction", "edge-on")
+    known = (
+        "RPE",
+        "from where the other cameras",
+        "poor match",
+        "ambiguous",
+        "from the prediction",
+        "edge-on",
+    )
     assert all(any(k in r for k in known) for r in rep.reasons if r)
 
 
@@ -79,8 +87,9 @@ def test_predictive_through_a_corpus_beat():
     N = len(seq.point_names)
     fm = np.ones(40, bool)
     fm[0] = False
-    res = corpus.truth_errors(seq, np.asarray(s.xy)[:, :, :N], fm,
-                              np.asarray(s.review)[:, :, :N] == Review.FLAGGED)  # fmt: skip
+    res = corpus.truth_errors(
+        seq, np.asarray(s.xy)[:, :, :N], fm, np.asarray(s.review)[:, :, :N] == Review.FLAGGED
+    )
     assert res["recall_1px"] >= 0.9  # measured 0.924
     assert res["median_px"] <= 0.2  # measured 0.036 px
     assert res["unflagged_wrong_frac"] <= 0.06  # measured 0.036 (goal 0.005: not met)

@@ -65,8 +65,7 @@ def test_a_cancel_reaches_the_worker_and_keeps_what_was_done(session, worker):
         return len(calls) > 3
 
     with pytest.raises(TrackingCancelled) as info:
-        worker.run("predictive", session, points=MARKERS[:4], frame_range=(29, N),
-                   cancel=cancel)  # fmt: skip
+        worker.run("predictive", session, points=MARKERS[:4], frame_range=(29, N), cancel=cancel)
     rep = info.value.report
     assert rep.cancelled and rep.placed < 4 * 4 * (N - 30)
     # the worker serves the next run as usual

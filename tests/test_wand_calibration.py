@@ -23,8 +23,13 @@ from wingdigitizer.io.calibration import load_calibration
 from wingdigitizer.io.dltdv import write_xypts
 from wingdigitizer.synthetic.wand_scenes import wand_rig, wand_scene
 
-FLYDRA = Path(__file__).resolve().parents[1].parent / "shared" / "realdata" / \
-    "flydra_5cam_calibration" / "sample_calibration"  # fmt: skip
+FLYDRA = (
+    Path(__file__).resolve().parents[1].parent
+    / "shared"
+    / "realdata"
+    / "flydra_5cam_calibration"
+    / "sample_calibration"
+)
 
 
 def _in_cam1_frame(rig: CameraRig) -> tuple[CameraRig, np.ndarray]:
@@ -71,7 +76,7 @@ def test_wand_accuracy_against_truth(scene, wand_result):
     # Held-out 3D error with the calibrated cameras vs with the true ones. The calibrated
     # rig is put into the truth's frame by the rigid transform fitted on the calibration
     # frames only (what axis points do for a user); scale is the wand's, not fitted.
-    ends_t = (scene.ends @ T[:3, :3].T + T[:3, 3])
+    ends_t = scene.ends @ T[:3, :3].T + T[:3, 3]
     rig_c = CameraRig(res.bundle.cameras)
     Xcal, _ = rig_c.triangulate(scene.uv[:, calib].reshape(4, -1, 2))
     align, _ = _similarity(Xcal, ends_t[calib].reshape(-1, 3), scale=False)
@@ -127,10 +132,16 @@ def test_self_calibration_up_to_similarity(scene):
     # (camera 1 and one coordinate of camera 2) differs from the similarity's, so this is
     # a check of size, not a strict test of the covariance.
     for k in range(1, 4):
-        d = align(res.bundle.cameras[k].perspective_centre[None])[0] - \
-            truth.cameras[k].perspective_centre  # fmt: skip
+        d = (
+            align(res.bundle.cameras[k].perspective_centre[None])[0]
+            - truth.cameras[k].perspective_centre
+        )
         se = s * np.sqrt(np.diag(res.bundle.centre_covariance(k)))
-        assert np.linalg.norm(d) < 3.0 * np.linalg.norm(se), (k, d, se)  # measured 0.61-0.98 mm vs se 2.2-2.4 mm
+        assert np.linalg.norm(d) < 3.0 * np.linalg.norm(se), (
+            k,
+            d,
+            se,
+        )  # measured 0.61-0.98 mm vs se 2.2-2.4 mm
 
 
 def test_schur_covariance_matches_dense():
@@ -144,8 +155,12 @@ def test_schur_covariance_matches_dense():
     res = sparse_bundle_adjust(pr, cams, sc.background, sc.ends)
     from wingdigitizer.calibration.sparse_bundle import _State
 
-    s = _State(np.stack([c.params for c in res.cameras]), res.points, res.wand_ends[:, 0],
-               (res.wand_ends[:, 1] - res.wand_ends[:, 0]) / sc.wand_length)  # fmt: skip
+    s = _State(
+        np.stack([c.params for c in res.cameras]),
+        res.points,
+        res.wand_ends[:, 0],
+        (res.wand_ends[:, 1] - res.wand_ends[:, 0]) / sc.wand_length,
+    )
     U, gc, groups, _, _ = pr.normal_equations(s, "linear", 1.0)
     nc, P = gc.shape
     nf = nc * P
@@ -153,7 +168,7 @@ def test_schur_covariance_matches_dense():
     N = nf + sum(sizes)
     A = np.zeros((N, N))
     for k in range(nc):
-        A[k * P:(k + 1) * P, k * P:(k + 1) * P] = U[k]
+        A[k * P : (k + 1) * P, k * P : (k + 1) * P] = U[k]
     off = nf
     for V, _, Wd in groups:
         nb, b = V.shape[:2]
@@ -180,10 +195,29 @@ def test_cli_wand_lower_left_and_metres(tmp_path, capsys):
     write_xypts(bg, sc.bg_uv[:, None], origin="lower-left", image_heights=heights)
     out = tmp_path / "calib.json"
     sizes = sum((["--image-size", "1280x1024"] for _ in range(4)), [])
-    code = main(["calibrate", "--distortion", "none", "--wand", str(wand), "--wand-length",
-                 "0.2", "--units", "m",
-                 "--background", str(bg), "--origin", "lower-left", *sizes, "-o", str(out),
-                 "-q", "--focal", "1400"])  # fmt: skip
+    code = main(
+        [
+            "calibrate",
+            "--distortion",
+            "none",
+            "--wand",
+            str(wand),
+            "--wand-length",
+            "0.2",
+            "--units",
+            "m",
+            "--background",
+            str(bg),
+            "--origin",
+            "lower-left",
+            *sizes,
+            "-o",
+            str(out),
+            "-q",
+            "--focal",
+            "1400",
+        ]
+    )
     assert code == 0
     text = capsys.readouterr().out
     assert "wand length: given 200 mm" in text
@@ -199,9 +233,26 @@ def test_cli_wand_lower_left_and_metres(tmp_path, capsys):
     # Read with the wrong origin, the y axis flips: the world comes out mirrored
     # (camera 2 on the other side of camera 1's x-z plane).
     out2 = tmp_path / "calib2.json"
-    assert main(["calibrate", "--distortion", "none", "--wand", str(wand), "--wand-length", "200",
-                 *sizes, "-o",
-                 str(out2), "-q", "--focal", "1400"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "calibrate",
+                "--distortion",
+                "none",
+                "--wand",
+                str(wand),
+                "--wand-length",
+                "200",
+                *sizes,
+                "-o",
+                str(out2),
+                "-q",
+                "--focal",
+                "1400",
+            ]
+        )
+        == 0
+    )
     y_right = rig.cameras[1].perspective_centre[1]
     y_wrong = load_calibration(out2).cameras[1].perspective_centre[1]
     assert np.sign(y_right) == -np.sign(y_wrong)
@@ -212,15 +263,30 @@ def test_cli_wand_bad_input(tmp_path, capsys):
     f = tmp_path / "three_xypts.csv"
     write_xypts(f, np.concatenate([sc.uv, sc.uv[:, :, :1]], axis=2))
     sizes = sum((["--image-size", "1280x1024"] for _ in range(4)), [])
-    assert main(["calibrate", "--wand", str(f), "--wand-length", "200", *sizes, "-o",
-                 str(tmp_path / "c.json")]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "calibrate",
+                "--wand",
+                str(f),
+                "--wand-length",
+                "200",
+                *sizes,
+                "-o",
+                str(tmp_path / "c.json"),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "must have 2 points" in err[0] and str(f) in err[0]
     assert main(["calibrate", "--wand", str(f), *sizes[:2], "-o", str(tmp_path / "c.json")]) == 2
 
 
-@pytest.mark.skipif(not FLYDRA.is_dir(), reason="../shared/realdata/flydra_5cam_calibration "
-                    "is not beside this checkout")  # fmt: skip
+@pytest.mark.skipif(
+    not FLYDRA.is_dir(),
+    reason="../shared/realdata/flydra_5cam_calibration is not beside this checkout",
+)
 def test_self_calibration_flydra_real_leds():
     """Flydra's 5-camera arena: LED points of unknown 3D, its own calibration to compare."""
     rows = [np.loadtxt(FLYDRA / f"cam{k + 1}.points4cal.dat") for k in range(5)]
@@ -231,8 +297,12 @@ def test_self_calibration_flydra_real_leds():
         for row in r:
             uv[k, index[tuple(np.round(row[:3], 3))]] = row[4:6]
     C = np.loadtxt(FLYDRA / "Cst.dat")
-    res = self_calibrate(uv, [(656, 491)] * 5, camera_distance=(0, 1, np.linalg.norm(C[0] - C[1])),
-                         distortion="radial")  # fmt: skip
+    res = self_calibrate(
+        uv,
+        [(656, 491)] * 5,
+        camera_distance=(0, 1, np.linalg.norm(C[0] - C[1])),
+        distortion="radial",
+    )
     ours = res.report["rpe"]["per_camera_rms_px"]
     # A fifth of the LED points held out: their RPE with the final cameras is near the
     # calibration's (measured 0.180 px RMS against 0.147 px).
@@ -261,13 +331,17 @@ def test_gross_digitizing_errors_are_rejected(scene, wand_result):
     uv = scene.uv.copy()
     bad = rng.random(uv.shape[:3]) < 0.02
     uv[bad] += rng.normal(scale=30.0, size=(int(bad.sum()), 2))
-    res = calibrate_wand(uv, scene.wand_length, [c.image_size for c in scene.rig.cameras],
-                         focal=1400.0)  # fmt: skip
+    res = calibrate_wand(
+        uv, scene.wand_length, [c.image_size for c in scene.rig.cameras], focal=1400.0
+    )
     n_bad_calib = int(bad[:, np.setdiff1d(np.arange(300), _choose_holdout(300, None))].sum())
     # Each gross error rejected, and few good observations with them (measured 31 for 28).
     assert n_bad_calib <= res.report["rejected"]["n_observations"] <= n_bad_calib + 10
     for k in range(1, 4):
-        d = res.bundle.cameras[k].perspective_centre - wand_result.bundle.cameras[k].perspective_centre
+        d = (
+            res.bundle.cameras[k].perspective_centre
+            - wand_result.bundle.cameras[k].perspective_centre
+        )
         se = np.sqrt(np.diag(wand_result.bundle.centre_covariance(k)))
         assert np.linalg.norm(d) < 2.0 * np.linalg.norm(se)  # measured 0.01-0.42 mm vs 1.8-1.9
     # Held-out frames are screened the same way: their length error stays at the noise.
@@ -300,10 +374,15 @@ def test_axis_points_set_the_world_frame(scene):
     for a, b in zip(res.rig.cameras, truth.cameras, strict=True):
         assert np.linalg.norm(a.perspective_centre - b.perspective_centre) < 10.0
     # Swapping +x and +z turns the frame: camera 2's centre moves.
-    swapped = calibrate_wand(scene.uv, scene.wand_length, sizes, axis_uv=axis_uv[:, [0, 2, 1]],
-                             focal=1400.0)  # fmt: skip
-    assert np.linalg.norm(swapped.rig.cameras[1].perspective_centre -
-                          res.rig.cameras[1].perspective_centre) > 500.0  # fmt: skip
+    swapped = calibrate_wand(
+        scene.uv, scene.wand_length, sizes, axis_uv=axis_uv[:, [0, 2, 1]], focal=1400.0
+    )
+    assert (
+        np.linalg.norm(
+            swapped.rig.cameras[1].perspective_centre - res.rig.cameras[1].perspective_centre
+        )
+        > 500.0
+    )
 
 
 def test_cancel_and_progress(scene):
@@ -312,8 +391,13 @@ def test_cancel_and_progress(scene):
     seen = []
     sizes = [c.image_size for c in scene.rig.cameras]
     with pytest.raises(Cancelled):
-        calibrate_wand(scene.uv, scene.wand_length, sizes, progress=lambda f, m: seen.append(f),
-                       cancel=lambda: len(seen) > 3)  # fmt: skip
+        calibrate_wand(
+            scene.uv,
+            scene.wand_length,
+            sizes,
+            progress=lambda f, m: seen.append(f),
+            cancel=lambda: len(seen) > 3,
+        )
     assert seen and all(0.0 <= f <= 1.0 for f in seen)
 
 
@@ -321,21 +405,42 @@ def test_cli_self_calibration_with_camera_distance(tmp_path, capsys):
     sc = wand_scene(wand_rig(), n_frames=150, noise_px=0.3, seed=11)
     f = tmp_path / "led_xypts.csv"
     write_xypts(f, sc.uv.reshape(4, -1, 1, 2))  # one LED point, 300 frames
-    d12 = float(np.linalg.norm(sc.rig.cameras[0].perspective_centre -
-                               sc.rig.cameras[1].perspective_centre))  # fmt: skip
+    d12 = float(
+        np.linalg.norm(sc.rig.cameras[0].perspective_centre - sc.rig.cameras[1].perspective_centre)
+    )
     out = tmp_path / "c.json"
     sizes = sum((["--image-size", "1280x1024"] for _ in range(4)), [])
-    assert main(["calibrate", "--distortion", "none", "--self", str(f), "--camera-distance",
-                 f"1,2,{d12 / 1000}",
-                 "--units", "m", *sizes, "-o", str(out), "-q"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "calibrate",
+                "--distortion",
+                "none",
+                "--self",
+                str(f),
+                "--camera-distance",
+                f"1,2,{d12 / 1000}",
+                "--units",
+                "m",
+                *sizes,
+                "-o",
+                str(out),
+                "-q",
+            ]
+        )
+        == 0
+    )
     cap = capsys.readouterr()
     assert "self-calibration" in cap.out and "arbitrary" not in cap.err
     rig = load_calibration(out)
-    assert np.linalg.norm(rig.cameras[0].perspective_centre - rig.cameras[1].perspective_centre) \
-        == pytest.approx(d12, rel=1e-9)  # fmt: skip
+    assert np.linalg.norm(
+        rig.cameras[0].perspective_centre - rig.cameras[1].perspective_centre
+    ) == pytest.approx(d12, rel=1e-9)
     # Without a distance: a warning on stderr, and in the report.
-    assert main(["calibrate", "--distortion", "none", "--self", str(f), *sizes, "-o", str(out),
-                 "-q"]) == 0
+    assert (
+        main(["calibrate", "--distortion", "none", "--self", str(f), *sizes, "-o", str(out), "-q"])
+        == 0
+    )
     assert "arbitrary" in capsys.readouterr().err
     assert "arbitrary" in load_calibration(out).report["scale"]["warning"]
 
@@ -366,7 +471,9 @@ def test_six_cameras_each_seeing_part_of_the_volume():
     res = calibrate_wand(uv, 200.0, [c.image_size for c in rig.cameras])
     for k, (a, b) in enumerate(zip(res.bundle.cameras, rig.cameras, strict=True)):
         se_c = res.bundle.camera_std_errors(k)[0]
-        assert abs(a.principal_distance - b.principal_distance) < 3.0 * se_c  # measured <= 2.35 se (cam3)
+        assert (
+            abs(a.principal_distance - b.principal_distance) < 3.0 * se_c
+        )  # measured <= 2.35 se (cam3)
     assert abs(res.report["holdout"]["mean_error_percent"]) < 0.1  # measured +0.005%
 
 
@@ -375,8 +482,25 @@ def test_cli_one_image_size_for_all_cameras(tmp_path):
     f = tmp_path / "w_xypts.csv"
     write_xypts(f, sc.uv)
     out = tmp_path / "c.json"
-    assert main(["calibrate", "--wand", str(f), "--wand-length", "200", "--image-size",
-                 "1280x1024", "-o", str(out), "-q", "--focal", "1400"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "calibrate",
+                "--wand",
+                str(f),
+                "--wand-length",
+                "200",
+                "--image-size",
+                "1280x1024",
+                "-o",
+                str(out),
+                "-q",
+                "--focal",
+                "1400",
+            ]
+        )
+        == 0
+    )
     assert [c.image_size for c in load_calibration(out).cameras] == [(1280, 1024)] * 4
 
 
@@ -386,8 +510,16 @@ def test_axis_plane_sets_the_world_frame(scene):
 
     truth = scene.rig
     rng = np.random.default_rng(15)
-    plane = np.array([[0.0, 0.0, 0.0], [100.0, 0.0, 0.0], [30.0, 80.0, 0.0], [-60.0, 50.0, 0.0],
-                      [70.0, -45.0, 0.0], [-40.0, -70.0, 0.0]])  # fmt: skip
+    plane = np.array(
+        [
+            [0.0, 0.0, 0.0],
+            [100.0, 0.0, 0.0],
+            [30.0, 80.0, 0.0],
+            [-60.0, 50.0, 0.0],
+            [70.0, -45.0, 0.0],
+            [-40.0, -70.0, 0.0],
+        ]
+    )
     uv = truth.project(plane) + rng.normal(0.0, 0.3, (4, 6, 2))  # 0.3 px, as the wand's
     for n in (3, 6):
         T = _axis_frame(truth, uv[:, :n], "plane")
@@ -401,15 +533,19 @@ def test_axis_plane_sets_the_world_frame(scene):
     T = _axis_frame(truth, truth.project(flipped), "plane")
     assert np.allclose(T[:3, :3], np.diag([1.0, -1.0, -1.0]), atol=1e-6)
     with pytest.raises(Exception, match="one line"):
-        _axis_frame(truth, truth.project(np.array([[0.0, 0, 0], [100, 0, 0], [200, 0, 0]])),
-                    "plane")  # fmt: skip
+        _axis_frame(
+            truth, truth.project(np.array([[0.0, 0, 0], [100, 0, 0], [200, 0, 0]])), "plane"
+        )
     # Through the whole calibration: the world frame is the truth's, to the frame's own
     # precision (0.31 deg at 1.5 m is 8 mm; tolerance the 1 deg above at 1.5 m).
     sizes = [c.image_size for c in truth.cameras]
-    res = calibrate_wand(scene.uv, scene.wand_length, sizes, axis_uv=uv, axis_mode="plane",
-                         focal=1400.0)  # fmt: skip
-    d = [np.linalg.norm(a.perspective_centre - b.perspective_centre)
-         for a, b in zip(res.rig.cameras, truth.cameras, strict=True)]  # fmt: skip
+    res = calibrate_wand(
+        scene.uv, scene.wand_length, sizes, axis_uv=uv, axis_mode="plane", focal=1400.0
+    )
+    d = [
+        np.linalg.norm(a.perspective_centre - b.perspective_centre)
+        for a, b in zip(res.rig.cameras, truth.cameras, strict=True)
+    ]
     assert max(d) < 26.0, d  # measured 5.9-7.9 mm
     assert "plane" in res.report["world_frame"]
 

@@ -36,14 +36,18 @@ def _write_table(path, uv, names=NAMES, points=("tipA", "tipB"), extra=False):
         for f in range(uv.shape[1]):
             for p in range(uv.shape[2]):
                 if np.isfinite(uv[c, f, p]).all():
-                    rows.append([names[c], f, points[p], f"{uv[c, f, p, 0]:.4f}",
-                                 f"{uv[c, f, p, 1]:.4f}"])  # fmt: skip
+                    rows.append(
+                        [names[c], f, points[p], f"{uv[c, f, p, 0]:.4f}", f"{uv[c, f, p, 1]:.4f}"]
+                    )
     rng = np.random.default_rng(3)
     rows = [rows[i] for i in rng.permutation(len(rows))]
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["point", "frame", "camera", "x", "y", "flag"] if extra else
-                   ["camera", "frame", "point", "x", "y"])  # fmt: skip
+        w.writerow(
+            ["point", "frame", "camera", "x", "y", "flag"]
+            if extra
+            else ["camera", "frame", "point", "x", "y"]
+        )
         for r in rows:
             w.writerow([r[2], r[1], r[0], r[3], r[4], ""] if extra else r)
 
@@ -60,28 +64,74 @@ def _project(path, scene):
 
 def test_table_and_project_reach_the_same_calibration(tmp_path, scene):
     sizes = [c.image_size for c in scene.rig.cameras]
-    size_args = sum((["--image-size", f"{n}={w}x{h}"] for n, (w, h) in
-                     zip(NAMES, sizes, strict=True)), [])  # fmt: skip
+    size_args = sum(
+        (["--image-size", f"{n}={w}x{h}"] for n, (w, h) in zip(NAMES, sizes, strict=True)), []
+    )
     out = {}
     xy = tmp_path / "wand_xypts.csv"
     write_xypts(xy, scene.uv)
-    assert main(["calibrate", "--distortion", "none", "--wand", str(xy), "--wand-length", str(scene.wand_length),
-                 *sum((["--image-size", f"{w}x{h}"] for w, h in sizes), []),
-                 "-o", str(tmp_path / "x.json")]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "calibrate",
+                "--distortion",
+                "none",
+                "--wand",
+                str(xy),
+                "--wand-length",
+                str(scene.wand_length),
+                *sum((["--image-size", f"{w}x{h}"] for w, h in sizes), []),
+                "-o",
+                str(tmp_path / "x.json"),
+            ]
+        )
+        == 0
+    )
     out["xypts"] = json.loads((tmp_path / "x.json").read_text())
     table = tmp_path / "wand.csv"
     _write_table(table, scene.uv, extra=True)
     t = read_point_tracks(table)
     assert t.kind == "points table" and set(t.cameras) == set(NAMES)
-    assert main(["calibrate", "--distortion", "none", "--wand", str(table), "--wand-length", str(scene.wand_length),
-                 *size_args, "-o", str(tmp_path / "t.json")]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "calibrate",
+                "--distortion",
+                "none",
+                "--wand",
+                str(table),
+                "--wand-length",
+                str(scene.wand_length),
+                *size_args,
+                "-o",
+                str(tmp_path / "t.json"),
+            ]
+        )
+        == 0
+    )
     out["table"] = json.loads((tmp_path / "t.json").read_text())
     proj = tmp_path / "wand.wdproj"
     _project(proj, scene)
     # The project has no calibration and no videos: the sizes are given (by name, any order).
-    assert main(["calibrate", "--distortion", "none", "--wand", str(proj), "--wand-points", "wandA,wandB",
-                 "--wand-length", str(scene.wand_length), *size_args[::-1][::-1],
-                 "-o", str(tmp_path / "p.json")]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "calibrate",
+                "--distortion",
+                "none",
+                "--wand",
+                str(proj),
+                "--wand-points",
+                "wandA,wandB",
+                "--wand-length",
+                str(scene.wand_length),
+                *size_args[::-1][::-1],
+                "-o",
+                str(tmp_path / "p.json"),
+            ]
+        )
+        == 0
+    )
     out["project"] = json.loads((tmp_path / "p.json").read_text())
     cams = {k: {c["name"]: c for c in v["cameras"]} for k, v in out.items()}
     assert set(cams["table"]) == set(NAMES) == set(cams["project"])
@@ -92,12 +142,19 @@ def test_table_and_project_reach_the_same_calibration(tmp_path, scene):
     for k in ("table", "project"):
         for i, a in enumerate(NAMES):
             ref = cams["xypts"][f"cam{i + 1}"]
-            assert abs(cams[k][a]["principal_distance"] - ref["principal_distance"]) < 0.01  # 0.0003
+            assert (
+                abs(cams[k][a]["principal_distance"] - ref["principal_distance"]) < 0.01
+            )  # 0.0003
             for j, b in enumerate(NAMES):
-                d = np.linalg.norm(np.subtract(cams[k][a]["perspective_centre"],
-                                               cams[k][b]["perspective_centre"]))
-                d0 = np.linalg.norm(np.subtract(ref["perspective_centre"],
-                                                cams["xypts"][f"cam{j + 1}"]["perspective_centre"]))
+                d = np.linalg.norm(
+                    np.subtract(cams[k][a]["perspective_centre"], cams[k][b]["perspective_centre"])
+                )
+                d0 = np.linalg.norm(
+                    np.subtract(
+                        ref["perspective_centre"],
+                        cams["xypts"][f"cam{j + 1}"]["perspective_centre"],
+                    )
+                )
                 assert abs(d - d0) < 0.05, (k, a, b, d - d0)  # measured <= 0.0002 mm
 
 
@@ -105,9 +162,14 @@ def test_calibrate_wand_from_session_model_call(tmp_path, scene):
     s = _project(tmp_path / "w.wdproj", scene)
     sizes = [c.image_size for c in scene.rig.cameras]
     seen = []
-    res = calibrate_wand_from_session(s, ("wandA", "wandB"), scene.wand_length,
-                                      image_sizes=sizes, output=tmp_path / "c.json",
-                                      progress=lambda f, m: seen.append(f))  # fmt: skip
+    res = calibrate_wand_from_session(
+        s,
+        ("wandA", "wandB"),
+        scene.wand_length,
+        image_sizes=sizes,
+        output=tmp_path / "c.json",
+        progress=lambda f, m: seen.append(f),
+    )
     assert (tmp_path / "c.json").exists() and seen
     mean = res.report["wand"]["length_mean_mm"] if "wand" in res.report else None
     assert [c.name for c in res.rig.cameras] == list(NAMES)
@@ -152,8 +214,12 @@ def test_a_tables_cameras_are_in_the_natural_order_of_their_names(tmp_path):
     """Rows that start with cam10 or cam4 still give cam1, cam2, ..., cam10: camera 1 is the
     same camera as in a DLTdv8 file of the same rig (a new user's table began with cam4)."""
     path = tmp_path / "t.csv"
-    rows = [("cam10", 0, "a", 1.0, 2.0), ("cam4", 0, "a", 3.0, 4.0), ("cam2", 1, "b", 5.0, 6.0),
-            ("cam1", 0, "a", 7.0, 8.0)]  # fmt: skip
+    rows = [
+        ("cam10", 0, "a", 1.0, 2.0),
+        ("cam4", 0, "a", 3.0, 4.0),
+        ("cam2", 1, "b", 5.0, 6.0),
+        ("cam1", 0, "a", 7.0, 8.0),
+    ]
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["camera", "frame", "point", "x", "y"])
@@ -168,7 +234,22 @@ def test_a_tables_cameras_are_in_the_natural_order_of_their_names(tmp_path):
 def test_wand_points_must_be_two_names(tmp_path, capsys):
     t = tmp_path / "w.csv"
     t.write_text("camera,frame,point,x,y\ncam1,0,a,1,2\ncam2,0,a,3,4\n")
-    code = main(["calibrate", "--wand", str(t), "--wand-length", "100", "--wand-points",
-                 "a,b,c", "--image-size", "64x64", "-o", str(tmp_path / "c.json")])  # fmt: skip
+    code = main(
+        [
+            "calibrate",
+            "--wand",
+            str(t),
+            "--wand-length",
+            "100",
+            "--wand-points",
+            "a,b,c",
+            "--image-size",
+            "64x64",
+            "-o",
+            str(tmp_path / "c.json"),
+        ]
+    )
     assert code == 2
-    assert "--wand-points takes exactly two names (the wand's ends), got 3" in capsys.readouterr().err
+    assert (
+        "--wand-points takes exactly two names (the wand's ends), got 3" in capsys.readouterr().err
+    )

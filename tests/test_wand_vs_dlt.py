@@ -54,8 +54,7 @@ def test_troubled_sequence_has_the_troubles():
 @pytest.mark.slow
 def test_wand_calibration_is_as_good_as_easywands_dlt():
     sc = troubled_wand_sequence(wand_rig(), n_frames=240, seed=1)
-    res = calibrate_wand(sc.uv, 200.0, [c.image_size for c in sc.rig.cameras],
-                         distortion="auto")  # fmt: skip
+    res = calibrate_wand(sc.uv, 200.0, [c.image_size for c in sc.rig.cameras], distortion="auto")
     thr = res.report["rejected"]["threshold_px"]
     seen = np.isfinite(sc.uv).all(-1)
     usable = np.flatnonzero((seen.sum(0) >= 2).all(-1))

@@ -63,14 +63,16 @@ def test_a_session_through_the_action_handlers_and_the_frame_view(bench):
     v = wb.view()
     # the epipolar curve of the camera-0 click passes through the truth in every other view
     for c in (1, 2, 3):
-        (j, curve), = v.overlays[c].curves
+        ((j, curve),) = v.overlays[c].curves
         assert j == 0
         assert _distance_to_polyline(curve, uv[c, 0]) < 1e-6  # px; exact click, measured 6e-13
     wb.place(1, *uv[1, 0])
     assert wb.nav.camera == 2
     # now two views: the camera it advanced to is revealed at the predicted position
-    (c, x, y), = revealed
-    assert c == 2 and np.hypot(x - uv[2, 0, 0], y - uv[2, 0, 1]) < 1e-6  # px; exact clicks, measured 5e-13
+    ((c, x, y),) = revealed
+    assert (
+        c == 2 and np.hypot(x - uv[2, 0, 0], y - uv[2, 0, 1]) < 1e-6
+    )  # px; exact clicks, measured 5e-13
     v = wb.view()
     assert v.info.n_views == 2 and np.allclose(v.info.X, X[0], atol=1e-6)  # mm, measured 4e-14
     for c in range(4):

@@ -22,16 +22,18 @@ def resources_root() -> Path:
     try:
         return Path(str(_ir.files("wingdigitizer.resources")))
     except ModuleNotFoundError:  # pragma: no cover - a broken install
-        raise InputError("wingdigitizer's resources are not installed "
-                         "(wingdigitizer.resources is missing)") from None
+        raise InputError(
+            "wingdigitizer's resources are not installed (wingdigitizer.resources is missing)"
+        ) from None
 
 
 def resource_path(*parts: str) -> Path:
     """Path of a shipped file, e.g. ``resource_path("wings", "locust_hindwing.json")``."""
     path = resources_root().joinpath(*parts)
     if not path.exists():
-        raise InputError(f"{'/'.join(parts)}: no such file in wingdigitizer's resources "
-                         f"({resources_root()})")
+        raise InputError(
+            f"{'/'.join(parts)}: no such file in wingdigitizer's resources ({resources_root()})"
+        )
     return path
 
 

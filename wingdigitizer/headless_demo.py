@@ -48,8 +48,7 @@ class DemoResult:
             f"{self.error_rms_mm * 1000:.1f} um (against truth)",
             f"predicted RMS error     {self.predicted_rms_mm * 1000:.1f} um "
             f"(per-point covariance, sigma estimated from each point's residuals)",
-            f"truth within 2 sigma    {self.within_2sigma * 100:.1f} % "
-            f"(ideal 3D Gaussian: 73.9 %)",
+            f"truth within 2 sigma    {self.within_2sigma * 100:.1f} % (ideal 3D Gaussian: 73.9 %)",
             f"RPE > 4 px gate         {self.flagged_observations} observations in "
             f"{self.flagged_points} points flagged; {self.outliers_caught} of the "
             f"{self.n_outliers} deliberate 15 px mis-clicks caught, only the mis-clicked "
@@ -58,9 +57,13 @@ class DemoResult:
 
 
 def run_headless_demo(
-    *, n_points: int = 30, n_frames: int = 150, noise_px: float = 0.5, n_outliers: int = 20,
+    *,
+    n_points: int = 30,
+    n_frames: int = 150,
+    noise_px: float = 0.5,
+    n_outliers: int = 20,
     seed: int = 0,
-) -> DemoResult:  # fmt: skip
+) -> DemoResult:
     """Triangulate a synthetic point cloud seen by the locust rig and score it against truth."""
     from wingdigitizer.errors import InputError
 
@@ -118,5 +121,7 @@ def lens_description(rig) -> str:
     if not any(c.has_distortion for c in rig.cameras):
         return "pinhole (no distortion)"
     k1 = [float(c.distortion[0]) for c in rig.cameras]
-    return (f"distorted (radial k1 {min(k1):.3g} to {max(k1):.3g}; undistorted by the camera "
-            "model, not ignored)")
+    return (
+        f"distorted (radial k1 {min(k1):.3g} to {max(k1):.3g}; undistorted by the camera "
+        "model, not ignored)"
+    )

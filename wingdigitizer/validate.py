@@ -86,8 +86,14 @@ def _scalar(value: Any) -> Any:
     return value
 
 
-def as_int(value: Any, what: str, *, lo: int | None = None, hi: int | None = None,
-           path: object | None = None) -> int:
+def as_int(
+    value: Any,
+    what: str,
+    *,
+    lo: int | None = None,
+    hi: int | None = None,
+    path: object | None = None,
+) -> int:
     """A whole number in ``[lo, hi]`` (an integral float such as 3.0 counts; True does not)."""
     v = _scalar(value)
     if isinstance(v, bool) or not isinstance(v, numbers.Real):
@@ -104,8 +110,16 @@ def as_int(value: Any, what: str, *, lo: int | None = None, hi: int | None = Non
     return iv
 
 
-def as_float(value: Any, what: str, *, lo: float | None = None, hi: float | None = None,
-             positive: bool = False, allow_nan: bool = False, path: object | None = None) -> float:
+def as_float(
+    value: Any,
+    what: str,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    positive: bool = False,
+    allow_nan: bool = False,
+    path: object | None = None,
+) -> float:
     """A finite number in ``[lo, hi]`` (``positive``: > 0); NaN passes only with ``allow_nan``."""
     v = _scalar(value)
     if isinstance(v, bool) or not isinstance(v, numbers.Real):
@@ -148,16 +162,25 @@ def as_str(value: Any, what: str, *, path: object | None = None) -> str:
     return v
 
 
-def as_array(value: Any, what: str, *, shape: tuple[int | None, ...] | None = None,
-             lo: float | None = None, hi: float | None = None, finite: bool = True,
-             path: object | None = None) -> np.ndarray:
+def as_array(
+    value: Any,
+    what: str,
+    *,
+    shape: tuple[int | None, ...] | None = None,
+    lo: float | None = None,
+    hi: float | None = None,
+    finite: bool = True,
+    path: object | None = None,
+) -> np.ndarray:
     """A float array of ``shape`` (None = any length on that axis) within ``[lo, hi]``."""
     try:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError, OverflowError):
         raise _fail(f"{what} must be numbers, got {_show(value)}", path) from None
-    if shape is not None and (a.ndim != len(shape)
-                              or any(s is not None and s != n for s, n in zip(shape, a.shape, strict=True))):
+    if shape is not None and (
+        a.ndim != len(shape)
+        or any(s is not None and s != n for s, n in zip(shape, a.shape, strict=True))
+    ):
         want = "x".join("n" if s is None else str(s) for s in shape)
         raise _fail(f"{what} must have shape {want}, got {a.shape}", path)
     if finite and not np.all(np.isfinite(a)):
@@ -174,8 +197,10 @@ def as_image_size(value: Any, what: str, *, path: object | None = None) -> tuple
         value = value.tolist() if value.ndim == 1 else None
     if not isinstance(value, list | tuple) or len(value) != 2:
         raise _fail(f"{what} must be [width, height] in px, got {_show(value)}", path)
-    return (as_int(value[0], f"{what} width", lo=1, hi=MAX_IMAGE_SIDE, path=path),
-            as_int(value[1], f"{what} height", lo=1, hi=MAX_IMAGE_SIDE, path=path))  # fmt: skip
+    return (
+        as_int(value[0], f"{what} width", lo=1, hi=MAX_IMAGE_SIDE, path=path),
+        as_int(value[1], f"{what} height", lo=1, hi=MAX_IMAGE_SIDE, path=path),
+    )
 
 
 def json_depth(obj: Any) -> int:
@@ -199,8 +224,9 @@ def parse_json(text: Any, what: str, *, path: object | None = None) -> Any:
     except RecursionError:
         raise _fail(f"{what} is nested too deeply to be a wingdigitizer file", path) from None
     except json.JSONDecodeError as e:
-        raise _fail(f"{what} is not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})",
-                    path) from None  # fmt: skip
+        raise _fail(
+            f"{what} is not valid JSON ({e.msg} at line {e.lineno}, column {e.colno})", path
+        ) from None
     except ValueError as e:  # e.g. an integer with too many digits
         raise _fail(f"{what} is not valid JSON ({e})", path) from None
     if json_depth(obj) > MAX_JSON_DEPTH:
@@ -214,11 +240,13 @@ def parse_image_size(text: Any, what: str = "image size") -> tuple[int, int]:
         w, h = str(text).lower().split("x")
         w, h = int(w), int(h)
     except ValueError:
-        raise InputError(f"{what} must look like 1024x512 (width x height in px), got "
-                         f"{text!r}") from None  # fmt: skip
+        raise InputError(
+            f"{what} must look like 1024x512 (width x height in px), got {text!r}"
+        ) from None
     if not (MIN_IMAGE_SIDE <= w <= MAX_IMAGE_SIDE and MIN_IMAGE_SIDE <= h <= MAX_IMAGE_SIDE):
-        raise InputError(f"{what} must be {MIN_IMAGE_SIDE} to {MAX_IMAGE_SIDE} px on each side, "
-                         f"got {text!r}")  # fmt: skip
+        raise InputError(
+            f"{what} must be {MIN_IMAGE_SIDE} to {MAX_IMAGE_SIDE} px on each side, got {text!r}"
+        )
     return w, h
 
 
@@ -228,17 +256,36 @@ def check_camera(cam: Any, where: str, *, path: object | None = None) -> Any:
     For cameras computed from a file (a DLT import) rather than read field by field.
     """
     as_image_size(cam.image_size, f"{where} image size", path=path)
-    as_float(cam.principal_distance, f"{where} principal distance (px)", positive=True,
-             hi=MAX_PRINCIPAL_DISTANCE, path=path)  # fmt: skip
-    as_array(cam.principal_point, f"{where} principal point (px)", lo=-MAX_PIXEL, hi=MAX_PIXEL,
-             path=path)  # fmt: skip
-    as_array(cam.perspective_centre, f"{where} perspective centre (mm)", lo=-MAX_OBJECT_MM,
-             hi=MAX_OBJECT_MM, path=path)  # fmt: skip
-    rot = as_array(cam.rotation, f"{where} rotation", shape=(3,), lo=-MAX_ROTATION_RAD,
-                   hi=MAX_ROTATION_RAD, path=path)  # fmt: skip
+    as_float(
+        cam.principal_distance,
+        f"{where} principal distance (px)",
+        positive=True,
+        hi=MAX_PRINCIPAL_DISTANCE,
+        path=path,
+    )
+    as_array(
+        cam.principal_point, f"{where} principal point (px)", lo=-MAX_PIXEL, hi=MAX_PIXEL, path=path
+    )
+    as_array(
+        cam.perspective_centre,
+        f"{where} perspective centre (mm)",
+        lo=-MAX_OBJECT_MM,
+        hi=MAX_OBJECT_MM,
+        path=path,
+    )
+    rot = as_array(
+        cam.rotation,
+        f"{where} rotation",
+        shape=(3,),
+        lo=-MAX_ROTATION_RAD,
+        hi=MAX_ROTATION_RAD,
+        path=path,
+    )
     if np.linalg.norm(rot) > MAX_ROTATION_RAD:
-        raise InputError(f"{where} rotation is {np.linalg.norm(rot):g} rad (at most "
-                         f"{MAX_ROTATION_RAD:g})", path=path)  # fmt: skip
+        raise InputError(
+            f"{where} rotation is {np.linalg.norm(rot):g} rad (at most {MAX_ROTATION_RAD:g})",
+            path=path,
+        )
     if not (np.all(np.isfinite(cam.R)) and np.all(np.isfinite(cam.P))):
         raise InputError(f"{where} gives a non-finite projection", path=path)
     check_intrinsics(cam, where, path=path)
@@ -257,28 +304,41 @@ def check_intrinsics(cam: Any, where: str, *, path: object | None = None) -> Any
     side = float(max(w, h))
     c = float(cam.principal_distance)
     if not MIN_FOCAL_RATIO * side <= c <= MAX_FOCAL_RATIO * side:
-        raise InputError(f"{where} principal distance {c:g} px is not plausible for a {w}x{h} "
-                         f"px image (expected {MIN_FOCAL_RATIO * side:g} to "
-                         f"{MAX_FOCAL_RATIO * side:g} px)", path=path)  # fmt: skip
+        raise InputError(
+            f"{where} principal distance {c:g} px is not plausible for a {w}x{h} "
+            f"px image (expected {MIN_FOCAL_RATIO * side:g} to "
+            f"{MAX_FOCAL_RATIO * side:g} px)",
+            path=path,
+        )
     pp = np.asarray(cam.principal_point, float)
     centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
     if np.any(np.abs(pp - centre) > np.array([w, h], float)):
-        raise InputError(f"{where} principal point ({pp[0]:g}, {pp[1]:g}) px is more than an "
-                         f"image size from the centre of its {w}x{h} px image", path=path)
+        raise InputError(
+            f"{where} principal point ({pp[0]:g}, {pp[1]:g}) px is more than an "
+            f"image size from the centre of its {w}x{h} px image",
+            path=path,
+        )
     a = float(cam.aspect_ratio)
     if not MIN_ASPECT <= a <= MAX_ASPECT:
-        raise InputError(f"{where} aspect ratio {a:g} is not plausible (expected "
-                         f"{MIN_ASPECT:g} to {MAX_ASPECT:g})", path=path)  # fmt: skip
+        raise InputError(
+            f"{where} aspect ratio {a:g} is not plausible (expected "
+            f"{MIN_ASPECT:g} to {MAX_ASPECT:g})",
+            path=path,
+        )
     if not abs(float(cam.skew)) <= MAX_SKEW:
-        raise InputError(f"{where} skew {float(cam.skew):g} is not plausible (at most "
-                         f"{MAX_SKEW:g})", path=path)  # fmt: skip
+        raise InputError(
+            f"{where} skew {float(cam.skew):g} is not plausible (at most {MAX_SKEW:g})", path=path
+        )
     d = np.asarray(cam.distortion, float)
     if d.size >= 5:
         k1, k2, k3, p1, p2 = d[:5]  # LENS_MODELS order
         k4, k5, k6 = d[5:8] if d.size >= 8 else (0.0, 0.0, 0.0)
         if max(abs(p1), abs(p2)) > MAX_TANGENTIAL:
-            raise InputError(f"{where} tangential distortion ({p1:g}, {p2:g}) is not plausible "
-                             f"(at most {MAX_TANGENTIAL:g})", path=path)  # fmt: skip
+            raise InputError(
+                f"{where} tangential distortion ({p1:g}, {p2:g}) is not plausible "
+                f"(at most {MAX_TANGENTIAL:g})",
+                path=path,
+            )
         # Up to the image's inscribed circle: where a calibration target is seen. Past it
         # a polynomial fitted on a target that covered the centre only may swing freely.
         r_max = 0.5 * min(w, h) / c
@@ -290,9 +350,12 @@ def check_intrinsics(cam: Any, where: str, *, path: object | None = None) -> Any
         bad = ~np.isfinite(factor) | (factor < MIN_RADIAL_FACTOR) | (factor > MAX_RADIAL_FACTOR)
         if bad.any():
             worst = factor[np.flatnonzero(bad)[0]]
-            raise InputError(f"{where} lens distortion is not plausible: it scales radii within "
-                             f"the image by {worst:g} (expected {MIN_RADIAL_FACTOR:g} to "
-                             f"{MAX_RADIAL_FACTOR:g})", path=path)  # fmt: skip
+            raise InputError(
+                f"{where} lens distortion is not plausible: it scales radii within "
+                f"the image by {worst:g} (expected {MIN_RADIAL_FACTOR:g} to "
+                f"{MAX_RADIAL_FACTOR:g})",
+                path=path,
+            )
     return cam
 
 
@@ -307,9 +370,11 @@ def check_rotation_matrix(R: Any, what: str, *, path: object | None = None) -> n
     det = float(np.linalg.det(M))
     if err > ROTATION_TOLERANCE or abs(det - 1) > ROTATION_TOLERANCE:
         kind = "a reflection" if det < 0 else "not a rotation"
-        raise InputError(f"{what} is {kind} (det {det:.6g}, |R^T R - I| = {err:.3g}; a rotation "
-                         f"has det 1 and is orthonormal within {ROTATION_TOLERANCE:g})",
-                         path=path)  # fmt: skip
+        raise InputError(
+            f"{what} is {kind} (det {det:.6g}, |R^T R - I| = {err:.3g}; a rotation "
+            f"has det 1 and is orthonormal within {ROTATION_TOLERANCE:g})",
+            path=path,
+        )
     return M
 
 
@@ -318,12 +383,19 @@ def check_rig_cameras(cameras: Sequence[Any], *, path: object | None = None) -> 
     for i in range(len(cameras)):
         for j in range(i + 1, len(cameras)):
             a, b = cameras[i], cameras[j]
-            d = float(np.linalg.norm(np.asarray(a.perspective_centre, float)
-                                     - np.asarray(b.perspective_centre, float)))  # fmt: skip
+            d = float(
+                np.linalg.norm(
+                    np.asarray(a.perspective_centre, float)
+                    - np.asarray(b.perspective_centre, float)
+                )
+            )
             if d <= MIN_CAMERA_SEPARATION_MM:
-                raise InputError(f"cameras {a.name!r} and {b.name!r} are at the same place "
-                                 f"({d:g} mm apart): two cameras must see the scene from two "
-                                 "places", path=path)  # fmt: skip
+                raise InputError(
+                    f"cameras {a.name!r} and {b.name!r} are at the same place "
+                    f"({d:g} mm apart): two cameras must see the scene from two "
+                    "places",
+                    path=path,
+                )
 
 
 def parse_image_sizes(texts: Sequence[str] | None, what: str = "--image-size"):
@@ -346,16 +418,24 @@ def parse_image_sizes(texts: Sequence[str] | None, what: str = "--image-size"):
     return out
 
 
-def resolve_image_sizes(sizes, cameras: Sequence[str], *, path: object | None = None,
-                        order: str = "in order of first appearance") -> list[tuple[int, int]]:
+def resolve_image_sizes(
+    sizes,
+    cameras: Sequence[str],
+    *,
+    path: object | None = None,
+    order: str = "in order of first appearance",
+) -> list[tuple[int, int]]:
     """One (w, h) per camera of ``cameras`` from `parse_image_sizes`' result (or a sequence).
 
     A single size is every camera's; a dict is looked up by camera name.
     """
     n = len(cameras)
     if sizes is None:
-        raise InputError(f"the image sizes are needed: give --image-size WxH (once for all "
-                         f"{n} cameras, once per camera {order}, or NAME=WxH)", path=path)
+        raise InputError(
+            f"the image sizes are needed: give --image-size WxH (once for all "
+            f"{n} cameras, once per camera {order}, or NAME=WxH)",
+            path=path,
+        )
     if isinstance(sizes, Mapping):
         missing = [c for c in cameras if c not in sizes]
         extra = [k for k in sizes if k not in cameras]
@@ -363,15 +443,20 @@ def resolve_image_sizes(sizes, cameras: Sequence[str], *, path: object | None = 
             raise InputError(
                 f"--image-size NAME=WxH: the cameras are {', '.join(cameras)}"
                 + (f"; no size for {', '.join(missing)}" if missing else "")
-                + (f"; no camera named {', '.join(extra)}" if extra else ""), path=path)
+                + (f"; no camera named {', '.join(extra)}" if extra else ""),
+                path=path,
+            )
         return [tuple(sizes[c]) for c in cameras]
     sizes = [tuple(s) for s in sizes]
     if len(sizes) == 1:
         return sizes * n
     if len(sizes) != n:
-        raise InputError(f"{n} cameras ({', '.join(cameras)}) but {len(sizes)} image sizes were "
-                         f"given; give --image-size WxH once for all, once per camera {order}, "
-                         "or NAME=WxH", path=path)  # fmt: skip
+        raise InputError(
+            f"{n} cameras ({', '.join(cameras)}) but {len(sizes)} image sizes were "
+            f"given; give --image-size WxH once for all, once per camera {order}, "
+            "or NAME=WxH",
+            path=path,
+        )
     return sizes
 
 
@@ -391,8 +476,9 @@ def read_text(path: Any, what: str, *, max_bytes: int = MAX_TEXT_BYTES) -> str:
     try:
         st = os.stat(path)
     except FileNotFoundError:
-        raise InputError(f"{what} not found" if "file" in what else
-                         f"file not found (a {what})", path=path) from None  # fmt: skip
+        raise InputError(
+            f"{what} not found" if "file" in what else f"file not found (a {what})", path=path
+        ) from None
     except OSError as e:
         raise InputError(f"cannot read the {what}: {e.strerror}", path=path) from None
     if stat.S_ISDIR(st.st_mode):
@@ -400,8 +486,11 @@ def read_text(path: Any, what: str, *, max_bytes: int = MAX_TEXT_BYTES) -> str:
     if not stat.S_ISREG(st.st_mode):
         raise InputError(f"is not a regular file (a device or a pipe), not a {what}", path=path)
     if st.st_size > max_bytes:
-        raise InputError(f"is {st.st_size / 2**20:.0f} MiB, too large to be a {what} (at most "
-                         f"{max_bytes / 2**20:.0f} MiB)", path=path)  # fmt: skip
+        raise InputError(
+            f"is {st.st_size / 2**20:.0f} MiB, too large to be a {what} (at most "
+            f"{max_bytes / 2**20:.0f} MiB)",
+            path=path,
+        )
     try:
         with open(path, "rb") as f:
             data = f.read(max_bytes + 1)
@@ -413,8 +502,11 @@ def read_text(path: Any, what: str, *, max_bytes: int = MAX_TEXT_BYTES) -> str:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as e:
         article = "an" if what[:1].lower() in "aeio" else "a"
-        raise InputError(f"not a text file: {article} {what} is UTF-8 text, byte {e.start} is "
-                         f"{data[e.start:e.start + 1]!r}", path=path) from None  # fmt: skip
+        raise InputError(
+            f"not a text file: {article} {what} is UTF-8 text, byte {e.start} is "
+            f"{data[e.start : e.start + 1]!r}",
+            path=path,
+        ) from None
 
 
 def memory_budget() -> int:
@@ -427,8 +519,9 @@ def memory_budget() -> int:
         return 4 * 2**30
 
 
-def check_allocation(shape: Sequence[int], what: str, *, itemsize: int = 8,
-                     path: object | None = None) -> None:
+def check_allocation(
+    shape: Sequence[int], what: str, *, itemsize: int = 8, path: object | None = None
+) -> None:
     """Raise `InputError` before allocating an array of ``shape`` that memory cannot hold.
 
     A frame number of 1e9 in a table would otherwise be a MemoryError (or swap for hours).
@@ -439,13 +532,17 @@ def check_allocation(shape: Sequence[int], what: str, *, itemsize: int = 8,
     need = n * itemsize
     budget = memory_budget()
     if need > budget:
-        raise InputError(f"{what} would need {need / 2**30:.1f} GiB of memory (this computer "
-                         f"allows {budget / 2**30:.1f} GiB): a frame number or count in the "
-                         "file is far too large", path=path)  # fmt: skip
+        raise InputError(
+            f"{what} would need {need / 2**30:.1f} GiB of memory (this computer "
+            f"allows {budget / 2**30:.1f} GiB): a frame number or count in the "
+            "file is far too large",
+            path=path,
+        )
 
 
-def check_header(header: Sequence[str], *, path: object | None = None,
-                 case_sensitive: bool = False) -> list[str]:
+def check_header(
+    header: Sequence[str], *, path: object | None = None, case_sensitive: bool = False
+) -> list[str]:
     """A CSV header's column names, stripped, trailing empty names (a trailing comma) dropped.
 
     Raises `InputError` if a name appears twice (which one would count?) or a column
@@ -460,15 +557,18 @@ def check_header(header: Sequence[str], *, path: object | None = None,
         if not n:
             raise InputError(f"column {j + 1} of the header has no name", path=path)
         if key in seen:
-            raise InputError(f"the column {n!r} appears twice in the header (columns "
-                             f"{seen[key] + 1} and {j + 1}); which one holds the values?",
-                             path=path)  # fmt: skip
+            raise InputError(
+                f"the column {n!r} appears twice in the header (columns "
+                f"{seen[key] + 1} and {j + 1}); which one holds the values?",
+                path=path,
+            )
         seen[key] = j
     return names
 
 
-def check_row_width(row: Sequence[str], width: int, line: int, *,
-                    path: object | None = None) -> None:
+def check_row_width(
+    row: Sequence[str], width: int, line: int, *, path: object | None = None
+) -> None:
     """Raise `InputError` if a CSV row has values beyond the header's ``width`` columns.
 
     Decimal commas (``1,5``) in a comma-separated file do exactly that; taking the first
@@ -476,9 +576,12 @@ def check_row_width(row: Sequence[str], width: int, line: int, *,
     """
     extra = [c for c in row[width:] if str(c).strip()]
     if extra:
-        raise InputError(f"line {line} has {len(row)} values but the header names {width} "
-                         "columns: decimal commas (1,5 for 1.5)? Write numbers with a point, "
-                         "or separate the columns with semicolons", path=path)  # fmt: skip
+        raise InputError(
+            f"line {line} has {len(row)} values but the header names {width} "
+            "columns: decimal commas (1,5 for 1.5)? Write numbers with a point, "
+            "or separate the columns with semicolons",
+            path=path,
+        )
 
 
 def split_csv_text(text: str) -> tuple[list[list[str]], bool]:
@@ -500,6 +603,6 @@ def split_csv_text(text: str) -> tuple[list[list[str]], bool]:
     decimal = delim != ","
     if decimal:
         h = next((i for i, r in enumerate(rows) if any(c.strip() for c in r)), len(rows))
-        for r in rows[h + 1:]:
+        for r in rows[h + 1 :]:
             r[:] = [c.replace(",", ".") for c in r]
     return rows, decimal

@@ -48,11 +48,20 @@ def forty_points(scene: WingScene):
     assert len(names) == 40, len(names)
     idx = [lay["names"].index(n) for n in names]
     w = lay["wing"][idx]
-    wing = wing_definition_from_dict({"name": "bench", "side": "right", "root": "root",
-                                      "tip": "tip", "leading_edge": le, "trailing_edge": te,
-                                      "veins": veins, "surface": surface,
-                                      "chordlines": "parallel-to-sagittal-plane",
-                                      "sagittal_normal": [0, 1, 0]})  # fmt: skip
+    wing = wing_definition_from_dict(
+        {
+            "name": "bench",
+            "side": "right",
+            "root": "root",
+            "tip": "tip",
+            "leading_edge": le,
+            "trailing_edge": te,
+            "veins": veins,
+            "surface": surface,
+            "chordlines": "parallel-to-sagittal-plane",
+            "sagittal_normal": [0, 1, 0],
+        }
+    )
     return names, w, wing
 
 
@@ -79,9 +88,15 @@ def old_path(names, X, wing, fps, err, cutoff="auto"):
     try:
         pnames = list(wing.all_points)
         cols = [names.index(n) for n in pnames]
-        filt = filtering.filter_trajectories(X[:, cols], fps, cutoff=cutoff, mode="point",
-                                             names=pnames, error_mm=err[:, cols],
-                                             convention="two-pass")  # fmt: skip
+        filt = filtering.filter_trajectories(
+            X[:, cols],
+            fps,
+            cutoff=cutoff,
+            mode="point",
+            names=pnames,
+            error_mm=err[:, cols],
+            convention="two-pass",
+        )
     finally:
         filtering._butter = cached
     idx = {n: i for i, n in enumerate(pnames)}
@@ -89,8 +104,12 @@ def old_path(names, X, wing, fps, err, cutoff="auto"):
     sag, _ = sagittal_normals(wing, filt.X, idx, vertical)
     inc = np.full((len(X), len(wing.stations)), np.nan)
     for i in range(len(X)):
-        surf = fit_wing_surface(**_frame_points(wing, idx, filt.X[i]), side=wing.side,
-                                chordlines=wing.chordlines, sagittal_normal=sag[i])  # fmt: skip
+        surf = fit_wing_surface(
+            **_frame_points(wing, idx, filt.X[i]),
+            side=wing.side,
+            chordlines=wing.chordlines,
+            sagittal_normal=sag[i],
+        )
         if surf:
             inc[i] = station_angles(surf, wing.stations, vertical, wing.incidence)["incidence"]
     return inc, filt
@@ -115,18 +134,28 @@ def speed_goal() -> None:
         return analyze_points(names, X, wing, fps=scene.fps, error_mm=err)
 
     t_new, r = cpu(new)
-    t_pt, r_pt = cpu(lambda: analyze_points(names, X, wing, fps=scene.fps, error_mm=err,
-                                            cutoff_mode="point"))  # fmt: skip
+    t_pt, r_pt = cpu(
+        lambda: analyze_points(names, X, wing, fps=scene.fps, error_mm=err, cutoff_mode="point")
+    )
     t_old, (inc_old, filt_old) = cpu(lambda: old_path(names, X, wing, scene.fps, err))
     # the same angles: the batched path at the old path's own cut-offs and filter
-    same = analyze_points(names, X, wing, fps=scene.fps, error_mm=err,
-                          cutoff=filt_old.cutoff_hz, cutoff_convention="two-pass")  # fmt: skip
+    same = analyze_points(
+        names,
+        X,
+        wing,
+        fps=scene.fps,
+        error_mm=err,
+        cutoff=filt_old.cutoff_hz,
+        cutoff_convention="two-pass",
+    )
     d = np.nanmax(np.abs(same.incidence - inc_old))
-    print(f"analysis of 1000 frames x 40 points, CPU s (best of 3):\n"
-          f"  new (batched, cut-off per wing):  {t_new:.2f} s  (goal <= 1.5 s)\n"
-          f"  new, cut-off per point:           {t_pt:.2f} s\n"
-          f"  old path (per-frame, per point):  {t_old:.2f} s  ({t_old / t_new:.1f}x the new)\n"
-          f"  batched vs per-frame incidence at the same cut-offs: max |diff| {d:.1e} deg")
+    print(
+        f"analysis of 1000 frames x 40 points, CPU s (best of 3):\n"
+        f"  new (batched, cut-off per wing):  {t_new:.2f} s  (goal <= 1.5 s)\n"
+        f"  new, cut-off per point:           {t_pt:.2f} s\n"
+        f"  old path (per-frame, per point):  {t_old:.2f} s  ({t_old / t_new:.1f}x the new)\n"
+        f"  batched vs per-frame incidence at the same cut-offs: max |diff| {d:.1e} deg"
+    )
     print(f"uptime: {os.popen('uptime').read().strip()}")
 
 
@@ -147,12 +176,14 @@ def main() -> None:
     t1 = time.perf_counter()
     meshes = [r.mesh(i) for i in range(r.n_frames)]
     t2 = time.perf_counter()
-    print(f"analysis (filter with auto cut-off, 1000 surfaces, angles at 9 stations): "
-          f"{t1 - t0:.2f} s")  # fmt: skip
-    print(f"1000 meshes 100x100 built on demand: {t2 - t1:.2f} s "
-          f"({meshes[0].nbytes * len(meshes) / 1e6:.0f} MB as float64 if all kept; not kept)")
-    print(f"TOTAL analysis + meshes: {t2 - t0:.2f} s (goal <= 10 s); cut-offs "
-          f"{r.cutoff_summary()}")  # fmt: skip
+    print(
+        f"analysis (filter with auto cut-off, 1000 surfaces, angles at 9 stations): {t1 - t0:.2f} s"
+    )
+    print(
+        f"1000 meshes 100x100 built on demand: {t2 - t1:.2f} s "
+        f"({meshes[0].nbytes * len(meshes) / 1e6:.0f} MB as float64 if all kept; not kept)"
+    )
+    print(f"TOTAL analysis + meshes: {t2 - t0:.2f} s (goal <= 10 s); cut-offs {r.cutoff_summary()}")
     del meshes
     with tempfile.TemporaryDirectory() as d:
         t3 = time.perf_counter()
@@ -168,15 +199,31 @@ def main() -> None:
     paths = build_demo()
     wing_file = Path(__file__).resolve().parents[2] / "resources" / "wings" / "locust_hindwing.json"
     with tempfile.TemporaryDirectory() as d:
-        cmd = [sys.executable, "-m", "wingdigitizer", "analyze",
-               str(digitized_project_path(paths.root)), "--wing", str(wing_file),
-               "-o", f"{d}/results.h5", "--csv", f"{d}/k.csv", "--mesh-dir", f"{d}/m", "-q"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "wingdigitizer",
+            "analyze",
+            str(digitized_project_path(paths.root)),
+            "--wing",
+            str(wing_file),
+            "-o",
+            f"{d}/results.h5",
+            "--csv",
+            f"{d}/k.csv",
+            "--mesh-dir",
+            f"{d}/m",
+            "-q",
+        ]
         t5 = time.perf_counter()
-        subprocess.run(cmd, check=True, capture_output=True,
-                       cwd=Path(__file__).resolve().parents[2])  # fmt: skip
+        subprocess.run(
+            cmd, check=True, capture_output=True, cwd=Path(__file__).resolve().parents[2]
+        )
         t6 = time.perf_counter()
-    print(f"`python -m wingdigitizer analyze` on the demo (150 frames x 68 points, auto cut-off, "
-          f"results.h5 + CSV + 150 VTK meshes), start to exit: {t6 - t5:.2f} s")
+    print(
+        f"`python -m wingdigitizer analyze` on the demo (150 frames x 68 points, auto cut-off, "
+        f"results.h5 + CSV + 150 VTK meshes), start to exit: {t6 - t5:.2f} s"
+    )
     print(f"uptime: {os.popen('uptime').read().strip()}")
 
 

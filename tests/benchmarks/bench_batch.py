@@ -99,23 +99,34 @@ def main() -> None:
         root = Path(d)
         spec_path = build(root, frames, n)
         spec = load_spec(spec_path)
-        print(f"{n} recordings of {frames} frames x 68 points, steps analyze + monte-carlo "
-              f"(5 draws)")  # fmt: skip
+        print(
+            f"{n} recordings of {frames} frames x 68 points, steps analyze + monte-carlo (5 draws)"
+        )
         print(f"load before: {_uptime()}")
         # The peer: a fresh process with the environment Dask's Nanny gives a worker (numpy
         # single-threaded), calling the same step functions one recording after another.
-        env = {**os.environ, **{k: "1" for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS",
-                                                 "OPENBLAS_NUM_THREADS")}}  # fmt: skip
-        env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[2]),
-                                             env.get("PYTHONPATH", "")])  # fmt: skip
+        env = {
+            **os.environ,
+            **{k: "1" for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")},
+        }
+        env["PYTHONPATH"] = os.pathsep.join(
+            [str(Path(__file__).resolve().parents[2]), env.get("PYTHONPATH", "")]
+        )
         t = time.perf_counter()
-        res = subprocess.run([sys.executable, __file__, "--sequential", str(spec_path),
-                              str(root / "sequential")], env=env, capture_output=True,
-                             text=True, check=True, start_new_session=True)  # fmt: skip
+        res = subprocess.run(
+            [sys.executable, __file__, "--sequential", str(spec_path), str(root / "sequential")],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+            start_new_session=True,
+        )
         t_seq = time.perf_counter() - t
         c_seq = float(res.stdout.strip().splitlines()[-1])
-        print(f"one after another (a fresh process, start included): {t_seq:.1f} s wall, "
-              f"{c_seq:.1f} s CPU ({res.stdout.strip().splitlines()[0]})")  # fmt: skip
+        print(
+            f"one after another (a fresh process, start included): {t_seq:.1f} s wall, "
+            f"{c_seq:.1f} s CPU ({res.stdout.strip().splitlines()[0]})"
+        )
         t = time.perf_counter()
         outcome = run_batch(spec, root / "dask", workers=2, dashboard=False)
         t_dask = time.perf_counter() - t
@@ -127,19 +138,29 @@ def main() -> None:
         for r in rows:
             per_worker[r["worker"]] = per_worker.get(r["worker"], 0.0) + float(r["cpu_seconds"])
         cpu_all = sum(per_worker.values())
-        print(f"run_batch on a LocalCluster of 2 workers (start included): {t_dask:.1f} s wall; "
-              f"the workers' CPU {cpu_all:.1f} s ({', '.join(f'{v:.1f}' for v in per_worker.values())}"
-              f" s per worker)")  # fmt: skip
-        print(f"speed-up: {t_seq / t_dask:.2f}x wall (goal >= 1.8x); on two idle cores the "
-              f"busiest worker's CPU bounds it: {c_seq / max(per_worker.values()):.2f}x")
-        print("per recording on the workers: " + ", ".join(
-            f"{r['name']} {r['cpu_seconds']} s CPU / {r['seconds']} s" for r in rows))
-        print(f"peak resident memory per worker: {peaks[-1]:.0f} MB at most "
-              f"(recordings ended at {', '.join(f'{p:.0f}' for p in peaks)} MB)")  # fmt: skip
+        print(
+            f"run_batch on a LocalCluster of 2 workers (start included): {t_dask:.1f} s wall; "
+            f"the workers' CPU {cpu_all:.1f} s ({', '.join(f'{v:.1f}' for v in per_worker.values())}"
+            f" s per worker)"
+        )
+        print(
+            f"speed-up: {t_seq / t_dask:.2f}x wall (goal >= 1.8x); on two idle cores the "
+            f"busiest worker's CPU bounds it: {c_seq / max(per_worker.values()):.2f}x"
+        )
+        print(
+            "per recording on the workers: "
+            + ", ".join(f"{r['name']} {r['cpu_seconds']} s CPU / {r['seconds']} s" for r in rows)
+        )
+        print(
+            f"peak resident memory per worker: {peaks[-1]:.0f} MB at most "
+            f"(recordings ended at {', '.join(f'{p:.0f}' for p in peaks)} MB)"
+        )
         t_pair = pair(spec, root / "pair", env)
-        print(f"the same through a `dask scheduler` and two `dask worker` processes, each in a "
-              f"session of its own (start not included): {t_pair:.1f} s wall; speed-up "
-              f"{t_seq / t_pair:.2f}x (goal >= 1.8x)")  # fmt: skip
+        print(
+            f"the same through a `dask scheduler` and two `dask worker` processes, each in a "
+            f"session of its own (start not included): {t_pair:.1f} s wall; speed-up "
+            f"{t_seq / t_pair:.2f}x (goal >= 1.8x)"
+        )
         print(f"load after: {_uptime()}")
 
 
@@ -156,17 +177,47 @@ def pair(spec, out: Path, env: dict) -> float:
         sk.bind(("127.0.0.1", 0))
         port = sk.getsockname()[1]
     address = f"tcp://127.0.0.1:{port}"
-    procs = [subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1",
-                               "--port", str(port), "--no-dashboard"], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                              start_new_session=True)]  # fmt: skip
+    procs = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "dask",
+                "scheduler",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(port),
+                "--no-dashboard",
+            ],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+    ]
     try:
         for _ in range(2):
-            procs.append(subprocess.Popen([sys.executable, "-m", "dask", "worker", address,
-                                           "--nthreads", "1", "--nworkers", "1",
-                                           "--no-dashboard"], env=env,
-                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                          start_new_session=True))  # fmt: skip
+            procs.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        "-m",
+                        "dask",
+                        "worker",
+                        address,
+                        "--nthreads",
+                        "1",
+                        "--nworkers",
+                        "1",
+                        "--no-dashboard",
+                    ],
+                    env=env,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                    start_new_session=True,
+                )
+            )
         from distributed import Client
 
         with Client(address, timeout="60s", set_as_default=False) as c:

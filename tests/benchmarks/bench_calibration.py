@@ -58,8 +58,9 @@ REPO = Path(__file__).resolve().parents[2]
 
 def bench_rig() -> CameraRig:
     """The locust rig with every camera 1024 x 1024 (principal point at the centre)."""
-    return CameraRig([c.replace(image_size=(1024, 1024), principal_point=None)
-                      for c in locust_rig()])  # fmt: skip
+    return CameraRig(
+        [c.replace(image_size=(1024, 1024), principal_point=None) for c in locust_rig()]
+    )
 
 
 def similarity(A: np.ndarray, B: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
@@ -87,8 +88,11 @@ def score(triangulate, rig: CameraRig, rng, sigma: float, n: int = 4000) -> dict
     dt = np.linalg.norm(X[ok][i] - X[ok][j], axis=1)
     de = np.linalg.norm(Xe[ok][i] - Xe[ok][j], axis=1)
     m = dt > 10
-    return {"err_um": 1e3 * e, "oracle_um": 1e3 * eo,
-            "scale_ppm": 1e6 * (np.sum(de[m] * dt[m]) / np.sum(dt[m] ** 2) - 1)}  # fmt: skip
+    return {
+        "err_um": 1e3 * e,
+        "oracle_um": 1e3 * eo,
+        "scale_ppm": 1e6 * (np.sum(de[m] * dt[m]) / np.sum(dt[m] ** 2) - 1),
+    }
 
 
 def anipose_calibrate(obs, rig):
@@ -107,8 +111,13 @@ def anipose_calibrate(obs, rig):
             seen = obs.seen[k, i]
             if seen.sum() < 8:
                 continue
-            rows.append({"framenum": i, "corners": obs.uv[k, i, seen][:, None].astype(np.float32),
-                         "ids": np.flatnonzero(seen)[:, None]})  # fmt: skip
+            rows.append(
+                {
+                    "framenum": i,
+                    "corners": obs.uv[k, i, seen][:, None].astype(np.float32),
+                    "ids": np.flatnonzero(seen)[:, None],
+                }
+            )
         all_rows.append(rows)
     np.random.seed(0)  # noqa: NPY002 (aniposelib resamples with the legacy global generator)
     t0 = time.perf_counter()
@@ -122,33 +131,45 @@ def compare(label: str, obs, rig: CameraRig, no_anipose: bool, scores: list) -> 
     t0 = time.perf_counter()
     init = initialize_rig(obs)
     t_init = time.perf_counter() - t0
-    out = [f"| **{label}**: initial estimates (Zhang, symmetry resolution) | "
-           f"{1e3 * t_init:.0f} ms |"]  # fmt: skip
+    out = [
+        f"| **{label}**: initial estimates (Zhang, symmetry resolution) | {1e3 * t_init:.0f} ms |"
+    ]
     ba = None
     for model in ("none", "brown"):
-        problem = BundleProblem(init.observations.uv, obs.points, init.cameras,
-                                camera_free=_free_mask(4, model, fix_first_pose=True))  # fmt: skip
+        problem = BundleProblem(
+            init.observations.uv,
+            obs.points,
+            init.cameras,
+            camera_free=_free_mask(4, model, fix_first_pose=True),
+        )
         times = []
         for _ in range(3):
             t0 = time.perf_counter()
             res = bundle_adjust(problem, init.cameras, init.poses)
             times.append(time.perf_counter() - t0)
-        out.append(f"| {label}: bundle adjustment alone, model {model} "
-                   f"({len(res.free_names)} parameters, {2 * res.n_observations} residuals) | "
-                   f"{1e3 * min(times):.0f} ms, {res.n_iterations} iterations, step "
-                   f"{res.max_step_sigma:.1e} standard errors, RMS RPE {res.rms:.4f} px |")
+        out.append(
+            f"| {label}: bundle adjustment alone, model {model} "
+            f"({len(res.free_names)} parameters, {2 * res.n_observations} residuals) | "
+            f"{1e3 * min(times):.0f} ms, {res.n_iterations} iterations, step "
+            f"{res.max_step_sigma:.1e} standard errors, RMS RPE {res.rms:.4f} px |"
+        )
         if model == "none":
             ba, t_ba = res, min(times)
     print(f"{label}: bundle adjustment {t_ba:.2f} s", file=sys.stderr)
     ours = CameraRig(ba.cameras)
     srng = np.random.default_rng(7)
     for sigma in (0.05, 0.5):
-        scores.append((label, "ours", sigma,
-                       score(lambda uv: ours.triangulate(uv)[0], rig, srng, sigma)))  # fmt: skip
-    c_err = [abs(c.principal_distance - t.principal_distance)
-             for c, t in zip(ba.cameras, rig, strict=True)]  # fmt: skip
-    note = (f"ours: c errors {', '.join(f'{e:.2f}' for e in c_err)} px (standard errors "
-            f"{', '.join(f'{ba.camera_std_errors(k)[0]:.2f}' for k in range(4))})")
+        scores.append(
+            (label, "ours", sigma, score(lambda uv: ours.triangulate(uv)[0], rig, srng, sigma))
+        )
+    c_err = [
+        abs(c.principal_distance - t.principal_distance)
+        for c, t in zip(ba.cameras, rig, strict=True)
+    ]
+    note = (
+        f"ours: c errors {', '.join(f'{e:.2f}' for e in c_err)} px (standard errors "
+        f"{', '.join(f'{ba.camera_std_errors(k)[0]:.2f}' for k in range(4))})"
+    )
     if not no_anipose:
         try:
             cgroup, t_anip, anip_err = anipose_calibrate(init.observations, rig)
@@ -157,15 +178,24 @@ def compare(label: str, obs, rig: CameraRig, no_anipose: bool, scores: list) -> 
         else:
             print(f"{label}: aniposelib {t_anip:.1f} s", file=sys.stderr)
             out.append(f"| {label}: aniposelib `calibrate_rows` | {t_anip:.1f} s |")
-            out.append(f"| {label}: ratio aniposelib / ours (model none) | "
-                       f"{t_anip / t_ba:.0f}x |")  # fmt: skip
+            out.append(f"| {label}: ratio aniposelib / ours (model none) | {t_anip / t_ba:.0f}x |")
             for sigma in (0.05, 0.5):
-                scores.append((label, "aniposelib", sigma,
-                               score(lambda uv: cgroup.triangulate(uv), rig, srng, sigma)))
-            f_err = [abs(c.get_focal_length() - t.principal_distance)
-                     for c, t in zip(cgroup.cameras, rig, strict=True)]  # fmt: skip
-            note += (f"; aniposelib: reported error {anip_err:.4f} px, focal length errors "
-                     f"{', '.join(f'{e:.2f}' for e in f_err)} px")
+                scores.append(
+                    (
+                        label,
+                        "aniposelib",
+                        sigma,
+                        score(lambda uv: cgroup.triangulate(uv), rig, srng, sigma),
+                    )
+                )
+            f_err = [
+                abs(c.get_focal_length() - t.principal_distance)
+                for c, t in zip(cgroup.cameras, rig, strict=True)
+            ]
+            note += (
+                f"; aniposelib: reported error {anip_err:.4f} px, focal length errors "
+                f"{', '.join(f'{e:.2f}' for e in f_err)} px"
+            )
     out.append(f"| {label}: principal distances | {note} |")
     return out
 
@@ -180,8 +210,9 @@ def main() -> int:
     rig = bench_rig()
     g = LOCUST_GRID
     rng = np.random.default_rng(2009)
-    poses = random_grid_poses(rig, g.rows, g.cols, g.pitch_mm, n_inst, rng=rng,
-                              dot_diameter=g.dot_diameter_mm)  # fmt: skip
+    poses = random_grid_poses(
+        rig, g.rows, g.cols, g.pitch_mm, n_inst, rng=rng, dot_diameter=g.dot_diameter_mm
+    )
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_calib_"))
     dirs = [root / c.name for c in rig]
     marker = root / f"poses_{n_inst}.npy"
@@ -189,11 +220,27 @@ def main() -> int:
         t0 = time.perf_counter()
         render_calibration_images(rig, g, poses, root, rng=np.random.default_rng(1))
         np.save(marker, poses)
-        print(f"rendered {4 * n_inst} images in {time.perf_counter() - t0:.1f} s into {root}",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"rendered {4 * n_inst} images in {time.perf_counter() - t0:.1f} s into {root}",
+            file=sys.stderr,
+        )
     out = root / "calib.json"
-    cmd = [sys.executable, "-m", "wingdigitizer.cli", "calibrate", "--grid", "22x22", "--pitch",
-           "2", "--dot-diameter", "1", *map(str, dirs), "-o", str(out), "-q"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "wingdigitizer.cli",
+        "calibrate",
+        "--grid",
+        "22x22",
+        "--pitch",
+        "2",
+        "--dot-diameter",
+        "1",
+        *map(str, dirs),
+        "-o",
+        str(out),
+        "-q",
+    ]
     env = dict(os.environ, PYTHONPATH=str(REPO))
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
@@ -208,28 +255,39 @@ def main() -> int:
     t0 = time.perf_counter()
     obs, skipped, _ = detect_grid_images(dirs, g)
     t_detect = time.perf_counter() - t0
-    print(f"detection and labelling: {t_detect:.1f} s ({len(skipped)} images skipped)",
-          file=sys.stderr)  # fmt: skip
-    lines = [f"## Calibration benchmark ({platform.machine()}, {os.cpu_count()} cores, "
-             f"Python {platform.python_version()}, numpy {np.__version__})\n",
-             f"Session: 4 cameras x {n_inst} instants x 484 dots, 1024 x 1024 px, rendered "
-             "(blur 0.8 px, noise 0.5%), pinhole truth.\n",
-             "| step | time |", "|---|---|",
-             f"| `wingdigitizer calibrate` end to end (new process) | {t_cli:.1f} s |",
-             f"| detection + labelling of the {4 * n_inst} images (in process) | "
-             f"{t_detect:.1f} s |"]  # fmt: skip
+    print(
+        f"detection and labelling: {t_detect:.1f} s ({len(skipped)} images skipped)",
+        file=sys.stderr,
+    )
+    lines = [
+        f"## Calibration benchmark ({platform.machine()}, {os.cpu_count()} cores, "
+        f"Python {platform.python_version()}, numpy {np.__version__})\n",
+        f"Session: 4 cameras x {n_inst} instants x 484 dots, 1024 x 1024 px, rendered "
+        "(blur 0.8 px, noise 0.5%), pinhole truth.\n",
+        "| step | time |",
+        "|---|---|",
+        f"| `wingdigitizer calibrate` end to end (new process) | {t_cli:.1f} s |",
+        f"| detection + labelling of the {4 * n_inst} images (in process) | {t_detect:.1f} s |",
+    ]
     # The same comparison on the detected dots and on projected ones (true labels, 0.05 px
     # noise): aniposelib diverged on the former here, so the latter gives it a fair chance.
-    proj = grid_observations(rig, g.rows, g.cols, g.pitch_mm, poses, sigma=0.05,
-                             rng=np.random.default_rng(3))  # fmt: skip
+    proj = grid_observations(
+        rig, g.rows, g.cols, g.pitch_mm, poses, sigma=0.05, rng=np.random.default_rng(3)
+    )
     scores = []
     for label, o in (("detected dots", obs), ("projected dots, 0.05 px noise", proj)):
         lines += compare(label, o, rig, args.no_anipose, scores)
-    lines += ["", "| correspondences | calibration | test noise (px) | 3D RMS error, aligned (um) | "
-              "oracle (um) | ratio | scale (ppm) |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines += [
+        "",
+        "| correspondences | calibration | test noise (px) | 3D RMS error, aligned (um) | "
+        "oracle (um) | ratio | scale (ppm) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for label, who, sigma, sc in scores:
-        lines.append(f"| {label} | {who} | {sigma} | {sc['err_um']:.2f} | {sc['oracle_um']:.2f} | "
-                     f"{sc['err_um'] / sc['oracle_um']:.4f} | {sc['scale_ppm']:+.1f} |")
+        lines.append(
+            f"| {label} | {who} | {sigma} | {sc['err_um']:.2f} | {sc['oracle_um']:.2f} | "
+            f"{sc['err_um'] / sc['oracle_um']:.4f} | {sc['scale_ppm']:+.1f} |"
+        )
     print("\n".join(lines))
     print(f"\nimages in {root}", file=sys.stderr)
     return 0

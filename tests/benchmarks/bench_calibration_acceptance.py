@@ -42,12 +42,26 @@ MATRIX = [
 #: Informative probes beyond the acceptance matrix (``--probes``): (label, rig, lens, model,
 #: instants, image-model overrides, expected to pass).
 PROBES = [
-    ("harsh images: noise 8 grey levels, contrast 120, blur 1.0 px", "locust", "brown", "brown",
-     16, {"NOISE_GREY": 8.0, "BRIGHT": 200.0, "DARK": 80.0, "BLUR_SIGMA_PX": 1.0}, True),
+    (
+        "harsh images: noise 8 grey levels, contrast 120, blur 1.0 px",
+        "locust",
+        "brown",
+        "brown",
+        16,
+        {"NOISE_GREY": 8.0, "BRIGHT": 200.0, "DARK": 80.0, "BLUR_SIGMA_PX": 1.0},
+        True,
+    ),
     ("few instants: 6 (none held out)", "hoverfly", "brown", "brown", 6, {}, True),
-    ("wrong model: distorted lenses calibrated as pinhole (must fail)", "locust", "brown", "none",
-     16, {}, False),
-]  # fmt: skip
+    (
+        "wrong model: distorted lenses calibrated as pinhole (must fail)",
+        "locust",
+        "brown",
+        "none",
+        16,
+        {},
+        False,
+    ),
+]
 
 
 class _ImageModel:
@@ -71,35 +85,57 @@ def _fmt_row(r: acc.CaseResult, seed: int) -> dict:
     rep = r.report or {}
     val = rep.get("validation") or {}
     rpe = ((rep.get("rpe") or {}).get("all") or {}).get("rms")
-    ok = (s is not None and s.error_ratio <= acc.MAX_ERROR_RATIO
-          and abs(s.scale_ppm) <= acc.MAX_SCALE_PPM)  # fmt: skip
+    ok = (
+        s is not None
+        and s.error_ratio <= acc.MAX_ERROR_RATIO
+        and abs(s.scale_ppm) <= acc.MAX_SCALE_PPM
+    )
     return {
-        "rig": r.rig_name, "lens": r.lens, "model": r.distortion, "seed": seed,
-        "instants": r.n_instants, "back": r.n_back,
-        "tilt": r.max_tilt_deg, "obl": r.max_obliquity_deg,
+        "rig": r.rig_name,
+        "lens": r.lens,
+        "model": r.distortion,
+        "seed": seed,
+        "instants": r.n_instants,
+        "back": r.n_back,
+        "tilt": r.max_tilt_deg,
+        "obl": r.max_obliquity_deg,
         "ratio": None if s is None else s.error_ratio,
         "rms_cal": None if s is None else 1e3 * s.rms_calibrated_mm,
         "rms_or": None if s is None else 1e3 * s.rms_oracle_mm,
         "sys": None if s is None else 1e3 * s.systematic_mm,
         "scale": None if s is None else s.scale_ppm,
         "base": None if s is None else s.baseline_ppm,
-        "rep_scale": val.get("scale_error_ppm"), "rpe": rpe,
-        "t_cal": r.calibrate_s, "t_render": r.render_s, "rc": r.returncode,
+        "rep_scale": val.get("scale_error_ppm"),
+        "rpe": rpe,
+        "t_cal": r.calibrate_s,
+        "t_render": r.render_s,
+        "rc": r.returncode,
         "pass": bool(ok),
-    }  # fmt: skip
+    }
 
 
 COLUMNS = [
-    ("rig", "rig", "{}"), ("lens", "true lens", "{}"), ("model", "--distortion", "{}"),
-    ("seed", "seed", "{}"), ("instants", "instants", "{}"), ("back", "seen from back", "{}"),
-    ("tilt", "max tilt deg", "{:.0f}"), ("obl", "max obliquity deg", "{:.0f}"),
-    ("ratio", "3D error ratio", "{:.5f}"), ("rms_cal", "RMS 3D calibrated um", "{:.2f}"),
-    ("rms_or", "RMS 3D oracle um", "{:.2f}"), ("sys", "systematic um", "{:.3f}"),
-    ("scale", "scale ppm", "{:+.2f}"), ("base", "baselines ppm", "{:+.1f}"),
-    ("rep_scale", "report held-out scale ppm", "{:+.1f}"), ("rpe", "report RPE RMS px", "{:.4f}"),
-    ("t_cal", "calibrate s", "{:.1f}"), ("t_render", "render s", "{:.1f}"),
-    ("rc", "exit", "{}"), ("pass", "pass", "{}"),
-]  # fmt: skip
+    ("rig", "rig", "{}"),
+    ("lens", "true lens", "{}"),
+    ("model", "--distortion", "{}"),
+    ("seed", "seed", "{}"),
+    ("instants", "instants", "{}"),
+    ("back", "seen from back", "{}"),
+    ("tilt", "max tilt deg", "{:.0f}"),
+    ("obl", "max obliquity deg", "{:.0f}"),
+    ("ratio", "3D error ratio", "{:.5f}"),
+    ("rms_cal", "RMS 3D calibrated um", "{:.2f}"),
+    ("rms_or", "RMS 3D oracle um", "{:.2f}"),
+    ("sys", "systematic um", "{:.3f}"),
+    ("scale", "scale ppm", "{:+.2f}"),
+    ("base", "baselines ppm", "{:+.1f}"),
+    ("rep_scale", "report held-out scale ppm", "{:+.1f}"),
+    ("rpe", "report RPE RMS px", "{:.4f}"),
+    ("t_cal", "calibrate s", "{:.1f}"),
+    ("t_render", "render s", "{:.1f}"),
+    ("rc", "exit", "{}"),
+    ("pass", "pass", "{}"),
+]
 
 
 def _cell(v, spec):
@@ -142,8 +178,9 @@ def main() -> int:
                 r = acc.run_case(rig_name, lens, model, args.instants, wd, seed)
                 row = _fmt_row(r, seed)
                 rows.append(row)
-                print(" ".join(f"{k_}={_cell(row[k_], spec)}" for k_, _, spec in COLUMNS),
-                      flush=True)  # fmt: skip
+                print(
+                    " ".join(f"{k_}={_cell(row[k_], spec)}" for k_, _, spec in COLUMNS), flush=True
+                )
                 if r.returncode != 0:
                     failures.append(
                         f"{rig_name}/{lens} seed {seed}: exit {r.returncode}: "
@@ -166,12 +203,17 @@ def main() -> int:
                 row["probe"] = label
                 row["expected"] = "pass" if expect else "fail"
                 probe_rows.append(row)
-                print(label, " ".join(f"{k_}={_cell(row[k_], spec)}" for k_, _, spec in COLUMNS),
-                      flush=True)  # fmt: skip
+                print(
+                    label,
+                    " ".join(f"{k_}={_cell(row[k_], spec)}" for k_, _, spec in COLUMNS),
+                    flush=True,
+                )
                 if row["pass"] != expect:
-                    failures.append(f"probe '{label}': pass={row['pass']}, expected {expect} "
-                                    f"(ratio {row['ratio']}, scale {row['scale']} ppm, exit "
-                                    f"{row['rc']})")  # fmt: skip
+                    failures.append(
+                        f"probe '{label}': pass={row['pass']}, expected {expect} "
+                        f"(ratio {row['ratio']}, scale {row['scale']} ppm, exit "
+                        f"{row['rc']})"
+                    )
     finally:
         if not args.keep:
             shutil.rmtree(root, ignore_errors=True)

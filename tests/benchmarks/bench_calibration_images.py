@@ -43,19 +43,42 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=1)
     args = ap.parse_args()
     rig = bench_rig()
-    poses = random_grid_poses(rig, g.rows, g.cols, g.pitch_mm, 24, rng=np.random.default_rng(2009),
-                              dot_diameter=g.dot_diameter_mm)  # fmt: skip
+    poses = random_grid_poses(
+        rig,
+        g.rows,
+        g.cols,
+        g.pitch_mm,
+        24,
+        rng=np.random.default_rng(2009),
+        dot_diameter=g.dot_diameter_mm,
+    )
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_calib_img_"))
     marker = root / "poses_24.npy"
     if not (marker.exists() and np.allclose(np.load(marker), poses)):
         render_calibration_images(rig, g, poses, root, rng=np.random.default_rng(1))
         np.save(marker, poses)
     dirs = [str(root / c.name) for c in rig]
-    cmd = [sys.executable, "-m", "wingdigitizer", "calibrate", "--grid", "22x22", "--pitch", "2",
-           "--dot-diameter", "1", *dirs, "-o", str(root / "calib.json"), "-q"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "wingdigitizer",
+        "calibrate",
+        "--grid",
+        "22x22",
+        "--pitch",
+        "2",
+        "--dot-diameter",
+        "1",
+        *dirs,
+        "-o",
+        str(root / "calib.json"),
+        "-q",
+    ]
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    print("Goal (issue 15): at most 10 s wall on 2 cores, total CPU well under 10 s "
-          "(before: 20-23 s wall; 15-17 s CPU at load 1.5-3).")
+    print(
+        "Goal (issue 15): at most 10 s wall on 2 cores, total CPU well under 10 s "
+        "(before: 20-23 s wall; 15-17 s CPU at load 1.5-3)."
+    )
     print("| run | wall (s) | CPU (s), process + workers | load average before, after |")
     print("|---|---|---|---|")
     for run in range(args.runs):

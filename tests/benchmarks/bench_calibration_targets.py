@@ -63,24 +63,48 @@ def bench_points(root: Path, anipose: str | None = None) -> list[str]:
     obs = grid_observations(rig, 22, 22, 2.0, poses, sigma=0.05, rng=rng, dot_diameter=1.0)
     table = write_points_table(root / "points.csv", obs)
     sizes = [a for c in rig for a in ("--image-size", f"{c.width}x{c.height}")]
-    cmd = [sys.executable, "-m", "wingdigitizer", "calibrate", "--points", str(table), *sizes,
-           "--pitch", "2", "--dot-diameter", "1", "-o", str(root / "points.json"), "-q"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "wingdigitizer",
+        "calibrate",
+        "--points",
+        str(table),
+        *sizes,
+        "--pitch",
+        "2",
+        "--dot-diameter",
+        "1",
+        "-o",
+        str(root / "points.json"),
+        "-q",
+    ]
     runs = [_run(cmd) for _ in range(3)]
     n_rows = int(obs.seen.sum())
     wall = ", ".join(f"{w:.2f}" for w, _ in runs)
     cpu = ", ".join(f"{c:.2f}" for _, c in runs)
-    lines = [f"| `calibrate --points`, 4 cameras x 24 instants x 484 dots ({n_rows} rows), "
-             f"whole command | wall {min(w for w, _ in runs):.2f} s (runs {wall}); CPU "
-             f"{min(c for _, c in runs):.2f} s (runs {cpu}) |"]
+    lines = [
+        f"| `calibrate --points`, 4 cameras x 24 instants x 484 dots ({n_rows} rows), "
+        f"whole command | wall {min(w for w, _ in runs):.2f} s (runs {wall}); CPU "
+        f"{min(c for _, c in runs):.2f} s (runs {cpu}) |"
+    ]
     if anipose is not None:
         # The peer, whole process against whole process on the same table (one run: ~90 s).
-        peer = [sys.executable, str(REPO / "tests" / "benchmarks" / "anipose_points_peer.py"),
-                str(table), "22x22", "2", *(f"{c.width}x{c.height}" for c in rig)]
+        peer = [
+            sys.executable,
+            str(REPO / "tests" / "benchmarks" / "anipose_points_peer.py"),
+            str(table),
+            "22x22",
+            "2",
+            *(f"{c.width}x{c.height}" for c in rig),
+        ]
         w_a, c_a = _run(peer, anipose)
         w_o, c_o = min(w for w, _ in runs), min(c for _, c in runs)
-        lines.append(f"| aniposelib `calibrate_rows` on the same table, whole process | wall "
-                     f"{w_a:.1f} s, CPU {c_a:.1f} s: {w_a / w_o:.0f}x our wall time, "
-                     f"{c_a / c_o:.0f}x our CPU time |")
+        lines.append(
+            f"| aniposelib `calibrate_rows` on the same table, whole process | wall "
+            f"{w_a:.1f} s, CPU {c_a:.1f} s: {w_a / w_o:.0f}x our wall time, "
+            f"{c_a / c_o:.0f}x our CPU time |"
+        )
     return lines
 
 
@@ -92,8 +116,9 @@ def bench_views(root: Path) -> list[str]:
 
     truth = wide_angle_camera((6016, 4016))
     rng = np.random.default_rng(186)
-    obs = chessboard_views(truth, 10, 10, 30.0, 186, rng, noise=0.2, distance=(400, 1600),
-                           min_seen=40)  # fmt: skip
+    obs = chessboard_views(
+        truth, 10, 10, 30.0, 186, rng, noise=0.2, distance=(400, 1600), min_seen=40
+    )
     n = int(obs.seen.sum())
     objp, imgp = [], []
     for i in range(obs.n_instants):
@@ -101,16 +126,33 @@ def bench_views(root: Path) -> list[str]:
         objp.append(obs.points[m].astype(np.float32))
         imgp.append(obs.uv[0, i, m].astype(np.float32))
     t0, c0 = time.perf_counter(), time.process_time()
-    rms_cv, K, dist, *_ = cv2.calibrateCamera(objp, imgp, truth.image_size, None, None,
-                                              flags=cv2.CALIB_RATIONAL_MODEL)  # fmt: skip
+    rms_cv, K, dist, *_ = cv2.calibrateCamera(
+        objp, imgp, truth.image_size, None, None, flags=cv2.CALIB_RATIONAL_MODEL
+    )
     t_cv, c_cv = time.perf_counter() - t0, time.process_time() - c0
     t0, c0 = time.perf_counter(), time.process_time()
     res = calibrate_observations(obs, distortion="rational", holdout=0)
     t_ours, c_ours = time.perf_counter() - t0, time.process_time() - c0
     table = write_points_table(root / "views.csv", obs)
-    cmd = [sys.executable, "-m", "wingdigitizer", "calibrate", "--points", str(table),
-           "--image-size", "6016x4016", "--pitch", "30", "--distortion", "rational",
-           "--holdout", "0", "-o", str(root / "views.json"), "-q"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "wingdigitizer",
+        "calibrate",
+        "--points",
+        str(table),
+        "--image-size",
+        "6016x4016",
+        "--pitch",
+        "30",
+        "--distortion",
+        "rational",
+        "--holdout",
+        "0",
+        "-o",
+        str(root / "views.json"),
+        "-q",
+    ]
     t_cmd, c_cmd = _run(cmd)
     return [
         f"| 186 views of one 6016 x 4016 wide-angle camera ({n} corners): "
@@ -129,10 +171,15 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--points", action="store_true", help="part 1 only")
     ap.add_argument("--views", action="store_true", help="part 2 only")
-    ap.add_argument("--anipose", metavar="PYTHONPATH", nargs="?", const="",
-                    help="also time aniposelib's calibrate_rows on part 1's table (a whole "
-                    "process; aniposelib, importable with PYTHONPATH if given: 0.8 needs jax, "
-                    "0.7.2 does not)")
+    ap.add_argument(
+        "--anipose",
+        metavar="PYTHONPATH",
+        nargs="?",
+        const="",
+        help="also time aniposelib's calibrate_rows on part 1's table (a whole "
+        "process; aniposelib, importable with PYTHONPATH if given: 0.8 needs jax, "
+        "0.7.2 does not)",
+    )
     args = ap.parse_args()
     both = not (args.points or args.views)
     root = Path(tempfile.mkdtemp(prefix="bench_targets_"))
@@ -142,8 +189,10 @@ def main() -> int:
     if both or args.views:
         lines += bench_views(root)
     print("\n".join(lines))
-    print(f"\nload average: {os.getloadavg()[0]:.2f}, {os.getloadavg()[1]:.2f}, "
-          f"{os.getloadavg()[2]:.2f} ({os.cpu_count()} cores)")
+    print(
+        f"\nload average: {os.getloadavg()[0]:.2f}, {os.getloadavg()[1]:.2f}, "
+        f"{os.getloadavg()[2]:.2f} ({os.cpu_count()} cores)"
+    )
     return 0
 
 

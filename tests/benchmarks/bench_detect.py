@@ -48,10 +48,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=7)
     args = ap.parse_args()
-    sq = Camera("1024x1024", (1024, 1024), 3500.0, np.zeros(3), np.zeros(3),
-                distortion=DEFAULT_DISTORTION)  # fmt: skip
-    wide = Camera("1024x512", (1024, 512), 2500.0, np.zeros(3), np.zeros(3),
-                  distortion=DEFAULT_DISTORTION)  # fmt: skip
+    sq = Camera(
+        "1024x1024", (1024, 1024), 3500.0, np.zeros(3), np.zeros(3), distortion=DEFAULT_DISTORTION
+    )
+    wide = Camera(
+        "1024x512", (1024, 512), 2500.0, np.zeros(3), np.zeros(3), distortion=DEFAULT_DISTORTION
+    )
     cases = [
         (sq, LOCUST_GRID, 0.0, 8, 0.75),
         (sq, LOCUST_GRID, 30.0, 8, 0.75),
@@ -63,28 +65,38 @@ def main() -> None:
     pin = Camera("1024x1024 pinhole", (1024, 1024), 3500.0, np.zeros(3), np.zeros(3))
     rot, t = grid_pose_in_view(pin, LOCUST_GRID, tilt_deg=45.0, tilt_axis_deg=30.0, fill=0.75)
     tp, bp, _ = _times(lambda: render_grid(pin, LOCUST_GRID, rot, t), args.repeat)
-    print(f"python {platform.python_version()}, numpy {np.__version__}, "
-          f"{os.cpu_count()} CPUs, {args.repeat} repeats (best wall / median CPU, s)\n")  # fmt: skip
+    print(
+        f"python {platform.python_version()}, numpy {np.__version__}, "
+        f"{os.cpu_count()} CPUs, {args.repeat} repeats (best wall / median CPU, s)\n"
+    )
     print(f"render, 22x22 at 45 deg in 1024x1024, pinhole camera: {tp:.3f} / {bp:.3f} s\n")
-    print("| image (with lens distortion) | grid | tilt | bits | render | detect | label | "
-          "detect + label | dots | centre RMS px |")  # fmt: skip
+    print(
+        "| image (with lens distortion) | grid | tilt | bits | render | detect | label | "
+        "detect + label | dots | centre RMS px |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for cam, grid, tilt, bits, fill in cases:
-        rot, t = grid_pose_in_view(cam, grid, tilt_deg=tilt, tilt_axis_deg=30.0, spin_deg=10.0,
-                                   fill=fill)  # fmt: skip
-        tr, br, r = _times(lambda c=cam, g=grid, ro=rot, tt=t, b=bits:
-                           render_grid(c, g, ro, tt, bit_depth=b), args.repeat)  # fmt: skip
+        rot, t = grid_pose_in_view(
+            cam, grid, tilt_deg=tilt, tilt_axis_deg=30.0, spin_deg=10.0, fill=fill
+        )
+        tr, br, r = _times(
+            lambda c=cam, g=grid, ro=rot, tt=t, b=bits: render_grid(c, g, ro, tt, bit_depth=b),
+            args.repeat,
+        )
         td, bd, det = _times(lambda im=r.image, g=grid: detect_dots(im, expected=g), args.repeat)
         tl, bl, lab = _times(lambda d=det, g=grid: label_grid(d, g), args.repeat)
-        tb, bb, _ = _times(lambda im=r.image, g=grid: label_grid(detect_dots(im, expected=g), g),
-                           args.repeat)  # fmt: skip
+        tb, bb, _ = _times(
+            lambda im=r.image, g=grid: label_grid(detect_dots(im, expected=g), g), args.repeat
+        )
         dd, j = cKDTree(det.centres).query(r.area_centroids)
         e = det.centres[j[dd < 1]] - r.area_centroids[dd < 1]
         rms = float(np.sqrt((e**2).sum(axis=1).mean()))
         status = f"{grid.n_dots}/{grid.n_dots}" if lab else f"FAILED: {lab.reason}"
-        print(f"| {cam.name} | {grid.rows}x{grid.cols} | {tilt:.0f} | {bits} | "
-              f"{tr:.3f} / {br:.3f} | {td:.3f} / {bd:.3f} | {tl:.3f} / {bl:.3f} | "
-              f"{tb:.3f} / {bb:.3f} | {status} | {rms:.4f} |")  # fmt: skip
+        print(
+            f"| {cam.name} | {grid.rows}x{grid.cols} | {tilt:.0f} | {bits} | "
+            f"{tr:.3f} / {br:.3f} | {td:.3f} / {bd:.3f} | {tl:.3f} / {bl:.3f} | "
+            f"{tb:.3f} / {bb:.3f} | {status} | {rms:.4f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -45,8 +45,10 @@ def main() -> None:
         for _ in range(n):
             v.set_points(xy, names, colors, hide=5)
         dt = (time.perf_counter() - t) / n
-        print(f"{label:10s} zoom {v.zoom_percent():5.0f} %: set_points {dt * 1e3:.2f} ms, "
-              f"{len(v.labels_item.texts)} of 33 labels drawn")
+        print(
+            f"{label:10s} zoom {v.zoom_percent():5.0f} %: set_points {dt * 1e3:.2f} ms, "
+            f"{len(v.labels_item.texts)} of 33 labels drawn"
+        )
     print("load:", os.getloadavg())
     v.close()
 

@@ -102,8 +102,11 @@ def write_cine_12(path: Path, frames: np.ndarray) -> None:
     blob_size = 8 + h * w * 3 // 2
     offsets = [off_offsets + 8 * n + k * blob_size for k in range(n)]
     with open(path, "wb") as f:
-        f.write(struct.pack("<2sHHHiIiIIII8s", b"CI", 44, 0, 1, 0, n, 0, n, 44, 84, off_offsets,
-                            b"\0" * 8))  # fmt: skip
+        f.write(
+            struct.pack(
+                "<2sHHHiIiIIII8s", b"CI", 44, 0, 1, 0, n, 0, n, 44, 84, off_offsets, b"\0" * 8
+            )
+        )
         f.write(struct.pack("<IiiHHIIiiII", 40, w, h, 1, 12, 1024, h * w * 3 // 2, 0, 0, 0, 0))
         setup = bytearray(setup_len)
         struct.pack_into("<H", setup, 142, setup_len)

@@ -45,12 +45,17 @@ def data(n_frames: int):
     keep = [names.index(n) for n in wing.all_points]
     names, Xt = [names[i] for i in keep], Xt[:, keep]
     assert len(names) == 40, len(names)
-    vis = np.stack([c.in_image(c.project(Xt)) & ~body_occludes(scene.body, c.perspective_centre, Xt)
-                    for c in rig.cameras])  # fmt: skip
+    vis = np.stack(
+        [
+            c.in_image(c.project(Xt)) & ~body_occludes(scene.body, c.perspective_centre, Xt)
+            for c in rig.cameras
+        ]
+    )
     rng = np.random.default_rng(14)
     uv = rig.project(Xt.reshape(-1, 3))
-    uv = np.where(vis.reshape(rig.n_cameras, -1)[..., None], uv + rng.normal(0, 0.3, uv.shape),
-                  np.nan)  # fmt: skip
+    uv = np.where(
+        vis.reshape(rig.n_cameras, -1)[..., None], uv + rng.normal(0, 0.3, uv.shape), np.nan
+    )
     X, _ = rig.triangulate(uv)
     return scene, rig, names, X.reshape(Xt.shape), vis, wing
 
@@ -65,18 +70,26 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--draws", type=int, default=100)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--analytic", action="store_true",
-                    help="also time analytic_kinematics_sd (the linearised SDs) on the data")
-    ap.add_argument("--template-frames", type=int, default=100,
-                    help="also time analyze_points with the locust template over this many "
-                         "frames (0: not)")  # fmt: skip
+    ap.add_argument(
+        "--analytic",
+        action="store_true",
+        help="also time analytic_kinematics_sd (the linearised SDs) on the data",
+    )
+    ap.add_argument(
+        "--template-frames",
+        type=int,
+        default=100,
+        help="also time analyze_points with the locust template over this many frames (0: not)",
+    )
     a = ap.parse_args()
     print("uptime:", subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
     scene, rig, names, X, vis, wing = data(a.frames)
     t0 = time.perf_counter()
     r = analyze_points(names, X, wing, fps=scene.fps)
-    print(f"data: {a.frames} frames x {len(names)} points, {rig.n_cameras} cameras; one full "
-          f"analysis (auto cut-off, 100 x 100 meshes on demand) {time.perf_counter() - t0:.2f} s")
+    print(
+        f"data: {a.frames} frames x {len(names)} points, {rig.n_cameras} cameras; one full "
+        f"analysis (auto cut-off, 100 x 100 meshes on demand) {time.perf_counter() - t0:.2f} s"
+    )
     if a.template_frames:
         from wingdigitizer.analysis.template import example_template_path, load_template
 
@@ -88,39 +101,66 @@ def main() -> None:
             c0, t0 = _cpu(), time.perf_counter()
             analyze_points(tn, tX, full, fps=tscene.fps, cutoff=150.0, template=tmpl)
             wall, cpu = time.perf_counter() - t0, _cpu() - c0
-            print(f"analysis {'template' if tmpl else 'spline  '}: {1000 * wall / a.template_frames:.1f}"
-                  f" ms/frame wall, {1000 * cpu / a.template_frames:.1f} ms/frame CPU "
-                  f"({len(tn)} points)")  # fmt: skip
+            print(
+                f"analysis {'template' if tmpl else 'spline  '}: {1000 * wall / a.template_frames:.1f}"
+                f" ms/frame wall, {1000 * cpu / a.template_frames:.1f} ms/frame CPU "
+                f"({len(tn)} points)"
+            )
     walls = {}
     for w in a.workers:
         load = os.getloadavg()[0]
         c0, t0 = _cpu(), time.perf_counter()
-        mc = monte_carlo_kinematics(rig, X, vis, names, wing, fps=scene.fps, sigma_px=0.3,
-                                    cutoff=r.filtered.cutoff_hz, n_draws=a.draws, seed=1,
-                                    workers=w)  # fmt: skip
+        mc = monte_carlo_kinematics(
+            rig,
+            X,
+            vis,
+            names,
+            wing,
+            fps=scene.fps,
+            sigma_px=0.3,
+            cutoff=r.filtered.cutoff_hz,
+            n_draws=a.draws,
+            seed=1,
+            workers=w,
+        )
         wall, cpu = time.perf_counter() - t0, _cpu() - c0
         walls[w] = wall
         ws = mc.worst_sd()
-        print(f"workers={w}: {a.draws} draws wall {wall:.1f} s, CPU {cpu:.1f} s "
-              f"({1000 * cpu / a.draws:.0f} ms CPU/draw; load {load:.2f} at start); worst SD "
-              f"incidence {ws['incidence_sd']:.3f} deg, twist {ws['twist_sd']:.3f}, camber "
-              f"{ws['camber_sd']:.3f} pp (NaN where not determined)")  # fmt: skip
+        print(
+            f"workers={w}: {a.draws} draws wall {wall:.1f} s, CPU {cpu:.1f} s "
+            f"({1000 * cpu / a.draws:.0f} ms CPU/draw; load {load:.2f} at start); worst SD "
+            f"incidence {ws['incidence_sd']:.3f} deg, twist {ws['twist_sd']:.3f}, camber "
+            f"{ws['camber_sd']:.3f} pp (NaN where not determined)"
+        )
     if len(walls) > 1:
         w0, w1 = min(walls), max(walls)
         print(f"scaling: {w0} -> {w1} workers x{walls[w0] / walls[w1]:.2f} wall")
     best = min(walls.values())
-    print(f"GOAL: {a.draws} draws x {a.frames} frames in <= 60 s wall on 2 cores: "
-          f"{'met' if best <= 60 * a.draws / 100 * a.frames / 1000 else 'NOT met'} "
-          f"({best:.1f} s)")  # fmt: skip
+    print(
+        f"GOAL: {a.draws} draws x {a.frames} frames in <= 60 s wall on 2 cores: "
+        f"{'met' if best <= 60 * a.draws / 100 * a.frames / 1000 else 'NOT met'} "
+        f"({best:.1f} s)"
+    )
     if a.analytic:
         from wingdigitizer.analysis.montecarlo import analytic_kinematics_sd
 
         for w in a.workers:
             c0, t0 = _cpu(), time.perf_counter()
-            analytic_kinematics_sd(rig, X, vis, names, wing, fps=scene.fps, sigma_px=0.3,
-                                   cutoff=r.filtered.cutoff_hz, workers=w)  # fmt: skip
-            print(f"analytic SDs (3 x {len(names)} Jacobian passes), workers={w}: wall "
-                  f"{time.perf_counter() - t0:.1f} s, CPU {_cpu() - c0:.1f} s")  # fmt: skip
+            analytic_kinematics_sd(
+                rig,
+                X,
+                vis,
+                names,
+                wing,
+                fps=scene.fps,
+                sigma_px=0.3,
+                cutoff=r.filtered.cutoff_hz,
+                workers=w,
+            )
+            print(
+                f"analytic SDs (3 x {len(names)} Jacobian passes), workers={w}: wall "
+                f"{time.perf_counter() - t0:.1f} s, CPU {_cpu() - c0:.1f} s"
+            )
     print("uptime:", subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
 
 

@@ -34,9 +34,17 @@ def square_rig() -> CameraRig:
     """The locust rig's cameras and lenses, every sensor 1024 x 1024."""
     cams = []
     for c in locust_rig(distortion=True).cameras:
-        cams.append(Camera.from_matrix(c.name, (1024, 1024), c.principal_distance, c.R,
-                                       c.perspective_centre, principal_point=np.array(
-                                           [511.5, 511.5]), distortion=c.distortion))  # fmt: skip
+        cams.append(
+            Camera.from_matrix(
+                c.name,
+                (1024, 1024),
+                c.principal_distance,
+                c.R,
+                c.perspective_centre,
+                principal_point=np.array([511.5, 511.5]),
+                distortion=c.distortion,
+            )
+        )
     return CameraRig(cams)
 
 
@@ -81,9 +89,11 @@ def main() -> None:
         mins.append(mn)
     per, mins = np.array(per), np.array(mins)
     cpu = _cpu(lambda: [m.match(ims, 0, xy) for xy in clicks], 3) / len(clicks)
-    print(f"  match one click (frame prepared): wall median {np.median(per):.1f} ms, "
-          f"90th percentile {np.percentile(per, 90):.1f} ms, best-of-5 median "
-          f"{np.median(mins):.1f} ms; CPU {cpu:.1f} ms per click  (goal <= 10 ms)")
+    print(
+        f"  match one click (frame prepared): wall median {np.median(per):.1f} ms, "
+        f"90th percentile {np.percentile(per, 90):.1f} ms, best-of-5 median "
+        f"{np.median(mins):.1f} ms; CPU {cpu:.1f} ms per click  (goal <= 10 ms)"
+    )
     # The same clicks with each camera's background model (issue 22): matches on the wing's
     # silhouette boundary. The model is built once per sequence, the silhouette once a frame.
     from wingdigitizer.synthetic.scene_render import SceneRenderer
@@ -100,13 +110,18 @@ def main() -> None:
         ims_s.image(k), ims_s.noise(k), ims_s.silhouette(k)
     per_s = [_times(lambda xy=xy: m.match(ims_s, 0, xy), 5)[0] for xy in clicks]
     cpu_s = _cpu(lambda: [m.match(ims_s, 0, xy) for xy in clicks], 3) / len(clicks)
-    print(f"  with background models: match one click (frame prepared): wall median "
-          f"{np.median(per_s):.1f} ms, 90th percentile {np.percentile(per_s, 90):.1f} ms; CPU "
-          f"{cpu_s:.1f} ms per click  (goal <= 10 ms)")
-    med, mn = _times(lambda: [EdgeImages(rig, imgs0, backgrounds=bgs).silhouette(k)
-                              for k in range(4)], 3)  # fmt: skip
-    print(f"  silhouettes of a new frame (4 images): median {med:.1f} ms (min {mn:.1f}); "
-          f"background models from 15 frames x 4 cameras: {t_bg:.0f} ms")
+    print(
+        f"  with background models: match one click (frame prepared): wall median "
+        f"{np.median(per_s):.1f} ms, 90th percentile {np.percentile(per_s, 90):.1f} ms; CPU "
+        f"{cpu_s:.1f} ms per click  (goal <= 10 ms)"
+    )
+    med, mn = _times(
+        lambda: [EdgeImages(rig, imgs0, backgrounds=bgs).silhouette(k) for k in range(4)], 3
+    )
+    print(
+        f"  silhouettes of a new frame (4 images): median {med:.1f} ms (min {mn:.1f}); "
+        f"background models from 15 frames x 4 cameras: {t_bg:.0f} ms"
+    )
     med, mn = _times(lambda: [EdgeImages(rig, imgs0).noise(k) for k in range(4)], 5)
     print(f"  prepare a new frame (4 images to float, noise): median {med:.1f} ms (min {mn:.1f})")
     med, mn = _times(lambda: m.match(EdgeImages(rig, imgs0), 0, clicks[len(clicks) // 2]), 5)
@@ -120,9 +135,11 @@ def main() -> None:
     med, mn = _times(lambda: m.propose(imgs2, X1, 0, X_before=X0), 5)
     cpu = _cpu(lambda: m.propose(imgs2, X1, 0, X_before=X0), 3)
     n_ok = sum(r.ok for r in m.propose(imgs2, X1, 0, X_before=X0))
-    print(f"  10 outline points proposed on a new frame (incl. preparing it): wall median "
-          f"{med:.1f} ms (min {mn:.1f}); CPU {cpu:.1f} ms; {n_ok} of 10 proposed  "
-          "(goal <= 100 ms)")
+    print(
+        f"  10 outline points proposed on a new frame (incl. preparing it): wall median "
+        f"{med:.1f} ms (min {mn:.1f}); CPU {cpu:.1f} ms; {n_ok} of 10 proposed  "
+        "(goal <= 100 ms)"
+    )
 
     # The whole command, start to exit, on a 2-frame demo project.
     from wingdigitizer.synthetic.demo import build_demo, load_truth
@@ -130,27 +147,50 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         # Built in a child process: the builder's saved session keeps the project's lock for
         # as long as this process holds it, and the command would be refused.
-        subprocess.run([sys.executable, "-c", "import sys; from pathlib import Path; "
-                        "from wingdigitizer.synthetic.demo import build_demo; "
-                        "build_demo(Path(sys.argv[1]), n_frames=2, workers=1)",
-                        str(Path(tmp) / "demo")], check=True, cwd=Path(__file__).parents[2])  # fmt: skip
+        subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                "import sys; from pathlib import Path; "
+                "from wingdigitizer.synthetic.demo import build_demo; "
+                "build_demo(Path(sys.argv[1]), n_frames=2, workers=1)",
+                str(Path(tmp) / "demo"),
+            ],
+            check=True,
+            cwd=Path(__file__).parents[2],
+        )
         paths = build_demo(Path(tmp) / "demo", n_frames=2, workers=1)  # reuses it: no lock
         truth = load_truth(paths.truth)
         v = truth["outline_visible"][:, 0].all(0)
         idx = np.flatnonzero(v)[:: max(1, int(v.sum()) // 10)][:10]
         csv = Path(tmp) / "clicks.csv"
-        csv.write_text("camera,frame,point,x,y\n" + "".join(
-            f"cam1,0,o{k},{x:.2f},{y:.2f}\n" for k, (x, y) in
-            enumerate(truth["outline_uv"][0, 0, idx])))  # fmt: skip
-        cmd = [sys.executable, "-m", "wingdigitizer", "match-outline", str(paths.project),
-               "--clicks", str(csv), "-o", str(Path(tmp) / "matched.csv")]  # fmt: skip
+        csv.write_text(
+            "camera,frame,point,x,y\n"
+            + "".join(
+                f"cam1,0,o{k},{x:.2f},{y:.2f}\n"
+                for k, (x, y) in enumerate(truth["outline_uv"][0, 0, idx])
+            )
+        )
+        cmd = [
+            sys.executable,
+            "-m",
+            "wingdigitizer",
+            "match-outline",
+            str(paths.project),
+            "--clicks",
+            str(csv),
+            "-o",
+            str(Path(tmp) / "matched.csv"),
+        ]
         walls = []
         for _ in range(3):
             t0 = time.perf_counter()
             subprocess.run(cmd, check=True, capture_output=True, cwd=Path(__file__).parents[2])
             walls.append(time.perf_counter() - t0)
-        print(f"  `match-outline` start to exit, 10 clicks: median {np.median(walls):.2f} s "
-              f"(min {min(walls):.2f} s)")
+        print(
+            f"  `match-outline` start to exit, 10 clicks: median {np.median(walls):.2f} s "
+            f"(min {min(walls):.2f} s)"
+        )
     print("load average:", " ".join(f"{x:.2f}" for x in os.getloadavg()))
 
 

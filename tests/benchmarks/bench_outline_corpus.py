@@ -72,8 +72,10 @@ def main(argv=None) -> None:
     ap.add_argument("--methods", nargs="*", default=["before", "after"])
     a = ap.parse_args(argv)
     print("load average:", " ".join(f"{x:.2f}" for x in os.getloadavg()))
-    print("| sequence | seed | method | views | unflagged within 0.5 px | 3D median um | "
-          "flagged | flagged (steep) | snap median px | refused |")
+    print(
+        "| sequence | seed | method | views | unflagged within 0.5 px | 3D median um | "
+        "flagged | flagged (steep) | snap median px | refused |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for name in a.sequences:
         for seed in a.seeds:
@@ -85,12 +87,16 @@ def main(argv=None) -> None:
                 bgs = [background_model(f) for f in background_frames(r, 15)]
             frames = range(0, n_frames, a.every)
             for method in a.methods:
-                res = evaluate(r, frames, 0, m, backgrounds=bgs if method == "after" else None,
-                               clicks=clicks)  # fmt: skip
+                res = evaluate(
+                    r, frames, 0, m, backgrounds=bgs if method == "after" else None, clicks=clicks
+                )
                 s = summary(res)
-                print(f"| {name} | {seed} | {method} | {s['views']} | {s['within_0.5']:.1%} | "
-                      f"{s['d3_median_um']:.1f} | {s['flagged']:.1%} | {s['flagged_steep']:.1%} | "
-                      f"{s['snap_median_px']:.3f} | {s['refused']} |", flush=True)
+                print(
+                    f"| {name} | {seed} | {method} | {s['views']} | {s['within_0.5']:.1%} | "
+                    f"{s['d3_median_um']:.1f} | {s['flagged']:.1%} | {s['flagged_steep']:.1%} | "
+                    f"{s['snap_median_px']:.3f} | {s['refused']} |",
+                    flush=True,
+                )
             print(f"<!-- {name} seed {seed}: {time.perf_counter() - t0:.0f} s -->", flush=True)
 
 

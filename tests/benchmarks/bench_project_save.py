@@ -26,8 +26,10 @@ from wingdigitizer.io import project as project_io
 def main(n_frames: int = 20_000) -> None:
     rng = np.random.default_rng(0)
     s = Session(4, n_frames, points=[f"p{i}" for i in range(30)])
-    c, f, p = (a.ravel() for a in np.meshgrid(np.arange(4), np.arange(n_frames), np.arange(30),
-                                              indexing="ij"))  # fmt: skip
+    c, f, p = (
+        a.ravel()
+        for a in np.meshgrid(np.arange(4), np.arange(n_frames), np.arange(30), indexing="ij")
+    )
     keep = rng.random(c.size) < 0.75
     s.set_many(p[keep], c[keep], f[keep], rng.uniform(0, 1000, (int(keep.sum()), 2)))
     close = getattr(project_io, "close_project", lambda s: None)
@@ -43,12 +45,18 @@ def main(n_frames: int = 20_000) -> None:
             close(project_io.load_project(path))
             loads.append(time.perf_counter() - t)
         size = path.stat().st_size
-    print(f"{n_frames} frames x 4 cameras x 30 points ({int(keep.sum())} observations), "
-          f"file {size / 2**20:.1f} MB")  # fmt: skip
-    print(f"save_project median {statistics.median(saves) * 1000:.0f} ms "
-          f"(min {min(saves) * 1000:.0f})")  # fmt: skip
-    print(f"load_project median {statistics.median(loads) * 1000:.0f} ms "
-          f"(min {min(loads) * 1000:.0f})")  # fmt: skip
+    print(
+        f"{n_frames} frames x 4 cameras x 30 points ({int(keep.sum())} observations), "
+        f"file {size / 2**20:.1f} MB"
+    )
+    print(
+        f"save_project median {statistics.median(saves) * 1000:.0f} ms "
+        f"(min {min(saves) * 1000:.0f})"
+    )
+    print(
+        f"load_project median {statistics.median(loads) * 1000:.0f} ms "
+        f"(min {min(loads) * 1000:.0f})"
+    )
     print(f"load average {os.getloadavg()[0]:.1f}")
 
 

@@ -27,8 +27,10 @@ def main() -> None:
         renderer.render_frame(f)
         times.append(time.perf_counter() - t0)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"render one frame, 4 views: median {np.median(times) * 1e3:.1f} ms, "
-          f"min {np.min(times) * 1e3:.1f} ms over {len(times)} frames (load {load:.2f})")
+    print(
+        f"render one frame, 4 views: median {np.median(times) * 1e3:.1f} ms, "
+        f"min {np.min(times) * 1e3:.1f} ms over {len(times)} frames (load {load:.2f})"
+    )
 
 
 if __name__ == "__main__":

@@ -50,7 +50,7 @@ from wingdigitizer.synthetic.wing import WingScene  # noqa: E402
 FORMAT_VERSION_1 = 1
 
 
-def write_results_h5_v1(result, path, *, progress=None, cancel=None) -> Path:  # fmt: skip
+def write_results_h5_v1(result, path, *, progress=None, cancel=None) -> Path:
     """The writer before issue 25 (format 1), verbatim but for its name: the peer."""
     import h5py
 
@@ -101,10 +101,20 @@ def write_results_h5_v1(result, path, *, progress=None, cancel=None) -> Path:  #
             c["grid_hz"] = np.stack([x.grid_hz for x in ch])
             c["statistic"] = np.stack([x.statistic for x in ch])
             lags = max(len(x.autocorrelation) for x in ch)
-            pad = [np.pad(x.autocorrelation, (0, lags - len(x.autocorrelation)),
-                          constant_values=np.nan) for x in ch]  # fmt: skip
-            padw = [np.pad(x.white_autocorrelation, (0, lags - len(x.white_autocorrelation)),
-                           constant_values=np.nan) for x in ch]  # fmt: skip
+            pad = [
+                np.pad(
+                    x.autocorrelation, (0, lags - len(x.autocorrelation)), constant_values=np.nan
+                )
+                for x in ch
+            ]
+            padw = [
+                np.pad(
+                    x.white_autocorrelation,
+                    (0, lags - len(x.white_autocorrelation)),
+                    constant_values=np.nan,
+                )
+                for x in ch
+            ]
             c["autocorrelation"] = np.stack(pad)
             c["white_autocorrelation"] = np.stack(padw)
         k = h.create_group("kinematics")
@@ -130,8 +140,9 @@ def write_results_h5_v1(result, path, *, progress=None, cancel=None) -> Path:  #
             k["camber_sd_pct"] = e.camber_sd
             k.attrs["monte_carlo_draws"] = e.n_draws
             k.attrs["monte_carlo_sigma_px"] = e.sigma_px
-            k.attrs["monte_carlo_method"] = str(result.parameters.get("monte_carlo_method",
-                                                                      "spline"))  # fmt: skip
+            k.attrs["monte_carlo_method"] = str(
+                result.parameters.get("monte_carlo_method", "spline")
+            )
             if getattr(e, "analytic", None) is not None:
                 k["incidence_sd_analytic_deg"] = e.analytic["incidence_sd"]
                 k["twist_sd_analytic_deg"] = e.analytic["twist_sd"]
@@ -140,8 +151,9 @@ def write_results_h5_v1(result, path, *, progress=None, cancel=None) -> Path:  #
         _strings(k, "skipped_reasons", [result.skipped[f] for f in sorted(result.skipped)])
         m = h.create_group("mesh")
         m.attrs["n_span"], m.attrs["n_chord"] = ns, nc
-        v = m.create_dataset("vertices", (F, ns, nc, 3), dtype=np.float32,
-                             chunks=(1, ns, nc, 3), fillvalue=np.nan)  # fmt: skip
+        v = m.create_dataset(
+            "vertices", (F, ns, nc, 3), dtype=np.float32, chunks=(1, ns, nc, 3), fillvalue=np.nan
+        )
         st = m.create_dataset("stations", (F, ns), dtype=np.float32, fillvalue=np.nan)
         mi = m.create_dataset("incidence_deg", (F, ns), dtype=np.float32, fillvalue=np.nan)
         for i in range(F):
@@ -173,13 +185,16 @@ def main() -> None:
     f = scene.frames
     X = scene.wing_surface(f[:, None], w[None, :, 0], w[None, :, 1])
     X = X + np.random.default_rng(0).normal(0, 0.05, X.shape)
-    r = analyze_points(names, X, wing, fps=scene.fps, error_mm=np.full(X.shape[:2], 0.09),
-                       cutoff="auto")  # fmt: skip
+    r = analyze_points(
+        names, X, wing, fps=scene.fps, error_mm=np.full(X.shape[:2], 0.09), cutoff="auto"
+    )
     per = 1000 / n
     out = {}
     with tempfile.TemporaryDirectory() as d:
-        for label, fn in (("new (format 2)", write_results_h5), ("old (format 1)",
-                                                                 write_results_h5_v1)):
+        for label, fn in (
+            ("new (format 2)", write_results_h5),
+            ("old (format 1)", write_results_h5_v1),
+        ):
             times, cpus = [], []
             for k in range(3):
                 p = Path(d) / f"{k}-{label[:3]}.h5"
@@ -191,8 +206,10 @@ def main() -> None:
                 if k < 2:
                     p.unlink()
             out[label] = (min(times), min(cpus), size, p)
-            print(f"{label}: {min(times) * per:.2f} s wall, {min(cpus) * per:.2f} s CPU "
-                  f"(best of 3), {size * per:.1f} MB per 1,000 frames")  # fmt: skip
+            print(
+                f"{label}: {min(times) * per:.2f} s wall, {min(cpus) * per:.2f} s CPU "
+                f"(best of 3), {size * per:.1f} MB per 1,000 frames"
+            )
         rf = ResultsFile(out["new (format 2)"][3])
         t = time.perf_counter()
         worst = 0.0
@@ -209,22 +226,38 @@ def main() -> None:
             t = time.perf_counter()
             old_meshes = h["mesh/vertices"][()]
             t_old = time.perf_counter() - t
-        print(f"{n} meshes rebuilt one by one from the new file (ResultsFile.mesh) and compared "
-              f"with the analysis's own: {t_each:.2f} s (both built), largest difference "
-              f"{worst:.1e} mm")  # fmt: skip
-        print(f"all {n} meshes from the new file at once (read_meshes): {t_read:.2f} s, largest difference "
-              f"from the analysis's meshes {worst:.1e} mm; from the old file (read): "
-              f"{t_old:.2f} s, float32 ({float(np.nanmax(np.abs(old_meshes - meshes))):.1e} mm)")
+        print(
+            f"{n} meshes rebuilt one by one from the new file (ResultsFile.mesh) and compared "
+            f"with the analysis's own: {t_each:.2f} s (both built), largest difference "
+            f"{worst:.1e} mm"
+        )
+        print(
+            f"all {n} meshes from the new file at once (read_meshes): {t_read:.2f} s, largest difference "
+            f"from the analysis's meshes {worst:.1e} mm; from the old file (read): "
+            f"{t_old:.2f} s, float32 ({float(np.nanmax(np.abs(old_meshes - meshes))):.1e} mm)"
+        )
     new, old = out["new (format 2)"], out["old (format 1)"]
-    print(json.dumps({"frames": n, "new_s": round(new[0], 3), "new_mb": round(new[2], 2),
-                      "new_cpu_s": round(new[1], 3), "old_s": round(old[0], 3),
-                      "old_cpu_s": round(old[1], 3), "old_mb": round(old[2], 2),
-                      "speedup": round(old[0] / new[0], 1),
-                      "smaller": round(old[2] / new[2], 1)}))  # fmt: skip
+    print(
+        json.dumps(
+            {
+                "frames": n,
+                "new_s": round(new[0], 3),
+                "new_mb": round(new[2], 2),
+                "new_cpu_s": round(new[1], 3),
+                "old_s": round(old[0], 3),
+                "old_cpu_s": round(old[1], 3),
+                "old_mb": round(old[2], 2),
+                "speedup": round(old[0] / new[0], 1),
+                "smaller": round(old[2] / new[2], 1),
+            }
+        )
+    )
     ok = new[1] * per <= 2.0 and new[2] * per <= 100
-    print(f"GOAL (<= 100 MB and <= 2 s per 1,000 frames with meshes; time as CPU s, since the "
-          f"wall time of a shared machine measures its load): {'met' if ok else 'NOT met'} "
-          f"({new[2] * per:.1f} MB, {new[1] * per:.2f} s CPU, {new[0] * per:.2f} s wall)")
+    print(
+        f"GOAL (<= 100 MB and <= 2 s per 1,000 frames with meshes; time as CPU s, since the "
+        f"wall time of a shared machine measures its load): {'met' if ok else 'NOT met'} "
+        f"({new[2] * per:.1f} MB, {new[1] * per:.2f} s CPU, {new[0] * per:.2f} s wall)"
+    )
     print(f"load after: {_uptime()}")
 
 

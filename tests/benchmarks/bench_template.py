@@ -35,8 +35,13 @@ def data(n_frames: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     frames = np.arange(float(n_frames))
     names = list(scene.marker_names)
-    Xf = np.concatenate([scene.markers(frames)[:, [names.index(n) for n in FEATURES[:-1]]],
-                         scene.tip(frames)[:, None]], 1)  # fmt: skip
+    Xf = np.concatenate(
+        [
+            scene.markers(frames)[:, [names.index(n) for n in FEATURES[:-1]]],
+            scene.tip(frames)[:, None],
+        ],
+        1,
+    )
     ow = scene.outline_wing(1000)
     sel = (np.arange(10)[None] * 100 + rng.integers(0, 100, (n_frames, 1))) % 1000
     Xo = scene.wing_surface(frames[:, None], ow[sel][..., 0], ow[sel][..., 1])
@@ -54,8 +59,16 @@ def _least_squares_solver(tr_solver: str):
 
     def solve(fun, jac, x, *, max_nfev=50, **_):
         j = (lambda p: sp.csr_matrix(jac(p))) if tr_solver == "lsmr" else (lambda p: jac(p).copy())
-        r = least_squares(fun, x, jac=j, method="trf", tr_solver=tr_solver, max_nfev=max_nfev,
-                          xtol=1e-8, ftol=1e-6)  # fmt: skip
+        r = least_squares(
+            fun,
+            x,
+            jac=j,
+            method="trf",
+            tr_solver=tr_solver,
+            max_nfev=max_nfev,
+            xtol=1e-8,
+            ftol=1e-6,
+        )
         return tf.LMResult(r.x, float(r.cost), int(r.nfev), int(r.njev), r.status > 0)
 
     return solve
@@ -65,8 +78,11 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--compare", action="store_true")
-    ap.add_argument("--cli", action="store_true",
-                    help="also time `python -m wingdigitizer fit-template` start to exit")
+    ap.add_argument(
+        "--cli",
+        action="store_true",
+        help="also time `python -m wingdigitizer fit-template` start to exit",
+    )
     a = ap.parse_args()
     print(f"load: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} (2 cores)")
     scene, rig, template, Yf, Yo = data(a.frames)
@@ -77,18 +93,22 @@ def main() -> None:
         fit = tf.fit_template_sequence(template, Yf, Yo)
         times.append((time.perf_counter() - t0) / a.frames * 1e3)
         cpu.append((time.process_time() - c0) / a.frames * 1e3)
-    print(f"fit, {a.frames} frames warm-started: {np.median(times):.1f} ms/frame wall, median of 3 "
-          f"(min {min(times):.1f}); CPU {np.median(cpu):.1f} ms/frame; "
-          f"nfev mean {fit.nfev.mean():.1f} max {fit.nfev.max()}; "
-          f"area deviation max {np.abs(fit.area_deviation).max():.1e}")  # fmt: skip
+    print(
+        f"fit, {a.frames} frames warm-started: {np.median(times):.1f} ms/frame wall, median of 3 "
+        f"(min {min(times):.1f}); CPU {np.median(cpu):.1f} ms/frame; "
+        f"nfev mean {fit.nfev.mean():.1f} max {fit.nfev.max()}; "
+        f"area deviation max {np.abs(fit.area_deviation).max():.1e}"
+    )
     t0 = time.perf_counter()
     for i in range(a.frames):
         fit.mesh(i)
     print(f"100 x 100 mesh: {(time.perf_counter() - t0) / a.frames * 1e3:.2f} ms/frame")
     t0 = time.perf_counter()
     tf.reproject_template(fit, rig)
-    print(f"reprojection of outline + {len(template.veins)} veins into {rig.n_cameras} cameras: "
-          f"{(time.perf_counter() - t0) / a.frames * 1e3:.2f} ms/frame")  # fmt: skip
+    print(
+        f"reprojection of outline + {len(template.veins)} veins into {rig.n_cameras} cameras: "
+        f"{(time.perf_counter() - t0) / a.frames * 1e3:.2f} ms/frame"
+    )
     st = scene.stations()
     err = fit.incidence(st) - scene.incidence(np.arange(a.frames)[:, None], st[None])
     print(f"incidence error {np.sqrt(np.mean(err**2)):.3f} deg RMS")
@@ -105,8 +125,10 @@ def main() -> None:
                 tf.levenberg_marquardt = orig
             ref = tf.fit_template_sequence(template, Yf[:n], Yo[:n])
             dmesh = max(np.abs(f2.mesh(i) - ref.mesh(i)).max() for i in range(n))
-            print(f"least_squares trf/{name}: {dt:.1f} ms/frame, nfev mean {f2.nfev.mean():.1f}; "
-                  f"meshes differ from ours by at most {dmesh:.4f} mm")  # fmt: skip
+            print(
+                f"least_squares trf/{name}: {dt:.1f} ms/frame, nfev mean {f2.nfev.mean():.1f}; "
+                f"meshes differ from ours by at most {dmesh:.4f} mm"
+            )
     if a.cli:
         time_cli(a.frames)
     print(f"load after: {os.getloadavg()[0]:.2f}")
@@ -126,28 +148,57 @@ def time_cli(n_frames: int) -> None:
     rng = np.random.default_rng(5)
     fr = np.arange(float(n_frames))
     ow = scene.outline_wing(1000)
-    X = np.concatenate([scene.markers(fr), scene.tip(fr)[:, None],
-                        scene.wing_surface(fr[:, None], ow[::100, 0], ow[::100, 1])], 1)  # fmt: skip
-    pts = ([PointDef(n, "hindwing") for n in scene.marker_names] + [PointDef("tip", "hindwing")]
-           + [PointDef(f"edge{i}", "outline") for i in range(10)])  # fmt: skip
+    X = np.concatenate(
+        [
+            scene.markers(fr),
+            scene.tip(fr)[:, None],
+            scene.wing_surface(fr[:, None], ow[::100, 0], ow[::100, 1]),
+        ],
+        1,
+    )
+    pts = (
+        [PointDef(n, "hindwing") for n in scene.marker_names]
+        + [PointDef("tip", "hindwing")]
+        + [PointDef(f"edge{i}", "outline") for i in range(10)]
+    )
     s = Session.from_rig(rig, n_frames, points=pts)
     uv = rig.project(X) + rng.normal(0, 0.3, (rig.n_cameras, *X.shape[:2], 2))
-    c, f, p = np.meshgrid(np.arange(rig.n_cameras), np.arange(n_frames), np.arange(len(pts)),
-                          indexing="ij")  # fmt: skip
-    s.set_many([pts[i].name for i in p.ravel()], c.ravel(), f.ravel(), uv.reshape(-1, 2),
-               provenance="manual")  # fmt: skip
+    c, f, p = np.meshgrid(
+        np.arange(rig.n_cameras), np.arange(n_frames), np.arange(len(pts)), indexing="ij"
+    )
+    s.set_many(
+        [pts[i].name for i in p.ravel()],
+        c.ravel(),
+        f.ravel(),
+        uv.reshape(-1, 2),
+        provenance="manual",
+    )
     with tempfile.TemporaryDirectory() as d:
         proj = Path(d) / "b.wdproj"
         save_project(s, proj)
-        cmd = [sys.executable, "-m", "wingdigitizer", "fit-template", str(proj), "--template",
-               str(example_template_path()), "--outline-group", "outline", "-q",
-               "-o", str(Path(d) / "fit.npz")]  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "wingdigitizer",
+            "fit-template",
+            str(proj),
+            "--template",
+            str(example_template_path()),
+            "--outline-group",
+            "outline",
+            "-q",
+            "-o",
+            str(Path(d) / "fit.npz"),
+        ]
         t0 = time.perf_counter()
-        r = subprocess.run(cmd, capture_output=True, text=True,
-                           cwd=Path(__file__).resolve().parents[2])  # fmt: skip
+        r = subprocess.run(
+            cmd, capture_output=True, text=True, cwd=Path(__file__).resolve().parents[2]
+        )
         dt = time.perf_counter() - t0
-    print(f"`wingdigitizer fit-template` on {n_frames} frames x 41 points, start to exit: "
-          f"{dt:.2f} s (exit {r.returncode}); {r.stdout.strip().splitlines()[0] if r.stdout else r.stderr}")
+    print(
+        f"`wingdigitizer fit-template` on {n_frames} frames x 41 points, start to exit: "
+        f"{dt:.2f} s (exit {r.returncode}); {r.stdout.strip().splitlines()[0] if r.stdout else r.stderr}"
+    )
 
 
 if __name__ == "__main__":

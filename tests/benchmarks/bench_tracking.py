@@ -111,7 +111,7 @@ def _floor_cv(seq, work, radius: int = 8):
         for k, (x, y) in enumerate(np.round(pred).astype(int).tolist()):
             if not (radius + h <= x < W - radius - h and radius + h <= y < H - radius - h):
                 continue
-            roi = img[y - radius - h:y + radius + h + 1, x - radius - h:x + radius + h + 1]
+            roi = img[y - radius - h : y + radius + h + 1, x - radius - h : x + radius + h + 1]
             res = cv2.matchTemplate(roi.astype(np.float32), T[k], cv2.TM_SQDIFF)
             cv2.minMaxLoc(res)
             n += 1
@@ -153,12 +153,22 @@ def main() -> None:
     print(f"compiled matching (numba): {'yes' if _kernels.available() else 'NO (numpy path)'}")
     # Warm up: numba's cache is loaded (or the kernels compiled) on the first call.
     t, c = time.perf_counter(), time.process_time()
-    track_reference(session_for(seq, names, uv, vis, rng, ref), seq, reference=ref, guide="tip",
-                    points=names, targets=(targets[0], targets[0] + 1))  # fmt: skip
-    print(f"first call in the process (loads the compiled kernels): "
-          f"{time.perf_counter() - t:.2f} s wall, {time.process_time() - c:.2f} CPU s")
-    print("\n| run | workers | frames | wall s | frames/s | CPU ms per frame | matches/s | "
-          "placed | flagged |")  # fmt: skip
+    track_reference(
+        session_for(seq, names, uv, vis, rng, ref),
+        seq,
+        reference=ref,
+        guide="tip",
+        points=names,
+        targets=(targets[0], targets[0] + 1),
+    )
+    print(
+        f"first call in the process (loads the compiled kernels): "
+        f"{time.perf_counter() - t:.2f} s wall, {time.process_time() - c:.2f} CPU s"
+    )
+    print(
+        "\n| run | workers | frames | wall s | frames/s | CPU ms per frame | matches/s | "
+        "placed | flagged |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     summary = {}
 
@@ -167,21 +177,39 @@ def main() -> None:
         best = min(runs, key=lambda r: r[0])
         dt, cpu = best[0], best[1]
         med = walls[len(walls) // 2]
-        fps = f"{n_frames / dt:.0f}" + (f" (median {n_frames / med:.0f})" if len(runs) > 1
-                                         else "")  # fmt: skip
-        print(f"| {label} | {workers} | {n_frames} | {dt:.3f} | {fps} | "
-              f"{1e3 * cpu / n_frames:.1f} | {matches / dt:.0f} | {placed} | {flagged} |")
+        fps = f"{n_frames / dt:.0f}" + (f" (median {n_frames / med:.0f})" if len(runs) > 1 else "")
+        print(
+            f"| {label} | {workers} | {n_frames} | {dt:.3f} | {fps} | "
+            f"{1e3 * cpu / n_frames:.1f} | {matches / dt:.0f} | {placed} | {flagged} |"
+        )
         summary[label, workers] = (n_frames / dt, 1e3 * cpu / n_frames)
 
     def reference_runs(workers, frames=seq, repeat=3):
         opts = TrackOptions(workers=workers)
-        prep = _timed(lambda: track_reference(session_for(seq, names, uv, vis, rng, ref), frames,
-                                              reference=ref, guide="tip", points=names,
-                                              targets=(targets[0], targets[0] + 1),
-                                              options=opts), repeat)  # fmt: skip
-        runs = _timed(lambda: track_reference(session_for(seq, names, uv, vis, rng, ref), frames,
-                                              reference=ref, guide="tip", points=names,
-                                              targets=targets, options=opts), repeat)  # fmt: skip
+        prep = _timed(
+            lambda: track_reference(
+                session_for(seq, names, uv, vis, rng, ref),
+                frames,
+                reference=ref,
+                guide="tip",
+                points=names,
+                targets=(targets[0], targets[0] + 1),
+                options=opts,
+            ),
+            repeat,
+        )
+        runs = _timed(
+            lambda: track_reference(
+                session_for(seq, names, uv, vis, rng, ref),
+                frames,
+                reference=ref,
+                guide="tip",
+                points=names,
+                targets=targets,
+                options=opts,
+            ),
+            repeat,
+        )
         return prep, runs
 
     for compiled in (True, False):
@@ -191,13 +219,20 @@ def main() -> None:
                 rep = runs[0][2]
                 tried = rep.placed + rep.skipped
                 tag = "" if compiled else ", numpy path (peer)"
-                row(f"reference, in memory{tag}", workers, n_t, runs, tried, rep.placed,
-                    rep.flagged)  # fmt: skip
+                row(
+                    f"reference, in memory{tag}", workers, n_t, runs, tried, rep.placed, rep.flagged
+                )
                 p_wall = min(p[0] for p in prep)
                 p_cpu = min(p[1] for p in prep)
                 steady = [(max(1e-9, w - p_wall), max(1e-9, c - p_cpu), r) for w, c, r in runs]
-                row(f"reference, in memory{tag}, after the {p_wall:.2f} s ({p_cpu:.2f} CPU s) "
-                    "preparation", workers, n_t - 1, steady, tried * (n_t - 1) / n_t)
+                row(
+                    f"reference, in memory{tag}, after the {p_wall:.2f} s ({p_cpu:.2f} CPU s) "
+                    "preparation",
+                    workers,
+                    n_t - 1,
+                    steady,
+                    tried * (n_t - 1) / n_t,
+                )
 
     work = _floor_work(seq, uv, vis, beat, targets)
     with single_threaded_cv():
@@ -218,34 +253,65 @@ def main() -> None:
         os.sync()
         for read_ahead in (False, True):
             s = session_for(seq, names, uv, vis, rng, ref)
-            cache = (FrameCache([ImageSequenceSource(d) for d in dirs], workers=2, worker_nice=0)
-                     if read_ahead else FrameCache([ImageSequenceSource(d) for d in dirs]))
+            cache = (
+                FrameCache([ImageSequenceSource(d) for d in dirs], workers=2, worker_nice=0)
+                if read_ahead
+                else FrameCache([ImageSequenceSource(d) for d in dirs])
+            )
             sync = SynchronizedFrames(cache)
             provider = ReadAhead(sync) if read_ahead else sync
-            runs = _timed(lambda s=s, p=provider: track_reference(
-                s, p, reference=ref, guide="tip", points=names, targets=targets,
-                options=TrackOptions(workers=2)), 1)  # fmt: skip
+            runs = _timed(
+                lambda s=s, p=provider: track_reference(
+                    s,
+                    p,
+                    reference=ref,
+                    guide="tip",
+                    points=names,
+                    targets=targets,
+                    options=TrackOptions(workers=2),
+                ),
+                1,
+            )
             rep = runs[0][2]
-            label = ("reference, PNG, 2 decoding threads reading ahead (as `wingdigitizer "
-                     "track`)" if read_ahead else "reference, PNG (decoded when asked for)")
+            label = (
+                "reference, PNG, 2 decoding threads reading ahead (as `wingdigitizer track`)"
+                if read_ahead
+                else "reference, PNG (decoded when asked for)"
+            )
             row(label, 2, n_t, runs, rep.placed + rep.skipped, rep.placed, rep.flagged)
             sync.cache.close()
 
     spots = names[:30]
-    runs = _timed(lambda: track_predictive(session_for(seq, names, uv, vis, rng, (beat - 1, beat)),
-                                           seq, points=spots, frame_range=(beat - 1, seq.n_frames),
-                                           workers=2), 3)  # fmt: skip
+    runs = _timed(
+        lambda: track_predictive(
+            session_for(seq, names, uv, vis, rng, (beat - 1, beat)),
+            seq,
+            points=spots,
+            frame_range=(beat - 1, seq.n_frames),
+            workers=2,
+        ),
+        3,
+    )
     rep = runs[0][2]
-    row("predictive (30 spots), in memory", 2, n_t, runs, rep.placed + rep.skipped, rep.placed,
-        rep.flagged)  # fmt: skip
+    row(
+        "predictive (30 spots), in memory",
+        2,
+        n_t,
+        runs,
+        rep.placed + rep.skipped,
+        rep.placed,
+        rep.flagged,
+    )
     print(f"\nuptime before: {load0}\nuptime after:  {_load()}")
     fps2, cpu2 = summary["reference, in memory", 2]
     fps1, cpu1 = summary["reference, in memory", 1]
     met = max(fps1, fps2) >= 100
-    print(f"\nGOAL (100 points x 4 cameras in memory, >= 100 frames/s on 2 cores, whole run): "
-          f"{'MET' if met else 'NOT MET'} - best {max(fps1, fps2):.0f} frames/s wall "
-          f"(1 thread {fps1:.0f}, 2 threads {fps2:.0f}); CPU {cpu1:.1f} ms a frame with 1 "
-          f"thread = {1e3 / cpu1:.0f} frames per CPU second")
+    print(
+        f"\nGOAL (100 points x 4 cameras in memory, >= 100 frames/s on 2 cores, whole run): "
+        f"{'MET' if met else 'NOT MET'} - best {max(fps1, fps2):.0f} frames/s wall "
+        f"(1 thread {fps1:.0f}, 2 threads {fps2:.0f}); CPU {cpu1:.1f} ms a frame with 1 "
+        f"thread = {1e3 / cpu1:.0f} frames per CPU second"
+    )
 
 
 class single_threaded_cv:

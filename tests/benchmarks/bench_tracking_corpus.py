@@ -67,8 +67,9 @@ def run_reference(seq, **kw) -> dict:
     s = corpus.make_session(seq)
     A, B = seq.reference
     t = time.perf_counter()
-    rep = track_reference(s, ArrayFrames(seq.frames), reference=(A, B), guide="tip",
-                          points=seq.point_names, **kw)  # fmt: skip
+    rep = track_reference(
+        s, ArrayFrames(seq.frames), reference=(A, B), guide="tip", points=seq.point_names, **kw
+    )
     dt = time.perf_counter() - t
     fm = np.ones(seq.n_frames, bool)
     fm[A:B] = False
@@ -80,8 +81,9 @@ def run_reference(seq, **kw) -> dict:
 def run_predictive(seq, **kw) -> dict:
     s = corpus.make_session(seq, digitized_frames=[0], tip=False, body=False)
     t = time.perf_counter()
-    rep = track_predictive(s, ArrayFrames(seq.frames), points=seq.point_names,
-                           frame_range=(0, seq.n_frames), **kw)  # fmt: skip
+    rep = track_predictive(
+        s, ArrayFrames(seq.frames), points=seq.point_names, frame_range=(0, seq.n_frames), **kw
+    )
     dt = time.perf_counter() - t
     fm = np.ones(seq.n_frames, bool)
     fm[0] = False
@@ -122,7 +124,7 @@ def run_naive(seq, template: int = 13, search: int = 20) -> dict:
                 x, y = int(round(u[0])), int(round(u[1]))
                 if not (h <= x < W - h and h <= y < H - h):
                     continue
-                T = rimg[y - h:y + h + 1, x - h:x + h + 1]
+                T = rimg[y - h : y + h + 1, x - h : x + h + 1]
                 x0, y0 = max(0, x - search - h), max(0, y - search - h)
                 x1, y1 = min(W, x + search + h + 1), min(H, y + search + h + 1)
                 R = cv2.matchTemplate(img[y0:y1, x0:x1], T, cv2.TM_SQDIFF)
@@ -158,22 +160,35 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     root = a.cache or cache_root()
     print(f"load average {os.getloadavg()[0]:.1f}; scale {a.scale}", flush=True)
-    print(f"{'sequence':20s} {'seed':>4s} {'method':10s} {'recall@1':>8s} {'median':>7s} "
-          f"{'flagged%':>8s} {'unfl.wrong%':>11s} {'placed':>7s} {'s':>6s}", flush=True)
+    print(
+        f"{'sequence':20s} {'seed':>4s} {'method':10s} {'recall@1':>8s} {'median':>7s} "
+        f"{'flagged%':>8s} {'unfl.wrong%':>11s} {'placed':>7s} {'s':>6s}",
+        flush=True,
+    )
     for name in a.names.split(","):
         for seed in [int(x) for x in a.seeds.split(",")]:
             seq, t_load = get_sequence(name, seed, a.scale, a.frames, root)
-            print(f"# {name} seed {seed}: rendered or found and read in {t_load:.1f} s "
-                  f"(load average {os.getloadavg()[0]:.1f})", flush=True)  # fmt: skip
+            print(
+                f"# {name} seed {seed}: rendered or found and read in {t_load:.1f} s "
+                f"(load average {os.getloadavg()[0]:.1f})",
+                flush=True,
+            )
             for m in a.methods.split(","):
                 r = METHODS[m](seq)
-                print(f"{name:20s} {seed:4d} {m:10s} {r['recall_1px']:8.3f} {r['median_px']:7.3f} "
-                      f"{100 * r['flagged_frac']:8.1f} {100 * r['unflagged_wrong_frac']:11.2f} "
-                      f"{r['placed']:7d} {r['seconds']:6.1f}", flush=True)  # fmt: skip
+                print(
+                    f"{name:20s} {seed:4d} {m:10s} {r['recall_1px']:8.3f} {r['median_px']:7.3f} "
+                    f"{100 * r['flagged_frac']:8.1f} {100 * r['unflagged_wrong_frac']:11.2f} "
+                    f"{r['placed']:7d} {r['seconds']:6.1f}",
+                    flush=True,
+                )
                 if a.json:
                     with open(a.json, "a") as fh:
-                        fh.write(json.dumps({"sequence": name, "seed": seed, "method": m,
-                                             "scale": a.scale, **r}) + "\n")  # fmt: skip
+                        fh.write(
+                            json.dumps(
+                                {"sequence": name, "seed": seed, "method": m, "scale": a.scale, **r}
+                            )
+                            + "\n"
+                        )
             del seq
     print(f"load average {os.getloadavg()[0]:.1f}", flush=True)
     return 0

@@ -55,8 +55,9 @@ def busy(app, w, names, seconds: float):
     t_end = time.perf_counter() + seconds
     while time.perf_counter() < t_end:
         w.session.clear_history()
-        job = w.tracking.track_reference(reference=(0, 30), guide="tip", points=names,
-                                         targets=(30, N))  # fmt: skip
+        job = w.tracking.track_reference(
+            reference=(0, 30), guide="tip", points=names, targets=(30, N)
+        )
         runs += 1
         while not job.is_finished:
             a, b = steps(w, 1)
@@ -99,19 +100,27 @@ def main() -> None:
         rows = [("no job", idle, None, None)]
         # The window's way (the worker process), then the peer: the same runs on a thread
         # of the window's process (WINGDIGITIZER_TRACK_IN_THREAD=1, the way before).
-        for label, env in (("tracking running (worker process)", "0"),
-                           ("tracking running (thread, the old way)", "1")):  # fmt: skip
+        for label, env in (
+            ("tracking running (worker process)", "0"),
+            ("tracking running (thread, the old way)", "1"),
+        ):
             os.environ["WINGDIGITIZER_TRACK_IN_THREAD"] = env
             rows.append((label, *busy(app, w, names, seconds=15)))
         os.environ.pop("WINGDIGITIZER_TRACK_IN_THREAD")
         load = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
         for label, (wall, cpu), runs, applies in rows:
             wall_s = sorted(wall)
-            extra = ("" if runs is None else f"; {runs} runs, taking in a run's result "
-                     f"(apply, once a run) median {statistics.median(applies):.0f} ms")  # fmt: skip
-            print(f"{label}: step median {statistics.median(wall):.1f} ms, p95 "
-                  f"{wall_s[int(0.95 * (len(wall_s) - 1))]:.1f} ms, GUI-thread CPU median "
-                  f"{statistics.median(cpu):.1f} ms (n={len(wall)}){extra}")  # fmt: skip
+            extra = (
+                ""
+                if runs is None
+                else f"; {runs} runs, taking in a run's result "
+                f"(apply, once a run) median {statistics.median(applies):.0f} ms"
+            )
+            print(
+                f"{label}: step median {statistics.median(wall):.1f} ms, p95 "
+                f"{wall_s[int(0.95 * (len(wall_s) - 1))]:.1f} ms, GUI-thread CPU median "
+                f"{statistics.median(cpu):.1f} ms (n={len(wall)}){extra}"
+            )
         print(load)
         with messages.intercept({"question": False}):  # no modal "Save changes?":
             w.close()  # offscreen it would wait for an answer forever

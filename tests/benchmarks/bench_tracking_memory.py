@@ -52,17 +52,34 @@ def old_apply_report(session, report) -> int:
         return 0
     label = report.label or "Track"
     with session.batch(label):
-        changed = session.set_many(report.points, report.cameras, report.frames, report.xy,
-                                   provenance=Provenance.TRACKED, label=label)  # fmt: skip
+        changed = session.set_many(
+            report.points,
+            report.cameras,
+            report.frames,
+            report.xy,
+            provenance=Provenance.TRACKED,
+            label=label,
+        )
         fl = report.flagged_mask
         if fl.any():
-            session.set_many(report.points[fl], report.cameras[fl], report.frames[fl],
-                             report.xy[fl], provenance=Provenance.TRACKED,
-                             review=Review.FLAGGED, label=label)  # fmt: skip
+            session.set_many(
+                report.points[fl],
+                report.cameras[fl],
+                report.frames[fl],
+                report.xy[fl],
+                provenance=Provenance.TRACKED,
+                review=Review.FLAGGED,
+                label=label,
+            )
     store = _OLD.setdefault(session, {})
     xy = session.xy
-    for c, f, p, sc in zip(report.cameras.tolist(), report.frames.tolist(),
-                           report.points.tolist(), report.score.tolist(), strict=True):  # fmt: skip
+    for c, f, p, sc in zip(
+        report.cameras.tolist(),
+        report.frames.tolist(),
+        report.points.tolist(),
+        report.score.tolist(),
+        strict=True,
+    ):
         store[(c, f, p)] = (float(xy[c, f, p, 0]), float(xy[c, f, p, 1]), sc)
     return changed
 
@@ -77,8 +94,7 @@ def measure(s0, frames, names, targets) -> tuple[float, float, int, object]:
     gc.collect()
     tracemalloc.start()
     base = tracemalloc.get_traced_memory()[0]
-    rep = track_reference(s, frames, reference=(0, 30), guide="tip", points=names,
-                          targets=targets)  # fmt: skip
+    rep = track_reference(s, frames, reference=(0, 30), guide="tip", points=names, targets=targets)
     gc.collect()
     with_report = tracemalloc.get_traced_memory()[0] - base
     n_obs = rep.placed
@@ -112,8 +128,14 @@ def main() -> None:
     targets = (30, seq.n_frames)
     n_t = targets[1] - targets[0]
     # Warm up on a copy (imports, compiled kernels, caches: once per process, not per frame).
-    track_reference(Session.from_snapshot(s.snapshot()), frames, reference=(0, 30),
-                    guide="tip", points=names, targets=(30, 33))  # fmt: skip
+    track_reference(
+        Session.from_snapshot(s.snapshot()),
+        frames,
+        reference=(0, 30),
+        guide="tip",
+        points=names,
+        targets=(30, 33),
+    )
     kept_new, with_new, n_obs, s_new = measure(s, frames, names, targets)
     store_new = _SCORES[s_new].nbytes
     new_apply = common.apply_report
@@ -130,16 +152,26 @@ def main() -> None:
     del again
     assert n_old == n_obs
     mb = 1e6
-    print(f"tracked {n_t} frames, {n_obs} observations placed "
-          f"({n_obs / n_t:.0f} a frame; 100 points x 4 cameras)")  # fmt: skip
-    print(f"score store, compact arrays (now):       {store_new / n_t / mb:.4f} MB a frame "
-          f"({store_new / max(n_obs, 1):.0f} bytes an observation)")  # fmt: skip
-    print(f"score store, dict per observation (old): {store_old / n_t / mb:.4f} MB a frame "
-          f"({store_old / max(n_obs, 1):.0f} bytes an observation)")  # fmt: skip
-    print(f"left allocated by the run, report dropped: now {kept_new / n_t / mb:.4f} MB a "
-          f"frame (goal <= 0.05), old apply_report {kept_old / n_t / mb:.4f}")  # fmt: skip
-    print(f"  with the report kept: now {with_new / n_t / mb:.4f}, old "
-          f"{with_old / n_t / mb:.4f} MB a frame")  # fmt: skip
+    print(
+        f"tracked {n_t} frames, {n_obs} observations placed "
+        f"({n_obs / n_t:.0f} a frame; 100 points x 4 cameras)"
+    )
+    print(
+        f"score store, compact arrays (now):       {store_new / n_t / mb:.4f} MB a frame "
+        f"({store_new / max(n_obs, 1):.0f} bytes an observation)"
+    )
+    print(
+        f"score store, dict per observation (old): {store_old / n_t / mb:.4f} MB a frame "
+        f"({store_old / max(n_obs, 1):.0f} bytes an observation)"
+    )
+    print(
+        f"left allocated by the run, report dropped: now {kept_new / n_t / mb:.4f} MB a "
+        f"frame (goal <= 0.05), old apply_report {kept_old / n_t / mb:.4f}"
+    )
+    print(
+        f"  with the report kept: now {with_new / n_t / mb:.4f}, old "
+        f"{with_old / n_t / mb:.4f} MB a frame"
+    )
     print(f"load before: {load0}")
     load1 = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
     print(f"load after:  {load1}")

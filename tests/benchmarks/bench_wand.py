@@ -37,8 +37,21 @@ def main() -> None:
         wand, bg, out = Path(d, "wand_xypts.csv"), Path(d, "bg_xypts.csv"), Path(d, "c.json")
         write_xypts(wand, sc.uv)
         write_xypts(bg, sc.bg_uv[:, None])
-        cmd = [sys.executable, "-m", "wingdigitizer", "calibrate", "--wand", str(wand),
-               "--wand-length", "200", "--background", str(bg), "-q", "-o", str(out)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "wingdigitizer",
+            "calibrate",
+            "--wand",
+            str(wand),
+            "--wand-length",
+            "200",
+            "--background",
+            str(bg),
+            "-q",
+            "-o",
+            str(out),
+        ]
         cmd += sum((["--image-size", "1280x1024"] for _ in range(4)), [])
         times, cpu = [], []
         for _ in range(3):
@@ -48,9 +61,11 @@ def main() -> None:
             times.append(time.perf_counter() - t)
             r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
             cpu.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
-        print(f"command end to end, 4 cameras x 1000 frames: {min(times):.2f} s wall "
-              f"(best of 3; all {', '.join(f'{t:.2f}' for t in times)}), CPU "
-              f"{', '.join(f'{c:.2f}' for c in cpu)} s")
+        print(
+            f"command end to end, 4 cameras x 1000 frames: {min(times):.2f} s wall "
+            f"(best of 3; all {', '.join(f'{t:.2f}' for t in times)}), CPU "
+            f"{', '.join(f'{c:.2f}' for c in cpu)} s"
+        )
     print("| frames | calibrate_wand wall (s) | CPU (s) | CPU per 1000 frames (s) |")
     print("|---:|---:|---:|---:|")
     for n in (250, 500, 1000, 2000, 4000):

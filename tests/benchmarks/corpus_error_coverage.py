@@ -61,31 +61,47 @@ def run(name: str, px: float, n_draws: int = 20, seed: int = 0) -> dict:
     Xb = body_world(f)
     X = np.concatenate([Xw, Xb], 1)
     uv = np.stack([c.project(X) for c in rig.cameras])
-    vis = np.stack([c.in_image(u) & np.isfinite(u).all(-1) for c, u in zip(rig.cameras, uv,
-                                                                          strict=True)])
+    vis = np.stack(
+        [c.in_image(u) & np.isfinite(u).all(-1) for c, u in zip(rig.cameras, uv, strict=True)]
+    )
     rng = np.random.default_rng([seed, 77])
-    s = Session.from_rig(rig, F, fps=float(scene.fps),
-                         points=[PointDef(n, "x") for n in names + list(BODY)])
+    s = Session.from_rig(
+        rig, F, fps=float(scene.fps), points=[PointDef(n, "x") for n in names + list(BODY)]
+    )
     c, fr, p = np.nonzero(vis)
-    s.set_many(p, c, fr, uv[c, fr, p] + rng.normal(0, px, (len(c), 2)), provenance="manual",
-               label="clicks")
+    s.set_many(
+        p, c, fr, uv[c, fr, p] + rng.normal(0, px, (len(c), 2)), provenance="manual", label="clicks"
+    )
     s.reconstruct_all()
-    wing = wing_definition_from_dict({
-        "name": name, "side": "right", "root": "root", "tip": "tip",
-        "leading_edge": list(lay["leading_edge"]), "trailing_edge": list(lay["trailing_edge"]),
-        "veins": [list(v) for v in lay["veins"]], "surface": list(lay["surface"]),
-        "chordlines": chord, "body": dict(zip(BODY, BODY, strict=True))})
-    r = analyze_project(s, wing, monte_carlo=n_draws, analytic_errors=False,
-                        monte_carlo_workers=1)
+    wing = wing_definition_from_dict(
+        {
+            "name": name,
+            "side": "right",
+            "root": "root",
+            "tip": "tip",
+            "leading_edge": list(lay["leading_edge"]),
+            "trailing_edge": list(lay["trailing_edge"]),
+            "veins": [list(v) for v in lay["veins"]],
+            "surface": list(lay["surface"]),
+            "chordlines": chord,
+            "body": dict(zip(BODY, BODY, strict=True)),
+        }
+    )
+    r = analyze_project(s, wing, monte_carlo=n_draws, analytic_errors=False, monte_carlo_workers=1)
     out = {"name": name, "px": px, "free": free, "cutoff": r.cutoff_summary()}
     bt = body_kinematics(Xb[:, 0], Xb[:, 1], Xb[:, 2], [0, 0, 1])
     tr = seq.truth
-    out["pose_check"] = max(np.abs(bt.pitch_deg - tr["body_pitch"]).max(),
-                            np.abs(wrap_deg(bt.yaw_deg - tr["body_yaw"])).max(),
-                            np.abs(wrap_deg(bt.bank_deg - tr["body_roll"])).max())
+    out["pose_check"] = max(
+        np.abs(bt.pitch_deg - tr["body_pitch"]).max(),
+        np.abs(wrap_deg(bt.yaw_deg - tr["body_yaw"])).max(),
+        np.abs(wrap_deg(bt.bank_deg - tr["body_roll"])).max(),
+    )
     ok = r.body.valid
-    for k, m, t in (("pitch", r.body.pitch_deg, bt.pitch_deg), ("yaw", r.body.yaw_deg,
-                    bt.yaw_deg), ("bank", r.body.bank_deg, bt.bank_deg)):
+    for k, m, t in (
+        ("pitch", r.body.pitch_deg, bt.pitch_deg),
+        ("yaw", r.body.yaw_deg, bt.yaw_deg),
+        ("bank", r.body.bank_deg, bt.bank_deg),
+    ):
         out[k] = float(np.sqrt(np.mean(wrap_deg(m - t)[ok] ** 2)))
     # t_hat by its definition on the exact tip, densely sampled
     td = np.linspace(0, F - 1, 40 * F)
@@ -128,17 +144,22 @@ def main() -> None:
         seed = int(sys.argv[sys.argv.index("--seed") + 1])
         args = [a for a in args if a != sys.argv[sys.argv.index("--seed") + 1]]
     print(f"uptime: {os.popen('uptime').read().strip()}; seed {seed}")
-    print("| sequence | px | body pitch / yaw / bank RMS deg | t_hat RMS | incidence | twist | "
-          "camber (ratio; Monte Carlo alone) |")
+    print(
+        "| sequence | px | body pitch / yaw / bank RMS deg | t_hat RMS | incidence | twist | "
+        "camber (ratio; Monte Carlo alone) |"
+    )
     print("|---|---|---|---|---|---|---|")
     for name in args or corpus.names():
         for px in pxs:
             o = run(name, px, seed=seed)
-            print(f"| {name}{' (free)' if o['free'] else ''} | {px:g} | {o['pitch']:.3f} / "
-                  f"{o['yaw']:.3f} / {o['bank']:.3f} | {o['t_hat']:.4f} | "
-                  f"{o['incidence_ratio']:.2f} ({o['incidence_ratio_mc']:.2f}) | "
-                  f"{o['twist_ratio']:.2f} ({o['twist_ratio_mc']:.2f}) | "
-                  f"{o['camber_ratio']:.2f} ({o['camber_ratio_mc']:.2f}) |", flush=True)
+            print(
+                f"| {name}{' (free)' if o['free'] else ''} | {px:g} | {o['pitch']:.3f} / "
+                f"{o['yaw']:.3f} / {o['bank']:.3f} | {o['t_hat']:.4f} | "
+                f"{o['incidence_ratio']:.2f} ({o['incidence_ratio_mc']:.2f}) | "
+                f"{o['twist_ratio']:.2f} ({o['twist_ratio_mc']:.2f}) | "
+                f"{o['camber_ratio']:.2f} ({o['camber_ratio_mc']:.2f}) |",
+                flush=True,
+            )
     print(f"uptime: {os.popen('uptime').read().strip()}")
 
 

@@ -51,8 +51,18 @@ from scipy.signal import find_peaks
 
 from wingdigitizer.analysis.surface import WingSurface
 
-__all__ = ["CAMBER_MAX_GAIN", "INCIDENCE_DEFINITIONS", "wrap_deg", "horizontal_axes", "incidence_deg", "station_angles", "surface_incidence", "StrokeTiming",
-           "stroke_timing"]  # fmt: skip
+__all__ = [
+    "CAMBER_MAX_GAIN",
+    "INCIDENCE_DEFINITIONS",
+    "wrap_deg",
+    "horizontal_axes",
+    "incidence_deg",
+    "station_angles",
+    "surface_incidence",
+    "StrokeTiming",
+    "stroke_timing",
+]
+
 
 def _cross(a, b) -> np.ndarray:
     """``np.cross`` of (..., 3) arrays (broadcast), without its axis bookkeeping (a hot spot of
@@ -63,7 +73,6 @@ def _cross(a, b) -> np.ndarray:
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
 
 
-
 def wrap_deg(a) -> np.ndarray:
     """Angles wrapped to (-180, 180] degrees."""
     a = np.asarray(a, float)
@@ -71,7 +80,9 @@ def wrap_deg(a) -> np.ndarray:
     return np.where(w == -180.0, 180.0, w)
 
 
-def horizontal_axes(e_s: np.ndarray, vertical: np.ndarray, side: str) -> tuple[np.ndarray, np.ndarray]:
+def horizontal_axes(
+    e_s: np.ndarray, vertical: np.ndarray, side: str
+) -> tuple[np.ndarray, np.ndarray]:
     """``(h, v)`` for unit long axes ``e_s`` (..., 3) (NaN where ``e_s`` is vertical)."""
     z = np.broadcast_to(np.asarray(vertical, float), np.shape(e_s))
     h = _cross(z, e_s) if side == "right" else _cross(e_s, z)
@@ -93,9 +104,16 @@ def _unit(a: np.ndarray) -> np.ndarray:
         return np.where(n > 1e-9, a / n, np.nan)
 
 
-def incidence_deg(d: np.ndarray, e_s: np.ndarray, vertical: np.ndarray, side: str, *,
-                  chordlines: str = "perpendicular-to-long-axis", sagittal_normal=None,
-                  definition: str = "paper") -> np.ndarray:  # fmt: skip
+def incidence_deg(
+    d: np.ndarray,
+    e_s: np.ndarray,
+    vertical: np.ndarray,
+    side: str,
+    *,
+    chordlines: str = "perpendicular-to-long-axis",
+    sagittal_normal=None,
+    definition: str = "paper",
+) -> np.ndarray:
     """Morphological angle of incidence (deg, (-180, 180]) of unit chord vectors ``d``
     (..., 3), trailing to leading edge, for long axes ``e_s`` (broadcast); see the module
     docstring. ``sagittal_normal`` (..., 3) is needed with sagittal chordlines and the
@@ -113,8 +131,11 @@ def incidence_deg(d: np.ndarray, e_s: np.ndarray, vertical: np.ndarray, side: st
         n = np.broadcast_to(np.asarray(sagittal_normal, float), d.shape)
         # towards the insect's left: away from a right wing, towards a left one
         towards_wing = np.sum(n * e_s, -1, keepdims=True)
-        sign = np.where(towards_wing > 0, -1.0, 1.0) if side == "right" else np.where(
-            towards_wing < 0, -1.0, 1.0)  # fmt: skip
+        sign = (
+            np.where(towards_wing > 0, -1.0, 1.0)
+            if side == "right"
+            else np.where(towards_wing < 0, -1.0, 1.0)
+        )
         n = _unit(n * sign)
         f = _unit(_cross(n, z))
         u = _cross(f, n)
@@ -134,12 +155,20 @@ CAMBER_MAX_GAIN = 10.0
 def surface_incidence(surf: WingSurface, d: np.ndarray, vertical, definition: str = "paper"):
     """`incidence_deg` of chord vectors ``d`` (k, 3) of one frame's surface (its chordline
     choice and sagittal normal)."""
-    return incidence_deg(d, surf.e_s, vertical, surf.side, chordlines=surf.chordlines,
-                         sagittal_normal=surf.plane_normal, definition=definition)
+    return incidence_deg(
+        d,
+        surf.e_s,
+        vertical,
+        surf.side,
+        chordlines=surf.chordlines,
+        sagittal_normal=surf.plane_normal,
+        definition=definition,
+    )
 
 
-def station_angles(surf: WingSurface, stations, vertical,
-                   definition: str = "paper") -> dict[str, np.ndarray]:  # fmt: skip
+def station_angles(
+    surf: WingSurface, stations, vertical, definition: str = "paper"
+) -> dict[str, np.ndarray]:
     """Incidence (deg, by ``definition``, `INCIDENCE_DEFINITIONS`), twist (deg, relative to
     the first station), camber (%) and chord (mm) at ``stations`` (k,) of one frame's surface,
     and ``camber_gain`` (k,), the camber's noise gain; camber is NaN where that gain exceeds
@@ -152,8 +181,13 @@ def station_angles(surf: WingSurface, stations, vertical,
     camber = 100.0 * cam
     camber[~np.isfinite(inc) | (gain > CAMBER_MAX_GAIN)] = np.nan
     gain[~np.isfinite(inc)] = np.nan
-    return {"incidence": inc, "twist": twist, "camber": camber, "chord": sec["chord"],
-            "camber_gain": gain}
+    return {
+        "incidence": inc,
+        "twist": twist,
+        "camber": camber,
+        "chord": sec["chord"],
+        "camber_gain": gain,
+    }
 
 
 @dataclass(frozen=True)
@@ -232,7 +266,7 @@ def _timing_from(sig: np.ndarray, ok: np.ndarray, *, stroke: np.ndarray) -> Stro
     # Fill small holes for peak finding only.
     idx = np.arange(F)
     y = np.interp(idx, idx[ok], sig[ok])
-    period = _dominant_period(y[ok.argmax(): F - ok[::-1].argmax()])
+    period = _dominant_period(y[ok.argmax() : F - ok[::-1].argmax()])
     if not np.isfinite(period) or period < 4:
         return StrokeTiming(stroke, empty, empty, nan_t, np.zeros(F, bool), float("nan"))
     prom = 0.25 * (np.nanmax(sig[ok]) - np.nanmin(sig[ok]))
@@ -241,6 +275,7 @@ def _timing_from(sig: np.ndarray, ok: np.ndarray, *, stroke: np.ndarray) -> Stro
     maxs, _ = find_peaks(y, distance=dist, prominence=prom)
     mins = mins[ok[mins]]
     maxs = maxs[ok[maxs]]
+
     # Refine each reversal to a fractional frame with a parabola through its neighbours.
     def refine(i):
         out = []
@@ -252,13 +287,15 @@ def _timing_from(sig: np.ndarray, ok: np.ndarray, *, stroke: np.ndarray) -> Stro
             else:
                 out.append(float(k))
         return np.array(out)
+
     t_min = refine(mins)
     t_hat = np.full(F, np.nan)
     extrap = np.zeros(F, bool)
     if len(t_min) >= 2:
         per = float(np.median(np.diff(t_min)))
-        knots = np.concatenate([[t_min[0] - np.diff(t_min)[0]], t_min,
-                                [t_min[-1] + np.diff(t_min)[-1]]])  # fmt: skip
+        knots = np.concatenate(
+            [[t_min[0] - np.diff(t_min)[0]], t_min, [t_min[-1] + np.diff(t_min)[-1]]]
+        )
         j = np.clip(np.searchsorted(knots, idx, side="right") - 1, 0, len(knots) - 2)
         t_hat = (idx - knots[j]) / (knots[j + 1] - knots[j])
         t_hat = np.clip(t_hat, 0.0, np.nextafter(1.0, 0.0))
@@ -273,5 +310,4 @@ def _timing_from(sig: np.ndarray, ok: np.ndarray, *, stroke: np.ndarray) -> Stro
     else:
         per = period
     t_hat[~ok] = np.nan
-    return StrokeTiming(stroke, mins.astype(int), maxs.astype(int), t_hat, extrap,
-                        float(per))  # fmt: skip
+    return StrokeTiming(stroke, mins.astype(int), maxs.astype(int), t_hat, extrap, float(per))

@@ -69,8 +69,9 @@ def camber_degrees(n_data: int, span_degree: int = 3, chord_degree: int = 2) -> 
 class _Splines:
     """Natural cubic splines of G frames through k points each (``NaturalCubic`` batched)."""
 
-    def __init__(self, p: np.ndarray, t: np.ndarray | None = None,
-                 m: np.ndarray | None = None) -> None:  # fmt: skip
+    def __init__(
+        self, p: np.ndarray, t: np.ndarray | None = None, m: np.ndarray | None = None
+    ) -> None:
         self.y = p  # (G, k, d), no coincident neighbours
         if t is None:
             G, k = p.shape[:2]
@@ -122,8 +123,12 @@ class _Splines:
         b = 1.0 - a
         h2 = h * h / 6.0
         ca, cb = (a * a * a - a) * h2, (b * b * b - b) * h2
-        return (a[..., None] * yf[flat] + b[..., None] * yf[flat + 1]
-                + ca[..., None] * mf[flat] + cb[..., None] * mf[flat + 1])  # fmt: skip
+        return (
+            a[..., None] * yf[flat]
+            + b[..., None] * yf[flat + 1]
+            + ca[..., None] * mf[flat]
+            + cb[..., None] * mf[flat + 1]
+        )
 
 
 def _first_crossings(a: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -186,8 +191,11 @@ class BatchAngles:
         self.te = np.array([idx[n] for n in wing.trailing_edge], int)
         self.veins = [np.array([idx[n] for n in v], int) for v in wing.veins]
         self.surface = np.array([idx[n] for n in wing.surface], int)
-        self.cols = np.unique(np.concatenate([[self.root, self.tip], self.le, self.te,
-                                              *self.veins, self.surface]).astype(int))  # fmt: skip
+        self.cols = np.unique(
+            np.concatenate(
+                [[self.root, self.tip], self.le, self.te, *self.veins, self.surface]
+            ).astype(int)
+        )
         self.stations = np.asarray(wing.stations, float)
         self.vertical = np.asarray(vertical, float)
         self.sagittal = wing.chordlines == "parallel-to-sagittal-plane"
@@ -219,8 +227,10 @@ class BatchAngles:
         X = np.asarray(X, float)
         F = X.shape[0]
         K = len(self.stations)
-        out = {key: np.full((F, K), np.nan) for key in ("incidence", "twist", "camber", "chord",
-                                                          "camber_gain")}  # fmt: skip
+        out = {
+            key: np.full((F, K), np.nan)
+            for key in ("incidence", "twist", "camber", "chord", "camber_gain")
+        }
         out["reason"] = np.full(F, None, object)
         out["d"] = np.full((F, K, 3), np.nan)
         out["camber_rms"] = np.full(F, np.nan)
@@ -263,9 +273,13 @@ class BatchAngles:
 
         idx = {n: i for i, n in enumerate(self._names_for(X))}
         pts = _frame_points(self.wing, idx, X[f])
-        surf = fit_wing_surface(**pts, side=self.wing.side, chordlines=self.wing.chordlines,
-                                sagittal_normal=None if sag is None else sag[f],
-                                model=self.wing.surface_model)  # fmt: skip
+        surf = fit_wing_surface(
+            **pts,
+            side=self.wing.side,
+            chordlines=self.wing.chordlines,
+            sagittal_normal=None if sag is None else sag[f],
+            model=self.wing.surface_model,
+        )
         if not surf:
             out["reason"][f] = surf.reason
             return
@@ -288,8 +302,11 @@ class BatchAngles:
         names = [f"_{i}" for i in range(X.shape[1])]
         for n, i in ((w.root, self.root), (w.tip, self.tip)):
             names[i] = n
-        for group, cols in ((w.leading_edge, self.le), (w.trailing_edge, self.te),
-                            (w.surface, self.surface)):  # fmt: skip
+        for group, cols in (
+            (w.leading_edge, self.le),
+            (w.trailing_edge, self.te),
+            (w.surface, self.surface),
+        ):
             for n, i in zip(group, cols, strict=True):
                 names[i] = n
         for vein, cols in zip(w.veins, self.veins, strict=True):
@@ -322,11 +339,13 @@ class BatchAngles:
             par = (np.abs(c) < _MIN_PLANE_COS) & ~bad
             reason[fr[par]] = (
                 f"the wing's long axis lies within {np.degrees(np.arcsin(_MIN_PLANE_COS)):.0f}"
-                " deg of the sagittal plane: sagittal sections are not defined")
+                " deg of the sagittal plane: sagittal sections are not defined"
+            )
             bad |= par
             n = np.where((c < 0)[:, None], -n, n)
         else:
             n = e_s
+
         # edges (finite points, then the tip); the pattern fixes their number
         def finite_cols(cols):
             if not len(cols):
@@ -369,8 +388,15 @@ class BatchAngles:
             return
         if short.any():
             ok = ~short
-            fr, root, tip, e_s, n, L, denom = (fr[ok], root[ok], tip[ok], e_s[ok], n[ok],
-                                               L[ok], denom[ok])  # fmt: skip
+            fr, root, tip, e_s, n, L, denom = (
+                fr[ok],
+                root[ok],
+                tip[ok],
+                e_s[ok],
+                n[ok],
+                L[ok],
+                denom[ok],
+            )
             le_st, te_st, lo, hi = le_st[ok], te_st[ok], lo[ok], hi[ok]
             le, te = _Splines(le_p[ok]), _Splines(te_p[ok])
             vein_p = [vp[ok] for vp in vein_p]
@@ -409,9 +435,15 @@ class BatchAngles:
         else:
             s_all = st
         pl, chord, d, m = sections(s_all)
-        inc = incidence_deg(d[:, :K], e_s[:, None], self.vertical, w.side,
-                            chordlines=w.chordlines, sagittal_normal=n[:, None],
-                            definition=w.incidence)  # fmt: skip
+        inc = incidence_deg(
+            d[:, :K],
+            e_s[:, None],
+            self.vertical,
+            w.side,
+            chordlines=w.chordlines,
+            sagittal_normal=n[:, None],
+            definition=w.incidence,
+        )
         coef = np.zeros((G, 4, 3))
         cov = np.full((G, 12, 12), np.nan)  # coefficient covariance per mm^2, (4 x 3) layout
         n_int = np.zeros(G, int)
@@ -421,15 +453,20 @@ class BatchAngles:
             with np.errstate(invalid="ignore", divide="ignore"):
                 xi = -np.sum(rel * d[:, K:], -1) / ch
                 eta = np.sum(rel * m[:, K:], -1) / ch
-            ok = (np.isfinite(xi) & (xi > 0.02) & (xi < 0.98) & (s_y >= lo[:, None])
-                  & (s_y <= hi[:, None]))  # fmt: skip
+            ok = (
+                np.isfinite(xi)
+                & (xi > 0.02)
+                & (xi < 0.98)
+                & (s_y >= lo[:, None])
+                & (s_y <= hi[:, None])
+            )
             n_int = ok.sum(1)
             xi0 = np.where(ok, xi, 0.5)
             u = 2.0 * (s_y - lo[:, None]) / np.maximum(hi - lo, 1e-9)[:, None] - 1.0
             ps = legendre.legvander(np.where(ok, u, 0.0), 3)  # (G, M, 4)
             px = xi0[..., None] ** np.arange(3)  # (G, M, 3)
-            wgt = (xi0 * (1.0 - xi0))
-            A = (wgt[..., None, None] * ps[..., :, None] * px[..., None, :])  # (G, M, 4, 3)
+            wgt = xi0 * (1.0 - xi0)
+            A = wgt[..., None, None] * ps[..., :, None] * px[..., None, :]  # (G, M, 4, 3)
             wc = np.where(ok, ch, 0.0)
             rhs = np.where(ok, eta, 0.0) * wc
             degs = np.array([camber_degrees(int(k)) if k >= 1 else (0, 0) for k in n_int])
@@ -459,16 +496,18 @@ class BatchAngles:
                 c_rms = np.where(n_int > 0, np.sqrt(r2 / np.maximum(n_int, 1)), np.nan)
             n_par = degs[:, 0] * degs[:, 1]
             # the misfit near each station (interior points within 0.1 of the span)
-            near = ok[:, None, :] & (np.abs(s_y[:, None, :] - self.stations[None, :, None])
-                                     <= LOCAL_SPAN)  # (G, K, M)  # fmt: skip
+            near = ok[:, None, :] & (
+                np.abs(s_y[:, None, :] - self.stations[None, :, None]) <= LOCAL_SPAN
+            )  # (G, K, M)
             # leave-one-out residuals r_i / (1 - h_ii): each point predicted by the others
             loo = (pred - np.where(ok, eta, 0.0)) * wc / np.maximum(1.0 - lev, 1e-3)
             r2m = np.where(ok, loo**2, 0.0)
             cnt = near.sum(2)
             inv_1h = np.where(ok, 1.0 / np.maximum(1.0 - lev, 1e-3), 0.0)
             with np.errstate(invalid="ignore", divide="ignore"):
-                c_local = np.where(cnt > 0, np.sqrt(np.sum(near * r2m[:, None, :], 2) / cnt),
-                                   c_rms[:, None])  # fmt: skip
+                c_local = np.where(
+                    cnt > 0, np.sqrt(np.sum(near * r2m[:, None, :], 2) / cnt), c_rms[:, None]
+                )
                 c_gain = np.where(cnt > 0, np.sum(near * inv_1h[:, None, :], 2) / cnt, 1.0)
         else:
             c_rms, n_par = np.full(G, np.nan), np.zeros(G, int)

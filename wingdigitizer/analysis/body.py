@@ -37,8 +37,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["BodyKinematics", "body_frame", "body_kinematics", "horizontal_basis",
-           "wing_body_angles"]  # fmt: skip
+__all__ = [
+    "BodyKinematics",
+    "body_frame",
+    "body_kinematics",
+    "horizontal_basis",
+    "wing_body_angles",
+]
 
 
 def _unit(a: np.ndarray) -> np.ndarray:

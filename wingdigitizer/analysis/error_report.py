@@ -50,9 +50,15 @@ def rpe_histogram(rpe: np.ndarray, bins: int = 30, top: float | None = None):
     return np.histogram(np.clip(rpe, 0, top), bins=bins, range=(0.0, top))
 
 
-def project_error_report(project, *, sigmas_px=None, max_points: int = 20000, seed: int = 0,
-                         progress: ProgressCallback | None = None,
-                         cancel: CancelCallback | None = None) -> ErrorReport:  # fmt: skip
+def project_error_report(
+    project,
+    *,
+    sigmas_px=None,
+    max_points: int = 20000,
+    seed: int = 0,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> ErrorReport:
     """The figure-8 regression and per-camera RPEs of a project (file path or `Session`).
 
     ``max_points``: the regression uses at most this many reconstructed points (an evenly
@@ -81,18 +87,30 @@ def project_error_report(project, *, sigmas_px=None, max_points: int = 20000, se
     rpe = np.where(seen, np.asarray(results.rpe, float), np.nan)  # (C, F, N)
     per_cam = tuple(r[np.isfinite(r)] for r in rpe)
     if not any(len(r) for r in per_cam):
-        raise InputError("no point is reconstructed: digitize points in two or more cameras "
-                         "first", path=source)  # fmt: skip
+        raise InputError(
+            "no point is reconstructed: digitize points in two or more cameras first", path=source
+        )
     Xf = X.reshape(-1, 3)
     sf = seen.reshape(seen.shape[0], -1)
     ok = np.flatnonzero(np.isfinite(Xf).all(1) & (sf.sum(0) >= 2))
     if len(ok) > max_points:
         ok = ok[np.linspace(0, len(ok) - 1, max_points).astype(int)]
     kw = {} if sigmas_px is None else {"sigmas_px": sigmas_px}
-    reg = rpe_error_regression(rig, Xf[ok], sf[:, ok], seed=seed, cancel=cancel,
-                               progress=None if progress is None else
-                               (lambda f, m: progress(0.1 + 0.9 * f, m)), **kw)  # fmt: skip
+    reg = rpe_error_regression(
+        rig,
+        Xf[ok],
+        sf[:, ok],
+        seed=seed,
+        cancel=cancel,
+        progress=None if progress is None else (lambda f, m: progress(0.1 + 0.9 * f, m)),
+        **kw,
+    )
     allr = np.concatenate(per_cam)
     report_progress(progress, 1.0, "errors done")
-    return ErrorReport(regression=reg, camera_names=tuple(rig.names), rpe=per_cam,
-                       data_rms_rpe_px=float(np.sqrt(np.mean(allr**2))), source=source)
+    return ErrorReport(
+        regression=reg,
+        camera_names=tuple(rig.names),
+        rpe=per_cam,
+        data_rms_rpe_px=float(np.sqrt(np.mean(allr**2))),
+        source=source,
+    )

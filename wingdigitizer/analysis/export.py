@@ -85,18 +85,44 @@ from wingdigitizer.errors import (
 )
 from wingdigitizer.io.atomic import real_target, replacing, write_text_atomic
 
-__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "MESH_FORMATS", "CSV_COLUMNS", "write_results_h5",
-           "kinematics_csv_text", "write_kinematics_csv", "write_meshes", "mesh_file_name",
-           "BODY_CSV_COLUMNS", "WING_ANGLES_CSV_COLUMNS", "body_csv_text", "wing_angles_csv_text",
-           "write_body_csv", "write_wing_angles_csv",
-           "analyze_to_files", "AnalysisFiles", "read_meshes", "rebuild_meshes",
-           "ResultsFile"]  # fmt: skip
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "MESH_FORMATS",
+    "CSV_COLUMNS",
+    "write_results_h5",
+    "kinematics_csv_text",
+    "write_kinematics_csv",
+    "write_meshes",
+    "mesh_file_name",
+    "BODY_CSV_COLUMNS",
+    "WING_ANGLES_CSV_COLUMNS",
+    "body_csv_text",
+    "wing_angles_csv_text",
+    "write_body_csv",
+    "write_wing_angles_csv",
+    "analyze_to_files",
+    "AnalysisFiles",
+    "read_meshes",
+    "rebuild_meshes",
+    "ResultsFile",
+]
 
 FORMAT_NAME = "wingdigitizer-analysis"
 FORMAT_VERSION = 2
 MESH_FORMATS = {"vtk": ".vtk", "ply": ".ply", "obj": ".obj"}
-CSV_COLUMNS = ("frame", "time_s", "t_hat", "wing", "station", "incidence_deg", "twist_deg",
-               "camber_pct", "chord_mm", "source")  # fmt: skip
+CSV_COLUMNS = (
+    "frame",
+    "time_s",
+    "t_hat",
+    "wing",
+    "station",
+    "incidence_deg",
+    "twist_deg",
+    "camber_pct",
+    "chord_mm",
+    "source",
+)
 #: Added when a Monte Carlo error analysis was run.
 ERROR_COLUMNS = ("incidence_sd_deg", "twist_sd_deg", "camber_sd_pct")
 
@@ -124,13 +150,18 @@ def _software_version() -> str:
 def _strings(group, name: str, values) -> None:
     import h5py
 
-    group.create_dataset(name, data=np.array([str(v) for v in values], dtype=object),
-                         dtype=h5py.string_dtype())  # fmt: skip
+    group.create_dataset(
+        name, data=np.array([str(v) for v in values], dtype=object), dtype=h5py.string_dtype()
+    )
 
 
-def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
-                     progress: ProgressCallback | None = None,
-                     cancel: CancelCallback | None = None) -> Path:  # fmt: skip
+def write_results_h5(
+    result: AnalysisResult,
+    path: str | os.PathLike,
+    *,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> Path:
     """Write ``results.h5`` (layout in the module docstring); returns the path."""
     import h5py
 
@@ -179,10 +210,20 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
             c["grid_hz"] = np.stack([x.grid_hz for x in ch])
             c["statistic"] = np.stack([x.statistic for x in ch])
             lags = max(len(x.autocorrelation) for x in ch)
-            pad = [np.pad(x.autocorrelation, (0, lags - len(x.autocorrelation)),
-                          constant_values=np.nan) for x in ch]  # fmt: skip
-            padw = [np.pad(x.white_autocorrelation, (0, lags - len(x.white_autocorrelation)),
-                           constant_values=np.nan) for x in ch]  # fmt: skip
+            pad = [
+                np.pad(
+                    x.autocorrelation, (0, lags - len(x.autocorrelation)), constant_values=np.nan
+                )
+                for x in ch
+            ]
+            padw = [
+                np.pad(
+                    x.white_autocorrelation,
+                    (0, lags - len(x.white_autocorrelation)),
+                    constant_values=np.nan,
+                )
+                for x in ch
+            ]
             c["autocorrelation"] = np.stack(pad)
             c["white_autocorrelation"] = np.stack(padw)
         k = h.create_group("kinematics")
@@ -208,8 +249,9 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
             k["camber_sd_pct"] = e.camber_sd
             k.attrs["monte_carlo_draws"] = e.n_draws
             k.attrs["monte_carlo_sigma_px"] = e.sigma_px
-            k.attrs["monte_carlo_method"] = str(result.parameters.get("monte_carlo_method",
-                                                                      "spline"))  # fmt: skip
+            k.attrs["monte_carlo_method"] = str(
+                result.parameters.get("monte_carlo_method", "spline")
+            )
             if getattr(e, "components", None):  # what the SDs cover (issue 23)
                 k.attrs["sd_covers"] = str(result.parameters.get("sd_covers", ""))
                 for name, arr in e.components.items():
@@ -225,8 +267,11 @@ def write_results_h5(result: AnalysisResult, path: str | os.PathLike, *,
             b["frame"], b["time_s"] = result.frames, result.time_s
             b["pitch_deg"], b["yaw_deg"] = result.body.pitch_deg, result.body.yaw_deg
             b["bank_deg"], b["axes"] = result.body.bank_deg, result.body.axes
-            for key, name in (("stroke_deg", "stroke_deg"), ("deviation_deg", "deviation_deg"),
-                              ("pitch_deg", "wing_pitch_deg")):  # fmt: skip
+            for key, name in (
+                ("stroke_deg", "stroke_deg"),
+                ("deviation_deg", "deviation_deg"),
+                ("pitch_deg", "wing_pitch_deg"),
+            ):
                 b[name] = result.wing_angles[key]
         _write_mesh_group(h, result, progress, cancel)
     report_progress(progress, 1.0, f"wrote {path.name}")
@@ -246,8 +291,14 @@ def _put(group, name: str, data, dtype=None) -> None:
         return
     per_row = max(1, int(np.prod(a.shape[1:])) * a.itemsize)
     rows = int(max(1, min(a.shape[0], (512 * 1024) // per_row)))
-    group.create_dataset(name, data=a, chunks=(rows, *a.shape[1:]), compression="gzip",
-                         compression_opts=1, shuffle=True)  # fmt: skip
+    group.create_dataset(
+        name,
+        data=a,
+        chunks=(rows, *a.shape[1:]),
+        compression="gzip",
+        compression_opts=1,
+        shuffle=True,
+    )
 
 
 def _spline_mesh_rows(surf, n_span: int, vertical, incidence_def) -> dict:
@@ -264,13 +315,20 @@ def _spline_mesh_rows(surf, n_span: int, vertical, incidence_def) -> dict:
     if bad.any() and not bad.all():  # as AnalysisResult.mesh_incidence: the tip row
         k = np.arange(len(inc))
         inc[bad] = np.interp(k[bad], k[~bad], inc[~bad])
-    return {"stations": st, "leading_edge": sec["le"], "chord_vector": ch * d,
-            "normal_vector": ch * m, "incidence": inc, "coef": np.asarray(surf.coef, float),
-            "span_range": np.asarray(surf.span_range, float)}  # fmt: skip
+    return {
+        "stations": st,
+        "leading_edge": sec["le"],
+        "chord_vector": ch * d,
+        "normal_vector": ch * m,
+        "incidence": inc,
+        "coef": np.asarray(surf.coef, float),
+        "span_range": np.asarray(surf.span_range, float),
+    }
 
 
-def rebuild_meshes(leading_edge, chord_vector, normal_vector, camber_coef, span_range,
-                   n_chord: int) -> np.ndarray:
+def rebuild_meshes(
+    leading_edge, chord_vector, normal_vector, camber_coef, span_range, n_chord: int
+) -> np.ndarray:
     """Meshes (F, n_span, n_chord, 3) mm from the rows ``results.h5`` stores (format 2):
     vertex ``[j, k] = le[j] - xi_k c[j] + eta(s_j, xi_k) n[j]`` with ``xi`` evenly spaced
     from 0 (leading edge) to 1 (trailing edge), ``c`` the chord vector, ``n`` the in-plane
@@ -306,8 +364,9 @@ def _write_mesh_group(h, result: AnalysisResult, progress, cancel) -> None:
     m.attrs["n_span"], m.attrs["n_chord"] = ns, nc
     st = np.full((F, ns), np.nan, np.float32)
     mi = np.full((F, ns), np.nan, np.float32)
-    interpolated = any(getattr(s, "interp", None) is not None for s in result.surfaces
-                       if s is not None)  # fmt: skip
+    interpolated = any(
+        getattr(s, "interp", None) is not None for s in result.surfaces if s is not None
+    )
     if result.method == "template" or interpolated:  # no rows to rebuild these from
         m.attrs["layout"] = "vertices"
         v = np.full((F, ns, nc, 3), np.nan, np.float32)
@@ -330,8 +389,9 @@ def _write_mesh_group(h, result: AnalysisResult, progress, cancel) -> None:
                 check_cancel(cancel)
                 report_progress(progress, i / max(F, 1), f"meshes: frame {i} of {F}")
             if result.surfaces[i] is not None:
-                rows[i] = _spline_mesh_rows(result.surfaces[i], ns, result.vertical,
-                                            result.wing.incidence)  # fmt: skip
+                rows[i] = _spline_mesh_rows(
+                    result.surfaces[i], ns, result.vertical, result.wing.incidence
+                )
                 shape = [max(a, b) for a, b in zip(shape, rows[i]["coef"].shape, strict=True)]
         le = np.full((F, ns, 3), np.nan)
         cv, nv = le.copy(), le.copy()
@@ -359,14 +419,25 @@ def read_meshes(h5, frames=None) -> np.ndarray:
     template fits) or rebuilt from the stored rows (`rebuild_meshes`). Skipped frames are
     NaN."""
     m = h5["mesh"]
-    idx = np.arange(m["stations"].shape[0]) if frames is None else np.atleast_1d(
-        np.asarray(frames, int))  # fmt: skip
+    idx = (
+        np.arange(m["stations"].shape[0])
+        if frames is None
+        else np.atleast_1d(np.asarray(frames, int))
+    )
     if "vertices" in m:
         return np.asarray(m["vertices"][np.sort(idx)][np.argsort(np.argsort(idx))], float)
-    take = {k: m[k][()][idx] for k in ("leading_edge", "chord_vector", "normal_vector",
-                                        "camber_coef", "span_range")}  # fmt: skip
-    return rebuild_meshes(take["leading_edge"], take["chord_vector"], take["normal_vector"],
-                          take["camber_coef"], take["span_range"], int(m.attrs["n_chord"]))
+    take = {
+        k: m[k][()][idx]
+        for k in ("leading_edge", "chord_vector", "normal_vector", "camber_coef", "span_range")
+    }
+    return rebuild_meshes(
+        take["leading_edge"],
+        take["chord_vector"],
+        take["normal_vector"],
+        take["camber_coef"],
+        take["span_range"],
+        int(m.attrs["n_chord"]),
+    )
 
 
 class ResultsFile:
@@ -409,7 +480,7 @@ class ResultsFile:
             with h5py.File(self.path, "r") as h:
                 return np.asarray(h["mesh/vertices"][i], float)
         r = self._rows
-        return rebuild_meshes(*(r[n][i:i + 1] for n in self._ROWS), self.n_chord)[0]
+        return rebuild_meshes(*(r[n][i : i + 1] for n in self._ROWS), self.n_chord)[0]
 
     @property
     def n_frames(self) -> int:
@@ -441,12 +512,24 @@ def kinematics_csv_text(result: AnalysisResult) -> str:
     for i, f in enumerate(result.frames):
         t, th = result.time_s[i], result.timing.t_hat[i]
         for k, s in enumerate(result.stations):
-            row = [int(f), f"{t:.6f}", _fmt(th, 4), name, f"{s:g}",
-                   _fmt(result.incidence[i, k], 3), _fmt(result.twist[i, k], 3),
-                   _fmt(result.camber[i, k], 3), _fmt(result.chord[i, k], 3), source]  # fmt: skip
+            row = [
+                int(f),
+                f"{t:.6f}",
+                _fmt(th, 4),
+                name,
+                f"{s:g}",
+                _fmt(result.incidence[i, k], 3),
+                _fmt(result.twist[i, k], 3),
+                _fmt(result.camber[i, k], 3),
+                _fmt(result.chord[i, k], 3),
+                source,
+            ]
             if e is not None:
-                row += [_fmt(e.incidence_sd[i, k], 3), _fmt(e.twist_sd[i, k], 3),
-                        _fmt(e.camber_sd[i, k], 3)]  # fmt: skip
+                row += [
+                    _fmt(e.incidence_sd[i, k], 3),
+                    _fmt(e.twist_sd[i, k], 3),
+                    _fmt(e.camber_sd[i, k], 3),
+                ]
             w.writerow(row)
     return out.getvalue()
 
@@ -456,9 +539,11 @@ WING_ANGLES_CSV_COLUMNS = ("frame", "time_s", "wing", "stroke_deg", "deviation_d
 
 
 def _no_body(result: AnalysisResult, what: str) -> InputError:
-    return InputError(f"{what} needs body kinematics: give the wing definition's 'body' as "
-                      '{"antennae_base": NAME, "labrum_tip": NAME, "abdomen_tip": NAME}',
-                      path=result.wing.source)  # fmt: skip
+    return InputError(
+        f"{what} needs body kinematics: give the wing definition's 'body' as "
+        '{"antennae_base": NAME, "labrum_tip": NAME, "abdomen_tip": NAME}',
+        path=result.wing.source,
+    )
 
 
 def body_csv_text(result: AnalysisResult) -> str:
@@ -470,8 +555,15 @@ def body_csv_text(result: AnalysisResult) -> str:
     w.writerow(BODY_CSV_COLUMNS)
     b = result.body
     for i, f in enumerate(result.frames):
-        w.writerow([int(f), f"{result.time_s[i]:.6f}", _fmt(b.pitch_deg[i], 3),
-                    _fmt(b.yaw_deg[i], 3), _fmt(b.bank_deg[i], 3)])  # fmt: skip
+        w.writerow(
+            [
+                int(f),
+                f"{result.time_s[i]:.6f}",
+                _fmt(b.pitch_deg[i], 3),
+                _fmt(b.yaw_deg[i], 3),
+                _fmt(b.bank_deg[i], 3),
+            ]
+        )
     return out.getvalue()
 
 
@@ -485,9 +577,16 @@ def wing_angles_csv_text(result: AnalysisResult) -> str:
     w.writerow(WING_ANGLES_CSV_COLUMNS)
     a = result.wing_angles
     for i, f in enumerate(result.frames):
-        w.writerow([int(f), f"{result.time_s[i]:.6f}", result.wing.name,
-                    _fmt(a["stroke_deg"][i], 3), _fmt(a["deviation_deg"][i], 3),
-                    _fmt(a["pitch_deg"][i], 3)])  # fmt: skip
+        w.writerow(
+            [
+                int(f),
+                f"{result.time_s[i]:.6f}",
+                result.wing.name,
+                _fmt(a["stroke_deg"][i], 3),
+                _fmt(a["deviation_deg"][i], 3),
+                _fmt(a["pitch_deg"][i], 3),
+            ]
+        )
     return out.getvalue()
 
 
@@ -512,8 +611,9 @@ def write_kinematics_csv(result: AnalysisResult, path: str | os.PathLike) -> Pat
     path = Path(path)
     if not path.parent.is_dir():
         raise InputError("the output folder does not exist", path=path.parent)
-    return write_text_atomic(path, kinematics_csv_text(result), kind="text",
-                             what="kinematics table")  # fmt: skip
+    return write_text_atomic(
+        path, kinematics_csv_text(result), kind="text", what="kinematics table"
+    )
 
 
 def mesh_file_name(result: AnalysisResult, frame: int, fmt: str) -> str:
@@ -528,9 +628,15 @@ def _quads(ns: int, nc: int) -> np.ndarray:
     return np.stack([a, a + nc, a + nc + 1, a + 1], 1)
 
 
-def write_meshes(result: AnalysisResult, directory: str | os.PathLike, fmt: str = "vtk", *,
-                 frames=None, progress: ProgressCallback | None = None,
-                 cancel: CancelCallback | None = None) -> list[Path]:  # fmt: skip
+def write_meshes(
+    result: AnalysisResult,
+    directory: str | os.PathLike,
+    fmt: str = "vtk",
+    *,
+    frames=None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> list[Path]:
     """Write one mesh file per measured frame (or per measured frame of ``frames``, frame
     numbers) into ``directory`` (created if missing).
 
@@ -575,15 +681,22 @@ def write_meshes(result: AnalysisResult, directory: str | os.PathLike, fmt: str 
         written.append(target)
         entries.append((float(result.time_s[i]), target.name))
     if fmt == "vtk":
-        lines = ['<?xml version="1.0"?>',
-                 '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
-                 "  <Collection>"]  # fmt: skip
-        lines += [f'    <DataSet timestep="{t:.9g}" group="" part="0" file={quoteattr(f)}/>'
-                  for t, f in entries]  # fmt: skip
+        lines = [
+            '<?xml version="1.0"?>',
+            '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">',
+            "  <Collection>",
+        ]
+        lines += [
+            f'    <DataSet timestep="{t:.9g}" group="" part="0" file={quoteattr(f)}/>'
+            for t, f in entries
+        ]
         lines += ["  </Collection>", "</VTKFile>", ""]
         stem = mesh_file_name(result, 0, "vtk").rsplit("_", 1)[0]
-        written.append(write_text_atomic(d / f"{stem}.pvd", "\n".join(lines), kind="text",
-                                         what="ParaView series file"))  # fmt: skip
+        written.append(
+            write_text_atomic(
+                d / f"{stem}.pvd", "\n".join(lines), kind="text", what="ParaView series file"
+            )
+        )
     report_progress(progress, 1.0, f"wrote {len(idx)} meshes")
     return written
 
@@ -598,15 +711,28 @@ class AnalysisFiles:
     meshes: tuple[Path, ...] = ()
 
 
-def analyze_to_files(project, wing, output: str | os.PathLike, *, csv_path=None,
-                     body_csv=None, wing_angles_csv=None,
-                     mesh_dir=None, mesh_format: str = "vtk", template=None,
-                     cutoff: float | str = "auto", cutoff_mode: str = "wing",
-                     cutoff_convention: str = "matlab", max_gap: int = 3,
-                     monte_carlo: int = 0, analytic_errors: bool = True,
-                     monte_carlo_workers: int | None = None,
-                     phase=None, progress: ProgressCallback | None = None,
-                     cancel: CancelCallback | None = None) -> AnalysisFiles:  # fmt: skip
+def analyze_to_files(
+    project,
+    wing,
+    output: str | os.PathLike,
+    *,
+    csv_path=None,
+    body_csv=None,
+    wing_angles_csv=None,
+    mesh_dir=None,
+    mesh_format: str = "vtk",
+    template=None,
+    cutoff: float | str = "auto",
+    cutoff_mode: str = "wing",
+    cutoff_convention: str = "matlab",
+    max_gap: int = 3,
+    monte_carlo: int = 0,
+    analytic_errors: bool = True,
+    monte_carlo_workers: int | None = None,
+    phase=None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> AnalysisFiles:
     """What ``wingdigitizer analyze`` does: analyse ``project`` (a path, opened read-only, or
     a `Session`) for ``wing`` (a `WingDefinition`) and write ``results.h5`` to ``output``,
     the kinematics table to ``csv_path``, the body angles to ``body_csv``, the wing's angles
@@ -619,13 +745,17 @@ def analyze_to_files(project, wing, output: str | os.PathLike, *, csv_path=None,
     from wingdigitizer.analysis.pipeline import analyze_project
 
     if monte_carlo < 0 or monte_carlo == 1:
-        raise InputError(f"--monte-carlo needs at least 2 draws (or 0 for none), got "
-                         f"{monte_carlo}")  # fmt: skip
-    for opt, f in (("-o", output), ("--csv", csv_path), ("--body-csv", body_csv),
-                   ("--wing-angles-csv", wing_angles_csv)):  # fmt: skip
+        raise InputError(f"--monte-carlo needs at least 2 draws (or 0 for none), got {monte_carlo}")
+    for opt, f in (
+        ("-o", output),
+        ("--csv", csv_path),
+        ("--body-csv", body_csv),
+        ("--wing-angles-csv", wing_angles_csv),
+    ):
         if f and not Path(f).absolute().parent.is_dir():
-            raise InputError(f"{opt}: the folder {Path(f).absolute().parent} does not exist",
-                             path=f)  # fmt: skip
+            raise InputError(
+                f"{opt}: the folder {Path(f).absolute().parent} does not exist", path=f
+            )
     if mesh_format not in MESH_FORMATS:
         raise InputError(f"unknown mesh format {mesh_format!r} (one of {', '.join(MESH_FORMATS)})")
     if phase is not None:
@@ -633,23 +763,39 @@ def analyze_to_files(project, wing, output: str | os.PathLike, *, csv_path=None,
     from wingdigitizer.digitize.session import Session
 
     if isinstance(project, Session):
-        result = analyze_project(project, wing, cutoff=cutoff, cutoff_mode=cutoff_mode,
-                                 cutoff_convention=cutoff_convention,
-                                 max_gap=max_gap, monte_carlo=monte_carlo, template=template,
-                                 analytic_errors=analytic_errors,
-                                 monte_carlo_workers=monte_carlo_workers, progress=progress,
-                                 cancel=cancel)  # fmt: skip
+        result = analyze_project(
+            project,
+            wing,
+            cutoff=cutoff,
+            cutoff_mode=cutoff_mode,
+            cutoff_convention=cutoff_convention,
+            max_gap=max_gap,
+            monte_carlo=monte_carlo,
+            template=template,
+            analytic_errors=analytic_errors,
+            monte_carlo_workers=monte_carlo_workers,
+            progress=progress,
+            cancel=cancel,
+        )
     else:
         from wingdigitizer.io.project import opened_project
 
         # Read-only: no lock file beside the project, and never a write to it.
         with opened_project(project, read_only=True) as session:
-            result = analyze_project(session, wing, cutoff=cutoff, cutoff_mode=cutoff_mode,
-                                     cutoff_convention=cutoff_convention,
-                                     max_gap=max_gap, monte_carlo=monte_carlo,
-                                     template=template, analytic_errors=analytic_errors,
-                                     monte_carlo_workers=monte_carlo_workers,
-                                     progress=progress, cancel=cancel)  # fmt: skip
+            result = analyze_project(
+                session,
+                wing,
+                cutoff=cutoff,
+                cutoff_mode=cutoff_mode,
+                cutoff_convention=cutoff_convention,
+                max_gap=max_gap,
+                monte_carlo=monte_carlo,
+                template=template,
+                analytic_errors=analytic_errors,
+                monte_carlo_workers=monte_carlo_workers,
+                progress=progress,
+                cancel=cancel,
+            )
     if phase is not None:
         phase("write")
     h5 = write_results_h5(result, output, progress=progress, cancel=cancel)

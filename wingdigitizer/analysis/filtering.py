@@ -109,8 +109,9 @@ def _check_convention(convention: str) -> str:
     return convention
 
 
-def butterworth_coefficients(cutoff_hz: float, fps: float,
-                             convention: str = "matlab") -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def butterworth_coefficients(
+    cutoff_hz: float, fps: float, convention: str = "matlab"
+) -> tuple[np.ndarray, np.ndarray]:
     """Coefficients (b, a) of the single-pass 3rd-order Butterworth for a cut-off.
 
     Parameters
@@ -139,8 +140,10 @@ def butterworth_coefficients(cutoff_hz: float, fps: float,
 @functools.lru_cache(maxsize=4096)
 def _butter(fc: float, fps: float, convention: str) -> tuple[np.ndarray, np.ndarray]:
     if not (fps > 0 and 0 < fc < fps / 2):
-        raise InputError(f"filter cut-off {fc:g} Hz must lie between 0 and the Nyquist "
-                         f"frequency ({fps / 2:g} Hz at {fps:g} frames/s)")  # fmt: skip
+        raise InputError(
+            f"filter cut-off {fc:g} Hz must lie between 0 and the Nyquist "
+            f"frequency ({fps / 2:g} Hz at {fps:g} frames/s)"
+        )
     if convention == "two-pass":
         warped = np.tan(np.pi * fc / fps) / _correction()
         design = fps / np.pi * np.arctan(warped)
@@ -156,8 +159,7 @@ def runs(valid: np.ndarray) -> list[tuple[int, int]]:
     """Contiguous runs of True in a 1D bool array, as ``[(start, stop), ...]`` (stop exclusive)."""
     v = np.concatenate([[False], np.asarray(valid, bool), [False]])
     d = np.diff(v.astype(np.int8))
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(),
-                    strict=True))  # fmt: skip
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
 
 
 def fill_short_gaps(x: np.ndarray, max_gap: int) -> tuple[np.ndarray, np.ndarray]:
@@ -197,7 +199,9 @@ def fill_short_gaps(x: np.ndarray, max_gap: int) -> tuple[np.ndarray, np.ndarray
     return x, interp
 
 
-def filtfilt_runs(x: np.ndarray, b: np.ndarray, a: np.ndarray, min_run: int) -> tuple[np.ndarray, np.ndarray]:
+def filtfilt_runs(
+    x: np.ndarray, b: np.ndarray, a: np.ndarray, min_run: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Forwards-backwards filter each contiguous finite run of ``x`` (n,) separately.
 
     Returns ``(y, unfiltered)``: runs shorter than ``min_run`` are copied unfiltered and
@@ -220,7 +224,7 @@ def _impulse_response(b: np.ndarray, a: np.ndarray, n: int = 401) -> np.ndarray:
     h = signal.filtfilt(b, a, d)
     keep = np.abs(h) > 1e-9 * np.abs(h).max()
     k = int(np.max(np.abs(np.flatnonzero(keep) - n)))
-    return h[n - k: n + k + 1]
+    return h[n - k : n + k + 1]
 
 
 @functools.lru_cache(maxsize=4096)
@@ -229,10 +233,10 @@ def _white_ac(cutoff_hz: float, fps: float, lags: int, convention: str = "matlab
     h = _impulse_response(b, a)
     g = -h
     g[len(h) // 2] += 1.0
-    c = np.correlate(g, g, "full")[len(g) - 1:]
+    c = np.correlate(g, g, "full")[len(g) - 1 :]
     out = np.zeros(lags)
     m = min(lags, len(c) - 1)
-    out[:m] = c[1: m + 1] / c[0]
+    out[:m] = c[1 : m + 1] / c[0]
     out.setflags(write=False)
     return out
 
@@ -243,27 +247,35 @@ def _bartlett(cutoff_hz: float, fps: float, lags: int, convention: str = "matlab
     (Bartlett's formula with the residual's own autocorrelation)."""
     J = lags + 200
     r = np.concatenate([[1.0], _white_ac(cutoff_hz, fps, 2 * J, convention)])  # rho_0 .. rho_2J
+
     def rho(i):
         return r[np.minimum(np.abs(i), 2 * J)]
+
     j = np.arange(-J, J + 1)
     out = np.empty(lags)
     for k in range(1, lags + 1):
         rk = rho(k)
-        out[k - 1] = np.sum(rho(j) ** 2 + rho(j + k) * rho(j - k) - 4 * rk * rho(j) * rho(j - k)
-                            + 2 * rho(j) ** 2 * rk**2)  # fmt: skip
+        out[k - 1] = np.sum(
+            rho(j) ** 2
+            + rho(j + k) * rho(j - k)
+            - 4 * rk * rho(j) * rho(j - k)
+            + 2 * rho(j) ** 2 * rk**2
+        )
     out.setflags(write=False)
     return out
 
 
-def white_residual_autocorrelation(cutoff_hz: float, fps: float, lags: int = DEFAULT_LAGS,
-                                   convention: str = "matlab") -> np.ndarray:  # fmt: skip
+def white_residual_autocorrelation(
+    cutoff_hz: float, fps: float, lags: int = DEFAULT_LAGS, convention: str = "matlab"
+) -> np.ndarray:
     """Autocorrelation at lags 1..``lags`` of what white noise leaves as residual (raw minus
     filtered) through the zero-phase filter at ``cutoff_hz``, (lags,)."""
-    return _white_ac(float(cutoff_hz), float(fps), int(lags),
-                     _check_convention(convention)).copy()  # fmt: skip
+    return _white_ac(float(cutoff_hz), float(fps), int(lags), _check_convention(convention)).copy()
 
 
-def residual_autocorrelation(residuals: list[np.ndarray], lags: int = DEFAULT_LAGS) -> tuple[np.ndarray, int]:
+def residual_autocorrelation(
+    residuals: list[np.ndarray], lags: int = DEFAULT_LAGS
+) -> tuple[np.ndarray, int]:
     """Pooled autocorrelation at lags 1..``lags`` of several residual runs (each 1D, finite).
 
     Each run's mean is removed; products and squares are summed over runs. Returns
@@ -347,9 +359,15 @@ def default_grid(fps: float, n: int = 48) -> np.ndarray:
     return np.geomspace(fps / 200.0, fps / 4.0, n)
 
 
-def choose_cutoff(series: list[np.ndarray], fps: float, *, grid: np.ndarray | None = None,
-                  lags: int = DEFAULT_LAGS, min_run: int = 2 * _PADLEN,
-                  convention: str = "matlab") -> CutoffChoice:  # fmt: skip
+def choose_cutoff(
+    series: list[np.ndarray],
+    fps: float,
+    *,
+    grid: np.ndarray | None = None,
+    lags: int = DEFAULT_LAGS,
+    min_run: int = 2 * _PADLEN,
+    convention: str = "matlab",
+) -> CutoffChoice:
     """The lowest cut-off whose residual is indistinguishable from white noise's.
 
     Parameters
@@ -377,8 +395,9 @@ def choose_cutoff(series: list[np.ndarray], fps: float, *, grid: np.ndarray | No
     grid = default_grid(fps) if grid is None else np.sort(np.asarray(grid, float))
     pieces = [x[s:e] for x in series for s, e in runs(np.isfinite(x)) if e - s >= min_run]
     if not pieces:
-        raise InputError(f"no run of at least {min_run} consecutive frames to choose a cut-off "
-                         "from")  # fmt: skip
+        raise InputError(
+            f"no run of at least {min_run} consecutive frames to choose a cut-off from"
+        )
     n_total = sum(len(p) for p in pieces)
     # The x, y, z of one point (or several points) are not independent: count the samples of
     # one series, not of all, when judging how far from white a residual may stray.
@@ -397,13 +416,12 @@ def choose_cutoff(series: list[np.ndarray], fps: float, *, grid: np.ndarray | No
         res = []
         for stack in by_len:  # one filtfilt call per run length
             r = stack - signal.filtfilt(b, a, stack, axis=-1)
-            res.append(r[:, trim: r.shape[1] - trim])
+            res.append(r[:, trim : r.shape[1] - trim])
         rho = _stacked_autocorrelation(res, lags)
         w = _white_ac(float(fc), float(fps), lags, convention)
         d = rho - w
         stats.append(float(d @ d))
-        q.append(n_eff * float(np.sum(d**2 / _bartlett(float(fc), float(fps), lags,
-                                                       convention))))  # fmt: skip
+        q.append(n_eff * float(np.sum(d**2 / _bartlett(float(fc), float(fps), lags, convention))))
         fracs.append(float(np.mean(np.abs(d) > band)))
         acs.append(rho)
         acw.append(w)
@@ -415,10 +433,19 @@ def choose_cutoff(series: list[np.ndarray], fps: float, *, grid: np.ndarray | No
     i = int(np.flatnonzero(q_a <= max(q_crit, KNEE_FACTOR * q_a.min()))[0])
     if not white:  # no residual looks like noise: there is none to find, do not smooth
         i = len(grid) - 1
-    return CutoffChoice(cutoff_hz=float(grid[i]), white=white, fraction_outside=float(fracs_a[i]),
-                        grid_hz=grid, statistic=stats_a, autocorrelation=acs[i],
-                        white_autocorrelation=acw[i], band=float(band),
-                        n_samples=int(n_total), q=float(q_a[i]), q_critical=q_crit)  # fmt: skip
+    return CutoffChoice(
+        cutoff_hz=float(grid[i]),
+        white=white,
+        fraction_outside=float(fracs_a[i]),
+        grid_hz=grid,
+        statistic=stats_a,
+        autocorrelation=acs[i],
+        white_autocorrelation=acw[i],
+        band=float(band),
+        n_samples=int(n_total),
+        q=float(q_a[i]),
+        q_critical=q_crit,
+    )
 
 
 @dataclass(frozen=True)
@@ -469,13 +496,22 @@ def _propagate_error(err: np.ndarray, h2: np.ndarray) -> np.ndarray:
     return out
 
 
-def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "auto",
-                        mode: str = "point", names: list[str] | None = None,
-                        error_mm: np.ndarray | None = None, max_gap: int = 3,
-                        min_run: int | None = None, grid: np.ndarray | None = None,
-                        convention: str = "matlab", group_labels=None,
-                        progress: ProgressCallback | None = None,
-                        cancel: CancelCallback | None = None) -> FilterResult:  # fmt: skip
+def filter_trajectories(
+    X: np.ndarray,
+    fps: float,
+    *,
+    cutoff: float | str = "auto",
+    mode: str = "point",
+    names: list[str] | None = None,
+    error_mm: np.ndarray | None = None,
+    max_gap: int = 3,
+    min_run: int | None = None,
+    grid: np.ndarray | None = None,
+    convention: str = "matlab",
+    group_labels=None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> FilterResult:
     """Zero-phase filter 3D trajectories; fixed or automatic cut-off.
 
     Parameters
@@ -530,8 +566,9 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
             filled[:, j, ax], m = fill_short_gaps(xj[:, ax], max_gap)
             interp[:, j] |= m
         if not valid_pt.any():
-            warnings.append(f"{names[j]}: no 3D position in any frame (not digitized in two "
-                            "cameras); left out")  # fmt: skip
+            warnings.append(
+                f"{names[j]}: no 3D position in any frame (not digitized in two cameras); left out"
+            )
     choices: dict[str, CutoffChoice] = {}
     cut = np.full((P, 3), np.nan)
     has = np.isfinite(filled).any(0)  # (P, 3)
@@ -548,31 +585,45 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
         elif mode == "point":
             groups += [(names[j], [(j, a) for a in range(3)]) for j in range(P) if has[j].all()]
         else:
-            groups += [(f"{names[j]}:{'xyz'[a]}", [(j, a)]) for j in range(P) for a in range(3)
-                       if has[j, a]]  # fmt: skip
+            groups += [
+                (f"{names[j]}:{'xyz'[a]}", [(j, a)])
+                for j in range(P)
+                for a in range(3)
+                if has[j, a]
+            ]
         for gi, (label, members) in enumerate(groups):
             check_cancel(cancel)
             try:
-                ch = choose_cutoff([filled[:, j, a] for j, a in members], fps, grid=grid,
-                                   min_run=max(min_run, 2 * _PADLEN),
-                                   convention=convention)  # fmt: skip
+                ch = choose_cutoff(
+                    [filled[:, j, a] for j, a in members],
+                    fps,
+                    grid=grid,
+                    min_run=max(min_run, 2 * _PADLEN),
+                    convention=convention,
+                )
             except InputError as e:
                 warnings.append(f"{label}: {e}; its runs are kept unfiltered")
                 continue
             choices[label] = ch
             if not ch.white:
-                warnings.append(f"{label}: no cut-off left a white residual (no noise found: "
-                                f"noise-free data?); took {ch.cutoff_hz:.1f} Hz, the highest "
-                                "tried, so as not to smooth the signal away")  # fmt: skip
+                warnings.append(
+                    f"{label}: no cut-off left a white residual (no noise found: "
+                    f"noise-free data?); took {ch.cutoff_hz:.1f} Hz, the highest "
+                    "tried, so as not to smooth the signal away"
+                )
             for j, a in members:
                 cut[j, a] = ch.cutoff_hz
-            report_progress(progress, 0.8 * (gi + 1) / max(1, len(groups)),
-                            f"cut-off {label}: {ch.cutoff_hz:.1f} Hz")  # fmt: skip
+            report_progress(
+                progress,
+                0.8 * (gi + 1) / max(1, len(groups)),
+                f"cut-off {label}: {ch.cutoff_hz:.1f} Hz",
+            )
     elif np.ndim(cutoff) > 0:  # per point (P,) or per point and axis (P, 3), Hz
         c = np.asarray(cutoff, float)
         if c.shape not in ((P,), (P, 3)):
-            raise InputError(f"per-point cut-offs must have shape ({P},) or ({P}, 3), got "
-                             f"{c.shape}")  # fmt: skip
+            raise InputError(
+                f"per-point cut-offs must have shape ({P},) or ({P}, 3), got {c.shape}"
+            )
         c = np.broadcast_to(c[:, None] if c.ndim == 1 else c, (P, 3))
         cut[has] = c[has]
         for v in np.unique(cut[np.isfinite(cut)]):
@@ -604,8 +655,10 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
             short.append((s, e))
         if short and np.isfinite(cut[j]).any():
             txt = ", ".join(f"{s}:{e}" for s, e in short[:5]) + (" ..." if len(short) > 5 else "")
-            warnings.append(f"{names[j]}: {len(short)} run(s) shorter than {min_run} frames kept "
-                            f"unfiltered (frames {txt})")  # fmt: skip
+            warnings.append(
+                f"{names[j]}: {len(short)} run(s) shorter than {min_run} frames kept "
+                f"unfiltered (frames {txt})"
+            )
         if error_mm is not None:
             e_raw = np.asarray(error_mm, float)[:, j].copy()
             # A filled-in sample is as uncertain as the worse of its neighbours.
@@ -620,7 +673,14 @@ def filter_trajectories(X: np.ndarray, fps: float, *, cutoff: float | str = "aut
                 err_out[:, j] = e_raw
             err_out[~np.isfinite(out[:, j]).all(-1), j] = np.nan
     report_progress(progress, 1.0, "filtered")
-    return FilterResult(X=out, error_mm=err_out, interpolated=interp, unfiltered=unf,
-                        cutoff_hz=cut, choices=choices,
-                        mode="fixed" if not isinstance(cutoff, str) else mode,
-                        warnings=warnings, convention=convention)  # fmt: skip
+    return FilterResult(
+        X=out,
+        error_mm=err_out,
+        interpolated=interp,
+        unfiltered=unf,
+        cutoff_hz=cut,
+        choices=choices,
+        mode="fixed" if not isinstance(cutoff, str) else mode,
+        warnings=warnings,
+        convention=convention,
+    )

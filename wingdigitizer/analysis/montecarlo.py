@@ -77,6 +77,7 @@ __all__ = [
     "rpe_error_regression",
 ]
 
+
 #: Noise levels (px per axis) of the regression unless given: the paper's RPEs were 0.5-0.9 px.
 # ====================================================== wing kinematics (issue 14)
 def reprojections(rig: CameraRig, X: np.ndarray, visible: np.ndarray) -> np.ndarray:
@@ -176,8 +177,9 @@ class WingDraw:
     ``names``; picklable, so worker processes get it once.
     """
 
-    def __init__(self, names, wing, *, fps: float, cutoff, max_gap: int = 3,
-                 convention: str = "matlab") -> None:  # fmt: skip
+    def __init__(
+        self, names, wing, *, fps: float, cutoff, max_gap: int = 3, convention: str = "matlab"
+    ) -> None:
         from wingdigitizer.analysis.batch import BatchAngles
         from wingdigitizer.analysis.wing_frame import _WORLD_Z
 
@@ -194,9 +196,14 @@ class WingDraw:
         """The draw's filtered points (F, P, 3) in the columns `pnames`."""
         from wingdigitizer.analysis.filtering import filter_trajectories
 
-        return filter_trajectories(np.asarray(X, float)[:, self.cols], self.fps,
-                                   cutoff=self.cutoff, names=self.pnames,
-                                   max_gap=self.max_gap, convention=self.convention).X  # fmt: skip
+        return filter_trajectories(
+            np.asarray(X, float)[:, self.cols],
+            self.fps,
+            cutoff=self.cutoff,
+            names=self.pnames,
+            max_gap=self.max_gap,
+            convention=self.convention,
+        ).X
 
     def angles(self, Xf: np.ndarray) -> dict:
         """Station angles of filtered points ``Xf`` (F, P, 3) (`BatchAngles` output)."""
@@ -208,8 +215,13 @@ class WingDraw:
     def __call__(self, X: np.ndarray) -> dict:
         r = self.angles(self.filtered(X))
         inc, tw = np.radians(r["incidence"]), np.radians(r["twist"])
-        out = {"inc_sin": np.sin(inc), "inc_cos": np.cos(inc), "tw_sin": np.sin(tw),
-               "tw_cos": np.cos(tw), "camber": r["camber"]}  # fmt: skip
+        out = {
+            "inc_sin": np.sin(inc),
+            "inc_cos": np.cos(inc),
+            "tw_sin": np.sin(tw),
+            "tw_cos": np.cos(tw),
+            "camber": r["camber"],
+        }
         if "camber_local_rms" in r:  # the camber field's leave-one-out misfit (squared)
             out["camber_loo2"] = r["camber_local_rms"] ** 2
         return out
@@ -221,13 +233,25 @@ class TemplateWingDraw(WingDraw):
     ``start``, so a frame takes a few iterations) and the angles measured on the model as
     `wingdigitizer.analysis.template_analysis` does for the data."""
 
-    def __init__(self, names, wing, template, *, fps: float, cutoff, max_gap: int = 3,
-                 options=None, start=None, convention: str = "matlab") -> None:  # fmt: skip
+    def __init__(
+        self,
+        names,
+        wing,
+        template,
+        *,
+        fps: float,
+        cutoff,
+        max_gap: int = 3,
+        options=None,
+        start=None,
+        convention: str = "matlab",
+    ) -> None:
         from wingdigitizer.analysis.template_analysis import template_columns
         from wingdigitizer.analysis.template_fit import TemplateModel
 
-        super().__init__(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap,
-                         convention=convention)  # fmt: skip
+        super().__init__(
+            names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap, convention=convention
+        )
         names = [str(n) for n in names]
         t_cols, _ = template_columns(template, names, wing)
         self.pnames += [names[c] for c in t_cols if names[c] not in self.pnames]
@@ -245,10 +269,14 @@ class TemplateWingDraw(WingDraw):
         from wingdigitizer.analysis.wing_frame import sagittal_normals
 
         sag, _ = sagittal_normals(self.wing, Xf, self.idx, self.vertical)
-        fit = fit_template_sequence(self.template, Xf[:, self.f_cols],
-                                    Xf[:, self.o_cols] if self.o_cols else None,
-                                    options=self.options, start=self.start,
-                                    model=self.model)  # fmt: skip
+        fit = fit_template_sequence(
+            self.template,
+            Xf[:, self.f_cols],
+            Xf[:, self.o_cols] if self.o_cols else None,
+            options=self.options,
+            start=self.start,
+            model=self.model,
+        )
         surfs = template_surfaces(fit, Xf[:, self.idx[self.wing.root]], self.wing, sag)
         F, K = Xf.shape[0], len(self.wing.stations)
         out = {k: np.full((F, K), np.nan) for k in ("incidence", "twist", "camber", "chord")}
@@ -293,9 +321,11 @@ def systematic_errors(result, camber_loo2=None) -> dict:
     wing = result.wing
     names = list(result.point_names)
     idx = {n: i for i, n in enumerate(names)}
+
     def H(Y):
-        return filter_trajectories(Y, result.fps, cutoff=filt.cutoff_hz, names=names,
-                                   max_gap=0, convention=filt.convention).X  # fmt: skip
+        return filter_trajectories(
+            Y, result.fps, cutoff=filt.cutoff_hz, names=names, max_gap=0, convention=filt.convention
+        ).X
 
     # the signal the filter removed, (1 - H) s = sum_n (1 - H)^n H s, from the filtered
     # points H s: three terms (exact where H >= 0.5 to 1/8, and they cannot blow up the
@@ -309,9 +339,11 @@ def systematic_errors(result, camber_loo2=None) -> dict:
     batch = BatchAngles(wing, names, result.vertical)
     sag2, _ = sagittal_normals(wing, again, idx, result.vertical)
     a2 = batch(again, sag2)
-    out = {"filter_incidence": np.abs(wrap_deg(a2["incidence"] - result.incidence)),
-           "filter_twist": np.abs(wrap_deg(a2["twist"] - result.twist)),
-           "filter_camber": np.abs(a2["camber"] - result.camber)}  # fmt: skip
+    out = {
+        "filter_incidence": np.abs(wrap_deg(a2["incidence"] - result.incidence)),
+        "filter_twist": np.abs(wrap_deg(a2["twist"] - result.twist)),
+        "filter_camber": np.abs(a2["camber"] - result.camber),
+    }
     sag, _ = sagittal_normals(wing, filt.X, idx, result.vertical)
     a = batch(filt.X, sag)
     if wing.surface_model == "smooth":
@@ -325,12 +357,17 @@ def systematic_errors(result, camber_loo2=None) -> dict:
             if camber_loo2 is not None:
                 # averaged over frames per station before the clip: each frame's difference
                 # is noisy, and clipping noise at zero would inflate the estimate
-                m2 = np.nanmean(np.where(np.isfinite(L2) & np.isfinite(camber_loo2),
-                                         2.0 * L2 - camber_loo2, np.nan), 0)
+                m2 = np.nanmean(
+                    np.where(
+                        np.isfinite(L2) & np.isfinite(camber_loo2), 2.0 * L2 - camber_loo2, np.nan
+                    ),
+                    0,
+                )
                 mm = np.broadcast_to(np.sqrt(np.clip(np.nan_to_num(m2), 0.0, None)), L2.shape)
             else:
-                mm = np.sqrt(np.clip(L2 - a["camber_loo_noise_gain"] * noise[:, None] ** 2,
-                                     0.0, None))  # fmt: skip
+                mm = np.sqrt(
+                    np.clip(L2 - a["camber_loo_noise_gain"] * noise[:, None] ** 2, 0.0, None)
+                )
             out["model_camber"] = np.nan_to_num(100.0 * mm / a["chord"])
     else:
         out["model_camber"] = np.zeros_like(result.camber)
@@ -343,14 +380,29 @@ def with_systematic(errors: KinematicsErrors, result) -> KinematicsErrors:
     import dataclasses
 
     sy = systematic_errors(result, errors.camber_loo2)
-    comp = {"noise_incidence": errors.incidence_sd, "noise_twist": errors.twist_sd,
-            "noise_camber": errors.camber_sd, **sy,
-            "model_incidence": np.zeros_like(errors.incidence_sd),
-            "model_twist": np.zeros_like(errors.twist_sd)}  # fmt: skip
-    total = {k: np.sqrt(comp[f"noise_{k}"] ** 2 + np.nan_to_num(comp[f"filter_{k}"]) ** 2
-                        + comp[f"model_{k}"] ** 2) for k in ("incidence", "twist", "camber")}
-    return dataclasses.replace(errors, incidence_sd=total["incidence"], twist_sd=total["twist"],
-                               camber_sd=total["camber"], components=comp)  # fmt: skip
+    comp = {
+        "noise_incidence": errors.incidence_sd,
+        "noise_twist": errors.twist_sd,
+        "noise_camber": errors.camber_sd,
+        **sy,
+        "model_incidence": np.zeros_like(errors.incidence_sd),
+        "model_twist": np.zeros_like(errors.twist_sd),
+    }
+    total = {
+        k: np.sqrt(
+            comp[f"noise_{k}"] ** 2
+            + np.nan_to_num(comp[f"filter_{k}"]) ** 2
+            + comp[f"model_{k}"] ** 2
+        )
+        for k in ("incidence", "twist", "camber")
+    }
+    return dataclasses.replace(
+        errors,
+        incidence_sd=total["incidence"],
+        twist_sd=total["twist"],
+        camber_sd=total["camber"],
+        components=comp,
+    )
 
 
 def _circular_sd(mean_sin: np.ndarray, mean_cos: np.ndarray, n: int) -> np.ndarray:
@@ -358,13 +410,27 @@ def _circular_sd(mean_sin: np.ndarray, mean_cos: np.ndarray, n: int) -> np.ndarr
     return np.degrees(np.sqrt(-2.0 * np.log(R) * n / max(n - 1, 1)))
 
 
-def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, names, wing, *,
-                           fps: float, sigma_px: float, cutoff, n_draws: int = 100,
-                           max_gap: int = 3, seed: int = 0, workers: int | None = None,
-                           template=None, template_options=None, template_start=None,
-                           convention: str = "matlab",
-                           progress: Callable[[float, str], None] | None = None,
-                           cancel: Callable[[], bool] | None = None) -> KinematicsErrors:  # fmt: skip
+def monte_carlo_kinematics(
+    rig: CameraRig,
+    X: np.ndarray,
+    visible: np.ndarray,
+    names,
+    wing,
+    *,
+    fps: float,
+    sigma_px: float,
+    cutoff,
+    n_draws: int = 100,
+    max_gap: int = 3,
+    seed: int = 0,
+    workers: int | None = None,
+    template=None,
+    template_options=None,
+    template_start=None,
+    convention: str = "matlab",
+    progress: Callable[[float, str], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
+) -> KinematicsErrors:
     """Standard deviations of incidence, twist and camber by Monte Carlo (seed 3.2.3).
 
     Every draw reprojects the data's points into the cameras that saw them, adds noise of
@@ -401,29 +467,49 @@ def monte_carlo_kinematics(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
     F, N, _ = X.shape
     vis = np.asarray(visible, bool)
     if vis.shape != (rig.n_cameras, F, N):
-        raise InputError(f"visibility must have shape ({rig.n_cameras}, {F}, {N}), got "
-                         f"{vis.shape}")  # fmt: skip
+        raise InputError(f"visibility must have shape ({rig.n_cameras}, {F}, {N}), got {vis.shape}")
     if template is None:
-        fn = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap,
-                      convention=convention)  # fmt: skip
+        fn = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap, convention=convention)
     else:
-        fn = TemplateWingDraw(names, wing, template, fps=fps, cutoff=cutoff, max_gap=max_gap,
-                              options=template_options, start=template_start,
-                              convention=convention)  # fmt: skip
+        fn = TemplateWingDraw(
+            names,
+            wing,
+            template,
+            fps=fps,
+            cutoff=cutoff,
+            max_gap=max_gap,
+            options=template_options,
+            start=template_start,
+            convention=convention,
+        )
     if template is None:
         # every draw reads its camber where the data's section is most cambered: the
         # first-order spread of a maximum (envelope theorem). Re-searching the extreme in
         # each draw, around points that are already noisy, over-reads the spread where the
         # camber noise gain is high (docs/analysis.md, "What the SDs cover")
         fn.batch.camber_at = fn.angles(fn.filtered(X))["camber_xi_index"]
-    mc = monte_carlo(fn, rig, X, vis, sigma_px, n_draws, seed=seed, workers=workers,
-                     progress=progress, cancel=cancel)  # fmt: skip
+    mc = monte_carlo(
+        fn,
+        rig,
+        X,
+        vis,
+        sigma_px,
+        n_draws,
+        seed=seed,
+        workers=workers,
+        progress=progress,
+        cancel=cancel,
+    )
     m, n = mc.mean, mc.n_draws
     return KinematicsErrors(
-        n_draws=n, sigma_px=float(sigma_px),
+        n_draws=n,
+        sigma_px=float(sigma_px),
         incidence_sd=_circular_sd(m["inc_sin"], m["inc_cos"], n),
         twist_sd=_circular_sd(m["tw_sin"], m["tw_cos"], n),
-        camber_sd=mc.sd["camber"], seed=int(seed), camber_loo2=m.get("camber_loo2"))
+        camber_sd=mc.sd["camber"],
+        seed=int(seed),
+        camber_loo2=m.get("camber_loo2"),
+    )
 
 
 # ================================================= analytic (linearised) propagation
@@ -435,9 +521,16 @@ def _filter_operator(n: int, b: np.ndarray, a: np.ndarray) -> np.ndarray:
     return signal.filtfilt(b, a, np.eye(n), axis=0)
 
 
-def filtered_covariance(cov: np.ndarray, raw: np.ndarray, cutoff: np.ndarray, fps: float, *,
-                        max_gap: int = 3, min_run: int | None = None,
-                        convention: str = "matlab") -> np.ndarray:  # fmt: skip
+def filtered_covariance(
+    cov: np.ndarray,
+    raw: np.ndarray,
+    cutoff: np.ndarray,
+    fps: float,
+    *,
+    max_gap: int = 3,
+    min_run: int | None = None,
+    convention: str = "matlab",
+) -> np.ndarray:
     """Covariances (F, P, 3, 3) of filtered points from those of the raw points (F, P, 3, 3).
 
     Exactly as `filter_trajectories` filters (per point and axis cut-offs ``cutoff`` (P, 3),
@@ -477,8 +570,10 @@ def filtered_covariance(cov: np.ndarray, raw: np.ndarray, cutoff: np.ndarray, fp
             if n < min_run or not np.isfinite(cutoff[j]).any():
                 out[s0:e0, j] = block
                 continue
-            coefs = [None if not np.isfinite(fc) else butterworth_coefficients(fc, fps, convention)
-                     for fc in cj]  # fmt: skip
+            coefs = [
+                None if not np.isfinite(fc) else butterworth_coefficients(fc, fps, convention)
+                for fc in cj
+            ]
             if n <= _MAX_OPERATOR:
                 out[s0:e0, j] = _run_covariance(block, coefs, cj, ops)
                 continue
@@ -495,7 +590,7 @@ def filtered_covariance(cov: np.ndarray, raw: np.ndarray, cutoff: np.ndarray, fp
                 r = _run_covariance(block[a0:a1], coefs, cj, ops)
                 lo = 0 if a0 == 0 else margin
                 hi = a1 - a0 if a1 == n else a1 - a0 - margin
-                res[a0 + lo: a0 + hi] = r[lo:hi]
+                res[a0 + lo : a0 + hi] = r[lo:hi]
                 if a1 == n:
                     break
                 a0 = a0 + hi - margin
@@ -559,11 +654,22 @@ def _jac_run(points) -> dict:
     return out
 
 
-def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, names, wing, *,
-                           fps: float, sigma_px: float, cutoff, max_gap: int = 3,
-                           step_mm: float = 1e-4, workers: int | None = 1,
-                           convention: str = "matlab",
-                           cancel: Callable[[], bool] | None = None) -> dict:  # fmt: skip
+def analytic_kinematics_sd(
+    rig: CameraRig,
+    X: np.ndarray,
+    visible: np.ndarray,
+    names,
+    wing,
+    *,
+    fps: float,
+    sigma_px: float,
+    cutoff,
+    max_gap: int = 3,
+    step_mm: float = 1e-4,
+    workers: int | None = 1,
+    convention: str = "matlab",
+    cancel: Callable[[], bool] | None = None,
+) -> dict:
     """Standard deviations of incidence, twist and camber by linearisation (no draws).
 
     The covariance of every reconstructed point that `CameraRig.reconstruct` gives for image
@@ -593,11 +699,11 @@ def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
     if ok.any():
         cov_raw[ok] = rig.reconstruct(uv[:, ok], sigma=float(sigma_px)).covariance
     cov_raw = cov_raw.reshape(F, P, 3, 3)
-    filt = filter_trajectories(Xr, draw.fps, cutoff=cutoff, names=draw.pnames, max_gap=max_gap,
-                               convention=convention)  # fmt: skip
+    filt = filter_trajectories(
+        Xr, draw.fps, cutoff=cutoff, names=draw.pnames, max_gap=max_gap, convention=convention
+    )
     cut = filt.cutoff_hz
-    cov_f = filtered_covariance(cov_raw, Xr, cut, draw.fps, max_gap=max_gap,
-                                convention=convention)  # fmt: skip
+    cov_f = filtered_covariance(cov_raw, Xr, cut, draw.fps, max_gap=max_gap, convention=convention)
     Xf = filt.X
     base = draw.angles(Xf)
     K = base["incidence"].shape[1]
@@ -630,8 +736,12 @@ def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
 
         from wingdigitizer.parallel import pool_context
 
-        with cf.ProcessPoolExecutor(workers, mp_context=pool_context(), initializer=_jac_init,
-                                    initargs=(draw, Xf, base, h, C)) as pool:  # fmt: skip
+        with cf.ProcessPoolExecutor(
+            workers,
+            mp_context=pool_context(),
+            initializer=_jac_init,
+            initargs=(draw, Xf, base, h, C),
+        ) as pool:
             futures = [pool.submit(_jac_run, ch) for ch in chunks]
             try:
                 for fut in cf.as_completed(futures):
@@ -641,7 +751,9 @@ def analytic_kinematics_sd(rig: CameraRig, X: np.ndarray, visible: np.ndarray, n
                 for f in futures:
                     f.cancel()
                 raise
-    out = {f"{k}_sd": np.where(np.isfinite(base[k]), np.sqrt(np.clip(v, 0, None)), np.nan)
-           for k, v in var.items()}  # fmt: skip
+    out = {
+        f"{k}_sd": np.where(np.isfinite(base[k]), np.sqrt(np.clip(v, 0, None)), np.nan)
+        for k, v in var.items()
+    }
     out["filtered_cov"] = cov_f
     return out

@@ -45,9 +45,14 @@ from wingdigitizer.errors import (
     report_progress,
 )
 
-__all__ = ["AnalysisResult", "analyze_points", "analyze_project", "calibration_hash",
-           "calibration_in_camera_frame", "sagittal_normals"]  # fmt: skip
-
+__all__ = [
+    "AnalysisResult",
+    "analyze_points",
+    "analyze_project",
+    "calibration_hash",
+    "calibration_in_camera_frame",
+    "sagittal_normals",
+]
 
 
 def calibration_in_camera_frame(rig) -> bool:
@@ -55,8 +60,10 @@ def calibration_in_camera_frame(rig) -> bool:
     if rig is None or not rig.cameras:
         return False
     c = rig.cameras[0]
-    return bool(np.allclose(c.rotation, 0.0, atol=1e-9)
-                and np.allclose(c.perspective_centre, 0.0, atol=1e-9))  # fmt: skip
+    return bool(
+        np.allclose(c.rotation, 0.0, atol=1e-9)
+        and np.allclose(c.perspective_centre, 0.0, atol=1e-9)
+    )
 
 
 def calibration_hash(rig) -> str | None:
@@ -222,8 +229,9 @@ class LazySurfaces:
     (the angles come from the batched path, `wingdigitizer.analysis.batch`; a mesh needs the
     surface object). A sequence of WingSurface or None (skipped frames)."""
 
-    def __init__(self, wing: WingDefinition, idx: dict, X: np.ndarray, sag: np.ndarray,
-                 valid: np.ndarray) -> None:  # fmt: skip
+    def __init__(
+        self, wing: WingDefinition, idx: dict, X: np.ndarray, sag: np.ndarray, valid: np.ndarray
+    ) -> None:
         self.wing, self.idx, self.X, self.sag, self.valid = wing, idx, X, sag, valid
         self._cache: dict[int, WingSurface | None] = {}
 
@@ -240,10 +248,13 @@ class LazySurfaces:
             surf = None
             if self.valid[i]:
                 pts = _frame_points(self.wing, self.idx, self.X[i])
-                surf = fit_wing_surface(**pts, side=self.wing.side,
-                                        chordlines=self.wing.chordlines,
-                                        sagittal_normal=self.sag[i],
-                                        model=self.wing.surface_model)  # fmt: skip
+                surf = fit_wing_surface(
+                    **pts,
+                    side=self.wing.side,
+                    chordlines=self.wing.chordlines,
+                    sagittal_normal=self.sag[i],
+                    model=self.wing.surface_model,
+                )
                 surf = surf if surf else None
             self._cache[i] = surf
         return self._cache[i]
@@ -265,14 +276,28 @@ def _timing_vectors(wing: WingDefinition, idx: dict, X: np.ndarray, body_axes):
     return v, body_axes[:, 0]
 
 
-def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
-                   frames=None, rig=None, cutoff: float | str = "auto",
-                   cutoff_mode: str = "wing", max_gap: int = 3, min_run: int | None = None,
-                   cutoff_convention: str = "matlab",
-                   n_span: int = 100, n_chord: int = 100, source: str | None = None,
-                   template=None, template_options=None,
-                   progress: ProgressCallback | None = None,
-                   cancel: CancelCallback | None = None) -> AnalysisResult:  # fmt: skip
+def analyze_points(
+    names,
+    X,
+    wing: WingDefinition,
+    *,
+    fps: float,
+    error_mm=None,
+    frames=None,
+    rig=None,
+    cutoff: float | str = "auto",
+    cutoff_mode: str = "wing",
+    max_gap: int = 3,
+    min_run: int | None = None,
+    cutoff_convention: str = "matlab",
+    n_span: int = 100,
+    n_chord: int = 100,
+    source: str | None = None,
+    template=None,
+    template_options=None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> AnalysisResult:
     """Analyse one wing from 3D point trajectories.
 
     Parameters
@@ -324,8 +349,11 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
     if X.ndim != 3 or X.shape[1] != len(names) or X.shape[2] != 3:
         raise InputError(f"points must have shape (frames, {len(names)}, 3), got {X.shape}")
     if not (fps and np.isfinite(fps) and fps > 0):
-        raise InputError("the frame rate is not set (the project has no fps); set it in the "
-                         "project before analysing", path=source)  # fmt: skip
+        raise InputError(
+            "the frame rate is not set (the project has no fps); set it in the "
+            "project before analysing",
+            path=source,
+        )
     wing.check_points(names, where=f"the project{f' {source}' if source else ''}")
     if n_span < 2 or n_chord < 2:
         raise InputError(f"mesh size must be at least 2 x 2, got {n_span} x {n_chord}")
@@ -344,9 +372,11 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
     for key in ("root", "tip"):
         n = getattr(wing, key)
         if not np.isfinite(raw[:, pnames.index(n)]).all(-1).any():
-            raise InputError(f"wing {wing.name!r}: the {key} point {n!r} has no 3D position in "
-                             "any frame (digitize it in at least two cameras)",
-                             path=source)  # fmt: skip
+            raise InputError(
+                f"wing {wing.name!r}: the {key} point {n!r} has no 3D position in "
+                "any frame (digitize it in at least two cameras)",
+                path=source,
+            )
     vertical = _WORLD_Z if wing.vertical is None else np.asarray(wing.vertical, float)
     if wing.vertical is None and calibration_in_camera_frame(rig):
         warnings.append(
@@ -354,14 +384,22 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
             "unrotated), and the wing definition gives no 'vertical': world +z is then camera "
             "1's viewing direction, so 'horizontal' means camera 1's image plane. Give "
             "'vertical' (a 3-vector in the calibration's frame) in the wing file, or calibrate "
-            "with a world frame (a level target defines z up)")  # fmt: skip
+            "with a world frame (a level target defines z up)"
+        )
     report_progress(progress, 0.0, "filtering")
-    filt = filter_trajectories(raw, fps, cutoff=cutoff, mode=cutoff_mode, names=pnames,
-                               error_mm=err, max_gap=max_gap, min_run=min_run,
-                               convention=cutoff_convention,
-                               progress=(None if progress is None else
-                                         lambda f, m: progress(0.3 * f, m)),
-                               cancel=cancel)  # fmt: skip
+    filt = filter_trajectories(
+        raw,
+        fps,
+        cutoff=cutoff,
+        mode=cutoff_mode,
+        names=pnames,
+        error_mm=err,
+        max_gap=max_gap,
+        min_run=min_run,
+        convention=cutoff_convention,
+        progress=(None if progress is None else lambda f, m: progress(0.3 * f, m)),
+        cancel=cancel,
+    )
     warnings += filt.warnings
     idx = {n: i for i, n in enumerate(pnames)}
     sag, sag_warn = sagittal_normals(wing, filt.X, idx, vertical)
@@ -386,9 +424,13 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
         f_cols, o_cols = template_columns(template, pnames, wing)
         check_template_scale(template, filt.X[:, f_cols], source=template.path)
         t_fit = fit_template_sequence(
-            template, filt.X[:, f_cols], filt.X[:, o_cols] if o_cols else None,
-            options=template_options, cancel=cancel,
-            progress=None if progress is None else lambda f, m: progress(0.3 + 0.6 * f, m))
+            template,
+            filt.X[:, f_cols],
+            filt.X[:, o_cols] if o_cols else None,
+            options=template_options,
+            cancel=cancel,
+            progress=None if progress is None else lambda f, m: progress(0.3 + 0.6 * f, m),
+        )
         t_surfaces = template_surfaces(t_fit, filt.X[:, idx[wing.root]], wing, sag)
         for i in range(F):
             if i % 25 == 0:
@@ -402,8 +444,12 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
             if not np.isfinite(a["incidence"]).any():
                 skipped[int(frames[i])] = "no station reached by both edges"
                 continue
-            inc[i], twist[i], camber[i], chord[i] = (a["incidence"], a["twist"], a["camber"],
-                                                     a["chord"])  # fmt: skip
+            inc[i], twist[i], camber[i], chord[i] = (
+                a["incidence"],
+                a["twist"],
+                a["camber"],
+                a["chord"],
+            )
             gain[i] = a["camber_gain"]
             chord_d[i] = surf.sections(stations)["d"]
             surfaces[i] = surf
@@ -420,14 +466,21 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
         valid = np.array([r is None for r in reason], bool)
         for i in np.flatnonzero(~valid):
             skipped[int(frames[i])] = str(reason[i])
-        inc, twist, camber, chord, gain = (a["incidence"], a["twist"], a["camber"], a["chord"],
-                                           a["camber_gain"])  # fmt: skip
+        inc, twist, camber, chord, gain = (
+            a["incidence"],
+            a["twist"],
+            a["camber"],
+            a["chord"],
+            a["camber_gain"],
+        )
         chord_d = a["d"]
         surfaces = LazySurfaces(wing, idx, filt.X, sag, valid)
     if not valid.any():
         first = next(iter(skipped.items()), (None, "no frames"))
-        raise InputError(f"wing {wing.name!r}: no frame could be measured (e.g. frame "
-                         f"{first[0]}: {first[1]})", path=source)  # fmt: skip
+        raise InputError(
+            f"wing {wing.name!r}: no frame could be measured (e.g. frame {first[0]}: {first[1]})",
+            path=source,
+        )
     if skipped:
         reasons: dict[str, list[int]] = {}
         for f, r in skipped.items():
@@ -444,62 +497,118 @@ def analyze_points(names, X, wing: WingDefinition, *, fps: float, error_mm=None,
             f"camber not determined at stations {st_txt} in {n_fr} frame(s) (left NaN): no "
             f"vein or surface point near those sections, so the camber field is extrapolated "
             f"there (noise gain up to {np.nanmax(gain):.0f}x the points' error, limit "
-            f"{CAMBER_MAX_GAIN:g}); digitize a vein or markers across the chord there")
+            f"{CAMBER_MAX_GAIN:g}); digitize a vein or markers across the chord there"
+        )
     body = wing_angles = None
     if wing.body_frame:
         from wingdigitizer.analysis.body import body_kinematics, wing_body_angles
 
         bf = wing.body_frame
-        body = body_kinematics(*(filt.X[:, idx[bf[r]]] for r in ("antennae_base", "labrum_tip",
-                                                                  "abdomen_tip")), vertical)  # fmt: skip
+        body = body_kinematics(
+            *(filt.X[:, idx[bf[r]]] for r in ("antennae_base", "labrum_tip", "abdomen_tip")),
+            vertical,
+        )
         k_mid = int(np.argmin(np.abs(stations - 0.5)))
-        wing_angles = wing_body_angles(body.axes, filt.X[:, idx[wing.root]],
-                                       filt.X[:, idx[wing.tip]], chord_d[:, k_mid], wing.side)
+        wing_angles = wing_body_angles(
+            body.axes,
+            filt.X[:, idx[wing.root]],
+            filt.X[:, idx[wing.tip]],
+            chord_d[:, k_mid],
+            wing.side,
+        )
         wing_angles = {k: np.where(valid, v, np.nan) for k, v in wing_angles.items()}
         if not body.valid.any():
-            warnings.append("the body points are never all reconstructed in one frame: no "
-                            "body kinematics, and t_hat from the world's vertical")  # fmt: skip
-    vec, forward = _timing_vectors(wing, idx, filt.X,
-                                   body.axes if body is not None and body.valid.any() else None)
+            warnings.append(
+                "the body points are never all reconstructed in one frame: no "
+                "body kinematics, and t_hat from the world's vertical"
+            )
+    vec, forward = _timing_vectors(
+        wing, idx, filt.X, body.axes if body is not None and body.valid.any() else None
+    )
     if not wing.t_hat_from:
         vec = np.where(valid[:, None], vec, np.nan)
     timing = stroke_timing(vec, vertical, forward=forward)
     if len(timing.upstroke_starts) < 2:
-        warnings.append("fewer than two stroke reversals at the bottom of the stroke were "
-                        "found: t_hat is extrapolated or undefined")  # fmt: skip
-    cut_param = (cutoff if isinstance(cutoff, str) else
-                 np.asarray(cutoff, float).tolist() if np.ndim(cutoff) else float(cutoff))
-    params = {"cutoff": cut_param,
-              "cutoff_mode": cutoff_mode, "cutoff_convention": filt.convention,
-              "max_gap": int(max_gap),
-              "min_run": None if min_run is None else int(min_run), "fps": float(fps),
-              "n_span": int(n_span), "n_chord": int(n_chord),
-              "vertical": [float(v) for v in vertical],
-              "vertical_source": "wing definition" if wing.vertical is not None else "world +z",
-              "stations": [float(s) for s in stations], "wing": wing.to_dict(),
-              "method": "spline" if template is None else "template"}  # fmt: skip
+        warnings.append(
+            "fewer than two stroke reversals at the bottom of the stroke were "
+            "found: t_hat is extrapolated or undefined"
+        )
+    cut_param = (
+        cutoff
+        if isinstance(cutoff, str)
+        else np.asarray(cutoff, float).tolist()
+        if np.ndim(cutoff)
+        else float(cutoff)
+    )
+    params = {
+        "cutoff": cut_param,
+        "cutoff_mode": cutoff_mode,
+        "cutoff_convention": filt.convention,
+        "max_gap": int(max_gap),
+        "min_run": None if min_run is None else int(min_run),
+        "fps": float(fps),
+        "n_span": int(n_span),
+        "n_chord": int(n_chord),
+        "vertical": [float(v) for v in vertical],
+        "vertical_source": "wing definition" if wing.vertical is not None else "world +z",
+        "stations": [float(s) for s in stations],
+        "wing": wing.to_dict(),
+        "method": "spline" if template is None else "template",
+    }
     if t_fit is not None:
         ok = t_fit.fitted
-        params["template"] = {"name": template.name, "path": template.path,
-                              "features": list(template.feature_names),
-                              "max_abs_area_deviation": float(np.nanmax(np.abs(
-                                  t_fit.area_deviation[ok]))) if ok.any() else None}  # fmt: skip
+        params["template"] = {
+            "name": template.name,
+            "path": template.path,
+            "features": list(template.feature_names),
+            "max_abs_area_deviation": float(np.nanmax(np.abs(t_fit.area_deviation[ok])))
+            if ok.any()
+            else None,
+        }
     report_progress(progress, 1.0, "analysis done")
     return AnalysisResult(
-        wing=wing, point_names=tuple(pnames), fps=float(fps), frames=frames,
-        time_s=frames / float(fps), raw=raw, filtered=filt, stations=stations, incidence=inc,
-        twist=twist, camber=camber, chord=chord, valid=valid, skipped=skipped,
-        surfaces=surfaces, timing=timing, vertical=vertical, warnings=warnings,
-        parameters=params, calibration_sha256=calibration_hash(rig), source=source,
-        elapsed_s=time.perf_counter() - t0, raw_error_mm=err, template_fit=t_fit,
-        camber_gain=gain, body=body, wing_angles=wing_angles,
-    )  # fmt: skip
+        wing=wing,
+        point_names=tuple(pnames),
+        fps=float(fps),
+        frames=frames,
+        time_s=frames / float(fps),
+        raw=raw,
+        filtered=filt,
+        stations=stations,
+        incidence=inc,
+        twist=twist,
+        camber=camber,
+        chord=chord,
+        valid=valid,
+        skipped=skipped,
+        surfaces=surfaces,
+        timing=timing,
+        vertical=vertical,
+        warnings=warnings,
+        parameters=params,
+        calibration_sha256=calibration_hash(rig),
+        source=source,
+        elapsed_s=time.perf_counter() - t0,
+        raw_error_mm=err,
+        template_fit=t_fit,
+        camber_gain=gain,
+        body=body,
+        wing_angles=wing_angles,
+    )
 
 
-def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed: int = 0,
-                    monte_carlo_workers: int | None = None, analytic_errors: bool = True,
-                    progress: ProgressCallback | None = None,
-                    cancel: CancelCallback | None = None, **kwargs) -> AnalysisResult:  # fmt: skip
+def analyze_project(
+    project,
+    wing: WingDefinition,
+    *,
+    monte_carlo: int = 0,
+    seed: int = 0,
+    monte_carlo_workers: int | None = None,
+    analytic_errors: bool = True,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+    **kwargs,
+) -> AnalysisResult:
     """Analyse a wing of a project (a path to a ``.wdproj`` file, or an open `Session`).
 
     Out-of-date 3D results are reconstructed in memory; the project (file or session) is
@@ -523,10 +632,12 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
         session = load_project(source, read_only=True)  # only read: no lock taken
     rig = session.calibration
     if rig is None:
-        raise InputError("the project has no calibration: 3D points cannot be reconstructed",
-                         path=source)  # fmt: skip
-    wing.check_points(session.point_names, where=f"the project {source}" if source else
-                      "the project")  # fmt: skip
+        raise InputError(
+            "the project has no calibration: 3D points cannot be reconstructed", path=source
+        )
+    wing.check_points(
+        session.point_names, where=f"the project {source}" if source else "the project"
+    )
     report_progress(progress, 0.0, "reconstructing 3D points")
     if isinstance(project, Session):
         results = session.results()
@@ -538,9 +649,18 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
         results = session.reconstruct_all(cancel=cancel)
     span = 0.9 if not monte_carlo else 0.4
     sub = None if progress is None else (lambda f, m: progress(0.1 + span * f, m))
-    result = analyze_points(session.point_names, results.X, wing, fps=session.fps,
-                            error_mm=results.error_mm, rig=rig, source=source, progress=sub,
-                            cancel=cancel, **kwargs)  # fmt: skip
+    result = analyze_points(
+        session.point_names,
+        results.X,
+        wing,
+        fps=session.fps,
+        error_mm=results.error_mm,
+        rig=rig,
+        source=source,
+        progress=sub,
+        cancel=cancel,
+        **kwargs,
+    )
     if not monte_carlo:
         return result
     import dataclasses
@@ -562,46 +682,74 @@ def analyze_project(project, wing: WingDefinition, *, monte_carlo: int = 0, seed
     except InputError as exc:
         raise InputError(str(exc), path=source) from None
     mc_sub = None if progress is None else (lambda f, m: progress(0.5 + 0.45 * f, m))
-    mc = monte_carlo_kinematics(rig, results.X, visible, session.point_names, wing,
-                                fps=session.fps, sigma_px=sigma,
-                                cutoff=result.filtered.cutoff_hz, n_draws=int(monte_carlo),
-                                convention=result.filtered.convention,
-                                max_gap=kwargs.get("max_gap", 3), seed=seed,
-                                workers=monte_carlo_workers, progress=mc_sub,
-                                template=template, template_start=start,
-                                template_options=kwargs.get("template_options"),
-                                cancel=cancel)  # fmt: skip
+    mc = monte_carlo_kinematics(
+        rig,
+        results.X,
+        visible,
+        session.point_names,
+        wing,
+        fps=session.fps,
+        sigma_px=sigma,
+        cutoff=result.filtered.cutoff_hz,
+        n_draws=int(monte_carlo),
+        convention=result.filtered.convention,
+        max_gap=kwargs.get("max_gap", 3),
+        seed=seed,
+        workers=monte_carlo_workers,
+        progress=mc_sub,
+        template=template,
+        template_start=start,
+        template_options=kwargs.get("template_options"),
+        cancel=cancel,
+    )
     # where the data's camber is not determined (NaN), no SD either
     undetermined = ~np.isfinite(result.camber)
     analytic = None
     if template is None and analytic_errors:
         report_progress(progress, 0.95, "analytic error propagation")
-        an = analytic_kinematics_sd(rig, results.X, visible, session.point_names, wing,
-                                    fps=session.fps, sigma_px=sigma,
-                                    cutoff=result.filtered.cutoff_hz,
-                                    max_gap=kwargs.get("max_gap", 3),
-                                    convention=result.filtered.convention,
-                                    workers=2 if monte_carlo_workers is None else
-                                    monte_carlo_workers, cancel=cancel)  # fmt: skip
-        analytic = {k: np.where(undetermined, np.nan, an[k]) if k == "camber_sd" else an[k]
-                    for k in ("incidence_sd", "twist_sd", "camber_sd")}  # fmt: skip
+        an = analytic_kinematics_sd(
+            rig,
+            results.X,
+            visible,
+            session.point_names,
+            wing,
+            fps=session.fps,
+            sigma_px=sigma,
+            cutoff=result.filtered.cutoff_hz,
+            max_gap=kwargs.get("max_gap", 3),
+            convention=result.filtered.convention,
+            workers=2 if monte_carlo_workers is None else monte_carlo_workers,
+            cancel=cancel,
+        )
+        analytic = {
+            k: np.where(undetermined, np.nan, an[k]) if k == "camber_sd" else an[k]
+            for k in ("incidence_sd", "twist_sd", "camber_sd")
+        }
     if template is None:  # the filter's and the surface model's own errors (issue 23)
         from wingdigitizer.analysis.montecarlo import with_systematic
 
         mc = with_systematic(mc, result)
-    mc = dataclasses.replace(mc, camber_sd=np.where(undetermined, np.nan, mc.camber_sd),
-                             analytic=analytic)  # fmt: skip
-    params = {**result.parameters, "monte_carlo_draws": int(monte_carlo),
-              "monte_carlo_sigma_px": sigma, "monte_carlo_seed": int(seed),
-              "data_rms_rpe_px": rms_rpe,
-              # what every draw fitted: the spline surfaces, or the template (warm-started
-              # from the data's fit)
-              "monte_carlo_method": "spline" if template is None else "template",
-              "analytic_errors": analytic is not None,
-              # what the SDs cover (docs/analysis.md)
-              "sd_covers": ("click noise (Monte Carlo, noise from the RPE with its degrees of "
-                            "freedom corrected) + the filter's own error + the camber field's "
-                            "leave-one-out error" if template is None else
-                            "click noise (Monte Carlo, template fits)")}  # fmt: skip
+    mc = dataclasses.replace(
+        mc, camber_sd=np.where(undetermined, np.nan, mc.camber_sd), analytic=analytic
+    )
+    params = {
+        **result.parameters,
+        "monte_carlo_draws": int(monte_carlo),
+        "monte_carlo_sigma_px": sigma,
+        "monte_carlo_seed": int(seed),
+        "data_rms_rpe_px": rms_rpe,
+        # what every draw fitted: the spline surfaces, or the template (warm-started
+        # from the data's fit)
+        "monte_carlo_method": "spline" if template is None else "template",
+        "analytic_errors": analytic is not None,
+        # what the SDs cover (docs/analysis.md)
+        "sd_covers": (
+            "click noise (Monte Carlo, noise from the RPE with its degrees of "
+            "freedom corrected) + the filter's own error + the camber field's "
+            "leave-one-out error"
+            if template is None
+            else "click noise (Monte Carlo, template fits)"
+        ),
+    }
     report_progress(progress, 1.0, "errors done")
     return dataclasses.replace(result, errors=mc, parameters=params)

@@ -33,8 +33,16 @@ from scipy.special import ellipe
 from wingdigitizer.errors import InputError, check_cancel, report_progress
 from wingdigitizer.geometry.rig import CameraRig
 
-__all__ = ["DEFAULT_SIGMAS_PX", "MonteCarloResult", "RpeRegression", "draw_seed", "monte_carlo",
-           "noisy_observations", "noisy_reconstructions", "rpe_error_regression"]  # fmt: skip
+__all__ = [
+    "DEFAULT_SIGMAS_PX",
+    "MonteCarloResult",
+    "RpeRegression",
+    "draw_seed",
+    "monte_carlo",
+    "noisy_observations",
+    "noisy_reconstructions",
+    "rpe_error_regression",
+]
 
 DEFAULT_SIGMAS_PX = (0.1, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
 
@@ -115,15 +123,21 @@ def _check_points(rig: CameraRig, X: np.ndarray, seen: np.ndarray | None):
     else:
         seen = np.asarray(seen, bool)
         if seen.shape != (rig.n_cameras, *shape):
-            raise InputError(f"seen must have shape {(rig.n_cameras, *shape)} (cameras first), "
-                             f"got {seen.shape}")
+            raise InputError(
+                f"seen must have shape {(rig.n_cameras, *shape)} (cameras first), got {seen.shape}"
+            )
         seen_f = seen.reshape(rig.n_cameras, -1)
     ok = np.all(np.isfinite(Xf), axis=1) & (seen_f.sum(0) >= 2)
     return Xf, seen_f & ok[None], ok, shape
 
 
-def noisy_observations(rig: CameraRig, X: np.ndarray, seen: np.ndarray | None, sigma_px: float,
-                       rng: np.random.Generator) -> np.ndarray:
+def noisy_observations(
+    rig: CameraRig,
+    X: np.ndarray,
+    seen: np.ndarray | None,
+    sigma_px: float,
+    rng: np.random.Generator,
+) -> np.ndarray:
     """Reproject ``X`` (..., 3) into the cameras that saw each point and add N(0, sigma^2) px.
 
     Returns ``(n_cameras, ..., 2)`` pixels, NaN where a camera did not see the point.
@@ -137,9 +151,16 @@ def noisy_observations(rig: CameraRig, X: np.ndarray, seen: np.ndarray | None, s
     return uv.reshape(rig.n_cameras, *shape, 2)
 
 
-def noisy_reconstructions(rig: CameraRig, X: np.ndarray, seen: np.ndarray | None,
-                          sigma_px: float, n_draws: int, *, seed: int = 0,
-                          start: int = 0) -> Iterator[np.ndarray]:
+def noisy_reconstructions(
+    rig: CameraRig,
+    X: np.ndarray,
+    seen: np.ndarray | None,
+    sigma_px: float,
+    n_draws: int,
+    *,
+    seed: int = 0,
+    start: int = 0,
+) -> Iterator[np.ndarray]:
     """Yield ``n_draws`` re-triangulations of ``X`` from noisy reprojections (each ``X.shape``).
 
     Draw ``k`` uses `draw_seed` ``(seed, start + k)``, so that draws split over processes give
@@ -261,9 +282,14 @@ def rpe_error_regression(
     tot = mean_err - mean_err.mean()
     r2 = float(1.0 - resid @ resid / (tot @ tot)) if tot @ tot > 0 else 1.0
     return RpeRegression(
-        sigma_px=sig, mean_rpe_px=mean_rpe, mean_error_mm=mean_err, slope_mm_per_px=slope,
-        r2=r2, analytic_slope_mm_per_px=_analytic_slope(rig, Xg, sg),
-        n_points=int(ok.sum()), n_observations=int(sg.sum()),
+        sigma_px=sig,
+        mean_rpe_px=mean_rpe,
+        mean_error_mm=mean_err,
+        slope_mm_per_px=slope,
+        r2=r2,
+        analytic_slope_mm_per_px=_analytic_slope(rig, Xg, sg),
+        n_points=int(ok.sum()),
+        n_observations=int(sg.sum()),
     )
 
 
@@ -314,9 +340,11 @@ class _Moments:
     def merge(self, other: _Moments) -> None:
         for key in other.n:
             if key not in self.n:
-                self.n[key], self.s[key], self.ss[key] = (other.n[key].copy(),
-                                                          other.s[key].copy(),
-                                                          other.ss[key].copy())  # fmt: skip
+                self.n[key], self.s[key], self.ss[key] = (
+                    other.n[key].copy(),
+                    other.s[key].copy(),
+                    other.ss[key].copy(),
+                )
             else:
                 self.n[key] += other.n[key]
                 self.s[key] += other.s[key]
@@ -349,8 +377,9 @@ def _job_init(analyze, rig, X, seen, sigma, seed) -> None:
 def _job_run(start: int, count: int) -> _Moments:
     acc = _Moments()
     j = _JOB
-    for Xn in noisy_reconstructions(j["rig"], j["X"], j["seen"], j["sigma"], count,
-                                    seed=j["seed"], start=start):  # fmt: skip
+    for Xn in noisy_reconstructions(
+        j["rig"], j["X"], j["seen"], j["sigma"], count, seed=j["seed"], start=start
+    ):
         acc.add(j["analyze"](Xn))
     return acc
 
@@ -419,21 +448,26 @@ def monte_carlo(
         finally:
             _JOB.clear()
     else:
-        with cf.ProcessPoolExecutor(workers, mp_context=pool_context(), initializer=_job_init,
-                                    initargs=(analyze, rig, X, seen, float(sigma_px),
-                                              int(seed))) as pool:  # fmt: skip
+        with cf.ProcessPoolExecutor(
+            workers,
+            mp_context=pool_context(),
+            initializer=_job_init,
+            initargs=(analyze, rig, X, seen, float(sigma_px), int(seed)),
+        ) as pool:
             futures = {pool.submit(_job_run, a, n): n for a, n in chunks}
             try:
                 for fut in cf.as_completed(futures):
                     acc.merge(fut.result())
                     done += futures[fut]
-                    report_progress(progress, done / n_draws,
-                                    f"Monte Carlo: {done} of {n_draws} draws")
+                    report_progress(
+                        progress, done / n_draws, f"Monte Carlo: {done} of {n_draws} draws"
+                    )
                     check_cancel(cancel)
             except BaseException:
                 for fut in futures:
                     fut.cancel()
                 raise
     mean, sd = acc.result()
-    return MonteCarloResult(mean=mean, sd=sd, n_draws=n_draws, sigma_px=float(sigma_px),
-                            seed=int(seed))
+    return MonteCarloResult(
+        mean=mean, sd=sd, n_draws=n_draws, sigma_px=float(sigma_px), seed=int(seed)
+    )

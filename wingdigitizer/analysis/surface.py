@@ -35,6 +35,7 @@ from numpy.polynomial import legendre
 
 __all__ = ["SurfaceFailure", "WingSurface", "fit_wing_surface", "edge_spline", "crossings"]
 
+
 def _cross(a, b) -> np.ndarray:
     """``np.cross`` of (..., 3) arrays (broadcast), without its axis bookkeeping (a hot spot of
     the Monte Carlo draws)."""
@@ -312,8 +313,7 @@ class _CamberInterpolant:
         w = np.concatenate([np.full(len(s), float(smoothing_mm) ** 2), np.zeros(2 * len(sb))])
         # scipy's smoothing is per point: lambda_i; ~sigma^2 x a kernel scale keeps the misfit
         # near sigma for a thin-plate spline over a few-mm point spacing
-        self._rbf = RBFInterpolator(P, H, kernel="thin_plate_spline", degree=1,
-                                    smoothing=w * 50.0)  # fmt: skip
+        self._rbf = RBFInterpolator(P, H, kernel="thin_plate_spline", degree=1, smoothing=w * 50.0)
 
     def __call__(self, s, xi) -> np.ndarray:
         s, xi = np.broadcast_arrays(np.asarray(s, float), np.asarray(xi, float))
@@ -337,11 +337,22 @@ def _interior_coords(surf: WingSurface, Y: np.ndarray) -> tuple[np.ndarray, ...]
     return s, xi, eta, sec["chord"]
 
 
-def fit_wing_surface(*, root, tip, leading_edge, trailing_edge, veins=(), surface=None,
-                     side: str = "right", chordlines: str = "perpendicular-to-long-axis",
-                     sagittal_normal=None, span_degree: int = 3,
-                     chord_degree: int = 2, model: str = "smooth",
-                     smoothing_mm: float = 0.0) -> WingSurface | SurfaceFailure:  # fmt: skip
+def fit_wing_surface(
+    *,
+    root,
+    tip,
+    leading_edge,
+    trailing_edge,
+    veins=(),
+    surface=None,
+    side: str = "right",
+    chordlines: str = "perpendicular-to-long-axis",
+    sagittal_normal=None,
+    span_degree: int = 3,
+    chord_degree: int = 2,
+    model: str = "smooth",
+    smoothing_mm: float = 0.0,
+) -> WingSurface | SurfaceFailure:
     """Fit the surface of one wing in one frame.
 
     Parameters
@@ -389,8 +400,10 @@ def fit_wing_surface(*, root, tip, leading_edge, trailing_edge, veins=(), surfac
             return SurfaceFailure("no sagittal plane (body points missing)")
         n = n / np.linalg.norm(n)
         if abs(n @ e_s) < _MIN_PLANE_COS:
-            return SurfaceFailure(f"the wing's long axis lies within {np.degrees(np.arcsin(_MIN_PLANE_COS)):.0f}"
-                                  " deg of the sagittal plane: sagittal sections are not defined")
+            return SurfaceFailure(
+                f"the wing's long axis lies within {np.degrees(np.arcsin(_MIN_PLANE_COS)):.0f}"
+                " deg of the sagittal plane: sagittal sections are not defined"
+            )
         if n @ e_s < 0:
             n = -n
     else:
@@ -416,10 +429,23 @@ def fit_wing_surface(*, root, tip, leading_edge, trailing_edge, veins=(), surfac
     hi = min(float(le_st.max()), float(te_st.max()), 1.0)
     if hi - lo < 0.05:
         return SurfaceFailure("the edges cover less than 5% of the span")
-    surf = WingSurface(root=root, tip=tip, e_s=e_s, length=L, plane_normal=n, side=side,
-                       span_range=(lo, hi), le=le, te=te, le_station=le_st, te_station=te_st,
-                       coef=np.zeros((1, 1)), n_interior=0, camber_rms=float("nan"),
-                       chordlines=chordlines)  # fmt: skip
+    surf = WingSurface(
+        root=root,
+        tip=tip,
+        e_s=e_s,
+        length=L,
+        plane_normal=n,
+        side=side,
+        span_range=(lo, hi),
+        le=le,
+        te=te,
+        le_station=le_st,
+        te_station=te_st,
+        coef=np.zeros((1, 1)),
+        n_interior=0,
+        camber_rms=float("nan"),
+        chordlines=chordlines,
+    )
     samples = []
     for v in veins:
         p = np.asarray(v, float).reshape(-1, 3)
@@ -442,8 +468,14 @@ def fit_wing_surface(*, root, tip, leading_edge, trailing_edge, veins=(), surfac
     if model == "interpolate":
         ip = _CamberInterpolant(surf, s, xi, eta, chord, smoothing_mm)
         resid = (ip(s, xi) - eta) * chord
-        return WingSurface(**{**surf.__dict__, "interp": ip, "n_interior": n_data,
-                              "camber_rms": float(np.sqrt(np.mean(resid**2)))})  # fmt: skip
+        return WingSurface(
+            **{
+                **surf.__dict__,
+                "interp": ip,
+                "n_interior": n_data,
+                "camber_rms": float(np.sqrt(np.mean(resid**2))),
+            }
+        )
     if model != "smooth":
         raise ValueError(f"unknown surface model {model!r}")
     ns, nc = span_degree + 1, chord_degree + 1
@@ -462,6 +494,12 @@ def fit_wing_surface(*, root, tip, leading_edge, trailing_edge, veins=(), surfac
     N = Aw.T @ Aw + lam * np.eye(A.shape[1])
     coef = np.linalg.solve(N, Aw.T @ (eta * w))
     resid = (A @ coef - eta) * chord
-    return WingSurface(**{**surf.__dict__, "coef": coef.reshape(ns, nc), "n_interior": n_data,
-                          "camber_rms": float(np.sqrt(np.mean(resid**2))),
-                          "coef_cov": np.linalg.inv(N)})  # fmt: skip
+    return WingSurface(
+        **{
+            **surf.__dict__,
+            "coef": coef.reshape(ns, nc),
+            "n_interior": n_data,
+            "camber_rms": float(np.sqrt(np.mean(resid**2))),
+            "coef_cov": np.linalg.inv(N),
+        }
+    )

@@ -57,8 +57,10 @@ def _as_polyline(value, *, what: str, path, min_points: int = 2) -> np.ndarray:
     except (TypeError, ValueError):
         raise InputError(f"{what} must be a list of [x, y] pairs of numbers", path=path) from None
     if a.ndim != 2 or a.shape[1] != 2 or len(a) < min_points:
-        raise InputError(f"{what} must be a list of at least {min_points} [x, y] pairs, "
-                         f"got shape {a.shape}", path=path)  # fmt: skip
+        raise InputError(
+            f"{what} must be a list of at least {min_points} [x, y] pairs, got shape {a.shape}",
+            path=path,
+        )
     if not np.all(np.isfinite(a)):
         raise InputError(f"{what} contains a non-finite coordinate", path=path)
     return a
@@ -68,8 +70,10 @@ def _segments_cross(a0, a1, b0, b1) -> np.ndarray:
     """Whether segments a0-a1 cross b0-b1 (broadcast, proper crossings and touches)."""
 
     def orient(p, q, r):
-        return np.sign((q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1])
-                       - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0]))  # fmt: skip
+        return np.sign(
+            (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1])
+            - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0])
+        )
 
     o1, o2 = orient(a0, a1, b0), orient(a0, a1, b1)
     o3, o4 = orient(b0, b1, a0), orient(b0, b1, a1)
@@ -152,9 +156,11 @@ class WingTemplate:
         crossing = outline_self_crossing(outline)
         if crossing is not None:
             i, j = crossing
-            raise InputError(f"outline crosses itself (edge {i} from point {i} crosses edge {j} "
-                             f"from point {j}); a wing outline must be a simple closed curve",
-                             path=p)  # fmt: skip
+            raise InputError(
+                f"outline crosses itself (edge {i} from point {i} crosses edge {j} "
+                f"from point {j}); a wing outline must be a simple closed curve",
+                path=p,
+            )
         if polygon_area(outline) <= 0:
             raise InputError("outline encloses no area", path=p)
         if not isinstance(self.features, Mapping) or len(self.features) == 0:
@@ -168,8 +174,11 @@ class WingTemplate:
         inside = point_in_polygon(np.array(list(feats.values())), outline)
         outside = [n for n, ok in zip(feats, inside, strict=True) if not ok]
         if outside and len(outside) == len(feats):
-            raise InputError(f"features: none of the features lies inside the outline "
-                             f"(e.g. {outside[0]!r}); are the units or axes mixed up?", path=p)  # fmt: skip
+            raise InputError(
+                f"features: none of the features lies inside the outline "
+                f"(e.g. {outside[0]!r}); are the units or axes mixed up?",
+                path=p,
+            )
         veins = {}
         for name, line in dict(self.veins).items():
             veins[str(name)] = _as_polyline(line, what=f"veins[{name!r}]", path=p)
@@ -242,9 +251,17 @@ class WingTemplate:
         names = list(names)
         missing = [n for n in names if n not in self.features]
         if missing:
-            raise InputError(f"features: the template has no feature {missing[0]!r}", path=self.path)
-        return WingTemplate(self.name, self.outline, {n: self.features[n] for n in names},
-                            self.veins, self.source, path=self.path)  # fmt: skip
+            raise InputError(
+                f"features: the template has no feature {missing[0]!r}", path=self.path
+            )
+        return WingTemplate(
+            self.name,
+            self.outline,
+            {n: self.features[n] for n in names},
+            self.veins,
+            self.source,
+            path=self.path,
+        )
 
     def to_dict(self) -> dict:
         """The template as JSON-ready values (the file format of `save_template`)."""
@@ -274,13 +291,16 @@ def _scale_px_per_mm(scale, path) -> float:
     if "px_per_mm" in scale:
         v = scale["px_per_mm"]
     else:
-        bar = _as_polyline(_require(scale, "bar_px", path, "scale."), what="scale.bar_px", path=path)
+        bar = _as_polyline(
+            _require(scale, "bar_px", path, "scale."), what="scale.bar_px", path=path
+        )
         if len(bar) != 2:
             raise InputError("scale.bar_px must be the two ends of the scale bar", path=path)
         length = _require(scale, "bar_mm", path, "scale.")
         if not isinstance(length, int | float) or not length > 0:
-            raise InputError(f"scale.bar_mm must be a positive length in mm, got {length!r}",
-                             path=path)  # fmt: skip
+            raise InputError(
+                f"scale.bar_mm must be a positive length in mm, got {length!r}", path=path
+            )
         v = float(np.linalg.norm(bar[1] - bar[0])) / float(length)
     if not isinstance(v, int | float) or not (v > 0 and math.isfinite(v)):
         raise InputError(f"scale: px per mm must be a positive number, got {v!r}", path=path)
@@ -297,8 +317,10 @@ def template_from_dict(d: Mapping, *, path: str | os.PathLike | None = None) -> 
         raise InputError(f"format is {fmt!r}, not {TEMPLATE_FORMAT!r}", path=p)
     version = d.get("version", TEMPLATE_VERSION)
     if version != TEMPLATE_VERSION:
-        raise InputError(f"version {version!r} is not supported (this program reads "
-                         f"version {TEMPLATE_VERSION})", path=p)  # fmt: skip
+        raise InputError(
+            f"version {version!r} is not supported (this program reads version {TEMPLATE_VERSION})",
+            path=p,
+        )
     units = d.get("units", "mm")
     outline = _as_polyline(_require(d, "outline", p), what="outline", path=p, min_points=3)
     feats_raw = _require(d, "features", p)
@@ -307,24 +329,31 @@ def template_from_dict(d: Mapping, *, path: str | os.PathLike | None = None) -> 
     veins_raw = d.get("veins", {})
     if not isinstance(veins_raw, Mapping):
         raise InputError("veins must be an object of name: [[x, y], ...]", path=p)
-    feats = {n: _as_polyline([v], what=f"features[{n!r}]", path=p, min_points=1)[0]
-             for n, v in feats_raw.items()}  # fmt: skip
+    feats = {
+        n: _as_polyline([v], what=f"features[{n!r}]", path=p, min_points=1)[0]
+        for n, v in feats_raw.items()
+    }
     veins = {n: _as_polyline(v, what=f"veins[{n!r}]", path=p) for n, v in veins_raw.items()}
     source = dict(d.get("source", {}))
     if units == "px":
         if "scale" not in d:
-            raise InputError("units are 'px' but the key 'scale' is missing: give the scale "
-                             "bar (scale.bar_px and scale.bar_mm) or scale.px_per_mm", path=p)  # fmt: skip
+            raise InputError(
+                "units are 'px' but the key 'scale' is missing: give the scale "
+                "bar (scale.bar_px and scale.bar_mm) or scale.px_per_mm",
+                path=p,
+            )
         ppm = _scale_px_per_mm(d["scale"], p)
         axis = d.get("axis")
         root = tip = None
         if axis is not None:
             if not isinstance(axis, Mapping):
                 raise InputError("axis must be an object with root and tip", path=p)
-            root = _as_polyline([_require(axis, "root", p, "axis.")], what="axis.root", path=p,
-                                min_points=1)[0]  # fmt: skip
-            tip = _as_polyline([_require(axis, "tip", p, "axis.")], what="axis.tip", path=p,
-                               min_points=1)[0]  # fmt: skip
+            root = _as_polyline(
+                [_require(axis, "root", p, "axis.")], what="axis.root", path=p, min_points=1
+            )[0]
+            tip = _as_polyline(
+                [_require(axis, "tip", p, "axis.")], what="axis.tip", path=p, min_points=1
+            )[0]
         xform = _image_to_wing(ppm, root, tip, bool(d.get("mirror", False)), p)
         outline = xform(outline)
         feats = {n: xform(v[None])[0] for n, v in feats.items()}
@@ -342,14 +371,18 @@ def load_template(path: str | os.PathLike) -> WingTemplate:
 
     path = shipped_or_path(path, "templates")
     if not path.exists():
-        raise InputError("no such wing template file (shipped templates, usable by name: "
-                         f"{', '.join(shipped_names('templates'))})", path=path)
+        raise InputError(
+            "no such wing template file (shipped templates, usable by name: "
+            f"{', '.join(shipped_names('templates'))})",
+            path=path,
+        )
     text = read_text(path, "wing template", max_bytes=64 * 2**20)
     try:
         d = json.loads(text)
     except json.JSONDecodeError as e:
-        raise InputError(f"not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})",
-                         path=path) from None  # fmt: skip
+        raise InputError(
+            f"not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})", path=path
+        ) from None
     return template_from_dict(d, path=path)
 
 
@@ -442,8 +475,9 @@ def template_from_image_clicks(
     """
     where = image or "image"
     if scale_bar_mm is None:
-        raise InputError("no scale: click both ends of the scale bar and give its length in mm",
-                         path=where)  # fmt: skip
+        raise InputError(
+            "no scale: click both ends of the scale bar and give its length in mm", path=where
+        )
     bar = np.asarray(scale_bar_px, float) if scale_bar_px is not None else np.empty((0, 2))
     if bar.shape != (2, 2) or not np.all(np.isfinite(bar)):
         raise InputError("the scale bar needs both of its ends clicked", path=where)
@@ -457,8 +491,11 @@ def template_from_image_clicks(
         "features": {k: np.asarray(v, float).tolist() for k, v in features_px.items()},
         "veins": {k: np.asarray(v, float).tolist() for k, v in (veins_px or {}).items()},
         "mirror": bool(mirror),
-        "source": {"image": image, "scale_bar_px": bar.tolist(),
-                   "scale_bar_mm": float(scale_bar_mm)},  # fmt: skip
+        "source": {
+            "image": image,
+            "scale_bar_px": bar.tolist(),
+            "scale_bar_mm": float(scale_bar_mm),
+        },
     }
     if (root_px is None) != (tip_px is None):
         raise InputError("click both the wing root and the tip (or neither)", path=where)
@@ -490,22 +527,29 @@ def match_feature_names(
     missing = [n for n in template.feature_names if n not in project]
     extra = [n for n in project if n not in template.features]
     if missing or extra:
-        parts = [f"the template has {len(template.features)} features and the project "
-                 f"{len(project)} (non-outline) points"]  # fmt: skip
+        parts = [
+            f"the template has {len(template.features)} features and the project "
+            f"{len(project)} (non-outline) points"
+        ]
         if missing:
-            parts.append(f"not in the project: {', '.join(missing[:6])}"
-                         + (" ..." if len(missing) > 6 else ""))  # fmt: skip
+            parts.append(
+                f"not in the project: {', '.join(missing[:6])}"
+                + (" ..." if len(missing) > 6 else "")
+            )
         if extra:
-            parts.append(f"not in the template: {', '.join(extra[:6])}"
-                         + (" ..." if len(extra) > 6 else ""))  # fmt: skip
-        raise InputError("features do not match the project's points: " + "; ".join(parts),
-                         path=template.path)  # fmt: skip
+            parts.append(
+                f"not in the template: {', '.join(extra[:6])}" + (" ..." if len(extra) > 6 else "")
+            )
+        raise InputError(
+            "features do not match the project's points: " + "; ".join(parts), path=template.path
+        )
     return [names.index(n) for n in template.feature_names]
 
 
 # ------------------------------------------------------------ synthetic wing
-def template_from_wing_scene(scene=None, *, n_outline: int = 160,
-                             features: Sequence[str] | None = None) -> WingTemplate:  # fmt: skip
+def template_from_wing_scene(
+    scene=None, *, n_outline: int = 160, features: Sequence[str] | None = None
+) -> WingTemplate:
     """The flat planform of `wingdigitizer.synthetic.wing.WingScene` as a template.
 
     Template coordinates are the scene's wing coordinates ``(s, c)``; the features are its
@@ -524,12 +568,27 @@ def template_from_wing_scene(scene=None, *, n_outline: int = 160,
         feats = {n: feats[n] for n in features}
     names = ["longitudinal_1", "longitudinal_2"] + [f"fan_{i}" for i in range(1, 8)]
     veins = dict(zip(names, scene.veins_wing(24), strict=True))
-    return WingTemplate("locust hindwing (synthetic planform, wingdigitizer.synthetic.wing)",
-                        scene.outline_wing(n_outline), feats, veins,
-                        {"made_by": "wingdigitizer.analysis.template.template_from_wing_scene",
-                         "scene": {k: v for k, v in scene.to_dict().items()
-                                   if k in ("span", "root_chord", "root_narrowing",
-                                            "leading_edge_offset", "tip_chord_offset")}})  # fmt: skip
+    return WingTemplate(
+        "locust hindwing (synthetic planform, wingdigitizer.synthetic.wing)",
+        scene.outline_wing(n_outline),
+        feats,
+        veins,
+        {
+            "made_by": "wingdigitizer.analysis.template.template_from_wing_scene",
+            "scene": {
+                k: v
+                for k, v in scene.to_dict().items()
+                if k
+                in (
+                    "span",
+                    "root_chord",
+                    "root_narrowing",
+                    "leading_edge_offset",
+                    "tip_chord_offset",
+                )
+            },
+        },
+    )
 
 
 #: How far the template's size may differ from the measured wing's (a factor either way)
@@ -561,8 +620,11 @@ def check_template_scale(template: WingTemplate, X: np.ndarray, *, source: objec
     if not (1 / MAX_SCALE_MISMATCH <= ratio <= MAX_SCALE_MISMATCH):
         bigger = "smaller" if ratio > 1 else "larger"
         factor = ratio if ratio > 1 else 1 / ratio
-        raise InputError(f"the wing template is {factor:.3g} times {bigger} than the wing "
-                         "measured in the project (median distance between its features); "
-                         "wrong units or another wing's template? A template is bent, never "
-                         "stretched", path=source)  # fmt: skip
+        raise InputError(
+            f"the wing template is {factor:.3g} times {bigger} than the wing "
+            "measured in the project (median distance between its features); "
+            "wrong units or another wing's template? A template is bent, never "
+            "stretched",
+            path=source,
+        )
     return ratio

@@ -71,8 +71,7 @@ def template_columns(template: WingTemplate, names, wing) -> tuple[list[int], li
     feats = set(template.features)
     # Project points that are not features (edges, veins, body, other wings) are allowed;
     # every feature must be there.
-    cols = match_feature_names(template, names, outline_names=[n for n in names
-                                                               if n not in feats])  # fmt: skip
+    cols = match_feature_names(template, names, outline_names=[n for n in names if n not in feats])
     outline = [n for n in (*wing.leading_edge, *wing.trailing_edge) if n not in feats]
     return cols, [names.index(n) for n in outline]
 
@@ -92,9 +91,16 @@ def _sections_from_model(model, ctrl, root, side, chordlines, sagittal_normal):
     gy = a[:, None] + f[None, :] * (b - a)[:, None]
     grid = np.stack([np.broadcast_to(xs[:, None], gy.shape), gy], -1).reshape(-1, 2)
     interior = model.surface(ctrl, grid)
-    return fit_wing_surface(root=root, tip=tip, leading_edge=le, trailing_edge=te,
-                            surface=interior, side=side, chordlines=chordlines,
-                            sagittal_normal=sagittal_normal)  # fmt: skip
+    return fit_wing_surface(
+        root=root,
+        tip=tip,
+        leading_edge=le,
+        trailing_edge=te,
+        surface=interior,
+        side=side,
+        chordlines=chordlines,
+        sagittal_normal=sagittal_normal,
+    )
 
 
 def template_surfaces(fit, root: np.ndarray, wing, sagittal: np.ndarray) -> list:
@@ -111,7 +117,8 @@ def template_surfaces(fit, root: np.ndarray, wing, sagittal: np.ndarray) -> list
         if not np.isfinite(root[f]).all():
             out.append(f"root {wing.root!r} not reconstructed")
             continue
-        s = _sections_from_model(fit.model, fit.ctrl[f], root[f], wing.side, wing.chordlines,
-                                 sagittal[f])  # fmt: skip
+        s = _sections_from_model(
+            fit.model, fit.ctrl[f], root[f], wing.side, wing.chordlines, sagittal[f]
+        )
         out.append(TemplateWingSurface(s, fit.model, fit.ctrl[f]) if s else s.reason)
     return out

@@ -107,8 +107,9 @@ class TemplateFitOptions:
             if not (isinstance(v, int | float) and v > 0):
                 raise InputError(f"template fit: {name} must be > 0, got {v!r}")
         if self.outline_sigma_mm is not None and not self.outline_sigma_mm > 0:
-            raise InputError(f"template fit: outline_sigma_mm must be > 0, got "
-                             f"{self.outline_sigma_mm!r}")  # fmt: skip
+            raise InputError(
+                f"template fit: outline_sigma_mm must be > 0, got {self.outline_sigma_mm!r}"
+            )
         if min(self.n_ctrl) < 4 or min(self.n_quad) < 2:
             raise InputError("template fit: n_ctrl must be >= 4 and n_quad >= 2 along each axis")
 
@@ -140,8 +141,8 @@ class TemplateModel:
         self._ty = _clamped_knots(self.lo[1], self.hi[1], ny)
         self._bx = BSpline(self._tx, np.eye(nx), 3, extrapolate=True)
         self._by = BSpline(self._ty, np.eye(ny), 3, extrapolate=True)
-        gx = np.array([self._tx[i + 1:i + 4].mean() for i in range(nx)])
-        gy = np.array([self._ty[j + 1:j + 4].mean() for j in range(ny)])
+        gx = np.array([self._tx[i + 1 : i + 4].mean() for i in range(nx)])
+        gy = np.array([self._ty[j + 1 : j + 4].mean() for j in range(ny)])
         GX, GY = np.meshgrid(gx, gy, indexing="ij")
         #: Flat control points (n_ctrl, 3): reproduce the template plane exactly.
         self.flat_ctrl = np.stack([GX.ravel(), GY.ravel(), np.zeros(nx * ny)], -1)
@@ -189,8 +190,13 @@ class TemplateModel:
         """
         s = np.sqrt(self.quad_w / self.flat_area)[:, None]
         xy = self.quad_xy
-        D = np.vstack([s * self.basis(xy, (2, 0)), np.sqrt(2) * s * self.basis(xy, (1, 1)),
-                       s * self.basis(xy, (0, 2))])  # fmt: skip
+        D = np.vstack(
+            [
+                s * self.basis(xy, (2, 0)),
+                np.sqrt(2) * s * self.basis(xy, (1, 1)),
+                s * self.basis(xy, (0, 2)),
+            ]
+        )
         # The energy is quadratic: its n_ctrl x n_ctrl triangular factor gives the same
         # |D @ ctrl|^2 with 3 * n_ctrl rows instead of 3 * n_quad (a 3x smaller Jacobian).
         return np.asarray(np.linalg.qr(D, mode="r"))  # mode "r": the factor alone
@@ -209,8 +215,9 @@ class TemplateModel:
     def strain(self, ctrl: np.ndarray) -> np.ndarray:
         """Green strain (Q, 3) at the Gauss points: spanwise, chordwise, shear."""
         Xu, Xv = self.Bu @ ctrl, self.Bv @ ctrl
-        return np.stack([(np.sum(Xu * Xu, 1) - 1) / 2, (np.sum(Xv * Xv, 1) - 1) / 2,
-                         np.sum(Xu * Xv, 1)], -1)  # fmt: skip
+        return np.stack(
+            [(np.sum(Xu * Xu, 1) - 1) / 2, (np.sum(Xv * Xv, 1) - 1) / 2, np.sum(Xu * Xv, 1)], -1
+        )
 
     @cached_property
     def _mesh_cache(self) -> dict:
@@ -249,8 +256,12 @@ class TemplateModel:
         Bo = self.B_outline
         return (1 - tk) * Bo[k] + tk * Bo[(k + 1) % len(Bo)]
 
-    def fit(self, Y_features: np.ndarray, Y_outline: np.ndarray | None = None,
-            ctrl0: np.ndarray | None = None) -> tuple[np.ndarray, LMResult]:  # fmt: skip
+    def fit(
+        self,
+        Y_features: np.ndarray,
+        Y_outline: np.ndarray | None = None,
+        ctrl0: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, LMResult]:
         """Fit one frame; returns (control points (n_ctrl, 3), the solver's `LMResult`).
 
         ``Y_features`` (n_features, 3) in template feature order, NaN rows unseen;
@@ -280,8 +291,8 @@ class TemplateModel:
             r0 += size
         J = np.zeros((r0, 3 * n))
         for c in range(3):  # the constant (linear) blocks
-            J[sl["f"].start + c * nf:sl["f"].start + (c + 1) * nf, c * n:(c + 1) * n] = Bf / sf
-            J[sl["d"].start + c * nd:sl["d"].start + (c + 1) * nd, c * n:(c + 1) * n] = D2
+            J[sl["f"].start + c * nf : sl["f"].start + (c + 1) * nf, c * n : (c + 1) * n] = Bf / sf
+            J[sl["d"].start + c * nd : sl["d"].start + (c + 1) * nd, c * n : (c + 1) * n] = D2
         cache: dict = {}
 
         def unpack(p):
@@ -297,32 +308,40 @@ class TemplateModel:
             if no:
                 parts.append(((rows @ C - Yo) / so).T.ravel())
             s2 = sq[:, 0]
-            parts += [(np.sum(Xu * Xu, 1) / s2 - s2) / 2, (np.sum(Xv * Xv, 1) / s2 - s2) / 2,
-                      np.sum(Xu * Xv, 1) / s2, (D2 @ C).T.ravel(),
-                      [(W @ np.linalg.norm(N, axis=1) / A0 - 1) / at]]  # fmt: skip
+            parts += [
+                (np.sum(Xu * Xu, 1) / s2 - s2) / 2,
+                (np.sum(Xv * Xv, 1) / s2 - s2) / 2,
+                np.sum(Xu * Xv, 1) / s2,
+                (D2 @ C).T.ravel(),
+                [(W @ np.linalg.norm(N, axis=1) / A0 - 1) / at],
+            ]
             return np.concatenate(parts)
 
         def jacobian(p):
             C = unpack(p)
             Xu, Xv = self.Bu @ C, self.Bv @ C
-            rows = cache["rows"] if cache.get("p") is p else (
-                self._outline_rows(Bo_all @ C, Yo) if no else None)  # fmt: skip
+            rows = (
+                cache["rows"]
+                if cache.get("p") is p
+                else (self._outline_rows(Bo_all @ C, Yo) if no else None)
+            )
             e = sl["e"].start
             for c in range(3):
                 cols = slice(c * n, (c + 1) * n)
                 if no:
-                    J[sl["o"].start + c * no:sl["o"].start + (c + 1) * no, cols] = rows / so
-                J[e:e + nq, cols] = su * Xu[:, [c]]
-                J[e + nq:e + 2 * nq, cols] = sv * Xv[:, [c]]
-                J[e + 2 * nq:e + 3 * nq, cols] = su * Xv[:, [c]] + sv * Xu[:, [c]]
+                    J[sl["o"].start + c * no : sl["o"].start + (c + 1) * no, cols] = rows / so
+                J[e : e + nq, cols] = su * Xu[:, [c]]
+                J[e + nq : e + 2 * nq, cols] = sv * Xv[:, [c]]
+                J[e + 2 * nq : e + 3 * nq, cols] = su * Xv[:, [c]] + sv * Xu[:, [c]]
             N = _cross(Xu, Xv)
             N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-12)
             g = self.Bu.T @ (W[:, None] * _cross(Xv, N)) + self.Bv.T @ (W[:, None] * _cross(N, Xu))
             J[sl["a"].start] = g.T.ravel() / (A0 * at)
             return J
 
-        res = levenberg_marquardt(residuals, jacobian, np.asarray(ctrl0, float).T.ravel(),
-                                  max_nfev=o.max_nfev)  # fmt: skip
+        res = levenberg_marquardt(
+            residuals, jacobian, np.asarray(ctrl0, float).T.ravel(), max_nfev=o.max_nfev
+        )
         return unpack(res.x).copy(), res
 
 
@@ -337,8 +356,9 @@ class LMResult:
     converged: bool
 
 
-def levenberg_marquardt(fun, jac, x, *, max_nfev: int = 50, xtol: float = 1e-5,
-                        ftol: float = 1e-6) -> LMResult:  # fmt: skip
+def levenberg_marquardt(
+    fun, jac, x, *, max_nfev: int = 50, xtol: float = 1e-5, ftol: float = 1e-6
+) -> LMResult:
     """Minimise ``0.5 |fun(x)|^2`` by Levenberg-Marquardt with a dense Jacobian ``jac(x)``.
 
     Why not `scipy.optimize.least_squares`: the problem has only 3 x n_ctrl (~72) unknowns
@@ -385,8 +405,14 @@ def levenberg_marquardt(fun, jac, x, *, max_nfev: int = 50, xtol: float = 1e-5,
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of (n, 3) arrays (np.cross is slow on small arrays)."""
-    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], -1)  # fmt: skip
+    return np.stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        -1,
+    )
 
 
 def _kabsch(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -399,8 +425,9 @@ def _kabsch(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, cb - R @ ca
 
 
-def rigid_start(model: TemplateModel, Y_features: np.ndarray,
-                ctrl: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+def rigid_start(
+    model: TemplateModel, Y_features: np.ndarray, ctrl: np.ndarray | None = None
+) -> np.ndarray:
     """Control points moved rigidly so that their features best match ``Y_features``.
 
     ``ctrl`` defaults to the flat template. Needs 3 seen features that are not collinear.
@@ -483,8 +510,10 @@ class TemplateFit:
         le, te = self.template.chord_at(x)
         B_le = self.model.basis(np.stack([x, le], -1))
         B_te = self.model.basis(np.stack([x, te], -1))
-        return (np.einsum("kn,fnc->fkc", B_le, self.ctrl),
-                np.einsum("kn,fnc->fkc", B_te, self.ctrl))  # fmt: skip
+        return (
+            np.einsum("kn,fnc->fkc", B_le, self.ctrl),
+            np.einsum("kn,fnc->fkc", B_te, self.ctrl),
+        )
 
     def incidence(self, stations) -> np.ndarray:
         """Angle of incidence (F, K) deg of template stations (see `chord_incidence_deg`)."""
@@ -511,13 +540,16 @@ def mesh_area(mesh: np.ndarray) -> float:
 def _check_points(name: str, X, n_frames: int | None, n_points: int | None) -> np.ndarray:
     X = np.asarray(X, float)
     if X.ndim != 3 or X.shape[-1] != 3:
-        raise InputError(f"template fit: {name} must have shape (n_frames, n_points, 3), "
-                         f"got {X.shape}")  # fmt: skip
+        raise InputError(
+            f"template fit: {name} must have shape (n_frames, n_points, 3), got {X.shape}"
+        )
     if n_frames is not None and X.shape[0] != n_frames:
         raise InputError(f"template fit: {name} has {X.shape[0]} frames, the features {n_frames}")
     if n_points is not None and X.shape[1] != n_points:
-        raise InputError(f"template fit: {name} has {X.shape[1]} points per frame but the "
-                         f"template {n_points} features")  # fmt: skip
+        raise InputError(
+            f"template fit: {name} has {X.shape[1]} points per frame but the "
+            f"template {n_points} features"
+        )
     return X
 
 

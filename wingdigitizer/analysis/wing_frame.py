@@ -19,8 +19,9 @@ _WORLD_Z = np.array([0.0, 0.0, 1.0])
 _WORLD_Y = np.array([0.0, 1.0, 0.0])
 
 
-def sagittal_normals(wing: WingDefinition, X: np.ndarray, idx: dict[str, int],
-                     vertical: np.ndarray) -> tuple[np.ndarray, list[str]]:
+def sagittal_normals(
+    wing: WingDefinition, X: np.ndarray, idx: dict[str, int], vertical: np.ndarray
+) -> tuple[np.ndarray, list[str]]:
     """Unit normals (F, 3) of the sagittal plane per frame of (filtered) points ``X`` (F, P, 3)
     with columns ``idx``, and warnings: from the body points (vertical x body axis) when the
     chordlines are parallel to the sagittal plane and the wing names two or more (with the
@@ -28,15 +29,17 @@ def sagittal_normals(wing: WingDefinition, X: np.ndarray, idx: dict[str, int],
     ``sagittal_normal`` (world +y without one)."""
     F = X.shape[0]
     warnings: list[str] = []
-    sag = np.broadcast_to(_WORLD_Y if wing.sagittal_normal is None else wing.sagittal_normal,
-                          (F, 3)).copy()  # fmt: skip
+    sag = np.broadcast_to(
+        _WORLD_Y if wing.sagittal_normal is None else wing.sagittal_normal, (F, 3)
+    ).copy()
     if wing.chordlines == "parallel-to-sagittal-plane":
         if wing.body_frame:  # the body frame's left axis y_b
             from wingdigitizer.analysis.body import body_frame
 
             bf = wing.body_frame
-            sag = body_frame(*(X[:, idx[bf[r]]] for r in ("antennae_base", "labrum_tip",
-                                                           "abdomen_tip")))[:, 1]  # fmt: skip
+            sag = body_frame(
+                *(X[:, idx[bf[r]]] for r in ("antennae_base", "labrum_tip", "abdomen_tip"))
+            )[:, 1]
         elif len(wing.body) >= 2:
             a = X[:, idx[wing.body[0]]] - X[:, idx[wing.body[-1]]]
             n = np.cross(vertical, a)
@@ -44,9 +47,11 @@ def sagittal_normals(wing: WingDefinition, X: np.ndarray, idx: dict[str, int],
             with np.errstate(invalid="ignore", divide="ignore"):
                 sag = n / nn
         elif wing.sagittal_normal is None:
-            warnings.append("chordlines parallel to the sagittal plane, but no 'body' points "
-                            "and no 'sagittal_normal': the sagittal plane is taken as the "
-                            "world x-z plane (normal +y)")  # fmt: skip
+            warnings.append(
+                "chordlines parallel to the sagittal plane, but no 'body' points "
+                "and no 'sagittal_normal': the sagittal plane is taken as the "
+                "world x-z plane (normal +y)"
+            )
     return sag, warnings
 
 
@@ -58,7 +63,10 @@ def frame_points(wing: WingDefinition, idx: dict[str, int], X: np.ndarray):
         return X[[idx[n] for n in names]] if names else np.zeros((0, 3))
 
     return {
-        "root": X[idx[wing.root]], "tip": X[idx[wing.tip]],
-        "leading_edge": get(wing.leading_edge), "trailing_edge": get(wing.trailing_edge),
-        "veins": [get(v) for v in wing.veins], "surface": get(wing.surface),
-    }  # fmt: skip
+        "root": X[idx[wing.root]],
+        "tip": X[idx[wing.tip]],
+        "leading_edge": get(wing.leading_edge),
+        "trailing_edge": get(wing.trailing_edge),
+        "veins": [get(v) for v in wing.veins],
+        "surface": get(wing.surface),
+    }

@@ -19,12 +19,36 @@ import numpy as np
 
 from wingdigitizer.errors import InputError
 
-__all__ = ["BODY_ROLES", "CHORDLINES", "INCIDENCE", "SURFACE_MODELS", "WingDefinition", "load_wing_definition", "wing_definition_from_dict"]
+__all__ = [
+    "BODY_ROLES",
+    "CHORDLINES",
+    "INCIDENCE",
+    "SURFACE_MODELS",
+    "WingDefinition",
+    "load_wing_definition",
+    "wing_definition_from_dict",
+]
 
 CHORDLINES = ("perpendicular-to-long-axis", "parallel-to-sagittal-plane")
-_KNOWN = {"name", "side", "root", "tip", "leading_edge", "trailing_edge", "veins", "surface",
-          "chordlines", "vertical", "body", "sagittal_normal", "stations", "description",
-          "incidence", "t_hat_from", "surface_model"}  # fmt: skip
+_KNOWN = {
+    "name",
+    "side",
+    "root",
+    "tip",
+    "leading_edge",
+    "trailing_edge",
+    "veins",
+    "surface",
+    "chordlines",
+    "vertical",
+    "body",
+    "sagittal_normal",
+    "stations",
+    "description",
+    "incidence",
+    "t_hat_from",
+    "surface_model",
+}
 INCIDENCE = ("paper", "long-axis-rotation")
 SURFACE_MODELS = ("smooth", "interpolate")
 #: The paper's three body points (the body frame, `wingdigitizer.analysis.body`).
@@ -100,8 +124,14 @@ class WingDefinition:
     def wing_points(self) -> tuple[str, ...]:
         """Every point of the wing (root, tip, edges, veins, surface), each once, in order."""
         seen: dict[str, None] = {}
-        for n in (self.root, self.tip, *self.leading_edge, *self.trailing_edge,
-                  *(p for v in self.veins for p in v), *self.surface):  # fmt: skip
+        for n in (
+            self.root,
+            self.tip,
+            *self.leading_edge,
+            *self.trailing_edge,
+            *(p for v in self.veins for p in v),
+            *self.surface,
+        ):
             seen.setdefault(n, None)
         return tuple(seen)
 
@@ -121,18 +151,29 @@ class WingDefinition:
         missing = [n for n in self.all_points if n not in have]
         if missing:
             shown = ", ".join(repr(m) for m in missing[:8]) + (" ..." if len(missing) > 8 else "")
-            raise InputError(f"wing {self.name!r} names {len(missing)} point(s) that {where} "
-                             f"does not have: {shown}", path=self.source)  # fmt: skip
+            raise InputError(
+                f"wing {self.name!r} names {len(missing)} point(s) that {where} "
+                f"does not have: {shown}",
+                path=self.source,
+            )
 
     def to_dict(self) -> dict:
         """JSON-ready dict (the file format)."""
-        d = {"name": self.name, "side": self.side, "root": self.root, "tip": self.tip,
-             "leading_edge": list(self.leading_edge), "trailing_edge": list(self.trailing_edge),
-             "veins": [list(v) for v in self.veins], "surface": list(self.surface),
-             "chordlines": self.chordlines,
-             "body": dict(self.body_frame) if self.body_frame else list(self.body),
-             "stations": list(self.stations), "incidence": self.incidence,
-             "surface_model": self.surface_model}  # fmt: skip
+        d = {
+            "name": self.name,
+            "side": self.side,
+            "root": self.root,
+            "tip": self.tip,
+            "leading_edge": list(self.leading_edge),
+            "trailing_edge": list(self.trailing_edge),
+            "veins": [list(v) for v in self.veins],
+            "surface": list(self.surface),
+            "chordlines": self.chordlines,
+            "body": dict(self.body_frame) if self.body_frame else list(self.body),
+            "stations": list(self.stations),
+            "incidence": self.incidence,
+            "surface_model": self.surface_model,
+        }
         if self.t_hat_from:
             d["t_hat_from"] = dict(self.t_hat_from)
         if self.vertical is not None:
@@ -190,8 +231,10 @@ def wing_definition_from_dict(d, *, source: str | os.PathLike | None = None) -> 
         raise InputError("a wing definition must be a JSON object {...}", path=src)
     unknown = sorted(set(d) - _KNOWN)
     if unknown:
-        raise InputError(f"unknown key(s) {', '.join(map(repr, unknown))} (known: "
-                         f"{', '.join(sorted(_KNOWN))})", path=src)  # fmt: skip
+        raise InputError(
+            f"unknown key(s) {', '.join(map(repr, unknown))} (known: {', '.join(sorted(_KNOWN))})",
+            path=src,
+        )
     name = d.get("name")
     if not isinstance(name, str) or not name.strip():
         raise _err(f"missing or not a string (the wing's name), got {name!r}", "name", src)
@@ -205,15 +248,17 @@ def wing_definition_from_dict(d, *, source: str | os.PathLike | None = None) -> 
     te = _names(d, "trailing_edge", src, required=True, min_len=1)
     for key, lst in (("leading_edge", le), ("trailing_edge", te)):
         if root in lst:
-            raise _err(f"must not contain the root point {root!r} (the edges start after it)",
-                       key, src)  # fmt: skip
+            raise _err(
+                f"must not contain the root point {root!r} (the edges start after it)", key, src
+            )
     if tip in le:
         le = tuple(n for n in le if n != tip)
     if tip in te:
         te = tuple(n for n in te if n != tip)
     if set(le) & set(te):
-        raise _err(f"shares points with leading_edge: {sorted(set(le) & set(te))}",
-                   "trailing_edge", src)  # fmt: skip
+        raise _err(
+            f"shares points with leading_edge: {sorted(set(le) & set(te))}", "trailing_edge", src
+        )
     veins_raw = d.get("veins", [])
     if not isinstance(veins_raw, list):
         raise _err("must be a list of lists of point names", "veins", src)
@@ -231,24 +276,32 @@ def wing_definition_from_dict(d, *, source: str | os.PathLike | None = None) -> 
         bd = d["body"]
         bad = sorted(set(bd) - set(BODY_ROLES))
         if bad or set(bd) != set(BODY_ROLES):
-            raise _err(f"as a mapping must have exactly the keys {', '.join(BODY_ROLES)}"
-                       + (f" (unknown: {', '.join(bad)})" if bad else ""), "body", src)
+            raise _err(
+                f"as a mapping must have exactly the keys {', '.join(BODY_ROLES)}"
+                + (f" (unknown: {', '.join(bad)})" if bad else ""),
+                "body",
+                src,
+            )
         body = tuple(_name(bd, r, src) for r in BODY_ROLES)
         if len(set(body)) != 3:
-            raise _err("names a point twice (three different body points are needed)", "body",
-                       src)  # fmt: skip
+            raise _err("names a point twice (three different body points are needed)", "body", src)
         body_frame = dict(zip(BODY_ROLES, body, strict=True))
     else:
         body = _names(d, "body", src, required=False)
     if chord == "parallel-to-sagittal-plane" and len(body) == 1:
-        raise _err("needs at least two points (anterior first, posterior last) to give the "
-                   "body's long axis", "body", src)  # fmt: skip
+        raise _err(
+            "needs at least two points (anterior first, posterior last) to give the "
+            "body's long axis",
+            "body",
+            src,
+        )
     stations = d.get("stations", list(WingDefinition.stations))
     try:
         st = tuple(float(s) for s in stations)
     except (TypeError, ValueError):
-        raise _err(f"must be a list of numbers in (0, 1], got {stations!r}", "stations",
-                   src) from None  # fmt: skip
+        raise _err(
+            f"must be a list of numbers in (0, 1], got {stations!r}", "stations", src
+        ) from None
     if not st or not all(0.0 < s <= 1.0 for s in st) or list(st) != sorted(set(st)):
         raise _err(f"must be increasing numbers in (0, 1], got {stations!r}", "stations", src)
     incidence = d.get("incidence", "paper")
@@ -256,23 +309,41 @@ def wing_definition_from_dict(d, *, source: str | os.PathLike | None = None) -> 
         raise _err(f"must be one of {', '.join(INCIDENCE)}, got {incidence!r}", "incidence", src)
     model = d.get("surface_model", "smooth")
     if model not in SURFACE_MODELS:
-        raise _err(f"must be one of {', '.join(SURFACE_MODELS)}, got {model!r}",
-                   "surface_model", src)  # fmt: skip
+        raise _err(
+            f"must be one of {', '.join(SURFACE_MODELS)}, got {model!r}", "surface_model", src
+        )
     t_from = d.get("t_hat_from")
     if t_from is not None:
         if not isinstance(t_from, dict) or set(t_from) != {"root", "tip"}:
-            raise _err("must be a mapping {\"root\": NAME, \"tip\": NAME} of the wing that "
-                       f"times the beat, got {t_from!r}", "t_hat_from", src)  # fmt: skip
+            raise _err(
+                'must be a mapping {"root": NAME, "tip": NAME} of the wing that '
+                f"times the beat, got {t_from!r}",
+                "t_hat_from",
+                src,
+            )
         t_from = {"root": _name(t_from, "root", src), "tip": _name(t_from, "tip", src)}
         if t_from["root"] == t_from["tip"]:
             raise _err("root and tip must be different points", "t_hat_from", src)
     return WingDefinition(
-        name=name, side=side, root=root, tip=tip, leading_edge=le, trailing_edge=te,
-        veins=tuple(veins), surface=surface, chordlines=chord,
-        vertical=_vector(d, "vertical", src), body=body,
-        sagittal_normal=_vector(d, "sagittal_normal", src), stations=st, source=src,
-        body_frame=body_frame, incidence=incidence, t_hat_from=t_from, surface_model=model,
-    )  # fmt: skip
+        name=name,
+        side=side,
+        root=root,
+        tip=tip,
+        leading_edge=le,
+        trailing_edge=te,
+        veins=tuple(veins),
+        surface=surface,
+        chordlines=chord,
+        vertical=_vector(d, "vertical", src),
+        body=body,
+        sagittal_normal=_vector(d, "sagittal_normal", src),
+        stations=st,
+        source=src,
+        body_frame=body_frame,
+        incidence=incidence,
+        t_hat_from=t_from,
+        surface_model=model,
+    )
 
 
 def load_wing_definition(path: str | os.PathLike) -> WingDefinition:
@@ -296,12 +367,16 @@ def load_wing_definition(path: str | os.PathLike) -> WingDefinition:
 
     path = shipped_or_path(path, "wings")
     if not path.exists():
-        raise InputError("wing definition file not found (shipped definitions, usable by name: "
-                         f"{', '.join(shipped_names('wings'))})", path=path)
+        raise InputError(
+            "wing definition file not found (shipped definitions, usable by name: "
+            f"{', '.join(shipped_names('wings'))})",
+            path=path,
+        )
     text = read_text(path, "wing definition", max_bytes=64 * 2**20)
     try:
         d = json.loads(text)
     except json.JSONDecodeError as e:
-        raise InputError(f"not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})",
-                         path=path) from None  # fmt: skip
+        raise InputError(
+            f"not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})", path=path
+        ) from None
     return wing_definition_from_dict(d, source=path)

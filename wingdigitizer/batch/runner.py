@@ -50,12 +50,35 @@ __all__ = ["SUMMARY_COLUMNS", "MANIFEST", "BatchOutcome", "run_batch", "recordin
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "wingdigitizer-batch-manifest"
-SUMMARY_COLUMNS = ("name", "project", "status", "error", "frames", "points", "seconds",
-                   "incidence_sd_deg_worst", "twist_sd_deg_worst", "camber_sd_pct_worst",
-                   "frames_measured", "frames_skipped", "wingbeat_hz", "incidence_min_deg",
-                   "incidence_max_deg", "cutoff", "tracked_placed", "tracked_flagged",
-                   "review_queue", "warnings", "steps", "failed_step", "resumed",
-                   "cpu_seconds", "worker_peak_mb", "worker", "output")  # fmt: skip
+SUMMARY_COLUMNS = (
+    "name",
+    "project",
+    "status",
+    "error",
+    "frames",
+    "points",
+    "seconds",
+    "incidence_sd_deg_worst",
+    "twist_sd_deg_worst",
+    "camber_sd_pct_worst",
+    "frames_measured",
+    "frames_skipped",
+    "wingbeat_hz",
+    "incidence_min_deg",
+    "incidence_max_deg",
+    "cutoff",
+    "tracked_placed",
+    "tracked_flagged",
+    "review_queue",
+    "warnings",
+    "steps",
+    "failed_step",
+    "resumed",
+    "cpu_seconds",
+    "worker_peak_mb",
+    "worker",
+    "output",
+)
 #: Exit codes of the batch command.
 EXIT_OK, EXIT_FAILED, EXIT_CANCELLED = 0, 3, 130
 
@@ -104,8 +127,10 @@ def recording_inputs(rec: Recording) -> dict:
         except OSError:
             sha = None
         out[kind] = {"path": str(p), "sha256": sha}
-    out["calibration"] = {"path": f"{rec.project} (stored in the project)",
-                          "sha256": _calibration_sha(rec.project)}  # fmt: skip
+    out["calibration"] = {
+        "path": f"{rec.project} (stored in the project)",
+        "sha256": _calibration_sha(rec.project),
+    }
     return out
 
 
@@ -116,8 +141,9 @@ def _read_manifest(out: Path) -> dict:
     try:
         data = json.loads(p.read_text(encoding="utf-8"))
     except (OSError, ValueError) as e:
-        raise InputError(f"cannot read the batch manifest ({e}); remove it to start afresh",
-                         path=p) from None  # fmt: skip
+        raise InputError(
+            f"cannot read the batch manifest ({e}); remove it to start afresh", path=p
+        ) from None
     if not isinstance(data, dict) or data.get("format") != MANIFEST_FORMAT:
         raise InputError("not a wingdigitizer batch manifest", path=p)
     recs = data.get("recordings", {})
@@ -128,10 +154,14 @@ def _write_manifest(out: Path, entries: dict, spec: BatchSpec) -> None:
     from wingdigitizer import __version__
     from wingdigitizer.io.atomic import write_text_atomic
 
-    data = {"format": MANIFEST_FORMAT, "format_version": 1, "software_version": __version__,
-            "spec": None if spec.path is None else str(Path(spec.path).absolute()),
-            "written": datetime.now(UTC).isoformat(timespec="seconds"),
-            "recordings": entries}  # fmt: skip
+    data = {
+        "format": MANIFEST_FORMAT,
+        "format_version": 1,
+        "software_version": __version__,
+        "spec": None if spec.path is None else str(Path(spec.path).absolute()),
+        "written": datetime.now(UTC).isoformat(timespec="seconds"),
+        "recordings": entries,
+    }
     write_text_atomic(out / MANIFEST, json.dumps(data, indent=1, sort_keys=True) + "\n")
 
 
@@ -156,8 +186,13 @@ def _bokeh_available() -> bool:
     return True
 
 
-def start_client(*, workers: int | None = None, scheduler: str | None = None,
-                 memory_limit: str | int | None = "auto", dashboard: bool = True):  # fmt: skip
+def start_client(
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    memory_limit: str | int | None = "auto",
+    dashboard: bool = True,
+):
     """A ``distributed.Client`` and the `LocalCluster` it runs on (None for ``scheduler``),
     and a one-line description."""
     import dask
@@ -167,8 +202,9 @@ def start_client(*, workers: int | None = None, scheduler: str | None = None,
         try:
             client = Client(scheduler, timeout="30s", set_as_default=False)
         except (OSError, TimeoutError) as e:
-            raise InputError(f"--scheduler {scheduler}: cannot reach the Dask scheduler "
-                             f"({e})") from None
+            raise InputError(
+                f"--scheduler {scheduler}: cannot reach the Dask scheduler ({e})"
+            ) from None
         n = len(client.scheduler_info().get("workers", {}))
         return client, None, f"Dask scheduler {scheduler} ({n} workers now)"
     n = int(workers or os.cpu_count() or 1)
@@ -186,15 +222,23 @@ def start_client(*, workers: int | None = None, scheduler: str | None = None,
         # worker-saturation 1: a worker holds only the task it runs, so that as a step ends
         # the scheduler hands out the next by priority (a recording's next step before the
         # next recording: the spec's order, one recording finished after another).
-        with dask.config.set({"distributed.scheduler.allowed-failures": 0,
-                              "distributed.scheduler.worker-saturation": 1.0,
-                              "distributed.worker.profile.enabled": dash}):  # fmt: skip
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   memory_limit=memory_limit or "auto",
-                                   # a free port (Dask's HTTP server runs either way;
-                                   # its dashboard pages need bokeh)
-                                   dashboard_address=":0",
-                                   silence_logs=logging.ERROR)  # fmt: skip
+        with dask.config.set(
+            {
+                "distributed.scheduler.allowed-failures": 0,
+                "distributed.scheduler.worker-saturation": 1.0,
+                "distributed.worker.profile.enabled": dash,
+            }
+        ):
+            cluster = LocalCluster(
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                memory_limit=memory_limit or "auto",
+                # a free port (Dask's HTTP server runs either way;
+                # its dashboard pages need bokeh)
+                dashboard_address=":0",
+                silence_logs=logging.ERROR,
+            )
     finally:
         if main:
             signal.signal(signal.SIGINT, old)
@@ -205,11 +249,22 @@ def start_client(*, workers: int | None = None, scheduler: str | None = None,
 
 
 # --------------------------------------------------------------------------- rows
-def _row(rec: Recording, status: str, state: dict | None = None, error: str | None = None,
-         resumed: bool = False, out: Path | None = None) -> dict:  # fmt: skip
+def _row(
+    rec: Recording,
+    status: str,
+    state: dict | None = None,
+    error: str | None = None,
+    resumed: bool = False,
+    out: Path | None = None,
+) -> dict:
     row = dict.fromkeys(SUMMARY_COLUMNS, "")
-    row.update(name=rec.name, project=str(rec.project), status=status, steps=" ".join(rec.steps),
-               resumed="yes" if resumed else "no")  # fmt: skip
+    row.update(
+        name=rec.name,
+        project=str(rec.project),
+        status=status,
+        steps=" ".join(rec.steps),
+        resumed="yes" if resumed else "no",
+    )
     if out is not None:
         row["output"] = str(out / rec.name)
     if state is not None:
@@ -256,16 +311,28 @@ def _kinematics_all(out: Path, rows: list[dict]) -> str:
             continue
         pos = {c: i for i, c in enumerate(t[0])}
         for line in t[1:]:
-            w.writerow([name, *(line[pos[c]] if c in pos and pos[c] < len(line) else ""
-                                for c in cols)])  # fmt: skip
+            w.writerow(
+                [name, *(line[pos[c]] if c in pos and pos[c] < len(line) else "" for c in cols)]
+            )
     return buf.getvalue()
 
 
 # --------------------------------------------------------------------------- run
-def run_batch(spec: BatchSpec, out: str | os.PathLike, *, workers: int | None = None,
-              scheduler: str | None = None, memory_limit: str | int | None = "auto",
-              resume: bool = False, only=None, dashboard: bool = True, progress=None,
-              cancel=None, log=None, on_client=None) -> BatchOutcome:  # fmt: skip
+def run_batch(
+    spec: BatchSpec,
+    out: str | os.PathLike,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    memory_limit: str | int | None = "auto",
+    resume: bool = False,
+    only=None,
+    dashboard: bool = True,
+    progress=None,
+    cancel=None,
+    log=None,
+    on_client=None,
+) -> BatchOutcome:
     """Run the recordings of ``spec`` (those named in ``only``; default all) into ``out``.
 
     Parameters
@@ -298,8 +365,9 @@ def run_batch(spec: BatchSpec, out: str | os.PathLike, *, workers: int | None = 
         entry = manifest.get(rec.name)
         if rec not in selected:
             if entry:
-                rows[rec.name] = dict(entry.get("summary") or _row(rec, entry.get("status", "")),
-                                      resumed="yes")  # fmt: skip
+                rows[rec.name] = dict(
+                    entry.get("summary") or _row(rec, entry.get("status", "")), resumed="yes"
+                )
             else:
                 rows[rec.name] = _row(rec, "not run", out=out)
             continue
@@ -320,38 +388,74 @@ def run_batch(spec: BatchSpec, out: str | os.PathLike, *, workers: int | None = 
     cluster_text = ""
     if to_run:
         cancelled, dash, cluster_text = _run_on_dask(
-            to_run, out, spec, manifest, rows, workers=workers, scheduler=scheduler,
-            memory_limit=memory_limit, dashboard=dashboard, progress=progress,
-            cancel=cancel, say=say, on_client=on_client)  # fmt: skip
+            to_run,
+            out,
+            spec,
+            manifest,
+            rows,
+            workers=workers,
+            scheduler=scheduler,
+            memory_limit=memory_limit,
+            dashboard=dashboard,
+            progress=progress,
+            cancel=cancel,
+            say=say,
+            on_client=on_client,
+        )
     ordered = [rows[r.name] for r in spec.recordings]
-    files = {"summary": write_text_atomic(out / "summary.csv",
-                                          _csv_text(ordered, SUMMARY_COLUMNS)),
-             "kinematics_all": write_text_atomic(out / "kinematics_all.csv",
-                                                 _kinematics_all(out, ordered)),
-             "manifest": out / MANIFEST}  # fmt: skip
+    files = {
+        "summary": write_text_atomic(out / "summary.csv", _csv_text(ordered, SUMMARY_COLUMNS)),
+        "kinematics_all": write_text_atomic(
+            out / "kinematics_all.csv", _kinematics_all(out, ordered)
+        ),
+        "manifest": out / MANIFEST,
+    }
     sel = {r.name for r in selected}
     statuses = [rows[n]["status"] for n in sel]
-    code = (EXIT_CANCELLED if cancelled else EXIT_FAILED if any(s != "done" for s in statuses)
-            else EXIT_OK)  # fmt: skip
+    code = (
+        EXIT_CANCELLED
+        if cancelled
+        else EXIT_FAILED
+        if any(s != "done" for s in statuses)
+        else EXIT_OK
+    )
     return BatchOutcome(out, ordered, code, cancelled, dash, cluster_text, files)
 
 
-def _run_on_dask(to_run, out, spec, manifest, rows, *, workers, scheduler, memory_limit,
-                 dashboard, progress, cancel, say, on_client):  # fmt: skip
+def _run_on_dask(
+    to_run,
+    out,
+    spec,
+    manifest,
+    rows,
+    *,
+    workers,
+    scheduler,
+    memory_limit,
+    dashboard,
+    progress,
+    cancel,
+    say,
+    on_client,
+):
     from distributed import as_completed
 
     from wingdigitizer.batch.steps import run_step
 
-    client, cluster, cluster_text = start_client(workers=workers, scheduler=scheduler,
-                                                 memory_limit=memory_limit,
-                                                 dashboard=dashboard)  # fmt: skip
+    client, cluster, cluster_text = start_client(
+        workers=workers, scheduler=scheduler, memory_limit=memory_limit, dashboard=dashboard
+    )
     say(cluster_text)
     services = client.scheduler_info().get("services", {})
     has_pages = scheduler or (dashboard and _bokeh_available())
     dash = client.dashboard_link if "dashboard" in services and has_pages else None
-    say(f"Dask dashboard: {dash}" if dash else "Dask dashboard: none (the scheduler has none)"
-        if scheduler else
-        "Dask dashboard: none (install bokeh >= 3.1 to watch the workers in a browser)")
+    say(
+        f"Dask dashboard: {dash}"
+        if dash
+        else "Dask dashboard: none (the scheduler has none)"
+        if scheduler
+        else "Dask dashboard: none (install bokeh >= 3.1 to watch the workers in a browser)"
+    )
     if on_client is not None:
         on_client(client)
     tag = uuid.uuid4().hex[:8]
@@ -366,8 +470,15 @@ def _run_on_dask(to_run, out, spec, manifest, rows, *, workers, scheduler, memor
             f = None
             for step in task_steps(rec):
                 # the spec's order, a recording's later steps before the next recording
-                f = client.submit(run_step, step, rec, prev, key=f"{rec.name}-{step}-{tag}",
-                                  pure=False, priority=len(to_run) - i)  # fmt: skip
+                f = client.submit(
+                    run_step,
+                    step,
+                    rec,
+                    prev,
+                    key=f"{rec.name}-{step}-{tag}",
+                    pure=False,
+                    priority=len(to_run) - i,
+                )
                 owner[f.key] = (rec, inputs, settings, step)
                 every.append(f)
                 prev = f
@@ -394,8 +505,14 @@ def _run_on_dask(to_run, out, spec, manifest, rows, *, workers, scheduler, memor
                 if f.status == "finished":
                     state = f.result()
                     if state.get("error") is None and f.key not in last:
-                        _report(progress, done_steps, total, len(ended), n_rec,
-                                f"{rec.name}: {step} done")  # fmt: skip
+                        _report(
+                            progress,
+                            done_steps,
+                            total,
+                            len(ended),
+                            n_rec,
+                            f"{rec.name}: {step} done",
+                        )
                         continue
                 elif f.status == "cancelled":
                     continue
@@ -404,19 +521,24 @@ def _run_on_dask(to_run, out, spec, manifest, rows, *, workers, scheduler, memor
                 _finish(rec, inputs, settings, state, error, out, spec, manifest, rows)
                 ended.add(rec.name)
                 # the recording's later steps would only pass its error on
-                rest = [g for g in every if owner[g.key][0].name == rec.name
-                        and g.key in pending]  # fmt: skip
+                rest = [g for g in every if owner[g.key][0].name == rec.name and g.key in pending]
                 if rest:
                     client.cancel(rest)
                     for g in rest:
                         pending.discard(g.key)
                     done_steps += len(rest)
                 r = rows[rec.name]
-                say(f"{'done' if r['status'] == 'done' else 'FAILED'} {rec.name}"
-                    + (f" ({r['seconds']} s)" if r["status"] == "done" else
-                       f" at {r['failed_step'] or step}: {r['error']}"))  # fmt: skip
-                _report(progress, done_steps, total, len(ended), n_rec,
-                        f"{rec.name}: {r['status']}")  # fmt: skip
+                say(
+                    f"{'done' if r['status'] == 'done' else 'FAILED'} {rec.name}"
+                    + (
+                        f" ({r['seconds']} s)"
+                        if r["status"] == "done"
+                        else f" at {r['failed_step'] or step}: {r['error']}"
+                    )
+                )
+                _report(
+                    progress, done_steps, total, len(ended), n_rec, f"{rec.name}: {r['status']}"
+                )
         say(f"{n_rec} recording(s) in {time.perf_counter() - t_start:.1f} s")
         return False, dash, cluster_text
     except KeyboardInterrupt:
@@ -426,8 +548,10 @@ def _run_on_dask(to_run, out, spec, manifest, rows, *, workers, scheduler, memor
         for rec, _, _ in to_run:
             if rec.name not in rows or rows[rec.name].get("status") not in ("done", "failed"):
                 rows[rec.name] = _row(rec, "cancelled", out=out)
-        say("cancelled: finished recordings are kept (and in the manifest); "
-            "`--resume` runs the rest")  # fmt: skip
+        say(
+            "cancelled: finished recordings are kept (and in the manifest); "
+            "`--resume` runs the rest"
+        )
         return True, dash, cluster_text
     finally:
         _close(client, cluster)
@@ -447,8 +571,10 @@ def _dask_error(f, step: str, memory_limit) -> str:
         return f"{step}: {one_line_reason(e)}"
     name = type(exc).__name__
     if name == "KilledWorker":
-        return (f"{step}: the worker running it died (out of memory? each worker may use "
-                f"{memory_limit or 'auto'}; give --memory-limit more or --workers fewer)")
+        return (
+            f"{step}: the worker running it died (out of memory? each worker may use "
+            f"{memory_limit or 'auto'}; give --memory-limit more or --workers fewer)"
+        )
     return f"{step}: {one_line_reason(exc)}"
 
 
@@ -456,11 +582,16 @@ def _finish(rec, inputs, settings, state, error, out, spec, manifest, rows) -> N
     failed = error is not None or state is None or state.get("error") is not None
     row = _row(rec, "failed" if failed else "done", state, error, out=out)
     rows[rec.name] = row
-    manifest[rec.name] = {"name": rec.name, "project": str(rec.project), "inputs": inputs,
-                          "settings": settings, "status": row["status"],
-                          "error": row["error"] or None,
-                          "finished": datetime.now(UTC).isoformat(timespec="seconds"),
-                          "summary": row}  # fmt: skip
+    manifest[rec.name] = {
+        "name": rec.name,
+        "project": str(rec.project),
+        "inputs": inputs,
+        "settings": settings,
+        "status": row["status"],
+        "error": row["error"] or None,
+        "finished": datetime.now(UTC).isoformat(timespec="seconds"),
+        "summary": row,
+    }
     _write_manifest(out, manifest, spec)
 
 

@@ -29,18 +29,38 @@ from pathlib import Path
 
 from wingdigitizer.errors import InputError
 
-__all__ = ["STEPS", "SpecError", "Recording", "BatchSpec", "load_spec", "parse_spec",
-           "file_sha256"]  # fmt: skip
+__all__ = ["STEPS", "SpecError", "Recording", "BatchSpec", "load_spec", "parse_spec", "file_sha256"]
 
 #: The steps a recording can run, in the order they run (whatever order the spec lists).
 STEPS = ("track", "analyze", "monte-carlo", "meshes", "export-points")
 
 #: Keys of [defaults] and of each [[recording]] (``project`` and ``name``: recordings only).
-SETTING_KEYS = ("wing", "template", "steps", "monte_carlo", "seed", "track", "analyze",
-                "mesh_format", "origin")  # fmt: skip
+SETTING_KEYS = (
+    "wing",
+    "template",
+    "steps",
+    "monte_carlo",
+    "seed",
+    "track",
+    "analyze",
+    "mesh_format",
+    "origin",
+)
 RECORDING_KEYS = ("project", "name", *SETTING_KEYS)
-TRACK_KEYS = ("reference", "guide", "predictive", "frames", "points", "backward",
-              "max_failures", "search", "template", "method", "rpe", "overwrite")  # fmt: skip
+TRACK_KEYS = (
+    "reference",
+    "guide",
+    "predictive",
+    "frames",
+    "points",
+    "backward",
+    "max_failures",
+    "search",
+    "template",
+    "method",
+    "rpe",
+    "overwrite",
+)
 ANALYZE_KEYS = ("cutoff", "cutoff_mode", "max_gap", "analytic")
 #: track keys of one mode, dropped from [defaults] when a recording picks the other mode.
 _REFERENCE_ONLY = ("reference", "guide")
@@ -54,8 +74,9 @@ class SpecError(InputError):
 
     def __init__(self, problems: list[str]) -> None:
         self.problems = list(problems)
-        super().__init__(f"{len(self.problems)} problem(s) in the batch spec: "
-                         + "; ".join(self.problems))  # fmt: skip
+        super().__init__(
+            f"{len(self.problems)} problem(s) in the batch spec: " + "; ".join(self.problems)
+        )
 
 
 @dataclass(frozen=True)
@@ -81,12 +102,17 @@ class Recording:
 
     def settings(self) -> dict:
         """Everything but the input files' contents that decides the outputs (JSON-ready)."""
-        return {"steps": list(self.steps), "wing": None if self.wing is None else str(self.wing),
-                "template": None if self.template is None else str(self.template),
-                "monte_carlo": self.monte_carlo if "monte-carlo" in self.steps else 0,
-                "seed": self.seed, "track": self.track if "track" in self.steps else {},
-                "analyze": self.analyze, "mesh_format": self.mesh_format,
-                "origin": self.origin}  # fmt: skip
+        return {
+            "steps": list(self.steps),
+            "wing": None if self.wing is None else str(self.wing),
+            "template": None if self.template is None else str(self.template),
+            "monte_carlo": self.monte_carlo if "monte-carlo" in self.steps else 0,
+            "seed": self.seed,
+            "track": self.track if "track" in self.steps else {},
+            "analyze": self.analyze,
+            "mesh_format": self.mesh_format,
+            "origin": self.origin,
+        }
 
     def input_files(self) -> dict[str, Path]:
         """The input files whose contents the manifest hashes."""
@@ -110,8 +136,10 @@ class BatchSpec:
         names = {r.name for r in self.recordings}
         unknown = [n for n in only if n not in names]
         if unknown:
-            raise InputError(f"--only: no recording named {', '.join(unknown)} in the spec "
-                             f"(it has {', '.join(sorted(names))})")  # fmt: skip
+            raise InputError(
+                f"--only: no recording named {', '.join(unknown)} in the spec "
+                f"(it has {', '.join(sorted(names))})"
+            )
         return tuple(r for r in self.recordings if r.name in set(only))
 
 
@@ -148,8 +176,10 @@ def parse_spec(data: dict, folder: str | os.PathLike, *, path=None) -> BatchSpec
     where = f"{path}: " if path else ""
     for k in data:
         if k not in ("defaults", "recording"):
-            problems.append(f"{where}unknown table or key {k!r} (the spec has [defaults] and "
-                            "[[recording]] tables)")  # fmt: skip
+            problems.append(
+                f"{where}unknown table or key {k!r} (the spec has [defaults] and "
+                "[[recording]] tables)"
+            )
     defaults = data.get("defaults", {})
     if not isinstance(defaults, dict):
         problems.append(f"{where}[defaults] must be a table")
@@ -157,8 +187,9 @@ def parse_spec(data: dict, folder: str | os.PathLike, *, path=None) -> BatchSpec
     for k in defaults:
         if k not in SETTING_KEYS:
             hint = " (only in a [[recording]])" if k in ("project", "name") else ""
-            problems.append(f"{where}[defaults]: unknown key {k!r}{hint}; known: "
-                            f"{', '.join(SETTING_KEYS)}")  # fmt: skip
+            problems.append(
+                f"{where}[defaults]: unknown key {k!r}{hint}; known: {', '.join(SETTING_KEYS)}"
+            )
     recs = data.get("recording", [])
     if not isinstance(recs, list) or not recs:
         problems.append(f"{where}no [[recording]] tables: nothing to do")
@@ -174,8 +205,10 @@ def parse_spec(data: dict, folder: str | os.PathLike, *, path=None) -> BatchSpec
         if r is None:
             continue
         if r.name in names:
-            problems.append(f"{label} ({r.name}): the name {r.name!r} is also recording "
-                            f"{names[r.name]}'s; give each a distinct name")  # fmt: skip
+            problems.append(
+                f"{label} ({r.name}): the name {r.name!r} is also recording "
+                f"{names[r.name]}'s; give each a distinct name"
+            )
         names.setdefault(r.name, i)
         out.append(r)
     if problems:
@@ -195,27 +228,32 @@ def _merged_track(defaults: dict, own: dict) -> dict:
     return base
 
 
-def _recording(rec: dict, defaults: dict, folder: Path, label: str,
-               problems: list[str]) -> Recording | None:  # fmt: skip
+def _recording(
+    rec: dict, defaults: dict, folder: Path, label: str, problems: list[str]
+) -> Recording | None:
     n0 = len(problems)
     for k in rec:
         if k not in RECORDING_KEYS:
             problems.append(f"{label}: unknown key {k!r}; known: {', '.join(RECORDING_KEYS)}")
     proj = rec.get("project")
     if not isinstance(proj, str) or not proj.strip():
-        problems.append(f"{label}: needs project = \"PATH.wdproj\" (relative to the spec's "
-                        "folder)")  # fmt: skip
+        problems.append(f'{label}: needs project = "PATH.wdproj" (relative to the spec\'s folder)')
         return None
     project = Path(os.path.normpath(folder / proj))
     name = rec.get("name", project.stem)
     if not isinstance(name, str) or not _NAME_OK.match(name):
-        problems.append(f"{label}: name {name!r} must be letters, digits, '.', '_', '+' or '-' "
-                        "(it names the output folder)")  # fmt: skip
+        problems.append(
+            f"{label}: name {name!r} must be letters, digits, '.', '_', '+' or '-' "
+            "(it names the output folder)"
+        )
         name = project.stem
     label = f"{label} ({name})"
     if not project.is_file():
-        problems.append(f"{label}: project not found: {project}" if not project.exists() else
-                        f"{label}: project is not a file: {project}")  # fmt: skip
+        problems.append(
+            f"{label}: project not found: {project}"
+            if not project.exists()
+            else f"{label}: project is not a file: {project}"
+        )
 
     def get(key, default=None):
         return rec.get(key, defaults.get(key, default))
@@ -228,8 +266,9 @@ def _recording(rec: dict, defaults: dict, folder: Path, label: str,
         steps = []
     bad = [s for s in steps if s not in STEPS]
     if bad:
-        problems.append(f"{label}: unknown step(s) {', '.join(map(repr, bad))}; steps are "
-                        f"{', '.join(STEPS)}")  # fmt: skip
+        problems.append(
+            f"{label}: unknown step(s) {', '.join(map(repr, bad))}; steps are {', '.join(STEPS)}"
+        )
     steps = tuple(s for s in STEPS if s in steps)
     analyses = "analyze" in steps or "monte-carlo" in steps
     if "monte-carlo" in steps and "analyze" not in steps:
@@ -239,8 +278,9 @@ def _recording(rec: dict, defaults: dict, folder: Path, label: str,
 
     mc = get("monte_carlo", 20 if "monte-carlo" in steps else 0)
     if isinstance(mc, bool) or not isinstance(mc, int) or mc < 0 or mc == 1:
-        problems.append(f"{label}: monte_carlo must be a whole number of draws >= 2 (or 0), "
-                        f"got {mc!r}")  # fmt: skip
+        problems.append(
+            f"{label}: monte_carlo must be a whole number of draws >= 2 (or 0), got {mc!r}"
+        )
         mc = 0
     if "monte-carlo" in steps and mc == 0:
         problems.append(f"{label}: the monte-carlo step needs monte_carlo = N draws (N >= 2)")
@@ -253,7 +293,7 @@ def _recording(rec: dict, defaults: dict, folder: Path, label: str,
     w = get("wing")
     if analyses:
         if w is None:
-            problems.append(f"{label}: analyze needs wing = \"NAME or PATH\" (as analyze --wing)")
+            problems.append(f'{label}: analyze needs wing = "NAME or PATH" (as analyze --wing)')
         else:
             wing = _resolve_file(w, folder, "wings", f"{label}: wing", problems)
     elif w is not None:
@@ -263,15 +303,18 @@ def _recording(rec: dict, defaults: dict, folder: Path, label: str,
         template = _resolve_file(t, folder, "templates", f"{label}: template", problems)
 
     n_frames = _n_frames(project) if project.is_file() else None
-    track = _merged_track(_table(defaults.get("track", {}), f"{label}: [defaults] track",
-                                 problems), _table(rec.get("track", {}), f"{label}: track",
-                                                   problems))  # fmt: skip
+    track = _merged_track(
+        _table(defaults.get("track", {}), f"{label}: [defaults] track", problems),
+        _table(rec.get("track", {}), f"{label}: track", problems),
+    )
     if "track" in steps:
         _check_track(track, f"{label}: track", n_frames, problems)
     elif rec.get("track"):
-        problems.append(f"{label}: a track table but no track step (add \"track\" to steps)")
-    analyze = {**_table(defaults.get("analyze", {}), f"{label}: [defaults] analyze", problems),
-               **_table(rec.get("analyze", {}), f"{label}: analyze", problems)}  # fmt: skip
+        problems.append(f'{label}: a track table but no track step (add "track" to steps)')
+    analyze = {
+        **_table(defaults.get("analyze", {}), f"{label}: [defaults] analyze", problems),
+        **_table(rec.get("analyze", {}), f"{label}: analyze", problems),
+    }
     _check_analyze(analyze, f"{label}: analyze", problems)
     mesh_format = get("mesh_format", "vtk")
     if mesh_format not in ("vtk", "ply", "obj"):
@@ -281,14 +324,14 @@ def _recording(rec: dict, defaults: dict, folder: Path, label: str,
         problems.append(f"{label}: origin must be upper-left or lower-left, got {origin!r}")
     if len(problems) > n0:
         return Recording(name, project, steps)  # for the name check only; never run
-    return Recording(name, project, steps, wing, template, mc, seed, track, analyze,
-                     mesh_format, origin)  # fmt: skip
+    return Recording(
+        name, project, steps, wing, template, mc, seed, track, analyze, mesh_format, origin
+    )
 
 
 def _table(value, label: str, problems: list[str]) -> dict:
     if not isinstance(value, dict):
-        problems.append(f"{label} must be a table, e.g. {{ reference = \"100:150\", "
-                        "guide = \"tip\" }")  # fmt: skip
+        problems.append(f'{label} must be a table, e.g. {{ reference = "100:150", guide = "tip" }}')
         return {}
     return dict(value)
 
@@ -305,8 +348,10 @@ def _resolve_file(value, folder: Path, shipped: str, label: str, problems: list[
     s = shipped_or_path(value, shipped)
     if s.is_file():
         return s.absolute()
-    problems.append(f"{label} not found: {p} (shipped, usable by name: "
-                    f"{', '.join(shipped_names(shipped)) or 'none'})")  # fmt: skip
+    problems.append(
+        f"{label} not found: {p} (shipped, usable by name: "
+        f"{', '.join(shipped_names(shipped)) or 'none'})"
+    )
     return None
 
 
@@ -324,11 +369,11 @@ def _n_frames(project: Path) -> int | None:
 
 def _range(text, n_frames: int | None, label: str, problems: list[str]) -> None:
     if not isinstance(text, str):
-        problems.append(f"{label} must be text \"A:B\" (frames A to B-1), got {text!r}")
+        problems.append(f'{label} must be text "A:B" (frames A to B-1), got {text!r}')
         return
     m = _RANGE.match(text)
     if not m:
-        problems.append(f"{label} {text!r}: use \"A:B\" (frames A to B-1, 0-based)")
+        problems.append(f'{label} {text!r}: use "A:B" (frames A to B-1, 0-based)')
         return
     if n_frames is None:
         return
@@ -348,23 +393,31 @@ def _check_track(t: dict, label: str, n_frames: int | None, problems: list[str])
     if not isinstance(pred, bool):
         problems.append(f"{label}: predictive must be true or false")
     if bool(ref) == bool(pred):
-        problems.append(f"{label}: give reference = \"A:B\" with guide = \"NAME\", or "
-                        "predictive = true")  # fmt: skip
+        problems.append(
+            f'{label}: give reference = "A:B" with guide = "NAME", or predictive = true'
+        )
     if ref is not None:
         _range(ref, n_frames, f"{label}: reference", problems)
         if not isinstance(t.get("guide"), str):
-            problems.append(f"{label}: reference needs guide = \"NAME\" (the point digitized "
-                            "in every frame, e.g. the wing tip)")  # fmt: skip
+            problems.append(
+                f'{label}: reference needs guide = "NAME" (the point digitized '
+                "in every frame, e.g. the wing tip)"
+            )
     elif "guide" in t:
         problems.append(f"{label}: guide is for reference tracking")
     if "frames" in t:
         _range(t["frames"], n_frames, f"{label}: frames", problems)
     pts = t.get("points")
-    if pts is not None and not (isinstance(pts, str) or (
-            isinstance(pts, list) and all(isinstance(p, str) for p in pts))):  # fmt: skip
+    if pts is not None and not (
+        isinstance(pts, str) or (isinstance(pts, list) and all(isinstance(p, str) for p in pts))
+    ):
         problems.append(f"{label}: points must be a list of names or comma-separated text")
-    for k, kind, lo in (("search", (int, float), 1), ("template", int, 3),
-                        ("max_failures", int, 1), ("rpe", (int, float), 0)):  # fmt: skip
+    for k, kind, lo in (
+        ("search", (int, float), 1),
+        ("template", int, 3),
+        ("max_failures", int, 1),
+        ("rpe", (int, float), 0),
+    ):
         if k in t and (isinstance(t[k], bool) or not isinstance(t[k], kind) or not t[k] >= lo):
             problems.append(f"{label}: {k} must be a number >= {lo}, got {t[k]!r}")
     if "template" in t and isinstance(t["template"], int) and t["template"] % 2 == 0:
@@ -382,7 +435,7 @@ def _check_analyze(a: dict, label: str, problems: list[str]) -> None:
             problems.append(f"{label}: unknown key {k!r}; known: {', '.join(ANALYZE_KEYS)}")
     c = a.get("cutoff", "auto")
     if not (c == "auto" or (isinstance(c, int | float) and not isinstance(c, bool) and c > 0)):
-        problems.append(f"{label}: cutoff must be \"auto\" or a frequency in Hz > 0, got {c!r}")
+        problems.append(f'{label}: cutoff must be "auto" or a frequency in Hz > 0, got {c!r}')
     if a.get("cutoff_mode", "wing") not in ("point", "axis", "wing"):
         problems.append(f"{label}: cutoff_mode must be point, axis or wing")
     g = a.get("max_gap", 3)
@@ -411,8 +464,7 @@ def _toml_value(v) -> str:
     raise TypeError(f"cannot write {type(v).__name__} to a spec")
 
 
-def spec_text(projects, *, folder, defaults: dict | None = None,
-              names: dict | None = None) -> str:  # fmt: skip
+def spec_text(projects, *, folder, defaults: dict | None = None, names: dict | None = None) -> str:
     """A spec (TOML text) for ``projects`` (paths), relative to ``folder`` where they are
     below it, with ``defaults`` as its [defaults] table (keys as in `SETTING_KEYS`) and
     optional ``names`` {project path: name}. What File > Batch... writes; `load_spec` reads

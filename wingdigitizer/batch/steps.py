@@ -34,8 +34,11 @@ def one_line_reason(exc: BaseException) -> str:
     """An exception as one line: an `InputError`'s own words, else its type and message."""
     from wingdigitizer.errors import InputError
 
-    text = str(exc) if isinstance(exc, InputError | OSError) else (
-        f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__)  # fmt: skip
+    text = (
+        str(exc)
+        if isinstance(exc, InputError | OSError)
+        else (f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__)
+    )
     if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in text:
         text = f"{exc.filename}: {exc.strerror or exc}"
     text = " ".join(text.split())
@@ -43,9 +46,17 @@ def one_line_reason(exc: BaseException) -> str:
 
 
 def start_state(rec: Recording, out_root: str) -> dict:
-    return {"name": rec.name, "project": str(rec.project), "out": str(Path(out_root) / rec.name),
-            "error": None, "failed_step": None, "done_steps": [], "seconds": 0.0,
-            "analysis_project": str(rec.project), "metrics": {}}  # fmt: skip
+    return {
+        "name": rec.name,
+        "project": str(rec.project),
+        "out": str(Path(out_root) / rec.name),
+        "error": None,
+        "failed_step": None,
+        "done_steps": [],
+        "seconds": 0.0,
+        "analysis_project": str(rec.project),
+        "metrics": {},
+    }
 
 
 def _peak_mb() -> float:
@@ -69,8 +80,9 @@ def run_step(step: str, rec: Recording, state: dict) -> dict:
         state["error"] = one_line_reason(exc)
         state["failed_step"] = step
     state["seconds"] += time.perf_counter() - t0
-    state["metrics"]["cpu_seconds"] = round(state["metrics"].get("cpu_seconds", 0.0)
-                                            + time.process_time() - c0, 2)  # fmt: skip
+    state["metrics"]["cpu_seconds"] = round(
+        state["metrics"].get("cpu_seconds", 0.0) + time.process_time() - c0, 2
+    )
     state["metrics"]["worker_peak_mb"] = round(_peak_mb(), 1)
     state["metrics"]["worker"] = f"{os.uname().nodename}:{os.getpid()}"
     return state
@@ -91,22 +103,37 @@ def _track(rec: Recording, state: dict, out: Path) -> None:
     from wingdigitizer.tracking.run import track_project
 
     t = rec.track
-    opts = TrackOptions(search_px=float(t.get("search", 8.0)),
-                        template_px=int(t.get("template", 11)), method=t.get("method", "ssd"),
-                        rpe_threshold_px=t.get("rpe"), overwrite=bool(t.get("overwrite")),
-                        workers=1)  # one core per Dask worker  # fmt: skip
+    opts = TrackOptions(
+        search_px=float(t.get("search", 8.0)),
+        template_px=int(t.get("template", 11)),
+        method=t.get("method", "ssd"),
+        rpe_threshold_px=t.get("rpe"),
+        overwrite=bool(t.get("overwrite")),
+        workers=1,
+    )  # one core per Dask worker
     points = t.get("points")
     if isinstance(points, list):
         points = ",".join(points)
-    run = track_project(rec.project, output=out / "tracked.wdproj", read_only=True,
-                        reference=t.get("reference"), guide=t.get("guide"),
-                        predictive=bool(t.get("predictive")), points=points,
-                        frames=t.get("frames"), backward=bool(t.get("backward")),
-                        max_failures=int(t.get("max_failures", 3)), options=opts)  # fmt: skip
+    run = track_project(
+        rec.project,
+        output=out / "tracked.wdproj",
+        read_only=True,
+        reference=t.get("reference"),
+        guide=t.get("guide"),
+        predictive=bool(t.get("predictive")),
+        points=points,
+        frames=t.get("frames"),
+        backward=bool(t.get("backward")),
+        max_failures=int(t.get("max_failures", 3)),
+        options=opts,
+    )
     state["analysis_project"] = str(run.saved)
     rep = run.report
-    state["metrics"].update(tracked_placed=int(rep.placed), tracked_flagged=int(rep.flagged),
-                            review_queue=int(run.review_queue))  # fmt: skip
+    state["metrics"].update(
+        tracked_placed=int(rep.placed),
+        tracked_flagged=int(rep.flagged),
+        review_queue=int(run.review_queue),
+    )
     if run.warnings:
         state["metrics"]["warnings"] = state["metrics"].get("warnings", 0) + len(run.warnings)
 
@@ -125,21 +152,34 @@ def _analyze(rec: Recording, state: dict, out: Path) -> None:
         template = load_template(rec.template)
     a = rec.analyze
     mc = rec.monte_carlo if "monte-carlo" in rec.steps else 0
-    done = analyze_to_files(state["analysis_project"], wing, out / "results.h5",
-                            csv_path=out / "kinematics.csv", template=template,
-                            cutoff=a.get("cutoff", "auto"),
-                            cutoff_mode=a.get("cutoff_mode", "wing"),
-                            max_gap=int(a.get("max_gap", 3)), monte_carlo=mc,
-                            analytic_errors=bool(a.get("analytic", True)),
-                            monte_carlo_workers=1)  # fmt: skip
+    done = analyze_to_files(
+        state["analysis_project"],
+        wing,
+        out / "results.h5",
+        csv_path=out / "kinematics.csv",
+        template=template,
+        cutoff=a.get("cutoff", "auto"),
+        cutoff_mode=a.get("cutoff_mode", "wing"),
+        max_gap=int(a.get("max_gap", 3)),
+        monte_carlo=mc,
+        analytic_errors=bool(a.get("analytic", True)),
+        monte_carlo_workers=1,
+    )
     r = done.result
     m = state["metrics"]
-    m.update(frames=int(r.n_frames), points=len(r.point_names),
-             frames_measured=int(r.valid.sum()), frames_skipped=len(r.skipped),
-             cutoff=r.cutoff_summary())  # fmt: skip
+    m.update(
+        frames=int(r.n_frames),
+        points=len(r.point_names),
+        frames_measured=int(r.valid.sum()),
+        frames_skipped=len(r.skipped),
+        cutoff=r.cutoff_summary(),
+    )
     t = r.timing
-    m["wingbeat_hz"] = (round(float(r.fps / t.period_frames), 3)
-                        if np.isfinite(t.period_frames) and t.period_frames > 0 else None)  # fmt: skip
+    m["wingbeat_hz"] = (
+        round(float(r.fps / t.period_frames), 3)
+        if np.isfinite(t.period_frames) and t.period_frames > 0
+        else None
+    )
     ok = r.valid
     if ok.any():
         inc = r.incidence[ok]
@@ -147,10 +187,12 @@ def _analyze(rec: Recording, state: dict, out: Path) -> None:
         m["incidence_max_deg"] = round(float(np.nanmax(inc)), 3)
     if r.errors is not None:
         ws = r.errors.worst_sd()
-        m.update(incidence_sd_deg_worst=round(float(ws["incidence_sd"]), 4),
-                 twist_sd_deg_worst=round(float(ws["twist_sd"]), 4),
-                 camber_sd_pct_worst=round(float(ws["camber_sd"]), 4),
-                 monte_carlo_draws=int(r.errors.n_draws))  # fmt: skip
+        m.update(
+            incidence_sd_deg_worst=round(float(ws["incidence_sd"]), 4),
+            twist_sd_deg_worst=round(float(ws["twist_sd"]), 4),
+            camber_sd_pct_worst=round(float(ws["camber_sd"]), 4),
+            monte_carlo_draws=int(r.errors.n_draws),
+        )
     m["warnings"] = m.get("warnings", 0) + len(r.warnings)
 
 

@@ -35,8 +35,13 @@ def _openblas_handles() -> list[_Handle]:
         maps = Path("/proc/self/maps").read_text()
     except OSError:
         maps = ""
-    paths = sorted({ln.split()[-1] for ln in maps.splitlines()
-                    if "openblas" in ln.lower() and ".so" in ln and "/" in ln})  # fmt: skip
+    paths = sorted(
+        {
+            ln.split()[-1]
+            for ln in maps.splitlines()
+            if "openblas" in ln.lower() and ".so" in ln and "/" in ln
+        }
+    )
     for p in paths:
         try:
             lib = ctypes.CDLL(p)

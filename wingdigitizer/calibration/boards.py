@@ -55,8 +55,9 @@ class Chessboard:
 
     def __post_init__(self) -> None:
         if self.rows < 2 or self.cols < 2:
-            raise InputError(f"a chessboard needs at least 2 x 2 inner corners, got "
-                             f"{self.rows}x{self.cols}")  # fmt: skip
+            raise InputError(
+                f"a chessboard needs at least 2 x 2 inner corners, got {self.rows}x{self.cols}"
+            )
         if not self.square > 0:
             raise InputError(f"the chessboard's square size must be > 0 mm, got {self.square}")
 
@@ -72,8 +73,11 @@ class Chessboard:
         return grid_points(self.rows, self.cols, self.square)[0]
 
     def describe(self) -> dict:
-        return {"kind": "chessboard", "inner_corners": [self.rows, self.cols],
-                "square_mm": self.square}  # fmt: skip
+        return {
+            "kind": "chessboard",
+            "inner_corners": [self.rows, self.cols],
+            "square_mm": self.square,
+        }
 
     def detect(self, img: np.ndarray) -> tuple[np.ndarray | None, str]:
         """Corner pixels (n_points, 2) in row-major order, or None and why not."""
@@ -83,8 +87,9 @@ class Chessboard:
         flags = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE
         ok, corners = cv2.findChessboardCornersSB(img8, (self.cols, self.rows), flags=flags)
         if not ok or corners is None or len(corners) != self.n_points:
-            return None, (f"no {self.rows}x{self.cols} chessboard found (all inner corners must "
-                          "be in view)")  # fmt: skip
+            return None, (
+                f"no {self.rows}x{self.cols} chessboard found (all inner corners must be in view)"
+            )
         return corners.reshape(-1, 2).astype(float), ""
 
 
@@ -116,15 +121,21 @@ class ChArUcoBoard:
         import cv2
 
         if self.squares_y < 3 or self.squares_x < 3:
-            raise InputError(f"a ChArUco board needs at least 3 x 3 squares, got "
-                             f"{self.squares_y}x{self.squares_x}")  # fmt: skip
+            raise InputError(
+                f"a ChArUco board needs at least 3 x 3 squares, got "
+                f"{self.squares_y}x{self.squares_x}"
+            )
         if not (self.square > 0 and 0 < self.marker < self.square):
-            raise InputError(f"ChArUco sizes must satisfy 0 < marker < square, got marker "
-                             f"{self.marker} mm, square {self.square} mm")  # fmt: skip
+            raise InputError(
+                f"ChArUco sizes must satisfy 0 < marker < square, got marker "
+                f"{self.marker} mm, square {self.square} mm"
+            )
         if not self.dictionary.startswith("DICT_") or not hasattr(cv2.aruco, self.dictionary):
             known = [n for n in dir(cv2.aruco) if n.startswith("DICT_")]
-            raise InputError(f"unknown ArUco dictionary {self.dictionary!r}; choose one of "
-                             f"{', '.join(known[:8])}, ...")  # fmt: skip
+            raise InputError(
+                f"unknown ArUco dictionary {self.dictionary!r}; choose one of "
+                f"{', '.join(known[:8])}, ..."
+            )
 
     @property
     def grid_shape(self) -> tuple[int, int]:
@@ -138,16 +149,22 @@ class ChArUcoBoard:
         return grid_points(*self.grid_shape, self.square)[0]
 
     def describe(self) -> dict:
-        return {"kind": "charuco", "squares": [self.squares_y, self.squares_x],
-                "square_mm": self.square, "marker_mm": self.marker,
-                "dictionary": self.dictionary, "legacy": self.legacy}  # fmt: skip
+        return {
+            "kind": "charuco",
+            "squares": [self.squares_y, self.squares_x],
+            "square_mm": self.square,
+            "marker_mm": self.marker,
+            "dictionary": self.dictionary,
+            "legacy": self.legacy,
+        }
 
     def opencv_board(self):
         import cv2
 
         d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
-        board = cv2.aruco.CharucoBoard((self.squares_x, self.squares_y), float(self.square),
-                                       float(self.marker), d)  # fmt: skip
+        board = cv2.aruco.CharucoBoard(
+            (self.squares_x, self.squares_y), float(self.square), float(self.marker), d
+        )
         if self.legacy:
             board.setLegacyPattern(True)
         return board
@@ -165,9 +182,11 @@ class ChArUcoBoard:
         n = 0 if ids is None else len(ids)
         if n < MIN_CHARUCO_CORNERS:
             m = 0 if marker_ids is None else len(marker_ids)
-            return None, (f"{n} ChArUco corners found from {m} markers (need "
-                          f"{MIN_CHARUCO_CORNERS}); check --dictionary, the board size and "
-                          "--legacy-charuco")  # fmt: skip
+            return None, (
+                f"{n} ChArUco corners found from {m} markers (need "
+                f"{MIN_CHARUCO_CORNERS}); check --dictionary, the board size and "
+                "--legacy-charuco"
+            )
         uv = np.full((self.n_points, 2), np.nan)
         ids = ids.reshape(-1)
         if ids.max() >= self.n_points:
@@ -237,19 +256,24 @@ def detect_board_images(
                     )
                 if found is None:
                     skipped.append((k, i, reason))
-                    report_progress(progress, done / len(jobs), f"{cams[k]} {f.name}: skipped: "
-                                    f"{reason}")  # fmt: skip
+                    report_progress(
+                        progress, done / len(jobs), f"{cams[k]} {f.name}: skipped: {reason}"
+                    )
                     continue
                 uv[k, i] = found
                 n = int(np.isfinite(found[:, 0]).sum())
-                report_progress(progress, done / len(jobs),
-                                f"{cams[k]} {f.name}: {n} of {board.n_points} corners")
+                report_progress(
+                    progress,
+                    done / len(jobs),
+                    f"{cams[k]} {f.name}: {n} of {board.n_points} corners",
+                )
         except BaseException:
             for fut in futures:
                 fut.cancel()
             raise
-    obs = TargetObservations(cams, sizes, names, board.points_mm(), uv,
-                             grid_shape=board.grid_shape, sources=sources)  # fmt: skip
+    obs = TargetObservations(
+        cams, sizes, names, board.points_mm(), uv, grid_shape=board.grid_shape, sources=sources
+    )
     return obs, skipped
 
 
@@ -282,12 +306,21 @@ def calibrate_boards(
     from wingdigitizer.calibration.pipeline import _sub, calibrate_observations
 
     report_progress(progress, 0.0, f"finding the {board.describe()['kind']} in the images")
-    obs, skipped = detect_board_images(camera_dirs, board, progress=_sub(progress, 0.0, 0.5),
-                                       cancel=cancel)  # fmt: skip
-    desc = {"kind": f"{board.describe()['kind']} images",
-            "folders": [str(d) for d in camera_dirs], "board": board.describe()}  # fmt: skip
+    obs, skipped = detect_board_images(
+        camera_dirs, board, progress=_sub(progress, 0.0, 0.5), cancel=cancel
+    )
+    desc = {
+        "kind": f"{board.describe()['kind']} images",
+        "folders": [str(d) for d in camera_dirs],
+        "board": board.describe(),
+    }
     if isinstance(board, ChArUcoBoard):
         kw.setdefault("resolve_symmetry", False)
-    return calibrate_observations(obs, skipped=skipped, input_description=desc,
-                                  progress=_sub(progress, 0.5, 1.0), cancel=cancel,
-                                  **kw)  # fmt: skip
+    return calibrate_observations(
+        obs,
+        skipped=skipped,
+        input_description=desc,
+        progress=_sub(progress, 0.5, 1.0),
+        cancel=cancel,
+        **kw,
+    )

@@ -81,7 +81,6 @@ _MU_INITIAL = 1e-4
 _MU_FLOOR = 0.1
 
 
-
 def loss_weights(s: np.ndarray, loss: str, scale: float) -> tuple[np.ndarray, np.ndarray]:
     """The loss rho(s) and its derivative rho'(s) (the IRLS weight) for squared norms s (px^2).
 
@@ -187,10 +186,13 @@ class _Normal:
         """The system in the variables x / S (Marquardt's diagonal scaling: S A S, S g)."""
         nc = len(self.gc)
         Sc, Sp = S[:nc], S[nc:].reshape(-1, 6)
-        return _Normal(self.U * Sc[:, None] * Sc[None, :],
-                       self.W * Sc[:, None] * S[None, nc:],
-                       self.V * Sp[:, :, None] * Sp[:, None, :],
-                       self.gc * Sc, self.gp * Sp)  # fmt: skip
+        return _Normal(
+            self.U * Sc[:, None] * Sc[None, :],
+            self.W * Sc[:, None] * S[None, nc:],
+            self.V * Sp[:, :, None] * Sp[:, None, :],
+            self.gc * Sc,
+            self.gp * Sp,
+        )
 
     def factor(self, mu: float):
         """Factors of A + mu I for `solve` (raises LinAlgError if not positive definite)."""
@@ -314,17 +316,23 @@ class BundleProblem:
         self.n_cameras, self.n_instants, self.n_points = nc, ni, npts
         self.n_cam_params = np.array([c.n_params for c in self.cameras], int)
         self.cam_offsets = np.concatenate([[0], np.cumsum(self.n_cam_params)])
-        rows = list(camera_free) if isinstance(camera_free, np.ndarray) and camera_free.ndim == 2 \
-            else camera_free  # fmt: skip
+        rows = (
+            list(camera_free)
+            if isinstance(camera_free, np.ndarray) and camera_free.ndim == 2
+            else camera_free
+        )
         if len(rows) != nc:
-            raise InputError(f"bundle adjustment: camera_free has {len(rows)} rows for "
-                             f"{nc} cameras")  # fmt: skip
+            raise InputError(
+                f"bundle adjustment: camera_free has {len(rows)} rows for {nc} cameras"
+            )
         free_rows = [np.asarray(f, dtype=bool).reshape(-1) for f in rows]
         for c, f in zip(self.cameras, free_rows, strict=True):
             if f.size != c.n_params:
-                raise InputError(f"bundle adjustment: camera {c.name!r} has {c.n_params} "
-                                 f"parameters ({', '.join(c.param_names)}); camera_free gives "
-                                 f"{f.size}")  # fmt: skip
+                raise InputError(
+                    f"bundle adjustment: camera {c.name!r} has {c.n_params} "
+                    f"parameters ({', '.join(c.param_names)}); camera_free gives "
+                    f"{f.size}"
+                )
         pose_free = np.ones(ni, bool) if pose_free is None else np.asarray(pose_free, bool)
         pose_free = pose_free & self.valid.any(axis=(0, 2))  # an unseen instant has no pose
         self.camera_free = free_rows
@@ -333,9 +341,7 @@ class BundleProblem:
         self.free_index = np.flatnonzero(self.free)
         self.free_cam_index = np.flatnonzero(np.concatenate(free_rows))
         self.free_instants = np.flatnonzero(pose_free)
-        names = instant_names if instant_names is not None else [
-            f"inst{i + 1}" for i in range(ni)
-        ]  # fmt: skip
+        names = instant_names if instant_names is not None else [f"inst{i + 1}" for i in range(ni)]
         self.instant_names = tuple(str(n) for n in names)
         self.full_names = tuple(
             [f"{c.name}.{p}" for c in self.cameras for p in c.param_names]
@@ -358,16 +364,18 @@ class BundleProblem:
         """Full parameter vector (sum n_params + 6 n_instants,) of cameras and poses (n_inst, 6)."""
         for c, t in zip(cameras, self.cameras, strict=True):
             if c.n_params != t.n_params:
-                raise InputError(f"bundle adjustment: camera {c.name!r} has {c.n_params} "
-                                 f"parameters, the problem's {t.n_params}")  # fmt: skip
+                raise InputError(
+                    f"bundle adjustment: camera {c.name!r} has {c.n_params} "
+                    f"parameters, the problem's {t.n_params}"
+                )
         cp = [c.params for c in cameras]
         return np.concatenate(cp + [np.asarray(poses, float).reshape(-1)])
 
     def unpack(self, x: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
         """Camera parameter vectors (one per camera) and poses (n_instants, 6) of a full vector."""
         o = self.cam_offsets
-        cp = [x[o[k]:o[k + 1]] for k in range(self.n_cameras)]
-        return cp, x[o[-1]:].reshape(self.n_instants, 6)
+        cp = [x[o[k] : o[k + 1]] for k in range(self.n_cameras)]
+        return cp, x[o[-1] :].reshape(self.n_instants, 6)
 
     def cameras_at(self, x: np.ndarray) -> tuple[Camera, ...]:
         cp, _ = self.unpack(x)
@@ -423,8 +431,14 @@ class BundleProblem:
             out_Jp.append(np.concatenate([Jrot, dX], axis=-1))
         return out_r, out_dP, out_Jp
 
-    def evaluate(self, x: np.ndarray, *, loss: str = "linear", loss_scale: float = 1.0,
-                 normal_equations: bool = True) -> _Evaluation | None:  # fmt: skip
+    def evaluate(
+        self,
+        x: np.ndarray,
+        *,
+        loss: str = "linear",
+        loss_scale: float = 1.0,
+        normal_equations: bool = True,
+    ) -> _Evaluation | None:
         """Cost and (optionally) the normal equations at full vector ``x``; None if invalid."""
         if not normal_equations:
             res = self._residuals(x)
@@ -432,8 +446,9 @@ class BundleProblem:
                 return None
             s = np.einsum("...i,...i->...", res, res)
             rho, w = loss_weights(s, loss, loss_scale)
-            return _Evaluation(x, res, 0.5 * float(rho[self.valid].sum()),
-                               float((w * s)[self.valid].sum()), None)  # fmt: skip
+            return _Evaluation(
+                x, res, 0.5 * float(rho[self.valid].sum()), float((w * s)[self.valid].sum()), None
+            )
         blocks = self._blocks(x)
         if blocks is None:
             return None
@@ -470,8 +485,13 @@ class BundleProblem:
             gp += (JpT @ rr[..., None])[..., 0]
         fc = self.free_cam_index
         fi = self.free_instants
-        normal = _Normal(Ucc[np.ix_(fc, fc)], Wcp[fc][:, fi].reshape(len(fc), 6 * len(fi)),
-                         App[fi], gc[fc], gp[fi])  # fmt: skip
+        normal = _Normal(
+            Ucc[np.ix_(fc, fc)],
+            Wcp[fc][:, fi].reshape(len(fc), 6 * len(fi)),
+            App[fi],
+            gc[fc],
+            gp[fi],
+        )
         return _Evaluation(x, res, cost, wss, normal)
 
     def _residuals(self, x: np.ndarray) -> np.ndarray | None:
@@ -507,15 +527,25 @@ class BundleProblem:
             raise InputError("bundle adjustment: cannot evaluate the Jacobian here")
         _, dPs, Jps = blocks
         o = self.cam_offsets
-        full = np.concatenate([
-            np.concatenate([
-                np.concatenate([np.zeros(dPs[k].shape[:3] + (int(o[k]),)), dPs[k],
-                                np.zeros(dPs[k].shape[:3] + (int(o[-1] - o[k + 1]),))],
-                               -1),
-                self._pose_columns(Jps[k]),
-            ], -1)[self.valid[k]]
-            for k in range(self.n_cameras)
-        ])  # fmt: skip
+        full = np.concatenate(
+            [
+                np.concatenate(
+                    [
+                        np.concatenate(
+                            [
+                                np.zeros(dPs[k].shape[:3] + (int(o[k]),)),
+                                dPs[k],
+                                np.zeros(dPs[k].shape[:3] + (int(o[-1] - o[k + 1]),)),
+                            ],
+                            -1,
+                        ),
+                        self._pose_columns(Jps[k]),
+                    ],
+                    -1,
+                )[self.valid[k]]
+                for k in range(self.n_cameras)
+            ]
+        )
         return full.reshape(-1, full.shape[-1])[:, self.free_index]
 
     def _pose_columns(self, Jp: np.ndarray) -> np.ndarray:
@@ -531,8 +561,9 @@ class BundleProblem:
         cp, poses = self.unpack(x)
         Rg, _ = _rotations(poses[:, :3])
         X = np.einsum("iab,pb->ipa", Rg, self.points) + poses[:, None, 3:]
-        return np.stack([c.with_params(p).project(X) for c, p in zip(self.cameras, cp,
-                                                                     strict=True)])  # fmt: skip
+        return np.stack(
+            [c.with_params(p).project(X) for c, p in zip(self.cameras, cp, strict=True)]
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -696,13 +727,23 @@ def bundle_adjust(
     wingdigitizer.errors.Cancelled
     """
     with single_threaded_blas():
-        return _bundle_adjust(problem, cameras, poses, loss=loss, loss_scale=loss_scale,
-                              max_iterations=max_iterations, xtol=xtol, gtol=gtol,
-                              progress=progress, cancel=cancel)  # fmt: skip
+        return _bundle_adjust(
+            problem,
+            cameras,
+            poses,
+            loss=loss,
+            loss_scale=loss_scale,
+            max_iterations=max_iterations,
+            xtol=xtol,
+            gtol=gtol,
+            progress=progress,
+            cancel=cancel,
+        )
 
 
-def _bundle_adjust(problem, cameras, poses, *, loss, loss_scale, max_iterations, xtol, gtol,
-                   progress, cancel) -> BundleResult:  # fmt: skip
+def _bundle_adjust(
+    problem, cameras, poses, *, loss, loss_scale, max_iterations, xtol, gtol, progress, cancel
+) -> BundleResult:
     if loss not in LOSSES:
         raise InputError(f"unknown loss {loss!r}; choose one of {', '.join(LOSSES)}")
     if problem.n_free == 0:
@@ -798,8 +839,11 @@ def _bundle_adjust(problem, cameras, poses, *, loss, loss_scale, max_iterations,
             reason = "no step decreases the cost (numerical precision reached)"
             break
         history.append(rms(ev))
-        report_progress(progress, it / max_iterations,
-                        f"bundle adjustment iteration {it}: RMS RPE {history[-1]:.4f} px")  # fmt: skip
+        report_progress(
+            progress,
+            it / max_iterations,
+            f"bundle adjustment iteration {it}: RMS RPE {history[-1]:.4f} px",
+        )
     step_sigma, std, Ainv, sigma0 = _std_units(ev.normal, ev.wss, n_res, full=True)
     wnorm = np.sqrt(max(ev.wss, 1e-300))
     gcos = float(np.max(np.abs(ev.normal.g / np.sqrt(ev.normal.diag()))) / wnorm)

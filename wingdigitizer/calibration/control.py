@@ -171,8 +171,10 @@ def robust_control_camera(
     planar = _thickness(X) < PLANAR_THICKNESS
     m = 4 if planar else 6
     if n < m:
-        raise InputError(f"camera {name!r}: {n} control points; the "
-                         f"{'homography' if planar else 'DLT'} needs at least {m}")  # fmt: skip
+        raise InputError(
+            f"camera {name!r}: {n} control points; the "
+            f"{'homography' if planar else 'DLT'} needs at least {m}"
+        )
     q = _plane_frame(X)[0] if planar else None
 
     def errors(sample: np.ndarray) -> np.ndarray | None:
@@ -204,9 +206,11 @@ def robust_control_camera(
                 break
     if best is None or best_score[0] < max(m, (n + 1) // 2):
         k = 0 if best is None else best_score[0]
-        raise InputError(f"camera {name!r}: no camera fits more than {k} of its {n} control "
-                         f"points within {thr:.1f} px; check that the table's points and pixels "
-                         "belong together (camera order, point order, units)")  # fmt: skip
+        raise InputError(
+            f"camera {name!r}: no camera fits more than {k} of its {n} control "
+            f"points within {thr:.1f} px; check that the table's points and pixels "
+            "belong together (camera order, point order, units)"
+        )
     # Local optimisation: refit on the consensus set, take the new consensus, twice.
     inl = best
     for _ in range(2):
@@ -218,8 +222,11 @@ def robust_control_camera(
         if new.sum() < inl.sum():
             break
         inl = new
-    cam = control_dlt_camera(X[inl], uv[inl], name, image_size) if not planar else \
-        _planar_camera(X[inl], uv[inl], name, image_size)  # fmt: skip
+    cam = (
+        control_dlt_camera(X[inl], uv[inl], name, image_size)
+        if not planar
+        else _planar_camera(X[inl], uv[inl], name, image_size)
+    )
     e = np.linalg.norm(cam.project(X) - uv, axis=1)
     rms = float(np.sqrt(np.nanmean(e[inl] ** 2)))
     return RobustStart(cam, inl, thr, "homography" if planar else "dlt", rms)
@@ -247,17 +254,27 @@ def check_control_units(X_mm: np.ndarray, units: str, source=None) -> None:
     ext = float(np.max(X_mm.max(0) - X_mm.min(0))) if len(X_mm) else 0.0
     lo, hi = PLAUSIBLE_EXTENT_MM
     if ext < lo:
-        hint = (" The table looks like it is in metres: give --units m."
-                if units == "mm" and ext * 1000 >= lo else "")
-        raise InputError(f"the control points span only {ext:.4g} mm (reading the table in "
-                         f"{units}); that is too small for a calibration object.{hint}",
-                         path=source)  # fmt: skip
+        hint = (
+            " The table looks like it is in metres: give --units m."
+            if units == "mm" and ext * 1000 >= lo
+            else ""
+        )
+        raise InputError(
+            f"the control points span only {ext:.4g} mm (reading the table in "
+            f"{units}); that is too small for a calibration object.{hint}",
+            path=source,
+        )
     if ext > hi:
-        hint = (" The table looks like it is in millimetres: leave out --units m."
-                if units == "m" and ext / 1000 <= hi else "")
-        raise InputError(f"the control points span {ext / 1e6:.4g} km (reading the table in "
-                         f"{units}); that is too large for a calibration object.{hint}",
-                         path=source)  # fmt: skip
+        hint = (
+            " The table looks like it is in millimetres: leave out --units m."
+            if units == "m" and ext / 1000 <= hi
+            else ""
+        )
+        raise InputError(
+            f"the control points span {ext / 1e6:.4g} km (reading the table in "
+            f"{units}); that is too large for a calibration object.{hint}",
+            path=source,
+        )
 
 
 def calibrate_control(
@@ -290,8 +307,11 @@ def calibrate_control(
     obs = read_control_table(table, image_sizes, units=units)
     for k, name in enumerate(obs.camera_names):
         if obs.seen[k, 0].sum() < 6:
-            raise InputError(f"camera {name!r} sees {int(obs.seen[k, 0].sum())} control points; "
-                             "the DLT needs at least 6", path=table)  # fmt: skip
+            raise InputError(
+                f"camera {name!r} sees {int(obs.seen[k, 0].sum())} control points; "
+                "the DLT needs at least 6",
+                path=table,
+            )
     check_control_units(obs.points, units, source=table)
     report_progress(progress, 0.0, f"{obs.n_points} control points, {obs.n_cameras} cameras")
     cams = []
@@ -307,11 +327,22 @@ def calibrate_control(
         cams.append(st.camera)
         idx = np.flatnonzero(m)
         valid[k, 0, idx[~st.inliers]] = False
-        starts.append({"camera": name, "method": st.method, "threshold_px": st.threshold_px,
-                       "n_points": int(m.sum()), "n_outliers": int((~st.inliers).sum()),
-                       "rms_px": st.rms_px})  # fmt: skip
-        report_progress(progress, 0.05, f"{name}: {st.method} start from {int(st.inliers.sum())} "
-                        f"of {int(m.sum())} points ({int((~st.inliers).sum())} set aside)")
+        starts.append(
+            {
+                "camera": name,
+                "method": st.method,
+                "threshold_px": st.threshold_px,
+                "n_points": int(m.sum()),
+                "n_outliers": int((~st.inliers).sum()),
+                "rms_px": st.rms_px,
+            }
+        )
+        report_progress(
+            progress,
+            0.05,
+            f"{name}: {st.method} start from {int(st.inliers.sum())} "
+            f"of {int(m.sum())} points ({int((~st.inliers).sum())} set aside)",
+        )
     if distortion != "auto" and distortion not in DISTORTION_MODELS:
         raise InputError(f"unknown distortion model {distortion!r}; choose {_MODEL_CHOICES}")
     n_obs = seen.sum(-1)[:, 0]
@@ -325,17 +356,31 @@ def calibrate_control(
         n_free = [int(f.sum()) for f in free]
         for k, name in enumerate(obs.camera_names):
             if 2 * n_obs[k] <= n_free[k]:
-                raise InputError(f"camera {name!r}: {n_obs[k]} control points cannot determine "
-                                 f"{n_free[k]} parameters of the {models[k]!r} model",
-                                 path=table)  # fmt: skip
+                raise InputError(
+                    f"camera {name!r}: {n_obs[k]} control points cannot determine "
+                    f"{n_free[k]} parameters of the {models[k]!r} model",
+                    path=table,
+                )
 
         def adjust(free_mask, cams_, a, b):
-            problem = BundleProblem(obs.uv, obs.points, cams_, camera_free=free_mask,
-                                    pose_free=np.zeros(1, bool), valid=valid,
-                                    instant_names=obs.instant_names)  # fmt: skip
-            return bundle_adjust(problem, cams_, poses, loss=loss, loss_scale=loss_scale,
-                                 progress=_sub(progress, lo + (hi - lo) * a, lo + (hi - lo) * b),
-                                 cancel=cancel)  # fmt: skip
+            problem = BundleProblem(
+                obs.uv,
+                obs.points,
+                cams_,
+                camera_free=free_mask,
+                pose_free=np.zeros(1, bool),
+                valid=valid,
+                instant_names=obs.instant_names,
+            )
+            return bundle_adjust(
+                problem,
+                cams_,
+                poses,
+                loss=loss,
+                loss_scale=loss_scale,
+                progress=_sub(progress, lo + (hi - lo) * a, lo + (hi - lo) * b),
+                cancel=cancel,
+            )
 
         res = adjust(_free_mask(cams0, "none", fix_first_pose=False), cams0, 0.0, 0.4)
         if any(m != "none" for m in models) or any(aspects):
@@ -345,13 +390,21 @@ def calibrate_control(
             # Each round judges every observation (the RANSAC outliers too) against the
             # current cameras, so that one set aside wrongly comes back.
             for _ in range(10):
-                problem = BundleProblem(obs.uv, obs.points, res.cameras, camera_free=free,
-                                        pose_free=np.zeros(1, bool), valid=seen)  # fmt: skip
+                problem = BundleProblem(
+                    obs.uv,
+                    obs.points,
+                    res.cameras,
+                    camera_free=free,
+                    pose_free=np.zeros(1, bool),
+                    valid=seen,
+                )
                 with np.errstate(invalid="ignore"):
-                    rpe_all = np.linalg.norm(obs.uv - problem.predicted(
-                        problem.pack(res.cameras, poses)), axis=-1)  # fmt: skip
-                threshold = max(outlier_threshold * float(np.median(rpe_all[valid])) /
-                                _RAYLEIGH_MEDIAN, 1e-6)  # fmt: skip
+                    rpe_all = np.linalg.norm(
+                        obs.uv - problem.predicted(problem.pack(res.cameras, poses)), axis=-1
+                    )
+                threshold = max(
+                    outlier_threshold * float(np.median(rpe_all[valid])) / _RAYLEIGH_MEDIAN, 1e-6
+                )
                 with np.errstate(invalid="ignore"):
                     new_valid = seen & (rpe_all <= threshold)
                 if np.array_equal(new_valid, valid):
@@ -372,8 +425,9 @@ def calibrate_control(
         # observations that belong together (wrong matches near the right ones pass the
         # start's threshold); then every observation is judged again with the chosen models.
         res0, valid0, _ = fit(["none"] * nc_, [False] * nc_, valid, cams, 0.1, 0.4)
-        choices = choose_models_control(obs.points, obs.uv[:, 0], valid0[:, 0], res0.cameras,
-                                        cancel=cancel)  # fmt: skip
+        choices = choose_models_control(
+            obs.points, obs.uv[:, 0], valid0[:, 0], res0.cameras, cancel=cancel
+        )
         models = [c.model for c in choices]
         aspects = [c.aspect or aspect for c in choices]
         selection = [c.to_dict() for c in choices]
@@ -382,18 +436,34 @@ def calibrate_control(
         models, aspects = [distortion] * nc_, [bool(aspect)] * nc_
         res, valid, threshold = fit(models, aspects, valid, cams, 0.1, 0.9)
     rejected = seen & ~valid
-    robust = {"starts": starts, "n_set_aside": int(ransac_out.sum()),
-              "n_taken_back": int((ransac_out & valid).sum())}  # fmt: skip
+    robust = {
+        "starts": starts,
+        "n_set_aside": int(ransac_out.sum()),
+        "n_taken_back": int((ransac_out & valid).sum()),
+    }
     rig = CameraRig(res.cameras)
     label = _model_label(models) if distortion == "auto" else distortion
-    report = build_control_report(obs=obs, result=res, rig=rig, distortion=label,
-                                  rejected=rejected, threshold=threshold, table=str(table),
-                                  units=units, robust_start=robust, aspect=any(aspects),
-                                  per_camera_models=list(zip(obs.camera_names, models, aspects,
-                                                             strict=True)),
-                                  model_selection=selection)  # fmt: skip
+    report = build_control_report(
+        obs=obs,
+        result=res,
+        rig=rig,
+        distortion=label,
+        rejected=rejected,
+        threshold=threshold,
+        table=str(table),
+        units=units,
+        robust_start=robust,
+        aspect=any(aspects),
+        per_camera_models=list(zip(obs.camera_names, models, aspects, strict=True)),
+        model_selection=selection,
+    )
     rig = CameraRig(res.cameras, report=report)
     report_progress(progress, 1.0, "calibration done")
-    return CalibrationResult(rig=rig, report=report, bundle=res,
-                             observations=obs.drop(rejected), validation=None,
-                             world_transform=np.eye(4))  # fmt: skip
+    return CalibrationResult(
+        rig=rig,
+        report=report,
+        bundle=res,
+        observations=obs.drop(rejected),
+        validation=None,
+        world_transform=np.eye(4),
+    )

@@ -154,10 +154,16 @@ class DotDetections:
         keep = np.asarray(keep)
         return replace(
             self,
-            centres=self.centres[keep], areas=self.areas[keep], integrated=self.integrated[keep],
-            contrast=self.contrast[keep], axes=self.axes[keep], angles=self.angles[keep],
-            fill=self.fill[keep], sigma=self.sigma[keep], floor=self.floor[keep],
-        )  # fmt: skip
+            centres=self.centres[keep],
+            areas=self.areas[keep],
+            integrated=self.integrated[keep],
+            contrast=self.contrast[keep],
+            axes=self.axes[keep],
+            angles=self.angles[keep],
+            fill=self.fill[keep],
+            sigma=self.sigma[keep],
+            floor=self.floor[keep],
+        )
 
 
 # --------------------------------------------------------------------------- helpers
@@ -249,8 +255,9 @@ def _robust_sigma(x: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(x - med)))
 
 
-def _label_moments(lab: np.ndarray, n: int, x: np.ndarray, y: np.ndarray,
-                   wts: np.ndarray | None, ref: np.ndarray) -> tuple[np.ndarray, ...]:  # fmt: skip
+def _label_moments(
+    lab: np.ndarray, n: int, x: np.ndarray, y: np.ndarray, wts: np.ndarray | None, ref: np.ndarray
+) -> tuple[np.ndarray, ...]:
     """Zeroth, first and second moments per label, about reference points ref (n, 2)."""
     dx = x - ref[lab, 0]
     dy = y - ref[lab, 1]
@@ -362,16 +369,23 @@ def detect_dots(
     )
     ks = _odd(max(15.0, min(h, w) / 10.0) if max_dot_size is None else max(3.0, max_dot_size + 2))
     hi_level = _percentile(img[::4, ::4], 99.9)
-    opts = dict(dark=dark, min_area=min_area, threshold=threshold, margin=margin,
-                max_elongation=max_elongation, fill_tolerance=fill_tolerance,
-                keep_border=keep_border, weight_floor=weight_floor, smooth=smooth)  # fmt: skip
+    opts = dict(
+        dark=dark,
+        min_area=min_area,
+        threshold=threshold,
+        margin=margin,
+        max_elongation=max_elongation,
+        fill_tolerance=fill_tolerance,
+        keep_border=keep_border,
+        weight_floor=weight_floor,
+        smooth=smooth,
+    )
     box = _grid_box(img, dark, ks) if (roi and n_expected is not None) else None
     if box is not None:
         x0, y0, x1, y1 = box
         det = _detect(np.ascontiguousarray(img[y0:y1, x0:x1]), ks, hi_level, n_expected, **opts)
         if det.complete and _clear_of_cut(det.centres, box, (h, w), ks):
-            return replace(det, centres=det.centres + np.array([x0, y0], float),
-                           image_shape=(h, w))  # fmt: skip
+            return replace(det, centres=det.centres + np.array([x0, y0], float), image_shape=(h, w))
     return _detect(img, ks, hi_level, n_expected, **opts)
 
 
@@ -391,8 +405,12 @@ def _grid_box(img: np.ndarray, dark: bool, ks: int) -> tuple[int, int, int, int]
     small = cv2.resize(img[: sh * f, : sw * f], (sw, sh), interpolation=cv2.INTER_AREA)
     kk = max(3, (ks // f) | 1)
     op = cv2.MORPH_CLOSE if dark else cv2.MORPH_OPEN
-    b = cv2.morphologyEx(small, op, cv2.getStructuringElement(cv2.MORPH_RECT, (kk, kk)),
-                         borderType=cv2.BORDER_REFLECT)  # fmt: skip
+    b = cv2.morphologyEx(
+        small,
+        op,
+        cv2.getStructuringElement(cv2.MORPH_RECT, (kk, kk)),
+        borderType=cv2.BORDER_REFLECT,
+    )
     b = cv2.blur(b, (kk // 2 | 1, kk // 2 | 1), borderType=cv2.BORDER_REFLECT)
     b = np.maximum(b, max(1e-6, 0.02 * _percentile(small, 99.9)))
     d = (b - small) / b if dark else (small - b) / b
@@ -435,10 +453,22 @@ def _clear_of_cut(centres: np.ndarray, box, shape, ks: int) -> bool:
     )
 
 
-def _detect(img: np.ndarray, ks: int, hi_level: float, n_expected: int | None, *, dark: bool,
-            min_area: float, threshold: float | None, margin: int | None, max_elongation: float,
-            fill_tolerance: float, keep_border: bool, weight_floor: float,
-            smooth: float) -> DotDetections:  # fmt: skip
+def _detect(
+    img: np.ndarray,
+    ks: int,
+    hi_level: float,
+    n_expected: int | None,
+    *,
+    dark: bool,
+    min_area: float,
+    threshold: float | None,
+    margin: int | None,
+    max_elongation: float,
+    fill_tolerance: float,
+    keep_border: bool,
+    weight_floor: float,
+    smooth: float,
+) -> DotDetections:
     """`detect_dots` on ``img`` (float32) with the background filter size ``ks`` px.
 
     The steps of the module docstring, one function each: the coarse contrast and its
@@ -452,9 +482,24 @@ def _detect(img: np.ndarray, ks: int, hi_level: float, n_expected: int | None, *
     def empty(reason: dict[str, int], noise=np.nan, thr=np.nan) -> DotDetections:
         z = np.zeros(0)
         return DotDetections(
-            np.zeros((0, 2)), z, z, z, np.zeros((0, 2)), z, z, z, z, (h, w), dark, float(noise),
-            float(thr), float("nan"), 0, n_expected, reason,
-        )  # fmt: skip
+            np.zeros((0, 2)),
+            z,
+            z,
+            z,
+            np.zeros((0, 2)),
+            z,
+            z,
+            z,
+            z,
+            (h, w),
+            dark,
+            float(noise),
+            float(thr),
+            float("nan"),
+            0,
+            n_expected,
+            reason,
+        )
 
     d0, noise0 = _coarse_contrast(img, ks, dark, bg_floor)
     thr0, _c0 = _contrast_threshold(d0, noise0)
@@ -508,8 +553,9 @@ def _detect(img: np.ndarray, ks: int, hi_level: float, n_expected: int | None, *
     )
 
 
-def _coarse_contrast(img: np.ndarray, ks: int, dark: bool,
-                     bg_floor: float) -> tuple[np.ndarray, float]:  # fmt: skip
+def _coarse_contrast(
+    img: np.ndarray, ks: int, dark: bool, bg_floor: float
+) -> tuple[np.ndarray, float]:
     """Steps 1-2: the relative contrast ``d0`` (h, w) against a coarse background (a grey-level
     closing, an opening for bright dots, with a ``ks`` square, then smoothed) and its noise."""
     h, w = img.shape
@@ -530,8 +576,15 @@ def _coarse_contrast(img: np.ndarray, ks: int, dark: bool,
     return d0, noise0
 
 
-def _fine_contrast(img: np.ndarray, d0: np.ndarray, thr0: float, noise0: float, ks: int,
-                   dark: bool, bg_floor: float):  # fmt: skip
+def _fine_contrast(
+    img: np.ndarray,
+    d0: np.ndarray,
+    thr0: float,
+    noise0: float,
+    ks: int,
+    dark: bool,
+    bg_floor: float,
+):
     """Step 3: the fine background ``bg`` (h, w): the dots masked (half contrast, grown to
     cover their blur tails) and filled in by normalized convolution; then once more, masking
     the tails as seen against that better background (the coarse one is biased by the noise
@@ -616,13 +669,20 @@ def _find_blobs(d: np.ndarray, thr: float, smooth: float) -> _Blobs | None:
     return _Blobs(n_lab, stats, ys, xs, lb, ref, mb, area, a_ax, b_ax, ang, fill, ok)
 
 
-def _reject_shapes(blobs: _Blobs, ks: int, min_area: float, max_elongation: float,
-                   fill_tolerance: float, n_expected: int | None) -> None:  # fmt: skip
+def _reject_shapes(
+    blobs: _Blobs,
+    ks: int,
+    min_area: float,
+    max_elongation: float,
+    fill_tolerance: float,
+    n_expected: int | None,
+) -> None:
     """Step 4: drop blobs too small, too large, elongated, not elliptical, or specks."""
     area, stats = blobs.area, blobs.stats
     blobs.reject(area < min_area, "too small")
-    blobs.reject(np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]) > ks,
-                 "too large")  # fmt: skip
+    blobs.reject(
+        np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]) > ks, "too large"
+    )
     with np.errstate(invalid="ignore", divide="ignore"):
         blobs.reject(blobs.a_ax / blobs.b_ax > max_elongation, "elongated")
         tol = fill_tolerance + 1.0 / np.sqrt(np.maximum(area, 1.0))
@@ -650,14 +710,17 @@ class _Regions:
         kys, kxs, klb = blobs.ys[keep_px], blobs.xs[keep_px], blobs.lb[keep_px]
         good_mask = np.ones((h, w), np.uint8)
         good_mask[kys, kxs] = 0
-        dist, dlab = cv2.distanceTransformWithLabels(good_mask, cv2.DIST_L2, 5,
-                                                     labelType=cv2.DIST_LABEL_CCOMP)  # fmt: skip
+        dist, dlab = cv2.distanceTransformWithLabels(
+            good_mask, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_CCOMP
+        )
         to_cc = np.zeros(int(dlab.max()) + 1, dtype=np.int32)
         to_cc[dlab[kys, kxs]] = klb
         region_lab = to_cc[dlab]  # nearest accepted blob of every pixel
         with np.errstate(divide="ignore", invalid="ignore"):
-            contrast = np.bincount(blobs.lb, d[blobs.ys, blobs.xs].astype(np.float64),
-                                   blobs.n) / blobs.area  # fmt: skip
+            contrast = (
+                np.bincount(blobs.lb, d[blobs.ys, blobs.xs].astype(np.float64), blobs.n)
+                / blobs.area
+            )
         return cls(dist, region_lab, d, contrast, blobs.ref, blobs.n)
 
     def moments(self, m_px: float, use: np.ndarray, fl: np.ndarray | None = None):
@@ -700,8 +763,9 @@ def _blur_and_margin(blobs: _Blobs, regions: _Regions, margin: int | None) -> tu
     return blur, margin_px
 
 
-def _weight_floors(regions: _Regions, n_lab: int, margin_px: int, blur: float,
-                   weight_floor: float) -> np.ndarray:  # fmt: skip
+def _weight_floors(
+    regions: _Regions, n_lab: int, margin_px: int, blur: float, weight_floor: float
+) -> np.ndarray:
     """(n_lab,) the weight floor of each blob (a fraction of its contrast; 0 for none): where
     a neighbour's blur tails reach into the region. Half the gap to the nearest other dot is
     the distance from the blob at which its region meets another's."""
@@ -732,8 +796,15 @@ def _reject_at_border(blobs: _Blobs, margin_px: int, shape: tuple[int, int]) -> 
     blobs.reject((x0 < 0) | (y0 < 0) | (x1 > w - 1) | (y1 > h - 1), "at the border")
 
 
-def _centroids(blobs: _Blobs, regions: _Regions, margin_px: int, floor_frac: np.ndarray,
-               noise: float, noise_dn: float, bg: np.ndarray):  # fmt: skip
+def _centroids(
+    blobs: _Blobs,
+    regions: _Regions,
+    margin_px: int,
+    floor_frac: np.ndarray,
+    noise: float,
+    noise_dn: float,
+    bg: np.ndarray,
+):
     """Step 5b: the centroid of the relative contrast over each region and its noise.
 
     Returns ``cx``, ``cy``, the integrated contrast ``s0`` and the centre's standard error

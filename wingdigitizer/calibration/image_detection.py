@@ -52,8 +52,9 @@ def list_image_sets(camera_dirs: Sequence[str | os.PathLike]) -> tuple[list[str]
         for f in sorted(d.iterdir()):
             if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES:
                 if f.stem in files:
-                    raise InputError(f"two images named {f.stem!r} ({files[f.stem].name}, "
-                                     f"{f.name})", path=d)  # fmt: skip
+                    raise InputError(
+                        f"two images named {f.stem!r} ({files[f.stem].name}, {f.name})", path=d
+                    )
                 files[f.stem] = f
         if not files:
             raise InputError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in this folder", path=d)
@@ -67,8 +68,9 @@ def list_image_sets(camera_dirs: Sequence[str | os.PathLike]) -> tuple[list[str]
             if missing:
                 parts.append(f"lacks {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
             if extra:
-                parts.append(f"has {', '.join(extra[:5])}{' ...' if len(extra) > 5 else ''} "
-                             "that it lacks")  # fmt: skip
+                parts.append(
+                    f"has {', '.join(extra[:5])}{' ...' if len(extra) > 5 else ''} that it lacks"
+                )
             raise InputError(
                 f"image names differ from the first folder ({camera_dirs[0]}): this folder "
                 + " and ".join(parts).replace("that it lacks", "that the first folder lacks")
@@ -94,8 +96,9 @@ def read_image(path: Path) -> np.ndarray:
         else:
             img = img[..., 0]
     if img.dtype not in (np.uint8, np.uint16):
-        raise InputError(f"unsupported pixel type {img.dtype} (8 or 16 bit grey expected)",
-                         path=path)  # fmt: skip
+        raise InputError(
+            f"unsupported pixel type {img.dtype} (8 or 16 bit grey expected)", path=path
+        )
     return img
 
 
@@ -177,8 +180,9 @@ def _image_pool(n_images: int):
         # The labelling's SciPy (0.35 s of CPU to import; no OpenCV, no threads), imported
         # once here for the workers and this process's later use instead of once in each.
         import scipy.spatial  # noqa: F401
-    log.debug("detecting %d images in %d %s worker processes", n_images, workers,
-              ctx.get_start_method())  # fmt: skip
+    log.debug(
+        "detecting %d images in %d %s worker processes", n_images, workers, ctx.get_start_method()
+    )
     return ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init)
 
 
@@ -241,25 +245,39 @@ def detect_grid_images(
                 if not lab:
                     skipped.append((k, i, reason))
                     n_det = 0 if det is None else len(det.centres)
-                    report_progress(progress, done / total,
-                                    f"{cams[k]} {f.name}: {n_det} dots; skipped: {reason}")
+                    report_progress(
+                        progress,
+                        done / total,
+                        f"{cams[k]} {f.name}: {n_det} dots; skipped: {reason}",
+                    )
                     continue
                 uv[k, i] = lab.image_points
                 axes = getattr(det, "axes", None)
                 if axes is not None and len(axes):
                     diam[k, i] = 2.0 * float(np.median(np.asarray(axes)[lab.detection_index, 0]))
-                report_progress(progress, done / total,
-                                f"{cams[k]} {f.name}: {grid.n_dots} dots labelled "
-                                f"(homography RMS {lab.rms:.2f} px)")
+                report_progress(
+                    progress,
+                    done / total,
+                    f"{cams[k]} {f.name}: {grid.n_dots} dots labelled "
+                    f"(homography RMS {lab.rms:.2f} px)",
+                )
         except BaseException:
             # Cancelled or failed: drop the queued images (the workers finish the one they
             # are on, a fraction of a second) rather than detect them all first.
             pool.shutdown(wait=False, cancel_futures=True)
             raise
     image_sizes = tuple(s for s in sizes if s is not None)  # every camera has an image
-    obs = TargetObservations(tuple(cams), image_sizes, tuple(names), pts, uv,
-                             grid_shape=(grid.rows, grid.cols), dot_diameter=grid.dot_diameter_mm,
-                             sources=sources)  # fmt: skip
-    log.info("grid detected in %d of %d images (%d cameras)", total - len(skipped), total,
-             len(cams))  # fmt: skip
+    obs = TargetObservations(
+        tuple(cams),
+        image_sizes,
+        tuple(names),
+        pts,
+        uv,
+        grid_shape=(grid.rows, grid.cols),
+        dot_diameter=grid.dot_diameter_mm,
+        sources=sources,
+    )
+    log.info(
+        "grid detected in %d of %d images (%d cameras)", total - len(skipped), total, len(cams)
+    )
     return obs, skipped, diam

@@ -153,8 +153,9 @@ def principal_distance_from_homographies(
     """
     Hs = np.asarray(Hs, float).reshape(-1, 3, 3)
     s = 0.5 * (image_size[0] + image_size[1])
-    N = np.array([[1 / s, 0, -principal_point[0] / s], [0, 1 / s, -principal_point[1] / s],
-                  [0, 0, 1.0]])  # fmt: skip
+    N = np.array(
+        [[1 / s, 0, -principal_point[0] / s], [0, 1 / s, -principal_point[1] / s], [0, 0, 1.0]]
+    )
     Hn = N[None] @ Hs
     Hn /= np.linalg.norm(Hn, axis=(1, 2), keepdims=True)
     h1, h2 = Hn[:, :, 0], Hn[:, :, 1]
@@ -188,8 +189,9 @@ def pose_from_homography(H: np.ndarray, c: float, principal_point: np.ndarray):
     ``X_camera = R P + t`` for target points ``P = (x, y, 0)``; the target is put in
     front of the camera (t_z > 0).
     """
-    Kinv = np.array([[1 / c, 0, -principal_point[0] / c], [0, 1 / c, -principal_point[1] / c],
-                     [0, 0, 1.0]])  # fmt: skip
+    Kinv = np.array(
+        [[1 / c, 0, -principal_point[0] / c], [0, 1 / c, -principal_point[1] / c], [0, 0, 1.0]]
+    )
     B = Kinv @ H
     lam = 2.0 / (np.linalg.norm(B[:, 0]) + np.linalg.norm(B[:, 1]))
     if B[2, 2] * lam < 0:
@@ -350,8 +352,15 @@ def initialize_rig(
             Rp[k, i, s], tp[k, i, s] = pose_from_homography(Hs[k, i] @ Minv[s], cs[k], pps[k])
     # Reference points for agreement: the grid's corners and centre.
     lo, hi = obs.points[:, :2].min(0), obs.points[:, :2].max(0)
-    Pref = np.array([[lo[0], lo[1], 0], [hi[0], lo[1], 0], [hi[0], hi[1], 0], [lo[0], hi[1], 0],
-                     [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, 0]])  # fmt: skip
+    Pref = np.array(
+        [
+            [lo[0], lo[1], 0],
+            [hi[0], lo[1], 0],
+            [hi[0], hi[1], 0],
+            [lo[0], hi[1], 0],
+            [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, 0],
+        ]
+    )
 
     sym = np.full((nc, ni), -1)
     cam_R = np.full((nc, 3, 3), np.nan)
@@ -392,8 +401,9 @@ def initialize_rig(
         tpred = np.einsum("hab,mb->hma", Rh, W_t[inst]) + th[:, None]
         pred = _project_n(Rpred, tpred, Pref)
         seen_n = _project_n(Rp[b, inst], tp[b, inst], Pref)  # (m, ns, 5, 2)
-        size = np.sqrt(((seen_n[:, 0] - seen_n[:, 0].mean(1, keepdims=True)) ** 2).sum(-1)
-                       .mean(-1))  # (m,) grid image radius, normalized units  # fmt: skip
+        size = np.sqrt(
+            ((seen_n[:, 0] - seen_n[:, 0].mean(1, keepdims=True)) ** 2).sum(-1).mean(-1)
+        )  # (m,) grid image radius, normalized units
         with np.errstate(invalid="ignore"):
             err = np.sqrt(((pred[:, :, None] - seen_n[None]) ** 2).sum(-1).mean(-1))  # (H,m,ns)
             err = err / size[None, :, None]
@@ -410,8 +420,14 @@ def initialize_rig(
                 sym[b, i] = choice[j]
             else:
                 use[b, i] = False
-                dropped.append((b, int(i), "grid pose inconsistent with the other cameras "
-                                f"(disagreement {best[h, j]:.2f} of the grid's image size)"))  # fmt: skip
+                dropped.append(
+                    (
+                        b,
+                        int(i),
+                        "grid pose inconsistent with the other cameras "
+                        f"(disagreement {best[h, j]:.2f} of the grid's image size)",
+                    )
+                )
         ok = inst[agree]
         s_ok = sym[b, ok]
         Rk = Rp[b, ok, s_ok] @ W_R[ok].transpose(0, 2, 1)
@@ -438,8 +454,16 @@ def initialize_rig(
         R = cam_R[k]
         centre = -R.T @ cam_t[k]
         rot = np.zeros(3) if k == 0 else matrix_to_rodrigues(R)
-        cams.append(Camera(obs.camera_names[k], obs.image_sizes[k], cs[k], rot,
-                           np.zeros(3) if k == 0 else centre, pps[k]))  # fmt: skip
+        cams.append(
+            Camera(
+                obs.camera_names[k],
+                obs.image_sizes[k],
+                cs[k],
+                rot,
+                np.zeros(3) if k == 0 else centre,
+                pps[k],
+            )
+        )
     return InitialEstimate(
         cameras=tuple(cams),
         poses=poses,

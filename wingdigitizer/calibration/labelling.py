@@ -110,9 +110,15 @@ def apply_symmetry(labels: np.ndarray, k: int, rows: int, cols: int) -> np.ndarr
     r, c = lab[..., 0], lab[..., 1]
     R, C = rows - 1, cols - 1
     table = {
-        0: (r, c), 1: (c, R - r), 2: (R - r, C - c), 3: (C - c, r),
-        4: (c, r), 5: (r, C - c), 6: (C - c, R - r), 7: (R - r, c),
-    }  # fmt: skip
+        0: (r, c),
+        1: (c, R - r),
+        2: (R - r, C - c),
+        3: (C - c, r),
+        4: (c, r),
+        5: (r, C - c),
+        6: (C - c, R - r),
+        7: (R - r, c),
+    }
     out = np.stack(table[k], axis=-1)
     missing = np.any(lab < 0, axis=-1)
     return np.where(missing[..., None], lab, out)
@@ -248,8 +254,14 @@ class GridLabels:
         pts[flat_new] = self.image_points
         S = _symmetry_affine(k, g)
         H = self.homography @ np.linalg.inv(S)
-        return replace(self, labels=new_labels, detection_index=det_idx, image_points=pts,
-                       homography=H / H[2, 2], symmetry=compose_symmetries(k, self.symmetry))  # fmt: skip
+        return replace(
+            self,
+            labels=new_labels,
+            detection_index=det_idx,
+            image_points=pts,
+            homography=H / H[2, 2],
+            symmetry=compose_symmetries(k, self.symmetry),
+        )
 
 
 @dataclass(frozen=True)
@@ -317,8 +329,16 @@ def _seed_basis(pts: np.ndarray, tree: cKDTree, seed: int) -> tuple[np.ndarray, 
     return v1, v2
 
 
-def _grow(pts: np.ndarray, tree: cKDTree, seed: int, v1: np.ndarray, v2: np.ndarray, span: int,
-          tolerance: float, areas: np.ndarray | None) -> dict[tuple[int, int], int]:  # fmt: skip
+def _grow(
+    pts: np.ndarray,
+    tree: cKDTree,
+    seed: int,
+    v1: np.ndarray,
+    v2: np.ndarray,
+    span: int,
+    tolerance: float,
+    areas: np.ndarray | None,
+) -> dict[tuple[int, int], int]:
     """Label detections with lattice coordinates (i, j) in the basis (v1, v2), from a seed."""
     S = 2 * span + 3
     o = span + 1  # lattice (0, 0) at array index (o, o)
@@ -522,15 +542,24 @@ def label_grid(
     H = _fit_h(grid.points_mm()[:, :2], image_points)
     if H is None or not np.all(np.isfinite(H)):
         return fail("the grid-to-image homography could not be fitted", N)
-    rms = float(np.sqrt(np.mean(np.sum((_apply_h(H, grid.points_mm()[:, :2]) - image_points) ** 2,
-                                       axis=1))))  # fmt: skip
-    return GridLabels(grid=grid, labels=labels, detection_index=idx_fin[flat],
-                      image_points=image_points, homography=H / H[2, 2], rms=rms, symmetry=0,
-                      detections=det)  # fmt: skip
+    rms = float(
+        np.sqrt(np.mean(np.sum((_apply_h(H, grid.points_mm()[:, :2]) - image_points) ** 2, axis=1)))
+    )
+    return GridLabels(
+        grid=grid,
+        labels=labels,
+        detection_index=idx_fin[flat],
+        image_points=image_points,
+        homography=H / H[2, 2],
+        rms=rms,
+        symmetry=0,
+        detections=det,
+    )
 
 
-def _rectangle(lat: dict[tuple[int, int], int], P: np.ndarray, grid: DotGrid
-               ) -> tuple[np.ndarray, np.ndarray] | str:  # fmt: skip
+def _rectangle(
+    lat: dict[tuple[int, int], int], P: np.ndarray, grid: DotGrid
+) -> tuple[np.ndarray, np.ndarray] | str:
     """Turn lattice labels into (row, col) labels of a complete grid, or say why not."""
     N = grid.n_dots
     ij = np.array(list(lat.keys()), dtype=np.int64)
@@ -559,13 +588,23 @@ def _rectangle(lat: dict[tuple[int, int], int], P: np.ndarray, grid: DotGrid
             return labels, didx[keep]
         head = f"found {min(found, N)} of {N} dots"
         if why:
-            reasons.append((found, f"the dots form a bigger lattice than the grid ({why}; "
-                                   f"{len(ij)} lattice dots for {N} grid dots)"))  # fmt: skip
+            reasons.append(
+                (
+                    found,
+                    f"the dots form a bigger lattice than the grid ({why}; "
+                    f"{len(ij)} lattice dots for {N} grid dots)",
+                )
+            )
         elif n_rows < grid.rows or n_cols < grid.cols:
-            reasons.append((found, (
-                f"{head} (they span {n_rows} x {n_cols} of the {grid.rows} x {grid.cols} grid: "
-                "part of it is outside the image, hidden or not detected)"
-            )))  # fmt: skip
+            reasons.append(
+                (
+                    found,
+                    (
+                        f"{head} (they span {n_rows} x {n_cols} of the {grid.rows} x {grid.cols} grid: "
+                        "part of it is outside the image, hidden or not detected)"
+                    ),
+                )
+            )
         else:
             reasons.append((found, f"{head} ({N - found} missing inside the grid)"))
     return max(reasons)[1]
@@ -591,8 +630,9 @@ def _canonical_symmetry(labels: np.ndarray, P: np.ndarray, grid: DotGrid) -> int
     return best[1]
 
 
-def find_grid(image: np.ndarray, grid: DotGrid, *, dark: bool = True, tolerance: float = 0.3,
-              **detect_options) -> GridLabels | LabellingFailure:  # fmt: skip
+def find_grid(
+    image: np.ndarray, grid: DotGrid, *, dark: bool = True, tolerance: float = 0.3, **detect_options
+) -> GridLabels | LabellingFailure:
     """Detect and label the dots of a grid image in one call.
 
     Parameters

@@ -32,8 +32,7 @@ import numpy as np
 
 from wingdigitizer.errors import CancelCallback, check_cancel
 
-__all__ = ["CANDIDATES", "CameraChoice", "choose_models", "choose_models_planar",
-           "richer_model"]  # fmt: skip
+__all__ = ["CANDIDATES", "CameraChoice", "choose_models", "choose_models_planar", "richer_model"]
 
 #: Candidate lens models, simplest first.
 CANDIDATES = ("none", "radial", "brown", "rational")
@@ -62,8 +61,13 @@ def _f(v) -> float | None:
     return v if np.isfinite(v) else None
 
 
-def pick_simplest(cands: Sequence[dict], errors: Sequence[np.ndarray], *,
-                  tolerance: float = TOLERANCE, significance: float = 2.0) -> int | None:
+def pick_simplest(
+    cands: Sequence[dict],
+    errors: Sequence[np.ndarray],
+    *,
+    tolerance: float = TOLERANCE,
+    significance: float = 2.0,
+) -> int | None:
     """Index of the simplest candidate not worse than the best on the held-out errors.
 
     ``errors[j]`` holds candidate j's held-out errors, the same observations in the same
@@ -74,8 +78,11 @@ def pick_simplest(cands: Sequence[dict], errors: Sequence[np.ndarray], *,
     alone). Candidates with ``determined`` False
     are skipped. None if none is usable.
     """
-    ok = [j for j, c in enumerate(cands) if c.get("determined", True)
-          and errors[j] is not None and np.isfinite(errors[j]).any()]  # fmt: skip
+    ok = [
+        j
+        for j, c in enumerate(cands)
+        if c.get("determined", True) and errors[j] is not None and np.isfinite(errors[j]).any()
+    ]
     if not ok:
         return None
     common = np.all([np.isfinite(errors[j]) for j in ok], axis=0)
@@ -111,8 +118,13 @@ class CameraChoice:
     note: str = ""
 
     def to_dict(self) -> dict:
-        return {"camera": self.camera, "model": self.model, "aspect": self.aspect,
-                "candidates": self.candidates, "note": self.note or None}  # fmt: skip
+        return {
+            "camera": self.camera,
+            "model": self.model,
+            "aspect": self.aspect,
+            "candidates": self.candidates,
+            "note": self.note or None,
+        }
 
 
 def _flags(model: str, aspect: bool) -> int:
@@ -122,8 +134,13 @@ def _flags(model: str, aspect: bool) -> int:
     if not aspect:
         f |= cv2.CALIB_FIX_ASPECT_RATIO
     if model == "none":
-        f |= (cv2.CALIB_FIX_PRINCIPAL_POINT | cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1
-              | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3)  # fmt: skip
+        f |= (
+            cv2.CALIB_FIX_PRINCIPAL_POINT
+            | cv2.CALIB_ZERO_TANGENT_DIST
+            | cv2.CALIB_FIX_K1
+            | cv2.CALIB_FIX_K2
+            | cv2.CALIB_FIX_K3
+        )
     elif model == "radial":
         f |= cv2.CALIB_ZERO_TANGENT_DIST
     elif model == "rational":
@@ -185,6 +202,7 @@ def choose_models_planar(
     views = np.ones(ni, bool) if views is None else np.asarray(views, bool)
     obj = np.asarray(points, float).copy()
     obj[:, 2] = 0.0
+
     def one(k: int) -> CameraChoice:
         check_cancel(cancel)
         name = camera_names[k]
@@ -194,17 +212,26 @@ def choose_models_planar(
             m = np.flatnonzero(valid[k, i] & np.isfinite(uv[k, i]).all(-1))
             if m.size >= 8:
                 per_view.append(m)
-        vidx = [i for i in np.flatnonzero(views)
-                if (valid[k, i] & np.isfinite(uv[k, i]).all(-1)).sum() >= 8]  # fmt: skip
+        vidx = [
+            i
+            for i in np.flatnonzero(views)
+            if (valid[k, i] & np.isfinite(uv[k, i]).all(-1)).sum() >= 8
+        ]
         # At most MAX_VIEWS views, more when they have few points (a small board's).
         med = int(np.median([len(m) for m in per_view])) if per_view else 1
         keep = _thin(len(vidx), max(MAX_VIEWS, POINT_BUDGET // max(min(med, POINTS_PER_VIEW), 1)))
         vidx = [vidx[j] for j in keep]
         per_view = [per_view[j] for j in keep]
         if len(vidx) < 3:
-            return CameraChoice(name, "none", False, [], f"{len(vidx)} views of 8 or more "
-                                "points: too few to compare models; the paper's pinhole model "
-                                "is used")  # fmt: skip
+            return CameraChoice(
+                name,
+                "none",
+                False,
+                [],
+                f"{len(vidx)} views of 8 or more "
+                "points: too few to compare models; the paper's pinhole model "
+                "is used",
+            )
         per_view = [m[_thin(len(m), SCORED_PER_VIEW)] for m in per_view]
         objs = [obj[m].astype(np.float32) for m in per_view]
         imgs = [uv[k, i, m].astype(np.float32) for i, m in zip(vidx, per_view, strict=True)]
@@ -236,8 +263,12 @@ def choose_models_planar(
         def evaluate(model: str, aspect: bool, starts) -> tuple[dict, list]:
             """Cross-validation over the views: fitted on the other folds, scored on one."""
             flags = _flags(model, aspect)
-            rec = {"model": model, "aspect": aspect, "n_parameters": _n_params(model, aspect),
-                   "determined": True}  # fmt: skip
+            rec = {
+                "model": model,
+                "aspect": aspect,
+                "n_parameters": _n_params(model, aspect),
+                "determined": True,
+            }
             errs, fits, folds_fold = [], [], False
             for f in range(n_folds):
                 tr = np.flatnonzero(fold_of != f)
@@ -245,8 +276,14 @@ def choose_models_planar(
                 K_in, d0 = start_for(model, aspect, *starts[f])
                 try:
                     _, Kf, df, _, _ = cv2.calibrateCamera(
-                        [objs_t[j] for j in tr], [imgs_t[j] for j in tr], (w, h), K_in, d0,
-                        flags=flags, criteria=crit)  # fmt: skip
+                        [objs_t[j] for j in tr],
+                        [imgs_t[j] for j in tr],
+                        (w, h),
+                        K_in,
+                        d0,
+                        flags=flags,
+                        criteria=crit,
+                    )
                 except cv2.error:
                     errs.append(np.full(sum(len(objs[j]) for j in te), np.inf))
                     fits.append(starts[f])
@@ -264,8 +301,9 @@ def choose_models_planar(
                     errs.append(np.linalg.norm(pr.reshape(-1, 2) - imgs[j], axis=1))
             if folds_fold:
                 rec["determined"] = False
-                rec["reason"] = ("undetermined: its radial map folds back within the field "
-                                 "the points cover")  # fmt: skip
+                rec["reason"] = (
+                    "undetermined: its radial map folds back within the field the points cover"
+                )
             raw[(model, aspect)] = np.concatenate(errs)
             return rec, fits
 
@@ -275,8 +313,8 @@ def choose_models_planar(
             K_in, d0 = start_for(model, aspect, *fits[0])
             try:
                 rms, K, dist, _, _, std_in, _, _ = cv2.calibrateCameraExtended(
-                    objs_t, imgs_t, (w, h), K_in, d0, flags=_flags(model, aspect),
-                    criteria=crit)  # fmt: skip
+                    objs_t, imgs_t, (w, h), K_in, d0, flags=_flags(model, aspect), criteria=crit
+                )
             except cv2.error as e:
                 rec["determined"] = False
                 rec["reason"] = f"OpenCV could not fit it ({str(e).splitlines()[-1][:80]})"
@@ -335,12 +373,22 @@ def choose_models_planar(
                 break
             pick = None
         if pick is None:
-            choice = CameraChoice(name, "none", False, [], "no candidate was determined; the "
-                                  "paper's pinhole model is used")  # fmt: skip
+            choice = CameraChoice(
+                name,
+                "none",
+                False,
+                [],
+                "no candidate was determined; the paper's pinhole model is used",
+            )
         else:
-            choice = CameraChoice(name, pick["model"], bool(pick["aspect"]), [],
-                                  f"{len(vidx)} views, {n_folds}-fold cross-validation over "
-                                  f"views; held-out errors capped at {cap:.3f} px")  # fmt: skip
+            choice = CameraChoice(
+                name,
+                pick["model"],
+                bool(pick["aspect"]),
+                [],
+                f"{len(vidx)} views, {n_folds}-fold cross-validation over "
+                f"views; held-out errors capped at {cap:.3f} px",
+            )
         for c in cands:
             c["chosen"] = (c["model"], c["aspect"]) == (choice.model, choice.aspect)
         choice.candidates = cands
@@ -362,9 +410,15 @@ def choose_models(*args, **kw) -> list[CameraChoice]:
     return choose_models_planar(*args, **kw)
 
 
-def choose_models_control(points: np.ndarray, uv: np.ndarray, valid: np.ndarray, cameras,
-                          *, folds: int = 5, cancel: CancelCallback | None = None
-                          ) -> list[CameraChoice]:  # fmt: skip
+def choose_models_control(
+    points: np.ndarray,
+    uv: np.ndarray,
+    valid: np.ndarray,
+    cameras,
+    *,
+    folds: int = 5,
+    cancel: CancelCallback | None = None,
+) -> list[CameraChoice]:
     """Each camera's lens model for a 3D control object in one pose, by cross-validation
     over the control points: the camera (intrinsics and pose) is fitted to the other folds'
     points from its start (``cameras``, e.g. the robust DLT's) and scored on the held-out
@@ -394,8 +448,12 @@ def choose_models_control(points: np.ndarray, uv: np.ndarray, valid: np.ndarray,
             for aspect in (False, True):
                 if aspect and model == "none":
                     continue
-                rec = {"model": model, "aspect": aspect,
-                       "n_parameters": _n_params(model, aspect), "determined": True}
+                rec = {
+                    "model": model,
+                    "aspect": aspect,
+                    "n_parameters": _n_params(model, aspect),
+                    "determined": True,
+                }
                 e = np.full(len(m), np.nan)
                 flags = _flags(model, aspect)
                 for f in range(n_f):
@@ -410,21 +468,36 @@ def choose_models_control(points: np.ndarray, uv: np.ndarray, valid: np.ndarray,
                         if planar:
                             raise cv2.error("planar")
                         _, Kf, df, rvs, tvs = cv2.calibrateCamera(
-                            [obj[tr]], [img[tr]], (w, h), Kin,
-                            np.zeros(8 if model == "rational" else 5), flags=flags,
-                            criteria=crit)  # fmt: skip
+                            [obj[tr]],
+                            [img[tr]],
+                            (w, h),
+                            Kin,
+                            np.zeros(8 if model == "rational" else 5),
+                            flags=flags,
+                            criteria=crit,
+                        )
                     except cv2.error:
                         rec.update(determined=False, reason="OpenCV could not fit it")
                         break
                     pr, _ = cv2.projectPoints(obj[te], rvs[0], tvs[0], Kf, df)
                     e[te] = np.linalg.norm(pr.reshape(-1, 2) - img[te], axis=1)
-                    if model != "none" and _radial_folds(df.ravel(), 1.15 * float(np.max(
-                            np.hypot(img[:, 0] - Kf[0, 2], img[:, 1] - Kf[1, 2]))) / Kf[0, 0]):
-                        rec.update(determined=False, reason="undetermined: its radial map folds "
-                                   "back within the field the points cover")  # fmt: skip
+                    if model != "none" and _radial_folds(
+                        df.ravel(),
+                        1.15
+                        * float(np.max(np.hypot(img[:, 0] - Kf[0, 2], img[:, 1] - Kf[1, 2])))
+                        / Kf[0, 0],
+                    ):
+                        rec.update(
+                            determined=False,
+                            reason="undetermined: its radial map folds "
+                            "back within the field the points cover",
+                        )
                     if not (abs(Kf[0, 0] / K0[0, 0] - 1) < 0.5):
-                        rec.update(determined=False, reason=f"undetermined: principal distance "
-                                   f"{Kf[0, 0]:.0f} px in one fold (start {K0[0, 0]:.0f})")
+                        rec.update(
+                            determined=False,
+                            reason=f"undetermined: principal distance "
+                            f"{Kf[0, 0]:.0f} px in one fold (start {K0[0, 0]:.0f})",
+                        )
                 cands.append(rec)
                 errs.append(e)
         del rv0, tv0
@@ -433,17 +506,26 @@ def choose_models_control(points: np.ndarray, uv: np.ndarray, valid: np.ndarray,
         cap = CAP_SIGMA * sigma
         capped = [np.minimum(x, cap) for x in errs]
         for c, x in zip(cands, capped, strict=True):
-            c["held_out_rms_px"] = _f(np.sqrt(np.nanmean(x**2))) if np.isfinite(x).any() \
-                else None  # fmt: skip
+            c["held_out_rms_px"] = _f(np.sqrt(np.nanmean(x**2))) if np.isfinite(x).any() else None
             c["n_held_out"] = int(np.isfinite(x).sum())
         j = pick_simplest(cands, capped)
         if j is None:
-            choice = CameraChoice(cam.name, "none", False, [], "no candidate could be scored; "
-                                  "the pinhole model is used")  # fmt: skip
+            choice = CameraChoice(
+                cam.name,
+                "none",
+                False,
+                [],
+                "no candidate could be scored; the pinhole model is used",
+            )
         else:
-            choice = CameraChoice(cam.name, cands[j]["model"], cands[j]["aspect"], [],
-                                  f"{len(m)} points, {n_f}-fold cross-validation over the "
-                                  f"points; held-out errors capped at {cap:.3f} px")  # fmt: skip
+            choice = CameraChoice(
+                cam.name,
+                cands[j]["model"],
+                cands[j]["aspect"],
+                [],
+                f"{len(m)} points, {n_f}-fold cross-validation over the "
+                f"points; held-out errors capped at {cap:.3f} px",
+            )
         for c in cands:
             c["chosen"] = (c["model"], c["aspect"]) == (choice.model, choice.aspect)
         choice.candidates = cands
@@ -468,6 +550,7 @@ def format_choices(choices: Sequence[CameraChoice | dict]) -> list[str]:
             parts.append(txt)
         model = d["model"] + (" + aspect" if d["aspect"] else "")
         note = f" ({d['note']})" if d.get("note") else ""
-        lines.append(f"{d['camera']:>10}: {model}; held-out RMS (px): {', '.join(parts) or '-'}"
-                     f"{note}")  # fmt: skip
+        lines.append(
+            f"{d['camera']:>10}: {model}; held-out RMS (px): {', '.join(parts) or '-'}{note}"
+        )
     return lines

@@ -99,8 +99,9 @@ _FAIL_C_RELATIVE = 0.05
 
 
 # --------------------------------------------------------------------------- helpers
-def _choose_holdout(seen_by: np.ndarray, names: Sequence[str], holdout: int | None,
-                    n_cameras: int) -> np.ndarray:  # fmt: skip
+def _choose_holdout(
+    seen_by: np.ndarray, names: Sequence[str], holdout: int | None, n_cameras: int
+) -> np.ndarray:
     """Indices of held-out instants: evenly spread over those seen by >= 2 cameras."""
     usable = np.flatnonzero(seen_by >= 1)
     n_usable = len(usable)
@@ -137,12 +138,22 @@ def _transform_camera(cam: Camera, T: np.ndarray) -> Camera:
     return cam.replace(rotation=matrix_to_rodrigues(Rc), perspective_centre=centre)
 
 
-def _fit_poses(uv: np.ndarray, points: np.ndarray, cameras: Sequence[Camera],
-               poses: np.ndarray, names: Sequence[str], cancel) -> BundleResult:  # fmt: skip
+def _fit_poses(
+    uv: np.ndarray,
+    points: np.ndarray,
+    cameras: Sequence[Camera],
+    poses: np.ndarray,
+    names: Sequence[str],
+    cancel,
+) -> BundleResult:
     """Target poses with the cameras fixed (for held-out instants)."""
-    problem = BundleProblem(uv, points, cameras,
-                            camera_free=[np.zeros(c.n_params, bool) for c in cameras],
-                            instant_names=names)  # fmt: skip
+    problem = BundleProblem(
+        uv,
+        points,
+        cameras,
+        camera_free=[np.zeros(c.n_params, bool) for c in cameras],
+        instant_names=names,
+    )
     return bundle_adjust(problem, cameras, poses, max_iterations=50, cancel=cancel)
 
 
@@ -231,34 +242,74 @@ def calibrate_observations(
     base_valid = used.seen & is_calib[None, :, None]
     names = used.instant_names
     points = used.points
-    adjust = _Adjust(used.uv.copy(), points, names, progress, loss=loss, loss_scale=loss_scale,
-                     max_iterations=max_iterations, cancel=cancel)  # fmt: skip
-    models, aspects, selection = _lens_models(distortion, aspect, used, init, adjust.uv,
-                                              base_valid, is_calib, progress, cancel)  # fmt: skip
+    adjust = _Adjust(
+        used.uv.copy(),
+        points,
+        names,
+        progress,
+        loss=loss,
+        loss_scale=loss_scale,
+        max_iterations=max_iterations,
+        cancel=cancel,
+    )
+    models, aspects, selection = _lens_models(
+        distortion, aspect, used, init, adjust.uv, base_valid, is_calib, progress, cancel
+    )
     res_pin = _pinhole_start(adjust, init, base_valid, models, aspects)
-    fit = functools.partial(_fit_and_reject, adjust, res_pin, init, base_valid,
-                            reject_outliers=reject_outliers, outlier_threshold=outlier_threshold,
-                            max_iterations=max_iterations, loss=loss, loss_scale=loss_scale,
-                            cancel=cancel, progress=progress)  # fmt: skip
+    fit = functools.partial(
+        _fit_and_reject,
+        adjust,
+        res_pin,
+        init,
+        base_valid,
+        reject_outliers=reject_outliers,
+        outlier_threshold=outlier_threshold,
+        max_iterations=max_iterations,
+        loss=loss,
+        loss_scale=loss_scale,
+        cancel=cancel,
+        progress=progress,
+    )
     res, free, valid, dropped_images, dropped, threshold = fit(models, aspects)
     if distortion == "auto" and reject_outliers:
         (res, free, valid, dropped_images, dropped, threshold), upgrades = _upgrade_models(
-            fit, (res, free, valid, dropped_images, dropped, threshold), models, aspects,
-            adjust.uv, base_valid, progress)  # fmt: skip
+            fit,
+            (res, free, valid, dropped_images, dropped, threshold),
+            models,
+            aspects,
+            adjust.uv,
+            base_valid,
+            progress,
+        )
     else:
         upgrades = []
     _note_upgrades(selection, models)
     res, used, skipped_list, dropped_images, readmitted = _readmit(
-        adjust, obs, init, used, res, free, base_valid, valid, dropped, is_calib, threshold,
-        resolve_symmetry, skipped_list, dropped_images, progress)  # fmt: skip
+        adjust,
+        obs,
+        init,
+        used,
+        res,
+        free,
+        base_valid,
+        valid,
+        dropped,
+        is_calib,
+        threshold,
+        resolve_symmetry,
+        skipped_list,
+        dropped_images,
+        progress,
+    )
     rejected = base_valid & ~valid & ~dropped[..., None]
     res, bias_info = _perspective_bias(adjust, obs, res, free, valid, ellipse_correction)
     check_cancel(cancel)
     _check_principal_distances(res, init)
     cams_c1 = res.cameras
     hold_names = tuple(names[i] for i in hold)
-    hold_fit, uv_hold = _held_out_poses(adjust.uv, points, cams_c1, init, hold, hold_names,
-                                        obs, bias_info, progress, cancel)  # fmt: skip
+    hold_fit, uv_hold = _held_out_poses(
+        adjust.uv, points, cams_c1, init, hold, hold_names, obs, bias_info, progress, cancel
+    )
     T = _world_transform(origin_grid, names, is_calib, res, hold, hold_fit)
     cams_w = tuple(_transform_camera(c, T) for c in cams_c1) if origin_grid else cams_c1
     rig = CameraRig(cams_w)
@@ -267,15 +318,22 @@ def calibrate_observations(
         # Held-out dots whose RPE marks them as outliers (as in the adjustment, but against
         # the triangulation's RPE, which has 2 fewer degrees of freedom per 2n) are left out
         # of the spacing.
-        validation = validate_holdout(rig, uv_hold, used.grid_shape, _pitch(obs), hold_names,
-                                      rpe_threshold=threshold if reject_outliers else None)
+        validation = validate_holdout(
+            rig,
+            uv_hold,
+            used.grid_shape,
+            _pitch(obs),
+            hold_names,
+            rpe_threshold=threshold if reject_outliers else None,
+        )
     # Dot-size check: a wrong pitch or dot diameter shows as dots of the wrong size.
     size_check = None
     if measured_diameters is not None and obs.dot_diameter:
         size_check = _dot_size_check(res, points, obs, measured_diameters, valid.any(-1))
     uv = adjust.uv
-    final_uv = np.where(valid[..., None] | np.isin(np.arange(ni), hold)[None, :, None, None],
-                        uv, np.nan)  # fmt: skip
+    final_uv = np.where(
+        valid[..., None] | np.isin(np.arange(ni), hold)[None, :, None, None], uv, np.nan
+    )
     from wingdigitizer.calibration.report import build_report
 
     report = build_report(
@@ -310,18 +368,25 @@ def calibrate_observations(
         report["outliers"]["rule"] = (
             f"RPE above {outlier_threshold:g} robust standard deviations (sigma = median RPE "
             "/ sqrt(2 ln 2) over every detection of the images kept, the chosen model's "
-            "residuals)")  # fmt: skip
+            "residuals)"
+        )
     report["outliers"]["model_upgrades"] = upgrades
     rig = CameraRig(cams_w, report=report)
     report_progress(progress, 1.0, "calibration done")
-    return CalibrationResult(rig=rig, report=report, bundle=res,
-                             observations=used.with_uv(final_uv), validation=validation,
-                             world_transform=T)  # fmt: skip
+    return CalibrationResult(
+        rig=rig,
+        report=report,
+        bundle=res,
+        observations=used.with_uv(final_uv),
+        validation=validation,
+        world_transform=T,
+    )
 
 
 # ------------------------------------------------------------ calibrate_observations' steps
-def _check_options(obs: TargetObservations, distortion, loss, ellipse_correction,
-                   origin_grid) -> None:  # fmt: skip
+def _check_options(
+    obs: TargetObservations, distortion, loss, ellipse_correction, origin_grid
+) -> None:
     """The options in; an `InputError` out for any that does not fit (nothing else)."""
     if distortion not in DISTORTION_MODELS and distortion != "auto":
         raise InputError(f"unknown distortion model {distortion!r}; choose {_MODEL_CHOICES}")
@@ -330,13 +395,17 @@ def _check_options(obs: TargetObservations, distortion, loss, ellipse_correction
     if ellipse_correction not in ("auto", "on", "off"):
         raise InputError(f"ellipse_correction must be auto, on or off, got {ellipse_correction!r}")
     if not obs.is_planar:
-        raise InputError("calibrate_observations needs a planar grid; use calibrate_control "
-                         "for a 3D control object")  # fmt: skip
+        raise InputError(
+            "calibrate_observations needs a planar grid; use calibrate_control "
+            "for a 3D control object"
+        )
     ni = obs.n_instants
     if origin_grid is not None and str(origin_grid) not in obs.instant_names:
         names_ = obs.instant_names
-        raise InputError(f"--origin-grid {origin_grid!r} is not one of the instants "
-                         f"({', '.join(names_[:8])}{', ...' if ni > 8 else ''})")  # fmt: skip
+        raise InputError(
+            f"--origin-grid {origin_grid!r} is not one of the instants "
+            f"({', '.join(names_[:8])}{', ...' if ni > 8 else ''})"
+        )
 
 
 def _usable_images(obs: TargetObservations, skipped) -> tuple[np.ndarray, list]:
@@ -371,8 +440,10 @@ def _initial_estimates(obs, usable, resolve_symmetry, skipped_list, progress):
     used = init.observations
     seen_by = (used.n_seen >= MIN_POINTS).sum(0)
     if int((seen_by >= 1).sum()) < 3:
-        raise InputError(f"only {int((seen_by >= 1).sum())} usable instants after the labelling "
-                         "check (need at least 3)")  # fmt: skip
+        raise InputError(
+            f"only {int((seen_by >= 1).sum())} usable instants after the labelling "
+            "check (need at least 3)"
+        )
     for cam in init.cameras:
         report_progress(progress, 0.05, f"initial {cam.name}: c = {cam.principal_distance:.1f} px")
     return init, used, seen_by
@@ -387,8 +458,10 @@ def _split_instants(obs, used, seen_by, holdout):
     for k in range(nc):
         n_k = int((used.n_seen[k, calib] >= MIN_POINTS).sum())
         if n_k < 1:
-            raise InputError(f"camera {obs.camera_names[k]!r} has no usable image among the "
-                             "instants left for the adjustment")  # fmt: skip
+            raise InputError(
+                f"camera {obs.camera_names[k]!r} has no usable image among the "
+                "instants left for the adjustment"
+            )
     is_calib = np.zeros(ni, bool)
     is_calib[calib] = True
     return hold, is_calib
@@ -403,10 +476,12 @@ class _Adjust:
         self.uv, self.points, self.names, self.progress, self.kw = uv, points, names, progress, kw
 
     def __call__(self, free_mask, valid, cams, poses, lo, hi, **override) -> BundleResult:
-        problem = BundleProblem(self.uv, self.points, cams, camera_free=free_mask, valid=valid,
-                                instant_names=self.names)  # fmt: skip
-        return bundle_adjust(problem, cams, poses, progress=_sub(self.progress, lo, hi),
-                             **{**self.kw, **override})  # fmt: skip
+        problem = BundleProblem(
+            self.uv, self.points, cams, camera_free=free_mask, valid=valid, instant_names=self.names
+        )
+        return bundle_adjust(
+            problem, cams, poses, progress=_sub(self.progress, lo, hi), **{**self.kw, **override}
+        )
 
 
 def _lens_models(distortion, aspect, used, init, uv, base_valid, is_calib, progress, cancel):
@@ -418,16 +493,25 @@ def _lens_models(distortion, aspect, used, init, uv, base_valid, is_calib, progr
     from wingdigitizer.calibration.model_select import choose_models_planar
 
     report_progress(progress, 0.08, "choosing each camera's lens model by cross-validation")
-    choices = choose_models_planar(uv, used.points, base_valid, used.camera_names,
-                                   used.image_sizes,
-                                   [c.principal_distance for c in init.cameras],
-                                   views=is_calib, cancel=cancel)  # fmt: skip
+    choices = choose_models_planar(
+        uv,
+        used.points,
+        base_valid,
+        used.camera_names,
+        used.image_sizes,
+        [c.principal_distance for c in init.cameras],
+        views=is_calib,
+        cancel=cancel,
+    )
     models = [c.model for c in choices]
     aspects = [c.aspect or aspect for c in choices]
     selection = [c.to_dict() for c in choices]
     for c in choices:
-        report_progress(progress, 0.09, f"{c.camera}: lens model {c.model}"
-                        + (" with aspect ratio" if c.aspect else ""))  # fmt: skip
+        report_progress(
+            progress,
+            0.09,
+            f"{c.camera}: lens model {c.model}" + (" with aspect ratio" if c.aspect else ""),
+        )
     return models, aspects, selection
 
 
@@ -438,13 +522,32 @@ def _pinhole_start(adjust: _Adjust, init, base_valid, models, aspects) -> Bundle
     # The pinhole fit is only a start for a lens model: on a wide-angle lens it is fitted to
     # the image's centre, where the lens is nearly a pinhole (on all 186 views of a 100-degree
     # lens it stalls at 37 px RMS and leaves poses that the lens model cannot recover).
-    return adjust(pin, _central(base_valid, adjust.uv, init.cameras) if lens else base_valid,
-                  init.cameras, init.poses, 0.1, 0.3)  # fmt: skip
+    return adjust(
+        pin,
+        _central(base_valid, adjust.uv, init.cameras) if lens else base_valid,
+        init.cameras,
+        init.poses,
+        0.1,
+        0.3,
+    )
 
 
-def _fit_and_reject(adjust: _Adjust, res_pin, init, base_valid, models, aspects, *,
-                    reject_outliers, outlier_threshold, max_iterations, loss, loss_scale,
-                    cancel, progress):  # fmt: skip
+def _fit_and_reject(
+    adjust: _Adjust,
+    res_pin,
+    init,
+    base_valid,
+    models,
+    aspects,
+    *,
+    reject_outliers,
+    outlier_threshold,
+    max_iterations,
+    loss,
+    loss_scale,
+    cancel,
+    progress,
+):
     """The pinhole start and the lens models in; the models fitted, then outliers rejected:
     (result, free masks, valid (C, I, N), images dropped whole [(k, i, why)], dropped (C, I),
     the rejection threshold in px (NaN without rejection)) out."""
@@ -454,10 +557,18 @@ def _fit_and_reject(adjust: _Adjust, res_pin, init, base_valid, models, aspects,
     model_cams = _with_model(res.cameras, models, aspects)
     free = _free_masks(model_cams, models, aspects, fix_first_pose=True)
     if lens:
-        res = _fit_lens_model(adjust, res, init, base_valid, free, model_cams,
-                              outlier_threshold=outlier_threshold,
-                              max_iterations=max_iterations, cancel=cancel,
-                              progress=progress)  # fmt: skip
+        res = _fit_lens_model(
+            adjust,
+            res,
+            init,
+            base_valid,
+            free,
+            model_cams,
+            outlier_threshold=outlier_threshold,
+            max_iterations=max_iterations,
+            cancel=cancel,
+            progress=progress,
+        )
     valid = base_valid.copy()
     dropped_images: list[tuple[int, int, str]] = []
     dropped = np.zeros(base_valid.shape[:2], bool)
@@ -473,14 +584,23 @@ def _fit_and_reject(adjust: _Adjust, res_pin, init, base_valid, models, aspects,
         # Start from a Cauchy-loss solution (scale 3 robust sigmas), so that a bad image's
         # majority of gross errors does not drag the other cameras' images of that instant.
         sigma = float(np.median(res.rpe[valid])) / _RAYLEIGH_MEDIAN
-        res = adjust(free, valid, res.cameras, res.poses, 0.48, 0.5, loss="cauchy",
-                     loss_scale=max(3.0 * sigma, 1e-6))  # fmt: skip
+        res = adjust(
+            free,
+            valid,
+            res.cameras,
+            res.poses,
+            0.48,
+            0.5,
+            loss="cauchy",
+            loss_scale=max(3.0 * sigma, 1e-6),
+        )
         # Each round judges every detection against the current solution (so that one that a
         # bad image pulled off is taken back once that image is gone) and drops at most the
         # single worst image, whose majority of outliers would otherwise drag the others.
         for rounds in range(1, 21):
-            problem = BundleProblem(uv, points, res.cameras, camera_free=free, valid=base_valid,
-                                    instant_names=names)  # fmt: skip
+            problem = BundleProblem(
+                uv, points, res.cameras, camera_free=free, valid=base_valid, instant_names=names
+            )
             pred = problem.predicted(problem.pack(res.cameras, np.nan_to_num(res.poses)))
             with np.errstate(invalid="ignore"):
                 rpe_all = np.where(base_valid, np.linalg.norm(uv - pred, axis=-1), np.nan)
@@ -497,11 +617,17 @@ def _fit_and_reject(adjust: _Adjust, res_pin, init, base_valid, models, aspects,
                 k, i = np.unravel_index(int(np.argmax(frac)), frac.shape)
                 drop_now = (int(k), int(i))
                 r_img = rpe_all[k, i][base_valid[k, i]]
-                dropped_images.append((int(k), int(i), (
-                    f"{100 * frac[k, i]:.0f}% of its points had RPE above {threshold:.3f} px "
-                    f"(RMS {np.sqrt(np.nanmean(r_img**2)):.2f} px): mislabelled, blurred or the "
-                    "grid moved between cameras"
-                )))  # fmt: skip
+                dropped_images.append(
+                    (
+                        int(k),
+                        int(i),
+                        (
+                            f"{100 * frac[k, i]:.0f}% of its points had RPE above {threshold:.3f} px "
+                            f"(RMS {np.sqrt(np.nanmean(r_img**2)):.2f} px): mislabelled, blurred or the "
+                            "grid moved between cameras"
+                        ),
+                    )
+                )
                 dropped[k, i] = True
             new_valid = base_valid & ~out & ~dropped[..., None]
             # Never reject a camera away: with all its detections gone its parameters would
@@ -519,9 +645,12 @@ def _fit_and_reject(adjust: _Adjust, res_pin, init, base_valid, models, aspects,
                 break
             valid = new_valid
             lo = min(0.5 + 0.01 * (rounds - 1), 0.69)
-            report_progress(progress, lo,
-                            f"rejected {int((base_valid & ~valid).sum())} detections with RPE > "
-                            f"{threshold:.3f} px; adjusting again")  # fmt: skip
+            report_progress(
+                progress,
+                lo,
+                f"rejected {int((base_valid & ~valid).sum())} detections with RPE > "
+                f"{threshold:.3f} px; adjusting again",
+            )
             res = adjust(free, valid, res.cameras, res.poses, lo, lo + 0.01)
         if (res.loss, res.loss_scale) != (loss, float(loss_scale)):
             # Nothing (more) rejected after the Cauchy start: finish with the chosen loss.
@@ -529,8 +658,19 @@ def _fit_and_reject(adjust: _Adjust, res_pin, init, base_valid, models, aspects,
     return res, free, valid, dropped_images, dropped, threshold
 
 
-def _fit_lens_model(adjust: _Adjust, res, init, base_valid, free, model_cams, *,
-                    outlier_threshold, max_iterations, cancel, progress) -> BundleResult:  # fmt: skip
+def _fit_lens_model(
+    adjust: _Adjust,
+    res,
+    init,
+    base_valid,
+    free,
+    model_cams,
+    *,
+    outlier_threshold,
+    max_iterations,
+    cancel,
+    progress,
+) -> BundleResult:
     """The pinhole result in; the lens model adjusted from it out: poses the central pinhole
     fit left out resected, and poses found in a wrong minimum resected again."""
     uv, points, names = adjust.uv, adjust.points, adjust.names
@@ -539,20 +679,22 @@ def _fit_lens_model(adjust: _Adjust, res, init, base_valid, free, model_cams, *,
         # Left out of the central pinhole fit: resected with its camera instead of
         # Zhang's start (whose principal distance the lens's edge distorts).
         k = int(np.argmax(base_valid[:, i].sum(-1)))
-        p0 = _resect(res.cameras[k], np.where(base_valid[k, i, :, None], uv[k, i], np.nan),
-                     points)  # fmt: skip
+        p0 = _resect(res.cameras[k], np.where(base_valid[k, i, :, None], uv[k, i], np.nan), points)
         if p0 is not None:
             start[i] = p0
     # At most 40 iterations before the poses are checked: a pose in a wrong minimum
     # makes the rest crawl (measured: 100 iterations to 3.4 px, then 20 to 0.28 px).
-    res = adjust(free, base_valid, model_cams, start, 0.3, 0.4,
-                 max_iterations=min(max_iterations, 40))  # fmt: skip
+    res = adjust(
+        free, base_valid, model_cams, start, 0.3, 0.4, max_iterations=min(max_iterations, 40)
+    )
     # Poses in a wrong minimum, resected with the lens model, then to convergence.
-    poses_new, n_refreshed = _refresh_poses(res, uv, points, base_valid, outlier_threshold,
-                                            names, cancel)  # fmt: skip
+    poses_new, n_refreshed = _refresh_poses(
+        res, uv, points, base_valid, outlier_threshold, names, cancel
+    )
     if n_refreshed:
-        report_progress(progress, 0.4, f"{n_refreshed} grid pose(s) resected again with "
-                        "the adjusted cameras")  # fmt: skip
+        report_progress(
+            progress, 0.4, f"{n_refreshed} grid pose(s) resected again with the adjusted cameras"
+        )
     if n_refreshed or not res.converged:
         res = adjust(free, base_valid, res.cameras, poses_new, 0.4, 0.5)
     return res
@@ -570,8 +712,9 @@ def _upgrade_models(fit, fitted, models, aspects, uv, base_valid, progress):
             richer = _richer(models[k])
             if richer is None:
                 continue
-            edge = _edge_rejections(cam, uv[k], base_valid[k], base_valid[k] & ~valid[k]
-                                    & ~dropped[k][:, None])  # fmt: skip
+            edge = _edge_rejections(
+                cam, uv[k], base_valid[k], base_valid[k] & ~valid[k] & ~dropped[k][:, None]
+            )
             if edge is not None:
                 upgrades.append(f"{cam.name}: {edge}; {models[k]} -> {richer}")
                 report_progress(progress, 0.7, f"{cam.name}: {edge}: trying {richer}")
@@ -589,13 +732,29 @@ def _note_upgrades(selection, models) -> None:
     if selection is not None:
         for sel, m in zip(selection, models, strict=True):
             if sel["model"] != m:
-                sel["note"] = (sel.get("note") or "") + f"; upgraded to {m}: rejections " \
-                    "clustered at the field's edge"  # fmt: skip
+                sel["note"] = (
+                    sel.get("note") or ""
+                ) + f"; upgraded to {m}: rejections clustered at the field's edge"
                 sel["model"] = m
 
 
-def _readmit(adjust: _Adjust, obs, init, used, res, free, base_valid, valid, dropped, is_calib,
-             threshold, resolve_symmetry, skipped_list, dropped_images, progress):  # fmt: skip
+def _readmit(
+    adjust: _Adjust,
+    obs,
+    init,
+    used,
+    res,
+    free,
+    base_valid,
+    valid,
+    dropped,
+    is_calib,
+    threshold,
+    resolve_symmetry,
+    skipped_list,
+    dropped_images,
+    progress,
+):
     """The fit in; images dropped by the labelling check or by rejection (and images with
     too few points for a start of their own) judged against the solved rig, those that fit
     taken back and the rig adjusted again. Out: (result, observations used, skipped list,
@@ -607,13 +766,25 @@ def _readmit(adjust: _Adjust, obs, init, used, res, free, base_valid, valid, dro
     # board mostly out of view) whose instant has a pose from the other cameras: judged like
     # the dropped ones, with that pose; only for points that carry their ids (ChArUco,
     # caliscope: no labelling to search, which so few points could not tell).
-    few = [(int(k), int(i), "too few points for a start") for k, i in
-           zip(*np.nonzero((obs.n_seen >= 4) & (obs.n_seen < MIN_POINTS)), strict=True)
-           if is_calib[i] and np.isfinite(res.poses[i]).all()
-           and not resolve_symmetry]  # fmt: skip
+    few = [
+        (int(k), int(i), "too few points for a start")
+        for k, i in zip(*np.nonzero((obs.n_seen >= 4) & (obs.n_seen < MIN_POINTS)), strict=True)
+        if is_calib[i] and np.isfinite(res.poses[i]).all() and not resolve_symmetry
+    ]
     if init.dropped or dropped_images or few:
-        back = _reconsider_dropped(obs, init, res, free, uv, points, is_calib, threshold,
-                                   resolve_symmetry, dropped_images, few)  # fmt: skip
+        back = _reconsider_dropped(
+            obs,
+            init,
+            res,
+            free,
+            uv,
+            points,
+            is_calib,
+            threshold,
+            resolve_symmetry,
+            dropped_images,
+            few,
+        )
         if back:
             new_used = used.uv.copy()
             poses_again = res.poses.copy()
@@ -631,8 +802,12 @@ def _readmit(adjust: _Adjust, obs, init, used, res, free, base_valid, valid, dro
             dropped_images = [s for s in dropped_images if (s[0], s[1]) not in again]
             for k, i in again:
                 dropped[k, i] = False
-            report_progress(progress, 0.7, f"{len(readmitted)} image(s) dropped by the labelling "
-                            "check fit the solved rig; adjusting again with them")  # fmt: skip
+            report_progress(
+                progress,
+                0.7,
+                f"{len(readmitted)} image(s) dropped by the labelling "
+                "check fit the solved rig; adjusting again with them",
+            )
             res = adjust(free, valid, res.cameras, poses_again, 0.7, 0.72)
     return res, used, skipped_list, dropped_images, readmitted
 
@@ -644,16 +819,20 @@ def _perspective_bias(adjust: _Adjust, obs, res, free, valid, ellipse_correction
     bias_info: dict = {"applicable": False}
     if obs.dot_diameter is not None and obs.dot_diameter > 0:
         radius = 0.5 * obs.dot_diameter
-        bias = np.stack([dot_centre_bias(c, res.poses, adjust.points, radius)
-                         for c in res.cameras])  # fmt: skip
+        bias = np.stack([dot_centre_bias(c, res.poses, adjust.points, radius) for c in res.cameras])
         bmag = np.linalg.norm(bias, axis=-1)
         bmax = float(np.nanmax(np.where(valid, bmag, np.nan)))
         brms = float(np.sqrt(np.nanmean(np.where(valid, bmag, np.nan) ** 2)))
         apply = ellipse_correction == "on" or (
             ellipse_correction == "auto" and bmax > 0.1 * res.sigma0
         )
-        bias_info = {"applicable": True, "max_px": bmax, "rms_px": brms,
-                     "noise_px": res.sigma0, "corrected": bool(apply)}  # fmt: skip
+        bias_info = {
+            "applicable": True,
+            "max_px": bmax,
+            "rms_px": brms,
+            "noise_px": res.sigma0,
+            "corrected": bool(apply),
+        }
         if apply:
             adjust.uv = np.where(np.isfinite(bias), adjust.uv - bias, adjust.uv)
             res = adjust(free, valid, res.cameras, res.poses, 0.7, 0.8)
@@ -661,8 +840,7 @@ def _perspective_bias(adjust: _Adjust, obs, res, free, valid, ellipse_correction
     return res, bias_info
 
 
-def _held_out_poses(uv, points, cams_c1, init, hold, hold_names, obs, bias_info, progress,
-                    cancel):  # fmt: skip
+def _held_out_poses(uv, points, cams_c1, init, hold, hold_names, obs, bias_info, progress, cancel):
     """The final cameras in; (the held-out instants' poses with the cameras fixed, or None,
     their detections (bias-corrected as the adjustment's were), or None) out. The corrected
     detections are also written into ``uv``."""
@@ -700,12 +878,17 @@ def _world_transform(origin_grid, names, is_calib, res, hold, hold_fit) -> np.nd
 def _rpe_all(uv, points, res, free, base_valid, names) -> np.ndarray:
     """The final solution in; every detection's RPE against it (C, I, N) out (NaN where none),
     for the report's list of rejections."""
-    problem = BundleProblem(uv, points, res.cameras, camera_free=free, valid=base_valid,
-                            instant_names=names)  # fmt: skip
+    problem = BundleProblem(
+        uv, points, res.cameras, camera_free=free, valid=base_valid, instant_names=names
+    )
     with np.errstate(invalid="ignore"):
-        return np.where(base_valid, np.linalg.norm(
-            uv - problem.predicted(problem.pack(res.cameras, np.nan_to_num(res.poses))),
-            axis=-1), np.nan)  # fmt: skip
+        return np.where(
+            base_valid,
+            np.linalg.norm(
+                uv - problem.predicted(problem.pack(res.cameras, np.nan_to_num(res.poses))), axis=-1
+            ),
+            np.nan,
+        )
 
 
 #: A dropped image is re-admitted when this fraction of its points fits the solved rig.
@@ -741,8 +924,9 @@ def _richer(model: str) -> str | None:
     return richer_model(model)
 
 
-def _edge_rejections(cam: Camera, uv: np.ndarray, seen: np.ndarray,
-                     rejected: np.ndarray) -> str | None:  # fmt: skip
+def _edge_rejections(
+    cam: Camera, uv: np.ndarray, seen: np.ndarray, rejected: np.ndarray
+) -> str | None:
     """A description when a camera's rejected detections cluster at the field's edge.
 
     Edge: beyond 0.6 of the half-diagonal from the principal point. Clustered: at least
@@ -761,8 +945,10 @@ def _edge_rejections(cam: Camera, uv: np.ndarray, seen: np.ndarray,
     f_out = rej_out / n_out
     f_in = rej_in / max(n_in, 1)
     if f_out > 0.01 and f_out > 3.0 * f_in:
-        return (f"{rej_out} of {n_out} detections beyond 0.6 of the half-diagonal rejected "
-                f"({100 * f_out:.1f}%, against {100 * f_in:.1f}% nearer the centre)")
+        return (
+            f"{rej_out} of {n_out} detections beyond 0.6 of the half-diagonal rejected "
+            f"({100 * f_out:.1f}%, against {100 * f_in:.1f}% nearer the centre)"
+        )
     return None
 
 
@@ -783,8 +969,15 @@ def _central(valid: np.ndarray, uv: np.ndarray, cameras, fraction: float = 0.5) 
     return out
 
 
-def _refresh_poses(res: BundleResult, uv: np.ndarray, points: np.ndarray, valid: np.ndarray,
-                   k_sigma: float, names, cancel) -> tuple[np.ndarray, int]:  # fmt: skip
+def _refresh_poses(
+    res: BundleResult,
+    uv: np.ndarray,
+    points: np.ndarray,
+    valid: np.ndarray,
+    k_sigma: float,
+    names,
+    cancel,
+) -> tuple[np.ndarray, int]:
     """Poses of badly fitting instants resected again with the adjusted cameras.
 
     An instant where most used points lie beyond ``k_sigma`` robust standard deviations is
@@ -802,7 +995,7 @@ def _refresh_poses(res: BundleResult, uv: np.ndarray, points: np.ndarray, valid:
     n = 0
     for i in np.flatnonzero(bad > 0.5):
         k = int(np.argmax(used[:, i].sum(-1)))
-        uv_i = np.where(used[:, i:i + 1, :, None], uv[:, i:i + 1], np.nan)
+        uv_i = np.where(used[:, i : i + 1, :, None], uv[:, i : i + 1], np.nan)
         p0 = _resect(res.cameras[k], uv_i[k, 0], points)
         if p0 is None:
             continue
@@ -817,10 +1010,19 @@ def _refresh_poses(res: BundleResult, uv: np.ndarray, points: np.ndarray, valid:
     return poses, n
 
 
-def _reconsider_dropped(obs: TargetObservations, init: InitialEstimate, res: BundleResult,
-                        free, uv: np.ndarray, points: np.ndarray, is_calib: np.ndarray,
-                        threshold: float, resolve_symmetry: bool,
-                        dropped_images=(), few_points=()) -> list:  # fmt: skip
+def _reconsider_dropped(
+    obs: TargetObservations,
+    init: InitialEstimate,
+    res: BundleResult,
+    free,
+    uv: np.ndarray,
+    points: np.ndarray,
+    is_calib: np.ndarray,
+    threshold: float,
+    resolve_symmetry: bool,
+    dropped_images=(),
+    few_points=(),
+) -> list:
     """Images dropped by the labelling check (or whole by rejection) that fit the solved rig.
 
     The first check compares every image's pose from Zhang's pinhole start with the other
@@ -850,7 +1052,7 @@ def _reconsider_dropped(obs: TargetObservations, init: InitialEstimate, res: Bun
         pose = res.poses[i]
         how = "with the instant's adjusted pose"
         best = None
-        for perm in (perms[:1] if (k, i) in few else perms):
+        for perm in perms[:1] if (k, i) in few else perms:
             cand = apply_symmetry_uv(obs.uv[k, i], perm)
             p = pose
             if not np.isfinite(p).all():
@@ -859,12 +1061,17 @@ def _reconsider_dropped(obs: TargetObservations, init: InitialEstimate, res: Bun
                 if p is None:
                     continue
                 try:
-                    p = _fit_poses(cand[None, None], points, [res.cameras[k]], p[None],
-                                   ["resection"], None).poses[0]
+                    p = _fit_poses(
+                        cand[None, None], points, [res.cameras[k]], p[None], ["resection"], None
+                    ).poses[0]
                 except InputError:
                     continue
-            problem = BundleProblem(cand[None, None], points, [res.cameras[k]],
-                                    camera_free=[np.zeros(res.cameras[k].n_params, bool)])
+            problem = BundleProblem(
+                cand[None, None],
+                points,
+                [res.cameras[k]],
+                camera_free=[np.zeros(res.cameras[k].n_params, bool)],
+            )
             pred = problem.predicted(problem.pack([res.cameras[k]], p[None]))[0, 0]
             with np.errstate(invalid="ignore"):
                 e = np.linalg.norm(cand - pred, axis=-1)
@@ -872,15 +1079,33 @@ def _reconsider_dropped(obs: TargetObservations, init: InitialEstimate, res: Bun
             ok = seen & (e <= thr)
             score = ok.sum() / max(seen.sum(), 1)
             if best is None or score > best[0]:
-                best = (score, cand, ok, float(np.sqrt(np.nanmean(e[ok] ** 2))) if ok.any()
-                        else np.nan, p)  # fmt: skip
+                best = (
+                    score,
+                    cand,
+                    ok,
+                    float(np.sqrt(np.nanmean(e[ok] ** 2))) if ok.any() else np.nan,
+                    p,
+                )
         if best is not None and best[0] >= _READMIT_FRACTION:
             score, cand, ok, rms, p = best
-            first = "rejection" if (k, i) in by_rejection else "too few points for a start" \
-                if (k, i) in few else "the labelling check"  # fmt: skip
-            out.append((int(k), int(i), cand, ok,
-                        f"dropped by {first}, but {100 * score:.0f}% of its points fit "
-                        f"the solved rig {how} (RMS {rms:.2f} px)", p))  # fmt: skip
+            first = (
+                "rejection"
+                if (k, i) in by_rejection
+                else "too few points for a start"
+                if (k, i) in few
+                else "the labelling check"
+            )
+            out.append(
+                (
+                    int(k),
+                    int(i),
+                    cand,
+                    ok,
+                    f"dropped by {first}, but {100 * score:.0f}% of its points fit "
+                    f"the solved rig {how} (RMS {rms:.2f} px)",
+                    p,
+                )
+            )
     return out
 
 
@@ -984,21 +1209,30 @@ def calibrate_points(
         # caliscope's xy_<BOARD>.csv: the board's geometry from obj_loc, points by id.
         obs, desc = read_caliscope_xy(table, image_sizes, units=units)
         kw.setdefault("resolve_symmetry", False)
-        return calibrate_observations(obs, input_description=desc, progress=progress,
-                                      cancel=cancel, **kw)  # fmt: skip
+        return calibrate_observations(
+            obs, input_description=desc, progress=progress, cancel=cancel, **kw
+        )
     if units not in (None, "mm"):
-        raise InputError(f"--units {units}: a points table's rows and columns are at --pitch "
-                         "in mm; --units is for --control tables, caliscope xy files and "
-                         "--wand/--self lengths")  # fmt: skip
+        raise InputError(
+            f"--units {units}: a points table's rows and columns are at --pitch "
+            "in mm; --units is for --control tables, caliscope xy files and "
+            "--wand/--self lengths"
+        )
     if pitch is None:
         raise InputError("--points needs --pitch MM (the spacing of rows and columns)")
-    obs = read_points_table(table, image_sizes, pitch=pitch, grid_shape=grid_shape,
-                            dot_diameter=dot_diameter)  # fmt: skip
+    obs = read_points_table(
+        table, image_sizes, pitch=pitch, grid_shape=grid_shape, dot_diameter=dot_diameter
+    )
     assert obs.grid_shape is not None  # a table read with a pitch is a grid's
-    desc = {"kind": "points table", "file": str(table), "pitch_mm": pitch,
-            "grid": list(obs.grid_shape)}  # fmt: skip
-    return calibrate_observations(obs, input_description=desc, progress=progress, cancel=cancel,
-                                  **kw)  # fmt: skip
+    desc = {
+        "kind": "points table",
+        "file": str(table),
+        "pitch_mm": pitch,
+        "grid": list(obs.grid_shape),
+    }
+    return calibrate_observations(
+        obs, input_description=desc, progress=progress, cancel=cancel, **kw
+    )
 
 
 def calibrate(
@@ -1038,14 +1272,25 @@ def calibrate(
 
     grid = _as_grid(grid, pitch, dot_diameter, DotGrid)
     report_progress(progress, 0.0, f"detecting {grid.rows}x{grid.cols} grids")
-    obs, skipped, diam = detect_grid_images(camera_dirs, grid, dark=dark,
-                                            progress=_sub(progress, 0.0, 0.6), cancel=cancel)
-    desc = {"kind": "grid images", "folders": [str(d) for d in camera_dirs],
-            "grid": [grid.rows, grid.cols], "pitch_mm": grid.pitch_mm,
-            "dot_diameter_mm": grid.dot_diameter_mm}  # fmt: skip
-    return calibrate_observations(obs, skipped=skipped, measured_diameters=diam,
-                                  input_description=desc, progress=_sub(progress, 0.6, 1.0),
-                                  cancel=cancel, **kw)  # fmt: skip
+    obs, skipped, diam = detect_grid_images(
+        camera_dirs, grid, dark=dark, progress=_sub(progress, 0.0, 0.6), cancel=cancel
+    )
+    desc = {
+        "kind": "grid images",
+        "folders": [str(d) for d in camera_dirs],
+        "grid": [grid.rows, grid.cols],
+        "pitch_mm": grid.pitch_mm,
+        "dot_diameter_mm": grid.dot_diameter_mm,
+    }
+    return calibrate_observations(
+        obs,
+        skipped=skipped,
+        measured_diameters=diam,
+        input_description=desc,
+        progress=_sub(progress, 0.6, 1.0),
+        cancel=cancel,
+        **kw,
+    )
 
 
 def _as_grid(grid, pitch, dot_diameter, DotGrid):
@@ -1070,4 +1315,3 @@ def parse_grid(text: str) -> tuple[int, int]:
     if rows < 2 or cols < 2:
         raise InputError(f"the grid needs at least 2 rows and 2 columns, got {text!r}")
     return rows, cols
-

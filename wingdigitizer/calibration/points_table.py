@@ -116,15 +116,18 @@ def read_points_table(
     """
     path = Path(path)
     if grid_shape is not None:
-        grid_shape = (v.as_int(grid_shape[0], "the grid rows", lo=1, hi=MAX_GRID_SIDE),
-                      v.as_int(grid_shape[1], "the grid columns", lo=1, hi=MAX_GRID_SIDE))
+        grid_shape = (
+            v.as_int(grid_shape[0], "the grid rows", lo=1, hi=MAX_GRID_SIDE),
+            v.as_int(grid_shape[1], "the grid columns", lo=1, hi=MAX_GRID_SIDE),
+        )
     fast = _read_points_fast(path, grid_shape)
     if fast is not None:
         cams, insts, recs = fast
     else:
         cams, insts, recs = _read_points_slow(path, grid_shape)
-    return _points_observations(path, cams, insts, recs, image_sizes, pitch, grid_shape,
-                                dot_diameter)  # fmt: skip
+    return _points_observations(
+        path, cams, insts, recs, image_sizes, pitch, grid_shape, dot_diameter
+    )
 
 
 def _read_points_fast(path: Path, grid_shape: tuple[int, int] | None):
@@ -153,8 +156,10 @@ def _read_points_fast(path: Path, grid_shape: tuple[int, int] | None):
     if len(flat) != n_rows * width:
         return None  # ragged rows: the line-by-line reader names the line
     try:
-        num = {c: np.array(flat[header.index(c)::width], dtype=float)
-               for c in ("row", "col", "x", "y")}  # fmt: skip
+        num = {
+            c: np.array(flat[header.index(c) :: width], dtype=float)
+            for c in ("row", "col", "x", "y")
+        }
     except ValueError:
         return None
     if not all(np.isfinite(v).all() for v in num.values()):
@@ -162,18 +167,21 @@ def _read_points_fast(path: Path, grid_shape: tuple[int, int] | None):
     rc = np.stack([num["row"], num["col"]])
     if np.any(rc != np.round(rc)) or np.any(rc < 0) or np.any(rc >= MAX_GRID_SIDE):
         return None
-    if grid_shape is not None and (np.any(rc[0] >= grid_shape[0]) or np.any(rc[1] >= grid_shape[1])):
+    if grid_shape is not None and (
+        np.any(rc[0] >= grid_shape[0]) or np.any(rc[1] >= grid_shape[1])
+    ):
         return None
 
     def first_order(col):
         # Names in order of first appearance, and each row's index into them.
         index: dict[str, int] = {}
-        idx = np.fromiter((index.setdefault(v.strip(), len(index)) for v in col), int,
-                          count=len(col))  # fmt: skip
+        idx = np.fromiter(
+            (index.setdefault(v.strip(), len(index)) for v in col), int, count=len(col)
+        )
         return list(index), idx
 
-    cams, k = first_order(flat[header.index("camera")::width])
-    insts, i = first_order(flat[header.index("instant")::width])
+    cams, k = first_order(flat[header.index("camera") :: width])
+    insts, i = first_order(flat[header.index("instant") :: width])
     if "" in cams or "" in insts:
         return None
     lines_no = np.arange(2, n_rows + 2)
@@ -195,16 +203,24 @@ def _read_points_slow(path: Path, grid_shape: tuple[int, int] | None):
         row = _number(vals[0], "row", ln, path)
         col = _number(vals[1], "col", ln, path)
         if row != int(row) or col != int(col) or row < 0 or col < 0:
-            raise InputError(f"line {ln}: row and col must be integers >= 0, got "
-                             f"{vals[0]!r}, {vals[1]!r}", path=path)  # fmt: skip
+            raise InputError(
+                f"line {ln}: row and col must be integers >= 0, got {vals[0]!r}, {vals[1]!r}",
+                path=path,
+            )
         # Checked here, line by line, before anything is sized from these indices.
         if grid_shape is not None and (row >= grid_shape[0] or col >= grid_shape[1]):
-            raise InputError(f"line {ln}: point ({int(row)}, {int(col)}) is outside the "
-                             f"{grid_shape[0]}x{grid_shape[1]} grid (rows and columns count "
-                             "from 0)", path=path)  # fmt: skip
+            raise InputError(
+                f"line {ln}: point ({int(row)}, {int(col)}) is outside the "
+                f"{grid_shape[0]}x{grid_shape[1]} grid (rows and columns count "
+                "from 0)",
+                path=path,
+            )
         if row >= MAX_GRID_SIDE or col >= MAX_GRID_SIDE:
-            raise InputError(f"line {ln}: row and col must be below {MAX_GRID_SIDE}, got "
-                             f"{vals[0]!r}, {vals[1]!r}", path=path)  # fmt: skip
+            raise InputError(
+                f"line {ln}: row and col must be below {MAX_GRID_SIDE}, got "
+                f"{vals[0]!r}, {vals[1]!r}",
+                path=path,
+            )
         x = _number(vals[2], "x", ln, path)
         y = _number(vals[3], "y", ln, path)
         if not cam or not inst:
@@ -226,13 +242,19 @@ def _points_observations(path, cams, insts, recs, image_sizes, pitch, grid_shape
         grid_shape = (nr, ncol)
     rows_, cols_ = grid_shape
     if nr > rows_ or ncol > cols_:
-        raise InputError(f"the table has rows up to {nr - 1} and columns up to {ncol - 1}, "
-                         f"outside the {rows_}x{cols_} grid", path=path)  # fmt: skip
+        raise InputError(
+            f"the table has rows up to {nr - 1} and columns up to {ncol - 1}, "
+            f"outside the {rows_}x{cols_} grid",
+            path=path,
+        )
     cells = len(cams) * len(insts) * rows_ * cols_
     if cells > MAX_TABLE_CELLS:
-        raise InputError(f"{len(cams)} cameras x {len(insts)} instants x a {rows_}x{cols_} grid "
-                         f"is more than {MAX_TABLE_CELLS:.0e} grid positions; check --grid and "
-                         "the row and col columns", path=path)  # fmt: skip
+        raise InputError(
+            f"{len(cams)} cameras x {len(insts)} instants x a {rows_}x{cols_} grid "
+            f"is more than {MAX_TABLE_CELLS:.0e} grid positions; check --grid and "
+            "the row and col columns",
+            path=path,
+        )
     pts, _ = grid_points(rows_, cols_, pitch)
     uv = np.full((len(cams), len(insts), rows_ * cols_, 2), np.nan)
     k, i = a[:, 0].astype(int), a[:, 1].astype(int)
@@ -249,15 +271,25 @@ def _points_observations(path, cams, insts, recs, image_sizes, pitch, grid_shape
     uv[k, i, j] = a[:, 4:6]
     for kk, (w, h) in enumerate(image_sizes):
         xy = a[k == kk, 4:6]
-        if xy.size and (xy.min() < -0.5 - 1 or xy[:, 0].max() > w + 0.5 or xy[:, 1].max() > h + 0.5):
+        if xy.size and (
+            xy.min() < -0.5 - 1 or xy[:, 0].max() > w + 0.5 or xy[:, 1].max() > h + 0.5
+        ):
             raise InputError(
                 f"camera {cams[kk]!r} has points outside its {w}x{h} image; check --image-size "
                 "and the order of the cameras",
                 path=path,
             )
     sources = {(c, n): f"{path.name}: camera {c}, instant {n}" for c in cams for n in insts}
-    return TargetObservations(cams, list(image_sizes), insts, pts, uv, grid_shape=(rows_, cols_),
-                              dot_diameter=dot_diameter, sources=sources)  # fmt: skip
+    return TargetObservations(
+        cams,
+        list(image_sizes),
+        insts,
+        pts,
+        uv,
+        grid_shape=(rows_, cols_),
+        dot_diameter=dot_diameter,
+        sources=sources,
+    )
 
 
 def read_control_table(
@@ -323,13 +355,24 @@ def read_control_table(
     k = a[:, 0].astype(int)
     if len(np.unique(k * len(pts) + inv)) != len(k):
         where = "" if frame_col is None else " in one frame"
-        raise InputError(f"a camera lists the same control point twice{where}"
-                         + ("; to use a point in several frames, add a 'frame' column"
-                            if frame_col is None else ""), path=path)  # fmt: skip
+        raise InputError(
+            f"a camera lists the same control point twice{where}"
+            + (
+                "; to use a point in several frames, add a 'frame' column"
+                if frame_col is None
+                else ""
+            ),
+            path=path,
+        )
     uv[k, 0, inv] = a[:, 4:6]
-    return TargetObservations(cams, list(image_sizes), ["control"], pts, uv,
-                              sources={(c, "control"): f"{path.name}: camera {c}"
-                                       for c in cams})  # fmt: skip
+    return TargetObservations(
+        cams,
+        list(image_sizes),
+        ["control"],
+        pts,
+        uv,
+        sources={(c, "control"): f"{path.name}: camera {c}" for c in cams},
+    )
 
 
 def write_points_table(path: str | os.PathLike, obs: TargetObservations) -> Path:
@@ -338,21 +381,38 @@ def write_points_table(path: str | os.PathLike, obs: TargetObservations) -> Path
     lab = obs.labels
     if lab is None:
         raise InputError("write_points_table needs grid observations (with rows and columns)")
-    with replacing(path, kind="text", what="points table") as tmp, \
-            open(tmp, "w", newline="", encoding="utf-8") as f:
+    with (
+        replacing(path, kind="text", what="points table") as tmp,
+        open(tmp, "w", newline="", encoding="utf-8") as f,
+    ):
         w = csv.writer(f)
         w.writerow(POINT_COLUMNS)
         for k, cam in enumerate(obs.camera_names):
             for i, inst in enumerate(obs.instant_names):
                 for j in np.flatnonzero(obs.seen[k, i]):
-                    w.writerow([cam, inst, int(lab[j, 0]), int(lab[j, 1]),
-                                repr(float(obs.uv[k, i, j, 0])), repr(float(obs.uv[k, i, j, 1]))])
+                    w.writerow(
+                        [
+                            cam,
+                            inst,
+                            int(lab[j, 0]),
+                            int(lab[j, 1]),
+                            repr(float(obs.uv[k, i, j, 0])),
+                            repr(float(obs.uv[k, i, j, 1])),
+                        ]
+                    )
     return path
 
 
 #: caliscope's ``xy_<BOARD>.csv`` columns (``point_id`` in older files, ``keypoint_id`` now).
-CALISCOPE_COLUMNS = ("sync_index", "cam_id", "img_loc_x", "img_loc_y", "obj_loc_x",
-                     "obj_loc_y", "obj_loc_z")  # fmt: skip
+CALISCOPE_COLUMNS = (
+    "sync_index",
+    "cam_id",
+    "img_loc_x",
+    "img_loc_y",
+    "obj_loc_x",
+    "obj_loc_y",
+    "obj_loc_z",
+)
 
 
 def is_caliscope_xy(path: str | os.PathLike) -> bool:
@@ -363,11 +423,13 @@ def is_caliscope_xy(path: str | os.PathLike) -> bool:
     except (OSError, UnicodeDecodeError):
         return False
     return all(c in head for c in CALISCOPE_COLUMNS) and (
-        "keypoint_id" in head or "point_id" in head)
+        "keypoint_id" in head or "point_id" in head
+    )
 
 
-def read_caliscope_xy(path: str | os.PathLike, image_sizes, *,
-                      units: str | None = None) -> tuple[TargetObservations, dict]:  # fmt: skip
+def read_caliscope_xy(
+    path: str | os.PathLike, image_sizes, *, units: str | None = None
+) -> tuple[TargetObservations, dict]:
     """caliscope's board detections (``xy_CHARUCO.csv`` and the like) as observations.
 
     Columns ``sync_index, cam_id, point_id|keypoint_id, img_loc_x, img_loc_y, obj_loc_x,
@@ -398,8 +460,10 @@ def read_caliscope_xy(path: str | os.PathLike, image_sizes, *,
     need = (*CALISCOPE_COLUMNS, idc)
     missing = [c for c in need if c not in header]
     if missing:
-        raise InputError(f"not a caliscope xy file: missing column {missing[0]!r} (needs "
-                         f"{', '.join(need)})", path=path)  # fmt: skip
+        raise InputError(
+            f"not a caliscope xy file: missing column {missing[0]!r} (needs {', '.join(need)})",
+            path=path,
+        )
     width = len(header)
     rows = [ln.split(",") for ln in lines[1:]]
     for ln, r in enumerate(rows, start=2):
@@ -413,8 +477,9 @@ def read_caliscope_xy(path: str | os.PathLike, image_sizes, *,
                 try:
                     float(r[header.index(c)])
                 except ValueError:
-                    raise InputError(f"line {ln}: {c} is not a number: "
-                                     f"{r[header.index(c)]!r}", path=path) from None
+                    raise InputError(
+                        f"line {ln}: {c} is not a number: {r[header.index(c)]!r}", path=path
+                    ) from None
         raise
     for c in need:
         bad = ~np.isfinite(col[c])
@@ -435,11 +500,15 @@ def read_caliscope_xy(path: str | os.PathLike, image_sizes, *,
     spread = np.abs(obj - pts[j_of]).max(-1)
     if np.any(spread > 1e-6 * max(extent, 1e-9)):
         ln = int(np.argmax(spread)) + 2
-        raise InputError(f"line {ln}: point {int(col[idc][ln - 2])} has another obj_loc than on "
-                         "its other lines (one board per file)", path=path)  # fmt: skip
+        raise InputError(
+            f"line {ln}: point {int(col[idc][ln - 2])} has another obj_loc than on "
+            "its other lines (one board per file)",
+            path=path,
+        )
     if np.ptp(pts[:, 2]) > 1e-6 * max(extent, 1e-9):
-        raise InputError("obj_loc_z varies: the board must be flat (a 3D target is a --control "
-                         "table)", path=path)  # fmt: skip
+        raise InputError(
+            "obj_loc_z varies: the board must be flat (a 3D target is a --control table)", path=path
+        )
     detected = units is None
     if units is None:
         units = "m" if extent < 5.0 else "mm"
@@ -456,8 +525,11 @@ def read_caliscope_xy(path: str | os.PathLike, image_sizes, *,
     uniq, count = np.unique(key, return_counts=True)
     if np.any(count > 1):
         ln = int(np.flatnonzero(key == uniq[count > 1][0])[1]) + 2
-        raise InputError(f"line {ln}: camera {cams[k[ln - 2]]}, sync_index {insts[i[ln - 2]]}, "
-                         f"point {pids[j_of[ln - 2]]} is listed twice", path=path)  # fmt: skip
+        raise InputError(
+            f"line {ln}: camera {cams[k[ln - 2]]}, sync_index {insts[i[ln - 2]]}, "
+            f"point {pids[j_of[ln - 2]]} is listed twice",
+            path=path,
+        )
     # A lattice (ChArUco inner corners, point ids row-major): rows and columns kept.
     grid_shape = None
     ux = np.unique(np.round(pts[:, 0], 6))
@@ -470,7 +542,8 @@ def read_caliscope_xy(path: str | os.PathLike, image_sizes, *,
         if len(np.unique(lattice)) == len(pids):
             pitch_x, pitch_y = np.diff(ux), np.diff(uy)
             if (len(ux) < 2 or np.allclose(pitch_x, pitch_x[0], rtol=1e-6)) and (
-                    len(uy) < 2 or np.allclose(pitch_y, pitch_y[0], rtol=1e-6)):
+                len(uy) < 2 or np.allclose(pitch_y, pitch_y[0], rtol=1e-6)
+            ):
                 order = np.argsort(lattice)
                 grid_shape = (len(uy), len(ux))
     inv = np.empty_like(order)
@@ -480,15 +553,27 @@ def read_caliscope_xy(path: str | os.PathLike, image_sizes, *,
     for kk, (w, h) in enumerate(image_sizes):
         xy = uv[kk][np.isfinite(uv[kk, ..., 0])]
         if xy.size and (xy.min() < -1.5 or xy[:, 0].max() > w + 0.5 or xy[:, 1].max() > h + 0.5):
-            raise InputError(f"{cams[kk]} has points outside its {w}x{h} image; check "
-                             "--image-size", path=path)  # fmt: skip
+            raise InputError(
+                f"{cams[kk]} has points outside its {w}x{h} image; check --image-size", path=path
+            )
     sources = {(c, n): f"{path.name}: {c}, sync_index {n}" for c in cams for n in insts}
-    obs = TargetObservations(cams, image_sizes, insts, pts[order], uv, grid_shape=grid_shape,
-                             sources=sources)  # fmt: skip
-    desc = {"kind": "caliscope xy", "file": str(path), "units": units,
-            "units_detected": detected, "point_id_column": idc,
-            "n_points": len(pids), "grid": list(grid_shape) if grid_shape else None,
-            "note": f"board geometry from obj_loc (in {units}"
-            + (", detected: the board is smaller than 5 units across" if detected and
-               units == "m" else "") + "), converted to mm"}  # fmt: skip
+    obs = TargetObservations(
+        cams, image_sizes, insts, pts[order], uv, grid_shape=grid_shape, sources=sources
+    )
+    desc = {
+        "kind": "caliscope xy",
+        "file": str(path),
+        "units": units,
+        "units_detected": detected,
+        "point_id_column": idc,
+        "n_points": len(pids),
+        "grid": list(grid_shape) if grid_shape else None,
+        "note": f"board geometry from obj_loc (in {units}"
+        + (
+            ", detected: the board is smaller than 5 units across"
+            if detected and units == "m"
+            else ""
+        )
+        + "), converted to mm",
+    }
     return obs, desc

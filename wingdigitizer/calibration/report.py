@@ -41,11 +41,15 @@ def model_text(distortion: str, aspect: bool = False) -> str:
 
 def model_dict(distortion: str, aspect: bool, per_camera=None, selection=None) -> dict:
     """The report's ``model``: the model, and with ``auto`` each camera's and the choice."""
-    out = {"distortion": distortion, "description": model_text(distortion, aspect),
-           "aspect_ratio_estimated": bool(aspect)}  # fmt: skip
+    out = {
+        "distortion": distortion,
+        "description": model_text(distortion, aspect),
+        "aspect_ratio_estimated": bool(aspect),
+    }
     if per_camera is not None:
-        out["per_camera"] = {name: {"distortion": m, "aspect_ratio_estimated": bool(a)}
-                             for name, m, a in per_camera}  # fmt: skip
+        out["per_camera"] = {
+            name: {"distortion": m, "aspect_ratio_estimated": bool(a)} for name, m, a in per_camera
+        }
     if selection is not None:
         out["selection"] = selection
         out["selection_method"] = (
@@ -73,8 +77,11 @@ def _parameters(result: BundleResult, rig: CameraRig, frame_note: str) -> dict:
         p = cam.params
         d = {}
         for j, name in enumerate(cam.param_names):
-            d[name] = {"value": float(p[j]), "std_error": _f(se[j]), "estimated": bool(
-                np.isfinite(se[j]))}  # fmt: skip
+            d[name] = {
+                "value": float(p[j]),
+                "std_error": _f(se[j]),
+                "estimated": bool(np.isfinite(se[j])),
+            }
         w = rig[k]
         d["world"] = {
             "rotation_rodrigues": [float(v) for v in w.rotation],
@@ -163,47 +170,84 @@ def build_report(
     per_image = []
     for k, i in zip(*np.nonzero(base_valid.any(-1)), strict=True):
         st = rpe_stats(np.where(valid[k, i], rpe[k, i], np.nan))
-        st.update({"camera": cams[k], "instant": names[i], "image": used.source(k, i),
-                   "n_rejected": int(rejected[k, i].sum()),
-                   "symmetry": int(init.symmetry[k, i])})  # fmt: skip
+        st.update(
+            {
+                "camera": cams[k],
+                "instant": names[i],
+                "image": used.source(k, i),
+                "n_rejected": int(rejected[k, i].sum()),
+                "symmetry": int(init.symmetry[k, i]),
+            }
+        )
         per_image.append(st)
     outl = []
     r_out = rpe if rpe_all is None else rpe_all
     for k, i, j in zip(*np.nonzero(rejected), strict=True):
-        outl.append([cams[k], names[i], *(lab[j].tolist() if lab is not None else [int(j)]),
-                     float(r_out[k, i, j]) if np.isfinite(r_out[k, i, j]) else None])  # fmt: skip
+        outl.append(
+            [
+                cams[k],
+                names[i],
+                *(lab[j].tolist() if lab is not None else [int(j)]),
+                float(r_out[k, i, j]) if np.isfinite(r_out[k, i, j]) else None,
+            ]
+        )
     outl.sort(key=lambda r: -(r[-1] or 0))
     trimmed = [
-        {"camera": cams[k], "instant": names[i], "image": used.source(k, i),
-         "n_rejected": int(rejected[k, i].sum()), "n_points": int(base_valid[k, i].sum()),
-         "reason": f"detections with RPE above {threshold:.3f} px rejected as outliers"
-         if threshold is not None else "detections of a re-admitted image that did not fit "
-         "the solved rig (beyond 3 sigma0) left out"}
+        {
+            "camera": cams[k],
+            "instant": names[i],
+            "image": used.source(k, i),
+            "n_rejected": int(rejected[k, i].sum()),
+            "n_points": int(base_valid[k, i].sum()),
+            "reason": f"detections with RPE above {threshold:.3f} px rejected as outliers"
+            if threshold is not None
+            else "detections of a re-admitted image that did not fit "
+            "the solved rig (beyond 3 sigma0) left out",
+        }
         for k, i in zip(*np.nonzero(rejected.any(-1) & valid.any(-1)), strict=True)
-    ]  # fmt: skip
-    skipped_out = [{"camera": cams[k], "instant": names[i], "image": obs.source(k, i),
-                    "reason": r} for k, i, r in skipped]  # fmt: skip
-    skipped_out += [{"camera": cams[k], "instant": names[i], "image": obs.source(k, i),
-                     "reason": r} for k, i, r in dropped]  # fmt: skip
+    ]
+    skipped_out = [
+        {"camera": cams[k], "instant": names[i], "image": obs.source(k, i), "reason": r}
+        for k, i, r in skipped
+    ]
+    skipped_out += [
+        {"camera": cams[k], "instant": names[i], "image": obs.source(k, i), "reason": r}
+        for k, i, r in dropped
+    ]
     warnings = _principal_distance_warnings(result)
     if not result.converged:
         warnings.append(f"the adjustment did not converge ({result.reason})")
     by_radius = rpe_by_radius(result.cameras, used.uv, valid, rejected, rpe)
-    warnings += _model_warnings(base_valid, rejected, by_radius, distortion,
-                                [used.source(k, i) for k, i in np.ndindex(*base_valid.shape[:2])],
-                                base_valid.shape[1])  # fmt: skip
+    warnings += _model_warnings(
+        base_valid,
+        rejected,
+        by_radius,
+        distortion,
+        [used.source(k, i) for k, i in np.ndindex(*base_valid.shape[:2])],
+        base_valid.shape[1],
+    )
     sem_ppm = (1e6 * validation.spacing_sem / validation.pitch) if validation is not None else 0
     # the scale error less the spacing's expected noise bias (validate.py)
-    scale_ppm = None if validation is None else (
-        validation.scale_error_corrected_ppm if np.isfinite(validation.scale_error_corrected_ppm)
-        else validation.scale_error_ppm)  # fmt: skip
+    scale_ppm = (
+        None
+        if validation is None
+        else (
+            validation.scale_error_corrected_ppm
+            if np.isfinite(validation.scale_error_corrected_ppm)
+            else validation.scale_error_ppm
+        )
+    )
     if validation is not None and abs(scale_ppm) > max(500, 3 * sem_ppm):
-        warnings.append(f"held-out dot spacing is {scale_ppm:+.0f} ppm from the "
-                        "nominal pitch (its expected noise bias removed)")  # fmt: skip
+        warnings.append(
+            f"held-out dot spacing is {scale_ppm:+.0f} ppm from the "
+            "nominal pitch (its expected noise bias removed)"
+        )
     n_c = len(cams)
     if origin_grid:
-        frame = (f"grid of instant {origin_grid!r}: origin at dot (0, 0), x along its rows "
-                 "(increasing column), y along its columns, z normal to the grid")  # fmt: skip
+        frame = (
+            f"grid of instant {origin_grid!r}: origin at dot (0, 0), x along its rows "
+            "(increasing column), y along its columns, z normal to the grid"
+        )
     else:
         frame = "camera 1's frame: its perspective centre at the origin, identity rotation"
     pitch = None
@@ -217,12 +261,19 @@ def build_report(
             for i in np.flatnonzero(valid[k].any(-1)):
                 from wingdigitizer.geometry.rotation import rodrigues_to_matrix
 
-                Xc = rodrigues_to_matrix(result.poses[i, :3]) @ used.points.mean(0) + \
-                    result.poses[i, 3:]  # fmt: skip
+                Xc = (
+                    rodrigues_to_matrix(result.poses[i, :3]) @ used.points.mean(0)
+                    + result.poses[i, 3:]
+                )
                 depth.append(cam.to_camera_frame(Xc)[2])
             d = cam.principal_distance * obs.dot_diameter / float(np.median(depth))
-            dpx.append({"camera": cam.name, "dot_diameter_px": d,
-                        "rule_of_thumb_px": d * d / (8.0 * cam.principal_distance)})  # fmt: skip
+            dpx.append(
+                {
+                    "camera": cam.name,
+                    "dot_diameter_px": d,
+                    "rule_of_thumb_px": d * d / (8.0 * cam.principal_distance),
+                }
+            )
         bias_out["per_camera"] = dpx
         bias_out["note"] = (
             "the image of a circular dot's centre is not the projection of its centre: about "
@@ -236,9 +287,13 @@ def build_report(
         "software": f"wingdigitizer {__version__}",
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "input": input_description or {"kind": "observations"},
-        "target": {"kind": "grid", "rows": used.grid_shape[0] if used.grid_shape else None,
-                   "cols": used.grid_shape[1] if used.grid_shape else None, "pitch_mm": pitch,
-                   "dot_diameter_mm": obs.dot_diameter},  # fmt: skip
+        "target": {
+            "kind": "grid",
+            "rows": used.grid_shape[0] if used.grid_shape else None,
+            "cols": used.grid_shape[1] if used.grid_shape else None,
+            "pitch_mm": pitch,
+            "dot_diameter_mm": obs.dot_diameter,
+        },
         "model": model_dict(distortion, aspect, per_camera_models, model_selection),
         "world_frame": frame,
         "cameras": list(cams),
@@ -248,9 +303,10 @@ def build_report(
             "held_out": [names[i] for i in hold],
         },
         "images_skipped": skipped_out,
-        "images_readmitted": [{"camera": cams[k], "instant": names[i],
-                               "image": obs.source(k, i), "reason": r}
-                              for k, i, r in readmitted],
+        "images_readmitted": [
+            {"camera": cams[k], "instant": names[i], "image": obs.source(k, i), "reason": r}
+            for k, i, r in readmitted
+        ],
         "images_trimmed": trimmed,
         "outliers": {
             "rejection": threshold is not None,
@@ -263,13 +319,18 @@ def build_report(
         "optimizer": _optimizer(result),
         "rpe": {
             "all": rpe_stats(np.where(valid, rpe, np.nan)),
-            "per_camera": {cams[k]: rpe_stats(np.where(valid[k], rpe[k], np.nan))
-                           for k in range(n_c)},  # fmt: skip
+            "per_camera": {
+                cams[k]: rpe_stats(np.where(valid[k], rpe[k], np.nan)) for k in range(n_c)
+            },
             "per_image": per_image,
             "by_radius": by_radius,
         },
-        "parameters": _parameters(result, rig, "values and standard errors in camera 1's frame "
-                                  "(the adjustment's); 'world' gives the pose in the world frame"),
+        "parameters": _parameters(
+            result,
+            rig,
+            "values and standard errors in camera 1's frame "
+            "(the adjustment's); 'world' gives the pose in the world frame",
+        ),
         "perspective_bias": bias_out,
         "dot_size_check": size_check,
         "validation": None,
@@ -284,18 +345,29 @@ def build_report(
             v["rpe_grid_fit"] = rpe_stats(hold_fit.rpe)
         report["validation"] = v
     elif hold_fit is not None:
-        report["validation"] = {"instants": [names[i] for i in hold],
-                                "rpe_grid_fit": rpe_stats(hold_fit.rpe),
-                                "note": "one camera: held-out grids fitted by pose only "
-                                "(no triangulation)"}  # fmt: skip
+        report["validation"] = {
+            "instants": [names[i] for i in hold],
+            "rpe_grid_fit": rpe_stats(hold_fit.rpe),
+            "note": "one camera: held-out grids fitted by pose only (no triangulation)",
+        }
     return report
 
 
-def build_control_report(*, obs: TargetObservations, result: BundleResult, rig: CameraRig,
-                         distortion: str, rejected: np.ndarray, threshold: float | None,
-                         table: str, units: str = "mm", robust_start: dict | None = None,
-                         aspect: bool = False, per_camera_models=None,
-                         model_selection=None) -> dict:  # fmt: skip
+def build_control_report(
+    *,
+    obs: TargetObservations,
+    result: BundleResult,
+    rig: CameraRig,
+    distortion: str,
+    rejected: np.ndarray,
+    threshold: float | None,
+    table: str,
+    units: str = "mm",
+    robust_start: dict | None = None,
+    aspect: bool = False,
+    per_camera_models=None,
+    model_selection=None,
+) -> dict:
     """The report of a control-object calibration."""
     from wingdigitizer import __version__
 
@@ -310,24 +382,36 @@ def build_control_report(*, obs: TargetObservations, result: BundleResult, rig: 
         "fixed",
         "software": f"wingdigitizer {__version__}",
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "input": {"kind": "control object", "file": table, "units": units,
-                  "note": "control coordinates converted to mm" if units != "mm" else None},
+        "input": {
+            "kind": "control object",
+            "file": table,
+            "units": units,
+            "note": "control coordinates converted to mm" if units != "mm" else None,
+        },
         "target": {"kind": "control", "n_points": obs.n_points},
         "model": model_dict(distortion, aspect, per_camera_models, model_selection),
         "robust_start": robust_start,
         "world_frame": "the control object's frame",
         "cameras": list(cams),
-        "outliers": {"rejection": threshold is not None, "threshold_px": threshold,
-                     "n_rejected": int(rejected.sum()), "n_detections": int(obs.seen.sum()),
-                     "rejected": [[cams[k], int(j), float(rpe[k, 0, j])
-                                   if np.isfinite(rpe[k, 0, j]) else None]
-                                  for k, _, j in zip(*np.nonzero(rejected), strict=True)],
-                     "rejected_columns": ["camera", "point", "rpe_px"]},  # fmt: skip
+        "outliers": {
+            "rejection": threshold is not None,
+            "threshold_px": threshold,
+            "n_rejected": int(rejected.sum()),
+            "n_detections": int(obs.seen.sum()),
+            "rejected": [
+                [cams[k], int(j), float(rpe[k, 0, j]) if np.isfinite(rpe[k, 0, j]) else None]
+                for k, _, j in zip(*np.nonzero(rejected), strict=True)
+            ],
+            "rejected_columns": ["camera", "point", "rpe_px"],
+        },
         "optimizer": _optimizer(result),
-        "rpe": {"all": rpe_stats(np.where(valid, rpe, np.nan)),
-                "per_camera": {cams[k]: rpe_stats(np.where(valid[k], rpe[k], np.nan))
-                               for k in range(len(cams))},
-                "by_radius": rpe_by_radius(result.cameras, obs.uv, valid, rejected, rpe)},  # fmt: skip
+        "rpe": {
+            "all": rpe_stats(np.where(valid, rpe, np.nan)),
+            "per_camera": {
+                cams[k]: rpe_stats(np.where(valid[k], rpe[k], np.nan)) for k in range(len(cams))
+            },
+            "by_radius": rpe_by_radius(result.cameras, obs.uv, valid, rejected, rpe),
+        },
         "parameters": _parameters(result, rig, "the control object's frame"),
         "validation": {
             "control_points_triangulated": int(ok.sum()),
@@ -344,8 +428,9 @@ def build_control_report(*, obs: TargetObservations, result: BundleResult, rig: 
     return report
 
 
-def _expected_3d_error(rig: CameraRig, points: np.ndarray, valid: np.ndarray,
-                       rpe: np.ndarray) -> float | None:  # fmt: skip
+def _expected_3d_error(
+    rig: CameraRig, points: np.ndarray, valid: np.ndarray, rpe: np.ndarray
+) -> float | None:
     """RMS 3D error (mm) that the RPE implies for points triangulated by these cameras."""
     num, n = 0.0, 0
     views = valid.sum(0)
@@ -366,8 +451,9 @@ RADIUS_BINS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
 TRIM_WARN_FRACTION = 0.05
 
 
-def rpe_by_radius(cameras, uv: np.ndarray, valid: np.ndarray, rejected: np.ndarray,
-                  rpe: np.ndarray) -> dict:  # fmt: skip
+def rpe_by_radius(
+    cameras, uv: np.ndarray, valid: np.ndarray, rejected: np.ndarray, rpe: np.ndarray
+) -> dict:
     """RMS RPE and rejections against the distance from the principal point, per camera.
 
     The radius is in fractions of the image's half-diagonal (bins `RADIUS_BINS`, the last
@@ -393,39 +479,53 @@ def rpe_by_radius(cameras, uv: np.ndarray, valid: np.ndarray, rejected: np.ndarr
             rj = rejected[k] & (b == j)
             e = rpe[k][m]
             e = e[np.isfinite(e)]
-            rows.append({"n": int(m.sum()), "rms_px": _f(np.sqrt(np.mean(e**2))) if e.size
-                         else None, "n_rejected": int(rj.sum())})  # fmt: skip
+            rows.append(
+                {
+                    "n": int(m.sum()),
+                    "rms_px": _f(np.sqrt(np.mean(e**2))) if e.size else None,
+                    "n_rejected": int(rj.sum()),
+                }
+            )
         out["per_camera"][cam.name] = rows
     return out
 
 
-def _model_warnings(base_valid, rejected, by_radius: dict, distortion: str, sources,
-                    n_instants: int) -> list[str]:  # fmt: skip
+def _model_warnings(
+    base_valid, rejected, by_radius: dict, distortion: str, sources, n_instants: int
+) -> list[str]:
     """Say that the lens model may be wrong when rejection trims images or grows with radius."""
     out = []
     n_pts = base_valid.sum(-1)
     frac = rejected.sum(-1) / np.maximum(n_pts, 1)
     heavy = np.argwhere(frac > TRIM_WARN_FRACTION)
-    suggestion = ("the lens model may be insufficient (see rpe.by_radius in the report): try "
-                  + ("--distortion rational" if distortion != "rational" else
-                     "checking the detections at the image's edge"))  # fmt: skip
+    suggestion = "the lens model may be insufficient (see rpe.by_radius in the report): try " + (
+        "--distortion rational"
+        if distortion != "rational"
+        else "checking the detections at the image's edge"
+    )
     if len(heavy):
         k, i = max(heavy.tolist(), key=lambda ki: frac[ki[0], ki[1]])
-        out.append(f"{len(heavy)} image(s) lost more than {100 * TRIM_WARN_FRACTION:.0f}% of "
-                   f"their points to outlier rejection (worst {sources[k * n_instants + i]}: "
-                   f"{100 * frac[k, i]:.0f}%); {suggestion}")  # fmt: skip
+        out.append(
+            f"{len(heavy)} image(s) lost more than {100 * TRIM_WARN_FRACTION:.0f}% of "
+            f"their points to outlier rejection (worst {sources[k * n_instants + i]}: "
+            f"{100 * frac[k, i]:.0f}%); {suggestion}"
+        )
     for cam, rows in by_radius["per_camera"].items():
         inner = [r["rms_px"] for r in rows[:2] if r["rms_px"] is not None]
         outer = [r["rms_px"] for r in rows[3:] if r["rms_px"] is not None and r["n"] >= 10]
         n_rej_out = sum(r["n_rejected"] for r in rows[3:])
         n_out = sum(r["n"] + r["n_rejected"] for r in rows[3:])
         if inner and outer and max(outer) > 2.0 * max(min(inner), 1e-9) and max(outer) > 0.3:
-            out.append(f"{cam}: RPE grows with the distance from the image centre (RMS "
-                       f"{min(inner):.2f} px near it, {max(outer):.2f} px at the edge); "
-                       f"{suggestion}")  # fmt: skip
+            out.append(
+                f"{cam}: RPE grows with the distance from the image centre (RMS "
+                f"{min(inner):.2f} px near it, {max(outer):.2f} px at the edge); "
+                f"{suggestion}"
+            )
         elif n_out and n_rej_out > 0.05 * n_out and n_rej_out > 20:
-            out.append(f"{cam}: {n_rej_out} of {n_out} points far from the image centre were "
-                       f"rejected as outliers; {suggestion}")  # fmt: skip
+            out.append(
+                f"{cam}: {n_rej_out} of {n_out} points far from the image centre were "
+                f"rejected as outliers; {suggestion}"
+            )
     return out
 
 
@@ -448,30 +548,45 @@ def format_report(report: dict) -> str:
     L.append(f"  world frame: {report.get('world_frame')}")
     tgt = report.get("target", {})
     if tgt.get("kind") == "grid":
-        L.append(f"  target: {tgt.get('rows')}x{tgt.get('cols')} grid, pitch "
-                 f"{_fmt(tgt.get('pitch_mm'), 'g')} mm, dots {_fmt(tgt.get('dot_diameter_mm'), 'g')}"
-                 " mm")  # fmt: skip
+        L.append(
+            f"  target: {tgt.get('rows')}x{tgt.get('cols')} grid, pitch "
+            f"{_fmt(tgt.get('pitch_mm'), 'g')} mm, dots {_fmt(tgt.get('dot_diameter_mm'), 'g')}"
+            " mm"
+        )
     elif tgt.get("kind") in ("chessboard", "charuco"):
-        L.append(f"  target: {tgt['kind']}, {tgt.get('rows')}x{tgt.get('cols')} inner corners, "
-                 f"squares {_fmt(tgt.get('square_mm'), 'g')} mm"
-                 + (f", markers {_fmt(tgt.get('marker_mm'), 'g')} mm ({tgt.get('dictionary')})"
-                    if tgt["kind"] == "charuco" else ""))  # fmt: skip
+        L.append(
+            f"  target: {tgt['kind']}, {tgt.get('rows')}x{tgt.get('cols')} inner corners, "
+            f"squares {_fmt(tgt.get('square_mm'), 'g')} mm"
+            + (
+                f", markers {_fmt(tgt.get('marker_mm'), 'g')} mm ({tgt.get('dictionary')})"
+                if tgt["kind"] == "charuco"
+                else ""
+            )
+        )
     inst = report.get("instants")
     if inst:
-        L.append(f"  instants: {inst['total']} in all, {len(inst['adjusted'])} adjusted, "
-                 f"{len(inst['held_out'])} held out ({', '.join(inst['held_out']) or 'none'})")
+        L.append(
+            f"  instants: {inst['total']} in all, {len(inst['adjusted'])} adjusted, "
+            f"{len(inst['held_out'])} held out ({', '.join(inst['held_out']) or 'none'})"
+        )
     opt = report["optimizer"]
-    L.append(f"  adjustment: {opt['n_parameters']} parameters, {opt['n_residuals']} residuals, "
-             f"{opt['iterations']} iterations, {'converged' if opt['converged'] else 'NOT converged'}"
-             f" ({opt['reason']}); largest remaining step "
-             f"{_fmt(opt['max_step_in_standard_errors'], '.2g')} standard errors")  # fmt: skip
+    L.append(
+        f"  adjustment: {opt['n_parameters']} parameters, {opt['n_residuals']} residuals, "
+        f"{opt['iterations']} iterations, {'converged' if opt['converged'] else 'NOT converged'}"
+        f" ({opt['reason']}); largest remaining step "
+        f"{_fmt(opt['max_step_in_standard_errors'], '.2g')} standard errors"
+    )
     a = report["rpe"]["all"]
-    L.append(f"  RPE (px): mean {_fmt(a['mean'])}, RMS {_fmt(a['rms'])}, max {_fmt(a['max'])} "
-             f"over {a['n']} detections; sigma0 {_fmt(opt['sigma0_px'])} px per axis")
+    L.append(
+        f"  RPE (px): mean {_fmt(a['mean'])}, RMS {_fmt(a['rms'])}, max {_fmt(a['max'])} "
+        f"over {a['n']} detections; sigma0 {_fmt(opt['sigma0_px'])} px per axis"
+    )
     L.append("  per camera:")
     for name, st in report["rpe"]["per_camera"].items():
-        L.append(f"    {name:>10}: mean {_fmt(st['mean'])}, RMS {_fmt(st['rms'])}, "
-                 f"max {_fmt(st['max'])} ({st['n']} detections)")  # fmt: skip
+        L.append(
+            f"    {name:>10}: mean {_fmt(st['mean'])}, RMS {_fmt(st['rms'])}, "
+            f"max {_fmt(st['max'])} ({st['n']} detections)"
+        )
     L.append("  parameters (value +- standard error):")
     for name, d in report["parameters"].items():
         if name.startswith("_"):
@@ -485,55 +600,79 @@ def format_report(report: dict) -> str:
                 parts.append(f"{p} {format(e['value'], spec)} +- {format(e['std_error'], '.2g')}")
         L.append(f"    {name:>10}: " + "; ".join(parts))
         C = d["world"]["perspective_centre_mm"]
-        L.append(f"    {'':>10}  perspective centre ({C[0]:.3f}, {C[1]:.3f}, {C[2]:.3f}) mm "
-                 "in the world frame")  # fmt: skip
+        L.append(
+            f"    {'':>10}  perspective centre ({C[0]:.3f}, {C[1]:.3f}, {C[2]:.3f}) mm "
+            "in the world frame"
+        )
     if report["parameters"].get("_frame"):
         L.append(f"    ({report['parameters']['_frame']})")
     pb = report.get("perspective_bias") or {}
     if pb.get("applicable"):
-        L.append(f"  dot perspective bias: largest {pb['max_px']:.4f} px, RMS {pb['rms_px']:.4f} "
-                 f"px vs noise {pb['noise_px']:.4f} px: "
-                 f"{'corrected' if pb['corrected'] else 'negligible, not corrected'}")
+        L.append(
+            f"  dot perspective bias: largest {pb['max_px']:.4f} px, RMS {pb['rms_px']:.4f} "
+            f"px vs noise {pb['noise_px']:.4f} px: "
+            f"{'corrected' if pb['corrected'] else 'negligible, not corrected'}"
+        )
         for c in pb.get("per_camera", []):
-            L.append(f"    {c['camera']:>10}: dots ~{c['dot_diameter_px']:.1f} px, d^2/(8c) = "
-                     f"{c['rule_of_thumb_px']:.4f} px")  # fmt: skip
+            L.append(
+                f"    {c['camera']:>10}: dots ~{c['dot_diameter_px']:.1f} px, d^2/(8c) = "
+                f"{c['rule_of_thumb_px']:.4f} px"
+            )
     v = report.get("validation")
     if v and "mean_spacing_mm" in v:
         corr = ", ".join(_fmt(c, "+.3f") for c in v["correlation_with_xyz"])
-        L.append(f"  validation on held-out grids ({', '.join(v['instants'])}): "
-                 f"{v['n_dots']} dots, {v['n_pairs']} neighbour pairs")  # fmt: skip
-        L.append(f"    mean dot spacing {v['mean_spacing_mm']:.5f} mm (nominal "
-                 f"{v['nominal_pitch_mm']:g}; {v['scale_error_ppm']:+.1f} ppm, standard error "
-                 f"{1e6 * v['mean_spacing_sem_mm'] / v['nominal_pitch_mm']:.1f} ppm)")
+        L.append(
+            f"  validation on held-out grids ({', '.join(v['instants'])}): "
+            f"{v['n_dots']} dots, {v['n_pairs']} neighbour pairs"
+        )
+        L.append(
+            f"    mean dot spacing {v['mean_spacing_mm']:.5f} mm (nominal "
+            f"{v['nominal_pitch_mm']:g}; {v['scale_error_ppm']:+.1f} ppm, standard error "
+            f"{1e6 * v['mean_spacing_sem_mm'] / v['nominal_pitch_mm']:.1f} ppm)"
+        )
         if v.get("expected_noise_bias_ppm") is not None:
-            L.append(f"    of which expected from the held-out dots' noise "
-                     f"({v['noise_px']:.3f} px): {v['expected_noise_bias_ppm']:+.1f} ppm (a noisy "
-                     f"spacing reads long); corrected scale error "
-                     f"{v['scale_error_corrected_ppm']:+.1f} ppm")  # fmt: skip
+            L.append(
+                f"    of which expected from the held-out dots' noise "
+                f"({v['noise_px']:.3f} px): {v['expected_noise_bias_ppm']:+.1f} ppm (a noisy "
+                f"spacing reads long); corrected scale error "
+                f"{v['scale_error_corrected_ppm']:+.1f} ppm"
+            )
         L.append(f"    correlation of spacing with x, y, z: {corr}")
         r = v["rpe"]
-        L.append(f"    held-out RPE (px): mean {_fmt(r['mean'])}, RMS {_fmt(r['rms'])}, "
-                 f"max {_fmt(r['max'])}")  # fmt: skip
+        L.append(
+            f"    held-out RPE (px): mean {_fmt(r['mean'])}, RMS {_fmt(r['rms'])}, "
+            f"max {_fmt(r['max'])}"
+        )
     elif v and "rms_3d_error_mm" in v:
-        L.append(f"  control points triangulated: {v['control_points_triangulated']}, RMS 3D "
-                 f"error {_fmt(v['rms_3d_error_mm'])} mm ({v['note']})")  # fmt: skip
+        L.append(
+            f"  control points triangulated: {v['control_points_triangulated']}, RMS 3D "
+            f"error {_fmt(v['rms_3d_error_mm'])} mm ({v['note']})"
+        )
     elif v:
         r = v["rpe_grid_fit"]
-        L.append(f"  held-out grids ({', '.join(v['instants'])}) fitted with the cameras fixed: "
-                 f"RPE RMS {_fmt(r['rms'])} px, max {_fmt(r['max'])} px")  # fmt: skip
+        L.append(
+            f"  held-out grids ({', '.join(v['instants'])}) fitted with the cameras fixed: "
+            f"RPE RMS {_fmt(r['rms'])} px, max {_fmt(r['max'])} px"
+        )
     rs = report.get("robust_start")
     if rs:
         for st in rs["starts"]:
-            L.append(f"  start {st['camera']}: {st['method']}, {st['n_outliers']} of "
-                     f"{st['n_points']} points set aside (further than {st['threshold_px']:.1f} "
-                     f"px), RMS {st['rms_px']:.2f} px")  # fmt: skip
+            L.append(
+                f"  start {st['camera']}: {st['method']}, {st['n_outliers']} of "
+                f"{st['n_points']} points set aside (further than {st['threshold_px']:.1f} "
+                f"px), RMS {st['rms_px']:.2f} px"
+            )
         if rs["n_set_aside"]:
-            L.append(f"  {rs['n_taken_back']} of the {rs['n_set_aside']} points set aside at the "
-                     "start fitted the adjusted cameras and were taken back")  # fmt: skip
+            L.append(
+                f"  {rs['n_taken_back']} of the {rs['n_set_aside']} points set aside at the "
+                "start fitted the adjusted cameras and were taken back"
+            )
     out = report.get("outliers", {})
     if out.get("rejection"):
-        L.append(f"  outliers: {out['n_rejected']} of {out['n_detections']} detections rejected "
-                 f"(RPE above {_fmt(out['threshold_px'])} px)")  # fmt: skip
+        L.append(
+            f"  outliers: {out['n_rejected']} of {out['n_detections']} detections rejected "
+            f"(RPE above {_fmt(out['threshold_px'])} px)"
+        )
     for s in report.get("images_skipped", []):
         L.append(f"  skipped {s['image']}: {s['reason']}")
     for s in report.get("images_readmitted", []):
@@ -542,8 +681,10 @@ def format_report(report: dict) -> str:
     if br:
         edges = br["bin_edges_half_diagonal"]
         L.append("  RPE RMS (px) against radius (fraction of the half-diagonal; rejected in []):")
-        head = "  ".join(f"{edges[j]:.1f}-{edges[j + 1]:.1f}" if j < len(edges) - 2 else
-                         f">{edges[j]:.1f}" for j in range(len(edges) - 1))  # fmt: skip
+        head = "  ".join(
+            f"{edges[j]:.1f}-{edges[j + 1]:.1f}" if j < len(edges) - 2 else f">{edges[j]:.1f}"
+            for j in range(len(edges) - 1)
+        )
         L.append(f"    {'':>10}  {head}")
         for cam, rows in br["per_camera"].items():
             cells = "  ".join(f"{_fmt(r['rms_px'], '.3f'):>5}[{r['n_rejected']}]" for r in rows)

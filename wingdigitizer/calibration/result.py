@@ -44,8 +44,9 @@ def _sub(progress: ProgressCallback | None, lo: float, hi: float) -> ProgressCal
     return lambda f, m: progress(lo + (hi - lo) * min(1.0, max(0.0, f)), m)
 
 
-def _free_mask(cameras: Sequence[Camera] | int, model: str, *, fix_first_pose: bool,
-               aspect: bool = False) -> list[np.ndarray] | np.ndarray:  # fmt: skip
+def _free_mask(
+    cameras: Sequence[Camera] | int, model: str, *, fix_first_pose: bool, aspect: bool = False
+) -> list[np.ndarray] | np.ndarray:
     """Which of each camera's `Camera.param_names` the model estimates (poses always).
 
     Given a number of cameras instead, the (n, 14) mask of ``brown``-layout cameras.
@@ -80,15 +81,24 @@ def _with_model(cameras: Sequence[Camera], model, aspect) -> list[Camera]:
     n = len(cameras)
     models = [model] * n if isinstance(model, str) else list(model)
     aspects = [aspect] * n if isinstance(aspect, bool | np.bool_) else list(aspect)
-    return [c.with_lens_model("rational" if m == "rational" else "brown", aspect_in_params=bool(a))
-            for c, m, a in zip(cameras, models, aspects, strict=True)]  # fmt: skip
+    return [
+        c.with_lens_model("rational" if m == "rational" else "brown", aspect_in_params=bool(a))
+        for c, m, a in zip(cameras, models, aspects, strict=True)
+    ]
 
 
-def _free_masks(cameras: Sequence[Camera], models: Sequence[str], aspects: Sequence[bool], *,
-                fix_first_pose: bool) -> list[np.ndarray]:  # fmt: skip
+def _free_masks(
+    cameras: Sequence[Camera],
+    models: Sequence[str],
+    aspects: Sequence[bool],
+    *,
+    fix_first_pose: bool,
+) -> list[np.ndarray]:
     """`_free_mask` with a model and an aspect flag per camera."""
-    return [_free_mask([c], m, fix_first_pose=fix_first_pose and k == 0, aspect=bool(a))[0]
-            for k, (c, m, a) in enumerate(zip(cameras, models, aspects, strict=True))]
+    return [
+        _free_mask([c], m, fix_first_pose=fix_first_pose and k == 0, aspect=bool(a))[0]
+        for k, (c, m, a) in enumerate(zip(cameras, models, aspects, strict=True))
+    ]
 
 
 def _model_label(models: Sequence[str]) -> str:

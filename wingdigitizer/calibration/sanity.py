@@ -18,8 +18,13 @@ is given; the GUI shows it as a warning.
 
 from __future__ import annotations
 
-__all__ = ["MAX_3D_OVER_EXPECTED", "MAX_RELATIVE_SE", "MAX_WAND_SD", "absurd_reasons",
-           "write_unless_absurd"]
+__all__ = [
+    "MAX_3D_OVER_EXPECTED",
+    "MAX_RELATIVE_SE",
+    "MAX_WAND_SD",
+    "absurd_reasons",
+    "write_unless_absurd",
+]
 
 MAX_RELATIVE_SE = 0.05
 MAX_WAND_SD = 10.0  # percent
@@ -51,25 +56,31 @@ def absurd_reasons(report: dict) -> list[str]:
             ref, unit = (1.0, "") if p == "a" else (abs(c), " px")
             if not se <= MAX_RELATIVE_SE * ref:
                 v = float(par[p]["value"])
-                out.append(f"{name}: {p} = {v:.4g} +- {se:.3g}{unit}: the standard error is "
-                           f"{100 * se / ref:.0f}% of {'it' if p in ('c', 'a') else 'c'} "
-                           f"(at most {100 * MAX_RELATIVE_SE:.0f}%)")  # fmt: skip
+                out.append(
+                    f"{name}: {p} = {v:.4g} +- {se:.3g}{unit}: the standard error is "
+                    f"{100 * se / ref:.0f}% of {'it' if p in ('c', 'a') else 'c'} "
+                    f"(at most {100 * MAX_RELATIVE_SE:.0f}%)"
+                )
     wl = dict(report.get("wand_length") or {})
     scr = ((report.get("wand_points") or {}).get("screened") or {}).get("sd_percent")
     if scr is not None and (wl.get("sd_percent") is None or scr > wl["sd_percent"]):
         wl["sd_percent"] = scr  # every usable frame, not only the adjusted ones
     if wl.get("sd_percent") is not None and wl["sd_percent"] > MAX_WAND_SD:
-        out.append(f"the wand's length, triangulated frame by frame, varies by "
-                   f"{wl['sd_percent']:.0f}% (SD; at most {MAX_WAND_SD:.0f}%): wrong "
-                   f"--wand-length ({wl.get('given_mm', 0):.4g} mm given, "
-                   f"{wl.get('mean_mm') or float('nan'):.4g} mm found), wrong --units, or "
-                   "the wand's ends mixed up")  # fmt: skip
+        out.append(
+            f"the wand's length, triangulated frame by frame, varies by "
+            f"{wl['sd_percent']:.0f}% (SD; at most {MAX_WAND_SD:.0f}%): wrong "
+            f"--wand-length ({wl.get('given_mm', 0):.4g} mm given, "
+            f"{wl.get('mean_mm') or float('nan'):.4g} mm found), wrong --units, or "
+            "the wand's ends mixed up"
+        )
     validation = report.get("validation") or {}
     e3, ex = validation.get("rms_3d_error_mm"), validation.get("expected_3d_error_mm")
     if e3 is not None and ex is not None and ex > 0 and e3 > MAX_3D_OVER_EXPECTED * ex:
-        out.append(f"the control points' 3D error ({e3:.3g} mm RMS) is {e3 / ex:.0f} times what "
-                   f"their RPE implies ({ex:.3g} mm): the cameras fit the images but not the "
-                   "object (wrong matches, or a wrong unit)")  # fmt: skip
+        out.append(
+            f"the control points' 3D error ({e3:.3g} mm RMS) is {e3 / ex:.0f} times what "
+            f"their RPE implies ({ex:.3g} mm): the cameras fit the images but not the "
+            "object (wrong matches, or a wrong unit)"
+        )
     return out
 
 
@@ -85,8 +96,11 @@ def write_unless_absurd(result, output, *, force: bool = False) -> int:
     reasons = absurd_reasons(result.report)
     print(result.summary())
     if reasons and not force:
-        print(f"error: this calibration cannot be right: {'; '.join(reasons)}; nothing written "
-              f"to {output} (--force writes it anyway)", file=sys.stderr)  # fmt: skip
+        print(
+            f"error: this calibration cannot be right: {'; '.join(reasons)}; nothing written "
+            f"to {output} (--force writes it anyway)",
+            file=sys.stderr,
+        )
         return 2
     if reasons:
         result.report["refused_but_forced"] = reasons

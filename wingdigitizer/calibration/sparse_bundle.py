@@ -86,9 +86,15 @@ class SparseProblem:
         Needed with ``wand_uv``.
     """
 
-    def __init__(self, cameras: Sequence[Camera], camera_free: np.ndarray, *,
-                 point_uv: np.ndarray | None = None, wand_uv: np.ndarray | None = None,
-                 wand_length: float | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        cameras: Sequence[Camera],
+        camera_free: np.ndarray,
+        *,
+        point_uv: np.ndarray | None = None,
+        wand_uv: np.ndarray | None = None,
+        wand_length: float | None = None,
+    ) -> None:
         self.cameras = tuple(cameras)
         nc = len(self.cameras)
         self.n_cameras = nc
@@ -101,8 +107,10 @@ class SparseProblem:
         for k, (row, n) in enumerate(zip(camera_free, self.camera_sizes, strict=True)):
             row = np.asarray(row, bool).reshape(-1)
             if row.size not in (n, P):
-                raise InputError(f"camera {self.cameras[k].name!r}: camera_free has {row.size} "
-                                 f"entries for {n} parameters")  # fmt: skip
+                raise InputError(
+                    f"camera {self.cameras[k].name!r}: camera_free has {row.size} "
+                    f"entries for {n} parameters"
+                )
             free[k, :n] = row[:n]
         self.camera_free = free
         if point_uv is None:
@@ -112,8 +120,9 @@ class SparseProblem:
         point_uv = np.asarray(point_uv, float)
         wand_uv = np.asarray(wand_uv, float)
         if point_uv.shape[0] != nc or wand_uv.shape[0] != nc:
-            raise InputError(f"{nc} cameras but observations for {point_uv.shape[0]} / "
-                             f"{wand_uv.shape[0]}")  # fmt: skip
+            raise InputError(
+                f"{nc} cameras but observations for {point_uv.shape[0]} / {wand_uv.shape[0]}"
+            )
         if wand_uv.shape[1] and not (wand_length and wand_length > 0):
             raise InputError("a wand needs its length (> 0 mm)")
         self.wand_length = float(wand_length or 0.0)
@@ -125,8 +134,9 @@ class SparseProblem:
         self.w_cam, self.w_blk, self.w_end, self.w_uv = wk, wj, we, wand_uv[wk, wj, we]
         self.n_observations = len(pk) + len(wk)
         self._p_groups = [(k, np.flatnonzero(pk == k)) for k in range(nc)]
-        self._w_groups = [(k, np.flatnonzero((wk == k) & (we == e))) for k in range(nc)
-                          for e in (0, 1)]  # fmt: skip
+        self._w_groups = [
+            (k, np.flatnonzero((wk == k) & (we == e))) for k in range(nc) for e in (0, 1)
+        ]
         self.n_residuals = 2 * self.n_observations
         self.free_index = np.flatnonzero(self.camera_free.reshape(-1))
         self.n_structure = 3 * self.n_points + 5 * self.n_wands
@@ -200,16 +210,38 @@ class SparseProblem:
         npo = len(self.p_cam)
         # Free points: d uv / d block = dX.
         Jb = dX[:npo]
-        groups.append(self._group(self.n_points, 3, self.p_blk, self.p_cam, wdP[:npo], Jb,
-                                  w[:npo], r[:npo], self._p_groups))  # fmt: skip
+        groups.append(
+            self._group(
+                self.n_points,
+                3,
+                self.p_blk,
+                self.p_cam,
+                wdP[:npo],
+                Jb,
+                w[:npo],
+                r[:npo],
+                self._p_groups,
+            )
+        )
         # Wands: d X / d (a, delta) = [I, end * L * E].
         if self.n_wands:
             E = tangent_basis(s.wand_u)[self.w_blk]  # (n, 3, 2)
             dXw = dX[npo:]
             end = (self.wand_length * self.w_end)[:, None, None]
             Jw = np.concatenate([dXw, end * (dXw @ E)], axis=-1)  # (n, 2, 5)
-            groups.append(self._group(self.n_wands, 5, self.w_blk, self.w_cam, wdP[npo:], Jw,
-                                      w[npo:], r[npo:], self._w_groups))  # fmt: skip
+            groups.append(
+                self._group(
+                    self.n_wands,
+                    5,
+                    self.w_blk,
+                    self.w_cam,
+                    wdP[npo:],
+                    Jw,
+                    w[npo:],
+                    r[npo:],
+                    self._w_groups,
+                )
+            )
         else:
             groups.append(None)
         return U, gc, groups, r, w
@@ -251,7 +283,7 @@ def _reduced(U, gc, groups, mu, free_index):
     nc, P = gc.shape
     S = np.zeros((nc * P, nc * P))
     for k in range(nc):
-        S[k * P:(k + 1) * P, k * P:(k + 1) * P] = U[k]
+        S[k * P : (k + 1) * P, k * P : (k + 1) * P] = U[k]
     rhs = gc.reshape(-1).copy()
     dU = np.diagonal(S).copy()
     S[np.diag_indices_from(S)] += mu * np.maximum(dU, 1e-12 * max(dU.max(), 1.0))
@@ -347,13 +379,26 @@ def _state_result(problem: SparseProblem, s: _State, loss, scale, iterations, co
         except np.linalg.LinAlgError:
             Sinv = np.full_like(S, np.nan)
         cov[np.ix_(problem.free_index, problem.free_index)] = sigma0**2 * Sinv
-    cams = tuple(c.with_params(p[:n]) for c, p, n in
-                 zip(problem.cameras, s.params, problem.camera_sizes, strict=True))  # fmt: skip
+    cams = tuple(
+        c.with_params(p[:n])
+        for c, p, n in zip(problem.cameras, s.params, problem.camera_sizes, strict=True)
+    )
     L = problem.wand_length
-    ends = np.stack([s.wand_a, s.wand_a + L * s.wand_u], 1) if problem.n_wands else \
-        np.zeros((0, 2, 3))  # fmt: skip
-    return SparseResult(problem, cams, s.points.copy(), ends, r, cov.reshape(nc, P, nc, P),
-                        sigma0, iterations, converged, problem.cost(s, loss, scale))  # fmt: skip
+    ends = (
+        np.stack([s.wand_a, s.wand_a + L * s.wand_u], 1) if problem.n_wands else np.zeros((0, 2, 3))
+    )
+    return SparseResult(
+        problem,
+        cams,
+        s.points.copy(),
+        ends,
+        r,
+        cov.reshape(nc, P, nc, P),
+        sigma0,
+        iterations,
+        converged,
+        problem.cost(s, loss, scale),
+    )
 
 
 def sparse_bundle_adjust(
@@ -398,8 +443,10 @@ def sparse_bundle_adjust(
         wand_ends = np.zeros((0, 2, 3))
     wand_ends = np.asarray(wand_ends, float)
     if len(pts) != problem.n_points or len(wand_ends) != problem.n_wands:
-        raise InputError(f"start has {len(pts)} points and {len(wand_ends)} wands; the problem "
-                         f"{problem.n_points} and {problem.n_wands}")  # fmt: skip
+        raise InputError(
+            f"start has {len(pts)} points and {len(wand_ends)} wands; the problem "
+            f"{problem.n_points} and {problem.n_wands}"
+        )
     d = wand_ends[:, 1] - wand_ends[:, 0]
     with np.errstate(invalid="ignore", divide="ignore"):
         u = d / np.linalg.norm(d, axis=1, keepdims=True)
@@ -453,9 +500,12 @@ def _solve(problem, s, loss, scale, max_iterations, ftol, progress, cancel):
         else:
             converged = True  # no step lowers the cost: at the minimum (to precision)
             break
-        report_progress(progress, min(1.0, it / max_iterations),
-                        f"sparse adjustment iteration {it}: RMS "
-                        f"{np.sqrt(2 * cost / max(problem.n_observations, 1)):.4f} px")  # fmt: skip
+        report_progress(
+            progress,
+            min(1.0, it / max_iterations),
+            f"sparse adjustment iteration {it}: RMS "
+            f"{np.sqrt(2 * cost / max(problem.n_observations, 1)):.4f} px",
+        )
         if rel < ftol:
             converged = True
             break

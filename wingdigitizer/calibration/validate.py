@@ -49,8 +49,12 @@ def rpe_stats(rpe: np.ndarray) -> dict:
     r = r[np.isfinite(r)]
     if r.size == 0:
         return {"n": 0, "mean": None, "rms": None, "max": None}
-    return {"n": int(r.size), "mean": float(r.mean()), "rms": float(np.sqrt(np.mean(r * r))),
-            "max": float(r.max())}  # fmt: skip
+    return {
+        "n": int(r.size),
+        "mean": float(r.mean()),
+        "rms": float(np.sqrt(np.mean(r * r))),
+        "max": float(r.max()),
+    }
 
 
 def _grid_pairs(rows: int, cols: int) -> np.ndarray:
@@ -143,12 +147,19 @@ class HoldoutValidation:
             "mean_spacing_sem_mm": self.spacing_sem,
             "scale_error_ppm": self.scale_error_ppm,
             "noise_px": None if not np.isfinite(self.noise_px) else self.noise_px,
-            "expected_noise_bias_ppm": (None if not np.isfinite(self.expected_noise_bias_ppm)
-                                        else self.expected_noise_bias_ppm),
-            "scale_error_corrected_ppm": (None if not np.isfinite(self.scale_error_corrected_ppm)
-                                          else self.scale_error_corrected_ppm),
-            "correlation_with_xyz": [None if not np.isfinite(c) else float(c)
-                                     for c in self.correlation],  # fmt: skip
+            "expected_noise_bias_ppm": (
+                None
+                if not np.isfinite(self.expected_noise_bias_ppm)
+                else self.expected_noise_bias_ppm
+            ),
+            "scale_error_corrected_ppm": (
+                None
+                if not np.isfinite(self.scale_error_corrected_ppm)
+                else self.scale_error_corrected_ppm
+            ),
+            "correlation_with_xyz": [
+                None if not np.isfinite(c) else float(c) for c in self.correlation
+            ],
             "rpe": rpe_stats(self.rpe),
             "rpe_per_camera": {n: rpe_stats(self.rpe[k]) for k, n in enumerate(self.camera_names)},
         }
@@ -188,7 +199,9 @@ def validate_holdout(
         X[i], rpe[:, i] = rig.triangulate(uv[:, i])
         Xi = X[i].copy()
         if rpe_threshold is not None:
-            Xi[np.nanmax(np.where(np.isfinite(rpe[:, i]), rpe[:, i], 0.0), 0) > rpe_threshold] = np.nan
+            Xi[np.nanmax(np.where(np.isfinite(rpe[:, i]), rpe[:, i], 0.0), 0) > rpe_threshold] = (
+                np.nan
+            )
         a, b = Xi[pairs[:, 0]], Xi[pairs[:, 1]]
         ok = np.isfinite(a).all(1) & np.isfinite(b).all(1)
         spacing.append(np.linalg.norm(a[ok] - b[ok], axis=1))

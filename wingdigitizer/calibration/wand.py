@@ -89,8 +89,9 @@ def _param_names(cam: Camera) -> tuple[str, ...]:
 # --------------------------------------------------------------------------- initial estimate
 def _pinhole(name, size, c, R, t) -> Camera:
     w, h = size
-    return Camera.from_matrix(name, size, c, R, -R.T @ t,
-                              principal_point=((w - 1) / 2.0, (h - 1) / 2.0))  # fmt: skip
+    return Camera.from_matrix(
+        name, size, c, R, -R.T @ t, principal_point=((w - 1) / 2.0, (h - 1) / 2.0)
+    )
 
 
 def _normalized(uv: np.ndarray, sizes, cs) -> np.ndarray:
@@ -124,8 +125,10 @@ def estimate_principal_distances(uv: np.ndarray, image_sizes) -> np.ndarray:
                 continue
             Fs.append((i, j, F, float(mask.sum())))
     if not Fs:
-        raise InputError("no two cameras see 12 or more common points: cannot estimate the "
-                         "principal distances (give them with --focal)")  # fmt: skip
+        raise InputError(
+            "no two cameras see 12 or more common points: cannot estimate the "
+            "principal distances (give them with --focal)"
+        )
     diag = np.array([np.hypot(*s) for s in image_sizes], float)
 
     I = np.array([i for i, _, _, _ in Fs])
@@ -149,8 +152,12 @@ def estimate_principal_distances(uv: np.ndarray, image_sizes) -> np.ndarray:
     fov = np.radians(np.linspace(15.0, 120.0, 64))
     scales = 0.5 / np.tan(0.5 * fov)  # c / diagonal
     best = min(scales, key=lambda f: cost(np.log(f * diag)))
-    res = minimize(cost, np.log(best * diag), method="Nelder-Mead",
-                   options={"xatol": 1e-4, "fatol": 1e-12, "maxiter": 400 * nc})  # fmt: skip
+    res = minimize(
+        cost,
+        np.log(best * diag),
+        method="Nelder-Mead",
+        options={"xatol": 1e-4, "fatol": 1e-12, "maxiter": 400 * nc},
+    )
     return np.exp(res.x)
 
 
@@ -174,8 +181,12 @@ def _triangulate_linear(Ps: list[np.ndarray], xy: np.ndarray) -> np.ndarray:
     return X
 
 
-def initial_cameras(uv: np.ndarray, image_sizes, principal_distances, names=None,
-                    ) -> tuple[list[Camera], np.ndarray, dict]:  # fmt: skip
+def initial_cameras(
+    uv: np.ndarray,
+    image_sizes,
+    principal_distances,
+    names=None,
+) -> tuple[list[Camera], np.ndarray, dict]:
     """Pinhole cameras from chained pairwise essential matrices (arbitrary scale).
 
     Parameters
@@ -205,8 +216,9 @@ def initial_cameras(uv: np.ndarray, image_sizes, principal_distances, names=None
             if m.sum() < _MIN_PAIR:
                 continue
             thr = 1.5 / np.sqrt(cs[i] * cs[j])  # ~1.5 px in normalized units
-            E, mask = cv2.findEssentialMat(xy[i][m], xy[j][m], np.eye(3), method=cv2.RANSAC,
-                                           prob=0.9999, threshold=thr)  # fmt: skip
+            E, mask = cv2.findEssentialMat(
+                xy[i][m], xy[j][m], np.eye(3), method=cv2.RANSAC, prob=0.9999, threshold=thr
+            )
             if E is None or E.shape != (3, 3):
                 continue
             n_in, R, t, mask2 = cv2.recoverPose(E, xy[i][m], xy[j][m], np.eye(3), mask=mask)
@@ -214,8 +226,9 @@ def initial_cameras(uv: np.ndarray, image_sizes, principal_distances, names=None
             inl[np.flatnonzero(m)] = mask2.ravel() > 0
             pairs[(i, j)] = (R, t.ravel(), inl, int(inl.sum()))
     if not pairs:
-        raise InputError("no two cameras see 12 or more common points: the cameras cannot be "
-                         "connected")  # fmt: skip
+        raise InputError(
+            "no two cameras see 12 or more common points: the cameras cannot be connected"
+        )
 
     def rel(i, j):
         """(R, t, inliers) with x_j = R x_i + t."""
@@ -233,18 +246,25 @@ def initial_cameras(uv: np.ndarray, image_sizes, principal_distances, names=None
 
     def triangulate(keys):
         ks = sorted(keys)
-        return _triangulate_linear([np.hstack([poses[k][0], poses[k][1][:, None]]) for k in ks],
-                                   xy[ks])  # fmt: skip
+        return _triangulate_linear(
+            [np.hstack([poses[k][0], poses[k][1][:, None]]) for k in ks], xy[ks]
+        )
 
     X = triangulate(poses)
     X[(seen[list(poses)].sum(0) < 2)] = np.nan
     while len(poses) < nc:
-        cand = [(pairs[key][3], i, k) for key in pairs for i, k in (key, key[::-1])
-                if i in poses and k not in poses]  # fmt: skip
+        cand = [
+            (pairs[key][3], i, k)
+            for key in pairs
+            for i, k in (key, key[::-1])
+            if i in poses and k not in poses
+        ]
         if not cand:
             missing = [names[k] for k in range(nc) if k not in poses]
-            raise InputError(f"{', '.join(missing)} share(s) too few points with the other "
-                             "cameras to be placed (need 12 common points)")  # fmt: skip
+            raise InputError(
+                f"{', '.join(missing)} share(s) too few points with the other "
+                "cameras to be placed (need 12 common points)"
+            )
         n_in, i, k = max(cand)
         Rik, tik, inl = rel(i, k)
         Ri, ti = poses[i]
@@ -276,8 +296,9 @@ def initial_cameras(uv: np.ndarray, image_sizes, principal_distances, names=None
         cams.append(_pinhole(names[k], image_sizes[k], cs[k], R, t))
     X = np.where(np.isfinite(X), X, np.nan)
     Xc = X @ R0.T + t0
-    info = {"pairs": [{"cameras": [names[i], names[k]], "inliers": int(n)}
-                      for i, k, n in used_pairs]}  # fmt: skip
+    info = {
+        "pairs": [{"cameras": [names[i], names[k]], "inliers": int(n)} for i, k, n in used_pairs]
+    }
     return cams, Xc, info
 
 
@@ -315,8 +336,9 @@ def _screened(rig: CameraRig, uv: np.ndarray, threshold: float | None):
     return X, n_dropped
 
 
-def wand_points_score(rig: CameraRig, wand_uv: np.ndarray, wand_length: float, *,
-                      threshold: float | None = None) -> dict:
+def wand_points_score(
+    rig: CameraRig, wand_uv: np.ndarray, wand_length: float, *, threshold: float | None = None
+) -> dict:
     """A rig scored on a wand's own points over every usable frame, by free triangulation.
 
     Every frame whose two ends are each seen by 2 or more cameras is usable; each end is
@@ -340,29 +362,39 @@ def wand_points_score(rig: CameraRig, wand_uv: np.ndarray, wand_length: float, *
         L = np.linalg.norm(np.diff(X.reshape(-1, 2, 3), axis=1)[:, 0], axis=1)
         ok = np.isfinite(L)
         with np.errstate(invalid="ignore"):
-            per = {n: _f(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else None
-                   for n, r in zip(names, rpe, strict=True)}  # fmt: skip
-        return {"n_frames": int(ok.sum()), "n_frames_not_scored": int(n_frames - ok.sum()),
-                "rms_rpe_px": _f(np.sqrt(np.nanmean(rpe**2))) if np.isfinite(rpe).any()
-                else None, "per_camera_rms_px": per,
-                "mean_length_mm": _f(np.mean(L[ok])) if ok.any() else None,
-                "sd_mm": _f(np.std(L[ok], ddof=1)) if ok.sum() > 1 else None,
-                "sd_percent": _f(100 * np.std(L[ok], ddof=1) / wand_length)
-                if ok.sum() > 1 else None}  # fmt: skip
+            per = {
+                n: _f(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else None
+                for n, r in zip(names, rpe, strict=True)
+            }
+        return {
+            "n_frames": int(ok.sum()),
+            "n_frames_not_scored": int(n_frames - ok.sum()),
+            "rms_rpe_px": _f(np.sqrt(np.nanmean(rpe**2))) if np.isfinite(rpe).any() else None,
+            "per_camera_rms_px": per,
+            "mean_length_mm": _f(np.mean(L[ok])) if ok.any() else None,
+            "sd_mm": _f(np.std(L[ok], ddof=1)) if ok.sum() > 1 else None,
+            "sd_percent": _f(100 * np.std(L[ok], ddof=1) / wand_length) if ok.sum() > 1 else None,
+        }
 
     n = int(usable.sum())
     X, rpe = _triangulate(rig, u)
-    out = {"n_usable_frames": n, "all": stats(X, rpe, n),
-           "note": "every frame with both ends in 2+ cameras, each end triangulated freely "
-           "(length not imposed) with the final cameras"}  # fmt: skip
+    out = {
+        "n_usable_frames": n,
+        "all": stats(X, rpe, n),
+        "note": "every frame with both ends in 2+ cameras, each end triangulated freely "
+        "(length not imposed) with the final cameras",
+    }
     if threshold is not None:
         Xs, n_drop = _screened(rig, u, threshold)
         ok = np.isfinite(Xs).all(-1)
         _, rpe_s = _triangulate(rig, np.where(ok[None, :, None], u, np.nan))
         with np.errstate(invalid="ignore"):
             rpe_s = np.where(rpe_s <= threshold, rpe_s, np.nan)
-        out["screened"] = {**stats(Xs, rpe_s, n), "threshold_px": float(threshold),
-                           "n_observations_dropped": int(n_drop)}  # fmt: skip
+        out["screened"] = {
+            **stats(Xs, rpe_s, n),
+            "threshold_px": float(threshold),
+            "n_observations_dropped": int(n_drop),
+        }
     return out
 
 
@@ -397,13 +429,18 @@ def _start_without_focal(uv, sizes, names):
         uv = uv[:, np.linspace(0, uv.shape[1] - 1, _START_POINTS).astype(int)]
     candidates = []
     try:
-        candidates.append(("fundamental matrices (Mendonça & Cipolla 1999)",
-                           estimate_principal_distances(uv, sizes)))  # fmt: skip
+        candidates.append(
+            (
+                "fundamental matrices (Mendonça & Cipolla 1999)",
+                estimate_principal_distances(uv, sizes),
+            )
+        )
     except InputError:
         pass
     for fov in (15.0, 25.0, 35.0, 45.0, 60.0, 75.0, 100.0):
-        candidates.append((f"a {fov:g} degree diagonal field of view",
-                           0.5 * diag / np.tan(np.radians(0.5 * fov))))  # fmt: skip
+        candidates.append(
+            (f"a {fov:g} degree diagonal field of view", 0.5 * diag / np.tan(np.radians(0.5 * fov)))
+        )
     best = None
     tried = []
     for what, cs in candidates:
@@ -420,8 +457,11 @@ def _start_without_focal(uv, sizes, names):
     rms, what, cs, cams, X, info = best
     if full is not uv:
         cams, X, info = initial_cameras(full, sizes, cs, names)
-    info = {**info, "principal_distance_choice": f"estimated: {what} (best of "
-            f"{len(tried)} starts)", "starts": tried}  # fmt: skip
+    info = {
+        **info,
+        "principal_distance_choice": f"estimated: {what} (best of {len(tried)} starts)",
+        "starts": tried,
+    }
     return np.asarray(cs, float), cams, X, info
 
 
@@ -464,8 +504,9 @@ def _f(v):
 
 def _transform_camera(cam: Camera, T: np.ndarray) -> Camera:
     R, t = T[:3, :3], T[:3, 3]
-    return cam.replace(rotation=matrix_to_rodrigues(cam.R @ R.T),
-                       perspective_centre=R @ cam.perspective_centre + t)  # fmt: skip
+    return cam.replace(
+        rotation=matrix_to_rodrigues(cam.R @ R.T), perspective_centre=R @ cam.perspective_centre + t
+    )
 
 
 AXIS_MODES = ("xz", "plane")
@@ -485,8 +526,9 @@ def _axis_frame(rig: CameraRig, axis_uv: np.ndarray, mode: str = "xz") -> np.nda
     what = "origin, +x, +z" if mode == "xz" else "origin, +x, points in the xy-plane"
     if X.shape[0] < 3 or (mode == "xz" and X.shape[0] != 3) or not np.isfinite(X).all():
         many = "three" if mode == "xz" else "three or more"
-        raise InputError(f"the axis points ({what}) must be {many} "
-                         "points, each seen by 2 or more cameras")  # fmt: skip
+        raise InputError(
+            f"the axis points ({what}) must be {many} points, each seen by 2 or more cameras"
+        )
     o, px = X[0], X[1]
     if mode == "xz":
         pz = X[2]
@@ -551,18 +593,42 @@ def _choose_holdout(n: int, holdout: int | None) -> np.ndarray:
 
 # --------------------------------------------------------------------------- main
 def _calibrate(
-    *, wand_uv, wand_length, point_uv, image_sizes, names, focal, distortion, holdout,
-    point_holdout, axis_uv, scale_distance, reject_outliers, outlier_threshold, max_iterations,
-    input_description, progress, cancel, axis_mode="xz",
+    *,
+    wand_uv,
+    wand_length,
+    point_uv,
+    image_sizes,
+    names,
+    focal,
+    distortion,
+    holdout,
+    point_holdout,
+    axis_uv,
+    scale_distance,
+    reject_outliers,
+    outlier_threshold,
+    max_iterations,
+    input_description,
+    progress,
+    cancel,
+    axis_mode="xz",
 ):
     """One calibration with one lens model (or one per camera): the steps below in order."""
     names, sizes, wand_uv, point_uv = _checked_inputs(wand_uv, point_uv, image_sizes, names)
     obs = _split_observations(wand_uv, point_uv, wand_length, holdout, point_holdout)
     check_cancel(cancel)
     start = _initial_estimate(obs, sizes, names, focal, wand_length, progress)
-    fit = _adjust(obs, start, distortion, wand_length, reject_outliers=reject_outliers,
-                  outlier_threshold=outlier_threshold, max_iterations=max_iterations,
-                  progress=progress, cancel=cancel)  # fmt: skip
+    fit = _adjust(
+        obs,
+        start,
+        distortion,
+        wand_length,
+        reject_outliers=reject_outliers,
+        outlier_threshold=outlier_threshold,
+        max_iterations=max_iterations,
+        progress=progress,
+        cancel=cancel,
+    )
     cams_c1, s, scale_info = _scaled(fit, obs, scale_distance, names)
     T, cams_w = _world_frame(cams_c1, axis_uv, axis_mode)
     rig = CameraRig(cams_w)
@@ -572,16 +638,25 @@ def _calibrate(
     wand_points = None
     if obs.has_wand:
         # The wand's own points over every usable frame (calibration and held-out alike).
-        wand_points = wand_points_score(rig, obs.wand, float(wand_length),
-                                        threshold=fit.threshold)  # fmt: skip
+        wand_points = wand_points_score(rig, obs.wand, float(wand_length), threshold=fit.threshold)
     if obs.pts_hold.shape[1]:
         holdout_stats = _point_holdout_stats(rig, obs.pts_hold, fit.threshold, names)
     params = _parameter_table(fit, cams_c1, cams_w, s)
     report = _report(
-        obs=obs, start=start, fit=fit, names=names, input_description=input_description,
-        wand_length=wand_length, wand_stats=wand_stats, wand_points=wand_points,
-        holdout_stats=holdout_stats, params=params, axis_uv=axis_uv, axis_mode=axis_mode,
-        scale_info=scale_info)  # fmt: skip
+        obs=obs,
+        start=start,
+        fit=fit,
+        names=names,
+        input_description=input_description,
+        wand_length=wand_length,
+        wand_stats=wand_stats,
+        wand_points=wand_points,
+        holdout_stats=holdout_stats,
+        params=params,
+        axis_uv=axis_uv,
+        axis_mode=axis_mode,
+        scale_info=scale_info,
+    )
     report_progress(progress, 1.0, "calibration done")
     return WandCalibrationResult(CameraRig(cams_w, report=report), report, fit.res, T)
 
@@ -601,12 +676,18 @@ def _checked_inputs(wand_uv, point_uv, image_sizes, names):
     for k, (w, h) in enumerate(sizes):
         for arr in (wand_uv[k], point_uv[k]):
             with np.errstate(invalid="ignore"):
-                out = (arr[..., 0] < -0.5 - 2) | (arr[..., 0] > w + 2) | (arr[..., 1] < -2.5) | \
-                    (arr[..., 1] > h + 2)  # fmt: skip
+                out = (
+                    (arr[..., 0] < -0.5 - 2)
+                    | (arr[..., 0] > w + 2)
+                    | (arr[..., 1] < -2.5)
+                    | (arr[..., 1] > h + 2)
+                )
             if out.any():
-                raise InputError(f"{names[k]}: {int(out.sum())} points lie outside its "
-                                 f"{w}x{h} image: wrong --image-size, camera order or "
-                                 "--origin?")  # fmt: skip
+                raise InputError(
+                    f"{names[k]}: {int(out.sum())} points lie outside its "
+                    f"{w}x{h} image: wrong --image-size, camera order or "
+                    "--origin?"
+                )
     return names, sizes, wand_uv, point_uv
 
 
@@ -685,7 +766,7 @@ def _initial_estimate(obs: _Observations, sizes, names, focal, wand_length, prog
         cams0, X0, init_info = initial_cameras(all_uv, sizes, cs, names)
     nw = wand_cal.shape[1]
     ends0 = X0[: 2 * nw].reshape(nw, 2, 3)
-    pts0 = X0[2 * nw:]
+    pts0 = X0[2 * nw :]
     if obs.has_wand:
         lengths = np.linalg.norm(ends0[:, 1] - ends0[:, 0], axis=1)
         scale = float(wand_length / np.nanmedian(lengths))
@@ -726,8 +807,18 @@ class _Fit:
     threshold: float | None  # the rejection threshold, px (None without rejection)
 
 
-def _adjust(obs: _Observations, start: _Start, distortion, wand_length, *, reject_outliers,
-            outlier_threshold, max_iterations, progress, cancel) -> _Fit:  # fmt: skip
+def _adjust(
+    obs: _Observations,
+    start: _Start,
+    distortion,
+    wand_length,
+    *,
+    reject_outliers,
+    outlier_threshold,
+    max_iterations,
+    progress,
+    cancel,
+) -> _Fit:
     """The start in; the adjusted cameras out: pinhole first, then the lens model, then
     outliers rejected (Cauchy-loss rounds) and the inliers adjusted with least squares."""
     nc = len(start.cams)
@@ -761,8 +852,9 @@ def _adjust(obs: _Observations, start: _Start, distortion, wand_length, *, rejec
             # Intermediate robust solutions only decide what to reject: a looser stop.
             kw = {"max_iterations": min(max_iterations, 30), "ftol": 1e-8, **kw}
         kw.setdefault("max_iterations", max_iterations)
-        return sparse_bundle_adjust(problem, cams, pts, ends, progress=_sub(progress, lo, hi),
-                                    cancel=cancel, **kw)  # fmt: skip
+        return sparse_bundle_adjust(
+            problem, cams, pts, ends, progress=_sub(progress, lo, hi), cancel=cancel, **kw
+        )
 
     res = adjust(free, cams0, start.pts, start.ends, 0.1, 0.4)
     models = [distortion] * nc if isinstance(distortion, str) else list(distortion)
@@ -774,8 +866,16 @@ def _adjust(obs: _Observations, start: _Start, distortion, wand_length, *, rejec
         # A Cauchy-loss solution first (scale 3 robust sigmas), so that a gross error does
         # not drag the other observations of its wand frame over the threshold with it.
         sigma = float(np.median(res.rpe)) / _RAYLEIGH_MEDIAN
-        res = adjust(free_model, res.cameras, res.points, res.wand_ends, 0.6, 0.65,
-                     loss="cauchy", loss_scale=max(3.0 * sigma, 1e-6))  # fmt: skip
+        res = adjust(
+            free_model,
+            res.cameras,
+            res.points,
+            res.wand_ends,
+            0.6,
+            0.65,
+            loss="cauchy",
+            loss_scale=max(3.0 * sigma, 1e-6),
+        )
         for round_ in range(10):
             rpe = res.rpe
             if round_ == 0:
@@ -798,10 +898,22 @@ def _adjust(obs: _Observations, start: _Start, distortion, wand_length, *, rejec
             valid_p[:, valid_p.sum(0) < 2] = False
             weak = (valid_w.sum(0) < 2).any(-1)
             valid_w[:, weak] = False
-            report_progress(progress, 0.65, f"rejected {n_rejected} observations with RPE > "
-                            f"{threshold:.2f} px; adjusting again")  # fmt: skip
-            res = adjust(free_model, res.cameras, res.points, res.wand_ends, 0.65, 0.8,
-                         loss="cauchy", loss_scale=max(3.0 * sigma, 1e-6))  # fmt: skip
+            report_progress(
+                progress,
+                0.65,
+                f"rejected {n_rejected} observations with RPE > "
+                f"{threshold:.2f} px; adjusting again",
+            )
+            res = adjust(
+                free_model,
+                res.cameras,
+                res.points,
+                res.wand_ends,
+                0.65,
+                0.8,
+                loss="cauchy",
+                loss_scale=max(3.0 * sigma, 1e-6),
+            )
         # The inliers with the least-squares loss (the covariance assumes it).
         res = adjust(free_model, res.cameras, res.points, res.wand_ends, 0.8, 0.85)
     return _Fit(res, models, free_model, pnames, gauge, valid_w, n_rejected, threshold)
@@ -817,19 +929,25 @@ def _scaled(fit: _Fit, obs: _Observations, scale_distance, names):
     if not obs.has_wand:
         if scale_distance is not None:
             i, j, dist = scale_distance
-            cur = float(np.linalg.norm(cams_c1[i].perspective_centre -
-                                       cams_c1[j].perspective_centre))  # fmt: skip
+            cur = float(
+                np.linalg.norm(cams_c1[i].perspective_centre - cams_c1[j].perspective_centre)
+            )
             s = float(dist) / cur
-            scale_info = {"kind": "camera distance", "cameras": [names[i], names[j]],
-                          "distance_mm": float(dist)}  # fmt: skip
+            scale_info = {
+                "kind": "camera distance",
+                "cameras": [names[i], names[j]],
+                "distance_mm": float(dist),
+            }
         else:
             gauge = fit.gauge
             assert gauge is not None
-            scale_info = {"kind": "arbitrary",
-                          "warning": "no wand and no known distance: the scale is arbitrary "
-                          f"(camera 1 to camera 2's {gauge[0]} distance set to "
-                          f"{abs(gauge[1]):.4g}); 3D lengths from this calibration are in "
-                          "arbitrary units, not mm"}  # fmt: skip
+            scale_info = {
+                "kind": "arbitrary",
+                "warning": "no wand and no known distance: the scale is arbitrary "
+                f"(camera 1 to camera 2's {gauge[0]} distance set to "
+                f"{abs(gauge[1]):.4g}); 3D lengths from this calibration are in "
+                "arbitrary units, not mm",
+            }
         cams_c1 = tuple(c.replace(perspective_centre=s * c.perspective_centre) for c in cams_c1)
         scale_info["factor_applied"] = s
     return cams_c1, s, scale_info
@@ -850,14 +968,19 @@ def _wand_length_stats(rig: CameraRig, fit: _Fit, obs: _Observations, wand_lengt
     if not obs.has_wand:
         return None
     nc = rig.n_cameras
-    Xc, _ = _triangulate(rig, np.where(fit.valid_w[..., None], obs.wand_cal, np.nan)
-                         .reshape(nc, -1, 2))  # fmt: skip
+    Xc, _ = _triangulate(
+        rig, np.where(fit.valid_w[..., None], obs.wand_cal, np.nan).reshape(nc, -1, 2)
+    )
     lc = np.linalg.norm(np.diff(Xc.reshape(-1, 2, 3), axis=1)[:, 0], axis=1)
     lc = lc[np.isfinite(lc)]
-    return {"given_mm": float(wand_length), "n_frames": int(len(lc)),
-            "mean_mm": _f(np.mean(lc)), "sd_mm": _f(np.std(lc, ddof=1)),
-            "sd_percent": _f(100 * np.std(lc, ddof=1) / wand_length),
-            "note": "each frame's ends triangulated freely with the final cameras"}  # fmt: skip
+    return {
+        "given_mm": float(wand_length),
+        "n_frames": int(len(lc)),
+        "mean_mm": _f(np.mean(lc)),
+        "sd_mm": _f(np.std(lc, ddof=1)),
+        "sd_percent": _f(100 * np.std(lc, ddof=1) / wand_length),
+        "note": "each frame's ends triangulated freely with the final cameras",
+    }
 
 
 def _wand_holdout_stats(rig: CameraRig, obs: _Observations, threshold, wand_length, names):
@@ -870,16 +993,14 @@ def _wand_holdout_stats(rig: CameraRig, obs: _Observations, threshold, wand_leng
     # RPE exceeds the rejection threshold is dropped (worst first).
     wh = obs.wand[:, obs.hold].reshape(nc, -1, 2)
     Xh, n_drop_h = _screened(rig, wh, threshold)
-    _, rpe_h = _triangulate(rig, np.where(np.isfinite(Xh).all(-1)[None, :, None], wh,
-                                          np.nan))  # fmt: skip
+    _, rpe_h = _triangulate(rig, np.where(np.isfinite(Xh).all(-1)[None, :, None], wh, np.nan))
     if threshold is not None:
         rpe_h = np.where(rpe_h <= threshold, rpe_h, np.nan)
     lh = np.linalg.norm(np.diff(Xh.reshape(-1, 2, 3), axis=1)[:, 0], axis=1)
     ok = np.isfinite(lh)
     err = lh[ok] - wand_length
     with np.errstate(invalid="ignore"):
-        per_h = [_f(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else None
-                 for r in rpe_h]  # fmt: skip
+        per_h = [_f(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else None for r in rpe_h]
     return {
         "_rpe": rpe_h,
         "per_camera_rms_px": dict(zip(names, per_h, strict=True)),
@@ -888,7 +1009,8 @@ def _wand_holdout_stats(rig: CameraRig, obs: _Observations, threshold, wand_leng
         "n_frames_not_scored": int(len(obs.hold) - ok.sum()),
         "n_observations_screened_out": n_drop_h,
         "mean_length_mm": _f(np.mean(lh[ok])),
-        "mean_error_mm": _f(np.mean(err)), "sd_mm": _f(np.std(err, ddof=1)),
+        "mean_error_mm": _f(np.mean(err)),
+        "sd_mm": _f(np.std(err, ddof=1)),
         "rms_error_mm": _f(np.sqrt(np.mean(err**2))),
         "mean_error_percent": _f(100 * np.mean(err) / wand_length),
         "rms_rpe_px": _f(np.sqrt(np.nanmean(rpe_h**2))),
@@ -905,14 +1027,16 @@ def _point_holdout_stats(rig: CameraRig, pts_hold, threshold, names) -> dict:
     if threshold is not None:
         rpe_h = np.where(rpe_h <= threshold, rpe_h, np.nan)
     with np.errstate(invalid="ignore"):
-        per = [_f(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else None
-               for r in rpe_h]  # fmt: skip
-    return {"_rpe": rpe_h, "n_points": int(ok.sum()),
-            "n_observations_screened_out": n_drop_h,
-            "rms_rpe_px": _f(np.sqrt(np.nanmean(rpe_h**2))),
-            "per_camera_rms_px": dict(zip(names, per, strict=True)),
-            "note": "held-out points triangulated freely with the final cameras; "
-            "with 2 views the RPE has 1 degree of freedom per point, not 2"}  # fmt: skip
+        per = [_f(np.sqrt(np.nanmean(r**2))) if np.isfinite(r).any() else None for r in rpe_h]
+    return {
+        "_rpe": rpe_h,
+        "n_points": int(ok.sum()),
+        "n_observations_screened_out": n_drop_h,
+        "rms_rpe_px": _f(np.sqrt(np.nanmean(rpe_h**2))),
+        "per_camera_rms_px": dict(zip(names, per, strict=True)),
+        "note": "held-out points triangulated freely with the final cameras; "
+        "with 2 views the RPE has 1 degree of freedom per point, not 2",
+    }
 
 
 def _parameter_table(fit: _Fit, cams_c1, cams_w, s: float) -> dict:
@@ -927,17 +1051,34 @@ def _parameter_table(fit: _Fit, cams_c1, cams_w, s: float) -> dict:
         p[centre] *= s  # the self-calibration's scale (1 for a wand)
         se[centre] *= s
         params[cam.name] = {
-            **{n: {"value": float(p[j]), "std_error": _f(se[j]) if fit.free_model[k, j] else None}
-               for j, n in enumerate(pnames)},
-            "world": {"rotation_rodrigues": [float(v) for v in cams_w[k].rotation],
-                      "perspective_centre_mm": [float(v) for v in cams_w[k].perspective_centre]},
-        }  # fmt: skip
+            **{
+                n: {"value": float(p[j]), "std_error": _f(se[j]) if fit.free_model[k, j] else None}
+                for j, n in enumerate(pnames)
+            },
+            "world": {
+                "rotation_rodrigues": [float(v) for v in cams_w[k].rotation],
+                "perspective_centre_mm": [float(v) for v in cams_w[k].perspective_centre],
+            },
+        }
     return params
 
 
-def _report(*, obs: _Observations, start: _Start, fit: _Fit, names, input_description,
-            wand_length, wand_stats, wand_points, holdout_stats, params, axis_uv, axis_mode,
-            scale_info) -> dict:  # fmt: skip
+def _report(
+    *,
+    obs: _Observations,
+    start: _Start,
+    fit: _Fit,
+    names,
+    input_description,
+    wand_length,
+    wand_stats,
+    wand_points,
+    holdout_stats,
+    params,
+    axis_uv,
+    axis_mode,
+    scale_info,
+) -> dict:
     """Every step's results in; the JSON-ready report out (the held-out RPE kept raw under
     ``_holdout_rpe`` for `_calibrate_any`, which removes it)."""
     res, models, has_wand = fit.res, fit.models, obs.has_wand
@@ -951,32 +1092,47 @@ def _report(*, obs: _Observations, start: _Start, fit: _Fit, names, input_descri
         + (" and the wand length as a hard constraint" if has_wand else ""),
         "lens_model": models[0] if len(set(models)) == 1 else "auto",
         "lens_model_per_camera": dict(zip(names, models, strict=True)),
-        "principal_distance_start": {"source": start.focal_source,
-                                     "values_px": [float(c) for c in start.cs]},
+        "principal_distance_start": {
+            "source": start.focal_source,
+            "values_px": [float(c) for c in start.cs],
+        },
         "initial": start.init_info,
         "cameras": list(names),
-        "n_wand_frames": {"used": int(len(obs.calib)), "held_out": int(len(obs.hold)),
-                          "dropped_fewer_than_2_cameras": obs.n_wand_dropped},
+        "n_wand_frames": {
+            "used": int(len(obs.calib)),
+            "held_out": int(len(obs.hold)),
+            "dropped_fewer_than_2_cameras": obs.n_wand_dropped,
+        },
         "n_points": int(obs.pts_uv.shape[1]),
         "wand_length": wand_stats,
         "wand_points": wand_points,
         "holdout": holdout_stats,
-        "rpe": {"rms_px": _f(np.sqrt(np.mean(res.rpe**2))), "sigma0_px": _f(res.sigma0),
-                "per_camera_rms_px": {n: _f(v) for n, v in zip(names, rms_cam, strict=True)}},
+        "rpe": {
+            "rms_px": _f(np.sqrt(np.mean(res.rpe**2))),
+            "sigma0_px": _f(res.sigma0),
+            "per_camera_rms_px": {n: _f(v) for n, v in zip(names, rms_cam, strict=True)},
+        },
         "rejected": {"n_observations": fit.n_rejected, "threshold_px": fit.threshold},
-        "optimizer": {"method": "Levenberg-Marquardt, Schur complement on the cameras",
-                      "iterations": res.iterations, "converged": res.converged,
-                      "n_observations": res.problem.n_observations,
-                      "n_camera_parameters": int(len(res.problem.free_index)),
-                      "n_structure_parameters": int(res.problem.n_structure)},
+        "optimizer": {
+            "method": "Levenberg-Marquardt, Schur complement on the cameras",
+            "iterations": res.iterations,
+            "converged": res.converged,
+            "n_observations": res.problem.n_observations,
+            "n_camera_parameters": int(len(res.problem.free_index)),
+            "n_structure_parameters": int(res.problem.n_structure),
+        },
         "parameters": params,
         "parameters_frame": "values and standard errors in camera 1's frame; 'world' in the "
         "world frame",
-        "world_frame": ("axis points (origin, +x, +z)" if axis_mode == "xz" else
-                        "axis points (origin, +x, the xy-plane)") if axis_uv is not None else
-        "camera 1's frame",
+        "world_frame": (
+            "axis points (origin, +x, +z)"
+            if axis_mode == "xz"
+            else "axis points (origin, +x, the xy-plane)"
+        )
+        if axis_uv is not None
+        else "camera 1's frame",
         "scale": scale_info if not has_wand else {"kind": "wand", "length_mm": wand_length},
-    }  # fmt: skip
+    }
     from wingdigitizer.io.calibration import _json_safe
 
     raw_holdout = holdout_stats.pop("_rpe") if holdout_stats else None
@@ -1011,8 +1167,9 @@ def _calibrate_any(**kw):
     for j, m in enumerate(WAND_MODELS):
         report_progress(progress, 0.0, f"lens model auto: trying {m}")
         try:
-            runs[m] = _calibrate(**{**kw, "distortion": m,
-                                    "progress": _sub(progress, j / 4, (j + 1) / 4)})
+            runs[m] = _calibrate(
+                **{**kw, "distortion": m, "progress": _sub(progress, j / 4, (j + 1) / 4)}
+            )
         except InputError as e:
             errors[m] = str(e)
     if not runs:
@@ -1024,22 +1181,39 @@ def _calibrate_any(**kw):
     for n in names:
         for m in WAND_MODELS:
             if m not in runs:
-                table[n].append({"model": m, "aspect": False, "determined": False,
-                                 "reason": errors[m], "held_out_rms_px": None})
+                table[n].append(
+                    {
+                        "model": m,
+                        "aspect": False,
+                        "determined": False,
+                        "reason": errors[m],
+                        "held_out_rms_px": None,
+                    }
+                )
                 continue
             rep = runs[m].report
             h = (rep.get("holdout") or {}).get("per_camera_rms_px") or {}
             fig = h.get(n)
             par = rep["parameters"][n]
             c = par["c"]["value"]
-            why = [f"{p} +- {par[p]['std_error']:.3g}" for p in ("c", "u0", "v0")
-                   if par[p].get("std_error") is not None and
-                   not par[p]["std_error"] <= _AUTO_MAX_SE * c]  # fmt: skip
-            table[n].append({"model": m, "aspect": False, "n_parameters": len(WAND_MODELS[m]),
-                             "held_out_rms_px": fig,
-                             "in_sample_rms_px": rep["rpe"]["per_camera_rms_px"].get(n),
-                             "sigma0_px": rep["rpe"]["sigma0_px"], "determined": not why,
-                             **({"reason": "undetermined: " + "; ".join(why)} if why else {})})
+            why = [
+                f"{p} +- {par[p]['std_error']:.3g}"
+                for p in ("c", "u0", "v0")
+                if par[p].get("std_error") is not None
+                and not par[p]["std_error"] <= _AUTO_MAX_SE * c
+            ]
+            table[n].append(
+                {
+                    "model": m,
+                    "aspect": False,
+                    "n_parameters": len(WAND_MODELS[m]),
+                    "held_out_rms_px": fig,
+                    "in_sample_rms_px": rep["rpe"]["per_camera_rms_px"].get(n),
+                    "sigma0_px": rep["rpe"]["sigma0_px"],
+                    "determined": not why,
+                    **({"reason": "undetermined: " + "; ".join(why)} if why else {}),
+                }
+            )
         k = names.index(n)
         errs = []
         for m in WAND_MODELS:
@@ -1047,15 +1221,23 @@ def _calibrate_any(**kw):
             errs.append(None if raw is None else np.asarray(raw, float)[k])
         from wingdigitizer.calibration.model_select import pick_simplest
 
-        j = pick_simplest(table[n], errs, tolerance=_AUTO_TOLERANCE) if all(
-            e is not None for e in errs if e is not None) and any(
-            e is not None for e in errs) else None  # fmt: skip
+        j = (
+            pick_simplest(table[n], errs, tolerance=_AUTO_TOLERANCE)
+            if all(e is not None for e in errs if e is not None)
+            and any(e is not None for e in errs)
+            else None
+        )
         if j is None:  # no held-out data: sigma0 (which counts the parameters) decides
             ok = [r for r in table[n] if r["determined"] and r.get("sigma0_px") is not None]
             lo = min((r["sigma0_px"] for r in ok), default=None)
-            pick = "none" if lo is None else min(
-                (r for r in ok if r["sigma0_px"] <= lo * (1 + _AUTO_TOLERANCE)),
-                key=lambda r: r["n_parameters"])["model"]  # fmt: skip
+            pick = (
+                "none"
+                if lo is None
+                else min(
+                    (r for r in ok if r["sigma0_px"] <= lo * (1 + _AUTO_TOLERANCE)),
+                    key=lambda r: r["n_parameters"],
+                )["model"]
+            )
         else:
             pick = table[n][j]["model"]
         for r in table[n]:
@@ -1067,9 +1249,16 @@ def _calibrate_any(**kw):
         result = _calibrate(**{**kw, "distortion": chosen})
     for r in list(runs.values()) + [result]:
         r.report.pop("_holdout_rpe", None)
-    sel = [{"camera": n, "model": m, "aspect": False, "candidates": table[n],
-            "note": "held-out RPE of each candidate's calibration"}
-           for n, m in zip(names, chosen, strict=True)]  # fmt: skip
+    sel = [
+        {
+            "camera": n,
+            "model": m,
+            "aspect": False,
+            "candidates": table[n],
+            "note": "held-out RPE of each candidate's calibration",
+        }
+        for n, m in zip(names, chosen, strict=True)
+    ]
     result.report["lens_model_selection"] = sel
     return result
 
@@ -1121,13 +1310,26 @@ def calibrate_wand(
     -------
     WandCalibrationResult
     """
-    return _calibrate_any(wand_uv=wand_uv, wand_length=float(wand_length), point_uv=background_uv,
-                      image_sizes=image_sizes, names=names, focal=focal, distortion=distortion,
-                      holdout=holdout, point_holdout=0, axis_uv=axis_uv, axis_mode=axis_mode,
-                      scale_distance=None,
-                      reject_outliers=reject_outliers, outlier_threshold=outlier_threshold,
-                      max_iterations=max_iterations, input_description=input_description,
-                      progress=progress, cancel=cancel)  # fmt: skip
+    return _calibrate_any(
+        wand_uv=wand_uv,
+        wand_length=float(wand_length),
+        point_uv=background_uv,
+        image_sizes=image_sizes,
+        names=names,
+        focal=focal,
+        distortion=distortion,
+        holdout=holdout,
+        point_holdout=0,
+        axis_uv=axis_uv,
+        axis_mode=axis_mode,
+        scale_distance=None,
+        reject_outliers=reject_outliers,
+        outlier_threshold=outlier_threshold,
+        max_iterations=max_iterations,
+        input_description=input_description,
+        progress=progress,
+        cancel=cancel,
+    )
 
 
 def self_calibrate(
@@ -1166,22 +1368,38 @@ def self_calibrate(
         i, j, d = camera_distance
         nc = len(image_sizes)
         if not (0 <= i < nc and 0 <= j < nc and i != j and d > 0):
-            raise InputError(f"camera distance {camera_distance}: need two different cameras "
-                             f"(of {nc}) and a distance > 0")  # fmt: skip
-    return _calibrate_any(wand_uv=None, wand_length=None, point_uv=uv, image_sizes=image_sizes,
-                      names=names, focal=focal, distortion=distortion, holdout=0,
-                      point_holdout=holdout, axis_uv=axis_uv, axis_mode=axis_mode,
-                      scale_distance=camera_distance,
-                      reject_outliers=reject_outliers, outlier_threshold=outlier_threshold,
-                      max_iterations=max_iterations, input_description=input_description,
-                      progress=progress, cancel=cancel)  # fmt: skip
+            raise InputError(
+                f"camera distance {camera_distance}: need two different cameras "
+                f"(of {nc}) and a distance > 0"
+            )
+    return _calibrate_any(
+        wand_uv=None,
+        wand_length=None,
+        point_uv=uv,
+        image_sizes=image_sizes,
+        names=names,
+        focal=focal,
+        distortion=distortion,
+        holdout=0,
+        point_holdout=holdout,
+        axis_uv=axis_uv,
+        axis_mode=axis_mode,
+        scale_distance=camera_distance,
+        reject_outliers=reject_outliers,
+        outlier_threshold=outlier_threshold,
+        max_iterations=max_iterations,
+        input_description=input_description,
+        progress=progress,
+        cancel=cancel,
+    )
 
 
 # --------------------------------------------------------------------------- text
 def format_wand_report(report: dict) -> str:
     """The report of `calibrate_wand` / `self_calibrate` as text."""
-    lines = [f"{report['kind']}: {len(report['cameras'])} cameras, lens model "
-             f"{report['lens_model']}"]  # fmt: skip
+    lines = [
+        f"{report['kind']}: {len(report['cameras'])} cameras, lens model {report['lens_model']}"
+    ]
     if report.get("lens_model_selection"):
         from wingdigitizer.calibration.model_select import format_choices
 
@@ -1190,60 +1408,81 @@ def format_wand_report(report: dict) -> str:
     nw = report["n_wand_frames"]
     if report.get("wand_length"):
         w = report["wand_length"]
-        lines.append(f"wand frames: {nw['used']} used, {nw['held_out']} held out, "
-                     f"{nw['dropped_fewer_than_2_cameras']} dropped (an end in fewer than 2 "
-                     "cameras)")  # fmt: skip
-        lines.append(f"wand length: given {w['given_mm']:.4g} mm; triangulated mean "
-                     f"{w['mean_mm']:.4f} mm, SD {w['sd_mm']:.4f} mm ({w['sd_percent']:.3f}%) "
-                     f"over {w['n_frames']} frames")  # fmt: skip
+        lines.append(
+            f"wand frames: {nw['used']} used, {nw['held_out']} held out, "
+            f"{nw['dropped_fewer_than_2_cameras']} dropped (an end in fewer than 2 "
+            "cameras)"
+        )
+        lines.append(
+            f"wand length: given {w['given_mm']:.4g} mm; triangulated mean "
+            f"{w['mean_mm']:.4f} mm, SD {w['sd_mm']:.4f} mm ({w['sd_percent']:.3f}%) "
+            f"over {w['n_frames']} frames"
+        )
     wp = report.get("wand_points")
     if wp:
         for key, what in (("all", "all observations"), ("screened", "outliers screened")):
             st = wp.get(key)
             if not st or st.get("sd_percent") is None:
                 continue
-            per = ", ".join(f"{n} {v:.3f}" for n, v in st["per_camera_rms_px"].items()
-                            if v is not None)  # fmt: skip
-            lines.append(f"wand points, every usable frame ({st['n_frames']} of "
-                         f"{wp['n_usable_frames']}, {what}), free triangulation: length SD "
-                         f"{st['sd_percent']:.3f}%, RPE per camera {per}")  # fmt: skip
+            per = ", ".join(
+                f"{n} {v:.3f}" for n, v in st["per_camera_rms_px"].items() if v is not None
+            )
+            lines.append(
+                f"wand points, every usable frame ({st['n_frames']} of "
+                f"{wp['n_usable_frames']}, {what}), free triangulation: length SD "
+                f"{st['sd_percent']:.3f}%, RPE per camera {per}"
+            )
     if report.get("n_points"):
         lines.append(f"points: {report['n_points']}")
     r = report["rpe"]
     per = ", ".join(f"{n} {v:.3f}" for n, v in r["per_camera_rms_px"].items() if v is not None)
-    lines.append(f"RPE: RMS {r['rms_px']:.3f} px (sigma0 {r['sigma0_px']:.3f} px); per camera "
-                 f"{per}")  # fmt: skip
+    lines.append(
+        f"RPE: RMS {r['rms_px']:.3f} px (sigma0 {r['sigma0_px']:.3f} px); per camera {per}"
+    )
     rej = report["rejected"]
     if rej["n_observations"]:
-        lines.append(f"rejected {rej['n_observations']} observations with RPE > "
-                     f"{rej['threshold_px']:.3f} px")  # fmt: skip
+        lines.append(
+            f"rejected {rej['n_observations']} observations with RPE > {rej['threshold_px']:.3f} px"
+        )
     h = report.get("holdout")
     if h and "n_points" in h:
         per = ", ".join(f"{n} {v:.3f}" for n, v in h["per_camera_rms_px"].items() if v is not None)
-        lines.append(f"held-out points ({h['n_points']}): RPE RMS {h['rms_rpe_px']:.3f} px; per "
-                     f"camera {per}")  # fmt: skip
+        lines.append(
+            f"held-out points ({h['n_points']}): RPE RMS {h['rms_rpe_px']:.3f} px; per camera {per}"
+        )
     elif h:
         if h.get("n_frames_not_scored"):
-            lines.append(f"held-out wand frames: {h['n_held_out']} held out, {h['n_frames']} "
-                         f"scored ({h['n_frames_not_scored']} left with an end in fewer than 2 "
-                         "views after screening)")  # fmt: skip
-        lines.append(f"held-out wand frames ({h['n_frames']}): length error mean "
-                     f"{h['mean_error_mm']:+.4f} mm ({h['mean_error_percent']:+.3f}%), SD "
-                     f"{h['sd_mm']:.4f} mm, RMS {h['rms_error_mm']:.4f} mm; RPE RMS "
-                     f"{h['rms_rpe_px']:.3f} px"
-                     + (f"; {h['n_observations_screened_out']} outlying observations left out"
-                        if h.get("n_observations_screened_out") else ""))  # fmt: skip
+            lines.append(
+                f"held-out wand frames: {h['n_held_out']} held out, {h['n_frames']} "
+                f"scored ({h['n_frames_not_scored']} left with an end in fewer than 2 "
+                "views after screening)"
+            )
+        lines.append(
+            f"held-out wand frames ({h['n_frames']}): length error mean "
+            f"{h['mean_error_mm']:+.4f} mm ({h['mean_error_percent']:+.3f}%), SD "
+            f"{h['sd_mm']:.4f} mm, RMS {h['rms_error_mm']:.4f} mm; RPE RMS "
+            f"{h['rms_rpe_px']:.3f} px"
+            + (
+                f"; {h['n_observations_screened_out']} outlying observations left out"
+                if h.get("n_observations_screened_out")
+                else ""
+            )
+        )
     for name, p in report["parameters"].items():
         c = p["c"]
         se = f" +- {c['std_error']:.2f}" if c.get("std_error") is not None else ""
         xo = p["world"]["perspective_centre_mm"]
-        lines.append(f"  {name}: c = {c['value']:.2f}{se} px, X_O = "
-                     f"[{xo[0]:.2f}, {xo[1]:.2f}, {xo[2]:.2f}] mm")  # fmt: skip
+        lines.append(
+            f"  {name}: c = {c['value']:.2f}{se} px, X_O = "
+            f"[{xo[0]:.2f}, {xo[1]:.2f}, {xo[2]:.2f}] mm"
+        )
     sc = report.get("scale") or {}
     if sc.get("warning"):
         lines.append(f"WARNING: {sc['warning']}")
     lines.append(f"world frame: {report['world_frame']}")
     opt = report["optimizer"]
-    lines.append(f"optimizer: {opt['iterations']} iterations, "
-                 f"{'converged' if opt['converged'] else 'NOT converged'}")  # fmt: skip
+    lines.append(
+        f"optimizer: {opt['iterations']} iterations, "
+        f"{'converged' if opt['converged'] else 'NOT converged'}"
+    )
     return "\n".join(lines)

@@ -31,8 +31,13 @@ import numpy as np
 
 from wingdigitizer.errors import InputError
 
-__all__ = ["TABLE_COLUMNS", "PointTracks", "calibrate_wand_from_session", "read_point_tracks",
-           "session_tracks"]  # fmt: skip
+__all__ = [
+    "TABLE_COLUMNS",
+    "PointTracks",
+    "calibrate_wand_from_session",
+    "read_point_tracks",
+    "session_tracks",
+]
 
 TABLE_COLUMNS = ("camera", "frame", "point", "x", "y")
 PROJECT_SUFFIXES = (".wdproj",)
@@ -75,11 +80,15 @@ class PointTracks:
             elif n.isdigit() and 1 <= int(n) <= len(self.points):
                 idx.append(int(n) - 1)
             else:
-                raise InputError(f"{what}: no point named {n!r}; the {self.kind} has "
-                                 f"{', '.join(self.points) or 'no points'}", path=self.path)
+                raise InputError(
+                    f"{what}: no point named {n!r}; the {self.kind} has "
+                    f"{', '.join(self.points) or 'no points'}",
+                    path=self.path,
+                )
         if len(set(idx)) != len(idx):
-            raise InputError(f"{what}: the same point given twice ({', '.join(names)})",
-                             path=self.path)  # fmt: skip
+            raise InputError(
+                f"{what}: the same point given twice ({', '.join(names)})", path=self.path
+            )
         return replace(self, xy=self.xy[:, :, idx], points=tuple(self.points[i] for i in idx))
 
 
@@ -94,8 +103,12 @@ def _is_project(path: Path) -> bool:
         return False
 
 
-def read_point_tracks(path: str | os.PathLike, *, origin: str = "upper-left",
-                      image_heights: Sequence[int] | None = None) -> PointTracks:  # fmt: skip
+def read_point_tracks(
+    path: str | os.PathLike,
+    *,
+    origin: str = "upper-left",
+    image_heights: Sequence[int] | None = None,
+) -> PointTracks:
     """The points of an xypts CSV, a points table or a project (told apart by content).
 
     ``origin`` and ``image_heights`` apply to xypts files only (their pixel origin); tables
@@ -134,7 +147,9 @@ def read_point_tracks(path: str | os.PathLike, *, origin: str = "upper-left",
     raise InputError(
         "not a file of digitized points: expected a DLTdv8 xypts CSV (columns pt1_cam1_X, "
         "pt1_cam1_Y, ...), a points table (columns camera,frame,point,x,y) or a wingdigitizer "
-        f"project (.wdproj); the first line is {','.join(header[:6])!r}", path=p)
+        f"project (.wdproj); the first line is {','.join(header[:6])!r}",
+        path=p,
+    )
 
 
 def _natural_key(name: str) -> list:
@@ -153,8 +168,9 @@ def _read_table(path: Path) -> PointTracks:
     header = check_header(table[0], path=path) if table else []
     for ln, r in enumerate(table[1:], start=2):
         check_row_width(r, len(header), ln, path=path)
-    reader = [dict(zip(header, [*r, *[""] * (len(header) - len(r))], strict=False))
-              for r in table[1:]]  # fmt: skip
+    reader = [
+        dict(zip(header, [*r, *[""] * (len(header) - len(r))], strict=False)) for r in table[1:]
+    ]
     rows = []
     cams: list[str] = []
     pts: list[str] = []
@@ -168,24 +184,28 @@ def _read_table(path: Path) -> PointTracks:
         try:
             frame = int(r["frame"])
         except ValueError:
-            raise InputError(f"line {lineno}: frame {r['frame']!r} is not a whole number",
-                             path=path) from None  # fmt: skip
+            raise InputError(
+                f"line {lineno}: frame {r['frame']!r} is not a whole number", path=path
+            ) from None
         if frame < 0:
-            raise InputError(f"line {lineno}: frame {frame} is negative (frames are 0-based)",
-                             path=path)  # fmt: skip
+            raise InputError(
+                f"line {lineno}: frame {frame} is negative (frames are 0-based)", path=path
+            )
         if r["x"] == "" or r["y"] == "":
             x = y = math.nan
         else:
             try:
                 x, y = float(r["x"]), float(r["y"])
             except ValueError:
-                raise InputError(f"line {lineno}: x and y must be numbers, got "
-                                 f"{r['x']!r}, {r['y']!r}", path=path) from None  # fmt: skip
+                raise InputError(
+                    f"line {lineno}: x and y must be numbers, got {r['x']!r}, {r['y']!r}", path=path
+                ) from None
             from wingdigitizer.validate import MAX_PIXEL
 
             if not (math.isfinite(x) and math.isfinite(y)) or max(abs(x), abs(y)) > MAX_PIXEL:
-                raise InputError(f"line {lineno}: x, y = {x}, {y} is not a pixel position",
-                                 path=path)  # fmt: skip
+                raise InputError(
+                    f"line {lineno}: x, y = {x}, {y} is not a pixel position", path=path
+                )
         if cam not in cams:
             cams.append(cam)
         if point not in pts:
@@ -203,14 +223,20 @@ def _read_table(path: Path) -> PointTracks:
     from wingdigitizer.validate import check_allocation
 
     last = max(rows, key=lambda r: r[2])
-    check_allocation((len(cams), nf, len(pts), 2), f"frame {nf - 1} (line {last[0]}): the "
-                     "points table", path=path)  # fmt: skip
+    check_allocation(
+        (len(cams), nf, len(pts), 2),
+        f"frame {nf - 1} (line {last[0]}): the points table",
+        path=path,
+    )
     xy = np.full((len(cams), nf, len(pts), 2), np.nan)
     seen: dict[tuple[int, int, int], int] = {}
     for lineno, c, f, q, x, y in rows:
         if (c, f, q) in seen:
-            raise InputError(f"line {lineno}: camera {cams[c]!r}, frame {f}, point {pts[q]!r} "
-                             f"is already on line {seen[(c, f, q)]}", path=path)  # fmt: skip
+            raise InputError(
+                f"line {lineno}: camera {cams[c]!r}, frame {f}, point {pts[q]!r} "
+                f"is already on line {seen[(c, f, q)]}",
+                path=path,
+            )
         seen[(c, f, q)] = lineno
         xy[c, f, q] = (x, y)
     return PointTracks(xy, tuple(pts), tuple(cams), None, "points table", str(path))
@@ -242,9 +268,14 @@ def _session_sizes(session) -> tuple[tuple[int, int], ...] | None:
 def session_tracks(session, *, path: str = "") -> PointTracks:
     """A session's points (a copy) as `PointTracks`, with its camera names and image sizes."""
     xy = np.array(session.xy, dtype=float)
-    return PointTracks(xy, tuple(session.point_names), tuple(session.camera_names),
-                       _session_sizes(session), "project",
-                       path or str(getattr(session, "path", "") or ""))  # fmt: skip
+    return PointTracks(
+        xy,
+        tuple(session.point_names),
+        tuple(session.camera_names),
+        _session_sizes(session),
+        "project",
+        path or str(getattr(session, "path", "") or ""),
+    )
 
 
 def calibrate_wand_from_session(
@@ -289,33 +320,49 @@ def calibrate_wand_from_session(
     wand = tracks.select(wand_points, "wand points")
     sizes = image_sizes if image_sizes is not None else tracks.image_sizes
     if sizes is None:
-        raise InputError("the image sizes are unknown (the project has no calibration and its "
-                         "videos cannot be opened): give them (--image-size WxH)",
-                         path=tracks.path or None)  # fmt: skip
+        raise InputError(
+            "the image sizes are unknown (the project has no calibration and its "
+            "videos cannot be opened): give them (--image-size WxH)",
+            path=tracks.path or None,
+        )
     sizes = [tuple(int(v) for v in s) for s in sizes]
     if len(sizes) != tracks.n_cameras:
         raise InputError(f"{len(sizes)} image sizes for {tracks.n_cameras} cameras")
     n_both = int((np.isfinite(wand.xy).all(-1).all(-1).sum(0) >= 2).sum())
     if n_both < 2:
-        raise InputError(f"points {wand.points[0]!r} and {wand.points[1]!r} are both seen by "
-                         f"two or more cameras in {n_both} frames: digitize or track the wand's "
-                         "ends first", path=tracks.path or None)  # fmt: skip
+        raise InputError(
+            f"points {wand.points[0]!r} and {wand.points[1]!r} are both seen by "
+            f"two or more cameras in {n_both} frames: digitize or track the wand's "
+            "ends first",
+            path=tracks.path or None,
+        )
     bg = None
     if background_points:
         b = tracks.select(background_points, "background points").xy
         bg = b.reshape(b.shape[0], -1, 2)
     desc = kwargs.pop("input_description", None) or {
-        "kind": f"wand ({tracks.kind})", "wand_file": tracks.path, "wand_points":
-        list(wand.points), "wand_length": float(wand_length_mm), "units_given": "mm",
-        "image_sizes": [list(s) for s in sizes]}  # fmt: skip
+        "kind": f"wand ({tracks.kind})",
+        "wand_file": tracks.path,
+        "wand_points": list(wand.points),
+        "wand_length": float(wand_length_mm),
+        "units_given": "mm",
+        "image_sizes": [list(s) for s in sizes],
+    }
     if bg is None:
         bg = kwargs.pop("background_uv", None)
     elif kwargs.get("background_uv") is not None:
         raise InputError("give background points by name or as an array, not both")
-    result = calibrate_wand(wand.xy, float(wand_length_mm), sizes, background_uv=bg,
-                            names=list(tracks.cameras) if tracks.cameras else None,
-                            input_description=desc, progress=progress, cancel=cancel,
-                            **kwargs)  # fmt: skip
+    result = calibrate_wand(
+        wand.xy,
+        float(wand_length_mm),
+        sizes,
+        background_uv=bg,
+        names=list(tracks.cameras) if tracks.cameras else None,
+        input_description=desc,
+        progress=progress,
+        cancel=cancel,
+        **kwargs,
+    )
     if output is not None:
         result.save(output)
     return result

@@ -10,5 +10,13 @@ from wingdigitizer.cli.display import has_display, use_offscreen_if_headless
 from wingdigitizer.cli.entry import COMMAND_MODULES, build_parser, main
 from wingdigitizer.cli.options import FORCE_HELP, add_force, check_output
 
-__all__ = ["COMMAND_MODULES", "FORCE_HELP", "add_force", "build_parser", "check_output",
-           "has_display", "main", "use_offscreen_if_headless"]  # fmt: skip
+__all__ = [
+    "COMMAND_MODULES",
+    "FORCE_HELP",
+    "add_force",
+    "build_parser",
+    "check_output",
+    "has_display",
+    "main",
+    "use_offscreen_if_headless",
+]

@@ -21,26 +21,43 @@ __all__ = ["add_parser", "run"]
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register the ``batch`` subcommand (``func=run``)."""
     p = subparsers.add_parser(
-        "batch", help="run track / analyze / Monte Carlo / exports over many projects on Dask",
+        "batch",
+        help="run track / analyze / Monte Carlo / exports over many projects on Dask",
         description="Run the steps a TOML spec lists (track, analyze, monte-carlo, meshes, "
         "export-points) for every recording in it, in parallel on an embedded Dask "
         "LocalCluster or an existing Dask cluster. Projects are only read; each recording's "
         "outputs go to OUT/NAME/, with OUT/summary.csv, OUT/kinematics_all.csv and "
-        "OUT/manifest.json beside them (docs/batch.md).")  # fmt: skip
+        "OUT/manifest.json beside them (docs/batch.md).",
+    )
     p.add_argument("spec", metavar="SPEC.toml", help="the batch spec (docs/batch.md)")
-    p.add_argument("-o", "--output", required=True, metavar="OUT",
-                   help="output folder (created if missing)")
+    p.add_argument(
+        "-o", "--output", required=True, metavar="OUT", help="output folder (created if missing)"
+    )
     where = p.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, metavar="N",
-                       help="worker processes of the embedded cluster (default: the cores)")
-    where.add_argument("--scheduler", metavar="ADDRESS",
-                       help="use this Dask scheduler instead, e.g. tcp://host:8786 (its "
-                       "workers must see the files under the same paths)")  # fmt: skip
-    p.add_argument("--memory-limit", default="auto", metavar="SIZE",
-                   help="memory limit per worker of the embedded cluster, e.g. 4GB (default "
-                   "auto: the machine's memory shared out between the workers)")  # fmt: skip
-    p.add_argument("--resume", action="store_true",
-                   help="skip recordings done before with unchanged inputs and settings")
+    where.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="worker processes of the embedded cluster (default: the cores)",
+    )
+    where.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="use this Dask scheduler instead, e.g. tcp://host:8786 (its "
+        "workers must see the files under the same paths)",
+    )
+    p.add_argument(
+        "--memory-limit",
+        default="auto",
+        metavar="SIZE",
+        help="memory limit per worker of the embedded cluster, e.g. 4GB (default "
+        "auto: the machine's memory shared out between the workers)",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="skip recordings done before with unchanged inputs and settings",
+    )
     p.add_argument("--only", metavar="NAME,...", help="run only these recordings")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -62,8 +79,9 @@ def run(args: argparse.Namespace) -> int:
             if parse_bytes(args.memory_limit) <= 0:
                 raise ValueError
         except (ValueError, TypeError):
-            raise InputError(f"--memory-limit {args.memory_limit!r}: give a size such as 4GB "
-                             "or 3.5GiB, or auto") from None  # fmt: skip
+            raise InputError(
+                f"--memory-limit {args.memory_limit!r}: give a size such as 4GB or 3.5GiB, or auto"
+            ) from None
     try:
         spec = load_spec(args.spec)
     except SpecError as e:
@@ -84,21 +102,35 @@ def run(args: argparse.Namespace) -> int:
 
     old = signal.signal(signal.SIGINT, interrupted)
     try:
-        outcome = run_batch(spec, args.output, workers=args.workers, scheduler=args.scheduler,
-                            memory_limit=args.memory_limit, resume=args.resume, only=only,
-                            progress=ui.progress, cancel=stop.is_set, log=ui.log)  # fmt: skip
+        outcome = run_batch(
+            spec,
+            args.output,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            memory_limit=args.memory_limit,
+            resume=args.resume,
+            only=only,
+            progress=ui.progress,
+            cancel=stop.is_set,
+            log=ui.log,
+        )
     finally:
         signal.signal(signal.SIGINT, old)
         ui.end()
     n = len(outcome.rows)
     done, failed = outcome.count("done"), outcome.count("failed")
     resumed = sum(r["status"] == "done" and r["resumed"] == "yes" for r in outcome.rows)
-    print(f"{done} of {n} recordings done" + (f" ({resumed} unchanged, kept)" if resumed else "")
-          + (f", {failed} failed" if failed else "")
-          + (", cancelled" if outcome.cancelled else ""))  # fmt: skip
+    print(
+        f"{done} of {n} recordings done"
+        + (f" ({resumed} unchanged, kept)" if resumed else "")
+        + (f", {failed} failed" if failed else "")
+        + (", cancelled" if outcome.cancelled else "")
+    )
     for r in outcome.rows:
         if r["status"] == "failed":
             print(f"  failed {r['name']}: {r['error']}")
-    print(f"  wrote {outcome.files['summary']}, {outcome.files['kinematics_all']}, "
-          f"{outcome.files['manifest']}")  # fmt: skip
+    print(
+        f"  wrote {outcome.files['summary']}, {outcome.files['kinematics_all']}, "
+        f"{outcome.files['manifest']}"
+    )
     return outcome.exit_code

@@ -17,16 +17,19 @@ from wingdigitizer.errors import InputError
 
 __all__ = ["add_arguments", "add_parser", "main", "run"]
 
-DESCRIPTION = ("The flight corpus: rendered wingbeat sequences with truth, for tracking, "
-               "outline and analysis tests.")  # fmt: skip
+DESCRIPTION = (
+    "The flight corpus: rendered wingbeat sequences with truth, for tracking, "
+    "outline and analysis tests."
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The command's options, on ``p``."""
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--list", action="store_true", help="list the sequences")
-    g.add_argument("--render", metavar="NAME", help="render a sequence ('all': every one, "
-                   "into OUT/NAME)")  # fmt: skip
+    g.add_argument(
+        "--render", metavar="NAME", help="render a sequence ('all': every one, into OUT/NAME)"
+    )
     p.add_argument("--out", metavar="DIR", help="output folder (with --render)")
     p.add_argument("--seed", type=int, default=0, help="draw of the sequence (default 0)")
     p.add_argument("--scale", type=float, default=1.0, help="image scale (default 1)")
@@ -37,8 +40,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    c = subparsers.add_parser("corpus", help="list or render the synthetic flight corpus",
-                              description=DESCRIPTION)  # fmt: skip
+    c = subparsers.add_parser(
+        "corpus", help="list or render the synthetic flight corpus", description=DESCRIPTION
+    )
     add_arguments(c)
     c.set_defaults(func=run)
     return c
@@ -50,8 +54,10 @@ def run(args: argparse.Namespace) -> int:
     if args.list:
         for n in names():
             s = spec(n)
-            print(f"{n:20s} {s.n_frames} frames, {s.reference[0]}:{s.reference[1]} "
-                  f"reference; {s.description}")  # fmt: skip
+            print(
+                f"{n:20s} {s.n_frames} frames, {s.reference[0]}:{s.reference[1]} "
+                f"reference; {s.description}"
+            )
         return 0
     if not args.out:
         raise InputError("--render needs --out DIR")
@@ -63,17 +69,28 @@ def run(args: argparse.Namespace) -> int:
 
         def prog(frac, msg="", _n=n):
             if not args.quiet:
-                print(f"\r{_n}: {int(100 * frac):3d}% {msg:<40}", end="", file=sys.stderr,
-                      flush=True)  # fmt: skip
+                print(
+                    f"\r{_n}: {int(100 * frac):3d}% {msg:<40}", end="", file=sys.stderr, flush=True
+                )
 
-        seq = render(n, out, seed=args.seed, frames=args.frames, scale=args.scale,
-                     workers=args.workers, force=args.force, progress=prog)  # fmt: skip
+        seq = render(
+            n,
+            out,
+            seed=args.seed,
+            frames=args.frames,
+            scale=args.scale,
+            workers=args.workers,
+            force=args.force,
+            progress=prog,
+        )
         if not args.quiet:
             print(file=sys.stderr)
         ref = seq.reference
-        print(f"{n}: {seq.n_frames} frames x {seq.n_cameras} cameras in {seq.root} "
-              f"({seq.seconds:.1f} s); truth {seq.root / 'truth.npz'}; project "
-              f"{seq.project} (reference {ref[0]}:{ref[1]}, tip and body in every frame)")
+        print(
+            f"{n}: {seq.n_frames} frames x {seq.n_cameras} cameras in {seq.root} "
+            f"({seq.seconds:.1f} s); truth {seq.root / 'truth.npz'}; project "
+            f"{seq.project} (reference {ref[0]}:{ref[1]}, tip and body in every frame)"
+        )
     return 0
 
 

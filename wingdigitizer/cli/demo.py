@@ -22,10 +22,14 @@ DEMO_SCREENSHOT = "wingdigitizer-demo.png"
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    d = subparsers.add_parser("demo", help="open the demo session (or --headless: print "
-                              "measurements)")  # fmt: skip
-    d.add_argument("--headless", action="store_true",
-                   help="run the measuring pipeline on synthetic truth and print what it measured")
+    d = subparsers.add_parser(
+        "demo", help="open the demo session (or --headless: print measurements)"
+    )
+    d.add_argument(
+        "--headless",
+        action="store_true",
+        help="run the measuring pipeline on synthetic truth and print what it measured",
+    )
     d.add_argument("--noise", type=float, default=0.5, help="image noise in px (headless demo)")
     d.add_argument("--screenshot", metavar="PNG", help="render the window to PNG and exit")
     d.add_argument("--demo-dir", metavar="DIR", help="where the demo data is built and cached")
@@ -44,17 +48,20 @@ def _default_screenshot(demo_dir) -> str:
 
 def run(args: argparse.Namespace) -> int:
     if args.screenshot:
-        check_output(args.screenshot, "screenshot", kind="png", force=args.force,
-                     option="--screenshot")  # fmt: skip
+        check_output(
+            args.screenshot, "screenshot", kind="png", force=args.force, option="--screenshot"
+        )
     if not (args.noise >= 0 and args.noise <= 1000):  # also refuses NaN
         raise InputError(f"--noise must be between 0 and 1000 px, got {args.noise}")
     if not args.headless:
         screenshot = args.screenshot
         if display.use_offscreen_if_headless() and not screenshot:
             screenshot = _default_screenshot(args.demo_dir)
-            print(f"No window here: the demo window is rendered to {screenshot} and the "
-                  "measurements are printed below. On a desktop, `wingdigitizer demo` opens "
-                  "the window.")  # fmt: skip
+            print(
+                f"No window here: the demo window is rendered to {screenshot} and the "
+                "measurements are printed below. On a desktop, `wingdigitizer demo` opens "
+                "the window."
+            )
         try:
             from wingdigitizer.gui.app import run_gui
         except ImportError as e:  # the GUI is optional at run time (e.g. no display libraries)
@@ -66,8 +73,10 @@ def run(args: argparse.Namespace) -> int:
     from wingdigitizer.headless_demo import run_headless_demo
 
     result = run_headless_demo(noise_px=args.noise)
-    print(f"wingdigitizer headless demo: locust rig (4 cameras, lenses {result.lenses}), "
-          "synthetic points with known truth")  # fmt: skip
+    print(
+        f"wingdigitizer headless demo: locust rig (4 cameras, lenses {result.lenses}), "
+        "synthetic points with known truth"
+    )
     for line in result.lines():
         print("  " + line)
     return 0

@@ -78,10 +78,14 @@ def configure_logging(verbose: int = 0, log_file=None) -> None:
     configure_logging_off()
     logger = logging.getLogger("wingdigitizer")
     console = logging.StreamHandler(sys.stderr)
-    console.setLevel(logging.WARNING if verbose <= 0 else logging.INFO if verbose == 1
-                     else logging.DEBUG)  # fmt: skip
-    console.setFormatter(logging.Formatter("%(levelname)s: %(message)s" if verbose <= 1
-                                           else "%(levelname)s %(name)s: %(message)s"))  # fmt: skip
+    console.setLevel(
+        logging.WARNING if verbose <= 0 else logging.INFO if verbose == 1 else logging.DEBUG
+    )
+    console.setFormatter(
+        logging.Formatter(
+            "%(levelname)s: %(message)s" if verbose <= 1 else "%(levelname)s %(name)s: %(message)s"
+        )
+    )
     handlers: list[logging.Handler] = [console]
     if log_file:
         path = Path(log_file)
@@ -141,8 +145,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except Exception as e:  # a fault of ours: one line here, the traceback in the log
         where = _write_traceback(e, log_file)
-        print(f"internal error: {type(e).__name__}: {_one_line(e)} (traceback in {where})",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"internal error: {type(e).__name__}: {_one_line(e)} (traceback in {where})",
+            file=sys.stderr,
+        )
         return 1
     finally:
         configure_logging_off()

@@ -41,15 +41,31 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("project", metavar="PROJECT", help="project file (.wdproj) with a calibration")
     p.add_argument("--template", required=True, metavar="WING.json", help="the wing template")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--outline-group", metavar="GROUP",
-                   help="the project's points of this group are outline points")  # fmt: skip
-    g.add_argument("--outline-points", metavar="NAMES",
-                   help="comma-separated names of the project's outline points")  # fmt: skip
+    g.add_argument(
+        "--outline-group",
+        metavar="GROUP",
+        help="the project's points of this group are outline points",
+    )
+    g.add_argument(
+        "--outline-points",
+        metavar="NAMES",
+        help="comma-separated names of the project's outline points",
+    )
     p.add_argument("--frames", metavar="A:B", help="frames A..B-1 (default all)")
-    p.add_argument("--stations", type=int, default=10, metavar="K",
-                   help="spanwise stations for incidence, 5-95%% of the span (default 10)")  # fmt: skip
-    p.add_argument("--point-sigma", type=float, default=0.05, metavar="MM",
-                   help="expected 3D error of the points, mm (default 0.05)")  # fmt: skip
+    p.add_argument(
+        "--stations",
+        type=int,
+        default=10,
+        metavar="K",
+        help="spanwise stations for incidence, 5-95%% of the span (default 10)",
+    )
+    p.add_argument(
+        "--point-sigma",
+        type=float,
+        default=0.05,
+        metavar="MM",
+        help="expected 3D error of the points, mm (default 0.05)",
+    )
     p.add_argument("--meshes", action="store_true", help="also store the 100 x 100 meshes")
     options.add_output(p, metavar="FIT.npz", help="file to write")
     options.add_quiet(p, help="no progress on stderr")
@@ -99,44 +115,57 @@ def _run(args: argparse.Namespace, progress) -> int:
     out = Path(args.output)
     if not out.parent.is_dir():
         raise InputError("the folder to write to does not exist", path=out)
-    options.check_output(out, "fit file", inputs=[args.project, args.template], force=args.force,
-                         kind="npz")  # fmt: skip
+    options.check_output(
+        out, "fit file", inputs=[args.project, args.template], force=args.force, kind="npz"
+    )
     template = load_template(args.template)
     session = load_project(args.project, read_only=True)  # only read: no lock
     names = list(session.point_names)
     if args.outline_group is not None:
         outline = [p.name for p in session.points if p.group == args.outline_group]
         if not outline:
-            raise InputError(f"no point of the project is in the group {args.outline_group!r}",
-                             path=args.project)  # fmt: skip
+            raise InputError(
+                f"no point of the project is in the group {args.outline_group!r}", path=args.project
+            )
     elif args.outline_points:
         outline = [s.strip() for s in args.outline_points.split(",") if s.strip()]
         unknown = [n for n in outline if n not in names]
         if unknown:
-            raise InputError(f"--outline-points: no point named {unknown[0]!r} in the project",
-                             path=args.project)  # fmt: skip
+            raise InputError(
+                f"--outline-points: no point named {unknown[0]!r} in the project", path=args.project
+            )
     else:
         outline = []
     cols = match_feature_names(template, names, outline_names=outline)
     frames = _frame_range(args.frames, session.n_frames)
 
-    X = session.reconstruct_all(progress=None).X[frames.start:frames.stop:frames.step]
+    X = session.reconstruct_all(progress=None).X[frames.start : frames.stop : frames.step]
     from wingdigitizer.analysis.template import check_template_scale
 
     check_template_scale(template, X[:, cols], source=args.template)
     Xo = X[:, [names.index(n) for n in outline]] if outline else None
-    fit = fit_template_sequence(template, X[:, cols], Xo,
-                                options=TemplateFitOptions(point_sigma_mm=args.point_sigma),
-                                progress=progress)  # fmt: skip
+    fit = fit_template_sequence(
+        template,
+        X[:, cols],
+        Xo,
+        options=TemplateFitOptions(point_sigma_mm=args.point_sigma),
+        progress=progress,
+    )
     x0, x1 = template.span_range
     stations = x0 + np.linspace(0.05, 0.95, args.stations) * (x1 - x0)
     data = {
-        "frames": np.array(list(frames)), "fitted": fit.fitted, "ctrl_mm": fit.ctrl,
-        "area_deviation": fit.area_deviation, "feature_rms_mm": fit.feature_rms_mm,
-        "outline_rms_mm": fit.outline_rms_mm, "strain_rms": fit.strain_rms,
-        "stations_mm": stations, "incidence_deg": fit.incidence(stations),
-        "feature_names": np.array(template.feature_names), "outline_names": np.array(outline),
-    }  # fmt: skip
+        "frames": np.array(list(frames)),
+        "fitted": fit.fitted,
+        "ctrl_mm": fit.ctrl,
+        "area_deviation": fit.area_deviation,
+        "feature_rms_mm": fit.feature_rms_mm,
+        "outline_rms_mm": fit.outline_rms_mm,
+        "strain_rms": fit.strain_rms,
+        "stations_mm": stations,
+        "incidence_deg": fit.incidence(stations),
+        "feature_names": np.array(template.feature_names),
+        "outline_names": np.array(outline),
+    }
     if args.meshes:
         data["mesh_mm"] = fit.meshes((100, 100)).astype(np.float32)
     buf = io.BytesIO()
@@ -144,8 +173,10 @@ def _run(args: argparse.Namespace, progress) -> int:
     _write_bytes_atomic(out, buf.getvalue())
     ok = fit.fitted
     dev = np.abs(fit.area_deviation[ok])
-    print(f"fitted {int(ok.sum())} of {len(ok)} frames "
-          f"({len(cols)} features, {len(outline)} outline points)")  # fmt: skip
+    print(
+        f"fitted {int(ok.sum())} of {len(ok)} frames "
+        f"({len(cols)} features, {len(outline)} outline points)"
+    )
     if ok.any():
         print(f"area deviation: max {100 * dev.max():.4f}%, median {100 * np.median(dev):.4f}%")
         print(f"feature residual: median {np.nanmedian(fit.feature_rms_mm):.3f} mm RMS")

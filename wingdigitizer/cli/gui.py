@@ -16,12 +16,15 @@ def _run_gui(args: argparse.Namespace) -> int:
     from wingdigitizer.cli.options import check_output
 
     if args.screenshot:
-        check_output(args.screenshot, "screenshot", kind="png", force=args.force,
-                     option="--screenshot")  # fmt: skip
+        check_output(
+            args.screenshot, "screenshot", kind="png", force=args.force, option="--screenshot"
+        )
         use_offscreen_if_headless()
     elif not has_display():
-        print("error: no display to open a window on (set DISPLAY, or use --screenshot PNG)",
-              file=sys.stderr)  # fmt: skip
+        print(
+            "error: no display to open a window on (set DISPLAY, or use --screenshot PNG)",
+            file=sys.stderr,
+        )
         return 2
     else:
         from wingdigitizer.gui.qt_platform import window_problem

@@ -20,7 +20,9 @@ def run(args: argparse.Namespace) -> int:
     rig = load_calibration(args.calibration)
     print(f"{args.calibration}: {rig.n_cameras} cameras")
     for cam in rig.cameras:
-        print(f"  {cam.name}: {cam.width}x{cam.height} px, c = {cam.principal_distance:.2f} px, "
-              f"X_O = {[round(float(v), 3) for v in cam.perspective_centre]} mm, "
-              f"distortion = {[float(v) for v in cam.distortion]}")  # fmt: skip
+        print(
+            f"  {cam.name}: {cam.width}x{cam.height} px, c = {cam.principal_distance:.2f} px, "
+            f"X_O = {[round(float(v), 3) for v in cam.perspective_centre]} mm, "
+            f"distortion = {[float(v) for v in cam.distortion]}"
+        )
     return 0

@@ -34,10 +34,17 @@ def add_parsers(subparsers) -> None:
         ".yaml, .xml; one file per camera, named OUT_<camera> when there are several).",
     )
     p.add_argument("calibration", metavar="CALIB.json", help="the wingdigitizer calibration")
-    options.add_output(p, metavar="OUT.toml|OUT.yml|OUT.xml",
-                       help="the file to write; its ending chooses the format")
-    options.add_units(p, choices=("m", "mm", "cm"), default=None,
-                      help="length unit in the output (default: m for .toml, mm for OpenCV)")
+    options.add_output(
+        p,
+        metavar="OUT.toml|OUT.yml|OUT.xml",
+        help="the file to write; its ending chooses the format",
+    )
+    options.add_units(
+        p,
+        choices=("m", "mm", "cm"),
+        default=None,
+        help="length unit in the output (default: m for .toml, mm for OpenCV)",
+    )
     p.set_defaults(func=_export)
     q = subparsers.add_parser(
         "import-calibration",
@@ -45,12 +52,20 @@ def add_parsers(subparsers) -> None:
         description="Read another tool's calibration into a wingdigitizer calibration file "
         "(mm): one anipose/caliscope calibration.toml, or one OpenCV camera file per camera.",
     )
-    q.add_argument("inputs", nargs="+", metavar="FILE",
-                   help="an anipose/caliscope calibration.toml, or OpenCV camera files")
+    q.add_argument(
+        "inputs",
+        nargs="+",
+        metavar="FILE",
+        help="an anipose/caliscope calibration.toml, or OpenCV camera files",
+    )
     options.add_output(q, metavar="CALIB.json", help="the calibration file to write")
-    options.add_units(q, choices=("m", "mm", "cm"), default=None,
-                      help="length unit of the input (default: m for .toml, mm for OpenCV files, "
-                      "unless the file says)")  # fmt: skip
+    options.add_units(
+        q,
+        choices=("m", "mm", "cm"),
+        default=None,
+        help="length unit of the input (default: m for .toml, mm for OpenCV files, "
+        "unless the file says)",
+    )
     options.add_image_size(q, help="OpenCV files without image_width/height: once per file")
     q.set_defaults(func=_import)
 
@@ -64,8 +79,13 @@ def _export(args: argparse.Namespace) -> int:
     rig = load_calibration(args.calibration)
     out = Path(args.output)
     suffix = out.suffix.lower()
-    targets = [out] if suffix == ".toml" else \
-        interchange.opencv_camera_paths(rig, out) if suffix in _OPENCV else []  # fmt: skip
+    targets = (
+        [out]
+        if suffix == ".toml"
+        else interchange.opencv_camera_paths(rig, out)
+        if suffix in _OPENCV
+        else []
+    )
     for t in targets:
         check_writable(t, what="calibration export", kind="text", force=args.force)
     if suffix == ".toml":
@@ -78,8 +98,10 @@ def _export(args: argparse.Namespace) -> int:
             interchange.write_opencv_camera(cam, path, units=units)
             print(f"wrote {path} (OpenCV camera {cam.name}, lengths in {units})")
     else:
-        raise InputError("the output must end in .toml (anipose/caliscope) or .yml, .yaml, "
-                         ".xml (OpenCV)", path=out)  # fmt: skip
+        raise InputError(
+            "the output must end in .toml (anipose/caliscope) or .yml, .yaml, .xml (OpenCV)",
+            path=out,
+        )
     return 0
 
 
@@ -87,11 +109,18 @@ def _import(args: argparse.Namespace) -> int:
     from wingdigitizer.io import interchange
     from wingdigitizer.io.calibration import save_calibration
 
-    options.check_output(args.output, "calibration file", inputs=args.inputs, force=args.force,
-                         kind="calibration")  # fmt: skip
+    options.check_output(
+        args.output, "calibration file", inputs=args.inputs, force=args.force, kind="calibration"
+    )
     paths = [Path(p) for p in args.inputs]
-    kinds = {".toml" if p.suffix.lower() == ".toml" else
-             "opencv" if p.suffix.lower() in _OPENCV else p.suffix for p in paths}  # fmt: skip
+    kinds = {
+        ".toml"
+        if p.suffix.lower() == ".toml"
+        else "opencv"
+        if p.suffix.lower() in _OPENCV
+        else p.suffix
+        for p in paths
+    }
     if kinds == {".toml"}:
         if len(paths) != 1:
             raise InputError("give one calibration.toml (it holds every camera)")
@@ -100,8 +129,12 @@ def _import(args: argparse.Namespace) -> int:
         rig = interchange.read_anipose_toml(paths[0], units=units, skipped=skipped)
         for line in skipped:
             print(f"left out {line}", file=sys.stderr)
-        source = {"source": "anipose/caliscope import", "file": str(paths[0]), "units": units,
-                  "left_out": skipped}  # fmt: skip
+        source = {
+            "source": "anipose/caliscope import",
+            "file": str(paths[0]),
+            "units": units,
+            "left_out": skipped,
+        }
     elif kinds == {"opencv"}:
         sizes = options.image_size_list(args.image_size)
         if sizes is not None and len(sizes) != len(paths):
@@ -110,12 +143,16 @@ def _import(args: argparse.Namespace) -> int:
         rig = interchange.read_opencv_cameras(paths, image_sizes=sizes, units=units)
         source = {"source": "OpenCV import", "files": [str(p) for p in paths], "units": units}
     else:
-        raise InputError("give one .toml (anipose/caliscope) or OpenCV .yml/.yaml/.xml files, "
-                         f"not {', '.join(sorted(str(k) for k in kinds))}")  # fmt: skip
+        raise InputError(
+            "give one .toml (anipose/caliscope) or OpenCV .yml/.yaml/.xml files, "
+            f"not {', '.join(sorted(str(k) for k in kinds))}"
+        )
     save_calibration(rig, args.output, report=source)
     for cam in rig.cameras:
-        print(f"  {cam.name}: {cam.width}x{cam.height} px, c = {cam.principal_distance:.2f} px, "
-              f"{cam.lens_model} lens, X_O = "
-              f"{[round(float(v), 3) for v in cam.perspective_centre]} mm")  # fmt: skip
+        print(
+            f"  {cam.name}: {cam.width}x{cam.height} px, c = {cam.principal_distance:.2f} px, "
+            f"{cam.lens_model} lens, X_O = "
+            f"{[round(float(v), 3) for v in cam.perspective_centre]} mm"
+        )
     print(f"wrote {args.output}")
     return 0

@@ -44,23 +44,40 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "section 2.6), choosing between candidate edges with the remaining cameras.",
     )
     p.add_argument("project", metavar="PROJECT", help="the project file (.wdproj)")
-    p.add_argument("--clicks", required=True, metavar="CLICKS.csv",
-                   help="columns camera,frame,point,x,y")  # fmt: skip
-    options.add_output(p, metavar="MATCHED.csv",
-                       help="columns camera,frame,point,x,y,flag,crossing_deg")
+    p.add_argument(
+        "--clicks", required=True, metavar="CLICKS.csv", help="columns camera,frame,point,x,y"
+    )
+    options.add_output(
+        p, metavar="MATCHED.csv", help="columns camera,frame,point,x,y,flag,crossing_deg"
+    )
     p.add_argument("--save", action="store_true", help="also store the matches in the project")
-    p.add_argument("--min-crossing", type=float, default=15.0, metavar="DEG",
-                   help="flag matches crossing the edge at a shallower angle (default 15)")
-    p.add_argument("--snap-radius", type=float, default=4.0, metavar="PX",
-                   help="snap each click to an edge at most this far away (default 4)")
-    p.add_argument("--no-background", action="store_true",
-                   help="do not build a background model from the sequence: match on any "
-                   "edge (a vein inside the wing included), flagging every clicked view")
+    p.add_argument(
+        "--min-crossing",
+        type=float,
+        default=15.0,
+        metavar="DEG",
+        help="flag matches crossing the edge at a shallower angle (default 15)",
+    )
+    p.add_argument(
+        "--snap-radius",
+        type=float,
+        default=4.0,
+        metavar="PX",
+        help="snap each click to an edge at most this far away (default 4)",
+    )
+    p.add_argument(
+        "--no-background",
+        action="store_true",
+        help="do not build a background model from the sequence: match on any "
+        "edge (a vein inside the wing included), flagging every clicked view",
+    )
     p.set_defaults(func=run)
     return p
 
 
-def read_clicks(path: str | Path, camera_names, n_frames: int) -> list[tuple[str, int, str, float, float]]:
+def read_clicks(
+    path: str | Path, camera_names, n_frames: int
+) -> list[tuple[str, int, str, float, float]]:
     """Rows (camera, frame, point, x, y) of a clicks file, checked; InputError names the line."""
     path = Path(path)
     try:
@@ -75,29 +92,36 @@ def read_clicks(path: str | Path, camera_names, n_frames: int) -> list[tuple[str
     fields = check_header(table[0], path=path) if table else []
     for ln, r in enumerate(table[1:], start=2):
         check_row_width(r, len(fields), ln, path=path)
-    reader = [dict(zip(fields, [*r, *[""] * (len(fields) - len(r))], strict=False))
-              for r in table[1:]]  # fmt: skip
+    reader = [
+        dict(zip(fields, [*r, *[""] * (len(fields) - len(r))], strict=False)) for r in table[1:]
+    ]
     cols = [c.lower() for c in fields]
     missing = [c for c in CLICK_COLUMNS if c not in cols]
     if missing:
-        raise InputError(f"the clicks file needs columns {','.join(CLICK_COLUMNS)}; "
-                         f"missing {','.join(missing)}", path=path)  # fmt: skip
+        raise InputError(
+            f"the clicks file needs columns {','.join(CLICK_COLUMNS)}; missing {','.join(missing)}",
+            path=path,
+        )
     out = []
     for lineno, row in enumerate(reader, start=2):
         r = {k.strip().lower(): (v or "").strip() for k, v in row.items() if k is not None}
         cam = r["camera"]
         if cam not in camera_names:
-            raise InputError(f"line {lineno}: no camera named {cam!r}; cameras are "
-                             f"{', '.join(camera_names)}", path=path)  # fmt: skip
+            raise InputError(
+                f"line {lineno}: no camera named {cam!r}; cameras are {', '.join(camera_names)}",
+                path=path,
+            )
         try:
             frame = int(r["frame"])
             x, y = float(r["x"]), float(r["y"])
         except ValueError:
-            raise InputError(f"line {lineno}: frame must be a whole number and x, y numbers",
-                             path=path) from None  # fmt: skip
+            raise InputError(
+                f"line {lineno}: frame must be a whole number and x, y numbers", path=path
+            ) from None
         if not 0 <= frame < n_frames:
-            raise InputError(f"line {lineno}: frame {frame} is outside 0..{n_frames - 1}",
-                             path=path)  # fmt: skip
+            raise InputError(
+                f"line {lineno}: frame {frame} is outside 0..{n_frames - 1}", path=path
+            )
         if not (math.isfinite(x) and math.isfinite(y)):
             raise InputError(f"line {lineno}: x and y must be finite", path=path)
         if not r["point"]:
@@ -125,23 +149,31 @@ def _run(args: argparse.Namespace) -> int:
 
     val.as_float(args.min_crossing, "--min-crossing", lo=0.0, hi=90.0)
     val.as_float(args.snap_radius, "--snap-radius", lo=0.0, hi=MAX_SNAP_RADIUS_PX)
-    options.check_output(args.output, "matches table", inputs=[args.project, args.clicks],
-                         force=args.force, kind="text")  # fmt: skip
+    options.check_output(
+        args.output,
+        "matches table",
+        inputs=[args.project, args.clicks],
+        force=args.force,
+        kind="text",
+    )
     try:  # without --save the project is only read: no lock
         session = load_project(args.project, read_only=not args.save)
     except (ProjectLocked, LockUnavailable) as exc:
         raise with_alternative(exc, "run without --save (the matches go to -o)") from None
-    matcher = matcher_for(session, min_crossing_deg=args.min_crossing,
-                          snap_radius_px=args.snap_radius)  # fmt: skip
+    matcher = matcher_for(
+        session, min_crossing_deg=args.min_crossing, snap_radius_px=args.snap_radius
+    )
     clicks = read_clicks(args.clicks, session.camera_names, session.n_frames)
     if args.save:  # before any work: a feature point's clicks are never replaced
         kinds = dict(zip(session.point_names, session.point_kinds(), strict=True))
         features = sorted({c[2] for c in clicks if kinds.get(c[2], "outline") != "outline"})
         if features:
-            raise InputError(f"{args.clicks}: {', '.join(features)} "
-                             f"{'is a feature point' if len(features) == 1 else 'are feature points'}"
-                             " of the project, not outline points; --save would replace their "
-                             "clicks: give the outline clicks names of their own")  # fmt: skip
+            raise InputError(
+                f"{args.clicks}: {', '.join(features)} "
+                f"{'is a feature point' if len(features) == 1 else 'are feature points'}"
+                " of the project, not outline points; --save would replace their "
+                "clicks: give the outline clicks names of their own"
+            )
     sources = open_frame_sources(session)
     names = session.camera_names
     rows = []
@@ -152,8 +184,11 @@ def _run(args: argparse.Namespace) -> int:
             bgs = session_backgrounds(session, sources)
             missing = [names[c] for c, b in enumerate(bgs) if b is None]
             if missing:
-                print(f"note: no background model for {', '.join(missing)} (too few frames): "
-                      "its clicks and matches are flagged as unchecked", file=sys.stderr)
+                print(
+                    f"note: no background model for {', '.join(missing)} (too few frames): "
+                    "its clicks and matches are flagged as unchecked",
+                    file=sys.stderr,
+                )
         cache: dict[int, object] = {}
         for cam, frame, point, x, y in clicks:
             if frame not in cache:
@@ -163,8 +198,17 @@ def _run(args: argparse.Namespace) -> int:
             for v in m.views:
                 flag = v.flag if v.flag else ("" if m.ok else m.message)
                 xy = v.xy if (v.found or v.camera != m.reference) else np.array([x, y])
-                rows.append((names[v.camera], frame, point, _fmt(xy[0]), _fmt(xy[1]), flag,
-                             _fmt(v.crossing_deg)))  # fmt: skip
+                rows.append(
+                    (
+                        names[v.camera],
+                        frame,
+                        point,
+                        _fmt(xy[0]),
+                        _fmt(xy[1]),
+                        flag,
+                        _fmt(v.crossing_deg),
+                    )
+                )
             if m.ok:
                 n_ok += 1
                 n_flagged += any(v.flag for v in m.views)
@@ -190,9 +234,11 @@ def _run(args: argparse.Namespace) -> int:
         raise InputError(f"cannot write the matches: {exc.strerror}", path=out) from None
     if args.save:
         save_project(session, args.project)
-    print(f"{len(clicks)} clicks: {n_ok} matched ({n_flagged} with a flagged camera), "
-          f"{len(clicks) - n_ok} refused; wrote {out}" + (f" and saved {args.project}"
-                                                          if args.save else ""))  # fmt: skip
+    print(
+        f"{len(clicks)} clicks: {n_ok} matched ({n_flagged} with a flagged camera), "
+        f"{len(clicks) - n_ok} refused; wrote {out}"
+        + (f" and saved {args.project}" if args.save else "")
+    )
     return 0
 
 

@@ -21,16 +21,32 @@ from pathlib import Path
 
 from wingdigitizer.errors import InputError
 
-__all__ = ["FORCE_HELP", "ORIGINS", "ORIGIN_HELP", "Progress", "add_force", "add_image_size",
-           "add_origin", "add_output", "add_quiet", "add_units", "add_verbosity", "check_output",
-           "image_size_list", "image_sizes", "progress_from"]  # fmt: skip
+__all__ = [
+    "FORCE_HELP",
+    "ORIGINS",
+    "ORIGIN_HELP",
+    "Progress",
+    "add_force",
+    "add_image_size",
+    "add_origin",
+    "add_output",
+    "add_quiet",
+    "add_units",
+    "add_verbosity",
+    "check_output",
+    "image_size_list",
+    "image_sizes",
+    "progress_from",
+]
 
 #: The two pixel origins of the DLT tools (see wingdigitizer.io.dlt).
 ORIGINS = ("upper-left", "lower-left")
 
 #: The pixel origins of DLT tools, as their own code states them (see wingdigitizer.io.dlt).
-ORIGIN_HELP = ("the DLT's pixel origin: upper-left for DLTdv8 (default; its code calls the "
-               "image origin upper left), lower-left for DLTdv 5-7, easyWand 5 and Argus")
+ORIGIN_HELP = (
+    "the DLT's pixel origin: upper-left for DLTdv8 (default; its code calls the "
+    "image origin upper left), lower-left for DLTdv 5-7, easyWand 5 and Argus"
+)
 
 
 def add_origin(p, *, help: str = ORIGIN_HELP, default: str | None = "upper-left") -> None:
@@ -46,11 +62,11 @@ def add_image_size(p, *, help: str, required: bool = False, several: bool = Fals
     values back with `image_sizes` or `image_size_list`.
     """
     if several:
-        p.add_argument("--image-size", action="extend", nargs="+", required=required,
-                       metavar="WxH", help=help)  # fmt: skip
+        p.add_argument(
+            "--image-size", action="extend", nargs="+", required=required, metavar="WxH", help=help
+        )
     else:
-        p.add_argument("--image-size", action="append", required=required, metavar="WxH",
-                       help=help)  # fmt: skip
+        p.add_argument("--image-size", action="append", required=required, metavar="WxH", help=help)
 
 
 def image_sizes(values: Sequence[str] | None):
@@ -74,8 +90,10 @@ def add_units(p, *, choices: Sequence[str], default: str | None, help: str) -> N
 
 
 #: The help of every command's ``--force`` (one option, declared once by `add_force`).
-FORCE_HELP = ("write the output even where a check refuses it: it is one of the command's "
-              "input files, or an existing file of another kind")
+FORCE_HELP = (
+    "write the output even where a check refuses it: it is one of the command's "
+    "input files, or an existing file of another kind"
+)
 
 
 def add_force(p, help: str = FORCE_HELP) -> None:
@@ -85,8 +103,9 @@ def add_force(p, help: str = FORCE_HELP) -> None:
         p.add_argument("--force", action="store_true", help=help)
 
 
-def add_output(p, *, metavar: str, help: str, required: bool = True, force: bool = True,
-               force_extra: str = "") -> None:
+def add_output(
+    p, *, metavar: str, help: str, required: bool = True, force: bool = True, force_extra: str = ""
+) -> None:
     """``-o/--output`` and (``force``) ``--force``: see `check_output`; ``force_extra`` adds
     to ``--force``'s help what else the command then does."""
     p.add_argument("-o", "--output", required=required, metavar=metavar, help=help)
@@ -94,8 +113,15 @@ def add_output(p, *, metavar: str, help: str, required: bool = True, force: bool
         add_force(p, FORCE_HELP + force_extra)
 
 
-def check_output(path, what: str = "output file", *, inputs: Sequence = (),
-                 force: bool = False, kind: str | None = None, option: str = "-o") -> None:
+def check_output(
+    path,
+    what: str = "output file",
+    *,
+    inputs: Sequence = (),
+    force: bool = False,
+    kind: str | None = None,
+    option: str = "-o",
+) -> None:
     """Fail now, in one line, if a command's output could not be written (before the work).
 
     An output that is one of the command's ``inputs`` (``-o calib.json`` for the calibration
@@ -111,9 +137,11 @@ def check_output(path, what: str = "output file", *, inputs: Sequence = (),
         target = real_target(path)
         for given in inputs:
             if given is not None and Path(given).exists() and real_target(given) == target:
-                raise InputError(f"{option} is the input file {given} too: writing the {what} "
-                                 "would replace it; give another name, or --force",
-                                 path=path)  # fmt: skip
+                raise InputError(
+                    f"{option} is the input file {given} too: writing the {what} "
+                    "would replace it; give another name, or --force",
+                    path=path,
+                )
     extra = {} if kind is None else {"kind": kind, "force": force, "option": option}
     check_writable(path, what=what, **extra)
 
@@ -130,10 +158,19 @@ def add_verbosity(p, *, top_level: bool = False) -> None:
     and ``wingdigitizer calibrate -v`` both count.
     """
     kw = {} if top_level else {"default": argparse.SUPPRESS}
-    p.add_argument("-v", "--verbose", action="count", **({"default": 0} if top_level else kw),
-                   help="more messages on stderr: -v the steps, -vv everything (debug)")
-    p.add_argument("--log-file", metavar="LOG", **({"default": None} if top_level else kw),
-                   help="also write every message, with tracebacks of internal errors, to LOG")
+    p.add_argument(
+        "-v",
+        "--verbose",
+        action="count",
+        **({"default": 0} if top_level else kw),
+        help="more messages on stderr: -v the steps, -vv everything (debug)",
+    )
+    p.add_argument(
+        "--log-file",
+        metavar="LOG",
+        **({"default": None} if top_level else kw),
+        help="also write every message, with tracebacks of internal errors, to LOG",
+    )
 
 
 class Progress:
@@ -161,8 +198,9 @@ class Progress:
         prefix = f"{self._phase}: " if self._phase else ""
         if self.tty:
             n = int(self.width * fraction)
-            self.stream.write(f"\r{prefix}[{'#' * n}{'.' * (self.width - n)}] "
-                              f"{pct:3d}% {message[:50]:<50}")  # fmt: skip
+            self.stream.write(
+                f"\r{prefix}[{'#' * n}{'.' * (self.width - n)}] {pct:3d}% {message[:50]:<50}"
+            )
             self.stream.flush()
             self._open = True
         elif message != self._message or pct // 10 != self._last // 10:

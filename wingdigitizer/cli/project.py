@@ -24,45 +24,69 @@ __all__ = ["add_parsers"]
 def add_parsers(subparsers) -> None:
     """Register ``new-project``, ``import-points`` and ``export-points``."""
     n = subparsers.add_parser(
-        "new-project", help="create a project from a calibration and one video per camera",
+        "new-project",
+        help="create a project from a calibration and one video per camera",
         description="Create a project file: the calibration, one frame source (video, image "
         "folder or pattern, .mraw/.cihx, .cine, frame cache) per camera, and optionally the "
-        "point names.")  # fmt: skip
-    n.add_argument("--calibration", metavar="CALIB.json",
-                   help="the calibration (its camera names order the cameras; without one the "
-                   "project is 2D only)")  # fmt: skip
-    n.add_argument("--camera", action="append", required=True, metavar="NAME=PATH",
-                   help="a camera and its frames; once per camera")
-    n.add_argument("--fps", type=float, metavar="HZ", help="recording rate (default: from the "
-                   "videos where they say)")  # fmt: skip
+        "point names.",
+    )
+    n.add_argument(
+        "--calibration",
+        metavar="CALIB.json",
+        help="the calibration (its camera names order the cameras; without one the "
+        "project is 2D only)",
+    )
+    n.add_argument(
+        "--camera",
+        action="append",
+        required=True,
+        metavar="NAME=PATH",
+        help="a camera and its frames; once per camera",
+    )
+    n.add_argument(
+        "--fps",
+        type=float,
+        metavar="HZ",
+        help="recording rate (default: from the videos where they say)",
+    )
     n.add_argument("--points", metavar="NAMES", help="comma-separated point names to define")
-    options.add_output(n, metavar="PROJECT.wdproj",
-                       help="the project file to write (never over an existing project, unless "
-                       "--force)")  # fmt: skip
+    options.add_output(
+        n,
+        metavar="PROJECT.wdproj",
+        help="the project file to write (never over an existing project, unless --force)",
+    )
     n.set_defaults(func=_new_project)
 
     i = subparsers.add_parser(
-        "import-points", help="import a DLTdv8 xypts CSV into a project (one undoable edit)",
+        "import-points",
+        help="import a DLTdv8 xypts CSV into a project (one undoable edit)",
         description="Read a DLTdv8 (or Argus) ...xypts.csv into the project: points are matched "
         "by name (from ...pointnames.csv beside it, else pt1, pt2, ...), missing ones added; "
         "the file's observations replace the project's (those at the project's own position keep "
         "their provenance and review flags: the project's own export reads back unchanged). The "
-        "project is saved in place.")  # fmt: skip
+        "project is saved in place.",
+    )
     i.add_argument("project", metavar="PROJECT", help="the .wdproj project file")
     i.add_argument("xypts", metavar="XYPTS.csv", help="the DLTdv8 xypts CSV to read")
     options.add_origin(i, help="DLTdv8: upper-left (default); DLTdv 5-7 and Argus: lower-left")
-    options.add_output(i, metavar="OUT.wdproj", help="save here (default: in place)",
-                       required=False)
+    options.add_output(
+        i, metavar="OUT.wdproj", help="save here (default: in place)", required=False
+    )
     i.set_defaults(func=_import_points)
 
     e = subparsers.add_parser(
-        "export-points", help="export a project's points as DLTdv8 CSV files",
+        "export-points",
+        help="export a project's points as DLTdv8 CSV files",
         description="Write PREFIXxypts.csv, PREFIXoffsets.csv, PREFIXpointnames.csv and, for a "
-        "calibrated project, PREFIXxyzpts.csv and PREFIXxyzres.csv (DLTdv8 formats).")  # fmt: skip
+        "calibrated project, PREFIXxyzpts.csv and PREFIXxyzres.csv (DLTdv8 formats).",
+    )
     e.add_argument("project", metavar="PROJECT", help="the .wdproj project file")
     options.add_output(e, metavar="PREFIX", help="e.g. out/trial01_ -> out/trial01_xypts.csv")
-    options.add_origin(e, help="pixel origin of the files written: DLTdv8 upper-left "
-                       "(default); DLTdv 5-7 and Argus lower-left")  # fmt: skip
+    options.add_origin(
+        e,
+        help="pixel origin of the files written: DLTdv8 upper-left "
+        "(default); DLTdv 5-7 and Argus lower-left",
+    )
     e.set_defaults(func=_export_points)
 
 
@@ -89,8 +113,12 @@ def _new_project(args: argparse.Namespace) -> int:
     cams = _parse_cameras(args.camera)
     if args.fps is not None:
         v.as_float(args.fps, "--fps", positive=True, hi=1e9)
-    options.check_output(args.output, "project file", force=args.force,
-                         inputs=[args.calibration, *(p for _, p in cams)])  # fmt: skip
+    options.check_output(
+        args.output,
+        "project file",
+        force=args.force,
+        inputs=[args.calibration, *(p for _, p in cams)],
+    )
     check_project_output(args.output, force=args.force)
     rig = load_calibration(args.calibration) if args.calibration else None
     if rig is not None:
@@ -98,11 +126,13 @@ def _new_project(args: argparse.Namespace) -> int:
         unknown = [n for n in given if n not in rig.names]
         missing = [n for n in rig.names if n not in given]
         if unknown or missing:
-            raise InputError(f"the calibration's cameras are {', '.join(rig.names)}; give "
-                             "--camera NAME=PATH for each of them"
-                             + (f" (unknown: {', '.join(unknown)})" if unknown else "")
-                             + (f" (missing: {', '.join(missing)})" if missing else ""),
-                             path=args.calibration)  # fmt: skip
+            raise InputError(
+                f"the calibration's cameras are {', '.join(rig.names)}; give "
+                "--camera NAME=PATH for each of them"
+                + (f" (unknown: {', '.join(unknown)})" if unknown else "")
+                + (f" (missing: {', '.join(missing)})" if missing else ""),
+                path=args.calibration,
+            )
         cams = [(n, given[n]) for n in rig.names]
     lengths, rates = [], []
     for name, path in cams:
@@ -112,26 +142,40 @@ def _new_project(args: argparse.Namespace) -> int:
             if rig is not None:
                 cam = rig[name]
                 if (src.width, src.height) != tuple(cam.image_size):
-                    raise InputError(f"camera {name}: the frames are {src.width}x{src.height} px "
-                                     f"but the calibration says {cam.image_size[0]}x"
-                                     f"{cam.image_size[1]}", path=path)  # fmt: skip
+                    raise InputError(
+                        f"camera {name}: the frames are {src.width}x{src.height} px "
+                        f"but the calibration says {cam.image_size[0]}x"
+                        f"{cam.image_size[1]}",
+                        path=path,
+                    )
     fps = args.fps if args.fps is not None else next((r for r in rates if r), None)
     points = [p.strip() for p in args.points.split(",") if p.strip()] if args.points else []
     v.as_int(max(lengths), "the number of frames the sources report", lo=1, hi=v.MAX_FRAMES)
     # a damaged video header claiming a billion frames: refused before the arrays exist
-    v.check_allocation((len(cams), max(lengths), max(1, len(points)), 2),
-                       f"{max(lengths)} frames x {len(cams)} cameras of observations")
-    session = Session(len(cams), max(lengths), camera_names=[n for n, _ in cams],
-                      calibration=rig, fps=fps, sources=[os.path.abspath(p) for _, p in cams],
-                      points=points)  # fmt: skip
+    v.check_allocation(
+        (len(cams), max(lengths), max(1, len(points)), 2),
+        f"{max(lengths)} frames x {len(cams)} cameras of observations",
+    )
+    session = Session(
+        len(cams),
+        max(lengths),
+        camera_names=[n for n, _ in cams],
+        calibration=rig,
+        fps=fps,
+        sources=[os.path.abspath(p) for _, p in cams],
+        points=points,
+    )
     try:
         out = save_project(session, args.output)
     finally:
         close_project(session)
-    print(f"wrote {out}: {len(cams)} cameras, {max(lengths)} frames"
-          + (f" (cameras have {', '.join(map(str, lengths))})" if len(set(lengths)) > 1 else "")
-          + (f", {fps:g} fps" if fps else "") + (", calibrated" if rig else ", no calibration")
-          + (f", {len(points)} points" if points else ""))  # fmt: skip
+    print(
+        f"wrote {out}: {len(cams)} cameras, {max(lengths)} frames"
+        + (f" (cameras have {', '.join(map(str, lengths))})" if len(set(lengths)) > 1 else "")
+        + (f", {fps:g} fps" if fps else "")
+        + (", calibrated" if rig else ", no calibration")
+        + (f", {len(points)} points" if points else "")
+    )
     return 0
 
 

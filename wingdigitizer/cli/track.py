@@ -40,27 +40,60 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     mode.add_argument("--reference", metavar="A:B", help="the reference wingbeat, frames A..B-1")
     mode.add_argument("--predictive", action="store_true", help="frame-to-frame tracking")
     p.add_argument("--guide", metavar="NAME", help="with --reference: the guide point (wing tip)")
-    p.add_argument("--points", metavar="NAMES", help="comma-separated point names (default: "
-                   "all the reference has / all digitized where the run starts)")  # fmt: skip
-    p.add_argument("--frames", metavar="A:B", help="frames to track, A..B-1 (default: all "
-                   "frames outside the reference / all frames)")  # fmt: skip
-    p.add_argument("--search", type=float, default=8.0, metavar="PX",
-                   help="search radius around the prediction (default 8 px)")
-    p.add_argument("--template", type=int, default=11, metavar="PX",
-                   help="template size, odd (default 11 px)")
-    p.add_argument("--method", choices=("ssd", "ncc"), default="ssd",
-                   help="least squared difference (default, the paper's) or normalized "
-                   "cross-correlation (for flicker and exposure changes)")  # fmt: skip
-    p.add_argument("--rpe", type=float, metavar="PX",
-                   help="RPE threshold for flagging (default the project's, 4 px)")
+    p.add_argument(
+        "--points",
+        metavar="NAMES",
+        help="comma-separated point names (default: "
+        "all the reference has / all digitized where the run starts)",
+    )
+    p.add_argument(
+        "--frames",
+        metavar="A:B",
+        help="frames to track, A..B-1 (default: all frames outside the reference / all frames)",
+    )
+    p.add_argument(
+        "--search",
+        type=float,
+        default=8.0,
+        metavar="PX",
+        help="search radius around the prediction (default 8 px)",
+    )
+    p.add_argument(
+        "--template", type=int, default=11, metavar="PX", help="template size, odd (default 11 px)"
+    )
+    p.add_argument(
+        "--method",
+        choices=("ssd", "ncc"),
+        default="ssd",
+        help="least squared difference (default, the paper's) or normalized "
+        "cross-correlation (for flicker and exposure changes)",
+    )
+    p.add_argument(
+        "--rpe",
+        type=float,
+        metavar="PX",
+        help="RPE threshold for flagging (default the project's, 4 px)",
+    )
     p.add_argument("--backward", action="store_true", help="with --predictive: from B-1 down to A")
-    p.add_argument("--max-failures", type=int, default=3, metavar="N",
-                   help="with --predictive: stop a point after N failed frames in a row")
-    p.add_argument("--overwrite", action="store_true",
-                   help="also replace manual, imported and accepted observations")
-    options.add_output(p, metavar="OUT.wdproj", help="save here (default: in place); "
-                       "PROJECT is then only read (it may be open in a window or read-only)",
-                       required=False)  # fmt: skip
+    p.add_argument(
+        "--max-failures",
+        type=int,
+        default=3,
+        metavar="N",
+        help="with --predictive: stop a point after N failed frames in a row",
+    )
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="also replace manual, imported and accepted observations",
+    )
+    options.add_output(
+        p,
+        metavar="OUT.wdproj",
+        help="save here (default: in place); "
+        "PROJECT is then only read (it may be open in a window or read-only)",
+        required=False,
+    )
     options.add_quiet(p, help="no progress bar")
     p.set_defaults(func=run)
     return p
@@ -95,21 +128,37 @@ def run(args: argparse.Namespace) -> int:
     elsewhere = bool(args.output) and real_target(args.output) != real_target(args.project)
     if args.output:
         check_project_output(args.output, source=args.project, force=args.force)
-    opts = TrackOptions(search_px=args.search, template_px=args.template, method=args.method,
-                        rpe_threshold_px=args.rpe, overwrite=args.overwrite)  # fmt: skip
+    opts = TrackOptions(
+        search_px=args.search,
+        template_px=args.template,
+        method=args.method,
+        rpe_threshold_px=args.rpe,
+        overwrite=args.overwrite,
+    )
     stop = threading.Event()
     old = signal.signal(signal.SIGINT, lambda *_: stop.set())
     progress = options.progress_from(args)
     try:
         # Saved elsewhere, the project is only read: no lock, so it may be open in a window.
-        done = track_project(args.project, output=args.output, reference=args.reference,
-                             guide=args.guide, predictive=args.predictive, points=args.points,
-                             frames=args.frames, backward=args.backward,
-                             max_failures=args.max_failures, options=opts, read_only=elsewhere,
-                             progress=progress, cancel=stop.is_set)  # fmt: skip
+        done = track_project(
+            args.project,
+            output=args.output,
+            reference=args.reference,
+            guide=args.guide,
+            predictive=args.predictive,
+            points=args.points,
+            frames=args.frames,
+            backward=args.backward,
+            max_failures=args.max_failures,
+            options=opts,
+            read_only=elsewhere,
+            progress=progress,
+            cancel=stop.is_set,
+        )
     except (ProjectLocked, LockUnavailable) as exc:
-        raise with_alternative(exc, "save the tracking to another project with -o "
-                               "OTHER.wdproj") from None  # fmt: skip
+        raise with_alternative(
+            exc, "save the tracking to another project with -o OTHER.wdproj"
+        ) from None
     finally:
         signal.signal(signal.SIGINT, old)
         if progress is not None:
@@ -120,6 +169,8 @@ def run(args: argparse.Namespace) -> int:
     for name, frame, why in report.stopped:
         print(f"stopped {name} at frame {frame}: {why}", file=sys.stderr)
     print(report.summary())
-    print(f"{done.review_queue} observations in the review queue (RPE and tracking flags); "
-          f"saved {done.saved}")  # fmt: skip
+    print(
+        f"{done.review_queue} observations in the review queue (RPE and tracking flags); "
+        f"saved {done.saved}"
+    )
     return 130 if done.cancelled else 0

@@ -64,8 +64,14 @@ class Blame(NamedTuple):
     blamed: np.ndarray
 
 
-def blame(rig: CameraRig, uv: np.ndarray, threshold: float, *,
-          X: np.ndarray | None = None, rpe: np.ndarray | None = None) -> Blame:
+def blame(
+    rig: CameraRig,
+    uv: np.ndarray,
+    threshold: float,
+    *,
+    X: np.ndarray | None = None,
+    rpe: np.ndarray | None = None,
+) -> Blame:
     """Attribute RPE outliers to cameras by leave-one-camera-out reconstruction.
 
     Parameters

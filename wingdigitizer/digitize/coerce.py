@@ -37,8 +37,9 @@ def fps(fps: float | None) -> float | None:
     except (TypeError, ValueError):
         raise InputError(f"the frame rate must be a number, got {fps!r}") from None
     if not np.isfinite(f) or f <= 0 or f > 1e9:
-        raise InputError(f"the frame rate must be a positive number of frames/s (at most 1e9), "
-                         f"got {fps!r}")  # fmt: skip
+        raise InputError(
+            f"the frame rate must be a positive number of frames/s (at most 1e9), got {fps!r}"
+        )
     return f
 
 
@@ -48,15 +49,19 @@ def frame_offsets(offsets: Sequence[int] | np.ndarray | None, n: int) -> np.ndar
     arr = np.asarray(offsets)
     if arr.shape != (n,):
         raise InputError(f"expected {n} frame offsets, got shape {arr.shape}")
-    whole_floats = (arr.dtype.kind == "f" and bool(np.all(np.isfinite(arr)))
-                    and bool(np.all(arr == np.round(arr))))
+    whole_floats = (
+        arr.dtype.kind == "f"
+        and bool(np.all(np.isfinite(arr)))
+        and bool(np.all(arr == np.round(arr)))
+    )
     if arr.dtype.kind not in "iu" and not whole_floats:
         raise InputError(f"frame offsets must be whole numbers of frames, got {list(offsets)}")
     from wingdigitizer.validate import MAX_FRAME_OFFSET
 
     if arr.size and np.max(np.abs(arr)) > MAX_FRAME_OFFSET:
-        raise InputError(f"frame offsets must be within {MAX_FRAME_OFFSET} frames, got "
-                         f"{list(offsets)}")  # fmt: skip
+        raise InputError(
+            f"frame offsets must be within {MAX_FRAME_OFFSET} frames, got {list(offsets)}"
+        )
     return arr.astype(np.int64)
 
 
@@ -78,8 +83,9 @@ def image_xy(xy) -> np.ndarray:
     from wingdigitizer.validate import MAX_PIXEL
 
     if np.any(np.abs(a) > MAX_PIXEL):
-        raise InputError(f"an image position must be within {MAX_PIXEL:g} px of the image, got "
-                         f"{tuple(a)}")  # fmt: skip
+        raise InputError(
+            f"an image position must be within {MAX_PIXEL:g} px of the image, got {tuple(a)}"
+        )
     return a
 
 

@@ -21,8 +21,9 @@ if TYPE_CHECKING:  # pragma: no cover
 class _PatchCommand(Command):
     """Set some observations; undo restores their previous values."""
 
-    def __init__(self, label: str, kind: str, before: Patch, after: Patch,
-                 merge_key: tuple | None = None) -> None:
+    def __init__(
+        self, label: str, kind: str, before: Patch, after: Patch, merge_key: tuple | None = None
+    ) -> None:
         self.label, self.kind = label, kind
         self.before, self.after = before, after
         self.merge_key = merge_key
@@ -34,8 +35,11 @@ class _PatchCommand(Command):
         target._apply_patch(self.before, "undo")
 
     def merge(self, newer: Command) -> bool:
-        if (isinstance(newer, _PatchCommand) and self.merge_key is not None
-                and newer.merge_key == self.merge_key):
+        if (
+            isinstance(newer, _PatchCommand)
+            and self.merge_key is not None
+            and newer.merge_key == self.merge_key
+        ):
             self.after = newer.after
             return True
         return False

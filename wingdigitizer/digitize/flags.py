@@ -52,9 +52,13 @@ def flag_mask(rpe: np.ndarray, review: np.ndarray, threshold: float) -> np.ndarr
         return (np.asarray(rpe) > threshold) & (np.asarray(review) != Review.ACCEPTED)
 
 
-def outlier_queue(rpe: np.ndarray, review: np.ndarray, threshold: float,
-                  frames: np.ndarray | None = None,
-                  others: np.ndarray | None = None) -> list[Outlier]:
+def outlier_queue(
+    rpe: np.ndarray,
+    review: np.ndarray,
+    threshold: float,
+    frames: np.ndarray | None = None,
+    others: np.ndarray | None = None,
+) -> list[Outlier]:
     """Observations with RPE above ``threshold`` that are not accepted, worst first.
 
     Parameters
@@ -90,5 +94,14 @@ def outlier_queue(rpe: np.ndarray, review: np.ndarray, threshold: float,
     key = np.where(by_rpe, vals, np.fmax(np.nan_to_num(vals, nan=threshold), threshold))
     order = np.lexsort((c, p, f, -key))
     loo = np.zeros(len(c), bool) if others is None else np.asarray(others, bool)[c, f, p]
-    return [Outlier(int(f[i]), int(p[i]), int(c[i]), float(vals[i]),
-                    "rpe" if by_rpe[i] else "tracking", bool(loo[i])) for i in order]
+    return [
+        Outlier(
+            int(f[i]),
+            int(p[i]),
+            int(c[i]),
+            float(vals[i]),
+            "rpe" if by_rpe[i] else "tracking",
+            bool(loo[i]),
+        )
+        for i in order
+    ]

@@ -261,18 +261,23 @@ def frame_view(
             # everywhere; in views that have it, the guide and its residual say more.
             todo = not np.all(np.isfinite(sel[c]))
             for j in range(s.n_cameras):
-                if (j != c and np.all(np.isfinite(sel[j]))
-                        and (todo or j == dragged or epipolar_all)):
+                if (
+                    j != c
+                    and np.all(np.isfinite(sel[j]))
+                    and (todo or j == dragged or epipolar_all)
+                ):
                     cv.append((j, cache.curve(rig, j, sel[j], c)))
-        overlays.append(FrameOverlay(
-            camera=c,
-            xy=xy[c],
-            selected=p,
-            selected_xy=None if sel is None else sel[c],
-            flagged=flagged[c],
-            guide=None if guide is None else np.asarray(guide[c]),
-            curves=tuple(cv),
-        ))
+        overlays.append(
+            FrameOverlay(
+                camera=c,
+                xy=xy[c],
+                selected=p,
+                selected_xy=None if sel is None else sel[c],
+                flagged=flagged[c],
+                guide=None if guide is None else np.asarray(guide[c]),
+                curves=tuple(cv),
+            )
+        )
     info = None
     if p >= 0:
         info = PointInfo(

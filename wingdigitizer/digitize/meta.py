@@ -129,8 +129,11 @@ class SessionMeta:
         v = list(self._sources)
         new = None if path is None or str(path) == "" else os.path.abspath(os.fspath(path))
         v[c] = new
-        self.missing_sources = [(i, p) for i, p in self.missing_sources
-                                if i != c or (new is not None and not os.path.exists(new))]
+        self.missing_sources = [
+            (i, p)
+            for i, p in self.missing_sources
+            if i != c or (new is not None and not os.path.exists(new))
+        ]
         self.sources = v
 
     @property
@@ -145,12 +148,14 @@ class SessionMeta:
     def rig(self, rig: CameraRig | None) -> None:
         if rig is not None and rig.n_cameras != self.n_cameras:
             raise InputError(
-                f"the calibration has {rig.n_cameras} cameras, the session {self.n_cameras}")
+                f"the calibration has {rig.n_cameras} cameras, the session {self.n_cameras}"
+            )
 
         def apply():
             self._rig = rig
             self._structure_version += 1
             self._cache.invalidate(slice(None))
+
         self._set_meta("calibration", apply)
 
     @property
@@ -202,8 +207,9 @@ class SessionMeta:
     def rpe_threshold_px(self, value: float) -> None:
         v = float(value)
         if not np.isfinite(v) or v < 0 or v > 1e6:
-            raise InputError(f"the RPE threshold must be a non-negative number of px (at most "
-                             f"1e6), got {value}")  # fmt: skip
+            raise InputError(
+                f"the RPE threshold must be a non-negative number of px (at most 1e6), got {value}"
+            )
         self._set_meta("rpe_threshold_px", lambda: setattr(self, "_rpe_threshold", v))
 
     @property
@@ -218,13 +224,16 @@ class SessionMeta:
             from wingdigitizer.validate import MAX_SIGMA_PX
 
             if not np.isfinite(value) or value <= 0 or value > MAX_SIGMA_PX:
-                raise InputError(f"sigma must be a positive number of pixels, at most "
-                                 f"{MAX_SIGMA_PX:g}, got {value}")  # fmt: skip
+                raise InputError(
+                    f"sigma must be a positive number of pixels, at most "
+                    f"{MAX_SIGMA_PX:g}, got {value}"
+                )
 
         def apply():
             self._sigma = value
             self._structure_version += 1
             self._cache.invalidate(slice(None))
+
         self._set_meta("sigma_px", apply)
 
     def _set_meta(self, key: str, apply) -> None:

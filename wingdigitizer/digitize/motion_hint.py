@@ -81,8 +81,11 @@ def motion_hint(session, point: int, frame: int, direction: int = 1) -> MotionHi
             predicted[ok] = uv[ok]
             from_3d[ok] = True
     for c in np.flatnonzero(todo & ~from_3d):
-        h = [(f, uv_hist[c, k]) for k, f in reversed(list(enumerate(history)))
-             if np.isfinite(uv_hist[c, k]).all()]
+        h = [
+            (f, uv_hist[c, k])
+            for k, f in reversed(list(enumerate(history)))
+            if np.isfinite(uv_hist[c, k]).all()
+        ]
         if h and h[-1][0] == prev:
             predicted[c] = _extrapolate(h, frame, dim=2)
     if not (np.isfinite(previous).all(-1) | np.isfinite(predicted).all(-1)).any():

@@ -125,13 +125,15 @@ class ObservationStore:
         self.review = np.zeros(shape, np.uint8)
 
     @classmethod
-    def from_arrays(cls, xy: np.ndarray, provenance: np.ndarray | None = None,
-                    review: np.ndarray | None = None) -> ObservationStore:
+    def from_arrays(
+        cls, xy: np.ndarray, provenance: np.ndarray | None = None, review: np.ndarray | None = None
+    ) -> ObservationStore:
         """Build from arrays (copied). Missing provenance -> IMPORTED where xy is finite."""
         xy = np.array(xy, dtype=np.float64)
         if xy.ndim != 4 or xy.shape[-1] != 2:
             raise InputError(
-                f"xy must have shape (n_cameras, n_frames, n_points, 2); got {xy.shape}")
+                f"xy must have shape (n_cameras, n_frames, n_points, 2); got {xy.shape}"
+            )
         store = cls(xy.shape[0], xy.shape[1], xy.shape[2])
         present = np.isfinite(xy).all(-1)
         store.xy[present] = xy[present]
@@ -186,8 +188,11 @@ class ObservationStore:
 
     def delete_point(self, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Remove a point column; returns its (xy, provenance, review) slices (copies)."""
-        saved = (self.xy[:, :, index].copy(), self.provenance[:, :, index].copy(),
-                 self.review[:, :, index].copy())
+        saved = (
+            self.xy[:, :, index].copy(),
+            self.provenance[:, :, index].copy(),
+            self.review[:, :, index].copy(),
+        )
         self.xy = np.delete(self.xy, index, axis=2)
         self.provenance = np.delete(self.provenance, index, axis=2)
         self.review = np.delete(self.review, index, axis=2)

@@ -61,8 +61,10 @@ def check_kind(kind: object) -> str:
     k = kind.strip().lower()
     k = _KIND_ALIASES.get(k, k)
     if k not in POINT_KINDS:
-        raise InputError(f"unknown point kind {kind!r}; use one of {', '.join(POINT_KINDS)} "
-                         "(or 'edge' for outline)")
+        raise InputError(
+            f"unknown point kind {kind!r}; use one of {', '.join(POINT_KINDS)} "
+            "(or 'edge' for outline)"
+        )
     return k
 
 

@@ -91,5 +91,10 @@ class ResultCache:
         self.n_views = self.n_views[:, order]
 
     def results(self) -> Results:
-        return Results(self.X.copy(), self.error_mm.copy(), self.rpe.copy(),
-                       self.n_views.copy(), self.valid.copy())
+        return Results(
+            self.X.copy(),
+            self.error_mm.copy(),
+            self.rpe.copy(),
+            self.n_views.copy(),
+            self.valid.copy(),
+        )

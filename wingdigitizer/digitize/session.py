@@ -202,10 +202,14 @@ class Session(SessionMeta):
         n_cameras, n_frames = int(n_cameras), int(n_frames)
         if calibration is not None and calibration.n_cameras != n_cameras:
             raise InputError(
-                f"the calibration has {calibration.n_cameras} cameras, the session {n_cameras}")
+                f"the calibration has {calibration.n_cameras} cameras, the session {n_cameras}"
+            )
         if camera_names is None:
-            camera_names = (calibration.names if calibration is not None
-                            else [f"cam{i + 1}" for i in range(n_cameras)])
+            camera_names = (
+                calibration.names
+                if calibration is not None
+                else [f"cam{i + 1}" for i in range(n_cameras)]
+            )
         self._init_state(
             camera_names=coerce.camera_names(camera_names, n_cameras),
             rig=calibration,
@@ -222,11 +226,22 @@ class Session(SessionMeta):
         self._thread_state().pending.clear()
         self._revision = self._saved_revision = 0
 
-    def _init_state(self, *, camera_names: tuple[str, ...], rig, fps, offsets, sources,
-                    points: PointList, obs: ObservationStore, cache: ResultCache,
-                    view_state: dict | None = None,
-                    rpe_threshold: float = DEFAULT_RPE_THRESHOLD_PX,
-                    sigma: float | None = None, created: str | None = None) -> None:
+    def _init_state(
+        self,
+        *,
+        camera_names: tuple[str, ...],
+        rig,
+        fps,
+        offsets,
+        sources,
+        points: PointList,
+        obs: ObservationStore,
+        cache: ResultCache,
+        view_state: dict | None = None,
+        rpe_threshold: float = DEFAULT_RPE_THRESHOLD_PX,
+        sigma: float | None = None,
+        created: str | None = None,
+    ) -> None:
         """Set every attribute from checked parts (`__init__` and `_restore` share it)."""
         n_frames = obs.shape[1]
         self.lock = threading.RLock()
@@ -281,8 +296,10 @@ class Session(SessionMeta):
         return cls(rig.n_cameras, n_frames, calibration=rig, **kwargs)
 
     def __repr__(self) -> str:
-        return (f"Session({self.n_cameras} cameras, {self.n_frames} frames, "
-                f"{self.n_points} points, revision {self._revision})")
+        return (
+            f"Session({self.n_cameras} cameras, {self.n_frames} frames, "
+            f"{self.n_points} points, revision {self._revision})"
+        )
 
     def _camera(self, camera: CameraKey) -> int:
         n = self.n_cameras
@@ -291,7 +308,8 @@ class Session(SessionMeta):
                 return self._camera_names.index(camera)
             except ValueError:
                 raise InputError(
-                    f"no camera named {camera!r}; cameras are {list(self._camera_names)}") from None
+                    f"no camera named {camera!r}; cameras are {list(self._camera_names)}"
+                ) from None
         try:
             i = int(camera)
         except (TypeError, ValueError):
@@ -363,8 +381,9 @@ class Session(SessionMeta):
         """Index of a point given by index or name."""
         return self._points.index(point)
 
-    def add_point(self, name: str, group: str = "", *, index: int | None = None,
-                  kind: str = "feature") -> int:
+    def add_point(
+        self, name: str, group: str = "", *, index: int | None = None, kind: str = "feature"
+    ) -> int:
         """Add a point definition (an empty observation column); returns its index. Undoable.
 
         ``kind`` is "feature" (a landmark) or "outline" (an edge point; see `PointDef`).
@@ -401,8 +420,14 @@ class Session(SessionMeta):
             old = self._points[i]
             if old.group == group:
                 return
-            self._undo.push(_UpdatePoint(i, old, dataclasses.replace(old, group=group),
-                                         f"Move {old.name} to group {group or '(none)'}"))
+            self._undo.push(
+                _UpdatePoint(
+                    i,
+                    old,
+                    dataclasses.replace(old, group=group),
+                    f"Move {old.name} to group {group or '(none)'}",
+                )
+            )
         self._flush()
 
     def point_kinds(self) -> tuple[str, ...]:
@@ -417,9 +442,14 @@ class Session(SessionMeta):
             old = self._points[i]
             if old.kind == new_kind:
                 return
-            self._undo.push(_UpdatePoint(i, old, dataclasses.replace(old, kind=new_kind),
-                                         f"Make {old.name} a{'n' if new_kind == 'outline' else ''} "
-                                         f"{new_kind} point"))  # fmt: skip
+            self._undo.push(
+                _UpdatePoint(
+                    i,
+                    old,
+                    dataclasses.replace(old, kind=new_kind),
+                    f"Make {old.name} a{'n' if new_kind == 'outline' else ''} {new_kind} point",
+                )
+            )
         self._flush()
 
     def delete_point(self, point: PointKey) -> None:
@@ -454,8 +484,7 @@ class Session(SessionMeta):
         list of int
             Indices of the added points.
         """
-        defs = (read_point_names(source) if isinstance(source, str | os.PathLike)
-                else list(source))
+        defs = read_point_names(source) if isinstance(source, str | os.PathLike) else list(source)
         added: list[int] = []
         with self.batch("Import point names"), self.lock:
             for d in defs:
@@ -466,8 +495,9 @@ class Session(SessionMeta):
                         self._undo.push(_UpdatePoint(i, old, d, f"Group {d.name}"))
                     continue
                 i = len(self._points)
-                self._undo.push(_AddPoint(i, PointDef(d.name, d.group), None,
-                                          f"Add point {d.name}"))
+                self._undo.push(
+                    _AddPoint(i, PointDef(d.name, d.group), None, f"Add point {d.name}")
+                )
                 added.append(i)
         self._flush()
         return added
@@ -546,8 +576,9 @@ class Session(SessionMeta):
             xy = self._obs.xy[c, f, p]
             prov = Provenance(int(self._obs.provenance[c, f, p]))
             rev = Review(int(self._obs.review[c, f, p]))
-        return Observation(None if prov == Provenance.NONE else (float(xy[0]), float(xy[1])),
-                           prov, rev)
+        return Observation(
+            None if prov == Provenance.NONE else (float(xy[0]), float(xy[1])), prov, rev
+        )
 
     def frame_xy(self, frame: int) -> np.ndarray:
         """Copy of one frame's observations (n_cameras, n_points, 2), px."""
@@ -561,8 +592,14 @@ class Session(SessionMeta):
             return int(self._obs.present().sum())
 
     # --- edits
-    def place(self, point: PointKey, camera: CameraKey, frame: int, xy,
-              provenance: Provenance | str | int = "manual") -> None:
+    def place(
+        self,
+        point: PointKey,
+        camera: CameraKey,
+        frame: int,
+        xy,
+        provenance: Provenance | str | int = "manual",
+    ) -> None:
         """Place (or re-place) an observation at ``xy`` (px). Undoable.
 
         The observation becomes unreviewed; its frame's 3D result is invalidated.
@@ -571,11 +608,27 @@ class Session(SessionMeta):
         prov = Provenance.parse(provenance)
         if prov == Provenance.NONE:
             raise InputError("use delete() to remove an observation, not provenance 'none'")
-        self._push_patch("Place point", "place", [c], [f], [p], coerce.image_xy(xy)[None], [prov],
-                         [Review.UNREVIEWED])
+        self._push_patch(
+            "Place point",
+            "place",
+            [c],
+            [f],
+            [p],
+            coerce.image_xy(xy)[None],
+            [prov],
+            [Review.UNREVIEWED],
+        )
 
-    def move(self, point: PointKey, camera: CameraKey, frame: int, xy, *,
-             provenance: Provenance | str | int = "manual", merge: bool = True) -> None:
+    def move(
+        self,
+        point: PointKey,
+        camera: CameraKey,
+        frame: int,
+        xy,
+        *,
+        provenance: Provenance | str | int = "manual",
+        merge: bool = True,
+    ) -> None:
         """Move an existing observation to ``xy`` (px). Undoable.
 
         Consecutive moves of the same observation merge into one undo step
@@ -595,9 +648,19 @@ class Session(SessionMeta):
         if absent:
             raise InputError(
                 f"point {self._points[p].name!r} has no observation in camera "
-                f"{self._camera_names[c]!r}, frame {f}, to move")
-        self._push_patch("Move point", "move", [c], [f], [p], coerce.image_xy(xy)[None], [prov],
-                         [Review.UNREVIEWED], merge_key=("move", c, f, p) if merge else None)
+                f"{self._camera_names[c]!r}, frame {f}, to move"
+            )
+        self._push_patch(
+            "Move point",
+            "move",
+            [c],
+            [f],
+            [p],
+            coerce.image_xy(xy)[None],
+            [prov],
+            [Review.UNREVIEWED],
+            merge_key=("move", c, f, p) if merge else None,
+        )
 
     def end_drag(self) -> None:
         """End a drag: the next `move` starts a new undo step."""
@@ -607,8 +670,16 @@ class Session(SessionMeta):
     def delete(self, point: PointKey, camera: CameraKey, frame: int) -> None:
         """Remove an observation (no-op if absent). Undoable."""
         p, c, f = self._indices(point, camera, frame)
-        self._push_patch("Delete observation", "delete", [c], [f], [p], np.full((1, 2), np.nan),
-                         [Provenance.NONE], [Review.UNREVIEWED])
+        self._push_patch(
+            "Delete observation",
+            "delete",
+            [c],
+            [f],
+            [p],
+            np.full((1, 2), np.nan),
+            [Provenance.NONE],
+            [Review.UNREVIEWED],
+        )
 
     def accept(self, point: PointKey, camera: CameraKey, frame: int) -> None:
         """Mark an observation as reviewed and accepted (drops it from the outlier queue)."""
@@ -626,7 +697,8 @@ class Session(SessionMeta):
         if prov == Provenance.NONE:
             raise InputError(
                 f"point {self._points[p].name!r} has no observation in camera "
-                f"{self._camera_names[c]!r}, frame {f}, to review")
+                f"{self._camera_names[c]!r}, frame {f}, to review"
+            )
         self._push_patch(label, "review", [c], [f], [p], xy[None], [prov], [review])
 
     def accept_many(self, points, cameras, frames, *, accepted: bool = True) -> int:
@@ -648,13 +720,21 @@ class Session(SessionMeta):
             p, c, f = p[keep], c[keep], f[keep]
             xy, prov = self._obs.xy[c, f, p].copy(), self._obs.provenance[c, f, p].copy()
         review = np.full(len(p), Review.ACCEPTED if accepted else Review.UNREVIEWED, np.uint8)
-        return self._push_patch("Accept points" if accepted else "Unaccept points", "review",
-                                c, f, p, xy, prov, review)
+        return self._push_patch(
+            "Accept points" if accepted else "Unaccept points", "review", c, f, p, xy, prov, review
+        )
 
-    def set_many(self, points, cameras, frames, xy, *,
-                 provenance: Provenance | str | int | Sequence = "tracked",
-                 review: Review | str | int | None = None,
-                 label: str = "Set points") -> int:
+    def set_many(
+        self,
+        points,
+        cameras,
+        frames,
+        xy,
+        *,
+        provenance: Provenance | str | int | Sequence = "tracked",
+        review: Review | str | int | None = None,
+        label: str = "Set points",
+    ) -> int:
         """Set many observations in one undo step (tracker output, imports).
 
         Parameters
@@ -686,13 +766,13 @@ class Session(SessionMeta):
         if isinstance(provenance, Provenance | str | int | np.integer):
             prov = np.full(n, Provenance.parse(provenance), np.uint8)
         else:
-            prov = np.array([Provenance.parse(v) for v in np.asarray(provenance).ravel()],
-                            np.uint8)
+            prov = np.array([Provenance.parse(v) for v in np.asarray(provenance).ravel()], np.uint8)
             if prov.shape != (n,):
                 raise InputError(f"provenance must be one value or {n} values, got {prov.shape}")
         if review is None or isinstance(review, Review | str | int | np.integer):
-            rev = np.full(n, Review.UNREVIEWED if review is None else Review.parse(review),
-                          np.uint8)  # fmt: skip
+            rev = np.full(
+                n, Review.UNREVIEWED if review is None else Review.parse(review), np.uint8
+            )
         else:
             rev = np.array([Review.parse(v) for v in np.asarray(review).ravel()], np.uint8)
             if rev.shape != (n,):
@@ -702,8 +782,10 @@ class Session(SessionMeta):
 
         far = ~absent & (np.abs(np.where(absent[:, None], 0.0, xy)) > MAX_PIXEL).any(1)
         if far.any():
-            raise InputError(f"an image position must be within {MAX_PIXEL:g} px of the image, "
-                             f"got {tuple(xy[far][0])}")  # fmt: skip
+            raise InputError(
+                f"an image position must be within {MAX_PIXEL:g} px of the image, "
+                f"got {tuple(xy[far][0])}"
+            )
         if np.any(~absent & (prov == Provenance.NONE)):
             raise InputError("an observation with a position cannot have provenance 'none'")
         xy = np.where(absent[:, None], np.nan, xy)
@@ -733,30 +815,53 @@ class Session(SessionMeta):
             f = coerce.index_array(frs, self.n_frames, "frame", negative=False)
         return p, c, f
 
-    def _push_patch(self, label, kind, cameras, frames, points, xy, provenance, review,
-                    merge_key=None) -> int:
+    def _push_patch(
+        self, label, kind, cameras, frames, points, xy, provenance, review, merge_key=None
+    ) -> int:
         with self.lock:
             c = np.asarray(cameras, np.intp)
             f = np.asarray(frames, np.intp)
             p = np.asarray(points, np.intp)
-            after = Patch(c, f, p, np.asarray(xy, float).reshape(-1, 2).copy(),
-                          np.asarray(provenance, np.uint8).copy(),
-                          np.asarray(review, np.uint8).copy())
+            after = Patch(
+                c,
+                f,
+                p,
+                np.asarray(xy, float).reshape(-1, 2).copy(),
+                np.asarray(provenance, np.uint8).copy(),
+                np.asarray(review, np.uint8).copy(),
+            )
             before = self._obs.get(c, f, p)
-            same = (((before.xy == after.xy) | (np.isnan(before.xy) & np.isnan(after.xy))).all(1)
-                    & (before.provenance == after.provenance) & (before.review == after.review))
+            same = (
+                ((before.xy == after.xy) | (np.isnan(before.xy) & np.isnan(after.xy))).all(1)
+                & (before.provenance == after.provenance)
+                & (before.review == after.review)
+            )
             if same.all():
                 return 0
             if not same.any():
                 changed = slice(None)
             else:
                 changed = ~same
-            before = Patch(before.cameras[changed], before.frames[changed], before.points[changed],
-                           before.xy[changed], before.provenance[changed], before.review[changed])
-            after = Patch(c[changed], f[changed], p[changed], after.xy[changed],
-                          after.provenance[changed], after.review[changed])
-            self._undo.push(_PatchCommand(label, kind, before, after, merge_key),
-                            mergeable=merge_key is not None)
+            before = Patch(
+                before.cameras[changed],
+                before.frames[changed],
+                before.points[changed],
+                before.xy[changed],
+                before.provenance[changed],
+                before.review[changed],
+            )
+            after = Patch(
+                c[changed],
+                f[changed],
+                p[changed],
+                after.xy[changed],
+                after.provenance[changed],
+                after.review[changed],
+            )
+            self._undo.push(
+                _PatchCommand(label, kind, before, after, merge_key),
+                mergeable=merge_key is not None,
+            )
             n = len(after)
         self._flush()
         return n
@@ -767,8 +872,9 @@ class Session(SessionMeta):
             if len(patch):
                 self._touch_frames(np.unique(patch.frames))
             self._revision += 1
-            self._queue(self.changed, kind, patch.cameras.copy(), patch.frames.copy(),
-                        patch.points.copy())
+            self._queue(
+                self.changed, kind, patch.cameras.copy(), patch.frames.copy(), patch.points.copy()
+            )
 
     def _touch_frames(self, frames: np.ndarray) -> None:
         if len(frames):
@@ -854,12 +960,15 @@ class Session(SessionMeta):
     # ======================================================== reconstruction
     def _require_rig(self) -> CameraRig:
         if self._rig is None:
-            raise InputError("this session has no calibration: load or compute one before "
-                             "reconstructing 3D points")
+            raise InputError(
+                "this session has no calibration: load or compute one before "
+                "reconstructing 3D points"
+            )
         return self._rig
 
-    def predicted_xy(self, point: PointKey, camera: CameraKey, frame: int, *,
-                     exclude_camera: bool = False) -> np.ndarray | None:
+    def predicted_xy(
+        self, point: PointKey, camera: CameraKey, frame: int, *, exclude_camera: bool = False
+    ) -> np.ndarray | None:
         """Where the other cameras put ``point`` in ``camera`` at ``frame``, px, or None.
 
         The point is triangulated from its observations in this frame (all cameras, or all
@@ -901,11 +1010,13 @@ class Session(SessionMeta):
             self._flush()
         with self.lock:
             c = self._cache
-            return FrameResult(f, c.X[f].copy(), c.error_mm[f].copy(), c.rpe[:, f].copy(),
-                               c.n_views[f].copy())
+            return FrameResult(
+                f, c.X[f].copy(), c.error_mm[f].copy(), c.rpe[:, f].copy(), c.n_views[f].copy()
+            )
 
-    def reconstruct_all(self, *, progress: ProgressCallback | None = None,
-                        cancel: CancelCallback | None = None) -> Results:
+    def reconstruct_all(
+        self, *, progress: ProgressCallback | None = None, cancel: CancelCallback | None = None
+    ) -> Results:
         """Reconstruct every out-of-date frame; returns all results.
 
         Safe to run on a worker thread while the user keeps editing: frames
@@ -920,11 +1031,12 @@ class Session(SessionMeta):
         try:
             for start in range(0, len(stale), chunk):
                 check_cancel(cancel)
-                frames = stale[start:start + chunk]
+                frames = stale[start : start + chunk]
                 done += len(frames)
                 self._reconstruct_frames(frames)
-                report_progress(progress, done / len(stale),
-                                f"reconstructed {done} of {len(stale)} frames")
+                report_progress(
+                    progress, done / len(stale), f"reconstructed {done} of {len(stale)} frames"
+                )
         finally:
             self._flush()
         report_progress(progress, 1.0, "done")
@@ -1008,8 +1120,12 @@ class Session(SessionMeta):
         thr = self._rpe_threshold if threshold is None else float(threshold)
         nc, n = self.n_cameras, self.n_points
         if self._rig is None or n == 0:
-            return Blame(np.zeros((nc, n), bool), np.full((nc, n), np.nan),
-                         np.full((nc, n, 2), np.nan), np.full(n, -1, np.int64))
+            return Blame(
+                np.zeros((nc, n), bool),
+                np.full((nc, n), np.nan),
+                np.full((nc, n, 2), np.nan),
+                np.full(n, -1, np.int64),
+            )
         res = self.reconstruct_frame(f)
         with self.lock:
             uv = self._obs.xy[:, f].copy()
@@ -1055,19 +1171,22 @@ class Session(SessionMeta):
         kinds = tuple(snap.point_kinds) or ("feature",) * len(names)
         if len(kinds) != len(names):
             raise InputError(f"{len(names)} point names but {len(kinds)} point kinds")
-        points = PointList(PointDef(n, g, k) for n, g, k in zip(names, groups, kinds,
-                                                                strict=True))  # fmt: skip
+        points = PointList(PointDef(n, g, k) for n, g, k in zip(names, groups, kinds, strict=True))
         store = ObservationStore.from_arrays(snap.xy, snap.provenance, snap.review)
         if store.shape != (nc, snap.n_frames, len(names)):
-            raise InputError(f"observations have shape {store.shape}, expected "
-                             f"{(nc, snap.n_frames, len(names))}")
+            raise InputError(
+                f"observations have shape {store.shape}, expected {(nc, snap.n_frames, len(names))}"
+            )
         cache = ResultCache(nc, snap.n_frames, len(names))
         r = snap.results
         if r is not None and rig is not None:
             valid = np.asarray(r.up_to_date, bool)
-            shapes_ok = (r.X.shape == cache.X.shape and r.rpe.shape == cache.rpe.shape
-                         and r.error_mm.shape == cache.error_mm.shape
-                         and valid.shape == (snap.n_frames,))
+            shapes_ok = (
+                r.X.shape == cache.X.shape
+                and r.rpe.shape == cache.rpe.shape
+                and r.error_mm.shape == cache.error_mm.shape
+                and valid.shape == (snap.n_frames,)
+            )
             if shapes_ok:
                 cache.X[valid] = r.X[valid]
                 cache.error_mm[valid] = r.error_mm[valid]
@@ -1107,7 +1226,8 @@ class Session(SessionMeta):
             return
         pending, st.pending = st.pending, []
         if any(sig is self.changed or sig is self.points_changed for sig, _ in pending) and not any(
-                sig is self.history_changed for sig, _ in pending):
+            sig is self.history_changed for sig, _ in pending
+        ):
             pending.append((self.history_changed, ()))
         for signal, args in pending:
             signal.emit(*args)

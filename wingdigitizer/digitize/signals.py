@@ -79,6 +79,7 @@ class Signal:
                 ref = weakref.WeakMethod(slot)
                 self._slots.append((key, ref))
             else:
+
                 def strong(s: Slot = slot) -> Slot:
                     return s
 

@@ -117,16 +117,25 @@ class UndoStack:
         command.redo(self._target)
         if self._macros:
             macro = self._macros[-1]
-            if mergeable and macro.commands and not self._sealed and macro.commands[-1].merge(
-                    command):
+            if (
+                mergeable
+                and macro.commands
+                and not self._sealed
+                and macro.commands[-1].merge(command)
+            ):
                 return
             macro.commands.append(command)
             self._sealed = not mergeable
             return
-        if (mergeable and not self._sealed and self._index == len(self._commands)
-                and self._index > 0 and self._commands[self._index - 1].merge(command)):
+        if (
+            mergeable
+            and not self._sealed
+            and self._index == len(self._commands)
+            and self._index > 0
+            and self._commands[self._index - 1].merge(command)
+        ):
             return
-        del self._commands[self._index:]
+        del self._commands[self._index :]
         self._commands.append(command)
         self._index += 1
         self._sealed = not mergeable
@@ -186,6 +195,6 @@ class UndoStack:
                 if self._macros:
                     self._macros[-1].commands.append(m)
                 else:
-                    del self._commands[self._index:]
+                    del self._commands[self._index :]
                     self._commands.append(m)
                     self._index += 1

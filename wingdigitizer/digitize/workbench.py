@@ -86,8 +86,11 @@ class Workbench:
         if self.session is None:
             return True
         if self.read_only:
-            self.status.emit("This project is open read-only: edits are off "
-                             "(File > Save as makes an editable copy)", 6000)  # fmt: skip
+            self.status.emit(
+                "This project is open read-only: edits are off "
+                "(File > Save as makes an editable copy)",
+                6000,
+            )
             return True
         return False
 

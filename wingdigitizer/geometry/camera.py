@@ -56,8 +56,21 @@ from wingdigitizer.geometry.rotation import (
 
 #: Names of the 14 camera parameters, in the order of `Camera.params`.
 PARAM_NAMES = (
-    "c", "u0", "v0", "rx", "ry", "rz", "X0", "Y0", "Z0", "k1", "k2", "k3", "p1", "p2",
-)  # fmt: skip
+    "c",
+    "u0",
+    "v0",
+    "rx",
+    "ry",
+    "rz",
+    "X0",
+    "Y0",
+    "Z0",
+    "k1",
+    "k2",
+    "k3",
+    "p1",
+    "p2",
+)
 N_PARAMS = len(PARAM_NAMES)
 #: Lens models: their distortion terms, in the order of `Camera.distortion`.
 LENS_MODELS = {
@@ -137,7 +150,9 @@ class Camera:
             ("distortion", dist, (5, 8)),
         ):
             if arr.size not in ((n,) if isinstance(n, int) else n):
-                raise InputError(f"camera {self.name!r}: {what} must have {n} values, got {arr.size}")
+                raise InputError(
+                    f"camera {self.name!r}: {what} must have {n} values, got {arr.size}"
+                )
             if not np.all(np.isfinite(arr)):
                 raise InputError(f"camera {self.name!r}: {what} has non-finite values {arr}")
             arr.setflags(write=False)
@@ -149,9 +164,13 @@ class Camera:
         set_(self, "aspect_ratio", float(self.aspect_ratio))
         set_(self, "skew", float(self.skew))
         set_(self, "aspect_in_params", bool(self.aspect_in_params))
-        if not (np.isfinite(self.aspect_ratio) and self.aspect_ratio > 0 and np.isfinite(self.skew)):
-            raise InputError(f"camera {self.name!r}: aspect_ratio must be finite and > 0 and "
-                             f"skew finite, got {self.aspect_ratio}, {self.skew}")  # fmt: skip
+        if not (
+            np.isfinite(self.aspect_ratio) and self.aspect_ratio > 0 and np.isfinite(self.skew)
+        ):
+            raise InputError(
+                f"camera {self.name!r}: aspect_ratio must be finite and > 0 and "
+                f"skew finite, got {self.aspect_ratio}, {self.skew}"
+            )
         set_(self, "rotation", rot)
         set_(self, "perspective_centre", xo)
         set_(self, "principal_point", pp)
@@ -162,12 +181,28 @@ class Camera:
 
     # ------------------------------------------------------------------ basics
     @classmethod
-    def from_matrix(cls, name: str, image_size, principal_distance, R, perspective_centre,
-                    principal_point=None, distortion=None, **kw) -> Camera:  # fmt: skip
+    def from_matrix(
+        cls,
+        name: str,
+        image_size,
+        principal_distance,
+        R,
+        perspective_centre,
+        principal_point=None,
+        distortion=None,
+        **kw,
+    ) -> Camera:
         """Build a camera from a rotation matrix instead of a Rodrigues vector."""
-        return cls(name, image_size, principal_distance, matrix_to_rodrigues(R),
-                   perspective_centre, principal_point,
-                   np.zeros(5) if distortion is None else distortion, **kw)  # fmt: skip
+        return cls(
+            name,
+            image_size,
+            principal_distance,
+            matrix_to_rodrigues(R),
+            perspective_centre,
+            principal_point,
+            np.zeros(5) if distortion is None else distortion,
+            **kw,
+        )
 
     @property
     def lens_model(self) -> str:
@@ -221,8 +256,10 @@ class Camera:
         d = np.zeros(8)
         dv = np.asarray(dist, float).reshape(-1)
         if dv.size not in (4, 5, 8) and not (dv.size > 8 and np.all(dv[8:] == 0)):
-            raise InputError(f"camera {name!r}: distCoeffs of {dv.size} terms are not supported "
-                             "(4, 5 or 8: k1 k2 p1 p2 [k3 [k4 k5 k6]])")
+            raise InputError(
+                f"camera {name!r}: distCoeffs of {dv.size} terms are not supported "
+                "(4, 5 or 8: k1 k2 p1 p2 [k3 [k4 k5 k6]])"
+            )
         d[: min(dv.size, 8)] = dv[:8]
         ours = np.array([d[0], d[1], d[4], d[2], d[3], d[5], d[6], d[7]])
         if dv.size <= 5 or not np.any(ours[5:]):
@@ -231,12 +268,23 @@ class Camera:
         tvec = np.zeros(3) if tvec is None else np.asarray(tvec, float).reshape(3)
         R = rodrigues_to_matrix(rvec)
         fx = K[0, 0]
-        return cls(name, image_size, fx, rvec, -R.T @ tvec, K[:2, 2], ours,
-                   aspect_ratio=K[1, 1] / fx, skew=K[0, 1] / fx, **kw)  # fmt: skip
+        return cls(
+            name,
+            image_size,
+            fx,
+            rvec,
+            -R.T @ tvec,
+            K[:2, 2],
+            ours,
+            aspect_ratio=K[1, 1] / fx,
+            skew=K[0, 1] / fx,
+            **kw,
+        )
 
     @classmethod
-    def look_at(cls, name: str, image_size, principal_distance, centre, target,
-                up=(0.0, 0.0, 1.0), **kw) -> Camera:  # fmt: skip
+    def look_at(
+        cls, name: str, image_size, principal_distance, centre, target, up=(0.0, 0.0, 1.0), **kw
+    ) -> Camera:
         """A camera at ``centre`` (mm) looking at ``target`` with image-up near ``up``."""
         centre = np.asarray(centre, float)
         z = np.asarray(target, float) - centre
@@ -246,8 +294,9 @@ class Camera:
             x = np.cross(z, [0.0, 1.0, 0.0])
         x /= np.linalg.norm(x)
         y = np.cross(z, x)  # image y: down
-        return cls.from_matrix(name, image_size, principal_distance, np.stack([x, y, z]),
-                               centre, **kw)  # fmt: skip
+        return cls.from_matrix(
+            name, image_size, principal_distance, np.stack([x, y, z]), centre, **kw
+        )
 
     @property
     def R(self) -> np.ndarray:
@@ -267,8 +316,7 @@ class Camera:
         """Intrinsic matrix (3, 3) of the pinhole part."""
         c = self.principal_distance
         u0, v0 = self.principal_point
-        return np.array([[c, c * self.skew, u0], [0.0, c * self.aspect_ratio, v0],
-                         [0.0, 0.0, 1.0]])  # fmt: skip
+        return np.array([[c, c * self.skew, u0], [0.0, c * self.aspect_ratio, v0], [0.0, 0.0, 1.0]])
 
     @property
     def is_square(self) -> bool:
@@ -304,21 +352,40 @@ class Camera:
         a ``rational`` one appends k4, k5, k6, and ``aspect_in_params`` the aspect ratio.
         """
         tail = [self.aspect_ratio] if self.aspect_in_params else []
-        return np.concatenate([[self.principal_distance], self.principal_point, self.rotation,
-                               self.perspective_centre, self.distortion, tail])  # fmt: skip
+        return np.concatenate(
+            [
+                [self.principal_distance],
+                self.principal_point,
+                self.rotation,
+                self.perspective_centre,
+                self.distortion,
+                tail,
+            ]
+        )
 
     def with_params(self, params: np.ndarray, name: str | None = None) -> Camera:
         """A copy of this camera with its `params` replaced (same layout)."""
         n = self.n_params
         p = np.asarray(params, dtype=float).reshape(-1)
         if p.size != n:
-            raise InputError(f"camera {self.name!r}: {p.size} parameters given, its layout "
-                             f"has {n} ({', '.join(self.param_names)})")  # fmt: skip
+            raise InputError(
+                f"camera {self.name!r}: {p.size} parameters given, its layout "
+                f"has {n} ({', '.join(self.param_names)})"
+            )
         nd = self.distortion.size
         aspect = p[9 + nd] if self.aspect_in_params else self.aspect_ratio
-        return Camera(self.name if name is None else name, self.image_size, p[0], p[3:6],
-                      p[6:9], p[1:3], p[9:9 + nd], aspect, self.skew,
-                      self.aspect_in_params)  # fmt: skip
+        return Camera(
+            self.name if name is None else name,
+            self.image_size,
+            p[0],
+            p[3:6],
+            p[6:9],
+            p[1:3],
+            p[9 : 9 + nd],
+            aspect,
+            self.skew,
+            self.aspect_in_params,
+        )
 
     def replace(self, **kw) -> Camera:
         """A copy with some fields replaced (dataclasses.replace)."""
@@ -327,8 +394,10 @@ class Camera:
         return replace(self, **kw)
 
     def __repr__(self) -> str:
-        return (f"Camera({self.name!r}, size={self.image_size}, c={self.principal_distance:.2f}, "
-                f"X_O={np.round(self.perspective_centre, 3).tolist()})")  # fmt: skip
+        return (
+            f"Camera({self.name!r}, size={self.image_size}, c={self.principal_distance:.2f}, "
+            f"X_O={np.round(self.perspective_centre, 3).tolist()})"
+        )
 
     # -------------------------------------------------------------- projection
     def to_camera_frame(self, X: np.ndarray) -> np.ndarray:
@@ -453,10 +522,13 @@ class Camera:
         shape = X.shape[:-1]
         # d(u,v)/dp, (..., 2, 3)
         ax, bx, ay, by = c * iz * dxx, c * iz * dxy, c * iz * dyx, c * iz * dyy
-        dp = np.stack([
-            np.stack([ax, bx, -(ax * x + bx * y)], -1),
-            np.stack([ay, by, -(ay * x + by * y)], -1),
-        ], -2)  # fmt: skip
+        dp = np.stack(
+            [
+                np.stack([ax, bx, -(ax * x + bx * y)], -1),
+                np.stack([ay, by, -(ay * x + by * y)], -1),
+            ],
+            -2,
+        )
         dX = dp @ R
         J = np.zeros(shape + (2, self.n_params))
         J[..., 0, 0] = xd + sk * yd
@@ -472,8 +544,13 @@ class Camera:
         r4 = r2 * r2
         r6 = r4 * r2
         xn, yn = x / den, y / den  # d radial / d k1..k3 = r2^j / den
-        dk = [(xn * r2, yn * r2), (xn * r4, yn * r4), (xn * r6, yn * r6),
-              (2.0 * x * y, r2 + 2.0 * y * y), (r2 + 2.0 * x * x, 2.0 * x * y)]  # fmt: skip
+        dk = [
+            (xn * r2, yn * r2),
+            (xn * r4, yn * r4),
+            (xn * r6, yn * r6),
+            (2.0 * x * y, r2 + 2.0 * y * y),
+            (r2 + 2.0 * x * x, 2.0 * x * y),
+        ]
         if self.distortion.size == 8:  # d radial / d k4..k6 = -radial r2^j / den
             xr, yr = -xn * radial, -yn * radial
             dk += [(xr * r2, yr * r2), (xr * r4, yr * r4), (xr * r6, yr * r6)]
@@ -532,6 +609,8 @@ class Camera:
         uv = np.asarray(uv, float)
         w, h = self.image_size
         return (
-            (uv[..., 0] >= -0.5 - margin) & (uv[..., 0] <= w - 0.5 + margin)
-            & (uv[..., 1] >= -0.5 - margin) & (uv[..., 1] <= h - 0.5 + margin)
-        )  # fmt: skip
+            (uv[..., 0] >= -0.5 - margin)
+            & (uv[..., 0] <= w - 0.5 + margin)
+            & (uv[..., 1] >= -0.5 - margin)
+            & (uv[..., 1] <= h - 0.5 + margin)
+        )

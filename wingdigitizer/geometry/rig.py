@@ -114,8 +114,9 @@ class CameraRig:
         try:
             return self._cameras[key]
         except (IndexError, TypeError):
-            raise UnknownCamera(f"a camera is given by its name or an index below "
-                                f"{self.n_cameras}, not {key!r}") from None
+            raise UnknownCamera(
+                f"a camera is given by its name or an index below {self.n_cameras}, not {key!r}"
+            ) from None
 
     def index(self, key: int | str) -> int:
         """Index of a camera given by index or name."""
@@ -257,8 +258,12 @@ class CameraRig:
             else:
                 keep = ~worse
                 ki = act[keep]
-                X[ki], H[:, ki], g[:, ki], cost[ki] = (new_X[keep], nH[:, keep], ng[:, keep],
-                                                       ncost[keep])  # fmt: skip
+                X[ki], H[:, ki], g[:, ki], cost[ki] = (
+                    new_X[keep],
+                    nH[:, keep],
+                    ng[:, keep],
+                    ncost[keep],
+                )
                 res[:, ki] = nres[:, keep]
                 active[act[worse]] = False  # no descent even with a tiny step: at the optimum
         return X, res, H, cost
@@ -326,11 +331,13 @@ class CameraRig:
             try:
                 s = np.broadcast_to(np.asarray(sigma, dtype=float), (n,)).copy()
             except (TypeError, ValueError):
-                raise InputError(f"sigma must be one number or one per point ({n}), got "
-                                 f"{sigma!r}") from None  # fmt: skip
+                raise InputError(
+                    f"sigma must be one number or one per point ({n}), got {sigma!r}"
+                ) from None
             if not np.all(np.isfinite(s) & (s > 0)):
-                raise InputError(f"sigma (image noise, px) must be positive and finite, got "
-                                 f"{sigma!r}")  # fmt: skip
+                raise InputError(
+                    f"sigma (image noise, px) must be positive and finite, got {sigma!r}"
+                )
         s[bad] = np.nan
         if good.any():
             cov[good] = _inv_sym3(H[:, good]) * (s[good] ** 2)[:, None, None]
@@ -399,12 +406,14 @@ class CameraRig:
         """Bounding box of the image in undistorted normalized coordinates (slightly enlarged)."""
         w, h = cam.image_size
         t = np.linspace(0.0, 1.0, 33)
-        border = np.concatenate([
-            np.stack([-0.5 + t * w, np.full_like(t, -0.5)], 1),
-            np.stack([-0.5 + t * w, np.full_like(t, h - 0.5)], 1),
-            np.stack([np.full_like(t, -0.5), -0.5 + t * h], 1),
-            np.stack([np.full_like(t, w - 0.5), -0.5 + t * h], 1),
-        ])  # fmt: skip
+        border = np.concatenate(
+            [
+                np.stack([-0.5 + t * w, np.full_like(t, -0.5)], 1),
+                np.stack([-0.5 + t * w, np.full_like(t, h - 0.5)], 1),
+                np.stack([np.full_like(t, -0.5), -0.5 + t * h], 1),
+                np.stack([np.full_like(t, w - 0.5), -0.5 + t * h], 1),
+            ]
+        )
         xy = cam.normalize(border)
         xy = xy[np.isfinite(xy).all(1)]
         lo, hi = xy.min(0), xy.max(0)
@@ -461,11 +470,13 @@ def _cofactors(A: np.ndarray):
 def _solve_sym3(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Solve n symmetric 3x3 systems at once: A (6, n) unique entries, b (3, n) -> (3, n)."""
     (c00, c01, c02, c11, c12, c22), idet = _cofactors(A)
-    return np.stack([
-        (c00 * b[0] + c01 * b[1] + c02 * b[2]) * idet,
-        (c01 * b[0] + c11 * b[1] + c12 * b[2]) * idet,
-        (c02 * b[0] + c12 * b[1] + c22 * b[2]) * idet,
-    ])  # fmt: skip
+    return np.stack(
+        [
+            (c00 * b[0] + c01 * b[1] + c02 * b[2]) * idet,
+            (c01 * b[0] + c11 * b[1] + c12 * b[2]) * idet,
+            (c02 * b[0] + c12 * b[1] + c22 * b[2]) * idet,
+        ]
+    )
 
 
 def _inv_sym3(A: np.ndarray) -> np.ndarray:
@@ -503,7 +514,8 @@ def _clip_line_to_box(line: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.nd
 def _point_polyline_distance(p: np.ndarray, poly: np.ndarray) -> float:
     a, b = poly[:-1], poly[1:]
     ab = b - a
-    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab),
-                                                            1e-300), 0, 1)  # fmt: skip
+    t = np.clip(
+        np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0, 1
+    )
     closest = a + t[:, None] * ab
     return float(np.min(np.linalg.norm(closest - p, axis=1)))

@@ -436,11 +436,16 @@ def key_table_markdown(table: ActionTable) -> str:
 
 #: Rows of the help about what has no key: the toolbar's choosers and the panels.
 PANEL_ROWS = (
-    ("Auto-advance (toolbar)", "after a click places the point: stay, or go on to the next "
-     "camera, frame or point"),
+    (
+        "Auto-advance (toolbar)",
+        "after a click places the point: stay, or go on to the next camera, frame or point",
+    ),
     ("Point (toolbar)", "the point a left click places"),
-    ("RPE outliers panel", "observations above the RPE threshold, worst first: choose one to "
-     "jump there, then Accept, Re-place (click on the dashed circle) or Delete"),
+    (
+        "RPE outliers panel",
+        "observations above the RPE threshold, worst first: choose one to "
+        "jump there, then Accept, Re-place (click on the dashed circle) or Delete",
+    ),
     ("Points panel", "one row per point; the coverage map below: click to jump"),
     ("Selected point · 3D panel", "its 3D position, error, and each camera's RPE and source"),
 )

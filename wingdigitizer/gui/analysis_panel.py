@@ -101,8 +101,9 @@ class _MeshView(QtWidgets.QWidget):
                 self.gl_available, reason, self.gl_view = False, f"OpenGL failed: {exc}", None
         self.layout_widget = pg.GraphicsLayoutWidget()
         if not self.gl_available:
-            self.notice.setText(f"3D view unavailable: {reason}. Top and side projections of the "
-                                "mesh instead.")  # fmt: skip
+            self.notice.setText(
+                f"3D view unavailable: {reason}. Top and side projections of the mesh instead."
+            )
             lay.addWidget(self.notice)
             lay.addWidget(self.layout_widget, 1)
             self.top = self.layout_widget.addPlot(title="top (x-y)")
@@ -116,8 +117,12 @@ class _MeshView(QtWidgets.QWidget):
             self.top.addItem(self.top_scatter)
             self.side.addItem(self.side_scatter)
 
-    def show_mesh(self, V: np.ndarray | None, inc_rows: np.ndarray | None,
-                  limits: tuple[float, float] = (-90.0, 90.0)) -> None:  # fmt: skip
+    def show_mesh(
+        self,
+        V: np.ndarray | None,
+        inc_rows: np.ndarray | None,
+        limits: tuple[float, float] = (-90.0, 90.0),
+    ) -> None:
         """``V`` (n_span, n_chord, 3) mm and per-row incidence (n_span,) coloured over
         ``limits`` (deg, blue to red); None clears."""
         if V is None:
@@ -134,10 +139,12 @@ class _MeshView(QtWidgets.QWidget):
 
             i, j = np.meshgrid(np.arange(ns - 1), np.arange(nc - 1), indexing="ij")
             a = (i * nc + j).ravel()
-            faces = np.concatenate([np.stack([a, a + nc, a + 1], 1),
-                                    np.stack([a + 1, a + nc, a + nc + 1], 1)])  # fmt: skip
-            md = gl.MeshData(vertexes=V.reshape(-1, 3), faces=faces,
-                             vertexColors=col.reshape(-1, 4))  # fmt: skip
+            faces = np.concatenate(
+                [np.stack([a, a + nc, a + 1], 1), np.stack([a + 1, a + nc, a + nc + 1], 1)]
+            )
+            md = gl.MeshData(
+                vertexes=V.reshape(-1, 3), faces=faces, vertexColors=col.reshape(-1, 4)
+            )
             if self._gl_mesh is None:
                 self._gl_mesh = gl.GLMeshItem(meshdata=md, smooth=True, shader="shaded")
                 self.gl_view.addItem(self._gl_mesh)
@@ -188,8 +195,10 @@ class AnalysisPanel(QtWidgets.QWidget):
         form.addWidget(self.wing_edit, 0, 1)
         form.addWidget(browse, 0, 2)
         self.template_edit = QtWidgets.QLineEdit()
-        self.template_edit.setPlaceholderText("optional: wing template JSON (docs/wing-template.md);"
-                                              " meshes and angles from the fitted template")
+        self.template_edit.setPlaceholderText(
+            "optional: wing template JSON (docs/wing-template.md);"
+            " meshes and angles from the fitted template"
+        )
         tbrowse = QtWidgets.QPushButton("…")
         tbrowse.clicked.connect(self._browse_template)
         form.addWidget(QtWidgets.QLabel("Template"), 2, 0)
@@ -236,10 +245,11 @@ class AnalysisPanel(QtWidgets.QWidget):
         self.p_camber.setLabel("bottom", "time (s)")
         for p in (self.p_inc, self.p_twist, self.p_camber):
             p.getAxis("bottom").enableAutoSIPrefix(False)
-        self._time_lines = [pg.InfiniteLine(angle=90, pen=pg.mkPen("#888", style=QtCore.Qt.PenStyle.DashLine))
-                            for _ in range(3)]  # fmt: skip
-        for p, ln in zip((self.p_inc, self.p_twist, self.p_camber), self._time_lines,
-                         strict=True):  # fmt: skip
+        self._time_lines = [
+            pg.InfiniteLine(angle=90, pen=pg.mkPen("#888", style=QtCore.Qt.PenStyle.DashLine))
+            for _ in range(3)
+        ]
+        for p, ln in zip((self.p_inc, self.p_twist, self.p_camber), self._time_lines, strict=True):
             p.addItem(ln)
         w = QtWidgets.QWidget()
         wl = QtWidgets.QVBoxLayout(w)
@@ -253,8 +263,11 @@ class AnalysisPanel(QtWidgets.QWidget):
         self.tabs.addTab(_scrolling(w, 3 * MIN_PLOT_HEIGHT + 40), "vs time")
         self.filter_plots = pg.GraphicsLayoutWidget()
         self.p_cut = self.filter_plots.addPlot(row=0, col=0)
-        set_legend_title(self.p_cut, "chosen cut-off per point",
-                         [("#e05252", "x"), ("#52b352", "y"), ("#5288e0", "z")])  # fmt: skip
+        set_legend_title(
+            self.p_cut,
+            "chosen cut-off per point",
+            [("#e05252", "x"), ("#52b352", "y"), ("#5288e0", "z")],
+        )
         self.p_cut.setLabel("left", "cut-off (Hz)")
         self.p_ac = self.filter_plots.addPlot(row=1, col=0, title="residual autocorrelation")
         self.p_ac.setLabel("bottom", "lag (frames)")
@@ -303,8 +316,12 @@ class AnalysisPanel(QtWidgets.QWidget):
         row = QtWidgets.QHBoxLayout()
         row.addWidget(QtWidgets.QLabel("Export"))
         row.addStretch(1)
-        for b in (self.export_h5_button, self.export_csv_button, self.export_mesh_button,
-                  self.mesh_format):  # fmt: skip
+        for b in (
+            self.export_h5_button,
+            self.export_csv_button,
+            self.export_mesh_button,
+            self.mesh_format,
+        ):
             row.addWidget(b)
         lay.addLayout(row)
         self._update_enabled()
@@ -314,8 +331,9 @@ class AnalysisPanel(QtWidgets.QWidget):
         from wingdigitizer._resources import resources_root
 
         start = str(resources_root() / "wings")
-        path = messages.choose_open_file(self, "Wing definition", start=start,
-                                         filter="Wing definition (*.json)")  # fmt: skip
+        path = messages.choose_open_file(
+            self, "Wing definition", start=start, filter="Wing definition (*.json)"
+        )
         if path:
             self.wing_edit.setText(path)
 
@@ -323,8 +341,11 @@ class AnalysisPanel(QtWidgets.QWidget):
         from wingdigitizer._resources import resources_root
 
         path = messages.choose_open_file(
-            self, "Wing template", start=str(resources_root() / "templates"),
-            filter="Wing template (*.json)")
+            self,
+            "Wing template",
+            start=str(resources_root() / "templates"),
+            filter="Wing template (*.json)",
+        )
         if path:
             self.template_edit.setText(path)
 
@@ -355,11 +376,22 @@ class AnalysisPanel(QtWidgets.QWidget):
         if n_mc == 1:
             messages.error(self, "Analysis", "Monte Carlo needs at least 2 draws (0 for none).")
             return None
-        job = Job(f"Analysing {wing.name}", analyze_project, session, wing, cutoff=self.cutoff(),
-                  monte_carlo=n_mc, monte_carlo_workers=1, template=template)  # fmt: skip
+        job = Job(
+            f"Analysing {wing.name}",
+            analyze_project,
+            session,
+            wing,
+            cutoff=self.cutoff(),
+            monte_carlo=n_mc,
+            monte_carlo_workers=1,
+            template=template,
+        )
         job.succeeded.connect(lambda result: self._analysed(result, session))
-        job.failed.connect(lambda exc, tb: messages.error(self, "Analysis failed", str(exc),
-                                                          "" if isinstance(exc, InputError) else tb))
+        job.failed.connect(
+            lambda exc, tb: messages.error(
+                self, "Analysis failed", str(exc), "" if isinstance(exc, InputError) else tb
+            )
+        )
         self.job = job
         if self.window is not None and hasattr(self.window, "run_job"):
             return self.window.run_job(job)
@@ -385,28 +417,38 @@ class AnalysisPanel(QtWidgets.QWidget):
             self.summary.setText("No analysis yet.")
         else:
             of = f" of {Path(result.source).name}" if result.source else ""
-            lines = [f"<b>{result.wing.name}</b>{of}: {int(result.valid.sum())} of {result.n_frames} "
-                     f"frames measured; cut-off {result.cutoff_summary()}; "
-                     f"{len(result.timing.upstroke_starts)} upstroke starts"]  # fmt: skip
+            lines = [
+                f"<b>{result.wing.name}</b>{of}: {int(result.valid.sum())} of {result.n_frames} "
+                f"frames measured; cut-off {result.cutoff_summary()}; "
+                f"{len(result.timing.upstroke_starts)} upstroke starts"
+            ]
             if result.template_fit is not None:
                 dev = result.parameters["template"]["max_abs_area_deviation"]
-                lines.append(f"surfaces and angles from the fitted template "
-                             f"{result.template_fit.template.name!r}"
-                             + ("" if dev is None else f" (area kept to {100 * dev:.3f}%)"))
+                lines.append(
+                    f"surfaces and angles from the fitted template "
+                    f"{result.template_fit.template.name!r}"
+                    + ("" if dev is None else f" (area kept to {100 * dev:.3f}%)")
+                )
             if result.errors is not None:
                 ws = result.errors.worst_sd()
-                lines.append(f"Monte Carlo ({result.errors.n_draws} draws, "
-                             f"{result.errors.sigma_px:.2f} px): worst SD incidence "
-                             f"{ws['incidence_sd']:.2f} deg, twist {ws['twist_sd']:.2f} deg, "
-                             f"camber {ws['camber_sd']:.2f} pp; bands are +-2 SD"
-                             + (" (draws fitted the template)"
-                                if result.parameters.get("monte_carlo_method") == "template"
-                                else ""))  # fmt: skip
+                lines.append(
+                    f"Monte Carlo ({result.errors.n_draws} draws, "
+                    f"{result.errors.sigma_px:.2f} px): worst SD incidence "
+                    f"{ws['incidence_sd']:.2f} deg, twist {ws['twist_sd']:.2f} deg, "
+                    f"camber {ws['camber_sd']:.2f} pp; bands are +-2 SD"
+                    + (
+                        " (draws fitted the template)"
+                        if result.parameters.get("monte_carlo_method") == "template"
+                        else ""
+                    )
+                )
                 if result.errors.analytic is not None:
                     wa = result.errors.worst_sd(analytic=True)
-                    lines.append(f"analytic (linearised point covariance): worst SD incidence "
-                                 f"{wa['incidence_sd']:.2f} deg, twist {wa['twist_sd']:.2f} deg, "
-                                 f"camber {wa['camber_sd']:.2f} pp")  # fmt: skip
+                    lines.append(
+                        f"analytic (linearised point covariance): worst SD incidence "
+                        f"{wa['incidence_sd']:.2f} deg, twist {wa['twist_sd']:.2f} deg, "
+                        f"camber {wa['camber_sd']:.2f} pp"
+                    )
             lines += [f"<span style='color:#e0b040'>{w}</span>" for w in result.warnings[:4]]
             if len(result.warnings) > 4:
                 lines.append(f"... and {len(result.warnings) - 4} more warnings")
@@ -421,8 +463,12 @@ class AnalysisPanel(QtWidgets.QWidget):
 
     def _update_enabled(self) -> None:
         ok = self.result is not None
-        for b in (self.save_plot_button, self.export_h5_button, self.export_csv_button,
-                  self.export_mesh_button):  # fmt: skip
+        for b in (
+            self.save_plot_button,
+            self.export_h5_button,
+            self.export_csv_button,
+            self.export_mesh_button,
+        ):
             b.setEnabled(ok)
         if self.error_plots.report is not None:  # the errors tab can be saved on its own
             self.save_plot_button.setEnabled(True)
@@ -440,8 +486,15 @@ class AnalysisPanel(QtWidgets.QWidget):
 
     def refresh_plots(self) -> None:
         r = self.result
-        for p in (self.span_plot.getPlotItem(), self.p_inc, self.p_twist, self.p_camber,
-                  self.p_cut, self.p_body, self.p_wbody):  # fmt: skip
+        for p in (
+            self.span_plot.getPlotItem(),
+            self.p_inc,
+            self.p_twist,
+            self.p_camber,
+            self.p_cut,
+            self.p_body,
+            self.p_wbody,
+        ):
             for item in list(p.listDataItems()):
                 p.removeItem(item)
             if p.legend is not None:
@@ -469,9 +522,15 @@ class AnalysisPanel(QtWidgets.QWidget):
                 band = pg.FillBetweenItem(lo, hi, brush=pg.mkBrush(col))
                 self.span_plot.addItem(band)
                 self._bands.append(band)
-            self.span_plot.plot(r.stations, r.incidence[i], pen=pg.mkPen(c, width=2),
-                                symbol="o", symbolBrush=c, symbolSize=6,
-                                name=f"t-hat {t:g} (frame {shown(int(r.frames[i]))})")  # fmt: skip
+            self.span_plot.plot(
+                r.stations,
+                r.incidence[i],
+                pen=pg.mkPen(c, width=2),
+                symbol="o",
+                symbolBrush=c,
+                symbolSize=6,
+                name=f"t-hat {t:g} (frame {shown(int(r.frames[i]))})",
+            )
             keys.append((c, f"t-hat {t:g} (frame {shown(int(r.frames[i]))})"))
         set_legend_title(self.span_plot.getPlotItem(), "incidence along the wing", keys, 2)
         keys = []
@@ -480,8 +539,13 @@ class AnalysisPanel(QtWidgets.QWidget):
             j = int(np.argmin(np.abs(r.stations - s)))
             c = _STATION_COLORS[k % len(_STATION_COLORS)]
             pen = pg.mkPen(c, width=2)
-            self.p_inc.plot(r.time_s, r.incidence[:, j], pen=pen, name=f"s = {r.stations[j]:g}",
-                            connect="finite")  # fmt: skip
+            self.p_inc.plot(
+                r.time_s,
+                r.incidence[:, j],
+                pen=pen,
+                name=f"s = {r.stations[j]:g}",
+                connect="finite",
+            )
             self.p_twist.plot(r.time_s, r.twist[:, j], pen=pen, connect="finite")
             self.p_camber.plot(r.time_s, r.camber[:, j], pen=pen, connect="finite")
             keys.append((c, f"s = {r.stations[j]:g}"))
@@ -491,8 +555,7 @@ class AnalysisPanel(QtWidgets.QWidget):
         x = np.arange(len(names))
         for a, (sym, col) in enumerate((("o", "#e05252"), ("s", "#52b352"), ("t", "#5288e0"))):
             ok = np.isfinite(cut[:, a])
-            self.p_cut.plot(x[ok], cut[ok, a], pen=None, symbol=sym, symbolBrush=col,
-                            symbolSize=6)  # fmt: skip
+            self.p_cut.plot(x[ok], cut[ok, a], pen=None, symbol=sym, symbolBrush=col, symbolSize=6)
         self._plot_body(r)
         ax = self.p_cut.getAxis("bottom")
         step = max(1, len(names) // 6)  # names readable in the dock's width
@@ -507,13 +570,20 @@ class AnalysisPanel(QtWidgets.QWidget):
             return
         self.p_body.setTitle("body angles (deg)")
         cols = ("#e05252", "#52b352", "#5288e0")
-        for (name, y), c in zip((("pitch", r.body.pitch_deg), ("yaw", r.body.yaw_deg),
-                                 ("bank", r.body.bank_deg)), cols, strict=True):  # fmt: skip
+        for (name, y), c in zip(
+            (("pitch", r.body.pitch_deg), ("yaw", r.body.yaw_deg), ("bank", r.body.bank_deg)),
+            cols,
+            strict=True,
+        ):
             self.p_body.plot(r.time_s, y, pen=pg.mkPen(c, width=2), name=name, connect="finite")
-        for (name, key), c in zip((("stroke", "stroke_deg"), ("deviation", "deviation_deg"),
-                                   ("pitch", "pitch_deg")), cols, strict=True):  # fmt: skip
-            self.p_wbody.plot(r.time_s, r.wing_angles[key], pen=pg.mkPen(c, width=2), name=name,
-                              connect="finite")  # fmt: skip
+        for (name, key), c in zip(
+            (("stroke", "stroke_deg"), ("deviation", "deviation_deg"), ("pitch", "pitch_deg")),
+            cols,
+            strict=True,
+        ):
+            self.p_wbody.plot(
+                r.time_s, r.wing_angles[key], pen=pg.mkPen(c, width=2), name=name, connect="finite"
+            )
 
     def _plot_autocorrelation(self, *_args) -> None:
         p = self.p_ac
@@ -526,18 +596,37 @@ class AnalysisPanel(QtWidgets.QWidget):
             return
         ch = r.filtered.choices[label]
         lags = np.arange(1, len(ch.autocorrelation) + 1)
-        p.plot(lags, ch.autocorrelation, pen=pg.mkPen("#f0a030", width=2), symbol="o",
-               symbolSize=5, name=f"residual at {ch.cutoff_hz:.1f} Hz")  # fmt: skip
-        p.plot(lags, ch.white_autocorrelation, pen=pg.mkPen("#cccccc", width=1),
-               name="white noise's residual")  # fmt: skip
+        p.plot(
+            lags,
+            ch.autocorrelation,
+            pen=pg.mkPen("#f0a030", width=2),
+            symbol="o",
+            symbolSize=5,
+            name=f"residual at {ch.cutoff_hz:.1f} Hz",
+        )
+        p.plot(
+            lags,
+            ch.white_autocorrelation,
+            pen=pg.mkPen("#cccccc", width=1),
+            name="white noise's residual",
+        )
         for sgn in (-1, 1):
-            p.plot(lags, ch.white_autocorrelation + sgn * ch.band,
-                   pen=pg.mkPen("#888888", style=QtCore.Qt.PenStyle.DashLine))  # fmt: skip
-        set_legend_title(p, f"residual autocorrelation: {label}, {ch.cutoff_hz:.1f} Hz"
-                         + ("" if ch.white else " (never white)"),
-                         [("#f0a030", f"residual at {ch.cutoff_hz:.1f} Hz"),
-                          ("#cccccc", "white noise's residual"),
-                          ("#888888", "its 95 % band (dashed)")], 2)  # fmt: skip
+            p.plot(
+                lags,
+                ch.white_autocorrelation + sgn * ch.band,
+                pen=pg.mkPen("#888888", style=QtCore.Qt.PenStyle.DashLine),
+            )
+        set_legend_title(
+            p,
+            f"residual autocorrelation: {label}, {ch.cutoff_hz:.1f} Hz"
+            + ("" if ch.white else " (never white)"),
+            [
+                ("#f0a030", f"residual at {ch.cutoff_hz:.1f} Hz"),
+                ("#cccccc", "white noise's residual"),
+                ("#888888", "its 95 % band (dashed)"),
+            ],
+            2,
+        )
 
     def set_frame(self, frame: int) -> None:
         """Follow the window's current frame: time cursors and the mesh."""
@@ -554,10 +643,14 @@ class AnalysisPanel(QtWidgets.QWidget):
             lo, hi = self.color_limits()
             self.mesh_view.show_mesh(r.mesh(i), r.mesh_incidence(i), (lo, hi))
             self.mesh_view.notice.setText(
-                (self.mesh_view.notice.text().split(" | ")[0] + " | " if not
-                 self.mesh_view.gl_available else "")
+                (
+                    self.mesh_view.notice.text().split(" | ")[0] + " | "
+                    if not self.mesh_view.gl_available
+                    else ""
+                )
                 + f"frame {shown(self._frame)}: coloured by local incidence, blue {lo:.0f} deg to red "
-                  f"{hi:.0f} deg")  # fmt: skip
+                f"{hi:.0f} deg"
+            )
             if self.mesh_view.gl_available:
                 self.mesh_view.notice.setVisible(True)
         else:
@@ -576,9 +669,14 @@ class AnalysisPanel(QtWidgets.QWidget):
     def current_plot_item(self):
         """The graphics item of the visible tab (for saving)."""
         i = self.tabs.currentIndex()
-        return [self.span_plot.getPlotItem(), self.time_plots.ci, self.filter_plots.ci,
-                self.mesh_view.layout_widget.ci, self.error_plots.plots.ci,
-                self.body_plots.ci][i]  # fmt: skip
+        return [
+            self.span_plot.getPlotItem(),
+            self.time_plots.ci,
+            self.filter_plots.ci,
+            self.mesh_view.layout_widget.ci,
+            self.error_plots.plots.ci,
+            self.body_plots.ci,
+        ][i]
 
     def save_plot(self, path: str | os.PathLike) -> Path:
         """Save the visible plot as PNG or SVG (by the extension)."""
@@ -615,8 +713,9 @@ class AnalysisPanel(QtWidgets.QWidget):
         return path
 
     def _save_plot_dialog(self) -> None:
-        path = messages.choose_save_file(self, "Save plot", start="plot.png",
-                                         filter="PNG (*.png);;SVG (*.svg)")  # fmt: skip
+        path = messages.choose_save_file(
+            self, "Save plot", start="plot.png", filter="PNG (*.png);;SVG (*.svg)"
+        )
         if path:
             try:
                 self.save_plot(path)
@@ -638,8 +737,9 @@ class AnalysisPanel(QtWidgets.QWidget):
         if kind == "h5":
             job = Job(f"Writing {Path(path).name}", write_results_h5, r, path)
         elif kind == "csv":
-            job = Job(f"Writing {Path(path).name}", write_kinematics_csv, r, path,
-                      pass_callbacks=False)  # fmt: skip
+            job = Job(
+                f"Writing {Path(path).name}", write_kinematics_csv, r, path, pass_callbacks=False
+            )
         else:
             job = Job("Writing meshes", write_meshes, r, path, self.mesh_format.currentText())
         job.failed.connect(lambda exc, tb: messages.error(self, "Export failed", str(exc)))
@@ -651,8 +751,9 @@ class AnalysisPanel(QtWidgets.QWidget):
         if kind == "mesh":
             path = messages.choose_directory(self, "Folder for the meshes")
         else:
-            name, filt = (("results.h5", "HDF5 (*.h5)") if kind == "h5"
-                          else ("kinematics.csv", "CSV (*.csv)"))  # fmt: skip
+            name, filt = (
+                ("results.h5", "HDF5 (*.h5)") if kind == "h5" else ("kinematics.csv", "CSV (*.csv)")
+            )
             path = messages.choose_save_file(self, "Export", start=name, filter=filt)
         if path:
             self.export(kind, path)
@@ -683,11 +784,19 @@ def install_analysis(window) -> AnalysisPanel:
     dock.hide()
     window.analysis_panel = panel
     window.analysis_dock = dock
-    window.add_action(ActionSpec(
-        "analyse", "Analyse wing…", _analyse_wing,
-        tip="Filter the 3D points, fit the wing surface, measure incidence, twist and camber "
-        "(in the background)", menu="&Analysis", section="run", enabled=has_session,
-        target="window"))
+    window.add_action(
+        ActionSpec(
+            "analyse",
+            "Analyse wing…",
+            _analyse_wing,
+            tip="Filter the 3D points, fit the wing surface, measure incidence, twist and camber "
+            "(in the background)",
+            menu="&Analysis",
+            section="run",
+            enabled=has_session,
+            target="window",
+        )
+    )
     if hasattr(window, "sessionChanged"):
         window.sessionChanged.connect(panel.session_changed)
     nav = getattr(window, "nav", None)

@@ -179,8 +179,9 @@ def run_gui(
     win = MainWindow(cache_bytes=prefs.cache_bytes, autosave_interval_s=None if screenshot else 3.0)
     preferences.apply(win, prefs)
     if bad_prefs:
-        win.statusBar().showMessage(f"Invalid preferences reset to defaults: "
-                                    f"{', '.join(bad_prefs)}", 15000)  # fmt: skip
+        win.statusBar().showMessage(
+            f"Invalid preferences reset to defaults: {', '.join(bad_prefs)}", 15000
+        )
     if screenshot:
         # Nothing may wait for a click: record messages instead, print them.
         log_ctx = messages.intercept(answers={"question": False})
@@ -202,7 +203,8 @@ def run_gui(
         # A screenshot only looks: a project open elsewhere (or on a read-only mount) is
         # shown read-only instead of refused.
         if project_path is not None and not win.open_project(
-                project_path, read_only=None if screenshot else False):
+            project_path, read_only=None if screenshot else False
+        ):
             code = 2
         if screenshot:
             out = render_screenshot(win, screenshot)

@@ -55,7 +55,8 @@ def matching_wing(session) -> str | None:
     for name in shipped_names("wings"):
         try:
             load_wing_definition(resource_path("wings", name + ".json")).check_points(
-                session.point_names)  # fmt: skip
+                session.point_names
+            )
         except (InputError, OSError):
             continue
         return name
@@ -67,8 +68,7 @@ def run_spec(spec_path, out, *, workers=None, progress=None, cancel=None):
     from wingdigitizer.batch.runner import run_batch
     from wingdigitizer.batch.spec import load_spec
 
-    return run_batch(load_spec(spec_path), out, workers=workers, progress=progress,
-                     cancel=cancel)  # fmt: skip
+    return run_batch(load_spec(spec_path), out, workers=workers, progress=progress, cancel=cancel)
 
 
 class BatchDialog(QtWidgets.QDialog):
@@ -82,8 +82,9 @@ class BatchDialog(QtWidgets.QDialog):
         self.job = None
         self.summary_dialog: SummaryDialog | None = None
         session = session if session is not None else getattr(window, "session", None)
-        self.open_project = Path(session.path) if session is not None and getattr(
-            session, "path", None) else None  # fmt: skip
+        self.open_project = (
+            Path(session.path) if session is not None and getattr(session, "path", None) else None
+        )
         form = QtWidgets.QFormLayout()
         # projects
         self.folder = QtWidgets.QLineEdit(folder or "")
@@ -196,17 +197,20 @@ class BatchDialog(QtWidgets.QDialog):
             if key in seen:
                 continue
             seen.add(key)
-            it = QtWidgets.QListWidgetItem(str(p) + ("   (open project)" if p == self.open_project
-                                                     else ""))  # fmt: skip
+            it = QtWidgets.QListWidgetItem(
+                str(p) + ("   (open project)" if p == self.open_project else "")
+            )
             it.setData(QtCore.Qt.ItemDataRole.UserRole, str(p))
             it.setFlags(it.flags() | QtCore.Qt.ItemFlag.ItemIsUserCheckable)
             it.setCheckState(QtCore.Qt.CheckState.Checked)
             self.projects.addItem(it)
 
     def chosen_projects(self) -> list[Path]:
-        return [Path(self.projects.item(i).data(QtCore.Qt.ItemDataRole.UserRole))
-                for i in range(self.projects.count())
-                if self.projects.item(i).checkState() == QtCore.Qt.CheckState.Checked]  # fmt: skip
+        return [
+            Path(self.projects.item(i).data(QtCore.Qt.ItemDataRole.UserRole))
+            for i in range(self.projects.count())
+            if self.projects.item(i).checkState() == QtCore.Qt.CheckState.Checked
+        ]
 
     def defaults(self) -> dict:
         """The spec's [defaults] table from the dialog."""
@@ -218,8 +222,10 @@ class BatchDialog(QtWidgets.QDialog):
             if self.predictive.isChecked():
                 d["track"] = {"predictive": True}
             else:
-                d["track"] = {"reference": self.reference.text().strip(),
-                              "guide": self.guide.currentText().strip()}  # fmt: skip
+                d["track"] = {
+                    "reference": self.reference.text().strip(),
+                    "guide": self.guide.currentText().strip(),
+                }
         return d
 
     # ---------------------------------------------------------------- run
@@ -233,8 +239,7 @@ class BatchDialog(QtWidgets.QDialog):
             raise InputError("choose an output folder")
         projects = self.chosen_projects()
         if not projects:
-            raise InputError("no recordings chosen: open a project or choose a folder of "
-                             "projects")  # fmt: skip
+            raise InputError("no recordings chosen: open a project or choose a folder of projects")
         if not any(cb.isChecked() for cb in self.steps.values()):
             raise InputError("choose at least one step")
         out_dir = Path(out)
@@ -244,8 +249,7 @@ class BatchDialog(QtWidgets.QDialog):
 
         write_text_atomic(path, spec_text(projects, folder=out_dir, defaults=self.defaults()))
         self.spec_path = path
-        self.command.setText(f"From a terminal: wingdigitizer batch {path} -o {out_dir} "
-                             "--resume")  # fmt: skip
+        self.command.setText(f"From a terminal: wingdigitizer batch {path} -o {out_dir} --resume")
         return path
 
     def run(self) -> None:
@@ -258,18 +262,28 @@ class BatchDialog(QtWidgets.QDialog):
             path = self.write_spec()
             spec = load_spec(path)
         except SpecError as e:
-            messages.error(self, "Batch", f"The spec has {len(e.problems)} problem(s); nothing "
-                           "was run.", "\n".join(e.problems))  # fmt: skip
+            messages.error(
+                self,
+                "Batch",
+                f"The spec has {len(e.problems)} problem(s); nothing was run.",
+                "\n".join(e.problems),
+            )
             return
         except (InputError, OSError) as e:
             messages.error(self, "Batch", str(e))
             return
         out = path.parent
-        job = Job(f"Batch: {len(spec.recordings)} recordings", run_spec, path, out,
-                  workers=int(self.workers.value()))  # fmt: skip
+        job = Job(
+            f"Batch: {len(spec.recordings)} recordings",
+            run_spec,
+            path,
+            out,
+            workers=int(self.workers.value()),
+        )
         job.succeeded.connect(lambda outcome: self._finished(outcome))
-        job.failed.connect(lambda exc, tb: messages.error(self.window_ or self, "Batch",
-                                                          str(exc), tb))  # fmt: skip
+        job.failed.connect(
+            lambda exc, tb: messages.error(self.window_ or self, "Batch", str(exc), tb)
+        )
         job.cancelled.connect(lambda: None)
         self.job = job
         runner = getattr(self.window_, "run_job", None)
@@ -280,16 +294,27 @@ class BatchDialog(QtWidgets.QDialog):
         self.accept()
 
     def _finished(self, outcome) -> None:
-        self.summary_dialog = SummaryDialog(outcome.files["summary"], parent=self.window_,
-                                            cancelled=outcome.cancelled)  # fmt: skip
+        self.summary_dialog = SummaryDialog(
+            outcome.files["summary"], parent=self.window_, cancelled=outcome.cancelled
+        )
         self.summary_dialog.show()
 
 
 class SummaryDialog(QtWidgets.QDialog):
     """``summary.csv`` in a table (failed rows in red), with a button opening the folder."""
 
-    COLUMNS = ("name", "status", "error", "frames", "points", "seconds",
-               "incidence_sd_deg_worst", "frames_measured", "wingbeat_hz", "output")  # fmt: skip
+    COLUMNS = (
+        "name",
+        "status",
+        "error",
+        "frames",
+        "points",
+        "seconds",
+        "incidence_sd_deg_worst",
+        "frames_measured",
+        "wingbeat_hz",
+        "output",
+    )
 
     def __init__(self, summary: str | os.PathLike, parent=None, cancelled: bool = False) -> None:
         super().__init__(parent)
@@ -299,10 +324,12 @@ class SummaryDialog(QtWidgets.QDialog):
             self.rows = list(csv.DictReader(f))
         done = sum(r["status"] == "done" for r in self.rows)
         failed = sum(r["status"] == "failed" for r in self.rows)
-        head = QtWidgets.QLabel(f"{done} of {len(self.rows)} recordings done"
-                                + (f", {failed} failed" if failed else "")
-                                + (" (cancelled: --resume runs the rest)" if cancelled else "")
-                                + f".  {self.summary}")  # fmt: skip
+        head = QtWidgets.QLabel(
+            f"{done} of {len(self.rows)} recordings done"
+            + (f", {failed} failed" if failed else "")
+            + (" (cancelled: --resume runs the rest)" if cancelled else "")
+            + f".  {self.summary}"
+        )
         head.setWordWrap(True)
         self.table = QtWidgets.QTableWidget(len(self.rows), len(self.COLUMNS))
         self.table.setHorizontalHeaderLabels(list(self.COLUMNS))
@@ -321,10 +348,14 @@ class SummaryDialog(QtWidgets.QDialog):
         self.table.setColumnWidth(err, min(self.table.columnWidth(err), 360))
         self.table.horizontalHeader().setStretchLastSection(True)
         buttons = QtWidgets.QDialogButtonBox(QtWidgets.QDialogButtonBox.StandardButton.Close)
-        folder = buttons.addButton("Open output folder",
-                                   QtWidgets.QDialogButtonBox.ButtonRole.ActionRole)  # fmt: skip
-        folder.clicked.connect(lambda: QtGui.QDesktopServices.openUrl(
-            QtCore.QUrl.fromLocalFile(str(self.summary.parent))))  # fmt: skip
+        folder = buttons.addButton(
+            "Open output folder", QtWidgets.QDialogButtonBox.ButtonRole.ActionRole
+        )
+        folder.clicked.connect(
+            lambda: QtGui.QDesktopServices.openUrl(
+                QtCore.QUrl.fromLocalFile(str(self.summary.parent))
+            )
+        )
         buttons.rejected.connect(self.reject)
         lay = QtWidgets.QVBoxLayout(self)
         lay.addWidget(head)
@@ -343,11 +374,18 @@ def install_batch(window):
     """Add File > Batch... (the window's action table)."""
     from wingdigitizer.gui.actions import ActionSpec
 
-    a = window.add_action(ActionSpec(
-        "batch", "&Batch…", open_batch_dialog,
-        tip="Run track / analyze / Monte Carlo / exports over many projects on Dask "
-        "(wingdigitizer batch; docs/batch.md)", menu="&File", section="batch",
-        target="window"))
+    a = window.add_action(
+        ActionSpec(
+            "batch",
+            "&Batch…",
+            open_batch_dialog,
+            tip="Run track / analyze / Monte Carlo / exports over many projects on Dask "
+            "(wingdigitizer batch; docs/batch.md)",
+            menu="&File",
+            section="batch",
+            target="window",
+        )
+    )
     binder = getattr(window, "binder", None)
     quit_action = binder.actions.get("quit") if binder is not None else None
     if quit_action is not None:  # above Quit, in a section of its own

@@ -415,9 +415,17 @@ class CameraView(QtWidgets.QFrame):
             lay = self.selected_label
             a = np.asarray(sel) * scale
             r = 0.5 * self.target.size  # the ring, and its label beside it
-            reserved = np.vstack([[a[0] - r, a[1] - r, a[0] + r, a[1] + r],
-                                  label_boxes(a[None], [self._text_size(lay, self._selected_name)],
-                                              lay.offset, QtGui.QFontMetricsF(lay._font).ascent())])
+            reserved = np.vstack(
+                [
+                    [a[0] - r, a[1] - r, a[0] + r, a[1] + r],
+                    label_boxes(
+                        a[None],
+                        [self._text_size(lay, self._selected_name)],
+                        lay.offset,
+                        QtGui.QFontMetricsF(lay._font).ascent(),
+                    ),
+                ]
+            )
         keep = declutter(boxes, reserved)
         shown = np.where(keep[:, None], xy, np.nan)
         self.labels_item.set_labels(shown, names, colors)

@@ -42,9 +42,11 @@ class ErrorPlots(QtWidgets.QWidget):
         lay = QtWidgets.QVBoxLayout(self)
         row = QtWidgets.QHBoxLayout()
         self.compute_button = QtWidgets.QPushButton("Compute errors")
-        self.compute_button.setToolTip("Reproject the reconstructed points, add noise at several "
-                                       "levels, re-triangulate (the seed's figure 8), in the "
-                                       "background")  # fmt: skip
+        self.compute_button.setToolTip(
+            "Reproject the reconstructed points, add noise at several "
+            "levels, re-triangulate (the seed's figure 8), in the "
+            "background"
+        )
         self.compute_button.clicked.connect(self.compute)
         self.label = QtWidgets.QLabel("No error analysis yet.")
         self.label.setWordWrap(True)
@@ -71,10 +73,18 @@ class ErrorPlots(QtWidgets.QWidget):
             return None
         job = Job("Error analysis (figure 8)", project_error_report, session)
         # shown only while the window still shows the project it was computed for
-        job.succeeded.connect(lambda report: self.set_report(report)
-                              if getattr(self.window, "session", None) is session else None)
-        job.failed.connect(lambda exc, tb: messages.error(self, "Error analysis failed", str(exc),
-                                                          "" if isinstance(exc, InputError) else tb))
+        job.succeeded.connect(
+            lambda report: (
+                self.set_report(report)
+                if getattr(self.window, "session", None) is session
+                else None
+            )
+        )
+        job.failed.connect(
+            lambda exc, tb: messages.error(
+                self, "Error analysis failed", str(exc), "" if isinstance(exc, InputError) else tb
+            )
+        )
         self.job = job
         if self.window is not None and hasattr(self.window, "run_job"):
             return self.window.run_job(job)
@@ -104,22 +114,49 @@ class ErrorPlots(QtWidgets.QWidget):
         g = report.regression
         x_hi = max(float(g.mean_rpe_px.max()), report.data_rms_rpe_px) * 1.1
         xs = np.array([0.0, x_hi])
-        self.p_reg.plot(g.mean_rpe_px, g.mean_error_mm, pen=None, symbol="o", symbolSize=8,
-                        symbolBrush="#f0a030", name="Monte Carlo (one per noise level)")  # fmt: skip
-        self.p_reg.plot(xs, g.slope_mm_per_px * xs, pen=pg.mkPen("#f0a030", width=2),
-                        name=f"fit: {g.slope_mm_per_px:.4f} mm/px (R² {g.r2:.4f})")  # fmt: skip
-        self.p_reg.plot(xs, g.analytic_slope_mm_per_px * xs,
-                        pen=pg.mkPen("#cccccc", width=1, style=QtCore.Qt.PenStyle.DashLine),
-                        name=f"analytic covariance: {g.analytic_slope_mm_per_px:.4f} mm/px")
+        self.p_reg.plot(
+            g.mean_rpe_px,
+            g.mean_error_mm,
+            pen=None,
+            symbol="o",
+            symbolSize=8,
+            symbolBrush="#f0a030",
+            name="Monte Carlo (one per noise level)",
+        )
+        self.p_reg.plot(
+            xs,
+            g.slope_mm_per_px * xs,
+            pen=pg.mkPen("#f0a030", width=2),
+            name=f"fit: {g.slope_mm_per_px:.4f} mm/px (R² {g.r2:.4f})",
+        )
+        self.p_reg.plot(
+            xs,
+            g.analytic_slope_mm_per_px * xs,
+            pen=pg.mkPen("#cccccc", width=1, style=QtCore.Qt.PenStyle.DashLine),
+            name=f"analytic covariance: {g.analytic_slope_mm_per_px:.4f} mm/px",
+        )
         e = report.data_error_mm
-        self.p_reg.plot([report.data_rms_rpe_px], [e], pen=None, symbol="x", symbolSize=14,
-                        symbolBrush="#52b3ff", symbolPen="#52b3ff",
-                        name=f"this data: {report.data_rms_rpe_px:.2f} px -> {e:.3f} mm")
-        set_legend_title(self.p_reg, REG_TITLE, [
-            ("#f0a030", "Monte Carlo (a dot per noise level)"),
-            ("#f0a030", f"fit: {g.slope_mm_per_px:.4f} mm/px, R² {g.r2:.4f}"),
-            ("#cccccc", f"analytic (dashed): {g.analytic_slope_mm_per_px:.4f} mm/px"),
-            ("#52b3ff", f"this data (x): {report.data_rms_rpe_px:.2f} px, {e:.3f} mm")], 1)
+        self.p_reg.plot(
+            [report.data_rms_rpe_px],
+            [e],
+            pen=None,
+            symbol="x",
+            symbolSize=14,
+            symbolBrush="#52b3ff",
+            symbolPen="#52b3ff",
+            name=f"this data: {report.data_rms_rpe_px:.2f} px -> {e:.3f} mm",
+        )
+        set_legend_title(
+            self.p_reg,
+            REG_TITLE,
+            [
+                ("#f0a030", "Monte Carlo (a dot per noise level)"),
+                ("#f0a030", f"fit: {g.slope_mm_per_px:.4f} mm/px, R² {g.r2:.4f}"),
+                ("#cccccc", f"analytic (dashed): {g.analytic_slope_mm_per_px:.4f} mm/px"),
+                ("#52b3ff", f"this data (x): {report.data_rms_rpe_px:.2f} px, {e:.3f} mm"),
+            ],
+            1,
+        )
         keys = []
         allr = np.concatenate([r for r in report.rpe if len(r)])
         top = max(0.1, float(np.percentile(allr, 99)))
@@ -128,13 +165,20 @@ class ErrorPlots(QtWidgets.QWidget):
                 continue
             counts, edges = rpe_histogram(r, top=top)
             c = _CAMERA_COLORS[k % len(_CAMERA_COLORS)]
-            self.p_hist.plot(edges, counts, stepMode="center", pen=pg.mkPen(c, width=2),
-                             name=f"{name}: RMS {np.sqrt(np.mean(r**2)):.2f} px (n={len(r)})")
+            self.p_hist.plot(
+                edges,
+                counts,
+                stepMode="center",
+                pen=pg.mkPen(c, width=2),
+                name=f"{name}: RMS {np.sqrt(np.mean(r**2)):.2f} px (n={len(r)})",
+            )
             keys.append((c, f"{name}: RMS {np.sqrt(np.mean(r**2)):.2f} px (n={len(r)})"))
         set_legend_title(self.p_hist, HIST_TITLE, keys, 1)
         diff = 100 * (g.slope_mm_per_px / g.analytic_slope_mm_per_px - 1)
-        self.label.setText(f"{g.n_points} points, {g.n_observations} observations; slope "
-                           f"{g.slope_mm_per_px:.4f} mm/px, analytic {g.analytic_slope_mm_per_px:.4f}"
-                           f" ({diff:+.1f}%); data RMS RPE {report.data_rms_rpe_px:.2f} px -> mean "
-                           f"3D error {e:.3f} mm")  # fmt: skip
+        self.label.setText(
+            f"{g.n_points} points, {g.n_observations} observations; slope "
+            f"{g.slope_mm_per_px:.4f} mm/px, analytic {g.analytic_slope_mm_per_px:.4f}"
+            f" ({diff:+.1f}%); data RMS RPE {report.data_rms_rpe_px:.2f} px -> mean "
+            f"3D error {e:.3f} mm"
+        )
         self.reportChanged.emit()

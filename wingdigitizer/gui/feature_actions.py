@@ -16,5 +16,11 @@ from wingdigitizer.gui.actions import (
     tracking_actions,
 )
 
-__all__ = ["POINTS_MENU", "TRACK_MENU", "all_actions", "feature_actions", "outline_actions",
-           "tracking_actions"]  # fmt: skip
+__all__ = [
+    "POINTS_MENU",
+    "TRACK_MENU",
+    "all_actions",
+    "feature_actions",
+    "outline_actions",
+    "tracking_actions",
+]

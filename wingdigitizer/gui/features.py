@@ -58,8 +58,9 @@ class FeatureHost(Protocol):
         """Build a feature's declared action into its menu; returns the QAction."""
         ...
 
-    def add_dock(self, title: str, widget: QtWidgets.QWidget, area: str = "right",
-                 name: str | None = None) -> QtWidgets.QDockWidget:  # fmt: skip
+    def add_dock(
+        self, title: str, widget: QtWidgets.QWidget, area: str = "right", name: str | None = None
+    ) -> QtWidgets.QDockWidget:
         """Add a feature's panel as a dock (``area``: left, right or bottom), listed in View."""
         ...
 
@@ -82,4 +83,5 @@ class FeatureHost(Protocol):
 
 #: Every name a feature may use on its host (read from the protocol itself).
 FEATURE_HOST_MEMBERS = frozenset(FeatureHost.__annotations__) | frozenset(
-    n for n in vars(FeatureHost) if not n.startswith("_"))
+    n for n in vars(FeatureHost) if not n.startswith("_")
+)

@@ -36,8 +36,10 @@ def reconstruct_and_count(session, *, progress=None, cancel=None) -> tuple[int, 
 def done_message(counts: tuple[int, int, int]) -> str:
     """``"Reconstruct all frames: done: 10 frames, 1 flagged (3 recomputed)"``."""
     with_3d, recomputed, flagged = counts
-    return (f"Reconstruct all frames: done: {with_3d} frame{'s' * (with_3d != 1)}, "
-            f"{flagged} flagged ({recomputed} recomputed)")
+    return (
+        f"Reconstruct all frames: done: {with_3d} frame{'s' * (with_3d != 1)}, "
+        f"{flagged} flagged ({recomputed} recomputed)"
+    )
 
 
 class FramePanels(QtCore.QObject):
@@ -196,8 +198,9 @@ class FramePanels(QtCore.QObject):
         row, self._outlier_keep_row = self._outlier_keep_row, -1
         from wingdigitizer.tracking.common import session_flag_reasons
 
-        panel.set_queue(queue, s.point_names, s.camera_names, keep=keep,
-                        reasons=session_flag_reasons(s))  # fmt: skip
+        panel.set_queue(
+            queue, s.point_names, s.camera_names, keep=keep, reasons=session_flag_reasons(s)
+        )
         if row >= 0 and queue and panel.current() is None:
             panel.choose(min(row, len(queue) - 1))  # work on through the queue
         self._refresh_overlays()  # flags may have changed (an accept elsewhere in this frame)

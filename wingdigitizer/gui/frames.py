@@ -171,8 +171,11 @@ def check_sources(
                         fatal=True,
                     )
                 )
-    slow = [c for c, s in enumerate(sources)
-            if s is not None and getattr(s, "seek_cost_hint", "fast") == "slow"]
+    slow = [
+        c
+        for c, s in enumerate(sources)
+        if s is not None and getattr(s, "seek_cost_hint", "fast") == "slow"
+    ]
     if slow:  # one message for all of them (not one dialog per camera)
         listing = ", ".join(f"{_label(camera_names, c)} ({sources[c].path})" for c in slow)
         one = len(slow) == 1
@@ -208,13 +211,15 @@ def frame_count_problems(sources, camera_names, offsets, n_frames=None) -> list[
     if n_frames is not None:
         return [
             SourceProblem(
-                "frame_count", c,
+                "frame_count",
+                c,
                 f"{name(c)}: its recording ends {n_frames - k} frame"
                 f"{'s' * (n_frames - k != 1)} before the project does"
                 + (f" (its offset is {offsets[c]})" if offsets[c] else "")
                 + f"; the last {n_frames - k} frames show no image in {name(c)}",
             )
-            for c, k in have.items() if k < n_frames
+            for c, k in have.items()
+            if k < n_frames
         ]
     short = [c for c, k in have.items() if k == shared]
     longer = [c for c in have if c not in short]
@@ -222,15 +227,21 @@ def frame_count_problems(sources, camera_names, offsets, n_frames=None) -> list[
     extra = {c: have[c] - shared for c in longer}
     if len(set(extra.values())) == 1:
         k = next(iter(extra.values()))
-        unused = (f"the last {k} frame{'s' * (k != 1)} of "
-                  f"{', '.join(name(c) for c in longer)} {'are' if k != 1 else 'is'} not used")
+        unused = (
+            f"the last {k} frame{'s' * (k != 1)} of "
+            f"{', '.join(name(c) for c in longer)} {'are' if k != 1 else 'is'} not used"
+        )
     else:
-        unused = ("the last frames of "
-                  + ", ".join(f"{name(c)} ({extra[c]})" for c in longer) + " are not used")
+        unused = (
+            "the last frames of "
+            + ", ".join(f"{name(c)} ({extra[c]})" for c in longer)
+            + " are not used"
+        )
     if len(set(raw.values())) == 1:  # same recordings: the offsets are the cause
         cause = "; ".join(
             f"the offset of {name(c)} ({offsets[c]}) leaves {name(c)} {offsets[c] - min(offsets)}"
-            f" frame{'s' * (offsets[c] - min(offsets) != 1)} short at the end" for c in short
+            f" frame{'s' * (offsets[c] - min(offsets) != 1)} short at the end"
+            for c in short
         )
     else:
         listing = ", ".join(f"{name(c)}: {raw[c]}" for c in have)
@@ -239,7 +250,8 @@ def frame_count_problems(sources, camera_names, offsets, n_frames=None) -> list[
             cause += " and offsets (" + ", ".join(f"{name(c)}: {offsets[c]}" for c in have) + ")"
     return [
         SourceProblem(
-            "frame_count", None,
+            "frame_count",
+            None,
             f"{cause}. The project has the {shared} frames all cameras share: {unused} "
             "(nothing in the recordings is changed).",
         )
@@ -298,8 +310,11 @@ def open_frames(
             problems.append(SourceProblem("unreadable", c, f"{names[c]}: {exc}", fatal=True))
             opened.append(None)
     problems += check_sources(
-        opened, camera_names=names, calibration=session.calibration,
-        offsets=session.frame_offsets, n_frames=session.n_frames,
+        opened,
+        camera_names=names,
+        calibration=session.calibration,
+        offsets=session.frame_offsets,
+        n_frames=session.n_frames,
     )
     if all(s is None for s in opened):
         return OpenedFrames(None, opened, problems)

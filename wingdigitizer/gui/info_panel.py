@@ -227,12 +227,14 @@ class Points3DView(QtWidgets.QWidget):
                 # axes with a scale: 10 mm arrows along x, y, z from the grid's centre
                 self._gl_axes = gl.GLAxisItem(size=QtGui.QVector3D(10, 10, 10))
                 self.gl_view.addItem(self._gl_axes)
-                self._gl_labels = [gl.GLTextItem(text=t, color=(200, 206, 214, 255))
-                                   for t in ("x 10 mm", "y", "z")]
+                self._gl_labels = [
+                    gl.GLTextItem(text=t, color=(200, 206, 214, 255)) for t in ("x 10 mm", "y", "z")
+                ]
                 for it in self._gl_labels:
                     self.gl_view.addItem(it)
-                self._gl_trails = gl.GLLinePlotItem(pos=np.zeros((0, 3)), mode="lines",
-                                                    color=(0.6, 0.64, 0.7, 0.8), width=1)
+                self._gl_trails = gl.GLLinePlotItem(
+                    pos=np.zeros((0, 3)), mode="lines", color=(0.6, 0.64, 0.7, 0.8), width=1
+                )
                 self.gl_view.addItem(self._gl_trails)
                 self._gl_scatter = gl.GLScatterPlotItem(pos=np.zeros((0, 3)), size=8)
                 self._gl_selected = gl.GLScatterPlotItem(
@@ -258,7 +260,8 @@ class Points3DView(QtWidgets.QWidget):
             if w is not None:
                 w.setContextMenuPolicy(QtCore.Qt.ContextMenuPolicy.CustomContextMenu)
                 w.customContextMenuRequested.connect(
-                    lambda pos, w=w: self.menu.popup(w.mapToGlobal(pos)))
+                    lambda pos, w=w: self.menu.popup(w.mapToGlobal(pos))
+                )
 
     #: Trail lengths offered in the menu, frames.
     TRAILS = (0, 5, 10, 25, 50)
@@ -403,13 +406,16 @@ class InfoPanel(QtWidgets.QWidget):
             self.value_labels[key] = val
         lay.addLayout(grid)
         self.table = QtWidgets.QTableWidget(0, 6)
-        self.table.setHorizontalHeaderLabels(["Camera", "x px", "y px", "RPE px", "vs others",
-                                              "source"])  # fmt: skip
-        tips = {3: "Reprojection error of the point triangulated with all cameras (px)",
-                4: "Distance (px) from this click to where the other cameras put the point "
-                   "(triangulated without this camera). The RPE outliers queue ranks a mis-click "
-                   "by this: the all-camera RPE is smaller, the mis-click pulls the 3D point "
-                   "towards itself."}  # fmt: skip
+        self.table.setHorizontalHeaderLabels(
+            ["Camera", "x px", "y px", "RPE px", "vs others", "source"]
+        )
+        tips = {
+            3: "Reprojection error of the point triangulated with all cameras (px)",
+            4: "Distance (px) from this click to where the other cameras put the point "
+            "(triangulated without this camera). The RPE outliers queue ranks a mis-click "
+            "by this: the all-camera RPE is smaller, the mis-click pulls the 3D point "
+            "towards itself.",
+        }
         for col, tip in tips.items():
             self.table.horizontalHeaderItem(col).setToolTip(tip)
         self.table.verticalHeader().hide()

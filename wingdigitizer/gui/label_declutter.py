@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def label_boxes(anchor: np.ndarray, size: np.ndarray, offset: tuple[float, float],
-                ascent: float) -> np.ndarray:
+def label_boxes(
+    anchor: np.ndarray, size: np.ndarray, offset: tuple[float, float], ascent: float
+) -> np.ndarray:
     """(n, 4) boxes ``x0, y0, x1, y1`` of texts drawn ``offset`` from ``anchor`` (screen px).
 
     ``size`` (n, 2) is each text's width and height; the text's baseline is at
@@ -25,20 +26,27 @@ def label_boxes(anchor: np.ndarray, size: np.ndarray, offset: tuple[float, float
     return np.column_stack([x0, y0, x0 + size[:, 0], y0 + size[:, 1]])
 
 
-def declutter(boxes: np.ndarray, reserved: np.ndarray | None = None, gap: float = 1.0) -> np.ndarray:
+def declutter(
+    boxes: np.ndarray, reserved: np.ndarray | None = None, gap: float = 1.0
+) -> np.ndarray:
     """Bool mask of the boxes to keep: each kept box is clear of the kept and reserved ones.
 
     NaN boxes (points not shown) are not kept. O(n^2) in the number of labels (tens).
     """
     boxes = np.asarray(boxes, float).reshape(-1, 4)
-    kept = [] if reserved is None else [b for b in np.asarray(reserved, float).reshape(-1, 4)
-                                        if np.isfinite(b).all()]
+    kept = (
+        []
+        if reserved is None
+        else [b for b in np.asarray(reserved, float).reshape(-1, 4) if np.isfinite(b).all()]
+    )
     keep = np.zeros(len(boxes), bool)
     for i, b in enumerate(boxes):
         if not np.isfinite(b).all():
             continue
-        clear = all(b[2] + gap <= k[0] or k[2] + gap <= b[0] or b[3] + gap <= k[1]
-                    or k[3] + gap <= b[1] for k in kept)
+        clear = all(
+            b[2] + gap <= k[0] or k[2] + gap <= b[0] or b[3] + gap <= k[1] or k[3] + gap <= b[1]
+            for k in kept
+        )
         if clear:
             keep[i] = True
             kept.append(b)

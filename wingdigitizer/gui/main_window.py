@@ -146,7 +146,9 @@ class MainWindow(QtWidgets.QMainWindow):
         install_outline_mode(self)  # outline (edge) points along epipolar curves
         install_template_tools(self)  # Points > New wing template from image (issue 14)
         install_analysis(self)  # the Analysis menu and dock (gui/analysis_panel.py)
-        install_motion_hints(self)  # previous / predicted position after a step (gui/motion_hints.py)
+        install_motion_hints(
+            self
+        )  # previous / predicted position after a step (gui/motion_hints.py)
         install_wand_calibration(self)  # Calibration > Calibrate from wand points (issue 15)
         install_batch(self)  # File > Batch... (gui/batch_dialog.py, issue 25)
 

@@ -98,8 +98,11 @@ class ActionBinder:
         table already holds (`actions.default_actions` declares the features' too) is
         returned as built."""
         built = self.table.specs.get(spec.name)
-        if spec.name in self.actions and built is not None and \
-                (built.text, built.menu, built.shortcuts) == (spec.text, spec.menu, spec.shortcuts):
+        if (
+            spec.name in self.actions
+            and built is not None
+            and (built.text, built.menu, built.shortcuts) == (spec.text, spec.menu, spec.shortcuts)
+        ):
             return self.actions[spec.name]
         self.table.register(spec)
         a = self._qaction(spec)

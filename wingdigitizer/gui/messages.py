@@ -142,8 +142,9 @@ def choose_directory(parent: Any, title: str, *, start: str = "") -> str | None:
     return _dispatch(parent, Request("directory", title, "", options={"start": start}))
 
 
-def ask_custom(parent: Any, level: str, title: str, show: Callable[[Any, Request], Any],
-               **options: Any) -> Any:
+def ask_custom(
+    parent: Any, level: str, title: str, show: Callable[[Any, Request], Any], **options: Any
+) -> Any:
     """A dialog of another module (``show(parent, request)`` opens it), interceptable as
     ``level`` like the others (e.g. ``"source"``: `source_dialog.choose_source`)."""
     return _dispatch(parent, Request(level, title, "", options={**options, "show": show}))  # type: ignore[arg-type]

@@ -53,12 +53,23 @@ class MotionHints(QtCore.QObject):
         key = id(view)
         items = self._items.get(key)
         if items is None or items[0].scene() is None:
-            prev = HidingScatter(symbol="o", size=10, brush=None,
-                                      pen=pg.mkPen(PREVIOUS_COLOR, width=1.2), pxMode=True)
-            pred = HidingScatter(symbol="x", size=13, brush=None,
-                                      pen=pg.mkPen(PREDICTED_COLOR, width=1.6), pxMode=True)
-            line = pg.PlotCurveItem(pen=pg.mkPen(PREDICTED_COLOR, width=1,
-                                                 style=QtCore.Qt.PenStyle.DotLine))
+            prev = HidingScatter(
+                symbol="o",
+                size=10,
+                brush=None,
+                pen=pg.mkPen(PREVIOUS_COLOR, width=1.2),
+                pxMode=True,
+            )
+            pred = HidingScatter(
+                symbol="x",
+                size=13,
+                brush=None,
+                pen=pg.mkPen(PREDICTED_COLOR, width=1.6),
+                pxMode=True,
+            )
+            line = pg.PlotCurveItem(
+                pen=pg.mkPen(PREDICTED_COLOR, width=1, style=QtCore.Qt.PenStyle.DotLine)
+            )
             for it in (line, prev, pred):
                 it.setZValue(35)
                 view.vb.addItem(it, ignoreBounds=True)

@@ -329,8 +329,9 @@ class NewProjectDialog(QtWidgets.QDialog):
         if self.cameras.rowCount() == 0:
             self.add_camera()
         name = self.cameras.item(r, 0).text() if self.cameras.item(r, 0) else f"cam{r + 1}"
-        p = choose_source(self, f"Source of {name}: a video, or a folder of images",
-                          start=self._start)
+        p = choose_source(
+            self, f"Source of {name}: a video, or a folder of images", start=self._start
+        )
         if p:
             self.cameras.item(r, 1).setText(p)
 

@@ -41,9 +41,11 @@ def _flag_text(o: Outlier, why: str = "") -> str:
 
 def _flag_tip(o: Outlier) -> str:
     if getattr(o, "others", False):
-        return ("px from this click to where the other cameras put the point (triangulated "
-                "without this camera); the RPE with all cameras is smaller: the mis-click pulls "
-                "the 3D point towards itself")  # fmt: skip
+        return (
+            "px from this click to where the other cameras put the point (triangulated "
+            "without this camera); the RPE with all cameras is smaller: the mis-click pulls "
+            "the 3D point towards itself"
+        )
     return "reprojection error (px) of the point triangulated with all cameras"
 
 
@@ -84,8 +86,9 @@ class OutliersPanel(QtWidgets.QWidget):
         self.table = QtWidgets.QTableWidget(0, 4)
         self.table.setHorizontalHeaderLabels(["Frame", "Point", "Camera", "RPE px / flag"])
         self.table.horizontalHeaderItem(3).setToolTip(
-            "The reprojection error with all cameras, or, marked \"vs others\", the distance to "
-            "where the other cameras put the point (one camera blamed for the outlier)")
+            'The reprojection error with all cameras, or, marked "vs others", the distance to '
+            "where the other cameras put the point (one camera blamed for the outlier)"
+        )
         self.table.verticalHeader().hide()
         self.table.verticalHeader().setDefaultSectionSize(20)
         self.table.setSelectionBehavior(QtWidgets.QAbstractItemView.SelectionBehavior.SelectRows)
@@ -165,8 +168,13 @@ class OutliersPanel(QtWidgets.QWidget):
                     if col == 3:
                         item.setForeground(bad)
                         why = getattr(o, "reason", "rpe")
-                        item.setToolTip(why[9:] if why.startswith("outline: ") else
-                                        text if why == "tracking" else _flag_tip(o))  # fmt: skip
+                        item.setToolTip(
+                            why[9:]
+                            if why.startswith("outline: ")
+                            else text
+                            if why == "tracking"
+                            else _flag_tip(o)
+                        )
             n = len(self._queue)
             more = f" (first {MAX_ROWS} shown)" if n > MAX_ROWS else ""
             self.count.setText(

@@ -88,10 +88,12 @@ class _ViewItems:
         self.view = view
         z = 25
         self.curve = HidingCurve(pen=pg.mkPen(CURVE_COLOR, width=1.5, cosmetic=True))
-        self.drawn = HidingCurve(pen=pg.mkPen(DRAWN_COLOR, width=2, cosmetic=True,
-                                                   style=QtCore.Qt.PenStyle.DashLine))  # fmt: skip
-        self.candidates = HidingScatter(size=9, symbol="o", brush=None,
-                                             pen=pg.mkPen(CANDIDATE_COLOR, width=1))  # fmt: skip
+        self.drawn = HidingCurve(
+            pen=pg.mkPen(DRAWN_COLOR, width=2, cosmetic=True, style=QtCore.Qt.PenStyle.DashLine)
+        )
+        self.candidates = HidingScatter(
+            size=9, symbol="o", brush=None, pen=pg.mkPen(CANDIDATE_COLOR, width=1)
+        )
         self.match = HidingScatter(size=16, pxMode=True)
         self.label = pg.TextItem("", color=FLAGGED_COLOR, anchor=(0.0, 1.2))
         for k, it in enumerate((self.curve, self.drawn, self.candidates, self.match, self.label)):
@@ -142,8 +144,11 @@ class OutlineMode(QtCore.QObject):
         window.on_update_enabled(self.refresh_state)
 
         self._shortcuts = []
-        for keys, slot in ((("Return", "Enter"), self.accept), (("Tab",), self.cycle),
-                           (("Escape",), self.cancel)):  # fmt: skip
+        for keys, slot in (
+            (("Return", "Enter"), self.accept),
+            (("Tab",), self.cycle),
+            (("Escape",), self.cancel),
+        ):
             for k in keys:
                 sc = QtGui.QShortcut(QtGui.QKeySequence(k), window)
                 sc.setContext(QtCore.Qt.ShortcutContext.WindowShortcut)
@@ -179,11 +184,16 @@ class OutlineMode(QtCore.QObject):
         reason = self.unavailable_reason()
         self.action.setEnabled(not reason)
         self.propose_action.setEnabled(not reason)
-        tip = ("Outline mode (O): click the wing's edge in one view to find it in the others "
-               "along the epipolar curves; Enter accepts, Tab cycles, Esc drops")  # fmt: skip
+        tip = (
+            "Outline mode (O): click the wing's edge in one view to find it in the others "
+            "along the epipolar curves; Enter accepts, Tab cycles, Esc drops"
+        )
         self.action.setToolTip(reason or tip)
-        self.propose_action.setToolTip(reason or "Propose this frame's outline points from "
-                                       "their 3D positions on the frames before (Shift+O)")  # fmt: skip
+        self.propose_action.setToolTip(
+            reason
+            or "Propose this frame's outline points from "
+            "their 3D positions on the frames before (Shift+O)"
+        )
         if reason and self.active:
             self.action.setChecked(False)
         if self.window.views is not self._views or len(self._views) != len(self.window.views):
@@ -230,8 +240,12 @@ class OutlineMode(QtCore.QObject):
             sc.setEnabled(on)
         if not on:
             self.cancel()
-        self._status("Outline mode: click on the wing's edge in any view (drag to draw along "
-                     "it); Enter accepts, Tab cycles, Esc drops" if on else "Outline mode off")
+        self._status(
+            "Outline mode: click on the wing's edge in any view (drag to draw along "
+            "it); Enter accepts, Tab cycles, Esc drops"
+            if on
+            else "Outline mode off"
+        )
 
     def _status(self, text: str) -> None:
         self.window.statusBar().showMessage(text, 10000)
@@ -260,8 +274,12 @@ class OutlineMode(QtCore.QObject):
         if not self.active:
             return False
         t = ev.type()
-        if t not in (QtCore.QEvent.Type.MouseButtonPress, QtCore.QEvent.Type.MouseMove,
-                     QtCore.QEvent.Type.MouseButtonRelease, QtCore.QEvent.Type.MouseButtonDblClick):  # fmt: skip
+        if t not in (
+            QtCore.QEvent.Type.MouseButtonPress,
+            QtCore.QEvent.Type.MouseMove,
+            QtCore.QEvent.Type.MouseButtonRelease,
+            QtCore.QEvent.Type.MouseButtonDblClick,
+        ):
             return False
         view = next((v for v in self._views if v.graphics.viewport() is obj), None)
         if view is None:
@@ -303,8 +321,10 @@ class OutlineMode(QtCore.QObject):
         elif drawing:
             self.drawn.append((x, y))
             n = len(self.drawn)
-            self._status(f"Drawn along the outline in {view.name} ({n} points): Enter spaces "
-                         f"{N_DRAWN} points along it and matches them, Esc drops it")  # fmt: skip
+            self._status(
+                f"Drawn along the outline in {view.name} ({n} points): Enter spaces "
+                f"{N_DRAWN} points along it and matches them, Esc drops it"
+            )
         elif not moved:
             self.click(view.index, x, y)
         return True
@@ -320,8 +340,10 @@ class OutlineMode(QtCore.QObject):
             return None
         key = (id(s), id(opened), tuple(id(x) for x in opened.sources))
         if self._backgrounds_key != key:
-            self._status("Outline mode: building each camera's background model from "
-                         f"{min(15, s.n_frames)} frames spread over the sequence...")
+            self._status(
+                "Outline mode: building each camera's background model from "
+                f"{min(15, s.n_frames)} frames spread over the sequence..."
+            )
             w.statusBar().repaint()  # shown before the work (a few seconds on long videos)
             sync, ok = opened.sync, [x is not None for x in opened.sources]
 
@@ -331,8 +353,10 @@ class OutlineMode(QtCore.QObject):
             try:
                 self._backgrounds = background_models(frames_of, s.n_cameras, s.n_frames)
             except (InputError, OSError) as exc:
-                self._status(f"Outline mode: no background model ({exc}); clicked points "
-                             "are flagged as unchecked")  # fmt: skip
+                self._status(
+                    f"Outline mode: no background model ({exc}); clicked points "
+                    "are flagged as unchecked"
+                )
                 self._backgrounds = None
             self._backgrounds_key = key
         return self._backgrounds
@@ -387,8 +411,9 @@ class OutlineMode(QtCore.QObject):
             if v.camera == m.reference:
                 continue
             if not v.found:
-                parts.append(f"{names[v.camera]}: none ({v.flag})" if v.flag else
-                             f"{names[v.camera]}: none")  # fmt: skip
+                parts.append(
+                    f"{names[v.camera]}: none ({v.flag})" if v.flag else f"{names[v.camera]}: none"
+                )
             elif v.flag:
                 parts.append(f"{names[v.camera]}: FLAGGED {v.crossing_deg:.0f} deg")
             else:
@@ -402,8 +427,11 @@ class OutlineMode(QtCore.QObject):
             return
         cam = self.hover_camera if self.hover_camera >= 0 else self.window.nav.camera
         if cam == self.pending.reference:
-            others = [v.camera for v in self.pending.views
-                      if v.camera != self.pending.reference and v.candidates]  # fmt: skip
+            others = [
+                v.camera
+                for v in self.pending.views
+                if v.camera != self.pending.reference and v.candidates
+            ]
             if not others:
                 return
             cam = others[0]
@@ -420,8 +448,9 @@ class OutlineMode(QtCore.QObject):
         self._status(self._describe(self.pending))
 
     def _show_match_at(self, camera: int, xy) -> None:
-        self._items[camera].match.setData([xy[0]], [xy[1]], symbol="o", brush=None,
-                                          pen=pg.mkPen(TRUSTED_COLOR, width=2))  # fmt: skip
+        self._items[camera].match.setData(
+            [xy[0]], [xy[1]], symbol="o", brush=None, pen=pg.mkPen(TRUSTED_COLOR, width=2)
+        )
 
     def cancel(self) -> None:
         if self.pending is not None or self.drawn:
@@ -439,8 +468,9 @@ class OutlineMode(QtCore.QObject):
         if len(free) < n:
             with s.batch("Add outline points" if n - len(free) > 1 else "Add outline point"):
                 for _ in range(n - len(free)):
-                    free.append(ensure_outline_point(s, next_outline_name(s),
-                                                     DEFAULT_OUTLINE_GROUP))  # fmt: skip
+                    free.append(
+                        ensure_outline_point(s, next_outline_name(s), DEFAULT_OUTLINE_GROUP)
+                    )
         return free
 
     def accept(self) -> int:
@@ -481,9 +511,10 @@ class OutlineMode(QtCore.QObject):
         self.pending = None
         self._redraw()
         flagged = sum(1 for v in m.views if v.flag)
-        self._status(f"Stored outline point {s.point_names[p]}"
-                     + (f" ({flagged} flagged view(s), in the review queue: check them)"
-                        if flagged else ""))  # fmt: skip
+        self._status(
+            f"Stored outline point {s.point_names[p]}"
+            + (f" ({flagged} flagged view(s), in the review queue: check them)" if flagged else "")
+        )
         return 1
 
     def propose(self) -> int:
@@ -512,9 +543,10 @@ class OutlineMode(QtCore.QObject):
                 if m.ok:
                     apply_match(s, p, frame, m)
                     n += 1
-        self._status(f"Proposed {n} of {len(pts)} outline points from the previous frames "
-                     f"(predicted from the {how})"
-                     + ("" if n == len(pts) else "; click the others"))  # fmt: skip
+        self._status(
+            f"Proposed {n} of {len(pts)} outline points from the previous frames "
+            f"(predicted from the {how})" + ("" if n == len(pts) else "; click the others")
+        )
         return n
 
     # ---------------------------------------------------------------- drawing
@@ -529,8 +561,9 @@ class OutlineMode(QtCore.QObject):
             v = m.views[cam]
             if cam == m.reference:
                 col = FLAGGED_COLOR if v.flag else TRUSTED_COLOR
-                it.match.setData([v.xy[0]], [v.xy[1]], symbol="+", brush=col,
-                                 pen=pg.mkPen(col, width=2))  # fmt: skip
+                it.match.setData(
+                    [v.xy[0]], [v.xy[1]], symbol="+", brush=col, pen=pg.mkPen(col, width=2)
+                )
                 if v.flag:
                     it.label.setText("unchecked: no background model")
                     it.label.setPos(float(v.xy[0]), float(v.xy[1]))
@@ -543,14 +576,24 @@ class OutlineMode(QtCore.QObject):
                 it.candidates.setData(c[:, 0], c[:, 1])
             if v.found:
                 if v.flag:
-                    it.match.setData([v.xy[0]], [v.xy[1]], symbol="x", brush=FLAGGED_COLOR,
-                                     pen=pg.mkPen(FLAGGED_COLOR, width=2))  # fmt: skip
+                    it.match.setData(
+                        [v.xy[0]],
+                        [v.xy[1]],
+                        symbol="x",
+                        brush=FLAGGED_COLOR,
+                        pen=pg.mkPen(FLAGGED_COLOR, width=2),
+                    )
                     it.label.setText(_short_flag(v))
                     it.label.setPos(float(v.xy[0]), float(v.xy[1]))
                     it.label.show()
                 else:
-                    it.match.setData([v.xy[0]], [v.xy[1]], symbol="o", brush=None,
-                                     pen=pg.mkPen(TRUSTED_COLOR, width=2))  # fmt: skip
+                    it.match.setData(
+                        [v.xy[0]],
+                        [v.xy[1]],
+                        symbol="o",
+                        brush=None,
+                        pen=pg.mkPen(TRUSTED_COLOR, width=2),
+                    )
 
     def view_state(self, camera: int) -> dict:
         """What the outline overlays of one view show (for tests)."""

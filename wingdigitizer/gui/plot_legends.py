@@ -15,9 +15,8 @@ __all__ = ["legend_title", "set_legend_title"]
 def legend_title(title: str, entries, per_line: int = 3) -> str:
     """A plot title with its legend below it: ``entries`` (colour, text) as coloured squares,
     ``per_line`` to a line, above the plot, where no legend box can hide a curve."""
-    keys = [f"<span style='color:{c}; font-size:8pt'>&#9632;&nbsp;{t}</span>"
-            for c, t in entries]  # fmt: skip
-    lines = ["&nbsp;&nbsp; ".join(keys[i:i + per_line]) for i in range(0, len(keys), per_line)]
+    keys = [f"<span style='color:{c}; font-size:8pt'>&#9632;&nbsp;{t}</span>" for c, t in entries]
+    lines = ["&nbsp;&nbsp; ".join(keys[i : i + per_line]) for i in range(0, len(keys), per_line)]
     return "<br>".join([title, *lines])
 
 

@@ -24,8 +24,10 @@ from wingdigitizer.gui.style import muted
 
 COLUMNS = ("Point", "Group", "Cameras", "Frames", "RPE px")
 #: The RPE column: the all-camera RPE (the outlier queue's "vs others" is another residual).
-RPE_TIP = ("The point's worst reprojection error here, over the cameras, of the point "
-           "triangulated with all cameras (px)")
+RPE_TIP = (
+    "The point's worst reprojection error here, over the cameras, of the point "
+    "triangulated with all cameras (px)"
+)
 _CENTER = int(QtCore.Qt.AlignmentFlag.AlignCenter)
 
 
@@ -113,8 +115,11 @@ class PointsTableModel(QtCore.QAbstractTableModel):
         return 0 if parent.isValid() else len(COLUMNS)
 
     def headerData(self, section, orientation, role=QtCore.Qt.ItemDataRole.DisplayRole):  # noqa: N802
-        if (role == QtCore.Qt.ItemDataRole.ToolTipRole and section == 4
-                and orientation == QtCore.Qt.Orientation.Horizontal):  # fmt: skip
+        if (
+            role == QtCore.Qt.ItemDataRole.ToolTipRole
+            and section == 4
+            and orientation == QtCore.Qt.Orientation.Horizontal
+        ):
             return RPE_TIP
         if role != QtCore.Qt.ItemDataRole.DisplayRole:
             return None

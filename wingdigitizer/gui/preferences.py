@@ -53,9 +53,11 @@ def load_checked() -> tuple[Preferences, list[str]]:
             bad.append(key)
         return v
 
-    prefs = Preferences(cache_mb=value("cache_mb", d.cache_mb, 64, 1 << 20),
-                        big_step=value("big_step", d.big_step, 2, 10000),
-                        first_frame=value("first_frame", d.first_frame, 0, 1))  # fmt: skip
+    prefs = Preferences(
+        cache_mb=value("cache_mb", d.cache_mb, 64, 1 << 20),
+        big_step=value("big_step", d.big_step, 2, 10000),
+        first_frame=value("first_frame", d.first_frame, 0, 1),
+    )
     return prefs, bad
 
 
@@ -95,8 +97,12 @@ def edit(parent: QtWidgets.QWidget, prefs: Preferences) -> Preferences | None:
     form.addRow(box)
     try:
         if dlg.exec() == QtWidgets.QDialog.DialogCode.Accepted:
-            return replace(prefs, cache_mb=mem.value(), big_step=big.value(),
-                           first_frame=int(first.currentData()))
+            return replace(
+                prefs,
+                cache_mb=mem.value(),
+                big_step=big.value(),
+                first_frame=int(first.currentData()),
+            )
         return None
     finally:
         dlg.deleteLater()
@@ -104,8 +110,11 @@ def edit(parent: QtWidgets.QWidget, prefs: Preferences) -> Preferences | None:
 
 def current(window) -> Preferences:
     """The preferences in effect in ``window``."""
-    return Preferences(cache_mb=window.cache_bytes >> 20, big_step=window.big_step,
-                       first_frame=frame_numbers.first())
+    return Preferences(
+        cache_mb=window.cache_bytes >> 20,
+        big_step=window.big_step,
+        first_frame=frame_numbers.first(),
+    )
 
 
 def apply(window, prefs: Preferences) -> None:

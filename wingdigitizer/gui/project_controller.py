@@ -132,8 +132,9 @@ class ProjectController(QtCore.QObject):
                     raise
                 if read_only is None:  # only looking: read-only, no question
                     session = load_project(path, read_only=True)
-                elif not messages.ask(self.parent_widget, "Project in use",
-                                      f"{exc}.\n\nOpen it read-only?"):  # fmt: skip
+                elif not messages.ask(
+                    self.parent_widget, "Project in use", f"{exc}.\n\nOpen it read-only?"
+                ):
                     return False
                 else:
                     session = load_project(path, read_only=True)

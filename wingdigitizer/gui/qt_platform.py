@@ -25,22 +25,52 @@ __all__ = ["debian_package", "missing_libraries", "window_problem", "xcb_plugin"
 
 #: The Debian 12 / Ubuntu packages the window's X11 plugin needs beyond a base system
 #: (README, "System packages"); from ``ldd`` of PySide6 6.x's libqxcb.so and ``dpkg -S``.
-XCB_PACKAGES = ("libxcb-cursor0", "libxcb-icccm4", "libxcb-image0", "libxcb-keysyms1",
-                "libxcb-randr0", "libxcb-render-util0", "libxcb-shape0", "libxcb-xfixes0",
-                "libxcb-xkb1", "libxkbcommon-x11-0", "libx11-xcb1", "libegl1", "libgl1",
-                "libfontconfig1", "libdbus-1-3")  # fmt: skip
+XCB_PACKAGES = (
+    "libxcb-cursor0",
+    "libxcb-icccm4",
+    "libxcb-image0",
+    "libxcb-keysyms1",
+    "libxcb-randr0",
+    "libxcb-render-util0",
+    "libxcb-shape0",
+    "libxcb-xfixes0",
+    "libxcb-xkb1",
+    "libxkbcommon-x11-0",
+    "libx11-xcb1",
+    "libegl1",
+    "libgl1",
+    "libfontconfig1",
+    "libdbus-1-3",
+)
 
 #: The plugin's libraries tried with ctypes where there is no ``ldd``.
-_XCB_SONAMES = ("libxcb.so.1", "libX11-xcb.so.1", "libxcb-cursor.so.0", "libxcb-icccm.so.4",
-                "libxcb-image.so.0", "libxcb-keysyms.so.1", "libxcb-randr.so.0",
-                "libxcb-render-util.so.0", "libxcb-shape.so.0", "libxcb-xfixes.so.0",
-                "libxcb-xkb.so.1", "libxkbcommon-x11.so.0", "libxkbcommon.so.0", "libEGL.so.1",
-                "libGL.so.1", "libfontconfig.so.1")  # fmt: skip
+_XCB_SONAMES = (
+    "libxcb.so.1",
+    "libX11-xcb.so.1",
+    "libxcb-cursor.so.0",
+    "libxcb-icccm.so.4",
+    "libxcb-image.so.0",
+    "libxcb-keysyms.so.1",
+    "libxcb-randr.so.0",
+    "libxcb-render-util.so.0",
+    "libxcb-shape.so.0",
+    "libxcb-xfixes.so.0",
+    "libxcb-xkb.so.1",
+    "libxkbcommon-x11.so.0",
+    "libxkbcommon.so.0",
+    "libEGL.so.1",
+    "libGL.so.1",
+    "libfontconfig.so.1",
+)
 
 #: Sonames whose Debian package is not named by the usual rule.
-_PACKAGE_EXCEPTIONS = {"libglib-2.0.so.0": "libglib2.0-0", "libgthread-2.0.so.0": "libglib2.0-0",
-                       "libGLX.so.0": "libglx0", "libGLdispatch.so.0": "libglvnd0",
-                       "libstdc++.so.6": "libstdc++6"}  # fmt: skip
+_PACKAGE_EXCEPTIONS = {
+    "libglib-2.0.so.0": "libglib2.0-0",
+    "libgthread-2.0.so.0": "libglib2.0-0",
+    "libGLX.so.0": "libglx0",
+    "libGLdispatch.so.0": "libglvnd0",
+    "libstdc++.so.6": "libstdc++6",
+}
 
 
 def debian_package(soname: str) -> str:
@@ -60,7 +90,9 @@ def xcb_plugin(env=None) -> Path | None:
     ``QT_PLUGIN_PATH`` folder or PySide6's own (``Qt/plugins/platforms/libqxcb.so``), found
     without importing PySide6; None if there is none."""
     env = os.environ if env is None else env
-    places = [Path(env["QT_QPA_PLATFORM_PLUGIN_PATH"])] if env.get("QT_QPA_PLATFORM_PLUGIN_PATH") else []
+    places = (
+        [Path(env["QT_QPA_PLATFORM_PLUGIN_PATH"])] if env.get("QT_QPA_PLATFORM_PLUGIN_PATH") else []
+    )
     places += [Path(p) / "platforms" for p in env.get("QT_PLUGIN_PATH", "").split(os.pathsep) if p]
     spec = importlib.util.find_spec("PySide6")
     if spec is not None and spec.origin is not None:
@@ -76,8 +108,9 @@ def missing_libraries(plugin: Path | None = None, *, ldd_output: str | None = No
     ``ldd``, the usual X11 libraries that ctypes cannot load)."""
     if ldd_output is None and plugin is not None and shutil.which("ldd"):
         try:
-            ldd_output = subprocess.run(["ldd", str(plugin)], capture_output=True, text=True,
-                                        timeout=20).stdout  # fmt: skip
+            ldd_output = subprocess.run(
+                ["ldd", str(plugin)], capture_output=True, text=True, timeout=20
+            ).stdout
         except (OSError, subprocess.SubprocessError):
             ldd_output = None
     if ldd_output is not None:
@@ -117,7 +150,9 @@ def window_problem(env=None, *, missing: list[str] | None = None) -> str | None:
     if not missing:
         return None
     packages = list(dict.fromkeys(debian_package(m) for m in missing))
-    return ("Qt cannot open a window here: its X11 platform plugin (xcb) needs "
-            f"{', '.join(missing)}, which {'is' if len(missing) == 1 else 'are'} not installed. "
-            f"On Debian or Ubuntu: sudo apt-get install {' '.join(packages)} (the README's "
-            "\"System packages\" lists all the window needs)")  # fmt: skip
+    return (
+        "Qt cannot open a window here: its X11 platform plugin (xcb) needs "
+        f"{', '.join(missing)}, which {'is' if len(missing) == 1 else 'are'} not installed. "
+        f"On Debian or Ubuntu: sudo apt-get install {' '.join(packages)} (the README's "
+        '"System packages" lists all the window needs)'
+    )

@@ -15,15 +15,15 @@ from PySide6 import QtWidgets
 
 from wingdigitizer.gui import messages
 
-RECORDINGS = ("Recordings (*.avi *.mp4 *.mov *.mkv *.cine *.cihx *.cih *.mraw *.npy);;"
-              "All files (*)")
+RECORDINGS = "Recordings (*.avi *.mp4 *.mov *.mkv *.cine *.cihx *.cih *.mraw *.npy);;All files (*)"
 
 
 class SourceFileDialog(QtWidgets.QFileDialog):
     """A file dialog that also accepts a folder (an image sequence)."""
 
-    def __init__(self, parent=None, title: str = "Camera source", start: str = "",
-                 filter: str = RECORDINGS) -> None:
+    def __init__(
+        self, parent=None, title: str = "Camera source", start: str = "", filter: str = RECORDINGS
+    ) -> None:
         super().__init__(parent, title, start, filter)
         self.setOption(QtWidgets.QFileDialog.Option.DontUseNativeDialog, True)
         self.setFileMode(QtWidgets.QFileDialog.FileMode.ExistingFile)
@@ -31,7 +31,8 @@ class SourceFileDialog(QtWidgets.QFileDialog):
         self.chosen_folder: str | None = None
         self.folder_button = QtWidgets.QPushButton("Use this folder (images)")
         self.folder_button.setToolTip(
-            "Use the selected folder, or the folder shown, as this camera's image sequence")
+            "Use the selected folder, or the folder shown, as this camera's image sequence"
+        )
         self.folder_button.clicked.connect(self.use_folder)
         box = self.findChild(QtWidgets.QDialogButtonBox)
         if box is not None:

@@ -68,8 +68,14 @@ class TemplateClicks:
         elif getattr(self, mode):
             getattr(self, mode).pop()
 
-    def template(self, scale_mm: float | None, *, mirror: bool = False, name: str = "",
-                 image: str | None = None) -> WingTemplate:  # fmt: skip
+    def template(
+        self,
+        scale_mm: float | None,
+        *,
+        mirror: bool = False,
+        name: str = "",
+        image: str | None = None,
+    ) -> WingTemplate:
         """The template these clicks define (raises `InputError` on what is missing)."""
         if len(self.outline) < 3:
             raise InputError("click at least 3 points around the wing outline")
@@ -77,16 +83,29 @@ class TemplateClicks:
             raise InputError("click at least one named feature")
         root, tip = (self.axis + [None, None])[:2] if len(self.axis) == 2 else (None, None)
         return template_from_image_clicks(
-            outline_px=self.outline, features_px=self.features, scale_bar_px=self.scale,
-            scale_bar_mm=scale_mm, root_px=root, tip_px=tip, mirror=mirror, name=name,
-            image=image)  # fmt: skip
+            outline_px=self.outline,
+            features_px=self.features,
+            scale_bar_px=self.scale,
+            scale_bar_mm=scale_mm,
+            root_px=root,
+            tip_px=tip,
+            mirror=mirror,
+            name=name,
+            image=image,
+        )
 
 
 class TemplateDialog(QtWidgets.QDialog):
     """Click a template on an image (``image``: (H, W) or (H, W, 3) array)."""
 
-    def __init__(self, image: np.ndarray, *, image_path: str | None = None,
-                 feature_names: list[str] | None = None, parent=None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        image: np.ndarray,
+        *,
+        image_path: str | None = None,
+        feature_names: list[str] | None = None,
+        parent=None,
+    ) -> None:
         super().__init__(parent)
         self.setWindowTitle("New wing template from an image")
         self.image_path = image_path
@@ -105,8 +124,9 @@ class TemplateDialog(QtWidgets.QDialog):
         self.view.disableAutoRange()
         self.outline_curve = pg.PlotCurveItem(pen=pg.mkPen("#4cc9f0", width=2))
         self.scale_curve = pg.PlotCurveItem(pen=pg.mkPen("#ffd166", width=3))
-        self.axis_curve = pg.PlotCurveItem(pen=pg.mkPen("#ef476f", width=2,
-                                                         style=QtCore.Qt.PenStyle.DashLine))
+        self.axis_curve = pg.PlotCurveItem(
+            pen=pg.mkPen("#ef476f", width=2, style=QtCore.Qt.PenStyle.DashLine)
+        )
         self.feature_dots = pg.ScatterPlotItem(size=9, brush="#06d6a0", pen=None)
         for it in (self.outline_curve, self.scale_curve, self.axis_curve, self.feature_dots):
             self.view.addItem(it)
@@ -118,8 +138,12 @@ class TemplateDialog(QtWidgets.QDialog):
         self.mode_buttons = {}
         box = QtWidgets.QGroupBox("Click mode")
         bl = QtWidgets.QVBoxLayout(box)
-        texts = {"outline": "Outline (in order)", "feature": "Feature", "scale": "Scale bar ends",
-                 "axis": "Root, then tip"}  # fmt: skip
+        texts = {
+            "outline": "Outline (in order)",
+            "feature": "Feature",
+            "scale": "Scale bar ends",
+            "axis": "Root, then tip",
+        }
         for m in MODES:
             b = QtWidgets.QRadioButton(texts[m])
             bl.addWidget(b)
@@ -179,8 +203,7 @@ class TemplateDialog(QtWidgets.QDialog):
     def build_template(self) -> WingTemplate:
         """The template from the clicks so far (raises `InputError`)."""
         mm = self.scale_spin.value() or None
-        return self.clicks.template(mm, mirror=self.mirror_box.isChecked(),
-                                    image=self.image_path)  # fmt: skip
+        return self.clicks.template(mm, mirror=self.mirror_box.isChecked(), image=self.image_path)
 
     def save_to(self, path: str) -> WingTemplate:
         t = self.build_template()
@@ -211,9 +234,12 @@ class TemplateDialog(QtWidgets.QDialog):
             lab.setPos(x, y)
             self.view.addItem(lab)
             self._labels.append(lab)
-        bits = [f"{len(c.outline)} outline points", f"{len(c.features)} features",
-                "scale bar clicked" if len(c.scale) == 2 else "scale bar: click both ends",
-                "axis set" if len(c.axis) == 2 else "axis: image axes"]  # fmt: skip
+        bits = [
+            f"{len(c.outline)} outline points",
+            f"{len(c.features)} features",
+            "scale bar clicked" if len(c.scale) == 2 else "scale bar: click both ends",
+            "axis set" if len(c.axis) == 2 else "axis: image axes",
+        ]
         self.status.setText("; ".join(bits))
 
     def _on_click(self, ev) -> None:
@@ -229,8 +255,9 @@ class TemplateDialog(QtWidgets.QDialog):
         except InputError as e:
             messages.notify(self, "warning", "Wing template", str(e))
             return
-        path = messages.choose_save_file(self, "Save wing template",
-                                         filter="Wing template (*.json)")  # fmt: skip
+        path = messages.choose_save_file(
+            self, "Save wing template", filter="Wing template (*.json)"
+        )
         if path:
             try:
                 self.save_to(path)
@@ -243,8 +270,10 @@ class TemplateDialog(QtWidgets.QDialog):
 def open_template_dialog(window) -> None:
     """Points > New wing template from image: choose the image, then click the template."""
     path = messages.choose_open_file(
-        window, "Image of the flat wing (with a scale bar)",
-        filter="Images (*.png *.jpg *.jpeg *.tif *.tiff *.bmp)")  # fmt: skip
+        window,
+        "Image of the flat wing (with a scale bar)",
+        filter="Images (*.png *.jpg *.jpeg *.tif *.tiff *.bmp)",
+    )
     if not path:
         return
     import cv2
@@ -264,8 +293,15 @@ def install_template_tools(window):
     """Add "New wing template from image..." to the Points menu (the window's action table)."""
     from wingdigitizer.gui.actions import ActionSpec
 
-    return window.add_action(ActionSpec(
-        "new_template", "New wing &template from image...", open_template_dialog,
-        tip="Click a flat wing's outline, veins and features on a scanned image with a scale "
-        "bar: a template for the area-preserving fit (docs/wing-template.md)",
-        menu="&Points", section="template", target="window"))
+    return window.add_action(
+        ActionSpec(
+            "new_template",
+            "New wing &template from image...",
+            open_template_dialog,
+            tip="Click a flat wing's outline, veins and features on a scanned image with a scale "
+            "bar: a template for the area-preserving fit (docs/wing-template.md)",
+            menu="&Points",
+            section="template",
+            target="window",
+        )
+    )

@@ -116,8 +116,14 @@ class TemplateOverlay(QtCore.QObject):
                 item.set_curves([])
                 item.setVisible(False)
                 continue
-            curves = [(xy[i], OUTLINE_COLOR if name == "outline" else VEIN_COLOR,
-                       2.0 if name == "outline" else 1.2) for name, xy in uv[c].items()]
+            curves = [
+                (
+                    xy[i],
+                    OUTLINE_COLOR if name == "outline" else VEIN_COLOR,
+                    2.0 if name == "outline" else 1.2,
+                )
+                for name, xy in uv[c].items()
+            ]
             item.set_curves(curves)
             item.setVisible(True)
 
@@ -134,8 +140,11 @@ class TemplateOverlay(QtCore.QObject):
     def items(self) -> list[TemplateCurvesItem]:
         """The items of the current views (for tests)."""
         views = list(getattr(self.window, "views", []) or [])
-        return [self._items[c][1] for c, v in enumerate(views)
-                if c in self._items and self._items[c][0] is v]  # fmt: skip
+        return [
+            self._items[c][1]
+            for c, v in enumerate(views)
+            if c in self._items and self._items[c][0] is v
+        ]
 
 
 def _toggle(window) -> None:
@@ -147,7 +156,9 @@ def _toggle(window) -> None:
     if on and (panel is None or panel.result is None or panel.result.template_fit is None):
         window.statusBar().showMessage(
             "No fitted template yet: analyse the wing with a template (Analysis panel, "
-            "Template) to see it on the images", 8000)  # fmt: skip
+            "Template) to see it on the images",
+            8000,
+        )
 
 
 def install_template_overlay(window) -> TemplateOverlay:
@@ -156,10 +167,19 @@ def install_template_overlay(window) -> TemplateOverlay:
 
     ov = TemplateOverlay(window)
     window.template_overlay = ov
-    window.add_action(ActionSpec(
-        "template_overlay", "Show fitted template", _toggle,
-        tip="Draw the fitted template's outline and veins, reprojected, over every camera view",
-        menu="&Analysis", section="overlay", checkable=True, checked=False, target="window"))
+    window.add_action(
+        ActionSpec(
+            "template_overlay",
+            "Show fitted template",
+            _toggle,
+            tip="Draw the fitted template's outline and veins, reprojected, over every camera view",
+            menu="&Analysis",
+            section="overlay",
+            checkable=True,
+            checked=False,
+            target="window",
+        )
+    )
     nav = getattr(window, "nav", None)
     if nav is not None and hasattr(nav, "frame_changed"):
         nav.frame_changed.connect(ov.refresh)

@@ -145,9 +145,13 @@ class TrackingController(QtCore.QObject):
         self.n_frames.setSuffix(" frames")
         self.n_frames.setToolTip("How many frames Track forward/backward goes")
         self.toolbar.addWidget(self.n_frames)
-        for a, text in ((self.act_backward, "◀ Back"), (self.act_forward, "Forward ▶"),
-                        (self.act_retrack, "Re-track"), (self.act_reference, "Reference…"),
-                        (self.act_cancel, "Stop")):  # fmt: skip
+        for a, text in (
+            (self.act_backward, "◀ Back"),
+            (self.act_forward, "Forward ▶"),
+            (self.act_retrack, "Re-track"),
+            (self.act_reference, "Reference…"),
+            (self.act_cancel, "Stop"),
+        ):
             a.setIconText(text)  # the toolbar shows the short text, the menu the long one
             self.toolbar.addAction(a)
         self.toolbar.setToolButtonStyle(QtCore.Qt.ToolButtonStyle.ToolButtonTextOnly)
@@ -158,10 +162,19 @@ class TrackingController(QtCore.QObject):
         have = have and self.w.workbench.can_edit  # not in a project opened read-only
         idle = self.job is None
         has_point = have and 0 <= self.w.nav.point < s.n_points
-        if have and self._use_process(s) and os.environ.get("WINGDIGITIZER_TRACK_PREWARM", "1") == "1":
+        if (
+            have
+            and self._use_process(s)
+            and os.environ.get("WINGDIGITIZER_TRACK_PREWARM", "1") == "1"
+        ):
             self.process.start()  # at once; it imports and warms up on its own
-        for a in (self.act_forward, self.act_backward, self.act_to_end, self.act_to_start,
-                  self.act_retrack):  # fmt: skip
+        for a in (
+            self.act_forward,
+            self.act_backward,
+            self.act_to_end,
+            self.act_to_start,
+            self.act_retrack,
+        ):
             a.setEnabled(bool(has_point and idle))
         self.act_reference.setEnabled(bool(have and idle and s.n_points >= 2))
         self.act_cancel.setEnabled(not idle)
@@ -174,8 +187,9 @@ class TrackingController(QtCore.QObject):
             return pts or None
         return [p] if p >= 0 else None
 
-    def track(self, direction: int, *, to_limit: bool = False, overwrite_tracked: bool = True,
-              points=None) -> Job | None:  # fmt: skip
+    def track(
+        self, direction: int, *, to_limit: bool = False, overwrite_tracked: bool = True, points=None
+    ) -> Job | None:
         """Frame-to-frame tracking from the current frame (the selected point or all here)."""
         s = self.w.session
         if s is None or self.job is not None:
@@ -186,8 +200,12 @@ class TrackingController(QtCore.QObject):
             messages.error(self.w, "Nothing to track", "Select a point digitized in this frame.")
             return None
         if not np.isfinite(s.xy[:, f, pts]).all(-1).any():
-            messages.error(self.w, "Nothing to track", f"{s.point_names[pts[0]]} is not "
-                           f"digitized in frame {shown(f)}: place it here first, then track.")  # fmt: skip
+            messages.error(
+                self.w,
+                "Nothing to track",
+                f"{s.point_names[pts[0]]} is not "
+                f"digitized in frame {shown(f)}: place it here first, then track.",
+            )
             return None
         n = self.n_frames.value()
         if direction > 0:
@@ -198,8 +216,14 @@ class TrackingController(QtCore.QObject):
         way = "forward" if direction > 0 else "backward"
         a, b = (rng[0], rng[1] - 1) if direction > 0 else (rng[1] - 1, rng[0])
         self._run = (f"Track {way} {frames_text(a, b)}", f"{rng[0]}:{rng[1]}")
-        return self._start(f"Tracking {what} {way}", track_predictive, s, points=pts,
-                           frame_range=rng, direction=direction)  # fmt: skip
+        return self._start(
+            f"Tracking {what} {way}",
+            track_predictive,
+            s,
+            points=pts,
+            frame_range=rng,
+            direction=direction,
+        )
 
     def retrack_from_here(self) -> Job | None:
         """The selected point from this frame to the end, replacing tracked observations."""
@@ -214,19 +238,40 @@ class TrackingController(QtCore.QObject):
             return None
         return self.track_reference(**dlg.values())
 
-    def track_reference(self, *, reference, guide, points=None, targets=None, search_px=None,
-                        template_px=None, method=None) -> Job | None:  # fmt: skip
+    def track_reference(
+        self,
+        *,
+        reference,
+        guide,
+        points=None,
+        targets=None,
+        search_px=None,
+        template_px=None,
+        method=None,
+    ) -> Job | None:
         s = self.w.session
         if s is None or self.job is not None:
             return None
         o = self.options
-        opts = TrackOptions(search_px=search_px or o.search_px,
-                            template_px=template_px or o.template_px, method=method or o.method,
-                            workers=o.workers, thread_nice=o.thread_nice)  # fmt: skip
+        opts = TrackOptions(
+            search_px=search_px or o.search_px,
+            template_px=template_px or o.template_px,
+            method=method or o.method,
+            workers=o.workers,
+            thread_nice=o.thread_nice,
+        )
         beat = f"reference beat {frames_text(reference[0], reference[1] - 1)}"
         self._run = (f"Track with {beat}", f"{reference[0]}:{reference[1]}")
-        return self._start(f"Tracking with {beat}", track_reference, s, reference=reference, guide=guide, points=points,
-                           targets=targets, options=opts)  # fmt: skip
+        return self._start(
+            f"Tracking with {beat}",
+            track_reference,
+            s,
+            reference=reference,
+            guide=guide,
+            points=points,
+            targets=targets,
+            options=opts,
+        )
 
     def cancel(self) -> None:
         if self.job is not None:
@@ -242,12 +287,19 @@ class TrackingController(QtCore.QObject):
 
     def _start(self, title: str, fn, session, **kwargs) -> Job | None:
         if not self.w.workbench.can_edit:
-            self.w.statusBar().showMessage("The project is open read-only: nothing is tracked "
-                                           "(File > Save as makes an editable copy)", 10000)  # fmt: skip
+            self.w.statusBar().showMessage(
+                "The project is open read-only: nothing is tracked "
+                "(File > Save as makes an editable copy)",
+                10000,
+            )
             return None
         if self.w.opened is None or self.w.opened.sync is None:
-            messages.error(self.w, "Cannot track", "No frames are open: point the window at the "
-                           "videos first (File > Locate camera source).")  # fmt: skip
+            messages.error(
+                self.w,
+                "Cannot track",
+                "No frames are open: point the window at the "
+                "videos first (File > Locate camera source).",
+            )
             return None
         if fn is track_predictive:
             kwargs.setdefault("options", self.options)
@@ -282,12 +334,19 @@ class TrackingController(QtCore.QObject):
             if report.missing_guide_frames:  # the tracker lists them 0-based
                 from wingdigitizer.tracking.reference import _ranges
 
-                core, here = (_ranges(list(report.missing_guide_frames)),
-                              _ranges([shown(f) for f in report.missing_guide_frames]))  # fmt: skip
-                warnings = [w.replace(f"skipped: {core}", f"skipped: frames {here}")
-                            for w in warnings]  # fmt: skip
-            details = "\n".join([*warnings, *(f"{n}: stopped at frame {shown(f)}: {why}"
-                                              for n, f, why in report.stopped)])  # fmt: skip
+                core, here = (
+                    _ranges(list(report.missing_guide_frames)),
+                    _ranges([shown(f) for f in report.missing_guide_frames]),
+                )
+                warnings = [
+                    w.replace(f"skipped: {core}", f"skipped: frames {here}") for w in warnings
+                ]
+            details = "\n".join(
+                [
+                    *warnings,
+                    *(f"{n}: stopped at frame {shown(f)}: {why}" for n, f, why in report.stopped),
+                ]
+            )
             messages.notify(self.w, "warning", "Tracking", report.summary(), details)
         if s.calibration is not None:
             job = self.w.reconstruct_all()
@@ -306,8 +365,9 @@ class TrackingController(QtCore.QObject):
     def status_text(report: TrackReport) -> str:
         """The status bar's line after a run: short enough to be read whole; the message box
         that follows a stop or a warning has the details."""
-        text = (f"Tracked: {report.placed} placed, {report.flagged} flagged for review"
-                + (" (cancelled; kept)" if report.cancelled else ""))  # fmt: skip
+        text = f"Tracked: {report.placed} placed, {report.flagged} flagged for review" + (
+            " (cancelled; kept)" if report.cancelled else ""
+        )
         if report.stopped:
             names = [f"{n} at frame {shown(f)}" for n, f, _ in report.stopped[:2]]
             more = len(report.stopped) - len(names)
@@ -339,10 +399,16 @@ class TrackingController(QtCore.QObject):
         key = id(view)
         items = self._items.get(key)
         if items is None or items[0].scene() is None:
-            tracked = HidingScatter(symbol="d", size=15, brush=None,
-                                         pen=pg.mkPen(TRACKED_COLOR, width=1.2), pxMode=True)  # fmt: skip
-            flagged = HidingScatter(symbol="s", size=17, brush=None,
-                                         pen=pg.mkPen(TRACK_FLAG_COLOR, width=2), pxMode=True)  # fmt: skip
+            tracked = HidingScatter(
+                symbol="d", size=15, brush=None, pen=pg.mkPen(TRACKED_COLOR, width=1.2), pxMode=True
+            )
+            flagged = HidingScatter(
+                symbol="s",
+                size=17,
+                brush=None,
+                pen=pg.mkPen(TRACK_FLAG_COLOR, width=2),
+                pxMode=True,
+            )
             for it in (tracked, flagged):
                 it.setZValue(40)
                 view.vb.addItem(it)
@@ -397,7 +463,8 @@ class ReferenceDialog(QtWidgets.QDialog):
             "One wingbeat digitized by hand (the reference) and the guide point - the wing "
             "tip - in every frame to track. Each frame's guide position and direction pick "
             "the two closest reference frames; templates from the closer one are searched "
-            "for around the interpolated prediction (Walker et al. 2009, section 2.5).")
+            "for around the interpolated prediction (Walker et al. 2009, section 2.5)."
+        )
         intro.setWordWrap(True)
         form.addRow(intro)
         # Both ends included, in the window's numbers (the tracker takes A:B, B excluded).
@@ -446,8 +513,10 @@ class ReferenceDialog(QtWidgets.QDialog):
         self.method.addItem("least squared difference (paper)", "ssd")
         self.method.addItem("normalized cross-correlation (flicker, exposure)", "ncc")
         form.addRow("Matching", self.method)
-        bb = QtWidgets.QDialogButtonBox(QtWidgets.QDialogButtonBox.StandardButton.Ok
-                                        | QtWidgets.QDialogButtonBox.StandardButton.Cancel)  # fmt: skip
+        bb = QtWidgets.QDialogButtonBox(
+            QtWidgets.QDialogButtonBox.StandardButton.Ok
+            | QtWidgets.QDialogButtonBox.StandardButton.Cancel
+        )
         bb.button(QtWidgets.QDialogButtonBox.StandardButton.Ok).setText("Track")
         bb.accepted.connect(self._accept)
         bb.rejected.connect(self.reject)
@@ -456,21 +525,34 @@ class ReferenceDialog(QtWidgets.QDialog):
     def values(self) -> dict:
         """The tracker's arguments (0-based, ``(A, B)`` with B excluded)."""
         a, b = self.ref_from.value(), self.ref_to.value() + 1
-        targets = (None if self.all_frames.isChecked()
-                   else (self.t_from.value(), self.t_to.value() + 1))  # fmt: skip
-        return {"reference": (a, b), "guide": self.guide.currentText(), "targets": targets,
-                "search_px": self.search.value(), "template_px": self.template.value() | 1,
-                "method": self.method.currentData()}  # fmt: skip
+        targets = (
+            None if self.all_frames.isChecked() else (self.t_from.value(), self.t_to.value() + 1)
+        )
+        return {
+            "reference": (a, b),
+            "guide": self.guide.currentText(),
+            "targets": targets,
+            "search_px": self.search.value(),
+            "template_px": self.template.value() | 1,
+            "method": self.method.currentData(),
+        }
 
     def _accept(self) -> None:
         a, b = self.ref_from.value(), self.ref_to.value()
         if b - a < 1:
-            messages.error(self, "Reference frames", "The reference wingbeat needs at least two "
-                           "frames: 'to' is its last frame, after 'from'.")  # fmt: skip
+            messages.error(
+                self,
+                "Reference frames",
+                "The reference wingbeat needs at least two "
+                "frames: 'to' is its last frame, after 'from'.",
+            )
             return
         if not self.all_frames.isChecked() and self.t_to.value() < self.t_from.value():
-            messages.error(self, "Frames to track", "'to' is the last frame to track: it cannot "
-                           "come before 'from'.")  # fmt: skip
+            messages.error(
+                self,
+                "Frames to track",
+                "'to' is the last frame to track: it cannot come before 'from'.",
+            )
             return
         self.accept()
 

@@ -110,7 +110,9 @@ class ViewGrid(QtCore.QObject):
                 continue
             vf = sync.camera_frame(c, f)
             if vf is None:
-                v.show_placeholder(f"no video frame {shown(f + offsets[c])}\n(outside this recording)")
+                v.show_placeholder(
+                    f"no video frame {shown(f + offsets[c])}\n(outside this recording)"
+                )
                 v.set_title(f"frame {shown(f)}", "no frame")
                 continue
             try:

@@ -61,8 +61,9 @@ def _clean_levels(lv: Any) -> dict | None:
     return {"black": float(b), "white": float(w), "gamma": float(g)}
 
 
-def clean_view_state(vs: Any, *, n_frames: int, camera_names: Sequence[str],
-                     point_names: Sequence[str]) -> tuple[dict, list[str]]:
+def clean_view_state(
+    vs: Any, *, n_frames: int, camera_names: Sequence[str], point_names: Sequence[str]
+) -> tuple[dict, list[str]]:
     """The valid part of a saved view state, and what was dropped.
 
     Parameters
@@ -208,12 +209,15 @@ def checked(session, key: str = "gui") -> tuple[dict, list[str]]:
     The repairs are the project loader's (``session.load_warnings``) and the view-state
     entries dropped here.
     """
-    vs, dropped = clean_view_state(session.view_state.get(key, {}),
-                                   n_frames=session.n_frames,
-                                   camera_names=session.camera_names,
-                                   point_names=session.point_names)  # fmt: skip
+    vs, dropped = clean_view_state(
+        session.view_state.get(key, {}),
+        n_frames=session.n_frames,
+        camera_names=session.camera_names,
+        point_names=session.point_names,
+    )
     repairs = list(getattr(session, "load_warnings", []))
     if dropped:
-        repairs.append("the saved view state had invalid entries, reset to defaults: "
-                       + ", ".join(dropped))  # fmt: skip
+        repairs.append(
+            "the saved view state had invalid entries, reset to defaults: " + ", ".join(dropped)
+        )
     return vs, repairs

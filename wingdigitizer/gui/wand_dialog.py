@@ -32,8 +32,9 @@ class WandDialog(QtWidgets.QDialog):
     dialog has a WxH field for all cameras.
     """
 
-    def __init__(self, point_names, *, image_sizes=None, camera_names=(), output: str = "",
-                 parent=None) -> None:  # fmt: skip
+    def __init__(
+        self, point_names, *, image_sizes=None, camera_names=(), output: str = "", parent=None
+    ) -> None:
         super().__init__(parent)
         self.setWindowTitle("Calibrate from wand points")
         self.image_sizes = None if image_sizes is None else [tuple(s) for s in image_sizes]
@@ -63,9 +64,11 @@ class WandDialog(QtWidgets.QDialog):
         form.addRow("Wand length", row)
         self.lens = QtWidgets.QComboBox()
         self.lens.addItems(list(LENS_MODELS))
-        self.lens.setToolTip("auto: chosen per camera by held-out error; none: principal "
-                             "distance only; radial: + principal point, k1, k2; brown: + p1, "
-                             "p2")  # fmt: skip
+        self.lens.setToolTip(
+            "auto: chosen per camera by held-out error; none: principal "
+            "distance only; radial: + principal point, k1, k2; brown: + p1, "
+            "p2"
+        )
         form.addRow("Lens model", self.lens)
         self.size_edit = QtWidgets.QLineEdit()
         if self.image_sizes is None:
@@ -73,8 +76,9 @@ class WandDialog(QtWidgets.QDialog):
             form.addRow("Image size", self.size_edit)
         else:
             cams = list(camera_names) or [f"cam{k + 1}" for k in range(len(self.image_sizes))]
-            text = ", ".join(f"{c} {w}x{h}" for c, (w, h) in zip(cams, self.image_sizes,
-                                                                  strict=False))  # fmt: skip
+            text = ", ".join(
+                f"{c} {w}x{h}" for c, (w, h) in zip(cams, self.image_sizes, strict=False)
+            )
             lab = QtWidgets.QLabel(text)
             lab.setWordWrap(True)
             form.addRow("Image sizes", lab)
@@ -87,8 +91,10 @@ class WandDialog(QtWidgets.QDialog):
         form.addRow("Calibration file", out_row)
         self.status = QtWidgets.QLabel("")
         self.status.setWordWrap(True)
-        buttons = QtWidgets.QDialogButtonBox(QtWidgets.QDialogButtonBox.StandardButton.Ok
-                                             | QtWidgets.QDialogButtonBox.StandardButton.Cancel)
+        buttons = QtWidgets.QDialogButtonBox(
+            QtWidgets.QDialogButtonBox.StandardButton.Ok
+            | QtWidgets.QDialogButtonBox.StandardButton.Cancel
+        )
         buttons.button(QtWidgets.QDialogButtonBox.StandardButton.Ok).setText("Calibrate")
         buttons.accepted.connect(self._accept)
         buttons.rejected.connect(self.reject)
@@ -99,8 +105,9 @@ class WandDialog(QtWidgets.QDialog):
         self.setMinimumWidth(460)
 
     def _browse(self) -> None:
-        path = messages.choose_save_file(self, "Write the calibration", filter="Calibration "
-                                         "(*.json)", start=self.output.text())  # fmt: skip
+        path = messages.choose_save_file(
+            self, "Write the calibration", filter="Calibration (*.json)", start=self.output.text()
+        )
         if path:
             self.output.setText(path)
 
@@ -121,9 +128,13 @@ class WandDialog(QtWidgets.QDialog):
             from wingdigitizer.validate import parse_image_size
 
             sizes = parse_image_size(self.size_edit.text().strip(), "image size")
-        return {"wand_points": (a, b), "wand_length_mm": self.length.value()
-                * UNITS_MM[self.units.currentText()], "distortion": self.lens.currentText(),
-                "output": out, "image_sizes": sizes}  # fmt: skip
+        return {
+            "wand_points": (a, b),
+            "wand_length_mm": self.length.value() * UNITS_MM[self.units.currentText()],
+            "distortion": self.lens.currentText(),
+            "output": out,
+            "image_sizes": sizes,
+        }
 
     def _accept(self) -> None:
         try:
@@ -140,8 +151,11 @@ def _notify_result(window, res, out) -> None:
 
     reasons = absurd_reasons(res.report)
     if reasons:
-        text = ("This calibration cannot be right:\n- " + "\n- ".join(reasons)
-                + f"\n\n{res.summary()}\n\nwrote {out}")  # fmt: skip
+        text = (
+            "This calibration cannot be right:\n- "
+            + "\n- ".join(reasons)
+            + f"\n\n{res.summary()}\n\nwrote {out}"
+        )
         messages.notify(window, "warning", "Wand calibration", text)
     else:
         messages.notify(window, "info", "Wand calibration", f"{res.summary()}\n\nwrote {out}")
@@ -157,12 +171,21 @@ def start_wand_calibration(window, values: dict) -> Job:
     if sizes is not None and not isinstance(sizes[0], tuple | list):
         sizes = [tuple(sizes)] * tracks.n_cameras  # one WxH for all cameras
     out = v["output"]
-    job = Job(f"Wand calibration → {os.path.basename(out)}", calibrate_wand_from_session,
-              tracks, v.pop("wand_points"), v.pop("wand_length_mm"), image_sizes=sizes,
-              **v)  # fmt: skip
+    job = Job(
+        f"Wand calibration → {os.path.basename(out)}",
+        calibrate_wand_from_session,
+        tracks,
+        v.pop("wand_points"),
+        v.pop("wand_length_mm"),
+        image_sizes=sizes,
+        **v,
+    )
     job.succeeded.connect(lambda res: _notify_result(window, res, out))
-    job.failed.connect(lambda exc, tb: messages.error(
-        window, "Wand calibration failed", str(exc), "" if isinstance(exc, InputError) else tb))
+    job.failed.connect(
+        lambda exc, tb: messages.error(
+            window, "Wand calibration failed", str(exc), "" if isinstance(exc, InputError) else tb
+        )
+    )
     window.wand_job = job
     return window.run_job(job) if hasattr(window, "run_job") else job.start()
 
@@ -178,8 +201,13 @@ def open_wand_dialog(window) -> Job | None:
     sizes = _session_sizes(session)
     base = getattr(session, "path", None)
     start = (os.path.splitext(base)[0] + "_wand_calib.json") if base else "wand_calib.json"
-    dlg = WandDialog(session.point_names, image_sizes=sizes, camera_names=session.camera_names,
-                     output=start, parent=window)  # fmt: skip
+    dlg = WandDialog(
+        session.point_names,
+        image_sizes=sizes,
+        camera_names=session.camera_names,
+        output=start,
+        parent=window,
+    )
     if dlg.exec() != QtWidgets.QDialog.DialogCode.Accepted:
         return None
     return start_wand_calibration(window, dlg.values())
@@ -189,8 +217,16 @@ def install_wand_calibration(window):
     """Add "Calibrate from wand points…" to the Calibration menu (the window's action table)."""
     from wingdigitizer.gui.actions import ActionSpec, has_session
 
-    return window.add_action(ActionSpec(
-        "wand_calibration", "Calibrate from &wand points…", open_wand_dialog,
-        tip="A wand calibration (easyWand's method) from two of the project's points, the "
-        "wand's ends as digitized or tracked (in the background; docs/calibration.md)",
-        menu="&Calibration", section="wand", enabled=has_session, target="window"))
+    return window.add_action(
+        ActionSpec(
+            "wand_calibration",
+            "Calibrate from &wand points…",
+            open_wand_dialog,
+            tip="A wand calibration (easyWand's method) from two of the project's points, the "
+            "wand's ends as digitized or tracked (in the background; docs/calibration.md)",
+            menu="&Calibration",
+            section="wand",
+            enabled=has_session,
+            target="window",
+        )
+    )

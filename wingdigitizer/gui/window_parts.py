@@ -324,8 +324,16 @@ def build_docks(w) -> Docks:
     for d in (points_dock, info_dock, outliers_dock, display_dock):
         d.setVisible(False)  # shown with the first project
     w.resizeDocks([points_dock, display_dock], [640, 260], V)
-    return Docks(points_panel, points_dock, info_panel, info_dock, outliers_panel,
-                 outliers_dock, display_panel, display_dock)  # fmt: skip
+    return Docks(
+        points_panel,
+        points_dock,
+        info_panel,
+        info_dock,
+        outliers_panel,
+        outliers_dock,
+        display_panel,
+        display_dock,
+    )
 
 
 def connect_controls(w) -> None:

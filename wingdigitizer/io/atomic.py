@@ -44,9 +44,19 @@ from pathlib import Path
 
 from wingdigitizer.errors import InputError
 
-__all__ = ["KINDS", "allow_replacing", "check_replaceable", "check_writable", "file_kind",
-           "fitting_name", "real_target", "remove_stale_temps", "replacing",
-           "write_bytes_atomic", "write_text_atomic"]  # fmt: skip
+__all__ = [
+    "KINDS",
+    "allow_replacing",
+    "check_replaceable",
+    "check_writable",
+    "file_kind",
+    "fitting_name",
+    "real_target",
+    "remove_stale_temps",
+    "replacing",
+    "write_bytes_atomic",
+    "write_text_atomic",
+]
 
 #: Longest file name (bytes) on the usual file systems (ext4, APFS, NTFS: 255).
 NAME_MAX = 255
@@ -117,8 +127,12 @@ def file_kind(path: str | os.PathLike) -> str | None:
         return _hdf5_kind(p)
     if head.startswith(b"\x89PNG\r\n\x1a\n"):
         return "png"
-    if head[:3] == b"\xff\xd8\xff" or head[:2] == b"BM" or head[:4] in (
-            b"GIF8", b"II*\x00", b"MM\x00*") or (head[:4] == b"RIFF" and head[8:12] == b"WEBP"):
+    if (
+        head[:3] == b"\xff\xd8\xff"
+        or head[:2] == b"BM"
+        or head[:4] in (b"GIF8", b"II*\x00", b"MM\x00*")
+        or (head[:4] == b"RIFF" and head[8:12] == b"WEBP")
+    ):
         return "image"
     if head.startswith(b"PK\x03\x04"):
         return "npz" if p.suffix.lower() == ".npz" else "zip"
@@ -131,7 +145,7 @@ def file_kind(path: str | os.PathLike) -> str | None:
     except UnicodeDecodeError as e:
         if e.start < len(head) - 4:  # not just a character cut at the 64 KiB boundary
             return "binary"
-        text = head[:e.start].decode("utf-8")
+        text = head[: e.start].decode("utf-8")
     stripped = text.lstrip("\ufeff \t\r\n")
     if stripped[:1] in ("{", "["):
         return "calibration" if '"wingdigitizer-calibration"' in text else "json"
@@ -159,8 +173,9 @@ def _hdf5_kind(p: Path) -> str:
         return "hdf5"
     if isinstance(fmt, bytes):
         fmt = fmt.decode("utf-8", "replace")
-    return {"wingdigitizer-project": "project",
-            "wingdigitizer-analysis": "results"}.get(str(fmt), "hdf5")  # fmt: skip
+    return {"wingdigitizer-project": "project", "wingdigitizer-analysis": "results"}.get(
+        str(fmt), "hdf5"
+    )
 
 
 def allow_replacing(path: str | os.PathLike) -> None:
@@ -169,8 +184,14 @@ def allow_replacing(path: str | os.PathLike) -> None:
         _forced.add(real_target(path))
 
 
-def check_replaceable(path: str | os.PathLike, kind: str, *, what: str = "output file",
-                      force: bool = False, option: str | None = None) -> None:
+def check_replaceable(
+    path: str | os.PathLike,
+    kind: str,
+    *,
+    what: str = "output file",
+    force: bool = False,
+    option: str | None = None,
+) -> None:
     """Raise `InputError` if ``path`` is an existing file that a ``kind`` output must not replace.
 
     ``kind`` is a key of `KINDS`. With ``force`` the file may be replaced (and later writes
@@ -189,9 +210,12 @@ def check_replaceable(path: str | os.PathLike, kind: str, *, what: str = "output
     if found is None or found in KINDS[kind]:
         return
     flag = f"{option}: " if option else ""
-    raise InputError(f"{flag}refusing to replace this file with the {what}: it is "
-                     f"{_KIND_WORDS.get(found, found)}. Choose another file name, or give "
-                     "--force to replace it", path=path)  # fmt: skip
+    raise InputError(
+        f"{flag}refusing to replace this file with the {what}: it is "
+        f"{_KIND_WORDS.get(found, found)}. Choose another file name, or give "
+        "--force to replace it",
+        path=path,
+    )
 
 
 def real_target(path: str | os.PathLike) -> Path:
@@ -231,8 +255,11 @@ def _refuse_special(target: Path, path) -> None:
     except OSError:
         return
     if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
-        raise InputError("is not a regular file (a device, a pipe or a socket): refusing to "
-                         "replace it with a file", path=path)  # fmt: skip
+        raise InputError(
+            "is not a regular file (a device, a pipe or a socket): refusing to "
+            "replace it with a file",
+            path=path,
+        )
 
 
 def _temp_prefix(target: Path) -> str:
@@ -241,13 +268,15 @@ def _temp_prefix(target: Path) -> str:
 
 
 def _temp_name(target: Path, suffix: str) -> Path:
-    return target.with_name(f"{_temp_prefix(target)}{os.getpid()}.{secrets.token_hex(4)}"
-                            f".tmp{suffix}")  # fmt: skip
+    return target.with_name(
+        f"{_temp_prefix(target)}{os.getpid()}.{secrets.token_hex(4)}.tmp{suffix}"
+    )
 
 
 @contextlib.contextmanager
-def replacing(path: str | os.PathLike, *, suffix: str = "", kind: str | None = None,
-              what: str = "output file") -> Iterator[Path]:
+def replacing(
+    path: str | os.PathLike, *, suffix: str = "", kind: str | None = None, what: str = "output file"
+) -> Iterator[Path]:
     """Write a file atomically: yields a temporary path to write; replaces ``path`` on success.
 
     Parameters
@@ -309,28 +338,43 @@ def replacing(path: str | os.PathLike, *, suffix: str = "", kind: str | None = N
     _fsync_dir(target.parent)
 
 
-def write_text_atomic(path: str | os.PathLike, text: str, *, newline: str | None = "",
-                      kind: str | None = None, what: str = "output file") -> Path:
+def write_text_atomic(
+    path: str | os.PathLike,
+    text: str,
+    *,
+    newline: str | None = "",
+    kind: str | None = None,
+    what: str = "output file",
+) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically (`replacing`); returns ``path``.
 
     ``newline=""`` writes the text's line ends as they are (no translation).
     """
-    with replacing(path, kind=kind, what=what) as tmp, open(tmp, "w", encoding="utf-8", newline=newline) as f:
+    with (
+        replacing(path, kind=kind, what=what) as tmp,
+        open(tmp, "w", encoding="utf-8", newline=newline) as f,
+    ):
         f.write(text)
     return Path(path)
 
 
-def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, kind: str | None = None,
-                       what: str = "output file") -> Path:
+def write_bytes_atomic(
+    path: str | os.PathLike, data: bytes, *, kind: str | None = None, what: str = "output file"
+) -> Path:
     """Write ``data`` to ``path`` atomically (`replacing`); returns ``path``."""
     with replacing(path, kind=kind, what=what) as tmp, open(tmp, "wb") as f:
         f.write(data)
     return Path(path)
 
 
-def check_writable(path: str | os.PathLike, *, what: str = "output file",
-                   kind: str | None = None, force: bool = False,
-                   option: str | None = None) -> Path:
+def check_writable(
+    path: str | os.PathLike,
+    *,
+    what: str = "output file",
+    kind: str | None = None,
+    force: bool = False,
+    option: str | None = None,
+) -> Path:
     """Raise `InputError` now if ``path`` could not be written later; returns ``path``.
 
     With ``kind``, also refuses an existing file of another kind (`check_replaceable`;
@@ -344,8 +388,7 @@ def check_writable(path: str | os.PathLike, *, what: str = "output file",
         raise InputError(f"the {what} is a folder, not a file", path=path)
     _refuse_special(target, path)
     if not folder.exists():
-        raise InputError(f"cannot write the {what}: the folder {folder} does not exist",
-                         path=path)  # fmt: skip
+        raise InputError(f"cannot write the {what}: the folder {folder} does not exist", path=path)
     if not folder.is_dir():
         raise InputError(f"cannot write the {what}: {folder} is not a folder", path=path)
     if kind is not None:
@@ -354,8 +397,7 @@ def check_writable(path: str | os.PathLike, *, what: str = "output file",
     try:
         fd = os.open(probe, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
     except OSError as e:
-        raise InputError(f"cannot write the {what} in {folder}: {e.strerror}", path=path) \
-            from None  # fmt: skip
+        raise InputError(f"cannot write the {what} in {folder}: {e.strerror}", path=path) from None
     os.close(fd)
     with contextlib.suppress(OSError):
         os.unlink(probe)
@@ -374,13 +416,16 @@ def remove_stale_temps(path: str | os.PathLike, min_age_s: float = 30.0) -> None
     prefix = _temp_prefix(target)
     now = time.time()
     try:
-        candidates = [p for p in target.parent.iterdir()
-                      if p.name.startswith(prefix) and ".tmp" in p.name[len(prefix):]]
+        candidates = [
+            p
+            for p in target.parent.iterdir()
+            if p.name.startswith(prefix) and ".tmp" in p.name[len(prefix) :]
+        ]
     except OSError:
         return
     for p in candidates:
         try:
-            pid = int(p.name[len(prefix):].split(".", 1)[0])
+            pid = int(p.name[len(prefix) :].split(".", 1)[0])
         except ValueError:
             continue
         if pid == os.getpid():

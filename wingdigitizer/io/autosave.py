@@ -57,15 +57,23 @@ class Autosaver:
         Same threading caveat.
     """
 
-    def __init__(self, session: Session, path: str | os.PathLike, interval_s: float = 3.0, *,
-                 mark_saved: bool = True, start: bool = True) -> None:
+    def __init__(
+        self,
+        session: Session,
+        path: str | os.PathLike,
+        interval_s: float = 3.0,
+        *,
+        mark_saved: bool = True,
+        start: bool = True,
+    ) -> None:
         if not interval_s >= 0:
             raise InputError(f"the autosave interval must be >= 0 s, got {interval_s}")
         self.session = session
         self.path = _check_path(path)
         if session.read_only and session.path and real_target(session.path) == real_target(path):
-            raise InputError("this project was opened read-only: it cannot be autosaved over "
-                             "itself", path=path)  # fmt: skip
+            raise InputError(
+                "this project was opened read-only: it cannot be autosaved over itself", path=path
+            )
         self.interval_s = float(interval_s)
         self.mark_saved = mark_saved
         self.saved = Signal("saved")
@@ -86,8 +94,9 @@ class Autosaver:
         if self._thread is not None and self._thread.is_alive():
             return
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="wingdigitizer-autosave",
-                                        daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, name="wingdigitizer-autosave", daemon=True
+        )
         self._thread.start()
 
     @property
@@ -116,8 +125,9 @@ class Autosaver:
                 self._last_save = time.monotonic()
                 if raise_errors:
                     raise
-                log.warning("autosave to %s failed (retried in %.0f s): %s", self.path,
-                            self.interval_s, exc)  # fmt: skip
+                log.warning(
+                    "autosave to %s failed (retried in %.0f s): %s", self.path, self.interval_s, exc
+                )
                 self.failed.emit(exc)
                 return False
             log.debug("autosaved revision %d to %s", snap.revision, self.path)

@@ -92,8 +92,9 @@ def _has_bool(value: Any) -> bool:
 
 def _numbers(value: Any, n: int, what: str, source: str | None) -> np.ndarray:
     if _has_bool(value) or isinstance(value, str | bytes):
-        raise InputError(f"{what} must be {n} number{'s' if n > 1 else ''}, got {value!r}",
-                         path=source)  # fmt: skip
+        raise InputError(
+            f"{what} must be {n} number{'s' if n > 1 else ''}, got {value!r}", path=source
+        )
     try:
         arr = np.asarray(value, dtype=float).reshape(-1)
     except (TypeError, ValueError):
@@ -105,8 +106,9 @@ def _numbers(value: Any, n: int, what: str, source: str | None) -> np.ndarray:
     return arr
 
 
-def camera_from_dict(d: dict, *, source: str | None = None, index: int = 0,
-                     version: int = SCHEMA_VERSION) -> Camera:  # fmt: skip
+def camera_from_dict(
+    d: dict, *, source: str | None = None, index: int = 0, version: int = SCHEMA_VERSION
+) -> Camera:
     where = f"camera {index + 1}"
     if not isinstance(d, dict):
         raise InputError(f"{where} is not an object", path=source)
@@ -115,56 +117,84 @@ def camera_from_dict(d: dict, *, source: str | None = None, index: int = 0,
         raise InputError(f"{where} name must be non-empty text, got {name!r}", path=source)
     name = str(name)
     where = f"camera {index + 1} ({name!r})"
-    size = v.as_image_size(_need(d, "image_size", where, source), f"{where} image_size",
-                           path=source)  # fmt: skip
-    c = _numbers(_need(d, "principal_distance", where, source), 1, f"{where} principal_distance",
-                 source)[0]  # fmt: skip
-    v.as_float(c, f"{where} principal_distance (px)", positive=True,
-               hi=v.MAX_PRINCIPAL_DISTANCE, path=source)  # fmt: skip
-    rot = _numbers(_need(d, "rotation_rodrigues", where, source), 3,
-                   f"{where} rotation_rodrigues", source)  # fmt: skip
+    size = v.as_image_size(
+        _need(d, "image_size", where, source), f"{where} image_size", path=source
+    )
+    c = _numbers(
+        _need(d, "principal_distance", where, source), 1, f"{where} principal_distance", source
+    )[0]
+    v.as_float(
+        c,
+        f"{where} principal_distance (px)",
+        positive=True,
+        hi=v.MAX_PRINCIPAL_DISTANCE,
+        path=source,
+    )
+    rot = _numbers(
+        _need(d, "rotation_rodrigues", where, source), 3, f"{where} rotation_rodrigues", source
+    )
     angle = float(np.linalg.norm(rot / max(1.0, np.abs(rot).max()))) * max(1.0, np.abs(rot).max())
     if angle > v.MAX_ROTATION_RAD:
-        raise InputError(f"{where} rotation_rodrigues is a rotation of {angle:g} rad (at most "
-                         f"{v.MAX_ROTATION_RAD:g})", path=source)  # fmt: skip
-    xo = _numbers(_need(d, "perspective_centre", where, source), 3,
-                  f"{where} perspective_centre", source)  # fmt: skip
-    v.as_array(xo, f"{where} perspective_centre (mm)", lo=-v.MAX_OBJECT_MM, hi=v.MAX_OBJECT_MM,
-               path=source)  # fmt: skip
+        raise InputError(
+            f"{where} rotation_rodrigues is a rotation of {angle:g} rad (at most "
+            f"{v.MAX_ROTATION_RAD:g})",
+            path=source,
+        )
+    xo = _numbers(
+        _need(d, "perspective_centre", where, source), 3, f"{where} perspective_centre", source
+    )
+    v.as_array(
+        xo, f"{where} perspective_centre (mm)", lo=-v.MAX_OBJECT_MM, hi=v.MAX_OBJECT_MM, path=source
+    )
     pp = d.get("principal_point")
     pp = None if pp is None else _numbers(pp, 2, f"{where} principal_point", source)
     if pp is not None:
-        v.as_array(pp, f"{where} principal_point (px)", lo=-v.MAX_PIXEL, hi=v.MAX_PIXEL,
-                   path=source)  # fmt: skip
+        v.as_array(
+            pp, f"{where} principal_point (px)", lo=-v.MAX_PIXEL, hi=v.MAX_PIXEL, path=source
+        )
     model = d.get("lens_model", "brown") if version >= 2 else "brown"
     if not isinstance(model, str):
         raise InputError(f"{where}: lens_model must be text, got {model!r}", path=source)
     if model not in LENS_MODELS:
-        raise InputError(f"{where}: unknown lens_model {model!r} (known: "
-                         f"{', '.join(LENS_MODELS)})", path=source)  # fmt: skip
+        raise InputError(
+            f"{where}: unknown lens_model {model!r} (known: {', '.join(LENS_MODELS)})", path=source
+        )
     terms = LENS_MODELS[model]
     dist = d.get("distortion") or {}
     if isinstance(dist, dict):
         unknown = set(dist) - set(terms)
         if unknown:
-            hint = " (they belong to lens_model \"rational\")" if model == "brown" and \
-                unknown <= set(LENS_MODELS["rational"]) else ""  # fmt: skip
-            raise InputError(f"{where} distortion has unknown terms {sorted(unknown)}{hint}",
-                             path=source)  # fmt: skip
+            hint = (
+                ' (they belong to lens_model "rational")'
+                if model == "brown" and unknown <= set(LENS_MODELS["rational"])
+                else ""
+            )
+            raise InputError(
+                f"{where} distortion has unknown terms {sorted(unknown)}{hint}", path=source
+            )
         dist = [dist.get(k, 0.0) for k in terms]
     dist = _numbers(dist, len(terms), f"{where} distortion", source)
     est = d.get("aspect_ratio_estimated", False)
     if not isinstance(est, bool):
         raise InputError(f"{where} aspect_ratio_estimated must be true or false", path=source)
-    v.as_array(dist, f"{where} distortion", lo=-v.MAX_DISTORTION, hi=v.MAX_DISTORTION,
-               path=source)  # fmt: skip
+    v.as_array(dist, f"{where} distortion", lo=-v.MAX_DISTORTION, hi=v.MAX_DISTORTION, path=source)
     aspect = _numbers(d.get("aspect_ratio", 1.0), 1, f"{where} aspect_ratio", source)[0]
     v.as_float(aspect, f"{where} aspect_ratio", lo=v.MIN_ASPECT, hi=v.MAX_ASPECT, path=source)
     skew = _numbers(d.get("skew", 0.0), 1, f"{where} skew", source)[0]
     v.as_float(skew, f"{where} skew", lo=-v.MAX_SKEW, hi=v.MAX_SKEW, path=source)
     try:
-        cam = Camera(name, size, c, rot, xo, pp, dist, aspect, skew,  # type: ignore[arg-type]
-                     aspect_in_params=est)  # pp None: the image centre
+        cam = Camera(
+            name,
+            size,
+            c,
+            rot,
+            xo,
+            pp,
+            dist,
+            aspect,
+            skew,  # type: ignore[arg-type]
+            aspect_in_params=est,
+        )  # pp None: the image centre
     except InputError as e:
         raise InputError(str(e), path=source) from None
     return v.check_camera(cam, where, path=source)
@@ -174,7 +204,7 @@ def rig_from_dict(d: Any, *, source: str | None = None) -> CameraRig:
     """Build a rig from the dict of a calibration file; raises InputError naming ``source``."""
     if not isinstance(d, dict) or d.get("format") != FORMAT_NAME:
         raise InputError(
-            f"not a wingdigitizer calibration file (expected \"format\": \"{FORMAT_NAME}\")",
+            f'not a wingdigitizer calibration file (expected "format": "{FORMAT_NAME}")',
             path=source,
         )
     version = d.get("schema_version")
@@ -189,12 +219,12 @@ def rig_from_dict(d: Any, *, source: str | None = None) -> CameraRig:
     cams = d.get("cameras")
     if not isinstance(cams, list) or not cams:
         raise InputError("the file lists no cameras", path=source)
-    cameras = [camera_from_dict(c, source=source, index=i, version=version)
-               for i, c in enumerate(cams)]  # fmt: skip
+    cameras = [
+        camera_from_dict(c, source=source, index=i, version=version) for i, c in enumerate(cams)
+    ]
     report = d.get("report")
     if report is not None and not isinstance(report, dict):
-        raise InputError(f"the report must be an object, got {type(report).__name__}",
-                         path=source)  # fmt: skip
+        raise InputError(f"the report must be an object, got {type(report).__name__}", path=source)
     v.check_rig_cameras(cameras, path=source)
     try:
         return CameraRig(cameras, report=report)
@@ -228,8 +258,9 @@ def save_calibration(rig: CameraRig, path: str | os.PathLike, report: dict | Non
     try:
         loads(text)
     except InputError as e:
-        raise InputError(f"refusing to write a calibration that cannot be read back: {e}",
-                         path=path) from None  # fmt: skip
+        raise InputError(
+            f"refusing to write a calibration that cannot be read back: {e}", path=path
+        ) from None
     return write_text_atomic(path, text, kind="calibration", what="calibration file")
 
 

@@ -139,13 +139,15 @@ def camera_from_projection_matrix(
         c, extra = float(np.sqrt(fx * fy)), {}
     else:
         c, extra = float(fx), {"aspect_ratio": fy / fx, "skew": skew / fx}
-    cam = Camera.from_matrix(name, image_size, c, R, centre, principal_point=(K[0, 2], K[1, 2]),
-                             **extra)  # fmt: skip
+    cam = Camera.from_matrix(
+        name, image_size, c, R, centre, principal_point=(K[0, 2], K[1, 2]), **extra
+    )
     # A square-pixel camera differs from the DLT by an affine map of the image plane;
     # its largest effect is at the image corners, whatever the depth.
     w, h = image_size
-    grid = np.stack(np.meshgrid(np.linspace(-0.5, w - 0.5, 9), np.linspace(-0.5, h - 0.5, 9)),
-                    -1).reshape(-1, 2)  # fmt: skip
+    grid = np.stack(
+        np.meshgrid(np.linspace(-0.5, w - 0.5, 9), np.linspace(-0.5, h - 0.5, 9)), -1
+    ).reshape(-1, 2)
     A = cam.K @ np.linalg.inv(K)
     mapped = grid @ A[:2, :2].T + A[:2, 2]
     err = float(np.max(np.linalg.norm(mapped - grid, axis=1)))
@@ -153,8 +155,12 @@ def camera_from_projection_matrix(
 
 
 def rig_from_dlt(
-    coefs: np.ndarray, image_sizes: list[tuple[int, int]], names: list[str] | None = None,
-    *, square: bool = False, origin: str = DLTDV8_ORIGIN,
+    coefs: np.ndarray,
+    image_sizes: list[tuple[int, int]],
+    names: list[str] | None = None,
+    *,
+    square: bool = False,
+    origin: str = DLTDV8_ORIGIN,
 ) -> DltImport:
     """Cameras from DLT coefficients (11, n_cameras) in DLTdv's pixel convention.
 
@@ -169,17 +175,21 @@ def rig_from_dlt(
     if not np.all(np.isfinite(coefs)):
         raise InputError("DLT coefficients contain non-finite values")
     names = names or [f"cam{k + 1}" for k in range(n)]
-    image_sizes = [v.as_image_size(image_sizes[k], f"the image size of camera {k + 1}")
-                   for k in range(n)]  # fmt: skip
+    image_sizes = [
+        v.as_image_size(image_sizes[k], f"the image size of camera {k + 1}") for k in range(n)
+    ]
     for k in range(n):  # a column of zeros (or a degenerate one) describes no camera
         if np.linalg.matrix_rank(dlt_matrix(coefs[:, k])[:, :3]) < 3:
-            raise InputError(f"camera {k + 1}: the DLT coefficients do not describe a camera "
-                             "(the column is zero or degenerate)")  # fmt: skip
+            raise InputError(
+                f"camera {k + 1}: the DLT coefficients do not describe a camera "
+                "(the column is zero or degenerate)"
+            )
     try:
         mirrored = detect_mirrored_dlt(coefs, image_sizes, origin=origin, names=names)
     except np.linalg.LinAlgError as exc:
-        raise InputError(f"the DLT coefficients do not describe cameras that see one scene "
-                         f"({exc})") from None  # fmt: skip
+        raise InputError(
+            f"the DLT coefficients do not describe cameras that see one scene ({exc})"
+        ) from None
     used = mirror_dlt(coefs) if mirrored else coefs
     cams, errs, aspects, skews = [], [], [], []
     for k in range(n):
@@ -187,13 +197,15 @@ def rig_from_dlt(
         P = np.linalg.inv(_to_dltdv_matrix(h, origin)) @ dlt_matrix(used[:, k])
         try:
             with np.errstate(all="ignore"):
-                cam, err, asp, sk = camera_from_projection_matrix(P, names[k], (w, h),
-                                                                  square=square)  # fmt: skip
+                cam, err, asp, sk = camera_from_projection_matrix(
+                    P, names[k], (w, h), square=square
+                )
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             if isinstance(exc, InputError):
                 raise
-            raise InputError(f"camera {k + 1}: the DLT coefficients do not describe a camera "
-                             f"({exc})") from None  # fmt: skip
+            raise InputError(
+                f"camera {k + 1}: the DLT coefficients do not describe a camera ({exc})"
+            ) from None
         v.check_camera(cam, f"camera {k + 1} of the DLT coefficients")
         if not (np.isfinite(err) and np.isfinite(asp) and np.isfinite(sk)):
             raise InputError(f"camera {k + 1}: the DLT coefficients do not describe a camera")
@@ -202,8 +214,14 @@ def rig_from_dlt(
         aspects.append(asp)
         skews.append(sk)
     report = {WORLD_MIRROR_KEY: dict(_MIRROR_INFO)} if mirrored else None
-    return DltImport(CameraRig(cams, report=report), coefs, np.array(errs), np.array(aspects),
-                     np.array(skews), mirrored)  # fmt: skip
+    return DltImport(
+        CameraRig(cams, report=report),
+        coefs,
+        np.array(errs),
+        np.array(aspects),
+        np.array(skews),
+        mirrored,
+    )
 
 
 def save_dlt_coefficients(
@@ -215,8 +233,11 @@ def save_dlt_coefficients(
         L = np.stack([camera_to_dlt(c, origin=origin) for c in rig.cameras], axis=1)
     if not np.all(np.isfinite(L)):
         bad = [c.name for c, ok in zip(rig.cameras, np.isfinite(L).all(0), strict=True) if not ok]
-        raise InputError(f"the DLT coefficients of {', '.join(bad)} are not finite (a degenerate "
-                         "camera); nothing was written", path=path)  # fmt: skip
+        raise InputError(
+            f"the DLT coefficients of {', '.join(bad)} are not finite (a degenerate "
+            "camera); nothing was written",
+            path=path,
+        )
     if world_mirror(rig) is not None:  # back into the mirrored world the DLT came from
         L = mirror_dlt(L)
     with replacing(path, kind="text", what="DLT coefficient file") as tmp:
@@ -241,12 +262,16 @@ def load_dlt_coefficients(path: str | os.PathLike) -> np.ndarray:
     try:
         table = [[float(x) for x in r.replace("\t", ",").split(",") if x.strip()] for r in rows]
     except ValueError:
-        raise InputError("DLT coefficients must be numbers (11 rows, one column per camera)",
-                         path=path) from None  # fmt: skip
+        raise InputError(
+            "DLT coefficients must be numbers (11 rows, one column per camera)", path=path
+        ) from None
     widths = sorted({len(r) for r in table})
     if len(widths) > 1:
-        raise InputError(f"the rows have different numbers of columns ({widths}); expected one "
-                         "column per camera in every row", path=path)  # fmt: skip
+        raise InputError(
+            f"the rows have different numbers of columns ({widths}); expected one "
+            "column per camera in every row",
+            path=path,
+        )
     L = np.array(table, float)
     if L.ndim != 2 or L.shape[0] != 11 or L.shape[1] == 0:
         raise InputError(f"expected 11 rows of DLT coefficients, found {len(rows)}", path=path)
@@ -256,13 +281,18 @@ def load_dlt_coefficients(path: str | os.PathLike) -> np.ndarray:
 
 
 def load_dlt_rig(
-    path: str | os.PathLike, image_sizes: list[tuple[int, int]], names: list[str] | None = None,
-    *, square: bool = False, origin: str = DLTDV8_ORIGIN,
+    path: str | os.PathLike,
+    image_sizes: list[tuple[int, int]],
+    names: list[str] | None = None,
+    *,
+    square: bool = False,
+    origin: str = DLTDV8_ORIGIN,
 ) -> DltImport:
     """Read a DLTdv8/easyWand coefficient CSV into cameras (see `rig_from_dlt`)."""
     try:
-        return rig_from_dlt(load_dlt_coefficients(path), image_sizes, names, square=square,
-                            origin=origin)  # fmt: skip
+        return rig_from_dlt(
+            load_dlt_coefficients(path), image_sizes, names, square=square, origin=origin
+        )
     except InputError as e:
         if e.path is None:
             raise InputError(str(e), path=path) from None
@@ -323,8 +353,9 @@ def _scene_point(Ps: list[np.ndarray]) -> np.ndarray:
     return np.linalg.solve(A, b)
 
 
-def detect_mirrored_dlt(coefs: np.ndarray, image_sizes, *, origin: str = DLTDV8_ORIGIN,
-                        names=None) -> bool:  # fmt: skip
+def detect_mirrored_dlt(
+    coefs: np.ndarray, image_sizes, *, origin: str = DLTDV8_ORIGIN, names=None
+) -> bool:
     """Whether DLT coefficients (11, n) describe a mirrored (left-handed) world.
 
     A real camera has ``P = K [R | t]`` with det R = +1, so in our pixel convention
@@ -385,8 +416,9 @@ def detect_units(rig: CameraRig, *, wand_length: float | None = None) -> str | N
     return None
 
 
-def rig_in_mm(rig: CameraRig, units: str | None, *, source: object = None,
-              wand_length: float | None = None) -> tuple[CameraRig, dict]:
+def rig_in_mm(
+    rig: CameraRig, units: str | None, *, source: object = None, wand_length: float | None = None
+) -> tuple[CameraRig, dict]:
     """The rig with its world in mm: ``units`` the file's unit, or None to detect it.
 
     Returns the rig (perspective centres scaled; the pixels do not change) and a dict for
@@ -398,17 +430,26 @@ def rig_in_mm(rig: CameraRig, units: str | None, *, source: object = None,
         units = detect_units(rig, wand_length=wand_length)
         if units is None:
             C = np.array([c.perspective_centre for c in rig.cameras])
-            d = float(np.max(np.linalg.norm(C[:, None] - C[None], axis=-1))) if len(C) > 1 \
-                else float(np.linalg.norm(C[0]))  # fmt: skip
-            raise InputError(f"the unit of this file's world cannot be told from it (the cameras "
-                             f"are {d:.3g} units apart): give --units mm, cm or m", path=source)
+            d = (
+                float(np.max(np.linalg.norm(C[:, None] - C[None], axis=-1)))
+                if len(C) > 1
+                else float(np.linalg.norm(C[0]))
+            )
+            raise InputError(
+                f"the unit of this file's world cannot be told from it (the cameras "
+                f"are {d:.3g} units apart): give --units mm, cm or m",
+                path=source,
+            )
     if units not in UNITS_MM:
         raise InputError(f"--units must be one of {', '.join(UNITS_MM)}, got {units!r}")
     s = UNITS_MM[units]
     cams = [c.replace(perspective_centre=s * c.perspective_centre) for c in rig.cameras]
-    info = {"units": units, "detected": detected, "factor_to_mm": s,
-            "note": f"the file's world is in {units}"
-            + (" (detected from its scale: camera distances, or the wand's length)" if detected
-               else "")
-            + ("; converted to mm" if s != 1.0 else "")}  # fmt: skip
+    info = {
+        "units": units,
+        "detected": detected,
+        "factor_to_mm": s,
+        "note": f"the file's world is in {units}"
+        + (" (detected from its scale: camera distances, or the wand's length)" if detected else "")
+        + ("; converted to mm" if s != 1.0 else ""),
+    }
     return CameraRig(cams, rig.report), info

@@ -84,12 +84,14 @@ def _check_origin(origin: str, heights, n_cameras: int) -> np.ndarray | None:
     if origin == "upper-left":
         return None
     if heights is None:
-        raise InputError("a lower-left (DLTdv 5-7 / Argus) origin needs each camera's image "
-                         "height in pixels")
+        raise InputError(
+            "a lower-left (DLTdv 5-7 / Argus) origin needs each camera's image height in pixels"
+        )
     h = np.asarray(heights, float).reshape(-1)
     if h.shape != (n_cameras,) or not np.all(np.isfinite(h)) or np.any(h <= 0):
         raise InputError(
-            f"expected {n_cameras} positive image heights, got {list(np.ravel(heights))}")
+            f"expected {n_cameras} positive image heights, got {list(np.ravel(heights))}"
+        )
     return h
 
 
@@ -175,20 +177,25 @@ def _read_table(path: Path) -> tuple[list[str], np.ndarray]:
         if n != len(header):
             # A short row is a truncated file (DLTdv writes every column, NaN where empty):
             # padding it with NaN would hide the damage.
-            raise InputError(f"line {i + 2} has {n} values but the header {len(header)} "
-                             "(a truncated or damaged row)", path=path)  # fmt: skip
-        for j, cell in enumerate(r[:len(header)]):
+            raise InputError(
+                f"line {i + 2} has {n} values but the header {len(header)} "
+                "(a truncated or damaged row)",
+                path=path,
+            )
+        for j, cell in enumerate(r[: len(header)]):
             cell = cell.strip()
             if cell == "" or cell.lower() in ("nan", "na"):
                 continue
             try:
                 x = float(cell)
             except ValueError:
-                raise InputError(f"line {i + 2}, column {header[j]!r}: {cell!r} is not a number",
-                                 path=path) from None
+                raise InputError(
+                    f"line {i + 2}, column {header[j]!r}: {cell!r} is not a number", path=path
+                ) from None
             if not abs(x) <= 1e12:  # beyond any pixel, frame offset or mm a file holds
-                raise InputError(f"line {i + 2}, column {header[j]!r}: {cell!r} is out of range",
-                                 path=path)  # fmt: skip
+                raise InputError(
+                    f"line {i + 2}, column {header[j]!r}: {cell!r} is out of range", path=path
+                )
             data[i, j] = x
     return header, data
 
@@ -204,12 +211,14 @@ def _read_csv(path: Path) -> list[list[str]]:
 
 def xypts_header(n_points: int, n_cameras: int) -> list[str]:
     """``["pt1_cam1_X", "pt1_cam1_Y", "pt1_cam2_X", ...]``."""
-    return [f"pt{p + 1}_cam{c + 1}_{a}" for p in range(n_points) for c in range(n_cameras)
-            for a in "XY"]
+    return [
+        f"pt{p + 1}_cam{c + 1}_{a}" for p in range(n_points) for c in range(n_cameras) for a in "XY"
+    ]
 
 
-def write_xypts(path: str | os.PathLike, xy: np.ndarray, *, origin: str = DLTDV8_ORIGIN,
-                image_heights=None) -> Path:
+def write_xypts(
+    path: str | os.PathLike, xy: np.ndarray, *, origin: str = DLTDV8_ORIGIN, image_heights=None
+) -> Path:
     """Write a DLTdv xypts CSV.
 
     Parameters
@@ -244,8 +253,9 @@ class XyPts:
     labels: tuple[str, ...]
 
 
-def read_xypts(path: str | os.PathLike, *, origin: str = DLTDV8_ORIGIN,
-               image_heights=None) -> XyPts:
+def read_xypts(
+    path: str | os.PathLike, *, origin: str = DLTDV8_ORIGIN, image_heights=None
+) -> XyPts:
     """Read a DLTdv (``pt1_cam1_X``) or Argus (``name_cam_1_x``) xypts CSV.
 
     The number of cameras and points is taken from the header, which must
@@ -259,8 +269,9 @@ def read_xypts(path: str | os.PathLike, *, origin: str = DLTDV8_ORIGIN,
     for j, h in enumerate(header):
         m = _XY_COL.match(h)
         if not m:
-            raise InputError(f"column {j + 1} ({h!r}) is not an xypts column like "
-                             "'pt1_cam1_X'", path=path)
+            raise InputError(
+                f"column {j + 1} ({h!r}) is not an xypts column like 'pt1_cam1_X'", path=path
+            )
         pt, cam, ax = m["pt"], int(m["cam"]), m["ax"].upper()
         if cam < 1:
             raise InputError(f"column {h!r}: cameras are numbered from 1", path=path)
@@ -271,11 +282,15 @@ def read_xypts(path: str | os.PathLike, *, origin: str = DLTDV8_ORIGIN,
         if pt not in labels:
             labels.append(pt)
     nc = max(cams) if cams else 0
-    missing = [f"{pt}_cam{c}_{a}" for pt in labels for c in range(1, nc + 1) for a in "XY"
-               if (pt, c, a) not in cols]
+    missing = [
+        f"{pt}_cam{c}_{a}"
+        for pt in labels
+        for c in range(1, nc + 1)
+        for a in "XY"
+        if (pt, c, a) not in cols
+    ]
     if missing:
-        raise InputError(f"the header lacks {len(missing)} columns, e.g. {missing[0]!r}",
-                         path=path)
+        raise InputError(f"the header lacks {len(missing)} columns, e.g. {missing[0]!r}", path=path)
     nf, npts = data.shape[0], len(labels)
     d = np.full((nc, nf, npts, 2), np.nan)
     for p, pt in enumerate(labels):
@@ -286,8 +301,11 @@ def read_xypts(path: str | os.PathLike, *, origin: str = DLTDV8_ORIGIN,
     far = ~absent & (np.abs(np.where(absent[..., None], 0.0, d)) > v.MAX_PIXEL).any(-1)
     if far.any():
         c, f, p = (int(i[0]) for i in np.nonzero(far))
-        raise InputError(f"row {f + 2}: point {labels[p]!r} in camera {c + 1} is more than "
-                         f"{v.MAX_PIXEL:.0e} px from the image", path=path)  # fmt: skip
+        raise InputError(
+            f"row {f + 2}: point {labels[p]!r} in camera {c + 1} is more than "
+            f"{v.MAX_PIXEL:.0e} px from the image",
+            path=path,
+        )
     try:
         xy = from_dltdv(d, origin=origin, image_heights=image_heights)
     except InputError as exc:
@@ -314,13 +332,17 @@ def write_xyzres(path: str | os.PathLike, residual: np.ndarray) -> Path:
     return path
 
 
-def write_offsets(path: str | os.PathLike, offsets: Sequence[int] | np.ndarray,
-                  n_frames: int) -> Path:  # fmt: skip
+def write_offsets(
+    path: str | os.PathLike, offsets: Sequence[int] | np.ndarray, n_frames: int
+) -> Path:
     """Write per-camera frame offsets as a DLTdv offsets CSV (one identical row per frame)."""
     path = Path(path)
     off = np.asarray(offsets, float).reshape(-1)
-    _write_table(path, [f"cam{c + 1}_offset" for c in range(len(off))],
-                 np.broadcast_to(off, (max(1, int(n_frames)), len(off))))
+    _write_table(
+        path,
+        [f"cam{c + 1}_offset" for c in range(len(off))],
+        np.broadcast_to(off, (max(1, int(n_frames)), len(off))),
+    )
     return path
 
 
@@ -335,14 +357,18 @@ def read_offsets(path: str | os.PathLike) -> np.ndarray:
         raise InputError("the first row of offsets has empty values", path=path)
     rows = data[np.isfinite(data).all(1)]
     if np.any(rows != first):
-        raise InputError("the offsets change from frame to frame; only constant offsets are "
-                         "supported", path=path)
+        raise InputError(
+            "the offsets change from frame to frame; only constant offsets are supported", path=path
+        )
     if np.any(first != np.round(first)):
         raise InputError("non-integer (sub-frame) offsets are not supported", path=path)
     if np.any(np.abs(first) > v.MAX_FRAME_OFFSET):
-        raise InputError(f"offsets of more than {v.MAX_FRAME_OFFSET} frames "
-                         f"({first[np.abs(first) > v.MAX_FRAME_OFFSET][0]:g}) are not a "
-                         "recording's", path=path)  # fmt: skip
+        raise InputError(
+            f"offsets of more than {v.MAX_FRAME_OFFSET} frames "
+            f"({first[np.abs(first) > v.MAX_FRAME_OFFSET][0]:g}) are not a "
+            "recording's",
+            path=path,
+        )
     return first.astype(np.int64)
 
 
@@ -373,9 +399,15 @@ def _heights(session: Session, image_heights) -> Sequence[float] | None:
     return None
 
 
-def export_dltdv(session: Session, prefix: str | os.PathLike, *, origin: str = DLTDV8_ORIGIN,
-                 image_heights: Sequence[float] | None = None, reconstruct: bool = True,
-                 point_names: bool = True) -> dict[str, Path]:
+def export_dltdv(
+    session: Session,
+    prefix: str | os.PathLike,
+    *,
+    origin: str = DLTDV8_ORIGIN,
+    image_heights: Sequence[float] | None = None,
+    reconstruct: bool = True,
+    point_names: bool = True,
+) -> dict[str, Path]:
     """Export a session as DLTdv8 CSV files ``<prefix>xypts.csv`` etc.
 
     Parameters
@@ -405,8 +437,7 @@ def export_dltdv(session: Session, prefix: str | os.PathLike, *, origin: str = D
     heights = _heights(session, image_heights)
     out: dict[str, Path] = {}
     snap = session.snapshot()
-    out["xypts"] = write_xypts(prefix + "xypts.csv", snap.xy, origin=origin,
-                               image_heights=heights)
+    out["xypts"] = write_xypts(prefix + "xypts.csv", snap.xy, origin=origin, image_heights=heights)
     out["offsets"] = write_offsets(prefix + "offsets.csv", snap.frame_offsets, snap.n_frames)
     if session.calibration is not None:
         results = session.reconstruct_all() if reconstruct else session.results()
@@ -428,10 +459,16 @@ def export_dltdv(session: Session, prefix: str | os.PathLike, *, origin: str = D
     return out
 
 
-def import_xypts(session: Session, path: str | os.PathLike, *, origin: str = DLTDV8_ORIGIN,
-                 image_heights: Sequence[float] | None = None,
-                 point_names: Sequence[str] | None = None,
-                 provenance: Provenance | str = "imported", offsets: bool = True) -> int:
+def import_xypts(
+    session: Session,
+    path: str | os.PathLike,
+    *,
+    origin: str = DLTDV8_ORIGIN,
+    image_heights: Sequence[float] | None = None,
+    point_names: Sequence[str] | None = None,
+    provenance: Provenance | str = "imported",
+    offsets: bool = True,
+) -> int:
     """Import a DLTdv8 (or Argus) xypts CSV into a session, as one undo step.
 
     The file's points are matched to the session's by name; missing ones are
@@ -474,25 +511,28 @@ def import_xypts(session: Session, path: str | os.PathLike, *, origin: str = DLT
     if nc != session.n_cameras:
         raise InputError(f"the file has {nc} cameras, the session {session.n_cameras}", path=path)
     present = np.isfinite(data.xy).all(-1)
-    if nf > session.n_frames and present[:, session.n_frames:].any():
+    if nf > session.n_frames and present[:, session.n_frames :].any():
         last = int(np.flatnonzero(present.any((0, 2)))[-1])
-        raise InputError(f"the file has observations up to frame {last + 1} (row {last + 2}) "
-                         f"but the session has only {session.n_frames} frames", path=path)
+        raise InputError(
+            f"the file has observations up to frame {last + 1} (row {last + 2}) "
+            f"but the session has only {session.n_frames} frames",
+            path=path,
+        )
     groups = [""] * npts
     stem = path.name[: -len("xypts.csv")] if path.name.endswith("xypts.csv") else None
     if point_names is not None:
         names = [str(n) for n in point_names]
         if len(names) != npts:
-            raise InputError(f"{len(names)} point names given for {npts} points in the file",
-                             path=path)
+            raise InputError(
+                f"{len(names)} point names given for {npts} points in the file", path=path
+            )
     else:
         side = _read_point_names(path.with_name(stem + "pointnames.csv"), npts) if stem else None
         if side is not None:
             names, groups = [n for n, _ in side], [g for _, g in side]
         else:
             names = list(data.labels)
-            if (npts == session.n_points and npts
-                    and not set(names) & set(session.point_names)):  # fmt: skip
+            if npts == session.n_points and npts and not set(names) & set(session.point_names):
                 # a plain DLTdv8 file (pt1, pt2, ...) of as many points as the session has:
                 # point k is the session's k-th point, as in DLTdv8, not a new point
                 names = list(session.point_names)
@@ -504,8 +544,9 @@ def import_xypts(session: Session, path: str | os.PathLike, *, origin: str = DLT
         if op.exists():
             new_offsets = read_offsets(op)
             if new_offsets.shape != (session.n_cameras,):
-                raise InputError(f"lists {len(new_offsets)} offsets for {session.n_cameras} "
-                                 "cameras", path=op)
+                raise InputError(
+                    f"lists {len(new_offsets)} offsets for {session.n_cameras} cameras", path=op
+                )
     nf_use = min(nf, session.n_frames)
     c, f, p = np.nonzero(present[:, :nf_use])
     with session.batch(f"Import {path.name}"):
@@ -526,8 +567,11 @@ def import_xypts(session: Session, path: str | os.PathLike, *, origin: str = DLT
             with np.errstate(invalid="ignore"):
                 same = (np.abs(new - old_xy) <= 1e-6).all(-1)
             c, f, pi, new = c[~same], f[~same], pi[~same], new[~same]
-        n = session.set_many(pi, c, f, new, provenance=provenance,
-                             label=f"Import {path.name}") if len(c) else 0
+        n = (
+            session.set_many(pi, c, f, new, provenance=provenance, label=f"Import {path.name}")
+            if len(c)
+            else 0
+        )
     if new_offsets is not None:
         session.frame_offsets = new_offsets
     return n

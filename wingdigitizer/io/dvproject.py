@@ -39,8 +39,7 @@ from wingdigitizer.errors import InputError
 from wingdigitizer.io.dltdv import from_dltdv
 from wingdigitizer.io.matlab import load_mat
 
-__all__ = ["DvProject", "EasyWandData", "dvproject_to_session", "read_dvproject",
-           "read_easywand"]  # fmt: skip
+__all__ = ["DvProject", "EasyWandData", "dvproject_to_session", "read_dvproject", "read_easywand"]
 
 
 def _dense(v) -> np.ndarray:
@@ -51,13 +50,17 @@ def _dense(v) -> np.ndarray:
     return np.atleast_2d(np.asarray(v, float))
 
 
-def _xypts_to_ours(table: np.ndarray, n_cameras: int, *, origin: str, heights,
-                   zero_is_missing: bool, path) -> np.ndarray:  # fmt: skip
+def _xypts_to_ours(
+    table: np.ndarray, n_cameras: int, *, origin: str, heights, zero_is_missing: bool, path
+) -> np.ndarray:
     """(frames, 2 n_cameras n_points) DLTdv table -> (n_cameras, frames, n_points, 2), our px."""
     table = np.asarray(table, float)
     if table.ndim != 2 or table.shape[1] % (2 * n_cameras):
-        raise InputError(f"the points table has {table.shape[-1]} columns, not a multiple of "
-                         f"2 x {n_cameras} cameras", path=path)  # fmt: skip
+        raise InputError(
+            f"the points table has {table.shape[-1]} columns, not a multiple of "
+            f"2 x {n_cameras} cameras",
+            path=path,
+        )
     if zero_is_missing:
         table = np.where(table == 0.0, np.nan, table)
     nf = table.shape[0]
@@ -126,8 +129,10 @@ def read_dvproject(path: str | os.PathLike, *, origin: str = "upper-left") -> Dv
     mat = load_mat(path)
     ud = mat.get("udExport")
     if not isinstance(ud, dict) or not isinstance(ud.get("data"), dict):
-        raise InputError("not a DLTdv8 project: no udExport.data variable (saved by DLTdv8's "
-                         "'Save project')", path=path)  # fmt: skip
+        raise InputError(
+            "not a DLTdv8 project: no udExport.data variable (saved by DLTdv8's 'Save project')",
+            path=path,
+        )
     data = ud["data"]
     nvid = _scalar(data.get("nvid"))
     if nvid is None or nvid < 1 or "xypts" not in data:
@@ -135,15 +140,29 @@ def read_dvproject(path: str | os.PathLike, *, origin: str = "upper-left") -> Dv
     nvid = int(nvid)
     sizes_hw = _dense(data.get("movsizes", np.zeros((0, 2))))
     if sizes_hw.shape != (nvid, 2) or not np.all(sizes_hw > 0):
-        raise InputError(f"udExport.data.movsizes should hold {nvid} image heights and widths; "
-                         f"it has shape {sizes_hw.shape}", path=path)  # fmt: skip
+        raise InputError(
+            f"udExport.data.movsizes should hold {nvid} image heights and widths; "
+            f"it has shape {sizes_hw.shape}",
+            path=path,
+        )
     sizes = [(int(w), int(h)) for h, w in sizes_hw]
-    xy = _xypts_to_ours(_dense(data["xypts"]), nvid, origin=origin, heights=[h for _, h in sizes],
-                        zero_is_missing=True, path=path)  # fmt: skip
+    xy = _xypts_to_ours(
+        _dense(data["xypts"]),
+        nvid,
+        origin=origin,
+        heights=[h for _, h in sizes],
+        zero_is_missing=True,
+        path=path,
+    )
     npts = xy.shape[2]
     names = data.get("pointNames")
-    names = [str(n) for n in names] if isinstance(names, list) else [str(names)] if \
-        isinstance(names, str) else []  # fmt: skip
+    names = (
+        [str(n) for n in names]
+        if isinstance(names, list)
+        else [str(names)]
+        if isinstance(names, str)
+        else []
+    )
     if len(names) != npts:
         names = [f"pt{i + 1}" for i in range(npts)]
     video = ud.get("video") if isinstance(ud.get("video"), dict) else {}
@@ -159,8 +178,10 @@ def read_dvproject(path: str | os.PathLike, *, origin: str = "upper-left") -> Dv
             except ValueError:
                 v = 0.0
             if v != round(v):
-                raise InputError(f"camera {k + 1} has a sub-frame offset ({v}); only whole "
-                                 "frames are supported", path=path)  # fmt: skip
+                raise InputError(
+                    f"camera {k + 1} has a sub-frame offset ({v}); only whole frames are supported",
+                    path=path,
+                )
             offsets[k] = int(round(v))
     dlt = data.get("dltcoef")
     dlt = _dense(dlt) if dlt is not None and np.size(_dense(dlt)) else None
@@ -168,8 +189,9 @@ def read_dvproject(path: str | os.PathLike, *, origin: str = "upper-left") -> Dv
         if dlt.shape[0] != 11 and dlt.shape[1] == 11:
             dlt = dlt.T
         if dlt.shape != (11, nvid):
-            raise InputError(f"udExport.data.dltcoef has shape {dlt.shape}, expected "
-                             f"(11, {nvid})", path=path)  # fmt: skip
+            raise InputError(
+                f"udExport.data.dltcoef has shape {dlt.shape}, expected (11, {nvid})", path=path
+            )
     version = _text(ud.get("DLTdv_version", ""))
     return DvProject(xy, names, files, offsets, sizes, dlt, version)
 
@@ -183,8 +205,13 @@ def _find_video(stored: str, folder: Path) -> str | None:
     return None
 
 
-def dvproject_to_session(dv: DvProject, *, folder: str | os.PathLike = ".",
-                         origin: str = "upper-left", units: str | None = "mm"):  # fmt: skip
+def dvproject_to_session(
+    dv: DvProject,
+    *,
+    folder: str | os.PathLike = ".",
+    origin: str = "upper-left",
+    units: str | None = "mm",
+):
     """A `Session` (videos, offsets, point names, observations, calibration) and notes.
 
     Videos are looked for where the project says, then by file name in ``folder`` (a
@@ -218,8 +245,10 @@ def dvproject_to_session(dv: DvProject, *, folder: str | os.PathLike = ".",
         found = _find_video(f, folder)
         if found is None and f:
             base = re.split(r"[\\/]", f)[-1]
-            notes.append(f"camera {k + 1}: video {f!r} not found, nor {base!r} in {folder} "
-                         "(set it in the GUI)")  # fmt: skip
+            notes.append(
+                f"camera {k + 1}: video {f!r} not found, nor {base!r} in {folder} "
+                "(set it in the GUI)"
+            )
         sources.append(found)
     nc, nf = dv.xy.shape[:2]
     session = Session(nc, nf, calibration=rig, sources=sources, frame_offsets=dv.offsets)
@@ -228,8 +257,9 @@ def dvproject_to_session(dv: DvProject, *, folder: str | os.PathLike = ".",
     with session.batch("Import DLTdv8 project"):
         idx = np.asarray([session.add_point(n) for n in dv.point_names], np.intp)
         if len(c):
-            session.set_many(idx[p], c, f, dv.xy[c, f, p], provenance="imported",
-                             label="Import DLTdv8 project")  # fmt: skip
+            session.set_many(
+                idx[p], c, f, dv.xy[c, f, p], provenance="imported", label="Import DLTdv8 project"
+            )
     return session, notes
 
 
@@ -280,11 +310,14 @@ def read_easywand(path: str | os.PathLike, image_sizes=None) -> EasyWandData:
             h = np.asarray(d.get("imageHeight", w), float).ravel()
             image_sizes = [(int(a), int(b)) for a, b in zip(w, h, strict=True)]
     else:
-        raise InputError("not an easyWand file: no easyWandData (easyWand 5) or ew6Save "
-                         "(easyWand 6) variable", path=path)  # fmt: skip
+        raise InputError(
+            "not an easyWand file: no easyWandData (easyWand 5) or ew6Save (easyWand 6) variable",
+            path=path,
+        )
     if coefs is None or not np.size(coefs):
-        raise InputError("the easyWand file has no DLT coefficients (not calibrated yet?)",
-                         path=path)  # fmt: skip
+        raise InputError(
+            "the easyWand file has no DLT coefficients (not calibrated yet?)", path=path
+        )
     coefs = _dense(coefs)
     if coefs.shape[0] != 11 and coefs.shape[1] == 11:
         coefs = coefs.T
@@ -295,12 +328,17 @@ def read_easywand(path: str | os.PathLike, image_sizes=None) -> EasyWandData:
     wand_uv = None
     if table is not None and np.size(table):
         if lower and image_sizes is None:
-            raise InputError("this easyWand file's points have a lower-left origin: give the "
-                             "image sizes to read them", path=path)  # fmt: skip
+            raise InputError(
+                "this easyWand file's points have a lower-left origin: give the "
+                "image sizes to read them",
+                path=path,
+            )
         heights = [h for _, h in image_sizes] if image_sizes is not None else None
-        wand_uv = _xypts_to_ours(_dense(table), nc, origin=origin, heights=heights,
-                                 zero_is_missing=False, path=path)  # fmt: skip
+        wand_uv = _xypts_to_ours(
+            _dense(table), nc, origin=origin, heights=heights, zero_is_missing=False, path=path
+        )
         if wand_uv.shape[2] != 2:
-            raise InputError(f"the wand points have {wand_uv.shape[2]} points per frame, not 2",
-                             path=path)  # fmt: skip
+            raise InputError(
+                f"the wand points have {wand_uv.shape[2]} points per frame, not 2", path=path
+            )
     return EasyWandData(coefs, origin, length, wand_uv, image_sizes, version)

@@ -69,8 +69,11 @@ def _toml_number(v: float) -> str:
 def _toml_array(a) -> str:
     a = np.asarray(a)
     if a.ndim == 1:
-        return "[" + ", ".join(_toml_number(v) if a.dtype.kind == "f" else str(int(v))
-                               for v in a) + "]"  # fmt: skip
+        return (
+            "["
+            + ", ".join(_toml_number(v) if a.dtype.kind == "f" else str(int(v)) for v in a)
+            + "]"
+        )
     return "[" + ", ".join(_toml_array(r) for r in a) + "]"
 
 
@@ -101,13 +104,15 @@ def write_anipose_toml(rig: CameraRig, path: str | os.PathLike, *, units: str = 
         rms = float(rep["rpe"]["all"]["rms"])
     except (KeyError, TypeError, ValueError):
         pass
-    lines += ["[metadata]", "adjusted = true",
-              f"units = {json.dumps(units)}",
-              "software = \"wingdigitizer\""]  # fmt: skip
+    lines += [
+        "[metadata]",
+        "adjusted = true",
+        f"units = {json.dumps(units)}",
+        'software = "wingdigitizer"',
+    ]
     if rms is not None and math.isfinite(rms):
         lines.append(f"error = {_toml_number(rms)}")
-    return write_text_atomic(path, "\n".join(lines) + "\n", kind="text",
-                             what="calibration.toml")  # fmt: skip
+    return write_text_atomic(path, "\n".join(lines) + "\n", kind="text", what="calibration.toml")
 
 
 def _get(d: dict, key: str, where: str, path) -> object:
@@ -128,8 +133,9 @@ def _array(v, shape, what: str, path) -> np.ndarray:
     return a
 
 
-def read_anipose_toml(path: str | os.PathLike, *, units: str = "m",
-                      skipped: list[str] | None = None) -> CameraRig:  # fmt: skip
+def read_anipose_toml(
+    path: str | os.PathLike, *, units: str = "m", skipped: list[str] | None = None
+) -> CameraRig:
     """Read an anipose/caliscope ``calibration.toml`` (lengths in ``units``) as a rig in mm.
 
     Cameras are taken in the order of their table names (``cam_0``, ``cam_1``, ...).
@@ -153,13 +159,17 @@ def read_anipose_toml(path: str | os.PathLike, *, units: str = "m",
         data = tomllib.loads(v.read_text(path, "calibration.toml", max_bytes=64 * 2**20))
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"not a TOML file ({e})", path=path) from None
-    tables = {k: v for k, v in data.items() if isinstance(v, dict) and k != "metadata"
-              and ("matrix" in v or "camera_matrix" in v or "cam_id" in v)}  # fmt: skip
+    tables = {
+        k: v
+        for k, v in data.items()
+        if isinstance(v, dict)
+        and k != "metadata"
+        and ("matrix" in v or "camera_matrix" in v or "cam_id" in v)
+    }
     if not tables and isinstance(data.get("cameras"), dict):  # caliscope: [cameras.N]
         tables = {f"cam_{k}": v for k, v in data["cameras"].items() if isinstance(v, dict)}
     if not tables:
-        raise InputError("no camera tables ([cam_0], ... with a 'matrix') in this file",
-                         path=path)  # fmt: skip
+        raise InputError("no camera tables ([cam_0], ... with a 'matrix') in this file", path=path)
 
     def order(k: str):
         tail = k.rsplit("_", 1)[-1]
@@ -184,12 +194,14 @@ def read_anipose_toml(path: str | os.PathLike, *, units: str = "m",
             left_out.append(f"{name}: no pose (rotation and translation; intrinsics only)")
             continue
         if d.get("fisheye"):
-            raise InputError(f"{where} is a fisheye camera, which wingdigitizer does not model",
-                             path=path)  # fmt: skip
+            raise InputError(
+                f"{where} is a fisheye camera, which wingdigitizer does not model", path=path
+            )
         size = _array(_get(d, "size", where, path), (2,), f"{where} size", path).astype(int)
         K = _array(d.get("matrix", d.get("camera_matrix")), (3, 3), f"{where} matrix", path)
-        dist = _array(d.get("distortions", d.get("dist", [0.0] * 5)), None,
-                      f"{where} distortions", path).reshape(-1)  # fmt: skip
+        dist = _array(
+            d.get("distortions", d.get("dist", [0.0] * 5)), None, f"{where} distortions", path
+        ).reshape(-1)
         rot = _array(d["rotation"], None, f"{where} rotation", path)
         if rot.shape == (3, 3):
             import cv2
@@ -199,8 +211,9 @@ def read_anipose_toml(path: str | os.PathLike, *, units: str = "m",
         elif rot.size == 3:
             rot = rot.reshape(3)
         else:
-            raise InputError(f"{where} rotation must be a Rodrigues vector or a 3x3 matrix",
-                             path=path)  # fmt: skip
+            raise InputError(
+                f"{where} rotation must be a Rodrigues vector or a 3x3 matrix", path=path
+            )
         t = _array(d["translation"], None, f"{where} translation", path).reshape(-1) * scale
         if t.shape != (3,):
             raise InputError(f"{where} translation must have 3 values", path=path)
@@ -212,8 +225,7 @@ def read_anipose_toml(path: str | os.PathLike, *, units: str = "m",
     if skipped is not None:
         skipped.extend(left_out)
     if not cams:
-        raise InputError("no usable camera in this file (" + "; ".join(left_out) + ")",
-                         path=path)  # fmt: skip
+        raise InputError("no usable camera in this file (" + "; ".join(left_out) + ")", path=path)
     v.check_rig_cameras(cams, path=path)
     try:
         return CameraRig(cams)
@@ -257,9 +269,13 @@ def write_opencv_camera(cam: Camera, path: str | os.PathLike, *, units: str = "m
     return path
 
 
-def read_opencv_camera(path: str | os.PathLike, *, name: str | None = None,
-                       image_size: tuple[int, int] | None = None,
-                       units: str = "mm") -> Camera:  # fmt: skip
+def read_opencv_camera(
+    path: str | os.PathLike,
+    *,
+    name: str | None = None,
+    image_size: tuple[int, int] | None = None,
+    units: str = "mm",
+) -> Camera:
     """Read one camera from an OpenCV FileStorage file (YAML or XML).
 
     ``camera_matrix`` (or ``K``, ``cameraMatrix``) and ``distortion_coefficients``
@@ -276,11 +292,13 @@ def read_opencv_camera(path: str | os.PathLike, *, name: str | None = None,
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     except (cv2.error, SystemError) as e:
-        raise InputError(f"not an OpenCV YAML/XML file ({str(e).strip().splitlines()[-1]})",
-                         path=path) from None  # fmt: skip
+        raise InputError(
+            f"not an OpenCV YAML/XML file ({str(e).strip().splitlines()[-1]})", path=path
+        ) from None
     if not fs.isOpened():
         raise InputError("not an OpenCV YAML/XML file", path=path)
     try:
+
         def mat(*keys):
             for k in keys:
                 node = fs.getNode(k)
@@ -307,16 +325,19 @@ def read_opencv_camera(path: str | os.PathLike, *, name: str | None = None,
         file_name = text("camera_name")
         file_units = text("units")
     except (cv2.error, SystemError, ValueError, TypeError) as e:
-        raise InputError(f"not a readable OpenCV camera file ({type(e).__name__}: "
-                         f"{str(e).strip()[-120:]})", path=path) from None  # fmt: skip
+        raise InputError(
+            f"not a readable OpenCV camera file ({type(e).__name__}: {str(e).strip()[-120:]})",
+            path=path,
+        ) from None
     finally:
         fs.release()
     if K is None or K.shape != (3, 3):
         raise InputError("no 3x3 camera_matrix in this file", path=path)
     if image_size is None:
         if not w or not h:
-            raise InputError("the file gives no image_width/image_height; give --image-size",
-                             path=path)  # fmt: skip
+            raise InputError(
+                "the file gives no image_width/image_height; give --image-size", path=path
+            )
         image_size = (int(w), int(h))
     dist = np.zeros(5) if dist is None else dist.reshape(-1)
     scale = _unit(file_units if file_units in UNIT_MM else units)
@@ -344,9 +365,12 @@ def opencv_camera_paths(rig: CameraRig, path: str | os.PathLike) -> list[Path]:
     return [path.with_name(f"{path.stem}_{c.name}{path.suffix}") for c in rig.cameras]
 
 
-def read_opencv_cameras(paths: Sequence[str | os.PathLike], *,
-                        image_sizes: Sequence[tuple[int, int]] | None = None,
-                        units: str = "mm") -> CameraRig:  # fmt: skip
+def read_opencv_cameras(
+    paths: Sequence[str | os.PathLike],
+    *,
+    image_sizes: Sequence[tuple[int, int]] | None = None,
+    units: str = "mm",
+) -> CameraRig:
     """A rig of one camera per OpenCV file, in the order given."""
     cams = []
     for k, p in enumerate(paths):

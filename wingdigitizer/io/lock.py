@@ -42,8 +42,16 @@ from pathlib import Path
 from wingdigitizer.errors import InputError
 from wingdigitizer.io.atomic import fitting_name, real_target
 
-__all__ = ["LockHolder", "LockUnavailable", "ProjectLock", "ProjectLocked", "break_lock",
-           "holder_of", "lock_path", "with_alternative"]  # fmt: skip
+__all__ = [
+    "LockHolder",
+    "LockUnavailable",
+    "ProjectLock",
+    "ProjectLocked",
+    "break_lock",
+    "holder_of",
+    "lock_path",
+    "with_alternative",
+]
 
 LOCK_SUFFIX = ".lock"
 _WIN_LOCK_OFFSET = 1 << 16
@@ -87,8 +95,7 @@ class ProjectLocked(InputError):
         who = holder.describe() if holder is not None else "another process"
         self.who = who
         hint = "Close it there, or open it read-only" if hint is None else hint
-        super().__init__(f"this project is already open for writing by {who}. {hint}",
-                         path=path)  # fmt: skip
+        super().__init__(f"this project is already open for writing by {who}. {hint}", path=path)
 
     def with_hint(self, hint: str) -> ProjectLocked:
         """The same refusal, ending in ``hint`` (what the caller can do instead)."""
@@ -99,8 +106,9 @@ class LockUnavailable(InputError):
     """The lock file cannot be made (a read-only folder, a symlink in its place): the project
     can only be opened read-only. ``problem`` is the reason, without the advice."""
 
-    def __init__(self, problem: str, *, path: object, hint: str = "open the project "
-                 "read-only") -> None:  # fmt: skip
+    def __init__(
+        self, problem: str, *, path: object, hint: str = "open the project read-only"
+    ) -> None:
         self.problem, self.project = problem, path
         super().__init__(f"{problem}; {hint}", path=path)
 
@@ -127,9 +135,12 @@ def lock_path(project: str | os.PathLike) -> Path:
 
 def _refuse_link(lp: Path, real: Path) -> None:
     if lp.is_symlink():
-        raise LockUnavailable(f"the lock file {lp.name} is a symbolic link (a lock file is never "
-                              "written through a link)", path=real,
-                              hint="remove the link, or open the project read-only")  # fmt: skip
+        raise LockUnavailable(
+            f"the lock file {lp.name} is a symbolic link (a lock file is never "
+            "written through a link)",
+            path=real,
+            hint="remove the link, or open the project read-only",
+        )
 
 
 def _this_holder() -> LockHolder:
@@ -137,15 +148,15 @@ def _this_holder() -> LockHolder:
         user = getpass.getuser()
     except Exception:  # no user name (containers): not worth failing over
         user = ""
-    return LockHolder(socket.gethostname(), os.getpid(), user,
-                      time.strftime("%Y-%m-%d %H:%M:%S%z"))  # fmt: skip
+    return LockHolder(socket.gethostname(), os.getpid(), user, time.strftime("%Y-%m-%d %H:%M:%S%z"))
 
 
 def _parse_holder(text: str) -> LockHolder | None:
     try:
         d = json.loads(text)
-        return LockHolder(str(d["host"]), int(d["pid"]), str(d.get("user", "")),
-                          str(d.get("time", "")))  # fmt: skip
+        return LockHolder(
+            str(d["host"]), int(d["pid"]), str(d.get("user", "")), str(d.get("time", ""))
+        )
     except (ValueError, TypeError, KeyError, RecursionError):
         return None
 
@@ -283,8 +294,9 @@ class ProjectLock:
                 fd = os.open(lp, os.O_RDWR | os.O_CREAT | _NOFOLLOW, 0o666)
             except OSError as e:
                 _refuse_link(lp, real)
-                raise LockUnavailable(f"cannot create the lock file {lp.name} ({e.strerror})",
-                                      path=real) from None  # fmt: skip
+                raise LockUnavailable(
+                    f"cannot create the lock file {lp.name} ({e.strerror})", path=real
+                ) from None
             try:
                 got = _os_lock(fd)
             except OSError:  # no OS locking on this file system: exclusive-file protocol
@@ -308,8 +320,11 @@ class ProjectLock:
                 continue
             _write_fd(fd, _this_holder())
             return _Held(real, lp, fd, "os")
-        raise InputError("the lock file keeps changing; is another wingdigitizer opening "
-                         "this project right now?", path=real)  # fmt: skip
+        raise InputError(
+            "the lock file keeps changing; is another wingdigitizer opening "
+            "this project right now?",
+            path=real,
+        )
 
     @staticmethod
     def _take_exclusive(real: Path, lp: Path) -> _Held:
@@ -319,8 +334,12 @@ class ProjectLock:
                 fd = os.open(lp, os.O_RDWR | os.O_CREAT | os.O_EXCL | _NOFOLLOW, 0o666)
             except FileExistsError:
                 holder = holder_of(real)
-                dead = holder is not None and holder.host == socket.gethostname() \
-                    and holder.pid != os.getpid() and not _pid_alive(holder.pid)
+                dead = (
+                    holder is not None
+                    and holder.host == socket.gethostname()
+                    and holder.pid != os.getpid()
+                    and not _pid_alive(holder.pid)
+                )
                 try:  # a holder that crashed between creating and writing the file
                     unwritten = holder is None and time.time() - lp.stat().st_mtime > 10
                 except FileNotFoundError:
@@ -331,8 +350,9 @@ class ProjectLock:
                     continue
                 raise ProjectLocked(real, holder) from None
             except OSError as e:
-                raise LockUnavailable(f"cannot create the lock file {lp.name} ({e.strerror})",
-                                      path=real) from None  # fmt: skip
+                raise LockUnavailable(
+                    f"cannot create the lock file {lp.name} ({e.strerror})", path=real
+                ) from None
             _write_fd(fd, _this_holder())
             os.close(fd)
             return _Held(real, lp, None, "exclusive-file")
@@ -427,8 +447,15 @@ def _read_fd(fd: int) -> str:
 
 
 def _write_fd(fd: int, holder: LockHolder) -> None:
-    data = json.dumps({"host": holder.host, "pid": holder.pid, "user": holder.user,
-                       "time": holder.time, "software": "wingdigitizer"}).encode()  # fmt: skip
+    data = json.dumps(
+        {
+            "host": holder.host,
+            "pid": holder.pid,
+            "user": holder.user,
+            "time": holder.time,
+            "software": "wingdigitizer",
+        }
+    ).encode()
     os.lseek(fd, 0, os.SEEK_SET)
     os.ftruncate(fd, 0)
     os.write(fd, data)

@@ -27,8 +27,19 @@ from wingdigitizer.errors import InputError
 
 __all__ = ["load_mat"]
 
-_NUMERIC = {"double", "single", "int8", "uint8", "int16", "uint16", "int32", "uint32", "int64",
-            "uint64", "logical"}  # fmt: skip
+_NUMERIC = {
+    "double",
+    "single",
+    "int8",
+    "uint8",
+    "int16",
+    "uint16",
+    "int32",
+    "uint32",
+    "int64",
+    "uint64",
+    "logical",
+}
 
 
 def _cls(obj) -> str:
@@ -116,8 +127,7 @@ def load_mat(path: str | os.PathLike) -> dict[str, Any]:
             with h5py.File(path, "r") as f:
                 return {k: _h5_value(f, f[k]) for k in f.keys() if not k.startswith("#")}
         except (OSError, KeyError, ValueError) as e:
-            raise InputError(f"cannot read this MATLAB 7.3 (HDF5) file: {e}", path=path) \
-                from None  # fmt: skip
+            raise InputError(f"cannot read this MATLAB 7.3 (HDF5) file: {e}", path=path) from None
     import scipy.io
 
     try:

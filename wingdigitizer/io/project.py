@@ -138,14 +138,21 @@ def _dataset(group: h5py.Group, name: str, data: np.ndarray) -> None:
     chunks = list(data.shape)
     if data.ndim >= 2:
         fa = 1 if data.ndim >= 3 and name in ("xy", "provenance", "review", "rpe") else 0
-        per_frame = max(1, int(np.prod(data.shape[fa + 1:])) * data.dtype.itemsize)
+        per_frame = max(1, int(np.prod(data.shape[fa + 1 :])) * data.dtype.itemsize)
         chunks[fa] = int(max(1, min(data.shape[fa], (256 * 1024) // per_frame)))
         if fa == 1:
             chunks[0] = 1
     # fletcher32: a checksum per chunk, verified by HDF5 on every read (a flipped bit in
     # the observations is a clear error, never a silently moved point)
-    group.create_dataset(name, data=data, chunks=tuple(chunks), compression="gzip",
-                         compression_opts=1, shuffle=True, fletcher32=True)
+    group.create_dataset(
+        name,
+        data=data,
+        chunks=tuple(chunks),
+        compression="gzip",
+        compression_opts=1,
+        shuffle=True,
+        fletcher32=True,
+    )
 
 
 def _strings(group: h5py.Group, name: str, values) -> None:
@@ -163,9 +170,21 @@ def _none_if_nan(v) -> float | None:
 
 # ================================================================= checksums
 #: Fields covered by /meta's ``checksums`` attribute (a SHA-256 of each, as text).
-CHECKED_FIELDS = ("n_cameras", "n_frames", "n_points", "fps", "rpe_threshold_px", "sigma_px",
-                  "created", "camera_names", "offsets", "sources", "point_names",
-                  "point_groups", "point_kinds")  # fmt: skip
+CHECKED_FIELDS = (
+    "n_cameras",
+    "n_frames",
+    "n_points",
+    "fps",
+    "rpe_threshold_px",
+    "sigma_px",
+    "created",
+    "camera_names",
+    "offsets",
+    "sources",
+    "point_names",
+    "point_groups",
+    "point_kinds",
+)
 
 
 def _canon(value) -> str:
@@ -216,15 +235,20 @@ def _verify_checksums(h: h5py.File, values: dict | None, path: Path) -> None:
             if not isinstance(sums, dict):
                 raise ValueError
         except (ValueError, InputError):
-            raise InputError("the project file is damaged: its checksums (/meta checksums) "
-                             "cannot be read", path=path) from None  # fmt: skip
+            raise InputError(
+                "the project file is damaged: its checksums (/meta checksums) cannot be read",
+                path=path,
+            ) from None
         now = _field_checksums(values)
         changed += [k for k in CHECKED_FIELDS if k in sums and k in now and sums[k] != now[k]]
     if changed:
-        raise InputError(f"the project file was changed outside wingdigitizer or is damaged: "
-                         f"{', '.join(changed)} no longer match{'es' if len(changed) == 1 else ''}"
-                         " the checksum saved with the project. Nothing was opened; restore the "
-                         "file from a backup (or undo the edit)", path=path)  # fmt: skip
+        raise InputError(
+            f"the project file was changed outside wingdigitizer or is damaged: "
+            f"{', '.join(changed)} no longer match{'es' if len(changed) == 1 else ''}"
+            " the checksum saved with the project. Nothing was opened; restore the "
+            "file from a backup (or undo the edit)",
+            path=path,
+        )
 
 
 def _check_snapshot(snap: SessionSnapshot, path: Path) -> None:
@@ -237,17 +261,23 @@ def _check_snapshot(snap: SessionSnapshot, path: Path) -> None:
             v.as_float(snap.fps, "the frame rate", positive=True, hi=1e9)
         v.as_float(snap.rpe_threshold_px, "the RPE threshold (px)", lo=0.0, hi=1e6)
         if snap.sigma_px is not None:
-            v.as_float(snap.sigma_px, "the image noise sigma (px)", positive=True,
-                       hi=v.MAX_SIGMA_PX)  # fmt: skip
+            v.as_float(
+                snap.sigma_px, "the image noise sigma (px)", positive=True, hi=v.MAX_SIGMA_PX
+            )
         for i, o in enumerate(np.asarray(snap.frame_offsets).tolist()):
-            v.as_int(o, f"the frame offset of camera {i + 1}", lo=-v.MAX_FRAME_OFFSET,
-                     hi=v.MAX_FRAME_OFFSET)  # fmt: skip
+            v.as_int(
+                o,
+                f"the frame offset of camera {i + 1}",
+                lo=-v.MAX_FRAME_OFFSET,
+                hi=v.MAX_FRAME_OFFSET,
+            )
         v.as_int(snap.n_frames, "the number of frames", lo=1, hi=v.MAX_FRAMES)
         if snap.calibration is not None:
             calib_io.loads(calib_io.dumps(snap.calibration))
     except (InputError, ValueError) as exc:
-        raise InputError(f"refusing to save a project that could not be opened again: {exc}",
-                         path=path) from None  # fmt: skip
+        raise InputError(
+            f"refusing to save a project that could not be opened again: {exc}", path=path
+        ) from None
 
 
 # ===================================================================== write
@@ -260,22 +290,24 @@ def _write(h: h5py.File, snap: SessionSnapshot, folder: Path) -> None:
     h.attrs["schema_version"] = SCHEMA_VERSION
 
     meta = h.create_group("meta")
-    meta.attrs.update({
-        "format": FORMAT_NAME,
-        "schema_version": SCHEMA_VERSION,
-        "created": snap.created,
-        "modified": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "software_version": _software_version(),
-        "n_cameras": nc,
-        "n_frames": nf,
-        "n_points": npts,
-        "fps": _nan_if_none(snap.fps),
-        "rpe_threshold_px": float(snap.rpe_threshold_px),
-        "sigma_px": _nan_if_none(snap.sigma_px),
-        "revision": int(snap.revision),
-        "pixel_convention": PIXEL_CONVENTION,
-        "frame_convention": FRAME_CONVENTION,
-    })
+    meta.attrs.update(
+        {
+            "format": FORMAT_NAME,
+            "schema_version": SCHEMA_VERSION,
+            "created": snap.created,
+            "modified": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "software_version": _software_version(),
+            "n_cameras": nc,
+            "n_frames": nf,
+            "n_points": npts,
+            "fps": _nan_if_none(snap.fps),
+            "rpe_threshold_px": float(snap.rpe_threshold_px),
+            "sigma_px": _nan_if_none(snap.sigma_px),
+            "revision": int(snap.revision),
+            "pixel_convention": PIXEL_CONVENTION,
+            "frame_convention": FRAME_CONVENTION,
+        }
+    )
     _strings(meta, "camera_names", snap.camera_names)
 
     src = h.create_group("sources")
@@ -296,12 +328,26 @@ def _write(h: h5py.File, snap: SessionSnapshot, folder: Path) -> None:
     _strings(pts, "groups", snap.point_groups)
     if snap.point_kinds:
         _strings(pts, "kinds", snap.point_kinds)
-    checked = {k: meta.attrs[k] for k in ("n_cameras", "n_frames", "n_points", "fps",
-                                           "rpe_threshold_px", "sigma_px", "created")}
-    checked.update(camera_names=list(snap.camera_names),
-                   offsets=np.asarray(snap.frame_offsets, np.int64), sources=rel,
-                   point_names=list(snap.point_names), point_groups=list(snap.point_groups),
-                   point_kinds=list(snap.point_kinds or ()))  # fmt: skip
+    checked = {
+        k: meta.attrs[k]
+        for k in (
+            "n_cameras",
+            "n_frames",
+            "n_points",
+            "fps",
+            "rpe_threshold_px",
+            "sigma_px",
+            "created",
+        )
+    }
+    checked.update(
+        camera_names=list(snap.camera_names),
+        offsets=np.asarray(snap.frame_offsets, np.int64),
+        sources=rel,
+        point_names=list(snap.point_names),
+        point_groups=list(snap.point_groups),
+        point_kinds=list(snap.point_kinds or ()),
+    )
     meta.attrs["checksums"] = json.dumps(_field_checksums(checked))
     meta.attrs["checksums_of"] = "SHA-256 (first 16 hex digits) of each field's canonical text"
 
@@ -327,8 +373,13 @@ def _write(h: h5py.File, snap: SessionSnapshot, folder: Path) -> None:
     assert (nc, nf, npts) == snap.provenance.shape
 
 
-def check_project_output(path: str | os.PathLike, *, source: str | os.PathLike | None = None,
-                         force: bool = False, option: str = "-o") -> Path:
+def check_project_output(
+    path: str | os.PathLike,
+    *,
+    source: str | os.PathLike | None = None,
+    force: bool = False,
+    option: str = "-o",
+) -> Path:
     """Raise `InputError` now unless a command may write its project to ``path``.
 
     The folder must be writable; an existing file there is replaced only if it is
@@ -347,11 +398,16 @@ def check_project_output(path: str | os.PathLike, *, source: str | os.PathLike |
         return p
     if source is not None and real_target(source) == real_target(p):
         return p
-    what = "another wingdigitizer project" if kind == "project" else \
-        "a file that is not a wingdigitizer project"  # fmt: skip
-    raise InputError(f"{option}: refusing to replace this file: it is {what}, and everything in "
-                     "it would be lost. Choose another file name, or give --force to replace it",
-                     path=p)  # fmt: skip
+    what = (
+        "another wingdigitizer project"
+        if kind == "project"
+        else "a file that is not a wingdigitizer project"
+    )
+    raise InputError(
+        f"{option}: refusing to replace this file: it is {what}, and everything in "
+        "it would be lost. Choose another file name, or give --force to replace it",
+        path=p,
+    )
 
 
 def _check_replaceable(path: Path) -> None:
@@ -377,13 +433,16 @@ def _check_replaceable(path: Path) -> None:
                 else:
                     version = int(h.attrs.get("schema_version", 0))
                     if version > SCHEMA_VERSION:
-                        problem = (f"it was written by a newer wingdigitizer (schema {version}; "
-                                   f"this version writes {SCHEMA_VERSION})")
+                        problem = (
+                            f"it was written by a newer wingdigitizer (schema {version}; "
+                            f"this version writes {SCHEMA_VERSION})"
+                        )
     except (OSError, RuntimeError, KeyError, TypeError, ValueError) as exc:
         problem = f"it cannot be read ({exc})"
     if problem:
-        raise InputError(f"refusing to overwrite this file: {problem}. Choose another file name.",
-                         path=path)
+        raise InputError(
+            f"refusing to overwrite this file: {problem}. Choose another file name.", path=path
+        )
 
 
 #: What a save refused by another process's lock can do instead.
@@ -416,10 +475,17 @@ def save_project(session: Session | SessionSnapshot, path: str | os.PathLike) ->
     """
     path = _check_path(path)
     is_session = isinstance(session, Session)
-    if is_session and session.read_only and session.path \
-            and real_target(session.path) == real_target(path):
-        raise InputError("this project was opened read-only (another wingdigitizer has it open "
-                         "for writing): save a copy under another name", path=path)  # fmt: skip
+    if (
+        is_session
+        and session.read_only
+        and session.path
+        and real_target(session.path) == real_target(path)
+    ):
+        raise InputError(
+            "this project was opened read-only (another wingdigitizer has it open "
+            "for writing): save a copy under another name",
+            path=path,
+        )
     snap = session.snapshot() if is_session else session
     _check_snapshot(snap, path)
     _check_replaceable(real_target(path))
@@ -461,8 +527,9 @@ def _file_image(snap: SessionSnapshot, folder: Path) -> bytes:
     ignored" for every open object and can even crash the process); in memory nothing
     can fail but memory, and the one plain write that follows fails cleanly.
     """
-    h = h5py.File(f"wingdigitizer-{os.getpid()}-{id(snap)}.h5", "w", driver="core",
-                  backing_store=False)  # fmt: skip
+    h = h5py.File(
+        f"wingdigitizer-{os.getpid()}-{id(snap)}.h5", "w", driver="core", backing_store=False
+    )
     try:
         _write(h, snap, folder)
         h.flush()
@@ -488,6 +555,7 @@ def close_project(session: Session) -> None:
 
 # ====================================================================== read
 
+
 @contextmanager
 def opened_project(path: str | os.PathLike, *, read_only: bool = False) -> Iterator[Session]:
     """``with opened_project(path) as session:`` load a project and let go of its lock after.
@@ -501,30 +569,33 @@ def opened_project(path: str | os.PathLike, *, read_only: bool = False) -> Itera
     finally:
         close_project(session)
 
+
 def _need(h: h5py.Group, key: str, path: Path):
     try:
         return h[key]
     except KeyError:
-        raise InputError(f"the project file is damaged or incomplete: {key!r} is missing",
-                         path=path) from None
+        raise InputError(
+            f"the project file is damaged or incomplete: {key!r} is missing", path=path
+        ) from None
 
 
 def _attr(obj, key: str, path: Path):
     try:
         return obj.attrs[key]
     except KeyError:
-        raise InputError(f"the project file is damaged or incomplete: attribute {key!r} of "
-                         f"{obj.name!r} is missing", path=path) from None
+        raise InputError(
+            f"the project file is damaged or incomplete: attribute {key!r} of "
+            f"{obj.name!r} is missing",
+            path=path,
+        ) from None
 
 
 def _read_strings(ds, what: str, path: Path) -> tuple[str, ...]:
     if not isinstance(ds, h5py.Dataset) or ds.dtype.kind not in "OSU":
-        raise InputError(f"the project file is damaged: {what} must be a list of text",
-                         path=path)  # fmt: skip
+        raise InputError(f"the project file is damaged: {what} must be a list of text", path=path)
     values = ds.asstr()[()]
     if np.ndim(values) != 1:
-        raise InputError(f"the project file is damaged: {what} must be a list of text",
-                         path=path)  # fmt: skip
+        raise InputError(f"the project file is damaged: {what} must be a list of text", path=path)
     return tuple(str(x) for x in values)
 
 
@@ -534,18 +605,22 @@ def _read_array(ds, what: str, dtype, path: Path) -> np.ndarray:
     try:
         return np.asarray(ds[()], dtype)
     except (TypeError, ValueError, OverflowError):
-        raise InputError(f"the project file is damaged: {what} must be numbers",
-                         path=path) from None  # fmt: skip
+        raise InputError(
+            f"the project file is damaged: {what} must be numbers", path=path
+        ) from None
 
 
-def _codes(raw: np.ndarray, enum, what: str, present: np.ndarray, default,
-           warnings: list[str]) -> np.ndarray:
+def _codes(
+    raw: np.ndarray, enum, what: str, present: np.ndarray, default, warnings: list[str]
+) -> np.ndarray:
     """Codes of an enum; unknown codes of present observations become ``default`` (a warning)."""
     valid = np.isin(raw, [int(m) for m in enum])
     bad = ~valid & present
     if bad.any():
-        warnings.append(f"{int(bad.sum())} observations had unknown {what} codes "
-                        f"(e.g. {int(raw[bad][0])}); they are kept as '{default.name.lower()}'")
+        warnings.append(
+            f"{int(bad.sum())} observations had unknown {what} codes "
+            f"(e.g. {int(raw[bad][0])}); they are kept as '{default.name.lower()}'"
+        )
     out = np.where(valid, raw, int(default)).astype(np.uint8)
     return out
 
@@ -581,27 +656,46 @@ def _read_project(path: str | os.PathLike):
             return _read_open(h, path)
     except InputError:
         raise
-    except (OSError, RuntimeError, KeyError, IndexError, TypeError, ValueError, AttributeError,
-            OverflowError, MemoryError) as exc:
+    except (
+        OSError,
+        RuntimeError,
+        KeyError,
+        IndexError,
+        TypeError,
+        ValueError,
+        AttributeError,
+        OverflowError,
+        MemoryError,
+    ) as exc:
         # h5py reports damaged storage (bad chunks, truncated data) in many ways.
-        raise InputError(f"the project file is damaged ({type(exc).__name__}: {exc})",
-                         path=path) from None  # fmt: skip
+        raise InputError(
+            f"the project file is damaged ({type(exc).__name__}: {exc})", path=path
+        ) from None
 
 
 def _read_open(h: h5py.File, path: Path):
     warnings: list[str] = []
-    if "meta" not in h or not isinstance(h["meta"], h5py.Group) \
-            or h["meta"].attrs.get("format") != FORMAT_NAME:
-        raise InputError("not a wingdigitizer project: an HDF5 file without the project "
-                         f"marker (/meta format = {FORMAT_NAME!r})", path=path)
+    if (
+        "meta" not in h
+        or not isinstance(h["meta"], h5py.Group)
+        or h["meta"].attrs.get("format") != FORMAT_NAME
+    ):
+        raise InputError(
+            "not a wingdigitizer project: an HDF5 file without the project "
+            f"marker (/meta format = {FORMAT_NAME!r})",
+            path=path,
+        )
     meta = h["meta"]
-    version = v.as_int(_attr(meta, "schema_version", path), "the project's schema_version",
-                       path=path)  # fmt: skip
+    version = v.as_int(
+        _attr(meta, "schema_version", path), "the project's schema_version", path=path
+    )
     if version > SCHEMA_VERSION:
         raise InputError(
             f"this project was written by a newer wingdigitizer (project schema {version}; "
             f"this version reads up to {SCHEMA_VERSION}). Update wingdigitizer to open it; "
-            "the file was not changed.", path=path)
+            "the file was not changed.",
+            path=path,
+        )
     if version < 1:
         raise InputError(f"the project file has an invalid schema_version {version}", path=path)
 
@@ -617,28 +711,59 @@ def _read_open(h: h5py.File, path: Path):
     sources = tuple(_abs_source(x, folder) for x in raw_sources)
     offsets = _read_array(_need(src, "offsets", path), "/sources/offsets", np.float64, path)
     if len(camera_names) != nc or len(sources) != nc or offsets.shape != (nc,):
-        raise InputError(f"the project file is inconsistent: {nc} cameras but "
-                         f"{len(camera_names)} names, {len(sources)} sources, "
-                         f"{offsets.shape[0] if offsets.ndim else 1} offsets", path=path)
-    offsets = np.array([v.as_int(o, f"the frame offset of camera {i + 1} (/sources/offsets)",
-                                 lo=-v.MAX_FRAME_OFFSET, hi=v.MAX_FRAME_OFFSET, path=path)
-                        for i, o in enumerate(offsets)], np.int64)  # fmt: skip
-    fps = field("fps", "the frame rate", v.as_float, allow_nan=True, positive=True, hi=1e9) \
-        if "fps" in meta.attrs else float("nan")
-    rpe_thr = field("rpe_threshold_px", "the RPE threshold", v.as_float, lo=0.0, hi=1e6) \
-        if "rpe_threshold_px" in meta.attrs else 4.0
-    sigma = field("sigma_px", "the image noise", v.as_float, allow_nan=True, positive=True,
-                  hi=v.MAX_SIGMA_PX) if "sigma_px" in meta.attrs else float("nan")
-    revision = field("revision", "the revision", v.as_int, lo=0) \
-        if "revision" in meta.attrs else 0
+        raise InputError(
+            f"the project file is inconsistent: {nc} cameras but "
+            f"{len(camera_names)} names, {len(sources)} sources, "
+            f"{offsets.shape[0] if offsets.ndim else 1} offsets",
+            path=path,
+        )
+    offsets = np.array(
+        [
+            v.as_int(
+                o,
+                f"the frame offset of camera {i + 1} (/sources/offsets)",
+                lo=-v.MAX_FRAME_OFFSET,
+                hi=v.MAX_FRAME_OFFSET,
+                path=path,
+            )
+            for i, o in enumerate(offsets)
+        ],
+        np.int64,
+    )
+    fps = (
+        field("fps", "the frame rate", v.as_float, allow_nan=True, positive=True, hi=1e9)
+        if "fps" in meta.attrs
+        else float("nan")
+    )
+    rpe_thr = (
+        field("rpe_threshold_px", "the RPE threshold", v.as_float, lo=0.0, hi=1e6)
+        if "rpe_threshold_px" in meta.attrs
+        else 4.0
+    )
+    sigma = (
+        field(
+            "sigma_px",
+            "the image noise",
+            v.as_float,
+            allow_nan=True,
+            positive=True,
+            hi=v.MAX_SIGMA_PX,
+        )
+        if "sigma_px" in meta.attrs
+        else float("nan")
+    )
+    revision = field("revision", "the revision", v.as_int, lo=0) if "revision" in meta.attrs else 0
     created_raw = v._scalar(meta.attrs["created"]) if "created" in meta.attrs else ""
-    if isinstance(created_raw, numbers.Real) and not isinstance(created_raw, bool) \
-            and np.isfinite(created_raw) and 0 <= created_raw < 1e11:
+    if (
+        isinstance(created_raw, numbers.Real)
+        and not isinstance(created_raw, bool)
+        and np.isfinite(created_raw)
+        and 0 <= created_raw < 1e11
+    ):
         # a time stamp in seconds (another tool's writer): kept, as ISO 8601 text
         created = time.strftime("%Y-%m-%dT%H:%M:%S+0000", time.gmtime(float(created_raw)))
     else:
-        created = field("created", "the creation time", v.as_str) if "created" in meta.attrs \
-            else ""
+        created = field("created", "the creation time", v.as_str) if "created" in meta.attrs else ""
 
     cal = _need(h, "calibration", path)
     rig = None
@@ -649,11 +774,15 @@ def _read_open(h: h5py.File, path: Path):
             text = v.as_str(cal.attrs["json"], "/calibration json", path=None)
             rig = calib_io.loads(text)
         except InputError as exc:
-            raise InputError(f"the calibration stored in the project is invalid: {exc}",
-                             path=path) from None
+            raise InputError(
+                f"the calibration stored in the project is invalid: {exc}", path=path
+            ) from None
         if rig.n_cameras != nc:
-            raise InputError(f"the calibration stored in the project has {rig.n_cameras} "
-                             f"cameras, the project {nc}", path=path)  # fmt: skip
+            raise InputError(
+                f"the calibration stored in the project has {rig.n_cameras} "
+                f"cameras, the project {nc}",
+                path=path,
+            )
     pts = _need(h, "points", path)
     names = _read_strings(_need(pts, "names", path), "/points/names", path)
     groups = _read_strings(_need(pts, "groups", path), "/points/groups", path)
@@ -664,39 +793,78 @@ def _read_open(h: h5py.File, path: Path):
         try:
             kinds = tuple(check_kind(k) for k in kinds)
         except InputError as exc:
-            raise InputError(f"the project file's point kinds are invalid: {exc}",
-                             path=path) from None
+            raise InputError(
+                f"the project file's point kinds are invalid: {exc}", path=path
+            ) from None
         if len(kinds) != len(names):
-            raise InputError(f"the project file is inconsistent: {len(names)} points but "
-                             f"{len(kinds)} point kinds", path=path)
+            raise InputError(
+                f"the project file is inconsistent: {len(names)} points but "
+                f"{len(kinds)} point kinds",
+                path=path,
+            )
     obs = _need(h, "observations", path)
     npts = len(names)
     want = (nc, nf, npts)
     shapes = {k: _need(obs, k, path).shape for k in ("xy", "provenance", "review")}
-    if shapes["xy"] != (*want, 2) or shapes["provenance"] != want \
-            or shapes["review"] != want or len(groups) != npts:
+    if (
+        shapes["xy"] != (*want, 2)
+        or shapes["provenance"] != want
+        or shapes["review"] != want
+        or len(groups) != npts
+    ):
         raise InputError(
             f"the project file is inconsistent: observations {shapes['xy']}, provenance "
             f"{shapes['provenance']}, review {shapes['review']} for {nc} cameras, {nf} frames, "
-            f"{npts} points", path=path)
+            f"{npts} points",
+            path=path,
+        )
     xy = _read_array(obs["xy"], "/observations/xy", np.float64, path)
     absurd = np.isfinite(xy).all(-1) & (np.abs(xy) > v.MAX_PIXEL).any(-1)
     partial = np.isfinite(xy).any(-1) & ~np.isfinite(xy).all(-1)
     if absurd.any() or partial.any():
-        warnings.append(f"{int(absurd.sum() + partial.sum())} observations had impossible "
-                        f"positions (beyond {v.MAX_PIXEL:,.0f} px or half NaN) and were dropped")
+        warnings.append(
+            f"{int(absurd.sum() + partial.sum())} observations had impossible "
+            f"positions (beyond {v.MAX_PIXEL:,.0f} px or half NaN) and were dropped"
+        )
         xy[absurd | partial] = np.nan
     present = np.isfinite(xy).all(-1)
-    prov = _codes(_read_array(obs["provenance"], "/observations/provenance", np.int64, path),
-                  Provenance, "provenance", present, Provenance.IMPORTED, warnings)
-    review = _codes(_read_array(obs["review"], "/observations/review", np.int64, path),
-                    Review, "review", present, Review.UNREVIEWED, warnings)
-    checked = {k: meta.attrs[k] for k in ("n_cameras", "n_frames", "n_points", "fps",
-                                           "rpe_threshold_px", "sigma_px", "created")
-               if k in meta.attrs}  # fmt: skip
-    checked.update(camera_names=list(camera_names), offsets=src["offsets"][()],
-                   sources=list(raw_sources), point_names=list(names),
-                   point_groups=list(groups), point_kinds=list(kinds))  # fmt: skip
+    prov = _codes(
+        _read_array(obs["provenance"], "/observations/provenance", np.int64, path),
+        Provenance,
+        "provenance",
+        present,
+        Provenance.IMPORTED,
+        warnings,
+    )
+    review = _codes(
+        _read_array(obs["review"], "/observations/review", np.int64, path),
+        Review,
+        "review",
+        present,
+        Review.UNREVIEWED,
+        warnings,
+    )
+    checked = {
+        k: meta.attrs[k]
+        for k in (
+            "n_cameras",
+            "n_frames",
+            "n_points",
+            "fps",
+            "rpe_threshold_px",
+            "sigma_px",
+            "created",
+        )
+        if k in meta.attrs
+    }
+    checked.update(
+        camera_names=list(camera_names),
+        offsets=src["offsets"][()],
+        sources=list(raw_sources),
+        point_names=list(names),
+        point_groups=list(groups),
+        point_kinds=list(kinds),
+    )
     _verify_checksums(h, checked, path)
     results = None
     if "results" in h:
@@ -706,8 +874,7 @@ def _read_open(h: h5py.File, path: Path):
         try:
             parsed = v.parse_json(h["view_state"].attrs["json"], "the view state")
             if not isinstance(parsed, dict):
-                raise InputError(f"the view state must be an object, not "
-                                 f"{type(parsed).__name__}")  # fmt: skip
+                raise InputError(f"the view state must be an object, not {type(parsed).__name__}")
             vs = json.dumps(parsed)
         except (InputError, TypeError, ValueError) as exc:
             warnings.append(f"the saved view state was damaged and was reset ({exc})")
@@ -739,15 +906,21 @@ def _read_results(r, nc: int, nf: int, npts: int) -> Results | None:
     """The cached 3D results, or None if anything about them is off (they are recomputed)."""
     try:
         res = Results(
-            X=np.asarray(r["X"][()], float), error_mm=np.asarray(r["error_mm"][()], float),
+            X=np.asarray(r["X"][()], float),
+            error_mm=np.asarray(r["error_mm"][()], float),
             rpe=np.asarray(r["rpe"][()], float),
             n_views=np.asarray(r["n_views"][()], np.int32),
-            up_to_date=np.asarray(r["up_to_date"][()], bool))
+            up_to_date=np.asarray(r["up_to_date"][()], bool),
+        )
     except (KeyError, TypeError, ValueError, OverflowError, OSError, AttributeError):
         return None
-    if (res.X.shape != (nf, npts, 3) or res.error_mm.shape != (nf, npts)
-            or res.rpe.shape != (nc, nf, npts) or res.n_views.shape != (nf, npts)
-            or res.up_to_date.shape != (nf,)):
+    if (
+        res.X.shape != (nf, npts, 3)
+        or res.error_mm.shape != (nf, npts)
+        or res.rpe.shape != (nc, nf, npts)
+        or res.n_views.shape != (nf, npts)
+        or res.up_to_date.shape != (nf,)
+    ):
         return None
     return res
 
@@ -801,11 +974,22 @@ def open_project(path: str | os.PathLike, *, read_only: bool = False) -> OpenedP
     except InputError as exc:
         raise InputError(f"the project file is inconsistent: {exc}", path=path) from None
     lock = None if read_only else ProjectLock.acquire(path)
-    log.info("opened %s%s: %d cameras, %d frames, %d points", path,
-             " read-only" if read_only else "", session.n_cameras, session.n_frames,
-             session.n_points)  # fmt: skip
-    return OpenedProject(session, os.path.abspath(os.fspath(path)), bool(read_only),
-                         list(missing), list(warnings), lock)  # fmt: skip
+    log.info(
+        "opened %s%s: %d cameras, %d frames, %d points",
+        path,
+        " read-only" if read_only else "",
+        session.n_cameras,
+        session.n_frames,
+        session.n_points,
+    )
+    return OpenedProject(
+        session,
+        os.path.abspath(os.fspath(path)),
+        bool(read_only),
+        list(missing),
+        list(warnings),
+        lock,
+    )
 
 
 def load_project(path: str | os.PathLike, *, read_only: bool = False) -> Session:

@@ -88,8 +88,20 @@ class CineSource(FrameSource):
             raise InputError(f"too short for a cine file ({size} bytes)", path=path)
         with open(path, "rb") as f:
             fh = _CINEFILEHEADER.unpack(f.read(_CINEFILEHEADER.size))
-            (magic, _hsize, cine_compression, _version, _first_movie, _total, first_no, count,
-             off_bih, off_setup, off_offsets, _trigger) = fh  # fmt: skip
+            (
+                magic,
+                _hsize,
+                cine_compression,
+                _version,
+                _first_movie,
+                _total,
+                first_no,
+                count,
+                off_bih,
+                off_setup,
+                off_offsets,
+                _trigger,
+            ) = fh
             if magic != b"CI":
                 raise InputError("not a Phantom cine file (no 'CI' signature)", path=path)
             if off_bih + _BITMAPINFOHEADER.size > size or off_offsets + 8 * count > size:

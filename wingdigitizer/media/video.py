@@ -36,9 +36,26 @@ VIDEO_EXTENSIONS = (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mp
 
 # FourCCs of uncompressed video: random access costs little more than a file read.
 _UNCOMPRESSED_FOURCCS = {
-    "\0\0\0\0", "DIB ", "RGB ", "raw ", "RAW ", "Y800", "Y8  ", "GREY", "Y16 ", "I420", "IYUV",
-    "YV12", "YUY2", "YUYV", "UYVY", "BGR3", "RGBA", "BGRA", "b16g",
-}  # fmt: skip
+    "\0\0\0\0",
+    "DIB ",
+    "RGB ",
+    "raw ",
+    "RAW ",
+    "Y800",
+    "Y8  ",
+    "GREY",
+    "Y16 ",
+    "I420",
+    "IYUV",
+    "YV12",
+    "YUY2",
+    "YUYV",
+    "UYVY",
+    "BGR3",
+    "RGBA",
+    "BGRA",
+    "b16g",
+}
 _SLOW_SEEK_S = 0.015  # a seek slower than this (about one 60 Hz display frame) counts as slow
 # OpenCV's FFmpeg seek lands up to 16 frames early and decodes forward to the target, so for
 # short forward gaps decoding forward ourselves is never slower, whatever the codec.

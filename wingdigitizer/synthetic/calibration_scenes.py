@@ -84,9 +84,15 @@ def random_grid_poses(
     ndarray of shape (n, 6): Rodrigues vector, translation (mm).
     """
     pts, _ = grid_points(rows, cols, pitch)
-    corners = np.array([[0, 0, 0], [(cols - 1) * pitch, 0, 0],
-                        [(cols - 1) * pitch, (rows - 1) * pitch, 0], [0, (rows - 1) * pitch, 0]],
-                       float)  # fmt: skip
+    corners = np.array(
+        [
+            [0, 0, 0],
+            [(cols - 1) * pitch, 0, 0],
+            [(cols - 1) * pitch, (rows - 1) * pitch, 0],
+            [0, (rows - 1) * pitch, 0],
+        ],
+        float,
+    )
     gc = pts.mean(0)
     d = pitch / 2 if dot_diameter is None else dot_diameter
     if centre is None:
@@ -122,7 +128,8 @@ def random_grid_poses(
             nz = rng.normal(size=(batch, 3))
         else:
             nz = np.asarray(normal, float) / np.linalg.norm(normal) + np.radians(
-                normal_spread_deg) * rng.normal(size=(batch, 3))  # fmt: skip
+                normal_spread_deg
+            ) * rng.normal(size=(batch, 3))
         nz /= np.linalg.norm(nz, axis=1, keepdims=True)
         u = rng.normal(size=(batch, 3))
         x = u - (u * nz).sum(1, keepdims=True) * nz
@@ -148,8 +155,12 @@ def random_grid_poses(
             m = margin_px + dot_px[:, None]
             w, h = cam.image_size
             with np.errstate(invalid="ignore"):
-                inside = ((uv[..., 0] >= m) & (uv[..., 0] <= w - 1 - m)
-                          & (uv[..., 1] >= m) & (uv[..., 1] <= h - 1 - m))  # fmt: skip
+                inside = (
+                    (uv[..., 0] >= m)
+                    & (uv[..., 0] <= w - 1 - m)
+                    & (uv[..., 1] >= m)
+                    & (uv[..., 1] <= h - 1 - m)
+                )
             ok &= inside.all(1)
         ok &= (1 - most_oblique) <= cos_min
         for j in np.flatnonzero(ok):
@@ -161,9 +172,12 @@ def random_grid_poses(
             good = True
             for k, cam in enumerate(rig):
                 w, h = cam.image_size
-                if not (np.isfinite(uvp[k]).all() and (uvp[k] >= margin_px).all()
-                        and (uvp[k, :, 0] <= w - 1 - margin_px).all()
-                        and (uvp[k, :, 1] <= h - 1 - margin_px).all()):  # fmt: skip
+                if not (
+                    np.isfinite(uvp[k]).all()
+                    and (uvp[k] >= margin_px).all()
+                    and (uvp[k, :, 0] <= w - 1 - margin_px).all()
+                    and (uvp[k, :, 1] <= h - 1 - margin_px).all()
+                ):
                     good = False
             if good:
                 out.append(pose)

@@ -26,8 +26,9 @@ __all__ = ["chessboard_views", "render_board", "wide_angle_camera"]
 WIDE_ANGLE_DISTORTION = (0.3, 0.01, 0.0, 2e-4, -1e-4, 1.0, 0.05, 0.0)
 
 
-def wide_angle_camera(image_size=(1600, 1200), fov_deg: float = 100.0,
-                      distortion=WIDE_ANGLE_DISTORTION) -> Camera:  # fmt: skip
+def wide_angle_camera(
+    image_size=(1600, 1200), fov_deg: float = 100.0, distortion=WIDE_ANGLE_DISTORTION
+) -> Camera:
     """A camera at the origin, looking along +z, whose image is ``fov_deg`` wide (horizontal).
 
     The principal distance is chosen so that the image's left and right edges are at
@@ -39,13 +40,30 @@ def wide_angle_camera(image_size=(1600, 1200), fov_deg: float = 100.0,
     probe = Camera("probe", image_size, 1.0, np.zeros(3), np.zeros(3), distortion=d)
     xd = probe.distort_normalized(np.array([x, 0.0]))[0] - probe.principal_point[0]
     c = ((w - 1) / 2) / xd
-    return Camera("wide", image_size, c, np.zeros(3), np.zeros(3),
-                  principal_point=((w - 1) / 2 + 3.2, (h - 1) / 2 - 2.1), distortion=d)  # fmt: skip
+    return Camera(
+        "wide",
+        image_size,
+        c,
+        np.zeros(3),
+        np.zeros(3),
+        principal_point=((w - 1) / 2 + 3.2, (h - 1) / 2 - 2.1),
+        distortion=d,
+    )
 
 
-def chessboard_views(camera: Camera, rows: int, cols: int, square: float, n_views: int,
-                     rng: np.random.Generator, *, noise: float = 0.1, distance=(250.0, 600.0),
-                     max_tilt_deg: float = 50.0, min_seen: int = 30) -> TargetObservations:  # fmt: skip
+def chessboard_views(
+    camera: Camera,
+    rows: int,
+    cols: int,
+    square: float,
+    n_views: int,
+    rng: np.random.Generator,
+    *,
+    noise: float = 0.1,
+    distance=(250.0, 600.0),
+    max_tilt_deg: float = 50.0,
+    min_seen: int = 30,
+) -> TargetObservations:
     """Noisy corner pixels of ``n_views`` random poses of a rows x cols corner board.
 
     Board centres are spread over the whole field of view (so that corners reach the
@@ -88,14 +106,27 @@ def chessboard_views(camera: Camera, rows: int, cols: int, square: float, n_view
             continue
         uv[0, i, seen] = p[seen] + rng.normal(0.0, noise, size=(int(seen.sum()), 2))
         i += 1
-    return TargetObservations([camera.name], [camera.image_size],
-                              [f"view{i + 1:03d}" for i in range(n_views)], pts, uv,
-                              grid_shape=(rows, cols))  # fmt: skip
+    return TargetObservations(
+        [camera.name],
+        [camera.image_size],
+        [f"view{i + 1:03d}" for i in range(n_views)],
+        pts,
+        uv,
+        grid_shape=(rows, cols),
+    )
 
 
-def render_board(board_image: np.ndarray, board_size_mm: tuple[float, float], camera: Camera,
-                 rvec, tvec, *, background: int = 128, blur: float = 0.7,
-                 oversample: int = 3) -> np.ndarray:  # fmt: skip
+def render_board(
+    board_image: np.ndarray,
+    board_size_mm: tuple[float, float],
+    camera: Camera,
+    rvec,
+    tvec,
+    *,
+    background: int = 128,
+    blur: float = 0.7,
+    oversample: int = 3,
+) -> np.ndarray:
     """A grey uint8 image of a flat board picture seen by a pinhole ``camera``.
 
     Parameters
@@ -128,8 +159,14 @@ def render_board(board_image: np.ndarray, board_size_mm: tuple[float, float], ca
     up = np.array([[o, 0, (o - 1) / 2], [0, o, (o - 1) / 2], [0, 0, 1.0]])
     H = up @ camera.K @ np.column_stack([R[:, 0], R[:, 1], np.asarray(tvec, float)]) @ S
     w, h = camera.image_size
-    img = cv2.warpPerspective(board_image, H, (w * o, h * o), flags=cv2.INTER_LINEAR,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=background)  # fmt: skip
+    img = cv2.warpPerspective(
+        board_image,
+        H,
+        (w * o, h * o),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=background,
+    )
     if o > 1:
         img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
     if blur > 0:
@@ -137,8 +174,14 @@ def render_board(board_image: np.ndarray, board_size_mm: tuple[float, float], ca
     return img
 
 
-def board_pose_facing(camera: Camera, centre_mm, distance: float, tilt_deg: float,
-                      tilt_axis_deg: float, spin_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def board_pose_facing(
+    camera: Camera,
+    centre_mm,
+    distance: float,
+    tilt_deg: float,
+    tilt_axis_deg: float,
+    spin_deg: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """(rvec, tvec) of a board whose centre ``centre_mm`` (board frame) is ``distance`` in front.
 
     The board faces the camera, tilted ``tilt_deg`` about an in-plane axis at

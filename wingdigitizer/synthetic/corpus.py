@@ -92,9 +92,21 @@ from wingdigitizer.synthetic.rigs import _cam, locust_rig
 from wingdigitizer.synthetic.sequences import scaled_rig
 from wingdigitizer.synthetic.wing import DEFAULT_BODY, Ellipsoid, WingScene
 
-__all__ = ["CORPUS_VERSION", "SequenceSpec", "CorpusSequence", "names", "spec", "render",
-           "render_spec", "load", "load_truth", "make_session", "make_project", "main",
-           "truth_errors"]  # fmt: skip
+__all__ = [
+    "CORPUS_VERSION",
+    "SequenceSpec",
+    "CorpusSequence",
+    "names",
+    "spec",
+    "render",
+    "render_spec",
+    "load",
+    "load_truth",
+    "make_session",
+    "make_project",
+    "main",
+    "truth_errors",
+]
 
 #: Bump when scenes, rendering or the layout change: old folders are rendered again.
 CORPUS_VERSION = 1
@@ -103,8 +115,12 @@ FRAME_PATTERN = "frame_{:06d}.png"
 PROJECT_NAME = "sequence.wdproj"
 CLICK_NOISE_PX = 0.3
 _FRAME_RE = re.compile(r"^frame_\d{6}\.png$")
-_PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY,
-               cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]  # fmt: skip
+_PNG_PARAMS = [
+    cv2.IMWRITE_PNG_COMPRESSION,
+    1,
+    cv2.IMWRITE_PNG_STRATEGY,
+    cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
+]
 
 
 # ====================================================================== specs
@@ -166,30 +182,75 @@ class SequenceSpec:
         return int(round(self.n_beats * self.wingbeat_frames))
 
 
-_SPECS: dict[str, SequenceSpec] = {s.name: s for s in (
-    SequenceSpec("locust_marked", "marked locust hindwing, tethered, back-lit, lens-distorted "
-                 "rig, beat-to-beat amplitude +-10% and stroke plane +-4 deg",
-                 wing="locust_marked", rig="locust_distorted", amplitude_variation=0.10,
-                 stroke_plane_variation=4.0, noise_sigma=1.5),
-    SequenceSpec("forewing_patches", "unmarked forewing with pigment patches, tethered, "
-                 "front-lit, sensor noise 2, motion blur at mid-stroke",
-                 wing="forewing_patches", rig="locust", lighting="frontlit", noise_sigma=2.0,
-                 blur=0.12, amplitude_variation=0.05),
-    SequenceSpec("hoverfly_junctions", "hoverfly-like wing, natural spots at vein junctions, "
-                 "free flight (drift, yaw, pitch), back-lit, 4 x 1024 x 1024 at 5000 fps",
-                 wing="hoverfly_junctions", length_scale=0.25, rig="freeflight",
-                 free_flight=True, fps=5000.0, amplitude_variation=0.06, body_drift=3.0,
-                 body_yaw_rate=4.0, body_pitch_rate=3.0, noise_sigma=1.5),
-    SequenceSpec("fly_bare_edge", "fly-like wing with a bare membrane margin, free flight, "
-                 "back-lit, sensor noise 3, two cameras near edge-on for part of the stroke",
-                 wing="fly_bare_edge", length_scale=0.25, rig="edge_on", free_flight=True,
-                 fps=7500.0, amplitude_variation=0.10, stroke_plane_variation=5.0,
-                 body_drift=2.0, body_yaw_rate=3.0, body_pitch_rate=3.0, noise_sigma=3.0),
-    SequenceSpec("le_veins", "veins parallel to the leading edge a few px inside it, tethered, "
-                 "front-lit, sensor noise 2.5, motion blur, stroke plane +-5 deg",
-                 wing="le_veins", rig="locust", lighting="frontlit", noise_sigma=2.5, blur=0.1,
-                 stroke_plane_variation=5.0, amplitude_variation=0.05),
-)}  # fmt: skip
+_SPECS: dict[str, SequenceSpec] = {
+    s.name: s
+    for s in (
+        SequenceSpec(
+            "locust_marked",
+            "marked locust hindwing, tethered, back-lit, lens-distorted "
+            "rig, beat-to-beat amplitude +-10% and stroke plane +-4 deg",
+            wing="locust_marked",
+            rig="locust_distorted",
+            amplitude_variation=0.10,
+            stroke_plane_variation=4.0,
+            noise_sigma=1.5,
+        ),
+        SequenceSpec(
+            "forewing_patches",
+            "unmarked forewing with pigment patches, tethered, "
+            "front-lit, sensor noise 2, motion blur at mid-stroke",
+            wing="forewing_patches",
+            rig="locust",
+            lighting="frontlit",
+            noise_sigma=2.0,
+            blur=0.12,
+            amplitude_variation=0.05,
+        ),
+        SequenceSpec(
+            "hoverfly_junctions",
+            "hoverfly-like wing, natural spots at vein junctions, "
+            "free flight (drift, yaw, pitch), back-lit, 4 x 1024 x 1024 at 5000 fps",
+            wing="hoverfly_junctions",
+            length_scale=0.25,
+            rig="freeflight",
+            free_flight=True,
+            fps=5000.0,
+            amplitude_variation=0.06,
+            body_drift=3.0,
+            body_yaw_rate=4.0,
+            body_pitch_rate=3.0,
+            noise_sigma=1.5,
+        ),
+        SequenceSpec(
+            "fly_bare_edge",
+            "fly-like wing with a bare membrane margin, free flight, "
+            "back-lit, sensor noise 3, two cameras near edge-on for part of the stroke",
+            wing="fly_bare_edge",
+            length_scale=0.25,
+            rig="edge_on",
+            free_flight=True,
+            fps=7500.0,
+            amplitude_variation=0.10,
+            stroke_plane_variation=5.0,
+            body_drift=2.0,
+            body_yaw_rate=3.0,
+            body_pitch_rate=3.0,
+            noise_sigma=3.0,
+        ),
+        SequenceSpec(
+            "le_veins",
+            "veins parallel to the leading edge a few px inside it, tethered, "
+            "front-lit, sensor noise 2.5, motion blur, stroke plane +-5 deg",
+            wing="le_veins",
+            rig="locust",
+            lighting="frontlit",
+            noise_sigma=2.5,
+            blur=0.1,
+            stroke_plane_variation=5.0,
+            amplitude_variation=0.05,
+        ),
+    )
+}
 
 
 def names() -> list[str]:
@@ -204,8 +265,9 @@ def spec(name: str, seed: int = 0, **changes) -> SequenceSpec:
         base = name
     else:
         if name not in _SPECS:
-            raise InputError(f"unknown corpus sequence {name!r}; the corpus has "
-                             f"{', '.join(_SPECS)}")  # fmt: skip
+            raise InputError(
+                f"unknown corpus sequence {name!r}; the corpus has {', '.join(_SPECS)}"
+            )
         base = _SPECS[name]
     out = replace(base, seed=int(seed), **changes)
     if out.lighting not in ("backlit", "frontlit"):
@@ -227,9 +289,16 @@ def _at(w: WingScene, s_frac: float, xi: float) -> tuple[float, float]:
     return s, le + xi * (te - le)
 
 
-def _junction_wing(w: WingScene, longs: list[tuple[float, float, float]],
-                   cross: list[tuple[float, int, int]], rng, prefix: str, radius: float,
-                   transmittance: float, jitter: float):  # fmt: skip
+def _junction_wing(
+    w: WingScene,
+    longs: list[tuple[float, float, float]],
+    cross: list[tuple[float, int, int]],
+    rng,
+    prefix: str,
+    radius: float,
+    transmittance: float,
+    jitter: float,
+):
     """Veins (longitudinal ones, cross veins between them) and a spot at every cross vein's end.
 
     ``longs``: (xi, s0, s1) per longitudinal vein; ``cross``: (s fraction, i, j) per cross vein
@@ -243,8 +312,18 @@ def _junction_wing(w: WingScene, longs: list[tuple[float, float, float]],
         veins.append(np.array([a, b]))
         for p in (a, b):
             k += 1
-            feats.append(Feature(f"{prefix}{k:02d}", float(p[0]), float(p[1]), radius, radius,
-                                 0.0, transmittance, "junction"))  # fmt: skip
+            feats.append(
+                Feature(
+                    f"{prefix}{k:02d}",
+                    float(p[0]),
+                    float(p[1]),
+                    radius,
+                    radius,
+                    0.0,
+                    transmittance,
+                    "junction",
+                )
+            )
     return feats, veins
 
 
@@ -256,12 +335,19 @@ def _wing(sp: SequenceSpec) -> dict:
     if kind == "locust_marked":
         w = WingScene()
         m = w.marker_wing + rng.uniform(-0.3, 0.3, w.marker_wing.shape) * (sp.seed != 0)
-        feats = [Feature(n, float(s), float(c), 0.5, 0.5, 0.0, 0.28, "marker")
-                 for n, (s, c) in zip(w.marker_names, m, strict=True)]  # fmt: skip
+        feats = [
+            Feature(n, float(s), float(c), 0.5, 0.5, 0.0, 0.28, "marker")
+            for n, (s, c) in zip(w.marker_names, m, strict=True)
+        ]
         return {"features": tuple(feats), "veins": tuple(map(_tup, w.veins_wing()))}
     if kind == "forewing_patches":
-        pl = dict(span=42.0, root_chord=10.0, root_narrowing=0.2, leading_edge_offset=0.8,
-                  tip_chord_offset=3.5)  # fmt: skip
+        pl = dict(
+            span=42.0,
+            root_chord=10.0,
+            root_narrowing=0.2,
+            leading_edge_offset=0.8,
+            tip_chord_offset=3.5,
+        )
         w = WingScene(**pl)
         feats, k = [], 0
         for frac, n in ((0.16, 2), (0.3, 3), (0.44, 3), (0.58, 3), (0.72, 2), (0.85, 2)):
@@ -274,42 +360,86 @@ def _wing(sp: SequenceSpec) -> dict:
                 xi = (j + 0.5 + rng.uniform(-0.15, 0.15)) / n
                 c = le + margin + xi * max(te - le - 2 * margin, 0.0)
                 k += 1
-                feats.append(Feature(f"p{k:02d}", float(s), float(c), float(a), float(b),
-                                     float(rng.uniform(0, 180)),
-                                     float(rng.choice([0.45, 0.55])), "patch"))  # fmt: skip
+                feats.append(
+                    Feature(
+                        f"p{k:02d}",
+                        float(s),
+                        float(c),
+                        float(a),
+                        float(b),
+                        float(rng.uniform(0, 180)),
+                        float(rng.choice([0.45, 0.55])),
+                        "patch",
+                    )
+                )
         veins = [_long_vein(w, xi, 0.02, s1) for xi, s1 in ((0.1, 0.88), (0.93, 0.7))]
         return {**pl, "features": tuple(feats), "veins": tuple(map(_tup, veins))}
     if kind == "hoverfly_junctions":
-        pl = dict(span=44.0, root_chord=16.0, root_narrowing=0.55, leading_edge_offset=0.6,
-                  tip_chord_offset=4.0)  # fmt: skip
+        pl = dict(
+            span=44.0,
+            root_chord=16.0,
+            root_narrowing=0.55,
+            leading_edge_offset=0.6,
+            tip_chord_offset=4.0,
+        )
         w = WingScene(**pl)
-        longs = [(0.08, 0.02, 0.7), (0.24, 0.02, 0.93), (0.44, 0.04, 0.86), (0.63, 0.04, 0.8),
-                 (0.82, 0.04, 0.45)]  # fmt: skip
-        cross = [(0.30, 1, 2), (0.52, 0, 1), (0.45, 2, 3), (0.72, 2, 3), (0.28, 3, 4),
-                 (0.62, 1, 2), (0.40, 3, 4)]  # fmt: skip
+        longs = [
+            (0.08, 0.02, 0.7),
+            (0.24, 0.02, 0.93),
+            (0.44, 0.04, 0.86),
+            (0.63, 0.04, 0.8),
+            (0.82, 0.04, 0.45),
+        ]
+        cross = [
+            (0.30, 1, 2),
+            (0.52, 0, 1),
+            (0.45, 2, 3),
+            (0.72, 2, 3),
+            (0.28, 3, 4),
+            (0.62, 1, 2),
+            (0.40, 3, 4),
+        ]
         feats, veins = _junction_wing(w, longs, cross, rng, "j", 0.55, 0.42, 0.015)
         return {**pl, "features": tuple(feats), "veins": tuple(map(_tup, veins))}
     if kind == "fly_bare_edge":
-        pl = dict(span=44.0, root_chord=18.0, root_narrowing=0.7, leading_edge_offset=0.5,
-                  tip_chord_offset=5.0)  # fmt: skip
+        pl = dict(
+            span=44.0,
+            root_chord=18.0,
+            root_narrowing=0.7,
+            leading_edge_offset=0.5,
+            tip_chord_offset=5.0,
+        )
         w = WingScene(**pl)
-        longs = [(0.1, 0.02, 0.45), (0.25, 0.03, 0.95), (0.45, 0.05, 0.9), (0.64, 0.05, 0.85),
-                 (0.84, 0.05, 0.55)]  # fmt: skip
+        longs = [
+            (0.1, 0.02, 0.45),
+            (0.25, 0.03, 0.95),
+            (0.45, 0.05, 0.9),
+            (0.64, 0.05, 0.85),
+            (0.84, 0.05, 0.55),
+        ]
         cross = [(0.38, 2, 3), (0.58, 3, 4), (0.3, 1, 2), (0.5, 1, 2), (0.72, 2, 3)]
         feats, veins = _junction_wing(w, longs, cross, rng, "j", 0.6, 0.4, 0.015)
-        return {**pl, "features": tuple(feats), "veins": tuple(map(_tup, veins)),
-                "marginal_vein": False}  # fmt: skip
+        return {
+            **pl,
+            "features": tuple(feats),
+            "veins": tuple(map(_tup, veins)),
+            "marginal_vein": False,
+        }
     if kind == "le_veins":
-        pl = dict(span=42.0, root_chord=12.0, root_narrowing=0.3, leading_edge_offset=1.0,
-                  tip_chord_offset=3.0)  # fmt: skip
+        pl = dict(
+            span=42.0,
+            root_chord=12.0,
+            root_narrowing=0.3,
+            leading_edge_offset=1.0,
+            tip_chord_offset=3.0,
+        )
         w = WingScene(**pl)
         s = np.linspace(0.03, 0.93, 40) * w.span
         le = w.leading_edge(s)
         par = [np.stack([s, le + d], -1) for d in (0.45, 0.9)]
         # Longitudinal veins behind them, cross veins from the second parallel vein.
         longs = [(0.2, 0.03, 0.9), (0.42, 0.04, 0.88), (0.66, 0.04, 0.8)]
-        cross = [(0.3, 0, 1), (0.55, 0, 1), (0.4, 1, 2), (0.7, 1, 2), (0.25, 1, 2),
-                 (0.8, 0, 1)]  # fmt: skip
+        cross = [(0.3, 0, 1), (0.55, 0, 1), (0.4, 1, 2), (0.7, 1, 2), (0.25, 1, 2), (0.8, 0, 1)]
         feats, veins = _junction_wing(w, longs, cross, rng, "j", 0.5, 0.45, 0.015)
         return {**pl, "features": tuple(feats), "veins": tuple(map(_tup, par + veins))}
     raise InputError(f"unknown corpus wing {kind!r}")
@@ -333,18 +463,30 @@ def make_scene(sp: SequenceSpec, n_frames: int | None = None) -> FlightScene:
     kw["veins"] = tuple(tuple((a * k, b * k) for a, b in v) for v in kw["veins"])
     rng = np.random.default_rng([int(sp.seed), 0x5EED])
     start = sp.start_phase + (rng.uniform(-0.04, 0.04) if sp.seed else 0.0)
-    body = tuple(Ellipsoid(tuple(c * k for c in b.centre), tuple(a * k for a in b.semi_axes))
-                 for b in DEFAULT_BODY)  # fmt: skip
+    body = tuple(
+        Ellipsoid(tuple(c * k for c in b.centre), tuple(a * k for a in b.semi_axes))
+        for b in DEFAULT_BODY
+    )
     return FlightScene(
-        fps=sp.fps, wingbeat_frames=sp.wingbeat_frames, n_beats=sp.n_beats, n_frames=n_frames,
-        seed=sp.seed, variation=sp.variation, start_phase=start,
-        hinge=(0.0, -8.0 * k, 0.0), marker_diameter=1.0 * k, body=body,
+        fps=sp.fps,
+        wingbeat_frames=sp.wingbeat_frames,
+        n_beats=sp.n_beats,
+        n_frames=n_frames,
+        seed=sp.seed,
+        variation=sp.variation,
+        start_phase=start,
+        hinge=(0.0, -8.0 * k, 0.0),
+        marker_diameter=1.0 * k,
+        body=body,
         amplitude_variation=sp.amplitude_variation,
-        stroke_plane_variation=sp.stroke_plane_variation, free_flight=sp.free_flight,
-        body_drift=sp.body_drift, body_yaw_rate=sp.body_yaw_rate,
-        body_pitch_rate=sp.body_pitch_rate, body_wobble=1.0 if sp.free_flight else 0.0,
+        stroke_plane_variation=sp.stroke_plane_variation,
+        free_flight=sp.free_flight,
+        body_drift=sp.body_drift,
+        body_yaw_rate=sp.body_yaw_rate,
+        body_pitch_rate=sp.body_pitch_rate,
+        body_wobble=1.0 if sp.free_flight else 0.0,
         **kw,
-    )  # fmt: skip
+    )
 
 
 # ====================================================================== rigs
@@ -364,8 +506,10 @@ def _scale_positions(rig: CameraRig, k: float) -> CameraRig:
     """The same images of a scene ``k`` times the size: perspective centres scaled by k."""
     if k == 1.0:
         return rig
-    return CameraRig([c.replace(perspective_centre=np.asarray(c.perspective_centre) * k)
-                      for c in rig.cameras], rig.report)  # fmt: skip
+    return CameraRig(
+        [c.replace(perspective_centre=np.asarray(c.perspective_centre) * k) for c in rig.cameras],
+        rig.report,
+    )
 
 
 def make_rig(sp: SequenceSpec, scale: float = 1.0) -> CameraRig:
@@ -374,13 +518,27 @@ def make_rig(sp: SequenceSpec, scale: float = 1.0) -> CameraRig:
     if sp.rig in ("locust", "locust_distorted"):
         rig = _scale_positions(locust_rig(distortion=sp.rig == "locust_distorted"), k)
     elif sp.rig == "freeflight":
-        rig = _rig_from([("cam1", -130.0, 55.0, 380.0, 3300.0), ("cam2", -40.0, 40.0, 380.0, 3300.0),
-                         ("cam3", -100.0, -35.0, 380.0, 3300.0),
-                         ("cam4", -20.0, -45.0, 380.0, 3300.0)], k, (-2.0, -28.0, 0.0))  # fmt: skip
+        rig = _rig_from(
+            [
+                ("cam1", -130.0, 55.0, 380.0, 3300.0),
+                ("cam2", -40.0, 40.0, 380.0, 3300.0),
+                ("cam3", -100.0, -35.0, 380.0, 3300.0),
+                ("cam4", -20.0, -45.0, 380.0, 3300.0),
+            ],
+            k,
+            (-2.0, -28.0, 0.0),
+        )
     elif sp.rig == "edge_on":
-        rig = _rig_from([("cam1", -100.0, 70.0, 380.0, 3300.0), ("cam2", -80.0, -40.0, 380.0, 3300.0),
-                         ("cam3", 5.0, 28.0, 380.0, 3300.0),
-                         ("cam4", 175.0, -24.0, 380.0, 3300.0)], k, (-2.0, -28.0, 0.0))  # fmt: skip
+        rig = _rig_from(
+            [
+                ("cam1", -100.0, 70.0, 380.0, 3300.0),
+                ("cam2", -80.0, -40.0, 380.0, 3300.0),
+                ("cam3", 5.0, 28.0, 380.0, 3300.0),
+                ("cam4", 175.0, -24.0, 380.0, 3300.0),
+            ],
+            k,
+            (-2.0, -28.0, 0.0),
+        )
     else:
         raise InputError(f"unknown corpus rig {sp.rig!r}")
     return scaled_rig(rig, scale) if scale != 1.0 else rig
@@ -388,9 +546,18 @@ def make_rig(sp: SequenceSpec, scale: float = 1.0) -> CameraRig:
 
 def make_style(sp: SequenceSpec) -> FlightStyle:
     if sp.lighting == "frontlit":
-        return FlightStyle(lighting="frontlit", background=38.0, vignetting=0.1, membrane=175.0,
-                           ambient=0.45, vein=0.55, fine_vein=0.7, body=0.3,
-                           noise_sigma=sp.noise_sigma, blur=sp.blur)  # fmt: skip
+        return FlightStyle(
+            lighting="frontlit",
+            background=38.0,
+            vignetting=0.1,
+            membrane=175.0,
+            ambient=0.45,
+            vein=0.55,
+            fine_vein=0.7,
+            body=0.3,
+            noise_sigma=sp.noise_sigma,
+            blur=sp.blur,
+        )
     return FlightStyle(noise_sigma=sp.noise_sigma, blur=sp.blur)
 
 
@@ -490,8 +657,10 @@ class CorpusSequence:
     def load_frames(self) -> CorpusSequence:
         """Read every frame into memory (``frames``); returns self."""
         if self.frames is None:
-            self.frames = [np.stack([self.get_camera(c, f) for f in range(self.n_frames)])
-                           for c in range(self.n_cameras)]  # fmt: skip
+            self.frames = [
+                np.stack([self.get_camera(c, f) for f in range(self.n_frames)])
+                for c in range(self.n_cameras)
+            ]
         return self
 
 
@@ -519,8 +688,11 @@ def _render_one(frame: int):
 
 def _render_frames(scene, rig, style, dirs, workers, progress, cancel):
     n = scene.n_frames
-    out = None if dirs is not None else [np.empty((n, c.height, c.width), np.uint8)
-                                          for c in rig.cameras]  # fmt: skip
+    out = (
+        None
+        if dirs is not None
+        else [np.empty((n, c.height, c.width), np.uint8) for c in rig.cameras]
+    )
     done = 0
 
     def take(frame, imgs):
@@ -535,8 +707,9 @@ def _render_frames(scene, rig, style, dirs, workers, progress, cancel):
     if workers > 1 and n >= 4 * workers:
         from wingdigitizer.synthetic.demo import _pool_context
 
-        with cf.ProcessPoolExecutor(workers, mp_context=_pool_context(), initializer=_worker_init,
-                                    initargs=args) as pool:  # fmt: skip
+        with cf.ProcessPoolExecutor(
+            workers, mp_context=_pool_context(), initializer=_worker_init, initargs=args
+        ) as pool:
             it = iter(range(n))
             pending = set()
             try:
@@ -568,21 +741,39 @@ def _render_frames(scene, rig, style, dirs, workers, progress, cancel):
 
 
 def _manifest(sp: SequenceSpec, n_frames: int, scale: float, rig: CameraRig) -> dict:
-    return {"format": FORMAT_NAME, "version": CORPUS_VERSION, "complete": True,
-            "spec": _jsonable(asdict(sp)), "n_frames": int(n_frames), "scale": float(scale),
-            "cameras": list(rig.names), "frame_pattern": FRAME_PATTERN,
-            "calibration": "calibration.json", "truth": "truth.npz",
-            "project": PROJECT_NAME}  # fmt: skip
+    return {
+        "format": FORMAT_NAME,
+        "version": CORPUS_VERSION,
+        "complete": True,
+        "spec": _jsonable(asdict(sp)),
+        "n_frames": int(n_frames),
+        "scale": float(scale),
+        "cameras": list(rig.names),
+        "frame_pattern": FRAME_PATTERN,
+        "calibration": "calibration.json",
+        "truth": "truth.npz",
+        "project": PROJECT_NAME,
+    }
 
 
 def _jsonable(d):
     return json.loads(json.dumps(d, default=lambda o: list(o) if isinstance(o, tuple) else str(o)))
 
 
-def render(name: str | SequenceSpec, out_dir: str | os.PathLike | None = None, *, seed: int = 0,
-           frames: int | None = None, scale: float | None = None, workers: int | None = None,
-           progress: ProgressCallback | None = None, cancel: CancelCallback | None = None,
-           force: bool = False, project: bool = True, images: bool = True) -> CorpusSequence:  # fmt: skip
+def render(
+    name: str | SequenceSpec,
+    out_dir: str | os.PathLike | None = None,
+    *,
+    seed: int = 0,
+    frames: int | None = None,
+    scale: float | None = None,
+    workers: int | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+    force: bool = False,
+    project: bool = True,
+    images: bool = True,
+) -> CorpusSequence:
     """Render a corpus sequence (or find it rendered).
 
     Parameters
@@ -626,15 +817,18 @@ def render(name: str | SequenceSpec, out_dir: str | os.PathLike | None = None, *
     if not images:
         if out_dir is not None:
             raise InputError("images=False renders nothing to write: give no out_dir")
-        return CorpusSequence(sp, scene, rig, style, _truth(sp, scene, rig), None, None, sc,
-                              time.perf_counter() - t0)  # fmt: skip
+        return CorpusSequence(
+            sp, scene, rig, style, _truth(sp, scene, rig), None, None, sc, time.perf_counter() - t0
+        )
     if out_dir is None:
-        imgs = _render_frames(scene, rig, style, None, 1 if workers is None else int(workers),
-                              progress, cancel)  # fmt: skip
+        imgs = _render_frames(
+            scene, rig, style, None, 1 if workers is None else int(workers), progress, cancel
+        )
         truth = _truth(sp, scene, rig)
         report_progress(progress, 1.0, "rendered")
-        return CorpusSequence(sp, scene, rig, style, truth, imgs, None, sc,
-                              time.perf_counter() - t0)  # fmt: skip
+        return CorpusSequence(
+            sp, scene, rig, style, truth, imgs, None, sc, time.perf_counter() - t0
+        )
     root = Path(out_dir).expanduser().absolute()
     expected = _manifest(sp, n, sc, rig)
     if not force:
@@ -719,8 +913,9 @@ def _load_if_complete(root: Path, expected: dict) -> CorpusSequence | None:
         seq = load(root)
     except (InputError, OSError, ValueError, KeyError):
         return None
-    if not all(seq.frame_path(c, f).is_file() for c in range(seq.n_cameras)
-               for f in range(seq.n_frames)):  # fmt: skip
+    if not all(
+        seq.frame_path(c, f).is_file() for c in range(seq.n_cameras) for f in range(seq.n_frames)
+    ):
         return None
     return seq
 
@@ -733,21 +928,39 @@ def load(root: str | os.PathLike) -> CorpusSequence:
     try:
         man = json.loads((root / "manifest.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
-        raise InputError("not a complete corpus folder (no readable manifest.json)",
-                         path=root) from None  # fmt: skip
+        raise InputError(
+            "not a complete corpus folder (no readable manifest.json)", path=root
+        ) from None
     if man.get("format") != FORMAT_NAME:
         raise InputError("not a corpus folder", path=root / "manifest.json")
     sp = _spec_from_dict(man["spec"])
     scene = make_scene(sp, int(man["n_frames"]))
     rig = load_calibration(root / "calibration.json")
-    return CorpusSequence(sp, scene, rig, make_style(sp), load_truth(root / "truth.npz"), None,
-                          root, float(man["scale"]), 0.0)  # fmt: skip
+    return CorpusSequence(
+        sp,
+        scene,
+        rig,
+        make_style(sp),
+        load_truth(root / "truth.npz"),
+        None,
+        root,
+        float(man["scale"]),
+        0.0,
+    )
 
 
 # ====================================================================== projects
-def make_session(seq: CorpusSequence, *, reference: tuple[int, int] | None = None,
-                 click_noise_px: float = CLICK_NOISE_PX, seed: int = 0, tip: bool = True,
-                 body: bool = True, digitized_frames=None, sources=None):  # fmt: skip
+def make_session(
+    seq: CorpusSequence,
+    *,
+    reference: tuple[int, int] | None = None,
+    click_noise_px: float = CLICK_NOISE_PX,
+    seed: int = 0,
+    tip: bool = True,
+    body: bool = True,
+    digitized_frames=None,
+    sources=None,
+):
     """A `Session` of the sequence as a user would start tracking it.
 
     Points: the features (group "wing", truth order), "tip" (group "wing") and the body
@@ -763,8 +976,11 @@ def make_session(seq: CorpusSequence, *, reference: tuple[int, int] | None = Non
 
     tr = seq.truth
     feats = seq.point_names
-    points = ([PointDef(n, "wing") for n in feats] + [PointDef("tip", "wing")]
-              + [PointDef(n, "body") for n in BODY_POINT_NAMES])  # fmt: skip
+    points = (
+        [PointDef(n, "wing") for n in feats]
+        + [PointDef("tip", "wing")]
+        + [PointDef(n, "body") for n in BODY_POINT_NAMES]
+    )
     if sources is None and seq.root is not None:
         sources = [str(d) for d in seq.camera_dirs]
     kw = {"sources": sources, "frame_offsets": [0] * seq.n_cameras} if sources else {}
@@ -809,8 +1025,10 @@ def make_project(seq: CorpusSequence, path: str | os.PathLike | None = None, **k
     from wingdigitizer.io.project import close_project, save_project
 
     if seq.root is None:
-        raise InputError(f"corpus sequence {seq.name} was rendered in memory; a project needs "
-                         "its frames on disk: render it with out_dir")  # fmt: skip
+        raise InputError(
+            f"corpus sequence {seq.name} was rendered in memory; a project needs "
+            "its frames on disk: render it with out_dir"
+        )
     s = make_session(seq, **kw)
     try:
         return save_project(s, Path(path) if path is not None else seq.root / PROJECT_NAME)
@@ -819,8 +1037,13 @@ def make_project(seq: CorpusSequence, path: str | os.PathLike | None = None, **k
 
 
 # ====================================================================== scoring
-def truth_errors(seq: CorpusSequence, xy: np.ndarray, frame_mask: np.ndarray | None = None,
-                 flagged: np.ndarray | None = None, wrong_px: float = 3.0) -> dict:  # fmt: skip
+def truth_errors(
+    seq: CorpusSequence,
+    xy: np.ndarray,
+    frame_mask: np.ndarray | None = None,
+    flagged: np.ndarray | None = None,
+    wrong_px: float = 3.0,
+) -> dict:
     """Score placed feature observations against truth.
 
     Parameters
@@ -859,9 +1082,11 @@ def truth_errors(seq: CorpusSequence, xy: np.ndarray, frame_mask: np.ndarray | N
         "median_px": float(np.median(ev)) if len(ev) else float("nan"),
         "flagged_frac": float(fl.sum() / placed.sum()) if placed.any() else 0.0,
         "unflagged_wrong_frac": float((wrong & unfl).sum() / unfl.sum()) if unfl.any() else 0.0,
-        "n_visible": n_vis, "n_placed": int(placed.sum()), "n_flagged": int(fl.sum()),
+        "n_visible": n_vis,
+        "n_placed": int(placed.sum()),
+        "n_flagged": int(fl.sum()),
         "n_unflagged_wrong": int((wrong & unfl).sum()),
-    }  # fmt: skip
+    }
 
 
 if __name__ == "__main__":  # the older command form; the command is wingdigitizer.cli.corpus

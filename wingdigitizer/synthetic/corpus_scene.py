@@ -52,8 +52,14 @@ from wingdigitizer.synthetic.scene_render import (
 )
 from wingdigitizer.synthetic.wing import WingScene, _rot_x, _rot_y, _rot_z
 
-__all__ = ["Feature", "FlightScene", "FlightStyle", "FlightRenderer", "observe_flight",
-           "BODY_POINT_NAMES"]  # fmt: skip
+__all__ = [
+    "Feature",
+    "FlightScene",
+    "FlightStyle",
+    "FlightRenderer",
+    "observe_flight",
+    "BODY_POINT_NAMES",
+]
 
 #: Body landmarks given in truth (and digitized in every frame of a corpus project):
 #: the front of the head, the tip of the abdomen, the left wing hinge (the right wing's hinge
@@ -91,8 +97,9 @@ class Feature:
     kind: str = "marker"
 
 
-def _smooth(rng: np.random.Generator, n: int = 2, lo: float = 0.2,
-            hi: float = 0.55) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+def _smooth(
+    rng: np.random.Generator, n: int = 2, lo: float = 0.2, hi: float = 0.55
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Seeded (amplitudes, rates in cycles/beat, phases) of a smooth modulation in [-1, 1]
     (one sinusoid: reaches +-1 within ~1/rate beats)."""
     amps = (np.array([0.65, 0.35]) if n == 2 else np.ones(1)) * rng.choice([-1.0, 1.0], n)
@@ -178,17 +185,25 @@ class FlightScene(WingScene):
         f = np.asarray(frames, float)
         z = np.zeros_like(f)
         if not self.free_flight:
-            return {"R": np.broadcast_to(np.eye(3), f.shape + (3, 3)).copy(),
-                    "t": np.zeros(f.shape + (3,)), "yaw": z, "pitch": z, "roll": z}  # fmt: skip
+            return {
+                "R": np.broadcast_to(np.eye(3), f.shape + (3, 3)).copy(),
+                "t": np.zeros(f.shape + (3,)),
+                "yaw": z,
+                "pitch": z,
+                "roll": z,
+            }
         m = self._flight_mod
         u = f / 100.0
         w = self.body_wobble
-        t = (self.body_drift * u[..., None] * m["drift_dir"]
-             + (w * self.body_drift / 3) * np.stack([self._m("wx", f), self._m("wy", f),
-                                                     self._m("wz", f)], -1))  # fmt: skip
-        yaw = m["signs"][0] * self.body_yaw_rate * u + w * self.body_yaw_rate / 3 * self._m("wyaw", f)
-        pitch = (m["signs"][1] * self.body_pitch_rate * u
-                 + w * self.body_pitch_rate / 3 * self._m("wpitch", f))  # fmt: skip
+        t = self.body_drift * u[..., None] * m["drift_dir"] + (w * self.body_drift / 3) * np.stack(
+            [self._m("wx", f), self._m("wy", f), self._m("wz", f)], -1
+        )
+        yaw = m["signs"][0] * self.body_yaw_rate * u + w * self.body_yaw_rate / 3 * self._m(
+            "wyaw", f
+        )
+        pitch = m["signs"][1] * self.body_pitch_rate * u + w * self.body_pitch_rate / 3 * self._m(
+            "wpitch", f
+        )
         roll = w * self.body_pitch_rate / 3 * self._m("wroll", f)
         R = _rot_z(np.radians(yaw)) @ _rot_y(-np.radians(pitch)) @ _rot_x(np.radians(roll))
         return {"R": R, "t": t, "yaw": yaw, "pitch": pitch, "roll": roll}
@@ -203,11 +218,13 @@ class FlightScene(WingScene):
         """`BODY_POINT_NAMES` in the object frame, (*frames.shape, 3, 3) mm."""
         b0 = self.body[0]
         head = self.body[-1]
-        pts = np.array([
-            [head.centre[0] + head.semi_axes[0], head.centre[1], head.centre[2]],
-            [b0.centre[0] - b0.semi_axes[0], b0.centre[1], b0.centre[2]],
-            [self.hinge[0], -self.hinge[1], self.hinge[2]],
-        ])  # fmt: skip
+        pts = np.array(
+            [
+                [head.centre[0] + head.semi_axes[0], head.centre[1], head.centre[2]],
+                [b0.centre[0] - b0.semi_axes[0], b0.centre[1], b0.centre[2]],
+                [self.hinge[0], -self.hinge[1], self.hinge[2]],
+            ]
+        )
         f = np.asarray(frames, float)[..., None]
         return self.to_world(f, pts)
 
@@ -215,24 +232,35 @@ class FlightScene(WingScene):
         """The body at ``frame``: (centre (3,), semi-axes (3,), rotation (3, 3)) per ellipsoid."""
         pose = self.body_pose(float(frame))
         R = pose["R"]
-        return [(self.to_world(float(frame), np.asarray(b.centre, float)),
-                 np.asarray(b.semi_axes, float), R) for b in self.body]  # fmt: skip
+        return [
+            (
+                self.to_world(float(frame), np.asarray(b.centre, float)),
+                np.asarray(b.semi_axes, float),
+                R,
+            )
+            for b in self.body
+        ]
 
     # ------------------------------------------------------------------ kinematics
     def kinematics(self, frames) -> dict[str, np.ndarray]:
         f = np.asarray(frames, dtype=float)
         k = super().kinematics(f)
         if self.amplitude_variation:
-            k["stroke"] = (k["stroke"] - self.stroke_amplitude * self.amplitude_variation
-                           * self._m("amp", f) * np.cos(k["psi"]))  # fmt: skip
+            k["stroke"] = k["stroke"] - self.stroke_amplitude * self.amplitude_variation * self._m(
+                "amp", f
+            ) * np.cos(k["psi"])
         k["stroke_plane"] = self.stroke_plane + self.stroke_plane_variation * self._m("plane", f)
         k["frame"] = f
         return k
 
     def _rotation_body(self, k: dict[str, np.ndarray]) -> np.ndarray:
         beta = np.radians(k["stroke_plane"])
-        return (_rot_y(beta) @ _rot_x(-np.radians(k["stroke"]))
-                @ _rot_z(np.radians(k["deviation"])) @ _rot_y(-beta))  # fmt: skip
+        return (
+            _rot_y(beta)
+            @ _rot_x(-np.radians(k["stroke"]))
+            @ _rot_z(np.radians(k["deviation"]))
+            @ _rot_y(-beta)
+        )
 
     def _rotation(self, k: dict[str, np.ndarray]) -> np.ndarray:
         return self.body_pose(k["frame"])["R"] @ self._rotation_body(k)
@@ -317,8 +345,9 @@ class FlightStyle:
     mesh: tuple[int, int] = (40, 12)
 
 
-def _contour(E: np.ndarray, A: np.ndarray, R: np.ndarray, centre: np.ndarray,
-             n: int = 96) -> np.ndarray | None:  # fmt: skip
+def _contour(
+    E: np.ndarray, A: np.ndarray, R: np.ndarray, centre: np.ndarray, n: int = 96
+) -> np.ndarray | None:
     """Occluding contour (n, 3) of a rotated ellipsoid seen from ``centre``, or None."""
     q = (R.T @ (centre - E)) / A
     qq = float(q @ q)
@@ -368,8 +397,13 @@ class FlightRenderer:
         only on (seed, frame, camera), so frames render identically in any order or process.
     """
 
-    def __init__(self, scene: FlightScene, rig: CameraRig, style: FlightStyle | None = None,
-                 seed: int | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        scene: FlightScene,
+        rig: CameraRig,
+        style: FlightStyle | None = None,
+        seed: int | None = None,
+    ) -> None:
         self.scene = scene
         self.rig = rig
         self.style = FlightStyle() if style is None else style
@@ -398,11 +432,17 @@ class FlightRenderer:
         self._feat_groups: dict[float, list[int]] = {}
         for i, f in enumerate(fw):
             self._feat_groups.setdefault(round(float(f.transmittance), 3), []).append(i)
-        self._bg = [_background(cam, _BgStyle(st.background, st.vignetting))
-                    for cam in rig.cameras]  # fmt: skip
-        self._luts = {round(t, 3): _lut(t) for t in [st.vein, st.fine_vein, st.body,
-                                                    st.membrane if st.lighting == "backlit"
-                                                    else 0.0, *self._feat_groups]}  # fmt: skip
+        self._bg = [_background(cam, _BgStyle(st.background, st.vignetting)) for cam in rig.cameras]
+        self._luts = {
+            round(t, 3): _lut(t)
+            for t in [
+                st.vein,
+                st.fine_vein,
+                st.body,
+                st.membrane if st.lighting == "backlit" else 0.0,
+                *self._feat_groups,
+            ]
+        }
         light = np.asarray(st.light, float)
         self._light = light / np.linalg.norm(light)
 
@@ -413,23 +453,28 @@ class FlightRenderer:
         g = {
             "mesh": sc.wing_surface(frame, self._mesh_wing[:, 0], self._mesh_wing[:, 1]),
             "outline": sc.wing_surface(frame, self._outline_wing[:, 0], self._outline_wing[:, 1]),
-            "veins": (sc.wing_surface(frame, *np.concatenate(self._veins_wing).T)
-                      if self._veins_wing else np.zeros((0, 3))),  # fmt: skip
+            "veins": (
+                sc.wing_surface(frame, *np.concatenate(self._veins_wing).T)
+                if self._veins_wing
+                else np.zeros((0, 3))
+            ),
             "body": sc.body_ellipsoids(frame),
         }
         if len(sc.features):
             m = sc.feature_wing
             X, e1, e2, _ = sc.surface_frame(frame, m[:, 0], m[:, 1])
             polys = np.stack(self._feat_polys)  # (N, 40, 2)
-            g["features"] = (X[:, None, :] + polys[..., :1] * e1[:, None, :]
-                             + polys[..., 1:] * e2[:, None, :])  # fmt: skip
+            g["features"] = (
+                X[:, None, :] + polys[..., :1] * e1[:, None, :] + polys[..., 1:] * e2[:, None, :]
+            )
         else:
             g["features"] = np.zeros((0, 40, 3))
         return g
 
     # ------------------------------------------------------------------ images
-    def render(self, frame: int, camera: int | str = 0, *, geometry: dict | None = None,
-               noise: bool = True) -> np.ndarray:  # fmt: skip
+    def render(
+        self, frame: int, camera: int | str = 0, *, geometry: dict | None = None, noise: bool = True
+    ) -> np.ndarray:
         """One camera's image at ``frame`` (height, width) uint8 (motion blur included)."""
         k = self.rig.index(camera)
         st = self.style
@@ -437,8 +482,9 @@ class FlightRenderer:
             offs = (np.arange(st.blur_samples) + 0.5) / st.blur_samples - 0.5
             img = np.zeros_like(self._bg[k])
             for o in offs:
-                img += self._render_float(frame + st.blur * o, k, self.frame_geometry(
-                    frame + st.blur * o))  # fmt: skip
+                img += self._render_float(
+                    frame + st.blur * o, k, self.frame_geometry(frame + st.blur * o)
+                )
             img /= len(offs)
         else:
             g = self.frame_geometry(frame) if geometry is None else geometry
@@ -520,8 +566,12 @@ class FlightRenderer:
             vals = np.clip(np.round(shade * 255), 1, 255).astype(int)
             for t, v in zip(tri[tri_ok], vals[tri_ok], strict=True):
                 cv2.fillConvexPoly(sh_f, t, int(v), cv2.LINE_8, _SHIFT)
-            sh = cv2.resize(sh_f, (shape[1], shape[0]),
-                            interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0  # fmt: skip
+            sh = (
+                cv2.resize(sh_f, (shape[1], shape[0]), interpolation=cv2.INTER_AREA).astype(
+                    np.float32
+                )
+                / 255.0
+            )
             cf = cov.astype(np.float32) / 255.0
             base = base * (1 - cf) + np.float32(st.membrane) * sh
         else:
@@ -537,8 +587,7 @@ class FlightRenderer:
             if self.scene.marginal_vein:
                 cv2.polylines(layer, [o], True, 255, st.outline_px, cv2.LINE_AA, _SHIFT)
             if self.scene.costa:
-                cv2.polylines(layer, [o[self._costa]], False, 255, st.costa_px,
-                              cv2.LINE_AA, _SHIFT)  # fmt: skip
+                cv2.polylines(layer, [o[self._costa]], False, 255, st.costa_px, cv2.LINE_AA, _SHIFT)
         factor *= self._luts[round(st.vein, 3)][layer]
         for t, idx in self._feat_groups.items():
             layer[:] = 0
@@ -566,9 +615,16 @@ class _BgStyle:
     vignetting: float
 
 
-def observe_flight(scene: FlightScene, rig: CameraRig, frames=None, *, lighting: str = "backlit",
-                   margin_px: float = 3.0, min_cos_view: float = 0.2,
-                   n_outline: int = 240) -> dict[str, np.ndarray]:  # fmt: skip
+def observe_flight(
+    scene: FlightScene,
+    rig: CameraRig,
+    frames=None,
+    *,
+    lighting: str = "backlit",
+    margin_px: float = 3.0,
+    min_cos_view: float = 0.2,
+    n_outline: int = 240,
+) -> dict[str, np.ndarray]:
     """World and image-space truth of a `FlightScene` seen by a rig.
 
     ``C`` cameras, ``F`` frames, ``N`` features, ``P`` outline points, ``B`` body points.
@@ -608,10 +664,25 @@ def observe_flight(scene: FlightScene, rig: CameraRig, frames=None, *, lighting:
     outline = scene.wing_surface(f[:, None], ow[:, 0], ow[:, 1])
     body_pts = scene.body_points(f)
     pose = scene.body_pose(f)
-    out: dict[str, list] = {key: [] for key in (
-        "points_uv", "points_in_image", "points_occluded", "points_cos_view", "points_visible",
-        "tip_uv", "tip_in_image", "tip_occluded", "tip_visible", "outline_uv",
-        "outline_in_image", "outline_visible", "body_points_uv", "body_points_visible")}  # fmt: skip
+    out: dict[str, list] = {
+        key: []
+        for key in (
+            "points_uv",
+            "points_in_image",
+            "points_occluded",
+            "points_cos_view",
+            "points_visible",
+            "tip_uv",
+            "tip_in_image",
+            "tip_occluded",
+            "tip_visible",
+            "outline_uv",
+            "outline_in_image",
+            "outline_visible",
+            "body_points_uv",
+            "body_points_visible",
+        )
+    }
     bodies = [scene.body_ellipsoids(fr) for fr in f]
 
     def occ_all(C, P):  # P (F, ..., 3)
@@ -632,8 +703,9 @@ def observe_flight(scene: FlightScene, rig: CameraRig, frames=None, *, lighting:
         out["points_in_image"].append(inside)
         out["points_occluded"].append(occ)
         out["points_cos_view"].append(cosv)
-        out["points_visible"].append(cam.in_image(uv, -margin_px) & np.isfinite(uv).all(-1)
-                                     & ~occ & (cosv >= min_cos_view))  # fmt: skip
+        out["points_visible"].append(
+            cam.in_image(uv, -margin_px) & np.isfinite(uv).all(-1) & ~occ & (cosv >= min_cos_view)
+        )
         tuv = cam.project(tip)
         tin = cam.in_image(tuv) & np.isfinite(tuv).all(-1)
         tocc = occ_all(C, tip)
@@ -651,20 +723,42 @@ def observe_flight(scene: FlightScene, rig: CameraRig, frames=None, *, lighting:
         out["body_points_visible"].append(cam.in_image(buv, -margin_px) & np.isfinite(buv).all(-1))
     res = {key: np.stack(v) for key, v in out.items()}
     res.update(
-        points=X, point_normals=nrm, tip=tip, outline=outline, body_points=body_pts,
-        hinge=scene.hinge_world(f), body_rotation=pose["R"], body_translation=pose["t"],
-        body_yaw=pose["yaw"], body_pitch=pose["pitch"], body_roll=pose["roll"],
-        stroke=k["stroke"], deviation=k["deviation"], pitch=k["pitch"], twist=k["twist"],
-        stroke_plane=k["stroke_plane"], beat_phase=k["psi"] / (2 * np.pi), frames=f,
+        points=X,
+        point_normals=nrm,
+        tip=tip,
+        outline=outline,
+        body_points=body_pts,
+        hinge=scene.hinge_world(f),
+        body_rotation=pose["R"],
+        body_translation=pose["t"],
+        body_yaw=pose["yaw"],
+        body_pitch=pose["pitch"],
+        body_roll=pose["roll"],
+        stroke=k["stroke"],
+        deviation=k["deviation"],
+        pitch=k["pitch"],
+        twist=k["twist"],
+        stroke_plane=k["stroke_plane"],
+        beat_phase=k["psi"] / (2 * np.pi),
+        frames=f,
         point_names=np.array(scene.feature_names, dtype=str),
         point_kinds=np.array([ft.kind for ft in scene.features], dtype=str),
-        point_wing=m, outline_wing=ow, tip_wing=scene.tip_wing,
-        body_point_names=np.array(BODY_POINT_NAMES), camera_names=np.array(rig.names),
-    )  # fmt: skip
-    for a, b in (("markers_uv", "points_uv"), ("markers_in_image", "points_in_image"),
-                 ("markers_occluded", "points_occluded"), ("markers_cos_view", "points_cos_view"),
-                 ("markers_visible", "points_visible"), ("markers", "points"),
-                 ("marker_names", "point_names"), ("marker_wing", "point_wing"),
-                 ("marker_normals", "point_normals")):  # fmt: skip
+        point_wing=m,
+        outline_wing=ow,
+        tip_wing=scene.tip_wing,
+        body_point_names=np.array(BODY_POINT_NAMES),
+        camera_names=np.array(rig.names),
+    )
+    for a, b in (
+        ("markers_uv", "points_uv"),
+        ("markers_in_image", "points_in_image"),
+        ("markers_occluded", "points_occluded"),
+        ("markers_cos_view", "points_cos_view"),
+        ("markers_visible", "points_visible"),
+        ("markers", "points"),
+        ("marker_names", "point_names"),
+        ("marker_wing", "point_wing"),
+        ("marker_normals", "point_normals"),
+    ):
         res[a] = res[b]
     return res

@@ -88,8 +88,12 @@ _FRAME_RE = re.compile(r"^frame_\d{6}\.png$")
 DEMO_DIGITIZED_POINTS = ("tip", "m03", "m08", "m14", "m19", "m26")
 DEMO_DIGITIZED_FRAMES = 10
 DEMO_CLICK_NOISE_PX = 0.3
-_PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY,
-               cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]  # fmt: skip
+_PNG_PARAMS = [
+    cv2.IMWRITE_PNG_COMPRESSION,
+    1,
+    cv2.IMWRITE_PNG_STRATEGY,
+    cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
+]
 
 
 @dataclass(frozen=True)
@@ -149,8 +153,9 @@ def demo_scene(*, n_beats: float = 3, n_frames: int | None = None) -> WingScene:
 
 
 # ==================================================================== truth
-def write_truth(path: str | os.PathLike, scene: WingScene, rig: CameraRig,
-                truth: WingTruth | None = None) -> Path:  # fmt: skip
+def write_truth(
+    path: str | os.PathLike, scene: WingScene, rig: CameraRig, truth: WingTruth | None = None
+) -> Path:
     """Write every truth array of the scene seen by the rig to an ``.npz`` file.
 
     ``C`` cameras, ``F`` frames, ``N`` = 30 markers, ``P`` outline points, ``K`` stations.
@@ -185,8 +190,9 @@ def write_truth(path: str | os.PathLike, scene: WingScene, rig: CameraRig,
 
 
 # =================================================================== project
-def write_demo_project(paths: DemoPaths, *, truth: dict[str, np.ndarray] | None = None,
-                       seed: int = 0) -> Path:  # fmt: skip
+def write_demo_project(
+    paths: DemoPaths, *, truth: dict[str, np.ndarray] | None = None, seed: int = 0
+) -> Path:
     """Write ``demo.wdproj``: the demo as a project a new user can open and continue.
 
     Sources are the four camera folders, fps 974, zero frame offsets, the calibration, the
@@ -218,9 +224,14 @@ def write_demo_project(paths: DemoPaths, *, truth: dict[str, np.ndarray] | None 
     rig = load_calibration(paths.calibration)
     names = [str(n) for n in truth["marker_names"]]
     points = [PointDef(n, "hindwing") for n in names] + [PointDef("tip", "hindwing")]
-    session = Session.from_rig(rig, paths.n_frames, fps=paths.fps,
-                               sources=[str(d) for d in paths.camera_dirs],
-                               frame_offsets=[0] * rig.n_cameras, points=points)  # fmt: skip
+    session = Session.from_rig(
+        rig,
+        paths.n_frames,
+        fps=paths.fps,
+        sources=[str(d) for d in paths.camera_dirs],
+        frame_offsets=[0] * rig.n_cameras,
+        points=points,
+    )
     rng = np.random.default_rng([seed, 0xC11C])
     n_f = min(DEMO_DIGITIZED_FRAMES, paths.n_frames)
     pts, cams, frs, xy = [], [], [], []
@@ -236,8 +247,14 @@ def write_demo_project(paths: DemoPaths, *, truth: dict[str, np.ndarray] | None 
         frs.append(f)
         xy.append(uv[c, f] + rng.normal(scale=DEMO_CLICK_NOISE_PX, size=(len(c), 2)))
     if pts:
-        session.set_many(pts, np.concatenate(cams), np.concatenate(frs), np.concatenate(xy),
-                         provenance="manual", label="Demo clicks")  # fmt: skip
+        session.set_many(
+            pts,
+            np.concatenate(cams),
+            np.concatenate(frs),
+            np.concatenate(xy),
+            provenance="manual",
+            label="Demo clicks",
+        )
         session.reconstruct_all()
     session.clear_history()
     try:
@@ -289,8 +306,9 @@ def _render_all(scene, rig, style, dirs, workers, progress, cancel) -> None:
     done = 0
     if workers > 1 and n >= 4 * workers:
         try:
-            pool = cf.ProcessPoolExecutor(workers, mp_context=_pool_context(),
-                                          initializer=_worker_init, initargs=args)  # fmt: skip
+            pool = cf.ProcessPoolExecutor(
+                workers, mp_context=_pool_context(), initializer=_worker_init, initargs=args
+            )
         except (OSError, ValueError, RuntimeError):
             pool = None
         if pool is not None:
@@ -329,31 +347,43 @@ def _render_all(scene, rig, style, dirs, workers, progress, cancel) -> None:
 
 
 # ===================================================================== build
-def _manifest_text(scene: WingScene, style: RenderStyle, rig: CameraRig,
-                   project: str | None) -> str:  # fmt: skip
-    return json.dumps({
-        "format": FORMAT_NAME,
-        "version": DEMO_VERSION,
-        "complete": True,
-        "scene": scene.to_dict(),
-        "style": asdict(style),
-        "n_frames": scene.n_frames,
-        "fps": scene.fps,
-        "cameras": list(rig.names),
-        "frame_pattern": FRAME_PATTERN,
-        "calibration": "calibration.json",
-        "truth": "truth.npz",
-        "project": project,
-    }, indent=2) + "\n"  # fmt: skip
+def _manifest_text(
+    scene: WingScene, style: RenderStyle, rig: CameraRig, project: str | None
+) -> str:
+    return (
+        json.dumps(
+            {
+                "format": FORMAT_NAME,
+                "version": DEMO_VERSION,
+                "complete": True,
+                "scene": scene.to_dict(),
+                "style": asdict(style),
+                "n_frames": scene.n_frames,
+                "fps": scene.fps,
+                "cameras": list(rig.names),
+                "frame_pattern": FRAME_PATTERN,
+                "calibration": "calibration.json",
+                "truth": "truth.npz",
+                "project": project,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
 
 
 def _paths(root: Path, scene: WingScene, rig: CameraRig, project: bool) -> DemoPaths:
     return DemoPaths(
-        root=root, camera_dirs=tuple(root / n for n in rig.names),
-        calibration=root / "calibration.json", truth=root / "truth.npz",
-        manifest=root / "manifest.json", project=(root / "demo.wdproj") if project else None,
-        camera_names=rig.names, n_frames=scene.n_frames, fps=scene.fps,
-    )  # fmt: skip
+        root=root,
+        camera_dirs=tuple(root / n for n in rig.names),
+        calibration=root / "calibration.json",
+        truth=root / "truth.npz",
+        manifest=root / "manifest.json",
+        project=(root / "demo.wdproj") if project else None,
+        camera_names=rig.names,
+        n_frames=scene.n_frames,
+        fps=scene.fps,
+    )
 
 
 def _is_complete(paths: DemoPaths, expected: dict, want_project: bool) -> bool:
@@ -368,14 +398,24 @@ def _is_complete(paths: DemoPaths, expected: dict, want_project: bool) -> bool:
         return False
     if want_project and not (paths.project is not None and paths.project.is_file()):
         return False
-    return all(paths.frame_path(c, f).is_file()
-               for c in range(len(paths.camera_dirs)) for f in range(paths.n_frames))  # fmt: skip
+    return all(
+        paths.frame_path(c, f).is_file()
+        for c in range(len(paths.camera_dirs))
+        for f in range(paths.n_frames)
+    )
 
 
-def build_demo(out_dir: str | os.PathLike | None = None, *, n_beats: float = 3,
-               n_frames: int | None = None, progress: ProgressCallback | None = None,
-               cancel: CancelCallback | None = None, force: bool = False,
-               workers: int | None = None, project: bool | None = None) -> DemoPaths:  # fmt: skip
+def build_demo(
+    out_dir: str | os.PathLike | None = None,
+    *,
+    n_beats: float = 3,
+    n_frames: int | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+    force: bool = False,
+    workers: int | None = None,
+    project: bool | None = None,
+) -> DemoPaths:
     """Build (or find) the demo data set.
 
     Parameters
@@ -416,8 +456,12 @@ def build_demo(out_dir: str | os.PathLike | None = None, *, n_beats: float = 3,
         return paths
 
     report_progress(progress, 0.0, "building the demo data")
-    log.info("building the demo data in %s (%d frames, %s workers)", root, scene.n_frames,
-             workers or "auto")  # fmt: skip
+    log.info(
+        "building the demo data in %s (%d frames, %s workers)",
+        root,
+        scene.n_frames,
+        workers or "auto",
+    )
     if root.exists() and not root.is_dir():
         raise InputError("the demo folder is a file", path=root)
     root.mkdir(parents=True, exist_ok=True)
@@ -440,8 +484,10 @@ def build_demo(out_dir: str | os.PathLike | None = None, *, n_beats: float = 3,
         report_progress(progress, 0.95, "writing the demo project")
         write_demo_project(paths)
         write_digitized_demo_project(paths)
-    write_text_atomic(paths.manifest, _manifest_text(
-        scene, style, rig, paths.project.name if paths.project else None))  # fmt: skip
+    write_text_atomic(
+        paths.manifest,
+        _manifest_text(scene, style, rig, paths.project.name if paths.project else None),
+    )
     report_progress(progress, 1.0, "demo data ready")
     return paths
 

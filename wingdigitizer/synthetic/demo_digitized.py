@@ -26,8 +26,13 @@ from wingdigitizer.synthetic.scene_render import body_occludes
 from wingdigitizer.synthetic.wing import WingScene
 from wingdigitizer.synthetic.wing_points import digitized_layout
 
-__all__ = ["DIGITIZED_NAME", "DIGITIZED_NOISE_PX", "digitized_project_path", "load_truth",
-           "write_digitized_demo_project"]  # fmt: skip
+__all__ = [
+    "DIGITIZED_NAME",
+    "DIGITIZED_NOISE_PX",
+    "digitized_project_path",
+    "load_truth",
+    "write_digitized_demo_project",
+]
 
 DIGITIZED_NAME = "demo_digitized.wdproj"
 DIGITIZED_NOISE_PX = 0.3
@@ -57,6 +62,7 @@ def write_digitized_demo_project(paths, *, truth: dict | None = None, seed: int 
     from wingdigitizer.digitize.session import Session
     from wingdigitizer.io.calibration import load_calibration
     from wingdigitizer.io.project import close_project, save_project
+
     truth = load_truth(paths.truth) if truth is None else truth
     rig = load_calibration(paths.calibration)
     params = json.loads(str(truth["scene_json"]))
@@ -69,9 +75,14 @@ def write_digitized_demo_project(paths, *, truth: dict | None = None, seed: int 
     order = markers + ["tip"] + extra
     wing_xy = dict(zip(lay["names"], lay["wing"], strict=True))
     points = [PointDef(n, "hindwing") for n in order]
-    session = Session.from_rig(rig, paths.n_frames, fps=paths.fps,
-                               sources=[str(d) for d in paths.camera_dirs],
-                               frame_offsets=[0] * rig.n_cameras, points=points)  # fmt: skip
+    session = Session.from_rig(
+        rig,
+        paths.n_frames,
+        fps=paths.fps,
+        sources=[str(d) for d in paths.camera_dirs],
+        frame_offsets=[0] * rig.n_cameras,
+        points=points,
+    )
     F = paths.n_frames
     frames = np.arange(F, dtype=float)
     w = np.array([wing_xy[n] for n in extra])
@@ -80,19 +91,30 @@ def write_digitized_demo_project(paths, *, truth: dict | None = None, seed: int 
     pts, cams, frs, xy = [], [], [], []
     for c, cam in enumerate(rig.cameras):
         uv_e = cam.project(X_extra)
-        vis_e = (cam.in_image(uv_e) & np.isfinite(uv_e).all(-1)
-                 & ~body_occludes(scene.body, cam.perspective_centre, X_extra))  # fmt: skip
-        blocks = [(truth["markers_uv"][c, :F], truth["markers_visible"][c, :F], markers),
-                  (truth["tip_uv"][c, :F, None], truth["tip_visible"][c, :F, None], ["tip"]),
-                  (uv_e, vis_e, extra)]  # fmt: skip
+        vis_e = (
+            cam.in_image(uv_e)
+            & np.isfinite(uv_e).all(-1)
+            & ~body_occludes(scene.body, cam.perspective_centre, X_extra)
+        )
+        blocks = [
+            (truth["markers_uv"][c, :F], truth["markers_visible"][c, :F], markers),
+            (truth["tip_uv"][c, :F, None], truth["tip_visible"][c, :F, None], ["tip"]),
+            (uv_e, vis_e, extra),
+        ]
         for uv, vis, names in blocks:
             f, j = np.nonzero(vis)
             pts += [names[k] for k in j]
             cams.append(np.full(len(f), c))
             frs.append(f)
             xy.append(uv[f, j] + rng.normal(scale=DIGITIZED_NOISE_PX, size=(len(f), 2)))
-    session.set_many(pts, np.concatenate(cams), np.concatenate(frs), np.concatenate(xy),
-                     provenance="manual", label="Demo: every point digitized")  # fmt: skip
+    session.set_many(
+        pts,
+        np.concatenate(cams),
+        np.concatenate(frs),
+        np.concatenate(xy),
+        provenance="manual",
+        label="Demo: every point digitized",
+    )
     session.reconstruct_all()
     session.clear_history()
     try:

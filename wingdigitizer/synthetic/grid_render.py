@@ -160,9 +160,14 @@ def _plane(H: np.ndarray, oz: float, xy: np.ndarray) -> np.ndarray:
 
 
 def grid_truth(
-    camera: Any, grid: DotGrid, rotation: np.ndarray, translation: np.ndarray,
-    *, image_size: tuple[int, int] | None = None, n_boundary: int = _N_BOUNDARY,
-) -> dict[str, np.ndarray]:  # fmt: skip
+    camera: Any,
+    grid: DotGrid,
+    rotation: np.ndarray,
+    translation: np.ndarray,
+    *,
+    image_size: tuple[int, int] | None = None,
+    n_boundary: int = _N_BOUNDARY,
+) -> dict[str, np.ndarray]:
     """Projected centres, area centroids, areas and boundaries of all dots.
 
     Parameters
@@ -282,10 +287,15 @@ def _cell_coverage(f: np.ndarray, fu: np.ndarray, fv: np.ndarray, h: float) -> n
 
 
 def dot_coverage(
-    camera: Any, grid: DotGrid, rotation: np.ndarray, translation: np.ndarray,
-    *, image_size: tuple[int, int] | None = None, supersample: int = 8,
+    camera: Any,
+    grid: DotGrid,
+    rotation: np.ndarray,
+    translation: np.ndarray,
+    *,
+    image_size: tuple[int, int] | None = None,
+    supersample: int = 8,
     truth: dict[str, np.ndarray] | None = None,
-) -> np.ndarray:  # fmt: skip
+) -> np.ndarray:
     """Fraction (H, W) float32 of each pixel covered by the projected dots.
 
     A dot covers the pixels whose rays meet the grid plane inside the dot
@@ -361,8 +371,9 @@ def dot_coverage(
     coff = np.concatenate([[0], np.cumsum(ncorn)[:-1]])
     k = np.arange(ncorn.sum()) - np.repeat(coff, ncorn)
     wc = np.repeat(bw + 1, ncorn)
-    cuv = np.stack([np.repeat(x0, ncorn) - 0.5 + (k % wc), np.repeat(y0, ncorn) - 0.5 + (k // wc)],
-                   axis=1)  # fmt: skip
+    cuv = np.stack(
+        [np.repeat(x0, ncorn) - 0.5 + (k % wc), np.repeat(y0, ncorn) - 0.5 + (k // wc)], axis=1
+    )
     gx, gy = plane_rel(cuv, np.repeat(np.arange(nd), ncorn))  # NaN where a ray misses the plane
     fc = gx * gx + gy * gy - r * r  # inside function at the corners, mm^2
 
@@ -386,10 +397,13 @@ def dot_coverage(
         # quadrilateral's diameter of every corner).
         qx = [gx[c[cand]] for c in corners]
         qy = [gy[c[cand]] for c in corners]
-        edge = np.min([_segment_distance(qx[i], qy[i], qx[(i + 1) % 4], qy[(i + 1) % 4])
-                       for i in range(4)], axis=0)  # fmt: skip
-        span = 1.01 * np.max([np.hypot(qx[i] - qx[i + 2], qy[i] - qy[i + 2]) for i in (0, 1)],
-                             axis=0)  # fmt: skip
+        edge = np.min(
+            [_segment_distance(qx[i], qy[i], qx[(i + 1) % 4], qy[(i + 1) % 4]) for i in range(4)],
+            axis=0,
+        )
+        span = 1.01 * np.max(
+            [np.hypot(qx[i] - qx[i + 2], qy[i] - qy[i + 2]) for i in (0, 1)], axis=0
+        )
         cdist = np.sqrt(np.min(f4[:, cand], axis=0) + r * r)
         empty_c = (edge > r * (1.0 + 1e-9)) & (cdist > span)
     rim_idx = cand[~empty_c]
@@ -411,10 +425,15 @@ def dot_coverage(
     m = rim_idx.size
     pu, pv = pu_all[rim_idx].astype(float), pv_all[rim_idx].astype(float)
     # Edge midpoints and centre, stencil positions (jv, iu) = (0,1), (1,0), (1,1), (1,2), (2,1).
-    mids = np.concatenate([
-        np.stack([pu, pv - 0.5], 1), np.stack([pu - 0.5, pv], 1), np.stack([pu, pv], 1),
-        np.stack([pu + 0.5, pv], 1), np.stack([pu, pv + 0.5], 1),
-    ])  # fmt: skip
+    mids = np.concatenate(
+        [
+            np.stack([pu, pv - 0.5], 1),
+            np.stack([pu - 0.5, pv], 1),
+            np.stack([pu, pv], 1),
+            np.stack([pu + 0.5, pv], 1),
+            np.stack([pu, pv + 0.5], 1),
+        ]
+    )
     mx, my = plane_rel(mids, np.tile(dot_p[rim_idx], 5))
     fm = (mx * mx + my * my - r * r).reshape(5, m)
     V = np.empty((m, 9))
@@ -496,8 +515,9 @@ def render_grid(
         )
     w, h = _image_size(camera, image_size)
     truth = grid_truth(camera, grid, rotation, translation, image_size=(w, h))
-    cov = dot_coverage(camera, grid, rotation, translation, image_size=(w, h),
-                       supersample=supersample, truth=truth)  # fmt: skip
+    cov = dot_coverage(
+        camera, grid, rotation, translation, image_size=(w, h), supersample=supersample, truth=truth
+    )
     xs = np.arange(w, dtype=np.float64) - (w - 1) / 2.0
     ys = np.arange(h, dtype=np.float64) - (h - 1) / 2.0
     rho2 = (xs[None, :] ** 2 + ys[:, None] ** 2) / ((w - 1) ** 2 / 4.0 + (h - 1) ** 2 / 4.0)
@@ -506,8 +526,13 @@ def render_grid(
     phase = (1.0 - cov) if dark else cov
     img = light * (dark_level + (1.0 - dark_level) * phase)
     if blur_sigma > 0:
-        img = cv2.GaussianBlur(img, (0, 0), sigmaX=float(blur_sigma), sigmaY=float(blur_sigma),
-                               borderType=cv2.BORDER_REPLICATE)  # fmt: skip
+        img = cv2.GaussianBlur(
+            img,
+            (0, 0),
+            sigmaX=float(blur_sigma),
+            sigmaY=float(blur_sigma),
+            borderType=cv2.BORDER_REPLICATE,
+        )
     if noise_sigma > 0:
         gen = (
             rng

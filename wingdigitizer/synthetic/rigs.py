@@ -18,15 +18,26 @@ from wingdigitizer.geometry.rig import CameraRig
 DEFAULT_DISTORTION = np.array([-0.25, 0.15, 0.0, 4e-4, -3e-4])
 
 
-def _cam(name, size, c, centre, target, up=(0.0, 0.0, 1.0), pp_offset=(0.0, 0.0),
-         distortion=None) -> Camera:  # fmt: skip
+def _cam(
+    name, size, c, centre, target, up=(0.0, 0.0, 1.0), pp_offset=(0.0, 0.0), distortion=None
+) -> Camera:
     w, h = size
     pp = np.array([(w - 1) / 2 + pp_offset[0], (h - 1) / 2 + pp_offset[1]])
-    return Camera.look_at(name, size, c, centre, target, up=up, principal_point=pp,
-                          distortion=np.zeros(5) if distortion is None else distortion)  # fmt: skip
+    return Camera.look_at(
+        name,
+        size,
+        c,
+        centre,
+        target,
+        up=up,
+        principal_point=pp,
+        distortion=np.zeros(5) if distortion is None else distortion,
+    )
 
 
-def locust_rig(*, distortion: bool = False, principal_point_offset: bool | None = None) -> CameraRig:
+def locust_rig(
+    *, distortion: bool = False, principal_point_offset: bool | None = None
+) -> CameraRig:
     """The tethered-locust rig: two cameras above and behind, two below and to the right.
 
     cam1, cam3: 1024 x 1024 (Photron Ultima APX, 60 mm macro, c ~ 3500 px);
@@ -51,14 +62,23 @@ def locust_rig(*, distortion: bool = False, principal_point_offset: bool | None 
         ("cam4", (1280, 512), 3050.0, (-120.0, -300.0, -210.0), (-2.0, -4.0), 0.9),
     ]
     cams = [
-        _cam(n, s, c, ctr, target, pp_offset=po if off else (0, 0),
-             distortion=DEFAULT_DISTORTION * f if distortion else None)
+        _cam(
+            n,
+            s,
+            c,
+            ctr,
+            target,
+            pp_offset=po if off else (0, 0),
+            distortion=DEFAULT_DISTORTION * f if distortion else None,
+        )
         for n, s, c, ctr, po, f in specs
-    ]  # fmt: skip
+    ]
     return CameraRig(cams)
 
 
-def hoverfly_rig(*, distortion: bool = False, principal_point_offset: bool | None = None) -> CameraRig:
+def hoverfly_rig(
+    *, distortion: bool = False, principal_point_offset: bool | None = None
+) -> CameraRig:
     """The free-flight hoverfly rig: four 1024 x 512 cameras above a 40 mm volume.
 
     c ~ 2500 px at 200 mm: about 0.08 mm per pixel, so that the 512 px side spans ~41 mm, the target sphere of
@@ -67,17 +87,28 @@ def hoverfly_rig(*, distortion: bool = False, principal_point_offset: bool | Non
     off = distortion if principal_point_offset is None else principal_point_offset
     target = np.zeros(3)
     cams = []
-    for k, (az, el, c, po, f) in enumerate([
-        (20.0, 55.0, 2500.0, (5.0, -2.0), 1.0),
-        (110.0, 50.0, 2560.0, (-3.0, 4.0), 0.9),
-        (200.0, 60.0, 2470.0, (2.0, 3.0), 1.1),
-        (290.0, 45.0, 2530.0, (-4.0, -1.0), 0.8),
-    ]):  # fmt: skip
+    for k, (az, el, c, po, f) in enumerate(
+        [
+            (20.0, 55.0, 2500.0, (5.0, -2.0), 1.0),
+            (110.0, 50.0, 2560.0, (-3.0, 4.0), 0.9),
+            (200.0, 60.0, 2470.0, (2.0, 3.0), 1.1),
+            (290.0, 45.0, 2530.0, (-4.0, -1.0), 0.8),
+        ]
+    ):
         a, e = np.radians(az), np.radians(el)
         centre = 200.0 * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
-        cams.append(_cam(f"cam{k + 1}", (1024, 512), c, centre, target, up=(0, 0, 1),
-                         pp_offset=po if off else (0, 0),
-                         distortion=DEFAULT_DISTORTION * f if distortion else None))  # fmt: skip
+        cams.append(
+            _cam(
+                f"cam{k + 1}",
+                (1024, 512),
+                c,
+                centre,
+                target,
+                up=(0, 0, 1),
+                pp_offset=po if off else (0, 0),
+                distortion=DEFAULT_DISTORTION * f if distortion else None,
+            )
+        )
     return CameraRig(cams)
 
 

@@ -213,8 +213,13 @@ class SceneRenderer:
         only on (seed, frame, camera index), so frames may be rendered in any order or process.
     """
 
-    def __init__(self, scene: WingScene, rig: CameraRig, style: RenderStyle | None = None,
-                 seed: int | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        scene: WingScene,
+        rig: CameraRig,
+        style: RenderStyle | None = None,
+        seed: int | None = None,
+    ) -> None:
         self.scene = scene
         self.rig = rig
         self.style = RenderStyle() if style is None else style
@@ -237,8 +242,9 @@ class SceneRenderer:
         a = np.linspace(0, 2 * np.pi, st.marker_vertices, endpoint=False)
         self._disc = np.stack([np.cos(a), np.sin(a)], -1) * (scene.marker_diameter / 2)
         self._bg = [_background(cam, st) for cam in rig.cameras]
-        self._luts = {k: _lut(getattr(st, k)) for k in ("membrane", "vein", "fine_vein", "marker",
-                                                            "body")}  # fmt: skip
+        self._luts = {
+            k: _lut(getattr(st, k)) for k in ("membrane", "vein", "fine_vein", "marker", "body")
+        }
 
     # ------------------------------------------------------------- geometry
     def frame_geometry(self, frame: float) -> dict[str, np.ndarray]:
@@ -247,8 +253,11 @@ class SceneRenderer:
         m = sc.marker_wing
         veins = np.concatenate(self._veins_wing)
         X, e1, e2, _ = sc.surface_frame(frame, m[:, 0], m[:, 1])
-        disc = (X[:, None, :] + self._disc[None, :, :1] * e1[:, None, :]
-                + self._disc[None, :, 1:] * e2[:, None, :])  # fmt: skip
+        disc = (
+            X[:, None, :]
+            + self._disc[None, :, :1] * e1[:, None, :]
+            + self._disc[None, :, 1:] * e2[:, None, :]
+        )
         return {
             "mesh": sc.wing_surface(frame, self._mesh_wing[:, 0], self._mesh_wing[:, 1]),
             "outline": sc.wing_surface(frame, self._outline_wing[:, 0], self._outline_wing[:, 1]),
@@ -257,8 +266,9 @@ class SceneRenderer:
         }
 
     # --------------------------------------------------------------- images
-    def render(self, frame: int, camera: int | str = 0, *, geometry: dict | None = None,
-               noise: bool = True) -> np.ndarray:  # fmt: skip
+    def render(
+        self, frame: int, camera: int | str = 0, *, geometry: dict | None = None, noise: bool = True
+    ) -> np.ndarray:
         """One camera's image at ``frame``.
 
         Parameters
@@ -322,8 +332,9 @@ class SceneRenderer:
                 if np.isfinite(outline).all():
                     o = fix(outline)
                     cv2.polylines(layer, [o], True, 255, st.outline_px, cv2.LINE_AA, _SHIFT)
-                    cv2.polylines(layer, [o[self._costa]], False, 255, st.costa_px,
-                                  cv2.LINE_AA, _SHIFT)  # fmt: skip
+                    cv2.polylines(
+                        layer, [o[self._costa]], False, 255, st.costa_px, cv2.LINE_AA, _SHIFT
+                    )
                 factor *= self._luts["vein"][layer]
                 # Markers: projected discs, supersampled (see _draw_supersampled).
                 layer[:] = 0
@@ -350,8 +361,14 @@ class SceneRenderer:
         return [self.render(frame, k, geometry=g, noise=noise) for k in range(self.rig.n_cameras)]
 
 
-def observe_truth(scene: WingScene, rig: CameraRig, truth: WingTruth, *,
-                  margin_px: float = 3.0, min_cos_view: float = 0.2) -> dict[str, np.ndarray]:  # fmt: skip
+def observe_truth(
+    scene: WingScene,
+    rig: CameraRig,
+    truth: WingTruth,
+    *,
+    margin_px: float = 3.0,
+    min_cos_view: float = 0.2,
+) -> dict[str, np.ndarray]:
     """Image-space truth: projections and visibility of markers, tip and outline.
 
     ``C`` cameras, ``F`` frames, ``N`` markers, ``P`` outline points.
@@ -378,10 +395,23 @@ def observe_truth(scene: WingScene, rig: CameraRig, truth: WingTruth, *,
         (C, F, P, 2), ``outline_in_image``, ``outline_visible`` (C, F, P); ``camera_names``
         (C,).
     """
-    out: dict[str, list] = {k: [] for k in (
-        "markers_uv", "markers_in_image", "markers_occluded", "markers_cos_view",
-        "markers_visible", "tip_uv", "tip_in_image", "tip_occluded", "tip_visible",
-        "outline_uv", "outline_in_image", "outline_visible")}  # fmt: skip
+    out: dict[str, list] = {
+        k: []
+        for k in (
+            "markers_uv",
+            "markers_in_image",
+            "markers_occluded",
+            "markers_cos_view",
+            "markers_visible",
+            "tip_uv",
+            "tip_in_image",
+            "tip_occluded",
+            "tip_visible",
+            "outline_uv",
+            "outline_in_image",
+            "outline_visible",
+        )
+    }
     for cam in rig.cameras:
         C = cam.perspective_centre
         for name, X in (("markers", truth.markers), ("tip", truth.tip), ("outline", truth.outline)):
@@ -394,16 +424,19 @@ def observe_truth(scene: WingScene, rig: CameraRig, truth: WingTruth, *,
                 # A dot is lost when the body hides any of it (or comes within half a radius).
                 r = 0.75 * scene.marker_diameter
                 for a in np.linspace(0, 2 * np.pi, 8, endpoint=False):
-                    rim = X + r * (np.cos(a) * truth.marker_tangents[..., 0, :]
-                                   + np.sin(a) * truth.marker_tangents[..., 1, :])  # fmt: skip
+                    rim = X + r * (
+                        np.cos(a) * truth.marker_tangents[..., 0, :]
+                        + np.sin(a) * truth.marker_tangents[..., 1, :]
+                    )
                     occ = occ | body_occludes(scene.body, C, rim)
                 ray = X - C
                 ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
                 cosv = np.abs(np.sum(ray * truth.marker_normals, -1))
                 out["markers_occluded"].append(occ)
                 out["markers_cos_view"].append(cosv)
-                out["markers_visible"].append(cam.in_image(uv, -margin_px) & ~occ
-                                              & (cosv >= min_cos_view))  # fmt: skip
+                out["markers_visible"].append(
+                    cam.in_image(uv, -margin_px) & ~occ & (cosv >= min_cos_view)
+                )
             elif name == "tip":
                 out["tip_occluded"].append(occ)
                 out["tip_visible"].append(inside & ~occ)

@@ -34,8 +34,13 @@ def scaled_rig(rig: CameraRig, scale: float) -> CameraRig:
         w, h = cam.image_size
         nw, nh = int(round(w * scale)), int(round(h * scale))
         pp = (np.asarray(cam.principal_point, float) + 0.5) * scale - 0.5
-        cams.append(cam.replace(image_size=(nw, nh), principal_distance=cam.principal_distance
-                                * scale, principal_point=pp))  # fmt: skip
+        cams.append(
+            cam.replace(
+                image_size=(nw, nh),
+                principal_distance=cam.principal_distance * scale,
+                principal_point=pp,
+            )
+        )
     return CameraRig(cams, rig.report)
 
 
@@ -70,9 +75,17 @@ class RenderedSequence:
         return None
 
 
-def render_sequence(*, n_beats: float = 3, wingbeat_frames: float = 30, scale: float = 0.5,
-                    distortion: bool = True, seed: int = 0, start_phase: float = 0.68,
-                    variation: float = 1.0, style: RenderStyle | None = None) -> RenderedSequence:  # fmt: skip
+def render_sequence(
+    *,
+    n_beats: float = 3,
+    wingbeat_frames: float = 30,
+    scale: float = 0.5,
+    distortion: bool = True,
+    seed: int = 0,
+    start_phase: float = 0.68,
+    variation: float = 1.0,
+    style: RenderStyle | None = None,
+) -> RenderedSequence:
     """Render a sequence in memory.
 
     Parameters
@@ -92,8 +105,13 @@ def render_sequence(*, n_beats: float = 3, wingbeat_frames: float = 30, scale: f
     -------
     RenderedSequence
     """
-    scene = WingScene(n_beats=n_beats, wingbeat_frames=wingbeat_frames, seed=seed,
-                      start_phase=start_phase, variation=variation)  # fmt: skip
+    scene = WingScene(
+        n_beats=n_beats,
+        wingbeat_frames=wingbeat_frames,
+        seed=seed,
+        start_phase=start_phase,
+        variation=variation,
+    )
     rig = scaled_rig(locust_rig(distortion=distortion), scale)
     renderer = SceneRenderer(scene, rig, style)
     frames = [np.empty((scene.n_frames, cam.height, cam.width), np.uint8) for cam in rig.cameras]
@@ -119,8 +137,16 @@ def cached_sequence(**kwargs) -> RenderedSequence:
     return _CACHE[key]
 
 
-def digitize_from_truth(seq: RenderedSequence, session, frames, *, noise_px: float = 0.3,
-                        seed: int = 0, tip: bool = True, tip_frames=None) -> None:  # fmt: skip
+def digitize_from_truth(
+    seq: RenderedSequence,
+    session,
+    frames,
+    *,
+    noise_px: float = 0.3,
+    seed: int = 0,
+    tip: bool = True,
+    tip_frames=None,
+) -> None:
     """Place the visible markers (points 0..29) of ``frames`` and the tip (point 30) in
     ``tip_frames`` (default every frame) from truth plus ``noise_px`` of seeded Gaussian noise
     per axis, provenance "manual", as one edit; then clear the undo history."""

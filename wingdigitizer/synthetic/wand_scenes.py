@@ -46,9 +46,15 @@ class WandScene:
     noise_px: float
 
 
-def wand_rig(n_cameras: int = 4, *, distance: float = 1500.0, c: float = 1400.0,
-             size: tuple[int, int] = (1280, 1024), principal_point_offset: bool = False,
-             distortion: float = 0.0) -> CameraRig:  # fmt: skip
+def wand_rig(
+    n_cameras: int = 4,
+    *,
+    distance: float = 1500.0,
+    c: float = 1400.0,
+    size: tuple[int, int] = (1280, 1024),
+    principal_point_offset: bool = False,
+    distortion: float = 0.0,
+) -> CameraRig:
     """A flight-arena rig: cameras on a ring around the origin, 25-40 degrees above it.
 
     Typical of a wand-calibrated rig (bird, bat or insect flight tunnel): about
@@ -60,26 +66,43 @@ def wand_rig(n_cameras: int = 4, *, distance: float = 1500.0, c: float = 1400.0,
     for k in range(n_cameras):
         az = np.radians(360.0 * k / n_cameras + 15.0 * (k % 2))
         el = np.radians(25.0 + 15.0 * ((k * 7) % 3) / 2.0)
-        centre = distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az),
-                                      np.sin(el)])  # fmt: skip
+        centre = distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         off = np.array([3.0 * (k - 1), -2.0 * k]) if principal_point_offset else np.zeros(2)
         pp = np.array([(size[0] - 1) / 2, (size[1] - 1) / 2]) + off
         dist = np.array([distortion * (1 + 0.1 * k), -0.5 * distortion, 0.0, 0.0, 0.0])
-        cams.append(Camera.look_at(f"cam{k + 1}", size, c * (1.0 + 0.03 * k), centre,
-                                   np.array([0.0, 0.0, 0.0]) + 20.0 * k, principal_point=pp,
-                                   distortion=dist))  # fmt: skip
+        cams.append(
+            Camera.look_at(
+                f"cam{k + 1}",
+                size,
+                c * (1.0 + 0.03 * k),
+                centre,
+                np.array([0.0, 0.0, 0.0]) + 20.0 * k,
+                principal_point=pp,
+                distortion=dist,
+            )
+        )
     return CameraRig(cams)
 
 
-def wand_scene(rig: CameraRig | None = None, *, n_frames: int = 300, wand_length: float = 200.0,
-               radius: float = 300.0, n_background: int = 0, noise_px: float = 0.3,
-               seed: int = 0) -> WandScene:  # fmt: skip
+def wand_scene(
+    rig: CameraRig | None = None,
+    *,
+    n_frames: int = 300,
+    wand_length: float = 200.0,
+    radius: float = 300.0,
+    n_background: int = 0,
+    noise_px: float = 0.3,
+    seed: int = 0,
+) -> WandScene:
     """A wand waved through a ball of ``radius`` mm at the origin, seen by ``rig``."""
     rig = wand_rig() if rig is None else rig
     rng = np.random.default_rng(seed)
     d = rng.normal(size=(n_frames, 3))
-    centre = d / np.linalg.norm(d, axis=1, keepdims=True) * (
-        radius * rng.random(n_frames) ** (1 / 3))[:, None]  # fmt: skip
+    centre = (
+        d
+        / np.linalg.norm(d, axis=1, keepdims=True)
+        * (radius * rng.random(n_frames) ** (1 / 3))[:, None]
+    )
     u = rng.normal(size=(n_frames, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     ends = np.stack([centre - 0.5 * wand_length * u, centre + 0.5 * wand_length * u], 1)
@@ -96,12 +119,20 @@ def wand_scene(rig: CameraRig | None = None, *, n_frames: int = 300, wand_length
     return WandScene(rig, ends, uv, uv_true, bg, bg_uv, float(wand_length), float(noise_px))
 
 
-def troubled_wand_sequence(rig: CameraRig | None = None, *, n_frames: int = 240,
-                           wand_length: float = 200.0, radius: float = 300.0,
-                           noise_px: float = 0.4, misclick_fraction: float = 0.02,
-                           misclick_px: tuple[float, float] = (8.0, 40.0),
-                           hidden_fraction: float = 0.08, lag_camera: int | None = 2,
-                           lag_frames: float = 0.5, seed: int = 0) -> WandScene:  # fmt: skip
+def troubled_wand_sequence(
+    rig: CameraRig | None = None,
+    *,
+    n_frames: int = 240,
+    wand_length: float = 200.0,
+    radius: float = 300.0,
+    noise_px: float = 0.4,
+    misclick_fraction: float = 0.02,
+    misclick_px: tuple[float, float] = (8.0, 40.0),
+    hidden_fraction: float = 0.08,
+    lag_camera: int | None = 2,
+    lag_frames: float = 0.5,
+    seed: int = 0,
+) -> WandScene:
     """A wand waved smoothly through the volume, digitized with the troubles of real data.
 
     The wand's centre follows a Lissajous path in a ball of ``radius`` mm and turns twice
@@ -125,8 +156,14 @@ def troubled_wand_sequence(rig: CameraRig | None = None, *, n_frames: int = 240,
     def ends_at(t):
         t = np.asarray(t, float)
         w = 2 * np.pi / n_frames
-        centre = 0.75 * radius * np.stack([np.sin(w * t + ph[0]), np.sin(1.3 * w * t + ph[1]),
-                                           np.sin(1.7 * w * t + ph[2])], -1)  # fmt: skip
+        centre = (
+            0.75
+            * radius
+            * np.stack(
+                [np.sin(w * t + ph[0]), np.sin(1.3 * w * t + ph[1]), np.sin(1.7 * w * t + ph[2])],
+                -1,
+            )
+        )
         th = 2 * w * t + ph[3]
         phi = 0.9 * np.sin(1.1 * w * t + ph[4])
         u = np.stack([np.cos(phi) * np.cos(th), np.cos(phi) * np.sin(th), np.sin(phi)], -1)
@@ -146,5 +183,13 @@ def troubled_wand_sequence(rig: CameraRig | None = None, *, n_frames: int = 240,
     mag = rng.uniform(*misclick_px, int(m.sum()))
     uv[m] += np.stack([np.cos(ang), np.sin(ang)], -1) * mag[:, None]
     uv[rng.random(uv.shape[:3]) < hidden_fraction] = np.nan
-    return WandScene(rig, ends, uv, uv_true, np.zeros((0, 3)),
-                     np.zeros((rig.n_cameras, 0, 2)), wand_length, noise_px)
+    return WandScene(
+        rig,
+        ends,
+        uv,
+        uv_true,
+        np.zeros((0, 3)),
+        np.zeros((rig.n_cameras, 0, 2)),
+        wand_length,
+        noise_px,
+    )

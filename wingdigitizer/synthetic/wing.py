@@ -206,22 +206,25 @@ class WingTruth:
 def _rot_x(a: np.ndarray) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1),
-                     np.stack([z, s, c], -1)], -2)  # fmt: skip
+    return np.stack(
+        [np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2
+    )
 
 
 def _rot_y(a: np.ndarray) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1),
-                     np.stack([-s, z, c], -1)], -2)  # fmt: skip
+    return np.stack(
+        [np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2
+    )
 
 
 def _rot_z(a: np.ndarray) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1),
-                     np.stack([z, z, o], -1)], -2)  # fmt: skip
+    return np.stack(
+        [np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2
+    )
 
 
 @dataclass(frozen=True)
@@ -295,8 +298,9 @@ class WingScene:
     body: tuple[Ellipsoid, ...] = field(default=DEFAULT_BODY)
 
     def __post_init__(self) -> None:
-        if not (self.fps > 0 and self.wingbeat_frames > 1 and self.span > 0
-                and self.root_chord > 0):  # fmt: skip
+        if not (
+            self.fps > 0 and self.wingbeat_frames > 1 and self.span > 0 and self.root_chord > 0
+        ):
             raise InputError("WingScene: fps, wingbeat_frames, span and root_chord must be > 0")
         n = self.n_frames
         if n is None:
@@ -305,8 +309,9 @@ class WingScene:
             raise InputError(f"WingScene: n_frames must be >= 1, got {n}")
         object.__setattr__(self, "n_frames", int(n))
         object.__setattr__(self, "hinge", tuple(float(v) for v in self.hinge))
-        object.__setattr__(self, "body", tuple(
-            b if isinstance(b, Ellipsoid) else Ellipsoid(*b) for b in self.body))  # fmt: skip
+        object.__setattr__(
+            self, "body", tuple(b if isinstance(b, Ellipsoid) else Ellipsoid(*b) for b in self.body)
+        )
 
     # ----------------------------------------------------------------- basics
     @property
@@ -351,8 +356,7 @@ class WingScene:
     def phase(self, frames) -> np.ndarray:
         """Wingbeat phase ``psi`` (rad), any shape; 0 = bottom of the stroke (upstroke starts)."""
         f = np.asarray(frames, dtype=float)
-        return (2 * np.pi * (f / self.wingbeat_frames + self.start_phase)
-                + self._mod("phase", f))  # fmt: skip
+        return 2 * np.pi * (f / self.wingbeat_frames + self.start_phase) + self._mod("phase", f)
 
     def kinematics(self, frames) -> dict[str, np.ndarray]:
         """Angles of the wing at ``frames`` (any shape; fractional frames allowed).
@@ -368,13 +372,23 @@ class WingScene:
         amp = self.stroke_amplitude * (1 + self._mod("stroke_amplitude", f))
         stroke = self.stroke_mean + self._mod("stroke_mean", f) - amp * np.cos(psi)
         dev = self.deviation_amplitude * (1 + self._mod("deviation", f)) * np.sin(2 * psi)
-        pitch = (self.pitch_mean + self._mod("pitch_mean", f)
-                 + self.pitch_amplitude * np.sin(psi + 0.15 * np.pi))  # fmt: skip
+        pitch = (
+            self.pitch_mean
+            + self._mod("pitch_mean", f)
+            + self.pitch_amplitude * np.sin(psi + 0.15 * np.pi)
+        )
         twist = self.twist_amplitude * (1 + self._mod("twist", f)) * np.sin(psi + 0.1 * np.pi)
-        camber = ((self.camber_mean + self.camber_amplitude * np.cos(psi - 1.8 * np.pi))
-                  * (1 + self._mod("camber", f)))  # fmt: skip
-        return {"psi": psi, "stroke": stroke, "deviation": dev, "pitch": pitch, "twist": twist,
-                "camber_root": camber}  # fmt: skip
+        camber = (self.camber_mean + self.camber_amplitude * np.cos(psi - 1.8 * np.pi)) * (
+            1 + self._mod("camber", f)
+        )
+        return {
+            "psi": psi,
+            "stroke": stroke,
+            "deviation": dev,
+            "pitch": pitch,
+            "twist": twist,
+            "camber_root": camber,
+        }
 
     def rotation(self, frames) -> np.ndarray:
         """Wing rotation ``R(t)`` (..., 3, 3) taking rest-frame wing vectors to the object frame."""
@@ -383,8 +397,12 @@ class WingScene:
 
     def _rotation(self, k: dict[str, np.ndarray]) -> np.ndarray:
         beta = np.full(k["stroke"].shape, np.radians(self.stroke_plane))
-        return (_rot_y(beta) @ _rot_x(-np.radians(k["stroke"]))
-                @ _rot_z(np.radians(k["deviation"])) @ _rot_y(-beta))  # fmt: skip
+        return (
+            _rot_y(beta)
+            @ _rot_x(-np.radians(k["stroke"]))
+            @ _rot_z(np.radians(k["deviation"]))
+            @ _rot_y(-beta)
+        )
 
     # --------------------------------------------------------------- planform
     @property
@@ -529,8 +547,9 @@ class WingScene:
         -------
         ndarray of shape (*broadcast(frames, s, c).shape, 3), mm
         """
-        f, s, c = np.broadcast_arrays(np.asarray(frames, float), np.asarray(s, float),
-                                      np.asarray(c, float))  # fmt: skip
+        f, s, c = np.broadcast_arrays(
+            np.asarray(frames, float), np.asarray(s, float), np.asarray(c, float)
+        )
         k = self.kinematics(f)
         return self._surface(k, s, c)
 
@@ -564,8 +583,9 @@ class WingScene:
         n : ndarray (..., 3)
             Unit dorsal normal (``+z`` for the wing at rest), ``e2 x e1``.
         """
-        f, s, c = np.broadcast_arrays(np.asarray(frames, float), np.asarray(s, float),
-                                      np.asarray(c, float))  # fmt: skip
+        f, s, c = np.broadcast_arrays(
+            np.asarray(frames, float), np.asarray(s, float), np.asarray(c, float)
+        )
         k = self.kinematics(f)
         h = _FD_STEP
         X = self._surface(k, s, c)
@@ -582,8 +602,10 @@ class WingScene:
         """Leading- and trailing-edge points of the stations ``s``: two arrays (..., 3) mm."""
         f, s = np.broadcast_arrays(np.asarray(frames, float), np.asarray(s, float))
         k = self.kinematics(f)
-        return (self._surface(k, s, self.leading_edge(s)),
-                self._surface(k, s, self.trailing_edge(s)))  # fmt: skip
+        return (
+            self._surface(k, s, self.leading_edge(s)),
+            self._surface(k, s, self.trailing_edge(s)),
+        )
 
     def incidence(self, frames, s) -> np.ndarray:
         """Angle of incidence of the stations ``s`` (deg), analytic; broadcast shape.
@@ -638,13 +660,25 @@ class WingScene:
         _, e1, e2, normals = self.surface_frame(f[:, None], m[:, 0], m[:, 1])
         ff, ss = np.broadcast_arrays(f[:, None], st[None, :])
         return WingTruth(
-            frames=f, time=f / self.fps, beat_phase=k["psi"] / (2 * np.pi),
-            stroke=k["stroke"], deviation=k["deviation"], pitch=k["pitch"], twist=k["twist"],
-            stations=st, incidence=self.incidence(ff, ss), section_pitch=self.section_pitch(ff, ss),
-            camber=self.camber(ff, ss), chord=self.chord(st),
-            marker_names=np.array(self.marker_names), marker_wing=m.copy(),
-            markers=self.markers(f), marker_normals=normals,
+            frames=f,
+            time=f / self.fps,
+            beat_phase=k["psi"] / (2 * np.pi),
+            stroke=k["stroke"],
+            deviation=k["deviation"],
+            pitch=k["pitch"],
+            twist=k["twist"],
+            stations=st,
+            incidence=self.incidence(ff, ss),
+            section_pitch=self.section_pitch(ff, ss),
+            camber=self.camber(ff, ss),
+            chord=self.chord(st),
+            marker_names=np.array(self.marker_names),
+            marker_wing=m.copy(),
+            markers=self.markers(f),
+            marker_normals=normals,
             marker_tangents=np.stack([e1, e2], -2),
-            tip_wing=self.tip_wing, tip=self.tip(f),
-            outline_wing=self.outline_wing(n_outline), outline=self.outline(f, n_outline),
-        )  # fmt: skip
+            tip_wing=self.tip_wing,
+            tip=self.tip(f),
+            outline_wing=self.outline_wing(n_outline),
+            outline=self.outline(f, n_outline),
+        )

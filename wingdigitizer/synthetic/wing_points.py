@@ -28,8 +28,14 @@ import numpy as np
 
 from wingdigitizer.synthetic.wing import WingScene
 
-__all__ = ["LE_FRACTIONS", "TE_FRACTIONS", "VEIN_FRACTIONS", "digitized_layout",
-           "digitized_positions", "exact_sections"]  # fmt: skip
+__all__ = [
+    "LE_FRACTIONS",
+    "TE_FRACTIONS",
+    "VEIN_FRACTIONS",
+    "digitized_layout",
+    "digitized_positions",
+    "exact_sections",
+]
 
 #: Spanwise fractions of the clicked leading- and trailing-edge points (denser near the tip,
 #: where the outline curves fast, as a user would click them).
@@ -73,9 +79,16 @@ def digitized_layout(scene: WingScene) -> dict[str, object]:
     markers = list(scene.marker_names)
     names += markers + ["tip"]
     coords += [tuple(m) for m in scene.marker_wing] + [tuple(scene.tip_wing)]
-    return {"names": tuple(names), "wing": np.array(coords, float), "root": "root", "tip": "tip",
-            "leading_edge": tuple(le), "trailing_edge": tuple(te), "veins": tuple(veins),
-            "surface": tuple(markers)}  # fmt: skip
+    return {
+        "names": tuple(names),
+        "wing": np.array(coords, float),
+        "root": "root",
+        "tip": "tip",
+        "leading_edge": tuple(le),
+        "trailing_edge": tuple(te),
+        "veins": tuple(veins),
+        "surface": tuple(markers),
+    }
 
 
 def digitized_positions(scene: WingScene, frames=None) -> tuple[tuple[str, ...], np.ndarray]:
@@ -99,10 +112,18 @@ def _bisect(fun, lo, hi, n_iter: int = 44):
     return 0.5 * (lo + hi)
 
 
-def exact_sections(scene: WingScene, frames, stations, *, chordlines: str,
-                   vertical=(0.0, 0.0, 1.0), sagittal_normal=(0.0, 1.0, 0.0),
-                   n_chord: int = 81, definition: str = "paper",
-                   root=None) -> dict[str, np.ndarray]:  # fmt: skip
+def exact_sections(
+    scene: WingScene,
+    frames,
+    stations,
+    *,
+    chordlines: str,
+    vertical=(0.0, 0.0, 1.0),
+    sagittal_normal=(0.0, 1.0, 0.0),
+    n_chord: int = 81,
+    definition: str = "paper",
+    root=None,
+) -> dict[str, np.ndarray]:
     """Incidence, twist and camber of the analytic (right) wing by the analysis's definitions.
 
     Parameters
@@ -133,8 +154,7 @@ def exact_sections(scene: WingScene, frames, stations, *, chordlines: str,
     f = np.atleast_1d(np.asarray(frames, float))
     st = np.atleast_1d(np.asarray(stations, float))
     z = np.asarray(vertical, float)
-    root = np.broadcast_to(np.asarray(scene.hinge if root is None else root, float),
-                           (len(f), 3))  # fmt: skip
+    root = np.broadcast_to(np.asarray(scene.hinge if root is None else root, float), (len(f), 3))
     tip = scene.tip(f)  # (F, 3)
     L = np.linalg.norm(tip - root, axis=1)
     e_s = (tip - root) / L[:, None]
@@ -153,6 +173,7 @@ def exact_sections(scene: WingScene, frames, stations, *, chordlines: str,
     def on_edge(edge_fn):
         def g(s):
             return plane(scene.wing_surface(ff, s, edge_fn(s)))
+
         s = _bisect(g, np.zeros(ff.shape), np.full(ff.shape, scene.span))
         return s, edge_fn(s)
 

@@ -103,7 +103,7 @@ def _flat_map(roi, Wr, Tk, ny, nx, acc, squared):
     for a in range(t):
         for b in range(t):
             tv = Tk[a, b]
-            src = roi[a * Wr + b:a * Wr + b + L]  # a slice: no negative-index check per q
+            src = roi[a * Wr + b : a * Wr + b + L]  # a slice: no negative-index check per q
             if squared:
                 for q in range(L):
                     d = src[q] - tv
@@ -113,8 +113,26 @@ def _flat_map(roi, Wr, Tk, ny, nx, acc, squared):
                     acc[q] += src[q] * tv
 
 
-def _match_points(img, T, cx, cy, x0, x1, y0, y1, live, r, ncc_mode, iterations, tol,
-                  max_shift, w, out_xy, out_score, out_amb):  # fmt: skip
+def _match_points(
+    img,
+    T,
+    cx,
+    cy,
+    x0,
+    x1,
+    y0,
+    y1,
+    live,
+    r,
+    ncc_mode,
+    iterations,
+    tol,
+    max_shift,
+    w,
+    out_xy,
+    out_score,
+    out_amb,
+):
     """Fill out_xy (n, 2), out_score (n,), out_amb (n,) for the ``live`` points (see module)."""
     n, t, _ = T.shape
     h = t // 2
@@ -368,19 +386,33 @@ def _image(img: np.ndarray) -> np.ndarray:
     return v
 
 
-def match_points(img, T, cx, cy, x0, x1, y0, y1, live, r, method, iterations, tol, max_shift,
-                 w):  # fmt: skip
+def match_points(img, T, cx, cy, x0, x1, y0, y1, live, r, method, iterations, tol, max_shift, w):
     """Run the kernel; returns (xy (n, 2), score (n,), ambiguity (n,)), NaN where not live."""
     n = len(T)
     xy = np.full((n, 2), np.nan)
     score = np.full(n, np.nan)
     amb = np.full(n, np.nan)
     as_i = np.ascontiguousarray
-    _match_points(_image(img), as_i(T, np.float32), as_i(cx, np.int64), as_i(cy, np.int64),
-                  as_i(x0, np.int64), as_i(x1, np.int64), as_i(y0, np.int64),
-                  as_i(y1, np.int64), as_i(live, np.bool_), int(r), method == "ncc",
-                  int(iterations), float(tol), float(max_shift), as_i(w, np.float32), xy,
-                  score, amb)  # fmt: skip
+    _match_points(
+        _image(img),
+        as_i(T, np.float32),
+        as_i(cx, np.int64),
+        as_i(cy, np.int64),
+        as_i(x0, np.int64),
+        as_i(x1, np.int64),
+        as_i(y0, np.int64),
+        as_i(y1, np.int64),
+        as_i(live, np.bool_),
+        int(r),
+        method == "ncc",
+        int(iterations),
+        float(tol),
+        float(max_shift),
+        as_i(w, np.float32),
+        xy,
+        score,
+        amb,
+    )
     return xy, score, amb
 
 
@@ -477,6 +509,14 @@ def symmetric_centres(img, c, t, iterations, w):
     c = np.ascontiguousarray(c, np.float64)
     out = np.empty_like(c)
     sym = np.zeros(len(c))
-    _symmetric_centres(_image(img), c, np.isfinite(c).all(1), int(t), int(iterations),
-                       np.ascontiguousarray(w, np.float32), out, sym)  # fmt: skip
+    _symmetric_centres(
+        _image(img),
+        c,
+        np.isfinite(c).all(1),
+        int(t),
+        int(iterations),
+        np.ascontiguousarray(w, np.float32),
+        out,
+        sym,
+    )
     return out, sym

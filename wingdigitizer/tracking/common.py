@@ -33,9 +33,19 @@ import numpy as np
 from wingdigitizer.digitize.observations import Provenance, Review
 from wingdigitizer.errors import Cancelled, InputError
 
-__all__ = ["FrameProvider", "ArrayFrames", "TrackOptions", "TrackReport", "TrackingCancelled",
-           "open_session_frames", "ReadAhead", "session_scores", "session_flag_reasons",
-           "parse_frame_range", "apply_report"]  # fmt: skip
+__all__ = [
+    "FrameProvider",
+    "ArrayFrames",
+    "TrackOptions",
+    "TrackReport",
+    "TrackingCancelled",
+    "open_session_frames",
+    "ReadAhead",
+    "session_scores",
+    "session_flag_reasons",
+    "parse_frame_range",
+    "apply_report",
+]
 
 #: Provenances a tracker may replace without being asked.
 REPLACEABLE = (Provenance.NONE, Provenance.TRACKED, Provenance.PREDICTED, Provenance.INTERPOLATED)
@@ -119,13 +129,16 @@ class TrackOptions:
         if not (-1 <= self.skip_score <= self.flag_score <= 1):
             raise InputError("scores must satisfy -1 <= skip_score <= flag_score <= 1")
 
-
-    def doubtful(self, score: np.ndarray, ambiguity: np.ndarray, offset_px: np.ndarray
-                 ) -> np.ndarray:  # fmt: skip
+    def doubtful(
+        self, score: np.ndarray, ambiguity: np.ndarray, offset_px: np.ndarray
+    ) -> np.ndarray:
         """Bool: matches to flag by score, ambiguity or distance from the prediction."""
         with np.errstate(invalid="ignore"):
-            return ((score < self.flag_score) | (ambiguity > self.flag_ambiguity)
-                    | (offset_px > self.flag_offset * self.search_px))  # fmt: skip
+            return (
+                (score < self.flag_score)
+                | (ambiguity > self.flag_ambiguity)
+                | (offset_px > self.flag_offset * self.search_px)
+            )
 
 
 @dataclass
@@ -182,9 +195,11 @@ class TrackReport:
 
     def summary(self) -> str:
         """One line: placed, flagged, skipped, kept, seconds."""
-        return (f"{self.placed} observations placed ({self.flagged} flagged for review), "
-                f"{self.skipped} skipped, {self.kept} existing kept, {self.seconds:.1f} s"
-                + (" (cancelled: what was done is kept)" if self.cancelled else ""))  # fmt: skip
+        return (
+            f"{self.placed} observations placed ({self.flagged} flagged for review), "
+            f"{self.skipped} skipped, {self.kept} existing kept, {self.seconds:.1f} s"
+            + (" (cancelled: what was done is kept)" if self.cancelled else "")
+        )
 
 
 class TrackingCancelled(Cancelled):
@@ -214,8 +229,9 @@ def parse_frame_range(text: str, n_frames: int, what: str = "frame range") -> tu
     return a, b
 
 
-def open_session_frames(session, *, max_bytes: int | None = None, read_workers: int = 1,
-                        read_nice: int | None = None):  # fmt: skip
+def open_session_frames(
+    session, *, max_bytes: int | None = None, read_workers: int = 1, read_nice: int | None = None
+):
     """`SynchronizedFrames` over the session's sources and offsets.
 
     ``read_workers`` and ``read_nice`` are the frame cache's background decoding threads and
@@ -229,18 +245,25 @@ def open_session_frames(session, *, max_bytes: int | None = None, read_workers: 
     from wingdigitizer.media import FrameCache, SynchronizedFrames
     from wingdigitizer.media.factory import open_source
 
-    missing = [f"{session.camera_names[i]} ({src or 'no source set'})"
-               for i, src in enumerate(session.sources) if not src]  # fmt: skip
+    missing = [
+        f"{session.camera_names[i]} ({src or 'no source set'})"
+        for i, src in enumerate(session.sources)
+        if not src
+    ]
     missing += [f"{session.camera_names[i]} ({p})" for i, p in session.missing_sources]
     if missing:
-        raise InputError("cannot track without the videos: missing " + ", ".join(missing)
-                         + "; point the window at them (File > Locate camera source) or edit the project")
+        raise InputError(
+            "cannot track without the videos: missing "
+            + ", ".join(missing)
+            + "; point the window at them (File > Locate camera source) or edit the project"
+        )
     srcs = [open_source(s) for s in session.sources]
     kw = {} if max_bytes is None else {"max_bytes": max_bytes}
     if read_nice is not None:
         kw["worker_nice"] = int(read_nice)
-    return SynchronizedFrames(FrameCache(srcs, workers=max(1, int(read_workers)), **kw),
-                              list(session.frame_offsets))  # fmt: skip
+    return SynchronizedFrames(
+        FrameCache(srcs, workers=max(1, int(read_workers)), **kw), list(session.frame_offsets)
+    )
 
 
 class ReadAhead:
@@ -294,8 +317,11 @@ class _ScoreStore:
 
     @staticmethod
     def keys(c, f, p) -> np.ndarray:
-        return ((np.asarray(c, np.int64) << (_F_BITS + _P_BITS))
-                | (np.asarray(f, np.int64) << _P_BITS) | np.asarray(p, np.int64))  # fmt: skip
+        return (
+            (np.asarray(c, np.int64) << (_F_BITS + _P_BITS))
+            | (np.asarray(f, np.int64) << _P_BITS)
+            | np.asarray(p, np.int64)
+        )
 
     def add(self, c, f, p, x, y, score) -> None:
         key = np.concatenate([self.key, self.keys(c, f, p)])
@@ -309,8 +335,11 @@ class _ScoreStore:
 
     def cfp(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         k = self.key
-        return (k >> (_F_BITS + _P_BITS), (k >> _P_BITS) & ((1 << _F_BITS) - 1),
-                k & ((1 << _P_BITS) - 1))  # fmt: skip
+        return (
+            k >> (_F_BITS + _P_BITS),
+            (k >> _P_BITS) & ((1 << _F_BITS) - 1),
+            k & ((1 << _P_BITS) - 1),
+        )
 
     @property
     def nbytes(self) -> int:
@@ -326,11 +355,19 @@ def session_scores(session) -> dict[tuple[int, int, int], float]:
     xy, prov = session.xy, session.provenance
     inside = (c < xy.shape[0]) & (f < xy.shape[1]) & (p < xy.shape[2])
     c, f, p = c[inside], f[inside], p[inside]
-    still = ((prov[c, f, p] == Provenance.TRACKED) & (xy[c, f, p, 0] == store.x[inside])
-             & (xy[c, f, p, 1] == store.y[inside]))  # fmt: skip
+    still = (
+        (prov[c, f, p] == Provenance.TRACKED)
+        & (xy[c, f, p, 0] == store.x[inside])
+        & (xy[c, f, p, 1] == store.y[inside])
+    )
     sc = store.score[inside][still].astype(float)
-    return dict(zip(zip(c[still].tolist(), f[still].tolist(), p[still].tolist(), strict=True),
-                    sc.tolist(), strict=True))  # fmt: skip
+    return dict(
+        zip(
+            zip(c[still].tolist(), f[still].tolist(), p[still].tolist(), strict=True),
+            sc.tolist(),
+            strict=True,
+        )
+    )
 
 
 def worker_pool(opts: TrackOptions):
@@ -345,8 +382,12 @@ def worker_pool(opts: TrackOptions):
     if n == 1 and nice == 0:
         return None
     if nice:
-        return ThreadPoolExecutor(n, thread_name_prefix="tracking",
-                                  initializer=_lower_this_thread_priority, initargs=(nice,))
+        return ThreadPoolExecutor(
+            n,
+            thread_name_prefix="tracking",
+            initializer=_lower_this_thread_priority,
+            initargs=(nice,),
+        )
     return ThreadPoolExecutor(n, thread_name_prefix="tracking")
 
 
@@ -401,11 +442,20 @@ def apply_report(session, report: TrackReport) -> int:
         # One patch, each observation with its own review state (the undo step then holds
         # every observation once, not the flagged ones twice).
         fl = np.asarray(report.flagged_mask, bool)
-        review = np.where(fl, np.uint8(Review.FLAGGED), np.uint8(Review.UNREVIEWED)) \
-            if fl.any() else None
-        changed = session.set_many(report.points, report.cameras, report.frames, report.xy,
-                                   provenance=Provenance.TRACKED, review=review,
-                                   label=label)  # fmt: skip
+        review = (
+            np.where(fl, np.uint8(Review.FLAGGED), np.uint8(Review.UNREVIEWED))
+            if fl.any()
+            else None
+        )
+        changed = session.set_many(
+            report.points,
+            report.cameras,
+            report.frames,
+            report.xy,
+            provenance=Provenance.TRACKED,
+            review=review,
+            label=label,
+        )
     store = _SCORES.get(session)
     if store is None:
         store = _SCORES[session] = _ScoreStore()
@@ -438,9 +488,16 @@ def session_flag_reasons(session) -> dict[tuple[int, int, int], str]:
     out = {}
     xy, prov, rev = session.xy, session.provenance, session.review
     for (c, f, p), (x, y, why) in raw.items():
-        if (c < xy.shape[0] and f < xy.shape[1] and p < xy.shape[2] and why
-                and prov[c, f, p] == Provenance.TRACKED and rev[c, f, p] == Review.FLAGGED
-                and xy[c, f, p, 0] == x and xy[c, f, p, 1] == y):  # fmt: skip
+        if (
+            c < xy.shape[0]
+            and f < xy.shape[1]
+            and p < xy.shape[2]
+            and why
+            and prov[c, f, p] == Provenance.TRACKED
+            and rev[c, f, p] == Review.FLAGGED
+            and xy[c, f, p, 0] == x
+            and xy[c, f, p, 1] == y
+        ):
             out[(c, f, p)] = why
     return out
 

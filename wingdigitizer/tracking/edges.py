@@ -93,8 +93,14 @@ def _sample(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Bilinear samples of a float32 image at pixels (..., 2); NaN outside the image."""
     shape = pts.shape[:-1]
     p = pts.reshape(-1, 2).astype(np.float32)
-    out = cv2.remap(img, p[:, 0].reshape(1, -1), p[:, 1].reshape(1, -1), cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan).reshape(shape)  # fmt: skip
+    out = cv2.remap(
+        img,
+        p[:, 0].reshape(1, -1),
+        p[:, 1].reshape(1, -1),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=np.nan,
+    ).reshape(shape)
     return out
 
 
@@ -118,8 +124,14 @@ def _sample_xy(img, x: np.ndarray, y: np.ndarray) -> np.ndarray:
             rows = np.flatnonzero(img.ids == k)
             out[rows] = _sample_xy(img.imgs[k], x[rows], y[rows])
         return out
-    return cv2.remap(img, x.reshape(1, -1), y.reshape(1, -1), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan).reshape(x.shape)
+    return cv2.remap(
+        img,
+        x.reshape(1, -1),
+        y.reshape(1, -1),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=np.nan,
+    ).reshape(x.shape)
 
 
 def _across(img, xy: np.ndarray, normals: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -196,7 +208,9 @@ def _tangents(pts: np.ndarray) -> np.ndarray:
     return t / np.maximum(n, 1e-12)
 
 
-def edge_normal(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0) -> tuple[np.ndarray, float]:
+def edge_normal(
+    img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0
+) -> tuple[np.ndarray, float]:
     """Unit normal (2,) of the edge or line at ``xy`` and its coherence (0..1).
 
     The principal eigenvector of the Gaussian-weighted structure tensor of a
@@ -234,20 +248,25 @@ def _grad2(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return dy, dx
 
 
-def edge_normals(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0,
-                 coherence: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def edge_normals(
+    img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0, coherence: bool = False
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """`edge_normal` for many points (m, 2) at once -> unit normals (m, 2) (and coherences)."""
     xy = np.asarray(xy, float).reshape(-1, 2)
     r = int(np.ceil(radius)) + 1
     g = np.arange(-r, r + 1, dtype=float)
     gx, gy = np.meshgrid(g, g)
     c = xy.astype(np.float32)
-    patch = _sample_xy(img, c[:, 0, None, None] + gx.astype(np.float32)[None],
-                       c[:, 1, None, None] + gy.astype(np.float32)[None]).astype(float)  # fmt: skip
+    patch = _sample_xy(
+        img,
+        c[:, 0, None, None] + gx.astype(np.float32)[None],
+        c[:, 1, None, None] + gy.astype(np.float32)[None],
+    ).astype(float)
     if not np.isfinite(patch).all():
         ok = np.isfinite(patch)
         fill = np.where(ok, patch, 0.0).sum((1, 2), keepdims=True) / np.maximum(
-            ok.sum((1, 2), keepdims=True), 1)
+            ok.sum((1, 2), keepdims=True), 1
+        )
         patch = np.where(ok, patch, fill)
     dy, dx = _grad2(patch)
     w = np.exp(-0.5 * (gx**2 + gy**2) / (0.6 * radius) ** 2)[None]
@@ -265,8 +284,9 @@ def edge_normals(img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0,
     return normals, coh
 
 
-def _cross_profiles(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, radius: float,
-                    with_profile: bool = False):  # fmt: skip
+def _cross_profiles(
+    img: np.ndarray, xy: np.ndarray, normals: np.ndarray, radius: float, with_profile: bool = False
+):
     """Profiles across edges at points (m, 2) along normals (m, 2): t (T,), d (m, T) (and
     the unsmoothed intensity profiles (m, T) with ``with_profile``)."""
     half = radius + 0.5 * MAX_LINE_WIDTH_PX + 3.5 * _CROSS_SMOOTH_PX  # smoothing eats 3 sigma
@@ -344,14 +364,16 @@ def _events(t: np.ndarray, dd: np.ndarray, threshold: float, noise_d: float) -> 
         sig = np.where(den < 0, nd / (-den / step**2), np.inf)
     pos = t[cols] + off * step
     out: list[list] = [[] for _ in range(dd.shape[0])]
-    for r, p, h, sg in zip(rows.tolist(), pos.tolist(), dd[rows, cols].tolist(), sig.tolist(),
-                           strict=True):  # fmt: skip
+    for r, p, h, sg in zip(
+        rows.tolist(), pos.tolist(), dd[rows, cols].tolist(), sig.tolist(), strict=True
+    ):
         out[r].append((p, h, sg))
     return out
 
 
-def _features(t: np.ndarray, d: np.ndarray, threshold: float, noise_d: float,
-              ev: list | None = None) -> list[EdgeFeature]:  # fmt: skip
+def _features(
+    t: np.ndarray, d: np.ndarray, threshold: float, noise_d: float, ev: list | None = None
+) -> list[EdgeFeature]:
     """Steps and lines in a derivative profile d(t) (t in px, uniform step)."""
     if ev is None:
         ev = _events(t, d[None], threshold, noise_d)[0]
@@ -393,8 +415,11 @@ def _features(t: np.ndarray, d: np.ndarray, threshold: float, noise_d: float,
     taken = {x for ab in chosen for x in ab}
     for a, b in chosen:
         lo, hi = sorted((ev[a][0], ev[b][0]))
-        alt = [(-min(abs(ev[a2][1]), abs(ev[b2][1])), a2, b2) for *_, a2, b2 in pairs
-               if (a2 == a) != (b2 == b) and (b2 if a2 == a else a2) not in taken]  # fmt: skip
+        alt = [
+            (-min(abs(ev[a2][1]), abs(ev[b2][1])), a2, b2)
+            for *_, a2, b2 in pairs
+            if (a2 == a) != (b2 == b) and (b2 if a2 == a else a2) not in taken
+        ]
         off, width, alt_off, alt_w = 0.5 * (lo + hi), hi - lo, float("nan"), float("nan")
         if alt:
             _, a2, b2 = min(alt)
@@ -407,9 +432,17 @@ def _features(t: np.ndarray, d: np.ndarray, threshold: float, noise_d: float,
                     if lo <= ev[k][0] <= hi:
                         used[k] = True
         sig = 0.5 * np.hypot(ev[a][2], ev[b][2])
-        out.append(EdgeFeature(off, "line", min(abs(ev[a][1]), abs(ev[b][1])),
-                               float(max(sig, _SIGMA_FLOOR_PX)), width, alt_off,
-                               alt_w))  # fmt: skip
+        out.append(
+            EdgeFeature(
+                off,
+                "line",
+                min(abs(ev[a][1]), abs(ev[b][1])),
+                float(max(sig, _SIGMA_FLOOR_PX)),
+                width,
+                alt_off,
+                alt_w,
+            )
+        )
     for k, (pos, h, sig) in enumerate(ev):
         if not used[k]:
             out.append(EdgeFeature(pos, "step", abs(h), float(max(sig, _SIGMA_FLOOR_PX))))
@@ -417,8 +450,9 @@ def _features(t: np.ndarray, d: np.ndarray, threshold: float, noise_d: float,
 
 
 @lru_cache(maxsize=256)
-def _noise_of_derivative(img_noise: float, step: float, n_band: int,
-                         smooth: float = _SMOOTH_PX) -> float:
+def _noise_of_derivative(
+    img_noise: float, step: float, n_band: int, smooth: float = _SMOOTH_PX
+) -> float:
     """Std of the smoothed derivative for white image noise ``img_noise`` (per sample)."""
     k = _gauss_kernel(smooth / step)
     dk = np.gradient(k, step)
@@ -451,13 +485,15 @@ def _erf(x: np.ndarray) -> np.ndarray:
     s = np.sign(x)
     a = np.abs(x)
     t = 1.0 / (1.0 + 0.3275911 * a)
-    y = 1.0 - (((((1.061405429 * t - 1.453152027) * t) + 1.421413741) * t - 0.284496736) * t
-               + 0.254829592) * t * np.exp(-a * a)  # fmt: skip
+    y = 1.0 - (
+        ((((1.061405429 * t - 1.453152027) * t) + 1.421413741) * t - 0.284496736) * t + 0.254829592
+    ) * t * np.exp(-a * a)
     return s * y
 
 
-def fit_line_offsets(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, offsets: np.ndarray,
-                     widths: np.ndarray) -> np.ndarray:  # fmt: skip
+def fit_line_offsets(
+    img: np.ndarray, xy: np.ndarray, normals: np.ndarray, offsets: np.ndarray, widths: np.ndarray
+) -> np.ndarray:
     """The centres of dark or bright lines across edges, fitted with a line-on-a-step model.
 
     A vein along a wing's outline has membrane on one side and background on the other,
@@ -495,8 +531,7 @@ def fit_line_offsets(img: np.ndarray, xy: np.ndarray, normals: np.ndarray, offse
         q, win = _line_basis(b)  # (T, G*W*D*3), (T,)
         yr = y[rows] * win  # (r, T)
         proj = (yr @ q).reshape(len(rows), G, -1, 3)
-        rss = np.einsum("rt,rt->r", yr, yr)[:, None, None] - np.einsum("rgkj,rgkj->rgk",
-                                                                        proj, proj)  # fmt: skip
+        rss = np.einsum("rt,rt->r", yr, yr)[:, None, None] - np.einsum("rgkj,rgkj->rgk", proj, proj)
         best_k = np.argmin(rss.min(1), axis=1)
         curve = rss[np.arange(len(rows)), :, best_k]  # (r, G)
         g = np.argmin(curve, axis=1)
@@ -544,10 +579,17 @@ def _line_basis(width_bin: int) -> tuple[np.ndarray, np.ndarray]:
     return q, win
 
 
-def refine_edge(img: np.ndarray, xy: np.ndarray, *, threshold: float, noise: float,
-                radius: float = 5.0, normal: np.ndarray | None = None,
-                tangent: np.ndarray | None = None,
-                fit: bool = True) -> tuple[np.ndarray, EdgeFeature, np.ndarray] | None:  # fmt: skip
+def refine_edge(
+    img: np.ndarray,
+    xy: np.ndarray,
+    *,
+    threshold: float,
+    noise: float,
+    radius: float = 5.0,
+    normal: np.ndarray | None = None,
+    tangent: np.ndarray | None = None,
+    fit: bool = True,
+) -> tuple[np.ndarray, EdgeFeature, np.ndarray] | None:
     """The edge nearest ``xy`` within ``radius`` px across it.
 
     Parameters
@@ -576,8 +618,9 @@ def refine_edge(img: np.ndarray, xy: np.ndarray, *, threshold: float, noise: flo
     if f is None:
         return None
     if f.kind == "line" and fit:
-        f = replace(f, offset=float(fit_line_offsets(img, xy[None], n[None], [f.offset],
-                                                     [f.width])[0]))  # fmt: skip
+        f = replace(
+            f, offset=float(fit_line_offsets(img, xy[None], n[None], [f.offset], [f.width])[0])
+        )
     if tangent is not None:
         tt = np.asarray(tangent, float) / np.linalg.norm(tangent)
         c = float(tt @ n)
@@ -618,24 +661,33 @@ class EdgeCandidate:
     fitted: bool = True
 
 
-def fit_candidates(img: np.ndarray | Sequence[np.ndarray],
-                   cands: list[EdgeCandidate]) -> list[EdgeCandidate]:  # fmt: skip
+def fit_candidates(
+    img: np.ndarray | Sequence[np.ndarray], cands: list[EdgeCandidate]
+) -> list[EdgeCandidate]:
     """The candidates with every unfitted line's centre from `fit_line_offsets`, moved along
     the curve (the others unchanged).
 
     ``img`` is the candidates' image, or a sequence of images, one per candidate (one fit
     for all of them: the chosen candidates of a click in every other camera).
     """
-    rows = [j for j, c in enumerate(cands) if not c.fitted and c.kind == "line"
-            and c.normal is not None and c.tangent is not None]  # fmt: skip
+    rows = [
+        j
+        for j, c in enumerate(cands)
+        if not c.fitted and c.kind == "line" and c.normal is not None and c.tangent is not None
+    ]
     out = list(cands)
     if not rows:
         return out
     if not isinstance(img, np.ndarray):
         img = _Multi(list(img), np.arange(len(cands))).sub(np.array(rows))
     sel = [cands[j] for j in rows]
-    fitted = fit_line_offsets(img, np.array([c.xy for c in sel]), np.array([c.normal for c in sel]),
-                              np.zeros(len(sel)), np.array([c.width for c in sel]))  # fmt: skip
+    fitted = fit_line_offsets(
+        img,
+        np.array([c.xy for c in sel]),
+        np.array([c.normal for c in sel]),
+        np.zeros(len(sel)),
+        np.array([c.width for c in sel]),
+    )
     for j, c, o in zip(rows, sel, fitted, strict=True):
         ct = float(c.tangent @ c.normal)
         if abs(ct) < 1e-3:
@@ -646,9 +698,15 @@ def fit_candidates(img: np.ndarray | Sequence[np.ndarray],
     return out
 
 
-def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
-                     noise: float, max_candidates: int = 40,
-                     fit_lines: bool = True) -> list[EdgeCandidate]:  # fmt: skip
+def curve_candidates(
+    img: np.ndarray,
+    curve: np.ndarray,
+    *,
+    threshold: float,
+    noise: float,
+    max_candidates: int = 40,
+    fit_lines: bool = True,
+) -> list[EdgeCandidate]:
     """Every edge the curve (k, 2) px crosses, refined, strongest first.
 
     ``threshold`` is the smallest gradient across an edge (intensity per px);
@@ -656,14 +714,25 @@ def curve_candidates(img: np.ndarray, curve: np.ndarray, *, threshold: float,
     the lines' centres are the midpoints of their gradient peaks, to be fitted later by
     `fit_candidates` (for the few that are chosen: the fit is most of the cost).
     """
-    return curves_candidates([img], [curve], thresholds=[threshold], noises=[noise],
-                             max_candidates=max_candidates, fit_lines=fit_lines)[0]  # fmt: skip
+    return curves_candidates(
+        [img],
+        [curve],
+        thresholds=[threshold],
+        noises=[noise],
+        max_candidates=max_candidates,
+        fit_lines=fit_lines,
+    )[0]
 
 
-def curves_candidates(imgs: Sequence[np.ndarray], curves: Sequence[np.ndarray], *,
-                      thresholds: Sequence[float], noises: Sequence[float],
-                      max_candidates: int = 40,
-                      fit_lines: bool = True) -> list[list[EdgeCandidate]]:  # fmt: skip
+def curves_candidates(
+    imgs: Sequence[np.ndarray],
+    curves: Sequence[np.ndarray],
+    *,
+    thresholds: Sequence[float],
+    noises: Sequence[float],
+    max_candidates: int = 40,
+    fit_lines: bool = True,
+) -> list[list[EdgeCandidate]]:
     """`curve_candidates` for several images at once, curve ``curves[k]`` in ``imgs[k]``.
 
     The refinement runs on every curve's candidates together (one `cv2.remap` per image
@@ -673,8 +742,11 @@ def curves_candidates(imgs: Sequence[np.ndarray], curves: Sequence[np.ndarray], 
     per = []  # per curve: (pts, arc, tan, idx) or None
     rows_of = []
     for k in range(n):
-        pts, arc = resample_polyline(curves[k], STEP_PX) if len(curves[k]) else (np.zeros((0, 2)),
-                                                                                 np.zeros(0))
+        pts, arc = (
+            resample_polyline(curves[k], STEP_PX)
+            if len(curves[k])
+            else (np.zeros((0, 2)), np.zeros(0))
+        )
         if len(pts) < 5:
             per.append(None)
             continue
@@ -696,8 +768,9 @@ def curves_candidates(imgs: Sequence[np.ndarray], curves: Sequence[np.ndarray], 
         y0, y1, y2 = np.abs(d[idx - 1]), np.abs(d[idx]), np.abs(d[idx + 1])
         den = y0 - 2 * y1 + y2
         with np.errstate(divide="ignore", invalid="ignore"):
-            offs = np.where(np.isfinite(den) & (den < 0),
-                            np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5), 0.0)  # fmt: skip
+            offs = np.where(
+                np.isfinite(den) & (den < 0), np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5), 0.0
+            )
         per.append((pts, arc, tan, idx, pts[idx] + (offs * STEP_PX)[:, None] * tan[idx]))
         rows_of.append(np.full(len(idx), k))
     out_all: list[list[EdgeCandidate]] = [[] for _ in range(n)]
@@ -739,8 +812,9 @@ def curves_candidates(imgs: Sequence[np.ndarray], curves: Sequence[np.ndarray], 
     # The flanks of one line refine to the same point: measure it again once, and only
     # where the first pass moved far enough for the edge direction's error to matter.
     again, seen = [], []
-    close = ((np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, -1) < 1.0)
-             & (cam[:, None] == cam[None, :]))  # (m, m), within 1 px on the same curve
+    close = (np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, -1) < 1.0) & (
+        cam[:, None] == cam[None, :]
+    )  # (m, m), within 1 px on the same curve
     for row in np.argsort([-(f.strength if f is not None else 0) for f in feats], kind="stable"):
         if feats[row] is None:
             continue
@@ -759,8 +833,13 @@ def curves_candidates(imgs: Sequence[np.ndarray], curves: Sequence[np.ndarray], 
         for k in np.unique(cam[lines]):
             sel = np.flatnonzero(cam[lines] == k)
             rr = lines[sel]
-            fitted[sel] = fit_line_offsets(imgs[k], xy[rr], normal_of[rr], np.zeros(len(rr)),
-                                           np.array([feats[r].width for r in rr]))  # fmt: skip
+            fitted[sel] = fit_line_offsets(
+                imgs[k],
+                xy[rr],
+                normal_of[rr],
+                np.zeros(len(rr)),
+                np.array([feats[r].width for r in rr]),
+            )
         c = np.einsum("ij,ij->i", tan_i[lines], normal_of[lines])
         ok = np.abs(c) >= 1e-3
         xy[lines[ok]] += (fitted[ok] / c[ok])[:, None] * tan_i[lines[ok]]
@@ -780,12 +859,21 @@ def curves_candidates(imgs: Sequence[np.ndarray], curves: Sequence[np.ndarray], 
                 continue
             sin_a = abs(float(tan[i] @ n_e))
             ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
-            out.append(EdgeCandidate(xy=xy[row].copy(), arc=float(s_), strength=feat.strength,
-                                     crossing_deg=ang, sigma_px=feat.sigma_px / max(sin_a, 1e-3),
-                                     kind=feat.kind, coherence=float(coherence_of[row]),
-                                     normal=n_e.copy(), tangent=tan_i[row].copy(),
-                                     width=feat.width,
-                                     fitted=fit_lines or feat.kind != "line"))  # fmt: skip
+            out.append(
+                EdgeCandidate(
+                    xy=xy[row].copy(),
+                    arc=float(s_),
+                    strength=feat.strength,
+                    crossing_deg=ang,
+                    sigma_px=feat.sigma_px / max(sin_a, 1e-3),
+                    kind=feat.kind,
+                    coherence=float(coherence_of[row]),
+                    normal=n_e.copy(),
+                    tangent=tan_i[row].copy(),
+                    width=feat.width,
+                    fitted=fit_lines or feat.kind != "line",
+                )
+            )
         start += len(idx)
         # The two flanks of a line refine to the same edge: keep one, the line before a step.
         out.sort(key=lambda c: (c.kind != "line", -c.strength))
@@ -799,13 +887,15 @@ def curves_candidates(imgs: Sequence[np.ndarray], curves: Sequence[np.ndarray], 
     return out_all
 
 
-def find_edge_near(img: np.ndarray, xy: np.ndarray, *, threshold: float, radius: float,
-                   noise: float) -> tuple[np.ndarray, EdgeFeature, np.ndarray] | None:
+def find_edge_near(
+    img: np.ndarray, xy: np.ndarray, *, threshold: float, radius: float, noise: float
+) -> tuple[np.ndarray, EdgeFeature, np.ndarray] | None:
     """Snap a click to the nearest edge within ``radius`` px (None if there is none)."""
     xy = np.asarray(xy, float)
     n, _ = edge_normal(img, xy, radius=max(4.0, radius))
-    first = refine_edge(img, xy, threshold=threshold, noise=noise, radius=radius, normal=n,
-                        fit=False)  # fmt: skip
+    first = refine_edge(
+        img, xy, threshold=threshold, noise=noise, radius=radius, normal=n, fit=False
+    )
     if first is None:
         return None
     # Again on the edge itself (see `curve_candidates`), keeping the kind of edge found.

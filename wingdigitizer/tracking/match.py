@@ -39,8 +39,18 @@ import numpy as np
 
 from wingdigitizer.errors import InputError
 
-__all__ = ["MatchResult", "as_grey", "plane", "patches", "search", "refine", "match", "ncc",
-           "symmetric_centres", "METHODS"]  # fmt: skip
+__all__ = [
+    "MatchResult",
+    "as_grey",
+    "plane",
+    "patches",
+    "search",
+    "refine",
+    "match",
+    "ncc",
+    "symmetric_centres",
+    "METHODS",
+]
 
 METHODS = ("ssd", "ncc")
 _MAX_REFINE_SHIFT_PX = 1.5
@@ -172,7 +182,6 @@ class MatchResult:
     ambiguity: np.ndarray | None = None
 
 
-
 def _search_areas(shape, t: int, predicted, radius: float):
     """Where each template is searched: the radius r (px, integer), the rounded prediction
     (cx, cy), the search area clipped to the image (columns x0..x1, rows y0..y1: template
@@ -189,13 +198,27 @@ def _search_areas(shape, t: int, predicted, radius: float):
     cy[fin] = np.round(pred[fin, 1])
     x0, x1 = np.maximum(0, cx - r - h), np.minimum(W - 1, cx + r + h)
     y0, y1 = np.maximum(0, cy - r - h), np.minimum(H - 1, cy + r + h)
-    live = (fin & (h <= cx) & (cx < W - h) & (h <= cy) & (cy < H - h)  # template on the image
-            & (x1 - x0 + 1 >= t) & (y1 - y0 + 1 >= t))  # fmt: skip
+    live = (
+        fin
+        & (h <= cx)
+        & (cx < W - h)
+        & (h <= cy)
+        & (cy < H - h)  # template on the image
+        & (x1 - x0 + 1 >= t)
+        & (y1 - y0 + 1 >= t)
+    )
     return r, cx, cy, x0, x1, y0, y1, live
 
-def search(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radius: float,
-           method: str = "ssd", *, ambiguity: np.ndarray | None = None,
-           ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+
+def search(
+    image: np.ndarray,
+    templates: np.ndarray,
+    predicted: np.ndarray,
+    radius: float,
+    method: str = "ssd",
+    *,
+    ambiguity: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Best position of each template within ``radius`` px (Chebyshev) of its prediction.
 
     Parameters
@@ -242,13 +265,20 @@ def search(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radi
     match_template = cv2.matchTemplate
     f32 = np.float32
     conv = img.dtype != f32
-    for k, (i, a0, a1, b0, b1) in enumerate(zip(idx.tolist(), x0[idx].tolist(),
-                                                x1[idx].tolist(), y0[idx].tolist(),
-                                                y1[idx].tolist(), strict=True)):  # fmt: skip
-        roi = img[b0:b1 + 1, a0:a1 + 1]
+    for k, (i, a0, a1, b0, b1) in enumerate(
+        zip(
+            idx.tolist(),
+            x0[idx].tolist(),
+            x1[idx].tolist(),
+            y0[idx].tolist(),
+            y1[idx].tolist(),
+            strict=True,
+        )
+    ):
+        roi = img[b0 : b1 + 1, a0 : a1 + 1]
         res = match_template(roi.astype(f32) if conv else roi, T[i], cv_method)
         rh, rw = res.shape
-        R[k, oy[k]:oy[k] + rh, ox[k]:ox[k] + rw] = res
+        R[k, oy[k] : oy[k] + rh, ox[k] : ox[k] + rw] = res
     m = idx.size
     flat = R.reshape(m, -1)
     best = flat.argmin(1) if method == "ssd" else flat.argmax(1)
@@ -270,20 +300,30 @@ def search(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radi
     out[idx, 1] = (cy - r)[idx] + (iy - 1) + dy
     ok[idx] = True
     if ambiguity is not None:
-        ambiguity[idx] = _ambiguity(R, iy, ix, b, h, method,
-                                    (x1 - x0 + 2 - t)[idx], (y1 - y0 + 2 - t)[idx])  # fmt: skip
+        ambiguity[idx] = _ambiguity(
+            R, iy, ix, b, h, method, (x1 - x0 + 2 - t)[idx], (y1 - y0 + 2 - t)[idx]
+        )
     return out, ok
 
 
-def _ambiguity(R: np.ndarray, iy: np.ndarray, ix: np.ndarray, best: np.ndarray, h: int,
-               method: str, rw: np.ndarray, rh: np.ndarray) -> np.ndarray:  # fmt: skip
+def _ambiguity(
+    R: np.ndarray,
+    iy: np.ndarray,
+    ix: np.ndarray,
+    best: np.ndarray,
+    h: int,
+    method: str,
+    rw: np.ndarray,
+    rh: np.ndarray,
+) -> np.ndarray:
     """Best peak at least ``h`` px from each (ix, iy) relative to the best one (see
     MatchResult), over the stack of score maps ``R`` (m, S, S) and its peaks."""
     mrg = max(1, h)
     m, S, _ = R.shape
     k = np.arange(S)
-    near = ((np.abs(k[None, :, None] - iy[:, None, None]) <= mrg)
-            & (np.abs(k[None, None, :] - ix[:, None, None]) <= mrg))  # fmt: skip
+    near = (np.abs(k[None, :, None] - iy[:, None, None]) <= mrg) & (
+        np.abs(k[None, None, :] - ix[:, None, None]) <= mrg
+    )
     fill = np.float32(np.inf if method == "ssd" else -np.inf)
     other = np.where(near, fill, R).reshape(m, -1)
     out = np.full(m, np.nan)
@@ -296,16 +336,23 @@ def _ambiguity(R: np.ndarray, iy: np.ndarray, ix: np.ndarray, best: np.ndarray, 
             hi = other.max(1).astype(float)
             good = np.isfinite(hi)
             den = 1.0 - hi
-            ratio = np.where(den > 1e-9,
-                             np.clip((1.0 - best) / np.where(den > 1e-9, den, 1.0), 0.0, 1.0),
-                             1.0)  # fmt: skip
+            ratio = np.where(
+                den > 1e-9, np.clip((1.0 - best) / np.where(den > 1e-9, den, 1.0), 0.0, 1.0), 1.0
+            )
     out[good] = ratio[good]
     out[(rh <= 2 * mrg + 1) & (rw <= 2 * mrg + 1)] = np.nan  # no room for another peak
     return out
 
 
-def refine(image: np.ndarray, templates: np.ndarray, start: np.ndarray, method: str = "ssd",
-           *, iterations: int = 5, tol: float = 0.01) -> np.ndarray:  # fmt: skip
+def refine(
+    image: np.ndarray,
+    templates: np.ndarray,
+    start: np.ndarray,
+    method: str = "ssd",
+    *,
+    iterations: int = 5,
+    tol: float = 0.01,
+) -> np.ndarray:
     """Lucas-Kanade refinement of template positions (translation; gain/offset in "ncc").
 
     Parameters
@@ -373,9 +420,16 @@ def refine(image: np.ndarray, templates: np.ndarray, start: np.ndarray, method: 
     return p
 
 
-def match(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radius: float,
-          method: str = "ssd", *, refine_iterations: int = 3,
-          compiled: bool | None = None) -> MatchResult:  # fmt: skip
+def match(
+    image: np.ndarray,
+    templates: np.ndarray,
+    predicted: np.ndarray,
+    radius: float,
+    method: str = "ssd",
+    *,
+    refine_iterations: int = 3,
+    compiled: bool | None = None,
+) -> MatchResult:
     """`search`, then `refine`, then the NCC score at the result (see the module docstring).
 
     ``compiled`` (default: whenever numba is there) runs all three in one compiled pass per
@@ -393,9 +447,23 @@ def match(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radiu
     if compiled and len(T):
         t = T.shape[1]
         r, cx, cy, x0, x1, y0, y1, live = _search_areas(img.shape, t, predicted, radius)
-        xy, score, amb = _kernels.match_points(img, T, cx, cy, x0, x1, y0, y1, live, r, method,
-                                               refine_iterations, 0.01, _MAX_REFINE_SHIFT_PX,
-                                               _gauss_window(t))  # fmt: skip
+        xy, score, amb = _kernels.match_points(
+            img,
+            T,
+            cx,
+            cy,
+            x0,
+            x1,
+            y0,
+            y1,
+            live,
+            r,
+            method,
+            refine_iterations,
+            0.01,
+            _MAX_REFINE_SHIFT_PX,
+            _gauss_window(t),
+        )
         return MatchResult(xy, score, live, amb)
     amb = np.full(len(T), np.nan)
     xy, ok = search(img, T, predicted, radius, method, ambiguity=amb)
@@ -407,9 +475,16 @@ def match(image: np.ndarray, templates: np.ndarray, predicted: np.ndarray, radiu
     return MatchResult(xy, score, ok, amb)
 
 
-def symmetric_centres(image: np.ndarray, centres: np.ndarray, size: int, *,
-                      max_shift: float = 1.0, min_symmetry: float = 0.8, iterations: int = 5,
-                      compiled: bool | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def symmetric_centres(
+    image: np.ndarray,
+    centres: np.ndarray,
+    size: int,
+    *,
+    max_shift: float = 1.0,
+    min_symmetry: float = 0.8,
+    iterations: int = 5,
+    compiled: bool | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Move positions to the nearby centre of point symmetry of the image.
 
     With ``P`` the patch at ``c`` and ``Q`` the patch rotated by 180 degrees, a

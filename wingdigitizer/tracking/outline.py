@@ -87,8 +87,10 @@ DEFAULT_MIN_CROSSING_DEG = 15.0
 #: wrong ones.
 DEFAULT_MIN_COHERENCE = 0.8
 #: The clicked view's flag where there is no background model to check the click against.
-UNCHECKED_FLAG = ("not checked against the wing's silhouette (no background model): the "
-                  "click may have snapped to a vein inside the wing")
+UNCHECKED_FLAG = (
+    "not checked against the wing's silhouette (no background model): the "
+    "click may have snapped to a vein inside the wing"
+)
 #: Smallest edge contrast, as a fraction of the image's full scale per px (uint8: ~5 grey/px).
 DEFAULT_MIN_GRADIENT = 0.02
 #: Error model of the cross-camera check: localisation error across an edge, a floor for
@@ -126,9 +128,14 @@ class EdgeImages:
         background's) size differs from its camera's calibrated size.
     """
 
-    def __init__(self, rig: CameraRig, images: Sequence[np.ndarray | None], *,
-                 frame: int | None = None,
-                 backgrounds: Sequence[np.ndarray | None] | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        rig: CameraRig,
+        images: Sequence[np.ndarray | None],
+        *,
+        frame: int | None = None,
+        backgrounds: Sequence[np.ndarray | None] | None = None,
+    ) -> None:
         if len(images) != rig.n_cameras:
             raise InputError(f"{len(images)} images for {rig.n_cameras} cameras")
         where = "" if frame is None else f" at frame {frame}"
@@ -142,16 +149,19 @@ class EdgeImages:
                 raise InputError(
                     f"camera {cam.name!r}{where}: the frame is {w} x {h} px but the "
                     f"calibration is for {cam.image_size[0]} x {cam.image_size[1]} px; "
-                    "outline matching needs frames of the calibrated size")
+                    "outline matching needs frames of the calibrated size"
+                )
         bgs = list(backgrounds) if backgrounds is not None else [None] * rig.n_cameras
         if len(bgs) != rig.n_cameras:
             raise InputError(f"{len(bgs)} background models for {rig.n_cameras} cameras")
         for cam, bg in zip(rig.cameras, bgs, strict=True):
             if bg is not None and tuple(np.shape(bg)[:2][::-1]) != tuple(cam.image_size):
                 h, w = np.shape(bg)[:2]
-                raise InputError(f"camera {cam.name!r}: the background model is {w} x {h} px "
-                                 f"but the calibration is for {cam.image_size[0]} x "
-                                 f"{cam.image_size[1]} px")  # fmt: skip
+                raise InputError(
+                    f"camera {cam.name!r}: the background model is {w} x {h} px "
+                    f"but the calibration is for {cam.image_size[0]} x "
+                    f"{cam.image_size[1]} px"
+                )
         self._bg = bgs
         self._float: dict[int, np.ndarray] = {}
         self._noise: dict[int, float] = {}
@@ -321,10 +331,16 @@ class OutlineMatcher:
         flagged (default 0.8; 0 turns the check off).
     """
 
-    def __init__(self, rig: CameraRig, *, min_crossing_deg: float = DEFAULT_MIN_CROSSING_DEG,
-                 snap_radius_px: float = 4.0, min_gradient: float = DEFAULT_MIN_GRADIENT,
-                 max_candidates: int = 24,
-                 min_coherence: float = DEFAULT_MIN_COHERENCE) -> None:  # fmt: skip
+    def __init__(
+        self,
+        rig: CameraRig,
+        *,
+        min_crossing_deg: float = DEFAULT_MIN_CROSSING_DEG,
+        snap_radius_px: float = 4.0,
+        min_gradient: float = DEFAULT_MIN_GRADIENT,
+        max_candidates: int = 24,
+        min_coherence: float = DEFAULT_MIN_COHERENCE,
+    ) -> None:
         if rig is None:
             raise InputError("outline matching needs a calibration: load or compute one first")
         if rig.n_cameras < 2:
@@ -338,8 +354,9 @@ class OutlineMatcher:
 
     # ---------------------------------------------------------------- helpers
     def _images(self, images, frame=None) -> EdgeImages:
-        return images if isinstance(images, EdgeImages) else EdgeImages(self.rig, images,
-                                                                        frame=frame)  # fmt: skip
+        return (
+            images if isinstance(images, EdgeImages) else EdgeImages(self.rig, images, frame=frame)
+        )
 
     def _threshold(self, ims: EdgeImages, k: int) -> float:
         return max(self.min_gradient * ims.scale(k), 6.0 * ims.noise(k) * 0.35)
@@ -353,17 +370,34 @@ class OutlineMatcher:
         radius = self.snap_radius_px if radius_px is None else radius_px
         sil = ims.silhouette(k)
         if sil is not None:
-            return snap_to_boundary(ims.image(k), sil, np.asarray(xy, float),
-                                    threshold=self._threshold(ims, k), noise=ims.noise(k),
-                                    radius=radius)  # fmt: skip
-        r = find_edge_near(ims.image(k), np.asarray(xy, float), threshold=self._threshold(ims, k),
-                           radius=self.snap_radius_px if radius_px is None else radius_px,
-                           noise=ims.noise(k))  # fmt: skip
+            return snap_to_boundary(
+                ims.image(k),
+                sil,
+                np.asarray(xy, float),
+                threshold=self._threshold(ims, k),
+                noise=ims.noise(k),
+                radius=radius,
+            )
+        r = find_edge_near(
+            ims.image(k),
+            np.asarray(xy, float),
+            threshold=self._threshold(ims, k),
+            radius=self.snap_radius_px if radius_px is None else radius_px,
+            noise=ims.noise(k),
+        )
         return r
 
     # ----------------------------------------------------------------- match
-    def match(self, images, camera: int | str, xy, *, snap: bool = True,
-              frame: int | None = None, _snapped=None) -> OutlineMatch:  # fmt: skip
+    def match(
+        self,
+        images,
+        camera: int | str,
+        xy,
+        *,
+        snap: bool = True,
+        frame: int | None = None,
+        _snapped=None,
+    ) -> OutlineMatch:
         """Match one outline point clicked at ``xy`` (px) in ``camera``.
 
         Parameters
@@ -393,18 +427,23 @@ class OutlineMatcher:
             return OutlineMatch(i, click, views, np.full(3, np.nan), np.nan, (), msg)
 
         if not np.isfinite(click).all() or not rig[i].in_image(click):
-            return failed(f"the click {tuple(np.round(click, 1))} is outside "
-                          f"{rig.names[i]}'s image")
+            return failed(
+                f"the click {tuple(np.round(click, 1))} is outside {rig.names[i]}'s image"
+            )
         if not ims.available(i):
             return failed(f"no image for {rig.names[i]}")
         sn = self.snap(ims, i, click) if _snapped is None else _snapped
         if sn is None:
             if ims.silhouette(i) is not None:
-                return failed(f"no wing outline within {self.snap_radius_px:g} px of the click "
-                              f"in {rig.names[i]}: the outline is the wing's boundary against "
-                              "the background (a vein inside the wing is not); click on it")
-            return failed(f"no edge within {self.snap_radius_px:g} px of the click in "
-                          f"{rig.names[i]}: click on the wing's outline")
+                return failed(
+                    f"no wing outline within {self.snap_radius_px:g} px of the click "
+                    f"in {rig.names[i]}: the outline is the wing's boundary against "
+                    "the background (a vein inside the wing is not); click on it"
+                )
+            return failed(
+                f"no edge within {self.snap_radius_px:g} px of the click in "
+                f"{rig.names[i]}: click on the wing's outline"
+            )
         ref_xy, feat, _ = sn
         if not snap:
             ref_xy = click
@@ -435,14 +474,22 @@ class OutlineMatcher:
         plain = [k for k in todo if k not in with_sil]
         found_at: dict[int, list[EdgeCandidate]] = {}
         for k in with_sil:
-            found_at[k] = boundary_candidates(ims.image(k), ims.silhouette(k), curves[k],
-                                              threshold=self._threshold(ims, k),
-                                              noise=ims.noise(k))[: self.max_candidates]  # fmt: skip
+            found_at[k] = boundary_candidates(
+                ims.image(k),
+                ims.silhouette(k),
+                curves[k],
+                threshold=self._threshold(ims, k),
+                noise=ims.noise(k),
+            )[: self.max_candidates]
         if plain:
-            got = curves_candidates([ims.image(k) for k in plain], [curves[k] for k in plain],
-                                    thresholds=[self._threshold(ims, k) for k in plain],
-                                    noises=[ims.noise(k) for k in plain],
-                                    max_candidates=self.max_candidates, fit_lines=False)  # fmt: skip
+            got = curves_candidates(
+                [ims.image(k) for k in plain],
+                [curves[k] for k in plain],
+                thresholds=[self._threshold(ims, k) for k in plain],
+                noises=[ims.noise(k) for k in plain],
+                max_candidates=self.max_candidates,
+                fit_lines=False,
+            )
             found_at.update(zip(plain, got, strict=True))
         found = [found_at[k] for k in todo]
         for k, c in zip(todo, found, strict=True):
@@ -460,8 +507,11 @@ class OutlineMatcher:
         views = []
         for k in range(n):
             if k == i:
-                views.append(ViewMatch(k, ref_xy.copy(), np.nan, ref_flag, (), -1,
-                                       np.empty((0, 2)), ref_sigma))  # fmt: skip
+                views.append(
+                    ViewMatch(
+                        k, ref_xy.copy(), np.nan, ref_flag, (), -1, np.empty((0, 2)), ref_sigma
+                    )
+                )
                 continue
             ck = cands[k]
             j = chosen.get(k, -1)
@@ -471,18 +521,27 @@ class OutlineMatcher:
                 order.insert(0, j)
             ordered = tuple(ck[m] for m in order)
             if j < 0:
-                flag = notes.get(k) or (f"no edge in {rig.names[k]} agrees with the other cameras"
-                                        if ck else "")  # fmt: skip
+                flag = notes.get(k) or (
+                    f"no edge in {rig.names[k]} agrees with the other cameras" if ck else ""
+                )
                 views.append(ViewMatch(k, nan2.copy(), np.nan, flag, ordered, -1, curves[k]))
                 continue
             c = ordered[0]
-            views.append(ViewMatch(k, c.xy.copy(), c.crossing_deg, "", ordered, 0, curves[k],
-                                   c.sigma_px))  # fmt: skip
-        return self._finish(OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, (),
-                                         kind=feat.kind))  # fmt: skip
+            views.append(
+                ViewMatch(k, c.xy.copy(), c.crossing_deg, "", ordered, 0, curves[k], c.sigma_px)
+            )
+        return self._finish(
+            OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, (), kind=feat.kind)
+        )
 
-    def _choose(self, i: int, ref_xy: np.ndarray, cands: dict[int, list[EdgeCandidate]],
-                ref_kind: str, ref_strength: float) -> dict[int, int]:
+    def _choose(
+        self,
+        i: int,
+        ref_xy: np.ndarray,
+        cands: dict[int, list[EdgeCandidate]],
+        ref_kind: str,
+        ref_strength: float,
+    ) -> dict[int, int]:
         """Index of the chosen candidate per camera (absent: none).
 
         A hypothesis is a candidate in one camera (a depth along the click's ray). It is
@@ -587,22 +646,46 @@ class OutlineMatcher:
         n = rig.n_cameras
         i = m.reference
         views = list(m.views)
-        shallow = [v.camera for v in views if v.camera != i and v.found
-                   and v.crossing_deg < self.min_crossing_deg]  # fmt: skip
-        corner = [v.camera for v in views if v.camera != i and v.found and v.camera not in shallow
-                  and v.chosen >= 0 and v.candidates[v.chosen].coherence < self.min_coherence]
+        shallow = [
+            v.camera
+            for v in views
+            if v.camera != i and v.found and v.crossing_deg < self.min_crossing_deg
+        ]
+        corner = [
+            v.camera
+            for v in views
+            if v.camera != i
+            and v.found
+            and v.camera not in shallow
+            and v.chosen >= 0
+            and v.candidates[v.chosen].coherence < self.min_coherence
+        ]
         # The same edge looks alike in every view: a vein is a line in each, a silhouette a
         # step. A step where a line was clicked is another edge (the body's silhouette at the
         # root, the membrane's border beside the vein): on the demo (8 frames) all 6 such
         # trusted steep matches were wrong. (A line where a step was clicked is let pass: a click beside
         # a vein may snap to the membrane's border while the other views see the vein.)
-        unlike = [v.camera for v in views if v.camera != i and v.found and m.kind == "line"
-                  and v.camera not in shallow and v.camera not in corner and v.chosen >= 0
-                  and v.candidates[v.chosen].kind == "step"]  # fmt: skip
-        good = [v.camera for v in views if v.camera != i and v.found and v.camera not in shallow
-                and v.camera not in corner and v.camera not in unlike]  # fmt: skip
-        full = (self._triangulate(i, views, tuple(sorted([i] + good))) if len(good) >= 3
-                else None)  # fmt: skip
+        unlike = [
+            v.camera
+            for v in views
+            if v.camera != i
+            and v.found
+            and m.kind == "line"
+            and v.camera not in shallow
+            and v.camera not in corner
+            and v.chosen >= 0
+            and v.candidates[v.chosen].kind == "step"
+        ]
+        good = [
+            v.camera
+            for v in views
+            if v.camera != i
+            and v.found
+            and v.camera not in shallow
+            and v.camera not in corner
+            and v.camera not in unlike
+        ]
+        full = self._triangulate(i, views, tuple(sorted([i] + good))) if len(good) >= 3 else None
         odd = self._odd_one_out(i, views, good, full)
         if odd is not None:
             good.remove(odd[0])
@@ -614,26 +697,41 @@ class OutlineMatcher:
             pair_txt = "no camera pair crosses the edge steeply enough"
         for k in shallow:
             v = views[k]
-            views[k] = replace(v, flag=f"shallow crossing {v.crossing_deg:.1f} deg "
-                                       f"(< {self.min_crossing_deg:g}); {pair_txt}")  # fmt: skip
+            views[k] = replace(
+                v,
+                flag=f"shallow crossing {v.crossing_deg:.1f} deg "
+                f"(< {self.min_crossing_deg:g}); {pair_txt}",
+            )
         for k in corner:
             v = views[k]
             coh = v.candidates[v.chosen].coherence
-            views[k] = replace(v, flag=f"edge direction ill-defined (coherence {coh:.2f} < "
-                                       f"{self.min_coherence:g}: a corner or a junction); "
-                                       f"{pair_txt}")  # fmt: skip
+            views[k] = replace(
+                v,
+                flag=f"edge direction ill-defined (coherence {coh:.2f} < "
+                f"{self.min_coherence:g}: a corner or a junction); "
+                f"{pair_txt}",
+            )
         for k in unlike:
-            views[k] = replace(views[k], flag=f"a step where a line was clicked: another edge; "
-                                              f"{pair_txt}")  # fmt: skip
+            views[k] = replace(
+                views[k], flag=f"a step where a line was clicked: another edge; {pair_txt}"
+            )
         if odd is not None:
             k, d, z = odd
-            views[k] = replace(views[k], flag=f"disagrees with the other cameras: {d:.1f} px "
-                                              f"({z:.1f} sd) from where they place it; "
-                                              f"{pair_txt}")  # fmt: skip
-        stale = ("shallow", "edge direction ill-defined", "disagrees with the other cameras",
-                 "a step where a line")
-        flagged = (set(shallow) | set(corner) | set(unlike)
-                   | ({odd[0]} if odd is not None else set()))  # fmt: skip
+            views[k] = replace(
+                views[k],
+                flag=f"disagrees with the other cameras: {d:.1f} px "
+                f"({z:.1f} sd) from where they place it; "
+                f"{pair_txt}",
+            )
+        stale = (
+            "shallow",
+            "edge direction ill-defined",
+            "disagrees with the other cameras",
+            "a step where a line",
+        )
+        flagged = (
+            set(shallow) | set(corner) | set(unlike) | ({odd[0]} if odd is not None else set())
+        )
         for k in range(n):  # hand-placed or cycled views lose stale flags that no longer apply
             v = views[k]
             if v.found and k not in flagged and v.flag.startswith(stale):
@@ -641,8 +739,9 @@ class OutlineMatcher:
         X = np.full(3, np.nan)
         err = np.nan
         if len(used) >= 2:
-            X, err, _ = (full if (full is not None and odd is None)
-                         else self._triangulate(i, views, used))  # fmt: skip
+            X, err, _ = (
+                full if (full is not None and odd is None) else self._triangulate(i, views, used)
+            )
         return replace(m, views=tuple(views), X=X, error_mm=err, used=used)
 
     def _odd_one_out(self, i: int, views: list[ViewMatch], good: list[int], full):
@@ -684,8 +783,10 @@ class OutlineMatcher:
             dv = uv0 + J2 @ delta - views[k].xy
             d = float(np.linalg.norm(dv))
             u = dv / max(d, 1e-12)
-            s2 = float(u @ J2 @ Hi @ J2.T @ u) + float(np.nan_to_num(views[k].sigma_px,
-                                                                     nan=0.5)) ** 2
+            s2 = (
+                float(u @ J2 @ Hi @ J2.T @ u)
+                + float(np.nan_to_num(views[k].sigma_px, nan=0.5)) ** 2
+            )
             if best is None or chi2 < best[3]:
                 best = (k, d, d / np.sqrt(s2), chi2)
         if best is None or not best[2] > _ODD_SD:
@@ -780,8 +881,14 @@ class OutlineMatcher:
         index %= len(v.candidates)
         c = v.candidates[index]
         views = list(m.views)
-        views[k] = replace(v, xy=c.xy.copy(), crossing_deg=c.crossing_deg, flag="", chosen=index,
-                           sigma_px=c.sigma_px)  # fmt: skip
+        views[k] = replace(
+            v,
+            xy=c.xy.copy(),
+            crossing_deg=c.crossing_deg,
+            flag="",
+            chosen=index,
+            sigma_px=c.sigma_px,
+        )
         return self._finish(replace(m, views=tuple(views)))
 
     def next_candidate(self, m: OutlineMatch, camera: int | str) -> OutlineMatch:
@@ -801,25 +908,38 @@ class OutlineMatcher:
         k = self.rig.index(camera)
         views = list(m.views)
         xy = np.asarray(xy, float).reshape(2)
-        views[k] = replace(views[k], xy=xy.copy(), crossing_deg=np.nan, flag="", chosen=-1,
-                           sigma_px=0.5)  # fmt: skip
+        views[k] = replace(
+            views[k], xy=xy.copy(), crossing_deg=np.nan, flag="", chosen=-1, sigma_px=0.5
+        )
         return self._finish(replace(m, views=tuple(views)))
 
     # ------------------------------------------------------------- many points
-    def match_many(self, images, camera: int | str, xys, *, snap: bool = True,
-                   frame: int | None = None) -> list[OutlineMatch]:  # fmt: skip
+    def match_many(
+        self, images, camera: int | str, xys, *, snap: bool = True, frame: int | None = None
+    ) -> list[OutlineMatch]:
         """`match` for each of several clicks (k, 2) px in the same camera and frame."""
         ims = self._images(images, frame)
-        return [self.match(ims, camera, xy, snap=snap) for xy in np.asarray(xys, float).reshape(-1, 2)]
+        return [
+            self.match(ims, camera, xy, snap=snap) for xy in np.asarray(xys, float).reshape(-1, 2)
+        ]
 
-    def match_polyline(self, images, camera: int | str, polyline, n: int = 10, *,
-                       frame: int | None = None) -> list[OutlineMatch]:  # fmt: skip
+    def match_polyline(
+        self, images, camera: int | str, polyline, n: int = 10, *, frame: int | None = None
+    ) -> list[OutlineMatch]:
         """Space ``n`` points evenly along a drawn outline (k, 2) px and match each."""
         return self.match_many(images, camera, sample_polyline(polyline, n), frame=frame)
 
-    def propose(self, images, X_previous, camera: int | str, *, X_before=None,
-                search_px: float = 8.0, max_jump_mm: float = 2.0,
-                frame: int | None = None) -> list[OutlineMatch]:  # fmt: skip
+    def propose(
+        self,
+        images,
+        X_previous,
+        camera: int | str,
+        *,
+        X_before=None,
+        search_px: float = 8.0,
+        max_jump_mm: float = 2.0,
+        frame: int | None = None,
+    ) -> list[OutlineMatch]:
         """Outline points on a new frame from their 3D positions (n, 3) mm on the previous one.
 
         Each point is predicted (where it was, or, given ``X_before`` from the frame before
@@ -851,14 +971,22 @@ class OutlineMatcher:
                 continue
             sn = self.snap(ims, k, uv[p], radius_px=search_px)
             if sn is None:
-                out.append(refused(p, f"no edge within {search_px:g} px of the predicted "
-                                      f"position in {self.rig.names[k]}"))  # fmt: skip
+                out.append(
+                    refused(
+                        p,
+                        f"no edge within {search_px:g} px of the predicted "
+                        f"position in {self.rig.names[k]}",
+                    )
+                )
                 continue
             m = self.match(ims, k, sn[0], _snapped=sn)  # snapped once, farther
             if m.ok and np.isfinite(m.X).all():
                 jump = float(np.linalg.norm(m.X - X[p]))
                 if jump > max_jump_mm:
-                    m = refused(p, f"the proposal is {jump:.1f} mm from the prediction "
-                                   f"(> {max_jump_mm:g}): click it")  # fmt: skip
+                    m = refused(
+                        p,
+                        f"the proposal is {jump:.1f} mm from the prediction "
+                        f"(> {max_jump_mm:g}): click it",
+                    )
             out.append(m)
         return out

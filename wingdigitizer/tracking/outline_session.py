@@ -59,8 +59,9 @@ def matcher_for(session: Session, **options) -> OutlineMatcher:
     """An `OutlineMatcher` on the session's calibration (InputError if it has none)."""
     rig = session.calibration
     if rig is None:
-        raise InputError("outline matching needs a calibration; the project has none "
-                         "(load or compute one first)")  # fmt: skip
+        raise InputError(
+            "outline matching needs a calibration; the project has none (load or compute one first)"
+        )
     return OutlineMatcher(rig, **options)
 
 
@@ -78,8 +79,7 @@ def next_outline_name(session: Session, group: str = DEFAULT_OUTLINE_GROUP) -> s
     return f"o{k:02d}"
 
 
-def ensure_outline_point(session: Session, name: str,
-                         group: str = DEFAULT_OUTLINE_GROUP) -> int:  # fmt: skip
+def ensure_outline_point(session: Session, name: str, group: str = DEFAULT_OUTLINE_GROUP) -> int:
     """Index of point ``name``, added as an outline point in ``group`` if missing. Undoable.
 
     Raises InputError if ``name`` is a feature point: outline matches never replace a
@@ -88,14 +88,17 @@ def ensure_outline_point(session: Session, name: str,
     if name in session.point_names:
         i = session.point_index(name)
         if session.point_kinds()[i] != "outline":
-            raise InputError(f"point {name!r} is a feature point, not an outline point: give "
-                             "the outline click a name of its own (its clicks are kept)")  # fmt: skip
+            raise InputError(
+                f"point {name!r} is a feature point, not an outline point: give "
+                "the outline click a name of its own (its clicks are kept)"
+            )
         return i
     return session.add_point(name, group, kind="outline")
 
 
-def apply_match(session: Session, point: int | str, frame: int, match: OutlineMatch, *,
-                label: str | None = None) -> int:  # fmt: skip
+def apply_match(
+    session: Session, point: int | str, frame: int, match: OutlineMatch, *, label: str | None = None
+) -> int:
     """Store a match: every camera with a position, in one undo step. Returns the count.
 
     Raises InputError if the match failed (``match.ok`` is False): nothing is stored then.
@@ -111,15 +114,21 @@ def apply_match(session: Session, point: int | str, frame: int, match: OutlineMa
             continue
         cams.append(v.camera)
         xys.append(v.xy)
-        provs.append(int(Provenance.MANUAL if v.camera == match.reference
-                         else Provenance.EPIPOLAR))  # fmt: skip
+        provs.append(int(Provenance.MANUAL if v.camera == match.reference else Provenance.EPIPOLAR))
         # a flagged view (shallow crossing, disagreement) goes to the review queue
         revs.append(int(Review.FLAGGED if v.flag else Review.UNREVIEWED))
     if not cams:
         return 0
     name = session.point_names[p]
-    n = session.set_many(p, cams, frame, np.array(xys), provenance=provs, review=revs,
-                         label=label or f"Outline point {name}")  # fmt: skip
+    n = session.set_many(
+        p,
+        cams,
+        frame,
+        np.array(xys),
+        provenance=provs,
+        review=revs,
+        label=label or f"Outline point {name}",
+    )
     reasons = _REASONS.setdefault(session, {})
     for v in match.views:
         key = (int(v.camera), int(frame), int(p))
@@ -139,9 +148,14 @@ def outline_flag_reasons(session: Session) -> dict[tuple[int, int, int], str]:
     xy, rev = session.xy, session.review
     out = {}
     for (c, f, p), (x, y, why) in raw.items():
-        if (c < xy.shape[0] and f < xy.shape[1] and p < xy.shape[2]
-                and rev[c, f, p] == Review.FLAGGED
-                and xy[c, f, p, 0] == x and xy[c, f, p, 1] == y):  # fmt: skip
+        if (
+            c < xy.shape[0]
+            and f < xy.shape[1]
+            and p < xy.shape[2]
+            and rev[c, f, p] == Review.FLAGGED
+            and xy[c, f, p, 0] == x
+            and xy[c, f, p, 1] == y
+        ):
             out[(c, f, p)] = why
     return out
 
@@ -152,14 +166,23 @@ def with_outline_reasons(session: Session, queue: list) -> list:
     why = outline_flag_reasons(session)
     if not why:
         return list(queue)
-    return [o._replace(reason=f"outline: {why[(o.camera, o.frame, o.point)]}")
-            if o.reason == "tracking" and (o.camera, o.frame, o.point) in why else o
-            for o in queue]  # fmt: skip
+    return [
+        o._replace(reason=f"outline: {why[(o.camera, o.frame, o.point)]}")
+        if o.reason == "tracking" and (o.camera, o.frame, o.point) in why
+        else o
+        for o in queue
+    ]
 
 
-def background_models(frames_of: Callable[[int, int], np.ndarray | None], n_cameras: int,
-                      n_frames: int, *, count: int = BACKGROUND_FRAMES, progress=None,
-                      cancel=None) -> list[np.ndarray | None]:  # fmt: skip
+def background_models(
+    frames_of: Callable[[int, int], np.ndarray | None],
+    n_cameras: int,
+    n_frames: int,
+    *,
+    count: int = BACKGROUND_FRAMES,
+    progress=None,
+    cancel=None,
+) -> list[np.ndarray | None]:
     """Each camera's background model from ``count`` frames spread over the sequence.
 
     ``frames_of(camera, frame)`` returns a synchronized frame's image (None where there is
@@ -180,14 +203,17 @@ def background_models(frames_of: Callable[[int, int], np.ndarray | None], n_came
             if im is not None:
                 imgs.append(np.asarray(im))
             if progress is not None:
-                progress((c * len(frames) + j + 1) / (n_cameras * len(frames)),
-                         f"background model: camera {c + 1} of {n_cameras}")  # fmt: skip
+                progress(
+                    (c * len(frames) + j + 1) / (n_cameras * len(frames)),
+                    f"background model: camera {c + 1} of {n_cameras}",
+                )
         out.append(background_model(imgs) if len(imgs) >= MIN_BACKGROUND_FRAMES else None)
     return out
 
 
 def session_backgrounds(session: Session, sources: Sequence, **kw) -> list[np.ndarray | None]:
     """`background_models` from the session's frame sources (`open_frame_sources`)."""
+
     def frames_of(c: int, frame: int):
         src = sources[c] if c < len(sources) else None
         if src is None:
@@ -198,8 +224,9 @@ def session_backgrounds(session: Session, sources: Sequence, **kw) -> list[np.nd
     return background_models(frames_of, session.n_cameras, session.n_frames, **kw)
 
 
-def previous_outline_X(session: Session, frame: int, points: Sequence[int] | None = None,
-                       back: int = 1) -> np.ndarray:  # fmt: skip
+def previous_outline_X(
+    session: Session, frame: int, points: Sequence[int] | None = None, back: int = 1
+) -> np.ndarray:
     """3D positions (n, 3) mm of outline points on ``frame - back`` (NaN where unknown)."""
     pts = list(outline_points(session) if points is None else points)
     if frame - back < 0 or not pts or session.calibration is None:
@@ -217,8 +244,9 @@ def _rigid(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, cb - R @ ca
 
 
-def predict_outline_X(session: Session, frame: int,
-                      points: Sequence[int] | None = None) -> tuple[np.ndarray, str]:  # fmt: skip
+def predict_outline_X(
+    session: Session, frame: int, points: Sequence[int] | None = None
+) -> tuple[np.ndarray, str]:
     """Where outline points should be on ``frame``, from the frames before, (n, 3) mm.
 
     The best of: the motion of the landmarks (feature points with 3D positions on both
@@ -256,13 +284,15 @@ def open_frame_sources(session: Session) -> list:
         try:
             out.append(open_source(path))
         except InputError as exc:
-            raise InputError(f"camera {session.camera_names[c]!r}: cannot open its frames: "
-                             f"{exc}") from None
+            raise InputError(
+                f"camera {session.camera_names[c]!r}: cannot open its frames: {exc}"
+            ) from None
     return out
 
 
-def read_frame_images(session: Session, sources: Sequence, frame: int, *,
-                      backgrounds: Sequence | None = None) -> EdgeImages:  # fmt: skip
+def read_frame_images(
+    session: Session, sources: Sequence, frame: int, *, backgrounds: Sequence | None = None
+) -> EdgeImages:
     """The images of synchronized ``frame`` (camera offsets applied), checked against the rig
     (with each camera's background model, `session_backgrounds`, where given)."""
     rig = session.calibration

@@ -70,7 +70,7 @@ _CURVE_STEP_PX = 0.5
 
 
 def lighting_of(stack: np.ndarray) -> str:
-    """"backlit" or "frontlit": whether what is in front of the background darkens it or
+    """ "backlit" or "frontlit": whether what is in front of the background darkens it or
     brightens it.
 
     Most of a frame is background, so its median is the background's level and what is
@@ -81,8 +81,9 @@ def lighting_of(stack: np.ndarray) -> str:
     return "frontlit" if float(a.mean()) > float(np.median(a)) else "backlit"
 
 
-def background_model(frames: Sequence[np.ndarray], *, lighting: str = "auto",
-                     rank: int = 2) -> np.ndarray:  # fmt: skip
+def background_model(
+    frames: Sequence[np.ndarray], *, lighting: str = "auto", rank: int = 2
+) -> np.ndarray:
     """The background (float32, 2D) from frames spread over a sequence.
 
     In a back-lit recording (the paper's: the insect silhouetted against white cards)
@@ -101,8 +102,10 @@ def background_model(frames: Sequence[np.ndarray], *, lighting: str = "auto",
     """
     fr = [edges.as_grey_image(f) for f in frames if f is not None]
     if len(fr) < MIN_BACKGROUND_FRAMES:
-        raise InputError(f"a background model needs at least {MIN_BACKGROUND_FRAMES} frames "
-                         f"spread over the sequence, got {len(fr)}")  # fmt: skip
+        raise InputError(
+            f"a background model needs at least {MIN_BACKGROUND_FRAMES} frames "
+            f"spread over the sequence, got {len(fr)}"
+        )
     shapes = {f.shape for f in fr}
     if len(shapes) != 1:
         raise InputError(f"the frames of a background model differ in size: {sorted(shapes)}")
@@ -137,8 +140,10 @@ class Silhouette:
         im = edges.as_float_image(image)
         bg = edges.as_float_image(background)
         if im.shape != bg.shape:
-            raise InputError(f"the background model is {bg.shape[1]} x {bg.shape[0]} px but "
-                             f"the frame is {im.shape[1]} x {im.shape[0]} px")  # fmt: skip
+            raise InputError(
+                f"the background model is {bg.shape[1]} x {bg.shape[0]} px but "
+                f"the frame is {im.shape[1]} x {im.shape[0]} px"
+            )
         fs = max(float(np.nanmax(bg)), 1.0) if bg.size else 1.0
         eps = np.float32(0.004 * fs)
         r = np.log((im + eps) / (bg + eps))
@@ -222,9 +227,16 @@ def _membrane_under_centre(t: np.ndarray, prof: np.ndarray, outer: float, width:
     return (hi - lo) / m > 0.5
 
 
-def boundary_feature(t: np.ndarray, d: np.ndarray, t_coarse: float, threshold: float,
-                     noise_d: float, prof: np.ndarray | None = None,
-                     brighter: bool = False, ev: list | None = None) -> EdgeFeature | None:  # fmt: skip
+def boundary_feature(
+    t: np.ndarray,
+    d: np.ndarray,
+    t_coarse: float,
+    threshold: float,
+    noise_d: float,
+    prof: np.ndarray | None = None,
+    brighter: bool = False,
+    ev: list | None = None,
+) -> EdgeFeature | None:
     """The boundary's edge in a derivative profile d(t) across it (t towards the wing).
 
     ``t_coarse`` is where the silhouette's difference crosses its threshold. Of the edges
@@ -253,7 +265,8 @@ def boundary_feature(t: np.ndarray, d: np.ndarray, t_coarse: float, threshold: f
     outer, f = best
     if f.kind == "line":
         vein = f.width <= MAX_MARGIN_VEIN_PX or (
-            prof is not None and _membrane_under_centre(t, prof, outer, f.width))
+            prof is not None and _membrane_under_centre(t, prof, outer, f.width)
+        )
         if not vein:
             return EdgeFeature(outer, "step", f.strength, f.sigma_px, width=float(f.width))
     return f
@@ -291,8 +304,16 @@ def _oriented(sil: Silhouette, xy: np.ndarray, normals: np.ndarray, reach: float
     return n, (lo < 1.0) & (hi > 1.0)
 
 
-def _refine(img, sil: Silhouette, xy: np.ndarray, normals: np.ndarray, t_coarse: np.ndarray,
-            thresholds: np.ndarray, noise_d: np.ndarray, radius: float):  # fmt: skip
+def _refine(
+    img,
+    sil: Silhouette,
+    xy: np.ndarray,
+    normals: np.ndarray,
+    t_coarse: np.ndarray,
+    thresholds: np.ndarray,
+    noise_d: np.ndarray,
+    radius: float,
+):
     """Boundary features at points (m, 2) along normals (m, 2) (towards the wing): per row
     an `EdgeFeature` (offset along the normal) or None."""
     t, dd, prof = edges._cross_profiles(img, xy, normals, radius, with_profile=True)
@@ -303,9 +324,18 @@ def _refine(img, sil: Silhouette, xy: np.ndarray, normals: np.ndarray, t_coarse:
     events = edges._events(t, dd, np.asarray(thresholds, float), np.asarray(noise_d, float))
     out = []
     for j in range(len(xy)):
-        out.append(boundary_feature(t, dd[j], float(t_coarse[j]), float(thresholds[j]),
-                                    float(noise_d[j]), prof[j], bool(brighter[j]),
-                                    events[j]))  # fmt: skip
+        out.append(
+            boundary_feature(
+                t,
+                dd[j],
+                float(t_coarse[j]),
+                float(thresholds[j]),
+                float(noise_d[j]),
+                prof[j],
+                bool(brighter[j]),
+                events[j],
+            )
+        )
     return out
 
 
@@ -313,8 +343,9 @@ def _fit_vein(img, xy: np.ndarray, normal: np.ndarray, f: EdgeFeature) -> float:
     return float(edges.fit_line_offsets(img, xy[None], normal[None], [f.offset], [f.width])[0])
 
 
-def snap_to_boundary(img: np.ndarray, sil: Silhouette, xy, *, threshold: float, noise: float,
-                     radius: float) -> tuple[np.ndarray, EdgeFeature, np.ndarray] | None:  # fmt: skip
+def snap_to_boundary(
+    img: np.ndarray, sil: Silhouette, xy, *, threshold: float, noise: float, radius: float
+) -> tuple[np.ndarray, EdgeFeature, np.ndarray] | None:
     """The silhouette's boundary nearest a click within ``radius`` px across it, or None.
 
     The boundary's direction comes from the image's structure tensor at the click; the
@@ -346,8 +377,16 @@ def snap_to_boundary(img: np.ndarray, sil: Silhouette, xy, *, threshold: float, 
         n2, _ = _oriented(sil, xy[None], n[None])
         if float(n2[0] @ n) < 0:
             n, tc = -n, -tc
-        f = _refine(img, sil, xy[None], n[None], np.array([tc]), np.array([threshold]),
-                    np.array([nd]), radius + 0.5 * edges.MAX_LINE_WIDTH_PX)[0]  # fmt: skip
+        f = _refine(
+            img,
+            sil,
+            xy[None],
+            n[None],
+            np.array([tc]),
+            np.array([threshold]),
+            np.array([nd]),
+            radius + 0.5 * edges.MAX_LINE_WIDTH_PX,
+        )[0]
         if f is None:
             return None
         if f.kind == "line":
@@ -366,8 +405,9 @@ def snap_to_boundary(img: np.ndarray, sil: Silhouette, xy, *, threshold: float, 
     return None  # pragma: no cover - the loop returns
 
 
-def boundary_candidates(img: np.ndarray, sil: Silhouette, curve: np.ndarray, *,
-                        threshold: float, noise: float) -> list[EdgeCandidate]:  # fmt: skip
+def boundary_candidates(
+    img: np.ndarray, sil: Silhouette, curve: np.ndarray, *, threshold: float, noise: float
+) -> list[EdgeCandidate]:
     """Where a curve (k, 2) px crosses the silhouette's boundary, refined, strongest first.
 
     Each crossing of the smoothed difference through its threshold along the curve is a
@@ -404,8 +444,16 @@ def boundary_candidates(img: np.ndarray, sil: Silhouette, curve: np.ndarray, *,
             break
         nr, cohr = edges.edge_normals(img, xy[rows], coherence=True)
         nr, _ = _oriented(sil, xy[rows], nr)
-        fs = _refine(img, sil, xy[rows], nr, t_c[rows], np.full(len(rows), threshold),
-                     np.full(len(rows), nd), radius + 0.5 * edges.MAX_LINE_WIDTH_PX)  # fmt: skip
+        fs = _refine(
+            img,
+            sil,
+            xy[rows],
+            nr,
+            t_c[rows],
+            np.full(len(rows), threshold),
+            np.full(len(rows), nd),
+            radius + 0.5 * edges.MAX_LINE_WIDTH_PX,
+        )
         nxt = []
         for j, r in enumerate(rows):
             f = fs[j]
@@ -434,11 +482,21 @@ def boundary_candidates(img: np.ndarray, sil: Silhouette, curve: np.ndarray, *,
             continue
         sin_a = abs(c)
         ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
-        out.append(EdgeCandidate(xy=xy[r].copy(), arc=float(s0[r]), strength=f.strength,
-                                 crossing_deg=ang, sigma_px=f.sigma_px / max(sin_a, 1e-3),
-                                 kind=f.kind, coherence=float(coh[r]), normal=n_e.copy(),
-                                 tangent=tan[r].copy(), width=f.width,
-                                 fitted=f.kind != "line"))  # fmt: skip
+        out.append(
+            EdgeCandidate(
+                xy=xy[r].copy(),
+                arc=float(s0[r]),
+                strength=f.strength,
+                crossing_deg=ang,
+                sigma_px=f.sigma_px / max(sin_a, 1e-3),
+                kind=f.kind,
+                coherence=float(coh[r]),
+                normal=n_e.copy(),
+                tangent=tan[r].copy(),
+                width=f.width,
+                fitted=f.kind != "line",
+            )
+        )
     # Two coarse crossings may refine onto one edge: keep one.
     out.sort(key=lambda c: -c.strength)
     kept: list[EdgeCandidate] = []
@@ -446,4 +504,3 @@ def boundary_candidates(img: np.ndarray, sil: Silhouette, curve: np.ndarray, *,
         if all(np.hypot(*(c.xy - q.xy)) > 1.0 for q in kept):
             kept.append(c)
     return kept
-

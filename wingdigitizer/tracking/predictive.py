@@ -69,13 +69,21 @@ _CONSISTENT_PX = 1.0
 _RIGID_REACQUIRE = True
 
 
-def track_predictive(session, frames: FrameProvider, *, points=None,
-                     frame_range: tuple[int, int] | None = None, direction: int = 1,
-                     max_failures: int = 3, first_search_px: float | None = None,
-                     options: TrackOptions | None = None,
-                     progress: ProgressCallback | None = None,
-                     cancel: CancelCallback | None = None, apply: bool = True,
-                     **option_kw) -> TrackReport:  # fmt: skip
+def track_predictive(
+    session,
+    frames: FrameProvider,
+    *,
+    points=None,
+    frame_range: tuple[int, int] | None = None,
+    direction: int = 1,
+    max_failures: int = 3,
+    first_search_px: float | None = None,
+    options: TrackOptions | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+    apply: bool = True,
+    **option_kw,
+) -> TrackReport:
     """Track points frame to frame through ``frame_range`` (A, B), forward or backward.
 
     Parameters
@@ -127,11 +135,14 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
     with session.lock:
         xy_all = np.array(session.xy)
     if points is None:
-        pts = [p for p in range(session.n_points)
-               if np.isfinite(xy_all[:, order[0], p]).all(-1).any()]  # fmt: skip
+        pts = [
+            p for p in range(session.n_points) if np.isfinite(xy_all[:, order[0], p]).all(-1).any()
+        ]
         if not pts:
-            raise InputError(f"no point is digitized in frame {order[0]}, where the run starts; "
-                             "digitize the points to track there (or choose them)")
+            raise InputError(
+                f"no point is digitized in frame {order[0]}, where the run starts; "
+                "digitize the points to track there (or choose them)"
+            )
     else:
         pts = [session.point_index(p) for p in points]
     pts_arr = np.asarray(pts, np.intp)
@@ -140,15 +151,19 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
     thr = session.rpe_threshold_px if opts.rpe_threshold_px is None else opts.rpe_threshold_px
     report = TrackReport()
     if rig is None:
-        report.warnings.append("no calibration: tracking in 2D per camera; nothing can be "
-                               "gated by RPE (only by match score)")  # fmt: skip
+        report.warnings.append(
+            "no calibration: tracking in 2D per camera; nothing can be "
+            "gated by RPE (only by match score)"
+        )
     writable = replaceable_mask(session, opts.overwrite)[:, :, pts_arr]  # (C, F, P)
     sub = xy_all[:, :, pts_arr]  # (C, F, P, 2) working copy (tracked results go in here)
     kept_mask = np.isfinite(sub).all(-1) & ~writable
     never = [names[p] for i, p in enumerate(pts) if not kept_mask[:, A:B, i].any()]
     if len(never) == P:
-        raise InputError(f"none of the points is digitized (and kept) in frames {A}:{B}; "
-                         "digitize them in the frame where tracking starts")
+        raise InputError(
+            f"none of the points is digitized (and kept) in frames {A}:{B}; "
+            "digitize them in the frame where tracking starts"
+        )
     if never:
         report.warnings.append(f"not digitized in {A}:{B}, not tracked: {', '.join(never)}")
 
@@ -181,8 +196,9 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
             grey_cache[key] = None if img is None else M.plane(img)
         return grey_cache[key]
 
-    def templates_at(c: int, f: int, idx: np.ndarray, centres: np.ndarray,
-                     max_shift: float = 1.0) -> np.ndarray:  # fmt: skip
+    def templates_at(
+        c: int, f: int, idx: np.ndarray, centres: np.ndarray, max_shift: float = 1.0
+    ) -> np.ndarray:
         img = grey(c, f)
         if opts.center_templates:
             centres, _ = M.symmetric_centres(img, centres, t, iterations=3, max_shift=max_shift)
@@ -207,8 +223,9 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
             fin = np.isfinite(xr).all(1)
             sc = np.full(len(j), np.nan)
             if fin.any():
-                sc[fin] = M.ncc(M.patches(img, xr[fin], t), T_last[c, idx[j[fin]]],
-                                M._gauss_window(t))  # fmt: skip
+                sc[fin] = M.ncc(
+                    M.patches(img, xr[fin], t), T_last[c, idx[j[fin]]], M._gauss_window(t)
+                )
             res.xy[j], res.score[j], res.ok[j] = xr, sc, rw.ok & fin
             res.ambiguity[j] = np.nan  # the wide template's neighbours are not the point's
             radius[c, idx[j]] = first_search_px
@@ -223,12 +240,10 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
                 stray = ~(np.linalg.norm(res.xy[j] - guess, axis=1) <= opts.search_px / 2)
                 if stray.any():
                     k = j[stray]
-                    rr = M.match(img, T_last[c, idx[k]], guess[stray], opts.search_px,
-                                 opts.method)  # fmt: skip
+                    rr = M.match(img, T_last[c, idx[k]], guess[stray], opts.search_px, opts.method)
                     better = rr.ok & ~(rr.score < np.nan_to_num(res.score[k], nan=-1) - 0.02)
                     kk = k[better]
-                    res.xy[kk], res.score[kk], res.ok[kk] = (rr.xy[better], rr.score[better],
-                                                             True)  # fmt: skip
+                    res.xy[kk], res.score[kk], res.ok[kk] = (rr.xy[better], rr.score[better], True)
                     res.ambiguity[kk] = rr.ambiguity[better]
         # The original template, refined from there: taken when it matches well.
         man = has_man[c, idx] & res.ok
@@ -270,8 +285,11 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
             f = int(f)
             if k % 4 == 0:
                 check_cancel(cancel)
-                report_progress(progress, k / len(order), f"{k + 1} of {len(order)} frames, "
-                                f"{int(active.sum())} points tracked")  # fmt: skip
+                report_progress(
+                    progress,
+                    k / len(order),
+                    f"{k + 1} of {len(order)} frames, {int(active.sum())} points tracked",
+                )
             kept_here = kept_mask[:, f]  # (C, P)
             new_start = ~started & kept_here.any(0)
             seed(f)
@@ -295,8 +313,10 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
                         # the wing's rigid-motion estimate where it is newer than both (the
                         # point left most cameras: found again wider, once it is back).
                         h2, h3, he = hist_uv[c][i], hist_X[i], hist_E[i]
-                        if (_age(he, f) < min(_age(h2, f), _age(h3, f))
-                                and np.isfinite(uve[c, i]).all()):  # fmt: skip
+                        if (
+                            _age(he, f) < min(_age(h2, f), _age(h3, f))
+                            and np.isfinite(uve[c, i]).all()
+                        ):
                             uvp[c, i] = uve[c, i]
                             radius[c, i] = 2 * opts.search_px
                             reacquire[c, i] = True
@@ -321,14 +341,22 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
                     continue
                 H, W = img.shape
                 u = preds[c]
-                inside = (np.isfinite(u).all(1) & (u[:, 0] >= -0.5) & (u[:, 1] >= -0.5)
-                          & (u[:, 0] <= W - 0.5) & (u[:, 1] <= H - 0.5))  # fmt: skip
+                inside = (
+                    np.isfinite(u).all(1)
+                    & (u[:, 0] >= -0.5)
+                    & (u[:, 1] >= -0.5)
+                    & (u[:, 0] <= W - 0.5)
+                    & (u[:, 1] <= H - 0.5)
+                )
                 want[c] = todo & writable[c, f] & has_last[c] & inside
                 report.skipped += int((todo & writable[c, f] & has_last[c] & ~inside).sum())
             report.kept += int((kept_here & todo[None]).sum())
             jobs = [(c, f, preds[c], want[c]) for c in range(C)]
-            results = (list(pool.map(lambda a: do_camera(*a), jobs)) if pool
-                       else [do_camera(*a) for a in jobs])  # fmt: skip
+            results = (
+                list(pool.map(lambda a: do_camera(*a), jobs))
+                if pool
+                else [do_camera(*a) for a in jobs]
+            )
             new = np.full((C, P, 2), np.nan)
             score = np.full((C, P), np.nan)
             amb = np.full((C, P), np.nan)
@@ -346,18 +374,33 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
                 dpred[c, ii] = np.linalg.norm(res.xy[good] - preds[c, ii], axis=1)
             placed = np.isfinite(new).all(-1)
             if rig is not None:
-                report.skipped -= _second_pass(rig, f, new, score, amb, dpred, preds, want,
-                                               placed, opts, grey, T_last, T_man, has_man,
-                                               thr, t)  # fmt: skip
+                report.skipped -= _second_pass(
+                    rig,
+                    f,
+                    new,
+                    score,
+                    amb,
+                    dpred,
+                    preds,
+                    want,
+                    placed,
+                    opts,
+                    grey,
+                    T_last,
+                    T_man,
+                    has_man,
+                    thr,
+                    t,
+                )
                 placed = np.isfinite(new).all(-1)
-                _consistency_pass(rig, f, new, score, amb, dpred, placed, kept_here, sub[:, f],
-                                  opts, grey, t)  # fmt: skip
+                _consistency_pass(
+                    rig, f, new, score, amb, dpred, placed, kept_here, sub[:, f], opts, grey, t
+                )
             sub[:, f][placed] = new[placed]
             rpe = np.full((C, P), np.nan)
             use = placed | kept_here
             if rig is not None and placed.any():
-                _, rpe = robust_triangulate(rig, np.where(use[..., None], sub[:, f], np.nan),
-                                            thr)  # fmt: skip
+                _, rpe = robust_triangulate(rig, np.where(use[..., None], sub[:, f], np.nan), thr)
             doubt = placed & opts.doubtful(score, amb, dpred * opts.search_px / radius)
             flag = doubt | (placed & (rpe > thr))
             if rig is not None:
@@ -372,8 +415,9 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
             # The 3D position that carries the prediction: good observations where two remain.
             X_state = to_3d(f, good_obs) if rig is not None else np.full((P, 3), np.nan)
             if rig is not None and _RIGID_REACQUIRE:
-                X_est = _wing_moves_as_a_whole(rig, X_state, X_prev, good_obs, sub[:, f],
-                                               active & ~new_start)  # fmt: skip
+                X_est = _wing_moves_as_a_whole(
+                    rig, X_state, X_prev, good_obs, sub[:, f], active & ~new_start
+                )
                 for i in np.flatnonzero(np.isfinite(X_est).all(1) & ~np.isfinite(X_state).all(1)):
                     _push(hist_E[i], f, X_est[i])
                 X_prev = np.where(np.isfinite(X_est).all(1, keepdims=True), X_est, X_prev)
@@ -395,8 +439,15 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
                     best_score[i] = np.nanmax(s) if np.isfinite(s).any() else np.nan
                     if failures[i] >= max_failures:
                         active[i] = False
-                        why = _lost_reason(opts, want[:, i], score[:, i], rpe[:, i],
-                                           dpred[:, i] / radius[:, i], thr, max_failures)  # fmt: skip
+                        why = _lost_reason(
+                            opts,
+                            want[:, i],
+                            score[:, i],
+                            rpe[:, i],
+                            dpred[:, i] / radius[:, i],
+                            thr,
+                            max_failures,
+                        )
                         report.stopped.append((names[pts[i]], f, why))
             # Templates and 2D histories follow the good new observations.
             for c in range(C):
@@ -433,8 +484,9 @@ def track_predictive(session, frames: FrameProvider, *, points=None,
     return report
 
 
-def _second_pass(rig, f, new, score, amb, dpred, preds, want, placed, opts, grey, T_last, T_man,
-                 has_man, thr, t) -> int:  # fmt: skip
+def _second_pass(
+    rig, f, new, score, amb, dpred, preds, want, placed, opts, grey, T_last, T_man, has_man, thr, t
+) -> int:
     """Retry the cameras that found nothing, predicted from this frame's good matches.
 
     Where two or more cameras matched a point well, its 3D position now is known better than
@@ -496,8 +548,21 @@ def _second_pass(rig, f, new, score, amb, dpred, preds, want, placed, opts, grey
     return n_placed - n_wrong
 
 
-def _consistency_pass(rig, f, new, score, amb, dpred, placed, kept, sub_f, opts, grey, t,
-                      tol_px: float = _CONSISTENT_PX) -> None:  # fmt: skip
+def _consistency_pass(
+    rig,
+    f,
+    new,
+    score,
+    amb,
+    dpred,
+    placed,
+    kept,
+    sub_f,
+    opts,
+    grey,
+    t,
+    tol_px: float = _CONSISTENT_PX,
+) -> None:
     """Re-match observations that the other cameras disagree with, by more than ``tol_px``.
 
     A template centred a little off the feature (a click off its spot, a spot next to
@@ -546,8 +611,11 @@ def _consistency_pass(rig, f, new, score, amb, dpred, placed, kept, sub_f, opts,
                 fresh[j] = M.patches(gd, uv[int(d), sel[j]], t)
         r = M.match(img, fresh, proj[sel], max(2.0, opts.search_px / 2), opts.method)
         with np.errstate(invalid="ignore"):
-            take = (r.ok & (r.score >= opts.flag_score)
-                    & (np.linalg.norm(r.xy - proj[sel], axis=1) <= 0.5 * resid[sel]))  # fmt: skip
+            take = (
+                r.ok
+                & (r.score >= opts.flag_score)
+                & (np.linalg.norm(r.xy - proj[sel], axis=1) <= 0.5 * resid[sel])
+            )
         pi = pts[take]
         new[c, pi] = r.xy[take]
         score[c, pi] = np.maximum(r.score[take], 0.0)
@@ -555,8 +623,15 @@ def _consistency_pass(rig, f, new, score, amb, dpred, placed, kept, sub_f, opts,
         dpred[c, pi] = 0.0  # re-predicted from this frame's other cameras
 
 
-def _lost_reason(opts: TrackOptions, want: np.ndarray, score: np.ndarray, rpe: np.ndarray,
-                 offset: np.ndarray, thr: float, max_failures: int) -> str:  # fmt: skip
+def _lost_reason(
+    opts: TrackOptions,
+    want: np.ndarray,
+    score: np.ndarray,
+    rpe: np.ndarray,
+    offset: np.ndarray,
+    thr: float,
+    max_failures: int,
+) -> str:
     """Why a point was given up, in words (per camera: ``score`` NaN where nothing was placed,
     ``offset`` the distance from the prediction as a fraction of the search radius)."""
     if not want.any():
@@ -565,28 +640,44 @@ def _lost_reason(opts: TrackOptions, want: np.ndarray, score: np.ndarray, rpe: n
     scale = "scores are the correlation with the point's template, 1 = identical"
     ok = np.isfinite(score)
     if not ok.any():
-        return (lost + "no camera found anything like the point's template (every candidate "
-                f"scored below {opts.skip_score:.2f}; {scale})")  # fmt: skip
+        return (
+            lost + "no camera found anything like the point's template (every candidate "
+            f"scored below {opts.skip_score:.2f}; {scale})"
+        )
     best = float(np.nanmax(score))
     if best < opts.flag_score:
-        return lost + f"the best match scored {best:.2f}, below the {opts.flag_score:.2f} a " \
-                      f"match needs ({scale})"
+        return (
+            lost + f"the best match scored {best:.2f}, below the {opts.flag_score:.2f} a "
+            f"match needs ({scale})"
+        )
     with np.errstate(invalid="ignore"):
         strong = ok & (score >= opts.flag_score)
         bad_rpe = strong & (rpe > thr)
         far = strong & (offset > opts.flag_offset)
     if bad_rpe.any():
         r = float(np.nanmin(rpe[bad_rpe]))
-        return (lost + f"the matches (best score {best:.2f}) disagree between the cameras, a "
-                f"reprojection error of {r:.1f} px or more, above the {thr:g} px threshold")  # fmt: skip
+        return (
+            lost + f"the matches (best score {best:.2f}) disagree between the cameras, a "
+            f"reprojection error of {r:.1f} px or more, above the {thr:g} px threshold"
+        )
     if far.any():
         d = float(np.nanmin(offset[far]))
-        return (lost + f"the best match (score {best:.2f}) was {100 * d:.0f}% of the search "
-                f"radius away from the predicted position (more than "
-                f"{100 * opts.flag_offset:.0f}% is taken for a neighbour)")  # fmt: skip
+        return (
+            lost + f"the best match (score {best:.2f}) was {100 * d:.0f}% of the search "
+            f"radius away from the predicted position (more than "
+            f"{100 * opts.flag_offset:.0f}% is taken for a neighbour)"
+        )
     return lost + "no match both strong and consistent with the other cameras"
-def _wing_moves_as_a_whole(rig, X_state: np.ndarray, X_prev: np.ndarray, good: np.ndarray,
-                           uv: np.ndarray, active: np.ndarray) -> np.ndarray:  # fmt: skip
+
+
+def _wing_moves_as_a_whole(
+    rig,
+    X_state: np.ndarray,
+    X_prev: np.ndarray,
+    good: np.ndarray,
+    uv: np.ndarray,
+    active: np.ndarray,
+) -> np.ndarray:
     """3D positions for the active points that fewer than two cameras see well this frame.
 
     When the wing turns edge-on to most cameras, a point is left in one camera (or none) and

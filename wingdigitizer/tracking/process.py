@@ -107,8 +107,9 @@ def _serve(conn, nice: int) -> None:  # pragma: no cover - runs in the worker pr
                 frames = None
                 frames = open_session_frames(session, read_workers=1, max_bytes=WORKER_CACHE_BYTES)
                 frames_key = key
-            report = _tracker(kind)(session, frames, progress=progress, cancel=cancel,
-                                    apply=False, **kwargs)  # fmt: skip
+            report = _tracker(kind)(
+                session, frames, progress=progress, cancel=cancel, apply=False, **kwargs
+            )
             conn.send(("done", report))
         except TrackingCancelled as exc:
             conn.send(("cancelled", exc.report))
@@ -144,8 +145,9 @@ class TrackingProcess:
             return
         ctx = mp.get_context("spawn")  # never fork a process with a GUI's threads
         parent, child = ctx.Pipe()
-        proc = ctx.Process(target=_serve, args=(child, self.nice), daemon=True,
-                           name="wingdigitizer-tracking")  # fmt: skip
+        proc = ctx.Process(
+            target=_serve, args=(child, self.nice), daemon=True, name="wingdigitizer-tracking"
+        )
         proc.start()
         child.close()
         self._proc, self._conn = proc, parent
@@ -180,7 +182,8 @@ class TrackingProcess:
                 self._proc = self._conn = None
                 raise TrackingProcessError(
                     f"the tracking process could not be reached ({exc}); nothing was changed: "
-                    "track again") from exc
+                    "track again"
+                ) from exc
             asked = False
             while True:
                 if not asked and cancel is not None and cancel():
@@ -198,7 +201,8 @@ class TrackingProcess:
                     self._proc = self._conn = None
                     raise TrackingProcessError(
                         f"the tracking process stopped unexpectedly (exit code {code}); "
-                        "nothing was changed: track again") from None
+                        "nothing was changed: track again"
+                    ) from None
                 if msg[0] == "progress":
                     report_progress(progress, msg[1], msg[2])
                 elif msg[0] == "done":
@@ -208,13 +212,12 @@ class TrackingProcess:
                 elif msg[0] == "input-error":
                     raise InputError(msg[1])
                 elif msg[0] == "error":
-                    raise TrackingProcessError(f"tracking failed in its process: {msg[1]}\n"
-                                               f"{msg[2]}")  # fmt: skip
+                    raise TrackingProcessError(
+                        f"tracking failed in its process: {msg[1]}\n{msg[2]}"
+                    )
 
     def __del__(self):  # pragma: no cover - best effort
         try:
             self.close(timeout=0.5)
         except Exception:  # noqa: BLE001
             pass
-
-

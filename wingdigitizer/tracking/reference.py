@@ -165,9 +165,13 @@ def _closest_pair(g: np.ndarray, v: np.ndarray, G: np.ndarray, V: np.ndarray):
     return best[0], best[1], best[2]
 
 
-def _reference_templates(frames: FrameProvider, xy_ref: np.ndarray, ref0: int,
-                         opts: TrackOptions, pool: ThreadPoolExecutor | None = None,
-                         ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def _reference_templates(
+    frames: FrameProvider,
+    xy_ref: np.ndarray,
+    ref0: int,
+    opts: TrackOptions,
+    pool: ThreadPoolExecutor | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Templates (C, R, P, t, t) and their centres (C, R, P, 2) of the reference observations
     (cameras on ``pool``'s threads if given)."""
     C, R, P, _ = xy_ref.shape
@@ -228,16 +232,26 @@ REASON_SCORE = "poor match (score {:.2f})"
 REASON_AMBIGUOUS = "ambiguous: another place in the search area matches nearly as well"
 REASON_FAR = "{:.1f} px from the prediction ({:.1f} standard deviations)"
 REASON_EDGE = "the wing is seen nearly edge-on here"
-REASON_GUIDE = ("the guide is {:.2f} mm off the reference beat's sphere about the hinge: has "
-                "the body moved? (digitize 3 body points, group \"body\")")
+REASON_GUIDE = (
+    "the guide is {:.2f} mm off the reference beat's sphere about the hinge: has "
+    'the body moved? (digitize 3 body points, group "body")'
+)
 
 
-def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int],
-                    guide: int | str, points=None, targets=None,
-                    options: TrackOptions | None = None,
-                    progress: ProgressCallback | None = None,
-                    cancel: CancelCallback | None = None, apply: bool = True,
-                    **option_kw) -> TrackReport:  # fmt: skip
+def track_reference(
+    session,
+    frames: FrameProvider,
+    *,
+    reference: tuple[int, int],
+    guide: int | str,
+    points=None,
+    targets=None,
+    options: TrackOptions | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+    apply: bool = True,
+    **option_kw,
+) -> TrackReport:
     """Track points through the frames ``targets`` with a reference wingbeat.
 
     The run is a sequence of steps (each a function of this module): `_check_run` (ranges,
@@ -299,14 +313,17 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
     with session.lock:
         xy_all = np.array(session.xy)  # copy
     if rig is None:
-        report.warnings.append("no calibration: tracking in 2D per camera; nothing can be "
-                               "gated by RPE (only by match score)")  # fmt: skip
+        report.warnings.append(
+            "no calibration: tracking in 2D per camera; nothing can be "
+            "gated by RPE (only by match score)"
+        )
     beat = _reference_beat(session, rig, xy_all, A, B, pts, g, report)
     pts = beat["pts"]
     body = _body_poses(session, rig, xy_all, A, B, exclude=set(pts) | {g})
     if body["names"]:
-        report.warnings.append("predicting in the body's frame (from "
-                               + ", ".join(body["names"]) + ")")
+        report.warnings.append(
+            "predicting in the body's frame (from " + ", ".join(body["names"]) + ")"
+        )
     guide_st = _guide_states(session, rig, xy_all, A, B, g, tgt, body, report)
     tgt = guide_st["targets"]
 
@@ -320,15 +337,27 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
         if pool:
             pool.shutdown(wait=True)
         raise
-    ctx = {"session": session, "frames": frames, "rig": rig, "opts": opts, "thr": thr,
-           "xy_all": xy_all, "writable": writable, "beat": beat, "body": body,
-           "guide": guide_st, "model": model, "A": A, "B": B,
-           "resid": np.full((session.n_cameras, len(pts)), 1.0)}  # fmt: skip
+    ctx = {
+        "session": session,
+        "frames": frames,
+        "rig": rig,
+        "opts": opts,
+        "thr": thr,
+        "xy_all": xy_all,
+        "writable": writable,
+        "beat": beat,
+        "body": body,
+        "guide": guide_st,
+        "model": model,
+        "A": A,
+        "B": B,
+        "resid": np.full((session.n_cameras, len(pts)), 1.0),
+    }
 
     # Frames go in chunks of _CHUNK, each predicted, matched, decided and gated as a whole on
     # one of the pool's threads; results are taken in order, so that a cancel keeps a prefix
     # of the frames, and each taken chunk updates the points' recent residuals.
-    chunks = [[int(f) for f in tgt[k0:k0 + _CHUNK]] for k0 in range(0, len(tgt), _CHUNK)]
+    chunks = [[int(f) for f in tgt[k0 : k0 + _CHUNK]] for k0 in range(0, len(tgt), _CHUNK)]
     rows_all: list = []
     cv_threads = single_threaded_opencv().__enter__()
     pending: deque = deque()
@@ -349,8 +378,9 @@ def track_reference(session, frames: FrameProvider, *, reference: tuple[int, int
             _update_residuals(ctx, rows)
             rows_all.extend(rows)
             done_frames += len(chunk)
-            report_progress(progress, done_frames / max(1, len(tgt)),
-                            f"{done_frames} of {len(tgt)} frames")  # fmt: skip
+            report_progress(
+                progress, done_frames / max(1, len(tgt)), f"{done_frames} of {len(tgt)} frames"
+            )
     except Cancelled:
         for fut in pending:
             fut.cancel()
@@ -416,16 +446,23 @@ def _reference_beat(session, rig, xy_all, A, B, pts, g, report) -> dict:
     lacking = [names[p] for p, u in zip(pts, usable, strict=True) if not u]
     if lacking:
         report.lacking_points = lacking
-        report.warnings.append(f"the reference beat {A}:{B} lacks {', '.join(lacking)}"
-                               + (" (not in 2 cameras)" if rig is not None else "")
-                               + ": not tracked")  # fmt: skip
+        report.warnings.append(
+            f"the reference beat {A}:{B} lacks {', '.join(lacking)}"
+            + (" (not in 2 cameras)" if rig is not None else "")
+            + ": not tracked"
+        )
     keep = np.flatnonzero(usable)
     if len(keep) == 0:
-        raise InputError(f"the reference beat {A}:{B} has none of the points to track "
-                         "digitized (in at least two cameras); digitize one wingbeat first")
-    return {"pts": [pts[i] for i in keep], "xy_ref": xy_ref[:, :, keep],
-            "has_ref": has_ref[:, :, keep],
-            "rec_ref": None if rec_ref is None else rec_ref[:, keep]}  # fmt: skip
+        raise InputError(
+            f"the reference beat {A}:{B} has none of the points to track "
+            "digitized (in at least two cameras); digitize one wingbeat first"
+        )
+    return {
+        "pts": [pts[i] for i in keep],
+        "xy_ref": xy_ref[:, :, keep],
+        "has_ref": has_ref[:, :, keep],
+        "rec_ref": None if rec_ref is None else rec_ref[:, keep],
+    }
 
 
 def _kabsch(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -444,8 +481,7 @@ def _body_poses(session, rig, xy_all, A, B, exclude) -> dict:
     nearest frame's. Identity (and no ``names``) when there are no body points: the world
     frame is the body frame (a tethered insect)."""
     F = session.n_frames
-    out = {"R": np.broadcast_to(np.eye(3), (F, 3, 3)).copy(), "t": np.zeros((F, 3)),
-           "names": []}  # fmt: skip
+    out = {"R": np.broadcast_to(np.eye(3), (F, 3, 3)).copy(), "t": np.zeros((F, 3)), "names": []}
     body = [i for i, pd in enumerate(session.points) if _is_body(pd) and i not in exclude]
     if rig is None or len(body) < 3:
         return out
@@ -498,8 +534,10 @@ def _guide_states(session, rig, xy_all, A, B, g, tgt, body, report) -> dict:
         g_c = _to_body(body, np.arange(session.n_frames), g_all)
         g_ref = g_c[A:B]
         if not np.isfinite(g_ref).all(1).sum() >= 2:
-            raise InputError(f"the guide point {names[g]!r} is not digitized (in two cameras) in "
-                             f"enough frames of the reference beat {A}:{B}")
+            raise InputError(
+                f"the guide point {names[g]!r} is not digitized (in two cameras) in "
+                f"enough frames of the reference beat {A}:{B}"
+            )
         v_c = velocities(g_c)
         sphere = fit_sphere(g_ref)
         spread = np.nan
@@ -514,12 +552,16 @@ def _guide_states(session, rig, xy_all, A, B, g, tgt, body, report) -> dict:
         missing = [int(f) for f in tgt if not np.isfinite(g2[:, f]).all(-1).any()]
     if missing:
         report.missing_guide_frames = missing
-        report.warnings.append(f"the guide {names[g]!r} is missing in {len(missing)} target "
-                               f"frame(s), skipped: {_ranges(missing)}")  # fmt: skip
+        report.warnings.append(
+            f"the guide {names[g]!r} is missing in {len(missing)} target "
+            f"frame(s), skipped: {_ranges(missing)}"
+        )
         tgt = np.array([f for f in tgt if f not in set(missing)], int)
     if len(tgt) == 0 and missing:
-        raise InputError(f"the guide point {names[g]!r} is not digitized in any frame to track; "
-                         "digitize it (the wing tip) in every frame first")
+        raise InputError(
+            f"the guide point {names[g]!r} is not digitized in any frame to track; "
+            "digitize it (the wing tip) in every frame first"
+        )
     out["targets"] = tgt
     return out
 
@@ -608,8 +650,9 @@ def _predict(ctx: dict, f: int, counts: dict):
 
     Returns None when no reference frame has the guide, else a dict (C, P arrays).
     """
-    rig, opts, beat, body, gs, model = (ctx[k] for k in ("rig", "opts", "beat", "body",
-                                                         "guide", "model"))  # fmt: skip
+    rig, opts, beat, body, gs, model = (
+        ctx[k] for k in ("rig", "opts", "beat", "body", "guide", "model")
+    )
     pts_arr = np.asarray(beat["pts"], np.intp)
     C, P = rig.n_cameras, len(pts_arr)
     write = ctx["writable"][:, f][:, pts_arr]
@@ -643,8 +686,11 @@ def _predict(ctx: dict, f: int, counts: dict):
     off = np.zeros(3)
     if gs["sphere"] is not None:
         rad_now = gs["g"][f] - H
-        off = rad_now / max(np.linalg.norm(rad_now), 1e-12) * (np.linalg.norm(rad_now)
-                                                                - np.linalg.norm(gi - H))  # fmt: skip
+        off = (
+            rad_now
+            / max(np.linalg.norm(rad_now), 1e-12)
+            * (np.linalg.norm(rad_now) - np.linalg.norm(gi - H))
+        )
     off_mm = float(np.linalg.norm(off))
     guide_off = False
     if gs["sphere"] is not None and np.isfinite(gs["spread"]):
@@ -655,16 +701,24 @@ def _predict(ctx: dict, f: int, counts: dict):
     uvn = rig.project(Xc @ Rb.T + tb)
     d12 = np.nan_to_num(np.linalg.norm(uv1 - uv2, axis=-1))
     drot = np.nan_to_num(np.linalg.norm(uv - uvn, axis=-1))
-    sigma = np.sqrt((0.15 * d12) ** 2 + (0.1 * drot) ** 2 + ctx["resid"] ** 2 + 0.25
-                    + (doff ** 2 if guide_off else 0.0))  # fmt: skip
+    sigma = np.sqrt(
+        (0.15 * d12) ** 2
+        + (0.1 * drot) ** 2
+        + ctx["resid"] ** 2
+        + 0.25
+        + (doff**2 if guide_off else 0.0)
+    )
     lo, hi = _MIN_RADIUS * opts.search_px, _MAX_RADIUS * opts.search_px
     radius = np.clip(np.ceil(_RADIUS_SIGMAS * sigma), max(2.0, np.ceil(lo)), np.ceil(hi))
     # Surface normal and obliquity.
     nrm = model["normals"]
     n1, n2 = nrm[r1], nrm[r2]
     n2 = np.where((np.sum(n1 * n2, -1) < 0)[:, None], -n2, n2)
-    n = np.where(np.isfinite(n1).all(1, keepdims=True) & np.isfinite(n2).all(1, keepdims=True),
-                 (1 - w) * n1 + w * n2, np.where(np.isfinite(n1).all(1, keepdims=True), n1, n2))
+    n = np.where(
+        np.isfinite(n1).all(1, keepdims=True) & np.isfinite(n2).all(1, keepdims=True),
+        (1 - w) * n1 + w * n2,
+        np.where(np.isfinite(n1).all(1, keepdims=True), n1, n2),
+    )
     n = n @ Rm.T @ Rb.T
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
     cosv = np.full((C, P), np.nan)
@@ -695,9 +749,19 @@ def _predict(ctx: dict, f: int, counts: dict):
         want[c] = inside & (first >= 0) & (src[c] >= 0) & write[c] & seen
         edge[c] = ~(cosv[c] >= _EDGE_FLAG)
         counts["skipped"] += int((write[c] & ~want[c] & np.isfinite(X).all(1)).sum())
-    return {"uv": uv, "sigma": sigma, "radius": radius, "src": src, "alt": alt, "want": want,
-            "write": write, "existing": existing, "edge": edge, "cosv": cosv,
-            "guide_off": off_mm if guide_off else 0.0}  # fmt: skip
+    return {
+        "uv": uv,
+        "sigma": sigma,
+        "radius": radius,
+        "src": src,
+        "alt": alt,
+        "want": want,
+        "write": write,
+        "existing": existing,
+        "edge": edge,
+        "cosv": cosv,
+        "guide_off": off_mm if guide_off else 0.0,
+    }
 
 
 #: Search radii are rounded up to one of these (px; fewer calls of `match`), or to a
@@ -710,10 +774,12 @@ def _match_radii(img, T, pred, radii, method):
     n = len(T)
     radii = np.asarray(radii, float)
     k = np.searchsorted(_RADII, radii)
-    radii = np.where(k < len(_RADII), _RADII[np.minimum(k, len(_RADII) - 1)],
-                     16 * np.ceil(radii / 16))  # fmt: skip
-    out = M.MatchResult(np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros(n, bool),
-                        np.full(n, np.nan))  # fmt: skip
+    radii = np.where(
+        k < len(_RADII), _RADII[np.minimum(k, len(_RADII) - 1)], 16 * np.ceil(radii / 16)
+    )
+    out = M.MatchResult(
+        np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros(n, bool), np.full(n, np.nan)
+    )
     for r in np.unique(radii):
         j = np.flatnonzero(radii == r)
         res = M.match(img, T[j], pred[j], float(r), method)
@@ -755,9 +821,11 @@ def _match_frame(ctx: dict, f: int, pr: dict) -> dict:
         near = np.minimum(np.maximum(3.0, np.ceil(0.5 * rad)), rad)
         r = _match_radii(img, T, pred, near, opts.method)
         a = pr["alt"][c, idx]
-        stages = [(T, rad, False), (T, np.minimum(np.ceil(rad * _WIDEN), cap), True),
-                  (np.where((a >= 0)[:, None, None], T_ref[c, np.maximum(a, 0), idx], T),
-                   rad, False)]  # fmt: skip
+        stages = [
+            (T, rad, False),
+            (T, np.minimum(np.ceil(rad * _WIDEN), cap), True),
+            (np.where((a >= 0)[:, None, None], T_ref[c, np.maximum(a, 0), idx], T), rad, False),
+        ]
         for k, (Tc, rc, is_wide) in enumerate(stages):
             with np.errstate(invalid="ignore"):
                 poor = ~r.ok | ~(r.score >= opts.flag_score)
@@ -770,8 +838,9 @@ def _match_frame(ctx: dict, f: int, pr: dict) -> dict:
             j = np.flatnonzero(poor)
             rr = _match_radii(img, Tc[j], pred[j], rc[j], opts.method)
             with np.errstate(invalid="ignore"):
-                better = rr.ok & (np.nan_to_num(rr.score, nan=-2)
-                                  > np.nan_to_num(r.score[j], nan=-2) + 0.01)  # fmt: skip
+                better = rr.ok & (
+                    np.nan_to_num(rr.score, nan=-2) > np.nan_to_num(r.score[j], nan=-2) + 0.01
+                )
             jj = j[better]
             r.xy[jj], r.score[jj], r.ok[jj] = rr.xy[better], rr.score[better], True
             r.ambiguity[jj] = rr.ambiguity[better]
@@ -834,8 +903,9 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
     kept = np.stack([pr["existing"] & ~pr["write"] for _, pr in preps])
     kept_xy = np.stack([xy_all[:, f][:, pts_arr] for f, _ in preps])
     with np.errstate(invalid="ignore"):
-        good = (np.isfinite(new).all(-1) & (score >= opts.flag_score)
-                & ~(amb > opts.flag_ambiguity)) | kept  # fmt: skip
+        good = (
+            np.isfinite(new).all(-1) & (score >= opts.flag_score) & ~(amb > opts.flag_ambiguity)
+        ) | kept
     uv = np.where(kept[..., None], kept_xy, new)
     # Leave one out, the whole chunk in one triangulation.
     flat = lambda a: a.transpose(1, 0, 2, *range(3, a.ndim)).reshape(C, nf * P, *a.shape[3:])  # noqa: E731
@@ -847,8 +917,9 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
         agreeing = others <= _AGREE_PX
         placed = np.isfinite(new).all(-1)
         confirmed = placed & agreeing & (resid <= _AGREE_PX)
-        redo = ((placed & agreeing & (resid > _AGREE_PX))
-                | (~placed & agreeing & np.stack([pr["want"] for _, pr in preps])))  # fmt: skip
+        redo = (placed & agreeing & (resid > _AGREE_PX)) | (
+            ~placed & agreeing & np.stack([pr["want"] for _, pr in preps])
+        )
     # Re-match the cameras that disagree (or found nothing) at the others' position.
     T_ref = model["T"]
     for q, (f, pr) in enumerate(preps):
@@ -863,8 +934,7 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
             at = proj[q, c, j]
             cands = [T_ref[c, np.maximum(pr["src"][c, j], 0), j]]
             a = pr["alt"][c, j]
-            cands.append(np.where((a >= 0)[:, None, None], T_ref[c, np.maximum(a, 0), j],
-                                  cands[0]))  # fmt: skip
+            cands.append(np.where((a >= 0)[:, None, None], T_ref[c, np.maximum(a, 0), j], cands[0]))
             sc_o = np.where(good[q][:, j], np.nan_to_num(score[q][:, j], nan=1.0), -np.inf)
             sc_o[c] = -np.inf
             donor = np.argmax(sc_o, axis=0)
@@ -877,12 +947,13 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
             cands.append(fresh)
             # The candidates in one search: (3 n) templates, each at its point's position.
             nj = len(j)
-            r = M.match(img, np.concatenate(cands), np.tile(at, (len(cands), 1)), 3.0,
-                        opts.method)  # fmt: skip
+            r = M.match(img, np.concatenate(cands), np.tile(at, (len(cands), 1)), 3.0, opts.method)
             with np.errstate(invalid="ignore"):
-                ok = (r.ok & (r.score >= opts.skip_score)
-                      & (np.linalg.norm(r.xy - np.tile(at, (len(cands), 1)), axis=1)
-                         <= _AGREE_PX))  # fmt: skip
+                ok = (
+                    r.ok
+                    & (r.score >= opts.skip_score)
+                    & (np.linalg.norm(r.xy - np.tile(at, (len(cands), 1)), axis=1) <= _AGREE_PX)
+                )
             sc = np.where(ok, r.score, -np.inf).reshape(len(cands), nj)
             pick = np.argmax(sc, axis=0)
             rows_ = pick * nj + np.arange(nj)
@@ -951,9 +1022,20 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
                 reasons.append(REASON_EDGE)
             else:
                 reasons.append(REASON_GUIDE.format(_pr["guide_off"]))
-        rows.append((f, c_i, pts_arr[p_i], new[q, c_i, p_i], score[q, c_i, p_i],
-                     rpe[q, c_i, p_i], flag[q, c_i, p_i], reasons,
-                     np.where(confirmed[q, c_i, p_i], dpred[q, c_i, p_i], np.nan), p_i))  # fmt: skip
+        rows.append(
+            (
+                f,
+                c_i,
+                pts_arr[p_i],
+                new[q, c_i, p_i],
+                score[q, c_i, p_i],
+                rpe[q, c_i, p_i],
+                flag[q, c_i, p_i],
+                reasons,
+                np.where(confirmed[q, c_i, p_i], dpred[q, c_i, p_i], np.nan),
+                p_i,
+            )
+        )
     return rows
 
 
@@ -1000,8 +1082,7 @@ def _track_chunk_2d(ctx: dict, chunk: list[int], counts: dict) -> tuple[dict, li
     """Without a calibration: per camera in 2D (guide position and direction in the image,
     points interpolated in the image and moved with the guide's offset), a fixed search
     radius, flags by score, ambiguity and distance from the prediction."""
-    opts, frames, beat, gs, model = (ctx[k] for k in ("opts", "frames", "beat", "guide",
-                                                      "model"))  # fmt: skip
+    opts, frames, beat, gs, model = (ctx[k] for k in ("opts", "frames", "beat", "guide", "model"))
     xy_ref, has_ref, T_ref = beat["xy_ref"], beat["has_ref"], model["T"]
     pts_arr = np.asarray(beat["pts"], np.intp)
     C, R_n, P, _ = xy_ref.shape
@@ -1024,16 +1105,22 @@ def _track_chunk_2d(ctx: dict, chunk: list[int], counts: dict) -> tuple[dict, li
             r1, r2, w = pair
             U1, U2 = xy_ref[c, r1], xy_ref[c, r2]
             ok1, ok2 = np.isfinite(U1).all(1), np.isfinite(U2).all(1)
-            U = np.where((ok1 & ok2)[:, None], (1 - w) * U1 + w * U2,
-                         np.where(ok1[:, None], U1, U2))  # fmt: skip
+            U = np.where(
+                (ok1 & ok2)[:, None], (1 - w) * U1 + w * U2, np.where(ok1[:, None], U1, U2)
+            )
             U = U + (gc - ((1 - w) * G[r1] + w * G[r2]))  # follow the guide's offset
             img = frames.get_camera(c, int(f))
             if img is None:
                 continue
             img = M.plane(img)
             H, W = img.shape[:2]
-            inside = (np.isfinite(U).all(1) & (U[:, 0] >= -0.5) & (U[:, 1] >= -0.5)
-                      & (U[:, 0] <= W - 0.5) & (U[:, 1] <= H - 0.5))  # fmt: skip
+            inside = (
+                np.isfinite(U).all(1)
+                & (U[:, 0] >= -0.5)
+                & (U[:, 1] >= -0.5)
+                & (U[:, 0] <= W - 0.5)
+                & (U[:, 1] <= H - 0.5)
+            )
             rt, ro = (r1, r2) if w <= 0.5 else (r2, r1)
             src = np.where(has_ref[c, rt], rt, np.where(has_ref[c, ro], ro, -1))
             want = inside & (src >= 0) & write[c]
@@ -1055,14 +1142,32 @@ def _track_chunk_2d(ctx: dict, chunk: list[int], counts: dict) -> tuple[dict, li
             xy_l.append(res.xy[good])
             s_l.append(sc)
             fl_l.append(fs | fa | ff)
-            why_l += [REASON_SCORE.format(s) if a else REASON_AMBIGUOUS if b else
-                      REASON_FAR.format(dd, dd / max(opts.search_px / 3, 1e-9)) if e else ""
-                      for s, a, b, e, dd in zip(sc, fs, fa, ff, d, strict=True)]  # fmt: skip
+            why_l += [
+                REASON_SCORE.format(s)
+                if a
+                else REASON_AMBIGUOUS
+                if b
+                else REASON_FAR.format(dd, dd / max(opts.search_px / 3, 1e-9))
+                if e
+                else ""
+                for s, a, b, e, dd in zip(sc, fs, fa, ff, d, strict=True)
+            ]
         if c_l:
             p_i = np.concatenate(p_l)
-            rows.append((f, np.concatenate(c_l), pts_arr[p_i], np.concatenate(xy_l),
-                         np.concatenate(s_l), np.full(len(p_i), np.nan), np.concatenate(fl_l),
-                         why_l, np.full(len(p_i), np.nan), p_i))  # fmt: skip
+            rows.append(
+                (
+                    f,
+                    np.concatenate(c_l),
+                    pts_arr[p_i],
+                    np.concatenate(xy_l),
+                    np.concatenate(s_l),
+                    np.full(len(p_i), np.nan),
+                    np.concatenate(fl_l),
+                    why_l,
+                    np.full(len(p_i), np.nan),
+                    p_i,
+                )
+            )
     return counts, rows
 
 
@@ -1070,9 +1175,16 @@ def _fill_rows(report: TrackReport, rows: list) -> None:
     """The report's arrays from the chunks' rows."""
     if not rows:
         return
-    _fill(report, [r[1] for r in rows], [np.full(len(r[1]), r[0]) for r in rows],
-          [r[2] for r in rows], [r[3] for r in rows], [r[4] for r in rows],
-          [r[5] for r in rows], [r[6] for r in rows])  # fmt: skip
+    _fill(
+        report,
+        [r[1] for r in rows],
+        [np.full(len(r[1]), r[0]) for r in rows],
+        [r[2] for r in rows],
+        [r[3] for r in rows],
+        [r[4] for r in rows],
+        [r[5] for r in rows],
+        [r[6] for r in rows],
+    )
     report.reasons = [w for r in rows for w in r[7]]
 
 

@@ -43,12 +43,22 @@ class TrackRun:
     cancelled: bool = False
 
 
-def track_project(project: str | os.PathLike, *, output: str | os.PathLike | None = None,
-                  reference: str | None = None, guide: str | None = None,
-                  predictive: bool = False, points=None, frames: str | None = None,
-                  backward: bool = False, max_failures: int = 3, options=None,
-                  read_only: bool = False, progress: ProgressCallback | None = None,
-                  cancel: CancelCallback | None = None) -> TrackRun:  # fmt: skip
+def track_project(
+    project: str | os.PathLike,
+    *,
+    output: str | os.PathLike | None = None,
+    reference: str | None = None,
+    guide: str | None = None,
+    predictive: bool = False,
+    points=None,
+    frames: str | None = None,
+    backward: bool = False,
+    max_failures: int = 3,
+    options=None,
+    read_only: bool = False,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> TrackRun:
     """Track ``project`` and save it to ``output`` (default: in place).
 
     ``reference`` (``"A:B"``, frames A..B-1) with ``guide`` (a point digitized in every
@@ -70,16 +80,41 @@ def track_project(project: str | os.PathLike, *, output: str | os.PathLike | Non
         raise InputError("a project opened read-only must be saved to another file (output)")
     session = load_project(project, read_only=read_only)
     try:
-        return _track(session, project, output, reference=reference, guide=guide,
-                      predictive=predictive, points=points, frames=frames, backward=backward,
-                      max_failures=max_failures, options=options, progress=progress,
-                      cancel=cancel)  # fmt: skip
+        return _track(
+            session,
+            project,
+            output,
+            reference=reference,
+            guide=guide,
+            predictive=predictive,
+            points=points,
+            frames=frames,
+            backward=backward,
+            max_failures=max_failures,
+            options=options,
+            progress=progress,
+            cancel=cancel,
+        )
     finally:
         close_project(session)
 
 
-def _track(session, project, output, *, reference, guide, predictive, points, frames, backward,
-           max_failures, options, progress, cancel) -> TrackRun:  # fmt: skip
+def _track(
+    session,
+    project,
+    output,
+    *,
+    reference,
+    guide,
+    predictive,
+    points,
+    frames,
+    backward,
+    max_failures,
+    options,
+    progress,
+    cancel,
+) -> TrackRun:
     from wingdigitizer.io.project import save_project
     from wingdigitizer.tracking import (
         ReadAhead,
@@ -94,8 +129,9 @@ def _track(session, project, output, *, reference, guide, predictive, points, fr
     if bool(reference) == bool(predictive):
         raise InputError("give either --reference A:B (with --guide) or --predictive")
     if reference and not guide:
-        raise InputError("--reference needs --guide NAME (the point digitized in every frame, "
-                         "e.g. the wing tip)")  # fmt: skip
+        raise InputError(
+            "--reference needs --guide NAME (the point digitized in every frame, e.g. the wing tip)"
+        )
     if predictive and guide:
         raise InputError("--guide is for --reference tracking")
     nF = session.n_frames
@@ -104,8 +140,11 @@ def _track(session, project, output, *, reference, guide, predictive, points, fr
     if points:
         unknown = [n for n in points if n not in session.point_names]
         if unknown:
-            raise InputError(f"unknown point(s) {', '.join(unknown)}; the project has "
-                             f"{', '.join(session.point_names) or 'no points'}", path=project)
+            raise InputError(
+                f"unknown point(s) {', '.join(unknown)}; the project has "
+                f"{', '.join(session.point_names) or 'no points'}",
+                path=project,
+            )
     else:
         points = None
     if guide and guide not in session.point_names:
@@ -118,22 +157,38 @@ def _track(session, project, output, *, reference, guide, predictive, points, fr
     # ahead of the tracker.
     fr = open_session_frames(session, read_workers=2, read_nice=0)
     provider = ReadAhead(fr, -1 if (backward and not reference) else 1)
-    warnings = [f"camera {cam} has {src.n_frames} frames, the project {nF}; frames past its "
-                "end are skipped there"
-                for cam, src in zip(session.camera_names, fr.sources, strict=True)
-                if src.n_frames < nF]  # fmt: skip
+    warnings = [
+        f"camera {cam} has {src.n_frames} frames, the project {nF}; frames past its "
+        "end are skipped there"
+        for cam, src in zip(session.camera_names, fr.sources, strict=True)
+        if src.n_frames < nF
+    ]
     cancelled = False
     try:
         if reference:
-            report = track_reference(session, provider, reference=ref, guide=guide,
-                                     points=points, targets=rng, options=opts,
-                                     progress=progress, cancel=cancel)  # fmt: skip
+            report = track_reference(
+                session,
+                provider,
+                reference=ref,
+                guide=guide,
+                points=points,
+                targets=rng,
+                options=opts,
+                progress=progress,
+                cancel=cancel,
+            )
         else:
-            report = track_predictive(session, provider, points=points,
-                                      frame_range=rng or (0, nF),
-                                      direction=-1 if backward else 1,
-                                      max_failures=max_failures, options=opts,
-                                      progress=progress, cancel=cancel)  # fmt: skip
+            report = track_predictive(
+                session,
+                provider,
+                points=points,
+                frame_range=rng or (0, nF),
+                direction=-1 if backward else 1,
+                max_failures=max_failures,
+                options=opts,
+                progress=progress,
+                cancel=cancel,
+            )
     except TrackingCancelled as exc:
         report, cancelled = exc.report, True
     finally:
@@ -141,6 +196,9 @@ def _track(session, project, output, *, reference, guide, predictive, points, fr
     if session.calibration is not None:
         session.reconstruct_all()
     out = save_project(session, output or project)
-    n_queue = len(session.outliers(compute=False)) if session.calibration is not None else \
-        int((session.review == 2).sum())
+    n_queue = (
+        len(session.outliers(compute=False))
+        if session.calibration is not None
+        else int((session.review == 2).sum())
+    )
     return TrackRun(report, Path(out), n_queue, warnings + list(report.warnings), cancelled)

@@ -45,9 +45,16 @@ def cameras() -> list[Camera]:
         centre = np.array([dist * np.cos(a), dist * np.sin(a), height])
         rvec, tvec = look_at(centre, target)
         matrix = np.array([[f, 0.0, 959.5], [0.0, f, 539.5], [0.0, 0.0, 1.0]])
-        out.append(Camera(name=name, size=(1920, 1080), matrix=matrix,
-                          dist=np.array([k1, 0.0, 0.0, 0.0, 0.0]), rvec=rvec,
-                          tvec=tvec))  # fmt: skip
+        out.append(
+            Camera(
+                name=name,
+                size=(1920, 1080),
+                matrix=matrix,
+                dist=np.array([k1, 0.0, 0.0, 0.0, 0.0]),
+                rvec=rvec,
+                tvec=tvec,
+            )
+        )
     return out
 
 
