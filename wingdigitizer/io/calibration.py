@@ -189,10 +189,10 @@ def camera_from_dict(
             c,
             rot,
             xo,
-            pp,
+            pp,  # type: ignore[arg-type]
             dist,
             aspect,
-            skew,  # type: ignore[arg-type]
+            skew,
             aspect_in_params=est,
         )  # pp None: the image centre
     except InputError as e:
