@@ -43,8 +43,12 @@ def _wait(job, timeout=120.0):
     while not job.is_finished and time.monotonic() - t0 < timeout:
         QtWidgets.QApplication.processEvents()
         time.sleep(0.01)
-    for _ in range(5):
+    # The result reaches the panel through queued signals after the job ends: on a busy
+    # machine five rounds of events were not always enough (the panel's result still None).
+    t1 = time.monotonic()
+    while time.monotonic() - t1 < 2.0:
         QtWidgets.QApplication.processEvents()
+        time.sleep(0.01)
     assert job.is_finished
 
 
