@@ -53,6 +53,26 @@ def test_ctrl_c_exits_130_without_a_traceback(monkeypatch, capsys):
     assert capsys.readouterr().err.strip() == "interrupted"
 
 
+def test_output_piped_into_a_reader_that_stops_is_quiet(tmp_path):
+    """`wingdigitizer info calib.json | head -0`: the reader goes away before the output is
+    written; no `error: Broken pipe` and no "Exception ignored" at exit, the code is 141."""
+    path = tmp_path / "calib.json"
+    save_calibration(locust_rig(), path)
+    p = subprocess.Popen([sys.executable, "-m", "wingdigitizer", "info", str(path)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    p.stdout.close()  # before the child has imported anything, let alone printed
+    err = p.stderr.read().decode()
+    p.stderr.close()
+    assert p.wait(timeout=120) == 141, err
+    assert err == ""
+
+
+def test_a_broken_pipe_other_than_stdout_is_an_error_line(monkeypatch, capsys):
+    monkeypatch.setattr(info, "run", _fail_with(BrokenPipeError(32, "Broken pipe")))
+    assert main(["info", "x.json"]) == 2
+    assert capsys.readouterr().err.strip() == "error: Broken pipe"
+
+
 def test_bad_input_is_still_one_error_line_exit_2(tmp_path, capsys):
     assert main(["info", str(tmp_path / "missing.json")]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -117,7 +117,8 @@ def _write_traceback(exc: BaseException, log_file) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``wingdigitizer ARGS``; returns the exit code (0, 1 internal error, 2 bad input,
-    130 cancelled or interrupted). Never raises, but for ``--help``'s and argparse's exit."""
+    130 cancelled or interrupted, 141 the reader of stdout went away, as in ``| head``).
+    Never raises, but for ``--help``'s and argparse's exit."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
@@ -127,7 +128,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         configure_logging(getattr(args, "verbose", 0) or 0, log_file)
         log.debug("wingdigitizer %s: %s", __version__, args)
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # a reader that went away (`| head`) shows here, not at exit
+        return code
+    except BrokenPipeError as e:
+        if not _stdout_reader_gone():  # another pipe: an error like any OSError
+            print(f"error: {_os_error_text(e)}", file=sys.stderr)
+            return 2
+        _silence_stdout()  # `wingdigitizer ... | head`: the reader had enough; no message
+        return 141  # the shell's code for a writer stopped by SIGPIPE (128 + 13)
     except InputError as e:
         print(f"error: {_one_line(e)}", file=sys.stderr)
         return 2
@@ -162,6 +171,29 @@ def configure_logging_off() -> None:
             logger.removeHandler(h)
             h.close()
     logger.setLevel(logging.NOTSET)
+
+
+def _stdout_reader_gone() -> bool:
+    """True if stdout is a pipe (or socket) whose reading end is closed."""
+    try:
+        import select
+
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(ev & select.POLLERR for _, ev in poller.poll(0))
+    except (AttributeError, OSError, ValueError):  # no poll (Windows), stdout not a file
+        return False
+
+
+def _silence_stdout() -> None:
+    """What is left in stdout's buffer goes nowhere: Python's own flush at exit would fail on
+    the broken pipe again and print "Exception ignored ..."."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (AttributeError, OSError, ValueError):
+        pass
 
 
 def _one_line(e: BaseException) -> str:
