@@ -162,6 +162,14 @@ def _bytes(p):
         return f.read()
 
 
+def test_a_results_file_given_as_a_project_says_what_it_is(tmp_path):
+    results = tmp_path / "results.h5"  # `analyze -o results.h5` given where a project goes
+    with h5py.File(results, "w") as h:
+        h.attrs["format"] = "wingdigitizer-analysis"
+    with pytest.raises(InputError, match="a results file written by `wingdigitizer analyze`"):
+        load_project(results)
+
+
 def test_not_a_project_is_a_clear_error_and_untouched(tmp_path):
     txt = tmp_path / "notes.wdproj"
     txt.write_text("hello", encoding="utf-8")

@@ -675,6 +675,13 @@ def _read_project(path: str | os.PathLike):
 
 def _read_open(h: h5py.File, path: Path):
     warnings: list[str] = []
+    if h.attrs.get("format") == "wingdigitizer-analysis":  # analysis.export.FORMAT_NAME
+        raise InputError(
+            "not a wingdigitizer project: a results file written by `wingdigitizer "
+            "analyze` (open the project it was made from; its path is the file's "
+            "'source' attribute)",
+            path=path,
+        )
     if (
         "meta" not in h
         or not isinstance(h["meta"], h5py.Group)
