@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import h5py
 import numpy as np
 
 from wingdigitizer import load_calibration, save_calibration
@@ -77,3 +78,9 @@ def test_bad_input_is_one_clear_line(tmp_path, capsys):
     assert "broken.json" in err and "not valid JSON" in err and "Traceback" not in err
     assert main(["import-dlt", str(bad), "--image-size", "10by10", "-o", "x.json"]) == 2
     assert "1024x512" in capsys.readouterr().err
+    proj = tmp_path / "trial.wdproj"  # a project (HDF5) where a calibration goes
+    with h5py.File(proj, "w") as h:
+        h["meta"] = 1
+    assert main(["info", str(proj)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: {proj}") and "an HDF5 file" in err and "\n" not in err

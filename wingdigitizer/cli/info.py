@@ -15,8 +15,17 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from wingdigitizer.errors import InputError
     from wingdigitizer.io.calibration import load_calibration
 
+    try:
+        with open(args.calibration, "rb") as f:
+            hdf5 = f.read(8) == b"\x89HDF\r\n\x1a\n"
+    except OSError:
+        hdf5 = False  # load_calibration says what is wrong with the path
+    if hdf5:
+        raise InputError("an HDF5 file (a .wdproj project or an analysis results.h5): "
+                         "info summarizes a calibration file (.json)", path=args.calibration)
     rig = load_calibration(args.calibration)
     print(f"{args.calibration}: {rig.n_cameras} cameras")
     for cam in rig.cameras:
