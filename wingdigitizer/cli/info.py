@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 
 __all__ = ["add_parser", "run"]
 
@@ -18,11 +19,13 @@ def run(args: argparse.Namespace) -> int:
     from wingdigitizer.errors import InputError
     from wingdigitizer.io.calibration import load_calibration
 
-    try:
-        with open(args.calibration, "rb") as f:
-            hdf5 = f.read(8) == b"\x89HDF\r\n\x1a\n"
-    except OSError:
-        hdf5 = False  # load_calibration says what is wrong with the path
+    hdf5 = False  # else load_calibration says what is wrong with the path (a FIFO, missing)
+    if os.path.isfile(args.calibration):
+        try:
+            with open(args.calibration, "rb") as f:
+                hdf5 = f.read(8) == b"\x89HDF\r\n\x1a\n"
+        except OSError:
+            pass
     if hdf5:
         raise InputError("an HDF5 file (a .wdproj project or an analysis results.h5): "
                          "info summarizes a calibration file (.json)", path=args.calibration)
