@@ -149,6 +149,10 @@ def test_bad_input(files, tmp_path, capsys):
     assert main(["track", str(proj), "--reference", "0:30"]) == 2  # no guide
     assert main(["track", str(proj), "--reference", "30:10", "--guide", "tip"]) == 2
     assert "--reference" in capsys.readouterr().err
+    # a reference over every frame leaves nothing to track: said, not a silent zero
+    assert main(["track", str(proj), "--reference", f"0:{N_FRAMES}", "--guide", "tip",
+                 "-q"]) == 0  # fmt: skip
+    assert "warning: nothing to track: the reference 0:42 covers all 42" in capsys.readouterr().err
     # the videos are gone: a clear message, and nothing lost
     moved = cams[1].with_name("moved")
     cams[1].rename(moved)

@@ -163,6 +163,11 @@ def _track(
         for cam, src in zip(session.camera_names, fr.sources, strict=True)
         if src.n_frames < nF
     ]
+    if ref is not None and rng is None and ref[0] <= 0 and ref[1] >= nF:
+        warnings.append(
+            f"nothing to track: the reference {ref[0]}:{ref[1]} covers all {nF} "
+            "frames of the project (give a shorter reference, or --frames)"
+        )
     cancelled = False
     try:
         if reference:
