@@ -58,8 +58,11 @@ def test_output_piped_into_a_reader_that_stops_is_quiet(tmp_path):
     written; no `error: Broken pipe` and no "Exception ignored" at exit, the code is 141."""
     path = tmp_path / "calib.json"
     save_calibration(locust_rig(), path)
-    p = subprocess.Popen([sys.executable, "-m", "wingdigitizer", "info", str(path)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    p = subprocess.Popen(
+        [sys.executable, "-m", "wingdigitizer", "info", str(path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     p.stdout.close()  # before the child has imported anything, let alone printed
     err = p.stderr.read().decode()
     p.stderr.close()

@@ -150,8 +150,7 @@ def test_bad_input(files, tmp_path, capsys):
     assert main(["track", str(proj), "--reference", "30:10", "--guide", "tip"]) == 2
     assert "--reference" in capsys.readouterr().err
     # a reference over every frame leaves nothing to track: said, not a silent zero
-    assert main(["track", str(proj), "--reference", f"0:{N_FRAMES}", "--guide", "tip",
-                 "-q"]) == 0  # fmt: skip
+    assert main(["track", str(proj), "--reference", f"0:{N_FRAMES}", "--guide", "tip", "-q"]) == 0
     assert "warning: nothing to track: the reference 0:42 covers all 42" in capsys.readouterr().err
     # the videos are gone: a clear message, and nothing lost
     moved = cams[1].with_name("moved")

@@ -27,8 +27,11 @@ def run(args: argparse.Namespace) -> int:
         except OSError:
             pass
     if hdf5:
-        raise InputError("an HDF5 file (a .wdproj project or an analysis results.h5): "
-                         "info summarizes a calibration file (.json)", path=args.calibration)
+        raise InputError(
+            "an HDF5 file (a .wdproj project or an analysis results.h5): "
+            "info summarizes a calibration file (.json)",
+            path=args.calibration,
+        )
     rig = load_calibration(args.calibration)
     print(f"{args.calibration}: {rig.n_cameras} cameras")
     for cam in rig.cameras:
