@@ -9,9 +9,7 @@ shows, with pyqtgraph:
 * incidence, twist and camber against time for chosen stations;
 * the chosen filter cut-offs per point and the residual autocorrelation of one of them,
   beside what white noise would leave and its 95 % band;
-* the current frame's mesh coloured by local incidence (figure 4): in OpenGL where the 3D
-  view has it (`~wingdigitizer.gui.info_panel.opengl_status`), else two orthographic
-  projections (top and side).
+* the current frame's mesh coloured by local incidence (figure 4; `~wingdigitizer.gui.mesh_view`).
 
 Every plot can be saved as PNG or SVG; the export buttons write results.h5, the CSV and
 the meshes with the same functions as the command line. The numbers all come from the
@@ -32,132 +30,18 @@ from wingdigitizer.analysis.wingdef import load_wing_definition
 from wingdigitizer.errors import InputError
 from wingdigitizer.gui import messages
 from wingdigitizer.gui.frame_numbers import shown
-from wingdigitizer.gui.info_panel import opengl_status
 from wingdigitizer.gui.jobs import Job
+from wingdigitizer.gui.mesh_view import _MeshView, frame_at_t_hat, incidence_colors
 from wingdigitizer.gui.plot_legends import set_legend_title
+from wingdigitizer.gui.style import scrolling
 
-__all__ = ["AnalysisPanel", "install_analysis", "incidence_colors"]
+__all__ = ["AnalysisPanel", "frame_at_t_hat", "incidence_colors", "install_analysis"]
 
 _T_HAT_COLORS = ("#e05252", "#52b352", "#5288e0", "#dddddd")  # the paper's red/green/blue/black
 _STATION_COLORS = ("#f0a030", "#40c0c0", "#c070e0", "#a0d040", "#e06090")
 #: Least height of each plot, px: a short dock scrolls its tab instead of squeezing the plots
 #: (at 1920x1080 they were 40-80 px tall beside the other docks).
 MIN_PLOT_HEIGHT = 150
-
-
-def _scrolling(widget: QtWidgets.QWidget, min_height: int) -> QtWidgets.QScrollArea:
-    """``widget`` at least ``min_height`` px tall, in a scroll area that fills its tab."""
-    widget.setMinimumHeight(min_height)
-    area = QtWidgets.QScrollArea()
-    area.setWidgetResizable(True)
-    area.setFrameShape(QtWidgets.QFrame.Shape.NoFrame)
-    area.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
-    area.setWidget(widget)
-    return area
-
-
-def incidence_colors(inc: np.ndarray, lo: float = -90.0, hi: float = 90.0) -> np.ndarray:
-    """RGBA floats (..., 4) of incidences (deg) on a blue-white-red scale over [lo, hi]."""
-    cmap = pg.colormap.get("CET-D1")
-    u = np.clip((np.asarray(inc, float) - lo) / (hi - lo), 0, 1)
-    return cmap.map(np.nan_to_num(u, nan=0.5), mode="float")
-
-
-def frame_at_t_hat(result: AnalysisResult, t_hat: float) -> int | None:
-    """Index of the measured frame whose t-hat is closest to ``t_hat`` (circularly), preferring
-    frames inside timed beats; None if no frame has a t-hat."""
-    th = result.timing.t_hat
-    ok = result.valid & np.isfinite(th)
-    if not ok.any():
-        return None
-    inside = ok & ~result.timing.t_hat_extrapolated
-    use = inside if inside.any() else ok
-    d = np.abs(np.mod(th - t_hat + 0.5, 1.0) - 0.5)
-    d[~use] = np.inf
-    return int(np.argmin(d))
-
-
-class _MeshView(QtWidgets.QWidget):
-    """The current frame's mesh coloured by incidence: OpenGL, or top and side projections."""
-
-    def __init__(self, parent=None) -> None:
-        super().__init__(parent)
-        lay = QtWidgets.QVBoxLayout(self)
-        lay.setContentsMargins(0, 0, 0, 0)
-        self.gl_available, reason = opengl_status()
-        self.gl_view = None
-        self._gl_mesh = None
-        self.notice = QtWidgets.QLabel()
-        self.notice.setWordWrap(True)
-        if self.gl_available:
-            try:
-                import pyqtgraph.opengl as gl
-
-                self.gl_view = gl.GLViewWidget()
-                self.gl_view.setBackgroundColor("#15181d")
-                lay.addWidget(self.notice)
-                lay.addWidget(self.gl_view, 1)
-            except Exception as exc:  # never let a GL problem take the panel down
-                self.gl_available, reason, self.gl_view = False, f"OpenGL failed: {exc}", None
-        self.layout_widget = pg.GraphicsLayoutWidget()
-        if not self.gl_available:
-            self.notice.setText(
-                f"3D view unavailable: {reason}. Top and side projections of the mesh instead."
-            )
-            lay.addWidget(self.notice)
-            lay.addWidget(self.layout_widget, 1)
-            self.top = self.layout_widget.addPlot(title="top (x-y)")
-            self.side = self.layout_widget.addPlot(title="side (x-z)")
-            for p, (a, b) in ((self.top, ("x", "y")), (self.side, ("x", "z"))):
-                p.setAspectLocked(True)
-                p.setLabel("bottom", f"{a} (mm)")
-                p.setLabel("left", f"{b} (mm)")
-            self.top_scatter = pg.ScatterPlotItem(size=3, pen=None)
-            self.side_scatter = pg.ScatterPlotItem(size=3, pen=None)
-            self.top.addItem(self.top_scatter)
-            self.side.addItem(self.side_scatter)
-
-    def show_mesh(
-        self,
-        V: np.ndarray | None,
-        inc_rows: np.ndarray | None,
-        limits: tuple[float, float] = (-90.0, 90.0),
-    ) -> None:
-        """``V`` (n_span, n_chord, 3) mm and per-row incidence (n_span,) coloured over
-        ``limits`` (deg, blue to red); None clears."""
-        if V is None:
-            if self.gl_view is None:
-                self.top_scatter.setData([])
-                self.side_scatter.setData([])
-            elif self._gl_mesh is not None:
-                self._gl_mesh.setVisible(False)
-            return
-        ns, nc, _ = V.shape
-        col = np.repeat(incidence_colors(inc_rows, *limits)[:, None, :], nc, axis=1)
-        if self.gl_view is not None:
-            import pyqtgraph.opengl as gl
-
-            i, j = np.meshgrid(np.arange(ns - 1), np.arange(nc - 1), indexing="ij")
-            a = (i * nc + j).ravel()
-            faces = np.concatenate(
-                [np.stack([a, a + nc, a + 1], 1), np.stack([a + 1, a + nc, a + nc + 1], 1)]
-            )
-            md = gl.MeshData(
-                vertexes=V.reshape(-1, 3), faces=faces, vertexColors=col.reshape(-1, 4)
-            )
-            if self._gl_mesh is None:
-                self._gl_mesh = gl.GLMeshItem(meshdata=md, smooth=True, shader="shaded")
-                self.gl_view.addItem(self._gl_mesh)
-                c = np.nanmean(V.reshape(-1, 3), 0)
-                self.gl_view.setCameraPosition(pos=QtGui.QVector3D(*c), distance=120)
-            else:
-                self._gl_mesh.setMeshData(meshdata=md)
-            self._gl_mesh.setVisible(True)
-            return
-        sub = V[::3, ::3].reshape(-1, 3)
-        brushes = [pg.mkBrush(*(255 * c).astype(int)) for c in col[::3, ::3].reshape(-1, 4)]
-        self.top_scatter.setData(sub[:, 0], sub[:, 1], brush=brushes)
-        self.side_scatter.setData(sub[:, 0], sub[:, 2], brush=brushes)
 
 
 class AnalysisPanel(QtWidgets.QWidget):
@@ -235,7 +119,7 @@ class AnalysisPanel(QtWidgets.QWidget):
         r.addWidget(self.t_hat_edit)
         wl.addLayout(r)
         wl.addWidget(self.span_plot, 1)
-        self.tabs.addTab(_scrolling(w, 2 * MIN_PLOT_HEIGHT), "vs station")
+        self.tabs.addTab(scrolling(w, 2 * MIN_PLOT_HEIGHT), "vs station")
         self.time_plots = pg.GraphicsLayoutWidget()
         self.p_inc = self.time_plots.addPlot(row=0, col=0, title="incidence (deg)")
         self.p_twist = self.time_plots.addPlot(row=1, col=0, title="twist (deg)")
@@ -260,7 +144,7 @@ class AnalysisPanel(QtWidgets.QWidget):
         r.addWidget(self.stations_edit)
         wl.addLayout(r)
         wl.addWidget(self.time_plots, 1)
-        self.tabs.addTab(_scrolling(w, 3 * MIN_PLOT_HEIGHT + 40), "vs time")
+        self.tabs.addTab(scrolling(w, 3 * MIN_PLOT_HEIGHT + 40), "vs time")
         self.filter_plots = pg.GraphicsLayoutWidget()
         self.p_cut = self.filter_plots.addPlot(row=0, col=0)
         set_legend_title(
@@ -280,13 +164,13 @@ class AnalysisPanel(QtWidgets.QWidget):
         r.addWidget(self.choice_combo, 1)
         wl.addLayout(r)
         wl.addWidget(self.filter_plots, 1)
-        self.tabs.addTab(_scrolling(w, 2 * MIN_PLOT_HEIGHT + 40), "filter")
+        self.tabs.addTab(scrolling(w, 2 * MIN_PLOT_HEIGHT + 40), "filter")
         self.mesh_view = _MeshView()
         self.tabs.addTab(self.mesh_view, "mesh")
         from wingdigitizer.gui.error_plots import ErrorPlots
 
         self.error_plots = ErrorPlots(window)  # figure 8 and RPE histograms (issue 14)
-        self.tabs.addTab(_scrolling(self.error_plots, 2 * MIN_PLOT_HEIGHT + 320), "errors")
+        self.tabs.addTab(scrolling(self.error_plots, 2 * MIN_PLOT_HEIGHT + 320), "errors")
         self.error_plots.reportChanged.connect(self._update_enabled)
         # body kinematics (issue 23): the body's angles and the wing's in the body frame
         self.body_plots = pg.GraphicsLayoutWidget()

@@ -10,7 +10,7 @@ by the widgets themselves.
 
 from __future__ import annotations
 
-from PySide6 import QtGui, QtWidgets
+from PySide6 import QtCore, QtGui, QtWidgets
 
 BACKGROUND = "#1e2127"
 PANEL = "#23272e"
@@ -108,3 +108,14 @@ def fixed_size_for(label: QtWidgets.QLabel, longest: str) -> QtWidgets.QLabel:
         max(label.sizeHint().height(), fm.height() + m.top() + m.bottom()),
     )
     return label
+
+
+def scrolling(widget: QtWidgets.QWidget, min_height: int) -> QtWidgets.QScrollArea:
+    """``widget`` at least ``min_height`` px tall, in a scroll area that fills its tab."""
+    widget.setMinimumHeight(min_height)
+    area = QtWidgets.QScrollArea()
+    area.setWidgetResizable(True)
+    area.setFrameShape(QtWidgets.QFrame.Shape.NoFrame)
+    area.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+    area.setWidget(widget)
+    return area
