@@ -1,28 +1,10 @@
-"""Monte Carlo error analysis of reconstructed points (Walker et al. 2009, section 3.2.3).
+"""Monte Carlo errors of the wing's kinematics (Walker et al. 2009, section 3.2.3).
 
-The RPE measures image error; a biologist needs the error in millimetres. The
-seed paper reprojects every reconstructed point into the cameras that saw it,
-adds Gaussian noise of several variances to those image coordinates,
-triangulates again with the cameras fixed, and regresses the mean 3D change
-on the mean RPE over all points (its figure 8). The slope converts a point's
-RPE into an estimate of its 3D error.
-
-Beyond the paper, `rpe_error_regression` also gives the slope that the
-linearized (analytic) covariance of `CameraRig.reconstruct` implies for the
-same points, so the two can be compared: they agree while the noise is small
-against the geometry (the triangulation nearly linear) and part where it is
-not, or where few cameras see a point.
-
-`noisy_reconstructions` yields independent noisy re-triangulations for running
-a whole analysis (filter, surface, angles) per draw; every draw has its own
-seed derived from one base seed, so a run is reproducible and draws can go to
-separate processes in any order. `monte_carlo` runs any analysis over such
-draws in a process pool and keeps the mean and standard deviation of each of
-its outputs; `monte_carlo_kinematics` does it for the wing's incidence, twist
-and camber (the seed's table 2 and the error bands of its figure 10). The point errors
-(the regression, the noisy draws and `monte_carlo`) live in
-`wingdigitizer.analysis.point_errors`; this module holds the kinematics errors and
-re-exports the point errors' names. A draw is a
+The point errors this builds on (the RPE-to-mm regression of the seed's figure 8, the noisy
+re-triangulations `noisy_reconstructions` and the process-pool runner `monte_carlo`) are in
+`wingdigitizer.analysis.point_errors`, whose names this module re-exports.
+`monte_carlo_kinematics` runs such draws for the wing's incidence, twist and camber (the
+seed's table 2 and the error bands of its figure 10). A draw is a
 `WingDraw` (filter, then the surfaces and angles of all frames at once,
 `wingdigitizer.analysis.batch`) or, with a template, a `TemplateWingDraw`.
 
