@@ -111,8 +111,11 @@ def _venv_seeing_our_dependencies(venv: Path) -> Path:
         if not entry or not Path(entry).is_dir():
             continue
         e = Path(entry).resolve()
-        if e == root or root in e.parents:
-            continue  # the checkout itself: the wheel must be what is imported
+        if e == root or (root in e.parents and "site-packages" not in e.parts):
+            # The checkout itself (and its tests/): the wheel must be what is imported. A
+            # venv inside the checkout (CI's .ci-venv) is kept: its site-packages hold the
+            # dependencies.
+            continue
         keep.append(str(e))
     Path(purelib, "outer_environment.pth").write_text("\n".join(keep) + "\n")
     return py
