@@ -487,3 +487,40 @@ def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_
     rows = {r["name"]: r for r in again.rows}
     assert {n for n in chosen if rows[n]["resumed"] == "yes"} == done
     assert all(rows[n]["status"] == "done" for n in chosen)
+
+
+_FAULTS = """
+import resource, sys
+import numpy as np
+from wingdigitizer.batch.steps import tune_malloc
+
+
+def faults():
+    r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(200):
+        a = np.ones(2**17)  # 1 MiB, freed at once: the analysis's temporaries
+        del a
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0
+
+
+before = faults()
+print(tune_malloc(), before, faults())
+"""
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="glibc's mallopt")
+def test_workers_allocate_from_the_heap_despite_the_nannys_trim_threshold():
+    """Dask's Nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, which maps every array
+    above 128 KiB afresh (each page faults in again; the analysis ran 1.6x slower in a
+    worker). `tune_malloc` (called by every step) restores heap reuse in the process."""
+    env = {**os.environ, "MALLOC_TRIM_THRESHOLD_": "65536"}
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1])])
+    out = subprocess.run(
+        [sys.executable, "-c", _FAULTS], env=env, capture_output=True, text=True, check=True
+    ).stdout.split()
+    tuned, before, after = out[0], int(out[1]), int(out[2])
+    assert tuned == "True"
+    # Measured: 51,400 page faults for the 200 arrays under the Nanny's setting, 224 after
+    # (501 / 212 without the variable). 256 faults an array when mapped afresh.
+    assert before > 20_000, before
+    assert after < 2_000, after

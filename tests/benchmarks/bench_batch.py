@@ -2,11 +2,13 @@
 
 Run from the repository root::
 
-    python tests/benchmarks/bench_batch.py            # 8 recordings, a few minutes
-    python tests/benchmarks/bench_batch.py --quick    # 4 recordings, fewer frames
+    python tests/benchmarks/bench_batch.py                # 8 recordings x 1,000 frames, ~3 min
+    python tests/benchmarks/bench_batch.py --frames 150   # the smaller recordings of before
+    python tests/benchmarks/bench_batch.py --quick        # 4 recordings x 80 frames
 
-Builds the demo's digitized project (150 frames x 68 points; ``--quick``: 80 frames) and
-copies it 8 times, with a spec running ``analyze`` and ``monte-carlo`` (5 draws, no analytic
+Builds the demo's digitized project (1,000 frames x 68 points, the size of a season's
+recording: "4 cameras x 1,000+ frames"; ``--frames`` to change it) and copies it 8 times
+(``--recordings``), with a spec running ``analyze`` and ``monte-carlo`` (5 draws, no analytic
 SDs) on each. Times, in the same run:
 
 1. one after another: every recording's steps called in order in one fresh process (with
@@ -92,9 +94,12 @@ def main() -> None:
     if sys.argv[1:2] == ["--sequential"]:
         return sequential(sys.argv[2], sys.argv[3])
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="4 recordings x 80 frames")
+    ap.add_argument("--frames", type=int, default=1000, help="frames a recording (1000)")
+    ap.add_argument("--recordings", type=int, default=8, help="recordings (8)")
+    ap.add_argument("--no-pair", action="store_true", help="skip the scheduler + workers run")
     args = ap.parse_args()
-    n, frames = (4, 80) if args.quick else (8, 150)
+    n, frames = (4, 80) if args.quick else (args.recordings, args.frames)
     with tempfile.TemporaryDirectory() as d:
         root = Path(d)
         spec_path = build(root, frames, n)
@@ -155,12 +160,13 @@ def main() -> None:
             f"peak resident memory per worker: {peaks[-1]:.0f} MB at most "
             f"(recordings ended at {', '.join(f'{p:.0f}' for p in peaks)} MB)"
         )
-        t_pair = pair(spec, root / "pair", env)
-        print(
-            f"the same through a `dask scheduler` and two `dask worker` processes, each in a "
-            f"session of its own (start not included): {t_pair:.1f} s wall; speed-up "
-            f"{t_seq / t_pair:.2f}x (goal >= 1.8x)"
-        )
+        if not args.no_pair:
+            t_pair = pair(spec, root / "pair", env)
+            print(
+                f"the same through a `dask scheduler` and two `dask worker` processes, each in a "
+                f"session of its own (start not included): {t_pair:.1f} s wall; speed-up "
+                f"{t_seq / t_pair:.2f}x (goal >= 1.8x)"
+            )
         print(f"load after: {_uptime()}")
 
 

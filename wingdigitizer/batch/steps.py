@@ -16,6 +16,9 @@ of the summary, not the end of the batch.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import logging
 import os
 import resource
 import shutil
@@ -24,7 +27,14 @@ from pathlib import Path
 
 from wingdigitizer.batch.spec import Recording
 
-__all__ = ["OUTPUT_NAMES", "run_step", "one_line_reason", "start_state", "task_steps"]
+__all__ = [
+    "OUTPUT_NAMES",
+    "one_line_reason",
+    "run_step",
+    "start_state",
+    "task_steps",
+    "tune_malloc",
+]
 
 #: What a recording's output folder holds (removed before a recording runs again).
 OUTPUT_NAMES = ("results.h5", "kinematics.csv", "tracked.wdproj", "meshes", "points")
@@ -59,6 +69,47 @@ def start_state(rec: Recording, out_root: str) -> dict:
     }
 
 
+log = logging.getLogger(__name__)
+
+#: glibc's ``mallopt`` parameters (malloc.h) and the values a worker runs with: arrays up to
+#: 32 MiB come from the heap, and up to 64 MiB of free heap is kept rather than handed back.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+_MMAP_THRESHOLD = 32 * 2**20
+_TRIM_THRESHOLD = 64 * 2**20
+_malloc_tuned: bool | None = None
+
+
+def tune_malloc() -> bool:
+    """Undo, in this process, the allocator setting Dask's Nanny starts its workers with.
+
+    The Nanny sets ``MALLOC_TRIM_THRESHOLD_=65536`` (``distributed.nanny.pre-spawn-environ``)
+    so that freed memory goes back to the system at once. Setting it switches off glibc's
+    dynamic mmap threshold: every array above 128 KiB is then mapped and unmapped afresh,
+    and each of its pages faults in again. The analysis allocates many such temporaries, and
+    ran 1.6x slower in a worker than in a plain process (1.6 -> 2.7 s CPU a 150-frame
+    recording). This sets the thresholds the dynamic rule reaches on its own (32 MiB, trim at
+    2x), on any cluster, without asking the user to configure their workers. glibc only
+    (Linux); elsewhere, or if ``mallopt`` is missing, nothing happens. Returns whether the
+    thresholds were set; runs once per process."""
+    global _malloc_tuned
+    if _malloc_tuned is not None:
+        return _malloc_tuned
+    _malloc_tuned = False
+    name = ctypes.util.find_library("c") if os.uname().sysname == "Linux" else None
+    try:
+        libc = ctypes.CDLL(name) if name else None
+        mallopt = getattr(libc, "mallopt", None)
+        if mallopt is not None:
+            _malloc_tuned = bool(
+                mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)
+                and mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD)
+            )
+    except OSError as e:  # no C library to load: keep the allocator as it is
+        log.debug("mallopt unavailable: %s", e)
+    log.debug("worker allocator thresholds set: %s", _malloc_tuned)
+    return _malloc_tuned
+
+
 def _peak_mb() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return r / 1024.0 if os.uname().sysname != "Darwin" else r / 2**20
@@ -69,6 +120,7 @@ def run_step(step: str, rec: Recording, state: dict) -> dict:
     state = dict(state, metrics=dict(state["metrics"]), done_steps=list(state["done_steps"]))
     if state["error"] is not None:
         return state
+    tune_malloc()
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         out = Path(state["out"])
