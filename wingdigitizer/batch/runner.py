@@ -227,6 +227,13 @@ def start_client(
                 "distributed.scheduler.allowed-failures": 0,
                 "distributed.scheduler.worker-saturation": 1.0,
                 "distributed.worker.profile.enabled": dash,
+                # Dask's housekeeping in each worker (its event loop's 20 ms tick, the
+                # 0.5 s system monitor, the 0.1 s memory check) took 8-10% of a worker's
+                # CPU beside a recording's steps (0.15-0.2 s CPU of 2 s); at these rates
+                # it takes 2% (the memory limit is still checked twice a second).
+                "distributed.admin.tick.interval": "200ms",
+                "distributed.admin.system-monitor.interval": "2s",
+                "distributed.worker.memory.monitor-interval": "500ms",
             }
         ):
             cluster = LocalCluster(
