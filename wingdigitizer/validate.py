@@ -237,8 +237,8 @@ def parse_json(text: Any, what: str, *, path: object | None = None) -> Any:
 def parse_image_size(text: Any, what: str = "image size") -> tuple[int, int]:
     """``"1024x512"`` -> ``(1024, 512)``: whole numbers in 1..`MAX_IMAGE_SIDE` px."""
     try:
-        w, h = str(text).lower().split("x")
-        w, h = int(w), int(h)
+        w_text, h_text = str(text).lower().split("x")
+        w, h = int(w_text), int(h_text)
     except ValueError:
         raise InputError(
             f"{what} must look like 1024x512 (width x height in px), got {text!r}"

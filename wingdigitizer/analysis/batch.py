@@ -36,6 +36,7 @@ from wingdigitizer.analysis.surface import (
     _MIN_PLANE_COS,
     _VEIN_SAMPLES,
     GAIN_XI,
+    SurfaceFailure,
     fit_wing_surface,
 )
 
@@ -69,11 +70,13 @@ def camber_degrees(n_data: int, span_degree: int = 3, chord_degree: int = 2) -> 
 class _Splines:
     """Natural cubic splines of G frames through k points each (``NaturalCubic`` batched)."""
 
-    def __init__(
-        self, p: np.ndarray, t: np.ndarray | None = None, m: np.ndarray | None = None
-    ) -> None:
+    def __init__(self, p: np.ndarray, knots: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """``p`` (G, k, d) the points; ``knots``: their parameters ``t`` (G, k) and second
+        derivatives ``m`` (G, k, d) if known (else computed: chord-length parameters)."""
         self.y = p  # (G, k, d), no coincident neighbours
-        if t is None:
+        if knots is not None:
+            t, m = knots
+        else:
             G, k = p.shape[:2]
             seg = np.sqrt(np.sum(np.diff(p, axis=1) ** 2, -1))  # (G, k-1)
             t = np.concatenate([np.zeros((G, 1)), np.cumsum(seg, 1)], 1)
@@ -93,7 +96,7 @@ class _Splines:
     def along(self, n: np.ndarray, origin: np.ndarray) -> _Splines:
         """The scalar splines ``(y - origin) . n`` (the spline is linear in its values)."""
         y = np.einsum("gkd,gd->gk", self.y - origin[:, None], n)[..., None]
-        return _Splines(y, self.t, np.einsum("gkd,gd->gk", self.m, n)[..., None])
+        return _Splines(y, (self.t, np.einsum("gkd,gd->gk", self.m, n)[..., None]))
 
     def _pieces(self, x: np.ndarray) -> np.ndarray:
         """``searchsorted(t, x, "right") - 1`` clipped to the pieces 0..k-2, per row."""
@@ -227,7 +230,7 @@ class BatchAngles:
         X = np.asarray(X, float)
         F = X.shape[0]
         K = len(self.stations)
-        out = {
+        out: dict[str, np.ndarray] = {
             key: np.full((F, K), np.nan)
             for key in ("incidence", "twist", "camber", "chord", "camber_gain")
         }
@@ -280,7 +283,7 @@ class BatchAngles:
             sagittal_normal=None if sag is None else sag[f],
             model=self.wing.surface_model,
         )
-        if not surf:
+        if isinstance(surf, SurfaceFailure):
             out["reason"][f] = surf.reason
             return
         a = station_angles(surf, self.stations, self.vertical, self.wing.incidence)

@@ -75,7 +75,10 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from wingdigitizer.analysis.body import BodyKinematics
+from wingdigitizer.analysis.montecarlo import KinematicsErrors
 from wingdigitizer.analysis.pipeline import AnalysisResult
+from wingdigitizer.analysis.template_fit import TemplateFit
 from wingdigitizer.errors import (
     CancelCallback,
     InputError,
@@ -178,8 +181,8 @@ def write_results_h5(
         h.attrs["parameters"] = json.dumps(result.parameters)
         h.attrs["warnings"] = json.dumps(result.warnings)
         h.attrs["method"] = result.method
-        if result.template_fit is not None:
-            tf = result.template_fit
+        tf = result.template_fit
+        if isinstance(tf, TemplateFit):
             tg = h.create_group("template")
             tg.attrs["name"] = tf.template.name or ""
             tg.attrs["path"] = tf.template.path or ""
@@ -242,8 +245,8 @@ def write_results_h5(
             k["camber_gain"] = result.camber_gain
         k["upstroke_starts"] = result.timing.upstroke_starts
         k["downstroke_starts"] = result.timing.downstroke_starts
-        if result.errors is not None:
-            e = result.errors
+        e = result.errors
+        if isinstance(e, KinematicsErrors):
             k["incidence_sd_deg"] = e.incidence_sd
             k["twist_sd_deg"] = e.twist_sd
             k["camber_sd_pct"] = e.camber_sd
@@ -252,27 +255,29 @@ def write_results_h5(
             k.attrs["monte_carlo_method"] = str(
                 result.parameters.get("monte_carlo_method", "spline")
             )
-            if getattr(e, "components", None):  # what the SDs cover (issue 23)
+            if e.components:  # what the SDs cover (issue 23)
                 k.attrs["sd_covers"] = str(result.parameters.get("sd_covers", ""))
                 for name, arr in e.components.items():
                     k[f"sd_component_{name}"] = arr
-            if getattr(e, "analytic", None) is not None:
+            if e.analytic is not None:
                 k["incidence_sd_analytic_deg"] = e.analytic["incidence_sd"]
                 k["twist_sd_analytic_deg"] = e.analytic["twist_sd"]
                 k["camber_sd_analytic_pct"] = e.analytic["camber_sd"]
         k["skipped_frames"] = np.array(sorted(result.skipped), dtype=int)
         _strings(k, "skipped_reasons", [result.skipped[f] for f in sorted(result.skipped)])
-        if result.body is not None:
+        body = result.body
+        if isinstance(body, BodyKinematics):
             b = h.create_group("body")
             b["frame"], b["time_s"] = result.frames, result.time_s
-            b["pitch_deg"], b["yaw_deg"] = result.body.pitch_deg, result.body.yaw_deg
-            b["bank_deg"], b["axes"] = result.body.bank_deg, result.body.axes
+            b["pitch_deg"], b["yaw_deg"] = body.pitch_deg, body.yaw_deg
+            b["bank_deg"], b["axes"] = body.bank_deg, body.axes
+            wing_angles = result.wing_angles or {}  # computed with the body, always there
             for key, name in (
                 ("stroke_deg", "stroke_deg"),
                 ("deviation_deg", "deviation_deg"),
                 ("pitch_deg", "wing_pitch_deg"),
             ):
-                b[name] = result.wing_angles[key]
+                b[name] = wing_angles[key]
         _write_mesh_group(h, result, progress, cancel)
     report_progress(progress, 1.0, f"wrote {path.name}")
     return path
@@ -301,7 +306,7 @@ def _put(group, name: str, data, dtype=None) -> None:
     )
 
 
-def _spline_mesh_rows(surf, n_span: int, vertical, incidence_def) -> dict:
+def _spline_mesh_rows(surf, n_span: int, vertical, incidence_def) -> dict[str, np.ndarray]:
     """One frame's mesh as rows: what `rebuild_meshes` needs to give back
     `WingSurface.mesh` (n_span, n_chord, 3) for any ``n_chord``, and the rows' incidence."""
     from wingdigitizer.analysis.angles import surface_incidence
@@ -382,17 +387,18 @@ def _write_mesh_group(h, result: AnalysisResult, progress, cancel) -> None:
         _put(m, "vertices", v)
     else:
         m.attrs["layout"] = "rows"
-        rows = [None] * F
+        rows: list[dict[str, np.ndarray] | None] = [None] * F
         shape = [1, 1]
         for i in range(F):
             if i % 100 == 0:
                 check_cancel(cancel)
                 report_progress(progress, i / max(F, 1), f"meshes: frame {i} of {F}")
             if result.surfaces[i] is not None:
-                rows[i] = _spline_mesh_rows(
+                row = _spline_mesh_rows(
                     result.surfaces[i], ns, result.vertical, result.wing.incidence
                 )
-                shape = [max(a, b) for a, b in zip(shape, rows[i]["coef"].shape, strict=True)]
+                rows[i] = row
+                shape = [max(a, b) for a, b in zip(shape, row["coef"].shape, strict=True)]
         le = np.full((F, ns, 3), np.nan)
         cv, nv = le.copy(), le.copy()
         coef = np.zeros((F, *shape))
@@ -479,8 +485,15 @@ class ResultsFile:
 
             with h5py.File(self.path, "r") as h:
                 return np.asarray(h["mesh/vertices"][i], float)
-        r = self._rows
-        return rebuild_meshes(*(r[n][i : i + 1] for n in self._ROWS), self.n_chord)[0]
+        r, one = self._rows, slice(i, i + 1)
+        return rebuild_meshes(
+            r["leading_edge"][one],
+            r["chord_vector"][one],
+            r["normal_vector"][one],
+            r["camber_coef"][one],
+            r["span_range"][one],
+            self.n_chord,
+        )[0]
 
     @property
     def n_frames(self) -> int:
@@ -505,7 +518,7 @@ def kinematics_csv_text(result: AnalysisResult) -> str:
     empty fields where a frame was skipped or ``t_hat`` is undefined)."""
     out = io.StringIO()
     w = csv.writer(out, lineterminator="\n")
-    e = result.errors
+    e = result.errors if isinstance(result.errors, KinematicsErrors) else None
     w.writerow(CSV_COLUMNS + (ERROR_COLUMNS if e is not None else ()))
     name = result.wing.name
     source = result.source or ""  # the project analysed: results of two projects differ
@@ -548,12 +561,12 @@ def _no_body(result: AnalysisResult, what: str) -> InputError:
 
 def body_csv_text(result: AnalysisResult) -> str:
     """Body pitch, yaw and bank per frame as CSV (`BODY_CSV_COLUMNS`)."""
-    if result.body is None:
+    b = result.body
+    if not isinstance(b, BodyKinematics):
         raise _no_body(result, "the body CSV")
     out = io.StringIO()
     w = csv.writer(out, lineterminator="\n")
     w.writerow(BODY_CSV_COLUMNS)
-    b = result.body
     for i, f in enumerate(result.frames):
         w.writerow(
             [
@@ -659,16 +672,21 @@ def write_meshes(
     idx = np.flatnonzero(result.valid)
     if frames is not None:
         idx = idx[np.isin(result.frames[idx], np.asarray(list(frames), int))]
-    for n, i in enumerate(idx):
+    for n, i in enumerate(idx.tolist()):
         if n % 20 == 0:
             check_cancel(cancel)
             report_progress(progress, n / max(len(idx), 1), f"meshes: {n} of {len(idx)}")
-        V = result.mesh(i).reshape(-1, 3)
+        mesh_i = result.mesh(i)
+        if mesh_i is None:  # a measured frame always has its mesh
+            continue
+        V = mesh_i.reshape(-1, 3)
         pd = {}
         if fmt != "obj":
-            inc = np.repeat(result.mesh_incidence(i), result.n_chord)
-            st = np.repeat(result.mesh_stations(i), result.n_chord)
-            pd = {"incidence_deg": inc.astype(np.float32), "station": st.astype(np.float32)}
+            inc_i, st_i = result.mesh_incidence(i), result.mesh_stations(i)
+            if inc_i is not None and st_i is not None:
+                inc = np.repeat(inc_i, result.n_chord)
+                st = np.repeat(st_i, result.n_chord)
+                pd = {"incidence_deg": inc.astype(np.float32), "station": st.astype(np.float32)}
         mesh = meshio.Mesh(V, [("quad", quads)], point_data=pd)
         target = d / mesh_file_name(result, result.frames[i], fmt)
         with _replacing(target, MESH_FORMATS[fmt], "mesh", "mesh file") as tmp:

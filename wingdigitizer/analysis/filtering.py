@@ -651,10 +651,11 @@ def filter_trajectories(
             b, aa, _ = cache[fc]
             out[:, j, a], u = filtfilt_runs(x, b, aa, min_run)
             unf[:, j] |= u
-        for s, e in runs(unf[:, j]):
-            short.append((s, e))
+        short.extend(runs(unf[:, j]))
         if short and np.isfinite(cut[j]).any():
-            txt = ", ".join(f"{s}:{e}" for s, e in short[:5]) + (" ..." if len(short) > 5 else "")
+            txt = ", ".join(f"{r0}:{r1}" for r0, r1 in short[:5]) + (
+                " ..." if len(short) > 5 else ""
+            )
             warnings.append(
                 f"{names[j]}: {len(short)} run(s) shorter than {min_run} frames kept "
                 f"unfiltered (frames {txt})"
@@ -662,9 +663,9 @@ def filter_trajectories(
         if error_mm is not None:
             e_raw = np.asarray(error_mm, float)[:, j].copy()
             # A filled-in sample is as uncertain as the worse of its neighbours.
-            for s, e in runs(interp[:, j]):
-                nb = [e_raw[i] for i in (s - 1, e) if 0 <= i < F and np.isfinite(e_raw[i])]
-                e_raw[s:e] = max(nb) if nb else np.nan
+            for start, stop in runs(interp[:, j]):
+                nb = [e_raw[i] for i in (start - 1, stop) if 0 <= i < F and np.isfinite(e_raw[i])]
+                e_raw[start:stop] = max(nb) if nb else np.nan
             fc = np.nanmax(cut[j]) if np.isfinite(cut[j]).any() else np.nan
             if np.isfinite(fc):
                 prop = _propagate_error(e_raw, cache[fc][2])

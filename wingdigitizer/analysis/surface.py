@@ -28,6 +28,7 @@ This module is geometry for one frame; filtering and time are elsewhere.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -183,7 +184,8 @@ class WingSurface:
     camber_rms: float
     coef_cov: np.ndarray | None = None
     chordlines: str = "perpendicular-to-long-axis"
-    interp: object | None = None  # the "interpolate" model's eta(s, xi) (`_CamberInterpolant`)
+    #: The "interpolate" model's eta(s, xi) (a `_CamberInterpolant`).
+    interp: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
 
     # ------------------------------------------------------------ sections
     def _edge_at(self, spline: NaturalCubic, st: np.ndarray, s: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ import os
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -230,8 +231,8 @@ def detect_board_images(
     nc, ni = len(cams), len(names)
     uv = np.full((nc, ni, board.n_points, 2), np.nan)
     skipped: list[tuple[int, int, str]] = []
-    sizes: list[tuple[int, int] | None] = [None] * nc
-    first = [None] * nc
+    sizes: dict[int, tuple[int, int]] = {}  # camera -> its images' size, px
+    first: dict[int, Path] = {}  # camera -> the image that size is from
     sources = {(cams[k], names[i]): str(files[k][i]) for k in range(nc) for i in range(ni)}
 
     def one(f):
@@ -246,12 +247,13 @@ def detect_board_images(
                 check_cancel(cancel)
                 size, found, reason = fut.result()
                 f = files[k][i]
-                if sizes[k] is None:
+                known = sizes.get(k)
+                if known is None:
                     sizes[k], first[k] = size, f
-                elif size != sizes[k]:
+                elif size != known:
                     raise InputError(
                         f"images of different sizes in one camera folder: {first[k].name} is "
-                        f"{sizes[k][0]}x{sizes[k][1]} but {f.name} is {size[0]}x{size[1]}",
+                        f"{known[0]}x{known[1]} but {f.name} is {size[0]}x{size[1]}",
                         path=f.parent,
                     )
                 if found is None:
@@ -272,7 +274,13 @@ def detect_board_images(
                 fut.cancel()
             raise
     obs = TargetObservations(
-        cams, sizes, names, board.points_mm(), uv, grid_shape=board.grid_shape, sources=sources
+        tuple(cams),
+        tuple(sizes[k] for k in range(nc)),
+        tuple(names),
+        board.points_mm(),
+        uv,
+        grid_shape=board.grid_shape,
+        sources=sources,
     )
     return obs, skipped
 

@@ -200,8 +200,8 @@ def _smooth_fill(values: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndar
     """
     h, w = values.shape
     f = int(max(1, min(8, sigma // 3)))
-    vm = valid.astype(np.float32)
-    vv = np.multiply(values, vm, dtype=np.float32)  # valid is 0/1: exact in float32
+    vm: np.ndarray = valid.astype(np.float32)
+    vv: np.ndarray = np.multiply(values, vm, dtype=np.float32)  # valid is 0/1: exact in float32
     if f > 1:
         sw, sh = max(1, w // f), max(1, h // f)
         vv = cv2.resize(vv, (sw, sh), interpolation=cv2.INTER_AREA)
@@ -215,7 +215,7 @@ def _smooth_fill(values: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndar
         den2 = cv2.GaussianBlur(vm, (0, 0), 4 * s, borderType=cv2.BORDER_REFLECT)
         num = np.where(thin, num2, num)
         den = np.where(thin, den2, den)
-    out = num / np.maximum(den, 1e-6)
+    out: np.ndarray = num / np.maximum(den, 1e-6)
     if f > 1:
         out = cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR)
     return out.astype(np.float32, copy=False)
@@ -255,9 +255,13 @@ def _robust_sigma(x: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(x - med)))
 
 
+#: Per-label moments ``(s0, sx, sy, sxx, sxy, syy)``, each (n,), from `_label_moments`.
+_Moments = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
 def _label_moments(
     lab: np.ndarray, n: int, x: np.ndarray, y: np.ndarray, wts: np.ndarray | None, ref: np.ndarray
-) -> tuple[np.ndarray, ...]:
+) -> _Moments:
     """Zeroth, first and second moments per label, about reference points ref (n, 2)."""
     dx = x - ref[lab, 0]
     dy = y - ref[lab, 1]
@@ -271,7 +275,15 @@ def _label_moments(
     return s0, sx, sy, sxx, sxy, syy
 
 
-def _ellipse(s0, sx, sy, sxx, sxy, syy, add: float = 0.0):
+def _ellipse(
+    s0: np.ndarray,
+    sx: np.ndarray,
+    sy: np.ndarray,
+    sxx: np.ndarray,
+    sxy: np.ndarray,
+    syy: np.ndarray,
+    add: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Centre offset, covariance eigen-decomposition of moments: (mx, my, l1, l2, angle)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         mx, my = sx / s0, sy / s0
@@ -369,24 +381,31 @@ def detect_dots(
     )
     ks = _odd(max(15.0, min(h, w) / 10.0) if max_dot_size is None else max(3.0, max_dot_size + 2))
     hi_level = _percentile(img[::4, ::4], 99.9)
-    opts = dict(
-        dark=dark,
-        min_area=min_area,
-        threshold=threshold,
-        margin=margin,
-        max_elongation=max_elongation,
-        fill_tolerance=fill_tolerance,
-        keep_border=keep_border,
-        weight_floor=weight_floor,
-        smooth=smooth,
-    )
+
+    def run(im: np.ndarray) -> DotDetections:
+        return _detect(
+            im,
+            ks,
+            hi_level,
+            n_expected,
+            dark=dark,
+            min_area=min_area,
+            threshold=threshold,
+            margin=margin,
+            max_elongation=max_elongation,
+            fill_tolerance=fill_tolerance,
+            keep_border=keep_border,
+            weight_floor=weight_floor,
+            smooth=smooth,
+        )
+
     box = _grid_box(img, dark, ks) if (roi and n_expected is not None) else None
     if box is not None:
         x0, y0, x1, y1 = box
-        det = _detect(np.ascontiguousarray(img[y0:y1, x0:x1]), ks, hi_level, n_expected, **opts)
+        det = run(np.ascontiguousarray(img[y0:y1, x0:x1]))
         if det.complete and _clear_of_cut(det.centres, box, (h, w), ks):
             return replace(det, centres=det.centres + np.array([x0, y0], float), image_shape=(h, w))
-    return _detect(img, ks, hi_level, n_expected, **opts)
+    return run(img)
 
 
 def _grid_box(img: np.ndarray, dark: bool, ks: int) -> tuple[int, int, int, int] | None:
@@ -627,7 +646,7 @@ class _Blobs:
     xs: np.ndarray
     lb: np.ndarray
     ref: np.ndarray  # (n, 2) reference point of each label's moments (its box centre)
-    moments: tuple  # the pixels' (unweighted) moments per label, `_label_moments`
+    moments: _Moments  # the pixels' (unweighted) moments per label, `_label_moments`
     area: np.ndarray  # (n,) px
     a_ax: np.ndarray  # (n,) semi-axes of the moment ellipse, px
     b_ax: np.ndarray
@@ -715,7 +734,7 @@ class _Regions:
         )
         to_cc = np.zeros(int(dlab.max()) + 1, dtype=np.int32)
         to_cc[dlab[kys, kxs]] = klb
-        region_lab = to_cc[dlab]  # nearest accepted blob of every pixel
+        region_lab = to_cc[np.asarray(dlab)]  # nearest accepted blob of every pixel
         with np.errstate(divide="ignore", invalid="ignore"):
             contrast = (
                 np.bincount(blobs.lb, d[blobs.ys, blobs.xs].astype(np.float64), blobs.n)
@@ -723,7 +742,9 @@ class _Regions:
             )
         return cls(dist, region_lab, d, contrast, blobs.ref, blobs.n)
 
-    def moments(self, m_px: float, use: np.ndarray, fl: np.ndarray | None = None):
+    def moments(
+        self, m_px: float, use: np.ndarray, fl: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, _Moments]:
         """Pixels of the regions (blob grown by ``m_px``) of the labels in ``use``, their
         weights and the weighted moments per label.
 

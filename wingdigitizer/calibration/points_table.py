@@ -333,7 +333,7 @@ def read_control_table(
     for ln, r in enumerate(rows[1:], start=2):
         try:
             cam = r[idx["camera"]].strip()
-            v = [_number(r[idx[n]], n, ln, path) for n in ("X", "Y", "Z", "x", "y")]
+            vals = [_number(r[idx[n]], n, ln, path) for n in ("X", "Y", "Z", "x", "y")]
             fr = r[frame_col].strip() if frame_col is not None else ""
         except IndexError:
             raise InputError(f"line {ln}: too few columns", path=path) from None
@@ -341,7 +341,7 @@ def read_control_table(
             cams.append(cam)
         if fr not in frames:
             frames.append(fr)
-        recs.append([cams.index(cam), *v, frames.index(fr)])
+        recs.append([cams.index(cam), *vals, frames.index(fr)])
     image_sizes = resolve_image_sizes(image_sizes, cams, path=path)
     a = np.array(recs, float)
     if units == "m":
@@ -366,9 +366,9 @@ def read_control_table(
         )
     uv[k, 0, inv] = a[:, 4:6]
     return TargetObservations(
-        cams,
-        list(image_sizes),
-        ["control"],
+        tuple(cams),
+        tuple(image_sizes),
+        ("control",),
         pts,
         uv,
         sources={(c, "control"): f"{path.name}: camera {c}" for c in cams},
@@ -558,7 +558,13 @@ def read_caliscope_xy(
             )
     sources = {(c, n): f"{path.name}: {c}, sync_index {n}" for c in cams for n in insts}
     obs = TargetObservations(
-        cams, image_sizes, insts, pts[order], uv, grid_shape=grid_shape, sources=sources
+        tuple(cams),
+        tuple(image_sizes),
+        tuple(insts),
+        pts[order],
+        uv,
+        grid_shape=grid_shape,
+        sources=sources,
     )
     desc = {
         "kind": "caliscope xy",

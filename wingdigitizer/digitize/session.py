@@ -80,6 +80,7 @@ from wingdigitizer.errors import (
 
 if TYPE_CHECKING:  # pragma: no cover
     from wingdigitizer.geometry.rig import CameraRig
+    from wingdigitizer.io.lock import ProjectLock  # annotation only: io sits above
 
 PointKey = int | str
 CameraKey = int | str
@@ -121,7 +122,8 @@ class SessionSnapshot:
     xy: np.ndarray
     provenance: np.ndarray
     review: np.ndarray
-    results: Results
+    #: The cached 3D results; None (from a file) when they were unreadable: recomputed.
+    results: Results | None
     #: Kind of each point ("feature" or "outline"); empty = all features (older files).
     point_kinds: tuple[str, ...] = ()
 
@@ -196,7 +198,7 @@ class Session(SessionMeta):
         calibration: CameraRig | None = None,
         fps: float | None = None,
         sources: Sequence[str | os.PathLike | None] | None = None,
-        frame_offsets: Sequence[int] | None = None,
+        frame_offsets: Sequence[int] | np.ndarray | None = None,
         points: Iterable[PointDef | str] = (),
     ) -> None:
         n_cameras, n_frames = int(n_cameras), int(n_frames)
@@ -281,7 +283,7 @@ class Session(SessionMeta):
         #: ``path`` is refused and the GUI disables edits.
         self.read_only = False
         #: The `wingdigitizer.io.lock.ProjectLock` held for ``path`` (None if none).
-        self.project_lock = None
+        self.project_lock: ProjectLock | None = None
 
     @classmethod
     def _restore(cls, **state) -> Session:

@@ -165,7 +165,9 @@ def read_dvproject(path: str | os.PathLike, *, origin: str = "upper-left") -> Dv
     )
     if len(names) != npts:
         names = [f"pt{i + 1}" for i in range(npts)]
-    video = ud.get("video") if isinstance(ud.get("video"), dict) else {}
+    video = ud.get("video")
+    if not isinstance(video, dict):
+        video = {}
     files = video.get("files") or []
     files = [str(f) for f in files] if isinstance(files, list) else [str(files)]
     files = (files + [""] * nvid)[:nvid]
@@ -241,12 +243,12 @@ def dvproject_to_session(
         notes.append("the project has no DLT coefficients: the session is not calibrated")
     folder = Path(folder)
     sources = []
-    for k, f in enumerate(dv.video_files):
-        found = _find_video(f, folder)
-        if found is None and f:
-            base = re.split(r"[\\/]", f)[-1]
+    for k, video_file in enumerate(dv.video_files):
+        found = _find_video(video_file, folder)
+        if found is None and video_file:
+            base = re.split(r"[\\/]", video_file)[-1]
             notes.append(
-                f"camera {k + 1}: video {f!r} not found, nor {base!r} in {folder} "
+                f"camera {k + 1}: video {video_file!r} not found, nor {base!r} in {folder} "
                 "(set it in the GUI)"
             )
         sources.append(found)

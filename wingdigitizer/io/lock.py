@@ -34,6 +34,7 @@ import getpass
 import json
 import os
 import socket
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -57,15 +58,6 @@ LOCK_SUFFIX = ".lock"
 _WIN_LOCK_OFFSET = 1 << 16
 #: Never follow a symlink put where the lock file goes (it would write the link's target).
 _NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
-
-try:
-    import fcntl
-except ImportError:  # Windows
-    fcntl = None
-try:
-    import msvcrt
-except ImportError:  # POSIX
-    msvcrt = None
 
 
 @dataclass(frozen=True)
@@ -178,7 +170,7 @@ def holder_of(project: str | os.PathLike) -> LockHolder | None:
 def _pid_alive(pid: int) -> bool:
     if pid <= 0:
         return False
-    if os.name == "nt":  # os.kill(pid, 0) would send CTRL_C_EVENT on Windows
+    if sys.platform == "win32":  # os.kill(pid, 0) would send CTRL_C_EVENT on Windows
         import ctypes
 
         h = ctypes.windll.kernel32.OpenProcess(0x1000, False, pid)  # QUERY_LIMITED_INFORMATION
@@ -203,15 +195,19 @@ def _os_lock(fd: int) -> bool:
     Raises OSError if the file system does not support locking.
     """
     try:
-        if fcntl is not None:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        elif msvcrt is not None:
+        if sys.platform == "win32":
+            import msvcrt
+
             # Lock a byte past the holder's text (Windows locks are mandatory: the text
             # stays readable for a second opener).
             os.lseek(fd, _WIN_LOCK_OFFSET, os.SEEK_SET)
             msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
-        else:  # pragma: no cover - no locking primitive at all
-            raise OSError(errno.ENOLCK, "no file locking on this platform")
+        else:
+            try:
+                import fcntl
+            except ImportError:  # pragma: no cover - no locking primitive at all
+                raise OSError(errno.ENOLCK, "no file locking on this platform") from None
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         return False
     except OSError as e:

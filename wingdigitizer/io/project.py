@@ -63,6 +63,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import numbers
 import os
 import time
@@ -77,6 +78,7 @@ import numpy as np
 
 from wingdigitizer import validate as v
 from wingdigitizer.digitize.observations import Provenance, Review, code_table
+from wingdigitizer.digitize.results import ResultCache
 from wingdigitizer.digitize.session import Results, Session, SessionSnapshot
 from wingdigitizer.errors import InputError
 from wingdigitizer.io.atomic import real_target, remove_stale_temps, replacing
@@ -361,6 +363,8 @@ def _write(h: h5py.File, snap: SessionSnapshot, folder: Path) -> None:
 
     res = h.create_group("results")
     r = snap.results
+    if r is None:  # a file's snapshot whose results were unreadable: none up to date
+        r = ResultCache(nc, nf, npts).results()
     _dataset(res, "X", r.X.astype(np.float64))
     _dataset(res, "error_mm", r.error_mm.astype(np.float64))
     _dataset(res, "rpe", r.rpe.astype(np.float64))
@@ -474,27 +478,32 @@ def save_project(session: Session | SessionSnapshot, path: str | os.PathLike) ->
         If the disk refuses the write; the old file is left untouched.
     """
     path = _check_path(path)
-    is_session = isinstance(session, Session)
+    live: Session | None  # the live session, None when given a snapshot
+    if isinstance(session, Session):
+        live = session
+    else:
+        live, snap = None, session
     if (
-        is_session
-        and session.read_only
-        and session.path
-        and real_target(session.path) == real_target(path)
+        live is not None
+        and live.read_only
+        and live.path
+        and real_target(live.path) == real_target(path)
     ):
         raise InputError(
             "this project was opened read-only (another wingdigitizer has it open "
             "for writing): save a copy under another name",
             path=path,
         )
-    snap = session.snapshot() if is_session else session
+    if live is not None:
+        snap = live.snapshot()
     _check_snapshot(snap, path)
     _check_replaceable(real_target(path))
     folder = path.parent
     if not folder.is_dir():
         raise InputError("the folder of the project file does not exist", path=path)
-    new_lock = None
-    if is_session:
-        held = session.project_lock
+    new_lock: ProjectLock | None = None
+    if live is not None:
+        held = live.project_lock
         if held is None or not held.held or held.project != real_target(path):
             try:
                 new_lock = ProjectLock.acquire(path)  # nothing is written
@@ -512,11 +521,11 @@ def save_project(session: Session | SessionSnapshot, path: str | os.PathLike) ->
             new_lock.release()
         raise
     remove_stale_temps(path)
-    if is_session:
+    if live is not None:
         if new_lock is not None:
-            _attach_lock(session, new_lock)
-            session.read_only = False  # its own file now, locked for it: editable
-        session.mark_saved(snap.revision, path)
+            _attach_lock(live, new_lock)
+            live.read_only = False  # its own file now, locked for it: editable
+        live.mark_saved(snap.revision, path)
     return path
 
 
@@ -761,14 +770,14 @@ def _read_open(h: h5py.File, path: Path):
     )
     revision = field("revision", "the revision", v.as_int, lo=0) if "revision" in meta.attrs else 0
     created_raw = v._scalar(meta.attrs["created"]) if "created" in meta.attrs else ""
-    if (
-        isinstance(created_raw, numbers.Real)
-        and not isinstance(created_raw, bool)
-        and np.isfinite(created_raw)
-        and 0 <= created_raw < 1e11
-    ):
+    stamp = (
+        float(created_raw)
+        if isinstance(created_raw, numbers.Real) and not isinstance(created_raw, bool)
+        else math.nan
+    )
+    if np.isfinite(stamp) and 0 <= stamp < 1e11:
         # a time stamp in seconds (another tool's writer): kept, as ISO 8601 text
-        created = time.strftime("%Y-%m-%dT%H:%M:%S+0000", time.gmtime(float(created_raw)))
+        created = time.strftime("%Y-%m-%dT%H:%M:%S+0000", time.gmtime(stamp))
     else:
         created = field("created", "the creation time", v.as_str) if "created" in meta.attrs else ""
 
