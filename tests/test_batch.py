@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from wingdigitizer.cli import main
+from wingdigitizer.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]
 N_FRAMES = 40  # a wingbeat: enough to filter and fit, small enough for seconds per analysis
@@ -487,3 +488,23 @@ def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_
     rows = {r["name"]: r for r in again.rows}
     assert {n for n in chosen if rows[n]["resumed"] == "yes"} == done
     assert all(rows[n]["status"] == "done" for n in chosen)
+
+
+def test_an_unreachable_scheduler_fails_before_anything_is_written(tmp_path, monkeypatch, capsys):
+    from wingdigitizer.batch import runner
+
+    def unreachable(**kw):
+        raise InputError(f"--scheduler {kw['scheduler']}: cannot reach the Dask scheduler (x)")
+
+    monkeypatch.setattr(runner, "start_client", unreachable)  # Dask's 30 s connect timeout
+    (tmp_path / "a.wdproj").write_bytes(b"")
+    spec = tmp_path / "s.toml"
+    spec.write_text(
+        '[defaults]\nwing = "locust_hindwing"\nsteps = ["analyze"]\n\n'
+        '[[recording]]\nproject = "a.wdproj"\n'
+    )
+    out = tmp_path / "OUT"
+    code = main(["batch", str(spec), "-o", str(out), "--scheduler", "tcp://unreachable:8786"])
+    assert code == 2
+    assert "error: --scheduler tcp://unreachable:8786: cannot reach" in capsys.readouterr().err
+    assert not out.exists()  # no folder, no manifest.json

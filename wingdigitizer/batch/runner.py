@@ -355,7 +355,6 @@ def run_batch(
     out = Path(out).absolute()
     if out.exists() and not out.is_dir():
         raise InputError("the output folder is a file", path=out)
-    out.mkdir(parents=True, exist_ok=True)
     say = log or (lambda line: None)
     selected = spec.select(only)
     manifest = _read_manifest(out)
@@ -377,23 +376,36 @@ def run_batch(
             say(f"unchanged {rec.name}: kept (--resume)")
             continue
         to_run.append((rec, inputs, settings))
-    # Recordings about to run lose their entries first: the manifest never vouches for a
-    # folder being rewritten.
-    for rec, _, _ in to_run:
-        manifest.pop(rec.name, None)
-    _write_manifest(out, manifest, spec)
+    # The cluster first: an unreachable scheduler (or a bad --workers) fails before anything
+    # is written.
+    started = None
+    if to_run:
+        started = start_client(
+            workers=workers, scheduler=scheduler, memory_limit=memory_limit, dashboard=dashboard
+        )
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        # Recordings about to run lose their entries first: the manifest never vouches for a
+        # folder being rewritten.
+        for rec, _, _ in to_run:
+            manifest.pop(rec.name, None)
+        _write_manifest(out, manifest, spec)
+    except BaseException:
+        if started is not None:
+            _close(started[0], started[1])
+        raise
 
     cancelled = False
     dash = None
     cluster_text = ""
-    if to_run:
+    if started is not None:
         cancelled, dash, cluster_text = _run_on_dask(
+            started,
             to_run,
             out,
             spec,
             manifest,
             rows,
-            workers=workers,
             scheduler=scheduler,
             memory_limit=memory_limit,
             dashboard=dashboard,
@@ -423,13 +435,13 @@ def run_batch(
 
 
 def _run_on_dask(
+    started,
     to_run,
     out,
     spec,
     manifest,
     rows,
     *,
-    workers,
     scheduler,
     memory_limit,
     dashboard,
@@ -442,9 +454,7 @@ def _run_on_dask(
 
     from wingdigitizer.batch.steps import run_step
 
-    client, cluster, cluster_text = start_client(
-        workers=workers, scheduler=scheduler, memory_limit=memory_limit, dashboard=dashboard
-    )
+    client, cluster, cluster_text = started  # from `start_client`
     say(cluster_text)
     services = client.scheduler_info().get("services", {})
     has_pages = scheduler or (dashboard and _bokeh_available())
