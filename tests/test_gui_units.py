@@ -48,17 +48,17 @@ def test_navigation_clamps_and_keeps_the_selected_point(qapp):
     nav.set_frame(9)  # no change, no signal
     nav.step(-20)
     assert nav.frame == 0 and seen == [("f", 0)]
-    nav.points_changed("added", [0], 6)  # inserted before: the same point moves down
+    nav.points_added([0], 6)  # inserted before: the same point moves down
     assert nav.point == 4
-    nav.points_changed("deleted", [1], 5)
+    nav.points_deleted([1], 5)
     assert nav.point == 3
-    nav.points_changed("moved", [3, 0], 5)  # the selected point itself moved
+    nav.point_moved(3, 0, 5)  # the selected point itself moved
     assert nav.point == 0
-    nav.points_changed("moved", [4, 0], 5)  # another moved in front of it
+    nav.point_moved(4, 0, 5)  # another moved in front of it
     assert nav.point == 1
-    nav.points_changed("deleted", [1], 4)  # the selected point deleted: its successor
+    nav.points_deleted([1], 4)  # the selected point deleted: its successor
     assert nav.point == 1
-    nav.points_changed("deleted", [0], 0)
+    nav.points_deleted([0], 0)
     assert nav.point == -1
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from wingdigitizer.digitize.events import EditKind
 from wingdigitizer.digitize.observations import Patch
 from wingdigitizer.digitize.points import PointDef
 from wingdigitizer.digitize.undo import Command
@@ -22,7 +23,12 @@ class _PatchCommand(Command):
     """Set some observations; undo restores their previous values."""
 
     def __init__(
-        self, label: str, kind: str, before: Patch, after: Patch, merge_key: tuple | None = None
+        self,
+        label: str,
+        kind: EditKind,
+        before: Patch,
+        after: Patch,
+        merge_key: tuple | None = None,
     ) -> None:
         self.label, self.kind = label, kind
         self.before, self.after = before, after
@@ -32,7 +38,7 @@ class _PatchCommand(Command):
         target._apply_patch(self.after, self.kind)
 
     def undo(self, target: Session) -> None:
-        target._apply_patch(self.before, "undo")
+        target._apply_patch(self.before, EditKind.UNDO)
 
     def merge(self, newer: Command) -> bool:
         if (

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from wingdigitizer.digitize import coerce
+from wingdigitizer.digitize.events import EventGroup
 from wingdigitizer.digitize.signals import Signal
 from wingdigitizer.errors import InputError
 
@@ -39,23 +40,25 @@ class MetaKey(StrEnum):
     SIGMA = "sigma_px"
 
 
-class MetaEvents:
+class MetaEvents(EventGroup):
     """One event per metadata field, as napari's ``Dims`` gives each of its fields its own:
     ``session.meta_events.fps.connect(slot)``; ``slot()`` is called with no argument, right
-    after ``meta_changed(key)`` (on the thread that made the change, outside the lock)."""
+    after ``meta_changed(key)`` (on the thread that made the change, outside the lock).
+    ``meta_events[key]`` takes a `MetaKey` or its string."""
+
+    fps: Signal
+    frame_offsets: Signal
+    sources: Signal
+    calibration: Signal
+    view_state: Signal
+    rpe_threshold_px: Signal
+    sigma_px: Signal
 
     def __init__(self) -> None:
-        self.fps = Signal("fps_changed")
-        self.frame_offsets = Signal("frame_offsets_changed")
-        self.sources = Signal("sources_changed")
-        self.calibration = Signal("calibration_changed")
-        self.view_state = Signal("view_state_changed")
-        self.rpe_threshold_px = Signal("rpe_threshold_px_changed")
-        self.sigma_px = Signal("sigma_px_changed")
+        super().__init__(*(k.value for k in MetaKey), owner="meta")
 
     def __getitem__(self, key: str) -> Signal:
-        """The event of field ``key`` (a `MetaKey` or its string)."""
-        return getattr(self, MetaKey(key).value)
+        return super().__getitem__(MetaKey(key).value)
 
 
 class SessionMeta:

@@ -90,26 +90,45 @@ class Navigation:
             self.camera = c
             self.camera_changed.emit(c)
 
-    def points_changed(self, kind: str, indices, n_points: int) -> None:
-        """Keep the selection on the same point when points are added, deleted or moved."""
-        self.n_points = n_points
-        p = self.point
+    # The selection follows its point through each kind of change to the point list (the
+    # session's `point_events`): one method per kind.
+    def points_added(self, indices, n_points: int) -> None:
+        """Points were inserted at ``indices``: the selected point keeps its selection."""
         idx = [int(i) for i in indices]
-        if kind == "added" and idx and p >= idx[0]:
+        p = self.point
+        if idx and p >= idx[0]:
             p += 1
-        elif kind == "deleted" and idx:
+        self._reselect(p, n_points)
+
+    def points_deleted(self, indices, n_points: int) -> None:
+        """Points at ``indices`` were deleted: the selection stays on its point, or on the
+        deleted one's successor."""
+        idx = [int(i) for i in indices]
+        p = self.point
+        if idx:
             if p > idx[0]:
                 p -= 1
             elif p == idx[0]:
                 p = min(p, n_points - 1)
-        elif kind == "moved" and len(idx) == 2:
-            old, new = idx
-            if p == old:
-                p = new
-            elif old < p <= new:
-                p -= 1
-            elif new <= p < old:
-                p += 1
+        self._reselect(p, n_points)
+
+    def point_moved(self, old: int, new: int, n_points: int) -> None:
+        """The point at ``old`` is now at ``new``: the selection stays on its point."""
+        p = self.point
+        if p == old:
+            p = new
+        elif old < p <= new:
+            p -= 1
+        elif new <= p < old:
+            p += 1
+        self._reselect(p, n_points)
+
+    def points_relabelled(self, n_points: int) -> None:
+        """Points were renamed or regrouped: the selection stays (kept in range)."""
+        self._reselect(self.point, n_points)
+
+    def _reselect(self, p: int, n_points: int) -> None:
+        self.n_points = n_points
         if n_points and p < 0:
             p = 0
         p = min(p, n_points - 1)

@@ -57,6 +57,7 @@ from wingdigitizer.digitize.commands import (
     _PatchCommand,
     _UpdatePoint,
 )
+from wingdigitizer.digitize.events import EditKind, ObservationEvents, PointChange, PointEvents
 from wingdigitizer.digitize.flags import DEFAULT_RPE_THRESHOLD_PX, Outlier, outlier_queue
 from wingdigitizer.digitize.meta import MetaEvents, SessionMeta
 from wingdigitizer.digitize.observations import ObservationStore, Patch, Provenance, Review
@@ -173,8 +174,15 @@ class Session(SessionMeta):
         "moved" the point axis of every array changed: redraw everything.
     meta_changed(key)
         "fps", "frame_offsets", "sources", "calibration", "view_state",
-        "rpe_threshold_px" or "sigma_px" (`~wingdigitizer.digitize.meta.MetaKey`); each field
-        also has its own event, ``meta_events.<key>()`` (`~wingdigitizer.digitize.meta.MetaEvents`).
+        "rpe_threshold_px" or "sigma_px" (`~wingdigitizer.digitize.meta.MetaKey`).
+    meta_events.<key>(), point_events.<kind>(...), observation_events.<kind>(...)
+        Per-field events (`~wingdigitizer.digitize.events.EventGroup`), each right after
+        the catch-all event above that names it: one per metadata field
+        (``meta_events.calibration()``), one per kind of point change
+        (``point_events.added(indices)``, ``point_events.moved(old, new)``; see
+        `~wingdigitizer.digitize.events.PointEvents`) and one per kind of observation edit
+        (``observation_events.review(cameras, frames, points)``). A view connects to the
+        changes it draws instead of branching on the kind.
     reconstructed(frames)
         New 3D results for these frames (int array).
     history_changed()
@@ -261,6 +269,8 @@ class Session(SessionMeta):
         self.points_changed = Signal("points_changed")
         self.meta_changed = Signal("meta_changed")
         self.meta_events = MetaEvents()  # one event per field (meta.MetaKey)
+        self.point_events = PointEvents()  # one per kind of points_changed (PointChange)
+        self.observation_events = ObservationEvents()  # one per kind of changed (EditKind)
         self.reconstructed = Signal("reconstructed")
         self.history_changed = Signal("history_changed")
 
@@ -518,7 +528,7 @@ class Session(SessionMeta):
                 frames = np.flatnonzero((columns[1] != Provenance.NONE).any(0))
                 self._touch_frames(frames)
             self._revision += 1
-            self._queue(self.points_changed, "added", np.array([index]))
+            self._queue_points(PointChange.ADDED, np.array([index]))
 
     def _remove_point(self, index: int):
         with self.lock:
@@ -528,7 +538,7 @@ class Session(SessionMeta):
             self._structure_version += 1
             self._touch_frames(np.flatnonzero((cols[1] != Provenance.NONE).any(0)))
             self._revision += 1
-            self._queue(self.points_changed, "deleted", np.array([index]))
+            self._queue_points(PointChange.DELETED, np.array([index]))
             return cols
 
     def _replace_point(self, index: int, pdef: PointDef) -> None:
@@ -536,8 +546,8 @@ class Session(SessionMeta):
             old = self._points[index]
             self._points.replace(index, pdef)
             self._revision += 1
-            kind = "renamed" if old.name != pdef.name else "regrouped"
-            self._queue(self.points_changed, kind, np.array([index]))
+            kind = PointChange.RENAMED if old.name != pdef.name else PointChange.REGROUPED
+            self._queue_points(kind, np.array([index]))
 
     def _move_point(self, old: int, new: int) -> None:
         with self.lock:
@@ -549,7 +559,8 @@ class Session(SessionMeta):
             self._cache.permute_points(order_arr)
             self._structure_version += 1
             self._revision += 1
-            self._queue(self.points_changed, "moved", np.array([old, new]))
+            self._queue(self.points_changed, PointChange.MOVED.value, np.array([old, new]))
+            self._queue(self.point_events.moved, int(old), int(new))
 
     # ========================================================= observations
     @property
@@ -612,7 +623,7 @@ class Session(SessionMeta):
             raise InputError("use delete() to remove an observation, not provenance 'none'")
         self._push_patch(
             "Place point",
-            "place",
+            EditKind.PLACE,
             [c],
             [f],
             [p],
@@ -654,7 +665,7 @@ class Session(SessionMeta):
             )
         self._push_patch(
             "Move point",
-            "move",
+            EditKind.MOVE,
             [c],
             [f],
             [p],
@@ -674,7 +685,7 @@ class Session(SessionMeta):
         p, c, f = self._indices(point, camera, frame)
         self._push_patch(
             "Delete observation",
-            "delete",
+            EditKind.DELETE,
             [c],
             [f],
             [p],
@@ -701,7 +712,7 @@ class Session(SessionMeta):
                 f"point {self._points[p].name!r} has no observation in camera "
                 f"{self._camera_names[c]!r}, frame {f}, to review"
             )
-        self._push_patch(label, "review", [c], [f], [p], xy[None], [prov], [review])
+        self._push_patch(label, EditKind.REVIEW, [c], [f], [p], xy[None], [prov], [review])
 
     def accept_many(self, points, cameras, frames, *, accepted: bool = True) -> int:
         """Accept (or un-accept) many observations in one undo step.
@@ -723,7 +734,14 @@ class Session(SessionMeta):
             xy, prov = self._obs.xy[c, f, p].copy(), self._obs.provenance[c, f, p].copy()
         review = np.full(len(p), Review.ACCEPTED if accepted else Review.UNREVIEWED, np.uint8)
         return self._push_patch(
-            "Accept points" if accepted else "Unaccept points", "review", c, f, p, xy, prov, review
+            "Accept points" if accepted else "Unaccept points",
+            EditKind.REVIEW,
+            c,
+            f,
+            p,
+            xy,
+            prov,
+            review,
         )
 
     def set_many(
@@ -797,7 +815,9 @@ class Session(SessionMeta):
         lin = np.ravel_multi_index((c, f, p), self._obs.shape) if n else np.zeros(0, np.intp)
         _, first_rev = np.unique(lin[::-1], return_index=True)
         sel = np.sort(n - 1 - first_rev)
-        return self._push_patch(label, "set", c[sel], f[sel], p[sel], xy[sel], prov[sel], rev[sel])
+        return self._push_patch(
+            label, EditKind.SET, c[sel], f[sel], p[sel], xy[sel], prov[sel], rev[sel]
+        )
 
     def _index_arrays(self, points, cameras, frames) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pts = np.asarray(points, dtype=object if coerce.has_str(points) else None)
@@ -818,7 +838,16 @@ class Session(SessionMeta):
         return p, c, f
 
     def _push_patch(
-        self, label, kind, cameras, frames, points, xy, provenance, review, merge_key=None
+        self,
+        label: str,
+        kind: EditKind,
+        cameras,
+        frames,
+        points,
+        xy,
+        provenance,
+        review,
+        merge_key=None,
     ) -> int:
         with self.lock:
             c = np.asarray(cameras, np.intp)
@@ -868,15 +897,20 @@ class Session(SessionMeta):
         self._flush()
         return n
 
-    def _apply_patch(self, patch: Patch, kind: str) -> None:
+    def _apply_patch(self, patch: Patch, kind: EditKind) -> None:
         with self.lock:
             self._obs.apply(patch)
             if len(patch):
                 self._touch_frames(np.unique(patch.frames))
             self._revision += 1
-            self._queue(
-                self.changed, kind, patch.cameras.copy(), patch.frames.copy(), patch.points.copy()
-            )
+            args = (patch.cameras.copy(), patch.frames.copy(), patch.points.copy())
+            self._queue(self.changed, kind.value, *args)
+            self._queue(self.observation_events[kind], *args)
+
+    def _queue_points(self, kind: PointChange, indices: np.ndarray) -> None:
+        """``points_changed(kind, indices)``, then the kind's own event (under the lock)."""
+        self._queue(self.points_changed, kind.value, indices)
+        self._queue(self.point_events[kind], indices)
 
     def _touch_frames(self, frames: np.ndarray) -> None:
         if len(frames):

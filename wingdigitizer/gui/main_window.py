@@ -21,13 +21,13 @@ the window's public attributes ``session``, ``workbench``, ``nav``, ``views``,
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from wingdigitizer.digitize import Session
-from wingdigitizer.digitize.meta import MetaKey
 from wingdigitizer.digitize.workbench import Workbench
 from wingdigitizer.gui import help_dialog, messages, point_dialogs, view_state, window_parts
 from wingdigitizer.gui import preferences as prefs_mod
@@ -213,8 +213,19 @@ class MainWindow(QtWidgets.QMainWindow):
         wb.reveal.connect(self._reveal)
         b = self.bridge
         b.changed.connect(self._on_model_changed)
-        b.points_changed.connect(self._on_points_changed)
-        b.meta_changed.connect(self._on_meta_changed)
+        # each kind of point change and each metadata field to its own reaction
+        b.points_added.connect(self._on_points_added)
+        b.points_deleted.connect(self._on_points_deleted)
+        b.points_moved.connect(self._on_point_moved)
+        b.points_renamed.connect(self._on_points_relabelled)
+        b.points_regrouped.connect(self._on_points_relabelled)
+        b.rpe_threshold_px_changed.connect(self._on_rpe_threshold_changed)
+        b.calibration_changed.connect(self._on_geometry_changed)
+        b.sigma_px_changed.connect(self._on_geometry_changed)
+        b.sources_changed.connect(self._on_footage_changed)
+        b.frame_offsets_changed.connect(self._on_footage_changed)
+        b.fps_changed.connect(self._update_title)
+        b.view_state_changed.connect(self._update_title)
         b.history_changed.connect(self._on_history_changed)
         b.save_failed.connect(self._on_save_failed)
         self.project.saved.connect(self.save_label.setText)
@@ -427,11 +438,25 @@ class MainWindow(QtWidgets.QMainWindow):
         if msg:
             self._show_status(msg, 5000)
 
-    def _on_points_changed(self, kind: str, indices) -> None:
+    def _on_points_added(self, indices) -> None:
+        self._on_points_changed(lambda n: self.nav.points_added(indices, n))
+
+    def _on_points_deleted(self, indices) -> None:
+        self._on_points_changed(lambda n: self.nav.points_deleted(indices, n))
+
+    def _on_point_moved(self, old: int, new: int) -> None:
+        self._on_points_changed(lambda n: self.nav.point_moved(old, new, n))
+
+    def _on_points_relabelled(self, indices) -> None:
+        self._on_points_changed(self.nav.points_relabelled)
+
+    def _on_points_changed(self, keep_selection: Callable[[int], None]) -> None:
+        """After any change to the point list: ``keep_selection(n_points)`` moves the
+        selection with its point (`Navigation`), then everything that lists points redraws."""
         s = self.session
         self.workbench.epipolar.clear()
         self._point_colors = window_parts.point_colors(self.session)
-        self.nav.points_changed(kind, indices, s.n_points)
+        keep_selection(s.n_points)
         self._update_point_combo()
         self.points_panel.set_session(s)
         self._refresh_overlays()
@@ -454,25 +479,25 @@ class MainWindow(QtWidgets.QMainWindow):
         self.panels.schedule_data()
         self.panels.observations_changed(cameras, frames, points)
 
-    def _meta_reactions(self) -> dict[MetaKey, tuple]:
-        """What the window does when a metadata field changes, per field (then the title)."""
-        redraw = (self._refresh_overlays, self.panels.schedule_data)
+    # Each metadata field's reaction (`ModelBridge`'s twins of `Session.meta_events`),
+    # then the title (it shows the unsaved state).
+    def _on_rpe_threshold_changed(self) -> None:
+        self.outliers_panel.set_threshold(self.session.rpe_threshold_px)
+        self._redraw_data()
 
-        def threshold() -> None:
-            self.outliers_panel.set_threshold(self.session.rpe_threshold_px)
+    def _on_geometry_changed(self) -> None:
+        """The calibration or the image noise: epipolar curves, 3D and errors change."""
+        self.workbench.epipolar.clear()
+        self._redraw_data()
 
-        K = MetaKey
-        return {
-            K.RPE_THRESHOLD: (threshold, *redraw),
-            K.CALIBRATION: (self.workbench.epipolar.clear, *redraw),
-            K.SIGMA: (self.workbench.epipolar.clear, *redraw),
-            K.SOURCES: (self._reopen_frames,),
-            K.FRAME_OFFSETS: (self._reopen_frames,),
-        }
+    def _on_footage_changed(self) -> None:
+        """The sources or the frame offsets: the frames are read again."""
+        self._reopen_frames()
+        self._update_title()
 
-    def _on_meta_changed(self, key: str) -> None:
-        for react in self._meta_reactions().get(MetaKey(key), ()):
-            react()
+    def _redraw_data(self) -> None:
+        self._refresh_overlays()
+        self.panels.schedule_data()
         self._update_title()
 
     def _on_history_changed(self) -> None:
