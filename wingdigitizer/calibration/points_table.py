@@ -281,9 +281,9 @@ def _points_observations(path, cams, insts, recs, image_sizes, pitch, grid_shape
             )
     sources = {(c, n): f"{path.name}: camera {c}, instant {n}" for c in cams for n in insts}
     return TargetObservations(
-        cams,
-        list(image_sizes),
-        insts,
+        tuple(cams),
+        tuple(image_sizes),
+        tuple(insts),
         pts,
         uv,
         grid_shape=(rows_, cols_),

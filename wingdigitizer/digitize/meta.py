@@ -23,6 +23,7 @@ from wingdigitizer.digitize.signals import Signal
 from wingdigitizer.errors import InputError
 
 if TYPE_CHECKING:  # pragma: no cover
+    from wingdigitizer.digitize.results import ResultCache
     from wingdigitizer.geometry.rig import CameraRig
 
 CameraKey = int | str
@@ -77,6 +78,9 @@ class SessionMeta:
         _rpe_threshold: float
         _revision: int
         _view_state: dict[str, Any]
+        _sigma: float | None
+        _structure_version: int
+        _cache: ResultCache
 
         @property
         def n_cameras(self) -> int: ...
