@@ -49,3 +49,22 @@ def test_attach_gives_the_session_what_load_project_gives(tmp_path):
     assert s.project_lock is opened.lock
     opened.close()
     assert s.project_lock is None and holder_of(path) is None
+
+
+def test_a_snapshot_whose_cached_results_were_unreadable_saves_with_none_up_to_date(tmp_path):
+    import h5py
+    import numpy as np
+
+    from wingdigitizer.io.project import read_snapshot
+
+    path = _project(tmp_path)
+    with h5py.File(path, "a") as h:
+        del h["results/X"]  # the 3D cache damaged: it is recomputed, the rest is read
+    snap, _ = read_snapshot(path)
+    assert snap.results is None
+    copy = save_project(snap, tmp_path / "copy.wdproj")
+    with h5py.File(copy, "r") as h:
+        assert h["results/X"].shape == (5, 1, 3)
+        assert not np.asarray(h["results/up_to_date"][()]).any()
+    s = load_project(copy, read_only=True)
+    assert s.point_names == ("tip",)
