@@ -13,7 +13,7 @@ self-calibration) and lists what makes it unusable:
   space: wrong matches that the adjustment made fit).
 
 The command line refuses such a result (exit code 2, nothing written) unless ``--force``
-is given; the GUI shows it as a warning.
+is given (`wingdigitizer.cli.options.write_unless_absurd`); the GUI shows it as a warning.
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ __all__ = [
     "MAX_RELATIVE_SE",
     "MAX_WAND_SD",
     "absurd_reasons",
-    "write_unless_absurd",
 ]
 
 MAX_RELATIVE_SE = 0.05
@@ -82,31 +81,3 @@ def absurd_reasons(report: dict) -> list[str]:
             "object (wrong matches, or a wrong unit)"
         )
     return out
-
-
-def write_unless_absurd(result, output, *, force: bool = False) -> int:
-    """The command line's end: print the report, then write it, or refuse (exit code 2).
-
-    A result with `absurd_reasons` is not written unless ``force``; then the reasons go
-    into the report's warnings (``report["refused_but_forced"]``) and to stderr.
-    Returns the exit code.
-    """
-    import sys
-
-    reasons = absurd_reasons(result.report)
-    print(result.summary())
-    if reasons and not force:
-        print(
-            f"error: this calibration cannot be right: {'; '.join(reasons)}; nothing written "
-            f"to {output} (--force writes it anyway)",
-            file=sys.stderr,
-        )
-        return 2
-    if reasons:
-        result.report["refused_but_forced"] = reasons
-        result.report.setdefault("warnings", []).extend(reasons)
-        for r in reasons:
-            print(f"warning: {r} (written because of --force)", file=sys.stderr)
-    path = result.save(output)
-    print(f"wrote {path}")
-    return 0

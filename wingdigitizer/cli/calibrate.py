@@ -178,7 +178,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, progress) -> int:
     from wingdigitizer.calibration import pipeline
-    from wingdigitizer.calibration.sanity import write_unless_absurd
+    from wingdigitizer.cli.options import write_unless_absurd
 
     # Before minutes of bundle adjustment: can the result be written at all?
     inputs = [

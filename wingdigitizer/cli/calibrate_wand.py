@@ -354,7 +354,7 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
             input_description=desc,
             **common,
         )
-    from wingdigitizer.calibration.sanity import write_unless_absurd
+    from wingdigitizer.cli.options import write_unless_absurd
 
     if (result.report.get("scale") or {}).get("warning"):
         print(f"warning: {result.report['scale']['warning']}", file=sys.stderr)

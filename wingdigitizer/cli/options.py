@@ -218,3 +218,31 @@ class Progress:
 def progress_from(args: argparse.Namespace) -> Progress | None:
     """The command's progress display, or None with ``-q``."""
     return None if getattr(args, "quiet", False) else Progress()
+
+
+def write_unless_absurd(result, output, *, force: bool = False) -> int:
+    """A calibrating command's end: print the report, then write it, or refuse (exit code 2).
+
+    A result with `absurd_reasons` is not written unless ``force``; then the reasons go
+    into the report's warnings (``report["refused_but_forced"]``) and to stderr.
+    Returns the exit code.
+    """
+    from wingdigitizer.calibration.sanity import absurd_reasons
+
+    reasons = absurd_reasons(result.report)
+    print(result.summary())
+    if reasons and not force:
+        print(
+            f"error: this calibration cannot be right: {'; '.join(reasons)}; nothing written "
+            f"to {output} (--force writes it anyway)",
+            file=sys.stderr,
+        )
+        return 2
+    if reasons:
+        result.report["refused_but_forced"] = reasons
+        result.report.setdefault("warnings", []).extend(reasons)
+        for r in reasons:
+            print(f"warning: {r} (written because of --force)", file=sys.stderr)
+    path = result.save(output)
+    print(f"wrote {path}")
+    return 0
