@@ -240,6 +240,13 @@ def test_body_mapping_errors_and_outputs(tmp_path):
     rows = list(csv.reader(write_wing_angles_csv(r, tmp_path / "w.csv").read_text().splitlines()))
     assert rows[0] == ["frame", "time_s", "wing", "stroke_deg", "deviation_deg", "pitch_deg"]
     assert rows[1][2] == "hindwing" and rows[1][3]
+    import h5py
+
+    from wingdigitizer.analysis.export import write_results_h5
+
+    with h5py.File(write_results_h5(r, tmp_path / "r.h5"), "r") as h:  # the body group
+        np.testing.assert_array_equal(h["body/pitch_deg"][()], r.body.pitch_deg)
+        np.testing.assert_array_equal(h["body/wing_pitch_deg"][()], r.wing_angles["pitch_deg"])
     plain = analyze_points(names, X, _wing(scene, body=[]), fps=scene.fps, cutoff=400.0)
     assert plain.body is None
     with pytest.raises(InputError, match="body kinematics"):
