@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from wingdigitizer.cli import main
+from wingdigitizer.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]
 N_FRAMES = 40  # a wingbeat: enough to filter and fit, small enough for seconds per analysis
@@ -524,3 +525,23 @@ def test_workers_allocate_from_the_heap_despite_the_nannys_trim_threshold():
     # (501 / 212 without the variable). 256 faults an array when mapped afresh.
     assert before > 20_000, before
     assert after < 2_000, after
+
+
+def test_an_unreachable_scheduler_fails_before_anything_is_written(tmp_path, monkeypatch, capsys):
+    from wingdigitizer.batch import runner
+
+    def unreachable(**kw):
+        raise InputError(f"--scheduler {kw['scheduler']}: cannot reach the Dask scheduler (x)")
+
+    monkeypatch.setattr(runner, "start_client", unreachable)  # Dask's 30 s connect timeout
+    (tmp_path / "a.wdproj").write_bytes(b"")
+    spec = tmp_path / "s.toml"
+    spec.write_text(
+        '[defaults]\nwing = "locust_hindwing"\nsteps = ["analyze"]\n\n'
+        '[[recording]]\nproject = "a.wdproj"\n'
+    )
+    out = tmp_path / "OUT"
+    code = main(["batch", str(spec), "-o", str(out), "--scheduler", "tcp://unreachable:8786"])
+    assert code == 2
+    assert "error: --scheduler tcp://unreachable:8786: cannot reach" in capsys.readouterr().err
+    assert not out.exists()  # no folder, no manifest.json
