@@ -32,6 +32,7 @@ from functools import lru_cache
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = [
     "STEP_PX",
@@ -249,7 +250,7 @@ def _grad2(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def edge_normals(
-    img: np.ndarray, xy: np.ndarray, *, radius: float = 4.0, coherence: bool = False
+    img: np.ndarray | _Multi, xy: np.ndarray, *, radius: float = 4.0, coherence: bool = False
 ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """`edge_normal` for many points (m, 2) at once -> unit normals (m, 2) (and coherences)."""
     xy = np.asarray(xy, float).reshape(-1, 2)
@@ -285,7 +286,11 @@ def edge_normals(
 
 
 def _cross_profiles(
-    img: np.ndarray, xy: np.ndarray, normals: np.ndarray, radius: float, with_profile: bool = False
+    img: np.ndarray | _Multi,
+    xy: np.ndarray,
+    normals: np.ndarray,
+    radius: float,
+    with_profile: bool = False,
 ):
     """Profiles across edges at points (m, 2) along normals (m, 2): t (T,), d (m, T) (and
     the unsmoothed intensity profiles (m, T) with ``with_profile``)."""
@@ -347,7 +352,9 @@ class EdgeFeature:
     alt_width: float = float("nan")
 
 
-def _events(t: np.ndarray, dd: np.ndarray, threshold: float, noise_d: float) -> list[list]:
+def _events(
+    t: np.ndarray, dd: np.ndarray, threshold: float | np.ndarray, noise_d: float | np.ndarray
+) -> list[list]:
     """Gradient peaks of each row of dd (m, T): per row a list of (position, height, sigma)."""
     step = float(t[1] - t[0])
     a = np.abs(dd)
@@ -492,7 +499,11 @@ def _erf(x: np.ndarray) -> np.ndarray:
 
 
 def fit_line_offsets(
-    img: np.ndarray, xy: np.ndarray, normals: np.ndarray, offsets: np.ndarray, widths: np.ndarray
+    img: np.ndarray | _Multi,
+    xy: np.ndarray,
+    normals: np.ndarray,
+    offsets: ArrayLike,
+    widths: ArrayLike,
 ) -> np.ndarray:
     """The centres of dark or bright lines across edges, fitted with a line-on-a-step model.
 
@@ -678,17 +689,21 @@ def fit_candidates(
     out = list(cands)
     if not rows:
         return out
-    if not isinstance(img, np.ndarray):
-        img = _Multi(list(img), np.arange(len(cands))).sub(np.array(rows))
+    src: np.ndarray | _Multi = (
+        img
+        if isinstance(img, np.ndarray)
+        else _Multi(list(img), np.arange(len(cands))).sub(np.array(rows))
+    )
     sel = [cands[j] for j in rows]
     fitted = fit_line_offsets(
-        img,
+        src,
         np.array([c.xy for c in sel]),
         np.array([c.normal for c in sel]),
         np.zeros(len(sel)),
         np.array([c.width for c in sel]),
     )
     for j, c, o in zip(rows, sel, fitted, strict=True):
+        assert c.tangent is not None and c.normal is not None  # the rows have both
         ct = float(c.tangent @ c.normal)
         if abs(ct) < 1e-3:
             out[j] = replace(c, fitted=True)
@@ -739,7 +754,7 @@ def curves_candidates(
     and step): what one click costs in the other cameras.
     """
     n = len(imgs)
-    per = []  # per curve: (pts, arc, tan, idx) or None
+    per: list[tuple | None] = []  # per curve: (pts, arc, tan, idx, xy) or None
     rows_of = []
     for k in range(n):
         pts, arc = (
@@ -811,7 +826,8 @@ def curves_candidates(
     offset1 = np.array([abs(f.offset) if f is not None else 0.0 for f in feats])
     # The flanks of one line refine to the same point: measure it again once, and only
     # where the first pass moved far enough for the edge direction's error to matter.
-    again, seen = [], []
+    again: list[int] = []
+    seen: list[int] = []
     close = (np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, -1) < 1.0) & (
         cam[:, None] == cam[None, :]
     )  # (m, m), within 1 px on the same curve
@@ -845,9 +861,10 @@ def curves_candidates(
         xy[lines[ok]] += (fitted[ok] / c[ok])[:, None] * tan_i[lines[ok]]
     start = 0
     for k in range(n):
-        if per[k] is None:
+        pk = per[k]
+        if pk is None:
             continue
-        pts, arc, tan, idx, _ = per[k]
+        pts, arc, tan, idx, _ = pk
         out: list[EdgeCandidate] = []
         for row, i in zip(range(start, start + len(idx)), idx, strict=True):
             feat = feats[row]

@@ -173,7 +173,10 @@ class EdgeImages:
 
     def image(self, k: int) -> np.ndarray:
         if k not in self._float:
-            self._float[k] = as_float_image(self._raw[k])
+            raw = self._raw[k]
+            if raw is None:
+                raise InputError(f"no image in camera {k + 1}")
+            self._float[k] = as_float_image(raw)
         return self._float[k]
 
     def noise(self, k: int) -> float:
@@ -184,14 +187,20 @@ class EdgeImages:
     def silhouette(self, k: int) -> Silhouette | None:
         """Camera k's `Silhouette` (None without an image or a background model)."""
         if k not in self._sil:
-            ok = self._raw[k] is not None and self._bg[k] is not None
-            self._sil[k] = Silhouette(self.image(k), self._bg[k]) if ok else None
+            bg = self._bg[k]
+            self._sil[k] = (
+                Silhouette(self.image(k), bg)
+                if self._raw[k] is not None and bg is not None
+                else None
+            )
         return self._sil[k]
 
     def scale(self, k: int) -> float:
         """Full scale of camera k's intensities (its dtype's; a float image's maximum)."""
         if k not in self._scale:
             raw = self._raw[k]
+            if raw is None:
+                raise InputError(f"no image in camera {k + 1}")
             fs = full_scale(raw)
             if np.asarray(raw).dtype.kind == "f":
                 fs = float(np.nanmax(self.image(k))) or 1.0
@@ -474,9 +483,11 @@ class OutlineMatcher:
         plain = [k for k in todo if k not in with_sil]
         found_at: dict[int, list[EdgeCandidate]] = {}
         for k in with_sil:
+            sil = ims.silhouette(k)
+            assert sil is not None  # with_sil
             found_at[k] = boundary_candidates(
                 ims.image(k),
-                ims.silhouette(k),
+                sil,
                 curves[k],
                 threshold=self._threshold(ims, k),
                 noise=ims.noise(k),
@@ -501,9 +512,9 @@ class OutlineMatcher:
         # not need it (its gate is several tenths of a pixel).
         ks = list(chosen)
         fitted = fit_candidates([ims.image(k) for k in ks], [cands[k][chosen[k]] for k in ks])
-        for k, c in zip(ks, fitted, strict=True):
+        for k, fc in zip(ks, fitted, strict=True):
             cands[k] = list(cands[k])
-            cands[k][chosen[k]] = c
+            cands[k][chosen[k]] = fc
         views = []
         for k in range(n):
             if k == i:
@@ -526,9 +537,11 @@ class OutlineMatcher:
                 )
                 views.append(ViewMatch(k, nan2.copy(), np.nan, flag, ordered, -1, curves[k]))
                 continue
-            c = ordered[0]
+            best = ordered[0]
             views.append(
-                ViewMatch(k, c.xy.copy(), c.crossing_deg, "", ordered, 0, curves[k], c.sigma_px)
+                ViewMatch(
+                    k, best.xy.copy(), best.crossing_deg, "", ordered, 0, curves[k], best.sigma_px
+                )
             )
         return self._finish(
             OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, (), kind=feat.kind)
@@ -810,8 +823,9 @@ class OutlineMatcher:
         residual's derivative (1 x 3 for an edge, 2 x 3 for a point).
         """
         rig = self.rig
-        fail = (np.full(3, np.nan), np.nan, [])
-        rows = []  # (camera, xy, unit direction or None for a point, sigma)
+        fail: tuple[np.ndarray, float, list] = (np.full(3, np.nan), np.nan, [])
+        rows: list[tuple[int, np.ndarray, np.ndarray | None, float]] = []
+        # (camera, xy, unit direction or None for a point, sigma)
         for k in used:
             v = views[k]
             c = v.candidates[v.chosen] if (k != i and v.chosen >= 0) else None

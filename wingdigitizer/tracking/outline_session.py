@@ -22,12 +22,16 @@ from __future__ import annotations
 
 import weakref
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from wingdigitizer.digitize.session import Session
 from wingdigitizer.errors import InputError
 from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatcher
+
+if TYPE_CHECKING:
+    from wingdigitizer.media.base import FrameSource
 
 __all__ = [
     "BACKGROUND_FRAMES",
@@ -126,7 +130,7 @@ def apply_match(
         frame,
         np.array(xys),
         provenance=provs,
-        review=revs,
+        review=cast(Any, revs),  # one code per observation (set_many takes an array)
         label=label or f"Outline point {name}",
     )
     reasons = _REASONS.setdefault(session, {})
@@ -272,11 +276,11 @@ def predict_outline_X(
     return prev, "previous"
 
 
-def open_frame_sources(session: Session) -> list:
+def open_frame_sources(session: Session) -> list[FrameSource | None]:
     """One open `FrameSource` per camera (None where the session has no source)."""
     from wingdigitizer.media.factory import open_source
 
-    out = []
+    out: list[FrameSource | None] = []
     for c, path in enumerate(session.sources):
         if path is None:
             out.append(None)
@@ -298,7 +302,7 @@ def read_frame_images(
     rig = session.calibration
     if rig is None:
         raise InputError("outline matching needs a calibration; the project has none")
-    imgs = []
+    imgs: list[np.ndarray | None] = []
     for c, src in enumerate(sources):
         if src is None:
             imgs.append(None)

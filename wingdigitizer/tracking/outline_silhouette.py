@@ -472,35 +472,35 @@ def boundary_candidates(
                 nxt.append(r)
         rows = np.array(nxt, int)
     out: list[EdgeCandidate] = []
-    for r in range(m):
-        f = feats[r]
+    for q in range(m):
+        f = feats[q]
         if f is None:
             continue
-        n_e = normals[r]
-        c = float(tan[r] @ n_e)
-        if not (arc[0] <= s0[r] <= arc[-1]):
+        n_e = normals[q]
+        c = float(tan[q] @ n_e)
+        if not (arc[0] <= s0[q] <= arc[-1]):
             continue
         sin_a = abs(c)
         ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
         out.append(
             EdgeCandidate(
-                xy=xy[r].copy(),
-                arc=float(s0[r]),
+                xy=xy[q].copy(),
+                arc=float(s0[q]),
                 strength=f.strength,
                 crossing_deg=ang,
                 sigma_px=f.sigma_px / max(sin_a, 1e-3),
                 kind=f.kind,
-                coherence=float(coh[r]),
+                coherence=float(coh[q]),
                 normal=n_e.copy(),
-                tangent=tan[r].copy(),
+                tangent=tan[q].copy(),
                 width=f.width,
                 fitted=f.kind != "line",
             )
         )
     # Two coarse crossings may refine onto one edge: keep one.
-    out.sort(key=lambda c: -c.strength)
+    out.sort(key=lambda e: -e.strength)
     kept: list[EdgeCandidate] = []
-    for c in out:
-        if all(np.hypot(*(c.xy - q.xy)) > 1.0 for q in kept):
-            kept.append(c)
+    for cand in out:
+        if all(np.hypot(*(cand.xy - k.xy)) > 1.0 for k in kept):
+            kept.append(cand)
     return kept
