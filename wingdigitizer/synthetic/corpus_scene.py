@@ -551,8 +551,16 @@ class FlightRenderer:
         tri_ok = np.isfinite(mesh[self._triangles]).all((1, 2))
         tri = fine_fix(np.nan_to_num(mesh, nan=-1e4))[self._triangles]
         cov_f = np.zeros(fine_shape, np.uint8)
-        for t in tri[tri_ok]:
-            cv2.fillConvexPoly(cov_f, t, 255, cv2.LINE_8, _SHIFT)
+        # The membrane ends at the outline as drawn (360 vertices; the outline vein is
+        # centred on it), not at the mesh's border: the mesh's 40 spanwise chords cut the
+        # curved margin by up to ~1.6 px (fly_bare_edge's trailing edge; issue 22), so a bare
+        # margin would lie inside the outline there. The triangles give the shading only.
+        exact = bool(np.isfinite(outline).all())
+        if exact:
+            cv2.fillPoly(cov_f, [fine_fix(outline)], 255, cv2.LINE_8, _SHIFT)
+        else:
+            for t in tri[tri_ok]:
+                cv2.fillConvexPoly(cov_f, t, 255, cv2.LINE_8, _SHIFT)
         cov = cv2.resize(cov_f, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
         factor = np.ones(shape, np.float32)
         base = img[roi]
@@ -566,6 +574,9 @@ class FlightRenderer:
             vals = np.clip(np.round(shade * 255), 1, 255).astype(int)
             for t, v in zip(tri[tri_ok], vals[tri_ok], strict=True):
                 cv2.fillConvexPoly(sh_f, t, int(v), cv2.LINE_8, _SHIFT)
+            if exact:  # within the outline only; between the mesh's chords and it, nearby shade
+                grown = cv2.dilate(sh_f, np.ones((9, 9), np.uint8), iterations=4)
+                sh_f = np.where(cov_f > 0, np.where(sh_f == 0, grown, sh_f), 0).astype(np.uint8)
             sh = (
                 cv2.resize(sh_f, (shape[1], shape[0]), interpolation=cv2.INTER_AREA).astype(
                     np.float32

@@ -67,6 +67,8 @@ _SIL_MIN = 0.02
 _COARSE_PX = 3.0
 #: Steps along a curve when looking for the silhouette's crossings, px.
 _CURVE_STEP_PX = 0.5
+#: Refine front-lit edges on the blurred-edge model (`fit_blurred_edges`).
+FRONT_LIT_FIT = True
 
 
 def lighting_of(stack: np.ndarray) -> str:
@@ -336,7 +338,107 @@ def _refine(
                 events[j],
             )
         )
+    # Front-lit the edge found is the first rise into the wing: refined on the blurred-edge
+    # model (where the membrane ends whatever blurs it), twice (the second time centred on
+    # the first fit, so that the window ends short of what lies inside).
+    rows = [j for j in range(len(xy)) if brighter[j] and out[j] is not None]
+    if rows and FRONT_LIT_FIT:
+        r = np.array(rows)
+        off = np.array([out[j].offset for j in rows], float)
+        xr, nr = np.asarray(xy, float)[r], np.asarray(normals, float)[r]
+        for _ in range(2):
+            d = fit_blurred_edges(img, xr + off[:, None] * nr, nr)
+            off = off + np.nan_to_num(d)
+        for j, o in zip(rows, off, strict=True):
+            out[j] = replace(out[j], offset=float(o))
     return out
+
+
+#: The blurred-edge model (`fit_blurred_edges`): samples across the edge relative to the
+#: estimate, px (from the background side; the inner end short of veins running inside),
+#: the edge's shifts searched, and the grids of the margin vein's width (0: a bare step),
+#: its transmittance and the blur (Gaussian sigma: optics, anti-aliasing and motion).
+_BLUR_T = np.arange(-6.0, 4.0 + 1e-9, 0.25)
+_BLUR_SHIFTS = np.arange(-2.5, 2.5 + 1e-9, 0.25)
+_BLUR_WIDTHS = (0.0, 2.0, 2.75, 3.5, 4.5, 5.5, 6.5)
+_BLUR_TRANS = (0.35, 0.5, 0.65, 0.8)
+_BLUR_SIGMAS = (0.35, 0.6, 0.9, 1.3, 1.8, 2.5)
+_BLUR_BASIS: list[np.ndarray] = []
+
+
+def _blur_basis() -> np.ndarray:
+    """Orthonormal bases (T, S, K, 3) of the blurred-edge models: per edge shift (S) and
+    (vein width, transmittance, blur) (K), the columns background, membrane, membrane slope
+    on `_BLUR_T`, orthonormalised (a profile's residual is ``|y|^2 - |Q^T y|^2``)."""
+    if _BLUR_BASIS:
+        return _BLUR_BASIS[0]
+    from math import sqrt
+
+    verf = edges._erf
+    params = [(0.0, 1.0, sg) for sg in _BLUR_SIGMAS] + [
+        (w, v, sg) for w in _BLUR_WIDTHS[1:] for v in _BLUR_TRANS for sg in _BLUR_SIGMAS
+    ]
+    t = _BLUR_T
+    out = np.zeros((len(t), len(_BLUR_SHIFTS), len(params), 3))
+    for si, c in enumerate(_BLUR_SHIFTS):
+        for ki, (w, v, sg) in enumerate(params):
+
+            def step(x, sg=sg):  # a unit step at 0, blurred
+                return 0.5 * (1.0 + verf(x / (sg * sqrt(2.0))))
+
+            e0 = step(t - c)
+            eo = step(t - c + 0.5 * w)
+            ei = step(t - c - 0.5 * w)
+            # background x (1 - (1 - v) outer half), membrane x (1 - (1 - v) inner half)
+            g_bg = (1.0 - e0) - (1.0 - v) * (eo - e0)
+            g_m = e0 - (1.0 - v) * (e0 - ei)
+            g_slope = (t - c) * g_m
+            q, _ = np.linalg.qr(np.stack([g_bg, g_m, g_slope], -1))
+            out[:, si, ki] = q
+    _BLUR_BASIS.append(out)
+    return out
+
+
+def fit_blurred_edges(img, xy: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Where the membrane ends, fitted on the profiles across edges near points (m, 2)
+    (normals (m, 2) pointing into the wing): offsets (m,) px along the normals.
+
+    The model is the margin as drawn by the optics, whatever blurs it: the background
+    (level ``B``), the membrane (``M``, with a slope for its shading) beyond the edge, and a
+    marginal vein of width ``w`` centred on the edge darkening both by its transmittance
+    ``v`` (``w`` = 0: a bare step), all blurred by a Gaussian of width ``sigma`` (the optics,
+    a pixel's area, motion blur), in linear intensity (the vein multiplies the light, front-
+    or back-lit). ``B``, ``M`` and the slope are solved linearly for each edge shift (+-2.5
+    px, 0.25 px steps) and (``w``, ``v``, ``sigma``) on a grid; the shift is refined by a
+    parabola through the best misfits. With a blur of any width a step's edge is where the
+    profile crosses halfway between the two levels, and a vein's where its halves meet:
+    the fit finds both without a threshold or a gradient peak (a motion-blurred ramp 5 px
+    wide has no clear peak; a vein's dark rim and the lit membrane merge into one). A fit at
+    the search's end returns NaN for that row.
+    """
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    m = len(xy)
+    if m == 0:
+        return np.zeros(0)
+    nrm = np.asarray(normals, float).reshape(-1, 2)
+    q = _blur_basis()  # (T, S, K, 3)
+    T, S, K, _ = q.shape
+    prof = edges._across(img, xy, nrm, _BLUR_T)  # (m, T)
+    ok = np.isfinite(prof).all(1)
+    y = np.nan_to_num(prof)
+    proj = (y @ q.reshape(T, -1)).reshape(m, S, K, 3)
+    rss = np.einsum("mt,mt->m", y, y)[:, None, None] - np.einsum("mskj,mskj->msk", proj, proj)
+    curve = rss.min(2)  # (m, S)
+    g = np.argmin(curve, axis=1)
+    gi = np.clip(g, 1, S - 2)
+    ar = np.arange(m)
+    y0, y1, y2 = curve[ar, gi - 1], curve[ar, gi], curve[ar, gi + 1]
+    den = y0 - 2 * y1 + y2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        off = np.where(den > 0, np.clip(0.5 * (y0 - y2) / den, -1.0, 1.0), 0.0)
+    c = _BLUR_SHIFTS[gi] + off * (_BLUR_SHIFTS[1] - _BLUR_SHIFTS[0])
+    good = ok & (g > 0) & (g < S - 1)
+    return np.where(good, c, np.nan)
 
 
 def _fit_vein(img, xy: np.ndarray, normal: np.ndarray, f: EdgeFeature) -> float:
