@@ -10,7 +10,8 @@ belongs to it:
   the curve, the candidate edges (small rings) and the proposed match (a
   green ring, or an orange cross with its reason when the crossing is too
   shallow to trust); the outline is the wing's silhouette boundary against each camera's
-  background model (built on first use from frames spread over the sequence), so a click
+  background model (built from frames spread over the sequence by a job, with progress and
+  Cancel in the status bar, started when the mode is switched on), so a click
   or a stroke more than 4 px from it (on a vein inside the wing) is refused, with the
   reason in the status bar;
 * Tab moves the match of the view under the cursor to its next candidate;
@@ -40,6 +41,7 @@ from PySide6 import QtCore, QtGui
 from wingdigitizer.errors import InputError
 from wingdigitizer.gui.feature_actions import outline_actions
 from wingdigitizer.gui.features import FeatureHost
+from wingdigitizer.gui.jobs import Job
 from wingdigitizer.gui.overlays import HidingCurve, HidingScatter
 from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatcher, sample_polyline
 from wingdigitizer.tracking.outline_session import (
@@ -135,6 +137,8 @@ class OutlineMode(QtCore.QObject):
         # frames spread over the sequence): matches then lie on the wing's silhouette.
         self._backgrounds: list | None = None
         self._backgrounds_key: tuple | None = None
+        self._bg_job: Job | None = None  # building them, off the GUI thread
+        self._bg_job_key: tuple | None = None
 
         # The actions are declared in gui/feature_actions.py (the key tables list them).
         act = {spec.name: window.add_action(spec) for spec in outline_actions()}
@@ -240,6 +244,8 @@ class OutlineMode(QtCore.QObject):
             sc.setEnabled(on)
         if not on:
             self.cancel()
+        else:
+            self.start_backgrounds()  # ready by the first click, usually
         self._status(
             "Outline mode: click on the wing's edge in any view (drag to draw along "
             "it); Enter accepts, Tab cycles, Esc drops"
@@ -330,42 +336,90 @@ class OutlineMode(QtCore.QObject):
         return True
 
     # ---------------------------------------------------------------- actions
-    def backgrounds(self) -> list | None:
-        """Each camera's background model (None where a camera has too few frames), built
-        on first use for the session's frames; None if the window has no frames open."""
+    def _frames_key(self) -> tuple | None:
         w = self.window
         opened = getattr(w, "opened", None)
         s = w.session
         if s is None or opened is None or opened.sync is None:
             return None
-        key = (id(s), id(opened), tuple(id(x) for x in opened.sources))
-        if self._backgrounds_key != key:
+        return (id(s), id(opened), tuple(id(x) for x in opened.sources))
+
+    def start_backgrounds(self) -> Job | None:
+        """Start building each camera's background model for the session's frames now
+        open, as a job off the GUI thread (progress and Cancel in the status bar); None if
+        they are built or being built already, or no frames are open."""
+        key = self._frames_key()
+        if key is None or self._backgrounds_key == key:
+            return None
+        if self._bg_job is not None and self._bg_job_key == key and not self._bg_job.is_finished:
+            return None
+        w = self.window
+        s = w.session
+        sync, ok = w.opened.sync, [x is not None for x in w.opened.sources]
+
+        def frames_of(c: int, f: int):
+            return sync.get_camera(c, f) if c < len(ok) and ok[c] else None
+
+        job = Job(
+            f"Outline mode: background models ({min(15, s.n_frames)} frames a camera)",
+            background_models,
+            frames_of,
+            s.n_cameras,
+            s.n_frames,
+        )
+        job.succeeded.connect(lambda res, key=key, job=job: self._backgrounds_done(key, job))
+        job.failed.connect(lambda exc, tb, key=key, job=job: self._backgrounds_done(key, job))
+        job.cancelled.connect(lambda key=key, job=job: self._backgrounds_done(key, job))
+        self._bg_job, self._bg_job_key = job, key
+        run = getattr(w, "run_job", None)
+        if run is not None:
+            run(job)
+        else:
+            job.start()
+        return job
+
+    def _backgrounds_done(self, key: tuple, job: Job) -> None:
+        """Take a finished background job's models (once; idempotent)."""
+        if job is not self._bg_job:
+            return
+        self._bg_job = None
+        if self._frames_key() != key:
+            return  # other frames are open now
+        if job.error is not None or job.was_cancelled:
+            why = "cancelled" if job.was_cancelled else str(job.error)
             self._status(
-                "Outline mode: building each camera's background model from "
-                f"{min(15, s.n_frames)} frames spread over the sequence..."
+                f"Outline mode: no background model ({why}); clicked points are flagged "
+                "as unchecked"
             )
-            w.statusBar().repaint()  # shown before the work (a few seconds on long videos)
-            sync, ok = opened.sync, [x is not None for x in opened.sources]
+            self._backgrounds = None
+        else:
+            self._backgrounds = job.result
+        self._backgrounds_key = key
 
-            def frames_of(c: int, f: int):
-                return sync.get_camera(c, f) if c < len(ok) and ok[c] else None
-
-            try:
-                self._backgrounds = background_models(frames_of, s.n_cameras, s.n_frames)
-            except (InputError, OSError) as exc:
-                self._status(
-                    f"Outline mode: no background model ({exc}); clicked points "
-                    "are flagged as unchecked"
-                )
-                self._backgrounds = None
-            self._backgrounds_key = key
-        return self._backgrounds
+    def backgrounds(self) -> list | None:
+        """Each camera's background model (None where a camera has too few frames) for the
+        session's frames; None if the window has no frames open. Built by a job
+        (`start_backgrounds`, when the mode is switched on); a click before it has finished
+        waits for the rest."""
+        key = self._frames_key()
+        if key is None:
+            return None
+        if self._backgrounds_key != key:
+            job = self.start_backgrounds() or self._bg_job
+            if job is not None:
+                self._status("Outline mode: finishing the background models...")
+                job.wait()
+                self._backgrounds_done(key, job)
+        return self._backgrounds if self._backgrounds_key == key else None
 
     def set_backgrounds(self, backgrounds) -> None:
         """Use these background models (one 2D array or None per camera) for the session's
         frames now open instead of building them (a script's own; None: build again)."""
         w = self.window
         opened = getattr(w, "opened", None)
+        if self._bg_job is not None:  # its models are not wanted now
+            self._bg_job.cancel()
+            self._bg_job = None
         if backgrounds is None or w.session is None or opened is None:
             self._backgrounds = self._backgrounds_key = None
             return
