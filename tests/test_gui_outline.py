@@ -443,3 +443,22 @@ def test_without_a_background_a_click_on_a_vein_is_flagged_with_its_reason(windo
     cell = panel.table.item(r, 3)
     assert "(outline)" in cell.text() and cell.toolTip().startswith("not checked against")
     _shot(w, tmp_path, "outline_vein_click_flagged.png")
+
+
+def test_background_models_are_built_by_a_job_when_the_mode_is_switched_on(window, demo, qtbot):
+    w = window
+    _wait_frames(w)
+    mode = w.outline_mode
+    mode.set_backgrounds(None)  # built again for these frames
+    job = mode.start_backgrounds()  # what switching the mode on does
+    assert job is not None  # on a worker thread: the window stays live
+    assert job in w.jobs  # shown in the status bar's job panel (progress, Cancel)
+    assert mode.start_backgrounds() is None  # one job at a time
+    key(w, QtCore.Qt.Key.Key_O)
+    assert mode.active
+    qtbot.waitUntil(lambda: mode._bg_job is None, timeout=60000)
+    bgs = mode.backgrounds()  # ready: no second build, no wait
+    assert bgs is not None and len(bgs) == w.session.n_cameras
+    assert all(b is None or b.shape == w.views[0].frame.shape[:2] for b in bgs[:1])
+    assert mode.start_backgrounds() is None  # built already for these frames
+    key(w, QtCore.Qt.Key.Key_O)
