@@ -115,6 +115,28 @@ def main() -> None:
         f"{np.median(per_s):.1f} ms, 90th percentile {np.percentile(per_s, 90):.1f} ms; CPU "
         f"{cpu_s:.1f} ms per click  (goal <= 10 ms)"
     )
+    # Front-lit with motion blur (the corpus's forewing_patches, full size, frame 20): the
+    # edges refined on the blurred-edge model (`outline_silhouette.fit_blurred_edges`).
+    from outline_wings import background_frames, corpus_clicks
+
+    from wingdigitizer.synthetic import corpus
+    from wingdigitizer.synthetic.corpus_scene import FlightRenderer
+
+    seq = corpus.render("forewing_patches", images=False)
+    fr = FlightRenderer(seq.scene, seq.rig, seq.style, seed=0)
+    bgs_f = [background_model(st) for st in background_frames(fr, 15)]
+    ims_f = EdgeImages(seq.rig, fr.render_frame(20), backgrounds=bgs_f)
+    for k in range(4):
+        ims_f.image(k), ims_f.noise(k), ims_f.silhouette(k)
+    _, uv_f, _ = corpus_clicks(seq, fr)(20, 0, 10)
+    mf = OutlineMatcher(seq.rig)
+    per_f = [_times(lambda xy=xy: mf.match(ims_f, 0, xy), 5)[0] for xy in uv_f[0]]
+    cpu_f = _cpu(lambda: [mf.match(ims_f, 0, xy) for xy in uv_f[0]], 3) / len(uv_f[0])
+    print(
+        f"  front-lit, motion blur (forewing_patches frame 20, background models): match one "
+        f"click: wall median {np.median(per_f):.1f} ms, 90th percentile "
+        f"{np.percentile(per_f, 90):.1f} ms; CPU {cpu_f:.1f} ms per click  (goal <= 10 ms)"
+    )
     med, mn = _times(
         lambda: [EdgeImages(rig, imgs0, backgrounds=bgs).silhouette(k) for k in range(4)], 3
     )

@@ -97,6 +97,9 @@ DEFAULT_MIN_GRADIENT = 0.02
 #: everything else (calibration, edge model), px; and the gate, in standard deviations.
 _SIGMA_ACROSS_PX = 0.4
 _SIGMA_MODEL_PX = 0.6
+#: How far from another camera's silhouette a lone camera's candidate may project, px
+#: (`OutlineMatcher._lone_camera`).
+_LONE_REACH_PX = 3.0
 _GATE = 3.0
 #: Samples of each epipolar curve (`CameraRig.epipolar_curve`): ~10 px apart on a 1024 px
 #: view, where a curve bent by 6 px end to end departs from its chords by < 0.001 px.
@@ -507,7 +510,11 @@ class OutlineMatcher:
             cands[k] = c
             if not c:
                 notes[k] = f"no edge along the epipolar curve in {rig.names[k]}"
+        lone_flag: dict[int, str] = {}
         chosen = self._choose(i, ref_xy, cands, feat.kind, feat.strength)
+        alone = self._lone_camera(ims, i, ref_xy, cands, chosen)
+        if alone is not None:
+            chosen, lone_flag = alone
         # The chosen lines' centres fitted (`edges.fit_candidates`); the choice itself does
         # not need it (its gate is several tenths of a pixel).
         ks = list(chosen)
@@ -540,12 +547,67 @@ class OutlineMatcher:
             best = ordered[0]
             views.append(
                 ViewMatch(
-                    k, best.xy.copy(), best.crossing_deg, "", ordered, 0, curves[k], best.sigma_px
+                    k,
+                    best.xy.copy(),
+                    best.crossing_deg,
+                    lone_flag.get(k, ""),
+                    ordered,
+                    0,
+                    curves[k],
+                    best.sigma_px,
                 )
             )
         return self._finish(
             OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, (), kind=feat.kind)
         )
+
+    def _lone_camera(
+        self,
+        ims: EdgeImages,
+        i: int,
+        ref_xy: np.ndarray,
+        cands: dict[int, list[EdgeCandidate]],
+        chosen: dict[int, int],
+    ) -> tuple[dict[int, int], dict[int, str]] | None:
+        """Where only one other camera sees an edge along its curve (of three or more: the
+        wing edge-on or hidden in the rest) and it sees several, `_choose` could only take
+        the strongest. The rest's silhouettes still tell: the 3D point of the right
+        candidate projects onto the wing (or within `_LONE_REACH_PX` of its boundary) in
+        every other camera with a silhouette. Returns the choice and its flag (the camera's
+        view flagged when the silhouettes do not single one out), or None where this does
+        not apply (a two-camera rig: nothing to check against)."""
+        others = [k for k in cands if cands[k]]
+        if self.rig.n_cameras <= 2 or len(others) != 1 or len(cands[others[0]]) < 2:
+            return None
+        k = others[0]
+        checks = [
+            q
+            for q in range(self.rig.n_cameras)
+            if q not in (i, k) and ims.silhouette(q) is not None
+        ]
+        if not checks:
+            return None
+        X = self._depths(i, ref_xy, [(k, c.xy) for c in cands[k]])  # (m, 3)
+        r = _LONE_REACH_PX
+        ring = np.array([[0, 0], [r, 0], [-r, 0], [0, r], [0, -r], [r, r], [-r, -r], [r, -r]])
+        ok = np.isfinite(X).all(1)
+        for q in checks:
+            sil = ims.silhouette(q)
+            assert sil is not None
+            uv = self.rig[q].project(X)  # (m, 2)
+            lev = sil.level(uv[:, None, :] + ring[None])  # (m, 8)
+            ok &= np.nan_to_num(lev, nan=0.0).max(1) > 1.0
+        names = self.rig.names
+        if int(ok.sum()) == 1:
+            return {k: int(np.flatnonzero(ok)[0])}, {}
+        j = chosen.get(k, -1)
+        why = (
+            f"only {names[k]} sees an edge of the {len(cands[k])} along its curve the other "
+            f"cameras' silhouettes allow: unconfirmed"
+            if ok.any()
+            else f"no edge along {names[k]}'s curve lies on the other cameras' silhouettes"
+        )
+        return ({k: j} if j >= 0 else {}), ({k: why} if j >= 0 else {})
 
     def _choose(
         self,
