@@ -97,6 +97,9 @@ DEFAULT_MIN_GRADIENT = 0.02
 #: everything else (calibration, edge model), px; and the gate, in standard deviations.
 _SIGMA_ACROSS_PX = 0.4
 _SIGMA_MODEL_PX = 0.6
+#: How far from another camera's silhouette a lone camera's candidate may project, px
+#: (`OutlineMatcher._lone_camera`).
+_LONE_REACH_PX = 3.0
 _GATE = 3.0
 #: Samples of each epipolar curve (`CameraRig.epipolar_curve`): ~10 px apart on a 1024 px
 #: view, where a curve bent by 6 px end to end departs from its chords by < 0.001 px.
@@ -173,7 +176,10 @@ class EdgeImages:
 
     def image(self, k: int) -> np.ndarray:
         if k not in self._float:
-            self._float[k] = as_float_image(self._raw[k])
+            raw = self._raw[k]
+            if raw is None:
+                raise InputError(f"no image in camera {k + 1}")
+            self._float[k] = as_float_image(raw)
         return self._float[k]
 
     def noise(self, k: int) -> float:
@@ -184,14 +190,20 @@ class EdgeImages:
     def silhouette(self, k: int) -> Silhouette | None:
         """Camera k's `Silhouette` (None without an image or a background model)."""
         if k not in self._sil:
-            ok = self._raw[k] is not None and self._bg[k] is not None
-            self._sil[k] = Silhouette(self.image(k), self._bg[k]) if ok else None
+            bg = self._bg[k]
+            self._sil[k] = (
+                Silhouette(self.image(k), bg)
+                if self._raw[k] is not None and bg is not None
+                else None
+            )
         return self._sil[k]
 
     def scale(self, k: int) -> float:
         """Full scale of camera k's intensities (its dtype's; a float image's maximum)."""
         if k not in self._scale:
             raw = self._raw[k]
+            if raw is None:
+                raise InputError(f"no image in camera {k + 1}")
             fs = full_scale(raw)
             if np.asarray(raw).dtype.kind == "f":
                 fs = float(np.nanmax(self.image(k))) or 1.0
@@ -474,9 +486,11 @@ class OutlineMatcher:
         plain = [k for k in todo if k not in with_sil]
         found_at: dict[int, list[EdgeCandidate]] = {}
         for k in with_sil:
+            sil = ims.silhouette(k)
+            assert sil is not None  # with_sil
             found_at[k] = boundary_candidates(
                 ims.image(k),
-                ims.silhouette(k),
+                sil,
                 curves[k],
                 threshold=self._threshold(ims, k),
                 noise=ims.noise(k),
@@ -496,14 +510,18 @@ class OutlineMatcher:
             cands[k] = c
             if not c:
                 notes[k] = f"no edge along the epipolar curve in {rig.names[k]}"
+        lone_flag: dict[int, str] = {}
         chosen = self._choose(i, ref_xy, cands, feat.kind, feat.strength)
+        alone = self._lone_camera(ims, i, ref_xy, cands, chosen)
+        if alone is not None:
+            chosen, lone_flag = alone
         # The chosen lines' centres fitted (`edges.fit_candidates`); the choice itself does
         # not need it (its gate is several tenths of a pixel).
         ks = list(chosen)
         fitted = fit_candidates([ims.image(k) for k in ks], [cands[k][chosen[k]] for k in ks])
-        for k, c in zip(ks, fitted, strict=True):
+        for k, fc in zip(ks, fitted, strict=True):
             cands[k] = list(cands[k])
-            cands[k][chosen[k]] = c
+            cands[k][chosen[k]] = fc
         views = []
         for k in range(n):
             if k == i:
@@ -526,13 +544,70 @@ class OutlineMatcher:
                 )
                 views.append(ViewMatch(k, nan2.copy(), np.nan, flag, ordered, -1, curves[k]))
                 continue
-            c = ordered[0]
+            best = ordered[0]
             views.append(
-                ViewMatch(k, c.xy.copy(), c.crossing_deg, "", ordered, 0, curves[k], c.sigma_px)
+                ViewMatch(
+                    k,
+                    best.xy.copy(),
+                    best.crossing_deg,
+                    lone_flag.get(k, ""),
+                    ordered,
+                    0,
+                    curves[k],
+                    best.sigma_px,
+                )
             )
         return self._finish(
             OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, (), kind=feat.kind)
         )
+
+    def _lone_camera(
+        self,
+        ims: EdgeImages,
+        i: int,
+        ref_xy: np.ndarray,
+        cands: dict[int, list[EdgeCandidate]],
+        chosen: dict[int, int],
+    ) -> tuple[dict[int, int], dict[int, str]] | None:
+        """Where only one other camera sees an edge along its curve (of three or more: the
+        wing edge-on or hidden in the rest) and it sees several, `_choose` could only take
+        the strongest. The rest's silhouettes still tell: the 3D point of the right
+        candidate projects onto the wing (or within `_LONE_REACH_PX` of its boundary) in
+        every other camera with a silhouette. Returns the choice and its flag (the camera's
+        view flagged when the silhouettes do not single one out), or None where this does
+        not apply (a two-camera rig: nothing to check against)."""
+        others = [k for k in cands if cands[k]]
+        if self.rig.n_cameras <= 2 or len(others) != 1 or len(cands[others[0]]) < 2:
+            return None
+        k = others[0]
+        checks = [
+            q
+            for q in range(self.rig.n_cameras)
+            if q not in (i, k) and ims.silhouette(q) is not None
+        ]
+        if not checks:
+            return None
+        X = self._depths(i, ref_xy, [(k, c.xy) for c in cands[k]])  # (m, 3)
+        r = _LONE_REACH_PX
+        ring = np.array([[0, 0], [r, 0], [-r, 0], [0, r], [0, -r], [r, r], [-r, -r], [r, -r]])
+        ok = np.isfinite(X).all(1)
+        for q in checks:
+            sil = ims.silhouette(q)
+            assert sil is not None
+            uv = self.rig[q].project(X)  # (m, 2)
+            lev = sil.level(uv[:, None, :] + ring[None])  # (m, 8)
+            ok &= np.nan_to_num(lev, nan=0.0).max(1) > 1.0
+        names = self.rig.names
+        if int(ok.sum()) == 1:
+            return {k: int(np.flatnonzero(ok)[0])}, {}
+        j = chosen.get(k, -1)
+        why = (
+            f"only {names[k]} sees an edge of the {len(cands[k])} along its curve the other "
+            f"cameras' silhouettes allow: unconfirmed"
+            if ok.any()
+            else f"no edge along {names[k]}'s curve lies on the other cameras' silhouettes"
+        )
+        return ({k: j} if j >= 0 else {}), ({k: why} if j >= 0 else {})
 
     def _choose(
         self,
@@ -810,8 +885,9 @@ class OutlineMatcher:
         residual's derivative (1 x 3 for an edge, 2 x 3 for a point).
         """
         rig = self.rig
-        fail = (np.full(3, np.nan), np.nan, [])
-        rows = []  # (camera, xy, unit direction or None for a point, sigma)
+        fail: tuple[np.ndarray, float, list] = (np.full(3, np.nan), np.nan, [])
+        rows: list[tuple[int, np.ndarray, np.ndarray | None, float]] = []
+        # (camera, xy, unit direction or None for a point, sigma)
         for k in used:
             v = views[k]
             c = v.candidates[v.chosen] if (k != i and v.chosen >= 0) else None
