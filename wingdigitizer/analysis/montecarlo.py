@@ -139,7 +139,7 @@ class KinematicsErrors:
             if analytic and self.analytic is None:
                 out[key] = float("nan")
                 continue
-            a = self.analytic[key] if analytic else getattr(self, key)
+            a = self.analytic[key] if analytic and self.analytic else getattr(self, key)
             if not np.isfinite(a).any():
                 out[key] = float("nan")
                 continue
@@ -536,7 +536,7 @@ def filtered_covariance(
     out = np.full(cov.shape, np.nan)
     ops: dict[tuple[float, int], np.ndarray] = {}
     for j in range(P):
-        ok = np.isfinite(raw[:, j]).all(-1) & np.isfinite(cov[:, j]).all((-1, -2))
+        ok = np.asarray(np.isfinite(raw[:, j]).all(-1) & np.isfinite(cov[:, j]).all((-1, -2)))
         c = np.where(ok[:, None, None], cov[:, j], np.nan)
         # short gaps: the worse neighbour's covariance
         r = runs(ok)
@@ -544,7 +544,7 @@ def filtered_covariance(
             if 0 < start - stop <= max_gap:
                 worst = max((stop - 1, start), key=lambda i: np.trace(c[i]))
                 c[stop:start] = c[worst]
-        fin = np.isfinite(c).all((-1, -2))
+        fin = np.asarray(np.isfinite(c).all((-1, -2)))
         cj = [float(x) for x in cutoff[j]]
         for s0, e0 in runs(fin):
             n = e0 - s0
@@ -569,10 +569,10 @@ def filtered_covariance(
             a0 = 0
             while True:
                 a1 = min(n, a0 + size)
-                r = _run_covariance(block[a0:a1], coefs, cj, ops)
+                rc = _run_covariance(block[a0:a1], coefs, cj, ops)
                 lo = 0 if a0 == 0 else margin
                 hi = a1 - a0 if a1 == n else a1 - a0 - margin
-                res[a0 + lo : a0 + hi] = r[lo:hi]
+                res[a0 + lo : a0 + hi] = rc[lo:hi]
                 if a1 == n:
                     break
                 a0 = a0 + hi - margin
@@ -587,7 +587,7 @@ def _run_covariance(block: np.ndarray, coefs, cutoffs, ops: dict) -> np.ndarray:
     """``sum_s W_a[t, s] W_b[t, s] block[s]_ab`` on one run (n, 3, 3); ``coefs`` per axis
     ``(b, a)`` or None (unfiltered)."""
     n = len(block)
-    W = []
+    W: list[np.ndarray | None] = []
     for fc, bc in zip(cutoffs, coefs, strict=True):
         if bc is None:
             W.append(None)
@@ -599,10 +599,10 @@ def _run_covariance(block: np.ndarray, coefs, cutoffs, ops: dict) -> np.ndarray:
             ops[key] = _filter_operator(n, *bc)
         W.append(ops[key])
     res = np.empty_like(block)
+    Ws = [np.eye(n) if w is None else w for w in W]
     for ax in range(3):
         for bx in range(ax, 3):
-            wa = np.eye(n) if W[ax] is None else W[ax]
-            wb = np.eye(n) if W[bx] is None else W[bx]
+            wa, wb = Ws[ax], Ws[bx]
             res[:, ax, bx] = res[:, bx, ax] = (wa * wb) @ block[:, ax, bx]
     return res
 

@@ -142,7 +142,7 @@ class AnalysisResult:
     chord: np.ndarray
     valid: np.ndarray
     skipped: dict
-    surfaces: list
+    surfaces: list | LazySurfaces
     timing: StrokeTiming
     vertical: np.ndarray
     warnings: list = field(default_factory=list)
@@ -248,14 +248,14 @@ class LazySurfaces:
             surf = None
             if self.valid[i]:
                 pts = _frame_points(self.wing, self.idx, self.X[i])
-                surf = fit_wing_surface(
+                fitted = fit_wing_surface(
                     **pts,
                     side=self.wing.side,
                     chordlines=self.wing.chordlines,
                     sagittal_normal=self.sag[i],
                     model=self.wing.surface_model,
                 )
-                surf = surf if surf else None
+                surf = fitted if isinstance(fitted, WingSurface) else None
             self._cache[i] = surf
         return self._cache[i]
 
@@ -414,7 +414,8 @@ def analyze_points(
     chord_d = np.full((F, K, 3), np.nan)
     valid = np.zeros(F, bool)
     skipped: dict[int, str] = {}
-    surfaces: list[WingSurface | None] | LazySurfaces = [None] * F
+    surfaces: list[WingSurface | None] | LazySurfaces = []
+    t_list: list[WingSurface | None] = [None] * F  # the template's
     t_surfaces = t_fit = None
     if template is not None:
         from wingdigitizer.analysis.template import check_template_scale
@@ -452,8 +453,9 @@ def analyze_points(
             )
             gain[i] = a["camber_gain"]
             chord_d[i] = surf.sections(stations)["d"]
-            surfaces[i] = surf
+            t_list[i] = surf
             valid[i] = True
+        surfaces = t_list
     else:
         # all frames at once (the Monte Carlo's batched path; the per-frame
         # fit_wing_surface + station_angles to rounding, tests/test_analysis_batch.py)
@@ -464,7 +466,7 @@ def analyze_points(
         a = BatchAngles(wing, pnames, vertical)(filt.X, sag)
         reason = a["reason"]
         valid = np.array([r is None for r in reason], bool)
-        for i in np.flatnonzero(~valid):
+        for i in np.flatnonzero(~valid).tolist():
             skipped[int(frames[i])] = str(reason[i])
         inc, twist, camber, chord, gain = (
             a["incidence"],
@@ -505,7 +507,9 @@ def analyze_points(
 
         bf = wing.body_frame
         body = body_kinematics(
-            *(filt.X[:, idx[bf[r]]] for r in ("antennae_base", "labrum_tip", "abdomen_tip")),
+            filt.X[:, idx[bf["antennae_base"]]],
+            filt.X[:, idx[bf["labrum_tip"]]],
+            filt.X[:, idx[bf["abdomen_tip"]]],
             vertical,
         )
         k_mid = int(np.argmin(np.abs(stations - 0.5)))
@@ -647,13 +651,14 @@ def analyze_project(
             results = copy.reconstruct_all(cancel=cancel)
     else:
         results = session.reconstruct_all(cancel=cancel)
+    fps = float(session.fps or 0.0)  # 0: analyze_points names the missing frame rate
     span = 0.9 if not monte_carlo else 0.4
     sub = None if progress is None else (lambda f, m: progress(0.1 + span * f, m))
     result = analyze_points(
         session.point_names,
         results.X,
         wing,
-        fps=session.fps,
+        fps=fps,
         error_mm=results.error_mm,
         rig=rig,
         source=source,
@@ -672,7 +677,7 @@ def analyze_project(
     )
 
     template = kwargs.get("template")
-    start = None if template is None else result.template_fit.ctrl
+    start = None if template is None else getattr(result.template_fit, "ctrl", None)
     cols = [session.point_index(n) for n in wing.all_points]
     visible = np.isfinite(session.xy).all(-1)  # (C, F, N)
     vw = visible[:, :, cols] & np.isfinite(results.X[:, cols]).all(-1)[None]
@@ -688,7 +693,7 @@ def analyze_project(
         visible,
         session.point_names,
         wing,
-        fps=session.fps,
+        fps=fps,
         sigma_px=sigma,
         cutoff=result.filtered.cutoff_hz,
         n_draws=int(monte_carlo),
@@ -713,7 +718,7 @@ def analyze_project(
             visible,
             session.point_names,
             wing,
-            fps=session.fps,
+            fps=fps,
             sigma_px=sigma,
             cutoff=result.filtered.cutoff_hz,
             max_gap=kwargs.get("max_gap", 3),
