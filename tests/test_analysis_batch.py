@@ -89,12 +89,17 @@ def test_camber_not_determined_where_no_interior_point_reaches(points):
     assert np.nanmax(np.abs(rs.camber[:, :2] - rf.camber[:, :2])) < 3.0
 
 
-def test_camber_read_at_given_chord_places(points):
+@pytest.mark.parametrize("model", ["smooth", "interpolate"])
+def test_camber_read_at_given_chord_places(points, model):
     # The Monte Carlo reads a draw's camber at the data's extreme (`camber_at`, issue 23):
     # where the draw's own extreme is at the same place it is the same value, elsewhere it is
-    # smaller in magnitude; frames of every finite-point pattern keep their own place.
+    # smaller in magnitude; frames of every finite-point pattern keep their own place. The
+    # interpolating surface (frame by frame, `station_angles`) does the same.
     scene, names, X = points
     wing = load_wing_definition(resource_path("wings", "locust_hindwing.json"))
+    wing = wing_definition_from_dict({**wing.to_dict(), "surface_model": model})
+    if model == "interpolate":
+        X = X[:24]  # frame by frame: a shorter record
     r = analyze_points(names, X, wing, fps=scene.fps, cutoff=150.0, max_gap=0)
     sag = np.broadcast_to(wing.sagittal_normal, (len(X), 3))
     ba = BatchAngles(wing, r.point_names, r.vertical)
@@ -109,7 +114,9 @@ def test_camber_read_at_given_chord_places(points):
     ok = np.isfinite(own["camber"]) & np.isfinite(at["camber"])
     same = ok & (own["camber_xi_index"] == j0)
     moved = ok & ~same
-    assert same.sum() > 20 and moved.sum() > 20
+    # (measured same/moved: 45/421 smooth; 7/191 interpolating, whose extreme moves with
+    # every point it passes through)
+    assert same.sum() > (20 if model == "smooth" else 4) and moved.sum() > 20
     np.testing.assert_array_equal(at["camber"][same], own["camber"][same])
     assert (np.abs(at["camber"][moved]) <= np.abs(own["camber"][moved]) + 1e-12).all()
     assert (np.abs(at["camber"][moved]) < np.abs(own["camber"][moved])).mean() > 0.5

@@ -221,3 +221,25 @@ def test_filtered_covariance_of_a_long_run_in_windows(monkeypatch):
     np.testing.assert_array_equal(np.isnan(windows), np.isnan(whole))
     # measured 4e-16 relative (the impulse response's truncation is 1e-9)
     np.testing.assert_allclose(windows, whole, rtol=1e-9, atol=1e-9 * np.nanmax(np.abs(whole)))
+
+
+def test_filter_noise_share_is_the_filter_error_estimates_noise():
+    """`systematic_errors` puts back sum_k=1..3 (1 - H)^k of the filtered points; of white
+    noise it carries q times the variance the filter passes (`filter_noise_share`), here
+    checked against the filter's own matrices (interior frames of a 400-frame run)."""
+    from scipy import signal
+
+    from wingdigitizer.analysis.filtering import butterworth_coefficients
+    from wingdigitizer.analysis.montecarlo import filter_noise_share
+
+    n, fps = 400, 974.0
+    for fc, conv in ((40.0, "matlab"), (120.0, "matlab"), (120.0, "two-pass")):
+        b, a = butterworth_coefficients(fc, fps, conv)
+        H = signal.filtfilt(b, a, np.eye(n), axis=0)
+        R = np.eye(n) - H
+        G = (R + R @ R + R @ R @ R) @ H
+        t = slice(60, 340)
+        q = (G[t] ** 2).sum(1).mean() / (H[t] ** 2).sum(1).mean()
+        # measured 0.1198/0.1199, 0.1045/0.1045, 0.1000/0.1000 (frequency vs matrix)
+        assert abs(filter_noise_share([[fc, np.nan, fc]], fps, conv) - q) < 0.003 * q, (fc, conv)
+    assert filter_noise_share([[np.nan]], fps) == 0.0

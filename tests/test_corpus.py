@@ -185,6 +185,16 @@ def test_render_to_disk_project_and_reload(tmp_path):
         feats = np.isfinite(xy[:, :, : len(seq.point_names)]).all(-1)
         assert np.array_equal(feats, seq.truth["points_visible"])  # frames 0..11 = reference
         assert s.points[names.index("head")].group == "body"
+        # its wing definition (issue 23) names points the project has, the body by the paper
+        from wingdigitizer.analysis.wingdef import load_wing_definition
+
+        wing = load_wing_definition(out / "wing.json")
+        wing.check_points(names)
+        assert wing.body_frame == {
+            "antennae_base": "antennae_base",
+            "labrum_tip": "labrum_tip",
+            "abdomen_tip": "tail",
+        }
     finally:
         close_project(s)
 

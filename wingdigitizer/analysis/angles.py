@@ -167,17 +167,27 @@ def surface_incidence(surf: WingSurface, d: np.ndarray, vertical, definition: st
 
 
 def station_angles(
-    surf: WingSurface, stations, vertical, definition: str = "paper"
+    surf: WingSurface, stations, vertical, definition: str = "paper", camber_at=None
 ) -> dict[str, np.ndarray]:
     """Incidence (deg, by ``definition``, `INCIDENCE_DEFINITIONS`), twist (deg, relative to
     the first station), camber (%) and chord (mm) at ``stations`` (k,) of one frame's surface,
     and ``camber_gain`` (k,), the camber's noise gain; camber is NaN where that gain exceeds
-    `CAMBER_MAX_GAIN` (not determined)."""
+    `CAMBER_MAX_GAIN` (not determined). ``camber_xi_index`` (k,) int: the chordwise sample
+    (of 201, leading to trailing edge) of each section's signed extreme, where the camber is
+    read unless ``camber_at`` (k,) int gives another sample (-1: the extreme; the Monte Carlo
+    reads every draw at the data's extreme, `wingdigitizer.analysis.batch.BatchAngles`)."""
     st = np.atleast_1d(np.asarray(stations, float))
     sec = surf.sections(st)
     inc = surface_incidence(surf, sec["d"], vertical, definition)
     twist = wrap_deg(inc - inc[0])
     cam, gain = surf.camber_and_gain(st)
+    xi = np.linspace(0.0, 1.0, 201)
+    e = surf.eta(st[:, None], xi[None, :])  # as camber_and_gain samples the chord
+    j = np.argmax(np.abs(e), axis=1)
+    if camber_at is not None:
+        jr = np.asarray(camber_at, int)
+        pick = np.take_along_axis(e, np.clip(jr, 0, len(xi) - 1)[:, None], 1)[:, 0]
+        cam = np.where(jr >= 0, pick, cam)
     camber = 100.0 * cam
     camber[~np.isfinite(inc) | (gain > CAMBER_MAX_GAIN)] = np.nan
     gain[~np.isfinite(inc)] = np.nan
@@ -187,6 +197,7 @@ def station_angles(
         "camber": camber,
         "chord": sec["chord"],
         "camber_gain": gain,
+        "camber_xi_index": j,
     }
 
 

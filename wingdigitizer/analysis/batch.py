@@ -283,10 +283,12 @@ class BatchAngles:
         if not surf:
             out["reason"][f] = surf.reason
             return
-        a = station_angles(surf, self.stations, self.vertical, self.wing.incidence)
+        at = None if self.camber_at is None else np.asarray(self.camber_at)[f]
+        a = station_angles(surf, self.stations, self.vertical, self.wing.incidence, at)
         if not np.isfinite(a["incidence"]).any():
             out["reason"][f] = "no station reached by both edges"
             return
+        out["camber_xi_index"][f] = a["camber_xi_index"]
         for key in ("incidence", "twist", "camber", "chord"):
             out[key][f] = a[key]
         out["n_interior"][f] = surf.n_interior

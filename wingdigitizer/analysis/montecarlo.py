@@ -50,6 +50,7 @@ __all__ = [
     "monte_carlo",
     "monte_carlo_kinematics",
     "systematic_errors",
+    "filter_noise_share",
     "with_systematic",
     "reprojections",
     "RpeRegression",
@@ -174,6 +175,15 @@ class WingDraw:
         self.vertical = _WORLD_Z if wing.vertical is None else np.asarray(wing.vertical, float)
         self.batch = BatchAngles(wing, self.pnames, self.vertical)
 
+    @property
+    def camber_at(self):
+        """(F, K) int or None: where each draw reads its camber (`BatchAngles.camber_at`)."""
+        return self.batch.camber_at
+
+    @camber_at.setter
+    def camber_at(self, value) -> None:
+        self.batch.camber_at = value
+
     def filtered(self, X: np.ndarray) -> np.ndarray:
         """The draw's filtered points (F, P, 3) in the columns `pnames`."""
         from wingdigitizer.analysis.filtering import filter_trajectories
@@ -262,16 +272,55 @@ class TemplateWingDraw(WingDraw):
         surfs = template_surfaces(fit, Xf[:, self.idx[self.wing.root]], self.wing, sag)
         F, K = Xf.shape[0], len(self.wing.stations)
         out = {k: np.full((F, K), np.nan) for k in ("incidence", "twist", "camber", "chord")}
+        out["camber_xi_index"] = np.full((F, K), -1)
+        at = self.camber_at
         for i, surf in enumerate(surfs):
             if isinstance(surf, str):
                 continue
-            a = station_angles(surf, self.wing.stations, self.vertical, self.wing.incidence)
+            a = station_angles(
+                surf,
+                self.wing.stations,
+                self.vertical,
+                self.wing.incidence,
+                None if at is None else np.asarray(at)[i],
+            )
             for k in out:
                 out[k][i] = a[k]
         return out
 
 
-def systematic_errors(result, camber_loo2=None) -> dict:
+def filter_noise_share(cutoff_hz, fps: float, convention: str = "matlab") -> float:
+    """The share of the filtered click noise's variance that the filter-error estimate of
+    `systematic_errors` carries with it.
+
+    That estimate puts back ``sum_k=1..3 (1 - H)^k y`` of the filtered points ``y = H (s + n)``:
+    its noise part is ``G n`` with ``G = H (1 - H) (1 + (1 - H) + (1 - H)^2) = (1 - H)(1 - (1 -
+    H)^3)``, ``H`` the two-pass response ``|h|^2``. An angle at a frame depends on the points of
+    that frame only, so for noise white over frames the estimate's noise variance is the
+    Monte Carlo's (``H n``) times ``q = int G^2 df / int H^2 df``, the same for every point
+    filtered at one cut-off (0.08-0.12 for 40-200 Hz at 974 fps). The mean ``q`` over the
+    finite entries of ``cutoff_hz`` (any shape, Hz; 0 if none).
+    """
+    from scipy import signal
+
+    from wingdigitizer.analysis.filtering import butterworth_coefficients
+
+    c = np.asarray(cutoff_hz, float).ravel()
+    c = c[np.isfinite(c)]
+    if not c.size:
+        return 0.0
+    fcs, counts = np.unique(np.round(c, 6), return_counts=True)
+    qs = []
+    for fc in fcs:
+        b, a = butterworth_coefficients(float(fc), float(fps), convention)
+        _, h = signal.freqz(b, a, worN=8192)
+        H = np.abs(h) ** 2
+        G = (1.0 - H) * (1.0 - (1.0 - H) ** 3)
+        qs.append(float(np.sum(G**2) / np.sum(H**2)))
+    return float(np.average(qs, weights=counts))
+
+
+def systematic_errors(result, camber_loo2=None, noise_sd=None) -> dict:
     """The errors a Monte Carlo of the click noise does not see, per frame and station (F, K):
 
     * ``filter_incidence``, ``filter_twist``, ``filter_camber``: the filter's distortion of the
@@ -292,6 +341,12 @@ def systematic_errors(result, camber_loo2=None) -> dict:
     the data's noise once more, so ``noise^2 = camber_loo2 - L^2`` and the model's
     ``L^2 - noise^2 = 2 L^2 - camber_loo2`` (``L`` the data's local misfit), averaged over
     the frames per station (one model SD per station).
+
+    With ``noise_sd`` (``{"incidence": (F, K), "twist": ..., "camber": ...}``, the Monte Carlo
+    SDs), the filter terms lose the click noise they carry (the draws cover it): its variance
+    is ``q noise_sd^2`` (`filter_noise_share`), and each station's filter term is scaled by
+    ``sqrt(max(0, sum_f (F^2 - q noise^2)) / sum_f F^2)`` over its frames (a per-frame
+    difference is itself noisy, and clipping each at zero would inflate it).
 
     ``result`` is an `AnalysisResult` (spline path)."""
     from wingdigitizer.analysis.angles import wrap_deg
@@ -326,6 +381,15 @@ def systematic_errors(result, camber_loo2=None) -> dict:
         "filter_twist": np.abs(wrap_deg(a2["twist"] - result.twist)),
         "filter_camber": np.abs(a2["camber"] - result.camber),
     }
+    if noise_sd is not None:
+        q = filter_noise_share(filt.cutoff_hz, result.fps, filt.convention)
+        for k in ("incidence", "twist", "camber"):
+            F2 = out[f"filter_{k}"] ** 2
+            ok = np.isfinite(F2) & np.isfinite(noise_sd[k])
+            num = np.sum(np.where(ok, F2 - q * np.asarray(noise_sd[k]) ** 2, 0.0), 0)
+            den = np.sum(np.where(ok, F2, 0.0), 0)
+            scale = np.sqrt(np.clip(num / np.where(den > 0, den, np.inf), 0.0, 1.0))
+            out[f"filter_{k}"] = out[f"filter_{k}"] * scale[None]
     sag, _ = sagittal_normals(wing, filt.X, idx, result.vertical)
     a = batch(filt.X, sag)
     if wing.surface_model == "smooth":
@@ -361,7 +425,11 @@ def with_systematic(errors: KinematicsErrors, result) -> KinematicsErrors:
     quadrature; `KinematicsErrors.components` keeps each part."""
     import dataclasses
 
-    sy = systematic_errors(result, errors.camber_loo2)
+    sy = systematic_errors(
+        result,
+        errors.camber_loo2,
+        {"incidence": errors.incidence_sd, "twist": errors.twist_sd, "camber": errors.camber_sd},
+    )
     comp = {
         "noise_incidence": errors.incidence_sd,
         "noise_twist": errors.twist_sd,
@@ -418,9 +486,9 @@ def monte_carlo_kinematics(
     Every draw reprojects the data's points into the cameras that saw them, adds noise of
     ``sigma_px`` (e.g. `data_noise_px` of the data's RPEs), triangulates again and runs the
     analysis (filter at the data's cut-offs, surface, angles) on it; draws run in
-    processes (`monte_carlo`) and are seeded by ``(seed, draw)``. With the spline surfaces
-    (smooth camber field) a draw reads its camber at the chordwise place of the data's own
-    extreme (`BatchAngles.camber_at`), the first-order spread of a maximum: a draw's points
+    processes (`monte_carlo`) and are seeded by ``(seed, draw)``. A draw reads its camber
+    at the chordwise place of the data's own extreme (smooth field, interpolating surface
+    and template alike) (`BatchAngles.camber_at`), the first-order spread of a maximum: a draw's points
     carry the data's noise once more, and re-searching the extreme in each draw over-reads
     the spread wherever the noise gain is high (issue 23, docs/analysis.md).
 
@@ -464,12 +532,12 @@ def monte_carlo_kinematics(
             start=template_start,
             convention=convention,
         )
-    if template is None:
-        # every draw reads its camber where the data's section is most cambered: the
-        # first-order spread of a maximum (envelope theorem). Re-searching the extreme in
-        # each draw, around points that are already noisy, over-reads the spread where the
-        # camber noise gain is high (docs/analysis.md, "What the SDs cover")
-        fn.batch.camber_at = fn.angles(fn.filtered(X))["camber_xi_index"]
+    # every draw reads its camber where the data's section is most cambered: the
+    # first-order spread of a maximum (envelope theorem). Re-searching the extreme in
+    # each draw, around points that are already noisy, over-reads the spread where the
+    # camber noise gain is high (docs/analysis.md, "What the SDs cover"). The same for the
+    # smooth field, the interpolating surface and the template.
+    fn.camber_at = fn.angles(fn.filtered(X))["camber_xi_index"]
     mc = monte_carlo(
         fn,
         rig,

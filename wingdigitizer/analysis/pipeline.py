@@ -533,10 +533,12 @@ def analyze_points(
         vec = np.where(valid[:, None], vec, np.nan)
     timing = stroke_timing(vec, vertical, forward=forward)
     if len(timing.upstroke_starts) < 2:
-        warnings.append(
-            "fewer than two stroke reversals at the bottom of the stroke were "
-            "found: t_hat is extrapolated or undefined"
+        where = (
+            "anterior reversals (the tip's, in the body frame)"
+            if forward is not None
+            else "stroke reversals at the bottom of the stroke"
         )
+        warnings.append(f"fewer than two {where} were found: t_hat is extrapolated or undefined")
     cut_param = (
         cutoff
         if isinstance(cutoff, str)

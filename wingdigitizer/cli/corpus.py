@@ -89,7 +89,8 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"{n}: {seq.n_frames} frames x {seq.n_cameras} cameras in {seq.root} "
             f"({seq.seconds:.1f} s); truth {seq.root / 'truth.npz'}; project "
-            f"{seq.project} (reference {ref[0]}:{ref[1]}, tip and body in every frame)"
+            f"{seq.project} (reference {ref[0]}:{ref[1]}, tip, body and edges in every frame); "
+            f"wing definition {seq.root / 'wing.json'}"
         )
     return 0
 

@@ -50,11 +50,15 @@ A folder written by `render` holds ``manifest.json`` (written last: the folder i
 keys of `~wingdigitizer.synthetic.corpus_scene.observe_flight` plus ``spec_json``,
 ``scene_json``, ``fps``, ``reference``) and ``sequence.wdproj`` (`make_project`: the features
 of the reference beat, the tip in every frame and the body points in every frame "clicked" as
-truth + 0.3 px of seeded Gaussian noise, provenance manual), so that::
+truth + 0.3 px of seeded Gaussian noise, provenance manual; also the root and edge points in
+every frame, for the analysis) and ``wing.json`` (`analysis_wing`: its wing definition, with
+the paper's three body points), so that::
 
     wingdigitizer track DIR/sequence.wdproj --reference 0:50 --guide tip
+    wingdigitizer analyze DIR/sequence.wdproj --wing DIR/wing.json -o results.h5 \
+        --body-csv body.csv
 
-runs on it. A later `render` with the same parameters finds the folder complete and only
+run on it. A later `render` with the same parameters finds the folder complete and only
 loads it (``force=True`` renders again).
 """
 
@@ -104,15 +108,18 @@ __all__ = [
     "load_truth",
     "make_session",
     "make_project",
+    "analysis_wing",
+    "edge_layout",
     "main",
     "truth_errors",
 ]
 
 #: Bump when scenes, rendering or the layout change: old folders are rendered again.
-CORPUS_VERSION = 1
+CORPUS_VERSION = 2  # 2: the paper's body points, the edges, wing.json (issue 23)
 FORMAT_NAME = "wingdigitizer-corpus"
 FRAME_PATTERN = "frame_{:06d}.png"
 PROJECT_NAME = "sequence.wdproj"
+WING_NAME = "wing.json"
 CLICK_NOISE_PX = 0.3
 _FRAME_RE = re.compile(r"^frame_\d{6}\.png$")
 _PNG_PARAMS = [
@@ -795,7 +802,8 @@ def render(
     force : bool
         Render again even if ``out_dir`` holds the same sequence.
     project : bool
-        With ``out_dir``: write ``sequence.wdproj`` (`make_project`).
+        With ``out_dir``: write ``sequence.wdproj`` (`make_project`) and its wing definition
+        ``wing.json`` (`analysis_wing`).
     images : bool
         False: compute the truth only (no frames; ``out_dir`` must be None), in ~0.5 s.
 
@@ -864,6 +872,7 @@ def render(
     if project:
         report_progress(progress, 0.95, "writing the project")
         make_project(seq)
+        write_text_atomic(root / WING_NAME, json.dumps(analysis_wing(seq), indent=2) + "\n")
     write_text_atomic(man, json.dumps(expected, indent=2) + "\n")
     seq.seconds = time.perf_counter() - t0
     report_progress(progress, 1.0, "corpus sequence ready")
@@ -958,16 +967,20 @@ def make_session(
     seed: int = 0,
     tip: bool = True,
     body: bool = True,
+    edges: bool = True,
     digitized_frames=None,
     sources=None,
 ):
     """A `Session` of the sequence as a user would start tracking it.
 
-    Points: the features (group "wing", truth order), "tip" (group "wing") and the body
-    points `BODY_POINT_NAMES` (group "body"). "Clicked" (truth + ``click_noise_px`` of
-    seeded Gaussian noise per axis, provenance manual) where truth says they are visible:
-    every feature in the frames ``digitized_frames`` (default the reference beat), the tip in
-    every frame (``tip``), the body points in every frame (``body``). Undo history cleared.
+    Points: the features (group "wing", truth order), "tip" (group "wing"), the body
+    points `BODY_POINT_NAMES` (group "body") and, with ``edges``, the root and the edge
+    points of `edge_layout` (group "edges"; what `analysis_wing` needs besides the features).
+    "Clicked" (truth + ``click_noise_px`` of seeded Gaussian noise per axis, provenance
+    manual) where truth says they are visible: every feature in the frames
+    ``digitized_frames`` (default the reference beat), the tip in every frame (``tip``), the
+    body points in every frame (``body``), the edge points in every frame where they are in
+    the image (``edges``; like the body points, not occluded). Undo history cleared.
 
     ``sources``: camera image folders (default: the sequence's, when rendered to disk).
     """
@@ -981,6 +994,9 @@ def make_session(
         + [PointDef("tip", "wing")]
         + [PointDef(n, "body") for n in BODY_POINT_NAMES]
     )
+    if edges:
+        e_names, e_wing = edge_layout(seq.scene)
+        points += [PointDef(n, "edges") for n in e_names]
     if sources is None and seq.root is not None:
         sources = [str(d) for d in seq.camera_dirs]
     kw = {"sources": sources, "frame_offsets": [0] * seq.n_cameras} if sources else {}
@@ -1010,6 +1026,17 @@ def make_session(
         cams.append(c)
         frs.append(f)
         xy.append(tr["body_points_uv"][c, f, p])
+    if edges:
+        fa = allf.astype(float)
+        Xe = seq.scene.wing_surface(fa[:, None], e_wing[None, :, 0], e_wing[None, :, 1])
+        base = len(feats) + 1 + len(BODY_POINT_NAMES)
+        for ci, cam in enumerate(seq.rig.cameras):
+            uv = cam.project(Xe)
+            f, p = np.nonzero(cam.in_image(uv) & np.isfinite(uv).all(-1))
+            pts.append(base + p)
+            cams.append(np.full(len(f), ci))
+            frs.append(f)
+            xy.append(uv[f, p])
     if pts:
         P, Cc, Fr, XY = map(np.concatenate, (pts, cams, frs, xy))
         XY = XY + rng.normal(scale=click_noise_px, size=XY.shape)
@@ -1034,6 +1061,46 @@ def make_project(seq: CorpusSequence, path: str | os.PathLike | None = None, **k
         return save_project(s, Path(path) if path is not None else seq.root / PROJECT_NAME)
     finally:
         close_project(s)
+
+
+def edge_layout(scene) -> tuple[list[str], np.ndarray]:
+    """The root and edge points a user digitizes for the analysis (`make_session`'s
+    ``edges``): names ("root", "le01".., "te01..") and wing coordinates (n, 2) (s, c) mm, as
+    `wingdigitizer.synthetic.wing_points.digitized_layout` places them."""
+    from wingdigitizer.synthetic.wing_points import digitized_layout
+
+    lay = digitized_layout(scene)
+    names = [lay["root"], *lay["leading_edge"], *lay["trailing_edge"]]
+    allnames = list(lay["names"])
+    w = np.asarray(lay["wing"], float)[[allnames.index(n) for n in names]]
+    return names, w
+
+
+def analysis_wing(seq: CorpusSequence) -> dict:
+    """The wing definition (`wingdigitizer.analysis.wingdef`, as a dict; ``wing.json`` of a
+    rendered folder) of a corpus project: root, tip and edges of `edge_layout`, the features
+    as surface points, the paper's three-point body (antennae base, labrum tip, abdomen tip =
+    "tail"), chordlines perpendicular to the long axis in free flight (the hoverfly's) and
+    parallel to the sagittal plane when tethered (the locust's)."""
+    names, _ = edge_layout(seq.scene)
+    le = [n for n in names if n.startswith("le")]
+    te = [n for n in names if n.startswith("te")]
+    free = seq.spec.free_flight
+    return {
+        "name": seq.name,
+        "side": "right",
+        "root": "root",
+        "tip": "tip",
+        "leading_edge": le,
+        "trailing_edge": te,
+        "surface": list(seq.point_names),
+        "chordlines": "perpendicular-to-long-axis" if free else "parallel-to-sagittal-plane",
+        "body": {
+            "antennae_base": "antennae_base",
+            "labrum_tip": "labrum_tip",
+            "abdomen_tip": "tail",
+        },
+    }
 
 
 # ====================================================================== scoring

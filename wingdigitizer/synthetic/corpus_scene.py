@@ -63,8 +63,11 @@ __all__ = [
 
 #: Body landmarks given in truth (and digitized in every frame of a corpus project):
 #: the front of the head, the tip of the abdomen, the left wing hinge (the right wing's hinge
-#: is the scene's ``hinge``), in the body frame.
-BODY_POINT_NAMES = ("head", "tail", "hinge_l")
+#: is the scene's ``hinge``), and the paper's antennae base and labrum tip (on the front of the
+#: head, 0.6 of its height above and below the body's long axis, so that their body frame,
+#: with the abdomen tip "tail" (`wingdigitizer.analysis.body`), is the scene's body pose), in
+#: the body frame.
+BODY_POINT_NAMES = ("head", "tail", "hinge_l", "antennae_base", "labrum_tip")
 
 
 @dataclass(frozen=True)
@@ -215,14 +218,18 @@ class FlightScene(WingScene):
         return p + pose["t"] + np.einsum("...ij,...j->...i", pose["R"], np.asarray(X_body) - p)
 
     def body_points(self, frames) -> np.ndarray:
-        """`BODY_POINT_NAMES` in the object frame, (*frames.shape, 3, 3) mm."""
+        """`BODY_POINT_NAMES` in the object frame, (*frames.shape, 5, 3) mm."""
         b0 = self.body[0]
         head = self.body[-1]
+        face = head.centre[0] + 0.5 * head.semi_axes[0]  # the front of the head
+        up = 0.6 * head.semi_axes[2]
         pts = np.array(
             [
                 [head.centre[0] + head.semi_axes[0], head.centre[1], head.centre[2]],
                 [b0.centre[0] - b0.semi_axes[0], b0.centre[1], b0.centre[2]],
                 [self.hinge[0], -self.hinge[1], self.hinge[2]],
+                [face, b0.centre[1], b0.centre[2] + up],
+                [face, b0.centre[1], b0.centre[2] - up],
             ]
         )
         f = np.asarray(frames, float)[..., None]
