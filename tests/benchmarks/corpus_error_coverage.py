@@ -15,7 +15,8 @@ at a fly's wing tip, |camber| > 50 %, are left out). Takes ~15-30 s per run.
 
 Run from the worktree root:
   python tests/benchmarks/corpus_error_coverage.py [NAME ...] [--px 0.3,1] [--seed N]
-(``--seed``: the corpus flight's and the clicks' seed, default 0).
+(``--seed``: the corpus flight's and the clicks' seed, default 0). The body points are where
+the corpus's projects have them (`synthetic.corpus_scene.BODY_POINT_NAMES`).
 """
 
 from __future__ import annotations
@@ -134,6 +135,9 @@ def run(name: str, px: float, n_draws: int = 20, seed: int = 0) -> dict:
 
 
 def main() -> None:
+    if {"-h", "--help"} & set(sys.argv[1:]):
+        print(__doc__)
+        return
     args = [a for a in sys.argv[1:] if not a.startswith("--")]
     pxs = [0.3, 1.0]
     if "--px" in sys.argv:

@@ -178,8 +178,7 @@ class AnalysisPanel(QtWidgets.QWidget):
         self.p_wbody = self.body_plots.addPlot(row=1, col=0, title="wing in the body frame (deg)")
         self.p_wbody.setXLink(self.p_body)
         self.p_wbody.setLabel("bottom", "time (s)")
-        for p in (self.p_body, self.p_wbody):
-            p.addLegend()
+        for p in (self.p_body, self.p_wbody):  # legends above the plots (`set_legend_title`)
             p.getAxis("bottom").enableAutoSIPrefix(False)
         self.tabs.addTab(self.body_plots, "body")
         # Save and export.
@@ -450,24 +449,30 @@ class AnalysisPanel(QtWidgets.QWidget):
     def _plot_body(self, r: AnalysisResult) -> None:
         """Body pitch, yaw, bank and the wing's stroke, deviation, pitch against time."""
         if r.body is None:
-            self.p_body.setTitle("body angles: give the wing definition's three-point 'body'")
+            set_legend_title(
+                self.p_body, "body angles: give the wing definition's three-point 'body'"
+            )
+            set_legend_title(self.p_wbody, "wing in the body frame (deg)")
             return
-        self.p_body.setTitle("body angles (deg)")
         cols = ("#e05252", "#52b352", "#5288e0")
-        for (name, y), c in zip(
-            (("pitch", r.body.pitch_deg), ("yaw", r.body.yaw_deg), ("bank", r.body.bank_deg)),
-            cols,
-            strict=True,
-        ):
+        body = (("pitch", r.body.pitch_deg), ("yaw", r.body.yaw_deg), ("bank", r.body.bank_deg))
+        for (name, y), c in zip(body, cols, strict=True):
             self.p_body.plot(r.time_s, y, pen=pg.mkPen(c, width=2), name=name, connect="finite")
-        for (name, key), c in zip(
-            (("stroke", "stroke_deg"), ("deviation", "deviation_deg"), ("pitch", "pitch_deg")),
-            cols,
-            strict=True,
-        ):
+        set_legend_title(
+            self.p_body,
+            "body angles (deg)",
+            [(c, n) for (n, _), c in zip(body, cols, strict=True)],
+        )
+        wing = ("stroke", "stroke_deg"), ("deviation", "deviation_deg"), ("pitch", "pitch_deg")
+        for (name, key), c in zip(wing, cols, strict=True):
             self.p_wbody.plot(
                 r.time_s, r.wing_angles[key], pen=pg.mkPen(c, width=2), name=name, connect="finite"
             )
+        set_legend_title(
+            self.p_wbody,
+            "wing in the body frame (deg)",
+            [(c, n) for (n, _), c in zip(wing, cols, strict=True)],
+        )
 
     def _plot_autocorrelation(self, *_args) -> None:
         p = self.p_ac
