@@ -443,22 +443,24 @@ def choose_models_control(
         n_f = min(folds, max(2, len(m) // 6))
         fold_of = np.arange(len(m)) % n_f
         planar = np.ptp(obj[:, 2]) < 1e-9 * max(float(np.ptp(obj)), 1.0)
-        cands, errs = [], []
+        cands: list[dict[str, object]] = []
+        errs: list[np.ndarray] = []
         for model in CANDIDATES:
             for aspect in (False, True):
                 if aspect and model == "none":
                     continue
-                rec = {
+                n_par = _n_params(model, aspect)
+                rec: dict[str, object] = {
                     "model": model,
                     "aspect": aspect,
-                    "n_parameters": _n_params(model, aspect),
+                    "n_parameters": n_par,
                     "determined": True,
                 }
                 e = np.full(len(m), np.nan)
                 flags = _flags(model, aspect)
                 for f in range(n_f):
                     tr, te = fold_of != f, fold_of == f
-                    if 2 * tr.sum() <= rec["n_parameters"] + 6 + 4:
+                    if 2 * tr.sum() <= n_par + 6 + 4:
                         rec.update(determined=False, reason="too few points for its parameters")
                         break
                     Kin = K0.copy()
@@ -520,8 +522,8 @@ def choose_models_control(
         else:
             choice = CameraChoice(
                 cam.name,
-                cands[j]["model"],
-                cands[j]["aspect"],
+                str(cands[j]["model"]),
+                bool(cands[j]["aspect"]),
                 [],
                 f"{len(m)} points, {n_f}-fold cross-validation over the "
                 f"points; held-out errors capped at {cap:.3f} px",

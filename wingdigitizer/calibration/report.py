@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime as _dt
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -71,11 +72,11 @@ def _f(v) -> float | None:
 
 
 def _parameters(result: BundleResult, rig: CameraRig, frame_note: str) -> dict:
-    out = {}
+    out: dict[str, object] = {}
     for k, cam in enumerate(result.cameras):
         se = result.camera_std_errors(k)
         p = cam.params
-        d = {}
+        d: dict[str, object] = {}
         for j, name in enumerate(cam.param_names):
             d[name] = {
                 "value": float(p[j]),
@@ -237,7 +238,7 @@ def build_report(
             else validation.scale_error_ppm
         )
     )
-    if validation is not None and abs(scale_ppm) > max(500, 3 * sem_ppm):
+    if scale_ppm is not None and abs(scale_ppm) > max(500, 3 * sem_ppm):
         warnings.append(
             f"held-out dot spacing is {scale_ppm:+.0f} ppm from the "
             "nominal pitch (its expected noise bias removed)"
@@ -254,7 +255,7 @@ def build_report(
     if used.grid_shape is not None and used.n_points > 1:
         pitch = float(np.linalg.norm(used.points[1] - used.points[0]))
     bias_out = dict(bias)
-    if bias.get("applicable"):
+    if bias.get("applicable") and obs.dot_diameter is not None:
         dpx = []
         for k, cam in enumerate(result.cameras):
             depth = []
@@ -281,7 +282,7 @@ def build_report(
             "exactly from the fitted poses and corrected when its largest value exceeds a tenth "
             "of the measured noise"
         )
-    report = {
+    report: dict[str, Any] = {
         "method": "bundle adjustment on a grid of known geometry (Walker, Thomas & Taylor 2009, "
         "section 2.4)",
         "software": f"wingdigitizer {__version__}",
@@ -467,7 +468,8 @@ def rpe_by_radius(
     valid, rejected : ndarray of shape (n_cameras, ...), bool
     rpe : ndarray of shape (n_cameras, ...), px
     """
-    out = {"bin_edges_half_diagonal": list(RADIUS_BINS), "per_camera": {}}
+    per_camera: dict[str, list[dict]] = {}
+    out = {"bin_edges_half_diagonal": list(RADIUS_BINS), "per_camera": per_camera}
     for k, cam in enumerate(cameras):
         half = 0.5 * float(np.hypot(*cam.image_size))
         with np.errstate(invalid="ignore"):
@@ -486,7 +488,7 @@ def rpe_by_radius(
                     "n_rejected": int(rj.sum()),
                 }
             )
-        out["per_camera"][cam.name] = rows
+        per_camera[cam.name] = rows
     return out
 
 
