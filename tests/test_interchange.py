@@ -185,9 +185,14 @@ def test_command_line_export_and_import(tmp_path, capsys):
         cli.main(["import-calibration", str(tmp_path / "a.toml"), "-o", str(tmp_path / "b.json")])
         == 0
     )
+    capsys.readouterr()
     assert cli.main(["export-calibration", str(calib), "-o", str(tmp_path / "cams.yml")]) == 0
     ymls = sorted(tmp_path.glob("cams_*.yml"))
-    assert len(ymls) == 4
+    assert len(ymls) == 4 and not (tmp_path / "cams.yml").exists()
+    # The user is told that cams.yml became one file per camera, and which.
+    said = capsys.readouterr().out
+    assert "4 files written beside cams.yml" in said and "cams.yml itself is not written" in said
+    assert all(f"wrote {p}" in said for p in ymls)
     assert cli.main(["import-calibration", *map(str, ymls), "-o", str(tmp_path / "c.json")]) == 0
     X = np.random.default_rng(4).normal(size=(10, 3)) * 10
     for other in ("b.json", "c.json"):

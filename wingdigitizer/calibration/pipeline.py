@@ -1136,10 +1136,10 @@ def _check_principal_distances(res: BundleResult, init: InitialEstimate) -> None
             continue
         if se > _FAIL_C_RELATIVE * c or (k in init.guessed and se > _WARN_C_RELATIVE * c):
             raise InputError(
-                f"the principal distance of {cam.name} is not determined by these images: "
-                f"c = {c:.0f} +- {se:.0f} px ({100 * se / c:.1f}%); the grid is nearly parallel "
-                "to the sensor (or the grids to each other) in every image: take images with "
-                "the grid tilted 20-45 degrees in different directions"
+                f"the principal distance of {cam.name} is not determined by these views: "
+                f"c = {c:.0f} +- {se:.0f} px ({100 * se / c:.1f}%); the target is nearly "
+                "parallel to the sensor (or its views to each other) in every view: take views "
+                "with the target tilted 20-45 degrees in different directions"
             )
 
 

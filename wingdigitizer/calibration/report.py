@@ -122,8 +122,8 @@ def _principal_distance_warnings(result: BundleResult) -> list[str]:
         if np.isfinite(se) and se > _WARN_C_RELATIVE * c:
             out.append(
                 f"principal distance of {cam.name} is poorly determined: c = {c:.1f} +- {se:.1f} "
-                f"px ({100 * se / c:.1f}%); the grid images are too nearly parallel to each other "
-                "or to the sensor: add images with the grid tilted 20-45 degrees in different "
+                f"px ({100 * se / c:.1f}%); the target's views are too nearly parallel to each other "
+                "or to the sensor: add views with the target tilted 20-45 degrees in different "
                 "directions"
             )
     return out

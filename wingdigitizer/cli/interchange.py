@@ -94,6 +94,12 @@ def _export(args: argparse.Namespace) -> int:
         print(f"wrote {out} (anipose/caliscope, {rig.n_cameras} cameras, lengths in {units})")
     elif suffix in _OPENCV:
         units = args.units or "mm"
+        if rig.n_cameras > 1:
+            print(
+                f"OpenCV camera files hold one camera each: {rig.n_cameras} files written "
+                f"beside {out.name}, named {out.stem}_<camera>{out.suffix} ({out.name} itself "
+                "is not written)"
+            )
         for cam, path in zip(rig.cameras, interchange.opencv_camera_paths(rig, out), strict=True):
             interchange.write_opencv_camera(cam, path, units=units)
             print(f"wrote {path} (OpenCV camera {cam.name}, lengths in {units})")
