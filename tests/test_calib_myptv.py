@@ -138,18 +138,18 @@ def test_defaults_against_myptvs_calibration(target, tmp_path, capsys):
     ), capsys.readouterr().err
     rig = load_calibration(out)
     sel = rig.report["model"]["selection"]
-    # auto: brown + aspect, brown + aspect, radial + aspect (the aspect ratio matters here:
-    # held-out 0.58 against 0.72-0.79 px without it in cameras 2 and 3).
-    assert all(s["aspect"] for s in sel)
+    # auto: brown + aspect + skew in every camera (the skew, MyPTV's affine term, matters:
+    # held-out 0.218/0.464/0.480 px against 0.337/0.556/0.538 without it, measured), every
+    # intrinsic determined (c, u0, v0 within 5% of c in every fold).
+    assert all(s["aspect"] and s["skew"] and s["model"] == "brown" for s in sel)
+    assert all(c.skew_in_params for c in rig.cameras)
     rms = [
         float(np.sqrt(np.mean(np.sum((rig.cameras[k].project(p[:, 2:5]) - p[:, :2]) ** 2, 1))))
         for k, p in enumerate(pts)
     ]
     Xh, _ = rig.triangulate(uv)
     e3 = float(np.sqrt(np.nanmean(np.sum((Xh - X) ** 2, 1))))
-    # Every observation (measured): ours 0.352/0.599/0.617 px against MyPTV's
-    # 0.288/0.648/0.677: better in cameras 2 and 3, 22% worse in camera 1 (MyPTV's
-    # correction has linear terms, a skew, that our models lack); 3D 0.098 against
-    # 0.087 mm. Not yet within 5% of MyPTV on every figure (issue 24).
-    assert rms[1] < 0.648 and rms[2] < 0.677
-    assert rms[0] < 1.25 * 0.288 and e3 < 1.2 * 0.0869
+    # Every observation (measured): ours 0.214/0.514/0.523 px against MyPTV's
+    # 0.288/0.648/0.677; 3D 0.0735 against 0.0869 mm: better on every figure.
+    assert rms[0] < 0.288 and rms[1] < 0.648 and rms[2] < 0.677
+    assert e3 < 0.0869

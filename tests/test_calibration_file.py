@@ -42,6 +42,7 @@ def test_file_is_documented_and_readable(tmp_path):
         "aspect_ratio",
         "aspect_ratio_estimated",
         "skew",
+        "skew_estimated",
     }
     assert cam["lens_model"] == "brown"
     assert set(cam["distortion"]) == {"k1", "k2", "k3", "p1", "p2"}

@@ -41,9 +41,10 @@ def test_brown_layout_is_unchanged():
         r.with_params(np.zeros(14))
 
 
-@pytest.mark.parametrize("aspect", [False, True])
-def test_rational_jacobian_matches_finite_differences(aspect):
-    cam = _rational(aspect_ratio=1.02, aspect_in_params=aspect)
+@pytest.mark.parametrize(("aspect", "skew"), [(False, False), (True, False), (True, True)])
+def test_rational_jacobian_matches_finite_differences(aspect, skew):
+    cam = _rational(aspect_ratio=1.02, aspect_in_params=aspect, skew=0.003, skew_in_params=skew)
+    assert cam.param_names[-1] == ("s" if skew else "a" if aspect else "k6")
     rng = np.random.default_rng(1)
     X = rng.normal(size=(60, 3)) * 60
     uv, dX, J = cam.project_with_jacobians(X)
@@ -100,7 +101,7 @@ def test_rational_inverse_over_a_wide_angle_image():
 
 def test_calibration_file_v2_round_trip_and_v1_still_read():
     cams = [
-        _rational(aspect_ratio=1.01, aspect_in_params=True),
+        _rational(aspect_ratio=1.01, aspect_in_params=True, skew=-0.002, skew_in_params=True),
         Camera("b", (640, 480), 500.0, [0.0, 0.1, 0.0], [5.0, 0, 0], distortion=[0.01, 0, 0, 0, 0]),
     ]
     text = dumps(CameraRig(cams))
@@ -109,6 +110,8 @@ def test_calibration_file_v2_round_trip_and_v1_still_read():
     assert d["cameras"][0]["lens_model"] == "rational" and "k6" in d["cameras"][0]["distortion"]
     rig = loads(text)
     assert rig[0].lens_model == "rational" and rig[0].aspect_in_params
+    assert rig[0].skew_in_params and rig[0].param_names[-2:] == ("a", "s")
+    assert d["cameras"][0]["skew_estimated"] and not d["cameras"][1]["skew_estimated"]
     assert np.allclose(rig[0].params, cams[0].params) and np.allclose(rig[1].params, cams[1].params)
     # A version 1 file (no lens_model, Brown's five terms) reads as before.
     v1 = json.loads(dumps(CameraRig([cams[1]])))

@@ -349,10 +349,11 @@ def calibrate_control(
     poses = np.zeros((1, 6))
     ransac_out = seen & ~valid
 
-    def fit(models, aspects, valid, cams0, lo, hi):
+    def fit(models, aspects, valid, cams0, lo, hi, skews=None):
         """The cameras with these lens models from ``cams0``, outliers judged again."""
-        model_cams = _with_model(cams0, models, aspects)
-        free = _free_masks(model_cams, models, aspects, fix_first_pose=False)
+        skews = [False] * len(models) if skews is None else skews
+        model_cams = _with_model(cams0, models, aspects, skews)
+        free = _free_masks(model_cams, models, aspects, fix_first_pose=False, skews=skews)
         n_free = [int(f.sum()) for f in free]
         for k, name in enumerate(obs.camera_names):
             if 2 * n_obs[k] <= n_free[k]:
@@ -383,8 +384,8 @@ def calibrate_control(
             )
 
         res = adjust(_free_mask(cams0, "none", fix_first_pose=False), cams0, 0.0, 0.4)
-        if any(m != "none" for m in models) or any(aspects):
-            res = adjust(free, _with_model(res.cameras, models, aspects), 0.4, 0.7)
+        if any(m != "none" for m in models) or any(aspects) or any(skews):
+            res = adjust(free, _with_model(res.cameras, models, aspects, skews), 0.4, 0.7)
         threshold = None
         if reject_outliers:
             # Each round judges every observation (the RANSAC outliers too) against the
@@ -430,8 +431,11 @@ def calibrate_control(
         )
         models = [c.model for c in choices]
         aspects = [c.aspect or aspect for c in choices]
+        skews = [c.skew for c in choices]
         selection = [c.to_dict() for c in choices]
-        res, valid, threshold = fit(models, aspects, valid0, list(res0.cameras), 0.4, 0.9)
+        res, valid, threshold = fit(
+            models, aspects, valid0, list(res0.cameras), 0.4, 0.9, skews=skews
+        )
     else:
         models, aspects = [distortion] * nc_, [bool(aspect)] * nc_
         res, valid, threshold = fit(models, aspects, valid, cams, 0.1, 0.9)

@@ -116,12 +116,14 @@ class CameraChoice:
     aspect: bool
     candidates: list[dict] = field(default_factory=list)
     note: str = ""
+    skew: bool = False
 
     def to_dict(self) -> dict:
         return {
             "camera": self.camera,
             "model": self.model,
             "aspect": self.aspect,
+            "skew": self.skew,
             "candidates": self.candidates,
             "note": self.note or None,
         }
@@ -453,6 +455,7 @@ def choose_models_control(
                 rec: dict[str, object] = {
                     "model": model,
                     "aspect": aspect,
+                    "skew": False,
                     "n_parameters": n_par,
                     "determined": True,
                 }
@@ -502,6 +505,12 @@ def choose_models_control(
                         )
                 cands.append(rec)
                 errs.append(e)
+        # A skew (with the aspect ratio: MyPTV's affine image correction), which OpenCV's
+        # calibrateCamera cannot fit: our own camera model, fitted fold by fold.
+        for model in CANDIDATES[1:]:
+            rec, e = _skew_candidate(cam, model, np.asarray(points, float)[m], uv[k, m], fold_of)
+            cands.append(rec)
+            errs.append(e)
         del rv0, tv0
         fin = [x for x in errs if np.isfinite(x).any()]
         sigma = (min(float(np.nanmedian(x)) for x in fin) if fin else 1.0) / _RAYLEIGH_MEDIAN
@@ -527,12 +536,100 @@ def choose_models_control(
                 [],
                 f"{len(m)} points, {n_f}-fold cross-validation over the "
                 f"points; held-out errors capped at {cap:.3f} px",
+                skew=bool(cands[j]["skew"]),
             )
         for c in cands:
-            c["chosen"] = (c["model"], c["aspect"]) == (choice.model, choice.aspect)
+            c["chosen"] = (c["model"], c["aspect"], c["skew"]) == (
+                choice.model,
+                choice.aspect,
+                choice.skew,
+            )
         choice.candidates = cands
         out.append(choice)
     return out
+
+
+def _skew_candidate(
+    cam, model: str, X: np.ndarray, uv: np.ndarray, fold_of: np.ndarray
+) -> tuple[dict[str, object], np.ndarray]:
+    """A control camera with ``model``, a free aspect ratio and a free skew, scored by
+    cross-validation over the points (``fold_of``): the record and the held-out errors.
+
+    Each fold's fit (Levenberg-Marquardt on our analytic Jacobians, from ``cam``'s pose and
+    principal distance) must determine every intrinsic parameter: c, u0, v0 within
+    `MAX_RELATIVE_SE` of c, a and s within `MAX_RELATIVE_SE`, and a radial map that does
+    not fold back within the field.
+    """
+    from scipy.optimize import least_squares
+
+    from wingdigitizer.calibration.result import _free_mask
+
+    n_par = _n_params(model, True) + 1
+    rec: dict[str, object] = {
+        "model": model,
+        "aspect": True,
+        "skew": True,
+        "n_parameters": n_par,
+        "determined": True,
+    }
+    e = np.full(len(X), np.nan)
+    start = cam.with_lens_model(
+        "rational" if model == "rational" else "brown", aspect_in_params=True, skew_in_params=True
+    )
+    free = _free_mask([start], model, fix_first_pose=False, aspect=True, skew=True)[0]
+    names = np.array(start.param_names)[free]
+    for f in np.unique(fold_of):
+        tr, te = fold_of != f, fold_of == f
+        if 2 * tr.sum() <= n_par + 6 + 4:
+            rec.update(determined=False, reason="too few points for its parameters")
+            break
+        p0 = start.params
+
+        def fun(q, tr=tr, p0=p0):
+            p = p0.copy()
+            p[free] = q
+            return (start.with_params(p).project(X[tr]) - uv[tr]).ravel()
+
+        def jac(q, tr=tr, p0=p0):
+            p = p0.copy()
+            p[free] = q
+            _, _, J = start.with_params(p).project_with_jacobians(X[tr])
+            return J[..., free].reshape(-1, int(free.sum()))
+
+        sol = least_squares(fun, p0[free], jac=jac, method="lm", x_scale="jac", max_nfev=200)
+        p = p0.copy()
+        p[free] = sol.x
+        fitted = start.with_params(p)
+        if not np.all(np.isfinite(sol.x)):
+            rec.update(determined=False, reason="the fit failed")
+            break
+        e[te] = np.linalg.norm(fitted.project(X[te]) - uv[te], axis=1)
+        J = sol.jac
+        dof = J.shape[0] - J.shape[1]
+        s0 = float(np.sqrt(np.sum(sol.fun**2) / max(dof, 1)))
+        try:
+            with np.errstate(invalid="ignore"):  # a negative variance: not determined
+                se = s0 * np.sqrt(np.diag(np.linalg.inv(J.T @ J)))
+        except np.linalg.LinAlgError:
+            se = np.full(J.shape[1], np.inf)
+        c = fitted.principal_distance
+        for name, sd in zip(names, se, strict=True):
+            ref = c if name in ("c", "u0", "v0") else 1.0 if name in ("a", "s") else None
+            if ref is not None and not sd <= MAX_RELATIVE_SE * ref:
+                rec.update(
+                    determined=False,
+                    reason=f"undetermined: {name} +- {sd:.3g} in one fold",
+                )
+        _, dist_cv = fitted.opencv_intrinsics()
+        r_max = 1.15 * float(np.max(np.hypot(*(uv - fitted.principal_point).T))) / c
+        if _radial_folds(np.ravel(dist_cv), r_max):
+            rec.update(
+                determined=False,
+                reason="undetermined: its radial map folds back within the field the points cover",
+            )
+        if not rec["determined"]:
+            break
+    return rec, e
 
 
 def format_choices(choices: Sequence[CameraChoice | dict]) -> list[str]:
@@ -542,7 +639,9 @@ def format_choices(choices: Sequence[CameraChoice | dict]) -> list[str]:
         d = ch.to_dict() if isinstance(ch, CameraChoice) else ch
         parts = []
         for c in d["candidates"]:
-            tag = c["model"] + ("+aspect" if c["aspect"] else "")
+            tag = (
+                c["model"] + ("+aspect" if c["aspect"] else "") + ("+skew" if c.get("skew") else "")
+            )
             fig = c.get("held_out_rms_px")
             txt = f"{tag} {fig:.4f}" if fig is not None else f"{tag} -"
             if not c.get("determined", True):
@@ -550,7 +649,9 @@ def format_choices(choices: Sequence[CameraChoice | dict]) -> list[str]:
             if c.get("chosen"):
                 txt = f"[{txt}]"
             parts.append(txt)
-        model = d["model"] + (" + aspect" if d["aspect"] else "")
+        model = (
+            d["model"] + (" + aspect" if d["aspect"] else "") + (" + skew" if d.get("skew") else "")
+        )
         note = f" ({d['note']})" if d.get("note") else ""
         lines.append(
             f"{d['camera']:>10}: {model}; held-out RMS (px): {', '.join(parts) or '-'}{note}"

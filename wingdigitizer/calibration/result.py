@@ -45,7 +45,12 @@ def _sub(progress: ProgressCallback | None, lo: float, hi: float) -> ProgressCal
 
 
 def _free_mask(
-    cameras: Sequence[Camera] | int, model: str, *, fix_first_pose: bool, aspect: bool = False
+    cameras: Sequence[Camera] | int,
+    model: str,
+    *,
+    fix_first_pose: bool,
+    aspect: bool = False,
+    skew: bool = False,
 ) -> list[np.ndarray] | np.ndarray:
     """Which of each camera's `Camera.param_names` the model estimates (poses always).
 
@@ -64,6 +69,8 @@ def _free_mask(
     wanted = set(DISTORTION_MODELS[model]) | {"rx", "ry", "rz", "X0", "Y0", "Z0"}
     if aspect:
         wanted.add("a")
+    if skew:
+        wanted.add("s")
     free = []
     for k, cam in enumerate(cameras):
         f = np.array([n in wanted for n in cam.param_names])
@@ -73,17 +80,23 @@ def _free_mask(
     return free
 
 
-def _with_model(cameras: Sequence[Camera], model, aspect) -> list[Camera]:
-    """The cameras in the parameter layout that ``model`` (and a free aspect ratio) needs.
+def _with_model(cameras: Sequence[Camera], model, aspect, skew=False) -> list[Camera]:
+    """The cameras in the parameter layout that ``model`` (and a free aspect ratio and skew)
+    needs.
 
-    ``model`` and ``aspect`` are one value for all cameras or one per camera.
+    ``model``, ``aspect`` and ``skew`` are one value for all cameras or one per camera.
     """
     n = len(cameras)
     models = [model] * n if isinstance(model, str) else list(model)
     aspects = [aspect] * n if isinstance(aspect, bool | np.bool_) else list(aspect)
+    skews = [skew] * n if isinstance(skew, bool | np.bool_) else list(skew)
     return [
-        c.with_lens_model("rational" if m == "rational" else "brown", aspect_in_params=bool(a))
-        for c, m, a in zip(cameras, models, aspects, strict=True)
+        c.with_lens_model(
+            "rational" if m == "rational" else "brown",
+            aspect_in_params=bool(a),
+            skew_in_params=bool(s),
+        )
+        for c, m, a, s in zip(cameras, models, aspects, skews, strict=True)
     ]
 
 
@@ -93,11 +106,15 @@ def _free_masks(
     aspects: Sequence[bool],
     *,
     fix_first_pose: bool,
+    skews: Sequence[bool] | None = None,
 ) -> list[np.ndarray]:
-    """`_free_mask` with a model and an aspect flag per camera."""
+    """`_free_mask` with a model and an aspect (and skew) flag per camera."""
+    sk = [False] * len(cameras) if skews is None else list(skews)
     return [
-        _free_mask([c], m, fix_first_pose=fix_first_pose and k == 0, aspect=bool(a))[0]
-        for k, (c, m, a) in enumerate(zip(cameras, models, aspects, strict=True))
+        _free_mask([c], m, fix_first_pose=fix_first_pose and k == 0, aspect=bool(a), skew=bool(s))[
+            0
+        ]
+        for k, (c, m, a, s) in enumerate(zip(cameras, models, aspects, sk, strict=True))
     ]
 
 

@@ -116,6 +116,10 @@ class Camera:
     aspect_in_params : bool, optional
         Make the aspect ratio ``a`` the last of `params` (non-square pixels, fx != fy,
         estimated by the calibration).
+    skew_in_params : bool, optional
+        Make the skew ``s`` a parameter too, after ``a`` if both (a sensor whose axes are not
+        quite perpendicular, or an affine term of the image a lens brings; estimated by the
+        calibration where held-out error asks for it).
     """
 
     name: str
@@ -129,6 +133,7 @@ class Camera:
     aspect_ratio: float = 1.0
     skew: float = 0.0
     aspect_in_params: bool = False
+    skew_in_params: bool = False
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -164,6 +169,7 @@ class Camera:
         set_(self, "aspect_ratio", float(self.aspect_ratio))
         set_(self, "skew", float(self.skew))
         set_(self, "aspect_in_params", bool(self.aspect_in_params))
+        set_(self, "skew_in_params", bool(self.skew_in_params))
         if not (
             np.isfinite(self.aspect_ratio) and self.aspect_ratio > 0 and np.isfinite(self.skew)
         ):
@@ -213,14 +219,31 @@ class Camera:
     def param_names(self) -> tuple[str, ...]:
         """Names of `params` for this camera's layout (14 for ``brown``)."""
         extra = LENS_MODELS[self.lens_model][5:]
-        return PARAM_NAMES + extra + (("a",) if self.aspect_in_params else ())
+        return (
+            PARAM_NAMES
+            + extra
+            + (("a",) if self.aspect_in_params else ())
+            + (("s",) if self.skew_in_params else ())
+        )
 
     @property
     def n_params(self) -> int:
         """Length of `params` (14 for a ``brown`` camera with square pixels)."""
-        return N_PARAMS + self.distortion.size - 5 + int(self.aspect_in_params)
+        return (
+            N_PARAMS
+            + self.distortion.size
+            - 5
+            + int(self.aspect_in_params)
+            + int(self.skew_in_params)
+        )
 
-    def with_lens_model(self, model: str, *, aspect_in_params: bool | None = None) -> Camera:
+    def with_lens_model(
+        self,
+        model: str,
+        *,
+        aspect_in_params: bool | None = None,
+        skew_in_params: bool | None = None,
+    ) -> Camera:
         """The same camera with another lens model (terms it lacks start at 0).
 
         Going from ``rational`` to ``brown`` drops k4..k6 and is only exact when they are 0.
@@ -232,7 +255,8 @@ class Camera:
         m = min(n, self.distortion.size)
         dist[:m] = self.distortion[:m]
         a = self.aspect_in_params if aspect_in_params is None else bool(aspect_in_params)
-        return self.replace(distortion=dist, aspect_in_params=a)
+        s = self.skew_in_params if skew_in_params is None else bool(skew_in_params)
+        return self.replace(distortion=dist, aspect_in_params=a, skew_in_params=s)
 
     def opencv_intrinsics(self) -> tuple[np.ndarray, np.ndarray]:
         """OpenCV's camera matrix (3, 3) and ``distCoeffs`` (5,) or (8,).
@@ -349,9 +373,12 @@ class Camera:
         """The parameters, in the order of `param_names`.
 
         For a ``brown`` camera the 14 [c, u0, v0, rx, ry, rz, X0, Y0, Z0, k1, k2, k3, p1, p2];
-        a ``rational`` one appends k4, k5, k6, and ``aspect_in_params`` the aspect ratio.
+        a ``rational`` one appends k4, k5, k6, ``aspect_in_params`` the aspect ratio and
+        ``skew_in_params`` the skew.
         """
         tail = [self.aspect_ratio] if self.aspect_in_params else []
+        if self.skew_in_params:
+            tail.append(self.skew)
         return np.concatenate(
             [
                 [self.principal_distance],
@@ -374,6 +401,7 @@ class Camera:
             )
         nd = self.distortion.size
         aspect = p[9 + nd] if self.aspect_in_params else self.aspect_ratio
+        skew = p[-1] if self.skew_in_params else self.skew
         return Camera(
             self.name if name is None else name,
             self.image_size,
@@ -383,8 +411,9 @@ class Camera:
             p[1:3],
             p[9 : 9 + nd],
             aspect,
-            self.skew,
+            skew,
             self.aspect_in_params,
+            self.skew_in_params,
         )
 
     def replace(self, **kw) -> Camera:
@@ -558,7 +587,9 @@ class Camera:
             J[..., 0, 9 + i] = c * (ddx + sk * ddy)
             J[..., 1, 9 + i] = c * a * ddy
         if self.aspect_in_params:  # v = v0 + c a y'
-            J[..., 1, -1] = c * yd
+            J[..., 1, 9 + self.distortion.size] = c * yd
+        if self.skew_in_params:  # u = u0 + c (x' + s y')
+            J[..., 0, -1] = c * yd
         return uv, dX, J
 
     # ---------------------------------------------------------------- inverse

@@ -60,6 +60,7 @@ def camera_to_dict(cam: Camera) -> dict:
         "aspect_ratio": float(cam.aspect_ratio),
         "aspect_ratio_estimated": bool(cam.aspect_in_params),
         "skew": float(cam.skew),
+        "skew_estimated": bool(cam.skew_in_params),
     }
 
 
@@ -182,6 +183,9 @@ def camera_from_dict(
     v.as_float(aspect, f"{where} aspect_ratio", lo=v.MIN_ASPECT, hi=v.MAX_ASPECT, path=source)
     skew = _numbers(d.get("skew", 0.0), 1, f"{where} skew", source)[0]
     v.as_float(skew, f"{where} skew", lo=-v.MAX_SKEW, hi=v.MAX_SKEW, path=source)
+    skew_est = d.get("skew_estimated", False)
+    if not isinstance(skew_est, bool):
+        raise InputError(f"{where} skew_estimated must be true or false", path=source)
     try:
         cam = Camera(
             name,
@@ -194,6 +198,7 @@ def camera_from_dict(
             aspect,
             skew,
             aspect_in_params=est,
+            skew_in_params=skew_est,
         )  # pp None: the image centre
     except InputError as e:
         raise InputError(str(e), path=source) from None
