@@ -200,7 +200,7 @@ def test_opencv_sample_from_images_matches_calibratecamera(tmp_path):
     )
     cam = res.rig["left"]
     # The same model (fx = fy, k1 k2 p1 p2 k3) on the same corners: the same optimum
-    # (measured RMS 0.255973 vs 0.255973 px, c 531.8744 vs 531.8744 px).
+    # (measured RMS 0.18350 vs 0.18350 px with the cornerSubPix refinement; 0.255973 before).
     assert res.bundle.rms <= rms + 1e-4
     assert abs(cam.principal_distance - K[0, 0]) < 0.05
     assert np.abs(cam.principal_point - K[:2, 2]).max() < 0.05
@@ -243,3 +243,37 @@ def test_opencv_stereo_pair_from_images_through_the_command_line(tmp_path, capsy
     assert len(rep["images_skipped"]) <= 1
     assert rep["rpe"]["all"]["rms"] < 0.3926  # measured 0.214 px
     assert 75 < np.linalg.norm(rig["right"].perspective_centre) < 90  # measured 83.07 mm
+
+
+@pytest.mark.slow
+def test_opencv_sample_defaults_reject_no_corner(tmp_path, capsys):
+    """With defaults only (`auto`, rejection on): no corner is rejected, and the fit is
+    OpenCV's calibrateCamera on the same corners of the adjusted views (issue 24).
+
+    Before cornerSubPix refined findChessboardCornersSB's corners, the defaults rejected 26
+    corners, every one in the board's first or last column (SB's border bias, up to 1.2 px).
+    """
+    if not REAL.is_dir():
+        pytest.skip(f"real data not found at {REAL} (only present beside the dev checkout)")
+    left = tmp_path / "left"
+    left.mkdir()
+    for f in sorted(REAL.glob("left*.jpg")):
+        (left / f.name).write_bytes(f.read_bytes())
+    out = tmp_path / "left.json"
+    argv = ["calibrate", "--target", "chessboard", "--grid", "6x9", "--pitch", "25"]
+    assert cli.main([*argv, str(left), "-o", str(out), "-q"]) == 0, capsys.readouterr().err
+    rep = load_calibration(out).report
+    assert rep["outliers"]["n_rejected"] == 0  # measured 0 of 594 (26 before the refinement)
+    assert rep["model"]["per_camera"]["left"]["distortion"] == "brown"
+    board = Chessboard(6, 9, 25.0)
+    pts = []
+    for name in rep["instants"]["adjusted"]:
+        corners, _ = board.detect(cv2.imread(str(left / f"{name}.jpg"), cv2.IMREAD_GRAYSCALE))
+        pts.append(corners.astype(np.float32))
+    objp = board.points_mm().astype(np.float32)
+    rms, K, *_ = cv2.calibrateCamera(
+        [objp] * len(pts), pts, (640, 480), None, None, flags=cv2.CALIB_FIX_ASPECT_RATIO
+    )
+    # The same optimum (measured 0.184623 vs 0.184623 px, c 533.16708 vs 533.16705 px).
+    assert abs(rep["rpe"]["all"]["rms"] - rms) < 1e-4
+    assert abs(rep["parameters"]["left"]["c"]["value"] - K[0, 0]) < 0.05

@@ -90,7 +90,29 @@ class Chessboard:
             return None, (
                 f"no {self.rows}x{self.cols} chessboard found (all inner corners must be in view)"
             )
-        return corners.reshape(-1, 2).astype(float), ""
+        return self.refine(img8, corners.reshape(-1, 2)), ""
+
+    def refine(self, img8: np.ndarray, corners: np.ndarray) -> np.ndarray:
+        """The corners (n_points, 2) refined by ``cv2.cornerSubPix`` (float64).
+
+        ``findChessboardCornersSB``'s corners are biased at the board's border (up to 1.2 px
+        in the first and last columns of OpenCV's own sample, where the calibration then
+        rejected them as outliers): its fit reaches over the border squares. cornerSubPix's
+        gradient fit is local: its half-window is a quarter of the view's smallest spacing
+        between neighbouring corners (at least 2 px), so that it never reaches a neighbour's
+        edges, and it adapts to the board's size in the image.
+        """
+        import cv2
+
+        g = corners.reshape(self.rows, self.cols, 2).astype(float)
+        gaps = [np.linalg.norm(np.diff(g, axis=ax), axis=-1) for ax in (0, 1) if g.shape[ax] > 1]
+        d = min(float(x.min()) for x in gaps) if gaps else 8.0
+        w = max(2, int(round(0.25 * d)))
+        crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.01)
+        out = cv2.cornerSubPix(
+            img8, corners.reshape(-1, 1, 2).astype(np.float32), (w, w), (-1, -1), crit
+        )
+        return out.reshape(-1, 2).astype(float)
 
 
 @dataclass(frozen=True)
