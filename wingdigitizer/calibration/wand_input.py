@@ -175,30 +175,31 @@ def _read_table(path: Path) -> PointTracks:
     cams: list[str] = []
     pts: list[str] = []
     for lineno, row in enumerate(reader, start=2):
-        r = {k.strip().lower(): (v or "").strip() for k, v in row.items() if k is not None}
-        if not any(r.get(c) for c in TABLE_COLUMNS):
+        rec = {k.strip().lower(): (v or "").strip() for k, v in row.items() if k is not None}
+        if not any(rec.get(c) for c in TABLE_COLUMNS):
             continue
-        cam, point = r["camera"], r["point"]
+        cam, point = rec["camera"], rec["point"]
         if not cam or not point:
             raise InputError(f"line {lineno}: empty camera or point name", path=path)
         try:
-            frame = int(r["frame"])
+            frame = int(rec["frame"])
         except ValueError:
             raise InputError(
-                f"line {lineno}: frame {r['frame']!r} is not a whole number", path=path
+                f"line {lineno}: frame {rec['frame']!r} is not a whole number", path=path
             ) from None
         if frame < 0:
             raise InputError(
                 f"line {lineno}: frame {frame} is negative (frames are 0-based)", path=path
             )
-        if r["x"] == "" or r["y"] == "":
+        if rec["x"] == "" or rec["y"] == "":
             x = y = math.nan
         else:
             try:
-                x, y = float(r["x"]), float(r["y"])
+                x, y = float(rec["x"]), float(rec["y"])
             except ValueError:
                 raise InputError(
-                    f"line {lineno}: x and y must be numbers, got {r['x']!r}, {r['y']!r}", path=path
+                    f"line {lineno}: x and y must be numbers, got {rec['x']!r}, {rec['y']!r}",
+                    path=path,
                 ) from None
             from wingdigitizer.validate import MAX_PIXEL
 
@@ -325,7 +326,7 @@ def calibrate_wand_from_session(
             "videos cannot be opened): give them (--image-size WxH)",
             path=tracks.path or None,
         )
-    sizes = [tuple(int(v) for v in s) for s in sizes]
+    sizes = [(int(s[0]), int(s[1])) for s in sizes]
     if len(sizes) != tracks.n_cameras:
         raise InputError(f"{len(sizes)} image sizes for {tracks.n_cameras} cameras")
     n_both = int((np.isfinite(wand.xy).all(-1).all(-1).sum(0) >= 2).sum())
