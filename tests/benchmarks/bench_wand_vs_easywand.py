@@ -49,46 +49,50 @@ def main(argv=None) -> int:
     kw = {} if a.lag_frames is None else {"lag_frames": a.lag_frames}
     rows = []
     print(
-        "seed  frames  models                     | every usable frame: SD %  mean RPE px "
-        "(ours / easyWand DLT / truth) | held out: SD %  mean RPE px (ours / DLT)  | CPU s"
+        "SD % / mean per-camera RPE px over every usable frame, by free triangulation.\n"
+        "easyWand = its DLT from the calibration without the time-offset check, on the points "
+        "as given;\nours = on the points it calibrated (offsets applied) / on the points as "
+        "given; like = the DLT of our calibration on our points; truth = the true rig on the "
+        "points as given"
     )
     for seed in [int(s) for s in a.seeds.split(",")]:
         sc = troubled_wand_sequence(wand_rig(), n_frames=a.frames, seed=seed, **kw)
+        sizes = [c.image_size for c in sc.rig.cameras]
         t = time.process_time()
-        res = calibrate_wand(
-            sc.uv, sc.wand_length, [c.image_size for c in sc.rig.cameras], distortion=a.distortion
-        )
+        res = calibrate_wand(sc.uv, sc.wand_length, sizes, distortion=a.distortion)
         cpu = time.process_time() - t
-        thr = res.report["rejected"]["threshold_px"]
-        c_all = compare_with_easywand(res, sc.uv, sc.wand_length)
+        ew = calibrate_wand(sc.uv, sc.wand_length, sizes, distortion=a.distortion, resync=False)
+        theirs = compare_with_easywand(ew, sc.uv, sc.wand_length)["easywand_dlt"]
+        like = compare_with_easywand(res, res.wand_uv, sc.wand_length)
+        key = "screened"
+        given = res.report.get("wand_points_as_given", res.report["wand_points"])[key]
+        thr = ew.report["rejected"]["threshold_px"]
+        truth = wand_points_score(sc.rig, sc.uv, sc.wand_length, threshold=thr)[key]
         seen = np.isfinite(sc.uv).all(-1)
         usable = np.flatnonzero((seen.sum(0) >= 2).all(-1))
         hold = usable[_choose_holdout(len(usable), None)]
-        c_hold = compare_with_easywand(res, sc.uv[:, hold], sc.wand_length)
-        truth = wand_points_score(sc.rig, sc.uv, sc.wand_length, threshold=thr)["screened"]
-        models = ",".join(res.report["lens_model_per_camera"].values())
-        o, d, oh, dh = c_all["ours"], c_all["easywand_dlt"], c_hold["ours"], c_hold["easywand_dlt"]
-        rows.append((o, d, oh, dh))
+        h_ours = compare_with_easywand(res, res.wand_uv[:, hold], sc.wand_length)
+        h_ew = compare_with_easywand(ew, sc.uv[:, hold], sc.wand_length)["easywand_dlt"]
+        off = res.report["time_offsets"]["offsets_frames"]
+        o, lk = like["ours"], like["easywand_dlt"]
+        rows.append((o, theirs, lk))
+
+        def f(st):
+            return f"{st['sd_percent']:.3f} {_mean_rpe(st):.3f}"
+
         print(
-            f"{seed:4d}  {a.frames:6d}  {models:26s} | "
-            f"{o['sd_percent']:.3f}/{d['sd_percent']:.3f}/{truth['sd_percent']:.3f}  "
-            f"{_mean_rpe(o):.3f}/{_mean_rpe(d):.3f}/{_mean_rpe(truth):.3f} | "
-            f"{oh['sd_percent']:.3f}/{dh['sd_percent']:.3f}  "
-            f"{_mean_rpe(oh):.3f}/{_mean_rpe(dh):.3f} | {cpu:.1f}"
+            f"seed {seed} ({a.frames} frames, models "
+            f"{','.join(res.report['lens_model_per_camera'].values())}, offsets "
+            f"{'/'.join(f'{v:+.3f}' for v in off.values())} frames, {cpu:.1f} s CPU): "
+            f"ours {f(o)} / {f(given)}; easyWand {f(theirs)}; like {f(lk)}; truth {f(truth)}; "
+            f"held out: ours {f(h_ours['ours'])}, easyWand {f(h_ew)}"
         )
+    for lab, j in (("easyWand", 1), ("like", 2)):
+        rp = sum(_mean_rpe(r[0]) <= _mean_rpe(r[j]) for r in rows)
+        sd = sum(r[0]["sd_percent"] <= r[j]["sd_percent"] for r in rows)
         print(
-            "      per camera RPE ours "
-            + "/".join(f"{v:.3f}" for v in o["per_camera_rms_px"].values())
-            + "  DLT "
-            + "/".join(f"{v:.3f}" for v in d["per_camera_rms_px"].values())
+            f"ours at least as good as {lab}: SD on {sd} of {len(rows)}, RPE on {rp} of {len(rows)}"
         )
-    wins = [
-        (o["sd_percent"] <= d["sd_percent"], _mean_rpe(o) <= _mean_rpe(d)) for o, d, _, _ in rows
-    ]
-    print(
-        f"every usable frame: ours at least as good in SD on {sum(w[0] for w in wins)} of "
-        f"{len(wins)}, in mean RPE on {sum(w[1] for w in wins)} of {len(wins)}"
-    )
     return 0
 
 

@@ -34,7 +34,7 @@ from __future__ import annotations
 import datetime as _dt
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +60,7 @@ __all__ = [
     "wand_points_score",
     "calibrate_wand",
     "estimate_principal_distances",
+    "estimate_time_offsets",
     "initial_cameras",
     "self_calibrate",
 ]
@@ -465,6 +466,133 @@ def _start_without_focal(uv, sizes, names):
     return np.asarray(cs, float), cams, X, info
 
 
+# --------------------------------------------------------------------------- time offsets
+#: A camera's time offset is applied when it is this many standard errors from 0 ...
+_SYNC_MIN_T = 10.0
+#: ... at least this many frames ...
+_SYNC_MIN_FRAMES = 0.02
+#: ... and it lowers that camera's residuals (robust RMS) by at least this fraction.
+_SYNC_MIN_GAIN = 0.1
+
+
+def _track_velocity(uv: np.ndarray) -> np.ndarray:
+    """Image velocity (px per frame) of every track along the frames axis (axis 1), by
+    central differences; NaN where a neighbouring frame is missing."""
+    v = np.full_like(uv, np.nan)
+    v[:, 1:-1] = 0.5 * (uv[:, 2:] - uv[:, :-2])
+    return v
+
+
+def _shifted(uv: np.ndarray, offsets) -> np.ndarray:
+    """Each camera's points moved back by its offset (frames) along its own track: ``uv -
+    d * velocity``; points without both neighbouring frames are left as they are."""
+    uv = np.asarray(uv, float)
+    v = _track_velocity(uv)
+    out = uv.copy()
+    for k, d in enumerate(offsets):
+        if d:
+            ok = np.isfinite(v[k]).all(-1)
+            out[k][ok] = uv[k][ok] - d * v[k][ok]
+    return out
+
+
+def _camera_offset(rig: CameraRig, uv: np.ndarray, k: int):
+    """Camera ``k``'s time offset (frames; + late) from the points of the other cameras.
+
+    Each wand end is triangulated from the other cameras alone and projected into camera
+    ``k``; a camera that sees each frame ``d`` frames late sees every point displaced by
+    ``d`` times its image velocity, so ``d`` is the (Huber-weighted) regression of those
+    residuals on the camera's own track velocities. Returns (d, its standard error, the
+    number of points, robust RMS of the residuals before and after) or None.
+    """
+    nc = uv.shape[0]
+    others = [j for j in range(nc) if j != k]
+    flat = uv.reshape(nc, -1, 2)
+    vel = _track_velocity(uv).reshape(nc, -1, 2)[k]
+    sub = CameraRig([rig[j] for j in others])
+    X, _ = _triangulate(sub, flat[others])
+    with np.errstate(invalid="ignore"):
+        r = flat[k] - rig[k].project(X)
+    ok = np.isfinite(r).all(-1) & np.isfinite(vel).all(-1)
+    if ok.sum() < 30:
+        return None
+    r, v = r[ok], vel[ok]
+    vv = np.einsum("ij,ij->i", v, v)
+    if vv.sum() <= 0:
+        return None
+
+    def robust_rms(e):
+        return float(np.median(np.linalg.norm(e, axis=1)) / _RAYLEIGH_MEDIAN)
+
+    d = 0.0
+    w = np.ones(len(r))
+    for _ in range(8):
+        e = r - d * v
+        sig = max(robust_rms(e), 1e-9)
+        n = np.linalg.norm(e, axis=1)
+        w = np.minimum(1.0, 3.0 * sig / np.maximum(n, 1e-12))  # Huber at 3 sigma
+        d = float(np.sum(w * np.einsum("ij,ij->i", r, v)) / np.sum(w * vv))
+    e = r - d * v
+    sig = robust_rms(e)
+    se = float(sig / np.sqrt(np.sum(w * vv)))
+    return d, se, int(ok.sum()), robust_rms(r), sig
+
+
+def estimate_time_offsets(rig: CameraRig, wand_uv: np.ndarray) -> dict:
+    """Cameras that see the wand out of sync (a trigger offset), found and corrected.
+
+    ``wand_uv`` (n_cameras, n_frames, 2, 2) px, frames consecutive in time (a video).
+    Round by round, each camera's offset is estimated from the others (`_camera_offset`)
+    with ``rig`` (a calibration of the same points); the most significant is applied when
+    it is more than `_SYNC_MIN_T` standard errors and `_SYNC_MIN_FRAMES` frames from 0 and
+    lowers that camera's robust residual RMS by `_SYNC_MIN_GAIN`: its points are moved
+    back to the other cameras' instants along their own track (``uv - d * velocity``;
+    points without both neighbouring frames are left as they are, and counted). Offsets
+    are relative to the cameras left alone (only differences can be seen).
+
+    Returns a JSON-ready dict, with the corrected points under ``_uv``.
+    """
+    uv = np.array(wand_uv, float, copy=True)
+    nc = uv.shape[0]
+    names = list(rig.names)
+    offsets = np.zeros(nc)
+    applied: list[dict] = []
+    estimates: dict = {}
+    for _ in range(nc - 1):
+        cand = []
+        for k in range(nc):
+            if offsets[k]:
+                continue
+            est = _camera_offset(rig, uv, k)
+            if est is None:
+                continue
+            d, se, n, before, after = est
+            estimates[names[k]] = {
+                "offset_frames": _f(d),
+                "std_error_frames": _f(se),
+                "n_points": n,
+                "residual_rms_px_before": _f(before),
+                "residual_rms_px_after": _f(after),
+            }
+            sig = abs(d) > _SYNC_MIN_T * se and abs(d) >= _SYNC_MIN_FRAMES
+            if sig and after <= (1 - _SYNC_MIN_GAIN) * before:
+                cand.append((abs(d) / se, k, d, se))
+        if not cand:
+            break
+        _, k, d, se = max(cand)
+        offsets[k] = d
+        uv = _shifted(wand_uv, offsets)
+        applied.append({"camera": names[k], "offset_frames": _f(d), "std_error_frames": _f(se)})
+    return {
+        "applied": applied,
+        "estimates": estimates,
+        "offsets_frames": {n: _f(o) for n, o in zip(names, offsets, strict=True)},
+        "note": "each camera's offset (frames, + late) from the other cameras' triangulation "
+        "against its own track's velocity; applied ones moved its points back in time",
+        "_uv": uv,
+    }
+
+
 # --------------------------------------------------------------------------- result
 @dataclass(frozen=True, eq=False)
 class WandCalibrationResult:
@@ -481,12 +609,16 @@ class WandCalibrationResult:
         report's parameters are after it).
     world_transform : ndarray of shape (4, 4)
         From camera 1's frame to the world frame.
+    wand_uv : ndarray of shape (n_cameras, n_frames, 2, 2), px, or None
+        The wand points calibrated: as given, or with the time offsets applied
+        (``report["time_offsets"]``). None for a self-calibration.
     """
 
     rig: CameraRig
     report: dict
     bundle: SparseResult
     world_transform: np.ndarray
+    wand_uv: np.ndarray | None = None
 
     def save(self, path: str | os.PathLike) -> Path:
         from wingdigitizer.io.calibration import save_calibration
@@ -1147,7 +1279,78 @@ _AUTO_TOLERANCE = 0.01
 _AUTO_MAX_SE = 0.05
 
 
+def _resynchronise(kw):
+    """The wand's points with cameras out of sync moved back in time (`estimate_time_offsets`).
+
+    A pinhole calibration of the points as given finds the offsets; a camera calibrated on
+    late points absorbs part of its lateness, so the first estimate falls short (by about
+    half on a half-frame offset): a second calibration, of the points moved by it, measures
+    what is left, and the offset is extrapolated from the two (``d1 / (1 - e2 / d1)``, the
+    fixed point when each round sees the same fraction of what remains). Returns (the points
+    to calibrate, the report's entry, the first calibration when nothing was moved, for
+    reuse, else None).
+    """
+    uv0 = np.asarray(kw["wand_uv"], float)
+    report_progress(kw.get("progress"), 0.0, "checking the cameras' synchronisation")
+    base = {**kw, "distortion": "none", "progress": None}
+    pre = _calibrate(**base)
+    info = estimate_time_offsets(pre.rig, uv0)
+    uv1 = info.pop("_uv")
+    if not info["applied"]:
+        return uv0, info, pre
+    names = pre.report["cameras"]
+    d1 = np.array([info["offsets_frames"][n] for n in names], float)
+    pre2 = _calibrate(**{**base, "wand_uv": uv1})
+    D = d1.copy()
+    for entry in info["applied"]:
+        k = names.index(entry["camera"])
+        est = _camera_offset(pre2.rig, uv1, k)
+        if est is None:
+            continue
+        ratio = est[0] / d1[k]
+        D[k] = d1[k] / (1.0 - ratio) if 0.0 < ratio < 0.8 else d1[k] + est[0]
+        entry["first_estimate_frames"] = entry.pop("offset_frames")
+        entry["second_round_frames"] = _f(est[0])
+        entry["offset_frames"] = _f(D[k])
+    uv = _shifted(uv0, D)
+    v = _track_velocity(uv0)
+    seen = np.isfinite(uv0).all(-1)
+    for entry in info["applied"]:
+        k = names.index(entry["camera"])
+        movable = np.isfinite(v[k]).all(-1)
+        entry["n_points_moved"] = int((movable & seen[k]).sum())
+        entry["n_points_left"] = int((~movable & seen[k]).sum())
+    info["offsets_frames"] = {n: _f(d) for n, d in zip(names, D, strict=True)}
+    return uv, info, None
+
+
 def _calibrate_any(**kw):
+    """`_calibrate_models`, after the cameras' synchronisation is checked (``resync``):
+    the wand points of a camera found out of sync are moved back in time first."""
+    resync = kw.pop("resync", False)
+    raw = kw.get("wand_uv")
+    sync_info = pre = None
+    if resync and raw is not None and np.asarray(raw).ndim == 4 and np.asarray(raw).shape[1] >= 30:
+        kw["wand_uv"], sync_info, pre = _resynchronise(kw)
+    result = _calibrate_models(kw, pre)
+    if raw is not None:
+        result = replace(result, wand_uv=np.asarray(kw["wand_uv"], float))
+    if sync_info is not None:
+        result.report["time_offsets"] = sync_info
+        if sync_info["applied"] and result.report.get("wand_points"):
+            wp = wand_points_score(
+                result.rig,
+                np.asarray(raw, float),
+                float(kw["wand_length"]),
+                threshold=result.report["rejected"]["threshold_px"],
+            )
+            wp["note"] = "the points as given (before the time offsets were applied)"
+            result.report["wand_points_as_given"] = wp
+            result.report["wand_points"]["note"] += "; the points after the time offsets"
+    return result
+
+
+def _calibrate_models(kw, pre=None):
     """`_calibrate`, with ``distortion="auto"`` choosing each camera's model by held-out RPE.
 
     Every candidate of `WAND_MODELS` is calibrated on the same frames; each camera takes the
@@ -1158,7 +1361,7 @@ def _calibrate_any(**kw):
     are calibrated again together with their own models.
     """
     if kw["distortion"] != "auto":
-        res = _calibrate(**kw)
+        res = pre if pre is not None and kw["distortion"] == "none" else _calibrate(**kw)
         res.report.pop("_holdout_rpe", None)
         return res
     progress = kw.get("progress")
@@ -1166,6 +1369,9 @@ def _calibrate_any(**kw):
     errors = {}
     for j, m in enumerate(WAND_MODELS):
         report_progress(progress, 0.0, f"lens model auto: trying {m}")
+        if m == "none" and pre is not None:  # the synchronisation check's calibration
+            runs[m] = pre
+            continue
         try:
             runs[m] = _calibrate(
                 **{**kw, "distortion": m, "progress": _sub(progress, j / 4, (j + 1) / 4)}
@@ -1275,6 +1481,7 @@ def calibrate_wand(
     focal: float | Sequence[float] | None = None,
     distortion: str = "none",
     holdout: int | None = None,
+    resync: bool = True,
     reject_outliers: bool = True,
     outlier_threshold: float = 5.0,
     max_iterations: int = 100,
@@ -1305,6 +1512,11 @@ def calibrate_wand(
         (`_calibrate_any`).
     holdout : int, optional
         Wand frames held out for validation (default a fifth when there are >= 10).
+    resync : bool
+        Check the cameras' synchronisation (the frames must be consecutive video frames):
+        a camera that sees the wand a fraction of a frame late or early
+        (`estimate_time_offsets`) has its points moved back in time before the
+        calibration; the report's ``time_offsets`` gives every camera's offset.
 
     Returns
     -------
@@ -1323,6 +1535,7 @@ def calibrate_wand(
         axis_uv=axis_uv,
         axis_mode=axis_mode,
         scale_distance=None,
+        resync=resync,
         reject_outliers=reject_outliers,
         outlier_threshold=outlier_threshold,
         max_iterations=max_iterations,
