@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -476,10 +477,25 @@ _SYNC_MIN_GAIN = 0.1
 
 
 def _track_velocity(uv: np.ndarray) -> np.ndarray:
-    """Image velocity (px per frame) of every track along the frames axis (axis 1), by
-    central differences; NaN where a neighbouring frame is missing."""
-    v = np.full_like(uv, np.nan)
-    v[:, 1:-1] = 0.5 * (uv[:, 2:] - uv[:, :-2])
+    """Image velocity (px per frame) of every track along the frames axis (axis 1).
+
+    The median (per coordinate) of three estimates, each from a different pair of
+    neighbouring frames: backward ``u(f) - u(f-1)``, forward ``u(f+1) - u(f)`` and
+    ``(u(f+2) - u(f-2)) / 4``, so that one mis-clicked neighbour does not spread to this
+    frame; NaN where fewer than two of them exist.
+    """
+    nf = uv.shape[1]
+    cand = np.full((3, *uv.shape), np.nan)
+    cand[0, :, 1:] = uv[:, 1:] - uv[:, :-1]
+    cand[1, :, :-1] = uv[:, 1:] - uv[:, :-1]
+    if nf > 4:
+        cand[2, :, 2:-2] = 0.25 * (uv[:, 4:] - uv[:, :-4])
+    ok = np.isfinite(cand).all(-1)  # (3, C, F, ...)
+    cand[~ok] = np.nan
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN slices: NaN
+        v = np.nanmedian(cand, axis=0)
+    v[ok.sum(0) < 2] = np.nan
     return v
 
 
@@ -1291,9 +1307,13 @@ def _resynchronise(kw):
     reuse, else None).
     """
     uv0 = np.asarray(kw["wand_uv"], float)
-    report_progress(kw.get("progress"), 0.0, "checking the cameras' synchronisation")
+    progress, dist = kw.get("progress"), kw["distortion"]
+    report_progress(progress, 0.0, "checking the cameras' synchronisation")
+    # The check's calibration is the pinhole one (reused when nothing moves): its share of
+    # the progress is that of the result ("none"), of auto's first candidate, or a third.
+    share = 1.0 if dist == "none" else 0.25 if dist == "auto" else 0.3
     base = {**kw, "distortion": "none", "progress": None}
-    pre = _calibrate(**base)
+    pre = _calibrate(**{**base, "progress": _sub(progress, 0.0, share)})
     info = estimate_time_offsets(pre.rig, uv0)
     uv1 = info.pop("_uv")
     if not info["applied"]:
@@ -1332,6 +1352,8 @@ def _calibrate_any(**kw):
     sync_info = pre = None
     if resync and raw is not None and np.asarray(raw).ndim == 4 and np.asarray(raw).shape[1] >= 30:
         kw["wand_uv"], sync_info, pre = _resynchronise(kw)
+        if kw["distortion"] not in ("none", "auto"):
+            kw["progress"] = _sub(kw.get("progress"), 0.3, 1.0)
     result = _calibrate_models(kw, pre)
     if raw is not None:
         result = replace(result, wand_uv=np.asarray(kw["wand_uv"], float))
