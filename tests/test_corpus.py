@@ -87,6 +87,35 @@ def test_features_are_drawn_where_truth_says(name):
     assert np.median(errs) < 0.3
 
 
+@pytest.mark.parametrize("name", ["forewing_patches", "le_veins"])
+def test_a_feature_under_the_painted_body_is_not_visible(name):
+    """The renderer paints the body's silhouette over the wing, front-lit too: no feature the
+    truth calls visible lies inside a silhouette it paints (the truth once called front-lit
+    features visible wherever the body was behind them: ~9% of forewing_patches')."""
+    import cv2
+
+    from wingdigitizer.synthetic.corpus_scene import _contour
+
+    seq = corpus_sequence(name, images=False)
+    tr, sc = seq.truth, seq.scene
+    inside = n_vis = 0
+    for f in range(0, seq.n_frames, 3):
+        for c, cam in enumerate(seq.rig.cameras):
+            vis = np.flatnonzero(tr["points_visible"][c, f])
+            n_vis += len(vis)
+            for E, A, R in sc.body_ellipsoids(f):
+                pts = _contour(E, A, R, cam.perspective_centre)
+                if pts is None:
+                    continue
+                poly = cam.project(pts).astype(np.float32)
+                for p in vis:
+                    u, v = tr["points_uv"][c, f, p]
+                    inside += cv2.pointPolygonTest(poly, (float(u), float(v)), False) > 0
+    assert n_vis > 300
+    # Measured 0 (forewing_patches; before the fix 80 of the 494 then called visible).
+    assert inside == 0
+
+
 def test_free_flight_moves_the_body_tethered_does_not():
     fly = corpus_sequence("hoverfly_junctions", frames=60, images=False).truth
     sp = corpus.spec("hoverfly_junctions")

@@ -110,6 +110,10 @@ __all__ = [
 
 #: Bump when scenes, rendering or the layout change: old folders are rendered again.
 CORPUS_VERSION = 1
+#: The truth's version: a folder rendered with an older truth keeps its frames and gets the
+#: truth (and the project, whose clicks follow the truth's visibility) written anew.
+#: 2: a body hides what is behind its silhouette in front-lit sequences too (w21r).
+TRUTH_VERSION = 2
 FORMAT_NAME = "wingdigitizer-corpus"
 FRAME_PATTERN = "frame_{:06d}.png"
 PROJECT_NAME = "sequence.wdproj"
@@ -744,6 +748,7 @@ def _manifest(sp: SequenceSpec, n_frames: int, scale: float, rig: CameraRig) -> 
     return {
         "format": FORMAT_NAME,
         "version": CORPUS_VERSION,
+        "truth_version": TRUTH_VERSION,
         "complete": True,
         "spec": _jsonable(asdict(sp)),
         "n_frames": int(n_frames),
@@ -917,6 +922,14 @@ def _load_if_complete(root: Path, expected: dict) -> CorpusSequence | None:
         seq.frame_path(c, f).is_file() for c in range(seq.n_cameras) for f in range(seq.n_frames)
     ):
         return None
+    if found.get("truth_version") != TRUTH_VERSION:
+        from wingdigitizer.io.atomic import replacing, write_text_atomic
+
+        seq.truth = _truth(seq.spec, seq.scene, seq.rig)
+        with replacing(root / "truth.npz", suffix=".npz") as tmp:
+            np.savez(tmp, **seq.truth)
+        make_project(seq)
+        write_text_atomic(root / "manifest.json", json.dumps(expected, indent=2) + "\n")
     return seq
 
 

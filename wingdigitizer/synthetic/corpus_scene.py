@@ -27,8 +27,11 @@ shading per mesh triangle, dark veins and features on it, an opaque body), an an
 fastest: mid-stroke).
 
 `observe_flight` is the image-space truth (projections, in-image, body occlusion, obliquity,
-visibility) of features, tip, outline and body points, for either lighting (front-lit: only
-a body *in front of* a point hides it; back-lit: a body anywhere on the line of sight).
+visibility) of features, tip, outline and body points, for either lighting: a body anywhere
+on the line of sight hides a point, because `FlightRenderer` paints the body's silhouette over
+the wing in both (front-lit too: the truth before issue 21's w21r said only a body *in front
+of* a point hid it, and so counted ~9% of the front-lit features "visible" where the images
+show the body over them).
 
 Nothing here writes files (see `wingdigitizer.synthetic.corpus`).
 """
@@ -649,7 +652,6 @@ def observe_flight(
         as ``points*``), so code written for the demo's truth reads this one.
     """
     f = scene.frames if frames is None else np.atleast_1d(np.asarray(frames, float))
-    front = lighting == "frontlit"
     m = scene.feature_wing
     N = len(m)
     k = scene.kinematics(f)
@@ -685,8 +687,8 @@ def observe_flight(
     }
     bodies = [scene.body_ellipsoids(fr) for fr in f]
 
-    def occ_all(C, P):  # P (F, ..., 3)
-        return np.stack([occluded(bodies[i], C, P[i], front) for i in range(len(f))])
+    def occ_all(C, P):  # P (F, ..., 3); the body's silhouette is painted over the wing
+        return np.stack([occluded(bodies[i], C, P[i], False) for i in range(len(f))])
 
     for cam in rig.cameras:
         C = cam.perspective_centre

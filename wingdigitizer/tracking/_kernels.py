@@ -123,7 +123,7 @@ def _match_points(
     y0,
     y1,
     live,
-    r,
+    radii,
     ncc_mode,
     iterations,
     tol,
@@ -136,7 +136,11 @@ def _match_points(
     """Fill out_xy (n, 2), out_score (n,), out_amb (n,) for the ``live`` points (see module)."""
     n, t, _ = T.shape
     h = t // 2
-    S = 2 * r + 1
+    rmax = 1
+    for k in range(n):
+        if live[k] and radii[k] > rmax:
+            rmax = radii[k]
+    S = 2 * rmax + 1
     Sp = S + 2
     fill = -np.inf if ncc_mode else np.inf
     sign = 1.0 if ncc_mode else -1.0
@@ -160,6 +164,9 @@ def _match_points(
         if not live[k]:
             continue
         Tk = T[k]
+        r = radii[k]
+        S = 2 * r + 1
+        Sp = S + 2
         # ---- 1. score map, padded by one cell: cell (1 + j, 1 + i) is centre (cx-r+i, cy-r+j)
         for i in range(Sp):
             for j in range(Sp):
@@ -393,6 +400,7 @@ def match_points(img, T, cx, cy, x0, x1, y0, y1, live, r, method, iterations, to
     score = np.full(n, np.nan)
     amb = np.full(n, np.nan)
     as_i = np.ascontiguousarray
+    rad = np.broadcast_to(np.asarray(r, np.int64), (n,))
     _match_points(
         _image(img),
         as_i(T, np.float32),
@@ -403,7 +411,7 @@ def match_points(img, T, cx, cy, x0, x1, y0, y1, live, r, method, iterations, to
         as_i(y0, np.int64),
         as_i(y1, np.int64),
         as_i(live, np.bool_),
-        int(r),
+        as_i(rad, np.int64),
         method == "ncc",
         int(iterations),
         float(tol),

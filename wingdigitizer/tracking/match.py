@@ -182,15 +182,21 @@ class MatchResult:
     ambiguity: np.ndarray | None = None
 
 
-def _search_areas(shape, t: int, predicted, radius: float):
-    """Where each template is searched: the radius r (px, integer), the rounded prediction
-    (cx, cy), the search area clipped to the image (columns x0..x1, rows y0..y1: template
-    centres from x0 + h to x1 - h) and whether a search is possible (``live``)."""
+def _search_areas(shape, t: int, predicted, radius):
+    """Where each template is searched: the radius r (px, integer; an (n,) array where
+    ``radius`` is one per template), the rounded prediction (cx, cy), the search area clipped
+    to the image (columns x0..x1, rows y0..y1: template centres from x0 + h to x1 - h) and
+    whether a search is possible (``live``)."""
     H, W = shape[:2]
     h = t // 2
-    r = max(1, int(np.ceil(radius)))
     pred = np.asarray(predicted, float).reshape(-1, 2)
     n = len(pred)
+    if np.ndim(radius) == 0:
+        r = max(1, int(np.ceil(radius)))
+    else:
+        r = np.maximum(1, np.ceil(np.nan_to_num(np.asarray(radius, float), nan=1.0))).astype(
+            np.intp
+        )
     fin = np.isfinite(pred).all(1)
     cx = np.zeros(n, np.intp)
     cy = np.zeros(n, np.intp)
@@ -424,7 +430,7 @@ def match(
     image: np.ndarray,
     templates: np.ndarray,
     predicted: np.ndarray,
-    radius: float,
+    radius: float | np.ndarray,
     method: str = "ssd",
     *,
     refine_iterations: int = 3,
@@ -432,6 +438,7 @@ def match(
 ) -> MatchResult:
     """`search`, then `refine`, then the NCC score at the result (see the module docstring).
 
+    ``radius`` is one for all the templates or one per template (n,).
     ``compiled`` (default: whenever numba is there) runs all three in one compiled pass per
     point (`wingdigitizer.tracking._kernels`; the same results to rounding, ~10x faster,
     without the GIL); False runs the numpy functions.
@@ -444,6 +451,32 @@ def match(
     T = np.asarray(templates, np.float32)
     if compiled is None:
         compiled = _kernels.available()
+    if np.ndim(radius) and not (compiled and len(T)):
+        # A radius per template on the numpy path: one search per distinct radius.
+        rad = np.asarray(radius, float)
+        n = len(T)
+        res = MatchResult(
+            np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros(n, bool), np.full(n, np.nan)
+        )
+        pred = np.asarray(predicted, float).reshape(-1, 2)
+        for rv in np.unique(rad):
+            j = np.flatnonzero(rad == rv)
+            rj = match(
+                img,
+                T[j],
+                pred[j],
+                float(rv),
+                method,
+                refine_iterations=refine_iterations,
+                compiled=False,
+            )
+            res.xy[j], res.score[j], res.ok[j], res.ambiguity[j] = (
+                rj.xy,
+                rj.score,
+                rj.ok,
+                rj.ambiguity,
+            )
+        return res
     if compiled and len(T):
         t = T.shape[1]
         r, cx, cy, x0, x1, y0, y1, live = _search_areas(img.shape, t, predicted, radius)

@@ -578,27 +578,47 @@ def _normals(X: np.ndarray, k: int = 8) -> np.ndarray:
     """
     Rn, P, _ = X.shape
     out = np.full((Rn, P, 3), np.nan)
-    for r in range(Rn):
-        fin = np.flatnonzero(np.isfinite(X[r]).all(1))
-        if len(fin) < 7:
-            continue
+    fin_all = np.isfinite(X).all(-1)
+    nfin = fin_all.sum(1)
+    # Frames with more than k points known: all at once (their unknown points are never
+    # anyone's neighbours); the others one by one.
+    full = np.flatnonzero(nfin > k)
+    if len(full):
+        Xf = np.where(fin_all[full, :, None], X[full], 0.0)
+        sq = np.einsum("rpi,rpi->rp", Xf, Xf)
+        d = sq[:, :, None] + sq[:, None, :] - 2 * np.einsum("rpi,rqi->rpq", Xf, Xf)
+        d[:, np.arange(P), np.arange(P)] = -1.0  # the point itself first
+        d = np.where(fin_all[full, None, :], d, np.inf)
+        nb = np.argpartition(d, k, axis=2)[:, :, : k + 1]  # (n, P, k+1), any order
+        r_i, p_i = np.nonzero(fin_all[full])
+        Z = Xf[r_i[:, None], nb[r_i, p_i]] - Xf[r_i, p_i][:, None]  # (m, k+1, 3)
+        g, good = _normals_fit(Z)
+        out[full[r_i[good]], p_i[good]] = g[good]
+    for r in np.flatnonzero((nfin >= 7) & (nfin <= k)):
+        fin = np.flatnonzero(fin_all[r])
         Y = X[r, fin]
         kk = min(k, len(fin) - 1)
         d = np.linalg.norm(Y[:, None] - Y[None], axis=-1)
-        nb = np.argsort(d, axis=1)[:, : kk + 1]
-        Z = Y[nb] - Y[:, None]  # (n, k+1, 3), relative to the point
-        Zc = Z - Z.mean(1, keepdims=True)
-        w, v = np.linalg.eigh(np.einsum("nki,nkj->nij", Zc, Zc))
-        good = w[:, 1] > 4 * np.maximum(w[:, 0], 1e-12)
-        n0, e1, e2 = v[:, :, 0], v[:, :, 2], v[:, :, 1]
-        uu, vv, hh = (np.einsum("nki,ni->nk", Z, e) for e in (e1, e2, n0))
-        A = np.stack([uu * uu, uu * vv, vv * vv, uu, vv, np.ones_like(uu)], -1)
-        AtA = np.einsum("nki,nkj->nij", A, A) + 1e-9 * np.eye(6)
-        sol = np.linalg.solve(AtA, np.einsum("nki,nk->ni", A, hh)[..., None])[..., 0]
-        g = n0 - sol[:, 3:4] * e1 - sol[:, 4:5] * e2
-        g /= np.linalg.norm(g, axis=1, keepdims=True)
+        nb = np.argsort(d, axis=1, kind="stable")[:, : kk + 1]
+        g, good = _normals_fit(Y[nb] - Y[:, None])  # (n, k+1, 3), relative to the point
         out[r, fin[good]] = g[good]
     return out
+
+
+def _normals_fit(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`_normals`' fit for each point's neighbourhood Z (n, k+1, 3) (relative to the point):
+    the unit normals (n, 3) and where the neighbourhood is not in a line (n,)."""
+    Zc = Z - Z.mean(1, keepdims=True)
+    w, v = np.linalg.eigh(np.einsum("nki,nkj->nij", Zc, Zc))
+    good = w[:, 1] > 4 * np.maximum(w[:, 0], 1e-12)
+    n0, e1, e2 = v[:, :, 0], v[:, :, 2], v[:, :, 1]
+    uu, vv, hh = (np.einsum("nki,ni->nk", Z, e) for e in (e1, e2, n0))
+    A = np.stack([uu * uu, uu * vv, vv * vv, uu, vv, np.ones_like(uu)], -1)
+    AtA = np.einsum("nki,nkj->nij", A, A) + 1e-9 * np.eye(6)
+    sol = np.linalg.solve(AtA, np.einsum("nki,nk->ni", A, hh)[..., None])[..., 0]
+    g = n0 - sol[:, 3:4] * e1 - sol[:, 4:5] * e2
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    return g, good
 
 
 def _reference_model(frames, rig, beat, body, guide_st, A, opts, pool) -> dict:
@@ -770,22 +790,16 @@ _RADII = np.array([3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 32, 40, 48])
 
 
 def _match_radii(img, T, pred, radii, method):
-    """`match` with a radius per template (grouped by radius, rounded up to `_RADII`)."""
+    """`match` with a radius per template (rounded up to `_RADII`)."""
     n = len(T)
     radii = np.asarray(radii, float)
     k = np.searchsorted(_RADII, radii)
     radii = np.where(
         k < len(_RADII), _RADII[np.minimum(k, len(_RADII) - 1)], 16 * np.ceil(radii / 16)
     )
-    out = M.MatchResult(
-        np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros(n, bool), np.full(n, np.nan)
-    )
-    for r in np.unique(radii):
-        j = np.flatnonzero(radii == r)
-        res = M.match(img, T[j], pred[j], float(r), method)
-        out.xy[j], out.score[j], out.ok[j] = res.xy, res.score, res.ok
-        out.ambiguity[j] = res.ambiguity
-    return out
+    if n == 0:
+        return M.MatchResult(np.zeros((0, 2)), np.zeros(0), np.zeros(0, bool), np.zeros(0))
+    return M.match(img, T, pred, radii, method)
 
 
 def _match_frame(ctx: dict, f: int, pr: dict) -> dict:
