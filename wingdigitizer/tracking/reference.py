@@ -621,6 +621,45 @@ def _normals_fit(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return g, good
 
 
+def _fill_reference(rec_c: np.ndarray, g_ref: np.ndarray, hinge) -> np.ndarray:
+    """The reference points (R, P, 3, body frame) where a reference frame lacks them (seen in
+    fewer than two cameras: the wing edge-on to the others), carried from the nearest frame
+    that has them by the wing's motion between the two: the rigid motion of the points both
+    have (three or more, not in a line), else the rotation about the hinge that takes the
+    guide from one to the other. Without this a point seen by one camera only through part
+    of the reference beat had no prediction there, in any camera."""
+    R_n = rec_c.shape[0]
+    fin = np.isfinite(rec_c).all(-1)
+    out = rec_c.copy()
+    for r in range(R_n):
+        miss = ~fin[r]
+        if not miss.any() or not fin[r].any() and hinge is None:
+            continue
+        for r2 in sorted(range(R_n), key=lambda q: abs(q - r)):
+            take = miss & fin[r2]
+            if r2 == r or not take.any():
+                continue
+            both = fin[r] & fin[r2]
+            Rm = None
+            if both.sum() >= 3:
+                P0 = rec_c[r2, both]
+                sv = np.linalg.svd(P0 - P0.mean(0), compute_uv=False)
+                if sv[1] > 0.1 * sv[0]:
+                    Rm, t = _kabsch(P0, rec_c[r, both])
+            if Rm is None:
+                if hinge is None or not (
+                    np.isfinite(g_ref[r]).all() and np.isfinite(g_ref[r2]).all()
+                ):
+                    continue
+                Rm = _rotation_between(g_ref[r2] - hinge, g_ref[r] - hinge)
+                t = hinge - Rm @ hinge
+            out[r, take] = rec_c[r2, take] @ Rm.T + t
+            miss &= ~take
+            if not miss.any():
+                break
+    return out
+
+
 def _reference_model(frames, rig, beat, body, guide_st, A, opts, pool) -> dict:
     """Step 5: templates of the reference observations (centred on the features' centres of
     symmetry) and, with a calibration, the reference points in the body frame, their surface
@@ -634,6 +673,10 @@ def _reference_model(frames, rig, beat, body, guide_st, A, opts, pool) -> dict:
     R_n = rec.shape[0]
     rf = np.arange(A, A + R_n)
     rec_c = _to_body(body, rf, rec)
+    hinge = guide_st["sphere"][0] if guide_st.get("sphere") is not None else None
+    rec_c = _fill_reference(rec_c, guide_st["g_ref"], hinge)
+    R_b, t_b = body["R"][rf], body["t"][rf]
+    rec = np.einsum("rij,rpj->rpi", R_b, rec_c) + t_b[:, None]
     model["rec_c"] = rec_c
     model["normals"] = _normals(rec_c)
     # Wing orientation of each reference frame relative to the frame with most points.
@@ -780,6 +823,9 @@ def _predict(ctx: dict, f: int, counts: dict):
         "existing": existing,
         "edge": edge,
         "cosv": cosv,
+        "X": X,
+        "hinge": H @ Rb.T + tb if gs["sphere"] is not None else None,
+        "guide_w": gs["g"][f] @ Rb.T + tb,
         "guide_off": off_mm if guide_off else 0.0,
     }
 
@@ -1075,8 +1121,97 @@ def _track_chunk(ctx: dict, chunk: list[int]) -> tuple[dict, list]:
     if not preps:
         return counts, []
     mats = [_match_frame(ctx, f, pr) for f, pr in preps]
+    for q, (f, pr) in enumerate(preps):
+        if _correct_prediction(ctx, pr, mats[q]):
+            mats[q] = _match_frame(ctx, f, pr)
     counts["skipped"] += sum(m["skipped"] for m in mats)
     return counts, _decide_together(ctx, preps, mats)
+
+
+#: The frame's own matches correct its prediction: the wing's rotation about the line from
+#: the hinge to the guide, within +-_CORRECT_DEG, fitted to the good matches (a loss
+#: truncated at _CORRECT_TRUNC px); taken when it moves some prediction by more than
+#: _CORRECT_PX and at least halves the loss.
+_CORRECT_DEG = 30.0
+_CORRECT_TRUNC = 3.0
+_CORRECT_PX = 1.0
+
+
+def _correct_prediction(ctx: dict, pr: dict, mat: dict) -> bool:
+    """Step 7b: the frame's own good matches correct the prediction's rotation about the
+    wing's long axis.
+
+    The reference beat and the guide fix where the wing is but not its rotation about the
+    line from the hinge to the guide (the wing's pitch), which at the stroke reversals runs
+    early or late from beat to beat: 5-20 px at the points behind the leading edge. That one
+    angle is fitted to the frame's good matches (score and ambiguity within the flag limits,
+    in any camera; a squared reprojection error truncated at `_CORRECT_TRUNC` px, so a match
+    on a neighbour does not pull it): a grid of 1 degree, then a parabola through the best
+    three. Changes ``pr`` in place (predictions, their uncertainty from the fit's residuals,
+    radii); True when some prediction moved by more than `_CORRECT_PX` (the frame is then
+    matched again)."""
+    rig, opts = ctx["rig"], ctx["opts"]
+    H, G, X0 = pr["hinge"], pr["guide_w"], pr["X"]
+    if H is None or not (np.isfinite(H).all() and np.isfinite(G).all()):
+        return False
+    with np.errstate(invalid="ignore"):
+        good = (
+            np.isfinite(mat["xy"]).all(-1)
+            & (mat["score"] >= opts.flag_score)
+            & ~(mat["amb"] > opts.flag_ambiguity)
+        )
+    j = np.flatnonzero(good.any(0) & np.isfinite(X0).all(1))
+    if len(j) < 2:
+        return False
+    axis = (G - H) / max(float(np.linalg.norm(G - H)), 1e-12)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+
+    def rotated(theta: np.ndarray, Y: np.ndarray) -> np.ndarray:  # (k,) deg, (n, 3) -> (k, n, 3)
+        a = np.deg2rad(theta)[:, None, None]
+        Rt = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * (K @ K)  # (k, 3, 3)
+        return H + np.einsum("kij,nj->kni", Rt, Y - H)
+
+    obs = mat["xy"][:, j]  # (C, n, 2)
+    gj = good[:, j]
+    t2 = _CORRECT_TRUNC**2
+
+    def loss(theta: np.ndarray) -> np.ndarray:
+        uv = rig.project(rotated(theta, X0[j]))  # (C, k, n, 2)
+        e2 = np.sum((uv - obs[:, None]) ** 2, -1)
+        e2 = np.where(gj[:, None], np.minimum(np.nan_to_num(e2, nan=t2), t2), 0.0)
+        return e2.sum((0, 2))
+
+    grid = np.arange(-_CORRECT_DEG, _CORRECT_DEG + 0.5, 1.0)
+    L = loss(grid)
+    k = int(np.argmin(L))
+    th = grid[k]
+    if 0 < k < len(grid) - 1:
+        den = L[k - 1] - 2 * L[k] + L[k + 1]
+        if den > 0:
+            th = th + 0.5 * (L[k - 1] - L[k + 1]) / den
+    L0, Lt = float(loss(np.zeros(1))[0]), float(loss(np.array([th]))[0])
+    if not Lt <= 0.5 * L0:
+        return False
+    Xn = rotated(np.array([th]), X0)[0]
+    uv_new = rig.project(Xn)
+    shift = np.linalg.norm(uv_new - pr["uv"], axis=-1)
+    if not (np.nanmax(shift) > _CORRECT_PX):
+        return False
+    # The fit's residual (px) of the matches it kept: part of every point's uncertainty.
+    uv_j = uv_new[:, j]
+    e2 = np.sum((uv_j - obs) ** 2, -1)
+    inl = gj & (e2 < t2)
+    rms = float(np.sqrt(np.mean(e2[inl]))) if inl.any() else _CORRECT_TRUNC
+    sigma = np.sqrt(ctx["resid"] ** 2 + 0.25 + (2.0 * rms) ** 2)
+    fin = np.isfinite(uv_new).all(-1)
+    pr["uv"] = np.where(fin[..., None], uv_new, pr["uv"])
+    pr["X"] = Xn
+    pr["sigma"] = np.where(fin, np.minimum(sigma, pr["sigma"]), pr["sigma"])
+    lo, hi = _MIN_RADIUS * opts.search_px, _MAX_RADIUS * opts.search_px
+    pr["radius"] = np.clip(
+        np.ceil(_RADIUS_SIGMAS * pr["sigma"]), max(2.0, np.ceil(lo)), np.ceil(hi)
+    )
+    return True
 
 
 def _update_residuals(ctx: dict, rows: list) -> None:
