@@ -578,26 +578,85 @@ def _normals(X: np.ndarray, k: int = 8) -> np.ndarray:
     """
     Rn, P, _ = X.shape
     out = np.full((Rn, P, 3), np.nan)
-    for r in range(Rn):
-        fin = np.flatnonzero(np.isfinite(X[r]).all(1))
-        if len(fin) < 7:
-            continue
+    fin_all = np.isfinite(X).all(-1)
+    nfin = fin_all.sum(1)
+    # Frames with more than k points known: all at once (their unknown points are never
+    # anyone's neighbours); the others one by one.
+    full = np.flatnonzero(nfin > k)
+    if len(full):
+        Xf = np.where(fin_all[full, :, None], X[full], 0.0)
+        sq = np.einsum("rpi,rpi->rp", Xf, Xf)
+        d = sq[:, :, None] + sq[:, None, :] - 2 * np.einsum("rpi,rqi->rpq", Xf, Xf)
+        d[:, np.arange(P), np.arange(P)] = -1.0  # the point itself first
+        d = np.where(fin_all[full, None, :], d, np.inf)
+        nb = np.argpartition(d, k, axis=2)[:, :, : k + 1]  # (n, P, k+1), any order
+        r_i, p_i = np.nonzero(fin_all[full])
+        Z = Xf[r_i[:, None], nb[r_i, p_i]] - Xf[r_i, p_i][:, None]  # (m, k+1, 3)
+        g, good = _normals_fit(Z)
+        out[full[r_i[good]], p_i[good]] = g[good]
+    for r in np.flatnonzero((nfin >= 7) & (nfin <= k)):
+        fin = np.flatnonzero(fin_all[r])
         Y = X[r, fin]
         kk = min(k, len(fin) - 1)
         d = np.linalg.norm(Y[:, None] - Y[None], axis=-1)
-        nb = np.argsort(d, axis=1)[:, : kk + 1]
-        Z = Y[nb] - Y[:, None]  # (n, k+1, 3), relative to the point
-        Zc = Z - Z.mean(1, keepdims=True)
-        w, v = np.linalg.eigh(np.einsum("nki,nkj->nij", Zc, Zc))
-        good = w[:, 1] > 4 * np.maximum(w[:, 0], 1e-12)
-        n0, e1, e2 = v[:, :, 0], v[:, :, 2], v[:, :, 1]
-        uu, vv, hh = (np.einsum("nki,ni->nk", Z, e) for e in (e1, e2, n0))
-        A = np.stack([uu * uu, uu * vv, vv * vv, uu, vv, np.ones_like(uu)], -1)
-        AtA = np.einsum("nki,nkj->nij", A, A) + 1e-9 * np.eye(6)
-        sol = np.linalg.solve(AtA, np.einsum("nki,nk->ni", A, hh)[..., None])[..., 0]
-        g = n0 - sol[:, 3:4] * e1 - sol[:, 4:5] * e2
-        g /= np.linalg.norm(g, axis=1, keepdims=True)
+        nb = np.argsort(d, axis=1, kind="stable")[:, : kk + 1]
+        g, good = _normals_fit(Y[nb] - Y[:, None])  # (n, k+1, 3), relative to the point
         out[r, fin[good]] = g[good]
+    return out
+
+
+def _normals_fit(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`_normals`' fit for each point's neighbourhood Z (n, k+1, 3) (relative to the point):
+    the unit normals (n, 3) and where the neighbourhood is not in a line (n,)."""
+    Zc = Z - Z.mean(1, keepdims=True)
+    w, v = np.linalg.eigh(np.einsum("nki,nkj->nij", Zc, Zc))
+    good = w[:, 1] > 4 * np.maximum(w[:, 0], 1e-12)
+    n0, e1, e2 = v[:, :, 0], v[:, :, 2], v[:, :, 1]
+    uu, vv, hh = (np.einsum("nki,ni->nk", Z, e) for e in (e1, e2, n0))
+    A = np.stack([uu * uu, uu * vv, vv * vv, uu, vv, np.ones_like(uu)], -1)
+    AtA = np.einsum("nki,nkj->nij", A, A) + 1e-9 * np.eye(6)
+    sol = np.linalg.solve(AtA, np.einsum("nki,nk->ni", A, hh)[..., None])[..., 0]
+    g = n0 - sol[:, 3:4] * e1 - sol[:, 4:5] * e2
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    return g, good
+
+
+def _fill_reference(rec_c: np.ndarray, g_ref: np.ndarray, hinge) -> np.ndarray:
+    """The reference points (R, P, 3, body frame) where a reference frame lacks them (seen in
+    fewer than two cameras: the wing edge-on to the others), carried from the nearest frame
+    that has them by the wing's motion between the two: the rigid motion of the points both
+    have (three or more, not in a line), else the rotation about the hinge that takes the
+    guide from one to the other. Without this a point seen by one camera only through part
+    of the reference beat had no prediction there, in any camera."""
+    R_n = rec_c.shape[0]
+    fin = np.isfinite(rec_c).all(-1)
+    out = rec_c.copy()
+    for r in range(R_n):
+        miss = ~fin[r]
+        if not miss.any() or not fin[r].any() and hinge is None:
+            continue
+        for r2 in sorted(range(R_n), key=lambda q: abs(q - r)):
+            take = miss & fin[r2]
+            if r2 == r or not take.any():
+                continue
+            both = fin[r] & fin[r2]
+            Rm = None
+            if both.sum() >= 3:
+                P0 = rec_c[r2, both]
+                sv = np.linalg.svd(P0 - P0.mean(0), compute_uv=False)
+                if sv[1] > 0.1 * sv[0]:
+                    Rm, t = _kabsch(P0, rec_c[r, both])
+            if Rm is None:
+                if hinge is None or not (
+                    np.isfinite(g_ref[r]).all() and np.isfinite(g_ref[r2]).all()
+                ):
+                    continue
+                Rm = _rotation_between(g_ref[r2] - hinge, g_ref[r] - hinge)
+                t = hinge - Rm @ hinge
+            out[r, take] = rec_c[r2, take] @ Rm.T + t
+            miss &= ~take
+            if not miss.any():
+                break
     return out
 
 
@@ -614,6 +673,10 @@ def _reference_model(frames, rig, beat, body, guide_st, A, opts, pool) -> dict:
     R_n = rec.shape[0]
     rf = np.arange(A, A + R_n)
     rec_c = _to_body(body, rf, rec)
+    hinge = guide_st["sphere"][0] if guide_st.get("sphere") is not None else None
+    rec_c = _fill_reference(rec_c, guide_st["g_ref"], hinge)
+    R_b, t_b = body["R"][rf], body["t"][rf]
+    rec = np.einsum("rij,rpj->rpi", R_b, rec_c) + t_b[:, None]
     model["rec_c"] = rec_c
     model["normals"] = _normals(rec_c)
     # Wing orientation of each reference frame relative to the frame with most points.
@@ -760,6 +823,9 @@ def _predict(ctx: dict, f: int, counts: dict):
         "existing": existing,
         "edge": edge,
         "cosv": cosv,
+        "X": X,
+        "hinge": H @ Rb.T + tb if gs["sphere"] is not None else None,
+        "guide_w": gs["g"][f] @ Rb.T + tb,
         "guide_off": off_mm if guide_off else 0.0,
     }
 
@@ -770,22 +836,16 @@ _RADII = np.array([3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 32, 40, 48])
 
 
 def _match_radii(img, T, pred, radii, method):
-    """`match` with a radius per template (grouped by radius, rounded up to `_RADII`)."""
+    """`match` with a radius per template (rounded up to `_RADII`)."""
     n = len(T)
     radii = np.asarray(radii, float)
     k = np.searchsorted(_RADII, radii)
     radii = np.where(
         k < len(_RADII), _RADII[np.minimum(k, len(_RADII) - 1)], 16 * np.ceil(radii / 16)
     )
-    out = M.MatchResult(
-        np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros(n, bool), np.full(n, np.nan)
-    )
-    for r in np.unique(radii):
-        j = np.flatnonzero(radii == r)
-        res = M.match(img, T[j], pred[j], float(r), method)
-        out.xy[j], out.score[j], out.ok[j] = res.xy, res.score, res.ok
-        out.ambiguity[j] = res.ambiguity
-    return out
+    if n == 0:
+        return M.MatchResult(np.zeros((0, 2)), np.zeros(0), np.zeros(0, bool), np.zeros(0))
+    return M.match(img, T, pred, radii, method)
 
 
 def _match_frame(ctx: dict, f: int, pr: dict) -> dict:
@@ -1061,8 +1121,97 @@ def _track_chunk(ctx: dict, chunk: list[int]) -> tuple[dict, list]:
     if not preps:
         return counts, []
     mats = [_match_frame(ctx, f, pr) for f, pr in preps]
+    for q, (f, pr) in enumerate(preps):
+        if _correct_prediction(ctx, pr, mats[q]):
+            mats[q] = _match_frame(ctx, f, pr)
     counts["skipped"] += sum(m["skipped"] for m in mats)
     return counts, _decide_together(ctx, preps, mats)
+
+
+#: The frame's own matches correct its prediction: the wing's rotation about the line from
+#: the hinge to the guide, within +-_CORRECT_DEG, fitted to the good matches (a loss
+#: truncated at _CORRECT_TRUNC px); taken when it moves some prediction by more than
+#: _CORRECT_PX and at least halves the loss.
+_CORRECT_DEG = 30.0
+_CORRECT_TRUNC = 3.0
+_CORRECT_PX = 1.0
+
+
+def _correct_prediction(ctx: dict, pr: dict, mat: dict) -> bool:
+    """Step 7b: the frame's own good matches correct the prediction's rotation about the
+    wing's long axis.
+
+    The reference beat and the guide fix where the wing is but not its rotation about the
+    line from the hinge to the guide (the wing's pitch), which at the stroke reversals runs
+    early or late from beat to beat: 5-20 px at the points behind the leading edge. That one
+    angle is fitted to the frame's good matches (score and ambiguity within the flag limits,
+    in any camera; a squared reprojection error truncated at `_CORRECT_TRUNC` px, so a match
+    on a neighbour does not pull it): a grid of 1 degree, then a parabola through the best
+    three. Changes ``pr`` in place (predictions, their uncertainty from the fit's residuals,
+    radii); True when some prediction moved by more than `_CORRECT_PX` (the frame is then
+    matched again)."""
+    rig, opts = ctx["rig"], ctx["opts"]
+    H, G, X0 = pr["hinge"], pr["guide_w"], pr["X"]
+    if H is None or not (np.isfinite(H).all() and np.isfinite(G).all()):
+        return False
+    with np.errstate(invalid="ignore"):
+        good = (
+            np.isfinite(mat["xy"]).all(-1)
+            & (mat["score"] >= opts.flag_score)
+            & ~(mat["amb"] > opts.flag_ambiguity)
+        )
+    j = np.flatnonzero(good.any(0) & np.isfinite(X0).all(1))
+    if len(j) < 2:
+        return False
+    axis = (G - H) / max(float(np.linalg.norm(G - H)), 1e-12)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+
+    def rotated(theta: np.ndarray, Y: np.ndarray) -> np.ndarray:  # (k,) deg, (n, 3) -> (k, n, 3)
+        a = np.deg2rad(theta)[:, None, None]
+        Rt = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * (K @ K)  # (k, 3, 3)
+        return H + np.einsum("kij,nj->kni", Rt, Y - H)
+
+    obs = mat["xy"][:, j]  # (C, n, 2)
+    gj = good[:, j]
+    t2 = _CORRECT_TRUNC**2
+
+    def loss(theta: np.ndarray) -> np.ndarray:
+        uv = rig.project(rotated(theta, X0[j]))  # (C, k, n, 2)
+        e2 = np.sum((uv - obs[:, None]) ** 2, -1)
+        e2 = np.where(gj[:, None], np.minimum(np.nan_to_num(e2, nan=t2), t2), 0.0)
+        return e2.sum((0, 2))
+
+    grid = np.arange(-_CORRECT_DEG, _CORRECT_DEG + 0.5, 1.0)
+    L = loss(grid)
+    k = int(np.argmin(L))
+    th = grid[k]
+    if 0 < k < len(grid) - 1:
+        den = L[k - 1] - 2 * L[k] + L[k + 1]
+        if den > 0:
+            th = th + 0.5 * (L[k - 1] - L[k + 1]) / den
+    L0, Lt = float(loss(np.zeros(1))[0]), float(loss(np.array([th]))[0])
+    if not Lt <= 0.5 * L0:
+        return False
+    Xn = rotated(np.array([th]), X0)[0]
+    uv_new = rig.project(Xn)
+    shift = np.linalg.norm(uv_new - pr["uv"], axis=-1)
+    if not (np.nanmax(shift) > _CORRECT_PX):
+        return False
+    # The fit's residual (px) of the matches it kept: part of every point's uncertainty.
+    uv_j = uv_new[:, j]
+    e2 = np.sum((uv_j - obs) ** 2, -1)
+    inl = gj & (e2 < t2)
+    rms = float(np.sqrt(np.mean(e2[inl]))) if inl.any() else _CORRECT_TRUNC
+    sigma = np.sqrt(ctx["resid"] ** 2 + 0.25 + (2.0 * rms) ** 2)
+    fin = np.isfinite(uv_new).all(-1)
+    pr["uv"] = np.where(fin[..., None], uv_new, pr["uv"])
+    pr["X"] = Xn
+    pr["sigma"] = np.where(fin, np.minimum(sigma, pr["sigma"]), pr["sigma"])
+    lo, hi = _MIN_RADIUS * opts.search_px, _MAX_RADIUS * opts.search_px
+    pr["radius"] = np.clip(
+        np.ceil(_RADIUS_SIGMAS * pr["sigma"]), max(2.0, np.ceil(lo)), np.ceil(hi)
+    )
+    return True
 
 
 def _update_residuals(ctx: dict, rows: list) -> None:
