@@ -4,10 +4,10 @@ The paper's hoverflies flapped too variably for a reference wingbeat (section
 2.5); DLTdv8 tracks such sequences frame to frame. For each point, from the
 frame where it is digitized:
 
-- **prediction**: constant velocity in 3D from its last two 3D positions
-  (the last one alone at the start), projected into every camera with the
-  full lens model; where the point has no 3D position (no calibration, or
-  fewer than two cameras had it), constant velocity in 2D in each camera;
+- **prediction**: constant acceleration in 3D through its last three 3D positions
+  (constant velocity through two, the last one alone at the start), projected into every
+  camera with the full lens model; where the point has no 3D position (no calibration, or
+  fewer than two cameras had it), the same in 2D in each camera;
 - **templates**: the last observation placed in that camera, *and* the
   original hand-digitized one (the latest kept observation): the match found
   with the last template is refined with the original one, and the
@@ -25,11 +25,23 @@ frame where it is digitized:
 
 Observations that are kept (manual, accepted, ...) are used as they are and
 restart the point's templates and history there.
+
+`track_predictive` is a sequence of named steps, each a function of this module: `_check_run`
+and `_new_run` (the run's state, `_Run`), then per frame `_start_points` (kept observations
+start or restart points and their templates), `_predict` (where each point should be in each
+camera), `_lend_templates`, `_searchable` (which cameras to search), `_match_cameras`
+(`_match_camera` per camera), `_second_pass` and `_consistency_pass` (cameras re-searched
+from the others' matches), `_gate` (RPE, flags, the observations that carry the track on),
+`_carry_wing` (the wing's rigid motion for points most cameras lost), `_advance_points`
+(failures, stopping) and `_follow` (templates and histories follow the good observations;
+the frame's placements are collected).
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -68,6 +80,110 @@ _CONSISTENT_PX = 1.0
 #: `_wing_moves_as_a_whole`).
 _RIGID_REACQUIRE = True
 
+History = list[tuple[int, np.ndarray]]
+
+
+@dataclass
+class _Run:
+    """What a predictive run knows and carries from frame to frame.
+
+    ``C`` cameras, ``P`` points of the run (``pts``: their session indices), ``F`` frames
+    of the session. ``sub`` (C, F, P, 2) is the working copy of the points' observations:
+    kept ones as they are, tracked ones written in as they are found. Per (camera, point):
+    the last template placed (``T_last``), the original hand-digitized one (``T_man``), a
+    template three times as large for the first step (``T_big``), the search radius. Per
+    point: started / active / consecutive failures; histories of its 3D positions
+    (``hist_X``, measured; ``hist_E``, estimated from the wing's rigid motion) and of its 2D
+    positions per camera (``hist_uv``); ``X_prev`` its latest 3D position, measured or
+    estimated.
+    """
+
+    session: Any
+    frames: FrameProvider
+    rig: Any
+    opts: TrackOptions
+    thr: float
+    names: list[str]
+    pts: list[int]
+    A: int
+    B: int
+    direction: int
+    order: np.ndarray
+    max_failures: int
+    first_search_px: float
+    writable: np.ndarray
+    sub: np.ndarray
+    kept_mask: np.ndarray
+    report: TrackReport
+    pool: Any
+    T_last: np.ndarray
+    T_man: np.ndarray
+    T_big: np.ndarray
+    has_last: np.ndarray
+    has_man: np.ndarray
+    has_big: np.ndarray
+    radius: np.ndarray
+    started: np.ndarray
+    active: np.ndarray
+    failures: np.ndarray
+    X_prev: np.ndarray
+    hist_X: list[History]
+    hist_E: list[History]
+    hist_uv: list[list[History]]
+    out: dict[str, list] = field(default_factory=dict)
+    grey_cache: dict[tuple[int, int], np.ndarray | None] = field(default_factory=dict)
+
+    @property
+    def C(self) -> int:
+        return int(self.sub.shape[0])
+
+    @property
+    def P(self) -> int:
+        return len(self.pts)
+
+    @property
+    def t(self) -> int:
+        return int(self.opts.template_px)
+
+    @property
+    def pts_arr(self) -> np.ndarray:
+        return np.asarray(self.pts, np.intp)
+
+    def grey(self, c: int, f: int) -> np.ndarray | None:
+        """Camera ``c``'s frame ``f`` as a float plane (cached; None where there is none)."""
+        key = (c, f)
+        if key not in self.grey_cache:
+            img = self.frames.get_camera(c, f)
+            self.grey_cache[key] = None if img is None else M.plane(img)
+        return self.grey_cache[key]
+
+    def templates_at(self, c: int, f: int, centres: np.ndarray, max_shift: float = 1.0):
+        """Templates (n, t, t) of camera ``c``'s frame ``f`` at ``centres`` (n, 2), centred on
+        the feature's centre of symmetry (within ``max_shift`` px) where it has one."""
+        img = self.grey(c, f)
+        if img is None:
+            raise ValueError(f"camera {c} has no frame {f} to take templates from")
+        if self.opts.center_templates:
+            centres, _ = M.symmetric_centres(
+                img, centres, self.t, iterations=3, max_shift=max_shift
+            )
+        return M.patches(img, centres, self.t)
+
+
+@dataclass
+class _Matches:
+    """One frame's matches (C, P): positions ``new`` (NaN where nothing was placed), NCC
+    ``score``, ``amb`` (ambiguity), ``dpred`` (px from the prediction)."""
+
+    new: np.ndarray
+    score: np.ndarray
+    amb: np.ndarray
+    dpred: np.ndarray
+
+    @property
+    def placed(self) -> np.ndarray:
+        return np.isfinite(self.new).all(-1)
+
 
 def track_predictive(
     session,
@@ -85,6 +201,9 @@ def track_predictive(
     **option_kw,
 ) -> TrackReport:
     """Track points frame to frame through ``frame_range`` (A, B), forward or backward.
+
+    The run is `_check_run`, `_new_run`, then `_track_frame` for every frame in order (its
+    steps are listed in the module's docstring).
 
     Parameters
     ----------
@@ -122,33 +241,82 @@ def track_predictive(
     if options is not None and option_kw:
         raise InputError("give either options= or option keywords, not both")
     opts = options if options is not None else TrackOptions(**option_kw)
+    A, B, order, pts = _check_run(session, points, frame_range, direction, max_failures)
+    first = 4 * opts.search_px if first_search_px is None else float(first_search_px)
+    run = _new_run(session, frames, opts, A, B, direction, order, pts, max_failures, first)
+    label = f"{_label(direction)} {A}:{B}"
+    cv_threads = single_threaded_opencv().__enter__()
+    try:
+        for k, f in enumerate(order):
+            if k % 4 == 0:
+                check_cancel(cancel)
+                report_progress(
+                    progress,
+                    k / len(order),
+                    f"{k + 1} of {len(order)} frames, {int(run.active.sum())} points tracked",
+                )
+            _track_frame(run, int(f))
+    except Cancelled:
+        _finish(run)
+        run.report.cancelled = True
+        commit(session, run.report, f"{label} (cancelled)", t0, apply)
+        raise TrackingCancelled(run.report) from None
+    finally:
+        cv_threads.__exit__()
+        if run.pool:
+            run.pool.shutdown(wait=True)
+    _finish(run)
+    commit(session, run.report, label, t0, apply)
+    report_progress(progress, 1.0, run.report.summary())
+    return run.report
+
+
+# ===================================================================== the steps
+def _check_run(session, points, frame_range, direction: int, max_failures: int):
+    """The run's frames and points, checked.
+
+    Returns (A, B, order, pts): the range, its frames in the order tracked (forward from A
+    or backward from B-1) and the session indices of the points (default: every point
+    digitized in the run's first frame). Raises `InputError` on a bad direction, range or
+    ``max_failures``, or when no point is digitized where the run starts.
+    """
     if direction not in (1, -1):
         raise InputError(f"direction must be +1 (forward) or -1 (backward), got {direction}")
     if int(max_failures) < 1:
         raise InputError(f"max_failures must be at least 1, got {max_failures}")
-    nF, C = session.n_frames, session.n_cameras
+    nF = session.n_frames
     A, B = (0, nF) if frame_range is None else (int(frame_range[0]), int(frame_range[1]))
     if not (0 <= A < B <= nF):
         raise InputError(f"the frame range {A}:{B} is empty or outside the project's 0:{nF}")
     order = np.arange(A, B) if direction == 1 else np.arange(B - 1, A - 1, -1)
+    if points is not None:
+        return A, B, order, [session.point_index(p) for p in points]
+    with session.lock:
+        first = np.isfinite(np.asarray(session.xy)[:, order[0]]).all(-1).any(0)
+    pts = [int(p) for p in np.flatnonzero(first)]
+    if not pts:
+        raise InputError(
+            f"no point is digitized in frame {order[0]}, where the run starts; "
+            "digitize the points to track there (or choose them)"
+        )
+    return A, B, order, pts
+
+
+def _new_run(
+    session, frames, opts, A, B, direction, order, pts, max_failures, first_search_px
+) -> _Run:
+    """The run's state before its first frame (`_Run`): the observations' working copy,
+    which of them the run may replace, empty templates and histories.
+
+    Warns (in the report) of no calibration and of points never digitized in the range;
+    raises `InputError` when none of the points is digitized (and kept) in it.
+    """
     names = session.point_names
     with session.lock:
         xy_all = np.array(session.xy)
-    if points is None:
-        pts = [
-            p for p in range(session.n_points) if np.isfinite(xy_all[:, order[0], p]).all(-1).any()
-        ]
-        if not pts:
-            raise InputError(
-                f"no point is digitized in frame {order[0]}, where the run starts; "
-                "digitize the points to track there (or choose them)"
-            )
-    else:
-        pts = [session.point_index(p) for p in points]
     pts_arr = np.asarray(pts, np.intp)
-    P = len(pts)
+    P, C = len(pts), session.n_cameras
     rig = session.calibration
-    thr = session.rpe_threshold_px if opts.rpe_threshold_px is None else opts.rpe_threshold_px
     report = TrackReport()
     if rig is None:
         report.warnings.append(
@@ -166,322 +334,406 @@ def track_predictive(
         )
     if never:
         report.warnings.append(f"not digitized in {A}:{B}, not tracked: {', '.join(never)}")
+    t, tb = opts.template_px, 3 * opts.template_px
+    return _Run(
+        session=session,
+        frames=frames,
+        rig=rig,
+        opts=opts,
+        thr=session.rpe_threshold_px if opts.rpe_threshold_px is None else opts.rpe_threshold_px,
+        names=list(names),
+        pts=list(pts),
+        A=A,
+        B=B,
+        direction=direction,
+        order=order,
+        max_failures=int(max_failures),
+        first_search_px=float(first_search_px),
+        writable=writable,
+        sub=sub,
+        kept_mask=kept_mask,
+        report=report,
+        pool=worker_pool(opts),
+        T_last=np.zeros((C, P, t, t), np.float32),
+        T_man=np.zeros((C, P, t, t), np.float32),
+        T_big=np.zeros((C, P, tb, tb), np.float32),
+        has_last=np.zeros((C, P), bool),
+        has_man=np.zeros((C, P), bool),
+        has_big=np.zeros((C, P), bool),
+        radius=np.full((C, P), float(opts.search_px)),
+        started=np.zeros(P, bool),
+        active=np.zeros(P, bool),
+        failures=np.zeros(P, int),
+        X_prev=np.full((P, 3), np.nan),
+        hist_X=[[] for _ in range(P)],
+        hist_E=[[] for _ in range(P)],
+        hist_uv=[[[] for _ in range(P)] for _ in range(C)],
+        out={k: [] for k in ("c", "f", "p", "xy", "s", "rpe", "flag")},
+    )
 
-    t = opts.template_px
-    T_last = np.zeros((C, P, t, t), np.float32)
-    T_man = np.zeros((C, P, t, t), np.float32)
-    tb = 3 * t
-    T_big = np.zeros((C, P, tb, tb), np.float32)
-    has_big = np.zeros((C, P), bool)
-    has_last = np.zeros((C, P), bool)
-    has_man = np.zeros((C, P), bool)
-    started = np.zeros(P, bool)
-    active = np.zeros(P, bool)
-    failures = np.zeros(P, int)
-    hist_X: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(P)]
-    hist_uv: list[list[list[tuple[int, np.ndarray]]]] = [[[] for _ in range(P)] for _ in range(C)]
-    best_score = np.full(P, np.nan)
-    out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag = [], [], [], [], [], [], []
-    pool = worker_pool(opts)
-    first_search_px = opts.search_px * 4 if first_search_px is None else float(first_search_px)
-    radius = np.full((C, P), float(opts.search_px))
-    grey_cache: dict[tuple[int, int], np.ndarray] = {}
-    X_prev = np.full((P, 3), np.nan)  # each point's latest 3D position (measured or estimated)
-    hist_E: list[list[tuple[int, np.ndarray]]] = [[] for _ in range(P)]  # estimated 3D
 
-    def grey(c: int, f: int) -> np.ndarray | None:
-        key = (c, f)
-        if key not in grey_cache:
-            img = frames.get_camera(c, f)
-            grey_cache[key] = None if img is None else M.plane(img)
-        return grey_cache[key]
+def _track_frame(run: _Run, f: int) -> None:
+    """One frame: predict, search, decide, carry on (the steps below, in order)."""
+    kept_here, new_start, X_kept = _start_points(run, f)
+    todo = run.active & ~new_start
+    preds, reacquire = _predict(run, f, todo)
+    _lend_templates(run, todo)
+    want = _searchable(run, f, preds, todo)
+    run.report.kept += int((kept_here & todo[None]).sum())
+    m = _match_cameras(run, f, preds, want)
+    if run.rig is not None:
+        run.report.skipped -= _second_pass(
+            run.rig,
+            f,
+            m.new,
+            m.score,
+            m.amb,
+            m.dpred,
+            preds,
+            want,
+            m.placed,
+            run.opts,
+            run.grey,
+            run.T_last,
+            run.T_man,
+            run.has_man,
+            run.thr,
+            run.t,
+        )
+        _consistency_pass(
+            run.rig,
+            f,
+            m.new,
+            m.score,
+            m.amb,
+            m.dpred,
+            m.placed,
+            kept_here,
+            run.sub[:, f],
+            run.opts,
+            run.grey,
+            run.t,
+        )
+    placed = m.placed
+    run.sub[:, f][placed] = m.new[placed]
+    rpe, flag, good_obs = _gate(run, f, m, kept_here, reacquire)
+    X_state = _carry_wing(run, f, good_obs, new_start)
+    _advance_points(run, f, good_obs, new_start, X_kept, X_state, want, m, rpe)
+    _follow(run, f, good_obs, placed, kept_here, new_start)
+    _collect(run, f, m, rpe, flag)
 
-    def templates_at(
-        c: int, f: int, idx: np.ndarray, centres: np.ndarray, max_shift: float = 1.0
-    ) -> np.ndarray:
-        img = grey(c, f)
-        if opts.center_templates:
-            centres, _ = M.symmetric_centres(img, centres, t, iterations=3, max_shift=max_shift)
-        return M.patches(img, centres, t)
 
-    def do_camera(c: int, f: int, pred: np.ndarray, want: np.ndarray):
-        if not want.any():
-            return None
-        img = grey(c, f)
-        if img is None:
-            return None
-        idx = np.flatnonzero(want)
-        res = _match_radii(img, T_last[c, idx], pred[idx], radius[c, idx], opts.method)
-        # Points with no velocity yet (one position known): search wider, once.
-        wide = np.array([len(hist_X[i]) < 2 and len(hist_uv[c][i]) < 2 for i in idx], bool)
-        if wide.any() and first_search_px > opts.search_px:
-            # A template three times as wide sees the neighbourhood of the point (other
-            # marks, veins, the outline): unique where the point's own template is not.
-            j = np.flatnonzero(wide & has_big[c, idx])
-            rw = M.match(img, T_big[c, idx[j]], pred[idx[j]], first_search_px, opts.method)
-            xr = M.refine(img, T_last[c, idx[j]], rw.xy, opts.method)
-            fin = np.isfinite(xr).all(1)
-            sc = np.full(len(j), np.nan)
-            if fin.any():
-                sc[fin] = M.ncc(
-                    M.patches(img, xr[fin], t), T_last[c, idx[j[fin]]], M._gauss_window(t)
-                )
-            res.xy[j], res.score[j], res.ok[j] = xr, sc, rw.ok & fin
-            res.ambiguity[j] = np.nan  # the wide template's neighbours are not the point's
-            radius[c, idx[j]] = first_search_px
-            # The wing moves as a whole: where several points took their first step here,
-            # their median displacement predicts each of them better than its own wide
-            # search; a point whose match strays from it is searched for again there.
-            with np.errstate(invalid="ignore"):
-                sure = res.ok[j] & (res.score[j] >= opts.flag_score)
-            if sure.sum() >= 3:
-                d = np.median(res.xy[j[sure]] - pred[idx[j[sure]]], axis=0)
-                guess = pred[idx[j]] + d
-                stray = ~(np.linalg.norm(res.xy[j] - guess, axis=1) <= opts.search_px / 2)
-                if stray.any():
-                    k = j[stray]
-                    rr = M.match(img, T_last[c, idx[k]], guess[stray], opts.search_px, opts.method)
-                    better = rr.ok & ~(rr.score < np.nan_to_num(res.score[k], nan=-1) - 0.02)
-                    kk = k[better]
-                    res.xy[kk], res.score[kk], res.ok[kk] = (rr.xy[better], rr.score[better], True)
-                    res.ambiguity[kk] = rr.ambiguity[better]
-        # The original template, refined from there: taken when it matches well.
-        man = has_man[c, idx] & res.ok
-        if man.any():
-            j = np.flatnonzero(man)
-            Tm = T_man[c, idx[j]]
-            xm = M.refine(img, Tm, res.xy[j], opts.method)
-            sm = M.ncc(M.patches(img, xm, t), Tm, M._gauss_window(t))
-            take = (sm >= opts.flag_score) & (sm >= res.score[j] - 0.02)
-            res.xy[j[take]] = xm[take]
-            res.score[j[take]] = np.maximum(sm[take], res.score[j[take]])
-        return idx, res
+def _start_points(run: _Run, f: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Kept observations at frame ``f``: they (re)start their points' templates and 2D
+    histories (hand clicks up to `_SEED_SHIFT_PX` off the centre of their spot are centred).
 
-    def seed(f: int) -> None:
-        """Kept observations at frame f: (re)start templates and histories from them."""
-        for c in range(C):
-            have = kept_mask[c, f]
-            if not have.any() or grey(c, f) is None:
+    Returns (kept_here (C, P), new_start (P,): points starting here, X_kept (P, 3): their
+    3D positions from the kept observations) and marks the new points started and active.
+    """
+    kept_here = run.kept_mask[:, f]
+    new_start = ~run.started & kept_here.any(0)
+    tb = 3 * run.t
+    for c in range(run.C):
+        have = kept_here[c]
+        img = run.grey(c, f)
+        if not have.any() or img is None:
+            continue
+        idx = np.flatnonzero(have)
+        T = run.templates_at(c, f, run.sub[c, f, idx], max_shift=_SEED_SHIFT_PX)
+        run.T_last[c, idx] = T
+        run.T_man[c, idx] = T
+        run.T_big[c, idx] = M.patches(img, run.sub[c, f, idx], tb)
+        run.has_last[c, idx] = run.has_man[c, idx] = run.has_big[c, idx] = True
+        for i in idx:
+            _push(run.hist_uv[c][i], f, run.sub[c, f, i])
+    run.started |= new_start
+    run.active |= new_start
+    return kept_here, new_start, _to_3d(run, f, kept_here)
+
+
+def _to_3d(run: _Run, f: int, use: np.ndarray) -> np.ndarray:
+    """3D positions (P, 3) from the observations of frame ``f`` marked in ``use`` (C, P)."""
+    if run.rig is None:
+        return np.full((run.P, 3), np.nan)
+    uv = np.where(use[..., None], run.sub[:, f], np.nan)
+    return run.rig.triangulate(uv)[0]
+
+
+def _predict(run: _Run, f: int, todo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where each point of ``todo`` (P,) should be in each camera at frame ``f``.
+
+    From its 3D history (extrapolated, projected); in 2D in a camera that saw the point
+    more recently than two cameras did (extrapolating stale 3D diverges) or where there is
+    no 3D; from the wing's rigid-motion estimate (`_carry_wing`) where that is newer than
+    both (the point left most cameras: searched for at twice the radius once it is back).
+    Returns predictions (C, P, 2) (NaN: none) and ``reacquire`` (C, P), the cameras
+    predicted from the wing's motion. Sets ``run.radius``.
+    """
+    C, P, opts, rig = run.C, run.P, run.opts, run.rig
+    preds = np.full((C, P, 2), np.nan)
+    run.radius[:] = opts.search_px
+    reacquire = np.zeros((C, P), bool)
+    if not todo.any():
+        return preds, reacquire
+    Xp = np.array([_extrapolate(run.hist_X[i], f) for i in range(P)])
+    uvp = rig.project(Xp) if rig is not None else np.full((C, P, 2), np.nan)
+    Xe = np.array([_extrapolate(run.hist_E[i], f) for i in range(P)])
+    uve = rig.project(Xe) if rig is not None else np.full((C, P, 2), np.nan)
+    for c in range(C):
+        for i in np.flatnonzero(todo):
+            h2, h3, he = run.hist_uv[c][i], run.hist_X[i], run.hist_E[i]
+            if _age(he, f) < min(_age(h2, f), _age(h3, f)) and np.isfinite(uve[c, i]).all():
+                uvp[c, i] = uve[c, i]
+                run.radius[c, i] = 2 * opts.search_px
+                reacquire[c, i] = True
                 continue
-            idx = np.flatnonzero(have)
-            T = templates_at(c, f, idx, sub[c, f, idx], max_shift=_SEED_SHIFT_PX)
-            T_last[c, idx] = T
-            T_man[c, idx] = T
-            T_big[c, idx] = M.patches(grey(c, f), sub[c, f, idx], tb)
-            has_last[c, idx] = has_man[c, idx] = has_big[c, idx] = True
-            for i in idx:
-                _push(hist_uv[c][i], f, sub[c, f, i])
+            stale = bool(h2) and (not h3 or abs(f - h2[-1][0]) < abs(f - h3[-1][0]))
+            if not np.isfinite(uvp[c, i]).all() or stale:
+                u2 = _extrapolate(h2, f, dim=2)
+                if np.isfinite(u2).all():
+                    uvp[c, i] = u2
+    return uvp, reacquire
 
-    def to_3d(f: int, use: np.ndarray) -> np.ndarray:
-        """3D positions (P, 3) from the observations marked in ``use`` (C, P)."""
-        if rig is None:
-            return np.full((P, 3), np.nan)
-        uv = np.where(use[..., None], sub[:, f], np.nan)
-        return rig.triangulate(uv)[0]
 
-    cv_threads = single_threaded_opencv().__enter__()
-    try:
-        for k, f in enumerate(order):
-            f = int(f)
-            if k % 4 == 0:
-                check_cancel(cancel)
-                report_progress(
-                    progress,
-                    k / len(order),
-                    f"{k + 1} of {len(order)} frames, {int(active.sum())} points tracked",
-                )
-            kept_here = kept_mask[:, f]  # (C, P)
-            new_start = ~started & kept_here.any(0)
-            seed(f)
-            started |= new_start
-            active |= new_start
-            # Points with kept observations here are not failing; their 3D joins the history.
-            X_kept = to_3d(f, kept_here)
-            todo = active & ~new_start
-            preds = np.full((C, P, 2), np.nan)
-            radius[:] = opts.search_px
-            reacquire = np.zeros((C, P), bool)
-            if todo.any():
-                Xp = np.array([_extrapolate(hist_X[i], f) for i in range(P)])
-                uvp = rig.project(Xp) if rig is not None else np.full((C, P, 2), np.nan)
-                Xe = np.array([_extrapolate(hist_E[i], f) for i in range(P)])
-                uve = rig.project(Xe) if rig is not None else np.full((C, P, 2), np.nan)
-                for c in range(C):
-                    for i in np.flatnonzero(todo):
-                        # 2D where there is no 3D, or where this camera saw the point more
-                        # recently than two cameras did (extrapolating stale 3D diverges);
-                        # the wing's rigid-motion estimate where it is newer than both (the
-                        # point left most cameras: found again wider, once it is back).
-                        h2, h3, he = hist_uv[c][i], hist_X[i], hist_E[i]
-                        if (
-                            _age(he, f) < min(_age(h2, f), _age(h3, f))
-                            and np.isfinite(uve[c, i]).all()
-                        ):
-                            uvp[c, i] = uve[c, i]
-                            radius[c, i] = 2 * opts.search_px
-                            reacquire[c, i] = True
-                            continue
-                        stale = bool(h2) and (not h3 or abs(f - h2[-1][0]) < abs(f - h3[-1][0]))
-                        if not np.isfinite(uvp[c, i]).all() or stale:
-                            u2 = _extrapolate(h2, f, dim=2)
-                            if np.isfinite(u2).all():
-                                uvp[c, i] = u2
-                preds = uvp
-            # A camera that never had the point borrows another camera's original template
-            # (a marked spot looks alike from every side); its own replaces it once matched.
-            for i in np.flatnonzero(todo & ~has_last.all(0) & has_man.any(0)):
-                donor = int(np.flatnonzero(has_man[:, i])[0])
-                for c in np.flatnonzero(~has_last[:, i]):
-                    T_last[c, i] = T_man[donor, i]
-                    has_last[c, i] = True
-            want = np.zeros((C, P), bool)
-            for c in range(C):
-                img = grey(c, f)
-                if img is None:
-                    continue
-                H, W = img.shape
-                u = preds[c]
-                inside = (
-                    np.isfinite(u).all(1)
-                    & (u[:, 0] >= -0.5)
-                    & (u[:, 1] >= -0.5)
-                    & (u[:, 0] <= W - 0.5)
-                    & (u[:, 1] <= H - 0.5)
-                )
-                want[c] = todo & writable[c, f] & has_last[c] & inside
-                report.skipped += int((todo & writable[c, f] & has_last[c] & ~inside).sum())
-            report.kept += int((kept_here & todo[None]).sum())
-            jobs = [(c, f, preds[c], want[c]) for c in range(C)]
-            results = (
-                list(pool.map(lambda a: do_camera(*a), jobs))
-                if pool
-                else [do_camera(*a) for a in jobs]
+def _lend_templates(run: _Run, todo: np.ndarray) -> None:
+    """A camera that never had a point borrows another camera's original template (a
+    marked spot looks alike from every side); its own replaces it once matched."""
+    for i in np.flatnonzero(todo & ~run.has_last.all(0) & run.has_man.any(0)):
+        donor = int(np.flatnonzero(run.has_man[:, i])[0])
+        for c in np.flatnonzero(~run.has_last[:, i]):
+            run.T_last[c, i] = run.T_man[donor, i]
+            run.has_last[c, i] = True
+
+
+def _searchable(run: _Run, f: int, preds: np.ndarray, todo: np.ndarray) -> np.ndarray:
+    """(C, P) bool: the (camera, point) pairs to search at frame ``f``: points of ``todo``
+    the run may write there, with a template and a prediction inside the image (the others
+    count as skipped)."""
+    want = np.zeros((run.C, run.P), bool)
+    for c in range(run.C):
+        img = run.grey(c, f)
+        if img is None:
+            continue
+        H, W = img.shape
+        u = preds[c]
+        inside = (
+            np.isfinite(u).all(1)
+            & (u[:, 0] >= -0.5)
+            & (u[:, 1] >= -0.5)
+            & (u[:, 0] <= W - 0.5)
+            & (u[:, 1] <= H - 0.5)
+        )
+        can = todo & run.writable[c, f] & run.has_last[c]
+        want[c] = can & inside
+        run.report.skipped += int((can & ~inside).sum())
+    return want
+
+
+def _match_cameras(run: _Run, f: int, preds: np.ndarray, want: np.ndarray) -> _Matches:
+    """Every camera's search (`_match_camera`, on the run's threads): the matches scoring
+    at least ``skip_score`` (the others count as skipped)."""
+    C, P = run.C, run.P
+    jobs = [(c, f, preds[c], want[c]) for c in range(C)]
+    if run.pool:
+        results = list(run.pool.map(lambda a: _match_camera(run, *a), jobs))
+    else:
+        results = [_match_camera(run, *a) for a in jobs]
+    m = _Matches(*(np.full(s, np.nan) for s in ((C, P, 2), (C, P), (C, P), (C, P))))
+    for c, r in enumerate(results):
+        if r is None:
+            continue
+        idx, res = r
+        good = res.ok & (res.score >= run.opts.skip_score)
+        run.report.skipped += int((~good).sum())
+        ii = idx[good]
+        m.new[c, ii] = res.xy[good]
+        m.score[c, ii] = res.score[good]
+        m.amb[c, ii] = res.ambiguity[good]
+        m.dpred[c, ii] = np.linalg.norm(res.xy[good] - preds[c, ii], axis=1)
+    return m
+
+
+def _match_camera(run: _Run, c: int, f: int, pred: np.ndarray, want: np.ndarray):
+    """Camera ``c``'s search at frame ``f`` for the points of ``want`` (P,) around ``pred``
+    (P, 2): the last template within each point's radius; a point's first step (no velocity
+    yet) with the template three times as large, `first_search_px` wide, then the wing's
+    median motion; the original template refined from there, taken when it matches well.
+
+    Returns (idx, `MatchResult` for those points), or None when nothing is searched.
+    """
+    if not want.any():
+        return None
+    img = run.grey(c, f)
+    if img is None:
+        return None
+    opts, t = run.opts, run.t
+    idx = np.flatnonzero(want)
+    res = _match_radii(img, run.T_last[c, idx], pred[idx], run.radius[c, idx], opts.method)
+    wide = np.array([len(run.hist_X[i]) < 2 and len(run.hist_uv[c][i]) < 2 for i in idx], bool)
+    if wide.any() and run.first_search_px > opts.search_px:
+        _first_step(run, c, img, idx, pred, res, wide)
+    # The original template, refined from there: taken when it matches well.
+    man = run.has_man[c, idx] & res.ok
+    if man.any():
+        j = np.flatnonzero(man)
+        Tm = run.T_man[c, idx[j]]
+        xm = M.refine(img, Tm, res.xy[j], opts.method)
+        sm = M.ncc(M.patches(img, xm, t), Tm, M._gauss_window(t))
+        take = (sm >= opts.flag_score) & (sm >= res.score[j] - 0.02)
+        res.xy[j[take]] = xm[take]
+        res.score[j[take]] = np.maximum(sm[take], res.score[j[take]])
+    return idx, res
+
+
+def _first_step(run: _Run, c: int, img, idx, pred, res, wide) -> None:
+    """A point's first step (``wide``: no velocity yet), in place in ``res``.
+
+    A template three times as wide sees the neighbourhood of the point (other marks, veins,
+    the outline): unique where the point's own template is not; searched `first_search_px`
+    wide. The wing moves as a whole: where several points took their first step here, their
+    median displacement predicts each of them better than its own wide search; a point
+    whose match strays from it is searched for again there.
+    """
+    opts, t = run.opts, run.t
+    j = np.flatnonzero(wide & run.has_big[c, idx])
+    rw = M.match(img, run.T_big[c, idx[j]], pred[idx[j]], run.first_search_px, opts.method)
+    xr = M.refine(img, run.T_last[c, idx[j]], rw.xy, opts.method)
+    fin = np.isfinite(xr).all(1)
+    sc = np.full(len(j), np.nan)
+    if fin.any():
+        sc[fin] = M.ncc(M.patches(img, xr[fin], t), run.T_last[c, idx[j[fin]]], M._gauss_window(t))
+    res.xy[j], res.score[j], res.ok[j] = xr, sc, rw.ok & fin
+    res.ambiguity[j] = np.nan  # the wide template's neighbours are not the point's
+    run.radius[c, idx[j]] = run.first_search_px
+    with np.errstate(invalid="ignore"):
+        sure = res.ok[j] & (res.score[j] >= opts.flag_score)
+    if sure.sum() < 3:
+        return
+    d = np.median(res.xy[j[sure]] - pred[idx[j[sure]]], axis=0)
+    guess = pred[idx[j]] + d
+    stray = ~(np.linalg.norm(res.xy[j] - guess, axis=1) <= opts.search_px / 2)
+    if stray.any():
+        k = j[stray]
+        rr = M.match(img, run.T_last[c, idx[k]], guess[stray], opts.search_px, opts.method)
+        better = rr.ok & ~(rr.score < np.nan_to_num(res.score[k], nan=-1) - 0.02)
+        kk = k[better]
+        res.xy[kk], res.score[kk], res.ok[kk] = (rr.xy[better], rr.score[better], True)
+        res.ambiguity[kk] = _ambiguity(rr)[better]
+
+
+def _gate(run: _Run, f: int, m: _Matches, kept_here: np.ndarray, reacquire: np.ndarray):
+    """Which placements to flag, and which observations carry the track on.
+
+    RPE from a robust triangulation of the placed and kept observations; flagged: doubtful
+    (score, ambiguity, offset from the prediction), RPE above the threshold, seen in one
+    camera only (nothing checks it; a neighbour looks the same), or found again from the
+    wing's estimated motion (the first frame back is doubtful). Returns (rpe, flag,
+    good_obs), each (C, P); good_obs: consistent observations (good score, RPE below the
+    threshold, near the prediction), even if flagged as ambiguous, and the kept ones.
+    """
+    opts, rig, thr = run.opts, run.rig, run.thr
+    placed = m.placed
+    rpe = np.full((run.C, run.P), np.nan)
+    use = placed | kept_here
+    if rig is not None and placed.any():
+        _, rpe = robust_triangulate(rig, np.where(use[..., None], run.sub[:, f], np.nan), thr)
+    offset = m.dpred * opts.search_px / run.radius
+    flag = (placed & opts.doubtful(m.score, m.amb, offset)) | (placed & (rpe > thr))
+    if rig is not None:
+        flag |= placed & (use.sum(0) < 2)[None] | (placed & reacquire)
+    with np.errstate(invalid="ignore"):
+        near = ~(offset > opts.flag_offset * opts.search_px)
+        good_obs = (placed & (m.score >= opts.flag_score) & ~(rpe > thr) & near) | kept_here
+    return rpe, flag, good_obs
+
+
+def _carry_wing(run: _Run, f: int, good_obs: np.ndarray, new_start: np.ndarray) -> np.ndarray:
+    """The points' 3D positions at frame ``f`` (P, 3): triangulated from the good
+    observations where two remain; for the active points most cameras lost, the wing's
+    rigid motion (`_wing_moves_as_a_whole`) gives an estimate, kept in ``hist_E`` (a
+    prediction for the cameras that lost them). Returns the triangulated ones (NaN where
+    fewer than two cameras); updates ``run.X_prev``.
+    """
+    if run.rig is None:
+        return np.full((run.P, 3), np.nan)
+    X_state = _to_3d(run, f, good_obs)
+    if _RIGID_REACQUIRE:
+        X_est = _wing_moves_as_a_whole(
+            run.rig, X_state, run.X_prev, good_obs, run.sub[:, f], run.active & ~new_start
+        )
+        for i in np.flatnonzero(np.isfinite(X_est).all(1) & ~np.isfinite(X_state).all(1)):
+            _push(run.hist_E[i], f, X_est[i])
+        run.X_prev = np.where(np.isfinite(X_est).all(1, keepdims=True), X_est, run.X_prev)
+    return X_state
+
+
+def _advance_points(run, f, good_obs, new_start, X_kept, X_state, want, m, rpe) -> None:
+    """Each point's 3D history, failures and stopping after frame ``f``.
+
+    A point with a good observation in at least one camera (with one camera left, it goes on
+    in 2D there) is not failing; one without for ``max_failures`` frames in a row is
+    stopped, the reason (`_lost_reason`) in ``report.stopped``.
+    """
+    need = 1
+    for i in range(run.P):
+        if not (run.active[i] or new_start[i]):
+            continue
+        Xi = X_kept[i] if new_start[i] else X_state[i]
+        if np.isfinite(Xi).all():
+            _push(run.hist_X[i], f, Xi)
+        if new_start[i]:
+            continue
+        if int(good_obs[:, i].sum()) >= need:
+            run.failures[i] = 0
+            continue
+        run.failures[i] += 1
+        if run.failures[i] >= run.max_failures:
+            run.active[i] = False
+            why = _lost_reason(
+                run.opts,
+                want[:, i],
+                m.score[:, i],
+                rpe[:, i],
+                m.dpred[:, i] / run.radius[:, i],
+                run.thr,
+                run.max_failures,
             )
-            new = np.full((C, P, 2), np.nan)
-            score = np.full((C, P), np.nan)
-            amb = np.full((C, P), np.nan)
-            dpred = np.full((C, P), np.nan)
-            for c, r in enumerate(results):
-                if r is None:
-                    continue
-                idx, res = r
-                good = res.ok & (res.score >= opts.skip_score)
-                report.skipped += int((~good).sum())
-                ii = idx[good]
-                new[c, ii] = res.xy[good]
-                score[c, ii] = res.score[good]
-                amb[c, ii] = res.ambiguity[good]
-                dpred[c, ii] = np.linalg.norm(res.xy[good] - preds[c, ii], axis=1)
-            placed = np.isfinite(new).all(-1)
-            if rig is not None:
-                report.skipped -= _second_pass(
-                    rig,
-                    f,
-                    new,
-                    score,
-                    amb,
-                    dpred,
-                    preds,
-                    want,
-                    placed,
-                    opts,
-                    grey,
-                    T_last,
-                    T_man,
-                    has_man,
-                    thr,
-                    t,
-                )
-                placed = np.isfinite(new).all(-1)
-                _consistency_pass(
-                    rig, f, new, score, amb, dpred, placed, kept_here, sub[:, f], opts, grey, t
-                )
-            sub[:, f][placed] = new[placed]
-            rpe = np.full((C, P), np.nan)
-            use = placed | kept_here
-            if rig is not None and placed.any():
-                _, rpe = robust_triangulate(rig, np.where(use[..., None], sub[:, f], np.nan), thr)
-            doubt = placed & opts.doubtful(score, amb, dpred * opts.search_px / radius)
-            flag = doubt | (placed & (rpe > thr))
-            if rig is not None:
-                # Seen in one camera only: nothing checks it (a neighbour looks the same), and
-                # found again from the wing's estimated motion: the first frame back is doubtful.
-                flag |= placed & (use.sum(0) < 2)[None] | (placed & reacquire)
-            # What carries the track on: consistent observations (good score, RPE below the
-            # threshold), even if flagged as ambiguous or far from the prediction for review.
-            with np.errstate(invalid="ignore"):
-                near = ~(dpred * opts.search_px / radius > opts.flag_offset * opts.search_px)
-                good_obs = (placed & (score >= opts.flag_score) & ~(rpe > thr) & near) | kept_here
-            # The 3D position that carries the prediction: good observations where two remain.
-            X_state = to_3d(f, good_obs) if rig is not None else np.full((P, 3), np.nan)
-            if rig is not None and _RIGID_REACQUIRE:
-                X_est = _wing_moves_as_a_whole(
-                    rig, X_state, X_prev, good_obs, sub[:, f], active & ~new_start
-                )
-                for i in np.flatnonzero(np.isfinite(X_est).all(1) & ~np.isfinite(X_state).all(1)):
-                    _push(hist_E[i], f, X_est[i])
-                X_prev = np.where(np.isfinite(X_est).all(1, keepdims=True), X_est, X_prev)
-            need = 1  # with one camera left, the point goes on in 2D there
-            for i in range(P):
-                if not (active[i] or new_start[i]):
-                    continue
-                Xi = X_kept[i] if new_start[i] else X_state[i]
-                if np.isfinite(Xi).all():
-                    _push(hist_X[i], f, Xi)
-                n_good = int(good_obs[:, i].sum())
-                if new_start[i]:
-                    continue
-                if n_good >= need:
-                    failures[i] = 0
-                else:
-                    failures[i] += 1
-                    s = score[:, i]
-                    best_score[i] = np.nanmax(s) if np.isfinite(s).any() else np.nan
-                    if failures[i] >= max_failures:
-                        active[i] = False
-                        why = _lost_reason(
-                            opts,
-                            want[:, i],
-                            score[:, i],
-                            rpe[:, i],
-                            dpred[:, i] / radius[:, i],
-                            thr,
-                            max_failures,
-                        )
-                        report.stopped.append((names[pts[i]], f, why))
-            # Templates and 2D histories follow the good new observations.
-            for c in range(C):
-                upd = good_obs[c] & placed[c]
-                if upd.any() and grey(c, f) is not None:
-                    idx = np.flatnonzero(upd)
-                    T_last[c, idx] = templates_at(c, f, idx, sub[c, f, idx])
-                    has_last[c, idx] = True
-                for i in np.flatnonzero(upd | (kept_here[c] & ~new_start)):
-                    _push(hist_uv[c][i], f, sub[c, f, i])
-            c_i, p_i = np.nonzero(placed)
-            out_c.append(c_i)
-            out_f.append(np.full(len(c_i), f))
-            out_p.append(pts_arr[p_i])
-            out_xy.append(new[c_i, p_i])
-            out_s.append(score[c_i, p_i])
-            out_rpe.append(rpe[c_i, p_i])
-            out_flag.append(flag[c_i, p_i])
-            # Frames behind the run are not needed again.
-            for key in [key for key in grey_cache if key[1] == f - 2 * direction]:
-                del grey_cache[key]
-    except Cancelled:
-        _fill(report, out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag)
-        report.cancelled = True
-        commit(session, report, f"{_label(direction)} {A}:{B} (cancelled)", t0, apply)
-        raise TrackingCancelled(report) from None
-    finally:
-        cv_threads.__exit__()
-        if pool:
-            pool.shutdown(wait=True)
-    _fill(report, out_c, out_f, out_p, out_xy, out_s, out_rpe, out_flag)
-    commit(session, report, f"{_label(direction)} {A}:{B}", t0, apply)
-    report_progress(progress, 1.0, report.summary())
-    return report
+            run.report.stopped.append((run.names[run.pts[i]], f, why))
+
+
+def _follow(run, f, good_obs, placed, kept_here, new_start) -> None:
+    """Templates and 2D histories follow the good new observations of frame ``f`` (and the
+    kept ones of points already started)."""
+    for c in range(run.C):
+        upd = good_obs[c] & placed[c]
+        if upd.any() and run.grey(c, f) is not None:
+            idx = np.flatnonzero(upd)
+            run.T_last[c, idx] = run.templates_at(c, f, run.sub[c, f, idx])
+            run.has_last[c, idx] = True
+        for i in np.flatnonzero(upd | (kept_here[c] & ~new_start)):
+            _push(run.hist_uv[c][i], f, run.sub[c, f, i])
+
+
+def _collect(run: _Run, f: int, m: _Matches, rpe: np.ndarray, flag: np.ndarray) -> None:
+    """Frame ``f``'s placements into the run's output; frames behind the run leave the
+    image cache."""
+    c_i, p_i = np.nonzero(m.placed)
+    o = run.out
+    o["c"].append(c_i)
+    o["f"].append(np.full(len(c_i), f))
+    o["p"].append(run.pts_arr[p_i])
+    o["xy"].append(m.new[c_i, p_i])
+    o["s"].append(m.score[c_i, p_i])
+    o["rpe"].append(rpe[c_i, p_i])
+    o["flag"].append(flag[c_i, p_i])
+    for key in [key for key in run.grey_cache if key[1] == f - 2 * run.direction]:
+        del run.grey_cache[key]
+
+
+def _finish(run: _Run) -> None:
+    """The collected placements into the report."""
+    o = run.out
+    _fill(run.report, o["c"], o["f"], o["p"], o["xy"], o["s"], o["rpe"], o["flag"])
 
 
 def _second_pass(
@@ -526,23 +778,13 @@ def _second_pass(
             j = np.flatnonzero(donors == d)
             fresh[j] = M.patches(grey(int(d), f), new[int(d), pts[j]], t)
         cands.append(fresh)
-        best = None
-        for T in cands:
-            r = M.match(img, T, pred, max(2.0, opts.search_px / 2), opts.method)
-            sc = np.where(r.ok, r.score, -np.inf)
-            if best is None:
-                best = (r, sc)
-            else:
-                take = sc > best[1]
-                for name in ("xy", "score", "ok", "ambiguity"):
-                    getattr(best[0], name)[take] = getattr(r, name)[take]
-                best = (best[0], np.where(take, sc, best[1]))
-        r, sc = best
-        fin = r.ok & (sc >= opts.skip_score)
+        r = _best_of(img, cands, pred, max(2.0, opts.search_px / 2), opts.method)
+        with np.errstate(invalid="ignore"):
+            fin = r.ok & (r.score >= opts.skip_score)
         pi = pts[fin]
         new[c, pi] = r.xy[fin]
         score[c, pi] = r.score[fin]
-        amb[c, pi] = r.ambiguity[fin]
+        amb[c, pi] = _ambiguity(r)[fin]
         dpred[c, pi] = 0.0  # re-predicted from this frame: the offset test does not apply
         n_placed += int(fin.sum())
     return n_placed - n_wrong
@@ -619,7 +861,7 @@ def _consistency_pass(
         pi = pts[take]
         new[c, pi] = r.xy[take]
         score[c, pi] = np.maximum(r.score[take], 0.0)
-        amb[c, pi] = r.ambiguity[take]
+        amb[c, pi] = _ambiguity(r)[take]
         dpred[c, pi] = 0.0  # re-predicted from this frame's other cameras
 
 
@@ -729,6 +971,34 @@ def _wing_moves_as_a_whole(
     out = X_state.copy()
     out[lack] = moved(sol.x, X_prev[lack])
     return out
+
+
+def _best_of(img, templates: list, pred: np.ndarray, radius: float, method: str):
+    """Each point's best-scoring match (a `MatchResult`) over several candidate templates
+    (a list of (n, t, t) arrays), searched ``radius`` around ``pred`` (n, 2)."""
+    out = None
+    best = np.zeros(0)
+    for T in templates:
+        r = M.match(img, T, pred, radius, method)
+        r.ambiguity = _ambiguity(r)
+        sc = np.where(r.ok, r.score, -np.inf)
+        if out is None:
+            out, best = r, sc
+            continue
+        take = sc > best
+        out.xy[take], out.score[take], out.ok[take] = r.xy[take], r.score[take], r.ok[take]
+        _ambiguity(out)[take] = r.ambiguity[take]
+        best = np.where(take, sc, best)
+    if out is None:
+        raise ValueError("no candidate templates")
+    return out
+
+
+def _ambiguity(r: M.MatchResult) -> np.ndarray:
+    """``r.ambiguity``, or NaN per match where the search gave none."""
+    if r.ambiguity is None:
+        r.ambiguity = np.full(len(r.score), np.nan)
+    return r.ambiguity
 
 
 def _age(hist: list, f: int) -> float:
