@@ -7,6 +7,7 @@ tests/data/README.md): 4 cameras, 57 sync indices, a ChArUco board's 12 inner co
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -16,6 +17,9 @@ import pytest
 from wingdigitizer.calibration.points_table import is_caliscope_xy, read_caliscope_xy
 from wingdigitizer.cli import main
 from wingdigitizer.errors import InputError
+from wingdigitizer.geometry.rig import CameraRig
+from wingdigitizer.io.calibration import load_calibration
+from wingdigitizer.io.interchange import read_anipose_toml
 
 DATA = Path(__file__).parent / "data" / "caliscope"
 XY = DATA / "post_optimization_xy_CHARUCO.csv"
@@ -66,6 +70,33 @@ def test_calibrate_points_reads_it_with_defaults(tmp_path, capsys):
     assert rep["input"]["kind"] == "caliscope xy" and rep["input"]["units"] == "m"
     assert len(rep["model"]["selection"]) == 4
     # Held-out boards triangulated corner by corner: the 54 mm spacing to within 3 standard
-    # errors (measured +121 ppm, standard error 867 ppm: a printed board, 12 corners).
+    # errors (measured -1052 ppm, standard error 1070 ppm: a printed board, 12 corners).
     v = rep["validation"]
     assert abs(v["scale_error_ppm"]) < 3 * 1e6 * v["mean_spacing_sem_mm"] / 54 + 100
+    # Against caliscope's own rig of the same session (its intrinsics from a separate
+    # recording, its extrinsics adjusted on these very detections), scored the same way:
+    # every detection, each (sync index, corner) triangulated freely from the cameras that
+    # saw it, per-camera RMS reprojection error. Measured: ours 1.104/1.777/1.568/1.401 px,
+    # caliscope's 1.182/1.852/1.775/1.408 (before the edge views were kept:
+    # 1.196/2.169/1.659/1.404).
+    theirs = read_anipose_toml(DATA / "post_optimization_camera_array.toml", units="m")
+    ours = load_calibration(out)
+    ref = _free_triangulation_rms(theirs)
+    assert np.allclose(ref, [1.182, 1.852, 1.775, 1.408], atol=0.001)
+    mine = _free_triangulation_rms(ours)
+    assert np.all(mine < ref), (mine, ref)
+
+
+def _free_triangulation_rms(rig) -> np.ndarray:
+    with XY.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    keys = sorted({(int(r["sync_index"]), int(r["keypoint_id"])) for r in rows})
+    at = {k: j for j, k in enumerate(keys)}
+    uv = np.full((4, len(keys), 2), np.nan)
+    for r in rows:
+        j = at[(int(r["sync_index"]), int(r["keypoint_id"]))]
+        uv[int(r["cam_id"]), j] = float(r["img_loc_x"]), float(r["img_loc_y"])
+    cams = CameraRig([rig[f"cam_{k}"] for k in range(4)])
+    _, rpe = cams.triangulate(uv[:, np.isfinite(uv[..., 0]).sum(0) >= 2])
+    assert np.isfinite(rpe).sum() == len(rows)  # every detection is scored
+    return np.sqrt(np.nanmean(rpe**2, axis=1))

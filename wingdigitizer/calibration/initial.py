@@ -369,6 +369,11 @@ def initialize_rig(
     W_t = np.full((ni, 3), np.nan)
     placed = np.zeros(nc, bool)
     use = has.copy()
+    # Views that disagree with the other cameras' pose of their instant when the points carry
+    # their ids (one labelling, nothing to resolve): kept for the adjustment, whose lens model
+    # and robust rejection judge them (the pinhole start cannot: a view at the field's edge
+    # disagrees through the lens's distortion alone), but left out of the starting poses.
+    weak = np.zeros((nc, ni), bool)
 
     def place(k: int, R: np.ndarray, t: np.ndarray) -> None:
         cam_R[k], cam_t[k] = R, t
@@ -418,6 +423,9 @@ def initialize_rig(
         for j, i in enumerate(inst):
             if agree[j]:
                 sym[b, i] = choice[j]
+            elif ns == 1:
+                sym[b, i] = 0
+                weak[b, i] = True
             else:
                 use[b, i] = False
                 dropped.append(
@@ -438,7 +446,7 @@ def initialize_rig(
     # Refine each instant's grid pose as the mean over the cameras that saw it.
     poses = np.full((ni, 6), np.nan)
     for i in range(ni):
-        ks = np.flatnonzero(use[:, i] & (sym[:, i] >= 0))
+        ks = np.flatnonzero(use[:, i] & (sym[:, i] >= 0) & ~weak[:, i])
         if ks.size == 0:
             continue
         Rw = np.stack([cam_R[k].T @ Rp[k, i, sym[k, i]] for k in ks])

@@ -53,6 +53,7 @@ from wingdigitizer.calibration.initial import (
     InitialEstimate,
     initialize_rig,
 )
+from wingdigitizer.calibration.model_select import CANDIDATES
 from wingdigitizer.calibration.observations import TargetObservations
 from wingdigitizer.calibration.result import (  # noqa: F401 (the old names here)
     _MODEL_CHOICES,
@@ -283,6 +284,11 @@ def calibrate_observations(
         )
     else:
         upgrades = []
+    if distortion == "auto":
+        (res, free, valid, dropped_images, dropped, threshold), downs = _step_down_models(
+            fit, (res, free, valid, dropped_images, dropped, threshold), models, aspects, progress
+        )
+        upgrades += downs
     _note_upgrades(selection, models)
     res, used, skipped_list, dropped_images, readmitted = _readmit(
         adjust,
@@ -707,7 +713,7 @@ def _upgrade_models(fit, fitted, models, aspects, uv, base_valid, progress):
     res, free, valid, dropped_images, dropped, threshold = fitted
     upgrades: list[str] = []
     for _ in range(3):
-        changed = False
+        changed = []
         for k, cam in enumerate(res.cameras):
             richer = _richer(models[k])
             if richer is None:
@@ -718,12 +724,65 @@ def _upgrade_models(fit, fitted, models, aspects, uv, base_valid, progress):
             if edge is not None:
                 upgrades.append(f"{cam.name}: {edge}; {models[k]} -> {richer}")
                 report_progress(progress, 0.7, f"{cam.name}: {edge}: trying {richer}")
+                changed.append((k, models[k]))
                 models[k] = richer
-                changed = True
         if not changed:
             break
+        before = (res, free, valid, dropped_images, dropped, threshold)
         res, free, valid, dropped_images, dropped, threshold = fit(models, aspects)
+        bad = _upgrade_failure(res, [k for k, _ in changed])
+        if bad:
+            # A richer model the views cannot determine (or that stops the adjustment from
+            # converging) is no better: the upgrade is undone.
+            for k, old in changed:
+                models[k] = old
+            upgrades.append(f"undone: {bad}")
+            res, free, valid, dropped_images, dropped, threshold = before
+            break
     return (res, free, valid, dropped_images, dropped, threshold), upgrades
+
+
+def _step_down_models(fit, fitted, models, aspects, progress):
+    """A fit in; (the fit again with a simpler model for the camera with the richest one,
+    while the joint adjustment does not converge or leaves a c, u0 or v0 undetermined, the
+    changes as text) out (``models`` changed in place). Each camera's model was chosen on
+    its own views; the joint adjustment must determine it too. At most three rounds."""
+    downs: list[str] = []
+    for _ in range(3):
+        bad = _upgrade_failure(fitted[0], range(len(models)))
+        if not bad:
+            break
+        res = fitted[0]
+
+        def richness(k, res=res):
+            se = res.camera_std_errors(k)[:3]
+            rel = float(np.nanmax(se / res.cameras[k].principal_distance))
+            return (CANDIDATES.index(models[k]), rel if np.isfinite(rel) else 0.0)
+
+        ks = [k for k in range(len(models)) if models[k] != "none"]
+        if not ks:
+            break
+        k = max(ks, key=richness)
+        simpler = CANDIDATES[CANDIDATES.index(models[k]) - 1]
+        downs.append(f"{res.cameras[k].name}: {models[k]} -> {simpler}: {bad}")
+        report_progress(progress, 0.7, f"{bad}: {res.cameras[k].name} tries {simpler}")
+        models[k] = simpler
+        fitted = fit(models, aspects)
+    return fitted, downs
+
+
+def _upgrade_failure(res: BundleResult, cams: Sequence[int]) -> str:
+    """Why an upgraded fit cannot be kept ('' if it can): not converged, or an upgraded
+    camera's c, u0 or v0 with a standard error above 5% of c (`sanity`'s rule)."""
+    if not res.converged:
+        return f"the adjustment did not converge ({res.reason})"
+    for k in cams:
+        cam = res.cameras[k]
+        se = res.camera_std_errors(k)
+        for j, name in enumerate(cam.param_names[:3]):
+            if np.isfinite(se[j]) and se[j] > 0.05 * cam.principal_distance:
+                return f"{cam.name}'s {name} undetermined (+- {se[j]:.0f} px)"
+    return ""
 
 
 def _note_upgrades(selection, models) -> None:
@@ -732,9 +791,12 @@ def _note_upgrades(selection, models) -> None:
     if selection is not None:
         for sel, m in zip(selection, models, strict=True):
             if sel["model"] != m:
-                sel["note"] = (
-                    sel.get("note") or ""
-                ) + f"; upgraded to {m}: rejections clustered at the field's edge"
+                why = (
+                    "upgraded to {}: rejections clustered at the field's edge"
+                    if CANDIDATES.index(m) > CANDIDATES.index(sel["model"])
+                    else "stepped down to {}: the joint adjustment could not determine it"
+                )
+                sel["note"] = (sel.get("note") or "") + "; " + why.format(m)
                 sel["model"] = m
 
 
