@@ -241,8 +241,8 @@ def test_opencv_stereo_pair_from_images_through_the_command_line(tmp_path, capsy
     rep = rig.report
     # findChessboardCornersSB misses right09 (measured); every other view is used.
     assert len(rep["images_skipped"]) <= 1
-    assert rep["rpe"]["all"]["rms"] < 0.3926  # measured 0.214 px
-    assert 75 < np.linalg.norm(rig["right"].perspective_centre) < 90  # measured 83.07 mm
+    assert rep["rpe"]["all"]["rms"] < 0.3926  # measured 0.199 px (0.214 before cornerSubPix)
+    assert 75 < np.linalg.norm(rig["right"].perspective_centre) < 90  # measured 83.18 mm
 
 
 @pytest.mark.slow
