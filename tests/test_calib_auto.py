@@ -97,3 +97,37 @@ def test_rejections_at_the_edge_call_for_a_richer_model(edge, expect):
     rejected = (r > 0.7) & (rng.random(r.shape) < 0.2) if edge else rng.random(r.shape) < 0.02
     why = _edge_rejections(cam, uv, seen, rejected)
     assert (why is not None) == expect
+
+
+def test_a_model_the_joint_adjustment_cannot_determine_is_stepped_down():
+    """`auto` chose each camera's model on its own views; when the joint adjustment then
+    fails (not converged, or a c/u0/v0 standard error above 5% of c), the camera at fault
+    (the richest model when nothing converged) steps down a model, and only that camera."""
+    from types import SimpleNamespace
+
+    from wingdigitizer.calibration.pipeline import _step_down_models
+
+    cams = [Camera(f"c{k}", (640, 480), 500.0, np.zeros(3), np.zeros(3)) for k in range(3)]
+
+    def fit(models, aspects):
+        se = {k: np.full(14, 0.1) for k in range(3)}
+        if models[1] == "brown":  # camera 1's principal point undetermined with brown
+            se[1][1] = 60.0
+        converged = models[2] != "rational"  # camera 2's rational stops the adjustment
+        res = SimpleNamespace(
+            converged=converged,
+            reason="iteration limit reached",
+            cameras=cams,
+            camera_std_errors=lambda k: se[k],
+        )
+        return (res, None, None, [], None, 1.0)
+
+    models = ["none", "radial", "rational"]
+    fitted, downs = _step_down_models(fit, fit(models, [False] * 3), models, [False] * 3, None)
+    assert models == ["none", "radial", "brown"] and len(downs) == 1
+    assert "c2: rational -> brown: the adjustment did not converge" in downs[0]
+    models = ["radial", "brown", "brown"]
+    fitted, downs = _step_down_models(fit, fit(models, [False] * 3), models, [False] * 3, None)
+    assert models == ["radial", "radial", "brown"] and "c1's u0 undetermined" in downs[0]
+    models = ["none", "radial", "radial"]  # nothing wrong: nothing changes
+    assert _step_down_models(fit, fit(models, [False] * 3), models, [False] * 3, None)[1] == []

@@ -136,6 +136,16 @@ def test_an_image_that_fits_no_symmetry_is_dropped():
     assert [(k, i) for k, i, _ in init.dropped] == [(2, 3)]
     assert "inconsistent" in init.dropped[0][2]
     assert np.isnan(init.observations.uv[2, 3]).all() and init.symmetry[2, 3] == -1
+    # Points that carry their ids (no labelling to resolve: ChArUco, caliscope) keep the
+    # view for the adjustment, whose lens model and rejection judge it, but the starting
+    # pose of instant 3 is the other cameras' alone (as without the misfiled view).
+    kept = initialize_rig(obs.with_uv(uv), resolve_symmetry=False)
+    assert not kept.dropped and kept.symmetry[2, 3] == 0
+    assert np.array_equal(kept.observations.uv[2, 3], uv[2, 3])
+    without = uv.copy()
+    without[2, 3] = np.nan
+    ref = initialize_rig(obs.with_uv(without), resolve_symmetry=False)
+    assert np.allclose(kept.poses[3], ref.poses[3])  # measured equal
 
 
 def test_a_camera_sharing_no_instant_is_input_error():

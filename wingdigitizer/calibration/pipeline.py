@@ -749,17 +749,22 @@ def _step_down_models(fit, fitted, models, aspects, progress):
     its own views; the joint adjustment must determine it too. At most three rounds."""
     downs: list[str] = []
     for _ in range(3):
-        bad = _upgrade_failure(fitted[0], range(len(models)))
+        res = fitted[0]
+        bad = _upgrade_failure(res, range(len(models)))
         if not bad:
             break
-        res = fitted[0]
 
         def richness(k, res=res):
             se = res.camera_std_errors(k)[:3]
-            rel = float(np.nanmax(se / res.cameras[k].principal_distance))
+            with np.errstate(invalid="ignore"):
+                rel = float(np.nanmax(se / res.cameras[k].principal_distance))
             return (CANDIDATES.index(models[k]), rel if np.isfinite(rel) else 0.0)
 
+        # The camera whose parameter is undetermined, if its model can be simpler; when the
+        # adjustment did not converge, the camera with the richest model.
         ks = [k for k in range(len(models)) if models[k] != "none"]
+        if res.converged:
+            ks = [k for k in ks if _upgrade_failure(res, [k])]
         if not ks:
             break
         k = max(ks, key=richness)
