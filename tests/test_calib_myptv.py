@@ -143,6 +143,7 @@ def test_defaults_against_myptvs_calibration(target, tmp_path, capsys):
     # intrinsic determined (c, u0, v0 within 5% of c in every fold).
     assert all(s["aspect"] and s["skew"] and s["model"] == "brown" for s in sel)
     assert all(c.skew_in_params for c in rig.cameras)
+    assert all(m["skew_estimated"] for m in rig.report["model"]["per_camera"].values())
     rms = [
         float(np.sqrt(np.mean(np.sum((rig.cameras[k].project(p[:, 2:5]) - p[:, :2]) ** 2, 1))))
         for k, p in enumerate(pts)

@@ -438,6 +438,7 @@ def calibrate_control(
         )
     else:
         models, aspects = [distortion] * nc_, [bool(aspect)] * nc_
+        skews = [False] * nc_
         res, valid, threshold = fit(models, aspects, valid, cams, 0.1, 0.9)
     rejected = seen & ~valid
     robust = {
@@ -458,7 +459,7 @@ def calibrate_control(
         units=units,
         robust_start=robust,
         aspect=any(aspects),
-        per_camera_models=list(zip(obs.camera_names, models, aspects, strict=True)),
+        per_camera_models=list(zip(obs.camera_names, models, aspects, skews, strict=True)),
         model_selection=selection,
     )
     rig = CameraRig(res.cameras, report=report)

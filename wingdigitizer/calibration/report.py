@@ -49,7 +49,12 @@ def model_dict(distortion: str, aspect: bool, per_camera=None, selection=None) -
     }
     if per_camera is not None:
         out["per_camera"] = {
-            name: {"distortion": m, "aspect_ratio_estimated": bool(a)} for name, m, a in per_camera
+            t[0]: {
+                "distortion": t[1],
+                "aspect_ratio_estimated": bool(t[2]),
+                "skew_estimated": bool(t[3]) if len(t) > 3 else False,
+            }
+            for t in per_camera
         }
     if selection is not None:
         out["selection"] = selection
@@ -153,7 +158,7 @@ def build_report(
     loss: str,
     aspect: bool = False,
     readmitted: Sequence[tuple[int, int, str]] = (),
-    per_camera_models: Sequence[tuple[str, str, bool]] | None = None,
+    per_camera_models: Sequence[tuple] | None = None,
     model_selection: list | None = None,
     rpe_all: np.ndarray | None = None,
 ) -> dict:
