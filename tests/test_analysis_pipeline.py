@@ -319,10 +319,11 @@ def test_error_bars_cover_the_real_error(demo):
         sd = getattr(r.errors, sd_key)[sub]
         ok = np.isfinite(e) & np.isfinite(sd) & (sd > 0)
         ratios[key] = np.sqrt(np.mean(e[ok] ** 2)) / np.sqrt(np.mean(sd[ok] ** 2))
-    # Measured (16 draws, camber read at the data's extreme): incidence 1.19, twist 0.95,
-    # camber 1.13 (before that change, 20 draws: 1.18, 0.93, 1.24; another noise seed: 1.12,
-    # 1.04, 0.72). The flight corpus at 0.3 px: incidence 0.98-1.13, twist 0.81-1.07, camber
-    # 0.78-1.29 (docs/analysis.md).
+    # Measured (16 draws, camber read at the data's extreme, the filter term without the
+    # click noise it carries): incidence 1.23, twist 0.99, camber 1.17 (before the last
+    # change 1.19, 0.95, 1.13; before both, 20 draws: 1.18, 0.93, 1.24; another noise seed:
+    # 1.12, 1.04, 0.72). The flight corpus, seeds 0-3 at 0.3 and 1 px: incidence 0.96-1.30,
+    # twist 0.85-1.17, camber 0.76-1.41 (docs/analysis.md).
     assert all(0.75 <= v <= 1.33 for v in ratios.values()), ratios
     assert "leave-one-out" in r.parameters["sd_covers"]
     assert set(r.errors.components) >= {"noise_incidence", "filter_incidence", "model_camber"}

@@ -15,6 +15,7 @@ at a fly's wing tip, |camber| > 50 %, are left out). Takes ~15-30 s per run.
 
 Run from the worktree root:
   python tests/benchmarks/corpus_error_coverage.py [NAME ...] [--px 0.3,1] [--seed N]
+      [--surface-model smooth|interpolate]
 (``--seed``: the corpus flight's and the clicks' seed, default 0). The body points are where
 the corpus's projects have them (`synthetic.corpus_scene.BODY_POINT_NAMES`).
 """
@@ -41,7 +42,7 @@ from wingdigitizer.synthetic.wing_points import digitized_layout, exact_sections
 BODY = ("antennae_base", "labrum_tip", "abdomen_tip")
 
 
-def run(name: str, px: float, n_draws: int = 20, seed: int = 0) -> dict:
+def run(name: str, px: float, n_draws: int = 20, seed: int = 0, model: str = "smooth") -> dict:
     seq = corpus.render(name, images=False, seed=seed)
     scene, rig = seq.scene, seq.rig
     F = seq.n_frames
@@ -86,6 +87,7 @@ def run(name: str, px: float, n_draws: int = 20, seed: int = 0) -> dict:
             "surface": list(lay["surface"]),
             "chordlines": chord,
             "body": dict(zip(BODY, BODY, strict=True)),
+            "surface_model": model,
         }
     )
     r = analyze_project(s, wing, monte_carlo=n_draws, analytic_errors=False, monte_carlo_workers=1)
@@ -147,7 +149,11 @@ def main() -> None:
     if "--seed" in sys.argv:
         seed = int(sys.argv[sys.argv.index("--seed") + 1])
         args = [a for a in args if a != sys.argv[sys.argv.index("--seed") + 1]]
-    print(f"uptime: {os.popen('uptime').read().strip()}; seed {seed}")
+    model = "smooth"
+    if "--surface-model" in sys.argv:
+        model = sys.argv[sys.argv.index("--surface-model") + 1]
+        args = [a for a in args if a != model]
+    print(f"uptime: {os.popen('uptime').read().strip()}; seed {seed}; surface model {model}")
     print(
         "| sequence | px | body pitch / yaw / bank RMS deg | t_hat RMS | incidence | twist | "
         "camber (ratio; Monte Carlo alone) |"
@@ -155,7 +161,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|")
     for name in args or corpus.names():
         for px in pxs:
-            o = run(name, px, seed=seed)
+            o = run(name, px, seed=seed, model=model)
             print(
                 f"| {name}{' (free)' if o['free'] else ''} | {px:g} | {o['pitch']:.3f} / "
                 f"{o['yaw']:.3f} / {o['bank']:.3f} | {o['t_hat']:.4f} | "
