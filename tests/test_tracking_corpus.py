@@ -64,6 +64,7 @@ def test_every_flag_says_why(hoverfly_run):
         "ambiguous",
         "from the prediction",
         "edge-on",
+        "worse than it usually does",
     )
     assert all(any(k in r for k in known) for r in rep.reasons if r)
 

@@ -225,6 +225,11 @@ _GUIDE_OFF = 8.0
 #: direction.
 _VIEW_WINDOW = 3
 
+#: A confirmed match scoring more than max(_LOW_SCORE, _LOW_DEVS x its typical deviation)
+#: below the point's typical score in that camera is flagged.
+_LOW_SCORE = 0.05
+_LOW_DEVS = 4.0
+
 #: Why a tracked observation is flagged (`TrackReport.reasons`).
 REASON_RPE = "RPE {:.1f} px above the threshold"
 REASON_DISAGREE = "{:.1f} px from where the other cameras put it"
@@ -232,6 +237,9 @@ REASON_SCORE = "poor match (score {:.2f})"
 REASON_AMBIGUOUS = "ambiguous: another place in the search area matches nearly as well"
 REASON_FAR = "{:.1f} px from the prediction ({:.1f} standard deviations)"
 REASON_EDGE = "the wing is seen nearly edge-on here"
+REASON_LOW = (
+    "matches its template worse than it usually does (score {:.2f}, usually {:.2f}): partly hidden?"
+)
 REASON_GUIDE = (
     "the guide is {:.2f} mm off the reference beat's sphere about the hinge: has "
     'the body moved? (digitize 3 body points, group "body")'
@@ -352,6 +360,8 @@ def track_reference(
         "A": A,
         "B": B,
         "resid": np.full((session.n_cameras, len(pts)), 1.0),
+        "score_typ": np.full((session.n_cameras, len(pts)), np.nan),
+        "score_dev": np.full((session.n_cameras, len(pts)), np.nan),
     }
 
     # Frames go in chunks of _CHUNK, each predicted, matched, decided and gated as a whole on
@@ -742,7 +752,6 @@ def _predict(ctx: dict, f: int, counts: dict):
         return (H + (Y - H) @ Rm.T) @ Rb.T + tb
 
     X = world(Xc)
-    uv = rig.project(X)
     # The guide's distance from the hinge: off the reference's sphere (by more than
     # `_GUIDE_OFF` times the reference's own spread), the body moved or the wing bent: the prediction is off by as
     # much, and says so.
@@ -759,9 +768,11 @@ def _predict(ctx: dict, f: int, counts: dict):
     if gs["sphere"] is not None and np.isfinite(gs["spread"]):
         # (at least 1% of the hinge-to-guide distance: a guide on an exact sphere has no spread)
         guide_off = off_mm > max(_GUIDE_OFF * gs["spread"], 0.01 * gs["sphere"][1])
-    doff = np.nan_to_num(np.linalg.norm(rig.project(X + off @ Rb.T) - uv, axis=-1))
-    uv1, uv2 = rig.project(world(X1)), rig.project(world(X2))
-    uvn = rig.project(Xc @ Rb.T + tb)
+    # Every projection the prediction needs, in one call.
+    uv, uv_off, uv1, uv2, uvn = np.moveaxis(
+        rig.project(np.stack([X, X + off @ Rb.T, world(X1), world(X2), Xc @ Rb.T + tb])), 1, 0
+    )
+    doff = np.nan_to_num(np.linalg.norm(uv_off - uv, axis=-1))
     d12 = np.nan_to_num(np.linalg.norm(uv1 - uv2, axis=-1))
     drot = np.nan_to_num(np.linalg.norm(uv - uvn, axis=-1))
     sigma = np.sqrt(
@@ -830,22 +841,11 @@ def _predict(ctx: dict, f: int, counts: dict):
     }
 
 
-#: Search radii are rounded up to one of these (px; fewer calls of `match`), or to a
-#: multiple of 16 beyond.
-_RADII = np.array([3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 32, 40, 48])
-
-
 def _match_radii(img, T, pred, radii, method):
-    """`match` with a radius per template (rounded up to `_RADII`)."""
-    n = len(T)
-    radii = np.asarray(radii, float)
-    k = np.searchsorted(_RADII, radii)
-    radii = np.where(
-        k < len(_RADII), _RADII[np.minimum(k, len(_RADII) - 1)], 16 * np.ceil(radii / 16)
-    )
-    if n == 0:
+    """`match` with a radius per template (px, rounded up)."""
+    if len(T) == 0:
         return M.MatchResult(np.zeros((0, 2)), np.zeros(0), np.zeros(0, bool), np.zeros(0))
-    return M.match(img, T, pred, radii, method)
+    return M.match(img, T, pred, np.ceil(np.asarray(radii, float)), method)
 
 
 def _match_frame(ctx: dict, f: int, pr: dict) -> dict:
@@ -925,7 +925,9 @@ def _leave_one_out(rig, uv: np.ndarray, good: np.ndarray) -> tuple[np.ndarray, n
     loo = np.repeat(np.where(good[..., None], uv, np.nan)[:, None], C, axis=1)  # (view, out)
     for c in range(C):
         loo[c, c] = np.nan
-    X, rpe = rig.triangulate(loo.reshape(C, C * n, 2))
+    # The linear solution: for a 1.5 px agreement it is the refined one (to 0.01-0.02 px
+    # median, 0.15 px at most, with 0.3 px of noise on the demo's rig), at half the cost.
+    X, rpe = rig.triangulate(loo.reshape(C, C * n, 2), refine=False)
     X = X.reshape(C, n, 3)
     worst = np.nanmax(np.where(np.isfinite(rpe), rpe, -1.0).reshape(C, C, n), axis=0)
     proj = np.stack([rig[c].project(X[c]) for c in range(C)])
@@ -1060,7 +1062,19 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
         f_far = placed & ((nsig > _FAR_SIGMAS * opts.flag_offset / 0.6) | (wide & ~confirmed))
         f_edge = placed & edge
     f_guide = placed & np.array([pr["guide_off"] > 0 for _, pr in preps])[:, None, None]
-    flag = f_rpe | f_dis | f_score | f_amb | f_far | f_edge | f_guide
+    # A confirmed match that matches its template clearly worse than the point's confirmed
+    # matches in this camera usually do: the cameras agree, but on a feature partly hidden
+    # (the body's edge across it) or changed; a placement there is not to be trusted
+    # unseen. (On locust_marked 35 of the 39 unflagged placements the truth calls hidden
+    # scored more than 0.05 below their usual, against 61 of ~8,000 right ones.)
+    typ = ctx["score_typ"][None]
+    with np.errstate(invalid="ignore"):
+        f_low = (
+            placed
+            & confirmed
+            & (score < typ - np.maximum(_LOW_SCORE, _LOW_DEVS * ctx["score_dev"][None]))
+        )
+    flag = f_rpe | f_dis | f_score | f_amb | f_far | f_edge | f_guide | f_low
     rows = []
     for q, (f, _pr) in enumerate(preps):
         c_i, p_i = np.nonzero(placed[q])
@@ -1080,6 +1094,8 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
                 reasons.append(REASON_FAR.format(dpred[q, c, p], nsig[q, c, p]))
             elif f_edge[q, c, p]:
                 reasons.append(REASON_EDGE)
+            elif f_low[q, c, p]:
+                reasons.append(REASON_LOW.format(score[q, c, p], ctx["score_typ"][c, p]))
             else:
                 reasons.append(REASON_GUIDE.format(_pr["guide_off"]))
         rows.append(
@@ -1146,10 +1162,11 @@ def _correct_prediction(ctx: dict, pr: dict, mat: dict) -> bool:
     early or late from beat to beat: 5-20 px at the points behind the leading edge. That one
     angle is fitted to the frame's good matches (score and ambiguity within the flag limits,
     in any camera; a squared reprojection error truncated at `_CORRECT_TRUNC` px, so a match
-    on a neighbour does not pull it): a grid of 1 degree, then a parabola through the best
-    three. Changes ``pr`` in place (predictions, their uncertainty from the fit's residuals,
-    radii); True when some prediction moved by more than `_CORRECT_PX` (the frame is then
-    matched again)."""
+    on a neighbour does not pull it): a grid of 5 degrees, one of 1 degree about its best,
+    then a parabola through the best three; nothing is fitted where at most one good match
+    lies more than 1.5 px from its prediction. Changes ``pr`` in place (predictions, their
+    uncertainty from the fit's residuals, radii); True when some prediction moved by more
+    than `_CORRECT_PX` (the frame is then matched again)."""
     rig, opts = ctx["rig"], ctx["opts"]
     H, G, X0 = pr["hinge"], pr["guide_w"], pr["X"]
     if H is None or not (np.isfinite(H).all() and np.isfinite(G).all()):
@@ -1181,7 +1198,17 @@ def _correct_prediction(ctx: dict, pr: dict, mat: dict) -> bool:
         e2 = np.where(gj[:, None], np.minimum(np.nan_to_num(e2, nan=t2), t2), 0.0)
         return e2.sum((0, 2))
 
-    grid = np.arange(-_CORRECT_DEG, _CORRECT_DEG + 0.5, 1.0)
+    # Nothing to correct where at most one good match lies more than 1.5 px from its
+    # prediction.
+    with np.errstate(invalid="ignore"):
+        off0 = gj & (np.sum((pr["uv"][:, j] - obs) ** 2, -1) > 1.5**2)
+    if off0.sum() < 2:
+        return False
+    L0 = float(loss(np.zeros(1))[0])
+    # A 5-degree grid, a 1-degree one around its best, a parabola through the best three.
+    coarse = np.arange(-_CORRECT_DEG, _CORRECT_DEG + 0.5, 5.0)
+    Lc = loss(coarse)
+    grid = coarse[int(np.argmin(Lc))] + np.arange(-4.0, 4.5, 1.0)
     L = loss(grid)
     k = int(np.argmin(L))
     th = grid[k]
@@ -1189,7 +1216,7 @@ def _correct_prediction(ctx: dict, pr: dict, mat: dict) -> bool:
         den = L[k - 1] - 2 * L[k] + L[k + 1]
         if den > 0:
             th = th + 0.5 * (L[k - 1] - L[k + 1]) / den
-    L0, Lt = float(loss(np.zeros(1))[0]), float(loss(np.array([th]))[0])
+    Lt = float(loss(np.array([th]))[0])
     if not Lt <= 0.5 * L0:
         return False
     Xn = rotated(np.array([th]), X0)[0]
@@ -1225,6 +1252,18 @@ def _update_residuals(ctx: dict, rows: list) -> None:
         if ok.any():
             c, p = c_i[ok], p_i[ok]
             resid[c, p] = np.sqrt(0.7 * resid[c, p] ** 2 + 0.3 * d[ok] ** 2)
+            # The typical score of the point's confirmed, unflagged matches in this camera,
+            # and its typical deviation from it (running means).
+            good = ~row[6][ok]
+            c, p, sc = c[good], p[good], row[4][ok][good]
+            typ, dev = ctx["score_typ"], ctx["score_dev"]
+            new = ~np.isfinite(typ[c, p])
+            typ[c[new], p[new]] = sc[new]
+            dev[c[new], p[new]] = 0.01
+            o = ~new
+            co, po = c[o], p[o]
+            dev[co, po] = 0.8 * dev[co, po] + 0.2 * np.abs(sc[o] - typ[co, po])
+            typ[co, po] = 0.8 * typ[co, po] + 0.2 * sc[o]
 
 
 def _track_chunk_2d(ctx: dict, chunk: list[int], counts: dict) -> tuple[dict, list]:
