@@ -410,7 +410,7 @@ class Camera:
         xy = _as_points(xy, 2, "xy")
         x, y = xy[..., 0], xy[..., 1]
         if self.has_distortion:
-            xd, yd = self._distortion_jac(x, y)[:2]
+            xd, yd = self._distort(x, y)
         else:
             xd, yd = x, y
         return self._to_pixels(xd, yd)
@@ -441,6 +441,21 @@ class Camera:
             iden = 1.0 / den
         radial = num * iden
         return radial, (dnum - radial * dden) * iden, den
+
+    def _distort(self, x, y):
+        """Distorted normalized coords (`_distortion_jac`'s first two, without the
+        derivative: the projection's hot path)."""
+        d = self.distortion
+        p1, p2 = d[3], d[4]
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (d[0] + r2 * (d[1] + r2 * d[2]))
+        if d.size != 5:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                iden = 1.0 / (1.0 + r2 * (d[5] + r2 * (d[6] + r2 * d[7])))
+            radial = radial * iden
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        return xd, yd
 
     def _distortion_jac(self, x, y):
         """Distorted normalized coords and their 2x2 derivative w.r.t. (x, y)."""

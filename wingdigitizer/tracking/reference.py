@@ -225,8 +225,8 @@ _GUIDE_OFF = 8.0
 #: direction.
 _VIEW_WINDOW = 3
 
-#: A confirmed match scoring more than max(_LOW_SCORE, _LOW_DEVS x its typical deviation)
-#: below the point's typical score in that camera is flagged.
+#: A confirmed match scoring below the flag score and more than max(_LOW_SCORE, _LOW_DEVS x
+#: its typical deviation) below the point's typical score in that camera is flagged.
 _LOW_SCORE = 0.05
 _LOW_DEVS = 4.0
 
@@ -848,7 +848,7 @@ def _match_radii(img, T, pred, radii, method):
     return M.match(img, T, pred, np.ceil(np.asarray(radii, float)), method)
 
 
-def _match_frame(ctx: dict, f: int, pr: dict) -> dict:
+def _match_frame(ctx: dict, f: int, pr: dict, only: np.ndarray | None = None) -> dict:
     """Step 7: search every wanted (camera, point) of frame f around its prediction, near
     first: within 1.5 standard deviations of the prediction (at least 3 px), then, where
     nothing good is found there (a poor score or another place nearly as good), within the
@@ -857,7 +857,7 @@ def _match_frame(ctx: dict, f: int, pr: dict) -> dict:
     direction); a later search's match is taken where it scores better. Near first, because
     neighbouring features look alike: the one closest to a good prediction is the one.
     ``wide`` marks matches found only by the widened search (flagged unless the cameras
-    confirm them)."""
+    confirm them). ``only`` (C, P): search only these."""
     opts, frames, model = ctx["opts"], ctx["frames"], ctx["model"]
     T_ref = model["T"]
     C, P = pr["want"].shape
@@ -867,7 +867,7 @@ def _match_frame(ctx: dict, f: int, pr: dict) -> dict:
     skipped = 0
     cap = np.ceil(_MAX_RADIUS * opts.search_px * _WIDEN)
     for c in range(C):
-        want = pr["want"][c]
+        want = pr["want"][c] if only is None else pr["want"][c] & only[c]
         if not want.any():
             continue
         img = frames.get_camera(c, int(f))
@@ -1062,16 +1062,18 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
         f_far = placed & ((nsig > _FAR_SIGMAS * opts.flag_offset / 0.6) | (wide & ~confirmed))
         f_edge = placed & edge
     f_guide = placed & np.array([pr["guide_off"] > 0 for _, pr in preps])[:, None, None]
-    # A confirmed match that matches its template clearly worse than the point's confirmed
-    # matches in this camera usually do: the cameras agree, but on a feature partly hidden
-    # (the body's edge across it) or changed; a placement there is not to be trusted
-    # unseen. (On locust_marked 35 of the 39 unflagged placements the truth calls hidden
-    # scored more than 0.05 below their usual, against 61 of ~8,000 right ones.)
+    # A confirmed match below the flag score that matches its template clearly worse than
+    # the point's confirmed matches in this camera usually do: the cameras agree, but on a
+    # feature partly hidden (the body's edge across it) or changed. (On locust_marked it
+    # takes the unflagged placements the truth calls hidden from 0.47% to 0.25%, flagging
+    # 0.3% more; without "below the flag score" 0.06%, but it flagged 13% of fly_bare_edge's
+    # right matches, whose scores wander with the view through noise 3.)
     typ = ctx["score_typ"][None]
     with np.errstate(invalid="ignore"):
         f_low = (
             placed
             & confirmed
+            & (score < opts.flag_score)
             & (score < typ - np.maximum(_LOW_SCORE, _LOW_DEVS * ctx["score_dev"][None]))
         )
     flag = f_rpe | f_dis | f_score | f_amb | f_far | f_edge | f_guide | f_low
@@ -1138,8 +1140,20 @@ def _track_chunk(ctx: dict, chunk: list[int]) -> tuple[dict, list]:
         return counts, []
     mats = [_match_frame(ctx, f, pr) for f, pr in preps]
     for q, (f, pr) in enumerate(preps):
+        uv_before = pr["uv"]
         if _correct_prediction(ctx, pr, mats[q]):
-            mats[q] = _match_frame(ctx, f, pr)
+            # Matched again: the points whose prediction moved by more than half a px, or
+            # that were not matched well.
+            m = mats[q]
+            with np.errstate(invalid="ignore"):
+                redo = (np.linalg.norm(pr["uv"] - uv_before, axis=-1) > 0.5) | ~(
+                    (m["score"] >= ctx["opts"].flag_score)
+                    & ~(m["amb"] > ctx["opts"].flag_ambiguity)
+                )
+            m2 = _match_frame(ctx, f, pr, redo)
+            for k in ("xy", "score", "amb", "dpred", "wide"):
+                m[k][redo] = m2[k][redo]
+            m["skipped"] = int((pr["want"] & ~np.isfinite(m["score"])).sum())
     counts["skipped"] += sum(m["skipped"] for m in mats)
     return counts, _decide_together(ctx, preps, mats)
 
@@ -1162,9 +1176,10 @@ def _correct_prediction(ctx: dict, pr: dict, mat: dict) -> bool:
     early or late from beat to beat: 5-20 px at the points behind the leading edge. That one
     angle is fitted to the frame's good matches (score and ambiguity within the flag limits,
     in any camera; a squared reprojection error truncated at `_CORRECT_TRUNC` px, so a match
-    on a neighbour does not pull it): a grid of 5 degrees, one of 1 degree about its best,
-    then a parabola through the best three; nothing is fitted where at most one good match
-    lies more than 1.5 px from its prediction. Changes ``pr`` in place (predictions, their
+    on a neighbour does not pull it): each point's image path as a quadratic in the angle
+    searched on a 1-degree grid, then the exact loss at the best and either side and
+    the vertex of their parabola; nothing is fitted unless two or more, and a tenth or more,
+    of the good matches lie more than 1.5 px from their predictions. Changes ``pr`` in place (predictions, their
     uncertainty from the fit's residuals, radii); True when some prediction moved by more
     than `_CORRECT_PX` (the frame is then matched again)."""
     rig, opts = ctx["rig"], ctx["opts"]
@@ -1191,33 +1206,42 @@ def _correct_prediction(ctx: dict, pr: dict, mat: dict) -> bool:
     obs = mat["xy"][:, j]  # (C, n, 2)
     gj = good[:, j]
     t2 = _CORRECT_TRUNC**2
+    uv0 = pr["uv"][:, j]
+    # Nothing to correct unless two or more, and a tenth or more, of the good matches lie
+    # more than 1.5 px from their predictions (a rotation shows in many points at once; a
+    # few matches off are a neighbour's or an edge's).
+    with np.errstate(invalid="ignore"):
+        e0 = np.sum((uv0 - obs) ** 2, -1)
+    n_off = int((gj & (e0 > 1.5**2)).sum())
+    if n_off < max(2, 0.1 * gj.sum()):
+        return False
 
-    def loss(theta: np.ndarray) -> np.ndarray:
-        uv = rig.project(rotated(theta, X0[j]))  # (C, k, n, 2)
-        e2 = np.sum((uv - obs[:, None]) ** 2, -1)
+    def trunc(e2: np.ndarray) -> np.ndarray:  # (C, k, n) -> (k,)
         e2 = np.where(gj[:, None], np.minimum(np.nan_to_num(e2, nan=t2), t2), 0.0)
         return e2.sum((0, 2))
 
-    # Nothing to correct where at most one good match lies more than 1.5 px from its
-    # prediction.
-    with np.errstate(invalid="ignore"):
-        off0 = gj & (np.sum((pr["uv"][:, j] - obs) ** 2, -1) > 1.5**2)
-    if off0.sum() < 2:
-        return False
-    L0 = float(loss(np.zeros(1))[0])
-    # A 5-degree grid, a 1-degree one around its best, a parabola through the best three.
-    coarse = np.arange(-_CORRECT_DEG, _CORRECT_DEG + 0.5, 5.0)
-    Lc = loss(coarse)
-    grid = coarse[int(np.argmin(Lc))] + np.arange(-4.0, 4.5, 1.0)
-    L = loss(grid)
-    k = int(np.argmin(L))
-    th = grid[k]
-    if 0 < k < len(grid) - 1:
-        den = L[k - 1] - 2 * L[k] + L[k + 1]
-        if den > 0:
-            th = th + 0.5 * (L[k - 1] - L[k + 1]) / den
-    Lt = float(loss(np.array([th]))[0])
-    if not Lt <= 0.5 * L0:
+    # Each point's image path as a quadratic in the angle (from +-10 degrees), searched on a
+    # 1-degree grid; then exactly at the best and 1 degree either side, and the vertex of
+    # the parabola through those.
+    pm = np.moveaxis(rig.project(rotated(np.array([-10.0, 10.0]), X0[j])), 1, 0)  # (2, C, n, 2)
+    a1 = (pm[1] - pm[0]) / 20.0
+    a2 = (pm[1] + pm[0] - 2 * uv0) / 200.0
+    grid = np.arange(-_CORRECT_DEG, _CORRECT_DEG + 0.01, 1.0)
+    model = (
+        uv0[:, None]
+        + grid[None, :, None, None] * a1[:, None]
+        + (grid**2)[None, :, None, None] * a2[:, None]
+    )
+    Lg = trunc(np.sum((model - obs[:, None]) ** 2, -1))
+    th0 = grid[int(np.argmin(Lg))]
+    tri = th0 + np.array([-1.0, 0.0, 1.0])
+    L = trunc(np.sum((rig.project(rotated(tri, X0[j])) - obs[:, None]) ** 2, -1))
+    th = th0
+    den = L[0] - 2 * L[1] + L[2]
+    if den > 0:
+        th = th0 + float(np.clip(0.5 * (L[0] - L[2]) / den, -1.0, 1.0))
+    L0 = float(trunc(e0[:, None])[0])
+    if not float(L.min()) <= 0.5 * L0:
         return False
     Xn = rotated(np.array([th]), X0)[0]
     uv_new = rig.project(Xn)
