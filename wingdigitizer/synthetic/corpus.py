@@ -109,7 +109,11 @@ __all__ = [
 ]
 
 #: Bump when scenes, rendering or the layout change: old folders are rendered again.
-CORPUS_VERSION = 1
+CORPUS_VERSION = 2
+#: The version in which each lighting's sequences last changed (a folder of an older one is
+#: rendered again): version 2 draws the front-lit wing over the body where the wing is in
+#: front of it (version 1 painted the body over everything); back-lit images did not change.
+_LIGHTING_VERSION = {"backlit": 1, "frontlit": 2}
 FORMAT_NAME = "wingdigitizer-corpus"
 FRAME_PATTERN = "frame_{:06d}.png"
 PROJECT_NAME = "sequence.wdproj"
@@ -743,7 +747,7 @@ def _render_frames(scene, rig, style, dirs, workers, progress, cancel):
 def _manifest(sp: SequenceSpec, n_frames: int, scale: float, rig: CameraRig) -> dict:
     return {
         "format": FORMAT_NAME,
-        "version": CORPUS_VERSION,
+        "version": _LIGHTING_VERSION.get(sp.lighting, CORPUS_VERSION),
         "complete": True,
         "spec": _jsonable(asdict(sp)),
         "n_frames": int(n_frames),

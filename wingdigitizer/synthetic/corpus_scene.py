@@ -574,6 +574,19 @@ class FlightRenderer:
             )
             cf = cov.astype(np.float32) / 255.0
             base = base * (1 - cf) + np.float32(st.membrane) * sh
+            # The opaque body hides only the parts of the wing behind it (as `observe_flight`
+            # says: a body between the camera and the point): the triangles in front of it
+            # (their centre's line of sight meets no body before them) are drawn over it.
+            front = ~occluded(g["body"], cam.perspective_centre, P.mean(1), True)
+            fr_f = np.zeros(fine_shape, np.uint8)
+            for t in tri[tri_ok & front]:
+                cv2.fillConvexPoly(fr_f, t, 255, cv2.LINE_8, _SHIFT)
+            wing_front = (
+                cv2.resize(fr_f, (shape[1], shape[0]), interpolation=cv2.INTER_AREA).astype(
+                    np.float32
+                )
+                / 255.0
+            )
         else:
             factor *= self._luts[round(st.membrane, 3)][cov]
         layer = np.zeros(shape, np.uint8)
@@ -601,7 +614,7 @@ class FlightRenderer:
             if np.isfinite(poly).all():
                 cv2.fillPoly(layer, [fix(poly)], 255, cv2.LINE_AA, _SHIFT)
         if st.lighting == "frontlit":
-            bf = layer.astype(np.float32) / 255.0
+            bf = layer.astype(np.float32) / 255.0 * (1 - wing_front)
             img[roi] = (base * factor) * (1 - bf) + np.float32(st.body * 255) * bf
         else:
             factor *= self._luts[round(st.body, 3)][layer]

@@ -79,6 +79,28 @@ _CONSISTENT_PX = 1.0
 #: Points that most cameras lost are carried by the wing's rigid motion (see
 #: `_wing_moves_as_a_whole`).
 _RIGID_REACQUIRE = True
+#: A camera that sees the surface at a point more edge-on than this (|cos| of the angle
+#: between the line of sight and the normal) is not searched: the feature is a sliver there
+#: and a match would drift; the point is found again there once the wing turns back.
+_EDGE_ON_COS = 0.15
+#: Placements seen more edge-on than this are flagged.
+_FLAG_COS = 0.25
+#: A placement whose surroundings' mean grey level changed by more than this factor from
+#: its template's is flagged (`_dimmed`).
+_DIM_RATIO = 0.6
+#: Points one camera must see for the wing's rigid motion to be fitted from it alone.
+_PNP_POINTS = 6
+#: A point found again from the wing's estimated motion must land this close (px) to where
+#: the wing's rigid motion, fitted to the points still tracked, puts it (`_wing_now`).
+_REACQUIRE_PX = 3.0
+#: A camera finding a point again must agree this well (px, reprojection error) with the
+#: cameras that kept it (`_wing_now`).
+_AGREE_PX = 2.0
+#: A match far from its prediction still carries the track when it lies this close (px) to
+#: where two or more other cameras put the point.
+_CONFIRM_PX = 1.0
+#: ... and is searched for only where its side of the wing is seen at least this face-on.
+_REACQUIRE_COS = 0.25
 
 History = list[tuple[int, np.ndarray]]
 
@@ -130,6 +152,9 @@ class _Run:
     hist_X: list[History]
     hist_E: list[History]
     hist_uv: list[list[History]]
+    normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    cos_view: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    dimmed: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool))
     out: dict[str, list] = field(default_factory=dict)
     grey_cache: dict[tuple[int, int], np.ndarray | None] = field(default_factory=dict)
 
@@ -368,6 +393,7 @@ def _new_run(
         hist_X=[[] for _ in range(P)],
         hist_E=[[] for _ in range(P)],
         hist_uv=[[[] for _ in range(P)] for _ in range(C)],
+        normals=np.full((P, 3), np.nan),
         out={k: [] for k in ("c", "f", "p", "xy", "s", "rpe", "flag")},
     )
 
@@ -376,30 +402,15 @@ def _track_frame(run: _Run, f: int) -> None:
     """One frame: predict, search, decide, carry on (the steps below, in order)."""
     kept_here, new_start, X_kept = _start_points(run, f)
     todo = run.active & ~new_start
+    run.normals = _normals_of(run.X_prev)
     preds, reacquire = _predict(run, f, todo)
     _lend_templates(run, todo)
-    want = _searchable(run, f, preds, todo)
+    want = _searchable(run, f, preds, todo, reacquire)
     run.report.kept += int((kept_here & todo[None]).sum())
     m = _match_cameras(run, f, preds, want)
     if run.rig is not None:
-        run.report.skipped -= _second_pass(
-            run.rig,
-            f,
-            m.new,
-            m.score,
-            m.amb,
-            m.dpred,
-            preds,
-            want,
-            m.placed,
-            run.opts,
-            run.grey,
-            run.T_last,
-            run.T_man,
-            run.has_man,
-            run.thr,
-            run.t,
-        )
+        X_wing = _wing_now(run, f, m, kept_here, todo, reacquire)
+        run.report.skipped -= _second_pass(run, f, m, todo, want, X_wing)
         _consistency_pass(
             run.rig,
             f,
@@ -421,6 +432,58 @@ def _track_frame(run: _Run, f: int) -> None:
     _advance_points(run, f, good_obs, new_start, X_kept, X_state, want, m, rpe)
     _follow(run, f, good_obs, placed, kept_here, new_start)
     _collect(run, f, m, rpe, flag)
+
+
+def _wing_now(run: _Run, f: int, m: _Matches, kept_here, todo, reacquire):
+    """Every point's 3D position (P, 3) at frame ``f`` from the first pass's good matches
+    (and the kept observations): triangulated where two cameras have it, from the wing's
+    rigid motion (`_wing_moves_as_a_whole`) where fewer do; NaN where neither says.
+
+    A camera that finds a point again (it had no good observation of it in the last two
+    frames, `_stale`) must agree with the cameras that kept it - within `_AGREE_PX` of where
+    they put it in 3D - or, where none did, land within `_REACQUIRE_PX` of where the wing's
+    rigid motion fitted to the points still tracked puts it: a neighbour that looks the
+    same does not. Matches that do not are removed from ``m`` (the second pass searches
+    those cameras again).
+    """
+    rig = run.rig
+    stale = _stale(run, f) | reacquire
+    with np.errstate(invalid="ignore"):
+        good = m.placed & (m.score >= run.opts.flag_score) & ~(m.dpred > run.radius)
+    good = (good & ~stale) | kept_here
+    uv = np.where(m.placed[..., None], m.new, run.sub[:, f])
+    live = todo | kept_here.any(0)
+    back = stale & m.placed & ~kept_here
+    if back.any():
+        nan = np.full_like(run.X_prev, np.nan)
+        X_r = _wing_moves_as_a_whole(rig, nan, run.X_prev, good, uv, live, everything=True)
+        drop = np.zeros_like(back)
+        for c, i in zip(*np.nonzero(back), strict=True):
+            others = good[:, i].copy()
+            others[c] = False
+            if others.any():
+                w = np.where(others[:, None], uv[:, i], np.nan)
+                w[c] = m.new[c, i]
+                _, r = rig.triangulate(w[:, None])
+                drop[c, i] = not (np.nanmax(r) <= _AGREE_PX)
+            elif np.isfinite(X_r[i]).all():
+                d = np.linalg.norm(rig[int(c)].project(X_r[i][None])[0] - m.new[c, i])
+                drop[c, i] = not (d <= _REACQUIRE_PX)
+        m.new[drop] = np.nan
+        for arr in (m.score, m.amb, m.dpred):
+            arr[drop] = np.nan
+    X = rig.triangulate(np.where(good[..., None], uv, np.nan))[0]
+    X[good.sum(0) < 2] = np.nan
+    return _wing_moves_as_a_whole(rig, X, run.X_prev, good, uv, live)
+
+
+def _stale(run: _Run, f: int, frames: int = 2) -> np.ndarray:
+    """(C, P) bool: cameras without a good observation of the point in the last ``frames``
+    frames (or ever)."""
+    return np.array(
+        [[_age(run.hist_uv[c][i], f) > frames for i in range(run.P)] for c in range(run.C)],
+        bool,
+    ).reshape(run.C, run.P)
 
 
 def _start_points(run: _Run, f: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -505,11 +568,18 @@ def _lend_templates(run: _Run, todo: np.ndarray) -> None:
             run.has_last[c, i] = True
 
 
-def _searchable(run: _Run, f: int, preds: np.ndarray, todo: np.ndarray) -> np.ndarray:
+def _searchable(run: _Run, f: int, preds, todo, reacquire) -> np.ndarray:
     """(C, P) bool: the (camera, point) pairs to search at frame ``f``: points of ``todo``
     the run may write there, with a template and a prediction inside the image (the others
-    count as skipped)."""
+    count as skipped). Not searched either: cameras that see the surface at the point more
+    edge-on than `_EDGE_ON_COS` (from the points' latest 3D positions and their normals;
+    `_REACQUIRE_COS` for a point coming back, predicted from the wing's motion)."""
     want = np.zeros((run.C, run.P), bool)
+    cosv = run.cos_view = (
+        _view_cos(run.rig, run.X_prev, run.normals)
+        if run.rig is not None
+        else np.full((run.C, run.P), np.nan)
+    )
     for c in range(run.C):
         img = run.grey(c, f)
         if img is None:
@@ -523,7 +593,8 @@ def _searchable(run: _Run, f: int, preds: np.ndarray, todo: np.ndarray) -> np.nd
             & (u[:, 0] <= W - 0.5)
             & (u[:, 1] <= H - 0.5)
         )
-        can = todo & run.writable[c, f] & run.has_last[c]
+        edge = cosv[c] < np.where(reacquire[c], _REACQUIRE_COS, _EDGE_ON_COS)
+        can = todo & run.writable[c, f] & run.has_last[c] & ~edge
         want[c] = can & inside
         run.report.skipped += int((can & ~inside).sum())
     return want
@@ -627,9 +698,13 @@ def _gate(run: _Run, f: int, m: _Matches, kept_here: np.ndarray, reacquire: np.n
     RPE from a robust triangulation of the placed and kept observations; flagged: doubtful
     (score, ambiguity, offset from the prediction), RPE above the threshold, seen in one
     camera only (nothing checks it; a neighbour looks the same), or found again from the
-    wing's estimated motion (the first frame back is doubtful). Returns (rpe, flag,
+    wing's estimated motion (the first frame back is doubtful), or seen nearly edge-on
+    (|cos| below `_FLAG_COS`: the feature is a sliver, maybe gone), or much darker or
+    brighter than its template (`_dimmed`: seen through the body's shadow). Returns (rpe, flag,
     good_obs), each (C, P); good_obs: consistent observations (good score, RPE below the
-    threshold, near the prediction), even if flagged as ambiguous, and the kept ones.
+    threshold, near the prediction - or far from it but within `_CONFIRM_PX` of where two or
+    more other cameras put it, `_others_put_it`), even if flagged as ambiguous, and the kept
+    ones.
     """
     opts, rig, thr = run.opts, run.rig, run.thr
     placed = m.placed
@@ -641,10 +716,61 @@ def _gate(run: _Run, f: int, m: _Matches, kept_here: np.ndarray, reacquire: np.n
     flag = (placed & opts.doubtful(m.score, m.amb, offset)) | (placed & (rpe > thr))
     if rig is not None:
         flag |= placed & (use.sum(0) < 2)[None] | (placed & reacquire)
+        flag |= placed & (run.cos_view < _FLAG_COS)
+    run.dimmed = _dimmed(run, f, placed)
+    flag |= run.dimmed
     with np.errstate(invalid="ignore"):
         near = ~(offset > opts.flag_offset * opts.search_px)
-        good_obs = (placed & (m.score >= opts.flag_score) & ~(rpe > thr) & near) | kept_here
+        # Far from a poor prediction but where the other cameras put it: right.
+        agree = (
+            _others_put_it(rig, run.sub[:, f], use) <= _CONFIRM_PX
+            if rig is not None
+            else np.zeros_like(placed)
+        )
+        good_obs = (
+            placed & (m.score >= opts.flag_score) & ~(rpe > thr) & (near | agree)
+        ) | kept_here
     return rpe, flag, good_obs
+
+
+def _dimmed(run: _Run, f: int, placed: np.ndarray) -> np.ndarray:
+    """(C, P) bool: placements whose surroundings are much darker or brighter (mean grey
+    level outside `_DIM_RATIO` .. 1 / `_DIM_RATIO` of) the template they were found with:
+    a feature seen through the body (back-lit, it passes a fifth of the light) or its
+    shadow still matches - the correlation ignores the gain - but may not be there."""
+    out = np.zeros_like(placed)
+    for c in range(run.C):
+        img = run.grey(c, f)
+        idx = np.flatnonzero(placed[c])
+        if img is None or idx.size == 0:
+            continue
+        now = M.patches(img, run.sub[c, f, idx], run.t).mean((1, 2))
+        was = run.T_last[c, idx].mean((1, 2))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            r = now / was
+        out[c, idx] = (r < _DIM_RATIO) | (r > 1 / _DIM_RATIO)
+    return out
+
+
+def _others_put_it(rig, uv: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """(C, P) px: each observation's distance from where the point's other observations put
+    it (their triangulation, projected into its camera: leave one out); NaN where fewer than
+    two others are used (``use`` (C, P) of ``uv`` (C, P, 2))."""
+    C, P = use.shape
+    out = np.full((C, P), np.nan)
+    cols = np.flatnonzero(use.sum(0) >= 3)
+    if cols.size == 0:
+        return out
+    w = np.where(use[:, cols, None], uv[:, cols], np.nan)
+    for c in range(C):
+        k = np.flatnonzero(use[c, cols])
+        if k.size == 0:
+            continue
+        o = w[:, k].copy()
+        o[c] = np.nan
+        X = rig.triangulate(o)[0]
+        out[c, cols[k]] = np.linalg.norm(rig[c].project(X) - w[c, k], axis=1)
+    return out
 
 
 def _carry_wing(run: _Run, f: int, good_obs: np.ndarray, new_start: np.ndarray) -> np.ndarray:
@@ -672,7 +798,9 @@ def _advance_points(run, f, good_obs, new_start, X_kept, X_state, want, m, rpe) 
 
     A point with a good observation in at least one camera (with one camera left, it goes on
     in 2D there) is not failing; one without for ``max_failures`` frames in a row is
-    stopped, the reason (`_lost_reason`) in ``report.stopped``.
+    stopped, the reason (`_lost_reason`) in ``report.stopped`` - unless the wing's rigid
+    motion still carries it (`_carry_wing`): it is then searched for where that puts it,
+    and found again when the feature comes back into view.
     """
     need = 1
     for i in range(run.P):
@@ -687,7 +815,8 @@ def _advance_points(run, f, good_obs, new_start, X_kept, X_state, want, m, rpe) 
             run.failures[i] = 0
             continue
         run.failures[i] += 1
-        if run.failures[i] >= run.max_failures:
+        carried = bool(run.hist_E[i]) and run.hist_E[i][-1][0] == f
+        if run.failures[i] >= run.max_failures and not carried:
             run.active[i] = False
             why = _lost_reason(
                 run.opts,
@@ -705,7 +834,7 @@ def _follow(run, f, good_obs, placed, kept_here, new_start) -> None:
     """Templates and 2D histories follow the good new observations of frame ``f`` (and the
     kept ones of points already started)."""
     for c in range(run.C):
-        upd = good_obs[c] & placed[c]
+        upd = good_obs[c] & placed[c] & ~run.dimmed[c]  # a dimmed view keeps the old one
         if upd.any() and run.grey(c, f) is not None:
             idx = np.flatnonzero(upd)
             run.T_last[c, idx] = run.templates_at(c, f, run.sub[c, f, idx])
@@ -736,58 +865,240 @@ def _finish(run: _Run) -> None:
     _fill(run.report, o["c"], o["f"], o["p"], o["xy"], o["s"], o["rpe"], o["flag"])
 
 
-def _second_pass(
-    rig, f, new, score, amb, dpred, preds, want, placed, opts, grey, T_last, T_man, has_man, thr, t
-) -> int:
+def _normals_of(X: np.ndarray, k: int = 6) -> np.ndarray:
+    """Unit normals (P, 3) of the surface through the points ``X`` (P, 3): the
+    least-variance direction of each point's ``k`` nearest neighbours (and itself). NaN where
+    fewer than 4 points are known or the neighbourhood is nearly a line."""
+    P = len(X)
+    out = np.full((P, 3), np.nan)
+    fin = np.flatnonzero(np.isfinite(X).all(1))
+    if len(fin) < 4:
+        return out
+    Y = X[fin]
+    kk = min(k, len(fin) - 1)
+    d = np.linalg.norm(Y[:, None] - Y[None], axis=-1)
+    nb = np.argsort(d, axis=1)[:, : kk + 1]
+    Z = Y[nb] - Y[nb].mean(1, keepdims=True)
+    w, v = np.linalg.eigh(np.einsum("nki,nkj->nij", Z, Z))
+    ok = w[:, 1] > 4 * np.maximum(w[:, 0], 1e-12)
+    out[fin[ok]] = v[ok, :, 0]
+    return out
+
+
+def _view_cos(rig, X: np.ndarray, nrm: np.ndarray) -> np.ndarray:
+    """(C, P) |cos| of the angle between each camera's line of sight to ``X`` (P, 3) and the
+    surface normals ``nrm`` (P, 3): 1 face-on, 0 edge-on; NaN where either is unknown."""
+    out = np.full((rig.n_cameras, len(X)), np.nan)
+    for c in range(rig.n_cameras):
+        ray = X - np.asarray(rig[c].perspective_centre, float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[c] = np.abs(np.sum(ray * nrm, 1)) / np.linalg.norm(ray, axis=1)
+    return out
+
+
+def _view_warp(rig, img, cd: int, ct: int, X, nrm, centres, t: int, h_mm: float = 0.02):
+    """Templates (n, t, t) of camera ``cd``'s image ``img`` at ``centres`` (n, 2), warped
+    into camera ``ct``'s view of the surface at ``X`` (n, 3) with normals ``nrm`` (n, 3).
+
+    The surface's tangent plane at each point maps between the two views by a local affine
+    map (the Jacobians of both projections, with the full lens model, by central differences
+    ``h_mm`` along the plane): the template samples the donor image at the target's pixel
+    offsets carried through it (bilinear). A feature seen at another angle, or from the
+    other side of the wing (a mirror image), then looks as this camera sees it. Zero
+    templates where the map is not defined (no normal; the target edge-on).
+    """
+    n = len(X)
+    out = np.zeros((n, t, t), np.float32)
+    ok = np.isfinite(X).all(1) & np.isfinite(nrm).all(1) & np.isfinite(centres).all(1)
+    if not ok.any():
+        return out
+    Xo, No, Co = X[ok], nrm[ok], centres[ok]
+    helper = np.where(np.abs(No[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+    e1 = np.cross(No, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(No, e1)
+    steps = np.stack([e1, -e1, e2, -e2], 1) * h_mm  # (m, 4, 3)
+    Q = (Xo[:, None] + steps).reshape(-1, 3)
+
+    def jac(c):
+        u = rig[c].project(Q).reshape(-1, 4, 2)
+        return np.stack([u[:, 0] - u[:, 1], u[:, 2] - u[:, 3]], -1) / (2 * h_mm)  # (m, 2, 2)
+
+    Jd, Jt = jac(cd), jac(ct)
+    det = np.linalg.det(Jt)
+    good = np.abs(det) > 1e-6 * np.maximum(np.abs(Jd).max((1, 2)) ** 2, 1e-12)
+    Aff = np.zeros_like(Jd)
+    Aff[good] = Jd[good] @ np.linalg.inv(Jt[good])  # target offsets -> donor offsets
+    hw = (t - 1) / 2.0
+    gy, gx = np.mgrid[0:t, 0:t]
+    q = np.stack([gx.ravel() - hw, gy.ravel() - hw], 1)  # (t*t, 2) (x, y)
+    pos = Co[:, None] + np.einsum("mij,kj->mki", Aff, q)  # (m, t*t, 2)
+    H, W = img.shape
+    x = np.clip(pos[..., 0], 0, W - 1.001)
+    y = np.clip(pos[..., 1], 0, H - 1.001)
+    x0, y0 = np.floor(x).astype(np.intp), np.floor(y).astype(np.intp)
+    fx, fy = x - x0, y - y0
+    v = (
+        img[y0, x0] * (1 - fx) * (1 - fy)
+        + img[y0, x0 + 1] * fx * (1 - fy)
+        + img[y0 + 1, x0] * (1 - fx) * fy
+        + img[y0 + 1, x0 + 1] * fx * fy
+    )
+    res = v.reshape(-1, t, t).astype(np.float32)
+    res[~good] = 0.0
+    out[ok] = res
+    return out
+
+
+def _epipolar_search(
+    run: _Run,
+    img,
+    c: int,
+    donors,
+    uv_d,
+    X0,
+    cands,
+    span_px: float = 24.0,
+    step_px: float = 4.0,
+    agree_px: float = 1.5,
+) -> M.MatchResult:
+    """Points seen well by one camera only (``donors`` (n,), at ``uv_d`` (n, 2)), searched for
+    in camera ``c`` along the image of that camera's line of sight.
+
+    Their depth along the line is the uncertain part of the estimate ``X0`` (n, 3) (the
+    wing's rigid motion fitted from one camera): the line's image is sampled every
+    ``step_px`` within ``span_px`` either side of ``X0``'s projection, each sample searched
+    (radius ``step_px``) with every candidate template of ``cands``; the best match is kept
+    where the two cameras then agree in 3D (reprojection error below ``agree_px`` in both).
+    """
+    rig = run.rig
+    n = len(donors)
+    out = M.MatchResult(
+        np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros(n, bool), np.full(n, np.nan)
+    )
+    best = np.full(n, -np.inf)
+    for d in np.unique(donors):
+        j = np.flatnonzero(donors == d)
+        cam = rig[int(d)]
+        o = np.asarray(cam.perspective_centre, float)
+        ray = cam.rays(uv_d[j])  # (m, 3)
+        lam0 = np.sum((X0[j] - o) * ray, 1)
+        a = rig[c].project(o + (lam0 - 0.5)[:, None] * ray)
+        b = rig[c].project(o + (lam0 + 0.5)[:, None] * ray)
+        px_mm = np.linalg.norm(b - a, axis=1)
+        ok = np.isfinite(px_mm) & (px_mm > 1e-6)
+        if not ok.any():
+            continue
+        j, ray, lam0, px_mm = j[ok], ray[ok], lam0[ok], px_mm[ok]
+        k_max = int(np.ceil(span_px / step_px))
+        for k in range(-k_max, k_max + 1):
+            lam = lam0 + k * step_px / px_mm
+            pred = rig[c].project(o + lam[:, None] * ray)
+            r = _best_of(img, [T[j] for T in cands], pred, step_px, run.opts.method)
+            sc = np.where(r.ok, r.score, -np.inf)
+            take = sc > best[j]
+            jj = j[take]
+            out.xy[jj], out.score[jj], out.ok[jj] = r.xy[take], r.score[take], True
+            _ambiguity(out)[jj] = _ambiguity(r)[take]
+            best[jj] = sc[take]
+    fin = out.ok & np.isfinite(out.xy).all(1)
+    if fin.any():
+        kf = np.flatnonzero(fin)
+        uv = np.full((rig.n_cameras, len(kf), 2), np.nan)
+        uv[donors[kf], np.arange(len(kf))] = uv_d[kf]
+        uv[c, np.arange(len(kf))] = out.xy[kf]
+        _, rpe = rig.triangulate(uv)
+        worst = np.nanmax(rpe, axis=0)
+        out.ok[kf[~(worst <= agree_px)]] = False
+    return out
+
+
+def _second_pass(run: _Run, f: int, m: _Matches, todo, want, X_wing: np.ndarray) -> int:
     """Retry the cameras that found nothing, predicted from this frame's good matches.
 
     Where two or more cameras matched a point well, its 3D position now is known better than
-    any extrapolation: projected into the cameras that failed, it is searched for (half the
-    radius) with the camera's last template, its original one and a fresh template from the
-    best camera this frame (after a turn of the wing the old ones no longer look alike).
-    Fills ``new``, ``score``, ``amb``, ``dpred`` in place; returns the number placed.
+    any extrapolation; where one did, the wing's rigid motion fitted to every point's good
+    matches this frame (``X_wing`` (P, 3), `_wing_moves_as_a_whole`) gives it. Projected into
+    the cameras that failed (and see the point's side of the wing at more than
+    `_EDGE_ON_COS`), it is searched for (half the radius) with the camera's last template,
+    its original one, and a template of the point from the best camera this frame: as it is,
+    and warped into this camera's view by the surface's local orientation (`_view_warp`:
+    after a turn of the wing, or seen from the other side, the old ones no longer look
+    alike). Fills ``m`` in place; returns the number placed of those ``want`` (C, P) had
+    searched (the others were never counted as skipped).
     """
-    C, P = placed.shape
+    rig, opts, t = run.rig, run.opts, run.t
+    placed = m.placed
     with np.errstate(invalid="ignore"):
-        good = placed & (score >= opts.flag_score)
-    retry = want & ~placed & (good.sum(0) >= 2)[None]
+        good = placed & (m.score >= opts.flag_score)
+    n_good = good.sum(0)
+    retry = run.writable[:, f] & ~placed & (todo & (n_good >= 1))[None]
     if not retry.any():
         return 0
     cols = np.flatnonzero(retry.any(0))
-    X, rpe = robust_triangulate(rig, np.where(good[:, cols, None], new[:, cols], np.nan), thr)
-    ok = np.isfinite(X).all(1) & ~(np.nanmax(np.where(good[:, cols], rpe, 0), axis=0) > thr)
+    X, rpe = robust_triangulate(rig, np.where(good[:, cols, None], m.new[:, cols], np.nan), run.thr)
+    bad = np.nanmax(np.where(good[:, cols], rpe, 0), axis=0) > run.thr
+    X[bad | (n_good[cols] < 2)] = np.nan
+    X = np.where(np.isfinite(X).all(1, keepdims=True), X, X_wing[cols])
+    X = np.where(np.isfinite(X).all(1, keepdims=True), X, run.X_prev[cols])
+    ok = np.isfinite(X).all(1)
     if not ok.any():
         return 0
     cols, X = cols[ok], X[ok]
-    n_wrong = 0
+    nrm = run.normals[cols]
     uv = rig.project(X)  # (C, n, 2)
+    cosv = _view_cos(rig, X, nrm)
     n_placed = 0
-    for c in range(C):
-        sel = np.flatnonzero(retry[c, cols])
-        img = grey(c, f)
-        if sel.size == 0 or img is None:
+    for c in range(run.C):
+        img = run.grey(c, f)
+        if img is None:
+            continue
+        H, W = img.shape
+        inside = np.isfinite(uv[c]).all(1) & (uv[c] >= 0).all(1)
+        inside &= (uv[c, :, 0] <= W - 1) & (uv[c, :, 1] <= H - 1)
+        sel = np.flatnonzero(retry[c, cols] & inside & ~(cosv[c] < _EDGE_ON_COS))
+        if sel.size == 0:
             continue
         pts = cols[sel]
         pred = uv[c, sel]
-        cands = [T_last[c, pts]]
-        if has_man[c, pts].any():
-            cands.append(np.where(has_man[c, pts][:, None, None], T_man[c, pts], T_last[c, pts]))
-        donors = np.argmax(np.where(good[:, pts], score[:, pts], -np.inf), axis=0)
+        cands = [run.T_last[c, pts]]
+        if run.has_man[c, pts].any():
+            hm = run.has_man[c, pts][:, None, None]
+            cands.append(np.where(hm, run.T_man[c, pts], run.T_last[c, pts]))
+        donors = np.argmax(np.where(good[:, pts], m.score[:, pts], -np.inf), axis=0)
         fresh = np.zeros((len(pts), t, t), np.float32)
+        warped = np.zeros((len(pts), t, t), np.float32)
         for d in np.unique(donors):
             j = np.flatnonzero(donors == d)
-            fresh[j] = M.patches(grey(int(d), f), new[int(d), pts[j]], t)
-        cands.append(fresh)
+            gd = run.grey(int(d), f)
+            if gd is None:
+                continue
+            fresh[j] = M.patches(gd, m.new[int(d), pts[j]], t)
+            warped[j] = _view_warp(
+                rig, gd, int(d), c, X[sel[j]], nrm[sel[j]], m.new[int(d), pts[j]], t
+            )
+        cands += [fresh, warped]
         r = _best_of(img, cands, pred, max(2.0, opts.search_px / 2), opts.method)
         with np.errstate(invalid="ignore"):
             fin = r.ok & (r.score >= opts.skip_score)
+        one = n_good[pts] == 1
+        if one.any():
+            # One camera has the point: its depth along that camera's line of sight is what
+            # is uncertain, so it is searched for along the line's image here.
+            j = np.flatnonzero(one)
+            re = _epipolar_search(
+                run, img, c, donors[j], m.new[donors[j], pts[j]], X[sel[j]], [T[j] for T in cands]
+            )
+            r.xy[j], r.score[j], _ambiguity(r)[j] = re.xy, re.score, _ambiguity(re)
+            with np.errstate(invalid="ignore"):
+                fin[j] = re.ok & (re.score >= opts.flag_score)
         pi = pts[fin]
-        new[c, pi] = r.xy[fin]
-        score[c, pi] = r.score[fin]
-        amb[c, pi] = _ambiguity(r)[fin]
-        dpred[c, pi] = 0.0  # re-predicted from this frame: the offset test does not apply
-        n_placed += int(fin.sum())
-    return n_placed - n_wrong
+        m.new[c, pi] = r.xy[fin]
+        m.score[c, pi] = r.score[fin]
+        m.amb[c, pi] = _ambiguity(r)[fin]
+        m.dpred[c, pi] = 0.0  # re-predicted from this frame: the offset test does not apply
+        n_placed += int(want[c, pi].sum())  # the others were not counted as skipped
+    return n_placed
 
 
 def _consistency_pass(
@@ -919,6 +1230,7 @@ def _wing_moves_as_a_whole(
     good: np.ndarray,
     uv: np.ndarray,
     active: np.ndarray,
+    everything: bool = False,
 ) -> np.ndarray:
     """3D positions for the active points that fewer than two cameras see well this frame.
 
@@ -929,18 +1241,25 @@ def _wing_moves_as_a_whole(
     every camera's good observations now see them (a reprojection fit of the 6 pose
     parameters, with 4 or more points, three or more of them in each of two or more cameras)
     gives each such point a 3D estimate, carried into the next frame's predictions in the
-    cameras that lost it. Returns ``X_state`` with those estimates filled in.
+    cameras that lost it. Returns ``X_state`` with those estimates filled in
+    (``everything``: the rigidly moved position of every active point, NaN where the fit
+    is not possible).
     """
     from scipy.optimize import least_squares
 
     lack = active & ~np.isfinite(X_state).all(1) & np.isfinite(X_prev).all(1)
+    if everything:
+        lack = active & np.isfinite(X_prev).all(1)
+        X_state = np.full_like(X_prev, np.nan)
     if not lack.any():
         return X_state
     use = good & np.isfinite(X_prev).all(1)[None] & np.isfinite(uv).all(-1)
     pts_used = use.any(0)
-    # Two cameras seeing three or more of the points each: from one camera alone the depth
-    # is poorly known (~10 px off on the corpus's fly), enough to find a neighbour instead.
-    if pts_used.sum() < 4 or (use.sum(1) >= 3).sum() < 2:
+    # Two cameras seeing three or more of the points each, or one seeing six or more (the
+    # wing's known shape then fixes its pose, as in a camera resection; with fewer, from one
+    # camera the depth is poorly known, enough to find a neighbour instead).
+    per_cam = use.sum(1)
+    if pts_used.sum() < 4 or not ((per_cam >= 3).sum() >= 2 or (per_cam >= _PNP_POINTS).any()):
         return X_state
     cams, idx = np.nonzero(use)
     Y = X_prev[idx]
