@@ -90,9 +90,11 @@ def test_predictive_through_a_corpus_beat():
     res = corpus.truth_errors(
         seq, np.asarray(s.xy)[:, :, :N], fm, np.asarray(s.review)[:, :, :N] == Review.FLAGGED
     )
-    assert res["recall_1px"] >= 0.9  # measured 0.924
-    assert res["median_px"] <= 0.2  # measured 0.036 px
-    assert res["unflagged_wrong_frac"] <= 0.06  # measured 0.036 (goal 0.005: not met)
+    assert res["recall_1px"] >= 0.95  # measured 0.986 (0.924 before the edge-on handling)
+    assert res["median_px"] <= 0.2  # measured 0.034 px
+    # measured 0.013 (0.036 before): placements seen nearly edge-on (|cos| 0.15-0.2); the
+    # goal 0.005 is not met
+    assert res["unflagged_wrong_frac"] <= 0.03
 
 
 def test_flag_reasons_reach_the_review_queue(hoverfly_run, qtbot):

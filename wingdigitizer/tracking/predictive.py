@@ -19,9 +19,15 @@ frame where it is digitized:
   prediction forward leaves flagged observations out where two good ones
   remain; a camera where the match is very poor (the point is occluded
   there) is skipped, its prediction carried by the other cameras;
+- **the wing moves as a whole**: points that most cameras lost (the wing turning edge-on to
+  them) are carried by the wing's rigid motion fitted to the points still seen, searched for
+  where it puts them and found again when their side of the wing turns back into view;
+  cameras that found nothing are searched again where the others put the point, with
+  templates warped into their view by the surface's local orientation; edge-on views are
+  not searched;
 - **stopping**: a point is stopped after ``max_failures`` consecutive frames
-  without a good match in enough cameras (two with a calibration, one
-  without); the report says where and why.
+  without a good match in any camera and without the wing's motion to carry it; the report
+  says where and why.
 
 Observations that are kept (manual, accepted, ...) are used as they are and
 restart the point's templates and history there.
@@ -30,8 +36,9 @@ restart the point's templates and history there.
 and `_new_run` (the run's state, `_Run`), then per frame `_start_points` (kept observations
 start or restart points and their templates), `_predict` (where each point should be in each
 camera), `_lend_templates`, `_searchable` (which cameras to search), `_match_cameras`
-(`_match_camera` per camera), `_second_pass` and `_consistency_pass` (cameras re-searched
-from the others' matches), `_gate` (RPE, flags, the observations that carry the track on),
+(`_match_camera` per camera), `_wing_now` (the wing's 3D positions from the first pass; a
+camera finding a point again checked against them), `_second_pass` and `_consistency_pass`
+(cameras re-searched from the others' matches), `_gate` (RPE, flags, the observations that carry the track on),
 `_carry_wing` (the wing's rigid motion for points most cameras lost), `_advance_points`
 (failures, stopping) and `_follow` (templates and histories follow the good observations;
 the frame's placements are collected).
