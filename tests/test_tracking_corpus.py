@@ -119,3 +119,38 @@ def test_flag_reasons_reach_the_review_queue(hoverfly_run, qtbot):
     # Changed by hand: no longer the tracker's, no reason.
     s.set_many([key[2]], [key[0]], [key[1]], [[1.0, 1.0]], provenance="manual")
     assert key not in session_flag_reasons(s)
+
+
+def test_templates_warped_into_another_view():
+    """A feature's template from one camera, warped into another camera's view by the surface's
+    local orientation (`_view_warp`, normals from the neighbouring features' 3D positions),
+    looks as that camera sees it: the bare-edged fly's junction spots, every pair of cameras
+    that see a spot at |cos| > 0.3, every third of 30 frames (half size)."""
+    from wingdigitizer.tracking import match as M
+    from wingdigitizer.tracking.predictive import _normals_of, _view_warp
+
+    seq = corpus_sequence("fly_bare_edge")
+    tr, rig, t = seq.truth, seq.rig, 11
+    w = M._gauss_window(t)
+    plain, warped = [], []
+    for f in range(0, seq.n_frames, 3):
+        X = tr["points"][f]
+        nrm = _normals_of(X)
+        for ct in range(rig.n_cameras):
+            for cd in range(rig.n_cameras):
+                ok = tr["points_visible"][ct, f] & tr["points_visible"][cd, f]
+                idx = np.flatnonzero(ok & (tr["points_cos_view"][ct, f] > 0.3))
+                if ct == cd or not len(idx):
+                    continue
+                img_t, img_d = M.plane(seq.frames[ct][f]), M.plane(seq.frames[cd][f])
+                target = M.patches(img_t, tr["points_uv"][ct, f, idx], t)
+                uv_d = tr["points_uv"][cd, f, idx]
+                plain.append(M.ncc(target, M.patches(img_d, uv_d, t), w))
+                warped.append(
+                    M.ncc(target, _view_warp(rig, img_d, cd, ct, X[idx], nrm[idx], uv_d, t), w)
+                )
+    plain, warped = np.concatenate(plain), np.concatenate(warped)
+    assert len(plain) > 300  # measured 696 pairs
+    assert np.median(warped) >= 0.95  # measured 0.977 (as it is: 0.818)
+    assert np.percentile(warped, 10) >= 0.8  # measured 0.881 (as it is: 0.522)
+    assert np.mean(warped > plain) >= 0.9  # measured 0.996
