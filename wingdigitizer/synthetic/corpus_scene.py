@@ -27,11 +27,8 @@ shading per mesh triangle, dark veins and features on it, an opaque body), an an
 fastest: mid-stroke).
 
 `observe_flight` is the image-space truth (projections, in-image, body occlusion, obliquity,
-visibility) of features, tip, outline and body points, for either lighting: a body anywhere
-on the line of sight hides a point, because `FlightRenderer` paints the body's silhouette over
-the wing in both (front-lit too: the truth before issue 21's w21r said only a body *in front
-of* a point hid it, and so counted ~9% of the front-lit features "visible" where the images
-show the body over them).
+visibility) of features, tip, outline and body points, for either lighting (front-lit: only
+a body *in front of* a point hides it; back-lit: a body anywhere on the line of sight).
 
 Nothing here writes files (see `wingdigitizer.synthetic.corpus`).
 """
@@ -595,6 +592,19 @@ class FlightRenderer:
             )
             cf = cov.astype(np.float32) / 255.0
             base = base * (1 - cf) + np.float32(st.membrane) * sh
+            # The opaque body hides only the parts of the wing behind it (as `observe_flight`
+            # says: a body between the camera and the point): the triangles in front of it
+            # (their centre's line of sight meets no body before them) are drawn over it.
+            front = ~occluded(g["body"], cam.perspective_centre, P.mean(1), True)
+            fr_f = np.zeros(fine_shape, np.uint8)
+            for t in tri[tri_ok & front]:
+                cv2.fillConvexPoly(fr_f, t, 255, cv2.LINE_8, _SHIFT)
+            wing_front = (
+                cv2.resize(fr_f, (shape[1], shape[0]), interpolation=cv2.INTER_AREA).astype(
+                    np.float32
+                )
+                / 255.0
+            )
         else:
             factor *= self._luts[round(st.membrane, 3)][cov]
         layer = np.zeros(shape, np.uint8)
@@ -622,7 +632,7 @@ class FlightRenderer:
             if np.isfinite(poly).all():
                 cv2.fillPoly(layer, [fix(poly)], 255, cv2.LINE_AA, _SHIFT)
         if st.lighting == "frontlit":
-            bf = layer.astype(np.float32) / 255.0
+            bf = layer.astype(np.float32) / 255.0 * (1 - wing_front)
             img[roi] = (base * factor) * (1 - bf) + np.float32(st.body * 255) * bf
         else:
             factor *= self._luts[round(st.body, 3)][layer]
@@ -670,6 +680,7 @@ def observe_flight(
         as ``points*``), so code written for the demo's truth reads this one.
     """
     f = scene.frames if frames is None else np.atleast_1d(np.asarray(frames, float))
+    front = lighting == "frontlit"
     m = scene.feature_wing
     N = len(m)
     k = scene.kinematics(f)
@@ -705,8 +716,8 @@ def observe_flight(
     }
     bodies = [scene.body_ellipsoids(fr) for fr in f]
 
-    def occ_all(C, P):  # P (F, ..., 3); the body's silhouette is painted over the wing
-        return np.stack([occluded(bodies[i], C, P[i], False) for i in range(len(f))])
+    def occ_all(C, P):  # P (F, ..., 3)
+        return np.stack([occluded(bodies[i], C, P[i], front) for i in range(len(f))])
 
     for cam in rig.cameras:
         C = cam.perspective_centre
