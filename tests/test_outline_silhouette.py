@@ -185,3 +185,46 @@ def test_corpus_outline_on_the_silhouette(name):
 #: 8.3 um, 0.79). Front-lit with motion blur the trailing edge is read up to ~2 px inside
 #: (docs/outline.md), hence le_veins' looser limits (the goal is 40 um and 0.95).
 LIMITS = {"le_veins": (150.0, 0.55), "fly_bare_edge": (40.0, 0.85)}
+
+
+def _margin_profile_image(edge_x, bg, mem, v, w, motion_px, rng, noise=2.0):
+    """A vertical margin at ``edge_x`` px (the wing to the right), a vein ``w`` px wide of
+    transmittance ``v`` centred on it, integrated over pixels (16x), motion-blurred by 4
+    sub-frame copies over ``motion_px``, optics 0.5 px, sensor noise."""
+    import cv2
+
+    fine, W, H = 16, 64, 24
+    xf = (np.arange(W * fine) + 0.5) / fine - 0.5
+    lit = np.where(xf < edge_x, bg, mem) * np.where(np.abs(xf - edge_x) < w / 2, v, 1.0)
+    prof = lit.reshape(W, fine).mean(1)
+    if motion_px:
+        sh = (np.arange(4) + 0.5) / 4 * motion_px - motion_px / 2
+        prof = np.mean([np.interp(np.arange(W) - s, np.arange(W), prof) for s in sh], 0)
+    img = cv2.GaussianBlur(np.tile(prof.astype(np.float32), (H, 1)), (0, 0), 0.5)
+    return img + rng.normal(0, noise, img.shape).astype(np.float32)
+
+
+@pytest.mark.parametrize(
+    "lighting, motion, tol_median",
+    [("front", 0.0, 0.15), ("front", 3.5, 0.3), ("back", 0.0, 0.1)],
+)
+def test_blurred_edge_fit_finds_where_the_membrane_ends(lighting, motion, tol_median):
+    from wingdigitizer.tracking.outline_silhouette import fit_blurred_edges
+
+    rng = np.random.default_rng(7)
+    bg, mem = (38.0, 160.0) if lighting == "front" else (218.0, 140.0)
+    err = []
+    for e in np.linspace(30.0, 31.0, 5):
+        img = _margin_profile_image(e, bg, mem, 0.55, 3.4, motion, rng)
+        for start in (-1.0, 1.0):  # the first estimate off either way
+            off = start
+            for _ in range(2):
+                off += float(
+                    np.nan_to_num(fit_blurred_edges(img, [[e + off, 12.0]], [[1.0, 0.0]])[0])
+                )
+            err.append(abs(off))
+    # Measured (10 fits each): front-lit sharp median 0.06 px, all within 0.1 px; with 3.5
+    # px of motion blur median 0.10 px, 7 of 10 within 0.5 px (the rest 0.8-1.0 px off);
+    # back-lit median 0.02 px. The first-rise estimate it replaces: up to ~2 px inside.
+    assert np.median(err) < tol_median
+    assert np.mean(np.array(err) < 0.5) >= 0.6

@@ -341,16 +341,16 @@ def _refine(
     # Front-lit the edge found is the first rise into the wing: refined on the blurred-edge
     # model (where the membrane ends whatever blurs it), twice (the second time centred on
     # the first fit, so that the window ends short of what lies inside).
-    rows = [j for j in range(len(xy)) if brighter[j] and out[j] is not None]
-    if rows and FRONT_LIT_FIT:
-        r = np.array(rows)
-        off = np.array([out[j].offset for j in rows], float)
-        xr, nr = np.asarray(xy, float)[r], np.asarray(normals, float)[r]
+    found = {j: f for j, f in enumerate(out) if f is not None and brighter[j]}
+    if found and FRONT_LIT_FIT:
+        rows = list(found)
+        off = np.array([found[j].offset for j in rows], dtype=float)
+        xr, nr = np.asarray(xy, float)[rows], np.asarray(normals, float)[rows]
         for _ in range(2):
             d = fit_blurred_edges(img, xr + off[:, None] * nr, nr)
             off = off + np.nan_to_num(d)
         for j, o in zip(rows, off, strict=True):
-            out[j] = replace(out[j], offset=float(o))
+            out[j] = replace(found[j], offset=float(o))
     return out
 
 
@@ -379,7 +379,7 @@ def _blur_basis() -> np.ndarray:
         (w, v, sg) for w in _BLUR_WIDTHS[1:] for v in _BLUR_TRANS for sg in _BLUR_SIGMAS
     ]
     t = _BLUR_T
-    out = np.zeros((len(t), len(_BLUR_SHIFTS), len(params), 3))
+    out = np.zeros((len(t), len(_BLUR_SHIFTS), len(params), 2))
     for si, c in enumerate(_BLUR_SHIFTS):
         for ki, (w, v, sg) in enumerate(params):
 
@@ -392,8 +392,7 @@ def _blur_basis() -> np.ndarray:
             # background x (1 - (1 - v) outer half), membrane x (1 - (1 - v) inner half)
             g_bg = (1.0 - e0) - (1.0 - v) * (eo - e0)
             g_m = e0 - (1.0 - v) * (e0 - ei)
-            g_slope = (t - c) * g_m
-            q, _ = np.linalg.qr(np.stack([g_bg, g_m, g_slope], -1))
+            q, _ = np.linalg.qr(np.stack([g_bg, g_m], -1))
             out[:, si, ki] = q
     _BLUR_BASIS.append(out)
     return out
@@ -404,17 +403,21 @@ def fit_blurred_edges(img, xy: np.ndarray, normals: np.ndarray) -> np.ndarray:
     (normals (m, 2) pointing into the wing): offsets (m,) px along the normals.
 
     The model is the margin as drawn by the optics, whatever blurs it: the background
-    (level ``B``), the membrane (``M``, with a slope for its shading) beyond the edge, and a
-    marginal vein of width ``w`` centred on the edge darkening both by its transmittance
-    ``v`` (``w`` = 0: a bare step), all blurred by a Gaussian of width ``sigma`` (the optics,
-    a pixel's area, motion blur), in linear intensity (the vein multiplies the light, front-
-    or back-lit). ``B``, ``M`` and the slope are solved linearly for each edge shift (+-2.5
-    px, 0.25 px steps) and (``w``, ``v``, ``sigma``) on a grid; the shift is refined by a
-    parabola through the best misfits. With a blur of any width a step's edge is where the
-    profile crosses halfway between the two levels, and a vein's where its halves meet:
-    the fit finds both without a threshold or a gradient peak (a motion-blurred ramp 5 px
-    wide has no clear peak; a vein's dark rim and the lit membrane merge into one). A fit at
-    the search's end returns NaN for that row.
+    (level ``B``) and the membrane (``M``) either side of the edge, and a marginal vein of
+    width ``w`` centred on the edge darkening both by its transmittance ``v`` (``w`` = 0: a
+    bare step), all blurred by a Gaussian of width ``sigma`` (the optics, a pixel's area,
+    motion blur), in linear intensity (the vein multiplies the light, front- or back-lit).
+    ``B`` and ``M`` are solved linearly for each edge shift (+-2.5 px, 0.25 px steps) and
+    (``w``, ``v``, ``sigma``) on a grid; the best is then refined continuously
+    (`_refine_blurred`: Levenberg-Marquardt on shift, width, transmittance and blur). With a
+    blur of any width a step's edge is where the profile crosses halfway between the two
+    levels, and a vein's where its halves meet: the fit finds both without a threshold or
+    a gradient peak (a motion-blurred ramp 5 px wide has no clear peak; a vein's dark rim
+    and the lit membrane merge into one). Measured on synthetic front-lit veins 3.4 px wide
+    (`tests/test_outline_silhouette.py`): median error 0.1 px sharp, 0.17 px with 3.5 px of
+    motion blur. A bare step blurred by more than ~1 px is read up to ~1 px off (a faint
+    vein's parameters mimic the blur): a front-lit bare margin is not in the corpus. A fit
+    at the search's end returns NaN for that row.
     """
     xy = np.asarray(xy, float).reshape(-1, 2)
     m = len(xy)
@@ -426,7 +429,7 @@ def fit_blurred_edges(img, xy: np.ndarray, normals: np.ndarray) -> np.ndarray:
     prof = edges._across(img, xy, nrm, _BLUR_T)  # (m, T)
     ok = np.isfinite(prof).all(1)
     y = np.nan_to_num(prof)
-    proj = (y @ q.reshape(T, -1)).reshape(m, S, K, 3)
+    proj = (y @ q.reshape(T, -1)).reshape(m, S, K, 2)
     rss = np.einsum("mt,mt->m", y, y)[:, None, None] - np.einsum("mskj,mskj->msk", proj, proj)
     curve = rss.min(2)  # (m, S)
     g = np.argmin(curve, axis=1)
@@ -438,7 +441,78 @@ def fit_blurred_edges(img, xy: np.ndarray, normals: np.ndarray) -> np.ndarray:
         off = np.where(den > 0, np.clip(0.5 * (y0 - y2) / den, -1.0, 1.0), 0.0)
     c = _BLUR_SHIFTS[gi] + off * (_BLUR_SHIFTS[1] - _BLUR_SHIFTS[0])
     good = ok & (g > 0) & (g < S - 1)
+    if BLUR_REFINE and good.any():
+        # The grid's best model refined continuously (the grid's steps in width,
+        # transmittance and blur bias the edge by up to ~0.5 px once blurred).
+        params = np.array(_blur_params(), float)  # (K, 3): w, v, sigma
+        k_best = np.argmin(rss[ar, gi], axis=1)  # the best model at the best shift
+        p_fit, _ = _refine_blurred(y, np.column_stack([c, params[k_best]]))
+        good &= np.abs(p_fit[:, 0]) < _BLUR_SHIFTS[-1]
+        c = p_fit[:, 0]
     return np.where(good, c, np.nan)
+
+
+def _blur_params() -> list[tuple[float, float, float]]:
+    return [(0.0, 1.0, sg) for sg in _BLUR_SIGMAS] + [
+        (w, v, sg) for w in _BLUR_WIDTHS[1:] for v in _BLUR_TRANS for sg in _BLUR_SIGMAS
+    ]
+
+
+#: Refine the grid's best blurred-edge model continuously (`_refine_blurred`).
+BLUR_REFINE = True
+_BLUR_LO = np.array([-3.0, 0.0, 0.05, 0.2])
+_BLUR_HI = np.array([3.0, 8.0, 1.0, 4.0])
+
+
+def _blur_misfit(y: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Residuals (m, T) of profiles y (m, T) under the models p (m, 4) = (c, w, v, sigma),
+    the levels solved linearly (variable projection)."""
+    from math import sqrt
+
+    t = _BLUR_T[None, :]
+    c, w, v, sg = (p[:, j : j + 1] for j in range(4))
+    k = 1.0 / (sg * sqrt(2.0))
+    e0 = 0.5 * (1.0 + edges._erf((t - c) * k))
+    eo = 0.5 * (1.0 + edges._erf((t - c + 0.5 * w) * k))
+    ei = 0.5 * (1.0 + edges._erf((t - c - 0.5 * w) * k))
+    g1 = (1.0 - e0) - (1.0 - v) * (eo - e0)
+    g2 = e0 - (1.0 - v) * (e0 - ei)
+    G = np.stack([g1, g2], -1)  # (m, T, 2)
+    GtG = np.einsum("mti,mtj->mij", G, G) + 1e-9 * np.eye(2)
+    Gty = np.einsum("mti,mt->mi", G, y)
+    coef = np.linalg.solve(GtG, Gty[..., None])[..., 0]
+    return y - np.einsum("mti,mi->mt", G, coef)
+
+
+def _refine_blurred(y: np.ndarray, p: np.ndarray, iters: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Levenberg-Marquardt on (c, w, v, sigma) per row from ``p`` (m, 4), numeric
+    Jacobian; the parameters kept within bounds. Returns them and the misfits (m,)."""
+    p = np.clip(p.astype(float), _BLUR_LO, _BLUR_HI)
+    lam = np.full(len(p), 1e-2)
+    r = _blur_misfit(y, p)
+    cost = np.einsum("mt,mt->m", r, r)
+    h = np.array([0.02, 0.02, 0.005, 0.02])
+    for _ in range(iters):
+        J = np.empty(r.shape + (4,))
+        for j in range(4):
+            dp = np.zeros(4)
+            dp[j] = h[j]
+            J[..., j] = (_blur_misfit(y, p + dp) - r) / h[j]
+        A = np.einsum("mti,mtj->mij", J, J)
+        gvec = np.einsum("mti,mt->mi", J, r)
+        A = A + lam[:, None, None] * (
+            np.einsum("mii->mi", A)[:, :, None] * np.eye(4) + 1e-9 * np.eye(4)
+        )
+        step = -np.linalg.solve(A, gvec[..., None])[..., 0]
+        pn = np.clip(p + step, _BLUR_LO, _BLUR_HI)
+        rn = _blur_misfit(y, pn)
+        cn = np.einsum("mt,mt->m", rn, rn)
+        better = cn < cost
+        p = np.where(better[:, None], pn, p)
+        r = np.where(better[:, None], rn, r)
+        cost = np.where(better, cn, cost)
+        lam = np.where(better, lam * 0.3, lam * 10.0)
+    return p, cost
 
 
 def _fit_vein(img, xy: np.ndarray, normal: np.ndarray, f: EdgeFeature) -> float:
