@@ -64,6 +64,7 @@ from wingdigitizer.tracking.edges import (
 from wingdigitizer.tracking.outline_silhouette import (
     Silhouette,
     boundary_candidates,
+    fit_front_lit_candidates,
     snap_to_boundary,
 )
 
@@ -519,6 +520,10 @@ class OutlineMatcher:
         # not need it (its gate is several tenths of a pixel).
         ks = list(chosen)
         fitted = fit_candidates([ims.image(k) for k in ks], [cands[k][chosen[k]] for k in ks])
+        # Front-lit, onto the blurred margin's fit (all the chosen ones at once).
+        fitted = fit_front_lit_candidates(
+            [ims.image(k) for k in ks], [ims.silhouette(k) for k in ks], fitted
+        )
         for k, fc in zip(ks, fitted, strict=True):
             cands[k] = list(cands[k])
             cands[k][chosen[k]] = fc

@@ -315,9 +315,12 @@ def _refine(
     thresholds: np.ndarray,
     noise_d: np.ndarray,
     radius: float,
+    fit: bool = False,
 ):
     """Boundary features at points (m, 2) along normals (m, 2) (towards the wing): per row
-    an `EdgeFeature` (offset along the normal) or None."""
+    an `EdgeFeature` (offset along the normal) or None. ``fit``: front-lit edges refined
+    on the blurred-edge model (`fit_blurred_edges`; the choice among candidates does not
+    need it, so only the click's last pass and the chosen candidates pay for it)."""
     t, dd, prof = edges._cross_profiles(img, xy, normals, radius, with_profile=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         prof = np.log(np.maximum(prof, 1e-3))
@@ -342,12 +345,12 @@ def _refine(
     # model (where the membrane ends whatever blurs it), twice (the second time centred on
     # the first fit, so that the window ends short of what lies inside).
     found = {j: f for j, f in enumerate(out) if f is not None and brighter[j]}
-    if found and FRONT_LIT_FIT:
+    if found and fit and FRONT_LIT_FIT:
         rows = list(found)
         off = np.array([found[j].offset for j in rows], dtype=float)
         xr, nr = np.asarray(xy, float)[rows], np.asarray(normals, float)[rows]
-        for _ in range(2):
-            d = fit_blurred_edges(img, xr + off[:, None] * nr, nr)
+        for last in (False, True):  # the grid, then the grid refined, centred on the first
+            d = fit_blurred_edges(img, xr + off[:, None] * nr, nr, refine=last)
             off = off + np.nan_to_num(d)
         for j, o in zip(rows, off, strict=True):
             out[j] = replace(found[j], offset=float(o))
@@ -398,7 +401,9 @@ def _blur_basis() -> np.ndarray:
     return out
 
 
-def fit_blurred_edges(img, xy: np.ndarray, normals: np.ndarray) -> np.ndarray:
+def fit_blurred_edges(
+    img, xy: np.ndarray, normals: np.ndarray, *, refine: bool = True
+) -> np.ndarray:
     """Where the membrane ends, fitted on the profiles across edges near points (m, 2)
     (normals (m, 2) pointing into the wing): offsets (m,) px along the normals.
 
@@ -441,7 +446,7 @@ def fit_blurred_edges(img, xy: np.ndarray, normals: np.ndarray) -> np.ndarray:
         off = np.where(den > 0, np.clip(0.5 * (y0 - y2) / den, -1.0, 1.0), 0.0)
     c = _BLUR_SHIFTS[gi] + off * (_BLUR_SHIFTS[1] - _BLUR_SHIFTS[0])
     good = ok & (g > 0) & (g < S - 1)
-    if BLUR_REFINE and good.any():
+    if refine and BLUR_REFINE and good.any():
         # The grid's best model refined continuously (the grid's steps in width,
         # transmittance and blur bias the edge by up to ~0.5 px once blurred).
         params = np.array(_blur_params(), float)  # (K, 3): w, v, sigma
@@ -515,6 +520,40 @@ def _refine_blurred(y: np.ndarray, p: np.ndarray, iters: int = 8) -> tuple[np.nd
     return p, cost
 
 
+def fit_front_lit_candidates(
+    imgs: Sequence[np.ndarray], sils: Sequence[Silhouette | None], cands: list[EdgeCandidate]
+) -> list[EdgeCandidate]:
+    """The candidates (candidate j in ``imgs[j]``, silhouette ``sils[j]``) whose wing is
+    brighter than the background (front-lit) moved along their curve onto the
+    blurred-edge fit (`fit_blurred_edges`, twice, all in one); the others as they are. For
+    the chosen candidates of a click (the fit is most of a front-lit click's cost)."""
+    rows = []
+    for j, c in enumerate(cands):
+        sil = sils[j]
+        if sil is None or c.normal is None or c.tangent is None:
+            continue
+        p_in = np.asarray(c.xy, np.float32) + 4.0 * np.asarray(c.normal, np.float32)
+        if float(edges._sample_xy(sil.diff, p_in[:1].copy(), p_in[1:].copy())[0]) > 0:
+            rows.append(j)
+    out = list(cands)
+    if not rows or not FRONT_LIT_FIT:
+        return out
+    src = edges._Multi(list(imgs), np.arange(len(cands))).sub(np.array(rows))
+    xy = np.array([cands[j].xy for j in rows], float)
+    nr = np.array([cands[j].normal for j in rows], float)
+    off = np.zeros(len(rows))
+    for last in (False, True):  # the grid, then the grid refined, centred on the first
+        off = off + np.nan_to_num(fit_blurred_edges(src, xy + off[:, None] * nr, nr, refine=last))
+    for j, o in zip(rows, off, strict=True):
+        c = cands[j]
+        assert c.tangent is not None and c.normal is not None
+        ct = float(c.tangent @ c.normal)
+        if abs(ct) < 1e-3 or o == 0.0:
+            continue
+        out[j] = replace(c, xy=c.xy + (o / ct) * c.tangent, arc=c.arc + o / ct)
+    return out
+
+
 def _fit_vein(img, xy: np.ndarray, normal: np.ndarray, f: EdgeFeature) -> float:
     return float(edges.fit_line_offsets(img, xy[None], normal[None], [f.offset], [f.width])[0])
 
@@ -562,6 +601,7 @@ def snap_to_boundary(
             np.array([threshold]),
             np.array([nd]),
             radius + 0.5 * edges.MAX_LINE_WIDTH_PX,
+            fit=pos is not None,
         )[0]
         if f is None:
             return None
