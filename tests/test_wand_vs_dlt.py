@@ -1,11 +1,12 @@
-"""The wand calibration against the DLT easyWand would make from the same points (issue 24).
+"""The wand calibration against the DLT easyWand makes from the same points (issue 24).
 
 A rendered wand sequence with real-like trouble (`troubled_wand_sequence`: 0.4 px noise,
 2% mis-clicks of 8-40 px, 8% of the ends hidden, one camera half a frame late). easyWand's
-DLT is fitted the way easyWand fits it: per camera, the 11-coefficient least-squares DLT
-of the reconstructed 3D wand points and their 2D points (here those our screening kept,
-which only helps the DLT). Both rigs are then scored the same way, on the wand's own points
-over every usable frame by free triangulation (`wand_points_score`).
+DLT is made the way easyWand makes it (`wingdigitizer.calibration.wand_compare`): the
+modified DLT of its bundle adjustment's own wand ends against the points it kept, the
+adjustment ours without the time-offset check (easyWand has none). Both are scored the
+same way, on the wand's own points over every usable frame by free triangulation
+(`wand_points_score`), over several sequences.
 """
 
 from __future__ import annotations
@@ -13,30 +14,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from wingdigitizer.calibration.control import _dlt_matrix
 from wingdigitizer.calibration.wand import (
     _choose_holdout,
-    _screened,
-    _triangulate,
+    _track_velocity,
     calibrate_wand,
-    wand_points_score,
+    estimate_time_offsets,
 )
-from wingdigitizer.geometry.rig import CameraRig
-from wingdigitizer.io.dlt import camera_from_projection_matrix
-from wingdigitizer.synthetic.wand_scenes import troubled_wand_sequence, wand_rig
+from wingdigitizer.calibration.wand_compare import compare_with_easywand
+from wingdigitizer.synthetic.wand_scenes import troubled_wand_sequence, wand_rig, wand_scene
 
 
-def _easywand_dlt(rig, uv, threshold):
-    nc = uv.shape[0]
-    u = uv.reshape(nc, -1, 2)
-    X, _ = _screened(rig, u, threshold)
-    _, rpe = _triangulate(rig, u)
-    cams = []
-    for k in range(nc):
-        ok = np.isfinite(X).all(1) & np.isfinite(u[k]).all(1) & (rpe[k] <= threshold)
-        P = _dlt_matrix(X[ok], u[k, ok])
-        cams.append(camera_from_projection_matrix(P, rig.names[k], rig[k].image_size)[0])
-    return CameraRig(cams)
+def _mean_rpe(st):
+    return float(np.mean(list(st["per_camera_rms_px"].values())))
 
 
 def test_troubled_sequence_has_the_troubles():
@@ -51,30 +40,60 @@ def test_troubled_sequence_has_the_troubles():
     assert lag > 2 * np.nanmedian(np.linalg.norm(sc.uv[0] - sc.uv_true[0], axis=-1))
 
 
+def test_track_velocity_is_not_spread_by_a_misclicked_neighbour():
+    f = np.arange(12.0)
+    uv = np.stack([3.0 * f, -2.0 * f], -1)[None, :, None, :]  # (1 camera, 12 frames, 1, 2)
+    uv[0, 6, 0] += 30.0  # a mis-click in frame 6
+    v = _track_velocity(uv)[0, :, 0]
+    # Frames 5 and 7 (the mis-click's neighbours) keep the true 3, -2 px per frame.
+    assert np.allclose(v[[2, 3, 4, 5, 7, 8, 9]], [3.0, -2.0])
+
+
+def test_time_offsets_found_with_the_true_cameras():
+    """The estimator alone, with the true rig: cam3 half a frame late is found to 0.01 frame
+    (measured 0.4983, 0.4978, 0.4990 on seeds 1-3 of 120 frames; standard error ~0.01); a
+    synchronised sequence and one of independent random frames get no offset applied."""
+    for seed in (1, 2):
+        sc = troubled_wand_sequence(wand_rig(), n_frames=120, seed=seed)
+        info = estimate_time_offsets(sc.rig, sc.uv)
+        assert [a["camera"] for a in info["applied"]] == ["cam3"]
+        assert abs(info["offsets_frames"]["cam3"] - 0.5) < 0.03
+        sync = troubled_wand_sequence(wand_rig(), n_frames=120, seed=seed, lag_camera=None)
+        assert estimate_time_offsets(sync.rig, sync.uv)["applied"] == []
+    rnd = wand_scene(n_frames=150, seed=1)  # no time order: no offset (measured |d| < 2e-4)
+    assert estimate_time_offsets(rnd.rig, rnd.uv)["applied"] == []
+
+
 @pytest.mark.slow
-def test_wand_calibration_is_as_good_as_easywands_dlt():
-    sc = troubled_wand_sequence(wand_rig(), n_frames=240, seed=1)
-    res = calibrate_wand(sc.uv, 200.0, [c.image_size for c in sc.rig.cameras], distortion="auto")
-    thr = res.report["rejected"]["threshold_px"]
-    seen = np.isfinite(sc.uv).all(-1)
-    usable = np.flatnonzero((seen.sum(0) >= 2).all(-1))
-    hold = usable[_choose_holdout(len(usable), None)]
-    dlt = _easywand_dlt(res.rig, sc.uv[:, np.setdiff1d(usable, hold)], thr)
-    ours = res.report["wand_points"]["screened"]
-    theirs = wand_points_score(dlt, sc.uv, 200.0, threshold=thr)["screened"]
-    assert res.report["wand_points"]["n_usable_frames"] == len(usable)
-    # Every usable frame (measured): length SD ours 0.977% against the DLT's 1.120%; RPE per
-    # camera 0.871/0.864/1.172/0.703 against 1.060/0.912/1.438/0.734 px. Not better on every
-    # sequence: over seeds 1-3 of 160 frames ours is 6% lower in SD and 10% in mean RPE on
-    # one, and 0.2-2% higher in both on the two where auto keeps the pinhole; hence 3%.
-    assert ours["sd_percent"] <= theirs["sd_percent"] * 1.03
-    mean = lambda st: np.mean(list(st["per_camera_rms_px"].values()))  # noqa: E731
-    assert mean(ours) <= mean(theirs) * 1.03
-    # The held-out frames, which neither fit saw: SD 0.395% against 0.642% (seeds 1-3 of
-    # 160 frames: 0.627/0.555/0.508% against 0.916/0.523/0.479%).
-    oh = wand_points_score(res.rig, sc.uv[:, hold], 200.0, threshold=thr)["screened"]
-    th = wand_points_score(dlt, sc.uv[:, hold], 200.0, threshold=thr)["screened"]
-    assert oh["sd_percent"] <= th["sd_percent"] * 1.1
-    # The report's counts agree: held out = scored + not scored.
-    h = res.report["holdout"]
-    assert h["n_held_out"] == h["n_frames"] + h["n_frames_not_scored"] == len(hold)
+def test_wand_calibration_beats_easywands_dlt_on_every_sequence():
+    """Three sequences of 120 frames (seeds 1-3), the pinhole model (the truth's; `auto`
+    over 5 seeds of 160 and 240 frames: tests/benchmarks/bench_wand_vs_easywand.py).
+
+    Measured (every usable frame; ours on the points it calibrated, cam3 moved back by the
+    offset it found, 0.485/0.481/0.491 frames; easyWand's DLT on the points as given):
+    length SD ours 0.220/0.228/1.186% against 0.706/0.735/1.253%, mean RPE
+    0.487/0.455/0.462 px against 2.49/2.60/2.71 px. The true cameras on the points as given
+    score worse in RPE than easyWand's DLT (a flexible DLT absorbs part of a late camera's
+    error): hence the time offsets rather than a more flexible model.
+    """
+    for seed in (1, 2, 3):
+        sc = troubled_wand_sequence(wand_rig(), n_frames=120, seed=seed)
+        sizes = [c.image_size for c in sc.rig.cameras]
+        ours = calibrate_wand(sc.uv, 200.0, sizes, distortion="none")
+        ew = calibrate_wand(sc.uv, 200.0, sizes, distortion="none", resync=False)
+        assert abs(ours.report["time_offsets"]["offsets_frames"]["cam3"] - 0.5) < 0.08
+        o = compare_with_easywand(ours, ours.wand_uv, 200.0)["ours"]
+        d = compare_with_easywand(ew, sc.uv, 200.0)["easywand_dlt"]
+        assert o["sd_percent"] <= d["sd_percent"], seed
+        assert _mean_rpe(o) <= _mean_rpe(d), seed
+        assert ours.report["wand_points"]["screened"]["sd_percent"] == o["sd_percent"]
+        # The held-out frames, which neither fit saw.
+        seen = np.isfinite(sc.uv).all(-1)
+        usable = np.flatnonzero((seen.sum(0) >= 2).all(-1))
+        hold = usable[_choose_holdout(len(usable), None)]
+        oh = compare_with_easywand(ours, ours.wand_uv[:, hold], 200.0)["ours"]
+        dh = compare_with_easywand(ew, sc.uv[:, hold], 200.0)["easywand_dlt"]
+        assert oh["sd_percent"] <= dh["sd_percent"] and _mean_rpe(oh) <= _mean_rpe(dh), seed
+        # The report's counts agree: held out = scored + not scored.
+        h = ours.report["holdout"]
+        assert h["n_held_out"] == h["n_frames"] + h["n_frames_not_scored"] == len(hold)

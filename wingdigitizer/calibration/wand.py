@@ -473,7 +473,7 @@ _SYNC_MIN_T = 10.0
 #: ... at least this many frames ...
 _SYNC_MIN_FRAMES = 0.02
 #: ... and it lowers that camera's residuals (robust RMS) by at least this fraction.
-_SYNC_MIN_GAIN = 0.1
+_SYNC_MIN_GAIN = 0.03
 
 
 def _track_velocity(uv: np.ndarray) -> np.ndarray:
@@ -499,9 +499,10 @@ def _track_velocity(uv: np.ndarray) -> np.ndarray:
     return v
 
 
-def _shifted(uv: np.ndarray, offsets) -> np.ndarray:
+def _shifted(uv: np.ndarray, offsets, sizes) -> np.ndarray:
     """Each camera's points moved back by its offset (frames) along its own track: ``uv -
-    d * velocity``; points without both neighbouring frames are left as they are."""
+    d * velocity``; points without the neighbouring frames are left as they are, and a point
+    whose place at the other cameras' instant is outside its image (``sizes``) is unseen."""
     uv = np.asarray(uv, float)
     v = _track_velocity(uv)
     out = uv.copy()
@@ -509,6 +510,11 @@ def _shifted(uv: np.ndarray, offsets) -> np.ndarray:
         if d:
             ok = np.isfinite(v[k]).all(-1)
             out[k][ok] = uv[k][ok] - d * v[k][ok]
+            w, h = (int(x) for x in sizes[k])
+            x, y = out[k][..., 0], out[k][..., 1]
+            with np.errstate(invalid="ignore"):
+                outside = (x < -0.5) | (x > w - 0.5) | (y < -0.5) | (y > h - 0.5)
+            out[k][outside] = np.nan
     return out
 
 
@@ -560,8 +566,8 @@ def estimate_time_offsets(rig: CameraRig, wand_uv: np.ndarray) -> dict:
     ``wand_uv`` (n_cameras, n_frames, 2, 2) px, frames consecutive in time (a video).
     Round by round, each camera's offset is estimated from the others (`_camera_offset`)
     with ``rig`` (a calibration of the same points); the most significant is applied when
-    it is more than `_SYNC_MIN_T` standard errors and `_SYNC_MIN_FRAMES` frames from 0 and
-    lowers that camera's robust residual RMS by `_SYNC_MIN_GAIN`: its points are moved
+    it is more than `_SYNC_MIN_T` standard errors and `_SYNC_MIN_FRAMES` frames from 0, at
+    most a frame, and lowers that camera's robust residual RMS by `_SYNC_MIN_GAIN`: its points are moved
     back to the other cameras' instants along their own track (``uv - d * velocity``;
     points without both neighbouring frames are left as they are, and counted). Offsets
     are relative to the cameras left alone (only differences can be seen).
@@ -590,14 +596,16 @@ def estimate_time_offsets(rig: CameraRig, wand_uv: np.ndarray) -> dict:
                 "residual_rms_px_before": _f(before),
                 "residual_rms_px_after": _f(after),
             }
-            sig = abs(d) > _SYNC_MIN_T * se and abs(d) >= _SYNC_MIN_FRAMES
+            # Up to a frame: a first-order move along the track (a larger offset is a frame
+            # numbering matter, not a trigger's).
+            sig = _SYNC_MIN_T * se < abs(d) <= 1.0 and abs(d) >= _SYNC_MIN_FRAMES
             if sig and after <= (1 - _SYNC_MIN_GAIN) * before:
                 cand.append((abs(d) / se, k, d, se))
         if not cand:
             break
         _, k, d, se = max(cand)
         offsets[k] = d
-        uv = _shifted(wand_uv, offsets)
+        uv = _shifted(wand_uv, offsets, [c.image_size for c in rig.cameras])
         applied.append({"camera": names[k], "offset_frames": _f(d), "std_error_frames": _f(se)})
     return {
         "applied": applied,
@@ -1332,14 +1340,16 @@ def _resynchronise(kw):
         entry["first_estimate_frames"] = entry.pop("offset_frames")
         entry["second_round_frames"] = _f(est[0])
         entry["offset_frames"] = _f(D[k])
-    uv = _shifted(uv0, D)
+    uv = _shifted(uv0, D, kw["image_sizes"])
     v = _track_velocity(uv0)
     seen = np.isfinite(uv0).all(-1)
     for entry in info["applied"]:
         k = names.index(entry["camera"])
         movable = np.isfinite(v[k]).all(-1)
-        entry["n_points_moved"] = int((movable & seen[k]).sum())
+        out = movable & ~np.isfinite(uv[k]).all(-1)
+        entry["n_points_moved"] = int((movable & seen[k] & ~out).sum())
         entry["n_points_left"] = int((~movable & seen[k]).sum())
+        entry["n_points_moved_out_of_the_image"] = int((out & seen[k]).sum())
     info["offsets_frames"] = {n: _f(d) for n, d in zip(names, D, strict=True)}
     return uv, info, None
 

@@ -15,7 +15,7 @@ import numpy as np
 from wingdigitizer.geometry.camera import Camera
 from wingdigitizer.geometry.rig import CameraRig
 
-__all__ = ["WandScene", "wand_rig", "wand_scene"]
+__all__ = ["WandScene", "troubled_wand_sequence", "wand_rig", "wand_scene"]
 
 
 @dataclass(frozen=True)
@@ -140,7 +140,8 @@ def troubled_wand_sequence(
     ends move about 7 px per frame in the default rig at 240 frames). On top of ``noise_px`` per axis:
 
     - mis-clicks: ``misclick_fraction`` of the observations moved by ``misclick_px`` px
-      (uniform in that range, random direction): a click on the wrong end or on a blur;
+      (uniform in that range, random direction; kept inside the image): a click on the
+      wrong end or on a blur;
     - an end hidden: ``hidden_fraction`` of each camera's (frame, end) observations missing
       (behind the wand, out of the image, not digitized);
     - unsynchronised: camera ``lag_camera`` (0-based, None for none) sees each frame
@@ -183,6 +184,10 @@ def troubled_wand_sequence(
     mag = rng.uniform(*misclick_px, int(m.sum()))
     uv[m] += np.stack([np.cos(ang), np.sin(ang)], -1) * mag[:, None]
     uv[rng.random(uv.shape[:3]) < hidden_fraction] = np.nan
+    for k, cam in enumerate(rig.cameras):  # a click is always inside the image
+        w, h = cam.image_size
+        uv[k, ..., 0] = np.clip(uv[k, ..., 0], -0.5, w - 0.5)
+        uv[k, ..., 1] = np.clip(uv[k, ..., 1], -0.5, h - 0.5)
     return WandScene(
         rig,
         ends,
