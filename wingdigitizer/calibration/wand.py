@@ -1663,6 +1663,18 @@ def format_wand_report(report: dict) -> str:
             f"{w['mean_mm']:.4f} mm, SD {w['sd_mm']:.4f} mm ({w['sd_percent']:.3f}%) "
             f"over {w['n_frames']} frames"
         )
+    sync = report.get("time_offsets")
+    if sync:
+        if sync["applied"]:
+            for a in sync["applied"]:
+                lines.append(
+                    f"time offset: {a['camera']} sees each frame {a['offset_frames']:+.3f} "
+                    f"frames late (+- {a['std_error_frames']:.3f}); its points moved back "
+                    f"({a.get('n_points_moved', 0)} moved, {a.get('n_points_left', 0)} "
+                    "without neighbouring frames left as they are)"
+                )
+        else:
+            lines.append("time offsets: none found (the cameras are in sync)")
     wp = report.get("wand_points")
     if wp:
         for key, what in (("all", "all observations"), ("screened", "outliers screened")):
@@ -1676,6 +1688,15 @@ def format_wand_report(report: dict) -> str:
                 f"wand points, every usable frame ({st['n_frames']} of "
                 f"{wp['n_usable_frames']}, {what}), free triangulation: length SD "
                 f"{st['sd_percent']:.3f}%, RPE per camera {per}"
+            )
+        given = (report.get("wand_points_as_given") or {}).get("screened")
+        if given and given.get("sd_percent") is not None:
+            per = ", ".join(
+                f"{n} {v:.3f}" for n, v in given["per_camera_rms_px"].items() if v is not None
+            )
+            lines.append(
+                f"wand points as given (before the time offsets), outliers screened: length SD "
+                f"{given['sd_percent']:.3f}%, RPE per camera {per}"
             )
     if report.get("n_points"):
         lines.append(f"points: {report['n_points']}")

@@ -97,6 +97,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="self-calibration from points of unknown 3D position (LED, laser)",
     )
     g.add_argument(
+        "--no-resync",
+        action="store_true",
+        help="with --wand: do not look for cameras out of sync (by default a camera found to "
+        "see the wand a fraction of a frame late or early has its points moved back in time)",
+    )
+    g.add_argument(
         "--camera-distance",
         metavar="I,J,D",
         help="with --self: cameras I and J (1-based) are D apart (in --units); sets the scale",
@@ -313,6 +319,7 @@ def run(args: argparse.Namespace, sizes, progress) -> int:
             background_uv=bg,
             holdout=args.holdout,
             input_description=desc,
+            resync=not getattr(args, "no_resync", False),
             **common,
         )
     else:
