@@ -97,3 +97,28 @@ def test_wand_calibration_beats_easywands_dlt_on_every_sequence():
         # The report's counts agree: held out = scored + not scored.
         h = ours.report["holdout"]
         assert h["n_held_out"] == h["n_frames"] + h["n_frames_not_scored"] == len(hold)
+
+
+def test_a_length_error_no_reprojection_shows_is_rejected_under_the_length_constraint():
+    """Eight frames seen by two cameras only, one end 12 mm off along camera 1's ray (its
+    images consistent, so free triangulation shows no RPE, only a wrong length): with the
+    length imposed the error shows as RPE, and the end's observations are rejected (measured:
+    9 rejected, 8 of them these ends; length SD 0.123%)."""
+    sc = wand_scene(wand_rig(), n_frames=150, noise_px=0.3, seed=3)
+    uv = sc.uv.copy()
+    bad = np.arange(10, 150, 15)[:8]
+    for f in bad:
+        uv[2:, f] = np.nan
+        X = sc.ends[f, 1]
+        ray = (X - sc.rig[0].perspective_centre) / np.linalg.norm(X - sc.rig[0].perspective_centre)
+        uv[1, f, 1] = sc.rig[1].project((X + 12.0 * ray)[None])[0]
+    sizes = [c.image_size for c in sc.rig.cameras]
+    res = calibrate_wand(uv, 200.0, sizes, distortion="none", holdout=0)
+    pr = res.bundle.problem
+    kept = set(zip(pr.w_cam.tolist(), pr.w_blk.tolist(), pr.w_end.tolist(), strict=True))
+    usable = np.flatnonzero((np.isfinite(uv).all(-1).sum(0) >= 2).all(-1))
+    assert np.isin(bad, usable).all()
+    blk = np.searchsorted(usable, bad)  # the adjustment's wand blocks are the usable frames
+    assert all((0, b, 1) not in kept or (1, b, 1) not in kept for b in blk)
+    assert res.report["wand_length"]["sd_percent"] < 0.2
+    assert res.report["time_offsets"]["applied"] == []  # random frames: no time order
