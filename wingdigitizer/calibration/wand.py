@@ -316,7 +316,13 @@ def _triangulate(rig: CameraRig, uv: np.ndarray, *, refine: bool = True):
 
 
 def _screened(rig: CameraRig, uv: np.ndarray, threshold: float | None):
-    """Triangulate, dropping each point's worst view while its RPE exceeds ``threshold``.
+    """Triangulate, dropping one view of each point whose RPE exceeds ``threshold``, round by
+    round, until none does.
+
+    The view dropped is the one whose removal leaves the others agreeing best (the smallest
+    largest RPE of the remaining views, leave-one-camera-out): a gross error spreads over
+    every view of a point, so its own view is not always the one with the largest RPE.
+    Where no removal leaves 2 or more views, the worst view is dropped.
 
     Returns X (n, 3) (NaN where fewer than 2 views are left) and the number of
     observations dropped.
@@ -326,14 +332,29 @@ def _screened(rig: CameraRig, uv: np.ndarray, threshold: float | None):
     n_dropped = 0
     if threshold is None:
         return X, n_dropped
-    for _ in range(uv.shape[0]):
+    nc = uv.shape[0]
+    for _ in range(nc):
         with np.errstate(invalid="ignore"):
             bad = np.nanmax(np.where(np.isfinite(rpe), rpe, -1.0), axis=0) > threshold
         if not bad.any():
             break
-        worst = np.nanargmax(np.where(np.isfinite(rpe[:, bad]), rpe[:, bad], -1.0), axis=0)
-        uv[worst, np.flatnonzero(bad)] = np.nan
-        n_dropped += int(bad.sum())
+        idx = np.flatnonzero(bad)
+        ub = uv[:, idx]
+        seen = np.isfinite(ub).all(-1)
+        score = np.full((nc, len(idx)), np.inf)
+        for j in range(nc):
+            trial = ub.copy()
+            trial[j] = np.nan
+            _, r = _triangulate(rig, trial)
+            with np.errstate(invalid="ignore"):
+                m = np.nanmax(np.where(np.isfinite(r), r, -1.0), axis=0)
+            ok = seen[j] & (np.isfinite(trial).all(-1).sum(0) >= 2) & (m >= 0)
+            score[j, ok] = m[ok]
+        worst = np.nanargmax(np.where(np.isfinite(rpe[:, idx]), rpe[:, idx], -1.0), axis=0)
+        best = np.argmin(score, axis=0)
+        drop = np.where(np.isfinite(score.min(0)), best, worst)
+        uv[drop, idx] = np.nan
+        n_dropped += len(idx)
         X, rpe = _triangulate(rig, uv)
     return X, n_dropped
 
