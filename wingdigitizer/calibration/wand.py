@@ -316,7 +316,13 @@ def _triangulate(rig: CameraRig, uv: np.ndarray, *, refine: bool = True):
 
 
 def _screened(rig: CameraRig, uv: np.ndarray, threshold: float | None):
-    """Triangulate, dropping each point's worst view while its RPE exceeds ``threshold``.
+    """Triangulate, dropping one view of each point whose RPE exceeds ``threshold``, round by
+    round, until none does.
+
+    The view dropped is the one whose removal leaves the others agreeing best (the smallest
+    largest RPE of the remaining views, leave-one-camera-out): a gross error spreads over
+    every view of a point, so its own view is not always the one with the largest RPE.
+    Where no removal leaves 2 or more views, the worst view is dropped.
 
     Returns X (n, 3) (NaN where fewer than 2 views are left) and the number of
     observations dropped.
@@ -326,14 +332,29 @@ def _screened(rig: CameraRig, uv: np.ndarray, threshold: float | None):
     n_dropped = 0
     if threshold is None:
         return X, n_dropped
-    for _ in range(uv.shape[0]):
+    nc = uv.shape[0]
+    for _ in range(nc):
         with np.errstate(invalid="ignore"):
             bad = np.nanmax(np.where(np.isfinite(rpe), rpe, -1.0), axis=0) > threshold
         if not bad.any():
             break
-        worst = np.nanargmax(np.where(np.isfinite(rpe[:, bad]), rpe[:, bad], -1.0), axis=0)
-        uv[worst, np.flatnonzero(bad)] = np.nan
-        n_dropped += int(bad.sum())
+        idx = np.flatnonzero(bad)
+        ub = uv[:, idx]
+        seen = np.isfinite(ub).all(-1)
+        score = np.full((nc, len(idx)), np.inf)
+        for j in range(nc):
+            trial = ub.copy()
+            trial[j] = np.nan
+            _, r = _triangulate(rig, trial)
+            with np.errstate(invalid="ignore"):
+                m = np.nanmax(np.where(np.isfinite(r), r, -1.0), axis=0)
+            ok = seen[j] & (np.isfinite(trial).all(-1).sum(0) >= 2) & (m >= 0)
+            score[j, ok] = m[ok]
+        worst = np.nanargmax(np.where(np.isfinite(rpe[:, idx]), rpe[:, idx], -1.0), axis=0)
+        best = np.argmin(score, axis=0)
+        drop = np.where(np.isfinite(score.min(0)), best, worst)
+        uv[drop, idx] = np.nan
+        n_dropped += len(idx)
         X, rpe = _triangulate(rig, uv)
     return X, n_dropped
 
@@ -473,7 +494,7 @@ _SYNC_MIN_T = 10.0
 #: ... at least this many frames ...
 _SYNC_MIN_FRAMES = 0.02
 #: ... and it lowers that camera's residuals (robust RMS) by at least this fraction.
-_SYNC_MIN_GAIN = 0.1
+_SYNC_MIN_GAIN = 0.03
 
 
 def _track_velocity(uv: np.ndarray) -> np.ndarray:
@@ -499,9 +520,10 @@ def _track_velocity(uv: np.ndarray) -> np.ndarray:
     return v
 
 
-def _shifted(uv: np.ndarray, offsets) -> np.ndarray:
+def _shifted(uv: np.ndarray, offsets, sizes) -> np.ndarray:
     """Each camera's points moved back by its offset (frames) along its own track: ``uv -
-    d * velocity``; points without both neighbouring frames are left as they are."""
+    d * velocity``; points without the neighbouring frames are left as they are, and a point
+    whose place at the other cameras' instant is outside its image (``sizes``) is unseen."""
     uv = np.asarray(uv, float)
     v = _track_velocity(uv)
     out = uv.copy()
@@ -509,6 +531,11 @@ def _shifted(uv: np.ndarray, offsets) -> np.ndarray:
         if d:
             ok = np.isfinite(v[k]).all(-1)
             out[k][ok] = uv[k][ok] - d * v[k][ok]
+            w, h = (int(x) for x in sizes[k])
+            x, y = out[k][..., 0], out[k][..., 1]
+            with np.errstate(invalid="ignore"):
+                outside = (x < -0.5) | (x > w - 0.5) | (y < -0.5) | (y > h - 0.5)
+            out[k][outside] = np.nan
     return out
 
 
@@ -560,8 +587,8 @@ def estimate_time_offsets(rig: CameraRig, wand_uv: np.ndarray) -> dict:
     ``wand_uv`` (n_cameras, n_frames, 2, 2) px, frames consecutive in time (a video).
     Round by round, each camera's offset is estimated from the others (`_camera_offset`)
     with ``rig`` (a calibration of the same points); the most significant is applied when
-    it is more than `_SYNC_MIN_T` standard errors and `_SYNC_MIN_FRAMES` frames from 0 and
-    lowers that camera's robust residual RMS by `_SYNC_MIN_GAIN`: its points are moved
+    it is more than `_SYNC_MIN_T` standard errors and `_SYNC_MIN_FRAMES` frames from 0, at
+    most a frame, and lowers that camera's robust residual RMS by `_SYNC_MIN_GAIN`: its points are moved
     back to the other cameras' instants along their own track (``uv - d * velocity``;
     points without both neighbouring frames are left as they are, and counted). Offsets
     are relative to the cameras left alone (only differences can be seen).
@@ -590,14 +617,16 @@ def estimate_time_offsets(rig: CameraRig, wand_uv: np.ndarray) -> dict:
                 "residual_rms_px_before": _f(before),
                 "residual_rms_px_after": _f(after),
             }
-            sig = abs(d) > _SYNC_MIN_T * se and abs(d) >= _SYNC_MIN_FRAMES
+            # Up to a frame: a first-order move along the track (a larger offset is a frame
+            # numbering matter, not a trigger's).
+            sig = _SYNC_MIN_T * se < abs(d) <= 1.0 and abs(d) >= _SYNC_MIN_FRAMES
             if sig and after <= (1 - _SYNC_MIN_GAIN) * before:
                 cand.append((abs(d) / se, k, d, se))
         if not cand:
             break
         _, k, d, se = max(cand)
         offsets[k] = d
-        uv = _shifted(wand_uv, offsets)
+        uv = _shifted(wand_uv, offsets, [c.image_size for c in rig.cameras])
         applied.append({"camera": names[k], "offset_frames": _f(d), "std_error_frames": _f(se)})
     return {
         "applied": applied,
@@ -1332,14 +1361,16 @@ def _resynchronise(kw):
         entry["first_estimate_frames"] = entry.pop("offset_frames")
         entry["second_round_frames"] = _f(est[0])
         entry["offset_frames"] = _f(D[k])
-    uv = _shifted(uv0, D)
+    uv = _shifted(uv0, D, kw["image_sizes"])
     v = _track_velocity(uv0)
     seen = np.isfinite(uv0).all(-1)
     for entry in info["applied"]:
         k = names.index(entry["camera"])
         movable = np.isfinite(v[k]).all(-1)
-        entry["n_points_moved"] = int((movable & seen[k]).sum())
+        out = movable & ~np.isfinite(uv[k]).all(-1)
+        entry["n_points_moved"] = int((movable & seen[k] & ~out).sum())
         entry["n_points_left"] = int((~movable & seen[k]).sum())
+        entry["n_points_moved_out_of_the_image"] = int((out & seen[k]).sum())
     info["offsets_frames"] = {n: _f(d) for n, d in zip(names, D, strict=True)}
     return uv, info, None
 
@@ -1653,6 +1684,18 @@ def format_wand_report(report: dict) -> str:
             f"{w['mean_mm']:.4f} mm, SD {w['sd_mm']:.4f} mm ({w['sd_percent']:.3f}%) "
             f"over {w['n_frames']} frames"
         )
+    sync = report.get("time_offsets")
+    if sync:
+        if sync["applied"]:
+            for a in sync["applied"]:
+                lines.append(
+                    f"time offset: {a['camera']} sees each frame {a['offset_frames']:+.3f} "
+                    f"frames late (+- {a['std_error_frames']:.3f}); its points moved back "
+                    f"({a.get('n_points_moved', 0)} moved, {a.get('n_points_left', 0)} "
+                    "without neighbouring frames left as they are)"
+                )
+        else:
+            lines.append("time offsets: none found (the cameras are in sync)")
     wp = report.get("wand_points")
     if wp:
         for key, what in (("all", "all observations"), ("screened", "outliers screened")):
@@ -1666,6 +1709,15 @@ def format_wand_report(report: dict) -> str:
                 f"wand points, every usable frame ({st['n_frames']} of "
                 f"{wp['n_usable_frames']}, {what}), free triangulation: length SD "
                 f"{st['sd_percent']:.3f}%, RPE per camera {per}"
+            )
+        given = (report.get("wand_points_as_given") or {}).get("screened")
+        if given and given.get("sd_percent") is not None:
+            per = ", ".join(
+                f"{n} {v:.3f}" for n, v in given["per_camera_rms_px"].items() if v is not None
+            )
+            lines.append(
+                f"wand points as given (before the time offsets), outliers screened: length SD "
+                f"{given['sd_percent']:.3f}%, RPE per camera {per}"
             )
     if report.get("n_points"):
         lines.append(f"points: {report['n_points']}")
