@@ -455,9 +455,8 @@ def match(
         # A radius per template on the numpy path: one search per distinct radius.
         rad = np.asarray(radius, float)
         n = len(T)
-        res = MatchResult(
-            np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros(n, bool), np.full(n, np.nan)
-        )
+        amb_all = np.full(n, np.nan)
+        res = MatchResult(np.full((n, 2), np.nan), np.full(n, np.nan), np.zeros(n, bool), amb_all)
         pred = np.asarray(predicted, float).reshape(-1, 2)
         for rv in np.unique(rad):
             j = np.flatnonzero(rad == rv)
@@ -470,12 +469,9 @@ def match(
                 refine_iterations=refine_iterations,
                 compiled=False,
             )
-            res.xy[j], res.score[j], res.ok[j], res.ambiguity[j] = (
-                rj.xy,
-                rj.score,
-                rj.ok,
-                rj.ambiguity,
-            )
+            res.xy[j], res.score[j], res.ok[j] = rj.xy, rj.score, rj.ok
+            if rj.ambiguity is not None:
+                amb_all[j] = rj.ambiguity
         return res
     if compiled and len(T):
         t = T.shape[1]
@@ -499,7 +495,7 @@ def match(
         )
         return MatchResult(xy, score, live, amb)
     amb = np.full(len(T), np.nan)
-    xy, ok = search(img, T, predicted, radius, method, ambiguity=amb)
+    xy, ok = search(img, T, predicted, float(np.asarray(radius)), method, ambiguity=amb)
     score = np.full(len(xy), np.nan)
     if ok.any():
         To = T[ok]

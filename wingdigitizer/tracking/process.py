@@ -27,6 +27,7 @@ import multiprocessing as mp
 import os
 import threading
 import traceback
+from typing import Any
 
 from wingdigitizer.errors import InputError, report_progress
 from wingdigitizer.tracking.common import TrackingCancelled, TrackReport
@@ -131,8 +132,8 @@ class TrackingProcess:
 
     def __init__(self, nice: int = 0) -> None:
         self.nice = int(nice)
-        self._proc = None
-        self._conn = None
+        self._proc: Any = None  # a multiprocessing Process, while the worker runs
+        self._conn: Any = None  # its end of the Pipe
         self._lock = threading.Lock()  # one run at a time
 
     @property

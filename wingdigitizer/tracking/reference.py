@@ -512,7 +512,7 @@ def _body_poses(session, rig, xy_all, A, B, exclude) -> dict:
         if sv[1] < 1e-3 * sv[0]:
             continue  # in a line: the roll about it is unknown
         R[f], t[f] = _kabsch(P0, Xb[f, sel])
-    ok = np.isfinite(t).all(1)
+    ok = np.asarray(np.isfinite(t).all(1))
     if not ok[A:B].any():
         return out
     idx = np.flatnonzero(ok)
@@ -861,7 +861,7 @@ def _match_frame(ctx: dict, f: int, pr: dict, only: np.ndarray | None = None) ->
     opts, frames, model = ctx["opts"], ctx["frames"], ctx["model"]
     T_ref = model["T"]
     C, P = pr["want"].shape
-    res = {k: np.full((C, P), np.nan) for k in ("score", "amb", "dpred")}
+    res: dict = {k: np.full((C, P), np.nan) for k in ("score", "amb", "dpred")}
     res["xy"] = np.full((C, P, 2), np.nan)
     res["wide"] = np.zeros((C, P), bool)
     skipped = 0
@@ -1021,7 +1021,7 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
             rows_ = pick * nj + np.arange(nj)
             best_s = sc[pick, np.arange(nj)]
             best_xy = np.where(np.isfinite(best_s)[:, None], r.xy[rows_], np.nan)
-            best_a = r.ambiguity[rows_]
+            best_a = np.full(len(rows_), np.nan) if r.ambiguity is None else r.ambiguity[rows_]
             took = np.isfinite(best_xy).all(1)
             jt = j[took]
             new[q, c, jt] = best_xy[took]
@@ -1345,7 +1345,8 @@ def _track_chunk_2d(ctx: dict, chunk: list[int], counts: dict) -> tuple[dict, li
             counts["skipped"] += int((~good).sum())
             ig = idx[good]
             d = np.linalg.norm(res.xy[good] - U[ig], axis=1)
-            sc, am = res.score[good], res.ambiguity[good]
+            sc = res.score[good]
+            am = np.full(len(sc), np.nan) if res.ambiguity is None else res.ambiguity[good]
             with np.errstate(invalid="ignore"):
                 fs, fa = sc < opts.flag_score, am > opts.flag_ambiguity
                 ff = d > opts.flag_offset * opts.search_px
@@ -1414,7 +1415,8 @@ def _fill(report, cs, fs, ps, xys, ss, rpes, flags) -> None:
 def _ranges(frames: list[int]) -> str:
     """``[1, 2, 3, 7]`` -> ``"1-3, 7"``."""
     out = []
-    start = prev = None
+    start: int | None = None
+    prev = 0
     for f in frames:
         if start is None:
             start = prev = f
