@@ -450,8 +450,7 @@ class OutlineMatcher:
             if ims.silhouette(i) is not None:
                 return failed(
                     f"no wing outline within {self.snap_radius_px:g} px of the click "
-                    f"in {rig.names[i]}: the outline is the wing's boundary against "
-                    "the background (a vein inside the wing is not); click on it"
+                    f"in {rig.names[i]} (its edge on the background; a vein is not)"
                 )
             return failed(
                 f"no edge within {self.snap_radius_px:g} px of the click in "
