@@ -66,21 +66,23 @@ def test_time_offsets_found_with_the_true_cameras():
 
 @pytest.mark.slow
 def test_wand_calibration_beats_easywands_dlt_on_every_sequence():
-    """Three sequences of 120 frames (seeds 1-3), the pinhole model (the truth's; `auto`
-    over 5 seeds of 160 and 240 frames: tests/benchmarks/bench_wand_vs_easywand.py).
+    """Three sequences of 120 frames (seeds 1-3), the pinhole model (the truth's) from
+    c = 1400 px (easyWand asks for the focal lengths too); `auto` over 5 seeds of 160 and
+    240 frames: tests/benchmarks/bench_wand_vs_easywand.py.
 
     Measured (every usable frame; ours on the points it calibrated, cam3 moved back by the
     offset it found, 0.485/0.481/0.491 frames; easyWand's DLT on the points as given):
-    length SD ours 0.220/0.228/1.186% against 0.706/0.735/1.253%, mean RPE
-    0.487/0.455/0.462 px against 2.49/2.60/2.71 px. The true cameras on the points as given
-    score worse in RPE than easyWand's DLT (a flexible DLT absorbs part of a late camera's
-    error): hence the time offsets rather than a more flexible model.
+    length SD ours 0.215/0.228/0.560% against 0.963/0.735/0.870%, mean RPE
+    0.487/0.455/0.462 px against 2.49/2.60/2.71 px; held out SD 0.201/0.198/0.288% against
+    0.541/0.938/0.702%. The true cameras on the points as given score worse in RPE than
+    easyWand's DLT (a flexible DLT absorbs part of a late camera's error): hence the time
+    offsets rather than a more flexible model. ~2.3 s of CPU per seed.
     """
     for seed in (1, 2, 3):
         sc = troubled_wand_sequence(wand_rig(), n_frames=120, seed=seed)
         sizes = [c.image_size for c in sc.rig.cameras]
-        ours = calibrate_wand(sc.uv, 200.0, sizes, distortion="none")
-        ew = calibrate_wand(sc.uv, 200.0, sizes, distortion="none", resync=False)
+        ours = calibrate_wand(sc.uv, 200.0, sizes, distortion="none", focal=1400.0)
+        ew = calibrate_wand(sc.uv, 200.0, sizes, distortion="none", focal=1400.0, resync=False)
         assert abs(ours.report["time_offsets"]["offsets_frames"]["cam3"] - 0.5) < 0.08
         o = compare_with_easywand(ours, ours.wand_uv, 200.0)["ours"]
         d = compare_with_easywand(ew, sc.uv, 200.0)["easywand_dlt"]
