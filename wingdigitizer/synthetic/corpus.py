@@ -118,7 +118,8 @@ __all__ = [
 CORPUS_VERSION = 3
 # 2: the paper's body points, the edges, wing.json (issue 23); 3: the front-lit wing drawn
 # over the body where it is in front of it (version 2 painted the body over everything, where
-# the truth says only a body in front of a point hides it; issue 21).
+# the truth says only a body in front of a point hides it; issue 21), and the membrane
+# ending at the outline as drawn, not at the mesh's chords (issue 22).
 FORMAT_NAME = "wingdigitizer-corpus"
 FRAME_PATTERN = "frame_{:06d}.png"
 PROJECT_NAME = "sequence.wdproj"
