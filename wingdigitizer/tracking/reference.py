@@ -1080,26 +1080,25 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
     rows = []
     for q, (f, _pr) in enumerate(preps):
         c_i, p_i = np.nonzero(placed[q])
-        reasons = []
-        for c, p in zip(c_i.tolist(), p_i.tolist(), strict=True):
-            if not flag[q, c, p]:
-                reasons.append("")
-            elif f_rpe[q, c, p]:
-                reasons.append(REASON_RPE.format(rpe[q, c, p]))
+        reasons = [""] * len(c_i)
+        for k in np.flatnonzero(flag[q, c_i, p_i]).tolist():
+            c, p = int(c_i[k]), int(p_i[k])
+            if f_rpe[q, c, p]:
+                reasons[k] = REASON_RPE.format(rpe[q, c, p])
             elif f_dis[q, c, p]:
-                reasons.append(REASON_DISAGREE.format(resid[q, c, p]))
+                reasons[k] = REASON_DISAGREE.format(resid[q, c, p])
             elif f_score[q, c, p]:
-                reasons.append(REASON_SCORE.format(score[q, c, p]))
+                reasons[k] = REASON_SCORE.format(score[q, c, p])
             elif f_amb[q, c, p]:
-                reasons.append(REASON_AMBIGUOUS)
+                reasons[k] = REASON_AMBIGUOUS
             elif f_far[q, c, p]:
-                reasons.append(REASON_FAR.format(dpred[q, c, p], nsig[q, c, p]))
+                reasons[k] = REASON_FAR.format(dpred[q, c, p], nsig[q, c, p])
             elif f_edge[q, c, p]:
-                reasons.append(REASON_EDGE)
+                reasons[k] = REASON_EDGE
             elif f_low[q, c, p]:
-                reasons.append(REASON_LOW.format(score[q, c, p], ctx["score_typ"][c, p]))
+                reasons[k] = REASON_LOW.format(score[q, c, p], ctx["score_typ"][c, p])
             else:
-                reasons.append(REASON_GUIDE.format(_pr["guide_off"]))
+                reasons[k] = REASON_GUIDE.format(_pr["guide_off"])
         rows.append(
             (
                 f,
