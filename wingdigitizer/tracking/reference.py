@@ -1081,24 +1081,24 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
     for q, (f, _pr) in enumerate(preps):
         c_i, p_i = np.nonzero(placed[q])
         reasons = [""] * len(c_i)
-        for k in np.flatnonzero(flag[q, c_i, p_i]).tolist():
-            c, p = int(c_i[k]), int(p_i[k])
+        for kf in np.flatnonzero(flag[q, c_i, p_i]).tolist():
+            c, p = int(c_i[kf]), int(p_i[kf])
             if f_rpe[q, c, p]:
-                reasons[k] = REASON_RPE.format(rpe[q, c, p])
+                reasons[kf] = REASON_RPE.format(rpe[q, c, p])
             elif f_dis[q, c, p]:
-                reasons[k] = REASON_DISAGREE.format(resid[q, c, p])
+                reasons[kf] = REASON_DISAGREE.format(resid[q, c, p])
             elif f_score[q, c, p]:
-                reasons[k] = REASON_SCORE.format(score[q, c, p])
+                reasons[kf] = REASON_SCORE.format(score[q, c, p])
             elif f_amb[q, c, p]:
-                reasons[k] = REASON_AMBIGUOUS
+                reasons[kf] = REASON_AMBIGUOUS
             elif f_far[q, c, p]:
-                reasons[k] = REASON_FAR.format(dpred[q, c, p], nsig[q, c, p])
+                reasons[kf] = REASON_FAR.format(dpred[q, c, p], nsig[q, c, p])
             elif f_edge[q, c, p]:
-                reasons[k] = REASON_EDGE
+                reasons[kf] = REASON_EDGE
             elif f_low[q, c, p]:
-                reasons[k] = REASON_LOW.format(score[q, c, p], ctx["score_typ"][c, p])
+                reasons[kf] = REASON_LOW.format(score[q, c, p], ctx["score_typ"][c, p])
             else:
-                reasons[k] = REASON_GUIDE.format(_pr["guide_off"])
+                reasons[kf] = REASON_GUIDE.format(_pr["guide_off"])
         rows.append(
             (
                 f,
