@@ -448,13 +448,14 @@ def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_
     from wingdigitizer.batch.runner import run_batch
     from wingdigitizer.batch.spec import load_spec
 
-    # two recordings with many draws: one of them is still to run when the first is done
+    # The last recording (in the order the one worker runs them) has draws to make: still to
+    # run when the first is done and the cancel is seen (polled every 0.1 s). Its 10 draws
+    # (100 here and on trial01 before: ~57 s for the test) are run once more by --resume.
     slow = season / "slow.toml"
     slow.write_text(
-        SPEC.replace("monte_carlo = 2", "monte_carlo = 100").replace(
+        SPEC.replace(
             'project = "day2/trial03.wdproj"',
-            'project = "day2/trial03.wdproj"\nsteps = '
-            '["analyze", "monte-carlo"]\nmonte_carlo = 100',
+            'project = "day2/trial03.wdproj"\nsteps = ["analyze", "monte-carlo"]\nmonte_carlo = 10',
         )
     )
     spec = load_spec(slow)

@@ -406,20 +406,25 @@ class FrameCache:
                 event = threading.Event()
                 self._inflight[key] = event
                 self._busy += 1
+            arr = None
             try:
                 arr = self._decode(key)
             except Exception:  # reported again when the frame is asked for with get()
                 arr = None
-            with self._cv:
-                if arr is None:
-                    self._prefetch_errors += 1
-                else:
-                    self._insert(key, arr)
-                    self._prefetched += 1
-                self._inflight.pop(key, None)
-                self._busy -= 1
-                self._cv.notify_all()
-            event.set()
+            finally:  # whatever happened, a get() waiting on this frame is woken
+                try:
+                    with self._cv:
+                        if arr is None:
+                            self._prefetch_errors += 1
+                        else:
+                            self._insert(key, arr)
+                            self._prefetched += 1
+                finally:
+                    with self._cv:
+                        self._inflight.pop(key, None)
+                        self._busy -= 1
+                        self._cv.notify_all()
+                    event.set()
 
     # -- housekeeping --------------------------------------------------------------------------
     def stats(self) -> CacheStats:
