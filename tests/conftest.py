@@ -39,10 +39,30 @@ def _collect_qt_garbage_on_the_main_thread(request):
     against the GUI thread (seen in CI: a QObject destructor on a worker waiting for the
     GIL while the main thread deleted widgets under a Qt mutex). The application itself
     collects on a GUI-thread timer (`wingdigitizer.gui.app.collect_garbage_on_gui_thread`).
+    Likewise here: the automatic collection is off *during* such a test too (a tracking job
+    allocating on its thread while the window makes garbage would otherwise collect it
+    there), and the garbage is collected at its end, on this thread.
     """
-    yield
-    if "PySide6" in sys.modules and (
-        {"qtbot", "qapp", "window"} & set(request.fixturenames)
-        or request.node.path.name.startswith(("test_gui", "test_template_dialog"))
-    ):
-        gc.collect()
+    names = set(request.fixturenames)
+    gui_file = request.node.path.name.startswith(("test_gui", "test_template_dialog"))
+    qt = bool({"qtbot", "qapp", "window"} & names) or gui_file
+    was_enabled = gc.isenabled()
+    if qt:
+        gc.disable()
+    try:
+        yield
+    finally:
+        if qt:
+            if "PySide6" in sys.modules:
+                gc.collect()
+            if was_enabled:
+                gc.enable()
+
+
+@pytest.fixture(scope="session")
+def demo6(tmp_path_factory):
+    """The 6-frame demo (images, calibration, truth, project), rendered once per session for
+    every GUI test file that opens it (each copies the project; the images are only read)."""
+    from wingdigitizer.synthetic.demo import build_demo
+
+    return build_demo(tmp_path_factory.mktemp("demo6"), n_frames=6, workers=1)

@@ -450,7 +450,7 @@ def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_
 
     # The last recording (in the order the one worker runs them) has draws to make: still to
     # run when the first is done and the cancel is seen (polled every 0.1 s). Its 10 draws
-    # (100 here and on trial01 before: ~57 s for the test) are run once more by --resume.
+    # (100 here and on trial01 before) are run once more by --resume.
     slow = season / "slow.toml"
     slow.write_text(
         SPEC.replace(

@@ -46,12 +46,12 @@ N_FRAMES = 6
 
 # ================================================================ fixtures
 @pytest.fixture(scope="session")
-def demo(tmp_path_factory):
-    """A 6-frame demo data set (images, calibration, truth, project), built once."""
-    from wingdigitizer.synthetic.demo import build_demo, load_truth
+def demo(demo6):
+    """A 6-frame demo data set (images, calibration, truth, project), built once a session."""
+    from wingdigitizer.synthetic.demo import load_truth
 
-    paths = build_demo(tmp_path_factory.mktemp("gui_demo"), n_frames=N_FRAMES, workers=1)
-    return paths, load_truth(paths.truth)
+    assert demo6.n_frames == N_FRAMES
+    return demo6, load_truth(demo6.truth)
 
 
 @pytest.fixture
@@ -415,16 +415,26 @@ def test_playback_waits_for_read_ahead_without_losing_a_frame_interval(opened, m
     real_peek = cache.peek
     monkeypatch.setattr(cache, "peek", lambda c, f: None)  # nothing decoded yet
     stalls = w.play_stalls
-    w.playback._due = time.perf_counter()  # as when the timer fires: frame 1 is due now
+    due = w.playback._due = time.perf_counter()  # as when the timer fires: frame 1 is due now
     w.playback._tick()
     assert w.nav.frame == 0 and w.play_stalls == stalls + 1 and w.playing
     assert w.playback.timer.interval() == w.playback.RETRY_MS
     monkeypatch.setattr(cache, "peek", real_peek)
     for c in range(w.session.n_cameras):
         cache.get(c, w.opened.sync.camera_frame(c, 1))  # now it is there
+    t0 = time.perf_counter()
     w.playback._tick()
-    assert w.nav.frame == 1
-    assert 400 <= w.playback.timer.interval() <= 500 and w.playback.timer.isActive()
+    t1 = time.perf_counter()
+    assert w.nav.frame == 1 and w.playback.timer.isActive()
+    # Frame 2 is due one interval after frame 1 was (not after the retry), unless frame 1
+    # came later than that (a loaded machine): then from when it came. The timer waits from
+    # the end of the tick to then (measured around the tick: no wall-clock bound).
+    if t0 < due + 0.5:
+        assert w.playback._due == pytest.approx(due + 0.5, abs=1e-9)
+    else:
+        assert t0 <= w.playback._due <= t1
+    left_ms = 1000.0 * (w.playback._due - t1), 1000.0 * (w.playback._due - t0)
+    assert max(0, round(left_ms[0])) <= w.playback.timer.interval() <= max(0, round(left_ms[1]))
     w.stop()
     assert not w.playing and not w.playback.timer.isActive()
     w.playback._tick()  # a tick already queued when the user stopped does nothing

@@ -46,11 +46,8 @@ def _close(w) -> None:
 
 
 @pytest.fixture
-def project(tmp_path_factory, tmp_path):
-    from wingdigitizer.synthetic.demo import build_demo
-
-    paths = build_demo(tmp_path_factory.mktemp("browse_demo"), n_frames=6, workers=1)
-    return save_project(load_project(paths.project), tmp_path / "browse.wdproj")
+def project(demo6, tmp_path):
+    return save_project(load_project(demo6.project), tmp_path / "browse.wdproj")
 
 
 def test_stepping_100_frames_and_zooming_leave_the_file_and_the_title_alone(qapp, project):

@@ -41,12 +41,12 @@ N_FRAMES = 6
 
 # ================================================================ fixtures
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory):
-    """A 6-frame demo (images, calibration, truth, project), built once (~2 s)."""
-    from wingdigitizer.synthetic.demo import build_demo, load_truth
+def demo(demo6):
+    """The 6-frame demo (images, calibration, truth, project), built once a session."""
+    from wingdigitizer.synthetic.demo import load_truth
 
-    paths = build_demo(tmp_path_factory.mktemp("new_user_demo"), n_frames=N_FRAMES, workers=1)
-    return paths, load_truth(paths.truth)
+    assert demo6.n_frames == N_FRAMES
+    return demo6, load_truth(demo6.truth)
 
 
 @pytest.fixture

@@ -25,6 +25,7 @@ the outliers panel with the RPE outliers, worst first; A accepts the chosen one.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import numpy as np
@@ -307,6 +308,12 @@ class TrackingController(QtCore.QObject):
             kind = "predictive" if fn is track_predictive else "reference"
             job = Job(title, _run_catching_cancel, self.process.run, kind, session, **kwargs)
         else:  # on a thread, with the window's frames (some camera has no video)
+            # Not niced here: a thread of this process shares the interpreter's lock with the
+            # window's thread, and a starved holder of that lock (a loaded machine, the first
+            # call compiling the matching kernels) stalls the window with it for minutes.
+            # The worker process (above) is niced as a whole instead.
+            if isinstance(kwargs.get("options"), TrackOptions):
+                kwargs["options"] = dataclasses.replace(kwargs["options"], thread_nice=0)
             frames = _WindowFrames(self.w.opened)
             job = Job(title, _run_catching_cancel, fn, session, frames, apply=False, **kwargs)
         job.succeeded.connect(self._finished)
