@@ -630,30 +630,3 @@ def _skew_candidate(
         if not rec["determined"]:
             break
     return rec, e
-
-
-def format_choices(choices: Sequence[CameraChoice | dict]) -> list[str]:
-    """Lines for the report: each camera's candidates' held-out figures beside the choice."""
-    lines = []
-    for ch in choices:
-        d = ch.to_dict() if isinstance(ch, CameraChoice) else ch
-        parts = []
-        for c in d["candidates"]:
-            tag = (
-                c["model"] + ("+aspect" if c["aspect"] else "") + ("+skew" if c.get("skew") else "")
-            )
-            fig = c.get("held_out_rms_px")
-            txt = f"{tag} {fig:.4f}" if fig is not None else f"{tag} -"
-            if not c.get("determined", True):
-                txt += " (undetermined)"
-            if c.get("chosen"):
-                txt = f"[{txt}]"
-            parts.append(txt)
-        model = (
-            d["model"] + (" + aspect" if d["aspect"] else "") + (" + skew" if d.get("skew") else "")
-        )
-        note = f" ({d['note']})" if d.get("note") else ""
-        lines.append(
-            f"{d['camera']:>10}: {model}; held-out RMS (px): {', '.join(parts) or '-'}{note}"
-        )
-    return lines

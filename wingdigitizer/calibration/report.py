@@ -20,7 +20,7 @@ from wingdigitizer.calibration.observations import TargetObservations
 from wingdigitizer.calibration.validate import HoldoutValidation, rpe_stats
 from wingdigitizer.geometry.rig import CameraRig
 
-__all__ = ["build_control_report", "build_report", "format_report"]
+__all__ = ["build_control_report", "build_report", "format_choices", "format_report"]
 
 _MODEL_TEXT = {
     "none": "pinhole: one principal distance per camera, principal point at the image centre "
@@ -548,8 +548,6 @@ def format_report(report: dict) -> str:
     L.append(f"  model: {report['model']['distortion']} ({report['model']['description']})")
     sel = report["model"].get("selection")
     if sel:
-        from wingdigitizer.calibration.model_select import format_choices
-
         L.append("  lens model per camera (held-out RMS of every candidate; chosen in []):")
         L += ["  " + line for line in format_choices(sel)]
     L.append(f"  world frame: {report.get('world_frame')}")
@@ -701,3 +699,31 @@ def format_report(report: dict) -> str:
     for w in report.get("warnings", []):
         L.append(f"  WARNING: {w}")
     return "\n".join(L)
+
+
+def format_choices(choices: Sequence) -> list[str]:
+    """Lines for the report: each camera's candidates' held-out figures beside the choice
+    (`wingdigitizer.calibration.model_select.CameraChoice` objects or their dicts)."""
+    lines = []
+    for ch in choices:
+        d = ch if isinstance(ch, dict) else ch.to_dict()
+        parts = []
+        for c in d["candidates"]:
+            tag = (
+                c["model"] + ("+aspect" if c["aspect"] else "") + ("+skew" if c.get("skew") else "")
+            )
+            fig = c.get("held_out_rms_px")
+            txt = f"{tag} {fig:.4f}" if fig is not None else f"{tag} -"
+            if not c.get("determined", True):
+                txt += " (undetermined)"
+            if c.get("chosen"):
+                txt = f"[{txt}]"
+            parts.append(txt)
+        model = (
+            d["model"] + (" + aspect" if d["aspect"] else "") + (" + skew" if d.get("skew") else "")
+        )
+        note = f" ({d['note']})" if d.get("note") else ""
+        lines.append(
+            f"{d['camera']:>10}: {model}; held-out RMS (px): {', '.join(parts) or '-'}{note}"
+        )
+    return lines

@@ -1667,7 +1667,7 @@ def format_wand_report(report: dict) -> str:
         f"{report['kind']}: {len(report['cameras'])} cameras, lens model {report['lens_model']}"
     ]
     if report.get("lens_model_selection"):
-        from wingdigitizer.calibration.model_select import format_choices
+        from wingdigitizer.calibration.report import format_choices
 
         lines.append("lens model per camera (held-out RPE of every candidate; chosen in []):")
         lines += format_choices(report["lens_model_selection"])
