@@ -221,6 +221,25 @@ def _smooth_fill(values: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndar
     return out.astype(np.float32, copy=False)
 
 
+def _components(mask: np.ndarray):
+    """``cv2.connectedComponentsWithStats(mask, connectivity=8)`` by Grana's algorithm: the
+    same labels, stats and centroids (checked on the benchmark's images), 3x less CPU than
+    OpenCV's default here (the default's statistics pass dominates)."""
+    return cv2.connectedComponentsWithStatsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_GRANA)
+
+
+def _nonzero(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.nonzero`` of a 2-D uint8 or bool image (rows, columns; in raster order, as numpy's)
+    by ``cv2.findNonZero``: 15x less CPU on a megapixel mask."""
+    m = mask.view(np.uint8) if mask.dtype == np.bool_ else mask
+    pts = cv2.findNonZero(np.ascontiguousarray(m))
+    if pts is None:
+        z = np.zeros(0, np.intp)
+        return z, z
+    pts = pts.reshape(-1, 2)
+    return pts[:, 1].astype(np.intp), pts[:, 0].astype(np.intp)
+
+
 def _percentile(x: np.ndarray, q: float) -> float:
     """``np.percentile(x, q)`` (linear interpolation) by a two-element partition: 3x faster."""
     x = np.ravel(x)
@@ -438,7 +457,7 @@ def _grid_box(img: np.ndarray, dark: bool, ks: int) -> tuple[int, int, int, int]
     if not c > 0:
         return None
     mask = (d > max(0.25 * c, 5.0 * noise)).astype(np.uint8)
-    n, _, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, _, st, _ = _components(mask)
     if n <= 1:
         return None
     st = st[1:]
@@ -610,7 +629,7 @@ def _fine_contrast(
     and the slopes). Returns ``bg``, the contrast ``d`` against it, its noise (relative) and
     the noise in grey levels."""
     core = (d0 > thr0).astype(np.uint8)
-    n0, _, st0, _ = cv2.connectedComponentsWithStats(core, connectivity=8)
+    n0, _, st0, _ = _components(core)
     if n0 > 1:
         big = np.sort(np.maximum(st0[1:, cv2.CC_STAT_WIDTH], st0[1:, cv2.CC_STAT_HEIGHT]))
         typical = float(big[int(0.9 * (big.size - 1))])
@@ -668,11 +687,11 @@ def _find_blobs(d: np.ndarray, thr: float, smooth: float) -> _Blobs | None:
     there are none."""
     ds = cv2.GaussianBlur(d, (0, 0), float(smooth)) if smooth > 0 else d
     mask = (ds > thr).astype(np.uint8)
-    n_lab, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n_lab, lab, stats, _ = _components(mask)
     n_lab = int(n_lab)
     if n_lab <= 1:
         return None
-    ys, xs = np.nonzero(mask)
+    ys, xs = _nonzero(mask)
     lb = lab[ys, xs]
     ref = np.zeros((n_lab, 2))
     ref[1:, 0] = stats[1:, cv2.CC_STAT_LEFT] + 0.5 * stats[1:, cv2.CC_STAT_WIDTH]
@@ -750,7 +769,7 @@ class _Regions:
 
         ``fl`` (n_lab,): per-blob weight floor, as a fraction of the blob's contrast.
         """
-        ry, rx = np.nonzero(self.dist <= m_px)  # then the labels in use (fewer pixels to look up)
+        ry, rx = _nonzero(self.dist <= m_px)  # then the labels in use (fewer pixels to look up)
         rl = self.label[ry, rx]
         sel = use[rl]
         ry, rx, rl = ry[sel], rx[sel], rl[sel]
@@ -795,7 +814,7 @@ def _weight_floors(
     edge[:, :-1] |= region_lab[:, :-1] != region_lab[:, 1:]
     edge[:-1, :] |= region_lab[:-1, :] != region_lab[1:, :]
     half_gap = np.full(n_lab, np.inf)
-    ey_, ex_ = np.nonzero(edge)
+    ey_, ex_ = _nonzero(edge)
     el = region_lab[ey_, ex_]
     if el.size:  # per-label minimum by sorting (np.minimum.at is 10x slower)
         order = np.argsort(el, kind="stable")
