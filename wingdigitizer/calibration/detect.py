@@ -240,14 +240,62 @@ def _nonzero(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return pts[:, 1].astype(np.intp), pts[:, 0].astype(np.intp)
 
 
+def _select(x: np.ndarray, ks: list[int]) -> np.ndarray | None:
+    """``np.partition(x, ks)[ks]`` of a 1-D array: the values of sorted ranks ``ks`` (close
+    together), exactly, in a few times less CPU on large arrays; None if ``x`` has NaNs.
+
+    The ranks are bracketed by values from a regular sample of ``x``; the values below the
+    bracket are counted, those inside it partitioned. When the bracket misses a rank, the
+    whole array is partitioned.
+    """
+    n = x.size
+    if n >= 8192:
+        smp = np.sort(x[:: n // 2048])
+        m = smp.size
+        lo_i = int(np.floor(min(ks) / n * m)) - 24
+        hi_i = int(np.ceil(max(ks) / n * m)) + 24
+        lo_v = smp[lo_i] if lo_i >= 0 else None
+        hi_v = smp[hi_i] if hi_i < m else None
+        below = 0 if lo_v is None else int(np.count_nonzero(x < lo_v))
+        above = 0 if hi_v is None else int(np.count_nonzero(x > hi_v))
+        if lo_v is None and hi_v is None:
+            inside = x
+        elif lo_v is None:
+            inside = x[x <= hi_v]
+        elif hi_v is None:
+            inside = x[x >= lo_v]
+        else:
+            inside = x[(x >= lo_v) & (x <= hi_v)]
+        if below + inside.size + above == n and all(below <= k < below + inside.size for k in ks):
+            loc = [k - below for k in ks]
+            return np.partition(inside, loc)[loc]
+        if below + inside.size + above < n:  # NaNs: neither below, inside nor above
+            return None
+    elif np.isnan(x).any():
+        return None
+    return np.partition(x, ks)[ks]
+
+
+def _median(x: np.ndarray):
+    """``np.median`` of a 1-D array (the same value and type) by `_select`."""
+    n = x.size
+    if n < 8192:
+        return np.median(x)
+    mid = [n // 2] if n % 2 else [n // 2 - 1, n // 2]
+    v = _select(x, mid)
+    return np.median(x) if v is None else np.mean(v)
+
+
 def _percentile(x: np.ndarray, q: float) -> float:
-    """``np.percentile(x, q)`` (linear interpolation) by a two-element partition: 3x faster."""
+    """``np.percentile(x, q)`` (linear interpolation) by `_select`."""
     x = np.ravel(x)
     pos = q / 100.0 * (x.size - 1)
     lo = int(np.floor(pos))
     hi = min(lo + 1, x.size - 1)
-    part = np.partition(x, [lo, hi])
-    a, b = float(part[lo]), float(part[hi])
+    v = _select(x, [lo, hi])
+    if v is None:
+        v = np.partition(x, [lo, hi])[[lo, hi]]
+    a, b = float(v[0]), float(v[1])
     return a + (b - a) * (pos - lo)
 
 
@@ -263,15 +311,15 @@ def _contrast_threshold(d: np.ndarray, noise: float) -> tuple[float, float]:
     fg = vals[vals > t_otsu]
     if fg.size == 0:
         return np.inf, 0.0
-    c = float(np.median(fg))
+    c = float(_median(fg))
     return max(0.5 * c, 5.0 * noise), c
 
 
 def _robust_sigma(x: np.ndarray) -> float:
     if x.size == 0:
         return float("nan")
-    med = np.median(x)
-    return float(1.4826 * np.median(np.abs(x - med)))
+    med = _median(x)
+    return float(1.4826 * _median(np.abs(x - med)))
 
 
 #: Per-label moments ``(s0, sx, sy, sxx, sxy, syy)``, each (n,), from `_label_moments`.

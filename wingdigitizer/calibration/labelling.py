@@ -347,6 +347,7 @@ def _grow(
     used = np.zeros(len(pts), bool)
     used[seed] = True
     nb8 = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)]
+    di8, dj8 = np.array([d[0] for d in nb8]), np.array([d[1] for d in nb8])
     A = np.column_stack([v1, v2])
     while True:
         lab = occ >= 0
@@ -355,11 +356,7 @@ def _grow(
         dst = pts[occ[ii, jj]]
         H = _fit_h(src, dst) if len(src) >= 6 else None
         # Free sites next to labelled ones (inside the array).
-        front = np.zeros_like(lab)
-        for di, dj in nb8:
-            front[max(0, di) : S + min(0, di), max(0, dj) : S + min(0, dj)] |= lab[
-                max(0, -di) : S + min(0, -di), max(0, -dj) : S + min(0, -dj)
-            ]
+        front = cv2.dilate(lab.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
         front &= ~lab
         front[[0, -1], :] = False
         front[:, [0, -1]] = False
@@ -375,18 +372,20 @@ def _grow(
             # Residuals of the labelled dots, averaged over each site's labelled neighbours.
             res = np.zeros((S, S, 2))
             res[ii, jj] = dst - _apply_h(H, src)
-            acc = np.zeros((len(fi), 2))
-            cnt = np.zeros(len(fi))
-            for di, dj in nb8:
-                ni, nj = fi + di, fj + dj
-                m = occ[ni, nj] >= 0
-                acc[m] += res[ni[m], nj[m]]
-                cnt[m] += 1
+            # The neighbours in nb8's order, added one by one as before (0 where unlabelled):
+            # the same sums to the last bit. Front sites are off the array's edge.
+            ni, nj = fi[:, None] + di8, fj[:, None] + dj8
+            nres = res[ni, nj]
+            acc = nres[:, 0]
+            for k in range(1, 8):
+                acc = acc + nres[:, k]
+            cnt = lab[ni, nj].sum(axis=1)
             pred = pred + acc / np.maximum(cnt, 1)[:, None]
-            e1 = _apply_h(H, site + [1.0, 0.0]) - _apply_h(H, site)
-            e2 = _apply_h(H, site + [0.0, 1.0]) - _apply_h(H, site)
-            e3 = _apply_h(H, site + [1.0, 1.0]) - _apply_h(H, site)
-            e4 = _apply_h(H, site + [1.0, -1.0]) - _apply_h(H, site)
+            base = _apply_h(H, site)
+            e1 = _apply_h(H, site + [1.0, 0.0]) - base
+            e2 = _apply_h(H, site + [0.0, 1.0]) - base
+            e3 = _apply_h(H, site + [1.0, 1.0]) - base
+            e4 = _apply_h(H, site + [1.0, -1.0]) - base
             step = np.min([np.hypot(*e.T) for e in (e1, e2, e3, e4)], axis=0)
         ok = np.all(np.isfinite(pred), axis=1)
         if not np.any(ok):
@@ -396,14 +395,13 @@ def _grow(
         good = (dist < tolerance * step) & ~used[cand]
         if areas is not None and np.any(good):
             # A dot's area should be like its labelled neighbours' (not a speck or a smudge).
-            ref = np.zeros(len(fi))
-            cntr = np.zeros(len(fi))
-            for di, dj in nb8:
-                ni, nj = fi + di, fj + dj
-                m = occ[ni, nj] >= 0
-                ref[m] += areas[occ[ni[m], nj[m]]]
-                cntr[m] += 1
-            ref /= np.maximum(cntr, 1)
+            ni, nj = fi[:, None] + di8, fj[:, None] + dj8
+            nocc = occ[ni, nj]
+            nar = np.where(nocc >= 0, areas[np.maximum(nocc, 0)], 0.0)
+            ref = nar[:, 0]
+            for k in range(1, 8):
+                ref = ref + nar[:, k]
+            ref = ref / np.maximum((nocc >= 0).sum(axis=1), 1)
             ratio = areas[cand] / np.maximum(ref, 1e-9)
             good &= (ratio > 1.0 / 3.0) & (ratio < 3.0)
         if not np.any(good):
