@@ -180,8 +180,9 @@ def _as_gray(image: np.ndarray) -> np.ndarray:
         raise InputError(f"detect_dots: image of shape {img.shape} is too small")
     if not (np.issubdtype(img.dtype, np.integer) or np.issubdtype(img.dtype, np.floating)):
         raise InputError(f"detect_dots: unsupported image dtype {img.dtype}")
+    integer = np.issubdtype(img.dtype, np.integer)
     img = img.astype(np.float32)
-    if not np.all(np.isfinite(img)):
+    if not integer and not np.all(np.isfinite(img)):  # integers are finite in float32 too
         raise InputError("detect_dots: the image has NaN or infinite pixels")
     return img
 
