@@ -333,13 +333,19 @@ def _label_moments(
     """Zeroth, first and second moments per label, about reference points ref (n, 2)."""
     dx = x - ref[lab, 0]
     dy = y - ref[lab, 1]
-    wv = np.ones_like(dx) if wts is None else wts
-    s0 = np.bincount(lab, wv, n)
-    sx = np.bincount(lab, wv * dx, n)
-    sy = np.bincount(lab, wv * dy, n)
-    sxx = np.bincount(lab, wv * dx * dx, n)
-    sxy = np.bincount(lab, wv * dx * dy, n)
-    syy = np.bincount(lab, wv * dy * dy, n)
+    # (w dx) dx is how w * dx * dx evaluates: the products are formed once, the same bits.
+    # Unweighted, w dx is dx (1.0 * dx is exact) and s0 the pixel counts.
+    if wts is None:
+        s0 = np.bincount(lab, minlength=n).astype(np.float64)
+        wdx, wdy = dx, dy
+    else:
+        s0 = np.bincount(lab, wts, n)
+        wdx, wdy = wts * dx, wts * dy
+    sx = np.bincount(lab, wdx, n)
+    sy = np.bincount(lab, wdy, n)
+    sxx = np.bincount(lab, wdx * dx, n)
+    sxy = np.bincount(lab, wdx * dy, n)
+    syy = np.bincount(lab, wdy * dy, n)
     return s0, sx, sy, sxx, sxy, syy
 
 
