@@ -39,3 +39,26 @@ def test_median_and_percentile_equal_numpy(kind, dtype):
         for q in (0.0, 0.1, 50.0, 99.9, 100.0):
             a, b = _percentile(x, q), _percentile_by_partition(x, q)
             assert a == b or (np.isnan(a) and np.isnan(b)), (n, q, a, b)
+
+
+def test_nonzero_and_components_equal_numpy_and_opencv_defaults():
+    import cv2
+
+    from wingdigitizer.calibration.detect import _components, _nonzero
+
+    rng = np.random.default_rng(7)
+    blobs = cv2.GaussianBlur(rng.random((200, 300)).astype(np.float32), (0, 0), 3)
+    for mask in (
+        np.zeros((40, 50), np.uint8),  # nothing set
+        (rng.random((40, 50)) > 0.7).astype(np.uint8),  # specks, 8-connected clusters
+        (blobs > np.quantile(blobs, 0.8)).astype(np.uint8),
+    ):
+        for m in (mask, mask.astype(bool)):
+            ys, xs = _nonzero(m)
+            y0, x0 = np.nonzero(m)
+            assert np.array_equal(ys, y0) and np.array_equal(xs, x0)
+        got = _components(mask)
+        ref = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        assert got[0] == ref[0]
+        for a, b in zip(got[1:], ref[1:], strict=True):
+            assert np.array_equal(a, b)
