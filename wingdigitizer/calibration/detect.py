@@ -335,6 +335,7 @@ def _label_moments(
     dy = y - ref[lab, 1]
     # (w dx) dx is how w * dx * dx evaluates: the products are formed once, the same bits.
     # Unweighted, w dx is dx (1.0 * dx is exact) and s0 the pixel counts.
+    s0: np.ndarray
     if wts is None:
         s0 = np.bincount(lab, minlength=n).astype(np.float64)
         wdx, wdy = dx, dy
