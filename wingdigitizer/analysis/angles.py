@@ -166,8 +166,35 @@ def surface_incidence(surf: WingSurface, d: np.ndarray, vertical, definition: st
     )
 
 
+def camber_runner_up(e: np.ndarray) -> np.ndarray:
+    """The chordwise sample of each camber profile's second extreme (-1 where it has none).
+
+    ``e`` (..., X): camber line heights along the chord. Of the local maxima of ``|e|``
+    (interior samples at least as high as both neighbours), the highest other than the
+    profile's global extreme: the camber a section would read if noise lifted that lobe
+    above the first (issue 23, the Monte Carlo's `selection` term)."""
+    a = np.abs(np.asarray(e, float))
+    j = np.argmax(a, axis=-1)
+    peak = np.zeros(a.shape, bool)
+    peak[..., 1:-1] = (a[..., 1:-1] >= a[..., :-2]) & (a[..., 1:-1] >= a[..., 2:])
+    peak &= np.isfinite(a)
+    np.put_along_axis(peak, j[..., None], False, -1)
+    # a plateau's neighbouring samples are one lobe, not two
+    jm, jp = np.clip(j - 1, 0, a.shape[-1] - 1), np.clip(j + 1, 0, a.shape[-1] - 1)
+    np.put_along_axis(peak, jm[..., None], False, -1)
+    np.put_along_axis(peak, jp[..., None], False, -1)
+    masked = np.where(peak, a, -np.inf)
+    j2 = np.argmax(masked, axis=-1)
+    return np.where(peak.any(-1), j2, -1)
+
+
 def station_angles(
-    surf: WingSurface, stations, vertical, definition: str = "paper", camber_at=None
+    surf: WingSurface,
+    stations,
+    vertical,
+    definition: str = "paper",
+    camber_at=None,
+    camber_alt_at=None,
 ) -> dict[str, np.ndarray]:
     """Incidence (deg, by ``definition``, `INCIDENCE_DEFINITIONS`), twist (deg, relative to
     the first station), camber (%) and chord (mm) at ``stations`` (k,) of one frame's surface,
@@ -175,7 +202,9 @@ def station_angles(
     `CAMBER_MAX_GAIN` (not determined). ``camber_xi_index`` (k,) int: the chordwise sample
     (of 201, leading to trailing edge) of each section's signed extreme, where the camber is
     read unless ``camber_at`` (k,) int gives another sample (-1: the extreme; the Monte Carlo
-    reads every draw at the data's extreme, `wingdigitizer.analysis.batch.BatchAngles`)."""
+    reads every draw at the data's extreme, `wingdigitizer.analysis.batch.BatchAngles`).
+    ``camber_alt`` (k,), %: the profile at its second extreme (`camber_runner_up`, index
+    ``camber_alt_xi_index``) or at ``camber_alt_at`` (k,) where given; NaN where none."""
     st = np.atleast_1d(np.asarray(stations, float))
     sec = surf.sections(st)
     inc = surface_incidence(surf, sec["d"], vertical, definition)
@@ -191,7 +220,13 @@ def station_angles(
     camber = 100.0 * cam
     camber[~np.isfinite(inc) | (gain > CAMBER_MAX_GAIN)] = np.nan
     gain[~np.isfinite(inc)] = np.nan
+    j2 = camber_runner_up(e)
+    j2r = j2 if camber_alt_at is None else np.asarray(camber_alt_at, int)
+    alt = 100.0 * np.take_along_axis(e, np.clip(j2r, 0, len(xi) - 1)[:, None], 1)[:, 0]
+    alt = np.where((j2r >= 0) & np.isfinite(camber), alt, np.nan)
     return {
+        "camber_alt": alt,
+        "camber_alt_xi_index": j2,
         "incidence": inc,
         "twist": twist,
         "camber": camber,

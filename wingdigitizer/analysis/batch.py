@@ -30,7 +30,13 @@ import functools
 import numpy as np
 from numpy.polynomial import legendre
 
-from wingdigitizer.analysis.angles import CAMBER_MAX_GAIN, incidence_deg, station_angles, wrap_deg
+from wingdigitizer.analysis.angles import (
+    CAMBER_MAX_GAIN,
+    camber_runner_up,
+    incidence_deg,
+    station_angles,
+    wrap_deg,
+)
 from wingdigitizer.analysis.surface import (
     _DENSE,
     _MIN_PLANE_COS,
@@ -210,6 +216,9 @@ class BatchAngles:
         #: of the signed extreme (-1: the extreme); the Monte Carlo sets it to the data's
         #: extreme (`WingDraw`), the first-order propagation of a maximum
         self.camber_at = None
+        #: (F, K) int or None: the same for the second extreme (``camber_alt``); the Monte
+        #: Carlo sets it to the data's (`wingdigitizer.analysis.angles.camber_runner_up`)
+        self.camber_alt_at = None
 
     # --------------------------------------------------------------------------------
     def __call__(self, X: np.ndarray, sagittal_normal=None) -> dict:
@@ -226,7 +235,10 @@ class BatchAngles:
         which a point's own noise variance enters its leave-one-out residual);
         ``camber_n_par`` (F,) the camber field's number of coefficients;
         ``camber_xi_index`` (F, K) int: the chordwise sample (of 201) of each section's signed
-        extreme (-1 where none; the camber is read there unless `camber_at` says otherwise)."""
+        extreme (-1 where none; the camber is read there unless `camber_at` says otherwise);
+        ``camber_alt`` (F, K) %, ``camber_alt_xi_index`` (F, K) int: the same of the second
+        extreme (`wingdigitizer.analysis.angles.camber_runner_up`; read at `camber_alt_at`
+        where set; NaN / -1 where none)."""
         X = np.asarray(X, float)
         F = X.shape[0]
         K = len(self.stations)
@@ -241,6 +253,8 @@ class BatchAngles:
         out["camber_loo_noise_gain"] = np.ones((F, K))
         out["camber_n_par"] = np.zeros(F, int)
         out["camber_xi_index"] = np.full((F, K), -1)
+        out["camber_alt"] = np.full((F, K), np.nan)
+        out["camber_alt_xi_index"] = np.full((F, K), -1)
         out["n_interior"] = np.zeros(F, int)
         sag = None
         if self.sagittal:
@@ -287,12 +301,14 @@ class BatchAngles:
             out["reason"][f] = surf.reason
             return
         at = None if self.camber_at is None else np.asarray(self.camber_at)[f]
-        a = station_angles(surf, self.stations, self.vertical, self.wing.incidence, at)
+        alt = None if self.camber_alt_at is None else np.asarray(self.camber_alt_at)[f]
+        a = station_angles(surf, self.stations, self.vertical, self.wing.incidence, at, alt)
         if not np.isfinite(a["incidence"]).any():
             out["reason"][f] = "no station reached by both edges"
             return
         out["camber_xi_index"][f] = a["camber_xi_index"]
-        for key in ("incidence", "twist", "camber", "chord"):
+        out["camber_alt_xi_index"][f] = a["camber_alt_xi_index"]
+        for key in ("incidence", "twist", "camber", "chord", "camber_alt"):
             out[key][f] = a[key]
         out["n_interior"][f] = surf.n_interior
         out["camber_gain"][f] = a["camber_gain"]
@@ -528,6 +544,12 @@ class BatchAngles:
             jr = np.asarray(self.camber_at)[fr]
             j = np.where(jr >= 0, jr, j)
         camber = 100.0 * np.take_along_axis(e, j[..., None], 2)[..., 0]
+        j_alt = camber_runner_up(e)
+        j2 = j_alt
+        if self.camber_alt_at is not None:
+            j2 = np.asarray(self.camber_alt_at)[fr]
+        alt = 100.0 * np.take_along_axis(e, np.clip(j2, 0, e.shape[2] - 1)[..., None], 2)[..., 0]
+        alt = np.where(j2 >= 0, alt, np.nan)
         # noise gain: the largest over the chord (`WingSurface.camber_and_gain`)
         bx = ps[..., None, :, None] * self._gain_px[None, None, :, None, :]  # (G, K, X, 4, 3)
         bx = bx.reshape(G, K * len(GAIN_XI), 12)
@@ -553,6 +575,8 @@ class BatchAngles:
         out["camber_loo_noise_gain"][f] = c_gain[good]
         out["camber_n_par"][f] = n_par[good]
         out["camber_xi_index"][f] = j_ext[good]
+        out["camber_alt"][f] = np.where(np.isfinite(camber[good]), alt[good], np.nan)
+        out["camber_alt_xi_index"][f] = j_alt[good]
 
 
 def batch_station_angles(wing, names, X, vertical, sagittal_normal=None) -> dict:

@@ -34,7 +34,7 @@ ParaView ``.pvd`` time series, PLY, or OBJ).
     /kinematics/incidence_sd_deg, twist_sd_deg, camber_sd_pct   (F, K), with a Monte Carlo run
                            (attrs monte_carlo_draws, monte_carlo_sigma_px, monte_carlo_method:
                            "spline" or "template", what the draws fitted)
-    /kinematics/sd_component_{noise,filter,model}_{incidence,twist,camber}   (F, K) what
+    /kinematics/sd_component_{noise,filter,model,selection}_{incidence,twist,camber}   (F, K) what
                            the SDs above are made of (in quadrature; attr sd_covers)
     /kinematics/incidence_sd_analytic_deg, twist_sd_analytic_deg, camber_sd_analytic_pct
                            (F, K) the same SDs by linearised propagation of the points'

@@ -131,6 +131,9 @@ class KinematicsErrors:
     analytic: dict | None = None
     components: dict | None = None
     camber_loo2: np.ndarray | None = None
+    camber_gap_sd: np.ndarray | None = None
+    camber_diff_sd: np.ndarray | None = None
+    camber_alt_sd: np.ndarray | None = None
 
     def worst_sd(self, analytic: bool = False) -> dict[str, float]:
         """The seed's table 2: the largest over stations of the RMS-over-frames SD (of the
@@ -184,6 +187,15 @@ class WingDraw:
     def camber_at(self, value) -> None:
         self.batch.camber_at = value
 
+    @property
+    def camber_alt_at(self):
+        """(F, K) int or None: where each draw reads the second extreme (`BatchAngles`)."""
+        return self.batch.camber_alt_at
+
+    @camber_alt_at.setter
+    def camber_alt_at(self, value) -> None:
+        self.batch.camber_alt_at = value
+
     def filtered(self, X: np.ndarray) -> np.ndarray:
         """The draw's filtered points (F, P, 3) in the columns `pnames`."""
         from wingdigitizer.analysis.filtering import filter_trajectories
@@ -216,6 +228,10 @@ class WingDraw:
         }
         if "camber_local_rms" in r:  # the camber field's leave-one-out misfit (squared)
             out["camber_loo2"] = r["camber_local_rms"] ** 2
+        if "camber_alt" in r:  # how far the first extreme stands above the second
+            out["camber_gap"] = np.abs(r["camber"]) - np.abs(r["camber_alt"])
+            out["camber_diff"] = r["camber"] - r["camber_alt"]
+            out["camber_alt"] = r["camber_alt"]
         return out
 
 
@@ -272,8 +288,10 @@ class TemplateWingDraw(WingDraw):
         surfs = template_surfaces(fit, Xf[:, self.idx[self.wing.root]], self.wing, sag)
         F, K = Xf.shape[0], len(self.wing.stations)
         out = {k: np.full((F, K), np.nan) for k in ("incidence", "twist", "camber", "chord")}
+        out["camber_alt"] = np.full((F, K), np.nan)
         out["camber_xi_index"] = np.full((F, K), -1)
-        at = self.camber_at
+        out["camber_alt_xi_index"] = np.full((F, K), -1)
+        at, alt = self.camber_at, self.camber_alt_at
         for i, surf in enumerate(surfs):
             if isinstance(surf, str):
                 continue
@@ -283,6 +301,7 @@ class TemplateWingDraw(WingDraw):
                 self.vertical,
                 self.wing.incidence,
                 None if at is None else np.asarray(at)[i],
+                None if alt is None else np.asarray(alt)[i],
             )
             for k in out:
                 out[k][i] = a[k]
@@ -320,7 +339,9 @@ def filter_noise_share(cutoff_hz, fps: float, convention: str = "matlab") -> flo
     return float(np.average(qs, weights=counts))
 
 
-def systematic_errors(result, camber_loo2=None, noise_sd=None) -> dict:
+def systematic_errors(
+    result, camber_loo2=None, noise_sd=None, gap_sd=None, diff_sd=None, alt_sd=None
+) -> dict:
     """The errors a Monte Carlo of the click noise does not see, per frame and station (F, K):
 
     * ``filter_incidence``, ``filter_twist``, ``filter_camber``: the filter's distortion of the
@@ -347,6 +368,10 @@ def systematic_errors(result, camber_loo2=None, noise_sd=None) -> dict:
     is ``q noise_sd^2`` (`filter_noise_share`), and each station's filter term is scaled by
     ``sqrt(max(0, sum_f (F^2 - q noise^2)) / sum_f F^2)`` over its frames (a per-frame
     difference is itself noisy, and clipping each at zero would inflate it).
+
+    ``selection_camber``: the camber's error from picking the wrong one of two near-equal
+    extremes (`selection_error`; ``gap_sd`` (F, K), `KinematicsErrors.camber_gap_sd`; zero
+    without it).
 
     ``result`` is an `AnalysisResult` (spline path)."""
     from wingdigitizer.analysis.angles import wrap_deg
@@ -417,7 +442,42 @@ def systematic_errors(result, camber_loo2=None, noise_sd=None) -> dict:
             out["model_camber"] = np.nan_to_num(100.0 * mm / a["chord"])
     else:
         out["model_camber"] = np.zeros_like(result.camber)
+    out["selection_camber"] = selection_error(a["camber"], a["camber_alt"], gap_sd, diff_sd, alt_sd)
     return out
+
+
+def selection_error(camber, camber_alt, gap_sd, diff_sd=None, alt_sd=None) -> np.ndarray:
+    """The camber's error from picking the wrong extreme, per frame and station (F, K), pp.
+
+    A section's camber is its signed extreme ``c1``; where a second lobe ``c2``
+    (`wingdigitizer.analysis.angles.camber_runner_up`) stands within the noise of it, the
+    truth's extreme may be that one, and the camber is then off by ``c1 - c2``, which a
+    Monte Carlo read at the data's extreme (the first-order spread) does not see. With
+    ``gap_sd`` the draws' SD of ``|c1| - |c2|`` (both read where the data's are), the chance
+    that the truth's order is the other is ``P = Phi(-(|c1| - |c2|) / gap_sd)`` and the term
+    ``sqrt(P) |c1 - c2|`` (zero where there is no second lobe or no ``gap_sd``). The data's
+    ``c1 - c2`` carries their noise, which the draws cover already: with ``diff_sd`` the
+    draws' SD of ``c1 - c2``, the term is ``sqrt(P max(0, (c1 - c2)^2 - diff_sd^2))`` (where
+    both lobes are noise, on a flat section, it vanishes). With ``alt_sd``, the draws' SD of
+    ``c2``, a second lobe less than 2 SD from zero is taken for noise (a noisy profile's own
+    local maximum, typically where the field is extrapolated near the trailing edge) and
+    gets no term: the truth's extreme can be there only if the lobe is real."""
+    from scipy.special import ndtr
+
+    c1, c2 = np.asarray(camber, float), np.asarray(camber_alt, float)
+    if gap_sd is None:
+        return np.zeros_like(c1)
+    g = np.asarray(gap_sd, float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = (np.abs(c1) - np.abs(c2)) / g
+        p = np.where(g > 0, ndtr(-z), (z < 0).astype(float))
+        d2 = (c1 - c2) ** 2
+        if diff_sd is not None:
+            d2 = np.clip(d2 - np.nan_to_num(np.asarray(diff_sd, float)) ** 2, 0.0, None)
+        out = np.sqrt(p * d2)
+        if alt_sd is not None:
+            out = np.where(np.abs(c2) >= 2.0 * np.asarray(alt_sd, float), out, 0.0)
+    return np.where(np.isfinite(out), out, 0.0)
 
 
 def with_systematic(errors: KinematicsErrors, result) -> KinematicsErrors:
@@ -429,6 +489,9 @@ def with_systematic(errors: KinematicsErrors, result) -> KinematicsErrors:
         result,
         errors.camber_loo2,
         {"incidence": errors.incidence_sd, "twist": errors.twist_sd, "camber": errors.camber_sd},
+        errors.camber_gap_sd,
+        errors.camber_diff_sd,
+        errors.camber_alt_sd,
     )
     comp = {
         "noise_incidence": errors.incidence_sd,
@@ -437,12 +500,15 @@ def with_systematic(errors: KinematicsErrors, result) -> KinematicsErrors:
         **sy,
         "model_incidence": np.zeros_like(errors.incidence_sd),
         "model_twist": np.zeros_like(errors.twist_sd),
+        "selection_incidence": np.zeros_like(errors.incidence_sd),
+        "selection_twist": np.zeros_like(errors.twist_sd),
     }
     total = {
         k: np.sqrt(
             comp[f"noise_{k}"] ** 2
             + np.nan_to_num(comp[f"filter_{k}"]) ** 2
             + comp[f"model_{k}"] ** 2
+            + comp[f"selection_{k}"] ** 2
         )
         for k in ("incidence", "twist", "camber")
     }
@@ -537,7 +603,9 @@ def monte_carlo_kinematics(
     # each draw, around points that are already noisy, over-reads the spread where the
     # camber noise gain is high (docs/analysis.md, "What the SDs cover"). The same for the
     # smooth field, the interpolating surface and the template.
-    fn.camber_at = fn.angles(fn.filtered(X))["camber_xi_index"]
+    own = fn.angles(fn.filtered(X))
+    fn.camber_at = own["camber_xi_index"]
+    fn.camber_alt_at = own["camber_alt_xi_index"]
     mc = monte_carlo(
         fn,
         rig,
@@ -559,6 +627,9 @@ def monte_carlo_kinematics(
         camber_sd=mc.sd["camber"],
         seed=int(seed),
         camber_loo2=m.get("camber_loo2"),
+        camber_gap_sd=mc.sd.get("camber_gap"),
+        camber_diff_sd=mc.sd.get("camber_diff"),
+        camber_alt_sd=mc.sd.get("camber_alt"),
     )
 
 

@@ -753,7 +753,7 @@ def analyze_project(
         "sd_covers": (
             "click noise (Monte Carlo, noise from the RPE with its degrees of "
             "freedom corrected) + the filter's own error + the camber field's "
-            "leave-one-out error"
+            "leave-one-out error + the camber's choice between near-equal extremes"
             if template is None
             else "click noise (Monte Carlo, template fits)"
         ),
