@@ -322,8 +322,14 @@ def test_error_bars_cover_the_real_error(demo):
     # Measured (16 draws, camber read at the data's extreme, the filter term without the
     # click noise it carries): incidence 1.23, twist 0.99, camber 1.17 (before the last
     # change 1.19, 0.95, 1.13; before both, 20 draws: 1.18, 0.93, 1.24; another noise seed:
-    # 1.12, 1.04, 0.72). The flight corpus, seeds 0-3 at 0.3 and 1 px: incidence 0.96-1.30,
-    # twist 0.85-1.17, camber 0.76-1.41 (docs/analysis.md).
+    # 1.12, 1.04, 0.72). With the camber's selection term: 1.23, 0.99, 1.17 (unchanged). The
+    # flight corpus, seeds 0-3 at 0.3 and 1 px: incidence 0.96-1.30, twist 0.85-1.17, camber
+    # 0.76-1.33 (0.76-1.41 before the selection term; docs/analysis.md).
     assert all(0.75 <= v <= 1.33 for v in ratios.values()), ratios
     assert "leave-one-out" in r.parameters["sd_covers"]
-    assert set(r.errors.components) >= {"noise_incidence", "filter_incidence", "model_camber"}
+    assert set(r.errors.components) >= {
+        "noise_incidence",
+        "filter_incidence",
+        "model_camber",
+        "selection_camber",
+    }
