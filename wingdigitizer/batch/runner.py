@@ -479,38 +479,63 @@ def _run_on_dask(
     last: dict = {}  # future -> recording (for its last step)
     owner: dict = {}  # future key -> (recording, inputs, settings, step)
     every = []
-    total = 0
+    total = sum(len(task_steps(rec)) for rec, _, _ in to_run)
+    ac = as_completed([], loop=client.loop)
+    pending: set = set()
+
+    def submit(i: int) -> None:
+        """Recording ``i``'s steps, each task the one before it as input (one worker)."""
+        rec, inputs, settings = to_run[i]
+        prev = start_state(rec, str(out))
+        f = None
+        for step in task_steps(rec):
+            f = client.submit(
+                run_step,
+                step,
+                rec,
+                prev,
+                key=f"{rec.name}-{step}-{tag}",
+                pure=False,
+                priority=len(to_run) - i,
+            )
+            owner[f.key] = (rec, inputs, settings, step)
+            every.append(f)
+            pending.add(f.key)
+            ac.add(f)
+            prev = f
+        last[f.key] = f
+
+    # The recordings go out as workers free up, as many at a time as the cluster has
+    # threads: handed out all at once, Dask placed them by guessed durations (each
+    # recording is a task group of its own, so its queue does not hold them back) and a
+    # worker could end with 5 of 8 recordings while the other idled (1.43x instead of 1.8x).
+    waiting = list(range(len(to_run)))
+
+    def slots() -> int:
+        info = client.scheduler_info().get("workers", {})
+        return max(1, sum(int(w.get("nthreads", 1)) for w in info.values()))
+
+    def refill() -> None:
+        if not waiting:
+            return
+        room = slots() - len({owner[k][0].name for k in pending})
+        for _ in range(max(room, 0 if pending else 1)):
+            if waiting:
+                submit(waiting.pop(0))
+
     t_start = time.perf_counter()
     try:
-        for i, (rec, inputs, settings) in enumerate(to_run):
-            prev = start_state(rec, str(out))
-            f = None
-            for step in task_steps(rec):
-                # the spec's order, a recording's later steps before the next recording
-                f = client.submit(
-                    run_step,
-                    step,
-                    rec,
-                    prev,
-                    key=f"{rec.name}-{step}-{tag}",
-                    pure=False,
-                    priority=len(to_run) - i,
-                )
-                owner[f.key] = (rec, inputs, settings, step)
-                every.append(f)
-                prev = f
-                total += 1
-            last[f.key] = f
+        refill()
         done_steps, ended = 0, set()
         n_rec = len(to_run)
-        ac = as_completed(every, loop=client.loop)
-        pending = set(f.key for f in every)
-        while pending:
+        while pending or waiting:
             if cancel is not None and cancel():
                 raise KeyboardInterrupt
+            if not pending:
+                refill()
             batch = ac.next_batch(block=False)
             if not batch:
-                time.sleep(0.1)
+                time.sleep(0.02)  # a free worker waits at most this for its next recording
                 continue
             for f in batch:
                 pending.discard(f.key)
@@ -556,6 +581,7 @@ def _run_on_dask(
                 _report(
                     progress, done_steps, total, len(ended), n_rec, f"{rec.name}: {r['status']}"
                 )
+                refill()  # a worker is free: the next recording
         say(f"{n_rec} recording(s) in {time.perf_counter() - t_start:.1f} s")
         return False, dash, cluster_text
     except KeyboardInterrupt:
