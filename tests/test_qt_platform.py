@@ -136,3 +136,42 @@ def test_demo_falls_back_to_offscreen_with_the_hint(tmp_path, monkeypatch, capsy
     assert os.environ["QT_QPA_PLATFORM"] == "offscreen"
     err = capsys.readouterr().err
     assert err.startswith("warning: Qt cannot open a window here") and "apt-get install" in err
+
+
+@pytest.mark.parametrize("platform", ["offscreen", "minimal", "offscreen:fontengine=freetype"])
+def test_an_invisible_platform_is_no_display(monkeypatch, platform):
+    """`QT_QPA_PLATFORM=offscreen wingdigitizer demo` opened a window nobody could see or close,
+    and never exited; now the demo renders its PNG and exits, as without a display."""
+    from wingdigitizer.cli import has_display
+
+    monkeypatch.setenv("QT_QPA_PLATFORM", platform)
+    monkeypatch.setenv("DISPLAY", ":99")
+    assert not has_display()
+    monkeypatch.setenv("QT_QPA_PLATFORM", "xcb")
+    assert has_display()
+
+
+def test_demo_under_offscreen_renders_and_exits(monkeypatch, tmp_path):
+    import argparse
+
+    import wingdigitizer.gui.app as app
+    from wingdigitizer.cli import demo
+
+    seen = {}
+
+    def fake_run_gui(demo, screenshot, demo_dir):
+        seen["screenshot"] = screenshot
+        return 0
+
+    monkeypatch.setenv("QT_QPA_PLATFORM", "offscreen")
+    monkeypatch.setattr(app, "run_gui", fake_run_gui)
+    monkeypatch.setattr(
+        "wingdigitizer.headless_demo.run_headless_demo",
+        lambda noise_px: (_ for _ in ()).throw(SystemExit("headless demo reached")),
+    )
+    args = argparse.Namespace(
+        screenshot=None, noise=0.5, headless=False, demo_dir=str(tmp_path), force=False
+    )
+    with pytest.raises(SystemExit, match="headless demo reached"):
+        demo.run(args)
+    assert seen["screenshot"] == str(tmp_path / demo.DEMO_SCREENSHOT)  # was None: a window

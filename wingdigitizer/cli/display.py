@@ -10,11 +10,17 @@ import sys
 
 __all__ = ["has_display", "use_offscreen_if_headless"]
 
+#: Qt platforms whose windows nobody sees.
+_INVISIBLE = ("offscreen", "minimal")
+
 
 def has_display() -> bool:
-    """Whether a Qt window can be shown: a display server, or a Qt platform chosen explicitly."""
-    if os.environ.get("QT_QPA_PLATFORM"):
-        return True
+    """Whether a Qt window can be shown: a display server, or a Qt platform chosen explicitly
+    that shows windows (``offscreen`` and ``minimal`` show nothing: a window opened there
+    could never be seen or closed)."""
+    platform = os.environ.get("QT_QPA_PLATFORM", "").split(":")[0].strip().lower()
+    if platform:
+        return platform not in _INVISIBLE
     if sys.platform.startswith("linux"):
         return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     return True  # Windows and macOS always have one
