@@ -103,7 +103,7 @@ def test_defaults_reach_opencvs_rational_fit_on_the_same_corners(default_calibra
     ours = rep["rpe"]["all"]["rms"]
     assert rep["rpe"]["all"]["n"] == sum(int(m.sum()) for m in kept.values())
 
-    # The same corners our fit keeps (48 of 2592 rejected, 37 of them in 3 views of a board
+    # The same corners our fit keeps (48 of 2592 rejected, 39 of them in 3 views of a board
     # held close to the lens): OpenCV's rational model with fx != fy is our chosen model, so
     # the same least-squares optimum. Measured 0.305100 against 0.305100 px.
     ocv_kept, K, _ = _opencv(
