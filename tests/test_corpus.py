@@ -129,6 +129,56 @@ def test_front_lit_wing_in_front_of_the_body_is_drawn_over_it(name):
     assert np.min(contrasts) > 30
 
 
+@pytest.mark.parametrize("name", ["forewing_patches", "le_veins"])
+def test_front_lit_wing_margin_in_front_of_the_body_is_drawn(name):
+    """Front-lit, where the truth calls an outline point visible over the body, the wing's
+    margin is drawn there: the marginal vein's outer half (0.7 px outside the outline)
+    darkens the body. Before (CORPUS_VERSION 3) only the mesh's triangles were drawn over
+    the body, so the vein's outer half and the membrane between the chords and the outline
+    were hidden under it (issue 22): the outline over the body read ~2 px inside."""
+    import cv2
+
+    from wingdigitizer.synthetic.corpus_scene import _contour
+    from wingdigitizer.tracking import edges
+
+    seq = corpus_sequence(name, images=False)
+    tr, sc = seq.truth, seq.scene
+    assert sc.marginal_vein
+    r = FlightRenderer(sc, seq.rig, seq.style)
+    outer = []
+    for f in range(0, seq.n_frames, 10):
+        g = r.frame_geometry(f)
+        for c, cam in enumerate(seq.rig.cameras):
+            polys = [
+                cam.project(pts).astype(np.float32)
+                for pts in (_contour(E, A, R, cam.perspective_centre) for E, A, R in g["body"])
+                if pts is not None
+            ]
+            ol = cam.project(g["outline"]).astype(np.float32)
+            img = None
+            for p in np.flatnonzero(tr["outline_visible"][c, f]):
+                u, v = (float(x) for x in tr["outline_uv"][c, f, p])
+                if not any(cv2.pointPolygonTest(q, (u, v), True) > 4 for q in polys):
+                    continue
+                if img is None:  # sharp (no motion blur), no noise
+                    img = r.render(f, c, geometry=g, noise=False).astype(np.float32)
+                j = int(np.argmin(np.linalg.norm(ol - [u, v], axis=1)))
+                t = ol[(j + 1) % len(ol)] - ol[j - 1]
+                n = np.array([-t[1], t[0]]) / np.linalg.norm(t)
+                if cv2.pointPolygonTest(ol, (u + 3 * n[0], v + 3 * n[1]), False) < 0:
+                    n = -n  # into the wing
+                outer.append(
+                    edges._across(img, np.array([[u, v]]), n[None], np.array([-0.7]))[0, 0]
+                )
+    body = seq.style.body * 255
+    assert len(outer) >= 50
+    # Measured (every 10th frame): 330-380 such points; the outer half's median 47 and
+    # 95th percentile 50 against the body's 76.5 (the vein's 0.6 x 76.5 = 46, anti-aliased);
+    # before the fix 74 and 77 (the body).
+    assert np.median(outer) < 0.75 * body
+    assert np.percentile(outer, 95) < 0.85 * body
+
+
 def test_free_flight_moves_the_body_tethered_does_not():
     fly = corpus_sequence("hoverfly_junctions", frames=60, images=False).truth
     sp = corpus.spec("hoverfly_junctions")

@@ -115,11 +115,13 @@ __all__ = [
 ]
 
 #: Bump when scenes, rendering or the layout change: old folders are rendered again.
-CORPUS_VERSION = 3
+CORPUS_VERSION = 4
 # 2: the paper's body points, the edges, wing.json (issue 23); 3: the front-lit wing drawn
 # over the body where it is in front of it (version 2 painted the body over everything, where
 # the truth says only a body in front of a point hides it; issue 21), and the membrane
-# ending at the outline as drawn, not at the mesh's chords (issue 22).
+# ending at the outline as drawn, not at the mesh's chords (issue 22); 4: the front-lit wing's
+# margin in front of the body drawn over it too (version 3 drew only the mesh's triangles
+# there: the marginal vein's outer half and the membrane beyond the chords were hidden; issue 22).
 FORMAT_NAME = "wingdigitizer-corpus"
 FRAME_PATTERN = "frame_{:06d}.png"
 PROJECT_NAME = "sequence.wdproj"

@@ -596,9 +596,17 @@ class FlightRenderer:
             # says: a body between the camera and the point): the triangles in front of it
             # (their centre's line of sight meets no body before them) are drawn over it.
             front = ~occluded(g["body"], cam.perspective_centre, P.mean(1), True)
-            fr_f = np.zeros(fine_shape, np.uint8)
-            for t in tri[tri_ok & front]:
-                cv2.fillConvexPoly(fr_f, t, 255, cv2.LINE_8, _SHIFT)
+            fr_f = np.zeros(fine_shape, np.uint8)  # 255: a triangle in front, 1: behind
+            for t, f in zip(tri[tri_ok], front[tri_ok], strict=True):
+                cv2.fillConvexPoly(fr_f, t, 255 if f else 1, cv2.LINE_8, _SHIFT)
+            # Between the mesh's chords and the outline, and under the marginal vein's
+            # outer half, the wing is in front where its nearest triangle is (as the
+            # shading above): else the body hid the margin of a wing in front of it, up to
+            # ~1.6 px of membrane and the vein's outer half (issue 22).
+            if exact:
+                grown = cv2.dilate(fr_f, np.ones((9, 9), np.uint8), iterations=4)
+                fr_f = np.where(fr_f == 0, grown, fr_f)
+            fr_f = np.where(fr_f == 255, 255, 0).astype(np.uint8)
             wing_front = (
                 cv2.resize(fr_f, (shape[1], shape[0]), interpolation=cv2.INTER_AREA).astype(
                     np.float32
@@ -632,8 +640,15 @@ class FlightRenderer:
             if np.isfinite(poly).all():
                 cv2.fillPoly(layer, [fix(poly)], 255, cv2.LINE_AA, _SHIFT)
         if st.lighting == "frontlit":
-            bf = layer.astype(np.float32) / 255.0 * (1 - wing_front)
-            img[roi] = (base * factor) * (1 - bf) + np.float32(st.body * 255) * bf
+            # Back to front: the background, the body, the wing (membrane, veins) where it is
+            # in front of the body; else the body over the wing. A vein's half beyond the
+            # membrane darkens whatever is behind it: the body where the wing is in front.
+            bl = layer.astype(np.float32) / 255.0
+            body = np.float32(st.body * 255)
+            behind = (base * factor) * (1 - bl) + body * bl
+            cf = cov.astype(np.float32) / 255.0
+            in_front = (base + (body - img[roi]) * bl * (1 - cf)) * factor
+            img[roi] = wing_front * in_front + (1 - wing_front) * behind
         else:
             factor *= self._luts[round(st.body, 3)][layer]
             img[roi] = base * factor
