@@ -158,16 +158,7 @@ def test_a_band_and_parallel_veins_on_the_demo_wing():
 @pytest.mark.parametrize(
     "name",
     [
-        pytest.param(
-            "le_veins",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="issue 22, open: since the corpus's version 3 draws the front-lit wing "
-                "over the body where it is in front of it (it was hidden under the body), these "
-                "3 frames' matches read a 3D median of 203-218 um against 150 (full size, seed "
-                "0: 83.9% within 0.5 px against 91.7% before, 24 um); not yet diagnosed",
-            ),
-        ),
+        "le_veins",
         "fly_bare_edge",
     ],
 )
@@ -195,11 +186,12 @@ def test_corpus_outline_on_the_silhouette(name):
 
 
 #: Per sequence: the 3D median (um) and the fraction of unflagged matches within 0.5 px the
-#: test requires. Measured (half size, frames 10, 60, 110): le_veins 111 um, 0.64 (before:
-#: 615 um, 0.07: the matches on the parallel veins); fly_bare_edge 7.9 um, 0.90 (before
-#: 8.3 um, 0.79). Front-lit with motion blur the trailing edge is read up to ~2 px inside
+#: test requires. Measured (half size, frames 10, 60, 110): le_veins 68 um, 0.83 (before:
+#: 627 um, 0.19: the matches on the parallel veins; CORPUS_VERSION 3, whose body hid the
+#: margin of the wing in front of it, read 203-218 um); fly_bare_edge 7.9 um, 0.90 (before
+#: 8.3 um, 0.79). Front-lit with motion blur the trailing edge is read up to ~1 px inside
 #: (docs/outline.md), hence le_veins' looser limits (the goal is 40 um and 0.95).
-LIMITS = {"le_veins": (150.0, 0.55), "fly_bare_edge": (40.0, 0.85)}
+LIMITS = {"le_veins": (100.0, 0.7), "fly_bare_edge": (40.0, 0.85)}
 
 
 def _margin_profile_image(edge_x, bg, mem, v, w, motion_px, rng, noise=2.0):
