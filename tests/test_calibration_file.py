@@ -43,7 +43,9 @@ def test_file_is_documented_and_readable(tmp_path):
         "aspect_ratio_estimated",
         "skew",
         "skew_estimated",
+        "time_offset_frames",
     }
+    assert cam["time_offset_frames"] == 0.0
     assert cam["lens_model"] == "brown"
     assert set(cam["distortion"]) == {"k1", "k2", "k3", "p1", "p2"}
 
@@ -56,6 +58,22 @@ def _write(tmp_path, obj, name="bad.json"):
 
 def _valid(tmp_path):
     return json.loads(save_calibration(locust_rig(), tmp_path / "ok.json").read_text())
+
+
+def test_time_offsets_round_trip_and_default_to_zero(tmp_path):
+    """A wand calibration's per-camera time offsets (frames) are kept in the file."""
+    rig = locust_rig()
+    lagged = type(rig)([c.replace(time_offset_frames=0.25 * k) for k, c in enumerate(rig)])
+    back = load_calibration(save_calibration(lagged, tmp_path / "lag.json"))
+    assert [c.time_offset_frames for c in back] == [0.0, 0.25, 0.5, 0.75]
+    # Files written before the field existed read as 0 (not measured).
+    d = json.loads((tmp_path / "lag.json").read_text())
+    for cam in d["cameras"]:
+        del cam["time_offset_frames"]
+    assert all(c.time_offset_frames == 0.0 for c in load_calibration(_write(tmp_path, d)))
+    # It stays with the camera when the camera's parameters change.
+    c = back[3]
+    assert c.with_params(c.params).time_offset_frames == 0.75
 
 
 @pytest.mark.parametrize(
@@ -80,6 +98,11 @@ def _valid(tmp_path):
         (lambda d: d["cameras"][2]["distortion"].update(k9=1), "unknown terms"),
         (lambda d: d["cameras"][3].update(principal_distance=-3), "must be > 0"),
         (lambda d: d["cameras"][1].update(name="cam1"), "unique"),
+        (
+            lambda d: d["cameras"][2].update(time_offset_frames="late"),
+            "camera 3 .*time_offset_frames must be 1 number",
+        ),
+        (lambda d: d["cameras"][2].update(time_offset_frames=1e9), "time_offset_frames"),
     ],
 )
 def test_bad_files_give_clear_messages(tmp_path, mutate, message):

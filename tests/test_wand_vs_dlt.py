@@ -21,6 +21,7 @@ from wingdigitizer.calibration.wand import (
     estimate_time_offsets,
 )
 from wingdigitizer.calibration.wand_compare import compare_with_easywand
+from wingdigitizer.io.calibration import load_calibration
 from wingdigitizer.synthetic.wand_scenes import troubled_wand_sequence, wand_rig, wand_scene
 
 
@@ -65,7 +66,7 @@ def test_time_offsets_found_with_the_true_cameras():
 
 
 @pytest.mark.slow
-def test_wand_calibration_beats_easywands_dlt_on_every_sequence():
+def test_wand_calibration_beats_easywands_dlt_on_every_sequence(tmp_path):
     """Three sequences of 120 frames (seeds 1-3), the pinhole model (the truth's) from
     c = 1400 px (easyWand asks for the focal lengths too); `auto` over 5 seeds of 160 and
     240 frames: tests/benchmarks/bench_wand_vs_easywand.py.
@@ -83,7 +84,12 @@ def test_wand_calibration_beats_easywands_dlt_on_every_sequence():
         sizes = [c.image_size for c in sc.rig.cameras]
         ours = calibrate_wand(sc.uv, 200.0, sizes, distortion="none", focal=1400.0)
         ew = calibrate_wand(sc.uv, 200.0, sizes, distortion="none", focal=1400.0, resync=False)
-        assert abs(ours.report["time_offsets"]["offsets_frames"]["cam3"] - 0.5) < 0.08
+        lag = ours.report["time_offsets"]["offsets_frames"]
+        assert abs(lag["cam3"] - 0.5) < 0.08
+        # Each camera's offset is kept in the calibration file and read back.
+        back = load_calibration(ours.save(tmp_path / f"wand{seed}.json"))
+        assert [c.time_offset_frames for c in back] == [lag[n] for n in back.names]
+        assert back["cam3"].time_offset_frames == lag["cam3"] != 0.0
         o = compare_with_easywand(ours, ours.wand_uv, 200.0)["ours"]
         d = compare_with_easywand(ew, sc.uv, 200.0)["easywand_dlt"]
         assert o["sd_percent"] <= d["sd_percent"], seed

@@ -1390,6 +1390,10 @@ def _calibrate_any(**kw):
         result = replace(result, wand_uv=np.asarray(kw["wand_uv"], float))
     if sync_info is not None:
         result.report["time_offsets"] = sync_info
+        # Each camera keeps its offset in the calibration file (0 for those left alone).
+        lag = sync_info["offsets_frames"]
+        cams = [c.replace(time_offset_frames=lag.get(c.name) or 0.0) for c in result.rig]
+        result = replace(result, rig=CameraRig(cams, report=result.rig.report))
         if sync_info["applied"] and result.report.get("wand_points"):
             wp = wand_points_score(
                 result.rig,

@@ -120,6 +120,11 @@ class Camera:
         Make the skew ``s`` a parameter too, after ``a`` if both (a sensor whose axes are not
         quite perpendicular, or an affine term of the image a lens brings; estimated by the
         calibration where held-out error asks for it).
+    time_offset_frames : float, optional
+        When this camera sees each frame, relative to the rig's other cameras, in frames (+
+        late: its frame n was exposed at the others' n + offset), as a wand calibration
+        measures it (`wingdigitizer.calibration.wand.estimate_time_offsets`); 0 (the
+        default) where it was not measured. It does not enter the projection.
     """
 
     name: str
@@ -134,6 +139,7 @@ class Camera:
     skew: float = 0.0
     aspect_in_params: bool = False
     skew_in_params: bool = False
+    time_offset_frames: float = 0.0
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -170,6 +176,12 @@ class Camera:
         set_(self, "skew", float(self.skew))
         set_(self, "aspect_in_params", bool(self.aspect_in_params))
         set_(self, "skew_in_params", bool(self.skew_in_params))
+        set_(self, "time_offset_frames", float(self.time_offset_frames))
+        if not np.isfinite(self.time_offset_frames):
+            raise InputError(
+                f"camera {self.name!r}: time_offset_frames must be finite, "
+                f"got {self.time_offset_frames}"
+            )
         if not (
             np.isfinite(self.aspect_ratio) and self.aspect_ratio > 0 and np.isfinite(self.skew)
         ):
@@ -414,6 +426,7 @@ class Camera:
             skew,
             self.aspect_in_params,
             self.skew_in_params,
+            self.time_offset_frames,
         )
 
     def replace(self, **kw) -> Camera:

@@ -61,6 +61,7 @@ def camera_to_dict(cam: Camera) -> dict:
         "aspect_ratio_estimated": bool(cam.aspect_in_params),
         "skew": float(cam.skew),
         "skew_estimated": bool(cam.skew_in_params),
+        "time_offset_frames": float(cam.time_offset_frames),
     }
 
 
@@ -186,6 +187,14 @@ def camera_from_dict(
     skew_est = d.get("skew_estimated", False)
     if not isinstance(skew_est, bool):
         raise InputError(f"{where} skew_estimated must be true or false", path=source)
+    lag = _numbers(d.get("time_offset_frames", 0.0), 1, f"{where} time_offset_frames", source)[0]
+    v.as_float(
+        lag,
+        f"{where} time_offset_frames",
+        lo=-v.MAX_FRAME_OFFSET,
+        hi=v.MAX_FRAME_OFFSET,
+        path=source,
+    )
     try:
         cam = Camera(
             name,
@@ -199,6 +208,7 @@ def camera_from_dict(
             skew,
             aspect_in_params=est,
             skew_in_params=skew_est,
+            time_offset_frames=lag,
         )  # pp None: the image centre
     except InputError as e:
         raise InputError(str(e), path=source) from None
