@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from wingdigitizer import InputError, load_calibration, save_calibration
+from wingdigitizer import InputError, cli, load_calibration, save_calibration
 from wingdigitizer.io.calibration import FORMAT_NAME, SCHEMA_VERSION
 from wingdigitizer.synthetic import hoverfly_rig, locust_rig
 
@@ -60,12 +60,15 @@ def _valid(tmp_path):
     return json.loads(save_calibration(locust_rig(), tmp_path / "ok.json").read_text())
 
 
-def test_time_offsets_round_trip_and_default_to_zero(tmp_path):
+def test_time_offsets_round_trip_and_default_to_zero(tmp_path, capsys):
     """A wand calibration's per-camera time offsets (frames) are kept in the file."""
     rig = locust_rig()
     lagged = type(rig)([c.replace(time_offset_frames=0.25 * k) for k, c in enumerate(rig)])
     back = load_calibration(save_calibration(lagged, tmp_path / "lag.json"))
     assert [c.time_offset_frames for c in back] == [0.0, 0.25, 0.5, 0.75]
+    assert cli.main(["info", str(tmp_path / "lag.json")]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "time offset" not in out[1] and out[4].endswith(", time offset +0.750 frames (+ late)")
     # Files written before the field existed read as 0 (not measured).
     d = json.loads((tmp_path / "lag.json").read_text())
     for cam in d["cameras"]:

@@ -35,9 +35,11 @@ def run(args: argparse.Namespace) -> int:
     rig = load_calibration(args.calibration)
     print(f"{args.calibration}: {rig.n_cameras} cameras")
     for cam in rig.cameras:
+        lag = cam.time_offset_frames
         print(
             f"  {cam.name}: {cam.width}x{cam.height} px, c = {cam.principal_distance:.2f} px, "
             f"X_O = {[round(float(v), 3) for v in cam.perspective_centre]} mm, "
             f"distortion = {[float(v) for v in cam.distortion]}"
+            + (f", time offset {lag:+.3f} frames (+ late)" if lag else "")
         )
     return 0
