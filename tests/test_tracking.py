@@ -141,6 +141,37 @@ def test_compiled_matching_agrees_with_numpy(beats3, method):
     assert worst["sym"] <= 0.005  # measured 1.4e-7 px
 
 
+@pytest.mark.skipif(not _kernels.available(), reason="numba is not installed")
+def test_compiled_patches_and_search_areas_agree_with_numpy(beats3):
+    """The compiled `patches` is the numpy one's arithmetic (bit for bit, uint8 and float
+    images, centres off the image and NaN); the kernel's own search areas (a radius per
+    template, NaN ones, halves rounded to even) are `_search_areas`' (same results as the
+    kernel fed with them)."""
+    rng = np.random.default_rng(6)
+    img = beats3.frames[1][40]
+    c = rng.uniform(-12, max(img.shape) + 12, (300, 2))
+    c[::17] = np.nan
+    c[:4] = [[100.5, 200.5], [101.5, 3.5], [5.5, 7.25], [0.0, 0.0]]
+    for im in (img, img.astype(np.float32) * 0.7 + 9):
+        with _kernels.use_compiled(False):
+            a = M.patches(im, c, 11)
+        b = M.patches(im, c, 11)
+        assert a.dtype == b.dtype == np.float32 and np.array_equal(a, b)
+    T = M.patches(img, c + 0.4, 11)
+    rad = rng.integers(1, 20, len(c)).astype(float)
+    rad[::5] = np.nan
+    for radius in (rad, 3.0, 0.4):
+        r, cx, cy, x0, x1, y0, y1, live = M._search_areas(img.shape, 11, c, radius)
+        w = M._gauss_window(11)
+        xy, score, amb = _kernels.match_points(
+            img, T, cx, cy, x0, x1, y0, y1, live, r, "ssd", 3, 0.01, M._MAX_REFINE_SHIFT_PX, w
+        )
+        res = M.match(img, T, c, radius)
+        assert np.array_equal(res.ok, live) and live.sum() > 50  # 94 of 300 inside
+        for u, v in ((res.xy, xy), (res.score, score), (res.ambiguity, amb)):
+            assert np.array_equal(u, v, equal_nan=True)
+
+
 def test_search_edges_and_sizes():
     img = _blob((50, 60), (7.3, 25.0)).astype(np.float32)
     T = M.patches(_blob((21, 21), (10, 10)).astype(np.float32), [[10.0, 10.0]], 11)

@@ -34,7 +34,7 @@ try:  # numba comes with pyMRAW (a dependency); the numpy path is used without i
 except ImportError:  # pragma: no cover - depends on the installation
     numba = None  # type: ignore[assignment]  # the numpy path
 
-__all__ = ["available", "use_compiled", "match_points", "symmetric_centres"]
+__all__ = ["available", "use_compiled", "match_points", "match_at", "patches", "symmetric_centres"]
 
 _enabled = numba is not None
 
@@ -378,11 +378,98 @@ def _match_points(
         out_score[k] = num / max(den, 1e-12) if den > 1e-6 else 0.0
 
 
+def _round_half_even(v):
+    """``np.round`` of a float (half to even), as an int."""
+    f = np.floor(v)
+    d = v - f
+    if d > 0.5 or (d == 0.5 and f % 2.0 != 0.0):
+        f += 1.0
+    return int(f)
+
+
+def _areas(H, W, t, pred, rad, cx, cy, x0, x1, y0, y1, live, radii):
+    """`match._search_areas` for a radius per point (NaN radius: 1 px), into the arrays."""
+    h = t // 2
+    for k in range(pred.shape[0]):
+        rv = rad[k]
+        if not np.isfinite(rv):
+            rv = 1.0
+        r = max(1, int(np.ceil(rv)))
+        radii[k] = r
+        px = pred[k, 0]
+        py = pred[k, 1]
+        fin = np.isfinite(px) and np.isfinite(py)
+        a = _round_half_even(px) if fin else 0
+        b = _round_half_even(py) if fin else 0
+        cx[k] = a
+        cy[k] = b
+        x0[k] = max(0, a - r - h)
+        x1[k] = min(W - 1, a + r + h)
+        y0[k] = max(0, b - r - h)
+        y1[k] = min(H - 1, b + r + h)
+        live[k] = (
+            fin
+            and h <= a < W - h
+            and h <= b < H - h
+            and x1[k] - x0[k] + 1 >= t
+            and y1[k] - y0[k] + 1 >= t
+        )
+
+
+def _match_at(
+    img, T, pred, rad, ncc_mode, iterations, tol, max_shift, w, out_xy, out_score, out_amb, live
+):
+    """`_areas` then `_match_points`: one compiled call per `match.match`."""
+    n, t, _ = T.shape
+    H, W = img.shape
+    cx = np.empty(n, np.int64)
+    cy = np.empty(n, np.int64)
+    x0 = np.empty(n, np.int64)
+    x1 = np.empty(n, np.int64)
+    y0 = np.empty(n, np.int64)
+    y1 = np.empty(n, np.int64)
+    radii = np.empty(n, np.int64)
+    _areas(H, W, t, pred, rad, cx, cy, x0, x1, y0, y1, live, radii)
+    _match_points(
+        img,
+        T,
+        cx,
+        cy,
+        x0,
+        x1,
+        y0,
+        y1,
+        live,
+        radii,
+        ncc_mode,
+        iterations,
+        tol,
+        max_shift,
+        w,
+        out_xy,
+        out_score,
+        out_amb,
+    )
+
+
+def _patches(img, c, t, out):
+    """`match.patches` for the finite rows of c (n, 2) into out (n, t, t) (zeros elsewhere)."""
+    for k in range(c.shape[0]):
+        if np.isfinite(c[k, 0]) and np.isfinite(c[k, 1]):
+            _bilinear(img, c[k, 0], c[k, 1], t, out[k])
+        else:
+            out[k] = 0.0
+
+
 if numba is not None:
     _bilinear = numba.njit(nogil=True, cache=True)(_bilinear)
     # fastmath (reassociation, no NaN/inf checks) only here: finite sums of finite pixels
     _flat_map = numba.njit(nogil=True, cache=True, fastmath=True)(_flat_map)
     _match_points = numba.njit(nogil=True, cache=True)(_match_points)
+    _round_half_even = numba.njit(nogil=True, cache=True)(_round_half_even)
+    _areas = numba.njit(nogil=True, cache=True)(_areas)
+    _match_at = numba.njit(nogil=True, cache=True)(_match_at)
+    _patches = numba.njit(nogil=True, cache=True)(_patches)
 
 
 def _image(img: np.ndarray) -> np.ndarray:
@@ -422,6 +509,43 @@ def match_points(img, T, cx, cy, x0, x1, y0, y1, live, r, method, iterations, to
         amb,
     )
     return xy, score, amb
+
+
+def match_at(img, T, pred, radius, method, iterations, tol, max_shift, w):
+    """`match.match`'s compiled path from the predictions (n, 2) and a radius (scalar or
+    (n,)): the search areas computed in the kernel too. Returns (xy, score, live, amb)."""
+    n = len(T)
+    xy = np.full((n, 2), np.nan)
+    score = np.full(n, np.nan)
+    amb = np.full(n, np.nan)
+    live = np.zeros(n, np.bool_)
+    rad = np.asarray(radius, np.float64)
+    if rad.ndim == 0:
+        rad = np.full(n, float(rad))
+    _match_at(
+        _image(img),
+        np.ascontiguousarray(T, np.float32),
+        np.ascontiguousarray(pred, np.float64).reshape(n, 2),
+        np.ascontiguousarray(rad),
+        method == "ncc",
+        int(iterations),
+        float(tol),
+        float(max_shift),
+        w,
+        xy,
+        score,
+        amb,
+        live,
+    )
+    return xy, score, live, amb
+
+
+def patches(img, c, t):
+    """`match.patches` compiled: (n, t, t) float32 patches at the centres c (n, 2)."""
+    c = np.ascontiguousarray(c, np.float64).reshape(-1, 2)
+    out = np.empty((len(c), t, t), np.float32)
+    _patches(_image(img), c, int(t), out)
+    return out
 
 
 def _symmetric_centres(img, c, live, t, iterations, w, out, sym):

@@ -32,6 +32,7 @@ Images may be uint8/uint16/float, grey or RGB (converted to grey float32).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -92,9 +93,13 @@ def patches(image: np.ndarray, centres: np.ndarray, size: int) -> np.ndarray:
     repeat the edge; NaN centres give zero patches), vectorized over the patches with numpy
     (one gather for all of them, no Python per patch). Returns (n, size, size) float32.
     """
+    from wingdigitizer.tracking import _kernels
+
     img = plane(image)
     c = np.asarray(centres, float).reshape(-1, 2)
     n = len(c)
+    if n and _kernels.available() and img.ndim == 2:
+        return _kernels.patches(img, c, size)  # the same arithmetic, compiled
     out = np.zeros((n, size, size), np.float32)
     live = np.isfinite(c).all(1)
     if not live.any():
@@ -152,12 +157,16 @@ def _gradient(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return gy, gx
 
 
+@functools.lru_cache(maxsize=16)
 def _gauss_window(size: int) -> np.ndarray:
+    """The matching's Gaussian weights (size, size) float32 (read-only: one array per size)."""
     h = size // 2
     x = np.arange(size) - h
     s = max(1.0, size / 3.0)
     g = np.exp(-0.5 * (x / s) ** 2)
-    return np.outer(g, g).astype(np.float32)
+    out = np.outer(g, g).astype(np.float32)
+    out.flags.writeable = False
+    return out
 
 
 @dataclass
@@ -474,24 +483,17 @@ def match(
                 amb_all[j] = rj.ambiguity
         return res
     if compiled and len(T):
-        t = T.shape[1]
-        r, cx, cy, x0, x1, y0, y1, live = _search_areas(img.shape, t, predicted, radius)
-        xy, score, amb = _kernels.match_points(
+        # The search areas in the kernel too (`_search_areas`' rules): one compiled call.
+        xy, score, live, amb = _kernels.match_at(
             img,
             T,
-            cx,
-            cy,
-            x0,
-            x1,
-            y0,
-            y1,
-            live,
-            r,
+            predicted,
+            radius,
             method,
             refine_iterations,
             0.01,
             _MAX_REFINE_SHIFT_PX,
-            _gauss_window(t),
+            _gauss_window(T.shape[1]),
         )
         return MatchResult(xy, score, live, amb)
     amb = np.full(len(T), np.nan)
