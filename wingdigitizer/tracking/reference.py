@@ -920,18 +920,48 @@ def _leave_one_out(rig, uv: np.ndarray, good: np.ndarray) -> tuple[np.ndarray, n
     """For each camera c, where the *other* cameras' good observations put each point.
 
     uv (C, n, 2), good (C, n) -> proj (C, n, 2) (NaN where fewer than two others are good)
-    and the worst residual of those others (C, n) (their own agreement)."""
+    and the worst residual of those others (C, n) (their own agreement).
+
+    The linear solution (`CameraRig.triangulate`'s, ``refine=False``): for a 1.5 px
+    agreement it is the refined one (to 0.01-0.02 px median, 0.15 px at most, with 0.3 px of
+    noise on the demo's rig), at half the cost. Each camera's rays are normalized and their
+    normal equations formed once, then summed over the others for each camera left out
+    (not C triangulations of C x n observations)."""
+    from wingdigitizer.geometry.rig import _accumulate_sym, _solve_sym3
+
     C, n = good.shape
-    loo = np.repeat(np.where(good[..., None], uv, np.nan)[:, None], C, axis=1)  # (view, out)
+    A_k = np.zeros((C, 6, n))
+    b_k = np.zeros((C, 3, n))
+    for k, cam in enumerate(rig.cameras):
+        w = good[k]
+        if not w.any():
+            continue
+        xy = cam.normalize(np.where(w[:, None], uv[k], cam.principal_point))
+        R, Xo = cam.R, cam.perspective_centre
+        for coord, row in ((0, R[0]), (1, R[1])):
+            a = np.where(w, xy[:, coord], 0.0)[:, None] * R[2] - row  # (n, 3)
+            a *= w[:, None]
+            rhs = a @ Xo
+            _accumulate_sym(A_k[k], a[:, 0], a[:, 1], a[:, 2])
+            b_k[k] += a.T * rhs
+    n_good = good.sum(0)
+    proj = np.full((C, n, 2), np.nan)
+    worst = np.full((C, n), np.nan)
     for c in range(C):
-        loo[c, c] = np.nan
-    # The linear solution: for a 1.5 px agreement it is the refined one (to 0.01-0.02 px
-    # median, 0.15 px at most, with 0.3 px of noise on the demo's rig), at half the cost.
-    X, rpe = rig.triangulate(loo.reshape(C, C * n, 2), refine=False)
-    X = X.reshape(C, n, 3)
-    worst = np.nanmax(np.where(np.isfinite(rpe), rpe, -1.0).reshape(C, C, n), axis=0)
-    proj = np.stack([rig[c].project(X[c]) for c in range(C)])
-    return proj, np.where(worst < 0, np.nan, worst)
+        others = [k for k in range(C) if k != c]
+        X = _solve_sym3(A_k[others].sum(0), b_k[others].sum(0)).T
+        X[n_good - good[c] < 2] = np.nan
+        fin = np.isfinite(X).all(1)
+        if not fin.any():
+            continue
+        P = rig.project(X[fin])  # (C, m, 2)
+        proj[c, fin] = P[c]
+        e = np.linalg.norm(P[others] - uv[others][:, fin], axis=-1)
+        e = np.where(good[others][:, fin], e, -1.0)
+        with np.errstate(invalid="ignore"):
+            wv = np.nanmax(np.where(np.isfinite(e), e, -1.0), axis=0)
+        worst[c, fin] = np.where(wv < 0, np.nan, wv)
+    return proj, worst
 
 
 def _decide_together(ctx: dict, preps: list, mats: list) -> list:
