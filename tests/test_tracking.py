@@ -172,6 +172,41 @@ def test_compiled_patches_and_search_areas_agree_with_numpy(beats3):
             assert np.array_equal(u, v, equal_nan=True)
 
 
+@pytest.mark.skipif(not _kernels.available(), reason="numba is not installed")
+def test_compiled_staged_search_is_the_stages_of_match_frame(beats3):
+    """`_kernels.match_staged` (reference tracking's near / full / widened / other-template
+    searches of one image in one compiled call) places what the numpy stages
+    (`reference._match_stages`, one `match` per stage) place, bit for bit: predictions up to
+    6 px off (so that every stage runs), a few points without another template."""
+    from wingdigitizer.tracking import reference as RF
+
+    rng = np.random.default_rng(7)
+    tr = beats3.truth
+    c, P = 2, tr["markers_uv"].shape[2]
+    T_ref = np.stack([M.patches(beats3.frames[c][r], tr["markers_uv"][c, r], 11) for r in (30, 33)])
+    T_ref = T_ref[None].repeat(3, 0)  # (C, R, P, t, t): camera c's templates
+    img = beats3.frames[c][70]
+    idx = np.arange(P)
+    pred = tr["markers_uv"][c, 70] + rng.uniform(-6, 6, (P, 2))
+    rad = rng.integers(3, 12, P).astype(float)
+    near = np.minimum(np.maximum(3.0, np.ceil(0.5 * rad)), rad)
+    alt = np.where(rng.random(P) < 0.8, 1, -1)
+    pr = {"src": np.zeros((3, P), int)}
+    opts = TrackOptions()
+    cap = 48.0
+    res = {"wide": np.zeros((3, P), bool)}
+    a = RF._match_stages(img, T_ref, c, idx, pr, pred, rad, near, alt, cap, opts, res)
+    xy, sc, am, ok, wide = _kernels.match_staged(
+        img, T_ref[c], pr["src"][c], alt, idx, pred, rad, near,
+        np.minimum(np.ceil(rad * RF._WIDEN), cap), opts.flag_score, opts.flag_ambiguity,
+        "ssd", 3, 0.01, M._MAX_REFINE_SHIFT_PX, M._gauss_window(11),
+    )  # fmt: skip
+    assert np.array_equal(a.ok, ok) and np.array_equal(res["wide"][c], wide)
+    for u, v in ((a.xy, xy), (a.score, sc), (a.ambiguity, am)):
+        assert np.array_equal(u, v, equal_nan=True)
+    assert wide.any() and (sc < opts.flag_score).any()  # the later stages ran
+
+
 def test_search_edges_and_sizes():
     img = _blob((50, 60), (7.3, 25.0)).astype(np.float32)
     T = M.patches(_blob((21, 21), (10, 10)).astype(np.float32), [[10.0, 10.0]], 11)

@@ -461,6 +461,89 @@ def _patches(img, c, t, out):
             out[k] = 0.0
 
 
+def _match_staged(
+    img,
+    T_all,
+    src,
+    alt,
+    idx,
+    pred,
+    rad,
+    near,
+    widened,
+    flag_score,
+    flag_amb,
+    ncc_mode,
+    iterations,
+    tol,
+    max_shift,
+    w,
+    xy,
+    score,
+    amb,
+    ok,
+    wide,
+):
+    """`reference._match_frame`'s searches of one image, near first (see there): templates
+    T_all[src[i], idx[i]] (T_all (R, P, t, t)) at pred[i] within near[i]; where poor (no
+    search, a score below flag_score or, at first, an ambiguity above flag_amb) within
+    rad[i], then within widened[i] (``wide``), then with T_all[alt[i], idx[i]] (alt >= 0)
+    within rad[i]; a later match is taken where it scores better by 0.01."""
+    m = idx.shape[0]
+    t = T_all.shape[2]
+    T = np.empty((m, t, t), np.float32)
+    for i in range(m):
+        T[i] = T_all[src[i], idx[i]]
+        xy[i, 0] = np.nan
+        xy[i, 1] = np.nan
+        score[i] = np.nan
+        amb[i] = np.nan
+        wide[i] = False
+    _match_at(img, T, pred, near, ncc_mode, iterations, tol, max_shift, w, xy, score, amb, ok)
+    sel = np.empty(m, np.int64)
+    for k in range(3):
+        ns = 0
+        for i in range(m):
+            poor = (not ok[i]) or not (score[i] >= flag_score)
+            if k == 0 and amb[i] > flag_amb:  # a wider area cannot make it less ambiguous
+                poor = True
+            if k == 2 and alt[i] < 0:  # no other template to try
+                poor = False
+            if poor:
+                sel[ns] = i
+                ns += 1
+        if ns == 0:
+            break
+        Ts = np.empty((ns, t, t), np.float32)
+        ps = np.empty((ns, 2))
+        rs = np.empty(ns)
+        xs = np.full((ns, 2), np.nan)
+        ss = np.full(ns, np.nan)
+        as_ = np.full(ns, np.nan)
+        ls = np.zeros(ns, np.bool_)
+        for q in range(ns):
+            i = sel[q]
+            if k == 2:
+                Ts[q] = T_all[alt[i], idx[i]]
+            else:
+                Ts[q] = T[i]
+            ps[q, 0] = pred[i, 0]
+            ps[q, 1] = pred[i, 1]
+            rs[q] = widened[i] if k == 1 else rad[i]
+        _match_at(img, Ts, ps, rs, ncc_mode, iterations, tol, max_shift, w, xs, ss, as_, ls)
+        for q in range(ns):
+            i = sel[q]
+            new = ss[q] if not np.isnan(ss[q]) else -2.0
+            old = score[i] if not np.isnan(score[i]) else -2.0
+            if ls[q] and new > old + 0.01:
+                xy[i, 0] = xs[q, 0]
+                xy[i, 1] = xs[q, 1]
+                score[i] = ss[q]
+                amb[i] = as_[q]
+                ok[i] = True
+                wide[i] = k == 1
+
+
 if numba is not None:
     _bilinear = numba.njit(nogil=True, cache=True)(_bilinear)
     # fastmath (reassociation, no NaN/inf checks) only here: finite sums of finite pixels
@@ -470,6 +553,7 @@ if numba is not None:
     _areas = numba.njit(nogil=True, cache=True)(_areas)
     _match_at = numba.njit(nogil=True, cache=True)(_match_at)
     _patches = numba.njit(nogil=True, cache=True)(_patches)
+    _match_staged = numba.njit(nogil=True, cache=True)(_match_staged)
 
 
 def _image(img: np.ndarray) -> np.ndarray:
@@ -546,6 +630,58 @@ def patches(img, c, t):
     out = np.empty((len(c), t, t), np.float32)
     _patches(_image(img), c, int(t), out)
     return out
+
+
+def match_staged(
+    img,
+    T_all,
+    src,
+    alt,
+    idx,
+    pred,
+    rad,
+    near,
+    widened,
+    flag_score,
+    flag_amb,
+    method,
+    iterations,
+    tol,
+    max_shift,
+    w,
+):
+    """Run `_match_staged`; returns (xy (m, 2), score, ambiguity, ok, wide (m,))."""
+    m = len(idx)
+    xy = np.empty((m, 2))
+    score = np.empty(m)
+    amb = np.empty(m)
+    ok = np.zeros(m, np.bool_)
+    wide = np.zeros(m, np.bool_)
+    f64 = np.float64
+    _match_staged(
+        _image(img),
+        np.ascontiguousarray(T_all, np.float32),
+        np.ascontiguousarray(src, np.int64),
+        np.ascontiguousarray(alt, np.int64),
+        np.ascontiguousarray(idx, np.int64),
+        np.ascontiguousarray(pred, f64),
+        np.ascontiguousarray(rad, f64),
+        np.ascontiguousarray(near, f64),
+        np.ascontiguousarray(widened, f64),
+        float(flag_score),
+        float(flag_amb),
+        method == "ncc",
+        int(iterations),
+        float(tol),
+        float(max_shift),
+        w,
+        xy,
+        score,
+        amb,
+        ok,
+        wide,
+    )
+    return xy, score, amb, ok, wide
 
 
 def _symmetric_centres(img, c, live, t, iterations, w, out, sym):

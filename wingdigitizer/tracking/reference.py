@@ -56,6 +56,7 @@ from wingdigitizer.errors import (
     check_cancel,
     report_progress,
 )
+from wingdigitizer.tracking import _kernels
 from wingdigitizer.tracking import match as M
 from wingdigitizer.tracking.common import (
     FrameProvider,
@@ -875,36 +876,33 @@ def _match_frame(ctx: dict, f: int, pr: dict, only: np.ndarray | None = None) ->
             continue
         img = M.plane(img)
         idx = np.flatnonzero(want)
-        T = T_ref[c, pr["src"][c, idx], idx]
         pred = pr["uv"][c, idx]
         rad = pr["radius"][c, idx]
         near = np.minimum(np.maximum(3.0, np.ceil(0.5 * rad)), rad)
-        r = _match_radii(img, T, pred, near, opts.method)
         a = pr["alt"][c, idx]
-        stages = [
-            (T, rad, False),
-            (T, np.minimum(np.ceil(rad * _WIDEN), cap), True),
-            (np.where((a >= 0)[:, None, None], T_ref[c, np.maximum(a, 0), idx], T), rad, False),
-        ]
-        for k, (Tc, rc, is_wide) in enumerate(stages):
-            with np.errstate(invalid="ignore"):
-                poor = ~r.ok | ~(r.score >= opts.flag_score)
-                if k == 0:  # a wider area cannot make a match less ambiguous, only find it
-                    poor |= r.ambiguity > opts.flag_ambiguity
-                if k == 2:
-                    poor &= a >= 0  # there is another template to try
-            if not poor.any():
-                break
-            j = np.flatnonzero(poor)
-            rr = _match_radii(img, Tc[j], pred[j], rc[j], opts.method)
-            with np.errstate(invalid="ignore"):
-                better = rr.ok & (
-                    np.nan_to_num(rr.score, nan=-2) > np.nan_to_num(r.score[j], nan=-2) + 0.01
-                )
-            jj = j[better]
-            r.xy[jj], r.score[jj], r.ok[jj] = rr.xy[better], rr.score[better], True
-            r.ambiguity[jj] = rr.ambiguity[better]
-            res["wide"][c, idx[jj]] = is_wide
+        if _kernels.available():  # the same searches, in one compiled call
+            xy, sc, am, ok, wide = _kernels.match_staged(
+                img,
+                T_ref[c],
+                pr["src"][c, idx],
+                a,
+                idx,
+                pred,
+                np.ceil(rad),
+                np.ceil(near),
+                np.ceil(np.minimum(np.ceil(rad * _WIDEN), cap)),
+                opts.flag_score,
+                opts.flag_ambiguity,
+                opts.method,
+                3,
+                0.01,
+                M._MAX_REFINE_SHIFT_PX,
+                M._gauss_window(T_ref.shape[-1]),
+            )
+            r = M.MatchResult(xy, sc, ok, am)
+            res["wide"][c, idx] = wide
+        else:
+            r = _match_stages(img, T_ref, c, idx, pr, pred, rad, near, a, cap, opts, res)
         good = r.ok & (r.score >= opts.skip_score)
         skipped += int((~good).sum())
         ig = idx[good]
@@ -914,6 +912,37 @@ def _match_frame(ctx: dict, f: int, pr: dict, only: np.ndarray | None = None) ->
         res["dpred"][c, ig] = np.linalg.norm(r.xy[good] - pred[good], axis=1)
     res["skipped"] = skipped
     return res
+
+
+def _match_stages(img, T_ref, c, idx, pr, pred, rad, near, a, cap, opts, res):
+    """`_match_frame`'s searches of camera c without the compiled kernels (numpy)."""
+    T = T_ref[c, pr["src"][c, idx], idx]
+    r = _match_radii(img, T, pred, near, opts.method)
+    stages = [
+        (T, rad, False),
+        (T, np.minimum(np.ceil(rad * _WIDEN), cap), True),
+        (np.where((a >= 0)[:, None, None], T_ref[c, np.maximum(a, 0), idx], T), rad, False),
+    ]
+    for k, (Tc, rc, is_wide) in enumerate(stages):
+        with np.errstate(invalid="ignore"):
+            poor = ~r.ok | ~(r.score >= opts.flag_score)
+            if k == 0:  # a wider area cannot make a match less ambiguous, only find it
+                poor |= r.ambiguity > opts.flag_ambiguity
+            if k == 2:
+                poor &= a >= 0  # there is another template to try
+        if not poor.any():
+            break
+        j = np.flatnonzero(poor)
+        rr = _match_radii(img, Tc[j], pred[j], rc[j], opts.method)
+        with np.errstate(invalid="ignore"):
+            better = rr.ok & (
+                np.nan_to_num(rr.score, nan=-2) > np.nan_to_num(r.score[j], nan=-2) + 0.01
+            )
+        jj = j[better]
+        r.xy[jj], r.score[jj], r.ok[jj] = rr.xy[better], rr.score[better], True
+        r.ambiguity[jj] = rr.ambiguity[better]
+        res["wide"][c, idx[jj]] = is_wide
+    return r
 
 
 def _leave_one_out(rig, uv: np.ndarray, good: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
