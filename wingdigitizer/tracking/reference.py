@@ -903,6 +903,7 @@ def _match_frame(ctx: dict, f: int, pr: dict, only: np.ndarray | None = None) ->
             res["wide"][c, idx] = wide
         else:
             r = _match_stages(img, T_ref, c, idx, pr, pred, rad, near, a, cap, opts, res)
+        assert r.ambiguity is not None  # (both paths give one)
         good = r.ok & (r.score >= opts.skip_score)
         skipped += int((~good).sum())
         ig = idx[good]
