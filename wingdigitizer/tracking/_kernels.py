@@ -34,7 +34,7 @@ try:  # numba comes with pyMRAW (a dependency); the numpy path is used without i
 except ImportError:  # pragma: no cover - depends on the installation
     numba = None  # type: ignore[assignment]  # the numpy path
 
-__all__ = ["available", "use_compiled", "match_points", "symmetric_centres"]
+__all__ = ["available", "use_compiled", "match_points", "match_at", "patches", "symmetric_centres"]
 
 _enabled = numba is not None
 
@@ -378,11 +378,182 @@ def _match_points(
         out_score[k] = num / max(den, 1e-12) if den > 1e-6 else 0.0
 
 
+def _round_half_even(v):
+    """``np.round`` of a float (half to even), as an int."""
+    f = np.floor(v)
+    d = v - f
+    if d > 0.5 or (d == 0.5 and f % 2.0 != 0.0):
+        f += 1.0
+    return int(f)
+
+
+def _areas(H, W, t, pred, rad, cx, cy, x0, x1, y0, y1, live, radii):
+    """`match._search_areas` for a radius per point (NaN radius: 1 px), into the arrays."""
+    h = t // 2
+    for k in range(pred.shape[0]):
+        rv = rad[k]
+        if not np.isfinite(rv):
+            rv = 1.0
+        r = max(1, int(np.ceil(rv)))
+        radii[k] = r
+        px = pred[k, 0]
+        py = pred[k, 1]
+        fin = np.isfinite(px) and np.isfinite(py)
+        a = _round_half_even(px) if fin else 0
+        b = _round_half_even(py) if fin else 0
+        cx[k] = a
+        cy[k] = b
+        x0[k] = max(0, a - r - h)
+        x1[k] = min(W - 1, a + r + h)
+        y0[k] = max(0, b - r - h)
+        y1[k] = min(H - 1, b + r + h)
+        live[k] = (
+            fin
+            and h <= a < W - h
+            and h <= b < H - h
+            and x1[k] - x0[k] + 1 >= t
+            and y1[k] - y0[k] + 1 >= t
+        )
+
+
+def _match_at(
+    img, T, pred, rad, ncc_mode, iterations, tol, max_shift, w, out_xy, out_score, out_amb, live
+):
+    """`_areas` then `_match_points`: one compiled call per `match.match`."""
+    n, t, _ = T.shape
+    H, W = img.shape
+    cx = np.empty(n, np.int64)
+    cy = np.empty(n, np.int64)
+    x0 = np.empty(n, np.int64)
+    x1 = np.empty(n, np.int64)
+    y0 = np.empty(n, np.int64)
+    y1 = np.empty(n, np.int64)
+    radii = np.empty(n, np.int64)
+    _areas(H, W, t, pred, rad, cx, cy, x0, x1, y0, y1, live, radii)
+    _match_points(
+        img,
+        T,
+        cx,
+        cy,
+        x0,
+        x1,
+        y0,
+        y1,
+        live,
+        radii,
+        ncc_mode,
+        iterations,
+        tol,
+        max_shift,
+        w,
+        out_xy,
+        out_score,
+        out_amb,
+    )
+
+
+def _patches(img, c, t, out):
+    """`match.patches` for the finite rows of c (n, 2) into out (n, t, t) (zeros elsewhere)."""
+    for k in range(c.shape[0]):
+        if np.isfinite(c[k, 0]) and np.isfinite(c[k, 1]):
+            _bilinear(img, c[k, 0], c[k, 1], t, out[k])
+        else:
+            out[k] = 0.0
+
+
+def _match_staged(
+    img,
+    T_all,
+    src,
+    alt,
+    idx,
+    pred,
+    rad,
+    near,
+    widened,
+    flag_score,
+    flag_amb,
+    ncc_mode,
+    iterations,
+    tol,
+    max_shift,
+    w,
+    xy,
+    score,
+    amb,
+    ok,
+    wide,
+):
+    """`reference._match_frame`'s searches of one image, near first (see there): templates
+    T_all[src[i], idx[i]] (T_all (R, P, t, t)) at pred[i] within near[i]; where poor (no
+    search, a score below flag_score or, at first, an ambiguity above flag_amb) within
+    rad[i], then within widened[i] (``wide``), then with T_all[alt[i], idx[i]] (alt >= 0)
+    within rad[i]; a later match is taken where it scores better by 0.01."""
+    m = idx.shape[0]
+    t = T_all.shape[2]
+    T = np.empty((m, t, t), np.float32)
+    for i in range(m):
+        T[i] = T_all[src[i], idx[i]]
+        xy[i, 0] = np.nan
+        xy[i, 1] = np.nan
+        score[i] = np.nan
+        amb[i] = np.nan
+        wide[i] = False
+    _match_at(img, T, pred, near, ncc_mode, iterations, tol, max_shift, w, xy, score, amb, ok)
+    sel = np.empty(m, np.int64)
+    for k in range(3):
+        ns = 0
+        for i in range(m):
+            poor = (not ok[i]) or not (score[i] >= flag_score)
+            if k == 0 and amb[i] > flag_amb:  # a wider area cannot make it less ambiguous
+                poor = True
+            if k == 2 and alt[i] < 0:  # no other template to try
+                poor = False
+            if poor:
+                sel[ns] = i
+                ns += 1
+        if ns == 0:
+            break
+        Ts = np.empty((ns, t, t), np.float32)
+        ps = np.empty((ns, 2))
+        rs = np.empty(ns)
+        xs = np.full((ns, 2), np.nan)
+        ss = np.full(ns, np.nan)
+        as_ = np.full(ns, np.nan)
+        ls = np.zeros(ns, np.bool_)
+        for q in range(ns):
+            i = sel[q]
+            if k == 2:
+                Ts[q] = T_all[alt[i], idx[i]]
+            else:
+                Ts[q] = T[i]
+            ps[q, 0] = pred[i, 0]
+            ps[q, 1] = pred[i, 1]
+            rs[q] = widened[i] if k == 1 else rad[i]
+        _match_at(img, Ts, ps, rs, ncc_mode, iterations, tol, max_shift, w, xs, ss, as_, ls)
+        for q in range(ns):
+            i = sel[q]
+            new = ss[q] if not np.isnan(ss[q]) else -2.0
+            old = score[i] if not np.isnan(score[i]) else -2.0
+            if ls[q] and new > old + 0.01:
+                xy[i, 0] = xs[q, 0]
+                xy[i, 1] = xs[q, 1]
+                score[i] = ss[q]
+                amb[i] = as_[q]
+                ok[i] = True
+                wide[i] = k == 1
+
+
 if numba is not None:
     _bilinear = numba.njit(nogil=True, cache=True)(_bilinear)
     # fastmath (reassociation, no NaN/inf checks) only here: finite sums of finite pixels
     _flat_map = numba.njit(nogil=True, cache=True, fastmath=True)(_flat_map)
     _match_points = numba.njit(nogil=True, cache=True)(_match_points)
+    _round_half_even = numba.njit(nogil=True, cache=True)(_round_half_even)
+    _areas = numba.njit(nogil=True, cache=True)(_areas)
+    _match_at = numba.njit(nogil=True, cache=True)(_match_at)
+    _patches = numba.njit(nogil=True, cache=True)(_patches)
+    _match_staged = numba.njit(nogil=True, cache=True)(_match_staged)
 
 
 def _image(img: np.ndarray) -> np.ndarray:
@@ -422,6 +593,95 @@ def match_points(img, T, cx, cy, x0, x1, y0, y1, live, r, method, iterations, to
         amb,
     )
     return xy, score, amb
+
+
+def match_at(img, T, pred, radius, method, iterations, tol, max_shift, w):
+    """`match.match`'s compiled path from the predictions (n, 2) and a radius (scalar or
+    (n,)): the search areas computed in the kernel too. Returns (xy, score, live, amb)."""
+    n = len(T)
+    xy = np.full((n, 2), np.nan)
+    score = np.full(n, np.nan)
+    amb = np.full(n, np.nan)
+    live = np.zeros(n, np.bool_)
+    rad = np.asarray(radius, np.float64)
+    if rad.ndim == 0:
+        rad = np.full(n, float(rad))
+    _match_at(
+        _image(img),
+        np.ascontiguousarray(T, np.float32),
+        np.ascontiguousarray(pred, np.float64).reshape(n, 2),
+        np.ascontiguousarray(rad),
+        method == "ncc",
+        int(iterations),
+        float(tol),
+        float(max_shift),
+        w,
+        xy,
+        score,
+        amb,
+        live,
+    )
+    return xy, score, live, amb
+
+
+def patches(img, c, t):
+    """`match.patches` compiled: (n, t, t) float32 patches at the centres c (n, 2)."""
+    c = np.ascontiguousarray(c, np.float64).reshape(-1, 2)
+    out = np.empty((len(c), t, t), np.float32)
+    _patches(_image(img), c, int(t), out)
+    return out
+
+
+def match_staged(
+    img,
+    T_all,
+    src,
+    alt,
+    idx,
+    pred,
+    rad,
+    near,
+    widened,
+    flag_score,
+    flag_amb,
+    method,
+    iterations,
+    tol,
+    max_shift,
+    w,
+):
+    """Run `_match_staged`; returns (xy (m, 2), score, ambiguity, ok, wide (m,))."""
+    m = len(idx)
+    xy = np.empty((m, 2))
+    score = np.empty(m)
+    amb = np.empty(m)
+    ok = np.zeros(m, np.bool_)
+    wide = np.zeros(m, np.bool_)
+    f64 = np.float64
+    _match_staged(
+        _image(img),
+        np.ascontiguousarray(T_all, np.float32),
+        np.ascontiguousarray(src, np.int64),
+        np.ascontiguousarray(alt, np.int64),
+        np.ascontiguousarray(idx, np.int64),
+        np.ascontiguousarray(pred, f64),
+        np.ascontiguousarray(rad, f64),
+        np.ascontiguousarray(near, f64),
+        np.ascontiguousarray(widened, f64),
+        float(flag_score),
+        float(flag_amb),
+        method == "ncc",
+        int(iterations),
+        float(tol),
+        float(max_shift),
+        w,
+        xy,
+        score,
+        amb,
+        ok,
+        wide,
+    )
+    return xy, score, amb, ok, wide
 
 
 def _symmetric_centres(img, c, live, t, iterations, w, out, sym):

@@ -56,6 +56,7 @@ from wingdigitizer.errors import (
     check_cancel,
     report_progress,
 )
+from wingdigitizer.tracking import _kernels
 from wingdigitizer.tracking import match as M
 from wingdigitizer.tracking.common import (
     FrameProvider,
@@ -875,36 +876,34 @@ def _match_frame(ctx: dict, f: int, pr: dict, only: np.ndarray | None = None) ->
             continue
         img = M.plane(img)
         idx = np.flatnonzero(want)
-        T = T_ref[c, pr["src"][c, idx], idx]
         pred = pr["uv"][c, idx]
         rad = pr["radius"][c, idx]
         near = np.minimum(np.maximum(3.0, np.ceil(0.5 * rad)), rad)
-        r = _match_radii(img, T, pred, near, opts.method)
         a = pr["alt"][c, idx]
-        stages = [
-            (T, rad, False),
-            (T, np.minimum(np.ceil(rad * _WIDEN), cap), True),
-            (np.where((a >= 0)[:, None, None], T_ref[c, np.maximum(a, 0), idx], T), rad, False),
-        ]
-        for k, (Tc, rc, is_wide) in enumerate(stages):
-            with np.errstate(invalid="ignore"):
-                poor = ~r.ok | ~(r.score >= opts.flag_score)
-                if k == 0:  # a wider area cannot make a match less ambiguous, only find it
-                    poor |= r.ambiguity > opts.flag_ambiguity
-                if k == 2:
-                    poor &= a >= 0  # there is another template to try
-            if not poor.any():
-                break
-            j = np.flatnonzero(poor)
-            rr = _match_radii(img, Tc[j], pred[j], rc[j], opts.method)
-            with np.errstate(invalid="ignore"):
-                better = rr.ok & (
-                    np.nan_to_num(rr.score, nan=-2) > np.nan_to_num(r.score[j], nan=-2) + 0.01
-                )
-            jj = j[better]
-            r.xy[jj], r.score[jj], r.ok[jj] = rr.xy[better], rr.score[better], True
-            r.ambiguity[jj] = rr.ambiguity[better]
-            res["wide"][c, idx[jj]] = is_wide
+        if _kernels.available():  # the same searches, in one compiled call
+            xy, sc, am, ok, wide = _kernels.match_staged(
+                img,
+                T_ref[c],
+                pr["src"][c, idx],
+                a,
+                idx,
+                pred,
+                np.ceil(rad),
+                np.ceil(near),
+                np.ceil(np.minimum(np.ceil(rad * _WIDEN), cap)),
+                opts.flag_score,
+                opts.flag_ambiguity,
+                opts.method,
+                3,
+                0.01,
+                M._MAX_REFINE_SHIFT_PX,
+                M._gauss_window(T_ref.shape[-1]),
+            )
+            r = M.MatchResult(xy, sc, ok, am)
+            res["wide"][c, idx] = wide
+        else:
+            r = _match_stages(img, T_ref, c, idx, pr, pred, rad, near, a, cap, opts, res)
+        assert r.ambiguity is not None  # (both paths give one)
         good = r.ok & (r.score >= opts.skip_score)
         skipped += int((~good).sum())
         ig = idx[good]
@@ -916,22 +915,83 @@ def _match_frame(ctx: dict, f: int, pr: dict, only: np.ndarray | None = None) ->
     return res
 
 
+def _match_stages(img, T_ref, c, idx, pr, pred, rad, near, a, cap, opts, res):
+    """`_match_frame`'s searches of camera c without the compiled kernels (numpy)."""
+    T = T_ref[c, pr["src"][c, idx], idx]
+    r = _match_radii(img, T, pred, near, opts.method)
+    stages = [
+        (T, rad, False),
+        (T, np.minimum(np.ceil(rad * _WIDEN), cap), True),
+        (np.where((a >= 0)[:, None, None], T_ref[c, np.maximum(a, 0), idx], T), rad, False),
+    ]
+    for k, (Tc, rc, is_wide) in enumerate(stages):
+        with np.errstate(invalid="ignore"):
+            poor = ~r.ok | ~(r.score >= opts.flag_score)
+            if k == 0:  # a wider area cannot make a match less ambiguous, only find it
+                poor |= r.ambiguity > opts.flag_ambiguity
+            if k == 2:
+                poor &= a >= 0  # there is another template to try
+        if not poor.any():
+            break
+        j = np.flatnonzero(poor)
+        rr = _match_radii(img, Tc[j], pred[j], rc[j], opts.method)
+        with np.errstate(invalid="ignore"):
+            better = rr.ok & (
+                np.nan_to_num(rr.score, nan=-2) > np.nan_to_num(r.score[j], nan=-2) + 0.01
+            )
+        jj = j[better]
+        r.xy[jj], r.score[jj], r.ok[jj] = rr.xy[better], rr.score[better], True
+        r.ambiguity[jj] = rr.ambiguity[better]
+        res["wide"][c, idx[jj]] = is_wide
+    return r
+
+
 def _leave_one_out(rig, uv: np.ndarray, good: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For each camera c, where the *other* cameras' good observations put each point.
 
     uv (C, n, 2), good (C, n) -> proj (C, n, 2) (NaN where fewer than two others are good)
-    and the worst residual of those others (C, n) (their own agreement)."""
+    and the worst residual of those others (C, n) (their own agreement).
+
+    The linear solution (`CameraRig.triangulate`'s, ``refine=False``): for a 1.5 px
+    agreement it is the refined one (to 0.01-0.02 px median, 0.15 px at most, with 0.3 px of
+    noise on the demo's rig), at half the cost. Each camera's rays are normalized and their
+    normal equations formed once, then summed over the others for each camera left out
+    (not C triangulations of C x n observations)."""
+    from wingdigitizer.geometry.rig import _accumulate_sym, _solve_sym3
+
     C, n = good.shape
-    loo = np.repeat(np.where(good[..., None], uv, np.nan)[:, None], C, axis=1)  # (view, out)
+    A_k = np.zeros((C, 6, n))
+    b_k = np.zeros((C, 3, n))
+    for k, cam in enumerate(rig.cameras):
+        w = good[k]
+        if not w.any():
+            continue
+        xy = cam.normalize(np.where(w[:, None], uv[k], cam.principal_point))
+        R, Xo = cam.R, cam.perspective_centre
+        for coord, row in ((0, R[0]), (1, R[1])):
+            a = np.where(w, xy[:, coord], 0.0)[:, None] * R[2] - row  # (n, 3)
+            a *= w[:, None]
+            rhs = a @ Xo
+            _accumulate_sym(A_k[k], a[:, 0], a[:, 1], a[:, 2])
+            b_k[k] += a.T * rhs
+    n_good = good.sum(0)
+    proj = np.full((C, n, 2), np.nan)
+    worst = np.full((C, n), np.nan)
     for c in range(C):
-        loo[c, c] = np.nan
-    # The linear solution: for a 1.5 px agreement it is the refined one (to 0.01-0.02 px
-    # median, 0.15 px at most, with 0.3 px of noise on the demo's rig), at half the cost.
-    X, rpe = rig.triangulate(loo.reshape(C, C * n, 2), refine=False)
-    X = X.reshape(C, n, 3)
-    worst = np.nanmax(np.where(np.isfinite(rpe), rpe, -1.0).reshape(C, C, n), axis=0)
-    proj = np.stack([rig[c].project(X[c]) for c in range(C)])
-    return proj, np.where(worst < 0, np.nan, worst)
+        others = [k for k in range(C) if k != c]
+        X = _solve_sym3(A_k[others].sum(0), b_k[others].sum(0)).T
+        X[n_good - good[c] < 2] = np.nan
+        fin = np.isfinite(X).all(1)
+        if not fin.any():
+            continue
+        P = rig.project(X[fin])  # (C, m, 2)
+        proj[c, fin] = P[c]
+        e = np.linalg.norm(P[others] - uv[others][:, fin], axis=-1)
+        e = np.where(good[others][:, fin], e, -1.0)
+        with np.errstate(invalid="ignore"):
+            wv = np.nanmax(np.where(np.isfinite(e), e, -1.0), axis=0)
+        worst[c, fin] = np.where(wv < 0, np.nan, wv)
+    return proj, worst
 
 
 def _decide_together(ctx: dict, preps: list, mats: list) -> list:
