@@ -108,6 +108,9 @@ _AGREE_PX = 2.0
 _CONFIRM_PX = 1.0
 #: ... and is searched for only where its side of the wing is seen at least this face-on.
 _REACQUIRE_COS = 0.25
+#: Two points placed closer than this (px) in one camera are on one feature: the one
+#: coming back there is doubtful (`_established_first`).
+_APART_PX = 2.0
 
 History = list[tuple[int, np.ndarray]]
 
@@ -432,9 +435,10 @@ def _track_frame(run: _Run, f: int) -> None:
             run.grey,
             run.t,
         )
+    doubt = _established_first(run, f, m, kept_here, reacquire) if run.rig is not None else None
     placed = m.placed
     run.sub[:, f][placed] = m.new[placed]
-    rpe, flag, good_obs = _gate(run, f, m, kept_here, reacquire)
+    rpe, flag, good_obs = _gate(run, f, m, kept_here, reacquire, doubt)
     X_state = _carry_wing(run, f, good_obs, new_start)
     _advance_points(run, f, good_obs, new_start, X_kept, X_state, want, m, rpe)
     _follow(run, f, good_obs, placed, kept_here, new_start)
@@ -699,7 +703,163 @@ def _first_step(run: _Run, c: int, img, idx, pred, res, wide) -> None:
         res.ambiguity[kk] = _ambiguity(rr)[better]
 
 
-def _gate(run: _Run, f: int, m: _Matches, kept_here: np.ndarray, reacquire: np.ndarray):
+def _established_first(
+    run: _Run, f: int, m: _Matches, kept_here: np.ndarray, reacquire: np.ndarray
+) -> np.ndarray:
+    """(C, P) bool: placements that are placed but flagged and do not carry the track on
+    (`_gate`): cameras finding a point again that the cameras still tracking it do not
+    confirm, and points placed on top of another point.
+
+    When the wing turns edge-on to most cameras, the features crowd together along the
+    lines of sight of the one camera left, and a camera finding a point again matches a
+    neighbour that looks the same (vein junctions do) as readily as the point itself: with
+    one camera still tracking it, the two views agree wherever the match lies on that
+    camera's line of sight (an epipolar ambiguity), and two cameras finding the same wrong
+    neighbour outvote the right one in 3D. So a camera that tracked the point without a
+    break (a good observation in the last two frames, `_stale`) is believed first:
+
+    - with two or more such cameras, a returning camera must land within `_AGREE_PX` of
+      where they put the point;
+    - with one, the returning cameras must agree with it and with each other (max RPE
+      within `_AGREE_PX`); a single returning camera only where no other match as good
+      lies along that camera's line of sight (`_rivals_on_line`): otherwise the third view
+      decides, frames later;
+    - two points placed within `_APART_PX` of each other in one camera: the returning one
+      (both, if neither tracked it without a break) is doubtful.
+
+    Doubtful placements still count as placed (they are flagged for review); the track
+    carries on from the cameras that are sure.
+    """
+    rig, opts = run.rig, run.opts
+    C, P = run.C, run.P
+    doubt = np.zeros((C, P), bool)
+    placed = m.placed
+    if not placed.any():
+        return doubt
+    stale = _stale(run, f) | reacquire
+    with np.errstate(invalid="ignore"):
+        strong = placed & (m.score >= opts.flag_score)
+    est = (strong & ~stale) | kept_here
+    back = strong & stale & ~kept_here
+    uv = np.where(placed[..., None], m.new, run.sub[:, f])
+    single: list[tuple[int, int, int]] = []  # (returning camera, point, tracking camera)
+    for i in np.flatnonzero(back.any(0)):
+        E, S = np.flatnonzero(est[:, i]), np.flatnonzero(back[:, i])
+        if E.size == 0:
+            continue  # `_wing_now` checked these against the wing's rigid motion
+        if E.size >= 2:
+            X = rig.triangulate(np.where(est[:, i, None], uv[:, i], np.nan)[:, None])[0]
+            for c in S:
+                d = np.linalg.norm(rig[int(c)].project(X)[0] - uv[c, i])
+                doubt[c, i] = not (d <= _AGREE_PX)
+            continue
+        if S.size == 1:
+            single.append((int(S[0]), int(i), int(E[0])))
+            continue
+        use = est[:, i] | back[:, i]
+        _, r = rig.triangulate(np.where(use[:, None], uv[:, i], np.nan)[:, None])
+        if not (np.nanmax(r) <= _AGREE_PX):
+            doubt[S, i] = True
+    for c in {s[0] for s in single}:
+        js = [(i, e) for cc, i, e in single if cc == c]
+        pts = np.array([i for i, _ in js], np.intp)
+        donors = np.array([e for _, e in js], np.intp)
+        doubt[c, pts] = _rivals_on_line(run, f, c, pts, donors, uv)
+    # Two points on one spot: the one coming back (or both) is doubtful.
+    for c in range(C):
+        idx = np.flatnonzero(placed[c] | kept_here[c])
+        if idx.size < 2:
+            continue
+        d = np.linalg.norm(uv[c, idx, None] - uv[c, None, idx], axis=-1)
+        np.fill_diagonal(d, np.inf)
+        for a, b in zip(*np.nonzero(np.triu(d < _APART_PX)), strict=True):
+            ia, ib = int(idx[a]), int(idx[b])
+            ea, eb = bool(est[c, ia]), bool(est[c, ib])
+            if ea == eb:
+                doubt[c, ia] = doubt[c, ib] = True
+            else:
+                doubt[c, ib if ea else ia] = True
+    return doubt & placed
+
+
+def _rivals_on_line(
+    run: _Run,
+    f: int,
+    c: int,
+    pts: np.ndarray,
+    donors: np.ndarray,
+    uv: np.ndarray,
+    span_px: float = 24.0,
+    step_px: float = 3.0,
+    apart_px: float = 3.0,
+) -> np.ndarray:
+    """(n,) bool: for points ``pts`` found again in camera ``c`` and tracked by one other
+    camera (``donors``), whether another match as good lies along the donor's line of sight
+    in camera ``c`` (within ``span_px`` of the match and more than ``apart_px`` from it):
+    then the two views cannot tell the point from that neighbour."""
+    rig, opts, t = run.rig, run.opts, run.t
+    img = run.grey(c, f)
+    n = len(pts)
+    out = np.zeros(n, bool)
+    if img is None or n == 0:
+        return out
+    here = uv[c, pts]
+    T = [run.T_last[c, pts]]
+    if run.has_man[c, pts].any():
+        hm = run.has_man[c, pts][:, None, None]
+        T.append(np.where(hm, run.T_man[c, pts], run.T_last[c, pts]))
+    fresh = np.zeros((n, t, t), np.float32)
+    for d in np.unique(donors):
+        j = np.flatnonzero(donors == d)
+        gd = run.grey(int(d), f)
+        if gd is not None:
+            fresh[j] = M.patches(gd, uv[int(d), pts[j]], t)
+    T.append(fresh)
+    own = _best_of(img, T, here, 1.0, opts.method)
+    level = np.minimum(np.nan_to_num(own.score, nan=1.0), 1.0) - 0.05
+    for d in np.unique(donors):
+        j = np.flatnonzero(donors == d)
+        cam = rig[int(d)]
+        o = np.asarray(cam.perspective_centre, float)
+        ray = cam.rays(uv[int(d), pts[j]])
+        w = np.full((rig.n_cameras, len(j), 2), np.nan)
+        w[int(d)] = uv[int(d), pts[j]]
+        w[c] = here[j]
+        X0 = rig.triangulate(w)[0]
+        lam0 = np.sum((X0 - o) * ray, 1)
+        a = rig[c].project(o + (lam0 - 0.5)[:, None] * ray)
+        b = rig[c].project(o + (lam0 + 0.5)[:, None] * ray)
+        px_mm = np.linalg.norm(b - a, axis=1)
+        ok = np.isfinite(px_mm) & (px_mm > 1e-6)
+        k_max = int(np.ceil(span_px / step_px))
+        for k in range(-k_max, k_max + 1):
+            if k == 0:
+                continue
+            lam = lam0 + k * step_px / np.where(ok, px_mm, np.nan)
+            pred = rig[c].project(o + lam[:, None] * ray)
+            r = _best_of(img, [Tk[j] for Tk in T], pred, step_px, opts.method)
+            with np.errstate(invalid="ignore"):
+                hit = r.ok & (r.score >= opts.flag_score) & (r.score >= level[j])
+                hit &= np.linalg.norm(r.xy - here[j], axis=1) > apart_px
+            if not hit.any():
+                continue
+            q = np.flatnonzero(hit)
+            w2 = w[:, q].copy()
+            w2[c] = r.xy[q]
+            _, rpe = rig.triangulate(w2)
+            on_line = np.nanmax(rpe, axis=0) <= _AGREE_PX
+            out[j[q[on_line]]] = True
+    return out
+
+
+def _gate(
+    run: _Run,
+    f: int,
+    m: _Matches,
+    kept_here: np.ndarray,
+    reacquire: np.ndarray,
+    doubt: np.ndarray | None = None,
+):
     """Which placements to flag, and which observations carry the track on.
 
     RPE from a robust triangulation of the placed and kept observations; flagged: doubtful
@@ -737,6 +897,9 @@ def _gate(run: _Run, f: int, m: _Matches, kept_here: np.ndarray, reacquire: np.n
         good_obs = (
             placed & (m.score >= opts.flag_score) & ~(rpe > thr) & (near | agree)
         ) | kept_here
+    if doubt is not None:
+        flag |= placed & doubt
+        good_obs &= ~(doubt & ~kept_here)
     return rpe, flag, good_obs
 
 
