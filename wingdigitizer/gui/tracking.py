@@ -98,8 +98,8 @@ class TrackingController(QtCore.QObject):
         self.job: Job | None = None
         self.last_report: TrackReport | None = None
         self._run: tuple[str, str] = ("Track", "")  # the running job's undo label, its A:B
-        # One matching thread, niced: a core and the first call on the CPU stay the window's.
-        self.options = TrackOptions(workers=1, thread_nice=10)
+        # One matching thread (not niced on its own: see _start); a core stays the window's.
+        self.options = TrackOptions(workers=1)
         # Runs go to a worker process (tracking/process.py), started when frames are open
         # so that it has warmed up by the first run; closed with the application.
         self.process = TrackingProcess(nice=10)
@@ -304,16 +304,18 @@ class TrackingController(QtCore.QObject):
             return None
         if fn is track_predictive:
             kwargs.setdefault("options", self.options)
+        # The matching threads are not niced on their own. On a thread of this process: it
+        # shares the interpreter's lock with the window's thread, and a starved holder of that
+        # lock (a loaded machine, the first call compiling the matching kernels) stalls the
+        # window with it for minutes. In the worker process: the process is niced as a whole
+        # (10), and a thread niced again on top of it ran at 19, which on a busy machine
+        # left a run at 8% for minutes.
+        if isinstance(kwargs.get("options"), TrackOptions):
+            kwargs["options"] = dataclasses.replace(kwargs["options"], thread_nice=0)
         if self._use_process(session):
             kind = "predictive" if fn is track_predictive else "reference"
             job = Job(title, _run_catching_cancel, self.process.run, kind, session, **kwargs)
         else:  # on a thread, with the window's frames (some camera has no video)
-            # Not niced here: a thread of this process shares the interpreter's lock with the
-            # window's thread, and a starved holder of that lock (a loaded machine, the first
-            # call compiling the matching kernels) stalls the window with it for minutes.
-            # The worker process (above) is niced as a whole instead.
-            if isinstance(kwargs.get("options"), TrackOptions):
-                kwargs["options"] = dataclasses.replace(kwargs["options"], thread_nice=0)
             frames = _WindowFrames(self.w.opened)
             job = Job(title, _run_catching_cancel, fn, session, frames, apply=False, **kwargs)
         job.succeeded.connect(self._finished)
@@ -492,6 +494,13 @@ class ReferenceDialog(QtWidgets.QDialog):
         if "tip" in s.point_names:
             self.guide.setCurrentText("tip")
         form.addRow("Guide point", self.guide)
+        # What the run will use and track (the tracker's defaults, as on the command line).
+        self.body_label = QtWidgets.QLabel()
+        self.body_label.setWordWrap(True)
+        form.addRow("Body", self.body_label)
+        self.points_label = QtWidgets.QLabel()
+        self.points_label.setWordWrap(True)
+        form.addRow("Points", self.points_label)
         self.all_frames = QtWidgets.QCheckBox("every frame outside the reference")
         self.all_frames.setChecked(True)
         self.t_from = FrameSpinBox()
@@ -509,7 +518,12 @@ class ReferenceDialog(QtWidgets.QDialog):
         self.search.setRange(1, 500)
         self.search.setValue(options.search_px)
         self.search.setSuffix(" px")
-        form.addRow("Search radius", self.search)
+        self.search.setToolTip(
+            "The base of each point's search radius: the tracker searches 3 standard "
+            "deviations of its prediction, within half to three times this, and twice that "
+            "before it gives a point up (8 px: 4-24 px)"
+        )
+        form.addRow("Search radius (base)", self.search)
         self.template = QtWidgets.QSpinBox()
         self.template.setRange(3, 201)
         self.template.setSingleStep(2)
@@ -528,6 +542,24 @@ class ReferenceDialog(QtWidgets.QDialog):
         bb.accepted.connect(self._accept)
         bb.rejected.connect(self.reject)
         form.addRow(bb)
+        self._session = s
+        for sb in (self.ref_from, self.ref_to):
+            sb.valueChanged.connect(self._update_summary)
+        self.guide.currentTextChanged.connect(self._update_summary)
+        self.all_frames.toggled.connect(self._update_targets_enabled)
+        self._update_targets_enabled()
+        self._update_summary()
+
+    def _update_targets_enabled(self) -> None:
+        for sb in (self.t_from, self.t_to):
+            sb.setEnabled(not self.all_frames.isChecked())
+
+    def _update_summary(self, *_args) -> None:
+        body, points = reference_run_summary(
+            self._session, self.guide.currentText(), self.ref_from.value(), self.ref_to.value() + 1
+        )
+        self.body_label.setText(body)
+        self.points_label.setText(points)
 
     def values(self) -> dict:
         """The tracker's arguments (0-based, ``(A, B)`` with B excluded)."""
@@ -564,10 +596,61 @@ class ReferenceDialog(QtWidgets.QDialog):
         self.accept()
 
 
-def _guess_reference(session, frame: int) -> tuple[int, int]:
-    """The longest run of frames where several points are digitized (the hand-done beat)."""
+def _names(names: list[str], most: int = 6) -> str:
+    return ", ".join(names[:most]) + (f" and {len(names) - most} more" if len(names) > most else "")
+
+
+def reference_run_summary(session, guide: str, a: int, b: int) -> tuple[str, str]:
+    """The reference dialog's two lines: the body points the prediction follows (group
+    "body": with three or more the tracker predicts in the body's frame, a free flight), and
+    the points the run tracks by default (every point but the guide and the body's that the
+    reference frames ``a..b-1`` have), with those digitized by hand in every frame, which it
+    leaves as they are."""
     s = session
-    per_frame = np.isfinite(s.xy).all(-1).any(0).sum(-1)  # points seen per frame
+    groups = [str(getattr(pd, "group", "")).strip().lower() for pd in s.points]
+    names = list(s.point_names)
+    seen = np.isfinite(s.xy).all(-1)  # (cameras, frames, points)
+    body = [i for i, g in enumerate(groups) if g == "body" and names[i] != guide]
+    if len(body) >= 3:
+        frames_with = int((seen[:, :, body].any(0).sum(-1) >= 3).sum())
+        body_text = (
+            f'{_names([names[i] for i in body])} (group "body"; 3 or more in {frames_with} of '
+            f"{s.n_frames} frames): the prediction follows the body's pose (free flight)"
+        )
+    else:
+        body_text = (
+            f'{len(body)} point{"s" if len(body) != 1 else ""} of group "body" (3 or more '
+            "needed): the body is taken as fixed (tethered)"
+        )
+    pts = [i for i, g in enumerate(groups) if g != "body" and names[i] != guide]
+    a, b = max(0, a), min(s.n_frames, max(a + 1, b))
+    in_ref = [i for i in pts if (seen[:, a:b, i].sum(0) >= 2).any()]
+    lacking = [names[i] for i in pts if i not in in_ref]
+    everywhere = [i for i in in_ref if seen[:, :, i].all()]
+    text = f"{len(in_ref)} to track: {_names([names[i] for i in in_ref])}"
+    if everywhere:
+        text += (
+            f"; {len(everywhere)} of them digitized in every frame and camera "
+            f"({_names([names[i] for i in everywhere], 3)}): kept as they are"
+        )
+    if lacking:
+        text += f"; not in the reference (2 cameras): {_names(lacking, 3)}"
+    return body_text, text
+
+
+def _guess_reference(session, frame: int) -> tuple[int, int]:
+    """The longest run of frames where several points are digitized (the hand-done beat).
+
+    Points digitized in every frame (the guide, the body's points, outline edge points of a
+    corpus project) say nothing about where the beat is and are left out of the count when
+    others are digitized in part of the frames only."""
+    s = session
+    seen = np.isfinite(s.xy).all(-1).any(0)  # (frames, points): in some camera
+    n_seen = seen.sum(0)
+    partial = (n_seen >= 2) & (n_seen < s.n_frames)
+    if partial.any():
+        seen = seen[:, partial]
+    per_frame = seen.sum(-1)  # points seen per frame
     good = per_frame >= max(2, int(0.5 * per_frame.max())) if per_frame.max() else per_frame > 0
     best, start = (0, min(s.n_frames, 2)), None
     for f in range(s.n_frames + 1):
