@@ -151,3 +151,61 @@ def test_the_worker_process_s_matching_is_not_niced_twice(window, qtbot, monkeyp
     assert [k for k, _ in seen] == ["reference", "predictive"]
     assert all(o.thread_nice == 0 and o.workers == 1 for _, o in seen)
     assert [r.text for r in log if r.level == "error"] == ["stop here"] * 2
+
+
+def test_the_queue_says_in_full_why_the_chosen_entry_is_there(qapp):
+    """In the walk the dock's last column read "0.09 (tracke": the reason was cut."""
+    from wingdigitizer.digitize.flags import Outlier
+    from wingdigitizer.gui.outliers_panel import OutliersPanel
+
+    why = "another place in the search area matches nearly as well (ambiguity 0.71)"
+    panel = OutliersPanel()
+    panel.resize(330, 300)
+    panel.show()
+    queue = [
+        Outlier(59, 1, 3, 0.09, "tracking"),
+        Outlier(115, 7, 0, 4.36),
+        Outlier(20, 0, 2, 6.5, "rpe", True),
+    ]
+    panel.set_queue(
+        queue,
+        ["j01", "j02"] + [f"p{i}" for i in range(6)],
+        ["c1", "c2", "c3", "c4"],
+        reasons={(3, 59, 1): why},
+    )
+    assert not panel.why.isVisible()  # nothing chosen
+    panel.choose(0)
+    assert panel.why.isVisible() and panel.why.wordWrap()
+    assert panel.why.text() == f"Frame 60, j02, c4: flagged by the tracker: {why} (RPE 0.09 px)"
+    panel.choose(1)
+    assert panel.why.text() == "Frame 116, p5, c1: reprojection error 4.36 px, above the threshold"
+    panel.choose(2)
+    assert panel.why.text().endswith("6.50 px from where the other cameras put the point")
+    panel.set_queue([], [], [])
+    assert not panel.why.isVisible()
+    panel.deleteLater()
+
+
+def test_predicting_in_the_body_s_frame_is_no_warning(window, monkeypatch):
+    """Every free-flight run listed its body points among the warnings: a warning box and
+    "1 warning" after each run on a corpus project."""
+    from wingdigitizer.gui.tracking import TrackingController
+    from wingdigitizer.tracking import TrackReport
+
+    w, log = window
+    rep = TrackReport(label="Track with reference beat 10:30")
+    rep.warnings.append("predicting in the body's frame (from b0, b1, b2, b3, b4)")
+    assert TrackingController.status_text(rep) == (
+        "Tracked: 0 placed, 0 flagged for review; in the body's frame"
+    )
+    w.tracking._session = w.session
+    w.tracking._run = ("Track with reference beat frames 11-30", "10:30")
+    w.tracking._finished(rep)
+    assert not [r for r in log if r.level == "warning"]
+    # a real warning still gets its box, with the note in its details
+    rep.warnings.append("the reference beat 10:30 lacks j04: not tracked")
+    assert TrackingController.status_text(rep).endswith("; 1 warning")
+    w.tracking._finished(rep)
+    warned = [r for r in log if r.level == "warning"]
+    assert len(warned) == 1 and "predicting in the body's frame" in warned[0].details
+    assert "frames 11-30 lacks j04" in warned[0].details

@@ -100,6 +100,14 @@ class OutliersPanel(QtWidgets.QWidget):
         # "20.37 vs others (tracker)" is never cut: the residual column takes what it needs
         hh.setSectionResizeMode(3, QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
         lay.addWidget(self.table, 1)
+        # The chosen entry in full: a tracker's reason is a sentence, cut in the narrow dock's
+        # last column ("0.09 (tracke"); here it wraps.
+        self.why = QtWidgets.QLabel()
+        self.why.setWordWrap(True)
+        self.why.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
+        self.why.setObjectName("outlierWhy")
+        self.why.hide()
+        lay.addWidget(self.why)
 
         buttons = QtWidgets.QHBoxLayout()
         self.accept_button = QtWidgets.QPushButton("Accept")
@@ -113,6 +121,7 @@ class OutliersPanel(QtWidgets.QWidget):
         lay.addLayout(buttons)
 
         self._queue: list[Outlier] = []
+        self._reasons: dict = {}
         self._names: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
         self._updating = False
         self.table.currentCellChanged.connect(self._row_changed)
@@ -145,6 +154,7 @@ class OutliersPanel(QtWidgets.QWidget):
         ``reasons``: {(camera, frame, point): why} of the tracker's flags
         (`wingdigitizer.tracking.session_flag_reasons`), shown with them."""
         reasons = reasons or {}
+        self._reasons = reasons
         self._updating = True
         try:
             self._queue = list(queue)
@@ -203,10 +213,30 @@ class OutliersPanel(QtWidgets.QWidget):
         """Select entry ``row`` as if clicked (emits `jumpRequested`)."""
         self.table.setCurrentCell(row, 0)
 
+    def why_text(self, o: Outlier) -> str:
+        """The chosen entry in words: where, and why it is in the queue."""
+        points, cameras = self._names
+        name = points[o.point] if o.point < len(points) else str(o.point)
+        cam = cameras[o.camera] if o.camera < len(cameras) else str(o.camera)
+        where = f"Frame {frame_numbers.shown(o.frame)}, {name}, {cam}: "
+        rpe = "unknown" if o.rpe != o.rpe else f"{o.rpe:.2f} px"
+        reason = getattr(o, "reason", "rpe")
+        if reason.startswith("outline: "):
+            return where + f"outline match flagged: {reason[9:]} (RPE {rpe})"
+        if reason == "tracking":
+            why = self._reasons.get((o.camera, o.frame, o.point), "")
+            return where + "flagged by the tracker" + (f": {why}" if why else "") + f" (RPE {rpe})"
+        if getattr(o, "others", False):
+            return where + f"{rpe} from where the other cameras put the point"
+        return where + f"reprojection error {rpe}, above the threshold"
+
     def _set_buttons(self) -> None:
-        has = self.current() is not None
+        o = self.current()
+        has = o is not None
         for b in (self.accept_button, self.replace_button, self.delete_button):
             b.setEnabled(has)
+        self.why.setVisible(has)
+        self.why.setText(self.why_text(o) if o is not None else "")
 
     def _row_changed(self, row: int, _col: int, _prow: int, _pcol: int) -> None:
         self._set_buttons()

@@ -52,6 +52,12 @@ from wingdigitizer.tracking.process import TrackingProcess
 
 __all__ = ["install_tracking", "TrackingController", "ReferenceDialog"]
 
+#: A run's "warnings" that only say how it went (`track_reference` lists the body points it
+#: predicted with on every free-flight run): in the status line and the details of a
+#: message, never a warning box of their own.
+BODY_NOTE = "predicting in the body's frame"
+NOTE_PREFIXES = (BODY_NOTE,)
+
 TRACKED_COLOR = "#80deea"
 TRACK_FLAG_COLOR = "#ffab40"
 
@@ -338,8 +344,10 @@ class TrackingController(QtCore.QObject):
         self.last_report = report
         text = self.status_text(report)
         self.w.statusBar().showMessage(text, 15000)
-        if report.stopped or report.warnings:
-            warnings = [self._window_frames(w, core_range) for w in report.warnings]
+        notes = [w for w in report.warnings if w.startswith(NOTE_PREFIXES)]
+        real = [w for w in report.warnings if not w.startswith(NOTE_PREFIXES)]
+        if report.stopped or real:
+            warnings = [self._window_frames(w, core_range) for w in real]
             if report.missing_guide_frames:  # the tracker lists them 0-based
                 from wingdigitizer.tracking.reference import _ranges
 
@@ -353,6 +361,7 @@ class TrackingController(QtCore.QObject):
             details = "\n".join(
                 [
                     *warnings,
+                    *notes,
                     *(f"{n}: stopped at frame {shown(f)}: {why}" for n, f, why in report.stopped),
                 ]
             )
@@ -381,8 +390,12 @@ class TrackingController(QtCore.QObject):
             names = [f"{n} at frame {shown(f)}" for n, f, _ in report.stopped[:2]]
             more = len(report.stopped) - len(names)
             text += "; stopped: " + ", ".join(names) + (f" and {more} more" if more else "")
-        elif report.warnings:
-            text += f"; {len(report.warnings)} warning{'s' if len(report.warnings) > 1 else ''}"
+        else:
+            real = [w for w in report.warnings if not w.startswith(NOTE_PREFIXES)]
+            if real:
+                text += f"; {len(real)} warning{'s' if len(real) > 1 else ''}"
+            elif any(w.startswith(BODY_NOTE) for w in report.warnings):
+                text += "; in the body's frame"
         return text
 
     @staticmethod
