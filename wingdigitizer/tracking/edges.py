@@ -498,6 +498,29 @@ def _erf(x: np.ndarray) -> np.ndarray:
     return s * y
 
 
+#: Multiply-adds (rows x inner x columns) below which OpenBLAS keeps a product to one thread.
+_ONE_THREAD_MNK = 131_072
+
+
+def _matmul_one_thread(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` (2D) in column blocks small enough that OpenBLAS does not thread them.
+
+    A few profiles against thousands of model columns is just over OpenBLAS's threading
+    threshold: on a shared machine its threads cost 10-30 times the product's own CPU
+    (4 x 41 @ 41 x 6300: 2.3 ms of CPU threaded, 0.2 ms in blocks). Each block is the same
+    product on fewer columns (one row: as it is, numpy's matrix-vector path).
+    """
+    m, k = a.shape
+    n = b.shape[1]
+    step = max(1, _ONE_THREAD_MNK // max(m * k, 1))
+    if m == 1 or step >= n:
+        return a @ b
+    out = np.empty((m, n), np.result_type(a, b))
+    for s in range(0, n, step):
+        np.matmul(a, b[:, s : s + step], out=out[:, s : s + step])
+    return out
+
+
 def fit_line_offsets(
     img: np.ndarray | _Multi,
     xy: np.ndarray,
@@ -541,7 +564,7 @@ def fit_line_offsets(
         rows = np.flatnonzero(wq == b)
         q, win = _line_basis(b)  # (T, G*W*D*3), (T,)
         yr = y[rows] * win  # (r, T)
-        proj = (yr @ q).reshape(len(rows), G, -1, 3)
+        proj = _matmul_one_thread(yr, q).reshape(len(rows), G, -1, 3)
         rss = np.einsum("rt,rt->r", yr, yr)[:, None, None] - np.einsum("rgkj,rgkj->rgk", proj, proj)
         best_k = np.argmin(rss.min(1), axis=1)
         curve = rss[np.arange(len(rows)), :, best_k]  # (r, G)

@@ -434,7 +434,7 @@ def fit_blurred_edges(
     prof = edges._across(img, xy, nrm, _BLUR_T)  # (m, T)
     ok = np.isfinite(prof).all(1)
     y = np.nan_to_num(prof)
-    proj = (y @ q.reshape(T, -1)).reshape(m, S, K, 2)
+    proj = edges._matmul_one_thread(y, q.reshape(T, -1)).reshape(m, S, K, 2)
     rss = np.einsum("mt,mt->m", y, y)[:, None, None] - np.einsum("mskj,mskj->msk", proj, proj)
     curve = rss.min(2)  # (m, S)
     g = np.argmin(curve, axis=1)
