@@ -477,9 +477,10 @@ def _blur_misfit(y: np.ndarray, p: np.ndarray) -> np.ndarray:
     t = _BLUR_T[None, :]
     c, w, v, sg = (p[:, j : j + 1] for j in range(4))
     k = 1.0 / (sg * sqrt(2.0))
-    e0 = 0.5 * (1.0 + edges._erf((t - c) * k))
-    eo = 0.5 * (1.0 + edges._erf((t - c + 0.5 * w) * k))
-    ei = 0.5 * (1.0 + edges._erf((t - c - 0.5 * w) * k))
+    # The three blurred steps (centre, outer and inner edge of the vein) in one call.
+    e0, eo, ei = 0.5 * (
+        1.0 + edges._erf(np.stack([(t - c) * k, (t - c + 0.5 * w) * k, (t - c - 0.5 * w) * k]))
+    )
     g1 = (1.0 - e0) - (1.0 - v) * (eo - e0)
     g2 = e0 - (1.0 - v) * (e0 - ei)
     G = np.stack([g1, g2], -1)  # (m, T, 2)
@@ -489,20 +490,41 @@ def _blur_misfit(y: np.ndarray, p: np.ndarray) -> np.ndarray:
     return y - np.einsum("mti,mi->mt", G, coef)
 
 
+#: Steps of `_refine_blurred`'s numeric Jacobian, per parameter (c, w, v, sigma).
+_BLUR_H = np.array([0.02, 0.02, 0.005, 0.02])
+
+
+def _blur_misfit_jacobian(y5: np.ndarray, p: np.ndarray, jacobian: bool = True):
+    """The misfits r (m, T) at ``p`` (m, 4) and their forward-difference Jacobian J (m, T, 4)
+    (steps `_BLUR_H`), from one `_blur_misfit` call on the 5 m models (``y5``: the profiles
+    5 times over; None for J without ``jacobian``)."""
+    m = len(p)
+    if not jacobian:
+        return _blur_misfit(y5[:m], p), None
+    dp = np.diag(_BLUR_H)
+    R = _blur_misfit(y5, np.concatenate([p[None], p[None] + dp[:, None, :]]).reshape(-1, 4))
+    R = R.reshape(5, m, -1)
+    r = R[0]
+    J = np.empty(r.shape + (4,))
+    for j in range(4):
+        J[..., j] = (R[j + 1] - r) / _BLUR_H[j]
+    return r, J
+
+
 def _refine_blurred(y: np.ndarray, p: np.ndarray, iters: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Levenberg-Marquardt on (c, w, v, sigma) per row from ``p`` (m, 4), numeric
-    Jacobian; the parameters kept within bounds. Returns them and the misfits (m,)."""
+    Jacobian; the parameters kept within bounds. Returns them and the misfits (m,).
+
+    Each trial point's misfit and its Jacobian are evaluated together (one batched
+    `_blur_misfit` call); a row whose step is rejected keeps its Jacobian (it is at the
+    same point)."""
     p = np.clip(p.astype(float), _BLUR_LO, _BLUR_HI)
     lam = np.full(len(p), 1e-2)
-    r = _blur_misfit(y, p)
+    y5 = np.concatenate([y] * 5)
+    r, J = _blur_misfit_jacobian(y5, p)
     cost = np.einsum("mt,mt->m", r, r)
-    h = np.array([0.02, 0.02, 0.005, 0.02])
-    for _ in range(iters):
-        J = np.empty(r.shape + (4,))
-        for j in range(4):
-            dp = np.zeros(4)
-            dp[j] = h[j]
-            J[..., j] = (_blur_misfit(y, p + dp) - r) / h[j]
+    for it in range(iters):
+        assert J is not None
         A = np.einsum("mti,mtj->mij", J, J)
         gvec = np.einsum("mti,mt->mi", J, r)
         A = A + lam[:, None, None] * (
@@ -510,11 +532,13 @@ def _refine_blurred(y: np.ndarray, p: np.ndarray, iters: int = 8) -> tuple[np.nd
         )
         step = -np.linalg.solve(A, gvec[..., None])[..., 0]
         pn = np.clip(p + step, _BLUR_LO, _BLUR_HI)
-        rn = _blur_misfit(y, pn)
+        rn, Jn = _blur_misfit_jacobian(y5, pn, jacobian=it < iters - 1)
         cn = np.einsum("mt,mt->m", rn, rn)
         better = cn < cost
         p = np.where(better[:, None], pn, p)
         r = np.where(better[:, None], rn, r)
+        if Jn is not None:
+            J = np.where(better[:, None, None], Jn, J)
         cost = np.where(better, cn, cost)
         lam = np.where(better, lam * 0.3, lam * 10.0)
     return p, cost
