@@ -63,7 +63,7 @@ from wingdigitizer.tracking.edges import (
 )
 from wingdigitizer.tracking.outline_silhouette import (
     Silhouette,
-    boundary_candidates,
+    boundaries_candidates,
     fit_front_lit_candidates,
     snap_to_boundary,
 )
@@ -485,16 +485,16 @@ class OutlineMatcher:
         with_sil = [k for k in todo if ims.silhouette(k) is not None]
         plain = [k for k in todo if k not in with_sil]
         found_at: dict[int, list[EdgeCandidate]] = {}
-        for k in with_sil:
-            sil = ims.silhouette(k)
-            assert sil is not None  # with_sil
-            found_at[k] = boundary_candidates(
-                ims.image(k),
-                sil,
-                curves[k],
-                threshold=self._threshold(ims, k),
-                noise=ims.noise(k),
-            )[: self.max_candidates]
+        if with_sil:  # all the cameras' crossings refined together
+            got_b = boundaries_candidates(
+                [ims.image(k) for k in with_sil],
+                [ims.silhouette(k) for k in with_sil],  # type: ignore[misc]  # with_sil
+                [curves[k] for k in with_sil],
+                thresholds=[self._threshold(ims, k) for k in with_sil],
+                noises=[ims.noise(k) for k in with_sil],
+            )
+            for k, c in zip(with_sil, got_b, strict=True):
+                found_at[k] = c[: self.max_candidates]
         if plain:
             got = curves_candidates(
                 [ims.image(k) for k in plain],

@@ -41,6 +41,7 @@ __all__ = [
     "Silhouette",
     "background_model",
     "lighting_of",
+    "boundaries_candidates",
     "boundary_candidates",
     "boundary_feature",
     "snap_to_boundary",
@@ -655,24 +656,72 @@ def boundary_candidates(
     its direction from the image's structure tensor) and the point moved along the curve
     onto it, then measured again on the edge itself. A vein's centre is the midpoint of its
     gradient peaks here (``fitted`` False): `edges.fit_candidates` fits it, for the chosen
-    candidates only (the fit is most of the cost).
+    candidates only (the fit is most of the cost). `boundaries_candidates` does several
+    images at once.
     """
-    if len(curve) < 2:
-        return []
-    pts, arc = edges.resample_polyline(curve, _CURVE_STEP_PX)
-    if len(pts) < 5:
-        return []
-    lev = sil.level(pts)
-    cr = _crossings(lev)
-    if not cr:
-        return []
-    tan_all = edges._tangents(pts)
-    idx = np.array([min(int(np.floor(c)), len(pts) - 2) for c, _ in cr])
-    frac = np.array([c - np.floor(c) for c, _ in cr])
-    xy = pts[idx] + frac[:, None] * (pts[idx + 1] - pts[idx])
-    tan = tan_all[idx]
-    s0 = arc[idx] + frac * _CURVE_STEP_PX
-    nd = edges._cross_noise(noise)
+    return boundaries_candidates([img], [sil], [curve], thresholds=[threshold], noises=[noise])[0]
+
+
+class _MultiSilhouette:
+    """Several silhouettes sampled at once: row r of the points in ``sils[ids[r]]`` (the
+    `Silhouette` methods `_refine` and `_oriented` use)."""
+
+    def __init__(self, sils: Sequence[Silhouette], ids: np.ndarray) -> None:
+        self.sils = sils
+        self.ids = np.asarray(ids, int)
+        self.diff = edges._Multi([s.diff for s in sils], self.ids)
+        self._thr = np.array([s.threshold for s in sils], float)
+
+    def sub(self, rows: np.ndarray) -> _MultiSilhouette:
+        return _MultiSilhouette(self.sils, self.ids[rows])
+
+    def level(self, xy: np.ndarray) -> np.ndarray:
+        """|difference| / threshold at points (m, 2), row r in silhouette ``ids[r]``."""
+        p = np.asarray(xy, np.float32).reshape(-1, 2)
+        v = edges._sample_xy(self.diff, p[:, 0].copy(), p[:, 1].copy())
+        return np.abs(v) / self._thr[self.ids]
+
+
+def boundaries_candidates(
+    imgs: Sequence[np.ndarray],
+    sils: Sequence[Silhouette],
+    curves: Sequence[np.ndarray],
+    *,
+    thresholds: Sequence[float],
+    noises: Sequence[float],
+) -> list[list[EdgeCandidate]]:
+    """`boundary_candidates` of curve j in ``imgs[j]`` against ``sils[j]``, for every j: the
+    crossings of all the curves refined together (the same numbers, row by row, as one
+    curve at a time; one pass of array operations instead of one per curve)."""
+    n = len(imgs)
+    out_all: list[list[EdgeCandidate]] = [[] for _ in range(n)]
+    parts = []  # per curve with crossings: (j, arc, xy, tan, s0)
+    for j in range(n):
+        curve = curves[j]
+        if len(curve) < 2:
+            continue
+        pts, arc = edges.resample_polyline(curve, _CURVE_STEP_PX)
+        if len(pts) < 5:
+            continue
+        lev = sils[j].level(pts)
+        cr = _crossings(lev)
+        if not cr:
+            continue
+        tan_all = edges._tangents(pts)
+        idx = np.array([min(int(np.floor(c)), len(pts) - 2) for c, _ in cr])
+        frac = np.array([c - np.floor(c) for c, _ in cr])
+        xy = pts[idx] + frac[:, None] * (pts[idx + 1] - pts[idx])
+        parts.append((j, arc, xy, tan_all[idx], arc[idx] + frac * _CURVE_STEP_PX))
+    if not parts:
+        return out_all
+    ids = np.concatenate([np.full(len(pt[2]), pt[0]) for pt in parts])
+    xy = np.concatenate([pt[2] for pt in parts])
+    tan = np.concatenate([pt[3] for pt in parts])
+    s0 = np.concatenate([pt[4] for pt in parts])
+    thr = np.asarray(thresholds, float)[ids]
+    nd = np.array([edges._cross_noise(noises[j]) for j in range(n)])[ids]
+    src = edges._Multi(list(imgs), ids)
+    msil = _MultiSilhouette(list(sils), ids)
     m = len(xy)
     feats: list = [None] * m
     normals = np.zeros((m, 2))
@@ -682,16 +731,16 @@ def boundary_candidates(
     for radius in (_COARSE_PX + 1.0, 1.5):
         if not len(rows):
             break
-        nr, cohr = edges.edge_normals(img, xy[rows], coherence=True)
-        nr, _ = _oriented(sil, xy[rows], nr)
+        nr, cohr = edges.edge_normals(src.sub(rows), xy[rows], coherence=True)
+        nr, _ = _oriented(msil.sub(rows), xy[rows], nr)  # type: ignore[arg-type]
         fs = _refine(
-            img,
-            sil,
+            src.sub(rows),
+            msil.sub(rows),  # type: ignore[arg-type]
             xy[rows],
             nr,
             t_c[rows],
-            np.full(len(rows), threshold),
-            np.full(len(rows), nd),
+            thr[rows],
+            nd[rows],
             radius + 0.5 * edges.MAX_LINE_WIDTH_PX,
         )
         nxt = []
@@ -711,36 +760,41 @@ def boundary_candidates(
             if abs(f.offset) > 0.5:
                 nxt.append(r)
         rows = np.array(nxt, int)
-    out: list[EdgeCandidate] = []
-    for q in range(m):
-        f = feats[q]
-        if f is None:
-            continue
-        n_e = normals[q]
-        c = float(tan[q] @ n_e)
-        if not (arc[0] <= s0[q] <= arc[-1]):
-            continue
-        sin_a = abs(c)
-        ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
-        out.append(
-            EdgeCandidate(
-                xy=xy[q].copy(),
-                arc=float(s0[q]),
-                strength=f.strength,
-                crossing_deg=ang,
-                sigma_px=f.sigma_px / max(sin_a, 1e-3),
-                kind=f.kind,
-                coherence=float(coh[q]),
-                normal=n_e.copy(),
-                tangent=tan[q].copy(),
-                width=f.width,
-                fitted=f.kind != "line",
+    start = 0
+    for j, arc, *_ in parts:
+        stop = start + int(np.sum(ids == j))
+        out: list[EdgeCandidate] = []
+        for q in range(start, stop):
+            f = feats[q]
+            if f is None:
+                continue
+            n_e = normals[q]
+            c = float(tan[q] @ n_e)
+            if not (arc[0] <= s0[q] <= arc[-1]):
+                continue
+            sin_a = abs(c)
+            ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
+            out.append(
+                EdgeCandidate(
+                    xy=xy[q].copy(),
+                    arc=float(s0[q]),
+                    strength=f.strength,
+                    crossing_deg=ang,
+                    sigma_px=f.sigma_px / max(sin_a, 1e-3),
+                    kind=f.kind,
+                    coherence=float(coh[q]),
+                    normal=n_e.copy(),
+                    tangent=tan[q].copy(),
+                    width=f.width,
+                    fitted=f.kind != "line",
+                )
             )
-        )
-    # Two coarse crossings may refine onto one edge: keep one.
-    out.sort(key=lambda e: -e.strength)
-    kept: list[EdgeCandidate] = []
-    for cand in out:
-        if all(np.hypot(*(cand.xy - k.xy)) > 1.0 for k in kept):
-            kept.append(cand)
-    return kept
+        start = stop
+        # Two coarse crossings may refine onto one edge: keep one.
+        out.sort(key=lambda e: -e.strength)
+        kept: list[EdgeCandidate] = []
+        for cand in out:
+            if all(np.hypot(*(cand.xy - k.xy)) > 1.0 for k in kept):
+                kept.append(cand)
+        out_all[j] = kept
+    return out_all
