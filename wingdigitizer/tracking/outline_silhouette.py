@@ -41,6 +41,7 @@ __all__ = [
     "Silhouette",
     "background_model",
     "lighting_of",
+    "boundaries_candidates",
     "boundary_candidates",
     "boundary_feature",
     "snap_to_boundary",
@@ -434,7 +435,7 @@ def fit_blurred_edges(
     prof = edges._across(img, xy, nrm, _BLUR_T)  # (m, T)
     ok = np.isfinite(prof).all(1)
     y = np.nan_to_num(prof)
-    proj = (y @ q.reshape(T, -1)).reshape(m, S, K, 2)
+    proj = edges._matmul_one_thread(y, q.reshape(T, -1)).reshape(m, S, K, 2)
     rss = np.einsum("mt,mt->m", y, y)[:, None, None] - np.einsum("mskj,mskj->msk", proj, proj)
     curve = rss.min(2)  # (m, S)
     g = np.argmin(curve, axis=1)
@@ -477,9 +478,10 @@ def _blur_misfit(y: np.ndarray, p: np.ndarray) -> np.ndarray:
     t = _BLUR_T[None, :]
     c, w, v, sg = (p[:, j : j + 1] for j in range(4))
     k = 1.0 / (sg * sqrt(2.0))
-    e0 = 0.5 * (1.0 + edges._erf((t - c) * k))
-    eo = 0.5 * (1.0 + edges._erf((t - c + 0.5 * w) * k))
-    ei = 0.5 * (1.0 + edges._erf((t - c - 0.5 * w) * k))
+    # The three blurred steps (centre, outer and inner edge of the vein) in one call.
+    e0, eo, ei = 0.5 * (
+        1.0 + edges._erf(np.stack([(t - c) * k, (t - c + 0.5 * w) * k, (t - c - 0.5 * w) * k]))
+    )
     g1 = (1.0 - e0) - (1.0 - v) * (eo - e0)
     g2 = e0 - (1.0 - v) * (e0 - ei)
     G = np.stack([g1, g2], -1)  # (m, T, 2)
@@ -489,20 +491,41 @@ def _blur_misfit(y: np.ndarray, p: np.ndarray) -> np.ndarray:
     return y - np.einsum("mti,mi->mt", G, coef)
 
 
+#: Steps of `_refine_blurred`'s numeric Jacobian, per parameter (c, w, v, sigma).
+_BLUR_H = np.array([0.02, 0.02, 0.005, 0.02])
+
+
+def _blur_misfit_jacobian(y5: np.ndarray, p: np.ndarray, jacobian: bool = True):
+    """The misfits r (m, T) at ``p`` (m, 4) and their forward-difference Jacobian J (m, T, 4)
+    (steps `_BLUR_H`), from one `_blur_misfit` call on the 5 m models (``y5``: the profiles
+    5 times over; None for J without ``jacobian``)."""
+    m = len(p)
+    if not jacobian:
+        return _blur_misfit(y5[:m], p), None
+    dp = np.diag(_BLUR_H)
+    R = _blur_misfit(y5, np.concatenate([p[None], p[None] + dp[:, None, :]]).reshape(-1, 4))
+    R = R.reshape(5, m, -1)
+    r = R[0]
+    J = np.empty(r.shape + (4,))
+    for j in range(4):
+        J[..., j] = (R[j + 1] - r) / _BLUR_H[j]
+    return r, J
+
+
 def _refine_blurred(y: np.ndarray, p: np.ndarray, iters: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Levenberg-Marquardt on (c, w, v, sigma) per row from ``p`` (m, 4), numeric
-    Jacobian; the parameters kept within bounds. Returns them and the misfits (m,)."""
+    Jacobian; the parameters kept within bounds. Returns them and the misfits (m,).
+
+    Each trial point's misfit and its Jacobian are evaluated together (one batched
+    `_blur_misfit` call); a row whose step is rejected keeps its Jacobian (it is at the
+    same point)."""
     p = np.clip(p.astype(float), _BLUR_LO, _BLUR_HI)
     lam = np.full(len(p), 1e-2)
-    r = _blur_misfit(y, p)
+    y5 = np.concatenate([y] * 5)
+    r, J = _blur_misfit_jacobian(y5, p)
     cost = np.einsum("mt,mt->m", r, r)
-    h = np.array([0.02, 0.02, 0.005, 0.02])
-    for _ in range(iters):
-        J = np.empty(r.shape + (4,))
-        for j in range(4):
-            dp = np.zeros(4)
-            dp[j] = h[j]
-            J[..., j] = (_blur_misfit(y, p + dp) - r) / h[j]
+    for it in range(iters):
+        assert J is not None
         A = np.einsum("mti,mtj->mij", J, J)
         gvec = np.einsum("mti,mt->mi", J, r)
         A = A + lam[:, None, None] * (
@@ -510,11 +533,13 @@ def _refine_blurred(y: np.ndarray, p: np.ndarray, iters: int = 8) -> tuple[np.nd
         )
         step = -np.linalg.solve(A, gvec[..., None])[..., 0]
         pn = np.clip(p + step, _BLUR_LO, _BLUR_HI)
-        rn = _blur_misfit(y, pn)
+        rn, Jn = _blur_misfit_jacobian(y5, pn, jacobian=it < iters - 1)
         cn = np.einsum("mt,mt->m", rn, rn)
         better = cn < cost
         p = np.where(better[:, None], pn, p)
         r = np.where(better[:, None], rn, r)
+        if Jn is not None:
+            J = np.where(better[:, None, None], Jn, J)
         cost = np.where(better, cn, cost)
         lam = np.where(better, lam * 0.3, lam * 10.0)
     return p, cost
@@ -631,24 +656,72 @@ def boundary_candidates(
     its direction from the image's structure tensor) and the point moved along the curve
     onto it, then measured again on the edge itself. A vein's centre is the midpoint of its
     gradient peaks here (``fitted`` False): `edges.fit_candidates` fits it, for the chosen
-    candidates only (the fit is most of the cost).
+    candidates only (the fit is most of the cost). `boundaries_candidates` does several
+    images at once.
     """
-    if len(curve) < 2:
-        return []
-    pts, arc = edges.resample_polyline(curve, _CURVE_STEP_PX)
-    if len(pts) < 5:
-        return []
-    lev = sil.level(pts)
-    cr = _crossings(lev)
-    if not cr:
-        return []
-    tan_all = edges._tangents(pts)
-    idx = np.array([min(int(np.floor(c)), len(pts) - 2) for c, _ in cr])
-    frac = np.array([c - np.floor(c) for c, _ in cr])
-    xy = pts[idx] + frac[:, None] * (pts[idx + 1] - pts[idx])
-    tan = tan_all[idx]
-    s0 = arc[idx] + frac * _CURVE_STEP_PX
-    nd = edges._cross_noise(noise)
+    return boundaries_candidates([img], [sil], [curve], thresholds=[threshold], noises=[noise])[0]
+
+
+class _MultiSilhouette:
+    """Several silhouettes sampled at once: row r of the points in ``sils[ids[r]]`` (the
+    `Silhouette` methods `_refine` and `_oriented` use)."""
+
+    def __init__(self, sils: Sequence[Silhouette], ids: np.ndarray) -> None:
+        self.sils = sils
+        self.ids = np.asarray(ids, int)
+        self.diff = edges._Multi([s.diff for s in sils], self.ids)
+        self._thr = np.array([s.threshold for s in sils], float)
+
+    def sub(self, rows: np.ndarray) -> _MultiSilhouette:
+        return _MultiSilhouette(self.sils, self.ids[rows])
+
+    def level(self, xy: np.ndarray) -> np.ndarray:
+        """|difference| / threshold at points (m, 2), row r in silhouette ``ids[r]``."""
+        p = np.asarray(xy, np.float32).reshape(-1, 2)
+        v = edges._sample_xy(self.diff, p[:, 0].copy(), p[:, 1].copy())
+        return np.abs(v) / self._thr[self.ids]
+
+
+def boundaries_candidates(
+    imgs: Sequence[np.ndarray],
+    sils: Sequence[Silhouette],
+    curves: Sequence[np.ndarray],
+    *,
+    thresholds: Sequence[float],
+    noises: Sequence[float],
+) -> list[list[EdgeCandidate]]:
+    """`boundary_candidates` of curve j in ``imgs[j]`` against ``sils[j]``, for every j: the
+    crossings of all the curves refined together (the same numbers, row by row, as one
+    curve at a time; one pass of array operations instead of one per curve)."""
+    n = len(imgs)
+    out_all: list[list[EdgeCandidate]] = [[] for _ in range(n)]
+    parts = []  # per curve with crossings: (j, arc, xy, tan, s0)
+    for j in range(n):
+        curve = curves[j]
+        if len(curve) < 2:
+            continue
+        pts, arc = edges.resample_polyline(curve, _CURVE_STEP_PX)
+        if len(pts) < 5:
+            continue
+        lev = sils[j].level(pts)
+        cr = _crossings(lev)
+        if not cr:
+            continue
+        tan_all = edges._tangents(pts)
+        idx = np.array([min(int(np.floor(c)), len(pts) - 2) for c, _ in cr])
+        frac = np.array([c - np.floor(c) for c, _ in cr])
+        xy = pts[idx] + frac[:, None] * (pts[idx + 1] - pts[idx])
+        parts.append((j, arc, xy, tan_all[idx], arc[idx] + frac * _CURVE_STEP_PX))
+    if not parts:
+        return out_all
+    ids = np.concatenate([np.full(len(pt[2]), pt[0]) for pt in parts])
+    xy = np.concatenate([pt[2] for pt in parts])
+    tan = np.concatenate([pt[3] for pt in parts])
+    s0 = np.concatenate([pt[4] for pt in parts])
+    thr = np.asarray(thresholds, float)[ids]
+    nd = np.array([edges._cross_noise(noises[j]) for j in range(n)])[ids]
+    src = edges._Multi(list(imgs), ids)
+    msil = _MultiSilhouette(list(sils), ids)
     m = len(xy)
     feats: list = [None] * m
     normals = np.zeros((m, 2))
@@ -658,16 +731,16 @@ def boundary_candidates(
     for radius in (_COARSE_PX + 1.0, 1.5):
         if not len(rows):
             break
-        nr, cohr = edges.edge_normals(img, xy[rows], coherence=True)
-        nr, _ = _oriented(sil, xy[rows], nr)
+        nr, cohr = edges.edge_normals(src.sub(rows), xy[rows], coherence=True)
+        nr, _ = _oriented(msil.sub(rows), xy[rows], nr)  # type: ignore[arg-type]
         fs = _refine(
-            img,
-            sil,
+            src.sub(rows),
+            msil.sub(rows),  # type: ignore[arg-type]
             xy[rows],
             nr,
             t_c[rows],
-            np.full(len(rows), threshold),
-            np.full(len(rows), nd),
+            thr[rows],
+            nd[rows],
             radius + 0.5 * edges.MAX_LINE_WIDTH_PX,
         )
         nxt = []
@@ -687,36 +760,41 @@ def boundary_candidates(
             if abs(f.offset) > 0.5:
                 nxt.append(r)
         rows = np.array(nxt, int)
-    out: list[EdgeCandidate] = []
-    for q in range(m):
-        f = feats[q]
-        if f is None:
-            continue
-        n_e = normals[q]
-        c = float(tan[q] @ n_e)
-        if not (arc[0] <= s0[q] <= arc[-1]):
-            continue
-        sin_a = abs(c)
-        ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
-        out.append(
-            EdgeCandidate(
-                xy=xy[q].copy(),
-                arc=float(s0[q]),
-                strength=f.strength,
-                crossing_deg=ang,
-                sigma_px=f.sigma_px / max(sin_a, 1e-3),
-                kind=f.kind,
-                coherence=float(coh[q]),
-                normal=n_e.copy(),
-                tangent=tan[q].copy(),
-                width=f.width,
-                fitted=f.kind != "line",
+    start = 0
+    for j, arc, *_ in parts:
+        stop = start + int(np.sum(ids == j))
+        out: list[EdgeCandidate] = []
+        for q in range(start, stop):
+            f = feats[q]
+            if f is None:
+                continue
+            n_e = normals[q]
+            c = float(tan[q] @ n_e)
+            if not (arc[0] <= s0[q] <= arc[-1]):
+                continue
+            sin_a = abs(c)
+            ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
+            out.append(
+                EdgeCandidate(
+                    xy=xy[q].copy(),
+                    arc=float(s0[q]),
+                    strength=f.strength,
+                    crossing_deg=ang,
+                    sigma_px=f.sigma_px / max(sin_a, 1e-3),
+                    kind=f.kind,
+                    coherence=float(coh[q]),
+                    normal=n_e.copy(),
+                    tangent=tan[q].copy(),
+                    width=f.width,
+                    fitted=f.kind != "line",
+                )
             )
-        )
-    # Two coarse crossings may refine onto one edge: keep one.
-    out.sort(key=lambda e: -e.strength)
-    kept: list[EdgeCandidate] = []
-    for cand in out:
-        if all(np.hypot(*(cand.xy - k.xy)) > 1.0 for k in kept):
-            kept.append(cand)
-    return kept
+        start = stop
+        # Two coarse crossings may refine onto one edge: keep one.
+        out.sort(key=lambda e: -e.strength)
+        kept: list[EdgeCandidate] = []
+        for cand in out:
+            if all(np.hypot(*(cand.xy - k.xy)) > 1.0 for k in kept):
+                kept.append(cand)
+        out_all[j] = kept
+    return out_all
