@@ -148,6 +148,22 @@ steps = ["analyse"]
     ]
 
 
+def test_longest_recordings_go_out_first(season):
+    """The workers get the recordings with the most frames first (read from each header by
+    the spec), equal ones in the spec's order, an unreadable one last: a long recording
+    handed out last would end alone while the other workers idle."""
+    from dataclasses import replace
+
+    from wingdigitizer.batch.runner import hand_out_order
+    from wingdigitizer.batch.spec import load_spec
+
+    recs = load_spec(season / "spec.toml").recordings
+    assert [r.n_frames for r in recs] == [N_FRAMES, N_FRAMES, N_FRAMES, None]  # damaged: None
+    assert hand_out_order(recs) == [0, 1, 2, 3]
+    mixed = [replace(recs[0], n_frames=n) for n in (150, None, 1000, 150, 2000)]
+    assert hand_out_order(mixed) == [4, 2, 0, 3, 1]
+
+
 @pytest.mark.slow
 def test_season_on_a_local_cluster_then_resume(season, tmp_path, capsys):
     out = tmp_path / "out"

@@ -46,7 +46,15 @@ from wingdigitizer.batch.spec import BatchSpec, Recording, file_sha256
 from wingdigitizer.batch.steps import start_state, task_steps
 from wingdigitizer.errors import InputError
 
-__all__ = ["SUMMARY_COLUMNS", "MANIFEST", "BatchOutcome", "run_batch", "recording_inputs"]
+__all__ = [
+    "SUMMARY_COLUMNS",
+    "MANIFEST",
+    "BatchOutcome",
+    "run_batch",
+    "recording_inputs",
+    "hand_out_order",
+    "start_fork_server",
+]
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "wingdigitizer-batch-manifest"
@@ -225,13 +233,15 @@ def start_fork_server() -> bool:
     # given this process's sys.path; the fork server is not)
     root = str(Path(wingdigitizer.__file__).resolve().parents[1])
     env["PYTHONPATH"] = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
-    saved = {k: os.environ.get(k) for k in env}
+    # (an earlier spawned cluster's Nanny left its MALLOC_TRIM_THRESHOLD_ in os.environ)
+    saved = {k: os.environ.get(k) for k in (*env, "MALLOC_TRIM_THRESHOLD_")}
     # Started with Ctrl+C ignored, the server and the workers forked from it keep ignoring
     # it (as `start_client` does for spawned workers): the batch decides what Ctrl+C stops.
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
         os.environ.update(env)
+        os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload(["wingdigitizer.batch._preload"])
         forkserver.ensure_running()
@@ -577,7 +587,7 @@ def _run_on_dask(
                 prev,
                 key=f"{rec.name}-{step}-{tag}",
                 pure=False,
-                priority=len(to_run) - i,
+                priority=len(to_run) - rank[i],
             )
             owner[f.key] = (rec, inputs, settings, step)
             every.append(f)
@@ -590,7 +600,10 @@ def _run_on_dask(
     # threads: handed out all at once, Dask placed them by guessed durations (each
     # recording is a task group of its own, so its queue does not hold them back) and a
     # worker could end with 5 of 8 recordings while the other idled (1.43x instead of 1.8x).
-    waiting = list(range(len(to_run)))
+    # The longest (most frames) go first, so that the last to end is a short one and the
+    # workers end together; equal ones in the spec's order.
+    waiting = hand_out_order([rec for rec, _, _ in to_run])
+    rank = {i: k for k, i in enumerate(waiting)}  # a recording's steps before the next one's
 
     def slots() -> int:
         info = client.scheduler_info().get("workers", {})
@@ -679,6 +692,13 @@ def _run_on_dask(
         return True, dash, cluster_text
     finally:
         _close(client, cluster)
+
+
+def hand_out_order(recordings) -> list[int]:
+    """The order the recordings go out to the workers (indices): the most frames first (from
+    each project's header; an unreadable one last), equal ones in the spec's order. A long
+    recording started last would leave the other workers idle while it ends alone."""
+    return sorted(range(len(recordings)), key=lambda i: -(recordings[i].n_frames or 0))
 
 
 def _report(progress, done_steps, total, n_ended, n_rec, message) -> None:

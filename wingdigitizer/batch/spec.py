@@ -85,7 +85,8 @@ class Recording:
 
     ``wing`` and ``template`` are resolved file paths (None where not given); ``track`` and
     ``analyze`` the merged option tables; ``settings()`` the JSON-ready record of all of it
-    that the manifest keeps.
+    that the manifest keeps. ``n_frames`` is the project's frame count from its header (None
+    if unreadable): the runner hands the longest recordings out first.
     """
 
     name: str
@@ -99,6 +100,7 @@ class Recording:
     analyze: dict = field(default_factory=dict)
     mesh_format: str = "vtk"
     origin: str = "upper-left"
+    n_frames: int | None = None
 
     def settings(self) -> dict:
         """Everything but the input files' contents that decides the outputs (JSON-ready)."""
@@ -325,7 +327,18 @@ def _recording(
     if len(problems) > n0:
         return Recording(name, project, steps)  # for the name check only; never run
     return Recording(
-        name, project, steps, wing, template, mc, seed, track, analyze, mesh_format, origin
+        name,
+        project,
+        steps,
+        wing,
+        template,
+        mc,
+        seed,
+        track,
+        analyze,
+        mesh_format,
+        origin,
+        n_frames=n_frames,
     )
 
 
