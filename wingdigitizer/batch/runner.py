@@ -46,7 +46,15 @@ from wingdigitizer.batch.spec import BatchSpec, Recording, file_sha256
 from wingdigitizer.batch.steps import start_state, task_steps
 from wingdigitizer.errors import InputError
 
-__all__ = ["SUMMARY_COLUMNS", "MANIFEST", "BatchOutcome", "run_batch", "recording_inputs"]
+__all__ = [
+    "SUMMARY_COLUMNS",
+    "MANIFEST",
+    "BatchOutcome",
+    "run_batch",
+    "recording_inputs",
+    "hand_out_order",
+    "start_fork_server",
+]
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = "wingdigitizer-batch-manifest"
@@ -178,6 +186,79 @@ def _unchanged(entry: dict | None, inputs: dict, settings: dict, out: Path) -> b
 
 
 # -------------------------------------------------------------------------- cluster
+log = logging.getLogger(__name__)
+
+#: The environment of the fork server, and so of every worker forked from it: what Dask's
+#: Nanny sets before it starts a worker (``distributed.nanny.pre-spawn-environ``: numpy
+#: single-threaded, one hash seed), without its ``MALLOC_TRIM_THRESHOLD_`` (`tune_malloc`).
+FORK_SERVER_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "PYTHONHASHSEED": "6640",
+}
+_fork_server: bool | None = None  # started in this process (None: not tried yet)
+
+
+def start_fork_server() -> bool:
+    """Start, once per process, the fork server the embedded cluster's workers come from.
+
+    A worker started afresh (``spawn``, Dask's default) is a new interpreter that imports
+    Dask, numpy, scipy and the analysis on its own before its first recording: 1.5-2 s of
+    CPU each, paid again by every worker and every batch. The fork server (a
+    ``multiprocessing`` ``forkserver``, started from a clean interpreter, not a fork of this
+    process and its threads) imports them once (`wingdigitizer.batch._preload`), in the
+    background while the batch hashes its inputs and starts its scheduler; the workers are
+    forked from it with everything in memory. It lives as long as this process (a second
+    batch starts its workers at once) and ends with it.
+
+    Linux and macOS (where ``forkserver`` exists) only; ``WINGDIGITIZER_BATCH_SPAWN=1``
+    starts workers afresh instead. Returns whether the workers will come from the server.
+    """
+    global _fork_server
+    if _fork_server is not None:
+        return _fork_server
+    import multiprocessing
+    from multiprocessing import forkserver
+
+    _fork_server = False
+    if os.environ.get("WINGDIGITIZER_BATCH_SPAWN", "") not in ("", "0"):
+        return False
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return False
+    import wingdigitizer
+
+    env = dict(FORK_SERVER_ENV)
+    # the server imports wingdigitizer from where this process does (a spawned worker is
+    # given this process's sys.path; the fork server is not)
+    root = str(Path(wingdigitizer.__file__).resolve().parents[1])
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
+    # (an earlier spawned cluster's Nanny left its MALLOC_TRIM_THRESHOLD_ in os.environ)
+    saved = {k: os.environ.get(k) for k in (*env, "MALLOC_TRIM_THRESHOLD_")}
+    # Started with Ctrl+C ignored, the server and the workers forked from it keep ignoring
+    # it (as `start_client` does for spawned workers): the batch decides what Ctrl+C stops.
+    main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:
+        os.environ.update(env)
+        os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["wingdigitizer.batch._preload"])
+        forkserver.ensure_running()
+        _fork_server = True
+    except (OSError, ValueError) as e:  # no server: the workers start afresh
+        log.debug("no fork server for the batch's workers: %s", e)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        if main:
+            signal.signal(signal.SIGINT, old)
+    return _fork_server
+
+
 def _bokeh_available() -> bool:
     try:
         import bokeh  # noqa: F401
@@ -217,6 +298,13 @@ def start_client(
     main = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:
+        forked = start_fork_server()
+        if forked:
+            # Dask sets the fork server's preload list only if it has not (our server
+            # is running: its list stays) and imports its own list first; skip that.
+            import distributed.utils as dask_utils
+
+            dask_utils._forkserver_preload_set = True
         # The workers' statistical profiler feeds only the dashboard: off without one.
         dash = bool(dashboard and _bokeh_available())
         # worker-saturation 1: a worker holds only the task it runs, so that as a step ends
@@ -234,6 +322,7 @@ def start_client(
                 "distributed.admin.tick.interval": "200ms",
                 "distributed.admin.system-monitor.interval": "2s",
                 "distributed.worker.memory.monitor-interval": "500ms",
+                **({"distributed.worker.multiprocessing-method": "forkserver"} if forked else {}),
             }
         ):
             cluster = LocalCluster(
@@ -364,6 +453,8 @@ def run_batch(
         raise InputError("the output folder is a file", path=out)
     say = log or (lambda line: None)
     selected = spec.select(only)
+    if selected and not scheduler:
+        start_fork_server()  # its imports go on while the inputs are hashed
     manifest = _read_manifest(out)
     rows: dict[str, dict] = {}
     to_run: list[tuple[Recording, dict, dict]] = []
@@ -496,7 +587,7 @@ def _run_on_dask(
                 prev,
                 key=f"{rec.name}-{step}-{tag}",
                 pure=False,
-                priority=len(to_run) - i,
+                priority=len(to_run) - rank[i],
             )
             owner[f.key] = (rec, inputs, settings, step)
             every.append(f)
@@ -509,7 +600,10 @@ def _run_on_dask(
     # threads: handed out all at once, Dask placed them by guessed durations (each
     # recording is a task group of its own, so its queue does not hold them back) and a
     # worker could end with 5 of 8 recordings while the other idled (1.43x instead of 1.8x).
-    waiting = list(range(len(to_run)))
+    # The longest (most frames) go first, so that the last to end is a short one and the
+    # workers end together; equal ones in the spec's order.
+    waiting = hand_out_order([rec for rec, _, _ in to_run])
+    rank = {i: k for k, i in enumerate(waiting)}  # a recording's steps before the next one's
 
     def slots() -> int:
         info = client.scheduler_info().get("workers", {})
@@ -598,6 +692,13 @@ def _run_on_dask(
         return True, dash, cluster_text
     finally:
         _close(client, cluster)
+
+
+def hand_out_order(recordings) -> list[int]:
+    """The order the recordings go out to the workers (indices): the most frames first (from
+    each project's header; an unreadable one last), equal ones in the spec's order. A long
+    recording started last would leave the other workers idle while it ends alone."""
+    return sorted(range(len(recordings)), key=lambda i: -(recordings[i].n_frames or 0))
 
 
 def _report(progress, done_steps, total, n_ended, n_rec, message) -> None:
