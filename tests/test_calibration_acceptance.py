@@ -47,6 +47,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
+import numba
 import numpy as np
 import pytest
 
@@ -265,8 +266,38 @@ def _bilinear(Q: np.ndarray, v: np.ndarray, u: np.ndarray, o: np.ndarray) -> np.
     return lo[:, :, None] + (hi - lo)[:, :, None] * o[None, None, :]
 
 
+@numba.njit(cache=False)
+def _rim_coverage(q0, q1, q2, vi, ui, dcx, dcy, o, r2, cov):  # pragma: no cover - compiled
+    """`dot_coverage`'s numpy rim sampling (`_bilinear`, then the inside test) per pixel,
+    written as loops: the same operations in the same order, so the same float64 results."""
+    s = o.size
+    for k in range(vi.size):
+        v, u = vi[k], ui[k]
+        cx, cy = dcx[k], dcy[k]
+        a00, a01, a10, a11 = q0[v, u], q0[v, u + 1], q0[v + 1, u], q0[v + 1, u + 1]
+        b00, b01, b10, b11 = q1[v, u], q1[v, u + 1], q1[v + 1, u], q1[v + 1, u + 1]
+        c00, c01, c10, c11 = q2[v, u], q2[v, u + 1], q2[v + 1, u], q2[v + 1, u + 1]
+        n = 0
+        for i in range(s):
+            alo, ahi = a00 + (a10 - a00) * o[i], a01 + (a11 - a01) * o[i]
+            blo, bhi = b00 + (b10 - b00) * o[i], b01 + (b11 - b01) * o[i]
+            clo, chi = c00 + (c10 - c00) * o[i], c01 + (c11 - c01) * o[i]
+            for j in range(s):
+                w = clo + (chi - clo) * o[j]
+                e0 = (alo + (ahi - alo) * o[j]) - cx * w
+                e1 = (blo + (bhi - blo) * o[j]) - cy * w
+                if e0 * e0 + e1 * e1 < r2 * w * w and w > 0:
+                    n += 1
+        cov[v, u] = n / (s * s)
+
+
 def dot_coverage(
-    raster: CameraRaster, grid: Grid, Rg: np.ndarray, t: np.ndarray, s: int = SUPERSAMPLE
+    raster: CameraRaster,
+    grid: Grid,
+    Rg: np.ndarray,
+    t: np.ndarray,
+    s: int = SUPERSAMPLE,
+    compiled: bool = True,
 ) -> np.ndarray:
     """Fraction (H, W) of each pixel covered by dots.
 
@@ -274,7 +305,9 @@ def dot_coverage(
     q = H (x, y, 1), H = A^-1, where A (gx, gy, 1) is the camera-frame point of grid point
     (gx, gy); q2 = 1 / depth along the ray, > 0 in front of the camera. A sample is inside
     the dot centred at (cx, cy) iff (q0 - cx q2)^2 + (q1 - cy q2)^2 < r^2 q2^2, all three
-    terms bilinear over the pixel.
+    terms bilinear over the pixel. ``compiled``: the rim samples in `_rim_coverage` (the same
+    arithmetic in the same order, ~10x faster: the images are bit for bit the same,
+    `test_renderer_against_projected_dot_centres` checks it), else in numpy (`_bilinear`).
     """
     cam = raster.cam
     R, C = cam.R, cam.perspective_centre
@@ -307,6 +340,9 @@ def dot_coverage(
     dcx, dcy = cx[cv_, cu_], cy[cv_, cu_]
     o = (np.arange(s) + 0.5) / s
     r2 = grid.radius**2
+    if compiled:
+        _rim_coverage(q[0], q[1], q[2], vi, ui, dcx, dcy, o, r2, cov)
+        return cov
     chunk = max(1, (1 << 20) // (s * s))
     for a in range(0, vi.size, chunk):
         v, u = vi[a : a + chunk], ui[a : a + chunk]
@@ -700,7 +736,10 @@ def test_renderer_against_projected_dot_centres():
     rng = np.random.default_rng(11)
     ((Rg, t),) = random_grid_poses(rig, "locust", LOCUST_GRID, 1, rng)
     cam = rig.cameras[2]
-    cov = dot_coverage(CameraRaster(cam), LOCUST_GRID, Rg, t)
+    raster = CameraRaster(cam)
+    cov = dot_coverage(raster, LOCUST_GRID, Rg, t)
+    # The compiled rim sampler the scenes use is the numpy one, bit for bit.
+    np.testing.assert_array_equal(cov, dot_coverage(raster, LOCUST_GRID, Rg, t, compiled=False))
     uv = cam.project(LOCUST_GRID.points() @ Rg.T + t)
     n, lab = cv2.connectedComponents((cov > 0).astype(np.uint8))
     assert n - 1 == LOCUST_GRID.rows * LOCUST_GRID.cols
