@@ -794,7 +794,11 @@ class Session(SessionMeta):
                 n, Review.UNREVIEWED if review is None else Review.parse(review), np.uint8
             )
         else:
-            rev = np.array([Review.parse(v) for v in np.asarray(review).ravel()], np.uint8)
+            rv = np.asarray(review).ravel()
+            if rv.dtype.kind in "ui" and np.isin(rv, list(Review)).all():
+                rev = rv.astype(np.uint8)  # codes already (a tracker's): no parse per value
+            else:
+                rev = np.array([Review.parse(v) for v in rv], np.uint8)
             if rev.shape != (n,):
                 raise InputError(f"review must be one value or {n} values, got {rev.shape}")
         absent = ~np.isfinite(xy).all(1)

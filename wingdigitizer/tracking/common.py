@@ -476,9 +476,12 @@ def _remember_reasons(session, report: TrackReport) -> None:
         return
     store = _REASONS.setdefault(session, {})
     xy = session.xy
-    for k in np.flatnonzero(report.flagged_mask):
-        c, f, p = int(report.cameras[k]), int(report.frames[k]), int(report.points[k])
-        store[(c, f, p)] = (float(xy[c, f, p, 0]), float(xy[c, f, p, 1]), report.reasons[k])
+    k = np.flatnonzero(report.flagged_mask)
+    c, f, p = report.cameras[k], report.frames[k], report.points[k]
+    why = [report.reasons[i] for i in k.tolist()]
+    keys = zip(c.tolist(), f.tolist(), p.tolist(), strict=True)
+    vals = zip(xy[c, f, p, 0].tolist(), xy[c, f, p, 1].tolist(), why, strict=True)
+    store.update(zip(keys, vals, strict=True))
 
 
 def session_flag_reasons(session) -> dict[tuple[int, int, int], str]:
