@@ -73,6 +73,18 @@ def _bilinear(img, px, py, t, out):
     fy = np.float32(oy - by)
     bxi = int(bx)
     byi = int(by)
+    if bxi >= 0 and byi >= 0 and bxi + t < W and byi + t < H:
+        # inside the image (nearly always): no clamping, the same arithmetic
+        for a in range(t):
+            for b in range(t):
+                g00 = np.float32(img[byi + a, bxi + b])
+                g01 = np.float32(img[byi + a, bxi + b + 1])
+                g10 = np.float32(img[byi + a + 1, bxi + b])
+                g11 = np.float32(img[byi + a + 1, bxi + b + 1])
+                top = (g01 - g00) * fx + g00
+                bot = (g11 - g10) * fx + g10
+                out[a, b] = (bot - top) * fy + top
+        return
     prev = np.empty(t, np.float32)
     cur = np.empty(t, np.float32)
     for a in range(t + 1):
@@ -709,20 +721,19 @@ def _symmetric_centres(img, c, live, t, iterations, w, out, sym):
             for a in range(t):
                 for b in range(t):
                     Q[a, b] = P[t - 1 - a, t - 1 - b]
-            for a in range(t):
+            # its gradient: central differences inside, one-sided at the edges (no branch
+            # in the inner loops)
+            for b in range(t):
+                gy[0, b] = Q[1, b] - Q[0, b]
+                gy[t - 1, b] = Q[t - 1, b] - Q[t - 2, b]
+            for a in range(1, t - 1):
                 for b in range(t):
-                    if a == 0:
-                        gy[a, b] = Q[1, b] - Q[0, b]
-                    elif a == t - 1:
-                        gy[a, b] = Q[t - 1, b] - Q[t - 2, b]
-                    else:
-                        gy[a, b] = np.float32(Q[a + 1, b] - Q[a - 1, b]) * np.float32(0.5)
-                    if b == 0:
-                        gx[a, b] = Q[a, 1] - Q[a, 0]
-                    elif b == t - 1:
-                        gx[a, b] = Q[a, t - 1] - Q[a, t - 2]
-                    else:
-                        gx[a, b] = np.float32(Q[a, b + 1] - Q[a, b - 1]) * np.float32(0.5)
+                    gy[a, b] = np.float32(Q[a + 1, b] - Q[a - 1, b]) * np.float32(0.5)
+            for a in range(t):
+                gx[a, 0] = Q[a, 1] - Q[a, 0]
+                gx[a, t - 1] = Q[a, t - 1] - Q[a, t - 2]
+                for b in range(1, t - 1):
+                    gx[a, b] = np.float32(Q[a, b + 1] - Q[a, b - 1]) * np.float32(0.5)
             hxx = 0.0
             hxy = 0.0
             hyy = 0.0
