@@ -1286,12 +1286,17 @@ def _correct_prediction(ctx: dict, pr: dict, mat: dict) -> bool:
     a1 = (pm[1] - pm[0]) / 20.0
     a2 = (pm[1] + pm[0] - 2 * uv0) / 200.0
     grid = np.arange(-_CORRECT_DEG, _CORRECT_DEG + 0.01, 1.0)
-    model = (
-        uv0[:, None]
-        + grid[None, :, None, None] * a1[:, None]
-        + (grid**2)[None, :, None, None] * a2[:, None]
-    )
-    Lg = trunc(np.sum((model - obs[:, None]) ** 2, -1))
+    # The good matches' squared errors |uv0 - obs + g a1 + g^2 a2|^2 are quartics in the
+    # angle g: their coefficients once, then evaluated on the grid (not the whole image
+    # path of every point at every angle).
+    dd, b1, b2 = (uv0 - obs)[gj], a1[gj], a2[gj]  # (m, 2)
+    q0 = np.einsum("mi,mi->m", dd, dd)
+    q1 = 2.0 * np.einsum("mi,mi->m", dd, b1)
+    q2 = np.einsum("mi,mi->m", b1, b1) + 2.0 * np.einsum("mi,mi->m", dd, b2)
+    q3 = 2.0 * np.einsum("mi,mi->m", b1, b2)
+    q4 = np.einsum("mi,mi->m", b2, b2)
+    g = grid[:, None]
+    Lg = np.minimum(q0 + g * (q1 + g * (q2 + g * (q3 + g * q4))), t2).sum(1)
     th0 = grid[int(np.argmin(Lg))]
     tri = th0 + np.array([-1.0, 0.0, 1.0])
     L = trunc(np.sum((rig.project(rotated(tri, X0[j])) - obs[:, None]) ** 2, -1))
