@@ -1045,6 +1045,7 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
     # Re-match the cameras that disagree (or found nothing) at the others' position.
     T_ref = model["T"]
     for q, (f, pr) in enumerate(preps):
+        fresh_all = None
         for c in range(C):
             j = np.flatnonzero(redo[q, c])
             if j.size == 0:
@@ -1057,16 +1058,18 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
             cands = [T_ref[c, np.maximum(pr["src"][c, j], 0), j]]
             a = pr["alt"][c, j]
             cands.append(np.where((a >= 0)[:, None, None], T_ref[c, np.maximum(a, 0), j], cands[0]))
-            sc_o = np.where(good[q][:, j], np.nan_to_num(score[q][:, j], nan=1.0), -np.inf)
+            sq = score[q][:, j]
+            sc_o = np.where(good[q][:, j], np.where(np.isnan(sq), 1.0, sq), -np.inf)
             sc_o[c] = -np.inf
             donor = np.argmax(sc_o, axis=0)
-            fresh = np.zeros_like(cands[0])
-            for d in np.unique(donor):
-                k = np.flatnonzero(donor == d)
-                gd = frames.get_camera(int(d), int(f))
-                if gd is not None:
-                    fresh[k] = M.patches(M.plane(gd), uv[q, int(d), j[k]], opts.template_px)
-            cands.append(fresh)
+            if fresh_all is None:  # every camera's patches at its observations, once a frame
+                t = opts.template_px
+                fresh_all = np.zeros((C, P, t, t), np.float32)
+                for d in range(C):
+                    gd = frames.get_camera(d, int(f))
+                    if gd is not None:
+                        fresh_all[d] = M.patches(M.plane(gd), uv[q, d], t)
+            cands.append(fresh_all[donor, j])
             # The candidates in one search: (3 n) templates, each at its point's position.
             nj = len(j)
             r = M.match(img, np.concatenate(cands), np.tile(at, (len(cands), 1)), 3.0, opts.method)
