@@ -374,7 +374,8 @@ def test_cancel_keeps_what_was_done(beats3):
         track_reference(s, beats3, reference=REF, guide="tip", points=MARKERS, cancel=cancel)
     rep = info.value.report
     assert rep.cancelled and rep.placed > 0
-    assert set(np.unique(rep.frames)) == set(range(3 * _CHUNK))
+    tgt = [*range(REF[0]), *range(REF[1], beats3.n_frames)]  # the target frames, in order
+    assert set(np.unique(rep.frames)) == set(tgt[: 3 * _CHUNK])
     assert s.undo_label.endswith("(cancelled)")
     n = s.n_observations()
     s.undo()

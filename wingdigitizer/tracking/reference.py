@@ -71,8 +71,9 @@ from wingdigitizer.tracking.common import (
 )
 
 __all__ = ["track_reference", "fit_sphere", "velocities"]
-
-_CHUNK = 8  # frames matched and triangulated together (cancel is checked between chunks)
+_CHUNK = 16  # frames matched and triangulated together (cancel is checked between chunks;
+# 16, not 8: the chunk-wide steps (leave-one-out, triangulation, normals) cost less a frame)
+_CHUNK = 16  # frames matched and triangulated together (cancel is checked between chunks)
 
 
 def velocities(P: np.ndarray) -> np.ndarray:
