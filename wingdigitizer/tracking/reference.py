@@ -71,9 +71,10 @@ from wingdigitizer.tracking.common import (
 )
 
 __all__ = ["track_reference", "fit_sphere", "velocities"]
-_CHUNK = 16  # frames matched and triangulated together (cancel is checked between chunks;
-# 16, not 8: the chunk-wide steps (leave-one-out, triangulation, normals) cost less a frame)
-_CHUNK = 16  # frames matched and triangulated together (cancel is checked between chunks)
+
+#: Frames matched and triangulated together (cancel is checked between chunks). 16, not 8:
+#: the chunk-wide steps (leave-one-out, triangulation, normals) then cost less a frame.
+_CHUNK = 16
 
 
 def velocities(P: np.ndarray) -> np.ndarray:
