@@ -72,7 +72,9 @@ from wingdigitizer.tracking.common import (
 
 __all__ = ["track_reference", "fit_sphere", "velocities"]
 
-_CHUNK = 8  # frames matched and triangulated together (cancel is checked between chunks)
+#: Frames matched and triangulated together (cancel is checked between chunks). 16, not 8:
+#: the chunk-wide steps (leave-one-out, triangulation, normals) then cost less a frame.
+_CHUNK = 16
 
 
 def velocities(P: np.ndarray) -> np.ndarray:
@@ -1045,6 +1047,7 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
     # Re-match the cameras that disagree (or found nothing) at the others' position.
     T_ref = model["T"]
     for q, (f, pr) in enumerate(preps):
+        fresh_all = None
         for c in range(C):
             j = np.flatnonzero(redo[q, c])
             if j.size == 0:
@@ -1057,16 +1060,18 @@ def _decide_together(ctx: dict, preps: list, mats: list) -> list:
             cands = [T_ref[c, np.maximum(pr["src"][c, j], 0), j]]
             a = pr["alt"][c, j]
             cands.append(np.where((a >= 0)[:, None, None], T_ref[c, np.maximum(a, 0), j], cands[0]))
-            sc_o = np.where(good[q][:, j], np.nan_to_num(score[q][:, j], nan=1.0), -np.inf)
+            sq = score[q][:, j]
+            sc_o = np.where(good[q][:, j], np.where(np.isnan(sq), 1.0, sq), -np.inf)
             sc_o[c] = -np.inf
             donor = np.argmax(sc_o, axis=0)
-            fresh = np.zeros_like(cands[0])
-            for d in np.unique(donor):
-                k = np.flatnonzero(donor == d)
-                gd = frames.get_camera(int(d), int(f))
-                if gd is not None:
-                    fresh[k] = M.patches(M.plane(gd), uv[q, int(d), j[k]], opts.template_px)
-            cands.append(fresh)
+            if fresh_all is None:  # every camera's patches at its observations, once a frame
+                t = opts.template_px
+                fresh_all = np.zeros((C, P, t, t), np.float32)
+                for d in range(C):
+                    gd = frames.get_camera(d, int(f))
+                    if gd is not None:
+                        fresh_all[d] = M.patches(M.plane(gd), uv[q, d], t)
+            cands.append(fresh_all[donor, j])
             # The candidates in one search: (3 n) templates, each at its point's position.
             nj = len(j)
             r = M.match(img, np.concatenate(cands), np.tile(at, (len(cands), 1)), 3.0, opts.method)
@@ -1286,12 +1291,17 @@ def _correct_prediction(ctx: dict, pr: dict, mat: dict) -> bool:
     a1 = (pm[1] - pm[0]) / 20.0
     a2 = (pm[1] + pm[0] - 2 * uv0) / 200.0
     grid = np.arange(-_CORRECT_DEG, _CORRECT_DEG + 0.01, 1.0)
-    model = (
-        uv0[:, None]
-        + grid[None, :, None, None] * a1[:, None]
-        + (grid**2)[None, :, None, None] * a2[:, None]
-    )
-    Lg = trunc(np.sum((model - obs[:, None]) ** 2, -1))
+    # The good matches' squared errors |uv0 - obs + g a1 + g^2 a2|^2 are quartics in the
+    # angle g: their coefficients once, then evaluated on the grid (not the whole image
+    # path of every point at every angle).
+    dd, b1, b2 = (uv0 - obs)[gj], a1[gj], a2[gj]  # (m, 2)
+    q0 = np.einsum("mi,mi->m", dd, dd)
+    q1 = 2.0 * np.einsum("mi,mi->m", dd, b1)
+    q2 = np.einsum("mi,mi->m", b1, b1) + 2.0 * np.einsum("mi,mi->m", dd, b2)
+    q3 = 2.0 * np.einsum("mi,mi->m", b1, b2)
+    q4 = np.einsum("mi,mi->m", b2, b2)
+    g = grid[:, None]
+    Lg = np.minimum(q0 + g * (q1 + g * (q2 + g * (q3 + g * q4))), t2).sum(1)
     th0 = grid[int(np.argmin(Lg))]
     tri = th0 + np.array([-1.0, 0.0, 1.0])
     L = trunc(np.sum((rig.project(rotated(tri, X0[j])) - obs[:, None]) ** 2, -1))
