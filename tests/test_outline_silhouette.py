@@ -235,3 +235,74 @@ def test_blurred_edge_fit_finds_where_the_membrane_ends(lighting, motion, tol_me
     # back-lit median 0.02 px. The first-rise estimate it replaces: up to ~2 px inside.
     assert np.median(err) < tol_median
     assert np.mean(np.array(err) < 0.5) >= 0.6
+
+
+def test_a_pair_whose_3d_point_falls_off_the_wing_elsewhere_is_flagged():
+    """A 3D point from the click and one other view only is checked against the remaining
+    cameras' silhouettes (`OutlineMatcher._off_the_wing`): on the wing there it stands; on
+    the background of one (another edge on the same epipolar curve, at another depth) that
+    view is flagged and the point has no 3D position."""
+    import cv2
+
+    from wingdigitizer.synthetic.rigs import locust_rig
+    from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatcher, ViewMatch
+
+    rig = locust_rig()
+    X0 = np.zeros(3)  # the wing: a disc 40 px across round X0's image in every camera
+    imgs, bgs = [], []
+    for cam in rig.cameras:
+        w, h = cam.image_size
+        img = np.full((h, w), 200, np.uint8)
+        cv2.circle(img, tuple(int(v) for v in np.round(cam.project(X0[None])[0])), 20, 90, -1)
+        imgs.append(img)
+        bgs.append(np.full((h, w), 200.0, np.float32))
+    ims = EdgeImages(rig, imgs, backgrounds=bgs)
+    m = OutlineMatcher(rig)
+
+    def pair(X):
+        uv = rig.project(X[None])[:, 0]
+        views = tuple(ViewMatch(k, uv[k], 60.0, "") for k in range(rig.n_cameras))
+        return OutlineMatch(0, uv[0], views, X, 0.01, (0, 1))
+
+    near = m._off_the_wing(ims, pair(X0 + [0.3, 0.0, 0.0]))  # ~2 px off X0: on the disc
+    assert near.used == (0, 1) and not any(near.flags)
+    off = m._off_the_wing(ims, pair(X0 + [10.0, 0.0, 0.0]))  # ~60-90 px off: background
+    assert off.used == () and not np.isfinite(off.X).any()
+    assert "falls off the wing in cam3" in off.views[1].flag
+
+
+def test_a_shallow_crossing_is_a_weaker_vote_than_a_steep_one():
+    """Two depths along the click's ray, each an edge in cam2: one confirmed by a steep edge
+    in cam4, the other (more like the clicked edge) only by a shallow crossing in cam3,
+    whose wide gate agrees with almost any depth. The steep confirmation wins
+    (`outline._WEAK_SUPPORT`; at full support the far depth won); two shallow votes still
+    outweigh one steep one."""
+    from wingdigitizer.synthetic.rigs import locust_rig
+    from wingdigitizer.tracking.edges import EdgeCandidate
+    from wingdigitizer.tracking.outline import OutlineMatcher
+
+    rig = locust_rig()
+    m = OutlineMatcher(rig)
+    X_true = np.zeros(3)
+    ref = rig[0].project(X_true[None])[0]
+    c0, d0 = rig[0].perspective_centre, X_true - rig[0].perspective_centre
+    X_far = c0 + 1.05 * d0  # 5% deeper along the click's ray
+    uv_t, uv_f = rig.project(np.stack([X_true, X_far])).transpose(1, 0, 2)  # (C, 2) each
+
+    def cand(xy, deg, strength):
+        return EdgeCandidate(np.asarray(xy, float), 0.0, strength, deg, 0.4, "step")
+
+    # The far depth's edges look more like the clicked one (contrast 20, as clicked; the
+    # true depth's 30): on full support the appearance cost would pick the far one.
+    cands = {
+        1: [cand(uv_t[1], 60.0, 30.0), cand(uv_f[1], 60.0, 20.0)],
+        2: [cand(uv_f[2], 5.0, 20.0)],  # shallow, at the far depth
+        3: [cand(uv_t[3], 60.0, 30.0)],  # steep, at the true depth
+    }
+    assert np.linalg.norm(uv_t[3] - uv_f[3]) > 10  # the depths are told apart in cam4
+    got = m._choose(0, ref, cands, "step", 20.0)
+    assert got.get(1) == 0 and got.get(3) == 0, got
+    # Two shallow votes (cam3 and a second shallow one in cam4) for the far depth win.
+    cands[3] = [cand(uv_t[3], 60.0, 30.0), cand(uv_f[3], 5.0, 20.0)]
+    got = m._choose(0, ref, cands, "step", 20.0)
+    assert got.get(1) == 1, got

@@ -16,7 +16,10 @@ finds it:
    click and projected into the remaining cameras, the right one lands on an
    edge there too. The hypothesis that most other cameras support (then the
    strongest edges) wins, and each camera takes its candidate nearest the
-   winner's projection;
+   winner's projection; a shallow crossing's or a corner's support counts
+   less (`_WEAK_SUPPORT`). A 3D point from the click and one other view only
+   must land on the wing in the remaining cameras' silhouettes
+   (`OutlineMatcher._off_the_wing`), else that view is flagged;
 4. every match reports the angle at which the curve crosses the edge. Below
    `OutlineMatcher.min_crossing_deg` (15 deg) the position along the curve is
    ill-determined (its error grows as ``1 / sin angle``): the match is flagged,
@@ -102,6 +105,9 @@ _SIGMA_MODEL_PX = 0.6
 #: (`OutlineMatcher._lone_camera`).
 _LONE_REACH_PX = 3.0
 _GATE = 3.0
+#: The support a shallow crossing's or a corner's candidate lends a hypothesis in
+#: `OutlineMatcher._choose` (a steep, well-defined edge's: 1).
+_WEAK_SUPPORT = 0.75
 #: Samples of each epipolar curve (`CameraRig.epipolar_curve`): ~10 px apart on a 1024 px
 #: view, where a curve bent by 6 px end to end departs from its chords by < 0.001 px.
 _CURVE_SAMPLES = 100
@@ -561,9 +567,46 @@ class OutlineMatcher:
                     best.sigma_px,
                 )
             )
-        return self._finish(
-            OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, (), kind=feat.kind)
+        return self._off_the_wing(
+            ims,
+            self._finish(
+                OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, (), kind=feat.kind)
+            ),
         )
+
+    def _off_the_wing(self, ims: EdgeImages, m: OutlineMatch) -> OutlineMatch:
+        """A 3D point from the click and one other view only, checked against the other
+        cameras' silhouettes: the right point projects onto the wing, or within
+        `_LONE_REACH_PX` of its boundary, in every camera that has a silhouette. Where it
+        falls on the background of one, the other view's edge is another one on the same
+        epipolar curve (at another depth): that view is flagged and the point has no 3D
+        position. (On le_veins seed 0 the two largest errors were such pairs, 148 px and
+        28 px off; the check flags them, and 3 right views whose silhouette in the third
+        camera lacks the wing's margin by 2-4 px. No other corpus sequence's seed 0 changed.)"""
+        if len(m.used) != 2 or not np.isfinite(m.X).all():
+            return m
+        i = m.reference
+        k = next(q for q in m.used if q != i)
+        r = _LONE_REACH_PX
+        ring = np.array([[0, 0], [r, 0], [-r, 0], [0, r], [0, -r], [r, r], [-r, -r], [r, -r]])
+        names = self.rig.names
+        for q in range(self.rig.n_cameras):
+            if q in m.used or not ims.available(q):
+                continue
+            sil = ims.silhouette(q)
+            uv = self.rig[q].project(m.X[None])[0]
+            if sil is None or not (np.isfinite(uv).all() and self.rig[q].in_image(uv)):
+                continue
+            if np.nan_to_num(sil.level(uv[None] + ring), nan=2.0).max() > 1.0:
+                continue
+            views = list(m.views)
+            views[k] = replace(
+                views[k],
+                flag=f"its 3D point (from {names[i]}+{names[k]} only) falls off the wing "
+                f"in {names[q]}: another edge on the curve",
+            )
+            return replace(m, views=tuple(views), X=np.full(3, np.nan), error_mm=np.nan, used=())
+        return m
 
     def _lone_camera(
         self,
@@ -663,6 +706,19 @@ class OutlineMatcher:
             c_sin = np.sin(np.radians(np.maximum([c.crossing_deg for c in cq], 3.0)))
             c_look = np.array([_look(c.strength, ref_strength) for c in cq])
             c_alike = np.array([1.0 if c.kind == ref_kind else 0.5 for c in cq])
+            # A shallow crossing (its position along the curve uncertain by 1 / sin angle)
+            # or an ill-defined edge direction (a corner) agrees with almost any depth within
+            # its wide gate: a weaker vote than a steep, well-defined edge's, but two of them
+            # outweigh one. (Full support: on le_veins seed 0 two unflagged matches 16 and
+            # 43 px off, on forewing_patches one 65 px off, won on one shallow candidate's
+            # support over a steep one's; on fly_bare_edge seed 0 one click went the other
+            # way: a steep pair 40 px off won over a steep view only a shallow one confirmed.)
+            c_alike *= np.where(
+                (c_sin >= np.sin(np.radians(self.min_crossing_deg)))
+                & (np.array([c.coherence for c in cq]) >= self.min_coherence),
+                1.0,
+                _WEAK_SUPPORT,
+            )
             d2 = np.sum((proj[q][:, None, :] - cxy[None]) ** 2, -1)  # (H, m)
             z2 = d2 / (_SIGMA_MODEL_PX**2 + var_h[:, None] + (sn / c_sin[None]) ** 2)
             z2 = np.where(np.isfinite(z2), z2, np.inf)
@@ -807,6 +863,7 @@ class OutlineMatcher:
             "edge direction ill-defined",
             "disagrees with the other cameras",
             "a step where a line",
+            "its 3D point (from",
         )
         flagged = (
             set(shallow) | set(corner) | set(unlike) | ({odd[0]} if odd is not None else set())
