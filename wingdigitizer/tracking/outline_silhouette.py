@@ -518,7 +518,12 @@ def _refine_blurred(y: np.ndarray, p: np.ndarray, iters: int = 8) -> tuple[np.nd
 
     Each trial point's misfit and its Jacobian are evaluated together (one batched
     `_blur_misfit` call); a row whose step is rejected keeps its Jacobian (it is at the
-    same point)."""
+    same point). Compiled where numba is there (`_blur_kernel`: the same iterations, one
+    loop per profile; imported on the first front-lit fit, numba being slow to load)."""
+    from wingdigitizer.tracking import _blur_kernel
+
+    if _blur_kernel.available():
+        return _blur_kernel.refine_blurred(y, p, _BLUR_T, _BLUR_LO, _BLUR_HI, _BLUR_H, iters)
     p = np.clip(p.astype(float), _BLUR_LO, _BLUR_HI)
     lam = np.full(len(p), 1e-2)
     y5 = np.concatenate([y] * 5)
