@@ -11,6 +11,7 @@ project (10 clicks). Prints medians (and minima) of repeated runs, and the load 
 from __future__ import annotations
 
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -204,14 +205,18 @@ def main() -> None:
             "-o",
             str(Path(tmp) / "matched.csv"),
         ]
-        walls = []
+        walls, cpus = [], []
         for _ in range(3):
             t0 = time.perf_counter()
+            c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             subprocess.run(cmd, check=True, capture_output=True, cwd=Path(__file__).parents[2])
+            c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
             walls.append(time.perf_counter() - t0)
+            cpus.append(c1.ru_utime - c0.ru_utime + c1.ru_stime - c0.ru_stime)
         print(
-            f"  `match-outline` start to exit, 10 clicks: median {np.median(walls):.2f} s "
-            f"(min {min(walls):.2f} s)"
+            f"  `match-outline` start to exit, 10 clicks (2 frames: no background model): "
+            f"wall median {np.median(walls):.2f} s (min {min(walls):.2f} s); CPU median "
+            f"{np.median(cpus):.2f} s"
         )
     print("load average:", " ".join(f"{x:.2f}" for x in os.getloadavg()))
 

@@ -354,7 +354,13 @@ class CameraRig:
         return F / np.linalg.norm(F)
 
     def epipolar_curve(
-        self, i: int | str, uv_i: Sequence[float], j: int | str, *, n_samples: int = 200
+        self,
+        i: int | str,
+        uv_i: Sequence[float],
+        j: int | str,
+        *,
+        n_samples: int = 200,
+        ray: np.ndarray | None = None,
     ) -> np.ndarray:
         """The epipolar curve in camera j of pixel ``uv_i`` in camera i.
 
@@ -362,6 +368,9 @@ class CameraRig:
         image; it is sampled there over the part in front of both cameras,
         mapped through camera j's distortion (so it bends where the lens
         bends it) and clipped to camera j's image.
+
+        ``ray``: camera i's ray through ``uv_i`` (`Camera.rays`) where the caller has it
+        already (one click's curves in several cameras).
 
         Returns
         -------
@@ -371,7 +380,7 @@ class CameraRig:
         p_i = np.asarray(uv_i, float).reshape(2)
         if not np.all(np.isfinite(p_i)):
             return np.empty((0, 2))
-        d = ci.rays(p_i)
+        d = ci.rays(p_i) if ray is None else np.asarray(ray, float).reshape(3)
         a = cj.R @ (ci.perspective_centre - cj.perspective_centre)  # ray origin, cam-j frame
         b = cj.R @ d  # ray direction, cam-j frame
         jj = self.index(j)

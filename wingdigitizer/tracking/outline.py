@@ -364,6 +364,7 @@ class OutlineMatcher:
         self.min_gradient = float(min_gradient)
         self.max_candidates = int(max_candidates)
         self.min_coherence = float(min_coherence)
+        self._ray_memo: tuple[tuple[int, bytes], np.ndarray] | None = None
 
     # ---------------------------------------------------------------- helpers
     def _images(self, images, frame=None) -> EdgeImages:
@@ -471,7 +472,9 @@ class OutlineMatcher:
         for k in range(n):
             if k == i:
                 continue
-            curve = rig.epipolar_curve(i, ref_xy, k, n_samples=_CURVE_SAMPLES)
+            curve = rig.epipolar_curve(
+                i, ref_xy, k, n_samples=_CURVE_SAMPLES, ray=self._click_ray(i, ref_xy)
+            )
             curves[k] = curve
             cands[k] = []
             if len(curve) < 2:
@@ -690,6 +693,16 @@ class OutlineMatcher:
                 best_assign[q] = int(r[best])
         return best_assign
 
+    def _click_ray(self, i: int, xy: np.ndarray) -> np.ndarray:
+        """Camera i's unit ray through ``xy`` (`Camera.rays`), kept for the last point asked
+        (a click's curves, depths and 3D point all start from it)."""
+        key = (i, np.asarray(xy, float).reshape(2).tobytes())
+        memo = self._ray_memo
+        if memo is None or memo[0] != key:
+            memo = (key, self.rig[i].rays(np.asarray(xy, float).reshape(2)))
+            self._ray_memo = memo
+        return memo[1]
+
     def _depths(self, i: int, ref_xy: np.ndarray, hyps: list[tuple[int, np.ndarray]]) -> np.ndarray:
         """The point (H, 3) mm on the click's ray nearest each hypothesis's ray.
 
@@ -699,7 +712,7 @@ class OutlineMatcher:
         """
         rig = self.rig
         ci = rig[i]
-        o1, d1 = ci.perspective_centre, ci.rays(ref_xy)
+        o1, d1 = ci.perspective_centre, self._click_ray(i, ref_xy)
         X = np.full((len(hyps), 3), np.nan)
         by_cam: dict[int, list[int]] = {}
         for h, (k, _xy) in enumerate(hyps):
@@ -910,7 +923,7 @@ class OutlineMatcher:
         A = np.zeros((3, 3))
         b = np.zeros(3)
         for k, xy, _, sg in start:
-            d = rig[k].rays(xy)
+            d = self._click_ray(k, xy) if k == i else rig[k].rays(xy)
             P = (np.eye(3) - np.outer(d, d)) / sg**2
             A += P
             b += P @ rig[k].perspective_centre
