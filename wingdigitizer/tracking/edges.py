@@ -111,18 +111,27 @@ class _Multi:
     def __init__(self, imgs: Sequence[np.ndarray], ids: np.ndarray) -> None:
         self.imgs = imgs
         self.ids = np.asarray(ids, int)
+        self._groups: list[tuple[int, np.ndarray]] | None = None
 
     def sub(self, rows: np.ndarray) -> _Multi:
         return _Multi(self.imgs, self.ids[rows])
+
+    def groups(self) -> list[tuple[int, np.ndarray]]:
+        """(image, its rows) for each image with rows, in image order (found once)."""
+        if self._groups is None:
+            self._groups = [(int(k), np.flatnonzero(self.ids == k)) for k in np.unique(self.ids)]
+        return self._groups
 
 
 def _sample_xy(img, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Bilinear samples at pixel coordinates x, y (float32 arrays (m, ...) of one shape), NaN
     outside the image; in a `_Multi`, row r in image ``ids[r]`` (one `cv2.remap` per image)."""
     if isinstance(img, _Multi):
+        groups = img.groups()
+        if len(groups) == 1:  # one image: all the rows at once
+            return _sample_xy(img.imgs[groups[0][0]], x, y).astype(np.float32, copy=False)
         out = np.empty(x.shape, np.float32)
-        for k in np.unique(img.ids):
-            rows = np.flatnonzero(img.ids == k)
+        for k, rows in groups:
             out[rows] = _sample_xy(img.imgs[k], x[rows], y[rows])
         return out
     return cv2.remap(
