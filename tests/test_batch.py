@@ -22,7 +22,7 @@ from wingdigitizer.cli import main
 from wingdigitizer.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]
-N_FRAMES = 40  # a wingbeat: enough to filter and fit, small enough for seconds per analysis
+N_FRAMES = 20  # enough to filter (runs >= 13 frames) and fit; the batch is what is tested
 
 SPEC = """
 [defaults]

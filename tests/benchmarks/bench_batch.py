@@ -5,6 +5,7 @@ Run from the repository root::
     python tests/benchmarks/bench_batch.py                # 8 recordings x 1,000 frames, ~3 min
     python tests/benchmarks/bench_batch.py --frames 150   # the smaller recordings of before
     python tests/benchmarks/bench_batch.py --quick        # 4 recordings x 80 frames
+    python tests/benchmarks/bench_batch.py --spawn        # workers started afresh (the old way)
 
 Builds the demo's digitized project (1,000 frames x 68 points, the size of a season's
 recording: "4 cameras x 1,000+ frames"; ``--frames`` to change it) and copies it 8 times
@@ -20,7 +21,8 @@ SDs) on each. Times, in the same run:
    loaded by others this is what gives two workers twice the CPU of one process).
 
 Figures: wall time of each, the speed-up (goal >= 1.8x), the CPU time of the peer and of
-each worker, the peak resident memory of each worker (from the summary's ``worker_peak_mb``), and
+each worker, the fixed overhead (the batch's wall time less the busiest worker's time in its
+steps: the cluster's start and close, the workers' imports, the gaps between recordings), the peak resident memory of each worker (from the summary's ``worker_peak_mb``), and
 the load average before and after (the machine is shared: a load above 2 takes cores from
 the workers).
 """
@@ -98,7 +100,14 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=1000, help="frames a recording (1000)")
     ap.add_argument("--recordings", type=int, default=8, help="recordings (8)")
     ap.add_argument("--no-pair", action="store_true", help="skip the scheduler + workers run")
+    ap.add_argument(
+        "--spawn",
+        action="store_true",
+        help="start the LocalCluster's workers afresh (WINGDIGITIZER_BATCH_SPAWN=1), not forked",
+    )
     args = ap.parse_args()
+    if args.spawn:
+        os.environ["WINGDIGITIZER_BATCH_SPAWN"] = "1"
     n, frames = (4, 80) if args.quick else (args.recordings, args.frames)
     with tempfile.TemporaryDirectory() as d:
         root = Path(d)
@@ -132,22 +141,40 @@ def main() -> None:
             f"one after another (a fresh process, start included): {t_seq:.1f} s wall, "
             f"{c_seq:.1f} s CPU ({res.stdout.strip().splitlines()[0]})"
         )
-        t = time.perf_counter()
-        outcome = run_batch(spec, root / "dask", workers=2, dashboard=False)
+        t, c = time.perf_counter(), time.process_time()
+        marks: list[str] = []  # when the cluster was up and each recording ended
+        outcome = run_batch(
+            spec,
+            root / "dask",
+            workers=2,
+            dashboard=False,
+            log=lambda line: marks.append(f"{time.perf_counter() - t:.1f} s {line.split(':')[0]}"),
+        )
         t_dask = time.perf_counter() - t
+        c_main = time.process_time() - c  # the scheduler, the nannies, the client, hashing
         assert outcome.exit_code == 0, [r["error"] for r in outcome.rows]
         with open(outcome.files["summary"], newline="") as f:
             rows = list(csv.DictReader(f))
         peaks = sorted(float(r["worker_peak_mb"]) for r in rows)
         per_worker: dict[str, float] = {}
+        busy: dict[str, float] = {}
         for r in rows:
             per_worker[r["worker"]] = per_worker.get(r["worker"], 0.0) + float(r["cpu_seconds"])
+            busy[r["worker"]] = busy.get(r["worker"], 0.0) + float(r["seconds"])
         cpu_all = sum(per_worker.values())
         print(
             f"run_batch on a LocalCluster of 2 workers (start included): {t_dask:.1f} s wall; "
             f"the workers' CPU {cpu_all:.1f} s ({', '.join(f'{v:.1f}' for v in per_worker.values())}"
             f" s per worker)"
         )
+        print(
+            f"workers {'started afresh (spawn)' if args.spawn else 'forked from the fork server'}"
+            f"; fixed overhead: {t_dask - max(busy.values()):.2f} s (the wall time less the "
+            f"busiest worker's {max(busy.values()):.1f} s in its steps; "
+            f"{len(busy)} workers, {', '.join(f'{v:.1f}' for v in busy.values())} s in steps); "
+            f"the batch's own process: {c_main:.2f} s CPU"
+        )
+        print(f"timeline: {'; '.join(marks)}; returned at {t_dask:.1f} s")
         print(
             f"speed-up: {t_seq / t_dask:.2f}x wall (goal >= 1.8x); on two idle cores the "
             f"busiest worker's CPU bounds it: {c_seq / max(per_worker.values()):.2f}x"

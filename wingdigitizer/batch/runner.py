@@ -387,18 +387,21 @@ def _csv_text(rows: list[dict], columns) -> str:
 
 def _kinematics_all(out: Path, rows: list[dict]) -> str:
     """Every done recording's kinematics.csv behind a leading ``recording`` column (the
-    union of their columns; a recording without Monte Carlo leaves the SD columns empty)."""
-    from wingdigitizer.analysis.export import CSV_COLUMNS, ERROR_COLUMNS
-
+    union of their columns, in the order the files give them: `CSV_COLUMNS`, then the
+    Monte Carlo's SD columns, empty for a recording without them)."""
     tables = []
     for r in rows:
         f = out / r["name"] / "kinematics.csv"
         if r["status"] == "done" and f.is_file():
             with open(f, newline="", encoding="utf-8") as fh:
                 tables.append((r["name"], list(csv.reader(fh))))
-    extra = [c for _, t in tables for c in (t[0] if t else []) if c not in CSV_COLUMNS]
-    cols = list(CSV_COLUMNS) + [c for c in ERROR_COLUMNS if c in extra]
-    cols += [c for c in dict.fromkeys(extra) if c not in cols]
+    # Read from the files, not from `analysis.export`: importing the analysis here (scipy)
+    # took 1.1 s of CPU at the end of every batch.
+    cols = list(dict.fromkeys(c for _, t in tables for c in (t[0] if t else [])))
+    if not cols:
+        from wingdigitizer.analysis.export import CSV_COLUMNS
+
+        cols = list(CSV_COLUMNS)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["recording", *cols])
