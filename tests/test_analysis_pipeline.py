@@ -46,6 +46,18 @@ def demo(tmp_path_factory):
     return {"root": root, "scene": scene, "project": project, "wing": wing, "result": result}
 
 
+@pytest.fixture(scope="module")
+def demo_two_beats(tmp_path_factory):
+    """The demo's fully digitized project over its first 100 frames (two beats): the
+    Monte Carlo CLI test's input (the analytic SDs cost 3 x points passes over every frame:
+    about 40% less CPU over 100 frames than over 150)."""
+    root = tmp_path_factory.mktemp("demo_two_beats")
+    scene, rig = demo_scene(n_frames=100), locust_rig()
+    save_calibration(rig, root / "calibration.json")
+    write_truth(root / "truth.npz", scene, rig)
+    return write_digitized_demo_project(_paths(root, scene, rig, True))
+
+
 def _sha(path):
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -235,12 +247,12 @@ def test_bad_data_messages(demo):
 
 
 @pytest.mark.slow
-def test_cli_monte_carlo_adds_error_columns(demo, tmp_path, capsys):
+def test_cli_monte_carlo_adds_error_columns(demo_two_beats, tmp_path, capsys):
     out, csv = tmp_path / "mc.h5", tmp_path / "mc.csv"
     code = main(
         [
             "analyze",
-            str(demo["project"]),
+            str(demo_two_beats),
             "--wing",
             str(HINDWING),
             "--cutoff",
@@ -259,23 +271,23 @@ def test_cli_monte_carlo_adds_error_columns(demo, tmp_path, capsys):
     head = csv.read_text().splitlines()[0].split(",")
     assert head[-3:] == ["incidence_sd_deg", "twist_sd_deg", "camber_sd_pct"]
     with h5py.File(out, "r") as h:
-        assert h["kinematics/incidence_sd_deg"].shape == (150, 9)
+        assert h["kinematics/incidence_sd_deg"].shape == (100, 9)
         # The noise is matched to the data's RPE: the demo was clicked with 0.3 px (measured
-        # 0.30 px).
+        # 0.301 px over these 100 frames, 0.301 over all 150).
         assert abs(h["kinematics"].attrs["monte_carlo_sigma_px"] / 0.3 - 1) < 0.1
         assert h["kinematics"].attrs["monte_carlo_method"] == "spline"
         an, mc = h["kinematics/incidence_sd_analytic_deg"][:], h["kinematics/incidence_sd_deg"][:]
-        assert an.shape == (150, 9) and np.isfinite(an).all()
-        # 2 draws only (each SD uncertain by ~70%), but the RMS over 1,350 values agrees:
-        # measured ratio 1.085 (0.999 with 50 draws, docs/analysis.md)
+        assert an.shape == (100, 9) and np.isfinite(an).all()
+        # 2 draws only (each SD uncertain by ~70%), but the RMS over 900 values agrees:
+        # measured ratio 1.046 (1.054 over all 150 frames; 0.999 with 50 draws, docs/analysis.md)
         assert 0.7 < np.sqrt(np.mean(an**2) / np.mean(mc**2)) < 1.4
-        # the full wing: camber determined everywhere (measured max gain 2.2, limit 10)
+        # the full wing: camber determined everywhere (measured max gain 2.05, limit 10)
         assert np.nanmax(h["kinematics/camber_gain"][:]) < 10
     assert (
         main(
             [
                 "analyze",
-                str(demo["project"]),
+                str(demo_two_beats),
                 "--wing",
                 str(HINDWING),
                 "--monte-carlo",
