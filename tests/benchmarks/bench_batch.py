@@ -6,6 +6,7 @@ Run from the repository root::
     python tests/benchmarks/bench_batch.py --frames 150   # the smaller recordings of before
     python tests/benchmarks/bench_batch.py --quick        # 4 recordings x 80 frames
     python tests/benchmarks/bench_batch.py --spawn        # workers started afresh (the old way)
+    python tests/benchmarks/bench_batch.py --parts [--spawn]   # the cluster's fixed costs alone
 
 Builds the demo's digitized project (1,000 frames x 68 points, the size of a season's
 recording: "4 cameras x 1,000+ frames"; ``--frames`` to change it) and copies it 8 times
@@ -92,6 +93,61 @@ def sequential(spec_path: str, out: str) -> None:
     print(time.process_time() - c)
 
 
+def _worker_imports() -> tuple[float, float]:
+    """On a worker: CPU of importing what the steps need, and the process's CPU so far."""
+    import resource
+
+    c = time.process_time()
+    import wingdigitizer.analysis.export  # noqa: F401
+    import wingdigitizer.analysis.wingdef  # noqa: F401
+    import wingdigitizer.batch.steps  # noqa: F401
+
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return time.process_time() - c, ru.ru_utime + ru.ru_stime
+
+
+def parts(reps: int = 2) -> None:
+    """The embedded cluster's fixed costs, each alone: its start (the fork server's imports
+    included the first time), the first task on each worker (importing what the steps need,
+    if the worker has not), its close; CPU of the workers, of the fork server and of this
+    process."""
+    from wingdigitizer.batch import runner
+
+    def cpu_of(pid: int) -> float:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+    print(f"load before: {_uptime()}")
+    for rep in range(reps):
+        t, c = time.perf_counter(), time.process_time()
+        runner.start_fork_server()
+        client, cluster, _ = runner.start_client(workers=2, dashboard=False)
+        t_start = time.perf_counter() - t
+        t = time.perf_counter()
+        names = list(client.scheduler_info()["workers"])
+        res = client.gather(
+            [
+                client.submit(_worker_imports, pure=False, key=f"imports-{rep}-{i}", workers=[w])
+                for i, w in enumerate(names)
+            ]
+        )
+        t_first = time.perf_counter() - t
+        t = time.perf_counter()
+        runner._close(client, cluster)
+        t_close = time.perf_counter() - t
+        from multiprocessing import forkserver
+
+        pid = getattr(forkserver._forkserver, "_forkserver_pid", None)
+        server = f"the fork server {cpu_of(pid):.2f} s CPU so far" if pid else "no fork server"
+        print(
+            f"{'first' if rep == 0 else 'again'}: start {t_start:.2f} s, first task on both "
+            f"workers {t_first:.2f} s, close {t_close:.2f} s (wall); each worker's imports / CPU "
+            f"before its first step: {', '.join(f'{a:.2f} / {b:.2f} s' for a, b in res)}; "
+            f"this process {time.process_time() - c:.2f} s CPU; {server}"
+        )
+    print(f"load after: {_uptime()}")
+
+
 def main() -> None:
     if sys.argv[1:2] == ["--sequential"]:
         return sequential(sys.argv[2], sys.argv[3])
@@ -105,9 +161,12 @@ def main() -> None:
         action="store_true",
         help="start the LocalCluster's workers afresh (WINGDIGITIZER_BATCH_SPAWN=1), not forked",
     )
+    ap.add_argument("--parts", action="store_true", help="the cluster's fixed costs alone")
     args = ap.parse_args()
     if args.spawn:
         os.environ["WINGDIGITIZER_BATCH_SPAWN"] = "1"
+    if args.parts:
+        return parts()
     n, frames = (4, 80) if args.quick else (args.recordings, args.frames)
     with tempfile.TemporaryDirectory() as d:
         root = Path(d)
