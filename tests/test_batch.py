@@ -544,6 +544,36 @@ def test_workers_allocate_from_the_heap_despite_the_nannys_trim_threshold():
     assert after < 2_000, after
 
 
+@pytest.mark.skipif(sys.platform != "linux", reason="the fork server (forkserver start method)")
+def test_workers_are_forked_with_the_steps_imports_done_and_ctrl_c_ignored():
+    """The embedded cluster's workers come from the fork server (its children, not fresh
+    interpreters): scipy and the analysis are loaded before any step (2 s of CPU a worker
+    otherwise), numpy is single-threaded as in Dask's workers, and Ctrl+C is ignored (the
+    batch decides what it stops). Read from outside, in /proc."""
+    from multiprocessing import forkserver
+
+    from wingdigitizer.batch import runner
+
+    assert runner.start_fork_server()
+    client, cluster, _ = runner.start_client(workers=2, dashboard=False)
+    try:
+        pids = list(client.run(os.getpid).values())
+        parents = set(client.run(os.getppid).values())
+        omp = set(client.run(os.getenv, "OMP_NUM_THREADS").values())
+        for pid in pids:
+            maps = Path(f"/proc/{pid}/maps").read_text()
+            assert "scipy/signal" in maps and "h5py" in maps, pid  # extension modules loaded
+            status = Path(f"/proc/{pid}/status").read_text()
+            ignored = int(
+                next(x for x in status.splitlines() if x.startswith("SigIgn")).split()[1], 16
+            )
+            assert ignored & (1 << (signal.SIGINT - 1)), pid
+    finally:
+        runner._close(client, cluster)
+    assert len(pids) == 2 and parents == {forkserver._forkserver._forkserver_pid}
+    assert omp == {"1"}
+
+
 def test_an_unreachable_scheduler_fails_before_anything_is_written(tmp_path, monkeypatch, capsys):
     from wingdigitizer.batch import runner
 
