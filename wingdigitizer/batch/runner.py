@@ -35,6 +35,7 @@ import json
 import logging
 import os
 import signal
+import sys
 import threading
 import time
 import uuid
@@ -212,8 +213,9 @@ def start_fork_server() -> bool:
     forked from it with everything in memory. It lives as long as this process (a second
     batch starts its workers at once) and ends with it.
 
-    Linux and macOS (where ``forkserver`` exists) only; ``WINGDIGITIZER_BATCH_SPAWN=1``
-    starts workers afresh instead. Returns whether the workers will come from the server.
+    Linux only (on macOS a fork after the system's numerical libraries started their threads
+    is not safe; Windows has no fork); ``WINGDIGITIZER_BATCH_SPAWN=1`` starts workers afresh
+    instead. Returns whether the workers will come from the server.
     """
     global _fork_server
     if _fork_server is not None:
@@ -223,6 +225,8 @@ def start_fork_server() -> bool:
 
     _fork_server = False
     if os.environ.get("WINGDIGITIZER_BATCH_SPAWN", "") not in ("", "0"):
+        return False
+    if not sys.platform.startswith("linux"):
         return False
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return False
