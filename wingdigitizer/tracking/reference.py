@@ -798,34 +798,31 @@ def _predict(ctx: dict, f: int, counts: dict):
     )
     n = n @ Rm.T @ Rb.T
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    cosv = np.full((C, P), np.nan)
     # Template choice by viewing direction (wing coordinates).
     rt, ro = (r1, r2) if w <= 0.5 else (r2, r1)
     Qw = Rb @ Rm @ (model["Q"][rt] if np.isfinite(model["Q"][rt]).all() else np.eye(3))
     has_ref = beat["has_ref"]
     R_n = has_ref.shape[1]
     window = np.arange(max(0, rt - _VIEW_WINDOW), min(R_n, rt + _VIEW_WINDOW + 1))
-    src = np.full((C, P), -1)
-    alt = np.full((C, P), -1)
-    want = np.zeros((C, P), bool)
-    edge = np.zeros((C, P), bool)
-    for c, cam in enumerate(rig.cameras):
-        d = X - np.asarray(cam.perspective_centre, float)
-        d /= np.linalg.norm(d, axis=-1, keepdims=True)
-        cosv[c] = np.abs(np.sum(d * n, -1))
-        u_t = d @ Qw  # viewing direction in wing coordinates
-        dots = np.einsum("rpk,pk->rp", model["u_ref"][c, window], u_t)
-        dots = np.where(has_ref[c, window] & np.isfinite(dots), dots, -np.inf)
-        best = window[np.argmax(dots, axis=0)]
-        first = np.where(has_ref[c, rt], rt, np.where(has_ref[c, ro], ro, -1))
-        src[c] = np.where(np.isfinite(dots.max(0)), best, first)
-        alt[c] = np.where(src[c] != first, first, np.where(has_ref[c, ro] & (src[c] != ro), ro, -1))
-        inside = cam.in_image(uv[c]) & np.isfinite(uv[c]).all(1)
-        seen = ~(cosv[c] < _EDGE_SKIP)
-        # Searched where one of the two closest reference frames saw the point in this camera.
-        want[c] = inside & (first >= 0) & (src[c] >= 0) & write[c] & seen
-        edge[c] = ~(cosv[c] >= _EDGE_FLAG)
-        counts["skipped"] += int((write[c] & ~want[c] & np.isfinite(X).all(1)).sum())
+    # Every camera at once (C, P): lines of sight, obliquity, viewing directions.
+    centres = np.array([cam.perspective_centre for cam in rig.cameras], float)
+    d = X[None] - centres[:, None]
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    cosv = np.abs(np.sum(d * n, -1))
+    u_t = (d.reshape(-1, 3) @ Qw).reshape(C, P, 3)  # viewing directions in wing coordinates
+    dots = np.einsum("crpk,cpk->crp", model["u_ref"][:, window], u_t)
+    dots = np.where(has_ref[:, window] & np.isfinite(dots), dots, -np.inf)
+    best = window[np.argmax(dots, axis=1)]
+    first = np.where(has_ref[:, rt], rt, np.where(has_ref[:, ro], ro, -1))
+    src = np.where(np.isfinite(dots.max(1)), best, first)
+    alt = np.where(src != first, first, np.where(has_ref[:, ro] & (src != ro), ro, -1))
+    inside = np.stack([cam.in_image(uv[c]) for c, cam in enumerate(rig.cameras)])
+    inside &= np.isfinite(uv).all(-1)
+    seen = ~(cosv < _EDGE_SKIP)
+    # Searched where one of the two closest reference frames saw the point in this camera.
+    want = inside & (first >= 0) & (src >= 0) & write & seen
+    edge = ~(cosv >= _EDGE_FLAG)
+    counts["skipped"] += int((write & ~want & np.isfinite(X).all(1)).sum())
     return {
         "uv": uv,
         "sigma": sigma,
