@@ -207,6 +207,34 @@ def test_compiled_staged_search_is_the_stages_of_match_frame(beats3):
     assert wide.any() and (sc < opts.flag_score).any()  # the later stages ran
 
 
+@pytest.mark.skipif(not _kernels.available(), reason="numba is not installed")
+def test_compiled_surface_normals_agree_with_numpy():
+    """`reference._normals` compiled (`_kernels.normals_frames`) fits what the numpy path
+    fits: the same points get a normal, the same normal to rounding (the neighbours' order
+    and a Cholesky solve instead of LAPACK's), on a cambered, twisted sheet of points with
+    frames partly unknown; and both are the sheet's normal."""
+    from wingdigitizer.tracking import reference as RF
+
+    rng = np.random.default_rng(8)
+    u, v = rng.uniform(-1, 1, (2, 6, 60))
+    X = np.stack([u * 20, v * 8, 0.6 * u**2 + 0.3 * u * v], -1)  # (6 frames, 60, 3) mm
+    X[2, 10:] = np.nan  # 10 points, more than k = 8: compiled
+    X[3, 7:] = np.nan  # 7 points: the one-by-one numpy path in both
+    X[4, ::4] = np.nan
+    a = RF._normals(X)
+    with _kernels.use_compiled(False):
+        b = RF._normals(X)
+    fa, fb = np.isfinite(a).all(-1), np.isfinite(b).all(-1)
+    assert np.array_equal(fa, fb) and fa.sum() > 200  # 242 (every known point)
+    ang = np.degrees(np.arccos(np.clip(np.abs(np.sum(a * b, -1))[fa], 0, 1)))
+    assert ang.max() < 1e-3  # measured 1.5e-6 deg
+    gu, gv = -(1.2 * u + 0.3 * v) / 20, -(0.3 * u) / 8  # dz/dx, dz/dy of the sheet
+    truth = np.stack([gu, gv, np.ones_like(u)], -1)
+    truth /= np.linalg.norm(truth, axis=-1, keepdims=True)
+    err = np.degrees(np.arccos(np.clip(np.abs(np.sum(a * truth, -1))[fa], 0, 1)))
+    assert np.median(err) < 0.1  # measured 1.6e-4 deg (an exact quadratic)
+
+
 def test_search_edges_and_sizes():
     img = _blob((50, 60), (7.3, 25.0)).astype(np.float32)
     T = M.patches(_blob((21, 21), (10, 10)).astype(np.float32), [[10.0, 10.0]], 11)

@@ -556,6 +556,133 @@ def _match_staged(
                 wide[i] = k == 1
 
 
+def _normals_frames(X, fin, rows, k, out):
+    """`reference._normals` for the frames ``rows`` of X (R, P, 3) (each with more than k
+    finite points, ``fin`` (R, P)): each finite point's k nearest neighbours (itself
+    included first), their least-variance direction, then the gradient at the point of a
+    quadratic height field over that plane fitted to them; into out (R, P, 3) where the
+    neighbourhood is not in a line (NaN left elsewhere)."""
+    P = X.shape[1]
+    m = k + 1
+    bd = np.empty(m)
+    bi = np.empty(m, np.int64)
+    Z = np.empty((m, 3))
+    A = np.empty((m, 6))
+    cov = np.empty((3, 3))
+    AtA = np.empty((6, 6))
+    L = np.zeros((6, 6))
+    rhs = np.empty(6)
+    sol = np.empty(6)
+    for ri in range(rows.shape[0]):
+        r = rows[ri]
+        for p in range(P):
+            if not fin[r, p]:
+                continue
+            # the m nearest (squared distance; the point itself first), by insertion
+            nb = 0
+            for q in range(P):
+                if not fin[r, q]:
+                    continue
+                if q == p:
+                    dq = -1.0
+                else:
+                    dx = X[r, q, 0] - X[r, p, 0]
+                    dy = X[r, q, 1] - X[r, p, 1]
+                    dz = X[r, q, 2] - X[r, p, 2]
+                    dq = dx * dx + dy * dy + dz * dz
+                if nb < m:
+                    j = nb
+                    nb += 1
+                elif dq < bd[m - 1]:
+                    j = m - 1
+                else:
+                    continue
+                while j > 0 and bd[j - 1] > dq:
+                    bd[j] = bd[j - 1]
+                    bi[j] = bi[j - 1]
+                    j -= 1
+                bd[j] = dq
+                bi[j] = q
+            for a in range(m):
+                for i in range(3):
+                    Z[a, i] = X[r, bi[a], i] - X[r, p, i]
+            mu0 = 0.0
+            mu1 = 0.0
+            mu2 = 0.0
+            for a in range(m):
+                mu0 += Z[a, 0]
+                mu1 += Z[a, 1]
+                mu2 += Z[a, 2]
+            mu0 /= m
+            mu1 /= m
+            mu2 /= m
+            for i in range(3):
+                for j2 in range(3):
+                    cov[i, j2] = 0.0
+            for a in range(m):
+                c0 = Z[a, 0] - mu0
+                c1 = Z[a, 1] - mu1
+                c2 = Z[a, 2] - mu2
+                cov[0, 0] += c0 * c0
+                cov[0, 1] += c0 * c1
+                cov[0, 2] += c0 * c2
+                cov[1, 1] += c1 * c1
+                cov[1, 2] += c1 * c2
+                cov[2, 2] += c2 * c2
+            cov[1, 0] = cov[0, 1]
+            cov[2, 0] = cov[0, 2]
+            cov[2, 1] = cov[1, 2]
+            w, v = np.linalg.eigh(cov)
+            if not (w[1] > 4.0 * max(w[0], 1e-12)):
+                continue  # in a line
+            for a in range(m):
+                uu = Z[a, 0] * v[0, 2] + Z[a, 1] * v[1, 2] + Z[a, 2] * v[2, 2]
+                vv = Z[a, 0] * v[0, 1] + Z[a, 1] * v[1, 1] + Z[a, 2] * v[2, 1]
+                A[a, 0] = uu * uu
+                A[a, 1] = uu * vv
+                A[a, 2] = vv * vv
+                A[a, 3] = uu
+                A[a, 4] = vv
+                A[a, 5] = 1.0
+            for i in range(6):
+                rhs[i] = 0.0
+                for j2 in range(6):
+                    AtA[i, j2] = 1e-9 if i == j2 else 0.0
+            for a in range(m):
+                hh = Z[a, 0] * v[0, 0] + Z[a, 1] * v[1, 0] + Z[a, 2] * v[2, 0]
+                for i in range(6):
+                    rhs[i] += A[a, i] * hh
+                    for j2 in range(6):
+                        AtA[i, j2] += A[a, i] * A[a, j2]
+            # AtA (symmetric, positive definite) = L L^T: Cholesky, two substitutions
+            for i in range(6):
+                for j2 in range(i + 1):
+                    acc = AtA[i, j2]
+                    for q in range(j2):
+                        acc -= L[i, q] * L[j2, q]
+                    if i == j2:
+                        L[i, i] = np.sqrt(max(acc, 1e-300))
+                    else:
+                        L[i, j2] = acc / L[j2, j2]
+            for i in range(6):
+                acc = rhs[i]
+                for q in range(i):
+                    acc -= L[i, q] * sol[q]
+                sol[i] = acc / L[i, i]
+            for i in range(5, -1, -1):
+                acc = sol[i]
+                for q in range(i + 1, 6):
+                    acc -= L[q, i] * sol[q]
+                sol[i] = acc / L[i, i]
+            g0 = v[0, 0] - sol[3] * v[0, 2] - sol[4] * v[0, 1]
+            g1 = v[1, 0] - sol[3] * v[1, 2] - sol[4] * v[1, 1]
+            g2 = v[2, 0] - sol[3] * v[2, 2] - sol[4] * v[2, 1]
+            nn = np.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+            out[r, p, 0] = g0 / nn
+            out[r, p, 1] = g1 / nn
+            out[r, p, 2] = g2 / nn
+
+
 if numba is not None:
     _bilinear = numba.njit(nogil=True, cache=True)(_bilinear)
     # fastmath (reassociation, no NaN/inf checks) only here: finite sums of finite pixels
@@ -566,6 +693,7 @@ if numba is not None:
     _match_at = numba.njit(nogil=True, cache=True)(_match_at)
     _patches = numba.njit(nogil=True, cache=True)(_patches)
     _match_staged = numba.njit(nogil=True, cache=True)(_match_staged)
+    _normals_frames = numba.njit(nogil=True, cache=True)(_normals_frames)
 
 
 def _image(img: np.ndarray) -> np.ndarray:
@@ -694,6 +822,17 @@ def match_staged(
         wide,
     )
     return xy, score, amb, ok, wide
+
+
+def normals_frames(X, fin, rows, k, out):
+    """Run `_normals_frames` (see there) into out."""
+    _normals_frames(
+        np.ascontiguousarray(X, np.float64),
+        np.ascontiguousarray(fin, np.bool_),
+        np.ascontiguousarray(rows, np.int64),
+        int(k),
+        out,
+    )
 
 
 def _symmetric_centres(img, c, live, t, iterations, w, out, sym):

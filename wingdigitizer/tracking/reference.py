@@ -596,7 +596,9 @@ def _normals(X: np.ndarray, k: int = 8) -> np.ndarray:
     # Frames with more than k points known: all at once (their unknown points are never
     # anyone's neighbours); the others one by one.
     full = np.flatnonzero(nfin > k)
-    if len(full):
+    if len(full) and _kernels.available():  # the same fit, compiled
+        _kernels.normals_frames(X, fin_all, full, k, out)
+    elif len(full):
         Xf = np.where(fin_all[full, :, None], X[full], 0.0)
         sq = np.einsum("rpi,rpi->rp", Xf, Xf)
         d = sq[:, :, None] + sq[:, None, :] - 2 * np.einsum("rpi,rqi->rpq", Xf, Xf)
