@@ -185,13 +185,23 @@ class _Projections(QtWidgets.QWidget):
         if ok.any():
             lo, hi = X[ok].min(0), X[ok].max(0)
             # Re-frame only when points leave the frame or shrink to a small part of it:
-            # a steady frame is easier to read (and redrawing axes is not free).
+            # a steady frame is easier to read (and redrawing axes is not free: new ranges
+            # cost a frame step 1-2 ms of tick layout in the two plots).
+            pad = max(2.0, 0.25 * float(np.max(hi - lo)))
             if self._extent is not None:
                 flo, fhi = self._extent
                 inside = np.all(lo >= flo) and np.all(hi <= fhi)
-                small = np.max(hi - lo) < 0.3 * np.max(fhi - flo)
+                # "small" only for points that spread over more than the least frame: one
+                # point (frames where only the wing tip is digitized, before tracking) or a
+                # tight cluster re-framed itself on every frame as it moved on
+                spread = float(np.max(hi - lo))
+                small = 2 * pad < spread < 0.3 * float(np.max(fhi - flo))
+                if not inside and not small:  # grow to take them in, keeping what was seen
+                    grow = max(pad, 0.25 * float(np.max(fhi - flo)))  # a margin ahead
+                    glo, ghi = np.minimum(lo - grow, flo), np.maximum(hi + grow, fhi)
+                    if np.max(ghi - glo) <= 3 * np.max(fhi - flo):  # not for a far jump
+                        lo, hi = glo + pad, ghi - pad
             if self._extent is None or not inside or small:
-                pad = max(2.0, 0.25 * float(np.max(hi - lo)))
                 self._extent = (lo - pad, hi + pad)
                 for k, (i, j) in enumerate(((0, 1), (0, 2))):
                     self.plots[k].setRange(

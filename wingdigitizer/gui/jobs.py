@@ -140,11 +140,25 @@ class JobPanel(QtWidgets.QWidget):
         lay.addWidget(self.cancel_button)
         self.cancel_button.clicked.connect(self._cancel)
         self.job: Job | None = None
+        # Progress is shown at most every SHOW_EVERY_MS: a tracking run reports every few
+        # frames, and each new text re-laid out and repainted the status bar in the middle
+        # of the user's frame steps. The last report is shown when the interval ends.
+        self._pending: tuple[float, str] | None = None
+        self._shown: tuple[int, str] = (-1, "")
+        self._throttle = QtCore.QTimer(self)
+        self._throttle.setSingleShot(True)
+        self._throttle.setInterval(self.SHOW_EVERY_MS)
+        self._throttle.timeout.connect(self._show_pending)
         self.hide()
+
+    SHOW_EVERY_MS = 250
 
     def track(self, job: Job) -> None:
         """Show ``job``'s progress until it is done."""
         self.job = job
+        self._pending = None
+        self._shown = (0, job.title)
+        self._throttle.stop()
         self.label.setText(job.title)
         self.bar.setValue(0)
         self.bar.setFormat("%p%")
@@ -155,9 +169,23 @@ class JobPanel(QtWidgets.QWidget):
         self._on_done()  # it may have finished before it was connected
 
     def _on_progress(self, fraction: float, message: str) -> None:
-        self.bar.setValue(int(round(1000 * fraction)))
-        if message:
-            self.label.setText(f"{self.job.title if self.job else ''}: {message}")
+        self._pending = (fraction, message)
+        if not self._throttle.isActive():
+            self._show_pending()
+
+    def _show_pending(self) -> None:
+        if self._pending is None or self.job is None or self.job.is_cancel_requested:
+            return  # nothing new; or "cancelling…" stays
+        fraction, message = self._pending
+        self._pending = None
+        value = int(round(1000 * fraction))
+        text = f"{self.job.title}: {message}" if message else self._shown[1]
+        if value != self._shown[0]:
+            self.bar.setValue(value)
+        if text != self._shown[1]:
+            self.label.setText(text)
+        self._shown = (value, text)
+        self._throttle.start()
 
     def _cancel(self) -> None:
         if self.job is not None:
@@ -169,6 +197,8 @@ class JobPanel(QtWidgets.QWidget):
         """Hide once the tracked job has finished (any job's ``done`` lands here: check)."""
         if self.job is not None and self.job.is_finished:
             self.job = None
+            self._pending = None
+            self._throttle.stop()
             self.hide()
 
 

@@ -115,6 +115,7 @@ class TrackingController(QtCore.QObject):
         if app is not None:
             app.aboutToQuit.connect(proc.close)
         self._items: dict[int, tuple[pg.ScatterPlotItem, pg.ScatterPlotItem]] = {}
+        self._drawn = 0  # tracked marks the overlay shows (0: every item is empty)
         self._build()
         self._timer = QtCore.QTimer(self)
         self._timer.setSingleShot(True)
@@ -446,19 +447,21 @@ class TrackingController(QtCore.QObject):
         f = self.w.nav.frame
         if not 0 <= f < s.n_frames:
             return
-        xy = s.xy[:, f]
         prov = s.provenance[:, f]
-        rev = s.review[:, f]
+        tracked = prov == Provenance.TRACKED  # (cameras, points), once for every view
+        if len(self._items) == len(self.w.views) and not tracked.any() and self._drawn == 0:
+            return  # nothing tracked here nor drawn before: every item is empty already
+        xy = s.xy[:, f]
+        flagged = tracked & (s.review[:, f] == Review.FLAGGED)
+        plain = tracked & ~flagged
         live = {id(v) for v in self.w.views}
         self._items = {k: v for k, v in self._items.items() if k in live}
+        empty = np.zeros((0, 2))
         for c, v in enumerate(self.w.views):
             tracked_item, flag_item = self._view_items(v)
-            t = prov[c] == Provenance.TRACKED
-            fl = t & (rev[c] == Review.FLAGGED)
-            pts = xy[c][t & ~fl]
-            tracked_item.setData(pos=pts if len(pts) else np.zeros((0, 2)))
-            pts = xy[c][fl]
-            flag_item.setData(pos=pts if len(pts) else np.zeros((0, 2)))
+            tracked_item.setData(pos=xy[c][plain[c]] if plain[c].any() else empty)
+            flag_item.setData(pos=xy[c][flagged[c]] if flagged[c].any() else empty)
+        self._drawn = int(tracked.sum())
 
     def overlay_positions(self, camera: int) -> tuple[np.ndarray, np.ndarray]:
         """(tracked, flagged) positions drawn in a view (for tests)."""
