@@ -61,6 +61,14 @@ class Reconstruction:
         return np.sqrt(np.diagonal(self.covariance, axis1=-2, axis2=-1))
 
 
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of 3-vectors along the last axis (broadcast), without its overhead: the
+    same products and differences, so the same bits."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
+
+
 class CameraRig:
     """An ordered set of named, calibrated cameras.
 
@@ -389,7 +397,7 @@ class CameraRig:
         lo, hi = self._bounds_cache[jj]
         # Points on the ray: q(t) = (a + t b)_xy / (a + t b)_z for t > 0 and depth > 0.
         # Sample in the normalized plane between the image-bounds crossings.
-        l_h = np.cross(a, b)  # homogeneous line in cam j's normalized plane
+        l_h = _cross3(a, b)  # homogeneous line in cam j's normalized plane
         pts = _clip_line_to_box(l_h, lo, hi)
         if pts is None:
             return np.empty((0, 2))
@@ -398,8 +406,8 @@ class CameraRig:
         # Solve for t at each sample and keep t > 0, depth > 0.
         qh = np.concatenate([q, np.ones((len(q), 1))], 1)
         # a + t b parallel to qh: minimise |(a + t b) x qh| over t
-        ca = np.cross(a, qh)
-        cb = np.cross(b, qh)
+        ca = _cross3(a, qh)
+        cb = _cross3(b, qh)
         t = -np.einsum("ij,ij->i", ca, cb) / np.maximum(np.einsum("ij,ij->i", cb, cb), 1e-300)
         depth = a[2] + t * b[2]
         ok = (t > 0) & (depth > 0)

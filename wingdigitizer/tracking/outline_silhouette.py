@@ -218,7 +218,7 @@ def _membrane_under_centre(t: np.ndarray, prof: np.ndarray, outer: float, width:
     def mean(lo: float, hi: float) -> float:
         a = max(int(np.ceil((lo - t0) / dt - 1e-9)), 0)
         b = min(int(np.floor((hi - t0) / dt + 1e-9)), n - 1)
-        return float(L[a : b + 1].mean()) if b >= a else float("nan")
+        return float(L[a : b + 1].sum()) / (b - a + 1) if b >= a else float("nan")
 
     bg = mean(outer - 3.5, outer - 1.5)
     inner = outer + width
@@ -300,7 +300,7 @@ def _oriented(sil: Silhouette, xy: np.ndarray, normals: np.ndarray, reach: float
     difference at +-``reach`` px), and whether the two sides differ (one out, one in)."""
     a = sil.level(xy - reach * normals)
     b = sil.level(xy + reach * normals)
-    flip = np.nan_to_num(a, nan=0.0) > np.nan_to_num(b, nan=0.0)
+    flip = np.fmax(a, 0.0) > np.fmax(b, 0.0)  # levels are >= 0; NaN (outside) as 0
     n = np.where(flip[:, None], -normals, normals)
     lo = np.where(flip, b, a)
     hi = np.where(flip, a, b)
