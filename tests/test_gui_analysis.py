@@ -38,18 +38,19 @@ def session(tmp_path_factory):
     return load_project(write_digitized_demo_project(_paths(root, scene, rig, True)))
 
 
-def _wait(job, timeout=120.0):
+def _wait(job, until, timeout=120.0):
+    """Until the job has finished and ``until()`` holds. The result reaches the panel through
+    queued signals after the job ends: on a busy machine five rounds of events were not
+    always enough (the panel's result still None), so the test waits for what it needs (a
+    fixed 2 s of events after each job cost 6 s a run)."""
     t0 = time.monotonic()
-    while not job.is_finished and time.monotonic() - t0 < timeout:
+    while time.monotonic() - t0 < timeout:
+        if job.is_finished and (until() or job.error is not None):
+            break
         QtWidgets.QApplication.processEvents()
         time.sleep(0.01)
-    # The result reaches the panel through queued signals after the job ends: on a busy
-    # machine five rounds of events were not always enough (the panel's result still None).
-    t1 = time.monotonic()
-    while time.monotonic() - t1 < 2.0:
-        QtWidgets.QApplication.processEvents()
-        time.sleep(0.01)
-    assert job.is_finished
+    QtWidgets.QApplication.processEvents()
+    assert job.is_finished and job.error is None and until(), job.error
 
 
 def test_panel_runs_plots_saves_and_exports(qtbot, session, tmp_path):
@@ -61,7 +62,7 @@ def test_panel_runs_plots_saves_and_exports(qtbot, session, tmp_path):
     assert not panel.export_h5_button.isEnabled()
     panel.wing_edit.setText(str(resource_path("wings", "locust_hindwing.json")))
     job = panel.run()
-    _wait(job)
+    _wait(job, lambda: panel.result is not None)
     r = panel.result
     assert r is not None and r.valid.all() and session.revision == before
     assert "60 of 60 frames measured" in panel.summary.text()
@@ -87,10 +88,9 @@ def test_panel_runs_plots_saves_and_exports(qtbot, session, tmp_path):
         png, svg = panel.save_plot(tmp_path / f"p{k}.png"), panel.save_plot(tmp_path / f"p{k}.svg")
         assert png.stat().st_size > 5000 and b"<svg" in svg.read_bytes()[:400]
     job = panel.export("h5", tmp_path / "r.h5")
-    _wait(job)
-    assert (tmp_path / "r.h5").is_file()
+    _wait(job, (tmp_path / "r.h5").is_file)
     job = panel.export("csv", tmp_path / "k.csv")
-    _wait(job)
+    _wait(job, (tmp_path / "k.csv").is_file)
     assert len((tmp_path / "k.csv").read_text().splitlines()) == 1 + 60 * 9
 
 
