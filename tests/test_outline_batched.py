@@ -87,3 +87,54 @@ def test_compiled_blurred_edge_fit_is_the_numpy_one():
     assert n_rows == 135
     assert worst_p < 1e-3
     assert worst_cost < 1e-6
+
+
+def _disk_frame(rng, centre, radius, size=160):
+    """A back-lit frame: a dark disk (the wing) with a thin darker rim on a bright background,
+    blurred, with noise; and its background."""
+    import cv2
+
+    yy, xx = np.mgrid[0:size, 0:size]
+    r = np.hypot(xx - centre[0], yy - centre[1])
+    img = np.where(r < radius, 120.0, 220.0)
+    img = np.where(np.abs(r - radius + 1.0) < 1.0, 80.0, img)
+    img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 0.8)
+    img = img + rng.normal(0, 1.5, img.shape).astype(np.float32)
+    bg = np.full((size, size), 220.0, np.float32)
+    return img, bg
+
+
+def test_crossings_of_several_curves_at_once_are_each_alone():
+    rng = np.random.default_rng(3)
+    imgs, sils, curves = [], [], []
+    for j in range(3):
+        img, bg = _disk_frame(rng, (80.0 + 3 * j, 78.0 - 2 * j), 40.0 + 5 * j)
+        imgs.append(img)
+        sils.append(osl.Silhouette(img, bg))
+        a = np.radians(20.0 + 35 * j)
+        d = np.array([np.cos(a), np.sin(a)])
+        curves.append(np.array([80.0, 80.0]) + np.linspace(-75, 75, 40)[:, None] * d)
+    noises = [edges.estimate_image_noise(im) for im in imgs]
+    thr = [6.0 * n * 0.35 + 5.0 for n in noises]
+    together = osl.boundaries_candidates(imgs, sils, curves, thresholds=thr, noises=noises)
+    assert sum(len(c) for c in together) >= 6  # each line crosses the disk's edge twice
+    for j in range(3):
+        alone = osl.boundary_candidates(
+            imgs[j], sils[j], curves[j], threshold=thr[j], noise=noises[j]
+        )
+        assert len(alone) == len(together[j])
+        for a, b in zip(alone, together[j], strict=True):
+            np.testing.assert_array_equal(a.xy, b.xy)  # row by row the same: max difference 0
+            assert (a.kind, a.strength, a.crossing_deg) == (b.kind, b.strength, b.crossing_deg)
+
+
+def test_epipolar_curve_from_a_given_ray_is_the_same():
+    from wingdigitizer.synthetic import locust_rig
+
+    rig = locust_rig(distortion=True)
+    uv = np.array([400.0, 300.0])
+    ray = rig[0].rays(uv)
+    for j in (1, 2, 3):
+        np.testing.assert_array_equal(
+            rig.epipolar_curve(0, uv, j, ray=ray), rig.epipolar_curve(0, uv, j)
+        )
