@@ -98,6 +98,37 @@ def test_predictive_through_a_corpus_beat():
     assert res["unflagged_wrong_frac"] <= 0.03
 
 
+@pytest.mark.slow
+def test_predictive_back_after_three_cameras_edge_on():
+    """fly_bare_edge (half size, 40 frames, from frame 0 only): three of the four cameras see
+    the wing edge-on at once (frames 11-26); the points are carried by the one camera left
+    and the wing's shape, and found again - each by its own feature, not a neighbour - when
+    the cameras come back (issue 21)."""
+    seq = corpus_sequence("fly_bare_edge", frames=40)
+    s = corpus.make_session(seq, digitized_frames=[0], tip=False, body=False)
+    rep = track_predictive(
+        s, ArrayFrames(seq.frames), points=seq.point_names, frame_range=(0, seq.n_frames)
+    )
+    N = len(seq.point_names)
+    fm = np.ones(seq.n_frames, bool)
+    fm[0] = False
+    xy = np.asarray(s.xy)[:, :, :N]
+    fl = np.asarray(s.review)[:, :, :N] == Review.FLAGGED
+    res = corpus.truth_errors(seq, xy, fm, fl)
+    # Before (the tree of issue 21's last round): recall 0.684, unflagged wrong 24.8% (points
+    # that came back on a neighbour, in every camera at once), frames 30-39 recall 0.542.
+    # Half size: the spots are 2-3 px across, the edge-on phase nearly half of the 40 frames
+    # (full size, 150 frames, seeds 0-3: recall 0.89-0.95, unflagged wrong 0.4-0.6%).
+    assert res["recall_1px"] >= 0.70  # measured 0.732
+    assert res["unflagged_wrong_frac"] <= 0.08  # measured 0.049
+    assert not rep.stopped
+    # The frames after the edge-on phase, when every camera sees the wing again.
+    late = np.zeros(seq.n_frames, bool)
+    late[30:] = True
+    late_recall = corpus.truth_errors(seq, xy, late, fl)["recall_1px"]
+    assert late_recall >= 0.60  # measured 0.629
+
+
 def test_flag_reasons_reach_the_review_queue(hoverfly_run, qtbot):
     """The reasons stay with the session's flagged observations (while unchanged) and the
     outliers panel shows them beside "(tracker)"."""

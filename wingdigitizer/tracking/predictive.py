@@ -25,6 +25,15 @@ frame where it is digitized:
   cameras that found nothing are searched again where the others put the point, with
   templates warped into their view by the surface's local orientation; edge-on views are
   not searched;
+- **the cameras that kept the point decide** (`_established_first`): when the wing turns
+  edge-on to three cameras at once, the one left sees every feature but cannot say how far
+  along its line of sight; a camera coming back that only that one confirms is placed but
+  flagged, and does not carry the track, until a third view agrees; two points on one spot
+  are doubtful too;
+- **the wing keeps its shape** (`_off_shape`): the points' 3D positions are fitted with the
+  shape they started with (following its slow bending); a point that took a neighbour's
+  place in every camera at once is a neighbour's spacing off it, flagged, and started again
+  where the shape puts it, and points no two cameras fix are carried there;
 - **stopping**: a point is stopped after ``max_failures`` consecutive frames
   without a good match in any camera and without the wing's motion to carry it; the report
   says where and why.
@@ -38,8 +47,10 @@ start or restart points and their templates), `_predict` (where each point shoul
 camera), `_lend_templates`, `_searchable` (which cameras to search), `_match_cameras`
 (`_match_camera` per camera), `_wing_now` (the wing's 3D positions from the first pass; a
 camera finding a point again checked against them), `_second_pass` and `_consistency_pass`
-(cameras re-searched from the others' matches), `_gate` (RPE, flags, the observations that carry the track on),
-`_carry_wing` (the wing's rigid motion for points most cameras lost), `_advance_points`
+(cameras re-searched from the others' matches; `_established_first` before the latter),
+`_gate` (RPE, flags, the observations that carry the track on), `_off_shape` (the wing's
+shape), `_carry_wing` (the wing's rigid motion for points most cameras lost; with one
+camera, held to the last frame's motion), `_reset_off_shape`, `_advance_points`
 (failures, stopping) and `_follow` (templates and histories follow the good observations;
 the frame's placements are collected).
 """
@@ -108,6 +119,15 @@ _AGREE_PX = 2.0
 _CONFIRM_PX = 1.0
 #: ... and is searched for only where its side of the wing is seen at least this face-on.
 _REACQUIRE_COS = 0.25
+#: How much the wing's rigid motion may change from one frame to the next (rad, mm) for
+#: the motion model that carries it while one camera alone sees it (`_wing_moves_as_a_whole`):
+#: a wingbeat of 50 frames and 1 rad amplitude changes its angular velocity by ~0.016 rad a
+#: frame, a point 3 mm from the centre its velocity by ~0.05 mm.
+_PRIOR_RAD = 0.02
+_PRIOR_MM = 0.05
+#: A point further than this (times the median spacing of neighbouring points) from where
+#: the wing's shape puts it has taken a neighbour's place (`_off_shape`).
+_SHAPE_TOL = 0.25
 #: Two points placed closer than this (px) in one camera are on one feature: the one
 #: coming back there is doubtful (`_established_first`).
 _APART_PX = 2.0
@@ -162,6 +182,12 @@ class _Run:
     hist_X: list[History]
     hist_E: list[History]
     hist_uv: list[list[History]]
+    #: The points' 3D positions where they started (P, 3; NaN: not yet), the wing's shape
+    #: (`_off_shape`).
+    shape0: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    #: The wing's latest rigid motion from one frame to the next (R (3, 3), b (3,): X' = R X
+    #: + b; None: not known), the prior of `_wing_moves_as_a_whole` for the next frame.
+    motion: tuple[np.ndarray, np.ndarray] | None = None
     normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     cos_view: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     dimmed: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool))
@@ -404,6 +430,7 @@ def _new_run(
         hist_E=[[] for _ in range(P)],
         hist_uv=[[[] for _ in range(P)] for _ in range(C)],
         normals=np.full((P, 3), np.nan),
+        shape0=np.full((P, 3), np.nan),
         out={k: [] for k in ("c", "f", "p", "xy", "s", "rpe", "flag")},
     )
 
@@ -418,9 +445,11 @@ def _track_frame(run: _Run, f: int) -> None:
     want = _searchable(run, f, preds, todo, reacquire)
     run.report.kept += int((kept_here & todo[None]).sum())
     m = _match_cameras(run, f, preds, want)
+    doubt = None
     if run.rig is not None:
         X_wing = _wing_now(run, f, m, kept_here, todo, reacquire)
         run.report.skipped -= _second_pass(run, f, m, todo, want, X_wing)
+        doubt = _established_first(run, f, m, kept_here, reacquire)
         _consistency_pass(
             run.rig,
             f,
@@ -434,12 +463,29 @@ def _track_frame(run: _Run, f: int) -> None:
             run.opts,
             run.grey,
             run.t,
+            exclude=doubt,
         )
-    doubt = _established_first(run, f, m, kept_here, reacquire) if run.rig is not None else None
     placed = m.placed
     run.sub[:, f][placed] = m.new[placed]
     rpe, flag, good_obs = _gate(run, f, m, kept_here, reacquire, doubt)
+    off, X_fit = _off_shape(run, f, _to_3d(run, f, good_obs), new_start)
+    wrong = np.zeros_like(placed)
+    if off.any():
+        # The cameras that put the point where the shape does keep it.
+        with np.errstate(invalid="ignore"):
+            d = np.linalg.norm(run.rig.project(X_fit) - run.sub[:, f], axis=-1)
+        wrong = placed & off[None] & ~(d <= _REACQUIRE_PX) & ~kept_here
+        flag |= placed & off[None]
+        good_obs &= ~wrong
     X_state = _carry_wing(run, f, good_obs, new_start)
+    _reset_off_shape(run, f, off, wrong, X_fit, good_obs)
+    # Points no camera pair fixed this frame are where the wing's shape, fitted to those
+    # that were, puts them (then not stopped: found again from there).
+    lost = run.active & ~new_start & ~np.isfinite(X_state).all(1) & np.isfinite(X_fit).all(1)
+    for i in np.flatnonzero(lost & ~off):
+        run.hist_E[i][:] = [h for h in run.hist_E[i] if h[0] != f]
+        _push(run.hist_E[i], f, X_fit[i])
+        run.X_prev[i] = X_fit[i]
     _advance_points(run, f, good_obs, new_start, X_kept, X_state, want, m, rpe)
     _follow(run, f, good_obs, placed, kept_here, new_start)
     _collect(run, f, m, rpe, flag)
@@ -467,7 +513,9 @@ def _wing_now(run: _Run, f: int, m: _Matches, kept_here, todo, reacquire):
     back = stale & m.placed & ~kept_here
     if back.any():
         nan = np.full_like(run.X_prev, np.nan)
-        X_r = _wing_moves_as_a_whole(rig, nan, run.X_prev, good, uv, live, everything=True)
+        X_r = _wing_moves_as_a_whole(
+            rig, nan, run.X_prev, good, uv, live, everything=True, prior=run.motion
+        )
         drop = np.zeros_like(back)
         for c, i in zip(*np.nonzero(back), strict=True):
             others = good[:, i].copy()
@@ -485,7 +533,7 @@ def _wing_now(run: _Run, f: int, m: _Matches, kept_here, todo, reacquire):
             arr[drop] = np.nan
     X = rig.triangulate(np.where(good[..., None], uv, np.nan))[0]
     X[good.sum(0) < 2] = np.nan
-    return _wing_moves_as_a_whole(rig, X, run.X_prev, good, uv, live)
+    return _wing_moves_as_a_whole(rig, X, run.X_prev, good, uv, live, prior=run.motion)
 
 
 def _stale(run: _Run, f: int, frames: int = 2) -> np.ndarray:
@@ -522,7 +570,9 @@ def _start_points(run: _Run, f: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
             _push(run.hist_uv[c][i], f, run.sub[c, f, i])
     run.started |= new_start
     run.active |= new_start
-    return kept_here, new_start, _to_3d(run, f, kept_here)
+    X_kept = _to_3d(run, f, kept_here)
+    run.shape0[new_start] = X_kept[new_start]
+    return kept_here, new_start, X_kept
 
 
 def _to_3d(run: _Run, f: int, use: np.ndarray) -> np.ndarray:
@@ -549,7 +599,7 @@ def _predict(run: _Run, f: int, todo: np.ndarray) -> tuple[np.ndarray, np.ndarra
     reacquire = np.zeros((C, P), bool)
     if not todo.any():
         return preds, reacquire
-    Xp = np.array([_extrapolate(run.hist_X[i], f) for i in range(P)])
+    Xp = np.array([_extrapolate(_history_3d(run, i), f) for i in range(P)])
     uvp = rig.project(Xp) if rig is not None else np.full((C, P, 2), np.nan)
     Xe = np.array([_extrapolate(run.hist_E[i], f) for i in range(P)])
     uve = rig.project(Xe) if rig is not None else np.full((C, P, 2), np.nan)
@@ -561,10 +611,24 @@ def _predict(run: _Run, f: int, todo: np.ndarray) -> tuple[np.ndarray, np.ndarra
                 run.radius[c, i] = 2 * opts.search_px
                 reacquire[c, i] = True
                 continue
-            stale = bool(h2) and (not h3 or abs(f - h2[-1][0]) < abs(f - h3[-1][0]))
+            stale = bool(h2) and (
+                not h3
+                or abs(f - h2[-1][0]) < abs(f - h3[-1][0])
+                # As recent, but the 3D history has a gap (the point was seen in one camera
+                # for a while) where this camera's has none: extrapolated across the gap, the
+                # 3D one misses by more than the feature spacing.
+                or len(_recent(h3)) < len(_recent(h2))
+            )
             if not np.isfinite(uvp[c, i]).all() or stale:
                 u2 = _extrapolate(h2, f, dim=2)
                 if np.isfinite(u2).all():
+                    uvp[c, i] = u2
+            elif len(_recent(h2)) >= 3 and _age(h2, f) <= 1:
+                # This camera tracked the point the last three frames: where the 3D
+                # prediction (through positions that fewer cameras fixed) strays from its
+                # own track by half the search radius, the track is believed.
+                u2 = _extrapolate(_recent(h2), f, dim=2)
+                if np.linalg.norm(u2 - uvp[c, i]) > opts.search_px / 2:
                     uvp[c, i] = u2
     return uvp, reacquire
 
@@ -591,6 +655,13 @@ def _searchable(run: _Run, f: int, preds, todo, reacquire) -> np.ndarray:
         if run.rig is not None
         else np.full((run.C, run.P), np.nan)
     )
+    # A camera that had the point in the last frame is searched whatever the orientation
+    # of a wing whose pose is only estimated (from one camera: its tilt is what that camera
+    # sees least) says.
+    tracking = ~_stale(run, f, frames=1)
+    estimated = np.array(
+        [_age(run.hist_E[i], f) < _age(run.hist_X[i], f) for i in range(run.P)], bool
+    )
     for c in range(run.C):
         img = run.grey(c, f)
         if img is None:
@@ -605,6 +676,7 @@ def _searchable(run: _Run, f: int, preds, todo, reacquire) -> np.ndarray:
             & (u[:, 1] <= H - 0.5)
         )
         edge = cosv[c] < np.where(reacquire[c], _REACQUIRE_COS, _EDGE_ON_COS)
+        edge &= ~(tracking[c] & estimated)
         can = todo & run.writable[c, f] & run.has_last[c] & ~edge
         want[c] = can & inside
         run.report.skipped += int((can & ~inside).sum())
@@ -651,7 +723,10 @@ def _match_camera(run: _Run, c: int, f: int, pred: np.ndarray, want: np.ndarray)
     opts, t = run.opts, run.t
     idx = np.flatnonzero(want)
     res = _match_radii(img, run.T_last[c, idx], pred[idx], run.radius[c, idx], opts.method)
-    wide = np.array([len(run.hist_X[i]) < 2 and len(run.hist_uv[c][i]) < 2 for i in idx], bool)
+    wide = np.array(
+        [len(run.hist_X[i]) < 2 and len(run.hist_uv[c][i]) < 2 and not run.hist_E[i] for i in idx],
+        bool,
+    )
     if wide.any() and run.first_search_px > opts.search_px:
         _first_step(run, c, img, idx, pred, res, wide)
     # The original template, refined from there: taken when it matches well.
@@ -743,15 +818,15 @@ def _established_first(
     back = strong & stale & ~kept_here
     uv = np.where(placed[..., None], m.new, run.sub[:, f])
     single: list[tuple[int, int, int]] = []  # (returning camera, point, tracking camera)
-    for i in np.flatnonzero(back.any(0)):
+    for i in map(int, np.flatnonzero(back.any(0))):
         E, S = np.flatnonzero(est[:, i]), np.flatnonzero(back[:, i])
         if E.size == 0:
             continue  # `_wing_now` checked these against the wing's rigid motion
         if E.size >= 2:
             X = rig.triangulate(np.where(est[:, i, None], uv[:, i], np.nan)[:, None])[0]
-            for c in S:
-                d = np.linalg.norm(rig[int(c)].project(X)[0] - uv[c, i])
-                doubt[c, i] = not (d <= _AGREE_PX)
+            for cb in map(int, S):
+                d = np.linalg.norm(rig[cb].project(X)[0] - uv[cb, i])
+                doubt[cb, i] = not (d <= _AGREE_PX)
             continue
         if S.size == 1:
             single.append((int(S[0]), int(i), int(E[0])))
@@ -760,11 +835,11 @@ def _established_first(
         _, r = rig.triangulate(np.where(use[:, None], uv[:, i], np.nan)[:, None])
         if not (np.nanmax(r) <= _AGREE_PX):
             doubt[S, i] = True
-    for c in {s[0] for s in single}:
-        js = [(i, e) for cc, i, e in single if cc == c]
+    for cs in sorted({s[0] for s in single}):
+        js = [(i, e) for cc, i, e in single if cc == cs]
         pts = np.array([i for i, _ in js], np.intp)
         donors = np.array([e for _, e in js], np.intp)
-        doubt[c, pts] = _rivals_on_line(run, f, c, pts, donors, uv)
+        doubt[cs, pts] = _rivals_on_line(run, f, cs, pts, donors, uv)
     # Two points on one spot: the one coming back (or both) is doubtful.
     for c in range(C):
         idx = np.flatnonzero(placed[c] | kept_here[c])
@@ -903,6 +978,77 @@ def _gate(
     return rpe, flag, good_obs
 
 
+def _off_shape(
+    run: _Run, f: int, X: np.ndarray, new_start: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(off (P,) bool, X_fit (P, 3)): the points whose 3D positions this frame (``X``, from
+    the good observations) do not fit the wing's shape, and where the shape puts them.
+
+    A wing is nearly rigid (on the corpus the distances between its features change by less
+    than 4% of the spacing of neighbours over a flight), and a point that took a
+    neighbour's place - in every camera at once, so that nothing else notices - is a spacing
+    of neighbours off its shape. The rigid motion that takes the points' shape
+    (``run.shape0``: their starting positions, then where they last fitted it, so that it
+    follows the wing's slow bending) to ``X`` is fitted (Kabsch), the worst-fitting point
+    left out while one is off by more than `_SHAPE_TOL` times the median spacing of
+    neighbours (at least 5 points, half of those known, kept). Nothing is off with fewer
+    than 5 points known.
+    """
+    P = run.P
+    off = np.zeros(P, bool)
+    X_fit = np.full((P, 3), np.nan)
+    S0 = run.shape0
+    ok = np.isfinite(X).all(1) & np.isfinite(S0).all(1) & run.active & ~new_start
+    idx = np.flatnonzero(ok)
+    if idx.size < 5:
+        return off, X_fit
+    known = np.flatnonzero(np.isfinite(S0).all(1))
+    d = np.linalg.norm(S0[known, None] - S0[None, known], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    tol = _SHAPE_TOL * float(np.median(d.min(1)))
+    keep = np.ones(idx.size, bool)
+    res = np.zeros(idx.size)
+    fit = None
+    while keep.sum() >= max(5, (idx.size + 1) // 2):
+        fit = _motion_between(S0[idx[keep]], X[idx[keep]])
+        if fit is None:
+            return off, X_fit
+        R, b = fit
+        res = np.linalg.norm(S0[idx] @ R.T + b - X[idx], axis=1)
+        worst = int(np.argmax(np.where(keep, res, -1.0)))
+        if res[worst] <= tol:
+            break
+        keep[worst] = False
+    else:
+        return off, X_fit  # no consensus: the shape cannot say
+    if fit is None:
+        return off, X_fit
+    R, b = fit
+    X_fit = S0 @ R.T + b
+    off[idx] = res > tol
+    # The shape follows the wing's slow bending: the points that fit it now are where it
+    # has them from here on.
+    fits = idx[~off[idx]]
+    S0[fits] = (X[fits] - b) @ R
+    return off, X_fit
+
+
+def _reset_off_shape(
+    run: _Run, f: int, off: np.ndarray, wrong: np.ndarray, X_fit: np.ndarray, good_obs
+) -> None:
+    """Points off the wing's shape (`_off_shape`) start again: their 3D history is dropped,
+    and so is the 2D one of the cameras that put them elsewhere than the shape does
+    (``wrong`` (C, P): on a neighbour); where fewer than two cameras remain, the shape's
+    position becomes their estimate, and those cameras find them again from there."""
+    for i in np.flatnonzero(off & np.isfinite(X_fit).all(1)):
+        run.hist_X[i].clear()
+        for c in np.flatnonzero(wrong[:, i]):
+            run.hist_uv[c][i].clear()
+        if good_obs[:, i].sum() < 2:
+            run.hist_E[i][:] = [(f, np.array(X_fit[i], float))]
+            run.X_prev[i] = X_fit[i]
+
+
 def _dimmed(run: _Run, f: int, placed: np.ndarray) -> np.ndarray:
     """(C, P) bool: placements whose surroundings are much darker or brighter (mean grey
     level outside `_DIM_RATIO` .. 1 / `_DIM_RATIO` of) the template they were found with:
@@ -954,9 +1100,18 @@ def _carry_wing(run: _Run, f: int, good_obs: np.ndarray, new_start: np.ndarray) 
         return np.full((run.P, 3), np.nan)
     X_state = _to_3d(run, f, good_obs)
     if _RIGID_REACQUIRE:
+        fitted: list = []
         X_est = _wing_moves_as_a_whole(
-            run.rig, X_state, run.X_prev, good_obs, run.sub[:, f], run.active & ~new_start
+            run.rig,
+            X_state,
+            run.X_prev,
+            good_obs,
+            run.sub[:, f],
+            run.active & ~new_start,
+            prior=run.motion,
+            fitted=fitted,
         )
+        run.motion = fitted[0] if fitted else _motion_between(run.X_prev, X_state)
         for i in np.flatnonzero(np.isfinite(X_est).all(1) & ~np.isfinite(X_state).all(1)):
             _push(run.hist_E[i], f, X_est[i])
         run.X_prev = np.where(np.isfinite(X_est).all(1, keepdims=True), X_est, run.X_prev)
@@ -1285,6 +1440,7 @@ def _consistency_pass(
     grey,
     t,
     tol_px: float = _CONSISTENT_PX,
+    exclude: np.ndarray | None = None,
 ) -> None:
     """Re-match observations that the other cameras disagree with, by more than ``tol_px``.
 
@@ -1297,10 +1453,15 @@ def _consistency_pass(
     again there with a template of the feature from the best other camera this frame (a
     marked spot looks alike from every side), and the new match is taken when it scores well
     and lands at most half as far from the others' position. In place, like `_second_pass`.
+    Observations marked in ``exclude`` (C, P) (`_established_first`'s doubtful ones) neither
+    decide for the others nor are re-matched: two cameras that found the same wrong
+    neighbour would otherwise move the camera that kept the point onto it.
     """
     C, P = placed.shape
     with np.errstate(invalid="ignore"):
         good = (placed & (score >= opts.flag_score)) | kept
+    if exclude is not None:
+        good &= ~(exclude & ~kept)
     cols = np.flatnonzero((good.sum(0) >= 3) & placed.any(0))
     if cols.size == 0:
         return
@@ -1401,6 +1562,8 @@ def _wing_moves_as_a_whole(
     uv: np.ndarray,
     active: np.ndarray,
     everything: bool = False,
+    prior: tuple[np.ndarray, np.ndarray] | None = None,
+    fitted: list | None = None,
 ) -> np.ndarray:
     """3D positions for the active points that fewer than two cameras see well this frame.
 
@@ -1414,8 +1577,19 @@ def _wing_moves_as_a_whole(
     cameras that lost it. Returns ``X_state`` with those estimates filled in
     (``everything``: the rigidly moved position of every active point, NaN where the fit
     is not possible).
+
+    With one camera alone (six or more points in it, fewer than three in every other), the
+    pose is poorly known along the directions that camera hardly sees - the wing's tilt seen
+    face-on, its depth - and a fit to that camera alone wanders off there frame after frame
+    (tens of px in the other cameras after ten frames). So the fit then also keeps the
+    motion close to ``prior`` (the last frame's motion, R, b: constant angular and linear
+    velocity), weighted as a change of `_PRIOR_RAD` rad and `_PRIOR_MM` mm a frame against
+    0.3 px in the image: the camera decides what it sees, the motion model the rest.
+    ``fitted``: the motion found is appended there (R, b).
     """
     from scipy.optimize import least_squares
+
+    from wingdigitizer.geometry.camera import matrix_to_rodrigues, rodrigues_to_matrix
 
     lack = active & ~np.isfinite(X_state).all(1) & np.isfinite(X_prev).all(1)
     if everything:
@@ -1435,10 +1609,16 @@ def _wing_moves_as_a_whole(
     Y = X_prev[idx]
     m = X_prev[pts_used].mean(0)
     target = uv[cams, idx]
+    one_camera = (per_cam >= 3).sum() < 2
+    x0 = np.zeros(6)
+    if one_camera and prior is not None and np.isfinite(prior[0]).all():
+        # The prior motion in this fit's terms (rotation about m, then a translation).
+        Rp, bp = prior
+        x0 = np.concatenate([matrix_to_rodrigues(Rp), bp + m @ Rp.T - m])
+    weights = np.array([0.3 / _PRIOR_RAD] * 3 + [0.3 / _PRIOR_MM] * 3)
+    n_img = 2 * len(idx)
 
     def moved(x, Z):
-        from wingdigitizer.geometry.camera import rodrigues_to_matrix
-
         R = rodrigues_to_matrix(x[:3])
         return (Z - m) @ R.T + m + x[3:]
 
@@ -1448,18 +1628,37 @@ def _wing_moves_as_a_whole(
         for c in np.unique(cams):
             k = cams == c
             out[k] = rig[int(c)].project(Xm[k]) - target[k]
+        if one_camera and prior is not None:
+            return np.concatenate([out.ravel(), weights * (x - x0)])
         return out.ravel()
 
     try:
-        sol = least_squares(resid, np.zeros(6), method="lm", max_nfev=60)
+        sol = least_squares(resid, x0, method="lm", max_nfev=60)
     except (ValueError, np.linalg.LinAlgError):
         return X_state
-    r = np.abs(sol.fun).reshape(-1, 2)
+    r = np.abs(sol.fun[:n_img]).reshape(-1, 2)
     if not sol.success or not np.isfinite(sol.x).all() or np.median(np.hypot(*r.T)) > 3.0:
         return X_state  # the wing did not move rigidly enough to say
+    if fitted is not None:
+        R = rodrigues_to_matrix(sol.x[:3])
+        fitted.append((R, m + sol.x[3:] - m @ R.T))
     out = X_state.copy()
     out[lack] = moved(sol.x, X_prev[lack])
     return out
+
+
+def _motion_between(X0: np.ndarray, X1: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The rigid motion (R, b: X1 = R X0 + b) that best takes the points known in both
+    (P, 3) from ``X0`` to ``X1`` (Kabsch), None with fewer than 4 such points."""
+    ok = np.isfinite(X0).all(1) & np.isfinite(X1).all(1)
+    if ok.sum() < 4:
+        return None
+    A, B = X0[ok], X1[ok]
+    ca, cb = A.mean(0), B.mean(0)
+    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
+    d = np.sign(np.linalg.det(Vt.T @ U.T))
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    return R, cb - R @ ca
 
 
 def _best_of(img, templates: list, pred: np.ndarray, radius: float, method: str):
@@ -1493,6 +1692,40 @@ def _ambiguity(r: M.MatchResult) -> np.ndarray:
 def _age(hist: list, f: int) -> float:
     """Frames since the latest entry of a history (inf when empty)."""
     return abs(f - hist[-1][0]) if hist else np.inf
+
+
+def _recent(hist: list, max_gap: int = 2) -> list:
+    """The trailing entries of a history with no more than ``max_gap`` frames between
+    neighbours (extrapolating through entries far apart in time misses)."""
+    if not hist:
+        return []
+    out = [hist[-1]]
+    for h in reversed(hist[:-1]):
+        if abs(out[0][0] - h[0]) > max_gap:
+            break
+        out.insert(0, h)
+    return out
+
+
+def _history_3d(run: _Run, i: int) -> list:
+    """Point ``i``'s 3D history for its prediction: its measured positions without a gap
+    (`_recent`) where there are two or more, else those merged with the wing's
+    rigid-motion estimates (`_merged`)."""
+    h = _recent(run.hist_X[i])
+    return h if len(h) >= 2 else _merged(run.hist_X[i], run.hist_E[i], run.direction)
+
+
+def _merged(hist_X: list, hist_E: list, direction: int = 1, keep: int = 3) -> list:
+    """A point's 3D history for its prediction: the measured positions (``hist_X``) and,
+    in the frames without one, the wing's rigid-motion estimates (``hist_E``), the last
+    ``keep`` of them without a gap (`_recent`), in the run's order (``direction``). Without
+    the estimates, a point seen by one camera for a while is extrapolated through positions
+    from before and after the gap."""
+    have = {h[0] for h in hist_X}
+    both = sorted(
+        list(hist_X) + [h for h in hist_E if h[0] not in have], key=lambda h: direction * h[0]
+    )
+    return _recent(both[-keep:])
 
 
 def _label(direction: int) -> str:
