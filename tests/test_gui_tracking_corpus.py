@@ -174,6 +174,12 @@ def test_the_queue_says_in_full_why_the_chosen_entry_is_there(qapp):
         reasons={(3, 59, 1): why},
     )
     assert not panel.why.isVisible()  # nothing chosen
+    # a long reason no longer widens its column past the dock (frame, point and camera were
+    # crushed to "ram", "oin" beside it; measured 77+77+77+535 px in a 330 px panel before)
+    qapp.processEvents()
+    t = panel.table
+    assert sum(t.columnWidth(c) for c in range(4)) <= t.viewport().width() + 1
+    assert t.columnWidth(0) >= t.fontMetrics().horizontalAdvance("116")
     panel.choose(0)
     assert panel.why.isVisible() and panel.why.wordWrap()
     assert panel.why.text() == f"Frame 60, j02, c4: flagged by the tracker: {why} (RPE 0.09 px)"

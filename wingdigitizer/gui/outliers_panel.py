@@ -96,9 +96,13 @@ class OutliersPanel(QtWidgets.QWidget):
         self.table.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
         self.table.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
         hh = self.table.horizontalHeader()
-        hh.setSectionResizeMode(QtWidgets.QHeaderView.ResizeMode.Stretch)
-        # "20.37 vs others (tracker)" is never cut: the residual column takes what it needs
-        hh.setSectionResizeMode(3, QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
+        # Frame, point and camera are short and always whole; the last column takes the rest
+        # and elides: with a tracker's reason in it, sized to its contents it crushed the
+        # others to "ram", "oin" in the dock (the chosen entry is spelled out below).
+        for col in range(3):
+            hh.setSectionResizeMode(col, QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
+        hh.setSectionResizeMode(3, QtWidgets.QHeaderView.ResizeMode.Stretch)
+        self.table.setTextElideMode(QtCore.Qt.TextElideMode.ElideRight)
         lay.addWidget(self.table, 1)
         # The chosen entry in full: a tracker's reason is a sentence, cut in the narrow dock's
         # last column ("0.09 (tracke"); here it wraps.
