@@ -34,9 +34,12 @@ def _session():
     return s, sc
 
 
-def _wait(job, timeout=120.0):
+def _wait(job, log, timeout=120.0):
+    """Until the job has finished and its result's message is in ``log``: the message comes
+    through a queued signal after the job ends, which five rounds of events did not always
+    deliver on a loaded machine (seen with two test processes at load 20: ``log`` empty)."""
     t0 = time.monotonic()
-    while not job.is_finished and time.monotonic() - t0 < timeout:
+    while not (job.is_finished and log) and time.monotonic() - t0 < timeout:
         QtWidgets.QApplication.processEvents()
         time.sleep(0.01)
     for _ in range(5):
@@ -67,7 +70,7 @@ def test_dialog_values_and_job(qtbot, tmp_path):
     rev = s.revision
     with messages.intercept() as log:
         job = start_wand_calibration(_Window(s), v)
-        _wait(job)
+        _wait(job, log)
     assert job.error is None, job.error
     rig = load_calibration(tmp_path / "w.json")
     assert rig.n_cameras == 4 and s.revision == rev  # the session is not changed
@@ -118,6 +121,6 @@ def test_a_result_that_cannot_be_right_is_a_warning(qtbot, tmp_path):
     }
     with messages.intercept() as log:
         job = start_wand_calibration(_Window(s), v)
-        _wait(job)
+        _wait(job, log)
     assert job.error is None, job.error
     assert log[-1].level == "warning" and "cannot be right" in log[-1].text
