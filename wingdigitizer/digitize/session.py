@@ -127,6 +127,14 @@ class SessionSnapshot:
     results: Results | None
     #: Kind of each point ("feature" or "outline"); empty = all features (older files).
     point_kinds: tuple[str, ...] = ()
+    #: Why flagged observations were flagged, as the tracker or the outline matcher placed
+    #: them: ``(frame, camera, point name, source, reason)`` rows (`Session.flag_reasons`;
+    #: source one of `FLAG_SOURCES`); () in older files.
+    flag_reasons: tuple[tuple[int, int, str, str, str], ...] = ()
+
+
+#: Who flagged an observation with a reason (`Session.note_flag_reasons`).
+FLAG_SOURCES = ("tracker", "outline")
 
 
 def _now_iso() -> str:
@@ -264,6 +272,9 @@ class Session(SessionMeta):
         self._revision = 0
         self._saved_revision = 0
         self._local = threading.local()  # per-thread pending events and batch depth
+        # why the tracker / outline matcher flagged observations: (camera, frame, point) ->
+        # (x, y, source, reason), valid while the observation is flagged at that x, y
+        self._flag_reasons: dict[tuple[int, int, int], tuple[float, float, str, str]] = {}
 
         self.changed = Signal("changed")
         self.points_changed = Signal("points_changed")
@@ -1174,6 +1185,55 @@ class Session(SessionMeta):
         return b._replace(flagged=b.flagged & ~accepted)
 
     # ============================================================ snapshot
+    def note_flag_reasons(
+        self, source: str, cameras, frames, points, reasons: Sequence[str]
+    ) -> None:
+        """Remember why observations were flagged: ``source`` (one of `FLAG_SOURCES`) gave
+        observation (cameras[i], frames[i], points[i]) the flag for ``reasons[i]``, at its
+        current position; an empty reason forgets the observation's. A reason holds
+        (`flag_reasons`) only while the observation stays flagged where it is now: an edit,
+        an accept or a deletion drops it (an undo back to that position restores it). It is
+        saved with the project (point names, so a renamed point keeps its reasons)."""
+        if source not in FLAG_SOURCES:
+            raise InputError(f"flag reasons come from {' or '.join(FLAG_SOURCES)}, not {source!r}")
+        c = np.asarray(cameras, np.int64).ravel()
+        f = np.broadcast_to(np.asarray(frames, np.int64), c.shape)
+        p = np.broadcast_to(np.asarray(points, np.int64), c.shape)
+        if len(reasons) != c.size:
+            raise InputError(f"{c.size} observations but {len(reasons)} flag reasons")
+        with self.lock:
+            xy = self._obs.xy
+            store = self._flag_reasons
+            for ci, fi, pi, why in zip(c.tolist(), f.tolist(), p.tolist(), reasons, strict=True):
+                key = (ci, fi, pi)
+                if why:
+                    store[key] = (float(xy[ci, fi, pi, 0]), float(xy[ci, fi, pi, 1]), source, why)
+                else:
+                    store.pop(key, None)
+
+    def flag_reasons(self, source: str | None = None) -> dict[tuple[int, int, int], str]:
+        """Why each flagged observation still where ``source`` (None: any) placed it was
+        flagged: {(camera, frame, point): reason} (`note_flag_reasons`)."""
+        with self.lock:
+            return {k: why for k, (_, why) in self._valid_flag_reasons(source).items()}
+
+    def _valid_flag_reasons(self, source: str | None) -> dict[tuple[int, int, int], tuple]:
+        xy, rev = self._obs.xy, self._obs.review
+        nc, nf, npts = rev.shape
+        out = {}
+        for (c, f, p), (x, y, src, why) in self._flag_reasons.items():
+            if (
+                (source is None or src == source)
+                and c < nc
+                and f < nf
+                and p < npts
+                and rev[c, f, p] == Review.FLAGGED
+                and xy[c, f, p, 0] == x
+                and xy[c, f, p, 1] == y
+            ):
+                out[(c, f, p)] = (src, why)
+        return out
+
     def snapshot(self) -> SessionSnapshot:
         """A detached copy of the whole state, taken under the lock (for saving)."""
         with self.lock:
@@ -1196,6 +1256,12 @@ class Session(SessionMeta):
                 review=self._obs.review.copy(),
                 results=self._cache.results(),
                 point_kinds=tuple(p.kind for p in self._points),
+                flag_reasons=tuple(
+                    sorted(
+                        (f, c, self._points[p].name, src, why)
+                        for (c, f, p), (src, why) in self._valid_flag_reasons(None).items()
+                    )
+                ),
             )
 
     @classmethod
@@ -1233,7 +1299,7 @@ class Session(SessionMeta):
                 cache.rpe[:, valid] = r.rpe[:, valid]
                 cache.n_views[valid] = r.n_views[valid]
                 cache.valid[:] = valid
-        return cls._restore(
+        session = cls._restore(
             camera_names=coerce.camera_names(snap.camera_names, nc),
             rig=rig,
             fps=coerce.fps(snap.fps),
@@ -1247,6 +1313,12 @@ class Session(SessionMeta):
             sigma=None if snap.sigma_px is None else float(snap.sigma_px),
             created=snap.created,
         )
+        index = {n: i for i, n in enumerate(names)}
+        for f, c, name, src, why in snap.flag_reasons:
+            p = index.get(name)  # a point no longer there: its reasons go with it
+            if p is not None and src in FLAG_SOURCES and 0 <= c < nc and 0 <= f < snap.n_frames:
+                session.note_flag_reasons(src, [c], [f], [p], [why])
+        return session
 
     # ================================================================ events
     def _thread_state(self):

@@ -30,6 +30,13 @@ Layout (schema version 1)::
                                  n_views (n_frames, n_points) int32,
                                  up_to_date (n_frames,) bool
     /view_state           attr json: the GUI's free-form view state
+    /flag_reasons         why the tracker or the outline matcher flagged observations
+                                 still as they placed them (`Session.flag_reasons`),
+                                 one row each: datasets frame, camera (n,) int64,
+                                 point (n,) str (the point's name), source (n,) str
+                                 ("tracker" or "outline"), reason (n,) str; attr sha256
+                                 of the rows' canonical text; absent in older files
+                                 (= no reasons)
 
 Saving is atomic (`wingdigitizer.io.atomic.replacing`): the file is written
 to a temporary file in the same folder (``.<name>.<pid>.<random>.tmp``),
@@ -79,7 +86,7 @@ import numpy as np
 from wingdigitizer import validate as v
 from wingdigitizer.digitize.observations import Provenance, Review, code_table
 from wingdigitizer.digitize.results import ResultCache
-from wingdigitizer.digitize.session import Results, Session, SessionSnapshot
+from wingdigitizer.digitize.session import FLAG_SOURCES, Results, Session, SessionSnapshot
 from wingdigitizer.errors import InputError
 from wingdigitizer.io.atomic import real_target, remove_stale_temps, replacing
 from wingdigitizer.io.lock import ProjectLock, ProjectLocked, locked_elsewhere
@@ -374,6 +381,15 @@ def _write(h: h5py.File, snap: SessionSnapshot, folder: Path) -> None:
 
     vs = h.create_group("view_state")
     vs.attrs["json"] = snap.view_state_json
+
+    fr = h.create_group("flag_reasons")
+    rows = snap.flag_reasons
+    fr.create_dataset("frame", data=np.array([r[0] for r in rows], np.int64))
+    fr.create_dataset("camera", data=np.array([r[1] for r in rows], np.int64))
+    _strings(fr, "point", [r[2] for r in rows])
+    _strings(fr, "source", [r[3] for r in rows])
+    _strings(fr, "reason", [r[4] for r in rows])
+    fr.attrs["sha256"] = _digest(_canon([list(r) for r in rows]))
     assert (nc, nf, npts) == snap.provenance.shape
 
 
@@ -881,6 +897,7 @@ def _read_open(h: h5py.File, path: Path):
         point_groups=list(groups),
         point_kinds=list(kinds),
     )
+    flag_reasons = _read_flag_reasons(h, nc, nf, path, warnings)
     _verify_checksums(h, checked, path)
     results = None
     if "results" in h:
@@ -913,9 +930,56 @@ def _read_open(h: h5py.File, path: Path):
         review=review,
         results=results,
         point_kinds=kinds,
+        flag_reasons=flag_reasons,
     )
     missing = [(i, x) for i, x in enumerate(sources) if x is not None and not os.path.exists(x)]
     return snap, missing, warnings
+
+
+def _read_flag_reasons(
+    h: h5py.File, nc: int, nf: int, path: Path, warnings: list[str]
+) -> tuple[tuple[int, int, str, str, str], ...]:
+    """The /flag_reasons rows (none in files before them). Only the reasons are lost when
+    the table is damaged (unreadable, columns of different lengths, failing its ``sha256``)
+    or a row names a camera, frame or source the project lacks: they are dropped with a
+    warning, the rest of the project opens (the flags themselves are in
+    /observations/review)."""
+    if "flag_reasons" not in h:
+        return ()
+    try:
+        g = h["flag_reasons"]
+        if not isinstance(g, h5py.Group):
+            raise InputError("/flag_reasons is not a group")
+        frame = _read_array(_need(g, "frame", path), "/flag_reasons/frame", np.int64, path)
+        camera = _read_array(_need(g, "camera", path), "/flag_reasons/camera", np.int64, path)
+        cols = [
+            _read_strings(_need(g, k, path), f"/flag_reasons/{k}", path)
+            for k in ("point", "source", "reason")
+        ]
+        n = len(cols[0])
+        if frame.shape != (n,) or camera.shape != (n,) or any(len(c) != n for c in cols):
+            raise InputError("the columns of /flag_reasons differ in length")
+        rows_read = [list(r) for r in zip(frame.tolist(), camera.tolist(), *cols, strict=True)]
+        if "sha256" in g.attrs and _digest(_canon(rows_read)) != v.as_str(
+            g.attrs["sha256"], "/flag_reasons sha256"
+        ):
+            raise InputError(
+                "/flag_reasons no longer matches its checksum (changed outside "
+                "wingdigitizer or damaged)"
+            )
+    except InputError as exc:
+        warnings.append(f"the saved flag reasons were dropped ({exc}); the flags are kept")
+        return ()
+    rows = []
+    for f, c, p, src, why in rows_read:
+        if 0 <= f < nf and 0 <= c < nc and src in FLAG_SOURCES and why:
+            rows.append((f, c, p, src, why))
+    if len(rows) < n:
+        warnings.append(
+            f"{n - len(rows)} of the {n} saved flag reasons named a frame, camera or source "
+            "the project does not have and were dropped"
+        )
+    return tuple(rows)
 
 
 def _read_results(r, nc: int, nf: int, npts: int) -> Results | None:

@@ -466,43 +466,27 @@ def apply_report(session, report: TrackReport) -> int:
     return changed
 
 
-# Why tracked observations were flagged, per session (like the scores: not saved in the
-# project file; valid while the observation is the tracker's, unchanged and still flagged).
-_REASONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
 def _remember_reasons(session, report: TrackReport) -> None:
+    """Keep why the tracker flagged observations on the session (`Session.note_flag_reasons`:
+    saved with the project; valid while the observation is the tracker's, unchanged and
+    still flagged)."""
     if len(report.reasons) != len(report.cameras):
         return
-    store = _REASONS.setdefault(session, {})
-    xy = session.xy
     k = np.flatnonzero(report.flagged_mask)
-    c, f, p = report.cameras[k], report.frames[k], report.points[k]
     why = [report.reasons[i] for i in k.tolist()]
-    keys = zip(c.tolist(), f.tolist(), p.tolist(), strict=True)
-    vals = zip(xy[c, f, p, 0].tolist(), xy[c, f, p, 1].tolist(), why, strict=True)
-    store.update(zip(keys, vals, strict=True))
+    session.note_flag_reasons("tracker", report.cameras[k], report.frames[k], report.points[k], why)
 
 
 def session_flag_reasons(session) -> dict[tuple[int, int, int], str]:
     """Why the tracker flagged each of the session's flagged tracked observations still as it
-    placed them: {(camera, frame, point): reason} (the review queue shows them)."""
-    raw = _REASONS.get(session, {})
-    out = {}
-    xy, prov, rev = session.xy, session.provenance, session.review
-    for (c, f, p), (x, y, why) in raw.items():
-        if (
-            c < xy.shape[0]
-            and f < xy.shape[1]
-            and p < xy.shape[2]
-            and why
-            and prov[c, f, p] == Provenance.TRACKED
-            and rev[c, f, p] == Review.FLAGGED
-            and xy[c, f, p, 0] == x
-            and xy[c, f, p, 1] == y
-        ):
-            out[(c, f, p)] = why
-    return out
+    placed them: {(camera, frame, point): reason} (the review queue shows them; saved with
+    the project, so they are back after reopening it)."""
+    prov = session.provenance
+    return {
+        k: why
+        for k, why in session.flag_reasons("tracker").items()
+        if prov[k] == Provenance.TRACKED
+    }
 
 
 def robust_triangulate(rig, uv: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:

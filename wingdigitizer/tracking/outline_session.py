@@ -8,8 +8,9 @@ epipolar observations, in one undo step. Flagged matches are stored too (the
 user decides), unmatched cameras are left as they were.
 
 Flagged views are stored with review state FLAGGED, so they join the session's review
-queue; why each was flagged is kept for the session (`outline_flag_reasons`,
-`with_outline_reasons`: the queue shows it while the observation is where the match put it).
+queue; why each was flagged is kept on the session and saved with the project
+(`outline_flag_reasons`, `with_outline_reasons`: the queue shows it while the observation
+is where the match put it).
 
 `background_models` builds each camera's background model from frames spread over the
 sequence (`outline_silhouette.background_model`), so that outline points are found on the
@@ -20,7 +21,6 @@ What this module does not do: draw, or decide which camera the user clicked.
 
 from __future__ import annotations
 
-import weakref
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any, cast
 
@@ -54,9 +54,6 @@ __all__ = [
 DEFAULT_OUTLINE_GROUP = "outline"
 #: Frames spread over the sequence for each camera's background model.
 BACKGROUND_FRAMES = 15
-# Why stored outline views were flagged, per session (not saved: the review state FLAGGED
-# is). (camera, frame, point) -> (x, y, reason); valid while the observation is still there.
-_REASONS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def matcher_for(session: Session, **options) -> OutlineMatcher:
@@ -133,35 +130,21 @@ def apply_match(
         review=cast(Any, revs),  # one code per observation (set_many takes an array)
         label=label or f"Outline point {name}",
     )
-    reasons = _REASONS.setdefault(session, {})
-    for v in match.views:
-        key = (int(v.camera), int(frame), int(p))
-        if v.found and v.flag:
-            reasons[key] = (float(v.xy[0]), float(v.xy[1]), v.flag)
-        else:
-            reasons.pop(key, None)
+    # why each flagged view was flagged (saved with the project); "" forgets an old reason
+    session.note_flag_reasons(
+        "outline",
+        [int(v.camera) for v in match.views],
+        frame,
+        p,
+        [v.flag if v.found and v.flag else "" for v in match.views],
+    )
     return n
 
 
 def outline_flag_reasons(session: Session) -> dict[tuple[int, int, int], str]:
     """Why stored outline observations were flagged: (camera, frame, point) -> reason, for
     those still flagged where the match put them."""
-    from wingdigitizer.digitize.observations import Review
-
-    raw = _REASONS.get(session, {})
-    xy, rev = session.xy, session.review
-    out = {}
-    for (c, f, p), (x, y, why) in raw.items():
-        if (
-            c < xy.shape[0]
-            and f < xy.shape[1]
-            and p < xy.shape[2]
-            and rev[c, f, p] == Review.FLAGGED
-            and xy[c, f, p, 0] == x
-            and xy[c, f, p, 1] == y
-        ):
-            out[(c, f, p)] = why
-    return out
+    return session.flag_reasons("outline")
 
 
 def with_outline_reasons(session: Session, queue: list) -> list:
