@@ -534,6 +534,7 @@ class Session(SessionMeta):
             else:
                 self._obs.insert_point(index, *columns)
             self._cache.insert_point(index)
+            self._remap_flag_reasons(lambda p: p + 1 if p >= index else p)
             self._structure_version += 1
             if columns is not None:
                 frames = np.flatnonzero((columns[1] != Provenance.NONE).any(0))
@@ -546,6 +547,8 @@ class Session(SessionMeta):
             self._points.pop(index)
             cols = self._obs.delete_point(index)
             self._cache.delete_point(index)
+            # a deleted point's reasons go with it (an undo brings its flags back, not them)
+            self._remap_flag_reasons(lambda p: None if p == index else p - 1 if p > index else p)
             self._structure_version += 1
             self._touch_frames(np.flatnonzero((cols[1] != Provenance.NONE).any(0)))
             self._revision += 1
@@ -560,6 +563,16 @@ class Session(SessionMeta):
             kind = PointChange.RENAMED if old.name != pdef.name else PointChange.REGROUPED
             self._queue_points(kind, np.array([index]))
 
+    def _remap_flag_reasons(self, new_index) -> None:
+        """Follow a change of the point columns: ``new_index(p)`` is point p's new index
+        (None: deleted, its reasons dropped)."""
+        moved = {}
+        for (c, f, p), val in self._flag_reasons.items():
+            q = new_index(p)
+            if q is not None:
+                moved[(c, f, q)] = val
+        self._flag_reasons = moved
+
     def _move_point(self, old: int, new: int) -> None:
         with self.lock:
             order = list(range(len(self._points)))
@@ -568,6 +581,8 @@ class Session(SessionMeta):
             self._points.move(old, new)
             self._obs.permute_points(order_arr)
             self._cache.permute_points(order_arr)
+            where = {o: i for i, o in enumerate(order)}
+            self._remap_flag_reasons(where.get)
             self._structure_version += 1
             self._revision += 1
             self._queue(self.points_changed, PointChange.MOVED.value, np.array([old, new]))
