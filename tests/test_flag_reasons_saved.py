@@ -8,7 +8,7 @@ import h5py
 import numpy as np
 import pytest
 
-from wingdigitizer.digitize.observations import Review
+from wingdigitizer.digitize.observations import Provenance, Review
 from wingdigitizer.digitize.session import Session
 from wingdigitizer.io.project import load_project, save_project
 from wingdigitizer.tracking.common import TrackReport, apply_report, session_flag_reasons
@@ -18,9 +18,14 @@ WHY_RPE = "RPE 7.31 px (threshold 4.00 px)"
 WHY_EDGE = "the wing is seen nearly edge-on here"
 
 
-def _tracked_session() -> Session:
-    """3 cameras, 4 frames, points a, b, c; the tracker placed 6 observations, flagging 3."""
-    s = Session(3, 4, points=["a", "b", "c"])
+def _tracked_session(rig=None) -> Session:
+    """3 cameras (or ``rig``'s), 4 frames, points a, b, c; the tracker placed 6 observations,
+    flagging 4."""
+    s = (
+        Session(3, 4, points=["a", "b", "c"])
+        if rig is None
+        else Session.from_rig(rig, 4, points=["a", "b", "c"])
+    )
     rep = TrackReport(
         cameras=np.array([0, 1, 2, 0, 1, 2]),
         frames=np.array([1, 1, 1, 2, 2, 3]),
@@ -155,3 +160,57 @@ def test_rows_outside_the_project_are_dropped_with_a_warning(tmp_path):
     back = load_project(path, read_only=True)
     assert len(session_flag_reasons(back)) == 3
     assert back.load_warnings and "1 of the 4 saved flag reasons" in back.load_warnings[0]
+
+
+@pytest.mark.slow
+def test_the_track_command_saves_the_reasons(tmp_path, capsys):
+    """`wingdigitizer track --reference` on the demo's rendered frames (12; m03, m08 and the
+    tip clicked on frames 0-9): the saved project holds every tracker flag's reason."""
+    from wingdigitizer.cli import main
+    from wingdigitizer.synthetic.demo import build_demo
+
+    paths = build_demo(tmp_path / "demo", n_frames=12, workers=1)
+    out = tmp_path / "tracked.wdproj"
+    args = ["track", str(paths.project), "--reference", "0:6", "--guide", "tip"]
+    args += ["--frames", "6:10", "--points", "m03,m08,tip", "-o", str(out), "-q"]
+    assert main(args) == 0
+    capsys.readouterr()
+    s = load_project(out, read_only=True)
+    flagged = np.argwhere(
+        (np.asarray(s.review) == Review.FLAGGED) & (np.asarray(s.provenance) == Provenance.TRACKED)
+    )
+    why = session_flag_reasons(s)
+    assert len(flagged) > 0  # measured 4 (the wing edge-on in camera 3, frame 8)
+    assert set(why) == {tuple(k) for k in flagged.tolist()}  # every flag says why
+    assert all(why.values())
+
+
+def test_the_review_queue_shows_the_reason_after_reopening(qapp, tmp_path):
+    """The window's outliers panel, on the project reopened: the "why" line and the table
+    give the tracker's reason, as before saving."""
+    from PySide6 import QtCore, QtWidgets
+
+    from wingdigitizer.gui import messages
+    from wingdigitizer.gui.main_window import MainWindow
+    from wingdigitizer.synthetic.rigs import locust_rig
+
+    path = save_project(_tracked_session(locust_rig()), tmp_path / "t.wdproj")
+    w = MainWindow(autosave_interval_s=None)
+    try:
+        with messages.intercept(answers={"question": False}):
+            assert w.open_project(path)
+            QtWidgets.QApplication.processEvents()
+            w.panels.refresh_outliers()
+            panel = w.panels.outliers_panel
+            rows = {(o.camera, o.frame, o.point): r for r, o in enumerate(panel.queue)}
+            r = rows[(2, 1, 1)]  # camera 3, frame 1, point b
+            panel.choose(r)
+            QtWidgets.QApplication.processEvents()
+            assert panel.why.text().endswith(f"flagged by the tracker: {WHY_EDGE} (RPE unknown)")
+            assert panel.table.item(r, 3).text().endswith(f"(tracker) {WHY_EDGE}")
+    finally:
+        w.close()
+        w.deleteLater()
+        for _ in range(3):
+            QtWidgets.QApplication.sendPostedEvents(None, QtCore.QEvent.Type.DeferredDelete)
+            QtWidgets.QApplication.processEvents()
