@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from corpus_fixtures import corpus_sequence
 
-from wingdigitizer.digitize.observations import Review
+from wingdigitizer.digitize.observations import Provenance, Review
 from wingdigitizer.synthetic import corpus
 from wingdigitizer.tracking import ArrayFrames, track_predictive, track_reference
 
@@ -79,12 +79,28 @@ def test_edge_on_cameras_flagged_or_skipped():
     assert any("edge-on" in r for r in rep.reasons)
 
 
+def _every_flag_says_why(rep, session):
+    """The predictive tracker's flags each with a reason (issue 21; they had none), kept on
+    the session for the review queue and the project file."""
+    from wingdigitizer.tracking.common import session_flag_reasons
+
+    fl = rep.flagged_mask
+    assert fl.any() and len(rep.reasons) == rep.placed
+    assert all(r for r, f in zip(rep.reasons, fl, strict=True) if f)
+    assert not any(r for r, f in zip(rep.reasons, fl, strict=True) if not f)
+    review = np.asarray(session.review)
+    prov = np.asarray(session.provenance)
+    n_flagged = int(((review == Review.FLAGGED) & (prov == Provenance.TRACKED)).sum())
+    assert n_flagged and len(session_flag_reasons(session)) == n_flagged
+
+
 def test_predictive_through_a_corpus_beat():
     """Predictive tracking from one clicked frame (no tip, no body) through 40 frames of the
     marked locust wing at full size."""
     seq = corpus_sequence("locust_marked", frames=40, scale=1.0)
     s = corpus.make_session(seq, digitized_frames=[0], tip=False, body=False)
-    track_predictive(s, ArrayFrames(seq.frames), points=seq.point_names, frame_range=(0, 40))
+    rep = track_predictive(s, ArrayFrames(seq.frames), points=seq.point_names, frame_range=(0, 40))
+    _every_flag_says_why(rep, s)
     N = len(seq.point_names)
     fm = np.ones(40, bool)
     fm[0] = False
@@ -122,6 +138,8 @@ def test_predictive_back_after_three_cameras_edge_on():
     assert res["recall_1px"] >= 0.70  # measured 0.732
     assert res["unflagged_wrong_frac"] <= 0.08  # measured 0.049
     assert not rep.stopped
+    _every_flag_says_why(rep, s)
+    assert any("edge-on" in r for r in rep.reasons)
     # The frames after the edge-on phase, when every camera sees the wing again.
     late = np.zeros(seq.n_frames, bool)
     late[30:] = True

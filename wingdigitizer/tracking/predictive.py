@@ -84,7 +84,14 @@ from wingdigitizer.tracking.common import (
     single_threaded_opencv,
     worker_pool,
 )
-from wingdigitizer.tracking.reference import _fill, _match_radii
+from wingdigitizer.tracking.reference import (
+    REASON_AMBIGUOUS,
+    REASON_EDGE,
+    REASON_RPE,
+    REASON_SCORE,
+    _fill,
+    _match_radii,
+)
 
 __all__ = ["track_predictive"]
 
@@ -101,6 +108,23 @@ _RIGID_REACQUIRE = True
 #: between the line of sight and the normal) is not searched: the feature is a sliver there
 #: and a match would drift; the point is found again there once the wing turns back.
 _EDGE_ON_COS = 0.15
+#: Why a placement is flagged (`TrackReport.reasons`), by code (`_gate`, `_step`); the
+#: first cause in `_WHY_ORDER` that applies is given.
+_WHY_TEXT = {
+    1: REASON_RPE,
+    2: REASON_SCORE,
+    3: REASON_AMBIGUOUS,
+    4: "{:.1f} px from the prediction",
+    5: "seen by this camera only on this frame: no other camera checks it",
+    6: "found again from the wing's estimated motion (its first frame back)",
+    7: REASON_EDGE,
+    8: "much darker or brighter around it than its template: seen through the body or its shadow?",
+    9: "found again here, but the cameras that kept the point disagree (or another point is on the same spot)",
+    10: "off the wing's shape from the digitized frame: on a neighbour's place? (started again there)",
+}
+#: Lowest priority first: a later cause overwrites an earlier one.
+_WHY_ORDER = (10, 9, 8, 7, 6, 5, 4, 3, 2, 1)
+
 #: Placements seen more edge-on than this are flagged.
 _FLAG_COS = 0.25
 #: A placement whose surroundings' mean grey level changed by more than this factor from
@@ -191,6 +215,10 @@ class _Run:
     normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     cos_view: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     dimmed: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool))
+    #: This frame's flags' causes (C, P; `_WHY_TEXT` codes, 0: not flagged) and the
+    #: placements' distances from the prediction (px), for `TrackReport.reasons`.
+    why: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.int8))
+    offset: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     out: dict[str, list] = field(default_factory=dict)
     grey_cache: dict[tuple[int, int], np.ndarray | None] = field(default_factory=dict)
 
@@ -431,7 +459,7 @@ def _new_run(
         hist_uv=[[[] for _ in range(P)] for _ in range(C)],
         normals=np.full((P, 3), np.nan),
         shape0=np.full((P, 3), np.nan),
-        out={k: [] for k in ("c", "f", "p", "xy", "s", "rpe", "flag")},
+        out={k: [] for k in ("c", "f", "p", "xy", "s", "rpe", "flag", "why", "off")},
     )
 
 
@@ -476,6 +504,7 @@ def _track_frame(run: _Run, f: int) -> None:
             d = np.linalg.norm(run.rig.project(X_fit) - run.sub[:, f], axis=-1)
         wrong = placed & off[None] & ~(d <= _REACQUIRE_PX) & ~kept_here
         flag |= placed & off[None]
+        run.why[placed & off[None] & (run.why == 0)] = 10
         good_obs &= ~wrong
     X_state = _carry_wing(run, f, good_obs, new_start)
     _reset_off_shape(run, f, off, wrong, X_fit, good_obs)
@@ -975,6 +1004,26 @@ def _gate(
     if doubt is not None:
         flag |= placed & doubt
         good_obs &= ~(doubt & ~kept_here)
+    with np.errstate(invalid="ignore"):
+        causes = {
+            1: rpe > thr,
+            2: m.score < opts.flag_score,
+            3: m.amb > opts.flag_ambiguity,
+            4: offset > opts.flag_offset * opts.search_px,
+            8: run.dimmed,
+        }
+    if rig is not None:
+        causes[5] = np.broadcast_to((use.sum(0) < 2)[None], placed.shape)
+        causes[6] = reacquire
+        causes[7] = run.cos_view < _FLAG_COS
+    if doubt is not None:
+        causes[9] = doubt
+    why = np.zeros((run.C, run.P), np.int8)
+    for code in _WHY_ORDER:
+        if code in causes:
+            why[flag & np.asarray(causes[code], bool)] = code
+    run.why = why
+    run.offset = offset
     return rpe, flag, good_obs
 
 
@@ -1180,6 +1229,8 @@ def _collect(run: _Run, f: int, m: _Matches, rpe: np.ndarray, flag: np.ndarray) 
     o["s"].append(m.score[c_i, p_i])
     o["rpe"].append(rpe[c_i, p_i])
     o["flag"].append(flag[c_i, p_i])
+    o["why"].append(np.where(flag[c_i, p_i], run.why[c_i, p_i], 0))
+    o["off"].append(run.offset[c_i, p_i])
     for key in [key for key in run.grey_cache if key[1] == f - 2 * run.direction]:
         del run.grey_cache[key]
 
@@ -1188,6 +1239,27 @@ def _finish(run: _Run) -> None:
     """The collected placements into the report."""
     o = run.out
     _fill(run.report, o["c"], o["f"], o["p"], o["xy"], o["s"], o["rpe"], o["flag"])
+    if o["why"]:
+        run.report.reasons = _reasons(
+            np.concatenate(o["why"]), run.report.rpe, run.report.score, np.concatenate(o["off"])
+        )
+
+
+def _reasons(why, rpe, score, offset) -> list[str]:
+    """Each placement's reason in words ("" where it is not flagged)."""
+    out = []
+    for code, r, sc, off in zip(
+        why.tolist(), rpe.tolist(), score.tolist(), offset.tolist(), strict=True
+    ):
+        if code == 1:
+            out.append(REASON_RPE.format(r))
+        elif code == 2:
+            out.append(REASON_SCORE.format(sc))
+        elif code == 4:
+            out.append(_WHY_TEXT[4].format(off))
+        else:
+            out.append(_WHY_TEXT.get(code, ""))
+    return out
 
 
 def _normals_of(X: np.ndarray, k: int = 6) -> np.ndarray:
