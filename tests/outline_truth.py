@@ -78,6 +78,32 @@ def true_crossing(
     return pts[j], float(ang[j])
 
 
+def local_outline_distance(
+    xy: np.ndarray, outline_uv: np.ndarray, near: np.ndarray, radius: float = 6.0
+) -> float:
+    """Distance (px) from ``xy`` to the true outline as drawn, near ``near``.
+
+    The issue's "within 0.5 px of the true outline": the distance across the outline, on
+    its part within ``radius`` px of ``near`` (the true crossing), so that a match on
+    another stretch of the outline (the other margin the epipolar curve crosses) is not
+    counted as on it. ``outline_uv`` is the projected dense outline (n, 2), open or closed.
+    inf where nothing of the outline lies that near.
+    """
+    ok = np.isfinite(outline_uv).all(1)
+    poly = np.concatenate([outline_uv[ok], outline_uv[ok][:1]])
+    keep = np.linalg.norm(poly - near, axis=1) < radius
+    # Segments with at least one end near: the closest point may lie between two ends.
+    seg = keep[:-1] | keep[1:]
+    if not seg.any():
+        return float("inf")
+    a, b = poly[:-1][seg], poly[1:][seg]
+    ab = b - a
+    t = np.clip(
+        np.einsum("ij,ij->i", xy - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0, 1
+    )
+    return float(np.min(np.linalg.norm(a + t[:, None] * ab - xy, axis=1)))
+
+
 def point_polyline_distance(X: np.ndarray, poly: np.ndarray) -> float:
     """Distance from a point (d,) to a closed polyline (n, d)."""
     a = poly

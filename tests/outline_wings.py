@@ -235,11 +235,13 @@ def evaluate(
     ``clicks(frame, ref, n)`` gives the truth (default `outline_clicks` of the renderer's
     scene). Returns a dict of arrays: per other-camera view ``err`` (px from where the
     epipolar curve of the snapped click crosses the outline as drawn; inf if no match),
+    ``err_outline`` (px across the outline as drawn, near that crossing: the issue's "within
+    0.5 px of the true outline"; inf if no match),
     ``flagged`` (flagged or no match), ``found``, ``angle`` (true crossing, deg); per click
     ``snap`` (px the snap moved a click on the true edge), ``refused``, ``d3`` (mm from the
     drawn 3D outline, NaN if no 3D point).
     """
-    from outline_truth import point_polyline_distance, true_crossing
+    from outline_truth import local_outline_distance, point_polyline_distance, true_crossing
 
     from wingdigitizer.tracking.outline import EdgeImages
 
@@ -252,6 +254,7 @@ def evaluate(
             return outline_clicks(scene, rig, frame, ref, n)
 
     err, flagged, found, angle, snap, refused, d3 = [], [], [], [], [], [], []
+    err_outline: list[float] = []
     why: list[str] = []
     for frame in frames:
         imgs = renderer.render_frame(int(frame))
@@ -279,6 +282,11 @@ def evaluate(
                     if v.found and np.isfinite(xy_t).all()
                     else np.inf
                 )
+                err_outline.append(
+                    local_outline_distance(v.xy, duv[k], xy_t)
+                    if v.found and np.isfinite(xy_t).all()
+                    else np.inf
+                )
                 flagged.append(bool(v.flag) or not v.found)
                 why.append(
                     " ".join(v.flag.split()[:3]) if v.flag else ("" if v.found else "no match")
@@ -289,6 +297,7 @@ def evaluate(
         k: np.array(v)
         for k, v in dict(
             err=err,
+            err_outline=err_outline,
             flagged=flagged,
             found=found,
             angle=angle,
@@ -306,6 +315,9 @@ def summary(r) -> dict:
     return {
         "views": int(len(r["err"])),
         "within_0.5": float(np.mean(r["err"][trusted] < 0.5)) if trusted.any() else float("nan"),
+        "within_0.5_outline": float(np.mean(r["err_outline"][trusted] < 0.5))
+        if trusted.any()
+        else float("nan"),
         "flagged": float(np.mean(r["flagged"])) if len(r["flagged"]) else float("nan"),
         "d3_median_um": float(np.nanmedian(r["d3"]) * 1e3)
         if np.isfinite(r["d3"]).any()

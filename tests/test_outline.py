@@ -367,3 +367,20 @@ def test_project_file_keeps_kinds_and_reads_old_files(tmp_path, frame0):
         )
     with pytest.raises(InputError, match="point kinds are invalid"):
         load_project(path)
+
+
+def test_local_outline_distance_measures_across_the_nearby_outline_only():
+    """The benchmark's "within 0.5 px of the true outline" (issue 22): across the outline
+    near the true crossing, and a match on another stretch of it is not on it."""
+    from outline_truth import local_outline_distance
+
+    # A long thin loop: the upper margin y = 0 and the lower one y = 10, x 0..100.
+    t = np.linspace(0, 100, 201)
+    outline = np.concatenate([np.c_[t, np.zeros_like(t)], np.c_[t[::-1], np.full_like(t, 10.0)]])
+    near = np.array([50.0, 0.0])
+    # 0.3 px across the upper margin, 1.2 px along it from the crossing: 0.3.
+    assert local_outline_distance(np.array([51.2, 0.3]), outline, near) == pytest.approx(0.3)
+    # On the lower margin (another stretch of the outline): not near the crossing.
+    assert local_outline_distance(np.array([50.0, 10.0]), outline, near) == pytest.approx(10.0)
+    # Nothing of the outline near: inf.
+    assert local_outline_distance(near, outline, np.array([500.0, 500.0])) == np.inf

@@ -12,11 +12,15 @@ seed: on every ``--every``-th frame, 10 clicks placed exactly on the true outlin
   (`outline_silhouette.background_model`), matches on the wing's silhouette boundary.
 
 Prints per sequence and method: views (clicks x other cameras), the fraction of unflagged
-matches within 0.5 px of where the epipolar curve of the snapped click crosses the outline
-as drawn (goal >= 95%), the 3D points' median distance to the drawn 3D outline (goal <= 40
-um), the flagged fraction of views (flagged or no match; goal <= 15%) and of those whose
-true crossing is steeper than 15 deg, the snap's median displacement of the on-edge clicks
-(goal <= 0.2 px), refused clicks. Also "demo_band" / "demo_bare" / "demo_vein": the demo
+matches within 0.5 px of the true outline (the issue's goal >= 95%: the distance across the
+outline as drawn, on its stretch within 6 px of the true crossing) and, stricter, within
+0.5 px of where the epipolar curve of the snapped click crosses it (along the curve: at a
+crossing of angle a, 1 / sin a times the distance across), the 3D points' median distance to
+the drawn 3D outline (goal <= 40 um), the flagged fraction of views (flagged or no match) of
+all views and of the views whose true crossing is 15 deg or steeper (goal <= 15%: a crossing
+shallower than 15 deg must be flagged, and on hoverfly_junctions seed 0 28% of the views
+are, so the goal can only count the others), the snap's median displacement of the on-edge
+clicks (goal <= 0.2 px), refused clicks. Also "demo_band" / "demo_bare" / "demo_vein": the demo
 wing drawn by tests/outline_wings.py (a soft dark leading-edge band with two veins inside it;
 bare membrane; a marginal vein). The load average is printed: timings are not the point.
 """
@@ -73,10 +77,11 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
     print("load average:", " ".join(f"{x:.2f}" for x in os.getloadavg()))
     print(
-        "| sequence | seed | method | views | unflagged within 0.5 px | 3D median um | "
-        "flagged | flagged (steep) | snap median px | refused |"
+        "| sequence | seed | method | views | unflagged within 0.5 px of the outline | "
+        "(along the curve) | 3D median um | flagged (steep, goal) | flagged (all) | "
+        "snap median px | refused |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name in a.sequences:
         for seed in a.seeds:
             t0 = time.perf_counter()
@@ -92,8 +97,9 @@ def main(argv=None) -> None:
                 )
                 s = summary(res)
                 print(
-                    f"| {name} | {seed} | {method} | {s['views']} | {s['within_0.5']:.1%} | "
-                    f"{s['d3_median_um']:.1f} | {s['flagged']:.1%} | {s['flagged_steep']:.1%} | "
+                    f"| {name} | {seed} | {method} | {s['views']} | "
+                    f"{s['within_0.5_outline']:.1%} | {s['within_0.5']:.1%} | "
+                    f"{s['d3_median_um']:.1f} | {s['flagged_steep']:.1%} | {s['flagged']:.1%} | "
                     f"{s['snap_median_px']:.3f} | {s['refused']} |",
                     flush=True,
                 )
