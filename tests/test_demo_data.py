@@ -193,3 +193,51 @@ def test_a_file_in_the_way_is_an_input_error(tmp_path):
     with pytest.raises(InputError, match="demo"):
         build_demo(f, n_frames=2, workers=1)
     assert os.path.isfile(f)
+
+
+def test_a_second_builder_waits_for_the_first(tmp_path):
+    """Two processes building one demo folder (a second `wingdigitizer demo`, the test
+    processes of `pytest -n 2`): the second waits for the first's lock, then finds the data
+    the first built and renders nothing; cancelled while waiting it writes nothing."""
+    import shutil
+    import threading
+    import time
+
+    from wingdigitizer.io.lock import try_exclusive_lock
+
+    root = tmp_path / "demo"
+    root.mkdir()
+    # The "first builder": another open file description holding the OS lock.
+    fd = os.open(root / ".build.lock", os.O_RDWR | os.O_CREAT)
+    assert try_exclusive_lock(fd)
+    stop = threading.Event()
+    with pytest.raises(Cancelled):
+        build_demo(
+            root, n_frames=2, workers=1, cancel=stop.is_set, progress=lambda f, m: stop.set()
+        )
+    assert not (root / "manifest.json").exists() and not (root / "cam1").exists()
+
+    msgs: list[str] = []
+    done = threading.Event()
+    t = threading.Thread(
+        target=lambda: (
+            build_demo(root, n_frames=2, workers=1, progress=lambda f, m: msgs.append(m)),
+            done.set(),
+        )
+    )
+    t.start()
+    deadline = time.monotonic() + 60
+    while "waiting for another process building the demo" not in msgs:
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    assert not done.is_set()  # it waits while the lock is held
+    # The first builder's data (built elsewhere and put there while the lock is held).
+    shutil.copytree(
+        build_demo(tmp_path / "other", n_frames=2, workers=1).root, root, dirs_exist_ok=True
+    )
+    before = _mtimes(root)
+    os.close(fd)  # the first builder ends
+    t.join(120)
+    assert done.is_set() and (root / "manifest.json").is_file()
+    assert msgs[-1] == "demo data found" and "building the demo data" not in msgs
+    assert _mtimes(root) == before  # nothing rendered again

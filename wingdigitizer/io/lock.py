@@ -51,6 +51,7 @@ __all__ = [
     "break_lock",
     "holder_of",
     "lock_path",
+    "try_exclusive_lock",
     "with_alternative",
 ]
 
@@ -215,6 +216,14 @@ def _os_lock(fd: int) -> bool:
             return False
         raise
     return True
+
+
+def try_exclusive_lock(fd: int) -> bool:
+    """An exclusive non-blocking OS lock on the open file ``fd`` (released when the file is
+    closed or the process ends): True got it, False another process holds it. Raises
+    OSError if the file system does not support locking. (The demo's and other caches'
+    one-builder-at-a-time guard; projects use `ProjectLock`.)"""
+    return _os_lock(fd)
 
 
 class _Held:

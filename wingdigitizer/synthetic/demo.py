@@ -34,12 +34,14 @@ files.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import json
 import logging
 import multiprocessing as mp
 import os
 import re
 import threading
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -56,6 +58,7 @@ from wingdigitizer.errors import (
 from wingdigitizer.geometry.rig import CameraRig
 from wingdigitizer.io.atomic import replacing, write_text_atomic
 from wingdigitizer.io.calibration import save_calibration
+from wingdigitizer.io.lock import try_exclusive_lock
 from wingdigitizer.synthetic.demo_digitized import (  # load_truth: re-exported here
     digitized_project_path,
     load_truth,
@@ -455,6 +458,49 @@ def build_demo(
         log.info("demo data found in %s", root)
         return paths
 
+    if root.exists() and not root.is_dir():
+        raise InputError("the demo folder is a file", path=root)
+    root.mkdir(parents=True, exist_ok=True)
+    # One builder per folder: a second process (another `wingdigitizer demo`, a test
+    # process beside this one) waits for the first, then finds the data complete.
+    with _build_lock(root, progress, cancel):
+        if not force and _is_complete(paths, expected, want_project):
+            report_progress(progress, 1.0, "demo data found")
+            log.info("demo data found in %s (built by another process)", root)
+            return paths
+        _build(paths, scene, rig, style, want_project, workers, progress, cancel)
+    report_progress(progress, 1.0, "demo data ready")
+    return paths
+
+
+@contextlib.contextmanager
+def _build_lock(root: Path, progress, cancel):
+    """Hold ``root/.build.lock`` exclusively (an OS lock: dropped when the process ends in
+    any way, so a crashed build never blocks the next); wait for another holder, polling
+    ``cancel``. Where the file system has no locking the build goes ahead unguarded."""
+    fd = os.open(root / ".build.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        told = False
+        while True:
+            try:
+                got = try_exclusive_lock(fd)
+            except OSError:  # no locking on this file system
+                got = True
+            if got:
+                break
+            if not told:
+                report_progress(progress, 0.0, "waiting for another process building the demo")
+                log.info("waiting for another process building the demo in %s", root)
+                told = True
+            check_cancel(cancel)
+            time.sleep(0.2)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _build(paths, scene, rig, style, want_project, workers, progress, cancel) -> None:
+    root = paths.root
     report_progress(progress, 0.0, "building the demo data")
     log.info(
         "building the demo data in %s (%d frames, %s workers)",
@@ -462,9 +508,6 @@ def build_demo(
         scene.n_frames,
         workers or "auto",
     )
-    if root.exists() and not root.is_dir():
-        raise InputError("the demo folder is a file", path=root)
-    root.mkdir(parents=True, exist_ok=True)
     if paths.manifest.exists():
         paths.manifest.unlink()  # from now on the folder is incomplete until the end
     for d in paths.camera_dirs:
@@ -488,8 +531,6 @@ def build_demo(
         paths.manifest,
         _manifest_text(scene, style, rig, paths.project.name if paths.project else None),
     )
-    report_progress(progress, 1.0, "demo data ready")
-    return paths
 
 
 def demo_project_path(
