@@ -152,6 +152,9 @@ _PRIOR_MM = 0.05
 #: A point further than this (times the median spacing of neighbouring points) from where
 #: the wing's shape puts it has taken a neighbour's place (`_off_shape`).
 _SHAPE_TOL = 0.25
+#: ... and the shape follows the wing's bending only from a fit to this fraction of the
+#: points (`_off_shape`).
+_SHAPE_MOST = 0.75
 #: Two points placed closer than this (px) in one camera are on one feature: the one
 #: coming back there is doubtful (`_established_first`).
 _APART_PX = 2.0
@@ -1075,10 +1078,13 @@ def _off_shape(
     R, b = fit
     X_fit = S0 @ R.T + b
     off[idx] = res > tol
-    # The shape follows the wing's slow bending: the points that fit it now are where it
-    # has them from here on.
-    fits = idx[~off[idx]]
-    S0[fits] = (X[fits] - b) @ R
+    # The shape follows the wing's slow bending: the points that fit it well now are where
+    # it has them from here on - only from a fit to most of the points (a fit to a few,
+    # some of them on a neighbour, bends the shape towards them, and a point creeping
+    # off along one camera's line of sight is then followed instead of seen).
+    if keep.sum() >= max(5, int(np.ceil(_SHAPE_MOST * known.size))):
+        fits = idx[res <= 0.5 * tol]
+        S0[fits] = (X[fits] - b) @ R
     return off, X_fit
 
 
