@@ -290,6 +290,7 @@ def track_predictive(
     progress: ProgressCallback | None = None,
     cancel: CancelCallback | None = None,
     apply: bool = True,
+    fill_back: bool = True,
     **option_kw,
 ) -> TrackReport:
     """Track points frame to frame through ``frame_range`` (A, B), forward or backward.
@@ -316,6 +317,9 @@ def track_predictive(
     progress, cancel : callbacks
     apply : bool
         Write the result into the session (False: only return it; see `apply_report`).
+    fill_back : bool
+        After the run, track back the other way from where each point was found again
+        into what the run left empty or flagged (`_back_run`, `_merge_back`; default True).
 
     Returns
     -------
@@ -338,17 +342,32 @@ def track_predictive(
     run = _new_run(session, frames, opts, A, B, direction, order, pts, max_failures, first)
     label = f"{_label(direction)} {A}:{B}"
     cv_threads = single_threaded_opencv().__enter__()
+    share = 0.5 if fill_back else 1.0
+    back: _Run | None = None
     try:
         for k, f in enumerate(order):
             if k % 4 == 0:
                 check_cancel(cancel)
                 report_progress(
                     progress,
-                    k / len(order),
+                    share * k / len(order),
                     f"{k + 1} of {len(order)} frames, {int(run.active.sum())} points tracked",
                 )
             _track_frame(run, int(f))
+        if fill_back:
+            back = _back_run(run)
+            for k, f in enumerate(back.order if back is not None else []):
+                if k % 4 == 0:
+                    check_cancel(cancel)
+                    report_progress(
+                        progress,
+                        0.5 + 0.5 * k / len(order),
+                        f"tracking back: {k + 1} of {len(order)} frames",
+                    )
+                _track_frame(back, int(f))
     except Cancelled:
+        if back is not None:
+            _merge_back(run, back)
         _finish(run)
         run.report.cancelled = True
         commit(session, run.report, f"{label} (cancelled)", t0, apply)
@@ -357,6 +376,10 @@ def track_predictive(
         cv_threads.__exit__()
         if run.pool:
             run.pool.shutdown(wait=True)
+        if back is not None and back.pool:
+            back.pool.shutdown(wait=True)
+    if back is not None:
+        _merge_back(run, back)
     _finish(run)
     commit(session, run.report, label, t0, apply)
     report_progress(progress, 1.0, run.report.summary())
@@ -549,6 +572,7 @@ def _wing_now(run: _Run, f: int, m: _Matches, kept_here, todo, reacquire):
             rig, nan, run.X_prev, good, uv, live, everything=True, prior=run.motion
         )
         drop = np.zeros_like(back)
+        there = np.full(m.new.shape, np.nan)  # where the wing's motion puts a dropped one
         for c, i in zip(*np.nonzero(back), strict=True):
             others = good[:, i].copy()
             others[c] = False
@@ -558,14 +582,51 @@ def _wing_now(run: _Run, f: int, m: _Matches, kept_here, todo, reacquire):
                 _, r = rig.triangulate(w[:, None])
                 drop[c, i] = not (np.nanmax(r) <= _AGREE_PX)
             elif np.isfinite(X_r[i]).all():
-                d = np.linalg.norm(rig[int(c)].project(X_r[i][None])[0] - m.new[c, i])
-                drop[c, i] = not (d <= _REACQUIRE_PX)
+                there[c, i] = rig[int(c)].project(X_r[i][None])[0]
+                drop[c, i] = not (np.linalg.norm(there[c, i] - m.new[c, i]) <= _REACQUIRE_PX)
         m.new[drop] = np.nan
         for arr in (m.score, m.amb, m.dpred):
             arr[drop] = np.nan
+        _search_where_the_wing_puts_it(run, f, m, drop & np.isfinite(there).all(-1), there)
+        reacquire |= drop & m.placed
     X = rig.triangulate(np.where(good[..., None], uv, np.nan))[0]
     X[good.sum(0) < 2] = np.nan
     return _wing_moves_as_a_whole(rig, X, run.X_prev, good, uv, live, prior=run.motion)
+
+
+def _search_where_the_wing_puts_it(
+    run: _Run, f: int, m: _Matches, sel: np.ndarray, there: np.ndarray
+) -> None:
+    """Cameras whose match of a point found again was dropped (`_wing_now`: it lay further
+    than `_REACQUIRE_PX` from where the wing's rigid motion puts the point, ``there``
+    (C, P, 2)) are searched again within `_REACQUIRE_PX` of that place (``sel`` (C, P)),
+    with the camera's last and original templates.
+
+    The wider search around the point's own prediction finds a neighbour that looks the
+    same (the bare membrane's junction spots do) scoring better than the point, seen a
+    little differently since the camera last had it; the wing's motion, fitted to the
+    points the camera still tracks, puts it within a px or two. Taken where it scores at
+    least ``flag_score``; in place in ``m`` (placed but flagged as found again, `_gate`).
+    """
+    opts = run.opts
+    for c in np.flatnonzero(sel.any(1)):
+        img = run.grey(int(c), f)
+        if img is None:
+            continue
+        pts = np.flatnonzero(sel[c])
+        cands = [run.T_last[c, pts]]
+        if run.has_man[c, pts].any():
+            hm = run.has_man[c, pts][:, None, None]
+            cands.append(np.where(hm, run.T_man[c, pts], run.T_last[c, pts]))
+        r = _best_of(img, cands, there[c, pts], _REACQUIRE_PX, opts.method)
+        with np.errstate(invalid="ignore"):
+            take = r.ok & (r.score >= opts.flag_score)
+            take &= np.linalg.norm(r.xy - there[c, pts], axis=1) <= _REACQUIRE_PX
+        pi = pts[take]
+        m.new[c, pi] = r.xy[take]
+        m.score[c, pi] = r.score[take]
+        m.amb[c, pi] = _ambiguity(r)[take]
+        m.dpred[c, pi] = 0.0  # re-predicted from this frame's wing motion
 
 
 def _stale(run: _Run, f: int, frames: int = 2) -> np.ndarray:
@@ -581,11 +642,19 @@ def _start_points(run: _Run, f: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
     """Kept observations at frame ``f``: they (re)start their points' templates and 2D
     histories (hand clicks up to `_SEED_SHIFT_PX` off the centre of their spot are centred).
 
-    Returns (kept_here (C, P), new_start (P,): points starting here, X_kept (P, 3): their
+    Returns (kept_here (C, P), new_start (P,): points starting (again) here, X_kept (P, 3): their
     3D positions from the kept observations) and marks the new points started and active.
     """
     kept_here = run.kept_mask[:, f]
-    new_start = ~run.started & kept_here.any(0)
+    # A point given up (or never started) starts again from a kept observation: its
+    # histories are from before the gap.
+    new_start = ~run.active & kept_here.any(0)
+    for i in np.flatnonzero(new_start & run.started):
+        run.hist_X[i].clear()
+        run.hist_E[i].clear()
+        for c in range(run.C):
+            run.hist_uv[c][i].clear()
+        run.failures[i] = 0
     tb = 3 * run.t
     for c in range(run.C):
         have = kept_here[c]
@@ -603,7 +672,8 @@ def _start_points(run: _Run, f: int) -> tuple[np.ndarray, np.ndarray, np.ndarray
     run.started |= new_start
     run.active |= new_start
     X_kept = _to_3d(run, f, kept_here)
-    run.shape0[new_start] = X_kept[new_start]
+    first = new_start & ~np.isfinite(run.shape0).all(1)
+    run.shape0[first] = X_kept[first]
     return kept_here, new_start, X_kept
 
 
@@ -1239,6 +1309,84 @@ def _collect(run: _Run, f: int, m: _Matches, rpe: np.ndarray, flag: np.ndarray) 
     o["off"].append(run.offset[c_i, p_i])
     for key in [key for key in run.grey_cache if key[1] == f - 2 * run.direction]:
         del run.grey_cache[key]
+
+
+def _placements(run: _Run) -> dict[str, np.ndarray]:
+    """The run's placements so far (``run.out``), as arrays."""
+    o = run.out
+    if not o["c"]:
+        z = np.zeros(0, np.intp)
+        return {"c": z, "f": z, "p": z, "xy": np.zeros((0, 2)), "s": np.zeros(0),
+                "rpe": np.zeros(0), "flag": np.zeros(0, bool), "why": np.zeros(0, np.int8),
+                "off": np.zeros(0)}  # fmt: skip
+    return {k: np.concatenate(v) for k, v in o.items()}
+
+
+def _back_run(run: _Run) -> _Run | None:
+    """A run the other way through the same frames (the fill back), or None when there is
+    nothing to fill.
+
+    What the run placed and did not flag is kept as it is (like a hand click: it restarts
+    the point's templates and history wherever it is); what it left empty or flagged, where
+    it may write, is searched again, from the frames where the point was found again
+    backwards - templates from the good frames after, the prediction from the frames
+    after, the same gates, consistency and shape checks.
+    """
+    o = _placements(run)
+    C, F, P = run.writable.shape
+    flagged = np.zeros((C, F, P), bool)
+    pidx = {int(p): i for i, p in enumerate(run.pts)}
+    ii = np.array([pidx[int(p)] for p in o["p"]], np.intp)
+    flagged[o["c"], o["f"], ii] = o["flag"]
+    sub = run.sub.copy()
+    sub[flagged] = np.nan
+    writable = run.writable & (flagged | ~np.isfinite(run.sub).all(-1))
+    kept = np.isfinite(sub).all(-1) & ~writable
+    order = run.order[::-1].copy()
+    inside = np.zeros(F, bool)
+    inside[order] = True
+    if not (writable & inside[None, :, None]).any() or not kept[:, inside].any():
+        return None
+    back = _new_run(
+        run.session,
+        run.frames,
+        run.opts,
+        run.A,
+        run.B,
+        -run.direction,
+        order,
+        run.pts,
+        run.max_failures,
+        run.first_search_px,
+    )
+    back.sub, back.writable, back.kept_mask = sub, writable, kept
+    back.grey_cache = {}
+    return back
+
+
+def _merge_back(run: _Run, back: _Run) -> None:
+    """The fill back: the placements of the run back (``back``) into ``run.out`` where the
+    run left the observation empty, or flagged it and the run back did not; a placement
+    the run did not flag is never replaced (it was kept in the run back)."""
+    a, b = _placements(run), _placements(back)
+    if b["c"].size == 0:
+        return
+    F, P = run.sub.shape[1], int(max(run.pts)) + 1
+    key_a = (a["c"] * F + a["f"]) * P + a["p"]
+    key_b = (b["c"] * F + b["f"]) * P + b["p"]
+    row = {int(k): j for j, k in enumerate(key_a.tolist())}
+    replace = np.zeros(len(key_b), bool)
+    add = np.zeros(len(key_b), bool)
+    at = np.full(len(key_b), -1)
+    for j, k in enumerate(key_b.tolist()):
+        r = row.get(int(k))
+        if r is None:
+            add[j] = True
+        elif a["flag"][r] and not b["flag"][j]:
+            replace[j], at[j] = True, r
+    for k in a:
+        a[k][at[replace]] = b[k][replace]
+    run.out = {k: [a[k], b[k][add]] for k in a}
 
 
 def _finish(run: _Run) -> None:
