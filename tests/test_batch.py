@@ -592,3 +592,42 @@ def test_an_unreachable_scheduler_fails_before_anything_is_written(tmp_path, mon
     assert code == 2
     assert "error: --scheduler tcp://unreachable:8786: cannot reach" in capsys.readouterr().err
     assert not out.exists()  # no folder, no manifest.json
+
+
+def test_kinematics_all_copies_plain_files_as_the_csv_module_would(tmp_path):
+    """The line-by-line copy of plain kinematics.csv files gives what reading and writing
+    every row with the csv module gives, beside files it cannot copy (other columns, a quoted
+    field, a short row) and a failed recording's file (left out)."""
+    from wingdigitizer.batch import runner
+
+    cols = ["frame", "time_s", "incidence_deg", "source"]
+    sd = ["incidence_sd_deg", "twist_sd_deg"]
+    files = {
+        "a": [cols + sd, ["0", "0.0", "1.5", "fit", "0.1", "0.2"], ["1", "0.001", "", "", "", ""]],
+        "b": [cols, ["0", "0.0", "-3.25e-05", "fit"]],  # no SD columns: not copied
+        "c": [cols + sd, ["0", "0.0", "2", "fit, moved", "0.1", "0.3"], ["1", "0.1"]],
+        "d": [cols + sd, ["0", "0.0", "9", "fit", "1", "1"]],
+        "e": [cols + sd, ["7", "0.007", "4", "fit", "0.5", "0.25"]],
+    }
+    rows = []
+    for name, table in files.items():
+        (tmp_path / name).mkdir()
+        with open(tmp_path / name / "kinematics.csv", "w", newline="", encoding="utf-8") as f:
+            csv.writer(f, lineterminator="\n").writerows(table)
+        rows.append({"name": name, "status": "failed" if name == "d" else "done"})
+    text = runner._kinematics_all(tmp_path, rows)
+    # the same through the csv module, row by row
+    union = cols + sd
+    want = [["recording", *union]]
+    for name, table in files.items():
+        if name != "d":
+            pos = {c: i for i, c in enumerate(table[0])}
+            want += [
+                [name, *(r[pos[c]] if c in pos and pos[c] < len(r) else "" for c in union)]
+                for r in table[1:]
+            ]
+    assert list(csv.reader(text.splitlines())) == want
+    assert text == runner._csv_text([dict(zip(want[0], r, strict=True)) for r in want[1:]], want[0])
+    # a and e went through the copy, b and c through the csv module
+    assert runner._plain_lines((tmp_path / "a" / "kinematics.csv").read_text(), union)
+    assert runner._plain_lines((tmp_path / "c" / "kinematics.csv").read_text(), union) is None

@@ -392,16 +392,22 @@ def _csv_text(rows: list[dict], columns) -> str:
 def _kinematics_all(out: Path, rows: list[dict]) -> str:
     """Every done recording's kinematics.csv behind a leading ``recording`` column (the
     union of their columns, in the order the files give them: `CSV_COLUMNS`, then the
-    Monte Carlo's SD columns, empty for a recording without them)."""
+    Monte Carlo's SD columns, empty for a recording without them).
+
+    A file whose columns are the union's and whose lines are plain (no quotes, no carriage
+    returns, a field for every column) is copied line by line behind its name: what the csv
+    module's reader and writer would give, without parsing 1,000 rows a recording (0.7 s at
+    the end of a batch of 8 x 1,000 frames, while both workers sat idle); any other file
+    goes through the csv module."""
     tables = []
     for r in rows:
         f = out / r["name"] / "kinematics.csv"
         if r["status"] == "done" and f.is_file():
-            with open(f, newline="", encoding="utf-8") as fh:
-                tables.append((r["name"], list(csv.reader(fh))))
+            tables.append((r["name"], f.read_text(encoding="utf-8")))
     # Read from the files, not from `analysis.export`: importing the analysis here (scipy)
     # took 1.1 s of CPU at the end of every batch.
-    cols = list(dict.fromkeys(c for _, t in tables for c in (t[0] if t else [])))
+    heads = [next(csv.reader(io.StringIO(text)), []) for _, text in tables]
+    cols = list(dict.fromkeys(c for h in heads for c in h))
     if not cols:
         from wingdigitizer.analysis.export import CSV_COLUMNS
 
@@ -409,15 +415,36 @@ def _kinematics_all(out: Path, rows: list[dict]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["recording", *cols])
-    for name, t in tables:
-        if not t:
+    for (name, text), head in zip(tables, heads, strict=True):
+        if not head:
             continue
+        lines = _plain_lines(text, cols) if head == cols else None
+        if lines is not None:
+            # (names are letters, digits and ". _ + -": never quoted)
+            buf.writelines(f"{name},{line}\n" for line in lines)
+            continue
+        t = list(csv.reader(io.StringIO(text)))
         pos = {c: i for i, c in enumerate(t[0])}
         for line in t[1:]:
             w.writerow(
                 [name, *(line[pos[c]] if c in pos and pos[c] < len(line) else "" for c in cols)]
             )
     return buf.getvalue()
+
+
+def _plain_lines(text: str, cols: list[str]) -> list[str] | None:
+    """The data lines of a CSV text whose fields the csv module would read and write back
+    unchanged (no quote or carriage return anywhere, every line a field per column), or
+    None."""
+    if '"' in text or "\r" in text:
+        return None
+    lines = text.split("\n")[1:]
+    if lines and lines[-1] == "":
+        lines.pop()
+    commas = len(cols) - 1
+    if not all(line.count(",") == commas and line for line in lines):
+        return None
+    return lines
 
 
 # --------------------------------------------------------------------------- run
