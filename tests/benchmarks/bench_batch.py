@@ -151,6 +151,8 @@ def parts(reps: int = 2) -> None:
 def main() -> None:
     if sys.argv[1:2] == ["--sequential"]:
         return sequential(sys.argv[2], sys.argv[3])
+    if sys.argv[1:2] == ["--cluster"]:
+        return run_cluster(sys.argv[2], sys.argv[3], len(sys.argv) > 4)
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="4 recordings x 80 frames")
     ap.add_argument("--frames", type=int, default=1000, help="frames a recording (1000)")
@@ -162,6 +164,13 @@ def main() -> None:
         help="start the LocalCluster's workers afresh (WINGDIGITIZER_BATCH_SPAWN=1), not forked",
     )
     ap.add_argument("--parts", action="store_true", help="the cluster's fixed costs alone")
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=3,
+        help="run both sides this many times, alternately (3): the machine is shared and a "
+        "single run measures its neighbours as much as the batch",
+    )
     args = ap.parse_args()
     if args.spawn:
         os.environ["WINGDIGITIZER_BATCH_SPAWN"] = "1"
@@ -171,7 +180,6 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         root = Path(d)
         spec_path = build(root, frames, n)
-        spec = load_spec(spec_path)
         print(
             f"{n} recordings of {frames} frames x 68 points, steps analyze + monte-carlo (5 draws)"
         )
@@ -185,75 +193,136 @@ def main() -> None:
         env["PYTHONPATH"] = os.pathsep.join(
             [str(Path(__file__).resolve().parents[2]), env.get("PYTHONPATH", "")]
         )
-        t = time.perf_counter()
-        res = subprocess.run(
-            [sys.executable, __file__, "--sequential", str(spec_path), str(root / "sequential")],
-            env=env,
-            capture_output=True,
-            text=True,
-            check=True,
-            start_new_session=True,
-        )
-        t_seq = time.perf_counter() - t
-        c_seq = float(res.stdout.strip().splitlines()[-1])
-        print(
-            f"one after another (a fresh process, start included): {t_seq:.1f} s wall, "
-            f"{c_seq:.1f} s CPU ({res.stdout.strip().splitlines()[0]})"
-        )
-        t, c = time.perf_counter(), time.process_time()
-        marks: list[str] = []  # when the cluster was up and each recording ended
-        outcome = run_batch(
-            spec,
-            root / "dask",
-            workers=2,
-            dashboard=False,
-            log=lambda line: marks.append(f"{time.perf_counter() - t:.1f} s {line.split(':')[0]}"),
-        )
-        t_dask = time.perf_counter() - t
-        c_main = time.process_time() - c  # the scheduler, the nannies, the client, hashing
-        assert outcome.exit_code == 0, [r["error"] for r in outcome.rows]
-        with open(outcome.files["summary"], newline="") as f:
-            rows = list(csv.DictReader(f))
-        peaks = sorted(float(r["worker_peak_mb"]) for r in rows)
-        per_worker: dict[str, float] = {}
-        busy: dict[str, float] = {}
-        for r in rows:
-            per_worker[r["worker"]] = per_worker.get(r["worker"], 0.0) + float(r["cpu_seconds"])
-            busy[r["worker"]] = busy.get(r["worker"], 0.0) + float(r["seconds"])
-        cpu_all = sum(per_worker.values())
-        print(
-            f"run_batch on a LocalCluster of 2 workers (start included): {t_dask:.1f} s wall; "
-            f"the workers' CPU {cpu_all:.1f} s ({', '.join(f'{v:.1f}' for v in per_worker.values())}"
-            f" s per worker)"
-        )
-        print(
-            f"workers {'started afresh (spawn)' if args.spawn else 'forked from the fork server'}"
-            f"; fixed overhead: {t_dask - max(busy.values()):.2f} s (the wall time less the "
-            f"busiest worker's {max(busy.values()):.1f} s in its steps; "
-            f"{len(busy)} workers, {', '.join(f'{v:.1f}' for v in busy.values())} s in steps); "
-            f"the batch's own process: {c_main:.2f} s CPU"
-        )
-        print(f"timeline: {'; '.join(marks)}; returned at {t_dask:.1f} s")
-        print(
-            f"speed-up: {t_seq / t_dask:.2f}x wall (goal >= 1.8x); on two idle cores the "
-            f"busiest worker's CPU bounds it: {c_seq / max(per_worker.values()):.2f}x"
-        )
-        print(
-            "per recording on the workers: "
-            + ", ".join(f"{r['name']} {r['cpu_seconds']} s CPU / {r['seconds']} s" for r in rows)
-        )
-        print(
-            f"peak resident memory per worker: {peaks[-1]:.0f} MB at most "
-            f"(recordings ended at {', '.join(f'{p:.0f}' for p in peaks)} MB)"
-        )
+        seqs, dasks = [], []
+        for rep in range(args.repeat):
+            if args.repeat > 1:
+                print(f"-- run {rep + 1} of {args.repeat} ({_uptime()})")
+            t_seq, c_seq = run_sequential(spec_path, root / f"sequential{rep}", env)
+            t_dask, busiest = run_cluster_process(spec_path, root / f"dask{rep}", env, args.spawn)
+            seqs.append(t_seq)
+            dasks.append(t_dask)
+            print(
+                f"speed-up: {t_seq / t_dask:.2f}x wall (goal >= 1.8x); on two idle cores the "
+                f"busiest worker's CPU bounds it: {c_seq / busiest:.2f}x"
+            )
+        if args.repeat > 1:
+            ratios = sorted(a / b for a, b in zip(seqs, dasks, strict=True))
+            print(
+                f"over {args.repeat} runs, each side run alternately: the best times "
+                f"{min(seqs):.1f} s one after another, {min(dasks):.1f} s on the cluster: "
+                f"**{min(seqs) / min(dasks):.2f}x** (goal >= 1.8x); each run's "
+                f"{', '.join(f'{r:.2f}' for r in ratios)}x (median "
+                f"{ratios[len(ratios) // 2]:.2f}x)"
+            )
         if not args.no_pair:
-            t_pair = pair(spec, root / "pair", env)
+            t_pair = pair(load_spec(spec_path), root / "pair", env)
             print(
                 f"the same through a `dask scheduler` and two `dask worker` processes, each in a "
                 f"session of its own (start not included): {t_pair:.1f} s wall; speed-up "
-                f"{t_seq / t_pair:.2f}x (goal >= 1.8x)"
+                f"{min(seqs) / t_pair:.2f}x (goal >= 1.8x)"
             )
         print(f"load after: {_uptime()}")
+
+
+def run_sequential(spec_path: Path, out: Path, env: dict) -> tuple[float, float]:
+    """The peer in a fresh process: its wall time (start included) and CPU time."""
+    t = time.perf_counter()
+    res = subprocess.run(
+        [sys.executable, __file__, "--sequential", str(spec_path), str(out)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        start_new_session=True,
+    )
+    t_seq = time.perf_counter() - t
+    c_seq = float(res.stdout.strip().splitlines()[-1])
+    print(
+        f"one after another (a fresh process, start included): {t_seq:.1f} s wall, "
+        f"{c_seq:.1f} s CPU ({res.stdout.strip().splitlines()[0]})"
+    )
+    return t_seq, c_seq
+
+
+def run_cluster_process(spec_path: Path, out: Path, env: dict, spawn: bool) -> tuple[float, float]:
+    """The batch in a fresh process, as the peer (its start included: the interpreter, the
+    fork server's imports, the cluster): its wall time and the busiest worker's CPU in its
+    steps. A second `run_batch` in one process would find the fork server running."""
+    t = time.perf_counter()
+    res = subprocess.run(
+        [
+            sys.executable,
+            __file__,
+            "--cluster",
+            str(spec_path),
+            str(out),
+            *(["1"] if spawn else []),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        start_new_session=True,
+    )
+    t_proc = time.perf_counter() - t
+    lines = res.stdout.strip().splitlines()
+    print("\n".join(lines[:-1]))
+    t_dask, busiest = (float(v) for v in lines[-1].split())
+    print(
+        f"the batch's process, start to exit: {t_proc:.1f} s wall (run_batch itself {t_dask:.1f} s)"
+    )
+    return t_proc, busiest
+
+
+def run_cluster(spec_path: str, out: str, spawn: bool) -> None:
+    """In the batch's fresh process: `run_batch` on a LocalCluster of 2; prints where the time
+    went, then its wall time and the busiest worker's CPU in its steps."""
+    if spawn:
+        os.environ["WINGDIGITIZER_BATCH_SPAWN"] = "1"
+    spec = load_spec(spec_path)
+    t, c = time.perf_counter(), time.process_time()
+    marks: list[str] = []  # when the cluster was up and each recording ended
+    outcome = run_batch(
+        spec,
+        out,
+        workers=2,
+        dashboard=False,
+        log=lambda line: marks.append(f"{time.perf_counter() - t:.1f} s {line.split(':')[0]}"),
+    )
+    t_dask = time.perf_counter() - t
+    c_main = time.process_time() - c  # the scheduler, the nannies, the client, hashing
+    assert outcome.exit_code == 0, [r["error"] for r in outcome.rows]
+    with open(outcome.files["summary"], newline="") as f:
+        rows = list(csv.DictReader(f))
+    peaks = sorted(float(r["worker_peak_mb"]) for r in rows)
+    per_worker: dict[str, float] = {}
+    busy: dict[str, float] = {}
+    for r in rows:
+        per_worker[r["worker"]] = per_worker.get(r["worker"], 0.0) + float(r["cpu_seconds"])
+        busy[r["worker"]] = busy.get(r["worker"], 0.0) + float(r["seconds"])
+    cpu_all = sum(per_worker.values())
+    print(
+        f"run_batch on a LocalCluster of 2 workers (start included): {t_dask:.1f} s wall; "
+        f"the workers' CPU {cpu_all:.1f} s ({', '.join(f'{v:.1f}' for v in per_worker.values())}"
+        f" s per worker)"
+    )
+    print(
+        f"workers {'started afresh (spawn)' if spawn else 'forked from the fork server'}"
+        f"; fixed overhead: {t_dask - max(busy.values()):.2f} s (the wall time less the "
+        f"busiest worker's {max(busy.values()):.1f} s in its steps; "
+        f"{len(busy)} workers, {', '.join(f'{v:.1f}' for v in busy.values())} s in steps); "
+        f"the batch's own process: {c_main:.2f} s CPU"
+    )
+    print(f"timeline: {'; '.join(marks)}; returned at {t_dask:.1f} s")
+    print(
+        "per recording on the workers: "
+        + ", ".join(f"{r['name']} {r['cpu_seconds']} s CPU / {r['seconds']} s" for r in rows)
+    )
+    print(
+        f"peak resident memory per worker: {peaks[-1]:.0f} MB at most "
+        f"(recordings ended at {', '.join(f'{p:.0f}' for p in peaks)} MB)"
+    )
+    print(f"{t_dask} {max(per_worker.values())}")
 
 
 def pair(spec, out: Path, env: dict) -> float:

@@ -34,6 +34,7 @@ import io
 import json
 import logging
 import os
+import queue
 import signal
 import sys
 import threading
@@ -582,8 +583,6 @@ def _run_on_dask(
     say,
     on_client,
 ):
-    from distributed import as_completed
-
     from wingdigitizer.batch.steps import run_step
 
     client, cluster, cluster_text = started  # from `start_client`
@@ -605,7 +604,11 @@ def _run_on_dask(
     owner: dict = {}  # future key -> (recording, inputs, settings, step)
     every = []
     total = sum(len(task_steps(rec)) for rec, _, _ in to_run)
-    ac = as_completed([], loop=client.loop)
+    # Every future, as it ends, goes into `ended_q` from its done-callback (a thread of the
+    # client's): the loop below wakes as soon as a step ends (the next recording goes out
+    # at once) and otherwise only to poll `cancel` (a 20 ms poll took a worker up to 20 ms
+    # of waiting per recording, and CPU of the batch's process beside the workers).
+    ended_q: queue.SimpleQueue = queue.SimpleQueue()
     pending: set = set()
 
     def submit(i: int) -> None:
@@ -626,7 +629,7 @@ def _run_on_dask(
             owner[f.key] = (rec, inputs, settings, step)
             every.append(f)
             pending.add(f.key)
-            ac.add(f)
+            f.add_done_callback(ended_q.put)
             prev = f
         last[f.key] = f
 
@@ -661,11 +664,15 @@ def _run_on_dask(
                 raise KeyboardInterrupt
             if not pending:
                 refill()
-            batch = ac.next_batch(block=False)
-            if not batch:
-                time.sleep(0.02)  # a free worker waits at most this for its next recording
+            try:
+                batch = [ended_q.get(timeout=0.1)]  # `cancel` is polled 10 times a second
+            except queue.Empty:
                 continue
+            while not ended_q.empty():
+                batch.append(ended_q.get())
             for f in batch:
+                if f.key not in pending:
+                    continue  # cancelled above (the recording's earlier step failed)
                 pending.discard(f.key)
                 rec, inputs, settings, step = owner[f.key]
                 if rec.name in ended:
