@@ -277,10 +277,13 @@ def run_cluster_process(spec_path: Path, out: Path, env: dict, spawn: bool) -> t
 def run_cluster(spec_path: str, out: str, spawn: bool) -> None:
     """In the batch's fresh process: `run_batch` on a LocalCluster of 2; prints where the time
     went, then its wall time and the busiest worker's CPU in its steps."""
+    from wingdigitizer.batch.runner import start_fork_server
+
+    t, c = time.perf_counter(), time.process_time()
     if spawn:
         os.environ["WINGDIGITIZER_BATCH_SPAWN"] = "1"
+    start_fork_server()  # first thing, as `wingdigitizer batch` does
     spec = load_spec(spec_path)
-    t, c = time.perf_counter(), time.process_time()
     marks: list[str] = []  # when the cluster was up and each recording ended
     outcome = run_batch(
         spec,

@@ -82,6 +82,12 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(
                 f"--memory-limit {args.memory_limit!r}: give a size such as 4GB or 3.5GiB, or auto"
             ) from None
+    if not args.scheduler:
+        # The embedded cluster's fork server first: its imports (1.3-1.8 s of CPU, what the
+        # workers will need) go on while the spec and its projects' headers are read.
+        from wingdigitizer.batch.runner import start_fork_server
+
+        start_fork_server()
     try:
         spec = load_spec(args.spec)
     except SpecError as e:
