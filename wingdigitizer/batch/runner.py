@@ -34,6 +34,7 @@ import io
 import json
 import logging
 import os
+import queue
 import signal
 import sys
 import threading
@@ -392,16 +393,22 @@ def _csv_text(rows: list[dict], columns) -> str:
 def _kinematics_all(out: Path, rows: list[dict]) -> str:
     """Every done recording's kinematics.csv behind a leading ``recording`` column (the
     union of their columns, in the order the files give them: `CSV_COLUMNS`, then the
-    Monte Carlo's SD columns, empty for a recording without them)."""
+    Monte Carlo's SD columns, empty for a recording without them).
+
+    A file whose columns are the union's and whose lines are plain (no quotes, no carriage
+    returns, a field for every column) is copied line by line behind its name: what the csv
+    module's reader and writer would give, without parsing 1,000 rows a recording (0.7 s at
+    the end of a batch of 8 x 1,000 frames, while both workers sat idle); any other file
+    goes through the csv module."""
     tables = []
     for r in rows:
         f = out / r["name"] / "kinematics.csv"
         if r["status"] == "done" and f.is_file():
-            with open(f, newline="", encoding="utf-8") as fh:
-                tables.append((r["name"], list(csv.reader(fh))))
+            tables.append((r["name"], f.read_text(encoding="utf-8")))
     # Read from the files, not from `analysis.export`: importing the analysis here (scipy)
     # took 1.1 s of CPU at the end of every batch.
-    cols = list(dict.fromkeys(c for _, t in tables for c in (t[0] if t else [])))
+    heads = [next(csv.reader(io.StringIO(text)), []) for _, text in tables]
+    cols = list(dict.fromkeys(c for h in heads for c in h))
     if not cols:
         from wingdigitizer.analysis.export import CSV_COLUMNS
 
@@ -409,15 +416,36 @@ def _kinematics_all(out: Path, rows: list[dict]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["recording", *cols])
-    for name, t in tables:
-        if not t:
+    for (name, text), head in zip(tables, heads, strict=True):
+        if not head:
             continue
+        lines = _plain_lines(text, cols) if head == cols else None
+        if lines is not None:
+            # (names are letters, digits and ". _ + -": never quoted)
+            buf.writelines(f"{name},{line}\n" for line in lines)
+            continue
+        t = list(csv.reader(io.StringIO(text)))
         pos = {c: i for i, c in enumerate(t[0])}
         for line in t[1:]:
             w.writerow(
                 [name, *(line[pos[c]] if c in pos and pos[c] < len(line) else "" for c in cols)]
             )
     return buf.getvalue()
+
+
+def _plain_lines(text: str, cols: list[str]) -> list[str] | None:
+    """The data lines of a CSV text whose fields the csv module would read and write back
+    unchanged (no quote or carriage return anywhere, every line a field per column), or
+    None."""
+    if '"' in text or "\r" in text:
+        return None
+    lines = text.split("\n")[1:]
+    if lines and lines[-1] == "":
+        lines.pop()
+    commas = len(cols) - 1
+    if not all(line.count(",") == commas and line for line in lines):
+        return None
+    return lines
 
 
 # --------------------------------------------------------------------------- run
@@ -555,8 +583,6 @@ def _run_on_dask(
     say,
     on_client,
 ):
-    from distributed import as_completed
-
     from wingdigitizer.batch.steps import run_step
 
     client, cluster, cluster_text = started  # from `start_client`
@@ -578,7 +604,11 @@ def _run_on_dask(
     owner: dict = {}  # future key -> (recording, inputs, settings, step)
     every = []
     total = sum(len(task_steps(rec)) for rec, _, _ in to_run)
-    ac = as_completed([], loop=client.loop)
+    # Every future, as it ends, goes into `ended_q` from its done-callback (a thread of the
+    # client's): the loop below wakes as soon as a step ends (the next recording goes out
+    # at once) and otherwise only to poll `cancel` (a 20 ms poll took a worker up to 20 ms
+    # of waiting per recording, and CPU of the batch's process beside the workers).
+    ended_q: queue.SimpleQueue = queue.SimpleQueue()
     pending: set = set()
 
     def submit(i: int) -> None:
@@ -599,7 +629,7 @@ def _run_on_dask(
             owner[f.key] = (rec, inputs, settings, step)
             every.append(f)
             pending.add(f.key)
-            ac.add(f)
+            f.add_done_callback(ended_q.put)
             prev = f
         last[f.key] = f
 
@@ -634,11 +664,15 @@ def _run_on_dask(
                 raise KeyboardInterrupt
             if not pending:
                 refill()
-            batch = ac.next_batch(block=False)
-            if not batch:
-                time.sleep(0.02)  # a free worker waits at most this for its next recording
+            try:
+                batch = [ended_q.get(timeout=0.1)]  # `cancel` is polled 10 times a second
+            except queue.Empty:
                 continue
+            while not ended_q.empty():
+                batch.append(ended_q.get())
             for f in batch:
+                if f.key not in pending:
+                    continue  # cancelled above (the recording's earlier step failed)
                 pending.discard(f.key)
                 rec, inputs, settings, step = owner[f.key]
                 if rec.name in ended:
