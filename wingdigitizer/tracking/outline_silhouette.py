@@ -295,6 +295,13 @@ def _front_lit_feature(ev: list, t_coarse: float) -> EdgeFeature | None:
     return EdgeFeature(float(pos), "step", abs(float(h)), float(max(sg, edges._SIGMA_FLOOR_PX)))
 
 
+def _front_lit(sil: Silhouette, xy: np.ndarray, normal: np.ndarray) -> bool:
+    """Whether the wing is brighter than the background 4 px in from ``xy`` along
+    ``normal`` (pointing into the wing), as `_refine` decides it."""
+    p = np.asarray(xy, np.float32).reshape(2) + 4.0 * np.asarray(normal, np.float32).reshape(2)
+    return float(edges._sample_xy(sil.diff, p[:1].copy(), p[1:].copy())[0]) > 0
+
+
 def _oriented(sil: Silhouette, xy: np.ndarray, normals: np.ndarray, reach: float = 4.0):
     """The normals (m, 2) turned to point from the background into the silhouette (by the
     difference at +-``reach`` px), and whether the two sides differ (one out, one in)."""
@@ -600,6 +607,7 @@ def snap_to_boundary(
     pointing into the wing) like `edges.find_edge_near`.
     """
     xy = np.asarray(xy, float).reshape(2)
+    click, reach = xy.copy(), float(radius)
     nd = edges._cross_noise(noise)
     n0, _ = edges.edge_normal(img, xy, radius=max(4.0, radius))
     pos = None
@@ -645,8 +653,16 @@ def snap_to_boundary(
             xy = pos
             radius = 1.5
             continue
-        if abs(f.offset) > 1.5:
+        if abs(f.offset) > 1.5 and not (
+            _front_lit(sil, xy, n) and float(np.hypot(*(xy + f.offset * n - click))) <= reach
+        ):
             return pos, f, n
+        # Front-lit the second pass is the blurred-margin fit, the first only the first
+        # rise's gradient peak, up to ~2 px inside the edge where motion blurs the vein's
+        # dark rim and the membrane into one ramp (issue 22, fourth round: 15% of the
+        # clicks on forewing_patches and le_veins, seed 0, stayed 1.4-2.6 px inside when a
+        # fit that far from the first pass was refused): the fit is taken within the snap
+        # radius of the click.
         return xy + f.offset * n, f, n
     return None  # pragma: no cover - the loop returns
 
