@@ -306,3 +306,75 @@ def test_a_shallow_crossing_is_a_weaker_vote_than_a_steep_one():
     cands[3] = [cand(uv_t[3], 60.0, 30.0), cand(uv_f[3], 5.0, 20.0)]
     got = m._choose(0, ref, cands, "step", 20.0)
     assert got.get(1) == 1, got
+
+
+def test_a_front_lit_click_snaps_onto_the_blurred_margin_fit():
+    """Front-lit, the snap's first pass reads the first rise's gradient peak, up to ~2 px
+    inside a motion-blurred vein; the second pass, the blurred-margin fit, is taken within
+    the snap radius of the click (it was refused beyond 1.5 px of the first pass: on
+    forewing_patches and le_veins seed 0, 15% of the clicks on the true edge stayed
+    1.4-2.6 px inside)."""
+    rng = np.random.default_rng(11)
+    err = []
+    for e in np.linspace(30.0, 31.0, 5):
+        for motion in (3.5, 5.0):
+            img = _margin_profile_image(e, 38.0, 160.0, 0.55, 3.4, motion, rng)
+            bg = np.full(img.shape, 38.0, np.float32) + rng.normal(0, 0.5, img.shape).astype(
+                np.float32
+            )
+            sn = snap_to_boundary(
+                img, Silhouette(img, bg), np.array([e, 12.0]), threshold=5.1, noise=1.5, radius=4.0
+            )
+            err.append(abs(sn[0][0] - e) if sn is not None else np.inf)
+    # Measured: median 0.37 px, 6 of 10 within 0.5 px, the largest 1.26 px (5 px of motion
+    # blur). Refusing the fit beyond 1.5 px of the first pass: median 0.95 px, 4 of 10.
+    assert np.median(err) < 0.5
+    assert np.sum(np.array(err) < 0.5) >= 6
+    assert max(err) < 1.5
+
+
+def test_a_click_where_the_wing_is_edge_on_flags_the_other_views():
+    """Where the clicked view sees the wing edge-on (a sliver narrower than
+    `outline.EDGE_ON_PX` across the click), its ray runs along the wing and meets the
+    outline elsewhere too: every other view is flagged, saying so, and the point has no 3D
+    position (`OutlineMatcher._edge_on_click`). Where the wing is broad nothing changes."""
+    import cv2
+
+    from wingdigitizer.synthetic.rigs import locust_rig
+    from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatcher, ViewMatch
+    from wingdigitizer.tracking.outline_silhouette import wing_width
+
+    rig = locust_rig()
+    X0 = np.zeros(3)
+    uv = rig.project(X0[None])[:, 0]
+    m = OutlineMatcher(rig)
+
+    def images(half_width_cam1):
+        imgs, bgs = [], []
+        for k, cam in enumerate(rig.cameras):
+            w, h = cam.image_size
+            img = np.full((h, w), 200, np.uint8)
+            c = (int(round(uv[k][0])), int(round(uv[k][1])))
+            axes = (60, half_width_cam1) if k == 0 else (40, 40)
+            cv2.ellipse(img, c, axes, 0, 0, 360, 90, -1)
+            imgs.append(img)
+            bgs.append(np.full((h, w), 200.0, np.float32))
+        return EdgeImages(rig, imgs, backgrounds=bgs)
+
+    for half, flagged in ((2, True), (30, False)):
+        ims = images(half)
+        edge = np.round(uv[0]) - [0.0, half]  # the wing's upper boundary in cam1
+        width = wing_width(ims.silhouette(0), edge, [0.0, 1.0])
+        if flagged:  # 5 px drawn; measured 7.0 (the silhouette is smoothed by 1 px)
+            assert 2 * half + 1 <= width <= 2 * half + 4, width
+        else:  # 61 px drawn: beyond the 40 px reach
+            assert width == np.inf
+        views = tuple(
+            ViewMatch(k, edge if k == 0 else uv[k], 60.0, "") for k in range(rig.n_cameras)
+        )
+        got = m._edge_on_click(ims, OutlineMatch(0, edge, views, X0, 0.01, (0, 1, 2, 3)), [0, 1])
+        if flagged:
+            assert all("cam1 sees the wing edge-on" in f for f in got.flags[1:]), got.flags
+            assert not got.flags[0] and got.used == () and not np.isfinite(got.X).any()
+        else:
+            assert not any(got.flags) and got.used == (0, 1, 2, 3)

@@ -69,6 +69,7 @@ from wingdigitizer.tracking.outline_silhouette import (
     boundaries_candidates,
     fit_front_lit_candidates,
     snap_to_boundary,
+    wing_width,
 )
 
 __all__ = [
@@ -108,6 +109,15 @@ _GATE = 3.0
 #: The support a shallow crossing's or a corner's candidate lends a hypothesis in
 #: `OutlineMatcher._choose` (a steep, well-defined edge's: 1).
 _WEAK_SUPPORT = 0.75
+#: Where the clicked view's wing is narrower than this across the click (px, to the
+#: silhouette's other margin: `outline_silhouette.wing_width`), that camera sees the wing
+#: edge-on there: the click's ray runs along the wing, whose outline it meets at a shallow
+#: angle in the other views and again elsewhere, and the two margins of the sliver lie
+#: within one edge fit's window (10 px front-lit; a dark line pairs up to 7 px). The other
+#: views are flagged (`OutlineMatcher._edge_on_click`). On hoverfly_junctions seeds 5 and 6
+#: (every 10th frame) all 24 unflagged views of such clicks were wrong (6-320 px); of
+#: those 8-12 px wide, 2 of 2 right (issue 22, fourth round).
+EDGE_ON_PX = 8.0
 #: Samples of each epipolar curve (`CameraRig.epipolar_curve`): ~10 px apart on a 1024 px
 #: view, where a curve bent by 6 px end to end departs from its chords by < 0.001 px.
 _CURVE_SAMPLES = 100
@@ -570,12 +580,41 @@ class OutlineMatcher:
                     best.sigma_px,
                 )
             )
-        return self._off_the_wing(
+        return self._edge_on_click(
             ims,
-            self._finish(
-                OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, (), kind=feat.kind)
+            self._off_the_wing(
+                ims,
+                self._finish(
+                    OutlineMatch(
+                        i, click, tuple(views), np.full(3, np.nan), np.nan, (), kind=feat.kind
+                    )
+                ),
             ),
+            sn[2],
         )
+
+    def _edge_on_click(self, ims: EdgeImages, m: OutlineMatch, normal) -> OutlineMatch:
+        """Flag the other views where the clicked view sees the wing edge-on at the click
+        (narrower than `EDGE_ON_PX` across it): its ray runs along the wing and meets its
+        outline elsewhere too, where the other cameras agree just as well (on
+        hoverfly_junctions seed 6, frame 140, every such view matched another stretch of
+        the outline, 6-320 px off, unflagged). The point has no 3D position then."""
+        i = m.reference
+        sil = ims.silhouette(i)
+        if sil is None or normal is None:
+            return m
+        w = wing_width(sil, m.views[i].xy, normal)
+        if not w < EDGE_ON_PX:
+            return m
+        names = self.rig.names
+        why = (
+            f"{names[i]} sees the wing edge-on at the click ({w:.1f} px across < "
+            f"{EDGE_ON_PX:g}): its ray runs along the wing; click in a view where it is broad"
+        )
+        views = tuple(
+            replace(v, flag=why) if v.camera != i and v.found and not v.flag else v for v in m.views
+        )
+        return replace(m, views=views, X=np.full(3, np.nan), error_mm=np.nan, used=())
 
     def _off_the_wing(self, ims: EdgeImages, m: OutlineMatch) -> OutlineMatch:
         """A 3D point from the click and one other view only, checked against the other

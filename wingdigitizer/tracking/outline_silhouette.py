@@ -45,6 +45,7 @@ __all__ = [
     "boundary_candidates",
     "boundary_feature",
     "snap_to_boundary",
+    "wing_width",
 ]
 
 #: A dark line at the boundary at most this wide (peak separation, px) is taken as a marginal
@@ -176,6 +177,22 @@ class Silhouette:
     def inside(self, xy: np.ndarray) -> np.ndarray:
         """Whether points (..., 2) px are on the silhouette (the wing, the body), bool."""
         return self.level(xy) > 1.0
+
+
+def wing_width(sil: Silhouette, xy, normal, *, reach: float = 40.0) -> float:
+    """How far the wing reaches from a point on its boundary along ``normal`` (pointing
+    into the wing), px: where the silhouette ends again (the other margin), to
+    `_CURVE_STEP_PX`; inf beyond ``reach``, NaN where the silhouette is not entered.
+    A wing seen edge-on is a sliver a few px wide."""
+    xy = np.asarray(xy, float).reshape(2)
+    n = np.asarray(normal, float).reshape(2)
+    t = np.arange(0.0, reach + 1e-9, _CURVE_STEP_PX)
+    inside = np.nan_to_num(sil.level(xy[None] + t[:, None] * n[None]), nan=0.0) > 1.0
+    first = np.flatnonzero(inside)
+    if not len(first):
+        return float("nan")
+    out = np.flatnonzero(~inside[first[0] :])
+    return float(t[first[0] + out[0]]) if len(out) else float("inf")
 
 
 def _crossings(level: np.ndarray) -> list[tuple[float, int]]:
