@@ -45,6 +45,7 @@ __all__ = [
     "boundary_candidates",
     "boundary_feature",
     "snap_to_boundary",
+    "wing_width",
 ]
 
 #: A dark line at the boundary at most this wide (peak separation, px) is taken as a marginal
@@ -178,6 +179,22 @@ class Silhouette:
         return self.level(xy) > 1.0
 
 
+def wing_width(sil: Silhouette, xy, normal, *, reach: float = 40.0) -> float:
+    """How far the wing reaches from a point on its boundary along ``normal`` (pointing
+    into the wing), px: where the silhouette ends again (the other margin), to
+    `_CURVE_STEP_PX`; inf beyond ``reach``, NaN where the silhouette is not entered.
+    A wing seen edge-on is a sliver a few px wide."""
+    xy = np.asarray(xy, float).reshape(2)
+    n = np.asarray(normal, float).reshape(2)
+    t = np.arange(0.0, reach + 1e-9, _CURVE_STEP_PX)
+    inside = np.nan_to_num(sil.level(xy[None] + t[:, None] * n[None]), nan=0.0) > 1.0
+    first = np.flatnonzero(inside)
+    if not len(first):
+        return float("nan")
+    out = np.flatnonzero(~inside[first[0] :])
+    return float(t[first[0] + out[0]]) if len(out) else float("inf")
+
+
 def _crossings(level: np.ndarray) -> list[tuple[float, int]]:
     """Sub-sample positions where a level profile crosses 1, with the direction (+1: into
     the silhouette going forwards). Runs shorter than 2 samples are ignored (noise)."""
@@ -293,6 +310,13 @@ def _front_lit_feature(ev: list, t_coarse: float) -> EdgeFeature | None:
     top = max(e[1] for e in rises)
     pos, h, sg = min((e for e in rises if e[1] >= 0.3 * top), key=lambda e: e[0])
     return EdgeFeature(float(pos), "step", abs(float(h)), float(max(sg, edges._SIGMA_FLOOR_PX)))
+
+
+def _front_lit(sil: Silhouette, xy: np.ndarray, normal: np.ndarray) -> bool:
+    """Whether the wing is brighter than the background 4 px in from ``xy`` along
+    ``normal`` (pointing into the wing), as `_refine` decides it."""
+    p = np.asarray(xy, np.float32).reshape(2) + 4.0 * np.asarray(normal, np.float32).reshape(2)
+    return float(edges._sample_xy(sil.diff, p[:1].copy(), p[1:].copy())[0]) > 0
 
 
 def _oriented(sil: Silhouette, xy: np.ndarray, normals: np.ndarray, reach: float = 4.0):
@@ -600,6 +624,7 @@ def snap_to_boundary(
     pointing into the wing) like `edges.find_edge_near`.
     """
     xy = np.asarray(xy, float).reshape(2)
+    click, reach = xy.copy(), float(radius)
     nd = edges._cross_noise(noise)
     n0, _ = edges.edge_normal(img, xy, radius=max(4.0, radius))
     pos = None
@@ -645,8 +670,16 @@ def snap_to_boundary(
             xy = pos
             radius = 1.5
             continue
-        if abs(f.offset) > 1.5:
+        if abs(f.offset) > 1.5 and not (
+            _front_lit(sil, xy, n) and float(np.hypot(*(xy + f.offset * n - click))) <= reach
+        ):
             return pos, f, n
+        # Front-lit the second pass is the blurred-margin fit, the first only the first
+        # rise's gradient peak, up to ~2 px inside the edge where motion blurs the vein's
+        # dark rim and the membrane into one ramp (issue 22, fourth round: 15% of the
+        # clicks on forewing_patches and le_veins, seed 0, stayed 1.4-2.6 px inside when a
+        # fit that far from the first pass was refused): the fit is taken within the snap
+        # radius of the click.
         return xy + f.offset * n, f, n
     return None  # pragma: no cover - the loop returns
 
