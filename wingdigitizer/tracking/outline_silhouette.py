@@ -222,7 +222,12 @@ def _membrane_under_centre(t: np.ndarray, prof: np.ndarray, outer: float, width:
 
     bg = mean(outer - 3.5, outer - 1.5)
     inner = outer + width
-    m = mean(inner + 1.5, inner + 3.0) - bg
+    # The membrane's level: its brightest just inside the line (not a mean 1.5-3 px in,
+    # which on a strip of membrane a few px wide reads the body behind it: hoverfly_junctions
+    # seed 6, a vein 5.5 px wide taken for a band 2.7 px outside the outline).
+    a = max(int(np.ceil((inner + 0.5 - t0) / dt - 1e-9)), 0)
+    b = min(int(np.floor((inner + 3.0 - t0) / dt + 1e-9)), n - 1)
+    m = (float(L[a : b + 1].max()) if b >= a else float("nan")) - bg
     lo = mean(outer + 0.15 * width, outer + 0.4 * width) - bg
     hi = mean(outer + 0.6 * width, outer + 0.85 * width) - bg
     if not np.isfinite([bg, m, lo, hi]).all() or abs(m) < 0.02:
@@ -247,8 +252,11 @@ def boundary_feature(
     the boundary. A line is a marginal vein (its centre returned, kind "line") when it is
     at most `MAX_MARGIN_VEIN_PX` wide or the membrane ends under its centre
     (`_membrane_under_centre`, from the log-intensity profile ``prof`` at t), else a band on
-    the membrane (its outer flank returned, kind "step"); a step is a step. Returns the
-    feature (offset along t) or None.
+    the membrane (its outer flank returned, kind "step"); a step is a step. A step may carry
+    another reading, a marginal vein's centre (``alt_offset``, ``alt_width``: the band's
+    narrower reading where that is a vein, or `_weak_inner_flank`), which
+    `boundaries_candidates` makes a second candidate. Returns the feature (offset along t)
+    or None.
     """
     if ev is None:
         ev = edges._events(t, d[None], threshold, noise_d)[0]
@@ -271,8 +279,77 @@ def boundary_feature(
             prof is not None and _membrane_under_centre(t, prof, outer, f.width)
         )
         if not vein:
-            return EdgeFeature(outer, "step", f.strength, f.sigma_px, width=float(f.width))
+            # A band's outer flank; where the line's narrower reading (`edges._features`)
+            # starts at the same outer flank and is a vein, that vein's centre is the other
+            # reading (the wider may reach past the vein to a second rise inside the
+            # membrane: locust_marked seed 2, a costa 3.7 px wide read as a band 5.6 px
+            # wide, its outer flank 1.8 px off).
+            alt_off, alt_w = float("nan"), float("nan")
+            if np.isfinite(f.alt_width) and f.alt_width < f.width:
+                a_outer = f.alt_offset - 0.5 * f.alt_width
+                if abs(a_outer - outer) <= 0.5 and (
+                    f.alt_width <= MAX_MARGIN_VEIN_PX
+                    or (prof is not None and _membrane_under_centre(t, prof, a_outer, f.alt_width))
+                ):
+                    alt_off, alt_w = f.alt_offset, f.alt_width
+            return EdgeFeature(
+                outer, "step", f.strength, f.sigma_px, float(f.width), alt_off, alt_w
+            )
+    elif prof is not None and not brighter:
+        weak = _weak_inner_flank(t, prof, ev, f)
+        if weak is not None:
+            return replace(f, alt_offset=weak[0], alt_width=weak[1])
     return f
+
+
+#: `_weak_inner_flank`: the dip below the membrane's level (log intensity) that makes a step
+#: a marginal vein, as a fraction of the step's own fall (background to membrane), and at
+#: least this much absolutely.
+_DIP_FRACTION = 0.15
+_DIP_MIN = 0.08
+
+
+def _weak_inner_flank(
+    t: np.ndarray, prof: np.ndarray, ev: list, f: EdgeFeature
+) -> tuple[float, float] | None:
+    """A back-lit step at the boundary that is really a marginal vein whose inner flank is
+    too weak to pair (`edges._features` pairs flanks within 4x of each other): over a dark
+    membrane a vein centred on the outline falls from the background by its own darkening
+    and the membrane's, and rises into the membrane by its own only (hoverfly_junctions,
+    cam3 seen obliquely: a fall of 146 grey levels, a rise of 15-25; the step read was the
+    vein's outer flank, 2.5-3 px outside the outline). Where, going in, the profile (log
+    intensity ``prof`` at ``t``) dips below the membrane's level beyond the next rise, by
+    `_DIP_FRACTION` of the fall and at least `_DIP_MIN`, within `MAX_MARGIN_VEIN_PX` + 3 px,
+    the step and that rise are another reading of the edge: a line, its centre halfway
+    (fitted later as a line's is). Returns (centre offset, width) or None. A fine vein
+    just inside a bare margin dips as much (fly_bare_edge), so this is only ever the other
+    reading, a second candidate for the other cameras to confirm (`boundaries_candidates`),
+    never the click's snap."""
+    s0 = float(f.offset)
+    if not any(abs(e[0] - s0) < 1e-6 and e[1] < 0 for e in ev):  # a back-lit fall only
+        return None
+    reach = MAX_MARGIN_VEIN_PX + 3.0
+    rises = [e for e in ev if s0 < e[0] <= s0 + reach and e[1] > 0]
+    if not rises or any(s0 < e[0] < rises[0][0] and e[1] < 0 for e in ev):
+        return None
+    r0 = rises[0][0]
+    t0, dt = float(t[0]), float(t[1] - t[0])
+
+    def mean(lo: float, hi: float) -> float:
+        a = max(int(np.ceil((lo - t0) / dt - 1e-9)), 0)
+        b = min(int(np.floor((hi - t0) / dt + 1e-9)), len(prof) - 1)
+        return float(np.mean(prof[a : b + 1])) if b >= a else float("nan")
+
+    bg = mean(s0 - 3.5, s0 - 1.5)
+    mem = mean(r0 + 1.0, r0 + 2.5)
+    a = max(int(np.ceil((s0 - t0) / dt)), 0)
+    b = min(int(np.floor((r0 - t0) / dt)), len(prof) - 1)
+    if b <= a or not np.isfinite([bg, mem]).all():
+        return None
+    dip = mem - float(np.min(prof[a : b + 1]))
+    if not (bg - mem > 0 and dip >= max(_DIP_MIN, _DIP_FRACTION * (bg - mem))):
+        return None
+    return 0.5 * (s0 + r0), r0 - s0
 
 
 def _front_lit_feature(ev: list, t_coarse: float) -> EdgeFeature | None:
@@ -794,6 +871,21 @@ def boundaries_candidates(
                     fitted=f.kind != "line",
                 )
             )
+            if f.kind == "step" and np.isfinite(f.alt_offset):
+                # The other reading of a step at the boundary (`boundary_feature`): a
+                # marginal vein's centre, a second candidate along the curve.
+                shift = (f.alt_offset - f.offset) / c
+                if arc[0] <= s0[q] + shift <= arc[-1]:
+                    out.append(
+                        replace(
+                            out[-1],
+                            xy=xy[q] + shift * tan[q],
+                            arc=float(s0[q] + shift),
+                            kind="line",
+                            width=f.alt_width,
+                            fitted=False,
+                        )
+                    )
         start = stop
         # Two coarse crossings may refine onto one edge: keep one.
         out.sort(key=lambda e: -e.strength)
