@@ -109,8 +109,15 @@ class _Multi:
     """Several images sampled at once: row r of the points is sampled in ``imgs[ids[r]]``."""
 
     def __init__(self, imgs: Sequence[np.ndarray], ids: np.ndarray) -> None:
+        ids = np.asarray(ids, int)
+        # One image given for several curves (several clicks' curves in one camera) is
+        # sampled once per pass: its rows are one group.
+        first: dict[int, int] = {}
+        same = np.array([first.setdefault(id(im), j) for j, im in enumerate(imgs)], int)
+        if len(same) and (same != np.arange(len(same))).any():
+            ids = same[ids]
         self.imgs = imgs
-        self.ids = np.asarray(ids, int)
+        self.ids = ids
         self._groups: list[tuple[int, np.ndarray]] | None = None
 
     def sub(self, rows: np.ndarray) -> _Multi:
@@ -121,6 +128,10 @@ class _Multi:
         if self._groups is None:
             self._groups = [(int(k), np.flatnonzero(self.ids == k)) for k in np.unique(self.ids)]
         return self._groups
+
+
+#: `cv2.remap`'s limit on a map's width (SHRT_MAX).
+_REMAP_MAX = 32767
 
 
 def _sample_xy(img, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -134,6 +145,13 @@ def _sample_xy(img, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         for k, rows in groups:
             out[rows] = _sample_xy(img.imgs[k], x[rows], y[rows])
         return out
+    if x.size >= _REMAP_MAX:  # `cv2.remap` takes maps narrower than 32767: in pieces
+        xf, yf = x.reshape(-1), y.reshape(-1)
+        parts = [
+            _sample_xy(img, xf[s : s + _REMAP_MAX - 1], yf[s : s + _REMAP_MAX - 1])
+            for s in range(0, xf.size, _REMAP_MAX - 1)
+        ]
+        return np.concatenate(parts).reshape(x.shape)
     return cv2.remap(
         img,
         x.reshape(1, -1),
@@ -860,15 +878,22 @@ def curves_candidates(
     # where the first pass moved far enough for the edge direction's error to matter.
     again: list[int] = []
     seen: list[int] = []
-    close = (np.sum((xy[:, None, :] - xy[None, :, :]) ** 2, -1) < 1.0) & (
-        cam[:, None] == cam[None, :]
-    )  # (m, m), within 1 px on the same curve
+    # Within 1 px on the same curve: each curve's rows (consecutive) against each other.
+    first_row = np.searchsorted(cam, cam)
+    close_on = {}
+    for k in np.unique(cam):
+        rk = xy[cam == k]
+        close_on[k] = np.sum((rk[:, None, :] - rk[None, :, :]) ** 2, -1) < 1.0
+    seen_on: dict[int, list[int]] = {}  # per curve, its rows seen (from its first row)
     for row in np.argsort([-(f.strength if f is not None else 0) for f in feats], kind="stable"):
         if feats[row] is None:
             continue
-        if seen and close[row, seen].any():
+        k, j = cam[row], row - first_row[row]
+        on = seen_on.setdefault(k, [])
+        if on and close_on[k][j, on].any():
             feats[row] = None
             continue
+        on.append(j)
         seen.append(row)
         if offset1[row] > 0.5:
             again.append(row)

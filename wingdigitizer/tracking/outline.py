@@ -114,6 +114,8 @@ _CURVE_SAMPLES = 100
 #: A view farther than this many standard deviations from where the other views place it
 #: is flagged (`OutlineMatcher._odd_one_out`).
 _ODD_SD = 2.0
+#: Click rays `OutlineMatcher._click_ray` keeps (a proposal's points, a drawn outline's).
+_RAY_MEMO = 64
 
 
 class EdgeImages:
@@ -370,7 +372,7 @@ class OutlineMatcher:
         self.min_gradient = float(min_gradient)
         self.max_candidates = int(max_candidates)
         self.min_coherence = float(min_coherence)
-        self._ray_memo: tuple[tuple[int, bytes], np.ndarray] | None = None
+        self._ray_memo: dict[tuple[int, bytes], np.ndarray] = {}
 
     # ---------------------------------------------------------------- helpers
     def _images(self, images, frame=None) -> EdgeImages:
@@ -407,6 +409,68 @@ class OutlineMatcher:
         )
         return r
 
+    def _along_curves(
+        self, ims: EdgeImages, i: int, ref_xys: Sequence[np.ndarray]
+    ) -> list[tuple[dict[int, np.ndarray], dict[int, list[EdgeCandidate]], dict[int, str]]]:
+        """Each snapped click's (px, in camera ``i``) epipolar curves in the other cameras,
+        the edges along them and why a camera has none: (curves, candidates, notes) per
+        click. The crossings of every click's curves are refined together (one pass of array
+        operations for all of them, each curve's numbers the same as alone)."""
+        rig = self.rig
+        out = []
+        with_sil: list[tuple[int, int]] = []  # (click, camera)
+        plain: list[tuple[int, int]] = []
+        for p, ref_xy in enumerate(ref_xys):
+            curves: dict[int, np.ndarray] = {}
+            cands: dict[int, list[EdgeCandidate]] = {}
+            notes: dict[int, str] = {}
+            for k in range(rig.n_cameras):
+                if k == i:
+                    continue
+                curve = rig.epipolar_curve(
+                    i, ref_xy, k, n_samples=_CURVE_SAMPLES, ray=self._click_ray(i, ref_xy)
+                )
+                curves[k] = curve
+                cands[k] = []
+                if len(curve) < 2:
+                    notes[k] = f"the epipolar curve misses {rig.names[k]}'s image"
+                elif not ims.available(k):
+                    notes[k] = f"no image for {rig.names[k]}"
+                # Where a camera has a silhouette, only the curve's crossings of its boundary
+                # are candidates (a vein inside the wing is never the outline); elsewhere
+                # every edge.
+                elif ims.silhouette(k) is not None:
+                    with_sil.append((p, k))
+                else:
+                    plain.append((p, k))
+            out.append((curves, cands, notes))
+        found_at: dict[tuple[int, int], list[EdgeCandidate]] = {}
+        if with_sil:  # all the cameras' crossings refined together
+            got_b = boundaries_candidates(
+                [ims.image(k) for _, k in with_sil],
+                [ims.silhouette(k) for _, k in with_sil],  # type: ignore[misc]  # with_sil
+                [out[p][0][k] for p, k in with_sil],
+                thresholds=[self._threshold(ims, k) for _, k in with_sil],
+                noises=[ims.noise(k) for _, k in with_sil],
+            )
+            for pk, c in zip(with_sil, got_b, strict=True):
+                found_at[pk] = c[: self.max_candidates]
+        if plain:
+            got = curves_candidates(
+                [ims.image(k) for _, k in plain],
+                [out[p][0][k] for p, k in plain],
+                thresholds=[self._threshold(ims, k) for _, k in plain],
+                noises=[ims.noise(k) for _, k in plain],
+                max_candidates=self.max_candidates,
+                fit_lines=False,
+            )
+            found_at.update(zip(plain, got, strict=True))
+        for (p, k), c in sorted(found_at.items()):
+            out[p][1][k] = c
+            if not c:
+                out[p][2][k] = f"no edge along the epipolar curve in {rig.names[k]}"
+        return out
+
     # ----------------------------------------------------------------- match
     def match(
         self,
@@ -417,6 +481,7 @@ class OutlineMatcher:
         snap: bool = True,
         frame: int | None = None,
         _snapped=None,
+        _along=None,
     ) -> OutlineMatch:
         """Match one outline point clicked at ``xy`` (px) in ``camera``.
 
@@ -471,54 +536,7 @@ class OutlineMatcher:
         # stored point must show the doubt (it joins the review queue).
         ref_flag = "" if ims.silhouette(i) is not None else UNCHECKED_FLAG
         # Candidates along each other camera's epipolar curve.
-        curves: dict[int, np.ndarray] = {}
-        cands: dict[int, list[EdgeCandidate]] = {}
-        notes: dict[int, str] = {}
-        todo = []
-        for k in range(n):
-            if k == i:
-                continue
-            curve = rig.epipolar_curve(
-                i, ref_xy, k, n_samples=_CURVE_SAMPLES, ray=self._click_ray(i, ref_xy)
-            )
-            curves[k] = curve
-            cands[k] = []
-            if len(curve) < 2:
-                notes[k] = f"the epipolar curve misses {rig.names[k]}'s image"
-            elif not ims.available(k):
-                notes[k] = f"no image for {rig.names[k]}"
-            else:
-                todo.append(k)
-        # Where a camera has a silhouette, only the curve's crossings of its boundary are
-        # candidates (a vein inside the wing is never the outline); elsewhere every edge.
-        with_sil = [k for k in todo if ims.silhouette(k) is not None]
-        plain = [k for k in todo if k not in with_sil]
-        found_at: dict[int, list[EdgeCandidate]] = {}
-        if with_sil:  # all the cameras' crossings refined together
-            got_b = boundaries_candidates(
-                [ims.image(k) for k in with_sil],
-                [ims.silhouette(k) for k in with_sil],  # type: ignore[misc]  # with_sil
-                [curves[k] for k in with_sil],
-                thresholds=[self._threshold(ims, k) for k in with_sil],
-                noises=[ims.noise(k) for k in with_sil],
-            )
-            for k, c in zip(with_sil, got_b, strict=True):
-                found_at[k] = c[: self.max_candidates]
-        if plain:
-            got = curves_candidates(
-                [ims.image(k) for k in plain],
-                [curves[k] for k in plain],
-                thresholds=[self._threshold(ims, k) for k in plain],
-                noises=[ims.noise(k) for k in plain],
-                max_candidates=self.max_candidates,
-                fit_lines=False,
-            )
-            found_at.update(zip(plain, got, strict=True))
-        found = [found_at[k] for k in todo]
-        for k, c in zip(todo, found, strict=True):
-            cands[k] = c
-            if not c:
-                notes[k] = f"no edge along the epipolar curve in {rig.names[k]}"
+        curves, cands, notes = self._along_curves(ims, i, [ref_xy])[0] if _along is None else _along
         lone_flag: dict[int, str] = {}
         chosen = self._choose(i, ref_xy, cands, feat.kind, feat.strength)
         alone = self._lone_camera(ims, i, ref_xy, cands, chosen)
@@ -750,14 +768,17 @@ class OutlineMatcher:
         return best_assign
 
     def _click_ray(self, i: int, xy: np.ndarray) -> np.ndarray:
-        """Camera i's unit ray through ``xy`` (`Camera.rays`), kept for the last point asked
-        (a click's curves, depths and 3D point all start from it)."""
+        """Camera i's unit ray through ``xy`` (`Camera.rays`), kept for the last
+        `_RAY_MEMO` points asked (a click's curves, depths and 3D point all start from it;
+        `propose` and `match_many` find every click's curves before matching any)."""
         key = (i, np.asarray(xy, float).reshape(2).tobytes())
         memo = self._ray_memo
-        if memo is None or memo[0] != key:
-            memo = (key, self.rig[i].rays(np.asarray(xy, float).reshape(2)))
-            self._ray_memo = memo
-        return memo[1]
+        hit = memo.get(key)
+        if hit is None:
+            if len(memo) >= _RAY_MEMO:
+                memo.pop(next(iter(memo)))
+            hit = memo[key] = self.rig[i].rays(np.asarray(xy, float).reshape(2))
+        return hit
 
     def _depths(self, i: int, ref_xy: np.ndarray, hyps: list[tuple[int, np.ndarray]]) -> np.ndarray:
         """The point (H, 3) mm on the click's ray nearest each hypothesis's ray.
@@ -1069,8 +1090,22 @@ class OutlineMatcher:
     ) -> list[OutlineMatch]:
         """`match` for each of several clicks (k, 2) px in the same camera and frame."""
         ims = self._images(images, frame)
+        i = self.rig.index(camera)
+        pts = np.asarray(xys, float).reshape(-1, 2)
+        # Each click snapped first, then the curves of all of them searched together; a
+        # click that cannot be matched goes through `match` alone (it says why).
+        snapped: list = [None] * len(pts)
+        for p, xy in enumerate(pts):
+            if np.isfinite(xy).all() and self.rig[i].in_image(xy) and ims.available(i):
+                snapped[p] = self.snap(ims, i, xy)
+        go = [p for p in range(len(pts)) if snapped[p] is not None]
+        along = self._along_curves(ims, i, [snapped[p][0] if snap else pts[p] for p in go])
+        todo = dict(zip(go, along, strict=True))
         return [
-            self.match(ims, camera, xy, snap=snap) for xy in np.asarray(xys, float).reshape(-1, 2)
+            self.match(ims, i, xy, snap=snap, _snapped=snapped[p], _along=todo[p])
+            if p in todo
+            else self.match(ims, i, xy, snap=snap)
+            for p, xy in enumerate(pts)
         ]
 
     def match_polyline(
@@ -1115,11 +1150,18 @@ class OutlineMatcher:
             views = tuple(ViewMatch(c, np.full(2, np.nan), np.nan, msg) for c in range(n))
             return OutlineMatch(k, uv[p], views, np.full(3, np.nan), np.nan, (), msg)
 
+        # Every point snapped first, then the curves of all of them searched together.
+        snapped = [
+            self.snap(ims, k, uv[p], radius_px=search_px) if np.isfinite(uv[p]).all() else None
+            for p in range(len(X))
+        ]
+        go = [p for p in range(len(X)) if snapped[p] is not None]
+        along = dict(zip(go, self._along_curves(ims, k, [snapped[p][0] for p in go]), strict=True))
         for p in range(len(X)):
             if not np.isfinite(uv[p]).all():
                 out.append(refused(p, "no 3D position on the previous frame"))
                 continue
-            sn = self.snap(ims, k, uv[p], radius_px=search_px)
+            sn = snapped[p]
             if sn is None:
                 out.append(
                     refused(
@@ -1129,7 +1171,7 @@ class OutlineMatcher:
                     )
                 )
                 continue
-            m = self.match(ims, k, sn[0], _snapped=sn)  # snapped once, farther
+            m = self.match(ims, k, sn[0], _snapped=sn, _along=along[p])  # snapped once, farther
             if m.ok and np.isfinite(m.X).all():
                 jump = float(np.linalg.norm(m.X - X[p]))
                 if jump > max_jump_mm:
