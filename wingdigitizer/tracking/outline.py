@@ -410,7 +410,7 @@ class OutlineMatcher:
         return r
 
     def _along_curves(
-        self, ims: EdgeImages, i: int, ref_xys: Sequence[np.ndarray]
+        self, ims: EdgeImages, i: int, ref_xys: list
     ) -> list[tuple[dict[int, np.ndarray], dict[int, list[EdgeCandidate]], dict[int, str]]]:
         """Each snapped click's (px, in camera ``i``) epipolar curves in the other cameras,
         the edges along them and why a camera has none: (curves, candidates, notes) per
@@ -1155,8 +1155,8 @@ class OutlineMatcher:
             self.snap(ims, k, uv[p], radius_px=search_px) if np.isfinite(uv[p]).all() else None
             for p in range(len(X))
         ]
-        go = [p for p in range(len(X)) if snapped[p] is not None]
-        along = dict(zip(go, self._along_curves(ims, k, [snapped[p][0] for p in go]), strict=True))
+        go = {p: sn[0] for p, sn in enumerate(snapped) if sn is not None}
+        along = dict(zip(go, self._along_curves(ims, k, list(go.values())), strict=True))
         for p in range(len(X)):
             if not np.isfinite(uv[p]).all():
                 out.append(refused(p, "no 3D position on the previous frame"))
