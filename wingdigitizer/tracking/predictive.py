@@ -701,7 +701,7 @@ def _predict(run: _Run, f: int, todo: np.ndarray) -> tuple[np.ndarray, np.ndarra
     reacquire = np.zeros((C, P), bool)
     if not todo.any():
         return preds, reacquire
-    Xp = np.array([_extrapolate(_history_3d(run, i), f) for i in range(P)])
+    Xp = np.array([_predict_3d(run, i, f) for i in range(P)])
     uvp = rig.project(Xp) if rig is not None else np.full((C, P, 2), np.nan)
     Xe = np.array([_extrapolate(run.hist_E[i], f) for i in range(P)])
     uve = rig.project(Xe) if rig is not None else np.full((C, P, 2), np.nan)
@@ -1637,8 +1637,20 @@ def _second_pass(run: _Run, f: int, m: _Matches, todo, want, X_wing: np.ndarray)
             # One camera has the point: its depth along that camera's line of sight is what
             # is uncertain, so it is searched for along the line's image here.
             j = np.flatnonzero(one)
+            # The longer one camera alone has carried the point, the further its depth may
+            # have wandered: the line is searched wider (24 px, 8 px more a frame after
+            # the third, at most 96 px).
+            carried = max(_age(run.hist_X[int(i)], f) for i in pts[j])
+            span = float(np.clip(24.0 + 8.0 * (carried - 3), 24.0, 96.0))
             re = _epipolar_search(
-                run, img, c, donors[j], m.new[donors[j], pts[j]], X[sel[j]], [T[j] for T in cands]
+                run,
+                img,
+                c,
+                donors[j],
+                m.new[donors[j], pts[j]],
+                X[sel[j]],
+                [T[j] for T in cands],
+                span_px=span,
             )
             r.xy[j], r.score[j], _ambiguity(r)[j] = re.xy, re.score, _ambiguity(re)
             with np.errstate(invalid="ignore"):
@@ -1931,6 +1943,20 @@ def _recent(hist: list, max_gap: int = 2) -> list:
             break
         out.insert(0, h)
     return out
+
+
+def _predict_3d(run: _Run, i: int, f: int) -> np.ndarray:
+    """Point ``i``'s 3D prediction at frame ``f``: extrapolated from its history
+    (`_history_3d`); for a point measured again last frame after a gap, where it was then
+    moved by the wing's latest rigid motion (``run.motion``: the whole wing's velocity; its
+    estimates through the gap, fitted from one camera, are off in depth, and extrapolated
+    through them the prediction misses in the cameras that just found it again)."""
+    h = _recent(run.hist_X[i])
+    if len(h) == 1 and _age(h, f) == 1 and run.motion is not None and run.hist_E[i]:
+        R, b = run.motion
+        if np.isfinite(R).all() and np.isfinite(b).all():
+            return R @ h[0][1] + b
+    return _extrapolate(_history_3d(run, i), f)
 
 
 def _history_3d(run: _Run, i: int) -> list:
