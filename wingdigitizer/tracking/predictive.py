@@ -1384,9 +1384,30 @@ def _merge_back(run: _Run, back: _Run) -> None:
             add[j] = True
         elif a["flag"][r] and not b["flag"][j]:
             replace[j], at[j] = True, r
+    _edge_on_after_all(run, back, b, add | replace)
     for k in a:
         a[k][at[replace]] = b[k][replace]
     run.out = {k: [a[k], b[k][add]] for k in a}
+
+
+def _edge_on_after_all(run: _Run, back: _Run, b: dict, new: np.ndarray) -> None:
+    """The run back's placements taken (``new`` of ``b``) flagged where, with both runs'
+    observations of the frame, the camera sees the surface at the point more edge-on than
+    `_FLAG_COS` (the run back judged it from its own estimate of the wing's pose, which
+    in a frame the first run mostly left empty is only estimated)."""
+    if run.rig is None or not new.any():
+        return
+    pidx = {int(p): i for i, p in enumerate(run.pts)}
+    for f in np.unique(b["f"][new]):
+        rows = np.flatnonzero(new & (b["f"] == f))
+        X, _ = robust_triangulate(run.rig, back.sub[:, int(f)], run.thr)
+        cosv = _view_cos(run.rig, X, _normals_of(X))
+        ii = np.array([pidx[int(p)] for p in b["p"][rows]], np.intp)
+        with np.errstate(invalid="ignore"):
+            edge = cosv[b["c"][rows], ii] < _FLAG_COS
+        r = rows[edge & ~b["flag"][rows]]
+        b["flag"][r] = True
+        b["why"][r] = 7
 
 
 def _finish(run: _Run) -> None:
@@ -1637,11 +1658,6 @@ def _second_pass(run: _Run, f: int, m: _Matches, todo, want, X_wing: np.ndarray)
             # One camera has the point: its depth along that camera's line of sight is what
             # is uncertain, so it is searched for along the line's image here.
             j = np.flatnonzero(one)
-            # The longer one camera alone has carried the point, the further its depth may
-            # have wandered: the line is searched wider (24 px, 8 px more a frame after
-            # the third, at most 96 px).
-            carried = max(_age(run.hist_X[int(i)], f) for i in pts[j])
-            span = float(np.clip(24.0 + 8.0 * (carried - 3), 24.0, 96.0))
             re = _epipolar_search(
                 run,
                 img,
@@ -1650,7 +1666,6 @@ def _second_pass(run: _Run, f: int, m: _Matches, todo, want, X_wing: np.ndarray)
                 m.new[donors[j], pts[j]],
                 X[sel[j]],
                 [T[j] for T in cands],
-                span_px=span,
             )
             r.xy[j], r.score[j], _ambiguity(r)[j] = re.xy, re.score, _ambiguity(re)
             with np.errstate(invalid="ignore"):
