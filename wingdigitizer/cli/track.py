@@ -3,7 +3,7 @@
     wingdigitizer track PROJECT --reference A:B --guide NAME [--points NAMES] [--frames A:B]
         [--search PX] [--template PX] [--method ssd|ncc] [--overwrite] [-o OUT]
     wingdigitizer track PROJECT --predictive [--backward] [--points NAMES] [--frames A:B]
-        [--max-failures N] [...]
+        [--max-failures N] [--no-fill-back] [...]
 
 Frame ranges ``A:B`` are frames A to B-1, 0-based (as in the API and the GUI). The
 project is saved in place (or to ``-o``) after the run; Ctrl+C stops the run, keeps what it
@@ -83,6 +83,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="with --predictive: stop a point after N failed frames in a row",
     )
     p.add_argument(
+        "--no-fill-back",
+        action="store_true",
+        help="with --predictive: do not track back, from where a point is found again, into "
+        "the frames the run left empty or flagged",
+    )
+    p.add_argument(
         "--overwrite",
         action="store_true",
         help="also replace manual, imported and accepted observations",
@@ -150,6 +156,7 @@ def run(args: argparse.Namespace) -> int:
             frames=args.frames,
             backward=args.backward,
             max_failures=args.max_failures,
+            fill_back=not args.no_fill_back,
             options=opts,
             read_only=elsewhere,
             progress=progress,

@@ -75,6 +75,7 @@ from wingdigitizer.geometry.extrapolation import extrapolate as _extrapolate  # 
 from wingdigitizer.tracking import match as M
 from wingdigitizer.tracking.common import (
     FrameProvider,
+    ReadAhead,
     TrackingCancelled,
     TrackOptions,
     TrackReport,
@@ -354,9 +355,9 @@ def track_predictive(
                     f"{k + 1} of {len(order)} frames, {int(run.active.sum())} points tracked",
                 )
             _track_frame(run, int(f))
-        if fill_back:
-            back = _back_run(run)
-            for k, f in enumerate(back.order if back is not None else []):
+        back = _back_run(run) if fill_back else None
+        if back is not None:
+            for k, f in enumerate(back.order):
                 if k % 4 == 0:
                     check_cancel(cancel)
                     report_progress(
@@ -1347,9 +1348,12 @@ def _back_run(run: _Run) -> _Run | None:
     inside[order] = True
     if not (writable & inside[None, :, None]).any() or not kept[:, inside].any():
         return None
+    frames = run.frames
+    if isinstance(frames, ReadAhead):  # decoding ahead the other way
+        frames = ReadAhead(frames.frames, -frames.direction, frames.count)
     back = _new_run(
         run.session,
-        run.frames,
+        frames,
         run.opts,
         run.A,
         run.B,

@@ -54,6 +54,7 @@ def track_project(
     frames: str | None = None,
     backward: bool = False,
     max_failures: int = 3,
+    fill_back: bool = True,
     options=None,
     read_only: bool = False,
     progress: ProgressCallback | None = None,
@@ -64,7 +65,8 @@ def track_project(
     ``reference`` (``"A:B"``, frames A..B-1) with ``guide`` (a point digitized in every
     frame) runs the reference-wingbeat tracker over ``frames`` (default: every frame outside
     the reference); ``predictive=True`` tracks frame to frame over ``frames`` (default all),
-    backwards with ``backward``. ``points``: names (a list or comma-separated text; default
+    backwards with ``backward``, then back the other way into what it left empty or flagged
+    unless ``fill_back`` is False. ``points``: names (a list or comma-separated text; default
     the tracker's). ``options``: a `TrackOptions`. ``read_only`` opens the project without
     taking its lock (then ``output`` must be another file): the batch runner never writes a
     project in place. A cancel keeps and saves what was done (``TrackRun.cancelled``).
@@ -91,6 +93,7 @@ def track_project(
             frames=frames,
             backward=backward,
             max_failures=max_failures,
+            fill_back=fill_back,
             options=options,
             progress=progress,
             cancel=cancel,
@@ -114,6 +117,7 @@ def _track(
     options,
     progress,
     cancel,
+    fill_back=True,
 ) -> TrackRun:
     from wingdigitizer.io.project import save_project
     from wingdigitizer.tracking import (
@@ -190,6 +194,7 @@ def _track(
                 frame_range=rng or (0, nF),
                 direction=-1 if backward else 1,
                 max_failures=max_failures,
+                fill_back=fill_back,
                 options=opts,
                 progress=progress,
                 cancel=cancel,
