@@ -119,32 +119,50 @@ def test_predictive_back_after_three_cameras_edge_on():
     """fly_bare_edge (half size, 40 frames, from frame 0 only): three of the four cameras see
     the wing edge-on at once (frames 11-26); the points are carried by the one camera left
     and the wing's shape, and found again - each by its own feature, not a neighbour - when
-    the cameras come back (issue 21)."""
+    the cameras come back (issue 21). The fill back then tracks back from there into the
+    frames the run left empty or flagged, and never changes what the run placed unflagged."""
     seq = corpus_sequence("fly_bare_edge", frames=40)
-    s = corpus.make_session(seq, digitized_frames=[0], tip=False, body=False)
-    rep = track_predictive(
-        s, ArrayFrames(seq.frames), points=seq.point_names, frame_range=(0, seq.n_frames)
-    )
     N = len(seq.point_names)
     fm = np.ones(seq.n_frames, bool)
     fm[0] = False
-    xy = np.asarray(s.xy)[:, :, :N]
-    fl = np.asarray(s.review)[:, :, :N] == Review.FLAGGED
-    res = corpus.truth_errors(seq, xy, fm, fl)
-    # Before (the tree of issue 21's last round): recall 0.684, unflagged wrong 24.8% (points
-    # that came back on a neighbour, in every camera at once), frames 30-39 recall 0.542.
-    # Half size: the spots are 2-3 px across, the edge-on phase nearly half of the 40 frames
-    # (full size, 150 frames, seeds 0-3: recall 0.89-0.95, unflagged wrong 0.4-0.6%).
-    assert res["recall_1px"] >= 0.70  # measured 0.732
-    assert res["unflagged_wrong_frac"] <= 0.08  # measured 0.049
+    late = np.zeros(seq.n_frames, bool)
+    late[30:] = True
+    out = {}
+    for fill_back in (False, True):
+        s = corpus.make_session(seq, digitized_frames=[0], tip=False, body=False)
+        rep = track_predictive(
+            s,
+            ArrayFrames(seq.frames),
+            points=seq.point_names,
+            frame_range=(0, seq.n_frames),
+            fill_back=fill_back,
+        )
+        xy = np.asarray(s.xy)[:, :, :N]
+        fl = np.asarray(s.review)[:, :, :N] == Review.FLAGGED
+        res = corpus.truth_errors(seq, xy, fm, fl)
+        res["late"] = corpus.truth_errors(seq, xy, late, fl)["recall_1px"]
+        out[fill_back] = (rep, s, xy, fl, res)
+    # Forward only. Before issue 21's last rounds: recall 0.684, unflagged wrong 24.8% (points
+    # that came back on a neighbour, in every camera at once); before y21p: 0.732, 4.9%.
+    # Half size: the spots are 2-3 px across, the edge-on phase nearly half of the 40 frames.
+    res = out[False][4]
+    assert res["recall_1px"] >= 0.82  # measured 0.862
+    assert res["unflagged_wrong_frac"] <= 0.03  # measured 0.004
+    # With the fill back (the default; full size, 150 frames, seeds 0-7: recall 0.97-0.98).
+    rep, s, xy, fl, res = out[True]
+    assert res["recall_1px"] >= 0.88  # measured 0.912
+    # measured 0.011: correct placements where truth calls the spot edge-on (|cos| < 0.2)
+    assert res["unflagged_wrong_frac"] <= 0.03
+    assert res["late"] >= 0.85  # measured 0.916 (0.910 forward only; 0.629 before y21p)
     assert not rep.stopped
     _every_flag_says_why(rep, s)
     assert any("edge-on" in r for r in rep.reasons)
-    # The frames after the edge-on phase, when every camera sees the wing again.
-    late = np.zeros(seq.n_frames, bool)
-    late[30:] = True
-    late_recall = corpus.truth_errors(seq, xy, late, fl)["recall_1px"]
-    assert late_recall >= 0.60  # measured 0.629
+    # What the run placed unflagged is left as it was; the fill back only adds.
+    xa, fa = out[False][2], out[False][3]
+    trusted = np.isfinite(xa).all(-1) & ~fa
+    assert np.array_equal(xa[trusted], xy[trusted]) and not fl[trusted].any()
+    added = np.isfinite(xy).all(-1) & ~np.isfinite(xa).all(-1)
+    assert added.sum() >= 40  # measured 74
 
 
 def test_flag_reasons_reach_the_review_queue(hoverfly_run, qtbot):
