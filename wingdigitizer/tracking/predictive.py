@@ -75,6 +75,7 @@ from wingdigitizer.geometry.extrapolation import extrapolate as _extrapolate  # 
 from wingdigitizer.tracking import match as M
 from wingdigitizer.tracking.common import (
     FrameProvider,
+    ReadAhead,
     TrackingCancelled,
     TrackOptions,
     TrackReport,
@@ -354,9 +355,9 @@ def track_predictive(
                     f"{k + 1} of {len(order)} frames, {int(run.active.sum())} points tracked",
                 )
             _track_frame(run, int(f))
-        if fill_back:
-            back = _back_run(run)
-            for k, f in enumerate(back.order if back is not None else []):
+        back = _back_run(run) if fill_back else None
+        if back is not None:
+            for k, f in enumerate(back.order):
                 if k % 4 == 0:
                     check_cancel(cancel)
                     report_progress(
@@ -701,7 +702,7 @@ def _predict(run: _Run, f: int, todo: np.ndarray) -> tuple[np.ndarray, np.ndarra
     reacquire = np.zeros((C, P), bool)
     if not todo.any():
         return preds, reacquire
-    Xp = np.array([_extrapolate(_history_3d(run, i), f) for i in range(P)])
+    Xp = np.array([_predict_3d(run, i, f) for i in range(P)])
     uvp = rig.project(Xp) if rig is not None else np.full((C, P, 2), np.nan)
     Xe = np.array([_extrapolate(run.hist_E[i], f) for i in range(P)])
     uve = rig.project(Xe) if rig is not None else np.full((C, P, 2), np.nan)
@@ -1347,9 +1348,12 @@ def _back_run(run: _Run) -> _Run | None:
     inside[order] = True
     if not (writable & inside[None, :, None]).any() or not kept[:, inside].any():
         return None
+    frames = run.frames
+    if isinstance(frames, ReadAhead):  # decoding ahead the other way
+        frames = ReadAhead(frames.frames, -frames.direction, frames.count)
     back = _new_run(
         run.session,
-        run.frames,
+        frames,
         run.opts,
         run.A,
         run.B,
@@ -1384,9 +1388,30 @@ def _merge_back(run: _Run, back: _Run) -> None:
             add[j] = True
         elif a["flag"][r] and not b["flag"][j]:
             replace[j], at[j] = True, r
+    _edge_on_after_all(run, back, b, add | replace)
     for k in a:
         a[k][at[replace]] = b[k][replace]
     run.out = {k: [a[k], b[k][add]] for k in a}
+
+
+def _edge_on_after_all(run: _Run, back: _Run, b: dict, new: np.ndarray) -> None:
+    """The run back's placements taken (``new`` of ``b``) flagged where, with both runs'
+    observations of the frame, the camera sees the surface at the point more edge-on than
+    `_FLAG_COS` (the run back judged it from its own estimate of the wing's pose, which
+    in a frame the first run mostly left empty is only estimated)."""
+    if run.rig is None or not new.any():
+        return
+    pidx = {int(p): i for i, p in enumerate(run.pts)}
+    for f in np.unique(b["f"][new]):
+        rows = np.flatnonzero(new & (b["f"] == f))
+        X, _ = robust_triangulate(run.rig, back.sub[:, int(f)], run.thr)
+        cosv = _view_cos(run.rig, X, _normals_of(X))
+        ii = np.array([pidx[int(p)] for p in b["p"][rows]], np.intp)
+        with np.errstate(invalid="ignore"):
+            edge = cosv[b["c"][rows], ii] < _FLAG_COS
+        r = rows[edge & ~b["flag"][rows]]
+        b["flag"][r] = True
+        b["why"][r] = 7
 
 
 def _finish(run: _Run) -> None:
@@ -1638,7 +1663,13 @@ def _second_pass(run: _Run, f: int, m: _Matches, todo, want, X_wing: np.ndarray)
             # is uncertain, so it is searched for along the line's image here.
             j = np.flatnonzero(one)
             re = _epipolar_search(
-                run, img, c, donors[j], m.new[donors[j], pts[j]], X[sel[j]], [T[j] for T in cands]
+                run,
+                img,
+                c,
+                donors[j],
+                m.new[donors[j], pts[j]],
+                X[sel[j]],
+                [T[j] for T in cands],
             )
             r.xy[j], r.score[j], _ambiguity(r)[j] = re.xy, re.score, _ambiguity(re)
             with np.errstate(invalid="ignore"):
@@ -1931,6 +1962,20 @@ def _recent(hist: list, max_gap: int = 2) -> list:
             break
         out.insert(0, h)
     return out
+
+
+def _predict_3d(run: _Run, i: int, f: int) -> np.ndarray:
+    """Point ``i``'s 3D prediction at frame ``f``: extrapolated from its history
+    (`_history_3d`); for a point measured again last frame after a gap, where it was then
+    moved by the wing's latest rigid motion (``run.motion``: the whole wing's velocity; its
+    estimates through the gap, fitted from one camera, are off in depth, and extrapolated
+    through them the prediction misses in the cameras that just found it again)."""
+    h = _recent(run.hist_X[i])
+    if len(h) == 1 and _age(h, f) == 1 and run.motion is not None and run.hist_E[i]:
+        R, b = run.motion
+        if np.isfinite(R).all() and np.isfinite(b).all():
+            return R @ h[0][1] + b
+    return _extrapolate(_history_3d(run, i), f)
 
 
 def _history_3d(run: _Run, i: int) -> list:
