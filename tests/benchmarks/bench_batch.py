@@ -285,12 +285,16 @@ def run_cluster(spec_path: str, out: str, spawn: bool) -> None:
     start_fork_server()  # first thing, as `wingdigitizer batch` does
     spec = load_spec(spec_path)
     marks: list[str] = []  # when the cluster was up and each recording ended
+    ended: dict[str, float] = {}  # recording -> when its end reached the batch
     outcome = run_batch(
         spec,
         out,
         workers=2,
         dashboard=False,
-        log=lambda line: marks.append(f"{time.perf_counter() - t:.1f} s {line.split(':')[0]}"),
+        log=lambda line: (
+            marks.append(f"{time.perf_counter() - t:.1f} s {line.split(':')[0]}"),
+            ended.update({line.split()[1]: time.perf_counter() - t} if line[:5] == "done " else {}),
+        ),
     )
     t_dask = time.perf_counter() - t
     c_main = time.process_time() - c  # the scheduler, the nannies, the client, hashing
@@ -317,6 +321,18 @@ def run_cluster(spec_path: str, out: str, spawn: bool) -> None:
         f"the batch's own process: {c_main:.2f} s CPU"
     )
     print(f"timeline: {'; '.join(marks)}; returned at {t_dask:.1f} s")
+    last: dict[str, float] = {}  # worker -> when its last recording ended
+    for r in rows:
+        last[r["worker"]] = max(last.get(r["worker"], 0.0), ended.get(r["name"], 0.0))
+    up = next((float(m.split()[0]) for m in marks if "LocalCluster" in m), float("nan"))
+    print(
+        f"where the wall time went: the cluster up at {up:.2f} s (the fork server's imports, "
+        f"the scheduler, the workers' registration); the workers' last recordings ended at "
+        f"{', '.join(f'{v:.2f}' for v in sorted(last.values()))} s (one idle "
+        f"{max(last.values()) - min(last.values()):.2f} s at the end); after the last: "
+        f"{t_dask - max(last.values()):.2f} s (the cluster's close, summary.csv, "
+        f"kinematics_all.csv)"
+    )
     print(
         "per recording on the workers: "
         + ", ".join(f"{r['name']} {r['cpu_seconds']} s CPU / {r['seconds']} s" for r in rows)
