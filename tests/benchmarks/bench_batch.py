@@ -7,6 +7,7 @@ Run from the repository root::
     python tests/benchmarks/bench_batch.py --quick        # 4 recordings x 80 frames
     python tests/benchmarks/bench_batch.py --spawn        # workers started afresh (the old way)
     python tests/benchmarks/bench_batch.py --parts [--spawn]   # the cluster's fixed costs alone
+    python tests/benchmarks/bench_batch.py --side-by-side      # two plain processes vs one
 
 Builds the demo's digitized project (1,000 frames x 68 points, the size of a season's
 recording: "4 cameras x 1,000+ frames"; ``--frames`` to change it) and copies it 8 times
@@ -148,9 +149,90 @@ def parts(reps: int = 2) -> None:
     print(f"load after: {_uptime()}")
 
 
+def _work(kind: str) -> None:
+    """Fixed work of one kind: ``py`` an interpreter loop (no memory traffic); ``l2``, ``l3``,
+    ``dram`` numpy passes over arrays of 0.25 MB, 8 MB and 128 MB (4 GB of traffic each)."""
+    import numpy as np
+
+    if kind == "py":
+        s = 0
+        for i in range(3_000_000):
+            s += i * i % 7
+        return
+    nbytes = {"l2": 256e3, "l3": 8e6, "dram": 128e6}[kind]
+    a = np.ones(int(nbytes // 8))
+    b = np.empty_like(a)
+    for _ in range(int(4e9 // nbytes)):
+        np.multiply(a, 1.0, out=b)
+        np.add(b, 0.0, out=a)
+
+
+def side_child(what: str, spec_path: str, out: str, reps: int) -> None:
+    """One process of `side_by_side`: ``reps`` runs of ``what`` (a work kind, or ``recording``:
+    the spec's first recording's steps); prints each run's thread CPU and wall time."""
+    res = []
+    for i in range(reps + 1):  # the first warms up (imports, caches)
+        t, c = time.perf_counter(), time.thread_time()
+        if what == "recording":
+            rec = load_spec(spec_path).recordings[0]
+            state = start_state(rec, f"{out}-{i}")
+            for step in task_steps(rec):
+                state = run_step(step, rec, state)
+            assert state["error"] is None, state["error"]
+        else:
+            _work(what)
+        if i:
+            res.append(f"{time.thread_time() - c:.3f}/{time.perf_counter() - t:.3f}")
+    print(" ".join(res))
+
+
+def side_by_side(frames: int, reps: int = 2) -> None:
+    """Two plain processes doing the same work at once against one alone (CPU time of the work
+    itself, so that other sessions' load matters less): does a second busy core slow the
+    first? An interpreter loop, numpy over arrays in L2, in L3 and in memory, and one
+    recording's steps (analyze + 5 draws, numpy single-threaded, as on a worker)."""
+    env = {
+        **os.environ,
+        **{k: "1" for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")},
+    }
+    env["PYTHONPATH"] = os.pathsep.join(
+        [str(Path(__file__).resolve().parents[2]), env.get("PYTHONPATH", "")]
+    )
+    print(f"load before: {_uptime()}")
+    with tempfile.TemporaryDirectory() as d:
+        spec_path = build(Path(d), frames, 1)
+
+        def start(what: str, tag: str):
+            return subprocess.Popen(
+                [sys.executable, __file__, "--side-child", what, str(spec_path), f"{d}/{tag}"]
+                + [str(reps)],
+                env=env,
+                stdout=subprocess.PIPE,
+                text=True,
+                start_new_session=True,
+            )
+
+        def cpu(text: str) -> list[float]:
+            return [float(x.split("/")[0]) for x in text.split()]
+
+        for what in ("py", "l2", "l3", "dram", "recording"):
+            alone = start(what, "a").communicate()[0].strip()
+            pair = [start(what, f"p{i}") for i in range(2)]
+            both = [p.communicate()[0].strip() for p in pair]
+            a = min(cpu(alone))
+            b = sum(min(cpu(x)) for x in both) / len(both)
+            print(
+                f"{what}: alone {alone} s (CPU/wall); side by side {' | '.join(both)} s: "
+                f"CPU {100 * (b / a - 1):+.0f}% (the pair's mean of their best against the best alone)"
+            )
+    print(f"load after: {_uptime()}")
+
+
 def main() -> None:
     if sys.argv[1:2] == ["--sequential"]:
         return sequential(sys.argv[2], sys.argv[3])
+    if sys.argv[1:2] == ["--side-child"]:
+        return side_child(sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5]))
     if sys.argv[1:2] == ["--cluster"]:
         return run_cluster(sys.argv[2], sys.argv[3], len(sys.argv) > 4)
     ap = argparse.ArgumentParser()
@@ -165,6 +247,11 @@ def main() -> None:
     )
     ap.add_argument("--parts", action="store_true", help="the cluster's fixed costs alone")
     ap.add_argument(
+        "--side-by-side",
+        action="store_true",
+        help="two plain processes doing the same work at once against one alone",
+    )
+    ap.add_argument(
         "--repeat",
         type=int,
         default=3,
@@ -176,6 +263,8 @@ def main() -> None:
         os.environ["WINGDIGITIZER_BATCH_SPAWN"] = "1"
     if args.parts:
         return parts()
+    if args.side_by_side:
+        return side_by_side(args.frames)
     n, frames = (4, 80) if args.quick else (args.recordings, args.frames)
     with tempfile.TemporaryDirectory() as d:
         root = Path(d)
