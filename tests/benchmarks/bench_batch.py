@@ -2,7 +2,8 @@
 
 Run from the repository root::
 
-    python tests/benchmarks/bench_batch.py                # 8 recordings x 1,000 frames, ~3 min
+    python tests/benchmarks/bench_batch.py                # 8 x 1,000 frames, 3 runs, ~4 min idle
+    python tests/benchmarks/bench_batch.py --repeat 1     # one run of each side
     python tests/benchmarks/bench_batch.py --frames 150   # the smaller recordings of before
     python tests/benchmarks/bench_batch.py --quick        # 4 recordings x 80 frames
     python tests/benchmarks/bench_batch.py --spawn        # workers started afresh (the old way)
@@ -17,16 +18,25 @@ SDs) on each. Times, in the same run:
 1. one after another: every recording's steps called in order in one fresh process (with
    numpy single-threaded, as Dask's Nanny starts its workers), with the same step functions
    and settings the workers run (`wingdigitizer.batch.steps.run_step`), its start included;
-2. `run_batch` on an embedded LocalCluster of 2 worker processes (its start included);
+2. the batch: a fresh process that starts the fork server first thing (as `wingdigitizer
+   batch` does), reads the spec and calls `run_batch` on an embedded LocalCluster of 2 worker
+   processes: its start (interpreter, imports, cluster) and exit included, as the peer's;
 3. `run_batch` through a `dask scheduler` and two `dask worker` processes, each started as a
    session of its own (`pair`: Linux shares the CPU between sessions first, so on a machine
    loaded by others this is what gives two workers twice the CPU of one process).
 
-Figures: wall time of each, the speed-up (goal >= 1.8x), the CPU time of the peer and of
-each worker, the fixed overhead (the batch's wall time less the busiest worker's time in its
-steps: the cluster's start and close, the workers' imports, the gaps between recordings), the peak resident memory of each worker (from the summary's ``worker_peak_mb``), and
-the load average before and after (the machine is shared: a load above 2 takes cores from
-the workers).
+1 and 2 run ``--repeat`` times (3), alternately: the machine is shared (and a virtual one:
+its neighbours come and go), so each run's ratio is printed, and the ratio of the best times
+of each side. Figures: wall time of each, the speed-up (goal >= 1.8x), the CPU time of the
+peer and of each worker, the fixed overhead (the batch's wall time less the busiest worker's
+time in its steps), where the wall time went (when the cluster was up, when each worker's
+last recording ended and so how long one idled at the end, the time after the last), the
+peak resident memory of each worker (from the summary's ``worker_peak_mb``), and the load
+average before and after (a load above 2 takes cores from the workers).
+
+``--side-by-side`` runs fixed work in two plain processes at once against one alone, in CPU
+time (an interpreter loop; numpy over arrays in L2, in L3, in memory; one recording's steps):
+what a second busy core costs the first on this machine, with no Dask in it.
 """
 
 from __future__ import annotations
