@@ -2,11 +2,13 @@
 
 Run from the repository root::
 
-    python tests/benchmarks/bench_batch.py                # 8 recordings x 1,000 frames, ~3 min
+    python tests/benchmarks/bench_batch.py                # 8 x 1,000 frames, 3 runs, ~4 min idle
+    python tests/benchmarks/bench_batch.py --repeat 1     # one run of each side
     python tests/benchmarks/bench_batch.py --frames 150   # the smaller recordings of before
     python tests/benchmarks/bench_batch.py --quick        # 4 recordings x 80 frames
     python tests/benchmarks/bench_batch.py --spawn        # workers started afresh (the old way)
     python tests/benchmarks/bench_batch.py --parts [--spawn]   # the cluster's fixed costs alone
+    python tests/benchmarks/bench_batch.py --side-by-side      # two plain processes vs one
 
 Builds the demo's digitized project (1,000 frames x 68 points, the size of a season's
 recording: "4 cameras x 1,000+ frames"; ``--frames`` to change it) and copies it 8 times
@@ -16,16 +18,25 @@ SDs) on each. Times, in the same run:
 1. one after another: every recording's steps called in order in one fresh process (with
    numpy single-threaded, as Dask's Nanny starts its workers), with the same step functions
    and settings the workers run (`wingdigitizer.batch.steps.run_step`), its start included;
-2. `run_batch` on an embedded LocalCluster of 2 worker processes (its start included);
+2. the batch: a fresh process that starts the fork server first thing (as `wingdigitizer
+   batch` does), reads the spec and calls `run_batch` on an embedded LocalCluster of 2 worker
+   processes: its start (interpreter, imports, cluster) and exit included, as the peer's;
 3. `run_batch` through a `dask scheduler` and two `dask worker` processes, each started as a
    session of its own (`pair`: Linux shares the CPU between sessions first, so on a machine
    loaded by others this is what gives two workers twice the CPU of one process).
 
-Figures: wall time of each, the speed-up (goal >= 1.8x), the CPU time of the peer and of
-each worker, the fixed overhead (the batch's wall time less the busiest worker's time in its
-steps: the cluster's start and close, the workers' imports, the gaps between recordings), the peak resident memory of each worker (from the summary's ``worker_peak_mb``), and
-the load average before and after (the machine is shared: a load above 2 takes cores from
-the workers).
+1 and 2 run ``--repeat`` times (3), alternately: the machine is shared (and a virtual one:
+its neighbours come and go), so each run's ratio is printed, and the ratio of the best times
+of each side. Figures: wall time of each, the speed-up (goal >= 1.8x), the CPU time of the
+peer and of each worker, the fixed overhead (the batch's wall time less the busiest worker's
+time in its steps), where the wall time went (when the cluster was up, when each worker's
+last recording ended and so how long one idled at the end, the time after the last), the
+peak resident memory of each worker (from the summary's ``worker_peak_mb``), and the load
+average before and after (a load above 2 takes cores from the workers).
+
+``--side-by-side`` runs fixed work in two plain processes at once against one alone, in CPU
+time (an interpreter loop; numpy over arrays in L2, in L3, in memory; one recording's steps):
+what a second busy core costs the first on this machine, with no Dask in it.
 """
 
 from __future__ import annotations
@@ -148,9 +159,90 @@ def parts(reps: int = 2) -> None:
     print(f"load after: {_uptime()}")
 
 
+def _work(kind: str) -> None:
+    """Fixed work of one kind: ``py`` an interpreter loop (no memory traffic); ``l2``, ``l3``,
+    ``dram`` numpy passes over arrays of 0.25 MB, 8 MB and 128 MB (4 GB of traffic each)."""
+    import numpy as np
+
+    if kind == "py":
+        s = 0
+        for i in range(3_000_000):
+            s += i * i % 7
+        return
+    nbytes = {"l2": 256e3, "l3": 8e6, "dram": 128e6}[kind]
+    a = np.ones(int(nbytes // 8))
+    b = np.empty_like(a)
+    for _ in range(int(4e9 // nbytes)):
+        np.multiply(a, 1.0, out=b)
+        np.add(b, 0.0, out=a)
+
+
+def side_child(what: str, spec_path: str, out: str, reps: int) -> None:
+    """One process of `side_by_side`: ``reps`` runs of ``what`` (a work kind, or ``recording``:
+    the spec's first recording's steps); prints each run's thread CPU and wall time."""
+    res = []
+    for i in range(reps + 1):  # the first warms up (imports, caches)
+        t, c = time.perf_counter(), time.thread_time()
+        if what == "recording":
+            rec = load_spec(spec_path).recordings[0]
+            state = start_state(rec, f"{out}-{i}")
+            for step in task_steps(rec):
+                state = run_step(step, rec, state)
+            assert state["error"] is None, state["error"]
+        else:
+            _work(what)
+        if i:
+            res.append(f"{time.thread_time() - c:.3f}/{time.perf_counter() - t:.3f}")
+    print(" ".join(res))
+
+
+def side_by_side(frames: int, reps: int = 2) -> None:
+    """Two plain processes doing the same work at once against one alone (CPU time of the work
+    itself, so that other sessions' load matters less): does a second busy core slow the
+    first? An interpreter loop, numpy over arrays in L2, in L3 and in memory, and one
+    recording's steps (analyze + 5 draws, numpy single-threaded, as on a worker)."""
+    env = {
+        **os.environ,
+        **{k: "1" for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")},
+    }
+    env["PYTHONPATH"] = os.pathsep.join(
+        [str(Path(__file__).resolve().parents[2]), env.get("PYTHONPATH", "")]
+    )
+    print(f"load before: {_uptime()}")
+    with tempfile.TemporaryDirectory() as d:
+        spec_path = build(Path(d), frames, 1)
+
+        def start(what: str, tag: str):
+            return subprocess.Popen(
+                [sys.executable, __file__, "--side-child", what, str(spec_path), f"{d}/{tag}"]
+                + [str(reps)],
+                env=env,
+                stdout=subprocess.PIPE,
+                text=True,
+                start_new_session=True,
+            )
+
+        def cpu(text: str) -> list[float]:
+            return [float(x.split("/")[0]) for x in text.split()]
+
+        for what in ("py", "l2", "l3", "dram", "recording"):
+            alone = start(what, "a").communicate()[0].strip()
+            pair = [start(what, f"p{i}") for i in range(2)]
+            both = [p.communicate()[0].strip() for p in pair]
+            a = min(cpu(alone))
+            b = sum(min(cpu(x)) for x in both) / len(both)
+            print(
+                f"{what}: alone {alone} s (CPU/wall); side by side {' | '.join(both)} s: "
+                f"CPU {100 * (b / a - 1):+.0f}% (the pair's mean of their best against the best alone)"
+            )
+    print(f"load after: {_uptime()}")
+
+
 def main() -> None:
     if sys.argv[1:2] == ["--sequential"]:
         return sequential(sys.argv[2], sys.argv[3])
+    if sys.argv[1:2] == ["--side-child"]:
+        return side_child(sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5]))
     if sys.argv[1:2] == ["--cluster"]:
         return run_cluster(sys.argv[2], sys.argv[3], len(sys.argv) > 4)
     ap = argparse.ArgumentParser()
@@ -165,6 +257,11 @@ def main() -> None:
     )
     ap.add_argument("--parts", action="store_true", help="the cluster's fixed costs alone")
     ap.add_argument(
+        "--side-by-side",
+        action="store_true",
+        help="two plain processes doing the same work at once against one alone",
+    )
+    ap.add_argument(
         "--repeat",
         type=int,
         default=3,
@@ -176,6 +273,8 @@ def main() -> None:
         os.environ["WINGDIGITIZER_BATCH_SPAWN"] = "1"
     if args.parts:
         return parts()
+    if args.side_by_side:
+        return side_by_side(args.frames)
     n, frames = (4, 80) if args.quick else (args.recordings, args.frames)
     with tempfile.TemporaryDirectory() as d:
         root = Path(d)
@@ -285,12 +384,16 @@ def run_cluster(spec_path: str, out: str, spawn: bool) -> None:
     start_fork_server()  # first thing, as `wingdigitizer batch` does
     spec = load_spec(spec_path)
     marks: list[str] = []  # when the cluster was up and each recording ended
+    ended: dict[str, float] = {}  # recording -> when its end reached the batch
     outcome = run_batch(
         spec,
         out,
         workers=2,
         dashboard=False,
-        log=lambda line: marks.append(f"{time.perf_counter() - t:.1f} s {line.split(':')[0]}"),
+        log=lambda line: (
+            marks.append(f"{time.perf_counter() - t:.1f} s {line.split(':')[0]}"),
+            ended.update({line.split()[1]: time.perf_counter() - t} if line[:5] == "done " else {}),
+        ),
     )
     t_dask = time.perf_counter() - t
     c_main = time.process_time() - c  # the scheduler, the nannies, the client, hashing
@@ -317,6 +420,18 @@ def run_cluster(spec_path: str, out: str, spawn: bool) -> None:
         f"the batch's own process: {c_main:.2f} s CPU"
     )
     print(f"timeline: {'; '.join(marks)}; returned at {t_dask:.1f} s")
+    last: dict[str, float] = {}  # worker -> when its last recording ended
+    for r in rows:
+        last[r["worker"]] = max(last.get(r["worker"], 0.0), ended.get(r["name"], 0.0))
+    up = next((float(m.split()[0]) for m in marks if "LocalCluster" in m), float("nan"))
+    print(
+        f"where the wall time went: the cluster up at {up:.2f} s (the fork server's imports, "
+        f"the scheduler, the workers' registration); the workers' last recordings ended at "
+        f"{', '.join(f'{v:.2f}' for v in sorted(last.values()))} s (one idle "
+        f"{max(last.values()) - min(last.values()):.2f} s at the end); after the last: "
+        f"{t_dask - max(last.values()):.2f} s (the cluster's close, summary.csv, "
+        f"kinematics_all.csv)"
+    )
     print(
         "per recording on the workers: "
         + ", ".join(f"{r['name']} {r['cpu_seconds']} s CPU / {r['seconds']} s" for r in rows)
