@@ -19,6 +19,7 @@ from wingdigitizer.tracking.outline_silhouette import (
     background_model,
     lighting_of,
     snap_to_boundary,
+    wing_width,
 )
 
 BG = 217.0
@@ -342,7 +343,6 @@ def test_a_click_where_the_wing_is_edge_on_flags_the_other_views():
 
     from wingdigitizer.synthetic.rigs import locust_rig
     from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatcher, ViewMatch
-    from wingdigitizer.tracking.outline_silhouette import wing_width
 
     rig = locust_rig()
     X0 = np.zeros(3)
@@ -378,3 +378,19 @@ def test_a_click_where_the_wing_is_edge_on_flags_the_other_views():
             assert not got.flags[0] and got.used == () and not np.isfinite(got.X).any()
         else:
             assert not any(got.flags) and got.used == (0, 1, 2, 3)
+
+
+def test_wing_width_steps_over_a_front_lit_veins_gap():
+    """Front-lit, a marginal vein's outer half is darker than the background and its inner
+    half brighter: between them the silhouette has a gap ~1.5 px wide (measured on the
+    corpus), which is not the wing's other margin (`wing_width`'s ``gap``)."""
+    size = 64
+    x = np.arange(size, dtype=float)
+    row = np.where(x < 18, 38.0, np.where(x < 20, 30.0, np.where(x < 22.5, 38.0, 60.0)))
+    row = np.where(x > 50, 38.0, row)  # the other margin, 32 px in
+    img = np.tile(row.astype(np.float32), (size, 1))
+    sil = Silhouette(img, np.full_like(img, 38.0))
+    start = np.array([18.5, 32.0])
+    assert sil.level(start[None])[0] > 1 and sil.level(np.array([[21.0, 32.0]]))[0] < 1
+    assert 31.0 <= wing_width(sil, start, [1.0, 0.0]) <= 35.0  # measured 34.0
+    assert wing_width(sil, start, [1.0, 0.0], gap=0.5) < 3.0  # the gap taken as the end

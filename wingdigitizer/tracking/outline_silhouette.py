@@ -179,20 +179,27 @@ class Silhouette:
         return self.level(xy) > 1.0
 
 
-def wing_width(sil: Silhouette, xy, normal, *, reach: float = 40.0) -> float:
+def wing_width(sil: Silhouette, xy, normal, *, reach: float = 40.0, gap: float = 2.5) -> float:
     """How far the wing reaches from a point on its boundary along ``normal`` (pointing
-    into the wing), px: where the silhouette ends again (the other margin), to
-    `_CURVE_STEP_PX`; inf beyond ``reach``, NaN where the silhouette is not entered.
-    A wing seen edge-on is a sliver a few px wide."""
+    into the wing), px: where the silhouette ends again for at least ``gap`` px (the other
+    margin; front-lit a marginal vein's two halves, darker and brighter than the background,
+    leave a gap ~1.5 px wide between them), to `_CURVE_STEP_PX`; inf beyond ``reach``, NaN
+    where the silhouette is not entered. A wing seen edge-on is a sliver a few px wide."""
     xy = np.asarray(xy, float).reshape(2)
     n = np.asarray(normal, float).reshape(2)
-    t = np.arange(0.0, reach + 1e-9, _CURVE_STEP_PX)
+    t = np.arange(0.0, reach + gap + 1e-9, _CURVE_STEP_PX)
     inside = np.nan_to_num(sil.level(xy[None] + t[:, None] * n[None]), nan=0.0) > 1.0
     first = np.flatnonzero(inside)
     if not len(first):
         return float("nan")
-    out = np.flatnonzero(~inside[first[0] :])
-    return float(t[first[0] + out[0]]) if len(out) else float("inf")
+    need = int(round(gap / _CURVE_STEP_PX))
+    run = 0
+    for q in range(int(first[0]), len(t)):
+        run = 0 if inside[q] else run + 1
+        if run >= need:
+            w = float(t[q - run + 1])
+            return w if w <= reach else float("inf")
+    return float("inf")
 
 
 def _crossings(level: np.ndarray) -> list[tuple[float, int]]:
