@@ -200,6 +200,11 @@ def _crossings(level: np.ndarray) -> list[tuple[float, int]]:
 
 
 def _membrane_under_centre(t: np.ndarray, prof: np.ndarray, outer: float, width: float) -> bool:
+    """Whether `_vein_ratio` says a vein (above halfway)."""
+    return _vein_ratio(t, prof, outer, width) > 0.5
+
+
+def _vein_ratio(t: np.ndarray, prof: np.ndarray, outer: float, width: float) -> float:
     """Whether a dark line at the boundary is a marginal vein with the membrane ending under
     its centre (True) or a band lying on the membrane (False), from the profile ``prof`` of
     log intensity at ``t`` (uniform).
@@ -209,8 +214,10 @@ def _membrane_under_centre(t: np.ndarray, prof: np.ndarray, outer: float, width:
     (the vein over the background) and ``a + m`` over its inner half (the vein over the
     membrane), ``m`` beyond it (the membrane): the inner half is darker than the outer by
     the membrane's own darkening. A band on the membrane is ``a + m`` across (or darker at
-    the margin). The ratio (inner - outer) / m is ~1 for a vein, <= 0 for a band; the
-    threshold is halfway. A membrane too clear to tell (|m| < 0.02) counts as a vein.
+    the margin). The ratio (inner - outer) / m is ~1 for a vein, <= 0 for a band
+    (returned; `_membrane_under_centre` takes halfway). Blur mixes a narrow vein's halves:
+    a costa 3.5 px wide reads ~0.4 (locust_marked). A membrane too clear to tell
+    (|m| < 0.02) counts as a vein (1).
     """
     L = prof  # log intensities (`_refine` takes the log once for all rows)
     t0, dt, n = float(t[0]), float(t[1] - t[0]), len(t)
@@ -231,8 +238,8 @@ def _membrane_under_centre(t: np.ndarray, prof: np.ndarray, outer: float, width:
     lo = mean(outer + 0.15 * width, outer + 0.4 * width) - bg
     hi = mean(outer + 0.6 * width, outer + 0.85 * width) - bg
     if not np.isfinite([bg, m, lo, hi]).all() or abs(m) < 0.02:
-        return True
-    return (hi - lo) / m > 0.5
+        return 1.0
+    return float((hi - lo) / m)
 
 
 def boundary_feature(
@@ -254,7 +261,7 @@ def boundary_feature(
     (`_membrane_under_centre`, from the log-intensity profile ``prof`` at t), else a band on
     the membrane (its outer flank returned, kind "step"); a step is a step. A step may carry
     another reading, a marginal vein's centre (``alt_offset``, ``alt_width``: the band's
-    narrower reading where that is a vein, or `_weak_inner_flank`), which
+    narrower reading where that is a vein, or `_staircase`), which
     `boundaries_candidates` makes a second candidate. Returns the feature (offset along t)
     or None.
     """
@@ -292,64 +299,52 @@ def boundary_feature(
                     or (prof is not None and _membrane_under_centre(t, prof, a_outer, f.alt_width))
                 ):
                     alt_off, alt_w = f.alt_offset, f.alt_width
+            if not np.isfinite(alt_off) and (
+                prof is not None and _vein_ratio(t, prof, outer, f.width) > _VEIN_RATIO_ALT
+            ):
+                alt_off, alt_w = f.offset, f.width  # a blurred vein, perhaps: its centre
             return EdgeFeature(
                 outer, "step", f.strength, f.sigma_px, float(f.width), alt_off, alt_w
             )
-    elif prof is not None and not brighter:
-        weak = _weak_inner_flank(t, prof, ev, f)
-        if weak is not None:
-            return replace(f, alt_offset=weak[0], alt_width=weak[1])
+    elif not brighter:
+        s1 = _staircase(ev, f)
+        if s1 is not None:
+            return replace(f, alt_offset=s1)
     return f
 
 
-#: `_weak_inner_flank`: the dip below the membrane's level (log intensity) that makes a step
-#: a marginal vein, as a fraction of the step's own fall (background to membrane), and at
-#: least this much absolutely.
-_DIP_FRACTION = 0.15
-_DIP_MIN = 0.08
+#: A band (`boundary_feature`) whose `_vein_ratio` exceeds this keeps its centre as the
+#: other reading (a blurred marginal vein, perhaps; the other cameras decide).
+_VEIN_RATIO_ALT = 0.15
 
 
-def _weak_inner_flank(
-    t: np.ndarray, prof: np.ndarray, ev: list, f: EdgeFeature
-) -> tuple[float, float] | None:
-    """A back-lit step at the boundary that is really a marginal vein whose inner flank is
-    too weak to pair (`edges._features` pairs flanks within 4x of each other): over a dark
-    membrane a vein centred on the outline falls from the background by its own darkening
-    and the membrane's, and rises into the membrane by its own only (hoverfly_junctions,
-    cam3 seen obliquely: a fall of 146 grey levels, a rise of 15-25; the step read was the
-    vein's outer flank, 2.5-3 px outside the outline). Where, going in, the profile (log
-    intensity ``prof`` at ``t``) dips below the membrane's level beyond the next rise, by
-    `_DIP_FRACTION` of the fall and at least `_DIP_MIN`, within `MAX_MARGIN_VEIN_PX` + 3 px,
-    the step and that rise are another reading of the edge: a line, its centre halfway
-    (fitted later as a line's is). Returns (centre offset, width) or None. A fine vein
-    just inside a bare margin dips as much (fly_bare_edge), so this is only ever the other
-    reading, a second candidate for the other cameras to confirm (`boundaries_candidates`),
-    never the click's snap."""
+def _staircase(ev: list, f: EdgeFeature) -> float | None:
+    """The other reading of a back-lit step at the boundary: where the marginal vein's
+    membrane ends, or None.
+
+    A vein centred on the outline over a dark membrane is a staircase going in: the
+    background, the vein over the background, the vein over the membrane (darker by the
+    membrane's darkening), and only a weak rise into the membrane (too weak to pair as a
+    line, `edges._features`). The step read is the vein's outer flank; the second fall,
+    within `MAX_MARGIN_VEIN_PX` + 1 px, is where the membrane ends, under the vein's centre
+    (hoverfly_junctions cam3 seen obliquely: 2.3-3 px inside the step). Unless a rise as
+    strong follows it within 3 px (a fine vein just inside a bare margin, a line of its
+    own) or the second fall is under a quarter of the first. ``ev`` are the profile's
+    gradient peaks (position, height, sigma). Only ever the other reading, a second
+    candidate for the other cameras to confirm (`boundaries_candidates`), never the click's
+    snap. (A rise after a dip was tried as well: on the demo band wing it read the band's
+    centre, 2-3 px inside its outer flank, and no profile measure told the two apart.)"""
     s0 = float(f.offset)
-    if not any(abs(e[0] - s0) < 1e-6 and e[1] < 0 for e in ev):  # a back-lit fall only
+    h0 = next((e[1] for e in ev if abs(e[0] - s0) < 1e-6), 0.0)
+    if not h0 < 0:  # a back-lit fall only
         return None
-    reach = MAX_MARGIN_VEIN_PX + 3.0
-    rises = [e for e in ev if s0 < e[0] <= s0 + reach and e[1] > 0]
-    if not rises or any(s0 < e[0] < rises[0][0] and e[1] < 0 for e in ev):
+    ahead = [e for e in ev if s0 < e[0] <= s0 + MAX_MARGIN_VEIN_PX + 1.0]
+    if not ahead or ahead[0][1] > 0:
         return None
-    r0 = rises[0][0]
-    t0, dt = float(t[0]), float(t[1] - t[0])
-
-    def mean(lo: float, hi: float) -> float:
-        a = max(int(np.ceil((lo - t0) / dt - 1e-9)), 0)
-        b = min(int(np.floor((hi - t0) / dt + 1e-9)), len(prof) - 1)
-        return float(np.mean(prof[a : b + 1])) if b >= a else float("nan")
-
-    bg = mean(s0 - 3.5, s0 - 1.5)
-    mem = mean(r0 + 1.0, r0 + 2.5)
-    a = max(int(np.ceil((s0 - t0) / dt)), 0)
-    b = min(int(np.floor((r0 - t0) / dt)), len(prof) - 1)
-    if b <= a or not np.isfinite([bg, mem]).all():
+    s1, h1 = float(ahead[0][0]), float(ahead[0][1])
+    if abs(h1) < 0.25 * abs(h0) or any(s1 < e[0] <= s1 + 3.0 and e[1] > 0.5 * abs(h1) for e in ev):
         return None
-    dip = mem - float(np.min(prof[a : b + 1]))
-    if not (bg - mem > 0 and dip >= max(_DIP_MIN, _DIP_FRACTION * (bg - mem))):
-        return None
-    return 0.5 * (s0 + r0), r0 - s0
+    return s1
 
 
 def _front_lit_feature(ev: list, t_coarse: float) -> EdgeFeature | None:
@@ -883,7 +878,7 @@ def boundaries_candidates(
                             arc=float(s0[q] + shift),
                             kind="line",
                             width=f.alt_width,
-                            fitted=False,
+                            fitted=not np.isfinite(f.alt_width),
                         )
                     )
         start = stop
