@@ -306,3 +306,92 @@ def test_a_shallow_crossing_is_a_weaker_vote_than_a_steep_one():
     cands[3] = [cand(uv_t[3], 60.0, 30.0), cand(uv_f[3], 5.0, 20.0)]
     got = m._choose(0, ref, cands, "step", 20.0)
     assert got.get(1) == 1, got
+
+
+def _backlit_margin(edge, rng, *, out_px, in_px, membrane, body_at=None, blur=0.6, size=64):
+    """A back-lit margin (columns x px; the wing at x >= edge, transmittance ``membrane``)
+    with a marginal vein (transmittance 0.6) from ``out_px`` outside the outline to ``in_px``
+    inside it, optionally the body (0.2) from ``body_at`` px inside, blurred by ``blur`` px
+    (optics), noise 1.5 grey levels; and its background (the body is part of it)."""
+    import cv2
+
+    f = 16
+    x = (np.arange(size * f) + 0.5) / f - 0.5
+    memb = (x >= edge).astype(float)
+    vein = ((x >= edge - out_px) & (x <= edge + in_px)).astype(float)
+    body = (x >= edge + body_at).astype(float) if body_at is not None else np.zeros_like(x)
+    row = BG * (1 - (1 - membrane) * memb) * (1 - 0.4 * vein) * (1 - 0.8 * body)
+    img = cv2.GaussianBlur(np.tile(row.reshape(size, f).mean(1), (size, 1)), (0, 0), blur)
+    img = img + rng.normal(0, NOISE, (size, size))
+    bg = np.tile((BG * (1 - 0.8 * body)).reshape(size, f).mean(1), (size, 1))
+    bg = bg + rng.normal(0, NOISE / 3, (size, size))
+    return np.clip(np.round(img), 0, 255).astype(np.float32), bg.astype(np.float32)
+
+
+def _crossings(img, bg):
+    """`boundaries_candidates` along an oblique curve (66 deg to the edge): (kind, x) each."""
+    from wingdigitizer.tracking.outline_silhouette import boundaries_candidates
+
+    curve = np.array([[5.0, 20.0], [60.0, 44.0]])
+    got = boundaries_candidates(
+        [img], [Silhouette(img, bg)], [curve], thresholds=[5.1], noises=[NOISE]
+    )[0]
+    return [(c.kind, float(c.xy[0])) for c in got]
+
+
+def test_a_marginal_vein_over_a_dark_membrane_keeps_its_vein_reading():
+    """Seen obliquely, a marginal vein over a dark membrane is a staircase going in (the
+    background, the vein over it, the vein over the membrane) with only a weak rise into
+    the membrane: read as a step, its outer flank 2.5-3 px outside the outline (hoverfly
+    cam3). The second fall, where the membrane ends, is a second candidate."""
+    edge = 30.3
+    errs, outer = [], []
+    for seed in range(4):
+        rng = np.random.default_rng(40 + seed)
+        img, bg = _backlit_margin(edge, rng, out_px=2.7 + 0.2 * seed, in_px=1.0, membrane=0.42)
+        got = _crossings(img, bg)
+        lines = [x for k, x in got if k == "line"]
+        steps = [x for k, x in got if k == "step"]
+        assert lines, got
+        errs.append(abs(lines[0] - edge))
+        outer += [x - edge for x in steps]
+    # Measured (8 seeds each): the second reading 0.16-0.35 px outside the membrane's end
+    # (the blurred fall leans away from the rise just inside it; with a vein 2.5 px outside
+    # 0.4-0.65 px, or no staircase at all), the step 2.6-3.3 px outside.
+    assert max(errs) < 0.5, errs
+    assert all(-3.3 < o < -2.0 for o in outer), outer
+
+
+def test_a_fine_vein_inside_a_bare_margin_leaves_the_step_first_and_the_click_on_it():
+    """A bare margin with a fine vein 2.5 px inside reads like a blurred vein 3.3 px wide
+    (its `_vein_ratio` 0.39, a blurred costa's 0.41): the step stays the candidate, the
+    line's centre (1.6 px inside) is only the second, for the other cameras to weigh (a
+    step clicked prefers steps), and a click snaps to the step."""
+    edge = 30.3
+    f = 16
+    x = (np.arange(64 * f) + 0.5) / f - 0.5
+    fine = 1 - 0.2 * (np.abs(x - edge - 2.5) <= 0.5).reshape(64, f).mean(1)
+    for seed in range(3):
+        rng = np.random.default_rng(50 + seed)
+        img, bg = _backlit_margin(edge, rng, out_px=0.0, in_px=0.0, membrane=0.65)
+        img = np.clip(np.round(img * fine[None]), 0, 255).astype(np.float32)
+        got = _crossings(img, bg)
+        assert got[0][0] == "step" and abs(got[0][1] - edge) < 0.35, got  # measured 0.13-0.15
+        assert all(k == "line" and x - edge > 1.0 for k, x in got[1:]), got
+        sn = _snap(img, bg, edge + 1.5)
+        assert sn is not None and sn[1].kind == "step" and abs(sn[0][0] - edge) < 0.35, sn
+
+
+def test_a_vein_beside_the_body_is_not_taken_for_a_band():
+    """A marginal vein 5 px wide centred on the outline, the body 5 px inside: the
+    membrane's level beside the line is its brightest just inside (the mean 1.5-3 px in
+    read the body and took the vein for a band, its outer flank 2.6 px outside)."""
+    edge = 30.3
+    for seed in range(3):
+        rng = np.random.default_rng(60 + seed)
+        img, bg = _backlit_margin(
+            edge, rng, out_px=2.6, in_px=2.6, membrane=0.6, body_at=5.0, blur=0.7
+        )
+        got = _crossings(img, bg)
+        assert got and got[0][0] == "line", got
+        assert abs(got[0][1] - edge) < 0.3, got  # measured 0.10-0.13 px
