@@ -395,3 +395,25 @@ def test_a_vein_beside_the_body_is_not_taken_for_a_band():
         got = _crossings(img, bg)
         assert got and got[0][0] == "line", got
         assert abs(got[0][1] - edge) < 0.3, got  # measured 0.10-0.13 px
+
+
+def test_a_margin_near_the_images_border_is_read():
+    """The profile across a margin 6-8 px from the image's border runs off it: the part
+    inside is read, as the same margin's away from the border (the whole profile was NaN:
+    no candidate within ~15 px of a border)."""
+    from wingdigitizer.tracking.outline_silhouette import boundaries_candidates
+
+    def offset(edge):
+        img, bg = _backlit_margin(
+            edge, np.random.default_rng(70), out_px=1.0, in_px=1.0, membrane=0.6
+        )
+        curve = np.array([[0.0, 30.0], [63.0, 34.0]])
+        got = boundaries_candidates(
+            [img], [Silhouette(img, bg)], [curve], thresholds=[5.1], noises=[NOISE]
+        )[0]
+        assert got, edge
+        return got[0].xy[0] - edge
+
+    far = offset(40.3)  # the raw line midpoint, 0.44 px off (fitted later)
+    for edge in (55.3, 57.3):
+        assert abs(offset(edge) - far) < 0.1, edge  # measured 0.01

@@ -308,15 +308,25 @@ def _cross_profiles(
     prof = _across(img, xy, normals, t)  # (m, T)
     k = _gauss_kernel(_CROSS_SMOOTH_PX / 0.25)
     h = len(k) // 2
-    ok = np.isfinite(prof).all(1)
-    prof = np.where(ok[:, None], prof, np.nan_to_num(prof))
+    out = ~np.isfinite(prof)  # samples beyond the image's border
+    ok = ~out.any(1)
+    # A profile that runs off the image (an edge within ~15 px of its border) is read on
+    # the part inside: the samples beyond continue the last one inside (no edge there), and
+    # their derivative is NaN. (Each such profile was NaN as a whole: on locust_marked's
+    # cam4, 512 px high, the outline near its top and bottom rows had no candidate.)
+    part = np.flatnonzero(~ok & ~out.all(1))
+    for r in part:
+        good = np.flatnonzero(~out[r])
+        prof[r] = np.interp(np.arange(len(t)), good, prof[r, good])
+    prof = np.where((ok | ~out.all(1))[:, None], prof, np.nan_to_num(prof))
     sm = cv2.filter2D(prof, -1, k[None, :], borderType=cv2.BORDER_REPLICATE)
     sm[:, :h] = np.nan
     sm[:, -h:] = np.nan
     d = np.gradient(sm, 0.25, axis=1)
-    d[~ok] = np.nan
+    d[out.all(1)] = np.nan
+    d[out] = np.nan
     if with_profile:
-        return t, d, np.where(ok[:, None], prof, np.nan)
+        return t, d, np.where(out.all(1)[:, None], np.nan, prof)
     return t, d
 
 
