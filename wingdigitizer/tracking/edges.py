@@ -195,6 +195,42 @@ def _smooth_derivative(profile: np.ndarray, step: float) -> np.ndarray:
     return np.gradient(sm, step)
 
 
+def _smooth_derivatives(imgs: Sequence[np.ndarray], along: list) -> list:
+    """`_smooth_derivative` of the profiles along several curves, all at once: curve k's
+    band points (3 L, 2) (``along[k][3]``, None: no curve) sampled in ``imgs[k]``, the three
+    lines averaged. The same numbers as one curve at a time (row by row the same operations,
+    zeros past a row's end as the border; only its last sample's one-sided difference is
+    put back)."""
+    ks = [k for k, a in enumerate(along) if a is not None]
+    out: list = [None] * len(along)
+    if not ks:
+        return out
+    pts = np.concatenate([along[k][3] for k in ks])
+    ids = np.concatenate([np.full(len(along[k][3]), k) for k in ks])
+    v = _sample_xy(_Multi(imgs, ids), pts[:, 0].copy(), pts[:, 1].copy())
+    lens = [len(along[k][3]) // 3 for k in ks]
+    p = np.zeros((len(ks), max(lens)))
+    w = np.zeros((len(ks), max(lens)))
+    start = 0
+    for r, ln in enumerate(lens):
+        prof = v[start : start + 3 * ln].reshape(3, ln).mean(0)
+        start += 3 * ln
+        fin = np.isfinite(prof)
+        p[r, :ln] = np.where(fin, prof, 0.0)
+        w[r, :ln] = fin
+    k_ = _gauss_kernel(_SMOOTH_PX / STEP_PX)[None]
+    num = cv2.filter2D(p, -1, k_, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.filter2D(w, -1, k_, borderType=cv2.BORDER_CONSTANT)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sm = np.where(den > 0.99, num / np.maximum(den, 1e-12), np.nan)
+    d = np.gradient(sm, STEP_PX, axis=1)
+    for r, (k, ln) in enumerate(zip(ks, lens, strict=True)):
+        dk = d[r, :ln].copy()
+        dk[-1] = (sm[r, ln - 1] - sm[r, ln - 2]) / STEP_PX
+        out[k] = dk
+    return out
+
+
 def _peaks(d: np.ndarray, threshold: float) -> np.ndarray:
     """Indices of local maxima of |d| above threshold (interior samples)."""
     a = np.abs(np.nan_to_num(d, nan=0.0))
@@ -806,6 +842,7 @@ def curves_candidates(
     n = len(imgs)
     per: list[tuple | None] = []  # per curve: (pts, arc, tan, idx, xy) or None
     rows_of = []
+    along = []  # per curve: (pts, arc, tan, band points (3 L, 2)) or None
     for k in range(n):
         pts, arc = (
             resample_polyline(curves[k], STEP_PX)
@@ -813,13 +850,19 @@ def curves_candidates(
             else (np.zeros((0, 2)), np.zeros(0))
         )
         if len(pts) < 5:
-            per.append(None)
+            along.append(None)
             continue
         tan = _tangents(pts)
         nrm = np.stack([-tan[:, 1], tan[:, 0]], -1)
         band = pts[None] + np.array([-1.0, 0.0, 1.0])[:, None, None] * nrm[None]
-        prof = _sample(imgs[k], band).mean(0)
-        d = _smooth_derivative(prof, STEP_PX)
+        along.append((pts, arc, tan, band.reshape(-1, 2).astype(np.float32)))
+    ds = _smooth_derivatives(imgs, along)
+    for k in range(n):
+        if along[k] is None:
+            per.append(None)
+            continue
+        pts, arc, tan, _ = along[k]
+        d = ds[k]
         # Along the curve an edge crossed at angle a has gradient g sin a: an edge of the
         # threshold contrast is seen down to ~15 deg, a wing outline (~5x stronger) down to
         # ~3 deg, and well above the noise of this profile.
