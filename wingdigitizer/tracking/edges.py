@@ -126,7 +126,8 @@ class _Multi:
     def groups(self) -> list[tuple[int, np.ndarray]]:
         """(image, its rows) for each image with rows, in image order (found once)."""
         if self._groups is None:
-            self._groups = [(int(k), np.flatnonzero(self.ids == k)) for k in np.unique(self.ids)]
+            ks = np.flatnonzero(np.bincount(self.ids)) if len(self.ids) else self.ids
+            self._groups = [(int(k), np.flatnonzero(self.ids == k)) for k in ks]
         return self._groups
 
 
@@ -842,7 +843,7 @@ def curves_candidates(
     n = len(imgs)
     per: list[tuple | None] = []  # per curve: (pts, arc, tan, idx, xy) or None
     rows_of = []
-    along = []  # per curve: (pts, arc, tan, band points (3 L, 2)) or None
+    along: list[tuple | None] = []  # per curve: (pts, arc, tan, band points (3 L, 2))
     for k in range(n):
         pts, arc = (
             resample_polyline(curves[k], STEP_PX)
@@ -858,10 +859,11 @@ def curves_candidates(
         along.append((pts, arc, tan, band.reshape(-1, 2).astype(np.float32)))
     ds = _smooth_derivatives(imgs, along)
     for k in range(n):
-        if along[k] is None:
+        a_k = along[k]
+        if a_k is None:
             per.append(None)
             continue
-        pts, arc, tan, _ = along[k]
+        pts, arc, tan, _ = a_k
         d = ds[k]
         # Along the curve an edge crossed at angle a has gradient g sin a: an edge of the
         # threshold contrast is seen down to ~15 deg, a wing outline (~5x stronger) down to
@@ -924,9 +926,9 @@ def curves_candidates(
     # Within 1 px on the same curve: each curve's rows (consecutive) against each other.
     first_row = np.searchsorted(cam, cam)
     close_on = {}
-    for k in np.unique(cam):
-        rk = xy[cam == k]
-        close_on[k] = np.sum((rk[:, None, :] - rk[None, :, :]) ** 2, -1) < 1.0
+    for rows_k in np.split(np.arange(m), np.flatnonzero(np.diff(cam)) + 1):
+        rk = xy[rows_k]
+        close_on[cam[rows_k[0]]] = np.sum((rk[:, None, :] - rk[None, :, :]) ** 2, -1) < 1.0
     seen_on: dict[int, list[int]] = {}  # per curve, its rows seen (from its first row)
     for row in np.argsort([-(f.strength if f is not None else 0) for f in feats], kind="stable"):
         if feats[row] is None:
