@@ -206,16 +206,22 @@ def _smooth_derivatives(imgs: Sequence[np.ndarray], along: list) -> list:
     out: list = [None] * len(along)
     if not ks:
         return out
-    pts = np.concatenate([along[k][3] for k in ks])
-    ids = np.concatenate([np.full(len(along[k][3]), k) for k in ks])
-    v = _sample_xy(_Multi(imgs, ids), pts[:, 0].copy(), pts[:, 1].copy())
+    on: dict[int, list[int]] = {}  # the curves in each image (one sampling per image)
+    for k in ks:
+        on.setdefault(id(imgs[k]), []).append(k)
+    samples: dict[int, np.ndarray] = {}
+    for group in on.values():
+        pts = np.concatenate([along[k][3] for k in group])
+        v = _sample_xy(imgs[group[0]], pts[:, 0].copy(), pts[:, 1].copy())
+        start = 0
+        for k in group:
+            samples[k] = v[start : start + len(along[k][3])]
+            start += len(along[k][3])
     lens = [len(along[k][3]) // 3 for k in ks]
     p = np.zeros((len(ks), max(lens)))
     w = np.zeros((len(ks), max(lens)))
-    start = 0
-    for r, ln in enumerate(lens):
-        prof = v[start : start + 3 * ln].reshape(3, ln).mean(0)
-        start += 3 * ln
+    for r, (k, ln) in enumerate(zip(ks, lens, strict=True)):
+        prof = samples[k].reshape(3, ln).mean(0)
         fin = np.isfinite(prof)
         p[r, :ln] = np.where(fin, prof, 0.0)
         w[r, :ln] = fin
