@@ -384,39 +384,68 @@ class CameraRig:
         -------
         ndarray of shape (k, 2), px in camera j; k = 0 if the curve misses the image.
         """
+        rays = None if ray is None else np.asarray(ray, float).reshape(1, 3)
+        p_i = np.asarray(uv_i, float).reshape(1, 2)
+        return self.epipolar_curves(i, p_i, j, n_samples=n_samples, rays=rays)[0]
+
+    def epipolar_curves(
+        self,
+        i: int | str,
+        uv_i: np.ndarray,
+        j: int | str,
+        *,
+        n_samples: int = 200,
+        rays: np.ndarray | None = None,
+    ) -> list[np.ndarray]:
+        """`epipolar_curve` of several pixels (k, 2) of camera i in camera j: k curves, each
+        the same numbers as alone (every sample goes through the same operations; the
+        samples of all the curves through camera j's distortion at once). ``rays`` (k, 3):
+        camera i's rays through them, where the caller has them."""
         ci, cj = self[i], self[j]
-        p_i = np.asarray(uv_i, float).reshape(2)
-        if not np.all(np.isfinite(p_i)):
-            return np.empty((0, 2))
-        d = ci.rays(p_i) if ray is None else np.asarray(ray, float).reshape(3)
-        a = cj.R @ (ci.perspective_centre - cj.perspective_centre)  # ray origin, cam-j frame
-        b = cj.R @ d  # ray direction, cam-j frame
+        p_all = np.asarray(uv_i, float).reshape(-1, 2)
+        out = [np.empty((0, 2)) for _ in range(len(p_all))]
         jj = self.index(j)
         if jj not in self._bounds_cache:  # depends on the camera only; cameras are immutable
             self._bounds_cache[jj] = self._normalized_bounds(cj)
         lo, hi = self._bounds_cache[jj]
-        # Points on the ray: q(t) = (a + t b)_xy / (a + t b)_z for t > 0 and depth > 0.
-        # Sample in the normalized plane between the image-bounds crossings.
-        l_h = _cross3(a, b)  # homogeneous line in cam j's normalized plane
-        pts = _clip_line_to_box(l_h, lo, hi)
-        if pts is None:
-            return np.empty((0, 2))
+        a = cj.R @ (ci.perspective_centre - cj.perspective_centre)  # ray origin, cam-j frame
         s = np.linspace(0.0, 1.0, n_samples)
-        q = pts[0][None] * (1 - s[:, None]) + pts[1][None] * s[:, None]
+        qs, bs, who = [], [], []
+        for p, p_i in enumerate(p_all):
+            if not np.all(np.isfinite(p_i)):
+                continue
+            d = ci.rays(p_i) if rays is None else np.asarray(rays[p], float).reshape(3)
+            b = cj.R @ d  # ray direction, cam-j frame
+            # Points on the ray: q(t) = (a + t b)_xy / (a + t b)_z for t > 0 and depth > 0.
+            # Sample in the normalized plane between the image-bounds crossings.
+            l_h = _cross3(a, b)  # homogeneous line in cam j's normalized plane
+            pts = _clip_line_to_box(l_h, lo, hi)
+            if pts is None:
+                continue
+            qs.append(pts[0][None] * (1 - s[:, None]) + pts[1][None] * s[:, None])
+            bs.append(b)
+            who.append(p)
+        if not who:
+            return out
+        q = np.concatenate(qs)
+        b = np.repeat(np.array(bs), n_samples, axis=0)
         # Solve for t at each sample and keep t > 0, depth > 0.
         qh = np.concatenate([q, np.ones((len(q), 1))], 1)
         # a + t b parallel to qh: minimise |(a + t b) x qh| over t
         ca = _cross3(a, qh)
         cb = _cross3(b, qh)
         t = -np.einsum("ij,ij->i", ca, cb) / np.maximum(np.einsum("ij,ij->i", cb, cb), 1e-300)
-        depth = a[2] + t * b[2]
+        depth = a[2] + t * b[:, 2]
         ok = (t > 0) & (depth > 0)
-        q = q[ok]
-        if len(q) < 2:
-            return np.empty((0, 2))
-        uv = cj.distort_normalized(q)
+        uv = cj.distort_normalized(q[ok])
         inside = cj.in_image(uv)
-        return uv[inside]
+        n_ok = ok.reshape(len(who), n_samples).sum(1)
+        start = 0
+        for p, k in zip(who, n_ok, strict=True):
+            if k >= 2:
+                out[p] = uv[start : start + k][inside[start : start + k]]
+            start += k
+        return out
 
     @staticmethod
     def _normalized_bounds(cam: Camera) -> tuple[np.ndarray, np.ndarray]:

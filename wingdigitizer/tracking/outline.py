@@ -420,16 +420,20 @@ class OutlineMatcher:
         out = []
         with_sil: list[tuple[int, int]] = []  # (click, camera)
         plain: list[tuple[int, int]] = []
-        for p, ref_xy in enumerate(ref_xys):
+        rays = np.array([self._click_ray(i, xy) for xy in ref_xys]).reshape(-1, 3)
+        curves_in = {
+            k: rig.epipolar_curves(i, np.asarray(ref_xys), k, n_samples=_CURVE_SAMPLES, rays=rays)
+            for k in range(rig.n_cameras)
+            if k != i
+        }
+        for p in range(len(ref_xys)):
             curves: dict[int, np.ndarray] = {}
             cands: dict[int, list[EdgeCandidate]] = {}
             notes: dict[int, str] = {}
             for k in range(rig.n_cameras):
                 if k == i:
                     continue
-                curve = rig.epipolar_curve(
-                    i, ref_xy, k, n_samples=_CURVE_SAMPLES, ray=self._click_ray(i, ref_xy)
-                )
+                curve = curves_in[k][p]
                 curves[k] = curve
                 cands[k] = []
                 if len(curve) < 2:
