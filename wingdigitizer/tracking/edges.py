@@ -967,6 +967,13 @@ def curves_candidates(
         c = np.einsum("ij,ij->i", tan_i[lines], normal_of[lines])
         ok = np.abs(c) >= 1e-3
         xy[lines[ok]] += (fitted[ok] / c[ok])[:, None] * tan_i[lines[ok]]
+    # Every row's arc length and crossing angle at once (the same products and sums).
+    pts_r = np.concatenate([p[0][p[3]] for p in per if p is not None])
+    arc_r = np.concatenate([p[1][p[3]] for p in per if p is not None])
+    s_r = (arc_r + np.einsum("ij,ij->i", xy - pts_r, tan_i)).tolist()
+    sin_r = np.abs(np.einsum("ij,ij->i", tan_i, normal_of))
+    ang_r = np.degrees(np.arcsin(np.minimum(1.0, sin_r))).tolist()
+    sin_r = sin_r.tolist()
     start = 0
     for k in range(n):
         pk = per[k]
@@ -974,16 +981,16 @@ def curves_candidates(
             continue
         pts, arc, tan, idx, _ = pk
         out: list[EdgeCandidate] = []
-        for row, i in zip(range(start, start + len(idx)), idx, strict=True):
+        for row in range(start, start + len(idx)):
             feat = feats[row]
             if feat is None:
                 continue
             n_e = normal_of[row]
-            s_ = arc[i] + float((xy[row] - pts[i]) @ tan[i])
+            s_ = s_r[row]
             if not (arc[0] <= s_ <= arc[-1]):
                 continue
-            sin_a = abs(float(tan[i] @ n_e))
-            ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
+            sin_a = sin_r[row]
+            ang = ang_r[row]
             out.append(
                 EdgeCandidate(
                     xy=xy[row].copy(),
