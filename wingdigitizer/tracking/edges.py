@@ -911,17 +911,24 @@ def curves_candidates(
         normals, coh = edge_normals(sub, xy[rows], coherence=True)
         t, dd = _cross_profiles(sub, xy[rows], normals, radius)
         events = _events(t, dd, thr[rows], noise_d[rows])
-        for j, row in enumerate(rows):
+        cs = np.einsum("ij,ij->i", tan_i[rows], normals).tolist()
+        moved, shift = [], []  # the rows moved (into rows), how far along their curves
+        for j, row in enumerate(rows.tolist()):
             f = _pick(_features(t, dd[j], thr[row], noise_d[row], events[j]), radius)
             if f is None or (feats[row] is not None and f.kind != feats[row].kind):
                 continue
-            c = float(tan_i[row] @ normals[j])
+            c = cs[j]
             if abs(c) < 1e-3:
                 continue
-            xy[row] = xy[row] + (f.offset / c) * tan_i[row]
+            moved.append(j)
+            shift.append(f.offset / c)
             feats[row] = f
-            normal_of[row] = normals[j]
-            coherence_of[row] = coh[j]
+        if moved:  # all at once: the same products and sums
+            mj = np.array(moved)
+            mr = rows[mj]
+            xy[mr] = xy[mr] + np.array(shift)[:, None] * tan_i[mr]
+            normal_of[mr] = normals[mj]
+            coherence_of[mr] = coh[mj]
 
     refine(np.arange(m), 3.0)
     offset1 = np.array([abs(f.offset) if f is not None else 0.0 for f in feats])
@@ -930,16 +937,18 @@ def curves_candidates(
     again: list[int] = []
     seen: list[int] = []
     # Within 1 px on the same curve: each curve's rows (consecutive) against each other.
-    first_row = np.searchsorted(cam, cam)
+    first_row = np.searchsorted(cam, cam).tolist()
+    cam_of = cam.tolist()
     close_on = {}
     for rows_k in np.split(np.arange(m), np.flatnonzero(np.diff(cam)) + 1):
         rk = xy[rows_k]
-        close_on[cam[rows_k[0]]] = np.sum((rk[:, None, :] - rk[None, :, :]) ** 2, -1) < 1.0
+        close_on[cam_of[rows_k[0]]] = np.sum((rk[:, None, :] - rk[None, :, :]) ** 2, -1) < 1.0
     seen_on: dict[int, list[int]] = {}  # per curve, its rows seen (from its first row)
-    for row in np.argsort([-(f.strength if f is not None else 0) for f in feats], kind="stable"):
+    order = np.argsort([-(f.strength if f is not None else 0) for f in feats], kind="stable")
+    for row in order.tolist():
         if feats[row] is None:
             continue
-        k, j = cam[row], row - first_row[row]
+        k, j = cam_of[row], row - first_row[row]
         on = seen_on.setdefault(k, [])
         if on and close_on[k][j, on].any():
             feats[row] = None
