@@ -138,3 +138,85 @@ def test_epipolar_curve_from_a_given_ray_is_the_same():
         np.testing.assert_array_equal(
             rig.epipolar_curve(0, uv, j, ray=ray), rig.epipolar_curve(0, uv, j)
         )
+
+
+def _fields(o):
+    """Every field of a match, recursively, arrays as their bytes: equal means identical."""
+    import dataclasses
+
+    if dataclasses.is_dataclass(o):
+        return tuple((f.name, _fields(getattr(o, f.name))) for f in dataclasses.fields(o))
+    if isinstance(o, np.ndarray):
+        return (o.dtype.str, o.shape, o.tobytes())
+    if isinstance(o, (tuple, list)):
+        return tuple(_fields(x) for x in o)
+    if isinstance(o, float):
+        return np.float64(o).tobytes()  # NaN equals NaN
+    return o
+
+
+@pytest.mark.parametrize("silhouettes", [False, True])
+def test_many_points_at_once_are_each_alone(silhouettes):
+    """`match_many` and `propose` find every point's curves and edges together
+    (`OutlineMatcher._along_curves`, `CameraRig.epipolar_curves`, `edges._smooth_derivatives`):
+    every field of every match the same as one point at a time."""
+    from outline_wings import MarginRenderer, background_frames, outline_clicks
+
+    from wingdigitizer.synthetic.demo import demo_scene
+    from wingdigitizer.synthetic.rigs import locust_rig
+    from wingdigitizer.tracking.outline import EdgeImages, OutlineMatcher
+    from wingdigitizer.tracking.outline_silhouette import background_model
+
+    rig = locust_rig(distortion=True)
+    r = MarginRenderer(demo_scene(), rig, "vein")
+    bgs = [background_model(f) for f in background_frames(r, 5)] if silhouettes else None
+    imgs = [r.render_frame(f) for f in (10, 11)]
+    _, uv, _ = outline_clicks(r.scene, rig, 10, 0, 8)
+    # Besides the outline: a click far from any edge, one outside the image, one not a number.
+    clicks = np.vstack([uv[0], [[30.0, 30.0], [-50.0, 10.0], [np.nan, 1.0]]])
+    m = OutlineMatcher(rig)
+    ims = EdgeImages(rig, imgs[0], backgrounds=bgs)
+    many = m.match_many(ims, 0, clicks)
+    alone = [
+        OutlineMatcher(rig).match(EdgeImages(rig, imgs[0], backgrounds=bgs), 0, xy) for xy in clicks
+    ]
+    # Measured: 8 of the 11 clicks get a 3D point (7 with silhouettes).
+    assert sum(x.ok and np.isfinite(x.X).all() for x in many) >= 6
+    assert _fields(many) == _fields(alone)
+    unsnapped = m.match_many(ims, 0, clicks[:4] + 0.7, snap=False)
+    assert _fields(unsnapped) == _fields(
+        [m.match(ims, 0, xy, snap=False) for xy in clicks[:4] + 0.7]
+    )
+    # The next frame proposed from these points (and one without a 3D position): each point
+    # as `propose` matched it before, one at a time (snapped around its prediction, then
+    # matched from there).
+    X = np.vstack([[x.X for x in many[:8]], [[np.nan] * 3]])
+    props = m.propose(EdgeImages(rig, imgs[1], backgrounds=bgs), X, 0)
+    ims1, m1 = EdgeImages(rig, imgs[1], backgrounds=bgs), OutlineMatcher(rig)
+    uv1 = rig[0].project(X)
+    same = 0
+    for x, p in zip(props, uv1, strict=True):
+        if not np.isfinite(p).all():
+            assert x.message == "no 3D position on the previous frame"
+            continue
+        sn = m1.snap(ims1, 0, p, radius_px=8.0)
+        assert (sn is None) == ("no edge within" in x.message)
+        if x.ok:
+            assert sn is not None
+            assert _fields(x) == _fields(m1.match(ims1, 0, sn[0], _snapped=sn))
+            same += 1
+    # Measured: 6 proposed of the 8 points without silhouettes, 5 of 7 with them.
+    assert same >= 4 and not props[8].ok
+
+
+def test_epipolar_curves_of_several_pixels_are_each_alone():
+    from wingdigitizer.synthetic import locust_rig
+
+    rig = locust_rig(distortion=True)
+    uv = np.array([[400, 300], [np.nan, 5], [10, 900], [700, 500], [900, 100], [1, 1]], float)
+    for j in (1, 2, 3):
+        many = rig.epipolar_curves(0, uv, j, n_samples=80)
+        # Measured: 4 of the 6 curves in cam2 (the corner's misses its image), 5 in cam3, cam4.
+        assert sum(len(c) > 0 for c in many) >= 4
+        for c, p in zip(many, uv, strict=True):
+            np.testing.assert_array_equal(c, rig.epipolar_curve(0, p, j, n_samples=80))
