@@ -126,7 +126,8 @@ class _Multi:
     def groups(self) -> list[tuple[int, np.ndarray]]:
         """(image, its rows) for each image with rows, in image order (found once)."""
         if self._groups is None:
-            self._groups = [(int(k), np.flatnonzero(self.ids == k)) for k in np.unique(self.ids)]
+            ks = np.flatnonzero(np.bincount(self.ids)) if len(self.ids) else self.ids
+            self._groups = [(int(k), np.flatnonzero(self.ids == k)) for k in ks]
         return self._groups
 
 
@@ -193,6 +194,48 @@ def _smooth_derivative(profile: np.ndarray, step: float) -> np.ndarray:
     with np.errstate(invalid="ignore", divide="ignore"):
         sm = np.where(den > 0.99, num / np.maximum(den, 1e-12), np.nan)
     return np.gradient(sm, step)
+
+
+def _smooth_derivatives(imgs: Sequence[np.ndarray], along: list) -> list:
+    """`_smooth_derivative` of the profiles along several curves, all at once: curve k's
+    band points (3 L, 2) (``along[k][3]``, None: no curve) sampled in ``imgs[k]``, the three
+    lines averaged. The same numbers as one curve at a time (row by row the same operations,
+    zeros past a row's end as the border; only its last sample's one-sided difference is
+    put back)."""
+    ks = [k for k, a in enumerate(along) if a is not None]
+    out: list = [None] * len(along)
+    if not ks:
+        return out
+    on: dict[int, list[int]] = {}  # the curves in each image (one sampling per image)
+    for k in ks:
+        on.setdefault(id(imgs[k]), []).append(k)
+    samples: dict[int, np.ndarray] = {}
+    for group in on.values():
+        pts = np.concatenate([along[k][3] for k in group])
+        v = _sample_xy(imgs[group[0]], pts[:, 0].copy(), pts[:, 1].copy())
+        start = 0
+        for k in group:
+            samples[k] = v[start : start + len(along[k][3])]
+            start += len(along[k][3])
+    lens = [len(along[k][3]) // 3 for k in ks]
+    p = np.zeros((len(ks), max(lens)))
+    w = np.zeros((len(ks), max(lens)))
+    for r, (k, ln) in enumerate(zip(ks, lens, strict=True)):
+        prof = samples[k].reshape(3, ln).mean(0)
+        fin = np.isfinite(prof)
+        p[r, :ln] = np.where(fin, prof, 0.0)
+        w[r, :ln] = fin
+    k_ = _gauss_kernel(_SMOOTH_PX / STEP_PX)[None]
+    num = cv2.filter2D(p, -1, k_, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.filter2D(w, -1, k_, borderType=cv2.BORDER_CONSTANT)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sm = np.where(den > 0.99, num / np.maximum(den, 1e-12), np.nan)
+    d = np.gradient(sm, STEP_PX, axis=1)
+    for r, (k, ln) in enumerate(zip(ks, lens, strict=True)):
+        dk = d[r, :ln].copy()
+        dk[-1] = (sm[r, ln - 1] - sm[r, ln - 2]) / STEP_PX
+        out[k] = dk
+    return out
 
 
 def _peaks(d: np.ndarray, threshold: float) -> np.ndarray:
@@ -816,6 +859,7 @@ def curves_candidates(
     n = len(imgs)
     per: list[tuple | None] = []  # per curve: (pts, arc, tan, idx, xy) or None
     rows_of = []
+    along: list[tuple | None] = []  # per curve: (pts, arc, tan, band points (3 L, 2))
     for k in range(n):
         pts, arc = (
             resample_polyline(curves[k], STEP_PX)
@@ -823,13 +867,20 @@ def curves_candidates(
             else (np.zeros((0, 2)), np.zeros(0))
         )
         if len(pts) < 5:
-            per.append(None)
+            along.append(None)
             continue
         tan = _tangents(pts)
         nrm = np.stack([-tan[:, 1], tan[:, 0]], -1)
         band = pts[None] + np.array([-1.0, 0.0, 1.0])[:, None, None] * nrm[None]
-        prof = _sample(imgs[k], band).mean(0)
-        d = _smooth_derivative(prof, STEP_PX)
+        along.append((pts, arc, tan, band.reshape(-1, 2).astype(np.float32)))
+    ds = _smooth_derivatives(imgs, along)
+    for k in range(n):
+        a_k = along[k]
+        if a_k is None:
+            per.append(None)
+            continue
+        pts, arc, tan, _ = a_k
+        d = ds[k]
         # Along the curve an edge crossed at angle a has gradient g sin a: an edge of the
         # threshold contrast is seen down to ~15 deg, a wing outline (~5x stronger) down to
         # ~3 deg, and well above the noise of this profile.
@@ -870,17 +921,24 @@ def curves_candidates(
         normals, coh = edge_normals(sub, xy[rows], coherence=True)
         t, dd = _cross_profiles(sub, xy[rows], normals, radius)
         events = _events(t, dd, thr[rows], noise_d[rows])
-        for j, row in enumerate(rows):
+        cs = np.einsum("ij,ij->i", tan_i[rows], normals).tolist()
+        moved, shift = [], []  # the rows moved (into rows), how far along their curves
+        for j, row in enumerate(rows.tolist()):
             f = _pick(_features(t, dd[j], thr[row], noise_d[row], events[j]), radius)
             if f is None or (feats[row] is not None and f.kind != feats[row].kind):
                 continue
-            c = float(tan_i[row] @ normals[j])
+            c = cs[j]
             if abs(c) < 1e-3:
                 continue
-            xy[row] = xy[row] + (f.offset / c) * tan_i[row]
+            moved.append(j)
+            shift.append(f.offset / c)
             feats[row] = f
-            normal_of[row] = normals[j]
-            coherence_of[row] = coh[j]
+        if moved:  # all at once: the same products and sums
+            mj = np.array(moved)
+            mr = rows[mj]
+            xy[mr] = xy[mr] + np.array(shift)[:, None] * tan_i[mr]
+            normal_of[mr] = normals[mj]
+            coherence_of[mr] = coh[mj]
 
     refine(np.arange(m), 3.0)
     offset1 = np.array([abs(f.offset) if f is not None else 0.0 for f in feats])
@@ -889,16 +947,18 @@ def curves_candidates(
     again: list[int] = []
     seen: list[int] = []
     # Within 1 px on the same curve: each curve's rows (consecutive) against each other.
-    first_row = np.searchsorted(cam, cam)
+    first_row = np.searchsorted(cam, cam).tolist()
+    cam_of = cam.tolist()
     close_on = {}
-    for k in np.unique(cam):
-        rk = xy[cam == k]
-        close_on[k] = np.sum((rk[:, None, :] - rk[None, :, :]) ** 2, -1) < 1.0
+    for rows_k in np.split(np.arange(m), np.flatnonzero(np.diff(cam)) + 1):
+        rk = xy[rows_k]
+        close_on[cam_of[rows_k[0]]] = np.sum((rk[:, None, :] - rk[None, :, :]) ** 2, -1) < 1.0
     seen_on: dict[int, list[int]] = {}  # per curve, its rows seen (from its first row)
-    for row in np.argsort([-(f.strength if f is not None else 0) for f in feats], kind="stable"):
+    order = np.argsort([-(f.strength if f is not None else 0) for f in feats], kind="stable")
+    for row in order.tolist():
         if feats[row] is None:
             continue
-        k, j = cam[row], row - first_row[row]
+        k, j = cam_of[row], row - first_row[row]
         on = seen_on.setdefault(k, [])
         if on and close_on[k][j, on].any():
             feats[row] = None
@@ -926,6 +986,13 @@ def curves_candidates(
         c = np.einsum("ij,ij->i", tan_i[lines], normal_of[lines])
         ok = np.abs(c) >= 1e-3
         xy[lines[ok]] += (fitted[ok] / c[ok])[:, None] * tan_i[lines[ok]]
+    # Every row's arc length and crossing angle at once (the same products and sums).
+    pts_r = np.concatenate([p[0][p[3]] for p in per if p is not None])
+    arc_r = np.concatenate([p[1][p[3]] for p in per if p is not None])
+    s_r = (arc_r + np.einsum("ij,ij->i", xy - pts_r, tan_i)).tolist()
+    sin_r = np.abs(np.einsum("ij,ij->i", tan_i, normal_of))
+    ang_r = np.degrees(np.arcsin(np.minimum(1.0, sin_r))).tolist()
+    sin_r = sin_r.tolist()
     start = 0
     for k in range(n):
         pk = per[k]
@@ -933,16 +1000,16 @@ def curves_candidates(
             continue
         pts, arc, tan, idx, _ = pk
         out: list[EdgeCandidate] = []
-        for row, i in zip(range(start, start + len(idx)), idx, strict=True):
+        for row in range(start, start + len(idx)):
             feat = feats[row]
             if feat is None:
                 continue
             n_e = normal_of[row]
-            s_ = arc[i] + float((xy[row] - pts[i]) @ tan[i])
+            s_ = s_r[row]
             if not (arc[0] <= s_ <= arc[-1]):
                 continue
-            sin_a = abs(float(tan[i] @ n_e))
-            ang = float(np.degrees(np.arcsin(min(1.0, sin_a))))
+            sin_a = sin_r[row]
+            ang = ang_r[row]
             out.append(
                 EdgeCandidate(
                     xy=xy[row].copy(),
