@@ -77,7 +77,7 @@ def window(qapp, demo, tmp_path):
 
 
 def _wait_frames(w) -> None:
-    deadline = time.monotonic() + 20
+    deadline = time.monotonic() + 60  # generous: a loaded machine decodes slowly
     while any(v.frame is None for v in w.views) and time.monotonic() < deadline:
         QtWidgets.QApplication.processEvents()
         time.sleep(0.01)
