@@ -80,7 +80,8 @@ def test_batch_workflow(files, capsys):
 
 
 def test_track_command_start_to_exit(files, tmp_path):
-    """The real command in a fresh process: the predictive mode, saved to -o."""
+    """The real command in a fresh process: the predictive mode (without the fill back),
+    saved to -o."""
     seq, root, cams, calib = files
     proj = tmp_path / "p.wdproj"
     args = ["new-project", "--calibration", str(calib), "-o", str(proj)]
@@ -98,6 +99,7 @@ def test_track_command_start_to_exit(files, tmp_path):
             "track",
             str(proj),
             "--predictive",
+            "--no-fill-back",
             "--frames",
             "28:36",
             "--points",

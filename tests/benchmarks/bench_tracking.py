@@ -21,7 +21,8 @@ frame), and times (best of 3 where it says so; the median beside it):
 4. reference tracking from PNG files through `SynchronizedFrames` (a fresh cache: every
    frame decoded), decoded when the tracker asks, and with two decoding threads reading
    ahead (`ReadAhead`, as the command line does);
-5. predictive tracking of the 30 spots through the second beat, frames in memory.
+5. predictive tracking of the 30 spots through the second beat, frames in memory (with
+   and without the fill back).
 
 Figures: frames/s (target frames per second of wall time), CPU ms per frame (the process's
 ``time.process_time``, every thread: on a shared, loaded machine the wall time says more
@@ -282,26 +283,28 @@ def main() -> None:
             sync.cache.close()
 
     spots = names[:30]
-    runs = _timed(
-        lambda: track_predictive(
-            session_for(seq, names, uv, vis, rng, (beat - 1, beat)),
-            seq,
-            points=spots,
-            frame_range=(beat - 1, seq.n_frames),
-            workers=2,
-        ),
-        3,
-    )
-    rep = runs[0][2]
-    row(
-        "predictive (30 spots), in memory",
-        2,
-        n_t,
-        runs,
-        rep.placed + rep.skipped,
-        rep.placed,
-        rep.flagged,
-    )
+    for fill_back in (True, False):
+        runs = _timed(
+            lambda fb=fill_back: track_predictive(
+                session_for(seq, names, uv, vis, rng, (beat - 1, beat)),
+                seq,
+                points=spots,
+                frame_range=(beat - 1, seq.n_frames),
+                workers=2,
+                fill_back=fb,
+            ),
+            3,
+        )
+        rep = runs[0][2]
+        row(
+            "predictive (30 spots), in memory" + ("" if fill_back else ", no fill back"),
+            2,
+            n_t,
+            runs,
+            rep.placed + rep.skipped,
+            rep.placed,
+            rep.flagged,
+        )
     print(f"\nuptime before: {load0}\nuptime after:  {_load()}")
     fps2, cpu2 = summary["reference, in memory", 2]
     fps1, cpu1 = summary["reference, in memory", 1]

@@ -36,10 +36,17 @@ frame where it is digitized:
   where the shape puts it, and points no two cameras fix are carried there;
 - **stopping**: a point is stopped after ``max_failures`` consecutive frames
   without a good match in any camera and without the wing's motion to carry it; the report
-  says where and why.
+  says where and why;
+- **the fill back** (``fill_back``, default on; `_back_run`, `_merge_back`): after the run,
+  a second run the other way through the same frames, with what the first placed unflagged
+  kept as it is, searches what the first left empty or flagged - from where each point was
+  found again, backwards, as a user of DLTdv8 tracks back from where a point is found again
+  (templates and predictions from the frames after, the same gates, consistency and shape
+  checks). Its placements fill the empty observations and replace flagged ones it did not
+  flag; an unflagged placement of the first run is never replaced.
 
 Observations that are kept (manual, accepted, ...) are used as they are and
-restart the point's templates and history there.
+restart the point's templates and history there (also a point that was stopped).
 
 `track_predictive` is a sequence of named steps, each a function of this module: `_check_run`
 and `_new_run` (the run's state, `_Run`), then per frame `_start_points` (kept observations
@@ -52,7 +59,9 @@ camera finding a point again checked against them), `_second_pass` and `_consist
 shape), `_carry_wing` (the wing's rigid motion for points most cameras lost; with one
 camera, held to the last frame's motion), `_reset_off_shape`, `_advance_points`
 (failures, stopping) and `_follow` (templates and histories follow the good observations;
-the frame's placements are collected).
+the frame's placements are collected). Then `_back_run`, the same steps per frame the other
+way, and `_merge_back` (`_edge_on_after_all` flags what it adds where both runs'
+observations say the view is edge-on).
 """
 
 from __future__ import annotations
