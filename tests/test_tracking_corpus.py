@@ -107,7 +107,8 @@ def test_predictive_through_a_corpus_beat():
     res = corpus.truth_errors(
         seq, np.asarray(s.xy)[:, :, :N], fm, np.asarray(s.review)[:, :, :N] == Review.FLAGGED
     )
-    assert res["recall_1px"] >= 0.95  # measured 0.986 (0.924 before the edge-on handling)
+    # measured 0.994 (0.988 without the fill back; 0.924 before the edge-on handling)
+    assert res["recall_1px"] >= 0.95
     assert res["median_px"] <= 0.2  # measured 0.034 px
     # measured 0.013 (0.036 before): placements seen nearly edge-on (|cos| 0.15-0.2); the
     # goal 0.005 is not met
