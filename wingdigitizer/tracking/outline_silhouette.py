@@ -434,7 +434,7 @@ def _blur_basis() -> np.ndarray:
 
 
 def fit_blurred_edges(
-    img, xy: np.ndarray, normals: np.ndarray, *, refine: bool = True
+    img, xy: np.ndarray, normals: np.ndarray, *, refine: bool = True, widths: list | None = None
 ) -> np.ndarray:
     """Where the membrane ends, fitted on the profiles across edges near points (m, 2)
     (normals (m, 2) pointing into the wing): offsets (m,) px along the normals.
@@ -486,6 +486,8 @@ def fit_blurred_edges(
         p_fit, _ = _refine_blurred(y, np.column_stack([c, params[k_best]]))
         good &= np.abs(p_fit[:, 0]) < _BLUR_SHIFTS[-1]
         c = p_fit[:, 0]
+        if widths is not None:
+            widths.append(np.where(good, p_fit[:, 1], np.nan))
     return np.where(good, c, np.nan)
 
 
@@ -581,6 +583,10 @@ def _refine_blurred(y: np.ndarray, p: np.ndarray, iters: int = 8) -> tuple[np.nd
     return p, cost
 
 
+#: The second start of a chosen front-lit candidate's fit, px into the wing.
+_SECOND_START_PX = 1.0
+
+
 def fit_front_lit_candidates(
     imgs: Sequence[np.ndarray], sils: Sequence[Silhouette | None], cands: list[EdgeCandidate]
 ) -> list[EdgeCandidate]:
@@ -602,9 +608,22 @@ def fit_front_lit_candidates(
     src = edges._Multi(list(imgs), np.arange(len(cands))).sub(np.array(rows))
     xy = np.array([cands[j].xy for j in rows], float)
     nr = np.array([cands[j].normal for j in rows], float)
-    off = np.zeros(len(rows))
-    for last in (False, True):  # the grid, then the grid refined, centred on the first
-        off = off + np.nan_to_num(fit_blurred_edges(src, xy + off[:, None] * nr, nr, refine=last))
+    offs, ws = [], []
+    for start in (0.0, _SECOND_START_PX):
+        off = np.full(len(rows), start)
+        got: list = []
+        for last in (False, True):  # the grid, then the grid refined, centred on the first
+            off = off + np.nan_to_num(
+                fit_blurred_edges(
+                    src, xy + off[:, None] * nr, nr, refine=last, widths=got if last else None
+                )
+            )
+        offs.append(off)
+        ws.append(got[0] if got else np.full(len(rows), np.nan))
+    # Two starts; where they end on different readings, the narrower vein: a wide, faint
+    # vein's blur mimics a narrow one's (its edge ~1 px inside).
+    w0, w1 = (np.nan_to_num(w, nan=np.inf) for w in ws)
+    off = np.where(w1 < w0 - 0.5, offs[1], offs[0])
     for j, o in zip(rows, off, strict=True):
         c = cands[j]
         assert c.tangent is not None and c.normal is not None
