@@ -384,3 +384,32 @@ def test_local_outline_distance_measures_across_the_nearby_outline_only():
     assert local_outline_distance(np.array([50.0, 10.0]), outline, near) == pytest.approx(10.0)
     # Nothing of the outline near: inf.
     assert local_outline_distance(near, outline, np.array([500.0, 500.0])) == np.inf
+
+
+def test_a_view_without_a_match_says_how_far_its_edges_are():
+    """`OutlineMatcher._unmatched_why`: where the other cameras place the point, the view's
+    nearest edge on its curve and how far from it (a misread edge a few px off, or nothing
+    near); without a 3D point, that no two views agree; again after a Tab (the point moved)."""
+    from wingdigitizer.tracking.edges import EdgeCandidate
+    from wingdigitizer.tracking.outline import OutlineMatch, ViewMatch
+
+    rig = locust_rig()
+    m = OutlineMatcher(rig)
+    X = np.zeros(3)
+    uv = rig.project(X[None])[:, 0]
+    cands = tuple(
+        EdgeCandidate(uv[2] + off, 0.0, 40.0, 60.0, 0.3, "line") for off in ([2.9, 0.0], [40, 3])
+    )
+    base = "no edge in cam3 agrees with the other cameras"
+    views = [ViewMatch(k, uv[k], 60.0, "") for k in range(rig.n_cameras)]
+    views[2] = ViewMatch(2, np.full(2, np.nan), np.nan, base, cands)
+    got = m._unmatched_why(OutlineMatch(0, uv[0], tuple(views), X, 0.01, (0, 1, 3)))
+    assert got.views[2].flag == (
+        base + ": the nearest of its 2 edges on the curve is 2.9 px from where "
+        "cam1+cam2+cam4 place the point"
+    )
+    assert got.flags[1] == "" and got.flags[3] == ""
+    again = m._unmatched_why(got)  # idempotent: the reason is rebuilt, not appended to
+    assert again.views[2].flag == got.views[2].flag
+    none = m._unmatched_why(OutlineMatch(0, uv[0], tuple(views), np.full(3, np.nan), np.nan, ()))
+    assert none.views[2].flag == base + ": no two views agree on one point"

@@ -570,12 +570,39 @@ class OutlineMatcher:
                     best.sigma_px,
                 )
             )
-        return self._off_the_wing(
-            ims,
-            self._finish(
-                OutlineMatch(i, click, tuple(views), np.full(3, np.nan), np.nan, (), kind=feat.kind)
-            ),
+        return self._unmatched_why(
+            self._off_the_wing(
+                ims,
+                self._finish(
+                    OutlineMatch(
+                        i, click, tuple(views), np.full(3, np.nan), np.nan, (), kind=feat.kind
+                    )
+                ),
+            )
         )
+
+    def _unmatched_why(self, m: OutlineMatch) -> OutlineMatch:
+        """A view without a match says how far its edges are from where the other cameras
+        place the point (a misread edge a few px off, or nothing near: the wing edge-on,
+        hidden, or its silhouette missing there), or that no two views agree on one."""
+        names = self.rig.names
+        views = list(m.views)
+        for k, v in enumerate(views):
+            base = f"no edge in {names[k]} agrees with the other cameras"
+            if k == m.reference or v.found or not v.candidates or not v.flag.startswith(base):
+                continue
+            if len(m.used) >= 2 and np.isfinite(m.X).all():
+                uv = self.rig[k].project(m.X[None])[0]
+                d = min(float(np.hypot(*(c.xy - uv))) for c in v.candidates)
+                pair = "+".join(names[q] for q in m.used)
+                why = (
+                    f": the nearest of its {len(v.candidates)} edges on the curve is "
+                    f"{d:.1f} px from where {pair} place the point"
+                )
+            else:
+                why = ": no two views agree on one point"
+            views[k] = replace(v, flag=base + why)  # (again after an edit: the point moved)
+        return replace(m, views=tuple(views))
 
     def _off_the_wing(self, ims: EdgeImages, m: OutlineMatch) -> OutlineMatch:
         """A 3D point from the click and one other view only, checked against the other
@@ -1039,7 +1066,7 @@ class OutlineMatcher:
             chosen=index,
             sigma_px=c.sigma_px,
         )
-        return self._finish(replace(m, views=tuple(views)))
+        return self._unmatched_why(self._finish(replace(m, views=tuple(views))))
 
     def next_candidate(self, m: OutlineMatch, camera: int | str) -> OutlineMatch:
         """Cycle ``camera`` to its next candidate (wraps around)."""
@@ -1061,7 +1088,7 @@ class OutlineMatcher:
         views[k] = replace(
             views[k], xy=xy.copy(), crossing_deg=np.nan, flag="", chosen=-1, sigma_px=0.5
         )
-        return self._finish(replace(m, views=tuple(views)))
+        return self._unmatched_why(self._finish(replace(m, views=tuple(views))))
 
     # ------------------------------------------------------------- many points
     def match_many(
