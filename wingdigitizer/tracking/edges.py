@@ -896,8 +896,8 @@ def curves_candidates(
     tan_i = np.concatenate([p[2][p[3]] for p in per if p is not None])
     xy = np.concatenate([p[4] for p in per if p is not None])
     m = len(cam)
-    thr = np.array([thresholds[k] for k in cam], float)
-    noise_d = np.array([_cross_noise(float(noises[k])) for k in cam])
+    thr = np.array([float(x) for x in thresholds])[cam]
+    noise_d = np.array([_cross_noise(float(x)) for x in noises])[cam]
     multi = _Multi(imgs, cam)
     feats: list = [None] * m
     normal_of = np.zeros((m, 2))
