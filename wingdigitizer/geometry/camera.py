@@ -635,18 +635,23 @@ class Camera:
         if not self.has_distortion:
             return np.stack([xd, yd], -1)
         x, y = xd.copy(), yd.copy()
-        for _ in range(max_iter):
-            fx, fy, _, a, b, cc, d = self._distortion_jac(x, y)
-            ex, ey = fx - xd, fy - yd
-            det = a * d - b * cc
-            with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):  # entered once, not per step
+            for _ in range(max_iter):
+                fx, fy, _, a, b, cc, d = self._distortion_jac(x, y)
+                ex, ey = fx - xd, fy - yd
+                det = a * d - b * cc
                 dx = (d * ex - b * ey) / det
                 dy = (-cc * ex + a * ey) / det
-            x = x - dx
-            y = y - dy
-            step = np.nanmax(np.abs(np.concatenate([np.ravel(dx), np.ravel(dy)]))) if dx.size else 0
-            if not step > tol:  # also stops when everything is NaN
-                break
+                x = x - dx
+                y = y - dy
+                # The largest step, NaN ignored (`np.nanmax`'s reduction, without its check).
+                step = (
+                    np.fmax.reduce(np.abs(np.concatenate([np.ravel(dx), np.ravel(dy)])))
+                    if dx.size
+                    else 0
+                )
+                if not step > tol:  # also stops when everything is NaN
+                    break
         return np.stack([x, y], -1)
 
     def undistort_pixels(self, uv: np.ndarray) -> np.ndarray:
