@@ -118,6 +118,9 @@ _WEAK_SUPPORT = 0.75
 #: (every 10th frame) all 24 unflagged views of such clicks were wrong (6-320 px); of
 #: those 8-12 px wide, 2 of 2 right (issue 22, fourth round).
 EDGE_ON_PX = 8.0
+#: ... and beyond the sliver the frame differs from outside the click by less than this
+#: fraction of the sliver's own contrast (in log intensity).
+_EDGE_ON_BEYOND = 0.3
 #: Samples of each epipolar curve (`CameraRig.epipolar_curve`): ~10 px apart on a 1024 px
 #: view, where a curve bent by 6 px end to end departs from its chords by < 0.001 px.
 _CURVE_SAMPLES = 100
@@ -599,12 +602,31 @@ class OutlineMatcher:
         outline elsewhere too, where the other cameras agree just as well (on
         hoverfly_junctions seed 6, frame 140, every such view matched another stretch of
         the outline, 6-320 px off, unflagged). The point has no 3D position then."""
+        from wingdigitizer.tracking import edges
+
         i = m.reference
         sil = ims.silhouette(i)
         if sil is None or normal is None:
             return m
-        w = wing_width(sil, m.views[i].xy, normal)
+        xy = m.views[i].xy
+        n = np.asarray(normal, float).reshape(2)
+        w = wing_width(sil, xy, n)
         if not w < EDGE_ON_PX:
+            return m
+        # A sliver in the image too: beyond it the frame is back to what lies outside the
+        # click (the background). Where the wing covers the background in nearly every
+        # frame (near the root) the background model keeps its membrane, and the
+        # silhouette is only the marginal vein, a few px wide, on a broad wing: there the
+        # frame beyond is the membrane (on locust_marked 141 grey levels against 217
+        # outside and 85 on the vein).
+        t = np.array([-6.0, *np.arange(0.0, w + 1e-9, 0.5), w + 1.5])
+        prof = edges._across(ims.image(i), xy[None], n[None], t)[0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lp = np.log(np.maximum(prof, 1e-6))
+        if not np.isfinite(lp).all():
+            return m
+        contrast = np.max(np.abs(lp[1:-1] - lp[0]))
+        if not abs(lp[-1] - lp[0]) < _EDGE_ON_BEYOND * contrast:
             return m
         names = self.rig.names
         why = (
