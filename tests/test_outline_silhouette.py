@@ -394,3 +394,27 @@ def test_wing_width_steps_over_a_front_lit_veins_gap():
     assert sil.level(start[None])[0] > 1 and sil.level(np.array([[21.0, 32.0]]))[0] < 1
     assert 31.0 <= wing_width(sil, start, [1.0, 0.0]) <= 35.0  # measured 34.0
     assert wing_width(sil, start, [1.0, 0.0], gap=0.5) < 3.0  # the gap taken as the end
+
+
+def test_a_chosen_front_lit_candidate_takes_the_narrower_veins_reading():
+    """A motion-blurred front-lit margin has two readings on the blurred-margin model: the
+    vein as drawn, and a vein twice as wide and faint ~1 px inside. The chosen candidates
+    are fitted from two starts and the narrower vein taken where they differ
+    (`fit_front_lit_candidates`)."""
+    from wingdigitizer.tracking.edges import EdgeCandidate
+    from wingdigitizer.tracking.outline_silhouette import fit_front_lit_candidates
+
+    rng = np.random.default_rng(7)
+    err = []
+    for e in np.linspace(30.0, 31.0, 5):
+        img = _margin_profile_image(e, 38.0, 160.0, 0.55, 3.4, 3.5, rng)
+        sil = Silhouette(img, np.full(img.shape, 38.0, np.float32))
+        for start in (-1.0, 1.0):  # the candidate found 1 px off either way
+            c = EdgeCandidate(
+                np.array([e + start, 12.0]), 0.0, 50.0, 90.0, 0.3, "step",
+                normal=np.array([1.0, 0.0]), tangent=np.array([1.0, 0.0]),
+            )  # fmt: skip
+            err.append(abs(fit_front_lit_candidates([img], [sil], [c])[0].xy[0] - e))
+    # Measured: all 10 within 0.37 px (median 0.10); from one start, one of them 0.87 px
+    # inside (the wide faint vein's reading).
+    assert max(err) < 0.5, np.round(err, 2)
