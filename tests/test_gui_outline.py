@@ -462,3 +462,18 @@ def test_background_models_are_built_by_a_job_when_the_mode_is_switched_on(windo
     assert all(b is None or b.shape == w.views[0].frame.shape[:2] for b in bgs[:1])
     assert mode.start_backgrounds() is None  # built already for these frames
     key(w, QtCore.Qt.Key.Key_O)
+
+
+def test_a_finished_background_job_is_taken_not_built_again(window, demo, qtbot):
+    """The background job has finished but the event loop has not yet delivered its signal:
+    switching the mode on again takes its models instead of starting a second build (a race
+    a loaded machine hit)."""
+    w = window
+    _wait_frames(w)
+    mode = w.outline_mode
+    mode.set_backgrounds(None)
+    job = mode.start_backgrounds()
+    assert job is not None
+    job.wait()  # finished; no events processed since
+    assert mode.start_backgrounds() is None  # taken, not built again
+    assert mode._bg_job is None and mode.backgrounds() is not None

@@ -351,8 +351,14 @@ class OutlineMode(QtCore.QObject):
         key = self._frames_key()
         if key is None or self._backgrounds_key == key:
             return None
-        if self._bg_job is not None and self._bg_job_key == key and not self._bg_job.is_finished:
-            return None
+        if self._bg_job is not None and self._bg_job_key == key:
+            if not self._bg_job.is_finished:
+                return None
+            # Finished, its signal not delivered yet (the event loop has not run since):
+            # take its models now rather than build them again.
+            self._backgrounds_done(key, self._bg_job)
+            if self._backgrounds_key == key:
+                return None
         w = self.window
         s = w.session
         sync, ok = w.opened.sync, [x is not None for x in w.opened.sources]
