@@ -5,6 +5,7 @@ Run from the repository root::
     python tests/benchmarks/bench_batch.py                # 8 x 1,000 frames, 3 runs, ~4 min idle
     python tests/benchmarks/bench_batch.py --repeat 1     # one run of each side
     python tests/benchmarks/bench_batch.py --frames 150   # the smaller recordings of before
+    python tests/benchmarks/bench_batch.py --draws 20     # the issue's example spec (20 draws)
     python tests/benchmarks/bench_batch.py --quick        # 4 recordings x 80 frames
     python tests/benchmarks/bench_batch.py --spawn        # workers started afresh (the old way)
     python tests/benchmarks/bench_batch.py --parts [--spawn]   # the cluster's fixed costs alone
@@ -61,7 +62,7 @@ SPEC = """
 [defaults]
 wing = "locust_hindwing"
 steps = ["analyze", "monte-carlo"]
-monte_carlo = 5
+monte_carlo = {draws}
 analyze = { analytic = false }
 """
 
@@ -70,7 +71,7 @@ def _uptime() -> str:
     return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
 
 
-def build(root: Path, n_frames: int, n: int) -> Path:
+def build(root: Path, n_frames: int, n: int, draws: int = 5) -> Path:
     from wingdigitizer.io.calibration import save_calibration
     from wingdigitizer.synthetic.demo import _paths, demo_scene, write_truth
     from wingdigitizer.synthetic.demo_digitized import write_digitized_demo_project
@@ -82,7 +83,7 @@ def build(root: Path, n_frames: int, n: int) -> Path:
     save_calibration(rig, demo / "calibration.json")
     write_truth(demo / "truth.npz", scene, rig)
     project = write_digitized_demo_project(_paths(demo, scene, rig, True))
-    text = SPEC
+    text = SPEC.replace("{draws}", str(draws))
     for i in range(n):
         shutil.copy(project, root / f"trial{i + 1:02d}.wdproj")
         text += f'\n[[recording]]\nproject = "trial{i + 1:02d}.wdproj"\n'
@@ -249,6 +250,12 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="4 recordings x 80 frames")
     ap.add_argument("--frames", type=int, default=1000, help="frames a recording (1000)")
     ap.add_argument("--recordings", type=int, default=8, help="recordings (8)")
+    ap.add_argument(
+        "--draws",
+        type=int,
+        default=5,
+        help="Monte Carlo draws a recording (5; the issue's example spec has 20)",
+    )
     ap.add_argument("--no-pair", action="store_true", help="skip the scheduler + workers run")
     ap.add_argument(
         "--spawn",
@@ -278,9 +285,10 @@ def main() -> None:
     n, frames = (4, 80) if args.quick else (args.recordings, args.frames)
     with tempfile.TemporaryDirectory() as d:
         root = Path(d)
-        spec_path = build(root, frames, n)
+        spec_path = build(root, frames, n, args.draws)
         print(
-            f"{n} recordings of {frames} frames x 68 points, steps analyze + monte-carlo (5 draws)"
+            f"{n} recordings of {frames} frames x 68 points, steps analyze + monte-carlo "
+            f"({args.draws} draws)"
         )
         print(f"load before: {_uptime()}")
         # The peer: a fresh process with the environment Dask's Nanny gives a worker (numpy
