@@ -272,6 +272,49 @@ def test_a_pair_whose_3d_point_falls_off_the_wing_elsewhere_is_flagged():
     assert "falls off the wing in cam3" in off.views[1].flag
 
 
+def test_a_three_view_point_off_the_wing_in_the_fourth_camera_is_flagged():
+    """Not only a pair: a 3D point from the click and two other views (two views agreeing on
+    the wing's other margin at its root, le_veins seeds 2 and 8) is checked against the
+    fourth camera's silhouette too. On its background, the matched views are flagged and
+    the point has no 3D position; on the body (silhouette, but not the wing's: the body may
+    hide the wing there) it stands."""
+    import cv2
+
+    from wingdigitizer.synthetic.rigs import locust_rig
+    from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatcher, ViewMatch
+
+    rig = locust_rig()
+    X0 = np.zeros(3)
+    X = X0 + [10.0, 0.0, 0.0]  # ~60-90 px from X0's image in every camera
+    m = OutlineMatcher(rig)
+
+    def images(body: bool) -> EdgeImages:
+        imgs, bgs = [], []
+        for k, cam in enumerate(rig.cameras):
+            w, h = cam.image_size
+            img = np.full((h, w), 200, np.uint8)
+            cv2.circle(img, tuple(int(v) for v in np.round(cam.project(X0[None])[0])), 20, 90, -1)
+            if body and k == 3:  # a body over where X projects in cam4
+                cv2.circle(
+                    img, tuple(int(v) for v in np.round(cam.project(X[None])[0])), 30, 40, -1
+                )
+            imgs.append(img)
+            bgs.append(np.full((h, w), 200.0, np.float32))
+        return EdgeImages(rig, imgs, backgrounds=bgs)
+
+    uv = rig.project(X[None])[:, 0]
+    views = tuple(ViewMatch(k, uv[k], 60.0, "") for k in range(rig.n_cameras))
+    three = OutlineMatch(0, uv[0], views, X, 0.01, (0, 1, 2))
+    off = m._off_the_wing(images(False), three)
+    assert off.used == () and not np.isfinite(off.X).any()
+    assert all(
+        "(from cam1+cam2+cam3) falls off the wing in cam4" in off.views[k].flag for k in (1, 2)
+    )
+    assert not off.views[0].flag and not off.views[3].flag
+    hidden = m._off_the_wing(images(True), three)
+    assert hidden.used == (0, 1, 2) and not any(hidden.flags)
+
+
 def test_a_shallow_crossing_is_a_weaker_vote_than_a_steep_one():
     """Two depths along the click's ray, each an edge in cam2: one confirmed by a steep edge
     in cam4, the other (more like the clicked edge) only by a shallow crossing in cam3,

@@ -17,9 +17,9 @@ finds it:
    edge there too. The hypothesis that most other cameras support (then the
    strongest edges) wins, and each camera takes its candidate nearest the
    winner's projection; a shallow crossing's or a corner's support counts
-   less (`_WEAK_SUPPORT`). A 3D point from the click and one other view only
-   must land on the wing in the remaining cameras' silhouettes
-   (`OutlineMatcher._off_the_wing`), else that view is flagged;
+   less (`_WEAK_SUPPORT`). The 3D point must land on the wing (or the body) in the
+   silhouettes of the cameras it does not come from (`OutlineMatcher._off_the_wing`),
+   else the views it comes from are flagged;
 4. every match reports the angle at which the curve crosses the edge. Below
    `OutlineMatcher.min_crossing_deg` (15 deg) the position along the curve is
    ill-determined (its error grows as ``1 / sin angle``): the match is flagged,
@@ -106,6 +106,25 @@ _SIGMA_MODEL_PX = 0.6
 #: (`OutlineMatcher._lone_camera`).
 _LONE_REACH_PX = 3.0
 _GATE = 3.0
+#: How far from a camera's silhouette the 3D point may project in `OutlineMatcher._off_the_wing`
+#: (px): front-lit, the silhouette can lack the wing's margin by up to ~4 px (the
+#: 8-point ring 3 px out this replaces reached 4.2 px on its diagonals; on le_veins seed 2
+#: a right point projected 4 px off cam3's silhouette, every view within 0.2 px); a wrong
+#: depth at the wing's root falls 6-8 px onto the background (le_veins seeds 2, 8).
+_OFF_WING_REACH_PX = 4.5
+#: The points of that disc, 0.5 px apart in radius, 16 directions: a ring only at its rim
+#: steps over a front-lit marginal vein's thin silhouette 0.5-2 px beside a right point
+#: (le_veins seed 2: 3 right three-view points, all views within 0.1 px, were flagged so).
+_REACH_DISC = np.concatenate(
+    [
+        np.zeros((1, 2)),
+        *(
+            rad * np.stack([np.cos(a), np.sin(a)], 1)
+            for rad in np.arange(0.5, _OFF_WING_REACH_PX + 1e-9, 0.5)
+            for a in [np.linspace(0.0, 2 * np.pi, 16, endpoint=False)]
+        ),
+    ]
+)
 #: The support a shallow crossing's or a corner's candidate lends a hypothesis in
 #: `OutlineMatcher._choose` (a steep, well-defined edge's: 1).
 _WEAK_SUPPORT = 0.75
@@ -686,20 +705,22 @@ class OutlineMatcher:
         return replace(m, views=tuple(views))
 
     def _off_the_wing(self, ims: EdgeImages, m: OutlineMatch) -> OutlineMatch:
-        """A 3D point from the click and one other view only, checked against the other
-        cameras' silhouettes: the right point projects onto the wing, or within
-        `_LONE_REACH_PX` of its boundary, in every camera that has a silhouette. Where it
-        falls on the background of one, the other view's edge is another one on the same
-        epipolar curve (at another depth): that view is flagged and the point has no 3D
-        position. (On le_veins seed 0 the two largest errors were such pairs, 148 px and
-        28 px off; the check flags them, and 3 right views whose silhouette in the third
-        camera lacks the wing's margin by 2-4 px. No other corpus sequence's seed 0 changed.)"""
-        if len(m.used) != 2 or not np.isfinite(m.X).all():
+        """A 3D point checked against the silhouettes of the cameras it does not come from:
+        the right point projects onto the wing, or within `_OFF_WING_REACH_PX` of its boundary,
+        in every camera that has a silhouette (where the body hides the wing it projects onto
+        the body, which is silhouette too: no evidence either way; only the background is).
+        Where it falls on the background of one, the matched views' edges are other ones on
+        the same epipolar curves (at another depth): they are flagged and the point has no
+        3D position. (On le_veins seed 0 the two largest errors were such pairs from the
+        click and one other view, 148 px and 28 px off; the check flags them, and 3 right
+        views whose silhouette in the third camera lacks the wing's margin by 2-4 px. At the
+        wing's root two other views can agree on its other margin: on le_veins seeds 2 and 8
+        (every 20th frame) 4 and 4 unflagged views 18-25 px off, from the click and two other
+        views, whose 3D point fell 6-8 px onto the background of the fourth camera.)"""
+        if len(m.used) < 2 or not np.isfinite(m.X).all():
             return m
         i = m.reference
-        k = next(q for q in m.used if q != i)
-        r = _LONE_REACH_PX
-        ring = np.array([[0, 0], [r, 0], [-r, 0], [0, r], [0, -r], [r, r], [-r, -r], [r, -r]])
+        disc = _REACH_DISC
         names = self.rig.names
         for q in range(self.rig.n_cameras):
             if q in m.used or not ims.available(q):
@@ -708,14 +729,17 @@ class OutlineMatcher:
             uv = self.rig[q].project(m.X[None])[0]
             if sil is None or not (np.isfinite(uv).all() and self.rig[q].in_image(uv)):
                 continue
-            if np.nan_to_num(sil.level(uv[None] + ring), nan=2.0).max() > 1.0:
+            if np.nan_to_num(sil.level(uv[None] + disc), nan=2.0).max() > 1.0:
                 continue
-            views = list(m.views)
-            views[k] = replace(
-                views[k],
-                flag=f"its 3D point (from {names[i]}+{names[k]} only) falls off the wing "
-                f"in {names[q]}: another edge on the curve",
+            pair = "+".join(names[k] for k in m.used)
+            only = " only" if len(m.used) == 2 else ""
+            why = (
+                f"its 3D point (from {pair}{only}) falls off the wing in {names[q]}: "
+                f"another edge on the curve"
             )
+            views = [
+                replace(v, flag=why) if v.camera in m.used and v.camera != i else v for v in m.views
+            ]
             return replace(m, views=tuple(views), X=np.full(3, np.nan), error_mm=np.nan, used=())
         return m
 
