@@ -288,16 +288,17 @@ def test_a_three_view_point_off_the_wing_in_the_fourth_camera_is_flagged():
     X = X0 + [10.0, 0.0, 0.0]  # ~60-90 px from X0's image in every camera
     m = OutlineMatcher(rig)
 
-    def images(body: bool) -> EdgeImages:
+    def images(body: bool, wing_beside: float = np.inf) -> EdgeImages:
         imgs, bgs = [], []
         for k, cam in enumerate(rig.cameras):
             w, h = cam.image_size
             img = np.full((h, w), 200, np.uint8)
             cv2.circle(img, tuple(int(v) for v in np.round(cam.project(X0[None])[0])), 20, 90, -1)
+            uv3 = cam.project(X[None])[0]
             if body and k == 3:  # a body over where X projects in cam4
-                cv2.circle(
-                    img, tuple(int(v) for v in np.round(cam.project(X[None])[0])), 30, 40, -1
-                )
+                cv2.circle(img, tuple(int(v) for v in np.round(uv3)), 30, 40, -1)
+            if k == 3 and np.isfinite(wing_beside):  # the wing from wing_beside px right of it
+                img[:, np.arange(w) > uv3[0] + wing_beside] = 90
             imgs.append(img)
             bgs.append(np.full((h, w), 200.0, np.float32))
         return EdgeImages(rig, imgs, backgrounds=bgs)
@@ -313,6 +314,10 @@ def test_a_three_view_point_off_the_wing_in_the_fourth_camera_is_flagged():
     assert not off.views[0].flag and not off.views[3].flag
     hidden = m._off_the_wing(images(True), three)
     assert hidden.used == (0, 1, 2) and not any(hidden.flags)
+    # Within `_OFF_WING_REACH_PX` (4.5) of the wing's boundary it stands (front-lit the
+    # silhouette can lack the margin by ~4 px); the root's wrong depths fell 6-8 px off.
+    assert m._off_the_wing(images(False, 4.0), three).used == (0, 1, 2)
+    assert m._off_the_wing(images(False, 8.0), three).used == ()
 
 
 def test_a_shallow_crossing_is_a_weaker_vote_than_a_steep_one():
