@@ -278,9 +278,12 @@ def test_a_three_view_point_off_the_wing_in_the_fourth_camera_is_flagged():
     fourth camera's silhouette too. On its background, the matched views are flagged and
     the point has no 3D position; on the body (silhouette, but not the wing's: the body may
     hide the wing there) it stands."""
+    from dataclasses import replace
+
     import cv2
 
     from wingdigitizer.synthetic.rigs import locust_rig
+    from wingdigitizer.tracking.edges import EdgeCandidate
     from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatcher, ViewMatch
 
     rig = locust_rig()
@@ -315,9 +318,16 @@ def test_a_three_view_point_off_the_wing_in_the_fourth_camera_is_flagged():
     hidden = m._off_the_wing(images(True), three)
     assert hidden.used == (0, 1, 2) and not any(hidden.flags)
     # Within `_OFF_WING_REACH_PX` (4.5) of the wing's boundary it stands (front-lit the
-    # silhouette can lack the margin by ~4 px); the root's wrong depths fell 6-8 px off.
-    assert m._off_the_wing(images(False, 4.0), three).used == (0, 1, 2)
+    # silhouette can lack the margin by ~4 px) ...
+    # (The silhouette's smoothing blurs the wing's edge by ~1.5 px.)
+    assert m._off_the_wing(images(False, 6.0), three).used == (0, 1, 2)
     assert m._off_the_wing(images(False, 8.0), three).used == ()
+    # ... where cam4's curve crosses no boundary (its silhouette may lack the wing there);
+    # where it crosses one elsewhere (an edge on it, none agreeing), within 3 px only.
+    edge = EdgeCandidate(uv[3] + [30.0, 0.0], 0.0, 20.0, 60.0, 0.4, "step")
+    seen = replace(three, views=(*views[:3], ViewMatch(3, np.full(2, np.nan), np.nan, "", (edge,))))
+    assert m._off_the_wing(images(False, 2.0), seen).used == (0, 1, 2)
+    assert m._off_the_wing(images(False, 6.0), seen).used == ()
 
 
 def test_a_shallow_crossing_is_a_weaker_vote_than_a_steep_one():

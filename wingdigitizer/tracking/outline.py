@@ -107,10 +107,12 @@ _SIGMA_MODEL_PX = 0.6
 _LONE_REACH_PX = 3.0
 _GATE = 3.0
 #: How far from a camera's silhouette the 3D point may project in `OutlineMatcher._off_the_wing`
-#: (px): front-lit, the silhouette can lack the wing's margin by up to ~4 px (the
-#: 8-point ring 3 px out this replaces reached 4.2 px on its diagonals; on le_veins seed 2
-#: a right point projected 4 px off cam3's silhouette, every view within 0.2 px); a wrong
-#: depth at the wing's root falls 6-8 px onto the background (le_veins seeds 2, 8).
+#: (px) where that camera's epipolar curve crosses no boundary at all: front-lit, the
+#: silhouette can lack the wing's margin by up to ~4 px (the 8-point ring 3 px out this
+#: replaces reached 4.2 px on its diagonals; on le_veins seed 2 a right point projected 4 px
+#: off cam3's silhouette, which its curve never entered, every view within 0.2 px). Where
+#: the curve crosses the boundary elsewhere, `_LONE_REACH_PX`: a wrong depth at the wing's
+#: root falls 4-8 px onto the background there (le_veins seeds 8 and 2).
 _OFF_WING_REACH_PX = 4.5
 #: The points of that disc, 0.5 px apart in radius, 16 directions: a ring only at its rim
 #: steps over a front-lit marginal vein's thin silhouette 0.5-2 px beside a right point
@@ -729,7 +731,12 @@ class OutlineMatcher:
             uv = self.rig[q].project(m.X[None])[0]
             if sil is None or not (np.isfinite(uv).all() and self.rig[q].in_image(uv)):
                 continue
-            if np.nan_to_num(sil.level(uv[None] + disc), nan=2.0).max() > 1.0:
+            # Where q's curve crosses no boundary at all, q's silhouette may lack the wing
+            # there (a faint front-lit membrane): the wider reach. Where it crosses some,
+            # the silhouette along it is there: `_LONE_REACH_PX`, as for a lone camera.
+            reach = _LONE_REACH_PX if m.views[q].candidates else _OFF_WING_REACH_PX
+            near = disc[np.hypot(disc[:, 0], disc[:, 1]) <= reach + 1e-9]
+            if np.nan_to_num(sil.level(uv[None] + near), nan=2.0).max() > 1.0:
                 continue
             pair = "+".join(names[k] for k in m.used)
             only = " only" if len(m.used) == 2 else ""
