@@ -272,6 +272,64 @@ def test_a_pair_whose_3d_point_falls_off_the_wing_elsewhere_is_flagged():
     assert "falls off the wing in cam3" in off.views[1].flag
 
 
+def test_a_three_view_point_off_the_wing_in_the_fourth_camera_is_flagged():
+    """Not only a pair: a 3D point from the click and two other views (two views agreeing on
+    the wing's other margin at its root, le_veins seeds 2 and 8) is checked against the
+    fourth camera's silhouette too. On its background, the matched views are flagged and
+    the point has no 3D position; on the body (silhouette, but not the wing's: the body may
+    hide the wing there) it stands."""
+    from dataclasses import replace
+
+    import cv2
+
+    from wingdigitizer.synthetic.rigs import locust_rig
+    from wingdigitizer.tracking.edges import EdgeCandidate
+    from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatcher, ViewMatch
+
+    rig = locust_rig()
+    X0 = np.zeros(3)
+    X = X0 + [10.0, 0.0, 0.0]  # ~60-90 px from X0's image in every camera
+    m = OutlineMatcher(rig)
+
+    def images(body: bool, wing_beside: float = np.inf) -> EdgeImages:
+        imgs, bgs = [], []
+        for k, cam in enumerate(rig.cameras):
+            w, h = cam.image_size
+            img = np.full((h, w), 200, np.uint8)
+            cv2.circle(img, tuple(int(v) for v in np.round(cam.project(X0[None])[0])), 20, 90, -1)
+            uv3 = cam.project(X[None])[0]
+            if body and k == 3:  # a body over where X projects in cam4
+                cv2.circle(img, tuple(int(v) for v in np.round(uv3)), 30, 40, -1)
+            if k == 3 and np.isfinite(wing_beside):  # the wing from wing_beside px right of it
+                img[:, np.arange(w) > uv3[0] + wing_beside] = 90
+            imgs.append(img)
+            bgs.append(np.full((h, w), 200.0, np.float32))
+        return EdgeImages(rig, imgs, backgrounds=bgs)
+
+    uv = rig.project(X[None])[:, 0]
+    views = tuple(ViewMatch(k, uv[k], 60.0, "") for k in range(rig.n_cameras))
+    three = OutlineMatch(0, uv[0], views, X, 0.01, (0, 1, 2))
+    off = m._off_the_wing(images(False), three)
+    assert off.used == () and not np.isfinite(off.X).any()
+    assert all(
+        "(from cam1+cam2+cam3) falls off the wing in cam4" in off.views[k].flag for k in (1, 2)
+    )
+    assert not off.views[0].flag and not off.views[3].flag
+    hidden = m._off_the_wing(images(True), three)
+    assert hidden.used == (0, 1, 2) and not any(hidden.flags)
+    # Within `_OFF_WING_REACH_PX` (4.5) of the wing's boundary it stands (front-lit the
+    # silhouette can lack the margin by ~4 px) ...
+    # (The silhouette's smoothing blurs the wing's edge by ~1.5 px.)
+    assert m._off_the_wing(images(False, 6.0), three).used == (0, 1, 2)
+    assert m._off_the_wing(images(False, 8.0), three).used == ()
+    # ... where cam4's curve crosses no boundary (its silhouette may lack the wing there);
+    # where it crosses one elsewhere (an edge on it, none agreeing), within 3 px only.
+    edge = EdgeCandidate(uv[3] + [30.0, 0.0], 0.0, 20.0, 60.0, 0.4, "step")
+    seen = replace(three, views=(*views[:3], ViewMatch(3, np.full(2, np.nan), np.nan, "", (edge,))))
+    assert m._off_the_wing(images(False, 2.0), seen).used == (0, 1, 2)
+    assert m._off_the_wing(images(False, 6.0), seen).used == ()
+
+
 def test_a_shallow_crossing_is_a_weaker_vote_than_a_steep_one():
     """Two depths along the click's ray, each an edge in cam2: one confirmed by a steep edge
     in cam4, the other (more like the clicked edge) only by a shallow crossing in cam3,
