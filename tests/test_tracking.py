@@ -515,3 +515,47 @@ def test_matching_threads_are_niced(beats3):
     assert {nice for _, nice in seen} == {min(19, base + 5)}  # every frame read while niced
     assert threading.get_native_id() not in {tid for tid, _ in seen}
     assert os.getpriority(os.PRIO_PROCESS, 0) == base
+
+
+class _BlankOnFirstRead(ArrayFrames):
+    """Frames ``lo:hi`` are blank (the wing gone) the first time each is read, real after:
+    the run forward loses the points there, the fill back (reading them again) does not."""
+
+    def __init__(self, frames, lo: int, hi: int) -> None:
+        super().__init__(frames)
+        self.lo, self.hi = lo, hi
+        self.seen: set = set()
+
+    def get_camera(self, camera: int, frame: int):
+        img = super().get_camera(camera, frame)
+        if img is not None and self.lo <= frame < self.hi and (camera, frame) not in self.seen:
+            self.seen.add((camera, frame))
+            return np.full_like(img, 200)
+        return img
+
+
+@pytest.mark.parametrize("refound", [True, False])
+def test_predictive_stops_the_fill_back_recovered_are_not_reported(beat60, refound):
+    """A stop is reported only where the point is still lost after the fill back: dropped
+    where the run back found it in every frame of the gap, kept (with how much was found
+    again) where frames stay empty."""
+    frames = [f.copy() for f in beat60.frames]
+    if refound:
+        seq = _BlankOnFirstRead(frames, 10, 13)
+    else:
+        for arr in frames:
+            arr[10:13] = 200  # the wing gone in every camera in frames 10-12
+        seq = ArrayFrames(frames)
+    s = new_session(beat60, [0, 29])  # clicked in frames 0 and 29
+    rep = track_predictive(s, seq, points=MARKERS[:3], frame_range=(0, 30))
+    xy = np.asarray(s.xy)[:, :, :3]
+    if refound:
+        assert rep.stopped == []  # the run forward stopped all 3 at frame 12
+        assert np.isfinite(xy[:, 10:29]).all(-1).any(0).all()
+    else:
+        assert sorted(n for n, _, _ in rep.stopped) == MARKERS[:3]
+        # the gap 10-28 (19 frames): 16 found again backwards from the click in 29
+        assert all(
+            "found it again in 16 of the 19 frames after" in why for _, _, why in rep.stopped
+        ), rep.stopped
+        assert not np.isfinite(xy[:, 10:13]).any()

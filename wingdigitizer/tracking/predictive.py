@@ -378,6 +378,7 @@ def track_predictive(
     except Cancelled:
         if back is not None:
             _merge_back(run, back)
+            _stops_after_fill_back(run)
         _finish(run)
         run.report.cancelled = True
         commit(session, run.report, f"{label} (cancelled)", t0, apply)
@@ -390,6 +391,7 @@ def track_predictive(
             back.pool.shutdown(wait=True)
     if back is not None:
         _merge_back(run, back)
+        _stops_after_fill_back(run)
     _finish(run)
     commit(session, run.report, label, t0, apply)
     report_progress(progress, 1.0, run.report.summary())
@@ -1401,6 +1403,49 @@ def _merge_back(run: _Run, back: _Run) -> None:
     for k in a:
         a[k][at[replace]] = b[k][replace]
     run.out = {k: [a[k], b[k][add]] for k in a}
+
+
+def _stops_after_fill_back(run: _Run) -> None:
+    """``report.stopped`` as the two runs leave it: a stop of the run is where a point was
+    lost, from its first failed frame on, until a kept observation restarts it (or the
+    range ends). Where the fill back found the point again in every frame of that span
+    (an unflagged placement in a camera), the stop is dropped; where frames stay empty,
+    the reason says how many, of how many, the fill back left."""
+    if not run.report.stopped:
+        return
+    o = _placements(run)
+    P = len(run.pts)
+    F = run.sub.shape[1]
+    pidx = {int(p): i for i, p in enumerate(run.pts)}
+    found = run.kept_mask.any(0).copy()  # (F, P): a kept observation in some camera
+    good = ~o["flag"]
+    if good.any():
+        ii = np.array([pidx[int(p)] for p in o["p"][good]], np.intp)
+        found[o["f"][good], ii] = True
+    kept_any = run.kept_mask.any(0)
+    pos = np.full(F, -1)
+    pos[run.order] = np.arange(len(run.order))
+    local = {run.names[p]: i for i, p in enumerate(run.pts)}
+    still = []
+    for name, f, why in run.report.stopped:
+        i, k = local.get(name), int(pos[f]) if 0 <= f < F else -1
+        if i is None or k < 0 or i >= P:
+            still.append((name, f, why))
+            continue
+        k0 = max(0, k - (run.max_failures - 1))  # the first failed frame
+        span = []
+        for g in run.order[k0:]:
+            if g != run.order[k0] and kept_any[g, i]:
+                break  # a kept observation restarts the point here
+            span.append(int(g))
+        lost = int((~found[span, i]).sum())
+        if lost == 0:
+            continue
+        if lost < len(span):
+            n = len(span)
+            why = f"{why}; the fill back found it again in {n - lost} of the {n} frames after"
+        still.append((name, f, why))
+    run.report.stopped = still
 
 
 def _edge_on_after_all(run: _Run, back: _Run, b: dict, new: np.ndarray) -> None:
