@@ -219,6 +219,9 @@ class BatchAngles:
         #: (F, K) int or None: the same for the second extreme (``camber_alt``); the Monte
         #: Carlo sets it to the data's (`wingdigitizer.analysis.angles.camber_runner_up`)
         self.camber_alt_at = None
+        #: None, or the number of mesh rows: then the results also hold what ``results.h5``
+        #: stores of each frame's mesh (`mesh_keys`; `wingdigitizer.analysis.export`)
+        self.mesh_span: int | None = None
 
     # --------------------------------------------------------------------------------
     def __call__(self, X: np.ndarray, sagittal_normal=None) -> dict:
@@ -256,6 +259,16 @@ class BatchAngles:
         out["camber_alt"] = np.full((F, K), np.nan)
         out["camber_alt_xi_index"] = np.full((F, K), -1)
         out["n_interior"] = np.zeros(F, int)
+        if self.mesh_span is not None:
+            ns = int(self.mesh_span)
+            for key in ("mesh_leading_edge", "mesh_chord_vector", "mesh_normal_vector"):
+                out[key] = np.full((F, ns, 3), np.nan)
+            out["mesh_stations"] = np.full((F, ns), np.nan)
+            out["mesh_incidence"] = np.full((F, ns), np.nan)
+            out["mesh_coef"] = np.zeros((F, 4, 3))
+            out["mesh_coef_shape"] = np.ones((F, 2), int)
+            out["mesh_span_range"] = np.full((F, 2), np.nan)
+            out["mesh_done"] = np.zeros(F, bool)
         sag = None
         if self.sagittal:
             sag = np.broadcast_to(np.asarray(sagittal_normal, float), (F, 3))
@@ -563,6 +576,11 @@ class BatchAngles:
         reason[fr[none]] = "no station reached by both edges"
         good = ~none
         f = fr[good]
+        if self.mesh_span is not None:
+            shape = np.maximum(degs, 1) if samples else np.ones((G, 2), int)
+            self._mesh_rows(out, fr, good, sections, lo, hi, e_s, n)
+            out["mesh_coef"][f] = coef[good]
+            out["mesh_coef_shape"][f] = shape[good]
         out["incidence"][f] = inc[good]
         out["twist"][f] = wrap_deg(inc[good] - inc[good][:, :1])
         out["camber"][f] = camber[good]
@@ -577,6 +595,47 @@ class BatchAngles:
         out["camber_xi_index"][f] = j_ext[good]
         out["camber_alt"][f] = np.where(np.isfinite(camber[good]), alt[good], np.nan)
         out["camber_alt_xi_index"][f] = j_alt[good]
+
+    def _mesh_rows(self, out, fr, good, sections, lo, hi, e_s, n) -> None:
+        """What ``results.h5`` stores of the meshes of frames ``fr[good]``: the rows of
+        ``WingSurface.mesh`` at `mesh_span` stations from the span range's start to its end
+        (``np.linspace``'s arithmetic), and each row's incidence (the tip row, of zero chord,
+        interpolated from its neighbours), as `wingdigitizer.analysis.export` computes them
+        from one frame's surface, to rounding."""
+        ns = int(self.mesh_span or 0)
+        G = len(fr)
+        if ns > 1:
+            step = (hi - lo) / (ns - 1)
+            s = np.arange(ns)[None, :] * step[:, None] + lo[:, None]
+            s[:, -1] = hi
+        else:
+            s = np.broadcast_to(lo[:, None], (G, ns)).copy()
+        pl, chord, d, m = sections(s)
+        w = self.wing
+        inc = incidence_deg(
+            d,
+            e_s[:, None],
+            self.vertical,
+            w.side,
+            chordlines=w.chordlines,
+            sagittal_normal=n[:, None],
+            definition=w.incidence,
+        )
+        bad = ~np.isfinite(inc)
+        mixed = bad.any(1) & ~bad.all(1)
+        k = np.arange(ns)
+        for g in np.flatnonzero(mixed):  # as AnalysisResult.mesh_incidence
+            b = bad[g]
+            inc[g, b] = np.interp(k[b], k[~b], inc[g, ~b])
+        ch = chord[..., None]
+        f = fr[good]
+        out["mesh_stations"][f] = s[good]
+        out["mesh_leading_edge"][f] = pl[good]
+        out["mesh_chord_vector"][f] = (ch * np.nan_to_num(d))[good]
+        out["mesh_normal_vector"][f] = (ch * np.nan_to_num(m))[good]
+        out["mesh_incidence"][f] = inc[good]
+        out["mesh_span_range"][f] = np.stack([lo, hi], 1)[good]
+        out["mesh_done"][f] = True
 
 
 def batch_station_angles(wing, names, X, vertical, sagittal_normal=None) -> dict:

@@ -369,7 +369,8 @@ def _write_mesh_group(h, result: AnalysisResult, progress, cancel) -> None:
     m.attrs["n_span"], m.attrs["n_chord"] = ns, nc
     st = np.full((F, ns), np.nan, np.float32)
     mi = np.full((F, ns), np.nan, np.float32)
-    interpolated = any(
+    batched = None if result.method == "template" else _batched_mesh_rows(result)
+    interpolated = batched is None and any(
         getattr(s, "interp", None) is not None for s in result.surfaces if s is not None
     )
     if result.method == "template" or interpolated:  # no rows to rebuild these from
@@ -393,16 +394,32 @@ def _write_mesh_group(h, result: AnalysisResult, progress, cancel) -> None:
             if i % 100 == 0:
                 check_cancel(cancel)
                 report_progress(progress, i / max(F, 1), f"meshes: frame {i} of {F}")
+            if batched is not None and (batched["mesh_done"][i] or not result.valid[i]):
+                continue  # computed with all frames at once (or skipped)
             if result.surfaces[i] is not None:
                 row = _spline_mesh_rows(
                     result.surfaces[i], ns, result.vertical, result.wing.incidence
                 )
                 rows[i] = row
                 shape = [max(a, b) for a, b in zip(shape, row["coef"].shape, strict=True)]
-        le = np.full((F, ns, 3), np.nan)
-        cv, nv = le.copy(), le.copy()
-        coef = np.zeros((F, *shape))
-        sr = np.full((F, 2), np.nan)
+        if batched is not None:
+            done = batched["mesh_done"]
+            if done.any():
+                shape = [
+                    max(a, int(b))
+                    for a, b in zip(shape, batched["mesh_coef_shape"][done].max(0), strict=True)
+                ]
+            le = batched["mesh_leading_edge"]
+            cv, nv = batched["mesh_chord_vector"], batched["mesh_normal_vector"]
+            coef = np.zeros((F, *shape))
+            coef[done] = batched["mesh_coef"][done][:, : shape[0], : shape[1]]
+            sr = batched["mesh_span_range"]
+            st[done], mi[done] = batched["mesh_stations"][done], batched["mesh_incidence"][done]
+        else:
+            le = np.full((F, ns, 3), np.nan)
+            cv, nv = le.copy(), le.copy()
+            coef = np.zeros((F, *shape))
+            sr = np.full((F, 2), np.nan)
         for i, r in enumerate(rows):
             if r is None:
                 continue
@@ -417,6 +434,40 @@ def _write_mesh_group(h, result: AnalysisResult, progress, cancel) -> None:
         _put(m, "span_range", sr)
     _put(m, "stations", st)
     _put(m, "incidence_deg", mi)
+
+
+def _batched_mesh_rows(result: AnalysisResult) -> dict[str, np.ndarray] | None:
+    """The mesh rows of every measured frame at once (`BatchAngles` with ``mesh_span``), as
+    `_spline_mesh_rows` gives them frame by frame to rounding, without fitting each frame's
+    `WingSurface`: for the analysis's lazily fitted spline surfaces (`LazySurfaces`) of the
+    smooth surface model; None otherwise (the rows then come frame by frame). ``mesh_done``
+    (F,) says which frames it gave (the others of the measured ones, whose edges the batched
+    path leaves to the per-frame fit, come frame by frame)."""
+    from wingdigitizer.analysis.pipeline import LazySurfaces
+
+    surfaces = result.surfaces
+    if not isinstance(surfaces, LazySurfaces) or surfaces.wing.surface_model != "smooth":
+        return None
+    from wingdigitizer.analysis.batch import BatchAngles
+
+    names = [f"_{i}" for i in range(surfaces.X.shape[1])]
+    for name, i in surfaces.idx.items():
+        names[i] = name
+    ba = BatchAngles(surfaces.wing, names, result.vertical)
+    ba.mesh_span = result.n_span
+    ok = np.flatnonzero(surfaces.valid)
+    sag = None if surfaces.sag is None else np.asarray(surfaces.sag)[ok]
+    part = ba(surfaces.X[ok], sag)
+    F = len(surfaces.valid)
+    out: dict[str, np.ndarray] = {}
+    for key, a in part.items():
+        if key.startswith("mesh_"):
+            full = np.full((F, *a.shape[1:]), False if a.dtype == bool else 0, a.dtype)
+            if a.dtype.kind == "f" and key != "mesh_coef":
+                full[:] = np.nan
+            full[ok] = a
+            out[key] = full
+    return out
 
 
 def read_meshes(h5, frames=None) -> np.ndarray:
