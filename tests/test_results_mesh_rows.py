@@ -102,3 +102,42 @@ def test_no_batched_rows_for_the_interpolating_surface(points):
     d["surface_model"] = "interpolate"
     r = analyze_points(names, X[:6], wing_definition_from_dict(d), fps=scene.fps, cutoff=150.0)
     assert _batched_mesh_rows(r) is None  # stored as vertices, from each frame's surface
+
+
+def _csv_per_value(result) -> str:
+    """kinematics.csv as written before issue 25 round 5 (one `_fmt` call per value): the
+    peer of `kinematics_csv_text`'s column-wise formatting."""
+    import csv
+    import io
+
+    from wingdigitizer.analysis.export import CSV_COLUMNS, ERROR_COLUMNS, _fmt
+
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    e = result.errors
+    w.writerow(CSV_COLUMNS + (ERROR_COLUMNS if e is not None else ()))
+    for i, f in enumerate(result.frames):
+        t, th = result.time_s[i], result.timing.t_hat[i]
+        for k, s in enumerate(result.stations):
+            row = [int(f), f"{t:.6f}", _fmt(th, 4), result.wing.name, f"{s:g}"]
+            row += [_fmt(a[i, k], 3) for a in (result.incidence, result.twist)]
+            row += [_fmt(a[i, k], 3) for a in (result.camber, result.chord)]
+            row.append(result.source or "")
+            if e is not None:
+                row += [_fmt(a[i, k], 3) for a in (e.incidence_sd, e.twist_sd, e.camber_sd)]
+            w.writerow(row)
+    return out.getvalue()
+
+
+def test_kinematics_csv_as_one_value_at_a_time(points):
+    from wingdigitizer.analysis.export import kinematics_csv_text
+
+    scene, names, X = points
+    wing = load_wing_definition(resource_path("wings", "locust_hindwing.json"))
+    r = analyze_points(names, X[:12], wing, fps=scene.fps, cutoff=150.0, max_gap=0)
+    inc = r.incidence.copy()
+    inc[3, 2], inc[3, 3], inc[4, 0], inc[6, 1] = -0.0004, -0.0, np.inf, 1e-9  # "-0.000" -> "0.000"
+    r = dataclasses.replace(r, incidence=inc, source='C:\\a "b", c.wdproj')
+    text = kinematics_csv_text(r)
+    assert text == _csv_per_value(r)
+    assert ",0.000," in text.splitlines()[1 + 3 * 9 + 2] and not r.valid[5]

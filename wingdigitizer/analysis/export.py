@@ -564,6 +564,20 @@ def _fmt(x: float, digits: int) -> str:
     return text[1:] if text[0] == "-" and float(text) == 0 else text  # no "-0.000"
 
 
+def _fmt_all(a, digits: int) -> list[str]:
+    """`_fmt` of every element of ``a`` (flattened), as a list of strings."""
+    import math
+
+    out = []
+    for x in np.asarray(a, float).ravel().tolist():
+        if not math.isfinite(x):
+            out.append("")
+            continue
+        text = f"{x:.{digits}f}"
+        out.append(text[1:] if text[0] == "-" and float(text) == 0 else text)  # no "-0.000"
+    return out
+
+
 def kinematics_csv_text(result: AnalysisResult) -> str:
     """The kinematics table as CSV text: one row per frame and station (`CSV_COLUMNS`;
     empty fields where a frame was skipped or ``t_hat`` is undefined)."""
@@ -571,30 +585,28 @@ def kinematics_csv_text(result: AnalysisResult) -> str:
     w = csv.writer(out, lineterminator="\n")
     e = result.errors if isinstance(result.errors, KinematicsErrors) else None
     w.writerow(CSV_COLUMNS + (ERROR_COLUMNS if e is not None else ()))
+    F, K = result.n_frames, len(result.stations)
+    # the columns formatted all at once (a Python loop over floats, not numpy scalars)
+    frame = [str(int(f)) for f in result.frames.tolist()]
+    time_s = [f"{t:.6f}" for t in np.asarray(result.time_s, float).tolist()]
+    t_hat = _fmt_all(result.timing.t_hat, 4)
+    station = [f"{s:g}" for s in np.asarray(result.stations, float).tolist()]
+    cols = [
+        _fmt_all(a, 3)
+        for a in (result.incidence, result.twist, result.camber, result.chord)
+        + ((e.incidence_sd, e.twist_sd, e.camber_sd) if e is not None else ())
+    ]
     name = result.wing.name
     source = result.source or ""  # the project analysed: results of two projects differ
-    for i, f in enumerate(result.frames):
-        t, th = result.time_s[i], result.timing.t_hat[i]
-        for k, s in enumerate(result.stations):
-            row = [
-                int(f),
-                f"{t:.6f}",
-                _fmt(th, 4),
-                name,
-                f"{s:g}",
-                _fmt(result.incidence[i, k], 3),
-                _fmt(result.twist[i, k], 3),
-                _fmt(result.camber[i, k], 3),
-                _fmt(result.chord[i, k], 3),
-                source,
-            ]
-            if e is not None:
-                row += [
-                    _fmt(e.incidence_sd[i, k], 3),
-                    _fmt(e.twist_sd[i, k], 3),
-                    _fmt(e.camber_sd[i, k], 3),
-                ]
-            w.writerow(row)
+    rows = []
+    for i in range(F):
+        for k in range(K):
+            j = i * K + k
+            row = [frame[i], time_s[i], t_hat[i], name, station[k], *(c[j] for c in cols[:4])]
+            row.append(source)
+            row += [c[j] for c in cols[4:]]
+            rows.append(row)
+    w.writerows(rows)
     return out.getvalue()
 
 
