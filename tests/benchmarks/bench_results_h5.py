@@ -40,6 +40,7 @@ from wingdigitizer.analysis.export import (  # noqa: E402
     _software_version,
     _strings,
     check_cancel,
+    kinematics_csv_text,
     read_meshes,
     report_progress,
     write_results_h5,
@@ -57,7 +58,7 @@ def write_results_h5_v1(result, path, *, progress=None, cancel=None) -> Path:
     path = Path(path)
     F = result.n_frames
     ns, nc = result.n_span, result.n_chord
-    with _replacing(path, ".h5") as tmp, h5py.File(tmp, "w") as h:
+    with _replacing(path, ".h5", "results", "results file") as tmp, h5py.File(tmp, "w") as h:
         h.attrs["format"] = FORMAT_NAME
         h.attrs["format_version"] = FORMAT_VERSION_1
         h.attrs["software"] = "wingdigitizer"
@@ -169,6 +170,62 @@ def write_results_h5_v1(result, path, *, progress=None, cancel=None) -> Path:
     return path
 
 
+class PerFrameSurfaces:
+    """A result's lazily fitted surfaces seen as a plain sequence: `write_results_h5` then
+    fits each frame's surface and computes its mesh rows frame by frame (the writer of
+    round 4, before the rows of all frames at once)."""
+
+    def __init__(self, lazy) -> None:
+        self.lazy = lazy
+
+    def __len__(self) -> int:
+        return len(self.lazy)
+
+    def __getitem__(self, i):
+        return self.lazy[i]
+
+    def __iter__(self):
+        return iter(self.lazy)
+
+
+def fresh(result, per_frame: bool = False):
+    """``result`` with none of its surfaces fitted yet (as the analysis returns it)."""
+    import dataclasses
+
+    from wingdigitizer.analysis.pipeline import LazySurfaces
+
+    s = result.surfaces
+    lazy = LazySurfaces(s.wing, s.idx, s.X, s.sag, s.valid)
+    return dataclasses.replace(result, surfaces=PerFrameSurfaces(lazy) if per_frame else lazy)
+
+
+ROUND4 = "round 4 (format 2, rows frame by frame)"
+
+
+def csv_per_value(result) -> str:
+    """kinematics.csv as written before round 5 (one `_fmt` call per value): the peer."""
+    import csv
+    import io
+
+    from wingdigitizer.analysis.export import CSV_COLUMNS, ERROR_COLUMNS, _fmt
+
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    e = result.errors
+    w.writerow(CSV_COLUMNS + (ERROR_COLUMNS if e is not None else ()))
+    for i, f in enumerate(result.frames):
+        t, th = result.time_s[i], result.timing.t_hat[i]
+        for k, s in enumerate(result.stations):
+            row = [int(f), f"{t:.6f}", _fmt(th, 4), result.wing.name, f"{s:g}"]
+            row += [_fmt(a[i, k], 3) for a in (result.incidence, result.twist)]
+            row += [_fmt(a[i, k], 3) for a in (result.camber, result.chord)]
+            row.append(result.source or "")
+            if e is not None:
+                row += [_fmt(a[i, k], 3) for a in (e.incidence_sd, e.twist_sd, e.camber_sd)]
+            w.writerow(row)
+    return out.getvalue()
+
+
 def _uptime() -> str:
     return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
 
@@ -191,21 +248,25 @@ def main() -> None:
     per = 1000 / n
     out = {}
     with tempfile.TemporaryDirectory() as d:
-        for label, fn in (
-            ("new (format 2)", write_results_h5),
-            ("old (format 1)", write_results_h5_v1),
+        for label, fn, per_frame in (
+            ("new (format 2)", write_results_h5, False),
+            (ROUND4, write_results_h5, True),
+            ("old (format 1)", write_results_h5_v1, True),
         ):
             times, cpus = [], []
             for k in range(3):
                 p = Path(d) / f"{k}-{label[:3]}.h5"
+                rk = fresh(r, per_frame)  # no surface fitted yet, as after the analysis
                 t, c = time.perf_counter(), time.process_time()
-                fn(r, p)
+                fn(rk, p)
                 times.append(time.perf_counter() - t)
                 cpus.append(time.process_time() - c)
                 size = p.stat().st_size / 1e6
                 if k < 2:
                     p.unlink()
             out[label] = (min(times), min(cpus), size, p)
+            if label == ROUND4:
+                rows_file = p
             print(
                 f"{label}: {min(times) * per:.2f} s wall, {min(cpus) * per:.2f} s CPU "
                 f"(best of 3), {size * per:.1f} MB per 1,000 frames"
@@ -236,7 +297,28 @@ def main() -> None:
             f"from the analysis's meshes {worst:.1e} mm; from the old file (read): "
             f"{t_old:.2f} s, float32 ({float(np.nanmax(np.abs(old_meshes - meshes))):.1e} mm)"
         )
-    new, old = out["new (format 2)"], out["old (format 1)"]
+        # the rows against the round-4 writer's, frame by frame
+        with h5py.File(out["new (format 2)"][3], "r") as h, h5py.File(rows_file, "r") as h4:
+            diff = max(
+                float(np.nanmax(np.abs(h["mesh"][k][()] - h4["mesh"][k][()]))) for k in h4["mesh"]
+            )
+        print(
+            f"mesh rows against the round-4 writer's (frame by frame): largest difference {diff:.1e}"
+        )
+        # kinematics.csv: column by column against one value at a time (the same bytes)
+        cs, co = [], []
+        for _ in range(3):
+            c = time.process_time()
+            text = kinematics_csv_text(r)
+            cs.append(time.process_time() - c)
+            c = time.process_time()
+            text_old = csv_per_value(r)
+            co.append(time.process_time() - c)
+        print(
+            f"kinematics.csv text: {min(cs) * per:.3f} s CPU per 1,000 frames, one value at a "
+            f"time (the writer before) {min(co) * per:.3f} s; the same bytes: {text == text_old}"
+        )
+    new, old, r4 = out["new (format 2)"], out["old (format 1)"], out[ROUND4]
     print(
         json.dumps(
             {
@@ -244,6 +326,8 @@ def main() -> None:
                 "new_s": round(new[0], 3),
                 "new_mb": round(new[2], 2),
                 "new_cpu_s": round(new[1], 3),
+                "round4_s": round(r4[0], 3),
+                "round4_cpu_s": round(r4[1], 3),
                 "old_s": round(old[0], 3),
                 "old_cpu_s": round(old[1], 3),
                 "old_mb": round(old[2], 2),
