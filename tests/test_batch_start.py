@@ -33,3 +33,27 @@ def test_only_the_fork_server_leaves_without_its_teardown():
     )
     assert res.returncode == 0, res.stderr
     assert res.stdout.split() == ["server", "handlers", "ran"]
+
+
+def test_the_batch_command_starts_its_fork_server_before_the_parser(monkeypatch):
+    from wingdigitizer.batch import runner
+    from wingdigitizer.cli import entry
+
+    calls = []
+    monkeypatch.setattr(runner, "start_fork_server", lambda: calls.append(1) or True)
+
+    def starts(*argv: str) -> bool:
+        calls.clear()
+        entry._start_batch_workers_early(list(argv))
+        return bool(calls)
+
+    assert starts("batch", "season.toml", "-o", "out")
+    assert starts(
+        "-v", "--log-file", "a.log", "batch", "season.toml", "-o", "out", "--workers", "2"
+    )
+    assert not starts("--log-file", "batch", "analyze", "p.wdproj")  # a log file named batch
+    assert not starts("analyze", "batch.wdproj")
+    assert not starts("batch", "--help")
+    assert not starts("batch", "season.toml", "-o", "out", "--scheduler", "tcp://h:8786")
+    assert not starts("batch", "season.toml", "-o", "out", "--scheduler=tcp://h:8786")
+    assert not starts()

@@ -115,10 +115,34 @@ def _write_traceback(exc: BaseException, log_file) -> str:
     return str(path)
 
 
+def _start_batch_workers_early(argv: list[str]) -> None:
+    """For ``wingdigitizer batch`` on the embedded cluster: start its workers' fork server
+    (`wingdigitizer.batch.runner.start_fork_server`) before the parser is built, so that the
+    server's imports (1.3-1.8 s of CPU, the start's critical path) overlap the command
+    modules' (numpy among them, 0.1-0.3 s). Not for ``--help``, ``--scheduler`` or a
+    command line argparse would refuse (the server is then started, if at all, by the
+    command itself)."""
+    words = []
+    it = iter(argv)
+    for a in it:
+        if a == "--log-file":
+            next(it, None)
+        elif not a.startswith("-"):
+            words.append(a)
+    if not words or words[0] != "batch":
+        return
+    if any(a in ("-h", "--help", "--version") or a.startswith("--scheduler") for a in argv):
+        return
+    from wingdigitizer.batch.runner import start_fork_server
+
+    start_fork_server()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``wingdigitizer ARGS``; returns the exit code (0, 1 internal error, 2 bad input,
     130 cancelled or interrupted, 141 the reader of stdout went away, as in ``| head``).
     Never raises, but for ``--help``'s and argparse's exit."""
+    _start_batch_workers_early(sys.argv[1:] if argv is None else list(argv))
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
