@@ -369,7 +369,8 @@ def _write_mesh_group(h, result: AnalysisResult, progress, cancel) -> None:
     m.attrs["n_span"], m.attrs["n_chord"] = ns, nc
     st = np.full((F, ns), np.nan, np.float32)
     mi = np.full((F, ns), np.nan, np.float32)
-    interpolated = any(
+    batched = None if result.method == "template" else _batched_mesh_rows(result)
+    interpolated = batched is None and any(
         getattr(s, "interp", None) is not None for s in result.surfaces if s is not None
     )
     if result.method == "template" or interpolated:  # no rows to rebuild these from
@@ -393,16 +394,32 @@ def _write_mesh_group(h, result: AnalysisResult, progress, cancel) -> None:
             if i % 100 == 0:
                 check_cancel(cancel)
                 report_progress(progress, i / max(F, 1), f"meshes: frame {i} of {F}")
+            if batched is not None and (batched["mesh_done"][i] or not result.valid[i]):
+                continue  # computed with all frames at once (or skipped)
             if result.surfaces[i] is not None:
                 row = _spline_mesh_rows(
                     result.surfaces[i], ns, result.vertical, result.wing.incidence
                 )
                 rows[i] = row
                 shape = [max(a, b) for a, b in zip(shape, row["coef"].shape, strict=True)]
-        le = np.full((F, ns, 3), np.nan)
-        cv, nv = le.copy(), le.copy()
-        coef = np.zeros((F, *shape))
-        sr = np.full((F, 2), np.nan)
+        if batched is not None:
+            done = batched["mesh_done"]
+            if done.any():
+                shape = [
+                    max(a, int(b))
+                    for a, b in zip(shape, batched["mesh_coef_shape"][done].max(0), strict=True)
+                ]
+            le = batched["mesh_leading_edge"]
+            cv, nv = batched["mesh_chord_vector"], batched["mesh_normal_vector"]
+            coef = np.zeros((F, *shape))
+            coef[done] = batched["mesh_coef"][done][:, : shape[0], : shape[1]]
+            sr = batched["mesh_span_range"]
+            st[done], mi[done] = batched["mesh_stations"][done], batched["mesh_incidence"][done]
+        else:
+            le = np.full((F, ns, 3), np.nan)
+            cv, nv = le.copy(), le.copy()
+            coef = np.zeros((F, *shape))
+            sr = np.full((F, 2), np.nan)
         for i, r in enumerate(rows):
             if r is None:
                 continue
@@ -417,6 +434,40 @@ def _write_mesh_group(h, result: AnalysisResult, progress, cancel) -> None:
         _put(m, "span_range", sr)
     _put(m, "stations", st)
     _put(m, "incidence_deg", mi)
+
+
+def _batched_mesh_rows(result: AnalysisResult) -> dict[str, np.ndarray] | None:
+    """The mesh rows of every measured frame at once (`BatchAngles` with ``mesh_span``), as
+    `_spline_mesh_rows` gives them frame by frame to rounding, without fitting each frame's
+    `WingSurface`: for the analysis's lazily fitted spline surfaces (`LazySurfaces`) of the
+    smooth surface model; None otherwise (the rows then come frame by frame). ``mesh_done``
+    (F,) says which frames it gave (the others of the measured ones, whose edges the batched
+    path leaves to the per-frame fit, come frame by frame)."""
+    from wingdigitizer.analysis.pipeline import LazySurfaces
+
+    surfaces = result.surfaces
+    if not isinstance(surfaces, LazySurfaces) or surfaces.wing.surface_model != "smooth":
+        return None
+    from wingdigitizer.analysis.batch import BatchAngles
+
+    names = [f"_{i}" for i in range(surfaces.X.shape[1])]
+    for name, i in surfaces.idx.items():
+        names[i] = name
+    ba = BatchAngles(surfaces.wing, names, result.vertical)
+    ba.mesh_span = result.n_span
+    ok = np.flatnonzero(surfaces.valid)
+    sag = None if surfaces.sag is None else np.asarray(surfaces.sag)[ok]
+    part = ba(surfaces.X[ok], sag)
+    F = len(surfaces.valid)
+    out: dict[str, np.ndarray] = {}
+    for key, a in part.items():
+        if key.startswith("mesh_"):
+            full = np.full((F, *a.shape[1:]), False if a.dtype == bool else 0, a.dtype)
+            if a.dtype.kind == "f" and key != "mesh_coef":
+                full[:] = np.nan
+            full[ok] = a
+            out[key] = full
+    return out
 
 
 def read_meshes(h5, frames=None) -> np.ndarray:
@@ -513,6 +564,20 @@ def _fmt(x: float, digits: int) -> str:
     return text[1:] if text[0] == "-" and float(text) == 0 else text  # no "-0.000"
 
 
+def _fmt_all(a, digits: int) -> list[str]:
+    """`_fmt` of every element of ``a`` (flattened), as a list of strings."""
+    import math
+
+    out = []
+    for x in np.asarray(a, float).ravel().tolist():
+        if not math.isfinite(x):
+            out.append("")
+            continue
+        text = f"{x:.{digits}f}"
+        out.append(text[1:] if text[0] == "-" and float(text) == 0 else text)  # no "-0.000"
+    return out
+
+
 def kinematics_csv_text(result: AnalysisResult) -> str:
     """The kinematics table as CSV text: one row per frame and station (`CSV_COLUMNS`;
     empty fields where a frame was skipped or ``t_hat`` is undefined)."""
@@ -520,30 +585,28 @@ def kinematics_csv_text(result: AnalysisResult) -> str:
     w = csv.writer(out, lineterminator="\n")
     e = result.errors if isinstance(result.errors, KinematicsErrors) else None
     w.writerow(CSV_COLUMNS + (ERROR_COLUMNS if e is not None else ()))
+    F, K = result.n_frames, len(result.stations)
+    # the columns formatted all at once (a Python loop over floats, not numpy scalars)
+    frame = [str(int(f)) for f in result.frames.tolist()]
+    time_s = [f"{t:.6f}" for t in np.asarray(result.time_s, float).tolist()]
+    t_hat = _fmt_all(result.timing.t_hat, 4)
+    station = [f"{s:g}" for s in np.asarray(result.stations, float).tolist()]
+    cols = [
+        _fmt_all(a, 3)
+        for a in (result.incidence, result.twist, result.camber, result.chord)
+        + ((e.incidence_sd, e.twist_sd, e.camber_sd) if e is not None else ())
+    ]
     name = result.wing.name
     source = result.source or ""  # the project analysed: results of two projects differ
-    for i, f in enumerate(result.frames):
-        t, th = result.time_s[i], result.timing.t_hat[i]
-        for k, s in enumerate(result.stations):
-            row = [
-                int(f),
-                f"{t:.6f}",
-                _fmt(th, 4),
-                name,
-                f"{s:g}",
-                _fmt(result.incidence[i, k], 3),
-                _fmt(result.twist[i, k], 3),
-                _fmt(result.camber[i, k], 3),
-                _fmt(result.chord[i, k], 3),
-                source,
-            ]
-            if e is not None:
-                row += [
-                    _fmt(e.incidence_sd[i, k], 3),
-                    _fmt(e.twist_sd[i, k], 3),
-                    _fmt(e.camber_sd[i, k], 3),
-                ]
-            w.writerow(row)
+    rows = []
+    for i in range(F):
+        for k in range(K):
+            j = i * K + k
+            row = [frame[i], time_s[i], t_hat[i], name, station[k], *(c[j] for c in cols[:4])]
+            row.append(source)
+            row += [c[j] for c in cols[4:]]
+            rows.append(row)
+    w.writerows(rows)
     return out.getvalue()
 
 
