@@ -10,6 +10,8 @@ import pytest
 
 from wingdigitizer.analysis.montecarlo import (
     monte_carlo,
+    monte_carlo_draws,
+    monte_carlo_result,
     noisy_reconstructions,
     rpe_error_regression,
 )
@@ -78,6 +80,31 @@ def test_draws_are_the_same_in_one_process_and_in_two():
     np.testing.assert_allclose(one.mean["angle"], two.mean["angle"], rtol=1e-9)
     other = monte_carlo(f, RIG, X, None, 0.5, n_draws=12, seed=10, workers=1)
     assert not np.allclose(one.sd["angle"], other.sd["angle"])
+
+
+def test_the_result_is_the_same_to_the_last_bit_however_the_draws_are_split():
+    """The draws' outputs are added in draw order whoever ran them: one process, a pool of
+    two (its chunks ending in any order), or pieces run apart (`monte_carlo_draws`, as the
+    batch's workers do) and added up by `monte_carlo_result`."""
+    f = functools.partial(chord_angle, a=1, b=7)
+    X = TRUTH[:10]
+    one = monte_carlo(f, RIG, X, None, 0.5, n_draws=12, seed=9, workers=1)
+    two = monte_carlo(f, RIG, X, None, 0.5, n_draws=12, seed=9, workers=2)
+    pieces = [(0, 5), (5, 1), (6, 6)]  # another chunking than either of the above
+    outs = [monte_carlo_draws(f, RIG, X, None, 0.5, a, n, seed=9) for a, n in pieces]
+    apart = monte_carlo_result([o for out in outs for o in out], sigma_px=0.5, seed=9)
+    for other in (two, apart):
+        assert other.n_draws == 12
+        for key in ("mean", "sd"):
+            a, b = getattr(one, key)["angle"], getattr(other, key)["angle"]
+            assert a.tobytes() == b.tobytes(), key  # bit for bit
+    # the same sums in another order differ in the last bits (so the test can fail):
+    # measured on this data: 9 of 10 SDs differ, by up to 2.1e-12 deg (5.5e-12 relative)
+    shuffled = monte_carlo_result([o for out in outs[::-1] for o in out], sigma_px=0.5, seed=9)
+    assert shuffled.sd["angle"].tobytes() != one.sd["angle"].tobytes()
+    np.testing.assert_allclose(shuffled.sd["angle"], one.sd["angle"], rtol=1e-10)
+    with pytest.raises(InputError, match="at least 2 draws"):
+        monte_carlo_result(outs[1], sigma_px=0.5)
 
 
 def test_noisy_reconstructions_are_seeded_per_draw():

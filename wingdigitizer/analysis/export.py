@@ -105,6 +105,9 @@ __all__ = [
     "write_body_csv",
     "write_wing_angles_csv",
     "analyze_to_files",
+    "check_analysis_outputs",
+    "prepare_project_analysis",
+    "write_analysis_files",
     "AnalysisFiles",
     "read_meshes",
     "rebuild_meshes",
@@ -757,11 +760,69 @@ def analyze_to_files(
     in the body frame to ``wing_angles_csv`` and one mesh per frame into ``mesh_dir`` (each
     optional). The project is only read. ``phase(name)``, if given, is called as the work
     moves from "analyse" to "write" to "meshes" (the command's progress bar shows it);
-    ``progress`` and ``cancel`` go to every part. The batch runner
-    (`wingdigitizer.batch`) calls this same function.
-    """
-    from wingdigitizer.analysis.pipeline import analyze_project
+    ``progress`` and ``cancel`` go to every part.
 
+    The parts, each a function the batch runner (`wingdigitizer.batch`) calls as a task of
+    its own: `check_analysis_outputs`, `prepare_project_analysis` (the analysis, and with
+    ``monte_carlo`` draws all that needs none of them), the draws and their errors
+    (`wingdigitizer.analysis.pipeline.complete_analysis`; the batch spreads the draws over
+    its workers and gives them to `finish_analysis` in draw order: the same numbers to the
+    last bit), `write_analysis_files`.
+    """
+    from wingdigitizer.analysis.pipeline import complete_analysis
+
+    check_analysis_outputs(
+        output,
+        csv_path=csv_path,
+        body_csv=body_csv,
+        wing_angles_csv=wing_angles_csv,
+        mesh_format=mesh_format,
+        monte_carlo=monte_carlo,
+    )
+    if phase is not None:
+        phase("analyse")
+    prepared = prepare_project_analysis(
+        project,
+        wing,
+        template=template,
+        cutoff=cutoff,
+        cutoff_mode=cutoff_mode,
+        cutoff_convention=cutoff_convention,
+        max_gap=max_gap,
+        monte_carlo=monte_carlo,
+        analytic_errors=analytic_errors,
+        monte_carlo_workers=monte_carlo_workers,
+        progress=progress,
+        cancel=cancel,
+    )
+    result = complete_analysis(
+        prepared, workers=monte_carlo_workers, progress=progress, cancel=cancel
+    )
+    return write_analysis_files(
+        result,
+        output,
+        csv_path=csv_path,
+        body_csv=body_csv,
+        wing_angles_csv=wing_angles_csv,
+        mesh_dir=mesh_dir,
+        mesh_format=mesh_format,
+        phase=phase,
+        progress=progress,
+        cancel=cancel,
+    )
+
+
+def check_analysis_outputs(
+    output,
+    *,
+    csv_path=None,
+    body_csv=None,
+    wing_angles_csv=None,
+    mesh_format: str = "vtk",
+    monte_carlo: int = 0,
+) -> None:
+    """`analyze_to_files`'s checks before any work: the draws, the output folders, the mesh
+    format (one `InputError` naming the option)."""
     if monte_carlo < 0 or monte_carlo == 1:
         raise InputError(f"--monte-carlo needs at least 2 draws (or 0 for none), got {monte_carlo}")
     for opt, f in (
@@ -776,44 +837,64 @@ def analyze_to_files(
             )
     if mesh_format not in MESH_FORMATS:
         raise InputError(f"unknown mesh format {mesh_format!r} (one of {', '.join(MESH_FORMATS)})")
-    if phase is not None:
-        phase("analyse")
+
+
+def prepare_project_analysis(
+    project,
+    wing,
+    *,
+    template=None,
+    cutoff: float | str = "auto",
+    cutoff_mode: str = "wing",
+    cutoff_convention: str = "matlab",
+    max_gap: int = 3,
+    monte_carlo: int = 0,
+    analytic_errors: bool = True,
+    monte_carlo_workers: int | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+):
+    """`analyze_to_files`'s first part: `prepare_analysis` of ``project`` (a path, opened
+    read-only for the while, or a `Session`) with the command's options; a
+    `PreparedAnalysis`."""
+    from wingdigitizer.analysis.pipeline import prepare_analysis
     from wingdigitizer.digitize.session import Session
 
+    options = dict(
+        cutoff=cutoff,
+        cutoff_mode=cutoff_mode,
+        cutoff_convention=cutoff_convention,
+        max_gap=max_gap,
+        monte_carlo=monte_carlo,
+        template=template,
+        analytic_errors=analytic_errors,
+        monte_carlo_workers=monte_carlo_workers,
+        progress=progress,
+        cancel=cancel,
+    )
     if isinstance(project, Session):
-        result = analyze_project(
-            project,
-            wing,
-            cutoff=cutoff,
-            cutoff_mode=cutoff_mode,
-            cutoff_convention=cutoff_convention,
-            max_gap=max_gap,
-            monte_carlo=monte_carlo,
-            template=template,
-            analytic_errors=analytic_errors,
-            monte_carlo_workers=monte_carlo_workers,
-            progress=progress,
-            cancel=cancel,
-        )
-    else:
-        from wingdigitizer.io.project import opened_project
+        return prepare_analysis(project, wing, **options)
+    from wingdigitizer.io.project import opened_project
 
-        # Read-only: no lock file beside the project, and never a write to it.
-        with opened_project(project, read_only=True) as session:
-            result = analyze_project(
-                session,
-                wing,
-                cutoff=cutoff,
-                cutoff_mode=cutoff_mode,
-                cutoff_convention=cutoff_convention,
-                max_gap=max_gap,
-                monte_carlo=monte_carlo,
-                template=template,
-                analytic_errors=analytic_errors,
-                monte_carlo_workers=monte_carlo_workers,
-                progress=progress,
-                cancel=cancel,
-            )
+    # Read-only: no lock file beside the project, and never a write to it.
+    with opened_project(project, read_only=True) as session:
+        return prepare_analysis(session, wing, **options)
+
+
+def write_analysis_files(
+    result: AnalysisResult,
+    output,
+    *,
+    csv_path=None,
+    body_csv=None,
+    wing_angles_csv=None,
+    mesh_dir=None,
+    mesh_format: str = "vtk",
+    phase=None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> AnalysisFiles:
+    """`analyze_to_files`'s last part: write the files of ``result`` (an `AnalysisResult`)."""
     if phase is not None:
         phase("write")
     h5 = write_results_h5(result, output, progress=progress, cancel=cancel)

@@ -32,6 +32,8 @@ from wingdigitizer.analysis.point_errors import (  # re-exported: the point erro
     RpeRegression,
     draw_seed,
     monte_carlo,
+    monte_carlo_draws,
+    monte_carlo_result,
     noisy_observations,
     noisy_reconstructions,
     rpe_error_regression,
@@ -49,7 +51,13 @@ __all__ = [
     "data_noise_px",
     "monte_carlo",
     "monte_carlo_kinematics",
+    "KinematicsDraws",
+    "kinematics_draws",
+    "kinematics_errors",
+    "monte_carlo_draws",
+    "monte_carlo_result",
     "systematic_errors",
+    "systematic_base",
     "filter_noise_share",
     "with_systematic",
     "reprojections",
@@ -340,7 +348,7 @@ def filter_noise_share(cutoff_hz, fps: float, convention: str = "matlab") -> flo
 
 
 def systematic_errors(
-    result, camber_loo2=None, noise_sd=None, gap_sd=None, diff_sd=None, alt_sd=None
+    result, camber_loo2=None, noise_sd=None, gap_sd=None, diff_sd=None, alt_sd=None, base=None
 ) -> dict:
     """The errors a Monte Carlo of the click noise does not see, per frame and station (F, K):
 
@@ -373,7 +381,54 @@ def systematic_errors(
     extremes (`selection_error`; ``gap_sd`` (F, K), `KinematicsErrors.camber_gap_sd`; zero
     without it).
 
-    ``result`` is an `AnalysisResult` (spline path)."""
+    ``result`` is an `AnalysisResult` (spline path). ``base``, `systematic_base` of
+    ``result`` (what needs no draws: the filtered signal's angles measured again), if
+    computed before."""
+    if base is None:
+        base = systematic_base(result)
+    out = {k: base[k] for k in ("filter_incidence", "filter_twist", "filter_camber")}
+    if noise_sd is not None:
+        q = base["q"]
+        for k in ("incidence", "twist", "camber"):
+            F2 = out[f"filter_{k}"] ** 2
+            ok = np.isfinite(F2) & np.isfinite(noise_sd[k])
+            num = np.sum(np.where(ok, F2 - q * np.asarray(noise_sd[k]) ** 2, 0.0), 0)
+            den = np.sum(np.where(ok, F2, 0.0), 0)
+            scale = np.sqrt(np.clip(num / np.where(den > 0, den, np.inf), 0.0, 1.0))
+            out[f"filter_{k}"] = out[f"filter_{k}"] * scale[None]
+    a = base["angles"]
+    if result.wing.surface_model == "smooth":
+        noise = base["noise"]
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            L2 = a["camber_local_rms"] ** 2
+            if camber_loo2 is not None:
+                # averaged over frames per station before the clip: each frame's difference
+                # is noisy, and clipping noise at zero would inflate the estimate
+                m2 = np.nanmean(
+                    np.where(
+                        np.isfinite(L2) & np.isfinite(camber_loo2), 2.0 * L2 - camber_loo2, np.nan
+                    ),
+                    0,
+                )
+                mm = np.broadcast_to(np.sqrt(np.clip(np.nan_to_num(m2), 0.0, None)), L2.shape)
+            else:
+                mm = np.sqrt(
+                    np.clip(L2 - a["camber_loo_noise_gain"] * noise[:, None] ** 2, 0.0, None)
+                )
+            out["model_camber"] = np.nan_to_num(100.0 * mm / a["chord"])
+    else:
+        out["model_camber"] = np.zeros_like(result.camber)
+    out["selection_camber"] = selection_error(a["camber"], a["camber_alt"], gap_sd, diff_sd, alt_sd)
+    return out
+
+
+def systematic_base(result) -> dict:
+    """What `systematic_errors` of ``result`` needs that does not depend on the Monte Carlo
+    (the heavy part, two batched analyses of the filtered points): the filter terms before
+    the click noise is taken out, ``q`` (`filter_noise_share`), the filtered points' angles
+    and their RMS error per frame. Computed once the analysis is done, before (or beside)
+    the draws."""
     from wingdigitizer.analysis.angles import wrap_deg
     from wingdigitizer.analysis.batch import BatchAngles
     from wingdigitizer.analysis.filtering import filter_trajectories
@@ -405,44 +460,17 @@ def systematic_errors(
         "filter_incidence": np.abs(wrap_deg(a2["incidence"] - result.incidence)),
         "filter_twist": np.abs(wrap_deg(a2["twist"] - result.twist)),
         "filter_camber": np.abs(a2["camber"] - result.camber),
+        "q": filter_noise_share(filt.cutoff_hz, result.fps, filt.convention),
     }
-    if noise_sd is not None:
-        q = filter_noise_share(filt.cutoff_hz, result.fps, filt.convention)
-        for k in ("incidence", "twist", "camber"):
-            F2 = out[f"filter_{k}"] ** 2
-            ok = np.isfinite(F2) & np.isfinite(noise_sd[k])
-            num = np.sum(np.where(ok, F2 - q * np.asarray(noise_sd[k]) ** 2, 0.0), 0)
-            den = np.sum(np.where(ok, F2, 0.0), 0)
-            scale = np.sqrt(np.clip(num / np.where(den > 0, den, np.inf), 0.0, 1.0))
-            out[f"filter_{k}"] = out[f"filter_{k}"] * scale[None]
     sag, _ = sagittal_normals(wing, filt.X, idx, result.vertical)
-    a = batch(filt.X, sag)
+    out["angles"] = batch(filt.X, sag)
     if wing.surface_model == "smooth":
         inner = [idx[n] for v in wing.veins for n in v] + [idx[n] for n in wing.surface]
         err = filt.error_mm[:, inner] if inner else np.zeros((result.n_frames, 0))
         with np.errstate(invalid="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             # the normal component of the points' RMS 3D error
-            noise = np.nan_to_num(np.sqrt(np.nanmean(err**2, 1)) / np.sqrt(3.0))
-            L2 = a["camber_local_rms"] ** 2
-            if camber_loo2 is not None:
-                # averaged over frames per station before the clip: each frame's difference
-                # is noisy, and clipping noise at zero would inflate the estimate
-                m2 = np.nanmean(
-                    np.where(
-                        np.isfinite(L2) & np.isfinite(camber_loo2), 2.0 * L2 - camber_loo2, np.nan
-                    ),
-                    0,
-                )
-                mm = np.broadcast_to(np.sqrt(np.clip(np.nan_to_num(m2), 0.0, None)), L2.shape)
-            else:
-                mm = np.sqrt(
-                    np.clip(L2 - a["camber_loo_noise_gain"] * noise[:, None] ** 2, 0.0, None)
-                )
-            out["model_camber"] = np.nan_to_num(100.0 * mm / a["chord"])
-    else:
-        out["model_camber"] = np.zeros_like(result.camber)
-    out["selection_camber"] = selection_error(a["camber"], a["camber_alt"], gap_sd, diff_sd, alt_sd)
+            out["noise"] = np.nan_to_num(np.sqrt(np.nanmean(err**2, 1)) / np.sqrt(3.0))
     return out
 
 
@@ -480,9 +508,10 @@ def selection_error(camber, camber_alt, gap_sd, diff_sd=None, alt_sd=None) -> np
     return np.where(np.isfinite(out), out, 0.0)
 
 
-def with_systematic(errors: KinematicsErrors, result) -> KinematicsErrors:
+def with_systematic(errors: KinematicsErrors, result, base=None) -> KinematicsErrors:
     """``errors`` (the Monte Carlo's) with the `systematic_errors` of ``result`` added in
-    quadrature; `KinematicsErrors.components` keeps each part."""
+    quadrature; `KinematicsErrors.components` keeps each part. ``base``: `systematic_base`
+    of ``result``, if computed before."""
     import dataclasses
 
     sy = systematic_errors(
@@ -492,6 +521,7 @@ def with_systematic(errors: KinematicsErrors, result) -> KinematicsErrors:
         errors.camber_gap_sd,
         errors.camber_diff_sd,
         errors.camber_alt_sd,
+        base=base,
     )
     comp = {
         "noise_incidence": errors.incidence_sd,
@@ -577,6 +607,94 @@ def monte_carlo_kinematics(
         (``result.template_fit.ctrl``), warm-starts each frame. About 10-15 ms per frame
         and draw (docs/analysis.md).
     """
+    kd = kinematics_draws(
+        rig,
+        X,
+        visible,
+        names,
+        wing,
+        fps=fps,
+        sigma_px=sigma_px,
+        cutoff=cutoff,
+        n_draws=n_draws,
+        max_gap=max_gap,
+        seed=seed,
+        template=template,
+        template_options=template_options,
+        template_start=template_start,
+        convention=convention,
+    )
+    mc = monte_carlo(
+        kd.draw,
+        kd.rig,
+        kd.X,
+        kd.visible,
+        kd.sigma_px,
+        kd.n_draws,
+        seed=kd.seed,
+        workers=workers,
+        progress=progress,
+        cancel=cancel,
+    )
+    return kinematics_errors(mc)
+
+
+@dataclass(frozen=True)
+class KinematicsDraws:
+    """Everything the draws of `monte_carlo_kinematics` need, and nothing of the analysis
+    besides (`kinematics_draws`): the draw's analysis (`WingDraw`, reading its camber where
+    the data's extremes are), the rig, the data's points and visibility, the noise, the seed.
+    A few MB for 1,000 frames (the points), picklable: a cluster ships it to the workers
+    that run the draws (`run`), and `errors` adds up their outputs in draw order."""
+
+    draw: WingDraw
+    rig: CameraRig
+    X: np.ndarray
+    visible: np.ndarray
+    sigma_px: float
+    n_draws: int
+    seed: int
+
+    def run(self, start: int, count: int) -> list[dict]:
+        """The outputs of draws ``start`` .. ``start + count - 1`` (`monte_carlo_draws`)."""
+        return monte_carlo_draws(
+            self.draw, self.rig, self.X, self.visible, self.sigma_px, start, count, seed=self.seed
+        )
+
+    def chunks(self, size: int = 1) -> list[tuple[int, int]]:
+        """``(start, count)`` pieces of ``size`` draws covering the run, in draw order."""
+        size = max(1, int(size))
+        return [(a, min(size, self.n_draws - a)) for a in range(0, self.n_draws, size)]
+
+    def errors(self, outputs) -> KinematicsErrors:
+        """The `KinematicsErrors` of all the draws' outputs, which come in draw order
+        (`monte_carlo_result`: the same to the last bit as `monte_carlo_kinematics`)."""
+        return kinematics_errors(
+            monte_carlo_result(outputs, sigma_px=self.sigma_px, seed=self.seed)
+        )
+
+
+def kinematics_draws(
+    rig: CameraRig,
+    X: np.ndarray,
+    visible: np.ndarray,
+    names,
+    wing,
+    *,
+    fps: float,
+    sigma_px: float,
+    cutoff,
+    n_draws: int = 100,
+    max_gap: int = 3,
+    seed: int = 0,
+    template=None,
+    template_options=None,
+    template_start=None,
+    convention: str = "matlab",
+) -> KinematicsDraws:
+    """The draws of `monte_carlo_kinematics` (same arguments), ready to run: the draw's
+    analysis built and told where the data's camber extremes are (one analysis of the data
+    by the draws' own path)."""
     X = np.asarray(X, float)
     if X.ndim != 3 or X.shape[-1] != 3:
         raise InputError(f"points must have shape (frames, points, 3), got {X.shape}")
@@ -584,6 +702,11 @@ def monte_carlo_kinematics(
     vis = np.asarray(visible, bool)
     if vis.shape != (rig.n_cameras, F, N):
         raise InputError(f"visibility must have shape ({rig.n_cameras}, {F}, {N}), got {vis.shape}")
+    if int(n_draws) < 2:
+        raise InputError(f"a Monte Carlo error needs at least 2 draws, got {n_draws}")
+    if not np.isfinite(sigma_px) or sigma_px <= 0:
+        raise InputError(f"the noise must be a positive number of px, got {sigma_px}")
+    fn: WingDraw
     if template is None:
         fn = WingDraw(names, wing, fps=fps, cutoff=cutoff, max_gap=max_gap, convention=convention)
     else:
@@ -606,26 +729,20 @@ def monte_carlo_kinematics(
     own = fn.angles(fn.filtered(X))
     fn.camber_at = own["camber_xi_index"]
     fn.camber_alt_at = own["camber_alt_xi_index"]
-    mc = monte_carlo(
-        fn,
-        rig,
-        X,
-        vis,
-        sigma_px,
-        n_draws,
-        seed=seed,
-        workers=workers,
-        progress=progress,
-        cancel=cancel,
-    )
+    return KinematicsDraws(fn, rig, X, vis, float(sigma_px), int(n_draws), int(seed))
+
+
+def kinematics_errors(mc: MonteCarloResult) -> KinematicsErrors:
+    """`KinematicsErrors` from the moments of the draws of a `WingDraw` (circular SDs of
+    the angles, the camber's SD, the terms `with_systematic` uses)."""
     m, n = mc.mean, mc.n_draws
     return KinematicsErrors(
         n_draws=n,
-        sigma_px=float(sigma_px),
+        sigma_px=float(mc.sigma_px),
         incidence_sd=_circular_sd(m["inc_sin"], m["inc_cos"], n),
         twist_sd=_circular_sd(m["tw_sin"], m["tw_cos"], n),
         camber_sd=mc.sd["camber"],
-        seed=int(seed),
+        seed=int(mc.seed),
         camber_loo2=m.get("camber_loo2"),
         camber_gap_sd=mc.sd.get("camber_gap"),
         camber_diff_sd=mc.sd.get("camber_diff"),

@@ -22,6 +22,7 @@ import hashlib
 import os
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -45,10 +46,18 @@ from wingdigitizer.errors import (
     report_progress,
 )
 
+if TYPE_CHECKING:
+    from wingdigitizer.analysis.montecarlo import KinematicsDraws
+
 __all__ = [
     "AnalysisResult",
     "analyze_points",
     "analyze_project",
+    "PreparedAnalysis",
+    "prepare_analysis",
+    "monte_carlo_errors",
+    "complete_analysis",
+    "finish_analysis",
     "calibration_hash",
     "calibration_in_camera_frame",
     "sagittal_normals",
@@ -626,7 +635,87 @@ def analyze_project(
     ``template`` the draws fit the template too. Beside the Monte Carlo SDs,
     ``analytic_errors`` adds their linearised counterparts (`analytic_kinematics_sd`, spline
     surfaces only; about 0.3 ms x frames x 3 x points of CPU).
+
+    Three phases, each a function of its own (the batch runs them as tasks of a cluster,
+    the draws spread over its workers): `prepare_analysis` (the analysis and all that needs
+    no draws), the draws (`PreparedAnalysis.draws`: `monte_carlo_errors` here, in
+    processes), `finish_analysis` (the errors from the draws, in draw order).
     """
+    prepared = prepare_analysis(
+        project,
+        wing,
+        monte_carlo=monte_carlo,
+        seed=seed,
+        monte_carlo_workers=monte_carlo_workers,
+        analytic_errors=analytic_errors,
+        progress=progress,
+        cancel=cancel,
+        **kwargs,
+    )
+    return complete_analysis(
+        prepared, workers=monte_carlo_workers, progress=progress, cancel=cancel
+    )
+
+
+def complete_analysis(
+    prepared: PreparedAnalysis,
+    *,
+    workers: int | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+) -> AnalysisResult:
+    """`analyze_project`'s last two phases in this process: the draws in ``workers``
+    processes (`monte_carlo_errors`), then `finish_analysis`; without draws, the result."""
+    if prepared.draws is None:
+        return prepared.result
+    mc_sub = None if progress is None else (lambda f, m: progress(0.5 + 0.45 * f, m))
+    errors = monte_carlo_errors(prepared, workers=workers, progress=mc_sub, cancel=cancel)
+    return finish_analysis(prepared, errors, progress=progress)
+
+
+@dataclass
+class PreparedAnalysis:
+    """`analyze_project`'s first phase (`prepare_analysis`): the analysis, and with a Monte
+    Carlo everything of its errors that needs no draws.
+
+    Attributes
+    ----------
+    result : AnalysisResult
+        The analysis (its ``errors`` still None).
+    draws : KinematicsDraws or None
+        The draws to make (`wingdigitizer.analysis.montecarlo.KinematicsDraws`: small and
+        picklable, for the processes or workers that run them); None without a Monte Carlo.
+    analytic : dict or None
+        The linearised SDs (``analytic_errors``).
+    systematic : dict or None
+        `systematic_base` of the result (spline surfaces).
+    parameters : dict
+        The run's parameters besides the analysis's.
+    """
+
+    result: AnalysisResult
+    draws: KinematicsDraws | None = None
+    analytic: dict | None = None
+    systematic: dict | None = None
+    parameters: dict = field(default_factory=dict)
+
+
+def prepare_analysis(
+    project,
+    wing: WingDefinition,
+    *,
+    monte_carlo: int = 0,
+    seed: int = 0,
+    monte_carlo_workers: int | None = None,
+    analytic_errors: bool = True,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+    **kwargs,
+) -> PreparedAnalysis:
+    """`analyze_project`'s first phase (same arguments): reconstruct, analyse, and with
+    ``monte_carlo`` draws set them up (`kinematics_draws`), measure the noise, run the
+    analytic errors and the heavy part of the systematic ones (`systematic_base`).
+    ``monte_carlo_workers`` is for the analytic errors here."""
     from wingdigitizer.digitize.session import Session
 
     if isinstance(project, Session):
@@ -654,7 +743,7 @@ def analyze_project(
     else:
         results = session.reconstruct_all(cancel=cancel)
     fps = float(session.fps or 0.0)  # 0: analyze_points names the missing frame rate
-    span = 0.9 if not monte_carlo else 0.4
+    span = 0.9 if not monte_carlo else 0.3
     sub = None if progress is None else (lambda f, m: progress(0.1 + span * f, m))
     result = analyze_points(
         session.point_names,
@@ -669,13 +758,12 @@ def analyze_project(
         **kwargs,
     )
     if not monte_carlo:
-        return result
-    import dataclasses
-
+        return PreparedAnalysis(result)
     from wingdigitizer.analysis.montecarlo import (
         analytic_kinematics_sd,
         data_noise_px,
-        monte_carlo_kinematics,
+        kinematics_draws,
+        systematic_base,
     )
 
     template = kwargs.get("template")
@@ -688,8 +776,9 @@ def analyze_project(
         sigma, rms_rpe = data_noise_px(rpe.reshape(rpe.shape[0], -1), vw.sum(0).ravel())
     except InputError as exc:
         raise InputError(str(exc), path=source) from None
-    mc_sub = None if progress is None else (lambda f, m: progress(0.5 + 0.45 * f, m))
-    mc = monte_carlo_kinematics(
+    check_cancel(cancel)
+    report_progress(progress, 0.4, "setting up the Monte Carlo draws")
+    draws = kinematics_draws(
         rig,
         results.X,
         visible,
@@ -702,18 +791,15 @@ def analyze_project(
         convention=result.filtered.convention,
         max_gap=kwargs.get("max_gap", 3),
         seed=seed,
-        workers=monte_carlo_workers,
-        progress=mc_sub,
         template=template,
         template_start=start,
         template_options=kwargs.get("template_options"),
-        cancel=cancel,
     )
     # where the data's camber is not determined (NaN), no SD either
     undetermined = ~np.isfinite(result.camber)
     analytic = None
     if template is None and analytic_errors:
-        report_progress(progress, 0.95, "analytic error propagation")
+        report_progress(progress, 0.45, "analytic error propagation")
         an = analytic_kinematics_sd(
             rig,
             results.X,
@@ -732,15 +818,10 @@ def analyze_project(
             k: np.where(undetermined, np.nan, an[k]) if k == "camber_sd" else an[k]
             for k in ("incidence_sd", "twist_sd", "camber_sd")
         }
-    if template is None:  # the filter's and the surface model's own errors (issue 23)
-        from wingdigitizer.analysis.montecarlo import with_systematic
-
-        mc = with_systematic(mc, result)
-    mc = dataclasses.replace(
-        mc, camber_sd=np.where(undetermined, np.nan, mc.camber_sd), analytic=analytic
-    )
+    check_cancel(cancel)
+    # the filter's and the surface model's own errors (issue 23): what needs no draws
+    systematic = systematic_base(result) if template is None else None
     params = {
-        **result.parameters,
         "monte_carlo_draws": int(monte_carlo),
         "monte_carlo_sigma_px": sigma,
         "monte_carlo_seed": int(seed),
@@ -758,5 +839,59 @@ def analyze_project(
             else "click noise (Monte Carlo, template fits)"
         ),
     }
+    report_progress(progress, 0.5, "Monte Carlo draws")
+    return PreparedAnalysis(result, draws, analytic, systematic, params)
+
+
+def monte_carlo_errors(
+    prepared: PreparedAnalysis,
+    *,
+    workers: int | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelCallback | None = None,
+):
+    """`analyze_project`'s draws: all of ``prepared.draws`` in ``workers`` processes
+    (`monte_carlo`), as `KinematicsErrors`. The same, to the last bit, as the draws run in
+    any pieces anywhere and given to `KinematicsDraws.errors` in draw order."""
+    from wingdigitizer.analysis.montecarlo import kinematics_errors, monte_carlo
+
+    kd = prepared.draws
+    if kd is None:
+        raise InputError("the analysis was prepared without Monte Carlo draws")
+    mc = monte_carlo(
+        kd.draw,
+        kd.rig,
+        kd.X,
+        kd.visible,
+        kd.sigma_px,
+        kd.n_draws,
+        seed=kd.seed,
+        workers=workers,
+        progress=progress,
+        cancel=cancel,
+    )
+    return kinematics_errors(mc)
+
+
+def finish_analysis(
+    prepared: PreparedAnalysis, errors, *, progress: ProgressCallback | None = None
+) -> AnalysisResult:
+    """`analyze_project`'s last phase: the result with the draws' errors (`KinematicsErrors`
+    of all the draws, `monte_carlo_errors` or `KinematicsDraws.errors`), the systematic
+    terms added (spline surfaces) and the linearised SDs beside them."""
+    import dataclasses
+
+    from wingdigitizer.analysis.montecarlo import with_systematic
+
+    result = prepared.result
+    if prepared.systematic is not None:
+        errors = with_systematic(errors, result, base=prepared.systematic)
+    undetermined = ~np.isfinite(result.camber)
+    errors = dataclasses.replace(
+        errors,
+        camber_sd=np.where(undetermined, np.nan, errors.camber_sd),
+        analytic=prepared.analytic,
+    )
+    params = {**result.parameters, **prepared.parameters}
     report_progress(progress, 1.0, "errors done")
-    return dataclasses.replace(result, errors=mc, parameters=params)
+    return dataclasses.replace(result, errors=errors, parameters=params)

@@ -24,7 +24,7 @@ its outputs. The wing's kinematics errors built on them are in
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +39,8 @@ __all__ = [
     "RpeRegression",
     "draw_seed",
     "monte_carlo",
+    "monte_carlo_draws",
+    "monte_carlo_result",
     "noisy_observations",
     "noisy_reconstructions",
     "rpe_error_regression",
@@ -337,19 +339,6 @@ class _Moments:
             self.s[key] += z
             self.ss[key] += z * z
 
-    def merge(self, other: _Moments) -> None:
-        for key in other.n:
-            if key not in self.n:
-                self.n[key], self.s[key], self.ss[key] = (
-                    other.n[key].copy(),
-                    other.s[key].copy(),
-                    other.ss[key].copy(),
-                )
-            else:
-                self.n[key] += other.n[key]
-                self.s[key] += other.s[key]
-                self.ss[key] += other.ss[key]
-
     def result(self) -> tuple[dict, dict]:
         mean, sd = {}, {}
         for key, n in self.n.items():
@@ -374,14 +363,52 @@ def _job_init(analyze, rig, X, seen, sigma, seed) -> None:
     _JOB.update(analyze=analyze, rig=rig, X=X, seen=seen, sigma=sigma, seed=seed)
 
 
-def _job_run(start: int, count: int) -> _Moments:
-    acc = _Moments()
+def _job_run(start: int, count: int) -> list[dict]:
     j = _JOB
-    for Xn in noisy_reconstructions(
-        j["rig"], j["X"], j["seen"], j["sigma"], count, seed=j["seed"], start=start
-    ):
-        acc.add(j["analyze"](Xn))
-    return acc
+    return monte_carlo_draws(
+        j["analyze"], j["rig"], j["X"], j["seen"], j["sigma"], start, count, seed=j["seed"]
+    )
+
+
+def monte_carlo_draws(
+    analyze: Callable[[np.ndarray], dict],
+    rig: CameraRig,
+    X: np.ndarray,
+    seen: np.ndarray | None,
+    sigma_px: float,
+    start: int,
+    count: int,
+    *,
+    seed: int = 0,
+) -> list[dict]:
+    """The outputs of draws ``start`` .. ``start + count - 1`` of a `monte_carlo` run (one
+    ``analyze(X_draw)`` dict per draw, in draw order).
+
+    Draw ``k`` is seeded by `draw_seed` ``(seed, k)`` whoever runs it: a run split into any
+    pieces, in any processes or on any machines, gives the same outputs; `monte_carlo_result`
+    adds them up in draw order."""
+    return [
+        analyze(Xn)
+        for Xn in noisy_reconstructions(rig, X, seen, sigma_px, count, seed=seed, start=start)
+    ]
+
+
+def monte_carlo_result(
+    outputs: Iterable[dict], *, sigma_px: float, seed: int = 0
+) -> MonteCarloResult:
+    """The `MonteCarloResult` of a run's draw outputs (`monte_carlo_draws`), which must come
+    in draw order, 0, 1, 2, ...: their count, sum and sum of squares are accumulated one draw
+    after another, so the result is the same, to the last bit, however the draws were split
+    up and wherever they ran."""
+    acc = _Moments()
+    n = 0
+    for out in outputs:
+        acc.add(out)
+        n += 1
+    if n < 2:
+        raise InputError(f"a Monte Carlo error needs at least 2 draws, got {n}")
+    mean, sd = acc.result()
+    return MonteCarloResult(mean=mean, sd=sd, n_draws=n, sigma_px=float(sigma_px), seed=int(seed))
 
 
 def monte_carlo(
@@ -411,8 +438,10 @@ def monte_carlo(
     n_draws : int
         At least 2.
     seed : int
-        Every draw's generator derives from it (`draw_seed`): the result does not depend on
-        ``workers``.
+        Every draw's generator derives from it (`draw_seed`), and the draws' outputs are
+        added up in draw order (`monte_carlo_result`): the result does not depend on
+        ``workers`` or on how the draws were split, to the last bit. `monte_carlo_draws`
+        runs a part of the draws (on a cluster, say), `monte_carlo_result` adds them up.
     workers : int, optional
         Processes (default: the CPU count, at most 8); 1 runs in this process.
     """
@@ -437,14 +466,20 @@ def monte_carlo(
     acc = _Moments()
     done = 0
     report_progress(progress, 0.0, f"Monte Carlo: 0 of {n_draws} draws")
+
+    def add(outputs: list[dict]) -> None:
+        nonlocal done
+        for out in outputs:  # strictly in draw order (`monte_carlo_result`)
+            acc.add(out)
+        done += len(outputs)
+        report_progress(progress, done / n_draws, f"Monte Carlo: {done} of {n_draws} draws")
+
     if workers == 1:
         _job_init(analyze, rig, X, seen, float(sigma_px), int(seed))
         try:
             for start, count in chunks:
                 check_cancel(cancel)
-                acc.merge(_job_run(start, count))
-                done += count
-                report_progress(progress, done / n_draws, f"Monte Carlo: {done} of {n_draws} draws")
+                add(_job_run(start, count))
         finally:
             _JOB.clear()
     else:
@@ -454,14 +489,17 @@ def monte_carlo(
             initializer=_job_init,
             initargs=(analyze, rig, X, seen, float(sigma_px), int(seed)),
         ) as pool:
-            futures = {pool.submit(_job_run, a, n): n for a, n in chunks}
+            futures = {pool.submit(_job_run, a, n): a for a, n in chunks}
+            # chunks that end before an earlier one wait here: the draws are added in order
+            early: dict[int, list[dict]] = {}
+            nxt = 0
             try:
                 for fut in cf.as_completed(futures):
-                    acc.merge(fut.result())
-                    done += futures[fut]
-                    report_progress(
-                        progress, done / n_draws, f"Monte Carlo: {done} of {n_draws} draws"
-                    )
+                    early[futures[fut]] = fut.result()
+                    while nxt in early:
+                        outputs = early.pop(nxt)
+                        nxt += len(outputs)
+                        add(outputs)
                     check_cancel(cancel)
             except BaseException:
                 for fut in futures:
