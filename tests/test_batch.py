@@ -312,6 +312,71 @@ def test_season_on_a_local_cluster_then_resume(season, tmp_path, capsys):
     assert (out / "second/results.h5").stat().st_mtime_ns != snap[out / "second/results.h5"]
 
 
+def test_a_recordings_draws_as_tasks_in_any_order_equal_one_analyze(season, tmp_path):
+    """The analyze step with draws as the batch splits it (analysis, one task per draw on
+    any worker, finish), the draws ending in any order: the files of a single `analyze
+    --monte-carlo 5`, bit for bit; a failed analysis fails
+    the finish with its reason."""
+    import pickle
+
+    from wingdigitizer.analysis.export import analyze_to_files
+    from wingdigitizer.analysis.wingdef import load_wing_definition
+    from wingdigitizer.batch.spec import load_spec
+    from wingdigitizer.batch.steps import (
+        analysis_task,
+        draw_pieces,
+        draws_input,
+        draws_task,
+        finish_task,
+        split_analysis,
+        start_state,
+        task_count,
+    )
+
+    spec = season / "draws.toml"
+    spec.write_text(
+        '[defaults]\nwing = "locust_hindwing"\nsteps = ["analyze", "monte-carlo"]\n'
+        "monte_carlo = 5\nanalyze = { cutoff = 80, analytic = false }\n\n"
+        '[[recording]]\nproject = "day1/trial01.wdproj"\n\n'
+        '[[recording]]\nproject = "day2/damaged.wdproj"\n'
+    )
+    rec, bad = load_spec(spec).recordings
+    assert split_analysis(rec) and draw_pieces(rec) == [(k, 1) for k in range(5)]
+    assert task_count(rec) == 1 + 2 + 5
+    part = analysis_task(rec, start_state(rec, str(tmp_path / "out")))
+    kd = draws_input(part)
+    # the draws as other workers get them (pickled), ending in another order
+    draws = [draws_task(pickle.loads(pickle.dumps(kd)), a, n) for a, n in draw_pieces(rec)]
+    state = finish_task(rec, part, *[draws[k] for k in (3, 0, 4, 2, 1)])
+    assert state["error"] is None and state["done_steps"] == ["analyze"], state["error"]
+    assert [t["task"] for t in state["tasks"]] == [
+        "analysis",
+        *(f"draws {k}-{k}" for k in range(5)),
+        "finish",
+    ]
+    assert state["metrics"]["monte_carlo_draws"] == 5
+    single = analyze_to_files(
+        season / "day1/trial01.wdproj",
+        load_wing_definition("locust_hindwing"),
+        tmp_path / "single.h5",
+        csv_path=tmp_path / "single.csv",
+        cutoff=80,
+        analytic_errors=False,
+        monte_carlo=5,
+        monte_carlo_workers=1,  # (a pool's chunks give the same: tests/test_montecarlo.py)
+    )
+    assert single.result.errors.n_draws == 5
+    _same_results(tmp_path / "out/trial01/results.h5", tmp_path / "single.h5")
+    assert (tmp_path / "out/trial01/kinematics.csv").read_text() == (
+        tmp_path / "single.csv"
+    ).read_text()
+
+    part = analysis_task(bad, start_state(bad, str(tmp_path / "out")))
+    assert part["prepared"] is None and draws_input(part) is None
+    failed = finish_task(bad, part, *[draws_task(None, a, n) for a, n in draw_pieces(bad)])
+    assert failed["failed_step"] == "analyze" and "damaged.wdproj" in failed["error"]
+
+
 def _free_port() -> int:
     import socket
 

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import shutil
 import subprocess
@@ -386,22 +387,18 @@ def run_cluster(spec_path: str, out: str, spawn: bool) -> None:
     went, then its wall time and the busiest worker's CPU in its steps."""
     from wingdigitizer.batch.runner import start_fork_server
 
-    t, c = time.perf_counter(), time.process_time()
+    t, c, t_epoch = time.perf_counter(), time.process_time(), time.time()
     if spawn:
         os.environ["WINGDIGITIZER_BATCH_SPAWN"] = "1"
     start_fork_server()  # first thing, as `wingdigitizer batch` does
     spec = load_spec(spec_path)
     marks: list[str] = []  # when the cluster was up and each recording ended
-    ended: dict[str, float] = {}  # recording -> when its end reached the batch
     outcome = run_batch(
         spec,
         out,
         workers=2,
         dashboard=False,
-        log=lambda line: (
-            marks.append(f"{time.perf_counter() - t:.1f} s {line.split(':')[0]}"),
-            ended.update({line.split()[1]: time.perf_counter() - t} if line[:5] == "done " else {}),
-        ),
+        log=lambda line: marks.append(f"{time.perf_counter() - t:.1f} s {line.split(':')[0]}"),
     )
     t_dask = time.perf_counter() - t
     c_main = time.process_time() - c  # the scheduler, the nannies, the client, hashing
@@ -409,46 +406,77 @@ def run_cluster(spec_path: str, out: str, spawn: bool) -> None:
     with open(outcome.files["summary"], newline="") as f:
         rows = list(csv.DictReader(f))
     peaks = sorted(float(r["worker_peak_mb"]) for r in rows)
-    per_worker: dict[str, float] = {}
-    busy: dict[str, float] = {}
-    for r in rows:
-        per_worker[r["worker"]] = per_worker.get(r["worker"], 0.0) + float(r["cpu_seconds"])
-        busy[r["worker"]] = busy.get(r["worker"], 0.0) + float(r["seconds"])
-    cpu_all = sum(per_worker.values())
+    # every task's record (`steps._task_record`): where, when (epoch s), wall and CPU time
+    with open(outcome.files["manifest"]) as f:
+        entries = json.load(f)["recordings"]
+    tasks = [dict(tk, rec=name) for name, e in entries.items() for tk in e.get("tasks", [])]
+    per_worker: dict[str, dict] = {}
+    for tk in tasks:
+        w = per_worker.setdefault(
+            tk["worker"], {"n": 0, "busy": 0.0, "cpu": 0.0, "first": 1e300, "last": 0.0}
+        )
+        w["n"] += 1
+        w["busy"] += tk["seconds"]
+        w["cpu"] += tk["cpu"]
+        w["first"] = min(w["first"], tk["start"] - t_epoch)
+        w["last"] = max(w["last"], tk["end"] - t_epoch)
+    cpu_all = sum(w["cpu"] for w in per_worker.values())
+    cpus = ", ".join(f"{w['cpu']:.1f}" for w in per_worker.values())
+    busys = ", ".join(f"{w['busy']:.1f}" for w in per_worker.values())
+    busiest_cpu = max(w["cpu"] for w in per_worker.values())
+    busiest = max(w["busy"] for w in per_worker.values())
     print(
         f"run_batch on a LocalCluster of 2 workers (start included): {t_dask:.1f} s wall; "
-        f"the workers' CPU {cpu_all:.1f} s ({', '.join(f'{v:.1f}' for v in per_worker.values())}"
+        f"the workers' CPU {cpu_all:.1f} s ({cpus}"
         f" s per worker)"
     )
     print(
         f"workers {'started afresh (spawn)' if spawn else 'forked from the fork server'}"
-        f"; fixed overhead: {t_dask - max(busy.values()):.2f} s (the wall time less the "
-        f"busiest worker's {max(busy.values()):.1f} s in its steps; "
-        f"{len(busy)} workers, {', '.join(f'{v:.1f}' for v in busy.values())} s in steps); "
-        f"the batch's own process: {c_main:.2f} s CPU"
+        f"; fixed overhead: {t_dask - busiest:.2f} s (the wall time less the "
+        f"busiest worker's {busiest:.1f} s in its tasks; "
+        f"{len(per_worker)} workers, {busys}"
+        f" s in tasks); the batch's own process: {c_main:.2f} s CPU"
     )
     print(f"timeline: {'; '.join(marks)}; returned at {t_dask:.1f} s")
-    last: dict[str, float] = {}  # worker -> when its last recording ended
-    for r in rows:
-        last[r["worker"]] = max(last.get(r["worker"], 0.0), ended.get(r["name"], 0.0))
     up = next((float(m.split()[0]) for m in marks if "LocalCluster" in m), float("nan"))
+    ends = sorted(w["last"] for w in per_worker.values())
     print(
         f"where the wall time went: the cluster up at {up:.2f} s (the fork server's imports, "
-        f"the scheduler, the workers' registration); the workers' last recordings ended at "
-        f"{', '.join(f'{v:.2f}' for v in sorted(last.values()))} s (one idle "
-        f"{max(last.values()) - min(last.values()):.2f} s at the end); after the last: "
-        f"{t_dask - max(last.values()):.2f} s (the cluster's close, summary.csv, "
-        f"kinematics_all.csv)"
+        f"the scheduler, the workers' registration); the workers' last tasks ended at "
+        f"{', '.join(f'{v:.2f}' for v in ends)} s (one idle {ends[-1] - ends[0]:.2f} s at "
+        f"the end); after the last: {t_dask - ends[-1]:.2f} s (the cluster's close, "
+        f"summary.csv, kinematics_all.csv)"
     )
     print(
-        "per recording on the workers: "
+        "per worker: "
+        + "; ".join(
+            f"{w['n']} tasks, {w['busy']:.1f} s in them ({w['cpu']:.1f} s CPU), first at "
+            f"{w['first']:.2f} s, last ended {w['last']:.2f} s, waiting between them "
+            f"{w['last'] - w['first'] - w['busy']:.2f} s (hand-out, transfers, the scheduler)"
+            for w in per_worker.values()
+        )
+    )
+    kinds: dict[str, list[float]] = {}
+    for tk in tasks:
+        kinds.setdefault(tk["task"].split()[0], []).append(tk["cpu"])
+    print(
+        "tasks: "
+        + ", ".join(
+            f"{k} x{len(v)} {sum(v) / len(v):.2f} s CPU each" for k, v in sorted(kinds.items())
+        )
+        + "; recordings over two workers: "
+        + str(sum(len({tk["worker"] for tk in tasks if tk["rec"] == r["name"]}) > 1 for r in rows))
+        + f" of {len(rows)}"
+    )
+    print(
+        "per recording: "
         + ", ".join(f"{r['name']} {r['cpu_seconds']} s CPU / {r['seconds']} s" for r in rows)
     )
     print(
         f"peak resident memory per worker: {peaks[-1]:.0f} MB at most "
         f"(recordings ended at {', '.join(f'{p:.0f}' for p in peaks)} MB)"
     )
-    print(f"{t_dask} {max(per_worker.values())}")
+    print(f"{t_dask} {busiest_cpu}")
 
 
 def pair(spec, out: Path, env: dict) -> float:

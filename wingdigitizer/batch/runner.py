@@ -583,7 +583,16 @@ def _run_on_dask(
     say,
     on_client,
 ):
-    from wingdigitizer.batch.steps import run_step
+    from wingdigitizer.batch.steps import (
+        analysis_task,
+        draw_pieces,
+        draws_input,
+        draws_task,
+        finish_task,
+        run_step,
+        split_analysis,
+        task_count,
+    )
 
     client, cluster, cluster_text = started  # from `start_client`
     say(cluster_text)
@@ -600,47 +609,71 @@ def _run_on_dask(
     if on_client is not None:
         on_client(client)
     tag = uuid.uuid4().hex[:8]
-    last: dict = {}  # future -> recording (for its last step)
-    owner: dict = {}  # future key -> (recording, inputs, settings, step)
-    every = []
-    total = sum(len(task_steps(rec)) for rec, _, _ in to_run)
+    last: dict = {}  # future key -> future, of each recording's last task
+    owner: dict = {}  # future key -> (recording index, step, kind)
+    futs: dict = {}  # future key -> future, of every task not yet ended
+    total = sum(task_count(rec) for rec, _, _ in to_run)
     # Every future, as it ends, goes into `ended_q` from its done-callback (a thread of the
-    # client's): the loop below wakes as soon as a step ends (the next recording goes out
+    # client's): the loop below wakes as soon as a task ends (the next recording goes out
     # at once) and otherwise only to poll `cancel` (a 20 ms poll took a worker up to 20 ms
     # of waiting per recording, and CPU of the batch's process beside the workers).
     ended_q: queue.SimpleQueue = queue.SimpleQueue()
     pending: set = set()
 
-    def submit(i: int) -> None:
-        """Recording ``i``'s steps, each task the one before it as input (one worker)."""
-        rec, inputs, settings = to_run[i]
-        prev = start_state(rec, str(out))
-        f = None
-        for step in task_steps(rec):
-            f = client.submit(
-                run_step,
-                step,
-                rec,
-                prev,
-                key=f"{rec.name}-{step}-{tag}",
-                pure=False,
-                priority=len(to_run) - rank[i],
-            )
-            owner[f.key] = (rec, inputs, settings, step)
-            every.append(f)
-            pending.add(f.key)
-            f.add_done_callback(ended_q.put)
-            prev = f
-        last[f.key] = f
+    def put(i: int, step: str, kind: str, fn, *args, key: str, where=None):
+        """Submit a task of recording ``i`` (``kind``: "step" and "finish" give its state)."""
+        f = client.submit(
+            fn,
+            *args,
+            key=f"{key}-{to_run[i][0].name}-{tag}",
+            pure=False,
+            priority=len(to_run) - rank[i],
+            workers=where,
+            allow_other_workers=where is not None,
+        )
+        owner[f.key] = (i, step, kind)
+        futs[f.key] = f
+        pending.add(f.key)
+        f.add_done_callback(ended_q.put)
+        return f
 
+    def chain(i: int, steps: list[str], prev) -> None:
+        """Recording ``i``'s ``steps``, each task the one before it as input (one worker),
+        until an analyze step with draws: its analysis task, the rest when it has run."""
+        rec = to_run[i][0]
+        for k, step in enumerate(steps):
+            if step == "analyze" and split_analysis(rec):
+                f = put(i, step, "analysis", analysis_task, rec, prev, key="analyze")
+                later[f.key] = steps[k + 1 :]
+                return
+            prev = put(i, step, "step", run_step, step, rec, prev, key=step)
+        last[prev.key] = prev
+
+    def draws_out(f) -> None:
+        """The analysis of a recording with draws has run (on one worker, where it stays):
+        its draws go to any worker, its finish back to that one."""
+        i, step, _ = owner[f.key]
+        rec = to_run[i][0]
+        where = list(client.who_has([f]).get(f.key, ())) or None
+        kd = put(i, step, "draws", draws_input, f, key="mc-input", where=where)
+        draws = [
+            put(i, step, "draws", draws_task, kd, a, n, key=f"mc-draws-{a}")
+            for a, n in draw_pieces(rec)
+        ]
+        fin = put(i, step, "finish", finish_task, rec, f, *draws, key="finish", where=where)
+        chain(i, later.pop(f.key), fin)
+
+    later: dict = {}  # analysis task key -> the recording's steps after analyze
     # The recordings go out as workers free up, as many at a time as the cluster has
     # threads: handed out all at once, Dask placed them by guessed durations (each
     # recording is a task group of its own, so its queue does not hold them back) and a
     # worker could end with 5 of 8 recordings while the other idled (1.43x instead of 1.8x).
     # The longest (most frames) go first, so that the last to end is a short one and the
-    # workers end together; equal ones in the spec's order.
+    # workers end together; equal ones in the spec's order. A recording's draws go to any
+    # worker, before the next recording's tasks (the priorities): the workers end
+    # together within a draw or a finish, not a recording.
     waiting = hand_out_order([rec for rec, _, _ in to_run])
-    rank = {i: k for k, i in enumerate(waiting)}  # a recording's steps before the next one's
+    rank = {i: k for k, i in enumerate(waiting)}  # a recording's tasks before the next one's
 
     def slots() -> int:
         info = client.scheduler_info().get("workers", {})
@@ -649,10 +682,26 @@ def _run_on_dask(
     def refill() -> None:
         if not waiting:
             return
-        room = slots() - len({owner[k][0].name for k in pending})
+        room = slots() - len({owner[k][0] for k in pending})
+        if room <= 0 and pending:
+            # a worker with nothing to do (its recordings' next tasks wait for another
+            # worker's) takes the next recording
+            room = int(any(not keys for keys in client.processing().values()))
         for _ in range(max(room, 0 if pending else 1)):
             if waiting:
-                submit(waiting.pop(0))
+                i = waiting.pop(0)
+                chain(i, task_steps(to_run[i][0]), start_state(to_run[i][0], str(out)))
+
+    def drop(i: int) -> list:
+        """Forget recording ``i``'s futures (the workers free their results); the ones
+        still pending are returned."""
+        keys = [k for k in futs if owner[k][0] == i]
+        left = [futs[k] for k in keys if k in pending]
+        for k in keys:
+            pending.discard(k)
+            futs.pop(k, None)
+            last.pop(k, None)
+        return left
 
     t_start = time.perf_counter()
     try:
@@ -672,14 +721,24 @@ def _run_on_dask(
                 batch.append(ended_q.get())
             for f in batch:
                 if f.key not in pending:
-                    continue  # cancelled above (the recording's earlier step failed)
+                    continue  # cancelled above (the recording's earlier task failed)
                 pending.discard(f.key)
-                rec, inputs, settings, step = owner[f.key]
+                i, step, kind = owner[f.key]
+                rec, inputs, settings = to_run[i]
                 if rec.name in ended:
                     continue
                 done_steps += 1
                 state, error = None, None
                 if f.status == "finished":
+                    if kind in ("analysis", "draws"):
+                        # (its result stays on the worker: never fetched here)
+                        if kind == "analysis":
+                            draws_out(f)
+                        _report(
+                            progress, done_steps, total, len(ended), n_rec, f"{rec.name}: {step}"
+                        )
+                        refill()
+                        continue
                     state = f.result()
                     if state.get("error") is None and f.key not in last:
                         _report(
@@ -697,12 +756,10 @@ def _run_on_dask(
                     error = _dask_error(f, step, memory_limit)
                 _finish(rec, inputs, settings, state, error, out, spec, manifest, rows)
                 ended.add(rec.name)
-                # the recording's later steps would only pass its error on
-                rest = [g for g in every if owner[g.key][0].name == rec.name and g.key in pending]
+                # the recording's later tasks would only pass its error on
+                rest = drop(i)
                 if rest:
                     client.cancel(rest)
-                    for g in rest:
-                        pending.discard(g.key)
                     done_steps += len(rest)
                 r = rows[rec.name]
                 say(
@@ -720,7 +777,7 @@ def _run_on_dask(
         say(f"{n_rec} recording(s) in {time.perf_counter() - t_start:.1f} s")
         return False, dash, cluster_text
     except KeyboardInterrupt:
-        left = [f for f in every if f.key in pending]
+        left = [futs[k] for k in futs if k in pending]
         if left:
             client.cancel(left, force=True)
         for rec, _, _ in to_run:
@@ -776,6 +833,8 @@ def _finish(rec, inputs, settings, state, error, out, spec, manifest, rows) -> N
         "error": row["error"] or None,
         "finished": datetime.now(UTC).isoformat(timespec="seconds"),
         "summary": row,
+        # where and when each of its tasks ran (wall clock, s since the epoch; CPU s)
+        "tasks": (state or {}).get("tasks", []),
     }
     _write_manifest(out, manifest, spec)
 

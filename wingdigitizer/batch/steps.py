@@ -29,6 +29,13 @@ from wingdigitizer.batch.spec import Recording
 
 __all__ = [
     "OUTPUT_NAMES",
+    "analysis_task",
+    "draw_pieces",
+    "draws_input",
+    "draws_task",
+    "finish_task",
+    "split_analysis",
+    "task_count",
     "one_line_reason",
     "run_step",
     "start_state",
@@ -66,6 +73,7 @@ def start_state(rec: Recording, out_root: str) -> dict:
         "seconds": 0.0,
         "analysis_project": str(rec.project),
         "metrics": {},
+        "tasks": [],  # where and when each task ran (`_task_record`)
     }
 
 
@@ -117,27 +125,167 @@ def _peak_mb() -> float:
 
 def run_step(step: str, rec: Recording, state: dict) -> dict:
     """Run ``step`` of ``rec`` (after the steps in ``state``); returns the new state."""
-    state = dict(state, metrics=dict(state["metrics"]), done_steps=list(state["done_steps"]))
+    return _run(state, step, step, lambda st, out: _STEPS[step](rec, st, out))
+
+
+def _copy(state: dict) -> dict:
+    return dict(
+        state,
+        metrics=dict(state["metrics"]),
+        done_steps=list(state["done_steps"]),
+        tasks=list(state.get("tasks", [])),
+    )
+
+
+def _worker_name() -> str:
+    return f"{os.uname().nodename}:{os.getpid()}"
+
+
+def _task_record(task: str, t0: float, c0: float, w0: float) -> dict:
+    """A task's record (`state["tasks"]`): where and when it ran, its wall and CPU time."""
+    return {
+        "task": task,
+        "worker": _worker_name(),
+        "start": round(w0, 3),
+        "end": round(time.time(), 3),
+        "seconds": round(time.perf_counter() - t0, 3),
+        "cpu": round(time.process_time() - c0, 3),
+    }
+
+
+def _run(state: dict, step: str, task: str, work, complete: bool = True) -> dict:
+    """``work(state, out)`` as a task of ``step``: timed, its error kept as the state's."""
+    state = _copy(state)
     if state["error"] is not None:
         return state
     tune_malloc()
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0, w0 = time.perf_counter(), time.process_time(), time.time()
     try:
         out = Path(state["out"])
-        if not state["done_steps"]:
+        if not state["done_steps"] and task in (step, "analysis"):
             _fresh_folder(out)
-        _STEPS[step](rec, state, out)
-        state["done_steps"].append(step)
+        work(state, out)
+        if complete:
+            state["done_steps"].append(step)
     except Exception as exc:  # a recording's failure is a row of the summary, not the end
         state["error"] = one_line_reason(exc)
         state["failed_step"] = step
-    state["seconds"] += time.perf_counter() - t0
-    state["metrics"]["cpu_seconds"] = round(
-        state["metrics"].get("cpu_seconds", 0.0) + time.process_time() - c0, 2
-    )
+    rec = _task_record(task, t0, c0, w0)
+    _account(state, rec)
     state["metrics"]["worker_peak_mb"] = round(_peak_mb(), 1)
-    state["metrics"]["worker"] = f"{os.uname().nodename}:{os.getpid()}"
+    state["metrics"]["worker"] = rec["worker"]
     return state
+
+
+def _account(state: dict, rec: dict) -> None:
+    state["tasks"].append(rec)
+    state["seconds"] += rec["seconds"]
+    state["metrics"]["cpu_seconds"] = round(
+        state["metrics"].get("cpu_seconds", 0.0) + rec["cpu"], 2
+    )
+
+
+# ------------------------------------------------ a Monte Carlo analyze step, split up
+#: The most tasks a recording's Monte Carlo draws are split into (each a few draws).
+MAX_DRAW_TASKS = 20
+
+
+def split_analysis(rec: Recording) -> bool:
+    """Whether ``rec``'s analyze step runs as tasks of its own (it has Monte Carlo draws):
+    `analysis_task` -> `draws_input` -> `draws_task` per piece (`draw_pieces`, on any
+    worker) -> `finish_task` (on the analysis' worker)."""
+    return "analyze" in rec.steps and "monte-carlo" in rec.steps and rec.monte_carlo >= 2
+
+
+def draw_pieces(rec: Recording) -> list[tuple[int, int]]:
+    """``(start, count)`` of each draw task of ``rec``: one draw each, or a few when there
+    are more than `MAX_DRAW_TASKS` draws."""
+    n = int(rec.monte_carlo)
+    size = max(1, -(-n // MAX_DRAW_TASKS))
+    return [(a, min(size, n - a)) for a in range(0, n, size)]
+
+
+def task_count(rec: Recording) -> int:
+    """How many tasks ``rec`` runs (the batch's progress counts them)."""
+    n = len(task_steps(rec))
+    return n + 2 + len(draw_pieces(rec)) if split_analysis(rec) else n
+
+
+def analysis_task(rec: Recording, state: dict) -> dict:
+    """The analyze step's first task: the analysis and all of its errors that needs no draws
+    (`wingdigitizer.analysis.export.prepare_project_analysis`, as ``analyze`` runs it).
+    Returns ``{"state", "prepared"}``; the prepared analysis stays on this worker
+    (`finish_task` runs here too), only `draws_input` leaves it."""
+    prepared = None
+
+    def work(st: dict, out: Path) -> None:
+        nonlocal prepared
+        from wingdigitizer.analysis.export import (
+            check_analysis_outputs,
+            prepare_project_analysis,
+        )
+
+        opts = _analysis_options(rec, out)
+        check_analysis_outputs(
+            out / "results.h5", csv_path=out / "kinematics.csv", monte_carlo=opts["monte_carlo"]
+        )
+        prepared = prepare_project_analysis(st["analysis_project"], opts.pop("wing"), **opts)
+
+    state = _run(state, "analyze", "analysis", work, complete=False)
+    return {"state": state, "prepared": prepared}
+
+
+def draws_input(part: dict):
+    """What the draws need of an `analysis_task`'s result (`KinematicsDraws`: the draw's
+    analysis, the rig, the points, the noise; a few MB), or None if the analysis failed."""
+    prepared = part["prepared"]
+    return None if prepared is None else prepared.draws
+
+
+def draws_task(draws, start: int, count: int) -> dict:
+    """Draws ``start`` .. ``start + count - 1`` of a recording's Monte Carlo
+    (`KinematicsDraws.run`), on any worker: ``{"start", "outputs", "error", "task"}``."""
+    if draws is None:  # the analysis failed: its error goes on in `finish_task`
+        return {"start": start, "outputs": [], "error": None, "task": None}
+    tune_malloc()
+    t0, c0, w0 = time.perf_counter(), time.process_time(), time.time()
+    try:
+        outputs, error = draws.run(start, count), None
+    except Exception as exc:
+        outputs, error = [], one_line_reason(exc)
+    return {
+        "start": start,
+        "outputs": outputs,
+        "error": error,
+        "task": _task_record(f"draws {start}-{start + count - 1}", t0, c0, w0),
+    }
+
+
+def finish_task(rec: Recording, part: dict, *draws: dict) -> dict:
+    """The analyze step's last task, on the analysis' worker: the errors from all the draws
+    in draw order (`finish_analysis`: the same numbers, to the last bit, as ``analyze
+    --monte-carlo N``), then results.h5 and kinematics.csv (`write_analysis_files`).
+    Returns the recording's state."""
+    from wingdigitizer.analysis.export import write_analysis_files
+    from wingdigitizer.analysis.pipeline import finish_analysis
+
+    state = _copy(part["state"])
+    ordered = sorted(draws, key=lambda d: d["start"])
+    for d in ordered:
+        if d["task"] is not None:
+            _account(state, d["task"])
+    failed = next((d["error"] for d in ordered if d["error"]), None)
+    if state["error"] is None and failed is not None:
+        state.update(error=failed, failed_step="analyze")
+    prepared = part["prepared"]
+
+    def work(st: dict, out: Path) -> None:
+        errors = prepared.draws.errors(o for d in ordered for o in d["outputs"])
+        result = finish_analysis(prepared, errors)
+        write_analysis_files(result, out / "results.h5", csv_path=out / "kinematics.csv")
+        _analysis_metrics(result, st)
+
+    return _run(state, "analyze", "finish", work)
 
 
 def _fresh_folder(out: Path) -> None:
@@ -190,34 +338,45 @@ def _track(rec: Recording, state: dict, out: Path) -> None:
         state["metrics"]["warnings"] = state["metrics"].get("warnings", 0) + len(run.warnings)
 
 
-def _analyze(rec: Recording, state: dict, out: Path) -> None:
-    import numpy as np
-
-    from wingdigitizer.analysis.export import analyze_to_files
+def _analysis_options(rec: Recording, out: Path) -> dict:
+    """The options of ``wingdigitizer analyze`` for a recording's analyze step."""
     from wingdigitizer.analysis.wingdef import load_wing_definition
 
-    wing = load_wing_definition(rec.wing)
     template = None
     if rec.template is not None:
         from wingdigitizer.analysis.template import load_template
 
         template = load_template(rec.template)
     a = rec.analyze
-    mc = rec.monte_carlo if "monte-carlo" in rec.steps else 0
-    done = analyze_to_files(
-        state["analysis_project"],
-        wing,
-        out / "results.h5",
-        csv_path=out / "kinematics.csv",
+    return dict(
+        wing=load_wing_definition(rec.wing),
         template=template,
         cutoff=a.get("cutoff", "auto"),
         cutoff_mode=a.get("cutoff_mode", "wing"),
         max_gap=int(a.get("max_gap", 3)),
-        monte_carlo=mc,
+        monte_carlo=rec.monte_carlo if "monte-carlo" in rec.steps else 0,
         analytic_errors=bool(a.get("analytic", True)),
         monte_carlo_workers=1,
     )
-    r = done.result
+
+
+def _analyze(rec: Recording, state: dict, out: Path) -> None:
+    from wingdigitizer.analysis.export import analyze_to_files
+
+    opts = _analysis_options(rec, out)
+    done = analyze_to_files(
+        state["analysis_project"],
+        opts.pop("wing"),
+        out / "results.h5",
+        csv_path=out / "kinematics.csv",
+        **opts,
+    )
+    _analysis_metrics(done.result, state)
+
+
+def _analysis_metrics(r, state: dict) -> None:
+    import numpy as np
+
     m = state["metrics"]
     m.update(
         frames=int(r.n_frames),
