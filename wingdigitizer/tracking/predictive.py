@@ -1417,12 +1417,12 @@ def _stops_after_fill_back(run: _Run) -> None:
     P = len(run.pts)
     F = run.sub.shape[1]
     pidx = {int(p): i for i, p in enumerate(run.pts)}
-    found = run.kept_mask.any(0).copy()  # (F, P): a kept observation in some camera
+    found = np.array(run.kept_mask.any(0), bool)  # (F, P): a kept observation in a camera
     good = ~o["flag"]
     if good.any():
         ii = np.array([pidx[int(p)] for p in o["p"][good]], np.intp)
         found[o["f"][good], ii] = True
-    kept_any = run.kept_mask.any(0)
+    kept_any = np.asarray(run.kept_mask.any(0), bool)
     pos = np.full(F, -1)
     pos[run.order] = np.arange(len(run.order))
     local = {run.names[p]: i for i, p in enumerate(run.pts)}
