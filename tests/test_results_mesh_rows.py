@@ -1,4 +1,4 @@
-"""results.h5's mesh rows of all frames at once (`_batched_mesh_rows`) equal the per-frame
+"""results.h5's mesh rows of all frames at once (`results_mesh_rows`) equal the per-frame
 ones (`_spline_mesh_rows` of each frame's `WingSurface`), and the meshes rebuilt from them
 equal `WingSurface.mesh` (issue 25)."""
 
@@ -13,8 +13,8 @@ import pytest
 from wingdigitizer._resources import resource_path
 from wingdigitizer.analysis.export import (
     ResultsFile,
-    _batched_mesh_rows,
     read_meshes,
+    results_mesh_rows,
     write_results_h5,
 )
 from wingdigitizer.analysis.pipeline import LazySurfaces, analyze_points
@@ -48,18 +48,18 @@ def points():
     return scene, list(names), X
 
 
-@pytest.mark.parametrize("variant", ["locust", "perpendicular", "left", "no-interior", "span-7"])
+@pytest.mark.parametrize("variant", ["locust", "perpendicular", "left-7-rows", "no-interior"])
 def test_batched_rows_equal_the_per_frame_rows(points, variant, tmp_path):
     scene, names, X = points
     d = load_wing_definition(resource_path("wings", "locust_hindwing.json")).to_dict()
     if variant == "perpendicular":
         d["chordlines"] = "perpendicular-to-long-axis"
-    elif variant == "left":
+    elif variant == "left-7-rows":
         d["side"] = "left"
     elif variant == "no-interior":  # flat sections: a (1, 1) zero camber field
         d["veins"], d["surface"] = [], []
     wing = wing_definition_from_dict(d)
-    kw = {"n_span": 7, "n_chord": 5} if variant == "span-7" else {}
+    kw = {"n_span": 7, "n_chord": 5} if variant == "left-7-rows" else {}
     r = analyze_points(names, X, wing, fps=scene.fps, cutoff=150.0, max_gap=0, **kw)
     ls = r.surfaces
     assert isinstance(ls, LazySurfaces) and not r.valid[5]
@@ -67,11 +67,12 @@ def test_batched_rows_equal_the_per_frame_rows(points, variant, tmp_path):
     Xf = ls.X.copy()
     Xf[7, ls.idx["le03"]] = Xf[7, ls.idx["le02"]]
     r = dataclasses.replace(r, surfaces=LazySurfaces(ls.wing, ls.idx, Xf, ls.sag, ls.valid))
-    b = _batched_mesh_rows(r)
+    b = results_mesh_rows(r)
     assert b is not None
     # every measured frame but the coincident one's comes from the batched path
     assert set(np.flatnonzero(r.valid & ~b["mesh_done"])) == {7}
     new = write_results_h5(r, tmp_path / "new.h5")
+    given = write_results_h5(r, tmp_path / "given.h5", mesh_rows=b)  # computed beforehand
     # the peer: the same result with its surfaces as a plain list (rows frame by frame)
     per_frame = dataclasses.replace(r, surfaces=[r.surfaces[i] for i in range(r.n_frames)])
     old = write_results_h5(per_frame, tmp_path / "old.h5")
@@ -87,6 +88,9 @@ def test_batched_rows_equal_the_per_frame_rows(points, variant, tmp_path):
             # (span range); the float32 stations and incidence equal
             np.testing.assert_allclose(a, e, rtol=0, atol=1e-10, err_msg=key)
         meshes = read_meshes(hn)
+        with h5py.File(given, "r") as hg:
+            for key in ROWS:
+                np.testing.assert_array_equal(hg["mesh"][key][()], mn[key][()])
     rf = ResultsFile(new)
     for i in np.flatnonzero(r.valid):
         # measured <= 2.4e-12 mm from WingSurface.mesh
@@ -101,7 +105,7 @@ def test_no_batched_rows_for_the_interpolating_surface(points):
     d = load_wing_definition(resource_path("wings", "locust_hindwing.json")).to_dict()
     d["surface_model"] = "interpolate"
     r = analyze_points(names, X[:6], wing_definition_from_dict(d), fps=scene.fps, cutoff=150.0)
-    assert _batched_mesh_rows(r) is None  # stored as vertices, from each frame's surface
+    assert results_mesh_rows(r) is None  # stored as vertices, from each frame's surface
 
 
 def _csv_per_value(result) -> str:

@@ -108,6 +108,7 @@ __all__ = [
     "AnalysisFiles",
     "read_meshes",
     "rebuild_meshes",
+    "results_mesh_rows",
     "ResultsFile",
 ]
 
@@ -164,8 +165,12 @@ def write_results_h5(
     *,
     progress: ProgressCallback | None = None,
     cancel: CancelCallback | None = None,
+    mesh_rows: dict[str, np.ndarray] | None = None,
 ) -> Path:
-    """Write ``results.h5`` (layout in the module docstring); returns the path."""
+    """Write ``results.h5`` (layout in the module docstring); returns the path.
+
+    ``mesh_rows``: `results_mesh_rows` ``(result)`` if already computed (e.g. by another
+    task while the Monte Carlo draws ran); computed here otherwise."""
     import h5py
 
     path = Path(path)
@@ -278,7 +283,7 @@ def write_results_h5(
                 ("pitch_deg", "wing_pitch_deg"),
             ):
                 b[name] = wing_angles[key]
-        _write_mesh_group(h, result, progress, cancel)
+        _write_mesh_group(h, result, progress, cancel, mesh_rows)
     report_progress(progress, 1.0, f"wrote {path.name}")
     return path
 
@@ -361,7 +366,7 @@ def rebuild_meshes(
     return le[:, :, None, :] - xi[None, None, :, None] * c + eta[..., None] * n
 
 
-def _write_mesh_group(h, result: AnalysisResult, progress, cancel) -> None:
+def _write_mesh_group(h, result: AnalysisResult, progress, cancel, rows_given=None) -> None:
     """``/mesh`` (format 2): rows and camber coefficients of spline surfaces (meshes rebuilt
     on demand, `rebuild_meshes`), or compressed float32 vertices of template fits."""
     F, ns, nc = result.n_frames, result.n_span, result.n_chord
@@ -369,7 +374,13 @@ def _write_mesh_group(h, result: AnalysisResult, progress, cancel) -> None:
     m.attrs["n_span"], m.attrs["n_chord"] = ns, nc
     st = np.full((F, ns), np.nan, np.float32)
     mi = np.full((F, ns), np.nan, np.float32)
-    batched = None if result.method == "template" else _batched_mesh_rows(result)
+    batched = (
+        None
+        if result.method == "template"
+        else rows_given
+        if rows_given is not None
+        else results_mesh_rows(result)
+    )
     interpolated = batched is None and any(
         getattr(s, "interp", None) is not None for s in result.surfaces if s is not None
     )
@@ -436,7 +447,7 @@ def _write_mesh_group(h, result: AnalysisResult, progress, cancel) -> None:
     _put(m, "incidence_deg", mi)
 
 
-def _batched_mesh_rows(result: AnalysisResult) -> dict[str, np.ndarray] | None:
+def results_mesh_rows(result: AnalysisResult) -> dict[str, np.ndarray] | None:
     """The mesh rows of every measured frame at once (`BatchAngles` with ``mesh_span``), as
     `_spline_mesh_rows` gives them frame by frame to rounding, without fitting each frame's
     `WingSurface`: for the analysis's lazily fitted spline surfaces (`LazySurfaces`) of the
