@@ -10,8 +10,8 @@ same number of edge, vein and surface points and every step is one array operati
 * the natural cubic edge and vein splines: one batched tridiagonal solve per group
   (`NaturalCubic`'s equations, chord-length parameters per frame);
 * the station planes' crossings of the 400 dense edge samples: `crossings`' first-crossing
-  rule as a vectorized binary search on the running maximum (or minimum) of the samples'
-  stations, for every frame and station at once;
+  rule as a binary search (``np.searchsorted``, frame by frame) in the running maximum (or
+  minimum) of the samples' stations, for all of a frame's stations at once;
 * the camber field: its least squares is linear in a fixed basis (Legendre in span times
   powers of ``xi``), so frames are solved together per basis size with one batched
   normal-equation solve; the points a frame leaves out get weight zero.
