@@ -456,6 +456,16 @@ def run_cluster(spec_path: str, out: str, spawn: bool) -> None:
             for w in per_worker.values()
         )
     )
+    label = {w: f"W{k + 1}" for k, w in enumerate(per_worker)}
+    tail = sorted(tasks, key=lambda tk: tk["start"])[-12:]
+    print(
+        "the end, task by task (worker recording task start-end s): "
+        + "; ".join(
+            f"{label[tk['worker']]} {tk['rec']} {tk['task']} "
+            f"{tk['start'] - t_epoch:.2f}-{tk['end'] - t_epoch:.2f}"
+            for tk in tail
+        )
+    )
     kinds: dict[str, list[float]] = {}
     for tk in tasks:
         kinds.setdefault(tk["task"].split()[0], []).append(tk["cpu"])

@@ -6,7 +6,9 @@ memory limit per worker so that one large recording cannot take the machine) or 
 scheduler (``scheduler="tcp://host:8786"``: a plain ``dask scheduler`` with ``dask worker``
 processes, or dask-jobqueue on an HPC queue; the workers must see the same files under the
 same paths). Each recording is a chain of tasks, one per step (`wingdigitizer.batch.steps`),
-each the library function the step's command calls; projects are only read, outputs go to
+each the library function the step's command calls, except that an analyze step with Monte
+Carlo draws is an analysis, a task per draw on any worker, and a finish on the analysis'
+worker (the same numbers, to the last bit); projects are only read, outputs go to
 ``OUT/NAME/``.
 
 Around the cluster:
@@ -312,13 +314,14 @@ def start_client(
             dask_utils._forkserver_preload_set = True
         # The workers' statistical profiler feeds only the dashboard: off without one.
         dash = bool(dashboard and _bokeh_available())
-        # worker-saturation 1: a worker holds only the task it runs, so that as a step ends
-        # the scheduler hands out the next by priority (a recording's next step before the
-        # next recording: the spec's order, one recording finished after another).
+        # worker-saturation 1.5: a worker holds at most two of the queued ("root-ish")
+        # tasks, the Monte Carlo draws, beside the one it runs: as a draw ends the
+        # scheduler hands out the next by priority, and a worker given a finish (the
+        # lowest priority) still takes a draw first.
         with dask.config.set(
             {
                 "distributed.scheduler.allowed-failures": 0,
-                "distributed.scheduler.worker-saturation": 1.0,
+                "distributed.scheduler.worker-saturation": 1.5,
                 "distributed.worker.profile.enabled": dash,
                 # Dask's housekeeping in each worker (its event loop's 20 ms tick, the
                 # 0.5 s system monitor, the 0.1 s memory check) took 8-10% of a worker's
@@ -620,14 +623,20 @@ def _run_on_dask(
     ended_q: queue.SimpleQueue = queue.SimpleQueue()
     pending: set = set()
 
-    def put(i: int, step: str, kind: str, fn, *args, key: str, where=None):
-        """Submit a task of recording ``i`` (``kind``: "step" and "finish" give its state)."""
+    def put(i: int, step: str, kind: str, fn, *args, key: str, tail: bool = False, where=None):
+        """Submit a task of recording ``i`` (``kind``: "step" and "finish" give its state).
+
+        Priorities: a recording's tasks before the next recording's, except its ``tail``
+        (the finish after its draws, and the steps after that: not to be split), which goes after the analyses and draws of all the recordings
+        out (tails in the recordings' order): so the draws, which any worker takes, fill
+        the gaps, and at the end of a batch the last recordings' finishes run side by side
+        rather than the last one alone after its draws."""
         f = client.submit(
             fn,
             *args,
             key=f"{key}-{to_run[i][0].name}-{tag}",
             pure=False,
-            priority=len(to_run) - rank[i],
+            priority=-1 - rank[i] if tail else len(to_run) - rank[i],
             workers=where,
             allow_other_workers=where is not None,
         )
@@ -638,32 +647,72 @@ def _run_on_dask(
         return f
 
     def chain(i: int, steps: list[str], prev) -> None:
-        """Recording ``i``'s ``steps``, each task the one before it as input (one worker),
-        until an analyze step with draws: its analysis task, the rest when it has run."""
+        """Recording ``i``'s ``steps``, each task the one before it as input, an analyze
+        step with draws as its analysis, its draws and its finish (`split_analysis`)."""
         rec = to_run[i][0]
+        tail = False
         for k, step in enumerate(steps):
             if step == "analyze" and split_analysis(rec):
                 f = put(i, step, "analysis", analysis_task, rec, prev, key="analyze")
-                later[f.key] = steps[k + 1 :]
+                kd = put(i, step, "input", draws_input, f, key="mc-input")
+                # The draws' keys make them one Dask task group per recording
+                # ("mcdraws-<letters>", `dask.utils.key_split`): a group of more draws than
+                # twice the cluster's threads, with one dependency, is "root-ish", and
+                # Dask then queues its tasks in the scheduler and hands them out as
+                # workers free up, by priority, instead of placing them all at once by
+                # guessed durations (which left one worker with a recording's draws
+                # while the other ran a finish).
+                group = "".join(chr(ord("a") + int(c)) for c in str(i))
+                draws = [
+                    put(i, step, "draws", draws_task, kd, a, n, key=f"mcdraws-{group}-{a}")
+                    for a, n in draw_pieces(rec)
+                ]
+                # The finish goes out when the draws are done, to a worker with nothing
+                # else to run (`hand_tails`).
+                tails[i] = {"analysis": f, "draws": draws, "after": steps[k + 1 :]}
                 return
-            prev = put(i, step, "step", run_step, step, rec, prev, key=step)
+            prev = put(i, step, "step", run_step, step, rec, prev, key=step, tail=tail)
         last[prev.key] = prev
 
-    def draws_out(f) -> None:
-        """The analysis of a recording with draws has run (on one worker, where it stays):
-        its draws go to any worker, its finish back to that one."""
-        i, step, _ = owner[f.key]
-        rec = to_run[i][0]
-        where = list(client.who_has([f]).get(f.key, ())) or None
-        kd = put(i, step, "draws", draws_input, f, key="mc-input", where=where)
-        draws = [
-            put(i, step, "draws", draws_task, kd, a, n, key=f"mc-draws-{a}")
-            for a, n in draw_pieces(rec)
-        ]
-        fin = put(i, step, "finish", finish_task, rec, f, *draws, key="finish", where=where)
-        chain(i, later.pop(f.key), fin)
+    def hand_tails() -> None:
+        """The finishes whose draws are done go to workers with nothing to run, one each,
+        in the recordings' order: handed to Dask as soon as ready, a finish was placed by
+        guessed durations and could wait behind another finish on one worker while the
+        other idled (Dask's work stealing moved it a second or two later). The analysis it
+        takes is 8 MB pickled (1 ms) for 1,000 frames; it travels if it must."""
+        if not ready:
+            return
+        idle = [w for w, keys in client.processing().items() if not keys]
+        for w in idle:
+            if not ready:
+                return
+            i = ready.pop(0)
+            t = tails.pop(i)
+            rec = to_run[i][0]
+            fin = put(
+                i,
+                "analyze",
+                "finish",
+                finish_task,
+                rec,
+                t["analysis"],
+                *t["draws"],
+                key="finish",
+                tail=True,
+                where=[w],
+            )
+            chain_after(i, t["after"], fin)
 
-    later: dict = {}  # analysis task key -> the recording's steps after analyze
+    def chain_after(i: int, steps: list[str], prev) -> None:
+        rec = to_run[i][0]
+        for step in steps:
+            prev = put(i, step, "step", run_step, step, rec, prev, key=step, tail=True)
+        last[prev.key] = prev
+
+    tails: dict = {}  # recording -> its analysis, draws and later steps, till its finish
+    ready: list = []  # recordings whose draws are done, their finishes not yet out
+    draws_left: dict = {}  # recording -> how many of its draw tasks have ended
+    out_recs: set = set()  # recordings handed out and not ended
     # The recordings go out as workers free up, as many at a time as the cluster has
     # threads: handed out all at once, Dask placed them by guessed durations (each
     # recording is a task group of its own, so its queue does not hold them back) and a
@@ -682,19 +731,29 @@ def _run_on_dask(
     def refill() -> None:
         if not waiting:
             return
-        room = slots() - len({owner[k][0] for k in pending})
-        if room <= 0 and pending:
-            # a worker with nothing to do (its recordings' next tasks wait for another
-            # worker's) takes the next recording
+        n, busy = slots(), len(out_recs)
+        # one recording more than the threads: the next recording's analysis and draws run
+        # while the finishes wait (the lowest priority), so the last recording's are not
+        # left to end alone
+        room = n + 1 - busy
+        if room <= 0 and pending and busy < 2 * n:
+            # a worker with nothing to do (what is left of the recordings out waits for
+            # another worker) takes the next recording;
+            # it runs only where nothing of theirs is ready (the priorities)
             room = int(any(not keys for keys in client.processing().values()))
         for _ in range(max(room, 0 if pending else 1)):
             if waiting:
                 i = waiting.pop(0)
+                out_recs.add(i)
                 chain(i, task_steps(to_run[i][0]), start_state(to_run[i][0], str(out)))
 
     def drop(i: int) -> list:
         """Forget recording ``i``'s futures (the workers free their results); the ones
         still pending are returned."""
+        out_recs.discard(i)
+        tails.pop(i, None)
+        if i in ready:
+            ready.remove(i)
         keys = [k for k in futs if owner[k][0] == i]
         left = [futs[k] for k in keys if k in pending]
         for k in keys:
@@ -708,14 +767,16 @@ def _run_on_dask(
         refill()
         done_steps, ended = 0, set()
         n_rec = len(to_run)
-        while pending or waiting:
+        while pending or waiting or ready:
             if cancel is not None and cancel():
                 raise KeyboardInterrupt
             if not pending:
+                hand_tails()
                 refill()
             try:
                 batch = [ended_q.get(timeout=0.1)]  # `cancel` is polled 10 times a second
             except queue.Empty:
+                hand_tails()
                 continue
             while not ended_q.empty():
                 batch.append(ended_q.get())
@@ -730,10 +791,13 @@ def _run_on_dask(
                 done_steps += 1
                 state, error = None, None
                 if f.status == "finished":
-                    if kind in ("analysis", "draws"):
-                        # (its result stays on the worker: never fetched here)
-                        if kind == "analysis":
-                            draws_out(f)
+                    if kind in ("analysis", "input", "draws"):
+                        # (its result stays on the workers: never fetched here)
+                        if kind == "draws":
+                            left = draws_left[i] = draws_left.get(i, 0) + 1
+                            if left == len(tails[i]["draws"]):
+                                ready.append(i)  # its finish goes out (`hand_tails`)
+                                hand_tails()
                         _report(
                             progress, done_steps, total, len(ended), n_rec, f"{rec.name}: {step}"
                         )
@@ -774,6 +838,7 @@ def _run_on_dask(
                     progress, done_steps, total, len(ended), n_rec, f"{rec.name}: {r['status']}"
                 )
                 refill()  # a worker is free: the next recording
+            hand_tails()  # a worker with nothing to run takes a finish
         say(f"{n_rec} recording(s) in {time.perf_counter() - t_start:.1f} s")
         return False, dash, cluster_text
     except KeyboardInterrupt:

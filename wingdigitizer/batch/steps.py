@@ -1,9 +1,11 @@
 """The steps of one recording, as they run on a Dask worker.
 
 Each step is the library function its command calls: ``track`` is
-`wingdigitizer.tracking.run.track_project` (``wingdigitizer track``), ``analyze`` and
-``monte-carlo`` are one task, `wingdigitizer.analysis.export.analyze_to_files`
-(``wingdigitizer analyze [--monte-carlo N]``: the draws run beside the one analysis), ``meshes`` is `wingdigitizer.analysis.export.write_meshes`
+`wingdigitizer.tracking.run.track_project` (``wingdigitizer track``), ``analyze`` is
+`wingdigitizer.analysis.export.analyze_to_files` (``wingdigitizer analyze``); with
+``monte-carlo`` (``analyze --monte-carlo N``) it runs as the parts that function is made of,
+each a task (`analysis_task`, `draws_input`, `draws_task` per draw on any worker,
+`finish_task`: `split_analysis`), ``meshes`` is `wingdigitizer.analysis.export.write_meshes`
 (``analyze --mesh-dir``; here from the written ``results.h5``, `ResultsFile`), and
 ``export-points`` is `wingdigitizer.io.dltdv.export_dltdv` (``wingdigitizer
 export-points``). Projects are opened read-only and never written; everything goes to the
@@ -193,7 +195,7 @@ MAX_DRAW_TASKS = 20
 def split_analysis(rec: Recording) -> bool:
     """Whether ``rec``'s analyze step runs as tasks of its own (it has Monte Carlo draws):
     `analysis_task` -> `draws_input` -> `draws_task` per piece (`draw_pieces`, on any
-    worker) -> `finish_task` (on the analysis' worker)."""
+    worker) -> `finish_task` (on any worker)."""
     return "analyze" in rec.steps and "monte-carlo" in rec.steps and rec.monte_carlo >= 2
 
 
@@ -215,7 +217,8 @@ def analysis_task(rec: Recording, state: dict) -> dict:
     """The analyze step's first task: the analysis and all of its errors that needs no draws
     (`wingdigitizer.analysis.export.prepare_project_analysis`, as ``analyze`` runs it).
     Returns ``{"state", "prepared"}``; the prepared analysis stays on this worker
-    (`finish_task` runs here too), only `draws_input` leaves it."""
+    unless `finish_task` runs elsewhere (8 MB pickled for 1,000 frames); the draws get
+    only `draws_input`."""
     prepared = None
 
     def work(st: dict, out: Path) -> None:
@@ -262,7 +265,7 @@ def draws_task(draws, start: int, count: int) -> dict:
 
 
 def finish_task(rec: Recording, part: dict, *draws: dict) -> dict:
-    """The analyze step's last task, on the analysis' worker: the errors from all the draws
+    """The analyze step's last task, on any worker: the errors from all the draws
     in draw order (`finish_analysis`: the same numbers, to the last bit, as ``analyze
     --monte-carlo N``), then results.h5 and kinematics.csv (`write_analysis_files`).
     Returns the recording's state."""
@@ -428,6 +431,7 @@ _STEPS = {"track": _track, "analyze": _analyze, "meshes": _meshes, "export-point
 
 
 def task_steps(rec: Recording) -> list[str]:
-    """The tasks of a recording, in order: its steps, with ``monte-carlo`` run inside
-    ``analyze`` (as ``analyze --monte-carlo N`` does: one analysis, its draws beside it)."""
+    """The steps of a recording that are tasks (or, ``analyze`` with draws, task graphs:
+    `split_analysis`), in order: its steps, ``monte-carlo`` part of ``analyze`` (as
+    ``analyze --monte-carlo N``)."""
     return [s for s in rec.steps if s != "monte-carlo"]
