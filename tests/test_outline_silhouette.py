@@ -587,3 +587,99 @@ def test_a_chosen_front_lit_candidate_takes_the_narrower_veins_reading():
     # Measured: all 10 within 0.37 px (median 0.10); from one start, one of them 0.87 px
     # inside (the wide faint vein's reading).
     assert max(err) < 0.5, np.round(err, 2)
+
+
+def _sliver_image(edge_x, width, bg, mem, v, w, motion_px, rng, noise=2.0):
+    """A wing `width` px across from ``edge_x`` (seen nearly edge-on: a sliver; the wing to
+    the right), a marginal vein ``w`` px wide of transmittance ``v`` centred on each margin
+    (both multiply where they overlap), integrated over pixels (16x), motion-blurred by 4
+    sub-frame copies over ``motion_px`` (as the corpus renders it), optics 0.5 px, noise."""
+    import cv2
+
+    fine, W, H = 16, 64, 24
+    xf = (np.arange(W * fine) + 0.5) / fine - 0.5
+    inside = (xf >= edge_x) & (xf < edge_x + width)
+    veins = np.where(np.abs(xf - edge_x) < w / 2, v, 1.0) * np.where(
+        np.abs(xf - edge_x - width) < w / 2, v, 1.0
+    )
+    prof = (np.where(inside, mem, bg) * veins).reshape(W, fine).mean(1)
+    if motion_px:
+        sh = (np.arange(4) + 0.5) / 4 * motion_px - motion_px / 2
+        prof = np.mean([np.interp(np.arange(W) - s, np.arange(W), prof) for s in sh], 0)
+    img = cv2.GaussianBlur(np.tile(prof.astype(np.float32), (H, 1)), (0, 0), 0.5)
+    return img + rng.normal(0, noise, img.shape).astype(np.float32)
+
+
+def test_the_blurred_margin_fit_says_where_it_cannot_place_the_edge():
+    """The blurred-margin fit's uncertainty across the edge (`EdgeCandidate.edge_sigma_px`):
+    a motion-blurred margin of a wing seen nearly edge-on (a sliver 6 px across: the other
+    margin in the fit's window) is read up to ~1 px off, and says so (over the 0.5 px
+    budget, `outline.MAX_EDGE_SIGMA_PX`: the view is flagged); a broad sharp margin is read
+    within ~0.15 px and is not flagged. (forewing_patches seed 8, cam4 frame 60: slivers
+    2-5 px across read 0.6-1.3 px outside, unflagged.)"""
+    from wingdigitizer.tracking.edges import EdgeCandidate
+    from wingdigitizer.tracking.outline import MAX_EDGE_SIGMA_PX
+    from wingdigitizer.tracking.outline_silhouette import fit_front_lit_candidates
+
+    rng = np.random.default_rng(5)
+
+    def fits(width, motion):
+        err, sig = [], []
+        for e in np.linspace(30.0, 31.0, 5):
+            img = _sliver_image(e, width, 38.0, 160.0, 0.55, 3.4, motion, rng)
+            sil = Silhouette(img, np.full(img.shape, 38.0, np.float32))
+            for start in (-1.0, 1.0):
+                c = EdgeCandidate(
+                    np.array([e + start, 12.0]), 0.0, 50.0, 90.0, 0.3, "step",
+                    normal=np.array([1.0, 0.0]), tangent=np.array([1.0, 0.0]),
+                )  # fmt: skip
+                f = fit_front_lit_candidates([img], [sil], [c])[0]
+                err.append(abs(f.xy[0] - e))
+                sig.append(f.edge_sigma_px)
+        return np.array(err), np.array(sig)
+
+    (e1, s1), (e2, s2) = fits(6.0, 3.5), fits(6.0, 5.0)
+    err, sig = np.concatenate([e1, e2]), np.concatenate([s1, s2])
+    bad = err > 0.5
+    # Measured (20 fits, noise 2): 14 read 0.56-0.91 px off; 10 of them say over 0.5 px
+    # (the other 4, 0.6-0.68 px off at 3.5 px of motion, 0.16-0.24 px: a bias the formal
+    # error does not see); the 6 within 0.5 px all say over it (by chance right: the
+    # profile does not tell). Before, no fit said anything (no uncertainty: none flagged).
+    assert bad.sum() >= 8, np.round(err, 2)
+    assert np.mean(sig[bad] > MAX_EDGE_SIGMA_PX) >= 0.6, (np.round(err, 2), np.round(sig, 2))
+    err, sig = fits(30.0, 0.0)
+    # Measured: median 0.09 px, at most 0.15; uncertainty 0.13-0.17 px (none flagged).
+    assert err.max() < 0.3, np.round(err, 2)
+    assert np.all(sig < MAX_EDGE_SIGMA_PX), np.round(sig, 2)
+
+
+def test_a_view_whose_edge_is_placed_uncertainly_is_flagged_and_left_out_of_3d():
+    """A matched view whose edge the blurred-margin fit places less certainly than
+    `outline.MAX_EDGE_SIGMA_PX` is flagged with that reason and the 3D point comes from the
+    others; a certain one is not."""
+    from dataclasses import replace
+
+    from wingdigitizer.synthetic.rigs import locust_rig
+    from wingdigitizer.tracking.edges import EdgeCandidate
+    from wingdigitizer.tracking.outline import OutlineMatch, OutlineMatcher, ViewMatch
+
+    rig = locust_rig()
+    X = np.array([2.0, 1.0, 0.5])
+    uv = rig.project(X[None])[:, 0]
+    m = OutlineMatcher(rig)
+
+    def views(sigmas):
+        out = [ViewMatch(0, uv[0], np.nan, "")]
+        for k in range(1, rig.n_cameras):
+            c = EdgeCandidate(uv[k], 0.0, 20.0, 60.0, 0.2, "step", edge_sigma_px=sigmas[k])
+            out.append(ViewMatch(k, uv[k], 60.0, "", (c,), 0, np.empty((0, 2)), 0.2))
+        return tuple(out)
+
+    base = OutlineMatch(0, uv[0], views([np.nan, 0.1, 0.2, 0.3]), np.full(3, np.nan), np.nan, ())
+    ok = m._finish(base)
+    assert ok.used == (0, 1, 2, 3) and not any(v.flag for v in ok.views)
+    vague = m._finish(replace(base, views=views([np.nan, 0.1, 0.9, np.inf])))
+    assert vague.views[2].flag.startswith("edge position uncertain (+-0.90 px > 0.5")
+    assert "found no edge" in vague.views[3].flag
+    assert vague.used == (0, 1) and not vague.views[1].flag
+    assert np.linalg.norm(vague.X - X) < 1e-3  # from cam1+cam2 alone (exact here)

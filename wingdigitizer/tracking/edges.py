@@ -758,6 +758,8 @@ class EdgeCandidate:
     kind : "line" or "step"
     coherence : float, 0..1, how well one direction describes the edge there (the structure
         tensor's); low at a corner or a junction, where the crossing angle is meaningless
+    edge_sigma_px : float, the blurred-margin fit's uncertainty across the edge, px (NaN
+        where not fitted: `outline_silhouette.fit_front_lit_candidates`)
     """
 
     xy: np.ndarray
@@ -773,6 +775,7 @@ class EdgeCandidate:
     tangent: np.ndarray | None = None
     width: float = float("nan")
     fitted: bool = True
+    edge_sigma_px: float = float("nan")
 
 
 def fit_candidates(

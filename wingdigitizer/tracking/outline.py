@@ -91,6 +91,10 @@ DEFAULT_MIN_CROSSING_DEG = 15.0
 #: ill-defined. Measured on the demo: 2% of correct matches fall below 0.8, a third of the
 #: wrong ones.
 DEFAULT_MIN_COHERENCE = 0.8
+#: Matches whose edge the blurred-margin fit places less certainly than this across it
+#: (`EdgeCandidate.edge_sigma_px`, px: a motion-blurred margin, a sliver of a wing seen
+#: nearly edge-on) are flagged and left out of the 3D point: the issue's 0.5 px budget.
+MAX_EDGE_SIGMA_PX = 0.5
 #: The clicked view's flag where there is no background model to check the click against.
 UNCHECKED_FLAG = (
     "not checked against the wing's silhouette (no background model): the "
@@ -966,6 +970,19 @@ class OutlineMatcher:
             and v.chosen >= 0
             and v.candidates[v.chosen].kind == "step"
         ]
+        # The edge placed less certainly than the budget (front-lit, the blurred-margin fit's
+        # uncertainty: `outline_silhouette.fit_front_lit_candidates`).
+        vague = [
+            v.camera
+            for v in views
+            if v.camera != i
+            and v.found
+            and v.camera not in shallow
+            and v.camera not in corner
+            and v.camera not in unlike
+            and v.chosen >= 0
+            and v.candidates[v.chosen].edge_sigma_px > MAX_EDGE_SIGMA_PX
+        ]
         good = [
             v.camera
             for v in views
@@ -974,6 +991,7 @@ class OutlineMatcher:
             and v.camera not in shallow
             and v.camera not in corner
             and v.camera not in unlike
+            and v.camera not in vague
         ]
         full = self._triangulate(i, views, tuple(sorted([i] + good))) if len(good) >= 3 else None
         odd = self._odd_one_out(i, views, good, full)
@@ -1005,6 +1023,17 @@ class OutlineMatcher:
             views[k] = replace(
                 views[k], flag=f"a step where a line was clicked: another edge; {pair_txt}"
             )
+        for k in vague:
+            sg = views[k].candidates[views[k].chosen].edge_sigma_px
+            how = (
+                f"+-{sg:.2f} px > {MAX_EDGE_SIGMA_PX:g}"
+                if np.isfinite(sg)
+                else "the blurred-margin fit found no edge"
+            )
+            views[k] = replace(
+                views[k],
+                flag=f"edge position uncertain ({how}: a blurred or narrow margin); {pair_txt}",
+            )
         if odd is not None:
             k, d, z = odd
             views[k] = replace(
@@ -1019,9 +1048,14 @@ class OutlineMatcher:
             "disagrees with the other cameras",
             "a step where a line",
             "its 3D point (from",
+            "edge position uncertain",
         )
         flagged = (
-            set(shallow) | set(corner) | set(unlike) | ({odd[0]} if odd is not None else set())
+            set(shallow)
+            | set(corner)
+            | set(unlike)
+            | set(vague)
+            | ({odd[0]} if odd is not None else set())
         )
         for k in range(n):  # hand-placed or cycled views lose stale flags that no longer apply
             v = views[k]

@@ -506,7 +506,13 @@ def _blur_basis() -> np.ndarray:
 
 
 def fit_blurred_edges(
-    img, xy: np.ndarray, normals: np.ndarray, *, refine: bool = True, widths: list | None = None
+    img,
+    xy: np.ndarray,
+    normals: np.ndarray,
+    *,
+    refine: bool = True,
+    widths: list | None = None,
+    sigmas: list | None = None,
 ) -> np.ndarray:
     """Where the membrane ends, fitted on the profiles across edges near points (m, 2)
     (normals (m, 2) pointing into the wing): offsets (m,) px along the normals.
@@ -526,7 +532,9 @@ def fit_blurred_edges(
     (`tests/test_outline_silhouette.py`): median error 0.1 px sharp, 0.17 px with 3.5 px of
     motion blur. A bare step blurred by more than ~1 px is read up to ~1 px off (a faint
     vein's parameters mimic the blur): a front-lit bare margin is not in the corpus. A fit
-    at the search's end returns NaN for that row.
+    at the search's end returns NaN for that row. ``widths`` / ``sigmas`` (lists, with
+    ``refine``): the refined vein widths (m,) / the edges' formal standard errors (m,) px
+    (`_edge_sigma`) appended.
     """
     xy = np.asarray(xy, float).reshape(-1, 2)
     m = len(xy)
@@ -555,12 +563,35 @@ def fit_blurred_edges(
         # transmittance and blur bias the edge by up to ~0.5 px once blurred).
         params = np.array(_blur_params(), float)  # (K, 3): w, v, sigma
         k_best = np.argmin(rss[ar, gi], axis=1)  # the best model at the best shift
-        p_fit, _ = _refine_blurred(y, np.column_stack([c, params[k_best]]))
+        p_fit, cost = _refine_blurred(y, np.column_stack([c, params[k_best]]))
         good &= np.abs(p_fit[:, 0]) < _BLUR_SHIFTS[-1]
         c = p_fit[:, 0]
         if widths is not None:
             widths.append(np.where(good, p_fit[:, 1], np.nan))
+        if sigmas is not None:
+            sigmas.append(np.where(good, _edge_sigma(y, p_fit, cost), np.nan))
     return np.where(good, c, np.nan)
+
+
+def _edge_sigma(y: np.ndarray, p: np.ndarray, cost: np.ndarray) -> np.ndarray:
+    """The formal standard error (m,) px of the edge's shift in the blurred-edge fits ``p``
+    (m, 4) of profiles ``y`` (m, T) with misfits ``cost`` (m,): from the misfit's Jacobian
+    (`_blur_misfit_jacobian`, the two levels projected out) and the residual's variance
+    (T - 6 degrees of freedom). Large where the shift trades off against the vein's width,
+    transmittance or the blur (a motion-blurred margin, a sliver whose other margin is in
+    the window) or where the model misfits the profile."""
+    m, T = y.shape
+    _, J = _blur_misfit_jacobian(np.concatenate([y] * 5), p)
+    assert J is not None
+    A = np.einsum("mti,mtj->mij", J, J) + 1e-9 * np.eye(4)
+    e0 = np.zeros((m, 4, 1))
+    e0[:, 0, 0] = 1.0
+    try:
+        inv00 = np.linalg.solve(A, e0)[:, 0, 0]
+    except np.linalg.LinAlgError:
+        return np.full(m, np.nan)
+    var = np.maximum(cost, 0.0) / max(T - 6, 1)
+    return np.sqrt(np.maximum(inv00, 0.0) * var)
 
 
 def _blur_params() -> list[tuple[float, float, float]]:
@@ -658,6 +689,16 @@ def _refine_blurred(y: np.ndarray, p: np.ndarray, iters: int = 8) -> tuple[np.nd
 #: The second start of a chosen front-lit candidate's fit, px into the wing.
 _SECOND_START_PX = 1.0
 
+#: The blurred-margin fit's uncertainty across the edge (`EdgeCandidate.edge_sigma_px`) is
+#: its formal standard error (`_edge_sigma`) times this. The formal error assumes
+#: independent samples and the model exact; the profile's samples are 0.25 px apart on
+#: pixels 1 px wide (bilinear, correlated over ~4 samples) and the model misfits a
+#: motion-blurred margin (4 sub-frame copies, not a Gaussian) and a sliver (both margins in
+#: the window). Measured on forewing_patches and le_veins seeds 0-8 (every 20th frame,
+#: 3100 unflagged front-lit views on the right edge): the rms error across the outline is
+#: 3.5-4.8 times the formal error where that is 0.02-0.1 px (7 below, 5.8-7.6 above).
+EDGE_SIGMA_SCALE = 4.0
+
 
 def fit_front_lit_candidates(
     imgs: Sequence[np.ndarray], sils: Sequence[Silhouette | None], cands: list[EdgeCandidate]
@@ -680,29 +721,41 @@ def fit_front_lit_candidates(
     src = edges._Multi(list(imgs), np.arange(len(cands))).sub(np.array(rows))
     xy = np.array([cands[j].xy for j in rows], float)
     nr = np.array([cands[j].normal for j in rows], float)
-    offs, ws = [], []
+    offs, ws, ss = [], [], []
     for start in (0.0, _SECOND_START_PX):
         off = np.full(len(rows), start)
         got: list = []
+        sig: list = []
         for last in (False, True):  # the grid, then the grid refined, centred on the first
             off = off + np.nan_to_num(
                 fit_blurred_edges(
-                    src, xy + off[:, None] * nr, nr, refine=last, widths=got if last else None
+                    src,
+                    xy + off[:, None] * nr,
+                    nr,
+                    refine=last,
+                    widths=got if last else None,
+                    sigmas=sig if last else None,
                 )
             )
         offs.append(off)
         ws.append(got[0] if got else np.full(len(rows), np.nan))
+        ss.append(sig[0] if sig else np.full(len(rows), np.nan))
     # Two starts; where they end on different readings, the narrower vein: a wide, faint
     # vein's blur mimics a narrow one's (its edge ~1 px inside).
     w0, w1 = (np.nan_to_num(w, nan=np.inf) for w in ws)
-    off = np.where(w1 < w0 - 0.5, offs[1], offs[0])
-    for j, o in zip(rows, off, strict=True):
+    second = w1 < w0 - 0.5
+    off = np.where(second, offs[1], offs[0])
+    # A fit that ended at its search's end (NaN) has not placed the edge at all: inf.
+    sigma = EDGE_SIGMA_SCALE * np.nan_to_num(np.where(second, ss[1], ss[0]), nan=np.inf)
+    for j, o, s in zip(rows, off, sigma, strict=True):
         c = cands[j]
         assert c.tangent is not None and c.normal is not None
         ct = float(c.tangent @ c.normal)
         if abs(ct) < 1e-3 or o == 0.0:
             continue
-        out[j] = replace(c, xy=c.xy + (o / ct) * c.tangent, arc=c.arc + o / ct)
+        out[j] = replace(
+            c, xy=c.xy + (o / ct) * c.tangent, arc=c.arc + o / ct, edge_sigma_px=float(s)
+        )
     return out
 
 
