@@ -512,7 +512,7 @@ def fit_blurred_edges(
     *,
     refine: bool = True,
     widths: list | None = None,
-    sigmas: list | None = None,
+    fits: list | None = None,
 ) -> np.ndarray:
     """Where the membrane ends, fitted on the profiles across edges near points (m, 2)
     (normals (m, 2) pointing into the wing): offsets (m,) px along the normals.
@@ -532,9 +532,9 @@ def fit_blurred_edges(
     (`tests/test_outline_silhouette.py`): median error 0.1 px sharp, 0.17 px with 3.5 px of
     motion blur. A bare step blurred by more than ~1 px is read up to ~1 px off (a faint
     vein's parameters mimic the blur): a front-lit bare margin is not in the corpus. A fit
-    at the search's end returns NaN for that row. ``widths`` / ``sigmas`` (lists, with
-    ``refine``): the refined vein widths (m,) / the edges' formal standard errors (m,) px
-    (`_edge_sigma`) appended.
+    at the search's end returns NaN for that row. ``widths`` / ``fits`` (lists, with
+    ``refine``): the refined vein widths (m,) / (profiles (m, T), parameters (m, 4),
+    misfits (m,)) appended (for `_edge_sigma`).
     """
     xy = np.asarray(xy, float).reshape(-1, 2)
     m = len(xy)
@@ -568,8 +568,8 @@ def fit_blurred_edges(
         c = p_fit[:, 0]
         if widths is not None:
             widths.append(np.where(good, p_fit[:, 1], np.nan))
-        if sigmas is not None:
-            sigmas.append(np.where(good, _edge_sigma(y, p_fit, cost), np.nan))
+        if fits is not None:
+            fits.append((y, np.where(good[:, None], p_fit, np.nan), cost))
     return np.where(good, c, np.nan)
 
 
@@ -721,11 +721,16 @@ def fit_front_lit_candidates(
     src = edges._Multi(list(imgs), np.arange(len(cands))).sub(np.array(rows))
     xy = np.array([cands[j].xy for j in rows], float)
     nr = np.array([cands[j].normal for j in rows], float)
-    offs, ws, ss = [], [], []
+    offs, ws, fs = [], [], []
+    nan_fit = (
+        np.zeros((len(rows), len(_BLUR_T))),
+        np.full((len(rows), 4), np.nan),
+        np.zeros(len(rows)),
+    )
     for start in (0.0, _SECOND_START_PX):
         off = np.full(len(rows), start)
         got: list = []
-        sig: list = []
+        fit: list = []
         for last in (False, True):  # the grid, then the grid refined, centred on the first
             off = off + np.nan_to_num(
                 fit_blurred_edges(
@@ -734,19 +739,29 @@ def fit_front_lit_candidates(
                     nr,
                     refine=last,
                     widths=got if last else None,
-                    sigmas=sig if last else None,
+                    fits=fit if last else None,
                 )
             )
         offs.append(off)
         ws.append(got[0] if got else np.full(len(rows), np.nan))
-        ss.append(sig[0] if sig else np.full(len(rows), np.nan))
+        fs.append(fit[0] if fit else nan_fit)
     # Two starts; where they end on different readings, the narrower vein: a wide, faint
     # vein's blur mimics a narrow one's (its edge ~1 px inside).
     w0, w1 = (np.nan_to_num(w, nan=np.inf) for w in ws)
     second = w1 < w0 - 0.5
     off = np.where(second, offs[1], offs[0])
-    # A fit that ended at its search's end (NaN) has not placed the edge at all: inf.
-    sigma = EDGE_SIGMA_SCALE * np.nan_to_num(np.where(second, ss[1], ss[0]), nan=np.inf)
+    # The chosen fit's uncertainty; one that ended at its search's end (NaN) has not placed
+    # the edge at all: inf.
+    y, p, cost = (
+        np.where(second.reshape((-1,) + (1,) * (a.ndim - 1)), b, a)
+        for a, b in zip(*fs, strict=True)
+    )
+    done = np.isfinite(p).all(1)
+    sigma = np.full(len(rows), np.inf)
+    if done.any():
+        sigma[done] = EDGE_SIGMA_SCALE * np.nan_to_num(
+            _edge_sigma(y[done], p[done], cost[done]), nan=np.inf
+        )
     for j, o, s in zip(rows, off, sigma, strict=True):
         c = cands[j]
         assert c.tangent is not None and c.normal is not None
