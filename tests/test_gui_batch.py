@@ -34,11 +34,18 @@ def projects(tmp_path_factory):
     return opened, season
 
 
-def _wait(job, timeout=300.0):
+def _wait(job, timeout=300.0, until=None):
+    """Until ``job`` has finished and, if given, ``until()`` holds: the job's thread marks
+    it finished just before it emits ``succeeded``, whose slot (the summary, say) runs in a
+    later turn of the event loop, so under load a fixed number of turns was not enough."""
     t0 = time.monotonic()
     while not job.is_finished and time.monotonic() - t0 < timeout:
         QtWidgets.QApplication.processEvents()
         time.sleep(0.02)
+    t1 = time.monotonic()
+    while until is not None and not until() and time.monotonic() - t1 < 30.0:
+        QtWidgets.QApplication.processEvents()
+        time.sleep(0.01)
     for _ in range(10):
         QtWidgets.QApplication.processEvents()
     assert job.is_finished
@@ -87,7 +94,7 @@ def test_dialog_runs_the_batch_and_shows_the_summary(qtbot, projects, tmp_path):
     d.run()
     assert d.spec_path == tmp_path / "out" / "batch.toml"
     assert "wingdigitizer batch" in d.command.text()
-    _wait(d.job)
+    _wait(d.job, until=lambda: d.summary_dialog is not None)
     assert d.job.error is None, d.job.error
     sd = d.summary_dialog
     assert sd is not None
