@@ -30,10 +30,14 @@ SDs) on each. Times, in the same run:
 its neighbours come and go), so each run's ratio is printed, and the ratio of the best times
 of each side. Figures: wall time of each, the speed-up (goal >= 1.8x), the CPU time of the
 peer and of each worker, the fixed overhead (the batch's wall time less the busiest worker's
-time in its steps), where the wall time went (when the cluster was up, when each worker's
-last recording ended and so how long one idled at the end, the time after the last), the
-peak resident memory of each worker (from the summary's ``worker_peak_mb``), and the load
-average before and after (a load above 2 takes cores from the workers).
+time in its tasks), where the wall time went (when the cluster was up, when each worker's
+last task ended and so how long one idled at the end, the time after the last), per worker
+its tasks, their time and CPU and the time it waited between them (the hand-out, the
+transfers, the scheduler), the last dozen tasks one by one (worker, recording, task, start
+and end: a recording with draws is an analysis, a task per draw and a finish, on any
+worker), the mean CPU of each kind of task, the peak resident memory of each worker (from
+the summary's ``worker_peak_mb``), and the load average before and after (a load above 2
+takes cores from the workers). The tasks' records come from the manifest (``tasks``).
 
 ``--side-by-side`` runs fixed work in two plain processes at once against one alone, in CPU
 time (an interpreter loop; numpy over arrays in L2, in L3, in memory; one recording's steps):

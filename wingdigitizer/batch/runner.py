@@ -682,7 +682,14 @@ def _run_on_dask(
         takes is 8 MB pickled (1 ms) for 1,000 frames; it travels if it must."""
         if not ready:
             return
-        idle = [w for w, keys in client.processing().items() if not keys]
+        proc = client.processing()
+        running = {k for keys in proc.values() for k in keys}
+        if any(
+            owner[k][2] == "draws" and owner[k][0] in inputs_done and k not in running
+            for k in pending
+        ):
+            return  # draws are queued in the scheduler: a free worker gets one of them first
+        idle = [w for w, keys in proc.items() if not keys]
         for w in idle:
             if not ready:
                 return
@@ -713,6 +720,7 @@ def _run_on_dask(
     ready: list = []  # recordings whose draws are done, their finishes not yet out
     draws_left: dict = {}  # recording -> how many of its draw tasks have ended
     out_recs: set = set()  # recordings handed out and not ended
+    inputs_done: set = set()  # recordings whose draws can run (`draws_input` done)
     # The recordings go out as workers free up, as many at a time as the cluster has
     # threads: handed out all at once, Dask placed them by guessed durations (each
     # recording is a task group of its own, so its queue does not hold them back) and a
@@ -793,6 +801,8 @@ def _run_on_dask(
                 if f.status == "finished":
                     if kind in ("analysis", "input", "draws"):
                         # (its result stays on the workers: never fetched here)
+                        if kind == "input":
+                            inputs_done.add(i)
                         if kind == "draws":
                             left = draws_left[i] = draws_left.get(i, 0) + 1
                             if left == len(tails[i]["draws"]):
