@@ -130,6 +130,19 @@ _REACH_DISC = np.concatenate(
 #: The support a shallow crossing's or a corner's candidate lends a hypothesis in
 #: `OutlineMatcher._choose` (a steep, well-defined edge's: 1).
 _WEAK_SUPPORT = 0.75
+#: ... and a corner's (an ill-defined edge direction: structure-tensor coherence below
+#: ``min_coherence``): half a steep edge's. The gate takes a corner's position along the
+#: curve as certain as a steep edge's, while its crossing angle and position across the edge
+#: are both ill-defined (the wing's root, where its margins meet the body). At 0.75 two
+#: corners and a steep step 9-25 px off outvoted the right depth (a steep step and the
+#: marginal vein's centre) at le_veins seed 8's root, 4 views unflagged and wrong; on seeds
+#: 0-8 of all five sequences (every 20th frame) 0.5 changes 12 choices, none for the worse
+#: (0.4: 16, 3 for the worse; 0.6: 7).
+_CORNER_SUPPORT = 0.5
+#: A corner view (edge direction ill-defined) is trusted where it lies within this of the
+#: projection of the 3D point from the click and two or more other trusted views, px
+#: (`OutlineMatcher._confirmed_corners`; the goal's tolerance).
+_CORNER_AGREE_PX = 0.5
 #: Where the clicked view's wing is narrower than this across the click (px, to the
 #: silhouette's other margin: `outline_silhouette.wing_width`), that camera sees the wing
 #: edge-on there: the click's ray runs along the wing, whose outline it meets at a shallow
@@ -855,11 +868,11 @@ class OutlineMatcher:
             # 43 px off, on forewing_patches one 65 px off, won on one shallow candidate's
             # support over a steep one's; on fly_bare_edge seed 0 one click went the other
             # way: a steep pair 40 px off won over a steep view only a shallow one confirmed.)
+            c_coh = np.array([c.coherence for c in cq])
             c_alike *= np.where(
-                (c_sin >= np.sin(np.radians(self.min_crossing_deg)))
-                & (np.array([c.coherence for c in cq]) >= self.min_coherence),
-                1.0,
-                _WEAK_SUPPORT,
+                c_coh < self.min_coherence,
+                _CORNER_SUPPORT,
+                np.where(c_sin >= np.sin(np.radians(self.min_crossing_deg)), 1.0, _WEAK_SUPPORT),
             )
             d2 = np.sum((proj[q][:, None, :] - cxy[None]) ** 2, -1)  # (H, m)
             z2 = d2 / (_SIGMA_MODEL_PX**2 + var_h[:, None] + (sn / c_sin[None]) ** 2)
@@ -980,6 +993,13 @@ class OutlineMatcher:
         if odd is not None:
             good.remove(odd[0])
         used = tuple(sorted([i] + good)) if good else ()
+        # A corner's edge is where the well-defined views place it: trusted then.
+        confirmed = self._confirmed_corners(i, views, used, corner)
+        if confirmed:
+            corner = [k for k in corner if k not in confirmed]
+            good = sorted(good + confirmed)
+            used = tuple(sorted([i] + good))
+            full = None  # the 3D point again, with them
         if used:
             best_pair = max(good, key=lambda k: np.nan_to_num(views[k].crossing_deg, nan=90.0))
             pair_txt = f"3D from {rig.names[i]}+{rig.names[best_pair]}"
@@ -1034,6 +1054,31 @@ class OutlineMatcher:
                 full if (full is not None and odd is None) else self._triangulate(i, views, used)
             )
         return replace(m, views=tuple(views), X=X, error_mm=err, used=used)
+
+    def _confirmed_corners(
+        self, i: int, views: list[ViewMatch], used: tuple[int, ...], corner: list[int]
+    ) -> list[int]:
+        """The corner views (edge direction ill-defined) that lie within `_CORNER_AGREE_PX`
+        of where the 3D point from the click and at least two other trusted views projects.
+
+        At a corner or a junction one direction describes the edge poorly, so the crossing
+        angle and the edge's position across it are ill-defined; but where two or more
+        well-defined views and the click fix the point, a corner view that lies where they
+        place it is the same point (on the corpus, seeds 0-8 every 20th frame, 8 of the 9
+        corner views within 0.5 px were within 0.15 px of the true outline, the 9th had no
+        true crossing; with the click and one other view only, wrong pairs 20-23 px off
+        still lay within 0.6-1.1 px of their corner views: not taken)."""
+        if len(used) < 3 or not corner:
+            return []
+        X, _, _ = self._triangulate(i, views, used)
+        if not np.isfinite(X).all():
+            return []
+        out = []
+        for k in corner:
+            uv = self.rig[k].project(X[None])[0]
+            if float(np.hypot(*(uv - views[k].xy))) <= _CORNER_AGREE_PX:
+                out.append(k)
+        return out
 
     def _odd_one_out(self, i: int, views: list[ViewMatch], good: list[int], full):
         """The matched view the others disagree with, if any: (camera, px, sd) or None.
