@@ -135,7 +135,7 @@ _WEAK_SUPPORT = 0.75
 #: curve as certain as a steep edge's, while its crossing angle and position across the edge
 #: are both ill-defined (the wing's root, where its margins meet the body). At 0.75 two
 #: corners and a steep step 9-25 px off outvoted the right depth (a steep step and the
-#: marginal vein's centre) at le_veins seed 8's root, 4 views unflagged and wrong; on seeds
+#: marginal vein's centre) near le_veins seed 8's root, 4 views unflagged and wrong; on seeds
 #: 0-8 of all five sequences (every 20th frame) 0.5 changes 12 choices, none for the worse
 #: (0.4: 16, 3 for the worse; 0.6: 7).
 _CORNER_SUPPORT = 0.5
@@ -1064,10 +1064,12 @@ class OutlineMatcher:
         At a corner or a junction one direction describes the edge poorly, so the crossing
         angle and the edge's position across it are ill-defined; but where two or more
         well-defined views and the click fix the point, a corner view that lies where they
-        place it is the same point (on the corpus, seeds 0-8 every 20th frame, 8 of the 9
-        corner views within 0.5 px were within 0.15 px of the true outline, the 9th had no
-        true crossing; with the click and one other view only, wrong pairs 20-23 px off
-        still lay within 0.6-1.1 px of their corner views: not taken)."""
+        place it is the same point. On the corpus (5 sequences, seeds 0-8, every 20th frame)
+        64 of the 115 steep corner flags were on right views; 36 corner views lay within
+        0.5 px of such a point, 35 of them right (the other joined a point already wrong:
+        another of its views misread 1.6 px off). With the click and one other view only,
+        wrong pairs 20-23 px off still lay within 0.6-1.1 px of their corner views: not
+        taken."""
         if len(used) < 3 or not corner:
             return []
         X, _, _ = self._triangulate(i, views, used)
