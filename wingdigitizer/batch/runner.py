@@ -684,11 +684,21 @@ def _run_on_dask(
             return
         proc = client.processing()
         running = {k for keys in proc.values() for k in keys}
-        if any(
-            owner[k][2] == "draws" and owner[k][0] in inputs_done and k not in running
-            for k in pending
-        ):
-            return  # draws are queued in the scheduler: a free worker gets one of them first
+        stepping = {owner[k][0] for k in pending if owner[k][2] == "step"}
+
+        def can_run(k) -> bool:  # a task without a worker yet whose inputs are there
+            i, kind = owner[k][0], owner[k][2]
+            return (
+                (kind == "analysis" and i not in stepping)
+                or (kind == "input" and i in analyses_done)
+                or (kind == "draws" and i in inputs_done)
+            )
+
+        if any(k not in running and can_run(k) for k in pending):
+            # draws are queued in the scheduler, or an analysis or a draws' input just
+            # submitted or about to run (not yet on a worker): a free worker gets those
+            # first; the finish goes at the next look (a task's end, or 0.1 s)
+            return
         idle = [w for w, keys in proc.items() if not keys]
         for w in idle:
             if not ready:
@@ -721,6 +731,7 @@ def _run_on_dask(
     draws_left: dict = {}  # recording -> how many of its draw tasks have ended
     out_recs: set = set()  # recordings handed out and not ended
     inputs_done: set = set()  # recordings whose draws can run (`draws_input` done)
+    analyses_done: set = set()  # recordings whose analysis task has run
     # The recordings go out as workers free up, as many at a time as the cluster has
     # threads: handed out all at once, Dask placed them by guessed durations (each
     # recording is a task group of its own, so its queue does not hold them back) and a
@@ -801,6 +812,8 @@ def _run_on_dask(
                 if f.status == "finished":
                     if kind in ("analysis", "input", "draws"):
                         # (its result stays on the workers: never fetched here)
+                        if kind == "analysis":
+                            analyses_done.add(i)
                         if kind == "input":
                             inputs_done.add(i)
                         if kind == "draws":
