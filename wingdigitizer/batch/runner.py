@@ -699,7 +699,12 @@ def _run_on_dask(
             # submitted or about to run (not yet on a worker): a free worker gets those
             # first; the finish goes at the next look (a task's end, or 0.1 s)
             return
-        idle = [w for w, keys in proc.items() if not keys]
+        threads = {
+            w: int(v.get("nthreads", 1))
+            for w, v in client.scheduler_info().get("workers", {}).items()
+        }
+        # a thread free on a worker (a `dask worker --nthreads 4` has four)
+        idle = [w for w, keys in proc.items() for _ in range(threads.get(w, 1) - len(keys))]
         for w in idle:
             if not ready:
                 return
@@ -759,7 +764,13 @@ def _run_on_dask(
             # a worker with nothing to do (what is left of the recordings out waits for
             # another worker) takes the next recording;
             # it runs only where nothing of theirs is ready (the priorities)
-            room = int(any(not keys for keys in client.processing().values()))
+            info = client.scheduler_info().get("workers", {})
+            room = int(
+                any(
+                    len(keys) < int(info.get(w, {}).get("nthreads", 1))
+                    for w, keys in client.processing().items()
+                )
+            )
         for _ in range(max(room, 0 if pending else 1)):
             if waiting:
                 i = waiting.pop(0)
