@@ -694,36 +694,50 @@ def _run_on_dask(
                 or (kind == "draws" and i in inputs_done)
             )
 
-        if any(k not in running and can_run(k) for k in pending):
-            # draws are queued in the scheduler, or an analysis or a draws' input just
-            # submitted or about to run (not yet on a worker): a free worker gets those
-            # first; the finish goes at the next look (a task's end, or 0.1 s)
-            return
         threads = {
             w: int(v.get("nthreads", 1))
             for w, v in client.scheduler_info().get("workers", {}).items()
         }
-        # a thread free on a worker (a `dask worker --nthreads 4` has four)
-        idle = [w for w, keys in proc.items() for _ in range(threads.get(w, 1) - len(keys))]
-        for w in idle:
-            if not ready:
-                return
+        # what each worker has: its tasks, and the finishes handed to it that the scheduler
+        # does not show yet (else two went to one worker in two looks a few ms apart)
+        load = {w: len(keys) for w, keys in proc.items()}
+        for k, w in handed.items():
+            if k in pending and w in load and k not in running:
+                load[w] += 1
+
+        def give(w: str) -> None:
             i = ready.pop(0)
             t = tails.pop(i)
-            rec = to_run[i][0]
             fin = put(
                 i,
                 "analyze",
                 "finish",
                 finish_task,
-                rec,
+                to_run[i][0],
                 t["analysis"],
                 *t["draws"],
                 key="finish",
                 tail=True,
                 where=[w],
             )
+            handed[fin.key] = w
+            load[w] += 1
             chain_after(i, t["after"], fin)
+
+        # Finishes left waiting pile up for the end, where one more than the workers can
+        # share leaves one worker alone with it: past one fewer than the threads, the
+        # oldest goes now to the least busy worker (it runs there after what it has).
+        while load and len(ready) > max(1, sum(threads.values()) - 1):
+            give(min(load, key=lambda w: load[w] / max(threads.get(w, 1), 1)))
+        if not ready or any(k not in running and can_run(k) for k in pending):
+            # draws are queued in the scheduler, or an analysis or a draws' input just
+            # submitted or about to run (not yet on a worker): a free worker gets those
+            # first; the finish goes at the next look (a task's end, or 0.1 s)
+            return
+        # a thread free on a worker (a `dask worker --nthreads 4` has four)
+        for w in list(load):
+            while ready and load[w] < threads.get(w, 1):
+                give(w)
 
     def chain_after(i: int, steps: list[str], prev) -> None:
         rec = to_run[i][0]
@@ -732,6 +746,7 @@ def _run_on_dask(
         last[prev.key] = prev
 
     tails: dict = {}  # recording -> its analysis, draws and later steps, till its finish
+    handed: dict = {}  # finish key -> the worker it was handed to
     ready: list = []  # recordings whose draws are done, their finishes not yet out
     draws_left: dict = {}  # recording -> how many of its draw tasks have ended
     out_recs: set = set()  # recordings handed out and not ended
