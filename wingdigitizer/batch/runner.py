@@ -750,6 +750,7 @@ def _run_on_dask(
     ready: list = []  # recordings whose draws are done, their finishes not yet out
     draws_left: dict = {}  # recording -> how many of its draw tasks have ended
     out_recs: set = set()  # recordings handed out and not ended
+    in_tail: set = set()  # of those, the ones whose draws are done
     inputs_done: set = set()  # recordings whose draws can run (`draws_input` done)
     analyses_done: set = set()  # recordings whose analysis task has run
     # The recordings go out as workers free up, as many at a time as the cluster has
@@ -770,7 +771,9 @@ def _run_on_dask(
     def refill() -> None:
         if not waiting:
             return
-        n, busy = slots(), len(out_recs)
+        # (a recording whose draws are done, its finish all that is left, does not count:
+        # the next recording's analysis and draws go first, the finishes fill in after)
+        n, busy = slots(), len(out_recs - in_tail)
         # one recording more than the threads: the next recording's analysis and draws run
         # while the finishes wait (the lowest priority), so the last recording's are not
         # left to end alone
@@ -786,6 +789,9 @@ def _run_on_dask(
                     for w, keys in client.processing().items()
                 )
             )
+        # at most three recordings a thread out, finishes waiting included (each holds its
+        # analysis in a worker's memory)
+        room = min(room, 3 * n - len(out_recs))
         for _ in range(max(room, 0 if pending else 1)):
             if waiting:
                 i = waiting.pop(0)
@@ -796,6 +802,7 @@ def _run_on_dask(
         """Forget recording ``i``'s futures (the workers free their results); the ones
         still pending are returned."""
         out_recs.discard(i)
+        in_tail.discard(i)
         tails.pop(i, None)
         if i in ready:
             ready.remove(i)
@@ -846,6 +853,8 @@ def _run_on_dask(
                             left = draws_left[i] = draws_left.get(i, 0) + 1
                             if left == len(tails[i]["draws"]):
                                 ready.append(i)  # its finish goes out (`hand_tails`)
+                                in_tail.add(i)
+                                refill()
                                 hand_tails()
                         _report(
                             progress, done_steps, total, len(ended), n_rec, f"{rec.name}: {step}"
