@@ -684,31 +684,60 @@ def _run_on_dask(
             return
         proc = client.processing()
         running = {k for keys in proc.values() for k in keys}
-        if any(
-            owner[k][2] == "draws" and owner[k][0] in inputs_done and k not in running
-            for k in pending
-        ):
-            return  # draws are queued in the scheduler: a free worker gets one of them first
-        idle = [w for w, keys in proc.items() if not keys]
-        for w in idle:
-            if not ready:
-                return
+        stepping = {owner[k][0] for k in pending if owner[k][2] == "step"}
+
+        def can_run(k) -> bool:  # a task without a worker yet whose inputs are there
+            i, kind = owner[k][0], owner[k][2]
+            return (
+                (kind == "analysis" and i not in stepping)
+                or (kind == "input" and i in analyses_done)
+                or (kind == "draws" and i in inputs_done)
+            )
+
+        threads = {
+            w: int(v.get("nthreads", 1))
+            for w, v in client.scheduler_info().get("workers", {}).items()
+        }
+        # what each worker has: its tasks, and the finishes handed to it that the scheduler
+        # does not show yet (else two went to one worker in two looks a few ms apart)
+        load = {w: len(keys) for w, keys in proc.items()}
+        for k, w in handed.items():
+            if k in pending and w in load and k not in running:
+                load[w] += 1
+
+        def give(w: str) -> None:
             i = ready.pop(0)
             t = tails.pop(i)
-            rec = to_run[i][0]
             fin = put(
                 i,
                 "analyze",
                 "finish",
                 finish_task,
-                rec,
+                to_run[i][0],
                 t["analysis"],
                 *t["draws"],
                 key="finish",
                 tail=True,
                 where=[w],
             )
+            handed[fin.key] = w
+            load[w] += 1
             chain_after(i, t["after"], fin)
+
+        # Finishes left waiting pile up for the end, where one more than the workers can
+        # share leaves one worker alone with it: past one fewer than the threads, the
+        # oldest goes now to the least busy worker (it runs there after what it has).
+        while load and len(ready) > max(1, sum(threads.values()) - 1):
+            give(min(load, key=lambda w: load[w] / max(threads.get(w, 1), 1)))
+        if not ready or any(k not in running and can_run(k) for k in pending):
+            # draws are queued in the scheduler, or an analysis or a draws' input just
+            # submitted or about to run (not yet on a worker): a free worker gets those
+            # first; the finish goes at the next look (a task's end, or 0.1 s)
+            return
+        # a thread free on a worker (a `dask worker --nthreads 4` has four)
+        for w in list(load):
+            while ready and load[w] < threads.get(w, 1):
+                give(w)
 
     def chain_after(i: int, steps: list[str], prev) -> None:
         rec = to_run[i][0]
@@ -717,10 +746,13 @@ def _run_on_dask(
         last[prev.key] = prev
 
     tails: dict = {}  # recording -> its analysis, draws and later steps, till its finish
+    handed: dict = {}  # finish key -> the worker it was handed to
     ready: list = []  # recordings whose draws are done, their finishes not yet out
     draws_left: dict = {}  # recording -> how many of its draw tasks have ended
     out_recs: set = set()  # recordings handed out and not ended
+    in_tail: set = set()  # of those, the ones whose draws are done
     inputs_done: set = set()  # recordings whose draws can run (`draws_input` done)
+    analyses_done: set = set()  # recordings whose analysis task has run
     # The recordings go out as workers free up, as many at a time as the cluster has
     # threads: handed out all at once, Dask placed them by guessed durations (each
     # recording is a task group of its own, so its queue does not hold them back) and a
@@ -739,7 +771,9 @@ def _run_on_dask(
     def refill() -> None:
         if not waiting:
             return
-        n, busy = slots(), len(out_recs)
+        # (a recording whose draws are done, its finish all that is left, does not count:
+        # the next recording's analysis and draws go first, the finishes fill in after)
+        n, busy = slots(), len(out_recs - in_tail)
         # one recording more than the threads: the next recording's analysis and draws run
         # while the finishes wait (the lowest priority), so the last recording's are not
         # left to end alone
@@ -748,7 +782,16 @@ def _run_on_dask(
             # a worker with nothing to do (what is left of the recordings out waits for
             # another worker) takes the next recording;
             # it runs only where nothing of theirs is ready (the priorities)
-            room = int(any(not keys for keys in client.processing().values()))
+            info = client.scheduler_info().get("workers", {})
+            room = int(
+                any(
+                    len(keys) < int(info.get(w, {}).get("nthreads", 1))
+                    for w, keys in client.processing().items()
+                )
+            )
+        # at most three recordings a thread out, finishes waiting included (each holds its
+        # analysis in a worker's memory)
+        room = min(room, 3 * n - len(out_recs))
         for _ in range(max(room, 0 if pending else 1)):
             if waiting:
                 i = waiting.pop(0)
@@ -759,6 +802,7 @@ def _run_on_dask(
         """Forget recording ``i``'s futures (the workers free their results); the ones
         still pending are returned."""
         out_recs.discard(i)
+        in_tail.discard(i)
         tails.pop(i, None)
         if i in ready:
             ready.remove(i)
@@ -801,12 +845,16 @@ def _run_on_dask(
                 if f.status == "finished":
                     if kind in ("analysis", "input", "draws"):
                         # (its result stays on the workers: never fetched here)
+                        if kind == "analysis":
+                            analyses_done.add(i)
                         if kind == "input":
                             inputs_done.add(i)
                         if kind == "draws":
                             left = draws_left[i] = draws_left.get(i, 0) + 1
                             if left == len(tails[i]["draws"]):
                                 ready.append(i)  # its finish goes out (`hand_tails`)
+                                in_tail.add(i)
+                                refill()
                                 hand_tails()
                         _report(
                             progress, done_steps, total, len(ended), n_rec, f"{rec.name}: {step}"
