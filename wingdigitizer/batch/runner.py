@@ -653,8 +653,15 @@ def _run_on_dask(
         tail = False
         for k, step in enumerate(steps):
             if step == "analyze" and split_analysis(rec):
+                group = "".join(chr(ord("a") + int(c)) for c in str(i))
                 f = put(i, step, "analysis", analysis_task, rec, prev, key="analyze")
-                kd = put(i, step, "input", draws_input, f, key="mc-input")
+                # The draws' input is a task group of its own per recording too
+                # ("mcinput-<letters>"): Dask counts a group's dependencies' tasks, and one
+                # "mc-input" group of every recording's inputs made the draws of the 5th
+                # recording on not root-ish; they were then all placed at once on the
+                # worker holding their input, and at the end of a batch one worker ran the
+                # last recording's draws one after another while the other idled 2-3 s.
+                kd = put(i, step, "input", draws_input, f, key=f"mcinput-{group}")
                 # The draws' keys make them one Dask task group per recording
                 # ("mcdraws-<letters>", `dask.utils.key_split`): a group of more draws than
                 # twice the cluster's threads, with one dependency, is "root-ish", and
@@ -662,7 +669,6 @@ def _run_on_dask(
                 # workers free up, by priority, instead of placing them all at once by
                 # guessed durations (which left one worker with a recording's draws
                 # while the other ran a finish).
-                group = "".join(chr(ord("a") + int(c)) for c in str(i))
                 draws = [
                     put(i, step, "draws", draws_task, kd, a, n, key=f"mcdraws-{group}-{a}")
                     for a, n in draw_pieces(rec)
