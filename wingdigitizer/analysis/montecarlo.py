@@ -624,19 +624,7 @@ def monte_carlo_kinematics(
         template_start=template_start,
         convention=convention,
     )
-    mc = monte_carlo(
-        kd.draw,
-        kd.rig,
-        kd.X,
-        kd.visible,
-        kd.sigma_px,
-        kd.n_draws,
-        seed=kd.seed,
-        workers=workers,
-        progress=progress,
-        cancel=cancel,
-    )
-    return kinematics_errors(mc)
+    return kd.run_all(workers=workers, progress=progress, cancel=cancel)
 
 
 @dataclass(frozen=True)
@@ -660,6 +648,29 @@ class KinematicsDraws:
         return monte_carlo_draws(
             self.draw, self.rig, self.X, self.visible, self.sigma_px, start, count, seed=self.seed
         )
+
+    def run_all(
+        self,
+        *,
+        workers: int | None = None,
+        progress: Callable[[float, str], None] | None = None,
+        cancel: Callable[[], bool] | None = None,
+    ) -> KinematicsErrors:
+        """All the draws in ``workers`` processes (`monte_carlo`), as `KinematicsErrors`:
+        the same, to the last bit, as `run` in any pieces given to `errors` in draw order."""
+        mc = monte_carlo(
+            self.draw,
+            self.rig,
+            self.X,
+            self.visible,
+            self.sigma_px,
+            self.n_draws,
+            seed=self.seed,
+            workers=workers,
+            progress=progress,
+            cancel=cancel,
+        )
+        return kinematics_errors(mc)
 
     def chunks(self, size: int = 1) -> list[tuple[int, int]]:
         """``(start, count)`` pieces of ``size`` draws covering the run, in draw order."""

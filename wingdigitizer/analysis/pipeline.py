@@ -853,24 +853,10 @@ def monte_carlo_errors(
     """`analyze_project`'s draws: all of ``prepared.draws`` in ``workers`` processes
     (`monte_carlo`), as `KinematicsErrors`. The same, to the last bit, as the draws run in
     any pieces anywhere and given to `KinematicsDraws.errors` in draw order."""
-    from wingdigitizer.analysis.montecarlo import kinematics_errors, monte_carlo
-
     kd = prepared.draws
     if kd is None:
         raise InputError("the analysis was prepared without Monte Carlo draws")
-    mc = monte_carlo(
-        kd.draw,
-        kd.rig,
-        kd.X,
-        kd.visible,
-        kd.sigma_px,
-        kd.n_draws,
-        seed=kd.seed,
-        workers=workers,
-        progress=progress,
-        cancel=cancel,
-    )
-    return kinematics_errors(mc)
+    return kd.run_all(workers=workers, progress=progress, cancel=cancel)
 
 
 def finish_analysis(
