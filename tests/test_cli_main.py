@@ -141,3 +141,79 @@ def test_force_is_declared_once_however_often_it_is_asked_for():
     add_output(p, metavar="X", help="x")
     add_force(p)  # a helper asking again: no "conflicting option string" error
     assert p.parse_args(["-o", "x", "--force"]).force
+
+
+_EXIT_SCRIPT = """
+import atexit, sys, threading, time
+from wingdigitizer.cli.entry import console_main, main
+
+class Teardown:  # destroyed in the interpreter's teardown of this module, if there is one
+    def __del__(self):
+        sys.stderr.write("torn down\\n")
+
+keep = Teardown()
+atexit.register(lambda: sys.stderr.write("exit handler ran\\n"))
+how = sys.argv[1]
+if how == "thread":  # a thread that is not a daemon, still running when the command ends
+    import wingdigitizer.cli.info as info
+
+    def late():
+        time.sleep(0.3)
+        print("thread done", flush=True)
+
+    def run(args, command=info.run):
+        code = command(args)
+        threading.Thread(target=late).start()
+        return code
+
+    info.run = run
+argv = ["info", sys.argv[2]]
+if how == "plain":
+    sys.exit(main(argv))
+console_main(argv)
+"""
+
+
+def _exit_run(tmp_path, how):
+    path = tmp_path / "calib.json"
+    save_calibration(locust_rig(), path)
+    return subprocess.run(
+        [sys.executable, "-c", _EXIT_SCRIPT, how, str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_the_console_script_exits_without_the_interpreters_teardown(tmp_path):
+    """`console_main` flushes the command's output, runs the exit handlers (project locks,
+    multiprocessing, Dask) and leaves without the teardown of every imported module (0.3-0.4 s
+    of CPU after an analysis or a batch); a plain `sys.exit(main())` tears down."""
+    fast = _exit_run(tmp_path, "console")
+    assert fast.returncode == 0, fast.stderr
+    assert "cameras" in fast.stdout.lower()  # info's output, all of it flushed
+    assert fast.stderr.splitlines() == ["exit handler ran"]
+    plain = _exit_run(tmp_path, "plain")
+    assert plain.returncode == 0 and plain.stdout == fast.stdout
+    assert plain.stderr.splitlines() == ["exit handler ran", "torn down"]
+
+
+def test_the_console_script_waits_for_a_running_thread(tmp_path):
+    """A thread that is not a daemon still runs when the command ends: the normal exit, which
+    waits for it (its output is not lost)."""
+    r = _exit_run(tmp_path, "thread")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.rstrip().endswith("thread done")
+    assert "torn down" in r.stderr
+
+
+def test_the_console_script_passes_on_argparses_exit_codes(tmp_path):
+    for argv, code in ((["--version"], 0), (["info"], 2), (["no-such-command"], 2)):
+        r = subprocess.run(
+            [sys.executable, "-m", "wingdigitizer", *argv],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert r.returncode == code, (argv, r.stderr)
+    assert r.stderr.strip().splitlines()[-1].startswith("wingdigitizer: error:")

@@ -1,8 +1,6 @@
 """`python -m wingdigitizer ...`: the same as the `wingdigitizer` command."""
 
-import sys
-
-from wingdigitizer.cli import main
+from wingdigitizer.cli.entry import console_main
 
 if __name__ == "__main__":  # importing the module (e.g. walking the package) runs nothing
-    sys.exit(main())
+    console_main()

@@ -10,6 +10,7 @@ Run from the repository root::
     python tests/benchmarks/bench_batch.py --spawn        # workers started afresh (the old way)
     python tests/benchmarks/bench_batch.py --parts [--spawn]   # the cluster's fixed costs alone
     python tests/benchmarks/bench_batch.py --side-by-side      # two plain processes vs one
+    python tests/benchmarks/bench_batch.py --plain-exit        # both sides exit as before round 6
 
 Builds the demo's digitized project (1,000 frames x 68 points, the size of a season's
 recording: "4 cameras x 1,000+ frames"; ``--frames`` to change it) and copies it 8 times
@@ -18,7 +19,8 @@ SDs) on each. Times, in the same run:
 
 1. one after another: every recording's steps called in order in one fresh process (with
    numpy single-threaded, as Dask's Nanny starts its workers), with the same step functions
-   and settings the workers run (`wingdigitizer.batch.steps.run_step`), its start included;
+   and settings the workers run (`wingdigitizer.batch.steps.run_step`), its start and exit
+   included;
 2. the batch: a fresh process that starts the fork server first thing (as `wingdigitizer
    batch` does), reads the spec and calls `run_batch` on an embedded LocalCluster of 2 worker
    processes: its start (interpreter, imports, cluster) and exit included, as the peer's;
@@ -244,13 +246,27 @@ def side_by_side(frames: int, reps: int = 2) -> None:
     print(f"load after: {_uptime()}")
 
 
+def _exit(code: int = 0) -> None:
+    """How both sides' processes end: as the `wingdigitizer` command does
+    (`wingdigitizer.cli.entry.exit_now`: outputs flushed, exit handlers run, no teardown of
+    the imported modules), or with ``WINGDIGITIZER_BENCH_PLAIN_EXIT=1`` (``--plain-exit``) the
+    interpreter's normal exit, as before round 6."""
+    if os.environ.get("WINGDIGITIZER_BENCH_PLAIN_EXIT", "") not in ("", "0"):
+        return
+    from wingdigitizer.cli.entry import exit_now
+
+    exit_now(code)
+
+
 def main() -> None:
     if sys.argv[1:2] == ["--sequential"]:
-        return sequential(sys.argv[2], sys.argv[3])
+        sequential(sys.argv[2], sys.argv[3])
+        return _exit()
     if sys.argv[1:2] == ["--side-child"]:
         return side_child(sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5]))
     if sys.argv[1:2] == ["--cluster"]:
-        return run_cluster(sys.argv[2], sys.argv[3], len(sys.argv) > 4)
+        run_cluster(sys.argv[2], sys.argv[3], len(sys.argv) > 4)
+        return _exit()
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="4 recordings x 80 frames")
     ap.add_argument("--frames", type=int, default=1000, help="frames a recording (1000)")
@@ -266,6 +282,12 @@ def main() -> None:
         "--spawn",
         action="store_true",
         help="start the LocalCluster's workers afresh (WINGDIGITIZER_BATCH_SPAWN=1), not forked",
+    )
+    ap.add_argument(
+        "--plain-exit",
+        action="store_true",
+        help="both sides' processes end with the interpreter's normal exit (its teardown of "
+        "every imported module), not as the wingdigitizer command does",
     )
     ap.add_argument("--parts", action="store_true", help="the cluster's fixed costs alone")
     ap.add_argument(
@@ -283,6 +305,8 @@ def main() -> None:
     args = ap.parse_args()
     if args.spawn:
         os.environ["WINGDIGITIZER_BATCH_SPAWN"] = "1"
+    if args.plain_exit:
+        os.environ["WINGDIGITIZER_BENCH_PLAIN_EXIT"] = "1"
     if args.parts:
         return parts()
     if args.side_by_side:
@@ -293,7 +317,8 @@ def main() -> None:
         spec_path = build(root, frames, n, args.draws)
         print(
             f"{n} recordings of {frames} frames x 68 points, steps analyze + monte-carlo "
-            f"({args.draws} draws)"
+            f"({args.draws} draws); both sides' processes end "
+            + ("with the normal exit (--plain-exit)" if args.plain_exit else "as the command does")
         )
         print(f"load before: {_uptime()}")
         # The peer: a fresh process with the environment Dask's Nanny gives a worker (numpy

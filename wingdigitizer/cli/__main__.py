@@ -1,8 +1,6 @@
 """`python -m wingdigitizer.cli ...`: the same as the `wingdigitizer` command."""
 
-import sys
-
-from wingdigitizer.cli.entry import main
+from wingdigitizer.cli.entry import console_main
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

@@ -4,19 +4,24 @@ Each subcommand is a thin wrapper over a library function, in a module of its ow
 package (`COMMAND_MODULES`). `main` turns every failure into one line: bad input is
 ``error: ...`` with exit code 2, never a traceback; an unforeseen exception is
 ``internal error: ...`` with exit code 1 and its traceback written to a log file; Ctrl+C
-exits with 130.
+exits with 130. `console_main` (the console script and ``python -m wingdigitizer``) runs
+`main` and then ends the process with `exit_now`: its outputs flushed and its exit handlers
+run, without the interpreter's teardown of every module it imported.
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib
 import logging
 import os
 import sys
+import threading
 import traceback
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
 
 from wingdigitizer import __version__
 from wingdigitizer.cli.options import add_verbosity
@@ -187,6 +192,55 @@ def main(argv: Sequence[str] | None = None) -> int:
         configure_logging_off()
 
 
+def console_main(argv: Sequence[str] | None = None) -> NoReturn:
+    """The console script (``wingdigitizer ARGS``, ``python -m wingdigitizer ARGS``): `main`,
+    then `exit_now` with its code (argparse's own exits, ``--help`` and usage errors, too)."""
+    try:
+        code = main(argv)
+    except SystemExit as e:  # argparse: --help, --version, a usage error
+        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+        if not isinstance(e.code, int | None):
+            print(e.code, file=sys.stderr)
+    exit_now(code)
+
+
+def exit_now(code: int) -> NoReturn:
+    """End the process with ``code`` once a command is done: stdout and stderr flushed, the
+    log's handlers flushed and closed, the exit handlers run (`atexit`: project locks
+    released, multiprocessing's children and finalizers, Dask's), then ``os._exit``, without
+    the interpreter's teardown of every module still imported. That teardown is the slow part
+    of an exit: 0.3-0.4 s of CPU after an analysis (scipy, h5py, numpy) or a batch (Dask's
+    modules), with the command's work long done and a pipe reading its output still open.
+
+    Falls back to a normal ``sys.exit`` where the teardown may still have work to do: a
+    thread that is not a daemon still running (the interpreter would wait for it), or Qt
+    imported (the window's objects and `QSettings` are written back as they are destroyed)."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except BrokenPipeError:  # the reader went away (`| head`): nothing more to say
+            if stream is sys.stdout:
+                _silence_stdout()
+                code = code or 141
+        except (AttributeError, OSError, ValueError):
+            pass
+    others = [
+        t
+        for t in threading.enumerate()
+        if t is not threading.main_thread() and not t.daemon and t.is_alive()
+    ]
+    if others or "PySide6" in sys.modules:
+        sys.exit(code)
+    logging.shutdown()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):  # what an exit handler printed
+        try:
+            stream.flush()
+        except (AttributeError, OSError, ValueError):
+            pass
+    os._exit(code)
+
+
 def configure_logging_off() -> None:
     """Close and remove the handlers `configure_logging` added (tests call `main` repeatedly)."""
     logger = logging.getLogger("wingdigitizer")
@@ -231,4 +285,4 @@ def _os_error_text(e: OSError) -> str:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()
