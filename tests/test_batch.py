@@ -314,9 +314,9 @@ def test_season_on_a_local_cluster_then_resume(season, tmp_path, capsys):
 
 def test_a_recordings_draws_as_tasks_in_any_order_equal_one_analyze(season, tmp_path):
     """The analyze step with draws as the batch splits it (analysis, one task per draw on
-    any worker, finish), the draws ending in any order: the files of a single `analyze
-    --monte-carlo 5`, bit for bit; a failed analysis fails
-    the finish with its reason."""
+    any worker, results.h5's mesh rows on another, finish), the draws ending in any order:
+    the files of a single `analyze --monte-carlo 5`, bit for bit, with the rows from their own
+    task or from the finish; a failed analysis fails the finish with its reason."""
     import pickle
 
     from wingdigitizer.analysis.export import analyze_to_files
@@ -328,6 +328,7 @@ def test_a_recordings_draws_as_tasks_in_any_order_equal_one_analyze(season, tmp_
         draws_input,
         draws_task,
         finish_task,
+        rows_task,
         split_analysis,
         start_state,
         task_count,
@@ -342,19 +343,28 @@ def test_a_recordings_draws_as_tasks_in_any_order_equal_one_analyze(season, tmp_
     )
     rec, bad = load_spec(spec).recordings
     assert split_analysis(rec) and draw_pieces(rec) == [(k, 1) for k in range(5)]
-    assert task_count(rec) == 1 + 2 + 5
+    assert task_count(rec) == 1 + 3 + 5
     part = analysis_task(rec, start_state(rec, str(tmp_path / "out")))
     kd = draws_input(part)
     # the draws as other workers get them (pickled), ending in another order
     draws = [draws_task(pickle.loads(pickle.dumps(kd)), a, n) for a, n in draw_pieces(rec)]
-    state = finish_task(rec, part, *[draws[k] for k in (3, 0, 4, 2, 1)])
+    # the mesh rows on yet another worker (the analysis pickled), back to the finish pickled
+    rows = pickle.loads(pickle.dumps(rows_task(pickle.loads(pickle.dumps(part)))))
+    assert rows["rows"] is not None and rows["rows"]["mesh_done"].any()
+    state = finish_task(rec, part, *[draws[k] for k in (3, 0, 4, 2, 1)], rows=rows)
     assert state["error"] is None and state["done_steps"] == ["analyze"], state["error"]
     assert [t["task"] for t in state["tasks"]] == [
         "analysis",
         *(f"draws {k}-{k}" for k in range(5)),
+        "mesh rows",
         "finish",
     ]
     assert state["metrics"]["monte_carlo_draws"] == 5
+    # and without the rows' task (the finish computes them, as `analyze` does)
+    alone = finish_task(rec, part, *draws)
+    assert alone["error"] is None and "mesh rows" not in [t["task"] for t in alone["tasks"]]
+    (tmp_path / "out/trial01/results.h5").rename(tmp_path / "no_rows_task.h5")
+    state = finish_task(rec, part, *draws, rows=rows)
     single = analyze_to_files(
         season / "day1/trial01.wdproj",
         load_wing_definition("locust_hindwing"),
@@ -367,13 +377,17 @@ def test_a_recordings_draws_as_tasks_in_any_order_equal_one_analyze(season, tmp_
     )
     assert single.result.errors.n_draws == 5
     _same_results(tmp_path / "out/trial01/results.h5", tmp_path / "single.h5")
+    _same_results(tmp_path / "no_rows_task.h5", tmp_path / "single.h5")
     assert (tmp_path / "out/trial01/kinematics.csv").read_text() == (
         tmp_path / "single.csv"
     ).read_text()
 
     part = analysis_task(bad, start_state(bad, str(tmp_path / "out")))
     assert part["prepared"] is None and draws_input(part) is None
-    failed = finish_task(bad, part, *[draws_task(None, a, n) for a, n in draw_pieces(bad)])
+    assert rows_task(part) == {"rows": None, "task": None}
+    failed = finish_task(
+        bad, part, *[draws_task(None, a, n) for a, n in draw_pieces(bad)], rows=rows_task(part)
+    )
     assert failed["failed_step"] == "analyze" and "damaged.wdproj" in failed["error"]
 
 

@@ -967,11 +967,13 @@ def write_analysis_files(
     phase=None,
     progress: ProgressCallback | None = None,
     cancel: CancelCallback | None = None,
+    mesh_rows: dict[str, np.ndarray] | None = None,
 ) -> AnalysisFiles:
-    """`analyze_to_files`'s last part: write the files of ``result`` (an `AnalysisResult`)."""
+    """`analyze_to_files`'s last part: write the files of ``result`` (an `AnalysisResult`);
+    ``mesh_rows`` as `write_results_h5` takes them."""
     if phase is not None:
         phase("write")
-    h5 = write_results_h5(result, output, progress=progress, cancel=cancel)
+    h5 = write_results_h5(result, output, progress=progress, cancel=cancel, mesh_rows=mesh_rows)
     csv_out = write_kinematics_csv(result, csv_path) if csv_path else None
     if body_csv:
         write_body_csv(result, body_csv)

@@ -592,6 +592,7 @@ def _run_on_dask(
         draws_input,
         draws_task,
         finish_task,
+        rows_task,
         run_step,
         split_analysis,
         task_count,
@@ -623,20 +624,33 @@ def _run_on_dask(
     ended_q: queue.SimpleQueue = queue.SimpleQueue()
     pending: set = set()
 
-    def put(i: int, step: str, kind: str, fn, *args, key: str, tail: bool = False, where=None):
+    def put(
+        i: int,
+        step: str,
+        kind: str,
+        fn,
+        *args,
+        key: str,
+        tail: bool = False,
+        where=None,
+        first: float = 0.0,
+        kwargs=None,
+    ):
         """Submit a task of recording ``i`` (``kind``: "step" and "finish" give its state).
 
         Priorities: a recording's tasks before the next recording's, except its ``tail``
         (the finish after its draws, and the steps after that: not to be split), which goes after the analyses and draws of all the recordings
         out (tails in the recordings' order): so the draws, which any worker takes, fill
         the gaps, and at the end of a batch the last recordings' finishes run side by side
-        rather than the last one alone after its draws."""
+        rather than the last one alone after its draws. ``first`` (< 1) puts a task before
+        the recording's others on the same worker (the draws' input, then the mesh rows)."""
         f = client.submit(
             fn,
             *args,
+            **(kwargs or {}),
             key=f"{key}-{to_run[i][0].name}-{tag}",
             pure=False,
-            priority=-1 - rank[i] if tail else len(to_run) - rank[i],
+            priority=-1 - rank[i] if tail else len(to_run) - rank[i] + first,
             workers=where,
             allow_other_workers=where is not None,
         )
@@ -661,7 +675,7 @@ def _run_on_dask(
                 # recording on not root-ish; they were then all placed at once on the
                 # worker holding their input, and at the end of a batch one worker ran the
                 # last recording's draws one after another while the other idled 2-3 s.
-                kd = put(i, step, "input", draws_input, f, key=f"mcinput-{group}")
+                kd = put(i, step, "input", draws_input, f, key=f"mcinput-{group}", first=0.2)
                 # The draws' keys make them one Dask task group per recording
                 # ("mcdraws-<letters>", `dask.utils.key_split`): a group of more draws than
                 # twice the cluster's threads, with one dependency, is "root-ish", and
@@ -673,9 +687,14 @@ def _run_on_dask(
                     put(i, step, "draws", draws_task, kd, a, n, key=f"mcdraws-{group}-{a}")
                     for a, n in draw_pieces(rec)
                 ]
-                # The finish goes out when the draws are done, to a worker with nothing
-                # else to run (`hand_tails`).
-                tails[i] = {"analysis": f, "draws": draws, "after": steps[k + 1 :]}
+                # results.h5's mesh rows (a quarter of a 1,000-frame write) beside the
+                # draws, on the analysis' worker after the input (placed there by Dask: a
+                # group of one, its data there), so that the finish, the recording's serial
+                # end (at the end of a batch, one worker's alone), only writes them.
+                rows = put(i, step, "rows", rows_task, f, key=f"mcrows-{group}", first=0.1)
+                # The finish goes out when the draws and the rows are done, to a worker with
+                # nothing else to run (`hand_tails`).
+                tails[i] = {"analysis": f, "draws": draws, "rows": rows, "after": steps[k + 1 :]}
                 return
             prev = put(i, step, "step", run_step, step, rec, prev, key=step, tail=tail)
         last[prev.key] = prev
@@ -698,6 +717,7 @@ def _run_on_dask(
                 (kind == "analysis" and i not in stepping)
                 or (kind == "input" and i in analyses_done)
                 or (kind == "draws" and i in inputs_done)
+                or (kind == "rows" and i in analyses_done)
             )
 
         threads = {
@@ -722,6 +742,7 @@ def _run_on_dask(
                 to_run[i][0],
                 t["analysis"],
                 *t["draws"],
+                kwargs={"rows": t["rows"]},
                 key="finish",
                 tail=True,
                 where=[w],
@@ -849,15 +870,15 @@ def _run_on_dask(
                 done_steps += 1
                 state, error = None, None
                 if f.status == "finished":
-                    if kind in ("analysis", "input", "draws"):
+                    if kind in ("analysis", "input", "draws", "rows"):
                         # (its result stays on the workers: never fetched here)
                         if kind == "analysis":
                             analyses_done.add(i)
                         if kind == "input":
                             inputs_done.add(i)
-                        if kind == "draws":
+                        if kind in ("draws", "rows"):
                             left = draws_left[i] = draws_left.get(i, 0) + 1
-                            if left == len(tails[i]["draws"]):
+                            if left == len(tails[i]["draws"]) + 1:  # and the rows
                                 ready.append(i)  # its finish goes out (`hand_tails`)
                                 in_tail.add(i)
                                 refill()

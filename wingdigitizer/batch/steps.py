@@ -5,7 +5,7 @@ Each step is the library function its command calls: ``track`` is
 `wingdigitizer.analysis.export.analyze_to_files` (``wingdigitizer analyze``); with
 ``monte-carlo`` (``analyze --monte-carlo N``) it runs as the parts that function is made of,
 each a task (`analysis_task`, `draws_input`, `draws_task` per draw on any worker,
-`finish_task`: `split_analysis`), ``meshes`` is `wingdigitizer.analysis.export.write_meshes`
+`rows_task` beside them, `finish_task`: `split_analysis`), ``meshes`` is `wingdigitizer.analysis.export.write_meshes`
 (``analyze --mesh-dir``; here from the written ``results.h5``, `ResultsFile`), and
 ``export-points`` is `wingdigitizer.io.dltdv.export_dltdv` (``wingdigitizer
 export-points``). Projects are opened read-only and never written; everything goes to the
@@ -39,6 +39,7 @@ __all__ = [
     "split_analysis",
     "task_count",
     "one_line_reason",
+    "rows_task",
     "run_step",
     "start_state",
     "task_steps",
@@ -195,7 +196,7 @@ MAX_DRAW_TASKS = 20
 def split_analysis(rec: Recording) -> bool:
     """Whether ``rec``'s analyze step runs as tasks of its own (it has Monte Carlo draws):
     `analysis_task` -> `draws_input` -> `draws_task` per piece (`draw_pieces`, on any
-    worker) -> `finish_task` (on any worker)."""
+    worker), and `rows_task` beside them -> `finish_task` (on any worker)."""
     return "analyze" in rec.steps and "monte-carlo" in rec.steps and rec.monte_carlo >= 2
 
 
@@ -210,7 +211,7 @@ def draw_pieces(rec: Recording) -> list[tuple[int, int]]:
 def task_count(rec: Recording) -> int:
     """How many tasks ``rec`` runs (the batch's progress counts them)."""
     n = len(task_steps(rec))
-    return n + 2 + len(draw_pieces(rec)) if split_analysis(rec) else n
+    return n + 3 + len(draw_pieces(rec)) if split_analysis(rec) else n
 
 
 def analysis_task(rec: Recording, state: dict) -> dict:
@@ -264,11 +265,34 @@ def draws_task(draws, start: int, count: int) -> dict:
     }
 
 
-def finish_task(rec: Recording, part: dict, *draws: dict) -> dict:
+def rows_task(part: dict) -> dict:
+    """The mesh rows ``results.h5`` stores for an `analysis_task`'s result
+    (`wingdigitizer.analysis.export.results_mesh_rows`: every frame's at once, 0.25 s of CPU
+    of a 1,000-frame write), on any worker while the draws run, so that `finish_task`, the
+    serial end of a recording, only writes them: ``{"rows", "task"}``. The rows are those the
+    write would compute (the same function on the same analysis, to the last bit); None
+    (the analysis failed, a template fit, or any error here) leaves them to the finish, as
+    ``analyze`` computes them."""
+    prepared = part["prepared"]
+    if prepared is None:
+        return {"rows": None, "task": None}
+    tune_malloc()
+    t0, c0, w0 = time.perf_counter(), time.process_time(), time.time()
+    try:
+        from wingdigitizer.analysis.export import results_mesh_rows
+
+        rows = results_mesh_rows(prepared.result)
+    except Exception as exc:  # the finish computes them (and fails with the reason, if any)
+        log.debug("mesh rows left to the finish: %s", one_line_reason(exc))
+        rows = None
+    return {"rows": rows, "task": _task_record("mesh rows", t0, c0, w0)}
+
+
+def finish_task(rec: Recording, part: dict, *draws: dict, rows: dict | None = None) -> dict:
     """The analyze step's last task, on any worker: the errors from all the draws
     in draw order (`finish_analysis`: the same numbers, to the last bit, as ``analyze
-    --monte-carlo N``), then results.h5 and kinematics.csv (`write_analysis_files`).
-    Returns the recording's state."""
+    --monte-carlo N``), then results.h5 (with the mesh rows of `rows_task`, when given) and
+    kinematics.csv (`write_analysis_files`). Returns the recording's state."""
     from wingdigitizer.analysis.export import write_analysis_files
     from wingdigitizer.analysis.pipeline import finish_analysis
 
@@ -277,6 +301,9 @@ def finish_task(rec: Recording, part: dict, *draws: dict) -> dict:
     for d in ordered:
         if d["task"] is not None:
             _account(state, d["task"])
+    if rows is not None and rows["task"] is not None:
+        _account(state, rows["task"])
+    mesh_rows = None if rows is None else rows["rows"]
     failed = next((d["error"] for d in ordered if d["error"]), None)
     if state["error"] is None and failed is not None:
         state.update(error=failed, failed_step="analyze")
@@ -285,7 +312,9 @@ def finish_task(rec: Recording, part: dict, *draws: dict) -> dict:
     def work(st: dict, out: Path) -> None:
         errors = prepared.draws.errors(o for d in ordered for o in d["outputs"])
         result = finish_analysis(prepared, errors)
-        write_analysis_files(result, out / "results.h5", csv_path=out / "kinematics.csv")
+        write_analysis_files(
+            result, out / "results.h5", csv_path=out / "kinematics.csv", mesh_rows=mesh_rows
+        )
         _analysis_metrics(result, st)
 
     return _run(state, "analyze", "finish", work)
