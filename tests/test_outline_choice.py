@@ -15,6 +15,7 @@ from wingdigitizer.synthetic.rigs import locust_rig
 from wingdigitizer.tracking import outline
 from wingdigitizer.tracking.edges import EdgeCandidate
 from wingdigitizer.tracking.outline import OutlineMatch, OutlineMatcher, ViewMatch
+from wingdigitizer.tracking.outline_silhouette import Silhouette
 
 
 def _depths(rig, X_true, factor):
@@ -91,3 +92,71 @@ def test_a_corner_view_where_the_well_defined_views_place_the_point_is_trusted(
         assert np.linalg.norm(got.X - X) < 0.05  # mm
     else:
         assert flag.startswith("edge direction ill-defined") and corner_cam not in got.used
+
+
+def _strip(shape, a, b, bg=200.0, wing=120.0):
+    """An image (shape) with a dark strip whose two edges pass through ``a`` and ``b`` (px),
+    perpendicular to a - b: a wing's two margins, ``a`` on one, ``b`` on the other."""
+    yy, xx = np.mgrid[0 : shape[0], 0 : shape[1]].astype(float)
+    u = (b - a) / np.linalg.norm(b - a)
+    s = (xx - a[0]) * u[0] + (yy - a[1]) * u[1]
+    img = np.full(shape, bg)
+    img[(s >= 0) & (s <= np.linalg.norm(b - a))] = wing
+    return img
+
+
+def _disc(shape, centre, radius, bg=200.0, wing=120.0):
+    yy, xx = np.mgrid[0 : shape[0], 0 : shape[1]].astype(float)
+    img = np.full(shape, bg)
+    img[np.hypot(xx - centre[0], yy - centre[1]) <= radius] = wing
+    return img
+
+
+@pytest.mark.parametrize("clicked", ["step", "line"])
+def test_a_view_whose_curve_runs_along_the_margin_backs_the_right_depth(clicked):
+    """fly_bare_edge seed 11, frame 0, the root click: the click's margin crosses cam2's
+    curve at 0 deg (no candidate there) and cam3's at 8 deg (a shallow candidate, 0.75 of a
+    vote); cam2 and cam3 agree steeply on the wing's other margin (a full vote), 32-39 px
+    off, whose depth lies deep inside cam1's silhouette while cam1's steep candidate is the
+    right one. Where a step (the silhouette's boundary) was clicked, cam2's silhouette
+    boundary through the right depth's projection is `_BOUNDARY_SUPPORT` (0.5): 1.25
+    against 1.0. A line clicked (a marginal vein, inside the silhouette by its half-width)
+    keeps the old choice."""
+    rig = locust_rig()
+    m = OutlineMatcher(rig)
+    X_t, X_f = _depths(rig, np.array([1.0, -2.0, 0.5]), 1.06)
+    ref = rig[0].project(X_t[None])[0]
+    uv_t, uv_f = rig.project(np.stack([X_t, X_f])).transpose(1, 0, 2)  # (C, 2)
+    assert min(np.linalg.norm(uv_t[k] - uv_f[k]) for k in (1, 2, 3)) > 15  # px: told apart
+
+    def cand(xy, deg):
+        return EdgeCandidate(np.asarray(xy, float), 0.0, 20.0, deg, 0.4, clicked, 0.95)
+
+    cands = {
+        1: [cand(uv_t[1], 60.0)],
+        2: [cand(uv_f[2], 45.0)],
+        3: [cand(uv_f[3], 43.0), cand(uv_t[3], 8.0)],
+    }
+    shape = (1024, 1024)
+    rng = np.random.default_rng(0)
+
+    def sil(img):  # image noise 4 grey levels (the threshold then ~0.07 in log contrast)
+        return Silhouette(img + rng.normal(0, 4, shape), np.full(shape, 200.0))
+
+    sils = [
+        None,
+        # cam1: the other margin's depth deep inside the wing (the body at the root)
+        sil(_disc(shape, uv_f[1], np.linalg.norm(uv_t[1] - uv_f[1]))),
+        # cam2, cam3: both margins on the boundary (its level within 3 px of either spans
+        # 0.0-7.3 measured, past `_ON_BOUNDARY_LEVELS` 0.5 and 2)
+        sil(_strip(shape, uv_t[2], uv_f[2])),
+        sil(_strip(shape, uv_t[3], uv_f[3])),
+    ]
+    old = m._choose(0, ref, cands, clicked, 20.0)
+    assert old == {2: 0, 3: 0}  # the other margin, as before
+    got = m._choose(0, ref, cands, clicked, 20.0, sils)
+    assert got == ({1: 0, 3: 1} if clicked == "step" else old)
+    # The boundary is never the only support: without cam3's shallow candidate the right
+    # depth has none of its own and the other margin stays (flagged later, if at all).
+    del cands[3][1]
+    assert m._choose(0, ref, cands, clicked, 20.0, sils) == {2: 0, 3: 0}

@@ -143,6 +143,33 @@ _WEAK_SUPPORT = 0.75
 #: 0-8 of all five sequences (every 20th frame) 0.5 changes 12 choices, none for the worse
 #: (0.4: 16, 3 for the worse; 0.6: 7).
 _CORNER_SUPPORT = 0.5
+#: The support lent by a camera whose silhouette boundary passes through a hypothesis's
+#: projection (within `_ON_BOUNDARY_DISC`) where none of its candidates does
+#: (`OutlineMatcher._choose`, a clicked step only): its curve runs along the boundary there, a
+#: crossing too shallow to be found, and the margin the click lies on is the silhouette's
+#: boundary in every view. Less than a shallow candidate's (the boundary runs along the
+#: curve: it agrees with a stretch of depths, not one), and never the only support. At the
+#: wing's root, where its two margins meet, the click's true crossings in one or two other
+#: views run along their curves (0-10 deg) while two views agree steeply on the other margin
+#: (20-39 px off); there the other margin's depth falls inside the body or the membrane in
+#: the view that crosses the click's margin steeply (issue 22, sixth round).
+_BOUNDARY_SUPPORT = 0.5
+#: A boundary there is a clear one: the silhouette's level (|log difference| / threshold)
+#: below the first and above the second within `_ON_BOUNDARY_DISC`. Front-lit near the
+#: root the membrane can hover about the threshold (0.1-1.0 over 6 px on forewing_patches
+#: seed 3): no evidence of a boundary.
+_ON_BOUNDARY_LEVELS = (0.5, 2.0)
+#: Centre and three rings (1, 2, 3 px, 8 directions) where that boundary is looked for.
+_ON_BOUNDARY_DISC = np.concatenate(
+    [
+        np.zeros((1, 2)),
+        *(
+            rad * np.stack([np.cos(a), np.sin(a)], 1)
+            for rad in (1.0, 2.0, 3.0)
+            for a in [np.linspace(0.0, 2 * np.pi, 8, endpoint=False)]
+        ),
+    ]
+)
 #: A corner view (edge direction ill-defined) is trusted where it lies within this of the
 #: projection of the 3D point from the click and two or more other trusted views, px
 #: (`OutlineMatcher._confirmed_corners`; the goal's tolerance).
@@ -593,7 +620,8 @@ class OutlineMatcher:
         # Candidates along each other camera's epipolar curve.
         curves, cands, notes = self._along_curves(ims, i, [ref_xy])[0] if _along is None else _along
         lone_flag: dict[int, str] = {}
-        chosen = self._choose(i, ref_xy, cands, feat.kind, feat.strength)
+        sils = [ims.silhouette(k) if k != i and ims.available(k) else None for k in range(n)]
+        chosen = self._choose(i, ref_xy, cands, feat.kind, feat.strength, sils)
         alone = self._lone_camera(ims, i, ref_xy, cands, chosen)
         if alone is not None:
             chosen, lone_flag = alone
@@ -822,6 +850,7 @@ class OutlineMatcher:
         cands: dict[int, list[EdgeCandidate]],
         ref_kind: str,
         ref_strength: float,
+        sils: Sequence[Silhouette | None] | None = None,
     ) -> dict[int, int]:
         """Index of the chosen candidate per camera (absent: none).
 
@@ -834,6 +863,11 @@ class OutlineMatcher:
         standard deviations plus, per candidate, ``2 ln(contrast / clicked contrast)^2``
         (a ray that runs along the wing meets fine veins consistently too, but they are
         fainter than the outline).
+
+        Where a step was clicked (the silhouette's boundary) and ``sils`` gives the other
+        cameras' silhouettes, a camera none of whose candidates lies where a hypothesis
+        projects still lends it `_BOUNDARY_SUPPORT` if its silhouette's boundary passes
+        there (its curve runs along the margin), once some candidate supports it.
         """
         rig = self.rig
         hyps = [(k, m) for k, c in cands.items() for m in range(len(c))]
@@ -888,6 +922,8 @@ class OutlineMatcher:
             cost += np.where(inside, zr + c_look[r], np.where(h_cam != q, _GATE**2, 0.0))
             strength += np.where(inside, np.array([c.strength for c in cq])[r], 0.0)
             nearest[q] = (r, inside)
+        if ref_kind == "step" and sils is not None:
+            support += self._boundary_support(i, proj, sils, h_cam, support, nearest)
         ok = np.isfinite(X).all(1)
         if not ok.any():
             return {}
@@ -904,6 +940,38 @@ class OutlineMatcher:
             if inside[best]:
                 best_assign[q] = int(r[best])
         return best_assign
+
+    def _boundary_support(
+        self,
+        i: int,
+        proj: np.ndarray,
+        sils: Sequence[Silhouette | None],
+        h_cam: np.ndarray,
+        support: np.ndarray,
+        nearest: dict[int, tuple[np.ndarray, np.ndarray]],
+    ) -> np.ndarray:
+        """`_BOUNDARY_SUPPORT` per hypothesis (H,) from each camera whose silhouette's
+        boundary passes within `_ON_BOUNDARY_DISC` of its projection (``proj``, (n, H, 2))
+        where no candidate of that camera does, for hypotheses some candidate supports."""
+        extra = np.zeros(len(h_cam))
+        backed = support > 0
+        if not backed.any():
+            return extra
+        for q, sil in enumerate(sils):
+            if q == i or sil is None:
+                continue
+            free = backed & (h_cam != q)
+            if q in nearest:
+                free &= ~nearest[q][1]
+            if not free.any():
+                continue
+            lev = sil.level(proj[q][free][:, None, :] + _ON_BOUNDARY_DISC[None])
+            seen = np.isfinite(lev).all(1)  # (the image's border is no boundary)
+            lev = np.where(seen[:, None], lev, 0.0)
+            lo, hi = _ON_BOUNDARY_LEVELS
+            on = seen & (lev.min(1) < lo) & (lev.max(1) > hi)
+            extra[np.flatnonzero(free)[on]] += _BOUNDARY_SUPPORT
+        return extra
 
     def _click_ray(self, i: int, xy: np.ndarray) -> np.ndarray:
         """Camera i's unit ray through ``xy`` (`Camera.rays`), kept for the last
