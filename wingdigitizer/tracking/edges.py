@@ -759,7 +759,10 @@ class EdgeCandidate:
     coherence : float, 0..1, how well one direction describes the edge there (the structure
         tensor's); low at a corner or a junction, where the crossing angle is meaningless
     edge_sigma_px : float, the blurred-margin fit's uncertainty across the edge, px (NaN
-        where not fitted: `outline_silhouette.fit_front_lit_candidates`)
+        where not fitted: `outline_silhouette.fit_front_lit_candidates`; inf where the fit
+        has not placed the edge)
+    edge_note : str, why the fit has not placed the edge where ``edge_sigma_px`` is inf
+        ("" if it says nothing)
     """
 
     xy: np.ndarray
@@ -776,6 +779,7 @@ class EdgeCandidate:
     width: float = float("nan")
     fitted: bool = True
     edge_sigma_px: float = float("nan")
+    edge_note: str = ""
 
 
 def fit_candidates(

@@ -1044,11 +1044,12 @@ class OutlineMatcher:
                 views[k], flag=f"a step where a line was clicked: another edge; {pair_txt}"
             )
         for k in vague:
-            sg = views[k].candidates[views[k].chosen].edge_sigma_px
+            ck = views[k].candidates[views[k].chosen]
+            sg = ck.edge_sigma_px
             how = (
                 f"+-{sg:.2f} px > {MAX_EDGE_SIGMA_PX:g}"
                 if np.isfinite(sg)
-                else "the blurred-margin fit found no edge"
+                else ck.edge_note or "the blurred-margin fit found no edge"
             )
             views[k] = replace(
                 views[k],

@@ -762,14 +762,62 @@ def fit_front_lit_candidates(
         sigma[done] = EDGE_SIGMA_SCALE * np.nan_to_num(
             _edge_sigma(y[done], p[done], cost[done]), nan=np.inf
         )
-    for j, o, s in zip(rows, off, sigma, strict=True):
+    notes = _undetermined(p)
+    sigma[notes != ""] = np.inf
+    for j, o, s, note in zip(rows, off, sigma, notes, strict=True):
         c = cands[j]
         assert c.tangent is not None and c.normal is not None
         ct = float(c.tangent @ c.normal)
         if abs(ct) < 1e-3 or o == 0.0:
             continue
         out[j] = replace(
-            c, xy=c.xy + (o / ct) * c.tangent, arc=c.arc + o / ct, edge_sigma_px=float(s)
+            c,
+            xy=c.xy + (o / ct) * c.tangent,
+            arc=c.arc + o / ct,
+            edge_sigma_px=float(s),
+            edge_note=str(note),
+        )
+    return out
+
+
+#: A bare-step reading (no vein) blurred more than this (Gaussian sigma, px) has not placed
+#: a front-lit edge (`_undetermined`).
+BARE_BLUR_MAX_PX = 0.8
+
+
+def _undetermined(p: np.ndarray) -> np.ndarray:
+    """Per refined blurred-margin fit ``p`` (m, 4) = (shift, vein width, transmittance,
+    blur): why it has not placed the edge, or "" (NaN rows: ""; the caller has them as
+    inf already).
+
+    The formal error (`_edge_sigma`) is the curvature of the misfit at an optimum inside
+    the model's range. Two fits end where it is not:
+
+    * the vein's width at its bound (8 px, `_BLUR_HI`): no margin vein is that wide; the
+      fit has taken in something else (a fine vein or a pigment patch 3-4 px inside the
+      margin, merged with a motion-blurred ramp) and its edge is wherever that put it;
+    * no vein (width 0 or transmittance 1) under a blur wider than `BARE_BLUR_MAX_PX`: a
+      faint vein's parameters mimic the blur there, and a vein enters the model only at
+      second order (its darkening times its width), so the misfit's derivatives at the
+      bare step say nothing of how far a vein would move the edge (up to ~1 px, see
+      `fit_blurred_edges`).
+
+    Measured on all chosen front-lit views of forewing_patches and le_veins seeds 0-14
+    (every 20th frame, 3557 on the right edge): the first case 8 views, all read 0.63-1.11
+    px off; the second 6 views, all 0.78-1.85 px off (the 2 sharper bare readings: 0.16
+    and 2.09 px off, both flagged already)."""
+    p = np.asarray(p, float).reshape(-1, 4)
+    out = np.full(len(p), "", dtype=object)
+    with np.errstate(invalid="ignore"):
+        wide = p[:, 1] >= _BLUR_HI[1] - 1e-6
+        bare = ((p[:, 1] <= _BLUR_LO[1] + 1e-6) | (p[:, 2] >= _BLUR_HI[2] - 1e-6)) & (
+            p[:, 3] > BARE_BLUR_MAX_PX
+        )
+    out[wide] = f"the blurred-margin fit's vein ran to its {_BLUR_HI[1]:g} px bound"
+    for j in np.flatnonzero(bare & ~wide):
+        out[j] = (
+            f"the blurred-margin fit found no vein under a {p[j, 3]:.1f} px blur "
+            f"(> {BARE_BLUR_MAX_PX:g})"
         )
     return out
 
