@@ -752,19 +752,43 @@ def _run_on_dask(
             chain_after(i, t["after"], fin)
 
         # Finishes left waiting pile up for the end, where one more than the workers can
-        # share leaves one worker alone with it: past one fewer than the threads, the
-        # oldest goes now to the least busy worker (it runs there after what it has).
-        while load and len(ready) > max(1, sum(threads.values()) - 1):
+        # share leaves one worker alone with it: while recordings are still to go out,
+        # past one fewer than the threads, the oldest goes now to the least busy worker (it
+        # runs there after what it has). Not in the last stretch (every recording out):
+        # there a finish handed to a busy worker stays there while another worker idles
+        # (a finish that had waited 4 s ran 0.3 s after the other worker went idle, and the
+        # last finish after it), so the finishes go one by one to workers as they free up.
+        while waiting and load and len(ready) > max(1, sum(threads.values()) - 1):
             give(min(load, key=lambda w: load[w] / max(threads.get(w, 1), 1)))
         if not ready or any(k not in running and can_run(k) for k in pending):
             # draws are queued in the scheduler, or an analysis or a draws' input just
             # submitted or about to run (not yet on a worker): a free worker gets those
             # first; the finish goes at the next look (a task's end, or 0.1 s)
             return
-        # a thread free on a worker (a `dask worker --nthreads 4` has four)
-        for w in list(load):
-            while ready and load[w] < threads.get(w, 1):
-                give(w)
+
+        # a thread free on a worker (a `dask worker --nthreads 4` has four), then a worker
+        # whose threads each run a short task (a draw, the mesh rows, a finish) with nothing
+        # queued behind: the finish starts there the moment that task ends, not one look of
+        # this loop later (0.03-0.2 s from a task's end to the next finish on its worker),
+        # and waits at most one short task. Among those, the worker holding the
+        # recording's analysis first (8 MB at 1,000 frames that need not travel).
+        def short(w: str) -> bool:
+            return all(
+                k in owner and owner[k][2] in ("draws", "rows", "finish") for k in proc.get(w, ())
+            )
+
+        while ready:
+            free = [w for w in load if load[w] < threads.get(w, 1)]
+            if not free:
+                free = [w for w in load if load[w] == threads.get(w, 1) and short(w)]
+            if not free:
+                return
+            analysis = tails[ready[0]]["analysis"]
+            try:
+                holders = set(client.who_has([analysis]).get(analysis.key, ()))
+            except Exception:  # (the scheduler went away: the loop will see it)
+                holders = set()
+            give(next((w for w in free if w in holders), free[0]))
 
     def chain_after(i: int, steps: list[str], prev) -> None:
         rec = to_run[i][0]
