@@ -36,11 +36,11 @@ def test_only_the_fork_server_leaves_without_its_teardown():
 
 
 def test_the_batch_command_starts_its_fork_server_before_the_parser(monkeypatch):
-    from wingdigitizer.batch import runner
+    from wingdigitizer.batch import _fork
     from wingdigitizer.cli import entry
 
     calls = []
-    monkeypatch.setattr(runner, "start_fork_server", lambda: calls.append(1) or True)
+    monkeypatch.setattr(_fork, "start_fork_server", lambda: calls.append(1) or True)
 
     def starts(*argv: str) -> bool:
         calls.clear()
@@ -57,3 +57,30 @@ def test_the_batch_command_starts_its_fork_server_before_the_parser(monkeypatch)
     assert not starts("batch", "season.toml", "-o", "out", "--scheduler", "tcp://h:8786")
     assert not starts("batch", "season.toml", "-o", "out", "--scheduler=tcp://h:8786")
     assert not starts()
+
+
+def test_the_batch_command_asks_for_its_fork_server_before_importing_the_runner():
+    """The fork server's imports are the start's critical path: ``wingdigitizer batch``
+    asks for it with nothing of the batch imported but `wingdigitizer.batch._fork` (the
+    runner, the spec reader and the steps took 0.06 s of CPU before it)."""
+    code = (
+        "import sys\n"
+        "from multiprocessing import forkserver\n"
+        "seen = []\n"
+        "forkserver.ensure_running = lambda: seen.append(sorted(\n"
+        "    m for m in sys.modules if m.startswith(('wingdigitizer.batch', 'numpy', 'dask'))))\n"
+        "from wingdigitizer.cli import entry\n"
+        "entry._start_batch_workers_early(['batch', 'season.toml', '-o', 'out'])\n"
+        "print(seen)\n"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT), "WINGDIGITIZER_BATCH_SPAWN": ""},
+        timeout=120,
+    )
+    assert res.returncode == 0, res.stderr
+    if sys.platform.startswith("linux"):
+        assert res.stdout.strip() == "[['wingdigitizer.batch', 'wingdigitizer.batch._fork']]"

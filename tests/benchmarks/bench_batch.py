@@ -61,6 +61,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
+if __name__ == "__main__" and sys.argv[1:2] == ["--cluster"] and len(sys.argv) == 4:
+    # The batch's process: the fork server first thing, as `wingdigitizer batch` does
+    # (before the imports below: the runner's take 0.06 s of CPU)
+    from wingdigitizer.batch._fork import start_fork_server
+
+    start_fork_server()
+
 from wingdigitizer.batch.runner import run_batch  # noqa: E402
 from wingdigitizer.batch.spec import load_spec  # noqa: E402
 from wingdigitizer.batch.steps import run_step, start_state, task_steps  # noqa: E402
@@ -419,7 +426,7 @@ def run_cluster(spec_path: str, out: str, spawn: bool) -> None:
     t, c, t_epoch = time.perf_counter(), time.process_time(), time.time()
     if spawn:
         os.environ["WINGDIGITIZER_BATCH_SPAWN"] = "1"
-    start_fork_server()  # first thing, as `wingdigitizer batch` does
+    start_fork_server()  # first thing, as `wingdigitizer batch` does (started above)
     spec = load_spec(spec_path)
     marks: list[str] = []  # when the cluster was up and each recording ended
     outcome = run_batch(

@@ -38,7 +38,6 @@ import logging
 import os
 import queue
 import signal
-import sys
 import threading
 import time
 import uuid
@@ -46,6 +45,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
+from wingdigitizer.batch._fork import FORK_SERVER_ENV, start_fork_server
 from wingdigitizer.batch.spec import BatchSpec, Recording, file_sha256
 from wingdigitizer.batch.steps import start_state, task_steps
 from wingdigitizer.errors import InputError
@@ -58,6 +58,7 @@ __all__ = [
     "recording_inputs",
     "hand_out_order",
     "start_fork_server",
+    "FORK_SERVER_ENV",
 ]
 
 MANIFEST = "manifest.json"
@@ -191,79 +192,6 @@ def _unchanged(entry: dict | None, inputs: dict, settings: dict, out: Path) -> b
 
 # -------------------------------------------------------------------------- cluster
 log = logging.getLogger(__name__)
-
-#: The environment of the fork server, and so of every worker forked from it: what Dask's
-#: Nanny sets before it starts a worker (``distributed.nanny.pre-spawn-environ``: numpy
-#: single-threaded, one hash seed), without its ``MALLOC_TRIM_THRESHOLD_`` (`tune_malloc`).
-FORK_SERVER_ENV = {
-    "OMP_NUM_THREADS": "1",
-    "MKL_NUM_THREADS": "1",
-    "OPENBLAS_NUM_THREADS": "1",
-    "PYTHONHASHSEED": "6640",
-}
-_fork_server: bool | None = None  # started in this process (None: not tried yet)
-
-
-def start_fork_server() -> bool:
-    """Start, once per process, the fork server the embedded cluster's workers come from.
-
-    A worker started afresh (``spawn``, Dask's default) is a new interpreter that imports
-    Dask, numpy, scipy and the analysis on its own before its first recording: 1.5-2 s of
-    CPU each, paid again by every worker and every batch. The fork server (a
-    ``multiprocessing`` ``forkserver``, started from a clean interpreter, not a fork of this
-    process and its threads) imports them once (`wingdigitizer.batch._preload`), in the
-    background while the batch hashes its inputs and starts its scheduler; the workers are
-    forked from it with everything in memory. It lives as long as this process (a second
-    batch starts its workers at once) and ends with it.
-
-    Linux only (on macOS a fork after the system's numerical libraries started their threads
-    is not safe; Windows has no fork); ``WINGDIGITIZER_BATCH_SPAWN=1`` starts workers afresh
-    instead. Returns whether the workers will come from the server.
-    """
-    global _fork_server
-    if _fork_server is not None:
-        return _fork_server
-    import multiprocessing
-    from multiprocessing import forkserver
-
-    _fork_server = False
-    if os.environ.get("WINGDIGITIZER_BATCH_SPAWN", "") not in ("", "0"):
-        return False
-    if not sys.platform.startswith("linux"):
-        return False
-    if "forkserver" not in multiprocessing.get_all_start_methods():
-        return False
-    import wingdigitizer
-
-    env = dict(FORK_SERVER_ENV)
-    # the server imports wingdigitizer from where this process does (a spawned worker is
-    # given this process's sys.path; the fork server is not)
-    root = str(Path(wingdigitizer.__file__).resolve().parents[1])
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
-    # (an earlier spawned cluster's Nanny left its MALLOC_TRIM_THRESHOLD_ in os.environ)
-    saved = {k: os.environ.get(k) for k in (*env, "MALLOC_TRIM_THRESHOLD_")}
-    # Started with Ctrl+C ignored, the server and the workers forked from it keep ignoring
-    # it (as `start_client` does for spawned workers): the batch decides what Ctrl+C stops.
-    main = threading.current_thread() is threading.main_thread()
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
-    try:
-        os.environ.update(env)
-        os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["wingdigitizer.batch._preload"])
-        forkserver.ensure_running()
-        _fork_server = True
-    except (OSError, ValueError) as e:  # no server: the workers start afresh
-        log.debug("no fork server for the batch's workers: %s", e)
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-        if main:
-            signal.signal(signal.SIGINT, old)
-    return _fork_server
 
 
 def _bokeh_available() -> bool:

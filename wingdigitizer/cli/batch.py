@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.scheduler:
         # The embedded cluster's fork server first: its imports (1.3-1.8 s of CPU, what the
         # workers will need) go on while the spec and its projects' headers are read.
-        from wingdigitizer.batch.runner import start_fork_server
+        from wingdigitizer.batch._fork import start_fork_server
 
         start_fork_server()
     try:

@@ -122,7 +122,7 @@ def _write_traceback(exc: BaseException, log_file) -> str:
 
 def _start_batch_workers_early(argv: list[str]) -> None:
     """For ``wingdigitizer batch`` on the embedded cluster: start its workers' fork server
-    (`wingdigitizer.batch.runner.start_fork_server`) before the parser is built, so that the
+    (`wingdigitizer.batch._fork.start_fork_server`, which imports only the standard library) before the parser is built, so that the
     server's imports (1.3-1.8 s of CPU, the start's critical path) overlap the command
     modules' (numpy among them, 0.1-0.3 s). Not for ``--help``, ``--scheduler`` or a
     command line argparse would refuse (the server is then started, if at all, by the
@@ -138,7 +138,7 @@ def _start_batch_workers_early(argv: list[str]) -> None:
         return
     if any(a in ("-h", "--help", "--version") or a.startswith("--scheduler") for a in argv):
         return
-    from wingdigitizer.batch.runner import start_fork_server
+    from wingdigitizer.batch._fork import start_fork_server
 
     start_fork_server()
 
