@@ -124,3 +124,136 @@ def test_find_projects_skips_earlier_batch_outputs(tmp_path):
         (out / name).write_text("")
     (out / "a" / "tracked.wdproj").write_bytes(b"")
     assert find_projects(tmp_path) == [tmp_path / "day1" / "a.wdproj"]
+
+
+# ---- Tried as a new user would (issue 25): a batch cancelled from the window, then File >
+# Batch... again to run the rest. The dialog had no Resume (every Run recomputed everything,
+# while the summary said "--resume runs the rest", an option of the terminal), forgot every
+# choice between two File > Batch..., and started a second batch into the same folder while
+# the first still ran. The batch itself is replaced by a stand-in here (the real run is
+# test_dialog_runs_the_batch_and_shows_the_summary): these tests check what the dialog asks
+# `run_spec` for and what it tells the user.
+
+
+class _FakeRun:
+    """Stands in for `run_spec`: records its keywords; blocks until ``release`` is set; and
+    returns a cancelled outcome whose summary.csv has one recording done, one cancelled."""
+
+    def __init__(self):
+        import threading
+
+        self.calls = []
+        self.release = threading.Event()
+        self.release.set()
+
+    def __call__(self, spec_path, out, **kw):
+        from wingdigitizer.batch.runner import BatchOutcome
+
+        self.calls.append(dict(kw, spec_path=spec_path, out=out))
+        self.release.wait(60)
+        summary = out / "summary.csv"
+        summary.write_text(
+            "name,project,status,error\ntrial01,a.wdproj,done,\nbroken,b.wdproj,cancelled,\n"
+        )
+        rows = [{"name": "trial01", "status": "done"}, {"name": "broken", "status": "cancelled"}]
+        return BatchOutcome(out, rows, 130, cancelled=True, files={"summary": str(summary)})
+
+
+@pytest.fixture
+def gui_window(qtbot):
+    from wingdigitizer.gui.main_window import MainWindow
+
+    w = MainWindow(autosave_interval_s=None)
+    qtbot.addWidget(w)
+    return w
+
+
+def test_run_again_after_a_cancel_resumes_and_the_summary_says_how(
+    qtbot, gui_window, projects, tmp_path, monkeypatch
+):
+    import wingdigitizer.gui.batch_dialog as bd
+
+    _, season = projects
+    fake = _FakeRun()
+    monkeypatch.setattr(bd, "run_spec", fake)
+    d = bd.open_batch_dialog(gui_window)
+    qtbot.addWidget(d)
+    d.folder.setText(str(season))
+    d.refresh_projects()
+    d.out.setText(str(tmp_path / "out"))
+    assert d.resume.isChecked()  # Run again keeps what an earlier run finished
+    with messages.intercept() as log:
+        d.run()
+        _wait(d.job, until=lambda: d.summary_dialog is not None)
+    assert not log, [(r.level, r.text) for r in log]
+    assert fake.calls[-1]["resume"] is True
+    sd = d.summary_dialog
+    qtbot.addWidget(sd)
+    text = sd.head.text()
+    assert "1 of 2 recordings done (cancelled)" in text, text
+    # the window's way to run the rest, and the terminal's (with the spec the dialog wrote)
+    assert "File > Batch… and Run again (Resume checked) runs the rest" in text, text
+    assert f"wingdigitizer batch {tmp_path / 'out' / 'batch.toml'}" in text
+    assert text.rstrip(".").endswith("--resume"), text
+    # unchecked: a run from scratch
+    d2 = bd.open_batch_dialog(gui_window)
+    qtbot.addWidget(d2)
+    d2.resume.setChecked(False)
+    d2.run()
+    _wait(d2.job)
+    assert fake.calls[-1]["resume"] is False
+
+
+def test_batch_dialog_reopens_with_the_last_choices(
+    qtbot, gui_window, projects, tmp_path, monkeypatch
+):
+    import wingdigitizer.gui.batch_dialog as bd
+
+    _, season = projects
+    monkeypatch.setattr(bd, "run_spec", _FakeRun())
+    d = bd.open_batch_dialog(gui_window)
+    qtbot.addWidget(d)
+    d.folder.setText(str(season))
+    d.refresh_projects()
+    d.out.setText(str(tmp_path / "out"))
+    d.steps["monte-carlo"].setChecked(True)
+    d.draws.setValue(7)
+    d.workers.setValue(1)
+    d.run()
+    _wait(d.job)
+    again = bd.open_batch_dialog(gui_window)
+    qtbot.addWidget(again)
+    assert again.folder.text() == str(season)
+    assert again.out.text() == str(tmp_path / "out")
+    assert again.projects.count() == 2  # the folder's projects listed again
+    assert [s for s, cb in again.steps.items() if cb.isChecked()] == ["analyze", "monte-carlo"]
+    assert (again.draws.value(), again.workers.value()) == (7, 1)
+
+
+def test_a_second_batch_is_refused_while_one_runs(
+    qtbot, gui_window, projects, tmp_path, monkeypatch
+):
+    import wingdigitizer.gui.batch_dialog as bd
+
+    _, season = projects
+    fake = _FakeRun()
+    fake.release.clear()  # the first batch runs until released
+    monkeypatch.setattr(bd, "run_spec", fake)
+    d = bd.open_batch_dialog(gui_window)
+    qtbot.addWidget(d)
+    d.folder.setText(str(season))
+    d.refresh_projects()
+    d.out.setText(str(tmp_path / "out"))
+    d.run()
+    try:
+        qtbot.waitUntil(lambda: len(fake.calls) == 1, timeout=30000)
+        d2 = bd.open_batch_dialog(gui_window)
+        qtbot.addWidget(d2)
+        with messages.intercept() as log:
+            d2.run()
+        assert d2.job is None and [r.level for r in log] == ["error"]
+        assert "running already" in log[0].text and "Cancel" in log[0].details
+    finally:
+        fake.release.set()
+    _wait(d.job)
+    assert len(fake.calls) == 1

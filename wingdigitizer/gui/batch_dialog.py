@@ -7,7 +7,11 @@ output folder and the worker processes. Run writes the spec to ``OUT/batch.toml`
 -o OUT`` runs from a terminal), checks it (`load_spec`: every problem in one message, nothing
 run), and runs `wingdigitizer.batch.runner.run_batch` as a `Job` (progress and Cancel in the
 status bar; Cancel keeps the finished recordings). When it ends, `SummaryDialog` shows
-``OUT/summary.csv``.
+``OUT/summary.csv``. **Resume** (checked by default) skips the recordings an earlier run into
+the same output folder finished with the same inputs and settings (``--resume``), so that
+after a Cancel, Run again runs the rest. The dialog opens again with the window's last
+choices (folder, output folder, wing, steps, draws, workers, resume), and refuses to start a
+second batch while one is running.
 """
 
 from __future__ import annotations
@@ -63,12 +67,30 @@ def matching_wing(session) -> str | None:
     return None
 
 
-def run_spec(spec_path, out, *, workers=None, progress=None, cancel=None):
+def run_spec(spec_path, out, *, workers=None, resume=False, progress=None, cancel=None):
     """Load and run a spec file (the job's function): `load_spec` then `run_batch`."""
     from wingdigitizer.batch.runner import run_batch
     from wingdigitizer.batch.spec import load_spec
 
-    return run_batch(load_spec(spec_path), out, workers=workers, progress=progress, cancel=cancel)
+    return run_batch(
+        load_spec(spec_path),
+        out,
+        workers=workers,
+        resume=resume,
+        progress=progress,
+        cancel=cancel,
+    )
+
+
+def terminal_command(spec_path, out, resume: bool = True) -> str:
+    """The command line that runs the same batch from a terminal."""
+    return f"wingdigitizer batch {spec_path} -o {out}" + (" --resume" if resume else "")
+
+
+def running_batch(window):
+    """The window's batch job still running, or None."""
+    job = getattr(window, "_batch_job", None)
+    return job if job is not None and not job.is_finished else None
 
 
 class BatchDialog(QtWidgets.QDialog):
@@ -153,6 +175,16 @@ class BatchDialog(QtWidgets.QDialog):
         self.workers.setValue(os.cpu_count() or 1)
         self.workers.setToolTip("worker processes of the embedded Dask cluster, one core each")
         form.addRow("Worker processes", self.workers)
+        self.resume = QtWidgets.QCheckBox(
+            "Resume: keep the recordings already done in the output folder (inputs and "
+            "settings unchanged); run the rest"
+        )
+        self.resume.setChecked(True)
+        self.resume.setToolTip(
+            "wingdigitizer batch --resume: after a Cancel or a failure, Run again runs only "
+            "what is left. Videos are not checked: after replacing one, uncheck this."
+        )
+        form.addRow("", self.resume)
         self.command = QtWidgets.QLabel("")
         self.command.setWordWrap(True)
         self.command.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
@@ -165,8 +197,40 @@ class BatchDialog(QtWidgets.QDialog):
         lay.addLayout(form)
         lay.addWidget(self.command)
         lay.addWidget(buttons)
-        self.resize(760, 520)
+        self.resize(760, 540)
+        self._restore(getattr(window, "_batch_choices", None))
         self.refresh_projects()
+
+    # ---------------------------------------------------------- remembered
+    def choices(self) -> dict:
+        """What the dialog remembers for the next File > Batch... of the window."""
+        return {
+            "folder": self.folder.text(),
+            "out": self.out.text(),
+            "wing": self.wing.currentText(),
+            "steps": [s for s, cb in self.steps.items() if cb.isChecked()],
+            "reference": self.reference.text(),
+            "guide": self.guide.currentText(),
+            "predictive": self.predictive.isChecked(),
+            "draws": int(self.draws.value()),
+            "workers": int(self.workers.value()),
+            "resume": self.resume.isChecked(),
+        }
+
+    def _restore(self, c: dict | None) -> None:
+        if not c:
+            return
+        self.folder.setText(c["folder"])
+        self.out.setText(c["out"])
+        self.wing.setCurrentText(c["wing"])
+        for s, cb in self.steps.items():
+            cb.setChecked(s in c["steps"])
+        self.reference.setText(c["reference"])
+        self.guide.setCurrentText(c["guide"])
+        self.predictive.setChecked(c["predictive"])
+        self.draws.setValue(c["draws"])
+        self.workers.setValue(c["workers"])
+        self.resume.setChecked(c["resume"])
 
     # -------------------------------------------------------------- inputs
     def _choose_folder(self) -> None:
@@ -249,7 +313,7 @@ class BatchDialog(QtWidgets.QDialog):
 
         write_text_atomic(path, spec_text(projects, folder=out_dir, defaults=self.defaults()))
         self.spec_path = path
-        self.command.setText(f"From a terminal: wingdigitizer batch {path} -o {out_dir} --resume")
+        self.command.setText(f"From a terminal: {terminal_command(path, out_dir)}")
         return path
 
     def run(self) -> None:
@@ -258,6 +322,16 @@ class BatchDialog(QtWidgets.QDialog):
         from wingdigitizer.errors import InputError
         from wingdigitizer.gui.jobs import Job
 
+        busy = running_batch(self.window_)
+        if busy is not None:
+            messages.error(
+                self,
+                "Batch",
+                "A batch is running already; nothing was started.",
+                "Wait for it to end, or cancel it with the Cancel button in the status bar, "
+                "then Run again (with Resume checked, the recordings it finished are kept).",
+            )
+            return
         try:
             path = self.write_spec()
             spec = load_spec(path)
@@ -279,6 +353,7 @@ class BatchDialog(QtWidgets.QDialog):
             path,
             out,
             workers=int(self.workers.value()),
+            resume=self.resume.isChecked(),
         )
         job.succeeded.connect(lambda outcome: self._finished(outcome))
         job.failed.connect(
@@ -286,6 +361,9 @@ class BatchDialog(QtWidgets.QDialog):
         )
         job.cancelled.connect(lambda: None)
         self.job = job
+        if self.window_ is not None:
+            self.window_._batch_job = job
+            self.window_._batch_choices = self.choices()
         runner = getattr(self.window_, "run_job", None)
         if runner is not None:
             runner(job)
@@ -295,7 +373,10 @@ class BatchDialog(QtWidgets.QDialog):
 
     def _finished(self, outcome) -> None:
         self.summary_dialog = SummaryDialog(
-            outcome.files["summary"], parent=self.window_, cancelled=outcome.cancelled
+            outcome.files["summary"],
+            parent=self.window_,
+            cancelled=outcome.cancelled,
+            command=terminal_command(self.spec_path, Path(outcome.files["summary"]).parent),
         )
         self.summary_dialog.show()
 
@@ -316,7 +397,13 @@ class SummaryDialog(QtWidgets.QDialog):
         "output",
     )
 
-    def __init__(self, summary: str | os.PathLike, parent=None, cancelled: bool = False) -> None:
+    def __init__(
+        self,
+        summary: str | os.PathLike,
+        parent=None,
+        cancelled: bool = False,
+        command: str | None = None,
+    ) -> None:
         super().__init__(parent)
         self.summary = Path(summary)
         self.setWindowTitle(f"Batch summary: {self.summary}")
@@ -324,13 +411,24 @@ class SummaryDialog(QtWidgets.QDialog):
             self.rows = list(csv.DictReader(f))
         done = sum(r["status"] == "done" for r in self.rows)
         failed = sum(r["status"] == "failed" for r in self.rows)
+        left = len(self.rows) - done
+        # What runs the rest: File > Batch... again with Resume (it keeps what is done);
+        # --resume is the terminal's word for it.
+        again = (
+            " File > Batch… and Run again (Resume checked) runs the rest"
+            + (f"; from a terminal: {command}" if command else "")
+            + "."
+        )
         head = QtWidgets.QLabel(
             f"{done} of {len(self.rows)} recordings done"
             + (f", {failed} failed" if failed else "")
-            + (" (cancelled: --resume runs the rest)" if cancelled else "")
+            + (" (cancelled)" if cancelled else "")
             + f".  {self.summary}"
+            + (again if left and (cancelled or failed) else "")
         )
         head.setWordWrap(True)
+        head.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
+        self.head = head
         self.table = QtWidgets.QTableWidget(len(self.rows), len(self.COLUMNS))
         self.table.setHorizontalHeaderLabels(list(self.COLUMNS))
         red = QtGui.QBrush(QtGui.QColor(200, 40, 40))
