@@ -90,3 +90,26 @@ def test_a_front_lit_fit_that_has_not_placed_the_edge_says_so(key):
             assert err > 0.5  # the case is still one the fit misreads
             assert f.edge_sigma_px == np.inf
             assert "ran to its 8 px bound" in f.edge_note or "found no vein" in f.edge_note
+
+
+def test_the_flag_says_why_the_fit_has_not_placed_the_edge():
+    """A view whose candidate's fit has not placed the edge (`edge_sigma_px` inf) is flagged
+    with the fit's reason (`EdgeCandidate.edge_note`) and left out of the 3D point; without a
+    reason the flag says the fit found no edge, as before."""
+    from wingdigitizer.synthetic.rigs import locust_rig
+    from wingdigitizer.tracking.outline import OutlineMatch, OutlineMatcher, ViewMatch
+
+    rig = locust_rig()
+    X = np.array([2.0, 1.0, 0.5])
+    uv = rig.project(X[None])[:, 0]
+    note = "the blurred-margin fit's vein ran to its 8 px bound"
+    views = [ViewMatch(0, uv[0], np.nan, "")]
+    for k, (sg, why) in enumerate([(0.1, ""), (np.inf, note), (np.inf, "")], start=1):
+        c = EdgeCandidate(uv[k], 0.0, 20.0, 60.0, 0.2, "step", edge_sigma_px=sg, edge_note=why)
+        views.append(ViewMatch(k, uv[k], 60.0, "", (c,), 0, np.empty((0, 2)), 0.2))
+    out = OutlineMatcher(rig)._finish(
+        OutlineMatch(0, uv[0], tuple(views), np.full(3, np.nan), np.nan, ())
+    )
+    assert out.views[2].flag.startswith(f"edge position uncertain ({note}")
+    assert "found no edge" in out.views[3].flag
+    assert not out.views[1].flag and out.used == (0, 1)
