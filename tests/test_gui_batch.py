@@ -103,7 +103,7 @@ def test_dialog_runs_the_batch_and_shows_the_summary(qtbot, projects, tmp_path):
     assert status == {"demo_digitized": "done", "trial01": "done", "broken": "failed"}
     assert sd.table.rowCount() == 3
     failed_row = [r["name"] for r in sd.rows].index("broken")
-    assert "broken.wdproj" in sd.table.item(failed_row, 2).text()
+    assert "broken.wdproj" in sd.table.item(failed_row, sd.COLUMNS.index("error")).text()
     assert sd.table.item(failed_row, 1).foreground().color().red() == 200
     sd.grab().save(str(tmp_path / "batch-summary.png"))
     assert (tmp_path / "out" / "trial01" / "results.h5").is_file()
@@ -193,6 +193,7 @@ def test_run_again_after_a_cancel_resumes_and_the_summary_says_how(
     assert "1 of 2 recordings done (cancelled)" in text, text
     # the window's way to run the rest, and the terminal's (with the spec the dialog wrote)
     assert "File > Batch… and Run again (Resume checked) runs the rest" in text, text
+    assert sd.COLUMNS[:3] == ("name", "status", "resumed")  # which ones were kept
     assert f"wingdigitizer batch {tmp_path / 'out' / 'batch.toml'}" in text
     assert text.rstrip(".").endswith("--resume"), text
     # unchecked: a run from scratch

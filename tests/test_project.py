@@ -220,6 +220,23 @@ def test_damaged_project_is_a_clear_error(tmp_path):
         load_project(p)
 
 
+def test_a_project_cut_short_says_how_much_is_there(tmp_path):
+    """Tried as a new user would (issue 25): a project copied while it was cut short (an
+    interrupted copy) said "Unable to synchronously open file (truncated file: eof = 200000,
+    sblock->base_addr = 0, stored_eof = 1046121)"."""
+    p = tmp_path / "whole.wdproj"
+    save_project(Session(2, 30, points=["a", "b"]), p)
+    data = _bytes(p)
+    cut = tmp_path / "cut.wdproj"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(InputError) as ei:
+        load_project(cut)
+    msg = str(ei.value)
+    assert str(cut) in msg and "cut short" in msg, msg
+    assert f"{len(data) // 2:,} of its {len(data):,} bytes" in msg, msg
+    assert "sblock" not in msg and "synchronously" not in msg, msg
+
+
 def test_failed_save_leaves_the_old_file_and_no_temp(tmp_path, monkeypatch):
     p = tmp_path / "keep.wdproj"
     s = Session(2, 4, points=["a"])

@@ -387,6 +387,7 @@ class SummaryDialog(QtWidgets.QDialog):
     COLUMNS = (
         "name",
         "status",
+        "resumed",
         "error",
         "frames",
         "points",
@@ -411,16 +412,21 @@ class SummaryDialog(QtWidgets.QDialog):
             self.rows = list(csv.DictReader(f))
         done = sum(r["status"] == "done" for r in self.rows)
         failed = sum(r["status"] == "failed" for r in self.rows)
+        kept = sum(r.get("resumed") == "yes" for r in self.rows)
         left = len(self.rows) - done
         # What runs the rest: File > Batch... again with Resume (it keeps what is done);
         # --resume is the terminal's word for it.
-        again = (
-            " File > Batch… and Run again (Resume checked) runs the rest"
-            + (f"; from a terminal: {command}" if command else "")
-            + "."
-        )
+        if cancelled:
+            again = "File > Batch… and Run again (Resume checked) runs the rest"
+        else:
+            again = (
+                "Mend what the error column says, then File > Batch… and Run again (Resume "
+                "checked): only the failed ones run"
+            )
+        again = "\n" + again + (f"; from a terminal: {command}" if command else "") + "."
         head = QtWidgets.QLabel(
             f"{done} of {len(self.rows)} recordings done"
+            + (f" ({kept} kept from an earlier run)" if kept else "")
             + (f", {failed} failed" if failed else "")
             + (" (cancelled)" if cancelled else "")
             + f".  {self.summary}"

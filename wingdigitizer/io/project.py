@@ -73,6 +73,7 @@ import logging
 import math
 import numbers
 import os
+import re
 import time
 import weakref
 from collections.abc import Iterator
@@ -664,6 +665,21 @@ def read_snapshot(path: str | os.PathLike) -> tuple[SessionSnapshot, list[tuple[
     return snap, missing
 
 
+def _open_failure(exc: OSError) -> str:
+    """What HDF5's refusal to open a project means, in the user's words: a file cut short (an
+    interrupted copy, download or disk) says how much of it is there, not HDF5's superblock
+    fields."""
+    m = re.search(r"truncated file: eof = (\d+).*stored_eof = (\d+)", str(exc))
+    if m:
+        have, want = int(m.group(1)), int(m.group(2))
+        return (
+            f"the project file is cut short: {have:,} of its {want:,} bytes are there "
+            f"({100 * have / max(want, 1):.0f}%; an interrupted copy or download?). Copy it "
+            "again from where it came from"
+        )
+    return f"cannot open the project file: {exc}"
+
+
 def _read_project(path: str | os.PathLike):
     path = Path(os.path.abspath(os.fspath(path)))
     if not path.exists():
@@ -675,7 +691,7 @@ def _read_project(path: str | os.PathLike):
     try:
         h = h5py.File(path, "r")
     except OSError as exc:
-        raise InputError(f"cannot open the project file: {exc}", path=path) from None
+        raise InputError(_open_failure(exc), path=path) from None
     try:
         with h:
             return _read_open(h, path)
