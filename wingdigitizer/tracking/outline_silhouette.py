@@ -763,7 +763,7 @@ def fit_front_lit_candidates(
             _edge_sigma(y[done], p[done], cost[done]), nan=np.inf
         )
     notes = _undetermined(p)
-    sigma[notes != ""] = np.inf
+    sigma[[bool(n) for n in notes]] = np.inf
     for j, o, s, note in zip(rows, off, sigma, notes, strict=True):
         c = cands[j]
         assert c.tangent is not None and c.normal is not None
@@ -785,7 +785,7 @@ def fit_front_lit_candidates(
 BARE_BLUR_MAX_PX = 0.8
 
 
-def _undetermined(p: np.ndarray) -> np.ndarray:
+def _undetermined(p: np.ndarray) -> list[str]:
     """Per refined blurred-margin fit ``p`` (m, 4) = (shift, vein width, transmittance,
     blur): why it has not placed the edge, or "" (NaN rows: ""; the caller has them as
     inf already).
@@ -802,23 +802,21 @@ def _undetermined(p: np.ndarray) -> np.ndarray:
       bare step say nothing of how far a vein would move the edge (up to ~1 px, see
       `fit_blurred_edges`).
 
-    Measured on all chosen front-lit views of forewing_patches and le_veins seeds 0-14
-    (every 20th frame, 3557 on the right edge): the first case 8 views, all read 0.63-1.11
-    px off; the second 6 views, all 0.78-1.85 px off (the 2 sharper bare readings: 0.16
-    and 2.09 px off, both flagged already)."""
-    p = np.asarray(p, float).reshape(-1, 4)
-    out = np.full(len(p), "", dtype=object)
-    with np.errstate(invalid="ignore"):
-        wide = p[:, 1] >= _BLUR_HI[1] - 1e-6
-        bare = ((p[:, 1] <= _BLUR_LO[1] + 1e-6) | (p[:, 2] >= _BLUR_HI[2] - 1e-6)) & (
-            p[:, 3] > BARE_BLUR_MAX_PX
-        )
-    out[wide] = f"the blurred-margin fit's vein ran to its {_BLUR_HI[1]:g} px bound"
-    for j in np.flatnonzero(bare & ~wide):
-        out[j] = (
-            f"the blurred-margin fit found no vein under a {p[j, 3]:.1f} px blur "
-            f"(> {BARE_BLUR_MAX_PX:g})"
-        )
+    Measured on all 6501 chosen front-lit views of forewing_patches and le_veins seeds
+    0-14 (every 20th frame; docs/outline.md, "Sixth round"): the first case 12 views, 10 of
+    them read 0.57-1.11 px off; the second 15, 14 of them 0.78-1.85 px off. The 3 right
+    ones were flagged for another reason already; the 12 unflagged before were all off."""
+    out = []
+    for _, w, v, sg in np.asarray(p, float).reshape(-1, 4).tolist():
+        if w >= _BLUR_HI[1] - 1e-6:
+            out.append(f"the blurred-margin fit's vein ran to its {_BLUR_HI[1]:g} px bound")
+        elif (w <= _BLUR_LO[1] + 1e-6 or v >= _BLUR_HI[2] - 1e-6) and sg > BARE_BLUR_MAX_PX:
+            out.append(
+                f"the blurred-margin fit found no vein under a {sg:.1f} px blur "
+                f"(> {BARE_BLUR_MAX_PX:g})"
+            )
+        else:
+            out.append("")  # NaN rows too (the caller has them as inf already)
     return out
 
 
