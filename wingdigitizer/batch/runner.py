@@ -578,7 +578,9 @@ def _run_on_dask(
             **(kwargs or {}),
             key=f"{key}-{to_run[i][0].name}-{tag}",
             pure=False,
-            priority=-1 - rank[i] if tail else len(to_run) - rank[i] + first,
+            priority=-1 - rank[i]
+            if tail
+            else (len(to_run) + 1 if i in urgent else len(to_run) - rank[i]) + first,
             workers=where,
             allow_other_workers=where is not None,
         )
@@ -724,6 +726,7 @@ def _run_on_dask(
             prev = put(i, step, "step", run_step, step, rec, prev, key=step, tail=True)
         last[prev.key] = prev
 
+    urgent: set = set()  # the last recordings, handed out at once, their tasks first
     tails: dict = {}  # recording -> its analysis, draws and later steps, till its finish
     handed: dict = {}  # finish key -> the worker it was handed to
     ready: list = []  # recordings whose draws are done, their finishes not yet out
@@ -768,6 +771,17 @@ def _run_on_dask(
                     for w, keys in client.processing().items()
                 )
             )
+        # The last recordings (fewer than the threads) go out at once: each is a chain
+        # (its analysis, then its draws, then its finish) that ends the batch, while the
+        # finishes waiting are leaves that can fill in beside it. Handed out only as a
+        # recording's draws ended, the last analysis ran while the other worker ran every
+        # finish waiting, and then the last draws and the last finish with nothing beside
+        # them (one worker idle for a finish at the end). Its analysis and draws go first
+        # (`urgent`: the longest chain left), before the draws of the recordings before it;
+        # its finish, as every finish, after them all.
+        last = 0 < len(waiting) < n
+        if last:
+            room = max(room, 1)
         # at most three recordings a thread out, finishes waiting included (each holds its
         # analysis in a worker's memory)
         room = min(room, 3 * n - len(out_recs))
@@ -775,6 +789,8 @@ def _run_on_dask(
             if waiting:
                 i = waiting.pop(0)
                 out_recs.add(i)
+                if last:
+                    urgent.add(i)
                 chain(i, task_steps(to_run[i][0]), start_state(to_run[i][0], str(out)))
 
     def drop(i: int) -> list:
