@@ -372,6 +372,82 @@ def test_a_stroke_inside_the_margin_is_refused_not_stored(window, demo, backgrou
     assert s.n_points == n0, status
     assert "refused" in status and "no wing outline within 4 px" in status, status
     assert shot.stat().st_size > 10000
+    # where they were stays marked (orange x) until the next action: Esc drops the marks
+    assert mode.view_state(0)["refused"] == 10 and "(orange x)" in status, status
+    key(w, QtCore.Qt.Key.Key_Escape)
+    assert mode.view_state(0)["refused"] == 0
+
+
+def _press_move_release(view, xy, dx_screen, steps=3) -> None:
+    """A press at ``xy`` (image px) and a release ``dx_screen`` screen px to the right."""
+    a = _point(view, *xy)
+    none = QtCore.Qt.MouseButton.NoButton
+    _mouse(view, QtCore.QEvent.Type.MouseButtonPress, a, LEFT, LEFT)
+    for k in range(1, steps + 1):
+        p = QtCore.QPoint(a.x() + round(dx_screen * k / steps), a.y())
+        _mouse(view, QtCore.QEvent.Type.MouseMove, p, none, LEFT)
+        QtWidgets.QApplication.processEvents()
+    _mouse(
+        view,
+        QtCore.QEvent.Type.MouseButtonRelease,
+        QtCore.QPoint(a.x() + dx_screen, a.y()),
+        LEFT,
+        none,
+    )
+    QtWidgets.QApplication.processEvents()
+
+
+# ---- Tried as a new user would (issue 22): a click on the edge with the hand moving 6
+# screen px (more than a click's 4) was a drawing, and Enter spaced 10 points along its
+# 0.6 image px: 10 outline points stored within 0.6 px of one another (measured on the
+# 150-frame demo). Drawing twice over one stretch stored every point twice.
+
+
+def test_a_click_with_the_hand_moving_stores_one_point_not_ten(window, demo, backgrounds):
+    w = window
+    _, truth = demo
+    _wait_frames(w)
+    mode = w.outline_mode
+    mode.set_backgrounds(backgrounds)
+    key(w, QtCore.Qt.Key.Key_O)
+    cam1 = w.views[0]
+    _, edge = _inside(truth, 0, 0.0)
+    xy = edge[len(edge) // 2]
+    cam1.zoom_to(*xy, 40)
+    QtWidgets.QApplication.processEvents()
+    _press_move_release(cam1, xy, 6)
+    assert mode.drawn  # a drawing, not a click: it moved more than CLICK_PX
+    assert "Enter spaces 1 point along it" in w.statusBar().currentMessage()
+    s = w.session
+    n0 = s.n_points
+    key(w, QtCore.Qt.Key.Key_Return)
+    assert s.n_points == n0 + 1, w.statusBar().currentMessage()  # was n0 + 10
+    p = s.n_points - 1
+    assert _dist_to_outline(s.frame_xy(0)[0, p], truth["outline_uv"][0, 0]) < 0.5
+
+
+def test_drawing_twice_over_one_stretch_adds_nothing_the_second_time(window, demo, backgrounds):
+    w = window
+    _, truth = demo
+    _wait_frames(w)
+    mode = w.outline_mode
+    mode.set_backgrounds(backgrounds)
+    key(w, QtCore.Qt.Key.Key_O)
+    cam1 = w.views[0]
+    stroke, _ = _inside(truth, 0, -2.0)  # 2 px outside: snaps onto the margin
+    cam1.zoom_to(*stroke.mean(0), 120)
+    QtWidgets.QApplication.processEvents()
+    s = w.session
+    n0 = s.n_points
+    drag(cam1, stroke[0], stroke[-1], steps=12)
+    key(w, QtCore.Qt.Key.Key_Return)
+    n1 = s.n_points
+    assert n1 - n0 >= 8, w.statusBar().currentMessage()  # measured 10
+    drag(cam1, stroke[0] + [0.5, 0.5], stroke[-1] + [0.5, 0.5], steps=12)
+    key(w, QtCore.Qt.Key.Key_Return)
+    status = w.statusBar().currentMessage()
+    assert s.n_points == n1, status  # was n1 + 10, each on one already there
+    assert "Stored 0 outline points" in status and "dropped: within 1.5 px" in status, status
 
 
 def test_a_stroke_just_outside_the_margin_snaps_onto_it(window, demo, backgrounds, tmp_path):

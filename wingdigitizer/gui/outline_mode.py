@@ -17,7 +17,11 @@ belongs to it:
 * Tab moves the match of the view under the cursor to its next candidate;
 * a drag that starts on a proposed match moves it by hand;
 * a drag elsewhere draws along the outline; Enter then spaces 10 points
-  evenly along it and matches each;
+  evenly along it (fewer on a drawing shorter than 27 px: at least `MIN_SPACING_PX`
+  apart, so that a click with the hand moving is one point, not ten in one place) and
+  matches each; a match that lands within `MIN_SPACING_PX` / 2 of another outline point in
+  the drawn view is dropped (drawing twice over one stretch adds nothing), and the spaced
+  points refused stay marked (orange x) until the next click, drawing or Esc;
 * Enter stores the pending match (or the drawn points) in the session as the
   next outline point of the frame, in one undo step; Escape drops it;
 * Shift+O proposes, on a new frame, every outline point from its 3D position
@@ -63,10 +67,22 @@ CURVE_COLOR = "#c6ff00"  # not a camera colour: the window draws its own epipola
 DRAWN_COLOR = "#f06292"
 #: Points spaced along a drawn outline (the paper's 10).
 N_DRAWN = 10
+#: Points spaced along a drawing are at least this far apart (image px); a match that snaps
+#: within half of it of another outline point in the drawn view is dropped.
+MIN_SPACING_PX = 3.0
 #: A press this close (screen px) to a proposed match drags it.
 GRAB_PX = 10.0
 #: Mouse travel (screen px) below which a press and release are a click.
 CLICK_PX = 4.0
+
+
+def drawn_count(drawn) -> int:
+    """How many points Enter spaces along a drawing: `N_DRAWN`, fewer on a short one (at
+    least `MIN_SPACING_PX` apart by arc length), at least 1."""
+    p = np.asarray(drawn, float).reshape(-1, 2)
+    p = p[np.isfinite(p).all(1)]
+    length = float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) >= 2 else 0.0
+    return max(1, min(N_DRAWN, int(length // MIN_SPACING_PX) + 1))
 
 
 def _short_flag(v) -> str:
@@ -97,8 +113,13 @@ class _ViewItems:
             size=9, symbol="o", brush=None, pen=pg.mkPen(CANDIDATE_COLOR, width=1)
         )
         self.match = HidingScatter(size=16, pxMode=True)
+        self.refused = HidingScatter(
+            size=11, symbol="x", brush=FLAGGED_COLOR, pen=pg.mkPen(FLAGGED_COLOR, width=1.5)
+        )
         self.label = pg.TextItem("", color=FLAGGED_COLOR, anchor=(0.0, 1.2))
-        for k, it in enumerate((self.curve, self.drawn, self.candidates, self.match, self.label)):
+        for k, it in enumerate(
+            (self.curve, self.drawn, self.candidates, self.match, self.refused, self.label)
+        ):
             it.setZValue(z + k)
             view.vb.addItem(it, ignoreBounds=True)
         self.clear()
@@ -108,11 +129,12 @@ class _ViewItems:
         self.drawn.setData([], [])
         self.candidates.setData([], [])
         self.match.setData([], [])
+        self.refused.setData([], [])
         self.label.setText("")
         self.label.hide()
 
     def remove(self) -> None:
-        for it in (self.curve, self.drawn, self.candidates, self.match, self.label):
+        for it in (self.curve, self.drawn, self.candidates, self.match, self.refused, self.label):
             self.view.vb.removeItem(it)
 
 
@@ -127,6 +149,8 @@ class OutlineMode(QtCore.QObject):
         self.pending_frame = -1
         self.drawn: list[tuple[float, float]] = []
         self.drawn_camera = -1
+        # The spaced points of the last drawing that were refused: (camera, (k, 2) px)
+        self.refused: tuple[int, np.ndarray] | None = None
         self.hover_camera = -1
         self._matcher: OutlineMatcher | None = None
         self._matcher_rig = None
@@ -223,6 +247,7 @@ class OutlineMode(QtCore.QObject):
             self._items[v.index] = _ViewItems(v)
         self.pending = None
         self.drawn = []
+        self.refused = None
 
     def matcher(self) -> OutlineMatcher:
         rig = self.window.session.calibration
@@ -314,6 +339,7 @@ class OutlineMode(QtCore.QObject):
                     self.drawn = [self._pixel(view, start)]
                     self.drawn_camera = view.index
                     self.pending = None
+                    self.refused = None
                     self._redraw()
                     self._press = (cam, start, grabbed, True)
                 self.drawn.append((x, y))
@@ -326,10 +352,11 @@ class OutlineMode(QtCore.QObject):
             self.override(view.index, (x, y))
         elif drawing:
             self.drawn.append((x, y))
-            n = len(self.drawn)
+            k = drawn_count(self.drawn)
             self._status(
-                f"Drawn along the outline in {view.name} ({n} points): Enter spaces "
-                f"{N_DRAWN} points along it and matches them, Esc drops it"
+                f"Drawn along the outline in {view.name}: Enter spaces {k} point"
+                + ("s" if k != 1 else "")
+                + " along it and matches them, Esc drops it"
             )
         elif not moved:
             self.click(view.index, x, y)
@@ -446,6 +473,7 @@ class OutlineMode(QtCore.QObject):
             self._status(self.unavailable_reason())
             return None
         self.drawn = []
+        self.refused = None
         try:
             m = self.matcher().match(self._images(), camera, (x, y))
         except InputError as exc:
@@ -513,9 +541,10 @@ class OutlineMode(QtCore.QObject):
         )
 
     def cancel(self) -> None:
-        if self.pending is not None or self.drawn:
+        if self.pending is not None or self.drawn or self.refused is not None:
             self.pending = None
             self.drawn = []
+            self.refused = None
             self._redraw()
 
     def _targets(self, frame: int, n: int) -> list[int]:
@@ -540,27 +569,34 @@ class OutlineMode(QtCore.QObject):
             return 0
         frame = self.window.nav.frame
         if self.drawn and len(self.drawn) >= 2:
+            cam = self.drawn_camera
             try:
-                pts = sample_polyline(np.array(self.drawn), N_DRAWN)
-                ms = self.matcher().match_many(self._images(), self.drawn_camera, pts)
+                pts = sample_polyline(np.array(self.drawn), drawn_count(self.drawn))
+                ms = self.matcher().match_many(self._images(), cam, pts)
             except InputError as exc:
                 self._status(str(exc))
                 return 0
-            good = [m for m in ms if m.ok]
+            good, piled = self._unpiled([m for m in ms if m.ok], frame, cam)
             if good:
                 targets = self._targets(frame, len(good))
                 with s.batch(f"Outline: {len(good)} points"):
                     for p, m in zip(targets, good, strict=True):
                         apply_match(s, p, frame, m)
             self.drawn = []
+            bad = [i for i, m in enumerate(ms) if not m.ok]
+            self.refused = (cam, pts[bad]) if bad else None
             self._redraw()
-            bad = [m for m in ms if not m.ok]
             flagged = sum(1 for m in good if any(v.flag for v in m.views))
             msg = f"Stored {len(good)} outline point{'s' if len(good) != 1 else ''}"
             if flagged:
                 msg += f" ({flagged} with flagged views: in the review queue)"
+            if piled:
+                msg += (
+                    f"; {piled} dropped: within {MIN_SPACING_PX / 2:g} px of another outline "
+                    f"point in {s.camera_names[cam]}"
+                )
             if bad:
-                msg += f"; {len(bad)} refused: {bad[0].message}"
+                msg += f"; {len(bad)} refused (orange x): {ms[bad[0]].message}"
             self._status(msg)
             return len(good)
         m = self.pending
@@ -576,6 +612,22 @@ class OutlineMode(QtCore.QObject):
             + (f" ({flagged} flagged view(s), in the review queue: check them)" if flagged else "")
         )
         return 1
+
+    def _unpiled(self, matches: list, frame: int, cam: int) -> tuple[list, int]:
+        """``matches`` less those whose position in ``cam`` lies within MIN_SPACING_PX / 2 of
+        an earlier one or of an outline point already there on ``frame``; and how many."""
+        s = self.window.session
+        xy = s.frame_xy(frame)
+        taken = [xy[cam, p] for p in outline_points(s) if np.isfinite(xy[cam, p]).all()]
+        kept, piled = [], 0
+        for m in matches:
+            q = np.asarray(m.views[cam].xy, float)
+            if any(float(np.hypot(*(q - t))) < MIN_SPACING_PX / 2 for t in taken):
+                piled += 1
+                continue
+            kept.append(m)
+            taken.append(q)
+        return kept, piled
 
     def propose(self) -> int:
         """Shift+O: this frame's missing outline points from their 3D on the frames before."""
@@ -616,6 +668,8 @@ class OutlineMode(QtCore.QObject):
             it.clear()
             if self.drawn and cam == self.drawn_camera:
                 it.drawn.setData(*np.array(self.drawn).T)
+            if self.refused is not None and cam == self.refused[0] and len(self.refused[1]):
+                it.refused.setData(self.refused[1][:, 0], self.refused[1][:, 1])
             if m is None:
                 continue
             v = m.views[cam]
@@ -661,7 +715,9 @@ class OutlineMode(QtCore.QObject):
         cx, cy = it.curve.getData()
         mx, my = it.match.getData()
         kx, _ = it.candidates.getData()
+        rx, _ = it.refused.getData()
         return {
+            "refused": 0 if rx is None else len(rx),
             "curve_points": 0 if cx is None else len(cx),
             "match": None if mx is None or len(mx) == 0 else (float(mx[0]), float(my[0])),
             "candidates": 0 if kx is None else len(kx),
