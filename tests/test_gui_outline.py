@@ -553,3 +553,43 @@ def test_a_finished_background_job_is_taken_not_built_again(window, demo, qtbot)
     job.wait()  # finished; no events processed since
     assert mode.start_backgrounds() is None  # taken, not built again
     assert mode._bg_job is None and mode.backgrounds() is not None
+
+
+def test_re_place_from_the_review_queue_in_outline_mode_places_the_observation(
+    window, demo, backgrounds
+):
+    """Tried as a new user would (issue 22): in outline mode, the review queue's Re-place
+    said "Click the right position of o01 in cam2", and the click became a new outline
+    match from cam2 (Enter would store a second point there); o01 stayed where it was."""
+    w = window
+    _, truth = demo
+    _wait_frames(w)
+    mode = w.outline_mode
+    mode.set_backgrounds(backgrounds)
+    key(w, QtCore.Qt.Key.Key_O)
+    cam1 = w.views[0]
+    _, edge = _inside(truth, 0, 0.0)
+    xy = edge[len(edge) // 2]
+    cam1.zoom_to(*xy, 60)
+    click(cam1, *xy)
+    key(w, QtCore.Qt.Key.Key_Return)
+    s = w.session
+    p = s.point_index("o01")
+    w.panels.refresh_outliers()
+    panel = w.panels.outliers_panel
+    rows = [i for i, o in enumerate(panel.queue) if o.point == p]
+    assert rows, "no flagged view of o01"  # measured: cam2, a 4-5 deg crossing
+    panel.table.setCurrentCell(rows[0], 0)
+    o = panel.current()
+    before = np.array(s.observation(p, o.camera, 0).xy)
+    panel.replace_button.click()
+    QtWidgets.QApplication.processEvents()
+    assert "Click the right position of o01" in w.statusBar().currentMessage()
+    target = before + [1.5, 0.0]
+    click(w.views[o.camera], *target)
+    assert mode.active and mode.pending is None  # not a new outline match
+    after = np.array(s.observation(p, o.camera, 0).xy)
+    zoom = w.views[o.camera]
+    tol = 1.0 / max(zoom.pixel_to_widget(1, 0).x() - zoom.pixel_to_widget(0, 0).x(), 1e-6)
+    np.testing.assert_allclose(after, target, atol=max(tol, 0.3))
+    assert "re-placed" in w.statusBar().currentMessage()

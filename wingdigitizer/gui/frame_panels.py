@@ -267,6 +267,12 @@ class FramePanels(QtCore.QObject):
             10000,
         )
 
+    def replacing(self) -> tuple[int, int, int] | None:
+        """(frame, point, camera) a Re-place from the review queue waits for a click of, or
+        None. Outline mode lets that click through to the placement (it was taken as a new
+        outline match instead, and the observation stayed where it was)."""
+        return self._replacing
+
     def observations_changed(self, cameras, frames, points) -> None:
         """After a Re-place: once that observation changed, its instruction gives way to
         what happened (it stayed for 10 s before, over the next entries)."""

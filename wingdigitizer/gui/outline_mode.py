@@ -25,7 +25,9 @@ belongs to it:
 * Enter stores the pending match (or the drawn points) in the session as the
   next outline point of the frame, in one undo step; Escape drops it;
 * Shift+O proposes, on a new frame, every outline point from its 3D position
-  on the frames before (`OutlineMatcher.propose`).
+  on the frames before (`OutlineMatcher.propose`);
+* after the review queue's Re-place, the click in that camera re-places the observation
+  (it is not an outline match).
 
 The actions are disabled, with the reason in their tooltip, when there is no
 session or no calibration. Everything stored goes through
@@ -320,6 +322,8 @@ class OutlineMode(QtCore.QObject):
         if t in (QtCore.QEvent.Type.MouseButtonPress, QtCore.QEvent.Type.MouseButtonDblClick):
             if ev.button() != left:
                 return False
+            if self._replacing_in(view.index):
+                return False  # the review queue's Re-place: the click places the observation
             view.activated.emit(view.index)
             grabbed = view.index if self._grab(view, pos) else -1
             self._press = (view.index, QtCore.QPointF(pos), grabbed, False)
@@ -361,6 +365,12 @@ class OutlineMode(QtCore.QObject):
         elif not moved:
             self.click(view.index, x, y)
         return True
+
+    def _replacing_in(self, camera: int) -> bool:
+        """A Re-place from the review queue waits for a click in ``camera`` on this frame."""
+        ask = getattr(getattr(self.window, "panels", None), "replacing", None)
+        r = ask() if callable(ask) else None
+        return r is not None and r[2] == camera and r[0] == self.window.nav.frame
 
     # ---------------------------------------------------------------- actions
     def _frames_key(self) -> tuple | None:
