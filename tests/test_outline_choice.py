@@ -114,14 +114,14 @@ def _disc(shape, centre, radius, bg=200.0, wing=120.0):
 
 @pytest.mark.parametrize("clicked", ["step", "line"])
 def test_a_view_whose_curve_runs_along_the_margin_backs_the_right_depth(clicked):
-    """fly_bare_edge seed 11, frame 0, the root click: the click's margin crosses cam2's
-    curve at 0 deg (no candidate there) and cam3's at 8 deg (a shallow candidate, 0.75 of a
-    vote); cam2 and cam3 agree steeply on the wing's other margin (a full vote), 32-39 px
-    off, whose depth lies deep inside cam1's silhouette while cam1's steep candidate is the
-    right one. Where a step (the silhouette's boundary) was clicked, cam2's silhouette
+    """fly_bare_edge seed 11, frame 0, the root click: the click's margin crosses cam3's
+    curve at 0 deg (no candidate there) and cam4's at 8 deg (a shallow candidate, 0.75 of a
+    vote); cam3 and cam4 agree steeply on the wing's other margin (a full vote), 32-39 px
+    off, whose depth lies deep inside cam2's silhouette while cam2's steep candidate is the
+    right one. Where a step (the silhouette's boundary) was clicked, cam3's silhouette
     boundary through the right depth's projection is `_BOUNDARY_SUPPORT` (0.5): 1.25
     against 1.0. A line clicked (a marginal vein, inside the silhouette by its half-width)
-    keeps the old choice."""
+    keeps the old choice. (Camera indices 1-3 here are cam2-cam4.)"""
     rig = locust_rig()
     m = OutlineMatcher(rig)
     X_t, X_f = _depths(rig, np.array([1.0, -2.0, 0.5]), 1.06)
@@ -145,9 +145,9 @@ def test_a_view_whose_curve_runs_along_the_margin_backs_the_right_depth(clicked)
 
     sils = [
         None,
-        # cam1: the other margin's depth deep inside the wing (the body at the root)
+        # cam2: the other margin's depth deep inside the wing (the body at the root)
         sil(_disc(shape, uv_f[1], np.linalg.norm(uv_t[1] - uv_f[1]))),
-        # cam2, cam3: both margins on the boundary (its level within 3 px of either spans
+        # cam3, cam4: both margins on the boundary (its level within 3 px of either spans
         # 0.0-7.3 measured, past `_ON_BOUNDARY_LEVELS` 0.5 and 2)
         sil(_strip(shape, uv_t[2], uv_f[2])),
         sil(_strip(shape, uv_t[3], uv_f[3])),
@@ -156,7 +156,7 @@ def test_a_view_whose_curve_runs_along_the_margin_backs_the_right_depth(clicked)
     assert old == {2: 0, 3: 0}  # the other margin, as before
     got = m._choose(0, ref, cands, clicked, 20.0, sils)
     assert got == ({1: 0, 3: 1} if clicked == "step" else old)
-    # The boundary is never the only support: without cam3's shallow candidate the right
+    # The boundary is never the only support: without cam4's shallow candidate the right
     # depth has none of its own and the other margin stays (flagged later, if at all).
     del cands[3][1]
     assert m._choose(0, ref, cands, clicked, 20.0, sils) == {2: 0, 3: 0}
