@@ -18,7 +18,7 @@ from wingdigitizer.tracking.outline_silhouette import Silhouette, fit_front_lit_
 #: them to the fit (`bench_outline_corpus.py --every 20`; xy, normal into the wing, tangent
 #: of the epipolar curve) and whether the fit reads them right (within 0.5 px of the drawn
 #: outline). Found by dumping every chosen front-lit view of forewing_patches and le_veins
-#: seeds 0-14; the wrong ones were unflagged before (stated +-0.23 and +-0.20 px).
+#: seeds 0-14; the wrong ones were unflagged before (stated +-0.18 and +-0.20 px).
 CASES = {
     ("forewing_patches", 2, 80, 3): [
         # the vein's width runs to the fit's 8 px bound: read 0.96 px inside
@@ -86,7 +86,7 @@ def test_a_front_lit_fit_that_has_not_placed_the_edge_says_so(key):
                 f.edge_sigma_px,
             )
         else:
-            # Measured: 0.96 / 1.21 px off; stated +-0.23 / +-0.20 px before (unflagged).
+            # Measured: 0.96 / 1.21 px off; stated +-0.18 / +-0.20 px before (unflagged).
             assert err > 0.5  # the case is still one the fit misreads
             assert f.edge_sigma_px == np.inf
             assert "ran to its 8 px bound" in f.edge_note or "found no vein" in f.edge_note
