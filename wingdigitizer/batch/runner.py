@@ -682,15 +682,17 @@ def _run_on_dask(
             chain_after(i, t["after"], fin)
 
         # Finishes left waiting pile up for the end, where one more than the workers can
-        # share leaves one worker alone with it: while recordings are still to go out,
-        # past one fewer than the threads, the oldest goes now to the least busy worker (it
-        # runs there after what it has). Not in the last stretch (every recording out):
-        # there a finish handed to a busy worker stays there while another worker idles
-        # (a finish that had waited 4 s ran 0.3 s after the other worker went idle, and the
-        # last finish after it), so the finishes go one by one to workers as they free up.
-        while waiting and load and len(ready) > max(1, sum(threads.values()) - 1):
+        # share leaves one worker alone with it: while recordings are still to go out or
+        # draws wait for a worker, past one fewer than the threads, the oldest goes now to
+        # the least busy worker (it runs there between its draws). Not once every
+        # recording is out and no draw waits: a finish handed then to a busy worker stays
+        # there while another worker idles (a finish that had waited 4 s ran 0.3 s after
+        # the other worker went idle, and the last finish after it), so the finishes go one
+        # by one to workers as they free up.
+        queued = any(k not in running and can_run(k) for k in pending)
+        while (waiting or queued) and load and len(ready) > max(1, sum(threads.values()) - 1):
             give(min(load, key=lambda w: load[w] / max(threads.get(w, 1), 1)))
-        if not ready or any(k not in running and can_run(k) for k in pending):
+        if not ready or queued:
             # draws are queued in the scheduler, or an analysis or a draws' input just
             # submitted or about to run (not yet on a worker): a free worker gets those
             # first; the finish goes at the next look (a task's end, or 0.1 s)
