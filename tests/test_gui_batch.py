@@ -258,3 +258,36 @@ def test_a_second_batch_is_refused_while_one_runs(
         fake.release.set()
     _wait(d.job)
     assert len(fake.calls) == 1
+
+
+def test_closing_the_window_during_a_batch_asks_first(
+    qtbot, gui_window, projects, tmp_path, monkeypatch
+):
+    """Closing the window cancelled a running batch without a word (measured: 3 s after
+    the close, 2 of 7 recordings done, the rest cancelled)."""
+    import wingdigitizer.gui.batch_dialog as bd
+
+    _, season = projects
+    fake = _FakeRun()
+    fake.release.clear()
+    monkeypatch.setattr(bd, "run_spec", fake)
+    w = gui_window
+    w.show()
+    d = bd.open_batch_dialog(w)
+    qtbot.addWidget(d)
+    d.folder.setText(str(season))
+    d.refresh_projects()
+    d.out.setText(str(tmp_path / "out"))
+    d.run()
+    try:
+        qtbot.waitUntil(lambda: len(fake.calls) == 1, timeout=30000)
+        with messages.intercept(answers={"question": False}) as log:
+            assert not w.close()  # "no": the window stays, the batch runs on
+        assert [r.level for r in log] == ["question"] and "batch is running" in log[0].text
+        assert w.isVisible() and not d.job.is_cancel_requested
+    finally:
+        fake.release.set()
+    _wait(d.job)
+    with messages.intercept(answers={"question": False}) as log:
+        assert w.close()  # nothing running: no question
+    assert not [r for r in log if r.level == "question"]

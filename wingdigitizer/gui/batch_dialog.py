@@ -10,8 +10,8 @@ status bar; Cancel keeps the finished recordings). When it ends, `SummaryDialog`
 ``OUT/summary.csv``. **Resume** (checked by default) skips the recordings an earlier run into
 the same output folder finished with the same inputs and settings (``--resume``), so that
 after a Cancel, Run again runs the rest. The dialog opens again with the window's last
-choices (folder, output folder, wing, steps, draws, workers, resume), and refuses to start a
-second batch while one is running.
+choices (folder, output folder, wing, steps, draws, workers, resume), refuses to start a
+second batch while one is running, and closing the window during a batch asks first.
 """
 
 from __future__ import annotations
@@ -24,7 +24,14 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from wingdigitizer.gui import messages
 
-__all__ = ["BatchDialog", "SummaryDialog", "install_batch", "open_batch_dialog", "run_spec"]
+__all__ = [
+    "BatchDialog",
+    "SummaryDialog",
+    "confirm_quit_during_batch",
+    "install_batch",
+    "open_batch_dialog",
+    "run_spec",
+]
 
 STEP_TIPS = {
     "track": "track points (reference wingbeat and guide point, or frame to frame)",
@@ -91,6 +98,20 @@ def running_batch(window):
     """The window's batch job still running, or None."""
     job = getattr(window, "_batch_job", None)
     return job if job is not None and not job.is_finished else None
+
+
+def confirm_quit_during_batch(window) -> bool:
+    """Closing the window cancels its jobs: with a batch running (hours of a season, say),
+    ask first. True: go on closing (nothing running, or the user said yes)."""
+    if running_batch(window) is None:
+        return True
+    return messages.ask(
+        window,
+        "Quit during the batch?",
+        "A batch is running. Quitting cancels it: the recordings it finished are kept, and "
+        "File > Batch… with Resume checked runs the rest. Quit now?",
+        default=False,
+    )
 
 
 class BatchDialog(QtWidgets.QDialog):

@@ -33,7 +33,7 @@ from wingdigitizer.gui import help_dialog, messages, point_dialogs, view_state, 
 from wingdigitizer.gui import preferences as prefs_mod
 from wingdigitizer.gui.actions import ActionSpec, default_actions
 from wingdigitizer.gui.analysis_panel import install_analysis
-from wingdigitizer.gui.batch_dialog import install_batch
+from wingdigitizer.gui.batch_dialog import confirm_quit_during_batch, install_batch
 from wingdigitizer.gui.bridge import ModelBridge
 from wingdigitizer.gui.camera_view import CameraView, DisplayLevels
 from wingdigitizer.gui.frame_panels import FramePanels
@@ -614,6 +614,9 @@ class MainWindow(QtWidgets.QMainWindow):
     def closeEvent(self, ev: QtGui.QCloseEvent) -> None:  # noqa: N802
         if self._closing:
             ev.accept()
+            return
+        if not confirm_quit_during_batch(self):
+            ev.ignore()
             return
         self.runner.cancel_all()
         if not self.close_session() and not messages.ask(
