@@ -593,3 +593,43 @@ def test_re_place_from_the_review_queue_in_outline_mode_places_the_observation(
     tol = 1.0 / max(zoom.pixel_to_widget(1, 0).x() - zoom.pixel_to_widget(0, 0).x(), 1e-6)
     np.testing.assert_allclose(after, target, atol=max(tol, 0.3))
     assert "re-placed" in w.statusBar().currentMessage()
+
+
+def test_a_click_while_the_background_models_are_built_leaves_the_window_live(
+    window, demo, backgrounds, monkeypatch
+):
+    """Tried as a new user would (issue 22): O and a click at once froze the window until
+    the background models were built (6 s on the demo at load 10: one turn of the event
+    loop, no repaint, the job panel's Cancel dead). The click still waits for them, with the
+    window repainting and its timers running."""
+    import threading
+
+    import wingdigitizer.gui.outline_mode as om
+
+    release = threading.Event()
+
+    def slow_models(frames_of, n_cameras, n_frames, progress=None, cancel=None):
+        release.wait(5)  # the old blocking wait: never released, done after 5 s
+        return list(backgrounds)
+
+    monkeypatch.setattr(om, "background_models", slow_models)
+    w = window
+    _, truth = demo
+    _wait_frames(w)
+    mode = w.outline_mode
+    mode.set_backgrounds(None)
+    _, edge = _inside(truth, 0, 0.0)
+    xy = edge[len(edge) // 2]
+    cam1 = w.views[0]
+    cam1.zoom_to(*xy, 60)
+    key(w, QtCore.Qt.Key.Key_O)
+    assert mode._bg_job is not None  # building
+    ticks = []
+    timer = QtCore.QTimer()
+    timer.timeout.connect(lambda: ticks.append(1))
+    timer.start(20)
+    QtCore.QTimer.singleShot(600, release.set)  # the models are ready 0.6 s after the click
+    click(cam1, *xy)
+    timer.stop()
+    assert mode.pending is not None, w.statusBar().currentMessage()  # the click was matched
+    assert len(ticks) >= 10, ticks  # the event loop ran while it waited (before: 0-1 turns)

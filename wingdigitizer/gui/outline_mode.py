@@ -78,6 +78,16 @@ GRAB_PX = 10.0
 CLICK_PX = 4.0
 
 
+def _wait_live(job: Job, step_s: float = 0.05) -> None:
+    """Wait for ``job`` with the window live: it repaints (the status, the job's progress)
+    and its timers run; the user's clicks and keys wait until the job has ended (a click
+    right after O froze the window for the background models: 6 s at load 10)."""
+    flags = QtCore.QEventLoop.ProcessEventsFlag.ExcludeUserInputEvents
+    while not job.wait(step_s):
+        if QtCore.QCoreApplication.instance() is not None:
+            QtCore.QCoreApplication.processEvents(flags, 50)
+
+
 def drawn_count(drawn) -> int:
     """How many points Enter spaces along a drawing: `N_DRAWN`, fewer on a short one (at
     least `MIN_SPACING_PX` apart by arc length), at least 1."""
@@ -450,8 +460,8 @@ class OutlineMode(QtCore.QObject):
         if self._backgrounds_key != key:
             job = self.start_backgrounds() or self._bg_job
             if job is not None:
-                self._status("Outline mode: finishing the background models...")
-                job.wait()
+                self._status("Outline mode: finishing the background models (the click waits)...")
+                _wait_live(job)
                 self._backgrounds_done(key, job)
         return self._backgrounds if self._backgrounds_key == key else None
 
