@@ -403,7 +403,9 @@ def _press_move_release(view, xy, dx_screen, steps=3) -> None:
 # 150-frame demo). Drawing twice over one stretch stored every point twice.
 
 
-def test_a_click_with_the_hand_moving_stores_one_point_not_ten(window, demo, backgrounds):
+def test_a_click_with_the_hand_moving_is_one_point_and_a_stroke_twice_adds_nothing(
+    window, demo, backgrounds
+):
     w = window
     _, truth = demo
     _wait_frames(w)
@@ -424,25 +426,17 @@ def test_a_click_with_the_hand_moving_stores_one_point_not_ten(window, demo, bac
     assert s.n_points == n0 + 1, w.statusBar().currentMessage()  # was n0 + 10
     p = s.n_points - 1
     assert _dist_to_outline(s.frame_xy(0)[0, p], truth["outline_uv"][0, 0]) < 0.5
-
-
-def test_drawing_twice_over_one_stretch_adds_nothing_the_second_time(window, demo, backgrounds):
-    w = window
-    _, truth = demo
-    _wait_frames(w)
-    mode = w.outline_mode
-    mode.set_backgrounds(backgrounds)
-    key(w, QtCore.Qt.Key.Key_O)
+    # Drawing twice over one stretch: the second time adds nothing.
     cam1 = w.views[0]
     stroke, _ = _inside(truth, 0, -2.0)  # 2 px outside: snaps onto the margin
     cam1.zoom_to(*stroke.mean(0), 120)
     QtWidgets.QApplication.processEvents()
-    s = w.session
     n0 = s.n_points
     drag(cam1, stroke[0], stroke[-1], steps=12)
     key(w, QtCore.Qt.Key.Key_Return)
     n1 = s.n_points
-    assert n1 - n0 >= 8, w.statusBar().currentMessage()  # measured 10
+    # measured 9: the 10th on the click above, dropped
+    assert n1 - n0 >= 8, w.statusBar().currentMessage()
     drag(cam1, stroke[0] + [0.5, 0.5], stroke[-1] + [0.5, 0.5], steps=12)
     key(w, QtCore.Qt.Key.Key_Return)
     status = w.statusBar().currentMessage()
@@ -555,47 +549,7 @@ def test_a_finished_background_job_is_taken_not_built_again(window, demo, qtbot)
     assert mode._bg_job is None and mode.backgrounds() is not None
 
 
-def test_re_place_from_the_review_queue_in_outline_mode_places_the_observation(
-    window, demo, backgrounds
-):
-    """Tried as a new user would (issue 22): in outline mode, the review queue's Re-place
-    said "Click the right position of o01 in cam2", and the click became a new outline
-    match from cam2 (Enter would store a second point there); o01 stayed where it was."""
-    w = window
-    _, truth = demo
-    _wait_frames(w)
-    mode = w.outline_mode
-    mode.set_backgrounds(backgrounds)
-    key(w, QtCore.Qt.Key.Key_O)
-    cam1 = w.views[0]
-    _, edge = _inside(truth, 0, 0.0)
-    xy = edge[len(edge) // 2]
-    cam1.zoom_to(*xy, 60)
-    click(cam1, *xy)
-    key(w, QtCore.Qt.Key.Key_Return)
-    s = w.session
-    p = s.point_index("o01")
-    w.panels.refresh_outliers()
-    panel = w.panels.outliers_panel
-    rows = [i for i, o in enumerate(panel.queue) if o.point == p]
-    assert rows, "no flagged view of o01"  # measured: cam2, a 4-5 deg crossing
-    panel.table.setCurrentCell(rows[0], 0)
-    o = panel.current()
-    before = np.array(s.observation(p, o.camera, 0).xy)
-    panel.replace_button.click()
-    QtWidgets.QApplication.processEvents()
-    assert "Click the right position of o01" in w.statusBar().currentMessage()
-    target = before + [1.5, 0.0]
-    click(w.views[o.camera], *target)
-    assert mode.active and mode.pending is None  # not a new outline match
-    after = np.array(s.observation(p, o.camera, 0).xy)
-    zoom = w.views[o.camera]
-    tol = 1.0 / max(zoom.pixel_to_widget(1, 0).x() - zoom.pixel_to_widget(0, 0).x(), 1e-6)
-    np.testing.assert_allclose(after, target, atol=max(tol, 0.3))
-    assert "re-placed" in w.statusBar().currentMessage()
-
-
-def test_a_click_while_the_background_models_are_built_leaves_the_window_live(
+def test_a_click_while_the_models_are_built_and_its_review_with_re_place(
     window, demo, backgrounds, monkeypatch
 ):
     """Tried as a new user would (issue 22): O and a click at once froze the window until
@@ -633,3 +587,27 @@ def test_a_click_while_the_background_models_are_built_leaves_the_window_live(
     timer.stop()
     assert mode.pending is not None, w.statusBar().currentMessage()  # the click was matched
     assert len(ticks) >= 10, ticks  # the event loop ran while it waited (before: 0-1 turns)
+    # Its flagged view, reviewed. In outline mode the review queue's Re-place said "Click the
+    # right position of o01 in cam2", and the click became a new outline match from cam2
+    # (Enter would store a second point there); o01 stayed where it was.
+    key(w, QtCore.Qt.Key.Key_Return)
+    s = w.session
+    p = s.point_index("o01")
+    w.panels.refresh_outliers()
+    panel = w.panels.outliers_panel
+    rows = [i for i, o in enumerate(panel.queue) if o.point == p]
+    assert rows, "no flagged view of o01"  # measured: cam2, a 4-5 deg crossing
+    panel.table.setCurrentCell(rows[0], 0)
+    o = panel.current()
+    before = np.array(s.observation(p, o.camera, 0).xy)
+    panel.replace_button.click()
+    QtWidgets.QApplication.processEvents()
+    assert "Click the right position of o01" in w.statusBar().currentMessage()
+    target = before + [1.5, 0.0]
+    click(w.views[o.camera], *target)
+    assert mode.active and mode.pending is None  # not a new outline match
+    after = np.array(s.observation(p, o.camera, 0).xy)
+    v = w.views[o.camera]
+    px = 1.0 / max(v.pixel_to_widget(1, 0).x() - v.pixel_to_widget(0, 0).x(), 1e-6)
+    np.testing.assert_allclose(after, target, atol=max(px, 0.3))  # where it was clicked
+    assert "re-placed" in w.statusBar().currentMessage()
