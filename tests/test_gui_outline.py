@@ -442,6 +442,14 @@ def test_a_click_with_the_hand_moving_is_one_point_and_a_stroke_twice_adds_nothi
     status = w.statusBar().currentMessage()
     assert s.n_points == n1, status  # was n1 + 10, each on one already there
     assert "Stored 0 outline points" in status and "dropped: within 1.5 px" in status, status
+    # Shift+O two frames on said "Proposed 0 of 10 outline points from the previous frames
+    # (predicted from the none); click the others".
+    w.nav.set_frame(2)
+    QtWidgets.QApplication.processEvents()
+    assert mode.propose() == 0
+    status = w.statusBar().currentMessage()
+    assert "the none" not in status, status
+    assert "no outline point has a 3D position on the frame before (2)" in status, status
 
 
 def test_a_stroke_just_outside_the_margin_snaps_onto_it(window, demo, backgrounds, tmp_path):

@@ -45,6 +45,7 @@ import pyqtgraph as pg
 from PySide6 import QtCore, QtGui
 
 from wingdigitizer.errors import InputError
+from wingdigitizer.gui import frame_numbers
 from wingdigitizer.gui.feature_actions import outline_actions
 from wingdigitizer.gui.features import FeatureHost
 from wingdigitizer.gui.jobs import Job
@@ -663,6 +664,14 @@ class OutlineMode(QtCore.QObject):
             self._status("Every outline point is placed on this frame")
             return 0
         predicted, how = predict_outline_X(s, frame, pts)
+        if how == "none":  # "(predicted from the none)" said nothing
+            before = f"before ({frame_numbers.shown(frame - 1)})" if frame > 0 else "before"
+            self._status(
+                "Nothing to propose from: no outline point has a 3D position on the frame "
+                f"{before}. Shift+O predicts from the frame just before: place them there (or "
+                "here) first, then step forward one frame at a time"
+            )
+            return 0
         ref = self.hover_camera if self.hover_camera >= 0 else self.window.nav.camera
         try:
             ms = self.matcher().propose(self._images(), predicted, ref)
