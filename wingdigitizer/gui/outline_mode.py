@@ -45,6 +45,7 @@ import pyqtgraph as pg
 from PySide6 import QtCore, QtGui
 
 from wingdigitizer.errors import InputError
+from wingdigitizer.gui import frame_numbers
 from wingdigitizer.gui.feature_actions import outline_actions
 from wingdigitizer.gui.features import FeatureHost
 from wingdigitizer.gui.jobs import Job
@@ -76,6 +77,16 @@ MIN_SPACING_PX = 3.0
 GRAB_PX = 10.0
 #: Mouse travel (screen px) below which a press and release are a click.
 CLICK_PX = 4.0
+
+
+def _wait_live(job: Job, step_s: float = 0.05) -> None:
+    """Wait for ``job`` with the window live: it repaints (the status, the job's progress)
+    and its timers run; the user's clicks and keys wait until the job has ended (a click
+    right after O froze the window for the background models: 6 s at load 10)."""
+    flags = QtCore.QEventLoop.ProcessEventsFlag.ExcludeUserInputEvents
+    while not job.wait(step_s):
+        if QtCore.QCoreApplication.instance() is not None:
+            QtCore.QCoreApplication.processEvents(flags, 50)
 
 
 def drawn_count(drawn) -> int:
@@ -450,8 +461,8 @@ class OutlineMode(QtCore.QObject):
         if self._backgrounds_key != key:
             job = self.start_backgrounds() or self._bg_job
             if job is not None:
-                self._status("Outline mode: finishing the background models...")
-                job.wait()
+                self._status("Outline mode: finishing the background models (the click waits)...")
+                _wait_live(job)
                 self._backgrounds_done(key, job)
         return self._backgrounds if self._backgrounds_key == key else None
 
@@ -653,6 +664,14 @@ class OutlineMode(QtCore.QObject):
             self._status("Every outline point is placed on this frame")
             return 0
         predicted, how = predict_outline_X(s, frame, pts)
+        if how == "none":  # "(predicted from the none)" said nothing
+            before = f"before ({frame_numbers.shown(frame - 1)})" if frame > 0 else "before"
+            self._status(
+                "Nothing to propose from: no outline point has a 3D position on the frame "
+                f"{before}. Shift+O predicts from the frame just before: place them there (or "
+                "here) first, then step forward one frame at a time"
+            )
+            return 0
         ref = self.hover_camera if self.hover_camera >= 0 else self.window.nav.camera
         try:
             ms = self.matcher().propose(self._images(), predicted, ref)
