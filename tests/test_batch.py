@@ -148,6 +148,61 @@ steps = ["analyse"]
     ]
 
 
+def test_a_track_table_without_the_step_still_reports_its_own_problems(tmp_path):
+    """The table's problems come with "no track step", not only once the step is added."""
+    from wingdigitizer.batch.spec import SpecError, parse_spec
+
+    (tmp_path / "a.wdproj").write_bytes(b"")
+    with pytest.raises(SpecError) as e:
+        parse_spec(
+            {
+                "defaults": {"wing": "locust_hindwing"},
+                "recording": [
+                    {"project": "a.wdproj", "track": {"reference": "1-5", "guide": "tip"}},
+                    {"name": "b", "steps": ["analyse"]},  # no project: the rest is checked
+                ],
+            },
+            tmp_path,
+        )
+    assert e.value.problems == [
+        'recording 1 (a): a track table but no track step (add "track" to steps)',
+        "recording 1 (a): track: reference '1-5': use \"A:B\" (frames A to B-1, 0-based)",
+        'recording 2: needs project = "PATH.wdproj" (relative to the spec\'s folder)',
+        "recording 2 (b): unknown step(s) 'analyse'; steps are "
+        "track, analyze, monte-carlo, meshes, export-points",
+    ]
+
+
+def test_a_wing_naming_points_the_project_lacks_is_a_spec_problem(season, tmp_path):
+    """A track+analyze recording would track, then fail at analyze: caught from the header."""
+    from wingdigitizer.analysis.wingdef import load_wing_definition
+    from wingdigitizer.batch.spec import SpecError, load_spec, parse_spec
+
+    load_spec(season / "spec.toml")  # the demo's projects have the wing's points
+    wing = load_wing_definition("locust_hindwing")
+    project = tmp_path / "few.wdproj"
+    shutil.copy(season / "day1" / "trial01.wdproj", project)
+    with h5py.File(project, "r+") as h:
+        names = [str(n) for n in h["points"]["names"].asstr()[()]]
+        gone = [n for n in names if n in wing.all_points][:7]
+        renamed = [f"other{i}" if n in gone else n for i, n in enumerate(names)]
+        del h["points"]["names"]
+        h["points"].create_dataset("names", data=renamed, dtype=h5py.string_dtype())
+    rec = {"project": "few.wdproj", "steps": ["track", "analyze"]}
+    rec["track"] = {"reference": "0:5", "guide": "tip"}
+    with pytest.raises(SpecError) as e:
+        parse_spec({"defaults": {"wing": "locust_hindwing"}, "recording": [rec]}, tmp_path)
+    [line] = e.value.problems
+    assert line.startswith(
+        f"recording 1 (few): wing {wing.name!r} ({wing.source}) names 7 of its "
+        f"{len(wing.all_points)} point(s) that the project {project} does not have "
+        f"(it has {len(names)}): "
+    ), line
+    assert line.endswith(", ".join(map(repr, gone[:5])) + " ..."), line
+    # without an analysis the wing's points do not matter
+    parse_spec({"recording": [dict(rec, steps=["track"])]}, tmp_path)
+
+
 def test_longest_recordings_go_out_first(season):
     """The workers get the recordings with the most frames first (read from each header by
     the spec), equal ones in the spec's order, an unreadable one last: a long recording

@@ -198,12 +198,13 @@ def parse_spec(data: dict, folder: str | os.PathLike, *, path=None) -> BatchSpec
         recs = []
     out: list[Recording] = []
     names: dict[str, int] = {}
+    wings: dict = {}  # wing file -> its definition or the problem reading it (read once)
     for i, rec in enumerate(recs, 1):
         label = f"{where}recording {i}"
         if not isinstance(rec, dict):
             problems.append(f"{label}: must be a table")
             continue
-        r = _recording(rec, defaults, folder, label, problems)
+        r = _recording(rec, defaults, folder, label, problems, wings)
         if r is None:
             continue
         if r.name in names:
@@ -231,7 +232,7 @@ def _merged_track(defaults: dict, own: dict) -> dict:
 
 
 def _recording(
-    rec: dict, defaults: dict, folder: Path, label: str, problems: list[str]
+    rec: dict, defaults: dict, folder: Path, label: str, problems: list[str], wings: dict
 ) -> Recording | None:
     n0 = len(problems)
     for k in rec:
@@ -240,17 +241,19 @@ def _recording(
     proj = rec.get("project")
     if not isinstance(proj, str) or not proj.strip():
         problems.append(f'{label}: needs project = "PATH.wdproj" (relative to the spec\'s folder)')
-        return None
-    project = Path(os.path.normpath(folder / proj))
+        proj = None  # the rest of the recording is still checked (every problem at once)
+    project = Path(os.path.normpath(folder / proj)) if proj else folder
     name = rec.get("name", project.stem)
-    if not isinstance(name, str) or not _NAME_OK.match(name):
+    if (proj or "name" in rec) and (not isinstance(name, str) or not _NAME_OK.match(name)):
         problems.append(
             f"{label}: name {name!r} must be letters, digits, '.', '_', '+' or '-' "
             "(it names the output folder)"
         )
         name = project.stem
-    label = f"{label} ({name})"
-    if not project.is_file():
+    label = f"{label} ({name})" if proj or "name" in rec else label
+    if proj is None:
+        pass
+    elif not project.is_file():
         problems.append(
             f"{label}: project not found: {project}"
             if not project.exists()
@@ -304,7 +307,9 @@ def _recording(
     if t is not None:
         template = _resolve_file(t, folder, "templates", f"{label}: template", problems)
 
-    n_frames = _n_frames(project) if project.is_file() else None
+    n_frames, point_names = _header(project) if proj and project.is_file() else (None, None)
+    if wing is not None and analyses and point_names is not None:
+        _check_wing_points(wing, point_names, project, label, problems, wings)
     track = _merged_track(
         _table(defaults.get("track", {}), f"{label}: [defaults] track", problems),
         _table(rec.get("track", {}), f"{label}: track", problems),
@@ -313,6 +318,8 @@ def _recording(
         _check_track(track, f"{label}: track", n_frames, problems)
     elif rec.get("track"):
         problems.append(f'{label}: a track table but no track step (add "track" to steps)')
+        # and what adding the step would report next, now (every problem at once)
+        _check_track(track, f"{label}: track", n_frames, problems)
     analyze = {
         **_table(defaults.get("analyze", {}), f"{label}: [defaults] analyze", problems),
         **_table(rec.get("analyze", {}), f"{label}: analyze", problems),
@@ -324,6 +331,8 @@ def _recording(
     origin = get("origin", "upper-left")
     if origin not in ("upper-left", "lower-left"):
         problems.append(f"{label}: origin must be upper-left or lower-left, got {origin!r}")
+    if proj is None:
+        return None
     if len(problems) > n0:
         return Recording(name, project, steps)  # for the name check only; never run
     return Recording(
@@ -368,16 +377,56 @@ def _resolve_file(value, folder: Path, shipped: str, label: str, problems: list[
     return None
 
 
-def _n_frames(project: Path) -> int | None:
-    """The project's frame count from its header (None if it cannot be read: the run then
-    fails on it with the reader's own message)."""
+def _header(project: Path) -> tuple[int | None, tuple[str, ...] | None]:
+    """The project's frame count and point names from its header (``/meta`` n_frames and
+    ``/points/names``, the layout of `wingdigitizer.io.project`: two small reads, no
+    observations), each None if it cannot be read: the run then fails on it with the
+    reader's own message."""
+    n_frames = names = None
     try:
         import h5py
 
         with h5py.File(project, "r") as h:
-            return int(h["meta"].attrs["n_frames"])
-    except Exception:  # a damaged file: reported when its recording runs
-        return None
+            try:
+                n_frames = int(h["meta"].attrs["n_frames"])
+            except Exception:  # a damaged header: reported when its recording runs
+                pass
+            try:
+                ds = h["points"]["names"]
+                if isinstance(ds, h5py.Dataset) and ds.dtype.kind in "OSU" and ds.ndim == 1:
+                    names = tuple(str(x) for x in ds.asstr()[()])
+            except Exception:
+                pass
+    except Exception:  # not HDF5 (a damaged file): reported when its recording runs
+        pass
+    return n_frames, names
+
+
+def _check_wing_points(
+    wing: Path, point_names, project: Path, label: str, problems: list[str], wings: dict
+) -> None:
+    """A problem line if the wing names points the project lacks: the analyze step would
+    fail on it (`WingDefinition.check_points`), after any tracking before it."""
+    from wingdigitizer.analysis.wingdef import load_wing_definition
+
+    if wing not in wings:
+        try:
+            wings[wing] = load_wing_definition(wing)
+        except InputError as e:
+            wings[wing] = str(e)
+    w = wings[wing]
+    if isinstance(w, str):
+        problems.append(f"{label}: wing: {w}")
+        return
+    have = set(point_names)
+    missing = [n for n in w.all_points if n not in have]
+    if missing:
+        shown = ", ".join(map(repr, missing[:5])) + (" ..." if len(missing) > 5 else "")
+        problems.append(
+            f"{label}: wing {w.name!r} ({wing}) names {len(missing)} of its "
+            f"{len(w.all_points)} point(s) that the project {project} does not have "
+            f"(it has {len(have)}): {shown}"
+        )
 
 
 def _range(text, n_frames: int | None, label: str, problems: list[str]) -> None:
