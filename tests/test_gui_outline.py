@@ -370,7 +370,7 @@ def test_a_stroke_inside_the_margin_is_refused_not_stored(window, demo, backgrou
     shot = _shot(w, tmp_path, "outline_stroke_inside_refused.png")
     # Measured: all 10 spaced points refused (the nearest boundary is ~20 px away).
     assert s.n_points == n0, status
-    assert "refused" in status and "no wing outline within 4 px" in status, status
+    assert "refused" in status and "no wing outline found within 4 px" in status, status
     assert shot.stat().st_size > 10000
     # where they were stays marked (orange x) until the next action: Esc drops the marks
     assert mode.view_state(0)["refused"] == 10 and "(orange x)" in status, status

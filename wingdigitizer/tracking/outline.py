@@ -603,8 +603,9 @@ class OutlineMatcher:
         if sn is None:
             if ims.silhouette(i) is not None:
                 return failed(
-                    f"no wing outline within {self.snap_radius_px:g} px of the click "
-                    f"in {rig.names[i]} (its edge on the background; a vein is not)"
+                    f"no wing outline found within {self.snap_radius_px:g} px of the click "
+                    f"in {rig.names[i]} (its edge on the background; a vein is not): click "
+                    "on the margin or just outside it"
                 )
             return failed(
                 f"no edge within {self.snap_radius_px:g} px of the click in "
