@@ -203,6 +203,49 @@ def test_a_wing_naming_points_the_project_lacks_is_a_spec_problem(season, tmp_pa
     parse_spec({"recording": [dict(rec, steps=["track"])]}, tmp_path)
 
 
+def test_only_counts_and_exits_by_the_recordings_it_was_asked_for(season, tmp_path, capsys):
+    """``--only second`` after a run where ``damaged`` failed: the summary keeps every row
+    (the season's table), marks the left-out ones ``not selected``, and the printed line and
+    the exit code follow ``second`` alone. (--resume, ``second`` unchanged: no cluster.)"""
+    from wingdigitizer.batch.runner import _finish, _write_manifest, recording_inputs
+    from wingdigitizer.batch.spec import load_spec
+
+    spec = load_spec(season / "spec.toml")
+    out = tmp_path / "out"
+    (out / "second").mkdir(parents=True)
+    (out / "second" / "results.h5").write_bytes(b"")  # what --resume looks for
+    manifest: dict = {}
+    _write_manifest(out, manifest, spec)
+    for rec in spec.recordings:
+        if rec.name in ("second", "damaged"):
+            state = {"seconds": 1.0}
+            if rec.name == "damaged":
+                state.update(error="analyze: the file is damaged", failed_step="analyze")
+            inputs = recording_inputs(rec)
+            _finish(rec, inputs, rec.settings(), state, None, out, spec, manifest, {})
+    code = main(
+        ["batch", str(season / "spec.toml"), "-o", str(out), "--only", "second"]
+        + ["--resume", "-q"]
+    )
+    text = capsys.readouterr().out
+    assert code == 0, text
+    lines = text.splitlines()
+    assert lines[0] == "1 of 1 recordings done (1 unchanged, kept)", text
+    assert lines[1] == (
+        "  3 not selected by --only (not run now; their rows in summary.csv are from their "
+        "last run: 2 not run, 1 failed)"
+    ), text
+    assert "failed damaged" not in text
+    by = {r["name"]: r for r in _rows(out / "summary.csv")}
+    assert [by[n]["resumed"] for n in ("trial01", "second", "trial03", "damaged")] == [
+        "not selected",
+        "yes",
+        "not selected",
+        "not selected",
+    ]
+    assert by["damaged"]["status"] == "failed" and by["trial01"]["status"] == "not run"
+
+
 def test_longest_recordings_go_out_first(season):
     """The workers get the recordings with the most frames first (read from each header by
     the spec), equal ones in the spec's order, an unreadable one last: a long recording

@@ -180,6 +180,7 @@ def test_run_again_after_a_cancel_resumes_and_the_summary_says_how(
     qtbot.addWidget(d)
     d.folder.setText(str(season))
     d.refresh_projects()
+    d.wing.setCurrentText("locust_hindwing")  # the season's wing (the spec checks it)
     d.out.setText(str(tmp_path / "out"))
     assert d.resume.isChecked()  # Run again keeps what an earlier run finished
     with messages.intercept() as log:
@@ -216,6 +217,7 @@ def test_batch_dialog_reopens_with_the_last_choices(
     qtbot.addWidget(d)
     d.folder.setText(str(season))
     d.refresh_projects()
+    d.wing.setCurrentText("locust_hindwing")  # the season's wing (the spec checks it)
     d.out.setText(str(tmp_path / "out"))
     d.steps["monte-carlo"].setChecked(True)
     d.draws.setValue(7)
@@ -244,6 +246,7 @@ def test_a_second_batch_is_refused_while_one_runs(
     qtbot.addWidget(d)
     d.folder.setText(str(season))
     d.refresh_projects()
+    d.wing.setCurrentText("locust_hindwing")  # the season's wing (the spec checks it)
     d.out.setText(str(tmp_path / "out"))
     d.run()
     try:
@@ -277,6 +280,7 @@ def test_closing_the_window_during_a_batch_asks_first(
     qtbot.addWidget(d)
     d.folder.setText(str(season))
     d.refresh_projects()
+    d.wing.setCurrentText("locust_hindwing")  # the season's wing (the spec checks it)
     d.out.setText(str(tmp_path / "out"))
     d.run()
     try:

@@ -92,6 +92,9 @@ SUMMARY_COLUMNS = (
     "worker",
     "output",
 )
+#: ``resumed`` of a recording that ``only`` (--only) left out of the run: its row is its
+#: last run's (or ``not run``), and the exit code does not count it.
+NOT_SELECTED = "not selected"
 #: Exit codes of the batch command.
 EXIT_OK, EXIT_FAILED, EXIT_CANCELLED = 0, 3, 130
 
@@ -426,13 +429,14 @@ def run_batch(
     to_run: list[tuple[Recording, dict, dict]] = []
     for rec in spec.recordings:
         entry = manifest.get(rec.name)
-        if rec not in selected:
+        if rec not in selected:  # left out by --only: its last run's row, if any
             if entry:
                 rows[rec.name] = dict(
-                    entry.get("summary") or _row(rec, entry.get("status", "")), resumed="yes"
+                    entry.get("summary") or _row(rec, entry.get("status", "")),
+                    resumed=NOT_SELECTED,
                 )
             else:
-                rows[rec.name] = _row(rec, "not run", out=out)
+                rows[rec.name] = dict(_row(rec, "not run", out=out), resumed=NOT_SELECTED)
             continue
         inputs, settings = recording_inputs(rec), rec.settings()
         if resume and _unchanged(entry, inputs, settings, out):

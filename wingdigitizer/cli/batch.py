@@ -123,20 +123,41 @@ def run(args: argparse.Namespace) -> int:
     finally:
         signal.signal(signal.SIGINT, old)
         ui.end()
-    n = len(outcome.rows)
-    done, failed = outcome.count("done"), outcome.count("failed")
-    resumed = sum(r["status"] == "done" and r["resumed"] == "yes" for r in outcome.rows)
-    print(
-        f"{done} of {n} recordings done"
+    for line in outcome_lines(outcome):
+        print(line)
+    return outcome.exit_code
+
+
+def outcome_lines(outcome) -> list[str]:
+    """What the command prints at the end: the recordings this run was asked for (what the
+    exit code follows), then, with --only, how many it left out and how their rows in
+    summary.csv stand (kept from their last run)."""
+    from wingdigitizer.batch.runner import NOT_SELECTED
+
+    ran = [r for r in outcome.rows if r["resumed"] != NOT_SELECTED]
+    left = [r for r in outcome.rows if r["resumed"] == NOT_SELECTED]
+    done = sum(r["status"] == "done" for r in ran)
+    failed = sum(r["status"] == "failed" for r in ran)
+    resumed = sum(r["status"] == "done" and r["resumed"] == "yes" for r in ran)
+    lines = [
+        f"{done} of {len(ran)} recordings done"
         + (f" ({resumed} unchanged, kept)" if resumed else "")
         + (f", {failed} failed" if failed else "")
         + (", cancelled" if outcome.cancelled else "")
-    )
-    for r in outcome.rows:
+    ]
+    if left:
+        counts: dict[str, int] = {}
+        for r in left:
+            counts[r["status"]] = counts.get(r["status"], 0) + 1
+        lines.append(
+            f"  {len(left)} not selected by --only (not run now; their rows in summary.csv are "
+            "from their last run: " + ", ".join(f"{k} {s}" for s, k in counts.items()) + ")"
+        )
+    for r in ran:
         if r["status"] == "failed":
-            print(f"  failed {r['name']}: {r['error']}")
-    print(
+            lines.append(f"  failed {r['name']}: {r['error']}")
+    lines.append(
         f"  wrote {outcome.files['summary']}, {outcome.files['kinematics_all']}, "
         f"{outcome.files['manifest']}"
     )
-    return outcome.exit_code
+    return lines
