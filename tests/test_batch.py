@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -246,6 +247,43 @@ def test_only_counts_and_exits_by_the_recordings_it_was_asked_for(season, tmp_pa
     assert by["damaged"]["status"] == "failed" and by["trial01"]["status"] == "not run"
 
 
+def _bar_follows_the_lines(err: str, n: int) -> None:
+    """What a terminal (or a transcript of one) shows: each bar drawn after a recording's
+    line counts it, and the batch's last line comes below the full bar."""
+    parts = [x for x in re.split(r"\r\033\[K|\n", err) if x]
+    bars = [i for i, x in enumerate(parts) if x.startswith("batch [")]
+    assert bars, err
+    ended = 0
+    for i, x in enumerate(parts):
+        if x.startswith(("done ", "FAILED ")):
+            ended += 1
+            after = next((parts[j] for j in bars if j > i), None)
+            assert after is None or f" {ended}/{n} recordings" in after, (x, after)
+    assert ended == n, err
+    [last] = [i for i, x in enumerate(parts) if re.match(r"\d+ recording\(s\) in ", x)]
+    assert " 100% " in parts[bars[-1]] and bars[-1] < last, parts[-4:]
+
+
+def test_the_terminal_bar_ends_above_the_last_line():
+    import io
+
+    from wingdigitizer.batch.progress import TerminalProgress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    ui = TerminalProgress(Tty())
+    ui.progress(0.5, "1/2 recordings; a: done")
+    ui.log("done a (1.0 s)")
+    ui.progress(1.0, "2/2 recordings; b: done")
+    ui.log("done b (1.0 s)")
+    ui.log("2 recording(s) in 2.0 s")
+    ui.end()
+    _bar_follows_the_lines(ui.stream.getvalue(), 2)
+    assert ui.stream.getvalue().endswith("done\ndone b (1.0 s)\n2 recording(s) in 2.0 s\n")
+
+
 def test_longest_recordings_go_out_first(season):
     """The workers get the recordings with the most frames first (read from each header by
     the spec), equal ones in the spec's order, an unreadable one last: a long recording
@@ -263,13 +301,15 @@ def test_longest_recordings_go_out_first(season):
 
 
 @pytest.mark.slow
-def test_season_on_a_local_cluster_then_resume(season, tmp_path, capsys):
+def test_season_on_a_local_cluster_then_resume(season, tmp_path, capsys, monkeypatch):
     out = tmp_path / "out"
     before = {p: p.read_bytes() for p in season.rglob("*.wdproj")}
-    code = main(["batch", str(season / "spec.toml"), "-o", str(out), "--workers", "2", "-q"])
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)  # the terminal's bar
+    code = main(["batch", str(season / "spec.toml"), "-o", str(out), "--workers", "2"])
     text = capsys.readouterr()
     assert code == 3, text  # one failed
     assert "3 of 4 recordings done, 1 failed" in text.out
+    _bar_follows_the_lines(text.err, 4)
     rows = _rows(out / "summary.csv")
     assert list(rows[0])[:8] == [
         "name",
@@ -405,7 +445,9 @@ def test_season_on_a_local_cluster_then_resume(season, tmp_path, capsys):
             "-q",
         ]
     )
-    assert code == 0 and "(2 unchanged, kept)" in capsys.readouterr().out  # trial01, trial03
+    text = capsys.readouterr().out
+    assert code == 0 and "2 of 2 recordings done (1 unchanged, kept)" in text  # trial03
+    assert "2 not selected by --only" in text and "1 done, 1 failed" in text  # trial01, damaged
     assert _snapshot(out / "trial03") == {p: t for p, t in snap.items() if "trial03" in str(p)}
     assert (out / "second/results.h5").stat().st_mtime_ns != snap[out / "second/results.h5"]
 

@@ -11,8 +11,9 @@ __all__ = ["TerminalProgress"]
 class TerminalProgress:
     """``progress(fraction, message)`` and ``log(line)`` for `run_batch`.
 
-    On a terminal the bar is redrawn in place and log lines are printed above it; elsewhere
-    (a log file, a queue's output) a line per 10% and every log line.
+    On a terminal the bar is redrawn in place and log lines are printed above it (once it is
+    full, below it: the batch's last lines follow its 100%); elsewhere (a log file, a queue's
+    output) a line per 10% and every log line.
     """
 
     def __init__(self, stream=None, width: int = 30, quiet: bool = False) -> None:
@@ -40,7 +41,12 @@ class TerminalProgress:
 
     def log(self, line: str) -> None:
         with self._lock:
-            if self.tty and self._bar:
+            if self.tty and self._bar and self._last >= 100:
+                # the bar is full: it stays where it is, the line (the batch's last words)
+                # goes below it
+                self.stream.write("\n" + line + "\n")
+                self._bar = ""
+            elif self.tty and self._bar:
                 self.stream.write("\r\033[K" + line + "\n" + self._bar)
             else:
                 self.stream.write(line + "\n")

@@ -885,6 +885,10 @@ def _run_on_dask(
                     client.cancel(rest)
                     done_steps += len(rest)
                 r = rows[rec.name]
+                # the bar's count first: the line's redraw of the bar below it then has it
+                _report(
+                    progress, done_steps, total, len(ended), n_rec, f"{rec.name}: {r['status']}"
+                )
                 say(
                     f"{'done' if r['status'] == 'done' else 'FAILED'} {rec.name}"
                     + (
@@ -892,9 +896,6 @@ def _run_on_dask(
                         if r["status"] == "done"
                         else f" at {r['failed_step'] or step}: {r['error']}"
                     )
-                )
-                _report(
-                    progress, done_steps, total, len(ended), n_rec, f"{rec.name}: {r['status']}"
                 )
                 refill()  # a worker is free: the next recording
             hand_tails()  # a worker with nothing to run takes a finish
