@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import os
 import re
 import shutil
@@ -679,9 +680,27 @@ name = "demo"
 
 
 @pytest.mark.slow
-def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_path):
+def _logging_disabled() -> int:
+    import logging
+
+    return logging.root.manager.disable
+
+
+def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_path, monkeypatch):
+    import wingdigitizer.batch.runner as runner
     from wingdigitizer.batch.runner import run_batch
     from wingdigitizer.batch.spec import load_spec
+
+    # The workers are quiet by the time the cluster closes: a close cut short (the window
+    # quitting under it) printed a worker's heartbeat traceback.
+    at_close: list = []
+    close = runner._close
+
+    def _close(client, cluster):
+        at_close.append(sorted(client.run(_logging_disabled).values()))
+        close(client, cluster)
+
+    monkeypatch.setattr(runner, "_close", _close)
 
     # The last recording (in the order the one worker runs them) has draws to make: still to
     # run when the first is done and the cancel is seen (polled every 0.1 s). Its 10 draws
@@ -708,6 +727,7 @@ def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_
         cancel=lambda: any(x.startswith("done ") for x in lines),
     )
     assert outcome.cancelled and outcome.exit_code == 130, lines
+    assert at_close == [[logging.CRITICAL]]  # the one worker's logging off
     status = {r["name"]: r["status"] for r in outcome.rows}
     done = {n for n in chosen if status[n] == "done"}
     assert done and len(done) < 3, status

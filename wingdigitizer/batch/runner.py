@@ -905,6 +905,8 @@ def _run_on_dask(
         left = [futs[k] for k in futs if k in pending]
         if left:
             client.cancel(left, force=True)
+        if cluster is not None:
+            _quiet_workers(client)  # a window closing mid-close: no worker tracebacks
         for rec, _, _ in to_run:
             if rec.name not in rows or rows[rec.name].get("status") not in ("done", "failed"):
                 rows[rec.name] = _row(rec, "cancelled", out=out)
@@ -962,6 +964,27 @@ def _finish(rec, inputs, settings, state, error, out, spec, manifest, rows) -> N
         "tasks": (state or {}).get("tasks", []),
     }
     _write_manifest(out, manifest, spec)
+
+
+def _silence() -> None:
+    """In a worker of the embedded cluster, as a batch is cancelled: nothing more to say."""
+    logging.disable(logging.CRITICAL)
+
+
+def _quiet_workers(client, wait_s: float = 2.0) -> None:
+    """Silence the embedded cluster's workers before it closes: a close cut short (the
+    window quitting under it, say) left them logging the scheduler's absence ("Failed to
+    communicate with scheduler during heartbeat", a traceback) on the terminal. Not for
+    ``--scheduler``: those workers are the lab's and go on logging."""
+    import contextlib
+
+    def run() -> None:
+        with contextlib.suppress(Exception):
+            client.run(_silence, on_error="ignore")
+
+    t = threading.Thread(target=run, name="quiet-workers", daemon=True)
+    t.start()
+    t.join(wait_s)  # a worker too busy to answer is stopped by the close all the same
 
 
 def _close(client, cluster) -> None:
