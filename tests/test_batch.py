@@ -691,16 +691,19 @@ def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_
     from wingdigitizer.batch.runner import run_batch
     from wingdigitizer.batch.spec import load_spec
 
-    # The workers are quiet by the time the cluster closes: a close cut short (the window
-    # quitting under it) printed a worker's heartbeat traceback.
-    at_close: list = []
-    close = runner._close
+    # On the cancel, the workers are silenced, then stopped at once (not after Dask's 4 s
+    # wait for a busy one): a close cut short (the window quitting under it) printed a
+    # worker's heartbeat traceback.
+    at_stop: list = []
+    clients: list = []
+    stop = runner._stop_workers
 
-    def _close(client, cluster):
-        at_close.append(sorted(client.run(_logging_disabled).values()))
-        close(client, cluster)
+    def _stop_workers(cluster, *a):
+        at_stop.append(sorted(clients[0].run(_logging_disabled).values()))
+        stop(cluster, *a)
+        at_stop.append(sorted(w.status.name for w in cluster.workers.values()))
 
-    monkeypatch.setattr(runner, "_close", _close)
+    monkeypatch.setattr(runner, "_stop_workers", _stop_workers)
 
     # The last recording (in the order the one worker runs them) has draws to make: still to
     # run when the first is done and the cancel is seen (polled every 0.1 s). Its 10 draws
@@ -725,9 +728,10 @@ def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_
         only=chosen,
         log=lines.append,
         cancel=lambda: any(x.startswith("done ") for x in lines),
+        on_client=clients.append,
     )
     assert outcome.cancelled and outcome.exit_code == 130, lines
-    assert at_close == [[logging.CRITICAL]]  # the one worker's logging off
+    assert at_stop == [[logging.CRITICAL], ["closed"]]  # the one worker's logging off; gone
     status = {r["name"]: r["status"] for r in outcome.rows}
     done = {n for n in chosen if status[n] == "done"}
     assert done and len(done) < 3, status

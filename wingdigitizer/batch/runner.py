@@ -907,6 +907,7 @@ def _run_on_dask(
             client.cancel(left, force=True)
         if cluster is not None:
             _quiet_workers(client)  # a window closing mid-close: no worker tracebacks
+            _stop_workers(cluster)
         for rec, _, _ in to_run:
             if rec.name not in rows or rows[rec.name].get("status") not in ("done", "failed"):
                 rows[rec.name] = _row(rec, "cancelled", out=out)
@@ -985,6 +986,21 @@ def _quiet_workers(client, wait_s: float = 2.0) -> None:
     t = threading.Thread(target=run, name="quiet-workers", daemon=True)
     t.start()
     t.join(wait_s)  # a worker too busy to answer is stopped by the close all the same
+
+
+def _stop_workers(cluster, grace_s: float = 1.0) -> None:
+    """Stop the embedded cluster's workers at once on a cancel: their running tasks are
+    cancelled anyway, and Dask's close waited 4 s for a busy worker before killing it
+    (the window, quitting, waits 10 s for its jobs)."""
+    import asyncio
+    import contextlib
+
+    async def close_all() -> None:
+        nannies = list(cluster.workers.values())
+        await asyncio.gather(*(w.close(timeout=grace_s) for w in nannies), return_exceptions=True)
+
+    with contextlib.suppress(Exception):
+        cluster.sync(close_all, callback_timeout=3 * grace_s + 2)
 
 
 def _close(client, cluster) -> None:
