@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -203,6 +205,86 @@ def test_a_wing_naming_points_the_project_lacks_is_a_spec_problem(season, tmp_pa
     parse_spec({"recording": [dict(rec, steps=["track"])]}, tmp_path)
 
 
+def test_only_counts_and_exits_by_the_recordings_it_was_asked_for(season, tmp_path, capsys):
+    """``--only second`` after a run where ``damaged`` failed: the summary keeps every row
+    (the season's table), marks the left-out ones ``not selected``, and the printed line and
+    the exit code follow ``second`` alone. (--resume, ``second`` unchanged: no cluster.)"""
+    from wingdigitizer.batch.runner import _finish, _write_manifest, recording_inputs
+    from wingdigitizer.batch.spec import load_spec
+
+    spec = load_spec(season / "spec.toml")
+    out = tmp_path / "out"
+    (out / "second").mkdir(parents=True)
+    (out / "second" / "results.h5").write_bytes(b"")  # what --resume looks for
+    manifest: dict = {}
+    _write_manifest(out, manifest, spec)
+    for rec in spec.recordings:
+        if rec.name in ("second", "damaged"):
+            state = {"seconds": 1.0}
+            if rec.name == "damaged":
+                state.update(error="analyze: the file is damaged", failed_step="analyze")
+            inputs = recording_inputs(rec)
+            _finish(rec, inputs, rec.settings(), state, None, out, spec, manifest, {})
+    code = main(
+        ["batch", str(season / "spec.toml"), "-o", str(out), "--only", "second"]
+        + ["--resume", "-q"]
+    )
+    text = capsys.readouterr().out
+    assert code == 0, text
+    lines = text.splitlines()
+    assert lines[0] == "1 of 1 recordings done (1 unchanged, kept)", text
+    assert lines[1] == (
+        "  3 not selected by --only (not run now; their rows in summary.csv are from their "
+        "last run: 2 not run, 1 failed)"
+    ), text
+    assert "failed damaged" not in text
+    by = {r["name"]: r for r in _rows(out / "summary.csv")}
+    assert [by[n]["resumed"] for n in ("trial01", "second", "trial03", "damaged")] == [
+        "not selected",
+        "yes",
+        "not selected",
+        "not selected",
+    ]
+    assert by["damaged"]["status"] == "failed" and by["trial01"]["status"] == "not run"
+
+
+def _bar_follows_the_lines(err: str, n: int) -> None:
+    """What a terminal (or a transcript of one) shows: each bar drawn after a recording's
+    line counts it, and the batch's last line comes below the full bar."""
+    parts = [x for x in re.split(r"\r\033\[K|\n", err) if x]
+    bars = [i for i, x in enumerate(parts) if x.startswith("batch [")]
+    assert bars, err
+    ended = 0
+    for i, x in enumerate(parts):
+        if x.startswith(("done ", "FAILED ")):
+            ended += 1
+            after = next((parts[j] for j in bars if j > i), None)
+            assert after is None or f" {ended}/{n} recordings" in after, (x, after)
+    assert ended == n, err
+    [last] = [i for i, x in enumerate(parts) if re.match(r"\d+ recording\(s\) in ", x)]
+    assert " 100% " in parts[bars[-1]] and bars[-1] < last, parts[-4:]
+
+
+def test_the_terminal_bar_ends_above_the_last_line():
+    import io
+
+    from wingdigitizer.batch.progress import TerminalProgress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    ui = TerminalProgress(Tty())
+    ui.progress(0.5, "1/2 recordings; a: done")
+    ui.log("done a (1.0 s)")
+    ui.progress(1.0, "2/2 recordings; b: done")
+    ui.log("done b (1.0 s)")
+    ui.log("2 recording(s) in 2.0 s")
+    ui.end()
+    _bar_follows_the_lines(ui.stream.getvalue(), 2)
+    assert ui.stream.getvalue().endswith("done\ndone b (1.0 s)\n2 recording(s) in 2.0 s\n")
+
+
 def test_longest_recordings_go_out_first(season):
     """The workers get the recordings with the most frames first (read from each header by
     the spec), equal ones in the spec's order, an unreadable one last: a long recording
@@ -220,13 +302,15 @@ def test_longest_recordings_go_out_first(season):
 
 
 @pytest.mark.slow
-def test_season_on_a_local_cluster_then_resume(season, tmp_path, capsys):
+def test_season_on_a_local_cluster_then_resume(season, tmp_path, capsys, monkeypatch):
     out = tmp_path / "out"
     before = {p: p.read_bytes() for p in season.rglob("*.wdproj")}
-    code = main(["batch", str(season / "spec.toml"), "-o", str(out), "--workers", "2", "-q"])
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)  # the terminal's bar
+    code = main(["batch", str(season / "spec.toml"), "-o", str(out), "--workers", "2"])
     text = capsys.readouterr()
     assert code == 3, text  # one failed
     assert "3 of 4 recordings done, 1 failed" in text.out
+    _bar_follows_the_lines(text.err, 4)
     rows = _rows(out / "summary.csv")
     assert list(rows[0])[:8] == [
         "name",
@@ -362,7 +446,9 @@ def test_season_on_a_local_cluster_then_resume(season, tmp_path, capsys):
             "-q",
         ]
     )
-    assert code == 0 and "(2 unchanged, kept)" in capsys.readouterr().out  # trial01, trial03
+    text = capsys.readouterr().out
+    assert code == 0 and "2 of 2 recordings done (1 unchanged, kept)" in text  # trial03
+    assert "2 not selected by --only" in text and "1 done, 1 failed" in text  # trial01, damaged
     assert _snapshot(out / "trial03") == {p: t for p, t in snap.items() if "trial03" in str(p)}
     assert (out / "second/results.h5").stat().st_mtime_ns != snap[out / "second/results.h5"]
 
@@ -594,9 +680,30 @@ name = "demo"
 
 
 @pytest.mark.slow
-def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_path):
+def _logging_disabled() -> int:
+    import logging
+
+    return logging.root.manager.disable
+
+
+def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_path, monkeypatch):
+    import wingdigitizer.batch.runner as runner
     from wingdigitizer.batch.runner import run_batch
     from wingdigitizer.batch.spec import load_spec
+
+    # On the cancel, the workers are silenced, then stopped at once (not after Dask's 4 s
+    # wait for a busy one): a close cut short (the window quitting under it) printed a
+    # worker's heartbeat traceback.
+    at_stop: list = []
+    clients: list = []
+    stop = runner._stop_workers
+
+    def _stop_workers(cluster, *a):
+        at_stop.append(sorted(clients[0].run(_logging_disabled).values()))
+        stop(cluster, *a)
+        at_stop.append(sorted(w.status.name for w in cluster.workers.values()))
+
+    monkeypatch.setattr(runner, "_stop_workers", _stop_workers)
 
     # The last recording (in the order the one worker runs them) has draws to make: still to
     # run when the first is done and the cancel is seen (polled every 0.1 s). Its 10 draws
@@ -621,8 +728,10 @@ def test_cancel_keeps_finished_recordings_and_a_consistent_manifest(season, tmp_
         only=chosen,
         log=lines.append,
         cancel=lambda: any(x.startswith("done ") for x in lines),
+        on_client=clients.append,
     )
     assert outcome.cancelled and outcome.exit_code == 130, lines
+    assert at_stop == [[logging.CRITICAL], ["closed"]]  # the one worker's logging off; gone
     status = {r["name"]: r["status"] for r in outcome.rows}
     done = {n for n in chosen if status[n] == "done"}
     assert done and len(done) < 3, status

@@ -92,6 +92,9 @@ SUMMARY_COLUMNS = (
     "worker",
     "output",
 )
+#: ``resumed`` of a recording that ``only`` (--only) left out of the run: its row is its
+#: last run's (or ``not run``), and the exit code does not count it.
+NOT_SELECTED = "not selected"
 #: Exit codes of the batch command.
 EXIT_OK, EXIT_FAILED, EXIT_CANCELLED = 0, 3, 130
 
@@ -426,13 +429,14 @@ def run_batch(
     to_run: list[tuple[Recording, dict, dict]] = []
     for rec in spec.recordings:
         entry = manifest.get(rec.name)
-        if rec not in selected:
+        if rec not in selected:  # left out by --only: its last run's row, if any
             if entry:
                 rows[rec.name] = dict(
-                    entry.get("summary") or _row(rec, entry.get("status", "")), resumed="yes"
+                    entry.get("summary") or _row(rec, entry.get("status", "")),
+                    resumed=NOT_SELECTED,
                 )
             else:
-                rows[rec.name] = _row(rec, "not run", out=out)
+                rows[rec.name] = dict(_row(rec, "not run", out=out), resumed=NOT_SELECTED)
             continue
         inputs, settings = recording_inputs(rec), rec.settings()
         if resume and _unchanged(entry, inputs, settings, out):
@@ -881,6 +885,10 @@ def _run_on_dask(
                     client.cancel(rest)
                     done_steps += len(rest)
                 r = rows[rec.name]
+                # the bar's count first: the line's redraw of the bar below it then has it
+                _report(
+                    progress, done_steps, total, len(ended), n_rec, f"{rec.name}: {r['status']}"
+                )
                 say(
                     f"{'done' if r['status'] == 'done' else 'FAILED'} {rec.name}"
                     + (
@@ -888,9 +896,6 @@ def _run_on_dask(
                         if r["status"] == "done"
                         else f" at {r['failed_step'] or step}: {r['error']}"
                     )
-                )
-                _report(
-                    progress, done_steps, total, len(ended), n_rec, f"{rec.name}: {r['status']}"
                 )
                 refill()  # a worker is free: the next recording
             hand_tails()  # a worker with nothing to run takes a finish
@@ -900,6 +905,9 @@ def _run_on_dask(
         left = [futs[k] for k in futs if k in pending]
         if left:
             client.cancel(left, force=True)
+        if cluster is not None:
+            _quiet_workers(client)  # a window closing mid-close: no worker tracebacks
+            _stop_workers(cluster)
         for rec, _, _ in to_run:
             if rec.name not in rows or rows[rec.name].get("status") not in ("done", "failed"):
                 rows[rec.name] = _row(rec, "cancelled", out=out)
@@ -957,6 +965,42 @@ def _finish(rec, inputs, settings, state, error, out, spec, manifest, rows) -> N
         "tasks": (state or {}).get("tasks", []),
     }
     _write_manifest(out, manifest, spec)
+
+
+def _silence() -> None:
+    """In a worker of the embedded cluster, as a batch is cancelled: nothing more to say."""
+    logging.disable(logging.CRITICAL)
+
+
+def _quiet_workers(client, wait_s: float = 2.0) -> None:
+    """Silence the embedded cluster's workers before it closes: a close cut short (the
+    window quitting under it, say) left them logging the scheduler's absence ("Failed to
+    communicate with scheduler during heartbeat", a traceback) on the terminal. Not for
+    ``--scheduler``: those workers are the lab's and go on logging."""
+    import contextlib
+
+    def run() -> None:
+        with contextlib.suppress(Exception):
+            client.run(_silence, on_error="ignore")
+
+    t = threading.Thread(target=run, name="quiet-workers", daemon=True)
+    t.start()
+    t.join(wait_s)  # a worker too busy to answer is stopped by the close all the same
+
+
+def _stop_workers(cluster, grace_s: float = 1.0) -> None:
+    """Stop the embedded cluster's workers at once on a cancel: their running tasks are
+    cancelled anyway, and Dask's close waited 4 s for a busy worker before killing it
+    (the window, quitting, waits 10 s for its jobs)."""
+    import asyncio
+    import contextlib
+
+    async def close_all() -> None:
+        nannies = list(cluster.workers.values())
+        await asyncio.gather(*(w.close(timeout=grace_s) for w in nannies), return_exceptions=True)
+
+    with contextlib.suppress(Exception):
+        cluster.sync(close_all, callback_timeout=3 * grace_s + 2)
 
 
 def _close(client, cluster) -> None:
