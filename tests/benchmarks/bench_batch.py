@@ -10,6 +10,7 @@ Run from the repository root::
     python tests/benchmarks/bench_batch.py --spawn        # workers started afresh (the old way)
     python tests/benchmarks/bench_batch.py --parts [--spawn]   # the cluster's fixed costs alone
     python tests/benchmarks/bench_batch.py --side-by-side      # two plain processes vs one
+    python tests/benchmarks/bench_batch.py --ceiling   # also two plain processes of half each
     python tests/benchmarks/bench_batch.py --plain-exit        # both sides exit as before round 6
 
 Builds the demo's digitized project (1,000 frames x 68 points, the size of a season's
@@ -296,6 +297,12 @@ def main() -> None:
         help="both sides' processes end with the interpreter's normal exit (its teardown of "
         "every imported module), not as the wingdigitizer command does",
     )
+    ap.add_argument(
+        "--ceiling",
+        action="store_true",
+        help="also, in each run, the recordings split into two plain processes at once (no "
+        "Dask): what two cores give this work on this machine in the same minutes",
+    )
     ap.add_argument("--parts", action="store_true", help="the cluster's fixed costs alone")
     ap.add_argument(
         "--side-by-side",
@@ -337,7 +344,8 @@ def main() -> None:
         env["PYTHONPATH"] = os.pathsep.join(
             [str(Path(__file__).resolve().parents[2]), env.get("PYTHONPATH", "")]
         )
-        seqs, dasks = [], []
+        seqs, dasks, ceils = [], [], []
+        halves = split_spec(spec_path) if args.ceiling else None
         for rep in range(args.repeat):
             if args.repeat > 1:
                 print(f"-- run {rep + 1} of {args.repeat} ({_uptime()})")
@@ -348,6 +356,20 @@ def main() -> None:
             print(
                 f"speed-up: {t_seq / t_dask:.2f}x wall (goal >= 1.8x); on two idle cores the "
                 f"busiest worker's CPU bounds it: {c_seq / busiest:.2f}x"
+            )
+            if halves is not None:
+                t_two = run_two_plain(halves, root / f"ceiling{rep}", env)
+                ceils.append(t_two)
+                print(
+                    f"the machine's ceiling in this run: {t_seq / t_two:.2f}x (one after another "
+                    f"against two plain processes); the batch reaches {t_two / t_dask:.0%} of it"
+                )
+        if ceils:
+            print(
+                "two plain processes: "
+                + ", ".join(f"{a / b:.2f}x" for a, b in zip(seqs, ceils, strict=True))
+                + " of one after another; the batch: "
+                + ", ".join(f"{a / b:.2f}x" for a, b in zip(seqs, dasks, strict=True))
             )
         if args.repeat > 1:
             ratios = sorted(a / b for a, b in zip(seqs, dasks, strict=True))
@@ -386,6 +408,47 @@ def run_sequential(spec_path: Path, out: Path, env: dict) -> tuple[float, float]
         f"{c_seq:.1f} s CPU ({res.stdout.strip().splitlines()[0]})"
     )
     return t_seq, c_seq
+
+
+def split_spec(spec_path: Path) -> tuple[Path, Path]:
+    """The spec's recordings in two specs of half each (the first half, the rest)."""
+    head, *recs = spec_path.read_text().split("\n[[recording]]\n")
+    k = (len(recs) + 1) // 2
+    out = []
+    for name, part in (("first", recs[:k]), ("rest", recs[k:])):
+        p = spec_path.with_name(f"spec-{name}.toml")
+        p.write_text(head + "".join("\n[[recording]]\n" + r for r in part))
+        out.append(p)
+    return out[0], out[1]
+
+
+def run_two_plain(halves: tuple[Path, Path], out: Path, env: dict) -> float:
+    """The peer's process twice at once, each with half the recordings (each a session of
+    its own, as the peer): the wall time until both have exited. No Dask: what two cores
+    give this work here and now, the bound no scheduler can beat."""
+    t = time.perf_counter()
+    procs = [
+        subprocess.Popen(
+            [sys.executable, __file__, "--sequential", str(h), str(out / h.stem)],
+            env=env,
+            stdout=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        for h in halves
+    ]
+    cpus = []
+    for p in procs:
+        stdout, _ = p.communicate()
+        if p.returncode:
+            raise SystemExit(f"the plain process failed ({p.returncode})")
+        cpus.append(float(stdout.strip().splitlines()[-1]))
+    t_two = time.perf_counter() - t
+    print(
+        f"two plain processes at once, half the recordings each (start included): {t_two:.1f} s "
+        f"wall, {' + '.join(f'{c:.1f}' for c in cpus)} s CPU"
+    )
+    return t_two
 
 
 def run_cluster_process(spec_path: Path, out: Path, env: dict, spawn: bool) -> tuple[float, float]:
