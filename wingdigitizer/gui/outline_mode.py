@@ -49,7 +49,7 @@ from wingdigitizer.gui import frame_numbers
 from wingdigitizer.gui.feature_actions import outline_actions
 from wingdigitizer.gui.features import FeatureHost
 from wingdigitizer.gui.jobs import Job
-from wingdigitizer.gui.overlays import HidingCurve, HidingScatter
+from wingdigitizer.gui.outline_overlay import TRUSTED_COLOR, ViewItems
 from wingdigitizer.tracking.outline import EdgeImages, OutlineMatch, OutlineMatcher, sample_polyline
 from wingdigitizer.tracking.outline_session import (
     DEFAULT_OUTLINE_GROUP,
@@ -63,11 +63,6 @@ from wingdigitizer.tracking.outline_session import (
 
 __all__ = ["OutlineMode", "install_outline_mode"]
 
-TRUSTED_COLOR = "#66e08a"
-FLAGGED_COLOR = "#ffa040"
-CANDIDATE_COLOR = "#d7dde6"
-CURVE_COLOR = "#c6ff00"  # not a camera colour: the window draws its own epipolar lines in those
-DRAWN_COLOR = "#f06292"
 #: Points spaced along a drawn outline (the paper's 10).
 N_DRAWN = 10
 #: Points spaced along a drawing are at least this far apart (image px); a match that snaps
@@ -98,59 +93,6 @@ def drawn_count(drawn) -> int:
     return max(1, min(N_DRAWN, int(length // MIN_SPACING_PX) + 1))
 
 
-def _short_flag(v) -> str:
-    """A flagged match's label beside it: the reason in a few words."""
-    f = v.flag
-    if f.startswith("shallow"):
-        return f"{v.crossing_deg:.0f}° shallow"
-    if f.startswith("edge direction"):
-        return "corner / junction"
-    if f.startswith("disagrees"):
-        return "other cameras disagree"
-    if f.startswith("a step where"):
-        return "another edge"
-    return f.split(";")[0][:40]
-
-
-class _ViewItems:
-    """The outline overlays of one camera view (pyqtgraph items in its view box)."""
-
-    def __init__(self, view) -> None:
-        self.view = view
-        z = 25
-        self.curve = HidingCurve(pen=pg.mkPen(CURVE_COLOR, width=1.5, cosmetic=True))
-        self.drawn = HidingCurve(
-            pen=pg.mkPen(DRAWN_COLOR, width=2, cosmetic=True, style=QtCore.Qt.PenStyle.DashLine)
-        )
-        self.candidates = HidingScatter(
-            size=9, symbol="o", brush=None, pen=pg.mkPen(CANDIDATE_COLOR, width=1)
-        )
-        self.match = HidingScatter(size=16, pxMode=True)
-        self.refused = HidingScatter(
-            size=11, symbol="x", brush=FLAGGED_COLOR, pen=pg.mkPen(FLAGGED_COLOR, width=1.5)
-        )
-        self.label = pg.TextItem("", color=FLAGGED_COLOR, anchor=(0.0, 1.2))
-        for k, it in enumerate(
-            (self.curve, self.drawn, self.candidates, self.match, self.refused, self.label)
-        ):
-            it.setZValue(z + k)
-            view.vb.addItem(it, ignoreBounds=True)
-        self.clear()
-
-    def clear(self) -> None:
-        self.curve.setData([], [])
-        self.drawn.setData([], [])
-        self.candidates.setData([], [])
-        self.match.setData([], [])
-        self.refused.setData([], [])
-        self.label.setText("")
-        self.label.hide()
-
-    def remove(self) -> None:
-        for it in (self.curve, self.drawn, self.candidates, self.match, self.refused, self.label):
-            self.view.vb.removeItem(it)
-
-
 class OutlineMode(QtCore.QObject):
     """The outline mode of one window (see the module docstring)."""
 
@@ -167,7 +109,7 @@ class OutlineMode(QtCore.QObject):
         self.hover_camera = -1
         self._matcher: OutlineMatcher | None = None
         self._matcher_rig = None
-        self._items: dict[int, _ViewItems] = {}
+        self._items: dict[int, ViewItems] = {}
         self._views: list = []
         self._press: tuple | None = None  # (camera, screen pos, grabbed camera or -1)
         # Each camera's background model (built once per session and frame sources, from
@@ -257,7 +199,7 @@ class OutlineMode(QtCore.QObject):
         for v in self._views:
             v.graphics.viewport().installEventFilter(self)
             v.cursorMoved.connect(self._on_cursor)
-            self._items[v.index] = _ViewItems(v)
+            self._items[v.index] = ViewItems(v)
         self.pending = None
         self.drawn = []
         self.refused = None
@@ -692,66 +634,19 @@ class OutlineMode(QtCore.QObject):
 
     # ---------------------------------------------------------------- drawing
     def _redraw(self) -> None:
-        m = self.pending
         for cam, it in self._items.items():
-            it.clear()
-            if self.drawn and cam == self.drawn_camera:
-                it.drawn.setData(*np.array(self.drawn).T)
-            if self.refused is not None and cam == self.refused[0] and len(self.refused[1]):
-                it.refused.setData(self.refused[1][:, 0], self.refused[1][:, 1])
-            if m is None:
-                continue
-            v = m.views[cam]
-            if cam == m.reference:
-                col = FLAGGED_COLOR if v.flag else TRUSTED_COLOR
-                it.match.setData(
-                    [v.xy[0]], [v.xy[1]], symbol="+", brush=col, pen=pg.mkPen(col, width=2)
-                )
-                if v.flag:
-                    it.label.setText("unchecked: no background model")
-                    it.label.setPos(float(v.xy[0]), float(v.xy[1]))
-                    it.label.show()
-                continue
-            if len(v.curve):
-                it.curve.setData(v.curve[:, 0], v.curve[:, 1])
-            if v.candidates:
-                c = np.array([c.xy for c in v.candidates])
-                it.candidates.setData(c[:, 0], c[:, 1])
-            if v.found:
-                if v.flag:
-                    it.match.setData(
-                        [v.xy[0]],
-                        [v.xy[1]],
-                        symbol="x",
-                        brush=FLAGGED_COLOR,
-                        pen=pg.mkPen(FLAGGED_COLOR, width=2),
-                    )
-                    it.label.setText(_short_flag(v))
-                    it.label.setPos(float(v.xy[0]), float(v.xy[1]))
-                    it.label.show()
-                else:
-                    it.match.setData(
-                        [v.xy[0]],
-                        [v.xy[1]],
-                        symbol="o",
-                        brush=None,
-                        pen=pg.mkPen(TRUSTED_COLOR, width=2),
-                    )
+            it.show(
+                self.pending,
+                cam,
+                drawn=self.drawn if self.drawn and cam == self.drawn_camera else None,
+                refused=(
+                    self.refused[1] if self.refused is not None and cam == self.refused[0] else None
+                ),
+            )
 
     def view_state(self, camera: int) -> dict:
         """What the outline overlays of one view show (for tests)."""
-        it = self._items[camera]
-        cx, cy = it.curve.getData()
-        mx, my = it.match.getData()
-        kx, _ = it.candidates.getData()
-        rx, _ = it.refused.getData()
-        return {
-            "refused": 0 if rx is None else len(rx),
-            "curve_points": 0 if cx is None else len(cx),
-            "match": None if mx is None or len(mx) == 0 else (float(mx[0]), float(my[0])),
-            "candidates": 0 if kx is None else len(kx),
-            "flag_label": it.label.toPlainText() if it.label.isVisible() else "",
-        }
+        return self._items[camera].state()
 
 
 def install_outline_mode(window) -> OutlineMode:
