@@ -494,6 +494,9 @@ def test_a_recordings_draws_as_tasks_in_any_order_equal_one_analyze(season, tmp_
     assert rows["rows"] is not None and rows["rows"]["mesh_done"].any()
     state = finish_task(rec, part, *[draws[k] for k in (3, 0, 4, 2, 1)], rows=rows)
     assert state["error"] is None and state["done_steps"] == ["analyze"], state["error"]
+    # Dask sends each result's type to the client, which unpickles it: a type of the
+    # analysis' (the draws' `KinematicsDraws`) made the batch's process import scipy
+    assert {type(r).__module__ for r in (part, kd, *draws, rows, state)} == {"builtins"}
     assert [t["task"] for t in state["tasks"]] == [
         "analysis",
         *(f"draws {k}-{k}" for k in range(5)),
@@ -524,10 +527,13 @@ def test_a_recordings_draws_as_tasks_in_any_order_equal_one_analyze(season, tmp_
     ).read_text()
 
     part = analysis_task(bad, start_state(bad, str(tmp_path / "out")))
-    assert part["prepared"] is None and draws_input(part) is None
+    assert part["prepared"] is None and draws_input(part) == {"draws": None}
     assert rows_task(part) == {"rows": None, "task": None}
     failed = finish_task(
-        bad, part, *[draws_task(None, a, n) for a, n in draw_pieces(bad)], rows=rows_task(part)
+        bad,
+        part,
+        *[draws_task(draws_input(part), a, n) for a, n in draw_pieces(bad)],
+        rows=rows_task(part),
     )
     assert failed["failed_step"] == "analyze" and "damaged.wdproj" in failed["error"]
 

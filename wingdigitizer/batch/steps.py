@@ -239,16 +239,24 @@ def analysis_task(rec: Recording, state: dict) -> dict:
     return {"state": state, "prepared": prepared}
 
 
-def draws_input(part: dict):
-    """What the draws need of an `analysis_task`'s result (`KinematicsDraws`: the draw's
-    analysis, the rig, the points, the noise; a few MB), or None if the analysis failed."""
+def draws_input(part: dict) -> dict:
+    """What the draws need of an `analysis_task`'s result: ``{"draws": KinematicsDraws}``
+    (the draw's analysis, the rig, the points, the noise; a few MB), ``{"draws": None}`` if
+    the analysis failed.
+
+    In a dict, as every task's result here: Dask sends the type of each result to the
+    client, which unpickles it, and a `KinematicsDraws` made the batch's process import the
+    Monte Carlo module and scipy (0.3-0.9 s of CPU on its event loop, the scheduler's,
+    which handed out no task meanwhile)."""
     prepared = part["prepared"]
-    return None if prepared is None else prepared.draws
+    return {"draws": None if prepared is None else prepared.draws}
 
 
-def draws_task(draws, start: int, count: int) -> dict:
+def draws_task(part: dict, start: int, count: int) -> dict:
     """Draws ``start`` .. ``start + count - 1`` of a recording's Monte Carlo
-    (`KinematicsDraws.run`), on any worker: ``{"start", "outputs", "error", "task"}``."""
+    (`KinematicsDraws.run` of `draws_input`'s ``draws``), on any worker: ``{"start",
+    "outputs", "error", "task"}``."""
+    draws = part["draws"]
     if draws is None:  # the analysis failed: its error goes on in `finish_task`
         return {"start": start, "outputs": [], "error": None, "task": None}
     tune_malloc()
