@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python tests/benchmarks/bench_batch.py                # 8 x 1,000 frames, 3 runs, ~4 min idle
+    python tests/benchmarks/bench_batch.py                # 8 x 1,000 frames, 3 runs, ~6 min idle
     python tests/benchmarks/bench_batch.py --repeat 1     # one run of each side
     python tests/benchmarks/bench_batch.py --frames 150   # the smaller recordings of before
     python tests/benchmarks/bench_batch.py --draws 20     # the issue's example spec (20 draws)
@@ -25,6 +25,14 @@ SDs) on each. Times, in the same run:
 2. the batch: a fresh process that starts the fork server first thing (as `wingdigitizer
    batch` does), reads the spec and calls `run_batch` on an embedded LocalCluster of 2 worker
    processes: its start (interpreter, imports, cluster) and exit included, as the peer's;
+2b. the commands a user types today (the issue's Why: "a hand-typed chain of commands, one
+   at a time"): the recordings' ``wingdigitizer analyze PROJECT --wing ... --monte-carlo 5
+   --no-analytic -o OUT/NAME/results.h5 --csv OUT/NAME/kinematics.csv -q`` one after
+   another, each its own process, start to exit, in this benchmark's environment (the
+   command's Monte Carlo runs its draws in a pool of up to 2 processes of its own). Reported
+   BESIDE the strict peer 1, never instead of it: both ratios in every run. In the first run
+   the outputs of 1 and of 2b are checked to be the batch's (the same files, results.h5's
+   datasets and attributes, kinematics.csv's text: the same frames and draws);
 3. `run_batch` through a `dask scheduler` and two `dask worker` processes, each started as a
    session of its own (`pair`: Linux shares the CPU between sessions first, so on a machine
    loaded by others this is what gives two workers twice the CPU of one process).
@@ -344,18 +352,29 @@ def main() -> None:
         env["PYTHONPATH"] = os.pathsep.join(
             [str(Path(__file__).resolve().parents[2]), env.get("PYTHONPATH", "")]
         )
-        seqs, dasks, ceils = [], [], []
+        seqs, cmds, dasks, ceils = [], [], [], []
         halves = split_spec(spec_path) if args.ceiling else None
         for rep in range(args.repeat):
             if args.repeat > 1:
                 print(f"-- run {rep + 1} of {args.repeat} ({_uptime()})")
             t_seq, c_seq = run_sequential(spec_path, root / f"sequential{rep}", env)
+            t_cmd, _ = run_commands(spec_path, root / f"commands{rep}")
             t_dask, busiest = run_cluster_process(spec_path, root / f"dask{rep}", env, args.spawn)
             seqs.append(t_seq)
+            cmds.append(t_cmd)
             dasks.append(t_dask)
+            if rep == 0:  # the same work on every side
+                for side, label in (
+                    ("sequential0", "one after another"),
+                    ("commands0", "the commands"),
+                ):
+                    print(same_outputs(spec_path, root / side, root / "dask0", label))
             print(
-                f"speed-up: {t_seq / t_dask:.2f}x wall (goal >= 1.8x); on two idle cores the "
-                f"busiest worker's CPU bounds it: {c_seq / busiest:.2f}x"
+                f"speed-up: {t_seq / t_dask:.2f}x wall against the strict peer (one process, "
+                f"no start per recording; goal >= 1.8x); {t_cmd / t_dask:.2f}x against the "
+                f"commands a user types one after another (each its own process, start to "
+                f"exit); on two idle cores the busiest worker's CPU bounds the first: "
+                f"{c_seq / busiest:.2f}x"
             )
             if halves is not None:
                 t_two = run_two_plain(halves, root / f"ceiling{rep}", env)
@@ -370,6 +389,9 @@ def main() -> None:
                 + ", ".join(f"{a / b:.2f}x" for a, b in zip(seqs, ceils, strict=True))
                 + " of one after another; the batch: "
                 + ", ".join(f"{a / b:.2f}x" for a, b in zip(seqs, dasks, strict=True))
+                + " of one after another, "
+                + ", ".join(f"{a / b:.2f}x" for a, b in zip(cmds, dasks, strict=True))
+                + " of the commands"
             )
         if args.repeat > 1:
             ratios = sorted(a / b for a, b in zip(seqs, dasks, strict=True))
@@ -377,6 +399,14 @@ def main() -> None:
                 f"over {args.repeat} runs, each side run alternately: the best times "
                 f"{min(seqs):.1f} s one after another, {min(dasks):.1f} s on the cluster: "
                 f"**{min(seqs) / min(dasks):.2f}x** (goal >= 1.8x); each run's "
+                f"{', '.join(f'{r:.2f}' for r in ratios)}x (median "
+                f"{ratios[len(ratios) // 2]:.2f}x)"
+            )
+            ratios = sorted(a / b for a, b in zip(cmds, dasks, strict=True))
+            print(
+                f"against the commands a user types one after another: the best "
+                f"{min(cmds):.1f} s, {min(dasks):.1f} s on the cluster: "
+                f"**{min(cmds) / min(dasks):.2f}x**; each run's "
                 f"{', '.join(f'{r:.2f}' for r in ratios)}x (median "
                 f"{ratios[len(ratios) // 2]:.2f}x)"
             )
@@ -449,6 +479,130 @@ def run_two_plain(halves: tuple[Path, Path], out: Path, env: dict) -> float:
         f"wall, {' + '.join(f'{c:.1f}' for c in cpus)} s CPU"
     )
     return t_two
+
+
+def command_lines(spec_path: Path, out: Path) -> list[tuple[str, list[str]]]:
+    """The commands a user types today for the spec's recordings, one each: ``wingdigitizer
+    analyze PROJECT --wing WING --monte-carlo N [--no-analytic] -o OUT/NAME/results.h5 --csv
+    OUT/NAME/kinematics.csv -q`` with the recording's analysis options, writing what the
+    batch writes under ``OUT/NAME/`` (the spec here has only the steps analyze and
+    monte-carlo)."""
+    cmds = []
+    for rec in load_spec(spec_path).recordings:
+        assert set(rec.steps) <= {"analyze", "monte-carlo"}, rec.steps
+        a = rec.analyze
+        folder = out / rec.name
+        argv = ["analyze", str(rec.project), "--wing", str(rec.wing)]
+        argv += ["--cutoff", str(a.get("cutoff", "auto"))]
+        argv += ["--cutoff-mode", str(a.get("cutoff_mode", "wing"))]
+        argv += ["--max-gap", str(a.get("max_gap", 3))]
+        if "monte-carlo" in rec.steps and rec.monte_carlo:
+            argv += ["--monte-carlo", str(rec.monte_carlo)]
+            if not a.get("analytic", True):
+                argv.append("--no-analytic")
+        argv += ["-o", str(folder / "results.h5"), "--csv", str(folder / "kinematics.csv"), "-q"]
+        cmds.append((rec.name, argv))
+    return cmds
+
+
+def run_commands(spec_path: Path, out: Path) -> tuple[float, float]:
+    """What a user does today: the recordings' ``wingdigitizer analyze`` commands one after
+    another, each its own process (``python -m wingdigitizer``, as the console script),
+    start to exit, in the environment this benchmark was started in (numpy as the user's
+    shell gives it; ``analyze --monte-carlo`` runs its draws in a pool of up to 2 processes
+    of its own). Returns the wall time of them all and their CPU time (the commands and
+    their pools)."""
+    import resource
+
+    env = {**os.environ}
+    env["PYTHONPATH"] = os.pathsep.join(
+        [str(Path(__file__).resolve().parents[2]), env.get("PYTHONPATH", "")]
+    )
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t = time.perf_counter()
+    for _, argv in command_lines(spec_path, out):
+        Path(argv[argv.index("-o") + 1]).parent.mkdir(parents=True, exist_ok=True)
+        subprocess.run(
+            [sys.executable, "-m", "wingdigitizer", *argv],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+            start_new_session=True,
+        )
+    t_cmd = time.perf_counter() - t
+    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    c_cmd = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+    print(
+        f"the commands a user types, one after another ({len(command_lines(spec_path, out))} x "
+        f"`wingdigitizer analyze ... --monte-carlo`, each its own process, start to exit): "
+        f"{t_cmd:.1f} s wall, {c_cmd:.1f} s CPU"
+    )
+    return t_cmd, c_cmd
+
+
+def same_outputs(spec_path: Path, commands_out: Path, batch_out: Path, label: str) -> str:
+    """Check that one side's outputs (``label``) are the batch's: for each recording the same files,
+    results.h5's datasets equal (NaN as NaN) and its attributes but the time and software
+    of the write, kinematics.csv the same text. Returns a line of what was compared;
+    raises on a difference."""
+    import h5py
+    import numpy as np
+
+    def content(path: Path) -> tuple[dict, dict]:
+        data, attrs = {}, {}
+        with h5py.File(path, "r") as h:
+
+            def visit(k, v) -> None:
+                if isinstance(v, h5py.Dataset):
+                    data[k] = v[()]
+                attrs[k] = {a: v.attrs[a] for a in v.attrs}
+
+            h.visititems(visit)
+            attrs[""] = {
+                a: h.attrs[a]
+                for a in h.attrs
+                if a not in ("created", "software", "software_version")
+            }
+        return data, attrs
+
+    frames, rows, draws = set(), set(), set()
+    names = [name for name, _ in command_lines(spec_path, commands_out)]
+    for name in names:
+        a, b = commands_out / name, batch_out / name
+        files_a = sorted(p.name for p in a.iterdir())
+        files_b = sorted(p.name for p in b.iterdir())
+        assert files_a == files_b, (name, files_a, files_b)
+        (da, aa), (db, ab) = content(a / "results.h5"), content(b / "results.h5")
+        assert sorted(da) == sorted(db), name
+        for k in da:
+            x, y = da[k], db[k]
+            same = (
+                np.array_equal(x, y, equal_nan=True)
+                if x.dtype.kind in "fc"
+                else np.array_equal(x, y)
+            )
+            assert same, f"{name}: results.h5 {k} differs"
+        assert sorted(aa) == sorted(ab), name
+        for k in aa:
+            assert sorted(aa[k]) == sorted(ab[k]), (name, k)
+            for attr in aa[k]:
+                x, y = np.asarray(aa[k][attr]), np.asarray(ab[k][attr])
+                assert x.shape == y.shape and np.array_equal(
+                    x, y, equal_nan=x.dtype.kind in "fc"
+                ), f"{name}: results.h5 {k or '/'} attribute {attr} differs"
+        csv_a = (a / "kinematics.csv").read_text()
+        assert csv_a == (b / "kinematics.csv").read_text(), f"{name}: kinematics.csv differs"
+        frames.add(len(da["kinematics/frames"]))
+        rows.add(len(csv_a.splitlines()) - 1)
+        draws.add(int(aa["kinematics"].get("monte_carlo_draws", 0)))
+    return (
+        f"{label}: the outputs are the batch's, {len(names)} recordings, the same files "
+        f"({', '.join(files_a)}), results.h5 datasets and attributes equal (but its time and "
+        f"software), kinematics.csv the same text; {'/'.join(map(str, sorted(frames)))} "
+        f"frames ({'/'.join(map(str, sorted(rows)))} rows of kinematics.csv), "
+        f"{'/'.join(map(str, sorted(draws)))} draws each"
+    )
 
 
 def run_cluster_process(spec_path: Path, out: Path, env: dict, spawn: bool) -> tuple[float, float]:
