@@ -518,8 +518,9 @@ def test_without_a_background_a_click_on_a_vein_is_flagged_with_its_reason(windo
     rows = [o for o in panel.queue if (o.camera, o.frame, o.point) == (0, 0, p)]
     assert rows and rows[0].reason.startswith("outline: not checked"), panel.queue
     r = panel.queue.index(rows[0])
-    cell = panel.table.item(r, 3)
-    assert "(outline)" in cell.text() and cell.toolTip().startswith("not checked against")
+    cell = panel.table.item(r, 4)  # the Flag column: the reason in view, in short
+    assert cell.text() == "outline: unchecked: no background"
+    assert cell.toolTip().startswith("outline match flagged: not checked against")
     _shot(w, tmp_path, "outline_vein_click_flagged.png")
 
 

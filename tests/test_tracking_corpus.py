@@ -168,9 +168,10 @@ def test_predictive_back_after_three_cameras_edge_on():
 
 def test_flag_reasons_reach_the_review_queue(hoverfly_run, qtbot):
     """The reasons stay with the session's flagged observations (while unchanged) and the
-    outliers panel shows them beside "(tracker)"."""
+    outliers panel shows them in short in its Flag column, in full in its tooltip."""
     from wingdigitizer.gui.outliers_panel import OutliersPanel
     from wingdigitizer.tracking import session_flag_reasons
+    from wingdigitizer.tracking.flag_words import short_reason
 
     seq, s, rep, _ = hoverfly_run
     why = session_flag_reasons(s)
@@ -184,7 +185,9 @@ def test_flag_reasons_reach_the_review_queue(hoverfly_run, qtbot):
     qtbot.addWidget(panel)
     panel.set_queue(queue, s.point_names, s.camera_names, reasons=why)
     o = queue[0]
-    assert panel.table.item(0, 3).text().endswith(f"(tracker) {why[(o.camera, o.frame, o.point)]}")
+    full = why[(o.camera, o.frame, o.point)]
+    assert panel.table.item(0, 4).text() == f"tracker: {short_reason(full)}"
+    assert panel.table.item(0, 4).toolTip() == f"flagged by the tracker: {full}"
     # Changed by hand: no longer the tracker's, no reason.
     s.set_many([key[2]], [key[0]], [key[1]], [[1.0, 1.0]], provenance="manual")
     assert key not in session_flag_reasons(s)

@@ -192,6 +192,15 @@ def parse_spec(data: dict, folder: str | os.PathLike, *, path=None) -> BatchSpec
             problems.append(
                 f"{where}[defaults]: unknown key {k!r}{hint}; known: {', '.join(SETTING_KEYS)}"
             )
+    # The [defaults] track and analyze tables are checked once, here: a typo in them is one
+    # line naming the spec and the key, whether or not any recording runs the step (with
+    # the track step, each recording checks the merged table against its own project).
+    defaults = dict(defaults)
+    for key, check in (("track", _track_form), ("analyze", _analyze_form)):
+        if key in defaults:
+            table = _table(defaults[key], f"{where}[defaults] {key}", problems)
+            defaults[key] = table
+            check(table, f"{where}[defaults] {key}", None, problems)
     recs = data.get("recording", [])
     if not isinstance(recs, list) or not recs:
         problems.append(f"{where}no [[recording]] tables: nothing to do")
@@ -310,21 +319,20 @@ def _recording(
     n_frames, point_names = _header(project) if proj and project.is_file() else (None, None)
     if wing is not None and analyses and point_names is not None:
         _check_wing_points(wing, point_names, project, label, problems, wings)
-    track = _merged_track(
-        _table(defaults.get("track", {}), f"{label}: [defaults] track", problems),
-        _table(rec.get("track", {}), f"{label}: track", problems),
-    )
+    if template is not None and analyses:
+        _check_template_points(template, point_names, project, label, problems, wings)
+    own_track = _table(rec.get("track", {}), f"{label}: track", problems)
+    track = _merged_track(defaults.get("track", {}), own_track)
+    inherited = frozenset(k for k in track if k not in own_track)  # checked in [defaults]
     if "track" in steps:
-        _check_track(track, f"{label}: track", n_frames, problems)
+        _check_track(track, f"{label}: track", n_frames, problems, inherited)
     elif rec.get("track"):
         problems.append(f'{label}: a track table but no track step (add "track" to steps)')
         # and what adding the step would report next, now (every problem at once)
-        _check_track(track, f"{label}: track", n_frames, problems)
-    analyze = {
-        **_table(defaults.get("analyze", {}), f"{label}: [defaults] analyze", problems),
-        **_table(rec.get("analyze", {}), f"{label}: analyze", problems),
-    }
-    _check_analyze(analyze, f"{label}: analyze", problems)
+        _check_track(track, f"{label}: track", n_frames, problems, inherited)
+    own_analyze = _table(rec.get("analyze", {}), f"{label}: analyze", problems)
+    analyze = {**defaults.get("analyze", {}), **own_analyze}
+    _analyze_form(own_analyze, f"{label}: analyze", None, problems)
     mesh_format = get("mesh_format", "vtk")
     if mesh_format not in ("vtk", "ply", "obj"):
         problems.append(f"{label}: mesh_format must be vtk, ply or obj, got {mesh_format!r}")
@@ -429,6 +437,37 @@ def _check_wing_points(
         )
 
 
+def _check_template_points(
+    template: Path, point_names, project: Path | None, label: str, problems: list[str], read: dict
+) -> None:
+    """A problem line if the wing template cannot be read, or (``point_names`` known) names
+    features the project lacks: the analyze step would fail on it (`template_columns`),
+    after any tracking before it. ``read``: files already read, by path (each read once)."""
+    from wingdigitizer.analysis.template import load_template
+
+    key = ("template", template)
+    if key not in read:
+        try:
+            read[key] = load_template(template)
+        except InputError as e:
+            read[key] = str(e)
+    t = read[key]
+    if isinstance(t, str):
+        problems.append(f"{label}: template: {t}")
+        return
+    if point_names is None:
+        return
+    have = set(point_names)
+    missing = [n for n in t.feature_names if n not in have]
+    if missing:
+        shown = ", ".join(map(repr, missing[:5])) + (" ..." if len(missing) > 5 else "")
+        problems.append(
+            f"{label}: template ({template}) names {len(missing)} of its "
+            f"{len(t.feature_names)} feature(s) that the project {project} does not have "
+            f"(it has {len(have)} points): {shown}"
+        )
+
+
 def _range(text, n_frames: int | None, label: str, problems: list[str]) -> None:
     if not isinstance(text, str):
         problems.append(f'{label} must be text "A:B" (frames A to B-1), got {text!r}')
@@ -447,26 +486,16 @@ def _range(text, n_frames: int | None, label: str, problems: list[str]) -> None:
         problems.append(str(e))
 
 
-def _check_track(t: dict, label: str, n_frames: int | None, problems: list[str]) -> None:
+def _track_form(t: dict, label: str, n_frames: int | None, problems: list[str]) -> None:
+    """Each key of a track table on its own: known, of the right kind, its ranges "A:B"
+    (and within ``n_frames`` when known)."""
     for k in t:
         if k not in TRACK_KEYS:
             problems.append(f"{label}: unknown key {k!r}; known: {', '.join(TRACK_KEYS)}")
-    ref, pred = t.get("reference"), t.get("predictive", False)
-    if not isinstance(pred, bool):
+    if "predictive" in t and not isinstance(t["predictive"], bool):
         problems.append(f"{label}: predictive must be true or false")
-    if bool(ref) == bool(pred):
-        problems.append(
-            f'{label}: give reference = "A:B" with guide = "NAME", or predictive = true'
-        )
-    if ref is not None:
-        _range(ref, n_frames, f"{label}: reference", problems)
-        if not isinstance(t.get("guide"), str):
-            problems.append(
-                f'{label}: reference needs guide = "NAME" (the point digitized '
-                "in every frame, e.g. the wing tip)"
-            )
-    elif "guide" in t:
-        problems.append(f"{label}: guide is for reference tracking")
+    if t.get("reference") is not None:
+        _range(t["reference"], n_frames, f"{label}: reference", problems)
     if "frames" in t:
         _range(t["frames"], n_frames, f"{label}: frames", problems)
     pts = t.get("points")
@@ -489,6 +518,37 @@ def _check_track(t: dict, label: str, n_frames: int | None, problems: list[str])
     for k in ("backward", "overwrite"):
         if k in t and not isinstance(t[k], bool):
             problems.append(f"{label}: {k} must be true or false")
+
+
+def _check_track(
+    t: dict, label: str, n_frames: int | None, problems: list[str], inherited=frozenset()
+) -> None:
+    """A recording's merged track table. ``inherited``: its keys from [defaults] track,
+    whose form `parse_spec` checked once; here only their ranges against this project's
+    frames, and what the table as a whole needs (a mode, a guide)."""
+    _track_form({k: v for k, v in t.items() if k not in inherited}, label, n_frames, problems)
+    for k in ("reference", "frames"):
+        v = t.get(k)
+        if k in inherited and n_frames is not None and isinstance(v, str) and _RANGE.match(v):
+            _range(v, n_frames, f"{label}: {k} (from [defaults])", problems)
+    ref, pred = t.get("reference"), t.get("predictive", False)
+    if bool(ref) == bool(pred):
+        problems.append(
+            f'{label}: give reference = "A:B" with guide = "NAME", or predictive = true'
+        )
+    if ref is not None:
+        if not isinstance(t.get("guide"), str):
+            problems.append(
+                f'{label}: reference needs guide = "NAME" (the point digitized '
+                "in every frame, e.g. the wing tip)"
+            )
+    elif "guide" in t:
+        problems.append(f"{label}: guide is for reference tracking")
+
+
+def _analyze_form(a: dict, label: str, _n_frames, problems: list[str]) -> None:
+    """An analyze table's keys on their own (`_track_form`'s signature)."""
+    _check_analyze(a, label, problems)
 
 
 def _check_analyze(a: dict, label: str, problems: list[str]) -> None:

@@ -3,8 +3,10 @@
 The paper (section 3.2.2) flags every observation whose reprojection error
 exceeds about 4 px as a probable error and has a person examine each one.
 This panel lists `Session.outliers` (unaccepted observations above
-`Session.rpe_threshold_px`, and those a tracker flagged, marked "(tracker)"),
-lets the user change the threshold (a spin box bound to the session property), and offers three answers for the chosen
+`Session.rpe_threshold_px`, and those a tracker or the outline matcher flagged; the Flag
+column says who flagged each and why in a few words, `wingdigitizer.tracking.flag_words`),
+lets the user change the threshold (a spin box bound to the session property), and offers
+three answers for the chosen
 entry: Accept (`Session.accept`), Re-place (jump there and zoom in; the next
 click in that camera places the point again) and Delete (`Session.delete`).
 Choosing an entry asks the window to jump to its frame, point and camera.
@@ -18,25 +20,36 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from wingdigitizer.digitize.flags import Outlier
 from wingdigitizer.gui import frame_numbers
+from wingdigitizer.tracking.flag_words import short_reason
 
 #: Rows shown at most (the count label always gives the full number).
 MAX_ROWS = 2000
 
 
-def _flag_text(o: Outlier, why: str = "") -> str:
-    """The last column: the residual, "vs others" where it is the leave-one-camera-out one
-    (the Selected point panel's column of that name; its RPE column is the all-camera RPE),
-    "(tracker)" for a tracker's flag, with the tracker's reason where it gave one, and
-    "(outline)" for an outline match's (RPE may be unknown)."""
+def _flag_text(o: Outlier) -> str:
+    """The RPE column: the residual, "vs others" where it is the leave-one-camera-out one
+    (the Selected point panel's column of that name; its RPE column is the all-camera RPE);
+    "-" where it is unknown."""
     rpe = "-" if o.rpe != o.rpe else f"{o.rpe:.2f}"
     if getattr(o, "others", False):
         rpe += " vs others"
+    return rpe
+
+
+def _why_cell(o: Outlier, why: str = "") -> str:
+    """The Flag column: who flagged it and why, in a few words (`short_reason`:
+    "outline: corner/junction (coh 0.61)", "tracker: poor match 0.41"; the full reason is in
+    the tooltip and the detail line under the queue), or which residual is too large."""
     reason = getattr(o, "reason", "rpe")
-    if reason.startswith("outline: "):  # an outline match's flag (the reason in the tooltip)
-        return f"{rpe} (outline)"
-    if reason != "tracking":
-        return rpe
-    return f"{rpe} (tracker) {why}" if why else f"{rpe} (tracker)"
+    if reason.startswith("outline: "):
+        short = short_reason(reason)
+        return f"outline: {short}" if short else "outline"
+    if reason == "tracking":
+        short = short_reason(why)
+        return f"tracker: {short}" if short else "tracker"
+    if getattr(o, "others", False):
+        return "off where the others put it"
+    return "RPE above threshold"
 
 
 def _flag_tip(o: Outlier) -> str:
@@ -47,6 +60,18 @@ def _flag_tip(o: Outlier) -> str:
             "the 3D point towards itself"
         )
     return "reprojection error (px) of the point triangulated with all cameras"
+
+
+def _why_tip(o: Outlier, reasons: dict) -> str:
+    """The Flag column's tooltip: the reason in full (an outline match's, a tracker's), or
+    what the number is."""
+    why = getattr(o, "reason", "rpe")
+    if why.startswith("outline: "):
+        return f"outline match flagged: {why[9:]}"
+    if why == "tracking":
+        full = reasons.get((o.camera, o.frame, o.point), "")
+        return f"flagged by the tracker: {full}" if full else "flagged by the tracker"
+    return _flag_tip(o) + ", above the threshold"
 
 
 class OutliersPanel(QtWidgets.QWidget):
@@ -83,11 +108,16 @@ class OutliersPanel(QtWidgets.QWidget):
         top.addWidget(self.count)
         lay.addLayout(top)
 
-        self.table = QtWidgets.QTableWidget(0, 4)
-        self.table.setHorizontalHeaderLabels(["Frame", "Point", "Camera", "RPE px / flag"])
+        self.table = QtWidgets.QTableWidget(0, 5)
+        self.table.setHorizontalHeaderLabels(["Frame", "Point", "Camera", "RPE px", "Flag"])
         self.table.horizontalHeaderItem(3).setToolTip(
             'The reprojection error with all cameras, or, marked "vs others", the distance to '
             "where the other cameras put the point (one camera blamed for the outlier)"
+        )
+        self.table.horizontalHeaderItem(4).setToolTip(
+            "Why it is in the queue: who flagged it (the outline matcher, the tracker) and "
+            "why, in short (the full reason in the tooltip and below when chosen), or which "
+            "residual is above the threshold"
         )
         self.table.verticalHeader().hide()
         self.table.verticalHeader().setDefaultSectionSize(20)
@@ -96,12 +126,12 @@ class OutliersPanel(QtWidgets.QWidget):
         self.table.setEditTriggers(QtWidgets.QAbstractItemView.EditTrigger.NoEditTriggers)
         self.table.setFocusPolicy(QtCore.Qt.FocusPolicy.ClickFocus)
         hh = self.table.horizontalHeader()
-        # Frame, point and camera are short and always whole; the last column takes the rest
-        # and elides: with a tracker's reason in it, sized to its contents it crushed the
+        # Frame, point, camera and RPE are short and always whole; the Flag column takes the
+        # rest and elides: with a tracker's reason in it, sized to its contents it crushed the
         # others to "ram", "oin" in the dock (the chosen entry is spelled out below).
-        for col in range(3):
+        for col in range(4):
             hh.setSectionResizeMode(col, QtWidgets.QHeaderView.ResizeMode.ResizeToContents)
-        hh.setSectionResizeMode(3, QtWidgets.QHeaderView.ResizeMode.Stretch)
+        hh.setSectionResizeMode(4, QtWidgets.QHeaderView.ResizeMode.Stretch)
         self.table.setTextElideMode(QtCore.Qt.TextElideMode.ElideRight)
         lay.addWidget(self.table, 1)
         # The chosen entry in full: a tracker's reason is a sentence, cut in the narrow dock's
@@ -171,7 +201,8 @@ class OutliersPanel(QtWidgets.QWidget):
                     str(frame_numbers.shown(o.frame)),
                     point_names[o.point] if o.point < len(point_names) else str(o.point),
                     camera_names[o.camera],
-                    _flag_text(o, reasons.get((o.camera, o.frame, o.point), "")),
+                    _flag_text(o),
+                    _why_cell(o, reasons.get((o.camera, o.frame, o.point), "")),
                 )
                 for col, text in enumerate(cells):
                     item = self.table.item(r, col)
@@ -181,14 +212,10 @@ class OutliersPanel(QtWidgets.QWidget):
                     item.setText(text)
                     if col == 3:
                         item.setForeground(bad)
-                        why = getattr(o, "reason", "rpe")
-                        item.setToolTip(
-                            why[9:]
-                            if why.startswith("outline: ")
-                            else text
-                            if why == "tracking"
-                            else _flag_tip(o)
-                        )
+                        item.setToolTip(_flag_tip(o))
+                    elif col == 4:
+                        item.setForeground(bad)
+                        item.setToolTip(_why_tip(o, reasons))
             n = len(self._queue)
             more = f" (first {MAX_ROWS} shown)" if n > MAX_ROWS else ""
             self.count.setText(
