@@ -230,7 +230,9 @@ def evaluate(
     rng=None,
     clicks=None,
 ):
-    """Clicks on the true outline in camera ``ref`` on each frame, matched into the others.
+    """Clicks on the true outline in camera ``ref`` on each frame, matched into the others
+    (the frame's clicks together, in order along the outline, as a drawn stroke's points:
+    `OutlineMatcher.match_many`).
 
     ``clicks(frame, ref, n)`` gives the truth (default `outline_clicks` of the renderer's
     scene). Returns a dict of arrays: per other-camera view ``err`` (px from where the
@@ -261,9 +263,17 @@ def evaluate(
         X, uv, dense = clicks(int(frame), ref, n_points)
         duv = rig.project(dense)
         ims = EdgeImages(rig, imgs, backgrounds=backgrounds)
+        # The frame's clicks in order along the outline, matched as a stroke's points are
+        # (`OutlineMatcher.match_many`: each continues its neighbours).
+        pts = np.array(
+            [
+                uv[ref, p] + (rng.normal(0, click_noise_px, 2) if click_noise_px else 0.0)
+                for p in range(X.shape[0])
+            ]
+        ).reshape(-1, 2)
+        matched = matcher.match_many(ims, ref, pts)
         for p in range(X.shape[0]):
-            click = uv[ref, p] + (rng.normal(0, click_noise_px, 2) if click_noise_px else 0.0)
-            res = matcher.match(ims, ref, click)
+            res = matched[p]
             if not res.ok:
                 refused.append(True)
                 snap.append(np.nan)

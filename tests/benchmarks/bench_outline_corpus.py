@@ -5,7 +5,8 @@ Run:  python tests/benchmarks/bench_outline_corpus.py [--sequences NAME ...] [--
 
 For each corpus sequence (`wingdigitizer.synthetic.corpus`, full size unless ``--scale``) and
 seed: on every ``--every``-th frame, 10 clicks placed exactly on the true outline in cam1
-(spread along it, away from the tip and root corners) are matched into the other cameras,
+(spread along it, away from the tip and root corners) are matched into the other cameras
+(together, in order along the outline, as a stroke's points are: `OutlineMatcher.match_many`),
 
 * "before": without a background model (any edge the epipolar curve crosses);
 * "after": with each camera's background model from 15 frames spread over the sequence

@@ -138,6 +138,7 @@ def _run(args: argparse.Namespace) -> int:
     from wingdigitizer import validate as val
     from wingdigitizer.io.lock import LockUnavailable, ProjectLocked, with_alternative
     from wingdigitizer.io.project import load_project, save_project
+    from wingdigitizer.tracking.outline import OutlineMatch
     from wingdigitizer.tracking.outline_session import (
         apply_match,
         ensure_outline_point,
@@ -189,12 +190,21 @@ def _run(args: argparse.Namespace) -> int:
                     "its clicks and matches are flagged as unchecked",
                     file=sys.stderr,
                 )
-        cache: dict[int, object] = {}
-        for cam, frame, point, x, y in clicks:
-            if frame not in cache:
-                cache.clear()
-                cache[frame] = read_frame_images(session, sources, frame, backgrounds=bgs)
-            m = matcher.match(cache[frame], cam, (x, y), frame=frame)
+        # A frame's clicks in one camera are one outline, in the file's order along it:
+        # matched together (`OutlineMatcher.match_many`: each continues its neighbours).
+        groups: dict[tuple[int, int], list[int]] = {}
+        for j, (cam, frame, _, _, _) in enumerate(clicks):
+            groups.setdefault((frame, cam), []).append(j)
+        matched: dict[int, OutlineMatch] = {}
+        for frame in dict.fromkeys(f for f, _ in groups):
+            ims = read_frame_images(session, sources, frame, backgrounds=bgs)
+            for (f, cam), js in groups.items():
+                if f != frame:
+                    continue
+                xys = [(clicks[j][3], clicks[j][4]) for j in js]
+                matched.update(zip(js, matcher.match_many(ims, cam, xys, frame=frame), strict=True))
+        for j, (_cam, frame, point, x, y) in enumerate(clicks):
+            m = matched[j]
             for v in m.views:
                 flag = v.flag if v.flag else ("" if m.ok else m.message)
                 xy = v.xy if (v.found or v.camera != m.reference) else np.array([x, y])

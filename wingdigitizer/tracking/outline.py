@@ -192,6 +192,28 @@ _CURVE_SAMPLES = 100
 #: A view farther than this many standard deviations from where the other views place it
 #: is flagged (`OutlineMatcher._odd_one_out`).
 _ODD_SD = 2.0
+#: The continuation of a stroke (`OutlineMatcher.match_many`): the clicks of one frame lie on
+#: one smooth outline, so each click's 3D point continues its neighbours' (a polynomial in
+#: the clicks' arc length in the clicked view through the nearest two on each side, or
+#: through the last three on one side at an end). Where the chosen depth along the click's
+#: ray lies farther from that prediction than this fraction of the clicks' spacing, the
+#: hypotheses within it gain `_CONTINUE_SUPPORT` (`OutlineMatcher._continuation_vote`).
+#: Front-lit at the wing's root two views agree on its other margin (cam3's and cam4's edge
+#: planes coinciding at the wrong depth) while the right depth has one steep view and a
+#: shallow one: on le_veins seeds 12 and 16 and forewing_patches seed 9 (every 20th frame)
+#: the three previous clicks' quadratic misses the right depth by 0.16-0.28 of the spacing
+#: and the wrong one by 0.61-0.71. Closer depths are beyond what the continuation can tell:
+#: in the interior, near the tip, it missed by 0.08 of the spacing, where two candidates
+#: 1 mm apart on the ray were a vein and the margin (issue 22, seventh round).
+_CONTINUE_REACH = 0.5
+_CONTINUE_SUPPORT = 1.0
+#: ... and only where the continuation passes within this fraction of the spacing of the
+#: click's own ray (`OutlineMatcher._continuation`): where it misses the ray farther the
+#: outline bends between the clicks (the fly's root, 2.4 mm between clicks) and its miss
+#: along the ray, the depth, is as large: on the corpus (seeds 0-3, every 20th frame, 955
+#: clicks) the right depth lay at most 0.43 spacings from it where it passed within 0.2,
+#: up to 4.5 elsewhere.
+_CONTINUE_ACROSS = 0.2
 #: Click rays `OutlineMatcher._click_ray` keeps (a proposal's points, a drawn outline's).
 _RAY_MEMO = 64
 
@@ -564,6 +586,7 @@ class OutlineMatcher:
         frame: int | None = None,
         _snapped=None,
         _along=None,
+        _prior=None,
     ) -> OutlineMatch:
         """Match one outline point clicked at ``xy`` (px) in ``camera``.
 
@@ -622,7 +645,7 @@ class OutlineMatcher:
         curves, cands, notes = self._along_curves(ims, i, [ref_xy])[0] if _along is None else _along
         lone_flag: dict[int, str] = {}
         sils = [ims.silhouette(k) if k != i and ims.available(k) else None for k in range(n)]
-        chosen = self._choose(i, ref_xy, cands, feat.kind, feat.strength, sils)
+        chosen = self._choose(i, ref_xy, cands, feat.kind, feat.strength, sils, _prior)
         alone = self._lone_camera(ims, i, ref_xy, cands, chosen)
         if alone is not None:
             chosen, lone_flag = alone
@@ -852,6 +875,7 @@ class OutlineMatcher:
         ref_kind: str,
         ref_strength: float,
         sils: Sequence[Silhouette | None] | None = None,
+        prior: tuple[np.ndarray, float] | None = None,
     ) -> dict[int, int]:
         """Index of the chosen candidate per camera (absent: none).
 
@@ -869,6 +893,11 @@ class OutlineMatcher:
         cameras' silhouettes, a camera none of whose candidates lies where a hypothesis
         projects still lends it `_BOUNDARY_SUPPORT` if its silhouette's boundary passes
         there (its curve runs along the margin), once some candidate supports it.
+
+        ``prior`` (3D point mm, spacing mm): where the click's neighbours along the outline
+        put its point and how far apart they are (`_continuation`); where the chosen depth
+        does not continue their curve, the depths that do gain a vote
+        (`_continuation_vote`).
         """
         rig = self.rig
         hyps = [(k, m) for k, c in cands.items() for m in range(len(c))]
@@ -928,19 +957,64 @@ class OutlineMatcher:
         ok = np.isfinite(X).all(1)
         if not ok.any():
             return {}
-        score = support * alike
-        # Best: most support, then least cost, then strongest (lexicographic, as a tuple).
-        order = sorted(np.flatnonzero(ok), key=lambda h: (score[h], -cost[h], strength[h]))
-        best = order[-1]
-        if score[best] == 0:
-            # No camera agrees with any other: refuse to guess between several edges.
-            return {}
-        k, m = gen[best]
-        best_assign = {k: m}
-        for q, (r, inside) in nearest.items():
-            if inside[best]:
-                best_assign[q] = int(r[best])
+
+        def pick(
+            support: np.ndarray, extra: float | np.ndarray = 0.0
+        ) -> tuple[int, dict[int, int]]:
+            score = support * alike + extra
+            # Best: most support, then least cost, then strongest (lexicographic).
+            order = sorted(np.flatnonzero(ok), key=lambda h: (score[h], -cost[h], strength[h]))
+            best = int(order[-1])
+            if score[best] == 0:
+                # No camera agrees with any other: refuse to guess between several edges.
+                return -1, {}
+            k, m = gen[best]
+            assign = {k: m}
+            for q, (r, inside) in nearest.items():
+                if inside[best]:
+                    assign[q] = int(r[best])
+            return best, assign
+
+        best, best_assign = pick(support)
+        if prior is not None and best >= 0:
+            extra = self._continuation_vote(
+                i, ref_xy, X, ok, support, gen, best, best_assign, prior
+            )
+            if extra.any():
+                best, best_assign = pick(support, extra)
         return best_assign
+
+    def _continuation_vote(
+        self,
+        i: int,
+        ref_xy: np.ndarray,
+        X: np.ndarray,
+        ok: np.ndarray,
+        support: np.ndarray,
+        gen: list[tuple[int, int]],
+        best: int,
+        best_assign: dict[int, int],
+        prior: tuple[np.ndarray, float],
+    ) -> np.ndarray:
+        """`_CONTINUE_SUPPORT` per hypothesis (H,) where the chosen one (``best``) does not
+        continue the click's neighbours' curve: ``prior`` is (the 3D point they predict,
+        mm; the clicks' spacing there, mm). Where the chosen depth along the click's ray
+        lies farther from the predicted one than `_CONTINUE_REACH` times the spacing, the
+        hypotheses within it, outside the chosen assignment and already supported by some
+        camera (the continuation is never the only support), gain the vote."""
+        Xp, spacing = prior
+        o = self.rig[i].perspective_centre
+        d = self._click_ray(i, ref_xy).reshape(3)
+        lam = (np.where(ok[:, None], X, 0.0) - o) @ d
+        lam_p = float((np.asarray(Xp, float).reshape(3) - o) @ d)
+        off = np.abs(lam - lam_p)
+        reach = _CONTINUE_REACH * float(spacing)
+        extra = np.zeros(len(gen))
+        if not (np.isfinite(lam_p) and reach > 0 and off[best] > reach):
+            return extra
+        other = np.array([best_assign.get(k, -1) != m for k, m in gen])
+        extra[ok & other & (support > 0) & (off <= reach)] = _CONTINUE_SUPPORT
+        return extra
 
     def _boundary_support(
         self,
@@ -1360,7 +1434,13 @@ class OutlineMatcher:
     def match_many(
         self, images, camera: int | str, xys, *, snap: bool = True, frame: int | None = None
     ) -> list[OutlineMatch]:
-        """`match` for each of several clicks (k, 2) px in the same camera and frame."""
+        """`match` for each of several clicks (k, 2) px in the same camera and frame, **in
+        order along the outline** (a drawn stroke's points, the clicks along one margin).
+
+        They lie on one smooth outline, so each click's 3D point continues its neighbours':
+        where the other cameras leave the choice between depths open (at the wing's root two
+        views agreeing on its other margin), the depth that continues the curve through the
+        neighbours' points gains a vote (`_continuation`, `_CONTINUE_REACH`)."""
         ims = self._images(images, frame)
         i = self.rig.index(camera)
         pts = np.asarray(xys, float).reshape(-1, 2)
@@ -1371,14 +1451,118 @@ class OutlineMatcher:
             if np.isfinite(xy).all() and self.rig[i].in_image(xy) and ims.available(i):
                 snapped[p] = self.snap(ims, i, xy)
         go = [p for p in range(len(pts)) if snapped[p] is not None]
-        along = self._along_curves(ims, i, [snapped[p][0] if snap else pts[p] for p in go])
+        refs = {p: (snapped[p][0] if snap else pts[p]) for p in go}
+        along = self._along_curves(ims, i, [refs[p] for p in go])
         todo = dict(zip(go, along, strict=True))
-        return [
+        # (`match` replaces the chosen candidates by their fits: the found ones kept apart)
+        kept = {
+            p: (c, {k: list(v) for k, v in cd.items()}, dict(nt)) for p, (c, cd, nt) in todo.items()
+        }
+        out = [
             self.match(ims, i, xy, snap=snap, _snapped=snapped[p], _along=todo[p])
             if p in todo
             else self.match(ims, i, xy, snap=snap)
             for p, xy in enumerate(pts)
         ]
+        # Each click again where the continuation of its neighbours changes the choice.
+        priors = self._continuation(i, out, [refs.get(p) for p in range(len(pts))])
+        sils = [
+            ims.silhouette(k) if k != i and ims.available(k) else None
+            for k in range(self.rig.n_cameras)
+        ]
+        for p, prior in priors.items():
+            if p not in kept or not out[p].ok:
+                continue
+            _, cands, _ = kept[p]
+            feat = snapped[p][1]
+            was = self._choose(i, refs[p], cands, feat.kind, feat.strength, sils)
+            now = self._choose(i, refs[p], cands, feat.kind, feat.strength, sils, prior)
+            if now != was:
+                c, cd, nt = kept[p]
+                along_p = (c, {k: list(v) for k, v in cd.items()}, dict(nt))
+                out[p] = self.match(
+                    ims, i, pts[p], snap=snap, _snapped=snapped[p], _along=along_p, _prior=prior
+                )
+        return out
+
+    def _continuation(
+        self, i: int, matches: list[OutlineMatch], refs: list[np.ndarray | None]
+    ) -> dict[int, tuple[np.ndarray, float]]:
+        """Where each click's neighbours along the outline put its 3D point, by click index:
+        (point mm, the clicks' spacing there mm). From the matched neighbours' 3D points, a
+        polynomial in the arc length of the clicks in the clicked view (``refs``, px; None
+        where a click was refused): through the nearest two on each side (degree 2; 1
+        through two), or at an end of the stroke through the nearest three on its one side.
+        Only where the curve is smooth at this spacing: the same continuation, without the
+        click, must predict one of its nearest neighbours within half `_CONTINUE_REACH` of
+        the spacing (across the wing's tip it does not). Clicks without two matched
+        neighbours get none."""
+        n = len(matches)
+        xy = np.array([np.full(2, np.nan) if r is None else np.asarray(r, float) for r in refs])
+        if n < 3:
+            return {}
+        good = np.array(
+            [
+                m.ok and np.isfinite(m.X).all() and r is not None
+                for m, r in zip(matches, refs, strict=True)
+            ]
+        )
+        t = np.full(n, np.nan)  # arc length along the clicks that were snapped
+        seen = np.flatnonzero(np.isfinite(xy).all(1))
+        if len(seen):
+            t[seen] = np.concatenate(
+                [[0.0], np.cumsum(np.linalg.norm(np.diff(xy[seen], axis=0), axis=1))]
+            )
+
+        def sides(p: int, skip: int = -1) -> tuple[list[int], list[int]]:
+            left = [q for q in range(p - 1, -1, -1) if good[q] and q != skip]
+            return left, [q for q in range(p + 1, n) if good[q] and q != skip]
+
+        def predict(p: int, skip: int = -1) -> tuple[np.ndarray, float] | None:
+            """(point, spacing) for click p, from its neighbours without ``skip``."""
+            left, right = sides(p, skip)
+            use = left[:2] + right[:2] if (left and right) else (left or right)[:3]
+            if len(use) < 2:
+                return None
+            tt = t[use] - t[p]
+            scale = float(np.max(np.abs(tt)))
+            if not scale > 0:
+                return None
+            P = np.array([matches[q].X for q in use])
+            deg = min(2, len(use) - 1)
+            coef, *_ = np.linalg.lstsq(np.vander(tt / scale, deg + 1), P, rcond=None)
+            # The spacing: between the nearest neighbours either side, or the nearest two on
+            # the one side, per interval between them.
+            a, b = (left[0], right[0]) if (left and right) else (use[0], use[1])
+            spacing = float(np.linalg.norm(matches[a].X - matches[b].X)) / abs(a - b)
+            return coef[-1], spacing  # the polynomial at the click (t = 0)
+
+        out: dict[int, tuple[np.ndarray, float]] = {}
+        for p in range(n):
+            ref = refs[p]
+            if ref is None:
+                continue
+            got = predict(p)
+            if got is None:
+                continue
+            # The curve is smooth at this spacing where the same continuation (without the
+            # click) predicts a nearest neighbour well: not across the wing's tip.
+            Xp, spacing = got
+            # ... and passes the click's own ray (camera ``i``): its miss across the ray,
+            # which the click measures, shows how the curve bends here; its miss along the
+            # ray (the depth the choice is about) is no smaller where it bends.
+            v = Xp - self.rig[i].perspective_centre
+            d = self._click_ray(i, ref).reshape(3)
+            if not np.linalg.norm(v - (v @ d) * d) <= _CONTINUE_ACROSS * spacing:
+                continue
+            tol = 0.5 * _CONTINUE_REACH * spacing
+            left, right = sides(p)
+            for q in left[:1] + right[:1]:
+                check = predict(q, skip=p)
+                if check is not None and np.linalg.norm(check[0] - matches[q].X) <= tol:
+                    out[p] = got
+                    break
+        return out
 
     def match_polyline(
         self, images, camera: int | str, polyline, n: int = 10, *, frame: int | None = None
