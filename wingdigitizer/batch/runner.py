@@ -555,6 +555,31 @@ def _run_on_dask(
     # of waiting per recording, and CPU of the batch's process beside the workers).
     ended_q: queue.SimpleQueue = queue.SimpleQueue()
     pending: set = set()
+    # What the scheduler shows, asked again only when something may have changed (the
+    # hand-out asked for its workers' threads and tasks at every look: ~390 RPCs a batch of
+    # 8 recordings, 0.3-0.5 ms of this process's CPU each): the tasks on each worker once
+    # per change of ours (a task submitted, tasks ended; `changed`), the workers and their
+    # threads at most once a second (a worker may join, or come back after dying).
+    seen = {"gen": 0, "proc_gen": -1, "proc": {}, "threads_at": -1e9, "threads": {}}
+    seen.update(put_at=-1e9, look_at=-1e9)
+
+    def changed() -> None:
+        seen["gen"] += 1
+
+    def processing() -> dict:
+        """``{worker: keys}`` of the tasks the scheduler has given each worker."""
+        if seen["proc_gen"] != seen["gen"]:
+            seen["proc"] = client.processing()
+            seen["proc_gen"], seen["look_at"] = seen["gen"], time.perf_counter()
+        return seen["proc"]
+
+    def worker_threads() -> dict:
+        """``{worker: threads}`` of the cluster's workers (at most a second old)."""
+        now = time.perf_counter()
+        if now - seen["threads_at"] > 1.0:
+            seen["threads"] = {w: int(n) for w, n in client.nthreads().items()}
+            seen["threads_at"] = now
+        return seen["threads"]
 
     def put(
         i: int,
@@ -592,6 +617,8 @@ def _run_on_dask(
         futs[f.key] = f
         pending.add(f.key)
         f.add_done_callback(ended_q.put)
+        changed()
+        seen["put_at"] = time.perf_counter()
         return f
 
     def chain(i: int, steps: list[str], prev) -> None:
@@ -641,7 +668,7 @@ def _run_on_dask(
         takes is 8 MB pickled (1 ms) for 1,000 frames; it travels if it must."""
         if not ready:
             return
-        proc = client.processing()
+        proc = processing()
         running = {k for keys in proc.values() for k in keys}
         stepping = {owner[k][0] for k in pending if owner[k][2] == "step"}
 
@@ -654,10 +681,7 @@ def _run_on_dask(
                 or (kind == "rows" and i in analyses_done)
             )
 
-        threads = {
-            w: int(v.get("nthreads", 1))
-            for w, v in client.scheduler_info().get("workers", {}).items()
-        }
+        threads = worker_threads()
         # what each worker has: its tasks, and the finishes handed to it that the scheduler
         # does not show yet (else two went to one worker in two looks a few ms apart)
         load = {w: len(keys) for w, keys in proc.items()}
@@ -753,8 +777,7 @@ def _run_on_dask(
     rank = {i: k for k, i in enumerate(waiting)}  # a recording's tasks before the next one's
 
     def slots() -> int:
-        info = client.scheduler_info().get("workers", {})
-        return max(1, sum(int(w.get("nthreads", 1)) for w in info.values()))
+        return max(1, sum(worker_threads().values()))
 
     def refill() -> None:
         if not waiting:
@@ -770,13 +793,8 @@ def _run_on_dask(
             # a worker with nothing to do (what is left of the recordings out waits for
             # another worker) takes the next recording;
             # it runs only where nothing of theirs is ready (the priorities)
-            info = client.scheduler_info().get("workers", {})
-            room = int(
-                any(
-                    len(keys) < int(info.get(w, {}).get("nthreads", 1))
-                    for w, keys in client.processing().items()
-                )
-            )
+            threads = worker_threads()
+            room = int(any(len(keys) < threads.get(w, 1) for w, keys in processing().items()))
         # The last recordings (fewer than the threads) go out at once: each is a chain
         # (its analysis, then its draws, then its finish) that ends the batch, while the
         # finishes waiting are leaves that can fill in beside it. Handed out only as a
@@ -829,10 +847,17 @@ def _run_on_dask(
             try:
                 batch = [ended_q.get(timeout=0.1)]  # `cancel` is polled 10 times a second
             except queue.Empty:
-                hand_tails()
+                # A look with nothing ended sees something new only just after a submit (the
+                # scheduler places a task a moment later) or if Dask moved a task on its own
+                # (work stealing): look again within 0.5 s of a submit, else once a second.
+                now = time.perf_counter()
+                if now - seen["put_at"] < 0.5 or now - seen["look_at"] > 1.0:
+                    changed()
+                    hand_tails()
                 continue
             while not ended_q.empty():
                 batch.append(ended_q.get())
+            changed()
             for f in batch:
                 if f.key not in pending:
                     continue  # cancelled above (the recording's earlier task failed)
