@@ -880,3 +880,40 @@ def test_kinematics_all_copies_plain_files_as_the_csv_module_would(tmp_path):
     # a and e went through the copy, b and c through the csv module
     assert runner._plain_lines((tmp_path / "a" / "kinematics.csv").read_text(), union)
     assert runner._plain_lines((tmp_path / "c" / "kinematics.csv").read_text(), union) is None
+
+
+def test_the_manifest_is_json_dumps_with_each_entry_encoded_once():
+    """manifest.json is written again as each recording ends: its text is json.dumps' (to
+    the character) with each entry's text kept between the writes, not encoded again."""
+    from wingdigitizer.batch.runner import manifest_text
+
+    def entry(i: int) -> dict:
+        return {
+            "name": f"r{i}",
+            "status": "done" if i % 2 else "failed",
+            "error": None if i % 2 else 'bad "file"\nline',
+            "tasks": [{"cpu": 0.1 * i, "task": "draws 0-0"}, {}],
+            "summary": {"z": [], "é": [1, 2.5, {"b": None}], "a": True},
+        }
+
+    recs: dict = {}
+    data = {"spec": '/a\n "recordings": {}', "recordings": recs, "format": "m", "v": 1}
+    texts: dict = {}
+
+    def same() -> None:
+        assert manifest_text(data, texts) == json.dumps(data, indent=1, sort_keys=True) + "\n"
+
+    same()  # no recordings
+    for i in (3, 1, 2):
+        recs[f"r{i}"] = entry(i)
+        same()
+    recs["trial ü"] = entry(4)
+    same()
+    recs["r1"] = entry(5)  # a recording run again: a new entry, encoded afresh
+    same()
+    del recs["r2"]
+    same()
+    assert sorted(texts) == sorted(recs) and all(texts[k][0] is recs[k] for k in recs)
+    # an entry's text, once made, is what the next writes use
+    texts["r3"] = (recs["r3"], '"kept"')
+    assert '\n  "r3": "kept",\n' in manifest_text(data, texts)

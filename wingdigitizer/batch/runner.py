@@ -166,7 +166,9 @@ def _read_manifest(out: Path) -> dict:
     return recs if isinstance(recs, dict) else {}
 
 
-def _write_manifest(out: Path, entries: dict, spec: BatchSpec) -> None:
+def _write_manifest(out: Path, entries: dict, spec: BatchSpec, texts: dict | None = None) -> None:
+    """Write OUT/manifest.json (atomically). ``texts``, kept by the caller between the writes
+    of one batch, holds each entry's JSON text (`manifest_text`)."""
     from wingdigitizer import __version__
     from wingdigitizer.io.atomic import write_text_atomic
 
@@ -178,7 +180,41 @@ def _write_manifest(out: Path, entries: dict, spec: BatchSpec) -> None:
         "written": datetime.now(UTC).isoformat(timespec="seconds"),
         "recordings": entries,
     }
-    write_text_atomic(out / MANIFEST, json.dumps(data, indent=1, sort_keys=True) + "\n")
+    write_text_atomic(out / MANIFEST, manifest_text(data, texts))
+
+
+def manifest_text(data: dict, texts: dict | None = None) -> str:
+    """``json.dumps(data, indent=1, sort_keys=True) + "\\n"``, to the character, with each
+    recording's entry (``data["recordings"][name]``) encoded once: the manifest is written
+    again as each recording ends, and encoding every entry at every write cost a season of
+    N recordings N^2/2 entry encodings (0.14 ms each with 5 draws: 6.5 s of the batch's
+    main thread at 300 recordings, 70 s at 1,000). ``texts`` maps a name to ``(entry,
+    text)``; an entry's text is reused while the entry is the same object (entries are
+    replaced, never changed in place) and dropped once the entry has gone."""
+    entries = data["recordings"]
+    if texts is None:
+        texts = {}
+    if not entries:
+        return json.dumps(data, indent=1, sort_keys=True) + "\n"
+    parts = []
+    for name in sorted(entries):
+        entry = entries[name]
+        cached = texts.get(name)
+        if cached is None or cached[0] is not entry:
+            # at depth 2 of the file: every line but the first two spaces further in
+            # (a JSON string holds no line break: the lines are the encoder's)
+            text = json.dumps(entry, indent=1, sort_keys=True).replace("\n", "\n  ")
+            cached = texts[name] = (entry, text)
+        parts.append(f"  {json.dumps(name)}: {cached[1]}")
+    for name in [n for n in texts if n not in entries]:
+        del texts[name]
+    head = json.dumps(dict(data, recordings={}), indent=1, sort_keys=True)
+    # (`"recordings": {}` at the start of a line of the head is that key's: a string value
+    # holds no line break)
+    return (
+        head.replace('\n "recordings": {}', '\n "recordings": {\n' + ",\n".join(parts) + "\n }", 1)
+        + "\n"
+    )
 
 
 def _unchanged(entry: dict | None, inputs: dict, settings: dict, out: Path) -> bool:
@@ -457,7 +493,8 @@ def run_batch(
         # folder being rewritten.
         for rec, _, _ in to_run:
             manifest.pop(rec.name, None)
-        _write_manifest(out, manifest, spec)
+        texts: dict = {}  # each entry's JSON text, between the manifest's writes
+        _write_manifest(out, manifest, spec, texts)
     except BaseException:
         if started is not None:
             _close(started[0], started[1])
@@ -474,6 +511,7 @@ def run_batch(
             spec,
             manifest,
             rows,
+            texts,
             scheduler=scheduler,
             memory_limit=memory_limit,
             dashboard=dashboard,
@@ -509,6 +547,7 @@ def _run_on_dask(
     spec,
     manifest,
     rows,
+    texts,
     *,
     scheduler,
     memory_limit,
@@ -902,7 +941,7 @@ def _run_on_dask(
                     continue
                 else:
                     error = _dask_error(f, step, memory_limit)
-                _finish(rec, inputs, settings, state, error, out, spec, manifest, rows)
+                _finish(rec, inputs, settings, state, error, out, spec, manifest, rows, texts)
                 ended.add(rec.name)
                 # the recording's later tasks would only pass its error on
                 rest = drop(i)
@@ -973,7 +1012,7 @@ def _dask_error(f, step: str, memory_limit) -> str:
     return f"{step}: {one_line_reason(exc)}"
 
 
-def _finish(rec, inputs, settings, state, error, out, spec, manifest, rows) -> None:
+def _finish(rec, inputs, settings, state, error, out, spec, manifest, rows, texts=None) -> None:
     failed = error is not None or state is None or state.get("error") is not None
     row = _row(rec, "failed" if failed else "done", state, error, out=out)
     rows[rec.name] = row
@@ -989,7 +1028,7 @@ def _finish(rec, inputs, settings, state, error, out, spec, manifest, rows) -> N
         # where and when each of its tasks ran (wall clock, s since the epoch; CPU s)
         "tasks": (state or {}).get("tasks", []),
     }
-    _write_manifest(out, manifest, spec)
+    _write_manifest(out, manifest, spec, texts)
 
 
 def _silence() -> None:
