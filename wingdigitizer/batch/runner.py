@@ -166,7 +166,9 @@ def _read_manifest(out: Path) -> dict:
     return recs if isinstance(recs, dict) else {}
 
 
-def _write_manifest(out: Path, entries: dict, spec: BatchSpec) -> None:
+def _write_manifest(out: Path, entries: dict, spec: BatchSpec, texts: dict | None = None) -> None:
+    """Write OUT/manifest.json (atomically). ``texts``, kept by the caller between the writes
+    of one batch, holds each entry's JSON text (`manifest_text`)."""
     from wingdigitizer import __version__
     from wingdigitizer.io.atomic import write_text_atomic
 
@@ -178,7 +180,41 @@ def _write_manifest(out: Path, entries: dict, spec: BatchSpec) -> None:
         "written": datetime.now(UTC).isoformat(timespec="seconds"),
         "recordings": entries,
     }
-    write_text_atomic(out / MANIFEST, json.dumps(data, indent=1, sort_keys=True) + "\n")
+    write_text_atomic(out / MANIFEST, manifest_text(data, texts))
+
+
+def manifest_text(data: dict, texts: dict | None = None) -> str:
+    """``json.dumps(data, indent=1, sort_keys=True) + "\\n"``, to the character, with each
+    recording's entry (``data["recordings"][name]``) encoded once: the manifest is written
+    again as each recording ends, and encoding every entry at every write cost a season of
+    N recordings N^2/2 entry encodings (0.14 ms each with 5 draws: 6.5 s of the batch's
+    main thread at 300 recordings, 70 s at 1,000). ``texts`` maps a name to ``(entry,
+    text)``; an entry's text is reused while the entry is the same object (entries are
+    replaced, never changed in place) and dropped once the entry has gone."""
+    entries = data["recordings"]
+    if texts is None:
+        texts = {}
+    if not entries:
+        return json.dumps(data, indent=1, sort_keys=True) + "\n"
+    parts = []
+    for name in sorted(entries):
+        entry = entries[name]
+        cached = texts.get(name)
+        if cached is None or cached[0] is not entry:
+            # at depth 2 of the file: every line but the first two spaces further in
+            # (a JSON string holds no line break: the lines are the encoder's)
+            text = json.dumps(entry, indent=1, sort_keys=True).replace("\n", "\n  ")
+            cached = texts[name] = (entry, text)
+        parts.append(f"  {json.dumps(name)}: {cached[1]}")
+    for name in [n for n in texts if n not in entries]:
+        del texts[name]
+    head = json.dumps(dict(data, recordings={}), indent=1, sort_keys=True)
+    # (`"recordings": {}` at the start of a line of the head is that key's: a string value
+    # holds no line break)
+    return (
+        head.replace('\n "recordings": {}', '\n "recordings": {\n' + ",\n".join(parts) + "\n }", 1)
+        + "\n"
+    )
 
 
 def _unchanged(entry: dict | None, inputs: dict, settings: dict, out: Path) -> bool:
@@ -457,7 +493,8 @@ def run_batch(
         # folder being rewritten.
         for rec, _, _ in to_run:
             manifest.pop(rec.name, None)
-        _write_manifest(out, manifest, spec)
+        texts: dict = {}  # each entry's JSON text, between the manifest's writes
+        _write_manifest(out, manifest, spec, texts)
     except BaseException:
         if started is not None:
             _close(started[0], started[1])
@@ -474,6 +511,7 @@ def run_batch(
             spec,
             manifest,
             rows,
+            texts,
             scheduler=scheduler,
             memory_limit=memory_limit,
             dashboard=dashboard,
@@ -509,6 +547,7 @@ def _run_on_dask(
     spec,
     manifest,
     rows,
+    texts,
     *,
     scheduler,
     memory_limit,
@@ -555,6 +594,31 @@ def _run_on_dask(
     # of waiting per recording, and CPU of the batch's process beside the workers).
     ended_q: queue.SimpleQueue = queue.SimpleQueue()
     pending: set = set()
+    # What the scheduler shows, asked again only when something may have changed (the
+    # hand-out asked for its workers' threads and tasks at every look: ~390 RPCs a batch of
+    # 8 recordings, 0.3-0.5 ms of this process's CPU each): the tasks on each worker once
+    # per change of ours (a task submitted, tasks ended; `changed`), the workers and their
+    # threads at most once a second (a worker may join, or come back after dying).
+    seen = {"gen": 0, "proc_gen": -1, "proc": {}, "threads_at": -1e9, "threads": {}}
+    seen.update(put_at=-1e9, look_at=-1e9)
+
+    def changed() -> None:
+        seen["gen"] += 1
+
+    def processing() -> dict:
+        """``{worker: keys}`` of the tasks the scheduler has given each worker."""
+        if seen["proc_gen"] != seen["gen"]:
+            seen["proc"] = client.processing()
+            seen["proc_gen"], seen["look_at"] = seen["gen"], time.perf_counter()
+        return seen["proc"]
+
+    def worker_threads() -> dict:
+        """``{worker: threads}`` of the cluster's workers (at most a second old)."""
+        now = time.perf_counter()
+        if now - seen["threads_at"] > 1.0:
+            seen["threads"] = {w: int(n) for w, n in client.nthreads().items()}
+            seen["threads_at"] = now
+        return seen["threads"]
 
     def put(
         i: int,
@@ -592,6 +656,8 @@ def _run_on_dask(
         futs[f.key] = f
         pending.add(f.key)
         f.add_done_callback(ended_q.put)
+        changed()
+        seen["put_at"] = time.perf_counter()
         return f
 
     def chain(i: int, steps: list[str], prev) -> None:
@@ -641,7 +707,7 @@ def _run_on_dask(
         takes is 8 MB pickled (1 ms) for 1,000 frames; it travels if it must."""
         if not ready:
             return
-        proc = client.processing()
+        proc = processing()
         running = {k for keys in proc.values() for k in keys}
         stepping = {owner[k][0] for k in pending if owner[k][2] == "step"}
 
@@ -654,10 +720,7 @@ def _run_on_dask(
                 or (kind == "rows" and i in analyses_done)
             )
 
-        threads = {
-            w: int(v.get("nthreads", 1))
-            for w, v in client.scheduler_info().get("workers", {}).items()
-        }
+        threads = worker_threads()
         # what each worker has: its tasks, and the finishes handed to it that the scheduler
         # does not show yet (else two went to one worker in two looks a few ms apart)
         load = {w: len(keys) for w, keys in proc.items()}
@@ -753,8 +816,7 @@ def _run_on_dask(
     rank = {i: k for k, i in enumerate(waiting)}  # a recording's tasks before the next one's
 
     def slots() -> int:
-        info = client.scheduler_info().get("workers", {})
-        return max(1, sum(int(w.get("nthreads", 1)) for w in info.values()))
+        return max(1, sum(worker_threads().values()))
 
     def refill() -> None:
         if not waiting:
@@ -770,13 +832,8 @@ def _run_on_dask(
             # a worker with nothing to do (what is left of the recordings out waits for
             # another worker) takes the next recording;
             # it runs only where nothing of theirs is ready (the priorities)
-            info = client.scheduler_info().get("workers", {})
-            room = int(
-                any(
-                    len(keys) < int(info.get(w, {}).get("nthreads", 1))
-                    for w, keys in client.processing().items()
-                )
-            )
+            threads = worker_threads()
+            room = int(any(len(keys) < threads.get(w, 1) for w, keys in processing().items()))
         # The last recordings (fewer than the threads) go out at once: each is a chain
         # (its analysis, then its draws, then its finish) that ends the batch, while the
         # finishes waiting are leaves that can fill in beside it. Handed out only as a
@@ -829,10 +886,17 @@ def _run_on_dask(
             try:
                 batch = [ended_q.get(timeout=0.1)]  # `cancel` is polled 10 times a second
             except queue.Empty:
-                hand_tails()
+                # A look with nothing ended sees something new only just after a submit (the
+                # scheduler places a task a moment later) or if Dask moved a task on its own
+                # (work stealing): look again within 0.5 s of a submit, else once a second.
+                now = time.perf_counter()
+                if now - seen["put_at"] < 0.5 or now - seen["look_at"] > 1.0:
+                    changed()
+                    hand_tails()
                 continue
             while not ended_q.empty():
                 batch.append(ended_q.get())
+            changed()
             for f in batch:
                 if f.key not in pending:
                     continue  # cancelled above (the recording's earlier task failed)
@@ -877,7 +941,7 @@ def _run_on_dask(
                     continue
                 else:
                     error = _dask_error(f, step, memory_limit)
-                _finish(rec, inputs, settings, state, error, out, spec, manifest, rows)
+                _finish(rec, inputs, settings, state, error, out, spec, manifest, rows, texts)
                 ended.add(rec.name)
                 # the recording's later tasks would only pass its error on
                 rest = drop(i)
@@ -948,7 +1012,7 @@ def _dask_error(f, step: str, memory_limit) -> str:
     return f"{step}: {one_line_reason(exc)}"
 
 
-def _finish(rec, inputs, settings, state, error, out, spec, manifest, rows) -> None:
+def _finish(rec, inputs, settings, state, error, out, spec, manifest, rows, texts=None) -> None:
     failed = error is not None or state is None or state.get("error") is not None
     row = _row(rec, "failed" if failed else "done", state, error, out=out)
     rows[rec.name] = row
@@ -964,7 +1028,7 @@ def _finish(rec, inputs, settings, state, error, out, spec, manifest, rows) -> N
         # where and when each of its tasks ran (wall clock, s since the epoch; CPU s)
         "tasks": (state or {}).get("tasks", []),
     }
-    _write_manifest(out, manifest, spec)
+    _write_manifest(out, manifest, spec, texts)
 
 
 def _silence() -> None:
