@@ -170,7 +170,7 @@ def test_a_track_table_without_the_step_still_reports_its_own_problems(tmp_path)
         'recording 1 (a): a track table but no track step (add "track" to steps)',
         "recording 1 (a): track: reference '1-5': use \"A:B\" (frames A to B-1, 0-based)",
         'recording 2: needs project = "PATH.wdproj" (relative to the spec\'s folder)',
-        "recording 2 (b): unknown step(s) 'analyse'; steps are "
+        "recording 2 (b): unknown step(s) 'analyse' (did you mean 'analyze'?); steps are "
         "track, analyze, monte-carlo, meshes, export-points",
     ]
 

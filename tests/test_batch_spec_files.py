@@ -93,11 +93,18 @@ def test_an_unreadable_or_missing_template_is_one_line_per_recording(folder):
         '[[recording]]\nproject = "few.wdproj"\ntemplate = "nowhere.json"\n',
     )
     lines = _problems(spec)
-    assert len(lines) == 3, lines
-    for i, name in ((1, "a"), (2, "b")):
-        assert lines[i - 1].startswith(f"{spec}: recording {i} ({name}): template: "), lines
-        assert "not valid JSON" in lines[i - 1] and "broken.json" in lines[i - 1]
-    assert lines[2].startswith(f"{spec}: recording 3 (few): template not found: "), lines
+    assert len(lines) == 2, lines
+    # the default's file: once, for the two recordings that take it
+    assert lines[0].startswith(f"{spec}: [defaults]: template: "), lines
+    assert "not valid JSON" in lines[0] and "broken.json" in lines[0]
+    # a recording's own
+    assert lines[1].startswith(f"{spec}: recording 3 (few): template not found: "), lines
+    spec.write_text(spec.read_text().replace('template = "broken.json"\n', ""))
+    spec.write_text(
+        spec.read_text().replace('template = "nowhere.json"', 'template = "broken.json"')
+    )
+    [line] = _problems(spec)
+    assert line.startswith(f"{spec}: recording 3 (few): template: ") and "not valid JSON" in line
 
 
 def test_a_typo_in_the_defaults_track_table_is_reported_once_without_a_track_step(folder):
@@ -108,7 +115,8 @@ def test_a_typo_in_the_defaults_track_table_is_reported_once_without_a_track_ste
         '[[recording]]\nproject = "a.wdproj"\n[[recording]]\nproject = "b.wdproj"\n',
     )
     assert _problems(spec) == [
-        f"{spec}: [defaults] track: unknown key 'refrence'; known: reference, guide, "
+        f"{spec}: [defaults] track: unknown key 'refrence' (did you mean 'reference'?); "
+        "known: reference, guide, "
         "predictive, frames, points, backward, max_failures, search, template, method, rpe, "
         "overwrite",
         f"{spec}: [defaults] track: method must be ssd or ncc, got 'sad'",
@@ -128,7 +136,8 @@ def test_the_defaults_tables_are_checked_once_with_the_step_too(folder):
         f"{spec}: [defaults] track: unknown key 'speed'; known: reference, guide, "
         "predictive, frames, points, backward, max_failures, search, template, method, rpe, "
         "overwrite",
-        f"{spec}: [defaults] analyze: unknown key 'cutof'; known: cutoff, cutoff_mode, "
+        f"{spec}: [defaults] analyze: unknown key 'cutof' (did you mean 'cutoff'?); "
+        "known: cutoff, cutoff_mode, "
         "max_gap, analytic",
         # the default range against each project's own frames: per recording
         f"{spec}: recording 1 (a): track: reference (from [defaults]) '0:50' is empty or "
@@ -141,3 +150,36 @@ def test_the_defaults_tables_are_checked_once_with_the_step_too(folder):
     assert _problems(spec) == [
         f'{spec}: [defaults] track must be a table, e.g. {{ reference = "100:150", guide = "tip" }}'
     ]
+
+
+def test_a_typo_in_a_default_is_said_once_with_what_was_meant(folder, capsys):
+    """What a new user's first spec gave: 11 lines for 5 typos, the defaults' wing and steps
+    once for each of the three recordings, and no hint of the right spelling."""
+    spec = _spec(
+        folder,
+        '[defaults]\nwing = "locust_hindwng"\nsteps = ["analyze", "monte carlo"]\n'
+        "montecarlo = 20\n"
+        '[[recording]]\nproject = "a.wdproj"\n[[recording]]\nproject = "missing.wdproj"\n'
+        '[[recording]]\nprojet = "b.wdproj"\n'
+        '[[recording]]\nproject = "b.wdproj"\nsteps = ["analyse"]\nwing = "locust_hindwing"\n',
+    )
+    lines = _problems(spec)
+    assert lines == [
+        f"{spec}: [defaults]: unknown key 'montecarlo' (did you mean 'monte_carlo'?); known: "
+        "wing, template, steps, monte_carlo, seed, track, analyze, mesh_format, origin",
+        f"{spec}: [defaults]: unknown step(s) 'monte carlo' (did you mean 'monte-carlo'?); "
+        "steps are track, analyze, monte-carlo, meshes, export-points",
+        f"{spec}: [defaults]: wing not found: {folder / 'locust_hindwng'} (did you mean "
+        "'locust_hindwing'? shipped, usable by name: hoverfly, locust_forewing, "
+        "locust_hindwing)",
+        f"{spec}: recording 2 (missing): project not found: {folder / 'missing.wdproj'}",
+        f"{spec}: recording 3: unknown key 'projet' (did you mean 'project'?); known: project, "
+        "name, wing, template, steps, monte_carlo, seed, track, analyze, mesh_format, origin",
+        f'{spec}: recording 3: needs project = "PATH.wdproj" (relative to the spec\'s folder)',
+        # its own steps and wing: its own lines
+        f"{spec}: recording 4 (b): unknown step(s) 'analyse' (did you mean 'analyze'?); "
+        "steps are track, analyze, monte-carlo, meshes, export-points",
+    ]
+    assert main(["batch", str(spec), "-o", str(folder / "out2")]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[-1] == f"{len(lines)} problem(s) in {spec}; nothing was run"

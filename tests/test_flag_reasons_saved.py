@@ -207,7 +207,7 @@ def test_the_review_queue_shows_the_reason_after_reopening(qapp, tmp_path):
             panel.choose(r)
             QtWidgets.QApplication.processEvents()
             assert panel.why.text().endswith(f"flagged by the tracker: {WHY_EDGE} (RPE unknown)")
-            assert panel.table.item(r, 4).text() == "tracker: edge-on"  # in short
+            assert panel.table.item(r, 4).text() == "edge-on · tracker"  # in short
             assert panel.table.item(r, 4).toolTip() == f"flagged by the tracker: {WHY_EDGE}"
     finally:
         w.close()

@@ -61,15 +61,13 @@ def test_every_flag_the_outline_matcher_writes_has_a_short_form():
         assert short and _known(f), f  # a form of its own, not the fallback
         assert len(short) <= SHORT_MAX, (f, short)
     # the measure is kept beside the kind
-    assert short_reason("shallow crossing 9.8 deg (< 15); 3D from cam1+cam3") == (
-        "shallow crossing 9.8°"
-    )
+    assert short_reason("shallow crossing 9.8 deg (< 15); 3D from cam1+cam3") == ("shallow 9.8°")
     assert short_reason(
         "edge position uncertain (+-0.71 px > 0.5: a blurred or narrow margin); 3D from a+b"
-    ) == ("edge uncertain ±0.71 px")
+    ) == ("edge ±0.71 px")
     assert short_reason(
         "its 3D point (from cam1+cam2 only) falls off the wing in cam4: another edge on the curve"
-    ) == ("off the wing in cam4")
+    ) == ("off wing in cam4")
 
 
 def test_every_tracker_reason_has_a_short_form():
@@ -85,14 +83,14 @@ def test_every_tracker_reason_has_a_short_form():
         assert short and _known(t), t
         assert len(short) <= SHORT_MAX, (t, short)
     assert short_reason(reference.REASON_RPE.format(7.31)) == "RPE 7.3 px"
-    assert short_reason(reference.REASON_FAR.format(12.0, 4.1)) == "12.0 px from prediction"
+    assert short_reason(reference.REASON_FAR.format(12.0, 4.1)) == "12.0 px off prediction"
 
 
 def test_an_unknown_reason_shows_its_first_clause():
     assert short_reason("") == ""
     assert short_reason("outline: a new kind of flag (7 px); 3D from a+b") == "a new kind of flag"
     long = "x" * 40
-    assert short_reason(long) == "x" * 27 + "…"
+    assert short_reason(long) == "x" * (SHORT_MAX - 1) + "…"
 
 
 @pytest.fixture
@@ -139,11 +137,11 @@ def test_the_queue_shows_saved_outline_and_tracker_reasons_in_the_column(panel, 
     cells = {
         (o.camera, o.frame, o.point): panel.table.item(r, 4) for r, o in enumerate(panel.queue)
     }  # the Flag column
-    assert cells[(1, 0, 1)].text() == "outline: corner/junction (coh 0.61)"
+    assert cells[(1, 0, 1)].text() == "corner, coh 0.61 · outline"
     assert cells[(1, 0, 1)].toolTip() == f"outline match flagged: {corner}"
-    assert cells[(2, 0, 1)].text() == "outline: disagrees 3.4 px"
+    assert cells[(2, 0, 1)].text() == "disagrees 3.4 px · outline"
     assert cells[(2, 0, 1)].toolTip() == f"outline match flagged: {odd}"
-    assert cells[(0, 1, 0)].text() == "tracker: poor match 0.41"
+    assert cells[(0, 1, 0)].text() == "poor match 0.41 · tracker"
     assert cells[(0, 1, 0)].toolTip() == "flagged by the tracker: poor match (score 0.41)"
     assert all(panel.table.item(r, 3).text() == "-" for r in range(3))  # RPE: unknown
     r = next(r for r, o in enumerate(panel.queue) if (o.camera, o.point) == (2, 1))
@@ -158,7 +156,42 @@ def test_rpe_flags_say_which_residual(panel):
     panel.set_queue(queue, ["a"], ["c1", "c2"])
     assert [panel.table.item(r, 3).text() for r in range(2)] == ["7.25", "5.50 vs others"]
     assert [panel.table.item(r, 4).text() for r in range(2)] == [
-        "RPE above threshold",
-        "off where the others put it",
+        "RPE > threshold",
+        "off the other cameras",
     ]
     assert panel.table.item(1, 4).toolTip().startswith("px from this click to where the other")
+
+
+def test_an_rpe_outlier_the_matcher_or_the_tracker_flagged_shows_their_reason(panel):
+    """A shallow crossing's view lies off along the edge: its RPE is above the threshold
+    too, and the queue ranks it by the residual; the Flag column still gives the matcher's
+    reason (in the window, on the demo, a stroke along the leading edge gave two such rows
+    that read only "off where the others put it"). Likewise a tracker's."""
+    from wingdigitizer.digitize.flags import Outlier
+    from wingdigitizer.digitize.observations import Review
+    from wingdigitizer.digitize.session import Session
+    from wingdigitizer.tracking.outline_session import with_outline_reasons
+
+    shallow = "shallow crossing 3.8 deg (< 15); 3D from cam1+cam4"
+    s = Session(3, 1, points=["o01"])
+    s.set_many(0, [1], 0, np.array([[5.0, 6.0]]), provenance="epipolar", review=Review.FLAGGED)
+    s.note_flag_reasons("outline", [1], 0, 0, [shallow])
+    rpe_row = Outlier(0, 0, 1, 18.09, "rpe", True)  # as `Session.outliers` ranks it
+    [o] = with_outline_reasons(s, [rpe_row])
+    assert o.reason == f"outline: {shallow}" and o.rpe == 18.09 and o.others
+    tracked = Outlier(0, 0, 2, 7.5, "rpe")
+    panel.set_queue(
+        [o, tracked], ["o01"], ["c1", "c2", "c3"], reasons={(2, 0, 0): "poor match (score 0.4)"}
+    )
+    assert panel.table.item(0, 3).text() == "18.09 vs others"
+    assert panel.table.item(0, 4).text() == "shallow 3.8° · outline"
+    assert panel.table.item(1, 4).text() == "poor match 0.4 · tracker"
+    panel.choose(0)
+    assert panel.why.text() == (
+        f"Frame 1, o01, c2: outline match flagged: {shallow} "
+        "(18.09 px from where the other cameras put it)"
+    )
+    panel.choose(1)
+    assert panel.why.text() == (
+        "Frame 1, o01, c3: flagged by the tracker: poor match (score 0.4) (RPE 7.50 px)"
+    )

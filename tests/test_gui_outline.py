@@ -376,6 +376,10 @@ def test_a_stroke_inside_the_margin_is_refused_not_stored(window, demo, backgrou
     assert mode.view_state(0)["refused"] == 10 and "(orange x)" in status, status
     key(w, QtCore.Qt.Key.Key_Escape)
     assert mode.view_state(0)["refused"] == 0
+    # Enter again, nothing pending: said so, not the refusal left in the status bar
+    key(w, QtCore.Qt.Key.Key_Return)
+    assert w.statusBar().currentMessage().startswith("Nothing to store: click on the wing's")
+    assert s.n_points == n0
 
 
 def _press_move_release(view, xy, dx_screen, steps=3) -> None:
@@ -519,7 +523,7 @@ def test_without_a_background_a_click_on_a_vein_is_flagged_with_its_reason(windo
     assert rows and rows[0].reason.startswith("outline: not checked"), panel.queue
     r = panel.queue.index(rows[0])
     cell = panel.table.item(r, 4)  # the Flag column: the reason in view, in short
-    assert cell.text() == "outline: unchecked: no background"
+    assert cell.text() == "unchecked (no bg) · outline"
     assert cell.toolTip().startswith("outline match flagged: not checked against")
     _shot(w, tmp_path, "outline_vein_click_flagged.png")
 

@@ -114,7 +114,7 @@ def test_reference_run_draws_tracked_points_and_fills_the_queue(window, qtbot):
     texts = [
         w.outliers_panel.table.item(r, 4).text() for r in range(w.outliers_panel.table.rowCount())
     ]
-    assert any(t.startswith("tracker") for t in texts)
+    assert any(t.endswith("· tracker") for t in texts)
     if SCREENSHOT:
         o = next(o for o in w.outliers_panel.queue if o.reason == "tracking")
         w.workbench.jump_to(o.frame, o.point, o.camera)

@@ -186,7 +186,7 @@ def test_flag_reasons_reach_the_review_queue(hoverfly_run, qtbot):
     panel.set_queue(queue, s.point_names, s.camera_names, reasons=why)
     o = queue[0]
     full = why[(o.camera, o.frame, o.point)]
-    assert panel.table.item(0, 4).text() == f"tracker: {short_reason(full)}"
+    assert panel.table.item(0, 4).text() == f"{short_reason(full)} · tracker"
     assert panel.table.item(0, 4).toolTip() == f"flagged by the tracker: {full}"
     # Changed by hand: no longer the tracker's, no reason.
     s.set_many([key[2]], [key[0]], [key[1]], [[1.0, 1.0]], provenance="manual")

@@ -816,6 +816,7 @@ def _run_on_dask(
         return left
 
     t_start = time.perf_counter()
+    cancelling = False
     try:
         refill()
         done_steps, ended = 0, set()
@@ -902,6 +903,7 @@ def _run_on_dask(
         say(f"{n_rec} recording(s) in {time.perf_counter() - t_start:.1f} s")
         return False, dash, cluster_text
     except KeyboardInterrupt:
+        cancelling = True
         left = [futs[k] for k in futs if k in pending]
         if left:
             client.cancel(left, force=True)
@@ -917,7 +919,7 @@ def _run_on_dask(
         )
         return True, dash, cluster_text
     finally:
-        _close(client, cluster)
+        _close(client, cluster, CANCEL_CLOSE_S if cancelling else 10.0)
 
 
 def hand_out_order(recordings) -> list[int]:
@@ -1003,11 +1005,16 @@ def _stop_workers(cluster, grace_s: float = 1.0) -> None:
         cluster.sync(close_all, callback_timeout=3 * grace_s + 2)
 
 
-def _close(client, cluster) -> None:
+#: The close's bound after a cancel, s: the workers are stopped already (`_stop_workers`), and
+#: the window waits for the job (10 s was each of two waits: a cancel could take 20 s).
+CANCEL_CLOSE_S = 2.0
+
+
+def _close(client, cluster, timeout: float = 10.0) -> None:
     import contextlib
 
     with contextlib.suppress(Exception):
-        client.close(timeout=10)
+        client.close(timeout=timeout)
     if cluster is not None:
         with contextlib.suppress(Exception):
-            cluster.close(timeout=10)
+            cluster.close(timeout=timeout)

@@ -190,7 +190,8 @@ def parse_spec(data: dict, folder: str | os.PathLike, *, path=None) -> BatchSpec
         if k not in SETTING_KEYS:
             hint = " (only in a [[recording]])" if k in ("project", "name") else ""
             problems.append(
-                f"{where}[defaults]: unknown key {k!r}{hint}; known: {', '.join(SETTING_KEYS)}"
+                f"{where}[defaults]: unknown key {k!r}{hint or _did_you_mean([k], SETTING_KEYS)}; "
+                f"known: {', '.join(SETTING_KEYS)}"
             )
     # The [defaults] track and analyze tables are checked once, here: a typo in them is one
     # line naming the spec and the key, whether or not any recording runs the step (with
@@ -213,7 +214,7 @@ def parse_spec(data: dict, folder: str | os.PathLike, *, path=None) -> BatchSpec
         if not isinstance(rec, dict):
             problems.append(f"{label}: must be a table")
             continue
-        r = _recording(rec, defaults, folder, label, problems, wings)
+        r = _recording(rec, defaults, folder, label, problems, wings, f"{where}[defaults]")
         if r is None:
             continue
         if r.name in names:
@@ -224,8 +225,26 @@ def parse_spec(data: dict, folder: str | os.PathLike, *, path=None) -> BatchSpec
         names.setdefault(r.name, i)
         out.append(r)
     if problems:
-        raise SpecError(problems)
+        # A problem of a [defaults] value is the same line for every recording that takes
+        # it: said once.
+        raise SpecError(list(dict.fromkeys(problems)))
     return BatchSpec(None if path is None else Path(path), tuple(out))
+
+
+def _did_you_mean(bad, known) -> str:
+    """`` (did you mean 'x'?)`` for the first of ``bad`` close to one of ``known`` (a typo:
+    ``montecarlo``, ``refrence``, ``monte carlo``), else ""."""
+    import difflib
+
+    canon = {re.sub(r"[^a-z0-9]", "", k.lower()): k for k in known}
+    for b in bad:
+        if not isinstance(b, str):
+            continue
+        same = canon.get(re.sub(r"[^a-z0-9]", "", b.lower()))
+        near = [same] if same else difflib.get_close_matches(b, list(known), n=1, cutoff=0.75)
+        if near:
+            return f" (did you mean {near[0]!r}?)"
+    return ""
 
 
 def _merged_track(defaults: dict, own: dict) -> dict:
@@ -241,12 +260,25 @@ def _merged_track(defaults: dict, own: dict) -> dict:
 
 
 def _recording(
-    rec: dict, defaults: dict, folder: Path, label: str, problems: list[str], wings: dict
+    rec: dict,
+    defaults: dict,
+    folder: Path,
+    label: str,
+    problems: list[str],
+    wings: dict,
+    dlabel: str = "[defaults]",
 ) -> Recording | None:
+    """One recording's `Recording` (None without a project), its problems appended. A
+    problem of a value it takes from [defaults] is labelled ``dlabel`` (the same line for
+    every recording: `parse_spec` says it once); one of its own values, or of its project,
+    its own ``label``."""
     n0 = len(problems)
     for k in rec:
         if k not in RECORDING_KEYS:
-            problems.append(f"{label}: unknown key {k!r}; known: {', '.join(RECORDING_KEYS)}")
+            problems.append(
+                f"{label}: unknown key {k!r}{_did_you_mean([k], RECORDING_KEYS)}; "
+                f"known: {', '.join(RECORDING_KEYS)}"
+            )
     proj = rec.get("project")
     if not isinstance(proj, str) or not proj.strip():
         problems.append(f'{label}: needs project = "PATH.wdproj" (relative to the spec\'s folder)')
@@ -272,73 +304,90 @@ def _recording(
     def get(key, default=None):
         return rec.get(key, defaults.get(key, default))
 
+    def lab(*keys: str) -> str:
+        """Where a problem of these keys' values goes: the recording's, if it sets any."""
+        return label if any(k in rec for k in keys) else dlabel
+
     steps = get("steps", ["analyze"])
     if isinstance(steps, str):
         steps = [steps]
     if not isinstance(steps, list) or not steps or not all(isinstance(s, str) for s in steps):
-        problems.append(f"{label}: steps must be a list of step names ({', '.join(STEPS)})")
+        problems.append(f"{lab('steps')}: steps must be a list of step names ({', '.join(STEPS)})")
         steps = []
     bad = [s for s in steps if s not in STEPS]
     if bad:
         problems.append(
-            f"{label}: unknown step(s) {', '.join(map(repr, bad))}; steps are {', '.join(STEPS)}"
+            f"{lab('steps')}: unknown step(s) {', '.join(map(repr, bad))}"
+            f"{_did_you_mean(bad, STEPS)}; steps are {', '.join(STEPS)}"
         )
     steps = tuple(s for s in STEPS if s in steps)
     analyses = "analyze" in steps or "monte-carlo" in steps
     if "monte-carlo" in steps and "analyze" not in steps:
         steps = tuple(s for s in STEPS if s in (*steps, "analyze"))  # Monte Carlo analyses
     if "meshes" in steps and not analyses:
-        problems.append(f"{label}: the meshes step needs analyze (meshes come from the analysis)")
+        problems.append(
+            f"{lab('steps')}: the meshes step needs analyze (meshes come from the analysis)"
+        )
 
     mc = get("monte_carlo", 20 if "monte-carlo" in steps else 0)
     if isinstance(mc, bool) or not isinstance(mc, int) or mc < 0 or mc == 1:
         problems.append(
-            f"{label}: monte_carlo must be a whole number of draws >= 2 (or 0), got {mc!r}"
+            f"{lab('monte_carlo')}: monte_carlo must be a whole number of draws >= 2 (or 0), "
+            f"got {mc!r}"
         )
-        mc = 0
+        mc = -1  # reported
     if "monte-carlo" in steps and mc == 0:
-        problems.append(f"{label}: the monte-carlo step needs monte_carlo = N draws (N >= 2)")
+        problems.append(
+            f"{lab('steps', 'monte_carlo')}: the monte-carlo step needs monte_carlo = N draws "
+            "(N >= 2)"
+        )
+    mc = max(mc, 0)
     seed = get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        problems.append(f"{label}: seed must be a whole number >= 0, got {seed!r}")
+        problems.append(f"{lab('seed')}: seed must be a whole number >= 0, got {seed!r}")
         seed = 0
 
     wing = template = None
     w = get("wing")
-    if analyses:
-        if w is None:
-            problems.append(f'{label}: analyze needs wing = "NAME or PATH" (as analyze --wing)')
-        else:
-            wing = _resolve_file(w, folder, "wings", f"{label}: wing", problems)
+    if analyses and w is None:
+        problems.append(
+            f'{lab("steps", "wing")}: analyze needs wing = "NAME or PATH" (as analyze --wing)'
+        )
     elif w is not None:
-        wing = _resolve_file(w, folder, "wings", f"{label}: wing", problems)
+        wing = _resolve_file(w, folder, "wings", f"{lab('wing')}: wing", problems)
     t = get("template")
     if t is not None:
-        template = _resolve_file(t, folder, "templates", f"{label}: template", problems)
+        template = _resolve_file(t, folder, "templates", f"{lab('template')}: template", problems)
 
     n_frames, point_names = _header(project) if proj and project.is_file() else (None, None)
     if wing is not None and analyses and point_names is not None:
-        _check_wing_points(wing, point_names, project, label, problems, wings)
+        _check_wing_points(wing, point_names, project, label, problems, wings, lab("wing"))
     if template is not None and analyses:
-        _check_template_points(template, point_names, project, label, problems, wings)
+        _check_template_points(
+            template, point_names, project, label, problems, wings, lab("template")
+        )
     own_track = _table(rec.get("track", {}), f"{label}: track", problems)
     track = _merged_track(defaults.get("track", {}), own_track)
     inherited = frozenset(k for k in track if k not in own_track)  # checked in [defaults]
+    # the table as a whole: the recording's if it has a track table, else the default's
+    whole = f"{label}: track" if own_track else f"{dlabel} track"
     if "track" in steps:
-        _check_track(track, f"{label}: track", n_frames, problems, inherited)
+        _check_track(track, f"{label}: track", n_frames, problems, inherited, whole)
     elif rec.get("track"):
         problems.append(f'{label}: a track table but no track step (add "track" to steps)')
         # and what adding the step would report next, now (every problem at once)
-        _check_track(track, f"{label}: track", n_frames, problems, inherited)
+        _check_track(track, f"{label}: track", n_frames, problems, inherited, whole)
     own_analyze = _table(rec.get("analyze", {}), f"{label}: analyze", problems)
     analyze = {**defaults.get("analyze", {}), **own_analyze}
     _analyze_form(own_analyze, f"{label}: analyze", None, problems)
     mesh_format = get("mesh_format", "vtk")
     if mesh_format not in ("vtk", "ply", "obj"):
-        problems.append(f"{label}: mesh_format must be vtk, ply or obj, got {mesh_format!r}")
+        problems.append(
+            f"{lab('mesh_format')}: mesh_format must be vtk, ply or obj, got {mesh_format!r}"
+        )
     origin = get("origin", "upper-left")
     if origin not in ("upper-left", "lower-left"):
-        problems.append(f"{label}: origin must be upper-left or lower-left, got {origin!r}")
+        problems.append(f"{lab('origin')}: origin must be upper-left or lower-left, got {origin!r}")
     if proj is None:
         return None
     if len(problems) > n0:
@@ -378,9 +427,11 @@ def _resolve_file(value, folder: Path, shipped: str, label: str, problems: list[
     s = shipped_or_path(value, shipped)
     if s.is_file():
         return s.absolute()
+    names = shipped_names(shipped)
+    near = _did_you_mean([value], names).strip(" ()")
     problems.append(
-        f"{label} not found: {p} (shipped, usable by name: "
-        f"{', '.join(shipped_names(shipped)) or 'none'})"
+        f"{label} not found: {p} ({near + ' ' if near else ''}shipped, usable by name: "
+        f"{', '.join(names) or 'none'})"
     )
     return None
 
@@ -411,10 +462,17 @@ def _header(project: Path) -> tuple[int | None, tuple[str, ...] | None]:
 
 
 def _check_wing_points(
-    wing: Path, point_names, project: Path, label: str, problems: list[str], wings: dict
+    wing: Path,
+    point_names,
+    project: Path,
+    label: str,
+    problems: list[str],
+    wings: dict,
+    file_label: str | None = None,
 ) -> None:
     """A problem line if the wing names points the project lacks: the analyze step would
-    fail on it (`WingDefinition.check_points`), after any tracking before it."""
+    fail on it (`WingDefinition.check_points`), after any tracking before it. One that
+    cannot be read is reported under ``file_label`` (default ``label``)."""
     from wingdigitizer.analysis.wingdef import load_wing_definition
 
     if wing not in wings:
@@ -424,7 +482,7 @@ def _check_wing_points(
             wings[wing] = str(e)
     w = wings[wing]
     if isinstance(w, str):
-        problems.append(f"{label}: wing: {w}")
+        problems.append(f"{file_label or label}: wing: {w}")
         return
     have = set(point_names)
     missing = [n for n in w.all_points if n not in have]
@@ -438,7 +496,13 @@ def _check_wing_points(
 
 
 def _check_template_points(
-    template: Path, point_names, project: Path | None, label: str, problems: list[str], read: dict
+    template: Path,
+    point_names,
+    project: Path | None,
+    label: str,
+    problems: list[str],
+    read: dict,
+    file_label: str | None = None,
 ) -> None:
     """A problem line if the wing template cannot be read, or (``point_names`` known) names
     features the project lacks: the analyze step would fail on it (`template_columns`),
@@ -453,7 +517,7 @@ def _check_template_points(
             read[key] = str(e)
     t = read[key]
     if isinstance(t, str):
-        problems.append(f"{label}: template: {t}")
+        problems.append(f"{file_label or label}: template: {t}")
         return
     if point_names is None:
         return
@@ -491,7 +555,10 @@ def _track_form(t: dict, label: str, n_frames: int | None, problems: list[str]) 
     (and within ``n_frames`` when known)."""
     for k in t:
         if k not in TRACK_KEYS:
-            problems.append(f"{label}: unknown key {k!r}; known: {', '.join(TRACK_KEYS)}")
+            problems.append(
+                f"{label}: unknown key {k!r}{_did_you_mean([k], TRACK_KEYS)}; "
+                f"known: {', '.join(TRACK_KEYS)}"
+            )
     if "predictive" in t and not isinstance(t["predictive"], bool):
         problems.append(f"{label}: predictive must be true or false")
     if t.get("reference") is not None:
@@ -521,11 +588,18 @@ def _track_form(t: dict, label: str, n_frames: int | None, problems: list[str]) 
 
 
 def _check_track(
-    t: dict, label: str, n_frames: int | None, problems: list[str], inherited=frozenset()
+    t: dict,
+    label: str,
+    n_frames: int | None,
+    problems: list[str],
+    inherited=frozenset(),
+    whole: str | None = None,
 ) -> None:
     """A recording's merged track table. ``inherited``: its keys from [defaults] track,
     whose form `parse_spec` checked once; here only their ranges against this project's
-    frames, and what the table as a whole needs (a mode, a guide)."""
+    frames, and what the table as a whole needs (a mode, a guide), under ``whole`` (default
+    ``label``: the default table's label where the recording has no track table)."""
+    whole = whole or label
     _track_form({k: v for k, v in t.items() if k not in inherited}, label, n_frames, problems)
     for k in ("reference", "frames"):
         v = t.get(k)
@@ -534,16 +608,16 @@ def _check_track(
     ref, pred = t.get("reference"), t.get("predictive", False)
     if bool(ref) == bool(pred):
         problems.append(
-            f'{label}: give reference = "A:B" with guide = "NAME", or predictive = true'
+            f'{whole}: give reference = "A:B" with guide = "NAME", or predictive = true'
         )
     if ref is not None:
         if not isinstance(t.get("guide"), str):
             problems.append(
-                f'{label}: reference needs guide = "NAME" (the point digitized '
+                f'{whole}: reference needs guide = "NAME" (the point digitized '
                 "in every frame, e.g. the wing tip)"
             )
     elif "guide" in t:
-        problems.append(f"{label}: guide is for reference tracking")
+        problems.append(f"{whole}: guide is for reference tracking")
 
 
 def _analyze_form(a: dict, label: str, _n_frames, problems: list[str]) -> None:
@@ -554,7 +628,10 @@ def _analyze_form(a: dict, label: str, _n_frames, problems: list[str]) -> None:
 def _check_analyze(a: dict, label: str, problems: list[str]) -> None:
     for k in a:
         if k not in ANALYZE_KEYS:
-            problems.append(f"{label}: unknown key {k!r}; known: {', '.join(ANALYZE_KEYS)}")
+            problems.append(
+                f"{label}: unknown key {k!r}{_did_you_mean([k], ANALYZE_KEYS)}; "
+                f"known: {', '.join(ANALYZE_KEYS)}"
+            )
     c = a.get("cutoff", "auto")
     if not (c == "auto" or (isinstance(c, int | float) and not isinstance(c, bool) and c > 0)):
         problems.append(f'{label}: cutoff must be "auto" or a frequency in Hz > 0, got {c!r}')

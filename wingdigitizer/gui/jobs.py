@@ -228,7 +228,12 @@ class JobRunner(QtCore.QObject):
             self.panel.track(next(iter(self.jobs)))
 
     def cancel_all(self, wait_s: float = 10) -> None:
+        """Cancel every job and wait for them to end, ``wait_s`` in all (not each: with a
+        batch and a tracking run going, the window's close waited 10 s for each)."""
+        import time
+
         for job in list(self.jobs):
             job.cancel()
+        deadline = time.monotonic() + wait_s
         for job in list(self.jobs):
-            job.wait(wait_s)
+            job.wait(max(0.0, deadline - time.monotonic()))

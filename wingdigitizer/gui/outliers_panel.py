@@ -36,20 +36,31 @@ def _flag_text(o: Outlier) -> str:
     return rpe
 
 
-def _why_cell(o: Outlier, why: str = "") -> str:
-    """The Flag column: who flagged it and why, in a few words (`short_reason`:
-    "outline: corner/junction (coh 0.61)", "tracker: poor match 0.41"; the full reason is in
-    the tooltip and the detail line under the queue), or which residual is too large."""
+def _flagged_by(o: Outlier, why: str = "") -> tuple[str, str]:
+    """Who flagged ``o`` and the reason in full: ("outline", reason) for an outline match's
+    flag, ("tracker", reason) for a tracker's (``why``: its reason, "" if it gave none),
+    ("", "") for an RPE outlier nobody flagged. An RPE outlier that the matcher or the
+    tracker flagged too (its RPE above the threshold as well) shows their reason."""
     reason = getattr(o, "reason", "rpe")
     if reason.startswith("outline: "):
-        short = short_reason(reason)
-        return f"outline: {short}" if short else "outline"
-    if reason == "tracking":
-        short = short_reason(why)
-        return f"tracker: {short}" if short else "tracker"
+        return "outline", reason[9:]
+    if reason == "tracking" or why:
+        return "tracker", why
+    return "", ""
+
+
+def _why_cell(o: Outlier, why: str = "") -> str:
+    """The Flag column: why it is in the queue in a few words, then who flagged it
+    (`short_reason`: "corner/junction (coh 0.61) · outline", "poor match 0.41 · tracker": the
+    reason first, so that the narrow dock's elision cuts the least of it; in full in the
+    tooltip and the detail line under the queue), or which residual is too large."""
+    who, full = _flagged_by(o, why)
+    if who:
+        short = short_reason(full)
+        return f"{short} · {who}" if short else who
     if getattr(o, "others", False):
-        return "off where the others put it"
-    return "RPE above threshold"
+        return "off the other cameras"
+    return "RPE > threshold"
 
 
 def _flag_tip(o: Outlier) -> str:
@@ -65,11 +76,10 @@ def _flag_tip(o: Outlier) -> str:
 def _why_tip(o: Outlier, reasons: dict) -> str:
     """The Flag column's tooltip: the reason in full (an outline match's, a tracker's), or
     what the number is."""
-    why = getattr(o, "reason", "rpe")
-    if why.startswith("outline: "):
-        return f"outline match flagged: {why[9:]}"
-    if why == "tracking":
-        full = reasons.get((o.camera, o.frame, o.point), "")
+    who, full = _flagged_by(o, reasons.get((o.camera, o.frame, o.point), ""))
+    if who == "outline":
+        return f"outline match flagged: {full}"
+    if who == "tracker":
         return f"flagged by the tracker: {full}" if full else "flagged by the tracker"
     return _flag_tip(o) + ", above the threshold"
 
@@ -251,13 +261,13 @@ class OutliersPanel(QtWidgets.QWidget):
         cam = cameras[o.camera] if o.camera < len(cameras) else str(o.camera)
         where = f"Frame {frame_numbers.shown(o.frame)}, {name}, {cam}: "
         rpe = "unknown" if o.rpe != o.rpe else f"{o.rpe:.2f} px"
-        reason = getattr(o, "reason", "rpe")
-        if reason.startswith("outline: "):
-            return where + f"outline match flagged: {reason[9:]} (RPE {rpe})"
-        if reason == "tracking":
-            why = self._reasons.get((o.camera, o.frame, o.point), "")
-            return where + "flagged by the tracker" + (f": {why}" if why else "") + f" (RPE {rpe})"
-        if getattr(o, "others", False):
+        who, full = _flagged_by(o, self._reasons.get((o.camera, o.frame, o.point), ""))
+        others = getattr(o, "others", False)
+        if who:
+            by = "outline match flagged" if who == "outline" else "flagged by the tracker"
+            res = f"{rpe} from where the other cameras put it" if others else f"RPE {rpe}"
+            return where + by + (f": {full}" if full else "") + f" ({res})"
+        if others:
             return where + f"{rpe} from where the other cameras put the point"
         return where + f"reprojection error {rpe}, above the threshold"
 

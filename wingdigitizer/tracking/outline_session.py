@@ -149,13 +149,15 @@ def outline_flag_reasons(session: Session) -> dict[tuple[int, int, int], str]:
 
 def with_outline_reasons(session: Session, queue: list) -> list:
     """The review queue (`Session.outliers`) with each flagged outline observation's reason
-    ``"outline: ..."`` in place of ``"tracking"``."""
+    ``"outline: ..."`` in place of ``"tracking"``, or of ``"rpe"`` where its RPE is above the
+    threshold as well (a shallow crossing's view, off along the edge: the queue then shows
+    the matcher's reason beside the residual, not only the residual)."""
     why = outline_flag_reasons(session)
     if not why:
         return list(queue)
     return [
         o._replace(reason=f"outline: {why[(o.camera, o.frame, o.point)]}")
-        if o.reason == "tracking" and (o.camera, o.frame, o.point) in why
+        if o.reason in ("tracking", "rpe") and (o.camera, o.frame, o.point) in why
         else o
         for o in queue
     ]
