@@ -536,7 +536,8 @@ def run_commands(spec_path: Path, out: Path) -> tuple[float, float]:
     print(
         f"the commands a user types, one after another ({len(command_lines(spec_path, out))} x "
         f"`wingdigitizer analyze ... --monte-carlo`, each its own process, start to exit): "
-        f"{t_cmd:.1f} s wall, {c_cmd:.1f} s CPU"
+        f"{t_cmd:.1f} s wall, {c_cmd:.1f} s CPU (numpy's threads as this shell gives them: "
+        f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')})"
     )
     return t_cmd, c_cmd
 
