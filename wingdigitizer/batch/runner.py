@@ -253,9 +253,15 @@ def start_client(
     import dask
     from distributed import Client, LocalCluster
 
+    def quiet_client():
+        # The client's own periodic look at the scheduler (every 2 s by Dask's default)
+        # feeds only its repr; the runner asks when it needs to know.
+        return dask.config.set({"distributed.client.scheduler-info-interval": "10s"})
+
     if scheduler:
         try:
-            client = Client(scheduler, timeout="30s", set_as_default=False)
+            with quiet_client():
+                client = Client(scheduler, timeout="30s", set_as_default=False)
         except (OSError, TimeoutError) as e:
             raise InputError(
                 f"--scheduler {scheduler}: cannot reach the Dask scheduler ({e})"
@@ -295,7 +301,13 @@ def start_client(
                 # CPU beside a recording's steps (0.15-0.2 s CPU of 2 s); at these rates
                 # it takes 2% (the memory limit is still checked twice a second).
                 "distributed.admin.tick.interval": "200ms",
-                "distributed.admin.system-monitor.interval": "2s",
+                # The system monitors (psutil's CPU, memory, disk and network counters) of
+                # the scheduler, the nannies and the workers feed the dashboard and the
+                # heartbeats' metrics, not the memory limit (the nannies' own check above).
+                # Every 10 s, with the client's look and the cluster's sync of its name to
+                # the scheduler (every 1 s): the batch's process 14-17 -> 11-12 ms of CPU a
+                # second with the workers idle.
+                "distributed.admin.system-monitor.interval": "10s",
                 "distributed.worker.memory.monitor-interval": "500ms",
                 **({"distributed.worker.multiprocessing-method": "forkserver"} if forked else {}),
             }
@@ -309,11 +321,13 @@ def start_client(
                 # its dashboard pages need bokeh)
                 dashboard_address=":0",
                 silence_logs=logging.ERROR,
+                scheduler_sync_interval=10,
             )
     finally:
         if main:
             signal.signal(signal.SIGINT, old)
-    client = Client(cluster, set_as_default=False)
+    with quiet_client():
+        client = Client(cluster, set_as_default=False)
     lim = next(iter(client.scheduler_info()["workers"].values()), {}).get("memory_limit")
     lim_text = f", memory limit {lim / 2**30:.1f} GiB each" if lim else ""
     return client, cluster, f"LocalCluster: {n} worker processes x 1 thread{lim_text}"
