@@ -1,11 +1,13 @@
-"""A cancel ends promptly (issue 25, round 7): after a batch's cancel the cluster's close is
-bounded by `runner.CANCEL_CLOSE_S` (it was 10 s for the client and 10 s more for the
-cluster), the manifest holding only what finished; and the window's close waits for its
-jobs ``wait_s`` in all, not ``wait_s`` for each."""
+"""A cancel ends promptly and quietly (issue 25, round 7): after a batch's cancel the
+cluster's close is bounded by `runner.CANCEL_CLOSE_S` (it was 10 s for the client and 10 s
+more for the cluster), the manifest holding only what finished, and Dask's logs say nothing
+of the workers the cancel stops; the window's close waits for its jobs ``wait_s`` in all,
+not ``wait_s`` for each."""
 
 from __future__ import annotations
 
 import json
+import logging
 import threading
 
 import pytest
@@ -29,11 +31,25 @@ def test_a_cancelled_batch_closes_its_cluster_within_the_cancel_bound(tmp_path, 
         return close(client, cluster, *args, **kw)
 
     monkeypatch.setattr(runner, "_close", _close)
+    # While the cancel stops the workers, the scheduler (in this process) does not log their
+    # deaths as errors (a Ctrl+C printed "distributed.scheduler - ERROR - Task analyze-... marked
+    # as failed because 1 workers died"); its logging is back afterwards.
+    at_stop: list = []
+    stop = runner._stop_workers
+    sched = logging.getLogger("distributed.scheduler")
+    level = sched.level
+
+    def _stop_workers(cluster, *a):
+        at_stop.append(sched.isEnabledFor(logging.ERROR))
+        return stop(cluster, *a)
+
+    monkeypatch.setattr(runner, "_stop_workers", _stop_workers)
     out = tmp_path / "out"
     outcome = runner.run_batch(spec, out, workers=1, dashboard=False, cancel=lambda: True)
     assert outcome.cancelled and outcome.exit_code == 130
     assert closes == [((runner.CANCEL_CLOSE_S,), {})]  # once, with the cancel's bound
     assert runner.CANCEL_CLOSE_S <= 2.0
+    assert at_stop == [False] and sched.level == level
     # consistent: nothing vouched for, the row says cancelled
     assert json.loads((out / "manifest.json").read_text())["recordings"] == {}
     assert [r["status"] for r in outcome.rows] == ["cancelled"]

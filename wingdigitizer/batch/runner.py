@@ -816,7 +816,7 @@ def _run_on_dask(
         return left
 
     t_start = time.perf_counter()
-    cancelling = False
+    cancelling, unmute = False, None
     try:
         refill()
         done_steps, ended = 0, set()
@@ -908,6 +908,7 @@ def _run_on_dask(
         if left:
             client.cancel(left, force=True)
         if cluster is not None:
+            unmute = _mute_dask_logs()  # the scheduler's "workers died" on the stop: expected
             _quiet_workers(client)  # a window closing mid-close: no worker tracebacks
             _stop_workers(cluster)
         for rec, _, _ in to_run:
@@ -920,6 +921,8 @@ def _run_on_dask(
         return True, dash, cluster_text
     finally:
         _close(client, cluster, CANCEL_CLOSE_S if cancelling else 10.0)
+        if unmute is not None:
+            unmute()
 
 
 def hand_out_order(recordings) -> list[int]:
@@ -1003,6 +1006,24 @@ def _stop_workers(cluster, grace_s: float = 1.0) -> None:
 
     with contextlib.suppress(Exception):
         cluster.sync(close_all, callback_timeout=3 * grace_s + 2)
+
+
+def _mute_dask_logs():
+    """Silence Dask's loggers in this process (the embedded cluster's scheduler and nannies)
+    while a cancel stops the workers: a Ctrl+C printed "distributed.scheduler - ERROR - Task
+    analyze-trial03-... marked as failed because 1 workers died while trying to run it" for
+    the worker the cancel itself stopped. Returns the function that restores them."""
+    names = [n for n in list(logging.root.manager.loggerDict) if n.split(".")[0] == "distributed"]
+    loggers = [logging.getLogger(n) for n in ["distributed", *names]]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL + 1)
+
+    def restore() -> None:
+        for lg, level in zip(loggers, levels, strict=True):
+            lg.setLevel(level)
+
+    return restore
 
 
 #: The close's bound after a cancel, s: the workers are stopped already (`_stop_workers`), and

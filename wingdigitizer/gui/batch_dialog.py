@@ -141,6 +141,12 @@ class BatchDialog(QtWidgets.QDialog):
         self.projects = QtWidgets.QListWidget()
         self.projects.setMinimumHeight(120)
         form.addRow("Recordings", self.projects)
+        # What the folder gave: a mistyped folder listed the open project alone, without a
+        # word, and Run ran that.
+        self.found = QtWidgets.QLabel("")
+        self.found.setObjectName("batchFound")
+        self.found.setWordWrap(True)
+        form.addRow("", self.found)
         self.folder.editingFinished.connect(self.refresh_projects)
         # wing and steps
         from wingdigitizer._resources import shipped_names
@@ -271,10 +277,21 @@ class BatchDialog(QtWidgets.QDialog):
         seen = set()
         paths = [self.open_project] if self.open_project is not None else []
         folder = self.folder.text().strip()
+        self._listed = folder  # (refreshed again only for another folder: keeps the checks)
+        found = ""
         if folder and Path(folder).is_dir():
-            paths += find_projects(folder)
+            under = find_projects(folder)
+            paths += under
+            n = len(under)
+            found = (
+                f"{n} project{'s' if n != 1 else ''} (.wdproj) under {folder}"
+                if n
+                else f"no projects (.wdproj) under {folder}"
+            )
             if not self.out.text().strip():
                 self.out.setText(str(Path(folder) / "batch-out"))
+        elif folder:
+            found = f"no such folder: {folder}"
         elif self.open_project is not None and not self.out.text().strip():
             self.out.setText(str(self.open_project.parent / "batch-out"))
         for p in paths:
@@ -289,6 +306,14 @@ class BatchDialog(QtWidgets.QDialog):
             it.setFlags(it.flags() | QtCore.Qt.ItemFlag.ItemIsUserCheckable)
             it.setCheckState(QtCore.Qt.CheckState.Checked)
             self.projects.addItem(it)
+        bad = found.startswith("no ")
+        self.found.setText(found)
+        self.found.setStyleSheet("color: #ff5252" if bad else "")
+
+    def folder_problem(self) -> str:
+        """Why the projects folder gives nothing ("" if it is fine or empty)."""
+        text = self.found.text()
+        return text if text.startswith("no such folder") else ""
 
     def chosen_projects(self) -> list[Path]:
         return [
@@ -351,6 +376,17 @@ class BatchDialog(QtWidgets.QDialog):
                 "A batch is running already; nothing was started.",
                 "Wait for it to end, or cancel it with the Cancel button in the status bar, "
                 "then Run again (with Resume checked, the recordings it finished are kept).",
+            )
+            return
+        if self.folder.text().strip() != self._listed:  # typed, Run before leaving the field
+            self.refresh_projects()
+        if self.folder_problem():
+            messages.error(
+                self,
+                "Batch",
+                f"Projects folder: {self.folder_problem()}; nothing was run.",
+                "Choose the folder of the season's projects (Browse…), or clear the field "
+                "to run the open project alone.",
             )
             return
         try:
