@@ -565,13 +565,8 @@ class OutlineMode(QtCore.QObject):
         m = self.pending
         if m is None or self.pending_frame != frame:
             # Say so: the status bar kept the last message (a refusal, a stored point), which
-            # read as Enter's answer.
-            self._status(
-                "Nothing to store: click on the wing's edge, or drag along it, first"
-                if m is None
-                else f"Nothing to store on this frame: the pending match is on frame "
-                f"{frame_numbers.shown(self.pending_frame)} (go back there, or click again)"
-            )
+            # read as Enter's answer. (Another frame drops the pending match: `cancel`.)
+            self._status("Nothing to store: click on the wing's edge, or drag along it, first")
             return 0
         (p,) = self._targets(frame, 1)
         apply_match(s, p, frame, m)
