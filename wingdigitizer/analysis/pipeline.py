@@ -769,7 +769,7 @@ def prepare_analysis(
     template = kwargs.get("template")
     start = None if template is None else getattr(result.template_fit, "ctrl", None)
     cols = [session.point_index(n) for n in wing.all_points]
-    visible = np.isfinite(session.xy).all(-1)  # (C, F, N)
+    visible = session.views_in_3d()  # (C, F, N): what the 3D points come from
     vw = visible[:, :, cols] & np.isfinite(results.X[:, cols]).all(-1)[None]
     rpe = np.where(vw, results.rpe[:, :, cols], np.nan)
     try:

@@ -1108,22 +1108,45 @@ class Session(SessionMeta):
         report_progress(progress, 1.0, "done")
         return self.results()
 
+    def views_in_3d(self, frames=None) -> np.ndarray:
+        """Which observations the 3D points come from, (n_cameras, n_frames, n_points) bool
+        (``frames``: those frames only): every observation but an outline match's flagged
+        view (`Provenance.EPIPOLAR` with review FLAGGED: a shallow crossing, a corner, a
+        view the others place elsewhere), which the matcher leaves out of its 3D point, until
+        it is accepted or placed by hand. Taken into the session's triangulation, the
+        flagged views pulled the demo's outline points a median 76 um (up to 768 um) off
+        the true outline, against 6 um without them (issue 22, round 7)."""
+        with self.lock:
+            f = slice(None) if frames is None else frames
+            seen = np.isfinite(self._obs.xy[:, f]).all(-1)
+            left_out = (self._obs.provenance[:, f] == Provenance.EPIPOLAR) & (
+                self._obs.review[:, f] == Review.FLAGGED
+            )
+        return seen & ~left_out
+
     def _reconstruct_frames(self, frames: np.ndarray) -> None:
         with self.lock:
             rig = self._rig
             if rig is None:
                 return
             uv = self._obs.xy[:, frames].copy()
+            used = self.views_in_3d(frames)
             versions = self._frame_version[frames].copy()
             structure = self._structure_version
             sigma = self._sigma
         nc, nf, npts, _ = uv.shape
         if npts:
-            rec = rig.reconstruct(uv.reshape(nc, nf * npts, 2), sigma=sigma)
+            out = ~used & np.isfinite(uv).all(-1)  # seen, left out of the 3D point
+            uv_used = np.where(used[..., None], uv, np.nan)
+            rec = rig.reconstruct(uv_used.reshape(nc, nf * npts, 2), sigma=sigma)
             X = rec.X.reshape(nf, npts, 3)
             err = rec.error_mm.reshape(nf, npts)
             rpe = rec.rpe.reshape(nc, nf, npts)
             nv = rec.n_views.reshape(nf, npts)
+            for cam in np.flatnonzero(out.any((1, 2))):  # their distance from the 3D point
+                k = out[cam] & np.isfinite(X).all(-1)
+                if k.any():
+                    rpe[cam][k] = np.hypot(*(uv[cam][k] - rig[int(cam)].project(X[k])).T)
         with self.lock:
             if structure != self._structure_version or rig is not self._rig:
                 return  # points or calibration changed meanwhile: results are void
