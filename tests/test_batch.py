@@ -809,6 +809,7 @@ def test_workers_are_forked_with_the_steps_imports_done_and_ctrl_c_ignored():
         pids = list(client.run(os.getpid).values())
         parents = set(client.run(os.getppid).values())
         omp = set(client.run(os.getenv, "OMP_NUM_THREADS").values())
+        sessions = sorted(client.run(os.getsid, 0).values())
         for pid in pids:
             maps = Path(f"/proc/{pid}/maps").read_text()
             assert "scipy/signal" in maps and "h5py" in maps, pid  # extension modules loaded
@@ -821,6 +822,24 @@ def test_workers_are_forked_with_the_steps_imports_done_and_ctrl_c_ignored():
         runner._close(client, cluster)
     assert len(pids) == 2 and parents == {forkserver._forkserver._forkserver_pid}
     assert omp == {"1"}
+    # each worker leads a session of its own (`batch._session`), not this process's
+    assert sessions == sorted(pids) and os.getsid(0) not in sessions
+
+
+def test_workers_stay_in_the_batchs_session_when_asked(monkeypatch):
+    """``WINGDIGITIZER_BATCH_SAME_SESSION=1`` keeps the embedded cluster's workers in the
+    batch's session (as before: Linux then shares one session's CPU between them)."""
+    from wingdigitizer.batch import runner
+    from wingdigitizer.batch._session import SAME_SESSION_ENV
+
+    monkeypatch.setenv(SAME_SESSION_ENV, "1")
+    assert runner.start_fork_server()
+    client, cluster, _ = runner.start_client(workers=1, dashboard=False)
+    try:
+        sessions = set(client.run(os.getsid, 0).values())
+    finally:
+        runner._close(client, cluster)
+    assert sessions == {os.getsid(0)}
 
 
 def test_an_unreachable_scheduler_fails_before_anything_is_written(tmp_path, monkeypatch, capsys):

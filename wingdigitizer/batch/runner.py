@@ -285,6 +285,9 @@ def start_client(
             import distributed.utils as dask_utils
 
             dask_utils._forkserver_preload_set = True
+        from wingdigitizer.batch import _session
+
+        preload = list(dask.config.get("distributed.worker.preload", None) or [])
         # The workers' statistical profiler feeds only the dashboard: off without one.
         dash = bool(dashboard and _bokeh_available())
         # worker-saturation 1.5: a worker holds at most two of the queued ("root-ish")
@@ -310,6 +313,14 @@ def start_client(
                 "distributed.admin.system-monitor.interval": "10s",
                 "distributed.worker.memory.monitor-interval": "500ms",
                 **({"distributed.worker.multiprocessing-method": "forkserver"} if forked else {}),
+                # each worker in a session of its own, as two commands in two terminals
+                # would be (`wingdigitizer.batch._session`: Linux shares the CPU between
+                # sessions first)
+                **(
+                    {"distributed.worker.preload": [*preload, "wingdigitizer.batch._session"]}
+                    if _session.wanted()
+                    else {}
+                ),
             }
         ):
             cluster = LocalCluster(
