@@ -306,9 +306,20 @@ def test_season_on_a_local_cluster_then_resume(season, tmp_path, capsys, monkeyp
     out = tmp_path / "out"
     before = {p: p.read_bytes() for p in season.rglob("*.wdproj")}
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True)  # the terminal's bar
+    from distributed import Client
+
+    asked: list = []  # the scheduler's full worker info, asked for by the batch
+    info = Client.scheduler_info
+    monkeypatch.setattr(
+        Client, "scheduler_info", lambda c, *a, **k: asked.append(1) or info(c, *a, **k)
+    )
     code = main(["batch", str(season / "spec.toml"), "-o", str(out), "--workers", "2"])
     text = capsys.readouterr()
     assert code == 3, text  # one failed
+    # the memory limit's line and the dashboard's address only: the hand-out asks for the
+    # workers' threads (`nthreads`, at most once a second) and tasks, not at every look
+    # (it asked for the whole worker info 200-350 times a batch of 8)
+    assert len(asked) <= 2, len(asked)
     assert "3 of 4 recordings done, 1 failed" in text.out
     _bar_follows_the_lines(text.err, 4)
     rows = _rows(out / "summary.csv")
