@@ -35,7 +35,8 @@ SDs) on each. Times, in the same run:
    datasets and attributes, kinematics.csv's text: the same frames and draws);
 3. `run_batch` through a `dask scheduler` and two `dask worker` processes, each started as a
    session of its own (`pair`: Linux shares the CPU between sessions first, so on a machine
-   loaded by others this is what gives two workers twice the CPU of one process).
+   loaded by others this is what gives two workers twice the CPU of one process; since round
+   7 the LocalCluster's workers also start a session each, `wingdigitizer.batch._session`).
 
 1 and 2 run ``--repeat`` times (3), alternately: the machine is shared (and a virtual one:
 its neighbours come and go), so each run's ratio is printed, and the ratio of the best times
@@ -746,9 +747,10 @@ def run_cluster(spec_path: str, out: str, spawn: bool) -> None:
 def pair(spec, out: Path, env: dict) -> float:
     """Wall time of `run_batch` through a scheduler and two single-threaded workers started as
     separate sessions: Linux's autogroup scheduling shares the CPU between sessions, not
-    processes, so on a machine loaded by other sessions a LocalCluster's workers (in the
-    batch's own session) share one session's part; here each worker gets its own, as the one
-    process of the peer does (and as an idle machine gives both)."""
+    processes, so on a machine loaded by other sessions workers in one session share one
+    session's part; here each worker gets its own, as the one process of the peer does (and
+    as an idle machine gives both). The LocalCluster's workers now start a session each too
+    (`wingdigitizer.batch._session`; ``WINGDIGITIZER_BATCH_SAME_SESSION=1``: not)."""
     import signal
     import socket
 
