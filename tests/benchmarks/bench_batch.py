@@ -12,6 +12,7 @@ Run from the repository root::
     python tests/benchmarks/bench_batch.py --side-by-side      # two plain processes vs one
     python tests/benchmarks/bench_batch.py --ceiling   # also two plain processes of half each
     python tests/benchmarks/bench_batch.py --plain-exit        # both sides exit as before round 6
+    WINGDIGITIZER_BATCH_SAME_SESSION=1 python tests/benchmarks/bench_batch.py  # workers in one session
 
 Builds the demo's digitized project (1,000 frames x 68 points, the size of a season's
 recording: "4 cameras x 1,000+ frames"; ``--frames`` to change it) and copies it 8 times

@@ -287,7 +287,8 @@ def start_client(
             dask_utils._forkserver_preload_set = True
         from wingdigitizer.batch import _session
 
-        preload = list(dask.config.get("distributed.worker.preload", None) or [])
+        preload = dask.config.get("distributed.worker.preload", None) or []
+        preload = [preload] if isinstance(preload, str) else list(preload)
         # The workers' statistical profiler feeds only the dashboard: off without one.
         dash = bool(dashboard and _bokeh_available())
         # worker-saturation 1.5: a worker holds at most two of the queued ("root-ish")
