@@ -947,3 +947,50 @@ def test_the_manifest_is_json_dumps_with_each_entry_encoded_once():
     # an entry's text, once made, is what the next writes use
     texts["r3"] = (recs["r3"], '"kept"')
     assert '\n  "r3": "kept",\n' in manifest_text(data, texts)
+
+
+_KILLED_BATCH = """
+import os, sys, time
+if __name__ == "__main__":
+    from wingdigitizer.batch import runner
+    runner.start_fork_server()
+    client, cluster, _ = runner.start_client(workers=2, dashboard=False)
+    print(" ".join(str(p) for p in client.run(os.getpid).values()), flush=True)
+    time.sleep(120)
+"""
+
+
+@pytest.mark.slow
+def test_workers_in_sessions_of_their_own_end_with_a_killed_batch(tmp_path):
+    """A worker out of the batch's session gets no hang-up from its terminal; it leaves all
+    the same when the batch's process is killed outright (its Nanny gone)."""
+    script = tmp_path / "batch.py"
+    script.write_text(_KILLED_BATCH)
+    root = Path(__file__).resolve().parents[1]
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]),
+    }
+    proc = subprocess.Popen(
+        [sys.executable, str(script)], stdout=subprocess.PIPE, text=True, env=env
+    )
+    try:
+        pids = [int(p) for p in proc.stdout.readline().split()]
+        assert len(pids) == 2 and all(os.getsid(p) == p for p in pids)
+    finally:
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+    deadline = time.monotonic() + 20
+    alive = pids
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.2)
+        alive = [p for p in alive if Path(f"/proc/{p}").exists() and "Z" not in _state(p)]
+    assert not alive, alive
+
+
+def _state(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "Z"
