@@ -306,9 +306,20 @@ def test_season_on_a_local_cluster_then_resume(season, tmp_path, capsys, monkeyp
     out = tmp_path / "out"
     before = {p: p.read_bytes() for p in season.rglob("*.wdproj")}
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True)  # the terminal's bar
+    from distributed import Client
+
+    asked: list = []  # the scheduler's full worker info, asked for by the batch
+    info = Client.scheduler_info
+    monkeypatch.setattr(
+        Client, "scheduler_info", lambda c, *a, **k: asked.append(1) or info(c, *a, **k)
+    )
     code = main(["batch", str(season / "spec.toml"), "-o", str(out), "--workers", "2"])
     text = capsys.readouterr()
     assert code == 3, text  # one failed
+    # the memory limit's line and the dashboard's address only: the hand-out asks for the
+    # workers' threads (`nthreads`, at most once a second) and tasks, not at every look
+    # (it asked for the whole worker info 200-350 times a batch of 8)
+    assert len(asked) <= 2, len(asked)
     assert "3 of 4 recordings done, 1 failed" in text.out
     _bar_follows_the_lines(text.err, 4)
     rows = _rows(out / "summary.csv")
@@ -809,6 +820,7 @@ def test_workers_are_forked_with_the_steps_imports_done_and_ctrl_c_ignored():
         pids = list(client.run(os.getpid).values())
         parents = set(client.run(os.getppid).values())
         omp = set(client.run(os.getenv, "OMP_NUM_THREADS").values())
+        sessions = sorted(client.run(os.getsid, 0).values())
         for pid in pids:
             maps = Path(f"/proc/{pid}/maps").read_text()
             assert "scipy/signal" in maps and "h5py" in maps, pid  # extension modules loaded
@@ -821,6 +833,24 @@ def test_workers_are_forked_with_the_steps_imports_done_and_ctrl_c_ignored():
         runner._close(client, cluster)
     assert len(pids) == 2 and parents == {forkserver._forkserver._forkserver_pid}
     assert omp == {"1"}
+    # each worker leads a session of its own (`batch._session`), not this process's
+    assert sessions == sorted(pids) and os.getsid(0) not in sessions
+
+
+def test_workers_stay_in_the_batchs_session_when_asked(monkeypatch):
+    """``WINGDIGITIZER_BATCH_SAME_SESSION=1`` keeps the embedded cluster's workers in the
+    batch's session (as before: Linux then shares one session's CPU between them)."""
+    from wingdigitizer.batch import runner
+    from wingdigitizer.batch._session import SAME_SESSION_ENV
+
+    monkeypatch.setenv(SAME_SESSION_ENV, "1")
+    assert runner.start_fork_server()
+    client, cluster, _ = runner.start_client(workers=1, dashboard=False)
+    try:
+        sessions = set(client.run(os.getsid, 0).values())
+    finally:
+        runner._close(client, cluster)
+    assert sessions == {os.getsid(0)}
 
 
 def test_an_unreachable_scheduler_fails_before_anything_is_written(tmp_path, monkeypatch, capsys):
@@ -917,3 +947,50 @@ def test_the_manifest_is_json_dumps_with_each_entry_encoded_once():
     # an entry's text, once made, is what the next writes use
     texts["r3"] = (recs["r3"], '"kept"')
     assert '\n  "r3": "kept",\n' in manifest_text(data, texts)
+
+
+_KILLED_BATCH = """
+import os, sys, time
+if __name__ == "__main__":
+    from wingdigitizer.batch import runner
+    runner.start_fork_server()
+    client, cluster, _ = runner.start_client(workers=2, dashboard=False)
+    print(" ".join(str(p) for p in client.run(os.getpid).values()), flush=True)
+    time.sleep(120)
+"""
+
+
+@pytest.mark.slow
+def test_workers_in_sessions_of_their_own_end_with_a_killed_batch(tmp_path):
+    """A worker out of the batch's session gets no hang-up from its terminal; it leaves all
+    the same when the batch's process is killed outright (its Nanny gone)."""
+    script = tmp_path / "batch.py"
+    script.write_text(_KILLED_BATCH)
+    root = Path(__file__).resolve().parents[1]
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]),
+    }
+    proc = subprocess.Popen(
+        [sys.executable, str(script)], stdout=subprocess.PIPE, text=True, env=env
+    )
+    try:
+        pids = [int(p) for p in proc.stdout.readline().split()]
+        assert len(pids) == 2 and all(os.getsid(p) == p for p in pids)
+    finally:
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+    deadline = time.monotonic() + 20
+    alive = pids
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.2)
+        alive = [p for p in alive if Path(f"/proc/{p}").exists() and "Z" not in _state(p)]
+    assert not alive, alive
+
+
+def _state(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "Z"
