@@ -138,6 +138,28 @@ def main() -> None:
         f"click: wall median {np.median(per_f):.1f} ms, 90th percentile "
         f"{np.percentile(per_f, 90):.1f} ms; CPU {cpu_f:.1f} ms per click  (goal <= 10 ms)"
     )
+    # The same 10 clicks as one stroke (`match_many`: each checked against its neighbours'
+    # continuation, a click matched again where that changes its choice), and le_veins
+    # seed 16 frame 0, where it changes the root click's (issue 22, seventh round).
+    cpu_m = _cpu(lambda: mf.match_many(ims_f, 0, uv_f[0]), 3) / len(uv_f[0])
+    seq_l = corpus.render("le_veins", seed=16, images=False)
+    fl = FlightRenderer(seq_l.scene, seq_l.rig, seq_l.style, seed=16)
+    ims_l = EdgeImages(
+        seq_l.rig,
+        fl.render_frame(0),
+        backgrounds=[background_model(st) for st in background_frames(fl, 15)],
+    )
+    for k in range(4):
+        ims_l.image(k), ims_l.noise(k), ims_l.silhouette(k)
+    _, uv_l, _ = corpus_clicks(seq_l, fl)(0, 0, 10)
+    ml = OutlineMatcher(seq_l.rig)
+    cpu_l1 = _cpu(lambda: [ml.match(ims_l, 0, xy) for xy in uv_l[0]], 3) / len(uv_l[0])
+    cpu_lm = _cpu(lambda: ml.match_many(ims_l, 0, uv_l[0]), 3) / len(uv_l[0])
+    print(
+        f"  as one stroke (match_many, the neighbours' continuation): CPU {cpu_m:.1f} ms per "
+        f"click; le_veins seed 16 frame 0 (the root click matched again): {cpu_l1:.1f} ms one "
+        f"at a time, {cpu_lm:.1f} ms per click as a stroke  (goal <= 10 ms)"
+    )
     med, mn = _times(
         lambda: [EdgeImages(rig, imgs0, backgrounds=bgs).silhouette(k) for k in range(4)], 3
     )

@@ -210,9 +210,10 @@ _CONTINUE_SUPPORT = 1.0
 #: ... and only where the continuation passes within this fraction of the spacing of the
 #: click's own ray (`OutlineMatcher._continuation`): where it misses the ray farther the
 #: outline bends between the clicks (the fly's root, 2.4 mm between clicks) and its miss
-#: along the ray, the depth, is as large: on the corpus (seeds 0-3, every 20th frame, 955
-#: clicks) the right depth lay at most 0.43 spacings from it where it passed within 0.2,
-#: up to 4.5 elsewhere.
+#: along the ray, the depth, is as large: on the corpus (seeds 0-17 of the five sequences,
+#: every 20th frame) the right depth lay within 0.31 spacings of it for 99% of the 3791
+#: clicks where it passed within 0.2 (5 beyond 0.5, all hoverfly_junctions seed 14 frame
+#: 40), up to 4.5 elsewhere (fly_bare_edge's root, 2.4 mm between clicks).
 _CONTINUE_ACROSS = 0.2
 #: Click rays `OutlineMatcher._click_ray` keeps (a proposal's points, a drawn outline's).
 _RAY_MEMO = 64
