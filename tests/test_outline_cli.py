@@ -171,3 +171,57 @@ def test_without_a_background_model_the_clicked_view_is_flagged(demo, tmp_path, 
     assert rows and all(
         r["flag"].startswith("not checked against the wing's silhouette") for r in rows
     ), rows
+
+
+def test_a_frames_clicks_in_one_camera_are_matched_together(demo, tmp_path, monkeypatch):
+    """A frame's clicks in one camera are one outline: matched together, in the file's order
+    (`OutlineMatcher.match_many`, each click continuing its neighbours; issue 22, seventh
+    round), and written in the file's order whatever the grouping."""
+    from wingdigitizer.tracking.outline import OutlineMatcher
+
+    paths, truth = demo
+    calls = []
+    many = OutlineMatcher.match_many
+
+    def spy(self, images, camera, xys, **kw):
+        calls.append((kw.get("frame"), self.rig.index(camera), np.asarray(xys, float).copy()))
+        return many(self, images, camera, xys, **kw)
+
+    monkeypatch.setattr(OutlineMatcher, "match_many", spy)
+    _clicks(tmp_path / "a.csv", truth, frame=1, n=4)
+    _clicks(tmp_path / "b.csv", truth, frame=0, n=3)
+    with open(tmp_path / "a.csv", newline="") as f:
+        a = list(csv.reader(f))
+    with open(tmp_path / "b.csv", newline="") as f:
+        b = list(csv.reader(f))[1:]
+    # frame 1 and frame 0 interleaved, one of frame 0's clicks in cam2
+    b[0][0] = "cam2"
+    b[0][3:5] = [str(v) for v in truth["outline_uv"][1, 0, 40]]
+    rows = [a[0], a[1], b[0], a[2], b[1], a[3], b[2], a[4], b[3], a[5]]
+    with open(tmp_path / "clicks.csv", "w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    out = tmp_path / "matched.csv"
+    assert (
+        main(
+            [
+                "match-outline",
+                str(paths.project),
+                "--clicks",
+                str(tmp_path / "clicks.csv"),
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    got = {(fr, cam): xys for fr, cam, xys in calls}
+    assert len(calls) == len(got) == 3  # one call per frame and camera
+    want = {}
+    for r in rows[1:]:
+        want.setdefault((int(r[1]), int(r[0][3]) - 1), []).append([float(r[3]), float(r[4])])
+    assert set(got) == set(want)
+    for key, xys in want.items():
+        assert np.array_equal(got[key], np.array(xys))  # the file's order
+    with open(out, newline="") as f:
+        written = [(r["frame"], r["point"]) for r in csv.DictReader(f)]
+    assert written[::4] == [(r[1], r[2]) for r in rows[1:]]  # 4 rows a click, the file's order
