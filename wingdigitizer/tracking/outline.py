@@ -877,6 +877,7 @@ class OutlineMatcher:
         ref_strength: float,
         sils: Sequence[Silhouette | None] | None = None,
         prior: tuple[np.ndarray, float] | None = None,
+        _changed: list[bool] | None = None,
     ) -> dict[int, int]:
         """Index of the chosen candidate per camera (absent: none).
 
@@ -981,8 +982,11 @@ class OutlineMatcher:
             extra = self._continuation_vote(
                 i, ref_xy, X, ok, support, gen, best, best_assign, prior
             )
+            first = best_assign
             if extra.any():
                 best, best_assign = pick(support, extra)
+            if _changed is not None:  # (`match_many`: whether to match the click again)
+                _changed.append(best_assign != first)
         return best_assign
 
     def _continuation_vote(
@@ -1476,9 +1480,9 @@ class OutlineMatcher:
                 continue
             _, cands, _ = kept[p]
             feat = snapped[p][1]
-            was = self._choose(i, refs[p], cands, feat.kind, feat.strength, sils)
-            now = self._choose(i, refs[p], cands, feat.kind, feat.strength, sils, prior)
-            if now != was:
+            changed: list[bool] = []
+            self._choose(i, refs[p], cands, feat.kind, feat.strength, sils, prior, changed)
+            if any(changed):
                 c, cd, nt = kept[p]
                 along_p = (c, {k: list(v) for k, v in cd.items()}, dict(nt))
                 out[p] = self.match(
