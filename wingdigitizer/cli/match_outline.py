@@ -6,7 +6,9 @@
 0-based, point by name, pixels in the project's convention). ``matched.csv``
 has the same columns for every camera, the clicked one included (its snapped
 position), plus ``flag`` (empty, or why the match is not trusted) and
-``crossing_deg`` (angle between the epipolar curve and the edge). Each camera's
+``crossing_deg`` (angle between the epipolar curve and the edge). A frame's clicks in one
+camera are one outline, matched together in the file's order along it (each continues its
+neighbours: `OutlineMatcher.match_many`); the output keeps the file's order. Each camera's
 background model is built first from 15 frames spread over the sequence, so that matches
 lie on the wing's silhouette boundary (``--no-background`` skips it). ``--save``
 also stores the matches in the project, creating missing points as outline
@@ -45,7 +47,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument("project", metavar="PROJECT", help="the project file (.wdproj)")
     p.add_argument(
-        "--clicks", required=True, metavar="CLICKS.csv", help="columns camera,frame,point,x,y"
+        "--clicks",
+        required=True,
+        metavar="CLICKS.csv",
+        help="columns camera,frame,point,x,y; a frame's clicks in one camera in order along "
+        "the outline",
     )
     options.add_output(
         p, metavar="MATCHED.csv", help="columns camera,frame,point,x,y,flag,crossing_deg"
