@@ -44,7 +44,8 @@ def test_the_neighbours_curve_predicts_each_click():
     each side, or through the last three at an end) misses each click's point by a small
     part of the spacing (measured: 0.10 and 0.05 of it at the two ends, where the spacing
     changes most, 0.0001-0.035 inside); a refused click (None) and a click without a 3D
-    point are skipped, not used."""
+    point are skipped, not used; a click whose ray the prediction misses by more than
+    `_CONTINUE_ACROSS` of the spacing gets none."""
     rig = locust_rig()
     m = OutlineMatcher(rig)
     X = _arc()
@@ -56,6 +57,14 @@ def test_the_neighbours_curve_predicts_each_click():
         s = min(np.linalg.norm(X[q] - X[p]) for q in range(10) if q != p)
         assert abs(spacing - s) < 0.1 * s
         assert np.linalg.norm(Xp - X[p]) < 0.15 * s, p
+    # A click whose ray the prediction misses (the outline bending between the clicks, here
+    # the click moved 0.3 spacings across it in the image): no prediction there.
+    bent = list(refs)
+    s9 = np.linalg.norm(X[9] - X[8])
+    ray = (X[9] - rig[0].perspective_centre) / np.linalg.norm(X[9] - rig[0].perspective_centre)
+    across = np.cross(ray, [0.0, 0.0, 1.0])
+    bent[9] = rig[0].project((X[9] + 0.3 * s9 * across / np.linalg.norm(across))[None])[0]
+    assert 9 not in m._continuation(0, matches, bent)
     # Click 8 without a 3D point and click 5 refused: 9's prediction comes from 7, 6, 4.
     matches[8] = _matched(rig, np.full(3, np.nan))
     refs[5] = None

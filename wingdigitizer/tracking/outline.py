@@ -1498,10 +1498,11 @@ class OutlineMatcher:
         polynomial in the arc length of the clicks in the clicked view (``refs``, px; None
         where a click was refused): through the nearest two on each side (degree 2; 1
         through two), or at an end of the stroke through the nearest three on its one side.
-        Only where the curve is smooth at this spacing: the same continuation, without the
-        click, must predict one of its nearest neighbours within half `_CONTINUE_REACH` of
-        the spacing (across the wing's tip it does not). Clicks without two matched
-        neighbours get none."""
+        Only where it can be trusted: it must pass within `_CONTINUE_ACROSS` of the spacing
+        of the click's own ray (farther, the outline bends between the clicks), and the same
+        continuation, without the click, must predict one of its nearest neighbours within
+        half `_CONTINUE_REACH` of the spacing (across the wing's tip it does not). Clicks
+        without two matched neighbours get none."""
         n = len(matches)
         xy = np.array([np.full(2, np.nan) if r is None else np.asarray(r, float) for r in refs])
         if n < 3:
@@ -1550,16 +1551,16 @@ class OutlineMatcher:
             got = predict(p)
             if got is None:
                 continue
-            # The curve is smooth at this spacing where the same continuation (without the
-            # click) predicts a nearest neighbour well: not across the wing's tip.
             Xp, spacing = got
-            # ... and passes the click's own ray (camera ``i``): its miss across the ray,
-            # which the click measures, shows how the curve bends here; its miss along the
-            # ray (the depth the choice is about) is no smaller where it bends.
+            # It must pass the click's own ray (camera ``i``): its miss across the ray, which
+            # the click measures, shows how the curve bends here; its miss along the ray (the
+            # depth the choice is about) is no smaller where it bends.
             v = Xp - self.rig[i].perspective_centre
             d = self._click_ray(i, ref).reshape(3)
             if not np.linalg.norm(v - (v @ d) * d) <= _CONTINUE_ACROSS * spacing:
                 continue
+            # And the curve is smooth at this spacing where the same continuation (without
+            # the click) predicts a nearest neighbour well: not across the wing's tip.
             tol = 0.5 * _CONTINUE_REACH * spacing
             left, right = sides(p)
             for q in left[:1] + right[:1]:
