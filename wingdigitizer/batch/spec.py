@@ -461,6 +461,23 @@ def _header(project: Path) -> tuple[int | None, tuple[str, ...] | None]:
     return n_frames, names
 
 
+def _read_once(read: dict, key, path: Path, load):
+    """``load(path)``, or the one-line problem reading it, each file read once per check
+    (``read``: what was read, by ``key``)."""
+    if key not in read:
+        try:
+            read[key] = load(path)
+        except InputError as e:
+            read[key] = str(e)
+    return read[key]
+
+
+def _missing(names, have: set) -> tuple[list[str], str]:
+    """The ``names`` not in ``have``, and the first five of them as a problem line shows them."""
+    missing = [n for n in names if n not in have]
+    return missing, ", ".join(map(repr, missing[:5])) + (" ..." if len(missing) > 5 else "")
+
+
 def _check_wing_points(
     wing: Path,
     point_names,
@@ -475,19 +492,13 @@ def _check_wing_points(
     cannot be read is reported under ``file_label`` (default ``label``)."""
     from wingdigitizer.analysis.wingdef import load_wing_definition
 
-    if wing not in wings:
-        try:
-            wings[wing] = load_wing_definition(wing)
-        except InputError as e:
-            wings[wing] = str(e)
-    w = wings[wing]
+    w = _read_once(wings, wing, wing, load_wing_definition)
     if isinstance(w, str):
         problems.append(f"{file_label or label}: wing: {w}")
         return
     have = set(point_names)
-    missing = [n for n in w.all_points if n not in have]
+    missing, shown = _missing(w.all_points, have)
     if missing:
-        shown = ", ".join(map(repr, missing[:5])) + (" ..." if len(missing) > 5 else "")
         problems.append(
             f"{label}: wing {w.name!r} ({wing}) names {len(missing)} of its "
             f"{len(w.all_points)} point(s) that the project {project} does not have "
@@ -509,22 +520,15 @@ def _check_template_points(
     after any tracking before it. ``read``: files already read, by path (each read once)."""
     from wingdigitizer.analysis.template import load_template
 
-    key = ("template", template)
-    if key not in read:
-        try:
-            read[key] = load_template(template)
-        except InputError as e:
-            read[key] = str(e)
-    t = read[key]
+    t = _read_once(read, ("template", template), template, load_template)
     if isinstance(t, str):
         problems.append(f"{file_label or label}: template: {t}")
         return
     if point_names is None:
         return
     have = set(point_names)
-    missing = [n for n in t.feature_names if n not in have]
+    missing, shown = _missing(t.feature_names, have)
     if missing:
-        shown = ", ".join(map(repr, missing[:5])) + (" ..." if len(missing) > 5 else "")
         problems.append(
             f"{label}: template ({template}) names {len(missing)} of its "
             f"{len(t.feature_names)} feature(s) that the project {project} does not have "
